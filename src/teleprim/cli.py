@@ -1,0 +1,165 @@
+"""The ``teleprim`` command: a thin face over the library.
+
+Parsing, progress display, messages and exit codes live here; algorithms do not. Errors
+meant for users (:class:`~teleprim.errors.TeleprimError` and bad options) print one line on
+stderr and exit with status 2; no output file is written then.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+
+from teleprim.errors import TeleprimError
+
+KIND = click.Choice(["rhythmic", "discrete"])
+PATH = click.Path(path_type=Path, dir_okay=False)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="teleprim")
+def app() -> None:
+    """Motion primitives from asynchronous teleoperated demonstrations."""
+
+
+def _parse_vector(text: str | None, n: int, what: str) -> np.ndarray | None:
+    if text is None:
+        return None
+    try:
+        v = np.array([float(p) for p in text.split(",")], dtype=float)
+    except ValueError:
+        raise TeleprimError(f"{what} must be {n} comma-separated numbers, got {text!r}") from None
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise TeleprimError(f"{what} must be {n} comma-separated finite numbers, got {text!r}")
+    return v
+
+
+class _Progress:
+    """EM progress on a terminal; silent otherwise."""
+
+    def __init__(self, enabled: bool, total: int) -> None:
+        self.enabled = enabled and sys.stderr.isatty()
+        self.total = total
+        self._bar = None
+
+    def __enter__(self) -> _Progress:
+        if self.enabled:
+            from rich.progress import BarColumn, Progress, TextColumn
+
+            self._bar = Progress(TextColumn("EM"), BarColumn(), TextColumn("{task.description}"),
+                                 transient=True)
+            self._bar.start()
+            self._task = self._bar.add_task("", total=self.total)
+        return self
+
+    def __call__(self, iteration: int, log_lik: float) -> None:
+        if self._bar is not None:
+            self._bar.update(self._task, completed=iteration,
+                             description=f"iteration {iteration}, log-likelihood {log_lik:.6g}")
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+@app.command()
+@click.argument("demos", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("-o", "--output", required=True, type=PATH, help="Model file to write (JSON).")
+@click.option("--kind", type=KIND, default="rhythmic", show_default=True)
+@click.option("--method", type=click.Choice(["em", "dtw-gmr", "dtw-dmp"]), default="em", show_default=True,
+              help="em: the asynchronous EM that aligns and encodes at once.")
+@click.option("--components", type=int, default=None, help="GMM components K (default: 3.5 per motion segment of the reference).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--samples", type=int, default=1000, show_default=True, help="Samples per demo after re-sampling.")
+@click.option("--reference", type=int, default=None, help="Reference demo, 0-based (default: minimum jerk).")
+@click.option("--alignment", type=click.Choice(["sequence", "literal"]), default="sequence", show_default=True,
+              help="EM phase update: sequence, or literal as printed in the paper.")
+@click.option("--phases", type=PATH, default=None, help="Also write every sample's estimated phase (CSV).")
+@click.option("-q", "--quiet", is_flag=True, help="No progress display.")
+def learn(demos, output, kind, method, components, seed, samples, reference, alignment, phases, quiet) -> None:
+    """Learn a motion primitive from demonstrations."""
+    from teleprim.data.demos import load_demos
+    from teleprim.learning.learn import learn as learn_model
+    from teleprim.learning.phases import phases_table
+
+    loaded = load_demos(demos)
+    with _Progress(not quiet, 100) as progress:
+        model = learn_model(loaded, kind=kind, method=method, components=components, seed=seed,
+                            n_samples=samples, reference=reference, alignment=alignment,
+                            progress=progress)
+    if phases is not None:
+        from teleprim import io as tio
+
+        header, columns = phases_table(model, loaded)
+        tio.write_csv(phases, header, columns)
+    model.save(output)
+    if not quiet:
+        tr = model.training
+        click.echo(f"learned {model.kind} primitive, K={tr['components']}, reference demo "
+                   f"{tr['reference']}, {tr['iterations']} EM iterations -> {output}", err=True)
+
+
+@app.command()
+@click.argument("model_path", metavar="MODEL.json", type=click.Path(path_type=Path))
+@click.option("-o", "--output", required=True, type=PATH, help="Trajectory to write (CSV: t,s,DOFs).")
+@click.option("--start", default=None, help="Start position X,Y,... (default: the reference demo's).")
+@click.option("--goal", default=None, help="Discrete: new goal; rhythmic: new centre.")
+@click.option("--cycles", type=float, default=1.0, show_default=True, help="Rhythmic: cycles to reproduce.")
+@click.option("--dt", type=float, default=0.01, show_default=True, help="Time step, seconds.")
+@click.option("--tau", type=float, default=1.0, show_default=True, help="Temporal scaling (2 = twice as fast).")
+def reproduce(model_path, output, start, goal, cycles, dt, tau) -> None:
+    """Reproduce the learned motion autonomously."""
+    from teleprim import io as tio
+    from teleprim.learning.model import load_model
+
+    model = load_model(model_path)
+    if not (dt > 0 and np.isfinite(dt)):
+        raise TeleprimError(f"--dt must be positive, not {dt}")
+    if not (tau > 0 and np.isfinite(tau)):
+        raise TeleprimError(f"--tau must be positive, not {tau}")
+    if not (cycles > 0 and np.isfinite(cycles)):
+        raise TeleprimError(f"--cycles must be positive, not {cycles}")
+    x0 = _parse_vector(start, model.n_dofs, "--start")
+    g = _parse_vector(goal, model.n_dofs, "--goal")
+    r = model.reproduce(start=x0, goal=g, cycles=cycles, dt=dt, tau=tau)
+    tio.write_csv(output, ["t", "s", *model.names], [r.t, r.s, *r.X.T])
+
+
+@app.command()
+@click.argument("outdir", type=click.Path(path_type=Path, file_okay=False))
+@click.option("--demos", type=int, default=4, show_default=True, help="Number of demonstrations.")
+@click.option("--seed", type=int, default=0, show_default=True)
+def synth(outdir, demos, seed) -> None:
+    """Write synthetic teleoperated peg-in-hole demonstrations, the rig and the ground truth."""
+    from teleprim.data.synth import synthesize, write_dataset
+
+    if demos < 1:
+        raise TeleprimError(f"--demos must be at least 1, not {demos}")
+    paths = write_dataset(synthesize(n_demos=demos, seed=seed), outdir)
+    click.echo(f"wrote {len(paths)} demos, rig.json and truth/ to {outdir}", err=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status (0 success, 2 bad input)."""
+    try:
+        app.main(args=argv, prog_name="teleprim", standalone_mode=False)
+    except TeleprimError as exc:
+        click.echo(f"teleprim: error: {exc}", err=True)
+        return 2
+    except click.exceptions.Exit as exc:
+        return int(exc.exit_code or 0)
+    except click.ClickException as exc:
+        # Click's usage errors span several lines; users get the one that matters.
+        click.echo(f"teleprim: error: {' '.join(exc.format_message().split())}", err=True)
+        return 2
+    except click.exceptions.Abort:
+        click.echo("teleprim: aborted", err=True)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

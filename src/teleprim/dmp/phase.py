@@ -1,0 +1,115 @@
+"""Canonical systems (the DMP clock), discrete and rhythmic, as interchangeable objects.
+
+Both map between the phase ``s`` and the *progress* ``u`` in [0, 1], the fraction of the
+reference demonstration's duration that the clock has run at the learned pace. Progress is
+the common, kind-independent coordinate that alignment and evaluation work in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class DiscretePhase:
+    """``ds/dt = -tau * alpha_s * s``: ``s`` decays from 1 towards 0.
+
+    Parameters
+    ----------
+    duration : float
+        Seconds the learned movement takes at ``tau = 1``.
+    s_end : float
+        Phase reached after ``duration``; fixes ``alpha_s = -ln(s_end) / duration``.
+    """
+
+    duration: float
+    s_end: float = 0.01
+    kind: str = "discrete"
+    circular: bool = False
+    start: float = 1.0
+
+    @property
+    def alpha_s(self) -> float:
+        return -math.log(self.s_end) / self.duration
+
+    def from_progress(self, u: np.ndarray) -> np.ndarray:
+        """Phase after a fraction ``u`` of the duration: ``s_end ** u``."""
+        return np.power(self.s_end, np.asarray(u, dtype=float))
+
+    def to_progress(self, s: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`from_progress`; phases above 1 or below 0 are clipped."""
+        s = np.clip(np.asarray(s, dtype=float), 1e-300, 1.0)
+        return np.log(s) / math.log(self.s_end)
+
+    def rate(self, s: float, tau: float = 1.0) -> float:
+        """``ds/dt`` at phase ``s``."""
+        return -tau * self.alpha_s * s
+
+    def advance(self, s: float, dt: float, tau: float = 1.0) -> float:
+        """Phase after ``dt`` seconds (exact solution of the canonical system)."""
+        return s * math.exp(-tau * self.alpha_s * dt)
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "duration": self.duration, "s_end": self.s_end}
+
+
+@dataclass(frozen=True)
+class RhythmicPhase:
+    """``ds/dt = tau * omega``: ``s`` runs from 0 to 2π over one cycle.
+
+    Parameters
+    ----------
+    duration : float
+        Seconds one cycle takes at ``tau = 1``; ``omega = 2π / duration``.
+    """
+
+    duration: float
+    kind: str = "rhythmic"
+    circular: bool = True
+    start: float = 0.0
+
+    @property
+    def omega(self) -> float:
+        return TWO_PI / self.duration
+
+    def from_progress(self, u: np.ndarray) -> np.ndarray:
+        """Phase after a fraction ``u`` of a cycle, unwrapped (``u = 1`` gives 2π)."""
+        return TWO_PI * np.asarray(u, dtype=float)
+
+    def to_progress(self, s: np.ndarray) -> np.ndarray:
+        """Fraction of a cycle, for phases wrapped into ``[0, 2π)``."""
+        return np.mod(np.asarray(s, dtype=float), TWO_PI) / TWO_PI
+
+    def rate(self, s: float, tau: float = 1.0) -> float:
+        return tau * self.omega
+
+    def advance(self, s: float, dt: float, tau: float = 1.0) -> float:
+        """Phase after ``dt`` seconds, unwrapped."""
+        return s + tau * self.omega * dt
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "duration": self.duration}
+
+
+Phase = DiscretePhase | RhythmicPhase
+
+KINDS = ("rhythmic", "discrete")
+
+
+def make_phase(kind: str, duration: float, **kwargs: float) -> Phase:
+    """Canonical system of ``kind`` (``"rhythmic"`` or ``"discrete"``)."""
+    if kind == "rhythmic":
+        return RhythmicPhase(duration=float(duration))
+    if kind == "discrete":
+        return DiscretePhase(duration=float(duration), **kwargs)
+    raise ValueError(f"unknown kind {kind!r}; choose one of {', '.join(KINDS)}")
+
+
+def phase_from_dict(d: dict) -> Phase:
+    kw = {k: v for k, v in d.items() if k not in ("kind", "duration")}
+    return make_phase(d["kind"], d["duration"], **kw)

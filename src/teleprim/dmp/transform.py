@@ -1,0 +1,124 @@
+"""The DMP transformation system (Eq. 1) and forcing terms from demonstrations (Eq. 2).
+
+Eq. 1 (per DOF, all DOFs share one clock):
+
+    dv/dt = tau * alpha_x * (beta_x * (g - x) - v) + tau * a * F(s)
+    dx/dt = tau * v
+
+critically damped with ``beta_x = alpha_x / 4``. Kernels are pure and vectorised over DOFs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+ALPHA_X = 25.0
+BETA_X = ALPHA_X / 4.0  # critical damping
+
+
+def forcing_terms(
+    x: np.ndarray,
+    xd: np.ndarray,
+    xdd: np.ndarray,
+    goal: np.ndarray,
+    amplitude: np.ndarray,
+    tau: float = 1.0,
+    alpha_x: float = ALPHA_X,
+    beta_x: float = BETA_X,
+) -> np.ndarray:
+    """Forcing terms that make Eq. 1 reproduce a demonstration (Eq. 2).
+
+    With ``v = xd / tau`` and ``dv/dt = xdd / tau``:
+    ``F = (dv/dt) / (tau a) - alpha_x (beta_x (g - x) - v) / a``.
+
+    Parameters
+    ----------
+    x, xd, xdd : array, shape (n_samples, n_dofs)
+        Positions and their first and second time derivatives.
+    goal, amplitude : array, shape (n_dofs,)
+
+    Returns
+    -------
+    F : array, shape (n_samples, n_dofs)
+    """
+    v = xd / tau
+    vd = xdd / tau
+    return vd / (tau * amplitude) - alpha_x * (beta_x * (goal - x) - v) / amplitude
+
+
+def acceleration(
+    x: np.ndarray,
+    v: np.ndarray,
+    F: np.ndarray,
+    goal: np.ndarray,
+    amplitude: np.ndarray,
+    tau: float = 1.0,
+    alpha_x: float = ALPHA_X,
+    beta_x: float = BETA_X,
+) -> np.ndarray:
+    """``dv/dt`` of Eq. 1, broadcasting over leading dims."""
+    return tau * alpha_x * (beta_x * (goal - x) - v) + tau * amplitude * F
+
+
+def dmp_step(
+    x: np.ndarray,
+    v: np.ndarray,
+    F: np.ndarray,
+    goal: np.ndarray,
+    amplitude: np.ndarray,
+    dt: float,
+    tau: float = 1.0,
+    alpha_x: float = ALPHA_X,
+    beta_x: float = BETA_X,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One semi-implicit Euler step of Eq. 1; returns the new ``(x, v)``.
+
+    Semi-implicit (velocity first, then position with the new velocity) keeps the damped
+    oscillator stable for ``dt * tau * sqrt(alpha_x beta_x) < 2``.
+    """
+    v = v + dt * acceleration(x, v, F, goal, amplitude, tau, alpha_x, beta_x)
+    x = x + dt * tau * v
+    return x, v
+
+
+def smooth_derivatives(
+    t: np.ndarray, X: np.ndarray, window: float = 0.15, polyorder: int = 3
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Smoothed positions, velocities and accelerations of a noisy recording.
+
+    The recording is first interpolated onto a uniform grid at its median rate, because
+    Savitzky–Golay filtering assumes equal spacing; double finite differences would amplify
+    the sensor noise by ``1/dt^2``.
+
+    Parameters
+    ----------
+    t : array, shape (n_samples,)
+    X : array, shape (n_samples, n_dofs)
+    window : float
+        Filter window in seconds (at least ``polyorder + 2`` samples are used).
+
+    Returns
+    -------
+    x, xd, xdd : array, shape (n_samples, n_dofs)
+        Evaluated at the original times ``t``.
+    """
+    dt = float(np.median(np.diff(t)))
+    m = max(int(round((t[-1] - t[0]) / dt)) + 1, 2)
+    tu = np.linspace(t[0], t[-1], m)
+    dtu = (t[-1] - t[0]) / (m - 1)
+    Xu = np.column_stack([np.interp(tu, t, X[:, d]) for d in range(X.shape[1])])
+    win = int(round(window / dtu)) | 1  # odd
+    win = max(win, polyorder + 2 + (polyorder + 2 + 1) % 2)
+    win = min(win, m if m % 2 else m - 1)
+    if win <= polyorder:
+        # Too few samples to smooth: plain gradients.
+        xd = np.gradient(Xu, dtu, axis=0)
+        xdd = np.gradient(xd, dtu, axis=0)
+        xs = Xu
+    else:
+        xs = savgol_filter(Xu, win, polyorder, deriv=0, axis=0, mode="interp")
+        xd = savgol_filter(Xu, win, polyorder, deriv=1, delta=dtu, axis=0, mode="interp")
+        xdd = savgol_filter(Xu, win, polyorder, deriv=2, delta=dtu, axis=0, mode="interp")
+    back = lambda A: np.column_stack([np.interp(t, tu, A[:, d]) for d in range(A.shape[1])])  # noqa: E731
+    return back(xs), back(xd), back(xdd)

@@ -1,0 +1,448 @@
+"""The EM that aligns and encodes at once (Pervez et al., Sec. 2.3).
+
+Every sample is a vector ``z = [o, s]``: the observed part ``o`` (all DOFs' forcing terms and
+positions) and the phase ``s``. The reference demonstration is the *complete* data set, its
+phase known and evenly spaced; the phases of the other demonstrations are *missing*. One
+clock per time sample is shared by all DOFs, so the alignment uses all of them at once.
+
+Two phase updates are implemented.
+
+``alignment="literal"`` is the algorithm as printed: the E-step computes responsibilities of
+both data sets on all variables (the incomplete set's with its current phase guesses), each
+component's prediction of every missing phase and the first and second moments of Ghahramani
+& Jordan (1994); the M-step updates weights, means (circular mean of the phase for rhythmic
+models) and covariances with the ``A_l`` blocks; then each missing phase is replaced by its
+GMR prediction with responsibilities computed on all variables. Two readings were needed:
+the M-step's ``a_22`` uses the expected second moment (conditional variance plus squared
+prediction), as Ghahramani & Jordan's derivation has it, and the incomplete set's phase in
+the means is each component's prediction. The tracked log-likelihood is the observed-data
+one, ``sum log p(z_ref) + sum log p(o_other)``.
+
+Measured on ``teleprim synth`` data, the literal update barely moves a demo whose timing
+differs from the reference's. The reason: with the current phase inside the responsibilities,
+the update ``s <- sum_m r_m(o, s) shat_m(o)`` is a mean-shift step towards the nearest mode of
+``p(o, s)`` in ``s``; it cannot leave the basin of its initial guess, and teleoperated demos
+start far from their true alignment.
+
+``alignment="sequence"`` (the default) keeps the model and the objective and replaces the
+phase update by a step that can: for each incomplete demo it finds the monotone phase path
+(the clock may stop — a hesitation — but never runs backwards) that maximises
+``sum_t log p(o_t, s_t)`` by dynamic programming over a phase grid, with ``p(o | s)``
+approximated by a Gaussian with the GMM's conditional mean and diagonal variance at each grid
+phase. The path is then polished sample by sample with the precision-weighted form of the
+paper's own GMR update (an exact ascent step on ``log p(o_t, s_t)``), projected back onto
+non-decreasing sequences by isotonic regression, and every proposal is accepted only if it
+raises the exact ``sum_t log p(o_t, s_t)``. With the M-step of complete-data EM on the
+completed data, the tracked objective ``sum_i log p(o_i, s_i)`` cannot decrease.
+
+Why a clock that runs backwards is projected away: a DMP's canonical system is monotone,
+so a phase sequence that decreases within a demo would ask reproduction to traverse a piece of
+path twice; an operator who undoes a motion is making a new motion, not rewinding time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import isotonic_regression
+from scipy.special import logsumexp
+
+from teleprim.dmp.phase import Phase
+from teleprim.numerics.gmm import GMM, TWO_PI, estep, mstep, regularize, wrap_angle, wrap_phase
+
+ALIGNMENTS = ("sequence", "literal")
+
+
+@dataclass
+class EMResult:
+    """What the asynchronous EM returns.
+
+    Attributes
+    ----------
+    gmm : GMM
+        Over ``[o, s]``; the phase is the last dimension.
+    progress : list of array, each shape (n_samples,)
+        Estimated progress (phase as a fraction of the reference's clock, in [0, 1]) of each
+        demo's samples; the reference's is the evenly spaced truth.
+    log_likelihood : list of float
+        Objective at each iteration (see module docstring for which one).
+    iterations : int
+    converged : bool
+    backward_steps : list of int
+        Per demo, how many consecutive samples had a decreasing phase in the final estimate
+        (always 0 for ``"sequence"``).
+    """
+
+    gmm: GMM
+    progress: list[np.ndarray]
+    log_likelihood: list[float]
+    iterations: int
+    converged: bool
+    backward_steps: list[int] = field(default_factory=list)
+
+
+def initial_gmm(Zref: np.ndarray, n_components: int, reg: np.ndarray, circular: bool) -> GMM:
+    """Initialise by cutting the reference into ``n_components`` equal time segments.
+
+    Parameters
+    ----------
+    Zref : array, shape (n_samples, n_dims)
+        Reference data with its known phase in the last column.
+    """
+    n, d = Zref.shape
+    segments = np.array_split(np.arange(n), n_components)
+    means = np.stack([Zref[seg].mean(axis=0) for seg in segments])
+    covs = np.stack([np.atleast_2d(np.cov(Zref[seg].T, bias=True)) if len(seg) > 1
+                     else np.zeros((d, d)) for seg in segments])
+    priors = np.array([len(seg) for seg in segments], dtype=float)
+    covs = regularize(covs, reg)
+    return GMM(priors / priors.sum(), means, covs, [d - 1] if circular else [])
+
+
+def _phase_values(phase: Phase, u: np.ndarray) -> np.ndarray:
+    s = phase.from_progress(u)
+    return wrap_phase(s) if phase.circular else s
+
+
+def _grid_observation_model(
+    gmm: GMM, s_grid: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gaussian approximation of ``p(o | s)`` at each grid phase, and ``log p(s)``.
+
+    Returns
+    -------
+    mean, var : array, shape (G, n_obs)
+    log_prior : array, shape (G,)
+    """
+    d = gmm.n_dims
+    cond = gmm.conditioner([d - 1])
+    Sg = s_grid[:, None]
+    w = np.exp(cond.log_weights(Sg))  # (G, K)
+    cm = cond.component_means(Sg)  # (G, K, n_obs)
+    mean = np.einsum("gk,gko->go", w, cm)
+    cvar = np.diagonal(cond.cond_cov, axis1=1, axis2=2)  # (K, n_obs)
+    second = w @ cvar + np.einsum("gk,gko->go", w, cm * cm)
+    var = np.maximum(second - mean * mean, 1e-12 * (1.0 + second))
+    log_prior = gmm.marginal([d - 1]).log_pdf(Sg)
+    return mean, var, log_prior
+
+
+def monotone_path(log_score: np.ndarray, anchored: bool = True) -> np.ndarray:
+    """Grid index per sample of the non-decreasing path of highest total score.
+
+    Solves ``max sum_t log_score[t, g_t]`` subject to ``g_0 <= g_1 <= ...`` by dynamic
+    programming; each row needs only a running maximum, so the cost is O(n G) in numpy.
+    (DTW libraries take series, not a probabilistic local score, hence this small routine.)
+
+    Parameters
+    ----------
+    log_score : array, shape (n_samples, G)
+    anchored : bool
+        Force the path to start at grid index 0 and end at ``G - 1``.
+
+    Returns
+    -------
+    path : array of int, shape (n_samples,)
+    """
+    n, G = log_score.shape
+    back = np.empty((n, G), dtype=np.int32)
+    idx = np.arange(G)
+    acc = np.full(G, -np.inf)
+    if anchored:
+        acc[0] = log_score[0, 0]
+    else:
+        acc[:] = log_score[0]
+    for t in range(1, n):
+        run = np.maximum.accumulate(acc)
+        # Index where the running maximum was attained (last new maximum at or before g).
+        arg = np.maximum.accumulate(np.where(acc >= run, idx, 0))
+        back[t] = arg
+        acc = run + log_score[t]
+    path = np.empty(n, dtype=np.int64)
+    path[-1] = G - 1 if anchored else int(np.argmax(acc))
+    for t in range(n - 1, 0, -1):
+        path[t - 1] = back[t, path[t]]
+    return path
+
+
+def _propose_sequence(O: np.ndarray, u_grid: np.ndarray, obs_model: tuple) -> np.ndarray:
+    mean, var, log_prior = obs_model
+    inv = 1.0 / var
+    # log N(o_t; mean_g, diag var_g) for all (t, g) by two matrix products.
+    quad = (O * O) @ inv.T - 2.0 * O @ (mean * inv).T + np.sum(mean * mean * inv, axis=1)[None, :]
+    log_norm = -0.5 * np.sum(np.log(TWO_PI * var), axis=1)
+    score = log_norm[None, :] - 0.5 * quad + log_prior[None, :]
+    return u_grid[monotone_path(score, anchored=True)]
+
+
+def _phase_posterior_parts(gmm: GMM, O: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each component's GMR prediction of the phase from ``o``, and its variance.
+
+    Returns
+    -------
+    shat : array, shape (n, K)
+    v : array, shape (K,)
+    """
+    d = gmm.n_dims
+    cond = gmm.conditioner(list(range(d - 1)), [d - 1])
+    shat = cond.component_means(O)[..., 0]
+    return shat, cond.cond_cov[:, 0, 0]
+
+
+def _refine(gmm: GMM, O: np.ndarray, u: np.ndarray, phase: Phase, steps: int,
+            resp: np.ndarray | None = None) -> np.ndarray:
+    """Precision-weighted GMR update of each sample's phase, then isotonic projection.
+
+    ``resp`` are the responsibilities at the current phases, if already known.
+    """
+    shat, v = _phase_posterior_parts(gmm, O)
+    v = np.maximum(v, 1e-12)
+    for step in range(steps):
+        s = _phase_values(phase, u)
+        r = resp if (step == 0 and resp is not None) else gmm.responsibilities(np.column_stack([O, s]))
+        if phase.circular:
+            ds = np.sum(r * wrap_angle(shat - s[:, None]) / v, axis=1) / np.sum(r / v, axis=1)
+            u = u + ds / TWO_PI
+        else:
+            s_new = np.sum(r * shat / v, axis=1) / np.sum(r / v, axis=1)
+            u = phase.to_progress(np.clip(s_new, phase.from_progress(1.0), 1.0))
+    u = isotonic_regression(np.clip(u, 0.0, 1.0)).x
+    return np.clip(u, 0.0, 1.0)
+
+
+def initial_alignment(features: list[np.ndarray], reference: int) -> list[np.ndarray]:
+    """Progress of every demo aligned to the reference on offset-robust features.
+
+    The features are each DOF's position and velocity, standardised over all demos; the
+    alignment is the monotone path of least squared distance (:func:`monotone_path`).
+    Velocities matter here: teleoperated demos differ by large offsets (travel height, say)
+    that a reference-only model takes for misalignment, while their velocities agree.
+
+    Parameters
+    ----------
+    features : list of array, each shape (n_samples, n_features)
+    reference : int
+
+    Returns
+    -------
+    list of array, each shape (n_samples,)
+        Progress in [0, 1]; the reference's is evenly spaced.
+    """
+    allf = np.vstack(features)
+    scale = allf.std(axis=0)
+    scale[scale <= 0] = 1.0
+    B = features[reference] / scale
+    n_ref = B.shape[0]
+    out = []
+    for j, A in enumerate(features):
+        if j == reference:
+            out.append(np.linspace(0.0, 1.0, n_ref))
+            continue
+        A = A / scale
+        # -||a - b||^2 expanded: one matrix product instead of an (n, n, d) array.
+        score = 2.0 * A @ B.T - np.sum(A * A, 1)[:, None] - np.sum(B * B, 1)[None, :]
+        out.append(monotone_path(score) / (n_ref - 1.0))
+    return out
+
+
+def fit_async_em(
+    observed: list[np.ndarray],
+    reference: int,
+    phase: Phase,
+    n_components: int,
+    alignment: str = "sequence",
+    max_iter: int = 100,
+    tol: float = 1e-4,
+    reg: np.ndarray | float = 1e-6,
+    grid_size: int | None = None,
+    refine_steps: int = 1,
+    callback: Callable[[int, float], None] | None = None,
+    initial_progress: list[np.ndarray] | None = None,
+) -> EMResult:
+    """Fit a GMM over ``[o, s]`` while estimating the missing phases of non-reference demos.
+
+    Parameters
+    ----------
+    observed : list of array, each shape (n_samples, n_obs)
+        Each demo's observed variables (forcing terms and positions), re-sampled to the same
+        number of samples.
+    reference : int
+        Index of the complete (reference) demo.
+    phase : DiscretePhase or RhythmicPhase
+        The canonical system; rhythmic phases are circular.
+    n_components : int
+    alignment : {"sequence", "literal"}
+        Phase update; see the module docstring.
+    max_iter : int
+    tol : float
+        Stop when the objective's gain per sample falls below ``tol`` (as scikit-learn's
+        ``GaussianMixture`` does with its lower bound).
+    reg : float or array, shape (n_obs + 1,)
+        Covariance regularisation added to the diagonal.
+    grid_size : int, optional
+        Phase grid of the sequence step (default: the number of samples).
+    refine_steps : int
+        GMR refinement steps per iteration in the sequence alignment.
+    callback : callable, optional
+        Called as ``callback(iteration, objective)`` after every iteration.
+    initial_progress : list of array, each shape (n_samples,), optional
+        Starting phases (as progress) of the incomplete demos for the sequence alignment,
+        e.g. from :func:`initial_alignment`; default evenly spaced, as the paper has it.
+
+    Returns
+    -------
+    EMResult
+    """
+    if alignment not in ALIGNMENTS:
+        raise ValueError(f"alignment must be one of {ALIGNMENTS}, not {alignment!r}")
+    k = len(observed)
+    n = observed[reference].shape[0]
+    if any(O.shape != observed[reference].shape for O in observed):
+        raise ValueError("all demos must have the same shape after re-sampling")
+    others = [j for j in range(k) if j != reference]
+    u_lin = np.linspace(0.0, 1.0, n)
+    # Missing phases start evenly spaced in progress: linear in s for rhythmic, exponential
+    # in s for discrete, as the paper initialises them.
+    progress = [u_lin.copy() for _ in range(k)]
+    Zref = np.column_stack([observed[reference], _phase_values(phase, u_lin)])
+    reg = np.broadcast_to(np.asarray(reg, dtype=float), (Zref.shape[1],)).copy()
+    gmm = initial_gmm(Zref, n_components, reg, phase.circular)
+    circ = gmm.circular_mask
+
+    history: list[float] = []
+    converged = False
+    if alignment == "sequence":
+        G = grid_size or n
+        u_grid = np.linspace(0.0, 1.0, G)
+        s_grid = _phase_values(phase, u_grid)
+        if phase.circular:
+            s_grid[-1] = TWO_PI - 1e-9  # the grid's end is the cycle's end, not its start
+        rows = [slice(j * n, (j + 1) * n) for j in range(k)]
+        N = k * n
+        PD = Zref.shape[1] - 1  # the phase localises components: prune the E-step by it
+        if initial_progress is not None:
+            for j in others:
+                progress[j] = np.asarray(initial_progress[j], dtype=float).copy()
+        Z = np.vstack([np.column_stack([observed[j], _phase_values(phase, progress[j])])
+                       for j in range(k)])
+        # E-step results of the current parameters on the current data, kept up to date so
+        # that every sample's density is computed once per change.
+        resp, ll = gmm.estep(Z, PD)
+        run_dp = True
+        it = 0
+        for it in range(1, max_iter + 1):
+            # M-step on the completed data. The first one turns the reference-only
+            # initialisation into a model of all demos, so that the phase step sees the
+            # spread between demos before it judges an alignment.
+            priors, means, covs = mstep(Z, resp, reg, circ, sparse=True)
+            candidate = GMM(priors, means, covs, gmm.circular)
+            c_resp, c_ll = candidate.estep(Z, PD)
+            # Circular means and regularisation make the M-step approximate; never accept a
+            # step that lowers the objective.
+            if it > 1 and c_ll.sum() < history[-1]:
+                converged = True
+                break
+            gmm, resp, ll = candidate, c_resp, c_ll
+            # Phase step for every incomplete demo; a proposal is kept only if it raises
+            # that demo's exact sum of log p(o_t, s_t).
+            changed = False
+            obs_model = _grid_observation_model(gmm, s_grid) if run_dp else None
+            for j in others:
+                O = observed[j]
+                for name in (("dp",) if run_dp else ()) + (("refine",) if refine_steps else ()):
+                    if name == "dp":
+                        prop = _propose_sequence(O, u_grid, obs_model)
+                    else:
+                        prop = _refine(gmm, O, progress[j], phase, refine_steps, resp[rows[j]])
+                    zj = np.column_stack([O, _phase_values(phase, prop)])
+                    rj, llj = gmm.estep(zj, PD)
+                    if llj.sum() > ll[rows[j]].sum():
+                        if name == "dp" and np.max(np.abs(prop - progress[j])) > 2.0 / G:
+                            changed = True
+                        progress[j] = prop
+                        Z[rows[j]] = zj
+                        resp[rows[j]], ll[rows[j]] = rj, llj
+            # The global search is only needed until it stops moving the paths.
+            run_dp = run_dp and changed
+            history.append(float(ll.sum()))
+            if callback is not None:
+                callback(it, history[-1])
+            if len(history) > 1 and not run_dp and history[-1] - history[-2] <= tol * N:
+                converged = True
+                break
+        return EMResult(gmm, progress, history, it, converged, [0] * k)
+
+    # --- the literal algorithm -------------------------------------------------------
+    Oc = observed[reference]
+    sc = _phase_values(phase, u_lin)
+    Oi = np.vstack([observed[j] for j in others])
+    si = np.concatenate([_phase_values(phase, progress[j]) for j in others])
+    d = Zref.shape[1]
+    it = 0
+    for it in range(1, max_iter + 1):
+        Zc = np.column_stack([Oc, sc])
+        Zi = np.column_stack([Oi, si])
+        h, llc = estep(Zc, gmm.priors, gmm.means, gmm._prec_chol, circ)
+        r, _ = estep(Zi, gmm.priors, gmm.means, gmm._prec_chol, circ)
+        shat, v = _phase_posterior_parts(gmm, Oi)  # (n2, K), (K,)
+        lli = gmm.marginal(list(range(d - 1))).log_pdf(Oi)
+        history.append(float(llc.sum() + lli.sum()))
+        if callback is not None:
+            callback(it, history[-1])
+        if len(history) > 1 and abs(history[-1] - history[-2]) <= tol * Zi.shape[0] * k / (k - 1):
+            converged = True
+            break
+        gmm = _mstep_missing_phase(Oc, sc, h, Oi, r, shat, v, reg, phase.circular)
+        # Phase update: GMR with responsibilities on all variables (current phase guesses).
+        r2 = gmm.responsibilities(np.column_stack([Oi, si]))
+        shat2, _ = _phase_posterior_parts(gmm, Oi)
+        if phase.circular:
+            si = wrap_phase(np.arctan2(np.sum(r2 * np.sin(shat2), 1), np.sum(r2 * np.cos(shat2), 1)))
+        else:
+            si = np.clip(np.sum(r2 * shat2, axis=1), 1e-12, 1.0)
+    # Report progress; rhythmic phases are unwrapped along each demo for that.
+    backward = [0] * k
+    for a, j in enumerate(others):
+        s_j = si[a * n:(a + 1) * n]
+        if phase.circular:
+            s_un = np.unwrap(s_j)
+            s_un -= TWO_PI * np.floor(s_un[0] / TWO_PI)
+            u = s_un / TWO_PI
+        else:
+            u = phase.to_progress(s_j)
+        backward[j] = int(np.sum(np.diff(u) < 0))
+        progress[j] = u
+    return EMResult(gmm, progress, history, it, converged, backward)
+
+
+def _mstep_missing_phase(
+    Oc: np.ndarray, sc: np.ndarray, h: np.ndarray,
+    Oi: np.ndarray, r: np.ndarray, shat: np.ndarray, v: np.ndarray,
+    reg: np.ndarray, circular: bool,
+) -> GMM:
+    """M-step with the incomplete set's phase replaced by its expected moments (the A_l blocks)."""
+    d = Oc.shape[1] + 1
+    nk = h.sum(0) + r.sum(0) + 10.0 * np.finfo(float).eps
+    priors = nk / nk.sum()
+    mu_o = (h.T @ Oc + r.T @ Oi) / nk[:, None]
+    if circular:
+        c = h.T @ np.cos(sc) + np.sum(r * np.cos(shat), axis=0)
+        s = h.T @ np.sin(sc) + np.sum(r * np.sin(shat), axis=0)
+        mu_s = wrap_phase(np.arctan2(s, c))
+    else:
+        mu_s = (h.T @ sc + np.sum(r * shat, axis=0)) / nk
+    means = np.column_stack([mu_o, mu_s])
+    K = means.shape[0]
+    covs = np.empty((K, d, d))
+    for m in range(K):
+        dc = np.column_stack([Oc - mu_o[m], sc - mu_s[m]])
+        di = np.column_stack([Oi - mu_o[m], shat[:, m] - mu_s[m]])
+        if circular:
+            dc[:, -1] = wrap_angle(dc[:, -1])
+            di[:, -1] = wrap_angle(di[:, -1])
+        C = (dc * h[:, m, None]).T @ dc + (di * r[:, m, None]).T @ di
+        C[-1, -1] += r[:, m].sum() * v[m]  # E[s^2] = var + mean^2 in a_22
+        covs[m] = C / nk[m]
+    return GMM(priors, means, regularize(covs, reg), [d - 1] if circular else [])

@@ -1,0 +1,155 @@
+"""From demonstrations to the EM's data: re-sampling, smoothed derivatives, forcing terms.
+
+Each demo is re-sampled to ``n`` samples over its own duration (equal weight in EM, Sec. 2.2)
+and its derivatives are rescaled to the reference demo's duration: a demo that is slower *as
+a whole* then does not carry systematically smaller forcing terms. Local differences in
+timing are what the EM aligns.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from teleprim.data.demos import Demo
+from teleprim.dmp.transform import ALPHA_X, BETA_X, forcing_terms, smooth_derivatives
+
+#: Relative size below which a discrete DOF's start-to-goal distance counts as zero.
+AMPLITUDE_FLOOR = 1e-2
+
+
+@dataclass
+class TrainingSet:
+    """Demos in the form the EM consumes.
+
+    Attributes
+    ----------
+    names : tuple of str
+    kind : str
+    times : list of array, each shape (n,)
+        Each demo's own times at its re-sampled samples.
+    positions, velocities, forcing : array, shape (n_demos, n, n_dofs)
+        Velocities are in the reference's time (rescaled by duration).
+    durations : array, shape (n_demos,)
+    reference : int
+    goal, amplitude, start : array, shape (n_dofs,)
+        The DMP parameters taken from the reference (goal of a rhythmic DMP: the mean).
+    scaled : array of bool, shape (n_dofs,)
+        Discrete DOFs whose amplitude is ``g - x0`` (False: the distance was ~0 and ``a = 1``).
+    """
+
+    names: tuple[str, ...]
+    kind: str
+    times: list[np.ndarray]
+    positions: np.ndarray
+    velocities: np.ndarray
+    forcing: np.ndarray
+    durations: np.ndarray
+    reference: int
+    goal: np.ndarray
+    amplitude: np.ndarray
+    start: np.ndarray
+    scaled: np.ndarray
+
+    @property
+    def alignment_features(self) -> list[np.ndarray]:
+        """Per demo, ``[x_1..x_D, xd_1..xd_D]``, shape (n, 2 D)."""
+        return [np.hstack([X, V]) for X, V in zip(self.positions, self.velocities)]
+
+    @property
+    def observed(self) -> list[np.ndarray]:
+        """Per demo, ``[F_1..F_D, x_1..x_D]``, shape (n, 2 D)."""
+        return [np.hstack([F, X]) for F, X in zip(self.forcing, self.positions)]
+
+
+def normalised_jerk(demo: Demo, n: int = 500) -> float:
+    """Mean squared third derivative in normalised time (duration 1), DOFs scaled by range.
+
+    Normalising time makes the measure compare the *shape* of the motion, not its speed.
+    """
+    u = np.linspace(0.0, 1.0, n)
+    tu = demo.t[0] + u * demo.duration
+    span = np.ptp(demo.X, axis=0)
+    span[span <= 0] = 1.0
+    X = np.column_stack([np.interp(tu, demo.t, demo.X[:, d]) for d in range(demo.X.shape[1])]) / span
+    win = max(7, (n // 50) | 1)
+    jerk = savgol_filter(X, win, 4, deriv=3, delta=u[1] - u[0], axis=0, mode="interp")
+    return float(np.mean(np.sum(jerk**2, axis=1)))
+
+
+def choose_reference(demos: Sequence[Demo]) -> int:
+    """Index of the demo with the least normalised jerk (the paper's recommendation)."""
+    return int(np.argmin([normalised_jerk(d) for d in demos]))
+
+
+def dmp_parameters(kind: str, ends: list[tuple[np.ndarray, np.ndarray]], all_positions: np.ndarray,
+                   span: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """Goal and amplitude per demo.
+
+    Rhythmic: ``g`` is the mean position over all demos and ``a = 1`` (amplitude scaling
+    multiplies it at reproduction). Discrete: each demo's own goal (last position) and
+    ``a = g - x0``, except for DOFs whose start and goal nearly coincide in the demos, where
+    ``a = 1`` (dividing by ~0 would blow the forcing term up); those DOFs do not scale.
+    """
+    D = all_positions.shape[-1]
+    if kind == "rhythmic":
+        g = all_positions.reshape(-1, D).mean(axis=0)
+        return [g] * len(ends), [np.ones(D)] * len(ends), np.zeros(D, dtype=bool)
+    dist = np.array([np.abs(g - x0) for x0, g in ends])
+    scaled = np.all(dist > AMPLITUDE_FLOOR * span, axis=0)
+    goals = [g for _, g in ends]
+    amps = [np.where(scaled, g - x0, 1.0) for x0, g in ends]
+    return goals, amps, scaled
+
+
+def prepare(demos: Sequence[Demo], kind: str, n: int, reference: int | None = None,
+            window: float = 0.15, alpha_x: float = ALPHA_X, beta_x: float = BETA_X) -> TrainingSet:
+    """Smooth, re-sample and compute forcing terms of every demo (Eq. 2).
+
+    Parameters
+    ----------
+    demos : sequence of Demo
+    kind : {"rhythmic", "discrete"}
+    n : int
+        Samples per demo after re-sampling.
+    reference : int, optional
+        Reference demo; default the one with minimum normalised jerk.
+    window : float
+        Savitzky–Golay window in seconds.
+    """
+    if reference is None:
+        reference = choose_reference(demos)
+    T_ref = demos[reference].duration
+    smoothed = []
+    for d in demos:
+        x, xd, xdd = smooth_derivatives(d.t, d.X, window)
+        tt = np.linspace(d.t[0], d.t[-1], n)
+        rs = lambda A: np.column_stack([np.interp(tt, d.t, A[:, j]) for j in range(A.shape[1])])  # noqa: E731
+        c = d.duration / T_ref  # time scaling onto the reference's duration
+        smoothed.append((tt, rs(x), rs(xd) * c, rs(xdd) * c * c))
+    positions = np.stack([s[1] for s in smoothed])
+    span = np.ptp(positions.reshape(-1, positions.shape[-1]), axis=0)
+    span[span <= 0] = 1.0
+    ends = [(s[1][0], s[1][-1]) for s in smoothed]
+    goals, amps, scaled = dmp_parameters(kind, ends, positions, span)
+    forcing = np.stack([
+        forcing_terms(x, xd, xdd, g, a, 1.0, alpha_x, beta_x)
+        for (_, x, xd, xdd), g, a in zip(smoothed, goals, amps)
+    ])
+    return TrainingSet(
+        names=demos[0].names,
+        kind=kind,
+        times=[s[0] for s in smoothed],
+        positions=positions,
+        velocities=np.stack([s[2] for s in smoothed]),
+        forcing=forcing,
+        durations=np.array([d.duration for d in demos]),
+        reference=reference,
+        goal=goals[reference],
+        amplitude=amps[reference],
+        start=positions[reference][0],
+        scaled=scaled,
+    )

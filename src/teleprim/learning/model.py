@@ -1,0 +1,246 @@
+"""The learned motion primitive: DMP parameters, the GMM over forcing terms, positions and
+phase, and training metadata; its JSON file format.
+
+The GMM's dimensions are ``[F_1 .. F_D, x_1 .. x_D, s]``. The per-DOF ``(F_d, x_d, s)``
+marginals drive reproduction; the ``(x_d, s)`` marginals are what a clock estimator uses.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from teleprim import io as tio
+from teleprim.dmp.phase import KINDS, Phase, phase_from_dict
+from teleprim.errors import TeleprimError
+from teleprim.numerics.gmm import GMM
+from teleprim.numerics.stacked import StackedRegressor
+
+FORMAT = "teleprim.primitive"
+SCHEMA_VERSION = 1
+METHODS = ("em", "dtw-gmr", "dtw-dmp")
+
+
+@dataclass
+class Primitive:
+    """A learned agent.
+
+    Attributes
+    ----------
+    names : tuple of str
+        DOF names from the recordings' headers.
+    phase : DiscretePhase or RhythmicPhase
+        Canonical system at the learned pace (``tau = 1``).
+    gmm : GMM
+        Over ``[F_1..F_D, x_1..x_D, s]`` (method ``"em"`` and ``"dtw-dmp"``).
+    goal, amplitude, start : array, shape (n_dofs,)
+        DMP goal (rhythmic: mean position), amplitude ``a`` and the reference's start.
+    scaled : array of bool, shape (n_dofs,)
+        DOFs whose amplitude follows a new start/goal (discrete).
+    alpha_x, beta_x : float
+    method : str
+    units : str
+    training : dict
+        Reference demo, sources, settings, log-likelihood history.
+    """
+
+    names: tuple[str, ...]
+    phase: Phase
+    gmm: GMM
+    goal: np.ndarray
+    amplitude: np.ndarray
+    start: np.ndarray
+    scaled: np.ndarray
+    alpha_x: float
+    beta_x: float
+    method: str = "em"
+    units: str = "as recorded"
+    training: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._forcing: StackedRegressor | None = None
+        self._envelope: StackedRegressor | None = None
+
+    @property
+    def kind(self) -> str:
+        return self.phase.kind
+
+    @property
+    def n_dofs(self) -> int:
+        return len(self.names)
+
+    @property
+    def phase_index(self) -> int:
+        return 2 * self.n_dofs
+
+    def dof_indices(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise TeleprimError(f"unknown DOF {name!r}; the model has {', '.join(self.names)}") from None
+
+    def dof_marginal(self, d: int, with_forcing: bool = True) -> GMM:
+        """``(F_d, x_d, s)`` or, without forcing, ``(x_d, s)`` marginal of DOF ``d``."""
+        D = self.n_dofs
+        idx = ([d] if with_forcing else []) + [D + d, 2 * D]
+        return self.gmm.marginal(idx)
+
+    @property
+    def forcing_regressor(self) -> StackedRegressor:
+        """Per-DOF GMR of ``F_d`` given ``(x_d, s)``."""
+        if self._forcing is None:
+            self._forcing = StackedRegressor(
+                [self.dof_marginal(d) for d in range(self.n_dofs)], [1, 2], [0])
+        return self._forcing
+
+    @property
+    def envelope_regressor(self) -> StackedRegressor:
+        """Per-DOF GMR of ``x_d`` given ``s``: the demonstrated position band at each phase."""
+        if self._envelope is None:
+            self._envelope = StackedRegressor(
+                [self.dof_marginal(d, with_forcing=False) for d in range(self.n_dofs)], [1], [0])
+        return self._envelope
+
+    def reproduce(self, **kwargs: Any):
+        """Autonomous rollout; see :func:`teleprim.learning.reproduce.rollout`."""
+        from teleprim.learning.reproduce import rollout
+
+        return rollout(self, **kwargs)
+
+    # --- file format -------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "schema_version": SCHEMA_VERSION,
+            "kind": self.kind,
+            "method": self.method,
+            "dofs": list(self.names),
+            "units": self.units,
+            "dmp": {
+                "phase": self.phase.to_dict(),
+                "alpha_x": self.alpha_x,
+                "beta_x": self.beta_x,
+                "goal": self.goal.tolist(),
+                "amplitude": self.amplitude.tolist(),
+                "start": self.start.tolist(),
+                "scaled": [bool(b) for b in self.scaled],
+            },
+            "gmm": {
+                **self.gmm.to_dict(),
+                "layout": {
+                    "forcing": list(range(self.n_dofs)),
+                    "position": list(range(self.n_dofs, 2 * self.n_dofs)),
+                    "phase": 2 * self.n_dofs,
+                },
+            },
+            "training": self.training,
+        }
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the model as JSON, atomically."""
+        tio.write_text(path, json.dumps(_plain(self.to_dict()), indent=1) + "\n")
+
+    @classmethod
+    def from_dict(cls, d: Any, source: str = "<dict>") -> Primitive:
+        return _from_dict(d, source)
+
+
+def load_model(path: str | os.PathLike[str]) -> Primitive:
+    """Load and validate a model file.
+
+    Raises
+    ------
+    TeleprimError
+        If the file is missing, not JSON, not a teleprim model, of another schema version or
+        inconsistent.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise TeleprimError(f"{path}: no such file")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TeleprimError(f"{path}: cannot read model file ({exc.__class__.__name__})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise TeleprimError(f"{path}: not a JSON file (line {exc.lineno}: {exc.msg})") from None
+    return _from_dict(data, str(path))
+
+
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def _from_dict(d: Any, src: str) -> Primitive:
+    def fail(msg: str) -> TeleprimError:
+        return TeleprimError(f"{src}: {msg}")
+
+    if not isinstance(d, dict) or d.get("format") != FORMAT:
+        raise fail("not a teleprim model file (no 'format': 'teleprim.primitive')")
+    if d.get("schema_version") != SCHEMA_VERSION:
+        raise fail(f"schema version {d.get('schema_version')!r} is not supported (this teleprim reads {SCHEMA_VERSION})")
+    try:
+        kind = d["kind"]
+        if kind not in KINDS:
+            raise fail(f"unknown kind {kind!r}")
+        method = d.get("method", "em")
+        if method not in METHODS:
+            raise fail(f"unknown method {method!r}")
+        names = tuple(str(n) for n in d["dofs"])
+        D = len(names)
+        if D == 0 or len(set(names)) != D:
+            raise fail("'dofs' must be distinct names")
+        dmp = d["dmp"]
+        phase = phase_from_dict(dmp["phase"])
+        if phase.kind != kind or not (phase.duration > 0):
+            raise fail("'dmp.phase' does not match the model kind or has no positive duration")
+        vec = {}
+        for key in ("goal", "amplitude", "start"):
+            v = np.asarray(dmp[key], dtype=float)
+            if v.shape != (D,) or not np.all(np.isfinite(v)):
+                raise fail(f"'dmp.{key}' must be {D} finite numbers")
+            vec[key] = v
+        scaled = np.asarray(dmp.get("scaled", [False] * D), dtype=bool)
+        if scaled.shape != (D,):
+            raise fail(f"'dmp.scaled' must have {D} entries")
+        g = d["gmm"]
+        gmm = GMM.from_dict(g)
+        if gmm.n_dims != 2 * D + 1:
+            raise fail(f"GMM has {gmm.n_dims} dims, expected {2 * D + 1} for {D} DOFs")
+        expect_circ = (2 * D,) if kind == "rhythmic" else ()
+        if gmm.circular != expect_circ:
+            raise fail("GMM circular dims do not match the model kind")
+        alpha_x, beta_x = float(dmp["alpha_x"]), float(dmp["beta_x"])
+        if not (alpha_x > 0 and beta_x > 0):
+            raise fail("alpha_x and beta_x must be positive")
+    except TeleprimError:
+        raise
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        what = f"missing entry {exc}" if isinstance(exc, KeyError) else str(exc).split("\n")[0]
+        raise fail(f"malformed model ({what})") from None
+    training = d.get("training", {})
+    return Primitive(
+        names=names, phase=phase, gmm=gmm, goal=vec["goal"], amplitude=vec["amplitude"],
+        start=vec["start"], scaled=scaled, alpha_x=alpha_x, beta_x=beta_x, method=method,
+        units=str(d.get("units", "as recorded")), training=training if isinstance(training, dict) else {},
+    )

@@ -1,0 +1,39 @@
+"""Estimated phases of the training demos, per sample of their own files."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from teleprim.data.demos import Demo
+from teleprim.numerics.gmm import wrap_phase
+
+
+def demo_progress(model, j: int, t: np.ndarray | None = None) -> np.ndarray:
+    """Estimated progress (fraction of the reference's clock) of demo ``j`` at times ``t``.
+
+    ``t`` defaults to the re-sampled times the EM worked on; other times are interpolated.
+    """
+    tr = model.training
+    u = np.asarray(tr["progress"][j], dtype=float)
+    tj = np.asarray(tr["times"][j], dtype=float)
+    return u if t is None else np.interp(t, tj, u)
+
+
+def phases_table(model, demos: Sequence[Demo]) -> tuple[list[str], list[np.ndarray]]:
+    """Columns ``demo,t,phase,reference`` for every sample of every training demo.
+
+    ``phase`` is in radians in ``[0, 2π)`` (rhythmic) or in ``(0, 1]`` (discrete).
+    """
+    ref = int(model.training["reference"])
+    cols: list[list[np.ndarray]] = [[], [], [], []]
+    for j, d in enumerate(demos):
+        s = model.phase.from_progress(demo_progress(model, j, d.t))
+        if model.kind == "rhythmic":
+            s = wrap_phase(s)
+        cols[0].append(np.full(d.n_samples, j, dtype=int))
+        cols[1].append(d.t)
+        cols[2].append(s)
+        cols[3].append(np.full(d.n_samples, int(j == ref), dtype=int))
+    return ["demo", "t", "phase", "reference"], [np.concatenate(c) for c in cols]

@@ -1,0 +1,203 @@
+"""Reproduction (Sec. 2.4): start-phase inference and autonomous rollout of Eq. 1.
+
+The forcing term of each DOF comes from GMR conditioned on the phase *and the DOF's current
+position*. Position feedback is trusted only inside the demonstrated band: the position that
+enters the regression is clipped to the phase-conditional mean ± ``band`` standard deviations
+of the demos. Without the clip, a regression slope close to the spring's cancels the DMP's
+restoring force, and a rollout that leaves the demonstrated region can drift away; with it,
+outside the band the forcing term stops following the position and the spring pulls back.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from teleprim.dmp.transform import acceleration, dmp_step
+from teleprim.numerics.gmm import TWO_PI, wrap_phase
+
+#: Demonstrated band for position feedback, in standard deviations.
+BAND = 2.0
+#: Fraction of the DMP's spring that position feedback must leave in place.
+STIFFNESS_FLOOR = 0.5
+
+
+@dataclass
+class Rollout:
+    """An autonomous reproduction.
+
+    Attributes
+    ----------
+    t : array, shape (n,)
+    s : array, shape (n,)
+        Phase; rhythmic wrapped into ``[0, 2π)``.
+    X, V : array, shape (n, n_dofs)
+        Positions and velocities ``dx/dt``.
+    start_phase : float
+    """
+
+    t: np.ndarray
+    s: np.ndarray
+    X: np.ndarray
+    V: np.ndarray
+    start_phase: float
+
+
+@dataclass(frozen=True)
+class Frame:
+    """Spatial scaling: maps positions between the task frame and the model's frame.
+
+    ``x_model = goal_model + (x - goal) / scale``; the forcing term is then used unchanged,
+    multiplied by the new amplitude in Eq. 1.
+    """
+
+    goal: np.ndarray
+    amplitude: np.ndarray
+    scale: np.ndarray
+
+    def to_model(self, model, x: np.ndarray) -> np.ndarray:
+        return model.goal + (x - self.goal) / self.scale
+
+
+def make_frame(model, start: np.ndarray | None = None, goal: np.ndarray | None = None,
+               amplitude: float | np.ndarray = 1.0) -> Frame:
+    """Goal, amplitude and scale for a new start/goal (discrete) or amplitude (rhythmic)."""
+    D = model.n_dofs
+    start = model.start if start is None else np.asarray(start, dtype=float)
+    if model.kind == "rhythmic":
+        amp = np.broadcast_to(np.asarray(amplitude, dtype=float), (D,)).copy()
+        g = model.goal if goal is None else np.asarray(goal, dtype=float)
+        return Frame(goal=g, amplitude=model.amplitude * amp, scale=amp)
+    g = model.goal if goal is None else np.asarray(goal, dtype=float)
+    if goal is None and start is not model.start:
+        # A new start alone translates the movement; it keeps its shape.
+        g = model.goal + (start - model.start)
+    new_amp = np.where(model.scaled, g - start, model.amplitude)
+    scale = np.where(model.scaled, new_amp / np.where(model.amplitude == 0, 1.0, model.amplitude), 1.0)
+    scale = np.where(np.abs(scale) < 1e-9, 1e-9, scale)
+    return Frame(goal=g, amplitude=new_amp, scale=scale)
+
+
+def forcing(model, x_model: np.ndarray, s: np.ndarray, feedback: bool = True) -> np.ndarray:
+    """Per-DOF forcing terms at model-frame positions and phases.
+
+    Parameters
+    ----------
+    x_model : array, shape (N, n_dofs)
+    s : array, shape (N,)
+    feedback : bool
+        Condition on position as well as on the phase (see the module docstring for the
+        band and the stiffness floor that keep this feedback stable).
+
+    Returns
+    -------
+    F : array, shape (N, n_dofs)
+    """
+    D = model.n_dofs
+    N = x_model.shape[0]
+    S = np.broadcast_to(np.asarray(s, dtype=float).reshape(1, -1, 1), (D, N, 1))
+    mean, var = model.envelope_regressor.predict(S, return_var=True)
+    xbar = mean[..., 0]  # (D, N)
+    if not feedback:
+        Xin = np.concatenate([xbar[..., None], S], axis=2)
+        return model.forcing_regressor.predict(Xin)[..., 0].T
+    half = BAND * np.sqrt(var[..., 0])
+    xin = np.clip(x_model.T, xbar - half, xbar + half)
+    Xin = np.concatenate([xin[..., None], S], axis=2)
+    Xc = np.concatenate([xbar[..., None], S], axis=2)
+    reg = model.forcing_regressor
+    F_at = reg.predict(Xin)[..., 0]
+    F_c = reg.predict(Xc)[..., 0]
+    dx = xin - xbar
+    # Secant slope of F in x, capped so that feedback cancels at most (1 - STIFFNESS_FLOOR)
+    # of the spring alpha*beta (and adds at most twice it): the closed loop stays stable.
+    ab = model.alpha_x * model.beta_x / np.abs(model.amplitude)[:, None]
+    sign = np.sign(model.amplitude)[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = np.where(np.abs(dx) > 1e-12, (F_at - F_c) / dx, 0.0) * sign
+    slope = np.clip(slope, -2.0 * ab, (1.0 - STIFFNESS_FLOOR) * ab)
+    return (F_c + sign * slope * dx).T
+
+
+def infer_start_phase(model, x0: np.ndarray, v0: np.ndarray | None = None, samples: int = 1300,
+                      frame: Frame | None = None, tau: float = 1.0, feedback: bool = True) -> float:
+    """Phase at which Eq. 1 is most at rest at ``(x0, v0)`` (least sum of |dv/dt| over DOFs).
+
+    Phases are sampled evenly over a cycle (rhythmic) or over the movement (discrete).
+    """
+    frame = frame or make_frame(model, x0)
+    v0 = np.zeros(model.n_dofs) if v0 is None else np.asarray(v0, dtype=float)
+    u = np.linspace(0.0, 1.0, samples, endpoint=model.kind != "rhythmic")
+    s = model.phase.from_progress(u)
+    xm = np.broadcast_to(frame.to_model(model, x0), (samples, model.n_dofs))
+    F = forcing(model, xm, s, feedback)
+    acc = acceleration(x0[None, :], v0[None, :], F, frame.goal, frame.amplitude, tau,
+                       model.alpha_x, model.beta_x)
+    return float(s[int(np.argmin(np.abs(acc).sum(axis=1)))])
+
+
+def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1.0,
+            dt: float = 0.01, cycles: float = 1.0, start_phase: float | None = None,
+            feedback: bool = True, start_samples: int = 1300,
+            max_duration: float | None = None) -> Rollout:
+    """Integrate the primitive from ``start``.
+
+    Parameters
+    ----------
+    start : array, shape (n_dofs,), optional
+        Initial position (default: the reference demo's first position); starts at rest.
+    goal : array, shape (n_dofs,), optional
+        Discrete: new goal. Rhythmic: new centre.
+    amplitude : float
+        Rhythmic amplitude scaling.
+    tau : float
+        Temporal scaling; ``tau = 2`` runs twice as fast along the same path.
+    dt : float
+        Integration and output step, seconds.
+    cycles : float
+        Rhythmic: number of cycles from the start phase.
+    start_phase : float, optional
+        Default: inferred (:func:`infer_start_phase`).
+    feedback : bool
+        Condition the forcing terms on the current position.
+    max_duration : float, optional
+        Discrete: stop after this long even if the goal is not reached
+        (default 3 × the learned duration / tau).
+
+    Returns
+    -------
+    Rollout
+    """
+    if not (dt > 0 and tau > 0):
+        raise ValueError("dt and tau must be positive")
+    x = np.array(model.start if start is None else start, dtype=float)
+    frame = make_frame(model, x, goal, amplitude)
+    v = np.zeros(model.n_dofs)
+    s = infer_start_phase(model, x, v, start_samples, frame, tau, feedback) if start_phase is None else float(start_phase)
+    ph = model.phase
+    T = ph.duration / tau
+    if model.kind == "rhythmic":
+        n_steps = int(round(cycles * T / dt))
+    else:
+        n_steps = int(np.ceil((max_duration if max_duration else 3.0 * T) / dt))
+    span = np.ptp(np.vstack([frame.goal, x]), axis=0).max() or 1.0
+    ts, ss, Xs, Vs = [0.0], [s], [x.copy()], [v * tau]
+    for i in range(1, n_steps + 1):
+        F = forcing(model, frame.to_model(model, x)[None, :], np.array([s]), feedback)[0]
+        x, v = dmp_step(x, v, F, frame.goal, frame.amplitude, dt, tau, model.alpha_x, model.beta_x)
+        s = ph.advance(s, dt, tau)
+        ts.append(i * dt)
+        ss.append(s)
+        Xs.append(x.copy())
+        Vs.append(v * tau)
+        if model.kind == "discrete" and ph.to_progress(s) >= 1.0:
+            if np.max(np.abs(x - frame.goal)) < 1e-3 * span and np.max(np.abs(v * tau)) < 1e-2 * span:
+                break
+    s_arr = np.asarray(ss)
+    if model.kind == "rhythmic":
+        s_arr = wrap_phase(s_arr)
+    return Rollout(np.asarray(ts), s_arr, np.asarray(Xs), np.asarray(Vs), float(ss[0]))
+
+
+__all__ = ["Rollout", "Frame", "make_frame", "forcing", "infer_start_phase", "rollout", "TWO_PI"]

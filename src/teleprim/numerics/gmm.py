@@ -1,0 +1,603 @@
+"""Gaussian mixture models with wrapped (circular) dimensions, conditioning and regression.
+
+Pure, vectorised kernels (``log_gaussian``, ``estep``, ``mstep``, ...) sit behind a thin
+:class:`GMM` class whose interface follows the ``gmr`` library: ``condition(indices, x)``
+returns a GMM, ``predict(indices, X)`` returns conditional means. Densities are evaluated
+through Cholesky factors of the covariances, likelihoods are kept in log space.
+
+A dimension may be *circular* (an angle in radians, period 2π), as the phase of a rhythmic
+movement is. Following Pervez et al. (Sec. 2.3), a circular value is mapped into
+``[mu - pi, mu + pi]`` of each component before that component's density, regression or
+moment is computed; means of circular dimensions are circular means, kept in ``[0, 2pi)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import logsumexp
+
+TWO_PI = 2.0 * np.pi
+_LOG_2PI = np.log(TWO_PI)
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Map angles into ``[-pi, pi]`` (nearest multiple of 2π subtracted)."""
+    a = np.asarray(a)
+    return a - TWO_PI * np.round(a * (1.0 / TWO_PI))
+
+
+def wrap_phase(a: np.ndarray) -> np.ndarray:
+    """Map angles into ``[0, 2pi)``."""
+    return np.mod(a, TWO_PI)
+
+
+def _circular_mask(n_dims: int, circular: Sequence[int]) -> np.ndarray:
+    mask = np.zeros(n_dims, dtype=bool)
+    mask[list(circular)] = True
+    return mask
+
+
+def deviations(X: np.ndarray, means: np.ndarray, circular_mask: np.ndarray) -> np.ndarray:
+    """Differences of every sample to every component mean, circular dims wrapped.
+
+    Parameters
+    ----------
+    X : array, shape (n_samples, n_dims)
+    means : array, shape (n_components, n_dims)
+    circular_mask : array of bool, shape (n_dims,)
+
+    Returns
+    -------
+    diff : array, shape (n_components, n_samples, n_dims)
+    """
+    diff = X[None, :, :] - means[:, None, :]
+    for j in np.flatnonzero(circular_mask):
+        diff[..., j] = wrap_angle(diff[..., j])
+    return diff
+
+
+def cholesky_factors(covariances: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factors of a stack of covariances, shape (n_components, d, d).
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If a covariance is not positive definite.
+    """
+    return np.linalg.cholesky(covariances)
+
+
+def lower_triangular_inverse(chol: np.ndarray) -> np.ndarray:
+    """``L^{-1}`` of a stack of lower-triangular factors by forward substitution.
+
+    Batched over the stack in numpy (one pass per row), which for the small dimensions
+    of a DMP model is much faster than one LAPACK call per component.
+
+    Parameters
+    ----------
+    chol : array, shape (n, d, d)
+    """
+    n, d, _ = chol.shape
+    inv = np.zeros_like(chol)
+    for i in range(d):
+        rhs = np.zeros((n, d))
+        rhs[:, i] = 1.0
+        if i:
+            rhs -= np.einsum("nj,njk->nk", chol[:, i, :i], inv[:, :i, :])
+        inv[:, i, :] = rhs / chol[:, i, i, None]
+    return inv
+
+
+def precision_cholesky(chol: np.ndarray) -> np.ndarray:
+    """``L^{-T}`` for each lower factor ``L``: ``(x - mu) @ P`` then has identity covariance.
+
+    Computed by triangular substitution on the Cholesky factor, never by inverting the
+    covariance itself.
+    """
+    return np.swapaxes(lower_triangular_inverse(chol), 1, 2)
+
+
+def log_gaussian(
+    X: np.ndarray,
+    means: np.ndarray,
+    prec_chol: np.ndarray,
+    circular_mask: np.ndarray | None = None,
+) -> np.ndarray:
+    """Log densities of every sample under every Gaussian component.
+
+    Parameters
+    ----------
+    X : array, shape (n_samples, n_dims)
+    means : array, shape (n_components, n_dims)
+    prec_chol : array, shape (n_components, n_dims, n_dims)
+        ``L^{-T}`` of each covariance (see :func:`precision_cholesky`).
+    circular_mask : array of bool, shape (n_dims,), optional
+
+    Returns
+    -------
+    log_prob : array, shape (n_samples, n_components)
+    """
+    n_dims = X.shape[1]
+    if circular_mask is None:
+        circular_mask = np.zeros(n_dims, dtype=bool)
+    K = means.shape[0]
+    # (x - mu) P = x P - mu P, all components in one matrix product of shape (n, K d).
+    P = np.moveaxis(prec_chol, 0, 1).reshape(n_dims, K * n_dims)
+    y = (X @ P).reshape(-1, K, n_dims)
+    y -= np.einsum("ki,kij->kj", means, prec_chol)[None, :, :]
+    for j in np.flatnonzero(circular_mask):
+        # A wrapped deviation differs from the raw one by a multiple of 2π in dim j only.
+        raw = X[:, None, j] - means[None, :, j]  # (n, K)
+        shift = -TWO_PI * np.round(raw * (1.0 / TWO_PI))
+        y += shift[:, :, None] * prec_chol[None, :, j, :]
+    log_det = np.log(np.diagonal(prec_chol, axis1=1, axis2=2)).sum(axis=1)
+    maha = np.einsum("nkj,nkj->nk", y, y)
+    return -0.5 * (n_dims * _LOG_2PI + maha) + log_det[None, :]
+
+
+#: Log-density margin below the best component under which a component is skipped:
+#: its share of a sample's likelihood is then below e^-50 (about 2e-22).
+PRUNE_MARGIN = 50.0
+
+
+def log_gaussian_pruned(
+    X: np.ndarray,
+    log_priors: np.ndarray,
+    means: np.ndarray,
+    prec_chol: np.ndarray,
+    var_dim: np.ndarray,
+    dim: int,
+    circular_mask: np.ndarray | None = None,
+    margin: float = PRUNE_MARGIN,
+) -> np.ndarray:
+    """Weighted log densities, skipping pairs that provably do not matter.
+
+    A Gaussian's density is at most its peak times the marginal factor of any single
+    dimension: ``log N_k(x) <= log N_k^max - (x_j - mu_kj)^2 / (2 Sigma_k,jj)``. Pairs whose
+    bound lies ``margin`` below the sample's exactly evaluated best candidate are set to
+    ``-inf``. When ``dim`` localises the components (the phase of a movement does),
+    most pairs are skipped and the rest are evaluated component by component.
+
+    Parameters
+    ----------
+    X : array, shape (n_samples, n_dims)
+    log_priors : array, shape (n_components,)
+    means : array, shape (n_components, n_dims)
+    prec_chol : array, shape (n_components, n_dims, n_dims)
+    var_dim : array, shape (n_components,)
+        Each component's variance along ``dim``.
+    dim : int
+    circular_mask : array of bool, shape (n_dims,), optional
+
+    Returns
+    -------
+    weighted : array, shape (n_samples, n_components)
+        ``log pi_k + log N_k(x)``, exact where finite.
+    """
+    n, d = X.shape
+    K = means.shape[0]
+    if circular_mask is None:
+        circular_mask = np.zeros(d, dtype=bool)
+    log_peak = (log_priors - 0.5 * d * _LOG_2PI
+                + np.log(np.diagonal(prec_chol, axis1=1, axis2=2)).sum(axis=1))
+    dj = X[:, dim, None] - means[None, :, dim]
+    if circular_mask[dim]:
+        dj = wrap_angle(dj)
+    bound = log_peak[None, :] - 0.5 * dj * dj / var_dim[None, :]
+    best = np.argmax(bound, axis=1)
+    diff = X - means[best]
+    for j in np.flatnonzero(circular_mask):
+        diff[:, j] = wrap_angle(diff[:, j])
+    y = np.einsum("ni,nij->nj", diff, prec_chol[best])
+    exact_best = log_peak[best] - 0.5 * np.einsum("nj,nj->n", y, y)
+    keep = bound >= (exact_best - margin)[:, None]
+    out = np.full((n, K), -np.inf)
+    for k in np.flatnonzero(keep.any(axis=0)):
+        rows = np.flatnonzero(keep[:, k])
+        diff = X[rows] - means[k]
+        for j in np.flatnonzero(circular_mask):
+            diff[:, j] = wrap_angle(diff[:, j])
+        yk = diff @ prec_chol[k]
+        out[rows, k] = log_peak[k] - 0.5 * np.einsum("nj,nj->n", yk, yk)
+    return out
+
+
+def regularize(covariances: np.ndarray, reg: float | np.ndarray) -> np.ndarray:
+    """Add ``reg`` (scalar or per-dimension vector) to every covariance's diagonal."""
+    covariances = covariances.copy()
+    d = covariances.shape[-1]
+    idx = np.arange(d)
+    covariances[:, idx, idx] += np.broadcast_to(np.asarray(reg, dtype=float), (d,))
+    return covariances
+
+
+def estep(
+    X: np.ndarray,
+    priors: np.ndarray,
+    means: np.ndarray,
+    prec_chol: np.ndarray,
+    circular_mask: np.ndarray | None = None,
+    prune: tuple[int, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Responsibilities and per-sample log-likelihoods, in log space.
+
+    Parameters
+    ----------
+    prune : (dim, var_dim), optional
+        Skip negligible pairs by the bound along ``dim`` (see :func:`log_gaussian_pruned`);
+        ``var_dim`` holds each component's variance along it.
+
+    Returns
+    -------
+    resp : array, shape (n_samples, n_components)
+    log_lik : array, shape (n_samples,)
+    """
+    with np.errstate(divide="ignore"):
+        log_w = np.log(priors)
+    if prune is not None:
+        weighted = log_gaussian_pruned(X, log_w, means, prec_chol, prune[1], prune[0], circular_mask)
+    else:
+        weighted = log_gaussian(X, means, prec_chol, circular_mask) + log_w[None, :]
+    log_lik = logsumexp(weighted, axis=1)
+    resp = np.exp(weighted - log_lik[:, None])
+    return resp, log_lik
+
+
+def circular_mean(angles: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Weighted circular means in ``[0, 2pi)``.
+
+    Parameters
+    ----------
+    angles : array, shape (n_samples,)
+    weights : array, shape (n_samples, n_components)
+
+    Returns
+    -------
+    means : array, shape (n_components,)
+    """
+    c = weights.T @ np.cos(angles)
+    s = weights.T @ np.sin(angles)
+    # atan2 is the paper's three-case arctan rule folded into one call.
+    return wrap_phase(np.arctan2(s, c))
+
+
+def mstep(
+    X: np.ndarray,
+    resp: np.ndarray,
+    reg: float | np.ndarray,
+    circular_mask: np.ndarray | None = None,
+    sample_weight: np.ndarray | None = None,
+    extra_cov: np.ndarray | None = None,
+    sparse: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Maximisation step of EM for a full-covariance GMM.
+
+    Parameters
+    ----------
+    X : array, shape (n_samples, n_dims)
+    resp : array, shape (n_samples, n_components)
+    reg : float or array, shape (n_dims,)
+        Added to each covariance's diagonal (keeps covariances positive definite).
+    circular_mask : array of bool, shape (n_dims,), optional
+        Circular dims get circular means and wrapped deviations.
+    sample_weight : array, shape (n_samples,), optional
+    extra_cov : array, shape (n_components, n_dims, n_dims), optional
+        Responsibility-weighted sums of conditional covariances of missing values
+        (the expected-second-moment terms of EM with missing data); added before
+        normalisation.
+    sparse : bool
+        Accumulate covariances component by component over samples with non-zero
+        responsibility (fast when most are zero, as after a pruned E-step).
+
+    Returns
+    -------
+    priors : array, shape (n_components,)
+    means : array, shape (n_components, n_dims)
+    covariances : array, shape (n_components, n_dims, n_dims)
+    """
+    n_dims = X.shape[1]
+    if circular_mask is None:
+        circular_mask = np.zeros(n_dims, dtype=bool)
+    w = resp if sample_weight is None else resp * sample_weight[:, None]
+    nk = w.sum(axis=0) + 10.0 * np.finfo(float).eps
+    priors = nk / nk.sum()
+    means = (w.T @ X) / nk[:, None]
+    for j in np.flatnonzero(circular_mask):
+        means[:, j] = circular_mean(X[:, j], w)
+    if sparse:
+        # Responsibilities that are exactly zero (pruned) contribute nothing: sum over the rest.
+        covariances = np.empty((means.shape[0], n_dims, n_dims))
+        for k in range(means.shape[0]):
+            rows = np.flatnonzero(w[:, k] > 0)
+            diff = X[rows] - means[k]
+            for j in np.flatnonzero(circular_mask):
+                diff[:, j] = wrap_angle(diff[:, j])
+            covariances[k] = (diff * w[rows, k, None]).T @ diff
+    else:
+        diff = deviations(X, means, circular_mask)
+        covariances = np.matmul(np.swapaxes(diff * w.T[:, :, None], 1, 2), diff)
+    if extra_cov is not None:
+        covariances += extra_cov
+    covariances /= nk[:, None, None]
+    return priors, means, regularize(covariances, reg)
+
+
+@dataclass
+class Conditioner:
+    """Gaussian mixture regression from fixed input dims to fixed output dims, precompiled.
+
+    Built by :meth:`GMM.conditioner`; evaluating it allocates a few small arrays only, which
+    is what a control loop wants. For circular output dims the predicted value is wrapped into
+    ``[0, 2pi)``.
+    """
+
+    in_idx: np.ndarray
+    out_idx: np.ndarray
+    log_priors: np.ndarray  # (K,)
+    mean_in: np.ndarray  # (K, n_in)
+    mean_out: np.ndarray  # (K, n_out)
+    prec_chol_in: np.ndarray  # (K, n_in, n_in)
+    gain: np.ndarray  # (K, n_out, n_in): Sigma_oi Sigma_ii^-1
+    cond_cov: np.ndarray  # (K, n_out, n_out)
+    circ_in: np.ndarray  # bool (n_in,)
+    circ_out: np.ndarray  # bool (n_out,)
+
+    def log_weights(self, Xin: np.ndarray) -> np.ndarray:
+        """Log of the components' posterior weights given inputs, shape (n, K)."""
+        lg = log_gaussian(Xin, self.mean_in, self.prec_chol_in, self.circ_in)
+        lg += self.log_priors[None, :]
+        return lg - logsumexp(lg, axis=1, keepdims=True)
+
+    def component_means(self, Xin: np.ndarray) -> np.ndarray:
+        """Each component's conditional mean, shape (n, K, n_out).
+
+        Circular outputs are left in each component's interval ``[mu - pi, mu + pi]``.
+        """
+        diff = deviations(Xin, self.mean_in, self.circ_in)  # (K, n, n_in)
+        return self.mean_out[None, :, :] + np.einsum("koi,kni->nko", self.gain, diff)
+
+    def predict(self, Xin: np.ndarray) -> np.ndarray:
+        """Conditional means, shape (n, n_out)."""
+        w = np.exp(self.log_weights(Xin))  # (n, K)
+        cm = self.component_means(Xin)  # (n, K, n_out)
+        out = np.einsum("nk,nko->no", w, cm)
+        if self.circ_out.any():
+            # A weighted mean of angles is a circular mean.
+            ang = cm[..., self.circ_out]
+            c = np.einsum("nk,nko->no", w, np.cos(ang))
+            s = np.einsum("nk,nko->no", w, np.sin(ang))
+            out[:, self.circ_out] = wrap_phase(np.arctan2(s, c))
+        return out
+
+
+class GMM:
+    """A Gaussian mixture model, optionally with circular dimensions.
+
+    Parameters
+    ----------
+    priors : array, shape (n_components,)
+        Mixing weights, positive, summing to one.
+    means : array, shape (n_components, n_dims)
+    covariances : array, shape (n_components, n_dims, n_dims)
+        Symmetric positive definite.
+    circular : sequence of int, optional
+        Dims that are angles in radians (period 2π).
+    """
+
+    def __init__(
+        self,
+        priors: np.ndarray,
+        means: np.ndarray,
+        covariances: np.ndarray,
+        circular: Sequence[int] = (),
+    ) -> None:
+        priors = np.asarray(priors, dtype=float)
+        means = np.atleast_2d(np.asarray(means, dtype=float))
+        covariances = np.asarray(covariances, dtype=float)
+        if covariances.ndim == 2:
+            covariances = covariances[None]
+        k, d = means.shape
+        if priors.shape != (k,) or covariances.shape != (k, d, d):
+            raise ValueError(
+                f"inconsistent shapes: priors {priors.shape}, means {means.shape}, "
+                f"covariances {covariances.shape}"
+            )
+        if not (np.all(np.isfinite(priors)) and np.all(np.isfinite(means))
+                and np.all(np.isfinite(covariances))):
+            raise ValueError("GMM parameters must be finite")
+        if np.any(priors < 0) or not np.isclose(priors.sum(), 1.0, atol=1e-6):
+            raise ValueError("priors must be non-negative and sum to one")
+        self.priors = priors / priors.sum()
+        self.means = means
+        self.covariances = 0.5 * (covariances + np.swapaxes(covariances, 1, 2))
+        self.circular = tuple(sorted(int(c) for c in circular))
+        if any(c < 0 or c >= d for c in self.circular):
+            raise ValueError("circular dims out of range")
+        self.circular_mask = _circular_mask(d, self.circular)
+        if self.circular:
+            self.means[:, self.circular_mask] = wrap_phase(self.means[:, self.circular_mask])
+        try:
+            self._chol = cholesky_factors(self.covariances)
+        except np.linalg.LinAlgError:
+            raise ValueError("covariances must be positive definite") from None
+        self._prec_chol = precision_cholesky(self._chol)
+
+    @property
+    def n_components(self) -> int:
+        return int(self.means.shape[0])
+
+    @property
+    def n_dims(self) -> int:
+        return int(self.means.shape[1])
+
+    def _as_2d(self, X: np.ndarray, n_dims: int) -> np.ndarray:
+        X = np.asarray(X, dtype=float)
+        if X.ndim == 1:
+            X = X[None, :] if n_dims > 1 or X.shape[0] == 1 else X[:, None]
+        if X.shape[1] != n_dims:
+            raise ValueError(f"expected {n_dims} columns, got {X.shape[1]}")
+        return X
+
+    def estep(self, X: np.ndarray, prune_dim: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Responsibilities (n, K) and log-likelihoods (n,) of samples ``X``.
+
+        ``prune_dim``: skip provably negligible pairs by the bound along that dim.
+        """
+        prune = None if prune_dim is None else (prune_dim, self.covariances[:, prune_dim, prune_dim])
+        return estep(X, self.priors, self.means, self._prec_chol, self.circular_mask, prune)
+
+    def log_component_pdf(self, X: np.ndarray) -> np.ndarray:
+        """Log densities under each component (without the priors), shape (n, K)."""
+        X = self._as_2d(X, self.n_dims)
+        return log_gaussian(X, self.means, self._prec_chol, self.circular_mask)
+
+    def log_pdf(self, X: np.ndarray) -> np.ndarray:
+        """Log density of the mixture at each sample, shape (n_samples,)."""
+        X = self._as_2d(X, self.n_dims)
+        return estep(X, self.priors, self.means, self._prec_chol, self.circular_mask)[1]
+
+    def pdf(self, X: np.ndarray) -> np.ndarray:
+        """Density of the mixture at each sample, shape (n_samples,)."""
+        return np.exp(self.log_pdf(X))
+
+    def responsibilities(self, X: np.ndarray) -> np.ndarray:
+        """Posterior probability of each component for each sample, shape (n, K)."""
+        X = self._as_2d(X, self.n_dims)
+        return estep(X, self.priors, self.means, self._prec_chol, self.circular_mask)[0]
+
+    def marginal(self, indices: Sequence[int]) -> GMM:
+        """The mixture's marginal over ``indices`` (in that order)."""
+        idx = np.asarray(indices, dtype=int)
+        circ = [i for i, j in enumerate(idx) if self.circular_mask[j]]
+        return GMM(self.priors, self.means[:, idx], self.covariances[np.ix_(range(self.n_components), idx, idx)], circ)
+
+    def conditioner(self, in_indices: Sequence[int], out_indices: Sequence[int] | None = None) -> Conditioner:
+        """Precompile regression from ``in_indices`` to ``out_indices`` (default: the rest)."""
+        in_idx = np.asarray(in_indices, dtype=int)
+        if out_indices is None:
+            out_idx = np.setdiff1d(np.arange(self.n_dims), in_idx)
+        else:
+            out_idx = np.asarray(out_indices, dtype=int)
+        if in_idx.size == 0 or out_idx.size == 0:
+            raise ValueError("need at least one input and one output dimension")
+        if np.intersect1d(in_idx, out_idx).size:
+            raise ValueError("input and output dimensions overlap")
+        cov = self.covariances
+        S_ii = cov[:, in_idx[:, None], in_idx[None, :]]
+        S_oi = cov[:, out_idx[:, None], in_idx[None, :]]
+        S_oo = cov[:, out_idx[:, None], out_idx[None, :]]
+        L = cholesky_factors(S_ii)
+        Linv = lower_triangular_inverse(L)
+        # gain = S_oi S_ii^-1 = (S_oi L^-T) L^-1, through the Cholesky factor.
+        gain = np.matmul(np.matmul(S_oi, np.swapaxes(Linv, 1, 2)), Linv)
+        cond_cov = S_oo - np.einsum("koi,kpi->kop", gain, S_oi)
+        cond_cov = 0.5 * (cond_cov + np.swapaxes(cond_cov, 1, 2))
+        with np.errstate(divide="ignore"):
+            log_priors = np.log(self.priors)
+        return Conditioner(
+            in_idx=in_idx,
+            out_idx=out_idx,
+            log_priors=log_priors,
+            mean_in=self.means[:, in_idx],
+            mean_out=self.means[:, out_idx],
+            prec_chol_in=np.swapaxes(Linv, 1, 2),
+            gain=gain,
+            cond_cov=cond_cov,
+            circ_in=self.circular_mask[in_idx],
+            circ_out=self.circular_mask[out_idx],
+        )
+
+    def predict(self, in_indices: Sequence[int], X: np.ndarray) -> np.ndarray:
+        """Conditional means of the other dims given ``X`` on ``in_indices``.
+
+        Parameters
+        ----------
+        in_indices : sequence of int
+        X : array, shape (n_samples, len(in_indices))
+
+        Returns
+        -------
+        Y : array, shape (n_samples, n_dims - len(in_indices))
+            Outputs in increasing dimension order.
+        """
+        cond = self.conditioner(in_indices)
+        return cond.predict(self._as_2d(X, len(cond.in_idx)))
+
+    def condition(self, in_indices: Sequence[int], x: np.ndarray) -> GMM:
+        """The conditional distribution of the other dims given ``x`` on ``in_indices``.
+
+        Parameters
+        ----------
+        in_indices : sequence of int
+        x : array, shape (len(in_indices),)
+
+        Returns
+        -------
+        GMM over the remaining dims in increasing order.
+        """
+        cond = self.conditioner(in_indices)
+        xin = self._as_2d(np.asarray(x, dtype=float).reshape(1, -1), len(cond.in_idx))
+        w = np.exp(cond.log_weights(xin))[0]
+        means = cond.component_means(xin)[0]
+        circ = list(np.flatnonzero(cond.circ_out))
+        return GMM(w, means, cond.cond_cov, circ)
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """Draw ``n`` samples, shape (n, n_dims); circular dims wrapped into ``[0, 2pi)``."""
+        comp = rng.choice(self.n_components, size=n, p=self.priors)
+        z = rng.standard_normal((n, self.n_dims))
+        X = self.means[comp] + np.einsum("nij,nj->ni", self._chol[comp], z)
+        if self.circular:
+            X[:, self.circular_mask] = wrap_phase(X[:, self.circular_mask])
+        return X
+
+    def to_dict(self) -> dict:
+        return {
+            "priors": self.priors.tolist(),
+            "means": self.means.tolist(),
+            "covariances": self.covariances.tolist(),
+            "circular": list(self.circular),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> GMM:
+        return cls(
+            np.asarray(d["priors"], dtype=float),
+            np.asarray(d["means"], dtype=float),
+            np.asarray(d["covariances"], dtype=float),
+            d.get("circular", ()),
+        )
+
+
+def fit_gmm_em(
+    X: np.ndarray,
+    init: GMM,
+    n_iter: int = 100,
+    tol: float = 1e-6,
+    reg: float | np.ndarray = 1e-6,
+) -> tuple[GMM, list[float]]:
+    """Plain EM for complete data (every variable observed), from a given initialisation.
+
+    The iteration is the same as scikit-learn's ``GaussianMixture`` with full covariances,
+    so that the two can be compared; circular dims of ``init`` are honoured.
+
+    Returns
+    -------
+    gmm : GMM
+    history : list of float
+        Total log-likelihood before each M-step, then after the last one.
+    """
+    gmm = init
+    history: list[float] = []
+    for _ in range(n_iter):
+        resp, log_lik = estep(X, gmm.priors, gmm.means, gmm._prec_chol, gmm.circular_mask)
+        history.append(float(log_lik.sum()))
+        if len(history) > 1 and abs(history[-1] - history[-2]) <= tol * abs(history[-2]):
+            break
+        priors, means, covs = mstep(X, resp, reg, gmm.circular_mask)
+        gmm = GMM(priors, means, covs, gmm.circular)
+    history.append(float(gmm.log_pdf(X).sum()))
+    return gmm, history
