@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import savgol_filter
 
-ALPHA_X = 25.0
+ALPHA_X = 100.0
 BETA_X = ALPHA_X / 4.0  # critical damping
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from teleprim.data.demos import Demo, check_same_dofs
 from teleprim.dmp.phase import KINDS, make_phase
-from teleprim.dmp.transform import ALPHA_X, BETA_X
+from teleprim.dmp.transform import ALPHA_X
 from teleprim.errors import TeleprimError
 from teleprim.learning.async_em import ALIGNMENTS, fit_async_em, initial_alignment
 from teleprim.learning.features import TrainingSet, prepare
@@ -70,6 +70,7 @@ def learn(
     max_iter: int = 30,
     tol: float = 1e-3,
     window: float = 0.15,
+    alpha_x: float = ALPHA_X,
     progress: Callable[[int, float], None] | None = None,
 ) -> Primitive:
     """Learn a motion primitive from demonstrations.
@@ -98,6 +99,8 @@ def learn(
         10 and after 100 iterations; 30 leaves a margin.
     window : float
         Savitzky–Golay window for derivatives, seconds.
+    alpha_x : float
+        Gain of the transformation system; ``beta_x = alpha_x / 4`` (critical damping).
     progress : callable, optional
         ``progress(iteration, objective)`` after each EM iteration.
 
@@ -124,7 +127,10 @@ def learn(
     if reference is not None and not 0 <= reference < len(demos):
         raise TeleprimError(f"reference must index one of the {len(demos)} demos, not {reference}")
     t0 = time.perf_counter()
-    training = prepare(demos, kind, n_samples, reference, window)
+    if not alpha_x > 0:
+        raise TeleprimError(f"alpha_x must be positive, not {alpha_x}")
+    beta_x = alpha_x / 4.0  # critical damping
+    training = prepare(demos, kind, n_samples, reference, window, alpha_x, beta_x)
     K = components if components is not None else default_components(training)
     if K > n_samples // 2:
         raise TeleprimError(f"--components {K} is too many for {n_samples} samples per demo")
@@ -163,5 +169,5 @@ def learn(
     return Primitive(
         names=training.names, phase=phase, gmm=result.gmm, goal=training.goal,
         amplitude=training.amplitude, start=training.start, scaled=training.scaled,
-        alpha_x=ALPHA_X, beta_x=BETA_X, method=method, training=training_meta,
+        alpha_x=alpha_x, beta_x=beta_x, method=method, training=training_meta,
     )

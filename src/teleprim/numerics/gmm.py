@@ -194,15 +194,21 @@ def log_gaussian_pruned(
     y = np.einsum("ni,nij->nj", diff, prec_chol[best])
     exact_best = log_peak[best] - 0.5 * np.einsum("nj,nj->n", y, y)
     keep = bound >= (exact_best - margin)[:, None]
-    out = np.full((n, K), -np.inf)
-    for k in np.flatnonzero(keep.any(axis=0)):
-        rows = np.flatnonzero(keep[:, k])
-        diff = X[rows] - means[k]
-        for j in np.flatnonzero(circular_mask):
-            diff[:, j] = wrap_angle(diff[:, j])
-        yk = diff @ prec_chol[k]
-        out[rows, k] = log_peak[k] - 0.5 * np.einsum("nj,nj->n", yk, yk)
-    return out
+    out = np.full((K, n), -np.inf)
+    # Pairs grouped by component: one gather for all, then one small product per component.
+    ks, rows = np.nonzero(keep.T)
+    diff = X[rows] - means[ks]
+    for j in np.flatnonzero(circular_mask):
+        diff[:, j] = wrap_angle(diff[:, j])
+    maha = np.empty(rows.size)
+    bounds = np.searchsorted(ks, np.arange(K + 1))
+    for k in range(K):
+        a, b = bounds[k], bounds[k + 1]
+        if b > a:
+            yk = diff[a:b] @ prec_chol[k]
+            maha[a:b] = np.einsum("nj,nj->n", yk, yk)
+    out[ks, rows] = log_peak[ks] - 0.5 * maha
+    return out.T
 
 
 def regularize(covariances: np.ndarray, reg: float | np.ndarray) -> np.ndarray:
@@ -241,8 +247,13 @@ def estep(
         weighted = log_gaussian_pruned(X, log_w, means, prec_chol, prune[1], prune[0], circular_mask)
     else:
         weighted = log_gaussian(X, means, prec_chol, circular_mask) + log_w[None, :]
-    log_lik = logsumexp(weighted, axis=1)
-    resp = np.exp(weighted - log_lik[:, None])
+    top = weighted.max(axis=1)
+    top = np.where(np.isfinite(top), top, 0.0)
+    shifted = np.exp(weighted - top[:, None])
+    total = shifted.sum(axis=1)
+    with np.errstate(divide="ignore"):
+        log_lik = top + np.log(total)
+    resp = shifted / np.where(total > 0, total, 1.0)[:, None]
     return resp, log_lik
 
 
@@ -309,13 +320,19 @@ def mstep(
         means[:, j] = circular_mean(X[:, j], w)
     if sparse:
         # Responsibilities that are exactly zero (pruned) contribute nothing: sum over the rest.
-        covariances = np.empty((means.shape[0], n_dims, n_dims))
-        for k in range(means.shape[0]):
-            rows = np.flatnonzero(w[:, k] > 0)
-            diff = X[rows] - means[k]
-            for j in np.flatnonzero(circular_mask):
-                diff[:, j] = wrap_angle(diff[:, j])
-            covariances[k] = (diff * w[rows, k, None]).T @ diff
+        K = means.shape[0]
+        covariances = np.zeros((K, n_dims, n_dims))
+        wT = w.T
+        ks, rows = np.nonzero(wT > 0)
+        diff = X[rows] - means[ks]
+        for j in np.flatnonzero(circular_mask):
+            diff[:, j] = wrap_angle(diff[:, j])
+        wd = diff * wT[ks, rows][:, None]
+        bounds = np.searchsorted(ks, np.arange(K + 1))
+        for k in range(K):
+            a, b = bounds[k], bounds[k + 1]
+            if b > a:
+                covariances[k] = wd[a:b].T @ diff[a:b]
     else:
         diff = deviations(X, means, circular_mask)
         covariances = np.matmul(np.swapaxes(diff * w.T[:, :, None], 1, 2), diff)

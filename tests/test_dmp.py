@@ -1,0 +1,428 @@
+"""Tests of the DMP: canonical systems, Eq. 1 / Eq. 2 consistency, derivatives, and
+learning + reproduction end to end on small synthetic demonstrations."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+import pytest
+
+from teleprim import Demo, learn
+from teleprim.dmp.phase import DiscretePhase, RhythmicPhase, make_phase
+from teleprim.dmp.transform import (
+    ALPHA_X,
+    BETA_X,
+    acceleration,
+    dmp_step,
+    forcing_terms,
+    smooth_derivatives,
+)
+from teleprim.learning.reproduce import forcing, infer_start_phase, make_frame
+from teleprim.numerics.gmm import TWO_PI, wrap_angle
+
+
+# --- 1. canonical systems ----------------------------------------------------------------
+
+@pytest.mark.parametrize("duration, s_end", [(1.0, 0.01), (2.5, 0.01), (0.7, 0.001)])
+def test_discrete_phase(duration, s_end):
+    ph = DiscretePhase(duration=duration, s_end=s_end)
+    u = np.linspace(0.0, 1.0, 21)
+    s = ph.from_progress(u)
+    np.testing.assert_allclose(ph.to_progress(s), u, atol=1e-12)
+    assert s[0] == pytest.approx(1.0) and s[-1] == pytest.approx(s_end)
+    assert np.all(np.diff(s) < 0)
+    # advance is the closed-form solution of ds/dt = -tau alpha_s s.
+    for s0, dt, tau in [(1.0, 0.01, 1.0), (0.3, 0.2, 1.0), (0.5, 0.05, 2.0), (0.9, 1.3, 0.5)]:
+        want = s0 * math.exp(-tau * ph.alpha_s * dt)
+        assert ph.advance(s0, dt, tau) == pytest.approx(want, rel=1e-14)
+        assert ph.rate(s0, tau) == pytest.approx(-tau * ph.alpha_s * s0)
+    # After `duration` seconds at tau = 1 the phase is s_end, in one step or in many.
+    assert ph.advance(1.0, duration) == pytest.approx(s_end, rel=1e-12)
+    s = 1.0
+    n = 1000
+    for _ in range(n):
+        s = ph.advance(s, duration / n)
+    assert s == pytest.approx(s_end, rel=1e-9)
+    # tau = 2 gets there in half the time.
+    assert ph.advance(1.0, duration / 2, tau=2.0) == pytest.approx(s_end, rel=1e-12)
+    # The rate is the derivative of the solution.
+    h = 1e-6
+    assert (ph.advance(0.4, h) - ph.advance(0.4, -h)) / (2 * h) == pytest.approx(ph.rate(0.4), rel=1e-6)
+
+
+@pytest.mark.parametrize("duration", [1.0, 2.3])
+def test_rhythmic_phase(duration):
+    ph = RhythmicPhase(duration=duration)
+    u = np.linspace(0.0, 0.99, 23)
+    np.testing.assert_allclose(ph.to_progress(ph.from_progress(u)), u, atol=1e-12)
+    assert ph.from_progress(1.0) == pytest.approx(TWO_PI)
+    # to_progress works on wrapped phases.
+    np.testing.assert_allclose(ph.to_progress(ph.from_progress(u) + 3 * TWO_PI), u, atol=1e-12)
+    assert ph.advance(0.0, duration) == pytest.approx(TWO_PI)
+    assert ph.advance(1.0, 2 * duration) == pytest.approx(1.0 + 2 * TWO_PI)
+    assert ph.advance(0.0, duration / 2, tau=2.0) == pytest.approx(TWO_PI)
+    assert ph.rate(0.3, 2.0) == pytest.approx(2 * TWO_PI / duration)
+
+
+def test_make_phase():
+    assert make_phase("discrete", 2.0) == DiscretePhase(2.0)
+    assert make_phase("rhythmic", 2.0) == RhythmicPhase(2.0)
+    assert not DiscretePhase(1.0).circular and RhythmicPhase(1.0).circular
+    with pytest.raises(ValueError):
+        make_phase("oscillating", 1.0)
+
+
+# --- 2. Eq. 2 inverts Eq. 1 --------------------------------------------------------------
+
+def mj(u):
+    return 10 * u**3 - 15 * u**4 + 6 * u**5
+
+
+def mj_d(u):
+    return 30 * u**2 - 60 * u**3 + 30 * u**4
+
+
+def mj_dd(u):
+    return 60 * u - 180 * u**2 + 120 * u**3
+
+
+X0 = np.array([0.2, -0.4])
+G = np.array([1.0, 0.5])
+T_ANALYTIC = 1.5
+
+
+def analytic(t, T=T_ANALYTIC):
+    """A minimum-jerk reach plus a sine in DOF 1: positions and two time derivatives."""
+    u = t / T
+    w = 2 * np.pi / T
+    x = X0 + (G - X0) * mj(u)[:, None]
+    xd = (G - X0) * (mj_d(u) / T)[:, None]
+    xdd = (G - X0) * (mj_dd(u) / T**2)[:, None]
+    x[:, 1] += 0.3 * np.sin(w * t)
+    xd[:, 1] += 0.3 * w * np.cos(w * t)
+    xdd[:, 1] += -0.3 * w * w * np.sin(w * t)
+    return x, xd, xdd
+
+
+def integrate(t_f, F, x0, v0, goal, amp, dt, tau, t_end):
+    n = int(round(t_end / dt))
+    x, v = x0.copy(), v0.copy()
+    out = [x.copy()]
+    Fi = np.column_stack([np.interp(np.arange(n) * dt, t_f, F[:, d]) for d in range(F.shape[1])])
+    for i in range(n):
+        x, v = dmp_step(x, v, Fi[i], goal, amp, dt, tau)
+        out.append(x.copy())
+    return np.arange(n + 1) * dt, np.asarray(out)
+
+
+def test_acceleration_of_eq1_with_eq2_forcing_is_the_demo_acceleration():
+    t = np.linspace(0, T_ANALYTIC, 301)
+    x, xd, xdd = analytic(t)
+    a = G - X0
+    for tau in (1.0, 0.5, 2.0):
+        F = forcing_terms(x, xd, xdd, G, a, tau)
+        # Eq. 1 with v = xd / tau gives dv/dt = xdd / tau.
+        np.testing.assert_allclose(acceleration(x, xd / tau, F, G, a, tau), xdd / tau,
+                                   rtol=1e-10, atol=1e-10)
+    # The paper's Eq. 2 written out, at tau = 1.
+    F = forcing_terms(x, xd, xdd, G, a)
+    np.testing.assert_allclose(F, xdd / a - ALPHA_X * (BETA_X * (G - x) - xd) / a, rtol=1e-12)
+    assert BETA_X == ALPHA_X / 4  # critically damped
+
+
+def test_forcing_terms_are_invariant_under_time_scaling():
+    # y(t) = x(tau t) has derivatives tau x', tau^2 x''; with tau in Eq. 2 its forcing terms
+    # at t equal those of x at tau t: the same primitive runs faster.
+    tau = 2.0
+    t = np.linspace(0, T_ANALYTIC / tau, 151)
+    x, xd, xdd = analytic(tau * t)
+    F_fast = forcing_terms(x, tau * xd, tau**2 * xdd, G, G - X0, tau)
+    F_slow = forcing_terms(x, xd, xdd, G, G - X0, 1.0)
+    np.testing.assert_allclose(F_fast, F_slow, rtol=1e-10, atol=1e-9)
+
+
+@pytest.mark.parametrize("tau", [1.0, 2.0, 0.5])
+def test_integrating_eq1_reproduces_the_trajectory(tau):
+    T = T_ANALYTIC / tau
+    t = np.linspace(0, T, 3001)
+    x, xd, xdd = analytic(tau * t)
+    xd, xdd = tau * xd, tau**2 * xdd  # the trajectory played at tau
+    a = G - X0
+    F = forcing_terms(x, xd, xdd, G, a, tau)
+    errs = []
+    for dt in (2e-4, 1e-4):
+        tt, X = integrate(t, F, x[0], xd[0] / tau, G, a, dt, tau, T)
+        want, _, _ = analytic(tau * tt)
+        errs.append(np.max(np.abs(X - want)))
+    span = np.ptp(x, axis=0).max()
+    assert errs[1] < 2e-3 * span
+    # Semi-implicit Euler is first order: halving dt halves the error.
+    assert 0.35 < errs[1] / errs[0] < 0.65
+
+
+def test_integration_with_wrong_forcing_does_not_reproduce():
+    # Control for the test above: Eq. 2 at another tau gives another trajectory.
+    t = np.linspace(0, T_ANALYTIC, 3001)
+    x, xd, xdd = analytic(t)
+    a = G - X0
+    F_wrong = forcing_terms(x, xd, xdd, G, a, 1.3)
+    _, X = integrate(t, F_wrong, x[0], xd[0], G, a, 1e-4, 1.0, T_ANALYTIC)
+    want, _, _ = analytic(np.arange(X.shape[0]) * 1e-4)
+    assert np.max(np.abs(X - want)) > 0.02
+
+
+# --- 3. smoothed derivatives -------------------------------------------------------------
+
+def test_smooth_derivatives_on_a_noisy_sine():
+    rng = np.random.default_rng(0)
+    dt = 0.01
+    t = np.arange(0, 4.0, dt)
+    w = np.pi
+    clean = np.column_stack([np.sin(w * t), 0.5 * np.cos(w * t)])
+    X = clean + rng.normal(0, 0.05, clean.shape)
+    v_true = np.column_stack([w * np.cos(w * t), -0.5 * w * np.sin(w * t)])
+    a_true = np.column_stack([-w * w * np.sin(w * t), -0.5 * w * w * np.cos(w * t)])
+    inner = slice(20, -20)
+    rms = lambda e: float(np.sqrt(np.mean(e[inner] ** 2)))  # noqa: E731
+    fd_v = np.gradient(X, dt, axis=0)
+    fd_a = np.gradient(fd_v, dt, axis=0)
+    # Default window (0.15 s): a cubic Savitzky-Golay filter over 15 samples divides the
+    # noise of the second derivative by about 20 compared with double differences.
+    x, xd, xdd = smooth_derivatives(t, X)
+    assert rms(x - clean) < 0.05  # smoothing removes noise, not signal
+    assert rms(xd - v_true) < 0.3 * rms(fd_v - v_true)
+    assert rms(xdd - a_true) < 0.08 * rms(fd_a - a_true)
+    # A wider window trades a little bias for much less noise.
+    x, xd, xdd = smooth_derivatives(t, X, window=0.5)
+    assert rms(x - clean) < 0.02
+    assert rms(xd - v_true) < 0.05 * rms(fd_v - v_true)
+    assert rms(xd - v_true) < 0.05 * w
+    assert rms(xdd - a_true) < 0.005 * rms(fd_a - a_true)
+    assert rms(xdd - a_true) < 0.15 * w * w
+
+
+def test_smooth_derivatives_exact_on_a_cubic():
+    # A cubic is reproduced exactly by a cubic Savitzky-Golay filter, edges included.
+    t = np.linspace(0.0, 2.0, 201)
+    c = np.array([0.3, -1.0, 2.0, -0.7])
+    x = c[0] + c[1] * t + c[2] * t**2 + c[3] * t**3
+    xd = c[1] + 2 * c[2] * t + 3 * c[3] * t**2
+    xdd = 2 * c[2] + 6 * c[3] * t
+    xs, xds, xdds = smooth_derivatives(t, x[:, None])
+    np.testing.assert_allclose(xs[:, 0], x, atol=1e-9)
+    np.testing.assert_allclose(xds[:, 0], xd, atol=1e-8)
+    np.testing.assert_allclose(xdds[:, 0], xdd, atol=1e-6)
+
+
+def test_smooth_derivatives_with_irregular_sampling():
+    rng = np.random.default_rng(1)
+    t = np.cumsum(rng.uniform(0.008, 0.012, 400))
+    w = 2.0
+    X = np.sin(w * t)[:, None]
+    x, xd, xdd = smooth_derivatives(t, X)
+    inner = slice(20, -20)
+    assert np.max(np.abs(xd[inner, 0] - w * np.cos(w * t[inner]))) < 0.02 * w
+    assert np.max(np.abs(xdd[inner, 0] + w * w * np.sin(w * t[inner]))) < 0.05 * w * w
+
+
+# --- 4. learning and reproduction end to end ---------------------------------------------
+
+DURATIONS = (2.0, 2.3, 1.8, 2.1)
+DT_DEMO = 0.01
+START = np.array([0.0, 0.1])
+GOAL = np.array([1.0, -0.5])
+
+
+def discrete_demos(seed=0):
+    """Point-to-point reaches in 2 DOFs, with mild time warps; each starts and ends at rest."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for T in DURATIONS:
+        t = np.arange(0.0, T + 1e-9, DT_DEMO)
+        u = t / T
+        c = rng.uniform(-0.15, 0.15)
+        w = u + c * np.sin(np.pi * u) / np.pi  # monotone warp of [0, 1]
+        m = mj(w)
+        X = START + (GOAL - START) * m[:, None]
+        X[:, 1] += 0.4 * m * (1 - m)  # a detour in DOF 1
+        out.append(Demo(t, X, ("q0", "q1"), source=f"reach-{T}"))
+    return out
+
+
+def rhythmic_demos(seed=0):
+    """One cycle each of a figure-eight-like closed curve, with mild time warps."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for T in DURATIONS:
+        t = np.arange(0.0, T + 1e-9, DT_DEMO)
+        u = t / T
+        c = rng.uniform(-0.1, 0.1)
+        th = TWO_PI * (u + c * np.sin(TWO_PI * u) / TWO_PI)
+        X = np.column_stack([np.cos(th), 0.5 * np.sin(2 * th) + 0.2])
+        out.append(Demo(t, X, ("a", "b"), source=f"cycle-{T}"))
+    return out
+
+
+@functools.cache
+def discrete_model():
+    return learn(discrete_demos(), kind="discrete", n_samples=200, max_iter=10)
+
+
+@functools.cache
+def rhythmic_model():
+    return learn(rhythmic_demos(), kind="rhythmic", n_samples=200, max_iter=10)
+
+
+def path_distance(X, path):
+    """Largest distance from a point of X to the nearest point of the densely sampled path."""
+    d = np.sqrt(((X[:, None, :] - path[None, :, :]) ** 2).sum(-1))
+    return float(d.min(axis=1).max())
+
+
+def test_discrete_reproduction_reaches_the_goal_at_rest():
+    model = discrete_model()
+    demos = discrete_demos()
+    ref = demos[model.training["reference"]]
+    np.testing.assert_allclose(model.goal, ref.X[-1], atol=1e-3)
+    span = np.ptp(ref.X, axis=0).max()
+    r = model.reproduce()
+    np.testing.assert_allclose(r.X[0], model.start)
+    assert np.max(np.abs(r.X[-1] - model.goal)) < 5e-3 * span
+    assert np.max(np.abs(r.V[-1])) < 1e-2 * span
+    # It gets there along the demonstrated path, not along any path.
+    assert path_distance(r.X, ref.X) < 0.03 * span
+    # Durations: the movement takes about as long as the reference did.
+    arrive = r.t[np.flatnonzero(np.max(np.abs(r.X - model.goal), axis=1) > 0.05 * span)[-1] + 1]
+    assert 0.6 * ref.duration < arrive < 1.2 * ref.duration
+
+
+def test_discrete_reproduction_to_a_new_goal():
+    model = discrete_model()
+    span = np.ptp(np.vstack([model.start, model.goal]), axis=0).max()
+    for shift in ([0.3, 0.2], [-0.2, -0.3]):
+        goal = model.goal + np.array(shift)
+        r = model.reproduce(goal=goal)
+        assert np.max(np.abs(r.X[-1] - goal)) < 1e-2 * span
+        assert np.max(np.abs(r.V[-1])) < 1e-2 * span
+        assert np.all(np.isfinite(r.X))
+
+
+def test_discrete_reproduction_from_a_new_start_translates():
+    model = discrete_model()
+    offset = np.array([0.1, -0.05])
+    r0 = model.reproduce()
+    r1 = model.reproduce(start=model.start + offset)
+    np.testing.assert_allclose(r1.X[0], model.start + offset)
+    n = min(len(r0.t), len(r1.t))
+    assert np.max(np.abs(r1.X[:n] - offset - r0.X[:n])) < 1e-9
+
+
+def _arrival_time(r, goal, tol):
+    far = np.max(np.abs(r.X - goal), axis=1) > tol
+    return r.t[np.flatnonzero(far)[-1] + 1]
+
+
+def test_tau_halves_the_time_and_keeps_the_path():
+    model = discrete_model()
+    span = np.ptp(np.vstack([model.start, model.goal]), axis=0).max()
+    r1 = model.reproduce(tau=1.0)
+    r2 = model.reproduce(tau=2.0)
+    ratio = _arrival_time(r2, model.goal, 0.05 * span) / _arrival_time(r1, model.goal, 0.05 * span)
+    assert ratio == pytest.approx(0.5, abs=0.05)
+    # Same path: positions compared at the same phase.
+    u = np.linspace(0.0, 1.0, 300)
+
+    def at(r):
+        p = model.phase.to_progress(r.s)
+        return np.column_stack([np.interp(u, p, r.X[:, d]) for d in range(r.X.shape[1])])
+
+    assert np.max(np.abs(at(r2) - at(r1))) < 0.01 * span
+    # With dt scaled by 1/tau the discrete dynamics are the same, step for step.
+    r3 = model.reproduce(tau=2.0, dt=0.005)
+    r4 = model.reproduce(tau=1.0, dt=0.01)
+    assert len(r3.t) == len(r4.t)
+    np.testing.assert_allclose(r3.t, r4.t / 2)
+    np.testing.assert_allclose(r3.X, r4.X, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(r3.V, 2 * r4.V, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(r3.s, r4.s, rtol=1e-12)
+
+
+def _acc_sum_at_rest(model, x0, s):
+    """Sum over DOFs of |dv/dt| of Eq. 1 at rest at x0, written out independently."""
+    frame = make_frame(model, x0)
+    xm = np.broadcast_to(frame.to_model(model, x0), (len(s), model.n_dofs))
+    F = forcing(model, xm, s)
+    acc = model.alpha_x * (model.beta_x * (frame.goal - x0)) + frame.amplitude * F
+    return np.abs(acc).sum(axis=1)
+
+
+def test_infer_start_phase_discrete_starts_at_rest():
+    model = discrete_model()
+    x0 = model.start
+    s0 = infer_start_phase(model, x0)
+    # The reference starts at rest at its own beginning: the phase is near s = 1.
+    assert model.phase.to_progress(s0) < 0.1
+    # It is the minimiser over the sampled phases.
+    grid = model.phase.from_progress(np.linspace(0.0, 1.0, 1300))
+    acc = _acc_sum_at_rest(model, x0, grid)
+    assert _acc_sum_at_rest(model, x0, np.array([s0]))[0] == pytest.approx(acc.min(), rel=1e-9, abs=1e-9)
+    # Initial acceleration small compared with the movement's typical accelerations.
+    r = model.reproduce(dt=0.005)
+    a = np.abs(np.diff(r.V, axis=0) / 0.005)
+    typical = np.percentile(np.abs(a).max(axis=1), 90)
+    assert np.max(a[0]) < 0.05 * typical
+    # A phase in mid-movement would not start at rest.
+    s_mid = model.phase.from_progress(0.3)
+    assert _acc_sum_at_rest(model, x0, np.array([s_mid]))[0] > 10 * acc.min()
+
+
+def test_infer_start_phase_rhythmic_with_the_demonstrated_velocity():
+    model = rhythmic_model()
+    ref = rhythmic_demos()[model.training["reference"]]
+    v0 = (ref.X[1] - ref.X[0]) / DT_DEMO
+    s0 = infer_start_phase(model, ref.X[0], v0=v0)
+    assert 0.0 <= s0 < TWO_PI
+    assert abs(wrap_angle(s0)) < 0.2  # the reference's phase there is 0
+
+
+def test_rhythmic_cycle_closes():
+    model = rhythmic_model()
+    ref = rhythmic_demos()[model.training["reference"]]
+    span = np.ptp(ref.X, axis=0).max()
+    r = model.reproduce(cycles=1, start_phase=0.0)
+    assert r.t[-1] == pytest.approx(model.phase.duration, abs=0.011)
+    assert np.max(np.abs(r.X[-1] - r.X[0])) < 0.02 * span
+    assert path_distance(r.X, ref.X) < 0.05 * span
+    # The whole curve is traced: the reproduction visits every part of the demo.
+    assert path_distance(ref.X, r.X) < 0.05 * span
+
+
+def test_rhythmic_reproduction_repeats():
+    model = rhythmic_model()
+    ref = rhythmic_demos()[model.training["reference"]]
+    span = np.ptp(ref.X, axis=0).max()
+    r1 = model.reproduce(cycles=1)
+    r2 = model.reproduce(cycles=2)
+    n = len(r1.t) - 1
+    assert len(r2.t) == 2 * n + 1
+    np.testing.assert_allclose(r2.X[: n + 1], r1.X, atol=1e-12)
+    # After the start from rest has died out, the second cycle repeats the first.
+    settle = int(0.3 * n)
+    assert np.max(np.abs(r2.X[n + settle:] - r2.X[settle:n + 1])) < 0.02 * span
+    assert np.all((r2.s >= 0) & (r2.s < TWO_PI))
+    assert path_distance(r2.X[settle:], ref.X) < 0.05 * span
+
+
+def test_rhythmic_tau_and_amplitude():
+    model = rhythmic_model()
+    r1 = model.reproduce(cycles=2, start_phase=0.0)
+    r2 = model.reproduce(cycles=2, start_phase=0.0, tau=2.0, dt=0.005)
+    # Same number of steps, half the time, same positions (dt * tau is the same).
+    np.testing.assert_allclose(r2.t[-1], r1.t[-1] / 2)
+    np.testing.assert_allclose(r2.X, r1.X, rtol=1e-9, atol=1e-12)
+    # Amplitude scaling about the centre (the rhythmic goal).
+    r3 = model.reproduce(cycles=2, start_phase=0.0, amplitude=2.0,
+                         start=model.goal + 2.0 * (model.start - model.goal))
+    np.testing.assert_allclose(r3.X - model.goal, 2.0 * (r1.X - model.goal), atol=1e-9)

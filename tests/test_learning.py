@@ -1,0 +1,128 @@
+"""The asynchronous EM on the project's synthetic teleoperated demonstrations.
+
+These are the paper's claims made measurable: the EM aligns demos whose timing differs a
+lot (checked against the generator's ground truth), its objective never decreases, and the
+learned agent's autonomous reproduction inserts the peg into all holes without touching the
+plate elsewhere.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from teleprim import learn
+from teleprim.data.synth import alignment_error, synthesize, time_normalised_mean
+from teleprim.learning.async_em import initial_alignment, monotone_path
+from teleprim.learning.phases import demo_progress
+from teleprim.sim.rig import evaluate_path
+
+SEEDS = [0, 1, 2, 4, 5]
+
+
+@pytest.fixture(scope="module")
+def learned():
+    """One default EM fit per seed (the slow part, shared by the tests below)."""
+    out = {}
+    for seed in SEEDS:
+        ds = synthesize(4, seed)
+        out[seed] = (ds, learn(ds.demos, kind="rhythmic"))
+    return out
+
+
+def _alignment_errors(ds, model):
+    ref = model.training["reference"]
+    t_ref = np.asarray(model.training["times"][ref])
+    p_ref = np.interp(t_ref, ds.demos[ref].t, ds.progress[ref])
+    errs = {}
+    for j, d in enumerate(ds.demos):
+        if j != ref:
+            errs[j] = alignment_error(p_ref, ds.progress[j], demo_progress(model, j, d.t), ds.nominal)
+    return errs
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_alignment_within_two_percent_of_a_cycle(learned, seed):
+    ds, model = learned[seed]
+    for j, err in _alignment_errors(ds, model).items():
+        assert err.mean() < 0.02, f"demo {j}: mean alignment error {100 * err.mean():.2f}% of a cycle"
+        # Most samples are much closer than that: the error is not one big offset.
+        assert np.median(err) < 0.01
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_objective_never_decreases(learned, seed):
+    _, model = learned[seed]
+    h = np.asarray(model.training["log_likelihood"])
+    assert h.size >= 2 and np.all(np.isfinite(h))
+    assert np.all(np.diff(h) >= -1e-9 * np.abs(h).max())
+    assert h[-1] > h[0]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_reproduction_inserts_every_hole_without_collision(learned, seed):
+    ds, model = learned[seed]
+    report = evaluate_path(ds.rig, model.names, model.reproduce().X)
+    assert report.n_inserted == 4, report
+    assert report.collisions == 0, report
+
+
+@pytest.mark.parametrize("seed", SEEDS[:2])
+def test_estimated_phases_never_run_backwards(learned, seed):
+    _, model = learned[seed]
+    assert model.training["backward_steps"] == [0, 0, 0, 0]
+    for u in model.training["progress"]:
+        u = np.asarray(u)
+        assert np.all(np.diff(u) >= 0) and u[0] >= 0 and u[-1] <= 1
+
+
+def test_time_normalised_mean_fails_where_the_em_succeeds(learned):
+    """The data are hard: averaging the demos over normalised time does not do the task."""
+    ds, _ = learned[0]
+    mean = time_normalised_mean(ds.demos)
+    report = evaluate_path(ds.rig, ds.demos[0].names, mean)
+    assert report.n_inserted < 4 or report.collisions > 0
+
+
+def test_literal_update_stalls_where_the_sequence_update_aligns(learned):
+    """The phase update as printed barely leaves its initial guess (documented finding)."""
+    ds, seq_model = learned[0]
+    lit = learn(ds.demos, kind="rhythmic", alignment="literal", max_iter=15,
+                components=seq_model.training["components"])
+    seq_err = np.mean([e.mean() for e in _alignment_errors(ds, seq_model).values()])
+    lit_err = np.mean([e.mean() for e in _alignment_errors(ds, lit).values()])
+    assert lit_err > 2 * seq_err
+    assert lit.training["alignment"] == "literal"
+
+
+def test_monotone_path_matches_brute_force():
+    rng = np.random.default_rng(3)
+    import itertools
+
+    score = rng.normal(size=(5, 4))
+    best, best_path = -np.inf, None
+    for path in itertools.combinations_with_replacement(range(4), 5):
+        if path[0] != 0 or path[-1] != 3:
+            continue
+        v = score[np.arange(5), list(path)].sum()
+        if v > best:
+            best, best_path = v, path
+    got = monotone_path(score, anchored=True)
+    assert np.isclose(score[np.arange(5), got].sum(), best)
+    assert tuple(got) == best_path
+    free = monotone_path(score, anchored=False)
+    assert np.all(np.diff(free) >= 0)
+    assert score[np.arange(5), free].sum() >= best - 1e-12
+
+
+def test_initial_alignment_recovers_a_known_warp():
+    """A demo that is the reference under a monotone time warp is aligned back onto it."""
+    u = np.linspace(0, 1, 400)
+    warp = u + 0.08 * np.sin(2 * np.pi * u)  # monotone, fixed ends
+    f = lambda v: np.column_stack([np.sin(2 * np.pi * v), np.cos(4 * np.pi * v), v])  # noqa: E731
+    ref, other = f(u), f(warp)
+    feats = [np.hstack([ref, np.gradient(ref, axis=0)]), np.hstack([other, np.gradient(other, axis=0)])]
+    est = initial_alignment(feats, reference=0)[1]
+    # Velocities of a warped copy differ by the warp's slope, which biases the path a little.
+    assert np.mean(np.abs(est - warp)) < 0.005
+    assert np.max(np.abs(est - warp)) < 0.02
