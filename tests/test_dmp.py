@@ -163,14 +163,54 @@ def test_integrating_eq1_reproduces_the_trajectory(tau):
 
 
 def test_integration_with_wrong_forcing_does_not_reproduce():
-    # Control for the test above: Eq. 2 at another tau gives another trajectory.
+    # Control for the test above: Eq. 2 at another tau gives a visibly different trajectory.
     t = np.linspace(0, T_ANALYTIC, 3001)
     x, xd, xdd = analytic(t)
     a = G - X0
-    F_wrong = forcing_terms(x, xd, xdd, G, a, 1.3)
-    _, X = integrate(t, F_wrong, x[0], xd[0], G, a, 1e-4, 1.0, T_ANALYTIC)
-    want, _, _ = analytic(np.arange(X.shape[0]) * 1e-4)
-    assert np.max(np.abs(X - want)) > 0.02
+    errs = []
+    for tau_f in (1.0, 1.3):
+        F = forcing_terms(x, xd, xdd, G, a, tau_f)
+        tt, X = integrate(t, F, x[0], xd[0], G, a, 1e-4, 1.0, T_ANALYTIC)
+        errs.append(np.max(np.abs(X - analytic(tt)[0])))
+    assert errs[1] > 10 * errs[0]
+
+
+def test_dmp_step_is_stable_within_the_documented_bound():
+    # dmp_step's docstring: stable for dt * tau * sqrt(alpha_x beta_x) < 2 sqrt(2) - 2. Without
+    # forcing, the critically damped system must then settle at the goal from any start.
+    k = ALPHA_X * BETA_X
+    for tau in (1.0, 2.0):
+        for w in (0.3, 0.6, 0.8):
+            dt = w / (tau * np.sqrt(k))
+            x, v = np.array([1.0]), np.array([0.0])
+            for _ in range(3000):
+                x, v = dmp_step(x, v, np.zeros(1), np.zeros(1), np.ones(1), dt, tau)
+            assert abs(x[0]) < 1e-6, f"diverges for dt*tau*sqrt(alpha*beta) = {w} at tau = {tau}"
+    # ... and beyond the bound it does diverge, so the bound is the real one.
+    dt = 0.9 / np.sqrt(k)
+    x, v = np.array([1.0]), np.array([0.0])
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(3000):
+            x, v = dmp_step(x, v, np.zeros(1), np.zeros(1), np.ones(1), dt, 1.0)
+    assert not abs(x[0]) < 1e-6
+
+
+def test_exact_integrator_matches_fine_euler_and_is_stable_at_any_step():
+    from teleprim.dmp.transform import DmpIntegrator
+
+    F, g, a = np.array([0.7, -0.2]), np.array([1.0, 2.0]), np.array([2.0, 1.0])
+    x0, v0 = np.array([0.0, 3.0]), np.array([0.5, -1.0])
+    for tau in (1.0, 2.0):
+        integ = DmpIntegrator(ALPHA_X, BETA_X, tau, 0.01)
+        x, v = integ.step(x0, v0, F, g, a)
+        xe, ve = x0.copy(), v0.copy()
+        for _ in range(10000):
+            xe, ve = dmp_step(xe, ve, F, g, a, 1e-6, tau)
+        assert np.allclose(x, xe, atol=1e-4) and np.allclose(v, ve, atol=1e-2)
+        # Huge steps: no divergence, and the state lands at the equilibrium g + a F / (alpha beta).
+        big = DmpIntegrator(ALPHA_X, BETA_X, tau, 5.0)
+        xb, vb = big.step(x0, v0, F, g, a)
+        assert np.allclose(xb, g + a * F / (ALPHA_X * BETA_X), atol=1e-9) and np.allclose(vb, 0, atol=1e-9)
 
 
 # --- 3. smoothed derivatives -------------------------------------------------------------
@@ -320,15 +360,21 @@ def test_discrete_reproduction_from_a_new_start_translates():
 
 
 def _arrival_time(r, goal, tol):
+    """Time after which the rollout stays within ``tol`` of the goal (inf if it never does)."""
     far = np.max(np.abs(r.X - goal), axis=1) > tol
-    return r.t[np.flatnonzero(far)[-1] + 1]
+    if far[-1]:
+        return np.inf
+    return r.t[np.flatnonzero(far)[-1] + 1] if far.any() else 0.0
 
 
 def test_tau_halves_the_time_and_keeps_the_path():
+    # At the default integration step, as a user calls it.
     model = discrete_model()
     span = np.ptp(np.vstack([model.start, model.goal]), axis=0).max()
     r1 = model.reproduce(tau=1.0)
-    r2 = model.reproduce(tau=2.0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        r2 = model.reproduce(tau=2.0)
+    assert np.max(np.abs(r2.X - model.goal)) < 2 * span, "tau = 2 rollout diverges"
     ratio = _arrival_time(r2, model.goal, 0.05 * span) / _arrival_time(r1, model.goal, 0.05 * span)
     assert ratio == pytest.approx(0.5, abs=0.05)
     # Same path: positions compared at the same phase.
@@ -339,7 +385,11 @@ def test_tau_halves_the_time_and_keeps_the_path():
         return np.column_stack([np.interp(u, p, r.X[:, d]) for d in range(r.X.shape[1])])
 
     assert np.max(np.abs(at(r2) - at(r1))) < 0.01 * span
+
+
+def test_tau_with_the_step_scaled_is_the_same_rollout():
     # With dt scaled by 1/tau the discrete dynamics are the same, step for step.
+    model = discrete_model()
     r3 = model.reproduce(tau=2.0, dt=0.005)
     r4 = model.reproduce(tau=1.0, dt=0.01)
     assert len(r3.t) == len(r4.t)
@@ -347,6 +397,9 @@ def test_tau_halves_the_time_and_keeps_the_path():
     np.testing.assert_allclose(r3.X, r4.X, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(r3.V, 2 * r4.V, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(r3.s, r4.s, rtol=1e-12)
+    span = np.ptp(np.vstack([model.start, model.goal]), axis=0).max()
+    assert _arrival_time(r3, model.goal, 0.05 * span) == pytest.approx(
+        _arrival_time(r4, model.goal, 0.05 * span) / 2)
 
 
 def _acc_sum_at_rest(model, x0, s):
@@ -368,11 +421,14 @@ def test_infer_start_phase_discrete_starts_at_rest():
     grid = model.phase.from_progress(np.linspace(0.0, 1.0, 1300))
     acc = _acc_sum_at_rest(model, x0, grid)
     assert _acc_sum_at_rest(model, x0, np.array([s0]))[0] == pytest.approx(acc.min(), rel=1e-9, abs=1e-9)
-    # Initial acceleration small compared with the movement's typical accelerations.
+    # Initial acceleration small compared with the demonstrated peak acceleration (the
+    # reference is a minimum-jerk reach: its acceleration is zero at the start).
+    ref = discrete_demos()[model.training["reference"]]
+    demo_acc = np.gradient(np.gradient(ref.X, DT_DEMO, axis=0), DT_DEMO, axis=0)
+    peak = np.abs(demo_acc).max()
     r = model.reproduce(dt=0.005)
-    a = np.abs(np.diff(r.V, axis=0) / 0.005)
-    typical = np.percentile(np.abs(a).max(axis=1), 90)
-    assert np.max(a[0]) < 0.05 * typical
+    a0 = np.abs((r.V[1] - r.V[0]) / 0.005)
+    assert np.max(a0) < 0.25 * peak
     # A phase in mid-movement would not start at rest.
     s_mid = model.phase.from_progress(0.3)
     assert _acc_sum_at_rest(model, x0, np.array([s_mid]))[0] > 10 * acc.min()

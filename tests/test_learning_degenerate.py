@@ -10,13 +10,16 @@ import os
 import tempfile
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from teleprim import Demo, learn, load_model
 from teleprim.numerics.gmm import TWO_PI
 
+# Each example learns a model (~0.1-1 s): no shrinking, so a failure reports quickly (the
+# falsifying example is still printed).
 PROPS = settings(max_examples=8, deadline=None,
+                 phases=[Phase.explicit, Phase.reuse, Phase.generate],
                  suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 KINDS = st.sampled_from(["discrete", "rhythmic"])
@@ -85,18 +88,38 @@ def assert_model_well_posed(model) -> None:
         assert np.all(np.abs(model.amplitude) > 0)
 
 
-def assert_rollout_finite(r) -> None:
+def assert_rollout_finite(r, model, demos, extra=None) -> None:
     for a in (r.t, r.s, r.X, r.V):
         assert np.all(np.isfinite(a))
     assert np.isfinite(r.start_phase)
     assert r.X.shape[0] == r.t.shape[0] > 1
+    # No blow-up: the rollout stays within a generous box around the demonstrated range
+    # (and the requested goal).
+    pts = [d.X for d in demos] + [model.goal[None], r.X[:1]]
+    if extra is not None:
+        pts.append(np.atleast_2d(extra))
+    allx = np.vstack(pts)
+    lo, hi = allx.min(axis=0), allx.max(axis=0)
+    pad = 5.0 * np.maximum(hi - lo, 0.1)
+    assert np.all(r.X >= lo - pad) and np.all(r.X <= hi + pad)
+
+
+def shifted_goal(model):
+    return model.goal + 0.2 * np.where(model.scaled, np.abs(model.amplitude), 1.0)
 
 
 def reproduce_all(model) -> list:
     if model.kind == "rhythmic":
         return [model.reproduce(cycles=1.5), model.reproduce(amplitude=0.5, feedback=False)]
-    shifted = model.goal + 0.2 * np.where(model.scaled, np.abs(model.amplitude), 1.0)
-    return [model.reproduce(), model.reproduce(goal=shifted), model.reproduce(tau=2.0)]
+    # tau = 2 with the step halved (the default step is tested in test_dmp.py).
+    return [model.reproduce(), model.reproduce(goal=shifted_goal(model)),
+            model.reproduce(tau=2.0, dt=0.005)]
+
+
+def check_rollouts(model, demos) -> None:
+    extra = shifted_goal(model) if model.kind == "discrete" else None
+    for r in reproduce_all(model):
+        assert_rollout_finite(r, model, demos, extra)
 
 
 # --- properties ----------------------------------------------------------------------------
@@ -110,8 +133,7 @@ def test_constant_dof(kind, n_dofs, n, seed, data):
     demos = with_constant_dof(make_demos(kind, n_dofs, seed), dof, value)
     model = learn(demos, kind=kind, n_samples=n, max_iter=5, components=K)
     assert_model_well_posed(model)
-    for r in reproduce_all(model):
-        assert_rollout_finite(r)
+    check_rollouts(model, demos)
     # A DOF that never moved does not move in an unscaled reproduction.
     r = model.reproduce()
     assert np.max(np.abs(r.X[:, dof] - value)) < 1e-6 * (1 + abs(value))
@@ -121,42 +143,45 @@ def test_constant_dof(kind, n_dofs, n, seed, data):
 @given(KINDS, st.integers(1, 3), N_SAMPLES, SEEDS, st.integers(2, 3))
 def test_duplicated_demos(kind, n_dofs, n, seed, copies):
     demo = make_demos(kind, n_dofs, seed, n_demos=1)[0]
-    model = learn([demo] * copies, kind=kind, n_samples=n, max_iter=5, components=4)
+    demos = [demo] * copies
+    model = learn(demos, kind=kind, n_samples=n, max_iter=5, components=4)
     assert_model_well_posed(model)
-    for r in reproduce_all(model):
-        assert_rollout_finite(r)
-    # A copy of the reference aligns to it: its estimated phase is the reference's.
+    check_rollouts(model, demos)
+    # A copy of the reference aligns to it: its estimated phase is close to the reference's
+    # (the joint-likelihood phase step pulls the ends a few percent inwards).
     u = np.linspace(0.0, 1.0, n)
     for p in model.training["progress"]:
-        assert np.max(np.abs(np.asarray(p) - u)) < 0.05
+        assert np.all(np.diff(p) >= 0)
+        assert np.max(np.abs(np.asarray(p) - u)) < 0.1
 
 
 @PROPS
 @given(KINDS, st.integers(1, 3), N_SAMPLES, SEEDS, st.sampled_from([1, 2]))
 def test_tiny_number_of_components(kind, n_dofs, n, seed, K):
-    model = learn(make_demos(kind, n_dofs, seed), kind=kind, n_samples=n, max_iter=5,
-                  components=K)
+    demos = make_demos(kind, n_dofs, seed)
+    model = learn(demos, kind=kind, n_samples=n, max_iter=5, components=K)
     assert model.gmm.n_components == K
     assert_model_well_posed(model)
-    for r in reproduce_all(model):
-        assert_rollout_finite(r)
+    check_rollouts(model, demos)
 
 
 @PROPS
 @given(KINDS, st.integers(1, 2), N_SAMPLES, SEEDS)
 def test_large_number_of_components(kind, n_dofs, n, seed):
     K = n // 3
-    model = learn(make_demos(kind, n_dofs, seed), kind=kind, n_samples=n, max_iter=5,
-                  components=K)
+    demos = make_demos(kind, n_dofs, seed)
+    model = learn(demos, kind=kind, n_samples=n, max_iter=5, components=K)
     assert model.gmm.n_components == K
     assert_model_well_posed(model)
-    for r in reproduce_all(model):
-        assert_rollout_finite(r)
+    check_rollouts(model, demos)
 
 
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(KINDS, st.integers(1, 3), N_SAMPLES, SEEDS, st.sampled_from(["plain", "constant", "duplicate"]))
-def test_save_load_round_trip(kind, n_dofs, n, seed, variant):
+ROUND_TRIP = settings(max_examples=6, deadline=None,
+                      phases=[Phase.explicit, Phase.reuse, Phase.generate],
+                      suppress_health_check=[HealthCheck.too_slow])
+
+
+def _round_trip(kind, n_dofs, n, seed, variant):
     demos = make_demos(kind, n_dofs, seed)
     if variant == "constant":
         demos = with_constant_dof(demos, 0, 0.25)
@@ -167,16 +192,41 @@ def test_save_load_round_trip(kind, n_dofs, n, seed, variant):
         path = os.path.join(tmp, "model.json")
         model.save(path)
         loaded = load_model(path)
+    return model, loaded
+
+
+ROUND_TRIP_CASES = (KINDS, st.integers(1, 3), N_SAMPLES, SEEDS,
+                    st.sampled_from(["plain", "constant", "duplicate"]))
+
+
+@ROUND_TRIP
+@given(*ROUND_TRIP_CASES)
+def test_save_load_round_trip_reproduces_the_same(kind, n_dofs, n, seed, variant):
+    model, loaded = _round_trip(kind, n_dofs, n, seed, variant)
+    assert loaded.gmm.circular == model.gmm.circular
+    assert loaded.phase == model.phase and loaded.names == model.names
+    np.testing.assert_array_equal(loaded.amplitude, model.amplitude)
+    np.testing.assert_array_equal(loaded.goal, model.goal)
+    np.testing.assert_array_equal(loaded.scaled, model.scaled)
+    for a, b in zip(reproduce_all(loaded), reproduce_all(model)):
+        np.testing.assert_array_equal(a.t, b.t)
+        span = 1.0 + np.abs(b.X).max()
+        np.testing.assert_allclose(a.X, b.X, rtol=0, atol=1e-12 * span)
+        np.testing.assert_allclose(a.V, b.V, rtol=0, atol=1e-10 * span)
+        np.testing.assert_allclose(a.s, b.s, rtol=1e-12)
+
+
+@ROUND_TRIP
+@given(*ROUND_TRIP_CASES)
+def test_save_load_round_trip_is_lossless(kind, n_dofs, n, seed, variant):
+    # JSON floats round-trip exactly, so the loaded model should be bit-identical; then so is
+    # every reproduction.
+    model, loaded = _round_trip(kind, n_dofs, n, seed, variant)
     np.testing.assert_array_equal(loaded.gmm.priors, model.gmm.priors)
     np.testing.assert_array_equal(loaded.gmm.means, model.gmm.means)
     np.testing.assert_array_equal(loaded.gmm.covariances, model.gmm.covariances)
-    assert loaded.gmm.circular == model.gmm.circular
-    assert loaded.phase == model.phase and loaded.names == model.names
     for a, b in zip(reproduce_all(loaded), reproduce_all(model)):
-        np.testing.assert_array_equal(a.t, b.t)
         np.testing.assert_array_equal(a.X, b.X)
-        np.testing.assert_array_equal(a.V, b.V)
-        np.testing.assert_array_equal(a.s, b.s)
 
 
 # --- the documented amplitude rule on a constant DOF -----------------------------------

@@ -74,12 +74,43 @@ def dmp_step(
 ) -> tuple[np.ndarray, np.ndarray]:
     """One semi-implicit Euler step of Eq. 1; returns the new ``(x, v)``.
 
-    Semi-implicit (velocity first, then position with the new velocity) keeps the damped
-    oscillator stable for ``dt * tau * sqrt(alpha_x beta_x) < 2``.
+    Semi-implicit (velocity first, then position with the new velocity). For the critically
+    damped system it is stable only for ``dt * tau * sqrt(alpha_x beta_x) < 2 sqrt(2) - 2``
+    (about 0.83); :class:`DmpIntegrator` has no such limit.
     """
     v = v + dt * acceleration(x, v, F, goal, amplitude, tau, alpha_x, beta_x)
     x = x + dt * tau * v
     return x, v
+
+
+class DmpIntegrator:
+    """Exact discretisation of Eq. 1 with the forcing term held over each step.
+
+    With ``F`` constant over a step, Eq. 1 is linear with equilibrium
+    ``x* = g + a F / (alpha_x beta_x)``; the deviation ``[x - x*, v]`` evolves by the matrix
+    exponential of the system matrix. The step is exact for that input and stable for any
+    ``dt`` and ``tau``, unlike explicit Euler, whose limit a stiff ``alpha_x`` and a fast
+    ``tau`` reach at ordinary control rates.
+
+    Parameters
+    ----------
+    alpha_x, beta_x, tau, dt : float
+    """
+
+    def __init__(self, alpha_x: float, beta_x: float, tau: float, dt: float) -> None:
+        from scipy.linalg import expm
+
+        self.alpha_x, self.beta_x, self.tau, self.dt = alpha_x, beta_x, tau, dt
+        A = np.array([[0.0, tau], [-tau * alpha_x * beta_x, -tau * alpha_x]])
+        self.phi = expm(A * dt)
+
+    def step(self, x: np.ndarray, v: np.ndarray, F: np.ndarray, goal: np.ndarray,
+             amplitude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """New ``(x, v)`` after ``dt``; arrays broadcast over DOFs."""
+        x_eq = goal + amplitude * F / (self.alpha_x * self.beta_x)
+        e = x - x_eq
+        p = self.phi
+        return x_eq + p[0, 0] * e + p[0, 1] * v, p[1, 0] * e + p[1, 1] * v
 
 
 def smooth_derivatives(

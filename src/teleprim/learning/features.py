@@ -86,7 +86,8 @@ def choose_reference(demos: Sequence[Demo]) -> int:
 
 
 def dmp_parameters(kind: str, ends: list[tuple[np.ndarray, np.ndarray]], all_positions: np.ndarray,
-                   span: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+                   span: np.ndarray, still: np.ndarray | None = None,
+                   ) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
     """Goal and amplitude per demo.
 
     Rhythmic: ``g`` is the mean position over all demos and ``a = 1`` (amplitude scaling
@@ -95,11 +96,13 @@ def dmp_parameters(kind: str, ends: list[tuple[np.ndarray, np.ndarray]], all_pos
     ``a = 1`` (dividing by ~0 would blow the forcing term up); those DOFs do not scale.
     """
     D = all_positions.shape[-1]
+    if still is None:
+        still = np.zeros(D, dtype=bool)
     if kind == "rhythmic":
         g = all_positions.reshape(-1, D).mean(axis=0)
         return [g] * len(ends), [np.ones(D)] * len(ends), np.zeros(D, dtype=bool)
     dist = np.array([np.abs(g - x0) for x0, g in ends])
-    scaled = np.all(dist > AMPLITUDE_FLOOR * span, axis=0)
+    scaled = np.all(dist > AMPLITUDE_FLOOR * span, axis=0) & ~still
     goals = [g for _, g in ends]
     amps = [np.where(scaled, g - x0, 1.0) for x0, g in ends]
     return goals, amps, scaled
@@ -131,10 +134,13 @@ def prepare(demos: Sequence[Demo], kind: str, n: int, reference: int | None = No
         c = d.duration / T_ref  # time scaling onto the reference's duration
         smoothed.append((tt, rs(x), rs(xd) * c, rs(xdd) * c * c))
     positions = np.stack([s[1] for s in smoothed])
-    span = np.ptp(positions.reshape(-1, positions.shape[-1]), axis=0)
-    span[span <= 0] = 1.0
+    flat = positions.reshape(-1, positions.shape[-1])
+    span = np.ptp(flat, axis=0)
+    # Smoothing leaves a constant DOF with a spread of ~1e-15, not 0: treat that as no motion.
+    still = span <= 1e-9 * (1.0 + np.abs(flat).max(axis=0))
+    span[still] = 1.0
     ends = [(s[1][0], s[1][-1]) for s in smoothed]
-    goals, amps, scaled = dmp_parameters(kind, ends, positions, span)
+    goals, amps, scaled = dmp_parameters(kind, ends, positions, span, still)
     forcing = np.stack([
         forcing_terms(x, xd, xdd, g, a, 1.0, alpha_x, beta_x)
         for (_, x, xd, xdd), g, a in zip(smoothed, goals, amps)

@@ -137,10 +137,10 @@ def learn(
     phase = make_phase(kind, training.durations[training.reference])
     observed = training.observed
     allobs = np.vstack(observed)
-    var = np.var(allobs, axis=0)
+    # A dimension that barely varies (a DOF that does not move) still gets a usable floor.
+    var = np.maximum(np.var(allobs, axis=0), 1e-10 * (1.0 + np.mean(allobs, axis=0) ** 2))
     var_s = np.var(phase.from_progress(np.linspace(0, 1, n_samples)))
     scale = np.append(var, var_s)
-    scale[scale <= 0] = 1.0
     init = (initial_alignment(training.alignment_features, training.reference)
             if alignment == "sequence" else None)
     result = fit_async_em(observed, training.reference, phase, K, alignment=alignment,

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from teleprim.dmp.transform import acceleration, dmp_step
+from teleprim.dmp.transform import DmpIntegrator, acceleration
 from teleprim.numerics.gmm import TWO_PI, wrap_phase
 
 #: Demonstrated band for position feedback, in standard deviations.
@@ -182,10 +182,11 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
     else:
         n_steps = int(np.ceil((max_duration if max_duration else 3.0 * T) / dt))
     span = np.ptp(np.vstack([frame.goal, x]), axis=0).max() or 1.0
+    integrator = DmpIntegrator(model.alpha_x, model.beta_x, tau, dt)
     ts, ss, Xs, Vs = [0.0], [s], [x.copy()], [v * tau]
     for i in range(1, n_steps + 1):
         F = forcing(model, frame.to_model(model, x)[None, :], np.array([s]), feedback)[0]
-        x, v = dmp_step(x, v, F, frame.goal, frame.amplitude, dt, tau, model.alpha_x, model.beta_x)
+        x, v = integrator.step(x, v, F, frame.goal, frame.amplitude)
         s = ph.advance(s, dt, tau)
         ts.append(i * dt)
         ss.append(s)

@@ -412,7 +412,7 @@ class GMM:
         circular: Sequence[int] = (),
     ) -> None:
         priors = np.asarray(priors, dtype=float)
-        means = np.atleast_2d(np.asarray(means, dtype=float))
+        means = np.atleast_2d(np.array(means, dtype=float))  # a copy: wrapping must not touch the caller's
         covariances = np.asarray(covariances, dtype=float)
         if covariances.ndim == 2:
             covariances = covariances[None]
@@ -427,7 +427,9 @@ class GMM:
             raise ValueError("GMM parameters must be finite")
         if np.any(priors < 0) or not np.isclose(priors.sum(), 1.0, atol=1e-6):
             raise ValueError("priors must be non-negative and sum to one")
-        self.priors = priors / priors.sum()
+        # Renormalise only when needed, so that a saved and reloaded model is bit-identical.
+        total = priors.sum()
+        self.priors = priors if abs(total - 1.0) <= 1e-12 else priors / total
         self.means = means
         self.covariances = 0.5 * (covariances + np.swapaxes(covariances, 1, 2))
         self.circular = tuple(sorted(int(c) for c in circular))
