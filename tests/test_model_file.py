@@ -211,7 +211,8 @@ def test_save_is_atomic(rhythmic, tmp_path, monkeypatch, failure, existing):
         expected = RuntimeError
     elif failure.startswith("half-write"):
         exc = KeyboardInterrupt() if failure.endswith("interrupt") else OSError(errno.ENOSPC, "No space left on device")
-        expected = type(exc)
+        # A full disk is the user's problem to fix: a one-line TeleprimError naming the file.
+        expected = KeyboardInterrupt if failure.endswith("interrupt") else TeleprimError
         real_fdopen = os.fdopen
         monkeypatch.setattr(tio.os, "fdopen", lambda *a, **k: _HalfWriter(real_fdopen(*a, **k), exc))
     else:

@@ -90,12 +90,12 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
         model = learn_model(loaded, kind=kind, method=method, components=components, seed=seed,
                             n_samples=samples, reference=reference, alignment=alignment,
                             progress=progress)
-    if phases is not None:
-        from teleprim import io as tio
+    from teleprim import io as tio
 
-        header, columns = phases_table(model, loaded)
-        tio.write_csv(phases, header, columns)
-    model.save(output)
+    outputs = [(output, model.to_json())]
+    if phases is not None:
+        outputs.append((phases, tio.csv_text(*phases_table(model, loaded))))
+    tio.write_all(outputs)
     if not quiet:
         tr = model.training
         click.echo(f"learned {model.kind} primitive, K={tr['components']}, reference demo "

@@ -1,7 +1,8 @@
 """Atomic file output: write to a temporary file beside the target, then rename.
 
 A failure half-way leaves no partial output behind, and an existing file is replaced
-only once the new content is complete.
+only once the new content is complete. Several outputs of one command are written as a
+group: every temporary file is complete before the first rename.
 """
 
 from __future__ import annotations
@@ -16,24 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-@contextlib.contextmanager
-def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[io.TextIOBase]:
-    """Open a temporary file next to ``path``; rename it over ``path`` on success."""
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    directory.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, mode, newline="" if "b" not in mode else None) as handle:
-            yield handle
-        # mkstemp creates 0600; give the file the permissions a plain open() would.
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+from teleprim.errors import TeleprimError
 
 
 def _umask() -> int:
@@ -42,39 +26,107 @@ def _umask() -> int:
     return mask
 
 
+def _temp_beside(path: Path) -> tuple[int, str]:
+    directory = path.parent if str(path.parent) else Path(".")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        if path.is_dir():
+            raise TeleprimError(f"{path}: is a directory, cannot write a file there")
+        return tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    except OSError as exc:
+        raise TeleprimError(f"{path}: cannot write ({exc.strerror or exc.__class__.__name__})") from None
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[io.TextIOBase]:
+    """Open a temporary file next to ``path``; rename it over ``path`` on success.
+
+    Raises
+    ------
+    TeleprimError
+        If the directory cannot be created or written.
+    """
+    path = Path(path)
+    fd, tmp = _temp_beside(path)
+    try:
+        with os.fdopen(fd, mode, newline="" if "b" not in mode else None) as handle:
+            yield handle
+        # mkstemp creates 0600; give the file the permissions a plain open() would.
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise TeleprimError(f"{path}: cannot write ({exc.strerror or exc.__class__.__name__})") from None
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
 def write_text(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` to ``path`` atomically."""
-    with atomic_open(path) as handle:
-        handle.write(text)
+    write_all([(path, text)])
+
+
+def write_all(outputs: Sequence[tuple[str | os.PathLike[str], str]]) -> None:
+    """Write several files so that either all of them appear or none does.
+
+    Every temporary file is written completely before any is renamed into place.
+    """
+    staged: list[tuple[str, Path]] = []
+    try:
+        for path, text in outputs:
+            path = Path(path)
+            fd, tmp = _temp_beside(path)
+            staged.append((tmp, path))
+            try:
+                with os.fdopen(fd, "w", newline="") as handle:
+                    handle.write(text)
+                os.chmod(tmp, 0o666 & ~_umask())
+            except OSError as exc:
+                raise TeleprimError(f"{path}: cannot write ({exc.strerror or exc.__class__.__name__})") from None
+        for tmp, path in staged:
+            try:
+                os.replace(tmp, path)
+            except OSError as exc:
+                raise TeleprimError(f"{path}: cannot write ({exc.strerror or exc.__class__.__name__})") from None
+    finally:
+        for tmp, _ in staged:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+
+
+def csv_text(header: Sequence[str], columns: Sequence[np.ndarray]) -> str:
+    """Equal-length columns as CSV text with a header row.
+
+    Parameters
+    ----------
+    header : sequence of str
+        Column names.
+    columns : sequence of array, each shape (n_rows,)
+        Column values; floats are written with 10 significant digits, integers as such.
+    """
+    if len(header) != len(columns):
+        raise ValueError("header and columns differ in length")
+    if len({len(c) for c in columns}) > 1:
+        raise ValueError("columns differ in length")
+    formatted = []
+    for c in columns:
+        c = np.asarray(c)
+        if np.issubdtype(c.dtype, np.integer):
+            formatted.append([str(int(v)) for v in c])
+        else:
+            formatted.append([f"{float(v):.10g}" for v in c])
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(zip(*formatted))
+    return buf.getvalue()
 
 
 def write_csv(
     path: str | os.PathLike[str], header: Sequence[str], columns: Sequence[np.ndarray]
 ) -> None:
-    """Write equal-length columns as a CSV file with a header row, atomically.
-
-    Parameters
-    ----------
-    path : path-like
-        Target file.
-    header : sequence of str
-        Column names.
-    columns : sequence of array, each shape (n_rows,)
-        Column values; floats are written with 10 significant digits.
-    """
-    if len(header) != len(columns):
-        raise ValueError("header and columns differ in length")
-    n = {len(c) for c in columns}
-    if len(n) > 1:
-        raise ValueError("columns differ in length")
-    with atomic_open(path) as handle:
-        writer = csv.writer(handle)
-        writer.writerow(header)
-        formatted = []
-        for c in columns:
-            c = np.asarray(c)
-            if np.issubdtype(c.dtype, np.integer):
-                formatted.append([str(int(v)) for v in c])
-            else:
-                formatted.append([f"{float(v):.10g}" for v in c])
-        writer.writerows(zip(*formatted))
+    """Write equal-length columns as a CSV file with a header row, atomically."""
+    write_text(path, csv_text(header, columns))

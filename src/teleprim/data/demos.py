@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import os
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -93,10 +94,13 @@ def validate_demo(demo: Demo) -> None:
 
 def _load_csv(path: Path) -> Demo:
     try:
-        with path.open(newline="") as handle:
+        # utf-8-sig: spreadsheet exports often start with a byte-order mark.
+        with path.open(newline="", encoding="utf-8-sig") as handle:
             rows = list(csv.reader(handle))
     except UnicodeDecodeError:
         raise TeleprimError(f"{path}: not a text CSV file") from None
+    except csv.Error as exc:
+        raise TeleprimError(f"{path}: not a readable CSV file ({exc})") from None
     rows = [r for r in rows if r and any(c.strip() for c in r)]
     if not rows:
         raise TeleprimError(f"{path}: empty file")
@@ -122,15 +126,21 @@ def _load_csv(path: Path) -> Demo:
 def _load_npz(path: Path) -> Demo:
     try:
         # allow_pickle=False: never unpickle user files.
-        with np.load(path, allow_pickle=False) as data:
+        data = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise TeleprimError(f"{path}: not a readable NPZ file ({exc.__class__.__name__}: {exc})") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise TeleprimError(f"{path}: not an NPZ archive (a single array?); expected arrays t, X, names")
+    try:
+        with data:
             missing = [k for k in ("t", "X", "names") if k not in data.files]
             if missing:
                 raise TeleprimError(f"{path}: NPZ lacks array(s) {', '.join(missing)}")
             t, X, names = data["t"], data["X"], data["names"]
     except TeleprimError:
         raise
-    except (ValueError, OSError) as exc:
-        raise TeleprimError(f"{path}: not a readable NPZ file ({exc})") from None
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+        raise TeleprimError(f"{path}: not a readable NPZ file ({exc.__class__.__name__}: {exc})") from None
     if not np.issubdtype(np.asarray(t).dtype, np.number) or not np.issubdtype(
         np.asarray(X).dtype, np.number
     ):

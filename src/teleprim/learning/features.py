@@ -156,6 +156,6 @@ def prepare(demos: Sequence[Demo], kind: str, n: int, reference: int | None = No
         reference=reference,
         goal=goals[reference],
         amplitude=amps[reference],
-        start=positions[reference][0],
+        start=np.array(demos[reference].X[0], dtype=float),  # the file's first row, as recorded
         scaled=scaled,
     )

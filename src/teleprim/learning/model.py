@@ -142,9 +142,13 @@ class Primitive:
             "training": self.training,
         }
 
+    def to_json(self) -> str:
+        """The model file's text (strict JSON: no NaN or infinity)."""
+        return json.dumps(_plain(self.to_dict()), indent=1, allow_nan=False) + "\n"
+
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the model as JSON, atomically."""
-        tio.write_text(path, json.dumps(_plain(self.to_dict()), indent=1) + "\n")
+        tio.write_text(path, self.to_json())
 
     @classmethod
     def from_dict(cls, d: Any, source: str = "<dict>") -> Primitive:
@@ -191,13 +195,22 @@ def _plain(obj: Any) -> Any:
     return obj
 
 
+def _finite(v: Any) -> float | None:
+    """``v`` as a finite float, or None (bools and non-numbers are not numbers here)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
 def _from_dict(d: Any, src: str) -> Primitive:
     def fail(msg: str) -> TeleprimError:
         return TeleprimError(f"{src}: {msg}")
 
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         raise fail("not a teleprim model file (no 'format': 'teleprim.primitive')")
-    if d.get("schema_version") != SCHEMA_VERSION:
+    version = d.get("schema_version")
+    if isinstance(version, bool) or version != SCHEMA_VERSION:
         raise fail(f"schema version {d.get('schema_version')!r} is not supported (this teleprim reads {SCHEMA_VERSION})")
     try:
         kind = d["kind"]
@@ -206,14 +219,27 @@ def _from_dict(d: Any, src: str) -> Primitive:
         method = d.get("method", "em")
         if method not in METHODS:
             raise fail(f"unknown method {method!r}")
-        names = tuple(str(n) for n in d["dofs"])
+        dofs = d["dofs"]
+        if not isinstance(dofs, list) or not all(isinstance(n, str) for n in dofs):
+            raise fail("'dofs' must be a list of names")
+        names = tuple(dofs)
         D = len(names)
         if D == 0 or len(set(names)) != D:
             raise fail("'dofs' must be distinct names")
         dmp = d["dmp"]
-        phase = phase_from_dict(dmp["phase"])
-        if phase.kind != kind or not (phase.duration > 0):
-            raise fail("'dmp.phase' does not match the model kind or has no positive duration")
+        if not isinstance(dmp, dict) or not isinstance(dmp.get("phase"), dict):
+            raise fail("'dmp' and 'dmp.phase' must be objects")
+        ph = dmp["phase"]
+        if ph.get("kind") != kind:
+            raise fail("'dmp.phase' does not match the model kind")
+        duration = _finite(ph.get("duration"))
+        if not (duration is not None and duration > 0):
+            raise fail("'dmp.phase.duration' must be a positive number")
+        if kind == "discrete":
+            s_end = _finite(ph.get("s_end", 0.01))
+            if not (s_end is not None and 0 < s_end < 1):
+                raise fail("'dmp.phase.s_end' must be a number in (0, 1)")
+        phase = phase_from_dict(ph)
         vec = {}
         for key in ("goal", "amplitude", "start"):
             v = np.asarray(dmp[key], dtype=float)
@@ -230,9 +256,9 @@ def _from_dict(d: Any, src: str) -> Primitive:
         expect_circ = (2 * D,) if kind == "rhythmic" else ()
         if gmm.circular != expect_circ:
             raise fail("GMM circular dims do not match the model kind")
-        alpha_x, beta_x = float(dmp["alpha_x"]), float(dmp["beta_x"])
-        if not (alpha_x > 0 and beta_x > 0):
-            raise fail("alpha_x and beta_x must be positive")
+        alpha_x, beta_x = _finite(dmp["alpha_x"]), _finite(dmp["beta_x"])
+        if not (alpha_x is not None and beta_x is not None and alpha_x > 0 and beta_x > 0):
+            raise fail("'dmp.alpha_x' and 'dmp.beta_x' must be positive numbers")
     except TeleprimError:
         raise
     except (KeyError, TypeError, ValueError, IndexError) as exc:

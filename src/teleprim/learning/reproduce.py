@@ -188,11 +188,15 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
         F = forcing(model, frame.to_model(model, x)[None, :], np.array([s]), feedback)[0]
         x, v = integrator.step(x, v, F, frame.goal, frame.amplitude)
         s = ph.advance(s, dt, tau)
+        if model.kind == "discrete":
+            # The clock stops at the movement's end: the GMM has no data beyond s_end, and
+            # the demos' forcing terms there hold them at their goals.
+            s = max(s, ph.s_end)
         ts.append(i * dt)
         ss.append(s)
         Xs.append(x.copy())
         Vs.append(v * tau)
-        if model.kind == "discrete" and ph.to_progress(s) >= 1.0:
+        if model.kind == "discrete" and s <= ph.s_end:
             if np.max(np.abs(x - frame.goal)) < 1e-3 * span and np.max(np.abs(v * tau)) < 1e-2 * span:
                 break
     s_arr = np.asarray(ss)

@@ -139,8 +139,8 @@ def log_gaussian(
 
 
 #: Log-density margin below the best component under which a component is skipped:
-#: its share of a sample's likelihood is then below e^-50 (about 2e-22).
-PRUNE_MARGIN = 50.0
+#: its share of a sample's likelihood is then below e^-30 (about 1e-13).
+PRUNE_MARGIN = 30.0
 
 
 def log_gaussian_pruned(
