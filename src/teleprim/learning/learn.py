@@ -12,6 +12,7 @@ from teleprim.dmp.phase import KINDS, make_phase
 from teleprim.dmp.transform import ALPHA_X
 from teleprim.errors import TeleprimError
 from teleprim.learning.async_em import ALIGNMENTS, fit_async_em, initial_alignment
+from teleprim.learning.baselines import dtw_align, fit_aligned_gmm
 from teleprim.learning.features import TrainingSet, prepare
 from teleprim.learning.model import METHODS, Primitive
 
@@ -80,9 +81,9 @@ def learn(
     demos : sequence of Demo
         At least two, with the same DOF names.
     kind : {"rhythmic", "discrete"}
-    method : {"em"}
-        ``"em"``: the asynchronous EM (align and encode at once). The DTW baselines are
-        separate issues and not implemented yet.
+    method : {"em", "dtw-gmr", "dtw-dmp"}
+        ``"em"``: the asynchronous EM (align and encode at once). ``"dtw-gmr"`` and
+        ``"dtw-dmp"``: the DTW baselines of :mod:`teleprim.learning.baselines`.
     components : int, optional
         GMM components K; default :func:`default_components`.
     seed : int
@@ -112,13 +113,11 @@ def learn(
         raise TeleprimError(f"--kind must be one of {', '.join(KINDS)}, not {kind!r}")
     if method not in METHODS:
         raise TeleprimError(f"--method must be one of {', '.join(METHODS)}, not {method!r}")
-    if method != "em":
-        raise TeleprimError(f"--method {method} is not implemented yet; use --method em")
     if alignment not in ALIGNMENTS:
         raise TeleprimError(f"alignment must be one of {', '.join(ALIGNMENTS)}, not {alignment!r}")
     demos = list(demos)
     if len(demos) < 2:
-        raise TeleprimError(f"the EM needs at least two demonstrations, got {len(demos)}")
+        raise TeleprimError(f"learning needs at least two demonstrations, got {len(demos)}")
     check_same_dofs(demos)
     if components is not None and components < 1:
         raise TeleprimError(f"--components must be a positive integer, not {components}")
@@ -141,12 +140,30 @@ def learn(
     var = np.maximum(np.var(allobs, axis=0), 1e-10 * (1.0 + np.mean(allobs, axis=0) ** 2))
     var_s = np.var(phase.from_progress(np.linspace(0, 1, n_samples)))
     scale = np.append(var, var_s)
-    init = (initial_alignment(training.alignment_features, training.reference)
-            if alignment == "sequence" else None)
-    result = fit_async_em(observed, training.reference, phase, K, alignment=alignment,
-                          initial_progress=init,
-                          max_iter=max_iter, tol=tol, reg=REG_RELATIVE * scale,
-                          callback=progress)
+    reg = REG_RELATIVE * scale
+    D = len(training.names)
+    if method == "em":
+        init = (initial_alignment(training.alignment_features, training.reference)
+                if alignment == "sequence" else None)
+        result = fit_async_em(observed, training.reference, phase, K, alignment=alignment,
+                              initial_progress=init, max_iter=max_iter, tol=tol, reg=reg,
+                              callback=progress)
+        gmm, progress_est, history = result.gmm, result.progress, result.log_likelihood
+        iterations, converged, backward = result.iterations, result.converged, result.backward_steps
+        aligned_on = f"asynchronous EM ({alignment})"
+    else:
+        # The baselines: DTW pre-alignment, then EM with every phase known.
+        if method == "dtw-gmr":
+            data, dims, aligned_on = list(training.positions), slice(D, 2 * D), "DTW on positions"
+        else:
+            data, dims, aligned_on = list(training.forcing), slice(0, D), "DTW on forcing terms"
+        progress_est = dtw_align(data, training.reference)
+        gmm, history, iterations = fit_aligned_gmm(
+            data, progress_est, training.reference, phase, K,
+            np.append(reg[dims], reg[-1]), max_iter=max_iter, tol=tol)
+        converged = iterations < max_iter
+        backward = [0] * len(demos)
+        alignment = "dtw"
     fit_seconds = time.perf_counter() - t0
     training_meta = {
         "reference": training.reference,
@@ -156,18 +173,19 @@ def learn(
         "components": K,
         "components_rule": "given" if components is not None else "3.5 per motion segment of the reference, in [10, 100]",
         "alignment": alignment,
-        "log_likelihood": result.log_likelihood,
-        "iterations": result.iterations,
-        "converged": result.converged,
-        "backward_steps": result.backward_steps,
+        "aligned_on": aligned_on,
+        "log_likelihood": history,
+        "iterations": iterations,
+        "converged": converged,
+        "backward_steps": backward,
         "fit_seconds": fit_seconds,
         "settings": {"seed": seed, "tol": tol, "max_iter": max_iter, "window": window,
                      "reg_relative": REG_RELATIVE},
-        "progress": [p.tolist() for p in result.progress],
+        "progress": [np.asarray(p).tolist() for p in progress_est],
         "times": [t.tolist() for t in training.times],
     }
     return Primitive(
-        names=training.names, phase=phase, gmm=result.gmm, goal=training.goal,
+        names=training.names, phase=phase, gmm=gmm, goal=training.goal,
         amplitude=training.amplitude, start=training.start, scaled=training.scaled,
         alpha_x=alpha_x, beta_x=beta_x, method=method, training=training_meta,
     )

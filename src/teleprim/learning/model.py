@@ -38,7 +38,8 @@ class Primitive:
     phase : DiscretePhase or RhythmicPhase
         Canonical system at the learned pace (``tau = 1``).
     gmm : GMM
-        Over ``[F_1..F_D, x_1..x_D, s]`` (method ``"em"`` and ``"dtw-dmp"``).
+        Over ``[F_1..F_D, x_1..x_D, s]`` for method ``"em"``, ``[F_1..F_D, s]`` for
+        ``"dtw-dmp"`` and ``[x_1..x_D, s]`` for ``"dtw-gmr"`` (see :func:`layout`).
     goal, amplitude, start : array, shape (n_dofs,)
         DMP goal (rhythmic: mean position), amplitude ``a`` and the reference's start.
     scaled : array of bool, shape (n_dofs,)
@@ -76,27 +77,38 @@ class Primitive:
         return len(self.names)
 
     @property
-    def phase_index(self) -> int:
-        return 2 * self.n_dofs
+    def layout(self) -> dict[str, Any]:
+        """Where the GMM keeps forcing terms, positions and the phase."""
+        return layout(self.method, self.n_dofs)
 
-    def dof_indices(self, name: str) -> int:
+    @property
+    def phase_index(self) -> int:
+        return self.layout["phase"]
+
+    def dof_index(self, name: str) -> int:
         try:
             return self.names.index(name)
         except ValueError:
             raise TeleprimError(f"unknown DOF {name!r}; the model has {', '.join(self.names)}") from None
 
-    def dof_marginal(self, d: int, with_forcing: bool = True) -> GMM:
-        """``(F_d, x_d, s)`` or, without forcing, ``(x_d, s)`` marginal of DOF ``d``."""
-        D = self.n_dofs
-        idx = ([d] if with_forcing else []) + [D + d, 2 * D]
+    def dof_marginal(self, d: int, with_forcing: bool = True, with_position: bool = True) -> GMM:
+        """Marginal of DOF ``d`` over ``(F_d, x_d, s)``, leaving out what is asked or absent."""
+        lay = self.layout
+        idx = ([lay["forcing"][d]] if with_forcing and lay["forcing"] else []) + \
+              ([lay["position"][d]] if with_position and lay["position"] else []) + [lay["phase"]]
         return self.gmm.marginal(idx)
 
     @property
+    def has_position(self) -> bool:
+        return bool(self.layout["position"])
+
+    @property
     def forcing_regressor(self) -> StackedRegressor:
-        """Per-DOF GMR of ``F_d`` given ``(x_d, s)``."""
+        """Per-DOF GMR of ``F_d`` given ``(x_d, s)``, or given ``s`` for ``"dtw-dmp"``."""
         if self._forcing is None:
-            self._forcing = StackedRegressor(
-                [self.dof_marginal(d) for d in range(self.n_dofs)], [1, 2], [0])
+            marg = [self.dof_marginal(d) for d in range(self.n_dofs)]
+            inputs = [1, 2] if self.has_position else [1]
+            self._forcing = StackedRegressor(marg, inputs, [0])
         return self._forcing
 
     @property
@@ -133,11 +145,7 @@ class Primitive:
             },
             "gmm": {
                 **self.gmm.to_dict(),
-                "layout": {
-                    "forcing": list(range(self.n_dofs)),
-                    "position": list(range(self.n_dofs, 2 * self.n_dofs)),
-                    "phase": 2 * self.n_dofs,
-                },
+                "layout": self.layout,
             },
             "training": self.training,
         }
@@ -153,6 +161,18 @@ class Primitive:
     @classmethod
     def from_dict(cls, d: Any, source: str = "<dict>") -> Primitive:
         return _from_dict(d, source)
+
+
+def layout(method: str, n_dofs: int) -> dict[str, Any]:
+    """GMM dimensions of each kind of variable for a learning method.
+
+    ``em``: forcing terms, positions, phase; ``dtw-dmp``: forcing terms, phase;
+    ``dtw-gmr``: positions, phase.
+    """
+    D = n_dofs
+    forcing = list(range(D)) if method in ("em", "dtw-dmp") else []
+    position = list(range(len(forcing), len(forcing) + D)) if method in ("em", "dtw-gmr") else []
+    return {"forcing": forcing, "position": position, "phase": len(forcing) + len(position)}
 
 
 def load_model(path: str | os.PathLike[str]) -> Primitive:
@@ -251,9 +271,10 @@ def _from_dict(d: Any, src: str) -> Primitive:
             raise fail(f"'dmp.scaled' must have {D} entries")
         g = d["gmm"]
         gmm = GMM.from_dict(g)
-        if gmm.n_dims != 2 * D + 1:
-            raise fail(f"GMM has {gmm.n_dims} dims, expected {2 * D + 1} for {D} DOFs")
-        expect_circ = (2 * D,) if kind == "rhythmic" else ()
+        lay = layout(method, D)
+        if gmm.n_dims != lay["phase"] + 1:
+            raise fail(f"GMM has {gmm.n_dims} dims, expected {lay['phase'] + 1} for {D} DOFs and method {method}")
+        expect_circ = (lay["phase"],) if kind == "rhythmic" else ()
         if gmm.circular != expect_circ:
             raise fail("GMM circular dims do not match the model kind")
         alpha_x, beta_x = _finite(dmp["alpha_x"]), _finite(dmp["beta_x"])

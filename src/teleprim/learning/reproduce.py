@@ -97,6 +97,9 @@ def forcing(model, x_model: np.ndarray, s: np.ndarray, feedback: bool = True) ->
     D = model.n_dofs
     N = x_model.shape[0]
     S = np.broadcast_to(np.asarray(s, dtype=float).reshape(1, -1, 1), (D, N, 1))
+    if not model.has_position:
+        # DMP + DTW baseline: forcing terms from the phase alone.
+        return model.forcing_regressor.predict(S)[..., 0].T
     mean, var = model.envelope_regressor.predict(S, return_var=True)
     xbar = mean[..., 0]  # (D, N)
     if not feedback:
@@ -130,11 +133,51 @@ def infer_start_phase(model, x0: np.ndarray, v0: np.ndarray | None = None, sampl
     v0 = np.zeros(model.n_dofs) if v0 is None else np.asarray(v0, dtype=float)
     u = np.linspace(0.0, 1.0, samples, endpoint=model.kind != "rhythmic")
     s = model.phase.from_progress(u)
+    if model.method == "dtw-gmr":
+        # No dynamics to be at rest in: the phase most likely for x0 (product over DOFs).
+        return float(s[int(np.argmax(position_log_likelihood(model, frame.to_model(model, x0), s)))])
     xm = np.broadcast_to(frame.to_model(model, x0), (samples, model.n_dofs))
     F = forcing(model, xm, s, feedback)
     acc = acceleration(x0[None, :], v0[None, :], F, frame.goal, frame.amplitude, tau,
                        model.alpha_x, model.beta_x)
     return float(s[int(np.argmin(np.abs(acc).sum(axis=1)))])
+
+
+def position_log_likelihood(model, x_model: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``sum_d log p(x_d, s)`` under each DOF's ``(x_d, s)`` marginal, for each phase in ``s``.
+
+    Parameters
+    ----------
+    x_model : array, shape (n_dofs,)
+    s : array, shape (N,)
+
+    Returns
+    -------
+    array, shape (N,)
+    """
+    total = np.zeros(len(s))
+    for d in range(model.n_dofs):
+        g = model.dof_marginal(d, with_forcing=False)
+        total += g.log_pdf(np.column_stack([np.full(len(s), x_model[d]), s]))
+    return total
+
+
+def _gmr_rollout(model, x0: np.ndarray, frame: Frame, s0: float, tau: float, dt: float,
+                 cycles: float) -> Rollout:
+    """DTW + GMM/GMR baseline: positions are the GMR mean given the phase, open loop."""
+    ph = model.phase
+    T = ph.duration / tau
+    n = int(round((cycles * T if model.kind == "rhythmic" else T) / dt)) + 1
+    t = np.arange(n) * dt
+    s = ph.advance(s0, t, tau) if model.kind == "rhythmic" else np.maximum(
+        s0 * np.exp(-tau * ph.alpha_s * t), ph.s_end)
+    S = np.broadcast_to(np.asarray(s, dtype=float).reshape(1, -1, 1), (model.n_dofs, n, 1))
+    Xm = model.envelope_regressor.predict(S)[..., 0].T  # model frame
+    X = frame.goal + (Xm - model.goal) * frame.scale
+    V = np.gradient(X, dt, axis=0)
+    if model.kind == "rhythmic":
+        s = wrap_phase(s)
+    return Rollout(t, np.asarray(s), X, V, float(s0))
 
 
 def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1.0,
@@ -182,6 +225,8 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
     else:
         n_steps = int(np.ceil((max_duration if max_duration else 3.0 * T) / dt))
     span = np.ptp(np.vstack([frame.goal, x]), axis=0).max() or 1.0
+    if model.method == "dtw-gmr":
+        return _gmr_rollout(model, x, frame, s, tau, dt, cycles)
     integrator = DmpIntegrator(model.alpha_x, model.beta_x, tau, dt)
     ts, ss, Xs, Vs = [0.0], [s], [x.copy()], [v * tau]
     for i in range(1, n_steps + 1):

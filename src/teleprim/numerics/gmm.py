@@ -595,13 +595,22 @@ def fit_gmm_em(
     X: np.ndarray,
     init: GMM,
     n_iter: int = 100,
-    tol: float = 1e-6,
+    tol: float = 1e-3,
     reg: float | np.ndarray = 1e-6,
+    prune_dim: int | None = None,
 ) -> tuple[GMM, list[float]]:
     """Plain EM for complete data (every variable observed), from a given initialisation.
 
     The iteration is the same as scikit-learn's ``GaussianMixture`` with full covariances,
     so that the two can be compared; circular dims of ``init`` are honoured.
+
+    Parameters
+    ----------
+    tol : float
+        Stop when the mean log-likelihood per sample changes by less (scikit-learn's rule).
+    prune_dim : int, optional
+        A dim that localises the components (a phase): the E-step skips pairs it proves
+        negligible and the M-step sums sparsely (exact to ~1e-13).
 
     Returns
     -------
@@ -611,12 +620,13 @@ def fit_gmm_em(
     """
     gmm = init
     history: list[float] = []
+    n = X.shape[0]
     for _ in range(n_iter):
-        resp, log_lik = estep(X, gmm.priors, gmm.means, gmm._prec_chol, gmm.circular_mask)
+        resp, log_lik = gmm.estep(X, prune_dim)
         history.append(float(log_lik.sum()))
-        if len(history) > 1 and abs(history[-1] - history[-2]) <= tol * abs(history[-2]):
+        if len(history) > 1 and abs(history[-1] - history[-2]) < tol * n:
             break
-        priors, means, covs = mstep(X, resp, reg, gmm.circular_mask)
+        priors, means, covs = mstep(X, resp, reg, gmm.circular_mask, sparse=prune_dim is not None)
         gmm = GMM(priors, means, covs, gmm.circular)
-    history.append(float(gmm.log_pdf(X).sum()))
+    history.append(float(gmm.estep(X, prune_dim)[1].sum()))
     return gmm, history
