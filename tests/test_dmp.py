@@ -22,7 +22,6 @@ from teleprim.dmp.transform import (
 from teleprim.learning.reproduce import forcing, infer_start_phase, make_frame
 from teleprim.numerics.gmm import TWO_PI, wrap_angle
 
-
 # --- 1. canonical systems ----------------------------------------------------------------
 
 @pytest.mark.parametrize("duration, s_end", [(1.0, 0.01), (2.5, 0.01), (0.7, 0.001)])

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from teleprim.errors import TeleprimError
+from teleprim.numerics.series import interp_columns
 
 #: Fewest samples a demonstration may have: the smoothing derivative filter needs a window.
 MIN_SAMPLES = 8
@@ -214,7 +215,7 @@ def resample(demo: Demo, n: int) -> tuple[np.ndarray, np.ndarray]:
     if n < 2:
         raise ValueError("n must be at least 2")
     t = np.linspace(demo.t[0], demo.t[-1], n)
-    X = np.column_stack([np.interp(t, demo.t, demo.X[:, d]) for d in range(demo.X.shape[1])])
+    X = interp_columns(t, demo.t, demo.X)
     return t, X
 
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import savgol_filter
 
+from teleprim.numerics.series import interp_columns
+
 ALPHA_X = 100.0
 BETA_X = ALPHA_X / 4.0  # critical damping
 
@@ -138,7 +140,7 @@ def smooth_derivatives(
     m = max(int(round((t[-1] - t[0]) / dt)) + 1, 2)
     tu = np.linspace(t[0], t[-1], m)
     dtu = (t[-1] - t[0]) / (m - 1)
-    Xu = np.column_stack([np.interp(tu, t, X[:, d]) for d in range(X.shape[1])])
+    Xu = interp_columns(tu, t, X)
     win = int(round(window / dtu)) | 1  # odd
     win = max(win, polyorder + 2 + (polyorder + 2 + 1) % 2)
     win = min(win, m if m % 2 else m - 1)
@@ -151,5 +153,4 @@ def smooth_derivatives(
         xs = savgol_filter(Xu, win, polyorder, deriv=0, axis=0, mode="interp")
         xd = savgol_filter(Xu, win, polyorder, deriv=1, delta=dtu, axis=0, mode="interp")
         xdd = savgol_filter(Xu, win, polyorder, deriv=2, delta=dtu, axis=0, mode="interp")
-    back = lambda A: np.column_stack([np.interp(t, tu, A[:, d]) for d in range(A.shape[1])])  # noqa: E731
-    return back(xs), back(xd), back(xdd)
+    return interp_columns(t, tu, xs), interp_columns(t, tu, xd), interp_columns(t, tu, xdd)

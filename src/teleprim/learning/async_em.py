@@ -47,10 +47,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import isotonic_regression
-from scipy.special import logsumexp
 
 from teleprim.dmp.phase import Phase
-from teleprim.numerics.gmm import GMM, TWO_PI, estep, mstep, regularize, wrap_angle, wrap_phase
+from teleprim.numerics.gmm import (
+    GMM,
+    TWO_PI,
+    estep,
+    mstep,
+    regularize,
+    wrap_angle,
+    wrap_phase,
+)
 
 ALIGNMENTS = ("sequence", "literal")
 

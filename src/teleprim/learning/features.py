@@ -16,6 +16,7 @@ from scipy.signal import savgol_filter
 
 from teleprim.data.demos import Demo
 from teleprim.dmp.transform import ALPHA_X, BETA_X, forcing_terms, smooth_derivatives
+from teleprim.numerics.series import interp_columns
 
 #: Relative size below which a discrete DOF's start-to-goal distance counts as zero.
 AMPLITUDE_FLOOR = 1e-2
@@ -74,7 +75,7 @@ def normalised_jerk(demo: Demo, n: int = 500) -> float:
     tu = demo.t[0] + u * demo.duration
     span = np.ptp(demo.X, axis=0)
     span[span <= 0] = 1.0
-    X = np.column_stack([np.interp(tu, demo.t, demo.X[:, d]) for d in range(demo.X.shape[1])]) / span
+    X = interp_columns(tu, demo.t, demo.X) / span
     win = max(7, (n // 50) | 1)
     jerk = savgol_filter(X, win, 4, deriv=3, delta=u[1] - u[0], axis=0, mode="interp")
     return float(np.mean(np.sum(jerk**2, axis=1)))
@@ -130,9 +131,9 @@ def prepare(demos: Sequence[Demo], kind: str, n: int, reference: int | None = No
     for d in demos:
         x, xd, xdd = smooth_derivatives(d.t, d.X, window)
         tt = np.linspace(d.t[0], d.t[-1], n)
-        rs = lambda A: np.column_stack([np.interp(tt, d.t, A[:, j]) for j in range(A.shape[1])])  # noqa: E731
         c = d.duration / T_ref  # time scaling onto the reference's duration
-        smoothed.append((tt, rs(x), rs(xd) * c, rs(xdd) * c * c))
+        smoothed.append((tt, interp_columns(tt, d.t, x), interp_columns(tt, d.t, xd) * c,
+                         interp_columns(tt, d.t, xdd) * c * c))
     positions = np.stack([s[1] for s in smoothed])
     flat = positions.reshape(-1, positions.shape[-1])
     span = np.ptp(flat, axis=0)
