@@ -19,8 +19,8 @@ import numpy as np
 from dtaidistance import dtw_ndim
 
 from teleprim.dmp.phase import Phase
-from teleprim.numerics.gmm import GMM, fit_gmm_em, wrap_phase
 from teleprim.learning.async_em import initial_gmm
+from teleprim.numerics.gmm import GMM, fit_gmm_em, wrap_phase
 
 
 def dtw_progress(reference: np.ndarray, other: np.ndarray) -> np.ndarray:
