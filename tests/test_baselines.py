@@ -110,3 +110,16 @@ def test_baseline_model_file_round_trip(method, tmp_path):
     assert loaded.gmm.n_dims == 4  # three DOFs of one kind, plus the phase
     a, b = model.reproduce(), loaded.reproduce()
     np.testing.assert_allclose(a.X, b.X, atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["em", "dtw-gmr", "dtw-dmp"])
+def test_single_dof_demos(method):
+    """One DOF goes through dtaidistance's 1-D routine; the n-D one refuses a single column."""
+    demos = []
+    for T in (5.0, 7.0, 6.0):
+        t = np.arange(0.0, T, 0.01)
+        demos.append(Demo(t, 10 * np.sin(2 * np.pi * t / t[-1])[:, None], ("x",), f"T{T}"))
+    model = learn(demos, kind="rhythmic", method=method, components=8, n_samples=200)
+    X = model.reproduce(start_phase=0.0).X
+    assert X.shape[1] == 1 and np.all(np.isfinite(X))
+    assert np.ptp(X) == pytest.approx(20.0, rel=0.1)  # the demonstrated amplitude

@@ -142,6 +142,48 @@ def synth(outdir, demos, seed) -> None:
     click.echo(f"wrote {len(paths)} demos, rig.json and truth/ to {outdir}", err=True)
 
 
+@app.command()
+@click.argument("demos", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("-o", "--output", "outdir", required=True, type=click.Path(path_type=Path, file_okay=False),
+              help="Folder to write metrics.json, metrics.md and the figures to.")
+@click.option("--kind", type=KIND, default="rhythmic", show_default=True)
+@click.option("--rig", "rig_path", type=PATH, default=None, help="Rig file (JSON): score holes and collisions.")
+@click.option("--truth", "truth_dir", type=click.Path(path_type=Path), default=None,
+              help="Ground truth folder of synthetic data (teleprim synth): path and alignment errors.")
+@click.option("--components", type=int, default=None,
+              help="GMM components K for every method (default: the EM's rule).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("-q", "--quiet", is_flag=True, help="Do not print the metrics table.")
+def compare(demos, outdir, kind, rig_path, truth_dir, components, seed, quiet) -> None:
+    """Compare the asynchronous EM with the DTW baselines (the paper's Fig. 4)."""
+    from teleprim.data.demos import load_demos
+    from teleprim.evaluation.compare import compare as run_compare
+    from teleprim.evaluation.compare import metrics_table
+
+    if outdir.exists() and not outdir.is_dir():
+        raise TeleprimError(f"{outdir}: exists and is not a directory")
+    loaded = load_demos(demos)
+    rig = None
+    if rig_path is not None:
+        from teleprim.sim.rig import Rig
+
+        rig = Rig.load(rig_path)
+    truth = None
+    if truth_dir is not None:
+        from teleprim.data.synth import load_truth
+
+        truth = load_truth(truth_dir)
+    result = run_compare(loaded, kind=kind, rig=rig, truth=truth, components=components, seed=seed)
+    from teleprim import io as tio
+    from teleprim.report.plots import comparison_files
+
+    # Everything is rendered before the first file is written.
+    tio.write_all(comparison_files(loaded, result, outdir, rig))
+    if not quiet:
+        click.echo(metrics_table(result), nl=False)
+    click.echo(f"compared {', '.join(result.methods)} with K={result.settings['components']} -> {outdir}",
+               err=True)
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status (0 success, 2 bad input)."""
     try:

@@ -10,10 +10,12 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import math
 import os
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -69,20 +71,27 @@ def write_text(path: str | os.PathLike[str], text: str) -> None:
     write_all([(path, text)])
 
 
-def write_all(outputs: Sequence[tuple[str | os.PathLike[str], str]]) -> None:
-    """Write several files so that either all of them appear or none does.
+def write_all(outputs: Sequence[tuple[str | os.PathLike[str], str | bytes]]) -> list[Path]:
+    """Write several files (text or bytes) so that either all of them appear or none does.
 
-    Every temporary file is written completely before any is renamed into place.
+    Every temporary file is written completely before any is renamed into place; folders
+    are created here, so a failure before this call leaves nothing behind.
+
+    Raises
+    ------
+    TeleprimError
+        If a folder cannot be created or a file cannot be written.
     """
     staged: list[tuple[str, Path]] = []
     try:
-        for path, text in outputs:
+        for path, content in outputs:
             path = Path(path)
             fd, tmp = _temp_beside(path)
             staged.append((tmp, path))
+            data = content.encode("utf-8") if isinstance(content, str) else bytes(content)
             try:
-                with os.fdopen(fd, "w", newline="") as handle:
-                    handle.write(text)
+                with os.fdopen(fd, "wb") as handle:
+                    handle.write(data)
                 os.chmod(tmp, 0o666 & ~_umask())
             except OSError as exc:
                 raise TeleprimError(f"{path}: cannot write ({exc.strerror or exc.__class__.__name__})") from None
@@ -95,6 +104,25 @@ def write_all(outputs: Sequence[tuple[str | os.PathLike[str], str]]) -> None:
         for tmp, _ in staged:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp)
+    return [Path(p) for p, _ in outputs]
+
+
+def json_ready(obj: Any) -> Any:
+    """``obj`` with numpy types turned into plain Python ones and non-finite floats into None."""
+    if isinstance(obj, dict):
+        return {str(k): json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_ready(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    return obj
 
 
 def csv_text(header: Sequence[str], columns: Sequence[np.ndarray]) -> str:

@@ -16,7 +16,7 @@ For rhythmic tasks the phase is circular in the GMM, mapped into each component'
 from __future__ import annotations
 
 import numpy as np
-from dtaidistance import dtw_ndim
+from dtaidistance import dtw, dtw_ndim
 
 from teleprim.dmp.phase import Phase
 from teleprim.learning.async_em import initial_gmm
@@ -38,9 +38,14 @@ def dtw_progress(reference: np.ndarray, other: np.ndarray) -> np.ndarray:
     -------
     array, shape (n_other,)
     """
-    path = np.asarray(dtw_ndim.warping_path(np.ascontiguousarray(other, dtype=float),
-                                            np.ascontiguousarray(reference, dtype=float),
-                                            use_c=True))  # the default is pure Python
+    a = np.ascontiguousarray(other, dtype=float)
+    b = np.ascontiguousarray(reference, dtype=float)
+    # use_c: dtaidistance's default is its pure-Python loop. One feature goes to the 1-D
+    # routine, which the n-D one does not accept.
+    if a.ndim == 2 and a.shape[1] == 1:
+        path = np.asarray(dtw.warping_path(a[:, 0].copy(), b[:, 0].copy(), use_c=True))
+    else:
+        path = np.asarray(dtw_ndim.warping_path(a, b, use_c=True))
     n_other, n_ref = other.shape[0], reference.shape[0]
     total = np.bincount(path[:, 0], weights=path[:, 1], minlength=n_other)
     count = np.bincount(path[:, 0], minlength=n_other)

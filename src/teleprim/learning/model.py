@@ -152,7 +152,7 @@ class Primitive:
 
     def to_json(self) -> str:
         """The model file's text (strict JSON: no NaN or infinity)."""
-        return json.dumps(_plain(self.to_dict()), indent=1, allow_nan=False) + "\n"
+        return json.dumps(tio.json_ready(self.to_dict()), indent=1, allow_nan=False) + "\n"
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the model as JSON, atomically."""
@@ -196,23 +196,6 @@ def load_model(path: str | os.PathLike[str]) -> Primitive:
     except json.JSONDecodeError as exc:
         raise TeleprimError(f"{path}: not a JSON file (line {exc.lineno}: {exc.msg})") from None
     return _from_dict(data, str(path))
-
-
-def _plain(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
 
 
 def _finite(v: Any) -> float | None:
