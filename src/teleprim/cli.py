@@ -82,11 +82,12 @@ class _Progress:
 def learn(demos, output, kind, method, components, seed, samples, reference, alignment, phases, quiet) -> None:
     """Learn a motion primitive from demonstrations."""
     from teleprim.data.demos import load_demos
+    from teleprim.learning.learn import MAX_ITER
     from teleprim.learning.learn import learn as learn_model
     from teleprim.learning.phases import phases_table
 
     loaded = load_demos(demos)
-    with _Progress(not quiet, 100) as progress:
+    with _Progress(not quiet, MAX_ITER) as progress:
         model = learn_model(loaded, kind=kind, method=method, components=components, seed=seed,
                             n_samples=samples, reference=reference, alignment=alignment,
                             progress=progress)

@@ -9,7 +9,7 @@ import numpy as np
 
 from teleprim.data.demos import Demo, check_same_dofs
 from teleprim.dmp.phase import KINDS, make_phase
-from teleprim.dmp.transform import ALPHA_X
+from teleprim.dmp.transform import ALPHA_X, smooth_derivatives
 from teleprim.errors import TeleprimError
 from teleprim.learning.async_em import ALIGNMENTS, fit_async_em, initial_alignment
 from teleprim.learning.baselines import dtw_align, fit_aligned_gmm
@@ -18,6 +18,8 @@ from teleprim.learning.model import METHODS, Primitive
 
 #: Default samples per demo after re-sampling.
 N_SAMPLES = 1000
+#: Default cap on EM iterations (alignment and reproduction were the same at 10 and 100).
+MAX_ITER = 30
 #: Covariance regularisation, relative to each dimension's variance in the data.
 REG_RELATIVE = 1e-4
 
@@ -28,8 +30,6 @@ def count_segments(X: np.ndarray, t: np.ndarray, rest: float = 0.2) -> int:
     A DOF's stretch ends where its velocity changes sign or drops below ``rest`` × its peak
     speed; stretches of different DOFs that overlap in time count once per DOF.
     """
-    from teleprim.dmp.transform import smooth_derivatives
-
     _, xd, _ = smooth_derivatives(t, X, window=0.3)
     total = 0
     for d in range(X.shape[1]):
@@ -68,7 +68,7 @@ def learn(
     n_samples: int = N_SAMPLES,
     reference: int | None = None,
     alignment: str = "sequence",
-    max_iter: int = 30,
+    max_iter: int = MAX_ITER,
     tol: float = 1e-3,
     window: float = 0.15,
     alpha_x: float = ALPHA_X,

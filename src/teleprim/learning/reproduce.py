@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from teleprim.dmp.transform import DmpIntegrator, acceleration
-from teleprim.numerics.gmm import TWO_PI, wrap_phase
+from teleprim.numerics.gmm import wrap_phase
 
 #: Demonstrated band for position feedback, in standard deviations.
 BAND = 2.0
@@ -250,4 +250,4 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
     return Rollout(np.asarray(ts), s_arr, np.asarray(Xs), np.asarray(Vs), float(ss[0]))
 
 
-__all__ = ["Rollout", "Frame", "make_frame", "forcing", "infer_start_phase", "rollout", "TWO_PI"]
+__all__ = ["Rollout", "Frame", "make_frame", "forcing", "infer_start_phase", "rollout"]
