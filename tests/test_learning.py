@@ -17,7 +17,7 @@ from teleprim.learning.async_em import initial_alignment, monotone_path
 from teleprim.learning.phases import demo_progress
 from teleprim.sim.rig import evaluate_path
 
-SEEDS = [0, 1, 2, 4, 5]
+SEEDS = [0, 1, 2, 3, 4]
 
 
 @pytest.fixture(scope="module")
