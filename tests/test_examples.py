@@ -1,0 +1,32 @@
+"""The scripts under examples/ run as documented."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import teleprim
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def test_learn_from_csv_example(tmp_path):
+    from teleprim.data.synth import synthesize, write_dataset
+
+    paths = write_dataset(synthesize(3, seed=1), tmp_path / "demos")
+    out = subprocess.run([sys.executable, str(EXAMPLES / "learn_from_csv.py"), *map(str, paths)],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "reference demo" in out.stdout
+    model = teleprim.load_model(tmp_path / "model.json")
+    assert model.names == ("x", "y", "z") and model.training["sources"] == [str(p) for p in paths]
+
+
+def test_learn_from_csv_example_reports_bad_input(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x\n0,1\n")
+    out = subprocess.run([sys.executable, str(EXAMPLES / "learn_from_csv.py"), str(bad), str(bad)],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert out.returncode != 0 and "bad.csv" in out.stderr and "Traceback" not in out.stderr
+    assert not (tmp_path / "model.json").exists()
