@@ -27,6 +27,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from conftest import reaching_demos
 
 import teleprim
 from teleprim.cli import main
@@ -65,26 +66,15 @@ def read_table(path) -> tuple[list[str], np.ndarray]:
 
 
 def point_to_point(directory: Path, seed: int = 1) -> list[Path]:
-    """Three reaching demos from about (0, 0) to about (10, 5), each with its own timing and
-    sampling rate, written as CSV (columns t, a, b)."""
-    rng = np.random.default_rng(seed)
+    """Three reaching demos (see ``conftest.reaching_demos``) written as CSV (columns t, a, b)."""
     directory.mkdir(parents=True, exist_ok=True)
     paths = []
-    for i, (T, rate, t0) in enumerate([(2.0, 100, 0.0), (2.6, 100, 5.0), (3.1, 50, 0.25)]):
-        t = t0 + np.arange(int(T * rate) + 1) / rate
-        v = (t - t0) / T
-        w = v + 0.15 * (i - 1) * np.sin(np.pi * v) / np.pi  # a demo-specific time warp
-        mj = w**3 * (10 - 15 * w + 6 * w**2)
-        start = rng.normal(0.0, 0.2, 2)
-        goal = np.array([10.0, 5.0]) + rng.normal(0.0, 0.2, 2)
-        X = start + (goal - start) * mj[:, None]
-        X[:, 1] += 2.0 * np.sin(np.pi * w) ** 2
-        X += rng.normal(0.0, 0.005, X.shape)
+    for i, demo in enumerate(reaching_demos(seed=seed, offsets=True)):
         path = directory / f"reach_{i}.csv"
         with open(path, "w", newline="") as handle:
             writer = csv.writer(handle)
             writer.writerow(["t", "a", "b"])
-            writer.writerows([[f"{v:.10g}" for v in (ti, *row)] for ti, row in zip(t, X)])
+            writer.writerows([[f"{v:.10g}" for v in (ti, *row)] for ti, row in zip(demo.t, demo.X)])
         paths.append(path)
     return paths
 

@@ -11,6 +11,7 @@ import os
 
 import numpy as np
 import pytest
+from conftest import reaching_demos
 
 import teleprim
 from teleprim import TeleprimError
@@ -22,20 +23,7 @@ OLD = '{"old": "content"}\n'
 
 def point_to_point_demos(n_demos: int = 3, seed: int = 1) -> list[teleprim.Demo]:
     """Reaching movements from about (0, 0) to about (10, 5) with their own timing."""
-    rng = np.random.default_rng(seed)
-    demos = []
-    for i, (T, rate) in enumerate([(2.0, 100), (2.6, 100), (3.1, 50)][:n_demos]):
-        t = np.arange(int(T * rate) + 1) / rate
-        v = t / T
-        w = v + 0.15 * (i - 1) * np.sin(np.pi * v) / np.pi  # a demo-specific time warp
-        mj = w**3 * (10 - 15 * w + 6 * w**2)
-        start = rng.normal(0.0, 0.2, 2)
-        goal = np.array([10.0, 5.0]) + rng.normal(0.0, 0.2, 2)
-        X = start + (goal - start) * mj[:, None]
-        X[:, 1] += 2.0 * np.sin(np.pi * w) ** 2
-        X += rng.normal(0.0, 0.005, X.shape)
-        demos.append(teleprim.Demo(t=t, X=X, names=("a", "b"), source=f"reach-{i}"))
-    return demos
+    return reaching_demos(n_demos, seed)
 
 
 @pytest.fixture(scope="module")
