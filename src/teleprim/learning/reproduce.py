@@ -112,7 +112,11 @@ def forcing(model, x_model: np.ndarray, s: np.ndarray, feedback: bool = True) ->
     reg = model.forcing_regressor
     F_at = reg.predict(Xin)[..., 0]
     F_c = reg.predict(Xc)[..., 0]
-    dx = xin - xbar
+    return _feedback(model, F_at, F_c, xin - xbar).T
+
+
+def _feedback(model, F_at: np.ndarray, F_c: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """Forcing term at a clipped offset ``dx`` from the envelope, shapes (D, N)."""
     # Secant slope of F in x, capped so that feedback cancels at most (1 - STIFFNESS_FLOOR)
     # of the spring alpha*beta (and adds at most twice it): the closed loop stays stable.
     ab = model.alpha_x * model.beta_x / np.abs(model.amplitude)[:, None]
@@ -120,7 +124,66 @@ def forcing(model, x_model: np.ndarray, s: np.ndarray, feedback: bool = True) ->
     with np.errstate(divide="ignore", invalid="ignore"):
         slope = np.where(np.abs(dx) > 1e-12, (F_at - F_c) / dx, 0.0) * sign
     slope = np.clip(slope, -2.0 * ab, (1.0 - STIFFNESS_FLOOR) * ab)
-    return (F_c + sign * slope * dx).T
+    return F_c + sign * slope * dx
+
+
+class ForcingField:
+    """:func:`forcing` at one position and phase per call, for control loops and rollouts.
+
+    Same values as :func:`forcing` (tested to 1e-12) at a fraction of its per-call cost.
+
+    Parameters
+    ----------
+    model : Primitive
+    feedback : bool
+    compiled : bool
+        Use the numba kernel (:mod:`teleprim.numerics.compiled`); ``False`` runs the numpy
+        twin, which is the reference.
+    """
+
+    def __init__(self, model, feedback: bool = True, compiled: bool = True) -> None:
+        self.model = model
+        self.feedback = feedback
+        self.compiled = compiled
+        self._phase_only = not model.has_position
+        self._forcing = model.forcing_regressor
+        self._envelope = None if self._phase_only else model.envelope_regressor
+        D = model.n_dofs
+        self._s_in = np.empty((1, D, 1))
+        ab = model.alpha_x * model.beta_x / np.abs(model.amplitude)
+        self._sign = np.sign(model.amplitude)
+        self._slope_lo, self._slope_hi = -2.0 * ab, (1.0 - STIFFNESS_FLOOR) * ab
+        self._both = np.empty((2, D, 2))
+
+    def _gmr(self, reg, xin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.compiled:
+            return reg.predict_point_compiled(xin)
+        mean, var = reg.predict_point(xin, return_var=True)
+        return mean[..., 0], var[..., 0]
+
+    def __call__(self, x_model: np.ndarray, s: float) -> np.ndarray:
+        """Forcing terms, array shape (n_dofs,), at ``x_model`` (shape (n_dofs,)) and phase ``s``."""
+        self._s_in[...] = s
+        if self._phase_only:
+            return self._gmr(self._forcing, self._s_in)[0][0]
+        mean, var = self._gmr(self._envelope, self._s_in)
+        xbar = mean[0]
+        both = self._both
+        both[:, :, 1] = s
+        if not self.feedback:
+            both[0, :, 0] = xbar
+            return self._gmr(self._forcing, both[:1])[0][0]
+        half = BAND * np.sqrt(var[0])
+        xc = np.minimum(np.maximum(x_model, xbar - half), xbar + half)
+        # Both regressions in one call: at the clipped position and at the envelope.
+        both[0, :, 0], both[1, :, 0] = xc, xbar
+        F = self._gmr(self._forcing, both)[0]
+        # _feedback for one point, without its errstate context (a few µs per call).
+        dx = xc - xbar
+        moved = np.abs(dx) > 1e-12
+        slope = (F[0] - F[1]) / np.where(moved, dx, 1.0) * self._sign
+        slope = np.minimum(np.maximum(slope, self._slope_lo), self._slope_hi) * moved
+        return F[1] + self._sign * slope * dx
 
 
 def infer_start_phase(model, x0: np.ndarray, v0: np.ndarray | None = None, samples: int = 1300,
@@ -228,9 +291,10 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
     if model.method == "dtw-gmr":
         return _gmr_rollout(model, x, frame, s, tau, dt, cycles)
     integrator = DmpIntegrator(model.alpha_x, model.beta_x, tau, dt)
+    field = ForcingField(model, feedback)
     ts, ss, Xs, Vs = [0.0], [s], [x.copy()], [v * tau]
     for i in range(1, n_steps + 1):
-        F = forcing(model, frame.to_model(model, x)[None, :], np.array([s]), feedback)[0]
+        F = field(frame.to_model(model, x), s)
         x, v = integrator.step(x, v, F, frame.goal, frame.amplitude)
         s = ph.advance(s, dt, tau)
         if model.kind == "discrete":
@@ -250,4 +314,4 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
     return Rollout(np.asarray(ts), s_arr, np.asarray(Xs), np.asarray(Vs), float(ss[0]))
 
 
-__all__ = ["Rollout", "Frame", "make_frame", "forcing", "infer_start_phase", "rollout"]
+__all__ = ["Rollout", "Frame", "ForcingField", "make_frame", "forcing", "infer_start_phase", "rollout"]

@@ -41,6 +41,16 @@ class StackedRegressor:
             np.log(np.diagonal(self.prec_chol_in, axis1=2, axis2=3)).sum(-1)
             - 0.5 * n_in * np.log(TWO_PI)
         )  # (D, K)
+        self._log_const = self._log_norm + self.log_priors  # (D, K)
+        self._kernel_args = None
+        # predict_point works on (D, K) planes: one per input/output pair, contiguous.
+        self._P = [[np.ascontiguousarray(self.prec_chol_in[..., i, j]) for j in range(n_in)]
+                   for i in range(n_in)]
+        self._G = [[np.ascontiguousarray(self.gain[..., o, i]) for i in range(n_in)]
+                   for o in range(self.mean_out.shape[-1])]
+        self._mu_in = [np.ascontiguousarray(self.mean_in[..., i]) for i in range(n_in)]
+        self._mu_out = [np.ascontiguousarray(self.mean_out[..., o]) for o in range(self.mean_out.shape[-1])]
+        self._var_out = [np.ascontiguousarray(self.cond_var[..., o]) for o in range(self.mean_out.shape[-1])]
 
     @property
     def n_stack(self) -> int:
@@ -65,6 +75,79 @@ class StackedRegressor:
         lg = self._log_norm[:, :, None] - 0.5 * np.einsum("dknj,dknj->dkn", y, y)
         lg = np.swapaxes(lg, 1, 2) + self.log_priors[:, None, :]
         return lg - logsumexp(lg, axis=2, keepdims=True), diff
+
+    def predict_point(self, xin: np.ndarray, return_var: bool = False):
+        """:meth:`predict` for a single input row per stack entry, with less overhead.
+
+        A control loop asks for one row per cycle; the batched path's 4-D intermediates and
+        scipy's ``logsumexp`` then cost more than the arithmetic (about 5x here).
+
+        Parameters
+        ----------
+        xin : array, shape (D, I) or (P, D, I)
+            One row per stack entry (or ``P`` of them).
+
+        Returns
+        -------
+        mean : array, shape (D, O) or (P, D, O)
+        var : array, same shape as ``mean``, only with ``return_var``
+        """
+        n_in, n_out = len(self._mu_in), len(self._mu_out)
+        diff = []
+        for i in range(n_in):
+            d = xin[..., i, None] - self._mu_in[i]  # (..., D, K)
+            if self.circ_in[i]:
+                d = wrap_angle(d)
+            diff.append(d)
+        q = 0.0
+        for j in range(n_in):
+            y = diff[0] * self._P[0][j]
+            for i in range(1, n_in):
+                y = y + diff[i] * self._P[i][j]
+            q = q + y * y
+        lg = self._log_const - 0.5 * q
+        w = np.exp(lg - lg.max(axis=-1, keepdims=True))
+        w /= w.sum(axis=-1, keepdims=True)  # the max term is 1, so the sum is >= 1
+        mean = np.empty(xin.shape[:-1] + (n_out,))
+        var = np.empty_like(mean) if return_var else None
+        for o in range(n_out):
+            cm = self._mu_out[o] + diff[0] * self._G[o][0]
+            for i in range(1, n_in):
+                cm = cm + diff[i] * self._G[o][i]
+            if self.circ_out[o]:
+                mean[..., o] = wrap_phase(np.arctan2((w * np.sin(cm)).sum(-1), (w * np.cos(cm)).sum(-1)))
+            else:
+                mean[..., o] = (w * cm).sum(axis=-1)
+            if return_var:
+                second = (w * (self._var_out[o] + cm * cm)).sum(axis=-1)
+                var[..., o] = np.maximum(second - mean[..., o] ** 2, 0.0)
+        return (mean, var) if return_var else mean
+
+    def predict_point_compiled(self, xin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict_point` by the compiled kernel, for one output dimension.
+
+        Parameters
+        ----------
+        xin : array, shape (P, D, I)
+
+        Returns
+        -------
+        mean, var : array, shape (P, D)
+        """
+        if self.mean_out.shape[-1] != 1 or self.circ_out.any():
+            raise ValueError("the compiled kernel serves one non-circular output")
+        from teleprim.numerics.compiled import gmr_point
+
+        if self._kernel_args is None:
+            self._kernel_args = (
+                np.ascontiguousarray(self._log_const), np.ascontiguousarray(self.mean_in),
+                np.ascontiguousarray(self.prec_chol_in), np.ascontiguousarray(self.mean_out[..., 0]),
+                np.ascontiguousarray(self.gain[..., 0, :]), np.ascontiguousarray(self.cond_var[..., 0]),
+                np.ascontiguousarray(self.circ_in, dtype=np.bool_))
+        mean = np.empty(xin.shape[:2])
+        var = np.empty(xin.shape[:2])
+        gmr_point(np.ascontiguousarray(xin, dtype=float), *self._kernel_args, mean, var)
+        return mean, var
 
     def predict(self, Xin: np.ndarray, return_var: bool = False):
         """Conditional means (and variances) for each stack entry and input row.

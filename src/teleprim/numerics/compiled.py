@@ -1,0 +1,255 @@
+"""Compiled kernels for the 1 kHz control step (numba).
+
+A control step evaluates a few hundred small Gaussians. In numpy each of the ~150 array
+operations that takes costs a microsecond or two of call overhead, far more than its
+arithmetic: a step measured 130 µs without and 400-600 µs with a clock re-estimation
+(``bench/agent_step.py``), against a budget of 250 µs at p99. These kernels do the same
+arithmetic in loops. Each has a numpy twin that stays the reference (tests compare them):
+
+- :func:`gmr_point`: :meth:`teleprim.numerics.stacked.StackedRegressor.predict_point` for
+  one output dimension;
+- :func:`window_argmax`: :meth:`teleprim.sharing.clock.PhaseLikelihood.argmax_window`.
+
+Compiled on first use and cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True)
+def gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, mean, var):  # pragma: no cover
+    """GMR of one output given ``I`` inputs, per stack entry, for ``P`` input rows.
+
+    Parameters
+    ----------
+    xin : array, shape (P, D, I)
+    log_const : array, shape (D, K)
+        ``log prior + log normaliser`` of each component's input marginal.
+    mu_in : array, shape (D, K, I)
+    prec : array, shape (D, K, I, I)
+        Cholesky factors of the input precisions (``y = diff @ prec``).
+    mu_out, var_out : array, shape (D, K)
+        Output mean and conditional variance per component.
+    gain : array, shape (D, K, I)
+        Regression of the output on the inputs per component.
+    circ_in : array of bool, shape (I,)
+        Inputs that are angles.
+    mean, var : array, shape (P, D)
+        Filled with the conditional mean and variance.
+    """
+    P, D, n_in = xin.shape
+    K = log_const.shape[1]
+    lg = np.empty(K)
+    cm = np.empty(K)
+    diff = np.empty(n_in)
+    for p in range(P):
+        for d in range(D):
+            top = -np.inf
+            for k in range(K):
+                for i in range(n_in):
+                    v = xin[p, d, i] - mu_in[d, k, i]
+                    if circ_in[i]:
+                        v -= TWO_PI * np.round(v / TWO_PI)
+                    diff[i] = v
+                q = 0.0
+                for j in range(n_in):
+                    y = 0.0
+                    for i in range(n_in):
+                        y += diff[i] * prec[d, k, i, j]
+                    q += y * y
+                c = mu_out[d, k]
+                for i in range(n_in):
+                    c += gain[d, k, i] * diff[i]
+                cm[k] = c
+                lg[k] = log_const[d, k] - 0.5 * q
+                if lg[k] > top:
+                    top = lg[k]
+            wsum = 0.0
+            m = 0.0
+            second = 0.0
+            for k in range(K):
+                w = math.exp(lg[k] - top)
+                wsum += w
+                m += w * cm[k]
+                second += w * (var_out[d, k] + cm[k] * cm[k])
+            m /= wsum
+            mean[p, d] = m
+            var[p, d] = max(second / wsum - m * m, 0.0)
+
+
+@njit(cache=True)
+def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular):  # pragma: no cover
+    """The kept components' log-likelihood at window position ``u``, summed over DOFs."""
+    total = 0.0
+    for d in range(log_c.shape[0]):
+        top = -np.inf
+        for n in range(n_keep[d]):
+            k = keep[d, n]
+            z = _gap(u - rel[d, k], circular) / sd[d, k]
+            t = log_c[d, k] - 0.5 * z * z
+            if t > top:
+                top = t
+        acc = 0.0
+        for n in range(n_keep[d]):
+            k = keep[d, n]
+            z = _gap(u - rel[d, k], circular) / sd[d, k]
+            acc += math.exp(log_c[d, k] - 0.5 * z * z - top)
+        total += top + math.log(acc)
+    return total
+
+
+@njit(cache=True)
+def _gap(du, circular):  # pragma: no cover
+    """``du``, or for angles its nearest copy: a far component's nearest copy differs
+    across a wide window."""
+    if circular:
+        if du > math.pi:
+            du -= TWO_PI
+        elif du < -math.pi:
+            du += TWO_PI
+    return du
+
+
+@njit(cache=True)
+def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circular, s0, step,
+                  lookback, n_ahead, forward, prior_sd, prune, coarse_nats):  # pragma: no cover
+    """Best sample of the clock window, by the coarse-to-fine search of ``argmax_window``.
+
+    The window's samples are ``s0 + sign * step * (i - lookback)`` for ``i = 0 .. lookback +
+    n_ahead`` (``sign`` +1 if ``forward``); the log-prior is ``-0.5 ((i - lookback) step /
+    prior_sd)^2``. See :meth:`teleprim.sharing.clock.PhaseLikelihood.argmax_window` for the
+    argument that the coarse pass cannot miss the best sample.
+
+    Returns
+    -------
+    best : int
+        Index ``i`` of the best sample.
+    f_best, f_zero : float
+        Log-posterior at the best sample and at the clock itself (``i = lookback``).
+    """
+    D, K = mu_x.shape
+    M = lookback + n_ahead + 1
+    width = step * (M - 1)
+    # Window position j runs along the phase: j = i going forward, j = M - 1 - i going back.
+    log_c = np.empty((D, K))
+    rel = np.empty((D, K))
+    peak = np.empty((D, K))
+    start = s0 - lookback * step if forward else s0 - n_ahead * step
+    for d in range(D):
+        for k in range(K):
+            dx = x_op[d] - mu_x[d, k]
+            log_c[d, k] = log_cx[d, k] - 0.5 * dx * dx / var_x[d, k] + log_norm_s[d, k]
+            r = mu_s[d, k] + gain[d, k] * dx - start
+            if circular:
+                r = r - TWO_PI * math.floor(r / TWO_PI)
+                if r > 0.5 * (width + TWO_PI):
+                    r -= TWO_PI
+            rel[d, k] = r
+            gap = max(max(-r, r - width), 0.0)
+            g = gap / sd_s[d, k]
+            peak[d, k] = log_c[d, k] - 0.5 * g * g
+    # Prior in window positions: zero at the clock's own sample.
+    j_zero = lookback if forward else n_ahead
+    inv_prior = step / prior_sd
+
+    def prior(j):
+        a = (j - j_zero) * inv_prior
+        return -0.5 * a * a
+
+    # A value the posterior reaches: at the samples nearest each DOF's best component.
+    all_k = np.empty((D, K), dtype=np.int64)
+    n_all = np.empty(D, dtype=np.int64)
+    for d in range(D):
+        n_all[d] = K
+        for k in range(K):
+            all_k[d, k] = k
+    reached = -np.inf
+    for d in range(D):
+        b = 0
+        for k in range(1, K):
+            if peak[d, k] > peak[d, b]:
+                b = k
+        pos = min(max(rel[d, b], 0.0), width)
+        j = int(round(pos / step))
+        j = min(max(j, 0), M - 1)
+        v = prior(j) + _log_likelihood_at(step * j, log_c, rel, sd_s, all_k, n_all, circular)
+        if v > reached:
+            reached = v
+    upper = np.empty(D)
+    for d in range(D):
+        top = -np.inf
+        for k in range(K):
+            if peak[d, k] > top:
+                top = peak[d, k]
+        acc = 0.0
+        for k in range(K):
+            acc += math.exp(peak[d, k] - top)
+        upper[d] = top + math.log(acc)
+    total_upper = upper.sum()
+    keep = np.empty((D, K), dtype=np.int64)
+    n_keep = np.zeros(D, dtype=np.int64)
+    curvature = 1.0 / (prior_sd * prior_sd)
+    for d in range(D):
+        others = total_upper - upper[d]
+        best_k = 0
+        worst_var = np.inf
+        for k in range(K):
+            if peak[d, k] > peak[d, best_k]:
+                best_k = k
+            if peak[d, k] + others >= reached - prune:
+                keep[d, n_keep[d]] = k
+                n_keep[d] += 1
+        if n_keep[d] == 0:
+            keep[d, 0] = best_k
+            n_keep[d] = 1
+        for n in range(n_keep[d]):
+            v = sd_s[d, keep[d, n]] ** 2
+            if v < worst_var:
+                worst_var = v
+        curvature += 1.0 / worst_var
+    # Coarse pass, then the full grid around every coarse point that could hide the best.
+    h = math.sqrt(8.0 * coarse_nats / curvature)
+    c = int(max(1.0, min(h / step, M // 8)))
+    best_j = 0
+    f_best = -np.inf
+    if M < 64 or c < 2:
+        for j in range(M):
+            v = prior(j) + _log_likelihood_at(step * j, log_c, rel, sd_s, keep, n_keep, circular)
+            if v > f_best:
+                f_best, best_j = v, j
+    else:
+        n_coarse = (M - 1) // c + 1
+        extra = 1 if (n_coarse - 1) * c != M - 1 else 0
+        cj = np.empty(n_coarse + extra, dtype=np.int64)
+        fc = np.empty(n_coarse + extra)
+        for n in range(n_coarse):
+            cj[n] = n * c
+        if extra:
+            cj[n_coarse] = M - 1
+        f_max = -np.inf
+        for n in range(cj.size):
+            fc[n] = prior(cj[n]) + _log_likelihood_at(step * cj[n], log_c, rel, sd_s, keep, n_keep, circular)
+            if fc[n] > f_max:
+                f_max = fc[n]
+        eps = curvature * (c * step) ** 2 / 8.0 + 1e-9 * (1.0 + abs(f_max))
+        done_to = -1  # refined positions are contiguous runs: skip what is already done
+        for n in range(cj.size):
+            if fc[n] < f_max - eps:
+                continue
+            lo_j = max(cj[n] - c, done_to + 1)
+            hi_j = min(cj[n] + c, M - 1)
+            for j in range(lo_j, hi_j + 1):
+                v = prior(j) + _log_likelihood_at(step * j, log_c, rel, sd_s, keep, n_keep, circular)
+                if v > f_best:
+                    f_best, best_j = v, j
+            done_to = max(done_to, hi_j)
+    f_zero = prior(j_zero) + _log_likelihood_at(step * j_zero, log_c, rel, sd_s, keep, n_keep, circular)
+    best_i = best_j if forward else M - 1 - best_j
+    return best_i, f_best, f_zero

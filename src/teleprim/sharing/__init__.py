@@ -1,0 +1,1 @@
+"""Shared teleoperation: authority merge, agents, clock estimation."""

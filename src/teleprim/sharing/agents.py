@@ -1,0 +1,259 @@
+"""Control sharing (Eq. 3) and the two agents of Sec. 3: human- and agent-synchronized.
+
+Both agents keep a DMP state for every DOF, drive the DOFs the operator does not, and expose
+the same small interface for a control loop::
+
+    agent.reset(position)            # at the start, at the slave's position
+    v_agent = agent.step(position, dt)   # every cycle: velocities, zero on operator axes
+    v_slave = merge(gamma, v_operator, v_agent)
+
+``HumanSynchronized`` runs its clock at the learned pace; the operator adapts to it.
+``AgentSynchronized`` re-estimates its clock every cycle from the operator's axes
+(:class:`~teleprim.sharing.clock.ClockEstimator`, Table 1). Either can be switched to full
+autonomy and back at any moment: the clock then advances at the learned rate and the agent
+drives every axis; the DMP state is continuous across the switch, so the motion is too.
+
+A step never returns NaN or infinity and never exceeds the velocity limits.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from teleprim.dmp.transform import DmpIntegrator
+from teleprim.learning.reproduce import ForcingField, make_frame
+from teleprim.sharing.clock import ClockEstimator
+from teleprim.numerics.gmm import wrap_phase
+
+
+def validate_gamma(gamma: np.ndarray | float, n_dofs: int) -> np.ndarray:
+    """Per-axis dominance of the operator, each in [0, 1] (0: agent only, 1: operator only)."""
+    g = np.broadcast_to(np.asarray(gamma, dtype=float), (n_dofs,)).copy()
+    if not np.all(np.isfinite(g)) or np.any((g < 0) | (g > 1)):
+        raise ValueError(f"dominance gamma must be in [0, 1] per axis, got {g.tolist()}")
+    return g
+
+
+def merge(gamma: np.ndarray, v_operator: np.ndarray, v_agent: np.ndarray) -> np.ndarray:
+    """Eq. 3: ``v_slave = gamma v_operator + (1 - gamma) v_agent``, per axis."""
+    g = validate_gamma(gamma, np.shape(v_agent)[0])
+    return g * np.asarray(v_operator, dtype=float) + (1.0 - g) * np.asarray(v_agent, dtype=float)
+
+
+def clamp_velocity(v: np.ndarray, limit: np.ndarray | None) -> np.ndarray:
+    """Velocities clipped to ``±limit`` per axis; non-finite entries become 0."""
+    v = np.where(np.isfinite(v), v, 0.0)
+    if limit is None:
+        return v
+    return np.clip(v, -limit, limit)
+
+
+class _Agent:
+    """State and motion generation shared by both agents."""
+
+    def __init__(self, model, operator_axes: Sequence[str], tau: float = 1.0,
+                 velocity_limit: float | Sequence[float] | None = None,
+                 tracking_threshold: float | None = None, tracking_gain: float = 10.0,
+                 feedback: bool = True) -> None:
+        self.model = model
+        self.operator_dofs = np.array(sorted(model.dof_index(a) for a in operator_axes), dtype=int)
+        if len(set(self.operator_dofs.tolist())) != len(self.operator_dofs):
+            raise ValueError("operator axes repeat")
+        self.agent_mask = np.ones(model.n_dofs, dtype=bool)
+        self.agent_mask[self.operator_dofs] = False
+        if not tau > 0:
+            raise ValueError("tau must be positive")
+        self.tau = float(tau)
+        self.velocity_limit = (None if velocity_limit is None else
+                               np.broadcast_to(np.asarray(velocity_limit, dtype=float), (model.n_dofs,)).copy())
+        if self.velocity_limit is not None and not np.all(self.velocity_limit > 0):
+            raise ValueError("velocity limits must be positive")
+        self.tracking_threshold = tracking_threshold
+        self.tracking_gain = float(tracking_gain)
+        self.feedback = feedback
+        self._field = ForcingField(model, feedback)
+        self.autonomous = False
+        self._integrators: dict[float, DmpIntegrator] = {}
+        self.x = np.array(model.start, dtype=float)
+        self.v = np.zeros(model.n_dofs)
+        self.s = float(model.phase.start)
+        self.halted = False
+        self._last = None
+
+    # --- clock hooks, specialised by the two agents ----------------------------------
+    def _start_clock(self, position: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _advance_clock(self, position: np.ndarray, dt: float) -> None:
+        raise NotImplementedError
+
+    def _learned_rate(self, dt: float) -> None:
+        ph = self.model.phase
+        s = ph.advance(self.s, dt, self.tau)
+        self.s = s if ph.kind == "rhythmic" else max(s, ph.s_end)
+
+    # --- public interface --------------------------------------------------------------
+    @property
+    def phase(self) -> float:
+        """The agent's clock (rhythmic: wrapped into ``[0, 2π)``)."""
+        return float(wrap_phase(self.s)) if self.model.kind == "rhythmic" else float(self.s)
+
+    def set_autonomous(self, autonomous: bool) -> None:
+        """Switch full autonomy on or off; takes effect at the next step."""
+        self.autonomous = bool(autonomous)
+
+    def reset(self, position: np.ndarray) -> float:
+        """Start at the slave's ``position`` (at rest); returns the initial clock."""
+        position = self._check_position(position)
+        self.x = position.copy()
+        self.v = np.zeros(self.model.n_dofs)
+        self.frame = make_frame(self.model, self.model.start)
+        self._last = position.copy()
+        self.halted = False
+        self._start_clock(position)
+        return self.phase
+
+    def _integrator(self, dt: float) -> DmpIntegrator:
+        integ = self._integrators.get(dt)
+        if integ is None:
+            if len(self._integrators) > 8:
+                self._integrators.clear()
+            integ = self._integrators[dt] = DmpIntegrator(self.model.alpha_x, self.model.beta_x, self.tau, dt)
+        return integ
+
+    def _check_position(self, position: np.ndarray) -> np.ndarray:
+        p = np.asarray(position, dtype=float).reshape(-1)
+        if p.shape != (self.model.n_dofs,):
+            raise ValueError(f"position must have {self.model.n_dofs} entries")
+        return p
+
+    def step(self, position: np.ndarray, dt: float) -> np.ndarray:
+        """One control cycle.
+
+        Parameters
+        ----------
+        position : array, shape (n_dofs,)
+            The slave's current position.
+        dt : float
+            Seconds since the last step.
+
+        Returns
+        -------
+        v : array, shape (n_dofs,)
+            Commanded velocities: the agent's axes (every axis when autonomous), zero
+            elsewhere; finite and within the velocity limits.
+        """
+        if self._last is None:
+            raise RuntimeError("call reset(position) before step()")
+        position = self._check_position(position)
+        if not (dt > 0 and np.isfinite(dt)):
+            raise ValueError("dt must be positive")
+        if not np.all(np.isfinite(position)):
+            # A broken sensor reading: stop, and keep the state for when it recovers.
+            return np.zeros(self.model.n_dofs)
+        driven = np.ones(self.model.n_dofs, dtype=bool) if self.autonomous else self.agent_mask
+        # The operator's axes are where the operator puts them: the DMP state follows, so that
+        # a switch to autonomy starts from the slave's real position and velocity.
+        follow = ~driven
+        self.v[follow] = (position[follow] - self._last[follow]) / (dt * self.tau)
+        self.x[follow] = position[follow]
+        self._last = position.copy()
+        # Motion: forcing terms at the current clock, Eq. 1 integrated over dt.
+        F = self._field(self.frame.to_model(self.model, self.x), self.s)
+        x_new, v_new = self._integrator(dt).step(self.x, self.v, F, self.frame.goal, self.frame.amplitude)
+        if np.all(np.isfinite(x_new)) and np.all(np.isfinite(v_new)):
+            self.x[driven], self.v[driven] = x_new[driven], v_new[driven]
+        # Velocity command: the DMP's, plus a correction towards the DMP's position, which keeps
+        # a slave that lags (contact, limits) from drifting away from the primitive.
+        cmd = np.zeros(self.model.n_dofs)
+        cmd[driven] = self.tau * self.v[driven] + self.tracking_gain * (self.x[driven] - position[driven])
+        cmd = clamp_velocity(cmd, self.velocity_limit)
+        # Clock: halted while the slave cannot follow (Schaal et al. 2007), else advanced.
+        err = np.abs(self.x[driven] - position[driven])
+        self.halted = bool(self.tracking_threshold is not None and err.size and err.max() > self.tracking_threshold)
+        if not self.halted:
+            if self.autonomous:
+                self._learned_rate(dt)
+            else:
+                self._advance_clock(position, dt)
+        return cmd
+
+
+class HumanSynchronized(_Agent):
+    """Sec. 3.1: the agent runs on its own clock at the learned pace; the human adapts.
+
+    Parameters
+    ----------
+    model : Primitive
+    operator_axes : sequence of str
+        DOF names the operator drives.
+    tau : float
+        Temporal scaling of the agent's pace.
+    velocity_limit : float or sequence of float, optional
+        Per-axis bound on commanded speed (the model's units per second).
+    tracking_threshold : float, optional
+        Halt the clock while an agent axis is farther than this from the DMP's position.
+    start_phase : float, optional
+        Default: inferred from the start position (least acceleration, Sec. 2.4).
+    """
+
+    def __init__(self, model, operator_axes: Sequence[str], start_phase: float | None = None, **kwargs) -> None:
+        super().__init__(model, operator_axes, **kwargs)
+        self.start_phase = start_phase
+
+    def _start_clock(self, position: np.ndarray) -> None:
+        from teleprim.learning.reproduce import infer_start_phase
+
+        self.s = (float(self.start_phase) if self.start_phase is not None else
+                  infer_start_phase(self.model, position, frame=self.frame, tau=self.tau, feedback=self.feedback))
+
+    def _advance_clock(self, position: np.ndarray, dt: float) -> None:
+        self._learned_rate(dt)
+
+
+class AgentSynchronized(_Agent):
+    """Sec. 3.2, Table 1: the agent re-estimates its clock every cycle from the operator's axes.
+
+    Parameters
+    ----------
+    model : Primitive
+    operator_axes : sequence of str
+    window : int
+        ``N`` (paper: 4000).
+    step : float
+        ``delta`` (paper: 2e-4).
+    increment : float
+        ``Delta`` (paper: 1e-3).
+    start_samples : int
+        ``N2`` (paper: 1300).
+    sigma_s : float, optional
+        Width of the prior around the predicted clock (default ``N delta / 4``).
+    **kwargs
+        ``tau``, ``velocity_limit``, ``tracking_threshold``, as for :class:`HumanSynchronized`.
+    """
+
+    def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
+                 increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
+                 **kwargs) -> None:
+        agent_keys = ("tau", "velocity_limit", "tracking_threshold", "tracking_gain", "feedback")
+        clock_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k not in agent_keys}
+        super().__init__(model, operator_axes, **kwargs)
+        if self.operator_dofs.size == 0:
+            raise ValueError("the agent-synchronized mode needs at least one operator axis")
+        self.clock = ClockEstimator(model, self.operator_dofs, window=window, step=step,
+                                    increment=increment, start_samples=start_samples, sigma_s=sigma_s,
+                                    **clock_kwargs)
+
+    def _start_clock(self, position: np.ndarray) -> None:
+        self.s = self.clock.start(position)
+
+    def _advance_clock(self, position: np.ndarray, dt: float) -> None:
+        # After autonomy, the estimator continues from where the clock is now.
+        self.clock.s = self.s
+        self.s = self.clock.update(position, dt)
+
+    def _learned_rate(self, dt: float) -> None:
+        self.clock.s = self.s
+        self.s = self.clock.advance_learned(dt, self.tau)

@@ -1,0 +1,529 @@
+"""The agent's clock, re-estimated every cycle from the operator's axes (Sec. 3.2, Table 1).
+
+For each operator DOF ``d`` the model's ``(x_d, s)`` marginal is a mixture of bivariate
+Gaussians. At a fixed position each component factorises into a constant (the density of
+``x_d`` under the component) times a one-dimensional Gaussian in ``s`` (the conditional of
+the phase given ``x_d``). So the likelihood of the whole window of phases costs a few 1-D
+Gaussians per *relevant* component, and a component is relevant only if its best value
+inside the window is within ``PRUNE_NATS`` of a value the mixture is known to reach there.
+Everything is in log space.
+
+Readings of the paper that the code makes explicit (the README lists them too):
+
+- **Prior.** ``N(s; s, sigma_s^2)`` is a constant as printed; it is read as a Gaussian around
+  the predicted clock ``s_cur`` with width ``sigma_s``.
+- **Behind.** When the best sample lies behind the clock, the text keeps the clock and adds
+  ``Delta`` (``s_cur + Delta``); Table 1 writes ``s_samp^o + Delta``, i.e. ``s_cur - delta +
+  Delta``. The text's reading is used; the clock never runs backwards.
+- **Average increment.** ``Step_sum / l`` is read as the average advance of the estimate
+  per cycle ("the average increment of the clock signal values observed from the previous
+  time steps"). Table 1's literal ``s_best - s_cur`` (measured from the *predicted* clock)
+  converges to half the operator's rate wherever the likelihood is flat; it is available as
+  ``average="corrections"``.
+- **Control rate.** ``delta`` and ``Delta`` are per re-estimation at ``period`` seconds (default
+  0.01 s, the rate of the demonstrations the paper's values suit). A loop at another rate
+  scales both by ``dt / period``: at 1 kHz the unscaled ``Delta = 1e-3`` rad per cycle is
+  already three times the learned pace of a 20 s cycle, and a clock ahead of the operator
+  would never be caught up.
+- **Outside the demonstrations.** When every operator DOF is more than ``outside`` standard
+  deviations from every component, the likelihood carries no information about the clock,
+  and the clock *holds*: an agent that kept advancing would drive its axes on while the
+  operator does something it has never seen.
+- **Start.** The initial clock is the maximum likelihood over ``N2`` phases using all DOFs;
+  phases within ``start_tolerance`` nats of the best are ties, and the earliest wins. A
+  repetitive task visits its rest positions several times (the peg is above hole 1 at the
+  start, after the first insertion and at the end), and a cycle starts at its beginning.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import logsumexp
+
+from teleprim.numerics.gmm import TWO_PI, wrap_angle, wrap_phase
+
+_LOG_2PI = float(np.log(TWO_PI))
+#: Components whose best value in the window lies this far below a value the mixture reaches
+#: there change the log-likelihood by less than e^-30 where it matters: they are skipped.
+PRUNE_NATS = 30.0
+#: Error bound of the coarse pass of :meth:`PhaseLikelihood.argmax_window`, in nats.
+COARSE_NATS = 0.05
+
+
+def _lse(a: np.ndarray, axis: int) -> np.ndarray:
+    """``log sum exp`` along ``axis``; scipy's costs ~100 µs of overhead per call here."""
+    top = a.max(axis=axis, keepdims=True)
+    top = np.where(np.isfinite(top), top, 0.0)
+    return np.log(np.exp(a - top).sum(axis=axis)) + np.squeeze(top, axis=axis)
+
+
+class PhaseLikelihood:
+    """``sum_d log p(x_d, s)`` over a set of DOFs, fast for many ``s`` at one position.
+
+    Parameters
+    ----------
+    model : Primitive
+    dofs : sequence of int
+        DOF indices whose ``(x_d, s)`` marginals enter the product.
+    """
+
+    def __init__(self, model, dofs: Sequence[int]) -> None:
+        self.dofs = np.asarray(list(dofs), dtype=int)
+        self.circular = model.kind == "rhythmic"
+        margs = [model.dof_marginal(int(d), with_forcing=False) for d in self.dofs]
+        self.log_w = np.stack([np.log(np.maximum(g.priors, 1e-300)) for g in margs])  # (D, K)
+        mu = np.stack([g.means for g in margs])  # (D, K, 2): [x, s]
+        cov = np.stack([g.covariances for g in margs])  # (D, K, 2, 2)
+        self.mu_x, self.mu_s = mu[..., 0], mu[..., 1]
+        self.var_x = cov[..., 0, 0]
+        self.gain = cov[..., 1, 0] / self.var_x  # regression of s on x
+        self.var_s = np.maximum(cov[..., 1, 1] - cov[..., 1, 0] ** 2 / self.var_x, 1e-300)
+        self.sd_s = np.sqrt(self.var_s)
+        self._log_norm_s = -np.log(self.sd_s) - 0.5 * _LOG_2PI
+        self._log_cx = self.log_w - 0.5 * (_LOG_2PI + np.log(self.var_x))
+
+    def factors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per DOF and component, the log of the constant factor and the phase's conditional mean.
+
+        Parameters
+        ----------
+        x : array, shape (n_dofs_total,)
+
+        Returns
+        -------
+        log_c, m : array, shape (D, K)
+            ``log pi_k N(x_d; mu_x, var_x) - log(sd_s sqrt(2 pi))`` and ``E[s | x_d, k]``.
+        """
+        dx = np.asarray(x, dtype=float)[self.dofs][:, None] - self.mu_x
+        log_c = self._log_cx - 0.5 * dx * dx / self.var_x + self._log_norm_s
+        return log_c, self.mu_s + self.gain * dx
+
+    def log_likelihood(self, x: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Log-likelihood at position ``x`` of every phase in ``s``, summed over the DOFs.
+
+        Every component enters, so this is also the reference the pruned window evaluation
+        is tested against.
+
+        Parameters
+        ----------
+        x : array, shape (n_dofs_total,)
+        s : array, shape (M,)
+
+        Returns
+        -------
+        array, shape (M,)
+        """
+        log_c, m = self.factors(x)
+        s = np.asarray(s, dtype=float)
+        total = np.zeros(s.shape[0])
+        for d in range(self.dofs.size):
+            ds = s[:, None] - m[d][None, :]
+            if self.circular:
+                ds = wrap_angle(ds)
+            z = ds / self.sd_s[d][None, :]
+            total += _lse(log_c[d][None, :] - 0.5 * z * z, axis=1)
+        return total
+
+    def _relevant(self, x: np.ndarray, s0: float, lo: float, hi: float, prior: np.ndarray,
+                  u: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+        """Factors at ``x``, component means relative to the window, and the relevant components.
+
+        Returns ``log_c`` (D, K), ``rel`` (D, K): each conditional mean minus the window's start
+        ``s0 + lo`` (rhythmic: its nearest copy), and per DOF the indices of the components
+        that can lift some sample to within :data:`PRUNE_NATS` of a value reached there.
+        """
+        log_c, m = self.factors(x)
+        width = hi - lo
+        rel = m - (s0 + lo)
+        if self.circular:
+            rel = wrap_phase(rel)
+            # A copy one period down may be nearer to the window's start than the one above.
+            rel = np.where(rel > 0.5 * (width + TWO_PI), rel - TWO_PI, rel)
+        # Each component's best value inside the window (at its mean or the nearer edge).
+        gap = np.maximum(np.maximum(-rel, rel - width), 0.0)
+        peak = log_c - 0.5 * (gap / self.sd_s) ** 2
+        # A value the posterior reaches: its exact value at the samples nearest to each DOF's
+        # best component. Upper bounds of the other DOFs' terms then say which components
+        # could still lift a sample to within PRUNE_NATS of it.
+        best = rel[np.arange(rel.shape[0]), peak.argmax(axis=1)]
+        order = np.argsort(u)  # u descends for a window that runs backwards
+        cand = order[np.clip(np.searchsorted(u[order], np.clip(best, 0.0, width)), 0, u.size - 1)]
+        dz = u[cand][None, None, :] - rel[..., None]
+        if self.circular:
+            dz = wrap_angle(dz)
+        z = dz / self.sd_s[..., None]  # (D, K, C)
+        reached = float((_lse(log_c[..., None] - 0.5 * z * z, axis=1).sum(axis=0) + prior[cand]).max())
+        upper = _lse(peak, axis=1)  # (D,)
+        others = upper.sum() - upper
+        keep = []
+        for d in range(self.dofs.size):
+            k = np.flatnonzero(peak[d] + others[d] >= reached - PRUNE_NATS)
+            keep.append(k if k.size else np.array([int(np.argmax(peak[d]))]))
+        return log_c, rel, keep
+
+    def _evaluate(self, u: np.ndarray, log_c: np.ndarray, rel: np.ndarray, keep: list[np.ndarray],
+                  out: np.ndarray) -> np.ndarray:
+        """Add the relevant components' log-likelihood at window positions ``u`` to ``out``."""
+        for d, k in enumerate(keep):
+            if k.size == 1:
+                du = u - rel[d, k[0]]
+                zb = (wrap_angle(du) if self.circular else du) * (1.0 / self.sd_s[d, k[0]])
+                out += log_c[d, k[0]] - 0.5 * zb * zb
+                continue
+            # (k, M) layout: reductions over the short axis run as elementwise row operations.
+            # Angles: a far component's nearest copy differs across a wide window.
+            du = u[None, :] - rel[d, k][:, None]
+            z = (wrap_angle(du) if self.circular else du) / self.sd_s[d, k][:, None]
+            t = log_c[d, k][:, None] - 0.5 * z * z
+            top = t.max(axis=0)
+            out += top + np.log(np.exp(t - top).sum(axis=0))
+        return out
+
+    def window(self, x: np.ndarray, s0: float, offsets: np.ndarray,
+               log_prior: np.ndarray | None = None) -> np.ndarray:
+        """Log-likelihood (plus an optional log-prior) of every phase ``s0 + offsets``.
+
+        Components that cannot matter near the window's maximum are skipped (see
+        :data:`PRUNE_NATS`): the values are exact there, lower bounds elsewhere.
+
+        Parameters
+        ----------
+        x : array, shape (n_dofs_total,)
+        s0 : float
+            Where the window is anchored (unwrapped for rhythmic models).
+        offsets : array, shape (M,)
+            Monotone sample offsets from ``s0``, spanning less than a period.
+        log_prior : array, shape (M,), optional
+
+        Returns
+        -------
+        array, shape (M,)
+        """
+        u, lo, hi, prior = self._frame(offsets, log_prior)
+        log_c, rel, keep = self._relevant(x, s0, lo, hi, prior, u)
+        return self._evaluate(u, log_c, rel, keep, prior.copy())
+
+    @staticmethod
+    def _frame(offsets: np.ndarray, log_prior: np.ndarray | None):
+        offsets = np.asarray(offsets, dtype=float)
+        lo, hi = float(offsets.min()), float(offsets.max())
+        prior = np.zeros(offsets.shape[0]) if log_prior is None else np.asarray(log_prior, dtype=float)
+        return offsets - lo, lo, hi, prior
+
+    def best_in_window(self, x: np.ndarray, s0: float, step: float, lookback: int, ahead: int,
+                       forward: bool, prior_sd: float, compiled: bool = True) -> tuple[int, float, float]:
+        """The clock window's best sample, as an offset in steps from ``s0``.
+
+        The window holds ``s0 + sign * step * n`` for ``n = -lookback .. ahead`` (``sign`` +1
+        when ``forward``), under the log-prior ``-0.5 (n step / prior_sd)^2``.
+
+        Returns
+        -------
+        n : int
+            Offset of the best sample, in steps (negative: behind ``s0``).
+        f_best, f_zero : float
+            Log-posterior at the best sample and at ``s0`` itself.
+        """
+        if compiled:
+            from teleprim.numerics.compiled import window_argmax
+
+            xd = np.ascontiguousarray(np.asarray(x, dtype=float)[self.dofs])
+            i, f_best, f_zero = window_argmax(
+                xd, self.mu_x, self.var_x, self._log_cx, self.gain, self.mu_s, self.sd_s,
+                self._log_norm_s, self.circular, float(s0), float(step), int(lookback), int(ahead),
+                bool(forward), float(prior_sd), PRUNE_NATS, COARSE_NATS)
+            return int(i) - int(lookback), float(f_best), float(f_zero)
+        units = np.arange(-lookback, ahead + 1, dtype=float)
+        offsets = (1.0 if forward else -1.0) * step * units
+        prior = -0.5 * (units * step / prior_sd) ** 2
+        i = self.argmax_window(x, s0, offsets, prior, prior_sd)
+        f = self.window(x, s0, offsets[[i, lookback]], prior[[i, lookback]])
+        return i - lookback, float(f[0]), float(f[1])
+
+    def argmax_window(self, x: np.ndarray, s0: float, offsets: np.ndarray,
+                      log_prior: np.ndarray | None = None, prior_sd: float = np.inf) -> int:
+        """Index of the best sample of :meth:`window`, without evaluating every sample.
+
+        The log-posterior ``f`` is semi-concave: ``f'' >= -L`` with ``L`` the sum over DOFs of
+        the largest relevant ``1 / sd_s^2`` plus ``1 / prior_sd^2``. So near any local maximum
+        ``s*``, ``f(s) >= f(s*) - L (s - s*)^2 / 2``. On a coarse sub-grid of spacing ``h``
+        the point nearest the best ``s*`` is within ``eps = L h^2 / 8`` of ``f(s*)``; every
+        coarse point within ``eps`` of the coarse maximum is refined on the full grid over
+        ``±h``, which contains the full grid's best sample. Same answer as
+        ``argmax(window(...))``, for a few hundred evaluations instead of ``M K``.
+
+        Parameters
+        ----------
+        offsets : array, shape (M,)
+            Evenly spaced, monotone.
+        log_prior : array, shape (M,), optional
+            A Gaussian log-prior over the samples (or None).
+        prior_sd : float
+            Its standard deviation, in the units of ``offsets``.
+        """
+        u, lo, hi, prior = self._frame(offsets, log_prior)
+        M = u.size
+        log_c, rel, keep = self._relevant(x, s0, lo, hi, prior, u)
+        if M < 64:
+            return int(np.argmax(self._evaluate(u, log_c, rel, keep, prior.copy())))
+        spacing = abs(float(offsets[1] - offsets[0]))
+        curvature = sum(float(np.max(1.0 / self.var_s[d, k])) for d, k in enumerate(keep)) + prior_sd ** -2.0
+        # Coarse spacing with an error bound of COARSE_NATS: the tighter the bound, the more
+        # coarse points; the looser, the more of them are refined.
+        h = np.sqrt(8.0 * COARSE_NATS / curvature)
+        c = int(max(1, min(h / spacing, M // 8)))
+        if c < 2:
+            return int(np.argmax(self._evaluate(u, log_c, rel, keep, prior.copy())))
+        coarse = np.arange(0, M, c)
+        if coarse[-1] != M - 1:
+            coarse = np.append(coarse, M - 1)
+        fc = self._evaluate(u[coarse], log_c, rel, keep, prior[coarse].copy())
+        eps = curvature * (c * spacing) ** 2 / 8.0 + 1e-9 * (1.0 + abs(float(fc.max())))
+        picks = coarse[fc >= fc.max() - eps]
+        mask = np.zeros(M, dtype=bool)
+        for p in picks:
+            mask[max(p - c, 0):p + c + 1] = True
+        fine = np.flatnonzero(mask)
+        ff = self._evaluate(u[fine], log_c, rel, keep, prior[fine].copy())
+        return int(fine[int(np.argmax(ff))])
+
+
+@dataclass
+class ClockState:
+    """The estimator's state of Table 1, explicit so that a loop can log or restore it.
+
+    Attributes
+    ----------
+    s : float
+        The clock (unwrapped for rhythmic models).
+    step_sum : float
+        ``Step_sum``: accumulated advance.
+    count : int
+        ``l``: re-estimations so far.
+    last_best : float or None
+        The previous maximum-likelihood sample (for the average of increments).
+    held : bool
+        The last update held the clock (operator outside the demonstrations).
+    behind : bool
+        The last update found the best sample behind the clock (``Delta`` branch).
+    rate : float
+        Predicted advance per ``period`` until the next re-estimation.
+    elapsed : float
+        Seconds since the last re-estimation.
+    """
+
+    s: float
+    step_sum: float = 0.0
+    count: int = 0
+    last_best: float | None = None
+    held: bool = False
+    behind: bool = False
+    rate: float = 0.0
+    elapsed: float = 0.0
+
+
+class ClockEstimator:
+    """The clock of the agent-synchronized mode (Table 1).
+
+    Parameters
+    ----------
+    model : Primitive
+    operator_dofs : sequence of int
+        DOFs the operator drives.
+    window : int
+        ``N``: samples ahead of the clock in each re-estimation (paper: 4000).
+    step : float
+        ``delta``: spacing of the samples per ``period`` (paper: 2e-4; phase units: radians
+        for rhythmic, the canonical variable for discrete).
+    increment : float
+        ``Delta``: advance per ``period`` when the estimate falls behind (paper: 1e-3).
+    start_samples : int
+        ``N2``: phases over the whole range for the initial clock (paper: 1300).
+    sigma_s : float, optional
+        Width of the prior around the predicted clock, per ``period``; default a quarter of
+        the window (``N delta / 4``). Scaled with the window.
+    outside : float
+        Standard deviations beyond which a position counts as outside the demonstrations.
+    period : float or None
+        Control period (s) that ``step``, ``increment`` and ``sigma_s`` are given for; each
+        update scales them by ``dt / period``. ``None``: use them as given at any rate.
+    average : {"increments", "corrections"}
+        What ``Step_sum`` accumulates (see the module docstring).
+    start_tolerance : float
+        Log-likelihood (nats) within which start phases count as ties (earliest wins).
+    rate_prior : int
+        Pseudo-updates at the learned pace that ``Step_sum`` and ``l`` start with (Table 1:
+        0). With none, the average increment starts at 0 and a clock whose operator rests
+        at the start never moves.
+    """
+
+    def __init__(self, model, operator_dofs: Sequence[int], window: int = 4000, step: float = 2e-4,
+                 increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
+                 outside: float = 5.0, period: float | None = 0.01, average: str = "increments",
+                 start_tolerance: float = 2.0, rate_prior: int = 100, lookback: int | None = None,
+                 min_gain: float = 3.0, compiled: bool = True) -> None:
+        if isinstance(window, bool) or int(window) != window or window < 1:
+            raise ValueError(f"window must be an integer >= 1, got {window!r}")
+        if isinstance(start_samples, bool) or int(start_samples) != start_samples or start_samples < 2:
+            raise ValueError(f"start_samples must be an integer >= 2, got {start_samples!r}")
+        for name, v in (("step", step), ("increment", increment), ("outside", outside)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+        if period is not None and not (np.isfinite(period) and period > 0):
+            raise ValueError(f"period must be a positive number or None, got {period!r}")
+        if average not in ("increments", "corrections"):
+            raise ValueError(f"average must be 'increments' or 'corrections', got {average!r}")
+        if not (np.isfinite(start_tolerance) and start_tolerance >= 0):
+            raise ValueError(f"start_tolerance must be >= 0, got {start_tolerance!r}")
+        self.model = model
+        self.kind = model.kind
+        self.window, self.step, self.increment = int(window), float(step), float(increment)
+        self.start_samples = int(start_samples)
+        self.outside = float(outside)
+        self.period = None if period is None else float(period)
+        self.sigma_s = float(sigma_s) if sigma_s is not None else self.window * self.step / 8.0
+        if not (np.isfinite(self.sigma_s) and self.sigma_s > 0):
+            raise ValueError(f"sigma_s must be a positive number, got {sigma_s!r}")
+        self.average = average
+        self.start_tolerance = float(start_tolerance)
+        if isinstance(rate_prior, bool) or int(rate_prior) != rate_prior or rate_prior < 0:
+            raise ValueError(f"rate_prior must be an integer >= 0, got {rate_prior!r}")
+        self.rate_prior = int(rate_prior)
+        self.operator = PhaseLikelihood(model, operator_dofs)
+        self.all_dofs = PhaseLikelihood(model, range(model.n_dofs))
+        # Window offsets [-delta, 0, delta, ..., N delta] in units of delta; discrete clocks
+        # run towards s_end < 1, so their window extends the other way.
+        self._direction = 1.0 if self.kind == "rhythmic" else -1.0
+        self.lookback = self.window // 4 if lookback is None else int(lookback)
+        if self.lookback < 1:
+            raise ValueError(f"lookback must be >= 1, got {lookback!r}")
+        if not (np.isfinite(min_gain) and min_gain >= 0):
+            raise ValueError(f"min_gain must be >= 0, got {min_gain!r}")
+        self.min_gain = float(min_gain)
+        self.compiled = bool(compiled)
+        self.state = ClockState(s=float(model.phase.start))
+
+    # -- helpers ---------------------------------------------------------------------
+    def _clip(self, s: float) -> float:
+        if self.kind == "rhythmic":
+            return float(s)
+        return float(np.clip(s, self.model.phase.s_end, 1.0))
+
+    @property
+    def s(self) -> float:
+        """The clock (rhythmic: unwrapped)."""
+        return self.state.s
+
+    @s.setter
+    def s(self, value: float) -> None:
+        self.state.s = float(value)
+
+    @property
+    def phase(self) -> float:
+        """The clock, wrapped into ``[0, 2π)`` for rhythmic models."""
+        return float(wrap_phase(self.state.s)) if self.kind == "rhythmic" else self.state.s
+
+    # -- Table 1 ---------------------------------------------------------------------
+    def start(self, position: np.ndarray) -> float:
+        """Initial clock: maximum likelihood over ``N2`` phases using all DOFs (Table 1)."""
+        u = np.linspace(0.0, 1.0, self.start_samples, endpoint=self.kind != "rhythmic")
+        s = self.model.phase.from_progress(u)
+        ll = self.all_dofs.log_likelihood(position, s)
+        ties = np.flatnonzero(ll >= ll.max() - self.start_tolerance)
+        # Step_sum and l start with `rate_prior` updates at the learned pace.
+        self.state = ClockState(s=float(s[ties[0]]),  # u ascending: the earliest tie
+                                step_sum=self.rate_prior * self.learned_step(float(s[ties[0]])),
+                                count=int(self.rate_prior))
+        self.state.rate = self.state.step_sum / max(self.state.count, 1)
+        return self.state.s
+
+    def learned_step(self, s: float) -> float:
+        """The clock's advance per ``period`` at the learned pace, at phase ``s``."""
+        dt = self.period if self.period is not None else 0.01
+        return abs(float(self.model.phase.rate(s))) * dt
+
+    def is_outside(self, position: np.ndarray) -> bool:
+        """True when every operator DOF is more than ``outside`` sd from every component."""
+        op = self.operator
+        dx = np.asarray(position, dtype=float)[op.dofs][:, None] - op.mu_x
+        return bool(np.all((dx * dx / op.var_x).min(axis=1) > self.outside ** 2))
+
+    def best_sample(self, position: np.ndarray) -> float:
+        """The window's maximum-a-posteriori phase around the current clock.
+
+        A move away from the clock is kept only if it raises the log-posterior by at least
+        ``min_gain`` (else the clock's own sample is returned).
+        """
+        st = self.state
+        back, ahead = self.lookback, self.window
+        if self.kind == "discrete":
+            # Only samples inside [s_end, 1] are phases the model has; the window runs towards
+            # s_end, so "ahead" is the distance down to s_end.
+            eps = 1e-9 * self.step
+            ahead = int(min(ahead, np.floor((st.s - self.model.phase.s_end) / self.step + eps)))
+            back = int(min(back, np.floor((1.0 - st.s) / self.step + eps)))
+            ahead, back = max(ahead, 0), max(back, 0)
+        units, f_best, f_zero = self.operator.best_in_window(
+            position, st.s, self.step, back, ahead, self.kind == "rhythmic", self.sigma_s,
+            compiled=self.compiled)
+        if units != 0 and f_best - f_zero < self.min_gain:
+            return st.s
+        return float(st.s + self._direction * self.step * units)
+
+    def update(self, position: np.ndarray, dt: float | None = None) -> float:
+        """Advance the clock by one control cycle of ``dt`` seconds; returns it.
+
+        With ``period`` set, the clock is re-estimated (Table 1) once per ``period`` and in
+        between moves on at the predicted increment per ``period``, so that the motion is
+        smooth at any control rate and the paper's ``delta``, ``Delta`` apply as given. With
+        ``period=None`` every call is one iteration of Table 1.
+        """
+        st = self.state
+        forward = self._direction
+        if self.period is None or dt is None:
+            self._reestimate(position)
+            st.s = self._clip(st.s + forward * st.rate)
+            return st.s
+        st.s = self._clip(st.s + forward * st.rate * dt / self.period)
+        st.elapsed += dt
+        if st.elapsed >= self.period * (1.0 - 1e-9):
+            st.elapsed = 0.0
+            self._reestimate(position)
+        return st.s
+
+    def _reestimate(self, position: np.ndarray) -> None:
+        """One maximum-likelihood round of Table 1 around the current (predicted) clock."""
+        st = self.state
+        if self.is_outside(position):
+            st.held, st.behind, st.rate = True, False, 0.0
+            return
+        st.held = False
+        best = self.best_sample(position)
+        st.count += 1
+        st.behind = (best - st.s) * self._direction < 0
+        if st.behind:
+            # The operator is behind the clock: keep it and creep on by Delta.
+            st.step_sum += self.increment
+            st.rate = self.increment
+        else:
+            base = st.last_best if (self.average == "increments" and st.last_best is not None) else st.s
+            st.step_sum += abs(best - base)
+            st.s = self._clip(best)
+            st.rate = st.step_sum / st.count
+        st.last_best = best
+
+    def advance_learned(self, dt: float, tau: float = 1.0) -> float:
+        """Advance at the learned pace (full autonomy); the estimator's state follows."""
+        ph = self.model.phase
+        st = self.state
+        new = ph.advance(st.s, dt, tau)
+        st.s = float(new) if self.kind == "rhythmic" else float(max(new, ph.s_end))
+        st.last_best = None
+        st.elapsed = 0.0
+        return st.s
+
+
+__all__ = ["PRUNE_NATS", "ClockEstimator", "ClockState", "PhaseLikelihood"]
