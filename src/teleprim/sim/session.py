@@ -1,0 +1,243 @@
+"""One shared-teleoperation run in simulation: operator, agent and MuJoCo slave at 1 kHz.
+
+Each control cycle the operator and the agent see the slave's peg-tip position; their
+velocity commands are merged per axis (Eq. 3, ``gamma`` = 1 on the operator's axes) and sent
+to the velocity-servoed slave; the slave's contact force is what the operator feels.
+
+Modes:
+
+``agent-sync``
+    :class:`~teleprim.sharing.agents.AgentSynchronized` on the non-operator axes.
+``human-sync``
+    :class:`~teleprim.sharing.agents.HumanSynchronized`: the agent keeps its learned pace.
+``autonomous``
+    The agent drives every axis at the learned pace; no operator.
+``human-only``
+    The operator drives every axis; no agent.
+
+A run ends when the operator's replay ends (replay operators), when the reactive operator
+has finished its cycle, or, once the agent is autonomous, when its clock has completed the
+movement; and in any case after ``max_time``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from teleprim.errors import TeleprimError
+from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge
+from teleprim.sim.operators import ReactiveOperator, ReplayOperator
+from teleprim.sim.rig import Rig
+from teleprim.sim.slave import MujocoSlave
+
+MODES = ("agent-sync", "human-sync", "autonomous", "human-only")
+#: Default bound on commanded speeds (model units/s); the slave's own limit is a bit higher.
+VELOCITY_LIMIT = 250.0
+#: Default tracking error (model units) above which the agent's clock halts.
+TRACKING_THRESHOLD = 5.0
+
+
+@dataclass
+class SessionResult:
+    """What one run recorded, per control cycle, and its outcome.
+
+    Attributes
+    ----------
+    names : tuple of str
+    t : array, shape (n,)
+    s : array, shape (n,)
+        The agent's clock (rhythmic: unwrapped; NaN without an agent).
+    X : array, shape (n, n_dofs)
+        Peg-tip position.
+    v_operator, v_agent : array, shape (n, n_dofs)
+    force : array, shape (n,)
+        Peg-plate contact force (N).
+    autonomous : array of bool, shape (n,)
+    mode : str
+    events : SlaveEvents
+    execution_time : float
+    settings : dict
+    """
+
+    names: tuple[str, ...]
+    t: np.ndarray
+    s: np.ndarray
+    X: np.ndarray
+    v_operator: np.ndarray
+    v_agent: np.ndarray
+    force: np.ndarray
+    autonomous: np.ndarray
+    mode: str
+    events: Any
+    execution_time: float
+    learned_rate: float
+    settings: dict = field(default_factory=dict)
+
+    def clock_summary(self) -> dict[str, Any]:
+        """Start, end and slope of the clock, also relative to the learned pace."""
+        if not np.isfinite(self.s).any():
+            return {"start": None, "end": None, "slope": None, "relative_slope": None}
+        slope = float((self.s[-1] - self.s[0]) / max(self.t[-1] - self.t[0], 1e-9))
+        return {
+            "start": float(self.s[0]),
+            "end": float(self.s[-1]),
+            "slope": slope,
+            "relative_slope": slope / self.learned_rate if self.learned_rate else None,
+            "autonomous_fraction": float(np.mean(self.autonomous)),
+        }
+
+    def metrics(self) -> dict[str, Any]:
+        """The run's measures: execution time, holes, collisions, missed holes, clock."""
+        ev = self.events
+        return {
+            "mode": self.mode,
+            "execution_time": float(self.execution_time),
+            "holes_inserted": [int(h) for h in ev.holes_inserted],
+            "n_inserted": int(ev.n_inserted),
+            "missed_holes": [int(h) for h in ev.missed_holes],
+            "collisions": int(ev.collisions),
+            "max_contact_force": float(ev.max_contact_force),
+            "success": bool(ev.success),
+            "clock": self.clock_summary(),
+            "settings": self.settings,
+        }
+
+
+def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveOperator | None = None,
+                operator_axes: tuple[str, ...] = ("y",), autonomous_after: float | None = None,
+                dt: float = 1e-3, max_time: float | None = None, seed: int = 0,
+                velocity_limit: float = VELOCITY_LIMIT, tracking_threshold: float | None = TRACKING_THRESHOLD,
+                agent_options: dict | None = None, start: np.ndarray | None = None) -> SessionResult:
+    """Simulate one run.
+
+    Parameters
+    ----------
+    model : Primitive
+    mode : {"agent-sync", "human-sync", "autonomous", "human-only"}
+    rig : Rig
+    operator : ReplayOperator or ReactiveOperator, optional
+        Needed by every mode but ``autonomous``.
+    operator_axes : tuple of str
+        The operator's DOFs in the shared modes (``human-only``: all of them).
+    autonomous_after : float, optional
+        Switch the agent to full autonomy after this fraction of the replay's duration (or,
+        for a reactive operator, of the learned cycle).
+    dt : float
+        Control and physics period (s).
+    max_time : float, optional
+        Default: three times the longer of the replay and the learned cycle.
+    seed : int
+        Seeds the reactive operator's perception noise.
+    velocity_limit : float
+        Bound on the agent's and the operator's commanded speeds.
+    tracking_threshold : float or None
+        Halt the agent's clock while it leads the slave by more than this.
+    agent_options : dict, optional
+        Extra keyword arguments of the agent (e.g. ``window``, ``step``, ``sigma_s``).
+    start : array, shape (n_dofs,), optional
+        Initial peg position; default the replay's first position, else the model's start.
+    """
+    if mode not in MODES:
+        raise TeleprimError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    names = tuple(model.names)
+    D = len(names)
+    if mode != "autonomous" and operator is None:
+        raise TeleprimError(f"mode {mode} needs an operator")
+    if mode in ("agent-sync", "human-sync"):
+        unknown = [a for a in operator_axes if a not in names]
+        if unknown or not operator_axes:
+            raise TeleprimError(f"operator axes {list(operator_axes)} must be among the model's DOFs {list(names)}")
+    if autonomous_after is not None and not (0.0 <= autonomous_after <= 1.0):
+        raise TeleprimError(f"autonomous_after must be a fraction in [0, 1], got {autonomous_after}")
+    rng = np.random.default_rng(seed)
+    learned_T = float(model.phase.duration)
+    replay = isinstance(operator, ReplayOperator)
+    span = operator.duration if replay else learned_T
+    max_time = float(max_time) if max_time is not None else 3.0 * max(span, learned_T) + 5.0
+    x0 = np.asarray(start, dtype=float) if start is not None else (operator.start if replay else np.array(model.start, float))
+
+    slave = MujocoSlave(rig, names, x0, dt=dt, velocity_limit=1.2 * velocity_limit)
+    agent = None
+    gamma = np.zeros(D)
+    if mode == "human-only":
+        gamma[:] = 1.0
+    elif mode in ("agent-sync", "human-sync"):
+        gamma[[names.index(a) for a in operator_axes]] = 1.0
+    opts = dict(agent_options or {})
+    opts.setdefault("velocity_limit", velocity_limit)
+    opts.setdefault("tracking_threshold", tracking_threshold)
+    if mode == "agent-sync":
+        agent = AgentSynchronized(model, list(operator_axes), **opts)
+    elif mode == "human-sync":
+        agent = HumanSynchronized(model, list(operator_axes), **opts)
+    elif mode == "autonomous":
+        agent = HumanSynchronized(model, [], **opts)
+        agent.set_autonomous(True)
+    if isinstance(operator, ReactiveOperator):
+        operator.reset(x0, rng, controls_plane=mode == "human-only")
+    elif operator is not None:
+        operator.reset(x0, rng)
+    if agent is not None:
+        agent.reset(x0)
+    s0 = agent.s if agent is not None else np.nan
+    switch_at = None if autonomous_after is None or agent is None else autonomous_after * span
+
+    n_max = int(np.ceil(max_time / dt))
+    T = np.empty(n_max)
+    S = np.full(n_max, np.nan)
+    X = np.empty((n_max, D))
+    VO = np.zeros((n_max, D))
+    VA = np.zeros((n_max, D))
+    FF = np.empty(n_max)
+    AU = np.zeros(n_max, dtype=bool)
+    end_phase = s0 + 2 * np.pi if model.kind == "rhythmic" else model.phase.s_end
+    n = 0
+    for i in range(n_max):
+        t = i * dt
+        pos = slave.position
+        force = slave.contact_force
+        if switch_at is not None and t >= switch_at and not agent.autonomous:
+            agent.set_autonomous(True)
+        v_op = np.zeros(D)
+        if operator is not None and not (agent is not None and agent.autonomous):
+            v_op = np.clip(operator.command(t, pos, force), -velocity_limit, velocity_limit)
+        v_ag = agent.step(pos, dt) if agent is not None else np.zeros(D)
+        g = np.zeros(D) if (agent is not None and agent.autonomous) else gamma
+        slave.step(merge(g, v_op, v_ag))
+        T[i], X[i], VO[i], VA[i], FF[i] = t, pos, v_op, v_ag, force
+        if agent is not None:
+            S[i], AU[i] = agent.s, agent.autonomous
+        n = i + 1
+        # When is the run over?
+        if agent is not None and agent.autonomous:
+            done = (agent.s >= end_phase) if model.kind == "rhythmic" else (agent.s <= end_phase * 1.0001)
+        elif operator is not None:
+            done = operator.done(t)
+        else:
+            done = False
+        if done:
+            break
+    ev = slave.events
+    settings = {
+        "dt": dt, "seed": int(seed), "operator_axes": list(operator_axes) if mode in ("agent-sync", "human-sync") else
+        (list(names) if mode == "human-only" else []),
+        "operator": ("replay" if replay else "reactive") if operator is not None else None,
+        "speed": float(operator.speed) if replay else None,
+        "autonomous_after": autonomous_after, "velocity_limit": velocity_limit,
+        "tracking_threshold": tracking_threshold,
+    }
+    if isinstance(agent, AgentSynchronized):
+        c = agent.clock
+        settings.update({"N": c.window, "delta": c.step, "Delta": c.increment, "N2": c.start_samples,
+                         "sigma_s": c.sigma_s, "lookback": c.lookback, "min_gain": c.min_gain,
+                         "period": c.period})
+    return SessionResult(
+        names=names, t=T[:n], s=S[:n], X=X[:n], v_operator=VO[:n], v_agent=VA[:n], force=FF[:n],
+        autonomous=AU[:n], mode=mode, events=ev, execution_time=float(T[n - 1] + dt) if n else 0.0,
+        learned_rate=abs(float(model.phase.rate(model.phase.start))), settings=settings)
+
+
+__all__ = ["MODES", "SessionResult", "TRACKING_THRESHOLD", "VELOCITY_LIMIT", "run_session"]
