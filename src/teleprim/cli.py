@@ -185,6 +185,82 @@ def compare(demos, outdir, kind, rig_path, truth_dir, components, seed, quiet) -
     click.echo(f"compared {', '.join(result.methods)} with K={result.settings['components']} -> {outdir}",
                err=True)
 
+def _axes(text: str) -> tuple[str, ...]:
+    axes = tuple(a.strip() for a in text.split(",") if a.strip())
+    if not axes:
+        raise TeleprimError("--operator-axes must name at least one axis")
+    return axes
+
+
+@app.command()
+@click.argument("model_path", metavar="MODEL.json", type=click.Path(path_type=Path))
+@click.option("--mode", type=click.Choice(["agent-sync", "human-sync", "autonomous", "human-only"]),
+              default="agent-sync", show_default=True)
+@click.option("--operator", "operator_spec", default=None,
+              help="Operator: a recording to replay (CSV/NPZ) or 'reactive' (a simulated person).")
+@click.option("--operator-axes", default="y", show_default=True, help="Axes the operator drives, e.g. y or x,y.")
+@click.option("--speed", type=float, default=1.0, show_default=True, help="Replay speed factor.")
+@click.option("--autonomous-after", type=float, default=None,
+              help="Switch to full autonomy after this fraction of the run (0..1).")
+@click.option("--rig", "rig_path", type=PATH, default=None,
+              help="Rig file (JSON); default: the rig of teleprim synth.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the reactive operator.")
+@click.option("-o", "--output", required=True, type=PATH, help="Run to write (CSV).")
+@click.option("--metrics", "metrics_path", type=PATH, default=None, help="Also write the run's measures (JSON).")
+def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_after, rig_path, seed, output,
+             metrics_path) -> None:
+    """Simulate shared teleoperation with the MuJoCo slave and a simulated operator."""
+    import json
+
+    from teleprim import io as tio
+    from teleprim.learning.model import load_model
+    from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject, load_operator
+    from teleprim.sim.rig import Rig
+    from teleprim.sim.session import run_session
+
+    model = load_model(model_path)
+    if not (np.isfinite(speed) and speed > 0):
+        raise TeleprimError(f"--speed must be a positive number, not {speed}")
+    if autonomous_after is not None and not (0.0 <= autonomous_after <= 1.0):
+        raise TeleprimError(f"--autonomous-after must be a fraction in [0, 1], not {autonomous_after}")
+    axes = _axes(operator_axes)
+    unknown = [a for a in axes if a not in model.names]
+    if unknown:
+        raise TeleprimError(f"--operator-axes: {', '.join(unknown)} not among the model's DOFs "
+                            f"({', '.join(model.names)})")
+    if rig_path is not None:
+        rig = Rig.load(rig_path)
+    else:
+        from teleprim.data.synth import synth_rig
+
+        rig = synth_rig()
+    missing = [a for a in (*rig.plane_axes, rig.insert_axis) if a not in model.names]
+    if missing or model.n_dofs != 3:
+        raise TeleprimError(f"{model_path}: the simulated slave needs the rig's 3 axes as the model's DOFs, "
+                            f"got {', '.join(model.names)}")
+    operator = None
+    if mode != "autonomous":
+        if operator_spec is None:
+            raise TeleprimError(f"--mode {mode} needs --operator (a recording or 'reactive')")
+        if operator_spec == "reactive":
+            operator = ReactiveOperator(rig, model.names, Subject.draw(np.random.default_rng(seed)))
+        else:
+            rec = load_operator(operator_spec)
+            if tuple(rec.names) != tuple(model.names):
+                raise TeleprimError(f"{operator_spec}: columns {', '.join(rec.names)} differ from the model's "
+                                    f"DOFs {', '.join(model.names)}")
+            operator = ReplayOperator(rec, speed)
+    result = run_session(model, mode, rig, operator, axes, autonomous_after=autonomous_after, seed=seed)
+    header, cols = result.columns()
+    outputs = [(output, tio.csv_text(header, cols))]
+    if metrics_path is not None:
+        outputs.append((metrics_path, json.dumps(tio.json_ready(result.metrics()), indent=2) + "\n"))
+    tio.write_all(outputs)
+    m = result.metrics()
+    click.echo(f"{mode}: {m['execution_time']:.2f} s, holes {m['holes_inserted']}, collisions {m['collisions']}, "
+               f"missed {m['missed_holes']} -> {output}", err=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status (0 success, 2 bad input)."""
     try:

@@ -144,6 +144,8 @@ def csv_text(header: Sequence[str], columns: Sequence[np.ndarray]) -> str:
         c = np.asarray(c)
         if np.issubdtype(c.dtype, np.integer):
             formatted.append([str(int(v)) for v in c])
+        elif c.dtype.kind in "UOSb":
+            formatted.append([str(v) for v in c])
         else:
             formatted.append([f"{float(v):.10g}" for v in c])
     buf = io.StringIO()

@@ -153,6 +153,9 @@ class ForcingField:
         ab = model.alpha_x * model.beta_x / np.abs(model.amplitude)
         self._sign = np.sign(model.amplitude)
         self._slope_lo, self._slope_hi = -2.0 * ab, (1.0 - STIFFNESS_FLOOR) * ab
+        if compiled and not self._phase_only:
+            self._env_args = self._envelope.kernel_args()
+            self._frc_args = self._forcing.kernel_args()
         self._both = np.empty((2, D, 2))
 
     def _gmr(self, reg, xin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -163,6 +166,13 @@ class ForcingField:
 
     def __call__(self, x_model: np.ndarray, s: float) -> np.ndarray:
         """Forcing terms, array shape (n_dofs,), at ``x_model`` (shape (n_dofs,)) and phase ``s``."""
+        if self.compiled and not self._phase_only:
+            from teleprim.numerics.compiled import forcing_point
+
+            out = np.empty(self.model.n_dofs)
+            forcing_point(np.asarray(x_model, dtype=float), float(s), self._env_args, self._frc_args,
+                          BAND, self._sign, self._slope_lo, self._slope_hi, self.feedback, out)
+            return out
         self._s_in[...] = s
         if self._phase_only:
             return self._gmr(self._forcing, self._s_in)[0][0]

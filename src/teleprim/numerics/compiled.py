@@ -253,3 +253,125 @@ def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circu
     f_zero = prior(j_zero) + _log_likelihood_at(step * j_zero, log_c, rel, sd_s, keep, n_keep, circular)
     best_i = best_j if forward else M - 1 - best_j
     return best_i, f_best, f_zero
+
+
+@njit(cache=True)
+def forcing_point(x_model, s, env, frc, band, sign, slope_lo, slope_hi, feedback, out):  # pragma: no cover
+    """:class:`teleprim.learning.reproduce.ForcingField` in one call.
+
+    ``env`` and ``frc`` are the argument tuples of :func:`gmr_point` (without ``xin`` and
+    the outputs) for the envelope regression ``x_d | s`` and the forcing regression
+    ``F_d | x_d, s``; ``out`` (shape (D,)) receives the forcing terms.
+    """
+    D = x_model.shape[0]
+    s_in = np.empty((1, D, 1))
+    s_in[:] = s
+    xbar = np.empty((1, D))
+    var = np.empty((1, D))
+    gmr_point(s_in, env[0], env[1], env[2], env[3], env[4], env[5], env[6], xbar, var)
+    n = 2 if feedback else 1
+    both = np.empty((n, D, 2))
+    xc = np.empty(D)
+    for d in range(D):
+        half = band * math.sqrt(var[0, d])
+        xc[d] = min(max(x_model[d], xbar[0, d] - half), xbar[0, d] + half)
+        both[0, d, 0] = xc[d] if feedback else xbar[0, d]
+        both[0, d, 1] = s
+        if feedback:
+            both[1, d, 0] = xbar[0, d]
+            both[1, d, 1] = s
+    F = np.empty((n, D))
+    Fv = np.empty((n, D))
+    gmr_point(both, frc[0], frc[1], frc[2], frc[3], frc[4], frc[5], frc[6], F, Fv)
+    for d in range(D):
+        if not feedback:
+            out[d] = F[0, d]
+            continue
+        dx = xc[d] - xbar[0, d]
+        slope = 0.0
+        if abs(dx) > 1e-12:
+            slope = min(max((F[0, d] - F[1, d]) / dx * sign[d], slope_lo[d]), slope_hi[d])
+        out[d] = F[1, d] + sign[d] * slope * dx
+
+
+@njit(cache=True)
+def grid_log_likelihood(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circular, s_grid,
+                        prune, out):  # pragma: no cover
+    """``sum_d log p(x_d, s)`` at every phase of ``s_grid`` (start-clock inference).
+
+    Components whose constant factor (their best value at any phase) cannot lift a phase to
+    within ``prune`` nats of a value reached on the grid are skipped, as in
+    :func:`window_argmax`; values are exact near the maximum, lower bounds elsewhere.
+    """
+    D, K = mu_x.shape
+    G = s_grid.shape[0]
+    log_c = np.empty((D, K))
+    m = np.empty((D, K))
+    upper = np.empty(D)
+    for d in range(D):
+        top = -np.inf
+        for k in range(K):
+            dx = x_op[d] - mu_x[d, k]
+            log_c[d, k] = log_cx[d, k] - 0.5 * dx * dx / var_x[d, k] + log_norm_s[d, k]
+            m[d, k] = mu_s[d, k] + gain[d, k] * dx
+            if log_c[d, k] > top:
+                top = log_c[d, k]
+        acc = 0.0
+        for k in range(K):
+            acc += math.exp(log_c[d, k] - top)
+        upper[d] = top + math.log(acc)
+
+    def term(d, k, s):
+        du = s - m[d, k]
+        if circular:
+            du -= TWO_PI * np.round(du / TWO_PI)
+        z = du / sd_s[d, k]
+        return log_c[d, k] - 0.5 * z * z
+
+    def total_at(s, keep, n_keep):
+        tot = 0.0
+        for d in range(D):
+            top = -np.inf
+            for n in range(n_keep[d]):
+                v = term(d, keep[d, n], s)
+                if v > top:
+                    top = v
+            acc = 0.0
+            for n in range(n_keep[d]):
+                acc += math.exp(term(d, keep[d, n], s) - top)
+            tot += top + math.log(acc)
+        return tot
+
+    all_k = np.empty((D, K), dtype=np.int64)
+    n_all = np.full(D, K, dtype=np.int64)
+    for d in range(D):
+        for k in range(K):
+            all_k[d, k] = k
+    # A value reached: at each DOF's best component's conditional mean (nearest grid phase).
+    reached = -np.inf
+    for d in range(D):
+        b = 0
+        for k in range(1, K):
+            if log_c[d, k] > log_c[d, b]:
+                b = k
+        best_g, best_dist = 0, np.inf
+        for g in range(G):
+            du = s_grid[g] - m[d, b]
+            if circular:
+                du -= TWO_PI * np.round(du / TWO_PI)
+            if abs(du) < best_dist:
+                best_dist, best_g = abs(du), g
+        v = total_at(s_grid[best_g], all_k, n_all)
+        if v > reached:
+            reached = v
+    total_upper = upper.sum()
+    keep = np.empty((D, K), dtype=np.int64)
+    n_keep = np.zeros(D, dtype=np.int64)
+    for d in range(D):
+        others = total_upper - upper[d]
+        for k in range(K):
+            if log_c[d, k] + others >= reached - prune:
+                keep[d, n_keep[d]] = k
+                n_keep[d] += 1
+    for g in range(G):
+        out[g] = total_at(s_grid[g], keep, n_keep)

@@ -138,16 +138,20 @@ class StackedRegressor:
             raise ValueError("the compiled kernel serves one non-circular output")
         from teleprim.numerics.compiled import gmr_point
 
+        mean = np.empty(xin.shape[:2])
+        var = np.empty(xin.shape[:2])
+        gmr_point(np.ascontiguousarray(xin, dtype=float), *self.kernel_args(), mean, var)
+        return mean, var
+
+    def kernel_args(self) -> tuple[np.ndarray, ...]:
+        """The arrays :func:`teleprim.numerics.compiled.gmr_point` takes (one output)."""
         if self._kernel_args is None:
             self._kernel_args = (
                 np.ascontiguousarray(self._log_const), np.ascontiguousarray(self.mean_in),
                 np.ascontiguousarray(self.prec_chol_in), np.ascontiguousarray(self.mean_out[..., 0]),
                 np.ascontiguousarray(self.gain[..., 0, :]), np.ascontiguousarray(self.cond_var[..., 0]),
                 np.ascontiguousarray(self.circ_in, dtype=np.bool_))
-        mean = np.empty(xin.shape[:2])
-        var = np.empty(xin.shape[:2])
-        gmr_point(np.ascontiguousarray(xin, dtype=float), *self._kernel_args, mean, var)
-        return mean, var
+        return self._kernel_args
 
     def predict(self, Xin: np.ndarray, return_var: bool = False):
         """Conditional means (and variances) for each stack entry and input row.

@@ -18,6 +18,7 @@ A step never returns NaN or infinity and never exceeds the velocity limits.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -36,18 +37,22 @@ def validate_gamma(gamma: np.ndarray | float, n_dofs: int) -> np.ndarray:
     return g
 
 
-def merge(gamma: np.ndarray, v_operator: np.ndarray, v_agent: np.ndarray) -> np.ndarray:
-    """Eq. 3: ``v_slave = gamma v_operator + (1 - gamma) v_agent``, per axis."""
-    g = validate_gamma(gamma, np.shape(v_agent)[0])
+def merge(gamma: np.ndarray, v_operator: np.ndarray, v_agent: np.ndarray, validate: bool = True) -> np.ndarray:
+    """Eq. 3: ``v_slave = gamma v_operator + (1 - gamma) v_agent``, per axis.
+
+    ``validate=False`` skips checking ``gamma`` (a loop that checked it once).
+    """
+    g = validate_gamma(gamma, np.shape(v_agent)[0]) if validate else gamma
     return g * np.asarray(v_operator, dtype=float) + (1.0 - g) * np.asarray(v_agent, dtype=float)
 
 
 def clamp_velocity(v: np.ndarray, limit: np.ndarray | None) -> np.ndarray:
     """Velocities clipped to ``±limit`` per axis; non-finite entries become 0."""
-    v = np.where(np.isfinite(v), v, 0.0)
+    if not math.isfinite(v.sum()):
+        v = np.where(np.isfinite(v), v, 0.0)
     if limit is None:
         return v
-    return np.clip(v, -limit, limit)
+    return np.minimum(np.maximum(v, -limit), limit)
 
 
 class _Agent:
@@ -63,6 +68,8 @@ class _Agent:
             raise ValueError("operator axes repeat")
         self.agent_mask = np.ones(model.n_dofs, dtype=bool)
         self.agent_mask[self.operator_dofs] = False
+        self._follow = ~self.agent_mask
+        self._all = np.ones(model.n_dofs, dtype=bool)
         if not tau > 0:
             raise ValueError("tau must be positive")
         self.tau = float(tau)
@@ -148,31 +155,32 @@ class _Agent:
         if self._last is None:
             raise RuntimeError("call reset(position) before step()")
         position = self._check_position(position)
-        if not (dt > 0 and np.isfinite(dt)):
+        if not (dt > 0 and math.isfinite(dt)):
             raise ValueError("dt must be positive")
-        if not np.all(np.isfinite(position)):
+        if not math.isfinite(position.sum()):
             # A broken sensor reading: stop, and keep the state for when it recovers.
             return np.zeros(self.model.n_dofs)
-        driven = np.ones(self.model.n_dofs, dtype=bool) if self.autonomous else self.agent_mask
+        driven = self._all if self.autonomous else self.agent_mask
         # The operator's axes are where the operator puts them: the DMP state follows, so that
         # a switch to autonomy starts from the slave's real position and velocity.
-        follow = ~driven
-        self.v[follow] = (position[follow] - self._last[follow]) / (dt * self.tau)
-        self.x[follow] = position[follow]
+        if not self.autonomous:
+            follow = self._follow
+            self.v[follow] = (position[follow] - self._last[follow]) / (dt * self.tau)
+            self.x[follow] = position[follow]
         self._last = position.copy()
         # Motion: forcing terms at the current clock, Eq. 1 integrated over dt.
-        F = self._field(self.frame.to_model(self.model, self.x), self.s)
-        x_new, v_new = self._integrator(dt).step(self.x, self.v, F, self.frame.goal, self.frame.amplitude)
-        if np.all(np.isfinite(x_new)) and np.all(np.isfinite(v_new)):
+        frame = self.frame
+        F = self._field(self.model.goal + (self.x - frame.goal) / frame.scale, self.s)
+        x_new, v_new = self._integrator(dt).step(self.x, self.v, F, frame.goal, frame.amplitude)
+        if math.isfinite(x_new.sum() + v_new.sum()):
             self.x[driven], self.v[driven] = x_new[driven], v_new[driven]
         # Velocity command: the DMP's, plus a correction towards the DMP's position, which keeps
         # a slave that lags (contact, limits) from drifting away from the primitive.
-        cmd = np.zeros(self.model.n_dofs)
-        cmd[driven] = self.tau * self.v[driven] + self.tracking_gain * (self.x[driven] - position[driven])
+        lead = (self.x - position) * driven
+        cmd = (self.tau * self.v + self.tracking_gain * lead) * driven
         cmd = clamp_velocity(cmd, self.velocity_limit)
         # Clock: halted while the slave cannot follow (Schaal et al. 2007), else advanced.
-        err = np.abs(self.x[driven] - position[driven])
-        self.halted = bool(self.tracking_threshold is not None and err.size and err.max() > self.tracking_threshold)
+        self.halted = bool(self.tracking_threshold is not None and np.abs(lead).max() > self.tracking_threshold)
         if not self.halted:
             if self.autonomous:
                 self._learned_rate(dt)

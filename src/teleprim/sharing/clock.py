@@ -20,11 +20,24 @@ Readings of the paper that the code makes explicit (the README lists them too):
   time steps"). Table 1's literal ``s_best - s_cur`` (measured from the *predicted* clock)
   converges to half the operator's rate wherever the likelihood is flat; it is available as
   ``average="corrections"``.
-- **Control rate.** ``delta`` and ``Delta`` are per re-estimation at ``period`` seconds (default
-  0.01 s, the rate of the demonstrations the paper's values suit). A loop at another rate
-  scales both by ``dt / period``: at 1 kHz the unscaled ``Delta = 1e-3`` rad per cycle is
-  already three times the learned pace of a 20 s cycle, and a clock ahead of the operator
-  would never be caught up.
+- **Control rate.** Table 1 re-estimates once per "time step"; its ``Delta = 1e-3`` rad is
+  meaningful only at some rate (at 1 kHz it would be 1 rad/s, three times the learned pace of
+  a 20 s cycle). The clock is re-estimated every ``period`` seconds (default 0.02 s, 50 Hz)
+  with ``N``, ``delta``, ``Delta`` and ``sigma_s`` as given, and moves on at the predicted
+  increment per ``period`` in between, so the motion is smooth at any control rate. At
+  0.01 s the creep ``Delta / period`` (0.1 rad/s) let the clock run ahead of a slow operator
+  (0.5x replays gave 0.6-0.9 of half the 1x slope); at 0.02 s the slope ratios are 0.51/2.0
+  (``tests/test_sharing.py``). ``period=None`` makes every call one iteration of Table 1.
+- **Extensions** (each with Table 1's behaviour as a setting): the window also looks
+  ``lookback`` samples behind (Table 1: 1, default ``N / 4``), so a clock that ran ahead
+  sees the operator behind it; a move away from the prediction needs a log-posterior gain of
+  ``min_gain`` nats (Table 1: 0, default 3), so ripples of the likelihood where the
+  operator's axes carry little information do not ratchet the clock forward; and
+  ``Step_sum``, ``l`` start with ``rate_prior`` updates at the learned pace (Table 1: 0), so
+  a clock whose operator rests at the start is not stuck at an average increment of 0.
+- **Prior width.** ``sigma_s`` is not given in the paper; the default is ``N delta / 8``
+  (0.1 rad at the paper's values), wide enough for a jump of 0.3 rad at 4.5 nats of prior
+  cost when the operator's axes demand it.
 - **Outside the demonstrations.** When every operator DOF is more than ``outside`` standard
   deviations from every component, the likelihood carries no information about the clock,
   and the clock *holds*: an agent that kept advancing would drive its axes on while the
@@ -41,7 +54,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import logsumexp
 
 from teleprim.numerics.gmm import TWO_PI, wrap_angle, wrap_phase
 
@@ -100,6 +112,18 @@ class PhaseLikelihood:
         dx = np.asarray(x, dtype=float)[self.dofs][:, None] - self.mu_x
         log_c = self._log_cx - 0.5 * dx * dx / self.var_x + self._log_norm_s
         return log_c, self.mu_s + self.gain * dx
+
+    def log_likelihood_compiled(self, x: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """:meth:`log_likelihood` by the compiled, pruned kernel: exact near the maximum
+        (within :data:`PRUNE_NATS`), a lower bound elsewhere."""
+        from teleprim.numerics.compiled import grid_log_likelihood
+
+        xd = np.ascontiguousarray(np.asarray(x, dtype=float)[self.dofs])
+        s = np.ascontiguousarray(s, dtype=float)
+        out = np.empty(s.shape[0])
+        grid_log_likelihood(xd, self.mu_x, self.var_x, self._log_cx, self.gain, self.mu_s, self.sd_s,
+                            self._log_norm_s, self.circular, s, PRUNE_NATS, out)
+        return out
 
     def log_likelihood(self, x: np.ndarray, s: np.ndarray) -> np.ndarray:
         """Log-likelihood at position ``x`` of every phase in ``s``, summed over the DOFs.
@@ -336,20 +360,19 @@ class ClockEstimator:
     window : int
         ``N``: samples ahead of the clock in each re-estimation (paper: 4000).
     step : float
-        ``delta``: spacing of the samples per ``period`` (paper: 2e-4; phase units: radians
-        for rhythmic, the canonical variable for discrete).
+        ``delta``: spacing of the window's samples (paper: 2e-4; phase units: radians for
+        rhythmic, the canonical variable for discrete).
     increment : float
-        ``Delta``: advance per ``period`` when the estimate falls behind (paper: 1e-3).
+        ``Delta``: advance per re-estimation when the estimate falls behind (paper: 1e-3).
     start_samples : int
         ``N2``: phases over the whole range for the initial clock (paper: 1300).
     sigma_s : float, optional
-        Width of the prior around the predicted clock, per ``period``; default a quarter of
-        the window (``N delta / 4``). Scaled with the window.
+        Width of the prior around the predicted clock; default ``N delta / 8``.
     outside : float
         Standard deviations beyond which a position counts as outside the demonstrations.
     period : float or None
-        Control period (s) that ``step``, ``increment`` and ``sigma_s`` are given for; each
-        update scales them by ``dt / period``. ``None``: use them as given at any rate.
+        Seconds between re-estimations (default 0.02); in between the clock advances at the
+        predicted increment per ``period``. ``None``: re-estimate at every call.
     average : {"increments", "corrections"}
         What ``Step_sum`` accumulates (see the module docstring).
     start_tolerance : float
@@ -358,11 +381,18 @@ class ClockEstimator:
         Pseudo-updates at the learned pace that ``Step_sum`` and ``l`` start with (Table 1:
         0). With none, the average increment starts at 0 and a clock whose operator rests
         at the start never moves.
+    lookback : int, optional
+        Samples behind the clock in the window (Table 1: 1; default ``N // 4``).
+    min_gain : float
+        Log-posterior gain (nats) a move away from the predicted clock needs (Table 1: 0).
+    compiled : bool
+        Use the numba kernels (:mod:`teleprim.numerics.compiled`); ``False`` runs the numpy
+        twins, which are the reference.
     """
 
     def __init__(self, model, operator_dofs: Sequence[int], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
-                 outside: float = 5.0, period: float | None = 0.01, average: str = "increments",
+                 outside: float = 5.0, period: float | None = 0.02, average: str = "increments",
                  start_tolerance: float = 2.0, rate_prior: int = 100, lookback: int | None = None,
                  min_gain: float = 3.0, compiled: bool = True) -> None:
         if isinstance(window, bool) or int(window) != window or window < 1:
@@ -404,6 +434,8 @@ class ClockEstimator:
             raise ValueError(f"min_gain must be >= 0, got {min_gain!r}")
         self.min_gain = float(min_gain)
         self.compiled = bool(compiled)
+        if self.kind == "rhythmic" and (self.window + self.lookback) * self.step >= np.pi:
+            raise ValueError("the window (N + lookback) * delta must span less than half a cycle (pi)")
         self.state = ClockState(s=float(model.phase.start))
 
     # -- helpers ---------------------------------------------------------------------
@@ -431,7 +463,8 @@ class ClockEstimator:
         """Initial clock: maximum likelihood over ``N2`` phases using all DOFs (Table 1)."""
         u = np.linspace(0.0, 1.0, self.start_samples, endpoint=self.kind != "rhythmic")
         s = self.model.phase.from_progress(u)
-        ll = self.all_dofs.log_likelihood(position, s)
+        ll = (self.all_dofs.log_likelihood_compiled(position, s) if self.compiled
+              else self.all_dofs.log_likelihood(position, s))
         ties = np.flatnonzero(ll >= ll.max() - self.start_tolerance)
         # Step_sum and l start with `rate_prior` updates at the learned pace.
         self.state = ClockState(s=float(s[ties[0]]),  # u ascending: the earliest tie
@@ -483,6 +516,10 @@ class ClockEstimator:
         """
         st = self.state
         forward = self._direction
+        if self.is_outside(position):
+            # Checked every cycle, not only at re-estimations: the clock holds at once.
+            st.held, st.behind, st.rate = True, False, 0.0
+            return st.s
         if self.period is None or dt is None:
             self._reestimate(position)
             st.s = self._clip(st.s + forward * st.rate)

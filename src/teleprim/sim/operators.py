@@ -64,17 +64,24 @@ class ReplayOperator:
     def reset(self, position: np.ndarray, rng: np.random.Generator | None = None) -> None:  # noqa: ARG002
         """Nothing to reset: the replay is a function of time."""
 
+    def _at(self, t: float) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Recorded position and velocity (linear interpolation) at session time ``t``."""
+        tr = min(t * self.speed, self._t[-1])
+        i = min(int(np.searchsorted(self._t, tr, side="right")) - 1, self._t.size - 2)
+        i = max(i, 0)
+        w = (tr - self._t[i]) / (self._t[i + 1] - self._t[i])
+        x = self._X[i] + w * (self._X[i + 1] - self._X[i])
+        v = self._V[i] + w * (self._V[i + 1] - self._V[i])
+        return x, v, tr >= self._t[-1]
+
     def target(self, t: float) -> np.ndarray:
         """The recorded position at session time ``t``, array shape (n_dofs,)."""
-        tr = min(t * self.speed, self._t[-1])
-        return np.array([np.interp(tr, self._t, self._X[:, j]) for j in range(self._X.shape[1])])
+        return self._at(t)[0]
 
     def command(self, t: float, position: np.ndarray, force: float = 0.0) -> np.ndarray:  # noqa: ARG002
         """Velocity toward the replay, array shape (n_dofs,)."""
-        tr = min(t * self.speed, self._t[-1])
-        v = np.array([np.interp(tr, self._t, self._V[:, j]) for j in range(self._X.shape[1])])
-        v *= self.speed if tr < self._t[-1] else 0.0
-        return v + self.gain * (self.target(t) - position)
+        x, v, ended = self._at(t)
+        return (0.0 if ended else self.speed) * v + self.gain * (x - position)
 
     def done(self, t: float) -> bool:
         return t >= self.duration

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from teleprim.errors import TeleprimError
-from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge
+from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge, validate_gamma
 from teleprim.sim.operators import ReactiveOperator, ReplayOperator
 from teleprim.sim.rig import Rig
 from teleprim.sim.slave import MujocoSlave
@@ -37,7 +37,7 @@ MODES = ("agent-sync", "human-sync", "autonomous", "human-only")
 #: Default bound on commanded speeds (model units/s); the slave's own limit is a bit higher.
 VELOCITY_LIMIT = 250.0
 #: Default tracking error (model units) above which the agent's clock halts.
-TRACKING_THRESHOLD = 5.0
+TRACKING_THRESHOLD = 2.0
 
 
 @dataclass
@@ -75,6 +75,25 @@ class SessionResult:
     execution_time: float
     learned_rate: float
     settings: dict = field(default_factory=dict)
+
+    def columns(self) -> tuple[list[str], list[np.ndarray]]:
+        """RUN.csv's header and columns: ``t, s, <DOFs>``, the operator's and the agent's
+        velocities (``v_op_<DOF>``, ``v_agent_<DOF>``), ``force`` and ``mode``.
+
+        ``s`` is the agent's clock (rhythmic: wrapped into ``[0, 2π)``; empty without an
+        agent); ``mode`` is ``shared``, ``autonomous`` or ``human`` per cycle.
+        """
+        s = self.s
+        if np.isfinite(s).any() and self.settings.get("kind") == "rhythmic":
+            s = np.mod(s, 2 * np.pi)
+        if self.mode == "human-only":
+            mode = np.full(self.t.size, "human")
+        else:
+            mode = np.where(self.autonomous, "autonomous", "shared")
+        header = ["t", "s", *self.names, *(f"v_op_{n}" for n in self.names),
+                  *(f"v_agent_{n}" for n in self.names), "force", "mode"]
+        cols = [self.t, s, *self.X.T, *self.v_operator.T, *self.v_agent.T, self.force, mode]
+        return header, cols
 
     def clock_summary(self) -> dict[str, Any]:
         """Start, end and slope of the clock, also relative to the learned pace."""
@@ -195,18 +214,20 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
     AU = np.zeros(n_max, dtype=bool)
     end_phase = s0 + 2 * np.pi if model.kind == "rhythmic" else model.phase.s_end
     n = 0
+    zero = np.zeros(D)
+    gamma = validate_gamma(gamma, D)
     for i in range(n_max):
         t = i * dt
         pos = slave.position
         force = slave.contact_force
         if switch_at is not None and t >= switch_at and not agent.autonomous:
             agent.set_autonomous(True)
-        v_op = np.zeros(D)
+        v_op = zero
         if operator is not None and not (agent is not None and agent.autonomous):
-            v_op = np.clip(operator.command(t, pos, force), -velocity_limit, velocity_limit)
+            v_op = np.minimum(np.maximum(operator.command(t, pos, force), -velocity_limit), velocity_limit)
         v_ag = agent.step(pos, dt) if agent is not None else np.zeros(D)
         g = np.zeros(D) if (agent is not None and agent.autonomous) else gamma
-        slave.step(merge(g, v_op, v_ag))
+        slave.step(merge(g, v_op, v_ag, validate=False))
         T[i], X[i], VO[i], VA[i], FF[i] = t, pos, v_op, v_ag, force
         if agent is not None:
             S[i], AU[i] = agent.s, agent.autonomous
@@ -222,7 +243,7 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
             break
     ev = slave.events
     settings = {
-        "dt": dt, "seed": int(seed), "operator_axes": list(operator_axes) if mode in ("agent-sync", "human-sync") else
+        "kind": model.kind, "dt": dt, "seed": int(seed), "operator_axes": list(operator_axes) if mode in ("agent-sync", "human-sync") else
         (list(names) if mode == "human-only" else []),
         "operator": ("replay" if replay else "reactive") if operator is not None else None,
         "speed": float(operator.speed) if replay else None,

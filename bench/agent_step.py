@@ -1,0 +1,132 @@
+"""Latency of the agent-synchronized control step, start-clock inference and simulation speed.
+
+Run: ``python bench/agent_step.py``
+
+A model learned from 4 ``teleprim synth`` demos (seed 0, K from the rule) drives x and z while
+a fifth demo's y axis is replayed, at 1 kHz, with the paper's window (N = 4000, delta = 2e-4,
+Delta = 1e-3) and N2 = 1300. Printed, all measured in this run:
+
+- ``AgentSynchronized.step`` p50/p99 over a whole replayed cycle, and p50/p99 of the steps
+  that re-estimate the clock (one per 10 ms), against the target of 250 µs;
+- the same window's best sample found by a naive vectorised evaluation (every sample times
+  every component, numpy + scipy ``logsumexp``), and the ratio;
+- the compiled kernels against their numpy twins (the reference implementations);
+- start-clock inference over N2 = 1300 phases (target 5 ms);
+- a 20 s agent-synchronized MuJoCo trial as a multiple of real time (target 20x).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from teleprim import learn
+from teleprim.data.synth import synthesize
+from teleprim.learning.reproduce import ForcingField
+from teleprim.sharing.agents import AgentSynchronized
+from teleprim.sharing.clock import ClockEstimator
+from teleprim.sim.operators import ReplayOperator
+from teleprim.sim.session import run_session
+
+
+def percentiles(a) -> tuple[float, float]:
+    p50, p99 = np.percentile(np.asarray(a) * 1e6, [50, 99])
+    return float(p50), float(p99)
+
+
+def main() -> None:
+    ds = synthesize(5, seed=0)
+    model = learn(ds.demos[:4], kind="rhythmic")
+    op = ds.demos[4]
+    dt = 1e-3
+    t = np.arange(0.0, op.t[-1] - op.t[0], dt)
+    Y = np.interp(t, op.t - op.t[0], op.X[:, 1])
+    print(f"model: K={model.training['components']}, 3 DOFs; operator on y, {t.size} steps at 1 kHz")
+
+    # --- the control step ------------------------------------------------------------
+    agent = AgentSynchronized(model, ["y"], velocity_limit=250.0)
+    x = op.X[0].copy()
+    agent.reset(x)
+    agent.step(x, dt)  # compile
+    lat, reest = [], []
+    positions = []
+    for i in range(t.size):
+        elapsed = agent.clock.state.elapsed
+        t0 = time.perf_counter()
+        v = agent.step(x, dt)
+        lat.append(time.perf_counter() - t0)
+        if elapsed + dt >= agent.clock.period * (1 - 1e-9):
+            reest.append(lat[-1])
+            positions.append((x.copy(), agent.clock.s))
+        x = x + v * dt
+        x[1] = Y[i]
+    p50, p99 = percentiles(lat)
+    r50, r99 = percentiles(reest)
+    print(f"AgentSynchronized.step   p50 {p50:7.1f} us   p99 {p99:7.1f} us   (target p99 <= 250 us)")
+    print(f"  steps re-estimating    p50 {r50:7.1f} us   p99 {r99:7.1f} us   ({len(reest)} of {len(lat)})")
+
+    # --- the window: pruned coarse-to-fine kernel against a naive evaluation ----------
+    clock = ClockEstimator(model, [1])
+    naive_clock = ClockEstimator(model, [1], compiled=False)
+    units = np.arange(-clock.lookback, clock.window + 1, dtype=float)
+    offsets = clock.step * units
+    prior = -0.5 * (units * clock.step / clock.sigma_s) ** 2
+    sample = positions[:: max(1, len(positions) // 200)]
+    tk, tn, tnaive, same = [], [], [], 0
+    for xp, s in sample:
+        t0 = time.perf_counter()
+        a = clock.operator.best_in_window(xp, s, clock.step, clock.lookback, clock.window, True, clock.sigma_s)
+        tk.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        naive_clock.operator.best_in_window(xp, s, clock.step, clock.lookback, clock.window, True,
+                                            clock.sigma_s, compiled=False)
+        tn.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        ll = clock.operator.log_likelihood(xp, np.mod(s + offsets, 2 * np.pi)) + prior
+        b = int(np.argmax(ll)) - clock.lookback
+        tnaive.append(time.perf_counter() - t0)
+        same += a[0] == b
+    k50, k99 = percentiles(tk)
+    n50, _ = percentiles(tn)
+    v50, v99 = percentiles(tnaive)
+    M = units.size
+    print(f"window of {M} samples x K={model.gmm.n_components} components, at {len(sample)} positions of the run:")
+    print(f"  compiled coarse-to-fine  p50 {k50:7.1f} us   p99 {k99:7.1f} us")
+    print(f"  numpy coarse-to-fine     p50 {n50:7.1f} us   (reference twin; ratio {n50 / k50:5.1f}x)")
+    print(f"  naive vectorised         p50 {v50:7.1f} us   p99 {v99:7.1f} us   ratio naive/compiled {v50 / k50:6.1f}x")
+    print(f"  same best sample as naive: {same}/{len(sample)}")
+
+    # --- forcing terms: compiled against numpy ----------------------------------------
+    fc, fn = ForcingField(model), ForcingField(model, compiled=False)
+    xs = model.goal + np.random.default_rng(0).normal(0.0, 10.0, (500, 3))
+    ss = np.linspace(0.0, 2 * np.pi, 500)
+    fc(xs[0], ss[0])
+    for name, f in (("compiled", fc), ("numpy", fn)):
+        t0 = time.perf_counter()
+        for xv, sv in zip(xs, ss):
+            f(xv, sv)
+        per = (time.perf_counter() - t0) / len(ss) * 1e6
+        print(f"forcing terms ({name:8s})  {per:7.1f} us per call")
+
+    # --- start clock ------------------------------------------------------------------
+    start = ClockEstimator(model, [1], start_samples=1300)
+    times = []
+    for _ in range(20):
+        t0 = time.perf_counter()
+        start.start(op.X[0])
+        times.append(time.perf_counter() - t0)
+    print(f"start clock, N2 = 1300:   median {np.median(times) * 1e3:6.2f} ms   (target <= 5 ms)")
+
+    # --- a 20 s MuJoCo trial ------------------------------------------------------------
+    speed = (op.t[-1] - op.t[0]) / 20.0
+    run_session(model, "agent-sync", ds.rig, ReplayOperator(op, 4.0), ("y",))  # warm up
+    t0 = time.perf_counter()
+    r = run_session(model, "agent-sync", ds.rig, ReplayOperator(op, speed), ("y",))
+    wall = time.perf_counter() - t0
+    print(f"simulation: {r.execution_time:5.1f} s trial in {wall:5.2f} s = {r.execution_time / wall:5.1f}x real time "
+          f"(target >= 20x); holes {list(r.events.holes_inserted)}, collisions {r.events.collisions}")
+
+
+if __name__ == "__main__":
+    main()

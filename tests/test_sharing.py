@@ -1,0 +1,269 @@
+"""Shared teleoperation: Eq. 3, the clock of Table 1, both agents, and their compiled kernels."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import teleprim
+from teleprim.data.demos import Demo
+from teleprim.data.synth import synthesize
+from teleprim.learning.reproduce import ForcingField, forcing
+from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge, validate_gamma
+from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood
+
+from conftest import reaching_demos
+
+SLOW = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+@pytest.fixture(scope="module")
+def synth1():
+    return synthesize(5, seed=1)
+
+
+@pytest.fixture(scope="module")
+def rhythmic(synth1):
+    return teleprim.learn(synth1.demos[:4], kind="rhythmic")
+
+
+@pytest.fixture(scope="module")
+def discrete():
+    return teleprim.learn(reaching_demos(3), kind="discrete")
+
+
+def retimed(demo: Demo, duration: float) -> Demo:
+    t = demo.t - demo.t[0]
+    return Demo(t=t * duration / t[-1], X=demo.X, names=demo.names, source="retimed")
+
+
+# --- Eq. 3 -------------------------------------------------------------------------------
+
+def test_merge_is_eq3_per_axis():
+    g = np.array([1.0, 0.0, 0.25])
+    vo, va = np.array([1.0, 2.0, 4.0]), np.array([-1.0, 5.0, 8.0])
+    np.testing.assert_allclose(merge(g, vo, va), [1.0, 5.0, 0.25 * 4 + 0.75 * 8])
+
+
+@pytest.mark.parametrize("gamma", [[1.2, 0, 0], [-0.1, 0, 1], [np.nan, 0, 1], [0, 1]])
+def test_gamma_outside_unit_interval_or_wrong_length_is_refused(gamma):
+    with pytest.raises(ValueError):
+        validate_gamma(np.array(gamma, dtype=float), 3)
+
+
+# --- compiled kernels against their numpy twins and the naive evaluation -----------------
+
+@pytest.mark.parametrize("which", ["rhythmic", "discrete"])
+@pytest.mark.parametrize("feedback", [True, False])
+def test_compiled_forcing_field_matches_batched_forcing(which, feedback, request):
+    model = request.getfixturevalue(which)
+    rng = np.random.default_rng(0)
+    fast, ref = ForcingField(model, feedback), ForcingField(model, feedback, compiled=False)
+    span = np.abs(model.amplitude) + 1.0
+    for _ in range(50):
+        x = model.goal + rng.normal(0.0, 1.0, model.n_dofs) * span
+        s = float(model.phase.from_progress(rng.uniform(0, 1)))
+        F0 = forcing(model, x[None, :], np.array([s]), feedback)[0]
+        np.testing.assert_allclose(fast(x, s), F0, rtol=1e-10, atol=1e-9 * (1 + np.abs(F0).max()))
+        np.testing.assert_allclose(ref(x, s), F0, rtol=1e-10, atol=1e-9 * (1 + np.abs(F0).max()))
+
+
+@SLOW
+@given(seed=st.integers(0, 10_000), dofs=st.sampled_from([(1,), (0, 1), (0, 1, 2)]),
+       step=st.sampled_from([2e-5, 2e-4, 1e-3]), lookback=st.integers(0, 1200), ahead=st.integers(0, 4000),
+       forward=st.booleans(), prior_sd=st.sampled_from([0.01, 0.1, 1.0]), spread=st.sampled_from([5.0, 40.0]))
+def test_window_best_sample_equals_naive_argmax(rhythmic, seed, dofs, step, lookback, ahead, forward, prior_sd,
+                                                spread):
+    """Pruned coarse-to-fine search (compiled and numpy) == argmax over every sample and component."""
+    rng = np.random.default_rng(seed)
+    pl = PhaseLikelihood(rhythmic, dofs)
+    x = rhythmic.goal + rng.normal(0.0, spread, 3)
+    s0 = float(rng.uniform(-10, 10))
+    units = np.arange(-lookback, ahead + 1, dtype=float)
+    offsets = (1.0 if forward else -1.0) * step * units
+    if np.ptp(offsets) >= np.pi:
+        return  # the estimator refuses windows of half a cycle or more
+    naive = pl.log_likelihood(x, np.mod(s0 + offsets, 2 * np.pi)) - 0.5 * (units * step / prior_sd) ** 2
+    for compiled in (True, False):
+        n, f_best, f_zero = pl.best_in_window(x, s0, step, lookback, ahead, forward, prior_sd, compiled=compiled)
+        assert n == int(np.argmax(naive)) - lookback
+        assert f_best == pytest.approx(naive.max(), abs=1e-8)
+        assert f_zero <= f_best + 1e-12
+
+
+def test_compiled_start_likelihood_is_exact_near_its_maximum(rhythmic):
+    pl = PhaseLikelihood(rhythmic, range(3))
+    s = np.linspace(0, 2 * np.pi, 1300, endpoint=False)
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        x = rhythmic.goal + rng.normal(0.0, 30.0, 3)
+        a, b = pl.log_likelihood_compiled(x, s), pl.log_likelihood(x, s)
+        near = b > b.max() - 10
+        np.testing.assert_allclose(a[near], b[near], atol=1e-9)
+        assert np.all(a <= b + 1e-9)  # pruning only drops terms
+        assert np.argmax(a) == np.argmax(b)
+
+
+# --- the clock ------------------------------------------------------------------------------
+
+def test_start_clock_is_the_earliest_of_tied_rest_phases(rhythmic, synth1):
+    """The peg rests above hole 0 at the start, after its insertion and at the end: start at 0."""
+    c = ClockEstimator(rhythmic, [1])
+    s = c.start(synth1.demos[4].X[0])
+    assert rhythmic.phase.to_progress(np.array([s]))[0] < 0.05
+
+
+def test_clock_holds_when_the_operator_leaves_the_demonstrations(rhythmic):
+    c = ClockEstimator(rhythmic, [1])
+    c.start(rhythmic.start)
+    for _ in range(30):
+        c.update(rhythmic.start, 1e-3)
+    s = c.s
+    far = rhythmic.start + np.array([0.0, 1e4, 0.0])
+    for _ in range(100):
+        assert c.update(far, 1e-3) == s
+    assert c.state.held
+
+
+@pytest.mark.parametrize("kwargs", [dict(window=0), dict(step=0.0), dict(increment=-1.0), dict(sigma_s=0.0),
+                                    dict(period=0.0), dict(average="mean"), dict(lookback=0), dict(min_gain=-1)])
+def test_clock_refuses_bad_parameters(rhythmic, kwargs):
+    with pytest.raises(ValueError):
+        ClockEstimator(rhythmic, [1], **kwargs)
+
+
+def _kinematic_run(model, recording: Demo, axes, speed: float, dt: float = 1e-3):
+    """Agent-synchronized run on an ideal slave (position = integral of the command)."""
+    agent = AgentSynchronized(model, list(axes), velocity_limit=400.0)
+    idx = [model.dof_index(a) for a in axes]
+    t0 = recording.t - recording.t[0]
+    n = int(t0[-1] / speed / dt)
+    tt = np.arange(1, n + 1) * dt * speed
+    replay = np.column_stack([np.interp(tt, t0, recording.X[:, j]) for j in idx])
+    x = recording.X[0].copy()
+    agent.reset(x)
+    s = np.empty(n)
+    for i in range(n):
+        v = agent.step(x, dt)
+        x = x + v * dt
+        x[idx] = replay[i]
+        s[i] = agent.s
+    return (s[-1] - s[0]) / (n * dt)
+
+
+def test_clock_slope_follows_the_operators_speed(rhythmic, synth1):
+    """Replayed at 0.5x and 2x, the clock runs at about half and twice its 1x slope."""
+    op = retimed(synth1.demos[4], rhythmic.phase.duration)
+    slopes = {f: _kinematic_run(rhythmic, op, ("y", "z"), f) for f in (0.5, 1.0, 2.0)}
+    assert slopes[1.0] / rhythmic.phase.omega == pytest.approx(1.0, abs=0.1)
+    assert slopes[0.5] / slopes[1.0] == pytest.approx(0.5, abs=0.1)
+    assert slopes[2.0] / slopes[1.0] == pytest.approx(2.0, abs=0.2)
+
+
+# --- agents: limits, NaN-freedom, switching ---------------------------------------------------
+
+def _agent(model, kind: str, axes):
+    if kind == "agent-sync":
+        return AgentSynchronized(model, axes, velocity_limit=50.0, tracking_threshold=None)
+    return HumanSynchronized(model, axes, velocity_limit=50.0)
+
+
+@pytest.mark.parametrize("which,axes", [("rhythmic", ["y"]), ("discrete", ["a"])])
+@pytest.mark.parametrize("kind", ["agent-sync", "human-sync"])
+@SLOW
+@given(seed=st.integers(0, 10_000), scale=st.sampled_from([1.0, 1e3, 1e8]))
+def test_steps_far_from_the_demos_are_finite_and_within_limits(which, axes, kind, seed, scale, request):
+    model = request.getfixturevalue(which)
+    rng = np.random.default_rng(seed)
+    agent = _agent(model, kind, axes)
+    agent.reset(model.start + rng.normal(0, scale, model.n_dofs))
+    op = [model.dof_index(a) for a in axes]
+    for _ in range(40):
+        v = agent.step(model.start + rng.normal(0, scale, model.n_dofs), float(rng.choice([1e-3, 1e-2])))
+        assert np.all(np.isfinite(v))
+        assert np.all(np.abs(v) <= 50.0 + 1e-9)
+        assert np.all(v[op] == 0.0)
+        assert math.isfinite(agent.s)
+
+
+@pytest.mark.parametrize("which,axes", [("rhythmic", ["y"]), ("discrete", ["a"])])
+@SLOW
+@given(seed=st.integers(0, 10_000))
+def test_switching_autonomy_at_random_moments_is_smooth(which, axes, seed, request):
+    """Commands stay finite and within limits; on a switch the agent's velocity is continuous."""
+    model = request.getfixturevalue(which)
+    rng = np.random.default_rng(seed)
+    agent = AgentSynchronized(model, axes, velocity_limit=1e4, tracking_threshold=None, tracking_gain=0.0)
+    x = np.array(model.start, dtype=float)
+    agent.reset(x)
+    op = [model.dof_index(a) for a in axes]
+    switch = set(rng.choice(np.arange(20, 400), size=4, replace=False).tolist())
+    prev = None
+    for i in range(400):
+        if i in switch:
+            agent.set_autonomous(not agent.autonomous)
+        v = agent.step(x, 1e-3)
+        assert np.all(np.isfinite(v)) and np.all(np.abs(v) <= 1e4)
+        if prev is not None and i in switch:
+            # The DMP state is continuous: agent axes do not jump at the switch.
+            free = np.setdiff1d(np.arange(model.n_dofs), op)
+            assert np.all(np.abs(v[free] - prev[free]) <= 0.05 * (np.abs(prev[free]).max() + 1.0))
+        x = x + v * 1e-3
+        prev = v
+
+
+def test_autonomous_clock_advances_at_the_learned_rate(rhythmic):
+    agent = AgentSynchronized(rhythmic, ["y"])
+    agent.reset(rhythmic.start)
+    agent.set_autonomous(True)
+    s0 = agent.s
+    x = np.array(rhythmic.start, dtype=float)
+    for _ in range(500):
+        x = x + agent.step(x, 1e-3) * 1e-3
+    assert (agent.s - s0) / 0.5 == pytest.approx(rhythmic.phase.omega, rel=1e-9)
+
+
+def test_clock_halts_while_the_slave_cannot_follow(rhythmic):
+    agent = AgentSynchronized(rhythmic, ["y"], tracking_threshold=1.0)
+    stuck = np.array(rhythmic.start, dtype=float)
+    agent.reset(stuck)
+    agent.set_autonomous(True)
+    for _ in range(2000):
+        agent.step(stuck, 1e-3)  # the slave never moves
+    s = agent.s
+    for _ in range(200):
+        agent.step(stuck, 1e-3)
+    assert agent.halted and agent.s == s
+
+
+def test_discrete_clock_decreases(discrete):
+    demo = reaching_demos(3)[0]
+    agent = AgentSynchronized(discrete, ["a"])
+    x = demo.X[0].copy()
+    agent.reset(x)
+    s = [agent.s]
+    for t in np.arange(0.001, demo.t[-1], 1e-3):
+        x = x + agent.step(x, 1e-3) * 1e-3
+        x[0] = np.interp(t, demo.t, demo.X[:, 0])
+        s.append(agent.s)
+    s = np.array(s)
+    assert np.all(np.diff(s) <= 1e-12)
+    assert s[-1] < 0.2 * s[0]
+
+
+def test_agent_refuses_bad_inputs(rhythmic):
+    with pytest.raises(ValueError):
+        AgentSynchronized(rhythmic, [])
+    agent = HumanSynchronized(rhythmic, ["y"])
+    with pytest.raises(RuntimeError):
+        agent.step(rhythmic.start, 1e-3)
+    agent.reset(rhythmic.start)
+    with pytest.raises(ValueError):
+        agent.step(rhythmic.start[:2], 1e-3)
+    with pytest.raises(ValueError):
+        agent.step(rhythmic.start, 0.0)
+    assert np.all(agent.step(np.array([np.nan, 0.0, 0.0]), 1e-3) == 0.0)
