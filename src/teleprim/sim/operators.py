@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -82,7 +82,7 @@ class ReplayOperator:
 
 @dataclass(frozen=True)
 class Subject:
-    """Parameters of one simulated operator.
+    """Parameters of one simulated operator (lengths in model units, mm; times in s).
 
     Attributes
     ----------
@@ -91,11 +91,12 @@ class Subject:
     descend_speed : float
         Speed of lowering and lifting the peg (model units/s).
     delay : float
-        Reaction delay (s): the operator acts on what it saw this long ago.
+        Visual reaction delay (s): the operator acts on what it saw this long ago.
     bias : array, shape (2,)
         Perspective bias of the perceived plane position (model units).
     noise : float
-        Standard deviation of the perceived plane position (model units).
+        Stationary standard deviation of the slowly drifting (Ornstein-Uhlenbeck) error of
+        the perceived plane position (model units).
     tolerance : float
         Planar error below which the operator believes the peg is over the hole.
     depth : float
@@ -104,6 +105,26 @@ class Subject:
         Time the operator holds the peg at the bottom of an insertion (s).
     retries : int
         Attempts at a hole before giving it up.
+    haptic_delay : float
+        Reaction delay to a felt contact force (s); shorter than the visual one.
+    rest_height : float
+        Height above the surface at which the operator carries the peg between holes.
+    hover : float
+        Height above the surface to which it lifts the peg after a blocked attempt.
+    search_step : float
+        How far it shifts its aim after a blocked attempt (model units).
+    learn_rate : float
+        Fraction of the perception error seen at an insertion by which it corrects its
+        estimate of its own bias (0: never adapts).
+    patience : float
+        Time (s) it waits for a hole (shared modes) or works at one before giving it up.
+    parallax : array, shape (2,)
+        Uncompensated camera parallax: the perceived plane position shifts by this vector per
+        model unit of peg height above the surface (the camera looks at the plate at an
+        angle, so a raised peg appears displaced along the viewing direction).
+    variability : float
+        Trial-to-trial relative variation (log-normal sigma) of its speeds; its confirmation
+        time before each decision varies log-normally with sigma ``2 * variability``.
     """
 
     speed: float
@@ -115,11 +136,20 @@ class Subject:
     depth: float
     dwell: float
     retries: int
+    haptic_delay: float = 0.08
+    rest_height: float = 40.0
+    hover: float = 6.0
+    search_step: float = 3.0
+    learn_rate: float = 0.5
+    patience: float = 10.0
+    parallax: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    variability: float = 0.0
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> Subject:
         """A random subject (engineering students without teleoperation experience)."""
         angle = rng.uniform(0, 2 * np.pi)
+        view = angle + rng.normal(0, 0.5)  # the camera's viewing direction in the plane
         return cls(
             speed=float(rng.uniform(40.0, 80.0)),
             descend_speed=float(rng.uniform(40.0, 80.0)),
@@ -130,18 +160,53 @@ class Subject:
             depth=float(rng.uniform(10.0, 18.0)),
             dwell=float(rng.uniform(0.2, 0.6)),
             retries=int(rng.integers(2, 5)),
+            haptic_delay=float(rng.uniform(0.05, 0.12)),
+            rest_height=float(rng.uniform(35.0, 50.0)),
+            hover=float(rng.uniform(4.0, 8.0)),
+            search_step=float(rng.uniform(2.0, 4.0)),
+            learn_rate=float(rng.uniform(0.3, 0.7)),
+            patience=float(rng.uniform(8.0, 14.0)),
+            parallax=float(rng.uniform(0.0, 0.08)) * np.array([np.cos(view), np.sin(view)]),
+            variability=float(rng.uniform(0.05, 0.15)),
         )
+
+    def ideal(self) -> Subject:
+        """The same subject with perfect perception (no bias, no noise)."""
+        return replace(self, bias=np.zeros(2), noise=0.0, parallax=np.zeros(2))
 
 
 class ReactiveOperator:
     """A closed-loop operator model for human-only and shared runs.
 
-    The operator works through the rig's holes in order, then returns above the first.
-    Above a hole it lowers the peg once it believes the peg is over it (perceived planar
-    error below its tolerance, for a short while); when it feels a contact force it lifts
-    the peg, shifts its estimate and tries again, up to ``retries`` times. On the axes the
-    agent drives, its plane commands are ignored by the session; it then waits, lowered
-    axis held, until the agent brings the peg over a hole.
+    Perception: the operator sees the peg's plane position as it was ``delay`` ago, plus its
+    perspective ``bias``, the camera's ``parallax`` times the peg's height, and a slowly drifting Ornstein-Uhlenbeck error (std ``noise``,
+    correlation time :attr:`NOISE_TIME`), minus its current estimate of its own bias; it
+    feels the contact force ``haptic_delay`` late and the height of the peg directly (the
+    master handle's position), and uses the seen height for carrying.
+
+    The cycle: holes in the rig's order, then back above the first hole. At a hole:
+
+    ``approach``
+        At carrying height. Human-only: steer the plane toward where it believes the hole
+        is (speed ``min(speed, 3 * distance)``) and lower once the error looks below its
+        tolerance for ~0.1 s (its confirmation time). Shared modes (the agent drives the plane): wait until the peg
+        it sees has settled (planar speed < :attr:`SETTLED_SPEED`) within ``hole_radius +
+        tolerance`` of the hole for its confirmation time, then lower.
+    ``descend``
+        Lower at ``descend_speed`` (slower in the last few mm above the surface), with small
+        plane corrections (human-only) until the tip enters the bore, none below. A contact
+        force felt with the tip still above the surface is a *blocked* attempt: lift to
+        ``hover``, shift the aim by ``search_step`` in a new direction (human-only), retry;
+        after ``retries`` blocked attempts give the hole up. A large force in the bore
+        (the agent dragging the peg away) makes it pull out.
+    ``dwell`` / ``retract``
+        Hold ``dwell`` s at ``depth``, correct its bias estimate by ``learn_rate`` times the
+        error it now sees (the peg is in the hole), lift to carrying height, next hole.
+
+    In the shared modes a hole also counts as given up when the agent takes the peg away
+    from it (to the next hole) before the operator lowered, or after ``patience`` s. The
+    operator is :meth:`done` once it is back above the first hole (shared modes: the peg
+    has settled there, or ``patience`` s after the last hole).
 
     Parameters
     ----------
@@ -149,14 +214,25 @@ class ReactiveOperator:
     names : sequence of str
         The model's DOF names (must contain the rig's axes).
     subject : Subject
-    rest_height : float
-        Height above the surface at which the operator carries the peg (model units).
+    rest_height : float, optional
+        Overrides the subject's carrying height above the surface (model units).
     force_threshold : float
         Contact force (N) the operator reacts to.
+    jam_force : float
+        Force (N) in the bore at which the operator pulls the peg out.
     """
 
-    def __init__(self, rig: Rig, names: Sequence[str], subject: Subject, rest_height: float = 40.0,
-                 force_threshold: float = 0.5) -> None:
+    #: Correlation time (s) of the perception error: a person's misjudgement drifts slowly.
+    NOISE_TIME = 0.5
+    #: Perceived planar speed (model units/s) below which the peg counts as settled.
+    SETTLED_SPEED = 5.0
+    #: Time (s) a condition must look true before the operator acts on it.
+    CONFIRM = 0.1
+    #: Height above the surface (model units) below which the operator lowers carefully.
+    CAREFUL_HEIGHT = 5.0
+
+    def __init__(self, rig: Rig, names: Sequence[str], subject: Subject, rest_height: float | None = None,
+                 force_threshold: float = 0.5, jam_force: float = 3.0) -> None:
         names = list(names)
         try:
             self._ia, self._ib = names.index(rig.plane_axes[0]), names.index(rig.plane_axes[1])
@@ -165,113 +241,172 @@ class ReactiveOperator:
             raise TeleprimError(f"operator: the model's DOFs {names} lack the rig's axes") from None
         self.rig = rig
         self.subject = subject
-        self.rest = rig.plate_height + float(rest_height)
+        self.rest = rig.plate_height + float(subject.rest_height if rest_height is None else rest_height)
         self.force_threshold = float(force_threshold)
+        self.jam_force = float(jam_force)
         self.n = len(names)
 
-    #: Correlation time (s) of the perception error: a person's misjudgement drifts slowly.
-    NOISE_TIME = 0.5
-    #: Perceived planar speed (model units/s) below which the peg counts as settled.
-    SETTLED_SPEED = 5.0
-
     def reset(self, position: np.ndarray, rng: np.random.Generator | None = None,
-              controls_plane: bool = True) -> None:
-        """Start a trial at ``position``.
-
-        ``controls_plane=False`` (a shared mode: the agent drives the plane axes) changes
-        when the operator lowers the peg: once the peg it sees has settled near the hole,
-        within its tolerance plus its own perception error, since it cannot correct the
-        plane position itself.
-        """
+              controls_plane: bool = True, dt: float = 1e-3) -> None:
+        """Start a trial at ``position``; ``controls_plane=False`` in a shared mode."""
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.controls_plane = bool(controls_plane)
-        self._noise = self.rng.normal(0, self.subject.noise, 2)
+        sub = self.subject
+        self._noise = self.rng.normal(0, sub.noise, 2) if sub.noise > 0 else np.zeros(2)
+        self._bias_est = np.zeros(2)
         self._prev_seen: np.ndarray | None = None
         self._speed = 1e3  # unknown yet: "moving"
         self.hole = 0
         self.attempt = 0
         self.state = "approach"
         self.timer = 0.0
-        self.offset = np.zeros(2)  # the operator's correction of its own estimate
+        self.hole_time = 0.0  # time spent on the current hole
+        self._near = False  # the peg has been seen near the current hole (shared modes)
+        self._carry = self.rest
+        self.offset = np.zeros(2)  # the operator's shift of its aim (search after a miss)
+        self._search_angle = float(self.rng.uniform(0, 2 * np.pi))
         self.missed: list[int] = []
-        steps = max(1, int(round(self.subject.delay / 1e-3)))
+        self.inserted: list[int] = []
+        steps = max(1, round(sub.delay / dt))
         self._seen: deque[np.ndarray] = deque([np.asarray(position, float).copy()] * steps, maxlen=steps)
+        fsteps = max(1, round(sub.haptic_delay / dt))
+        self._felt: deque[float] = deque([0.0] * fsteps, maxlen=fsteps)
+        pace = float(np.exp(self.rng.normal(0, sub.variability))) if sub.variability > 0 else 1.0
+        self._v, self._vd = sub.speed * pace, sub.descend_speed * pace
+        self._confirm = self._draw_confirm()
         self._last_t = 0.0
         self._finished = False
+        self.finish_time: float | None = None
 
-    def _perceived(self, dt: float) -> np.ndarray:
-        # Ornstein-Uhlenbeck perception error around the subject's bias.
-        a = dt / self.NOISE_TIME
-        self._noise += -a * self._noise + self.subject.noise * np.sqrt(2 * a) * self.rng.normal(0, 1, 2)
+    def _draw_confirm(self) -> float:
+        sd = 2.0 * self.subject.variability
+        return self.CONFIRM * float(np.exp(self.rng.normal(0, sd))) if sd > 0 else self.CONFIRM
+
+    # --- perception ---------------------------------------------------------------------
+    def _perceived_plane(self, dt: float) -> np.ndarray:
+        """Raw perceived plane position (bias and drifting error, before self-correction)."""
+        sub = self.subject
+        if sub.noise > 0:
+            a = min(dt / self.NOISE_TIME, 1.0)
+            self._noise += -a * self._noise + sub.noise * np.sqrt(2 * a) * self.rng.normal(0, 1, 2)
         p = self._seen[0]
-        plane = np.array([p[self._ia], p[self._ib]]) + self.subject.bias + self._noise
-        return np.array([plane[0], plane[1], p[self._iy]])
+        height = p[self._iy] - self.rig.plate_height
+        return np.array([p[self._ia], p[self._ib]]) + sub.bias + sub.parallax * height + self._noise
+
+    def _target(self) -> np.ndarray:
+        return self.rig.holes[self.hole] if self.hole < self.rig.n_holes else self.rig.holes[0]
+
+    def _next_hole(self, inserted: bool) -> None:
+        (self.inserted if inserted else self.missed).append(self.hole)
+        self.hole += 1
+        self.attempt, self.offset = 0, np.zeros(2)
+        self.state, self.timer, self.hole_time, self._near = "approach", 0.0, 0.0, False
+        self._carry = self.rest
 
     def command(self, t: float, position: np.ndarray, force: float = 0.0) -> np.ndarray:
         """Velocity the operator commands now, array shape (n_dofs,)."""
         dt = max(t - self._last_t, 1e-6)
         self._last_t = t
-        self._seen.append(np.asarray(position, float).copy())
-        sub = self.subject
-        seen = self._perceived(dt)
-        # How fast the peg it sees moves in the plane (low-passed over ~50 ms).
+        position = np.asarray(position, float)
+        self._seen.append(position.copy())
+        self._felt.append(float(force))
+        sub, rig = self.subject, self.rig
+        raw = self._perceived_plane(dt)
+        seen = raw - self._bias_est
+        y_seen = self._seen[0][self._iy]
+        y_now = position[self._iy]  # felt through the master handle
+        felt = self._felt[0]
         p0 = self._seen[0]
         plane = np.array([p0[self._ia], p0[self._ib]])
         if self._prev_seen is not None:
-            speed = float(np.hypot(*(plane - self._prev_seen))) / dt
-            self._speed += min(dt / 0.05, 1.0) * (speed - self._speed)
+            sp = float(np.hypot(*(plane - self._prev_seen))) / dt
+            self._speed += min(dt / 0.05, 1.0) * (sp - self._speed)
         self._prev_seen = plane
         v = np.zeros(self.n)
         if self._finished:
             return v
-        target = self.rig.holes[self.hole] if self.hole < self.rig.n_holes else self.rig.holes[0]
-        err = target + self.offset - seen[:2]
-        y = seen[2]
-        bottom = self.rig.plate_height - sub.depth
+        self.hole_time += dt
+        surface = rig.plate_height
+        in_bore = y_now < surface - 1.0
+        target = self._target()
+        err = target + self.offset - seen
+        dist = float(np.hypot(*err))
+        returning = self.hole >= rig.n_holes
+        reach = rig.hole_radius + sub.tolerance
+
+        def carry(height: float) -> float:
+            return float(np.clip(3.0 * (height - y_seen), -self._vd, self._vd))
+
         if self.state == "approach":
-            # Lift to carrying height, move over the target; lower when it looks right.
-            v[self._iy] = np.clip(3.0 * (self.rest - y), -sub.descend_speed, sub.descend_speed)
-            dist = float(np.hypot(*err))
-            plane = err / dist * min(sub.speed, 4.0 * dist) if dist > 1e-9 else np.zeros(2)
-            v[self._ia], v[self._ib] = plane
+            v[self._iy] = carry(self._carry)
             if self.controls_plane:
-                believes = dist < sub.tolerance
+                step = err / dist * min(self._v, 3.0 * dist) if dist > 1e-9 else np.zeros(2)
+                v[self._ia], v[self._ib] = step
+                believes = dist < (sub.tolerance if not returning else sub.tolerance + 2.0)
             else:
-                reach = sub.tolerance + float(np.hypot(*sub.bias)) + 2.0 * sub.noise
-                believes = dist < reach and self._speed < self.SETTLED_SPEED
+                settled = self._speed < self.SETTLED_SPEED
+                near = dist < reach
+                self._near |= near
+                believes = near and settled
+                if not returning:
+                    # The agent took the peg on to a later hole: this one is lost.
+                    later = [j for j in range(self.hole + 1, rig.n_holes)
+                             if np.hypot(*(rig.holes[j] - seen)) < reach]
+                    if later and settled:
+                        while self.hole < later[0]:
+                            self._next_hole(False)
+                        return v
+                    if self.hole_time > sub.patience:
+                        self._next_hole(False)
+                        return v
+                elif self.hole_time > sub.patience:
+                    believes, self.timer = True, self._confirm  # stop the recording anyway
             if believes:
                 self.timer += dt
-                if self.timer > 0.1 and self.hole < self.rig.n_holes:
-                    self.state, self.timer = "descend", 0.0
-                elif self.timer > 0.1:
-                    self._finished = True  # back above the first hole: the cycle is done
+                if self.timer >= self._confirm:
+                    self._confirm = self._draw_confirm()
+                    if returning:
+                        self._finished, self.finish_time = True, t
+                    else:
+                        self.state, self.timer = "descend", 0.0
             else:
                 self.timer = 0.0
         elif self.state == "descend":
-            v[self._iy] = -sub.descend_speed
-            v[self._ia], v[self._ib] = 2.0 * err  # small corrections while going down
-            if force > self.force_threshold and y > bottom + 2.0:
-                # Felt the plate: lift, and guess the hole lies the other way.
+            above = y_now - surface
+            speed = self._vd if above > self.CAREFUL_HEIGHT else 0.4 * self._vd
+            v[self._iy] = -speed
+            if self.controls_plane and not in_bore:
+                v[self._ia], v[self._ib] = np.clip(2.0 * err, -self._v, self._v)
+            if felt > self.force_threshold and not in_bore:
+                # Blocked by the plate (felt late): lift, look again, aim a bit elsewhere.
                 self.attempt += 1
-                self.offset = self.offset + self.rng.normal(0, 1.5, 2)
-                self.state = "lift" if self.attempt < sub.retries else "giveup"
-            elif y <= bottom:
+                if self.attempt >= sub.retries:
+                    self.state = "giveup"
+                else:
+                    self._search_angle += 2.4  # ~ golden angle: a new direction each time
+                    if self.controls_plane:
+                        self.offset = self.offset + sub.search_step * np.array(
+                            [np.cos(self._search_angle), np.sin(self._search_angle)])
+                    self.state, self._carry = "lift", surface + sub.hover
+            elif in_bore and felt > self.jam_force:
+                self.state = "retract" if y_now < surface - 5.0 else "giveup"
+            elif y_now <= surface - sub.depth:
                 self.state, self.timer = "dwell", 0.0
         elif self.state == "dwell":
+            if self.timer == 0.0:
+                # The peg is in the hole: what it sees now is its own perception error.
+                self._bias_est += sub.learn_rate * (raw - target - self._bias_est)
             self.timer += dt
-            if self.timer >= sub.dwell:
+            if self.timer >= sub.dwell or felt > self.jam_force:
                 self.state = "retract"
         elif self.state in ("lift", "retract", "giveup"):
-            v[self._iy] = sub.descend_speed
-            if y >= self.rest - 2.0:
+            v[self._iy] = self._vd
+            goal = self._carry if self.state == "lift" else self.rest
+            if y_now >= goal - 1.0:
                 if self.state == "lift":
-                    self.state = "approach"
-                else:
-                    if self.state == "giveup":
-                        self.missed.append(self.hole)
-                    self.hole += 1
-                    self.attempt, self.offset = 0, np.zeros(2)
                     self.state, self.timer = "approach", 0.0
+                else:
+                    self._next_hole(self.state == "retract")
         return v
 
     def done(self, t: float) -> bool:  # noqa: ARG002

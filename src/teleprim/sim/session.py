@@ -177,7 +177,7 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
         agent = HumanSynchronized(model, [], **opts)
         agent.set_autonomous(True)
     if isinstance(operator, ReactiveOperator):
-        operator.reset(x0, rng, controls_plane=mode == "human-only")
+        operator.reset(x0, rng, controls_plane=mode == "human-only", dt=dt)
     elif operator is not None:
         operator.reset(x0, rng)
     if agent is not None:

@@ -1,0 +1,222 @@
+"""A simulated user study (Sec. 4.3 of the paper): subjects x trials x teleoperation modes.
+
+Each simulated subject is a :class:`~teleprim.sim.operators.ReactiveOperator` with
+parameters drawn by :meth:`~teleprim.sim.operators.Subject.draw` from
+``np.random.default_rng([seed, subject])``. Each (subject, trial) pair gets one session seed
+(from ``np.random.SeedSequence([seed, subject, trial])``) shared by all modes, so the modes
+are compared on the same perception noise (common random numbers). Every trial is one
+:func:`~teleprim.sim.session.run_session`; trials run in parallel over local processes.
+
+Measures per trial (the paper's Figs. 10-11): execution time, collision episodes, holes
+inserted and missed, success (all holes, no contact), and whether the operator finished its
+cycle before ``max_time``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from teleprim.errors import TeleprimError
+from teleprim.learning.model import Primitive
+from teleprim.sim.operators import ReactiveOperator, Subject
+from teleprim.sim.rig import Rig
+from teleprim.sim.session import MODES, SessionResult, run_session
+
+STUDY_MODES = ("human-only", "human-sync", "agent-sync")
+#: Measures summarised per mode.
+MEASURES = ("execution_time", "collisions", "missed_holes")
+
+
+def draw_subject(seed: int, subject: int) -> Subject:
+    """Subject ``subject``'s parameters for study seed ``seed``."""
+    return Subject.draw(np.random.default_rng([int(seed), int(subject)]))
+
+
+def trial_seed(seed: int, subject: int, trial: int) -> int:
+    """Session seed of one (subject, trial), shared by all modes."""
+    return int(np.random.SeedSequence([int(seed), int(subject), int(trial)]).generate_state(1)[0])
+
+
+def subject_dict(sub: Subject) -> dict[str, Any]:
+    return {k: [float(x) for x in v] if isinstance(v, np.ndarray) else v for k, v in asdict(sub).items()}
+
+
+@dataclass
+class StudyResult:
+    """Per-trial rows, per-mode and per-subject summaries, and a few kept sessions.
+
+    Attributes
+    ----------
+    rows : list of dict
+        One per (subject, trial, mode), ordered so: keys ``subject, trial, mode, seed,
+        execution_time, collisions, n_inserted, missed_holes, success, finished``.
+    summary : dict
+        Per mode: ``n`` and, for each of ``execution_time, collisions, missed_holes``, a dict
+        ``mean, min, max``; plus ``collisions_subject_max`` (the paper's Fig. 11 measure: each
+        subject's largest collision count over its trials, averaged over subjects) and
+        ``success_rate``, ``finished_rate``.
+    per_subject : dict
+        ``{mode: {subject: {measure: {mean, min, max}}}}``.
+    sessions : dict
+        ``{mode: SessionResult}``: the first trial of subject 0 per mode (for clock plots).
+    subjects : list of dict
+        Each subject's parameters.
+    settings : dict
+    wall_time : float
+        Seconds the study took (not part of :meth:`to_json_dict`).
+    """
+
+    rows: list[dict[str, Any]]
+    summary: dict[str, dict[str, Any]]
+    per_subject: dict[str, dict[int, dict[str, dict[str, float]]]]
+    sessions: dict[str, SessionResult] = field(default_factory=dict)
+    subjects: list[dict[str, Any]] = field(default_factory=list)
+    settings: dict[str, Any] = field(default_factory=dict)
+    wall_time: float = 0.0
+
+    @property
+    def modes(self) -> tuple[str, ...]:
+        return tuple(self.settings.get("modes", self.summary.keys()))
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """Everything but the kept sessions' arrays (their metrics are included)."""
+        return {
+            "settings": self.settings,
+            "subjects": self.subjects,
+            "summary": self.summary,
+            "per_subject": {m: {str(k): v for k, v in d.items()} for m, d in self.per_subject.items()},
+            "rows": self.rows,
+            "sessions": {m: r.metrics() for m, r in self.sessions.items()},
+        }
+
+
+def _stats(values: Sequence[float]) -> dict[str, float]:
+    a = np.asarray(values, dtype=float)
+    return {"mean": float(a.mean()), "min": float(a.min()), "max": float(a.max())}
+
+
+def summarize(rows: Sequence[dict[str, Any]], modes: Sequence[str]) -> tuple[dict, dict]:
+    """The per-mode summary and the per-subject summary of ``rows``."""
+    summary: dict[str, dict[str, Any]] = {}
+    per_subject: dict[str, dict[int, dict[str, dict[str, float]]]] = {}
+    for mode in modes:
+        mine = [r for r in rows if r["mode"] == mode]
+        if not mine:
+            continue
+        s: dict[str, Any] = {"n": len(mine)}
+        for m in MEASURES:
+            s[m] = _stats([r[m] for r in mine])
+        subjects = sorted({r["subject"] for r in mine})
+        per_subject[mode] = {
+            k: {m: _stats([r[m] for r in mine if r["subject"] == k]) for m in MEASURES} for k in subjects
+        }
+        s["collisions_subject_max"] = float(np.mean([per_subject[mode][k]["collisions"]["max"] for k in subjects]))
+        s["success_rate"] = float(np.mean([r["success"] for r in mine]))
+        s["finished_rate"] = float(np.mean([r["finished"] for r in mine]))
+        summary[mode] = s
+    return summary, per_subject
+
+
+# --- one trial (in a worker or in-process) -------------------------------------------------
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(model_dict: dict, rig_dict: dict) -> None:
+    _WORKER["model"] = Primitive.from_dict(model_dict)
+    _WORKER["rig"] = Rig.from_dict(rig_dict)
+
+
+def _run_trial(task: dict[str, Any], model: Primitive | None = None, rig: Rig | None = None
+               ) -> tuple[dict[str, Any], SessionResult | None]:
+    model = model if model is not None else _WORKER["model"]
+    rig = rig if rig is not None else _WORKER["rig"]
+    op = ReactiveOperator(rig, model.names, task["subject_params"])
+    res = run_session(model, task["mode"], rig, op, tuple(task["operator_axes"]), seed=task["seed"],
+                      max_time=task["max_time"])
+    ev = res.events
+    row = {
+        "subject": task["subject"], "trial": task["trial"], "mode": task["mode"], "seed": task["seed"],
+        "execution_time": float(res.execution_time), "collisions": int(ev.collisions),
+        "n_inserted": int(ev.n_inserted), "missed_holes": len(ev.missed_holes),
+        "success": bool(ev.success), "finished": bool(op.done(res.execution_time)),
+    }
+    return row, (res if task["keep"] else None)
+
+
+def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
+              modes: Sequence[str] = STUDY_MODES, operator_axes: Sequence[str] = ("y",), seed: int = 0,
+              workers: int | None = None, progress: Callable[[int, int], None] | None = None,
+              max_time: float | None = None) -> StudyResult:
+    """Run ``subjects`` x ``trials`` x ``modes`` simulated sessions.
+
+    Parameters
+    ----------
+    model : Primitive
+    rig : Rig
+    subjects, trials : int
+    modes : sequence of {"human-only", "human-sync", "agent-sync"}
+    operator_axes : sequence of str
+        The operator's DOFs in the shared modes.
+    seed : int
+        Subject parameters come from ``default_rng([seed, subject])``, session seeds from
+        ``SeedSequence([seed, subject, trial])``: the rows are a function of the arguments.
+    workers : int, optional
+        Local processes (default ``os.cpu_count()``); 1 runs in this process.
+    progress : callable(done, total), optional
+        Called after each trial.
+    max_time : float, optional
+        Per-session time limit (default :func:`run_session`'s).
+    """
+    subjects, trials = int(subjects), int(trials)
+    if subjects < 1 or trials < 1:
+        raise TeleprimError(f"study: need at least 1 subject and 1 trial, got {subjects} and {trials}")
+    modes = tuple(modes)
+    bad = [m for m in modes if m not in MODES or m == "autonomous"]
+    if bad or not modes:
+        raise TeleprimError(f"study: modes must be among human-only, human-sync, agent-sync, got {list(modes)}")
+    workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    if workers < 1:
+        raise TeleprimError(f"study: workers must be >= 1, got {workers}")
+    subs = [draw_subject(seed, k) for k in range(subjects)]
+    tasks = []
+    for k in range(subjects):
+        for j in range(trials):
+            ts = trial_seed(seed, k, j)
+            for mode in modes:
+                tasks.append({"subject": k, "trial": j, "mode": mode, "seed": ts, "subject_params": subs[k],
+                              "operator_axes": list(operator_axes), "max_time": max_time,
+                              "keep": k == 0 and j == 0})
+    total = len(tasks)
+    out: list[tuple[dict[str, Any], SessionResult | None] | None] = [None] * total
+    t0 = time.perf_counter()
+    if workers == 1 or total == 1:
+        for i, task in enumerate(tasks):
+            out[i] = _run_trial(task, model, rig)
+            if progress is not None:
+                progress(i + 1, total)
+    else:
+        with ProcessPoolExecutor(max_workers=min(workers, total), initializer=_init_worker,
+                                 initargs=(model.to_dict(), rig.to_dict())) as pool:
+            futures = {pool.submit(_run_trial, task): i for i, task in enumerate(tasks)}
+            for n, fut in enumerate(as_completed(futures), start=1):
+                out[futures[fut]] = fut.result()
+                if progress is not None:
+                    progress(n, total)
+    rows = [o[0] for o in out]  # type: ignore[index]
+    sessions = {o[0]["mode"]: o[1] for o in out if o is not None and o[1] is not None}
+    summary, per_subject = summarize(rows, modes)
+    settings = {"subjects": subjects, "trials": trials, "modes": list(modes), "operator_axes": list(operator_axes),
+                "seed": int(seed), "max_time": max_time, "n_holes": rig.n_holes}
+    return StudyResult(rows=rows, summary=summary, per_subject=per_subject, sessions=sessions,
+                       subjects=[subject_dict(s) for s in subs], settings=settings,
+                       wall_time=time.perf_counter() - t0)
+
+
+__all__ = ["MEASURES", "STUDY_MODES", "StudyResult", "draw_subject", "run_study", "summarize", "trial_seed"]
