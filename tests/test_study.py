@@ -80,7 +80,7 @@ def test_drawn_subjects_end_well_before_max_time(model, rig, k):
 
 # --- the study ------------------------------------------------------------------------------
 def test_study_is_deterministic_and_parallel_matches_in_process(model, rig):
-    kw = dict(subjects=2, trials=1, modes=("human-only",), seed=5)
+    kw = {"subjects": 2, "trials": 1, "modes": ("human-only",), "seed": 5}
     a = run_study(model, rig, workers=1, **kw)
     b = run_study(model, rig, workers=1, **kw)
     c = run_study(model, rig, workers=2, **kw)

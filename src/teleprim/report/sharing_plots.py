@@ -63,6 +63,8 @@ def study_time_figure(result: Any) -> Figure:
     ax.set_xlabel("subject")
     ax.set_ylabel(MEASURE_LABELS["execution_time"])
     ax.set_title("per subject")
+    top = max(result.per_subject[m][k]["execution_time"]["max"] for m in modes for k in subjects)
+    ax.set_ylim(0, 1.2 * top if top > 0 else 1.0)  # headroom for the legend
     ax.legend(fontsize=8, loc="upper left", ncols=len(modes))
     ax.grid(axis="y", alpha=0.3)
     ax2 = fig.add_subplot(gs[0, 1], sharey=ax)

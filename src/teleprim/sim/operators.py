@@ -61,7 +61,7 @@ class ReplayOperator:
         """The recording's first position, array shape (n_dofs,)."""
         return self._X[0].copy()
 
-    def reset(self, position: np.ndarray, rng: np.random.Generator | None = None) -> None:  # noqa: ARG002
+    def reset(self, position: np.ndarray, rng: np.random.Generator | None = None) -> None:
         """Nothing to reset: the replay is a function of time."""
 
     def target(self, t: float) -> np.ndarray:
@@ -69,7 +69,7 @@ class ReplayOperator:
         tr = min(t * self.speed, self._t[-1])
         return np.array([np.interp(tr, self._t, self._X[:, j]) for j in range(self._X.shape[1])])
 
-    def command(self, t: float, position: np.ndarray, force: float = 0.0) -> np.ndarray:  # noqa: ARG002
+    def command(self, t: float, position: np.ndarray, force: float = 0.0) -> np.ndarray:
         """Velocity toward the replay, array shape (n_dofs,)."""
         tr = min(t * self.speed, self._t[-1])
         v = np.array([np.interp(tr, self._t, self._V[:, j]) for j in range(self._X.shape[1])])
@@ -409,7 +409,7 @@ class ReactiveOperator:
                     self._next_hole(self.state == "retract")
         return v
 
-    def done(self, t: float) -> bool:  # noqa: ARG002
+    def done(self, t: float) -> bool:
         return self._finished
 
 
