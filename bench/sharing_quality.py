@@ -51,7 +51,7 @@ def main() -> None:
             m = r.metrics()
             ok[c] += m["success"]
             label = f"{','.join(axes)} x{speed}" + (" auto@0.5" if auto else "")
-            print(f"{seed:4d}  {label:20s} {str(m['holes_inserted']):14s} {m['collisions']:5d}       "
+            print(f"{seed:4d}  {label:20s} {m['holes_inserted']!s:14s} {m['collisions']:5d}       "
                   f"{m['clock']['relative_slope']:.2f}")
     n = len(args.seeds)
     print("success (all holes, no collision): " + ", ".join(

@@ -78,7 +78,7 @@ def test_dtw_on_forcing_terms_aligns_worse_than_on_positions():
     """Sec. 2.4: forcing terms of demos at different local speeds differ, and DTW on them
     (DMP + DTW + GMM, Alizadeh 2014) aligns worse than DTW on positions."""
     demos, warps = _warped_copies()
-    kw = dict(kind="rhythmic", components=20, reference=0, n_samples=400, alpha_x=25.0)
+    kw = {"kind": "rhythmic", "components": 20, "reference": 0, "n_samples": 400, "alpha_x": 25.0}
     on_forcing = np.mean(_progress_error(learn(demos, method="dtw-dmp", **kw), demos, warps))
     on_positions = np.mean(_progress_error(learn(demos, method="dtw-gmr", **kw), demos, warps))
     assert on_forcing > 3 * on_positions

@@ -106,7 +106,7 @@ def analytic(t, T=T_ANALYTIC):
 
 
 def integrate(t_f, F, x0, v0, goal, amp, dt, tau, t_end):
-    n = int(round(t_end / dt))
+    n = round(t_end / dt)
     x, v = x0.copy(), v0.copy()
     out = [x.copy()]
     Fi = np.column_stack([np.interp(np.arange(n) * dt, t_f, F[:, d]) for d in range(F.shape[1])])
@@ -224,7 +224,7 @@ def test_smooth_derivatives_on_a_noisy_sine():
     v_true = np.column_stack([w * np.cos(w * t), -0.5 * w * np.sin(w * t)])
     a_true = np.column_stack([-w * w * np.sin(w * t), -0.5 * w * w * np.cos(w * t)])
     inner = slice(20, -20)
-    rms = lambda e: float(np.sqrt(np.mean(e[inner] ** 2)))  # noqa: E731
+    rms = lambda e: float(np.sqrt(np.mean(e[inner] ** 2)))
     fd_v = np.gradient(X, dt, axis=0)
     fd_a = np.gradient(fd_v, dt, axis=0)
     # Default window (0.15 s): a cubic Savitzky-Golay filter over 15 samples divides the
@@ -260,7 +260,7 @@ def test_smooth_derivatives_with_irregular_sampling():
     t = np.cumsum(rng.uniform(0.008, 0.012, 400))
     w = 2.0
     X = np.sin(w * t)[:, None]
-    x, xd, xdd = smooth_derivatives(t, X)
+    _x, xd, xdd = smooth_derivatives(t, X)
     inner = slice(20, -20)
     assert np.max(np.abs(xd[inner, 0] - w * np.cos(w * t[inner]))) < 0.02 * w
     assert np.max(np.abs(xdd[inner, 0] + w * w * np.sin(w * t[inner]))) < 0.05 * w * w

@@ -30,3 +30,10 @@ def test_learn_from_csv_example_reports_bad_input(tmp_path):
                          cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert out.returncode != 0 and "bad.csv" in out.stderr and "Traceback" not in out.stderr
     assert not (tmp_path / "model.json").exists()
+
+
+def test_agent_loop_example_runs_a_whole_cycle(tmp_path):
+    out = subprocess.run([sys.executable, str(EXAMPLES / "agent_loop.py")], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "cycle wrapped: True" in out.stdout  # the agent's clock went round once

@@ -309,7 +309,7 @@ def test_mstep_circular_mean_straddling_zero():
     rng = np.random.default_rng(7)
     s = np.mod(rng.normal(0.0, 0.2, 400), TWO_PI)
     X = np.column_stack([rng.normal(size=400), s])
-    priors, means, covs = mstep(X, np.ones((400, 1)), 1e-6, np.array([False, True]))
+    _priors, means, covs = mstep(X, np.ones((400, 1)), 1e-6, np.array([False, True]))
     assert circ_dist(means[0, 1], 0.0) < 0.05
     # Variance of the wrapped deviations (about 0.2^2), not of the raw values (about pi^2).
     assert covs[0, 1, 1] == pytest.approx(0.04, rel=0.2)

@@ -119,7 +119,7 @@ def test_initial_alignment_recovers_a_known_warp():
     """A demo that is the reference under a monotone time warp is aligned back onto it."""
     u = np.linspace(0, 1, 400)
     warp = u + 0.08 * np.sin(2 * np.pi * u)  # monotone, fixed ends
-    f = lambda v: np.column_stack([np.sin(2 * np.pi * v), np.cos(4 * np.pi * v), v])  # noqa: E731
+    f = lambda v: np.column_stack([np.sin(2 * np.pi * v), np.cos(4 * np.pi * v), v])
     ref, other = f(u), f(warp)
     est = initial_alignment([ref, other], reference=0)[1]
     assert np.max(np.abs(est - warp)) < 0.006  # about two grid steps

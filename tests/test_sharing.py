@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import reaching_demos
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -13,10 +14,13 @@ import teleprim
 from teleprim.data.demos import Demo
 from teleprim.data.synth import synthesize
 from teleprim.learning.reproduce import ForcingField, forcing
-from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge, validate_gamma
+from teleprim.sharing.agents import (
+    AgentSynchronized,
+    HumanSynchronized,
+    merge,
+    validate_gamma,
+)
 from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood
-
-from conftest import reaching_demos
 
 SLOW = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -129,8 +133,8 @@ def test_clock_holds_when_the_operator_leaves_the_demonstrations(rhythmic):
     assert c.state.held
 
 
-@pytest.mark.parametrize("kwargs", [dict(window=0), dict(step=0.0), dict(increment=-1.0), dict(sigma_s=0.0),
-                                    dict(period=0.0), dict(average="mean"), dict(lookback=0), dict(min_gain=-1)])
+@pytest.mark.parametrize("kwargs", [{"window": 0}, {"step": 0.0}, {"increment": -1.0}, {"sigma_s": 0.0},
+                                    {"period": 0.0}, {"average": "mean"}, {"lookback": 0}, {"min_gain": -1}])
 def test_clock_refuses_bad_parameters(rhythmic, kwargs):
     with pytest.raises(ValueError):
         ClockEstimator(rhythmic, [1], **kwargs)
@@ -202,18 +206,22 @@ def test_switching_autonomy_at_random_moments_is_smooth(which, axes, seed, reque
     agent.reset(x)
     op = [model.dof_index(a) for a in axes]
     switch = set(rng.choice(np.arange(20, 400), size=4, replace=False).tolist())
-    prev = None
+    free = np.setdiff1d(np.arange(model.n_dofs), op)
+    prev, jumps, ordinary = None, [], [0.0]
     for i in range(400):
         if i in switch:
             agent.set_autonomous(not agent.autonomous)
         v = agent.step(x, 1e-3)
         assert np.all(np.isfinite(v)) and np.all(np.abs(v) <= 1e4)
-        if prev is not None and i in switch:
-            # The DMP state is continuous: agent axes do not jump at the switch.
-            free = np.setdiff1d(np.arange(model.n_dofs), op)
-            assert np.all(np.abs(v[free] - prev[free]) <= 0.05 * (np.abs(prev[free]).max() + 1.0))
+        if prev is not None:
+            (jumps if i in switch else ordinary).append(float(np.abs(v[free] - prev[free]).max()))
         x = x + v * 1e-3
         prev = v
+    # The DMP state is continuous across a switch: its velocity changes no more than in an
+    # ordinary step, plus 5% of the movement's mean speed (range of positions / duration).
+    pos = model.gmm.means[:, model.layout["position"]] if "position" in model.layout else model.gmm.means
+    scale = float(np.ptp(pos, axis=0).max() / model.phase.duration)
+    assert max(jumps) <= max(ordinary) + 0.05 * scale
 
 
 def test_autonomous_clock_advances_at_the_learned_rate(rhythmic):

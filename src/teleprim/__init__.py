@@ -10,6 +10,7 @@ Public API::
     model = teleprim.learn(demos, kind="rhythmic")
     model.save("model.json")
     traj = teleprim.load_model("model.json").reproduce()
+    agent = teleprim.AgentSynchronized(model, operator_axes=["y"])   # agent.reset / step / phase
 """
 
 from teleprim.data.demos import Demo, load_demo, load_demos
@@ -18,18 +19,22 @@ from teleprim.learning.learn import learn
 from teleprim.learning.model import Primitive, load_model
 from teleprim.learning.reproduce import Rollout
 from teleprim.numerics.gmm import GMM
+from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge
 
 __version__ = "0.1.0"
 
 __all__ = [
     "GMM",
+    "AgentSynchronized",
     "Demo",
+    "HumanSynchronized",
     "Primitive",
     "Rollout",
     "TeleprimError",
+    "__version__",
     "learn",
     "load_demo",
     "load_demos",
     "load_model",
-    "__version__",
+    "merge",
 ]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Self
 
 import click
 import numpy as np
@@ -45,7 +46,7 @@ class _Progress:
         self.total = total
         self._bar = None
 
-    def __enter__(self) -> _Progress:
+    def __enter__(self) -> Self:
         if self.enabled:
             from rich.progress import BarColumn, Progress, TextColumn
 
@@ -214,7 +215,12 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
 
     from teleprim import io as tio
     from teleprim.learning.model import load_model
-    from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject, load_operator
+    from teleprim.sim.operators import (
+        ReactiveOperator,
+        ReplayOperator,
+        Subject,
+        load_operator,
+    )
     from teleprim.sim.rig import Rig
     from teleprim.sim.session import run_session
 
@@ -259,6 +265,109 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
     m = result.metrics()
     click.echo(f"{mode}: {m['execution_time']:.2f} s, holes {m['holes_inserted']}, collisions {m['collisions']}, "
                f"missed {m['missed_holes']} -> {output}", err=True)
+
+
+class _TrialProgress:
+    """A progress bar over trials on a terminal; silent otherwise."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.enabled = sys.stderr.isatty()
+        self._bar = None
+
+    def __enter__(self) -> Self:
+        if self.enabled:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeRemainingColumn,
+            )
+
+            self._bar = Progress(TextColumn(self.label), BarColumn(), MofNCompleteColumn(),
+                                 TimeRemainingColumn(), transient=True)
+            self._bar.start()
+            self._task = self._bar.add_task("", total=None)
+        return self
+
+    def __call__(self, done: int, total: int) -> None:
+        if self._bar is not None:
+            self._bar.update(self._task, completed=done, total=total)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+def study_table(result) -> str:
+    """The study's per-mode summary as a Markdown table."""
+    lines = [("| mode | execution time (s) mean [min, max] | collisions mean [min, max] | "
+             "missed holes mean [min, max] | success |"), "|---|---|---|---|---|"]
+    for mode in result.modes:
+        sm = result.summary[mode]
+
+        def cell(key: str, fmt: str, sm: dict = sm) -> str:
+            v = sm[key]
+            return f"{v['mean']:{fmt}} [{v['min']:{fmt}}, {v['max']:{fmt}}]"
+
+        lines.append(f"| {mode} | {cell('execution_time', '.2f')} | {cell('collisions', '.2f')} | "
+                     f"{cell('missed_holes', '.2f')} | {sm['success_rate']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+@app.command()
+@click.argument("model_path", metavar="MODEL.json", type=click.Path(path_type=Path))
+@click.option("--subjects", type=int, default=8, show_default=True, help="Simulated subjects.")
+@click.option("--trials", type=int, default=4, show_default=True, help="Trials per subject and mode.")
+@click.option("--rig", "rig_path", type=PATH, default=None, help="Rig file (JSON); default: the rig of teleprim synth.")
+@click.option("--operator-axes", default="y", show_default=True, help="The operator's axes in the shared modes.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--workers", type=int, default=None, help="Local processes (default: one per CPU).")
+@click.option("-o", "--output", "outdir", required=True, type=click.Path(path_type=Path, file_okay=False),
+              help="Folder for study.json, study.md and the figures.")
+def study(model_path, subjects, trials, rig_path, operator_axes, seed, workers, outdir) -> None:
+    """A simulated user study: human-only, human-synchronized and agent-synchronized."""
+    import json
+
+    from teleprim import io as tio
+    from teleprim.evaluation.study import run_study
+    from teleprim.learning.model import load_model
+    from teleprim.report.sharing_plots import clock_figure, study_figures
+    from teleprim.sim.rig import Rig
+
+    if outdir.exists() and not outdir.is_dir():
+        raise TeleprimError(f"{outdir}: exists and is not a directory")
+    if subjects < 1 or trials < 1:
+        raise TeleprimError("--subjects and --trials must be at least 1")
+    if workers is not None and workers < 1:
+        raise TeleprimError(f"--workers must be at least 1, not {workers}")
+    model = load_model(model_path)
+    rig = Rig.load(rig_path) if rig_path is not None else None
+    if rig is None:
+        from teleprim.data.synth import synth_rig
+
+        rig = synth_rig()
+    axes = _axes(operator_axes)
+    if model.n_dofs != 3 or sorted(model.names) != sorted((*rig.plane_axes, rig.insert_axis)):
+        raise TeleprimError(f"{model_path}: the simulated slave needs the rig's 3 axes as the model's DOFs, "
+                            f"got {', '.join(model.names)}")
+    unknown = [a for a in axes if a not in model.names]
+    if unknown:
+        raise TeleprimError(f"--operator-axes: {', '.join(unknown)} not among the model's DOFs")
+    with _TrialProgress("trials") as progress:
+        result = run_study(model, rig, subjects, trials, operator_axes=axes, seed=seed, workers=workers,
+                           progress=progress)
+    files = [(outdir / "study.json", json.dumps(tio.json_ready(result.to_json_dict()), indent=2) + "\n"),
+             (outdir / "study.md", study_table(result))]
+    files += [(outdir / name, png) for name, png in study_figures(result).items()]
+    sessions = [result.sessions[m] for m in result.modes if m in result.sessions and m != "human-only"]
+    if sessions:
+        files.append((outdir / "study_clock.png", clock_figure(sessions, [r.mode for r in sessions])))
+    tio.write_all(files)
+    click.echo(study_table(result), nl=False)
+    click.echo(f"{subjects} subjects x {trials} trials x {len(result.modes)} modes in {result.wall_time:.0f} s "
+               f"-> {outdir}", err=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -262,7 +262,7 @@ def _one_demo(
     holds *= min(1.0, (duration / 3 - n_hes * ramp) / holds.sum())
     paused = float(np.sum(holds + ramp))
     # The last sample falls exactly at the end of the motion.
-    n = int(math.ceil(duration * rate))
+    n = math.ceil(duration * rate)
     D *= (n / rate - paused) / D.sum()
     starts = np.concatenate([[0.0], np.cumsum(D)])
     T_active = float(starts[-1])

@@ -137,11 +137,11 @@ def smooth_derivatives(
         Evaluated at the original times ``t``.
     """
     dt = float(np.median(np.diff(t)))
-    m = max(int(round((t[-1] - t[0]) / dt)) + 1, 2)
+    m = max(round((t[-1] - t[0]) / dt) + 1, 2)
     tu = np.linspace(t[0], t[-1], m)
     dtu = (t[-1] - t[0]) / (m - 1)
     Xu = interp_columns(tu, t, X)
-    win = int(round(window / dtu)) | 1  # odd
+    win = round(window / dtu) | 1  # odd
     win = max(win, polyorder + 2 + (polyorder + 2 + 1) % 2)
     win = min(win, m if m % 2 else m - 1)
     if win <= polyorder:

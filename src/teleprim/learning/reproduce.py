@@ -240,7 +240,7 @@ def _gmr_rollout(model, x0: np.ndarray, frame: Frame, s0: float, tau: float, dt:
     """DTW + GMM/GMR baseline: positions are the GMR mean given the phase, open loop."""
     ph = model.phase
     T = ph.duration / tau
-    n = int(round((cycles * T if model.kind == "rhythmic" else T) / dt)) + 1
+    n = round((cycles * T if model.kind == "rhythmic" else T) / dt) + 1
     t = np.arange(n) * dt
     s = ph.advance(s0, t, tau) if model.kind == "rhythmic" else np.maximum(
         s0 * np.exp(-tau * ph.alpha_s * t), ph.s_end)
@@ -294,7 +294,7 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
     ph = model.phase
     T = ph.duration / tau
     if model.kind == "rhythmic":
-        n_steps = int(round(cycles * T / dt))
+        n_steps = round(cycles * T / dt)
     else:
         n_steps = int(np.ceil((max_duration if max_duration else 3.0 * T) / dt))
     span = np.ptp(np.vstack([frame.goal, x]), axis=0).max() or 1.0
@@ -324,4 +324,4 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
     return Rollout(np.asarray(ts), s_arr, np.asarray(Xs), np.asarray(Vs), float(ss[0]))
 
 
-__all__ = ["Rollout", "Frame", "ForcingField", "make_frame", "forcing", "infer_start_phase", "rollout"]
+__all__ = ["ForcingField", "Frame", "Rollout", "forcing", "infer_start_phase", "make_frame", "rollout"]

@@ -69,8 +69,7 @@ def gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, mean,
                     c += gain[d, k, i] * diff[i]
                 cm[k] = c
                 lg[k] = log_const[d, k] - 0.5 * q
-                if lg[k] > top:
-                    top = lg[k]
+                top = max(top, lg[k])
             wsum = 0.0
             m = 0.0
             second = 0.0
@@ -94,8 +93,7 @@ def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular):  # pragma: no
             k = keep[d, n]
             z = _gap(u - rel[d, k], circular) / sd[d, k]
             t = log_c[d, k] - 0.5 * z * z
-            if t > top:
-                top = t
+            top = max(top, t)
         acc = 0.0
         for n in range(n_keep[d]):
             k = keep[d, n]
@@ -177,17 +175,15 @@ def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circu
             if peak[d, k] > peak[d, b]:
                 b = k
         pos = min(max(rel[d, b], 0.0), width)
-        j = int(round(pos / step))
+        j = round(pos / step)
         j = min(max(j, 0), M - 1)
         v = prior(j) + _log_likelihood_at(step * j, log_c, rel, sd_s, all_k, n_all, circular)
-        if v > reached:
-            reached = v
+        reached = max(reached, v)
     upper = np.empty(D)
     for d in range(D):
         top = -np.inf
         for k in range(K):
-            if peak[d, k] > top:
-                top = peak[d, k]
+            top = max(top, peak[d, k])
         acc = 0.0
         for k in range(K):
             acc += math.exp(peak[d, k] - top)
@@ -211,8 +207,7 @@ def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circu
             n_keep[d] = 1
         for n in range(n_keep[d]):
             v = sd_s[d, keep[d, n]] ** 2
-            if v < worst_var:
-                worst_var = v
+            worst_var = min(worst_var, v)
         curvature += 1.0 / worst_var
     # Coarse pass, then the full grid around every coarse point that could hide the best.
     h = math.sqrt(8.0 * coarse_nats / curvature)
@@ -236,8 +231,7 @@ def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circu
         f_max = -np.inf
         for n in range(cj.size):
             fc[n] = prior(cj[n]) + _log_likelihood_at(step * cj[n], log_c, rel, sd_s, keep, n_keep, circular)
-            if fc[n] > f_max:
-                f_max = fc[n]
+            f_max = max(f_max, fc[n])
         eps = curvature * (c * step) ** 2 / 8.0 + 1e-9 * (1.0 + abs(f_max))
         done_to = -1  # refined positions are contiguous runs: skip what is already done
         for n in range(cj.size):
@@ -314,8 +308,7 @@ def grid_log_likelihood(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s,
             dx = x_op[d] - mu_x[d, k]
             log_c[d, k] = log_cx[d, k] - 0.5 * dx * dx / var_x[d, k] + log_norm_s[d, k]
             m[d, k] = mu_s[d, k] + gain[d, k] * dx
-            if log_c[d, k] > top:
-                top = log_c[d, k]
+            top = max(top, log_c[d, k])
         acc = 0.0
         for k in range(K):
             acc += math.exp(log_c[d, k] - top)
@@ -334,8 +327,7 @@ def grid_log_likelihood(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s,
             top = -np.inf
             for n in range(n_keep[d]):
                 v = term(d, keep[d, n], s)
-                if v > top:
-                    top = v
+                top = max(top, v)
             acc = 0.0
             for n in range(n_keep[d]):
                 acc += math.exp(term(d, keep[d, n], s) - top)
@@ -362,8 +354,7 @@ def grid_log_likelihood(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s,
             if abs(du) < best_dist:
                 best_dist, best_g = abs(du), g
         v = total_at(s_grid[best_g], all_k, n_all)
-        if v > reached:
-            reached = v
+        reached = max(reached, v)
     total_upper = upper.sum()
     keep = np.empty((D, K), dtype=np.int64)
     n_keep = np.zeros(D, dtype=np.int64)
@@ -375,3 +366,15 @@ def grid_log_likelihood(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s,
                 n_keep[d] += 1
     for g in range(G):
         out[g] = total_at(s_grid[g], keep, n_keep)
+
+
+@njit(cache=True)
+def all_far(x_op, mu_x, var_x, threshold2):  # pragma: no cover
+    """True when every DOF ``d`` has ``(x_d - mu_dk)^2 / var_dk > threshold2`` for every ``k``."""
+    D, K = mu_x.shape
+    for d in range(D):
+        for k in range(K):
+            dx = x_op[d] - mu_x[d, k]
+            if dx * dx <= threshold2 * var_x[d, k]:
+                return False
+    return True

@@ -25,8 +25,8 @@ import numpy as np
 
 from teleprim.dmp.transform import DmpIntegrator
 from teleprim.learning.reproduce import ForcingField, make_frame
-from teleprim.sharing.clock import ClockEstimator
 from teleprim.numerics.gmm import wrap_phase
+from teleprim.sharing.clock import ClockEstimator
 
 
 def validate_gamma(gamma: np.ndarray | float, n_dofs: int) -> np.ndarray:
@@ -204,18 +204,26 @@ class HumanSynchronized(_Agent):
     tracking_threshold : float, optional
         Halt the clock while an agent axis is farther than this from the DMP's position.
     start_phase : float, optional
-        Default: inferred from the start position (least acceleration, Sec. 2.4).
+        Default: inferred from the start position, by maximum likelihood over all DOFs with
+        the earliest of tied phases, as the agent-synchronized clock starts.
     """
 
     def __init__(self, model, operator_axes: Sequence[str], start_phase: float | None = None, **kwargs) -> None:
         super().__init__(model, operator_axes, **kwargs)
         self.start_phase = start_phase
+        self._start_likelihood = None
 
     def _start_clock(self, position: np.ndarray) -> None:
-        from teleprim.learning.reproduce import infer_start_phase
+        if self.start_phase is not None:
+            self.s = float(self.start_phase)
+            return
+        # The same rule as the agent-synchronized clock's start (Table 1), so both modes
+        # begin a cycle at its beginning.
+        from teleprim.sharing.clock import PhaseLikelihood, start_clock
 
-        self.s = (float(self.start_phase) if self.start_phase is not None else
-                  infer_start_phase(self.model, position, frame=self.frame, tau=self.tau, feedback=self.feedback))
+        if self._start_likelihood is None:
+            self._start_likelihood = PhaseLikelihood(self.model, range(self.model.n_dofs))
+        self.s = start_clock(self._start_likelihood, self.model.phase, position)
 
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         self._learned_rate(dt)

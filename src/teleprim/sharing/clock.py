@@ -315,6 +315,28 @@ class PhaseLikelihood:
         return int(fine[int(np.argmax(ff))])
 
 
+def start_clock(likelihood: PhaseLikelihood, phase, position: np.ndarray, samples: int = 1300,
+                tolerance: float = 2.0, compiled: bool = True) -> float:
+    """Initial clock (Table 1): maximum likelihood over ``samples`` phases, earliest tie.
+
+    Parameters
+    ----------
+    likelihood : PhaseLikelihood
+        Over the DOFs that inform the start (Table 1: all of them).
+    phase : DiscretePhase or RhythmicPhase
+    position : array, shape (n_dofs,)
+    samples : int
+        ``N2``, spread evenly over the cycle (rhythmic) or the movement (discrete).
+    tolerance : float
+        Phases within this many nats of the best are ties; the earliest wins.
+    """
+    u = np.linspace(0.0, 1.0, int(samples), endpoint=phase.kind != "rhythmic")
+    s = phase.from_progress(u)
+    ll = likelihood.log_likelihood_compiled(position, s) if compiled else likelihood.log_likelihood(position, s)
+    ties = np.flatnonzero(ll >= ll.max() - tolerance)
+    return float(s[ties[0]])  # u ascending: the earliest tie
+
+
 @dataclass
 class ClockState:
     """The estimator's state of Table 1, explicit so that a loop can log or restore it.
@@ -461,14 +483,10 @@ class ClockEstimator:
     # -- Table 1 ---------------------------------------------------------------------
     def start(self, position: np.ndarray) -> float:
         """Initial clock: maximum likelihood over ``N2`` phases using all DOFs (Table 1)."""
-        u = np.linspace(0.0, 1.0, self.start_samples, endpoint=self.kind != "rhythmic")
-        s = self.model.phase.from_progress(u)
-        ll = (self.all_dofs.log_likelihood_compiled(position, s) if self.compiled
-              else self.all_dofs.log_likelihood(position, s))
-        ties = np.flatnonzero(ll >= ll.max() - self.start_tolerance)
+        s0 = start_clock(self.all_dofs, self.model.phase, position, self.start_samples,
+                         self.start_tolerance, self.compiled)
         # Step_sum and l start with `rate_prior` updates at the learned pace.
-        self.state = ClockState(s=float(s[ties[0]]),  # u ascending: the earliest tie
-                                step_sum=self.rate_prior * self.learned_step(float(s[ties[0]])),
+        self.state = ClockState(s=s0, step_sum=self.rate_prior * self.learned_step(s0),
                                 count=int(self.rate_prior))
         self.state.rate = self.state.step_sum / max(self.state.count, 1)
         return self.state.s
@@ -481,7 +499,12 @@ class ClockEstimator:
     def is_outside(self, position: np.ndarray) -> bool:
         """True when every operator DOF is more than ``outside`` sd from every component."""
         op = self.operator
-        dx = np.asarray(position, dtype=float)[op.dofs][:, None] - op.mu_x
+        xd = np.asarray(position, dtype=float)[op.dofs]
+        if self.compiled:
+            from teleprim.numerics.compiled import all_far
+
+            return bool(all_far(xd, op.mu_x, op.var_x, self.outside ** 2))
+        dx = xd[:, None] - op.mu_x
         return bool(np.all((dx * dx / op.var_x).min(axis=1) > self.outside ** 2))
 
     def best_sample(self, position: np.ndarray) -> float:
@@ -563,4 +586,4 @@ class ClockEstimator:
         return st.s
 
 
-__all__ = ["PRUNE_NATS", "ClockEstimator", "ClockState", "PhaseLikelihood"]
+__all__ = ["COARSE_NATS", "PRUNE_NATS", "ClockEstimator", "ClockState", "PhaseLikelihood", "start_clock"]

@@ -54,6 +54,9 @@ class ReplayOperator:
         self._t = t
         self._X = recording.X
         self._V = np.gradient(recording.X, t, axis=0)
+        self._dX, self._dV = np.diff(self._X, axis=0), np.diff(self._V, axis=0)
+        self._tl = t.tolist()  # scalar lookups in the loop are faster on a list
+        self._i = 0
         self.duration = float(t[-1] / self.speed)
 
     @property
@@ -66,13 +69,19 @@ class ReplayOperator:
 
     def _at(self, t: float) -> tuple[np.ndarray, np.ndarray, bool]:
         """Recorded position and velocity (linear interpolation) at session time ``t``."""
-        tr = min(t * self.speed, self._t[-1])
-        i = min(int(np.searchsorted(self._t, tr, side="right")) - 1, self._t.size - 2)
-        i = max(i, 0)
-        w = (tr - self._t[i]) / (self._t[i + 1] - self._t[i])
-        x = self._X[i] + w * (self._X[i + 1] - self._X[i])
-        v = self._V[i] + w * (self._V[i + 1] - self._V[i])
-        return x, v, tr >= self._t[-1]
+        tk = self._tl
+        tr = min(t * self.speed, tk[-1])
+        i = self._i
+        if not (tk[i] <= tr < tk[i + 1]):  # time moves forward: usually the same or next interval
+            if i + 2 < len(tk) and tk[i + 1] <= tr < tk[i + 2]:
+                i += 1
+            else:
+                i = max(min(int(np.searchsorted(self._t, tr, side="right")) - 1, len(tk) - 2), 0)
+            self._i = i
+        w = (tr - tk[i]) / (tk[i + 1] - tk[i])
+        x = self._X[i] + w * self._dX[i]
+        v = self._V[i] + w * self._dV[i]
+        return x, v, tr >= tk[-1]
 
     def target(self, t: float) -> np.ndarray:
         """The recorded position at session time ``t``, array shape (n_dofs,)."""

@@ -28,7 +28,12 @@ from typing import Any
 import numpy as np
 
 from teleprim.errors import TeleprimError
-from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge, validate_gamma
+from teleprim.sharing.agents import (
+    AgentSynchronized,
+    HumanSynchronized,
+    merge,
+    validate_gamma,
+)
 from teleprim.sim.operators import ReactiveOperator, ReplayOperator
 from teleprim.sim.rig import Rig
 from teleprim.sim.slave import MujocoSlave
@@ -228,7 +233,7 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
         v_ag = agent.step(pos, dt) if agent is not None else np.zeros(D)
         g = np.zeros(D) if (agent is not None and agent.autonomous) else gamma
         slave.step(merge(g, v_op, v_ag, validate=False))
-        T[i], X[i], VO[i], VA[i], FF[i] = t, pos, v_op, v_ag, force
+        T[i], X[i], VO[i], VA[i], FF[i] = t, pos, g * v_op, v_ag, force  # what each contributes
         if agent is not None:
             S[i], AU[i] = agent.s, agent.autonomous
         n = i + 1
@@ -261,4 +266,4 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
         learned_rate=abs(float(model.phase.rate(model.phase.start))), settings=settings)
 
 
-__all__ = ["MODES", "SessionResult", "TRACKING_THRESHOLD", "VELOCITY_LIMIT", "run_session"]
+__all__ = ["MODES", "TRACKING_THRESHOLD", "VELOCITY_LIMIT", "SessionResult", "run_session"]
