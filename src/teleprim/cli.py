@@ -370,6 +370,67 @@ def study(model_path, subjects, trials, rig_path, operator_axes, seed, workers, 
                f"-> {outdir}", err=True)
 
 
+@app.command()
+@click.option("-o", "--output", "outdir", type=click.Path(path_type=Path, file_okay=False),
+              default=Path("teleprim-demo"), show_default=True, help="Folder for report.html and the rest.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--subjects", type=int, default=4, show_default=True, help="Simulated subjects in the study.")
+@click.option("--trials", type=int, default=2, show_default=True, help="Trials per subject and mode.")
+@click.option("--workers", type=int, default=None, help="Processes for the study (default: one per CPU).")
+def demo(outdir, seed, subjects, trials, workers) -> None:
+    """The whole paper on synthetic data: learning, the Fig. 4 comparison, shared teleoperation
+    (Fig. 9), a simulated study (Figs. 10-11), and OUTDIR/report.html."""
+    from teleprim import io as tio
+    from teleprim.evaluation.demo import demo_files, run_demo
+
+    if outdir.exists() and not outdir.is_dir():
+        raise TeleprimError(f"{outdir}: exists and is not a directory")
+    if subjects < 1 or trials < 1:
+        raise TeleprimError("--subjects and --trials must be at least 1")
+    if workers is not None and workers < 1:
+        raise TeleprimError(f"--workers must be at least 1, not {workers}")
+    with _StepProgress() as progress:
+        result = run_demo(seed=seed, subjects=subjects, trials=trials, workers=workers, progress=progress)
+        files = demo_files(result, outdir)
+    tio.write_all(files)
+    t = sum(result.timings.values())
+    click.echo(f"wrote {outdir / 'report.html'}, metrics.json and {sum(str(p).endswith('.png') for p, _ in files)} "
+               f"figures in {t:.0f} s", err=True)
+
+
+class _StepProgress:
+    """One progress bar per step of the main job, on a terminal; one line per step otherwise."""
+
+    def __init__(self) -> None:
+        self.tty = sys.stderr.isatty()
+        self._bar = None
+        self._tasks: dict[str, int] = {}
+        self._announced: set[str] = set()
+
+    def __enter__(self) -> _StepProgress:
+        if self.tty:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._bar = Progress(TextColumn("{task.description:22s}"), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn())
+            self._bar.start()
+        return self
+
+    def __call__(self, step: str, done: int, total: int) -> None:
+        if self._bar is None:
+            if step not in self._announced:
+                self._announced.add(step)
+                click.echo(f"teleprim demo: {step} ...", err=True)
+            return
+        if step not in self._tasks:
+            self._tasks[step] = self._bar.add_task(step, total=total)
+        self._bar.update(self._tasks[step], completed=done, total=total)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status (0 success, 2 bad input)."""
     try:

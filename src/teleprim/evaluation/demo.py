@@ -1,0 +1,221 @@
+"""The main job: the paper's story end to end on synthetic data (``teleprim demo``).
+
+1. Synthetic teleoperated demonstrations (4 for learning, 1 held out as the operator's
+   recording), the rig and the ground truth.
+2. Learning with the asynchronous EM and both DTW baselines, and their comparison (Fig. 4).
+3. Agent-synchronized shared teleoperation in the MuJoCo rig: the operator's recording
+   replayed slow, at the learned pace and fast, and once with a switch to full autonomy
+   half-way (Fig. 9), plus a human-synchronized run at the fast speed for contrast.
+4. A small simulated user study over human-only, human- and agent-synchronized modes
+   (Figs. 10-11).
+
+Everything is a function of the seed. :func:`run_demo` returns every number and every figure
+in memory; the CLI writes them (and ``report.html``, :mod:`teleprim.report.html`) at once.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from teleprim.data.demos import Demo
+from teleprim.data.synth import SynthDataset, synthesize
+
+#: The Fig. 9 cases: label, operator axes, replay speed (x the learned pace), autonomy switch.
+FIG9_CASES = (
+    ("slow", ("x", "y"), 0.5, None),
+    ("normal", ("y",), 1.0, None),
+    ("fast", ("y", "z"), 2.0, None),
+    ("autonomous-half", ("y",), 1.0, 0.5),
+)
+
+
+def retimed(demo: Demo, duration: float) -> Demo:
+    """``demo`` played so that it lasts ``duration`` seconds (same path, uniform time scale)."""
+    t = demo.t - demo.t[0]
+    return Demo(t=t * duration / t[-1], X=demo.X, names=demo.names, source=f"{demo.source} (retimed)")
+
+
+@dataclass
+class DemoResult:
+    """Everything the main job computed.
+
+    Attributes
+    ----------
+    data : SynthDataset
+        The demonstrations (the last one is the operator's recording).
+    comparison : Comparison
+    sessions : dict
+        Fig. 9 label -> SessionResult (plus ``"human-sync-fast"``).
+    study : StudyResult
+    settings : dict
+        Seeds, sizes and the agent's parameters.
+    timings : dict
+        Seconds per step.
+    """
+
+    data: SynthDataset
+    comparison: Any
+    sessions: dict[str, Any]
+    study: Any
+    settings: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def model(self):
+        return self.comparison.results["em"].model
+
+    def metrics(self) -> dict[str, Any]:
+        """All the numbers of the report, as plain JSON-able data."""
+        from teleprim import io as tio
+        from teleprim.evaluation.compare import to_json_dict
+
+        comp = to_json_dict(self.comparison)
+        return tio.json_ready({
+            "settings": self.settings,
+            "timings": self.timings,
+            "comparison": {"settings": comp.pop("settings"), "methods": comp},
+            "shared_teleoperation": {k: r.metrics() for k, r in self.sessions.items()},
+            "study": {"summary": self.study.summary, "settings": self.study.settings,
+                      "rows": self.study.rows, "subjects": self.study.subjects},
+        })
+
+
+def run_demo(seed: int = 0, subjects: int = 4, trials: int = 2, workers: int | None = None,
+             progress: Callable[[str, int, int], None] | None = None) -> DemoResult:
+    """Run the paper's pipeline on synthetic data.
+
+    Parameters
+    ----------
+    seed : int
+        Seeds the data, the learning and the simulated subjects.
+    subjects, trials : int
+        Size of the simulated study.
+    workers : int, optional
+        Processes for the study (default: one per CPU).
+    progress : callable(step, done, total), optional
+        Called as the steps advance (``step`` names the step).
+    """
+    from teleprim.evaluation.compare import compare
+    from teleprim.evaluation.study import run_study
+    from teleprim.sim.operators import ReplayOperator
+    from teleprim.sim.session import run_session
+
+    def tick(step: str, done: int, total: int) -> None:
+        if progress is not None:
+            progress(step, done, total)
+
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    tick("data", 0, 1)
+    data = synthesize(5, seed=seed)
+    demos, held_out = data.demos[:4], data.demos[4]
+    from teleprim.data.synth import Truth, nominal_path
+
+    truth = Truth(progress=list(data.progress[:4]), times=[d.t for d in demos], nominal=nominal_path())
+    tick("data", 1, 1)
+    timings["data"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    tick("learning", 0, 1)
+    comparison = compare(demos, kind="rhythmic", rig=data.rig, truth=truth, seed=seed)
+    tick("learning", 1, 1)
+    timings["learning_and_comparison"] = time.perf_counter() - t0
+    model = comparison.results["em"].model
+
+    t0 = time.perf_counter()
+    operator = retimed(held_out, model.phase.duration)
+    cases = [*FIG9_CASES, ("human-sync-fast", ("y",), 2.0, None)]
+    sessions: dict[str, Any] = {}
+    for i, (label, axes, speed, auto) in enumerate(cases):
+        tick("shared teleoperation", i, len(cases))
+        mode = "human-sync" if label.startswith("human-sync") else "agent-sync"
+        sessions[label] = run_session(model, mode, data.rig, ReplayOperator(operator, speed), axes,
+                                      autonomous_after=auto, seed=seed)
+    tick("shared teleoperation", len(cases), len(cases))
+    timings["shared_teleoperation"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    study = run_study(model, data.rig, subjects, trials, seed=seed, workers=workers,
+                      progress=lambda d, n: tick("study", d, n))
+    timings["study"] = time.perf_counter() - t0
+
+    clock = sessions["normal"].settings
+    settings = {
+        "seed": int(seed),
+        "demos": 4,
+        "operator_recording": held_out.source,
+        "operator_duration_recorded": float(held_out.t[-1] - held_out.t[0]),
+        "operator_duration_replayed_at_1x": float(model.phase.duration),
+        "K": int(model.training["components"]),
+        "n_samples": int(model.training["n_samples"]),
+        "em_iterations": int(model.training["iterations"]),
+        "learned_period": float(model.phase.duration),
+        "N": clock.get("N"), "N2": clock.get("N2"), "delta": clock.get("delta"), "Delta": clock.get("Delta"),
+        "sigma_s": clock.get("sigma_s"), "lookback": clock.get("lookback"), "min_gain": clock.get("min_gain"),
+        "reestimation_period": clock.get("period"),
+        "tracking_threshold": clock.get("tracking_threshold"), "velocity_limit": clock.get("velocity_limit"),
+        "fig9_cases": [{"label": c[0], "operator_axes": list(c[1]), "speed": c[2], "autonomous_after": c[3]}
+                       for c in cases],
+        "study_subjects": int(subjects), "study_trials": int(trials),
+        "versions": versions(),
+    }
+    return DemoResult(data=data, comparison=comparison, sessions=sessions, study=study,
+                      settings=settings, timings=timings)
+
+
+def versions() -> dict[str, str]:
+    """Versions of the project and its main dependencies."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in ("teleprim", "numpy", "scipy", "numba", "mujoco", "dtaidistance", "matplotlib", "click"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:  # pragma: no cover - installed from the project's own files
+            out[name] = "not installed"
+    import platform
+
+    out["python"] = platform.python_version()
+    return out
+
+
+def demo_files(result: DemoResult, outdir) -> list[tuple[Any, bytes | str]]:
+    """Every file of the main job, rendered in memory: data, model, comparison, figures,
+    ``metrics.json`` and ``report.html``."""
+    import json
+    from pathlib import Path
+
+    from teleprim import io as tio
+    from teleprim.report import html
+    from teleprim.report.plots import comparison_files
+    from teleprim.report.sharing_plots import clock_figure, session_figure, study_figures
+
+    out = Path(outdir)
+    files: list[tuple[Any, bytes | str]] = []
+    for i, demo in enumerate(result.data.demos):
+        name = f"demo_{i:02d}.csv" if i < 4 else "operator.csv"
+        files.append((out / "data" / name, tio.csv_text(("t", *demo.names), [demo.t, *demo.X.T])))
+    files.append((out / "data" / "rig.json", json.dumps(result.data.rig.to_dict(), indent=2) + "\n"))
+    files.append((out / "model.json", result.model.to_json()))
+    files += comparison_files(result.data.demos[:4], result.comparison, out / "comparison", result.data.rig)
+    labels = [c[0] for c in FIG9_CASES] + ["human-sync-fast"]
+    runs = [result.sessions[k] for k in labels]
+    files.append((out / "clock.png", clock_figure(runs, labels)))
+    for k in labels:
+        files.append((out / f"run_{k}.png", session_figure(result.sessions[k], result.data.rig)))
+    files += [(out / name, png) for name, png in study_figures(result.study).items()]
+    metrics = result.metrics()
+    files.append((out / "metrics.json", json.dumps(metrics, indent=2, allow_nan=False) + "\n"))
+    files.append((out / "report.html", html.render(metrics)))
+    return files
+
+
+def fig9_success(result: DemoResult) -> dict[str, bool]:
+    """Per Fig. 9 case: all holes inserted and no collision."""
+    return {label: bool(result.sessions[label].metrics()["success"]) for label, *_ in FIG9_CASES}
+
+
+__all__ = ["FIG9_CASES", "DemoResult", "demo_files", "fig9_success", "retimed", "run_demo", "versions"]

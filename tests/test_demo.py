@@ -1,0 +1,69 @@
+"""`teleprim demo`: the main job end to end at a reduced size, and its report."""
+
+from __future__ import annotations
+
+import copy
+import html as htmllib
+import json
+import re
+
+import pytest
+
+from teleprim.cli import main
+from teleprim.report import html
+
+
+@pytest.fixture(scope="module")
+def demo_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "out"
+    assert main(["demo", "-o", str(out), "--subjects", "1", "--trials", "1", "--workers", "1"]) == 0
+    return out
+
+
+def test_demo_writes_report_figures_metrics_and_data(demo_dir):
+    assert (demo_dir / "report.html").is_file()
+    pngs = list(demo_dir.rglob("*.png"))
+    assert len(pngs) >= 4
+    for p in pngs:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    page = (demo_dir / "report.html").read_text()
+    for src in re.findall(r'<img src="([^"]+)"', page):
+        assert (demo_dir / src).is_file(), src  # the page opens from disk: every figure is there
+    m = json.loads((demo_dir / "metrics.json").read_text())
+    assert set(m) >= {"settings", "comparison", "shared_teleoperation", "study", "timings"}
+    assert set(m["comparison"]["methods"]) == {"em", "dtw-gmr", "dtw-dmp"}
+    assert m["settings"]["N"] == 4000 and m["settings"]["N2"] == 1300
+    assert m["settings"]["delta"] == 2e-4 and m["settings"]["Delta"] == 1e-3
+    assert sorted(p.name for p in (demo_dir / "data").glob("*.csv")) == [
+        "demo_00.csv", "demo_01.csv", "demo_02.csv", "demo_03.csv", "operator.csv"]
+
+
+def test_every_number_in_the_report_is_the_one_in_metrics_json(demo_dir):
+    m = json.loads((demo_dir / "metrics.json").read_text())
+    page = (demo_dir / "report.html").read_text()
+    spans = re.findall(r'<span data-key="([^"]+)" data-fmt="([^"]*)">([^<]*)</span>', page)
+    assert len(spans) > 60
+    for key, fmt, shown in spans:
+        assert htmllib.unescape(shown) == html.num(html.lookup(m, htmllib.unescape(key)), fmt), key
+
+
+def test_report_conclusions_follow_the_numbers(demo_dir):
+    m = json.loads((demo_dir / "metrics.json").read_text())
+    methods = m["comparison"]["methods"]
+    worse = copy.deepcopy(m)
+    worse["comparison"]["methods"]["em"]["path_error_mean"] = 2 * max(
+        methods["dtw-gmr"]["path_error_mean"], methods["dtw-dmp"]["path_error_mean"])
+    assert "is <b>not</b> better than" in html.render(worse)
+    better = copy.deepcopy(m)
+    better["comparison"]["methods"]["em"]["path_error_mean"] = 0.0
+    assert "the closest to the nominal path" in html.render(better)
+    flipped = copy.deepcopy(m)
+    sm = flipped["study"]["summary"]
+    sm["agent-sync"]["execution_time"]["mean"] = 10 * max(v["execution_time"]["mean"] for v in sm.values())
+    assert "differs from the paper's ordering" in html.render(flipped)
+
+
+def test_demo_refuses_bad_options(tmp_path, capsys):
+    assert main(["demo", "-o", str(tmp_path / "x"), "--subjects", "0"]) == 2
+    assert "--subjects and --trials must be at least 1" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
