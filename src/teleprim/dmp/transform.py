@@ -105,14 +105,17 @@ class DmpIntegrator:
         self.alpha_x, self.beta_x, self.tau, self.dt = alpha_x, beta_x, tau, dt
         A = np.array([[0.0, tau], [-tau * alpha_x * beta_x, -tau * alpha_x]])
         self.phi = expm(A * dt)
+        # Plain floats: indexing a numpy array costs more per step than the arithmetic.
+        self._p = tuple(float(v) for v in self.phi.ravel())
+        self._k = 1.0 / (alpha_x * beta_x)
 
     def step(self, x: np.ndarray, v: np.ndarray, F: np.ndarray, goal: np.ndarray,
              amplitude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """New ``(x, v)`` after ``dt``; arrays broadcast over DOFs."""
-        x_eq = goal + amplitude * F / (self.alpha_x * self.beta_x)
+        x_eq = goal + amplitude * F * self._k
         e = x - x_eq
-        p = self.phi
-        return x_eq + p[0, 0] * e + p[0, 1] * v, p[1, 0] * e + p[1, 1] * v
+        p00, p01, p10, p11 = self._p
+        return x_eq + p00 * e + p01 * v, p10 * e + p11 * v
 
 
 def smooth_derivatives(

@@ -23,8 +23,26 @@ from numba import njit
 TWO_PI = 2.0 * math.pi
 
 
+#: Components whose bound lies this far below a reached log-weight are skipped by
+#: :func:`gmr_point` (their weights are below e^-40 of the largest).
+GMR_PRUNE = 40.0
+
+
 @njit(cache=True)
-def gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, mean, var):  # pragma: no cover
+def _diff(xw, mu_in, d, k, i, circular):  # pragma: no cover
+    v = xw[i] - mu_in[d, k, i]
+    if circular:
+        if abs(v) > 3 * math.pi:
+            v -= TWO_PI * np.round(v / TWO_PI)
+        if v > math.pi:
+            v -= TWO_PI
+        elif v < -math.pi:
+            v += TWO_PI
+    return v
+
+
+@njit(cache=True)
+def gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_last, mean, var):  # pragma: no cover
     """GMR of one output given ``I`` inputs, per stack entry, for ``P`` input rows.
 
     Parameters
@@ -41,39 +59,66 @@ def gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, mean,
         Regression of the output on the inputs per component.
     circ_in : array of bool, shape (I,)
         Inputs that are angles.
+    var_last : array, shape (D, K)
+        Each component's variance of the last input (the phase). A Gaussian's quadratic
+        form is at least that dimension's alone, which bounds every log-weight cheaply:
+        components bounded ``GMR_PRUNE`` below a weight reached are skipped (as the pruned
+        E-step does), a few of the K are evaluated in full.
     mean, var : array, shape (P, D)
         Filled with the conditional mean and variance.
     """
     P, D, n_in = xin.shape
     K = log_const.shape[1]
+    last = n_in - 1
     lg = np.empty(K)
     cm = np.empty(K)
+    bound = np.empty(K)
     diff = np.empty(n_in)
+    xw = np.empty(n_in)
     for p in range(P):
         for d in range(D):
-            top = -np.inf
+            # Angles wrapped once into [0, 2pi): then a comparison per component finds the
+            # nearest copy (means lie in [0, 2pi) too), cheaper than rounding every time.
+            for i in range(n_in):
+                xw[i] = xin[p, d, i]
+                if circ_in[i]:
+                    xw[i] -= TWO_PI * math.floor(xw[i] / TWO_PI)
+            b = 0
             for k in range(K):
-                for i in range(n_in):
-                    v = xin[p, d, i] - mu_in[d, k, i]
-                    if circ_in[i]:
-                        v -= TWO_PI * np.round(v / TWO_PI)
-                    diff[i] = v
-                q = 0.0
-                for j in range(n_in):
-                    y = 0.0
+                v = _diff(xw, mu_in, d, k, last, circ_in[last])
+                bound[k] = log_const[d, k] - 0.5 * v * v / var_last[d, k]
+                if bound[k] > bound[b]:
+                    b = k
+            top = -np.inf
+            threshold = -np.inf
+            for rank in range(2):
+                for k in range(K):
+                    if (rank == 0) != (k == b):
+                        continue  # the best-bounded component first, then the others
+                    if rank == 1 and bound[k] < threshold:
+                        lg[k] = -np.inf
+                        continue
                     for i in range(n_in):
-                        y += diff[i] * prec[d, k, i, j]
-                    q += y * y
-                c = mu_out[d, k]
-                for i in range(n_in):
-                    c += gain[d, k, i] * diff[i]
-                cm[k] = c
-                lg[k] = log_const[d, k] - 0.5 * q
-                top = max(top, lg[k])
+                        diff[i] = _diff(xw, mu_in, d, k, i, circ_in[i])
+                    q = 0.0
+                    for j in range(n_in):
+                        y = 0.0
+                        for i in range(n_in):
+                            y += diff[i] * prec[d, k, i, j]
+                        q += y * y
+                    c = mu_out[d, k]
+                    for i in range(n_in):
+                        c += gain[d, k, i] * diff[i]
+                    cm[k] = c
+                    lg[k] = log_const[d, k] - 0.5 * q
+                    top = max(top, lg[k])
+                threshold = top - GMR_PRUNE
             wsum = 0.0
             m = 0.0
             second = 0.0
             for k in range(K):
+                if lg[k] == -np.inf:
+                    continue
                 w = math.exp(lg[k] - top)
                 wsum += w
                 m += w * cm[k]
@@ -262,7 +307,7 @@ def forcing_point(x_model, s, env, frc, band, sign, slope_lo, slope_hi, feedback
     s_in[:] = s
     xbar = np.empty((1, D))
     var = np.empty((1, D))
-    gmr_point(s_in, env[0], env[1], env[2], env[3], env[4], env[5], env[6], xbar, var)
+    gmr_point(s_in, env[0], env[1], env[2], env[3], env[4], env[5], env[6], env[7], xbar, var)
     n = 2 if feedback else 1
     both = np.empty((n, D, 2))
     xc = np.empty(D)
@@ -276,7 +321,7 @@ def forcing_point(x_model, s, env, frc, band, sign, slope_lo, slope_hi, feedback
             both[1, d, 1] = s
     F = np.empty((n, D))
     Fv = np.empty((n, D))
-    gmr_point(both, frc[0], frc[1], frc[2], frc[3], frc[4], frc[5], frc[6], F, Fv)
+    gmr_point(both, frc[0], frc[1], frc[2], frc[3], frc[4], frc[5], frc[6], frc[7], F, Fv)
     for d in range(D):
         if not feedback:
             out[d] = F[0, d]

@@ -42,6 +42,9 @@ class StackedRegressor:
             - 0.5 * n_in * np.log(TWO_PI)
         )  # (D, K)
         self._log_const = self._log_norm + self.log_priors  # (D, K)
+        # Variance of the last input per component (the phase, for the kernel's bound).
+        prec = np.einsum("dkij,dklj->dkil", self.prec_chol_in, self.prec_chol_in)  # P P^T
+        self._var_last = np.linalg.inv(prec)[..., -1, -1]
         self._kernel_args = None
         # predict_point works on (D, K) planes: one per input/output pair, contiguous.
         self._P = [[np.ascontiguousarray(self.prec_chol_in[..., i, j]) for j in range(n_in)]
@@ -150,7 +153,8 @@ class StackedRegressor:
                 np.ascontiguousarray(self._log_const), np.ascontiguousarray(self.mean_in),
                 np.ascontiguousarray(self.prec_chol_in), np.ascontiguousarray(self.mean_out[..., 0]),
                 np.ascontiguousarray(self.gain[..., 0, :]), np.ascontiguousarray(self.cond_var[..., 0]),
-                np.ascontiguousarray(self.circ_in, dtype=np.bool_))
+                np.ascontiguousarray(self.circ_in, dtype=np.bool_),
+                np.ascontiguousarray(self._var_last))
         return self._kernel_args
 
     def predict(self, Xin: np.ndarray, return_var: bool = False):
