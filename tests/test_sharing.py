@@ -275,3 +275,26 @@ def test_agent_refuses_bad_inputs(rhythmic):
     with pytest.raises(ValueError):
         agent.step(rhythmic.start, 0.0)
     assert np.all(agent.step(np.array([np.nan, 0.0, 0.0]), 1e-3) == 0.0)
+
+
+@pytest.mark.parametrize("kind", ["agent-sync", "human-sync"])
+def test_compiled_agent_step_matches_the_numpy_reference(rhythmic, synth1, kind):
+    """The fused numba motion step and the numpy one give the same commands and clock."""
+    op = synth1.demos[4]
+    cls = AgentSynchronized if kind == "agent-sync" else HumanSynchronized
+    agents = [cls(rhythmic, ["y"], velocity_limit=200.0, tracking_threshold=3.0, compiled=c) for c in (True, False)]
+    xs = [op.X[0].copy(), op.X[0].copy()]
+    for a, x in zip(agents, xs):
+        a.reset(x)
+    t0 = op.t - op.t[0]
+    for i in range(3000):
+        y = np.interp((i + 1) * 1e-3, t0, op.X[:, 1])
+        vs = [a.step(x, 1e-3) for a, x in zip(agents, xs)]
+        np.testing.assert_allclose(vs[0], vs[1], rtol=1e-9, atol=1e-9)
+        assert agents[0].s == pytest.approx(agents[1].s, abs=1e-9)
+        for x, v in zip(xs, vs):
+            x += v * 1e-3
+            x[1] = y
+        if i == 1500:
+            for a in agents:
+                a.set_autonomous(True)

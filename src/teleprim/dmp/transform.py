@@ -107,6 +107,7 @@ class DmpIntegrator:
         self.phi = expm(A * dt)
         # Plain floats: indexing a numpy array costs more per step than the arithmetic.
         self._p = tuple(float(v) for v in self.phi.ravel())
+        self.phi_flat = np.ascontiguousarray(self.phi.ravel())
         self._k = 1.0 / (alpha_x * beta_x)
 
     def step(self, x: np.ndarray, v: np.ndarray, F: np.ndarray, goal: np.ndarray,

@@ -7,8 +7,11 @@ arithmetic: a step measured 130 µs without and 400-600 µs with a clock re-esti
 arithmetic in loops. Each has a numpy twin that stays the reference (tests compare them):
 
 - :func:`gmr_point`: :meth:`teleprim.numerics.stacked.StackedRegressor.predict_point` for
-  one output dimension;
-- :func:`window_argmax`: :meth:`teleprim.sharing.clock.PhaseLikelihood.argmax_window`.
+  one output dimension; :func:`forcing_point`: :class:`teleprim.learning.reproduce.ForcingField`;
+- :func:`agent_motion`: the motion part of a control step (``_Agent._motion``);
+- :func:`window_argmax`: :meth:`teleprim.sharing.clock.PhaseLikelihood.argmax_window`;
+- :func:`grid_log_likelihood`: :meth:`teleprim.sharing.clock.PhaseLikelihood.log_likelihood`
+  near its maximum (start-clock inference); :func:`all_far`: the clock's "outside" test.
 
 Compiled on first use and cached on disk (``cache=True``).
 """
@@ -423,3 +426,54 @@ def all_far(x_op, mu_x, var_x, threshold2):  # pragma: no cover
             if dx * dx <= threshold2 * var_x[d, k]:
                 return False
     return True
+
+
+@njit(cache=True)
+def agent_motion(x, v, position, driven, s, frame_goal, frame_scale, frame_amp, model_goal, env, frc,
+                 band, sign, slope_lo, slope_hi, feedback, phi, inv_ab, tau, gain, limit, cmd):  # pragma: no cover
+    """One motion step of an agent: forcing terms at the clock, Eq. 1 over ``dt``, command.
+
+    The compiled twin of the motion part of ``teleprim.sharing.agents._Agent.step``:
+    ``x``, ``v`` (the DMP state, shape (D,)) are updated in place on the ``driven`` axes
+    (unless the step is not finite), and ``cmd`` receives ``tau v + gain (x - position)`` on
+    those axes, 0 elsewhere, clipped to ``±limit`` (``limit <= 0``: no limit). ``phi`` is the
+    exact step matrix (4 values, row-major), ``inv_ab`` = 1 / (alpha_x beta_x).
+
+    Returns
+    -------
+    float
+        The largest ``|x - position|`` over the driven axes (the tracking error).
+    """
+    D = x.shape[0]
+    xm = np.empty(D)
+    for d in range(D):
+        xm[d] = model_goal[d] + (x[d] - frame_goal[d]) / frame_scale[d]
+    F = np.empty(D)
+    forcing_point(xm, s, env, frc, band, sign, slope_lo, slope_hi, feedback, F)
+    xn = np.empty(D)
+    vn = np.empty(D)
+    finite = True
+    for d in range(D):
+        x_eq = frame_goal[d] + frame_amp[d] * F[d] * inv_ab
+        e = x[d] - x_eq
+        xn[d] = x_eq + phi[0] * e + phi[1] * v[d]
+        vn[d] = phi[2] * e + phi[3] * v[d]
+        if not (math.isfinite(xn[d]) and math.isfinite(vn[d])):
+            finite = False
+    lead_max = 0.0
+    for d in range(D):
+        if not driven[d]:
+            cmd[d] = 0.0
+            continue
+        if finite:
+            x[d], v[d] = xn[d], vn[d]
+        lead = x[d] - position[d]
+        c = tau * v[d] + gain * lead
+        if not math.isfinite(c):
+            c = 0.0
+        if limit[d] > 0:
+            c = min(max(c, -limit[d]), limit[d])
+        cmd[d] = c
+        if math.isfinite(lead):
+            lead_max = max(lead_max, abs(lead))
+    return lead_max

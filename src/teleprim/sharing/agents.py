@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from teleprim.dmp.transform import DmpIntegrator
-from teleprim.learning.reproduce import ForcingField, make_frame
+from teleprim.learning.reproduce import BAND, ForcingField, make_frame
 from teleprim.numerics.gmm import wrap_phase
 from teleprim.sharing.clock import ClockEstimator
 
@@ -61,8 +61,10 @@ class _Agent:
     def __init__(self, model, operator_axes: Sequence[str], tau: float = 1.0,
                  velocity_limit: float | Sequence[float] | None = None,
                  tracking_threshold: float | None = None, tracking_gain: float = 10.0,
-                 feedback: bool = True) -> None:
+                 feedback: bool = True, compiled: bool = True) -> None:
         self.model = model
+        # The numba kernels need the GMM over [F, x, s] (method "em"); other layouts run numpy.
+        self.compiled = bool(compiled) and model.has_position
         self.operator_dofs = np.array(sorted(model.dof_index(a) for a in operator_axes), dtype=int)
         if len(set(self.operator_dofs.tolist())) != len(self.operator_dofs):
             raise ValueError("operator axes repeat")
@@ -80,7 +82,7 @@ class _Agent:
         self.tracking_threshold = tracking_threshold
         self.tracking_gain = float(tracking_gain)
         self.feedback = feedback
-        self._field = ForcingField(model, feedback)
+        self._field = ForcingField(model, feedback, compiled=self.compiled)
         self.autonomous = False
         self._integrators: dict[float, DmpIntegrator] = {}
         self.x = np.array(model.start, dtype=float)
@@ -88,6 +90,8 @@ class _Agent:
         self.s = float(model.phase.start)
         self.halted = False
         self._last = None
+        self._limit: np.ndarray | None = None
+        self._cmd = np.zeros(model.n_dofs)
 
     # --- clock hooks, specialised by the two agents ----------------------------------
     def _start_clock(self, position: np.ndarray) -> None:
@@ -168,25 +172,49 @@ class _Agent:
             self.v[follow] = (position[follow] - self._last[follow]) / (dt * self.tau)
             self.x[follow] = position[follow]
         self._last = position.copy()
-        # Motion: forcing terms at the current clock, Eq. 1 integrated over dt.
-        frame = self.frame
-        F = self._field(self.model.goal + (self.x - frame.goal) / frame.scale, self.s)
-        x_new, v_new = self._integrator(dt).step(self.x, self.v, F, frame.goal, frame.amplitude)
-        if math.isfinite(x_new.sum() + v_new.sum()):
-            self.x[driven], self.v[driven] = x_new[driven], v_new[driven]
-        # Velocity command: the DMP's, plus a correction towards the DMP's position, which keeps
-        # a slave that lags (contact, limits) from drifting away from the primitive.
-        lead = (self.x - position) * driven
-        cmd = (self.tau * self.v + self.tracking_gain * lead) * driven
-        cmd = clamp_velocity(cmd, self.velocity_limit)
+        if self.compiled:
+            lead_max = self._motion_compiled(position, dt, driven)
+        else:
+            lead_max = self._motion(position, dt, driven)
+        cmd = self._cmd
         # Clock: halted while the slave cannot follow (Schaal et al. 2007), else advanced.
-        self.halted = bool(self.tracking_threshold is not None and np.abs(lead).max() > self.tracking_threshold)
+        self.halted = bool(self.tracking_threshold is not None and lead_max > self.tracking_threshold)
         if not self.halted:
             if self.autonomous:
                 self._learned_rate(dt)
             else:
                 self._advance_clock(position, dt)
-        return cmd
+        return cmd.copy()
+
+    def _motion(self, position: np.ndarray, dt: float, driven: np.ndarray) -> float:
+        """Forcing terms at the current clock, Eq. 1 over ``dt``, the velocity command (numpy;
+        the reference for :func:`teleprim.numerics.compiled.agent_motion`)."""
+        frame = self.frame
+        F = self._field(self.model.goal + (self.x - frame.goal) / frame.scale, self.s)
+        x_new, v_new = self._integrator(dt).step(self.x, self.v, F, frame.goal, frame.amplitude)
+        if math.isfinite(x_new.sum() + v_new.sum()):
+            self.x[driven], self.v[driven] = x_new[driven], v_new[driven]
+        # The DMP's velocity plus a correction towards the DMP's position, which keeps a slave
+        # that lags (contact, limits) from drifting away from the primitive.
+        lead = (self.x - position) * driven
+        cmd = (self.tau * self.v + self.tracking_gain * lead) * driven
+        self._cmd = clamp_velocity(cmd, self.velocity_limit)
+        lead = np.where(np.isfinite(lead), lead, 0.0)
+        return float(np.abs(lead).max()) if lead.size else 0.0
+
+    def _motion_compiled(self, position: np.ndarray, dt: float, driven: np.ndarray) -> float:
+        from teleprim.numerics.compiled import agent_motion
+
+        integ = self._integrator(dt)
+        f, frame = self._field, self.frame
+        if self._limit is None:
+            self._limit = (np.zeros(self.model.n_dofs) if self.velocity_limit is None
+                           else np.ascontiguousarray(self.velocity_limit))
+            self._cmd = np.zeros(self.model.n_dofs)
+        return float(agent_motion(self.x, self.v, position, driven, float(self.s), frame.goal, frame.scale,
+                                  frame.amplitude, self.model.goal, f._env_args, f._frc_args, BAND, f._sign,
+                                  f._slope_lo, f._slope_hi, f.feedback, integ.phi_flat, integ._k, self.tau,
+                                  self.tracking_gain, self._limit, self._cmd))
 
 
 class HumanSynchronized(_Agent):
@@ -253,8 +281,9 @@ class AgentSynchronized(_Agent):
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
                  **kwargs) -> None:
-        agent_keys = ("tau", "velocity_limit", "tracking_threshold", "tracking_gain", "feedback")
+        agent_keys = ("tau", "velocity_limit", "tracking_threshold", "tracking_gain", "feedback", "compiled")
         clock_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k not in agent_keys}
+        clock_kwargs.setdefault("compiled", kwargs.get("compiled", True))
         super().__init__(model, operator_axes, **kwargs)
         if self.operator_dofs.size == 0:
             raise ValueError("the agent-synchronized mode needs at least one operator axis")

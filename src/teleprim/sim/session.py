@@ -221,6 +221,7 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
     n = 0
     zero = np.zeros(D)
     gamma = validate_gamma(gamma, D)
+    gamma_rest, one = 1.0 - gamma, np.ones(D)
     for i in range(n_max):
         t = i * dt
         pos = slave.position
@@ -231,8 +232,8 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
         if operator is not None and not (agent is not None and agent.autonomous):
             v_op = np.minimum(np.maximum(operator.command(t, pos, force), -velocity_limit), velocity_limit)
         v_ag = agent.step(pos, dt) if agent is not None else np.zeros(D)
-        g = np.zeros(D) if (agent is not None and agent.autonomous) else gamma
-        slave.step(merge(g, v_op, v_ag, validate=False))
+        g, g_rest = (zero, one) if (agent is not None and agent.autonomous) else (gamma, gamma_rest)
+        slave.step(g * v_op + g_rest * v_ag)  # Eq. 3 (merge), with gamma checked once above
         T[i], X[i], VO[i], VA[i], FF[i] = t, pos, g * v_op, v_ag, force  # what each contributes
         if agent is not None:
             S[i], AU[i] = agent.s, agent.autonomous
