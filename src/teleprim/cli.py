@@ -409,7 +409,13 @@ class _StepProgress:
 
     def __enter__(self) -> _StepProgress:
         if self.tty:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+            )
 
             self._bar = Progress(TextColumn("{task.description:22s}"), BarColumn(), MofNCompleteColumn(),
                                  TimeElapsedColumn())

@@ -191,7 +191,11 @@ def demo_files(result: DemoResult, outdir) -> list[tuple[Any, bytes | str]]:
     from teleprim import io as tio
     from teleprim.report import html
     from teleprim.report.plots import comparison_files
-    from teleprim.report.sharing_plots import clock_figure, session_figure, study_figures
+    from teleprim.report.sharing_plots import (
+        clock_figure,
+        session_figure,
+        study_figures,
+    )
 
     out = Path(outdir)
     files: list[tuple[Any, bytes | str]] = []

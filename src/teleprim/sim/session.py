@@ -31,7 +31,6 @@ from teleprim.errors import TeleprimError
 from teleprim.sharing.agents import (
     AgentSynchronized,
     HumanSynchronized,
-    merge,
     validate_gamma,
 )
 from teleprim.sim.operators import ReactiveOperator, ReplayOperator
