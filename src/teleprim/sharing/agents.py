@@ -8,8 +8,8 @@ the same small interface for a control loop::
     v_slave = merge(gamma, v_operator, v_agent)
 
 ``HumanSynchronized`` runs its clock at the learned pace; the operator adapts to it.
-``AgentSynchronized`` re-estimates its clock every cycle from the operator's axes
-(:class:`~teleprim.sharing.clock.ClockEstimator`, Table 1). Either can be switched to full
+``AgentSynchronized`` re-estimates its clock from the operator's axes every 20 ms
+(:class:`~teleprim.sharing.clock.ClockEstimator`, Table 1) and advances it smoothly in between. Either can be switched to full
 autonomy and back at any moment: the clock then advances at the learned rate and the agent
 drives every axis; the DMP state is continuous across the switch, so the motion is too.
 
@@ -231,6 +231,12 @@ class HumanSynchronized(_Agent):
         Per-axis bound on commanded speed (the model's units per second).
     tracking_threshold : float, optional
         Halt the clock while an agent axis is farther than this from the DMP's position.
+    tracking_gain : float
+        Gain (1/s) of the command's correction toward the DMP's position.
+    feedback : bool
+        Condition the forcing terms on the current position (Sec. 2.4).
+    compiled : bool
+        Use the numba kernels; ``False`` runs the numpy reference (same results to 1e-9).
     start_phase : float, optional
         Default: inferred from the start position, by maximum likelihood over all DOFs with
         the earliest of tied phases, as the agent-synchronized clock starts.
@@ -258,7 +264,7 @@ class HumanSynchronized(_Agent):
 
 
 class AgentSynchronized(_Agent):
-    """Sec. 3.2, Table 1: the agent re-estimates its clock every cycle from the operator's axes.
+    """Sec. 3.2, Table 1: the agent re-estimates its clock from the operator's axes.
 
     Parameters
     ----------
@@ -273,9 +279,12 @@ class AgentSynchronized(_Agent):
     start_samples : int
         ``N2`` (paper: 1300).
     sigma_s : float, optional
-        Width of the prior around the predicted clock (default ``N delta / 4``).
+        Width of the prior around the predicted clock (default ``N delta / 8``).
     **kwargs
-        ``tau``, ``velocity_limit``, ``tracking_threshold``, as for :class:`HumanSynchronized`.
+        ``tau``, ``velocity_limit``, ``tracking_threshold``, ``tracking_gain``, ``feedback``,
+        ``compiled`` as for :class:`HumanSynchronized`; the rest (``period``, ``lookback``,
+        ``min_gain``, ``rate_prior``, ``average``, ``outside``, ``start_tolerance``) go to
+        :class:`~teleprim.sharing.clock.ClockEstimator`.
     """
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
