@@ -44,7 +44,7 @@ Readings of the paper that the code makes explicit (the README lists them too):
   operator does something it has never seen.
 - **Start.** The initial clock is the maximum likelihood over ``N2`` phases using all DOFs;
   phases within ``start_tolerance`` nats of the best are ties, and the earliest wins. A
-  repetitive task visits its rest positions several times (the peg is above hole 1 at the
+  repetitive task visits its rest positions several times (the peg is above the first hole at the
   start, after the first insertion and at the end), and a cycle starts at its beginning.
 """
 
