@@ -142,19 +142,22 @@ def _sklearn_em(X, init: GMM, n_iter: int, reg: float):
     return sk
 
 
-def _compare_em(X, init, n_iter, reg=1e-6):
+def _em_against_sklearn(X, init, n_iter, reg=1e-6) -> dict[str, bool]:
+    """Run both EMs from the same start; which of their properties agree."""
     gmm, history = fit_gmm_em(X, init, n_iter=n_iter, tol=0, reg=reg)
     sk = _sklearn_em(X, init, n_iter, reg)
     want = sk.score(X) * X.shape[0]
-    assert history[-1] == pytest.approx(want, rel=1e-6)
-    # history: one entry before each M-step, then one after the last.
-    assert len(history) - 1 == sk.n_iter_ == n_iter
-    # EM never decreases the likelihood.
-    assert np.all(np.diff(history) >= -1e-9 * np.abs(history[:-1]))
-    # Same initialisation, so the same components in the same order.
-    np.testing.assert_allclose(gmm.priors, sk.weights_, rtol=1e-6, atol=1e-9)
     scale = np.abs(X).max(axis=0)
-    np.testing.assert_allclose(gmm.means / scale, sk.means_ / scale, rtol=1e-6, atol=1e-8)
+    return {
+        "final log-likelihood": bool(history[-1] == pytest.approx(want, rel=1e-6)),
+        # history: one entry before each M-step, then one after the last.
+        "iterations": len(history) - 1 == sk.n_iter_ == n_iter,
+        # EM never decreases the likelihood.
+        "monotone": bool(np.all(np.diff(history) >= -1e-9 * np.abs(history[:-1]))),
+        # Same initialisation, so the same components in the same order.
+        "priors": bool(np.allclose(gmm.priors, sk.weights_, rtol=1e-6, atol=1e-9)),
+        "means": bool(np.allclose(gmm.means / scale, sk.means_ / scale, rtol=1e-6, atol=1e-8)),
+    }
 
 
 def test_em_equals_sklearn_on_blobs():
@@ -164,7 +167,8 @@ def test_em_equals_sklearn_on_blobs():
                    for c in centres])
     init = GMM(np.full(3, 1 / 3), centres + rng.normal(0, 1.0, centres.shape),
                np.stack([np.eye(3) * 2.0] * 3))
-    _compare_em(X, init, 15)
+    agree = _em_against_sklearn(X, init, 15)
+    assert all(agree.values()), agree
 
 
 def _project_like_data(n_demos=3, n=200, seed=0):
@@ -187,7 +191,8 @@ def test_em_equals_sklearn_on_project_shaped_data():
     demos = _project_like_data()
     X = np.vstack(demos)
     init = initial_gmm(demos[0], 8, 1e-6, circular=False)
-    _compare_em(X, init, 20)
+    agree = _em_against_sklearn(X, init, 20)
+    assert all(agree.values()), agree
 
 
 # --- 4. pruned E-step and sparse M-step ---------------------------------------------

@@ -62,23 +62,22 @@ def strict_json(text: str):
 # --- round trip -----------------------------------------------------------------------
 
 
-def _same_rollout(a, b):
-    np.testing.assert_array_equal(a.t, b.t)
-    np.testing.assert_array_equal(a.s, b.s)
-    np.testing.assert_array_equal(a.X, b.X)
-    np.testing.assert_array_equal(a.V, b.V)
-    assert a.start_phase == b.start_phase
+def _rollout_differences(a, b) -> list[str]:
+    """Fields in which two rollouts differ at all (bit for bit)."""
+    diff = [k for k in ("t", "s", "X", "V")
+            if getattr(a, k).shape != getattr(b, k).shape or not np.array_equal(getattr(a, k), getattr(b, k))]
+    return diff + (["start_phase"] if a.start_phase != b.start_phase else [])
 
 
 def test_reproduction_identical_after_loading(model, saved):
     loaded = teleprim.load_model(saved)
-    _same_rollout(model.reproduce(dt=0.02), loaded.reproduce(dt=0.02))
+    assert _rollout_differences(model.reproduce(dt=0.02), loaded.reproduce(dt=0.02)) == []
 
 
 def test_reproduction_identical_after_loading_with_new_start(model, saved):
     loaded = teleprim.load_model(saved)
     x0 = model.start + 0.5
-    _same_rollout(model.reproduce(start=x0, dt=0.05), loaded.reproduce(start=x0, dt=0.05))
+    assert _rollout_differences(model.reproduce(start=x0, dt=0.05), loaded.reproduce(start=x0, dt=0.05)) == []
 
 
 def test_parameters_survive_round_trip(model, saved):
@@ -401,24 +400,30 @@ def _write_corrupted(saved, mutate):
 
 
 def _refused(path) -> str:
+    """The one-line message with which loading ``path`` is refused."""
     with pytest.raises(TeleprimError) as info:
         teleprim.load_model(path)
-    message = str(info.value)
-    assert "\n" not in message
-    assert str(path) in message, f"message does not name the file: {message}"
-    return message
+    return str(info.value)
+
+
+def _names_file_on_one_line(message: str, path) -> bool:
+    return "\n" not in message and message.startswith(f"{path}: ")
 
 
 @pytest.mark.parametrize("case", list(CORRUPTIONS))
 def test_corrupted_model_is_refused_naming_the_file(saved, case):
-    _refused(_write_corrupted(saved, CORRUPTIONS[case]))
+    path = _write_corrupted(saved, CORRUPTIONS[case])
+    assert _names_file_on_one_line(_refused(path), path)
 
 
 @pytest.mark.parametrize("case", list(DISCRETE_CORRUPTIONS))
 def test_corrupted_discrete_phase_is_refused(tmp_path, discrete, case):
     path = tmp_path / "model.json"
     discrete.save(path)
-    _refused(_write_corrupted(path, DISCRETE_CORRUPTIONS[case]))
+    path = _write_corrupted(path, DISCRETE_CORRUPTIONS[case])
+    message = _refused(path)
+    assert _names_file_on_one_line(message, path)
+    assert "phase" in message or "s_end" in message, message
 
 
 def test_valid_file_is_accepted_by_the_corruption_harness(saved):
@@ -438,24 +443,27 @@ def test_optional_entries_may_be_absent(saved):
 def test_unreadable_or_non_model_json(tmp_path, content):
     path = tmp_path / "model.json"
     path.write_bytes(content)
-    _refused(path)
+    assert _names_file_on_one_line(_refused(path), path)
 
 
 def test_truncated_file(saved):
     text = saved.read_text()
     path = saved.with_name("truncated.json")
     path.write_text(text[: len(text) // 2])
-    assert "JSON" in _refused(path)
+    message = _refused(path)
+    assert _names_file_on_one_line(message, path) and "JSON" in message
 
 
 def test_missing_file(tmp_path):
-    _refused(tmp_path / "nope.json")
+    path = tmp_path / "nope.json"
+    assert _refused(path) == f"{path}: no such file"
 
 
 def test_directory(tmp_path):
     path = tmp_path / "model.json"
     path.mkdir()
-    _refused(path)
+    message = _refused(path)
+    assert _names_file_on_one_line(message, path) and "cannot read" in message
 
 
 def test_from_dict_refuses_with_source_label(saved):
