@@ -186,11 +186,39 @@ def compare(demos, outdir, kind, rig_path, truth_dir, components, seed, quiet) -
     click.echo(f"compared {', '.join(result.methods)} with K={result.settings['components']} -> {outdir}",
                err=True)
 
-def _axes(text: str) -> tuple[str, ...]:
-    axes = tuple(a.strip() for a in text.split(",") if a.strip())
+def _simulation_inputs(model_path: Path, rig_path: Path | None, operator_axes: str):
+    """The model, the rig (default: ``teleprim synth``'s) and the operator's axes, checked
+    against each other: the simulated slave moves the rig's three axes."""
+    from teleprim.learning.model import load_model
+    from teleprim.sim.rig import Rig
+
+    model = load_model(model_path)
+    axes = tuple(a.strip() for a in operator_axes.split(",") if a.strip())
     if not axes:
         raise TeleprimError("--operator-axes must name at least one axis")
-    return axes
+    unknown = [a for a in axes if a not in model.names]
+    if unknown:
+        raise TeleprimError(f"--operator-axes: {', '.join(unknown)} not among the model's DOFs "
+                            f"({', '.join(model.names)})")
+    if rig_path is not None:
+        rig = Rig.load(rig_path)
+    else:
+        from teleprim.data.synth import synth_rig
+
+        rig = synth_rig()
+    if model.n_dofs != 3 or sorted(model.names) != sorted((*rig.plane_axes, rig.insert_axis)):
+        raise TeleprimError(f"{model_path}: the simulated slave needs the rig's 3 axes as the model's DOFs, "
+                            f"got {', '.join(model.names)}")
+    return model, rig, axes
+
+
+def _check_study_options(outdir: Path, subjects: int, trials: int, workers: int | None) -> None:
+    if outdir.exists() and not outdir.is_dir():
+        raise TeleprimError(f"{outdir}: exists and is not a directory")
+    if subjects < 1 or trials < 1:
+        raise TeleprimError("--subjects and --trials must be at least 1")
+    if workers is not None and workers < 1:
+        raise TeleprimError(f"--workers must be at least 1, not {workers}")
 
 
 @app.command()
@@ -214,36 +242,19 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
     import json
 
     from teleprim import io as tio
-    from teleprim.learning.model import load_model
     from teleprim.sim.operators import (
         ReactiveOperator,
         ReplayOperator,
         Subject,
         load_operator,
     )
-    from teleprim.sim.rig import Rig
     from teleprim.sim.session import run_session
 
-    model = load_model(model_path)
     if not (np.isfinite(speed) and speed > 0):
         raise TeleprimError(f"--speed must be a positive number, not {speed}")
     if autonomous_after is not None and not (0.0 <= autonomous_after <= 1.0):
         raise TeleprimError(f"--autonomous-after must be a fraction in [0, 1], not {autonomous_after}")
-    axes = _axes(operator_axes)
-    unknown = [a for a in axes if a not in model.names]
-    if unknown:
-        raise TeleprimError(f"--operator-axes: {', '.join(unknown)} not among the model's DOFs "
-                            f"({', '.join(model.names)})")
-    if rig_path is not None:
-        rig = Rig.load(rig_path)
-    else:
-        from teleprim.data.synth import synth_rig
-
-        rig = synth_rig()
-    missing = [a for a in (*rig.plane_axes, rig.insert_axis) if a not in model.names]
-    if missing or model.n_dofs != 3:
-        raise TeleprimError(f"{model_path}: the simulated slave needs the rig's 3 axes as the model's DOFs, "
-                            f"got {', '.join(model.names)}")
+    model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)
     operator = None
     if mode != "autonomous":
         if operator_spec is None:
@@ -332,29 +343,10 @@ def study(model_path, subjects, trials, rig_path, operator_axes, seed, workers, 
 
     from teleprim import io as tio
     from teleprim.evaluation.study import run_study
-    from teleprim.learning.model import load_model
     from teleprim.report.sharing_plots import clock_figure, study_figures
-    from teleprim.sim.rig import Rig
 
-    if outdir.exists() and not outdir.is_dir():
-        raise TeleprimError(f"{outdir}: exists and is not a directory")
-    if subjects < 1 or trials < 1:
-        raise TeleprimError("--subjects and --trials must be at least 1")
-    if workers is not None and workers < 1:
-        raise TeleprimError(f"--workers must be at least 1, not {workers}")
-    model = load_model(model_path)
-    rig = Rig.load(rig_path) if rig_path is not None else None
-    if rig is None:
-        from teleprim.data.synth import synth_rig
-
-        rig = synth_rig()
-    axes = _axes(operator_axes)
-    if model.n_dofs != 3 or sorted(model.names) != sorted((*rig.plane_axes, rig.insert_axis)):
-        raise TeleprimError(f"{model_path}: the simulated slave needs the rig's 3 axes as the model's DOFs, "
-                            f"got {', '.join(model.names)}")
-    unknown = [a for a in axes if a not in model.names]
-    if unknown:
-        raise TeleprimError(f"--operator-axes: {', '.join(unknown)} not among the model's DOFs")
+    _check_study_options(outdir, subjects, trials, workers)
+    model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)
     with _TrialProgress("trials") as progress:
         result = run_study(model, rig, subjects, trials, operator_axes=axes, seed=seed, workers=workers,
                            progress=progress)
@@ -383,12 +375,7 @@ def demo(outdir, seed, subjects, trials, workers) -> None:
     from teleprim import io as tio
     from teleprim.evaluation.demo import demo_files, run_demo
 
-    if outdir.exists() and not outdir.is_dir():
-        raise TeleprimError(f"{outdir}: exists and is not a directory")
-    if subjects < 1 or trials < 1:
-        raise TeleprimError("--subjects and --trials must be at least 1")
-    if workers is not None and workers < 1:
-        raise TeleprimError(f"--workers must be at least 1, not {workers}")
+    _check_study_options(outdir, subjects, trials, workers)
     with _StepProgress() as progress:
         result = run_demo(seed=seed, subjects=subjects, trials=trials, workers=workers, progress=progress)
         files = demo_files(result, outdir)

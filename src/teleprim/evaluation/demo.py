@@ -217,9 +217,4 @@ def demo_files(result: DemoResult, outdir) -> list[tuple[Any, bytes | str]]:
     return files
 
 
-def fig9_success(result: DemoResult) -> dict[str, bool]:
-    """Per Fig. 9 case: all holes inserted and no collision."""
-    return {label: bool(result.sessions[label].metrics()["success"]) for label, *_ in FIG9_CASES}
-
-
-__all__ = ["FIG9_CASES", "DemoResult", "demo_files", "fig9_success", "retimed", "run_demo", "versions"]
+__all__ = ["FIG9_CASES", "DemoResult", "demo_files", "retimed", "run_demo", "versions"]

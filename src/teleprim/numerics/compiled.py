@@ -32,16 +32,17 @@ GMR_PRUNE = 40.0
 
 
 @njit(cache=True)
-def _diff(xw, mu_in, d, k, i, circular):  # pragma: no cover
-    v = xw[i] - mu_in[d, k, i]
+def _nearest(du, circular):  # pragma: no cover
+    """``du``, or for angles the difference to the nearest copy (one comparison when
+    ``|du| < 3 pi``, as for wrapped inputs and means)."""
     if circular:
-        if abs(v) > 3 * math.pi:
-            v -= TWO_PI * np.round(v / TWO_PI)
-        if v > math.pi:
-            v -= TWO_PI
-        elif v < -math.pi:
-            v += TWO_PI
-    return v
+        if abs(du) > 3 * math.pi:
+            du -= TWO_PI * np.round(du / TWO_PI)
+        if du > math.pi:
+            du -= TWO_PI
+        elif du < -math.pi:
+            du += TWO_PI
+    return du
 
 
 @njit(cache=True)
@@ -88,7 +89,7 @@ def gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_l
                     xw[i] -= TWO_PI * math.floor(xw[i] / TWO_PI)
             b = 0
             for k in range(K):
-                v = _diff(xw, mu_in, d, k, last, circ_in[last])
+                v = _nearest(xw[last] - mu_in[d, k, last], circ_in[last])
                 bound[k] = log_const[d, k] - 0.5 * v * v / var_last[d, k]
                 if bound[k] > bound[b]:
                     b = k
@@ -102,7 +103,7 @@ def gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_l
                         lg[k] = -np.inf
                         continue
                     for i in range(n_in):
-                        diff[i] = _diff(xw, mu_in, d, k, i, circ_in[i])
+                        diff[i] = _nearest(xw[i] - mu_in[d, k, i], circ_in[i])
                     q = 0.0
                     for j in range(n_in):
                         y = 0.0
@@ -139,28 +140,16 @@ def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular):  # pragma: no
         top = -np.inf
         for n in range(n_keep[d]):
             k = keep[d, n]
-            z = _gap(u - rel[d, k], circular) / sd[d, k]
+            z = _nearest(u - rel[d, k], circular) / sd[d, k]
             t = log_c[d, k] - 0.5 * z * z
             top = max(top, t)
         acc = 0.0
         for n in range(n_keep[d]):
             k = keep[d, n]
-            z = _gap(u - rel[d, k], circular) / sd[d, k]
+            z = _nearest(u - rel[d, k], circular) / sd[d, k]
             acc += math.exp(log_c[d, k] - 0.5 * z * z - top)
         total += top + math.log(acc)
     return total
-
-
-@njit(cache=True)
-def _gap(du, circular):  # pragma: no cover
-    """``du``, or for angles its nearest copy: a far component's nearest copy differs
-    across a wide window."""
-    if circular:
-        if du > math.pi:
-            du -= TWO_PI
-        elif du < -math.pi:
-            du += TWO_PI
-    return du
 
 
 @njit(cache=True)
