@@ -21,6 +21,7 @@ from teleprim.errors import TeleprimError
 from teleprim.evaluation.compare import (
     TABLE_COLUMNS,
     compare,
+    demo_mean_path,
     metrics_table,
     parse_metrics_table,
     path_error,
@@ -117,7 +118,7 @@ def test_compare_runs_every_method_with_the_same_k(comparison):
 
 def test_compare_metrics(comparison):
     keys = {"fit_seconds", "components", "iterations", "holes_inserted", "holes_order",
-            "missed_holes", "collisions", "path_error_mean", "path_error_max",
+            "missed_holes", "collisions", "path_error_mean", "path_error_max", "demo_mean_error",
             "alignment_error_mean", "alignment_error_percent", "alignment_error_per_demo"}
     for m in METHODS:
         met = comparison[m].metrics
@@ -138,6 +139,58 @@ def test_compare_metrics(comparison):
     assert em["holes_inserted"] == 4 and em["collisions"] == 0
     # Path errors are in mm and bounded by the demos' own spread about the nominal path.
     assert em["path_error_mean"] < 2 * max(comparison.settings["demo_path_error_mean"])
+
+
+def test_em_is_at_least_as_good_as_the_better_baseline(comparison):
+    """The issue's criterion on holes and path error, here on seed 0 (bench/comparison.py has
+    seeds 0-9)."""
+    em = comparison["em"].metrics
+    for b in ("dtw-gmr", "dtw-dmp"):
+        base = comparison[b].metrics
+        assert em["holes_inserted"] >= base["holes_inserted"]
+        assert em["collisions"] <= base["collisions"]
+        assert em["path_error_mean"] <= base["path_error_mean"], b
+        assert em["demo_mean_error"] <= base["demo_mean_error"], b
+    # Seed 0 measured: 0.61 mm from the demos' mean path (dtw-dmp 1.02, dtw-gmr 1.10).
+    assert em["demo_mean_error"] < 0.8 * min(comparison[b].metrics["demo_mean_error"]
+                                             for b in ("dtw-gmr", "dtw-dmp"))
+
+
+def test_retiming_brings_the_em_closer_to_the_demos_mean(dataset, comparison):
+    """Forcing terms in each demo's own time average speeds, not shapes (features.retime)."""
+    _, _, demos, rig, truth = dataset
+    own = compare(demos, kind="rhythmic", rig=rig, truth=truth, seed=0, methods=("em",),
+                  components=comparison.settings["components"], retimed=False)
+    assert own["em"].model.training["retimed"] is False
+    assert comparison["em"].model.training["retimed"] is True
+    # The alignment is the same; only the encoding differs. Seed 0: 1.39 mm -> 0.61 mm.
+    assert own["em"].metrics["alignment_error_mean"] == comparison["em"].metrics["alignment_error_mean"]
+    assert comparison["em"].metrics["demo_mean_error"] < 0.6 * own["em"].metrics["demo_mean_error"]
+
+
+def test_demo_mean_path_of_retimed_copies_is_the_path(dataset):
+    """Copies of one path with different timings (and a hesitation) average to that path."""
+    _, _, _, _, truth = dataset
+    from teleprim.data.demos import Demo
+    from teleprim.data.synth import Truth
+
+    nominal = truth.nominal
+    u_nom = nominal[:, 0]
+    demos, progress = [], []
+    for warp in (lambda v: v, lambda v: v**2, lambda v: np.minimum(1.0, np.where(v < 0.5, v, 0.5)
+                                                                      + np.maximum(v - 0.7, 0) / 0.6)):
+        t = np.linspace(0.0, 10.0, 1500)
+        p = warp(t / t[-1])
+        X = np.column_stack([np.interp(p, u_nom, nominal[:, c]) for c in (1, 2, 3)])
+        demos.append(Demo(t=t, X=X, names=("x", "y", "z"), source="copy"))
+        progress.append(p)
+    mean = demo_mean_path(demos, Truth(progress=progress, times=[d.t for d in demos], nominal=nominal))
+    assert mean.shape == (len(u_nom), 3)
+    assert path_error(mean, nominal[:, 1:])["max"] < 0.05
+    # A demo that is off by 3 mm in y moves the mean of three by 1 mm.
+    demos[0] = Demo(t=demos[0].t, X=demos[0].X + [0.0, 3.0, 0.0], names=demos[0].names, source="off")
+    mean = demo_mean_path(demos, Truth(progress=progress, times=[d.t for d in demos], nominal=nominal))
+    assert np.median(mean[:, 1] - nominal[:, 2]) == pytest.approx(1.0, abs=1e-6)
 
 
 def test_json_dict_is_plain_json(comparison):

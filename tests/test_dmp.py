@@ -339,10 +339,12 @@ def test_discrete_reproduction_reaches_the_goal_at_rest():
 
 def test_discrete_reproduction_to_a_new_goal():
     model = discrete_model()
-    span = np.ptp(np.vstack([model.start, model.goal]), axis=0).max()
     for shift in ([0.3, 0.2], [-0.2, -0.3]):
         goal = model.goal + np.array(shift)
+        # At rest relative to the new movement's size (the rollout's own rule).
+        span = np.ptp(np.vstack([model.start, goal]), axis=0).max()
         r = model.reproduce(goal=goal)
+        assert r.t[-1] < 3 * model.phase.duration - 0.05  # it stopped at rest, not at the cap
         assert np.max(np.abs(r.X[-1] - goal)) < 1e-2 * span
         assert np.max(np.abs(r.V[-1])) < 1e-2 * span
         assert np.all(np.isfinite(r.X))

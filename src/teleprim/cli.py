@@ -78,9 +78,13 @@ class _Progress:
 @click.option("--reference", type=int, default=None, help="Reference demo, 0-based (default: minimum jerk).")
 @click.option("--alignment", type=click.Choice(["sequence", "literal"]), default="sequence", show_default=True,
               help="EM phase update: sequence, or literal as printed in the paper.")
+@click.option("--retime/--no-retime", default=None,
+              help="EM: refit the GMM to the demos re-timed by the estimated phases, their forcing terms "
+                   "computed in the reference's time (default: on with --alignment sequence).")
 @click.option("--phases", type=PATH, default=None, help="Also write every sample's estimated phase (CSV).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress display.")
-def learn(demos, output, kind, method, components, seed, samples, reference, alignment, phases, quiet) -> None:
+def learn(demos, output, kind, method, components, seed, samples, reference, alignment, retime, phases,
+          quiet) -> None:
     """Learn a motion primitive from demonstrations."""
     from teleprim.data.demos import load_demos
     from teleprim.learning.learn import MAX_ITER
@@ -91,7 +95,7 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
     with _Progress(not quiet, MAX_ITER) as progress:
         model = learn_model(loaded, kind=kind, method=method, components=components, seed=seed,
                             n_samples=samples, reference=reference, alignment=alignment,
-                            progress=progress)
+                            retimed=retime, progress=progress)
     from teleprim import io as tio
 
     outputs = [(output, model.to_json())]
@@ -100,8 +104,9 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
     tio.write_all(outputs)
     if not quiet:
         tr = model.training
+        retimed = ", forcing terms re-timed" if tr["retimed"] else ""
         click.echo(f"learned {model.kind} primitive, K={tr['components']}, reference demo "
-                   f"{tr['reference']}, {tr['iterations']} EM iterations -> {output}", err=True)
+                   f"{tr['reference']}, {tr['iterations']} EM iterations{retimed} -> {output}", err=True)
 
 
 @app.command()

@@ -7,8 +7,9 @@ given), is reproduced autonomously from the reference demo's start, and is score
 - task success with a rig (:func:`teleprim.sim.rig.evaluate_path`): holes inserted, their
   order, holes missed, collision episodes;
 - with ground truth (:func:`teleprim.data.synth.load_truth`): the reproduced path's distance
-  to the true nominal path (:func:`path_error`) and the estimated alignment of the demos
-  against the true one (:func:`teleprim.data.synth.alignment_error`, a fraction of a cycle);
+  to the true nominal path (:func:`path_error`), its distance to the demos' own mean path
+  (:func:`demo_mean_path`), and the estimated alignment of the demos against the true one
+  (:func:`teleprim.data.synth.alignment_error`, a fraction of a cycle);
 - cost: fit time, EM iterations.
 """
 
@@ -136,6 +137,39 @@ def path_error(X: np.ndarray, nominal_xyz: np.ndarray, step: float | None = None
     }
 
 
+def demo_mean_path(demos: Sequence[Demo], truth: Truth, dofs: Sequence[str] = NOMINAL_DOFS) -> np.ndarray:
+    """The demos' mean path, every demo sampled at equal true progress.
+
+    For each progress ``u`` of the nominal path, each demo's position where its true progress
+    first reaches ``u`` (a hesitation counts once), averaged over the demos. This is the
+    path a learner that aligned the demos perfectly and averaged them would draw, so it
+    separates two parts of the error against the nominal path: the demos' own deviation
+    from it (travel heights, depths, aiming drawn per demo — no learner sees the nominal
+    path) and the learner's.
+
+    Parameters
+    ----------
+    demos : sequence of Demo
+        In the order of ``truth``'s progress files.
+    truth : Truth
+    dofs : sequence of str
+        DOFs to take, in this order.
+
+    Returns
+    -------
+    array, shape (m, len(dofs))
+        At the nominal path's progress grid.
+    """
+    u = truth.nominal[:, 0]
+    paths = []
+    for d, p in zip(demos, truth.progress):
+        cols = [d.names.index(n) for n in dofs]
+        p = np.asarray(p, dtype=float)
+        keep = np.concatenate([[True], np.diff(p) > 0])
+        paths.append(np.column_stack([np.interp(u, p[keep], d.X[keep, c]) for c in cols]))
+    return np.mean(paths, axis=0)
+
+
 # --- the comparison ----------------------------------------------------------------------
 @dataclass
 class MethodResult:
@@ -233,7 +267,8 @@ def alignment_errors(model: Primitive, demos: Sequence[Demo], truth: Truth) -> l
 
 
 def _metrics(model: Primitive, roll: Rollout, demos: Sequence[Demo], rig: Rig | None,
-             truth: Truth | None) -> tuple[dict[str, Any], PathReport | None]:
+             truth: Truth | None, mean_path: np.ndarray | None
+             ) -> tuple[dict[str, Any], PathReport | None]:
     tr = model.training
     m: dict[str, Any] = {
         "fit_seconds": float(tr["fit_seconds"]),
@@ -254,6 +289,7 @@ def _metrics(model: Primitive, roll: Rollout, demos: Sequence[Demo], rig: Rig | 
         pe = path_error(roll.X[:, cols], truth.nominal[:, 1:])
         m["path_error_mean"] = pe["mean"]
         m["path_error_max"] = pe["max"]
+        m["demo_mean_error"] = path_error(roll.X[:, cols], mean_path)["mean"]
         errs = alignment_errors(model, demos, truth)
         per = [None if e is None else float(e.mean()) for e in errs]
         scored = [p for p in per if p is not None]
@@ -300,7 +336,8 @@ def compare(
         Per method, ``metrics`` has ``fit_seconds``, ``components``, ``iterations``,
         ``reference``; with a rig also ``holes_inserted`` (count), ``holes_order``,
         ``missed_holes``, ``collisions``, ``n_holes``; with truth also ``path_error_mean``,
-        ``path_error_max`` (data units), ``alignment_error_mean`` (fraction of a cycle, mean
+        ``path_error_max`` (data units), ``demo_mean_error`` (mean distance to
+        :func:`demo_mean_path`, data units), ``alignment_error_mean`` (fraction of a cycle, mean
         over the non-reference demos), ``alignment_error_percent`` and
         ``alignment_error_per_demo`` (``None`` for the reference).
 
@@ -355,11 +392,12 @@ def compare(
             K = int(model.training["components"])
             rule = f"EM default rule ({model.training['components_rule']})"
         models[method] = model
+    mean_path = demo_mean_path(demos, truth) if truth is not None else None
     results: dict[str, MethodResult] = {}
     for method in methods:
         model = models[method]
         roll = model.reproduce()
-        metrics, report = _metrics(model, roll, demos, rig, truth)
+        metrics, report = _metrics(model, roll, demos, rig, truth, mean_path)
         results[method] = MethodResult(method, model, roll, metrics, report)
     first = models[methods[0]]
     settings = {
@@ -383,6 +421,8 @@ def compare(
         cols = [demos[0].names.index(n) for n in NOMINAL_DOFS]
         settings["demo_path_error_mean"] = [path_error(d.X[:, cols], truth.nominal[:, 1:])["mean"]
                                             for d in demos]
+        # The floor of path_error_mean: a reproduction of the demos' mean is this far away.
+        settings["demo_mean_path_error"] = path_error(mean_path, truth.nominal[:, 1:])["mean"]
     return Comparison(results=results, settings=settings)
 
 
@@ -409,6 +449,7 @@ TABLE_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("collisions", "collisions", "d"),
     ("path error mean", "path_error_mean", ".3f"),
     ("path error max", "path_error_max", ".3f"),
+    ("distance to demo mean", "demo_mean_error", ".3f"),
     ("alignment error (% of cycle)", "alignment_error_percent", ".3f"),
 )
 
@@ -429,7 +470,7 @@ def metrics_table(comparison: Comparison) -> str:
     present = [c for c in TABLE_COLUMNS
                if any(c[1] in r.metrics for r in comparison.results.values())]
     units = comparison.settings.get("units")
-    headers = ["method"] + [f"{h} ({units})" if units and k.startswith("path_error") else h
+    headers = ["method"] + [f"{h} ({units})" if units and (k.startswith("path_error") or k == "demo_mean_error") else h
                             for h, k, _ in present]
     lines = ["| " + " | ".join(headers) + " |",
              "|" + "|".join([" --- "] + [" ---: "] * len(present)) + "|"]
@@ -458,6 +499,7 @@ __all__ = [
     "MethodResult",
     "alignment_errors",
     "compare",
+    "demo_mean_path",
     "metrics_table",
     "parse_metrics_table",
     "path_error",

@@ -64,8 +64,11 @@ def dtw_align(features: list[np.ndarray], reference: int) -> list[np.ndarray]:
 
 def fit_aligned_gmm(data: list[np.ndarray], progress: list[np.ndarray], reference: int,
                     phase: Phase, n_components: int, reg: np.ndarray, max_iter: int = 100,
-                    tol: float = 1e-3) -> tuple[GMM, list[float], int]:
-    """Plain EM on ``[data, s]`` of all demos, initialised from segments of the reference.
+                    tol: float = 1e-3, init: GMM | None = None) -> tuple[GMM, list[float], int]:
+    """Plain EM on ``[data, s]`` of all demos, every phase known.
+
+    Initialised from segments of the reference, or from ``init`` (a GMM over the same
+    variables, e.g. the asynchronous EM's before the demos are re-timed).
 
     Returns
     -------
@@ -79,8 +82,9 @@ def fit_aligned_gmm(data: list[np.ndarray], progress: list[np.ndarray], referenc
         return np.column_stack([X, wrap_phase(s) if phase.circular else s])
 
     Z = np.vstack([with_phase(X, u) for X, u in zip(data, progress)])
-    init = initial_gmm(with_phase(data[reference], progress[reference]), n_components, reg,
-                       phase.circular)
+    if init is None:
+        init = initial_gmm(with_phase(data[reference], progress[reference]), n_components, reg,
+                           phase.circular)
     gmm, history = fit_gmm_em(Z, init, n_iter=max_iter, tol=tol, reg=reg,
                               prune_dim=Z.shape[1] - 1)
     return gmm, history, len(history) - 1

@@ -38,6 +38,8 @@ class TrainingSet:
     reference : int
     goal, amplitude, start : array, shape (n_dofs,)
         The DMP parameters taken from the reference (goal of a rhythmic DMP: the mean).
+    goals, amplitudes : array, shape (n_demos, n_dofs)
+        Each demo's own goal and amplitude, with which its forcing terms were computed.
     scaled : array of bool, shape (n_dofs,)
         Discrete DOFs whose amplitude is ``g - x0`` (False: the distance was ~0 and ``a = 1``).
     """
@@ -54,6 +56,11 @@ class TrainingSet:
     amplitude: np.ndarray
     start: np.ndarray
     scaled: np.ndarray
+    goals: np.ndarray
+    amplitudes: np.ndarray
+    window: float
+    alpha_x: float
+    beta_x: float
 
     @property
     def alignment_features(self) -> list[np.ndarray]:
@@ -159,4 +166,55 @@ def prepare(demos: Sequence[Demo], kind: str, n: int, reference: int | None = No
         amplitude=amps[reference],
         start=np.array(demos[reference].X[0], dtype=float),  # the file's first row, as recorded
         scaled=scaled,
+        goals=np.stack(goals),
+        amplitudes=np.stack(amps),
+        window=window,
+        alpha_x=alpha_x,
+        beta_x=beta_x,
     )
+
+
+def retime(training: TrainingSet, progress: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """Each demo's observed variables re-timed onto the reference's clock by its alignment.
+
+    ``prepare`` computes a demo's forcing terms in the demo's own time (rescaled only as a
+    whole), so they carry the demo's *local* speed: where a demo moved 1.5 times faster than
+    the reference, its velocities are 1.5 times and its accelerations 2.25 times larger at the
+    same phase. A GMM over those forcing terms averages speeds, not shapes, and the DMP, which
+    integrates them at the reference's pace, then leaves the demos' mean path (on ``teleprim
+    synth`` data, by twice as much as it needs to; see the README). Once the phases are
+    estimated, the timing is known: each demo's positions are sampled where its estimated
+    progress crosses the reference's evenly spaced clock (a hesitation, where the progress
+    stands still, drops out), and its derivatives and forcing terms (Eq. 2) are computed
+    again in the reference's time, with the demo's own goal and amplitude. The reference goes
+    through the same filter (its clock is the identity), so that every demo is smoothed alike.
+
+    Parameters
+    ----------
+    training : TrainingSet
+    progress : sequence of array, each shape (n,)
+        Each demo's estimated progress at its re-sampled samples, non-decreasing, in [0, 1]
+        (the reference's: evenly spaced).
+
+    Returns
+    -------
+    list of array, each shape (n, 2 D)
+        Per demo, ``[F_1..F_D, x_1..x_D]`` at the reference's clock ``linspace(0, 1, n)``,
+        the same layout as :attr:`TrainingSet.observed`.
+    """
+    n = training.positions.shape[1]
+    u = np.linspace(0.0, 1.0, n)
+    t_ref = u * training.durations[training.reference]
+    out = []
+    for j, (X, p) in enumerate(zip(training.positions, progress)):
+        p = np.asarray(p, dtype=float)
+        if p.shape != (n,) or not np.all(np.isfinite(p)) or np.any(np.diff(p) < 0):
+            raise ValueError(f"demo {j}: progress must be finite and non-decreasing, shape ({n},)")
+        # The first sample of every stretch of constant progress: a hesitation drops out.
+        keep = np.concatenate([[True], np.diff(p) > 0])
+        Xr = interp_columns(u, p[keep], X[keep])
+        x, xd, xdd = smooth_derivatives(t_ref, Xr, training.window)
+        F = forcing_terms(x, xd, xdd, training.goals[j], training.amplitudes[j], 1.0,
+                          training.alpha_x, training.beta_x)
+        out.append(np.hstack([F, x]))
+    return out

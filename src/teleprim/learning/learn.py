@@ -13,7 +13,7 @@ from teleprim.dmp.transform import ALPHA_X, smooth_derivatives
 from teleprim.errors import TeleprimError
 from teleprim.learning.async_em import ALIGNMENTS, fit_async_em, initial_alignment
 from teleprim.learning.baselines import dtw_align, fit_aligned_gmm
-from teleprim.learning.features import TrainingSet, prepare
+from teleprim.learning.features import TrainingSet, prepare, retime
 from teleprim.learning.model import METHODS, Primitive
 
 #: Default samples per demo after re-sampling.
@@ -73,6 +73,7 @@ def learn(
     window: float = 0.15,
     alpha_x: float = ALPHA_X,
     progress: Callable[[int, float], None] | None = None,
+    retimed: bool | None = None,
 ) -> Primitive:
     """Learn a motion primitive from demonstrations.
 
@@ -104,6 +105,14 @@ def learn(
         Gain of the transformation system; ``beta_x = alpha_x / 4`` (critical damping).
     progress : callable, optional
         ``progress(iteration, objective)`` after each EM iteration.
+    retimed : bool, optional
+        EM only. Once the EM has estimated the phases, re-time every demo onto the
+        reference's clock, compute its forcing terms again in that time
+        (:func:`teleprim.learning.features.retime`) and refit the GMM to them with every
+        phase known, starting from the EM's GMM. The alignment (the estimated phases) is
+        the EM's; only the encoding changes, so that forcing terms carry the demos' shapes
+        rather than their local speeds. Default: True for ``alignment="sequence"``, False
+        for ``"literal"`` (whose phases may run backwards and so define no re-timing).
 
     Returns
     -------
@@ -123,6 +132,13 @@ def learn(
         raise TeleprimError(f"--components must be a positive integer, not {components}")
     if n_samples < 20:
         raise TeleprimError(f"n_samples must be at least 20, not {n_samples}")
+    if retimed is None:
+        retimed = method == "em" and alignment == "sequence"
+    if retimed and method != "em":
+        raise TeleprimError(f"re-timing is a step of the EM; method {method!r} has its own encoding")
+    if retimed and alignment == "literal":
+        raise TeleprimError("re-timing needs the sequence alignment: the literal EM's phases "
+                            "may run backwards, which defines no re-timing")
     if reference is not None and not 0 <= reference < len(demos):
         raise TeleprimError(f"reference must index one of the {len(demos)} demos, not {reference}")
     t0 = time.perf_counter()
@@ -142,6 +158,7 @@ def learn(
     scale = np.append(var, var_s)
     reg = REG_RELATIVE * scale
     D = len(training.names)
+    retime_history: list[float] = []
     if method == "em":
         init = (initial_alignment(training.alignment_features, training.reference)
                 if alignment == "sequence" else None)
@@ -151,6 +168,11 @@ def learn(
         gmm, progress_est, history = result.gmm, result.progress, result.log_likelihood
         iterations, converged, backward = result.iterations, result.converged, result.backward_steps
         aligned_on = f"asynchronous EM ({alignment})"
+        if retimed:
+            u = np.linspace(0.0, 1.0, n_samples)
+            gmm, retime_history, _ = fit_aligned_gmm(
+                retime(training, progress_est), [u] * len(demos), training.reference, phase, K,
+                reg, max_iter=max_iter, tol=tol, init=gmm)
     else:
         # The baselines: DTW pre-alignment, then EM with every phase known.
         if method == "dtw-gmr":
@@ -175,6 +197,8 @@ def learn(
         "alignment": alignment,
         "aligned_on": aligned_on,
         "log_likelihood": history,
+        "retimed": bool(retimed),
+        "retimed_log_likelihood": retime_history,
         "iterations": iterations,
         "converged": converged,
         "backward_steps": backward,

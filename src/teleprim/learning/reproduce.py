@@ -316,7 +316,9 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
         Xs.append(x.copy())
         Vs.append(v * tau)
         if model.kind == "discrete" and s <= ph.s_end:
-            if np.max(np.abs(x - frame.goal)) < 1e-3 * span and np.max(np.abs(v * tau)) < 1e-2 * span:
+            # At rest in the clock's own time (v, not v * tau): the rule, like the dynamics,
+            # is then the same for every tau, step for step.
+            if np.max(np.abs(x - frame.goal)) < 1e-3 * span and np.max(np.abs(v)) < 1e-2 * span:
                 break
     s_arr = np.asarray(ss)
     if model.kind == "rhythmic":
