@@ -57,6 +57,10 @@ def test_report_conclusions_follow_the_numbers(demo_dir):
     better = copy.deepcopy(m)
     better["comparison"]["methods"]["em"]["path_error_mean"] = 0.0
     assert "the closest to the nominal path" in html.render(better)
+    assert "mean path the EM is the closest" in html.render(better)  # seed 0: 0.6 vs 1.0 mm
+    far = copy.deepcopy(m)
+    far["comparison"]["methods"]["em"]["demo_mean_error"] = 10.0
+    assert "mean path the EM is <b>not</b> the closest" in html.render(far)
     flipped = copy.deepcopy(m)
     sm = flipped["study"]["summary"]
     sm["agent-sync"]["execution_time"]["mean"] = 10 * max(v["execution_time"]["mean"] for v in sm.values())

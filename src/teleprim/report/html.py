@@ -57,11 +57,17 @@ def _comparison(p: _Page) -> None:
           "sample's phase as missing and so aligns and encodes at once (<b>em</b>); by DTW alignment to "
           "the reference demonstration followed by GMM/GMR on positions (<b>dtw-gmr</b>); and by DTW on "
           "forcing terms followed by a GMM and a DMP (<b>dtw-dmp</b>). Each learned model then reproduced "
-          "one autonomous cycle, scored against the rig (holes inserted, collisions) and against the "
-          "generator's nominal path (mean distance, mm) and true timing (alignment error, % of a cycle).</p>")
+          "one autonomous cycle, scored against the rig (holes inserted, collisions), against the "
+          "generator's nominal path (mean distance, mm), against the demonstrations' own mean path "
+          "(every demonstration sampled at equal true progress, then averaged: what a learner could at "
+          "best reproduce, since the demonstrations themselves stray from the nominal path) and against "
+          "the true timing (alignment error, % of a cycle). The EM re-times every demonstration onto the "
+          "reference's clock by its estimated phases before its final encoding, so that its forcing terms "
+          "carry shapes rather than local speeds.</p>")
     cols = [("fit time (s)", "fit_seconds", ".2f"), ("K", "components", "d"), ("holes", "holes_inserted", "d"),
             ("collisions", "collisions", "d"), ("missed holes", "missed_holes", "d"),
             ("path error mean (mm)", "path_error_mean", ".2f"), ("path error max (mm)", "path_error_max", ".2f"),
+            ("distance to the demos' mean (mm)", "demo_mean_error", ".2f"),
             ("alignment error (%)", "alignment_error_percent", ".2f")]
     p.add("<table><tr><th>method</th>" + "".join(f"<th>{h}</th>" for h, _, _ in cols) + "</tr>")
     for m in methods:
@@ -89,6 +95,18 @@ def _comparison(p: _Page) -> None:
     else:
         verdict = (f"On this seed the EM is <b>not</b> better than {best_other} on path error "
                    f"({num(em)} mm against {num(others[best_other])} mm): the baseline does as well here.")
+    floor = p.m["comparison"]["settings"].get("demo_mean_path_error")
+    if floor is not None:
+        verdict += (f" The demonstrations' own mean path is {p.v('comparison.settings.demo_mean_path_error', '.2f')} mm "
+                    f"from the nominal path, so no reproduction of these demonstrations can be expected "
+                    f"to come much closer.")
+    if all("demo_mean_error" in res[m] for m in methods):
+        dm = {m: res[m]["demo_mean_error"] for m in methods if m != "em"}
+        best_dm = min(dm, key=dm.get)
+        closest = "the closest" if res["em"]["demo_mean_error"] <= dm[best_dm] else "<b>not</b> the closest"
+        verdict += (f" Against the demonstrations' mean path the EM is {closest} "
+                    f"({p.v('comparison.methods.em.demo_mean_error')} mm against "
+                    f"{p.v(f'comparison.methods.{best_dm}.demo_mean_error')} mm for {best_dm}).")
     hole_text = ", ".join(f"{m} {num(h)}" for m, h in holes.items())
     p.add(f"<p class='conclusion'>{verdict} Holes inserted by one autonomous cycle: {hole_text} "
           f"of {num(res['em'].get('n_holes'))}.</p>")
