@@ -341,11 +341,21 @@ def log_likelihood_figure(model: Any) -> Figure:
                             arrowprops={"arrowstyle": "->", "color": "0.4"})
             elif finite.size == 0:
                 ax.text(0.5, 0.5, "objective not finite", ha="center", va="center", transform=ax.transAxes)
+        r = np.asarray(m.training.get("retimed_log_likelihood", []), dtype=float)
+        if r.size and np.isfinite(r).all():
+            # The refit's objective is over other data (the re-timed demos): its own axis,
+            # its iterations after the EM's.
+            twin = ax.twinx()
+            twin.plot(h.size + np.arange(r.size), r, color="0.35", ls="--", lw=1.2,
+                      label="refit on re-timed demos")
+            twin.set_ylabel("refit log-likelihood (re-timed demos)", fontsize=8, color="0.35")
+            twin.tick_params(labelsize=7, colors="0.35")
+            twin.legend(loc="lower right", fontsize=7)
         tr = m.training
         conv = "converged" if tr.get("converged") else "stopped at max_iter"
         ax.set_title(f"{LABELS.get(m.method, m.method)}\nK = {tr.get('components')}, "
                      f"{tr.get('iterations')} iterations, {conv}", fontsize=9)
-        ax.set_xlabel("EM iteration")
+        ax.set_xlabel("EM iteration" + (", then refit iteration" if r.size else ""))
         ax.set_ylabel("log-likelihood (objective)")
         ax.grid(True, lw=0.3, alpha=0.5)
         ax.tick_params(labelsize=8)
