@@ -48,7 +48,7 @@ def call(*args) -> int:
         return main(argv)
     except SystemExit as exc:  # pragma: no cover - main must return, not exit
         pytest.fail(f"teleprim {' '.join(argv)}: main() raised SystemExit({exc.code})")
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - any escaping exception breaks the CLI's contract
         pytest.fail(f"teleprim {' '.join(argv)}: main() raised {type(exc).__name__}: {exc}")
 
 
@@ -640,7 +640,7 @@ def test_console_script_bad_input(learned, tmp_path):
     bad.write_text("\n".join(lines) + "\n")
     model = tmp_path / "model.json"
     proc = subprocess.run([*_console_script(), "learn", str(learned.demos[0]), str(bad),
-                           "-o", str(model)], capture_output=True, text=True, timeout=120)
+                           "-o", str(model)], check=False, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.splitlines()

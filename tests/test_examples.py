@@ -16,7 +16,7 @@ def test_learn_from_csv_example(tmp_path):
 
     paths = write_dataset(synthesize(3, seed=1), tmp_path / "demos")
     out = subprocess.run([sys.executable, str(EXAMPLES / "learn_from_csv.py"), *map(str, paths)],
-                         cwd=tmp_path, capture_output=True, text=True, timeout=300)
+                         cwd=tmp_path, check=False, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "reference demo" in out.stdout
     model = teleprim.load_model(tmp_path / "model.json")
@@ -27,13 +27,13 @@ def test_learn_from_csv_example_reports_bad_input(tmp_path):
     bad = tmp_path / "bad.csv"
     bad.write_text("t,x\n0,1\n")
     out = subprocess.run([sys.executable, str(EXAMPLES / "learn_from_csv.py"), str(bad), str(bad)],
-                         cwd=tmp_path, capture_output=True, text=True, timeout=60)
+                         cwd=tmp_path, check=False, capture_output=True, text=True, timeout=60)
     assert out.returncode != 0 and "bad.csv" in out.stderr and "Traceback" not in out.stderr
     assert not (tmp_path / "model.json").exists()
 
 
 def test_agent_loop_example_runs_a_whole_cycle(tmp_path):
     out = subprocess.run([sys.executable, str(EXAMPLES / "agent_loop.py")], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=300)
+                         check=False, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "cycle wrapped: True" in out.stdout  # the agent's clock went round once

@@ -399,7 +399,7 @@ class _StepProgress:
         self._tasks: dict[str, int] = {}
         self._announced: set[str] = set()
 
-    def __enter__(self) -> _StepProgress:
+    def __enter__(self) -> Self:
         if self.tty:
             from rich.progress import (
                 BarColumn,

@@ -315,11 +315,11 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
         ss.append(s)
         Xs.append(x.copy())
         Vs.append(v * tau)
-        if model.kind == "discrete" and s <= ph.s_end:
-            # At rest in the clock's own time (v, not v * tau): the rule, like the dynamics,
-            # is then the same for every tau, step for step.
-            if np.max(np.abs(x - frame.goal)) < 1e-3 * span and np.max(np.abs(v)) < 1e-2 * span:
-                break
+        # At rest in the clock's own time (v, not v * tau): the rule, like the dynamics, is
+        # then the same for every tau, step for step.
+        if (model.kind == "discrete" and s <= ph.s_end
+                and np.max(np.abs(x - frame.goal)) < 1e-3 * span and np.max(np.abs(v)) < 1e-2 * span):
+            break
     s_arr = np.asarray(ss)
     if model.kind == "rhythmic":
         s_arr = wrap_phase(s_arr)
