@@ -39,7 +39,7 @@ from teleprim.evaluation.compare import (
 )
 from teleprim.learning.baselines import dtw_align, fit_aligned_gmm
 from teleprim.learning.features import prepare, retime
-from teleprim.learning.learn import REG_RELATIVE
+from teleprim.learning.learn import regularization
 from teleprim.sim.rig import evaluate_path
 
 METHODS = ("em", "em-own-time", "dtw-gmr", "dtw-dmp", "dtw-retimed")
@@ -59,10 +59,8 @@ def dtw_retimed(em, ds, truth) -> dict:
     training = prepare(ds.demos, em.kind, tr["n_samples"], tr["reference"], tr["settings"]["window"],
                        em.alpha_x, em.beta_x)
     progress = dtw_align(training.alignment_features, training.reference)
-    obs = np.vstack(training.observed)
-    var = np.maximum(np.var(obs, axis=0), 1e-10 * (1.0 + np.mean(obs, axis=0) ** 2))
     u = np.linspace(0.0, 1.0, tr["n_samples"])
-    reg = REG_RELATIVE * np.append(var, np.var(em.phase.from_progress(u)))
+    reg = regularization(training.observed, em.phase)
     gmm, _, _ = fit_aligned_gmm(retime(training, progress), [u] * len(ds.demos), training.reference,
                                 em.phase, tr["components"], reg, max_iter=tr["settings"]["max_iter"],
                                 tol=tr["settings"]["tol"])

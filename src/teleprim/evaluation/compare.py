@@ -29,6 +29,7 @@ from teleprim.data.synth import Truth, alignment_error
 from teleprim.errors import TeleprimError
 from teleprim.learning.model import METHODS, Primitive
 from teleprim.learning.reproduce import Rollout
+from teleprim.numerics.series import at_progress
 from teleprim.sim.rig import PathReport, Rig, evaluate_path
 
 #: Names of the nominal path's position columns in a :class:`~teleprim.data.synth.Truth`.
@@ -164,9 +165,7 @@ def demo_mean_path(demos: Sequence[Demo], truth: Truth, dofs: Sequence[str] = NO
     paths = []
     for d, p in zip(demos, truth.progress):
         cols = [d.names.index(n) for n in dofs]
-        p = np.asarray(p, dtype=float)
-        keep = np.concatenate([[True], np.diff(p) > 0])
-        paths.append(np.column_stack([np.interp(u, p[keep], d.X[keep, c]) for c in cols]))
+        paths.append(at_progress(u, p, d.X[:, cols]))
     return np.mean(paths, axis=0)
 
 

@@ -16,7 +16,7 @@ from scipy.signal import savgol_filter
 
 from teleprim.data.demos import Demo
 from teleprim.dmp.transform import ALPHA_X, BETA_X, forcing_terms, smooth_derivatives
-from teleprim.numerics.series import interp_columns
+from teleprim.numerics.series import at_progress, interp_columns
 
 #: Relative size below which a discrete DOF's start-to-goal distance counts as zero.
 AMPLITUDE_FLOOR = 1e-2
@@ -210,10 +210,7 @@ def retime(training: TrainingSet, progress: Sequence[np.ndarray]) -> list[np.nda
         p = np.asarray(p, dtype=float)
         if p.shape != (n,) or not np.all(np.isfinite(p)) or np.any(np.diff(p) < 0):
             raise ValueError(f"demo {j}: progress must be finite and non-decreasing, shape ({n},)")
-        # The first sample of every stretch of constant progress: a hesitation drops out.
-        keep = np.concatenate([[True], np.diff(p) > 0])
-        Xr = interp_columns(u, p[keep], X[keep])
-        x, xd, xdd = smooth_derivatives(t_ref, Xr, training.window)
+        x, xd, xdd = smooth_derivatives(t_ref, at_progress(u, p, X), training.window)
         F = forcing_terms(x, xd, xdd, training.goals[j], training.amplitudes[j], 1.0,
                           training.alpha_x, training.beta_x)
         out.append(np.hstack([F, x]))

@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from teleprim.data.demos import Demo, check_same_dofs
-from teleprim.dmp.phase import KINDS, make_phase
+from teleprim.dmp.phase import KINDS, Phase, make_phase
 from teleprim.dmp.transform import ALPHA_X, smooth_derivatives
 from teleprim.errors import TeleprimError
 from teleprim.learning.async_em import ALIGNMENTS, fit_async_em, initial_alignment
@@ -57,6 +57,26 @@ def default_components(training: TrainingSet) -> int:
     r = training.reference
     segs = count_segments(training.positions[r], training.times[r])
     return int(np.clip(round(3.5 * segs), 10, 100))
+
+
+def regularization(observed: Sequence[np.ndarray], phase: Phase) -> np.ndarray:
+    """Covariance regularisation of ``[o, s]``: ``REG_RELATIVE`` × each dimension's variance.
+
+    Parameters
+    ----------
+    observed : sequence of array, each shape (n, n_obs)
+        Every demo's observed variables (:attr:`TrainingSet.observed`).
+    phase : Phase
+
+    Returns
+    -------
+    array, shape (n_obs + 1,)
+    """
+    allobs = np.vstack(observed)
+    # A dimension that barely varies (a DOF that does not move) still gets a usable floor.
+    var = np.maximum(np.var(allobs, axis=0), 1e-10 * (1.0 + np.mean(allobs, axis=0) ** 2))
+    var_s = np.var(phase.from_progress(np.linspace(0, 1, observed[0].shape[0])))
+    return REG_RELATIVE * np.append(var, var_s)
 
 
 def learn(
@@ -151,12 +171,7 @@ def learn(
         raise TeleprimError(f"--components {K} is too many for {n_samples} samples per demo")
     phase = make_phase(kind, training.durations[training.reference])
     observed = training.observed
-    allobs = np.vstack(observed)
-    # A dimension that barely varies (a DOF that does not move) still gets a usable floor.
-    var = np.maximum(np.var(allobs, axis=0), 1e-10 * (1.0 + np.mean(allobs, axis=0) ** 2))
-    var_s = np.var(phase.from_progress(np.linspace(0, 1, n_samples)))
-    scale = np.append(var, var_s)
-    reg = REG_RELATIVE * scale
+    reg = regularization(observed, phase)
     D = len(training.names)
     retime_history: list[float] = []
     if method == "em":

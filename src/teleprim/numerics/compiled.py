@@ -133,6 +133,16 @@ def gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_l
 
 
 @njit(cache=True)
+def _all_components(D, K):  # pragma: no cover
+    """Index lists that keep every one of K components for each of D DOFs (no pruning)."""
+    all_k = np.empty((D, K), dtype=np.int64)
+    for d in range(D):
+        for k in range(K):
+            all_k[d, k] = k
+    return all_k, np.full(D, K, dtype=np.int64)
+
+
+@njit(cache=True)
 def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular):  # pragma: no cover
     """The kept components' log-likelihood at window position ``u``, summed over DOFs."""
     total = 0.0
@@ -199,12 +209,7 @@ def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circu
         return -0.5 * a * a
 
     # A value the posterior reaches: at the samples nearest each DOF's best component.
-    all_k = np.empty((D, K), dtype=np.int64)
-    n_all = np.empty(D, dtype=np.int64)
-    for d in range(D):
-        n_all[d] = K
-        for k in range(K):
-            all_k[d, k] = k
+    all_k, n_all = _all_components(D, K)
     reached = -np.inf
     for d in range(D):
         b = 0
@@ -371,11 +376,7 @@ def grid_log_likelihood(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s,
             tot += top + math.log(acc)
         return tot
 
-    all_k = np.empty((D, K), dtype=np.int64)
-    n_all = np.full(D, K, dtype=np.int64)
-    for d in range(D):
-        for k in range(K):
-            all_k[d, k] = k
+    all_k, n_all = _all_components(D, K)
     # A value reached: at each DOF's best component's conditional mean (nearest grid phase).
     reached = -np.inf
     for d in range(D):
