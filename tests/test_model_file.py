@@ -463,7 +463,7 @@ def test_directory(tmp_path):
     path = tmp_path / "model.json"
     path.mkdir()
     message = _refused(path)
-    assert _names_file_on_one_line(message, path) and "cannot read" in message
+    assert _names_file_on_one_line(message, path) and "directory" in message
 
 
 def test_from_dict_refuses_with_source_label(saved):

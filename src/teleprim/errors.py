@@ -7,8 +7,12 @@ the option at fault; the CLI prints it and exits with status 2. Any other except
 from __future__ import annotations
 
 
-class TeleprimError(Exception):
-    """A problem with the user's input: a file, an option or a model."""
+class TeleprimError(ValueError):
+    """A problem with the user's input: a file, an option or a model.
+
+    A :class:`ValueError` too, so that callers catching ``ValueError`` for bad arguments keep
+    working.
+    """
 
     def __init__(self, message: str) -> None:
         # One line, always: the CLI prints exactly this.

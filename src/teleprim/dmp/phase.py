@@ -110,6 +110,51 @@ def make_phase(kind: str, duration: float, **kwargs: float) -> Phase:
     raise ValueError(f"unknown kind {kind!r}; choose one of {', '.join(KINDS)}")
 
 
+#: Longest duration of a canonical system, seconds (11.6 days): longer is not a movement, and
+#: a rollout's step count grows with it.
+MAX_DURATION = 1e6
+#: Smallest ``s_end`` of a discrete phase: ``alpha_s = -ln(s_end) / duration`` stays below
+#: 28 / duration.
+MIN_S_END = 1e-12
+
+_KEYS = {"rhythmic": ("kind", "duration"), "discrete": ("kind", "duration", "s_end")}
+
+
+def _real(v: object) -> float | None:
+    """``v`` as a finite float if it is a real number (not a boolean, not a string)."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+        return None
+    try:
+        x = float(v)
+    except OverflowError:  # an integer beyond float range
+        return None
+    return x if math.isfinite(x) else None
+
+
 def phase_from_dict(d: dict) -> Phase:
-    kw = {k: v for k, v in d.items() if k not in ("kind", "duration")}
-    return make_phase(d["kind"], d["duration"], **kw)
+    """The canonical system of :meth:`DiscretePhase.to_dict` / :meth:`RhythmicPhase.to_dict`.
+
+    Raises
+    ------
+    ValueError
+        Naming the key at fault: an unknown kind or key, a duration that is not a positive
+        number of at most :data:`MAX_DURATION` seconds, an ``s_end`` outside
+        ``[MIN_S_END, 1)``.
+    """
+    if not isinstance(d, dict):
+        raise TypeError("a phase must be a dict with kind and duration")
+    kind = d.get("kind")
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
+    unknown = sorted(str(k) for k in d if k not in _KEYS[kind])
+    if unknown:
+        raise ValueError(f"unknown key {unknown[0]!r} for a {kind} phase (known: {', '.join(_KEYS[kind])})")
+    duration = _real(d.get("duration"))
+    if duration is None or not 0 < duration <= MAX_DURATION:
+        raise ValueError(f"duration must be a positive number <= {MAX_DURATION:g} s, got {d.get('duration')!r}")
+    if kind == "rhythmic":
+        return RhythmicPhase(duration=duration)
+    s_end = _real(d.get("s_end", 0.01))
+    if s_end is None or not MIN_S_END <= s_end < 1:
+        raise ValueError(f"s_end must be a number in [{MIN_S_END:g}, 1), got {d.get('s_end')!r}")
+    return DiscretePhase(duration=duration, s_end=s_end)

@@ -8,18 +8,17 @@ marginals drive reproduction; the ``(x_d, s)`` marginals are what a clock estima
 from __future__ import annotations
 
 import json
-import math
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from teleprim import io as tio
-from teleprim.dmp.phase import KINDS, Phase, phase_from_dict
+from teleprim import schema as S
+from teleprim.dmp.phase import KINDS, MAX_DURATION, MIN_S_END, Phase, phase_from_dict
 from teleprim.errors import TeleprimError
-from teleprim.numerics.gmm import GMM
+from teleprim.numerics.gmm import GMM, MAX_COMPONENTS
 from teleprim.numerics.stacked import StackedRegressor
 
 FORMAT = "teleprim.primitive"
@@ -176,34 +175,185 @@ def layout(method: str, n_dofs: int) -> dict[str, Any]:
 
 
 def load_model(path: str | os.PathLike[str]) -> Primitive:
-    """Load and validate a model file.
+    """Load and validate a model file (see :data:`MODEL_SCHEMA` and :func:`validate_model`).
 
     Raises
     ------
     TeleprimError
-        If the file is missing, not JSON, not a teleprim model, of another schema version or
-        inconsistent.
+        If the file is missing, not a regular file, too large, not JSON, not a teleprim
+        model, of another schema version, or fails validation; the message names the file
+        and the field.
     """
-    path = Path(path)
-    if not path.exists():
-        raise TeleprimError(f"{path}: no such file")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TeleprimError(f"{path}: cannot read model file ({exc.__class__.__name__})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise TeleprimError(f"{path}: not a JSON file (line {exc.lineno}: {exc.msg})") from None
-    return _from_dict(data, str(path))
+    from teleprim.inputs import read_json
+
+    return _from_dict(read_json(path, "model"), str(path))
 
 
-def _finite(v: Any) -> float | None:
-    """``v`` as a finite float, or None (bools and non-numbers are not numbers here)."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        return None
-    v = float(v)
-    return v if math.isfinite(v) else None
+# --- the schema --------------------------------------------------------------------------
+
+#: Most DOFs of a model.
+MAX_DOFS = 32
+#: Most training demos recorded in a model.
+MAX_DEMOS = 10_000
+#: Largest magnitude of any position, goal, amplitude or GMM mean (model units): far beyond any
+#: workspace, and small enough that squares and products with the gains stay in float range.
+MAX_MAGNITUDE = 1e12
+#: Goals and starts in a model file lie within the range of its positions (the GMM's
+#: position means) widened by this many times that range on each side.
+FILE_MARGIN = 1.0
+#: New starts and goals given to :meth:`Primitive.reproduce` may lie this many ranges out.
+ARGUMENT_MARGIN = 100.0
+#: Transformation-system gains: ``alpha_x`` and ``beta_x`` in ``(0, MAX_GAIN]``.
+MAX_GAIN = 1e4
+
+_GAIN = S.Number(0, MAX_GAIN, lo_open=True)
+_VEC = S.Numbers(("D",), -MAX_MAGNITUDE, MAX_MAGNITUDE)
+_SERIES = S.Array(S.Either((S.Number(), S.Null())), max_len=1_000_000)
+_INT = S.Number(0, 2**63, integer=True)
+_PER_DEMO = S.Array(S.Numbers((None,), -1e12, 1e12, max_len=10_000_000), max_len=MAX_DEMOS)
+
+#: What :func:`learn` records in ``training``; every key optional, nothing else allowed.
+TRAINING_SCHEMA = S.Object({k: S.Field(v, required=False) for k, v in {
+    "reference": S.Number(0, MAX_DEMOS - 1, integer=True),
+    "sources": S.Array(S.String(max_len=4096), max_len=MAX_DEMOS),
+    "durations": S.Array(S.Number(0, MAX_DURATION, lo_open=True), max_len=MAX_DEMOS),
+    "n_samples": S.Number(1, 10_000_000, integer=True),
+    "components": S.Number(1, MAX_COMPONENTS, integer=True),
+    "components_rule": S.String(),
+    "alignment": S.String(("sequence", "literal", "dtw")),
+    "aligned_on": S.String(),
+    "log_likelihood": _SERIES,
+    "retimed": S.Boolean(),
+    "retimed_log_likelihood": _SERIES,
+    "iterations": _INT,
+    "converged": S.Boolean(),
+    "backward_steps": S.Array(_INT, max_len=MAX_DEMOS),
+    "fit_seconds": S.Either((S.Number(0), S.Null())),
+    "settings": S.Object({k: S.Field(v, required=False) for k, v in {
+        "seed": S.Number(0, 2**64, integer=True),
+        "tol": S.Number(0),
+        "max_iter": _INT,
+        "window": S.Number(0, lo_open=True),
+        "reg_relative": S.Number(0),
+    }.items()}),
+    "progress": _PER_DEMO,
+    "times": _PER_DEMO,
+}.items()})
+
+_PHASE_SCHEMAS = {
+    "rhythmic": S.Object({"kind": S.Field(S.String(("rhythmic",))),
+                          "duration": S.Field(S.Number(0, MAX_DURATION, lo_open=True))}),
+    "discrete": S.Object({"kind": S.Field(S.String(("discrete",))),
+                          "duration": S.Field(S.Number(0, MAX_DURATION, lo_open=True)),
+                          "s_end": S.Field(S.Number(MIN_S_END, 1, hi_open=True), required=False)}),
+}
+
+
+def model_schema(kind: str) -> S.Object:
+    """The model file's schema for ``kind``; lengths ``D`` (DOFs), ``K`` (components) and
+    ``n`` (GMM dims) are bound while checking."""
+    return S.Object({
+        "format": S.Field(S.String((FORMAT,))),
+        "schema_version": S.Field(S.Number(SCHEMA_VERSION, SCHEMA_VERSION, integer=True)),
+        "kind": S.Field(S.String(KINDS)),
+        "method": S.Field(S.String(METHODS), required=False),
+        "dofs": S.Field(S.Array(S.String(max_len=200, nonempty=True), min_len=1, max_len=MAX_DOFS,
+                                what="DOF names")),
+        "units": S.Field(S.String(max_len=200), required=False),
+        "dmp": S.Field(S.Object({
+            "phase": S.Field(_PHASE_SCHEMAS[kind]),
+            "alpha_x": S.Field(_GAIN),
+            "beta_x": S.Field(_GAIN),
+            "goal": S.Field(_VEC),
+            "amplitude": S.Field(_VEC),
+            "start": S.Field(_VEC),
+            "scaled": S.Field(S.Array(S.Boolean(), "D", what="booleans"), required=False),
+        })),
+        "gmm": S.Field(S.Object({
+            # The length K of the priors is bound first and bounds the rest.
+            "priors": S.Field(S.Numbers(("K",), 0, 1, max_len=MAX_COMPONENTS)),
+            "means": S.Field(S.Numbers(("K", "n"), -MAX_MAGNITUDE, MAX_MAGNITUDE)),
+            "covariances": S.Field(S.Numbers(("K", "n", "n"), -MAX_MAGNITUDE**2, MAX_MAGNITUDE**2)),
+            "circular": S.Field(S.Array(S.Number(0, integer=True), max_len=1, what="dimension index"),
+                                required=False),
+            "layout": S.Field(S.Object({
+                "forcing": S.Field(S.Array(S.Number(0, integer=True), max_len=MAX_DOFS)),
+                "position": S.Field(S.Array(S.Number(0, integer=True), max_len=MAX_DOFS)),
+                "phase": S.Field(S.Number(0, integer=True)),
+            }), required=False),
+        })),
+        "training": S.Field(TRAINING_SCHEMA, required=False),
+    })
+
+
+#: The schema of a rhythmic model file (a discrete one's phase also has ``s_end``).
+MODEL_SCHEMA = model_schema("rhythmic")
+
+
+def extent(model: Primitive) -> tuple[np.ndarray, np.ndarray, float]:
+    """The positions a model covers: per-DOF low and high, and the widest DOF's range.
+
+    From the GMM's position means (methods ``em``, ``dtw-gmr``); ``dtw-dmp`` has no
+    positions in its GMM and uses its start and goal. The width has a floor so that a model
+    whose positions barely move still has a scale.
+
+    Returns
+    -------
+    low, high : array, shape (n_dofs,)
+    width : float
+    """
+    pos = model.layout["position"]
+    P = model.gmm.means[:, pos] if pos else np.vstack([model.start, model.goal])
+    low, high = P.min(axis=0), P.max(axis=0)
+    width = float(np.max(high - low))
+    scale = float(np.max(np.abs(P)))
+    if not pos:
+        width = max(width, float(np.max(np.abs(model.amplitude))) if model.kind == "discrete" else 0.0)
+    return low, high, max(width, 1e-9 * scale, 1e-12)
+
+
+def _outside(v: np.ndarray, low: np.ndarray, high: np.ndarray, margin: float) -> int | None:
+    """Index of the first entry of ``v`` outside ``[low - margin, high + margin]``, or None."""
+    bad = (v < low - margin) | (v > high + margin)
+    return int(np.argmax(bad)) if bad.any() else None
+
+
+def validate_model(model: Primitive) -> str | None:
+    """What is inconsistent in a model's values beyond their types and shapes, or None.
+
+    Goals and starts must lie within the model's :func:`extent` widened by
+    :data:`FILE_MARGIN` ranges; amplitudes must be non-zero and at most the widened range
+    (or 1, the rhythmic default).
+    """
+    low, high, width = extent(model)
+    margin = FILE_MARGIN * width
+    if model.layout["position"]:
+        for key in ("goal", "start"):
+            i = _outside(getattr(model, key), low, high, margin)
+            if i is not None:
+                return (f"dmp.{key}[{i}] = {getattr(model, key)[i]:g} is outside the model's positions "
+                        f"[{low[i]:g}, {high[i]:g}] widened by {FILE_MARGIN:g} x their range")
+    amp = np.abs(model.amplitude)
+    limit = max(1.0, (1.0 + 2.0 * FILE_MARGIN) * width)
+    if np.any(amp == 0) or np.any(amp > limit):
+        i = int(np.argmax((amp == 0) | (amp > limit)))
+        return f"dmp.amplitude[{i}] must be non-zero and at most {limit:g} in size, got {model.amplitude[i]:g}"
+    return None
+
+
+def _training_problem(tr: dict[str, Any]) -> str | None:
+    """Cross-field consistency of ``training``: lengths per demo and the reference index."""
+    per_demo = [k for k in ("sources", "durations", "progress", "times", "backward_steps") if k in tr]
+    counts = {k: len(tr[k]) for k in per_demo}
+    if len(set(counts.values())) > 1:
+        return "training: " + ", ".join(f"{k} has {n}" for k, n in counts.items()) + " entries; they must agree"
+    if "reference" in tr and counts and tr["reference"] >= next(iter(counts.values())):
+        return f"training.reference {tr['reference']} is not one of the {next(iter(counts.values()))} demos"
+    if "progress" in tr and "times" in tr:
+        for j, (p, t) in enumerate(zip(tr["progress"], tr["times"], strict=True)):
+            if len(p) != len(t):
+                return f"training.progress[{j}] has {len(p)} entries and training.times[{j}] {len(t)}"
+    return None
 
 
 def _from_dict(d: Any, src: str) -> Primitive:
@@ -214,63 +364,49 @@ def _from_dict(d: Any, src: str) -> Primitive:
         raise fail("not a teleprim model file (no 'format': 'teleprim.primitive')")
     version = d.get("schema_version")
     if isinstance(version, bool) or version != SCHEMA_VERSION:
-        raise fail(f"schema version {d.get('schema_version')!r} is not supported (this teleprim reads {SCHEMA_VERSION})")
+        raise fail(f"schema version {S.describe_value(version)} is not supported (this teleprim reads {SCHEMA_VERSION})")
     try:
-        kind = d["kind"]
-        if kind not in KINDS:
-            raise fail(f"unknown kind {kind!r}")
-        method = d.get("method", "em")
-        if method not in METHODS:
-            raise fail(f"unknown method {method!r}")
-        dofs = d["dofs"]
-        if not isinstance(dofs, list) or not all(isinstance(n, str) for n in dofs):
-            raise fail("'dofs' must be a list of names")
-        names = tuple(dofs)
+        # The header first: it fixes the lengths the rest is checked against.
+        kind = S.check(d.get("kind"), S.String(KINDS), "kind")
+        method = S.check(d.get("method", "em"), S.String(METHODS), "method")
+        names = tuple(S.check(d.get("dofs"), model_schema(kind).fields["dofs"].spec, "dofs"))
         D = len(names)
-        if D == 0 or len(set(names)) != D:
-            raise fail("'dofs' must be distinct names")
-        dmp = d["dmp"]
-        if not isinstance(dmp, dict) or not isinstance(dmp.get("phase"), dict):
-            raise fail("'dmp' and 'dmp.phase' must be objects")
-        ph = dmp["phase"]
-        if ph.get("kind") != kind:
-            raise fail("'dmp.phase' does not match the model kind")
-        duration = _finite(ph.get("duration"))
-        if not (duration is not None and duration > 0):
-            raise fail("'dmp.phase.duration' must be a positive number")
-        if kind == "discrete":
-            s_end = _finite(ph.get("s_end", 0.01))
-            if not (s_end is not None and 0 < s_end < 1):
-                raise fail("'dmp.phase.s_end' must be a number in (0, 1)")
-        phase = phase_from_dict(ph)
-        vec = {}
-        for key in ("goal", "amplitude", "start"):
-            v = np.asarray(dmp[key], dtype=float)
-            if v.shape != (D,) or not np.all(np.isfinite(v)):
-                raise fail(f"'dmp.{key}' must be {D} finite numbers")
-            vec[key] = v
-        scaled = np.asarray(dmp.get("scaled", [False] * D), dtype=bool)
-        if scaled.shape != (D,):
-            raise fail(f"'dmp.scaled' must have {D} entries")
-        g = d["gmm"]
-        gmm = GMM.from_dict(g)
+        if len(set(names)) != D:
+            raise fail("dofs must be distinct names")
+        dmp = d.get("dmp")
+        ph = dmp.get("phase") if isinstance(dmp, dict) else None
+        if isinstance(ph, dict) and ph.get("kind") != kind and ph.get("kind") in KINDS:
+            raise fail(f"dmp.phase.kind {ph.get('kind')!r} does not match the model's kind {kind!r}")
         lay = layout(method, D)
-        if gmm.n_dims != lay["phase"] + 1:
-            raise fail(f"GMM has {gmm.n_dims} dims, expected {lay['phase'] + 1} for {D} DOFs and method {method}")
-        expect_circ = (lay["phase"],) if kind == "rhythmic" else ()
-        if gmm.circular != expect_circ:
-            raise fail("GMM circular dims do not match the model kind")
-        alpha_x, beta_x = _finite(dmp["alpha_x"]), _finite(dmp["beta_x"])
-        if not (alpha_x is not None and beta_x is not None and alpha_x > 0 and beta_x > 0):
-            raise fail("'dmp.alpha_x' and 'dmp.beta_x' must be positive numbers")
-    except TeleprimError:
-        raise
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
-        what = f"missing entry {exc}" if isinstance(exc, KeyError) else str(exc).split("\n")[0]
-        raise fail(f"malformed model ({what})") from None
-    training = d.get("training", {})
-    return Primitive(
-        names=names, phase=phase, gmm=gmm, goal=vec["goal"], amplitude=vec["amplitude"],
-        start=vec["start"], scaled=scaled, alpha_x=alpha_x, beta_x=beta_x, method=method,
-        units=str(d.get("units", "as recorded")), training=training if isinstance(training, dict) else {},
+        ctx: S.Context = {"D": D, "n": lay["phase"] + 1}
+        v = S.check(d, model_schema(kind), "", ctx)
+    except S.Invalid as exc:
+        raise fail(str(exc)) from None
+    dmp, g = v["dmp"], v["gmm"]
+    if "layout" in g and g["layout"] != lay:
+        raise fail(f"gmm.layout {g['layout']} is not the layout of method {method} with {D} DOFs ({lay})")
+    expect_circ = [lay["phase"]] if kind == "rhythmic" else []
+    if list(g.get("circular", [])) != expect_circ:
+        raise fail(f"gmm.circular must be {expect_circ} for a {kind} model, got {list(g.get('circular', []))}")
+    try:
+        phase = phase_from_dict(dmp["phase"])
+    except (TypeError, ValueError) as exc:
+        raise fail(f"dmp.phase: {exc}") from None
+    try:
+        gmm = GMM.from_dict({k: g[k] for k in ("priors", "means", "covariances", "circular") if k in g})
+    except (TypeError, ValueError) as exc:
+        raise fail(f"gmm: {exc}") from None
+    scaled = np.asarray(dmp.get("scaled", [False] * D), dtype=bool)
+    training = v.get("training", {})
+    problem = _training_problem(training)
+    if problem:
+        raise fail(problem)
+    model = Primitive(
+        names=names, phase=phase, gmm=gmm, goal=dmp["goal"], amplitude=dmp["amplitude"],
+        start=dmp["start"], scaled=scaled, alpha_x=float(dmp["alpha_x"]), beta_x=float(dmp["beta_x"]),
+        method=method, units=v.get("units", "as recorded"), training=d.get("training", {}),
     )
+    problem = validate_model(model)
+    if problem:
+        raise fail(problem)
+    return model

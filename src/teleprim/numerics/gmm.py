@@ -590,12 +590,133 @@ class GMM:
 
     @classmethod
     def from_dict(cls, d: dict) -> GMM:
-        return cls(
-            np.asarray(d["priors"], dtype=float),
-            np.asarray(d["means"], dtype=float),
-            np.asarray(d["covariances"], dtype=float),
-            d.get("circular", ()),
-        )
+        """A GMM from :meth:`to_dict`'s structure, validated.
+
+        Raises
+        ------
+        ValueError
+            Naming the entry at fault: unknown or missing keys, entries that are not numbers
+            (booleans and strings are refused, not converted), inconsistent shapes, more than
+            :data:`MAX_COMPONENTS` components, or parameters :func:`parameter_problem` refuses.
+        """
+        if not isinstance(d, dict):
+            raise TypeError("a GMM must be a dict of priors, means, covariances, circular")
+        unknown = sorted(str(k) for k in d if k not in _DICT_KEYS)
+        if unknown:
+            raise ValueError(f"unknown GMM entry {unknown[0]!r}")
+        missing = [k for k in _DICT_KEYS[:3] if k not in d]
+        if missing:
+            raise ValueError(f"missing GMM entry {missing[0]!r}")
+        arrays = [_number_array(d[k], k, nd) for k, nd in zip(_DICT_KEYS, (1, 2, 3))]
+        priors, means, covariances = arrays
+        K = priors.shape[0]
+        if K > MAX_COMPONENTS:
+            raise ValueError(f"{K} components, more than the {MAX_COMPONENTS} allowed")
+        circular = d.get("circular", [])
+        if not isinstance(circular, (list, tuple)) or not all(
+                isinstance(c, (int, np.integer)) and not isinstance(c, (bool, np.bool_)) for c in circular):
+            raise ValueError("circular must be a list of dimension indices")
+        problem = parameter_problem(priors, means, covariances, circular)
+        if problem:
+            raise ValueError(problem)
+        return cls(priors, means, covariances, circular)
+
+
+_DICT_KEYS = ("priors", "means", "covariances", "circular")
+
+#: Most components a GMM read from a dict (a model file) may have. A rollout step costs
+#: about 1.5 us per component; with K = 2000 a default reproduction takes under a second.
+MAX_COMPONENTS = 2000
+#: Largest condition number of a component's correlation matrix (its covariance with unit
+#: variances). Learned models reach about 1e4 (covariances regularised by 1e-4 of the data's
+#: variance); beyond 1e12 Cholesky solves lose most of their digits.
+MAX_CORRELATION_CONDITION = 1e12
+#: Smallest component variance along a dimension, relative to the mixture's total variance
+#: along it. Learning's regularisation keeps it at about 1e-4; far below, a density's
+#: Mahalanobis term at the data's edge overflows.
+MIN_RELATIVE_VARIANCE = 1e-9
+
+
+def _number_array(v: object, name: str, ndim: int) -> np.ndarray:
+    # np.asarray would turn True into 1.0 and "2.5" into 2.5: entries must be numbers.
+    def numeric(x: object) -> bool:
+        if isinstance(x, (list, tuple)):
+            return all(numeric(y) for y in x)
+        return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+    if isinstance(v, np.ndarray):
+        ok = v.dtype.kind in "iuf"
+    else:
+        ok = isinstance(v, (list, tuple)) and numeric(v)
+    if not ok:
+        raise ValueError(f"{name} must be an array of numbers")
+    try:
+        arr = np.asarray(v, dtype=float)
+    except (ValueError, OverflowError):
+        raise ValueError(f"{name} must be a rectangular array of numbers of float range") from None
+    if arr.ndim != ndim:
+        raise ValueError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
+    return arr
+
+
+def parameter_problem(priors: np.ndarray, means: np.ndarray, covariances: np.ndarray,
+                      circular: Sequence[int] = ()) -> str | None:
+    """What is wrong with a GMM's parameters, or None.
+
+    Checks shapes, finiteness, priors (positive, summing to one within 1e-6), covariances
+    (symmetric within 1e-8 of their scale, positive definite by Cholesky, correlation
+    condition number at most :data:`MAX_CORRELATION_CONDITION`, variances at least
+    :data:`MIN_RELATIVE_VARIANCE` of the mixture's along each dimension) and circular dims.
+
+    Parameters
+    ----------
+    priors : array, shape (K,)
+    means : array, shape (K, d)
+    covariances : array, shape (K, d, d)
+    circular : sequence of int
+    """
+    if means.ndim != 2 or means.shape[0] == 0 or means.shape[1] == 0:
+        return f"means must be a K x d array with K, d >= 1, got shape {means.shape}"
+    K, d = means.shape
+    if priors.shape != (K,) or covariances.shape != (K, d, d):
+        return (f"inconsistent shapes: priors {priors.shape}, means {means.shape}, "
+                f"covariances {covariances.shape}")
+    for name, a in (("priors", priors), ("means", means), ("covariances", covariances)):
+        if not np.all(np.isfinite(a)):
+            return f"{name} must be finite"
+    if np.any(priors <= 0) or abs(priors.sum() - 1.0) > 1e-6:
+        return f"priors must be positive and sum to 1, they sum to {priors.sum():.9g}"
+    if any(int(c) < 0 or int(c) >= d for c in circular) or len(set(circular)) != len(circular):
+        return f"circular dims must be distinct indices in [0, {d})"
+    var = np.diagonal(covariances, axis1=1, axis2=2)
+    if np.any(var <= 0):
+        k = int(np.argmax((var <= 0).any(axis=1)))
+        return f"covariance {k} is not positive definite (a variance <= 0)"
+    sd = np.sqrt(var)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        corr = covariances / sd[:, :, None] / sd[:, None, :]
+    asym = np.abs(corr - np.swapaxes(corr, 1, 2)).max(axis=(1, 2))
+    if not np.all(asym <= 1e-8):
+        return f"covariance {int(np.argmax(~(asym <= 1e-8)))} is not symmetric"
+    try:
+        np.linalg.cholesky(covariances)
+        eig = np.linalg.eigvalsh(0.5 * (corr + np.swapaxes(corr, 1, 2)))
+    except np.linalg.LinAlgError:
+        return "a covariance is not positive definite (Cholesky fails)"
+    with np.errstate(divide="ignore"):
+        cond = np.where(eig[:, 0] > 0, eig[:, -1] / eig[:, 0], np.inf)
+    if not np.all(cond <= MAX_CORRELATION_CONDITION):
+        k = int(np.argmax(~(cond <= MAX_CORRELATION_CONDITION)))
+        return (f"covariance {k} is nearly singular (correlation condition number {cond[k]:.3g}, "
+                f"more than {MAX_CORRELATION_CONDITION:g})")
+    centre = priors @ means
+    total = priors @ (var + (means - centre) ** 2)
+    low = var < MIN_RELATIVE_VARIANCE * total
+    if low.any():
+        k, j = np.unravel_index(int(np.argmax(low)), low.shape)
+        return (f"covariance {k} has variance {var[k, j]:.3g} along dim {j}, less than "
+                f"{MIN_RELATIVE_VARIANCE:g} of the mixture's {total[j]:.3g}")
+    return None
 
 
 def fit_gmm_em(
