@@ -68,6 +68,9 @@ def test_json_round_trip(tmp_path, rig):
     depth=st.floats(1, 50),
 )
 def test_json_round_trip_any_rig(tmp_path_factory, holes, plate, peg, extra, depth):
+    H = np.array(holes)
+    gaps = np.hypot(*(H[:, None, :] - H[None, :, :]).transpose(2, 0, 1))[np.triu_indices(len(H), 1)]
+    assume(np.all(gaps >= 2 * (peg + extra)))  # overlapping holes are no rig (refused)
     rig = Rig(
         holes=np.array(holes), plate_height=plate, peg_radius=peg, hole_radius=peg + extra,
         hole_depth=depth, plane_axes=("a", "b"), insert_axis="c", units="cm",
@@ -99,18 +102,18 @@ _DROP = object()
         (_with(hole_radius=_DROP), "missing key"),
         (_with(holes=_DROP), "holes"),
         (_with(hole_radus=6), "unknown key"),
-        (_with(hole_radius="6"), "hole_radius must be a number"),
-        (_with(peg_radius=True), "peg_radius must be a number"),
+        (_with(hole_radius="6"), "hole_radius must be a positive number"),
+        (_with(peg_radius=True), "peg_radius must be a positive number"),
         (_with(plane_axes=["x"]), "plane_axes"),
         (_with(plane_axes=["x", 3]), "plane_axes"),
         (_with(insert_axis=None), "insert_axis"),
         (_with(units=5), "units"),
         (_with(peg_radius=6), "smaller than hole_radius"),
         (_with(peg_radius=7), "smaller than hole_radius"),
-        (_with(hole_depth=0), "hole_depth must be positive"),
-        (_with(holes=[]), "no holes"),
-        (_with(holes=[[1, 2], [3]]), "hole 1"),
-        (_with(holes=[[1, "a"]]), "hole 0"),
+        (_with(hole_depth=0), "hole_depth must be a positive number"),
+        (_with(holes=[]), "holes must be a list of 1 to"),
+        (_with(holes=[[1, 2], [3]]), "at [1]"),
+        (_with(holes=[[1, "a"]]), "at [0][1]"),
         (_with(holes={"a": 1}), "holes must be a list"),
         (_with(insert_axis="x"), "duplicated"),
         (_with(plane_axes=["z", "z"]), "duplicated"),
@@ -129,11 +132,11 @@ def test_invalid_rig_files(tmp_path, content, words):
 @pytest.mark.parametrize(
     "text, words",
     [
-        ('{"units": "mm",', "not valid JSON"),
-        ("", "not valid JSON"),
+        ('{"units": "mm",', "not a JSON file"),
+        ("", "not a JSON file"),
         (json.dumps(GOOD).replace('"plate_height": 0', '"plate_height": NaN'), "NaN"),
-        (json.dumps(GOOD).replace('"hole_depth": 25', '"hole_depth": 1e999'), "finite"),
-        (json.dumps(GOOD).replace("[40.0, 30.0]", "[40.0, 1e999]"), "non-finite"),
+        (json.dumps(GOOD).replace('"hole_depth": 25', '"hole_depth": 1e999'), "hole_depth must be"),
+        (json.dumps(GOOD).replace("[40.0, 30.0]", "[40.0, 1e999]"), "finite numbers"),
     ],
 )
 def test_unparsable_rig_files(tmp_path, text, words):

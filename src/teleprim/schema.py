@@ -278,8 +278,7 @@ def _check_numbers(value: Any, spec: Numbers, path: str, ctx: Context) -> np.nda
         # Free lengths are taken from the first row at each depth, then checked throughout.
         if n is None or (isinstance(n, str) and n not in ctx):
             if not isinstance(v, list) or not 1 <= len(v) <= spec.max_len:
-                got = describe_value(v)
-                raise Invalid(path, f"a list of 1 to {spec.max_len} numbers or rows", got)
+                raise Invalid(path, f"a list of 1 to {spec.max_len} numbers or rows", v)
             if isinstance(n, str):
                 ctx[n] = len(v)
             dims.append(len(v))

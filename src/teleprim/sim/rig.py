@@ -24,11 +24,11 @@ import os
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from teleprim import schema as S
 from teleprim.errors import TeleprimError
 from teleprim.io import write_text
 
@@ -46,6 +46,26 @@ RIG_KEYS = (
 
 #: Interior points per sub-sampled path segment (see :func:`evaluate_path`).
 N_SUBSAMPLES = 8
+
+#: Largest magnitude of any rig length or coordinate, in the rig's units (a kilometre in mm).
+MAX_LENGTH = 1e6
+#: Most holes a rig may have.
+MAX_HOLES = 1000
+
+_AXIS = S.String(max_len=100, nonempty=True)
+_LENGTH = S.Number(0, MAX_LENGTH, lo_open=True)
+
+#: The rig file's schema (every key required; :func:`_value_problem` checks the relations).
+RIG_SCHEMA = S.Object({
+    "units": S.Field(S.String(max_len=32, nonempty=True)),
+    "plane_axes": S.Field(S.Array(_AXIS, 2, what="axis names")),
+    "insert_axis": S.Field(_AXIS),
+    "plate_height": S.Field(S.Number(-MAX_LENGTH, MAX_LENGTH)),
+    "hole_radius": S.Field(_LENGTH),
+    "hole_depth": S.Field(_LENGTH),
+    "peg_radius": S.Field(_LENGTH),
+    "holes": S.Field(S.Numbers((None, 2), -MAX_LENGTH, MAX_LENGTH, max_len=MAX_HOLES)),
+})
 
 
 def _value_problem(
@@ -86,6 +106,22 @@ def _value_problem(
     if not np.all(np.isfinite(holes)):
         row = int(np.argmax(~np.isfinite(holes).all(axis=1)))
         return f"hole {row} has a non-finite coordinate"
+    for name, v in (("plate_height", plate_height), *lengths):
+        if abs(v) > MAX_LENGTH:
+            return f"{name} {v:g} is beyond the {MAX_LENGTH:g} allowed"
+    if np.abs(holes).max() > MAX_LENGTH:
+        return f"a hole centre lies beyond the {MAX_LENGTH:g} allowed"
+    if holes.shape[0] > MAX_HOLES:
+        return f"{holes.shape[0]} holes, more than the {MAX_HOLES} allowed"
+    if holes.shape[0] > 1:
+        # Two holes closer than a diameter share a bore: no plate has them.
+        dist = np.hypot(*(holes[:, None, :] - holes[None, :, :]).transpose(2, 0, 1))
+        dist[np.diag_indices_from(dist)] = np.inf
+        i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+        if dist[i, j] < 2 * hole_radius:
+            i, j = min(i, j), max(i, j)
+            return (f"holes {i} and {j} overlap: their centres are {dist[i, j]:g} apart, less than "
+                    f"a hole's diameter {2 * hole_radius:g}")
     return None
 
 
@@ -160,15 +196,15 @@ class Rig:
 
     @classmethod
     def from_dict(cls, d: Any, source: str = "<dict>") -> Rig:
-        """Build a rig from the JSON structure, validating it.
+        """Build a rig from the JSON structure, validating it against :data:`RIG_SCHEMA`.
 
         Raises
         ------
         TeleprimError
-            Naming ``source`` and the first problem found.
+            Naming ``source``, the field and the first problem found.
         """
         if not isinstance(d, Mapping):
-            raise TeleprimError(f"{source}: a rig must be a JSON object, got {type(d).__name__}")
+            raise TeleprimError(f"{source}: a rig must be a JSON object, got {S.describe_value(d)}")
         missing = [k for k in RIG_KEYS if k not in d]
         if missing:
             raise TeleprimError(f"{source}: missing key(s) {', '.join(missing)}")
@@ -176,44 +212,17 @@ class Rig:
         if unknown:
             # Usually a typo of a known key; silently ignoring it would use a default.
             raise TeleprimError(f"{source}: unknown key(s) {', '.join(unknown)}")
-
-        def number(key: str) -> float:
-            v = d[key]
-            # bool is an int subclass, but `true` is never a meant length.
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise TeleprimError(f"{source}: {key} must be a number, got {json.dumps(v)}")
-            if not math.isfinite(v):
-                raise TeleprimError(f"{source}: {key} is not a finite number")
-            return float(v)
-
-        def name(v: Any, key: str) -> str:
-            if not isinstance(v, str):
-                raise TeleprimError(f"{source}: {key} must hold strings, got {json.dumps(v)}")
-            return v
-
-        if not isinstance(d["units"], str):
-            raise TeleprimError(f"{source}: units must be a string")
-        pa = d["plane_axes"]
-        if not isinstance(pa, list) or len(pa) != 2:
-            raise TeleprimError(f"{source}: plane_axes must be a list of 2 axis names")
-        plane_axes = (name(pa[0], "plane_axes"), name(pa[1], "plane_axes"))
-        insert_axis = name(d["insert_axis"], "insert_axis")
-        values = {k: number(k) for k in ("plate_height", "hole_radius", "hole_depth", "peg_radius")}
-        raw = d["holes"]
-        if not isinstance(raw, list):
-            raise TeleprimError(f"{source}: holes must be a list of [a, b] pairs")
-        for i, h in enumerate(raw):
-            if not isinstance(h, list) or len(h) != 2:
-                raise TeleprimError(f"{source}: hole {i} must be a pair [a, b], got {h!r}")
-            for c in h:
-                if isinstance(c, bool) or not isinstance(c, (int, float)):
-                    raise TeleprimError(f"{source}: hole {i} has a non-numeric coordinate")
-        holes = np.asarray(raw, dtype=float).reshape(len(raw), 2)
-        problem = _value_problem(holes, plane_axes, insert_axis, **values)
+        try:
+            v = S.check(d, RIG_SCHEMA, "")
+        except S.Invalid as exc:
+            raise TeleprimError(f"{source}: {exc}") from None
+        plane_axes = (v["plane_axes"][0], v["plane_axes"][1])
+        values = {k: float(v[k]) for k in ("plate_height", "hole_radius", "hole_depth", "peg_radius")}
+        problem = _value_problem(v["holes"], plane_axes, v["insert_axis"], **values)
         if problem:
             raise TeleprimError(f"{source}: {problem}")
         return cls(
-            holes=holes, plane_axes=plane_axes, insert_axis=insert_axis, units=d["units"], **values
+            holes=v["holes"], plane_axes=plane_axes, insert_axis=v["insert_axis"], units=v["units"], **values
         )
 
     @classmethod
@@ -223,31 +232,12 @@ class Rig:
         Raises
         ------
         TeleprimError
-            If the file is missing, unreadable, not JSON or not a valid rig.
+            If the file is missing, not a regular file, too large, unreadable, not JSON or
+            not a valid rig; the message names the file.
         """
-        path = Path(path)
-        if not path.exists():
-            raise TeleprimError(f"{path}: no such file")
-        if path.is_dir():
-            raise TeleprimError(f"{path}: is a directory, not a rig file")
-        try:
-            text = path.read_text(encoding="utf-8")
-        except UnicodeDecodeError:
-            raise TeleprimError(f"{path}: not a UTF-8 text file") from None
-        except PermissionError:
-            raise TeleprimError(f"{path}: permission denied") from None
-        except OSError as exc:
-            raise TeleprimError(f"{path}: cannot read ({exc.strerror})") from None
-        try:
-            # NaN/Infinity are not JSON; reject them instead of accepting Python's extension.
-            data = json.loads(text, parse_constant=_reject_constant)
-        except json.JSONDecodeError as exc:
-            raise TeleprimError(
-                f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})"
-            ) from None
-        except ValueError as exc:
-            raise TeleprimError(f"{path}: {exc}") from None
-        return cls.from_dict(data, source=str(path))
+        from teleprim.inputs import read_json
+
+        return cls.from_dict(read_json(path, "rig"), source=str(path))
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON structure of the rig (plain Python types; integral values as ints)."""
@@ -272,10 +262,6 @@ class Rig:
             text,
         )
         write_text(path, text + "\n")
-
-
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"{name} is not allowed in a rig file")
 
 
 def _plain(v: float) -> int | float:
