@@ -48,7 +48,8 @@ def describe_value(v: Any) -> str:
         s = str(int(v))
         return s if len(s) <= 20 else f"an integer of {len(s)} digits"
     if isinstance(v, numbers.Real):
-        return f"{float(v):g}"
+        x = float(v)
+        return repr(x) if x.is_integer() and abs(x) < 1e16 else f"{x:g}"  # 2.0 is not 2
     if isinstance(v, str):
         return json.dumps(v if len(v) <= 30 else v[:27] + "...")
     if isinstance(v, list):
@@ -68,6 +69,8 @@ def is_int(v: Any) -> bool:
 
 
 def _fmt(x: float) -> str:
+    if float(x).is_integer() and abs(x) < 1e16:
+        return str(int(x))  # 4294967295, not 4.29497e+09
     return f"{x:g}"
 
 
@@ -111,7 +114,10 @@ class Number:
             # Compare as integers: a 400-digit integer must not overflow a float.
             x: float = int(v)
         else:
-            x = float(v)
+            try:
+                x = float(v)
+            except OverflowError:  # an integer beyond float range
+                return False
             if not math.isfinite(x):
                 return False
         if self.lo is not None and (x <= self.lo if self.lo_open else x < self.lo):
@@ -316,4 +322,61 @@ def _check_numbers(value: Any, spec: Numbers, path: str, ctx: Context) -> np.nda
         idx = np.unravel_index(int(np.argmax(bad)), shape)
         at = "".join(f"[{i}]" for i in idx)
         raise Invalid(path, words, f"{arr[idx]:g} at {at}", raw=True)
+    return arr
+
+
+# --- arguments of the library's public functions --------------------------------------------
+
+#: Seeds of ``numpy.random.default_rng`` and ``SeedSequence`` that the CLI and API accept.
+SEED = Number(0, 2**32 - 1, integer=True)
+
+
+def argument(name: str, value: Any, spec: Any) -> Any:
+    """Check one argument of a public function against ``spec``; return it.
+
+    Raises
+    ------
+    TeleprimError
+        ``<name> must be <spec>, got <value>``.
+    """
+    from teleprim.errors import TeleprimError
+
+    try:
+        return check(value, spec, name)
+    except Invalid as exc:
+        raise TeleprimError(str(exc)) from None
+
+
+def vector(name: str, value: Any, n: int, lo: float | np.ndarray, hi: float | np.ndarray) -> np.ndarray:
+    """``value`` as ``n`` finite numbers in ``[lo, hi]`` (a list, tuple or array), else raise.
+
+    ``lo`` and ``hi`` are scalars or arrays of shape (n,).
+
+    Raises
+    ------
+    TeleprimError
+        Naming ``name``.
+    """
+    from teleprim.errors import TeleprimError
+
+    words = f"{name} must be {n} finite numbers"
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise TeleprimError(f"{words}, got {describe_value(value)}") from None
+    if isinstance(value, (str, bytes)) or (isinstance(value, np.ndarray) and value.dtype.kind not in "iuf"):
+        raise TeleprimError(f"{words}, got {describe_value(value)}")
+    if isinstance(value, (list, tuple)):
+        for i, x in enumerate(value):
+            if not is_number(x):
+                raise TeleprimError(f"{words}, got {describe_value(x)} at [{i}]")
+    if arr.shape != (n,):
+        raise TeleprimError(f"{words}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise TeleprimError(f"{words}, got {arr[~np.isfinite(arr)][0]:g} at [{int(np.argmax(~np.isfinite(arr)))}]")
+    lo, hi = np.broadcast_to(lo, (n,)), np.broadcast_to(hi, (n,))
+    bad = (arr < lo) | (arr > hi)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise TeleprimError(f"{name}[{i}] = {arr[i]:g} is outside [{lo[i]:g}, {hi[i]:g}]")
     return arr

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import csv
 import math
-import numbers
 import os
 import re
 from collections.abc import Sequence
@@ -381,6 +380,13 @@ def _durations(rng: np.random.Generator, n: int) -> np.ndarray:
     return np.exp(lo + (hi - lo) * rng.permutation(pos))
 
 
+#: Most demos of one synthetic data set: a demo takes about 0.1 s to generate and 0.1 MB
+#: of CSV at 100 Hz.
+MAX_DEMOS = 1000
+#: Highest sampling rate (Hz): a 15 s demo at 10 kHz has 150,000 rows.
+MAX_RATE = 10_000.0
+
+
 def synthesize(n_demos: int = 4, seed: int = 0, rate: float = 100.0) -> SynthDataset:
     """Generate teleoperated demonstrations of the peg-in-hole cycle.
 
@@ -400,12 +406,15 @@ def synthesize(n_demos: int = 4, seed: int = 0, rate: float = 100.0) -> SynthDat
     Raises
     ------
     TeleprimError
-        If ``n_demos < 1`` or ``rate`` is not a positive number.
+        Naming the argument, if ``n_demos`` is not an integer in [1, :data:`MAX_DEMOS`],
+        ``rate`` not a number in [10, :data:`MAX_RATE`] Hz, or ``seed`` not an integer in
+        ``[0, 2**32)``.
     """
-    if isinstance(n_demos, bool) or not isinstance(n_demos, (int, np.integer)) or n_demos < 1:
-        raise TeleprimError(f"n_demos must be an integer of at least 1, got {n_demos!r}")
-    if isinstance(rate, bool) or not isinstance(rate, numbers.Real) or not rate >= 10:
-        raise TeleprimError(f"rate must be a number of at least 10 Hz, got {rate!r}")
+    from teleprim import schema as S
+
+    n_demos = int(S.argument("n_demos (--demos)", n_demos, S.Number(1, MAX_DEMOS, integer=True)))
+    rate = float(S.argument("rate", rate, S.Number(10, MAX_RATE)))
+    seed = int(S.argument("seed (--seed)", seed, S.SEED))
     rng = np.random.default_rng(seed)
     rig = synth_rig()
     durations = _durations(rng, int(n_demos))

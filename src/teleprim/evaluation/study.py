@@ -23,11 +23,19 @@ from typing import Any
 
 import numpy as np
 
+from teleprim import schema as S
 from teleprim.errors import TeleprimError
+from teleprim.io import json_ready
 from teleprim.learning.model import Primitive
 from teleprim.sim.operators import ReactiveOperator, Subject
 from teleprim.sim.rig import Rig
-from teleprim.sim.session import MODES, SessionResult, run_session
+from teleprim.sim.session import (
+    MAX_SESSION_STEPS,
+    MODES,
+    SessionResult,
+    check_operator_axes,
+    run_session,
+)
 
 STUDY_MODES = ("human-only", "human-sync", "agent-sync")
 #: Measures summarised per mode.
@@ -150,6 +158,13 @@ def _run_trial(task: dict[str, Any], model: Primitive | None = None, rig: Rig | 
     return row, (res if task["keep"] else None)
 
 
+#: Most sessions of one study (subjects x trials x modes): a session takes about 1 s on this
+#: 2-core machine, so the largest study runs for about 3 hours.
+MAX_SESSIONS = 10_000
+#: Most worker processes.
+MAX_WORKERS = 256
+
+
 def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
               modes: Sequence[str] = STUDY_MODES, operator_axes: Sequence[str] = ("y",), seed: int = 0,
               workers: int | None = None, progress: Callable[[int, int], None] | None = None,
@@ -174,16 +189,29 @@ def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
     max_time : float, optional
         Per-session time limit (default :func:`run_session`'s).
     """
-    subjects, trials = int(subjects), int(trials)
-    if subjects < 1 or trials < 1:
-        raise TeleprimError(f"study: need at least 1 subject and 1 trial, got {subjects} and {trials}")
+    subjects = int(S.argument("subjects", subjects, S.Number(1, MAX_SESSIONS, integer=True)))
+    trials = int(S.argument("trials", trials, S.Number(1, MAX_SESSIONS, integer=True)))
+    if isinstance(modes, str):
+        raise TeleprimError(f"study: modes must be a list of modes, got {modes!r}")
     modes = tuple(modes)
     bad = [m for m in modes if m not in MODES or m == "autonomous"]
-    if bad or not modes:
-        raise TeleprimError(f"study: modes must be among human-only, human-sync, agent-sync, got {list(modes)}")
-    workers = (os.cpu_count() or 1) if workers is None else int(workers)
-    if workers < 1:
-        raise TeleprimError(f"study: workers must be >= 1, got {workers}")
+    if bad or not modes or len(set(modes)) != len(modes):
+        raise TeleprimError(f"study: modes must be distinct, among human-only, human-sync, agent-sync, got {list(modes)}")
+    if subjects * trials * len(modes) > MAX_SESSIONS:
+        raise TeleprimError(f"study: {subjects} subjects x {trials} trials x {len(modes)} modes is more than the "
+                            f"{MAX_SESSIONS} sessions allowed")
+    if not isinstance(rig, Rig):
+        raise TeleprimError(f"study: rig must be a Rig, got {type(rig).__name__}")
+    operator_axes = check_operator_axes(operator_axes, tuple(model.names))
+    if not operator_axes:
+        raise TeleprimError("study: operator_axes must name at least one of the model's DOFs")
+    seed = int(S.argument("seed (--seed)", seed, S.SEED))
+    workers = (os.cpu_count() or 1) if workers is None else int(
+        S.argument("workers", workers, S.Number(1, MAX_WORKERS, integer=True)))
+    if max_time is not None:
+        max_time = float(S.argument("max_time", max_time, S.Number(0, MAX_SESSION_STEPS * 1e-3, lo_open=True)))
+    if progress is not None and not callable(progress):
+        raise TeleprimError(f"study: progress must be a callable or None, got {type(progress).__name__}")
     subs = [draw_subject(seed, k) for k in range(subjects)]
     tasks = []
     for k in range(subjects):
@@ -203,7 +231,7 @@ def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
                 progress(i + 1, total)
     else:
         with ProcessPoolExecutor(max_workers=min(workers, total), initializer=_init_worker,
-                                 initargs=(model.to_dict(), rig.to_dict())) as pool:
+                                 initargs=(json_ready(model.to_dict()), rig.to_dict())) as pool:
             futures = {pool.submit(_run_trial, task): i for i, task in enumerate(tasks)}
             for n, fut in enumerate(as_completed(futures), start=1):
                 out[futures[fut]] = fut.result()

@@ -2,19 +2,22 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from teleprim.data.demos import Demo, check_same_dofs
+from teleprim import schema as S
+from teleprim.data.demos import Demo, check_same_dofs, load_demos
 from teleprim.dmp.phase import KINDS, Phase, make_phase
 from teleprim.dmp.transform import ALPHA_X, smooth_derivatives
 from teleprim.errors import TeleprimError
 from teleprim.learning.async_em import ALIGNMENTS, fit_async_em, initial_alignment
 from teleprim.learning.baselines import dtw_align, fit_aligned_gmm
 from teleprim.learning.features import TrainingSet, prepare, retime
-from teleprim.learning.model import METHODS, Primitive
+from teleprim.learning.model import MAX_GAIN, METHODS, Primitive
+from teleprim.numerics.gmm import MAX_COMPONENTS
 
 #: Default samples per demo after re-sampling.
 N_SAMPLES = 1000
@@ -79,8 +82,33 @@ def regularization(observed: Sequence[np.ndarray], phase: Phase) -> np.ndarray:
     return REG_RELATIVE * np.append(var, var_s)
 
 
+#: Most samples per demo after re-sampling. The sequence step's dynamic programme holds an
+#: n x n score matrix per demo (200 MB at 5000) and its cost grows as n^2: 4000 samples took
+#: 8x the initial-alignment time of 1000 and 5x the time per EM iteration (measured, 4 demos).
+MAX_SAMPLES = 5000
+#: Most re-sampled samples in one fit (demos x samples per demo): 100x the default 4 x 1000
+#: (about 100x its 5 s on 2 cores).
+MAX_TOTAL_SAMPLES = 400_000
+
+
+def _as_demos(demos: object) -> list[Demo]:
+    """``demos`` as a list of Demo; file paths among them are loaded (CSV or NPZ)."""
+    if isinstance(demos, (str, bytes, os.PathLike, Demo)):
+        raise TeleprimError(f"demos must be a list of Demo objects or demo files, got one {type(demos).__name__}")
+    try:
+        items = list(demos)  # type: ignore[call-overload]
+    except TypeError:
+        raise TeleprimError(f"demos must be a list of Demo objects or demo files, got {type(demos).__name__}") from None
+    for i, d in enumerate(items):
+        if not isinstance(d, (str, os.PathLike, Demo)):
+            raise TeleprimError(f"demos[{i}] must be a Demo or a demo file's path, got {type(d).__name__}")
+    paths = [d for d in items if not isinstance(d, Demo)]
+    loaded = iter(load_demos(paths)) if paths else iter(())
+    return [d if isinstance(d, Demo) else next(loaded) for d in items]
+
+
 def learn(
-    demos: Sequence[Demo],
+    demos: Sequence[Demo | str | os.PathLike[str]],
     kind: str = "rhythmic",
     method: str = "em",
     components: int | None = None,
@@ -99,8 +127,9 @@ def learn(
 
     Parameters
     ----------
-    demos : sequence of Demo
-        At least two, with the same DOF names.
+    demos : sequence of Demo or path
+        At least two, with the same DOF names; paths are loaded with
+        :func:`~teleprim.data.demos.load_demos`.
     kind : {"rhythmic", "discrete"}
     method : {"em", "dtw-gmr", "dtw-dmp"}
         ``"em"``: the asynchronous EM (align and encode at once). ``"dtw-gmr"`` and
@@ -137,6 +166,14 @@ def learn(
     Returns
     -------
     Primitive
+
+    Raises
+    ------
+    TeleprimError
+        Naming the argument: integers must be integers (``components=2.5`` is refused, not
+        truncated), ``components`` at most :data:`~teleprim.numerics.gmm.MAX_COMPONENTS`,
+        ``n_samples`` at most :data:`MAX_SAMPLES` (and :data:`MAX_TOTAL_SAMPLES` over all
+        demos), ``seed`` in ``[0, 2**32)``.
     """
     if kind not in KINDS:
         raise TeleprimError(f"--kind must be one of {', '.join(KINDS)}, not {kind!r}")
@@ -144,14 +181,27 @@ def learn(
         raise TeleprimError(f"--method must be one of {', '.join(METHODS)}, not {method!r}")
     if alignment not in ALIGNMENTS:
         raise TeleprimError(f"alignment must be one of {', '.join(ALIGNMENTS)}, not {alignment!r}")
-    demos = list(demos)
+    demos = _as_demos(demos)
     if len(demos) < 2:
         raise TeleprimError(f"learning needs at least two demonstrations, got {len(demos)}")
     check_same_dofs(demos)
-    if components is not None and components < 1:
-        raise TeleprimError(f"--components must be a positive integer, not {components}")
-    if n_samples < 20:
-        raise TeleprimError(f"n_samples must be at least 20, not {n_samples}")
+    if components is not None:
+        components = int(S.argument("components (--components)", components, S.Number(1, MAX_COMPONENTS, integer=True)))
+    n_samples = int(S.argument("n_samples (--samples)", n_samples, S.Number(20, MAX_SAMPLES, integer=True)))
+    if len(demos) * n_samples > MAX_TOTAL_SAMPLES:
+        raise TeleprimError(f"{len(demos)} demos x {n_samples} samples is more than the {MAX_TOTAL_SAMPLES} "
+                            f"samples one fit may hold: lower n_samples (--samples)")
+    seed = int(S.argument("seed (--seed)", seed, S.SEED))
+    max_iter = int(S.argument("max_iter", max_iter, S.Number(1, 10_000, integer=True)))
+    tol = float(S.argument("tol", tol, S.Number(0)))
+    window = float(S.argument("window", window, S.Number(0, 1e3, lo_open=True)))
+    alpha_x = float(S.argument("alpha_x", alpha_x, S.Number(0, MAX_GAIN, lo_open=True)))
+    if reference is not None:
+        reference = int(S.argument("reference (--reference)", reference, S.Number(0, integer=True)))
+    if retimed is not None:
+        retimed = bool(S.argument("retimed", retimed, S.Boolean()))
+    if progress is not None and not callable(progress):
+        raise TeleprimError(f"progress must be a callable or None, got {type(progress).__name__}")
     if retimed is None:
         retimed = method == "em" and alignment == "sequence"
     if retimed and method != "em":

@@ -119,10 +119,15 @@ class Primitive:
         return self._envelope
 
     def reproduce(self, **kwargs: Any):
-        """Autonomous rollout; see :func:`teleprim.learning.reproduce.rollout`."""
+        """Autonomous rollout; see :func:`teleprim.learning.reproduce.rollout`.
+
+        The arguments are checked first (:func:`check_reproduce_arguments`): a bad one raises
+        :class:`~teleprim.errors.TeleprimError` naming it, and so does a rollout of more than
+        :data:`~teleprim.learning.reproduce.MAX_ROLLOUT_STEPS` steps, before any work.
+        """
         from teleprim.learning.reproduce import rollout
 
-        return rollout(self, **kwargs)
+        return rollout(self, **check_reproduce_arguments(self, kwargs))
 
     # --- file format -------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -160,6 +165,66 @@ class Primitive:
     @classmethod
     def from_dict(cls, d: Any, source: str = "<dict>") -> Primitive:
         return _from_dict(d, source)
+
+
+#: Temporal scaling accepted by :meth:`Primitive.reproduce`: ``tau`` in ``[1/MAX_TAU, MAX_TAU]``.
+MAX_TAU = 1e3
+#: Largest rhythmic amplitude scaling (and smallest, as 1 / this) of a reproduction.
+MAX_AMPLITUDE_SCALE = 1e3
+
+
+def check_reproduce_arguments(model: Primitive, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Check the arguments of :meth:`Primitive.reproduce`; return them, converted.
+
+    ``start`` and ``goal``: ``n_dofs`` finite numbers within :func:`argument_range`; ``tau`` in
+    ``[1/MAX_TAU, MAX_TAU]``; ``dt``, ``cycles``, ``max_duration`` positive and finite, and
+    together at most :data:`~teleprim.learning.reproduce.MAX_ROLLOUT_STEPS` steps;
+    ``amplitude`` non-zero within ``MAX_AMPLITUDE_SCALE``; ``start_phase`` finite (discrete:
+    in ``(0, 1]``); ``start_samples`` an integer in [2, 100000]; ``feedback`` a boolean.
+    Other names are passed on unchanged.
+
+    Raises
+    ------
+    TeleprimError
+        Naming the argument.
+    """
+    from teleprim.learning.reproduce import MAX_ROLLOUT_STEPS
+
+    out = dict(kwargs)
+    D = model.n_dofs
+    low, high = argument_range(model)
+    for key in ("start", "goal"):
+        if out.get(key) is not None:
+            out[key] = S.vector(key, out[key], D, low, high)
+    positive = S.Number(0, lo_open=True)
+    for key, spec in (("tau", S.Number(1.0 / MAX_TAU, MAX_TAU)), ("dt", positive), ("cycles", positive),
+                      ("start_samples", S.Number(2, 100_000, integer=True)), ("feedback", S.Boolean())):
+        if key in out:
+            out[key] = S.argument(key, out[key], spec)
+    if out.get("max_duration") is not None:
+        out["max_duration"] = S.argument("max_duration", out["max_duration"], positive)
+    if out.get("start_phase") is not None:
+        spec = S.Number(-1e6, 1e6) if model.kind == "rhythmic" else S.Number(0, 1, lo_open=True)
+        out["start_phase"] = float(S.argument("start_phase", out["start_phase"], spec))
+    if "amplitude" in kwargs:
+        a = out["amplitude"]
+        scalar = np.ndim(a) == 0
+        amp = S.vector("amplitude", [a] * D if scalar else a, D, -MAX_AMPLITUDE_SCALE, MAX_AMPLITUDE_SCALE)
+        if np.any(np.abs(amp) < 1.0 / MAX_AMPLITUDE_SCALE):
+            raise TeleprimError(f"amplitude must be non-zero, at least {1.0 / MAX_AMPLITUDE_SCALE:g} in size")
+        out["amplitude"] = float(amp[0]) if scalar else amp
+    tau, dt = float(out.get("tau", 1.0)), float(out.get("dt", 0.01))
+    T = model.phase.duration / tau
+    if model.kind == "rhythmic":
+        span, what = float(out.get("cycles", 1.0)) * T, f"{out.get('cycles', 1.0):g} cycles of {T:g} s"
+    else:
+        span = float(out["max_duration"]) if out.get("max_duration") else 3.0 * T
+        what = f"up to {span:g} s"
+    steps = span / dt
+    if not steps <= MAX_ROLLOUT_STEPS:
+        raise TeleprimError(f"the reproduction would take {steps:.3g} steps ({what} at dt {dt:g} s), more than "
+                            f"the {MAX_ROLLOUT_STEPS} allowed: raise dt or lower cycles/duration")
+    return out
 
 
 def layout(method: str, n_dofs: int) -> dict[str, Any]:
@@ -290,12 +355,13 @@ def model_schema(kind: str) -> S.Object:
 MODEL_SCHEMA = model_schema("rhythmic")
 
 
-def extent(model: Primitive) -> tuple[np.ndarray, np.ndarray, float]:
+def extent(model: Primitive, with_parameters: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
     """The positions a model covers: per-DOF low and high, and the widest DOF's range.
 
-    From the GMM's position means (methods ``em``, ``dtw-gmr``); ``dtw-dmp`` has no
-    positions in its GMM and uses its start and goal. The width has a floor so that a model
-    whose positions barely move still has a scale.
+    From the GMM's position components, mean ± 3 standard deviations (methods ``em``,
+    ``dtw-gmr``); ``dtw-dmp`` has no positions in its GMM and uses its start and goal.
+    ``with_parameters`` widens it to the model's start and goal. The width has a floor so
+    that a model whose positions barely move still has a scale.
 
     Returns
     -------
@@ -303,13 +369,35 @@ def extent(model: Primitive) -> tuple[np.ndarray, np.ndarray, float]:
     width : float
     """
     pos = model.layout["position"]
-    P = model.gmm.means[:, pos] if pos else np.vstack([model.start, model.goal])
-    low, high = P.min(axis=0), P.max(axis=0)
+    if pos:
+        mu = model.gmm.means[:, pos]
+        sd = np.sqrt(model.gmm.covariances[:, pos, pos])
+        low, high = (mu - 3.0 * sd).min(axis=0), (mu + 3.0 * sd).max(axis=0)
+    else:
+        P = np.vstack([model.start, model.goal])
+        low, high = P.min(axis=0), P.max(axis=0)
+    if with_parameters:
+        low = np.minimum(low, np.minimum(model.start, model.goal))
+        high = np.maximum(high, np.maximum(model.start, model.goal))
     width = float(np.max(high - low))
-    scale = float(np.max(np.abs(P)))
-    if not pos:
-        width = max(width, float(np.max(np.abs(model.amplitude))) if model.kind == "discrete" else 0.0)
+    scale = float(np.max(np.abs(np.concatenate([low, high]))))
+    if not pos and model.kind == "discrete":
+        width = max(width, float(np.max(np.abs(model.amplitude))))
     return low, high, max(width, 1e-9 * scale, 1e-12)
+
+
+def argument_range(model: Primitive) -> tuple[np.ndarray, np.ndarray]:
+    """Where new starts and goals may lie: the :func:`extent` (with the model's start and
+    goal) widened by :data:`ARGUMENT_MARGIN` times the larger of its width, its distance
+    from the origin and 1 (a DOF that never moved still accepts a new goal).
+
+    Returns
+    -------
+    low, high : array, shape (n_dofs,)
+    """
+    low, high, width = extent(model, with_parameters=True)
+    scale = max(width, float(np.max(np.abs(np.concatenate([low, high])))), 1.0)
+    return low - ARGUMENT_MARGIN * scale, high + ARGUMENT_MARGIN * scale
 
 
 def _outside(v: np.ndarray, low: np.ndarray, high: np.ndarray, margin: float) -> int | None:

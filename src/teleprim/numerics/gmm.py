@@ -624,9 +624,11 @@ class GMM:
 
 _DICT_KEYS = ("priors", "means", "covariances", "circular")
 
-#: Most components a GMM read from a dict (a model file) may have. A rollout step costs
-#: about 1.5 us per component; with K = 2000 a default reproduction takes under a second.
-MAX_COMPONENTS = 2000
+#: Most components a GMM read from a dict (a model file) may have, and that learning fits.
+#: Reproduction's cost grows with K: a default rollout (1228 steps) took 2.0 s at K = 80,
+#: 2.9 s at 400 and 18.8 s at 2000 on the 2-core machine under a load of 10 (measured with
+#: the components of a learned model repeated); learning's own rule stays within [10, 100].
+MAX_COMPONENTS = 1000
 #: Largest condition number of a component's correlation matrix (its covariance with unit
 #: variances). Learned models reach about 1e4 (covariances regularised by 1e-4 of the data's
 #: variance); beyond 1e12 Cholesky solves lose most of their digits.

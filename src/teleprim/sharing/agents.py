@@ -24,6 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from teleprim.dmp.transform import DmpIntegrator
+from teleprim.errors import TeleprimError
 from teleprim.learning.reproduce import BAND, ForcingField, make_frame
 from teleprim.numerics.gmm import wrap_phase
 from teleprim.sharing.clock import ClockEstimator
@@ -67,7 +68,7 @@ class _Agent:
         self.compiled = bool(compiled) and model.has_position
         self.operator_dofs = np.array(sorted(model.dof_index(a) for a in operator_axes), dtype=int)
         if len(set(self.operator_dofs.tolist())) != len(self.operator_dofs):
-            raise ValueError("operator axes repeat")
+            raise TeleprimError(f"operator_axes {list(operator_axes)} repeat an axis")
         self.agent_mask = np.ones(model.n_dofs, dtype=bool)
         self.agent_mask[self.operator_dofs] = False
         self._follow = ~self.agent_mask

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from teleprim import schema as sch
 from teleprim.errors import TeleprimError
 from teleprim.sharing.agents import (
     AgentSynchronized,
@@ -129,6 +130,35 @@ class SessionResult:
         }
 
 
+#: Most control steps of one session, checked before it starts. A step costs about 37 us
+#: (a 20 s trial runs in 0.75 s) and its recorded row about 100 bytes for 3 DOFs: 5 million
+#: steps (83 min at 1 kHz) take ~3 min and ~0.5 GB.
+MAX_SESSION_STEPS = 5_000_000
+#: Shortest control period (s); the slave refuses periods above 10 ms.
+MIN_DT = 1e-5
+
+
+def check_operator_axes(operator_axes: object, names: tuple[str, ...]) -> tuple[str, ...]:
+    """The operator's axes as a tuple of distinct DOF names of the model.
+
+    Raises
+    ------
+    TeleprimError
+        If it is not a sequence of strings, repeats an axis or names one the model lacks.
+    """
+    if isinstance(operator_axes, str) or not isinstance(operator_axes, (list, tuple)):
+        raise TeleprimError(f"operator_axes must be a list of DOF names, got {sch.describe_value(operator_axes)}")
+    axes = tuple(operator_axes)
+    if not all(isinstance(a, str) for a in axes):
+        raise TeleprimError(f"operator_axes must hold DOF names (strings), got {list(axes)}")
+    if len(set(axes)) != len(axes):
+        raise TeleprimError(f"operator_axes {list(axes)} repeat an axis")
+    unknown = [a for a in axes if a not in names]
+    if unknown:
+        raise TeleprimError(f"operator axes {list(axes)} must be among the model's DOFs {list(names)}")
+    return axes
+
+
 def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveOperator | None = None,
                 operator_axes: tuple[str, ...] = ("y",), autonomous_after: float | None = None,
                 dt: float = 1e-3, max_time: float | None = None, seed: int = 0,
@@ -167,20 +197,42 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
         raise TeleprimError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     names = tuple(model.names)
     D = len(names)
+    if not isinstance(rig, Rig):
+        raise TeleprimError(f"rig must be a Rig, got {type(rig).__name__}")
+    if operator is not None and not isinstance(operator, (ReplayOperator, ReactiveOperator)):
+        raise TeleprimError(f"operator must be a ReplayOperator or a ReactiveOperator, got {type(operator).__name__}")
     if mode != "autonomous" and operator is None:
         raise TeleprimError(f"mode {mode} needs an operator")
-    if mode in ("agent-sync", "human-sync"):
-        unknown = [a for a in operator_axes if a not in names]
-        if unknown or not operator_axes:
-            raise TeleprimError(f"operator axes {list(operator_axes)} must be among the model's DOFs {list(names)}")
-    if autonomous_after is not None and not (0.0 <= autonomous_after <= 1.0):
-        raise TeleprimError(f"autonomous_after must be a fraction in [0, 1], got {autonomous_after}")
+    operator_axes = check_operator_axes(operator_axes, names)
+    if mode in ("agent-sync", "human-sync") and not operator_axes:
+        raise TeleprimError(f"operator_axes must name at least one of the model's DOFs {list(names)}")
+    if autonomous_after is not None:
+        autonomous_after = float(sch.argument("autonomous_after", autonomous_after, sch.Number(0, 1)))
+    dt = float(sch.argument("dt", dt, sch.Number(MIN_DT, 0.01)))
+    seed = int(sch.argument("seed (--seed)", seed, sch.SEED))
+    velocity_limit = float(sch.argument("velocity_limit", velocity_limit, sch.Number(0, 1e6, lo_open=True)))
+    if tracking_threshold is not None:
+        tracking_threshold = float(sch.argument("tracking_threshold", tracking_threshold, sch.Number(0, lo_open=True)))
+    if max_time is not None:
+        max_time = float(sch.argument("max_time", max_time, sch.Number(0, lo_open=True)))
+    if agent_options is not None and not isinstance(agent_options, dict):
+        raise TeleprimError(f"agent_options must be a dict, got {type(agent_options).__name__}")
     rng = np.random.default_rng(seed)
     learned_T = float(model.phase.duration)
     replay = isinstance(operator, ReplayOperator)
     span = operator.duration if replay else learned_T
     max_time = float(max_time) if max_time is not None else 3.0 * max(span, learned_T) + 5.0
-    x0 = np.asarray(start, dtype=float) if start is not None else (operator.start if replay else np.array(model.start, float))
+    if not max_time / dt <= MAX_SESSION_STEPS:
+        # Checked before anything is allocated: the run's arrays hold max_time / dt rows.
+        why = (f"; the replay at speed {operator.speed:g} lasts {span:.3g} s" if replay else "")
+        raise TeleprimError(f"the session could last {max_time:.3g} s, {max_time / dt:.3g} control steps at "
+                            f"dt {dt:g} s, more than the {MAX_SESSION_STEPS} allowed{why}")
+    if start is not None:
+        from teleprim.learning.model import argument_range
+
+        x0 = sch.vector("start", start, D, *argument_range(model))
+    else:
+        x0 = operator.start if replay else np.array(model.start, float)
 
     slave = MujocoSlave(rig, names, x0, dt=dt, velocity_limit=1.2 * velocity_limit)
     agent = None
@@ -266,4 +318,5 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
         learned_rate=abs(float(model.phase.rate(model.phase.start))), settings=settings)
 
 
-__all__ = ["MODES", "TRACKING_THRESHOLD", "VELOCITY_LIMIT", "SessionResult", "run_session"]
+__all__ = ["MAX_SESSION_STEPS", "MODES", "TRACKING_THRESHOLD", "VELOCITY_LIMIT", "SessionResult",
+           "check_operator_axes", "run_session"]
