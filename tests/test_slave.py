@@ -286,6 +286,7 @@ def test_bad_step_and_reset_input(slave):
 
 
 def test_holes_too_close_for_the_plate():
-    rig = Rig(holes=[[0.0, 0.0], [10.0, 0.0]])
-    with pytest.raises(TeleprimError, match="holes 0 and 1 are 10 mm apart"):
+    # 13 mm apart: a valid rig (holes of 6 mm radius do not overlap), too tight for the plate.
+    rig = Rig(holes=[[0.0, 0.0], [13.0, 0.0]])
+    with pytest.raises(TeleprimError, match="holes 0 and 1 are 13 mm apart"):
         MujocoSlave(rig, NAMES, [0.0, 10.0, 0.0])

@@ -113,6 +113,9 @@ def make_phase(kind: str, duration: float, **kwargs: float) -> Phase:
 #: Longest duration of a canonical system, seconds (11.6 days): longer is not a movement, and
 #: a rollout's step count grows with it.
 MAX_DURATION = 1e6
+#: Shortest duration, seconds: below, the clock's rate (2π / duration) is no movement either
+#: and a denormal duration makes it infinite.
+MIN_DURATION = 1e-3
 #: Smallest ``s_end`` of a discrete phase: ``alpha_s = -ln(s_end) / duration`` stays below
 #: 28 / duration.
 MIN_S_END = 1e-12
@@ -137,8 +140,8 @@ def phase_from_dict(d: dict) -> Phase:
     Raises
     ------
     ValueError
-        Naming the key at fault: an unknown kind or key, a duration that is not a positive
-        number of at most :data:`MAX_DURATION` seconds, an ``s_end`` outside
+        Naming the key at fault: an unknown kind or key, a duration that is not a number
+        in ``[MIN_DURATION, MAX_DURATION]`` seconds, an ``s_end`` outside
         ``[MIN_S_END, 1)``.
     """
     if not isinstance(d, dict):
@@ -150,8 +153,9 @@ def phase_from_dict(d: dict) -> Phase:
     if unknown:
         raise ValueError(f"unknown key {unknown[0]!r} for a {kind} phase (known: {', '.join(_KEYS[kind])})")
     duration = _real(d.get("duration"))
-    if duration is None or not 0 < duration <= MAX_DURATION:
-        raise ValueError(f"duration must be a positive number <= {MAX_DURATION:g} s, got {d.get('duration')!r}")
+    if duration is None or not MIN_DURATION <= duration <= MAX_DURATION:
+        raise ValueError(f"duration must be a number in [{MIN_DURATION:g}, {MAX_DURATION:g}] s, "
+                         f"got {d.get('duration')!r}")
     if kind == "rhythmic":
         return RhythmicPhase(duration=duration)
     s_end = _real(d.get("s_end", 0.01))

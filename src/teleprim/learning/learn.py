@@ -10,7 +10,7 @@ import numpy as np
 
 from teleprim import schema as S
 from teleprim.data.demos import Demo, check_same_dofs, load_demos
-from teleprim.dmp.phase import KINDS, Phase, make_phase
+from teleprim.dmp.phase import KINDS, MAX_DURATION, MIN_DURATION, Phase, make_phase
 from teleprim.dmp.transform import ALPHA_X, smooth_derivatives
 from teleprim.errors import TeleprimError
 from teleprim.learning.async_em import ALIGNMENTS, fit_async_em, initial_alignment
@@ -219,7 +219,12 @@ def learn(
     K = components if components is not None else default_components(training)
     if K > n_samples // 2:
         raise TeleprimError(f"--components {K} is too many for {n_samples} samples per demo")
-    phase = make_phase(kind, training.durations[training.reference])
+    duration = float(training.durations[training.reference])
+    if not MIN_DURATION <= duration <= MAX_DURATION:
+        # The model file could not hold it (see teleprim.dmp.phase).
+        raise TeleprimError(f"{demos[training.reference].source}: the reference demo lasts {duration:g} s; "
+                            f"a movement must last {MIN_DURATION:g} to {MAX_DURATION:g} s")
+    phase = make_phase(kind, duration)
     observed = training.observed
     reg = regularization(observed, phase)
     D = len(training.names)

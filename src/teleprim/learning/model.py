@@ -16,7 +16,14 @@ import numpy as np
 
 from teleprim import io as tio
 from teleprim import schema as S
-from teleprim.dmp.phase import KINDS, MAX_DURATION, MIN_S_END, Phase, phase_from_dict
+from teleprim.dmp.phase import (
+    KINDS,
+    MAX_DURATION,
+    MIN_DURATION,
+    MIN_S_END,
+    Phase,
+    phase_from_dict,
+)
 from teleprim.errors import TeleprimError
 from teleprim.numerics.gmm import GMM, MAX_COMPONENTS
 from teleprim.numerics.stacked import StackedRegressor
@@ -177,7 +184,8 @@ def check_reproduce_arguments(model: Primitive, kwargs: dict[str, Any]) -> dict[
     """Check the arguments of :meth:`Primitive.reproduce`; return them, converted.
 
     ``start`` and ``goal``: ``n_dofs`` finite numbers within :func:`argument_range`; ``tau`` in
-    ``[1/MAX_TAU, MAX_TAU]``; ``dt``, ``cycles``, ``max_duration`` positive and finite, and
+    ``[1/MAX_TAU, MAX_TAU]``; ``dt``, ``cycles``, ``max_duration`` positive and finite, ``dt``
+    at most the movement's duration / tau, and
     together at most :data:`~teleprim.learning.reproduce.MAX_ROLLOUT_STEPS` steps;
     ``amplitude`` non-zero within ``MAX_AMPLITUDE_SCALE``; ``start_phase`` finite (discrete:
     in ``(0, 1]``); ``start_samples`` an integer in [2, 100000]; ``feedback`` a boolean.
@@ -220,6 +228,8 @@ def check_reproduce_arguments(model: Primitive, kwargs: dict[str, Any]) -> dict[
     else:
         span = float(out["max_duration"]) if out.get("max_duration") else 3.0 * T
         what = f"up to {span:g} s"
+    if dt > T:
+        raise TeleprimError(f"dt {dt:g} s is longer than the movement ({T:g} s at tau {tau:g})")
     steps = span / dt
     if not steps <= MAX_ROLLOUT_STEPS:
         raise TeleprimError(f"the reproduction would take {steps:.3g} steps ({what} at dt {dt:g} s), more than "
@@ -272,6 +282,7 @@ ARGUMENT_MARGIN = 100.0
 MAX_GAIN = 1e4
 
 _GAIN = S.Number(0, MAX_GAIN, lo_open=True)
+_DURATION = S.Number(MIN_DURATION, MAX_DURATION)
 _VEC = S.Numbers(("D",), -MAX_MAGNITUDE, MAX_MAGNITUDE)
 _SERIES = S.Array(S.Either((S.Number(), S.Null())), max_len=1_000_000)
 _INT = S.Number(0, 2**63, integer=True)
@@ -307,9 +318,9 @@ TRAINING_SCHEMA = S.Object({k: S.Field(v, required=False) for k, v in {
 
 _PHASE_SCHEMAS = {
     "rhythmic": S.Object({"kind": S.Field(S.String(("rhythmic",))),
-                          "duration": S.Field(S.Number(0, MAX_DURATION, lo_open=True))}),
+                          "duration": S.Field(_DURATION)}),
     "discrete": S.Object({"kind": S.Field(S.String(("discrete",))),
-                          "duration": S.Field(S.Number(0, MAX_DURATION, lo_open=True)),
+                          "duration": S.Field(_DURATION),
                           "s_end": S.Field(S.Number(MIN_S_END, 1, hi_open=True), required=False)}),
 }
 
@@ -422,10 +433,12 @@ def validate_model(model: Primitive) -> str | None:
                 return (f"dmp.{key}[{i}] = {getattr(model, key)[i]:g} is outside the model's positions "
                         f"[{low[i]:g}, {high[i]:g}] widened by {FILE_MARGIN:g} x their range")
     amp = np.abs(model.amplitude)
-    limit = max(1.0, (1.0 + 2.0 * FILE_MARGIN) * width)
-    if np.any(amp == 0) or np.any(amp > limit):
-        i = int(np.argmax((amp == 0) | (amp > limit)))
-        return f"dmp.amplitude[{i}] must be non-zero and at most {limit:g} in size, got {model.amplitude[i]:g}"
+    # Learned amplitudes are 1 or a demo's start-to-goal distance, far above this floor.
+    floor, limit = min(1.0, 1e-6 * width), max(1.0, (1.0 + 2.0 * FILE_MARGIN) * width)
+    if np.any(amp < floor) or np.any(amp > limit):
+        i = int(np.argmax((amp < floor) | (amp > limit)))
+        return (f"dmp.amplitude[{i}] must be between {floor:g} and {limit:g} in size, "
+                f"got {model.amplitude[i]:g}")
     return None
 
 
