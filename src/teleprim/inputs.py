@@ -15,9 +15,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from teleprim.errors import TeleprimError
 
@@ -108,27 +111,27 @@ def read_text(path: str | os.PathLike[str], kind: str, max_bytes: int | None = N
         raise TeleprimError(f"{path}: not a UTF-8 text file") from None
 
 
+#: A complete JSON string literal (escapes included).
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.DOTALL)
+
+
 def json_depth(text: str) -> int:
-    """Deepest nesting of ``[`` and ``{`` in JSON text, ignoring brackets inside strings."""
-    depth = deepest = 0
-    in_string = escaped = False
-    for ch in text:
-        if in_string:
-            if escaped:
-                escaped = False
-            elif ch == "\\":
-                escaped = True
-            elif ch == '"':
-                in_string = False
-        elif ch == '"':
-            in_string = True
-        elif ch in "[{":
-            depth += 1
-            if depth > deepest:
-                deepest = depth
-        elif ch in "]}":
-            depth -= 1
-    return deepest
+    """Deepest nesting of ``[`` and ``{`` in JSON text, ignoring brackets inside strings.
+
+    Vectorised (a regex drops the strings, numpy sums the brackets): a character loop in
+    Python took 16 s on a 59 MB model file. Text after an unterminated string is ignored,
+    as inside a string.
+    """
+    bare = _JSON_STRING.sub("0", text)
+    quote = bare.find('"')
+    if quote >= 0:
+        bare = bare[:quote]
+    b = np.frombuffer(bare.encode("utf-8", "surrogatepass"), dtype=np.uint8)
+    where = np.flatnonzero((b == 0x5B) | (b == 0x7B) | (b == 0x5D) | (b == 0x7D))  # [ { ] }
+    if where.size == 0:
+        return 0
+    step = np.where((b[where] == 0x5B) | (b[where] == 0x7B), 1, -1)
+    return max(int(np.cumsum(step).max()), 0)
 
 
 def _reject_constant(name: str) -> Any:
