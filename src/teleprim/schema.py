@@ -16,6 +16,7 @@ dependency.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import numbers
@@ -295,18 +296,25 @@ def _check_numbers(value: Any, spec: Numbers, path: str, ctx: Context) -> np.nda
     words = spec.describe(shape)
 
     def walk(v: Any, depth: int, where: str) -> None:
-        # Only lists are walked here; the leaves' types are checked a row at a time.
+        # The slow path, for a message: where the first misfit is.
         if not isinstance(v, list) or len(v) != shape[depth]:
             raise Invalid(path, words, f"{describe_value(v)} at {where or 'the top'}", raw=True)
-        if depth + 1 < len(shape):
-            for i, row in enumerate(v):
-                walk(row, depth + 1, f"{where}[{i}]")
-        elif not all(type(x) is float or type(x) is int for x in v):  # fast path first
-            for j, x in enumerate(v):
-                if not is_number(x):
-                    raise Invalid(path, words, f"{describe_value(x)} at {where}[{j}]", raw=True)
+        for i, x in enumerate(v):
+            if depth + 1 < len(shape):
+                walk(x, depth + 1, f"{where}[{i}]")
+            elif not is_number(x):
+                raise Invalid(path, words, f"{describe_value(x)} at {where}[{i}]", raw=True)
 
-    walk(value, 0, "")
+    # Fast path: every level a list of the right length, the leaves plain ints and floats
+    # (numpy would turn true into 1.0 and "2" into 2.0); checked level by level in C loops.
+    level, fits = [value], True
+    for n in shape:
+        if not all(type(v) is list and len(v) == n for v in level):
+            fits = False
+            break
+        level = list(itertools.chain.from_iterable(level))
+    if not fits or not set(map(type, level)) <= {float, int}:
+        walk(value, 0, "")
     try:
         arr = np.array(value, dtype=float)
     except OverflowError:  # an integer too large for a float

@@ -285,7 +285,7 @@ _GAIN = S.Number(0, MAX_GAIN, lo_open=True)
 _DURATION = S.Number(MIN_DURATION, MAX_DURATION)
 _VEC = S.Numbers(("D",), -MAX_MAGNITUDE, MAX_MAGNITUDE)
 _SERIES = S.Array(S.Either((S.Number(), S.Null())), max_len=1_000_000)
-_INT = S.Number(0, 2**63, integer=True)
+_INT = S.Number(0, 10**9, integer=True)
 _PER_DEMO = S.Array(S.Numbers((None,), -1e12, 1e12, max_len=10_000_000), max_len=MAX_DEMOS)
 
 #: What :func:`learn` records in ``training``; every key optional, nothing else allowed.
@@ -306,7 +306,7 @@ TRAINING_SCHEMA = S.Object({k: S.Field(v, required=False) for k, v in {
     "backward_steps": S.Array(_INT, max_len=MAX_DEMOS),
     "fit_seconds": S.Either((S.Number(0), S.Null())),
     "settings": S.Object({k: S.Field(v, required=False) for k, v in {
-        "seed": S.Number(0, 2**64, integer=True),
+        "seed": S.Number(integer=True),  # recorded only; older versions took any integer
         "tol": S.Number(0),
         "max_iter": _INT,
         "window": S.Number(0, lo_open=True),
