@@ -517,11 +517,16 @@ def small_model_text(discrete) -> str:
     return discrete.to_json()
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(seed=st.integers(0, 2**31), op=st.sampled_from(["replace", "delete", "add", "nest"]),
-       value=st.sampled_from(HOSTILE_VALUES))
-def test_structured_mutations_hold_the_contract(tmp_path, small_model_text, seed, op, value):
-    d = json.loads(small_model_text)
+@pytest.fixture(scope="module")
+def model_texts(discrete, rhythmic) -> dict[str, str]:
+    return {"discrete": discrete.to_json(), "rhythmic": rhythmic.to_json()}
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(kind=st.sampled_from(["discrete", "rhythmic"]), seed=st.integers(0, 2**31),
+       op=st.sampled_from(["replace", "delete", "add", "nest"]), value=st.sampled_from(HOSTILE_VALUES))
+def test_structured_mutations_hold_the_contract(tmp_path, model_texts, kind, seed, op, value):
+    d = json.loads(model_texts[kind])
     rng = random.Random(seed)
     paths = [p for p, _ in _paths(d) if p]
     path = paths[rng.randrange(len(paths))]
@@ -543,10 +548,14 @@ def test_structured_mutations_hold_the_contract(tmp_path, small_model_text, seed
     _check_contract(json.dumps(d), tmp_path)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(flips=st.lists(st.tuples(st.floats(0, 1, exclude_max=True), st.integers(0, 255)), min_size=1, max_size=8))
-def test_byte_mutations_hold_the_contract(tmp_path, small_model_text, flips):
-    data = bytearray(small_model_text.encode())
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(kind=st.sampled_from(["discrete", "rhythmic"]),
+       flips=st.lists(st.tuples(st.floats(0, 1, exclude_max=True),
+                                # digits and signs as often as any byte: a changed number still parses
+                                st.one_of(st.integers(0, 255), st.sampled_from(b"0123456789-+.eE"))),
+                      min_size=1, max_size=8))
+def test_byte_mutations_hold_the_contract(tmp_path, model_texts, kind, flips):
+    data = bytearray(model_texts[kind].encode())
     for where, byte in flips:
         data[int(where * len(data))] = byte
     _check_contract(bytes(data), tmp_path)
