@@ -22,10 +22,10 @@ BAND = 2.0
 #: Fraction of the DMP's spring that position feedback must leave in place.
 STIFFNESS_FLOOR = 0.5
 #: Most integration steps of one rollout, checked before it starts
-#: (:func:`teleprim.learning.model.check_reproduce_arguments`). A step keeps ~0.5 kB of
-#: Python objects and costs 10-20 us: at most ~250 MB and ~10 s. One 12 s cycle at 1 kHz is
-#: 12,000 steps.
-MAX_ROLLOUT_STEPS = 500_000
+#: (:func:`teleprim.learning.model.check_reproduce_arguments`). Measured on the 2-core
+#: machine under a load of 9.5: 140 us and 524 bytes (traced peak) per step, so at most about
+#: 30 s and 100 MB. One 12 s cycle at 1 kHz is 12,000 steps.
+MAX_ROLLOUT_STEPS = 200_000
 
 
 @dataclass
