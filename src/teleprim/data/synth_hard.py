@@ -282,11 +282,14 @@ def _one_hard_demo(rng: np.random.Generator, duration: float, rate: float, label
         X[:, col] += np.where(on_travel, _bump(w), 0.0) * drift
     X += rng.normal(0.0, NOISE_STD, X.shape)
 
-    # Piece p runs over demo times where the active clock is in [starts[p], starts[p+1]].
-    def demo_time(active: float) -> float:
+    # Piece i covers the samples whose active clock is in [starts[i], starts[i + 1]].
+    def first(active: float) -> float:
         return float(t[min(int(np.searchsorted(tau, active, side="left")), n)])
 
-    retries = [Retry(p.kind, p.hole, demo_time(starts[i]), demo_time(starts[i + 1]), p.u0)
+    def last(active: float) -> float:
+        return float(t[max(int(np.searchsorted(tau, active, side="right")) - 1, 0)])
+
+    retries = [Retry(p.kind, p.hole, first(starts[i]), last(starts[i + 1]), p.u0)
                for i, p in enumerate(pieces) if p.retry]
     return Demo(t=t, X=X, names=NAMES, source=label), u, {**info, "retries": retries}
 
