@@ -49,6 +49,7 @@ import numpy as np
 from scipy.optimize import isotonic_regression
 
 from teleprim.dmp.phase import Phase
+from teleprim.numerics.compiled_em import monotone_path as _monotone_path
 from teleprim.numerics.gmm import (
     GMM,
     TWO_PI,
@@ -140,8 +141,26 @@ def monotone_path(log_score: np.ndarray, anchored: bool = True) -> np.ndarray:
     """Grid index per sample of the non-decreasing path of highest total score.
 
     Solves ``max sum_t log_score[t, g_t]`` subject to ``g_0 <= g_1 <= ...`` by dynamic
-    programming; each row needs only a running maximum, so the cost is O(n G) in numpy.
-    (DTW libraries take series, not a probabilistic local score, hence this small routine.)
+    programming; each row needs only a running maximum, so the cost is O(n G). (DTW libraries
+    take series, not a probabilistic local score, hence this small routine.) Compiled
+    (:func:`teleprim.numerics.compiled_em.monotone_path`); :func:`monotone_path_numpy` is its
+    twin.
+
+    Parameters
+    ----------
+    log_score : array, shape (n_samples, G)
+    anchored : bool
+        Force the path to start at grid index 0 and end at ``G - 1``.
+
+    Returns
+    -------
+    path : array of int, shape (n_samples,)
+    """
+    return _monotone_path(np.ascontiguousarray(log_score, dtype=float), bool(anchored))
+
+
+def monotone_path_numpy(log_score: np.ndarray, anchored: bool = True) -> np.ndarray:
+    """Numpy twin of :func:`monotone_path`: one running maximum per row.
 
     Parameters
     ----------

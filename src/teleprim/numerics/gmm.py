@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
+from teleprim.numerics.compiled_em import estep_pruned, mstep_moments
+
 TWO_PI = 2.0 * np.pi
 _LOG_2PI = np.log(TWO_PI)
 
@@ -234,6 +236,7 @@ def estep(
     prec_chol: np.ndarray,
     circular_mask: np.ndarray | None = None,
     prune: tuple[int, np.ndarray] | None = None,
+    compiled: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Responsibilities and per-sample log-likelihoods, in log space.
 
@@ -242,6 +245,9 @@ def estep(
     prune : (dim, var_dim), optional
         Skip negligible pairs by the bound along ``dim`` (see :func:`log_gaussian_pruned`);
         ``var_dim`` holds each component's variance along it.
+    compiled : bool
+        With ``prune``, use the compiled kernel
+        (:func:`teleprim.numerics.compiled_em.estep_pruned`); False runs its numpy twin.
 
     Returns
     -------
@@ -250,6 +256,11 @@ def estep(
     """
     with np.errstate(divide="ignore"):
         log_w = np.log(priors)
+    if prune is not None and compiled:
+        circ = np.zeros(X.shape[1], dtype=bool) if circular_mask is None else circular_mask
+        return estep_pruned(np.ascontiguousarray(X, dtype=float), log_w, np.ascontiguousarray(means),
+                            np.ascontiguousarray(prec_chol), np.asarray(prune[1], dtype=float),
+                            int(prune[0]), np.asarray(circ, dtype=bool), PRUNE_MARGIN)
     if prune is not None:
         weighted = log_gaussian_pruned(X, log_w, means, prec_chol, prune[1], prune[0], circular_mask)
     else:
@@ -290,6 +301,7 @@ def mstep(
     sample_weight: np.ndarray | None = None,
     extra_cov: np.ndarray | None = None,
     sparse: bool = False,
+    compiled: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Maximisation step of EM for a full-covariance GMM.
 
@@ -307,8 +319,11 @@ def mstep(
         (the expected-second-moment terms of EM with missing data); added before
         normalisation.
     sparse : bool
-        Accumulate covariances component by component over samples with non-zero
-        responsibility (fast when most are zero, as after a pruned E-step).
+        Accumulate over samples with non-zero responsibility only (fast when most are zero,
+        as after a pruned E-step), in the compiled kernel
+        (:func:`teleprim.numerics.compiled_em.mstep_moments`).
+    compiled : bool
+        With ``sparse``, False runs the kernel's numpy twin.
 
     Returns
     -------
@@ -320,6 +335,13 @@ def mstep(
     if circular_mask is None:
         circular_mask = np.zeros(n_dims, dtype=bool)
     w = resp if sample_weight is None else resp * sample_weight[:, None]
+    if sparse and compiled:
+        nk, means, covariances = mstep_moments(np.ascontiguousarray(X, dtype=float),
+                                               np.ascontiguousarray(w, dtype=float),
+                                               np.asarray(circular_mask, dtype=bool))
+        if extra_cov is not None:
+            covariances += extra_cov / nk[:, None, None]
+        return nk / nk.sum(), means, regularize(covariances, reg)
     nk = w.sum(axis=0) + 10.0 * np.finfo(float).eps
     priors = nk / nk.sum()
     means = (w.T @ X) / nk[:, None]

@@ -1,0 +1,258 @@
+"""Compiled kernels of the EM's inner loops (numba).
+
+The EM over ``[forcing terms, positions, phase]`` spends its time in the pruned E-step, the
+sparse M-step and the monotone dynamic programme. In numpy the pruned E-step needs an
+``argpartition`` over every (sample, component) pair and a gather per component, which cost
+more than the arithmetic they save; in a loop the bound, the candidates and the exact
+densities of the few surviving components are computed sample by sample, without the
+intermediate arrays. Each kernel has a numpy twin that stays the reference and that the
+tests compare it with:
+
+- :func:`estep_pruned`: :func:`teleprim.numerics.gmm.log_gaussian_pruned` followed by the
+  normalisation of :func:`teleprim.numerics.gmm.estep`;
+- :func:`mstep_moments`: the sparse branch of :func:`teleprim.numerics.gmm.mstep`;
+- :func:`monotone_path`: :func:`teleprim.learning.async_em.monotone_path_numpy`.
+
+Compiled on first use and cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+TWO_PI = 2.0 * math.pi
+_LOG_2PI = math.log(TWO_PI)
+
+
+@njit(cache=True)
+def _wrap(a):  # pragma: no cover
+    # The same rounding as numerics.gmm.wrap_angle (a - 2 pi round(a / 2 pi)).
+    return a - TWO_PI * np.round(a / TWO_PI)
+
+
+@njit(cache=True)
+def _exact(x, mean, prec, circ, diff, log_peak):  # pragma: no cover
+    """``log_peak - maha / 2`` of one sample under one component (``prec`` upper triangular)."""
+    d = x.shape[0]
+    for j in range(d):
+        v = x[j] - mean[j]
+        diff[j] = _wrap(v) if circ[j] else v
+    maha = 0.0
+    for j in range(d):
+        y = 0.0
+        for i in range(j + 1):  # L^-T is upper triangular: rows i <= j only
+            y += diff[i] * prec[i, j]
+        maha += y * y
+    return log_peak - 0.5 * maha
+
+
+@njit(cache=True)
+def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  # pragma: no cover
+    """Responsibilities and log-likelihoods, skipping pairs that provably do not matter.
+
+    The pruning rule is :func:`teleprim.numerics.gmm.log_gaussian_pruned`'s: a component whose
+    bound along ``dim`` lies ``margin`` below the best exact density among the sample's three
+    highest-bound components is skipped (its responsibility is exactly 0).
+
+    Parameters
+    ----------
+    X : array, shape (n, d)
+    log_priors : array, shape (K,)
+    means : array, shape (K, d)
+    prec_chol : array, shape (K, d, d)
+        ``L^{-T}`` of each covariance.
+    var_dim : array, shape (K,)
+        Each component's variance along ``dim``.
+    dim : int
+    circ : array of bool, shape (d,)
+    margin : float
+
+    Returns
+    -------
+    resp : array, shape (n, K)
+    log_lik : array, shape (n,)
+    """
+    n, d = X.shape
+    K = means.shape[0]
+    log_peak = np.empty(K)
+    for k in range(K):
+        s = 0.0
+        for j in range(d):
+            s += math.log(prec_chol[k, j, j])
+        log_peak[k] = log_priors[k] - 0.5 * d * _LOG_2PI + s
+    resp = np.zeros((n, K))
+    log_lik = np.empty(n)
+    bound = np.empty(K)
+    w = np.empty(K)
+    diff = np.empty(d)
+    n_cand = min(3, K)
+    cand = np.empty(n_cand, dtype=np.int64)
+    for i in range(n):
+        x = X[i]
+        for k in range(K):
+            dj = x[dim] - means[k, dim]
+            if circ[dim]:
+                dj = _wrap(dj)
+            bound[k] = log_peak[k] - 0.5 * dj * dj / var_dim[k]
+        # The n_cand highest bounds, by insertion into a short sorted list.
+        for c in range(n_cand):
+            cand[c] = -1
+        for k in range(K):
+            b = bound[k]
+            for c in range(n_cand):
+                if cand[c] < 0 or b > bound[cand[c]]:
+                    for e in range(n_cand - 1, c, -1):
+                        cand[e] = cand[e - 1]
+                    cand[c] = k
+                    break
+        best = -np.inf
+        for c in range(n_cand):
+            k = cand[c]
+            v = _exact(x, means[k], prec_chol[k], circ, diff, log_peak[k])
+            best = max(best, v)
+        thr = best - margin
+        top = -np.inf
+        for k in range(K):
+            if bound[k] >= thr:
+                w[k] = _exact(x, means[k], prec_chol[k], circ, diff, log_peak[k])
+            else:
+                w[k] = -np.inf
+            top = max(top, w[k])
+        if not math.isfinite(top):
+            log_lik[i] = -np.inf if top == -np.inf else top
+            continue
+        total = 0.0
+        for k in range(K):
+            if w[k] > -np.inf:
+                e = math.exp(w[k] - top)
+                resp[i, k] = e
+                total += e
+        log_lik[i] = top + math.log(total)
+        for k in range(K):
+            resp[i, k] /= total
+    return resp, log_lik
+
+
+@njit(cache=True)
+def mstep_moments(X, w, circ):  # pragma: no cover
+    """Weights, means and covariances of a full-covariance GMM from responsibilities.
+
+    Sums over the non-zero responsibilities only; circular dims get circular means (in
+    ``[0, 2 pi)``) and wrapped deviations. No regularisation is added.
+
+    Parameters
+    ----------
+    X : array, shape (n, d)
+    w : array, shape (n, K)
+        Responsibilities (times sample weights, if any).
+    circ : array of bool, shape (d,)
+
+    Returns
+    -------
+    nk : array, shape (K,)
+        Summed weights, plus 10 machine epsilons (as the numpy twin).
+    means : array, shape (K, d)
+    covariances : array, shape (K, d, d)
+    """
+    n, d = X.shape
+    K = w.shape[1]
+    nk = np.zeros(K)
+    sx = np.zeros((K, d))
+    sc = np.zeros((K, d))
+    ss = np.zeros((K, d))
+    for i in range(n):
+        for k in range(K):
+            r = w[i, k]
+            if r > 0:
+                nk[k] += r
+                for j in range(d):
+                    if circ[j]:
+                        sc[k, j] += r * math.cos(X[i, j])
+                        ss[k, j] += r * math.sin(X[i, j])
+                    else:
+                        sx[k, j] += r * X[i, j]
+    nk += 10.0 * np.finfo(np.float64).eps
+    means = np.empty((K, d))
+    for k in range(K):
+        for j in range(d):
+            if circ[j]:
+                m = math.atan2(ss[k, j], sc[k, j])
+                means[k, j] = m + TWO_PI if m < 0 else m
+            else:
+                means[k, j] = sx[k, j] / nk[k]
+    covs = np.zeros((K, d, d))
+    diff = np.empty(d)
+    for i in range(n):
+        for k in range(K):
+            r = w[i, k]
+            if r > 0:
+                for j in range(d):
+                    v = X[i, j] - means[k, j]
+                    diff[j] = _wrap(v) if circ[j] else v
+                for a in range(d):
+                    ra = r * diff[a]
+                    for b in range(a + 1):
+                        covs[k, a, b] += ra * diff[b]
+    for k in range(K):
+        for a in range(d):
+            for b in range(a + 1):
+                covs[k, a, b] /= nk[k]
+                covs[k, b, a] = covs[k, a, b]
+    return nk, means, covs
+
+
+@njit(cache=True)
+def monotone_path(log_score, anchored):  # pragma: no cover
+    """Grid index per sample of the non-decreasing path of highest total score.
+
+    Solves ``max sum_t log_score[t, g_t]`` subject to ``g_0 <= g_1 <= ...``: the running
+    maximum of the previous row, with the index where it was last attained (the numpy twin's
+    tie rule).
+
+    Parameters
+    ----------
+    log_score : array, shape (n, G)
+    anchored : bool
+        Start at grid index 0 and end at ``G - 1``.
+
+    Returns
+    -------
+    path : array of int64, shape (n,)
+    """
+    n, G = log_score.shape
+    back = np.empty((n, G), dtype=np.int32)
+    acc = np.empty(G)
+    new = np.empty(G)
+    for g in range(G):
+        acc[g] = -np.inf
+    if anchored:
+        acc[0] = log_score[0, 0]
+    else:
+        for g in range(G):
+            acc[g] = log_score[0, g]
+    for t in range(1, n):
+        run = -np.inf
+        arg = 0
+        for g in range(G):
+            if acc[g] >= run:
+                run = acc[g]
+                arg = g
+            back[t, g] = arg
+            new[g] = run + log_score[t, g]
+        for g in range(G):
+            acc[g] = new[g]
+    path = np.empty(n, dtype=np.int64)
+    if anchored:
+        path[n - 1] = G - 1
+    else:
+        best = 0
+        for g in range(1, G):
+            if acc[g] > acc[best]:
+                best = g
+        path[n - 1] = best
+    for t in range(n - 1, 0, -1):
+        path[t - 1] = back[t, path[t]]
+    return path

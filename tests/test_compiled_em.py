@@ -1,0 +1,131 @@
+"""The EM's compiled kernels against their numpy twins and independent references."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from sklearn.mixture._gaussian_mixture import _estimate_gaussian_parameters
+
+from teleprim.learning.async_em import monotone_path, monotone_path_numpy
+from teleprim.numerics.gmm import GMM, estep, mstep, wrap_phase
+
+
+def random_gmm(rng: np.random.Generator, K: int, d: int, circular: bool) -> GMM:
+    """Components spread along the last dim (a phase), with random full covariances."""
+    means = rng.normal(0.0, 3.0, (K, d))
+    means[:, -1] = np.sort(rng.uniform(0, 2 * np.pi if circular else 1.0, K))
+    A = rng.normal(0.0, 1.0, (K, d, d))
+    covs = A @ np.swapaxes(A, 1, 2) / d + 0.05 * np.eye(d)
+    covs[:, -1, :] *= 0.05
+    covs[:, :, -1] *= 0.05
+    priors = rng.dirichlet(np.ones(K))
+    return GMM(priors, means, covs, [d - 1] if circular else [])
+
+
+def samples(gmm: GMM, n: int, rng: np.random.Generator) -> np.ndarray:
+    X = gmm.sample(n, rng)
+    if gmm.circular:
+        X[:, -1] = wrap_phase(X[:, -1])
+    return X
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), K=st.integers(1, 30), d=st.integers(2, 7),
+       circular=st.booleans())
+def test_pruned_estep_matches_its_numpy_twin_and_the_unpruned_one(seed, K, d, circular):
+    rng = np.random.default_rng(seed)
+    gmm = random_gmm(rng, K, d, circular)
+    X = samples(gmm, 200, rng)
+    prune = (d - 1, gmm.covariances[:, d - 1, d - 1])
+    args = (X, gmm.priors, gmm.means, gmm._prec_chol, gmm.circular_mask)
+    r_c, ll_c = estep(*args, prune=prune, compiled=True)
+    r_n, ll_n = estep(*args, prune=prune, compiled=False)
+    r_u, ll_u = estep(*args)
+    np.testing.assert_allclose(ll_c, ll_n, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(r_c, r_n, atol=1e-12)
+    # Pruning drops shares below e^-30 only.
+    np.testing.assert_allclose(ll_c, ll_u, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(r_c, r_u, atol=1e-10)
+    np.testing.assert_allclose(r_c.sum(axis=1), 1.0, atol=1e-12)
+
+
+def test_pruned_estep_with_an_empty_component():
+    """A component of prior 0 has responsibility 0 and leaves the likelihood finite."""
+    rng = np.random.default_rng(1)
+    gmm = random_gmm(rng, 6, 4, True)
+    priors = gmm.priors.copy()
+    priors[2] = 0.0
+    X = samples(gmm, 100, rng)
+    prune = (3, gmm.covariances[:, 3, 3])
+    r, ll = estep(X, priors, gmm.means, gmm._prec_chol, gmm.circular_mask, prune=prune)
+    assert np.all(r[:, 2] == 0) and np.all(np.isfinite(ll))
+    r_n, ll_n = estep(X, priors, gmm.means, gmm._prec_chol, gmm.circular_mask, prune=prune,
+                      compiled=False)
+    np.testing.assert_allclose(ll, ll_n, rtol=1e-12)
+    np.testing.assert_allclose(r, r_n, atol=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), K=st.integers(1, 20), d=st.integers(2, 7),
+       circular=st.booleans())
+def test_sparse_mstep_matches_its_numpy_twin(seed, K, d, circular):
+    rng = np.random.default_rng(seed)
+    gmm = random_gmm(rng, K, d, circular)
+    X = samples(gmm, 300, rng)
+    resp, _ = gmm.estep(X, d - 1)
+    reg = np.full(d, 1e-6)
+    a = mstep(X, resp, reg, gmm.circular_mask, sparse=True, compiled=True)
+    b = mstep(X, resp, reg, gmm.circular_mask, sparse=True, compiled=False)
+    dense = mstep(X, resp, reg, gmm.circular_mask)
+    for x, y, z in zip(a, b, dense):
+        scale = max(1.0, float(np.abs(y).max()))
+        np.testing.assert_allclose(x, y, atol=1e-11 * scale)
+        np.testing.assert_allclose(x, z, atol=1e-11 * scale)
+
+
+def test_mstep_matches_scikit_learn():
+    """Means and covariances of one M-step equal scikit-learn's on the same responsibilities."""
+    rng = np.random.default_rng(3)
+    gmm = random_gmm(rng, 5, 4, False)
+    X = samples(gmm, 500, rng)
+    resp, _ = gmm.estep(X, 3)
+    priors, means, covs = mstep(X, resp, 0.0, sparse=True)
+
+    nk, m_sk, c_sk = _estimate_gaussian_parameters(X, resp, 0.0, "full")
+    np.testing.assert_allclose(priors, nk / nk.sum(), rtol=1e-10)
+    np.testing.assert_allclose(means, m_sk, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(covs, c_sk, rtol=1e-9, atol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 40), G=st.integers(1, 40),
+       anchored=st.booleans(), ties=st.booleans())
+def test_monotone_path_matches_its_numpy_twin(seed, n, G, anchored, ties):
+    rng = np.random.default_rng(seed)
+    score = rng.normal(size=(n, G))
+    if ties:  # integer scores make ties, where the two must break them alike
+        score = np.round(score)
+    np.testing.assert_array_equal(monotone_path(score, anchored), monotone_path_numpy(score, anchored))
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_monotone_path_is_the_best_monotone_path(seed):
+    """Exhaustive check on small problems: no non-decreasing path scores higher."""
+    rng = np.random.default_rng(seed)
+    n, G = 5, 4
+    score = rng.normal(size=(n, G))
+    path = monotone_path(score, anchored=False)
+    assert np.all(np.diff(path) >= 0)
+    best = max(sum(score[t, g] for t, g in enumerate(p))
+               for p in itertools.combinations_with_replacement(range(G), n))
+    assert score[np.arange(n), path].sum() == pytest.approx(best, abs=1e-12)
+    path = monotone_path(score, anchored=True)
+    assert path[0] == 0 and path[-1] == G - 1
+    best = max(sum(score[t, g] for t, g in enumerate(p))
+               for p in itertools.combinations_with_replacement(range(G), n)
+               if p[0] == 0 and p[-1] == G - 1)
+    assert score[np.arange(n), path].sum() == pytest.approx(best, abs=1e-12)
