@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.mixture._gaussian_mixture import _estimate_gaussian_parameters
 
+from teleprim import learn
 from teleprim.learning.async_em import monotone_path, monotone_path_numpy
 from teleprim.numerics.gmm import GMM, estep, mstep, wrap_phase
 
@@ -129,3 +130,27 @@ def test_monotone_path_is_the_best_monotone_path(seed):
                for p in itertools.combinations_with_replacement(range(G), n)
                if p[0] == 0 and p[-1] == G - 1)
     assert score[np.arange(n), path].sum() == pytest.approx(best, abs=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["rhythmic", "discrete"])
+def test_phase_refinement_matches_its_numpy_twin(kind):
+    """The compiled GMR phase update equals the numpy one on a model learned from synth data."""
+    from teleprim.data.synth import synthesize
+    from teleprim.learning.async_em import _refine
+
+    ds = synthesize(2, 4)
+    model = learn(ds.demos, kind=kind, max_iter=2, n_samples=300)
+    gmm, phase = model.gmm, model.phase
+    d = gmm.n_dims
+    rng = np.random.default_rng(0)
+    Z = gmm.sample(300, rng)
+    order = np.argsort(Z[:, -1])
+    O = Z[order, :-1]
+    u = np.sort(rng.uniform(0.0, 1.0, 300))
+    resp = gmm.estep(np.column_stack([O, phase.from_progress(u) % (2 * np.pi)
+                                      if phase.circular else phase.from_progress(u)]), d - 1)[0]
+    for steps in (1, 2):
+        a = _refine(gmm, O, u, phase, steps, resp, compiled=True)
+        b = _refine(gmm, O, u, phase, steps, resp, compiled=False)
+        np.testing.assert_allclose(a, b, atol=1e-12)
+        assert np.all(np.diff(a) >= 0) and not np.allclose(a, u)

@@ -50,9 +50,11 @@ from scipy.optimize import isotonic_regression
 
 from teleprim.dmp.phase import Phase
 from teleprim.numerics.compiled_em import monotone_path as _monotone_path
+from teleprim.numerics.compiled_em import phase_update
 from teleprim.numerics.gmm import (
     GMM,
     TWO_PI,
+    Conditioner,
     estep,
     mstep,
     regularize,
@@ -218,22 +220,37 @@ def _phase_posterior_parts(gmm: GMM, O: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def _refine(gmm: GMM, O: np.ndarray, u: np.ndarray, phase: Phase, steps: int,
-            resp: np.ndarray | None = None) -> np.ndarray:
+            resp: np.ndarray | None = None, cond: Conditioner | None = None,
+            compiled: bool = True) -> np.ndarray:
     """Precision-weighted GMR update of each sample's phase, then isotonic projection.
 
-    ``resp`` are the responsibilities at the current phases, if already known.
+    ``resp`` are the responsibilities at the current phases, if already known; ``cond`` the
+    GMM's conditioner of the phase on ``o``, if already built. ``compiled=False`` runs the
+    numpy twin of :func:`teleprim.numerics.compiled_em.phase_update`.
     """
-    shat, v = _phase_posterior_parts(gmm, O)
-    v = np.maximum(v, 1e-12)
+    d = gmm.n_dims
+    if cond is None:
+        cond = gmm.conditioner(list(range(d - 1)), [d - 1])
+    v = np.maximum(cond.cond_cov[:, 0, 0], 1e-12)
+    shat = None
     for step in range(steps):
         s = _phase_values(phase, u)
         r = resp if (step == 0 and resp is not None) else gmm.responsibilities(np.column_stack([O, s]))
-        if phase.circular:
-            ds = np.sum(r * wrap_angle(shat - s[:, None]) / v, axis=1) / np.sum(r / v, axis=1)
-            u = u + ds / TWO_PI
+        if compiled:
+            upd = phase_update(np.ascontiguousarray(O, dtype=float), s, np.ascontiguousarray(r),
+                               np.ascontiguousarray(cond.mean_in), cond.mean_out[:, 0].copy(),
+                               np.ascontiguousarray(cond.gain[:, 0, :]), v, phase.circular)
         else:
-            s_new = np.sum(r * shat / v, axis=1) / np.sum(r / v, axis=1)
-            u = phase.to_progress(np.clip(s_new, phase.from_progress(1.0), 1.0))
+            if shat is None:
+                shat = cond.component_means(O)[..., 0]
+            if phase.circular:
+                upd = np.sum(r * wrap_angle(shat - s[:, None]) / v, axis=1) / np.sum(r / v, axis=1)
+            else:
+                upd = np.sum(r * shat / v, axis=1) / np.sum(r / v, axis=1)
+        if phase.circular:
+            u = u + upd / TWO_PI
+        else:
+            u = phase.to_progress(np.clip(upd, phase.from_progress(1.0), 1.0))
     u = isotonic_regression(np.clip(u, 0.0, 1.0)).x
     return np.clip(u, 0.0, 1.0)
 
@@ -375,13 +392,14 @@ def fit_async_em(
             # that demo's exact sum of log p(o_t, s_t).
             changed = False
             obs_model = _grid_observation_model(gmm, s_grid) if run_dp else None
+            cond = gmm.conditioner(list(range(PD)), [PD]) if refine_steps else None
             for j in others:
                 O = observed[j]
                 for name in (("dp",) if run_dp else ()) + (("refine",) if refine_steps else ()):
                     if name == "dp":
                         prop = _propose_sequence(O, u_grid, obs_model)
                     else:
-                        prop = _refine(gmm, O, progress[j], phase, refine_steps, resp[rows[j]])
+                        prop = _refine(gmm, O, progress[j], phase, refine_steps, resp[rows[j]], cond)
                     zj = np.column_stack([O, _phase_values(phase, prop)])
                     rj, llj = gmm.estep(zj, PD)
                     if llj.sum() > ll[rows[j]].sum():

@@ -256,3 +256,53 @@ def monotone_path(log_score, anchored):  # pragma: no cover
     for t in range(n - 1, 0, -1):
         path[t - 1] = back[t, path[t]]
     return path
+
+
+@njit(cache=True)
+def phase_update(O, s, resp, mean_in, mean_out, gain, var, circular):  # pragma: no cover
+    """The precision-weighted GMR update of each sample's phase, over its live components.
+
+    For sample ``i``, each component's GMR prediction of the phase from the observed part,
+    ``shat_k = mean_out_k + gain_k (o_i - mean_in_k)``, is averaged with weights
+    ``resp_ik / var_k``; components with zero responsibility (pruned) are skipped.
+
+    Parameters
+    ----------
+    O : array, shape (n, m)
+        Observed variables.
+    s : array, shape (n,)
+        Current phases.
+    resp : array, shape (n, K)
+    mean_in : array, shape (K, m)
+    mean_out, var : array, shape (K,)
+        Each component's phase mean and conditional phase variance.
+    gain : array, shape (K, m)
+    circular : bool
+        Circular phase: returns the wrapped step towards the weighted prediction.
+
+    Returns
+    -------
+    array, shape (n,)
+        Circular: the step ``sum w wrap(shat - s) / sum w``; otherwise the new phase
+        ``sum w shat / sum w``. Where no component is live, 0 (no step) or ``s``.
+    """
+    n, m = O.shape
+    K = mean_in.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        num = 0.0
+        den = 0.0
+        for k in range(K):
+            r = resp[i, k]
+            if r > 0:
+                sh = mean_out[k]
+                for j in range(m):
+                    sh += gain[k, j] * (O[i, j] - mean_in[k, j])
+                wk = r / var[k]
+                num += wk * (_wrap(sh - s[i]) if circular else sh)
+                den += wk
+        if den > 0:
+            out[i] = num / den
+        else:
+            out[i] = 0.0 if circular else s[i]
+    return out
