@@ -8,11 +8,15 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.optimize import isotonic_regression
+from scipy.signal import savgol_filter as scipy_savgol
 from sklearn.mixture._gaussian_mixture import _estimate_gaussian_parameters
 
 from teleprim import learn
 from teleprim.learning.async_em import monotone_path, monotone_path_numpy
+from teleprim.numerics.compiled_em import isotonic_increasing
 from teleprim.numerics.gmm import GMM, estep, mstep, wrap_phase
+from teleprim.numerics.series import savgol_filter
 
 
 def random_gmm(rng: np.random.Generator, K: int, d: int, circular: bool) -> GMM:
@@ -154,3 +158,34 @@ def test_phase_refinement_matches_its_numpy_twin(kind):
         b = _refine(gmm, O, u, phase, steps, resp, compiled=False)
         np.testing.assert_allclose(a, b, atol=1e-12)
         assert np.all(np.diff(a) >= 0) and not np.allclose(a, u)
+
+
+@settings(max_examples=80, deadline=None)
+@given(y=st.lists(st.floats(-1e3, 1e3), min_size=1, max_size=60), ties=st.booleans())
+def test_isotonic_fit_matches_scipy(y, ties):
+    y = np.round(np.asarray(y)) if ties else np.asarray(y)
+    ours = isotonic_increasing(y)
+    np.testing.assert_allclose(ours, isotonic_regression(y).x, rtol=1e-12, atol=1e-9)
+    assert np.all(np.diff(ours) >= -1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(5, 200), half=st.integers(2, 20),
+       polyorder=st.integers(0, 5), deriv=st.integers(0, 4), delta=st.floats(1e-3, 10.0),
+       dofs=st.integers(0, 3))
+def test_savgol_matches_scipy_signal(seed, n, half, polyorder, deriv, delta, dofs):
+    window = min(2 * half + 1, n if n % 2 else n - 1)
+    if polyorder >= window:
+        polyorder = window - 1
+    rng = np.random.default_rng(seed)
+    X = np.cumsum(rng.normal(size=(n, dofs) if dofs else n), axis=0)
+    ours = savgol_filter(X, window, polyorder, deriv, delta)
+    ref = scipy_savgol(X, window, polyorder, deriv=deriv, delta=delta, axis=0, mode="interp")
+    np.testing.assert_allclose(ours, ref, rtol=1e-8, atol=1e-8 * max(1.0, float(np.abs(ref).max())))
+
+
+def test_savgol_rejects_a_bad_window():
+    with pytest.raises(ValueError):
+        savgol_filter(np.zeros(10), 4, 2)
+    with pytest.raises(ValueError):
+        savgol_filter(np.zeros(10), 11, 2)

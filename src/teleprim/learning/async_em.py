@@ -46,11 +46,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import isotonic_regression
 
 from teleprim.dmp.phase import Phase
+from teleprim.numerics.compiled_em import isotonic_increasing, phase_update
 from teleprim.numerics.compiled_em import monotone_path as _monotone_path
-from teleprim.numerics.compiled_em import phase_update
 from teleprim.numerics.gmm import (
     GMM,
     TWO_PI,
@@ -251,7 +250,7 @@ def _refine(gmm: GMM, O: np.ndarray, u: np.ndarray, phase: Phase, steps: int,
             u = u + upd / TWO_PI
         else:
             u = phase.to_progress(np.clip(upd, phase.from_progress(1.0), 1.0))
-    u = isotonic_regression(np.clip(u, 0.0, 1.0)).x
+    u = isotonic_increasing(np.clip(u, 0.0, 1.0))
     return np.clip(u, 0.0, 1.0)
 
 

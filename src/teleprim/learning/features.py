@@ -12,11 +12,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from teleprim.data.demos import Demo
 from teleprim.dmp.transform import ALPHA_X, BETA_X, forcing_terms, smooth_derivatives
-from teleprim.numerics.series import at_progress, interp_columns
+from teleprim.numerics.series import at_progress, interp_columns, savgol_filter
 
 #: Relative size below which a discrete DOF's start-to-goal distance counts as zero.
 AMPLITUDE_FLOOR = 1e-2
@@ -84,7 +83,7 @@ def normalised_jerk(demo: Demo, n: int = 500) -> float:
     span[span <= 0] = 1.0
     X = interp_columns(tu, demo.t, demo.X) / span
     win = max(7, (n // 50) | 1)
-    jerk = savgol_filter(X, win, 4, deriv=3, delta=u[1] - u[0], axis=0, mode="interp")
+    jerk = savgol_filter(X, win, 4, deriv=3, delta=u[1] - u[0])
     return float(np.mean(np.sum(jerk**2, axis=1)))
 
 

@@ -306,3 +306,43 @@ def phase_update(O, s, resp, mean_in, mean_out, gain, var, circular):  # pragma:
         else:
             out[i] = 0.0 if circular else s[i]
     return out
+
+
+@njit(cache=True)
+def isotonic_increasing(y):  # pragma: no cover
+    """Least-squares non-decreasing fit of ``y`` (pool adjacent violators, unit weights).
+
+    The same fit as ``scipy.optimize.isotonic_regression(y).x`` (the tests compare them);
+    here because importing ``scipy.optimize`` for it cost about as much as the EM itself.
+
+    Parameters
+    ----------
+    y : array, shape (n,)
+
+    Returns
+    -------
+    array, shape (n,)
+    """
+    n = y.shape[0]
+    val = np.empty(n)
+    wt = np.empty(n)
+    cnt = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        val[m] = y[i]
+        wt[m] = 1.0
+        cnt[m] = 1
+        m += 1
+        while m > 1 and val[m - 2] > val[m - 1]:
+            w = wt[m - 2] + wt[m - 1]
+            val[m - 2] = (wt[m - 2] * val[m - 2] + wt[m - 1] * val[m - 1]) / w
+            wt[m - 2] = w
+            cnt[m - 2] += cnt[m - 1]
+            m -= 1
+    out = np.empty(n)
+    i = 0
+    for b in range(m):
+        for _ in range(cnt[b]):
+            out[i] = val[b]
+            i += 1
+    return out
