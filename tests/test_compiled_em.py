@@ -10,12 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import isotonic_regression
 from scipy.signal import savgol_filter as scipy_savgol
+from scipy.special import logsumexp as scipy_logsumexp
 from sklearn.mixture._gaussian_mixture import _estimate_gaussian_parameters
 
 from teleprim import learn
 from teleprim.learning.async_em import monotone_path, monotone_path_numpy
 from teleprim.numerics.compiled_em import isotonic_increasing
-from teleprim.numerics.gmm import GMM, estep, mstep, wrap_phase
+from teleprim.numerics.gmm import GMM, estep, logsumexp, mstep, wrap_phase
 from teleprim.numerics.series import savgol_filter
 
 
@@ -189,3 +190,17 @@ def test_savgol_rejects_a_bad_window():
         savgol_filter(np.zeros(10), 4, 2)
     with pytest.raises(ValueError):
         savgol_filter(np.zeros(10), 11, 2)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), shape=st.sampled_from([(5,), (4, 6), (2, 3, 5)]),
+       neg_inf=st.booleans())
+def test_logsumexp_matches_scipy(seed, shape, neg_inf):
+    rng = np.random.default_rng(seed)
+    a = rng.normal(0.0, 50.0, shape)
+    if neg_inf:
+        a.flat[rng.integers(0, a.size, max(1, a.size // 2))] = -np.inf
+    for axis in range(a.ndim):
+        for keep in (False, True):
+            np.testing.assert_allclose(logsumexp(a, axis, keep), scipy_logsumexp(a, axis=axis, keepdims=keep),
+                                       rtol=1e-13)
