@@ -3,22 +3,32 @@
 Run: ``python bench/learn.py`` (add ``--quick`` for a short run).
 
 Prints, for 4 demos x 1000 samples x 3 DOFs of ``teleprim synth`` data: the asynchronous
-EM's fit time (learning only: the EM iterations, excluding file loading), scikit-learn's
-``GaussianMixture.fit`` on the same 4000 points (forcing terms, positions and the EM's final
-phases) with the same K and the same number of iterations, and their ratio; then how the EM's
-time grows with the number of demos (2, 4, 8, 16) and with the samples per demo. Ratios,
-not absolute times, are what to compare across machines: both run in the same process.
+EM's fit time (the initial alignment and the EM iterations, excluding file loading and the
+final re-timing), scikit-learn's ``GaussianMixture.fit`` on the same 4000 points (forcing
+terms, positions and the EM's final phases) with the same K and the same number of
+iterations, and their ratio per iteration; then how the EM's time grows with the number of
+demos (2, 4, 8, 16) and with the samples per demo; then the whole ``teleprim learn``
+command on those 4 demos, as a subprocess. Ratios, not absolute times, are what to compare
+across machines: everything runs in the same process (or from it). Times are given as wall
+time and as CPU time of this process (or the subprocess): on a machine shared with other
+work the CPU time is the steadier of the two. BLAS runs on one thread for both libraries
+(threadpoolctl), so neither gains from cores the other does not use.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
+import subprocess
+import sys
+import tempfile
 import time
 import warnings
 
 import numpy as np
 
-from teleprim.data.synth import synthesize
+from teleprim.data.synth import synthesize, write_dataset
 from teleprim.dmp.phase import make_phase
 from teleprim.learning.async_em import fit_async_em, initial_alignment
 from teleprim.learning.features import prepare
@@ -35,14 +45,35 @@ def em_inputs(n_demos: int, n_samples: int, seed: int = 0):
 
 
 def time_em(ts, phase, obs, reg, K, repeats):
-    best, result = np.inf, None
+    """Best wall and CPU time of the initial alignment plus the EM, over ``repeats``."""
+    best, best_cpu, result = np.inf, np.inf, None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         init = initial_alignment(ts.alignment_features, ts.reference)
         result = fit_async_em(obs, ts.reference, phase, K, reg=reg, initial_progress=init,
                               max_iter=30, tol=1e-3)
         best = min(best, time.perf_counter() - t0)
-    return best, result
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return best, best_cpu, result
+
+
+def time_command(n_demos: int, repeats: int) -> tuple[float, float]:
+    """Best wall and CPU time of ``teleprim learn`` on ``n_demos`` synthetic demo files."""
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = [str(p) for p in write_dataset(synthesize(n_demos, 0), tmp)]
+        cmd = [sys.executable, "-m", "teleprim.cli", "learn", *paths, "-o",
+               os.path.join(tmp, "model.json"), "--quiet"]
+        subprocess.run(cmd, check=True)  # warm the compiled kernels' disk cache
+        best, best_cpu = np.inf, np.inf
+        for _ in range(repeats):
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True)
+            wall = time.perf_counter() - t0
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+            best, best_cpu = min(best, wall), min(best_cpu, cpu)
+    return best, best_cpu
 
 
 def main() -> None:
@@ -51,42 +82,58 @@ def main() -> None:
     args = parser.parse_args()
     repeats = 1 if args.quick else 3
     from sklearn.mixture import GaussianMixture
+    from threadpoolctl import threadpool_limits
 
-    ts, phase, obs, reg = em_inputs(4, 1000)
-    K = default_components(ts)
-    t_em, res = time_em(ts, phase, obs, reg, K, repeats)
-    Z = np.vstack([np.column_stack([o, phase.from_progress(u) % (2 * np.pi)])
-                   for o, u in zip(obs, res.progress)])
-    t_sk = np.inf
-    for _ in range(repeats):
-        gm = GaussianMixture(K, covariance_type="full", max_iter=res.iterations, tol=0.0,
-                             reg_covar=float(reg.min()), init_params="random_from_data", random_state=0)
-        t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            gm.fit(Z)
-        t_sk = min(t_sk, time.perf_counter() - t0)
-    print(f"4 demos x 1000 samples x 3 DOFs, K={K}, {res.iterations} iterations")
-    print(f"  teleprim EM        {t_em:8.3f} s")
-    print(f"  sklearn GMM        {t_sk:8.3f} s  (same points, K, iterations)")
-    print(f"  ratio EM / sklearn {t_em / t_sk:8.2f}   (target <= 2)")
+    with threadpool_limits(1):
+        ts, phase, obs, reg = em_inputs(4, 1000)
+        K = default_components(ts)
+        time_em(ts, phase, obs, reg, K, 1)  # load the compiled kernels
+        t_em, c_em, res = time_em(ts, phase, obs, reg, K, repeats)
+        Z = np.vstack([np.column_stack([o, phase.from_progress(u) % (2 * np.pi)])
+                       for o, u in zip(obs, res.progress)])
+        t_sk, c_sk = np.inf, np.inf
+        for _ in range(repeats):
+            gm = GaussianMixture(K, covariance_type="full", max_iter=res.iterations, tol=0.0,
+                                 reg_covar=float(reg.min()), init_params="random_from_data",
+                                 random_state=0)
+            t0, c0 = time.perf_counter(), time.process_time()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                gm.fit(Z)
+            t_sk, c_sk = min(t_sk, time.perf_counter() - t0), min(c_sk, time.process_time() - c0)
+        it_sk = max(int(gm.n_iter_), 1)
+        print(f"4 demos x 1000 samples x 3 DOFs, K={K}, EM {res.iterations} iterations, "
+              f"sklearn {it_sk}")
+        print("                       wall        CPU")
+        print(f"  teleprim EM        {t_em:7.3f} s  {c_em:7.3f} s  (initial alignment + EM)")
+        print(f"  sklearn GMM        {t_sk:7.3f} s  {c_sk:7.3f} s  (same points, K, iterations)")
+        print(f"  ratio per iteration EM / sklearn   wall {t_em / res.iterations / (t_sk / it_sk):5.2f}"
+              f"   CPU {c_em / res.iterations / (c_sk / it_sk):5.2f}   (target <= 1)")
 
-    print("growth with demos (1000 samples each, same K):")
-    base = None
-    for k in ([2, 4, 8] if args.quick else [2, 4, 8, 16]):
-        t, r = time_em(*em_inputs(k, 1000), K, 1)
-        per = t / r.iterations
-        base = base or per / k
-        print(f"  {k:3d} demos  {t:7.3f} s  {r.iterations:3d} it  per iteration {1e3 * per:7.1f} ms"
-              f"  per iteration per demo / 2-demo value {per / k / base:5.2f}")
-    print("growth with samples per demo (4 demos, same K):")
-    base = None
-    for n in ([250, 500, 1000] if args.quick else [250, 500, 1000, 2000]):
-        t, r = time_em(*em_inputs(4, n), K, 1)
-        per = t / r.iterations
-        base = base or per / n
-        print(f"  {n:5d} samples  {t:7.3f} s  {r.iterations:3d} it  per iteration {1e3 * per:7.1f} ms"
-              f"  per iteration per sample / 250-sample value {per / n / base:5.2f}")
+        print("growth with demos (1000 samples each, same K; CPU time):")
+        rows = []
+        for k in ([2, 4, 8] if args.quick else [2, 4, 8, 16]):
+            _, c, r = time_em(*em_inputs(k, 1000), K, 1)
+            rows.append((k, c, c / r.iterations))
+        base = rows[0][2] / rows[0][0]
+        for k, c, per in rows:
+            print(f"  {k:3d} demos  {c:7.3f} s  per iteration {1e3 * per:7.1f} ms"
+                  f"  per iteration per demo / 2-demo value {per / k / base:5.2f}")
+        slope, intercept = np.polyfit([r[0] for r in rows], [r[2] for r in rows], 1)
+        print(f"  per iteration = {1e3 * intercept:6.1f} ms + {1e3 * slope:6.1f} ms per demo"
+              f" (least squares; linear if the points lie on it)")
+        print("growth with samples per demo (4 demos, same K; CPU time):")
+        base = None
+        for n in ([250, 500, 1000] if args.quick else [250, 500, 1000, 2000]):
+            _, c, r = time_em(*em_inputs(4, n), K, 1)
+            per = c / r.iterations
+            base = base or per / n
+            print(f"  {n:5d} samples  {c:7.3f} s  {r.iterations:3d} it  per iteration {1e3 * per:7.1f} ms"
+                  f"  per iteration per sample / 250-sample value {per / n / base:5.2f}")
+    wall, cpu = time_command(4, repeats)
+    print("teleprim learn, 4 demo files x ~1500 samples x 3 DOFs (import, load, learn, write):")
+    print(f"  wall {wall:6.3f} s   CPU {cpu:6.3f} s   (target <= 1 s wall on an idle 2-core machine)"
+          f"   CPU / sklearn's CPU above {cpu / c_sk:5.2f}")
 
 
 if __name__ == "__main__":
