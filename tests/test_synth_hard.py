@@ -164,3 +164,21 @@ def test_harder_than_the_base_generator():
 def test_bad_arguments(bad):
     with pytest.raises(TeleprimError):
         synthesize_hard(**{"n_demos": 2, **bad})
+
+
+@pytest.mark.slow
+def test_the_em_is_closer_to_the_demos_mean_than_the_baselines_on_the_hard_case():
+    """bench/hardcase.py's finding on one seed: the EM ends nearer the demos' mean and aligns
+    better than both DTW baselines (seed 1: 0.59 against 1.12 and 1.15 mm; 1.00 against
+    1.55 and 1.59 % of a cycle)."""
+    from teleprim.evaluation.compare import compare
+
+    ds = synthesize_hard(4, 1)
+    truth = Truth(progress=ds.progress, times=[d.t for d in ds.demos], nominal=ds.nominal)
+    c = compare(ds.demos, rig=ds.rig, truth=truth, seed=1)
+    em = c["em"].metrics
+    for base in ("dtw-gmr", "dtw-dmp"):
+        b = c[base].metrics
+        assert em["demo_mean_error"] < 0.8 * b["demo_mean_error"]
+        assert em["alignment_error_percent"] < b["alignment_error_percent"]
+    assert em["holes_inserted"] == 4 and em["collisions"] == 0
