@@ -382,15 +382,15 @@ def _locked(env):
     path.write_text(env.learned.demos[0].read_text())
     if os.geteuid() != 0:
         path.chmod(0)
-    else:  # root reads anything: simulate the refusal
-        real_open = Path.open
+    else:  # root reads anything: simulate the refusal where the file is opened
+        real_open = os.open
 
-        def deny(self, *args, **kwargs):
-            if os.fspath(self) == os.fspath(path):
-                raise PermissionError(13, "Permission denied", os.fspath(self))
-            return real_open(self, *args, **kwargs)
+        def deny(name, *args, **kwargs):
+            if os.fspath(name) == os.fspath(path):
+                raise PermissionError(13, "Permission denied", os.fspath(name))
+            return real_open(name, *args, **kwargs)
 
-        env.monkeypatch.setattr(Path, "open", deny)
+        env.monkeypatch.setattr(os, "open", deny)
     return path
 
 

@@ -251,15 +251,15 @@ def test_permission_denied(tmp_path, monkeypatch):
     path = write_csv(tmp_path / "locked.csv", t, X)
     if os.geteuid() != 0:
         path.chmod(0)
-    else:  # root reads anything: simulate the refusal instead
-        real_open = type(path).open
+    else:  # root reads anything: simulate the refusal where the file is opened
+        real_open = os.open
 
-        def deny(self, *args, **kwargs):
-            if os.fspath(self) == os.fspath(path):
-                raise PermissionError(13, "Permission denied", os.fspath(self))
-            return real_open(self, *args, **kwargs)
+        def deny(name, *args, **kwargs):
+            if os.fspath(name) == os.fspath(path):
+                raise PermissionError(13, "Permission denied", os.fspath(name))
+            return real_open(name, *args, **kwargs)
 
-        monkeypatch.setattr(type(path), "open", deny)
+        monkeypatch.setattr(os, "open", deny)
     message = refused(path)
     assert str(path) in message and "permission" in message.lower()
 

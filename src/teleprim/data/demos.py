@@ -7,16 +7,17 @@ arrays ``t`` (n,), ``X`` (n, D) and ``names`` (D,). Units are the recordings' ow
 
 from __future__ import annotations
 
-import csv
 import os
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from teleprim.data.table import read_table
 from teleprim.errors import TeleprimError
+from teleprim.inputs import check_input, open_input, size_limit
 from teleprim.numerics.series import interp_columns
 
 #: Fewest samples a demonstration may have: the smoothing derivative filter needs a window.
@@ -64,8 +65,105 @@ class Demo:
         return int(self.t.shape[0])
 
 
+#: Largest |position| accepted, in the recording's units. The pipeline's largest quantities
+#: are forcing terms, second derivatives ``~ |dx| / dt^2``, rescaled by the squared ratio of
+#: two demos' durations, and the GMM squares them: with ``dt >= MIN_TIME_STEP`` (1e-18 for
+#: ``dt^2``), durations within ``TIME_LIMIT`` (a ratio below 1e21, squared 1e42) and up to
+#: 1e8 samples summed, ``(1e50 * 2e18 * 1e42)^2 * 1e8 ~ 1e229``: far below the float64 maximum
+#: 1.8e308 (kept as margin for the GMM's products). No unit of length or angle comes near it.
+POSITION_LIMIT = 1e50
+
+#: Largest |time| accepted, in seconds: 31,700 years (Unix time in seconds fits; Unix time
+#: in milliseconds is not seconds).
+TIME_LIMIT = 1e12
+
+#: Shortest time step accepted, in seconds (1 GHz sampling): bounds ``1 / dt^2`` above.
+MIN_TIME_STEP = 1e-9
+
+#: Shortest time step relative to ``|t|``: 2^-44, 256 units in the last place of a float64
+#: time, so that each step is known to 0.4 % and the derivatives built on it are not noise
+#: of the float representation (at Unix times in seconds this still admits 10 kHz).
+STEP_RESOLUTION = 2.0**-44
+
+#: Most samples of the uniform grid at the median rate on which derivatives are smoothed
+#: (``duration / median step``), beyond twice the recording's own samples: a few samples
+#: 1 ns apart and then one a second later would otherwise ask for a grid of 10^9 samples.
+GRID_LIMIT = 20_000_000
+
+
+def first_bad_row(t: np.ndarray, X: np.ndarray, names: Sequence[str],
+                  t_before: float | None = None) -> tuple[int, str] | None:
+    """The first row of a demo (or of a stretch of one) whose values are out of range.
+
+    Checked row by row, in this order: finite values; ``|t| <= TIME_LIMIT``; ``|x| <=
+    POSITION_LIMIT``; time strictly increasing; the step from the previous row at least
+    ``max(MIN_TIME_STEP, STEP_RESOLUTION * |t|)``. Vectorised: a few passes over the arrays.
+
+    Parameters
+    ----------
+    t : array, shape (m,)
+    X : array, shape (m, D)
+    names : sequence of str, length D
+        DOF names, for the message.
+    t_before : float, optional
+        The time of the row before ``t[0]`` (when checking a file chunk by chunk).
+
+    Returns
+    -------
+    (row, reason) or None
+        ``row`` is 0-based within ``t``.
+    """
+    m = t.shape[0]
+    if m == 0:
+        return None
+    prev = np.empty(m)
+    prev[1:] = t[:-1]
+    prev[0] = np.nan if t_before is None else t_before
+    with np.errstate(invalid="ignore", over="ignore"):
+        step = t - prev  # NaN on the first row of a demo: compares False below
+        # Whole-array reductions first (a valid recording is then checked in a few
+        # milliseconds per million rows); the row masks only to find the row at fault.
+        if (np.isfinite(t).all() and np.isfinite(X).all() and X.size
+                and max(-t.min(), t.max()) <= TIME_LIMIT
+                and max(-X.min(), X.max()) <= POSITION_LIMIT):
+            reach = max(np.abs(t[[0, -1]]).max(), 0.0 if t_before is None else abs(t_before))
+            if not np.nanmin(step, initial=np.inf) < max(MIN_TIME_STEP, STEP_RESOLUTION * reach):
+                return None
+        floor = np.maximum(MIN_TIME_STEP, STEP_RESOLUTION * np.maximum(np.abs(t), np.abs(prev)))
+        checks = [
+            ~np.isfinite(t) | ~np.isfinite(X).all(axis=1),
+            np.abs(t) > TIME_LIMIT,
+            (np.abs(X) > POSITION_LIMIT).any(axis=1),
+            step <= 0,
+            step < floor,
+        ]
+    firsts = [int(np.argmax(c)) if c.any() else m for c in checks]
+    row = min(firsts)
+    if row == m:
+        return None
+    which = firsts.index(row)
+    if which == 0:
+        return row, "non-finite value (NaN or inf)"
+    if which == 1:
+        return row, f"time {t[row]:.6g} s is beyond ±{TIME_LIMIT:g} s (are the times in seconds?)"
+    if which == 2:
+        j = int(np.argmax(np.abs(X[row]) > POSITION_LIMIT))
+        return row, (f"{names[j] if j < len(names) else j!r} = {X[row, j]:.6g} is beyond "
+                     f"±{POSITION_LIMIT:g} (squares of positions would overflow)")
+    if which == 3:
+        return row, "time is not strictly increasing"
+    if floor[row] <= MIN_TIME_STEP:
+        return row, f"time step {step[row]:.3g} s is shorter than the {MIN_TIME_STEP:g} s minimum"
+    return row, (f"time step {step[row]:.3g} s is shorter than {floor[row]:.3g} s, what the "
+                 f"float resolution of times near {t[row]:.6g} s allows")
+
+
 def validate_demo(demo: Demo) -> None:
-    """Raise :class:`TeleprimError` naming ``demo.source`` if the demo is unusable."""
+    """Raise :class:`TeleprimError` naming ``demo.source`` if the demo is unusable.
+
+    Shapes, names and sample count; every value in range (:func:`first_bad_row`); and a
+    smoothing grid (duration over median step) within :data:`GRID_LIMIT`.
+    """
     src = demo.source
     t, X = demo.t, demo.X
     if t.ndim != 1:
@@ -80,94 +178,154 @@ def validate_demo(demo: Demo) -> None:
         raise TeleprimError(f"{src}: duplicate DOF names {list(demo.names)}")
     if t.shape[0] < MIN_SAMPLES:
         raise TeleprimError(f"{src}: {t.shape[0]} samples, at least {MIN_SAMPLES} are needed")
-    bad = ~np.isfinite(X)
-    if not np.all(np.isfinite(t)) or bad.any():
-        if not np.all(np.isfinite(t)):
-            row = int(np.argmin(np.isfinite(t)))
-        else:
-            row = int(np.argmax(bad.any(axis=1)))
-        raise TeleprimError(f"{src}: non-finite value (NaN or inf) in data row {row + 1}")
-    dt = np.diff(t)
-    if np.any(dt <= 0):
-        row = int(np.argmax(dt <= 0)) + 1
-        raise TeleprimError(f"{src}: time is not strictly increasing at data row {row + 1}")
+    problem = first_bad_row(t, X, demo.names)
+    if problem is not None:
+        row, reason = problem
+        raise TeleprimError(f"{src}: {reason} in data row {row + 1}")
+    median = float(np.median(np.diff(t)))
+    grid = (t[-1] - t[0]) / median + 1
+    if grid > max(GRID_LIMIT, 2 * t.shape[0]):
+        raise TeleprimError(
+            f"{src}: a duration of {t[-1] - t[0]:.6g} s at a median step of {median:.3g} s needs "
+            f"a smoothing grid of {grid:.3g} samples, more than {max(GRID_LIMIT, 2 * t.shape[0])} "
+            f"(long gaps between short steps?)"
+        )
 
 
-def _load_csv(path: Path) -> Demo:
+def _check_csv_header(path: Path) -> Callable[[list[str]], None]:
+    def check(header: list[str]) -> None:
+        if header[0] != "t":
+            raise TeleprimError(f"{path}: the first header column must be 't', found {header[0]!r}")
+        if len(header) < 2:
+            raise TeleprimError(f"{path}: no DOF columns after 't'")
+        names = header[1:]
+        if len(set(names)) != len(names):
+            raise TeleprimError(f"{path}: duplicate DOF names {names}")
+
+    return check
+
+
+def _load_csv(path: Path, max_bytes: int | None) -> Demo:
+    names: list[str] = []
+
+    def check_rows(t, X, t_before):
+        return first_bad_row(t, X, names, t_before)
+
+    def check_header(header):
+        _check_csv_header(path)(header)
+        names.extend(header[1:])
+
+    table = read_table(path, "demo", check_header, check_rows, max_bytes=max_bytes)
+    return Demo(t=table.first, X=table.rest, names=table.names[1:], source=str(path))
+
+
+#: Arrays a demo NPZ holds; anything else in the archive is ignored but counted.
+NPZ_ARRAYS = ("t", "X", "names")
+
+#: Most members an NPZ demo may have (it needs three).
+MAX_NPZ_MEMBERS = 64
+
+
+def _check_npz_archive(handle, path: Path, limit: int) -> None:
+    """Refuse a zip bomb before numpy inflates it.
+
+    Every member's declared size and, for the arrays read, the size their ``.npy`` header
+    declares (numpy allocates that before reading) must fit within the demo size limit.
+    """
     try:
-        # utf-8-sig: spreadsheet exports often start with a byte-order mark.
-        with path.open(newline="", encoding="utf-8-sig") as handle:
-            rows = list(csv.reader(handle))
-    except UnicodeDecodeError:
-        raise TeleprimError(f"{path}: not a text CSV file") from None
-    except csv.Error as exc:
-        raise TeleprimError(f"{path}: not a readable CSV file ({exc})") from None
-    rows = [r for r in rows if r and any(c.strip() for c in r)]
-    if not rows:
-        raise TeleprimError(f"{path}: empty file")
-    header = [c.strip() for c in rows[0]]
-    if header[0] != "t":
-        raise TeleprimError(f"{path}: the first header column must be 't', found {header[0]!r}")
-    if len(header) < 2:
-        raise TeleprimError(f"{path}: no DOF columns after 't'")
-    data = []
-    for i, row in enumerate(rows[1:], start=2):
-        if len(row) != len(header):
-            raise TeleprimError(f"{path}: line {i} has {len(row)} fields, header has {len(header)}")
+        with zipfile.ZipFile(handle) as archive:
+            members = archive.infolist()
+            if len(members) > MAX_NPZ_MEMBERS:
+                raise TeleprimError(f"{path}: an NPZ archive of {len(members)} members, more than {MAX_NPZ_MEMBERS}")
+            total = sum(m.file_size for m in members)
+            if total > limit:
+                raise TeleprimError(
+                    f"{path}: its arrays inflate to {total} bytes, more than the {limit}-byte limit "
+                    f"for a demo file (set TELEPRIM_MAX_INPUT_BYTES to raise it)"
+                )
+            for member in members:
+                if member.filename.removesuffix(".npy") not in NPZ_ARRAYS:
+                    continue
+                with archive.open(member) as raw:
+                    version = np.lib.format.read_magic(raw)
+                    if version == (1, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_1_0(raw)
+                    elif version == (2, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_2_0(raw)
+                    else:  # 3.0 only serves structured dtypes with non-Latin-1 field names
+                        raise TeleprimError(f"{path}: array {member.filename!r} in .npy format {version}")
+                declared = int(np.prod(shape, dtype=object)) * max(dtype.itemsize, 1)
+                if declared > member.file_size:
+                    raise TeleprimError(
+                        f"{path}: array {member.filename!r} declares {declared} bytes but holds {member.file_size}"
+                    )
+    finally:
+        handle.seek(0)
+
+
+def _load_npz(path: Path, max_bytes: int | None) -> Demo:
+    limit = size_limit("demo", max_bytes)
+    with open_input(path, "demo", max_bytes) as handle:
         try:
-            data.append([float(c) for c in row])
-        except ValueError:
-            raise TeleprimError(f"{path}: line {i} holds a value that is not a number") from None
-    if not data:
-        raise TeleprimError(f"{path}: header only, no samples")
-    arr = np.asarray(data, dtype=float)
-    return Demo(t=arr[:, 0], X=arr[:, 1:], names=tuple(header[1:]), source=str(path))
-
-
-def _load_npz(path: Path) -> Demo:
-    try:
-        # allow_pickle=False: never unpickle user files.
-        data = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise TeleprimError(f"{path}: not a readable NPZ file ({exc.__class__.__name__}: {exc})") from None
-    if not isinstance(data, np.lib.npyio.NpzFile):
-        raise TeleprimError(f"{path}: not an NPZ archive (a single array?); expected arrays t, X, names")
-    try:
-        with data:
-            missing = [k for k in ("t", "X", "names") if k not in data.files]
-            if missing:
-                raise TeleprimError(f"{path}: NPZ lacks array(s) {', '.join(missing)}")
-            t, X, names = data["t"], data["X"], data["names"]
-    except TeleprimError:
-        raise
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError) as exc:
-        raise TeleprimError(f"{path}: not a readable NPZ file ({exc.__class__.__name__}: {exc})") from None
+            _check_npz_archive(handle, path, limit)
+            # allow_pickle=False: never unpickle user files.
+            data = np.load(handle, allow_pickle=False)
+        except TeleprimError:
+            raise
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile, NotImplementedError,
+                RuntimeError, OverflowError) as exc:
+            raise TeleprimError(f"{path}: not a readable NPZ file ({exc.__class__.__name__}: {exc})") from None
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise TeleprimError(f"{path}: not an NPZ archive (a single array?); expected arrays t, X, names")
+        try:
+            with data:
+                missing = [k for k in NPZ_ARRAYS if k not in data.files]
+                if missing:
+                    raise TeleprimError(f"{path}: NPZ lacks array(s) {', '.join(missing)}")
+                t, X, names = data["t"], data["X"], data["names"]
+        except TeleprimError:
+            raise
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, NotImplementedError,
+                RuntimeError, OverflowError) as exc:
+            raise TeleprimError(f"{path}: not a readable NPZ file ({exc.__class__.__name__}: {exc})") from None
     if not np.issubdtype(np.asarray(t).dtype, np.number) or not np.issubdtype(
         np.asarray(X).dtype, np.number
     ):
         raise TeleprimError(f"{path}: 't' and 'X' must be numeric arrays")
+    if np.iscomplexobj(t) or np.iscomplexobj(X):
+        raise TeleprimError(f"{path}: 't' and 'X' must be real, not complex")
     return Demo(t=t, X=X, names=tuple(str(n) for n in np.atleast_1d(names)), source=str(path))
 
 
-def load_demo(path: str | os.PathLike[str]) -> Demo:
+def load_demo(path: str | os.PathLike[str], max_bytes: int | None = None) -> Demo:
     """Load one demonstration from a CSV or NPZ file.
+
+    The file is checked before it is read (:func:`teleprim.inputs.check_input`: a regular
+    file within the size limit, ``SIZE_LIMITS["demo"]`` unless ``max_bytes`` or the
+    environment variable ``TELEPRIM_MAX_INPUT_BYTES`` says otherwise).
+
+    Parameters
+    ----------
+    path : path-like
+        ``.npz``: arrays ``t``, ``X``, ``names``; anything else: CSV.
+    max_bytes : int, optional
+        Size limit of the file (and of an NPZ's inflated arrays).
 
     Raises
     ------
     TeleprimError
-        If the file is missing, unreadable or holds invalid data.
+        If the file is missing, unreadable, too large or holds invalid data.
     """
     path = Path(path)
-    if not path.exists():
-        raise TeleprimError(f"{path}: no such file")
-    if path.is_dir():
-        raise TeleprimError(f"{path}: is a directory, not a demo file")
+    check_input(path, "demo", max_bytes)
     try:
         if path.suffix.lower() == ".npz":
-            return _load_npz(path)
-        return _load_csv(path)
+            return _load_npz(path, max_bytes)
+        return _load_csv(path, max_bytes)
     except PermissionError:
-        raise TeleprimError(f"{path}: permission denied") from None
+        raise TeleprimError(f"{path}: cannot read (permission denied)") from None
+    except OSError as exc:
+        raise TeleprimError(f"{path}: cannot read ({exc.strerror or exc})") from None
 
 
 def load_demos(paths: Sequence[str | os.PathLike[str]]) -> list[Demo]:

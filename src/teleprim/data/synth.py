@@ -37,7 +37,6 @@ mean of the demos does not: the phases of the demos drift apart in normalised ti
 
 from __future__ import annotations
 
-import csv
 import math
 import numbers
 import os
@@ -49,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from teleprim.data.demos import Demo, resample
+from teleprim.data.table import read_table
 from teleprim.errors import TeleprimError
 from teleprim.io import write_csv, write_text
 from teleprim.sim.rig import Rig, evaluate_path
@@ -72,6 +72,8 @@ HESITATION_RAMP = 0.2
 SETTLED = 1.2
 NOISE_STD = 0.05
 NOMINAL_SAMPLES = 2001
+#: Most progress files ``load_truth`` reads from one folder.
+MAX_TRUTH_FILES = 10_000
 _MAX_ATTEMPTS = 50
 
 _README = (
@@ -486,32 +488,17 @@ class Truth:
 
 
 def _read_table(path: Path, header: tuple[str, ...]) -> np.ndarray:
-    """Read a numeric CSV with exactly ``header``; shape (n_rows, len(header))."""
-    if not path.is_file():
-        raise TeleprimError(f"{path}: no such file")
-    try:
-        with path.open(newline="") as handle:
-            rows = [r for r in csv.reader(handle) if r and any(c.strip() for c in r)]
-    except UnicodeDecodeError:
-        raise TeleprimError(f"{path}: not a text CSV file") from None
-    except OSError as exc:
-        raise TeleprimError(f"{path}: cannot read ({exc.strerror})") from None
-    if not rows:
-        raise TeleprimError(f"{path}: empty file")
-    found = tuple(c.strip() for c in rows[0])
-    if found != header:
-        raise TeleprimError(f"{path}: header must be {','.join(header)}, found {','.join(found)}")
-    if len(rows) < 2:
-        raise TeleprimError(f"{path}: header only, no rows")
-    try:
-        data = np.array([[float(c) for c in r] for r in rows[1:] if len(r) == len(header)])
-    except ValueError:
-        raise TeleprimError(f"{path}: holds a value that is not a number") from None
-    if data.shape[0] != len(rows) - 1:
-        raise TeleprimError(f"{path}: a line has the wrong number of fields")
-    if not np.all(np.isfinite(data)):
-        raise TeleprimError(f"{path}: non-finite value (NaN or inf)")
-    return data
+    """Read a checked numeric CSV with exactly ``header``; shape (n_rows, len(header))."""
+
+    def check_header(found: list[str]) -> None:
+        if tuple(found) != header:
+            raise TeleprimError(f"{path}: header must be {','.join(header)}, found {','.join(found)}")
+
+    def check_rows(first: np.ndarray, rest: np.ndarray, before: float | None):
+        bad = ~np.isfinite(first) | ~np.isfinite(rest).all(axis=1)
+        return (int(np.argmax(bad)), "non-finite value (NaN or inf)") if bad.any() else None
+
+    return read_table(path, "truth", check_header, check_rows).as_array()
 
 
 def load_truth(path: str | os.PathLike[str]) -> Truth:
@@ -540,6 +527,8 @@ def load_truth(path: str | os.PathLike[str]) -> Truth:
         raise TeleprimError(f"{truth}: no progress_NN.csv files (not a synthetic dataset?)")
     if sorted(found) != list(range(len(found))):
         raise TeleprimError(f"{truth}: progress files are not numbered 00 to {len(found) - 1:02d}")
+    if len(found) > MAX_TRUTH_FILES:
+        raise TeleprimError(f"{truth}: {len(found)} progress files, more than {MAX_TRUTH_FILES}")
     times, progress = [], []
     for i in range(len(found)):
         data = _read_table(found[i], ("t", "progress"))
