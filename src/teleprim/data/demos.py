@@ -80,10 +80,11 @@ TIME_LIMIT = 1e12
 #: Shortest time step accepted, in seconds (1 GHz sampling): bounds ``1 / dt^2`` above.
 MIN_TIME_STEP = 1e-9
 
-#: Shortest time step relative to ``|t|``: 2^-44, 256 units in the last place of a float64
-#: time, so that each step is known to 0.4 % and the derivatives built on it are not noise
-#: of the float representation (at Unix times in seconds this still admits 10 kHz).
-STEP_RESOLUTION = 2.0**-44
+#: Shortest time step relative to ``|t|``: 2^-45 = 128 machine epsilons, 128 to 256 units in
+#: the last place of a float64 time, so that each step is known to better than 0.8 % and the
+#: derivatives built on it are not noise of the float representation (at Unix times in
+#: seconds, about 1.8e9, this still admits 10 kHz).
+STEP_RESOLUTION = 2.0**-45
 
 #: Most samples of the uniform grid at the median rate on which derivatives are smoothed
 #: (``duration / median step``), beyond twice the recording's own samples: a few samples

@@ -66,15 +66,15 @@ class Table:
         return np.column_stack([self.first, self.rest])
 
 
-def _skip_blank_rows(row) -> str:
-    # pyarrow calls this only for rows with the wrong number of fields.
-    return "skip" if not (row.text or "").strip(_BLANKS) else "error"
+# A line of blanks only (pyarrow skips empty lines, not these): such runs are deleted,
+# which keeps every line end and so every line number.
+_BLANK_LINE = re.compile(rb"(?<![^\r\n])[ \t\x0b\x0c]+(?![^\r\n])")
 
 
 def _parser(n_columns: int, threads: bool) -> Callable[[memoryview], pa.Table]:
     names = [f"c{i}" for i in range(n_columns)]
     read = pacsv.ReadOptions(column_names=names, use_threads=threads, block_size=1 << 22)
-    parse = pacsv.ParseOptions(invalid_row_handler=_skip_blank_rows)
+    parse = pacsv.ParseOptions()
     convert = pacsv.ConvertOptions(
         column_types={n: pa.float64() for n in names},
         # No value stands for a missing one: "", "NA" or "null" are not numbers.
@@ -278,8 +278,12 @@ def _read(handle, path, check_header, check_rows, chunk_bytes) -> Table:
         try:
             chunk = parse(chunk_view)
         except pa.ArrowInvalid:
-            line, why = _locate(chunk_view, term, line0, parse, names)
-            raise TeleprimError(f"{path}: line {line} {why}") from None
+            chunk_view = memoryview(_BLANK_LINE.sub(b"", chunk_view))
+            try:
+                chunk = parse(chunk_view)
+            except pa.ArrowInvalid:
+                line, why = _locate(chunk_view, term, line0, parse, names)
+                raise TeleprimError(f"{path}: line {line} {why}") from None
         n_lines = buf.count(term, 0, cut) + (0 if buf[cut - len(term):cut] == term else 1)
         m = chunk.num_rows
         if m:
@@ -307,7 +311,6 @@ def _read(handle, path, check_header, check_rows, chunk_bytes) -> Table:
         tail = end - cut
         buf[:tail] = buf[cut:end]
         held = tail
-        view.release()
     if out.n == 0:
         raise TeleprimError(f"{path}: header only, no samples")
     first, others = out.arrays()
