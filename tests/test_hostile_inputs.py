@@ -628,9 +628,15 @@ def test_random_byte_mutations_of_a_demo_through_learn(capsys, tmp_path_factory,
     bad = root / "mutated.csv"
     bad.write_bytes(_mutate(reaching_files[1].read_bytes(), ops))
     out = root / "model.json"
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # a dependency's warning is a contract break too
-        status, err = learn_status(capsys, [reaching_files[0], bad, reaching_files[2]], out)
+    unraisable = []  # "Exception ignored in ..." (a callback's error) would print a traceback
+    hook, sys.unraisablehook = sys.unraisablehook, unraisable.append
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # a dependency's warning is a contract break too
+            status, err = learn_status(capsys, [reaching_files[0], bad, reaching_files[2]], out)
+    finally:
+        sys.unraisablehook = hook
+    assert not unraisable, unraisable[0].exc_value
     assert status in (0, 2), err
     if status == 2:
         assert err.count("\n") == 1 and err.startswith("teleprim: error: ")

@@ -519,10 +519,14 @@ def load_truth(path: str | os.PathLike[str]) -> Truth:
     if not truth.is_dir():
         raise TeleprimError(f"{path}: no such directory")
     found = {}
-    for p in truth.glob("progress_*.csv"):
-        m = re.fullmatch(r"progress_(\d+)\.csv", p.name)
+    try:
+        names = [entry.name for entry in os.scandir(truth)]
+    except OSError as exc:
+        raise TeleprimError(f"{truth}: cannot read ({exc.strerror or exc})") from None
+    for name in names:
+        m = re.fullmatch(r"progress_(\d{1,9})\.csv", name)
         if m:
-            found[int(m.group(1))] = p
+            found[int(m.group(1))] = truth / name
     if not found:
         raise TeleprimError(f"{truth}: no progress_NN.csv files (not a synthetic dataset?)")
     if sorted(found) != list(range(len(found))):
