@@ -261,7 +261,10 @@ def _read(handle, path, check_header, check_rows, chunk_bytes) -> Table:
     names, header_line, term, offset = _read_header(handle, path)
     if check_header is not None:
         check_header(names)
-    parse = _parser(len(names), threads=True)
+    # One thread: as fast as pyarrow's pool on 2 shared cores (measured), and no pool
+    # threads alive at exit, where Arrow's teardown can abort the process (apache/arrow#34314:
+    # one `teleprim learn` in about 60 ended in SIGABRT after its error message).
+    parse = _parser(len(names), threads=False)
     out = _Columns(len(names))
     size = os.fstat(handle.fileno()).st_size
     line0 = header_line + 1  # file line of the chunk's first line
