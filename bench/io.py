@@ -82,18 +82,28 @@ def _load(reader: str, path: str) -> tuple[np.ndarray, np.ndarray]:
     raise SystemExit(f"unknown reader {reader}")
 
 
+def _resident_kib() -> int:
+    with open("/proc/self/statm") as handle:
+        return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
+
+
+def _cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 def child(reader: str, path: str) -> None:
-    """Runs in a fresh process: imports, then one timed load; prints JSON."""
-    if reader == "teleprim":
-        import teleprim  # noqa: F401  (import cost is not load cost)
-    else:
-        import pyarrow.csv  # noqa: F401
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    t0 = time.perf_counter()
+    """Runs in a fresh process: the same imports for every reader, then one timed load."""
+    import pyarrow.csv  # noqa: F401  (import cost is not load cost)
+
+    import teleprim  # noqa: F401
+
+    base = _resident_kib()  # resident now; ru_maxrss may hold a transient peak of the imports
+    t0, c0 = time.perf_counter(), _cpu_seconds()
     t, X = _load(reader, path)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, _cpu_seconds() - c0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps({"seconds": seconds, "rows": int(t.shape[0]), "peak_kib": peak,
+    print(json.dumps({"seconds": seconds, "cpu": cpu, "rows": int(t.shape[0]), "peak_kib": peak,
                       "base_kib": base, "checksum": float(t[-1] + X[-1].sum())}))
 
 
@@ -144,15 +154,17 @@ def main() -> None:
         checks = {round(r["checksum"], 6) for r in results.values()}
         assert len(checks) == 1, f"readers disagree: {results}"
         ref = results["teleprim"]
-        print(f"{'reader':12s} {'seconds':>8s} {'Mrows/s':>8s} {'peak MiB':>9s} {'above base':>11s}"
-              f" {'time / teleprim':>16s}")
+        print(f"{'reader':12s} {'wall s':>7s} {'Mrows/s':>8s} {'CPU s':>7s} {'Mrows/CPU-s':>12s}"
+              f" {'peak MiB':>9s} {'above start':>12s} {'CPU / teleprim':>15s}")
         for name, r in results.items():
             assert r["rows"] == args.rows
             above = (r["peak_kib"] - r["base_kib"]) / 1024
-            print(f"{name:12s} {r['seconds']:8.2f} {args.rows / r['seconds'] / 1e6:8.2f}"
-                  f" {r['peak_kib'] / 1024:9.0f} {above:11.0f} {r['seconds'] / ref['seconds']:15.2f}x")
-        print(f"(the arrays themselves: {output_mb:.0f} MiB; teleprim's peak above the bare process is "
-              f"{(ref['peak_kib'] - ref['base_kib']) / 1024 / output_mb:.2f}x of that)")
+            print(f"{name:12s} {r['seconds']:7.2f} {args.rows / r['seconds'] / 1e6:8.2f} {r['cpu']:7.2f}"
+                  f" {args.rows / r['cpu'] / 1e6:12.2f} {r['peak_kib'] / 1024:9.0f} {above:12.0f}"
+                  f" {r['cpu'] / ref['cpu']:14.2f}x")
+        print(f"(the arrays themselves: {output_mb:.0f} MiB; teleprim's peak above the process at the start "
+              f"of the load is {(ref['peak_kib'] - ref['base_kib']) / 1024 / output_mb:.2f}x of that. "
+              f"CPU time is the measure on a shared machine: wall time counts other processes' turns)")
 
         if args.learn:
             n = 3 * 3600 * 1000

@@ -117,19 +117,25 @@ def first_bad_row(t: np.ndarray, X: np.ndarray, names: Sequence[str],
     m = t.shape[0]
     if m == 0:
         return None
+    # Whole-array reductions first, so that a valid recording costs a few passes over its
+    # memory; NaN fails every comparison below and so falls through to the row masks, which
+    # find the row at fault.
+    with np.errstate(invalid="ignore", over="ignore"):
+        steps = np.diff(t)
+        if t_before is not None:
+            steps = np.concatenate([[t[0] - t_before], steps])
+        ends = [t[0], t[-1]] + ([] if t_before is None else [t_before])
+        reach = max(abs(v) for v in ends)
+        floor_all = max(MIN_TIME_STEP, STEP_RESOLUTION * reach)
+        if (X.size and reach <= TIME_LIMIT
+                and (steps.size == 0 or steps.min() >= floor_all)  # increasing: t ends bound |t|
+                and -POSITION_LIMIT <= X.min() and X.max() <= POSITION_LIMIT):
+            return None
     prev = np.empty(m)
     prev[1:] = t[:-1]
     prev[0] = np.nan if t_before is None else t_before
     with np.errstate(invalid="ignore", over="ignore"):
         step = t - prev  # NaN on the first row of a demo: compares False below
-        # Whole-array reductions first (a valid recording is then checked in a few
-        # milliseconds per million rows); the row masks only to find the row at fault.
-        if (np.isfinite(t).all() and np.isfinite(X).all() and X.size
-                and max(-t.min(), t.max()) <= TIME_LIMIT
-                and max(-X.min(), X.max()) <= POSITION_LIMIT):
-            reach = max(np.abs(t[[0, -1]]).max(), 0.0 if t_before is None else abs(t_before))
-            if not np.nanmin(step, initial=np.inf) < max(MIN_TIME_STEP, STEP_RESOLUTION * reach):
-                return None
         floor = np.maximum(MIN_TIME_STEP, STEP_RESOLUTION * np.maximum(np.abs(t), np.abs(prev)))
         checks = [
             ~np.isfinite(t) | ~np.isfinite(X).all(axis=1),
@@ -183,7 +189,10 @@ def validate_demo(demo: Demo) -> None:
     if problem is not None:
         row, reason = problem
         raise TeleprimError(f"{src}: {reason} in data row {row + 1}")
-    median = float(np.median(np.diff(t)))
+    steps = np.diff(t)
+    if (t[-1] - t[0]) / steps.min() + 1 <= max(GRID_LIMIT, 2 * t.shape[0]):
+        return  # the median step is at least the shortest: no need to compute it
+    median = float(np.median(steps))
     grid = (t[-1] - t[0]) / median + 1
     if grid > max(GRID_LIMIT, 2 * t.shape[0]):
         raise TeleprimError(

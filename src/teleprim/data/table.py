@@ -146,18 +146,6 @@ def _locate(data: memoryview, term: bytes, line0: int, parse, names) -> tuple[in
     return base, "starts a stretch that is not valid CSV"
 
 
-def _has_blank_line(buf: bytearray, cut: int, term: bytes, cleaned: bool) -> bool:
-    """Whether the first ``cut`` bytes hold an empty line (else each line is one parsed row).
-
-    Searching for the few byte pairs an empty line makes is several times faster than
-    counting the line ends.
-    """
-    if cleaned or buf[:1] == term or buf[:2] == b"\r\n":
-        return True
-    pairs = (b"\n\n", b"\n\r\n") if term == b"\n" else (b"\r\r",)
-    return any(buf.find(pair, 0, cut) >= 0 for pair in pairs)
-
-
 class _Columns:
     """Growable float64 output: ``first`` (n,) and ``rest`` (n, C - 1)."""
 
@@ -300,8 +288,9 @@ def _read(handle, path, check_header, check_rows, chunk_bytes) -> Table:
                 line, why = _locate(chunk_view, term, line0, parse, names)
                 raise TeleprimError(f"{path}: line {line} {why}") from None
         m = chunk.num_rows
-        n_lines = m if m and not _has_blank_line(buf, cut, term, cleaned=chunk_view.obj is not buf) \
-            else buf.count(term, 0, cut) + (0 if buf[cut - len(term):cut] == term else 1)
+        # Line ends counted by numpy: a few times faster than bytearray.count.
+        n_lines = int(np.count_nonzero(np.frombuffer(buf, np.uint8, count=cut) == term[0]))
+        n_lines += 0 if buf[cut - 1:cut] == term else 1
         if m:
             if out.n == 0:  # size the output from the first chunk's bytes per row
                 out.reserve(int(m * (size - offset) / cut * 1.02) + 16)
