@@ -147,12 +147,28 @@ def _locate(data: memoryview, term: bytes, line0: int, parse, names) -> tuple[in
 
 
 class _Columns:
-    """Growable float64 output: ``first`` (n,) and ``rest`` (n, C - 1)."""
+    """Float64 output: ``first`` (n,) and ``rest`` (n, C - 1), reserved once for the most rows
+    the file can hold.
 
-    def __init__(self, n_columns: int) -> None:
+    A row takes at least ``2 C`` bytes (C one-character fields, C - 1 commas, a line end),
+    so ``bytes / 2C`` rows bound the output. That much is reserved as untouched memory
+    (numpy's large allocations are mappings whose pages become resident only when written),
+    so the resident memory is that of the rows read and the arrays never move: no copy, and
+    no moment with two versions of them alive. Where the system refuses the reservation
+    (strict overcommit), the arrays start at an estimate and grow.
+    """
+
+    def __init__(self, n_columns: int, data_bytes: int) -> None:
         self.n = 0
-        self.first = np.empty(0)
-        self.rest = np.empty((0, n_columns - 1))
+        bound = data_bytes // (2 * n_columns) + 1
+        try:
+            self.first = np.empty(bound)
+            self.rest = np.empty((bound, n_columns - 1))
+            self.estimated = False
+        except MemoryError:
+            self.first = np.empty(0)
+            self.rest = np.empty((0, n_columns - 1))
+            self.estimated = True
 
     def reserve(self, need: int) -> None:
         if need <= self.first.shape[0]:
@@ -165,7 +181,7 @@ class _Columns:
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         first, rest = self.first[: self.n], self.rest[: self.n]
-        if self.n < 0.9 * self.first.shape[0]:  # over-reserved: give the memory back
+        if self.estimated and self.n < 0.9 * self.first.shape[0]:  # over-estimated: give it back
             first, rest = first.copy(), rest.copy()
         return first, rest
 
@@ -243,6 +259,8 @@ def read_table(
             return _read(handle, path, check_header, check_rows, chunk_bytes)
         except OSError as exc:
             raise TeleprimError(f"{path}: cannot read ({exc.strerror or exc})") from None
+        finally:
+            pa.default_memory_pool().release_unused()  # the chunks' columns, cached by the pool
 
 
 def _read(handle, path, check_header, check_rows, chunk_bytes) -> Table:
@@ -253,8 +271,8 @@ def _read(handle, path, check_header, check_rows, chunk_bytes) -> Table:
     # threads alive at exit, where Arrow's teardown can abort the process (apache/arrow#34314:
     # one `teleprim learn` in about 60 ended in SIGABRT after its error message).
     parse = _parser(len(names), threads=False)
-    out = _Columns(len(names))
     size = os.fstat(handle.fileno()).st_size
+    out = _Columns(len(names), size - offset)
     line0 = header_line + 1  # file line of the chunk's first line
     before = None
     # One buffer, refilled in place: the unparsed tail of a chunk moves to its front.
@@ -292,8 +310,8 @@ def _read(handle, path, check_header, check_rows, chunk_bytes) -> Table:
         n_lines = int(np.count_nonzero(np.frombuffer(buf, np.uint8, count=cut) == term[0]))
         n_lines += 0 if buf[cut - 1:cut] == term else 1
         if m:
-            if out.n == 0:  # size the output from the first chunk's bytes per row
-                out.reserve(int(m * (size - offset) / cut * 1.02) + 16)
+            if out.n == 0 and out.estimated:  # size the output from the first chunk's rows
+                out.reserve(int(m * (size - offset) / cut * 1.05) + 16)
             start = out.n
             out.reserve(start + m)
             first = out.first[start: start + m]
