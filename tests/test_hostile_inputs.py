@@ -457,6 +457,13 @@ def test_first_bad_row_matches_a_row_by_row_reference():
             assert got is None
         else:
             assert got is not None and got[0] == expected[0] and expected[1] in got[1]
+        # Chunk by chunk, as the CSV reader checks: the same first row.
+        k = int(rng.integers(1, 30))
+        head = first_bad_row(t[:k], X[:k], NAMES)
+        tail = first_bad_row(t[k:], X[k:], NAMES, t_before=float(t[k - 1]))
+        chunked = head if head is not None else (None if tail is None else (tail[0] + k, tail[1]))
+        assert (chunked is None) == (got is None)
+        assert chunked is None or chunked[0] == got[0]
 
 
 # --- the fast reader ------------------------------------------------------------------------

@@ -7,6 +7,7 @@ arrays ``t`` (n,), ``X`` (n, D) and ``names`` (D,). Units are the recordings' ow
 
 from __future__ import annotations
 
+import math
 import os
 import zipfile
 from collections.abc import Callable, Sequence
@@ -92,6 +93,19 @@ STEP_RESOLUTION = 2.0**-45
 GRID_LIMIT = 20_000_000
 
 
+def _shortest_step(t: np.ndarray, block: int = 1 << 20) -> float:
+    """``min(diff(t))`` (inf for one sample, NaN if any is NaN), in blocks: no temporary the
+    size of ``t`` (80 MB for a 3-hour recording)."""
+    shortest = np.inf
+    for start in range(0, t.shape[0] - 1, block):
+        stop = min(start + block, t.shape[0] - 1)
+        step = float(np.min(t[start + 1: stop + 1] - t[start:stop]))
+        if math.isnan(step):
+            return step
+        shortest = min(shortest, step)
+    return shortest
+
+
 def first_bad_row(t: np.ndarray, X: np.ndarray, names: Sequence[str],
                   t_before: float | None = None) -> tuple[int, str] | None:
     """The first row of a demo (or of a stretch of one) whose values are out of range.
@@ -121,14 +135,13 @@ def first_bad_row(t: np.ndarray, X: np.ndarray, names: Sequence[str],
     # memory; NaN fails every comparison below and so falls through to the row masks, which
     # find the row at fault.
     with np.errstate(invalid="ignore", over="ignore"):
-        steps = np.diff(t)
-        if t_before is not None:
-            steps = np.concatenate([[t[0] - t_before], steps])
+        shortest = _shortest_step(t)
+        first_step = np.inf if t_before is None else t[0] - t_before
         ends = [t[0], t[-1]] + ([] if t_before is None else [t_before])
         reach = max(abs(v) for v in ends)
         floor_all = max(MIN_TIME_STEP, STEP_RESOLUTION * reach)
         if (X.size and reach <= TIME_LIMIT
-                and (steps.size == 0 or steps.min() >= floor_all)  # increasing: t ends bound |t|
+                and shortest >= floor_all and first_step >= floor_all  # t increases: its ends bound |t|
                 and -POSITION_LIMIT <= X.min() and X.max() <= POSITION_LIMIT):
             return None
     prev = np.empty(m)
@@ -189,10 +202,9 @@ def validate_demo(demo: Demo) -> None:
     if problem is not None:
         row, reason = problem
         raise TeleprimError(f"{src}: {reason} in data row {row + 1}")
-    steps = np.diff(t)
-    if (t[-1] - t[0]) / steps.min() + 1 <= max(GRID_LIMIT, 2 * t.shape[0]):
+    if (t[-1] - t[0]) / _shortest_step(t) + 1 <= max(GRID_LIMIT, 2 * t.shape[0]):
         return  # the median step is at least the shortest: no need to compute it
-    median = float(np.median(steps))
+    median = float(np.median(np.diff(t)))
     grid = (t[-1] - t[0]) / median + 1
     if grid > max(GRID_LIMIT, 2 * t.shape[0]):
         raise TeleprimError(
