@@ -552,7 +552,12 @@ def test_ten_million_rows_with_a_bad_last_row(tmp_path):
         teleprim.load_demo(path)
     message = one_line_naming(info, path)
     assert f"line {n + 1}" in message and f"data row {n}" in message and "non-finite" in message
-    path = _big_csv(tmp_path / "long.csv", n, last=f"{n / 1000:.3f},1,x,2")
+    # The same file with another last line: a value that is not a number.
+    data = path.read_bytes()[-100:]
+    with open(path, "r+b") as handle:
+        handle.truncate(path.stat().st_size - (len(data) - data[:-1].rfind(b"\n") - 1))
+        handle.seek(0, os.SEEK_END)
+        handle.write(f"{n / 1000:.3f},1,x,2\n".encode())
     with pytest.raises(TeleprimError) as info:
         teleprim.load_demo(path)
     assert f"line {n + 1} holds 'x' in column 'y'" in one_line_naming(info, path)
