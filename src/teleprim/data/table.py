@@ -2,9 +2,10 @@
 
 A recording of three hours at 1 kHz is ten million rows. The file is read in chunks of
 whole lines; pyarrow's C++ CSV reader parses each chunk straight into float64 columns
-(``pyarrow.csv.read_csv``, 2-4 times numpy's ``loadtxt``: ``python bench/io.py``), the
-caller's check runs on the chunk's values before the next chunk is read, and the columns
-are copied into arrays that grow with the data. Memory is the output plus two chunks, not
+(``pyarrow.csv.read_csv``; 1.3x less CPU than numpy's ``loadtxt`` and 1.1-1.3x less than
+pyarrow reading the whole file at once: ``python bench/io.py``), the caller's check runs on
+the chunk's values before the next chunk is read, and the columns are copied into arrays
+reserved once. Memory is the output plus a chunk (1.2x the output for 10 M rows), not
 Python objects per value. When a chunk fails to parse, the bad line is found by bisecting
 the chunk with the same parser (a few dozen parses of ever smaller pieces), so that its
 line number in the file is exact and what is accepted is exactly what the parser accepts.
