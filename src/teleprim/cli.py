@@ -3,21 +3,55 @@
 Parsing, progress display, messages and exit codes live here; algorithms do not. Errors
 meant for users (:class:`~teleprim.errors.TeleprimError` and bad options) print one line on
 stderr and exit with status 2; no output file is written then.
+
+Every command runs under one guard (:func:`main`): SIGINT/SIGTERM handlers installed before
+anything heavy is imported (exit 130/143, one line, no output replaced), numpy's floating
+point errors raised (``over``, ``invalid``, ``divide``) and a ``RuntimeWarning`` turned into an
+error, other warnings of dependencies silenced; numeric, memory, recursion and OS errors
+that reach :func:`main` become the one-line error. Before any work, each command hands its
+input and output paths to :func:`teleprim.io.check_outputs`.
 """
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
+import warnings
 from pathlib import Path
 from typing import Self
 
 import click
-import numpy as np
 
 from teleprim.errors import TeleprimError
 
 KIND = click.Choice(["rhythmic", "discrete"])
+#: Option bounds of ``reproduce`` (its length is bounded by MAX_ROLLOUT_STEPS as well).
+MIN_DT, MAX_DT, MAX_TAU, MAX_CYCLES = 1e-6, 10.0, 1e3, 1e4
 PATH = click.Path(path_type=Path, dir_okay=False)
+#: Seeds of numpy's generators, as 32-bit integers (the same range on every platform).
+SEED = click.IntRange(0, 2**32 - 1)
+#: The inputs of the running command, named in messages about numeric errors.
+_INPUTS: list[Path] = []
+
+
+def _plan(inputs=(), outputs=(), folders=()) -> None:
+    """Check the command's paths before any work (:func:`teleprim.io.check_outputs`)."""
+    from teleprim import io as tio
+
+    inputs = [Path(p) for p in inputs if p is not None]
+    _INPUTS[:] = inputs
+    tio.check_outputs(inputs, [p for p in outputs if p is not None], [p for p in folders if p is not None])
+
+
+def _check_range(option: str, value, lo, hi) -> None:
+    """One-line error unless ``lo <= value <= hi`` (finite)."""
+    import math
+
+    if value is None:
+        return
+    if not (isinstance(value, int) or math.isfinite(value)) or not lo <= value <= hi:
+        raise TeleprimError(f"{option} must be in [{lo:g}, {hi:g}], not {value}")
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -26,7 +60,9 @@ def app() -> None:
     """Motion primitives from asynchronous teleoperated demonstrations."""
 
 
-def _parse_vector(text: str | None, n: int, what: str) -> np.ndarray | None:
+def _parse_vector(text: str | None, n: int, what: str):
+    import numpy as np
+
     if text is None:
         return None
     try:
@@ -72,9 +108,11 @@ class _Progress:
 @click.option("--kind", type=KIND, default="rhythmic", show_default=True)
 @click.option("--method", type=click.Choice(["em", "dtw-gmr", "dtw-dmp"]), default="em", show_default=True,
               help="em: the asynchronous EM that aligns and encodes at once.")
-@click.option("--components", type=int, default=None, help="GMM components K (default: 3.5 per motion segment of the reference).")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--samples", type=int, default=1000, show_default=True, help="Samples per demo after re-sampling.")
+@click.option("--components", type=int, default=None,
+              help="GMM components K, 1 to 1000 (default: 3.5 per motion segment of the reference).")
+@click.option("--seed", type=SEED, default=0, show_default=True)
+@click.option("--samples", type=int, default=1000, show_default=True,
+              help="Samples per demo after re-sampling, 20 to 20000.")
 @click.option("--reference", type=int, default=None, help="Reference demo, 0-based (default: minimum jerk).")
 @click.option("--alignment", type=click.Choice(["sequence", "literal"]), default="sequence", show_default=True,
               help="EM phase update: sequence, or literal as printed in the paper.")
@@ -87,10 +125,14 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
           quiet) -> None:
     """Learn a motion primitive from demonstrations."""
     from teleprim.data.demos import load_demos
-    from teleprim.learning.learn import MAX_ITER
+    from teleprim.learning.learn import MAX_COMPONENTS, MAX_ITER, MAX_SAMPLES
     from teleprim.learning.learn import learn as learn_model
     from teleprim.learning.phases import phases_table
 
+    _check_range("--samples", samples, 20, MAX_SAMPLES)
+    _check_range("--components", components, 1, MAX_COMPONENTS)
+    _check_range("--reference", reference, 0, len(demos) - 1)
+    _plan(demos, [output, phases])
     loaded = load_demos(demos)
     with _Progress(not quiet, MAX_ITER) as progress:
         model = learn_model(loaded, kind=kind, method=method, components=components, seed=seed,
@@ -101,7 +143,7 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
     outputs = [(output, model.to_json())]
     if phases is not None:
         outputs.append((phases, tio.csv_text(*phases_table(model, loaded))))
-    tio.write_all(outputs)
+    tio.write_all(outputs, inputs=demos)
     if not quiet:
         tr = model.training
         retimed = ", forcing terms re-timed" if tr["retimed"] else ""
@@ -114,38 +156,56 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
 @click.option("-o", "--output", required=True, type=PATH, help="Trajectory to write (CSV: t,s,DOFs).")
 @click.option("--start", default=None, help="Start position X,Y,... (default: the reference demo's).")
 @click.option("--goal", default=None, help="Discrete: new goal; rhythmic: new centre.")
-@click.option("--cycles", type=float, default=1.0, show_default=True, help="Rhythmic: cycles to reproduce.")
-@click.option("--dt", type=float, default=0.01, show_default=True, help="Time step, seconds.")
-@click.option("--tau", type=float, default=1.0, show_default=True, help="Temporal scaling (2 = twice as fast).")
+@click.option("--cycles", type=float, default=1.0, show_default=True,
+              help=f"Rhythmic: cycles to reproduce, up to {MAX_CYCLES:g}.")
+@click.option("--dt", type=float, default=0.01, show_default=True,
+              help=f"Time step, seconds, {MIN_DT:g} to {MAX_DT:g}.")
+@click.option("--tau", type=float, default=1.0, show_default=True,
+              help=f"Temporal scaling (2 = twice as fast), {1 / MAX_TAU:g} to {MAX_TAU:g}.")
 def reproduce(model_path, output, start, goal, cycles, dt, tau) -> None:
-    """Reproduce the learned motion autonomously."""
+    """Reproduce the learned motion autonomously (at most 10 million steps)."""
     from teleprim import io as tio
     from teleprim.learning.model import load_model
+    from teleprim.learning.reproduce import MAX_ROLLOUT_STEPS
 
+    _check_range("--dt", dt, MIN_DT, MAX_DT)
+    _check_range("--tau", tau, 1 / MAX_TAU, MAX_TAU)
+    _check_range("--cycles", cycles, 0, MAX_CYCLES)
+    if cycles <= 0:
+        raise TeleprimError(f"--cycles must be positive, not {cycles:g}")
+    _plan([model_path], [output])
     model = load_model(model_path)
-    if not (dt > 0 and np.isfinite(dt)):
-        raise TeleprimError(f"--dt must be positive, not {dt}")
-    if not (tau > 0 and np.isfinite(tau)):
-        raise TeleprimError(f"--tau must be positive, not {tau}")
-    if not (cycles > 0 and np.isfinite(cycles)):
-        raise TeleprimError(f"--cycles must be positive, not {cycles}")
     x0 = _parse_vector(start, model.n_dofs, "--start")
     g = _parse_vector(goal, model.n_dofs, "--goal")
+    # The rollout's length, as reproduce() computes it: refuse it before it starts.
+    span = cycles if model.kind == "rhythmic" else 3.0
+    steps = span * model.phase.duration / tau / dt
+    if not steps <= MAX_ROLLOUT_STEPS:
+        raise TeleprimError(f"--cycles/--dt/--tau: {steps:.3g} steps, more than the {MAX_ROLLOUT_STEPS:g} a "
+                            "reproduction may take; use a larger --dt or fewer --cycles")
     r = model.reproduce(start=x0, goal=g, cycles=cycles, dt=dt, tau=tau)
-    tio.write_csv(output, ["t", "s", *model.names], [r.t, r.s, *r.X.T])
+    tio.write_all([(output, tio.csv_text(["t", "s", *model.names], [r.t, r.s, *r.X.T]))], inputs=[model_path])
 
 
 @app.command()
 @click.argument("outdir", type=click.Path(path_type=Path, file_okay=False))
-@click.option("--demos", type=int, default=4, show_default=True, help="Number of demonstrations.")
-@click.option("--seed", type=int, default=0, show_default=True)
-def synth(outdir, demos, seed) -> None:
+@click.option("--demos", type=int, default=4, show_default=True, help="Number of demonstrations, 1 to 1000.")
+@click.option("--seed", type=SEED, default=0, show_default=True)
+@click.option("--overwrite", is_flag=True,
+              help="Replace a dataset already in OUTDIR (its other demo_NN.csv files are removed).")
+def synth(outdir, demos, seed, overwrite) -> None:
     """Write synthetic teleoperated peg-in-hole demonstrations, the rig and the ground truth."""
-    from teleprim.data.synth import synthesize, write_dataset
+    from teleprim.data.synth import (
+        MAX_DEMOS,
+        check_dataset_folder,
+        synthesize,
+        write_dataset,
+    )
 
-    if demos < 1:
-        raise TeleprimError(f"--demos must be at least 1, not {demos}")
-    paths = write_dataset(synthesize(n_demos=demos, seed=seed), outdir)
+    _check_range("--demos", demos, 1, MAX_DEMOS)
+    _plan(folders=[outdir])
+    check_dataset_folder(outdir, overwrite)
+    paths = write_dataset(synthesize(n_demos=demos, seed=seed), outdir, overwrite=overwrite)
     click.echo(f"wrote {len(paths)} demos, rig.json and truth/ to {outdir}", err=True)
 
 
@@ -158,17 +218,24 @@ def synth(outdir, demos, seed) -> None:
 @click.option("--truth", "truth_dir", type=click.Path(path_type=Path), default=None,
               help="Ground truth folder of synthetic data (teleprim synth): path and alignment errors.")
 @click.option("--components", type=int, default=None,
-              help="GMM components K for every method (default: the EM's rule).")
-@click.option("--seed", type=int, default=0, show_default=True)
+              help="GMM components K for every method, 1 to 1000 (default: the EM's rule).")
+@click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("-q", "--quiet", is_flag=True, help="Do not print the metrics table.")
 def compare(demos, outdir, kind, rig_path, truth_dir, components, seed, quiet) -> None:
     """Compare the asynchronous EM with the DTW baselines (the paper's Fig. 4)."""
     from teleprim.data.demos import load_demos
     from teleprim.evaluation.compare import compare as run_compare
     from teleprim.evaluation.compare import metrics_table
+    from teleprim.learning.learn import MAX_COMPONENTS
 
-    if outdir.exists() and not outdir.is_dir():
-        raise TeleprimError(f"{outdir}: exists and is not a directory")
+    _check_range("--components", components, 1, MAX_COMPONENTS)
+    truth_inputs = []
+    if truth_dir is not None:
+        from teleprim.data.synth import truth_files
+
+        truth_inputs = truth_files(truth_dir)
+    inputs = [*demos, rig_path, *truth_inputs]
+    _plan(inputs, folders=[outdir])
     loaded = load_demos(demos)
     rig = None
     if rig_path is not None:
@@ -185,7 +252,7 @@ def compare(demos, outdir, kind, rig_path, truth_dir, components, seed, quiet) -
     from teleprim.report.plots import comparison_files
 
     # Everything is rendered before the first file is written.
-    tio.write_all(comparison_files(loaded, result, outdir, rig))
+    tio.write_folder(outdir, comparison_files(loaded, result, outdir, rig), inputs=[p for p in inputs if p])
     if not quiet:
         click.echo(metrics_table(result), nl=False)
     click.echo(f"compared {', '.join(result.methods)} with K={result.settings['components']} -> {outdir}",
@@ -201,6 +268,9 @@ def _simulation_inputs(model_path: Path, rig_path: Path | None, operator_axes: s
     axes = tuple(a.strip() for a in operator_axes.split(",") if a.strip())
     if not axes:
         raise TeleprimError("--operator-axes must name at least one axis")
+    twice = sorted({a for a in axes if axes.count(a) > 1})
+    if twice:
+        raise TeleprimError(f"--operator-axes: {', '.join(twice)} given more than once")
     unknown = [a for a in axes if a not in model.names]
     if unknown:
         raise TeleprimError(f"--operator-axes: {', '.join(unknown)} not among the model's DOFs "
@@ -217,13 +287,12 @@ def _simulation_inputs(model_path: Path, rig_path: Path | None, operator_axes: s
     return model, rig, axes
 
 
-def _check_study_options(outdir: Path, subjects: int, trials: int, workers: int | None) -> None:
-    if outdir.exists() and not outdir.is_dir():
-        raise TeleprimError(f"{outdir}: exists and is not a directory")
-    if subjects < 1 or trials < 1:
-        raise TeleprimError("--subjects and --trials must be at least 1")
-    if workers is not None and workers < 1:
-        raise TeleprimError(f"--workers must be at least 1, not {workers}")
+def _check_study_options(subjects: int, trials: int, workers: int | None) -> None:
+    from teleprim.evaluation.study import MAX_SUBJECTS, MAX_TRIALS, MAX_WORKERS
+
+    _check_range("--subjects", subjects, 1, MAX_SUBJECTS)
+    _check_range("--trials", trials, 1, MAX_TRIALS)
+    _check_range("--workers", workers, 1, MAX_WORKERS)
 
 
 @app.command()
@@ -233,12 +302,12 @@ def _check_study_options(outdir: Path, subjects: int, trials: int, workers: int 
 @click.option("--operator", "operator_spec", default=None,
               help="Operator: a recording to replay (CSV/NPZ) or 'reactive' (a simulated person).")
 @click.option("--operator-axes", default="y", show_default=True, help="Axes the operator drives, e.g. y or x,y.")
-@click.option("--speed", type=float, default=1.0, show_default=True, help="Replay speed factor.")
+@click.option("--speed", type=float, default=1.0, show_default=True, help="Replay speed factor, 0.05 to 20.")
 @click.option("--autonomous-after", type=float, default=None,
               help="Switch to full autonomy after this fraction of the run (0..1).")
 @click.option("--rig", "rig_path", type=PATH, default=None,
               help="Rig file (JSON); default: the rig of teleprim synth.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the reactive operator.")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seeds the reactive operator.")
 @click.option("-o", "--output", required=True, type=PATH, help="Run to write (CSV).")
 @click.option("--metrics", "metrics_path", type=PATH, default=None, help="Also write the run's measures (JSON).")
 def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_after, rig_path, seed, output,
@@ -246,8 +315,11 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
     """Simulate shared teleoperation with the MuJoCo slave and a simulated operator."""
     import json
 
+    import numpy as np
+
     from teleprim import io as tio
     from teleprim.sim.operators import (
+        SPEED_RANGE,
         ReactiveOperator,
         ReplayOperator,
         Subject,
@@ -255,10 +327,10 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
     )
     from teleprim.sim.session import run_session
 
-    if not (np.isfinite(speed) and speed > 0):
-        raise TeleprimError(f"--speed must be a positive number, not {speed}")
-    if autonomous_after is not None and not (0.0 <= autonomous_after <= 1.0):
-        raise TeleprimError(f"--autonomous-after must be a fraction in [0, 1], not {autonomous_after}")
+    _check_range("--speed", speed, *SPEED_RANGE)
+    _check_range("--autonomous-after", autonomous_after, 0.0, 1.0)
+    recording = operator_spec if operator_spec not in (None, "reactive") else None
+    _plan([model_path, rig_path, recording], [output, metrics_path])
     model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)
     operator = None
     if mode != "autonomous":
@@ -277,7 +349,7 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
     outputs = [(output, tio.csv_text(header, cols))]
     if metrics_path is not None:
         outputs.append((metrics_path, json.dumps(tio.json_ready(result.metrics()), indent=2) + "\n"))
-    tio.write_all(outputs)
+    tio.write_all(outputs, inputs=_INPUTS)
     m = result.metrics()
     click.echo(f"{mode}: {m['execution_time']:.2f} s, holes {m['holes_inserted']}, collisions {m['collisions']}, "
                f"missed {m['missed_holes']} -> {output}", err=True)
@@ -334,12 +406,12 @@ def study_table(result) -> str:
 
 @app.command()
 @click.argument("model_path", metavar="MODEL.json", type=click.Path(path_type=Path))
-@click.option("--subjects", type=int, default=8, show_default=True, help="Simulated subjects.")
-@click.option("--trials", type=int, default=4, show_default=True, help="Trials per subject and mode.")
+@click.option("--subjects", type=int, default=8, show_default=True, help="Simulated subjects, 1 to 1000.")
+@click.option("--trials", type=int, default=4, show_default=True, help="Trials per subject and mode, 1 to 100.")
 @click.option("--rig", "rig_path", type=PATH, default=None, help="Rig file (JSON); default: the rig of teleprim synth.")
 @click.option("--operator-axes", default="y", show_default=True, help="The operator's axes in the shared modes.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--workers", type=int, default=None, help="Local processes (default: one per CPU).")
+@click.option("--seed", type=SEED, default=0, show_default=True)
+@click.option("--workers", type=int, default=None, help="Local processes, 1 to 64 (default: one per CPU).")
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(path_type=Path, file_okay=False),
               help="Folder for study.json, study.md and the figures.")
 def study(model_path, subjects, trials, rig_path, operator_axes, seed, workers, outdir) -> None:
@@ -350,7 +422,8 @@ def study(model_path, subjects, trials, rig_path, operator_axes, seed, workers, 
     from teleprim.evaluation.study import run_study
     from teleprim.report.sharing_plots import clock_figure, study_figures
 
-    _check_study_options(outdir, subjects, trials, workers)
+    _check_study_options(subjects, trials, workers)
+    _plan([model_path, rig_path], folders=[outdir])
     model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)
     with _TrialProgress("trials") as progress:
         result = run_study(model, rig, subjects, trials, operator_axes=axes, seed=seed, workers=workers,
@@ -361,7 +434,7 @@ def study(model_path, subjects, trials, rig_path, operator_axes, seed, workers, 
     sessions = [result.sessions[m] for m in result.modes if m in result.sessions and m != "human-only"]
     if sessions:
         files.append((outdir / "study_clock.png", clock_figure(sessions, [r.mode for r in sessions])))
-    tio.write_all(files)
+    tio.write_folder(outdir, files, inputs=_INPUTS)
     click.echo(study_table(result), nl=False)
     click.echo(f"{subjects} subjects x {trials} trials x {len(result.modes)} modes in {result.wall_time:.0f} s "
                f"-> {outdir}", err=True)
@@ -370,21 +443,22 @@ def study(model_path, subjects, trials, rig_path, operator_axes, seed, workers, 
 @app.command()
 @click.option("-o", "--output", "outdir", type=click.Path(path_type=Path, file_okay=False),
               default=Path("teleprim-demo"), show_default=True, help="Folder for report.html and the rest.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--subjects", type=int, default=4, show_default=True, help="Simulated subjects in the study.")
-@click.option("--trials", type=int, default=2, show_default=True, help="Trials per subject and mode.")
-@click.option("--workers", type=int, default=None, help="Processes for the study (default: one per CPU).")
+@click.option("--seed", type=SEED, default=0, show_default=True)
+@click.option("--subjects", type=int, default=4, show_default=True, help="Simulated subjects in the study, 1 to 1000.")
+@click.option("--trials", type=int, default=2, show_default=True, help="Trials per subject and mode, 1 to 100.")
+@click.option("--workers", type=int, default=None, help="Processes for the study, 1 to 64 (default: one per CPU).")
 def demo(outdir, seed, subjects, trials, workers) -> None:
     """The whole paper on synthetic data: learning, the Fig. 4 comparison, shared teleoperation
     (Fig. 9), a simulated study (Figs. 10-11), and OUTDIR/report.html."""
     from teleprim import io as tio
     from teleprim.evaluation.demo import demo_files, run_demo
 
-    _check_study_options(outdir, subjects, trials, workers)
+    _check_study_options(subjects, trials, workers)
+    _plan(folders=[outdir])
     with _StepProgress() as progress:
         result = run_demo(seed=seed, subjects=subjects, trials=trials, workers=workers, progress=progress)
         files = demo_files(result, outdir)
-    tio.write_all(files)
+    tio.write_folder(outdir, files)
     t = sum(result.timings.values())
     click.echo(f"wrote {outdir / 'report.html'}, metrics.json and {sum(str(p).endswith('.png') for p, _ in files)} "
                f"figures in {t:.0f} s", err=True)
@@ -429,23 +503,102 @@ class _StepProgress:
             self._bar.stop()
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit status (0 success, 2 bad input)."""
+_OWNER_PID = os.getpid()
+
+
+def _on_signal(signum: int, frame) -> None:
+    """SIGINT/SIGTERM: stop the command, unless its outputs are already in place."""
+    if os.getpid() != _OWNER_PID:
+        # A forked worker before its own handlers are set: die quietly, the parent reports.
+        if signum != signal.SIGINT:
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+        return
+    from teleprim import io as tio
+
+    if tio.outputs_committed():
+        return  # the command has done its work; it finishes normally
+    raise tio.Interrupted(signum)
+
+
+def _where() -> str:
+    names = [str(p) for p in _INPUTS]
+    if not names:
+        return "teleprim"
+    return ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+
+
+def _guarded(argv: list[str] | None) -> int:
+    """Run the command line under the numeric guard; map user-facing errors to status 2."""
+    import numpy as np
+
+    from teleprim import io as tio
+
+    tio.reset_committed()
+    _INPUTS.clear()
     try:
-        app.main(args=argv, prog_name="teleprim", standalone_mode=False)
+        with warnings.catch_warnings():
+            if not sys.warnoptions:  # a user's -W / PYTHONWARNINGS is respected
+                # A dependency's warning on stderr would break the one-line contract: numeric
+                # ones (RuntimeWarning) mean a result cannot be trusted, the rest are noise.
+                warnings.simplefilter("ignore")
+                warnings.filterwarnings("error", category=RuntimeWarning)
+            args = list(sys.argv[1:] if argv is None else argv)
+            with (np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"),
+                  app.make_context("teleprim", args) as ctx):
+                app.invoke(ctx)
     except TeleprimError as exc:
-        click.echo(f"teleprim: error: {exc}", err=True)
-        return 2
+        return _error(str(exc))
     except click.exceptions.Exit as exc:
         return int(exc.exit_code or 0)
     except click.ClickException as exc:
         # Click's usage errors span several lines; users get the one that matters.
-        click.echo(f"teleprim: error: {' '.join(exc.format_message().split())}", err=True)
-        return 2
+        return _error(" ".join(exc.format_message().split()))
     except click.exceptions.Abort:
-        click.echo("teleprim: aborted", err=True)
-        return 130
+        return _error("aborted", 130)
+    except (FloatingPointError, OverflowError, RuntimeWarning) as exc:
+        return _error(f"{_where()}: numbers out of range for the computation ({_first_line(exc)})")
+    except RecursionError:
+        return _error(f"{_where()}: input nested too deeply to process")
+    except MemoryError:
+        return _error(f"{_where()}: not enough memory for this input and these options")
+    except OSError as exc:
+        name = exc.filename if exc.filename is not None else _where()
+        return _error(f"{name}: {exc.strerror or _first_line(exc)}")
     return 0
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def _error(message: str, status: int = 2) -> int:
+    click.echo(f"teleprim: error: {' '.join(message.split())}", err=True)
+    return status
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status.
+
+    0 success, 2 bad input (one line on stderr), 130 / 143 interrupted by SIGINT / SIGTERM
+    (one line; no output was replaced). A signal that arrives once the outputs are in place
+    no longer stops the command: it has done its work and ends normally.
+    """
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for s in previous:
+            signal.signal(s, _on_signal)
+        return _guarded(argv)
+    except KeyboardInterrupt as exc:  # teleprim.io.Interrupted, or a Ctrl-C from outside
+        for s in previous:
+            signal.signal(s, signal.SIG_IGN)  # one message, however many signals follow
+        signum = getattr(exc, "signum", signal.SIGINT)
+        click.echo(f"teleprim: interrupted by {signal.Signals(signum).name}; no output was written", err=True)
+        return 128 + signum
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
 
 
 if __name__ == "__main__":  # pragma: no cover

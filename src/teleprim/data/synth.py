@@ -50,12 +50,14 @@ import numpy as np
 
 from teleprim.data.demos import Demo, resample
 from teleprim.errors import TeleprimError
-from teleprim.io import write_csv, write_text
+from teleprim.io import check_folder, staged_folder, write_csv, write_text
 from teleprim.sim.rig import Rig, evaluate_path
 
 #: Hole centres (x, z) in mm, in visiting order.
 HOLES = np.array([[-40.0, -30.0], [40.0, -30.0], [40.0, 30.0], [-40.0, 30.0]])
 NAMES = ("x", "y", "z")
+#: Most demonstrations the command line synthesises at once.
+MAX_DEMOS = 1000
 #: Nominal segment durations in s, by kind.
 NOMINAL_DURATION = {"travel": 1.5, "lineup": 0.9, "descend": 1.0, "hold": 0.5, "withdraw": 0.8}
 NOMINAL_TRAVEL_HEIGHT = 30.0
@@ -438,32 +440,88 @@ def time_normalised_mean(demos: Sequence[Demo], n: int = 1000) -> np.ndarray:
     return np.mean([resample(d, n)[1] for d in demos], axis=0)
 
 
-def write_dataset(dataset: SynthDataset, outdir: str | os.PathLike[str]) -> list[Path]:
+_DATASET_FILE = re.compile(r"demo_\d+\.csv|rig\.json|truth/(progress_\d+\.csv|nominal\.csv|README\.txt)")
+_NUMBERED = re.compile(r"(demo|truth/progress)_\d+\.csv")
+
+
+def dataset_files(outdir: str | os.PathLike[str]) -> list[Path]:
+    """The files of a dataset already in ``outdir`` (``demo_NN.csv``, ``rig.json``, ``truth/``)."""
+    outdir = Path(outdir)
+    found = []
+    for folder in (outdir, outdir / "truth"):
+        if not folder.is_dir():
+            continue
+        for p in sorted(folder.iterdir()):
+            if _DATASET_FILE.fullmatch(p.relative_to(outdir).as_posix()):
+                found.append(p)
+    return found
+
+
+def check_dataset_folder(outdir: str | os.PathLike[str], overwrite: bool = False) -> list[Path]:
+    """Check that a dataset may be written to ``outdir``; return the files it would replace.
+
+    Raises
+    ------
+    TeleprimError
+        If ``outdir`` is not a folder, or already holds a dataset and ``overwrite`` is false.
+    """
+    outdir = check_folder(outdir)
+    existing = dataset_files(outdir)
+    if existing and not overwrite:
+        raise TeleprimError(f"{outdir}: already holds a dataset ({len(existing)} files, e.g. "
+                            f"{existing[0].relative_to(outdir).as_posix()}); give --overwrite to replace it")
+    return existing
+
+
+def write_dataset(dataset: SynthDataset, outdir: str | os.PathLike[str], overwrite: bool = False) -> list[Path]:
     """Write the demos, the rig and the ground truth under ``outdir`` (created if needed).
 
     Files: ``demo_NN.csv`` (t, x, y, z), ``rig.json``, ``truth/progress_NN.csv``
-    (t, progress), ``truth/nominal.csv`` (u, x, y, z) and ``truth/README.txt``. Every file is
-    written atomically.
+    (t, progress), ``truth/nominal.csv`` (u, x, y, z) and ``truth/README.txt``. They are
+    written all-or-nothing (:func:`teleprim.io.staged_folder`); other files in ``outdir``
+    are left alone.
+
+    Parameters
+    ----------
+    overwrite : bool
+        Replace a dataset already in ``outdir``; its numbered files beyond the new dataset's
+        (``demo_NN.csv``, ``truth/progress_NN.csv``) are removed, so the folder holds one
+        dataset. Without it, such a folder is refused.
 
     Returns
     -------
     list of Path
         The demo CSV files, in order.
+
+    Raises
+    ------
+    TeleprimError
+        If ``outdir`` is refused (:func:`check_dataset_folder`) or cannot be written.
     """
     outdir = Path(outdir)
-    if outdir.exists() and not outdir.is_dir():
-        raise TeleprimError(f"{outdir}: exists and is not a directory")
-    truth = outdir / "truth"
-    paths = []
-    for i, (demo, u) in enumerate(zip(dataset.demos, dataset.progress)):
-        path = outdir / f"demo_{i:02d}.csv"
-        write_csv(path, ("t", *demo.names), [demo.t, *demo.X.T])
-        write_csv(truth / f"progress_{i:02d}.csv", ("t", "progress"), [demo.t, u])
-        paths.append(path)
-    dataset.rig.save(outdir / "rig.json")
-    write_csv(truth / "nominal.csv", ("u", "x", "y", "z"), list(dataset.nominal.T))
-    write_text(truth / "README.txt", _README)
-    return paths
+    existing = check_dataset_folder(outdir, overwrite)
+    n = len(dataset.demos)
+    names = {f"demo_{i:02d}.csv" for i in range(n)} | {f"truth/progress_{i:02d}.csv" for i in range(n)}
+    stale = [p for p in existing if _NUMBERED.fullmatch(p.relative_to(outdir).as_posix())
+             and p.relative_to(outdir).as_posix() not in names]
+    with staged_folder(outdir, remove=stale) as stage:
+        truth = stage / "truth"
+        for i, (demo, u) in enumerate(zip(dataset.demos, dataset.progress)):
+            write_csv(stage / f"demo_{i:02d}.csv", ("t", *demo.names), [demo.t, *demo.X.T])
+            write_csv(truth / f"progress_{i:02d}.csv", ("t", "progress"), [demo.t, u])
+        dataset.rig.save(stage / "rig.json")
+        write_csv(truth / "nominal.csv", ("u", "x", "y", "z"), list(dataset.nominal.T))
+        write_text(truth / "README.txt", _README)
+    return [outdir / f"demo_{i:02d}.csv" for i in range(n)]
+
+
+def truth_files(path: str | os.PathLike[str]) -> list[Path]:
+    """The files :func:`load_truth` would read from ``path`` (for output checks; no reading)."""
+    path = Path(path)
+    truth = path / "truth" if (path / "truth").is_dir() else path
+    if not truth.is_dir():
+        return []
+    return sorted(p for p in truth.iterdir() if re.fullmatch(r"progress_\d+\.csv|nominal\.csv", p.name))
 
 
 @dataclass(eq=False)

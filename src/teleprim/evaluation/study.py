@@ -14,8 +14,11 @@ cycle before ``max_time``.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
@@ -23,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from teleprim import io as tio
 from teleprim.errors import TeleprimError
 from teleprim.learning.model import Primitive
 from teleprim.sim.operators import ReactiveOperator, Subject
@@ -30,6 +34,11 @@ from teleprim.sim.rig import Rig
 from teleprim.sim.session import MODES, SessionResult, run_session
 
 STUDY_MODES = ("human-only", "human-sync", "agent-sync")
+#: Largest study the command line accepts: a trial is about a second of computation per mode.
+MAX_SUBJECTS = 1000
+MAX_TRIALS = 100
+#: Most worker processes (each holds a model, a MuJoCo slave and a copy of the interpreter).
+MAX_WORKERS = 64
 #: Measures summarised per mode.
 MEASURES = ("execution_time", "collisions", "missed_holes")
 
@@ -128,9 +137,53 @@ def summarize(rows: Sequence[dict[str, Any]], modes: Sequence[str]) -> tuple[dic
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(model_dict: dict, rig_dict: dict) -> None:
+def _die_with_parent() -> None:
+    """Linux: have the kernel send SIGTERM to this worker when its parent dies."""
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        if os.getppid() == 1:  # the parent already died before prctl took effect
+            os._exit(1)
+
+
+def _copy_warning_filters(filters: list[tuple]) -> None:
+    warnings.resetwarnings()
+    for action, message, category, module, lineno in reversed(filters):
+        warnings.filterwarnings(action, message.pattern if message is not None else "", category,
+                                module.pattern if module is not None else "", lineno)
+
+
+def _init_worker(model_dict: dict, rig_dict: dict, errstate: dict | None = None,
+                 filters: list[tuple] | None = None) -> None:
+    # The parent handles Ctrl-C and ends the workers; a worker just dies on SIGTERM.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _die_with_parent()
+    # The parent's numeric guard (numpy error state, warnings as errors) holds here too.
+    if errstate is not None:
+        np.seterr(**errstate)
+    if filters is not None:
+        _copy_warning_filters(filters)
     _WORKER["model"] = Primitive.from_dict(model_dict)
     _WORKER["rig"] = Rig.from_dict(rig_dict)
+
+
+def _end_pool(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool now: cancel what has not started and terminate the workers."""
+    with tio.shielded():
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            with contextlib.suppress(Exception):
+                p.terminate()
+        for p in procs:
+            with contextlib.suppress(Exception):
+                p.join(timeout=5)
+                if p.is_alive():
+                    p.kill()
+                    p.join(timeout=5)
 
 
 def _run_trial(task: dict[str, Any], model: Primitive | None = None, rig: Rig | None = None
@@ -202,13 +255,20 @@ def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
             if progress is not None:
                 progress(i + 1, total)
     else:
-        with ProcessPoolExecutor(max_workers=min(workers, total), initializer=_init_worker,
-                                 initargs=(model.to_dict(), rig.to_dict())) as pool:
+        pool = ProcessPoolExecutor(max_workers=min(workers, total), initializer=_init_worker,
+                                   initargs=(model.to_dict(), rig.to_dict(), np.geterr(),
+                                             list(warnings.filters)))
+        try:
             futures = {pool.submit(_run_trial, task): i for i, task in enumerate(tasks)}
             for n, fut in enumerate(as_completed(futures), start=1):
                 out[futures[fut]] = fut.result()
                 if progress is not None:
                     progress(n, total)
+        except BaseException:
+            # An error, Ctrl-C or SIGTERM: no worker outlives the study.
+            _end_pool(pool)
+            raise
+        pool.shutdown()
     rows = [o[0] for o in out]  # type: ignore[index]
     sessions = {o[0]["mode"]: o[1] for o in out if o is not None and o[1] is not None}
     summary, per_subject = summarize(rows, modes)

@@ -18,6 +18,8 @@ from teleprim.learning.model import METHODS, Primitive
 
 #: Default samples per demo after re-sampling.
 N_SAMPLES = 1000
+#: Bounds of the samples per demo and of K (memory and EM time grow with both).
+MAX_SAMPLES, MAX_COMPONENTS = 20_000, 1000
 #: Default cap on EM iterations (alignment and reproduction were the same at 10 and 100).
 MAX_ITER = 30
 #: Covariance regularisation, relative to each dimension's variance in the data.

@@ -19,6 +19,8 @@ from teleprim.numerics.gmm import wrap_phase
 
 #: Demonstrated band for position feedback, in standard deviations.
 BAND = 2.0
+#: Longest rollout (steps) a reproduction may take.
+MAX_ROLLOUT_STEPS = 10_000_000
 #: Fraction of the DMP's spring that position feedback must leave in place.
 STIFFNESS_FLOOR = 0.5
 

@@ -29,6 +29,8 @@ from teleprim.sim.rig import Rig
 
 #: Gain (1/s) of the replay operator's correction toward the recorded position.
 REPLAY_GAIN = 20.0
+#: Replay speeds accepted by the command line (a session lasts about 3x the replay).
+SPEED_RANGE = (0.05, 20.0)
 
 
 class ReplayOperator:
