@@ -443,9 +443,16 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-def _interrupt(argv: list[str], delay: float, signum: int, cwd: Path) -> tuple[int, str, set[int]]:
+def _interrupt(argv: list[str], delay: float, signum: int, cwd: Path, after_children: int = 0
+               ) -> tuple[int, str, set[int]]:
+    """Run the console script, send ``signum`` ``delay`` s after it started (or after it has
+    ``after_children`` child processes); its status, stderr and children at that moment."""
     proc = subprocess.Popen([*_console(), *map(str, argv)], cwd=cwd, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while (after_children and len(_children(proc.pid)) < after_children and proc.poll() is None
+           and time.monotonic() < deadline):
+        time.sleep(0.05)
     time.sleep(delay)
     kids = _children(proc.pid)
     proc.send_signal(signum)
@@ -518,11 +525,12 @@ def test_interrupted_learn_keeps_the_previous_model(workspace, tmp_path, signum)
 def test_interrupted_study_ends_its_workers(workspace, tmp_path, signum):
     """``study --workers 2``: after the signal no worker process survives, no output appears."""
     pools = 0
-    for delay in (5.0, 8.0):
+    for delay in (0.1, 1.0):  # once the two workers exist
         work = tmp_path / f"s{delay}"
         work.mkdir()
-        rc, err, kids = _interrupt(["study", workspace["model"], "--rig", workspace["rig"], "--subjects", "4",
-                                    "--trials", "2", "--workers", "2", "-o", "out"], delay, signum, work)
+        rc, err, kids = _interrupt(["study", workspace["model"], "--rig", workspace["rig"], "--subjects", "2",
+                                    "--trials", "1", "--workers", "2", "-o", "out"], delay, signum, work,
+                                   after_children=2)
         _check_interrupted(rc, err, signum)
         deadline = time.monotonic() + 10
         while any(_alive(k) for k in kids) and time.monotonic() < deadline:

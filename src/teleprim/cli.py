@@ -24,6 +24,7 @@ from typing import Self
 import click
 
 from teleprim.errors import TeleprimError
+from teleprim.interrupts import Interrupted, outputs_committed, reset_committed
 
 KIND = click.Choice(["rhythmic", "discrete"])
 #: Option bounds of ``reproduce`` (its length is bounded by MAX_ROLLOUT_STEPS as well).
@@ -514,11 +515,9 @@ def _on_signal(signum: int, frame) -> None:
             signal.signal(signum, signal.SIG_DFL)
             os.kill(os.getpid(), signum)
         return
-    from teleprim import io as tio
-
-    if tio.outputs_committed():
+    if outputs_committed():
         return  # the command has done its work; it finishes normally
-    raise tio.Interrupted(signum)
+    raise Interrupted(signum)
 
 
 def _where() -> str:
@@ -532,9 +531,7 @@ def _guarded(argv: list[str] | None) -> int:
     """Run the command line under the numeric guard; map user-facing errors to status 2."""
     import numpy as np
 
-    from teleprim import io as tio
-
-    tio.reset_committed()
+    reset_committed()
     _INPUTS.clear()
     try:
         with warnings.catch_warnings():
@@ -578,19 +575,22 @@ def _error(message: str, status: int = 2) -> int:
     return status
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, pending: list[int] | None = None) -> int:
     """Entry point; returns the exit status.
 
     0 success, 2 bad input (one line on stderr), 130 / 143 interrupted by SIGINT / SIGTERM
     (one line; no output was replaced). A signal that arrives once the outputs are in place
-    no longer stops the command: it has done its work and ends normally.
+    no longer stops the command: it has done its work and ends normally. ``pending``: signals
+    the console script recorded before this was called (:mod:`teleprim.__main__`).
     """
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         for s in previous:
             signal.signal(s, _on_signal)
+        if pending:
+            raise Interrupted(pending[0])
         return _guarded(argv)
-    except KeyboardInterrupt as exc:  # teleprim.io.Interrupted, or a Ctrl-C from outside
+    except KeyboardInterrupt as exc:  # Interrupted, or a Ctrl-C from outside
         for s in previous:
             signal.signal(s, signal.SIG_IGN)  # one message, however many signals follow
         signum = getattr(exc, "signum", signal.SIGINT)

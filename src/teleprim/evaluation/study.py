@@ -21,6 +21,7 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -151,8 +152,9 @@ def _die_with_parent() -> None:
 def _copy_warning_filters(filters: list[tuple]) -> None:
     warnings.resetwarnings()
     for action, message, category, module, lineno in reversed(filters):
-        warnings.filterwarnings(action, message.pattern if message is not None else "", category,
-                                module.pattern if module is not None else "", lineno)
+        # Patterns are compiled regexes or plain strings, depending on who added them.
+        warnings.filterwarnings(action, getattr(message, "pattern", message) or "", category,
+                                getattr(module, "pattern", module) or "", lineno)
 
 
 def _init_worker(model_dict: dict, rig_dict: dict, errstate: dict | None = None,
@@ -264,6 +266,9 @@ def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
                 out[futures[fut]] = fut.result()
                 if progress is not None:
                     progress(n, total)
+        except BrokenProcessPool:
+            _end_pool(pool)
+            raise TeleprimError("study: a worker process died (killed, or out of memory?)") from None
         except BaseException:
             # An error, Ctrl-C or SIGTERM: no worker outlives the study.
             _end_pool(pool)
