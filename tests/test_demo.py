@@ -69,5 +69,5 @@ def test_report_conclusions_follow_the_numbers(demo_dir):
 
 def test_demo_refuses_bad_options(tmp_path, capsys):
     assert main(["demo", "-o", str(tmp_path / "x"), "--subjects", "0"]) == 2
-    assert "--subjects and --trials must be at least 1" in capsys.readouterr().err
+    assert "--subjects must be in [1, 1000], not 0" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()

@@ -309,7 +309,7 @@ class _FailAt:
         return self.real(src, dst, *args, **kwargs)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(old=st.dictionaries(st.sampled_from(["a.txt", "b.txt", "sub/c.txt", "sub/d.txt", "keep.txt"]),
                            st.binary(max_size=20), max_size=5),
        new=st.dictionaries(st.sampled_from(["a.txt", "b.txt", "sub/c.txt", "sub/e.txt", "f/g.txt"]),

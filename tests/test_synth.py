@@ -168,8 +168,10 @@ def test_write_and_load_round_trip(tmp_path):
             np.testing.assert_allclose(u, ref_u, atol=1e-9)
             np.testing.assert_allclose(t, d.t, atol=1e-9)
         np.testing.assert_allclose(truth.nominal, ds.nominal, atol=1e-6)
-    # Writing again over an existing dataset works (atomic replace).
-    write_dataset(ds, out)
+    # Writing again over an existing dataset needs overwrite=True (atomic replace).
+    with pytest.raises(TeleprimError, match="already holds a dataset"):
+        write_dataset(ds, out)
+    write_dataset(ds, out, overwrite=True)
 
 
 def test_load_truth_errors(tmp_path):
@@ -183,7 +185,7 @@ def test_load_truth_errors(tmp_path):
     (truth / "nominal.csv").unlink()
     with pytest.raises(TeleprimError, match="nominal.csv"):
         load_truth(out)
-    write_dataset(synthesize(2, 0), out)
+    write_dataset(synthesize(2, 0), out, overwrite=True)
     (truth / "progress_01.csv").write_text("t,u\n0,0\n")
     with pytest.raises(TeleprimError, match="progress_01.csv.*header"):
         load_truth(out)

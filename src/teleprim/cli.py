@@ -45,14 +45,14 @@ def _plan(inputs=(), outputs=(), folders=()) -> None:
     tio.check_outputs(inputs, [p for p in outputs if p is not None], [p for p in folders if p is not None])
 
 
-def _check_range(option: str, value, lo, hi) -> None:
-    """One-line error unless ``lo <= value <= hi`` (finite)."""
+def _check_range(option: str, value, lo, hi, what: str = "") -> None:
+    """One-line error unless ``lo <= value <= hi`` (finite); ``what`` describes the value."""
     import math
 
     if value is None:
         return
     if not (isinstance(value, int) or math.isfinite(value)) or not lo <= value <= hi:
-        raise TeleprimError(f"{option} must be in [{lo:g}, {hi:g}], not {value}")
+        raise TeleprimError(f"{option} must be {what + ' ' if what else ''}in [{lo:g}, {hi:g}], not {value}")
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -328,8 +328,8 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
     )
     from teleprim.sim.session import run_session
 
-    _check_range("--speed", speed, *SPEED_RANGE)
-    _check_range("--autonomous-after", autonomous_after, 0.0, 1.0)
+    _check_range("--speed", speed, *SPEED_RANGE, what="a positive number")
+    _check_range("--autonomous-after", autonomous_after, 0.0, 1.0, what="a fraction")
     recording = operator_spec if operator_spec not in (None, "reactive") else None
     _plan([model_path, rig_path, recording], [output, metrics_path])
     model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)

@@ -232,7 +232,7 @@ def _commit(moves: Sequence[tuple[Path, Path]], removals: Sequence[Path], backup
             # Recorded before the rename: if it fails, the rollback still removes the backup.
             undo.append(("replaced", target, b))
             os.replace(src, target)
-    except OSError as exc:
+    except BaseException as exc:
         for what, target, b in reversed(undo):
             with contextlib.suppress(OSError):
                 if b is not None:
@@ -240,6 +240,8 @@ def _commit(moves: Sequence[tuple[Path, Path]], removals: Sequence[Path], backup
                 elif what == "replaced":
                     os.unlink(target)
         _remove_dirs(created)
+        if not isinstance(exc, OSError):
+            raise
         name = exc.filename or (moves[0][1] if moves else "")
         raise TeleprimError(f"{name}: cannot write ({_reason(exc)}); nothing was changed") from None
     finally:
