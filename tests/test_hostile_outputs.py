@@ -465,7 +465,7 @@ def _interrupt(argv: list[str], delay: float, signum: int, cwd: Path, after_chil
 
 
 def _check_interrupted(rc: int, err: str, signum: int) -> None:
-    assert rc in (0, 128 + signum, -signum), (rc, err)
+    assert rc in (0, 128 + signum), (rc, err)
     assert "Traceback" not in err, err
     if rc == 128 + signum:
         assert err.strip().splitlines()[-1:] == [
@@ -473,7 +473,8 @@ def _check_interrupted(rc: int, err: str, signum: int) -> None:
         assert len(err.strip().splitlines()) <= 2, err  # at most the progress line before it
 
 
-DELAYS = [0.3, 0.8, 1.5, 2.5, 4.0]
+# From 0.5 s: before that the interpreter itself may still be starting (no handler can exist yet).
+DELAYS = [0.5, 1.0, 1.5, 2.5, 4.0]
 
 
 @pytest.mark.slow
@@ -492,7 +493,7 @@ def test_interrupted_synth_loses_nothing(tmp_path, signum):
             assert len([f for f in files if f.startswith("out/demo_")]) == 8, files
             assert (work / "out" / "rig.json").is_file()
         else:
-            assert files == [], (delay, files)
+            assert files == [], (delay, rc, err, files)
         outcomes.append(rc)
     assert any(rc != 0 for rc in outcomes), outcomes  # some signal did arrive mid-way
 

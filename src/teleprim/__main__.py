@@ -20,7 +20,12 @@ def main() -> int:
         sys.stderr.write(f"teleprim: interrupted by {signal.Signals(pending[0]).name}; no output was written\n")
         return 128 + pending[0]
     # cli.main installs its own handlers first thing; until then a signal is still recorded.
-    return cli_main(pending=pending)
+    status = cli_main(pending=pending)
+    # The command is over and has said so. Python's shutdown restores the default handlers,
+    # and a SIGTERM then would kill the process and report an interrupt after the outputs
+    # were complete: from here on the signals stay blocked (and die with the process).
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    return status
 
 
 if __name__ == "__main__":
