@@ -21,10 +21,12 @@ def main() -> int:
         return 128 + pending[0]
     # cli.main installs its own handlers first thing; until then a signal is still recorded.
     status = cli_main(pending=pending)
-    # The command is over and has said so. Python's shutdown restores the default handlers,
-    # and a SIGTERM then would kill the process and report an interrupt after the outputs
-    # were complete: from here on the signals stay blocked (and die with the process).
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    # The command is over and has said so. Python's shutdown resets Python-level handlers to
+    # the default, so a signal then would kill the process and report an interrupt after the
+    # outputs were complete. SIG_IGN survives the shutdown (a signal mask would not do: any
+    # thread, e.g. OpenBLAS's, may take the signal).
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)
     return status
 
 
