@@ -326,7 +326,7 @@ def demo_files(data_dir) -> list[Path]:
 
 def test_bounded_reproduce(capsys, tmp_path, model_file):
     out = tmp_path / "traj.csv"
-    for opts, needle in [(["--dt", "1e-9"], "steps"), (["--cycles", "1e9"], "steps"),
+    for opts, needle in [(["--dt", "1e-9"], "--dt"), (["--cycles", "1e9"], "--cycles"),
                          (["--cycles", "100", "--dt", "1e-4"], "steps"), (["--tau", "1e-9"], "tau"),
                          (["--tau", "1e9"], "tau"), (["--start", "1e308,0,0"], "start"),
                          (["--goal", "0,1e12,0"], "goal")]:
@@ -337,8 +337,8 @@ def test_bounded_simulate(capsys, tmp_path, model_file, demo_files):
     out = tmp_path / "run.csv"
     base = ["simulate", model_file, "-o", out]
     # --speed 1e-6 stretched a 12 s replay to 140 days: 220 GiB of run arrays.
-    assert_refused(capsys, [*base, "--operator", demo_files[0], "--speed", "1e-6"], [out], "steps", "1e-06")
-    assert_refused(capsys, [*base, "--operator", demo_files[0], "--operator-axes", "y,y"], [out], "repeat")
+    assert_refused(capsys, [*base, "--operator", demo_files[0], "--speed", "1e-6"], [out], "--speed", "1e-06")
+    assert_refused(capsys, [*base, "--operator", demo_files[0], "--operator-axes", "y,y"], [out], "more than once")
     assert_refused(capsys, [*base, "--mode", "autonomous", "--seed", "-1"], [out], "--seed")
     assert_refused(capsys, [*base, "--mode", "autonomous", "--seed", str(2**32)], [out], "--seed")
 
@@ -346,7 +346,7 @@ def test_bounded_simulate(capsys, tmp_path, model_file, demo_files):
 def test_bounded_study(capsys, tmp_path, model_file):
     out = tmp_path / "study"
     base = ["study", model_file, "-o", out, "--workers", "1"]
-    assert_refused(capsys, [*base, "--operator-axes", "y,y"], [out], "repeat")
+    assert_refused(capsys, [*base, "--operator-axes", "y,y"], [out], "more than once")
     assert_refused(capsys, [*base, "--seed", "-1"], [out], "--seed")
     assert_refused(capsys, [*base, "--subjects", "100000"], [out], "subjects")
 

@@ -485,12 +485,12 @@ def test_interrupted_synth_loses_nothing(tmp_path, signum):
     for delay in DELAYS:
         work = tmp_path / f"d{delay}"
         work.mkdir()
-        rc, err, _ = _interrupt(["synth", "out", "--demos", "8"], delay, signum, work)
+        rc, err, _ = _interrupt(["synth", "out", "--demos", "60"], delay, signum, work)
         _check_interrupted(rc, err, signum)
         assert temporaries(work) == [], (delay, temporaries(work))
         files = sorted(str(p.relative_to(work)) for p in work.rglob("*"))
         if rc == 0:
-            assert len([f for f in files if f.startswith("out/demo_")]) == 8, files
+            assert len([f for f in files if f.startswith("out/demo_")]) == 60, files
             assert (work / "out" / "rig.json").is_file()
         else:
             assert files == [], (delay, rc, err, files)

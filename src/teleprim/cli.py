@@ -164,10 +164,9 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
 @click.option("--tau", type=float, default=1.0, show_default=True,
               help=f"Temporal scaling (2 = twice as fast), {1 / MAX_TAU:g} to {MAX_TAU:g}.")
 def reproduce(model_path, output, start, goal, cycles, dt, tau) -> None:
-    """Reproduce the learned motion autonomously (at most 10 million steps)."""
+    """Reproduce the learned motion autonomously (at most 200,000 steps)."""
     from teleprim import io as tio
     from teleprim.learning.model import load_model
-    from teleprim.learning.reproduce import MAX_ROLLOUT_STEPS
 
     _check_range("--dt", dt, MIN_DT, MAX_DT)
     _check_range("--tau", tau, 1 / MAX_TAU, MAX_TAU)
@@ -178,13 +177,14 @@ def reproduce(model_path, output, start, goal, cycles, dt, tau) -> None:
     model = load_model(model_path)
     x0 = _parse_vector(start, model.n_dofs, "--start")
     g = _parse_vector(goal, model.n_dofs, "--goal")
-    # The rollout's length, as reproduce() computes it: refuse it before it starts.
-    span = cycles if model.kind == "rhythmic" else 3.0
-    steps = span * model.phase.duration / tau / dt
-    if not steps <= MAX_ROLLOUT_STEPS:
-        raise TeleprimError(f"--cycles/--dt/--tau: {steps:.3g} steps, more than the {MAX_ROLLOUT_STEPS:g} a "
-                            "reproduction may take; use a larger --dt or fewer --cycles")
-    r = model.reproduce(start=x0, goal=g, cycles=cycles, dt=dt, tau=tau)
+    try:
+        r = model.reproduce(start=x0, goal=g, cycles=cycles, dt=dt, tau=tau)
+    except TeleprimError as exc:
+        # The library names its parameters; the user typed options, checked against this model.
+        text = str(exc)
+        if text.split("[")[0].split(" ")[0] in ("start", "goal", "tau", "dt", "cycles"):
+            text = "--" + text
+        raise TeleprimError(f"{model_path}: {text}") from None
     tio.write_all([(output, tio.csv_text(["t", "s", *model.names], [r.t, r.s, *r.X.T]))], inputs=[model_path])
 
 
