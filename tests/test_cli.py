@@ -302,16 +302,36 @@ def test_discrete_reproduction_reaches_the_goal(reaching):
     assert np.all(np.diff(s)[moving] < 0)
 
 
-def test_discrete_start_translates_the_movement(capsys, reaching, tmp_path):
+def test_discrete_start_translates_the_movement_when_asked(capsys, reaching, tmp_path):
     out = tmp_path / "traj.csv"
     shift = np.array([2.0, -1.0])
     x0 = reaching.ref_table[0, 1:] + shift
-    rc, _, err = run(capsys, "reproduce", reaching.model, "--start", f"{x0[0]},{x0[1]}", "-o", out)
+    rc, _, err = run(capsys, "reproduce", reaching.model, "--start", f"{x0[0]},{x0[1]}", "--translate",
+                     "-o", out)
     assert rc == 0, err
     X = read_table(out)[1][:, 2:]
     np.testing.assert_allclose(X[0], x0, rtol=1e-9)
     goal = reaching.ref_table[-1, 1:] + shift
     assert np.linalg.norm(X[-1] - goal) < 0.03 * np.linalg.norm(goal - x0)
+
+
+def test_discrete_start_alone_keeps_the_goal(capsys, reaching, tmp_path):
+    out = tmp_path / "traj.csv"
+    x0 = reaching.ref_table[0, 1:] + np.array([2.0, -1.0])
+    rc, _, err = run(capsys, "reproduce", reaching.model, "--start", f"{x0[0]},{x0[1]}", "-o", out)
+    assert rc == 0, err
+    X = read_table(out)[1][:, 2:]
+    np.testing.assert_allclose(X[0], x0, rtol=1e-9)
+    goal = reaching.ref_table[-1, 1:]
+    assert np.max(np.abs(X[-1] - goal)) < 1e-3 * np.ptp(np.vstack([x0, goal]), axis=0).max()
+
+
+def test_translate_with_a_goal_is_refused(capsys, reaching, tmp_path):
+    out = tmp_path / "traj.csv"
+    rc, _, err = run(capsys, "reproduce", reaching.model, "--start", "0,0", "--goal", "1,1", "--translate",
+                     "-o", out)
+    assert rc == 2 and "--translate" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
 
 
 # --- bad input ------------------------------------------------------------------------------

@@ -350,11 +350,23 @@ def test_discrete_reproduction_to_a_new_goal():
         assert np.all(np.isfinite(r.X))
 
 
-def test_discrete_reproduction_from_a_new_start_translates():
+def test_discrete_reproduction_from_a_new_start_keeps_the_goal():
+    # As in every DMP formulation since Ijspeert et al.: a new start alone keeps the goal.
+    model = discrete_model()
+    span = np.ptp(np.vstack([model.start, model.goal]), axis=0).max()
+    for offset in ([0.1, -0.05], [-0.3, 0.2]):
+        x0 = model.start + np.array(offset)
+        r = model.reproduce(start=x0)
+        np.testing.assert_allclose(r.X[0], x0)
+        assert np.max(np.abs(r.X[-1] - model.goal)) < 1e-3 * np.ptp(np.vstack([x0, model.goal]), axis=0).max()
+        assert np.max(np.abs(r.X[-1] - model.goal)) < 2e-3 * span
+
+
+def test_discrete_reproduction_from_a_new_start_translates_when_asked():
     model = discrete_model()
     offset = np.array([0.1, -0.05])
     r0 = model.reproduce()
-    r1 = model.reproduce(start=model.start + offset)
+    r1 = model.reproduce(start=model.start + offset, translate=True)
     np.testing.assert_allclose(r1.X[0], model.start + offset)
     n = min(len(r0.t), len(r1.t))
     assert np.max(np.abs(r1.X[:n] - offset - r0.X[:n])) < 1e-9

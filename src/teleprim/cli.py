@@ -117,7 +117,10 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
 @click.option("--cycles", type=float, default=1.0, show_default=True, help="Rhythmic: cycles to reproduce.")
 @click.option("--dt", type=float, default=0.01, show_default=True, help="Time step, seconds.")
 @click.option("--tau", type=float, default=1.0, show_default=True, help="Temporal scaling (2 = twice as fast).")
-def reproduce(model_path, output, start, goal, cycles, dt, tau) -> None:
+@click.option("--translate", is_flag=True,
+              help="Discrete: move the goal with --start (translate the whole movement); "
+                   "default: a new start keeps the learned goal.")
+def reproduce(model_path, output, start, goal, cycles, dt, tau, translate) -> None:
     """Reproduce the learned motion autonomously."""
     from teleprim import io as tio
     from teleprim.learning.model import load_model
@@ -131,7 +134,9 @@ def reproduce(model_path, output, start, goal, cycles, dt, tau) -> None:
         raise TeleprimError(f"--cycles must be positive, not {cycles}")
     x0 = _parse_vector(start, model.n_dofs, "--start")
     g = _parse_vector(goal, model.n_dofs, "--goal")
-    r = model.reproduce(start=x0, goal=g, cycles=cycles, dt=dt, tau=tau)
+    if translate and g is not None:
+        raise TeleprimError("--translate moves the goal with --start; give --goal or --translate, not both")
+    r = model.reproduce(start=x0, goal=g, cycles=cycles, dt=dt, tau=tau, translate=translate)
     tio.write_csv(output, ["t", "s", *model.names], [r.t, r.s, *r.X.T])
 
 
@@ -147,6 +152,21 @@ def synth(outdir, demos, seed) -> None:
         raise TeleprimError(f"--demos must be at least 1, not {demos}")
     paths = write_dataset(synthesize(n_demos=demos, seed=seed), outdir)
     click.echo(f"wrote {len(paths)} demos, rig.json and truth/ to {outdir}", err=True)
+
+
+@app.command()
+@click.argument("shape")
+@click.argument("outdir", type=click.Path(path_type=Path, file_okay=False))
+@click.option("--demos", type=int, default=None, help="The first N of the shape's 7 demos (default: all).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the re-timing.")
+@click.option("--retime/--no-retime", default=True, show_default=True,
+              help="Re-time every demo into an asynchronous one (random warp, two hesitations).")
+def lasa(shape, outdir, demos, seed, retime) -> None:
+    """Write a LASA handwriting SHAPE's demos and their ground truth (needs teleprim[lasa])."""
+    from teleprim.data.lasa import lasa_dataset, write_lasa
+
+    paths = write_lasa(lasa_dataset(shape, n_demos=demos, seed=seed, retimed=retime), outdir)
+    click.echo(f"wrote {len(paths)} demos of {shape} and truth/ to {outdir}", err=True)
 
 
 @app.command()

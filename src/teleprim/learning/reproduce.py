@@ -10,6 +10,7 @@ outside the band the forcing term stops following the position and the spring pu
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,10 @@ from teleprim.numerics.gmm import wrap_phase
 BAND = 2.0
 #: Fraction of the DMP's spring that position feedback must leave in place.
 STIFFNESS_FLOOR = 0.5
+#: Discrete: fraction of the duration over which the forcing term fades out after the end.
+END_FADE = 0.1
+#: Discrete: at rest within this fraction of the movement's extent of the goal.
+REST = 1e-3
 
 
 @dataclass
@@ -61,17 +66,23 @@ class Frame:
 
 
 def make_frame(model, start: np.ndarray | None = None, goal: np.ndarray | None = None,
-               amplitude: float | np.ndarray = 1.0) -> Frame:
-    """Goal, amplitude and scale for a new start/goal (discrete) or amplitude (rhythmic)."""
+               amplitude: float | np.ndarray = 1.0, translate: bool = False) -> Frame:
+    """Goal, amplitude and scale for a new start/goal (discrete) or amplitude (rhythmic).
+
+    Discrete, as in every DMP formulation since Ijspeert et al.: a new start keeps the
+    learned goal, and ``goal`` moves it. ``translate=True`` (without ``goal``) instead moves
+    the goal with the start, so that the whole movement is translated and keeps its shape.
+    """
     D = model.n_dofs
     start = model.start if start is None else np.asarray(start, dtype=float)
     if model.kind == "rhythmic":
         amp = np.broadcast_to(np.asarray(amplitude, dtype=float), (D,)).copy()
         g = model.goal if goal is None else np.asarray(goal, dtype=float)
         return Frame(goal=g, amplitude=model.amplitude * amp, scale=amp)
+    if translate and goal is not None:
+        raise ValueError("translate moves the goal with the start; give a goal or translate, not both")
     g = model.goal if goal is None else np.asarray(goal, dtype=float)
-    if goal is None and start is not model.start:
-        # A new start alone translates the movement; it keeps its shape.
+    if translate:
         g = model.goal + (start - model.start)
     new_amp = np.where(model.scaled, g - start, model.amplitude)
     scale = np.where(model.scaled, new_amp / np.where(model.amplitude == 0, 1.0, model.amplitude), 1.0)
@@ -235,34 +246,84 @@ def position_log_likelihood(model, x_model: np.ndarray, s: np.ndarray) -> np.nda
     return total
 
 
+def end_gate(u: float, fade: float) -> float:
+    """Weight of the forcing term at unclipped progress ``u`` of a discrete movement.
+
+    1 until the movement's end (``u = 1``), then a cosine fade to 0 over ``fade`` of the
+    movement's duration, 0 after: the transformation system is then a critically damped
+    spring to the goal, which it reaches from wherever the movement left it. Without it the
+    forcing term at the end (the demos' average, or the position feedback's pull towards the
+    demos' mean end) would hold the system away from a goal that differs from the demos'.
+    """
+    if u <= 1.0:
+        return 1.0
+    if u >= 1.0 + fade:
+        return 0.0
+    return 0.5 * (1.0 + math.cos(math.pi * (u - 1.0) / fade))
+
+
+def _settle(model, x: np.ndarray, v: np.ndarray, frame: Frame, tau: float, dt: float,
+            n_steps: int, span: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Eq. 1 with no forcing term from ``(x, v)`` until at rest at the goal (or ``n_steps``)."""
+    integrator = DmpIntegrator(model.alpha_x, model.beta_x, tau, dt)
+    zero = np.zeros(model.n_dofs)
+    Xs, Vs = [], []
+    for _ in range(n_steps):
+        if np.max(np.abs(x - frame.goal)) < REST * span and np.max(np.abs(v)) < 10 * REST * span:
+            break
+        x, v = integrator.step(x, v, zero, frame.goal, frame.amplitude)
+        Xs.append(x.copy())
+        Vs.append(v * tau)
+    return Xs, Vs
+
+
 def _gmr_rollout(model, x0: np.ndarray, frame: Frame, s0: float, tau: float, dt: float,
-                 cycles: float) -> Rollout:
-    """DTW + GMM/GMR baseline: positions are the GMR mean given the phase, open loop."""
+                 cycles: float, max_steps: int = 0) -> Rollout:
+    """DTW + GMM/GMR baseline: positions are the GMR mean given the phase, open loop.
+
+    Discrete: the GMR ends where the demos' mean does; from there a spring (Eq. 1 without a
+    forcing term) takes it to the goal, so that it too converges wherever the goal is.
+    """
     ph = model.phase
     T = ph.duration / tau
-    n = round((cycles * T if model.kind == "rhythmic" else T) / dt) + 1
-    t = np.arange(n) * dt
-    s = ph.advance(s0, t, tau) if model.kind == "rhythmic" else np.maximum(
-        s0 * np.exp(-tau * ph.alpha_s * t), ph.s_end)
+    if model.kind == "rhythmic":
+        n = round(cycles * T / dt) + 1
+        t = np.arange(n) * dt
+        s = ph.advance(s0, t, tau)
+    else:
+        # From the start phase to the movement's end.
+        t_end = max(math.log(max(s0, ph.s_end) / ph.s_end) / (tau * ph.alpha_s), dt)
+        n = round(t_end / dt) + 1
+        t = np.arange(n) * dt
+        s = np.maximum(s0 * np.exp(-tau * ph.alpha_s * t), ph.s_end)
     S = np.broadcast_to(np.asarray(s, dtype=float).reshape(1, -1, 1), (model.n_dofs, n, 1))
     Xm = model.envelope_regressor.predict(S)[..., 0].T  # model frame
     X = frame.goal + (Xm - model.goal) * frame.scale
     V = np.gradient(X, dt, axis=0)
     if model.kind == "rhythmic":
-        s = wrap_phase(s)
+        return Rollout(t, wrap_phase(s), X, V, float(s0))
+    span = np.ptp(np.vstack([frame.goal, x0]), axis=0).max() or 1.0
+    Xt, Vt = _settle(model, X[-1].copy(), V[-1] / tau, frame, tau, dt, max_steps, span)
+    if Xt:
+        k = len(Xt)
+        t = np.concatenate([t, t[-1] + dt * np.arange(1, k + 1)])
+        s = np.concatenate([s, np.full(k, ph.s_end)])
+        X, V = np.vstack([X, Xt]), np.vstack([V, Vt])
     return Rollout(t, np.asarray(s), X, V, float(s0))
 
 
 def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1.0,
             dt: float = 0.01, cycles: float = 1.0, start_phase: float | None = None,
             feedback: bool = True, start_samples: int = 1300,
-            max_duration: float | None = None) -> Rollout:
+            max_duration: float | None = None, translate: bool = False,
+            fade: float = END_FADE) -> Rollout:
     """Integrate the primitive from ``start``.
 
     Parameters
     ----------
     start : array, shape (n_dofs,), optional
         Initial position (default: the reference demo's first position); starts at rest.
+        Discrete: a new start keeps the learned goal (see ``translate``).
     goal : array, shape (n_dofs,), optional
         Discrete: new goal. Rhythmic: new centre.
     amplitude : float
@@ -280,15 +341,23 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
     max_duration : float, optional
         Discrete: stop after this long even if the goal is not reached
         (default 3 × the learned duration / tau).
+    translate : bool
+        Discrete, without ``goal``: move the goal with the start (the whole movement is
+        translated) instead of keeping the learned goal.
+    fade : float
+        Discrete: the forcing term fades out over this fraction of the duration after the
+        movement's end (:func:`end_gate`), and the rollout converges to the goal.
 
     Returns
     -------
     Rollout
+        Discrete: ends at rest within ``1e-3`` of the extent of the goal and the start
+        (unless ``max_duration`` ran out first); the phase holds at its end value.
     """
     if not (dt > 0 and tau > 0):
         raise ValueError("dt and tau must be positive")
     x = np.array(model.start if start is None else start, dtype=float)
-    frame = make_frame(model, x, goal, amplitude)
+    frame = make_frame(model, x, goal, amplitude, translate)
     v = np.zeros(model.n_dofs)
     s = infer_start_phase(model, x, v, start_samples, frame, tau, feedback) if start_phase is None else float(start_phase)
     ph = model.phase
@@ -299,17 +368,23 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
         n_steps = int(np.ceil((max_duration if max_duration else 3.0 * T) / dt))
     span = np.ptp(np.vstack([frame.goal, x]), axis=0).max() or 1.0
     if model.method == "dtw-gmr":
-        return _gmr_rollout(model, x, frame, s, tau, dt, cycles)
+        return _gmr_rollout(model, x, frame, s, tau, dt, cycles, n_steps)
     integrator = DmpIntegrator(model.alpha_x, model.beta_x, tau, dt)
     field = ForcingField(model, feedback)
+    discrete = model.kind == "discrete"
+    u_raw = float(ph.to_progress(s)) if discrete else 0.0
+    step_u = tau * dt / ph.duration  # progress per step at the learned pace
     ts, ss, Xs, Vs = [0.0], [s], [x.copy()], [v * tau]
     for i in range(1, n_steps + 1):
         F = field(frame.to_model(model, x), s)
+        if discrete:
+            F = F * end_gate(u_raw, fade)
         x, v = integrator.step(x, v, F, frame.goal, frame.amplitude)
         s = ph.advance(s, dt, tau)
-        if model.kind == "discrete":
-            # The clock stops at the movement's end: the GMM has no data beyond s_end, and
-            # the demos' forcing terms there hold them at their goals.
+        if discrete:
+            # The clock stops at the movement's end (the GMM has no data beyond s_end);
+            # the progress past it only drives the fade of the forcing term.
+            u_raw += step_u
             s = max(s, ph.s_end)
         ts.append(i * dt)
         ss.append(s)
@@ -317,8 +392,8 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
         Vs.append(v * tau)
         # At rest in the clock's own time (v, not v * tau): the rule, like the dynamics, is
         # then the same for every tau, step for step.
-        if (model.kind == "discrete" and s <= ph.s_end
-                and np.max(np.abs(x - frame.goal)) < 1e-3 * span and np.max(np.abs(v)) < 1e-2 * span):
+        if (discrete and u_raw >= 1.0 + fade
+                and np.max(np.abs(x - frame.goal)) < REST * span and np.max(np.abs(v)) < 10 * REST * span):
             break
     s_arr = np.asarray(ss)
     if model.kind == "rhythmic":
@@ -326,4 +401,5 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
     return Rollout(np.asarray(ts), s_arr, np.asarray(Xs), np.asarray(Vs), float(ss[0]))
 
 
-__all__ = ["ForcingField", "Frame", "Rollout", "forcing", "infer_start_phase", "make_frame", "rollout"]
+__all__ = ["ForcingField", "Frame", "Rollout", "end_gate", "forcing", "infer_start_phase", "make_frame",
+           "rollout"]
