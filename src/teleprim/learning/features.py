@@ -18,8 +18,10 @@ from teleprim.data.demos import Demo
 from teleprim.dmp.transform import ALPHA_X, BETA_X, forcing_terms, smooth_derivatives
 from teleprim.numerics.series import at_progress, interp_columns
 
-#: Relative size below which a discrete DOF's start-to-goal distance counts as zero.
-AMPLITUDE_FLOOR = 1e-2
+#: Fraction of a DOF's range below which its start-to-goal distance does not scale it
+#: (measured on the LASA shapes: 0.1 and 0.3 gave the same reproductions; 0.01, with each
+#: demo's own amplitude, reproduced a C 82 times farther from the demos' mean than DTW did).
+AMPLITUDE_FLOOR = 0.1
 
 
 @dataclass
@@ -99,9 +101,15 @@ def dmp_parameters(kind: str, ends: list[tuple[np.ndarray, np.ndarray]], all_pos
     """Goal and amplitude per demo.
 
     Rhythmic: ``g`` is the mean position over all demos and ``a = 1`` (amplitude scaling
-    multiplies it at reproduction). Discrete: each demo's own goal (last position) and
-    ``a = g - x0``, except for DOFs whose start and goal nearly coincide in the demos, where
-    ``a = 1`` (dividing by ~0 would blow the forcing term up); those DOFs do not scale.
+    multiplies it at reproduction). Discrete: each demo's own goal (last position) and, for
+    every demo, one amplitude ``a``: the demos' mean ``g - x0``. A demo's own ``g - x0``
+    would divide its forcing terms by its own start-to-goal distance, and the GMM would then
+    average shapes rescaled by how far each demo happened to travel, not the demos' shapes;
+    with one ``a`` for all, the GMM's mean is the demos' mean and a new start or goal
+    rescales it as a whole. DOFs whose start-to-goal distance is below ``AMPLITUDE_FLOOR`` of
+    their range in some demo, or changes sign between demos, get ``a = 1`` and do not scale:
+    there ``g - x0`` says little about the motion (a C's x returns near where it began) and
+    scaling by it would blow the shape up or mirror it.
     """
     D = all_positions.shape[-1]
     if still is None:
@@ -109,10 +117,11 @@ def dmp_parameters(kind: str, ends: list[tuple[np.ndarray, np.ndarray]], all_pos
     if kind == "rhythmic":
         g = all_positions.reshape(-1, D).mean(axis=0)
         return [g] * len(ends), [np.ones(D)] * len(ends), np.zeros(D, dtype=bool)
-    dist = np.array([np.abs(g - x0) for x0, g in ends])
-    scaled = np.all(dist > AMPLITUDE_FLOOR * span, axis=0) & ~still
+    delta = np.array([g - x0 for x0, g in ends])
+    same_sign = np.all(np.sign(delta) == np.sign(delta[0]), axis=0)
+    scaled = np.all(np.abs(delta) > AMPLITUDE_FLOOR * span, axis=0) & same_sign & ~still
     goals = [g for _, g in ends]
-    amps = [np.where(scaled, g - x0, 1.0) for x0, g in ends]
+    amps = [np.where(scaled, delta.mean(axis=0), 1.0)] * len(ends)
     return goals, amps, scaled
 
 

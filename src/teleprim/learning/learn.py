@@ -22,6 +22,8 @@ N_SAMPLES = 1000
 MAX_ITER = 30
 #: Covariance regularisation, relative to each dimension's variance in the data.
 REG_RELATIVE = 1e-4
+#: Discrete phase: its regularisation relative to the other dimensions' (see regularization).
+PHASE_REG_DISCRETE = 1e-2
 
 
 def count_segments(X: np.ndarray, t: np.ndarray, rest: float = 0.2) -> int:
@@ -60,7 +62,8 @@ def default_components(training: TrainingSet) -> int:
 
 
 def regularization(observed: Sequence[np.ndarray], phase: Phase) -> np.ndarray:
-    """Covariance regularisation of ``[o, s]``: ``REG_RELATIVE`` × each dimension's variance.
+    """Covariance regularisation of ``[o, s]``: ``REG_RELATIVE`` × each dimension's variance
+    (the discrete phase's further × ``PHASE_REG_DISCRETE``).
 
     Parameters
     ----------
@@ -76,6 +79,11 @@ def regularization(observed: Sequence[np.ndarray], phase: Phase) -> np.ndarray:
     # A dimension that barely varies (a DOF that does not move) still gets a usable floor.
     var = np.maximum(np.var(allobs, axis=0), 1e-10 * (1.0 + np.mean(allobs, axis=0) ** 2))
     var_s = np.var(phase.from_progress(np.linspace(0, 1, observed[0].shape[0])))
+    if phase.kind == "discrete":
+        # s = s_end ** u packs the movement's second half into s < 0.1: a floor of 1e-4
+        # var(s) there is a blur of 3-4 % of the movement (on the LASA shapes, a G drawn
+        # 4 times farther from the demos' mean than their DTW average; 1.9 times at 1e-6).
+        var_s *= PHASE_REG_DISCRETE
     return REG_RELATIVE * np.append(var, var_s)
 
 
