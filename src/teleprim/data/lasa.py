@@ -162,7 +162,7 @@ def retime_demo(demo: Demo, rng: np.random.Generator, hesitations: int = HESITAT
     demo ``c`` times as long (``c`` in :data:`SPEED_RANGE`), a smooth monotone warp of the
     local speed (:func:`teleprim.data.synth._warp`, derivative in ``[1 - 2 WARP_RANGE,
     1 + 2 WARP_RANGE]``) and ``hesitations`` holds of :data:`HOLD_RANGE` seconds at random
-    moments of the movement (away from its ends), each stopping and restarting smoothly
+    moments of the movement (away from its ends, never merging), each stopping and restarting smoothly
     over :data:`RAMP` seconds. Samples keep the demo's own rate.
 
     Returns
@@ -173,8 +173,12 @@ def retime_demo(demo: Demo, rng: np.random.Generator, hesitations: int = HESITAT
     """
     T = demo.duration * rng.uniform(*SPEED_RANGE)
     a1, a2 = rng.uniform(-WARP_RANGE, WARP_RANGE, 2)
-    starts = np.sort(rng.uniform(0.15, 0.8, hesitations)) * T
     holds = rng.uniform(*HOLD_RANGE, hesitations)
+    # One hesitation in each of equal parts of [0.15, 0.85] of the movement, so they never
+    # merge; each start in real time is after the time lost to the earlier ones.
+    edges = np.linspace(0.15, 0.85, hesitations + 1)
+    nominal = rng.uniform(edges[:-1], edges[:-1] + 0.7 * np.diff(edges)) * T
+    starts = nominal + np.concatenate([[0.0], np.cumsum(holds + RAMP)[:-1]])
     dt = float(np.median(np.diff(demo.t)))
     total = T + float(np.sum(holds + RAMP))
     t = np.arange(int(np.ceil(total / dt)) + 1) * dt
