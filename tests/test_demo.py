@@ -71,3 +71,23 @@ def test_demo_refuses_bad_options(tmp_path, capsys):
     assert main(["demo", "-o", str(tmp_path / "x"), "--subjects", "0"]) == 2
     assert "--subjects and --trials must be at least 1" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_real_motion_section_follows_the_numbers(demo_dir):
+    m = json.loads((demo_dir / "metrics.json").read_text())
+    rm = m["real_motion"]
+    assert rm["available"] and len(rm["shapes"]) == 3
+    assert (demo_dir / "real_motion.png").is_file()
+    for r in rm["shapes"].values():
+        assert set(r["methods"]) == {"em", "dtw-gmr", "dtw-dmp"}
+        for v in r["methods"].values():  # every rollout converges to the goal
+            assert v["end_error_percent"] <= 1.0 and v["end_error_start_only_percent"] <= 1.0
+    shape = next(iter(rm["shapes"]))
+    far = copy.deepcopy(m)
+    em = far["real_motion"]["shapes"][shape]["methods"]["em"]
+    em["chamfer_percent"], em["ratio_to_dtw_average"] = 100.0, 50.0
+    page = html.render(far)
+    assert f"{shape}: the EM is <b>farther</b> than" in page and "<b>beyond</b> the 2x target" in page
+    missing = copy.deepcopy(m)
+    missing["real_motion"] = {"available": False, "note": "LASA shapes need the optional package"}
+    assert "Skipped: LASA shapes need" in html.render(missing)

@@ -198,6 +198,55 @@ def _parameters(p: _Page) -> None:
     p.add("<p>Time per step (s): " + ", ".join(f"{html.escape(k)} {p.v(f'timings.{k}', '.1f')}" for k in t) + "</p>")
 
 
+def _real_motion(p: _Page) -> None:
+    rm = p.m.get("real_motion")
+    if rm is None:
+        return
+    p.add("<h2>4. Real human motion: LASA handwriting</h2>")
+    if not rm.get("available"):
+        p.add(f"<p>Skipped: {html.escape(rm.get('note', ''))}</p>")
+        return
+    shapes = rm["shapes"]
+    p.add(f"<p>Handwriting that nobody on this project recorded: {len(shapes)} shapes of the LASA "
+          f"dataset, the first {p.v('real_motion.demos', '')} demonstrations of each, every one re-timed into an "
+          "asynchronous demonstration (a random monotone warp of its pace and two hesitations, seed "
+          f"{p.v('real_motion.seed', '')}). Each method learned a discrete primitive and reproduced it from "
+          "the demonstrations' mean start, once with their mean goal given and once from the start alone. "
+          "The reproduction is scored by its Chamfer distance (symmetric mean closest-point distance) to "
+          "the demonstrations' mean shape (the demonstrations averaged at equal true progress), in % of "
+          "the shape's extent, against two floors from the same demonstrations: their DTW average and "
+          "the median single demonstration. <code>bench/lasa.py</code> runs all 26 shapes.</p>")
+    methods = list(next(iter(shapes.values()))["methods"])
+    p.add("<table><tr><th>shape</th><th>DTW average (%)</th><th>median demo (%)</th>"
+          + "".join(f"<th>{m} (%)</th>" for m in methods)
+          + "".join(f"<th>{m} end error, goal given / start alone (%)</th>" for m in methods) + "</tr>")
+    for sh in shapes:
+        k = f"real_motion.shapes.{sh}"
+        cells = [p.v(f"{k}.dtw_average_percent"), p.v(f"{k}.median_demo_percent")]
+        cells += [p.v(f"{k}.methods.{m}.chamfer_percent") for m in methods]
+        cells += [f"{p.v(f'{k}.methods.{m}.end_error_percent', '.3f')} / "
+                  f"{p.v(f'{k}.methods.{m}.end_error_start_only_percent', '.3f')}" for m in methods]
+        p.add(f"<tr><td>{html.escape(sh)}</td>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    p.add("</table>")
+    p.add('<p><img src="real_motion.png" alt="LASA shapes: demonstrations, their mean and the reproductions"></p>')
+    parts = []
+    for sh, r in shapes.items():
+        em = r["methods"]["em"]["chamfer_percent"]
+        base = {m: r["methods"][m]["chamfer_percent"] for m in methods if m != "em"}
+        best = min(base, key=base.get)
+        ratio = r["methods"]["em"]["ratio_to_dtw_average"]
+        rel = "at least as close as" if em <= base[best] else "<b>farther</b> than"
+        within = "within" if ratio <= 2 else "<b>beyond</b>"
+        below = "below" if em <= r["median_demo_percent"] else "<b>above</b>"
+        parts.append(f"{html.escape(sh)}: the EM is {rel} the better DTW baseline ({best}), {num(ratio)}x "
+                     f"the DTW average ({within} the 2x target) and {below} the median demonstration")
+    ends = [max(r["methods"][m]["end_error_percent"], r["methods"][m]["end_error_start_only_percent"])
+            for r in shapes.values() for m in methods]
+    ok = "every" if max(ends) <= 1.0 else "<b>not every</b>"
+    p.add(f"<p class='conclusion'>{'; '.join(parts)}. {ok.capitalize() if ok == 'every' else ok} rollout ends "
+          f"within 1 % of the extent of the goal (largest: {num(max(ends), '.3f')} %).</p>")
+
+
 CSS = """body{font-family:system-ui,sans-serif;max-width:72rem;margin:2rem auto;padding:0 1rem;line-height:1.45;color:#222}
 table{border-collapse:collapse;margin:0.8rem 0}td,th{border:1px solid #ccc;padding:0.25rem 0.55rem;text-align:right}
 td:first-child,th:first-child{text-align:left}img{max-width:100%;vertical-align:top}
@@ -217,6 +266,7 @@ def render(metrics: dict[str, Any]) -> str:
     _comparison(p)
     _sharing(p)
     _study(p)
+    _real_motion(p)
     _parameters(p)
     p.add("</body></html>")
     return "\n".join(p.parts) + "\n"

@@ -403,6 +403,33 @@ __all__ = [
     "plot_log_likelihood",
     "plot_phases",
     "plot_reproductions",
+    "real_motion_figure",
     "render_png",
     "reproductions_figure",
 ]
+
+
+def real_motion_figure(results: Sequence[Any]) -> bytes:
+    """LASA shapes (:class:`teleprim.evaluation.lasa.ShapeResult`): one panel per shape, the
+    demos grey, the demos' mean shape dashed, each method's reproduction (start and goal
+    given) in its colour; PNG bytes."""
+    n = max(len(results), 1)
+    fig = Figure(figsize=(3.6 * n, 3.6))
+    FigureCanvasAgg(fig)
+    for i, res in enumerate(results):
+        ax = fig.add_subplot(1, n, i + 1)
+        for d in res.dataset.demos:
+            ax.plot(d.X[:, 0], d.X[:, 1], color=CONTEXT_GREY, lw=0.8)
+        ax.plot(res.mean[:, 0], res.mean[:, 1], "k--", lw=1.3, label="demos' mean")
+        for m, colour in METHOD_COLOURS.items():
+            if m in res.paths:
+                P = res.paths[m]
+                ax.plot(P[:, 0], P[:, 1], color=colour, lw=1.1, label=m)
+        ax.plot(*res.goal, "ks", ms=4)
+        ax.set_title(f"{res.shape} (seed {res.seed})", fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.tick_params(labelsize=7)
+        if i == 0:
+            ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return render_png(fig)
