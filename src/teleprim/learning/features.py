@@ -41,9 +41,10 @@ class TrainingSet:
     goal, amplitude, start : array, shape (n_dofs,)
         The DMP parameters taken from the reference (goal of a rhythmic DMP: the mean).
     goals, amplitudes : array, shape (n_demos, n_dofs)
-        Each demo's own goal and amplitude, with which its forcing terms were computed.
+        Each demo's own goal and the amplitude (one for all demos, see
+        :func:`dmp_parameters`) with which its forcing terms were computed.
     scaled : array of bool, shape (n_dofs,)
-        Discrete DOFs whose amplitude is ``g - x0`` (False: the distance was ~0 and ``a = 1``).
+        Discrete DOFs whose amplitude is the demos' mean ``g - x0`` (False: ``a = 1``).
     """
 
     names: tuple[str, ...]

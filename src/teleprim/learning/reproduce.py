@@ -6,6 +6,11 @@ enters the regression is clipped to the phase-conditional mean ± ``band`` stand
 of the demos. Without the clip, a regression slope close to the spring's cancels the DMP's
 restoring force, and a rollout that leaves the demonstrated region can drift away; with it,
 outside the band the forcing term stops following the position and the spring pulls back.
+
+Discrete goals, as in every DMP formulation since Ijspeert et al.: a new start keeps the
+learned goal, a new goal moves it, and translating the whole movement with the start is an
+explicit option (``translate=True``). After the movement's end the forcing term fades out
+(:func:`end_gate`), so every method's rollout comes to rest at the goal from any start.
 """
 
 from __future__ import annotations
