@@ -163,7 +163,10 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
               help=f"Time step, seconds, {MIN_DT:g} to {MAX_DT:g}.")
 @click.option("--tau", type=float, default=1.0, show_default=True,
               help=f"Temporal scaling (2 = twice as fast), {1 / MAX_TAU:g} to {MAX_TAU:g}.")
-def reproduce(model_path, output, start, goal, cycles, dt, tau) -> None:
+@click.option("--translate", is_flag=True,
+              help="Discrete: move the goal with --start (translate the whole movement); "
+                   "default: a new start keeps the learned goal.")
+def reproduce(model_path, output, start, goal, cycles, dt, tau, translate) -> None:
     """Reproduce the learned motion autonomously (at most 200,000 steps)."""
     from teleprim import io as tio
     from teleprim.learning.model import load_model
@@ -177,8 +180,10 @@ def reproduce(model_path, output, start, goal, cycles, dt, tau) -> None:
     model = load_model(model_path)
     x0 = _parse_vector(start, model.n_dofs, "--start")
     g = _parse_vector(goal, model.n_dofs, "--goal")
+    if translate and g is not None:
+        raise TeleprimError("--translate moves the goal with --start; give --goal or --translate, not both")
     try:
-        r = model.reproduce(start=x0, goal=g, cycles=cycles, dt=dt, tau=tau)
+        r = model.reproduce(start=x0, goal=g, cycles=cycles, dt=dt, tau=tau, translate=translate)
     except TeleprimError as exc:
         # The library names its parameters; the user typed options, checked against this model.
         text = str(exc)
@@ -208,6 +213,28 @@ def synth(outdir, demos, seed, overwrite) -> None:
     check_dataset_folder(outdir, overwrite)
     paths = write_dataset(synthesize(n_demos=demos, seed=seed), outdir, overwrite=overwrite)
     click.echo(f"wrote {len(paths)} demos, rig.json and truth/ to {outdir}", err=True)
+
+
+@app.command()
+@click.argument("shape")
+@click.argument("outdir", type=click.Path(path_type=Path, file_okay=False))
+@click.option("--demos", type=int, default=None, help="The first N of the shape's 7 demos (default: all).")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seeds the re-timing.")
+@click.option("--retime/--no-retime", default=True, show_default=True,
+              help="Re-time every demo into an asynchronous one (random warp, two hesitations).")
+@click.option("--overwrite", is_flag=True,
+              help="Replace a dataset already in OUTDIR (its other demo_NN.csv files are removed).")
+def lasa(shape, outdir, demos, seed, retime, overwrite) -> None:
+    """Write a LASA handwriting SHAPE's demos and their ground truth (needs teleprim[lasa])."""
+    from teleprim.data.lasa import lasa_dataset, write_lasa
+    from teleprim.data.synth import check_dataset_folder
+
+    if demos is not None:
+        _check_range("--demos", demos, 1, 7)
+    _plan(folders=[outdir])
+    check_dataset_folder(outdir, overwrite)
+    paths = write_lasa(lasa_dataset(shape, n_demos=demos, seed=seed, retimed=retime), outdir, overwrite=overwrite)
+    click.echo(f"wrote {len(paths)} demos of {shape} and truth/ to {outdir}", err=True)
 
 
 @app.command()
