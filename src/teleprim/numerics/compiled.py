@@ -164,8 +164,12 @@ def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular):  # pragma: no
 
 @njit(cache=True)
 def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circular, s0, step,
-                  lookback, n_ahead, forward, prior_sd, prune, coarse_nats):  # pragma: no cover
+                  lookback, n_ahead, forward, prior_sd, prune, coarse_nats, log_extra):  # pragma: no cover
     """Best sample of the clock window, by the coarse-to-fine search of ``argmax_window``.
+
+    ``log_extra`` (shape (D, K)) is added to each component's constant factor: evidence that does
+    not depend on the phase inside a component (the operator's velocity, see
+    :meth:`teleprim.sharing.clock.PhaseLikelihood.velocity_factors`); zeros for none.
 
     The window's samples are ``s0 + sign * step * (i - lookback)`` for ``i = 0 .. lookback +
     n_ahead`` (``sign`` +1 if ``forward``); the log-prior is ``-0.5 ((i - lookback) step /
@@ -190,7 +194,7 @@ def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circu
     for d in range(D):
         for k in range(K):
             dx = x_op[d] - mu_x[d, k]
-            log_c[d, k] = log_cx[d, k] - 0.5 * dx * dx / var_x[d, k] + log_norm_s[d, k]
+            log_c[d, k] = log_cx[d, k] - 0.5 * dx * dx / var_x[d, k] + log_norm_s[d, k] + log_extra[d, k]
             r = mu_s[d, k] + gain[d, k] * dx - start
             if circular:
                 r = r - TWO_PI * math.floor(r / TWO_PI)

@@ -61,7 +61,8 @@ class _Agent:
     def __init__(self, model, operator_axes: Sequence[str], tau: float = 1.0,
                  velocity_limit: float | Sequence[float] | None = None,
                  tracking_threshold: float | None = None, tracking_gain: float = 10.0,
-                 feedback: bool = True, compiled: bool = True) -> None:
+                 feedback: bool = True, compiled: bool = True, coupling: bool = True,
+                 retry: float = 0.5) -> None:
         self.model = model
         # The numba kernels need the GMM over [F, x, s] (method "em"); other layouts run numpy.
         self.compiled = bool(compiled) and model.has_position
@@ -92,6 +93,13 @@ class _Agent:
         self._last = None
         self._limit: np.ndarray | None = None
         self._cmd = np.zeros(model.n_dofs)
+        if not (math.isfinite(retry) and retry > 0):
+            raise ValueError("retry must be a positive number of seconds")
+        self.coupling = bool(coupling)
+        self.retry = float(retry)
+        self.coupled = False
+        self._coupled_for = 0.0
+        self._anchor = np.zeros(model.n_dofs)
 
     # --- clock hooks, specialised by the two agents ----------------------------------
     def _start_clock(self, position: np.ndarray) -> None:
@@ -123,6 +131,7 @@ class _Agent:
         self.frame = make_frame(self.model, self.model.start)
         self._last = position.copy()
         self.halted = False
+        self.coupled = False
         self._start_clock(position)
         return self.phase
 
@@ -179,12 +188,38 @@ class _Agent:
         cmd = self._cmd
         # Clock: halted while the slave cannot follow (Schaal et al. 2007), else advanced.
         self.halted = bool(self.tracking_threshold is not None and lead_max > self.tracking_threshold)
+        if self.coupling:
+            self._couple(position, dt, driven, cmd)
         if not self.halted:
             if self.autonomous:
                 self._learned_rate(dt)
             else:
                 self._advance_clock(position, dt)
         return cmd.copy()
+
+    def _couple(self, position: np.ndarray, dt: float, driven: np.ndarray, cmd: np.ndarray) -> None:
+        """Coupling to the slave during a tracking halt (after Schaal et al. 2007).
+
+        A halt means the slave cannot follow (a wall, the operator holding the peg in a
+        hole). Instead of pressing on, the DMP's state on the driven axes is set to the
+        slave's position at rest and the command to zero; the halt lasts until the operator's
+        axes move by more than the tracking threshold (the operator acts: lifts the peg out)
+        or for ``retry`` s, after which the agent tries again from where the slave is.
+        """
+        if self.halted and not self.coupled:
+            self.coupled, self._coupled_for = True, 0.0
+            self._anchor = position.copy()
+        if not self.coupled:
+            return
+        self._coupled_for += dt
+        moved = float(np.abs(position - self._anchor)[self._follow].max()) if self._follow.any() else 0.0
+        if self._coupled_for >= self.retry or (not self.autonomous and moved > self.tracking_threshold):
+            self.coupled = False
+            return
+        self.x[driven] = position[driven]
+        self.v[driven] = 0.0
+        cmd[driven] = 0.0
+        self.halted = True
 
     def _motion(self, position: np.ndarray, dt: float, driven: np.ndarray) -> float:
         """Forcing terms at the current clock, Eq. 1 over ``dt``, the velocity command (numpy;
@@ -237,15 +272,40 @@ class HumanSynchronized(_Agent):
         Condition the forcing terms on the current position (Sec. 2.4).
     compiled : bool
         Use the numba kernels; ``False`` runs the numpy reference (same results to 1e-9).
+    coupling : bool
+        During a tracking halt the DMP's state follows the slave and the agent stops
+        commanding (see ``_couple``); ``False``: the agent keeps pressing towards the DMP's
+        position while its clock is halted (the former behaviour).
+    retry : float
+        Seconds a coupled halt lasts at most before the agent tries again.
+    wait_for_operator : float or None
+        The human-synchronized clock also halts while an operator axis lags the primitive
+        by more than this many standard deviations of the demonstrated band plus half the
+        axis's spread over the movement (see :meth:`operator_lags`): the operator still has the peg in a
+        hole the agent would leave. ``None``: the clock never waits (Sec. 3.1 literally).
     start_phase : float, optional
         Default: inferred from the start position, by maximum likelihood over all DOFs with
         the earliest of tied phases, as the agent-synchronized clock starts.
     """
 
-    def __init__(self, model, operator_axes: Sequence[str], start_phase: float | None = None, **kwargs) -> None:
+    def __init__(self, model, operator_axes: Sequence[str], start_phase: float | None = None,
+                 wait_for_operator: float | None = 3.0, **kwargs) -> None:
         super().__init__(model, operator_axes, **kwargs)
         self.start_phase = start_phase
         self._start_likelihood = None
+        if wait_for_operator is not None and not (math.isfinite(wait_for_operator) and wait_for_operator > 0):
+            raise ValueError("wait_for_operator must be a positive number of standard deviations or None")
+        self.wait_for_operator = wait_for_operator
+        self.waiting = False
+        # Each DOF's spread over the movement: operators carry higher or lower than the demos
+        # did by a fair part of it, which is not lagging.
+        self._spread = np.zeros(model.n_dofs)
+        if model.has_position:
+            g = model.gmm
+            pos = list(model.layout["position"])
+            mu, var = g.means[:, pos], g.covariances[:, pos, pos]
+            mean = g.priors @ mu
+            self._spread = np.sqrt(g.priors @ (var + (mu - mean) ** 2))
 
     def _start_clock(self, position: np.ndarray) -> None:
         if self.start_phase is not None:
@@ -259,8 +319,39 @@ class HumanSynchronized(_Agent):
             self._start_likelihood = PhaseLikelihood(self.model, range(self.model.n_dofs))
         self.s = start_clock(self._start_likelihood, self.model.phase, position)
 
+    def operator_lags(self, position: np.ndarray) -> bool:
+        """True when an operator axis lags the primitive: it is more than ``wait_for_operator``
+        sd plus half its spread from the demonstrated band at the current phase, on
+        the side the primitive is moving away from (still low in a hole the primitive is
+        lifting out of, still high above one it is lowering into)."""
+        if self.wait_for_operator is None or not self._follow.any():
+            return False
+        D = self.model.n_dofs
+        s = float(wrap_phase(self.s)) if self.model.kind == "rhythmic" else float(self.s)
+        ds = 0.01 * abs(float(self.model.phase.rate(s))) * (1.0 if self.model.kind == "rhythmic" else -1.0)
+        xin = np.empty((2, D, 1))
+        xin[0], xin[1] = s, s + ds
+        reg = self.model.envelope_regressor
+        if self.compiled:
+            mean, var = reg.predict_point_compiled(xin)
+        else:
+            mean, var = reg.predict_point(xin, True)
+            mean, var = mean[..., 0], var[..., 0]
+        frame = self.frame
+        centre = frame.goal + (mean[0] - self.model.goal) * frame.scale
+        moving = (mean[1] - mean[0]) * frame.scale  # where the primitive goes in the next 10 ms
+        sd = np.sqrt(var[0]) * np.abs(frame.scale)
+        off = position - centre
+        margin = self.wait_for_operator * sd + 0.5 * self._spread * np.abs(frame.scale)
+        behind = (off * moving < 0) & (np.abs(off) > margin)
+        return bool(np.any(behind[self._follow]))
+
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
-        self._learned_rate(dt)
+        # The agent waits for an operator who is not where the primitive is now (still in a
+        # hole, not yet down); otherwise its clock runs at the learned pace.
+        self.waiting = self.operator_lags(position)
+        if not self.waiting:
+            self._learned_rate(dt)
 
 
 class AgentSynchronized(_Agent):
@@ -290,7 +381,8 @@ class AgentSynchronized(_Agent):
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
                  **kwargs) -> None:
-        agent_keys = ("tau", "velocity_limit", "tracking_threshold", "tracking_gain", "feedback", "compiled")
+        agent_keys = ("tau", "velocity_limit", "tracking_threshold", "tracking_gain", "feedback", "compiled",
+                      "coupling", "retry")
         clock_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k not in agent_keys}
         clock_kwargs.setdefault("compiled", kwargs.get("compiled", True))
         super().__init__(model, operator_axes, **kwargs)

@@ -50,6 +50,7 @@ Readings of the paper that the code makes explicit (the README lists them too):
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -82,7 +83,7 @@ class PhaseLikelihood:
         DOF indices whose ``(x_d, s)`` marginals enter the product.
     """
 
-    def __init__(self, model, dofs: Sequence[int]) -> None:
+    def __init__(self, model, dofs: Sequence[int], position_noise: float | np.ndarray = 0.0) -> None:
         self.dofs = np.asarray(list(dofs), dtype=int)
         self.circular = model.kind == "rhythmic"
         margs = [model.dof_marginal(int(d), with_forcing=False) for d in self.dofs]
@@ -90,19 +91,62 @@ class PhaseLikelihood:
         mu = np.stack([g.means for g in margs])  # (D, K, 2): [x, s]
         cov = np.stack([g.covariances for g in margs])  # (D, K, 2, 2)
         self.mu_x, self.mu_s = mu[..., 0], mu[..., 1]
-        self.var_x = cov[..., 0, 0]
+        # Each DOF's spread over the whole movement (the mixture's marginal sd of x_d).
+        w = np.exp(self.log_w)
+        mean_x = (w * self.mu_x).sum(axis=1, keepdims=True)
+        self.spread = np.sqrt((w * (cov[..., 0, 0] + (self.mu_x - mean_x) ** 2)).sum(axis=1))  # (D,)
+        # The operator is not one of the demonstrators: its position is the model's plus
+        # independent noise of sd `position_noise` (model units), i.e. var_x grows by it.
+        noise = np.broadcast_to(np.asarray(position_noise, dtype=float), (self.dofs.size,))
+        if not np.all(np.isfinite(noise) & (noise >= 0)):
+            raise ValueError(f"position_noise must be >= 0, got {position_noise!r}")
+        self.position_noise = noise.copy()
+        self.var_x = cov[..., 0, 0] + noise[:, None] ** 2
         self.gain = cov[..., 1, 0] / self.var_x  # regression of s on x
         self.var_s = np.maximum(cov[..., 1, 1] - cov[..., 1, 0] ** 2 / self.var_x, 1e-300)
         self.sd_s = np.sqrt(self.var_s)
         self._log_norm_s = -np.log(self.sd_s) - 0.5 * _LOG_2PI
         self._log_cx = self.log_w - 0.5 * (_LOG_2PI + np.log(self.var_x))
+        # Inside a component x_d moves along s with slope dx/ds = cov_xs / var_s (units/rad):
+        # the direction and size of the velocity it predicts at a given pace.
+        self.slope = cov[..., 0, 1] / np.maximum(cov[..., 1, 1], 1e-300)
+        self.pace = np.abs(np.broadcast_to(np.asarray(model.phase.rate(self.mu_s), dtype=float),
+                                           self.mu_s.shape)).copy()  # |ds/dt| at the learned pace
+        self.direction = 1.0 if self.circular else -1.0  # discrete phases decrease
+        self._no_extra = np.zeros_like(self.mu_x)
 
-    def factors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def velocity_factors(self, v: np.ndarray, noise: np.ndarray, fastest: float = 3.0,
+                         cap: float = 15.0) -> np.ndarray:
+        """Log-evidence of the operator's velocity per DOF and component, shape (D, K).
+
+        A component predicts ``v_d = slope_dk * ds/dt`` with the pace ``ds/dt`` anywhere from
+        0 (a pause) to ``fastest`` times the learned pace: the evidence is
+        ``-0.5 (distance of v_d to that interval / noise_d)^2``, at most ``cap`` nats below 0.
+        A velocity against the direction a component moves in (lifting where the model
+        lowers) is penalised; standing still never is.
+
+        Parameters
+        ----------
+        v : array, shape (n_dofs_total,)
+            The operator's velocity (model units/s).
+        noise : array, shape (D,)
+            Its uncertainty per operator DOF (model units/s).
+        """
+        vd = np.asarray(v, dtype=float)[self.dofs][:, None]
+        far = self.direction * self.slope * fastest * self.pace
+        lo, hi = np.minimum(far, 0.0), np.maximum(far, 0.0)
+        gap = np.maximum(lo - vd, 0.0) + np.maximum(vd - hi, 0.0)
+        z = gap / np.asarray(noise, dtype=float)[:, None]
+        return -np.minimum(0.5 * z * z, cap)
+
+    def factors(self, x: np.ndarray, log_extra: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Per DOF and component, the log of the constant factor and the phase's conditional mean.
 
         Parameters
         ----------
         x : array, shape (n_dofs_total,)
+        log_extra : array, shape (D, K), optional
+            Added to the constant factor (e.g. :meth:`velocity_factors`).
 
         Returns
         -------
@@ -111,6 +155,8 @@ class PhaseLikelihood:
         """
         dx = np.asarray(x, dtype=float)[self.dofs][:, None] - self.mu_x
         log_c = self._log_cx - 0.5 * dx * dx / self.var_x + self._log_norm_s
+        if log_extra is not None:
+            log_c = log_c + log_extra
         return log_c, self.mu_s + self.gain * dx
 
     def log_likelihood_compiled(self, x: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -125,7 +171,7 @@ class PhaseLikelihood:
                             self._log_norm_s, self.circular, s, PRUNE_NATS, out)
         return out
 
-    def log_likelihood(self, x: np.ndarray, s: np.ndarray) -> np.ndarray:
+    def log_likelihood(self, x: np.ndarray, s: np.ndarray, log_extra: np.ndarray | None = None) -> np.ndarray:
         """Log-likelihood at position ``x`` of every phase in ``s``, summed over the DOFs.
 
         Every component enters, so this is also the reference the pruned window evaluation
@@ -135,12 +181,14 @@ class PhaseLikelihood:
         ----------
         x : array, shape (n_dofs_total,)
         s : array, shape (M,)
+        log_extra : array, shape (D, K), optional
+            Per-component evidence added to the constant factors (:meth:`velocity_factors`).
 
         Returns
         -------
         array, shape (M,)
         """
-        log_c, m = self.factors(x)
+        log_c, m = self.factors(x, log_extra)
         s = np.asarray(s, dtype=float)
         total = np.zeros(s.shape[0])
         for d in range(self.dofs.size):
@@ -152,14 +200,15 @@ class PhaseLikelihood:
         return total
 
     def _relevant(self, x: np.ndarray, s0: float, lo: float, hi: float, prior: np.ndarray,
-                  u: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+                  u: np.ndarray, log_extra: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
         """Factors at ``x``, component means relative to the window, and the relevant components.
 
         Returns ``log_c`` (D, K), ``rel`` (D, K): each conditional mean minus the window's start
         ``s0 + lo`` (rhythmic: its nearest copy), and per DOF the indices of the components
         that can lift some sample to within :data:`PRUNE_NATS` of a value reached there.
         """
-        log_c, m = self.factors(x)
+        log_c, m = self.factors(x, log_extra)
         width = hi - lo
         rel = m - (s0 + lo)
         if self.circular:
@@ -207,7 +256,7 @@ class PhaseLikelihood:
         return out
 
     def window(self, x: np.ndarray, s0: float, offsets: np.ndarray,
-               log_prior: np.ndarray | None = None) -> np.ndarray:
+               log_prior: np.ndarray | None = None, log_extra: np.ndarray | None = None) -> np.ndarray:
         """Log-likelihood (plus an optional log-prior) of every phase ``s0 + offsets``.
 
         Components that cannot matter near the window's maximum are skipped (see
@@ -221,13 +270,15 @@ class PhaseLikelihood:
         offsets : array, shape (M,)
             Monotone sample offsets from ``s0``, spanning less than a period.
         log_prior : array, shape (M,), optional
+        log_extra : array, shape (D, K), optional
+            Per-component evidence (:meth:`velocity_factors`).
 
         Returns
         -------
         array, shape (M,)
         """
         u, lo, hi, prior = self._frame(offsets, log_prior)
-        log_c, rel, keep = self._relevant(x, s0, lo, hi, prior, u)
+        log_c, rel, keep = self._relevant(x, s0, lo, hi, prior, u, log_extra)
         return self._evaluate(u, log_c, rel, keep, prior.copy())
 
     @staticmethod
@@ -238,11 +289,13 @@ class PhaseLikelihood:
         return offsets - lo, lo, hi, prior
 
     def best_in_window(self, x: np.ndarray, s0: float, step: float, lookback: int, ahead: int,
-                       forward: bool, prior_sd: float, compiled: bool = True) -> tuple[int, float, float]:
+                       forward: bool, prior_sd: float, compiled: bool = True,
+                       log_extra: np.ndarray | None = None) -> tuple[int, float, float]:
         """The clock window's best sample, as an offset in steps from ``s0``.
 
         The window holds ``s0 + sign * step * n`` for ``n = -lookback .. ahead`` (``sign`` +1
-        when ``forward``), under the log-prior ``-0.5 (n step / prior_sd)^2``.
+        when ``forward``), under the log-prior ``-0.5 (n step / prior_sd)^2``; ``log_extra``
+        (shape (D, K)) is per-component evidence added to the likelihood's factors.
 
         Returns
         -------
@@ -258,17 +311,19 @@ class PhaseLikelihood:
             i, f_best, f_zero = window_argmax(
                 xd, self.mu_x, self.var_x, self._log_cx, self.gain, self.mu_s, self.sd_s,
                 self._log_norm_s, self.circular, float(s0), float(step), int(lookback), int(ahead),
-                bool(forward), float(prior_sd), PRUNE_NATS, COARSE_NATS)
+                bool(forward), float(prior_sd), PRUNE_NATS, COARSE_NATS,
+                self._no_extra if log_extra is None else np.ascontiguousarray(log_extra, dtype=float))
             return int(i) - int(lookback), float(f_best), float(f_zero)
         units = np.arange(-lookback, ahead + 1, dtype=float)
         offsets = (1.0 if forward else -1.0) * step * units
         prior = -0.5 * (units * step / prior_sd) ** 2
-        i = self.argmax_window(x, s0, offsets, prior, prior_sd)
-        f = self.window(x, s0, offsets[[i, lookback]], prior[[i, lookback]])
+        i = self.argmax_window(x, s0, offsets, prior, prior_sd, log_extra)
+        f = self.window(x, s0, offsets[[i, lookback]], prior[[i, lookback]], log_extra)
         return i - lookback, float(f[0]), float(f[1])
 
     def argmax_window(self, x: np.ndarray, s0: float, offsets: np.ndarray,
-                      log_prior: np.ndarray | None = None, prior_sd: float = np.inf) -> int:
+                      log_prior: np.ndarray | None = None, prior_sd: float = np.inf,
+                      log_extra: np.ndarray | None = None) -> int:
         """Index of the best sample of :meth:`window`, without evaluating every sample.
 
         The log-posterior ``f`` is semi-concave: ``f'' >= -L`` with ``L`` the sum over DOFs of
@@ -287,10 +342,12 @@ class PhaseLikelihood:
             A Gaussian log-prior over the samples (or None).
         prior_sd : float
             Its standard deviation, in the units of ``offsets``.
+        log_extra : array, shape (D, K), optional
+            Per-component evidence (:meth:`velocity_factors`).
         """
         u, lo, hi, prior = self._frame(offsets, log_prior)
         M = u.size
-        log_c, rel, keep = self._relevant(x, s0, lo, hi, prior, u)
+        log_c, rel, keep = self._relevant(x, s0, lo, hi, prior, u, log_extra)
         if M < 64:
             return int(np.argmax(self._evaluate(u, log_c, rel, keep, prior.copy())))
         spacing = abs(float(offsets[1] - offsets[0]))
@@ -395,8 +452,11 @@ class ClockEstimator:
     period : float or None
         Seconds between re-estimations (default 0.02); in between the clock advances at the
         predicted increment per ``period``. ``None``: re-estimate at every call.
-    average : {"increments", "corrections"}
-        What ``Step_sum`` accumulates (see the module docstring).
+    average : {"pace", "increments", "corrections"}
+        How the clock's rate between re-estimations is predicted (see the module
+        docstring): ``"pace"`` (default) the slope of the informative estimates over the last
+        ``pace_window`` s; ``"increments"`` the average advance of the estimate since the
+        start; ``"corrections"`` Table 1's literal ``Step_sum`` of ``s_best - s_cur``.
     start_tolerance : float
         Log-likelihood (nats) within which start phases count as ties (earliest wins).
     rate_prior : int
@@ -407,6 +467,32 @@ class ClockEstimator:
         Samples behind the clock in the window (Table 1: 1; default ``N // 4``).
     min_gain : float
         Log-posterior gain (nats) a move away from the predicted clock needs (Table 1: 0).
+    position_noise : float
+        The operator's own deviation from the demonstrations, as a fraction of each operator
+        DOF's spread over the movement (Table 1: 0): added to the model's position variance
+        in the clock's likelihood, so that an operator who carries the peg a few mm higher
+        than the demonstrators does not pull the clock to where the demos were that high.
+    velocity_evidence : bool
+        Use the operator's velocity on its axes as evidence (Table 1: False); see
+        :meth:`PhaseLikelihood.velocity_factors`.
+    velocity_noise : float
+        Uncertainty of that velocity, as a fraction of each DOF's spread times the learned
+        pace (units/s).
+    velocity_span : float
+        Seconds over which the operator's velocity is measured (from its positions at the
+        re-estimations).
+    fastest : float
+        The fastest operator pace the velocity evidence allows, relative to the learned one.
+    pace_window : float
+        Seconds of informative estimates whose slope is the predicted pace (``average="pace"``).
+    pace_prior : float
+        Seconds at the learned pace that the pace estimate starts from (its prior weight).
+    skip_slack : float or None
+        The clock may not move ahead over more motion on the operator's axes (the path length
+        of the model's mean path there) than the operator made in the last ``skip_window`` s
+        plus this fraction of the axes' spread; ``None`` (Table 1): no such limit.
+    skip_window : float
+        Seconds of the operator's own motion that bound a move ahead.
     compiled : bool
         Use the numba kernels (:mod:`teleprim.numerics.compiled`); ``False`` runs the numpy
         twins, which are the reference.
@@ -416,7 +502,10 @@ class ClockEstimator:
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
                  outside: float = 5.0, period: float | None = 0.02, average: str = "increments",
                  start_tolerance: float = 2.0, rate_prior: int = 100, lookback: int | None = None,
-                 min_gain: float = 3.0, compiled: bool = True) -> None:
+                 min_gain: float = 3.0, position_noise: float = 0.1, velocity_evidence: bool = True,
+                 velocity_noise: float = 0.3, velocity_span: float = 0.04, fastest: float = 3.0,
+                 pace_window: float = 4.0, pace_prior: float = 0.5, skip_slack: float | None = 0.25, skip_window: float = 1.0,
+                 compiled: bool = True) -> None:
         if isinstance(window, bool) or int(window) != window or window < 1:
             raise ValueError(f"window must be an integer >= 1, got {window!r}")
         if isinstance(start_samples, bool) or int(start_samples) != start_samples or start_samples < 2:
@@ -426,8 +515,8 @@ class ClockEstimator:
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
         if period is not None and not (np.isfinite(period) and period > 0):
             raise ValueError(f"period must be a positive number or None, got {period!r}")
-        if average not in ("increments", "corrections"):
-            raise ValueError(f"average must be 'increments' or 'corrections', got {average!r}")
+        if average not in ("pace", "increments", "corrections"):
+            raise ValueError(f"average must be 'pace', 'increments' or 'corrections', got {average!r}")
         if not (np.isfinite(start_tolerance) and start_tolerance >= 0):
             raise ValueError(f"start_tolerance must be >= 0, got {start_tolerance!r}")
         self.model = model
@@ -444,8 +533,43 @@ class ClockEstimator:
         if isinstance(rate_prior, bool) or int(rate_prior) != rate_prior or rate_prior < 0:
             raise ValueError(f"rate_prior must be an integer >= 0, got {rate_prior!r}")
         self.rate_prior = int(rate_prior)
-        self.operator = PhaseLikelihood(model, operator_dofs)
+        for name, v in (("position_noise", position_noise), ("velocity_noise", velocity_noise)):
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be >= 0, got {v!r}")
+        for name, v in (("velocity_span", velocity_span), ("fastest", fastest)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+        spread = PhaseLikelihood(model, operator_dofs).spread
+        self.position_noise = float(position_noise)
+        self.operator = PhaseLikelihood(model, operator_dofs, position_noise=self.position_noise * spread)
         self.all_dofs = PhaseLikelihood(model, range(model.n_dofs))
+        self.velocity_evidence = bool(velocity_evidence)
+        self.velocity_noise = float(velocity_noise)
+        self.velocity_span = float(velocity_span)
+        self.fastest = float(fastest)
+        # Floor of 1e-9 units/s: a DOF that never moves in the demos still gives a finite z.
+        self._v_noise = np.maximum(self.velocity_noise * spread * abs(float(model.phase.rate(model.phase.start))),
+                                   1e-9)
+        self._history: deque[tuple[float, np.ndarray]] = deque()
+        self._time = 0.0
+        self.velocity: np.ndarray | None = None
+        if not (np.isfinite(pace_window) and pace_window > 0):
+            raise ValueError(f"pace_window must be a positive number, got {pace_window!r}")
+        if skip_slack is not None and not (np.isfinite(skip_slack) and skip_slack >= 0):
+            raise ValueError(f"skip_slack must be >= 0 or None, got {skip_slack!r}")
+        if not (np.isfinite(skip_window) and skip_window > 0):
+            raise ValueError(f"skip_window must be a positive number, got {skip_window!r}")
+        self.pace_window = float(pace_window)
+        if not (np.isfinite(pace_prior) and pace_prior > 0):
+            raise ValueError(f"pace_prior must be a positive number, got {pace_prior!r}")
+        self.pace_prior = float(pace_prior)
+        self.skip_slack = None if skip_slack is None else float(skip_slack) * float(spread.sum())
+        self.skip_window = float(skip_window)
+        self._fixes: deque[tuple[float, float]] = deque()  # (time, informative estimate)
+        self._path = 0.0  # the operator's path length on its axes so far
+        self._path_log: deque[tuple[float, float]] = deque()
+        self._last_op: np.ndarray | None = None
+        self._arc_u, self._arc = self._mean_path_arc(model, self.operator.dofs)
         # Window offsets [-delta, 0, delta, ..., N delta] in units of delta; discrete clocks
         # run towards s_end < 1, so their window extends the other way.
         self._direction = 1.0 if self.kind == "rhythmic" else -1.0
@@ -488,8 +612,66 @@ class ClockEstimator:
         # Step_sum and l start with `rate_prior` updates at the learned pace.
         self.state = ClockState(s=s0, step_sum=self.rate_prior * self.learned_step(s0),
                                 count=int(self.rate_prior))
+        self._history.clear()
+        self._time, self.velocity = 0.0, None
+        self._fixes.clear()
+        self._path_log.clear()
+        self._path, self._last_op = 0.0, None
         self.state.rate = self.state.step_sum / max(self.state.count, 1)
         return self.state.s
+
+    @staticmethod
+    def _mean_path_arc(model, dofs: np.ndarray, samples: int = 2001) -> tuple[np.ndarray, np.ndarray]:
+        """Progress grid and the cumulative path length of the model's mean path on ``dofs``."""
+        u = np.linspace(0.0, 1.0, samples)
+        S = np.broadcast_to(model.phase.from_progress(u).reshape(1, -1, 1), (model.n_dofs, samples, 1))
+        X = model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][dofs]  # (D, G)
+        steps = np.abs(np.diff(X, axis=1)).sum(axis=0)
+        return u, np.concatenate([[0.0], np.cumsum(steps)])
+
+    def _arc_at(self, s: float) -> float:
+        """Path length of the mean path from the cycle's start to phase ``s`` (unwrapped)."""
+        if self.kind == "rhythmic":
+            k = np.floor(s / TWO_PI)
+            return float(np.interp(s / TWO_PI - k, self._arc_u, self._arc) + k * self._arc[-1])
+        return float(np.interp(self.model.phase.to_progress(np.array([s]))[0], self._arc_u, self._arc))
+
+    def _ahead_limit(self, s: float, ahead: int) -> int:
+        """Samples ahead of ``s`` the clock may reach: no more motion on the operator's axes
+        than the operator's own over the last ``skip_window`` s plus the slack."""
+        if self.skip_slack is None:
+            return ahead
+        log = self._path_log
+        made = self._path - log[0][1] if log else 0.0
+        target = self._arc_at(s) + made + self.skip_slack
+        if self.kind == "rhythmic":
+            total = self._arc[-1]
+            k = np.floor(target / total) if total > 0 else 0.0
+            rem = target - k * total
+            i = int(np.clip(np.searchsorted(self._arc, rem, side="right") - 1, 0, self._arc.size - 2))
+            da = self._arc[i + 1] - self._arc[i]
+            u = self._arc_u[i] + (0.0 if da <= 0 else min((rem - self._arc[i]) / da, 1.0)) * (
+                self._arc_u[i + 1] - self._arc_u[i])
+            s_max = TWO_PI * (u + k)
+            n = (s_max - s) / self.step
+        else:
+            i = int(np.clip(np.searchsorted(self._arc, target, side="right") - 1, 0, self._arc.size - 2))
+            da = self._arc[i + 1] - self._arc[i]
+            u = self._arc_u[i] + (0.0 if da <= 0 else min((target - self._arc[i]) / da, 1.0)) * (
+                self._arc_u[i + 1] - self._arc_u[i])
+            n = (s - float(self.model.phase.from_progress(np.array([u]))[0])) / self.step
+        return int(max(0, min(ahead, np.floor(n + 1e-9))))
+
+    def _track_operator(self, position: np.ndarray) -> None:
+        """Accumulate the operator's path length on its axes (at the re-estimations)."""
+        xd = np.asarray(position, dtype=float)[self.operator.dofs]
+        if self._last_op is not None:
+            self._path += float(np.abs(xd - self._last_op).sum())
+        self._last_op = xd
+        log = self._path_log
+        log.append((self._time, self._path))
+        while len(log) > 1 and self._time - log[1][0] >= self.skip_window:
+            log.popleft()
 
     def learned_step(self, s: float) -> float:
         """The clock's advance per ``period`` at the learned pace, at phase ``s``."""
@@ -513,6 +695,10 @@ class ClockEstimator:
         A move away from the clock is kept only if it raises the log-posterior by at least
         ``min_gain`` (else the clock's own sample is returned).
         """
+        return self._best(position)[0]
+
+    def _best(self, position: np.ndarray) -> tuple[float, bool]:
+        """:meth:`best_sample`, and whether it is informative (a move that passed ``min_gain``)."""
         st = self.state
         back, ahead = self.lookback, self.window
         if self.kind == "discrete":
@@ -522,12 +708,16 @@ class ClockEstimator:
             ahead = int(min(ahead, np.floor((st.s - self.model.phase.s_end) / self.step + eps)))
             back = int(min(back, np.floor((1.0 - st.s) / self.step + eps)))
             ahead, back = max(ahead, 0), max(back, 0)
+        ahead = self._ahead_limit(st.s, ahead)
+        extra = None
+        if self.velocity_evidence and self.velocity is not None:
+            extra = self.operator.velocity_factors(self.velocity, self._v_noise, self.fastest)
         units, f_best, f_zero = self.operator.best_in_window(
             position, st.s, self.step, back, ahead, self.kind == "rhythmic", self.sigma_s,
-            compiled=self.compiled)
-        if units != 0 and f_best - f_zero < self.min_gain:
-            return st.s
-        return float(st.s + self._direction * self.step * units)
+            compiled=self.compiled, log_extra=extra)
+        if units == 0 or f_best - f_zero < self.min_gain:
+            return st.s, False
+        return float(st.s + self._direction * self.step * units), True
 
     def update(self, position: np.ndarray, dt: float | None = None) -> float:
         """Advance the clock by one control cycle of ``dt`` seconds; returns it.
@@ -539,6 +729,7 @@ class ClockEstimator:
         """
         st = self.state
         forward = self._direction
+        self._time += dt if dt is not None else (self.period or 0.01)
         if self.is_outside(position):
             # Checked every cycle, not only at re-estimations: the clock holds at once.
             st.held, st.behind, st.rate = True, False, 0.0
@@ -557,13 +748,27 @@ class ClockEstimator:
     def _reestimate(self, position: np.ndarray) -> None:
         """One maximum-likelihood round of Table 1 around the current (predicted) clock."""
         st = self.state
+        self._measure_velocity(position)
+        self._track_operator(position)
         if self.is_outside(position):
             st.held, st.behind, st.rate = True, False, 0.0
             return
         st.held = False
-        best = self.best_sample(position)
+        best, informative = self._best(position)
         st.count += 1
         st.behind = (best - st.s) * self._direction < 0
+        if self.average == "pace":
+            if informative:
+                fx = self._fixes
+                fx.append((self._time, best))
+                while len(fx) > 2 and self._time - fx[1][0] >= self.pace_window:
+                    fx.popleft()
+            if not st.behind:
+                st.s = self._clip(best)
+            st.rate = self.increment if st.behind else self._pace() * (self.period or 0.01)
+            st.step_sum = st.rate * st.count
+            st.last_best = best
+            return
         if st.behind:
             # The operator is behind the clock: keep it and creep on by Delta.
             st.step_sum += self.increment
@@ -575,6 +780,29 @@ class ClockEstimator:
             st.rate = st.step_sum / st.count
         st.last_best = best
 
+    def _pace(self) -> float:
+        """The operator's pace (phase units/s): the slope of the informative estimates over
+        the last ``pace_window`` s, with ``pace_prior`` s at the learned pace as prior."""
+        r0 = abs(float(self.model.phase.rate(self.state.s)))
+        t0 = self.pace_prior
+        fx = self._fixes
+        if len(fx) < 2:
+            return r0
+        (ta, sa), (tb, sb) = fx[0], fx[-1]
+        advance = max(self._direction * (sb - sa), 0.0)
+        return (advance + r0 * t0) / (tb - ta + t0)
+
+    def _measure_velocity(self, position: np.ndarray) -> None:
+        """The operator's velocity over the last ``velocity_span`` s, from the positions seen
+        at re-estimations (None until two are ``velocity_span`` apart)."""
+        h = self._history
+        h.append((self._time, np.array(position, dtype=float)))
+        while len(h) > 2 and self._time - h[1][0] >= self.velocity_span * (1.0 - 1e-9):
+            h.popleft()
+        t0, x0 = h[0]
+        span = self._time - t0
+        self.velocity = (h[-1][1] - x0) / span if span >= 0.5 * self.velocity_span else None
+
     def advance_learned(self, dt: float, tau: float = 1.0) -> float:
         """Advance at the learned pace (full autonomy); the estimator's state follows."""
         ph = self.model.phase
@@ -583,6 +811,11 @@ class ClockEstimator:
         st.s = float(new) if self.kind == "rhythmic" else float(max(new, ph.s_end))
         st.last_best = None
         st.elapsed = 0.0
+        self._history.clear()  # the operator's axes were the agent's: no velocity of its own
+        self.velocity = None
+        self._fixes.clear()
+        self._path_log.clear()
+        self._last_op = None
         return st.s
 
 
