@@ -45,12 +45,12 @@ CASES = ((("y",), 1.0, None), (("x", "y"), 0.5, None), (("y", "z"), 2.0, None), 
          (("y",), 0.5, None), (("y",), 2.0, None))
 
 SETTINGS = {
-    "default": dict(constants={}, rate=100.0, own_pace=False, carry=1.0, seed0=0),
-    "tune": dict(constants={"DURATION_RANGE": (8.0, 26.0), "HESITATION_RANGE": (0.5, 2.0)},
-                 rate=100.0, own_pace=True, carry=1.1, seed0=50),
-    "held": dict(constants={"DURATION_RANGE": (6.5, 30.0), "HESITATION_RANGE": (1.0, 2.8), "TREND": 1.5,
-                            "SEGMENT_FACTOR_RANGE": (0.5, 2.0)},
-                 rate=60.0, own_pace=True, carry=1.2, seed0=100),
+    "default": {"constants": {}, "rate": 100.0, "own_pace": False, "carry": 1.0, "seed0": 0},
+    "tune": {"constants": {"DURATION_RANGE": (8.0, 26.0), "HESITATION_RANGE": (0.5, 2.0)},
+             "rate": 100.0, "own_pace": True, "carry": 1.1, "seed0": 50},
+    "held": {"constants": {"DURATION_RANGE": (6.5, 30.0), "HESITATION_RANGE": (1.0, 2.8), "TREND": 1.5,
+                           "SEGMENT_FACTOR_RANGE": (0.5, 2.0)},
+             "rate": 60.0, "own_pace": True, "carry": 1.2, "seed0": 100},
 }
 
 

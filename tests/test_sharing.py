@@ -79,21 +79,25 @@ def test_compiled_forcing_field_matches_batched_forcing(which, feedback, request
 @SLOW
 @given(seed=st.integers(0, 10_000), dofs=st.sampled_from([(1,), (0, 1), (0, 1, 2)]),
        step=st.sampled_from([2e-5, 2e-4, 1e-3]), lookback=st.integers(0, 1200), ahead=st.integers(0, 4000),
-       forward=st.booleans(), prior_sd=st.sampled_from([0.01, 0.1, 1.0]), spread=st.sampled_from([5.0, 40.0]))
+       forward=st.booleans(), prior_sd=st.sampled_from([0.01, 0.1, 1.0]), spread=st.sampled_from([5.0, 40.0]),
+       velocity=st.booleans(), noise=st.sampled_from([0.0, 3.0]))
 def test_window_best_sample_equals_naive_argmax(rhythmic, seed, dofs, step, lookback, ahead, forward, prior_sd,
-                                                spread):
-    """Pruned coarse-to-fine search (compiled and numpy) == argmax over every sample and component."""
+                                                spread, velocity, noise):
+    """Pruned coarse-to-fine search (compiled and numpy) == argmax over every sample and component,
+    with and without the operator's velocity and position noise as evidence."""
     rng = np.random.default_rng(seed)
-    pl = PhaseLikelihood(rhythmic, dofs)
+    pl = PhaseLikelihood(rhythmic, dofs, position_noise=noise)
     x = rhythmic.goal + rng.normal(0.0, spread, 3)
+    extra = pl.velocity_factors(rng.normal(0.0, 60.0, 3), np.full(len(dofs), 5.0)) if velocity else None
     s0 = float(rng.uniform(-10, 10))
     units = np.arange(-lookback, ahead + 1, dtype=float)
     offsets = (1.0 if forward else -1.0) * step * units
     if np.ptp(offsets) >= np.pi:
         return  # the estimator refuses windows of half a cycle or more
-    naive = pl.log_likelihood(x, np.mod(s0 + offsets, 2 * np.pi)) - 0.5 * (units * step / prior_sd) ** 2
+    naive = pl.log_likelihood(x, np.mod(s0 + offsets, 2 * np.pi), extra) - 0.5 * (units * step / prior_sd) ** 2
     for compiled in (True, False):
-        n, f_best, f_zero = pl.best_in_window(x, s0, step, lookback, ahead, forward, prior_sd, compiled=compiled)
+        n, f_best, f_zero = pl.best_in_window(x, s0, step, lookback, ahead, forward, prior_sd, compiled=compiled,
+                                              log_extra=extra)
         assert n == int(np.argmax(naive)) - lookback
         assert f_best == pytest.approx(naive.max(), abs=1e-8)
         assert f_zero <= f_best + 1e-12
@@ -134,7 +138,10 @@ def test_clock_holds_when_the_operator_leaves_the_demonstrations(rhythmic):
 
 
 @pytest.mark.parametrize("kwargs", [{"window": 0}, {"step": 0.0}, {"increment": -1.0}, {"sigma_s": 0.0},
-                                    {"period": 0.0}, {"average": "mean"}, {"lookback": 0}, {"min_gain": -1}])
+                                    {"period": 0.0}, {"average": "mean"}, {"lookback": 0}, {"min_gain": -1},
+                                    {"position_noise": -0.1}, {"velocity_noise": np.nan}, {"velocity_span": 0.0},
+                                    {"fastest": 0.0}, {"pace_window": 0.0}, {"pace_prior": -1.0},
+                                    {"skip_slack": -1.0}, {"skip_window": 0.0}])
 def test_clock_refuses_bad_parameters(rhythmic, kwargs):
     with pytest.raises(ValueError):
         ClockEstimator(rhythmic, [1], **kwargs)

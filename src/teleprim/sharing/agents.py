@@ -283,20 +283,27 @@ class HumanSynchronized(_Agent):
         by more than this many standard deviations of the demonstrated band plus half the
         axis's spread over the movement (see :meth:`operator_lags`): the operator still has the peg in a
         hole the agent would leave. ``None``: the clock never waits (Sec. 3.1 literally).
+    max_wait : float
+        Seconds the clock waits at most for one lag before it goes on.
     start_phase : float, optional
         Default: inferred from the start position, by maximum likelihood over all DOFs with
         the earliest of tied phases, as the agent-synchronized clock starts.
     """
 
     def __init__(self, model, operator_axes: Sequence[str], start_phase: float | None = None,
-                 wait_for_operator: float | None = 3.0, **kwargs) -> None:
+                 wait_for_operator: float | None = 3.0, max_wait: float = 2.0, **kwargs) -> None:
         super().__init__(model, operator_axes, **kwargs)
         self.start_phase = start_phase
         self._start_likelihood = None
         if wait_for_operator is not None and not (math.isfinite(wait_for_operator) and wait_for_operator > 0):
             raise ValueError("wait_for_operator must be a positive number of standard deviations or None")
         self.wait_for_operator = wait_for_operator
+        if not (math.isfinite(max_wait) and max_wait > 0):
+            raise ValueError("max_wait must be a positive number of seconds")
+        self.max_wait = float(max_wait)
         self.waiting = False
+        self._waited = 0.0
+        self._gave_up = False
         # Each DOF's spread over the movement: operators carry higher or lower than the demos
         # did by a fair part of it, which is not lagging.
         self._spread = np.zeros(model.n_dofs)
@@ -349,7 +356,15 @@ class HumanSynchronized(_Agent):
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         # The agent waits for an operator who is not where the primitive is now (still in a
         # hole, not yet down); otherwise its clock runs at the learned pace.
-        self.waiting = self.operator_lags(position)
+        lags = self.operator_lags(position)
+        if not lags:
+            self._waited, self._gave_up = 0.0, False
+        elif not self._gave_up:
+            self._waited += dt
+            # An operator who waits for the agent in turn (a lag that is a difference in
+            # style, not in progress) would wait forever: after max_wait the agent goes on.
+            self._gave_up = self._waited > self.max_wait
+        self.waiting = lags and not self._gave_up
         if not self.waiting:
             self._learned_rate(dt)
 
