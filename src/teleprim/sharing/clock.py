@@ -35,6 +35,17 @@ Readings of the paper that the code makes explicit (the README lists them too):
   operator's axes carry little information do not ratchet the clock forward; and
   ``Step_sum``, ``l`` start with ``rate_prior`` updates at the learned pace (Table 1: 0), so
   a clock whose operator rests at the start is not stuck at an average increment of 0.
+- **Evidence beyond Table 1** (issue 11; each off gives Table 1's behaviour): the operator's
+  *velocity* on its axes, per component (``velocity_evidence``): inside a component ``x_d``
+  moves along ``s`` with slope ``cov_xs / var_s``, so lowering and lifting through the same
+  height are told apart; *position noise* of the operator itself (``position_noise``), so a
+  held-out operator carrying higher than the demos does not pull the clock to where they
+  were that high; a predicted rate from the *informative* estimates only (``average="pace"``);
+  and no move ahead over more motion on the operator's axes than it made (``skip_slack``),
+  so a hovering operator's clock cannot jump over a whole insertion. Diagnosed on held-out
+  operators (``bench/sharing_quality.py --settings tune``): the former increments average
+  counted the clock's lead again after every ``Delta`` step and ran 1.3-1.7 times a slow
+  operator's pace; in the flat travel of y the clock then ran ahead and jumped a hole.
 - **Prior width.** ``sigma_s`` is not given in the paper; the default is ``N delta / 8``
   (0.1 rad at the paper's values), wide enough for a jump of 0.3 rad at 4.5 nats of prior
   cost when the operator's axes demand it.

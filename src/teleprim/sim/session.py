@@ -259,7 +259,13 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
         c = agent.clock
         settings.update({"N": c.window, "delta": c.step, "Delta": c.increment, "N2": c.start_samples,
                          "sigma_s": c.sigma_s, "lookback": c.lookback, "min_gain": c.min_gain,
-                         "period": c.period})
+                         "period": c.period, "average": c.average, "position_noise": c.position_noise,
+                         "velocity_evidence": c.velocity_evidence, "velocity_noise": c.velocity_noise,
+                         "skip_slack": c.skip_slack})
+    if agent is not None:
+        settings.update({"coupling": agent.coupling, "retry": agent.retry})
+    if isinstance(agent, HumanSynchronized):
+        settings["wait_for_operator"] = agent.wait_for_operator
     return SessionResult(
         names=names, t=T[:n], s=S[:n], X=X[:n], v_operator=VO[:n], v_agent=VA[:n], force=FF[:n],
         autonomous=AU[:n], mode=mode, events=ev, execution_time=float(T[n - 1] + dt) if n else 0.0,
