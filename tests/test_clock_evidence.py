@@ -54,7 +54,7 @@ def test_lowering_and_lifting_at_the_same_height_put_the_clock_on_their_sides(rh
     half = int(np.ceil((s[hi] - s[lo]) / 2e-4)) + 200
     sides = {}
     for sign in (-1.0, 1.0):
-        clock = ClockEstimator(rhythmic, [1], window=half, lookback=half, sigma_s=1.0, skip_slack=None)
+        clock = ClockEstimator(rhythmic, [1], window=half, lookback=half, sigma_s=1.0, velocity_evidence=True)
         clock.start(rhythmic.start)
         clock.s = middle
         x = np.array([0.0, h, 0.0])
@@ -77,13 +77,13 @@ def _blocked(agent, model, steps=3000):
 @pytest.mark.parametrize("cls", [AgentSynchronized, HumanSynchronized])
 def test_a_blocked_slave_is_not_pressed_on(rhythmic, cls):
     """During a tracking halt the DMP follows the slave: commands are 0, apart from short retries."""
-    kw = {"velocity_limit": 200.0, "tracking_threshold": 1.0}
+    kw = {"velocity_limit": 200.0, "tracking_threshold": 1.0, "coupling": True}
     cmds, coupled = _blocked(cls(rhythmic, ["y"], **kw), rhythmic)
     first = int(np.argmax(coupled))
     assert coupled.any() and np.all(cmds[coupled] == 0.0)
     assert np.mean(cmds[first:] > 1.0) < 0.1  # pushing only while it tries again
     # Without the coupling the agent keeps commanding at least gain * threshold into the wall.
-    old, _ = _blocked(cls(rhythmic, ["y"], coupling=False, **kw), rhythmic)
+    old, _ = _blocked(cls(rhythmic, ["y"], **{**kw, "coupling": False}), rhythmic)
     assert np.mean(old[first:] > 1.0) > 0.9
 
 

@@ -243,8 +243,7 @@ def test_autonomous_clock_advances_at_the_learned_rate(rhythmic):
 
 
 def test_clock_halts_while_the_slave_cannot_follow(rhythmic):
-    # Without the coupling (tests/test_clock_evidence.py) nothing makes the agent try again.
-    agent = AgentSynchronized(rhythmic, ["y"], tracking_threshold=1.0, coupling=False)
+    agent = AgentSynchronized(rhythmic, ["y"], tracking_threshold=1.0)
     stuck = np.array(rhythmic.start, dtype=float)
     agent.reset(stuck)
     agent.set_autonomous(True)

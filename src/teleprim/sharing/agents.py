@@ -61,7 +61,7 @@ class _Agent:
     def __init__(self, model, operator_axes: Sequence[str], tau: float = 1.0,
                  velocity_limit: float | Sequence[float] | None = None,
                  tracking_threshold: float | None = None, tracking_gain: float = 10.0,
-                 feedback: bool = True, compiled: bool = True, coupling: bool = True,
+                 feedback: bool = True, compiled: bool = True, coupling: bool = False,
                  retry: float = 0.5) -> None:
         self.model = model
         # The numba kernels need the GMM over [F, x, s] (method "em"); other layouts run numpy.
@@ -275,7 +275,8 @@ class HumanSynchronized(_Agent):
     coupling : bool
         During a tracking halt the DMP's state follows the slave and the agent stops
         commanding (see ``_couple``); ``False``: the agent keeps pressing towards the DMP's
-        position while its clock is halted (the former behaviour).
+        position while its clock is halted (the former behaviour). Default True here, False
+        for :class:`AgentSynchronized` (its retries multiplied contact episodes, README).
     retry : float
         Seconds a coupled halt lasts at most before the agent tries again.
     wait_for_operator : float or None
@@ -292,6 +293,7 @@ class HumanSynchronized(_Agent):
 
     def __init__(self, model, operator_axes: Sequence[str], start_phase: float | None = None,
                  wait_for_operator: float | None = 3.0, max_wait: float = 2.0, **kwargs) -> None:
+        kwargs.setdefault("coupling", True)  # measured: the reactive operator's trials (README)
         super().__init__(model, operator_axes, **kwargs)
         self.start_phase = start_phase
         self._start_likelihood = None
