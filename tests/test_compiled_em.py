@@ -9,15 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import isotonic_regression
-from scipy.signal import savgol_filter as scipy_savgol
-from scipy.special import logsumexp as scipy_logsumexp
 from sklearn.mixture._gaussian_mixture import _estimate_gaussian_parameters
 
 from teleprim import learn
 from teleprim.learning.async_em import monotone_path, monotone_path_numpy
 from teleprim.numerics.compiled_em import isotonic_increasing
-from teleprim.numerics.gmm import GMM, estep, logsumexp, mstep, wrap_phase
-from teleprim.numerics.series import savgol_filter
+from teleprim.numerics.gmm import GMM, estep, mstep, wrap_phase
 
 
 def random_gmm(rng: np.random.Generator, K: int, d: int, circular: bool) -> GMM:
@@ -170,37 +167,3 @@ def test_isotonic_fit_matches_scipy(y, ties):
     assert np.all(np.diff(ours) >= -1e-12)
 
 
-@settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 10_000), n=st.integers(5, 200), half=st.integers(2, 20),
-       polyorder=st.integers(0, 5), deriv=st.integers(0, 4), delta=st.floats(1e-3, 10.0),
-       dofs=st.integers(0, 3))
-def test_savgol_matches_scipy_signal(seed, n, half, polyorder, deriv, delta, dofs):
-    window = min(2 * half + 1, n if n % 2 else n - 1)
-    if polyorder >= window:
-        polyorder = window - 1
-    rng = np.random.default_rng(seed)
-    X = np.cumsum(rng.normal(size=(n, dofs) if dofs else n), axis=0)
-    ours = savgol_filter(X, window, polyorder, deriv, delta)
-    ref = scipy_savgol(X, window, polyorder, deriv=deriv, delta=delta, axis=0, mode="interp")
-    np.testing.assert_allclose(ours, ref, rtol=1e-8, atol=1e-8 * max(1.0, float(np.abs(ref).max())))
-
-
-def test_savgol_rejects_a_bad_window():
-    with pytest.raises(ValueError):
-        savgol_filter(np.zeros(10), 4, 2)
-    with pytest.raises(ValueError):
-        savgol_filter(np.zeros(10), 11, 2)
-
-
-@settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 10_000), shape=st.sampled_from([(5,), (4, 6), (2, 3, 5)]),
-       neg_inf=st.booleans())
-def test_logsumexp_matches_scipy(seed, shape, neg_inf):
-    rng = np.random.default_rng(seed)
-    a = rng.normal(0.0, 50.0, shape)
-    if neg_inf:
-        a.flat[rng.integers(0, a.size, max(1, a.size // 2))] = -np.inf
-    for axis in range(a.ndim):
-        for keep in (False, True):
-            np.testing.assert_allclose(logsumexp(a, axis, keep), scipy_logsumexp(a, axis=axis, keepdims=keep),
-                                       rtol=1e-13)

@@ -229,8 +229,6 @@ def lasa(shape, outdir, demos, seed, retime, overwrite) -> None:
     from teleprim.data.lasa import lasa_dataset, write_lasa
     from teleprim.data.synth import check_dataset_folder
 
-    if demos is not None:
-        _check_range("--demos", demos, 1, 7)
     _plan(folders=[outdir])
     check_dataset_folder(outdir, overwrite)
     paths = write_lasa(lasa_dataset(shape, n_demos=demos, seed=seed, retimed=retime), outdir, overwrite=overwrite)

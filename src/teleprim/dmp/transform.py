@@ -11,8 +11,9 @@ critically damped with ``beta_x = alpha_x / 4``. Kernels are pure and vectorised
 from __future__ import annotations
 
 import numpy as np
+from scipy.signal import savgol_filter
 
-from teleprim.numerics.series import interp_columns, savgol_filter
+from teleprim.numerics.series import interp_columns
 
 ALPHA_X = 100.0
 BETA_X = ALPHA_X / 4.0  # critical damping
@@ -153,7 +154,7 @@ def smooth_derivatives(
         xdd = np.gradient(xd, dtu, axis=0)
         xs = Xu
     else:
-        xs = savgol_filter(Xu, win, polyorder, deriv=0)
-        xd = savgol_filter(Xu, win, polyorder, deriv=1, delta=dtu)
-        xdd = savgol_filter(Xu, win, polyorder, deriv=2, delta=dtu)
+        xs = savgol_filter(Xu, win, polyorder, deriv=0, axis=0, mode="interp")
+        xd = savgol_filter(Xu, win, polyorder, deriv=1, delta=dtu, axis=0, mode="interp")
+        xdd = savgol_filter(Xu, win, polyorder, deriv=2, delta=dtu, axis=0, mode="interp")
     return interp_columns(t, tu, xs), interp_columns(t, tu, xd), interp_columns(t, tu, xdd)

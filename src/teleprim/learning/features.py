@@ -12,10 +12,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import savgol_filter
 
 from teleprim.data.demos import Demo
 from teleprim.dmp.transform import ALPHA_X, BETA_X, forcing_terms, smooth_derivatives
-from teleprim.numerics.series import at_progress, interp_columns, savgol_filter
+from teleprim.numerics.series import at_progress, interp_columns
 
 #: Fraction of a DOF's range below which its start-to-goal distance does not scale it
 #: (measured on the LASA shapes: 0.1 and 0.3 gave the same reproductions; 0.01, with each
@@ -86,7 +87,7 @@ def normalised_jerk(demo: Demo, n: int = 500) -> float:
     span[span <= 0] = 1.0
     X = interp_columns(tu, demo.t, demo.X) / span
     win = max(7, (n // 50) | 1)
-    jerk = savgol_filter(X, win, 4, deriv=3, delta=u[1] - u[0])
+    jerk = savgol_filter(X, win, 4, deriv=3, delta=u[1] - u[0], axis=0, mode="interp")
     return float(np.mean(np.sum(jerk**2, axis=1)))
 
 

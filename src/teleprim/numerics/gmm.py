@@ -17,25 +17,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import logsumexp
 
 from teleprim.numerics.compiled_em import estep_pruned, mstep_moments
 
 TWO_PI = 2.0 * np.pi
 _LOG_2PI = np.log(TWO_PI)
-
-
-def logsumexp(a: np.ndarray, axis: int, keepdims: bool = False) -> np.ndarray:
-    """``log(sum(exp(a)))`` along ``axis``, shifted by the maximum (``scipy.special``'s result).
-
-    Here rather than from scipy because importing ``scipy.special`` costs about a third of a
-    second of start-up for this one reduction. Rows that are all ``-inf`` give ``-inf``.
-    """
-    a = np.asarray(a, dtype=float)
-    top = np.max(a, axis=axis, keepdims=True)
-    top = np.where(np.isfinite(top), top, 0.0)
-    with np.errstate(divide="ignore"):
-        out = np.log(np.sum(np.exp(a - top), axis=axis, keepdims=True)) + top
-    return out if keepdims else np.squeeze(out, axis=axis)
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:

@@ -10,8 +10,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.special import logsumexp
 
-from teleprim.numerics.gmm import GMM, TWO_PI, logsumexp, wrap_angle, wrap_phase
+from teleprim.numerics.gmm import GMM, TWO_PI, wrap_angle, wrap_phase
 
 
 class StackedRegressor:
