@@ -158,6 +158,7 @@ MODEL_CASES = {
     "circular-bool": (_set([True], "gmm", "circular"), "gmm.circular"),
     "alpha-1e308": (_set(1e308, "dmp", "alpha_x"), "dmp.alpha_x"),
     "alpha-true": (_set(True, "dmp", "alpha_x"), "dmp.alpha_x"),
+    "beta-tiny": (_set(1e-300, "dmp", "beta_x"), "dmp.beta_x"),
     "beta-zero": (_set(0, "dmp", "beta_x"), "dmp.beta_x"),
     "goal-1e308": (lambda d: d["dmp"]["goal"].__setitem__(0, 1e308), "dmp.goal"),
     "goal-far-away": (lambda d: d["dmp"]["goal"].__setitem__(1, 1e6), "dmp.goal[1]"),

@@ -16,7 +16,7 @@ from teleprim.errors import TeleprimError
 from teleprim.learning.async_em import ALIGNMENTS, fit_async_em, initial_alignment
 from teleprim.learning.baselines import dtw_align, fit_aligned_gmm
 from teleprim.learning.features import TrainingSet, prepare, retime
-from teleprim.learning.model import MAX_GAIN, METHODS, Primitive
+from teleprim.learning.model import MAX_GAIN, METHODS, MIN_GAIN, Primitive
 from teleprim.numerics.gmm import MAX_COMPONENTS
 
 #: Default samples per demo after re-sampling.
@@ -203,7 +203,7 @@ def learn(
     max_iter = int(S.argument("max_iter", max_iter, S.Number(1, 10_000, integer=True)))
     tol = float(S.argument("tol", tol, S.Number(0)))
     window = float(S.argument("window", window, S.Number(0, 1e3, lo_open=True)))
-    alpha_x = float(S.argument("alpha_x", alpha_x, S.Number(0, MAX_GAIN, lo_open=True)))
+    alpha_x = float(S.argument("alpha_x", alpha_x, S.Number(MIN_GAIN, MAX_GAIN)))
     if reference is not None:
         reference = int(S.argument("reference (--reference)", reference, S.Number(0, integer=True)))
     if retimed is not None:

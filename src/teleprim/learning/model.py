@@ -278,10 +278,12 @@ MAX_MAGNITUDE = 1e12
 FILE_MARGIN = 1.0
 #: New starts and goals given to :meth:`Primitive.reproduce` may lie this many ranges out.
 ARGUMENT_MARGIN = 100.0
-#: Transformation-system gains: ``alpha_x`` and ``beta_x`` in ``(0, MAX_GAIN]``.
-MAX_GAIN = 1e4
+#: Transformation-system gains: ``alpha_x`` and ``beta_x`` in ``[MIN_GAIN, MAX_GAIN]``. Below
+#: it the spring (``alpha_x * beta_x``, 2500 here) is too weak to reach the goal within a bounded
+#: rollout: a beta_x of 1e-300 was accepted and reproduced a movement that never converged.
+MIN_GAIN, MAX_GAIN = 1e-2, 1e4
 
-_GAIN = S.Number(0, MAX_GAIN, lo_open=True)
+_GAIN = S.Number(MIN_GAIN, MAX_GAIN)
 _DURATION = S.Number(MIN_DURATION, MAX_DURATION)
 _VEC = S.Numbers(("D",), -MAX_MAGNITUDE, MAX_MAGNITUDE)
 _SERIES = S.Array(S.Either((S.Number(), S.Null())), max_len=1_000_000)
