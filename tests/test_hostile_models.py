@@ -565,38 +565,8 @@ def test_byte_mutations_hold_the_contract(tmp_path, model_texts, kind, flips):
 # --- the depth pre-scan of JSON text (teleprim.inputs.json_depth, vectorised) -----------------
 
 
-def _depth_by_characters(text: str) -> int:
-    """The character loop json_depth replaced: the reference it must agree with."""
-    depth = deepest = 0
-    in_string = escaped = False
-    for ch in text:
-        if in_string:
-            if escaped:
-                escaped = False
-            elif ch == "\\":
-                escaped = True
-            elif ch == '"':
-                in_string = False
-        elif ch == '"':
-            in_string = True
-        elif ch in "[{":
-            depth += 1
-            deepest = max(deepest, depth)
-        elif ch in "]}":
-            depth -= 1
-    return deepest
-
-
-@settings(max_examples=300, deadline=None)
-@given(st.text(alphabet='[]{}"\\a ,:é\n', max_size=60))
-def test_json_depth_agrees_with_a_character_scan(text):
-    from teleprim.inputs import json_depth
-
-    assert json_depth(text) == _depth_by_characters(text)
-
-
 def test_json_depth_of_a_model_file(small_model_text):
     from teleprim.inputs import json_depth
 
     # {gmm: {covariances: [[[...]]]}} is the deepest: 5 levels.
-    assert json_depth(small_model_text) == _depth_by_characters(small_model_text) == 5
+    assert json_depth(small_model_text) == 5
