@@ -542,6 +542,13 @@ def _on_signal(signum: int, frame) -> None:
         return
     if outputs_committed():
         return  # the command has done its work; it finishes normally
+    if frame is not None and frame.f_code.co_filename.startswith("<frozen importlib"):
+        # Inside the import machinery (e.g. a weakref callback of a module lock) an exception
+        # is printed as "Exception ignored" and lost: deliver the signal again once it is out.
+        import threading
+
+        threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+        return
     raise Interrupted(signum)
 
 
