@@ -239,6 +239,43 @@ def _first_time(t: np.ndarray, u: np.ndarray, level: float) -> float:
     return float(t[min(int(np.searchsorted(u, level, side="left")), len(t) - 1)])
 
 
+def _hesitation_clock(rng: np.random.Generator, D: np.ndarray, duration: float, rate: float,
+                      travel: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sample times and the motion clock of a demo whose segments last ``D`` (rescaled here).
+
+    One to three hesitations stop the clock smoothly, the first in the middle of one of the
+    ``travel`` segments, where stopping is most visible. Returns the rescaled segment
+    durations, their start times on the motion clock, the sample times ``t`` and the motion
+    clock ``tau`` at each sample (held during hesitations).
+    """
+    n_hes = int(rng.integers(1, 4))
+    holds = rng.uniform(*HESITATION_RANGE, n_hes)
+    ramp = HESITATION_RAMP
+    # Hesitations take at most a third of the demo, the motion the rest.
+    holds *= min(1.0, (duration / 3 - n_hes * ramp) / holds.sum())
+    paused = float(np.sum(holds + ramp))
+    # The last sample falls exactly at the end of the motion.
+    n = math.ceil(duration * rate)
+    D = D * ((n / rate - paused) / D.sum())
+    starts = np.concatenate([[0.0], np.cumsum(D)])
+    T_active = float(starts[-1])
+    s0 = int(rng.choice(travel))
+    tau_h = [starts[s0] + D[s0] * rng.uniform(0.3, 0.7)]
+    for _ in range(200):
+        if len(tau_h) == n_hes:
+            break
+        cand = rng.uniform(0.03, 0.97) * T_active
+        if min(abs(cand - c) for c in tau_h) > 2 * ramp:  # keep the ramps apart
+            tau_h.append(cand)
+    order = np.argsort(tau_h)
+    tau_h, holds = np.asarray(tau_h)[order], holds[: len(tau_h)][order]
+    # Demo time at which hesitation j starts slowing down (its plateau sits at tau_h[j]).
+    hes_start = tau_h - ramp / 2 + np.concatenate([[0.0], np.cumsum(holds + ramp)[:-1]])
+    t = np.arange(n + 1) / rate
+    tau = np.clip(t - _lost_time(t, hes_start, holds, ramp), 0.0, T_active)
+    return D, starts, t, tau
+
+
 def _one_demo(
     rng: np.random.Generator, duration: float, rate: float, label: str
 ) -> tuple[Demo, np.ndarray]:
@@ -256,34 +293,8 @@ def _one_demo(
     trend = np.exp(rng.uniform(-TREND, TREND) * (mid - 0.5))
     D = rng.uniform(*SEGMENT_FACTOR_RANGE, S) * trend * d_nom
     a1, a2 = rng.uniform(-0.35, 0.35, S), rng.uniform(-0.35, 0.35, S)
-    n_hes = int(rng.integers(1, 4))
-    holds = rng.uniform(*HESITATION_RANGE, n_hes)
-    ramp = HESITATION_RAMP
-    # Hesitations take at most a third of the demo, the motion the rest.
-    holds *= min(1.0, (duration / 3 - n_hes * ramp) / holds.sum())
-    paused = float(np.sum(holds + ramp))
-    # The last sample falls exactly at the end of the motion.
-    n = math.ceil(duration * rate)
-    D *= (n / rate - paused) / D.sum()
-    starts = np.concatenate([[0.0], np.cumsum(D)])
-    T_active = float(starts[-1])
-    # The first hesitation is always mid-travel, where stopping is most visible.
     travel = [i for i, k in enumerate(kinds) if k == "travel"]
-    s0 = int(rng.choice(travel))
-    tau_h = [starts[s0] + D[s0] * rng.uniform(0.3, 0.7)]
-    for _ in range(200):
-        if len(tau_h) == n_hes:
-            break
-        cand = rng.uniform(0.03, 0.97) * T_active
-        if min(abs(cand - c) for c in tau_h) > 2 * ramp:  # keep the ramps apart
-            tau_h.append(cand)
-    order = np.argsort(tau_h)
-    tau_h, holds = np.asarray(tau_h)[order], holds[: len(tau_h)][order]
-    # Demo time at which hesitation j starts slowing down (its plateau sits at tau_h[j]).
-    hes_start = tau_h - ramp / 2 + np.concatenate([[0.0], np.cumsum(holds + ramp)[:-1]])
-
-    t = np.arange(n + 1) / rate
-    tau = np.clip(t - _lost_time(t, hes_start, holds, ramp), 0.0, T_active)
+    D, starts, t, tau = _hesitation_clock(rng, D, duration, rate, travel)
     s = np.clip(np.searchsorted(starts, tau, side="right") - 1, 0, S - 1)
     x = np.clip((tau - starts[s]) / D[s], 0.0, 1.0)
     u = U[s] + (U[s + 1] - U[s]) * _warp(x, a1[s], a2[s])

@@ -45,8 +45,6 @@ import numpy as np
 
 from teleprim.data.demos import Demo
 from teleprim.data.synth import (
-    HESITATION_RAMP,
-    HESITATION_RANGE,
     HOLES,
     NAMES,
     NOISE_STD,
@@ -58,7 +56,7 @@ from teleprim.data.synth import (
     _bump,
     _disk,
     _durations,
-    _lost_time,
+    _hesitation_clock,
     _min_jerk,
     _warp,
     nominal_path,
@@ -237,30 +235,8 @@ def _one_hard_demo(rng: np.random.Generator, duration: float, rate: float, label
     a1, a2 = rng.uniform(-0.35, 0.35, P), rng.uniform(-0.35, 0.35, P)
 
     # Hesitations as in the base generator: the clock stops smoothly, the first mid-travel.
-    n_hes = int(rng.integers(1, 4))
-    holds = rng.uniform(*HESITATION_RANGE, n_hes)
-    ramp = HESITATION_RAMP
-    holds *= min(1.0, (duration / 3 - n_hes * ramp) / holds.sum())
-    paused = float(np.sum(holds + ramp))
-    n = math.ceil(duration * rate)
-    D *= (n / rate - paused) / D.sum()
-    starts = np.concatenate([[0.0], np.cumsum(D)])
-    T_active = float(starts[-1])
     travel = [i for i, p in enumerate(pieces) if p.kind == "travel"]
-    s0 = int(rng.choice(travel))
-    tau_h = [starts[s0] + D[s0] * rng.uniform(0.3, 0.7)]
-    for _ in range(200):
-        if len(tau_h) == n_hes:
-            break
-        cand = rng.uniform(0.03, 0.97) * T_active
-        if min(abs(cand - c) for c in tau_h) > 2 * ramp:
-            tau_h.append(cand)
-    order = np.argsort(tau_h)
-    tau_h, holds = np.asarray(tau_h)[order], holds[: len(tau_h)][order]
-    hes_start = tau_h - ramp / 2 + np.concatenate([[0.0], np.cumsum(holds + ramp)[:-1]])
-
-    t = np.arange(n + 1) / rate
-    tau = np.clip(t - _lost_time(t, hes_start, holds, ramp), 0.0, T_active)
+    D, starts, t, tau = _hesitation_clock(rng, D, duration, rate, travel)
     idx = np.clip(np.searchsorted(starts, tau, side="right") - 1, 0, P - 1)
     w = _warp(np.clip((tau - starts[idx]) / D[idx], 0.0, 1.0), a1[idx], a2[idx])
     A = np.stack([p.A for p in pieces])
@@ -284,7 +260,7 @@ def _one_hard_demo(rng: np.random.Generator, duration: float, rate: float, label
 
     # Piece i covers the samples whose active clock is in [starts[i], starts[i + 1]].
     def first(active: float) -> float:
-        return float(t[min(int(np.searchsorted(tau, active, side="left")), n)])
+        return float(t[min(int(np.searchsorted(tau, active, side="left")), len(t) - 1)])
 
     def last(active: float) -> float:
         return float(t[max(int(np.searchsorted(tau, active, side="right")) - 1, 0)])
