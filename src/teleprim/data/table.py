@@ -21,13 +21,18 @@ import os
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.csv as pacsv
 
 from teleprim.errors import TeleprimError
 from teleprim.inputs import open_input
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pyarrow as pa
+
+# pyarrow is imported where a table is read, not with this module: commands that read no
+# CSV (and ``learn`` on NPZ demos) do not load it.
 
 #: Bytes of file per parsed chunk: large enough that the parser's per-call cost vanishes,
 #: small enough that a bad line is refused within a fraction of a second of being reached.
@@ -73,6 +78,9 @@ _BLANK_LINE = re.compile(rb"(?<![^\r\n])[ \t\x0b\x0c]+(?![^\r\n])")
 
 
 def _parser(n_columns: int, threads: bool) -> Callable[[memoryview], pa.Table]:
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
     names = [f"c{i}" for i in range(n_columns)]
     read = pacsv.ReadOptions(column_names=names, use_threads=threads, block_size=1 << 22)
     parse = pacsv.ParseOptions()
@@ -125,6 +133,8 @@ def _describe(line: bytes, names: Sequence[str], error: str) -> str:
 
 def _locate(data: memoryview, term: bytes, line0: int, parse, names) -> tuple[int, str]:
     """Line number (1-based, in the file) and description of the first line that fails."""
+    import pyarrow as pa
+
     base = line0
     while _count_lines(data, term) > 1:
         raw = bytes(data)
@@ -255,6 +265,8 @@ def read_table(
         large, not UTF-8, no header, a line with the wrong number of fields or a value that
         is not a number, a row refused by ``check_rows``, no data rows.
     """
+    import pyarrow as pa
+
     with open_input(path, kind, max_bytes) as handle:
         try:
             return _read(handle, path, check_header, check_rows, chunk_bytes)
@@ -265,6 +277,8 @@ def read_table(
 
 
 def _read(handle, path, check_header, check_rows, chunk_bytes) -> Table:
+    import pyarrow as pa
+
     names, header_line, term, offset = _read_header(handle, path)
     if check_header is not None:
         check_header(names)

@@ -11,9 +11,8 @@ critically damped with ``beta_x = alpha_x / 4``. Kernels are pure and vectorised
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import savgol_filter
 
-from teleprim.numerics.series import interp_columns
+from teleprim.numerics.series import interp_columns, savgol_filter
 
 ALPHA_X = 100.0
 BETA_X = ALPHA_X / 4.0  # critical damping

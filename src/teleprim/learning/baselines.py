@@ -16,7 +16,6 @@ For rhythmic tasks the phase is circular in the GMM, mapped into each component'
 from __future__ import annotations
 
 import numpy as np
-from dtaidistance import dtw, dtw_ndim
 
 from teleprim.dmp.phase import Phase
 from teleprim.learning.async_em import initial_gmm
@@ -38,6 +37,9 @@ def dtw_progress(reference: np.ndarray, other: np.ndarray) -> np.ndarray:
     -------
     array, shape (n_other,)
     """
+    # Imported here: the EM's re-timing (fit_aligned_gmm) needs this module, not DTW.
+    from dtaidistance import dtw, dtw_ndim
+
     a = np.ascontiguousarray(other, dtype=float)
     b = np.ascontiguousarray(reference, dtype=float)
     # use_c: dtaidistance's default is its pure-Python loop. One feature goes to the 1-D

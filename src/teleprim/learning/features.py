@@ -12,11 +12,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from teleprim.data.demos import Demo
 from teleprim.dmp.transform import ALPHA_X, BETA_X, forcing_terms, smooth_derivatives
-from teleprim.numerics.series import at_progress, interp_columns
+from teleprim.numerics.series import at_progress, interp_columns, savgol_filter
 
 #: Fraction of a DOF's range below which its start-to-goal distance does not scale it
 #: (measured on the LASA shapes: 0.1 and 0.3 gave the same reproductions; 0.01, with each
