@@ -83,56 +83,71 @@ def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  
         for j in range(d):
             s += math.log(prec_chol[k, j, j])
         log_peak[k] = log_priors[k] - 0.5 * d * _LOG_2PI + s
+    mdim = means[:, dim].copy()
+    cd = circ[dim]
     resp = np.zeros((n, K))
     log_lik = np.empty(n)
     bound = np.empty(K)
-    w = np.empty(K)
+    live = np.empty(K, dtype=np.int64)
+    val = np.empty(K)
     diff = np.empty(d)
-    n_cand = min(3, K)
-    cand = np.empty(n_cand, dtype=np.int64)
     for i in range(n):
         x = X[i]
+        xd = x[dim]
+        # The three highest bounds, tracked while they are computed (the earlier component
+        # first on ties); -1 where K < 3.
+        c0 = c1 = c2 = -1
+        b0 = b1 = b2 = -np.inf
         for k in range(K):
-            dj = x[dim] - means[k, dim]
-            if circ[dim]:
+            dj = xd - mdim[k]
+            if cd:
                 dj = _wrap(dj)
-            bound[k] = log_peak[k] - 0.5 * dj * dj / var_dim[k]
-        # The n_cand highest bounds, by insertion into a short sorted list.
-        for c in range(n_cand):
-            cand[c] = -1
-        for k in range(K):
-            b = bound[k]
-            for c in range(n_cand):
-                if cand[c] < 0 or b > bound[cand[c]]:
-                    for e in range(n_cand - 1, c, -1):
-                        cand[e] = cand[e - 1]
-                    cand[c] = k
-                    break
-        best = -np.inf
-        for c in range(n_cand):
-            k = cand[c]
-            v = _exact(x, means[k], prec_chol[k], circ, diff, log_peak[k])
-            best = max(best, v)
-        thr = best - margin
+            b = log_peak[k] - 0.5 * dj * dj / var_dim[k]
+            bound[k] = b
+            if c2 < 0 or b > b2:
+                if c0 < 0 or b > b0:
+                    c2, b2, c1, b1, c0, b0 = c1, b1, c0, b0, k, b
+                elif c1 < 0 or b > b1:
+                    c2, b2, c1, b1 = c1, b1, k, b
+                else:
+                    c2, b2 = k, b
+        e0 = e1 = e2 = -np.inf
+        if c0 >= 0:
+            e0 = _exact(x, means[c0], prec_chol[c0], circ, diff, log_peak[c0])
+        if c1 >= 0:
+            e1 = _exact(x, means[c1], prec_chol[c1], circ, diff, log_peak[c1])
+        if c2 >= 0:
+            e2 = _exact(x, means[c2], prec_chol[c2], circ, diff, log_peak[c2])
+        thr = max(e0, max(e1, e2)) - margin
+        # The surviving components, compacted: the normalisation then touches only them.
+        m = 0
         top = -np.inf
         for k in range(K):
             if bound[k] >= thr:
-                w[k] = _exact(x, means[k], prec_chol[k], circ, diff, log_peak[k])
-            else:
-                w[k] = -np.inf
-            top = max(top, w[k])
+                if k == c0:
+                    v = e0
+                elif k == c1:
+                    v = e1
+                elif k == c2:
+                    v = e2
+                else:
+                    v = _exact(x, means[k], prec_chol[k], circ, diff, log_peak[k])
+                if v > -np.inf:
+                    live[m] = k
+                    val[m] = v
+                    m += 1
+                    top = max(top, v)
         if not math.isfinite(top):
             log_lik[i] = -np.inf if top == -np.inf else top
             continue
         total = 0.0
-        for k in range(K):
-            if w[k] > -np.inf:
-                e = math.exp(w[k] - top)
-                resp[i, k] = e
-                total += e
+        for a in range(m):
+            e = math.exp(val[a] - top)
+            val[a] = e
+            total += e
         log_lik[i] = top + math.log(total)
-        for k in range(K):
-            resp[i, k] /= total
+        for a in range(m):
+            resp[i, live[a]] = val[a] / total
     return resp, log_lik
 
 
