@@ -29,7 +29,10 @@ _LOG_2PI = math.log(TWO_PI)
 
 @njit(cache=True)
 def _wrap(a):  # pragma: no cover
-    # The same rounding as numerics.gmm.wrap_angle (a - 2 pi round(a / 2 pi)).
+    # The same rounding as numerics.gmm.wrap_angle (a - 2 pi round(a / 2 pi)); inside
+    # [-pi, pi] that rounding gives 0 (ties to even), so most calls skip it.
+    if -math.pi <= a <= math.pi:
+        return a
     return a - TWO_PI * np.round(a / TWO_PI)
 
 
@@ -174,21 +177,38 @@ def mstep_moments(X, w, circ):  # pragma: no cover
     """
     n, d = X.shape
     K = w.shape[1]
-    nk = np.zeros(K)
-    sx = np.zeros((K, d))
-    sc = np.zeros((K, d))
-    ss = np.zeros((K, d))
+    # The non-zero responsibilities, in row order, so that the two passes below (means,
+    # then deviations from them) skip the zeros without scanning all of ``w`` twice.
+    cnt = 0
+    for i in range(n):
+        for k in range(K):
+            if w[i, k] > 0:
+                cnt += 1
+    rows = np.empty(cnt, dtype=np.int64)
+    comp = np.empty(cnt, dtype=np.int64)
+    rr = np.empty(cnt)
+    c = 0
     for i in range(n):
         for k in range(K):
             r = w[i, k]
             if r > 0:
-                nk[k] += r
-                for j in range(d):
-                    if circ[j]:
-                        sc[k, j] += r * math.cos(X[i, j])
-                        ss[k, j] += r * math.sin(X[i, j])
-                    else:
-                        sx[k, j] += r * X[i, j]
+                rows[c] = i
+                comp[c] = k
+                rr[c] = r
+                c += 1
+    nk = np.zeros(K)
+    sx = np.zeros((K, d))
+    sc = np.zeros((K, d))
+    ss = np.zeros((K, d))
+    for c in range(cnt):
+        i, k, r = rows[c], comp[c], rr[c]
+        nk[k] += r
+        for j in range(d):
+            if circ[j]:
+                sc[k, j] += r * math.cos(X[i, j])
+                ss[k, j] += r * math.sin(X[i, j])
+            else:
+                sx[k, j] += r * X[i, j]
     nk += 10.0 * np.finfo(np.float64).eps
     means = np.empty((K, d))
     for k in range(K):
@@ -200,17 +220,15 @@ def mstep_moments(X, w, circ):  # pragma: no cover
                 means[k, j] = sx[k, j] / nk[k]
     covs = np.zeros((K, d, d))
     diff = np.empty(d)
-    for i in range(n):
-        for k in range(K):
-            r = w[i, k]
-            if r > 0:
-                for j in range(d):
-                    v = X[i, j] - means[k, j]
-                    diff[j] = _wrap(v) if circ[j] else v
-                for a in range(d):
-                    ra = r * diff[a]
-                    for b in range(a + 1):
-                        covs[k, a, b] += ra * diff[b]
+    for c in range(cnt):
+        i, k, r = rows[c], comp[c], rr[c]
+        for j in range(d):
+            v = X[i, j] - means[k, j]
+            diff[j] = _wrap(v) if circ[j] else v
+        for a in range(d):
+            ra = r * diff[a]
+            for b in range(a + 1):
+                covs[k, a, b] += ra * diff[b]
     for k in range(K):
         for a in range(d):
             for b in range(a + 1):
