@@ -75,3 +75,29 @@ def test_savgol_refuses_what_it_does_not_implement():
         savgol_filter(np.zeros((10, 2)), 5, 2, axis=1)
     with pytest.raises(ValueError):
         savgol_filter(np.zeros(10), 5, 2, mode="nearest")
+
+
+_KERNEL = """
+import sys
+import numpy as np
+if sys.argv[1] == "no-cache-folder":  # what numba meets on a read-only install without a home
+    import numba.core.caching as caching
+    caching.CacheImpl._locator_classes = []
+from teleprim.numerics import compiled_em as ce
+print(ce.isotonic_increasing(np.array([3.0, 1.0, 2.0])).tolist(), type(ce.isotonic_increasing._cache).__name__)
+"""
+
+
+@pytest.mark.parametrize("where", ["no-cache-folder", "NUMBA_CACHE_DIR"])
+def test_kernels_cache_where_they_can_and_compile_in_memory_where_they_cannot(tmp_path, where):
+    import os
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", _KERNEL, where], capture_output=True, text=True,
+                         check=True, env=env).stdout.split()
+    assert out[:3] == ["[2.0,", "2.0,", "2.0]"]
+    cached = any(p.suffix == ".nbi" for p in tmp_path.rglob("*"))
+    if where == "no-cache-folder":
+        assert out[3] == "NullCache" and not cached
+    else:
+        assert out[3] == "FunctionCache" and cached

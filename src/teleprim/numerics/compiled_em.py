@@ -13,7 +13,11 @@ tests compare it with:
 - :func:`mstep_moments`: the sparse branch of :func:`teleprim.numerics.gmm.mstep`;
 - :func:`monotone_path`: :func:`teleprim.learning.async_em.monotone_path_numpy`.
 
-Compiled on first use and cached on disk (``cache=True``).
+Compiled on first use and cached on disk (``cache=True``): next to this file when its folder
+is writable (an editable install, a virtualenv the user owns), else in numba's user-wide cache
+(``~/.cache/numba``), or under ``NUMBA_CACHE_DIR`` when that is set. Where none is writable
+(a read-only installation run by a user without a home), the kernels are compiled in memory
+on every run instead of failing at import (:func:`_kernel`).
 """
 
 from __future__ import annotations
@@ -27,7 +31,21 @@ TWO_PI = 2.0 * math.pi
 _LOG_2PI = math.log(TWO_PI)
 
 
-@njit(cache=True)
+def _kernel(fn):
+    """``numba.njit(cache=True)``, or uncached where numba finds no writable cache folder.
+
+    Numba picks the cache folder when the decorator runs, and raises ``RuntimeError`` then if
+    there is none; a slower first call is better than a package that cannot be imported.
+    """
+    try:
+        return njit(cache=True)(fn)
+    except RuntimeError as exc:
+        if "cannot cache" not in str(exc):
+            raise
+        return njit(fn)
+
+
+@_kernel
 def _wrap(a):  # pragma: no cover
     # The same rounding as numerics.gmm.wrap_angle (a - 2 pi round(a / 2 pi)); inside
     # [-pi, pi] that rounding gives 0 (ties to even), so most calls skip it.
@@ -36,7 +54,7 @@ def _wrap(a):  # pragma: no cover
     return a - TWO_PI * np.round(a / TWO_PI)
 
 
-@njit(cache=True)
+@_kernel
 def _exact(x, mean, prec, circ, diff, log_peak):  # pragma: no cover
     """``log_peak - maha / 2`` of one sample under one component (``prec`` upper triangular)."""
     d = x.shape[0]
@@ -52,7 +70,7 @@ def _exact(x, mean, prec, circ, diff, log_peak):  # pragma: no cover
     return log_peak - 0.5 * maha
 
 
-@njit(cache=True)
+@_kernel
 def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  # pragma: no cover
     """Responsibilities and log-likelihoods, skipping pairs that provably do not matter.
 
@@ -154,7 +172,7 @@ def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  
     return resp, log_lik
 
 
-@njit(cache=True)
+@_kernel
 def mstep_moments(X, w, circ):  # pragma: no cover
     """Weights, means and covariances of a full-covariance GMM from responsibilities.
 
@@ -237,7 +255,7 @@ def mstep_moments(X, w, circ):  # pragma: no cover
     return nk, means, covs
 
 
-@njit(cache=True)
+@_kernel
 def monotone_path(log_score, anchored):  # pragma: no cover
     """Grid index per sample of the non-decreasing path of highest total score.
 
@@ -291,7 +309,7 @@ def monotone_path(log_score, anchored):  # pragma: no cover
     return path
 
 
-@njit(cache=True)
+@_kernel
 def phase_update(O, s, resp, mean_in, mean_out, gain, var, circular):  # pragma: no cover
     """The precision-weighted GMR update of each sample's phase, over its live components.
 
@@ -341,7 +359,7 @@ def phase_update(O, s, resp, mean_in, mean_out, gain, var, circular):  # pragma:
     return out
 
 
-@njit(cache=True)
+@_kernel
 def isotonic_increasing(y):  # pragma: no cover
     """Least-squares non-decreasing fit of ``y`` (pool adjacent violators, unit weights).
 
