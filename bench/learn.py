@@ -8,7 +8,10 @@ final re-timing), scikit-learn's ``GaussianMixture.fit`` on the same 4000 points
 terms, positions and the EM's final phases) with the same K and the same number of
 iterations, and their ratio per iteration; then how the EM's time grows with the number of
 demos (2, 4, 8, 16) and with the samples per demo; then the whole ``teleprim learn``
-command on those 4 demos, as a subprocess. Ratios, not absolute times, are what to compare
+command on those 4 demos, as a subprocess: cold (numba's cache empty, as on the first run after
+installation: a fresh ``NUMBA_CACHE_DIR``) and warm (the kernels loaded from that cache, as on
+every later run), and the start-up floor of any process that calls a compiled kernel (import
+numpy and numba, numba's first dispatch). Ratios, not absolute times, are what to compare
 across machines: everything runs in the same process (or from it). Times are given as wall
 time and as CPU time of this process (or the subprocess): on a machine shared with other
 work the CPU time is the steadier of the two. BLAS runs on one thread for both libraries
@@ -57,23 +60,40 @@ def time_em(ts, phase, obs, reg, K, repeats):
     return best, best_cpu, result
 
 
-def time_command(n_demos: int, repeats: int) -> tuple[float, float]:
-    """Best wall and CPU time of ``teleprim learn`` on ``n_demos`` synthetic demo files."""
+def _timed_run(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """Wall and CPU time (user + system) of one subprocess."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, env=env)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+#: The least a process that calls a compiled kernel pays: numpy, numba and numba's first
+#: dispatch (its registries; it imports scipy.linalg), loading one kernel from the cache.
+FLOOR = ("import numpy as np; from teleprim.numerics.compiled_em import isotonic_increasing; "
+         "isotonic_increasing(np.zeros(3))")
+
+
+def time_command(n_demos: int, repeats: int) -> dict[str, tuple[float, float]]:
+    """Wall and CPU time of ``teleprim learn`` on ``n_demos`` synthetic demo files.
+
+    Returns ``{"cold": ..., "warm": ..., "floor": ...}``: the first run with an empty numba
+    cache (a fresh ``NUMBA_CACHE_DIR``, so every kernel is compiled), the best of ``repeats``
+    later runs with that cache, and the best of ``repeats`` runs of :data:`FLOOR`.
+    """
     with tempfile.TemporaryDirectory() as tmp:
         paths = [str(p) for p in write_dataset(synthesize(n_demos, 0), tmp)]
         cmd = [sys.executable, "-m", "teleprim.cli", "learn", *paths, "-o",
                os.path.join(tmp, "model.json"), "--quiet"]
-        subprocess.run(cmd, check=True)  # warm the compiled kernels' disk cache
-        best, best_cpu = np.inf, np.inf
-        for _ in range(repeats):
-            before = resource.getrusage(resource.RUSAGE_CHILDREN)
-            t0 = time.perf_counter()
-            subprocess.run(cmd, check=True)
-            wall = time.perf_counter() - t0
-            after = resource.getrusage(resource.RUSAGE_CHILDREN)
-            cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-            best, best_cpu = min(best, wall), min(best_cpu, cpu)
-    return best, best_cpu
+        env = {**os.environ, "NUMBA_CACHE_DIR": os.path.join(tmp, "numba-cache")}
+        out = {"cold": _timed_run(cmd, env)}
+        runs = [_timed_run(cmd, env) for _ in range(repeats)]
+        out["warm"] = (min(r[0] for r in runs), min(r[1] for r in runs))
+        runs = [_timed_run([sys.executable, "-c", FLOOR], env) for _ in range(repeats)]
+        out["floor"] = (min(r[0] for r in runs), min(r[1] for r in runs))
+    return out
 
 
 def main() -> None:
@@ -122,6 +142,9 @@ def main() -> None:
         slope, intercept = np.polyfit([r[0] for r in rows], [r[2] for r in rows], 1)
         print(f"  per iteration = {1e3 * intercept:6.1f} ms + {1e3 * slope:6.1f} ms per demo"
               f" (least squares; linear if the points lie on it)")
+        print(f"  per iteration per demo, {rows[-1][0]} demos / {rows[-2][0]} demos "
+              f"{rows[-1][2] / rows[-1][0] / (rows[-2][2] / rows[-2][0]):5.2f}   (target for "
+              f"{rows[-1][0]} / 2 demos: <= 1.2)")
         print("growth with samples per demo (4 demos, same K; CPU time):")
         base = None
         for n in ([250, 500, 1000] if args.quick else [250, 500, 1000, 2000]):
@@ -130,10 +153,14 @@ def main() -> None:
             base = base or per / n
             print(f"  {n:5d} samples  {c:7.3f} s  {r.iterations:3d} it  per iteration {1e3 * per:7.1f} ms"
                   f"  per iteration per sample / 250-sample value {per / n / base:5.2f}")
-    wall, cpu = time_command(4, repeats)
+    times = time_command(4, repeats)
     print("teleprim learn, 4 demo files x ~1500 samples x 3 DOFs (import, load, learn, write):")
-    print(f"  wall {wall:6.3f} s   CPU {cpu:6.3f} s   (target <= 1 s wall on an idle 2-core machine)"
-          f"   CPU / sklearn's CPU above {cpu / c_sk:5.2f}")
+    labels = {"cold": "cold (empty numba cache: compiles the kernels)",
+              "warm": "warm (kernels from the cache; target <= 1 s wall on an idle machine)",
+              "floor": "start-up floor (numpy, numba, first dispatch of one cached kernel)"}
+    for key, (wall, cpu) in times.items():
+        print(f"  wall {wall:6.3f} s   CPU {cpu:6.3f} s   {labels[key]}")
+    print(f"  warm CPU / sklearn's CPU above {times['warm'][1] / c_sk:5.2f}")
 
 
 if __name__ == "__main__":
