@@ -197,10 +197,17 @@ def monotone_path_numpy(log_score: np.ndarray, anchored: bool = True) -> np.ndar
 def _propose_sequence(O: np.ndarray, u_grid: np.ndarray, obs_model: tuple) -> np.ndarray:
     mean, var, log_prior = obs_model
     inv = 1.0 / var
-    # log N(o_t; mean_g, diag var_g) for all (t, g) by two matrix products.
-    quad = (O * O) @ inv.T - 2.0 * O @ (mean * inv).T + np.sum(mean * mean * inv, axis=1)[None, :]
+    # log N(o_t; mean_g, diag var_g) for all (t, g) by two matrix products, the (n, G)
+    # arithmetic in place (n = G = 1000: each temporary is 8 MB of fresh pages).
+    cross = (2.0 * O) @ (mean * inv).T
+    score = (O * O) @ inv.T
+    score -= cross
+    del cross
+    score += np.sum(mean * mean * inv, axis=1)[None, :]
+    score *= 0.5
     log_norm = -0.5 * np.sum(np.log(TWO_PI * var), axis=1)
-    score = log_norm[None, :] - 0.5 * quad + log_prior[None, :]
+    np.subtract(log_norm[None, :], score, out=score)
+    score += log_prior[None, :]
     return u_grid[monotone_path(score, anchored=True)]
 
 
@@ -283,8 +290,11 @@ def initial_alignment(features: list[np.ndarray], reference: int) -> list[np.nda
             out.append(np.linspace(0.0, 1.0, n_ref))
             continue
         A = A / scale
-        # -||a - b||^2 expanded: one matrix product instead of an (n, n, d) array.
-        score = 2.0 * A @ B.T - np.sum(A * A, 1)[:, None] - np.sum(B * B, 1)[None, :]
+        # -||a - b||^2 expanded: one matrix product instead of an (n, n, d) array, the rest
+        # in place.
+        score = (2.0 * A) @ B.T
+        score -= np.sum(A * A, 1)[:, None]
+        score -= np.sum(B * B, 1)[None, :]
         out.append(monotone_path(score) / (n_ref - 1.0))
     return out
 
