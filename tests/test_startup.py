@@ -92,7 +92,8 @@ print(ce.isotonic_increasing(np.array([3.0, 1.0, 2.0])).tolist(), type(ce.isoton
 def test_kernels_cache_where_they_can_and_compile_in_memory_where_they_cannot(tmp_path, where):
     import os
 
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"}  # caching is the point
+    env["NUMBA_CACHE_DIR"] = str(tmp_path)
     out = subprocess.run([sys.executable, "-c", _KERNEL, where], capture_output=True, text=True,
                          check=True, env=env).stdout.split()
     assert out[:3] == ["[2.0,", "2.0,", "2.0]"]
