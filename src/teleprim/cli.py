@@ -542,9 +542,14 @@ def _on_signal(signum: int, frame) -> None:
         return
     if outputs_committed():
         return  # the command has done its work; it finishes normally
-    if frame is not None and frame.f_code.co_filename.startswith("<frozen importlib"):
-        # Inside the import machinery (e.g. a weakref callback of a module lock) an exception
-        # is printed as "Exception ignored" and lost: deliver the signal again once it is out.
+    where = frame.f_code.co_filename if frame is not None else ""
+    if where.startswith("<frozen importlib") or any(f"{os.sep}{p}{os.sep}" in where for p in ("numba", "llvmlite")):
+        # Inside the import machinery (e.g. a weakref callback of a module lock), an exception
+        # is printed as "Exception ignored" and lost; inside numba or llvmlite it may be in
+        # Python called back from compiled code (llvmlite's ctypes callbacks, numba's
+        # unpickling of a kernel's constants), where it is lost or becomes a SystemError
+        # with a traceback (both seen with learn). Deliver the signal again once it is out
+        # (after a cold compile, that is when the compile ends).
         import threading
 
         threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
