@@ -467,6 +467,44 @@ def study(model_path, subjects, trials, rig_path, operator_axes, seed, workers, 
 
 
 @app.command()
+@click.argument("sweep_path", metavar="SWEEP.toml", type=click.Path(path_type=Path))
+@click.option("-o", "--output", "outdir", required=True, type=click.Path(path_type=Path, file_okay=False),
+              help="Folder for results.parquet, results.csv and the finished cells (a rerun resumes).")
+@click.option("--workers", type=int, default=None,
+              help="Local processes, or the CPUs of a local Ray instance, 1 to 64 (default: one per CPU).")
+@click.option("--ray", "ray_address", is_flag=False, flag_value="", default=None, metavar="[ADDRESS]",
+              help="Run the cells on Ray: a local instance, or the cluster at ADDRESS (needs teleprim[ray]).")
+def sweep(sweep_path, outdir, workers, ray_address) -> None:
+    """Run a grid of simulate or study runs (SWEEP.toml) into one table; resumable."""
+    from teleprim.evaluation.sweep import parse_sweep, run_sweep
+
+    _check_range("--workers", workers, 1, 64)
+    _plan([sweep_path], folders=[outdir])
+    spec = parse_sweep(sweep_path)
+    _plan([sweep_path, *spec.inputs], folders=[outdir])
+    backend = "processes" if ray_address is None else "ray"
+    done = [0]
+
+    def progress(n: int, total: int) -> None:
+        done[0] = n
+        bar(n, total)
+
+    try:
+        with _TrialProgress("cells") as bar:
+            result = run_sweep(spec, outdir, backend=backend, workers=workers, address=ray_address or None,
+                               progress=progress)
+    except KeyboardInterrupt:
+        click.echo(f"teleprim sweep: {done[0]} finished cells are kept in {outdir / 'cells'}; run again to resume",
+                   err=True)
+        raise
+    errors = sum(r["error"] is not None for r in result.rows)
+    click.echo(f"{len(result.rows)} cells ({result.reused} done before, {result.computed} run now, "
+               f"{result.models_learned} models learned{f', {errors} refused by the library' if errors else ''}"
+               f"{f', {result.stale} cells of other grids kept' if result.stale else ''}) in {result.wall_time:.0f} s "
+               f"-> {outdir / 'results.parquet'}", err=True)
+
+
+@app.command()
 @click.option("-o", "--output", "outdir", type=click.Path(path_type=Path, file_okay=False),
               default=Path("teleprim-demo"), show_default=True, help="Folder for report.html and the rest.")
 @click.option("--seed", type=SEED, default=0, show_default=True)
