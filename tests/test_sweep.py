@@ -1,0 +1,305 @@
+"""Tests of ``teleprim sweep``: the grid, the table, both backends, resumption, bad files.
+
+The cells are tiny (a model of 100 samples per demo and K = 10, sessions cut at 1 s of
+simulated time) so that a sweep of a few cells takes seconds; what is tested is the sweep's
+bookkeeping and wiring, not the quality of the runs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.csv as pacsv
+import pyarrow.parquet as pq
+import pytest
+
+from teleprim.cli import main
+from teleprim.data.demos import Demo
+from teleprim.data.synth import synth_rig, synthesize
+from teleprim.evaluation.backends import BACKENDS, get_backend
+from teleprim.evaluation.sweep import cell_key, parse_sweep, run_sweep
+from teleprim.learning.model import Primitive
+from teleprim.sim.operators import ReplayOperator
+from teleprim.sim.session import run_session
+
+TINY = """
+run = "simulate"
+[data]
+samples = 100
+[simulate]
+max_time = {max_time}
+[grid]
+components = 10
+mode = ["agent-sync", "human-sync"]
+speed = {speeds}
+N = [1000, 2000]
+"""
+
+
+def write_sweep(directory: Path, max_time: float = 1.0, speeds: str = "[0.5, 2.0]", text: str | None = None) -> Path:
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / "sweep.toml"
+    path.write_text(text if text is not None else TINY.format(max_time=max_time, speeds=speeds))
+    return path
+
+
+def deterministic(table):
+    """The table without its one machine-dependent column (each cell's wall time)."""
+    return table.drop(["seconds"])
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory):
+    """The tiny sweep on two local processes: (sweep file, output folder, result)."""
+    d = tmp_path_factory.mktemp("sweep")
+    path = write_sweep(d)
+    result = run_sweep(parse_sweep(path), d / "out", workers=2)
+    return path, d / "out", result
+
+
+# --- the grid and the table ---------------------------------------------------------------
+def test_grid_cells_and_table(local_run):
+    _path, out, result = local_run
+    # 2 speeds x (2 agent-sync clocks + 1 human-sync, whose clock settings do not apply).
+    assert len(result.rows) == 6 and result.computed == 6 and result.reused == 0 and result.models_learned == 1
+    t = pq.read_table(out / "results.parquet")
+    assert t.num_rows == 6
+    rows = t.to_pylist()
+    assert [(r["mode"], r["speed"], r["N"]) for r in rows] == [
+        ("agent-sync", 0.5, 1000), ("agent-sync", 0.5, 2000), ("agent-sync", 2.0, 1000), ("agent-sync", 2.0, 2000),
+        ("human-sync", 0.5, None), ("human-sync", 2.0, None)]  # in GRID_KEYS order: mode, speed, N
+    assert all(r["error"] is None for r in rows)
+    assert {r["cell"] for r in rows} == {p.stem for p in (out / "cells").glob("*.json")}
+    # The CSV holds the same table.
+    csv = pacsv.read_csv(out / "results.csv")
+    assert csv.column("cell").to_pylist() == t.column("cell").to_pylist()
+    assert np.allclose(csv.column("execution_time").to_numpy(), t.column("execution_time").to_numpy())
+
+
+def test_cells_are_the_library_runs(local_run):
+    """A cell's measures are run_session's with the cell's settings (the sweep's wiring)."""
+    _path, out, result = local_run
+    row = next(r for r in result.rows if r["mode"] == "agent-sync" and r["speed"] == 2.0 and r["N"] == 2000)
+    (model_file,) = (out / "models").glob("*.json")
+    model = Primitive.from_dict(json.loads(json.loads(model_file.read_text())["model"]))
+    op = synthesize(5, seed=0).demos[4]
+    t = op.t - op.t[0]
+    op = Demo(t=t * model.phase.duration / t[-1], X=op.X, names=op.names, source="op")
+    m = run_session(model, "agent-sync", synth_rig(), ReplayOperator(op, 2.0), ("y",), max_time=1.0, seed=0,
+                    agent_options={"window": 2000, "step": 2e-4, "increment": 1e-3}).metrics()
+    assert row["execution_time"] == m["execution_time"]
+    assert row["collisions"] == m["collisions"] and row["n_inserted"] == m["n_inserted"]
+    assert row["clock_slope"] == m["clock"]["slope"]
+    # One cycle over the replay: the recording stretched to the learned cycle, at 2x.
+    assert row["slope_to_operator"] == pytest.approx(m["clock"]["slope"] / (2 * np.pi / (model.phase.duration / 2.0)))
+
+
+def test_keys_follow_the_settings(tmp_path):
+    a = parse_sweep(write_sweep(tmp_path / "a"))
+    b = parse_sweep(write_sweep(tmp_path / "b", speeds="[2.0, 0.5, 1]"))
+    ka, kb = {cell_key(c) for c in a.cells()}, {cell_key(c) for c in b.cells()}
+    assert ka < kb and len(kb) == 9  # the same settings, the same key; a new speed, new keys
+    c = parse_sweep(write_sweep(tmp_path / "c", max_time=1.5))
+    assert not ka & {cell_key(x) for x in c.cells()}  # any setting changes every key
+
+
+def test_changed_grid_reuses_only_its_cells(local_run, tmp_path):
+    _path, out, _ = local_run
+    work = tmp_path / "out"
+    shutil.copytree(out, work)
+    before = {p.name: p.stat().st_ino for p in (work / "cells").glob("*.json")}
+    grown = parse_sweep(write_sweep(tmp_path / "g", speeds="[0.5, 2.0, 1.0]"))
+    res = run_sweep(grown, work, workers=1)
+    assert (res.reused, res.computed, res.models_learned) == (6, 3, 0)
+    assert {p.name: p.stat().st_ino for p in (work / "cells").glob("*.json") if p.name in before} == before
+    # A changed setting of every cell: nothing reused, the old cells kept but not in the table.
+    shrunk = parse_sweep(write_sweep(tmp_path / "s", max_time=0.5, speeds="[1.0]"))
+    res = run_sweep(shrunk, work, workers=1)
+    assert (res.reused, res.computed, res.stale) == (0, 3, 9)
+    t = pq.read_table(work / "results.parquet")
+    assert t.num_rows == 3 and set(t.column("max_time").to_pylist()) == {0.5}
+
+
+def test_study_cells(tmp_path):
+    text = """
+run = "study"
+[data]
+samples = 100
+[study]
+subjects = 1
+trials = 1
+modes = ["agent-sync", "human-sync"]
+max_time = 1.0
+[grid]
+components = 10
+seed = [0, 1]
+"""
+    res = run_sweep(parse_sweep(write_sweep(tmp_path, text=text)), tmp_path / "out", workers=1)
+    t = pq.read_table(tmp_path / "out" / "results.parquet")
+    assert t.num_rows == 2 and "N" not in t.column_names
+    for r in t.to_pylist():
+        assert r["agent_sync_execution_time"] == pytest.approx(1.0) and r["human_sync_execution_time"] == pytest.approx(1.0)
+        assert 0 <= r["agent_sync_success_rate"] <= 1
+    assert res.computed == 2
+
+
+def test_model_files(local_run, tmp_path):
+    """Cells on the user's model file and recording, keyed by their bytes."""
+    import hashlib
+
+    from teleprim import io as tio
+
+    _, out, _ = local_run
+    (model_file,) = (out / "models").glob("*.json")
+    model = tmp_path / "model.json"
+    model.write_text(json.loads(model_file.read_text())["model"])
+    op = synthesize(5, seed=0).demos[4]
+    tio.write_text(tmp_path / "op.csv", tio.csv_text(["t", *op.names], [op.t, *op.X.T]))
+    text = """
+[data]
+source = "files"
+models = ["model.json"]
+[operator]
+recording = "op.csv"
+[simulate]
+max_time = 0.5
+[grid]
+mode = ["autonomous", "agent-sync"]
+N = 1000
+"""
+    path = write_sweep(tmp_path, text=text)
+    res = run_sweep(parse_sweep(path), tmp_path / "out", workers=1)
+    rows = res.rows
+    assert [r["mode"] for r in rows] == ["autonomous", "agent-sync"] and all(r["error"] is None for r in rows)
+    assert rows[0]["operator"] is None and rows[1]["recording"] == "op.csv"
+    assert rows[1]["model_sha256"] == hashlib.sha256(model.read_bytes()).hexdigest()
+    # A changed model file is a new cell, never the old result.
+    model.write_text(model.read_text() + "\n")
+    res = run_sweep(parse_sweep(path), tmp_path / "out", workers=1)
+    assert (res.reused, res.computed) == (0, 2)
+
+
+def test_backend_registry():
+    assert set(BACKENDS) == {"processes", "ray"}
+    with pytest.raises(Exception, match="backend must be one of processes, ray"):
+        get_backend("dask")
+
+
+# --- the same table from both backends -------------------------------------------------------
+def test_ray_gives_the_same_table(local_run, tmp_path):
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'teleprim[ray]')")
+    path, out, _ = local_run
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        res = run_sweep(parse_sweep(path), tmp_path / "ray", backend="ray")
+    finally:
+        ray.shutdown()
+    assert res.computed == 6 and res.models_learned == 1
+    local = pq.read_table(out / "results.parquet")
+    remote = pq.read_table(tmp_path / "ray" / "results.parquet")
+    assert deterministic(local).equals(deterministic(remote))
+    # The same model was learned on both (its training record also holds the fit's wall time).
+    (a,), (b,) = (out / "models").glob("*.json"), (tmp_path / "ray" / "models").glob("*.json")
+    ma, mb = (json.loads(json.loads(f.read_text())["model"]) for f in (a, b))
+    assert (ma["gmm"], ma["dmp"]) == (mb["gmm"], mb["dmp"])
+
+
+def test_one_process_gives_the_same_table(local_run, tmp_path):
+    path, out, _ = local_run
+    run_sweep(parse_sweep(path), tmp_path / "one", workers=1)
+    assert deterministic(pq.read_table(out / "results.parquet")).equals(
+        deterministic(pq.read_table(tmp_path / "one" / "results.parquet")))
+
+
+# --- resumption after a killed run -----------------------------------------------------------
+def _console() -> list[str]:
+    here = Path(sys.executable).parent / "teleprim"
+    return [str(here)] if here.is_file() else [sys.executable, "-m", "teleprim"]
+
+
+def _start_and_kill(path: Path, out: Path, signum: int, at_least: int) -> subprocess.Popen:
+    proc = subprocess.Popen([*_console(), "sweep", str(path), "-o", str(out), "--workers", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while len(list((out / "cells").glob("*.json"))) < at_least:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the sweep did not finish a cell in 120 s"
+        time.sleep(0.05)
+    os.kill(proc.pid, signum)
+    proc.wait(timeout=60)
+    return proc
+
+
+@pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGTERM])
+def test_killed_sweep_resumes(tmp_path, signum):
+    path = write_sweep(tmp_path, speeds="[0.5, 1.0, 2.0]")  # 9 cells of about a second each
+    out = tmp_path / "out"
+    proc = _start_and_kill(path, out, signum, at_least=2)
+    assert proc.returncode == -signum if signum == signal.SIGKILL else 143
+    if signum == signal.SIGTERM:
+        err = proc.stderr.read()
+        assert "finished cells are kept" in err and "Traceback" not in err, err
+    kept = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (out / "cells").glob("*.json")}
+    assert 2 <= len(kept) < 9
+    assert not (out / "results.parquet").exists()
+    assert not [p for p in (out / "cells").iterdir() if p.suffix != ".json"]  # no half-written cell
+    res = run_sweep(parse_sweep(path), out, workers=1)
+    assert (res.reused, res.computed) == (len(kept), 9 - len(kept))
+    # The finished cells were not computed again: the very same files.
+    now = {n: ((out / "cells" / n).stat().st_ino, (out / "cells" / n).stat().st_mtime_ns) for n in kept}
+    assert now == kept
+    assert pq.read_table(out / "results.parquet").num_rows == 9
+
+
+# --- bad sweep files --------------------------------------------------------------------------
+BAD = [
+    ("[grid]\nspeeed = [1.0]\n", "grid has an unknown key \"speeed\""),
+    ("[grid]\nspeed = [0.0]\n", "grid.speed[0] must be a number in [0.05, 20]"),
+    ("[grid]\nN = [1000.5]\n", "grid.N[0] must be an integer"),
+    ("[grid]\nN = \"many\"\n", "grid.N[0] must be an integer"),
+    ("[grid]\nN = []\n", "grid.N must be a list of 1 to 1000 values"),
+    ("[grid]\nN = [100000]\n", "must span less than half a cycle"),
+    ("[grid]\noperator_axes = [\"y,y\"]\n", "grid.operator_axes repeats an axis"),
+    ("[grid]\noperator_axes = [\"w\"]\n", "grid.operator_axes: w not among the model's DOFs"),
+    ("[grid]\nspeed = [1, 1.0]\n", "grid.speed repeats a value"),
+    ("run = \"study\"\n[grid]\nN = [1000]\n", "grid.N applies to run = \"simulate\""),
+    ("run = \"optimise\"\n", "run must be one of \"simulate\", \"study\""),
+    ("[data]\nsource = \"files\"\n", "data.models is needed"),
+    ("[data]\nmodels = [\"m.json\"]\n", "data.models applies to data.source = \"files\""),
+    ("[operator]\nkind = \"reactive\"\n[grid]\nspeed = [2.0]\n", "grid.speed applies to operator.kind = \"replay\""),
+    ("[simulate]\nmax_time = -1\n", "simulate.max_time must be a positive number"),
+    ("[grid\nN = [1]\n", "not a valid TOML file"),
+    ("[data]\nsource = \"files\"\nmodels = [\"missing.json\"]\n[operator]\nkind = \"reactive\"\n",
+     "missing.json: no such file"),
+    ("[data]\nsource = \"files\"\nmodels = [\"missing.json\"]\n", "operator.recording is needed"),
+]
+
+
+@pytest.mark.parametrize(("text", "message"), BAD, ids=[m for _, m in BAD])
+def test_bad_sweep_file(tmp_path, capsys, text, message):
+    path = write_sweep(tmp_path, text=text)
+    out = tmp_path / "out"
+    capsys.readouterr()
+    rc = main(["sweep", str(path), "-o", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    lines = err.splitlines()
+    assert len(lines) == 1 and message in lines[0], err
+    assert str(path if "no such file" not in message else tmp_path / "missing.json") in lines[0]
+    assert not out.exists()
+
+
+def test_bad_options(tmp_path, capsys):
+    path = write_sweep(tmp_path)
+    assert main(["sweep", str(path), "-o", str(tmp_path / "out"), "--workers", "0"]) == 2
+    assert "--workers must be in [1, 64]" in capsys.readouterr().err
+    assert main(["sweep", str(path), "-o", str(path)]) == 2  # the output folder is the sweep file
+    assert not (tmp_path / "out").exists()
