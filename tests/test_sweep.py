@@ -187,6 +187,14 @@ N = 1000
     assert (res.reused, res.computed) == (0, 2)
 
 
+def test_example_sweep_file():
+    example = Path(__file__).resolve().parent.parent / "examples" / "sweep.toml"
+    sweep = parse_sweep(example)
+    cells = sweep.cells()
+    assert len(cells) == 3 * 3 * 3 * 2 * 2  # data sets x speeds x axes x N x sigma_s, as its comment says
+    assert {c["operator_axes"] for c in cells} == {"y", "x,y", "y,z"} and {c["sigma_s"] for c in cells} == {None, 0.05}
+
+
 def test_backend_registry():
     assert set(BACKENDS) == {"processes", "ray"}
     with pytest.raises(Exception, match="backend must be one of processes, ray"):
