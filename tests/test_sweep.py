@@ -20,6 +20,8 @@ import numpy as np
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from teleprim.cli import main
 from teleprim.data.demos import Demo
@@ -109,6 +111,28 @@ def test_keys_follow_the_settings(tmp_path):
     assert ka < kb and len(kb) == 9  # the same settings, the same key; a new speed, new keys
     c = parse_sweep(write_sweep(tmp_path / "c", max_time=1.5))
     assert not ka & {cell_key(x) for x in c.cells()}  # any setting changes every key
+
+
+@settings(max_examples=20, deadline=None)
+@given(speeds=st.lists(st.sampled_from([0.5, 1, 1.5, 2]), min_size=1, max_size=4, unique=True),
+       windows=st.lists(st.sampled_from([500, 1000, 2000]), min_size=1, max_size=3, unique=True),
+       modes=st.lists(st.sampled_from(["agent-sync", "human-sync", "autonomous", "human-only"]), min_size=1,
+                      max_size=4, unique=True))
+def test_grid_is_the_product_of_its_keys(tmp_path_factory, speeds, windows, modes):
+    text = (f"[grid]\nspeed = {speeds}\nN = {windows}\nmode = {json.dumps(modes)}\n"
+            f"operator_axes = [\"y\", \"x,y\"]\n")
+    d = tmp_path_factory.mktemp("grid")
+    cells = parse_sweep(write_sweep(d, text=text)).cells()
+    # agent-sync: every key; human-sync: no clock; human-only: no axes; autonomous: no operator.
+    per_mode = {"agent-sync": len(speeds) * len(windows) * 2, "human-sync": len(speeds) * 2,
+                "human-only": len(speeds), "autonomous": 1}
+    assert len(cells) == sum(per_mode[m] for m in modes)
+    keys = [cell_key(c) for c in cells]
+    assert len(set(keys)) == len(keys)
+    # A number's spelling (1 or 1.0) and the order of the values do not change a cell's key.
+    floats = "[" + ", ".join(f"{float(v)!r}" for v in speeds[::-1]) + "]"
+    again = parse_sweep(write_sweep(d, text=text.replace(f"speed = {speeds}", f"speed = {floats}"))).cells()
+    assert sorted(cell_key(c) for c in again) == sorted(keys)
 
 
 def test_changed_grid_reuses_only_its_cells(local_run, tmp_path):
