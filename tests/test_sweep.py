@@ -334,4 +334,9 @@ def test_bad_options(tmp_path, capsys):
     assert main(["sweep", str(path), "-o", str(tmp_path / "out"), "--workers", "0"]) == 2
     assert "--workers must be in [1, 64]" in capsys.readouterr().err
     assert main(["sweep", str(path), "-o", str(path)]) == 2  # the output folder is the sweep file
+    capsys.readouterr()
+    # Nobody listens on port 1: refused at once (Ray itself would retry for minutes).
+    assert main(["sweep", str(path), "-o", str(tmp_path / "out"), "--ray", "127.0.0.1:1"]) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert "--ray 127.0.0.1:1: cannot connect" in line or "--ray needs Ray" in line
     assert not (tmp_path / "out").exists()

@@ -83,6 +83,21 @@ class LocalProcesses:
             raise TeleprimError("sweep: a worker process died (killed, or out of memory?)") from None
 
 
+def _check_reachable(address: str | None, timeout: float = 5.0) -> None:
+    """Refuse a ``host:port`` nobody listens on at once: Ray itself retries for minutes."""
+    import socket
+
+    if address is None or address == "auto" or "://" in address or ":" not in address:
+        return
+    host, _, port = address.rpartition(":")
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise TeleprimError(f"--ray {address}: not an address (host:port, auto or ray://host:port)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise TeleprimError(f"--ray {address}: cannot connect ({exc.strerror or type(exc).__name__})") from None
+
+
 class RayCluster:
     """Tasks on a Ray cluster: a local instance, or the cluster at ``address``.
 
@@ -111,6 +126,7 @@ class RayCluster:
             raise TeleprimError("--ray needs Ray: pip install 'teleprim[ray]'") from None
         self._ray = ray
         if not ray.is_initialized():
+            _check_reachable(self.address)
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                                       "logging_level": "ERROR"}
             if self.address is None:
