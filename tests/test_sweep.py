@@ -272,7 +272,7 @@ def _start_and_kill(path: Path, out: Path, signum: int, at_least: int) -> subpro
 
 @pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGTERM])
 def test_killed_sweep_resumes(tmp_path, signum):
-    path = write_sweep(tmp_path, speeds="[0.5, 1.0, 2.0]")  # 9 cells of about a second each
+    path = write_sweep(tmp_path, max_time=0.5, speeds="[0.5, 1.0, 2.0]")  # 9 cells of under a second each
     out = tmp_path / "out"
     proc = _start_and_kill(path, out, signum, at_least=2)
     assert proc.returncode == -signum if signum == signal.SIGKILL else 143

@@ -156,7 +156,8 @@ class RayCluster:
         refs = {remote.remote(task): i for i, task in enumerate(tasks)}
         self._pending = list(refs)
         while self._pending:
-            done, self._pending = ray.wait(self._pending, num_returns=1)
+            # A timeout, so that a signal reaches Python's handler within a second.
+            done, self._pending = ray.wait(self._pending, num_returns=1, timeout=1.0)
             for ref in done:
                 yield refs[ref], ray.get(ref)
 
