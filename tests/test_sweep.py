@@ -277,8 +277,8 @@ def test_killed_sweep_resumes(tmp_path, signum):
     proc = _start_and_kill(path, out, signum, at_least=2)
     assert proc.returncode == -signum if signum == signal.SIGKILL else 143
     if signum == signal.SIGTERM:
-        err = proc.stderr.read()
-        assert "finished cells are kept" in err and "Traceback" not in err, err
+        (line,) = proc.stderr.read().splitlines()
+        assert line.startswith("teleprim: interrupted by SIGTERM; ") and "finished cells are kept" in line, line
     kept = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (out / "cells").glob("*.json")}
     assert 2 <= len(kept) < 9
     assert not (out / "results.parquet").exists()

@@ -493,9 +493,9 @@ def sweep(sweep_path, outdir, workers, ray_address) -> None:
         with _TrialProgress("cells") as bar:
             result = run_sweep(spec, outdir, backend=backend, workers=workers, address=ray_address or None,
                                progress=progress)
-    except KeyboardInterrupt:
-        click.echo(f"teleprim sweep: {done[0]} finished cells are kept in {outdir / 'cells'}; run again to resume",
-                   err=True)
+    except KeyboardInterrupt as exc:
+        # main() prints the one line; the finished cells are this command's output so far.
+        exc.outcome = f"{done[0]} finished cells are kept in {outdir / 'cells'}; run the same command to resume"
         raise
     errors = sum(r["error"] is not None for r in result.rows)
     click.echo(f"{len(result.rows)} cells ({result.reused} done before, {result.computed} run now, "
@@ -664,7 +664,8 @@ def main(argv: list[str] | None = None, pending: list[int] | None = None) -> int
         for s in previous:
             signal.signal(s, signal.SIG_IGN)  # one message, however many signals follow
         signum = getattr(exc, "signum", signal.SIGINT)
-        click.echo(f"teleprim: interrupted by {signal.Signals(signum).name}; no output was written", err=True)
+        outcome = getattr(exc, "outcome", "no output was written")
+        click.echo(f"teleprim: interrupted by {signal.Signals(signum).name}; {outcome}", err=True)
         return 128 + signum
     finally:
         for s, handler in previous.items():
