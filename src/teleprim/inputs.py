@@ -33,6 +33,7 @@ SIZE_LIMITS: dict[str, int] = {
     "demo": 2 * 1024**3,
     "model": 64 * 1024**2,
     "rig": 1 * 1024**2,
+    "sweep": 1 * 1024**2,
     "truth": 512 * 1024**2,
 }
 

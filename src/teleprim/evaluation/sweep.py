@@ -47,8 +47,6 @@ CELL_FORMAT = 1
 MAX_CELLS = 10_000
 #: Most values of one grid key.
 MAX_VALUES = 1000
-#: Largest sweep file read.
-MAX_SWEEP_BYTES = 1024**2
 
 RUNS = ("simulate", "study")
 SOURCES = ("synth", "hard", "files")
@@ -248,7 +246,7 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
 
     path = Path(path)
     if text is None:
-        text = read_text(path, "rig", max_bytes=MAX_SWEEP_BYTES)
+        text = read_text(path, "sweep")
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
