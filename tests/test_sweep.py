@@ -54,8 +54,8 @@ def write_sweep(directory: Path, max_time: float = 1.0, speeds: str = "[0.5, 2.0
 
 
 def deterministic(table):
-    """The table without its one machine-dependent column (each cell's wall time)."""
-    return table.drop(["seconds"])
+    """The table without its machine-dependent columns (each cell's wall and CPU time)."""
+    return table.drop(["seconds", "cpu_seconds"])
 
 
 @pytest.fixture(scope="module")

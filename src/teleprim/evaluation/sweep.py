@@ -16,7 +16,7 @@ the grid's cells, in grid order, is written as ``DIR/results.parquet`` and
 
 Cells run through a backend (:mod:`teleprim.evaluation.backends`): the same function
 (:func:`run_task`) and the same seeds on every engine, so the table does not depend on it
-(only ``seconds``, each cell's wall time, does).
+(only ``seconds`` and ``cpu_seconds``, each cell's wall and CPU time, do).
 """
 
 from __future__ import annotations
@@ -499,11 +499,12 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
     ``task["kind"]`` is ``"learn"`` (``settings``: :func:`model_settings`; returns
     ``{"model": JSON text}``) or ``"cell"`` (``cell``: its settings, ``model``: the model's
     JSON text, ``rig``: a rig dict or None, ``recording``: ``(t, X, names)`` or None;
-    returns ``{"measures": dict, "error": str or None, "seconds": float}``). A cell whose
+    returns ``{"measures": dict, "error": str or None, "seconds": float, "cpu_seconds":
+    float}``: wall and CPU time of this process). A cell whose
     settings the library refuses (a ``TeleprimError``, ``ValueError`` or arithmetic error)
     is finished with its ``error``, not the sweep's end.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with _numeric_guard():
         if task["kind"] == "learn":
             return {"model": learn_task(task["settings"]), "seconds": time.perf_counter() - t0}
@@ -527,7 +528,8 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
             measures = _study(cell, model, rig) if cell["run"] == "study" else _simulate(cell, model, rig, recording)
         except (TeleprimError, ValueError, ArithmeticError) as exc:
             error = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        return {"measures": measures, "error": error, "seconds": time.perf_counter() - t0}
+        return {"measures": measures, "error": error, "seconds": time.perf_counter() - t0,
+                "cpu_seconds": time.process_time() - c0}
 
 
 # --- the driver ---------------------------------------------------------------------------
@@ -539,7 +541,7 @@ class SweepResult:
     ----------
     rows : list of dict
         One per cell of the grid, in grid order: ``cell`` (its key), its settings, its
-        measures, ``error`` and ``seconds``.
+        measures, ``error``, ``seconds`` and ``cpu_seconds``.
     reused, computed : int
         Cells found finished in ``DIR/cells``, and cells run now.
     models_learned : int
@@ -717,6 +719,7 @@ def table_row(record: Mapping[str, Any]) -> dict[str, Any]:
     row.update(record["measures"])
     row["error"] = record["error"]
     row["seconds"] = record["seconds"]
+    row["cpu_seconds"] = record.get("cpu_seconds")
     return row
 
 
@@ -735,7 +738,7 @@ def table(rows: Sequence[Mapping[str, Any]], run: str):
     measures = measure_columns(run, modes)
     unused = ({"mode", "operator", "recording", "recording_sha256", "pace", "speed", "autonomous_after",
                *CLOCK_KEYS} if run == "study" else {"modes", "subjects", "trials"})
-    columns = ["cell", *(k for k in SETTING_COLUMNS if k not in unused), *measures, "error", "seconds"]
+    columns = ["cell", *(k for k in SETTING_COLUMNS if k not in unused), *measures, "error", "seconds", "cpu_seconds"]
     types = {"cell": "string", **SETTING_COLUMNS, **_MEASURE_TYPES, "error": "string"}
     schema = pa.schema([(c, getattr(pa, types.get(c, "float64"))()) for c in columns])
     return pa.Table.from_pylist([{c: r.get(c) for c in columns} for r in rows], schema=schema)
