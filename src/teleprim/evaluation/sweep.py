@@ -140,6 +140,8 @@ class Sweep:
     study: dict[str, Any]
     grid: dict[str, list[Any]]
     inputs: list[Path] = field(default_factory=list)
+    #: SHA-256 of each file the cells read, by its path as written in the sweep file.
+    _digests: dict[str, str] = field(default_factory=dict)
 
     def cells(self) -> list[dict[str, Any]]:
         """Every distinct cell's settings, in grid order.
@@ -197,8 +199,6 @@ class Sweep:
         cell["rig_sha256"] = self._digests.get(d.get("rig"))
         cell.update({"seed": g["seed"], "max_time": self.simulate["max_time"]})
         return cell
-
-    _digests: dict[str, str] = field(default_factory=dict)
 
 
 def _canonical(key: str, v: Any) -> Any:
