@@ -14,7 +14,7 @@ from teleprim.dmp.phase import KINDS, MAX_DURATION, MIN_DURATION, Phase, make_ph
 from teleprim.dmp.transform import ALPHA_X, smooth_derivatives
 from teleprim.errors import TeleprimError
 from teleprim.learning.async_em import ALIGNMENTS, fit_async_em, initial_alignment
-from teleprim.learning.baselines import dtw_align, fit_aligned_gmm
+from teleprim.learning.baselines import dtw_align, fit_aligned_gmm, phase_tiled_gmm
 from teleprim.learning.features import TrainingSet, prepare, retime
 from teleprim.learning.model import MAX_GAIN, METHODS, MIN_GAIN, Primitive
 from teleprim.numerics.gmm import MAX_COMPONENTS
@@ -27,6 +27,25 @@ MAX_ITER = 30
 REG_RELATIVE = 1e-4
 #: Discrete phase: its regularisation relative to the other dimensions' (see regularization).
 PHASE_REG_DISCRETE = 1e-2
+#: Final encoding once every phase is known: ``"tiled"`` (:func:`phase_tiled_gmm`, discrete
+#: only) or ``"em"`` (plain EM from segments of the reference, or from the EM's GMM).
+ENCODINGS = ("tiled", "em")
+
+
+def encode(data: list[np.ndarray], progress: list[np.ndarray], reference: int, phase: Phase,
+           n_components: int, reg: np.ndarray, encoding: str, max_iter: int, tol: float,
+           init=None):
+    """The final GMM over ``[data, s]`` with every phase known.
+
+    Returns ``(gmm, history, iterations)`` as :func:`fit_aligned_gmm` does; a tiled GMM's
+    history is its one log-likelihood, and it takes no iterations.
+    """
+    if encoding == "tiled":
+        gmm = phase_tiled_gmm(data, progress, phase, n_components, reg)
+        Z = np.vstack([np.column_stack([X, phase.from_progress(u)]) for X, u in zip(data, progress)])
+        return gmm, [float(gmm.log_pdf(Z).sum())], 0
+    return fit_aligned_gmm(data, progress, reference, phase, n_components, reg,
+                           max_iter=max_iter, tol=tol, init=init)
 
 
 def count_segments(X: np.ndarray, t: np.ndarray, rest: float = 0.2) -> int:
@@ -130,6 +149,7 @@ def learn(
     alpha_x: float = ALPHA_X,
     progress: Callable[[int, float], None] | None = None,
     retimed: bool | None = None,
+    encoding: str | None = None,
 ) -> Primitive:
     """Learn a motion primitive from demonstrations.
 
@@ -170,6 +190,14 @@ def learn(
         the EM's; only the encoding changes, so that forcing terms carry the demos' shapes
         rather than their local speeds. Default: True for ``alignment="sequence"``, False
         for ``"literal"`` (whose phases may run backwards and so define no re-timing).
+    encoding : {"tiled", "em"}, optional
+        The final GMM once every phase is known (the re-timed EM's refit, and the DTW
+        baselines' fit). ``"tiled"`` (default for discrete movements):
+        :func:`~teleprim.learning.baselines.phase_tiled_gmm`, components that tile the
+        movement along the phase and each hold every demo. ``"em"`` (default, and the only
+        choice, for rhythmic ones): plain EM, from the asynchronous EM's GMM or from
+        segments of the reference. On the LASA shapes EM let components specialise on
+        single demos and the GMR given the phase wiggled between them (docs/lasa.md).
 
     Returns
     -------
@@ -217,6 +245,13 @@ def learn(
     if retimed and alignment == "literal":
         raise TeleprimError("re-timing needs the sequence alignment: the literal EM's phases "
                             "may run backwards, which defines no re-timing")
+    if encoding is None:
+        encoding = "tiled" if kind == "discrete" else "em"
+    if encoding not in ENCODINGS:
+        raise TeleprimError(f"encoding must be one of {', '.join(ENCODINGS)}, not {encoding!r}")
+    if encoding == "tiled" and kind != "discrete":
+        raise TeleprimError("encoding 'tiled' is for discrete movements (a rhythmic phase's windows "
+                            "would have to wrap around the cycle); use 'em'")
     if reference is not None and not 0 <= reference < len(demos):
         raise TeleprimError(f"reference must index one of the {len(demos)} demos, not {reference}")
     t0 = time.perf_counter()
@@ -248,9 +283,11 @@ def learn(
         aligned_on = f"asynchronous EM ({alignment})"
         if retimed:
             u = np.linspace(0.0, 1.0, n_samples)
-            gmm, retime_history, _ = fit_aligned_gmm(
+            gmm, retime_history, _ = encode(
                 retime(training, progress_est), [u] * len(demos), training.reference, phase, K,
-                reg, max_iter=max_iter, tol=tol, init=gmm)
+                reg, encoding, max_iter, tol, init=gmm)
+        else:
+            encoding = "em"  # the asynchronous EM's own GMM
     else:
         # The baselines: DTW pre-alignment, then EM with every phase known.
         if method == "dtw-gmr":
@@ -258,9 +295,9 @@ def learn(
         else:
             data, dims, aligned_on = list(training.forcing), slice(0, D), "DTW on forcing terms"
         progress_est = dtw_align(data, training.reference)
-        gmm, history, iterations = fit_aligned_gmm(
+        gmm, history, iterations = encode(
             data, progress_est, training.reference, phase, K,
-            np.append(reg[dims], reg[-1]), max_iter=max_iter, tol=tol)
+            np.append(reg[dims], reg[-1]), encoding, max_iter, tol)
         converged = iterations < max_iter
         backward = [0] * len(demos)
         alignment = "dtw"
@@ -276,6 +313,7 @@ def learn(
         "aligned_on": aligned_on,
         "log_likelihood": history,
         "retimed": bool(retimed),
+        "encoding": encoding,
         "retimed_log_likelihood": retime_history,
         "iterations": iterations,
         "converged": converged,

@@ -302,6 +302,7 @@ TRAINING_SCHEMA = S.Object({k: S.Field(v, required=False) for k, v in {
     "aligned_on": S.String(),
     "log_likelihood": _SERIES,
     "retimed": S.Boolean(),
+    "encoding": S.String(("tiled", "em")),
     "retimed_log_likelihood": _SERIES,
     "iterations": _INT,
     "converged": S.Boolean(),
