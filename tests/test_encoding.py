@@ -18,8 +18,10 @@ from teleprim.dmp.phase import make_phase
 from teleprim.errors import TeleprimError
 from teleprim.evaluation.lasa import chamfer, dtw_average
 from teleprim.learning.baselines import phase_tiled_gmm, tile_weights
+from teleprim.learning.features import common_clock
 from teleprim.learning.learn import learn
 from teleprim.learning.model import Primitive
+from teleprim.learning.phases import phases_table
 
 
 @settings(max_examples=25, deadline=None)
@@ -96,8 +98,9 @@ def test_learn_encoding_argument():
 
 
 def test_tiled_encoding_brings_the_em_to_the_dtw_average_on_a_c():
-    # CShape, seed 0 (a tuning shape): with EM's final refit the reproduction was 3.5x the
-    # DTW average's Chamfer distance to the demos' mean; tiled it is within 2x (docs/lasa.md).
+    # CShape, seed 0 (a tuning shape): the EM's final refit by EM reproduced it 3.5x the DTW
+    # average's Chamfer distance to the demos' mean (1.8x on the common clock); tiled, 0.7x
+    # (docs/lasa.md).
     ds = lasa_dataset("CShape", seed=0)
     mean = ds.mean_shape()
     start = np.mean([d.X[0] for d in ds.demos], axis=0)
@@ -107,4 +110,47 @@ def test_tiled_encoding_brings_the_em_to_the_dtw_average_on_a_c():
     for enc in ("tiled", "em"):
         m = learn(ds.demos, kind="discrete", encoding=enc)
         scores[enc] = chamfer(m.reproduce(start=start, goal=goal).X, mean) / floor
-    assert scores["tiled"] <= 2.0 < scores["em"], scores
+    assert scores["tiled"] <= 1.0 and scores["tiled"] <= 0.6 * scores["em"], scores
+
+
+def _paused(n: int, at: float, length: float) -> np.ndarray:
+    """Progress of a demo that pauses for ``length`` of its time at progress ``at``."""
+    t = np.linspace(0, 1, n) * (1 + length)
+    return np.clip(np.where(t < at, t, np.where(t < at + length, at, t - length)), 0, 1)
+
+
+@settings(max_examples=20, deadline=None)
+@given(at=st.floats(0.1, 0.7), length=st.floats(0.05, 0.3), n_demos=st.integers(3, 7),
+       ref=st.integers(0, 6))
+def test_common_clock_removes_a_pause_of_the_reference_alone(at, length, n_demos, ref):
+    # Every demo moves alike in its own time; the reference alone pauses. On the
+    # reference's clock the others stand still while it pauses; on the common clock every
+    # demo's progress is its own normalised time again.
+    n = 400
+    ref = ref % n_demos
+    own = np.linspace(0, 1, n)
+    p_ref = _paused(n, at, length)  # the reference's true progress at its samples
+    u = own
+    # Another demo reaches true progress q at normalised time q; on the reference's clock
+    # that is the reference's normalised time of first reaching q.
+    first = np.array([u[np.searchsorted(p_ref, q, side="left").clip(0, n - 1)] for q in own])
+    progress = [u if j == ref else first for j in range(n_demos)]
+    clock = common_clock(progress)
+    assert clock[0] == 0 and clock[-1] == 1 and np.all(np.diff(clock) >= 0)
+    for j, p in enumerate(progress):
+        if j == ref:
+            continue
+        assert np.max(np.abs(p - own)) > 0.5 * length / (1 + length)  # off on the reference's clock
+        np.testing.assert_allclose(np.interp(p, u, clock), own, atol=3.0 / n)
+
+
+def test_phases_table_is_on_the_models_clock():
+    demos = lasa_dataset("Line", n_demos=3, seed=1).demos
+    m = learn(demos, kind="discrete", n_samples=200, max_iter=3, components=10)
+    clock = np.asarray(m.training["clock"])
+    assert clock.shape == (200,) and clock[0] == 0 and clock[-1] == 1
+    _, cols = phases_table(m, demos)
+    ref = m.training["reference"]
+    sel = cols[0] == ref
+    u = np.interp(cols[1][sel], m.training["times"][ref], np.linspace(0, 1, 200))
+    np.testing.assert_allclose(cols[2][sel], m.phase.from_progress(np.interp(u, np.linspace(0, 1, 200), clock)))

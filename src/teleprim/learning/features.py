@@ -225,3 +225,36 @@ def retime(training: TrainingSet, progress: Sequence[np.ndarray]) -> list[np.nda
                           training.alpha_x, training.beta_x)
         out.append(np.hstack([F, x]))
     return out
+
+
+def common_clock(progress: Sequence[np.ndarray]) -> np.ndarray:
+    """A clock without any one demo's hesitations: the demos' median pace, on the reference's.
+
+    The reference's clock carries the reference's own pauses and slow stretches: while the
+    reference stands still, the estimated progress of every other demo either stands still
+    too or crosses the stretch anywhere in it, so re-timed onto that clock the demos pause
+    at different points of the pause and the GMM, at those phases, averages demos that are
+    at different places. On this clock, progress ``u`` of the reference is reached at
+    normalised time ``tau(u)``: the median over the demos of the normalised time at which
+    each demo reaches ``u``. A pause of one demo (the reference included) barely moves the
+    median; a pause that most demos make stays.
+
+    Parameters
+    ----------
+    progress : sequence of array, each shape (n,)
+        Each demo's estimated progress on the reference's clock at its ``n`` re-sampled
+        (evenly spaced in its own time) samples, non-decreasing, in [0, 1].
+
+    Returns
+    -------
+    array, shape (n,)
+        ``tau`` at ``u = linspace(0, 1, n)``: non-decreasing from 0 to 1. A demo's progress
+        on the common clock is ``np.interp(p, u, tau)``.
+    """
+    n = len(progress[0])
+    u = np.linspace(0.0, 1.0, n)
+    own = np.linspace(0.0, 1.0, n)[:, None]  # each demo's normalised time at its samples
+    reach = np.array([at_progress(u, np.asarray(p, dtype=float), own)[:, 0] for p in progress])
+    tau = np.maximum.accumulate(np.median(reach, axis=0))
+    span = tau[-1] - tau[0]
+    return (tau - tau[0]) / span if span > 0 else u

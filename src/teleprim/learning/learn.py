@@ -15,7 +15,7 @@ from teleprim.dmp.transform import ALPHA_X, smooth_derivatives
 from teleprim.errors import TeleprimError
 from teleprim.learning.async_em import ALIGNMENTS, fit_async_em, initial_alignment
 from teleprim.learning.baselines import dtw_align, fit_aligned_gmm, phase_tiled_gmm
-from teleprim.learning.features import TrainingSet, prepare, retime
+from teleprim.learning.features import TrainingSet, common_clock, prepare, retime
 from teleprim.learning.model import MAX_GAIN, METHODS, MIN_GAIN, Primitive
 from teleprim.numerics.gmm import MAX_COMPONENTS
 
@@ -188,7 +188,10 @@ def learn(
         (:func:`teleprim.learning.features.retime`) and refit the GMM to them with every
         phase known, starting from the EM's GMM. The alignment (the estimated phases) is
         the EM's; only the encoding changes, so that forcing terms carry the demos' shapes
-        rather than their local speeds. Default: True for ``alignment="sequence"``, False
+        rather than their local speeds. Discrete movements are re-timed onto the demos'
+        median pace (:func:`teleprim.learning.features.common_clock`, recorded as
+        ``training["clock"]``) rather than the reference's, whose own pauses would otherwise
+        be learned. Default: True for ``alignment="sequence"``, False
         for ``"literal"`` (whose phases may run backwards and so define no re-timing).
     encoding : {"tiled", "em"}, optional
         The final GMM once every phase is known (the re-timed EM's refit, and the DTW
@@ -272,6 +275,7 @@ def learn(
     reg = regularization(observed, phase)
     D = len(training.names)
     retime_history: list[float] = []
+    clock: np.ndarray | None = None  # the model's clock against the reference's (discrete, re-timed)
     if method == "em":
         init = (initial_alignment(training.alignment_features, training.reference)
                 if alignment == "sequence" else None)
@@ -283,9 +287,14 @@ def learn(
         aligned_on = f"asynchronous EM ({alignment})"
         if retimed:
             u = np.linspace(0.0, 1.0, n_samples)
+            on_clock = progress_est
+            if kind == "discrete":
+                # Re-time onto the demos' median pace, not the reference's own (its pauses).
+                clock = common_clock(progress_est)
+                on_clock = [np.interp(p, u, clock) for p in progress_est]
             gmm, retime_history, _ = encode(
-                retime(training, progress_est), [u] * len(demos), training.reference, phase, K,
-                reg, encoding, max_iter, tol, init=gmm)
+                retime(training, on_clock), [u] * len(demos), training.reference, phase, K,
+                reg, encoding, max_iter, tol, init=gmm if clock is None else None)
         else:
             encoding = "em"  # the asynchronous EM's own GMM
     else:
@@ -324,6 +333,8 @@ def learn(
         "progress": [np.asarray(p).tolist() for p in progress_est],
         "times": [t.tolist() for t in training.times],
     }
+    if clock is not None:
+        training_meta["clock"] = clock.tolist()
     return Primitive(
         names=training.names, phase=phase, gmm=gmm, goal=training.goal,
         amplitude=training.amplitude, start=training.start, scaled=training.scaled,

@@ -317,6 +317,7 @@ TRAINING_SCHEMA = S.Object({k: S.Field(v, required=False) for k, v in {
     }.items()}),
     "progress": _PER_DEMO,
     "times": _PER_DEMO,
+    "clock": S.Numbers((None,), 0, 1, max_len=10_000_000),
 }.items()})
 
 _PHASE_SCHEMAS = {

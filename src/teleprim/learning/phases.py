@@ -21,6 +21,18 @@ def demo_progress(model, j: int, t: np.ndarray | None = None) -> np.ndarray:
     return u if t is None else np.interp(t, tj, u)
 
 
+def model_progress(model, u: np.ndarray) -> np.ndarray:
+    """Progress on the model's clock of progress ``u`` on the reference's.
+
+    The same unless the demos were re-timed onto a common clock (``training["clock"]``,
+    :func:`teleprim.learning.features.common_clock`), which then maps one onto the other.
+    """
+    clock = model.training.get("clock")
+    if clock is None:
+        return np.asarray(u, dtype=float)
+    return np.interp(u, np.linspace(0.0, 1.0, len(clock)), np.asarray(clock, dtype=float))
+
+
 def phases_table(model, demos: Sequence[Demo]) -> tuple[list[str], list[np.ndarray]]:
     """Columns ``demo,t,phase,reference`` for every sample of every training demo.
 
@@ -29,7 +41,7 @@ def phases_table(model, demos: Sequence[Demo]) -> tuple[list[str], list[np.ndarr
     ref = int(model.training["reference"])
     cols: list[list[np.ndarray]] = [[], [], [], []]
     for j, d in enumerate(demos):
-        s = model.phase.from_progress(demo_progress(model, j, d.t))
+        s = model.phase.from_progress(model_progress(model, demo_progress(model, j, d.t)))
         if model.kind == "rhythmic":
             s = wrap_phase(s)
         cols[0].append(np.full(d.n_samples, j, dtype=int))
