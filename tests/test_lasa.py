@@ -258,8 +258,11 @@ def test_targets_on_a_held_out_shape():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("shape, seed", [("JShape_2", 1), ("Snake", 0), ("WShape", 0)])
+@pytest.mark.parametrize("shape, seed", [("JShape_2", 1), ("Snake", 0), ("WShape", 0),
+                                         ("GShape", 2), ("DoubleBendedLine", 2), ("LShape", 1)])
 def test_targets_on_more_shapes(shape, seed):
-    # Pairs that meet every target in bench/lasa.py's table (35 of the 78 do; see
-    # docs/lasa.md for the ones that do not): a regression guard, not the whole claim.
+    # Pairs that meet every target in bench/lasa.py's table (see docs/lasa.md for the ones
+    # that do not); GShape 2, DoubleBendedLine 2 and LShape 1 missed the 2x target before the
+    # phase-tiled encoding and the common clock (3.4x, 2.0x, 2.5x): a regression guard, not
+    # the whole claim.
     _check_targets(evaluate_shape(shape, seed=seed))
