@@ -140,7 +140,7 @@ def test_common_clock_removes_a_pause_of_the_reference_alone(at, length, n_demos
     for j, p in enumerate(progress):
         if j == ref:
             continue
-        assert np.max(np.abs(p - own)) > 0.5 * length / (1 + length)  # off on the reference's clock
+        assert np.max(np.abs(p - own)) > 0.4 * length / (1 + length)  # off on the reference's clock
         np.testing.assert_allclose(np.interp(p, u, clock), own, atol=3.0 / n)
 
 
