@@ -415,45 +415,73 @@ class _TrialProgress:
 
 
 def study_table(result) -> str:
-    """The study's per-mode summary as a Markdown table."""
-    lines = [("| mode | execution time (s) mean [min, max] | collisions mean [min, max] | "
-             "missed holes mean [min, max] | success |"), "|---|---|---|---|---|"]
-    for mode in result.modes:
-        sm = result.summary[mode]
+    """The study's per-mode summary and statistics as Markdown (:mod:`teleprim.report.study_text`)."""
+    from teleprim.report.study_text import study_markdown
 
-        def cell(key: str, fmt: str, sm: dict = sm) -> str:
-            v = sm[key]
-            return f"{v['mean']:{fmt}} [{v['min']:{fmt}}, {v['max']:{fmt}}]"
+    return study_markdown(result)
 
-        lines.append(f"| {mode} | {cell('execution_time', '.2f')} | {cell('collisions', '.2f')} | "
-                     f"{cell('missed_holes', '.2f')} | {sm['success_rate']:.2f} |")
-    return "\n".join(lines) + "\n"
+
+def _check_datasets_options(model_path, datasets, data_seed, rig_path, subjects, trials, seed) -> None:
+    from teleprim.evaluation.study import MAX_DATASETS, MAX_SESSIONS, STUDY_MODES
+
+    if datasets is None:
+        if model_path is None:
+            raise TeleprimError("study: give MODEL.json, or --datasets N to learn N synthetic data sets")
+        if data_seed is not None:
+            raise TeleprimError("--data-seed needs --datasets")
+        return
+    if model_path is not None:
+        raise TeleprimError(f"study: give MODEL.json ({model_path}) or --datasets, not both")
+    if rig_path is not None:
+        raise TeleprimError("--rig: the synthetic data sets of --datasets use teleprim synth's rig")
+    _check_range("--datasets", datasets, 1, MAX_DATASETS)
+    sessions = datasets * subjects * trials * len(STUDY_MODES)
+    if sessions > MAX_SESSIONS:
+        raise TeleprimError(f"--datasets {datasets} x --subjects {subjects} x --trials {trials} x "
+                            f"{len(STUDY_MODES)} modes is {sessions} sessions, more than {MAX_SESSIONS}")
+    for option, first in (("--seed", seed), ("--data-seed", data_seed or 0)):
+        if first + datasets - 1 > 2**32 - 1:
+            raise TeleprimError(f"{option} + --datasets - 1 must be below 2^32, not {first + datasets - 1}")
 
 
 @app.command()
-@click.argument("model_path", metavar="MODEL.json", type=click.Path(path_type=Path))
+@click.argument("model_path", metavar="[MODEL.json]", required=False, type=click.Path(path_type=Path))
+@click.option("--datasets", type=int, default=None,
+              help="Instead of MODEL.json: learn this many synthetic data sets (1 to 100) and use them as units.")
+@click.option("--data-seed", type=SEED, default=None,
+              help="Generator seed of the first data set (default 0); data set d uses it + d.")
 @click.option("--subjects", type=int, default=8, show_default=True, help="Simulated subjects, 1 to 1000.")
 @click.option("--trials", type=int, default=4, show_default=True, help="Trials per subject and mode, 1 to 100.")
 @click.option("--rig", "rig_path", type=PATH, default=None, help="Rig file (JSON); default: the rig of teleprim synth.")
 @click.option("--operator-axes", default="y", show_default=True, help="The operator's axes in the shared modes.")
-@click.option("--seed", type=SEED, default=0, show_default=True)
+@click.option("--seed", type=SEED, default=0, show_default=True,
+              help="Seeds the subjects and sessions (data set d: seed + d).")
 @click.option("--workers", type=int, default=None, help="Local processes, 1 to 64 (default: one per CPU).")
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(path_type=Path, file_okay=False),
               help="Folder for study.json, study.md and the figures.")
-def study(model_path, subjects, trials, rig_path, operator_axes, seed, workers, outdir) -> None:
-    """A simulated user study: human-only, human-synchronized and agent-synchronized."""
+def study(model_path, datasets, data_seed, subjects, trials, rig_path, operator_axes, seed, workers, outdir) -> None:
+    """A simulated user study: human-only, human-synchronized and agent-synchronized, with
+    95 % confidence intervals and paired tests over subjects (one MODEL.json) or data sets."""
     import json
 
     from teleprim import io as tio
-    from teleprim.evaluation.study import run_study
+    from teleprim.evaluation.study import run_dataset_study, run_study
     from teleprim.report.sharing_plots import clock_figure, study_figures
 
     _check_study_options(subjects, trials, workers)
+    _check_datasets_options(model_path, datasets, data_seed, rig_path, subjects, trials, seed)
     _plan([model_path, rig_path], folders=[outdir])
-    model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)
-    with _TrialProgress("trials") as progress:
-        result = run_study(model, rig, subjects, trials, operator_axes=axes, seed=seed, workers=workers,
-                           progress=progress)
+    if datasets is None:
+        model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)
+        with _TrialProgress("trials") as progress:
+            result = run_study(model, rig, subjects, trials, operator_axes=axes, seed=seed, workers=workers,
+                               progress=progress)
+    else:
+        axes = tuple(a.strip() for a in operator_axes.split(",") if a.strip())
+        with _TrialProgress("data sets, then trials") as progress:
+            result = run_dataset_study(datasets, subjects, trials, operator_axes=axes, seed=seed,
+                                       data_seed=data_seed or 0, workers=workers,
+                                       progress=lambda step, done, total: progress(done, total))
     files = [(outdir / "study.json", json.dumps(tio.json_ready(result.to_json_dict()), indent=2) + "\n"),
              (outdir / "study.md", study_table(result))]
     files += [(outdir / name, png) for name, png in study_figures(result).items()]
@@ -462,7 +490,8 @@ def study(model_path, subjects, trials, rig_path, operator_axes, seed, workers, 
         files.append((outdir / "study_clock.png", clock_figure(sessions, [r.mode for r in sessions])))
     tio.write_folder(outdir, files, inputs=_INPUTS)
     click.echo(study_table(result), nl=False)
-    click.echo(f"{subjects} subjects x {trials} trials x {len(result.modes)} modes in {result.wall_time:.0f} s "
+    size = f"{datasets} data sets x " if datasets is not None else ""
+    click.echo(f"{size}{subjects} subjects x {trials} trials x {len(result.modes)} modes in {result.wall_time:.0f} s "
                f"-> {outdir}", err=True)
 
 

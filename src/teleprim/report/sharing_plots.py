@@ -5,7 +5,9 @@ canvas, never ``pyplot``, Okabe–Ito colours, PNG bytes from
 :func:`~teleprim.report.plots.render_png`.
 
 - :func:`study_figures`: ``study_time.png`` (Fig. 10-like) and ``study_errors.png``
-  (Fig. 11-like), means with min/max error bars;
+  (Fig. 11-like): per unit (subject or data set) the mean with min/max whiskers over its
+  trials, and over all units the mean with its 95 % confidence interval (t, over the units)
+  and each unit's mean as a dot;
 - :func:`clock_figure`: the agent's clock against time (Figs. 9c/d/g/h, 13b);
 - :func:`session_figure`: one run's path over the rig and its axes against time
   (Figs. 9a/b/e/f, 13a).
@@ -45,56 +47,111 @@ def _bars(ax, x: np.ndarray, stats: Sequence[dict[str, float]], colour: str, wid
 
 
 # --- the study ---------------------------------------------------------------------------
+def _ci_bars(ax, x: float, d: dict[str, Any], unit_values: Sequence[float], colour: str, width: float) -> None:
+    """A bar at the mean over units, whiskers at its confidence interval (none if n < 2),
+    and the units' own means as dots."""
+    ax.bar([x], [d["mean"]], width, color=colour, edgecolor="black", linewidth=0.6)
+    if d["ci_low"] is not None:
+        ax.errorbar([x], [d["mean"]], yerr=[[d["mean"] - d["ci_low"]], [d["ci_high"] - d["mean"]]], fmt="none",
+                    ecolor="black", elinewidth=1.2, capsize=5)
+    v = np.asarray(unit_values, float)
+    jitter = np.linspace(-0.25, 0.25, v.size) * width if v.size > 1 else np.zeros(1)
+    ax.plot(x + jitter, v, ls="none", marker="o", ms=3.5, mfc="white", mec="black", mew=0.7, zorder=4)
+
+
+def _units_of(result: Any, modes: Sequence[str]) -> tuple[str, list[Any], dict[str, dict[Any, dict]]]:
+    """The figure's per-unit groups: data sets (their trials' min/max) or subjects."""
+    st = result.statistics
+    if st and st.get("unit") == "dataset":
+        groups: dict[str, dict[Any, dict]] = {}
+        for mode in modes:
+            groups[mode] = {}
+            for d in st["units"]:
+                v = [r["execution_time"] for r in result.rows if r["mode"] == mode and r["dataset"] == d]
+                groups[mode][d] = {"execution_time": {"mean": float(np.mean(v)), "min": float(np.min(v)),
+                                                      "max": float(np.max(v))}}
+        return "data set", list(st["units"]), groups
+    subjects = sorted({k for m in modes for k in result.per_subject[m]}, key=lambda k: (str(type(k)), k))
+    return "subject", subjects, {m: result.per_subject[m] for m in modes}
+
+
+def _tick(kind: str, k: Any) -> str:
+    if kind == "data set":
+        return f"D{k}"
+    return f"S{k + 1}" if isinstance(k, int) else str(k)
+
+
+def _ci_note(result: Any) -> str:
+    st = result.statistics
+    if not st:
+        return "bars: mean, whiskers: min-max"
+    return (f"right: mean over {st['n_units']} {st['unit']}s, whiskers: {round(100 * st['level'])} % CI, "
+            f"dots: each {st['unit']}")
+
+
 def study_time_figure(result: Any) -> Figure:
-    """Execution time per mode: per subject and over all subjects (mean, min/max bars)."""
+    """Execution time per mode: per unit (min/max over its trials) and over all units
+    (mean, 95 % confidence interval over the units, each unit's mean as a dot)."""
     modes = [m for m in result.modes if m in result.summary]
     if not modes:
         raise TeleprimError("nothing to plot: the study has no modes")
-    subjects = sorted({k for m in modes for k in result.per_subject[m]})
-    fig = Figure(figsize=(4.0 + 0.9 * len(subjects) + 2.5, 4.2), layout="constrained")
-    gs = fig.add_gridspec(1, 2, width_ratios=[max(len(subjects), 1), 1.4])
+    kind, units, groups = _units_of(result, modes)
+    fig = Figure(figsize=(4.0 + 0.9 * min(len(units), 12) + 2.5, 4.2), layout="constrained")
+    gs = fig.add_gridspec(1, 2, width_ratios=[max(min(len(units), 12), 1), 1.6])
     ax = fig.add_subplot(gs[0, 0])
     w = 0.8 / len(modes)
-    x = np.arange(len(subjects), dtype=float)
+    x = np.arange(len(units), dtype=float)
     for j, mode in enumerate(modes):
-        stats = [result.per_subject[mode][k]["execution_time"] for k in subjects]
+        stats = [groups[mode][k]["execution_time"] for k in units]
         _bars(ax, x + (j - (len(modes) - 1) / 2) * w, stats, _colour(mode, j), w, mode)
-    ax.set_xticks(x, [f"S{k + 1}" for k in subjects])
-    ax.set_xlabel("subject")
+    ax.set_xticks(x, [_tick(kind, k) for k in units], rotation=90 if len(units) > 16 else 0,
+                  fontsize=8 if len(units) > 16 else None)
+    ax.set_xlabel(kind)
     ax.set_ylabel(MEASURE_LABELS["execution_time"])
-    ax.set_title("per subject")
-    top = max(result.per_subject[m][k]["execution_time"]["max"] for m in modes for k in subjects)
+    ax.set_title(f"per {kind} (whiskers: min-max over trials)", fontsize=9)
+    top = max(groups[m][k]["execution_time"]["max"] for m in modes for k in units)
     ax.set_ylim(0, 1.2 * top if top > 0 else 1.0)  # headroom for the legend
     ax.legend(fontsize=8, loc="upper left", ncols=len(modes))
     ax.grid(axis="y", alpha=0.3)
     ax2 = fig.add_subplot(gs[0, 1], sharey=ax)
+    st = result.statistics
     for j, mode in enumerate(modes):
-        _bars(ax2, np.array([j], float), [result.summary[mode]["execution_time"]], _colour(mode, j), 0.7, None)
+        if st:
+            _ci_bars(ax2, float(j), st["modes"][mode]["execution_time"], st["per_unit"][mode]["execution_time"],
+                     _colour(mode, j), 0.7)
+        else:
+            _bars(ax2, np.array([j], float), [result.summary[mode]["execution_time"]], _colour(mode, j), 0.7, None)
     ax2.set_xticks(np.arange(len(modes)), modes, rotation=20)
-    ax2.set_title("all subjects")
+    ax2.set_title(f"all {kind}s", fontsize=9)
     ax2.grid(axis="y", alpha=0.3)
     n = result.settings
-    fig.suptitle(f"Execution time ({n.get('subjects')} subjects x {n.get('trials')} trials; "
-                 "bars: mean, whiskers: min-max)", fontsize=10)
+    size = f"{n['datasets']} data sets x " if "datasets" in n else ""
+    fig.suptitle(f"Execution time ({size}{n.get('subjects')} subjects x {n.get('trials')} trials; "
+                 f"{_ci_note(result)})", fontsize=9)
     return fig
 
 
 def study_errors_figure(result: Any) -> Figure:
-    """Collisions and missed holes per mode (mean over trials, min/max bars)."""
+    """Collisions and missed holes per mode: mean over units with its 95 % confidence
+    interval and each unit's mean (without statistics: mean over trials, min/max)."""
     modes = [m for m in result.modes if m in result.summary]
     if not modes:
         raise TeleprimError("nothing to plot: the study has no modes")
+    st = result.statistics
     fig = Figure(figsize=(8.0, 4.0), layout="constrained")
     for i, measure in enumerate(("collisions", "missed_holes")):
         ax = fig.add_subplot(1, 2, i + 1)
         for j, mode in enumerate(modes):
-            _bars(ax, np.array([j], float), [result.summary[mode][measure]], _colour(mode, j), 0.7, None)
+            if st:
+                _ci_bars(ax, float(j), st["modes"][mode][measure], st["per_unit"][mode][measure], _colour(mode, j), 0.7)
+            else:
+                _bars(ax, np.array([j], float), [result.summary[mode][measure]], _colour(mode, j), 0.7, None)
         ax.set_xticks(np.arange(len(modes)), modes, rotation=20)
-        ax.set_ylabel(MEASURE_LABELS[measure])
-        ax.set_ylim(bottom=0)
+        ax.set_ylabel(MEASURE_LABELS[measure] + (f" per trial, mean per {st['unit']}" if st else ""))
+        ax.set_ylim(bottom=min(0.0, *(st["modes"][m][measure]["ci_low"] or 0.0 for m in modes)) if st else 0)
         ax.grid(axis="y", alpha=0.3)
         ax.set_title(measure.replace("_", " ") + " per trial")
-    fig.suptitle("Collisions and missed holes (bars: mean, whiskers: min-max)", fontsize=10)
+    fig.suptitle(f"Collisions and missed holes ({_ci_note(result).replace('right: ', 'bars: ')})", fontsize=9)
     return fig
 
 

@@ -1,0 +1,91 @@
+"""The simulated study as Markdown (``study.md``): trials, units, confidence intervals, tests."""
+
+from __future__ import annotations
+
+from typing import Any
+
+MEASURE_NAMES = {"execution_time": "execution time (s)", "collisions": "collisions", "missed_holes": "missed holes"}
+
+
+def _num(v: float | None, fmt: str = ".2f") -> str:
+    return "—" if v is None else f"{v:{fmt}}"
+
+
+def _p(v: float | None) -> str:
+    if v is None:
+        return "—"
+    return f"{v:.2g}" if v < 0.001 else f"{v:.3f}"
+
+
+def _described(d: dict[str, Any]) -> str:
+    """``mean ± sd [ci_low, ci_high]``, or the reason when n is too small."""
+    if d["sd"] is None:
+        return f"{d['mean']:.2f} (n = {d['n']}: {d['status']})"
+    return f"{d['mean']:.2f} ± {d['sd']:.2f} [{d['ci_low']:.2f}, {d['ci_high']:.2f}]"
+
+
+def _test(t: dict[str, Any], name: str, key: str) -> str:
+    if t["p"] is None:
+        return f"— ({t['status']})"
+    return f"{name} = {t['statistic']:.2f}{key}, p = {_p(t['p'])}"
+
+
+def study_markdown(result: Any) -> str:
+    """``study.md``: the per-trial table, then per mode mean ± sd [95 % CI] over the
+    independent units, the paired tests between modes, the ordering, and every unit's means.
+
+    Parameters
+    ----------
+    result : StudyResult
+
+    Returns
+    -------
+    str
+    """
+    st = result.statistics
+    modes = [m for m in result.modes if m in result.summary]
+    lines = [("| mode | execution time (s) mean [min, max] | collisions mean [min, max] | "
+              "missed holes mean [min, max] | success |"), "|---|---|---|---|---|"]
+    for mode in modes:
+        sm = result.summary[mode]
+        cells = [f"{sm[k]['mean']:.2f} [{sm[k]['min']:.2f}, {sm[k]['max']:.2f}]"
+                 for k in ("execution_time", "collisions", "missed_holes")]
+        lines.append(f"| {mode} | {' | '.join(cells)} | {sm['success_rate']:.2f} |")
+    if not st:
+        return "\n".join(lines) + "\n"
+    unit, n = st["unit"], st["n_units"]
+    level = round(100 * st["level"])
+    across = (f"{n} data sets ({result.settings.get('subjects')} subjects x {result.settings.get('trials')} trials "
+              "each, averaged per data set)" if unit == "dataset"
+              else f"{n} subjects ({result.settings.get('trials')} trials each, averaged per subject)")
+    lines += ["", (f"Over trials above; below over the independent units: {across}. "
+                   f"Mean ± sd [{level} % t interval] of the unit means; paired tests on the unit means "
+                   "(the paired t-test is the one reported; Wilcoxon signed-rank beside it)."), "",
+              "| mode | n | " + " | ".join(MEASURE_NAMES[m] for m in MEASURE_NAMES) + " |",
+              "|---|---|---|---|---|"]
+    for mode in modes:
+        d = st["modes"][mode]
+        lines.append(f"| {mode} | {n} | " + " | ".join(_described(d[m]) for m in MEASURE_NAMES) + " |")
+    lines += ["", f"| pair (A − B) | measure | mean difference [{level} % CI] | paired t | Wilcoxon |",
+              "|---|---|---|---|---|"]
+    for pair, res in st["pairs"].items():
+        for m, name in MEASURE_NAMES.items():
+            r = res[m]
+            df = f" (df {r['t']['df']})"
+            lines.append(f"| {pair} | {name} | {_described(r['difference'])} | "
+                         f"{_test(r['t'], 't', df)} | {_test(r['wilcoxon'], 'W', '')} |")
+    lines += [""]
+    for m, name in MEASURE_NAMES.items():
+        o = st["ordering"][m]
+        lowest = ", ".join(f"{mo} {k}" for mo, k in o["lowest_in_units"].items())
+        lines.append(f"- {name}: by mean {' < '.join(o['by_mean'])}; lowest (or tied) in "
+                     f"{lowest} of {n} {unit}s.")
+    lines += ["", f"| {unit} | " + " | ".join(f"{mo}: time, collisions, missed" for mo in modes) + " |",
+              "|---|" + "---|" * len(modes)]
+    for i, u in enumerate(st["units"]):
+        cells = [", ".join(f"{st['per_unit'][mo][m][i]:.2f}" for m in MEASURE_NAMES) for mo in modes]
+        lines.append(f"| {u} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+__all__ = ["study_markdown"]
