@@ -238,8 +238,8 @@ def study_statistics(rows: Sequence[dict[str, Any]], modes: Sequence[str], unit:
         ``per_unit``: ``{mode: {measure: [mean per unit]}}``; ``modes``: ``{mode: {measure:
         describe(...)}}``; ``pairs``: ``{"A vs B": {"a", "b", measure: paired_test(A, B)}}``
         for every pair of modes in the given order (differences are A - B); ``ordering``:
-        ``{measure: {"by_mean": modes from lowest mean, "lowest_in_units": {mode: units
-        where it is lowest or tied}}}``.
+        ``{measure: {"by_mean": modes from lowest mean, "means": {mode: mean}, "lowest_in_units":
+        {mode: units where it is lowest or tied}}}``.
     """
     modes = tuple(modes)
     units, means = unit_means(rows, modes, unit)
@@ -256,7 +256,7 @@ def study_statistics(rows: Sequence[dict[str, Any]], modes: Sequence[str], unit:
         table = np.stack([means[mo][m] for mo in modes])  # (modes, units)
         lowest = np.isclose(table, table.min(axis=0), rtol=0, atol=1e-12)
         order = sorted(modes, key=lambda mo: float(means[mo][m].mean()))
-        out["ordering"][m] = {"by_mean": order,
+        out["ordering"][m] = {"by_mean": order, "means": {mo: float(means[mo][m].mean()) for mo in order},
                               "lowest_in_units": {mo: int(lowest[j].sum()) for j, mo in enumerate(modes)}}
     return out
 

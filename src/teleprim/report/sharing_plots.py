@@ -85,8 +85,9 @@ def _ci_note(result: Any) -> str:
     st = result.statistics
     if not st:
         return "bars: mean, whiskers: min-max"
-    return (f"right: mean over {st['n_units']} {st['unit']}s, whiskers: {round(100 * st['level'])} % CI, "
-            f"dots: each {st['unit']}")
+    unit = "data set" if st["unit"] == "dataset" else st["unit"]
+    return (f"right: mean over {st['n_units']} {unit}s, whiskers: {round(100 * st['level'])} % CI, "
+            f"dots: each {unit}")
 
 
 def study_time_figure(result: Any) -> Figure:
@@ -147,7 +148,8 @@ def study_errors_figure(result: Any) -> Figure:
             else:
                 _bars(ax, np.array([j], float), [result.summary[mode][measure]], _colour(mode, j), 0.7, None)
         ax.set_xticks(np.arange(len(modes)), modes, rotation=20)
-        ax.set_ylabel(MEASURE_LABELS[measure] + (f" per trial, mean per {st['unit']}" if st else ""))
+        unit = "data set" if st and st["unit"] == "dataset" else "subject"
+        ax.set_ylabel(MEASURE_LABELS[measure] + (f" per trial, mean per {unit}" if st else ""))
         ax.set_ylim(bottom=min(0.0, *(st["modes"][m][measure]["ci_low"] or 0.0 for m in modes)) if st else 0)
         ax.grid(axis="y", alpha=0.3)
         ax.set_title(measure.replace("_", " ") + " per trial")

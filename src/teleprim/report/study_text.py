@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+_UNIT = {"dataset": "data set", "subject": "subject"}
 MEASURE_NAMES = {"execution_time": "execution time (s)", "collisions": "collisions", "missed_holes": "missed holes"}
 
 
@@ -78,9 +79,11 @@ def study_markdown(result: Any) -> str:
     for m, name in MEASURE_NAMES.items():
         o = st["ordering"][m]
         lowest = ", ".join(f"{mo} {k}" for mo, k in o["lowest_in_units"].items())
-        lines.append(f"- {name}: by mean {' < '.join(o['by_mean'])}; lowest (or tied) in "
-                     f"{lowest} of {n} {unit}s.")
-    lines += ["", f"| {unit} | " + " | ".join(f"{mo}: time, collisions, missed" for mo in modes) + " |",
+        order = o["by_mean"][0]
+        for a, b in zip(o["by_mean"], o["by_mean"][1:], strict=False):
+            order += (" = " if abs(o["means"][a] - o["means"][b]) <= 1e-12 else " < ") + b
+        lines.append(f"- {name}: by mean {order}; lowest (or tied) in {lowest} of {n} {_UNIT[unit]}s.")
+    lines += ["", f"| {_UNIT[unit]} | " + " | ".join(f"{mo}: time, collisions, missed" for mo in modes) + " |",
               "|---|" + "---|" * len(modes)]
     for i, u in enumerate(st["units"]):
         cells = [", ".join(f"{st['per_unit'][mo][m][i]:.2f}" for m in MEASURE_NAMES) for mo in modes]
