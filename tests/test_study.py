@@ -134,3 +134,128 @@ def test_clock_and_session_figures_are_pngs(study, rig):
         assert 300 <= w <= 4000 and 200 <= h <= 3000
     with pytest.raises(teleprim.TeleprimError):
         clock_figure(runs, ["only one label"])
+
+
+# --- statistics of a study of one model: subjects are the units ------------------------------
+def test_one_model_study_uses_subjects_as_units(model, rig):
+    res = run_study(model, rig, subjects=2, trials=2, modes=("human-only", "agent-sync"), seed=4, workers=1)
+    st = res.statistics
+    assert st["unit"] == "subject" and st["n_units"] == 2 and st["units"] == [0, 1]
+    for mode in ("human-only", "agent-sync"):
+        for k in (0, 1):
+            mine = [r["execution_time"] for r in res.rows if r["mode"] == mode and r["subject"] == k]
+            assert len(mine) == 2
+            assert st["per_unit"][mode]["execution_time"][k] == pytest.approx(np.mean(mine))
+        d = st["modes"][mode]["execution_time"]
+        assert d["n"] == 2 and d["ci_low"] <= d["mean"] <= d["ci_high"]
+    assert list(st["pairs"]) == ["human-only vs agent-sync"]
+    assert st["pairs"]["human-only vs agent-sync"]["execution_time"]["t"]["df"] == 1
+
+
+# --- teleprim study --datasets: options, then a real run through the command line --------------
+def _cli(capsys, *args) -> tuple[int, str, str]:
+    from teleprim.cli import main
+
+    capsys.readouterr()
+    rc = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--datasets", "0"], "--datasets"),
+    (["--datasets", "101"], "--datasets"),
+    (["--datasets", "2.5"], "--datasets"),
+    ([], "MODEL.json"),
+    (["--data-seed", "3", "MODEL"], "--data-seed"),
+    (["MODEL", "--datasets", "2"], "not both"),
+    (["--datasets", "2", "--rig", "RIG"], "--rig"),
+    (["--datasets", "40", "--subjects", "100", "--trials", "1"], "sessions"),
+    (["--datasets", "3", "--seed", str(2**32 - 2)], "--seed"),
+    (["--datasets", "3", "--data-seed", str(2**32 - 1)], "--data-seed"),
+    (["--datasets", "2", "--subjects", "0"], "--subjects"),
+    (["--datasets", "2", "--workers", "65"], "--workers"),
+    (["--datasets", "2", "--operator-axes", "y,y"], "y"),
+    (["--datasets", "2", "--operator-axes", "q"], "q"),
+])
+def test_study_datasets_bad_options(capsys, tmp_path, model, args, needle):
+    model_path = tmp_path / "model.json"
+    model.save(model_path)
+    rig_path = tmp_path / "rig.json"
+    rig_path.write_text(json.dumps(synth_rig().to_dict()))
+    args = [str(model_path) if a == "MODEL" else str(rig_path) if a == "RIG" else a for a in args]
+    out = tmp_path / "out"
+    rc, stdout, err = _cli(capsys, "study", *args, "-o", out)
+    assert rc == 2, (args, err)
+    assert len(err.strip().splitlines()) == 1 and needle in err, err
+    assert "Traceback" not in err and stdout == ""
+    assert not out.exists()
+
+
+def _no_nan(text: str) -> dict:
+    def refuse(name: str):
+        raise AssertionError(f"study.json holds {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.fixture(scope="module")
+def cli_study(tmp_path_factory):
+    from teleprim.cli import main
+
+    out = tmp_path_factory.mktemp("study") / "out"
+    rc = main(["study", "--datasets", "2", "--data-seed", "7", "--subjects", "2", "--trials", "1",
+               "--seed", "11", "--workers", "2", "-o", str(out)])
+    assert rc == 0
+    return out
+
+
+def test_study_datasets_through_the_cli(cli_study):
+    out = cli_study
+    assert {p.name for p in out.iterdir()} == {"study.json", "study.md", "study_time.png", "study_errors.png",
+                                               "study_clock.png"}
+    for name in ("study_time.png", "study_errors.png", "study_clock.png"):
+        png_size((out / name).read_bytes())
+    res = _no_nan((out / "study.json").read_text())
+    modes = res["settings"]["modes"]
+    assert res["settings"]["datasets"] == 2 and res["settings"]["unit"] == "dataset"
+    assert [d["data_seed"] for d in res["datasets"]] == [7, 8]
+    assert [d["study_seed"] for d in res["datasets"]] == [11, 12]
+    rows = res["rows"]
+    assert len(rows) == 2 * 2 * 1 * len(modes)
+    assert {(r["dataset"], r["subject"]) for r in rows} == {(d, k) for d in (0, 1) for k in (0, 1)}
+    st = res["statistics"]
+    assert st["unit"] == "dataset" and st["n_units"] == 2 and st["units"] == [0, 1]
+    for mode in modes:
+        assert res["summary"][mode]["n"] == 4
+        for m in ("execution_time", "collisions", "missed_holes"):
+            per = [np.mean([r[m] for r in rows if r["mode"] == mode and r["dataset"] == d]) for d in (0, 1)]
+            assert st["per_unit"][mode][m] == pytest.approx(per)
+            d = st["modes"][mode][m]
+            assert d["n"] == 2 and d["mean"] == pytest.approx(np.mean(per))
+            assert d["ci_low"] <= d["mean"] <= d["ci_high"]
+            # Balanced design: the mean over units is the mean over trials.
+            assert d["mean"] == pytest.approx(res["summary"][mode][m]["mean"])
+    assert set(st["pairs"]) == {f"{a} vs {b}" for i, a in enumerate(modes) for b in modes[i + 1:]}
+    for pair in st["pairs"].values():
+        for m in ("execution_time", "collisions", "missed_holes"):
+            r = pair[m]
+            assert r["n"] == 2 and r["t"]["df"] == 1
+            diff = np.subtract(st["per_unit"][pair["a"]][m], st["per_unit"][pair["b"]][m])
+            assert r["difference"]["mean"] == pytest.approx(diff.mean())
+            assert (r["t"]["p"] is None) == (r["t"]["status"] != "ok")
+    md = (out / "study.md").read_text()
+    assert "95 % t interval" in md and "paired t" in md and "| data set |" in md
+
+
+@pytest.mark.slow
+def test_each_data_set_is_the_study_of_its_own_model(cli_study):
+    """Data set d's rows are run_study on learn_dataset(data_seed + d) with seed + d."""
+    from teleprim.evaluation.study import learn_dataset
+
+    res = json.loads((cli_study / "study.json").read_text())
+    model1, info = learn_dataset(8)
+    assert info["K"] == res["datasets"][1]["K"]
+    one = run_study(model1, synth_rig(), subjects=2, trials=1, seed=12, workers=1)
+    mine = [{k: v for k, v in r.items() if k != "dataset"} for r in res["rows"] if r["dataset"] == 1]
+    assert mine == one.rows
