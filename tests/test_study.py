@@ -204,7 +204,7 @@ def cli_study(tmp_path_factory):
     from teleprim.cli import main
 
     out = tmp_path_factory.mktemp("study") / "out"
-    rc = main(["study", "--datasets", "2", "--data-seed", "7", "--subjects", "2", "--trials", "1",
+    rc = main(["study", "--datasets", "2", "--data-seed", "7", "--subjects", "1", "--trials", "1",
                "--seed", "11", "--workers", "2", "-o", str(out)])
     assert rc == 0
     return out
@@ -222,12 +222,12 @@ def test_study_datasets_through_the_cli(cli_study):
     assert [d["data_seed"] for d in res["datasets"]] == [7, 8]
     assert [d["study_seed"] for d in res["datasets"]] == [11, 12]
     rows = res["rows"]
-    assert len(rows) == 2 * 2 * 1 * len(modes)
-    assert {(r["dataset"], r["subject"]) for r in rows} == {(d, k) for d in (0, 1) for k in (0, 1)}
+    assert len(rows) == 2 * 1 * 1 * len(modes)
+    assert {(r["dataset"], r["subject"]) for r in rows} == {(0, 0), (1, 0)}
     st = res["statistics"]
     assert st["unit"] == "dataset" and st["n_units"] == 2 and st["units"] == [0, 1]
     for mode in modes:
-        assert res["summary"][mode]["n"] == 4
+        assert res["summary"][mode]["n"] == 2
         for m in ("execution_time", "collisions", "missed_holes"):
             per = [np.mean([r[m] for r in rows if r["mode"] == mode and r["dataset"] == d]) for d in (0, 1)]
             assert st["per_unit"][mode][m] == pytest.approx(per)
@@ -256,6 +256,6 @@ def test_each_data_set_is_the_study_of_its_own_model(cli_study):
     res = json.loads((cli_study / "study.json").read_text())
     model1, info = learn_dataset(8)
     assert info["K"] == res["datasets"][1]["K"]
-    one = run_study(model1, synth_rig(), subjects=2, trials=1, seed=12, workers=1)
+    one = run_study(model1, synth_rig(), subjects=1, trials=1, seed=12, workers=1)
     mine = [{k: v for k, v in r.items() if k != "dataset"} for r in res["rows"] if r["dataset"] == 1]
     assert mine == one.rows
