@@ -7,7 +7,8 @@ a fifth demo's y axis is replayed, at 1 kHz, with the paper's window (N = 4000, 
 Delta = 1e-3) and N2 = 1300. Printed, all measured in this run:
 
 - ``AgentSynchronized.step`` p50/p99 over a whole replayed cycle, and p50/p99 of the steps
-  that re-estimate the clock (one per 10 ms), against the target of 250 µs;
+  that re-estimate the clock (one per 20 ms), against the target of 100 µs (issue 11), for
+  Table 1's window (the default) and for the (progress, pace) filter (``estimator="filter"``);
 - the same window's best sample found by a naive vectorised evaluation (every sample times
   every component, numpy + scipy ``logsumexp``), and the ratio;
 - the compiled kernels against their numpy twins (the reference implementations);
@@ -44,27 +45,31 @@ def main() -> None:
     Y = np.interp(t, op.t - op.t[0], op.X[:, 1])
     print(f"model: K={model.training['components']}, 3 DOFs; operator on y, {t.size} steps at 1 kHz")
 
-    # --- the control step ------------------------------------------------------------
-    agent = AgentSynchronized(model, ["y"], velocity_limit=250.0)
-    x = op.X[0].copy()
-    agent.reset(x)
-    agent.step(x, dt)  # compile
-    lat, reest = [], []
+    # --- the control step (Table 1's window, the default; and the (progress, pace) filter)
     positions = []
-    for i in range(t.size):
-        elapsed = agent.clock.state.elapsed
-        t0 = time.perf_counter()
-        v = agent.step(x, dt)
-        lat.append(time.perf_counter() - t0)
-        if elapsed + dt >= agent.clock.period * (1 - 1e-9):
-            reest.append(lat[-1])
-            positions.append((x.copy(), agent.clock.s))
-        x = x + v * dt
-        x[1] = Y[i]
-    p50, p99 = percentiles(lat)
-    r50, r99 = percentiles(reest)
-    print(f"AgentSynchronized.step   p50 {p50:7.1f} us   p99 {p99:7.1f} us   (target p99 <= 250 us)")
-    print(f"  steps re-estimating    p50 {r50:7.1f} us   p99 {r99:7.1f} us   ({len(reest)} of {len(lat)})")
+    for estimator in ("window", "filter"):
+        agent = AgentSynchronized(model, ["y"], velocity_limit=250.0, estimator=estimator)
+        x = op.X[0].copy()
+        agent.reset(x)
+        agent.step(x, dt)  # compile
+        timer = agent.clock.filter.state if estimator == "filter" else agent.clock.state
+        period = agent.clock.filter.period if estimator == "filter" else agent.clock.period
+        lat, reest = [], []
+        for i in range(t.size):
+            elapsed = timer.elapsed if estimator == "window" else agent.clock.filter.state.elapsed
+            t0 = time.perf_counter()
+            v = agent.step(x, dt)
+            lat.append(time.perf_counter() - t0)
+            if elapsed + dt >= period * (1 - 1e-9):
+                reest.append(lat[-1])
+                if estimator == "window":
+                    positions.append((x.copy(), agent.clock.s))
+            x = x + v * dt
+            x[1] = Y[i]
+        p50, p99 = percentiles(lat)
+        r50, r99 = percentiles(reest)
+        print(f"AgentSynchronized.step ({estimator})  p50 {p50:7.1f} us   p99 {p99:7.1f} us   (target p99 <= 100 us)")
+        print(f"  steps re-estimating    p50 {r50:7.1f} us   p99 {r99:7.1f} us   ({len(reest)} of {len(lat)})")
 
     # --- the window: pruned coarse-to-fine kernel against a naive evaluation ----------
     clock = ClockEstimator(model, [1])

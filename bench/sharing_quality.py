@@ -19,6 +19,12 @@ Generator settings (``teleprim.data.synth``'s module constants, set for the draw
     Held out, never looked at while tuning: durations 6.5-30 s, hesitations 1-2.8 s, a
     stronger speed trend (1.5), segment factors 0.5-2, 60 Hz sampling, the operator at its
     own pace and carrying 20 % higher; seeds from 100 on.
+``hard``
+    Held out: the paper's hard case (:mod:`teleprim.data.synth_hard`, docs/hardcase.md):
+    the model learns from 4 inconsistent demos (missed attempts, skipped dwells, carrying
+    heights that change from hole to hole, overshoots and corrections); the operator replays
+    a fifth hard demo, drawn with ``P_MISS = 0`` (a missed attempt is a plate contact by the
+    operator's own hand, which no clock can prevent), at its own pace; seeds from 200 on.
 
 Printed per run: holes, collisions, and the clock's slope over the operator's pace (one
 cycle over the replay's duration); then a table per case and setting.
@@ -35,7 +41,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from teleprim import learn
-from teleprim.data import synth
+from teleprim.data import synth, synth_hard
 from teleprim.data.demos import Demo
 from teleprim.sim.operators import ReplayOperator
 from teleprim.sim.session import run_session
@@ -51,6 +57,7 @@ SETTINGS = {
     "held": {"constants": {"DURATION_RANGE": (6.5, 30.0), "HESITATION_RANGE": (1.0, 2.8), "TREND": 1.5,
                            "SEGMENT_FACTOR_RANGE": (0.5, 2.0)},
              "rate": 60.0, "own_pace": True, "carry": 1.2, "seed0": 100},
+    "hard": {"constants": {}, "rate": 100.0, "own_pace": True, "carry": 1.0, "seed0": 200, "hard": True},
 }
 
 
@@ -82,10 +89,19 @@ def generator_constants(values: dict):
 def make_case_data(setting: str, seed: int):
     """Dataset, model and the operator's recording for one seed of one setting."""
     cfg = SETTINGS[setting]
-    with generator_constants(cfg["constants"]):
-        ds = synth.synthesize(5, seed=seed, rate=cfg["rate"])
+    if cfg.get("hard"):
+        ds = synth_hard.synthesize_hard(4, seed=seed, rate=cfg["rate"])
+        old = synth_hard.P_MISS
+        try:  # the operator's own draw (another stream of the seed), without missed attempts
+            synth_hard.P_MISS = 0.0
+            op = synth_hard.synthesize_hard(1, seed=seed + 10_000, rate=cfg["rate"]).demos[0]
+        finally:
+            synth_hard.P_MISS = old
+    else:
+        with generator_constants(cfg["constants"]):
+            ds = synth.synthesize(5, seed=seed, rate=cfg["rate"])
+        op = ds.demos[4]
     model = learn(ds.demos[:4], kind="rhythmic")
-    op = ds.demos[4]
     if not cfg["own_pace"]:
         op = retimed(op, model.phase.duration)
     else:
@@ -122,7 +138,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--settings", default="default,held")
     ap.add_argument("--seeds", type=seeds_arg, default=seeds_arg("0-9"),
-                    help="offsets added to each setting's first seed (default 0, tune 50, held 100)")
+                    help="offsets added to each setting's first seed (default 0, tune 50, held 100, hard 200)")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--option", action="append", default=[],
                     help="agent option KEY=VALUE (JSON value), e.g. velocity_evidence=0")

@@ -11,7 +11,9 @@ arithmetic in loops. Each has a numpy twin that stays the reference (tests compa
 - :func:`agent_motion`: the motion part of a control step (``_Agent._motion``);
 - :func:`window_argmax`: :meth:`teleprim.sharing.clock.PhaseLikelihood.argmax_window`;
 - :func:`grid_log_likelihood`: :meth:`teleprim.sharing.clock.PhaseLikelihood.log_likelihood`
-  near its maximum (start-clock inference); :func:`all_far`: the clock's "outside" test.
+  near its maximum (start-clock inference); :func:`all_far`: the clock's "outside" test;
+- :func:`phase_filter_step`: :func:`teleprim.sharing.phase_filter.filter_step` (the
+  default clock's predict/update over progress and pace).
 
 Compiled on first use and cached on disk (``cache=True``).
 """
@@ -471,3 +473,114 @@ def agent_motion(x, v, position, driven, s, frame_goal, frame_scale, frame_amp, 
         if math.isfinite(lead):
             lead_max = max(lead_max, abs(lead))
     return lead_max
+
+
+@njit(cache=True)
+def _shift_col(b, j, bins, circular, out):  # pragma: no cover
+    """Column ``j`` of ``b`` moved ``bins`` (>= 0) along axis 0 into ``out[:, j]``
+    (:func:`teleprim.sharing.phase_filter._shift`)."""
+    G = b.shape[0]
+    k = math.floor(bins)
+    f = bins - k
+    for g in range(G):
+        out[g, j] = 0.0
+    for kk, w in ((k, 1.0 - f), (k + 1, f)):
+        if w == 0.0:
+            continue
+        if circular:
+            for g in range(G):
+                out[(g + kk) % G, j] += w * b[g, j]
+        else:
+            for g in range(G):
+                t = g + kk
+                out[t if t < G else G - 1, j] += w * b[g, j]
+
+
+@njit(cache=True)
+def phase_filter_step(belief, shifts, diffusion, switch, pause_in, pause_out, resume, circular, x_op, v_op,
+                      use_velocity, use_evidence, mean, var, slope, paces, duration, pos_noise2, vel_floor2,
+                      vel_rel2, nu, weight, out):  # pragma: no cover
+    """One predict/update step of the (progress, pace) grid filter into ``out`` (G, R).
+
+    The numpy twin is :func:`teleprim.sharing.phase_filter.filter_step` with
+    :func:`~teleprim.sharing.phase_filter.filter_predict` and
+    :func:`~teleprim.sharing.phase_filter.filter_log_evidence`; arguments as there.
+    """
+    G, R = belief.shape
+    D = x_op.shape[0]
+    moved = np.empty((G, R))
+    for j in range(R):
+        _shift_col(belief, j, shifts[j], circular, moved)
+    if diffusion > 0:
+        sm = np.empty((G, R))
+        for g in range(G):
+            if circular:
+                gu, gd = (g - 1) % G, (g + 1) % G
+            else:
+                gu, gd = max(g - 1, 0), min(g + 1, G - 1)
+            for j in range(R):
+                sm[g, j] = (1.0 - 2.0 * diffusion) * moved[g, j] + diffusion * (moved[gu, j] + moved[gd, j])
+        moved = sm
+    n = R - 1
+    for g in range(G):
+        run_total = 0.0
+        for j in range(1, R):
+            run_total += moved[g, j]
+        for j in range(1, R):
+            kept = (1.0 - pause_in) * moved[g, j]
+            acc = (1.0 - 2.0 * switch) * kept
+            if n > 1:
+                lo = j - 1 if j > 1 else j  # reflecting at the slowest and fastest level
+                hi = j + 1 if j < R - 1 else j
+                acc += switch * (1.0 - pause_in) * (moved[g, lo] + moved[g, hi])
+            else:
+                acc += 2.0 * switch * kept
+            out[g, j] = acc + pause_out * moved[g, 0] * resume[j]
+        out[g, 0] = (1.0 - pause_out) * moved[g, 0] + pause_in * run_total
+    if not use_evidence:
+        total = 0.0
+        for g in range(G):
+            for j in range(R):
+                total += out[g, j]
+        for g in range(G):
+            for j in range(R):
+                out[g, j] /= total
+        return
+    c = -0.5 * (nu + 1.0)
+    ev = np.empty((G, R))
+    top = -np.inf
+    for g in range(G):
+        pos = 0.0
+        for d in range(D):
+            vp = var[d, g] + pos_noise2[d]
+            dx = x_op[d] - mean[d, g]
+            pos += c * math.log1p(dx * dx / (nu * vp)) - 0.5 * math.log(vp)
+        for j in range(R):
+            e = pos
+            if use_velocity:
+                for d in range(D):
+                    pred = slope[d, g] * (paces[j] / duration)
+                    vv = vel_floor2[d] + vel_rel2 * pred * pred
+                    dv = v_op[d] - pred
+                    e += c * math.log1p(dv * dv / (nu * vv)) - 0.5 * math.log(vv)
+            e *= weight
+            ev[g, j] = e
+            top = max(top, e)
+    total = 0.0
+    for g in range(G):
+        for j in range(R):
+            p = out[g, j] * math.exp(ev[g, j] - top)
+            ev[g, j] = p
+            total += p
+    if total > 0 and math.isfinite(total):
+        for g in range(G):
+            for j in range(R):
+                out[g, j] = ev[g, j] / total
+        return
+    total = 0.0  # the evidence would empty the belief: keep the prediction
+    for g in range(G):
+        for j in range(R):
+            total += out[g, j]
+    for g in range(G):
+        for j in range(R):
+            out[g, j] /= total

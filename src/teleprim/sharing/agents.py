@@ -109,6 +109,9 @@ class _Agent:
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         raise NotImplementedError
 
+    def _observe_clock(self, position: np.ndarray, dt: float) -> None:
+        """While the clock is halted: an estimator may go on following the operator."""
+
     def _learned_rate(self, dt: float) -> None:
         ph = self.model.phase
         s = ph.advance(self.s, dt, self.tau)
@@ -196,6 +199,8 @@ class _Agent:
                 self._learned_rate(dt)
             else:
                 self._advance_clock(position, dt)
+        elif not self.autonomous:
+            self._observe_clock(position, dt)
         return cmd.copy()
 
     def _couple(self, position: np.ndarray, dt: float, driven: np.ndarray, cmd: np.ndarray) -> None:
@@ -421,3 +426,9 @@ class AgentSynchronized(_Agent):
     def _learned_rate(self, dt: float) -> None:
         self.clock.s = self.s
         self.s = self.clock.advance_learned(dt, self.tau)
+
+    def _observe_clock(self, position: np.ndarray, dt: float) -> None:
+        # The filter keeps following the operator through a tracking halt (the clock holds),
+        # so the clock does not lose the time of the halt (Table 1's window does).
+        self.clock.s = self.s
+        self.clock.observe(position, dt)

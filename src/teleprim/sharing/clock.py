@@ -507,6 +507,13 @@ class ClockEstimator:
     compiled : bool
         Use the numba kernels (:mod:`teleprim.numerics.compiled`); ``False`` runs the numpy
         twins, which are the reference.
+    estimator : {"window", "filter"}
+        ``"window"`` (default): Table 1's window search with the options above;
+        ``"filter"``: the grid filter over progress and pace of
+        :mod:`teleprim.sharing.phase_filter` (the start rule and the "outside" hold as above;
+        ``period`` and ``compiled`` pass on, the window options are unused).
+    filter_options : dict, optional
+        Keyword arguments of :class:`~teleprim.sharing.phase_filter.PhaseFilter`.
     """
 
     def __init__(self, model, operator_dofs: Sequence[int], window: int = 4000, step: float = 2e-4,
@@ -516,7 +523,7 @@ class ClockEstimator:
                  min_gain: float = 3.0, position_noise: float = 0.0, velocity_evidence: bool = False,
                  velocity_noise: float = 0.3, velocity_span: float = 0.04, fastest: float = 3.0,
                  pace_window: float = 4.0, pace_prior: float = 0.5, skip_slack: float | None = None, skip_window: float = 1.0,
-                 compiled: bool = True) -> None:
+                 compiled: bool = True, estimator: str = "window", filter_options: dict | None = None) -> None:
         if isinstance(window, bool) or int(window) != window or window < 1:
             raise ValueError(f"window must be an integer >= 1, got {window!r}")
         if isinstance(start_samples, bool) or int(start_samples) != start_samples or start_samples < 2:
@@ -594,6 +601,17 @@ class ClockEstimator:
         if self.kind == "rhythmic" and (self.window + self.lookback) * self.step >= np.pi:
             raise ValueError("the window (N + lookback) * delta must span less than half a cycle (pi)")
         self.state = ClockState(s=float(model.phase.start))
+        if estimator not in ("filter", "window"):
+            raise ValueError(f"estimator must be 'filter' or 'window', got {estimator!r}")
+        self.estimator = estimator
+        self.filter = None
+        if estimator == "filter":
+            from teleprim.sharing.phase_filter import PhaseFilter
+
+            opts = dict(filter_options or {})
+            opts.setdefault("period", self.period if self.period is not None else 0.02)
+            opts.setdefault("compiled", self.compiled)
+            self.filter = PhaseFilter(model, self.operator.dofs, **opts)
 
     # -- helpers ---------------------------------------------------------------------
     def _clip(self, s: float) -> float:
@@ -629,6 +647,9 @@ class ClockEstimator:
         self._path_log.clear()
         self._path, self._last_op = 0.0, None
         self.state.rate = self.state.step_sum / max(self.state.count, 1)
+        if self.filter is not None:
+            self.filter.start(s0)
+            self.state.s = self.filter.s
         return self.state.s
 
     @staticmethod
@@ -741,6 +762,8 @@ class ClockEstimator:
         st = self.state
         forward = self._direction
         self._time += dt if dt is not None else (self.period or 0.01)
+        if self.filter is not None:
+            return self._update_filter(position, dt)
         if self.is_outside(position):
             # Checked every cycle, not only at re-estimations: the clock holds at once.
             st.held, st.behind, st.rate = True, False, 0.0
@@ -754,6 +777,44 @@ class ClockEstimator:
         if st.elapsed >= self.period * (1.0 - 1e-9):
             st.elapsed = 0.0
             self._reestimate(position)
+        return st.s
+
+    def observe(self, position: np.ndarray, dt: float) -> float:
+        """The agent's clock is halted (tracking): the filter follows the operator, the
+        clock holds; Table 1's window estimator does nothing. Returns the clock."""
+        st, f = self.state, self.filter
+        if f is None:
+            return st.s
+        self._time += dt
+        if abs(st.s - f.s) > 1e-9 * (1.0 + abs(st.s)):
+            f.relocate(st.s)
+        f.state.elapsed += dt
+        if f.state.elapsed >= f.period * (1.0 - 1e-9):
+            f.update(position, outside=self.is_outside(position))
+        return st.s
+
+    def _update_filter(self, position: np.ndarray, dt: float | None) -> float:
+        """``estimator="filter"``: the clock follows :class:`~teleprim.sharing.phase_filter.PhaseFilter`."""
+        st, f = self.state, self.filter
+        if abs(st.s - f.s) > 1e-9 * (1.0 + abs(st.s)):
+            f.relocate(st.s)  # moved from outside (autonomy): the belief follows
+        outside = self.is_outside(position)
+        if outside:
+            # As Table 1's estimator: the clock holds at once; the belief is only predicted.
+            st.held, st.behind, st.rate = True, False, 0.0
+            f.state.rate = 0.0
+        else:
+            st.held = False
+        step = dt if dt is not None else f.period
+        if outside:
+            f.state.elapsed += step
+        else:
+            st.s = f.advance(step)
+        if f.state.elapsed >= f.period * (1.0 - 1e-9):
+            f.update(position, outside=outside)
+            st.count += 1
+            st.behind = f.state.behind
+            st.rate = f.state.rate * f.period
         return st.s
 
     def _reestimate(self, position: np.ndarray) -> None:
@@ -822,6 +883,8 @@ class ClockEstimator:
         st.s = float(new) if self.kind == "rhythmic" else float(max(new, ph.s_end))
         st.last_best = None
         st.elapsed = 0.0
+        if self.filter is not None:
+            self.filter.state.elapsed = 0.0
         self._history.clear()  # the operator's axes were the agent's: no velocity of its own
         self.velocity = None
         self._fixes.clear()

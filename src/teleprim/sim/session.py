@@ -313,7 +313,7 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
                          "sigma_s": c.sigma_s, "lookback": c.lookback, "min_gain": c.min_gain,
                          "period": c.period, "average": c.average, "position_noise": c.position_noise,
                          "velocity_evidence": c.velocity_evidence, "velocity_noise": c.velocity_noise,
-                         "skip_slack": c.skip_slack})
+                         "skip_slack": c.skip_slack, "estimator": c.estimator})
     if agent is not None:
         settings.update({"coupling": agent.coupling, "retry": agent.retry})
     if isinstance(agent, HumanSynchronized):

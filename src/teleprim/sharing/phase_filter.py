@@ -1,0 +1,467 @@
+"""A grid (HMM) filter over the operator's progress and pace: the agent's clock (issue 11).
+
+Table 1 re-estimates the clock as the best phase in a window ahead of the current one, from
+the operator's *position* alone, and predicts its rate from the average of past moves. On
+held-out operators (``bench/sharing_quality.py --settings tune``) that loses the operator in
+three ways: a move of the window counts the clock's own lead again as pace; where the
+operator's axes are flat (y during an x travel) the window's best phase is anywhere; and a
+carrying height the demos never had pulls the phase to where the demos were that high.
+
+This filter keeps a belief over the joint state ``(u, r)``: the operator's *progress* ``u``
+through the learned cycle (the fraction of the learned duration, :mod:`teleprim.dmp.phase`)
+and its *pace* ``r``, relative to the learned pace (``du/dt = r / duration``), with a level
+``r = 0`` for a hesitation. Every ``period`` seconds:
+
+- **predict**: each pace level moves its progress by ``r period / duration`` (a fractional
+  shift on the grid), plus diffusion; the pace drifts to neighbouring levels, and enters or
+  leaves a hesitation, with small probabilities (the learned pace is the prior on ``r``);
+- **update**: the model's density of the operator's axes at each progress, from the GMR of
+  the positions given the phase (the demonstrated band, ``mean_d(u)``, ``var_d(u)``):
+  the position is Student-t around the band (a held-out operator carries higher than the
+  demos: heavy tails, not a pull), and the operator's velocity is Student-t around
+  ``mean_d'(u) r / duration`` -- so lowering and lifting at the same height are told apart,
+  and the pace is measured directly. The log-evidence is tempered by ``evidence_weight``
+  (observations 20 ms apart are not independent).
+
+The clock the agent runs is smooth and never runs backwards: between updates it advances at
+the posterior pace plus a correction ``gain * (estimate - clock)``, the estimate being the
+posterior mean of the progress near its mode.
+
+The numeric core is :func:`filter_step` (numpy, the reference) and its compiled twin
+:func:`teleprim.numerics.compiled.phase_filter_step`; :class:`PhaseFilter` is a thin class
+around them with its state explicit (:class:`FilterState`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from teleprim.numerics.gmm import TWO_PI
+
+
+def _shift(col: np.ndarray, bins: float, circular: bool) -> np.ndarray:
+    """``col`` moved ``bins`` (>= 0, fractional) along the grid; linear interpolation.
+
+    Discrete movements end at the last bin: mass shifted past it stays there.
+    """
+    k = int(np.floor(bins))
+    f = bins - k
+    G = col.size
+    if circular:
+        return (1.0 - f) * np.roll(col, k) + f * np.roll(col, k + 1)
+    out = np.zeros(G)
+    for kk, w in ((k, 1.0 - f), (k + 1, f)):
+        if w == 0.0:
+            continue
+        if kk >= G:
+            out[-1] += w * col.sum()
+            continue
+        out[kk:] += w * col[:G - kk]
+        out[-1] += w * col[G - kk:].sum()
+    return out
+
+
+def filter_predict(belief: np.ndarray, shifts: np.ndarray, diffusion: float, switch: float,
+                   pause_in: float, pause_out: float, resume: np.ndarray, circular: bool) -> np.ndarray:
+    """One prediction step of the belief over (progress, pace).
+
+    Parameters
+    ----------
+    belief : array, shape (G, R)
+        Probabilities (sum 1); pace level 0 is the hesitation (``shifts[0] == 0``).
+    shifts : array, shape (R,)
+        Progress moved per step at each pace level, in bins (>= 0).
+    diffusion : float
+        Fraction of each bin's mass that moves to each neighbouring bin.
+    switch : float
+        Probability of moving to each neighbouring moving pace level.
+    pause_in, pause_out : float
+        Probability of entering a hesitation from a moving level, and of leaving it.
+    resume : array, shape (R,)
+        Distribution over the moving levels a hesitation resumes at (``resume[0] == 0``).
+    circular : bool
+        Rhythmic: the progress grid wraps around.
+
+    Returns
+    -------
+    array, shape (G, R)
+    """
+    R = belief.shape[1]
+    moved = np.empty_like(belief)
+    for j in range(R):
+        moved[:, j] = _shift(belief[:, j], float(shifts[j]), circular)
+    if diffusion > 0:
+        if circular:
+            up, down = np.roll(moved, 1, axis=0), np.roll(moved, -1, axis=0)
+        else:  # reflecting ends
+            up = np.vstack([moved[:1], moved[:-1]])
+            down = np.vstack([moved[1:], moved[-1:]])
+        moved = (1.0 - 2.0 * diffusion) * moved + diffusion * (up + down)
+    out = np.zeros_like(moved)
+    run = moved[:, 1:]
+    n = R - 1
+    # Moving levels: drift to a neighbour (reflecting at the slowest and fastest level).
+    kept = (1.0 - pause_in) * run
+    drift = np.zeros_like(run)
+    drift += (1.0 - 2.0 * switch) * kept
+    if n > 1:
+        drift[:, 1:] += switch * kept[:, :-1]
+        drift[:, :-1] += switch * kept[:, 1:]
+        drift[:, 0] += switch * kept[:, 0]
+        drift[:, -1] += switch * kept[:, -1]
+    else:
+        drift += 2.0 * switch * kept
+    out[:, 1:] = drift + pause_out * moved[:, :1] * resume[None, 1:]
+    out[:, 0] = (1.0 - pause_out) * moved[:, 0] + pause_in * run.sum(axis=1)
+    return out
+
+
+def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndarray, var: np.ndarray,
+                        slope: np.ndarray, paces: np.ndarray, duration: float, pos_noise2: np.ndarray,
+                        vel_floor2: np.ndarray, vel_rel2: float, nu: float) -> np.ndarray:
+    """Log-evidence of the operator's axes at every (progress, pace) cell.
+
+    Parameters
+    ----------
+    x_op : array, shape (D,)
+        The operator's position on its axes (model units).
+    v_op : array, shape (D,), or None
+        Its velocity (model units/s); None: position only.
+    mean, var : array, shape (D, G)
+        The demonstrated band: GMR mean and variance of each axis at each progress bin.
+    slope : array, shape (D, G)
+        ``d mean / du`` (units per cycle).
+    paces : array, shape (R,)
+        Pace levels relative to the learned pace.
+    duration : float
+        The learned duration (s).
+    pos_noise2, vel_floor2 : array, shape (D,)
+        Added variance of the position, floor of the velocity's variance.
+    vel_rel2 : float
+        Squared relative error of the predicted speed (the demos' segments differ in speed).
+    nu : float
+        Degrees of freedom of the Student-t terms.
+
+    Returns
+    -------
+    array, shape (G, R)
+    """
+    c = -0.5 * (nu + 1.0)
+    vp = var + pos_noise2[:, None]
+    dx = x_op[:, None] - mean
+    pos = (c * np.log1p(dx * dx / (nu * vp)) - 0.5 * np.log(vp)).sum(axis=0)  # (G,)
+    if v_op is None:
+        return np.broadcast_to(pos[:, None], (mean.shape[1], paces.size)).copy()
+    pred = slope[:, :, None] * (paces[None, None, :] / duration)  # (D, G, R)
+    vv = vel_floor2[:, None, None] + vel_rel2 * pred * pred
+    dv = v_op[:, None, None] - pred
+    vel = (c * np.log1p(dv * dv / (nu * vv)) - 0.5 * np.log(vv)).sum(axis=0)
+    return pos[:, None] + vel
+
+
+def filter_step(belief: np.ndarray, log_evidence: np.ndarray | None, weight: float, **predict) -> np.ndarray:
+    """Predict, then weigh by ``exp(weight * log_evidence)`` and normalise (numpy reference).
+
+    A belief that the evidence would empty (every cell below float range) keeps the
+    prediction: the filter never returns NaN.
+    """
+    b = filter_predict(belief, **predict)
+    if log_evidence is None:
+        return b / b.sum()
+    e = weight * log_evidence
+    post = b * np.exp(e - e.max())
+    total = post.sum()
+    if not (total > 0 and np.isfinite(total)):
+        return b / b.sum()
+    return post / total
+
+
+@dataclass
+class FilterState:
+    """The filter's state, explicit so that a loop can log or restore it.
+
+    Attributes
+    ----------
+    belief : array, shape (G, R)
+        Posterior over (progress bin, pace level).
+    u : float
+        The clock's progress (rhythmic: unwrapped, cycles).
+    rate : float
+        The clock's advance (progress/s) until the next update.
+    estimate : float
+        The posterior's progress near its mode (rhythmic: unwrapped near ``u``).
+    pace : float
+        The posterior's pace there, relative to the learned one.
+    elapsed : float
+        Seconds since the last update.
+    """
+
+    belief: np.ndarray
+    u: float
+    rate: float = 0.0
+    estimate: float = 0.0
+    pace: float = 1.0
+    elapsed: float = 0.0
+    held: bool = False
+    behind: bool = False
+    history: list = field(default_factory=list)
+
+
+class PhaseFilter:
+    """Grid filter over (progress, pace) from the operator's axes; see the module docstring.
+
+    Parameters
+    ----------
+    model : Primitive
+    operator_dofs : sequence of int
+    bins : int
+        Progress bins over the learned cycle or movement.
+    paces : array_like, optional
+        Moving pace levels relative to the learned pace (default 11 from 0.2 to 5, geometric).
+    period : float
+        Seconds between updates.
+    evidence_weight : float
+        Tempering of the log-evidence per update.
+    position_noise : float
+        The operator's own deviation from the demonstrated band, as a fraction of each
+        operator axis's spread over the movement (sd).
+    velocity_noise : float
+        Floor of the velocity's sd, as a fraction of the spread times the learned pace.
+    speed_error : float
+        Relative sd of the predicted speed.
+    velocity_evidence : bool
+        Use the operator's velocity (False: positions only).
+    velocity_span : float
+        Seconds over which the operator's velocity is measured.
+    nu : float
+        Student-t degrees of freedom.
+    diffusion, switch, pause_in, pause_out : float
+        Transition probabilities per update (see :func:`filter_predict`).
+    pace_sd : float
+        Prior sd of ``log r`` around the learned pace (the start belief and where a
+        hesitation resumes).
+    gain : float
+        1/s: how fast the clock closes on the estimate.
+    fastest : float
+        The clock never runs faster than this times the learned pace.
+    lead : float
+        Quantile of the belief's progress the clock closes on (0.5: its median; higher: as
+        far ahead as the evidence allows, see :meth:`_read_out`).
+    """
+
+    def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
+                 evidence_weight: float = 0.3, position_noise: float = 0.1, velocity_noise: float = 0.15,
+                 speed_error: float = 0.4, velocity_evidence: bool = True, velocity_span: float = 0.1,
+                 nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
+                 pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
+                 lead: float = 0.85, compiled: bool = True) -> None:
+        self.model = model
+        self.phase = model.phase
+        self.circular = model.kind == "rhythmic"
+        self.dofs = np.asarray(list(operator_dofs), dtype=int)
+        if isinstance(bins, bool) or int(bins) != bins or bins < 16:
+            raise ValueError(f"bins must be an integer >= 16, got {bins!r}")
+        self.bins = int(bins)
+        moving = np.geomspace(0.2, 5.0, 11) if paces is None else np.asarray(paces, dtype=float)
+        if moving.ndim != 1 or moving.size < 1 or not np.all(np.isfinite(moving) & (moving > 0)):
+            raise ValueError(f"paces must be positive numbers, got {paces!r}")
+        self.paces = np.concatenate([[0.0], np.sort(moving)])
+        for name, v in (("period", period), ("evidence_weight", evidence_weight), ("nu", nu),
+                        ("velocity_span", velocity_span), ("pace_sd", pace_sd), ("gain", gain),
+                        ("fastest", fastest), ("speed_error", speed_error), ("velocity_noise", velocity_noise)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+        for name, v in (("position_noise", position_noise), ("diffusion", diffusion), ("switch", switch),
+                        ("pause_in", pause_in), ("pause_out", pause_out)):
+            if not (np.isfinite(v) and 0 <= v <= (0.5 if name in ("diffusion", "switch") else np.inf)):
+                raise ValueError(f"{name} out of range, got {v!r}")
+        self.period, self.weight, self.nu = float(period), float(evidence_weight), float(nu)
+        self.velocity_evidence, self.velocity_span = bool(velocity_evidence), float(velocity_span)
+        self.diffusion, self.switch = float(diffusion), float(switch)
+        self.pause_in, self.pause_out = float(pause_in), float(pause_out)
+        self.pace_sd, self.gain, self.fastest = float(pace_sd), float(gain), float(fastest)
+        if not (np.isfinite(lead) and 0 < lead < 1):
+            raise ValueError(f"lead must be in (0, 1), got {lead!r}")
+        self.lead = float(lead)
+        self.compiled = bool(compiled)
+        self.duration = float(self.phase.duration)
+        G = self.bins
+        self.grid = np.arange(G) / G if self.circular else np.linspace(0.0, 1.0, G)
+        du = self.grid[1] - self.grid[0]
+        S = np.broadcast_to(self.phase.from_progress(self.grid).reshape(1, -1, 1), (model.n_dofs, G, 1))
+        mean, var = model.envelope_regressor.predict(np.ascontiguousarray(S), return_var=True)
+        self.mean = np.ascontiguousarray(mean[self.dofs, :, 0])  # (D, G)
+        self.var = np.ascontiguousarray(np.maximum(var[self.dofs, :, 0], 1e-12))
+        if self.circular:
+            self.slope = (np.roll(self.mean, -1, axis=1) - np.roll(self.mean, 1, axis=1)) / (2 * du)
+        else:
+            self.slope = np.gradient(self.mean, du, axis=1)
+        self.slope = np.ascontiguousarray(self.slope)
+        # Each axis's spread over the movement: the scale of the noise terms.
+        spread = np.sqrt(self.var.mean(axis=1) + self.mean.var(axis=1))
+        self.spread = spread
+        self.pos_noise2 = (float(position_noise) * spread) ** 2
+        self.vel_floor2 = np.maximum(float(velocity_noise) * spread / self.duration, 1e-9) ** 2
+        self.vel_rel2 = float(speed_error) ** 2
+        self.shifts = self.paces * (self.period / self.duration) / du
+        logr = np.log(self.paces[1:])
+        prior = np.exp(-0.5 * (logr / self.pace_sd) ** 2)
+        self.resume = np.concatenate([[0.0], prior / prior.sum()])
+        self._history: list[tuple[float, np.ndarray]] = []
+        self._time = 0.0
+        self.velocity: np.ndarray | None = None
+        self.state = FilterState(belief=self._initial(0.0), u=0.0)
+
+    # -- belief helpers ------------------------------------------------------------------
+    def _initial(self, u0: float, pace_belief: np.ndarray | None = None, width: float = 0.005) -> np.ndarray:
+        """A belief concentrated at progress ``u0`` (sd ``width``), pace from the prior."""
+        d = self.grid - np.mod(u0, 1.0) if self.circular else self.grid - u0
+        if self.circular:
+            d = (d + 0.5) % 1.0 - 0.5
+        pu = np.exp(-0.5 * (d / width) ** 2)
+        pr = self.resume * (1.0 - self.pause_out) if pace_belief is None else pace_belief
+        if pace_belief is None:
+            pr = pr.copy()
+            pr[0] = 0.3  # an operator often rests at the start
+        b = pu[:, None] * pr[None, :]
+        return b / b.sum()
+
+    def _predict_kwargs(self) -> dict:
+        return {"shifts": self.shifts, "diffusion": self.diffusion, "switch": self.switch,
+                "pause_in": self.pause_in, "pause_out": self.pause_out, "resume": self.resume,
+                "circular": self.circular}
+
+    # -- clock interface ---------------------------------------------------------------
+    @property
+    def s(self) -> float:
+        return float(self.phase.from_progress(self.state.u))
+
+    def start(self, s0: float) -> None:
+        """Start at phase ``s0`` (the Table 1 start rule picks it)."""
+        u0 = float(self.phase.to_progress(np.array([s0]))[0])
+        self.state = FilterState(belief=self._initial(u0), u=u0, estimate=u0)
+        self._history.clear()
+        self._time, self.velocity = 0.0, None
+
+    def relocate(self, s: float) -> None:
+        """The clock was moved from outside (autonomy): the belief follows, its pace kept."""
+        st = self.state
+        u = float(self.phase.to_progress(np.array([s]))[0])
+        if self.circular:
+            u += np.floor(s / TWO_PI) if np.isfinite(s) else 0.0
+        pace = st.belief.sum(axis=0)
+        st.belief = self._initial(u, pace / pace.sum())
+        st.u = st.estimate = u
+        self._history.clear()
+        self.velocity = None
+
+    def _measure_velocity(self, xd: np.ndarray) -> None:
+        h = self._history
+        h.append((self._time, xd))
+        while len(h) > 2 and self._time - h[1][0] >= self.velocity_span * (1.0 - 1e-9):
+            h.pop(0)
+        t0, x0 = h[0]
+        span = self._time - t0
+        self.velocity = (h[-1][1] - x0) / span if span >= 0.5 * self.velocity_span else None
+
+    def advance(self, dt: float) -> float:
+        """Move the clock on by ``dt`` at the current rate (no update); returns the phase."""
+        st = self.state
+        st.u += st.rate * dt
+        if not self.circular:
+            st.u = min(st.u, 1.0)
+        st.elapsed += dt
+        return self.s
+
+    def update(self, position: np.ndarray, outside: bool = False, velocity: np.ndarray | None = None) -> None:
+        """One predict/update round at the operator's ``position``; sets the clock's rate.
+
+        ``outside``: the operator is where the demos never were; the belief is only predicted.
+        ``velocity`` (shape (n_dofs,)): use this instead of the one measured from positions.
+        """
+        st = self.state
+        self._time += st.elapsed if st.elapsed > 0 else self.period
+        st.elapsed = 0.0
+        xd = np.asarray(position, dtype=float)[self.dofs]
+        self._measure_velocity(xd)
+        if velocity is not None:
+            self.velocity = np.asarray(velocity, dtype=float)[self.dofs]
+        v = self.velocity if self.velocity_evidence else None
+        if self.compiled:
+            from teleprim.numerics.compiled import phase_filter_step
+
+            b = st.belief
+            out = np.empty_like(b)
+            phase_filter_step(b, self.shifts, self.diffusion, self.switch, self.pause_in, self.pause_out,
+                              self.resume, self.circular, xd, np.zeros_like(xd) if v is None else v,
+                              v is not None, not outside, self.mean, self.var, self.slope, self.paces,
+                              self.duration, self.pos_noise2, self.vel_floor2, self.vel_rel2, self.nu,
+                              self.weight, out)
+            st.belief = out
+        else:
+            ev = None if outside else filter_log_evidence(
+                xd, v, self.mean, self.var, self.slope, self.paces, self.duration, self.pos_noise2,
+                self.vel_floor2, self.vel_rel2, self.nu)
+            st.belief = filter_step(st.belief, ev, self.weight, **self._predict_kwargs())
+        self._read_out()
+
+    def _read_out(self) -> None:
+        """Estimate, pace, and the clock's rate until the next update.
+
+        Where the operator's axes are flat (y during a travel) nothing tells how far the
+        operator got: the belief spreads from where it stopped to where the axes would move
+        again (a descent; further hypotheses are refuted by the flat axes). The agent's axes
+        are safe anywhere in that stretch but too late at its end, so the estimate is the
+        ``lead`` quantile of the progress in the belief's main cluster: ahead within what
+        the evidence allows, waiting above the next hole, and the belief's centre wherever
+        the evidence is sharp. The cluster is the stretch around the mode of the
+        box-smoothed marginal (``±bins/40``) where that stays above ``1e-3`` of its peak.
+        """
+        st = self.state
+        b = st.belief
+        G = self.bins
+        pu = b.sum(axis=1)
+        w = max(G // 40, 1)
+        if self.circular:
+            box = np.convolve(np.concatenate([pu[-w:], pu, pu[:w]]), np.ones(2 * w + 1), mode="valid")
+        else:
+            box = np.convolve(pu, np.ones(2 * w + 1), mode="same")
+        g = int(np.argmax(box))
+        floor = 1e-3 * box[g]
+        reach = G // 4  # the cluster spans at most half a cycle
+        lo = hi = 0
+        while hi < reach and box[(g + hi + 1) % G if self.circular else min(g + hi + 1, G - 1)] > floor \
+                and (self.circular or g + hi + 1 < G):
+            hi += 1
+        while lo < reach and box[(g - lo - 1) % G if self.circular else max(g - lo - 1, 0)] > floor \
+                and (self.circular or g - lo - 1 >= 0):
+            lo += 1
+        offs = np.arange(-lo, hi + 1)
+        idx = np.mod(g + offs, G) if self.circular else g + offs
+        local = pu[idx]
+        m = float(local.sum())
+        if not m > 0:  # no mass near the mode: keep the clock's rate
+            return
+        cdf = np.cumsum(local) / m
+        k = int(min(np.searchsorted(cdf, self.lead), offs.size - 1))
+        step = self.grid[1] - self.grid[0]
+        est = self.grid[g] + offs[k] * step
+        pace = float((b[idx] * self.paces[None, :]).sum() / m)
+        if self.circular:
+            # The nearest copy of the estimate to the clock (unwrapped).
+            est = st.u + ((est - st.u + 0.5) % 1.0 - 0.5)
+        st.estimate, st.pace = est, pace
+        err = est - st.u
+        st.behind = err < 0
+        rate = pace / self.duration + self.gain * err
+        st.rate = float(min(max(rate, 0.0), self.fastest / self.duration))
+
+    def snapshot(self) -> dict:
+        """The clock, estimate and pace, for logs."""
+        st = self.state
+        return {"u": st.u, "estimate": st.estimate, "pace": st.pace, "rate": st.rate}
+
+
+__all__ = ["FilterState", "PhaseFilter", "filter_log_evidence", "filter_predict", "filter_step"]

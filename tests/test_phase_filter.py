@@ -1,0 +1,199 @@
+"""The (progress, pace) grid filter behind the default agent-synchronized clock."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import teleprim
+from teleprim.data.synth import synthesize
+from teleprim.numerics.compiled import phase_filter_step
+from teleprim.sharing.clock import ClockEstimator
+from teleprim.sharing.phase_filter import (
+    PhaseFilter,
+    filter_log_evidence,
+    filter_predict,
+    filter_step,
+)
+
+SLOW = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+@pytest.fixture(scope="module")
+def rhythmic():
+    return teleprim.learn(synthesize(5, seed=1).demos[:4], kind="rhythmic")
+
+
+def _predict_args(rng, R, circular):
+    shifts = np.concatenate([[0.0], np.sort(rng.uniform(0.0, 7.0, R - 1))])
+    resume = np.concatenate([[0.0], rng.dirichlet(np.ones(R - 1))])
+    return {"shifts": shifts, "diffusion": float(rng.uniform(0, 0.3)), "switch": float(rng.uniform(0, 0.3)),
+            "pause_in": float(rng.uniform(0, 0.2)), "pause_out": float(rng.uniform(0, 0.2)), "resume": resume,
+            "circular": circular}
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), circular=st.booleans(), velocity=st.booleans(), evidence=st.booleans(),
+       R=st.integers(2, 9))
+def test_compiled_filter_step_matches_the_numpy_reference(seed, circular, velocity, evidence, R):
+    rng = np.random.default_rng(seed)
+    G, D = 50, 2
+    b = rng.dirichlet(np.ones(G * R)).reshape(G, R)
+    pa = _predict_args(rng, R, circular)
+    mean, var, slope = rng.normal(0, 20, (D, G)), rng.uniform(0.5, 30, (D, G)), rng.normal(0, 200, (D, G))
+    paces = pa["shifts"] / 2.0
+    x, v = rng.normal(0, 20, D), rng.normal(0, 50, D)
+    pn2, vf2 = rng.uniform(0.1, 5, D), rng.uniform(0.1, 5, D)
+    ev = filter_log_evidence(x, v if velocity else None, mean, var, slope, paces, 15.0, pn2, vf2, 0.16, 4.0)
+    ref = filter_step(b, ev if evidence else None, 0.3, **pa)
+    out = np.empty_like(b)
+    phase_filter_step(b, pa["shifts"], pa["diffusion"], pa["switch"], pa["pause_in"], pa["pause_out"],
+                      pa["resume"], circular, x, v, velocity, evidence, mean, var, slope, paces, 15.0, pn2, vf2,
+                      0.16, 4.0, 0.3, out)
+    np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)
+    assert out.sum() == pytest.approx(1.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), circular=st.booleans(), R=st.integers(2, 9))
+def test_prediction_keeps_the_mass_and_a_whole_bin_shift_is_a_roll(seed, circular, R):
+    rng = np.random.default_rng(seed)
+    G = 40
+    b = rng.dirichlet(np.ones(G * R)).reshape(G, R)
+    pa = _predict_args(rng, R, circular)
+    assert filter_predict(b, **pa).sum() == pytest.approx(1.0)
+    # Without diffusion or pace changes, each level moves by its shift.
+    k = rng.integers(0, 5, R)
+    k[0] = 0
+    plain = {**pa, "shifts": k.astype(float), "diffusion": 0.0, "switch": 0.0, "pause_in": 0.0, "pause_out": 0.0}
+    out = filter_predict(b, **plain)
+    for j in range(R):
+        if circular:
+            np.testing.assert_allclose(out[:, j], np.roll(b[:, j], k[j]))
+        else:  # the last bin collects what moves past the end
+            np.testing.assert_allclose(out[k[j]:-1, j], b[:G - k[j] - 1, j])
+            assert out[-1, j] == pytest.approx(b[G - k[j] - 1:, j].sum())
+
+
+@pytest.fixture(scope="module")
+def holes(rhythmic):
+    """Per hole: the progress grid around its insertion and the mean path's y there."""
+    u = np.linspace(0.0, 1.0, 4001)
+    S = np.broadcast_to((2 * np.pi * u).reshape(1, -1, 1), (3, u.size, 1))
+    y = rhythmic.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][1]
+    minima = [i for i in range(1, u.size - 1) if y[i] <= y[i - 1] and y[i] < y[i + 1] and y[i] < -5.0]
+    picked = []
+    for i in sorted(minima, key=lambda i: y[i]):
+        if all(abs(u[i] - u[j]) > 0.08 for j in picked):
+            picked.append(i)
+    assert len(picked) == 4
+    return u, y, sorted(picked)
+
+
+@SLOW
+@given(hole=st.integers(0, 3), level=st.floats(0.25, 0.75), speed=st.floats(15.0, 80.0))
+def test_lowering_and_lifting_at_the_same_height_give_beliefs_on_their_sides(rhythmic, holes, hole, level, speed):
+    """y alone at one height, the belief spread evenly over the hole's descent and withdrawal:
+    lowering moves the belief (and the clock's estimate) onto the descent, lifting onto the withdrawal."""
+    u, y, picked = holes
+    i = picked[hole]
+    top = min(y[max(i - 400, 0):i].max(), y[i:i + 400].max())
+    h = y[i] + level * (top - y[i])
+    lo, hi = i, i
+    while lo > 0 and y[lo] < h:
+        lo -= 1
+    while hi < u.size - 1 and y[hi] < h:
+        hi += 1
+    bottom = u[i]
+    sides = {}
+    for sign in (-1.0, 1.0):
+        # One untempered observation: the evidence model itself.
+        f = PhaseFilter(rhythmic, [1], diffusion=0.0, switch=0.0, pause_in=0.0, pause_out=0.0, evidence_weight=1.0)
+        near = (f.grid >= u[lo] - 0.02) & (f.grid <= u[hi] + 0.02)
+        b = np.zeros_like(f.state.belief)
+        b[near, 1:] = 1.0  # every moving pace
+        f.state.belief = b / b.sum()
+        f.state.u = bottom
+        f.update(np.array([0.0, h, 0.0]), velocity=np.array([0.0, sign * speed, 0.0]))
+        post = f.state.belief.sum(axis=1)
+        mean = float((post * f.grid).sum())
+        sides[sign] = (mean, f.state.estimate)
+    assert sides[-1.0][0] < bottom < sides[1.0][0]
+    assert sides[-1.0][1] < bottom < sides[1.0][1]
+
+
+def _mean_path(model, u):
+    S = np.broadcast_to((2 * np.pi * np.asarray(u)).reshape(1, -1, 1), (3, np.size(u), 1))
+    return model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0].T  # (n, 3)
+
+
+@pytest.mark.parametrize("pace", [0.6, 1.0, 1.7])
+def test_clock_follows_the_mean_path_replayed_at_a_pace(rhythmic, pace):
+    """The model's own mean path on y, z replayed at a constant pace: the filter's pace and the
+    clock's slope come out within 10 % of it, and the clock stays within 3 % of a cycle."""
+    T = rhythmic.phase.duration / pace
+    dt = 1e-3
+    t = np.arange(0.0, T, dt)
+    utrue = 0.02 + t / rhythmic.phase.duration * pace
+    X = _mean_path(rhythmic, utrue)
+    clock = ClockEstimator(rhythmic, [1, 2], estimator="filter")
+    s0 = clock.start(X[0])
+    clock.s = 2 * np.pi * utrue[0]
+    assert abs(s0 / (2 * np.pi) - utrue[0]) < 0.05
+    S = [clock.s]
+    paces = []
+    for i in range(1, t.size):
+        S.append(clock.update(X[i], dt))
+        if i % 20 == 0 and t[i] > 0.3 * T:
+            paces.append(clock.filter.state.pace)
+    u = np.array(S) / (2 * np.pi)
+    assert np.abs(u - utrue)[t > 1.0].max() < 0.03
+    slope = (u[-1] - u[t.size // 5]) / (t[-1] - t[t.size // 5]) * rhythmic.phase.duration
+    assert slope == pytest.approx(pace, rel=0.1)
+    assert np.median(paces) == pytest.approx(pace, rel=0.15)
+
+
+def test_filter_state_is_explicit(rhythmic):
+    """Restoring a copy of the state replays the same clock, bit for bit."""
+    clock = ClockEstimator(rhythmic, [1], estimator="filter")
+    u = np.linspace(0.0, 0.3, 3000)
+    X = _mean_path(rhythmic, u)
+    clock.start(X[0])
+    for x in X[:1000]:
+        clock.update(x, 1e-3)
+    saved = (copy.deepcopy(clock.state), copy.deepcopy(clock.filter.state), copy.deepcopy(clock.filter._history),
+             clock.filter._time, clock.filter.velocity)
+    first = [clock.update(x, 1e-3) for x in X[1000:]]
+    clock.state, clock.filter.state, clock.filter._history, clock.filter._time, clock.filter.velocity = saved
+    again = [clock.update(x, 1e-3) for x in X[1000:]]
+    assert first == again
+    assert np.all(np.diff(first) >= 0)  # the clock never runs backwards
+
+
+def test_numpy_and_compiled_filters_agree_over_a_run(rhythmic):
+    u = np.linspace(0.0, 0.5, 4000)
+    X = _mean_path(rhythmic, u)
+    out = {}
+    for compiled in (True, False):
+        clock = ClockEstimator(rhythmic, [1], compiled=compiled, estimator="filter")
+        clock.start(X[0])
+        out[compiled] = np.array([clock.update(x, 1e-3) for x in X])
+    np.testing.assert_allclose(out[True], out[False], rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("kwargs", [{"bins": 8}, {"paces": [0.0, 1.0]}, {"evidence_weight": 0.0}, {"lead": 1.0},
+                                    {"switch": 0.7}, {"gain": float("nan")}])
+def test_filter_refuses_bad_parameters(rhythmic, kwargs):
+    with pytest.raises(ValueError):
+        PhaseFilter(rhythmic, [1], **kwargs)
+
+
+def test_window_estimator_is_the_default_and_the_filter_a_setting(rhythmic):
+    assert ClockEstimator(rhythmic, [1]).filter is None
+    assert isinstance(ClockEstimator(rhythmic, [1], estimator="filter").filter, PhaseFilter)
+    with pytest.raises(ValueError):
+        ClockEstimator(rhythmic, [1], estimator="particles")
