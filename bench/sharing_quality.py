@@ -153,18 +153,17 @@ def main() -> None:
     t0 = time.perf_counter()
     rows = []
     print("setting  seed  case              holes          coll  slope/operator   (recording / learned cycle)")
-    if args.workers > 1:
-        with ProcessPoolExecutor(args.workers) as pool:
-            results = list(pool.map(run_seed, jobs))
-    else:
-        results = map(run_seed, jobs)
-    for res in results:
+    pool = ProcessPoolExecutor(args.workers) if args.workers > 1 else None
+    results = pool.map(run_seed, jobs) if pool else map(run_seed, jobs)
+    for res in results:  # printed as each seed finishes
         for r in res:
             rows.append(r)
             sr = "   -" if r["slope_ratio"] is None else f"{r['slope_ratio']:.2f}"
             print(f"{r['setting']:8s} {r['seed']:4d}  {label(r['axes'], r['speed'], r['auto']):16s}  "
                   f"{r['holes']!s:14s} {r['collisions']:3d}   {sr:>5s}  {'ok' if r['success'] else 'FAIL'}"
                   f"   ({r['learned_ratio']:.2f})", flush=True)
+    if pool:
+        pool.shutdown()
     print()
     print("| setting | case | all holes, no collision | collisions (total) | slope / operator's pace: median [min, max] |")
     print("|---|---|---|---|---|")

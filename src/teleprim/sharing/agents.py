@@ -397,8 +397,11 @@ class AgentSynchronized(_Agent):
     **kwargs
         ``tau``, ``velocity_limit``, ``tracking_threshold``, ``tracking_gain``, ``feedback``,
         ``compiled`` as for :class:`HumanSynchronized`; the rest (``period``, ``lookback``,
-        ``min_gain``, ``rate_prior``, ``average``, ``outside``, ``start_tolerance``) go to
-        :class:`~teleprim.sharing.clock.ClockEstimator`.
+        ``min_gain``, ``rate_prior``, ``average``, ``outside``, ``start_tolerance``,
+        ``estimator``, ``filter_options``, ...) go to
+        :class:`~teleprim.sharing.clock.ClockEstimator`. With ``estimator="filter"`` the
+        clock is :class:`~teleprim.sharing.phase_filter.PhaseFilter`, which keeps following
+        the operator while the clock is halted.
     """
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
