@@ -1,4 +1,4 @@
-"""The (progress, pace) grid filter behind the default agent-synchronized clock."""
+"""The (progress, pace) grid filter, the agent-synchronized clock's `estimator="filter"`."""
 
 from __future__ import annotations
 
