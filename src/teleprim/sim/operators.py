@@ -97,6 +97,68 @@ class ReplayOperator:
     def done(self, t: float) -> bool:
         return t >= self.duration
 
+    def plan(self, dt: float) -> ReplayPlan:
+        """The replay at the session's cycles ``t = i * dt``, for a loop that commands every
+        cycle: ``plan.command(i, position, out)`` writes what ``command(i * dt, position)``
+        returns, bit for bit, with the recording's interpolation done in blocks of cycles."""
+        return ReplayPlan(self, dt)
+
+
+class ReplayPlan:
+    """A :class:`ReplayOperator`'s commands at cycles ``t = i * dt`` (see
+    :meth:`ReplayOperator.plan`).
+
+    The recorded position and velocity (the latter times the speed, 0 once the replay has
+    ended) are interpolated for :data:`PLAN_BLOCK` cycles at a time, vectorised, with the
+    same arithmetic as :meth:`ReplayOperator.command`; per cycle only the correction toward
+    the recorded position remains. Blocks bound the memory: a run may have millions of
+    cycles.
+    """
+
+    def __init__(self, operator: ReplayOperator, dt: float) -> None:
+        self.operator = operator
+        self.dt = float(dt)
+        self.gain = operator.gain
+        self._lo = self._hi = 0
+        self._x = self._v = np.empty((0, operator._X.shape[1]))
+
+    def _block(self, i: int) -> None:
+        op = self.operator
+        idx = np.arange(i, i + PLAN_BLOCK)
+        tk = op._t
+        tr = np.minimum(idx * self.dt * op.speed, tk[-1])  # i * dt, as in the loop
+        k = np.clip(np.searchsorted(tk, tr, side="right") - 1, 0, tk.size - 2)
+        w = ((tr - tk[k]) / (tk[k + 1] - tk[k]))[:, None]
+        speed = np.where(tr >= tk[-1], 0.0, op.speed)[:, None]
+        self._x = op._X[k] + w * op._dX[k]
+        self._v = speed * (op._V[k] + w * op._dV[k])
+        self._lo, self._hi = i, i + PLAN_BLOCK
+
+    def command(self, i: int, position: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Write the command of cycle ``i`` at the slave's ``position`` into ``out``.
+
+        Parameters
+        ----------
+        i : int
+            Cycle, ``t = i * dt``.
+        position : array, shape (n_dofs,)
+        out : array of float, shape (n_dofs,)
+
+        Returns
+        -------
+        out : array, shape (n_dofs,)
+        """
+        if not self._lo <= i < self._hi:
+            self._block(i)
+        j = i - self._lo
+        np.subtract(self._x[j], position, out=out)
+        np.multiply(self.gain, out, out=out)
+        return np.add(self._v[j], out, out=out)
+
+
+#: Cycles a :class:`ReplayPlan` interpolates at once (two arrays of this many rows).
+PLAN_BLOCK = 4096
+
 
 @dataclass(frozen=True)
 class Subject:
@@ -438,4 +500,4 @@ def load_operator(path) -> Demo:
     return load_demo(path)
 
 
-__all__ = ["REPLAY_GAIN", "ReactiveOperator", "ReplayOperator", "Subject", "load_operator"]
+__all__ = ["PLAN_BLOCK", "REPLAY_GAIN", "ReactiveOperator", "ReplayOperator", "ReplayPlan", "Subject", "load_operator"]

@@ -261,7 +261,6 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
     switch_at = None if autonomous_after is None or agent is None else autonomous_after * span
 
     n_max = int(np.ceil(max_time / dt))
-    T = np.empty(n_max)
     S = np.full(n_max, np.nan)
     X = np.empty((n_max, D))
     VO = np.zeros((n_max, D))
@@ -269,35 +268,55 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
     FF = np.empty(n_max)
     AU = np.zeros(n_max, dtype=bool)
     end_phase = s0 + 2 * np.pi if model.kind == "rhythmic" else model.phase.s_end
+    rhythmic = model.kind == "rhythmic"
     n = 0
     zero = np.zeros(D)
     gamma = validate_gamma(gamma, D)
     gamma_rest, one = 1.0 - gamma, np.ones(D)
+    # The loop runs 1000 times per simulated second: every array it writes is preallocated
+    # (a cycle's position is read straight into its row of X, the operator's command into
+    # its row of VO), a replay's interpolation is done in blocks (ReplayPlan), and the
+    # slave is stepped without re-checking what this loop built. Same arithmetic as
+    # merge() and ReplayOperator.command, so the same run to the bit.
+    plan = operator.plan(dt) if replay else None
+    merged, rest = np.empty(D), np.empty(D)
+    lo, hi = -velocity_limit, velocity_limit
+    v_ag = zero
     for i in range(n_max):
         t = i * dt
-        pos = slave.position
+        pos = slave.read_position(X[i])
         force = slave.contact_force
         if switch_at is not None and t >= switch_at and not agent.autonomous:
             agent.set_autonomous(True)
-        v_op = zero
-        if operator is not None and not (agent is not None and agent.autonomous):
-            v_op = np.minimum(np.maximum(operator.command(t, pos, force), -velocity_limit), velocity_limit)
-        v_ag = agent.step(pos, dt) if agent is not None else np.zeros(D)
-        g, g_rest = (zero, one) if (agent is not None and agent.autonomous) else (gamma, gamma_rest)
-        slave.step(g * v_op + g_rest * v_ag)  # Eq. 3 (merge), with gamma checked once above
-        T[i], X[i], VO[i], VA[i], FF[i] = t, pos, g * v_op, v_ag, force  # what each contributes
+        autonomous = agent is not None and agent.autonomous
+        vo = VO[i]  # stays 0 while autonomous or without an operator
+        if operator is not None and not autonomous:
+            if plan is not None:
+                plan.command(i, pos, vo)
+            else:
+                vo[:] = operator.command(t, pos, force)
+            np.minimum(np.maximum(vo, lo, out=vo), hi, out=vo)
+            np.multiply(gamma, vo, out=vo)  # what the operator contributes
         if agent is not None:
-            S[i], AU[i] = agent.s, agent.autonomous
+            v_ag = agent.step(pos, dt)
+            VA[i] = v_ag
+            S[i] = agent.s
+            AU[i] = agent.autonomous
+        # Eq. 3 (merge), with gamma checked once above; autonomous: gamma = 0.
+        np.multiply(one if autonomous else gamma_rest, v_ag, out=rest)
+        slave.advance(np.add(vo, rest, out=merged))
+        FF[i] = force
         n = i + 1
         # When is the run over?
-        if agent is not None and agent.autonomous:
-            done = (agent.s >= end_phase) if model.kind == "rhythmic" else (agent.s <= end_phase * 1.0001)
+        if autonomous:  # agent.step never changes the mode
+            done = (agent.s >= end_phase) if rhythmic else (agent.s <= end_phase * 1.0001)
         elif operator is not None:
             done = operator.done(t)
         else:
             done = False
         if done:
             break
+    T = np.arange(n) * dt  # i * dt, as in the loop
     ev = slave.events
     settings = {
         "kind": model.kind, "dt": dt, "seed": int(seed), "operator_axes": list(operator_axes) if mode in ("agent-sync", "human-sync") else
@@ -319,7 +338,7 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
     if isinstance(agent, HumanSynchronized):
         settings["wait_for_operator"] = agent.wait_for_operator
     return SessionResult(
-        names=names, t=T[:n], s=S[:n], X=X[:n], v_operator=VO[:n], v_agent=VA[:n], force=FF[:n],
+        names=names, t=T, s=S[:n], X=X[:n], v_operator=VO[:n], v_agent=VA[:n], force=FF[:n],
         autonomous=AU[:n], mode=mode, events=ev, execution_time=float(T[n - 1] + dt) if n else 0.0,
         learned_rate=abs(float(model.phase.rate(model.phase.start))), settings=settings)
 

@@ -371,6 +371,9 @@ class MujocoSlave:
             _model_xml(rig, names, float(dt), float(force_limit), vmax, float(peg_length))
         )
         self.data = mujoco.MjData(self.model)
+        # The bindings build a new array object on every attribute access; these views of
+        # MjData's buffers stay valid for its lifetime (mj_resetData does not reallocate).
+        self._qpos, self._ctrl = self.data.qpos, self.data.ctrl
         self._iins = names.index(rig.insert_axis)
         self._iplane = [names.index(a) for a in rig.plane_axes]
         # Hole centres in metres as plain floats: a Python loop over a few holes is faster
@@ -437,28 +440,40 @@ class MujocoSlave:
         TeleprimError
             If ``velocity`` does not hold 3 numbers.
         """
-        v = self._as_vector(velocity, "velocity")
-        if not np.isfinite(v).all():
-            v = np.where(np.isfinite(v), v, 0.0)
+        self.advance(self._as_vector(velocity, "velocity"))
+
+    def advance(self, velocity: np.ndarray) -> None:
+        """:meth:`step` without the argument check, for a loop that hands in a float array of
+        shape (3,) every cycle (the simulated session); the same physics and bookkeeping.
+
+        Parameters
+        ----------
+        velocity : array of float, shape (3,)
+            Commanded tip velocity, model units/s; non-finite values command 0.
+        """
+        # sum() over a list of 3 floats is a scalar test far cheaper than np.isfinite(v).all();
+        # a false alarm (finite values whose sum overflows) only takes the slow path.
+        if not math.isfinite(sum(velocity.tolist())):
+            velocity = np.where(np.isfinite(velocity), velocity, 0.0)
         data = self.data
-        data.ctrl[:] = v * _MM
+        np.multiply(velocity, _MM, out=self._ctrl)
         mujoco.mj_step(self.model, data)
         # data.contact now holds the contacts found at the start of this step, whose forces
         # acted over it.
         # contype/conaffinity let only peg-plate pairs collide: any contact is one of those.
-        touching = data.ncon > 0
-        force = self._measure_force() if touching else 0.0
-        self._force = force
         self._n_steps += 1
-        if touching:
+        if data.ncon:
+            force = self._measure_force()
             self._contact_steps += 1
             if self._n_steps - self._last_contact > self._gap_steps + 1:
                 self._collisions += 1
             self._last_contact = self._n_steps
             self._max_force = max(self._max_force, force)
-        q = data.qpos
-        if q[self._iins] <= self._deep_m:  # cheap test first: most steps are above
-            self._check_insertion(q)
+            self._force = force
+        else:
+            self._force = 0.0
+        if self._qpos[self._iins] <= self._deep_m:  # cheap test first: most steps are above
+            self._check_insertion(self._qpos)
 
     def _measure_force(self) -> float:
         """Norm of the summed peg-plate contact forces (world frame), N.
@@ -491,7 +506,12 @@ class MujocoSlave:
     @property
     def position(self) -> np.ndarray:
         """Peg tip position, shape (3,), model units, order ``dof_names``."""
-        return self.data.qpos / _MM
+        return self._qpos / _MM
+
+    def read_position(self, out: np.ndarray) -> np.ndarray:
+        """Write the peg tip position (model units, order ``dof_names``) into ``out``, an
+        array of float of shape (3,), and return it: :attr:`position` without allocating."""
+        return np.divide(self._qpos, _MM, out=out)
 
     @property
     def velocity(self) -> np.ndarray:
