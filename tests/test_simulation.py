@@ -12,8 +12,10 @@ import teleprim
 from teleprim.cli import main
 from teleprim.data.demos import Demo
 from teleprim.data.synth import synthesize, write_dataset
-from teleprim.sim.operators import ReplayOperator
-from teleprim.sim.session import run_session
+from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge
+from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
+from teleprim.sim.session import TRACKING_THRESHOLD, VELOCITY_LIMIT, run_session
+from teleprim.sim.slave import MujocoSlave
 
 # Seed 3's held-out demo passes all four cases; across seeds 0-5, 18 of 24 cases do
 # (bench/sharing_quality.py, quoted in the README).
@@ -68,6 +70,72 @@ def test_autonomous_run_is_one_learned_cycle(data, model):
     m = r.metrics()
     assert m["holes_inserted"] == [0, 1, 2, 3] and m["collisions"] == 0
     assert m["execution_time"] == pytest.approx(model.phase.duration, rel=0.01)
+
+
+def _reference_run(model, mode, rig, operator, axes, autonomous_after=None, seed=0, dt=1e-3, max_time=None):
+    """The session's loop written plainly with the public, checked calls (operator.command,
+    merge, slave.step, slave.position): what run_session did before it was made fast."""
+    names, D = tuple(model.names), len(model.names)
+    replay = isinstance(operator, ReplayOperator)
+    span = operator.duration if replay else model.phase.duration
+    max_time = max_time or 3.0 * max(span, model.phase.duration) + 5.0
+    x0 = operator.start if replay else np.array(model.start, float)
+    slave = MujocoSlave(rig, names, x0, dt=dt, velocity_limit=1.2 * VELOCITY_LIMIT)
+    gamma = np.zeros(D)
+    if mode == "human-only":
+        gamma[:] = 1.0
+    else:
+        gamma[[names.index(a) for a in axes]] = 1.0
+    opts = {"velocity_limit": VELOCITY_LIMIT, "tracking_threshold": TRACKING_THRESHOLD}
+    agent = {"agent-sync": lambda: AgentSynchronized(model, list(axes), **opts),
+             "human-sync": lambda: HumanSynchronized(model, list(axes), **opts),
+             "human-only": lambda: None}[mode]()
+    rng = np.random.default_rng(seed)
+    if isinstance(operator, ReactiveOperator):
+        operator.reset(x0, rng, controls_plane=mode == "human-only", dt=dt)
+    else:
+        operator.reset(x0, rng)
+    if agent is not None:
+        agent.reset(x0)
+    switch_at = None if autonomous_after is None or agent is None else autonomous_after * span
+    end_phase = agent.s + 2 * np.pi if agent is not None else None
+    rows = []
+    for i in range(int(np.ceil(max_time / dt))):
+        t = i * dt
+        pos, force = slave.position, slave.contact_force
+        if switch_at is not None and t >= switch_at:
+            agent.set_autonomous(True)
+        auto = agent is not None and agent.autonomous
+        v_op = np.zeros(D) if auto else np.clip(operator.command(t, pos, force), -VELOCITY_LIMIT, VELOCITY_LIMIT)
+        v_ag = agent.step(pos, dt) if agent is not None else np.zeros(D)
+        g = np.zeros(D) if auto else gamma
+        slave.step(merge(g, v_op, v_ag))
+        rows.append((t, np.nan if agent is None else agent.s, *pos, *(g * v_op), *v_ag, force))
+        if (agent.s >= end_phase) if auto else operator.done(t):
+            break
+    return np.array(rows), slave.events
+
+
+@pytest.mark.parametrize("mode,axes,operator,auto", [
+    ("agent-sync", ("y",), "replay", 0.5), ("agent-sync", ("x", "y"), "reactive", None),
+    ("human-sync", ("y",), "replay", None), ("human-only", ("y",), "reactive", None)])
+def test_session_is_the_plain_loop_bit_for_bit(data, model, operator_demo, mode, axes, operator, auto):
+    """The fast loop changes nothing: every recorded column and every event equal the plain
+    loop's (replay at 2x and a reactive subject; shared, autonomous half-way, human only)."""
+    def make():
+        if operator == "replay":
+            return ReplayOperator(operator_demo, 2.0)
+        return ReactiveOperator(data.rig, model.names, Subject.draw(np.random.default_rng(4)))
+
+    # 6 s of each (the replay at 2x lasts 8.5 s; autonomy from 4.2 s): the default run stays short.
+    r = run_session(model, mode, data.rig, make(), axes, autonomous_after=auto, seed=4, max_time=6.0)
+    ref, events = _reference_run(model, mode, data.rig, make(), axes, autonomous_after=auto, seed=4, max_time=6.0)
+    got = np.column_stack([r.t, r.s, r.X, r.v_operator, r.v_agent, r.force])
+    assert got.shape == ref.shape
+    assert got.tobytes() == ref.tobytes()
+    assert r.events == events
+    if auto is not None:
+        assert r.autonomous.any() and not r.autonomous.all()
 
 
 @pytest.fixture(scope="module")

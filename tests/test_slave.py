@@ -290,3 +290,27 @@ def test_holes_too_close_for_the_plate():
     rig = Rig(holes=[[0.0, 0.0], [13.0, 0.0]])
     with pytest.raises(TeleprimError, match="holes 0 and 1 are 13 mm apart"):
         MujocoSlave(rig, NAMES, [0.0, 10.0, 0.0])
+
+
+# --- the session's fast path --------------------------------------------------------------
+
+
+def test_advance_is_step_without_the_check():
+    """The loop's path (advance, read_position) against the checked one (step, position):
+    the same states and events, bit for bit, through contacts, insertions and bad commands."""
+    a, b = MujocoSlave(RIG, NAMES, [-40.0, 4.0, -30.0]), MujocoSlave(RIG, NAMES, [-40.0, 4.0, -30.0])
+    rng = np.random.default_rng(7)
+    plan = [(0.0, -120.0, 0.0)] * 200 + [(0.0, 80.0, 0.0)] * 200  # into hole 0 and out again
+    plan += [(40.0, -150.0, 0.0)] * 150  # onto the plate
+    plan += [tuple(rng.normal(0.0, 150.0, 3)) for _ in range(300)]
+    plan += [(np.nan, -50.0, np.inf), (1e308, 1e308, -1e308), (0.0, 400.0, -np.inf)] * 20
+    out = np.empty(3)
+    for v in plan:
+        a.step(list(v))
+        b.advance(np.array(v, dtype=float))
+        got = b.read_position(out)
+        assert got is out
+        assert np.array_equal(a.position, got) and np.array_equal(a.position, b.position)
+        assert a.contact_force == b.contact_force
+    assert a.events == b.events
+    assert a.events.collisions >= 1 and a.events.holes_inserted == (0,)
