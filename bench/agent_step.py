@@ -12,13 +12,15 @@ Delta = 1e-3) and N2 = 1300. Printed, all measured in this run:
   every component, numpy + scipy ``logsumexp``), and the ratio;
 - the compiled kernels against their numpy twins (the reference implementations);
 - start-clock inference over N2 = 1300 phases (target 5 ms);
-- a 20 s agent-synchronized MuJoCo trial as a multiple of real time (target 20x).
+- a 20 s agent-synchronized MuJoCo trial as a multiple of real time, in CPU time of this
+  process, and against the bare ``mujoco.mj_step`` loop replaying its commands (target 50x).
 """
 
 from __future__ import annotations
 
 import time
 
+import mujoco
 import numpy as np
 
 from teleprim import learn
@@ -28,6 +30,7 @@ from teleprim.sharing.agents import AgentSynchronized
 from teleprim.sharing.clock import ClockEstimator
 from teleprim.sim.operators import ReplayOperator
 from teleprim.sim.session import run_session
+from teleprim.sim.slave import MujocoSlave
 
 
 def percentiles(a) -> tuple[float, float]:
@@ -119,14 +122,24 @@ def main() -> None:
     print(f"start clock, N2 = 1300:   median {np.median(times) * 1e3:6.2f} ms   (target <= 5 ms)")
 
     # --- a 20 s MuJoCo trial ------------------------------------------------------------
+    # CPU time of this process (the machine is shared; wall time measures the other jobs),
+    # and against the bare physics of the same run: mj_step replaying its commands.
     speed = (op.t[-1] - op.t[0]) / 20.0
     run_session(model, "agent-sync", ds.rig, ReplayOperator(op, 4.0), ("y",))  # warm up
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     r = run_session(model, "agent-sync", ds.rig, ReplayOperator(op, speed), ("y",))
-    wall = time.perf_counter() - t0
-    print(f"simulation: {r.execution_time:5.1f} s trial in {wall:5.2f} s = {r.execution_time / wall:5.1f}x real time "
-          f"(target >= 20x); holes {list(r.events.holes_inserted)}, collisions {r.events.collisions}")
-
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    slave = MujocoSlave(ds.rig, model.names, r.X[0], velocity_limit=1.2 * 250.0)
+    ctrl = np.ascontiguousarray((r.v_operator + r.v_agent * [1.0, 0.0, 1.0]) * 1e-3)
+    c0 = time.process_time()
+    for u in ctrl:
+        slave.data.ctrl[:] = u
+        mujoco.mj_step(slave.model, slave.data)
+    phys = time.process_time() - c0
+    print(f"simulation: {r.execution_time:5.1f} s trial in {cpu:5.2f} s CPU = {r.execution_time / cpu:5.1f}x real time "
+          f"(target >= 50x; wall {wall:5.2f} s); a cycle {cpu / phys:4.1f}x the bare mj_step's "
+          f"{phys / r.t.size * 1e6:4.1f} us; holes {list(r.events.holes_inserted)}, collisions {r.events.collisions}")
+    print("  (bench/simulation.py splits the cycle into physics, agent and the rest)")
 
 if __name__ == "__main__":
     main()

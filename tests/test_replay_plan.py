@@ -42,13 +42,11 @@ def test_plan_is_command_bit_for_bit(replay, seed):
     # Forward runs, a block boundary, and jumps back and forth.
     cycles = [*range(min(last, 50)), PLAN_BLOCK - 1, PLAN_BLOCK, PLAN_BLOCK + 1, last,
               *rng.integers(0, last + PLAN_BLOCK, 30).tolist(), 0]
-    out = np.empty(3)
     for i in cycles:
         pos = rng.normal(0.0, 50.0, 3)
         expected = op.command(i * dt, pos)
-        got = plan.command(i, pos, out)
-        assert got is out
-        assert _bits(got) == _bits(expected), (i, got, expected)
+        got = plan.command(i, pos.tolist())
+        assert _bits(np.array(got)) == _bits(expected), (i, got, expected)
 
 
 def test_plan_holds_the_last_position_after_the_end():
@@ -56,7 +54,7 @@ def test_plan_holds_the_last_position_after_the_end():
     op = ReplayOperator(demo, 1.0, gain=20.0)
     plan = op.plan(1e-3)
     end = demo.X[-1]
-    out = plan.command(5 * PLAN_BLOCK, end, np.empty(3))  # far past the end, at the last position
-    assert np.array_equal(out, np.zeros(3))
-    out = plan.command(5 * PLAN_BLOCK, end - 1.0, np.empty(3))
+    out = plan.command(5 * PLAN_BLOCK, end.tolist())  # far past the end, at the last position
+    assert out == [0.0, 0.0, 0.0]
+    out = plan.command(5 * PLAN_BLOCK, (end - 1.0).tolist())
     assert np.allclose(out, 20.0)  # only the correction toward the last position remains

@@ -99,8 +99,9 @@ class ReplayOperator:
 
     def plan(self, dt: float) -> ReplayPlan:
         """The replay at the session's cycles ``t = i * dt``, for a loop that commands every
-        cycle: ``plan.command(i, position, out)`` writes what ``command(i * dt, position)``
-        returns, bit for bit, with the recording's interpolation done in blocks of cycles."""
+        cycle: ``plan.command(i, position)`` gives what ``command(i * dt, position)``
+        returns, bit for bit, as floats, with the recording's interpolation done in blocks of
+        cycles."""
         return ReplayPlan(self, dt)
 
 
@@ -111,16 +112,17 @@ class ReplayPlan:
     The recorded position and velocity (the latter times the speed, 0 once the replay has
     ended) are interpolated for :data:`PLAN_BLOCK` cycles at a time, vectorised, with the
     same arithmetic as :meth:`ReplayOperator.command`; per cycle only the correction toward
-    the recorded position remains. Blocks bound the memory: a run may have millions of
-    cycles.
+    the recorded position remains, in plain floats (on 3 values a numpy call costs more than
+    the arithmetic). Blocks bound the memory: a run may have millions of cycles.
     """
 
     def __init__(self, operator: ReplayOperator, dt: float) -> None:
         self.operator = operator
         self.dt = float(dt)
-        self.gain = operator.gain
+        self.gain = float(operator.gain)
         self._lo = self._hi = 0
-        self._x = self._v = np.empty((0, operator._X.shape[1]))
+        self._x: list[list[float]] = []
+        self._v: list[list[float]] = []
 
     def _block(self, i: int) -> None:
         op = self.operator
@@ -130,30 +132,28 @@ class ReplayPlan:
         k = np.clip(np.searchsorted(tk, tr, side="right") - 1, 0, tk.size - 2)
         w = ((tr - tk[k]) / (tk[k + 1] - tk[k]))[:, None]
         speed = np.where(tr >= tk[-1], 0.0, op.speed)[:, None]
-        self._x = op._X[k] + w * op._dX[k]
-        self._v = speed * (op._V[k] + w * op._dV[k])
+        self._x = (op._X[k] + w * op._dX[k]).tolist()
+        self._v = (speed * (op._V[k] + w * op._dV[k])).tolist()
         self._lo, self._hi = i, i + PLAN_BLOCK
 
-    def command(self, i: int, position: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Write the command of cycle ``i`` at the slave's ``position`` into ``out``.
+    def command(self, i: int, position: Sequence[float]) -> list[float]:
+        """The command of cycle ``i`` at the slave's ``position``.
 
         Parameters
         ----------
         i : int
             Cycle, ``t = i * dt``.
-        position : array, shape (n_dofs,)
-        out : array of float, shape (n_dofs,)
+        position : sequence of float, length n_dofs
 
         Returns
         -------
-        out : array, shape (n_dofs,)
+        list of float, length n_dofs
         """
         if not self._lo <= i < self._hi:
             self._block(i)
         j = i - self._lo
-        np.subtract(self._x[j], position, out=out)
-        np.multiply(self.gain, out, out=out)
-        return np.add(self._v[j], out, out=out)
+        g = self.gain
+        return [v + g * (x - p) for x, v, p in zip(self._x[j], self._v[j], position, strict=True)]
 
 
 #: Cycles a :class:`ReplayPlan` interpolates at once (two arrays of this many rows).

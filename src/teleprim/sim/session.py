@@ -273,38 +273,40 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
     zero = np.zeros(D)
     gamma = validate_gamma(gamma, D)
     gamma_rest, one = 1.0 - gamma, np.ones(D)
-    # The loop runs 1000 times per simulated second: every array it writes is preallocated
-    # (a cycle's position is read straight into its row of X, the operator's command into
-    # its row of VO), a replay's interpolation is done in blocks (ReplayPlan), and the
-    # slave is stepped without re-checking what this loop built. Same arithmetic as
-    # merge() and ReplayOperator.command, so the same run to the bit.
+    # The loop runs 1000 times per simulated second, and on 3 values a numpy call costs more
+    # than the arithmetic: the operator's command, its clamp, Eq. 3 and the slave's command
+    # are plain floats; a cycle's position is read straight into its row of X; a replay is
+    # interpolated in blocks (ReplayPlan); the slave is stepped without re-checking what
+    # this loop built. The same operations as merge() and ReplayOperator.command, in the
+    # same order: the same run to the bit (tests/test_simulation.py).
     plan = operator.plan(dt) if replay else None
-    merged, rest = np.empty(D), np.empty(D)
+    g_op, g_ag, g_auto = gamma.tolist(), gamma_rest.tolist(), one.tolist()
     lo, hi = -velocity_limit, velocity_limit
-    v_ag = zero
+    nothing = zero.tolist()
+    v_ag = nothing
     for i in range(n_max):
         t = i * dt
         pos = slave.read_position(X[i])
+        p = pos.tolist()
         force = slave.contact_force
         if switch_at is not None and t >= switch_at and not agent.autonomous:
             agent.set_autonomous(True)
         autonomous = agent is not None and agent.autonomous
-        vo = VO[i]  # stays 0 while autonomous or without an operator
         if operator is not None and not autonomous:
-            if plan is not None:
-                plan.command(i, pos, vo)
-            else:
-                vo[:] = operator.command(t, pos, force)
-            np.minimum(np.maximum(vo, lo, out=vo), hi, out=vo)
-            np.multiply(gamma, vo, out=vo)  # what the operator contributes
+            cmd = plan.command(i, p) if plan is not None else operator.command(t, pos, force).tolist()
+            v_op = [g * min(max(v, lo), hi) for g, v in zip(g_op, cmd, strict=True)]  # what it contributes
+            VO[i] = v_op
+        else:
+            v_op = nothing  # VO's row stays 0
         if agent is not None:
-            v_ag = agent.step(pos, dt)
-            VA[i] = v_ag
+            va = agent.step(pos, dt)
+            VA[i] = va
+            v_ag = va.tolist()
             S[i] = agent.s
             AU[i] = agent.autonomous
-        # Eq. 3 (merge), with gamma checked once above; autonomous: gamma = 0.
-        np.multiply(one if autonomous else gamma_rest, v_ag, out=rest)
-        slave.advance(np.add(vo, rest, out=merged))
+        # Eq. 3 (merge), gamma checked once above; autonomous: gamma = 0.
+        g_rest = g_auto if autonomous else g_ag
+        slave.advance([o + r * a for o, r, a in zip(v_op, g_rest, v_ag, strict=True)])
         FF[i] = force
         n = i + 1
         # When is the run over?

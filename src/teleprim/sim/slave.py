@@ -440,23 +440,25 @@ class MujocoSlave:
         TeleprimError
             If ``velocity`` does not hold 3 numbers.
         """
-        self.advance(self._as_vector(velocity, "velocity"))
+        self.advance(self._as_vector(velocity, "velocity").tolist())
 
-    def advance(self, velocity: np.ndarray) -> None:
-        """:meth:`step` without the argument check, for a loop that hands in a float array of
-        shape (3,) every cycle (the simulated session); the same physics and bookkeeping.
+    def advance(self, velocity: Sequence[float]) -> None:
+        """:meth:`step` without the argument check, for a loop that hands in 3 floats every
+        cycle (the simulated session); the same physics and bookkeeping.
 
         Parameters
         ----------
-        velocity : array of float, shape (3,)
-            Commanded tip velocity, model units/s; non-finite values command 0.
+        velocity : sequence of 3 float
+            Commanded tip velocity, model units/s, order ``dof_names``; non-finite values
+            command 0.
         """
-        # sum() over a list of 3 floats is a scalar test far cheaper than np.isfinite(v).all();
-        # a false alarm (finite values whose sum overflows) only takes the slow path.
-        if not math.isfinite(sum(velocity.tolist())):
-            velocity = np.where(np.isfinite(velocity), velocity, 0.0)
+        # Plain floats: on arrays of 3, each numpy call costs more than the arithmetic.
+        v0, v1, v2 = velocity
+        if not math.isfinite(v0 + v1 + v2):  # a false alarm (an overflowing sum) is harmless
+            v0, v1, v2 = (v if math.isfinite(v) else 0.0 for v in (v0, v1, v2))
+        ctrl = self._ctrl
+        ctrl[0], ctrl[1], ctrl[2] = v0 * _MM, v1 * _MM, v2 * _MM
         data = self.data
-        np.multiply(velocity, _MM, out=self._ctrl)
         mujoco.mj_step(self.model, data)
         # data.contact now holds the contacts found at the start of this step, whose forces
         # acted over it.

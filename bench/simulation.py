@@ -1,0 +1,159 @@
+"""Speed of the simulated session (the 1 kHz cycle), measured as CPU time of this process.
+
+Run: ``python bench/simulation.py [--repeats R]``
+
+A model learned from 4 ``teleprim synth`` demos (seed 0, K from the rule), the fifth demo as
+the operator, the rig's MuJoCo slave at 1 kHz. For each case, every number is the least CPU
+time (``time.process_time``: the machine is shared, wall time measures the others' jobs) of
+``R`` interleaved repeats, all in this run:
+
+- ``run_session``: the session as the library runs it;
+- ``plain loop``: the same session written plainly with the public, checked calls
+  (``operator.command``, ``merge``, ``slave.step``, ``slave.position``, a row of every log
+  array per cycle): the loop as it was before it was made fast; it must give the same run to
+  the bit, which is checked here;
+- ``mj_step``: the physics alone, ``mujoco.mj_step`` replaying the session's own commands
+  (the same contacts), the reference every other time is divided by;
+- ``agent``: the agent alone, a fresh agent stepped through the session's own positions
+  (the same calls the session makes).
+
+``x real time`` is simulated time over CPU time; ``/ mj_step`` is a cycle's CPU time over
+the physics' alone, which the machine's load changes much less.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import mujoco
+import numpy as np
+
+from teleprim import learn
+from teleprim.data.synth import synthesize
+from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge
+from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
+from teleprim.sim.session import TRACKING_THRESHOLD, VELOCITY_LIMIT, run_session
+from teleprim.sim.slave import MujocoSlave
+
+OPTS = {"velocity_limit": VELOCITY_LIMIT, "tracking_threshold": TRACKING_THRESHOLD}
+
+
+def make_agent(model, mode, axes):
+    if mode == "agent-sync":
+        return AgentSynchronized(model, list(axes), **OPTS)
+    if mode == "human-sync":
+        return HumanSynchronized(model, list(axes), **OPTS)
+    return None
+
+
+def plain_loop(model, mode, rig, operator, axes, seed=0, dt=1e-3):
+    """run_session's loop as it was: public checked calls, every log row written per cycle."""
+    names, D = tuple(model.names), len(model.names)
+    replay = isinstance(operator, ReplayOperator)
+    span = operator.duration if replay else model.phase.duration
+    max_time = 3.0 * max(span, model.phase.duration) + 5.0
+    x0 = operator.start if replay else np.array(model.start, float)
+    slave = MujocoSlave(rig, names, x0, dt=dt, velocity_limit=1.2 * VELOCITY_LIMIT)
+    gamma = np.ones(D) if mode == "human-only" else np.isin(names, axes).astype(float)
+    agent = make_agent(model, mode, axes)
+    rng = np.random.default_rng(seed)
+    if isinstance(operator, ReactiveOperator):
+        operator.reset(x0, rng, controls_plane=mode == "human-only", dt=dt)
+    else:
+        operator.reset(x0, rng)
+    if agent is not None:
+        agent.reset(x0)
+    n_max = int(np.ceil(max_time / dt))
+    T, S, FF = np.empty(n_max), np.full(n_max, np.nan), np.empty(n_max)
+    X, VO, VA = np.empty((n_max, D)), np.zeros((n_max, D)), np.zeros((n_max, D))
+    n = 0
+    for i in range(n_max):
+        t = i * dt
+        pos, force = slave.position, slave.contact_force
+        v_op = np.minimum(np.maximum(operator.command(t, pos, force), -VELOCITY_LIMIT), VELOCITY_LIMIT)
+        v_ag = agent.step(pos, dt) if agent is not None else np.zeros(D)
+        slave.step(merge(gamma, v_op, v_ag, validate=False))
+        T[i], X[i], VO[i], VA[i], FF[i] = t, pos, gamma * v_op, v_ag, force
+        if agent is not None:
+            S[i] = agent.s
+        n = i + 1
+        if operator.done(t):
+            break
+    return np.column_stack([T[:n], S[:n], X[:n], VO[:n], VA[:n], FF[:n]])
+
+
+def physics_alone(model, rig, r, dt=1e-3) -> float:
+    """CPU time of mj_step replaying the session's commands; checks it retraces the run."""
+    slave = MujocoSlave(rig, tuple(model.names), r.X[0], dt=dt, velocity_limit=1.2 * VELOCITY_LIMIT)
+    gamma = np.isin(model.names, r.settings["operator_axes"]).astype(float)
+    ctrl = np.ascontiguousarray((r.v_operator + (1.0 - gamma) * r.v_agent) * 1e-3)
+    m, d = slave.model, slave.data
+    qpos = np.empty_like(r.X)
+    c0 = time.process_time()
+    for i in range(ctrl.shape[0]):
+        d.ctrl[:] = ctrl[i]
+        mujoco.mj_step(m, d)
+        qpos[i] = d.qpos
+    cpu = time.process_time() - c0
+    err = float(np.abs(qpos[:-1] * 1e3 - r.X[1:]).max()) if len(r.X) > 1 else 0.0
+    assert err < 1e-9, f"the replayed physics left the run by {err} mm"
+    return cpu
+
+
+def agent_alone(model, mode, axes, r, dt=1e-3) -> float:
+    agent = make_agent(model, mode, axes)
+    if agent is None:
+        return 0.0
+    agent.reset(r.X[0])
+    c0 = time.process_time()
+    for x in r.X:
+        agent.step(x, dt)
+    return time.process_time() - c0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    ds = synthesize(5, seed=0)
+    model = learn(ds.demos[:4], kind="rhythmic")
+    op = ds.demos[4]
+    duration = op.t[-1] - op.t[0]
+    print(f"model: K={model.training['components']}, learned cycle {model.phase.duration:.2f} s; "
+          f"least CPU time of {args.repeats} repeats")
+    cases = [
+        ("agent-sync, y replayed, 20 s trial", "agent-sync", ("y",), lambda: ReplayOperator(op, duration / 20.0)),
+        ("human-sync, y replayed at 1x", "human-sync", ("y",), lambda: ReplayOperator(op, 1.0)),
+        ("human-only, reactive subject", "human-only", ("x", "y", "z"),
+         lambda: ReactiveOperator(ds.rig, model.names, Subject.draw(np.random.default_rng(0)))),
+    ]
+    run_session(model, "agent-sync", ds.rig, ReplayOperator(op, 4.0), ("y",))  # compile, warm up
+    header = (f"{'case':38s} {'steps':>6s} {'run_session':>12s} {'x real':>7s} {'/ mj_step':>9s} "
+              f"{'plain loop':>11s} {'/ mj_step':>9s} {'speed-up':>8s} {'mj_step':>8s} {'agent':>8s} {'rest':>8s}")
+    print(header)
+    for label, mode, axes, make in cases:
+        best = {"new": np.inf, "old": np.inf, "phys": np.inf, "agent": np.inf}
+        for _ in range(args.repeats):
+            c0 = time.process_time()
+            r = run_session(model, mode, ds.rig, make(), axes)
+            best["new"] = min(best["new"], time.process_time() - c0)
+            c0 = time.process_time()
+            old = plain_loop(model, mode, ds.rig, make(), axes)
+            best["old"] = min(best["old"], time.process_time() - c0)
+            best["phys"] = min(best["phys"], physics_alone(model, ds.rig, r))
+            best["agent"] = min(best["agent"], agent_alone(model, mode, axes, r))
+        new = np.column_stack([r.t, r.s, r.X, r.v_operator, r.v_agent, r.force])
+        assert new.tobytes() == old.tobytes(), f"{label}: run_session and the plain loop differ"
+        n = r.t.size
+        us = {k: v / n * 1e6 for k, v in best.items()}
+        rest = us["new"] - us["phys"] - us["agent"]
+        print(f"{label:38s} {n:6d} {us['new']:9.1f} us {r.execution_time / best['new']:6.1f}x "
+              f"{us['new'] / us['phys']:8.2f}x {us['old']:8.1f} us {us['old'] / us['phys']:8.2f}x "
+              f"{best['old'] / best['new']:7.2f}x {us['phys']:5.1f} us {us['agent']:5.1f} us {rest:5.1f} us")
+    print("per cycle: run_session = mj_step + agent + rest (operator, merge, logging, loop); "
+          "the plain loop gives the same run to the bit")
+
+
+if __name__ == "__main__":
+    main()
