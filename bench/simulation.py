@@ -15,7 +15,11 @@ time (``time.process_time``: the machine is shared, wall time measures the other
 - ``mj_step``: the physics alone, ``mujoco.mj_step`` replaying the session's own commands
   (the same contacts), the reference every other time is divided by;
 - ``agent``: the agent alone, a fresh agent stepped through the session's own positions
-  (the same calls the session makes).
+  (the same calls the session makes), with warm caches;
+- ``no agent``: ``run_session`` with the agent replaced by a stand-in that returns the run's
+  recorded commands: the loop's own cost (the cycle minus it is what the agent costs in the
+  loop, where MuJoCo and the loop evict its caches);
+- the agent-synchronized step split into its clock update and forcing terms, each alone.
 
 ``x real time`` is simulated time over CPU time; ``/ mj_step`` is a cycle's CPU time over
 the physics' alone, which the machine's load changes much less.
@@ -31,7 +35,10 @@ import numpy as np
 
 from teleprim import learn
 from teleprim.data.synth import synthesize
+from teleprim.learning.reproduce import ForcingField
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge
+from teleprim.sharing.clock import ClockEstimator
+from teleprim.sim import session
 from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
 from teleprim.sim.session import TRACKING_THRESHOLD, VELOCITY_LIMIT, run_session
 from teleprim.sim.slave import MujocoSlave
@@ -112,6 +119,50 @@ def agent_alone(model, mode, axes, r, dt=1e-3) -> float:
     return time.process_time() - c0
 
 
+def without_agent(model, mode, rig, make, axes, r) -> float:
+    """CPU time of run_session with the agent replaced by a stand-in that returns the run's
+    recorded commands and clock: the loop without the agent's work (same run, checked)."""
+    base = {"agent-sync": session.AgentSynchronized, "human-sync": session.HumanSynchronized}[mode]
+
+    class Recorded(base):
+        def reset(self, position):
+            self._k, self.s = 0, float(r.s[0])
+            return self.s
+
+        def step(self, position, dt):
+            k, self._k = self._k, self._k + 1
+            self.s = float(r.s[k])
+            return r.v_agent[k]
+
+    setattr(session, base.__name__, Recorded)
+    try:
+        c0 = time.process_time()
+        r2 = run_session(model, mode, rig, make(), axes)
+        cpu = time.process_time() - c0
+    finally:
+        setattr(session, base.__name__, base)
+    assert np.array_equal(r2.X, r.X), "the stand-in agent changed the run"
+    return cpu
+
+
+def agent_split(model, r, dt=1e-3) -> tuple[float, float]:
+    """CPU time of the agent-synchronized step's two kernels alone, through the session's
+    positions: the clock (Table 1: ``ClockEstimator.update``) and the forcing terms (GMR of
+    the forcing terms at the position and the clock, the bulk of the compiled motion step)."""
+    clock = ClockEstimator(model, [model.dof_index("y")])
+    clock.start(r.X[0])
+    c0 = time.process_time()
+    for x in r.X:
+        clock.update(x, dt)
+    t_clock = time.process_time() - c0
+    field = ForcingField(model)
+    s = np.mod(r.s, 2 * np.pi).tolist()
+    c0 = time.process_time()
+    for x, si in zip(r.X, s, strict=True):
+        field(x, si)
+    return t_clock, time.process_time() - c0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
@@ -130,10 +181,12 @@ def main() -> None:
     ]
     run_session(model, "agent-sync", ds.rig, ReplayOperator(op, 4.0), ("y",))  # compile, warm up
     header = (f"{'case':38s} {'steps':>6s} {'run_session':>12s} {'x real':>7s} {'/ mj_step':>9s} "
-              f"{'plain loop':>11s} {'/ mj_step':>9s} {'speed-up':>8s} {'mj_step':>8s} {'agent':>8s} {'rest':>8s}")
+              f"{'plain loop':>11s} {'/ mj_step':>9s} {'speed-up':>8s} {'mj_step':>8s} {'agent':>8s} {'rest':>8s} "
+              f"{'no agent':>9s}")
     print(header)
+    split = None
     for label, mode, axes, make in cases:
-        best = {"new": np.inf, "old": np.inf, "phys": np.inf, "agent": np.inf}
+        best = {"new": np.inf, "old": np.inf, "phys": np.inf, "agent": np.inf, "loop": np.inf}
         for _ in range(args.repeats):
             c0 = time.process_time()
             r = run_session(model, mode, ds.rig, make(), axes)
@@ -143,16 +196,29 @@ def main() -> None:
             best["old"] = min(best["old"], time.process_time() - c0)
             best["phys"] = min(best["phys"], physics_alone(model, ds.rig, r))
             best["agent"] = min(best["agent"], agent_alone(model, mode, axes, r))
+            if mode != "human-only":
+                best["loop"] = min(best["loop"], without_agent(model, mode, ds.rig, make, axes, r))
+            if mode == "agent-sync":
+                ck, fc = agent_split(model, r)
+                split = (min(ck, split[0]), min(fc, split[1]), r.t.size, best) if split else (ck, fc, r.t.size, best)
         new = np.column_stack([r.t, r.s, r.X, r.v_operator, r.v_agent, r.force])
         assert new.tobytes() == old.tobytes(), f"{label}: run_session and the plain loop differ"
         n = r.t.size
         us = {k: v / n * 1e6 for k, v in best.items()}
         rest = us["new"] - us["phys"] - us["agent"]
+        loop = f"{us['loop']:6.1f} us" if np.isfinite(us["loop"]) else f"{'—':>9s}"
         print(f"{label:38s} {n:6d} {us['new']:9.1f} us {r.execution_time / best['new']:6.1f}x "
               f"{us['new'] / us['phys']:8.2f}x {us['old']:8.1f} us {us['old'] / us['phys']:8.2f}x "
-              f"{best['old'] / best['new']:7.2f}x {us['phys']:5.1f} us {us['agent']:5.1f} us {rest:5.1f} us")
-    print("per cycle: run_session = mj_step + agent + rest (operator, merge, logging, loop); "
-          "the plain loop gives the same run to the bit")
+              f"{best['old'] / best['new']:7.2f}x {us['phys']:5.1f} us {us['agent']:5.1f} us {rest:5.1f} us {loop}")
+    print("per cycle: run_session = mj_step + agent (alone, warm caches) + rest (operator, merge, logging, "
+          "loop, and what the agent costs more inside the loop); 'no agent': run_session with a stand-in agent "
+          "replaying the run's commands. The plain loop gives the same run to the bit")
+    ck, fc, n, best = split
+    agent = best["agent"] / n * 1e6
+    print(f"agent-sync step alone {agent:.1f} us = clock update {ck / n * 1e6:.1f} us + forcing terms "
+          f"{fc / n * 1e6:.1f} us + the rest of the step {agent - (ck + fc) / n * 1e6:.1f} us "
+          f"(Python around the compiled calls); the agent is {best['agent'] / best['new']:.0%} of the cycle alone, "
+          f"{1 - best['loop'] / best['new']:.0%} counted as the cycle without it")
 
 
 if __name__ == "__main__":
