@@ -130,9 +130,10 @@ class SessionResult:
         }
 
 
-#: Most control steps of one session, checked before it starts. A step costs about 37 us
-#: (a 20 s trial runs in 0.75 s) and its recorded row about 100 bytes for 3 DOFs: 5 million
-#: steps (83 min at 1 kHz) take ~3 min and ~0.5 GB.
+#: Most control steps of one session, checked before it starts. A step cost about 37 us on an
+#: idle 2-core machine before the loop was made fast (12 % less since, measured under a load of
+#: ~15, where it is ~120 us) and its recorded row is about 100 bytes for 3 DOFs: 5 million steps
+#: (83 min at 1 kHz) take ~3 min and ~0.5 GB.
 MAX_SESSION_STEPS = 5_000_000
 #: Shortest control period (s); the slave refuses periods above 10 ms.
 MIN_DT = 1e-5

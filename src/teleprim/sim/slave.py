@@ -42,8 +42,9 @@ The servo controls velocity, not position: a DOF commanded to stand still resist
 contact force only through its velocity gain, so a peg landing on a hole's edge is pushed
 sideways (and may slide into the hole), as a compliant real slave would be.
 
-Speed: a step costs about 3-5 us of ``mj_step`` plus Python overhead, some 7-12 us in all
-with no or one contact (about 20 us with three), i.e. ~100x faster than real time at 1 kHz.
+Speed: ``mj_step`` is the floor of a step (the session's commands replayed through it: 8-9 us
+on the shared 2-core machine at a load of ~15, about 3-5 us idle); :meth:`MujocoSlave.advance`,
+the session's path, adds a few plain-float operations to it (``bench/simulation.py``).
 """
 
 from __future__ import annotations
