@@ -305,12 +305,16 @@ def test_advance_is_step_without_the_check():
     plan += [tuple(rng.normal(0.0, 150.0, 3)) for _ in range(300)]
     plan += [(np.nan, -50.0, np.inf), (1e308, 1e308, -1e308), (0.0, 400.0, -np.inf)] * 20
     out = np.empty(3)
-    for v in plan:
-        a.step(list(v))
-        b.advance(np.array(v, dtype=float))
-        got = b.read_position(out)
-        assert got is out
-        assert np.array_equal(a.position, got) and np.array_equal(a.position, b.position)
-        assert a.contact_force == b.contact_force
+    with np.errstate(over="raise", invalid="raise"):  # as the command line runs it
+        for v in plan:
+            a.step(list(v))
+            b.advance(np.array(v, dtype=float))  # numpy scalars, as well as floats
+            assert np.array_equal(b.position, a.position)
+            a.step(np.array(v))
+            b.advance([float(x) for x in v])  # and the session's plain floats
+            got = b.read_position(out)
+            assert got is out
+            assert np.array_equal(a.position, got) and np.array_equal(a.position, b.position)
+            assert a.contact_force == b.contact_force
     assert a.events == b.events
     assert a.events.collisions >= 1 and a.events.holes_inserted == (0,)

@@ -455,8 +455,9 @@ class MujocoSlave:
         """
         # Plain floats: on arrays of 3, each numpy call costs more than the arithmetic.
         v0, v1, v2 = velocity
-        if not math.isfinite(v0 + v1 + v2):  # a false alarm (an overflowing sum) is harmless
-            v0, v1, v2 = (v if math.isfinite(v) else 0.0 for v in (v0, v1, v2))
+        isfinite = math.isfinite  # per value: a sum could overflow (and numpy scalars warn)
+        if not (isfinite(v0) and isfinite(v1) and isfinite(v2)):
+            v0, v1, v2 = (v if isfinite(v) else 0.0 for v in (v0, v1, v2))
         ctrl = self._ctrl
         ctrl[0], ctrl[1], ctrl[2] = v0 * _MM, v1 * _MM, v2 * _MM
         data = self.data
