@@ -130,9 +130,10 @@ class SessionResult:
         }
 
 
-#: Most control steps of one session, checked before it starts. A step costs about 37 us
-#: (a 20 s trial runs in 0.75 s) and its recorded row about 100 bytes for 3 DOFs: 5 million
-#: steps (83 min at 1 kHz) take ~3 min and ~0.5 GB.
+#: Most control steps of one session, checked before it starts. A step cost about 37 us on an
+#: idle 2-core machine before the loop was made fast (12 % less since, measured under a load of
+#: ~15, where it is ~120 us) and its recorded row is about 100 bytes for 3 DOFs: 5 million steps
+#: (83 min at 1 kHz) take ~3 min and ~0.5 GB.
 MAX_SESSION_STEPS = 5_000_000
 #: Shortest control period (s); the slave refuses periods above 10 ms.
 MIN_DT = 1e-5
@@ -261,7 +262,6 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
     switch_at = None if autonomous_after is None or agent is None else autonomous_after * span
 
     n_max = int(np.ceil(max_time / dt))
-    T = np.empty(n_max)
     S = np.full(n_max, np.nan)
     X = np.empty((n_max, D))
     VO = np.zeros((n_max, D))
@@ -269,35 +269,57 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
     FF = np.empty(n_max)
     AU = np.zeros(n_max, dtype=bool)
     end_phase = s0 + 2 * np.pi if model.kind == "rhythmic" else model.phase.s_end
+    rhythmic = model.kind == "rhythmic"
     n = 0
     zero = np.zeros(D)
     gamma = validate_gamma(gamma, D)
     gamma_rest, one = 1.0 - gamma, np.ones(D)
+    # The loop runs 1000 times per simulated second, and on 3 values a numpy call costs more
+    # than the arithmetic: the operator's command, its clamp, Eq. 3 and the slave's command
+    # are plain floats; a cycle's position is read straight into its row of X; a replay is
+    # interpolated in blocks (ReplayPlan); the slave is stepped without re-checking what
+    # this loop built. The same operations as merge() and ReplayOperator.command, in the
+    # same order: the same run to the bit (tests/test_simulation.py).
+    plan = operator.plan(dt) if replay else None
+    g_op, g_ag, g_auto = gamma.tolist(), gamma_rest.tolist(), one.tolist()
+    lo, hi = -velocity_limit, velocity_limit
+    nothing = zero.tolist()
+    v_ag = nothing
     for i in range(n_max):
         t = i * dt
-        pos = slave.position
+        pos = slave.read_position(X[i])
+        p = pos.tolist()
         force = slave.contact_force
         if switch_at is not None and t >= switch_at and not agent.autonomous:
             agent.set_autonomous(True)
-        v_op = zero
-        if operator is not None and not (agent is not None and agent.autonomous):
-            v_op = np.minimum(np.maximum(operator.command(t, pos, force), -velocity_limit), velocity_limit)
-        v_ag = agent.step(pos, dt) if agent is not None else np.zeros(D)
-        g, g_rest = (zero, one) if (agent is not None and agent.autonomous) else (gamma, gamma_rest)
-        slave.step(g * v_op + g_rest * v_ag)  # Eq. 3 (merge), with gamma checked once above
-        T[i], X[i], VO[i], VA[i], FF[i] = t, pos, g * v_op, v_ag, force  # what each contributes
+        autonomous = agent is not None and agent.autonomous
+        if operator is not None and not autonomous:
+            cmd = plan.command(i, p) if plan is not None else operator.command(t, pos, force).tolist()
+            v_op = [g * min(max(v, lo), hi) for g, v in zip(g_op, cmd, strict=True)]  # what it contributes
+            VO[i] = v_op
+        else:
+            v_op = nothing  # VO's row stays 0
         if agent is not None:
-            S[i], AU[i] = agent.s, agent.autonomous
+            va = agent.step(pos, dt)
+            VA[i] = va
+            v_ag = va.tolist()
+            S[i] = agent.s
+            AU[i] = agent.autonomous
+        # Eq. 3 (merge), gamma checked once above; autonomous: gamma = 0.
+        g_rest = g_auto if autonomous else g_ag
+        slave.advance([o + r * a for o, r, a in zip(v_op, g_rest, v_ag, strict=True)])
+        FF[i] = force
         n = i + 1
         # When is the run over?
-        if agent is not None and agent.autonomous:
-            done = (agent.s >= end_phase) if model.kind == "rhythmic" else (agent.s <= end_phase * 1.0001)
+        if autonomous:  # agent.step never changes the mode
+            done = (agent.s >= end_phase) if rhythmic else (agent.s <= end_phase * 1.0001)
         elif operator is not None:
             done = operator.done(t)
         else:
             done = False
         if done:
             break
+    T = np.arange(n) * dt  # i * dt, as in the loop
     ev = slave.events
     settings = {
         "kind": model.kind, "dt": dt, "seed": int(seed), "operator_axes": list(operator_axes) if mode in ("agent-sync", "human-sync") else
@@ -319,7 +341,7 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
     if isinstance(agent, HumanSynchronized):
         settings["wait_for_operator"] = agent.wait_for_operator
     return SessionResult(
-        names=names, t=T[:n], s=S[:n], X=X[:n], v_operator=VO[:n], v_agent=VA[:n], force=FF[:n],
+        names=names, t=T, s=S[:n], X=X[:n], v_operator=VO[:n], v_agent=VA[:n], force=FF[:n],
         autonomous=AU[:n], mode=mode, events=ev, execution_time=float(T[n - 1] + dt) if n else 0.0,
         learned_rate=abs(float(model.phase.rate(model.phase.start))), settings=settings)
 

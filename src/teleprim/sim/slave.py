@@ -42,8 +42,9 @@ The servo controls velocity, not position: a DOF commanded to stand still resist
 contact force only through its velocity gain, so a peg landing on a hole's edge is pushed
 sideways (and may slide into the hole), as a compliant real slave would be.
 
-Speed: a step costs about 3-5 us of ``mj_step`` plus Python overhead, some 7-12 us in all
-with no or one contact (about 20 us with three), i.e. ~100x faster than real time at 1 kHz.
+Speed: ``mj_step`` is the floor of a step (the session's commands replayed through it: 8-9 us
+on the shared 2-core machine at a load of ~15, about 3-5 us idle); :meth:`MujocoSlave.advance`,
+the session's path, adds a few plain-float operations to it (``bench/simulation.py``).
 """
 
 from __future__ import annotations
@@ -371,6 +372,9 @@ class MujocoSlave:
             _model_xml(rig, names, float(dt), float(force_limit), vmax, float(peg_length))
         )
         self.data = mujoco.MjData(self.model)
+        # The bindings build a new array object on every attribute access; these views of
+        # MjData's buffers stay valid for its lifetime (mj_resetData does not reallocate).
+        self._qpos, self._ctrl = self.data.qpos, self.data.ctrl
         self._iins = names.index(rig.insert_axis)
         self._iplane = [names.index(a) for a in rig.plane_axes]
         # Hole centres in metres as plain floats: a Python loop over a few holes is faster
@@ -437,28 +441,43 @@ class MujocoSlave:
         TeleprimError
             If ``velocity`` does not hold 3 numbers.
         """
-        v = self._as_vector(velocity, "velocity")
-        if not np.isfinite(v).all():
-            v = np.where(np.isfinite(v), v, 0.0)
+        self.advance(self._as_vector(velocity, "velocity").tolist())
+
+    def advance(self, velocity: Sequence[float]) -> None:
+        """:meth:`step` without the argument check, for a loop that hands in 3 floats every
+        cycle (the simulated session); the same physics and bookkeeping.
+
+        Parameters
+        ----------
+        velocity : sequence of 3 float
+            Commanded tip velocity, model units/s, order ``dof_names``; non-finite values
+            command 0.
+        """
+        # Plain floats: on arrays of 3, each numpy call costs more than the arithmetic.
+        v0, v1, v2 = velocity
+        isfinite = math.isfinite  # per value: a sum could overflow (and numpy scalars warn)
+        if not (isfinite(v0) and isfinite(v1) and isfinite(v2)):
+            v0, v1, v2 = (v if isfinite(v) else 0.0 for v in (v0, v1, v2))
+        ctrl = self._ctrl
+        ctrl[0], ctrl[1], ctrl[2] = v0 * _MM, v1 * _MM, v2 * _MM
         data = self.data
-        data.ctrl[:] = v * _MM
         mujoco.mj_step(self.model, data)
         # data.contact now holds the contacts found at the start of this step, whose forces
         # acted over it.
         # contype/conaffinity let only peg-plate pairs collide: any contact is one of those.
-        touching = data.ncon > 0
-        force = self._measure_force() if touching else 0.0
-        self._force = force
         self._n_steps += 1
-        if touching:
+        if data.ncon:
+            force = self._measure_force()
             self._contact_steps += 1
             if self._n_steps - self._last_contact > self._gap_steps + 1:
                 self._collisions += 1
             self._last_contact = self._n_steps
             self._max_force = max(self._max_force, force)
-        q = data.qpos
-        if q[self._iins] <= self._deep_m:  # cheap test first: most steps are above
-            self._check_insertion(q)
+            self._force = force
+        else:
+            self._force = 0.0
+        if self._qpos[self._iins] <= self._deep_m:  # cheap test first: most steps are above
+            self._check_insertion(self._qpos)
 
     def _measure_force(self) -> float:
         """Norm of the summed peg-plate contact forces (world frame), N.
@@ -491,7 +510,12 @@ class MujocoSlave:
     @property
     def position(self) -> np.ndarray:
         """Peg tip position, shape (3,), model units, order ``dof_names``."""
-        return self.data.qpos / _MM
+        return self._qpos / _MM
+
+    def read_position(self, out: np.ndarray) -> np.ndarray:
+        """Write the peg tip position (model units, order ``dof_names``) into ``out``, an
+        array of float of shape (3,), and return it: :attr:`position` without allocating."""
+        return np.divide(self._qpos, _MM, out=out)
 
     @property
     def velocity(self) -> np.ndarray:
