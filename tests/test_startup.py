@@ -83,8 +83,9 @@ import numpy as np
 if sys.argv[1] == "no-cache-folder":  # what numba meets on a read-only install without a home
     import numba.core.caching as caching
     caching.CacheImpl._locator_classes = []
-from teleprim.numerics import compiled_em as ce
+from teleprim.numerics import compiled as c, compiled_em as ce
 print(ce.isotonic_increasing(np.array([3.0, 1.0, 2.0])).tolist(), type(ce.isotonic_increasing._cache).__name__)
+print(type(c.all_far._cache).__name__)  # the 1 kHz kernels compile through the same decorator
 """
 
 
@@ -99,6 +100,6 @@ def test_kernels_cache_where_they_can_and_compile_in_memory_where_they_cannot(tm
     assert out[:3] == ["[2.0,", "2.0,", "2.0]"]
     cached = any(p.suffix == ".nbi" for p in tmp_path.rglob("*"))
     if where == "no-cache-folder":
-        assert out[3] == "NullCache" and not cached
+        assert out[3] == out[4] == "NullCache" and not cached
     else:
-        assert out[3] == "FunctionCache" and cached
+        assert out[3] == out[4] == "FunctionCache" and cached

@@ -15,7 +15,7 @@ arithmetic in loops. Each has a numpy twin that stays the reference (tests compa
 - :func:`phase_filter_step`: :func:`teleprim.sharing.phase_filter.filter_step` (the
   default clock's predict/update over progress and pace).
 
-Compiled on first use and cached on disk (``cache=True``).
+Compiled on first use and cached on disk where numba can (:func:`teleprim.numerics.jit.kernel`).
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from teleprim.numerics.jit import kernel
 
 TWO_PI = 2.0 * math.pi
 
@@ -33,7 +34,7 @@ TWO_PI = 2.0 * math.pi
 GMR_PRUNE = 40.0
 
 
-@njit(cache=True)
+@kernel
 def _nearest(du, circular):  # pragma: no cover
     """``du``, or for angles the difference to the nearest copy (one comparison when
     ``|du| < 3 pi``, as for wrapped inputs and means)."""
@@ -47,7 +48,7 @@ def _nearest(du, circular):  # pragma: no cover
     return du
 
 
-@njit(cache=True)
+@kernel
 def gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_last, mean, var):  # pragma: no cover
     """GMR of one output given ``I`` inputs, per stack entry, for ``P`` input rows.
 
@@ -134,7 +135,7 @@ def gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_l
             var[p, d] = max(second / wsum - m * m, 0.0)
 
 
-@njit(cache=True)
+@kernel
 def _all_components(D, K):  # pragma: no cover
     """Index lists that keep every one of K components for each of D DOFs (no pruning)."""
     all_k = np.empty((D, K), dtype=np.int64)
@@ -144,7 +145,7 @@ def _all_components(D, K):  # pragma: no cover
     return all_k, np.full(D, K, dtype=np.int64)
 
 
-@njit(cache=True)
+@kernel
 def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular):  # pragma: no cover
     """The kept components' log-likelihood at window position ``u``, summed over DOFs."""
     total = 0.0
@@ -164,7 +165,7 @@ def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular):  # pragma: no
     return total
 
 
-@njit(cache=True)
+@kernel
 def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circular, s0, step,
                   lookback, n_ahead, forward, prior_sd, prune, coarse_nats, log_extra):  # pragma: no cover
     """Best sample of the clock window, by the coarse-to-fine search of ``argmax_window``.
@@ -297,7 +298,7 @@ def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circu
     return best_i, f_best, f_zero
 
 
-@njit(cache=True)
+@kernel
 def forcing_point(x_model, s, env, frc, band, sign, slope_lo, slope_hi, feedback, out):  # pragma: no cover
     """:class:`teleprim.learning.reproduce.ForcingField` in one call.
 
@@ -336,7 +337,7 @@ def forcing_point(x_model, s, env, frc, band, sign, slope_lo, slope_hi, feedback
         out[d] = F[1, d] + sign[d] * slope * dx
 
 
-@njit(cache=True)
+@kernel
 def grid_log_likelihood(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circular, s_grid,
                         prune, out):  # pragma: no cover
     """``sum_d log p(x_d, s)`` at every phase of ``s_grid`` (start-clock inference).
@@ -412,7 +413,7 @@ def grid_log_likelihood(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s,
         out[g] = total_at(s_grid[g], keep, n_keep)
 
 
-@njit(cache=True)
+@kernel
 def all_far(x_op, mu_x, var_x, threshold2):  # pragma: no cover
     """True when every DOF ``d`` has ``(x_d - mu_dk)^2 / var_dk > threshold2`` for every ``k``."""
     D, K = mu_x.shape
@@ -424,7 +425,7 @@ def all_far(x_op, mu_x, var_x, threshold2):  # pragma: no cover
     return True
 
 
-@njit(cache=True)
+@kernel
 def agent_motion(x, v, position, driven, s, frame_goal, frame_scale, frame_amp, model_goal, env, frc,
                  band, sign, slope_lo, slope_hi, feedback, phi, inv_ab, tau, gain, limit, cmd):  # pragma: no cover
     """One motion step of an agent: forcing terms at the clock, Eq. 1 over ``dt``, command.
@@ -475,7 +476,7 @@ def agent_motion(x, v, position, driven, s, frame_goal, frame_scale, frame_amp, 
     return lead_max
 
 
-@njit(cache=True)
+@kernel
 def _shift_col(b, j, bins, circular, out):  # pragma: no cover
     """Column ``j`` of ``b`` moved ``bins`` (>= 0) along axis 0 into ``out[:, j]``
     (:func:`teleprim.sharing.phase_filter._shift`)."""
@@ -496,7 +497,7 @@ def _shift_col(b, j, bins, circular, out):  # pragma: no cover
                 out[t if t < G else G - 1, j] += w * b[g, j]
 
 
-@njit(cache=True)
+@kernel
 def phase_filter_step(belief, shifts, diffusion, switch, pause_in, pause_out, resume, circular, x_op, v_op,
                       use_velocity, use_evidence, mean, var, slope, paces, duration, pos_noise2, vel_floor2,
                       vel_rel2, nu, weight, out):  # pragma: no cover

@@ -17,7 +17,7 @@ Compiled on first use and cached on disk (``cache=True``): next to this file whe
 is writable (an editable install, a virtualenv the user owns), else in numba's user-wide cache
 (``~/.cache/numba``), or under ``NUMBA_CACHE_DIR`` when that is set. Where none is writable
 (a read-only installation run by a user without a home), the kernels are compiled in memory
-on every run instead of failing at import (:func:`_kernel`).
+on every run instead of failing at import (:func:`teleprim.numerics.jit.kernel`).
 """
 
 from __future__ import annotations
@@ -25,27 +25,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from teleprim.numerics.jit import kernel
 
 TWO_PI = 2.0 * math.pi
 _LOG_2PI = math.log(TWO_PI)
 
 
-def _kernel(fn):
-    """``numba.njit(cache=True)``, or uncached where numba finds no writable cache folder.
-
-    Numba picks the cache folder when the decorator runs, and raises ``RuntimeError`` then if
-    there is none; a slower first call is better than a package that cannot be imported.
-    """
-    try:
-        return njit(cache=True)(fn)
-    except RuntimeError as exc:
-        if "cannot cache" not in str(exc):
-            raise
-        return njit(fn)
-
-
-@_kernel
+@kernel
 def _wrap(a):  # pragma: no cover
     # The same rounding as numerics.gmm.wrap_angle (a - 2 pi round(a / 2 pi)); inside
     # [-pi, pi] that rounding gives 0 (ties to even), so most calls skip it.
@@ -54,7 +41,7 @@ def _wrap(a):  # pragma: no cover
     return a - TWO_PI * np.round(a / TWO_PI)
 
 
-@_kernel
+@kernel
 def _exact(x, mean, prec, circ, diff, log_peak):  # pragma: no cover
     """``log_peak - maha / 2`` of one sample under one component (``prec`` upper triangular)."""
     d = x.shape[0]
@@ -70,7 +57,7 @@ def _exact(x, mean, prec, circ, diff, log_peak):  # pragma: no cover
     return log_peak - 0.5 * maha
 
 
-@_kernel
+@kernel
 def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  # pragma: no cover
     """Responsibilities and log-likelihoods, skipping pairs that provably do not matter.
 
@@ -172,7 +159,7 @@ def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  
     return resp, log_lik
 
 
-@_kernel
+@kernel
 def mstep_moments(X, w, circ):  # pragma: no cover
     """Weights, means and covariances of a full-covariance GMM from responsibilities.
 
@@ -255,7 +242,7 @@ def mstep_moments(X, w, circ):  # pragma: no cover
     return nk, means, covs
 
 
-@_kernel
+@kernel
 def monotone_path(log_score, anchored):  # pragma: no cover
     """Grid index per sample of the non-decreasing path of highest total score.
 
@@ -309,7 +296,7 @@ def monotone_path(log_score, anchored):  # pragma: no cover
     return path
 
 
-@_kernel
+@kernel
 def phase_update(O, s, resp, mean_in, mean_out, gain, var, circular):  # pragma: no cover
     """The precision-weighted GMR update of each sample's phase, over its live components.
 
@@ -359,7 +346,7 @@ def phase_update(O, s, resp, mean_in, mean_out, gain, var, circular):  # pragma:
     return out
 
 
-@_kernel
+@kernel
 def isotonic_increasing(y):  # pragma: no cover
     """Least-squares non-decreasing fit of ``y`` (pool adjacent violators, unit weights).
 
