@@ -498,6 +498,18 @@ def _shift_col(b, j, bins, circular, out):  # pragma: no cover
 
 
 @kernel
+def _normalise(out):  # pragma: no cover
+    """Scale a 2-D belief in place to sum to one."""
+    total = 0.0
+    for g in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            total += out[g, j]
+    for g in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[g, j] /= total
+
+
+@kernel
 def phase_filter_step(belief, shifts, diffusion, switch, pause_in, pause_out, resume, circular, x_op, v_op,
                       use_velocity, use_evidence, mean, var, slope, paces, duration, pos_noise2, vel_floor2,
                       vel_rel2, nu, weight, out):  # pragma: no cover
@@ -539,13 +551,7 @@ def phase_filter_step(belief, shifts, diffusion, switch, pause_in, pause_out, re
             out[g, j] = acc + pause_out * moved[g, 0] * resume[j]
         out[g, 0] = (1.0 - pause_out) * moved[g, 0] + pause_in * run_total
     if not use_evidence:
-        total = 0.0
-        for g in range(G):
-            for j in range(R):
-                total += out[g, j]
-        for g in range(G):
-            for j in range(R):
-                out[g, j] /= total
+        _normalise(out)
         return
     c = -0.5 * (nu + 1.0)
     ev = np.empty((G, R))
@@ -578,10 +584,4 @@ def phase_filter_step(belief, shifts, diffusion, switch, pause_in, pause_out, re
             for j in range(R):
                 out[g, j] = ev[g, j] / total
         return
-    total = 0.0  # the evidence would empty the belief: keep the prediction
-    for g in range(G):
-        for j in range(R):
-            total += out[g, j]
-    for g in range(G):
-        for j in range(R):
-            out[g, j] /= total
+    _normalise(out)  # the evidence would empty the belief: keep the prediction
