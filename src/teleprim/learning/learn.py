@@ -185,8 +185,10 @@ def learn(
     retimed : bool, optional
         EM only. Once the EM has estimated the phases, re-time every demo onto the
         reference's clock, compute its forcing terms again in that time
-        (:func:`teleprim.learning.features.retime`) and refit the GMM to them with every
-        phase known, starting from the EM's GMM. The alignment (the estimated phases) is
+        (:func:`teleprim.learning.features.retime`) and fit the final GMM to them with every
+        phase known (``encoding``; with ``"em"``, starting from the EM's GMM for rhythmic
+        movements and from segments of the reference for discrete ones, whose re-timed clock
+        differs from the EM's). The alignment (the estimated phases) is
         the EM's; only the encoding changes, so that forcing terms carry the demos' shapes
         rather than their local speeds. Discrete movements are re-timed onto the demos'
         median pace (:func:`teleprim.learning.features.common_clock`, recorded as
@@ -298,7 +300,7 @@ def learn(
         else:
             encoding = "em"  # the asynchronous EM's own GMM
     else:
-        # The baselines: DTW pre-alignment, then EM with every phase known.
+        # The baselines: DTW pre-alignment, then the same final encoding with every phase known.
         if method == "dtw-gmr":
             data, dims, aligned_on = list(training.positions), slice(D, 2 * D), "DTW on positions"
         else:
