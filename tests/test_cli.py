@@ -278,6 +278,22 @@ def test_discrete_model(reaching):
     assert reaching.loaded.names == ("a", "b")
 
 
+def test_learn_encoding_option(capsys, reaching, learned, tmp_path):
+    # Discrete: tiled by default, --encoding em refits by EM; the two models differ.
+    assert reaching.loaded.training["encoding"] == "tiled"
+    out = tmp_path / "em.json"
+    assert call("learn", *reaching.demos, "--kind", "discrete", "--samples", "200", "--components", "10",
+                "--encoding", "em", "-q", "-o", out) == 0
+    em = teleprim.load_model(out)
+    assert em.training["encoding"] == "em"
+    assert not np.allclose(em.gmm.means, reaching.loaded.gmm.means)
+    # Rhythmic: tiled is refused in one line, and nothing is written.
+    bad = tmp_path / "bad.json"
+    code, _, err = run(capsys, "learn", *learned.demos, *FAST, "--encoding", "tiled", "-q", "-o", bad)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "encoding" in err
+    assert not bad.exists()
+
+
 def test_discrete_phases(reaching):
     table = check_phases_table(reaching.phases, reaching.demos, "discrete", reaching.reference)
     ref_rows = table[table[:, 0] == reaching.reference]

@@ -120,10 +120,13 @@ class _Progress:
 @click.option("--retime/--no-retime", default=None,
               help="EM: refit the GMM to the demos re-timed by the estimated phases, their forcing terms "
                    "computed in the reference's time (default: on with --alignment sequence).")
+@click.option("--encoding", type=click.Choice(["tiled", "em"]), default=None,
+              help="The final GMM once every phase is known: tiled (components tile the phase, each "
+                   "holding every demo; default for discrete) or em (the only choice for rhythmic).")
 @click.option("--phases", type=PATH, default=None, help="Also write every sample's estimated phase (CSV).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress display.")
-def learn(demos, output, kind, method, components, seed, samples, reference, alignment, retime, phases,
-          quiet) -> None:
+def learn(demos, output, kind, method, components, seed, samples, reference, alignment, retime, encoding,
+          phases, quiet) -> None:
     """Learn a motion primitive from demonstrations."""
     from teleprim.data.demos import load_demos
     from teleprim.learning.learn import MAX_COMPONENTS, MAX_ITER, MAX_SAMPLES
@@ -138,7 +141,7 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
     with _Progress(not quiet, MAX_ITER) as progress:
         model = learn_model(loaded, kind=kind, method=method, components=components, seed=seed,
                             n_samples=samples, reference=reference, alignment=alignment,
-                            retimed=retime, progress=progress)
+                            retimed=retime, encoding=encoding, progress=progress)
     from teleprim import io as tio
 
     outputs = [(output, model.to_json())]
