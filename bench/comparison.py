@@ -40,7 +40,7 @@ from teleprim.evaluation.compare import (
 from teleprim.learning.baselines import dtw_align, fit_aligned_gmm
 from teleprim.learning.features import prepare, retime
 from teleprim.learning.learn import regularization
-from teleprim.sim.rig import evaluate_path
+from teleprim.task.rig import evaluate_path
 
 METHODS = ("em", "em-own-time", "dtw-gmr", "dtw-dmp", "dtw-retimed")
 BASELINES = ("dtw-gmr", "dtw-dmp")

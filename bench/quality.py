@@ -15,9 +15,10 @@ import time
 import numpy as np
 
 from teleprim import learn
-from teleprim.data.synth import alignment_error, synthesize
+from teleprim.data.synth import synthesize
+from teleprim.evaluation.metrics import alignment_error
 from teleprim.learning.phases import demo_progress
-from teleprim.sim.rig import evaluate_path
+from teleprim.task.rig import evaluate_path
 
 VARIANTS = {
     "sequence": {},

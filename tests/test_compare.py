@@ -28,7 +28,7 @@ from teleprim.evaluation.compare import (
     to_json_dict,
 )
 from teleprim.report.plots import plot_log_likelihood, plot_phases, plot_reproductions
-from teleprim.sim.rig import Rig
+from teleprim.task.rig import Rig
 
 METHODS = ("em", "dtw-gmr", "dtw-dmp")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

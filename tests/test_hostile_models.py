@@ -29,8 +29,8 @@ from teleprim.learning.model import Primitive, load_model
 from teleprim.learning.reproduce import MAX_ROLLOUT_STEPS
 from teleprim.numerics.gmm import MAX_COMPONENTS
 from teleprim.sim.operators import ReplayOperator
-from teleprim.sim.rig import Rig
 from teleprim.sim.session import MAX_SESSION_STEPS, run_session
+from teleprim.task.rig import Rig
 
 # --- fixtures ------------------------------------------------------------------------------
 

@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 from teleprim import learn
-from teleprim.data.synth import alignment_error, synthesize, time_normalised_mean
+from teleprim.data.synth import synthesize, time_normalised_mean
+from teleprim.evaluation.metrics import alignment_error
 from teleprim.learning.async_em import initial_alignment, monotone_path
 from teleprim.learning.phases import demo_progress
-from teleprim.sim.rig import evaluate_path
+from teleprim.task.rig import evaluate_path
 
 SEEDS = [0, 1, 2, 3, 4]
 

@@ -11,7 +11,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from teleprim.errors import TeleprimError
-from teleprim.sim.rig import PathReport, Rig, evaluate_path
+from teleprim.task.rig import PathReport, Rig, evaluate_path
 
 HOLES = [[-40.0, -30.0], [40.0, -30.0], [40.0, 30.0], [-40.0, 30.0]]
 GOOD = {

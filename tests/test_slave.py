@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from teleprim.errors import TeleprimError
-from teleprim.sim.rig import Rig
 from teleprim.sim.slave import N_WALL_SIDES, MujocoSlave, plate_boxes
+from teleprim.task.rig import Rig
 
 HOLES = [[-40.0, -30.0], [40.0, -30.0], [40.0, 30.0], [-40.0, 30.0]]
 RIG = Rig(holes=HOLES)

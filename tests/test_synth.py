@@ -6,8 +6,6 @@ import functools
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from teleprim.data.demos import load_demo
 from teleprim.data.synth import (
@@ -18,11 +16,10 @@ from teleprim.data.synth import (
     segments,
     synthesize,
     time_normalised_mean,
-    true_phase_interval,
     write_dataset,
 )
 from teleprim.errors import TeleprimError
-from teleprim.sim.rig import Rig, evaluate_path
+from teleprim.task.rig import Rig, evaluate_path
 
 
 @functools.cache
@@ -204,56 +201,3 @@ def test_write_dataset_refuses_a_file_as_outdir(tmp_path):
     (tmp_path / "f").write_text("")
     with pytest.raises(TeleprimError):
         write_dataset(synthesize(1, 0), tmp_path / "f")
-
-
-def test_true_phase_interval_constructed():
-    # The reference (7 samples, normalised time k/6) hesitates at progress 0.5 for k = 2..4.
-    ref = np.array([0.0, 0.25, 0.5, 0.5, 0.5, 0.75, 1.0])
-    other = np.array([0.0, 0.125, 0.5, 0.625, 1.0])
-    lo, hi = true_phase_interval(ref, other)
-    np.testing.assert_allclose(lo, [0.0, 1 / 12, 2 / 6, 4.5 / 6, 1.0])
-    np.testing.assert_allclose(hi, [0.0, 1 / 12, 4 / 6, 4.5 / 6, 1.0])
-    # A tolerance widens every interval.
-    lo2, hi2 = true_phase_interval(ref, np.array([0.625]), atol=0.125)
-    np.testing.assert_allclose([lo2[0], hi2[0]], [2 / 6, 5 / 6])
-    # Out of range progress maps to the ends.
-    lo3, hi3 = true_phase_interval(np.array([0.2, 0.8]), np.array([0.0, 1.0]))
-    np.testing.assert_allclose(lo3, [0, 1]) and np.testing.assert_allclose(hi3, [0, 1])
-    with pytest.raises(TeleprimError):
-        true_phase_interval(np.array([0.0, 0.5, 0.4]), other)
-
-
-@settings(max_examples=50, deadline=None)
-@given(
-    steps=st.lists(
-        st.one_of(st.just(0.0), st.floats(1e-3, 1.0)), min_size=2, max_size=40
-    ),
-    data_=st.data(),
-)
-def test_true_phase_interval_inverts_the_reference(steps, data_):
-    ref = np.concatenate([[0.0], np.cumsum(steps)])
-    ref /= ref[-1] if ref[-1] > 0 else 1.0
-    p = np.array(data_.draw(st.lists(st.floats(0, 1), min_size=1, max_size=20)))
-    p = np.clip(p, ref[0], ref[-1])
-    lo, hi = true_phase_interval(ref, p)
-    s = np.linspace(0, 1, ref.size)
-    assert np.all(lo <= hi + 1e-12)
-    if ref[-1] > 0:
-        # The reference's progress at both interval ends is p.
-        np.testing.assert_allclose(np.interp(lo, s, ref), p, atol=1e-9)
-        np.testing.assert_allclose(np.interp(hi, s, ref), p, atol=1e-9)
-    # A reference sample maps to an interval holding its own normalised time.
-    lo_r, hi_r = true_phase_interval(ref, ref)
-    assert np.all((lo_r <= s + 1e-12) & (s <= hi_r + 1e-12))
-
-
-def test_true_phase_interval_on_synthetic_demos():
-    ds = data(0)
-    ref, other = ds.progress[0], ds.progress[1]
-    lo, hi = true_phase_interval(ref, other)
-    assert lo.shape == hi.shape == other.shape
-    assert np.all(np.diff(lo) >= -1e-12) and np.all(np.diff(hi) >= -1e-12)
-    # The naive linear alignment is far from the truth somewhere: the demos are asynchronous.
-    naive = np.linspace(0, 1, other.size)
-    err = np.maximum(lo - naive, 0) + np.maximum(naive - hi, 0)
-    assert err.max() > 0.05

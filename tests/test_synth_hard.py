@@ -24,7 +24,7 @@ from teleprim.data.synth_hard import (
 )
 from teleprim.errors import TeleprimError
 from teleprim.evaluation.compare import demo_mean_path
-from teleprim.sim.rig import evaluate_path
+from teleprim.task.rig import evaluate_path
 
 SEEDS = range(4)
 

@@ -265,7 +265,7 @@ def compare(demos, outdir, kind, rig_path, truth_dir, components, seed, quiet) -
     loaded = load_demos(demos)
     rig = None
     if rig_path is not None:
-        from teleprim.sim.rig import Rig
+        from teleprim.task.rig import Rig
 
         rig = Rig.load(rig_path)
     truth = None
@@ -288,7 +288,7 @@ def _simulation_inputs(model_path: Path, rig_path: Path | None, operator_axes: s
     """The model, the rig (default: ``teleprim synth``'s) and the operator's axes, checked
     against each other: the simulated slave moves the rig's three axes."""
     from teleprim.learning.model import load_model
-    from teleprim.sim.rig import Rig
+    from teleprim.task.rig import Rig
 
     model = load_model(model_path)
     axes = tuple(a.strip() for a in operator_axes.split(",") if a.strip())

@@ -65,7 +65,7 @@ from teleprim.data.synth import (
     synth_rig,
 )
 from teleprim.errors import TeleprimError
-from teleprim.sim.rig import evaluate_path
+from teleprim.task.rig import evaluate_path
 
 #: Probability, per hole, that the first descent lands beside the hole.
 P_MISS = 0.3
@@ -287,7 +287,7 @@ def synthesize_hard(n_demos: int = 4, seed: int = 0, rate: float = 100.0) -> Har
     HardDataset
         Every demo inserts all four holes in order; its only plate contacts are its missed
         attempts, one contact episode each (checked with
-        :func:`teleprim.sim.rig.evaluate_path`; a demo that fails is redrawn).
+        :func:`teleprim.task.rig.evaluate_path`; a demo that fails is redrawn).
 
     Raises
     ------

@@ -4,12 +4,12 @@ Every method learns from the same demonstrations with the same number of GMM com
 (the EM's default rule, :func:`teleprim.learning.learn.default_components`, unless K is
 given), is reproduced autonomously from the reference demo's start, and is scored on:
 
-- task success with a rig (:func:`teleprim.sim.rig.evaluate_path`): holes inserted, their
+- task success with a rig (:func:`teleprim.task.rig.evaluate_path`): holes inserted, their
   order, holes missed, collision episodes;
 - with ground truth (:func:`teleprim.data.synth.load_truth`): the reproduced path's distance
   to the true nominal path (:func:`path_error`), its distance to the demos' own mean path
   (:func:`demo_mean_path`), and the estimated alignment of the demos against the true one
-  (:func:`teleprim.data.synth.alignment_error`, a fraction of a cycle);
+  (:func:`teleprim.evaluation.metrics.alignment_error`, a fraction of a cycle);
 - cost: fit time, EM iterations.
 """
 
@@ -25,12 +25,13 @@ from scipy.spatial import cKDTree
 
 from teleprim import io as tio
 from teleprim.data.demos import Demo, check_same_dofs
-from teleprim.data.synth import Truth, alignment_error
+from teleprim.data.synth import Truth
 from teleprim.errors import TeleprimError
+from teleprim.evaluation.metrics import alignment_error
 from teleprim.learning.model import METHODS, Primitive
 from teleprim.learning.reproduce import Rollout
 from teleprim.numerics.series import at_progress
-from teleprim.sim.rig import PathReport, Rig, evaluate_path
+from teleprim.task.rig import PathReport, Rig, evaluate_path
 
 #: Names of the nominal path's position columns in a :class:`~teleprim.data.synth.Truth`.
 NOMINAL_DOFS = ("x", "y", "z")

@@ -45,7 +45,6 @@ from teleprim.evaluation.statistics import CI_LEVEL, describe, paired_test
 from teleprim.io import json_ready
 from teleprim.learning.model import Primitive
 from teleprim.sim.operators import ReactiveOperator, Subject
-from teleprim.sim.rig import Rig
 from teleprim.sim.session import (
     MAX_SESSION_STEPS,
     MODES,
@@ -53,6 +52,7 @@ from teleprim.sim.session import (
     check_operator_axes,
     run_session,
 )
+from teleprim.task.rig import Rig
 
 STUDY_MODES = ("human-only", "human-sync", "agent-sync")
 #: Largest study the command line accepts: a trial is about a second of computation per mode.

@@ -332,7 +332,7 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
     kinds: set[str] = {"rhythmic"}
     if files:
         from teleprim.learning.model import load_model
-        from teleprim.sim.rig import Rig
+        from teleprim.task.rig import Rig
 
         if len(set(data["models"])) != len(data["models"]):
             refuse("data.models", "repeats a file")
@@ -511,7 +511,7 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
         from teleprim.data.demos import Demo
         from teleprim.data.synth import synth_rig
         from teleprim.learning.model import Primitive
-        from teleprim.sim.rig import Rig
+        from teleprim.task.rig import Rig
 
         cell = task["cell"]
         measures: dict[str, Any] = {}
@@ -646,7 +646,7 @@ def run_sweep(sweep: Sweep, outdir: str | Path, backend: str = "processes", work
     base = sweep.path.parent
     if sweep.data["source"] == "files":
         from teleprim.sim.operators import load_operator
-        from teleprim.sim.rig import Rig
+        from teleprim.task.rig import Rig
 
         for m in sweep.data["models"]:
             files[m] = read_text(base / m, "model")

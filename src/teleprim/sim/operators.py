@@ -25,7 +25,7 @@ import numpy as np
 
 from teleprim.data.demos import Demo
 from teleprim.errors import TeleprimError
-from teleprim.sim.rig import Rig
+from teleprim.task.rig import Rig
 
 #: Gain (1/s) of the replay operator's correction toward the recorded position.
 REPLAY_GAIN = 20.0

@@ -35,8 +35,8 @@ from teleprim.sharing.agents import (
     validate_gamma,
 )
 from teleprim.sim.operators import ReactiveOperator, ReplayOperator
-from teleprim.sim.rig import Rig
 from teleprim.sim.slave import MujocoSlave
+from teleprim.task.rig import Rig
 
 MODES = ("agent-sync", "human-sync", "autonomous", "human-only")
 #: Default bound on commanded speeds (model units/s); the slave's own limit is a bit higher.

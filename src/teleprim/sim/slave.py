@@ -59,7 +59,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from teleprim.errors import TeleprimError
-from teleprim.sim.rig import Rig
+from teleprim.task.rig import Rig
 
 #: Sides of the polygon approximating each round hole (inscribed radius = hole radius).
 N_WALL_SIDES = 16
