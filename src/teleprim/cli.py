@@ -544,7 +544,8 @@ def demo(outdir, seed, subjects, trials, workers) -> None:
     """The whole paper on synthetic data: learning, the Fig. 4 comparison, shared teleoperation
     (Fig. 9), a simulated study (Figs. 10-11), and OUTDIR/report.html."""
     from teleprim import io as tio
-    from teleprim.evaluation.demo import demo_files, run_demo
+    from teleprim.evaluation.demo import run_demo
+    from teleprim.report.demo import demo_files
 
     _check_study_options(subjects, trials, workers)
     _plan(folders=[outdir])
