@@ -112,6 +112,29 @@ def cycles(graph: Mapping[str, Iterable[str]]) -> list[list[str]]:
     return sorted(g for g in groups if len(g) > 1)
 
 
+def shortest_cycle(graph: Mapping[str, Iterable[str]], group: Iterable[str]) -> list[str]:
+    """A shortest closed walk through the first unit of ``group`` (breadth-first, in sorted
+    order), e.g. ``["data", "sim", "data"]``."""
+    group = sorted(group)
+    start = group[0]
+    parent: dict[str, str] = {}
+    frontier = [start]
+    while frontier:
+        nxt = []
+        for a in frontier:
+            for b in sorted(set(graph[a]) & set(group)):
+                if b == start:
+                    path = [a]
+                    while path[-1] != start:
+                        path.append(parent[path[-1]])
+                    return [*reversed(path), start]
+                if b not in parent:
+                    parent[b] = a
+                    nxt.append(b)
+        frontier = nxt
+    raise ValueError(f"{group} is not a cycle")
+
+
 def witnesses(edges: Mapping[str, Iterable[str]], group: Iterable[str]) -> list[str]:
     """The module-level imports that make up a cycle between the units of ``group``."""
     group = set(group)
@@ -133,7 +156,9 @@ def layer_violations(graph: Mapping[str, Iterable[str]], layers=LAYERS) -> list[
 
 
 def _report(edges, found) -> str:
-    return "; ".join(f"cycle {' <-> '.join(g)} via {', '.join(witnesses(edges, g))}" for g in found)
+    graph = unit_graph(edges)
+    return "; ".join(f"cycle {' <-> '.join(g)} (e.g. {' -> '.join(shortest_cycle(graph, g))}) via "
+                     f"{', '.join(witnesses(edges, g))}" for g in found)
 
 
 def test_no_cycle_between_subpackages():
@@ -191,7 +216,8 @@ def test_checker_reports_a_deliberate_cycle(tmp_path):
     found = cycles(graph)
     assert found == [["a", "b", "c"]]
     message = _report(edges, found)
-    assert "a <-> b <-> c" in message and "pkg.b.y -> pkg.c.z" in message
+    assert "a <-> b <-> c" in message and "(e.g. a -> b -> c -> a)" in message
+    assert "pkg.b.y -> pkg.c.z" in message
     assert "pkg.c.z -> pkg.d.w" not in message  # d is outside the cycle
     with pytest.raises(AssertionError, match="cycle a <-> b <-> c"):
         assert not found, message
@@ -203,6 +229,9 @@ def test_checker_reports_a_deliberate_cycle(tmp_path):
     assert layer_violations(graph, layers) == ["a -> b: imports upward"]
 
 
-def test_two_unit_cycle_and_self_loops():
-    assert cycles({"x": {"y"}, "y": {"x"}, "z": {"z"}}) == [["x", "y"]]
+def test_cycles_and_self_loops():
+    graph = {"x": {"y"}, "y": {"x", "w"}, "w": {"v"}, "v": {"x"}, "z": {"z"}}
+    assert cycles(graph) == [["v", "w", "x", "y"]]
+    assert shortest_cycle(graph, ["v", "w", "x", "y"]) == ["v", "x", "y", "w", "v"]
+    assert shortest_cycle({"x": {"y"}, "y": {"x"}}, ["x", "y"]) == ["x", "y", "x"]
     assert cycles({"x": set()}) == []
