@@ -268,7 +268,7 @@ def compare(demos, outdir, kind, rig_path, truth_dir, components, seed, quiet) -
     loaded = load_demos(demos)
     rig = None
     if rig_path is not None:
-        from teleprim.sim.rig import Rig
+        from teleprim.task.rig import Rig
 
         rig = Rig.load(rig_path)
     truth = None
@@ -291,7 +291,7 @@ def _simulation_inputs(model_path: Path, rig_path: Path | None, operator_axes: s
     """The model, the rig (default: ``teleprim synth``'s) and the operator's axes, checked
     against each other: the simulated slave moves the rig's three axes."""
     from teleprim.learning.model import load_model
-    from teleprim.sim.rig import Rig
+    from teleprim.task.rig import Rig
 
     model = load_model(model_path)
     axes = tuple(a.strip() for a in operator_axes.split(",") if a.strip())
@@ -547,7 +547,8 @@ def demo(outdir, seed, subjects, trials, workers) -> None:
     """The whole paper on synthetic data: learning, the Fig. 4 comparison, shared teleoperation
     (Fig. 9), a simulated study (Figs. 10-11), and OUTDIR/report.html."""
     from teleprim import io as tio
-    from teleprim.evaluation.demo import demo_files, run_demo
+    from teleprim.evaluation.demo import run_demo
+    from teleprim.report.demo import demo_files
 
     _check_study_options(subjects, trials, workers)
     _plan(folders=[outdir])
