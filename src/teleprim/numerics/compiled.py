@@ -9,6 +9,8 @@ arithmetic in loops. Each has a numpy twin that stays the reference (tests compa
 - :func:`gmr_point`: :meth:`teleprim.numerics.stacked.StackedRegressor.predict_point` for
   one output dimension; :func:`forcing_point`: :class:`teleprim.learning.reproduce.ForcingField`;
 - :func:`agent_motion`: the motion part of a control step (``_Agent._motion``);
+  :func:`agent_step`: that and the operator-axis update before it, in one call;
+  :func:`operator_lags`: ``HumanSynchronized.operator_lags`` (its GMR and its test);
 - :func:`window_argmax`: :meth:`teleprim.sharing.clock.PhaseLikelihood.argmax_window`;
 - :func:`grid_log_likelihood`: :meth:`teleprim.sharing.clock.PhaseLikelihood.log_likelihood`
   near its maximum (start-clock inference); :func:`all_far`: the clock's "outside" test;
@@ -474,6 +476,66 @@ def agent_motion(x, v, position, driven, s, frame_goal, frame_scale, frame_amp, 
         if math.isfinite(lead):
             lead_max = max(lead_max, abs(lead))
     return lead_max
+
+
+@kernel
+def agent_step(x, v, last, position, follow, dt_tau, driven, s, frame_goal, frame_scale, frame_amp, model_goal,
+               env, frc, band, sign, slope_lo, slope_hi, feedback, phi, inv_ab, tau, gain, limit,
+               cmd):  # pragma: no cover
+    """A control step's state update and motion in one call (``_Agent.step`` between its checks
+    and its clock).
+
+    First the operator's axes (``follow``; all False when autonomous): ``v = (position -
+    last) / dt_tau``, ``x = position`` there, as the numpy step's masked assignments; then
+    ``last`` receives ``position``; then :func:`agent_motion` with the other arguments.
+    The numpy twin is the same sequence in ``_Agent.step`` with ``compiled=False``.
+
+    Returns
+    -------
+    float
+        The largest ``|x - position|`` over the driven axes (the tracking error).
+    """
+    D = x.shape[0]
+    for d in range(D):
+        if follow[d]:
+            v[d] = (position[d] - last[d]) / dt_tau
+            x[d] = position[d]
+    for d in range(D):
+        last[d] = position[d]
+    return agent_motion(x, v, position, driven, s, frame_goal, frame_scale, frame_amp, model_goal, env, frc,
+                        band, sign, slope_lo, slope_hi, feedback, phi, inv_ab, tau, gain, limit, cmd)
+
+
+@kernel
+def operator_lags(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_last, mean, var, position,
+                  follow, model_goal, frame_goal, frame_scale, abs_scale, wait, slack):  # pragma: no cover
+    """The compiled twin of ``HumanSynchronized.operator_lags`` after its phases.
+
+    :func:`gmr_point` of the envelope at the phases ``xin`` (shape (2, D, 1): now and 10 ms
+    on) into ``mean``, ``var`` (2, D), then per operator axis (``follow``) the same arithmetic
+    in the same order as the numpy method: the band's centre and sd in the slave's frame,
+    where it moves, and whether ``position`` is more than ``wait sd + slack`` from the centre
+    on the side the band moves away from (``abs_scale`` = ``|frame_scale|``, ``slack`` = half
+    the axis's spread times it).
+
+    Returns
+    -------
+    bool
+        True when some operator axis lags.
+    """
+    gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_last, mean, var)
+    lags = False
+    for d in range(position.shape[0]):
+        if not follow[d]:
+            continue
+        centre = frame_goal[d] + (mean[0, d] - model_goal[d]) * frame_scale[d]
+        moving = (mean[1, d] - mean[0, d]) * frame_scale[d]
+        sd = math.sqrt(var[0, d]) * abs_scale[d]
+        off = position[d] - centre
+        margin = wait * sd + slack[d]
+        if off * moving < 0 and abs(off) > margin:
+            lags = True
+    return lags
 
 
 @kernel

@@ -29,6 +29,8 @@ from teleprim.learning.reproduce import BAND, ForcingField, make_frame
 from teleprim.numerics.gmm import wrap_phase
 from teleprim.sharing.clock import ClockEstimator
 
+_F64 = np.dtype(np.float64)
+
 
 def validate_gamma(gamma: np.ndarray | float, n_dofs: int) -> np.ndarray:
     """Per-axis dominance of the operator, each in [0, 1] (0: agent only, 1: operator only)."""
@@ -73,6 +75,7 @@ class _Agent:
         self.agent_mask = np.ones(model.n_dofs, dtype=bool)
         self.agent_mask[self.operator_dofs] = False
         self._follow = ~self.agent_mask
+        self._has_follow = bool(self._follow.any())
         self._all = np.ones(model.n_dofs, dtype=bool)
         if not tau > 0:
             raise ValueError("tau must be positive")
@@ -101,6 +104,13 @@ class _Agent:
         self.coupled = False
         self._coupled_for = 0.0
         self._anchor = np.zeros(model.n_dofs)
+        # Bound once for the compiled step (reset, first step): see _step_compiled.
+        self._none = np.zeros(model.n_dofs, dtype=bool)
+        self._shape = (model.n_dofs,)
+        self._kernel = None
+        self._bound_args: tuple = ()
+        self._dt = None
+        self._phi = self._inv_ab = None
 
     # --- clock hooks, specialised by the two agents ----------------------------------
     def _start_clock(self, position: np.ndarray) -> None:
@@ -136,8 +146,17 @@ class _Agent:
         self._last = position.copy()
         self.halted = False
         self.coupled = False
+        self._bind_frame()
         self._start_clock(position)
         return self.phase
+
+    def _bind_frame(self) -> None:
+        """The compiled step's arguments that stay fixed from one reset to the next."""
+        if not self.compiled:
+            return
+        f, frame = self._field, self.frame
+        self._bound_args = (frame.goal, frame.scale, frame.amplitude, self.model.goal, f._env_args, f._frc_args,
+                            BAND, f._sign, f._slope_lo, f._slope_hi, f.feedback)
 
     def _integrator(self, dt: float) -> DmpIntegrator:
         integ = self._integrators.get(dt)
@@ -148,6 +167,9 @@ class _Agent:
         return integ
 
     def _check_position(self, position: np.ndarray) -> np.ndarray:
+        # A control loop passes a float array of the right shape every cycle: no conversion.
+        if type(position) is np.ndarray and position.shape == self._shape and position.dtype is _F64:
+            return position
         p = np.asarray(position, dtype=float).reshape(-1)
         if p.shape != (self.model.n_dofs,):
             raise ValueError(f"position must have {self.model.n_dofs} entries")
@@ -178,16 +200,16 @@ class _Agent:
             # A broken sensor reading: stop, and keep the state for when it recovers.
             return np.zeros(self.model.n_dofs)
         driven = self._all if self.autonomous else self.agent_mask
-        # The operator's axes are where the operator puts them: the DMP state follows, so that
-        # a switch to autonomy starts from the slave's real position and velocity.
-        if not self.autonomous:
-            follow = self._follow
-            self.v[follow] = (position[follow] - self._last[follow]) / (dt * self.tau)
-            self.x[follow] = position[follow]
-        self._last = position.copy()
         if self.compiled:
-            lead_max = self._motion_compiled(position, dt, driven)
+            lead_max = self._step_compiled(position, dt, driven)
         else:
+            # The operator's axes are where the operator puts them: the DMP state follows, so
+            # that a switch to autonomy starts from the slave's real position and velocity.
+            if not self.autonomous:
+                follow = self._follow
+                self.v[follow] = (position[follow] - self._last[follow]) / (dt * self.tau)
+                self.x[follow] = position[follow]
+            self._last = position.copy()
             lead_max = self._motion(position, dt, driven)
         cmd = self._cmd
         # Clock: halted while the slave cannot follow (Schaal et al. 2007), else advanced.
@@ -243,19 +265,24 @@ class _Agent:
         lead = np.where(np.isfinite(lead), lead, 0.0)
         return float(np.abs(lead).max()) if lead.size else 0.0
 
-    def _motion_compiled(self, position: np.ndarray, dt: float, driven: np.ndarray) -> float:
-        from teleprim.numerics.compiled import agent_motion
+    def _step_compiled(self, position: np.ndarray, dt: float, driven: np.ndarray) -> float:
+        """The operator-axis update, ``_last`` (reset's copy, written in place) and the motion
+        in one compiled call (:func:`teleprim.numerics.compiled.agent_step`), its fixed
+        arguments bound at reset."""
+        if self._kernel is None:
+            from teleprim.numerics.compiled import agent_step
 
-        integ = self._integrator(dt)
-        f, frame = self._field, self.frame
-        if self._limit is None:
+            self._kernel = agent_step
             self._limit = (np.zeros(self.model.n_dofs) if self.velocity_limit is None
                            else np.ascontiguousarray(self.velocity_limit))
             self._cmd = np.zeros(self.model.n_dofs)
-        return float(agent_motion(self.x, self.v, position, driven, float(self.s), frame.goal, frame.scale,
-                                  frame.amplitude, self.model.goal, f._env_args, f._frc_args, BAND, f._sign,
-                                  f._slope_lo, f._slope_hi, f.feedback, integ.phi_flat, integ._k, self.tau,
-                                  self.tracking_gain, self._limit, self._cmd))
+        if dt != self._dt:
+            integ = self._integrator(dt)
+            self._dt, self._phi, self._inv_ab = dt, integ.phi_flat, integ._k
+        follow = self._none if self.autonomous else self._follow
+        return self._kernel(self.x, self.v, self._last, position, follow, dt * self.tau, driven, float(self.s),
+                            *self._bound_args, self._phi, self._inv_ab, self.tau, self.tracking_gain, self._limit,
+                            self._cmd)
 
 
 class HumanSynchronized(_Agent):
@@ -312,6 +339,7 @@ class HumanSynchronized(_Agent):
         self.waiting = False
         self._waited = 0.0
         self._gave_up = False
+        self._lag_args = None  # the compiled operator_lags' fixed arguments (per frame)
         # Each DOF's spread over the movement: operators carry higher or lower than the demos
         # did by a fair part of it, which is not lagging.
         self._spread = np.zeros(model.n_dofs)
@@ -339,19 +367,18 @@ class HumanSynchronized(_Agent):
         sd plus half its spread from the demonstrated band at the current phase, on
         the side the primitive is moving away from (still low in a hole the primitive is
         lifting out of, still high above one it is lowering into)."""
-        if self.wait_for_operator is None or not self._follow.any():
+        if self.wait_for_operator is None or not self._has_follow:
             return False
         D = self.model.n_dofs
         s = float(wrap_phase(self.s)) if self.model.kind == "rhythmic" else float(self.s)
         ds = 0.01 * abs(float(self.model.phase.rate(s))) * (1.0 if self.model.kind == "rhythmic" else -1.0)
+        if self.compiled:
+            return self._lags_compiled(position, s, s + ds)
         xin = np.empty((2, D, 1))
         xin[0], xin[1] = s, s + ds
-        reg = self.model.envelope_regressor
-        if self.compiled:
-            mean, var = reg.predict_point_compiled(xin)
-        else:
-            mean, var = reg.predict_point(xin, True)
-            mean, var = mean[..., 0], var[..., 0]
+        # The numpy reference (the twin of the compiled kernel).
+        mean, var = self.model.envelope_regressor.predict_point(xin, True)
+        mean, var = mean[..., 0], var[..., 0]
         frame = self.frame
         centre = frame.goal + (mean[0] - self.model.goal) * frame.scale
         moving = (mean[1] - mean[0]) * frame.scale  # where the primitive goes in the next 10 ms
@@ -360,6 +387,26 @@ class HumanSynchronized(_Agent):
         margin = self.wait_for_operator * sd + 0.5 * self._spread * np.abs(frame.scale)
         behind = (off * moving < 0) & (np.abs(off) > margin)
         return bool(np.any(behind[self._follow]))
+
+    def _lags_compiled(self, position: np.ndarray, s: float, s_next: float) -> bool:
+        """:meth:`operator_lags` in one compiled call
+        (:func:`teleprim.numerics.compiled.operator_lags`), its fixed arguments bound once a
+        reset (the frame)."""
+        bound = self._lag_args
+        if bound is None or bound[0] is not self.frame:
+            from teleprim.numerics.compiled import operator_lags
+
+            reg, frame, D = self.model.envelope_regressor, self.frame, self.model.n_dofs
+            if reg.mean_out.shape[-1] != 1 or reg.circ_out.any():
+                raise ValueError("the compiled kernel serves one non-circular output")
+            abs_scale = np.abs(frame.scale)
+            bound = self._lag_args = (frame, operator_lags, np.empty((2, D, 1)), reg.kernel_args(), np.empty((2, D)),
+                                      np.empty((2, D)), self.model.goal, frame.goal, frame.scale, abs_scale,
+                                      0.5 * self._spread * abs_scale)
+        _, kern, xin, reg_args, mean, var, model_goal, frame_goal, frame_scale, abs_scale, slack = bound
+        xin[0], xin[1] = s, s_next
+        return bool(kern(xin, *reg_args, mean, var, position, self._follow, model_goal, frame_goal, frame_scale,
+                         abs_scale, self.wait_for_operator, slack))
 
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         # The agent waits for an operator who is not where the primitive is now (still in a
@@ -423,8 +470,9 @@ class AgentSynchronized(_Agent):
 
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         # After autonomy, the estimator continues from where the clock is now.
-        self.clock.s = self.s
-        self.s = self.clock.update(position, dt)
+        clock = self.clock
+        clock.state.s = float(self.s)
+        self.s = clock.update(position, dt)
 
     def _learned_rate(self, dt: float) -> None:
         self.clock.s = self.s

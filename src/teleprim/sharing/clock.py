@@ -601,6 +601,7 @@ class ClockEstimator:
         if self.kind == "rhythmic" and (self.window + self.lookback) * self.step >= np.pi:
             raise ValueError("the window (N + lookback) * delta must span less than half a cycle (pi)")
         self.state = ClockState(s=float(model.phase.start))
+        self._all_far = None
         if estimator not in ("filter", "window"):
             raise ValueError(f"estimator must be 'filter' or 'window', got {estimator!r}")
         self.estimator = estimator
@@ -715,9 +716,11 @@ class ClockEstimator:
         op = self.operator
         xd = np.asarray(position, dtype=float)[op.dofs]
         if self.compiled:
-            from teleprim.numerics.compiled import all_far
+            if self._all_far is None:  # imported once, not every cycle (numba loads lazily)
+                from teleprim.numerics.compiled import all_far
 
-            return bool(all_far(xd, op.mu_x, op.var_x, self.outside ** 2))
+                self._all_far = all_far
+            return bool(self._all_far(xd, op.mu_x, op.var_x, self.outside ** 2))
         dx = xd[:, None] - op.mu_x
         return bool(np.all((dx * dx / op.var_x).min(axis=1) > self.outside ** 2))
 
