@@ -305,3 +305,64 @@ def test_compiled_agent_step_matches_the_numpy_reference(rhythmic, synth1, kind)
         if i == 1500:
             for a in agents:
                 a.set_autonomous(True)
+
+
+# --- the fused compiled step: the same arithmetic as the calls it replaced ------------------
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 10_000), autonomous=st.booleans(), dt=st.sampled_from([1e-3, 2.5e-3, 1e-2]),
+       scale=st.sampled_from([0.1, 10.0, 1e3]))
+def test_agent_step_kernel_is_the_masked_update_and_agent_motion_bit_for_bit(rhythmic, seed, autonomous, dt, scale):
+    """agent_step == the numpy operator-axis update, a copy into last, then agent_motion (what
+    _Agent.step did before the fusion), to the bit, on the state, last, command and error."""
+    from teleprim.learning.reproduce import BAND
+    from teleprim.numerics.compiled import agent_motion, agent_step
+
+    rng = np.random.default_rng(seed)
+    agent = AgentSynchronized(rhythmic, ["y"], velocity_limit=rng.uniform(10.0, 500.0),
+                              tracking_threshold=3.0)
+    agent.reset(rhythmic.start + rng.normal(0.0, scale, 3))
+    agent.s = float(rng.uniform(0.0, 2 * np.pi))
+    agent.x, agent.v = rhythmic.start + rng.normal(0.0, scale, 3), rng.normal(0.0, scale, 3)
+    position, last = rhythmic.start + rng.normal(0.0, scale, 3), rhythmic.start + rng.normal(0.0, scale, 3)
+    f, frame, integ = agent._field, agent.frame, agent._integrator(dt)
+    limit = np.ascontiguousarray(agent.velocity_limit)
+    driven = agent._all if autonomous else agent.agent_mask
+    follow = agent._none if autonomous else agent._follow
+    tail = (frame.goal, frame.scale, frame.amplitude, rhythmic.goal, f._env_args, f._frc_args, BAND, f._sign,
+            f._slope_lo, f._slope_hi, f.feedback, integ.phi_flat, integ._k, agent.tau, agent.tracking_gain, limit)
+    # Reference: the former sequence.
+    x, v = agent.x.copy(), agent.v.copy()
+    if not autonomous:
+        v[follow] = (position[follow] - last[follow]) / (dt * agent.tau)
+        x[follow] = position[follow]
+    ref_last = position.copy()
+    ref_cmd = np.zeros(3)
+    ref_err = agent_motion(x, v, position, driven, agent.s, *tail, ref_cmd)
+    # Fused.
+    x2, v2, last2, cmd2 = agent.x.copy(), agent.v.copy(), last.copy(), np.full(3, np.nan)
+    err = agent_step(x2, v2, last2, position, follow, dt * agent.tau, driven, agent.s, *tail, cmd2)
+    assert err == ref_err
+    for a, b in ((x2, x), (v2, v), (last2, ref_last), (cmd2, ref_cmd)):
+        assert np.array_equal(a, b)
+    assert np.all(np.abs(cmd2) <= limit) and np.all(np.isfinite(cmd2))
+
+
+def test_compiled_operator_lags_is_the_numpy_method(rhythmic):
+    """HumanSynchronized.operator_lags: the compiled kernel and the numpy method agree on
+    positions around the band over the whole cycle, and both answers occur."""
+    agents = [HumanSynchronized(rhythmic, ["x", "y"], velocity_limit=200.0, compiled=c) for c in (True, False)]
+    for a in agents:
+        a.reset(rhythmic.start)
+    rng = np.random.default_rng(7)
+    seen = set()
+    for s in np.linspace(0.0, 2 * np.pi, 60, endpoint=False):
+        for _ in range(20):
+            position = rhythmic.start + rng.normal(0.0, 30.0, 3)
+            answers = []
+            for a in agents:
+                a.s = float(s)
+                answers.append(a.operator_lags(position))
+            assert answers[0] == answers[1], (s, position)
+            seen.add(answers[0])
+    assert seen == {True, False}
