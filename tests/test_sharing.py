@@ -366,3 +366,17 @@ def test_compiled_operator_lags_is_the_numpy_method(rhythmic):
             assert answers[0] == answers[1], (s, position)
             seen.add(answers[0])
     assert seen == {True, False}
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 10_000), scale=st.sampled_from([1.0, 30.0, 300.0]), outside=st.floats(0.5, 6.0))
+def test_compiled_outside_test_is_the_numpy_one(rhythmic, seed, scale, outside):
+    """ClockEstimator.is_outside: all_far_at on the full position == the numpy test on its
+    operator DOFs; a DOF index past the position is refused as the gathered copy refuses it."""
+    rng = np.random.default_rng(seed)
+    clocks = [ClockEstimator(rhythmic, [0, 1], outside=outside, compiled=c) for c in (True, False)]
+    position = rhythmic.start + rng.normal(0.0, scale, 3)
+    assert clocks[0].is_outside(position) == clocks[1].is_outside(position)
+    for c in clocks:
+        with pytest.raises(IndexError):
+            c.is_outside(position[:1])

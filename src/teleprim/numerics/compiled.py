@@ -13,7 +13,8 @@ arithmetic in loops. Each has a numpy twin that stays the reference (tests compa
   :func:`operator_lags`: ``HumanSynchronized.operator_lags`` (its GMR and its test);
 - :func:`window_argmax`: :meth:`teleprim.sharing.clock.PhaseLikelihood.argmax_window`;
 - :func:`grid_log_likelihood`: :meth:`teleprim.sharing.clock.PhaseLikelihood.log_likelihood`
-  near its maximum (start-clock inference); :func:`all_far`: the clock's "outside" test;
+  near its maximum (start-clock inference); :func:`all_far`, :func:`all_far_at`: the
+  clock's "outside" test;
 - :func:`phase_filter_step`: :func:`teleprim.sharing.phase_filter.filter_step` (the
   default clock's predict/update over progress and pace).
 
@@ -423,6 +424,22 @@ def all_far(x_op, mu_x, var_x, threshold2):  # pragma: no cover
         for k in range(K):
             dx = x_op[d] - mu_x[d, k]
             if dx * dx <= threshold2 * var_x[d, k]:
+                return False
+    return True
+
+
+@kernel
+def all_far_at(position, dofs, mu_x, var_x, threshold2):  # pragma: no cover
+    """:func:`all_far` of ``position[dofs]`` (the full position: no gathered copy per cycle)."""
+    K = mu_x.shape[1]
+    for i in range(dofs.shape[0]):
+        if dofs[i] < 0 or dofs[i] >= position.shape[0]:
+            raise IndexError("a DOF index outside the position")  # as the gathered copy would
+    for i in range(dofs.shape[0]):
+        x = position[dofs[i]]
+        for k in range(K):
+            dx = x - mu_x[i, k]
+            if dx * dx <= threshold2 * var_x[i, k]:
                 return False
     return True
 

@@ -714,13 +714,14 @@ class ClockEstimator:
     def is_outside(self, position: np.ndarray) -> bool:
         """True when every operator DOF is more than ``outside`` sd from every component."""
         op = self.operator
-        xd = np.asarray(position, dtype=float)[op.dofs]
         if self.compiled:
             if self._all_far is None:  # imported once, not every cycle (numba loads lazily)
-                from teleprim.numerics.compiled import all_far
+                from teleprim.numerics.compiled import all_far_at
 
-                self._all_far = all_far
-            return bool(self._all_far(xd, op.mu_x, op.var_x, self.outside ** 2))
+                self._all_far = all_far_at
+            return bool(self._all_far(np.asarray(position, dtype=float), op.dofs, op.mu_x, op.var_x,
+                                      self.outside ** 2))
+        xd = np.asarray(position, dtype=float)[op.dofs]
         dx = xd[:, None] - op.mu_x
         return bool(np.all((dx * dx / op.var_x).min(axis=1) > self.outside ** 2))
 
