@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
+import pytest
 
 import teleprim
 
@@ -28,3 +31,28 @@ def reaching_demos(n_demos: int = 3, seed: int = 1, offsets: bool = False) -> li
         X += rng.normal(0.0, 0.005, X.shape)
         demos.append(teleprim.Demo(t=t, X=X, names=("a", "b"), source=f"reach-{i}"))
     return demos
+
+
+@pytest.fixture
+def make_unreadable(monkeypatch):
+    """``make_unreadable(path)``: a file this process is refused when it opens it.
+
+    ``chmod 0`` where that is enough; root reads anything, so there the refusal is
+    simulated where the file is opened (``os.open`` raises ``PermissionError``).
+    """
+
+    def make(path):
+        if os.geteuid() != 0:
+            path.chmod(0)
+            return path
+        real_open = os.open
+
+        def deny(name, *args, **kwargs):
+            if os.fspath(name) == os.fspath(path):
+                raise PermissionError(13, "Permission denied", os.fspath(name))
+            return real_open(name, *args, **kwargs)
+
+        monkeypatch.setattr(os, "open", deny)
+        return path
+
+    return make

@@ -416,18 +416,7 @@ def _directory(env):
 def _locked(env):
     path = env.tmp / "locked.csv"
     path.write_text(env.learned.demos[0].read_text())
-    if os.geteuid() != 0:
-        path.chmod(0)
-    else:  # root reads anything: simulate the refusal where the file is opened
-        real_open = os.open
-
-        def deny(name, *args, **kwargs):
-            if os.fspath(name) == os.fspath(path):
-                raise PermissionError(13, "Permission denied", os.fspath(name))
-            return real_open(name, *args, **kwargs)
-
-        env.monkeypatch.setattr(os, "open", deny)
-    return path
+    return env.make_unreadable(path)
 
 
 def _few_samples(env):
@@ -565,10 +554,11 @@ CASES = {
 
 
 @pytest.fixture
-def env(learned, tmp_path, monkeypatch):
+def env(learned, tmp_path, monkeypatch, make_unreadable):
     tmp = tmp_path / "in"
     tmp.mkdir()
-    return SimpleNamespace(learned=learned, tmp=tmp, out=tmp_path / "out", monkeypatch=monkeypatch)
+    return SimpleNamespace(learned=learned, tmp=tmp, out=tmp_path / "out", monkeypatch=monkeypatch,
+                           make_unreadable=make_unreadable)
 
 
 def _outputs(argv, out: Path) -> tuple[list, list[Path]]:

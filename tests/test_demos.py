@@ -246,20 +246,9 @@ def test_directory_is_refused(tmp_path):
     assert str(path) in message and "directory" in message
 
 
-def test_permission_denied(tmp_path, monkeypatch):
+def test_permission_denied(tmp_path, make_unreadable):
     t, X = make_demo()
-    path = write_csv(tmp_path / "locked.csv", t, X)
-    if os.geteuid() != 0:
-        path.chmod(0)
-    else:  # root reads anything: simulate the refusal where the file is opened
-        real_open = os.open
-
-        def deny(name, *args, **kwargs):
-            if os.fspath(name) == os.fspath(path):
-                raise PermissionError(13, "Permission denied", os.fspath(name))
-            return real_open(name, *args, **kwargs)
-
-        monkeypatch.setattr(os, "open", deny)
+    path = make_unreadable(write_csv(tmp_path / "locked.csv", t, X))
     message = refused(path)
     assert str(path) in message and "permission" in message.lower()
 
