@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 
 from teleprim import Demo, learn
-from teleprim.dmp.phase import DiscretePhase, RhythmicPhase, make_phase
+from teleprim.dmp.phase import (
+    PHASES,
+    DiscretePhase,
+    RhythmicPhase,
+    make_phase,
+    phase_from_dict,
+)
 from teleprim.dmp.transform import (
     ALPHA_X,
     BETA_X,
@@ -71,6 +77,38 @@ def test_make_phase():
     assert not DiscretePhase(1.0).circular and RhythmicPhase(1.0).circular
     with pytest.raises(ValueError):
         make_phase("oscillating", 1.0)
+    assert make_phase("discrete", 2.0, s_end=0.001) == DiscretePhase(2.0, s_end=0.001)
+    assert make_phase("rhythmic", 2.0, s_end=0.001) == RhythmicPhase(2.0)  # not a parameter of its kind
+    for kind, cls in PHASES.items():
+        assert make_phase(kind, 1.5).kind == kind and isinstance(make_phase(kind, 1.5), cls)
+        assert phase_from_dict(make_phase(kind, 1.5).to_dict()) == make_phase(kind, 1.5)
+        assert tuple(make_phase(kind, 1.5).to_dict()) == cls.keys
+
+
+@pytest.mark.parametrize("ph", [DiscretePhase(2.0, s_end=0.02), RhythmicPhase(2.0)], ids=["discrete", "rhythmic"])
+def test_phase_answers_what_callers_ask(ph):
+    # direction: the sign of ds/dt, from the dynamics themselves.
+    s_mid = float(ph.from_progress(0.5))
+    assert np.sign(ph.advance(s_mid, 0.01) - s_mid) == ph.direction == np.sign(ph.rate(s_mid))
+    # end: where a movement from its start is over, reached after `duration` seconds.
+    assert ph.end(ph.start) == pytest.approx(ph.advance(ph.start, ph.duration), rel=1e-12)
+    # wrap: into the phase's own range; the progress it stands for is unchanged.
+    s = ph.from_progress(np.array([0.0, 0.3, 0.99])) + (3 * TWO_PI if ph.circular else 0.0)
+    w = ph.wrap(s)
+    np.testing.assert_allclose(ph.to_progress(w), ph.to_progress(s), atol=1e-12)
+    assert np.all((w >= 0) & (w < TWO_PI)) if ph.circular else w is s
+    # limit: the clock never runs past the movement's end (a cycle has none).
+    past = ph.advance(ph.start, 2 * ph.duration)
+    assert ph.limit(past) == (past if ph.circular else ph.s_end)
+    assert ph.limit(s_mid) == s_mid
+    # progress_samples: one movement, a cycle without its end (= its start).
+    u = ph.progress_samples(5)
+    assert u[0] == 0.0 and (u[-1] < 1.0 if ph.circular else u[-1] == 1.0) and np.all(np.diff(u) > 0)
+    # progress_along: a demo's phases, unwrapped along it for a cycle.
+    along = np.linspace(0.1, 1.4, 40)  # progress past one cycle
+    np.testing.assert_allclose(ph.progress_along(ph.wrap(ph.from_progress(along))),
+                               along, atol=1e-12)
+    assert ph.default_encoding == ("em" if ph.circular else "tiled")
 
 
 # --- 2. Eq. 2 inverts Eq. 1 --------------------------------------------------------------
