@@ -42,6 +42,7 @@ path twice; an operator who undoes a motion is making a new motion, not rewindin
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -60,8 +61,6 @@ from teleprim.numerics.gmm import (
     wrap_angle,
     wrap_phase,
 )
-
-ALIGNMENTS = ("sequence", "literal")
 
 
 @dataclass
@@ -299,6 +298,245 @@ def initial_alignment(features: list[np.ndarray], reference: int) -> list[np.nda
     return out
 
 
+@dataclass
+class EMStart:
+    """What both alignments start from (:func:`initialize`).
+
+    Attributes
+    ----------
+    n : int
+        Samples per demo.
+    others : list of int
+        The incomplete demos (every one but the reference).
+    u_lin : array, shape (n,)
+        The reference's progress, evenly spaced.
+    progress : list of array, each shape (n,)
+        Every demo's starting progress: evenly spaced, as the paper initialises them.
+    Zref : array, shape (n, n_obs + 1)
+        The reference's observed variables and its known phase.
+    reg : array, shape (n_obs + 1,)
+    gmm : GMM
+        From segments of the reference (:func:`initial_gmm`).
+    """
+
+    n: int
+    others: list[int]
+    u_lin: np.ndarray
+    progress: list[np.ndarray]
+    Zref: np.ndarray
+    reg: np.ndarray
+    gmm: GMM
+
+
+@dataclass(frozen=True)
+class EMOptions:
+    """The iteration's settings (see :func:`fit_async_em`)."""
+
+    max_iter: int = 100
+    tol: float = 1e-4
+    grid_size: int | None = None
+    refine_steps: int = 1
+    callback: Callable[[int, float], None] | None = None
+    initial_progress: list[np.ndarray] | None = None
+
+
+def initialize(observed: list[np.ndarray], reference: int, phase: Phase, n_components: int,
+               reg: np.ndarray | float) -> EMStart:
+    """The shared initialisation: evenly spaced missing phases, a GMM from the reference.
+
+    Parameters
+    ----------
+    observed : list of array, each shape (n_samples, n_obs)
+    reference : int
+    phase : Phase
+    n_components : int
+    reg : float or array, shape (n_obs + 1,)
+
+    Raises
+    ------
+    ValueError
+        If the demos differ in shape.
+    """
+    k = len(observed)
+    n = observed[reference].shape[0]
+    if any(O.shape != observed[reference].shape for O in observed):
+        raise ValueError("all demos must have the same shape after re-sampling")
+    others = [j for j in range(k) if j != reference]
+    u_lin = np.linspace(0.0, 1.0, n)
+    # Missing phases start evenly spaced in progress: linear in s for rhythmic, exponential
+    # in s for discrete, as the paper initialises them.
+    progress = [u_lin.copy() for _ in range(k)]
+    Zref = np.column_stack([observed[reference], _phase_values(phase, u_lin)])
+    reg = np.broadcast_to(np.asarray(reg, dtype=float), (Zref.shape[1],)).copy()
+    gmm = initial_gmm(Zref, n_components, reg, phase.circular)
+    return EMStart(n, others, u_lin, progress, Zref, reg, gmm)
+
+
+class Alignment(ABC):
+    """One way of estimating the missing phases inside the EM.
+
+    Subclasses must implement :meth:`fit`, and say whether the phases they estimate never
+    decrease within a demo (``monotone``: only such phases define a re-timing) and whether
+    the incomplete demos start from :func:`initial_alignment` (``warm_start``) rather than
+    from evenly spaced phases.
+    """
+
+    monotone: bool
+    warm_start: bool
+
+    @abstractmethod
+    def fit(self, observed: list[np.ndarray], phase: Phase, start: EMStart,
+            options: EMOptions) -> EMResult:
+        """Iterate from ``start`` until converged or ``options.max_iter``."""
+
+
+class SequenceAlignment(Alignment):
+    """``alignment="sequence"``: a monotone path by dynamic programming, polished by the GMR
+    update, each proposal kept only if it raises the demo's exact objective."""
+
+    monotone = True
+    warm_start = True
+
+    def fit(self, observed: list[np.ndarray], phase: Phase, start: EMStart,
+            options: EMOptions) -> EMResult:
+        k, n = len(observed), start.n
+        progress, reg, gmm = start.progress, start.reg, start.gmm
+        circ = gmm.circular_mask
+        G = options.grid_size or n
+        u_grid = np.linspace(0.0, 1.0, G)
+        s_grid = _phase_values(phase, u_grid)
+        if phase.circular:
+            s_grid[-1] = TWO_PI - 1e-9  # the grid's end is the cycle's end, not its start
+        rows = [slice(j * n, (j + 1) * n) for j in range(k)]
+        N = k * n
+        PD = start.Zref.shape[1] - 1  # the phase localises components: prune the E-step by it
+        if options.initial_progress is not None:
+            for j in start.others:
+                progress[j] = np.asarray(options.initial_progress[j], dtype=float).copy()
+        Z = np.vstack([np.column_stack([observed[j], _phase_values(phase, progress[j])])
+                       for j in range(k)])
+        # E-step results of the current parameters on the current data, kept up to date so
+        # that every sample's density is computed once per change.
+        resp, ll = gmm.estep(Z, PD)
+        history: list[float] = []
+        converged = False
+        run_dp = True
+        refine_steps = options.refine_steps
+        it = 0
+        for it in range(1, options.max_iter + 1):
+            # M-step on the completed data. The first one turns the reference-only
+            # initialisation into a model of all demos, so that the phase step sees the
+            # spread between demos before it judges an alignment.
+            priors, means, covs = mstep(Z, resp, reg, circ, sparse=True)
+            candidate = GMM(priors, means, covs, gmm.circular)
+            c_resp, c_ll = candidate.estep(Z, PD)
+            # Circular means and regularisation make the M-step approximate; never accept a
+            # step that lowers the objective.
+            if it > 1 and c_ll.sum() < history[-1]:
+                converged = True
+                break
+            gmm, resp, ll = candidate, c_resp, c_ll
+            # Phase step for every incomplete demo; a proposal is kept only if it raises
+            # that demo's exact sum of log p(o_t, s_t).
+            changed = False
+            obs_model = _grid_observation_model(gmm, s_grid) if run_dp else None
+            cond = gmm.conditioner(list(range(PD)), [PD]) if refine_steps else None
+            for j in start.others:
+                O = observed[j]
+                if run_dp:
+                    prop = _propose_sequence(O, u_grid, obs_model)
+                    moved = np.max(np.abs(prop - progress[j])) > 2.0 / G
+                    changed |= self._accept(gmm, O, prop, phase, PD, j, rows[j], progress, Z, resp, ll) and moved
+                if refine_steps:
+                    prop = _refine(gmm, O, progress[j], phase, refine_steps, resp[rows[j]], cond)
+                    self._accept(gmm, O, prop, phase, PD, j, rows[j], progress, Z, resp, ll)
+            # The global search is only needed until it stops moving the paths.
+            run_dp = run_dp and changed
+            history.append(float(ll.sum()))
+            if options.callback is not None:
+                options.callback(it, history[-1])
+            if len(history) > 1 and not run_dp and history[-1] - history[-2] <= options.tol * N:
+                converged = True
+                break
+        return EMResult(gmm, progress, history, it, converged, [0] * k)
+
+    @staticmethod
+    def _accept(gmm: GMM, O: np.ndarray, prop: np.ndarray, phase: Phase, PD: int, j: int,
+                rows: slice, progress: list[np.ndarray], Z: np.ndarray, resp: np.ndarray,
+                ll: np.ndarray) -> bool:
+        """Keep demo ``j``'s proposed progress if it raises its exact objective; the data
+        and E-step results are updated in place. Returns whether it was kept."""
+        zj = np.column_stack([O, _phase_values(phase, prop)])
+        rj, llj = gmm.estep(zj, PD)
+        if not llj.sum() > ll[rows].sum():
+            return False
+        progress[j] = prop
+        Z[rows] = zj
+        resp[rows], ll[rows] = rj, llj
+        return True
+
+
+class LiteralAlignment(Alignment):
+    """``alignment="literal"``: the algorithm as printed (Ghahramani & Jordan's moments,
+    the GMR phase update with responsibilities on all variables)."""
+
+    monotone = False
+    warm_start = False
+
+    def fit(self, observed: list[np.ndarray], phase: Phase, start: EMStart,
+            options: EMOptions) -> EMResult:
+        k, n, others = len(observed), start.n, start.others
+        reference = next(j for j in range(k) if j not in others)
+        progress, reg, gmm = start.progress, start.reg, start.gmm
+        circ = gmm.circular_mask
+        Oc = observed[reference]
+        sc = _phase_values(phase, start.u_lin)
+        Oi = np.vstack([observed[j] for j in others])
+        si = np.concatenate([_phase_values(phase, progress[j]) for j in others])
+        d = start.Zref.shape[1]
+        history: list[float] = []
+        converged = False
+        it = 0
+        for it in range(1, options.max_iter + 1):
+            Zc = np.column_stack([Oc, sc])
+            Zi = np.column_stack([Oi, si])
+            h, llc = estep(Zc, gmm.priors, gmm.means, gmm._prec_chol, circ)
+            r, _ = estep(Zi, gmm.priors, gmm.means, gmm._prec_chol, circ)
+            shat, v = _phase_posterior_parts(gmm, Oi)  # (n2, K), (K,)
+            lli = gmm.marginal(list(range(d - 1))).log_pdf(Oi)
+            history.append(float(llc.sum() + lli.sum()))
+            if options.callback is not None:
+                options.callback(it, history[-1])
+            if len(history) > 1 and abs(history[-1] - history[-2]) <= options.tol * Zi.shape[0] * k / (k - 1):
+                converged = True
+                break
+            gmm = _mstep_missing_phase(Oc, sc, h, Oi, r, shat, v, reg, phase.circular)
+            si = self._phase_update(gmm, Oi, si, phase)
+        # Report progress; rhythmic phases are unwrapped along each demo for that.
+        backward = [0] * k
+        for a, j in enumerate(others):
+            u = phase.progress_along(si[a * n:(a + 1) * n])
+            backward[j] = int(np.sum(np.diff(u) < 0))
+            progress[j] = u
+        return EMResult(gmm, progress, history, it, converged, backward)
+
+    @staticmethod
+    def _phase_update(gmm: GMM, Oi: np.ndarray, si: np.ndarray, phase: Phase) -> np.ndarray:
+        """GMR of every missing phase with responsibilities on all variables (the current
+        phase guesses among them)."""
+        r2 = gmm.responsibilities(np.column_stack([Oi, si]))
+        shat2, _ = _phase_posterior_parts(gmm, Oi)
+        if phase.circular:
+            return wrap_phase(np.arctan2(np.sum(r2 * np.sin(shat2), 1), np.sum(r2 * np.cos(shat2), 1)))
+        return np.clip(np.sum(r2 * shat2, axis=1), 1e-12, 1.0)
+
+
+#: The phase updates of the EM by name (``fit_async_em(..., alignment=name)``).
+ALIGNERS: dict[str, Alignment] = {"sequence": SequenceAlignment(), "literal": LiteralAlignment()}
+#: Their names.
+ALIGNMENTS = tuple(ALIGNERS)
+
+
 def fit_async_em(
     observed: list[np.ndarray],
     reference: int,
@@ -314,6 +552,8 @@ def fit_async_em(
     initial_progress: list[np.ndarray] | None = None,
 ) -> EMResult:
     """Fit a GMM over ``[o, s]`` while estimating the missing phases of non-reference demos.
+
+    Looks ``alignment`` up in :data:`ALIGNERS`, initialises (:func:`initialize`) and runs it.
 
     Parameters
     ----------
@@ -347,127 +587,11 @@ def fit_async_em(
     -------
     EMResult
     """
-    if alignment not in ALIGNMENTS:
+    if alignment not in ALIGNERS:
         raise ValueError(f"alignment must be one of {ALIGNMENTS}, not {alignment!r}")
-    k = len(observed)
-    n = observed[reference].shape[0]
-    if any(O.shape != observed[reference].shape for O in observed):
-        raise ValueError("all demos must have the same shape after re-sampling")
-    others = [j for j in range(k) if j != reference]
-    u_lin = np.linspace(0.0, 1.0, n)
-    # Missing phases start evenly spaced in progress: linear in s for rhythmic, exponential
-    # in s for discrete, as the paper initialises them.
-    progress = [u_lin.copy() for _ in range(k)]
-    Zref = np.column_stack([observed[reference], _phase_values(phase, u_lin)])
-    reg = np.broadcast_to(np.asarray(reg, dtype=float), (Zref.shape[1],)).copy()
-    gmm = initial_gmm(Zref, n_components, reg, phase.circular)
-    circ = gmm.circular_mask
-
-    history: list[float] = []
-    converged = False
-    if alignment == "sequence":
-        G = grid_size or n
-        u_grid = np.linspace(0.0, 1.0, G)
-        s_grid = _phase_values(phase, u_grid)
-        if phase.circular:
-            s_grid[-1] = TWO_PI - 1e-9  # the grid's end is the cycle's end, not its start
-        rows = [slice(j * n, (j + 1) * n) for j in range(k)]
-        N = k * n
-        PD = Zref.shape[1] - 1  # the phase localises components: prune the E-step by it
-        if initial_progress is not None:
-            for j in others:
-                progress[j] = np.asarray(initial_progress[j], dtype=float).copy()
-        Z = np.vstack([np.column_stack([observed[j], _phase_values(phase, progress[j])])
-                       for j in range(k)])
-        # E-step results of the current parameters on the current data, kept up to date so
-        # that every sample's density is computed once per change.
-        resp, ll = gmm.estep(Z, PD)
-        run_dp = True
-        it = 0
-        for it in range(1, max_iter + 1):
-            # M-step on the completed data. The first one turns the reference-only
-            # initialisation into a model of all demos, so that the phase step sees the
-            # spread between demos before it judges an alignment.
-            priors, means, covs = mstep(Z, resp, reg, circ, sparse=True)
-            candidate = GMM(priors, means, covs, gmm.circular)
-            c_resp, c_ll = candidate.estep(Z, PD)
-            # Circular means and regularisation make the M-step approximate; never accept a
-            # step that lowers the objective.
-            if it > 1 and c_ll.sum() < history[-1]:
-                converged = True
-                break
-            gmm, resp, ll = candidate, c_resp, c_ll
-            # Phase step for every incomplete demo; a proposal is kept only if it raises
-            # that demo's exact sum of log p(o_t, s_t).
-            changed = False
-            obs_model = _grid_observation_model(gmm, s_grid) if run_dp else None
-            cond = gmm.conditioner(list(range(PD)), [PD]) if refine_steps else None
-            for j in others:
-                O = observed[j]
-                for name in (("dp",) if run_dp else ()) + (("refine",) if refine_steps else ()):
-                    if name == "dp":
-                        prop = _propose_sequence(O, u_grid, obs_model)
-                    else:
-                        prop = _refine(gmm, O, progress[j], phase, refine_steps, resp[rows[j]], cond)
-                    zj = np.column_stack([O, _phase_values(phase, prop)])
-                    rj, llj = gmm.estep(zj, PD)
-                    if llj.sum() > ll[rows[j]].sum():
-                        if name == "dp" and np.max(np.abs(prop - progress[j])) > 2.0 / G:
-                            changed = True
-                        progress[j] = prop
-                        Z[rows[j]] = zj
-                        resp[rows[j]], ll[rows[j]] = rj, llj
-            # The global search is only needed until it stops moving the paths.
-            run_dp = run_dp and changed
-            history.append(float(ll.sum()))
-            if callback is not None:
-                callback(it, history[-1])
-            if len(history) > 1 and not run_dp and history[-1] - history[-2] <= tol * N:
-                converged = True
-                break
-        return EMResult(gmm, progress, history, it, converged, [0] * k)
-
-    # --- the literal algorithm -------------------------------------------------------
-    Oc = observed[reference]
-    sc = _phase_values(phase, u_lin)
-    Oi = np.vstack([observed[j] for j in others])
-    si = np.concatenate([_phase_values(phase, progress[j]) for j in others])
-    d = Zref.shape[1]
-    it = 0
-    for it in range(1, max_iter + 1):
-        Zc = np.column_stack([Oc, sc])
-        Zi = np.column_stack([Oi, si])
-        h, llc = estep(Zc, gmm.priors, gmm.means, gmm._prec_chol, circ)
-        r, _ = estep(Zi, gmm.priors, gmm.means, gmm._prec_chol, circ)
-        shat, v = _phase_posterior_parts(gmm, Oi)  # (n2, K), (K,)
-        lli = gmm.marginal(list(range(d - 1))).log_pdf(Oi)
-        history.append(float(llc.sum() + lli.sum()))
-        if callback is not None:
-            callback(it, history[-1])
-        if len(history) > 1 and abs(history[-1] - history[-2]) <= tol * Zi.shape[0] * k / (k - 1):
-            converged = True
-            break
-        gmm = _mstep_missing_phase(Oc, sc, h, Oi, r, shat, v, reg, phase.circular)
-        # Phase update: GMR with responsibilities on all variables (current phase guesses).
-        r2 = gmm.responsibilities(np.column_stack([Oi, si]))
-        shat2, _ = _phase_posterior_parts(gmm, Oi)
-        if phase.circular:
-            si = wrap_phase(np.arctan2(np.sum(r2 * np.sin(shat2), 1), np.sum(r2 * np.cos(shat2), 1)))
-        else:
-            si = np.clip(np.sum(r2 * shat2, axis=1), 1e-12, 1.0)
-    # Report progress; rhythmic phases are unwrapped along each demo for that.
-    backward = [0] * k
-    for a, j in enumerate(others):
-        s_j = si[a * n:(a + 1) * n]
-        if phase.circular:
-            s_un = np.unwrap(s_j)
-            s_un -= TWO_PI * np.floor(s_un[0] / TWO_PI)
-            u = s_un / TWO_PI
-        else:
-            u = phase.to_progress(s_j)
-        backward[j] = int(np.sum(np.diff(u) < 0))
-        progress[j] = u
-    return EMResult(gmm, progress, history, it, converged, backward)
+    start = initialize(observed, reference, phase, n_components, reg)
+    options = EMOptions(max_iter, tol, grid_size, refine_steps, callback, initial_progress)
+    return ALIGNERS[alignment].fit(observed, phase, start, options)
 
 
 def _mstep_missing_phase(
