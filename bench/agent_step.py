@@ -46,7 +46,7 @@ def main() -> None:
     dt = 1e-3
     t = np.arange(0.0, op.t[-1] - op.t[0], dt)
     Y = np.interp(t, op.t - op.t[0], op.X[:, 1])
-    print(f"model: K={model.training['components']}, 3 DOFs; operator on y, {t.size} steps at 1 kHz")
+    print(f"model: K={model.training.components}, 3 DOFs; operator on y, {t.size} steps at 1 kHz")
 
     # --- the control step (Table 1's window, the default; and the (progress, pace) filter)
     positions = []

@@ -56,15 +56,15 @@ def seeds_arg(text: str) -> list[int]:
 def dtw_retimed(em, ds, truth) -> dict:
     """The EM's model with its GMM refitted on demos re-timed by DTW's alignment instead."""
     tr = em.training
-    training = prepare(ds.demos, em.kind, tr["n_samples"], tr["reference"], tr["settings"]["window"],
+    training = prepare(ds.demos, em.kind, tr.n_samples, tr.reference, tr.settings.window,
                        em.alpha_x, em.beta_x)
     progress = dtw_align(training.alignment_features, training.reference)
-    u = np.linspace(0.0, 1.0, tr["n_samples"])
+    u = np.linspace(0.0, 1.0, tr.n_samples)
     reg = regularization(training.observed, em.phase)
     gmm, _, _ = fit_aligned_gmm(retime(training, progress), [u] * len(ds.demos), training.reference,
-                                em.phase, tr["components"], reg, max_iter=tr["settings"]["max_iter"],
-                                tol=tr["settings"]["tol"])
-    model = dataclasses.replace(em, gmm=gmm, training={**tr, "progress": [p.tolist() for p in progress]})
+                                em.phase, tr.components, reg, max_iter=tr.settings.max_iter,
+                                tol=tr.settings.tol)
+    model = dataclasses.replace(em, gmm=gmm, training=dataclasses.replace(tr, progress=[p.tolist() for p in progress]))
     X = model.reproduce().X
     rep = evaluate_path(ds.rig, model.names, X)
     errs = [e.mean() for e in alignment_errors(model, ds.demos, truth) if e is not None]

@@ -32,7 +32,7 @@ def main() -> None:
     ds = synthesize(4, 0)
     ts = prepare(ds.demos, "rhythmic", 1000)
     em = learn(ds.demos, kind="rhythmic")
-    K = em.training["components"]
+    K = em.training.components
     t_em = best_of(lambda: learn(ds.demos, kind="rhythmic", components=K))
     rows = [
         ("DTW on positions (3 warping paths)", best_of(lambda: dtw_align(list(ts.positions), ts.reference))),

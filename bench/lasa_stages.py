@@ -29,6 +29,7 @@ import numpy as np
 
 def run(shape: str, seed: int) -> dict:
     import teleprim.learning.learn as L
+    import teleprim.learning.learners as LL
     from teleprim.data.lasa import lasa_dataset
     from teleprim.evaluation.lasa import chamfer, dtw_average
     from teleprim.learning.features import prepare
@@ -40,7 +41,7 @@ def run(shape: str, seed: int) -> dict:
     goal = np.mean([d.X[-1] for d in ds.demos], axis=0)
     a = chamfer(dtw_average(ds.demos), M)
     out: dict = {"shape": shape, "seed": seed, "avg": a / ds.extent}
-    common = L.common_clock
+    common = LL.common_clock
 
     def reference_clock(p):  # the identity: progress stays on the reference's clock
         return np.linspace(0.0, 1.0, len(p[0]))
@@ -48,23 +49,23 @@ def run(shape: str, seed: int) -> dict:
     try:
         for name, enc, clock in (("before", "em", reference_clock), ("tiled", "tiled", reference_clock),
                                  ("final", "tiled", common)):
-            L.common_clock = clock
+            LL.common_clock = clock
             m = L.learn(ds.demos, kind="discrete", seed=seed, encoding=enc)
             tr = m.training
-            n = tr["n_samples"]
+            n = tr.n_samples
             u = np.linspace(0.0, 1.0, n)
             if name == "before":
                 P = prepare(ds.demos, "discrete", n)
-                rt = [at_progress(u, np.asarray(p), X) for p, X in zip(tr["progress"], P.positions)]
+                rt = [at_progress(u, np.asarray(p), X) for p, X in zip(tr.progress, P.positions)]
                 out["retimed"] = chamfer(np.mean(rt, axis=0), M) / a
             S = m.phase.from_progress(u)
             Xg = m.envelope_regressor.predict(np.broadcast_to(S.reshape(1, -1, 1), (m.n_dofs, n, 1)))[..., 0].T
             out[f"gmr_{name}"] = chamfer(Xg, M) / a
             out[f"fb_{name}"] = chamfer(m.reproduce(start=start, goal=goal).X, M) / a
             out[f"nofb_{name}"] = chamfer(m.reproduce(start=start, goal=goal, feedback=False).X, M) / a
-            out["K"] = tr["components"]
+            out["K"] = tr.components
     finally:
-        L.common_clock = common
+        LL.common_clock = common
     return out
 
 

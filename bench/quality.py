@@ -39,8 +39,8 @@ def evaluate(seed: int, **kwargs):
     t0 = time.perf_counter()
     model = learn(ds.demos, kind="rhythmic", **kwargs)
     fit = time.perf_counter() - t0
-    ref = model.training["reference"]
-    p_ref = np.interp(np.asarray(model.training["times"][ref]), ds.demos[ref].t, ds.progress[ref])
+    ref = model.training.reference
+    p_ref = np.interp(np.asarray(model.training.times[ref]), ds.demos[ref].t, ds.progress[ref])
     errs = [alignment_error(p_ref, ds.progress[j], demo_progress(model, j, d.t), ds.nominal).mean()
             for j, d in enumerate(ds.demos) if j != ref]
     report = evaluate_path(ds.rig, model.names, model.reproduce().X)
@@ -60,7 +60,7 @@ def main() -> None:
             fit, mean, worst, rep, m = evaluate(seed, **VARIANTS[name])
             ok += rep.n_inserted == 4 and rep.collisions == 0
             means.append(mean)
-            print(f"{name:10s} {seed:4d} {m.training['components']:4d} {m.training['iterations']:3d} "
+            print(f"{name:10s} {seed:4d} {m.training.components:4d} {m.training.iterations:3d} "
                   f"{fit:6.2f} {mean:11.2f} {worst:10.2f} {rep.n_inserted:5d} {rep.collisions:4d}", flush=True)
         print(f"{name:10s} success {ok}/{len(args.seeds)}, alignment mean {np.mean(means):.2f}% "
               f"(range {np.min(means):.2f}-{np.max(means):.2f})")

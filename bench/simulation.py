@@ -171,7 +171,7 @@ def main() -> None:
     model = learn(ds.demos[:4], kind="rhythmic")
     op = ds.demos[4]
     duration = op.t[-1] - op.t[0]
-    print(f"model: K={model.training['components']}, learned cycle {model.phase.duration:.2f} s; "
+    print(f"model: K={model.training.components}, learned cycle {model.phase.duration:.2f} s; "
           f"least CPU time of {args.repeats} repeats")
     cases = [
         ("agent-sync, y replayed, 20 s trial", "agent-sync", ("y",), lambda: ReplayOperator(op, duration / 20.0)),

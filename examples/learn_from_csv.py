@@ -26,8 +26,8 @@ def main(paths: list[str]) -> None:
     demos = teleprim.load_demos(paths)
     model = teleprim.learn(demos, kind="rhythmic")  # or kind="discrete" for point-to-point
     tr = model.training
-    print(f"DOFs {model.names}, reference demo {tr['reference']} ({demos[tr['reference']].source}), "
-          f"K={tr['components']}, {tr['iterations']} EM iterations")
+    print(f"DOFs {model.names}, reference demo {tr.reference} ({demos[tr.reference].source}), "
+          f"K={tr.components}, {tr.iterations} EM iterations")
     traj = model.reproduce(cycles=1.0, dt=0.01)
     print(f"reproduced {traj.t[-1]:.2f} s from phase {traj.start_phase:.3f}; "
           f"start {np.round(traj.X[0], 2)}, end {np.round(traj.X[-1], 2)}")

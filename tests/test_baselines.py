@@ -31,7 +31,7 @@ def _warped_copies(amps=(0.0, 0.3, -0.3, 0.25), durations=(10.0, 14.0, 8.0, 12.0
 
 
 def _progress_error(model, demos, warps):
-    return [np.mean(np.abs(np.interp(demos[j].t, model.training["times"][j], model.training["progress"][j])
+    return [np.mean(np.abs(np.interp(demos[j].t, model.training.times[j], model.training.progress[j])
                            - warps[j])) for j in range(1, len(demos))]
 
 
@@ -64,7 +64,7 @@ def test_dtw_align_recovers_smooth_warps():
 def test_baseline_reproduces_warped_copies(method):
     demos, warps = _warped_copies()
     model = learn(demos, kind="rhythmic", method=method, components=20, reference=0, n_samples=400)
-    assert model.method == method and model.training["aligned_on"].startswith("DTW")
+    assert model.method == method and model.training.aligned_on.startswith("DTW")
     # Alignment close to the true warps.
     assert np.mean(_progress_error(model, demos, warps)) < 0.006
     # One cycle traces the demonstrated curve: every reproduced point is near the true path.

@@ -120,7 +120,7 @@ def learned(tmp_path_factory):
     model, phases = root / "model.json", root / "phases.csv"
     assert call("learn", *demos, *FAST, "-q", "-o", model, "--phases", phases) == 0
     loaded = teleprim.load_model(model)
-    ref = int(loaded.training["reference"])
+    ref = int(loaded.training.reference)
     return SimpleNamespace(root=root, data=data, demos=demos, model=model, phases=phases,
                            loaded=loaded, reference=ref, ref_table=read_table(demos[ref])[1])
 
@@ -138,9 +138,9 @@ def test_learn_writes_a_loadable_model(learned):
     model = teleprim.load_model(learned.model)
     assert model.kind == "rhythmic"
     assert model.names == ("x", "y", "z")
-    assert model.training["components"] == 40
-    assert model.training["n_samples"] == 300
-    assert model.training["sources"] == [str(p) for p in learned.demos]
+    assert model.training.components == 40
+    assert model.training.n_samples == 300
+    assert model.training.sources == [str(p) for p in learned.demos]
     assert 0 <= learned.reference < 4
     assert json.loads(learned.model.read_text())["format"] == "teleprim.primitive"
 
@@ -253,7 +253,7 @@ def test_learn_quiet_prints_nothing(capsys, learned, tmp_path):
     assert rc == 0
     assert stderr == ""
     assert stdout == ""
-    assert teleprim.load_model(out).training["settings"]["seed"] == 3
+    assert teleprim.load_model(out).training.settings.seed == 3
 
 
 # --- discrete -----------------------------------------------------------------------------
@@ -268,7 +268,7 @@ def reaching(tmp_path_factory):
                 "-q", "-o", model, "--phases", phases) == 0
     assert call("reproduce", model, "-o", out) == 0
     loaded = teleprim.load_model(model)
-    ref = int(loaded.training["reference"])
+    ref = int(loaded.training.reference)
     return SimpleNamespace(demos=demos, model=model, phases=phases, traj=read_table(out),
                            loaded=loaded, reference=ref, ref_table=read_table(demos[ref])[1])
 
@@ -280,12 +280,12 @@ def test_discrete_model(reaching):
 
 def test_learn_encoding_option(capsys, reaching, learned, tmp_path):
     # Discrete: tiled by default, --encoding em refits by EM; the two models differ.
-    assert reaching.loaded.training["encoding"] == "tiled"
+    assert reaching.loaded.training.encoding == "tiled"
     out = tmp_path / "em.json"
     assert call("learn", *reaching.demos, "--kind", "discrete", "--samples", "200", "--components", "10",
                 "--encoding", "em", "-q", "-o", out) == 0
     em = teleprim.load_model(out)
-    assert em.training["encoding"] == "em"
+    assert em.training.encoding == "em"
     assert not np.allclose(em.gmm.means, reaching.loaded.gmm.means)
     # Rhythmic: tiled is refused in one line, and nothing is written.
     bad = tmp_path / "bad.json"

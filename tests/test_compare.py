@@ -107,7 +107,7 @@ def test_path_error_rejects_bad_input():
 def test_compare_runs_every_method_with_the_same_k(comparison):
     assert comparison.methods == list(METHODS)
     K = comparison.settings["components"]
-    assert K == comparison["em"].model.training["components"]
+    assert K == comparison["em"].model.training.components
     assert "EM default rule" in comparison.settings["components_rule"]
     for m in METHODS:
         res = comparison[m]
@@ -161,8 +161,8 @@ def test_retiming_brings_the_em_closer_to_the_demos_mean(dataset, comparison):
     _, _, demos, rig, truth = dataset
     own = compare(demos, kind="rhythmic", rig=rig, truth=truth, seed=0, methods=("em",),
                   components=comparison.settings["components"], retimed=False)
-    assert own["em"].model.training["retimed"] is False
-    assert comparison["em"].model.training["retimed"] is True
+    assert own["em"].model.training.retimed is False
+    assert comparison["em"].model.training.retimed is True
     # The alignment is the same; only the encoding differs. Seed 0: 1.39 mm -> 0.61 mm.
     assert own["em"].metrics["alignment_error_mean"] == comparison["em"].metrics["alignment_error_mean"]
     assert comparison["em"].metrics["demo_mean_error"] < 0.6 * own["em"].metrics["demo_mean_error"]

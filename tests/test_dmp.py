@@ -361,7 +361,7 @@ def path_distance(X, path):
 def test_discrete_reproduction_reaches_the_goal_at_rest():
     model = discrete_model()
     demos = discrete_demos()
-    ref = demos[model.training["reference"]]
+    ref = demos[model.training.reference]
     np.testing.assert_allclose(model.goal, ref.X[-1], atol=1e-3)
     span = np.ptp(ref.X, axis=0).max()
     r = model.reproduce()
@@ -474,7 +474,7 @@ def test_infer_start_phase_discrete_starts_at_rest():
     assert _acc_sum_at_rest(model, x0, np.array([s0]))[0] == pytest.approx(acc.min(), rel=1e-9, abs=1e-9)
     # Initial acceleration small compared with the demonstrated peak acceleration (the
     # reference is a minimum-jerk reach: its acceleration is zero at the start).
-    ref = discrete_demos()[model.training["reference"]]
+    ref = discrete_demos()[model.training.reference]
     demo_acc = np.gradient(np.gradient(ref.X, DT_DEMO, axis=0), DT_DEMO, axis=0)
     peak = np.abs(demo_acc).max()
     r = model.reproduce(dt=0.005)
@@ -487,7 +487,7 @@ def test_infer_start_phase_discrete_starts_at_rest():
 
 def test_infer_start_phase_rhythmic_with_the_demonstrated_velocity():
     model = rhythmic_model()
-    ref = rhythmic_demos()[model.training["reference"]]
+    ref = rhythmic_demos()[model.training.reference]
     v0 = (ref.X[1] - ref.X[0]) / DT_DEMO
     s0 = infer_start_phase(model, ref.X[0], v0=v0)
     assert 0.0 <= s0 < TWO_PI
@@ -496,7 +496,7 @@ def test_infer_start_phase_rhythmic_with_the_demonstrated_velocity():
 
 def test_rhythmic_cycle_closes():
     model = rhythmic_model()
-    ref = rhythmic_demos()[model.training["reference"]]
+    ref = rhythmic_demos()[model.training.reference]
     span = np.ptp(ref.X, axis=0).max()
     r = model.reproduce(cycles=1, start_phase=0.0)
     assert r.t[-1] == pytest.approx(model.phase.duration, abs=0.011)
@@ -508,7 +508,7 @@ def test_rhythmic_cycle_closes():
 
 def test_rhythmic_reproduction_repeats():
     model = rhythmic_model()
-    ref = rhythmic_demos()[model.training["reference"]]
+    ref = rhythmic_demos()[model.training.reference]
     span = np.ptp(ref.X, axis=0).max()
     r1 = model.reproduce(cycles=1)
     r2 = model.reproduce(cycles=2)

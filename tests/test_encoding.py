@@ -89,12 +89,12 @@ def test_learn_encoding_argument():
         learn(demos, kind="rhythmic", encoding="tiled")
     for method in ("em", "dtw-gmr", "dtw-dmp"):
         m = learn(demos, kind="discrete", method=method, n_samples=200, max_iter=3, components=10)
-        assert m.training["encoding"] == "tiled"
+        assert m.training.encoding == "tiled"
         again = Primitive.from_dict(m.to_dict())
-        assert again.training["encoding"] == "tiled"
+        assert again.training.encoding == "tiled"
         np.testing.assert_array_equal(again.gmm.means, m.gmm.means)
     literal = learn(demos, kind="discrete", alignment="literal", n_samples=200, max_iter=3, components=10)
-    assert literal.training["encoding"] == "em"  # no re-timing: the asynchronous EM's GMM
+    assert literal.training.encoding == "em"  # no re-timing: the asynchronous EM's GMM
 
 
 def test_tiled_encoding_brings_the_em_to_the_dtw_average_on_a_c():
@@ -147,10 +147,10 @@ def test_common_clock_removes_a_pause_of_the_reference_alone(at, length, n_demos
 def test_phases_table_is_on_the_models_clock():
     demos = lasa_dataset("Line", n_demos=3, seed=1).demos
     m = learn(demos, kind="discrete", n_samples=200, max_iter=3, components=10)
-    clock = np.asarray(m.training["clock"])
+    clock = np.asarray(m.training.clock)
     assert clock.shape == (200,) and clock[0] == 0 and clock[-1] == 1
     _, cols = phases_table(m, demos)
-    ref = m.training["reference"]
+    ref = m.training.reference
     sel = cols[0] == ref
-    u = np.interp(cols[1][sel], m.training["times"][ref], np.linspace(0, 1, 200))
+    u = np.interp(cols[1][sel], m.training.times[ref], np.linspace(0, 1, 200))
     np.testing.assert_allclose(cols[2][sel], m.phase.from_progress(np.interp(u, np.linspace(0, 1, 200), clock)))

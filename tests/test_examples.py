@@ -20,7 +20,7 @@ def test_learn_from_csv_example(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "reference demo" in out.stdout
     model = teleprim.load_model(tmp_path / "model.json")
-    assert model.names == ("x", "y", "z") and model.training["sources"] == [str(p) for p in paths]
+    assert model.names == ("x", "y", "z") and model.training.sources == [str(p) for p in paths]
 
 
 def test_learn_from_csv_example_reports_bad_input(tmp_path):

@@ -98,5 +98,5 @@ def test_learn_refuses_retiming_where_it_is_undefined():
         learn([ref, copy], alignment="literal", retimed=True, n_samples=100, max_iter=2)
     with pytest.raises(TeleprimError, match="re-timing is a step of the EM"):
         learn([ref, copy], method="dtw-dmp", retimed=True, n_samples=100, max_iter=2)
-    assert learn([ref, copy], alignment="literal", n_samples=100, max_iter=2).training["retimed"] is False
-    assert learn([ref, copy], n_samples=100, max_iter=2).training["retimed"] is True
+    assert learn([ref, copy], alignment="literal", n_samples=100, max_iter=2).training.retimed is False
+    assert learn([ref, copy], n_samples=100, max_iter=2).training.retimed is True

@@ -372,7 +372,7 @@ def test_teleprim_error_is_a_value_error():
 
 def test_learn_loads_paths_given_instead_of_demos(demo_files):
     model = teleprim.learn([str(p) for p in demo_files[:2]], n_samples=60, components=4, max_iter=2)
-    assert model.training["sources"] == [str(p) for p in demo_files[:2]]
+    assert model.training.sources == [str(p) for p in demo_files[:2]]
 
 
 @pytest.mark.parametrize("kwargs, needle", [

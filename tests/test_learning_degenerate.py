@@ -152,7 +152,7 @@ def test_duplicated_demos(kind, n_dofs, n, seed, copies):
     # draws of these settings the largest deviation had median 0.047 and maximum 0.124, the
     # tail all rhythmic with one DOF and K = 4, where each position recurs twice per cycle.
     u = np.linspace(0.0, 1.0, n)
-    for p in model.training["progress"]:
+    for p in model.training.progress:
         assert np.all(np.diff(p) >= 0)
         assert np.max(np.abs(np.asarray(p) - u)) < 0.15
 

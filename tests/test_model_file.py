@@ -4,6 +4,7 @@ writes and validation of corrupted files."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import errno
 import json
 import math
@@ -16,7 +17,8 @@ from conftest import reaching_demos
 import teleprim
 from teleprim import TeleprimError
 from teleprim.data.synth import synthesize
-from teleprim.learning.model import FORMAT, SCHEMA_VERSION, Primitive
+from teleprim.learning.model import FORMAT, SCHEMA_VERSION, TRAINING_SCHEMA, Primitive
+from teleprim.learning.record import TrainingRecord, TrainingSettings
 
 OLD = '{"old": "content"}\n'
 
@@ -93,8 +95,8 @@ def test_parameters_survive_round_trip(model, saved):
     np.testing.assert_array_equal(loaded.gmm.means, model.gmm.means)
     np.testing.assert_array_equal(loaded.gmm.covariances, model.gmm.covariances)
     assert loaded.gmm.circular == model.gmm.circular
-    assert loaded.training["reference"] == model.training["reference"]
-    assert loaded.training["log_likelihood"] == pytest.approx(model.training["log_likelihood"])
+    assert loaded.training.reference == model.training.reference
+    assert loaded.training.log_likelihood == pytest.approx(model.training.log_likelihood)
 
 
 def test_saving_a_loaded_model_gives_the_same_file(saved, tmp_path):
@@ -435,7 +437,40 @@ def test_valid_file_is_accepted_by_the_corruption_harness(saved):
 def test_optional_entries_may_be_absent(saved):
     path = _write_corrupted(saved, lambda d: [d.pop(k) for k in ("method", "units", "training")])
     model = teleprim.load_model(path)
-    assert model.method == "em" and model.training == {}
+    assert model.method == "em" and model.training == TrainingRecord()
+
+
+def test_training_record_holds_exactly_the_schemas_keys():
+    assert [f.name for f in dataclasses.fields(TrainingRecord) if f.init and not f.name.startswith("_")] \
+        == list(TRAINING_SCHEMA.fields)
+    assert [f.name for f in dataclasses.fields(TrainingSettings) if not f.name.startswith("_")] \
+        == list(TRAINING_SCHEMA.fields["settings"].spec.fields)
+
+
+def test_training_record_is_typed(model):
+    tr = model.training
+    assert isinstance(tr, TrainingRecord) and isinstance(tr.settings, TrainingSettings)
+    assert tr.n_samples == len(tr.times[tr.reference]) and tr.settings.reg_relative > 0
+    assert tr.clock is None or len(tr.clock) == tr.n_samples  # discrete re-timed only
+    assert TrainingRecord.from_dict(tr.to_dict()) == tr
+
+
+def test_a_file_with_training_in_another_order_and_a_null_is_saved_as_it_was(saved, tmp_path):
+    """Older or hand-written files: their training entry is written back key for key."""
+    d = json.loads(saved.read_text())
+    d["training"] = {k: d["training"][k] for k in reversed(list(d["training"]))}
+    d["training"]["fit_seconds"] = None
+    d["training"]["settings"] = {"window": d["training"]["settings"]["window"], "seed": 5}
+    d["training"].pop("progress")
+    d["training"].pop("times")
+    path = tmp_path / "other_order.json"
+    path.write_text(json.dumps(d, indent=1) + "\n")
+    model = teleprim.load_model(path)
+    assert model.training.fit_seconds is None and model.training.progress is None
+    assert model.training.settings == TrainingSettings(seed=5, window=d["training"]["settings"]["window"])
+    again = tmp_path / "again.json"
+    model.save(again)
+    assert again.read_text() == path.read_text()
 
 
 @pytest.mark.parametrize("content", [b"", b"   \n", b'{"format": "teleprim.primitive", ', b"\xff\xfe\x00garbage",

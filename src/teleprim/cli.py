@@ -150,9 +150,9 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
     tio.write_all(outputs, inputs=demos)
     if not quiet:
         tr = model.training
-        retimed = ", forcing terms re-timed" if tr["retimed"] else ""
-        click.echo(f"learned {model.kind} primitive, K={tr['components']}, reference demo "
-                   f"{tr['reference']}, {tr['iterations']} EM iterations{retimed} -> {output}", err=True)
+        retimed = ", forcing terms re-timed" if tr.retimed else ""
+        click.echo(f"learned {model.kind} primitive, K={tr.components}, reference demo "
+                   f"{tr.reference}, {tr.iterations} EM iterations{retimed} -> {output}", err=True)
 
 
 @app.command()

@@ -252,8 +252,8 @@ def alignment_errors(model: Primitive, demos: Sequence[Demo], truth: Truth) -> l
     from teleprim.learning.phases import demo_progress
 
     tr = model.training
-    ref = int(tr["reference"])
-    t_ref = np.asarray(tr["times"][ref], dtype=float)
+    ref = int(tr.reference)
+    t_ref = np.asarray(tr.times[ref], dtype=float)
     p_ref = np.interp(t_ref, truth.times[ref], truth.progress[ref])
     out: list[np.ndarray | None] = []
     for j, d in enumerate(demos):
@@ -262,7 +262,7 @@ def alignment_errors(model: Primitive, demos: Sequence[Demo], truth: Truth) -> l
             continue
         est = demo_progress(model, j, d.t)
         out.append(alignment_error(p_ref, truth.progress[j], est, truth.nominal,
-                                   circular=model.kind == "rhythmic"))
+                                   circular=model.phase.circular))
     return out
 
 
@@ -271,10 +271,10 @@ def _metrics(model: Primitive, roll: Rollout, demos: Sequence[Demo], rig: Rig | 
              ) -> tuple[dict[str, Any], PathReport | None]:
     tr = model.training
     m: dict[str, Any] = {
-        "fit_seconds": float(tr["fit_seconds"]),
-        "components": int(tr["components"]),
-        "iterations": int(tr["iterations"]),
-        "reference": int(tr["reference"]),
+        "fit_seconds": float(tr.fit_seconds),
+        "components": int(tr.components),
+        "iterations": int(tr.iterations),
+        "reference": int(tr.reference),
     }
     report = None
     if rig is not None:
@@ -389,8 +389,8 @@ def compare(
             rule = "EM default rule (3.5 per motion segment of the reference, in [10, 100])"
         model = learn(demos, kind=kind, method=method, components=K, seed=seed, **learn_options)
         if K is None:
-            K = int(model.training["components"])
-            rule = f"EM default rule ({model.training['components_rule']})"
+            K = int(model.training.components)
+            rule = f"EM default rule ({model.training.components_rule})"
         models[method] = model
     mean_path = demo_mean_path(demos, truth) if truth is not None else None
     results: dict[str, MethodResult] = {}
@@ -408,7 +408,7 @@ def compare(
         "n_demos": len(demos),
         "sources": [d.source for d in demos],
         "dofs": list(first.names),
-        "reference": int(first.training["reference"]),
+        "reference": int(first.training.reference),
         "rig": rig is not None,
         "truth": truth is not None,
         "methods": methods,

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from teleprim.data.demos import Demo
+from teleprim.dmp.phase import phase_class
 from teleprim.dmp.transform import ALPHA_X, BETA_X, forcing_terms, smooth_derivatives
 from teleprim.numerics.series import at_progress, interp_columns, savgol_filter
 
@@ -114,7 +115,8 @@ def dmp_parameters(kind: str, ends: list[tuple[np.ndarray, np.ndarray]], all_pos
     D = all_positions.shape[-1]
     if still is None:
         still = np.zeros(D, dtype=bool)
-    if kind == "rhythmic":
+    if phase_class(kind).circular:
+        # A cycle's goal is its centre (the anchor of Eq. 1), its amplitude scales it.
         g = all_positions.reshape(-1, D).mean(axis=0)
         return [g] * len(ends), [np.ones(D)] * len(ends), np.zeros(D, dtype=bool)
     delta = np.array([g - x0 for x0, g in ends])

@@ -5,19 +5,38 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from teleprim import schema as S
 from teleprim.data.demos import Demo, check_same_dofs, load_demos
-from teleprim.dmp.phase import KINDS, MAX_DURATION, MIN_DURATION, Phase, make_phase
+from teleprim.dmp.phase import (
+    MAX_DURATION,
+    MIN_DURATION,
+    PHASES,
+    Phase,
+    make_phase,
+)
 from teleprim.dmp.transform import ALPHA_X, smooth_derivatives
 from teleprim.errors import TeleprimError
-from teleprim.learning.async_em import ALIGNMENTS, fit_async_em, initial_alignment
-from teleprim.learning.baselines import dtw_align, fit_aligned_gmm, phase_tiled_gmm
-from teleprim.learning.features import TrainingSet, common_clock, prepare, retime
-from teleprim.learning.model import MAX_GAIN, METHODS, MIN_GAIN, Primitive
+from teleprim.learning.async_em import ALIGNERS
+from teleprim.learning.features import TrainingSet, prepare
+from teleprim.learning.learners import (
+    ENCODERS,
+    ENCODINGS,
+    LEARNERS,
+    Fit,
+    Problem,
+    encode,
+)
+from teleprim.learning.model import MAX_GAIN, MIN_GAIN, Primitive
+from teleprim.learning.record import TrainingRecord, TrainingSettings
 from teleprim.numerics.gmm import MAX_COMPONENTS
+
+__all__ = ["ENCODINGS", "LearnArguments", "count_segments", "default_components", "encode", "learn",
+           "regularization", "training_record"]
 
 #: Default samples per demo after re-sampling.
 N_SAMPLES = 1000
@@ -27,25 +46,8 @@ MAX_ITER = 30
 REG_RELATIVE = 1e-4
 #: Discrete phase: its regularisation relative to the other dimensions' (see regularization).
 PHASE_REG_DISCRETE = 1e-2
-#: Final encoding once every phase is known: ``"tiled"`` (:func:`phase_tiled_gmm`, discrete
-#: only) or ``"em"`` (plain EM from segments of the reference, or from the EM's GMM).
-ENCODINGS = ("tiled", "em")
-
-
-def encode(data: list[np.ndarray], progress: list[np.ndarray], reference: int, phase: Phase,
-           n_components: int, reg: np.ndarray, encoding: str, max_iter: int, tol: float,
-           init=None):
-    """The final GMM over ``[data, s]`` with every phase known.
-
-    Returns ``(gmm, history, iterations)`` as :func:`fit_aligned_gmm` does; a tiled GMM's
-    history is its one log-likelihood, and it takes no iterations.
-    """
-    if encoding == "tiled":
-        gmm = phase_tiled_gmm(data, progress, phase, n_components, reg)
-        Z = np.vstack([np.column_stack([X, phase.from_progress(u)]) for X, u in zip(data, progress)])
-        return gmm, [float(gmm.log_pdf(Z).sum())], 0
-    return fit_aligned_gmm(data, progress, reference, phase, n_components, reg,
-                           max_iter=max_iter, tol=tol, init=init)
+#: How :func:`learn` records a K it chose itself (:func:`default_components`).
+COMPONENTS_RULE = "3.5 per motion segment of the reference, in [10, 100]"
 
 
 def count_segments(X: np.ndarray, t: np.ndarray, rest: float = 0.2) -> int:
@@ -101,7 +103,7 @@ def regularization(observed: Sequence[np.ndarray], phase: Phase) -> np.ndarray:
     # A dimension that barely varies (a DOF that does not move) still gets a usable floor.
     var = np.maximum(np.var(allobs, axis=0), 1e-10 * (1.0 + np.mean(allobs, axis=0) ** 2))
     var_s = np.var(phase.from_progress(np.linspace(0, 1, observed[0].shape[0])))
-    if phase.kind == "discrete":
+    if not phase.circular:
         # s = s_end ** u packs the movement's second half into s < 0.1: a floor of 1e-4
         # var(s) there is a blur of 3-4 % of the movement (on the LASA shapes, a G drawn
         # 4 times farther from the demos' mean than their DTW average; 1.9 times at 1e-6).
@@ -134,6 +136,131 @@ def _as_demos(demos: object) -> list[Demo]:
     return [d if isinstance(d, Demo) else next(loaded) for d in items]
 
 
+
+def _choice(name: str, value: object, registry: dict[str, Any]) -> str:
+    """``value`` if it names an entry of ``registry``; else the one-line refusal."""
+    if not isinstance(value, str) or value not in registry:
+        raise TeleprimError(f"{name} must be one of {', '.join(registry)}, not {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class LearnArguments:
+    """:func:`learn`'s arguments, checked and with their defaults resolved."""
+
+    kind: str
+    method: str
+    components: int | None
+    seed: int
+    n_samples: int
+    reference: int | None
+    alignment: str
+    max_iter: int
+    tol: float
+    window: float
+    alpha_x: float
+    progress: Callable[[int, float], None] | None
+    retimed: bool
+    encoding: str
+
+
+def check_arguments(demos: list[Demo], kind: str, method: str, components: object, seed: object,
+                    n_samples: object, reference: object, alignment: str, max_iter: object,
+                    tol: object, window: object, alpha_x: object, progress: object,
+                    retimed: object, encoding: object) -> LearnArguments:
+    """:func:`learn`'s arguments, in the order of its signature, checked against the
+    loaded ``demos``; ``kind``, ``method`` and ``alignment`` are checked names already
+    (:func:`learn` checks them before it loads the demos).
+
+    Raises
+    ------
+    TeleprimError
+        Naming the parameter.
+    """
+    if components is not None:
+        components = int(S.argument("components", components, S.Number(1, MAX_COMPONENTS, integer=True)))
+    n_samples = int(S.argument("n_samples", n_samples, S.Number(20, MAX_SAMPLES, integer=True)))
+    if len(demos) * n_samples > MAX_TOTAL_SAMPLES:
+        raise TeleprimError(f"{len(demos)} demos x {n_samples} samples is more than the {MAX_TOTAL_SAMPLES} "
+                            f"samples one fit may hold: lower n_samples")
+    seed = int(S.argument("seed", seed, S.SEED))
+    max_iter = int(S.argument("max_iter", max_iter, S.Number(1, 10_000, integer=True)))
+    tol = float(S.argument("tol", tol, S.Number(0)))
+    window = float(S.argument("window", window, S.Number(0, 1e3, lo_open=True)))
+    alpha_x = float(S.argument("alpha_x", alpha_x, S.Number(MIN_GAIN, MAX_GAIN)))
+    if reference is not None:
+        reference = int(S.argument("reference", reference, S.Number(0, integer=True)))
+    if retimed is not None:
+        retimed = bool(S.argument("retimed", retimed, S.Boolean()))
+    if progress is not None and not callable(progress):
+        raise TeleprimError(f"progress must be a callable or None, got {type(progress).__name__}")
+    learner, aligner = LEARNERS[method], ALIGNERS[alignment]
+    if retimed is None:
+        retimed = learner.retimes and aligner.monotone
+    if retimed and not learner.retimes:
+        raise TeleprimError(f"re-timing is a step of the EM; method {method!r} has its own encoding")
+    if retimed and not aligner.monotone:
+        raise TeleprimError(f"re-timing needs the sequence alignment: the {alignment} EM's phases "
+                            "may run backwards, which defines no re-timing")
+    if encoding is None:
+        encoding = PHASES[kind].default_encoding
+    encoding = _choice("encoding", encoding, ENCODERS)
+    refusal = ENCODERS[encoding].refusal(PHASES[kind])
+    if refusal:
+        raise TeleprimError(refusal)
+    if reference is not None and not 0 <= reference < len(demos):
+        raise TeleprimError(f"reference must index one of the {len(demos)} demos, not {reference}")
+    if not alpha_x > 0:
+        raise TeleprimError(f"alpha_x must be positive, not {alpha_x}")
+    return LearnArguments(kind, method, components, seed, n_samples, reference, alignment, max_iter,
+                          tol, window, alpha_x, progress, bool(retimed), encoding)  # type: ignore[arg-type]
+
+
+def _problem(demos: list[Demo], args: LearnArguments) -> Problem:
+    """The demos prepared (re-sampled, forcing terms), K, the phase and the regularisation."""
+    beta_x = args.alpha_x / 4.0  # critical damping
+    training = prepare(demos, args.kind, args.n_samples, args.reference, args.window, args.alpha_x, beta_x)
+    K = args.components if args.components is not None else default_components(training)
+    if K > args.n_samples // 2:
+        raise TeleprimError(f"components {K} is too many for {args.n_samples} samples per demo: at most n_samples / 2")
+    duration = float(training.durations[training.reference])
+    if not MIN_DURATION <= duration <= MAX_DURATION:
+        # The model file could not hold it (see teleprim.dmp.phase).
+        raise TeleprimError(f"{demos[training.reference].source}: the reference demo lasts {duration:g} s; "
+                            f"a movement must last {MIN_DURATION:g} to {MAX_DURATION:g} s")
+    phase = make_phase(args.kind, duration)
+    return Problem(training, phase, K, regularization(training.observed, phase), args.alignment,
+                   args.retimed, args.encoding, args.max_iter, args.tol, args.progress)
+
+
+def training_record(demos: Sequence[Demo], training: TrainingSet, fit: Fit, args: LearnArguments,
+                    components: int, fit_seconds: float) -> TrainingRecord:
+    """What the model records of its learning (:attr:`Primitive.training`)."""
+    return TrainingRecord(
+        reference=training.reference,
+        sources=[d.source for d in demos],
+        durations=training.durations.tolist(),
+        n_samples=args.n_samples,
+        components=components,
+        components_rule="given" if args.components is not None else COMPONENTS_RULE,
+        alignment=fit.alignment,
+        aligned_on=fit.aligned_on,
+        log_likelihood=fit.log_likelihood,
+        retimed=args.retimed,
+        encoding=fit.encoding,
+        retimed_log_likelihood=fit.retimed_log_likelihood,
+        iterations=fit.iterations,
+        converged=fit.converged,
+        backward_steps=fit.backward_steps,
+        fit_seconds=fit_seconds,
+        settings=TrainingSettings(seed=args.seed, tol=args.tol, max_iter=args.max_iter,
+                                  window=args.window, reg_relative=REG_RELATIVE),
+        progress=[np.asarray(p).tolist() for p in fit.progress],
+        times=[t.tolist() for t in training.times],
+        clock=None if fit.clock is None else fit.clock.tolist(),
+    )
+
+
 def learn(
     demos: Sequence[Demo | str | os.PathLike[str]],
     kind: str = "rhythmic",
@@ -153,12 +280,17 @@ def learn(
 ) -> Primitive:
     """Learn a motion primitive from demonstrations.
 
+    Checks the arguments (:func:`check_arguments`), prepares the demos, fits them with the
+    method's learner (:data:`~teleprim.learning.learners.LEARNERS`) and records how
+    (:func:`training_record`).
+
     Parameters
     ----------
     demos : sequence of Demo or path
         At least two, with the same DOF names; paths are loaded with
         :func:`~teleprim.data.demos.load_demos`.
     kind : {"rhythmic", "discrete"}
+        The canonical system (:data:`~teleprim.dmp.phase.PHASES`).
     method : {"em", "dtw-gmr", "dtw-dmp"}
         ``"em"``: the asynchronous EM (align and encode at once). ``"dtw-gmr"`` and
         ``"dtw-dmp"``: the DTW baselines of :mod:`teleprim.learning.baselines`.
@@ -192,17 +324,18 @@ def learn(
         the EM's; only the encoding changes, so that forcing terms carry the demos' shapes
         rather than their local speeds. Discrete movements are re-timed onto the demos'
         median pace (:func:`teleprim.learning.features.common_clock`, recorded as
-        ``training["clock"]``) rather than the reference's, whose own pauses would otherwise
+        ``training.clock``) rather than the reference's, whose own pauses would otherwise
         be learned. Default: True for ``alignment="sequence"``, False
         for ``"literal"`` (whose phases may run backwards and so define no re-timing).
     encoding : {"tiled", "em"}, optional
         The final GMM once every phase is known (the re-timed EM's refit, and the DTW
-        baselines' fit). ``"tiled"`` (default for discrete movements):
-        :func:`~teleprim.learning.baselines.phase_tiled_gmm`, components that tile the
-        movement along the phase and each hold every demo. ``"em"`` (default, and the only
-        choice, for rhythmic ones): plain EM, from the asynchronous EM's GMM or from
-        segments of the reference. On the LASA shapes EM let components specialise on
-        single demos and the GMR given the phase wiggled between them (docs/lasa.md).
+        baselines' fit; :data:`~teleprim.learning.learners.ENCODERS`). ``"tiled"`` (default
+        for discrete movements): :func:`~teleprim.learning.baselines.phase_tiled_gmm`,
+        components that tile the movement along the phase and each hold every demo. ``"em"``
+        (default, and the only choice, for rhythmic ones): plain EM, from the asynchronous
+        EM's GMM or from segments of the reference. On the LASA shapes EM let components
+        specialise on single demos and the GMR given the phase wiggled between them
+        (docs/lasa.md).
 
     Returns
     -------
@@ -216,129 +349,24 @@ def learn(
         ``n_samples`` at most :data:`MAX_SAMPLES` (and :data:`MAX_TOTAL_SAMPLES` over all
         demos), ``seed`` in ``[0, 2**32)``.
     """
-    if kind not in KINDS:
-        raise TeleprimError(f"--kind must be one of {', '.join(KINDS)}, not {kind!r}")
-    if method not in METHODS:
-        raise TeleprimError(f"--method must be one of {', '.join(METHODS)}, not {method!r}")
-    if alignment not in ALIGNMENTS:
-        raise TeleprimError(f"alignment must be one of {', '.join(ALIGNMENTS)}, not {alignment!r}")
+    kind = _choice("kind", kind, PHASES)
+    method = _choice("method", method, LEARNERS)
+    alignment = _choice("alignment", alignment, ALIGNERS)
     demos = _as_demos(demos)
     if len(demos) < 2:
         raise TeleprimError(f"learning needs at least two demonstrations, got {len(demos)}")
     check_same_dofs(demos)
-    if components is not None:
-        components = int(S.argument("components (--components)", components, S.Number(1, MAX_COMPONENTS, integer=True)))
-    n_samples = int(S.argument("n_samples (--samples)", n_samples, S.Number(20, MAX_SAMPLES, integer=True)))
-    if len(demos) * n_samples > MAX_TOTAL_SAMPLES:
-        raise TeleprimError(f"{len(demos)} demos x {n_samples} samples is more than the {MAX_TOTAL_SAMPLES} "
-                            f"samples one fit may hold: lower n_samples (--samples)")
-    seed = int(S.argument("seed (--seed)", seed, S.SEED))
-    max_iter = int(S.argument("max_iter", max_iter, S.Number(1, 10_000, integer=True)))
-    tol = float(S.argument("tol", tol, S.Number(0)))
-    window = float(S.argument("window", window, S.Number(0, 1e3, lo_open=True)))
-    alpha_x = float(S.argument("alpha_x", alpha_x, S.Number(MIN_GAIN, MAX_GAIN)))
-    if reference is not None:
-        reference = int(S.argument("reference (--reference)", reference, S.Number(0, integer=True)))
-    if retimed is not None:
-        retimed = bool(S.argument("retimed", retimed, S.Boolean()))
-    if progress is not None and not callable(progress):
-        raise TeleprimError(f"progress must be a callable or None, got {type(progress).__name__}")
-    if retimed is None:
-        retimed = method == "em" and alignment == "sequence"
-    if retimed and method != "em":
-        raise TeleprimError(f"re-timing is a step of the EM; method {method!r} has its own encoding")
-    if retimed and alignment == "literal":
-        raise TeleprimError("re-timing needs the sequence alignment: the literal EM's phases "
-                            "may run backwards, which defines no re-timing")
-    if encoding is None:
-        encoding = "tiled" if kind == "discrete" else "em"
-    if encoding not in ENCODINGS:
-        raise TeleprimError(f"encoding must be one of {', '.join(ENCODINGS)}, not {encoding!r}")
-    if encoding == "tiled" and kind != "discrete":
-        raise TeleprimError("encoding 'tiled' is for discrete movements (a rhythmic phase's windows "
-                            "would have to wrap around the cycle); use 'em'")
-    if reference is not None and not 0 <= reference < len(demos):
-        raise TeleprimError(f"reference must index one of the {len(demos)} demos, not {reference}")
+    args = check_arguments(demos, kind, method, components, seed, n_samples, reference, alignment,
+                           max_iter, tol, window, alpha_x, progress, retimed, encoding)
     t0 = time.perf_counter()
-    if not alpha_x > 0:
-        raise TeleprimError(f"alpha_x must be positive, not {alpha_x}")
-    beta_x = alpha_x / 4.0  # critical damping
-    training = prepare(demos, kind, n_samples, reference, window, alpha_x, beta_x)
-    K = components if components is not None else default_components(training)
-    if K > n_samples // 2:
-        raise TeleprimError(f"--components {K} is too many for {n_samples} samples per demo")
-    duration = float(training.durations[training.reference])
-    if not MIN_DURATION <= duration <= MAX_DURATION:
-        # The model file could not hold it (see teleprim.dmp.phase).
-        raise TeleprimError(f"{demos[training.reference].source}: the reference demo lasts {duration:g} s; "
-                            f"a movement must last {MIN_DURATION:g} to {MAX_DURATION:g} s")
-    phase = make_phase(kind, duration)
-    observed = training.observed
-    reg = regularization(observed, phase)
-    D = len(training.names)
-    retime_history: list[float] = []
-    clock: np.ndarray | None = None  # the model's clock against the reference's (discrete, re-timed)
-    if method == "em":
-        init = (initial_alignment(training.alignment_features, training.reference)
-                if alignment == "sequence" else None)
-        result = fit_async_em(observed, training.reference, phase, K, alignment=alignment,
-                              initial_progress=init, max_iter=max_iter, tol=tol, reg=reg,
-                              callback=progress)
-        gmm, progress_est, history = result.gmm, result.progress, result.log_likelihood
-        iterations, converged, backward = result.iterations, result.converged, result.backward_steps
-        aligned_on = f"asynchronous EM ({alignment})"
-        if retimed:
-            u = np.linspace(0.0, 1.0, n_samples)
-            on_clock = progress_est
-            if kind == "discrete":
-                # Re-time onto the demos' median pace, not the reference's own (its pauses).
-                clock = common_clock(progress_est)
-                on_clock = [np.interp(p, u, clock) for p in progress_est]
-            gmm, retime_history, _ = encode(
-                retime(training, on_clock), [u] * len(demos), training.reference, phase, K,
-                reg, encoding, max_iter, tol, init=gmm if clock is None else None)
-        else:
-            encoding = "em"  # the asynchronous EM's own GMM
-    else:
-        # The baselines: DTW pre-alignment, then the same final encoding with every phase known.
-        if method == "dtw-gmr":
-            data, dims, aligned_on = list(training.positions), slice(D, 2 * D), "DTW on positions"
-        else:
-            data, dims, aligned_on = list(training.forcing), slice(0, D), "DTW on forcing terms"
-        progress_est = dtw_align(data, training.reference)
-        gmm, history, iterations = encode(
-            data, progress_est, training.reference, phase, K,
-            np.append(reg[dims], reg[-1]), encoding, max_iter, tol)
-        converged = iterations < max_iter
-        backward = [0] * len(demos)
-        alignment = "dtw"
+    problem = _problem(demos, args)
+    learner = LEARNERS[method]
+    fit = learner.fit(problem)
     fit_seconds = time.perf_counter() - t0
-    training_meta = {
-        "reference": training.reference,
-        "sources": [d.source for d in demos],
-        "durations": training.durations.tolist(),
-        "n_samples": n_samples,
-        "components": K,
-        "components_rule": "given" if components is not None else "3.5 per motion segment of the reference, in [10, 100]",
-        "alignment": alignment,
-        "aligned_on": aligned_on,
-        "log_likelihood": history,
-        "retimed": bool(retimed),
-        "encoding": encoding,
-        "retimed_log_likelihood": retime_history,
-        "iterations": iterations,
-        "converged": converged,
-        "backward_steps": backward,
-        "fit_seconds": fit_seconds,
-        "settings": {"seed": seed, "tol": tol, "max_iter": max_iter, "window": window,
-                     "reg_relative": REG_RELATIVE},
-        "progress": [np.asarray(p).tolist() for p in progress_est],
-        "times": [t.tolist() for t in training.times],
-    }
-    if clock is not None:
-        training_meta["clock"] = clock.tolist()
+    tr = problem.training
     return Primitive(
-        names=training.names, phase=phase, gmm=gmm, goal=training.goal,
-        amplitude=training.amplitude, start=training.start, scaled=training.scaled,
-        alpha_x=alpha_x, beta_x=beta_x, method=method, training=training_meta,
+        names=tr.names, phase=problem.phase, gmm=fit.gmm, goal=tr.goal,
+        amplitude=tr.amplitude, start=tr.start, scaled=tr.scaled,
+        alpha_x=args.alpha_x, beta_x=tr.beta_x, method=learner.method,
+        training=training_record(demos, tr, fit, args, problem.components, fit_seconds),
     )

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,14 +22,20 @@ from teleprim.dmp.phase import (
     MIN_DURATION,
     MIN_S_END,
     Phase,
+    phase_class,
     phase_from_dict,
 )
 from teleprim.errors import TeleprimError
+from teleprim.learning.record import TrainingRecord
 from teleprim.numerics.gmm import GMM, MAX_COMPONENTS
 from teleprim.numerics.stacked import StackedRegressor
 
+if TYPE_CHECKING:
+    from teleprim.learning.reproduce import Rollout
+
 FORMAT = "teleprim.primitive"
 SCHEMA_VERSION = 1
+#: The learning methods a model file may name (their GMM layouts: :data:`LAYOUTS`).
 METHODS = ("em", "dtw-gmr", "dtw-dmp")
 
 
@@ -53,8 +59,8 @@ class Primitive:
     alpha_x, beta_x : float
     method : str
     units : str
-    training : dict
-        Reference demo, sources, settings, log-likelihood history.
+    training : TrainingRecord
+        Reference demo, sources, settings, log-likelihood history, estimated phases.
     """
 
     names: tuple[str, ...]
@@ -68,7 +74,7 @@ class Primitive:
     beta_x: float
     method: str = "em"
     units: str = "as recorded"
-    training: dict[str, Any] = field(default_factory=dict)
+    training: TrainingRecord = field(default_factory=TrainingRecord)
 
     def __post_init__(self) -> None:
         self._forcing: StackedRegressor | None = None
@@ -109,6 +115,11 @@ class Primitive:
         return bool(self.layout["position"])
 
     @property
+    def has_forcing(self) -> bool:
+        """The GMM holds forcing terms: the model is a DMP (not ``dtw-gmr``'s positions)."""
+        return bool(self.layout["forcing"])
+
+    @property
     def forcing_regressor(self) -> StackedRegressor:
         """Per-DOF GMR of ``F_d`` given ``(x_d, s)``, or given ``s`` for ``"dtw-dmp"``."""
         if self._forcing is None:
@@ -125,7 +136,7 @@ class Primitive:
                 [self.dof_marginal(d, with_forcing=False) for d in range(self.n_dofs)], [1], [0])
         return self._envelope
 
-    def reproduce(self, **kwargs: Any):
+    def reproduce(self, **kwargs: Any) -> Rollout:
         """Autonomous rollout; see :func:`teleprim.learning.reproduce.rollout`.
 
         The arguments are checked first (:func:`check_reproduce_arguments`): a bad one raises
@@ -158,7 +169,7 @@ class Primitive:
                 **self.gmm.to_dict(),
                 "layout": self.layout,
             },
-            "training": self.training,
+            "training": self.training.to_dict(),
         }
 
     def to_json(self) -> str:
@@ -212,7 +223,8 @@ def check_reproduce_arguments(model: Primitive, kwargs: dict[str, Any]) -> dict[
     if out.get("max_duration") is not None:
         out["max_duration"] = S.argument("max_duration", out["max_duration"], positive)
     if out.get("start_phase") is not None:
-        spec = S.Number(-1e6, 1e6) if model.kind == "rhythmic" else S.Number(0, 1, lo_open=True)
+        # A cycle's phase may be given unwrapped; a movement's lies in (0, 1].
+        spec = S.Number(-1e6, 1e6) if model.phase.circular else S.Number(0, 1, lo_open=True)
         out["start_phase"] = float(S.argument("start_phase", out["start_phase"], spec))
     if "amplitude" in kwargs:
         a = out["amplitude"]
@@ -223,7 +235,7 @@ def check_reproduce_arguments(model: Primitive, kwargs: dict[str, Any]) -> dict[
         out["amplitude"] = float(amp[0]) if scalar else amp
     tau, dt = float(out.get("tau", 1.0)), float(out.get("dt", 0.01))
     T = model.phase.duration / tau
-    if model.kind == "rhythmic":
+    if model.phase.circular:
         span, what = float(out.get("cycles", 1.0)) * T, f"{out.get('cycles', 1.0):g} cycles of {T:g} s"
     else:
         span = float(out["max_duration"]) if out.get("max_duration") else 3.0 * T
@@ -237,16 +249,22 @@ def check_reproduce_arguments(model: Primitive, kwargs: dict[str, Any]) -> dict[
     return out
 
 
+#: Per method, which blocks of ``n_dofs`` dimensions its GMM holds before the phase, in order.
+LAYOUTS: dict[str, tuple[str, ...]] = {
+    "em": ("forcing", "position"), "dtw-gmr": ("position",), "dtw-dmp": ("forcing",)}
+
+
 def layout(method: str, n_dofs: int) -> dict[str, Any]:
-    """GMM dimensions of each kind of variable for a learning method.
+    """GMM dimensions of each kind of variable for a learning method (:data:`LAYOUTS`).
 
     ``em``: forcing terms, positions, phase; ``dtw-dmp``: forcing terms, phase;
     ``dtw-gmr``: positions, phase.
     """
-    D = n_dofs
-    forcing = list(range(D)) if method in ("em", "dtw-dmp") else []
-    position = list(range(len(forcing), len(forcing) + D)) if method in ("em", "dtw-gmr") else []
-    return {"forcing": forcing, "position": position, "phase": len(forcing) + len(position)}
+    blocks = LAYOUTS[method]
+    out: dict[str, Any] = {"forcing": [], "position": []}
+    for i, name in enumerate(blocks):
+        out[name] = list(range(i * n_dofs, (i + 1) * n_dofs))
+    return {**out, "phase": len(blocks) * n_dofs}
 
 
 def load_model(path: str | os.PathLike[str]) -> Primitive:
@@ -396,7 +414,7 @@ def extent(model: Primitive, with_parameters: bool = False) -> tuple[np.ndarray,
         high = np.maximum(high, np.maximum(model.start, model.goal))
     width = float(np.max(high - low))
     scale = float(np.max(np.abs(np.concatenate([low, high]))))
-    if not pos and model.kind == "discrete":
+    if not pos and not model.phase.circular:
         width = max(width, float(np.max(np.abs(model.amplitude))))
     return low, high, max(width, 1e-9 * scale, 1e-12)
 
@@ -490,7 +508,7 @@ def _from_dict(d: Any, src: str) -> Primitive:
     dmp, g = v["dmp"], v["gmm"]
     if "layout" in g and g["layout"] != lay:
         raise fail(f"gmm.layout {g['layout']} is not the layout of method {method} with {D} DOFs ({lay})")
-    expect_circ = [lay["phase"]] if kind == "rhythmic" else []
+    expect_circ = [lay["phase"]] if phase_class(kind).circular else []
     if list(g.get("circular", [])) != expect_circ:
         raise fail(f"gmm.circular must be {expect_circ} for a {kind} model, got {list(g.get('circular', []))}")
     try:
@@ -509,7 +527,9 @@ def _from_dict(d: Any, src: str) -> Primitive:
     model = Primitive(
         names=names, phase=phase, gmm=gmm, goal=dmp["goal"], amplitude=dmp["amplitude"],
         start=dmp["start"], scaled=scaled, alpha_x=float(dmp["alpha_x"]), beta_x=float(dmp["beta_x"]),
-        method=method, units=v.get("units", "as recorded"), training=d.get("training", {}),
+        method=method, units=v.get("units", "as recorded"),
+        # The file's own values (the schema's check turns some into arrays).
+        training=TrainingRecord.from_dict(d.get("training", {})),
     )
     problem = validate_model(model)
     if problem:

@@ -17,11 +17,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from teleprim.dmp.transform import DmpIntegrator, acceleration
-from teleprim.numerics.gmm import wrap_phase
+
+if TYPE_CHECKING:
+    from teleprim.learning.model import Primitive
 
 #: Demonstrated band for position feedback, in standard deviations.
 BAND = 2.0
@@ -71,11 +74,11 @@ class Frame:
     amplitude: np.ndarray
     scale: np.ndarray
 
-    def to_model(self, model, x: np.ndarray) -> np.ndarray:
+    def to_model(self, model: Primitive, x: np.ndarray) -> np.ndarray:
         return model.goal + (x - self.goal) / self.scale
 
 
-def make_frame(model, start: np.ndarray | None = None, goal: np.ndarray | None = None,
+def make_frame(model: Primitive, start: np.ndarray | None = None, goal: np.ndarray | None = None,
                amplitude: float | np.ndarray = 1.0, translate: bool = False) -> Frame:
     """Goal, amplitude and scale for a new start/goal (discrete) or amplitude (rhythmic).
 
@@ -85,7 +88,8 @@ def make_frame(model, start: np.ndarray | None = None, goal: np.ndarray | None =
     """
     D = model.n_dofs
     start = model.start if start is None else np.asarray(start, dtype=float)
-    if model.kind == "rhythmic":
+    if model.phase.circular:
+        # A cycle has no start and goal to scale by: its amplitude scales it about its centre.
         amp = np.broadcast_to(np.asarray(amplitude, dtype=float), (D,)).copy()
         g = model.goal if goal is None else np.asarray(goal, dtype=float)
         return Frame(goal=g, amplitude=model.amplitude * amp, scale=amp)
@@ -272,7 +276,7 @@ def end_gate(u: float, fade: float) -> float:
     return 0.5 * (1.0 + math.cos(math.pi * (u - 1.0) / fade))
 
 
-def _settle(model, x: np.ndarray, v: np.ndarray, frame: Frame, tau: float, dt: float,
+def _settle(model: Primitive, x: np.ndarray, v: np.ndarray, frame: Frame, tau: float, dt: float,
             n_steps: int, span: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Eq. 1 with no forcing term from ``(x, v)`` until at rest at the goal (or ``n_steps``)."""
     integrator = DmpIntegrator(model.alpha_x, model.beta_x, tau, dt)
@@ -287,7 +291,7 @@ def _settle(model, x: np.ndarray, v: np.ndarray, frame: Frame, tau: float, dt: f
     return Xs, Vs
 
 
-def _gmr_rollout(model, x0: np.ndarray, frame: Frame, s0: float, tau: float, dt: float,
+def _gmr_rollout(model: Primitive, x0: np.ndarray, frame: Frame, s0: float, tau: float, dt: float,
                  cycles: float, max_steps: int = 0) -> Rollout:
     """DTW + GMM/GMR baseline: positions are the GMR mean given the phase, open loop.
 
@@ -296,7 +300,7 @@ def _gmr_rollout(model, x0: np.ndarray, frame: Frame, s0: float, tau: float, dt:
     """
     ph = model.phase
     T = ph.duration / tau
-    if model.kind == "rhythmic":
+    if ph.circular:
         n = round(cycles * T / dt) + 1
         t = np.arange(n) * dt
         s = ph.advance(s0, t, tau)
@@ -310,8 +314,8 @@ def _gmr_rollout(model, x0: np.ndarray, frame: Frame, s0: float, tau: float, dt:
     Xm = model.envelope_regressor.predict(S)[..., 0].T  # model frame
     X = frame.goal + (Xm - model.goal) * frame.scale
     V = np.gradient(X, dt, axis=0)
-    if model.kind == "rhythmic":
-        return Rollout(t, wrap_phase(s), X, V, float(s0))
+    if ph.circular:
+        return Rollout(t, ph.wrap(s), X, V, float(s0))
     span = np.ptp(np.vstack([frame.goal, x0]), axis=0).max() or 1.0
     Xt, Vt = _settle(model, X[-1].copy(), V[-1] / tau, frame, tau, dt, max_steps, span)
     if Xt:
@@ -322,7 +326,8 @@ def _gmr_rollout(model, x0: np.ndarray, frame: Frame, s0: float, tau: float, dt:
     return Rollout(t, np.asarray(s), X, V, float(s0))
 
 
-def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1.0,
+def rollout(model: Primitive, start: np.ndarray | None = None, goal: np.ndarray | None = None,
+            amplitude: float | np.ndarray = 1.0, tau: float = 1.0,
             dt: float = 0.01, cycles: float = 1.0, start_phase: float | None = None,
             feedback: bool = True, start_samples: int = 1300,
             max_duration: float | None = None, translate: bool = False,
@@ -372,16 +377,17 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
     s = infer_start_phase(model, x, v, start_samples, frame, tau, feedback) if start_phase is None else float(start_phase)
     ph = model.phase
     T = ph.duration / tau
-    if model.kind == "rhythmic":
+    if ph.circular:
         n_steps = round(cycles * T / dt)
     else:
         n_steps = int(np.ceil((max_duration if max_duration else 3.0 * T) / dt))
     span = np.ptp(np.vstack([frame.goal, x]), axis=0).max() or 1.0
-    if model.method == "dtw-gmr":
+    if not model.has_forcing:
+        # Positions by GMR, no dynamics to integrate.
         return _gmr_rollout(model, x, frame, s, tau, dt, cycles, n_steps)
     integrator = DmpIntegrator(model.alpha_x, model.beta_x, tau, dt)
     field = ForcingField(model, feedback)
-    discrete = model.kind == "discrete"
+    discrete = not ph.circular
     u_raw = float(ph.to_progress(s)) if discrete else 0.0
     step_u = tau * dt / ph.duration  # progress per step at the learned pace
     ts, ss, Xs, Vs = [0.0], [s], [x.copy()], [v * tau]
@@ -395,7 +401,7 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
             # The clock stops at the movement's end (the GMM has no data beyond s_end);
             # the progress past it only drives the fade of the forcing term.
             u_raw += step_u
-            s = max(s, ph.s_end)
+            s = ph.limit(s)
         ts.append(i * dt)
         ss.append(s)
         Xs.append(x.copy())
@@ -405,10 +411,7 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
         if (discrete and u_raw >= 1.0 + fade
                 and np.max(np.abs(x - frame.goal)) < REST * span and np.max(np.abs(v)) < 10 * REST * span):
             break
-    s_arr = np.asarray(ss)
-    if model.kind == "rhythmic":
-        s_arr = wrap_phase(s_arr)
-    return Rollout(np.asarray(ts), s_arr, np.asarray(Xs), np.asarray(Vs), float(ss[0]))
+    return Rollout(np.asarray(ts), ph.wrap(np.asarray(ss)), np.asarray(Xs), np.asarray(Vs), float(ss[0]))
 
 
 __all__ = ["ForcingField", "Frame", "Rollout", "end_gate", "forcing", "infer_start_phase", "make_frame",

@@ -15,7 +15,7 @@ import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -26,6 +26,9 @@ from matplotlib.patches import Circle
 from teleprim import io as tio
 from teleprim.data.demos import Demo
 from teleprim.errors import TeleprimError
+
+if TYPE_CHECKING:
+    from teleprim.learning.model import Primitive
 
 #: Okabe–Ito palette.
 OKABE_ITO = {
@@ -266,16 +269,16 @@ def plot_reproductions(demos: Sequence[Demo], comparison: Any, rig: Any = None, 
     return _write_png(reproductions_figure(demos, comparison, rig, units), path)
 
 
-def phases_figure(demos: Sequence[Demo], model: Any) -> Figure:
+def phases_figure(demos: Sequence[Demo], model: Primitive) -> Figure:
     """Estimated progress of each demo against its own time (see :func:`plot_phases`)."""
     from teleprim.learning.phases import demo_progress
 
     demos = list(demos)
     tr = model.training
-    n = len(tr.get("progress", []))
+    n = len(tr.progress or [])
     if n != len(demos):
         raise TeleprimError(f"the model was trained on {n} demos, {len(demos)} were given")
-    ref = int(tr["reference"])
+    ref = int(tr.reference)
     fig = Figure(figsize=(8.0, 4.8), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
@@ -285,7 +288,7 @@ def phases_figure(demos: Sequence[Demo], model: Any) -> Figure:
             ax.plot(d.t, u, color="black", lw=2.6, label=f"{_demo_label(d, j)} (reference)", zorder=4)
         else:
             ax.plot(d.t, u, color=DEMO_COLOURS[j % len(DEMO_COLOURS)], lw=1.4, label=_demo_label(d, j))
-    rhythmic = model.kind == "rhythmic"
+    rhythmic = model.phase.circular
     ax.set_xlabel("time of each demo (s)")
     ax.set_ylabel("estimated progress on the reference clock\n(fraction of a " +
                   ("cycle)" if rhythmic else "movement)"))
@@ -298,12 +301,12 @@ def phases_figure(demos: Sequence[Demo], model: Any) -> Figure:
     from teleprim.evaluation.compare import LABELS
 
     ax.set_title(f"Estimated phases — {LABELS.get(model.method, model.method)}, "
-                 f"aligned by {tr.get('aligned_on', model.method)}", fontsize=10)
+                 f"aligned by {model.method if tr.aligned_on is None else tr.aligned_on}", fontsize=10)
     ax.legend(fontsize=8, loc="lower right")
     return fig
 
 
-def plot_phases(demos: Sequence[Demo], model: Any, path: PathLike) -> Path:
+def plot_phases(demos: Sequence[Demo], model: Primitive, path: PathLike) -> Path:
     """Estimated phase of every training demo against its own time; the reference in black.
 
     The left axis is progress on the reference's clock in [0, 1]; a rhythmic model also
@@ -313,7 +316,7 @@ def plot_phases(demos: Sequence[Demo], model: Any, path: PathLike) -> Path:
     return _write_png(phases_figure(demos, model), path)
 
 
-def log_likelihood_figure(model: Any) -> Figure:
+def log_likelihood_figure(model: Primitive | Sequence[Primitive]) -> Figure:
     """EM objective per iteration, one panel per model (see :func:`plot_log_likelihood`)."""
     from teleprim.evaluation.compare import LABELS
 
@@ -324,7 +327,7 @@ def log_likelihood_figure(model: Any) -> Figure:
     FigureCanvasAgg(fig)
     for i, m in enumerate(models):
         ax = fig.add_subplot(1, len(models), i + 1)
-        h = np.asarray(m.training.get("log_likelihood", []), dtype=float)
+        h = np.asarray(m.training.log_likelihood or [], dtype=float)
         if h.size == 0:
             ax.text(0.5, 0.5, "no objective recorded", ha="center", va="center", transform=ax.transAxes)
         else:
@@ -341,7 +344,7 @@ def log_likelihood_figure(model: Any) -> Figure:
                             arrowprops={"arrowstyle": "->", "color": "0.4"})
             elif finite.size == 0:
                 ax.text(0.5, 0.5, "objective not finite", ha="center", va="center", transform=ax.transAxes)
-        r = np.asarray(m.training.get("retimed_log_likelihood", []), dtype=float)
+        r = np.asarray(m.training.retimed_log_likelihood or [], dtype=float)
         if r.size and np.isfinite(r).all():
             # The refit's objective is over other data (the re-timed demos): its own axis,
             # its iterations after the EM's.
@@ -352,9 +355,9 @@ def log_likelihood_figure(model: Any) -> Figure:
             twin.tick_params(labelsize=7, colors="0.35")
             twin.legend(loc="lower right", fontsize=7)
         tr = m.training
-        conv = "converged" if tr.get("converged") else "stopped at max_iter"
-        ax.set_title(f"{LABELS.get(m.method, m.method)}\nK = {tr.get('components')}, "
-                     f"{tr.get('iterations')} iterations, {conv}", fontsize=9)
+        conv = "converged" if tr.converged else "stopped at max_iter"
+        ax.set_title(f"{LABELS.get(m.method, m.method)}\nK = {tr.components}, "
+                     f"{tr.iterations} iterations, {conv}", fontsize=9)
         ax.set_xlabel("EM iteration" + (", then refit iteration" if r.size else ""))
         ax.set_ylabel("log-likelihood (objective)")
         ax.grid(True, lw=0.3, alpha=0.5)
@@ -362,7 +365,7 @@ def log_likelihood_figure(model: Any) -> Figure:
     return fig
 
 
-def plot_log_likelihood(model: Any, path: PathLike) -> Path:
+def plot_log_likelihood(model: Primitive | Sequence[Primitive], path: PathLike) -> Path:
     """The EM objective per iteration.
 
     ``model`` is a Primitive, or a sequence of them (one panel each: the baselines' objective
