@@ -346,7 +346,7 @@ def compare(
     TeleprimError
         On bad demos or options, or a truth that does not match the demos.
     """
-    from teleprim.learning.learn import N_SAMPLES, default_components, learn
+    from teleprim.learning.learn import learn
 
     demos = list(demos)
     methods = list(dict.fromkeys(methods))
@@ -373,20 +373,12 @@ def compare(
         if missing:
             raise TeleprimError(f"ground truth needs DOFs x, y, z; the demos have "
                                 f"{', '.join(demos[0].names)}")
-    # The EM first: its K (when not given) is the one every method then uses.
-    order = sorted(methods, key=lambda m: m != "em")
+    # The first fit chooses K, when not given, by the EM's rule (learn's default, the same
+    # for every method); every method then uses that K.
     K = components
     rule = "given"
     models: dict[str, Primitive] = {}
-    for method in order:
-        if K is None and method != "em":
-            # No EM in this comparison: the EM's rule all the same, on the same training set.
-            from teleprim.learning.features import prepare
-
-            training = prepare(demos, kind, learn_options.get("n_samples", N_SAMPLES),
-                               learn_options.get("reference"), learn_options.get("window", 0.15))
-            K = default_components(training)
-            rule = "EM default rule (3.5 per motion segment of the reference, in [10, 100])"
+    for method in methods:
         model = learn(demos, kind=kind, method=method, components=K, seed=seed, **learn_options)
         if K is None:
             K = int(model.training.components)

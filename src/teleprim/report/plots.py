@@ -59,7 +59,7 @@ def _write_png(fig: Figure, path: PathLike) -> Path:
 
 
 # --- helpers -----------------------------------------------------------------------------
-def _units(units: str | None, model: Any = None, rig: Any = None) -> str:
+def _units(units: str | None, model: Primitive | None = None, rig: Any = None) -> str:
     """Explicit units, else the model's (if it says), else the rig's, else mm."""
     if units:
         return units
