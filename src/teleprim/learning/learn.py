@@ -6,7 +6,7 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -35,8 +35,8 @@ from teleprim.learning.model import MAX_GAIN, MIN_GAIN, Primitive
 from teleprim.learning.record import TrainingRecord, TrainingSettings
 from teleprim.numerics.gmm import MAX_COMPONENTS
 
-__all__ = ["ENCODINGS", "LearnArguments", "count_segments", "default_components", "encode", "learn",
-           "regularization", "training_record"]
+__all__ = ["ENCODINGS", "LearnArguments", "check_arguments", "count_segments", "default_components",
+           "encode", "learn", "regularization", "training_record"]
 
 #: Default samples per demo after re-sampling.
 N_SAMPLES = 1000
@@ -213,7 +213,8 @@ def check_arguments(demos: list[Demo], kind: str, method: str, components: objec
     if not alpha_x > 0:
         raise TeleprimError(f"alpha_x must be positive, not {alpha_x}")
     return LearnArguments(kind, method, components, seed, n_samples, reference, alignment, max_iter,
-                          tol, window, alpha_x, progress, bool(retimed), encoding)  # type: ignore[arg-type]
+                          tol, window, alpha_x, cast("Callable[[int, float], None] | None", progress),
+                          bool(retimed), encoding)
 
 
 def _problem(demos: list[Demo], args: LearnArguments) -> Problem:

@@ -89,8 +89,7 @@ class TrainingRecord:
     aligned_on : str or None
         What the phases were estimated from, in words.
     log_likelihood : list of float or None
-        The objective at every iteration, shape (n_iterations + 1,) or fewer; None entries
-        where it was not finite.
+        The objective per iteration (a file holds ``null`` where it was not finite).
     retimed : bool or None
         The demos were re-timed by their estimated phases before the final fit.
     encoding : str or None
