@@ -1,36 +1,10 @@
-"""Shared test data."""
+"""Shared fixtures (helper functions that tests import live in ``helpers.py``)."""
 
 from __future__ import annotations
 
 import os
 
-import numpy as np
 import pytest
-
-import teleprim
-
-
-def reaching_demos(n_demos: int = 3, seed: int = 1, offsets: bool = False) -> list[teleprim.Demo]:
-    """Point-to-point movements from about (0, 0) to about (10, 5) in DOFs ``a, b``.
-
-    Each demo has its own duration, time warp and sampling rate; with ``offsets`` their
-    clocks also start at different times (0, 5 and 0.25 s), as separate recordings would.
-    """
-    rng = np.random.default_rng(seed)
-    demos = []
-    for i, (T, rate, t0) in enumerate([(2.0, 100, 0.0), (2.6, 100, 5.0), (3.1, 50, 0.25)][:n_demos]):
-        t0 = t0 if offsets else 0.0
-        t = t0 + np.arange(int(T * rate) + 1) / rate
-        v = (t - t0) / T
-        w = v + 0.15 * (i - 1) * np.sin(np.pi * v) / np.pi  # a demo-specific time warp
-        mj = w**3 * (10 - 15 * w + 6 * w**2)
-        start = rng.normal(0.0, 0.2, 2)
-        goal = np.array([10.0, 5.0]) + rng.normal(0.0, 0.2, 2)
-        X = start + (goal - start) * mj[:, None]
-        X[:, 1] += 2.0 * np.sin(np.pi * w) ** 2
-        X += rng.normal(0.0, 0.005, X.shape)
-        demos.append(teleprim.Demo(t=t, X=X, names=("a", "b"), source=f"reach-{i}"))
-    return demos
 
 
 @pytest.fixture

@@ -27,10 +27,11 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import reaching_demos
 
 import teleprim
 from teleprim.cli import main
+
+from helpers import reaching_demos
 
 TWO_PI = 2.0 * math.pi
 #: Keep the learning runs short.

@@ -44,8 +44,7 @@ from teleprim.inputs import LIMIT_VARIABLE, json_depth, read_json, size_limit
 from teleprim.io import write_csv as tio_write_csv
 from teleprim.sim.operators import load_operator
 
-sys.path.insert(0, str(Path(__file__).parent))
-from conftest import reaching_demos
+from helpers import reaching_demos
 
 NAMES = ("x", "y", "z")
 LEARN_FAST = ["--kind", "discrete", "--samples", "40", "--components", "3", "-q"]

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import reaching_demos
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
@@ -31,6 +30,9 @@ from teleprim.numerics.gmm import MAX_COMPONENTS
 from teleprim.sim.operators import ReplayOperator
 from teleprim.sim.session import MAX_SESSION_STEPS, run_session
 from teleprim.task.rig import Rig
+
+from helpers import reaching_demos
+from helpers import set_key as _set
 
 # --- fixtures ------------------------------------------------------------------------------
 
@@ -105,15 +107,6 @@ def test_study_workers_rebuild_the_model_from_its_dict(rhythmic):
 
 
 # --- hostile model files through `teleprim reproduce` --------------------------------------
-
-
-def _set(value, *keys):
-    def go(d):
-        node = d
-        for k in keys[:-1]:
-            node = node[k]
-        node[keys[-1]] = value
-    return go
 
 
 def _scale_variance(d):

@@ -11,12 +11,14 @@ import os
 
 import numpy as np
 import pytest
-from conftest import reaching_demos
 
 import teleprim
 from teleprim import TeleprimError
 from teleprim.data.synth import synthesize
 from teleprim.learning.model import FORMAT, SCHEMA_VERSION, Primitive
+
+from helpers import reaching_demos
+from helpers import set_key as _set
 
 OLD = '{"old": "content"}\n'
 
@@ -240,16 +242,6 @@ def _del(*keys):
         for k in keys[:-1]:
             node = node[k]
         del node[keys[-1]]
-
-    return go
-
-
-def _set(value, *keys):
-    def go(d):
-        node = d
-        for k in keys[:-1]:
-            node = node[k]
-        node[keys[-1]] = value
 
     return go
 
