@@ -679,3 +679,72 @@ def test_console_script_bad_input(learned, tmp_path):
 def test_version(capsys):
     rc, out, _ = run(capsys, "--version")
     assert rc == 0 and teleprim.__version__ in out
+
+
+# --- library errors as the user sees them ----------------------------------------------------
+
+
+def test_library_errors_name_parameters_and_the_cli_names_options(capsys, tmp_path):
+    from teleprim.data.synth import synthesize
+    from teleprim.errors import ArgumentError
+
+    # The library speaks of its parameters, never of the command line's options ...
+    with pytest.raises(ArgumentError) as info:
+        synthesize(n_demos=2, seed=-1)
+    assert info.value.parameter == "seed" and "--" not in str(info.value)
+    assert str(info.value).startswith("seed must be")
+    # ... and the CLI names the option that sets it, when a refusal gets that far: 81 demos x
+    # 5000 samples is over the samples one fit may hold, which only the library knows.
+    demo = point_to_point(tmp_path / "demos")[0]
+    demos = [demo] + [demo.with_name(f"copy_{i}.csv") for i in range(80)]
+    for copy in demos[1:]:
+        shutil.copyfile(demo, copy)
+    out = tmp_path / "m.json"
+    rc, stdout, stderr = run(capsys, "learn", *demos, "--kind", "discrete", "--samples", "5000", "-o", out)
+    assert_refused(rc, stdout, stderr, "lower n_samples (--samples)")
+    assert not out.exists()
+
+
+def test_argument_errors_keep_their_parameter_across_processes():
+    import pickle
+
+    from teleprim.errors import ArgumentError, InputFileError, ModelFileError, OutputError, TeleprimError
+
+    exc = pickle.loads(pickle.dumps(ArgumentError("n_samples must be\nat most 5000", "n_samples")))
+    assert type(exc) is ArgumentError and exc.parameter == "n_samples"
+    assert str(exc) == "n_samples must be at most 5000"  # one line, as every TeleprimError
+    for cls in (ArgumentError, InputFileError, ModelFileError, OutputError):
+        assert issubclass(cls, TeleprimError) and issubclass(cls, ValueError)
+    assert issubclass(ModelFileError, InputFileError)
+
+
+def test_input_and_output_refusals_say_which_they_are(tmp_path):
+    from teleprim.errors import InputFileError, OutputError
+    from teleprim.io import check_outputs
+
+    with pytest.raises(InputFileError, match="no such file"):
+        teleprim.load_demo(tmp_path / "missing.csv")
+    demo = point_to_point(tmp_path / "demos")[0]
+    with pytest.raises(OutputError, match="refusing to write over an input"):
+        check_outputs([demo], [demo], [])
+
+
+def test_choice_lists_are_the_librarys_and_loaded_only_when_parsed():
+    import importlib
+
+    from teleprim.cli import LibraryChoice, app
+
+    seen = set()
+    for name, command in app.commands.items():
+        for param in command.params:
+            if isinstance(param.type, LibraryChoice):
+                module, attribute = param.type._where
+                library = tuple(getattr(importlib.import_module(module), attribute))
+                assert param.type.choices == library, (name, param.name)
+                seen.add(param.name)
+    assert seen == {"kind", "method", "alignment", "encoding", "mode"}
+    # Building the command line loads none of them (nor numpy): `import teleprim.cli` stays cheap.
+    code = ("import sys, teleprim.cli; "
+            "print(sorted(m for m in sys.modules if m.startswith(('numpy', 'teleprim.'))))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert eval(loaded) == ["teleprim.cli", "teleprim.errors", "teleprim.interrupts"]

@@ -26,7 +26,39 @@ import click
 from teleprim.errors import TeleprimError
 from teleprim.interrupts import Interrupted, outputs_committed, reset_committed
 
-KIND = click.Choice(["rhythmic", "discrete"])
+
+class LibraryChoice(click.Choice):
+    """A choice among the names a library constant or registry holds, read when first needed.
+
+    The library owns its lists of kinds, methods and modes; importing them when the command
+    line is built would load numpy, numba and MuJoCo for ``teleprim --help``.
+
+    Parameters
+    ----------
+    module, attribute : str
+        Where the names are: a tuple of strings or a mapping keyed by them
+        (``teleprim.dmp.phase``, ``KINDS``).
+    """
+
+    def __init__(self, module: str, attribute: str) -> None:
+        self._where = (module, attribute)
+        self._names: tuple[str, ...] | None = None
+        self.case_sensitive = True
+
+    @property  # type: ignore[override]
+    def choices(self) -> tuple[str, ...]:
+        if self._names is None:
+            import importlib
+
+            self._names = tuple(getattr(importlib.import_module(self._where[0]), self._where[1]))
+        return self._names
+
+    @choices.setter
+    def choices(self, names) -> None:
+        self._names = tuple(names)
+
+
+KIND = LibraryChoice("teleprim.dmp.phase", "KINDS")
 #: Option bounds of ``reproduce`` (its length is bounded by MAX_ROLLOUT_STEPS as well).
 MIN_DT, MAX_DT, MAX_TAU, MAX_CYCLES = 1e-6, 10.0, 1e3, 1e4
 PATH = click.Path(path_type=Path, dir_okay=False)
@@ -107,7 +139,7 @@ class _Progress:
 @click.argument("demos", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("-o", "--output", required=True, type=PATH, help="Model file to write (JSON).")
 @click.option("--kind", type=KIND, default="rhythmic", show_default=True)
-@click.option("--method", type=click.Choice(["em", "dtw-gmr", "dtw-dmp"]), default="em", show_default=True,
+@click.option("--method", type=LibraryChoice("teleprim.learning.model", "METHODS"), default="em", show_default=True,
               help="em: the asynchronous EM that aligns and encodes at once.")
 @click.option("--components", type=int, default=None,
               help="GMM components K, 1 to 1000 (default: 3.5 per motion segment of the reference).")
@@ -115,12 +147,12 @@ class _Progress:
 @click.option("--samples", type=int, default=1000, show_default=True,
               help="Samples per demo after re-sampling, 20 to 20000.")
 @click.option("--reference", type=int, default=None, help="Reference demo, 0-based (default: minimum jerk).")
-@click.option("--alignment", type=click.Choice(["sequence", "literal"]), default="sequence", show_default=True,
-              help="EM phase update: sequence, or literal as printed in the paper.")
+@click.option("--alignment", type=LibraryChoice("teleprim.learning.async_em", "ALIGNMENTS"), default="sequence",
+              show_default=True, help="EM phase update: sequence, or literal as printed in the paper.")
 @click.option("--retime/--no-retime", default=None,
               help="EM: refit the GMM to the demos re-timed by the estimated phases, their forcing terms "
                    "computed in the reference's time (default: on with --alignment sequence).")
-@click.option("--encoding", type=click.Choice(["tiled", "em"]), default=None,
+@click.option("--encoding", type=LibraryChoice("teleprim.learning.learn", "ENCODINGS"), default=None,
               help="The final GMM once every phase is known: tiled (components tile the phase, each "
                    "holding every demo; default for discrete) or em (the only choice for rhythmic).")
 @click.option("--phases", type=PATH, default=None, help="Also write every sample's estimated phase (CSV).")
@@ -326,7 +358,7 @@ def _check_study_options(subjects: int, trials: int, workers: int | None) -> Non
 
 @app.command()
 @click.argument("model_path", metavar="MODEL.json", type=click.Path(path_type=Path))
-@click.option("--mode", type=click.Choice(["agent-sync", "human-sync", "autonomous", "human-only"]),
+@click.option("--mode", type=LibraryChoice("teleprim.sim.session", "MODES"),
               default="agent-sync", show_default=True)
 @click.option("--operator", "operator_spec", default=None,
               help="Operator: a recording to replay (CSV/NPZ) or 'reactive' (a simulated person).")
@@ -653,7 +685,7 @@ def _guarded(argv: list[str] | None) -> int:
                   app.make_context("teleprim", args) as ctx):
                 app.invoke(ctx)
     except TeleprimError as exc:
-        return _error(str(exc))
+        return _error(_user_message(exc))
     except click.exceptions.Exit as exc:
         return int(exc.exit_code or 0)
     except click.ClickException as exc:
@@ -671,6 +703,26 @@ def _guarded(argv: list[str] | None) -> int:
         name = exc.filename if exc.filename is not None else _where()
         return _error(f"{name}: {exc.strerror or _first_line(exc)}")
     return 0
+
+
+#: The options that set the library's parameters, for messages that reach the user. The
+#: library names its parameters (``n_samples``); the user typed an option (``--samples``).
+PARAMETER_OPTIONS = {
+    "seed": "--seed", "data_seed": "--data-seed", "n_samples": "--samples", "components": "--components",
+    "reference": "--reference", "n_demos": "--demos", "datasets": "--datasets",
+}
+
+
+def _user_message(exc: TeleprimError) -> str:
+    """``exc``'s line, with the parameter it names followed by its option: ``seed (--seed)``."""
+    import re
+
+    text = str(exc)
+    parameter = getattr(exc, "parameter", None)
+    option = PARAMETER_OPTIONS.get(parameter) if parameter is not None else None
+    if option is None:
+        return text
+    return re.sub(rf"\b{re.escape(parameter)}\b(?! \()", f"{parameter} ({option})", text)
 
 
 def _first_line(exc: BaseException) -> str:

@@ -25,7 +25,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from teleprim.errors import TeleprimError
+from teleprim.errors import ArgumentError, InputFileError, TeleprimError
 
 #: Default size limits in bytes, per kind of input. A 1 kHz, 3-DOF recording of three hours
 #: is about 0.6 GB of CSV; models with K = 100 components are well under 1 MB.
@@ -72,7 +72,7 @@ def size_limit(kind: str, max_bytes: int | None = None) -> int:
     """
     if max_bytes is not None:
         if isinstance(max_bytes, bool) or int(max_bytes) != max_bytes or max_bytes <= 0:
-            raise TeleprimError(f"max_bytes: must be a positive integer, got {max_bytes!r}")
+            raise ArgumentError(f"max_bytes: must be a positive integer, got {max_bytes!r}", "max_bytes")
         return int(max_bytes)
     text = os.environ.get(LIMIT_VARIABLE, "").strip()
     if not text:
@@ -85,14 +85,14 @@ def size_limit(kind: str, max_bytes: int | None = None) -> int:
 
 def _check_stat(path: Path, st: os.stat_result, kind: str, limit: int) -> None:
     if stat.S_ISDIR(st.st_mode):
-        raise TeleprimError(f"{path}: is a directory, not a {kind} file")
+        raise InputFileError(f"{path}: is a directory, not a {kind} file")
     if not stat.S_ISREG(st.st_mode):
         what = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode)
                 else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
                 else "not a regular file")
-        raise TeleprimError(f"{path}: {what}, not a regular {kind} file")
+        raise InputFileError(f"{path}: {what}, not a regular {kind} file")
     if st.st_size > limit:
-        raise TeleprimError(
+        raise InputFileError(
             f"{path}: {st.st_size} bytes, more than the {limit}-byte limit for a {kind} file "
             f"(set {LIMIT_VARIABLE} to raise it)"
         )
@@ -128,14 +128,14 @@ def check_input(path: str | os.PathLike[str], kind: str, max_bytes: int | None =
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        raise TeleprimError(f"{path}: no such file") from None
+        raise InputFileError(f"{path}: no such file") from None
     except (OSError, ValueError) as exc:  # ValueError: a NUL byte in the path
         reason = _reason(exc) if isinstance(exc, OSError) else str(exc)
-        raise TeleprimError(f"{path}: cannot read ({reason})") from None
+        raise InputFileError(f"{path}: cannot read ({reason})") from None
     _check_stat(path, st, kind, limit)
     real = os.path.realpath(path)
     if any(real == root or real.startswith(root + os.sep) for root in PSEUDO_FILESYSTEMS):
-        raise TeleprimError(f"{path}: a kernel pseudo-file under {real.split(os.sep)[1]!r}, not a {kind} file")
+        raise InputFileError(f"{path}: a kernel pseudo-file under {real.split(os.sep)[1]!r}, not a {kind} file")
     return path
 
 
@@ -155,7 +155,7 @@ def open_input(path: str | os.PathLike[str], kind: str, max_bytes: int | None = 
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
     except OSError as exc:
-        raise TeleprimError(f"{path}: cannot read ({_reason(exc)})") from None
+        raise InputFileError(f"{path}: cannot read ({_reason(exc)})") from None
     try:
         _check_stat(path, os.fstat(fd), kind, limit)
         os.set_blocking(fd, True)
@@ -176,9 +176,9 @@ def read_bytes(path: str | os.PathLike[str], kind: str, max_bytes: int | None = 
         try:
             data = handle.read(limit + 1)
         except OSError as exc:
-            raise TeleprimError(f"{path}: cannot read ({_reason(exc)})") from None
+            raise InputFileError(f"{path}: cannot read ({_reason(exc)})") from None
     if len(data) > limit:
-        raise TeleprimError(f"{path}: more than the {limit}-byte limit for a {kind} file")
+        raise InputFileError(f"{path}: more than the {limit}-byte limit for a {kind} file")
     return data
 
 
@@ -188,7 +188,7 @@ def read_text(path: str | os.PathLike[str], kind: str, max_bytes: int | None = N
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError:
-        raise TeleprimError(f"{path}: not a UTF-8 text file") from None
+        raise InputFileError(f"{path}: not a UTF-8 text file") from None
 
 
 # A JSON string literal: quotes around non-quote, non-backslash bytes and escape pairs
@@ -237,13 +237,13 @@ def parse_json(text: str, source: str, max_depth: int = MAX_JSON_DEPTH) -> Any:
     # The scan is linear; only texts that pass it reach the recursive parser.
     depth = json_depth(text)
     if depth > max_depth:
-        raise TeleprimError(f"{source}: JSON nested {depth} levels deep, more than the {max_depth} allowed")
+        raise InputFileError(f"{source}: JSON nested {depth} levels deep, more than the {max_depth} allowed")
     try:
         return json.loads(text, parse_constant=_reject_constant, parse_int=_bounded_int)
     except json.JSONDecodeError as exc:
-        raise TeleprimError(f"{source}: not a JSON file (line {exc.lineno}: {exc.msg})") from None
+        raise InputFileError(f"{source}: not a JSON file (line {exc.lineno}: {exc.msg})") from None
     except (ValueError, RecursionError) as exc:
-        raise TeleprimError(f"{source}: not a valid JSON file ({str(exc).splitlines()[0]})") from None
+        raise InputFileError(f"{source}: not a valid JSON file ({str(exc).splitlines()[0]})") from None
 
 
 def read_json(path: str | os.PathLike[str], kind: str, max_bytes: int | None = None) -> Any:

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from teleprim.errors import TeleprimError
+from teleprim.errors import OutputError
 from teleprim.interrupts import (  # noqa: F401 - part of this module's interface
     Interrupted,
     _state,
@@ -84,19 +84,19 @@ def _check_target(path: Path) -> None:
                 parent = parent.parent
                 continue
             except OSError as exc:
-                raise TeleprimError(f"{path}: cannot write ({_reason(exc)})") from None
+                raise OutputError(f"{path}: cannot write ({_reason(exc)})") from None
             if not stat.S_ISDIR(pst.st_mode):
-                raise TeleprimError(f"{path}: cannot write, {parent} is not a directory")
+                raise OutputError(f"{path}: cannot write, {parent} is not a directory") from None
             return
     except OSError as exc:
-        raise TeleprimError(f"{path}: cannot write ({_reason(exc)})") from None
+        raise OutputError(f"{path}: cannot write ({_reason(exc)})") from None
     if stat.S_ISLNK(st.st_mode):
-        raise TeleprimError(f"{path}: is a symbolic link; refusing to write through it "
+        raise OutputError(f"{path}: is a symbolic link; refusing to write through it "
                             "(remove it, or give the path of the file it points to)")
     if stat.S_ISDIR(st.st_mode):
-        raise TeleprimError(f"{path}: is a directory, cannot write a file there")
+        raise OutputError(f"{path}: is a directory, cannot write a file there")
     if not stat.S_ISREG(st.st_mode):
-        raise TeleprimError(f"{path}: exists and is not a regular file (a device, FIFO or socket); "
+        raise OutputError(f"{path}: exists and is not a regular file (a device, FIFO or socket); "
                             "refusing to replace it")
 
 
@@ -114,13 +114,13 @@ def check_folder(path: PathLike) -> Path:
         st = os.stat(path)
     except FileNotFoundError:
         if os.path.lexists(path):
-            raise TeleprimError(f"{path}: is a broken symbolic link, not a folder") from None
+            raise OutputError(f"{path}: is a broken symbolic link, not a folder") from None
         _check_target(path)
         return path
     except OSError as exc:
-        raise TeleprimError(f"{path}: cannot write ({_reason(exc)})") from None
+        raise OutputError(f"{path}: cannot write ({_reason(exc)})") from None
     if not stat.S_ISDIR(st.st_mode):
-        raise TeleprimError(f"{path}: exists and is not a directory")
+        raise OutputError(f"{path}: exists and is not a directory")
     return path
 
 
@@ -155,16 +155,16 @@ def check_outputs(inputs: Iterable[PathLike] = (), outputs: Iterable[PathLike] =
         d = check_folder(d)
         for key in _identities(d):
             if key in owner:
-                raise TeleprimError(f"{d}: is the input {owner[key]}; refusing to write over an input")
+                raise OutputError(f"{d}: is the input {owner[key]}; refusing to write over an input")
     written: dict[tuple, Path] = {}
     for out in outputs:
         out = Path(out)
         keys = _identities(out)
         for key in keys:
             if key in owner:
-                raise TeleprimError(f"{out}: is the input {owner[key]}; refusing to write over an input")
+                raise OutputError(f"{out}: is the input {owner[key]}; refusing to write over an input")
             if key in written:
-                raise TeleprimError(f"{out}: is the same file as the output {written[key]}; "
+                raise OutputError(f"{out}: is the same file as the output {written[key]}; "
                                     "give each output its own path")
         _check_target(out)
         for key in keys:
@@ -243,7 +243,7 @@ def _commit(moves: Sequence[tuple[Path, Path]], removals: Sequence[Path], backup
         if not isinstance(exc, OSError):
             raise
         name = exc.filename or (moves[0][1] if moves else "")
-        raise TeleprimError(f"{name}: cannot write ({_reason(exc)}); nothing was changed") from None
+        raise OutputError(f"{name}: cannot write ({_reason(exc)}); nothing was changed") from None
     finally:
         for _, _, b in undo:
             if b is not None:
@@ -257,10 +257,10 @@ def _temp_beside(path: Path, created: list[Path]) -> tuple[int, str]:
     try:
         created += _make_dirs(directory)
         if path.is_dir():
-            raise TeleprimError(f"{path}: is a directory, cannot write a file there")
+            raise OutputError(f"{path}: is a directory, cannot write a file there")
         return tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
     except OSError as exc:
-        raise TeleprimError(f"{path}: cannot write ({_reason(exc)})") from None
+        raise OutputError(f"{path}: cannot write ({_reason(exc)})") from None
 
 
 def _write_fd(fd: int, tmp: str, data: bytes, path: Path) -> None:
@@ -270,7 +270,7 @@ def _write_fd(fd: int, tmp: str, data: bytes, path: Path) -> None:
         # mkstemp creates 0600; give the file the permissions a plain open() would.
         os.chmod(tmp, 0o666 & ~_umask())
     except OSError as exc:
-        raise TeleprimError(f"{path}: cannot write ({_reason(exc)})") from None
+        raise OutputError(f"{path}: cannot write ({_reason(exc)})") from None
 
 
 @contextlib.contextmanager
@@ -298,7 +298,7 @@ def atomic_open(path: PathLike, mode: str = "w") -> Iterator[io.TextIOBase]:
         with shielded(commit=True):
             _commit([(Path(tmp), path)], [], None)
     except OSError as exc:
-        raise TeleprimError(f"{path}: cannot write ({_reason(exc)})") from None
+        raise OutputError(f"{path}: cannot write ({_reason(exc)})") from None
     finally:
         with shielded():
             if tmp is not None:
@@ -398,7 +398,7 @@ def staged_folder(outdir: PathLike, inputs: Iterable[PathLike] = (),
                 stage = Path(tempfile.mkdtemp(prefix=f".{outdir.name or 'out'}.", suffix=".tmp",
                                               dir=outdir if exists else (outdir.parent if str(outdir.parent) else ".")))
             except OSError as exc:
-                raise TeleprimError(f"{outdir}: cannot write ({_reason(exc)})") from None
+                raise OutputError(f"{outdir}: cannot write ({_reason(exc)})") from None
         new = stage / "new"
         new.mkdir()
         _state["nest"] += 1
@@ -414,12 +414,12 @@ def staged_folder(outdir: PathLike, inputs: Iterable[PathLike] = (),
                 try:
                     os.rename(new, outdir)
                 except OSError as exc:
-                    raise TeleprimError(f"{outdir}: cannot write ({_reason(exc)})") from None
+                    raise OutputError(f"{outdir}: cannot write ({_reason(exc)})") from None
             else:
                 _commit(moves, remove, stage)
             done = True
     except OSError as exc:
-        raise TeleprimError(f"{exc.filename or outdir}: cannot write ({_reason(exc)})") from None
+        raise OutputError(f"{exc.filename or outdir}: cannot write ({_reason(exc)})") from None
     finally:
         with shielded():
             if stage is not None:
@@ -458,7 +458,7 @@ def write_folder(outdir: PathLike, files: Sequence[tuple[PathLike, str | bytes]]
             try:
                 target.write_bytes(data)
             except OSError as exc:
-                raise TeleprimError(f"{outdir / p}: cannot write ({_reason(exc)})") from None
+                raise OutputError(f"{outdir / p}: cannot write ({_reason(exc)})") from None
     return [outdir / p for p in rel]
 
 

@@ -344,15 +344,15 @@ def argument(name: str, value: Any, spec: Any) -> Any:
 
     Raises
     ------
-    TeleprimError
-        ``<name> must be <spec>, got <value>``.
+    ArgumentError
+        ``<name> must be <spec>, got <value>``; its ``parameter`` is ``name``.
     """
-    from teleprim.errors import TeleprimError
+    from teleprim.errors import ArgumentError
 
     try:
         return check(value, spec, name)
     except Invalid as exc:
-        raise TeleprimError(str(exc)) from None
+        raise ArgumentError(str(exc), name) from None
 
 
 def vector(name: str, value: Any, n: int, lo: float | np.ndarray, hi: float | np.ndarray) -> np.ndarray:
@@ -362,29 +362,29 @@ def vector(name: str, value: Any, n: int, lo: float | np.ndarray, hi: float | np
 
     Raises
     ------
-    TeleprimError
+    ArgumentError
         Naming ``name``.
     """
-    from teleprim.errors import TeleprimError
+    from teleprim.errors import ArgumentError
 
     words = f"{name} must be {n} finite numbers"
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError, OverflowError):
-        raise TeleprimError(f"{words}, got {describe_value(value)}") from None
+        raise ArgumentError(f"{words}, got {describe_value(value)}", name) from None
     if isinstance(value, (str, bytes)) or (isinstance(value, np.ndarray) and value.dtype.kind not in "iuf"):
-        raise TeleprimError(f"{words}, got {describe_value(value)}")
+        raise ArgumentError(f"{words}, got {describe_value(value)}", name)
     if isinstance(value, (list, tuple)):
         for i, x in enumerate(value):
             if not is_number(x):
-                raise TeleprimError(f"{words}, got {describe_value(x)} at [{i}]")
+                raise ArgumentError(f"{words}, got {describe_value(x)} at [{i}]", name)
     if arr.shape != (n,):
-        raise TeleprimError(f"{words}, got shape {arr.shape}")
+        raise ArgumentError(f"{words}, got shape {arr.shape}", name)
     if not np.all(np.isfinite(arr)):
-        raise TeleprimError(f"{words}, got {arr[~np.isfinite(arr)][0]:g} at [{int(np.argmax(~np.isfinite(arr)))}]")
+        raise ArgumentError(f"{words}, got {arr[~np.isfinite(arr)][0]:g} at [{int(np.argmax(~np.isfinite(arr)))}]", name)
     lo, hi = np.broadcast_to(lo, (n,)), np.broadcast_to(hi, (n,))
     bad = (arr < lo) | (arr > hi)
     if bad.any():
         i = int(np.argmax(bad))
-        raise TeleprimError(f"{name}[{i}] = {arr[i]:g} is outside [{lo[i]:g}, {hi[i]:g}]")
+        raise ArgumentError(f"{name}[{i}] = {arr[i]:g} is outside [{lo[i]:g}, {hi[i]:g}]", name)
     return arr

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from teleprim.data.table import read_table
-from teleprim.errors import TeleprimError
+from teleprim.errors import ArgumentError, InputFileError, TeleprimError
 from teleprim.inputs import check_input, open_input, size_limit
 from teleprim.numerics.series import interp_columns
 
@@ -187,27 +187,27 @@ def validate_demo(demo: Demo) -> None:
     src = demo.source
     t, X = demo.t, demo.X
     if t.ndim != 1:
-        raise TeleprimError(f"{src}: time must be one column")
+        raise InputFileError(f"{src}: time must be one column")
     if X.ndim != 2 or X.shape[0] != t.shape[0]:
-        raise TeleprimError(f"{src}: positions must have one row per time sample")
+        raise InputFileError(f"{src}: positions must have one row per time sample")
     if X.shape[1] == 0:
-        raise TeleprimError(f"{src}: no DOF columns after 't'")
+        raise InputFileError(f"{src}: no DOF columns after 't'")
     if len(demo.names) != X.shape[1]:
-        raise TeleprimError(f"{src}: {len(demo.names)} DOF names for {X.shape[1]} columns")
+        raise InputFileError(f"{src}: {len(demo.names)} DOF names for {X.shape[1]} columns")
     if len(set(demo.names)) != len(demo.names):
-        raise TeleprimError(f"{src}: duplicate DOF names {list(demo.names)}")
+        raise InputFileError(f"{src}: duplicate DOF names {list(demo.names)}")
     if t.shape[0] < MIN_SAMPLES:
-        raise TeleprimError(f"{src}: {t.shape[0]} samples, at least {MIN_SAMPLES} are needed")
+        raise InputFileError(f"{src}: {t.shape[0]} samples, at least {MIN_SAMPLES} are needed")
     problem = first_bad_row(t, X, demo.names)
     if problem is not None:
         row, reason = problem
-        raise TeleprimError(f"{src}: {reason} in data row {row + 1}")
+        raise InputFileError(f"{src}: {reason} in data row {row + 1}")
     if (t[-1] - t[0]) / _shortest_step(t) + 1 <= max(GRID_LIMIT, 2 * t.shape[0]):
         return  # the median step is at least the shortest: no need to compute it
     median = float(np.median(np.diff(t)))
     grid = (t[-1] - t[0]) / median + 1
     if grid > max(GRID_LIMIT, 2 * t.shape[0]):
-        raise TeleprimError(
+        raise InputFileError(
             f"{src}: a duration of {t[-1] - t[0]:.6g} s at a median step of {median:.3g} s needs "
             f"a smoothing grid of {grid:.3g} samples, more than {max(GRID_LIMIT, 2 * t.shape[0])} "
             f"(long gaps between short steps?)"
@@ -217,12 +217,12 @@ def validate_demo(demo: Demo) -> None:
 def _check_csv_header(path: Path) -> Callable[[list[str]], None]:
     def check(header: list[str]) -> None:
         if header[0] != "t":
-            raise TeleprimError(f"{path}: the first header column must be 't', found {header[0]!r}")
+            raise InputFileError(f"{path}: the first header column must be 't', found {header[0]!r}")
         if len(header) < 2:
-            raise TeleprimError(f"{path}: no DOF columns after 't'")
+            raise InputFileError(f"{path}: no DOF columns after 't'")
         names = header[1:]
         if len(set(names)) != len(names):
-            raise TeleprimError(f"{path}: duplicate DOF names {names}")
+            raise InputFileError(f"{path}: duplicate DOF names {names}")
 
     return check
 
@@ -258,10 +258,10 @@ def _check_npz_archive(handle, path: Path, limit: int) -> None:
         with zipfile.ZipFile(handle) as archive:
             members = archive.infolist()
             if len(members) > MAX_NPZ_MEMBERS:
-                raise TeleprimError(f"{path}: an NPZ archive of {len(members)} members, more than {MAX_NPZ_MEMBERS}")
+                raise InputFileError(f"{path}: an NPZ archive of {len(members)} members, more than {MAX_NPZ_MEMBERS}")
             total = sum(m.file_size for m in members)
             if total > limit:
-                raise TeleprimError(
+                raise InputFileError(
                     f"{path}: its arrays inflate to {total} bytes, more than the {limit}-byte limit "
                     f"for a demo file (set TELEPRIM_MAX_INPUT_BYTES to raise it)"
                 )
@@ -275,10 +275,10 @@ def _check_npz_archive(handle, path: Path, limit: int) -> None:
                     elif version == (2, 0):
                         shape, _, dtype = np.lib.format.read_array_header_2_0(raw)
                     else:  # 3.0 only serves structured dtypes with non-Latin-1 field names
-                        raise TeleprimError(f"{path}: array {member.filename!r} in .npy format {version}")
+                        raise InputFileError(f"{path}: array {member.filename!r} in .npy format {version}")
                 declared = int(np.prod(shape, dtype=object)) * max(dtype.itemsize, 1)
                 if declared > member.file_size:
-                    raise TeleprimError(
+                    raise InputFileError(
                         f"{path}: array {member.filename!r} declares {declared} bytes but holds {member.file_size}"
                     )
     finally:
@@ -296,26 +296,26 @@ def _load_npz(path: Path, max_bytes: int | None) -> Demo:
             raise
         except (ValueError, OSError, EOFError, zipfile.BadZipFile, NotImplementedError,
                 RuntimeError, OverflowError) as exc:
-            raise TeleprimError(f"{path}: not a readable NPZ file ({exc.__class__.__name__}: {exc})") from None
+            raise InputFileError(f"{path}: not a readable NPZ file ({exc.__class__.__name__}: {exc})") from None
         if not isinstance(data, np.lib.npyio.NpzFile):
-            raise TeleprimError(f"{path}: not an NPZ archive (a single array?); expected arrays t, X, names")
+            raise InputFileError(f"{path}: not an NPZ archive (a single array?); expected arrays t, X, names")
         try:
             with data:
                 missing = [k for k in NPZ_ARRAYS if k not in data.files]
                 if missing:
-                    raise TeleprimError(f"{path}: NPZ lacks array(s) {', '.join(missing)}")
+                    raise InputFileError(f"{path}: NPZ lacks array(s) {', '.join(missing)}")
                 t, X, names = data["t"], data["X"], data["names"]
         except TeleprimError:
             raise
         except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, NotImplementedError,
                 RuntimeError, OverflowError) as exc:
-            raise TeleprimError(f"{path}: not a readable NPZ file ({exc.__class__.__name__}: {exc})") from None
+            raise InputFileError(f"{path}: not a readable NPZ file ({exc.__class__.__name__}: {exc})") from None
     if not np.issubdtype(np.asarray(t).dtype, np.number) or not np.issubdtype(
         np.asarray(X).dtype, np.number
     ):
-        raise TeleprimError(f"{path}: 't' and 'X' must be numeric arrays")
+        raise InputFileError(f"{path}: 't' and 'X' must be numeric arrays")
     if np.iscomplexobj(t) or np.iscomplexobj(X):
-        raise TeleprimError(f"{path}: 't' and 'X' must be real, not complex")
+        raise InputFileError(f"{path}: 't' and 'X' must be real, not complex")
     return Demo(t=t, X=X, names=tuple(str(n) for n in np.atleast_1d(names)), source=str(path))
 
 
@@ -345,9 +345,9 @@ def load_demo(path: str | os.PathLike[str], max_bytes: int | None = None) -> Dem
             return _load_npz(path, max_bytes)
         return _load_csv(path, max_bytes)
     except PermissionError:
-        raise TeleprimError(f"{path}: cannot read (permission denied)") from None
+        raise InputFileError(f"{path}: cannot read (permission denied)") from None
     except OSError as exc:
-        raise TeleprimError(f"{path}: cannot read ({exc.strerror or exc})") from None
+        raise InputFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
 
 
 def load_demos(paths: Sequence[str | os.PathLike[str]]) -> list[Demo]:
@@ -372,11 +372,11 @@ def load_demos(paths: Sequence[str | os.PathLike[str]]) -> list[Demo]:
 def check_same_dofs(demos: Sequence[Demo]) -> None:
     """Raise :class:`TeleprimError` if the demos do not all have the first demo's DOF names."""
     if not demos:
-        raise TeleprimError("no demonstrations given")
+        raise ArgumentError("no demonstrations given", "demos")
     first = demos[0]
     for d in demos[1:]:
         if d.names != first.names:
-            raise TeleprimError(
+            raise InputFileError(
                 f"{d.source}: DOF names {list(d.names)} differ from {list(first.names)} "
                 f"in {first.source}"
             )
@@ -393,7 +393,7 @@ def resample(demo: Demo, n: int) -> tuple[np.ndarray, np.ndarray]:
     X : array, shape (n, n_dofs)
     """
     if n < 2:
-        raise ValueError("n must be at least 2")
+        raise ArgumentError("n must be at least 2")
     t = np.linspace(demo.t[0], demo.t[-1], n)
     X = interp_columns(t, demo.t, demo.X)
     return t, X

@@ -425,9 +425,9 @@ def synthesize(n_demos: int = 4, seed: int = 0, rate: float = 100.0) -> SynthDat
     """
     from teleprim import schema as S
 
-    n_demos = int(S.argument("n_demos (--demos)", n_demos, S.Number(1, MAX_DEMOS, integer=True)))
+    n_demos = int(S.argument("n_demos", n_demos, S.Number(1, MAX_DEMOS, integer=True)))
     rate = float(S.argument("rate", rate, S.Number(10, MAX_RATE)))
-    seed = int(S.argument("seed (--seed)", seed, S.SEED))
+    seed = int(S.argument("seed", seed, S.SEED))
     rng = np.random.default_rng(seed)
     rig = synth_rig()
     durations = _durations(rng, int(n_demos))

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from teleprim.errors import TeleprimError
+from teleprim.errors import InputFileError
 from teleprim.inputs import open_input
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -203,7 +203,7 @@ def _read_header(handle, path) -> tuple[list[str], int, bytes, int]:
     while True:
         raw = handle.readline(MAX_HEADER_BYTES + 1)
         if not raw:
-            raise TeleprimError(f"{path}: empty file")
+            raise InputFileError(f"{path}: empty file")
         line_no += 1
         term = b"\n"
         body = raw[:-1] if raw.endswith(b"\n") else raw
@@ -211,18 +211,18 @@ def _read_header(handle, path) -> tuple[list[str], int, bytes, int]:
             term = b"\r"
             raw = raw[: raw.index(b"\r") + 1]
         elif len(raw) > MAX_HEADER_BYTES:
-            raise TeleprimError(f"{path}: line {line_no} is longer than {MAX_HEADER_BYTES} bytes")
+            raise InputFileError(f"{path}: line {line_no} is longer than {MAX_HEADER_BYTES} bytes")
         offset += len(raw)
         try:
             text = raw.decode("utf-8-sig" if line_no == 1 else "utf-8")
         except UnicodeDecodeError:
-            raise TeleprimError(f"{path}: not a UTF-8 text CSV file (line {line_no})") from None
+            raise InputFileError(f"{path}: not a UTF-8 text CSV file (line {line_no})") from None
         if text.strip(_BLANKS):
             break
     try:
         fields = next(csv.reader([text.rstrip("\r\n")]))
     except csv.Error as exc:
-        raise TeleprimError(f"{path}: line {line_no}: not a CSV header ({exc})") from None
+        raise InputFileError(f"{path}: line {line_no}: not a CSV header ({exc})") from None
     handle.seek(offset)
     return [f.strip() for f in fields], line_no, term, offset
 
@@ -271,7 +271,7 @@ def read_table(
         try:
             return _read(handle, path, check_header, check_rows, chunk_bytes)
         except OSError as exc:
-            raise TeleprimError(f"{path}: cannot read ({exc.strerror or exc})") from None
+            raise InputFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
         finally:
             pa.default_memory_pool().release_unused()  # the chunks' columns, cached by the pool
 
@@ -319,7 +319,7 @@ def _read(handle, path, check_header, check_rows, chunk_bytes) -> Table:
                 chunk = parse(chunk_view)
             except pa.ArrowInvalid:
                 line, why = _locate(chunk_view, term, line0, parse, names)
-                raise TeleprimError(f"{path}: line {line} {why}") from None
+                raise InputFileError(f"{path}: line {line} {why}") from None
         m = chunk.num_rows
         # Line ends counted by numpy: a few times faster than bytearray.count.
         n_lines = int(np.count_nonzero(np.frombuffer(buf, np.uint8, count=cut) == term[0]))
@@ -339,7 +339,7 @@ def _read(handle, path, check_header, check_rows, chunk_bytes) -> Table:
                 if problem is not None:
                     row, reason = problem
                     lines = np.arange(m) if m == n_lines else _nonblank_lines(chunk_view, term)
-                    raise TeleprimError(
+                    raise InputFileError(
                         f"{path}: {reason} at line {line0 + int(lines[row])} (data row {start + row + 1})"
                     )
             out.n += m
@@ -350,6 +350,6 @@ def _read(handle, path, check_header, check_rows, chunk_bytes) -> Table:
         buf[:tail] = buf[cut:end]
         held = tail
     if out.n == 0:
-        raise TeleprimError(f"{path}: header only, no samples")
+        raise InputFileError(f"{path}: header only, no samples")
     first, others = out.arrays()
     return Table(names=tuple(names), first=first, rest=others)

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from teleprim.errors import ArgumentError
+
 TWO_PI = 2.0 * math.pi
 
 
@@ -107,7 +109,7 @@ def make_phase(kind: str, duration: float, **kwargs: float) -> Phase:
         return RhythmicPhase(duration=float(duration))
     if kind == "discrete":
         return DiscretePhase(duration=float(duration), **kwargs)
-    raise ValueError(f"unknown kind {kind!r}; choose one of {', '.join(KINDS)}")
+    raise ArgumentError(f"unknown kind {kind!r}; choose one of {', '.join(KINDS)}")
 
 
 #: Longest duration of a canonical system, seconds (11.6 days): longer is not a movement, and
@@ -148,17 +150,17 @@ def phase_from_dict(d: dict) -> Phase:
         raise TypeError("a phase must be a dict with kind and duration")
     kind = d.get("kind")
     if kind not in KINDS:
-        raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
+        raise ArgumentError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
     unknown = sorted(str(k) for k in d if k not in _KEYS[kind])
     if unknown:
-        raise ValueError(f"unknown key {unknown[0]!r} for a {kind} phase (known: {', '.join(_KEYS[kind])})")
+        raise ArgumentError(f"unknown key {unknown[0]!r} for a {kind} phase (known: {', '.join(_KEYS[kind])})")
     duration = _real(d.get("duration"))
     if duration is None or not MIN_DURATION <= duration <= MAX_DURATION:
-        raise ValueError(f"duration must be a number in [{MIN_DURATION:g}, {MAX_DURATION:g}] s, "
+        raise ArgumentError(f"duration must be a number in [{MIN_DURATION:g}, {MAX_DURATION:g}] s, "
                          f"got {d.get('duration')!r}")
     if kind == "rhythmic":
         return RhythmicPhase(duration=duration)
     s_end = _real(d.get("s_end", 0.01))
     if s_end is None or not MIN_S_END <= s_end < 1:
-        raise ValueError(f"s_end must be a number in [{MIN_S_END:g}, 1), got {d.get('s_end')!r}")
+        raise ArgumentError(f"s_end must be a number in [{MIN_S_END:g}, 1), got {d.get('s_end')!r}")
     return DiscretePhase(duration=duration, s_end=s_end)

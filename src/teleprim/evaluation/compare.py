@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 from teleprim import io as tio
 from teleprim.data.demos import Demo, check_same_dofs
 from teleprim.data.synth import Truth
-from teleprim.errors import TeleprimError
+from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.evaluation.metrics import alignment_error
 from teleprim.learning.model import METHODS, Primitive
 from teleprim.learning.reproduce import Rollout
@@ -484,7 +484,7 @@ def parse_metrics_table(text: str) -> dict[str, dict[str, str]]:
     """Read a :func:`metrics_table` back: per method, header → cell text."""
     rows = [ln.strip() for ln in text.splitlines() if ln.strip().startswith("|")]
     if len(rows) < 2:
-        raise ValueError("not a metrics table")
+        raise ArgumentError("not a metrics table")
 
     def cells(line: str) -> list[str]:
         return [c.strip() for c in line.strip().strip("|").split("|")]

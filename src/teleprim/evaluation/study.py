@@ -40,7 +40,7 @@ import numpy as np
 
 from teleprim import io as tio
 from teleprim import schema as S
-from teleprim.errors import TeleprimError
+from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.evaluation.statistics import CI_LEVEL, describe, paired_test
 from teleprim.io import json_ready
 from teleprim.learning.model import Primitive
@@ -453,7 +453,7 @@ def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
     operator_axes = check_operator_axes(operator_axes, tuple(model.names))
     if not operator_axes:
         raise TeleprimError("study: operator_axes must name at least one of the model's DOFs")
-    seed = int(S.argument("seed (--seed)", seed, S.SEED))
+    seed = int(S.argument("seed", seed, S.SEED))
     workers, max_time = _check_rest(workers, max_time, progress)
     subs = [draw_subject(seed, k) for k in range(subjects)]
     tasks = _tasks(seed, subs, trials, modes, operator_axes, max_time)
@@ -525,18 +525,18 @@ def run_dataset_study(datasets: int, subjects: int, trials: int = 4, modes: Sequ
         Rows carry ``dataset``; ``datasets`` lists each data set's seeds, K and learned
         period; ``sessions`` are the first trial of subject 0 of data set 0.
     """
-    datasets = int(S.argument("datasets (--datasets)", datasets, S.Number(1, MAX_DATASETS, integer=True)))
+    datasets = int(S.argument("datasets", datasets, S.Number(1, MAX_DATASETS, integer=True)))
     subjects = int(S.argument("subjects", subjects, S.Number(1, MAX_SESSIONS, integer=True)))
     trials = int(S.argument("trials", trials, S.Number(1, MAX_SESSIONS, integer=True)))
     modes = _check_modes(modes)
     if datasets * subjects * trials * len(modes) > MAX_SESSIONS:
         raise TeleprimError(f"study: {datasets} data sets x {subjects} subjects x {trials} trials x {len(modes)} "
                             f"modes is more than the {MAX_SESSIONS} sessions allowed")
-    seed = int(S.argument("seed (--seed)", seed, S.SEED))
-    data_seed = int(S.argument("data_seed (--data-seed)", data_seed, S.SEED))
-    for name, first in (("seed (--seed)", seed), ("data_seed (--data-seed)", data_seed)):
+    seed = int(S.argument("seed", seed, S.SEED))
+    data_seed = int(S.argument("data_seed", data_seed, S.SEED))
+    for name, first in (("seed", seed), ("data_seed", data_seed)):
         if first + datasets - 1 >= 2**32:
-            raise TeleprimError(f"study: {name} + datasets - 1 must be below 2^32, got {first} + {datasets - 1}")
+            raise ArgumentError(f"study: {name} + datasets - 1 must be below 2^32, got {first} + {datasets - 1}", name)
     workers, max_time = _check_rest(workers, max_time, progress)
     from teleprim.data.synth import synth_rig
 

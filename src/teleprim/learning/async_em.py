@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from teleprim.dmp.phase import Phase
+from teleprim.errors import ArgumentError
 from teleprim.numerics.compiled_em import isotonic_increasing, phase_update
 from teleprim.numerics.compiled_em import monotone_path as _monotone_path
 from teleprim.numerics.gmm import (
@@ -348,11 +349,11 @@ def fit_async_em(
     EMResult
     """
     if alignment not in ALIGNMENTS:
-        raise ValueError(f"alignment must be one of {ALIGNMENTS}, not {alignment!r}")
+        raise ArgumentError(f"alignment must be one of {ALIGNMENTS}, not {alignment!r}")
     k = len(observed)
     n = observed[reference].shape[0]
     if any(O.shape != observed[reference].shape for O in observed):
-        raise ValueError("all demos must have the same shape after re-sampling")
+        raise ArgumentError("all demos must have the same shape after re-sampling")
     others = [j for j in range(k) if j != reference]
     u_lin = np.linspace(0.0, 1.0, n)
     # Missing phases start evenly spaced in progress: linear in s for rhythmic, exponential

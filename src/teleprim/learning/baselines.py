@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from teleprim.dmp.phase import Phase
+from teleprim.errors import ArgumentError
 from teleprim.learning.async_em import initial_gmm
 from teleprim.numerics.gmm import GMM, fit_gmm_em, regularize, wrap_phase
 
@@ -162,7 +163,7 @@ def phase_tiled_gmm(data: list[np.ndarray], progress: list[np.ndarray], phase: P
         Over ``[data, s]``, ``n_components`` components ordered along the phase.
     """
     if phase.circular:
-        raise ValueError("phase-tiled encoding is defined for discrete phases only")
+        raise ArgumentError("phase-tiled encoding is defined for discrete phases only")
     U = np.concatenate([np.asarray(u, dtype=float) for u in progress])
     Z = np.vstack([np.column_stack([X, phase.from_progress(np.asarray(u, dtype=float))])
                    for X, u in zip(data, progress)])

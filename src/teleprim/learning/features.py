@@ -15,6 +15,7 @@ import numpy as np
 
 from teleprim.data.demos import Demo
 from teleprim.dmp.transform import ALPHA_X, BETA_X, forcing_terms, smooth_derivatives
+from teleprim.errors import ArgumentError
 from teleprim.numerics.series import at_progress, interp_columns, savgol_filter
 
 #: Fraction of a DOF's range below which its start-to-goal distance does not scale it
@@ -218,7 +219,7 @@ def retime(training: TrainingSet, progress: Sequence[np.ndarray]) -> list[np.nda
     for j, (X, p) in enumerate(zip(training.positions, progress)):
         p = np.asarray(p, dtype=float)
         if p.shape != (n,) or not np.all(np.isfinite(p)) or np.any(np.diff(p) < 0):
-            raise ValueError(f"demo {j}: progress must be finite and non-decreasing, shape ({n},)")
+            raise ArgumentError(f"demo {j}: progress must be finite and non-decreasing, shape ({n},)")
         x, xd, xdd = smooth_derivatives(t_ref, at_progress(u, p, X), training.window)
         F = forcing_terms(x, xd, xdd, training.goals[j], training.amplitudes[j], 1.0,
                           training.alpha_x, training.beta_x)

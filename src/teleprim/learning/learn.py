@@ -12,7 +12,7 @@ from teleprim import schema as S
 from teleprim.data.demos import Demo, check_same_dofs, load_demos
 from teleprim.dmp.phase import KINDS, MAX_DURATION, MIN_DURATION, Phase, make_phase
 from teleprim.dmp.transform import ALPHA_X, smooth_derivatives
-from teleprim.errors import TeleprimError
+from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.learning.async_em import ALIGNMENTS, fit_async_em, initial_alignment
 from teleprim.learning.baselines import dtw_align, fit_aligned_gmm, phase_tiled_gmm
 from teleprim.learning.features import TrainingSet, common_clock, prepare, retime
@@ -227,18 +227,18 @@ def learn(
         raise TeleprimError(f"learning needs at least two demonstrations, got {len(demos)}")
     check_same_dofs(demos)
     if components is not None:
-        components = int(S.argument("components (--components)", components, S.Number(1, MAX_COMPONENTS, integer=True)))
-    n_samples = int(S.argument("n_samples (--samples)", n_samples, S.Number(20, MAX_SAMPLES, integer=True)))
+        components = int(S.argument("components", components, S.Number(1, MAX_COMPONENTS, integer=True)))
+    n_samples = int(S.argument("n_samples", n_samples, S.Number(20, MAX_SAMPLES, integer=True)))
     if len(demos) * n_samples > MAX_TOTAL_SAMPLES:
-        raise TeleprimError(f"{len(demos)} demos x {n_samples} samples is more than the {MAX_TOTAL_SAMPLES} "
-                            f"samples one fit may hold: lower n_samples (--samples)")
-    seed = int(S.argument("seed (--seed)", seed, S.SEED))
+        raise ArgumentError(f"{len(demos)} demos x {n_samples} samples is more than the {MAX_TOTAL_SAMPLES} "
+                            f"samples one fit may hold: lower n_samples", "n_samples")
+    seed = int(S.argument("seed", seed, S.SEED))
     max_iter = int(S.argument("max_iter", max_iter, S.Number(1, 10_000, integer=True)))
     tol = float(S.argument("tol", tol, S.Number(0)))
     window = float(S.argument("window", window, S.Number(0, 1e3, lo_open=True)))
     alpha_x = float(S.argument("alpha_x", alpha_x, S.Number(MIN_GAIN, MAX_GAIN)))
     if reference is not None:
-        reference = int(S.argument("reference (--reference)", reference, S.Number(0, integer=True)))
+        reference = int(S.argument("reference", reference, S.Number(0, integer=True)))
     if retimed is not None:
         retimed = bool(S.argument("retimed", retimed, S.Boolean()))
     if progress is not None and not callable(progress):

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from teleprim.dmp.transform import DmpIntegrator, acceleration
+from teleprim.errors import ArgumentError
 from teleprim.numerics.gmm import wrap_phase
 
 #: Demonstrated band for position feedback, in standard deviations.
@@ -90,7 +91,7 @@ def make_frame(model, start: np.ndarray | None = None, goal: np.ndarray | None =
         g = model.goal if goal is None else np.asarray(goal, dtype=float)
         return Frame(goal=g, amplitude=model.amplitude * amp, scale=amp)
     if translate and goal is not None:
-        raise ValueError("translate moves the goal with the start; give a goal or translate, not both")
+        raise ArgumentError("translate moves the goal with the start; give a goal or translate, not both")
     g = model.goal if goal is None else np.asarray(goal, dtype=float)
     if translate:
         g = model.goal + (start - model.start)
@@ -365,7 +366,7 @@ def rollout(model, start=None, goal=None, amplitude: float = 1.0, tau: float = 1
         (unless ``max_duration`` ran out first); the phase holds at its end value.
     """
     if not (dt > 0 and tau > 0):
-        raise ValueError("dt and tau must be positive")
+        raise ArgumentError("dt and tau must be positive")
     x = np.array(model.start if start is None else start, dtype=float)
     frame = make_frame(model, x, goal, amplitude, translate)
     v = np.zeros(model.n_dofs)

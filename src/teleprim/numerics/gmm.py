@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
+from teleprim.errors import ArgumentError
 from teleprim.numerics.compiled_em import estep_pruned, mstep_moments
 
 TWO_PI = 2.0 * np.pi
@@ -447,15 +448,15 @@ class GMM:
             covariances = covariances[None]
         k, d = means.shape
         if priors.shape != (k,) or covariances.shape != (k, d, d):
-            raise ValueError(
+            raise ArgumentError(
                 f"inconsistent shapes: priors {priors.shape}, means {means.shape}, "
                 f"covariances {covariances.shape}"
             )
         if not (np.all(np.isfinite(priors)) and np.all(np.isfinite(means))
                 and np.all(np.isfinite(covariances))):
-            raise ValueError("GMM parameters must be finite")
+            raise ArgumentError("GMM parameters must be finite")
         if np.any(priors < 0) or not np.isclose(priors.sum(), 1.0, atol=1e-6):
-            raise ValueError("priors must be non-negative and sum to one")
+            raise ArgumentError("priors must be non-negative and sum to one")
         # Renormalise only when needed, so that a saved and reloaded model is bit-identical.
         total = priors.sum()
         self.priors = priors if abs(total - 1.0) <= 1e-12 else priors / total
@@ -463,14 +464,14 @@ class GMM:
         self.covariances = 0.5 * (covariances + np.swapaxes(covariances, 1, 2))
         self.circular = tuple(sorted(int(c) for c in circular))
         if any(c < 0 or c >= d for c in self.circular):
-            raise ValueError("circular dims out of range")
+            raise ArgumentError("circular dims out of range")
         self.circular_mask = _circular_mask(d, self.circular)
         if self.circular:
             self.means[:, self.circular_mask] = wrap_phase(self.means[:, self.circular_mask])
         try:
             self._chol = cholesky_factors(self.covariances)
         except np.linalg.LinAlgError:
-            raise ValueError("covariances must be positive definite") from None
+            raise ArgumentError("covariances must be positive definite") from None
         self._prec_chol = precision_cholesky(self._chol)
 
     @property
@@ -486,7 +487,7 @@ class GMM:
         if X.ndim == 1:
             X = X[None, :] if n_dims > 1 or X.shape[0] == 1 else X[:, None]
         if X.shape[1] != n_dims:
-            raise ValueError(f"expected {n_dims} columns, got {X.shape[1]}")
+            raise ArgumentError(f"expected {n_dims} columns, got {X.shape[1]}")
         return X
 
     def estep(self, X: np.ndarray, prune_dim: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -530,9 +531,9 @@ class GMM:
         else:
             out_idx = np.asarray(out_indices, dtype=int)
         if in_idx.size == 0 or out_idx.size == 0:
-            raise ValueError("need at least one input and one output dimension")
+            raise ArgumentError("need at least one input and one output dimension")
         if np.intersect1d(in_idx, out_idx).size:
-            raise ValueError("input and output dimensions overlap")
+            raise ArgumentError("input and output dimensions overlap")
         cov = self.covariances
         S_ii = cov[:, in_idx[:, None], in_idx[None, :]]
         S_oi = cov[:, out_idx[:, None], in_idx[None, :]]
@@ -625,22 +626,22 @@ class GMM:
             raise TypeError("a GMM must be a dict of priors, means, covariances, circular")
         unknown = sorted(str(k) for k in d if k not in _DICT_KEYS)
         if unknown:
-            raise ValueError(f"unknown GMM entry {unknown[0]!r}")
+            raise ArgumentError(f"unknown GMM entry {unknown[0]!r}")
         missing = [k for k in _DICT_KEYS[:3] if k not in d]
         if missing:
-            raise ValueError(f"missing GMM entry {missing[0]!r}")
+            raise ArgumentError(f"missing GMM entry {missing[0]!r}")
         arrays = [_number_array(d[k], k, nd) for k, nd in zip(_DICT_KEYS, (1, 2, 3))]
         priors, means, covariances = arrays
         K = priors.shape[0]
         if K > MAX_COMPONENTS:
-            raise ValueError(f"{K} components, more than the {MAX_COMPONENTS} allowed")
+            raise ArgumentError(f"{K} components, more than the {MAX_COMPONENTS} allowed")
         circular = d.get("circular", [])
         if not isinstance(circular, (list, tuple)) or not all(
                 isinstance(c, (int, np.integer)) and not isinstance(c, (bool, np.bool_)) for c in circular):
-            raise ValueError("circular must be a list of dimension indices")
+            raise ArgumentError("circular must be a list of dimension indices")
         problem = parameter_problem(priors, means, covariances, circular)
         if problem:
-            raise ValueError(problem)
+            raise ArgumentError(problem)
         return cls(priors, means, covariances, circular)
 
 
@@ -673,13 +674,13 @@ def _number_array(v: object, name: str, ndim: int) -> np.ndarray:
     else:
         ok = isinstance(v, (list, tuple)) and numeric(v)
     if not ok:
-        raise ValueError(f"{name} must be an array of numbers")
+        raise ArgumentError(f"{name} must be an array of numbers")
     try:
         arr = np.asarray(v, dtype=float)
     except (ValueError, OverflowError):
-        raise ValueError(f"{name} must be a rectangular array of numbers of float range") from None
+        raise ArgumentError(f"{name} must be a rectangular array of numbers of float range") from None
     if arr.ndim != ndim:
-        raise ValueError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
+        raise ArgumentError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
     return arr
 
 

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from teleprim.dmp.transform import DmpIntegrator
-from teleprim.errors import TeleprimError
+from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.learning.reproduce import BAND, ForcingField, make_frame
 from teleprim.numerics.gmm import wrap_phase
 from teleprim.sharing.clock import ClockEstimator
@@ -36,7 +36,7 @@ def validate_gamma(gamma: np.ndarray | float, n_dofs: int) -> np.ndarray:
     """Per-axis dominance of the operator, each in [0, 1] (0: agent only, 1: operator only)."""
     g = np.broadcast_to(np.asarray(gamma, dtype=float), (n_dofs,)).copy()
     if not np.all(np.isfinite(g)) or np.any((g < 0) | (g > 1)):
-        raise ValueError(f"dominance gamma must be in [0, 1] per axis, got {g.tolist()}")
+        raise ArgumentError(f"dominance gamma must be in [0, 1] per axis, got {g.tolist()}")
     return g
 
 
@@ -78,12 +78,12 @@ class _Agent:
         self._has_follow = bool(self._follow.any())
         self._all = np.ones(model.n_dofs, dtype=bool)
         if not tau > 0:
-            raise ValueError("tau must be positive")
+            raise ArgumentError("tau must be positive")
         self.tau = float(tau)
         self.velocity_limit = (None if velocity_limit is None else
                                np.broadcast_to(np.asarray(velocity_limit, dtype=float), (model.n_dofs,)).copy())
         if self.velocity_limit is not None and not np.all(self.velocity_limit > 0):
-            raise ValueError("velocity limits must be positive")
+            raise ArgumentError("velocity limits must be positive")
         self.tracking_threshold = tracking_threshold
         self.tracking_gain = float(tracking_gain)
         self.feedback = feedback
@@ -98,7 +98,7 @@ class _Agent:
         self._limit: np.ndarray | None = None
         self._cmd = np.zeros(model.n_dofs)
         if not (math.isfinite(retry) and retry > 0):
-            raise ValueError("retry must be a positive number of seconds")
+            raise ArgumentError("retry must be a positive number of seconds")
         self.coupling = bool(coupling)
         self.retry = float(retry)
         self.coupled = False
@@ -172,7 +172,7 @@ class _Agent:
             return position
         p = np.asarray(position, dtype=float).reshape(-1)
         if p.shape != (self.model.n_dofs,):
-            raise ValueError(f"position must have {self.model.n_dofs} entries")
+            raise ArgumentError(f"position must have {self.model.n_dofs} entries")
         return p
 
     def step(self, position: np.ndarray, dt: float) -> np.ndarray:
@@ -195,7 +195,7 @@ class _Agent:
             raise RuntimeError("call reset(position) before step()")
         position = self._check_position(position)
         if not (dt > 0 and math.isfinite(dt)):
-            raise ValueError("dt must be positive")
+            raise ArgumentError("dt must be positive")
         if not math.isfinite(position.sum()):
             # A broken sensor reading: stop, and keep the state for when it recovers.
             return np.zeros(self.model.n_dofs)
@@ -331,10 +331,10 @@ class HumanSynchronized(_Agent):
         self.start_phase = start_phase
         self._start_likelihood = None
         if wait_for_operator is not None and not (math.isfinite(wait_for_operator) and wait_for_operator > 0):
-            raise ValueError("wait_for_operator must be a positive number of standard deviations or None")
+            raise ArgumentError("wait_for_operator must be a positive number of standard deviations or None")
         self.wait_for_operator = wait_for_operator
         if not (math.isfinite(max_wait) and max_wait > 0):
-            raise ValueError("max_wait must be a positive number of seconds")
+            raise ArgumentError("max_wait must be a positive number of seconds")
         self.max_wait = float(max_wait)
         self.waiting = False
         self._waited = 0.0
@@ -460,7 +460,7 @@ class AgentSynchronized(_Agent):
         clock_kwargs.setdefault("compiled", kwargs.get("compiled", True))
         super().__init__(model, operator_axes, **kwargs)
         if self.operator_dofs.size == 0:
-            raise ValueError("the agent-synchronized mode needs at least one operator axis")
+            raise ArgumentError("the agent-synchronized mode needs at least one operator axis")
         self.clock = ClockEstimator(model, self.operator_dofs, window=window, step=step,
                                     increment=increment, start_samples=start_samples, sigma_s=sigma_s,
                                     **clock_kwargs)

@@ -67,6 +67,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from teleprim.errors import ArgumentError
 from teleprim.numerics.gmm import TWO_PI, wrap_angle, wrap_phase
 
 _LOG_2PI = float(np.log(TWO_PI))
@@ -110,7 +111,7 @@ class PhaseLikelihood:
         # independent noise of sd `position_noise` (model units), i.e. var_x grows by it.
         noise = np.broadcast_to(np.asarray(position_noise, dtype=float), (self.dofs.size,))
         if not np.all(np.isfinite(noise) & (noise >= 0)):
-            raise ValueError(f"position_noise must be >= 0, got {position_noise!r}")
+            raise ArgumentError(f"position_noise must be >= 0, got {position_noise!r}")
         self.position_noise = noise.copy()
         self.var_x = cov[..., 0, 0] + noise[:, None] ** 2
         self.gain = cov[..., 1, 0] / self.var_x  # regression of s on x
@@ -525,18 +526,18 @@ class ClockEstimator:
                  pace_window: float = 4.0, pace_prior: float = 0.5, skip_slack: float | None = None, skip_window: float = 1.0,
                  compiled: bool = True, estimator: str = "window", filter_options: dict | None = None) -> None:
         if isinstance(window, bool) or int(window) != window or window < 1:
-            raise ValueError(f"window must be an integer >= 1, got {window!r}")
+            raise ArgumentError(f"window must be an integer >= 1, got {window!r}")
         if isinstance(start_samples, bool) or int(start_samples) != start_samples or start_samples < 2:
-            raise ValueError(f"start_samples must be an integer >= 2, got {start_samples!r}")
+            raise ArgumentError(f"start_samples must be an integer >= 2, got {start_samples!r}")
         for name, v in (("step", step), ("increment", increment), ("outside", outside)):
             if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number, got {v!r}")
+                raise ArgumentError(f"{name} must be a positive number, got {v!r}")
         if period is not None and not (np.isfinite(period) and period > 0):
-            raise ValueError(f"period must be a positive number or None, got {period!r}")
+            raise ArgumentError(f"period must be a positive number or None, got {period!r}")
         if average not in ("pace", "increments", "corrections"):
-            raise ValueError(f"average must be 'pace', 'increments' or 'corrections', got {average!r}")
+            raise ArgumentError(f"average must be 'pace', 'increments' or 'corrections', got {average!r}")
         if not (np.isfinite(start_tolerance) and start_tolerance >= 0):
-            raise ValueError(f"start_tolerance must be >= 0, got {start_tolerance!r}")
+            raise ArgumentError(f"start_tolerance must be >= 0, got {start_tolerance!r}")
         self.model = model
         self.kind = model.kind
         self.window, self.step, self.increment = int(window), float(step), float(increment)
@@ -545,18 +546,18 @@ class ClockEstimator:
         self.period = None if period is None else float(period)
         self.sigma_s = float(sigma_s) if sigma_s is not None else self.window * self.step / 8.0
         if not (np.isfinite(self.sigma_s) and self.sigma_s > 0):
-            raise ValueError(f"sigma_s must be a positive number, got {sigma_s!r}")
+            raise ArgumentError(f"sigma_s must be a positive number, got {sigma_s!r}")
         self.average = average
         self.start_tolerance = float(start_tolerance)
         if isinstance(rate_prior, bool) or int(rate_prior) != rate_prior or rate_prior < 0:
-            raise ValueError(f"rate_prior must be an integer >= 0, got {rate_prior!r}")
+            raise ArgumentError(f"rate_prior must be an integer >= 0, got {rate_prior!r}")
         self.rate_prior = int(rate_prior)
         for name, v in (("position_noise", position_noise), ("velocity_noise", velocity_noise)):
             if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be >= 0, got {v!r}")
+                raise ArgumentError(f"{name} must be >= 0, got {v!r}")
         for name, v in (("velocity_span", velocity_span), ("fastest", fastest)):
             if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number, got {v!r}")
+                raise ArgumentError(f"{name} must be a positive number, got {v!r}")
         spread = PhaseLikelihood(model, operator_dofs).spread
         self.position_noise = float(position_noise)
         self.operator = PhaseLikelihood(model, operator_dofs, position_noise=self.position_noise * spread)
@@ -572,14 +573,14 @@ class ClockEstimator:
         self._time = 0.0
         self.velocity: np.ndarray | None = None
         if not (np.isfinite(pace_window) and pace_window > 0):
-            raise ValueError(f"pace_window must be a positive number, got {pace_window!r}")
+            raise ArgumentError(f"pace_window must be a positive number, got {pace_window!r}")
         if skip_slack is not None and not (np.isfinite(skip_slack) and skip_slack >= 0):
-            raise ValueError(f"skip_slack must be >= 0 or None, got {skip_slack!r}")
+            raise ArgumentError(f"skip_slack must be >= 0 or None, got {skip_slack!r}")
         if not (np.isfinite(skip_window) and skip_window > 0):
-            raise ValueError(f"skip_window must be a positive number, got {skip_window!r}")
+            raise ArgumentError(f"skip_window must be a positive number, got {skip_window!r}")
         self.pace_window = float(pace_window)
         if not (np.isfinite(pace_prior) and pace_prior > 0):
-            raise ValueError(f"pace_prior must be a positive number, got {pace_prior!r}")
+            raise ArgumentError(f"pace_prior must be a positive number, got {pace_prior!r}")
         self.pace_prior = float(pace_prior)
         self.skip_slack = None if skip_slack is None else float(skip_slack) * float(spread.sum())
         self.skip_window = float(skip_window)
@@ -593,17 +594,17 @@ class ClockEstimator:
         self._direction = 1.0 if self.kind == "rhythmic" else -1.0
         self.lookback = self.window // 4 if lookback is None else int(lookback)
         if self.lookback < 1:
-            raise ValueError(f"lookback must be >= 1, got {lookback!r}")
+            raise ArgumentError(f"lookback must be >= 1, got {lookback!r}")
         if not (np.isfinite(min_gain) and min_gain >= 0):
-            raise ValueError(f"min_gain must be >= 0, got {min_gain!r}")
+            raise ArgumentError(f"min_gain must be >= 0, got {min_gain!r}")
         self.min_gain = float(min_gain)
         self.compiled = bool(compiled)
         if self.kind == "rhythmic" and (self.window + self.lookback) * self.step >= np.pi:
-            raise ValueError("the window (N + lookback) * delta must span less than half a cycle (pi)")
+            raise ArgumentError("the window (N + lookback) * delta must span less than half a cycle (pi)")
         self.state = ClockState(s=float(model.phase.start))
         self._all_far = None
         if estimator not in ("filter", "window"):
-            raise ValueError(f"estimator must be 'filter' or 'window', got {estimator!r}")
+            raise ArgumentError(f"estimator must be 'filter' or 'window', got {estimator!r}")
         self.estimator = estimator
         self.filter = None
         if estimator == "filter":

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from teleprim.errors import ArgumentError
 from teleprim.numerics.gmm import TWO_PI
 
 
@@ -262,28 +263,28 @@ class PhaseFilter:
         self.circular = model.kind == "rhythmic"
         self.dofs = np.asarray(list(operator_dofs), dtype=int)
         if isinstance(bins, bool) or int(bins) != bins or bins < 16:
-            raise ValueError(f"bins must be an integer >= 16, got {bins!r}")
+            raise ArgumentError(f"bins must be an integer >= 16, got {bins!r}")
         self.bins = int(bins)
         moving = np.geomspace(0.2, 5.0, 11) if paces is None else np.asarray(paces, dtype=float)
         if moving.ndim != 1 or moving.size < 1 or not np.all(np.isfinite(moving) & (moving > 0)):
-            raise ValueError(f"paces must be positive numbers, got {paces!r}")
+            raise ArgumentError(f"paces must be positive numbers, got {paces!r}")
         self.paces = np.concatenate([[0.0], np.sort(moving)])
         for name, v in (("period", period), ("evidence_weight", evidence_weight), ("nu", nu),
                         ("velocity_span", velocity_span), ("pace_sd", pace_sd), ("gain", gain),
                         ("fastest", fastest), ("speed_error", speed_error), ("velocity_noise", velocity_noise)):
             if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number, got {v!r}")
+                raise ArgumentError(f"{name} must be a positive number, got {v!r}")
         for name, v in (("position_noise", position_noise), ("diffusion", diffusion), ("switch", switch),
                         ("pause_in", pause_in), ("pause_out", pause_out)):
             if not (np.isfinite(v) and 0 <= v <= (0.5 if name in ("diffusion", "switch") else np.inf)):
-                raise ValueError(f"{name} out of range, got {v!r}")
+                raise ArgumentError(f"{name} out of range, got {v!r}")
         self.period, self.weight, self.nu = float(period), float(evidence_weight), float(nu)
         self.velocity_evidence, self.velocity_span = bool(velocity_evidence), float(velocity_span)
         self.diffusion, self.switch = float(diffusion), float(switch)
         self.pause_in, self.pause_out = float(pause_in), float(pause_out)
         self.pace_sd, self.gain, self.fastest = float(pace_sd), float(gain), float(fastest)
         if not (np.isfinite(lead) and 0 < lead < 1):
-            raise ValueError(f"lead must be in (0, 1), got {lead!r}")
+            raise ArgumentError(f"lead must be in (0, 1), got {lead!r}")
         self.lead = float(lead)
         self.compiled = bool(compiled)
         self.duration = float(self.phase.duration)

@@ -210,7 +210,7 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
     if autonomous_after is not None:
         autonomous_after = float(sch.argument("autonomous_after", autonomous_after, sch.Number(0, 1)))
     dt = float(sch.argument("dt", dt, sch.Number(MIN_DT, 0.01)))
-    seed = int(sch.argument("seed (--seed)", seed, sch.SEED))
+    seed = int(sch.argument("seed", seed, sch.SEED))
     velocity_limit = float(sch.argument("velocity_limit", velocity_limit, sch.Number(0, 1e6, lo_open=True)))
     if tracking_threshold is not None:
         tracking_threshold = float(sch.argument("tracking_threshold", tracking_threshold, sch.Number(0, lo_open=True)))
