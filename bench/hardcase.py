@@ -108,7 +108,8 @@ def main() -> None:
         print(f"{m:12s} 4 holes, no collision {sum(t['ok'])}/{n}; means over seeds: nominal "
               f"{np.mean(t['nominal']):.2f} mm, demo mean {np.mean(t['demo mean']):.2f} mm "
               f"(range {np.min(t['demo mean']):.2f}-{np.max(t['demo mean']):.2f}), alignment "
-              f"{np.mean(t['align']):.2f} %, on retries {np.nanmean(t['retry']) if m != 'dtw-retimed' else float('nan'):.2f} %")
+              f"{np.mean(t['align']):.2f} %, on retries "
+              f"{np.nanmean(t['retry']) if m != 'dtw-retimed' else float('nan'):.2f} %")
     print(f"{'floor':12s} mean over seeds: nominal {np.mean([r['floor'] for r in results]):.2f} mm")
 
 

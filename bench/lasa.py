@@ -131,7 +131,8 @@ def summarise(rows: list[dict], tuning: set[str]) -> str:
         lines.append(f"{'method':10s} {'end<=1%':>9s} {'<=2x avg':>9s} {'<=median':>9s} {'all 3':>7s} "
                      f"{'ratio med':>9s} {'worst':>7s} {'chamfer med %':>13s} {'fit s med':>9s}")
         for m in names:
-            end = [r["methods"][m]["end_error"] <= 0.01 and r["methods"][m]["end_error_start_only"] <= 0.01 for r in sel]
+            end = [r["methods"][m]["end_error"] <= 0.01 and r["methods"][m]["end_error_start_only"] <= 0.01
+                   for r in sel]
             ratio = np.array([r["methods"][m]["chamfer"] / r["floors"]["dtw_average"] for r in sel])
             vs_med = [r["methods"][m]["chamfer"] <= r["floors"]["median_demo"] for r in sel]
             all3 = [a and b <= 2 and c for a, b, c in zip(end, ratio, vs_med)]
@@ -139,7 +140,8 @@ def summarise(rows: list[dict], tuning: set[str]) -> str:
                          f"{sum(vs_med):4d}/{len(sel):<4d} {sum(all3):3d}/{len(sel):<3d} {np.median(ratio):9.2f} "
                          f"{ratio.max():7.2f} {100 * np.median([r['methods'][m]['chamfer'] for r in sel]):13.2f} "
                          f"{np.median([r['methods'][m]['fit_seconds'] for r in sel]):9.2f}")
-        better = [r["methods"]["em"]["chamfer"] <= min(r["methods"]["dtw-gmr"]["chamfer"], r["methods"]["dtw-dmp"]["chamfer"])
+        better = [r["methods"]["em"]["chamfer"]
+                  <= min(r["methods"]["dtw-gmr"]["chamfer"], r["methods"]["dtw-dmp"]["chamfer"])
                   for r in sel]
         lines.append(f"em at least as good as both DTW baselines (Chamfer): {sum(better)}/{len(sel)} "
                      f"({100 * np.mean(better):.0f} %, target >= 80 %)")

@@ -165,7 +165,8 @@ def main() -> None:
     if pool:
         pool.shutdown()
     print()
-    print("| setting | case | all holes, no collision | collisions (total) | slope / operator's pace: median [min, max] |")
+    print("| setting | case | all holes, no collision | collisions (total) "
+          "| slope / operator's pace: median [min, max] |")
     print("|---|---|---|---|---|")
     for s in settings:
         for axes, speed, auto in CASES:

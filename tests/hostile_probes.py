@@ -190,7 +190,8 @@ def probes() -> list[Probe]:
     add("special-out", "learn -o FIFO", lambda d: (os.mkfifo(d / "fifo"), ["learn", *demos(d), "-o",
                                                                              str(d / "fifo"), *FAST])[1])
     add("special-out", "reproduce -o char device", lambda d: (
-        os.mknod(d / "null", stat.S_IFCHR | 0o666, os.makedev(1, 3)), ["reproduce", model(d), "-o", str(d / "null")])[1])
+        os.mknod(d / "null", stat.S_IFCHR | 0o666, os.makedev(1, 3)),
+        ["reproduce", model(d), "-o", str(d / "null")])[1])
     add("special-out", "reproduce -o symlink to FIFO", lambda d: (
         os.mkfifo(d / "f2"), os.symlink(d / "f2", d / "l2"), ["reproduce", model(d), "-o", str(d / "l2")])[2])
 
@@ -455,7 +456,8 @@ def main() -> int:
         for o in items:
             if not o.ok or args.verbose:
                 tail = o.stderr.strip().splitlines()[-1:] if o.stderr.strip() else [""]
-                print(f"   {'ok  ' if o.ok else 'BROKE'} {o.probe.name}: rc={o.rc} {'; '.join(o.why)} | {tail[0][:160]}")
+                verdict = "ok  " if o.ok else "BROKE"
+                print(f"   {verdict} {o.probe.name}: rc={o.rc} {'; '.join(o.why)} | {tail[0][:160]}")
     held = sum(o.ok for o in outcomes)
     print(f"{held} of {len(outcomes)} probes hold the contract")
     return 0 if held == len(outcomes) else 1

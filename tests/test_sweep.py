@@ -170,7 +170,8 @@ seed = [0, 1]
     t = pq.read_table(tmp_path / "out" / "results.parquet")
     assert t.num_rows == 2 and "N" not in t.column_names
     for r in t.to_pylist():
-        assert r["agent_sync_execution_time"] == pytest.approx(1.0) and r["human_sync_execution_time"] == pytest.approx(1.0)
+        assert r["agent_sync_execution_time"] == pytest.approx(1.0)
+        assert r["human_sync_execution_time"] == pytest.approx(1.0)
         assert 0 <= r["agent_sync_success_rate"] <= 1
     assert res.computed == 2
 

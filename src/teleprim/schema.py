@@ -381,7 +381,8 @@ def vector(name: str, value: Any, n: int, lo: float | np.ndarray, hi: float | np
     if arr.shape != (n,):
         raise ArgumentError(f"{words}, got shape {arr.shape}", name)
     if not np.all(np.isfinite(arr)):
-        raise ArgumentError(f"{words}, got {arr[~np.isfinite(arr)][0]:g} at [{int(np.argmax(~np.isfinite(arr)))}]", name)
+        first = int(np.argmax(~np.isfinite(arr)))
+        raise ArgumentError(f"{words}, got {arr[first]:g} at [{first}]", name)
     lo, hi = np.broadcast_to(lo, (n,)), np.broadcast_to(hi, (n,))
     bad = (arr < lo) | (arr > hi)
     if bad.any():

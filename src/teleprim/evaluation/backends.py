@@ -135,7 +135,8 @@ class RayCluster:
                 ray.init(address=self.address, **kwargs)
             except (ConnectionError, ValueError, RuntimeError) as exc:
                 first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-                raise TeleprimError(f"--ray {self.address or ''}: cannot connect ({first})".replace("  ", " ")) from None
+                message = f"--ray {self.address or ''}: cannot connect ({first})"
+                raise TeleprimError(message.replace("  ", " ")) from None
             self._started = True
         return self
 

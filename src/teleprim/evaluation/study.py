@@ -346,7 +346,8 @@ def _check_modes(modes: Sequence[str]) -> tuple[str, ...]:
     modes = tuple(modes)
     bad = [m for m in modes if m not in MODES or m == "autonomous"]
     if bad or not modes or len(set(modes)) != len(modes):
-        raise TeleprimError(f"study: modes must be distinct, among human-only, human-sync, agent-sync, got {list(modes)}")
+        raise TeleprimError(f"study: modes must be distinct, among human-only, human-sync, agent-sync, "
+                            f"got {list(modes)}")
     return modes
 
 

@@ -294,7 +294,8 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
                 refuse(f"[{section}]", "applies to run = \"simulate\" (a study's operators are its simulated subjects)")
         extra = [k for k in grid_given if k not in STUDY_GRID_KEYS]
         if extra:
-            refuse(f"grid.{extra[0]}", f"applies to run = \"simulate\"; a study cell takes {', '.join(STUDY_GRID_KEYS)}")
+            refuse(f"grid.{extra[0]}",
+                   f"applies to run = \"simulate\"; a study cell takes {', '.join(STUDY_GRID_KEYS)}")
         if len(set(study["modes"])) != len(study["modes"]):
             refuse("study.modes", "repeats a mode")
     else:
@@ -314,7 +315,8 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
                 refuse("operator.pace", "applies to generated data (a recording is replayed at its own pace)")
         else:
             if "recording" in operator:
-                refuse("operator.recording", "applies to data.source = \"files\" (generated data replay a held-out demo)")
+                refuse("operator.recording",
+                       "applies to data.source = \"files\" (generated data replay a held-out demo)")
             operator.setdefault("pace", "learned")
     grid: dict[str, list[Any]] = {}
     applicable = STUDY_GRID_KEYS if run == "study" else tuple(GRID_KEYS)

@@ -42,7 +42,8 @@ class _Page:
 
     def v(self, key: str, fmt: str = ".2f") -> str:
         """A number from the metrics, tagged with its key."""
-        return f'<span data-key="{html.escape(key)}" data-fmt="{fmt}">{html.escape(num(lookup(self.m, key), fmt))}</span>'
+        text = html.escape(num(lookup(self.m, key), fmt))
+        return f'<span data-key="{html.escape(key)}" data-fmt="{fmt}">{text}</span>'
 
     def add(self, text: str) -> None:
         self.parts.append(text)
@@ -76,7 +77,8 @@ def _comparison(p: _Page) -> None:
             if k in res[m]:
                 fmt = f if f != "d" else ".0f"
                 value = res[m][k]
-                cells.append(f"<td>{p.v(f'comparison.methods.{m}.{k}', fmt if not isinstance(value, (int, list)) else '')}</td>")
+                shown = fmt if not isinstance(value, (int, list)) else ""
+                cells.append(f"<td>{p.v(f'comparison.methods.{m}.{k}', shown)}</td>")
             else:
                 cells.append("<td>n/a</td>")
         p.add(f"<tr><td>{m}</td>{''.join(cells)}</tr>")
@@ -97,7 +99,8 @@ def _comparison(p: _Page) -> None:
                    f"({num(em)} mm against {num(others[best_other])} mm): the baseline does as well here.")
     floor = p.m["comparison"]["settings"].get("demo_mean_path_error")
     if floor is not None:
-        verdict += (f" The demonstrations' own mean path is {p.v('comparison.settings.demo_mean_path_error', '.2f')} mm "
+        verdict += (f" The demonstrations' own mean path is "
+                    f"{p.v('comparison.settings.demo_mean_path_error', '.2f')} mm "
                     f"from the nominal path, so no reproduction of these demonstrations can be expected "
                     f"to come much closer.")
     if all("demo_mean_error" in res[m] for m in methods):
@@ -146,7 +149,8 @@ def _sharing(p: _Page) -> None:
     hs = s.get("human-sync-fast")
     if hs is not None:
         text += (f" Human-synchronized at 2x: {num(hs['collisions'])} collision(s) and "
-                 f"{len(hs['missed_holes'])} missed hole(s), clock at {num(hs['clock']['relative_slope'])} of the learned pace.")
+                 f"{len(hs['missed_holes'])} missed hole(s), clock at {num(hs['clock']['relative_slope'])} "
+                 f"of the learned pace.")
     p.add(f"<p class='conclusion'>{text}</p>")
 
 
@@ -168,7 +172,8 @@ def _study(p: _Page) -> None:
                 cells.append(f"<td>{p.v(f'study.summary.{mode}.{meas}.{stat}')}</td>")
         p.add(f"<tr><td>{MODE_LABELS.get(mode, mode)}</td>{''.join(cells)}</tr>")
     p.add("</table>")
-    p.add('<p><img src="study_time.png" alt="execution time"> <img src="study_errors.png" alt="collisions and missed holes"></p>')
+    p.add('<p><img src="study_time.png" alt="execution time"> '
+          '<img src="study_errors.png" alt="collisions and missed holes"></p>')
     fastest = min(sm, key=lambda k: sm[k]["execution_time"]["mean"])
     slowest = max(sm, key=lambda k: sm[k]["execution_time"]["mean"])
     fewest = min(sm, key=lambda k: (sm[k]["missed_holes"]["mean"], sm[k]["collisions"]["mean"]))
@@ -190,7 +195,8 @@ def _parameters(p: _Page) -> None:
             ("window N", "N", ""), ("start samples N2", "N2", ""), ("δ", "delta", ".1e"), ("Δ", "Delta", ".1e"),
             ("σ_s", "sigma_s", ".3f"), ("look-back (samples)", "lookback", ""), ("min gain (nats)", "min_gain", ".1f"),
             ("re-estimation period (s)", "reestimation_period", ".3f"),
-            ("tracking threshold (mm)", "tracking_threshold", ".1f"), ("velocity limit (mm/s)", "velocity_limit", ".0f")]
+            ("tracking threshold (mm)", "tracking_threshold", ".1f"),
+            ("velocity limit (mm/s)", "velocity_limit", ".0f")]
     for label, key, fmt in rows:
         p.add(f"<tr><td>{label}</td><td>{p.v(f'settings.{key}', fmt)}</td></tr>")
     p.add("</table><p>" + ", ".join(f"{html.escape(k)} {html.escape(v)}" for k, v in st["versions"].items()) + "</p>")
@@ -247,10 +253,12 @@ def _real_motion(p: _Page) -> None:
           f"within 1 % of the extent of the goal (largest: {num(max(ends), '.3f')} %).</p>")
 
 
-CSS = """body{font-family:system-ui,sans-serif;max-width:72rem;margin:2rem auto;padding:0 1rem;line-height:1.45;color:#222}
-table{border-collapse:collapse;margin:0.8rem 0}td,th{border:1px solid #ccc;padding:0.25rem 0.55rem;text-align:right}
-td:first-child,th:first-child{text-align:left}img{max-width:100%;vertical-align:top}
-.conclusion{background:#f3f6fa;border-left:4px solid #0072B2;padding:0.5rem 0.8rem}"""
+CSS = ("body{font-family:system-ui,sans-serif;max-width:72rem;margin:2rem auto;padding:0 1rem;line-height:1.45;"
+       "color:#222}\n"
+       "table{border-collapse:collapse;margin:0.8rem 0}"
+       "td,th{border:1px solid #ccc;padding:0.25rem 0.55rem;text-align:right}\n"
+       "td:first-child,th:first-child{text-align:left}img{max-width:100%;vertical-align:top}\n"
+       ".conclusion{background:#f3f6fa;border-left:4px solid #0072B2;padding:0.5rem 0.8rem}")
 
 
 def render(metrics: dict[str, Any]) -> str:
