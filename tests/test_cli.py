@@ -708,14 +708,13 @@ def test_library_errors_name_parameters_and_the_cli_names_options(capsys, tmp_pa
 def test_argument_errors_keep_their_parameter_across_processes():
     import pickle
 
-    from teleprim.errors import ArgumentError, InputFileError, ModelFileError, OutputError, TeleprimError
+    from teleprim.errors import ArgumentError, InputFileError, OutputError, TeleprimError
 
     exc = pickle.loads(pickle.dumps(ArgumentError("n_samples must be\nat most 5000", "n_samples")))
     assert type(exc) is ArgumentError and exc.parameter == "n_samples"
     assert str(exc) == "n_samples must be at most 5000"  # one line, as every TeleprimError
-    for cls in (ArgumentError, InputFileError, ModelFileError, OutputError):
+    for cls in (ArgumentError, InputFileError, OutputError):
         assert issubclass(cls, TeleprimError) and issubclass(cls, ValueError)
-    assert issubclass(ModelFileError, InputFileError)
 
 
 def test_input_and_output_refusals_say_which_they_are(tmp_path):

@@ -19,12 +19,15 @@ import signal
 import sys
 import warnings
 from pathlib import Path
-from typing import Self
+from typing import TYPE_CHECKING, Self
 
 import click
 
 from teleprim.errors import TeleprimError
 from teleprim.interrupts import Interrupted, outputs_committed, reset_committed
+
+if TYPE_CHECKING:  # rich is imported when a bar is shown
+    from rich.progress import Progress, TaskID
 
 
 class LibraryChoice(click.Choice):
@@ -45,7 +48,7 @@ class LibraryChoice(click.Choice):
         self._names: tuple[str, ...] | None = None
         self.case_sensitive = True
 
-    @property  # type: ignore[override]
+    @property
     def choices(self) -> tuple[str, ...]:
         if self._names is None:
             import importlib
@@ -113,7 +116,7 @@ class _Progress:
     def __init__(self, enabled: bool, total: int) -> None:
         self.enabled = enabled and sys.stderr.isatty()
         self.total = total
-        self._bar = None
+        self._bar: Progress | None = None
 
     def __enter__(self) -> Self:
         if self.enabled:
@@ -393,7 +396,7 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
     recording = operator_spec if operator_spec not in (None, "reactive") else None
     _plan([model_path, rig_path, recording], [output, metrics_path])
     model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)
-    operator = None
+    operator: ReactiveOperator | ReplayOperator | None = None
     if mode != "autonomous":
         if operator_spec is None:
             raise TeleprimError(f"--mode {mode} needs --operator (a recording or 'reactive')")
@@ -422,7 +425,7 @@ class _TrialProgress:
     def __init__(self, label: str) -> None:
         self.label = label
         self.enabled = sys.stderr.isatty()
-        self._bar = None
+        self._bar: Progress | None = None
 
     def __enter__(self) -> Self:
         if self.enabled:
@@ -517,8 +520,9 @@ def study(model_path, datasets, data_seed, subjects, trials, rig_path, operator_
             result = run_dataset_study(datasets, subjects, trials, operator_axes=axes, seed=seed,
                                        data_seed=data_seed or 0, workers=workers,
                                        progress=lambda step, done, total: progress(done, total))
-    files = [(outdir / "study.json", json.dumps(tio.json_ready(result.to_json_dict()), indent=2) + "\n"),
-             (outdir / "study.md", study_table(result))]
+    files: list[tuple[Path, str | bytes]] = [
+        (outdir / "study.json", json.dumps(tio.json_ready(result.to_json_dict()), indent=2) + "\n"),
+        (outdir / "study.md", study_table(result))]
     files += [(outdir / name, png) for name, png in study_figures(result).items()]
     sessions = [result.sessions[m] for m in result.modes if m in result.sessions and m != "human-only"]
     if sessions:
@@ -559,7 +563,8 @@ def sweep(sweep_path, outdir, workers, ray_address) -> None:
                                progress=progress)
     except KeyboardInterrupt as exc:
         # main() prints the one line; the finished cells are this command's output so far.
-        exc.outcome = f"{done[0]} finished cells are kept in {outdir / 'cells'}; run the same command to resume"
+        exc.outcome = (  # type: ignore[attr-defined]  # main() reads it with getattr
+            f"{done[0]} finished cells are kept in {outdir / 'cells'}; run the same command to resume")
         raise
     errors = sum(r["error"] is not None for r in result.rows)
     click.echo(f"{len(result.rows)} cells ({result.reused} done before, {result.computed} run now, "
@@ -598,8 +603,8 @@ class _StepProgress:
 
     def __init__(self) -> None:
         self.tty = sys.stderr.isatty()
-        self._bar = None
-        self._tasks: dict[str, int] = {}
+        self._bar: Progress | None = None
+        self._tasks: dict[str, TaskID] = {}
         self._announced: set[str] = set()
 
     def __enter__(self) -> Self:
@@ -720,7 +725,7 @@ def _user_message(exc: TeleprimError) -> str:
     text = str(exc)
     parameter = getattr(exc, "parameter", None)
     option = PARAMETER_OPTIONS.get(parameter) if parameter is not None else None
-    if option is None:
+    if parameter is None or option is None:
         return text
     return re.sub(rf"\b{re.escape(parameter)}\b(?! \()", f"{parameter} ({option})", text)
 

@@ -7,10 +7,8 @@ The subclasses say what was wrong, for callers that react differently (a file di
 for another file, a form marks a field, a controller retries later):
 
 ============================  ==============================================================
-:class:`InputFileError`       an input file is missing, unreadable, too large or invalid
-                              (demos, recordings, rigs, truth folders, sweep files)
-:class:`ModelFileError`       an input file that is not a valid teleprim model (an
-                              :class:`InputFileError`)
+:class:`InputFileError`       an input file is missing, unreadable, too large, not valid
+                              JSON, CSV or NPZ, or (demos, recordings) holds invalid data
 :class:`ArgumentError`        an argument of a public function (or a CLI option) is out of
                               its domain; ``parameter`` names it
 :class:`OutputError`          an output is refused (it is an input, another output, a link
@@ -43,10 +41,6 @@ class TeleprimError(ValueError):
 
 class InputFileError(TeleprimError):
     """An input file is missing, unreadable, too large or its contents are invalid."""
-
-
-class ModelFileError(InputFileError):
-    """A model file that is broken, foreign, of another schema version or inconsistent."""
 
 
 class ArgumentError(TeleprimError):

@@ -68,7 +68,7 @@ def shielded(commit: bool = False) -> Iterator[None]:
             _state["committed"] = True
         return
     pending: list[int] = []
-    previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+    previous: dict[int, Any] = {s: signal.getsignal(s) for s in STOP_SIGNALS}
     for s in STOP_SIGNALS:
         signal.signal(s, lambda signum, frame: pending.append(signum))
     ok = False
@@ -76,8 +76,8 @@ def shielded(commit: bool = False) -> Iterator[None]:
         yield
         ok = True
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
         if ok and commit and not _state["nest"]:
             _state["committed"] = True
     if pending:

@@ -31,7 +31,7 @@ import stat
 import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -217,9 +217,9 @@ def _commit(moves: Sequence[tuple[Path, Path]], removals: Sequence[Path], backup
         for i, target in enumerate(removals):
             if not os.path.lexists(target):
                 continue
-            b = backup_of(i, target)
-            os.rename(target, b)
-            undo.append(("removed", target, b))
+            kept = backup_of(i, target)
+            os.rename(target, kept)
+            undo.append(("removed", target, kept))
         for i, (src, target) in enumerate(moves, start=len(removals)):
             created += _make_dirs(target.parent)
             b = None
@@ -274,7 +274,7 @@ def _write_fd(fd: int, tmp: str, data: bytes, path: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_open(path: PathLike, mode: str = "w") -> Iterator[io.TextIOBase]:
+def atomic_open(path: PathLike, mode: str = "w") -> Iterator[IO[Any]]:
     """Open a temporary file next to ``path``; rename it over ``path`` on success.
 
     ``path`` is checked first (:func:`check_outputs`: not a directory, special file or
@@ -343,9 +343,9 @@ def write_all(outputs: Sequence[tuple[PathLike, str | bytes]], inputs: Iterable[
             done = True
     finally:
         with shielded():
-            for tmp, _ in staged:
+            for staged_tmp, _ in staged:
                 with contextlib.suppress(FileNotFoundError):
-                    os.unlink(tmp)
+                    os.unlink(staged_tmp)
             if not done:
                 _remove_dirs(created)
     return paths
@@ -386,7 +386,7 @@ def staged_folder(outdir: PathLike, inputs: Iterable[PathLike] = (),
     """
     outdir = check_folder(outdir)
     inputs = list(inputs)
-    remove = [Path(p) for p in remove]
+    removals = [Path(p) for p in remove]
     exists = outdir.is_dir()
     created: list[Path] = []
     stage = None
@@ -416,7 +416,7 @@ def staged_folder(outdir: PathLike, inputs: Iterable[PathLike] = (),
                 except OSError as exc:
                     raise OutputError(f"{outdir}: cannot write ({_reason(exc)})") from None
             else:
-                _commit(moves, remove, stage)
+                _commit(moves, removals, stage)
             done = True
     except OSError as exc:
         raise OutputError(f"{exc.filename or outdir}: cannot write ({_reason(exc)})") from None

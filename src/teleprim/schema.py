@@ -97,7 +97,7 @@ class Number:
         what = "an integer" if self.integer else "a number"
         if self.lo == 0 and self.lo_open and self.hi is None:
             return f"a positive {what[2:] if self.integer else 'number'}"
-        if self.lo == 0 and self.lo_open:
+        if self.lo == 0 and self.lo_open and self.hi is not None:
             return f"a positive {'integer' if self.integer else 'number'} <= {_fmt(self.hi)}"
         if self.lo is not None and self.hi is not None:
             return (f"{what} in {'(' if self.lo_open else '['}{_fmt(self.lo)}, {_fmt(self.hi)}"

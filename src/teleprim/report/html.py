@@ -89,7 +89,7 @@ def _comparison(p: _Page) -> None:
     # Conclusion, from the numbers.
     em = res["em"]["path_error_mean"]
     others = {m: res[m]["path_error_mean"] for m in methods if m != "em"}
-    best_other = min(others, key=others.get)
+    best_other = min(others, key=others.__getitem__)
     holes = {m: res[m].get("holes_inserted") for m in methods}
     if em < others[best_other]:
         verdict = (f"On this seed the EM's reproduction is the closest to the nominal path "
@@ -105,7 +105,7 @@ def _comparison(p: _Page) -> None:
                     f"to come much closer.")
     if all("demo_mean_error" in res[m] for m in methods):
         dm = {m: res[m]["demo_mean_error"] for m in methods if m != "em"}
-        best_dm = min(dm, key=dm.get)
+        best_dm = min(dm, key=dm.__getitem__)
         closest = "the closest" if res["em"]["demo_mean_error"] <= dm[best_dm] else "<b>not</b> the closest"
         verdict += (f" Against the demonstrations' mean path the EM is {closest} "
                     f"({p.v('comparison.methods.em.demo_mean_error')} mm against "
@@ -239,7 +239,7 @@ def _real_motion(p: _Page) -> None:
     for sh, r in shapes.items():
         em = r["methods"]["em"]["chamfer_percent"]
         base = {m: r["methods"][m]["chamfer_percent"] for m in methods if m != "em"}
-        best = min(base, key=base.get)
+        best = min(base, key=base.__getitem__)
         ratio = r["methods"]["em"]["ratio_to_dtw_average"]
         rel = "at least as close as" if em <= base[best] else "<b>farther</b> than"
         within = "within" if ratio <= 2 else "<b>beyond</b>"
