@@ -714,12 +714,19 @@ def _guarded(argv: list[str] | None) -> int:
 #: library names its parameters (``n_samples``); the user typed an option (``--samples``).
 PARAMETER_OPTIONS = {
     "seed": "--seed", "data_seed": "--data-seed", "n_samples": "--samples", "components": "--components",
-    "reference": "--reference", "n_demos": "--demos", "datasets": "--datasets",
+    "reference": "--reference", "n_demos": "--demos", "datasets": "--datasets", "kind": "--kind",
+    "method": "--method",
 }
 
 
 def _user_message(exc: TeleprimError) -> str:
-    """``exc``'s line, with the parameter it names followed by its option: ``seed (--seed)``."""
+    """``exc``'s line in the options' words.
+
+    An :class:`~teleprim.errors.ArgumentError` about a parameter that an option sets: a
+    message that starts with the parameter starts with the option instead (``n_demos must
+    be ...`` -> ``--demos must be ...``); elsewhere in the line the option follows it
+    (``lower n_samples`` -> ``lower n_samples (--samples)``).
+    """
     import re
 
     text = str(exc)
@@ -727,6 +734,8 @@ def _user_message(exc: TeleprimError) -> str:
     option = PARAMETER_OPTIONS.get(parameter) if parameter is not None else None
     if parameter is None or option is None:
         return text
+    if re.match(rf"{re.escape(parameter)}\b", text):
+        return option + text[len(parameter):]
     return re.sub(rf"\b{re.escape(parameter)}\b(?! \()", f"{parameter} ({option})", text)
 
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from teleprim.data.demos import Demo
 from teleprim.data.synth import _lost_time, _warp, check_dataset_folder
-from teleprim.errors import TeleprimError
+from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.io import staged_folder, write_csv, write_text
 from teleprim.numerics.series import at_progress
 
@@ -145,7 +145,7 @@ def load_shape(name: str, n_demos: int | None = None) -> list[Demo]:
     data = getattr(_package().DataSet, name)
     raw = data.demos
     if n_demos is not None and not 1 <= n_demos <= len(raw):
-        raise TeleprimError(f"--demos must be between 1 and {len(raw)} for LASA shape {name}, not {n_demos}")
+        raise ArgumentError(f"n_demos must be between 1 and {len(raw)} for LASA shape {name}, not {n_demos}", "n_demos")
     out = []
     for i, d in enumerate(raw[:n_demos]):
         t = np.asarray(d.t, dtype=float).ravel()
