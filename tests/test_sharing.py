@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-from conftest import reaching_demos
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -21,6 +20,8 @@ from teleprim.sharing.agents import (
     validate_gamma,
 )
 from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood
+
+from helpers import reaching_demos
 
 SLOW = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
