@@ -20,6 +20,7 @@ def demo_dir(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_demo_writes_report_figures_metrics_and_data(demo_dir):
     assert (demo_dir / "report.html").is_file()
     pngs = list(demo_dir.rglob("*.png"))
@@ -38,6 +39,7 @@ def test_demo_writes_report_figures_metrics_and_data(demo_dir):
         "demo_00.csv", "demo_01.csv", "demo_02.csv", "demo_03.csv", "operator.csv"]
 
 
+@pytest.mark.slow
 def test_every_number_in_the_report_is_the_one_in_metrics_json(demo_dir):
     m = json.loads((demo_dir / "metrics.json").read_text())
     page = (demo_dir / "report.html").read_text()
@@ -47,6 +49,7 @@ def test_every_number_in_the_report_is_the_one_in_metrics_json(demo_dir):
         assert htmllib.unescape(shown) == html.num(html.lookup(m, htmllib.unescape(key)), fmt), key
 
 
+@pytest.mark.slow
 def test_report_conclusions_follow_the_numbers(demo_dir):
     m = json.loads((demo_dir / "metrics.json").read_text())
     methods = m["comparison"]["methods"]
@@ -73,6 +76,7 @@ def test_demo_refuses_bad_options(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_real_motion_section_follows_the_numbers(demo_dir):
     m = json.loads((demo_dir / "metrics.json").read_text())
     rm = m["real_motion"]

@@ -194,6 +194,7 @@ def test_simulate_refuses_an_operator_recording_with_other_columns(files, capsys
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_study_command_writes_table_figures_and_json(files):
     out = files / "study"
     assert main(["study", str(files / "model.json"), "--subjects", "1", "--trials", "1", "--workers", "1",

@@ -79,6 +79,7 @@ def test_drawn_subjects_end_well_before_max_time(model, rig, k):
 
 
 # --- the study ------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_study_is_deterministic_and_parallel_matches_in_process(model, rig):
     kw = {"subjects": 2, "trials": 1, "modes": ("human-only",), "seed": 5}
     a = run_study(model, rig, workers=1, **kw)
@@ -137,6 +138,7 @@ def test_clock_and_session_figures_are_pngs(study, rig):
 
 
 # --- statistics of a study of one model: subjects are the units ------------------------------
+@pytest.mark.slow
 def test_one_model_study_uses_subjects_as_units(model, rig):
     res = run_study(model, rig, subjects=2, trials=2, modes=("human-only", "agent-sync"), seed=4, workers=1)
     st = res.statistics
@@ -210,6 +212,7 @@ def cli_study(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_study_datasets_through_the_cli(cli_study):
     out = cli_study
     assert {p.name for p in out.iterdir()} == {"study.json", "study.md", "study_time.png", "study_errors.png",
