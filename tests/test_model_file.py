@@ -12,13 +12,15 @@ import os
 
 import numpy as np
 import pytest
-from conftest import reaching_demos
 
 import teleprim
 from teleprim import TeleprimError
 from teleprim.data.synth import synthesize
 from teleprim.learning.model import FORMAT, SCHEMA_VERSION, TRAINING_SCHEMA, Primitive
 from teleprim.learning.record import TrainingRecord, TrainingSettings
+
+from helpers import reaching_demos
+from helpers import set_key as _set
 
 OLD = '{"old": "content"}\n'
 
@@ -242,16 +244,6 @@ def _del(*keys):
         for k in keys[:-1]:
             node = node[k]
         del node[keys[-1]]
-
-    return go
-
-
-def _set(value, *keys):
-    def go(d):
-        node = d
-        for k in keys[:-1]:
-            node = node[k]
-        node[keys[-1]] = value
 
     return go
 

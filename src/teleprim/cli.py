@@ -19,14 +19,49 @@ import signal
 import sys
 import warnings
 from pathlib import Path
-from typing import Self
+from typing import TYPE_CHECKING, Self
 
 import click
 
 from teleprim.errors import TeleprimError
 from teleprim.interrupts import Interrupted, outputs_committed, reset_committed
 
-KIND = click.Choice(["rhythmic", "discrete"])
+if TYPE_CHECKING:  # rich is imported when a bar is shown
+    from rich.progress import Progress, TaskID
+
+
+class LibraryChoice(click.Choice):
+    """A choice among the names a library constant or registry holds, read when first needed.
+
+    The library owns its lists of kinds, methods and modes; importing them when the command
+    line is built would load numpy, numba and MuJoCo for ``teleprim --help``.
+
+    Parameters
+    ----------
+    module, attribute : str
+        Where the names are: a tuple of strings or a mapping keyed by them
+        (``teleprim.dmp.phase``, ``KINDS``).
+    """
+
+    def __init__(self, module: str, attribute: str) -> None:
+        self._where = (module, attribute)
+        self._names: tuple[str, ...] | None = None
+        self.case_sensitive = True
+
+    @property
+    def choices(self) -> tuple[str, ...]:
+        if self._names is None:
+            import importlib
+
+            self._names = tuple(getattr(importlib.import_module(self._where[0]), self._where[1]))
+        return self._names
+
+    @choices.setter
+    def choices(self, names) -> None:
+        self._names = tuple(names)
+
+
+KIND = LibraryChoice("teleprim.dmp.phase", "KINDS")
 #: Option bounds of ``reproduce`` (its length is bounded by MAX_ROLLOUT_STEPS as well).
 MIN_DT, MAX_DT, MAX_TAU, MAX_CYCLES = 1e-6, 10.0, 1e3, 1e4
 PATH = click.Path(path_type=Path, dir_okay=False)
@@ -81,7 +116,7 @@ class _Progress:
     def __init__(self, enabled: bool, total: int) -> None:
         self.enabled = enabled and sys.stderr.isatty()
         self.total = total
-        self._bar = None
+        self._bar: Progress | None = None
 
     def __enter__(self) -> Self:
         if self.enabled:
@@ -107,7 +142,7 @@ class _Progress:
 @click.argument("demos", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("-o", "--output", required=True, type=PATH, help="Model file to write (JSON).")
 @click.option("--kind", type=KIND, default="rhythmic", show_default=True)
-@click.option("--method", type=click.Choice(["em", "dtw-gmr", "dtw-dmp"]), default="em", show_default=True,
+@click.option("--method", type=LibraryChoice("teleprim.learning.model", "METHODS"), default="em", show_default=True,
               help="em: the asynchronous EM that aligns and encodes at once.")
 @click.option("--components", type=int, default=None,
               help="GMM components K, 1 to 1000 (default: 3.5 per motion segment of the reference).")
@@ -115,12 +150,12 @@ class _Progress:
 @click.option("--samples", type=int, default=1000, show_default=True,
               help="Samples per demo after re-sampling, 20 to 20000.")
 @click.option("--reference", type=int, default=None, help="Reference demo, 0-based (default: minimum jerk).")
-@click.option("--alignment", type=click.Choice(["sequence", "literal"]), default="sequence", show_default=True,
-              help="EM phase update: sequence, or literal as printed in the paper.")
+@click.option("--alignment", type=LibraryChoice("teleprim.learning.async_em", "ALIGNMENTS"), default="sequence",
+              show_default=True, help="EM phase update: sequence, or literal as printed in the paper.")
 @click.option("--retime/--no-retime", default=None,
               help="EM: refit the GMM to the demos re-timed by the estimated phases, their forcing terms "
                    "computed in the reference's time (default: on with --alignment sequence).")
-@click.option("--encoding", type=click.Choice(["tiled", "em"]), default=None,
+@click.option("--encoding", type=LibraryChoice("teleprim.learning.learn", "ENCODINGS"), default=None,
               help="The final GMM once every phase is known: tiled (components tile the phase, each "
                    "holding every demo; default for discrete) or em (the only choice for rhythmic).")
 @click.option("--phases", type=PATH, default=None, help="Also write every sample's estimated phase (CSV).")
@@ -326,7 +361,7 @@ def _check_study_options(subjects: int, trials: int, workers: int | None) -> Non
 
 @app.command()
 @click.argument("model_path", metavar="MODEL.json", type=click.Path(path_type=Path))
-@click.option("--mode", type=click.Choice(["agent-sync", "human-sync", "autonomous", "human-only"]),
+@click.option("--mode", type=LibraryChoice("teleprim.sim.session", "MODES"),
               default="agent-sync", show_default=True)
 @click.option("--operator", "operator_spec", default=None,
               help="Operator: a recording to replay (CSV/NPZ) or 'reactive' (a simulated person).")
@@ -361,7 +396,7 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
     recording = operator_spec if operator_spec not in (None, "reactive") else None
     _plan([model_path, rig_path, recording], [output, metrics_path])
     model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)
-    operator = None
+    operator: ReactiveOperator | ReplayOperator | None = None
     if mode != "autonomous":
         if operator_spec is None:
             raise TeleprimError(f"--mode {mode} needs --operator (a recording or 'reactive')")
@@ -390,7 +425,7 @@ class _TrialProgress:
     def __init__(self, label: str) -> None:
         self.label = label
         self.enabled = sys.stderr.isatty()
-        self._bar = None
+        self._bar: Progress | None = None
 
     def __enter__(self) -> Self:
         if self.enabled:
@@ -485,8 +520,9 @@ def study(model_path, datasets, data_seed, subjects, trials, rig_path, operator_
             result = run_dataset_study(datasets, subjects, trials, operator_axes=axes, seed=seed,
                                        data_seed=data_seed or 0, workers=workers,
                                        progress=lambda step, done, total: progress(done, total))
-    files = [(outdir / "study.json", json.dumps(tio.json_ready(result.to_json_dict()), indent=2) + "\n"),
-             (outdir / "study.md", study_table(result))]
+    files: list[tuple[Path, str | bytes]] = [
+        (outdir / "study.json", json.dumps(tio.json_ready(result.to_json_dict()), indent=2) + "\n"),
+        (outdir / "study.md", study_table(result))]
     files += [(outdir / name, png) for name, png in study_figures(result).items()]
     sessions = [result.sessions[m] for m in result.modes if m in result.sessions and m != "human-only"]
     if sessions:
@@ -527,7 +563,8 @@ def sweep(sweep_path, outdir, workers, ray_address) -> None:
                                progress=progress)
     except KeyboardInterrupt as exc:
         # main() prints the one line; the finished cells are this command's output so far.
-        exc.outcome = f"{done[0]} finished cells are kept in {outdir / 'cells'}; run the same command to resume"
+        exc.outcome = (  # type: ignore[attr-defined]  # main() reads it with getattr
+            f"{done[0]} finished cells are kept in {outdir / 'cells'}; run the same command to resume")
         raise
     errors = sum(r["error"] is not None for r in result.rows)
     click.echo(f"{len(result.rows)} cells ({result.reused} done before, {result.computed} run now, "
@@ -566,8 +603,8 @@ class _StepProgress:
 
     def __init__(self) -> None:
         self.tty = sys.stderr.isatty()
-        self._bar = None
-        self._tasks: dict[str, int] = {}
+        self._bar: Progress | None = None
+        self._tasks: dict[str, TaskID] = {}
         self._announced: set[str] = set()
 
     def __enter__(self) -> Self:
@@ -653,7 +690,7 @@ def _guarded(argv: list[str] | None) -> int:
                   app.make_context("teleprim", args) as ctx):
                 app.invoke(ctx)
     except TeleprimError as exc:
-        return _error(str(exc))
+        return _error(_user_message(exc))
     except click.exceptions.Exit as exc:
         return int(exc.exit_code or 0)
     except click.ClickException as exc:
@@ -671,6 +708,35 @@ def _guarded(argv: list[str] | None) -> int:
         name = exc.filename if exc.filename is not None else _where()
         return _error(f"{name}: {exc.strerror or _first_line(exc)}")
     return 0
+
+
+#: The options that set the library's parameters, for messages that reach the user. The
+#: library names its parameters (``n_samples``); the user typed an option (``--samples``).
+PARAMETER_OPTIONS = {
+    "seed": "--seed", "data_seed": "--data-seed", "n_samples": "--samples", "components": "--components",
+    "reference": "--reference", "n_demos": "--demos", "datasets": "--datasets", "kind": "--kind",
+    "method": "--method",
+}
+
+
+def _user_message(exc: TeleprimError) -> str:
+    """``exc``'s line in the options' words.
+
+    An :class:`~teleprim.errors.ArgumentError` about a parameter that an option sets: a
+    message that starts with the parameter starts with the option instead (``n_demos must
+    be ...`` -> ``--demos must be ...``); elsewhere in the line the option follows it
+    (``lower n_samples`` -> ``lower n_samples (--samples)``).
+    """
+    import re
+
+    text = str(exc)
+    parameter = getattr(exc, "parameter", None)
+    option = PARAMETER_OPTIONS.get(parameter) if parameter is not None else None
+    if parameter is None or option is None:
+        return text
+    if re.match(rf"{re.escape(parameter)}\b", text):
+        return option + text[len(parameter):]
+    return re.sub(rf"\b{re.escape(parameter)}\b(?! \()", f"{parameter} ({option})", text)
 
 
 def _first_line(exc: BaseException) -> str:

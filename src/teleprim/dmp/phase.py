@@ -19,6 +19,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from teleprim.errors import ArgumentError
+
 TWO_PI = 2.0 * math.pi
 
 
@@ -173,7 +175,7 @@ class DiscretePhase(Phase):
     def _from_checked(cls, d: dict, duration: float) -> DiscretePhase:
         s_end = _real(d.get("s_end", 0.01))
         if s_end is None or not MIN_S_END <= s_end < 1:
-            raise ValueError(f"s_end must be a number in [{MIN_S_END:g}, 1), got {d.get('s_end')!r}")
+            raise ArgumentError(f"s_end must be a number in [{MIN_S_END:g}, 1), got {d.get('s_end')!r}")
         return cls(duration=duration, s_end=s_end)
 
 
@@ -260,7 +262,7 @@ def phase_class(kind: str) -> type[DiscretePhase | RhythmicPhase]:
     try:
         return PHASES[kind]
     except (KeyError, TypeError):
-        raise ValueError(f"unknown kind {kind!r}; choose one of {', '.join(KINDS)}") from None
+        raise ArgumentError(f"unknown kind {kind!r}; choose one of {', '.join(KINDS)}") from None
 
 
 def make_phase(kind: str, duration: float, **kwargs: float) -> Phase:
@@ -310,13 +312,13 @@ def phase_from_dict(d: dict) -> Phase:
         raise TypeError("a phase must be a dict with kind and duration")
     kind = d.get("kind")
     if not isinstance(kind, str) or kind not in PHASES:
-        raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
+        raise ArgumentError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
     cls = PHASES[kind]
     unknown = sorted(str(k) for k in d if k not in cls.keys)
     if unknown:
-        raise ValueError(f"unknown key {unknown[0]!r} for a {kind} phase (known: {', '.join(cls.keys)})")
+        raise ArgumentError(f"unknown key {unknown[0]!r} for a {kind} phase (known: {', '.join(cls.keys)})")
     duration = _real(d.get("duration"))
     if duration is None or not MIN_DURATION <= duration <= MAX_DURATION:
-        raise ValueError(f"duration must be a number in [{MIN_DURATION:g}, {MAX_DURATION:g}] s, "
+        raise ArgumentError(f"duration must be a number in [{MIN_DURATION:g}, {MAX_DURATION:g}] s, "
                          f"got {d.get('duration')!r}")
     return cls._from_checked(d, duration)

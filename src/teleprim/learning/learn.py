@@ -20,7 +20,7 @@ from teleprim.dmp.phase import (
     make_phase,
 )
 from teleprim.dmp.transform import ALPHA_X, smooth_derivatives
-from teleprim.errors import TeleprimError
+from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.learning.async_em import ALIGNERS
 from teleprim.learning.features import TrainingSet, prepare
 from teleprim.learning.learners import (
@@ -181,8 +181,8 @@ def check_arguments(demos: list[Demo], kind: str, method: str, components: objec
         components = int(S.argument("components", components, S.Number(1, MAX_COMPONENTS, integer=True)))
     n_samples = int(S.argument("n_samples", n_samples, S.Number(20, MAX_SAMPLES, integer=True)))
     if len(demos) * n_samples > MAX_TOTAL_SAMPLES:
-        raise TeleprimError(f"{len(demos)} demos x {n_samples} samples is more than the {MAX_TOTAL_SAMPLES} "
-                            f"samples one fit may hold: lower n_samples")
+        raise ArgumentError(f"{len(demos)} demos x {n_samples} samples is more than the {MAX_TOTAL_SAMPLES} "
+                            f"samples one fit may hold: lower n_samples", "n_samples")
     seed = int(S.argument("seed", seed, S.SEED))
     max_iter = int(S.argument("max_iter", max_iter, S.Number(1, 10_000, integer=True)))
     tol = float(S.argument("tol", tol, S.Number(0)))

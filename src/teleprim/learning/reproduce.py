@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from teleprim.errors import ArgumentError
 from teleprim.dmp.transform import DmpIntegrator, acceleration
 
 if TYPE_CHECKING:
@@ -94,7 +95,7 @@ def make_frame(model: Primitive, start: np.ndarray | None = None, goal: np.ndarr
         g = model.goal if goal is None else np.asarray(goal, dtype=float)
         return Frame(goal=g, amplitude=model.amplitude * amp, scale=amp)
     if translate and goal is not None:
-        raise ValueError("translate moves the goal with the start; give a goal or translate, not both")
+        raise ArgumentError("translate moves the goal with the start; give a goal or translate, not both")
     g = model.goal if goal is None else np.asarray(goal, dtype=float)
     if translate:
         g = model.goal + (start - model.start)
@@ -370,7 +371,7 @@ def rollout(model: Primitive, start: np.ndarray | None = None, goal: np.ndarray 
         (unless ``max_duration`` ran out first); the phase holds at its end value.
     """
     if not (dt > 0 and tau > 0):
-        raise ValueError("dt and tau must be positive")
+        raise ArgumentError("dt and tau must be positive")
     x = np.array(model.start if start is None else start, dtype=float)
     frame = make_frame(model, x, goal, amplitude, translate)
     v = np.zeros(model.n_dofs)
