@@ -31,7 +31,7 @@ from teleprim.sharing.agents import AgentSynchronized
 from teleprim.sharing.clock import ClockEstimator
 from teleprim.sim.operators import ReplayOperator
 from teleprim.sim.session import run_session
-from teleprim.sim.slave import MujocoSlave
+from teleprim.sim.mujoco.slave import MujocoSlave
 
 
 def percentiles(a) -> tuple[float, float]:

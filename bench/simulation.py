@@ -41,7 +41,7 @@ from teleprim.sharing.clock import ClockEstimator
 from teleprim.sim import session
 from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
 from teleprim.sim.session import TRACKING_THRESHOLD, VELOCITY_LIMIT, run_session
-from teleprim.sim.slave import MujocoSlave
+from teleprim.sim.mujoco.slave import MujocoSlave
 
 OPTS = {"velocity_limit": VELOCITY_LIMIT, "tracking_threshold": TRACKING_THRESHOLD}
 

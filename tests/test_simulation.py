@@ -15,7 +15,7 @@ from teleprim.data.synth import synthesize, write_dataset
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge
 from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
 from teleprim.sim.session import TRACKING_THRESHOLD, VELOCITY_LIMIT, run_session
-from teleprim.sim.slave import MujocoSlave
+from teleprim.sim.mujoco.slave import MujocoSlave
 
 # Seed 3's held-out demo passes all four cases; across seeds 0-5, 18 of 24 cases do
 # (bench/sharing_quality.py, quoted in the README).

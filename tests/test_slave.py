@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from teleprim.errors import TeleprimError
-from teleprim.sim.slave import N_WALL_SIDES, MujocoSlave, plate_boxes
+from teleprim.sim.mujoco.slave import N_WALL_SIDES, MujocoSlave, plate_boxes
 from teleprim.task.rig import Rig
 
 HOLES = [[-40.0, -30.0], [40.0, -30.0], [40.0, 30.0], [-40.0, 30.0]]

@@ -35,7 +35,7 @@ from teleprim.sharing.agents import (
     validate_gamma,
 )
 from teleprim.sim.operators import ReactiveOperator, ReplayOperator
-from teleprim.sim.slave import MujocoSlave
+from teleprim.sim.mujoco.slave import MujocoSlave
 from teleprim.task.rig import Rig
 
 MODES = ("agent-sync", "human-sync", "autonomous", "human-only")
