@@ -29,9 +29,9 @@ from teleprim.data.synth import synthesize
 from teleprim.learning.reproduce import ForcingField
 from teleprim.sharing.agents import AgentSynchronized
 from teleprim.sharing.clock import ClockEstimator
+from teleprim.sim.mujoco.slave import MujocoSlave
 from teleprim.sim.operators import ReplayOperator
 from teleprim.sim.session import run_session
-from teleprim.sim.mujoco.slave import MujocoSlave
 
 
 def percentiles(a) -> tuple[float, float]:

@@ -38,10 +38,11 @@ from teleprim.data.synth import synthesize
 from teleprim.learning.reproduce import ForcingField
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge
 from teleprim.sharing.clock import ClockEstimator
-from teleprim.sim import session
+from teleprim.sharing.loop import MODES
+from teleprim.sharing.roles import SessionContext
+from teleprim.sim.mujoco.slave import MujocoSlave
 from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
 from teleprim.sim.session import TRACKING_THRESHOLD, VELOCITY_LIMIT, run_session
-from teleprim.sim.mujoco.slave import MujocoSlave
 
 OPTS = {"velocity_limit": VELOCITY_LIMIT, "tracking_threshold": TRACKING_THRESHOLD}
 
@@ -57,18 +58,17 @@ def make_agent(model, mode, axes):
 def plain_loop(model, mode, rig, operator, axes, seed=0, dt=1e-3):
     """run_session's loop as it was: public checked calls, every log row written per cycle."""
     names, D = tuple(model.names), len(model.names)
-    replay = isinstance(operator, ReplayOperator)
-    span = operator.duration if replay else model.phase.duration
+    duration = getattr(operator, "duration", None)
+    span = duration if duration is not None else model.phase.duration
     max_time = 3.0 * max(span, model.phase.duration) + 5.0
-    x0 = operator.start if replay else np.array(model.start, float)
+    x0 = operator.start if getattr(operator, "start", None) is not None else np.array(model.start, float)
     slave = MujocoSlave(rig, names, x0, dt=dt, velocity_limit=1.2 * VELOCITY_LIMIT)
-    gamma = np.ones(D) if mode == "human-only" else np.isin(names, axes).astype(float)
+    operator_only = MODES[mode].operator_only
+    gamma = np.ones(D) if operator_only else np.isin(names, axes).astype(float)
     agent = make_agent(model, mode, axes)
     rng = np.random.default_rng(seed)
-    if isinstance(operator, ReactiveOperator):
-        operator.reset(x0, rng, controls_plane=mode == "human-only", dt=dt)
-    else:
-        operator.reset(x0, rng)
+    operator.reset(x0, SessionContext(dt=dt, rng=rng, names=names, operator_axes=names if operator_only else axes,
+                                      operator_only=operator_only))
     if agent is not None:
         agent.reset(x0)
     n_max = int(np.ceil(max_time / dt))
@@ -122,7 +122,7 @@ def agent_alone(model, mode, axes, r, dt=1e-3) -> float:
 def without_agent(model, mode, rig, make, axes, r) -> float:
     """CPU time of run_session with the agent replaced by a stand-in that returns the run's
     recorded commands and clock: the loop without the agent's work (same run, checked)."""
-    base = {"agent-sync": session.AgentSynchronized, "human-sync": session.HumanSynchronized}[mode]
+    base = {"agent-sync": AgentSynchronized, "human-sync": HumanSynchronized}[mode]
 
     class Recorded(base):
         def reset(self, position):
@@ -134,13 +134,10 @@ def without_agent(model, mode, rig, make, axes, r) -> float:
             self.s = float(r.s[k])
             return r.v_agent[k]
 
-    setattr(session, base.__name__, Recorded)
-    try:
-        c0 = time.process_time()
-        r2 = run_session(model, mode, rig, make(), axes)
-        cpu = time.process_time() - c0
-    finally:
-        setattr(session, base.__name__, base)
+    stand_in = Recorded(model, list(axes), **OPTS)
+    c0 = time.process_time()
+    r2 = run_session(model, mode, rig, make(), axes, agent=stand_in)
+    cpu = time.process_time() - c0
     assert np.array_equal(r2.X, r.X), "the stand-in agent changed the run"
     return cpu
 

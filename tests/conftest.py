@@ -56,3 +56,32 @@ def make_unreadable(monkeypatch):
         return path
 
     return make
+
+
+# --- shared-control models (tests/test_agents.py, test_clock.py, test_session.py, ...) ------
+# Session-scoped: learning takes seconds, and no test changes a model.
+
+@pytest.fixture(scope="session")
+def synth1():
+    """Five synthetic peg-in-hole demos (seed 1); the fifth is held out as an operator."""
+    from teleprim.data.synth import synthesize
+
+    return synthesize(5, seed=1)
+
+
+@pytest.fixture(scope="session")
+def rhythmic(synth1):
+    """A rhythmic model learned from ``synth1``'s first four demos."""
+    return teleprim.learn(synth1.demos[:4], kind="rhythmic")
+
+
+@pytest.fixture(scope="session")
+def reaching():
+    """Three point-to-point demos (:func:`reaching_demos`)."""
+    return reaching_demos(3)
+
+
+@pytest.fixture(scope="session")
+def discrete(reaching):
+    """A discrete model learned from ``reaching``."""
+    return teleprim.learn(reaching, kind="discrete")

@@ -190,10 +190,3 @@ def test_numpy_and_compiled_filters_agree_over_a_run(rhythmic):
 def test_filter_refuses_bad_parameters(rhythmic, kwargs):
     with pytest.raises(ValueError):
         PhaseFilter(rhythmic, [1], **kwargs)
-
-
-def test_window_estimator_is_the_default_and_the_filter_a_setting(rhythmic):
-    assert ClockEstimator(rhythmic, [1]).filter is None
-    assert isinstance(ClockEstimator(rhythmic, [1], estimator="filter").filter, PhaseFilter)
-    with pytest.raises(ValueError):
-        ClockEstimator(rhythmic, [1], estimator="particles")

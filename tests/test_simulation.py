@@ -13,9 +13,10 @@ from teleprim.cli import main
 from teleprim.data.demos import Demo
 from teleprim.data.synth import synthesize, write_dataset
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge
+from teleprim.sharing.roles import SessionContext
+from teleprim.sim.mujoco.slave import MujocoSlave
 from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
 from teleprim.sim.session import TRACKING_THRESHOLD, VELOCITY_LIMIT, run_session
-from teleprim.sim.mujoco.slave import MujocoSlave
 
 # Seed 3's held-out demo passes all four cases; across seeds 0-5, 18 of 24 cases do
 # (bench/sharing_quality.py, quoted in the README).
@@ -76,13 +77,16 @@ def _reference_run(model, mode, rig, operator, axes, autonomous_after=None, seed
     """The session's loop written plainly with the public, checked calls (operator.command,
     merge, slave.step, slave.position): what run_session did before it was made fast."""
     names, D = tuple(model.names), len(model.names)
-    replay = isinstance(operator, ReplayOperator)
-    span = operator.duration if replay else model.phase.duration
+    # What the loop reads of an operator beyond its three methods: optional, with defaults.
+    duration = getattr(operator, "duration", None)
+    span = duration if duration is not None else model.phase.duration
     max_time = max_time or 3.0 * max(span, model.phase.duration) + 5.0
-    x0 = operator.start if replay else np.array(model.start, float)
+    start = getattr(operator, "start", None)
+    x0 = start if start is not None else np.array(model.start, float)
     slave = MujocoSlave(rig, names, x0, dt=dt, velocity_limit=1.2 * VELOCITY_LIMIT)
+    operator_only = mode == "human-only"
     gamma = np.zeros(D)
-    if mode == "human-only":
+    if operator_only:
         gamma[:] = 1.0
     else:
         gamma[[names.index(a) for a in axes]] = 1.0
@@ -91,10 +95,8 @@ def _reference_run(model, mode, rig, operator, axes, autonomous_after=None, seed
              "human-sync": lambda: HumanSynchronized(model, list(axes), **opts),
              "human-only": lambda: None}[mode]()
     rng = np.random.default_rng(seed)
-    if isinstance(operator, ReactiveOperator):
-        operator.reset(x0, rng, controls_plane=mode == "human-only", dt=dt)
-    else:
-        operator.reset(x0, rng)
+    operator.reset(x0, SessionContext(dt=dt, rng=rng, names=names, operator_axes=names if operator_only else axes,
+                                      operator_only=operator_only))
     if agent is not None:
         agent.reset(x0)
     switch_at = None if autonomous_after is None or agent is None else autonomous_after * span

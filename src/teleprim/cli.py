@@ -344,16 +344,10 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
     """Simulate shared teleoperation with the MuJoCo slave and a simulated operator."""
     import json
 
-    import numpy as np
-
     from teleprim import io as tio
-    from teleprim.sim.operators import (
-        SPEED_RANGE,
-        ReactiveOperator,
-        ReplayOperator,
-        Subject,
-        load_operator,
-    )
+    from teleprim.sharing.loop import get_mode
+    from teleprim.sim.operators import SPEED_RANGE, load_operator
+    from teleprim.sim.registry import make_operator
     from teleprim.sim.session import run_session
 
     _check_range("--speed", speed, *SPEED_RANGE, what="a positive number")
@@ -362,17 +356,17 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
     _plan([model_path, rig_path, recording], [output, metrics_path])
     model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)
     operator = None
-    if mode != "autonomous":
+    if get_mode(mode).needs_operator:
         if operator_spec is None:
             raise TeleprimError(f"--mode {mode} needs --operator (a recording or 'reactive')")
         if operator_spec == "reactive":
-            operator = ReactiveOperator(rig, model.names, Subject.draw(np.random.default_rng(seed)))
+            operator = make_operator("reactive", model=model, rig=rig, seed=seed)
         else:
             rec = load_operator(operator_spec)
             if tuple(rec.names) != tuple(model.names):
                 raise TeleprimError(f"{operator_spec}: columns {', '.join(rec.names)} differ from the model's "
                                     f"DOFs {', '.join(model.names)}")
-            operator = ReplayOperator(rec, speed)
+            operator = make_operator("replay", recording=rec, speed=speed)
     result = run_session(model, mode, rig, operator, axes, autonomous_after=autonomous_after, seed=seed)
     header, cols = result.columns()
     outputs = [(output, tio.csv_text(header, cols))]

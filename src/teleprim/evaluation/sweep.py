@@ -179,8 +179,10 @@ class Sweep:
                          "seed": g["seed"], "max_time": st["max_time"]})
             return cell
         mode = g["mode"]
-        shared = mode in ("agent-sync", "human-sync")
-        has_operator = mode != "autonomous"
+        from teleprim.sharing.loop import MODES
+
+        shared = MODES[mode].needs_operator_axes
+        has_operator = MODES[mode].needs_operator
         replay = has_operator and op["kind"] == "replay"
         cell.update({
             "mode": mode,
@@ -190,11 +192,12 @@ class Sweep:
             "pace": op["pace"] if replay and not files else None,
             "operator_axes": g["operator_axes"] if shared else None,
             "speed": g["speed"] if replay else None,
-            "autonomous_after": (None if g["autonomous_after"] == "never" or mode in ("autonomous", "human-only")
+            # A switch to autonomy needs an agent that is not autonomous already.
+            "autonomous_after": (None if g["autonomous_after"] == "never" or not shared
                                  else g["autonomous_after"]),
         })
         for k in CLOCK_KEYS:
-            v = g[k] if mode == "agent-sync" else None
+            v = g[k] if MODES[mode].follows_operator else None
             cell[k] = None if v == "auto" else v
         cell["rig_sha256"] = self._digests.get(d.get("rig"))
         cell.update({"seed": g["seed"], "max_time": self.simulate["max_time"]})
@@ -441,22 +444,22 @@ def learn_task(settings: Mapping[str, Any]) -> str:
 
 def _simulate(cell: Mapping[str, Any], model, rig, recording) -> dict[str, Any]:
     from teleprim.data.demos import Demo
-    from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
+    from teleprim.sharing.loop import MODES
+    from teleprim.sim.registry import make_operator
     from teleprim.sim.session import run_session
 
     mode = cell["mode"]
     operator = None
-    if cell["operator"] == "reactive":
-        operator = ReactiveOperator(rig, model.names, Subject.draw(np.random.default_rng(cell["seed"])))
-    elif cell["operator"] == "replay":
-        if cell["pace"] == "learned":
-            # The recording stretched to the learned cycle: speed 1 is the learned pace.
-            t = recording.t - recording.t[0]
-            recording = Demo(t=t * model.phase.duration / t[-1], X=recording.X, names=recording.names,
-                             source=recording.source)
-        operator = ReplayOperator(recording, cell["speed"])
+    if cell["operator"] == "replay" and cell["pace"] == "learned":
+        # The recording stretched to the learned cycle: speed 1 is the learned pace.
+        t = recording.t - recording.t[0]
+        recording = Demo(t=t * model.phase.duration / t[-1], X=recording.X, names=recording.names,
+                         source=recording.source)
+    if cell["operator"] is not None:
+        operator = make_operator(cell["operator"], model=model, rig=rig, seed=cell["seed"], recording=recording,
+                                 speed=cell["speed"])
     options = None
-    if mode == "agent-sync":
+    if MODES[mode].follows_operator:
         options = {"window": cell["N"], "step": cell["delta"], "increment": cell["Delta"]}
         options.update({k: cell[k] for k in ("sigma_s", "lookback") if cell[k] is not None})
     axes = tuple(cell["operator_axes"].split(",")) if cell["operator_axes"] else ()

@@ -28,6 +28,7 @@ from teleprim.errors import TeleprimError
 from teleprim.learning.reproduce import BAND, ForcingField, make_frame
 from teleprim.numerics.gmm import wrap_phase
 from teleprim.sharing.clock import ClockEstimator
+from teleprim.sharing.roles import Clock
 
 _F64 = np.dtype(np.float64)
 
@@ -136,6 +137,11 @@ class _Agent:
     def set_autonomous(self, autonomous: bool) -> None:
         """Switch full autonomy on or off; takes effect at the next step."""
         self.autonomous = bool(autonomous)
+
+    def settings(self) -> dict:
+        """What a run's settings record of the agent (``coupling``, ``retry``; each agent
+        adds its own)."""
+        return {"coupling": self.coupling, "retry": self.retry}
 
     def reset(self, position: np.ndarray) -> float:
         """Start at the slave's ``position`` (at rest); returns the initial clock."""
@@ -408,6 +414,10 @@ class HumanSynchronized(_Agent):
         return bool(kern(xin, *reg_args, mean, var, position, self._follow, model_goal, frame_goal, frame_scale,
                          abs_scale, self.wait_for_operator, slack))
 
+    def settings(self) -> dict:
+        """:meth:`_Agent.settings` and ``wait_for_operator``."""
+        return {**super().settings(), "wait_for_operator": self.wait_for_operator}
+
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         # The agent waits for an operator who is not where the primitive is now (still in a
         # hole, not yet down); otherwise its clock runs at the learned pace.
@@ -449,21 +459,35 @@ class AgentSynchronized(_Agent):
         :class:`~teleprim.sharing.clock.ClockEstimator`. With ``estimator="filter"`` the
         clock is :class:`~teleprim.sharing.phase_filter.PhaseFilter`, which keeps following
         the operator while the clock is halted.
+    clock : Clock, optional
+        The clock to run on (:class:`~teleprim.sharing.roles.Clock`), built for this
+        model and these operator axes; then the clock's own options above are not taken.
+        Default: a :class:`~teleprim.sharing.clock.ClockEstimator` with them.
     """
+
+    #: The agent's own keyword arguments; the others are the clock estimator's.
+    AGENT_KEYS = ("tau", "velocity_limit", "tracking_threshold", "tracking_gain", "feedback", "compiled",
+                  "coupling", "retry")
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
-                 **kwargs) -> None:
-        agent_keys = ("tau", "velocity_limit", "tracking_threshold", "tracking_gain", "feedback", "compiled",
-                      "coupling", "retry")
-        clock_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k not in agent_keys}
+                 clock: Clock | None = None, **kwargs) -> None:
+        clock_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k not in self.AGENT_KEYS}
         clock_kwargs.setdefault("compiled", kwargs.get("compiled", True))
         super().__init__(model, operator_axes, **kwargs)
         if self.operator_dofs.size == 0:
             raise ValueError("the agent-synchronized mode needs at least one operator axis")
-        self.clock = ClockEstimator(model, self.operator_dofs, window=window, step=step,
-                                    increment=increment, start_samples=start_samples, sigma_s=sigma_s,
-                                    **clock_kwargs)
+        if clock is None:
+            clock = ClockEstimator(model, self.operator_dofs, window=window, step=step, increment=increment,
+                                   start_samples=start_samples, sigma_s=sigma_s, **clock_kwargs)
+        elif set(clock_kwargs) - {"compiled"}:
+            raise TeleprimError(f"AgentSynchronized: options {sorted(set(clock_kwargs) - {'compiled'})} are the "
+                                "default clock's; a given clock has its own")
+        self.clock: Clock = clock
+
+    def settings(self) -> dict:
+        """The clock's settings, then :meth:`_Agent.settings`."""
+        return {**self.clock.settings(), **super().settings()}
 
     def _start_clock(self, position: np.ndarray) -> None:
         self.s = self.clock.start(position)
@@ -471,7 +495,7 @@ class AgentSynchronized(_Agent):
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         # After autonomy, the estimator continues from where the clock is now.
         clock = self.clock
-        clock.state.s = float(self.s)
+        clock.s = self.s
         self.s = clock.update(position, dt)
 
     def _learned_rate(self, dt: float) -> None:

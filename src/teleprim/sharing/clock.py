@@ -602,17 +602,19 @@ class ClockEstimator:
             raise ValueError("the window (N + lookback) * delta must span less than half a cycle (pi)")
         self.state = ClockState(s=float(model.phase.start))
         self._all_far = None
-        if estimator not in ("filter", "window"):
-            raise ValueError(f"estimator must be 'filter' or 'window', got {estimator!r}")
+        make_filter = ESTIMATORS.get(estimator) if isinstance(estimator, str) else None
+        if make_filter is None:
+            raise ValueError(f"estimator must be one of {', '.join(map(repr, ESTIMATORS))}, got {estimator!r}")
         self.estimator = estimator
-        self.filter = None
-        if estimator == "filter":
-            from teleprim.sharing.phase_filter import PhaseFilter
+        self.filter = make_filter(self, filter_options)
 
-            opts = dict(filter_options or {})
-            opts.setdefault("period", self.period if self.period is not None else 0.02)
-            opts.setdefault("compiled", self.compiled)
-            self.filter = PhaseFilter(model, self.operator.dofs, **opts)
+    def settings(self) -> dict:
+        """The estimator's parameters as a run's settings record them (Table 1's names)."""
+        return {"N": self.window, "delta": self.step, "Delta": self.increment, "N2": self.start_samples,
+                "sigma_s": self.sigma_s, "lookback": self.lookback, "min_gain": self.min_gain,
+                "period": self.period, "average": self.average, "position_noise": self.position_noise,
+                "velocity_evidence": self.velocity_evidence, "velocity_noise": self.velocity_noise,
+                "skip_slack": self.skip_slack, "estimator": self.estimator}
 
     # -- helpers ---------------------------------------------------------------------
     def _clip(self, s: float) -> float:
@@ -897,4 +899,25 @@ class ClockEstimator:
         return st.s
 
 
-__all__ = ["COARSE_NATS", "PRUNE_NATS", "ClockEstimator", "ClockState", "PhaseLikelihood", "start_clock"]
+def _window_search(clock: ClockEstimator, options: dict | None) -> None:
+    """Table 1's window search: no belief beside the clock (the factory returns None)."""
+
+
+def _phase_filter(clock: ClockEstimator, options: dict | None):
+    """The grid filter over progress and pace (:class:`~teleprim.sharing.phase_filter.PhaseFilter`)
+    on the clock's operator DOFs; ``period`` and ``compiled`` default to the clock's."""
+    from teleprim.sharing.phase_filter import PhaseFilter
+
+    opts = dict(options or {})
+    opts.setdefault("period", clock.period if clock.period is not None else 0.02)
+    opts.setdefault("compiled", clock.compiled)
+    return PhaseFilter(clock.model, clock.operator.dofs, **opts)
+
+
+#: The clock estimators by name (``ClockEstimator(estimator=...)``): each factory takes the
+#: clock and its ``filter_options`` and returns the belief that follows the operator beside
+#: the clock, or None for Table 1's window search alone.
+ESTIMATORS = {"window": _window_search, "filter": _phase_filter}
+
+
+__all__ = ["COARSE_NATS", "ESTIMATORS", "PRUNE_NATS", "ClockEstimator", "ClockState", "PhaseLikelihood", "start_clock"]

@@ -18,19 +18,49 @@ keeps only the operator's axes.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar
 
 import numpy as np
 
 from teleprim.data.demos import Demo
 from teleprim.errors import TeleprimError
+from teleprim.sharing.roles import SessionContext
 from teleprim.task.rig import Rig
 
 #: Gain (1/s) of the replay operator's correction toward the recorded position.
 REPLAY_GAIN = 20.0
 #: Replay speeds accepted by the command line (a session lasts about 3x the replay).
 SPEED_RANGE = (0.05, 20.0)
+
+# The reactive operator's reflexes (model units, mm; seconds).
+#: Time constant (s) of its estimate of the peg's perceived planar speed.
+SPEED_SMOOTHING = 0.05
+#: The perceived speed before the first estimate: high, so the peg counts as moving.
+UNKNOWN_SPEED = 1e3
+#: Shortest time (s) it assumes between two commands.
+MIN_CYCLE = 1e-6
+#: Depth below the surface at which the tip counts as in the bore.
+BORE_ENTRY = 1.0
+#: Gain (1/s) of its height correction while carrying, and of its approach speed by distance.
+CARRY_GAIN = 3.0
+APPROACH_GAIN = 3.0
+#: Planar distance below which it treats the aim as reached (no direction left).
+MIN_DISTANCE = 1e-9
+#: Extra tolerance above the first hole when it returns there to end the cycle.
+RETURN_TOLERANCE = 2.0
+#: Fraction of its descent speed in the last ``CAREFUL_HEIGHT`` above the surface.
+CAREFUL_FRACTION = 0.4
+#: Gain (1/s) of its plane corrections while lowering (human-only).
+CORRECTION_GAIN = 2.0
+#: Turn (rad) of its search direction after each blocked attempt, about the golden angle:
+#: a new direction each time.
+SEARCH_TURN = 2.4
+#: Depth below the surface beyond which a jammed peg is pulled out as an insertion.
+RETRACT_DEPTH = 5.0
+#: Height error within which a lift or a retract has reached its goal.
+HEIGHT_TOLERANCE = 1.0
 
 
 class ReplayOperator:
@@ -66,8 +96,16 @@ class ReplayOperator:
         """The recording's first position, array shape (n_dofs,)."""
         return self._X[0].copy()
 
-    def reset(self, position: np.ndarray, rng: np.random.Generator | None = None) -> None:
+    def reset(self, position: np.ndarray, context: SessionContext | None = None) -> None:
         """Nothing to reset: the replay is a function of time."""
+
+    def settings(self) -> dict[str, Any]:
+        """What a run records of the operator: ``operator`` and ``speed``."""
+        return {"operator": "replay", "speed": float(self.speed)}
+
+    def describe_duration(self) -> str:
+        """Words for a run too long to start."""
+        return f"the replay at speed {self.speed:g}"
 
     def _at(self, t: float) -> tuple[np.ndarray, np.ndarray, bool]:
         """Recorded position and velocity (linear interpolation) at session time ``t``."""
@@ -95,6 +133,7 @@ class ReplayOperator:
         return (0.0 if ended else self.speed) * v + self.gain * (x - position)
 
     def done(self, t: float) -> bool:
+        """True once the replay's ``duration`` has passed."""
         return t >= self.duration
 
     def plan(self, dt: float) -> ReplayPlan:
@@ -255,6 +294,30 @@ class Subject:
         return replace(self, bias=np.zeros(2), noise=0.0, parallax=np.zeros(2))
 
 
+@dataclass(frozen=True)
+class _Percept:
+    """One cycle's perception of the reactive operator (see :meth:`ReactiveOperator._perceive`).
+
+    ``raw``, ``seen``, ``target``, ``err`` are plane vectors, shape (2,); ``y_seen`` the
+    height it sees, ``y_now`` the one it feels; ``felt`` the delayed force (N); ``dist`` the
+    planar error to its aim; ``reach`` the distance at which the peg counts as near the hole.
+    """
+
+    t: float
+    dt: float
+    raw: np.ndarray
+    seen: np.ndarray
+    y_seen: float
+    y_now: float
+    felt: float
+    in_bore: bool
+    target: np.ndarray
+    err: np.ndarray
+    dist: float
+    returning: bool
+    reach: float
+
+
 class ReactiveOperator:
     """A closed-loop operator model for human-only and shared runs.
 
@@ -326,16 +389,34 @@ class ReactiveOperator:
         self.jam_force = float(jam_force)
         self.n = len(names)
 
-    def reset(self, position: np.ndarray, rng: np.random.Generator | None = None,
-              controls_plane: bool = True, dt: float = 1e-3) -> None:
-        """Start a trial at ``position``; ``controls_plane=False`` in a shared mode."""
-        self.rng = rng if rng is not None else np.random.default_rng(0)
+    #: A reactive operator ends when it has finished its cycle, not at a set time, and
+    #: starts wherever the session puts the slave.
+    duration: float | None = None
+    start: np.ndarray | None = None
+
+    def settings(self) -> dict[str, Any]:
+        """What a run records of the operator: ``operator`` and ``speed`` (none: its own pace)."""
+        return {"operator": "reactive", "speed": None}
+
+    def reset(self, position: np.ndarray, context: SessionContext | None = None) -> None:
+        """Start a trial at ``position``, array shape (n_dofs,).
+
+        From the session's ``context``: the random stream of its perception and pace, the
+        control period (its delays in cycles), and whether it drives the plane
+        (``operator_only``; a shared mode's agent drives it otherwise). Without one: seed 0,
+        1 ms, the plane its own.
+        """
+        if context is None:
+            rng, controls_plane, dt = np.random.default_rng(0), True, 1e-3
+        else:
+            rng, controls_plane, dt = context.rng, context.operator_only, context.dt
+        self.rng = rng
         self.controls_plane = bool(controls_plane)
         sub = self.subject
         self._noise = self.rng.normal(0, sub.noise, 2) if sub.noise > 0 else np.zeros(2)
         self._bias_est = np.zeros(2)
         self._prev_seen: np.ndarray | None = None
-        self._speed = 1e3  # unknown yet: "moving"
+        self._speed = UNKNOWN_SPEED  # unknown yet: "moving"
         self.hole = 0
         self.attempt = 0
         self.state = "approach"
@@ -383,9 +464,10 @@ class ReactiveOperator:
         self.state, self.timer, self.hole_time, self._near = "approach", 0.0, 0.0, False
         self._carry = self.rest
 
-    def command(self, t: float, position: np.ndarray, force: float = 0.0) -> np.ndarray:
-        """Velocity the operator commands now, array shape (n_dofs,)."""
-        dt = max(t - self._last_t, 1e-6)
+    def _perceive(self, t: float, position: np.ndarray, force: float) -> _Percept:
+        """What the operator sees and feels this cycle (delayed, biased, noisy), and where
+        it aims."""
+        dt = max(t - self._last_t, MIN_CYCLE)
         self._last_t = t
         position = np.asarray(position, float)
         self._seen.append(position.copy())
@@ -393,103 +475,130 @@ class ReactiveOperator:
         sub, rig = self.subject, self.rig
         raw = self._perceived_plane(dt)
         seen = raw - self._bias_est
-        y_seen = self._seen[0][self._iy]
-        y_now = position[self._iy]  # felt through the master handle
-        felt = self._felt[0]
         p0 = self._seen[0]
         plane = np.array([p0[self._ia], p0[self._ib]])
         if self._prev_seen is not None:
             sp = float(np.hypot(*(plane - self._prev_seen))) / dt
-            self._speed += min(dt / 0.05, 1.0) * (sp - self._speed)
+            self._speed += min(dt / SPEED_SMOOTHING, 1.0) * (sp - self._speed)
         self._prev_seen = plane
+        y_now = position[self._iy]  # felt through the master handle
+        target = self._target()
+        err = target + self.offset - seen
+        return _Percept(t=t, dt=dt, raw=raw, seen=seen, y_seen=p0[self._iy], y_now=y_now, felt=self._felt[0],
+                        in_bore=y_now < rig.plate_height - BORE_ENTRY, target=target, err=err,
+                        dist=float(np.hypot(*err)), returning=self.hole >= rig.n_holes,
+                        reach=rig.hole_radius + sub.tolerance)
+
+    def command(self, t: float, position: np.ndarray, force: float = 0.0) -> np.ndarray:
+        """Velocity the operator commands now, array shape (n_dofs,): what its current
+        state (``approach``, ``descend``, ``dwell``, ``lift``/``retract``/``giveup``) does
+        with what it perceives."""
+        p = self._perceive(t, position, force)
         v = np.zeros(self.n)
         if self._finished:
             return v
-        self.hole_time += dt
-        surface = rig.plate_height
-        in_bore = y_now < surface - 1.0
-        target = self._target()
-        err = target + self.offset - seen
-        dist = float(np.hypot(*err))
-        returning = self.hole >= rig.n_holes
-        reach = rig.hole_radius + sub.tolerance
-
-        def carry(height: float) -> float:
-            return float(np.clip(3.0 * (height - y_seen), -self._vd, self._vd))
-
-        if self.state == "approach":
-            v[self._iy] = carry(self._carry)
-            if self.controls_plane:
-                step = err / dist * min(self._v, 3.0 * dist) if dist > 1e-9 else np.zeros(2)
-                v[self._ia], v[self._ib] = step
-                believes = dist < (sub.tolerance if not returning else sub.tolerance + 2.0)
-            else:
-                settled = self._speed < self.SETTLED_SPEED
-                near = dist < reach
-                self._near |= near
-                believes = near and settled
-                if not returning:
-                    # The agent took the peg on to a later hole: this one is lost.
-                    later = [j for j in range(self.hole + 1, rig.n_holes)
-                             if np.hypot(*(rig.holes[j] - seen)) < reach]
-                    if later and settled:
-                        while self.hole < later[0]:
-                            self._next_hole(False)
-                        return v
-                    if self.hole_time > sub.patience:
-                        self._next_hole(False)
-                        return v
-                elif self.hole_time > sub.patience:
-                    believes, self.timer = True, self._confirm  # stop the recording anyway
-            if believes:
-                self.timer += dt
-                if self.timer >= self._confirm:
-                    self._confirm = self._draw_confirm()
-                    if returning:
-                        self._finished, self.finish_time = True, t
-                    else:
-                        self.state, self.timer = "descend", 0.0
-            else:
-                self.timer = 0.0
-        elif self.state == "descend":
-            above = y_now - surface
-            speed = self._vd if above > self.CAREFUL_HEIGHT else 0.4 * self._vd
-            v[self._iy] = -speed
-            if self.controls_plane and not in_bore:
-                v[self._ia], v[self._ib] = np.clip(2.0 * err, -self._v, self._v)
-            if felt > self.force_threshold and not in_bore:
-                # Blocked by the plate (felt late): lift, look again, aim a bit elsewhere.
-                self.attempt += 1
-                if self.attempt >= sub.retries:
-                    self.state = "giveup"
-                else:
-                    self._search_angle += 2.4  # ~ golden angle: a new direction each time
-                    if self.controls_plane:
-                        self.offset = self.offset + sub.search_step * np.array(
-                            [np.cos(self._search_angle), np.sin(self._search_angle)])
-                    self.state, self._carry = "lift", surface + sub.hover
-            elif in_bore and felt > self.jam_force:
-                self.state = "retract" if y_now < surface - 5.0 else "giveup"
-            elif y_now <= surface - sub.depth:
-                self.state, self.timer = "dwell", 0.0
-        elif self.state == "dwell":
-            if self.timer == 0.0:
-                # The peg is in the hole: what it sees now is its own perception error.
-                self._bias_est += sub.learn_rate * (raw - target - self._bias_est)
-            self.timer += dt
-            if self.timer >= sub.dwell or felt > self.jam_force:
-                self.state = "retract"
-        elif self.state in ("lift", "retract", "giveup"):
-            v[self._iy] = self._vd
-            goal = self._carry if self.state == "lift" else self.rest
-            if y_now >= goal - 1.0:
-                if self.state == "lift":
-                    self.state, self.timer = "approach", 0.0
-                else:
-                    self._next_hole(self.state == "retract")
+        self.hole_time += p.dt
+        self._STATES[self.state](self, v, p)
         return v
 
+    def _carry_speed(self, height: float, p: _Percept) -> float:
+        """Vertical speed toward carrying ``height`` from the height it sees."""
+        return float(np.clip(CARRY_GAIN * (height - p.y_seen), -self._vd, self._vd))
+
+    def _approach(self, v: np.ndarray, p: _Percept) -> None:
+        """At carrying height: steer toward the hole (human-only) or wait for the agent to
+        bring the peg there (shared), then lower once it believes the peg is over it."""
+        sub, rig = self.subject, self.rig
+        v[self._iy] = self._carry_speed(self._carry, p)
+        if self.controls_plane:
+            dist, err = p.dist, p.err
+            step = err / dist * min(self._v, APPROACH_GAIN * dist) if dist > MIN_DISTANCE else np.zeros(2)
+            v[self._ia], v[self._ib] = step
+            believes = dist < (sub.tolerance if not p.returning else sub.tolerance + RETURN_TOLERANCE)
+        else:
+            settled = self._speed < self.SETTLED_SPEED
+            near = p.dist < p.reach
+            self._near |= near
+            believes = near and settled
+            if not p.returning:
+                # The agent took the peg on to a later hole: this one is lost.
+                later = [j for j in range(self.hole + 1, rig.n_holes)
+                         if np.hypot(*(rig.holes[j] - p.seen)) < p.reach]
+                if later and settled:
+                    while self.hole < later[0]:
+                        self._next_hole(False)
+                    return
+                if self.hole_time > sub.patience:
+                    self._next_hole(False)
+                    return
+            elif self.hole_time > sub.patience:
+                believes, self.timer = True, self._confirm  # stop the recording anyway
+        if believes:
+            self.timer += p.dt
+            if self.timer >= self._confirm:
+                self._confirm = self._draw_confirm()
+                if p.returning:
+                    self._finished, self.finish_time = True, p.t
+                else:
+                    self.state, self.timer = "descend", 0.0
+        else:
+            self.timer = 0.0
+
+    def _descend(self, v: np.ndarray, p: _Percept) -> None:
+        """Lower the peg; a force above the surface is a blocked attempt (lift, aim
+        elsewhere, retry or give up), a large one in the bore pulls the peg out."""
+        sub = self.subject
+        surface = self.rig.plate_height
+        above = p.y_now - surface
+        speed = self._vd if above > self.CAREFUL_HEIGHT else CAREFUL_FRACTION * self._vd
+        v[self._iy] = -speed
+        if self.controls_plane and not p.in_bore:
+            v[self._ia], v[self._ib] = np.clip(CORRECTION_GAIN * p.err, -self._v, self._v)
+        if p.felt > self.force_threshold and not p.in_bore:
+            # Blocked by the plate (felt late): lift, look again, aim a bit elsewhere.
+            self.attempt += 1
+            if self.attempt >= sub.retries:
+                self.state = "giveup"
+            else:
+                self._search_angle += SEARCH_TURN
+                if self.controls_plane:
+                    self.offset = self.offset + sub.search_step * np.array(
+                        [np.cos(self._search_angle), np.sin(self._search_angle)])
+                self.state, self._carry = "lift", surface + sub.hover
+        elif p.in_bore and p.felt > self.jam_force:
+            self.state = "retract" if p.y_now < surface - RETRACT_DEPTH else "giveup"
+        elif p.y_now <= surface - sub.depth:
+            self.state, self.timer = "dwell", 0.0
+
+    def _dwell(self, v: np.ndarray, p: _Percept) -> None:
+        """Hold the peg in the hole, learn its own bias from what it sees, then retract."""
+        sub = self.subject
+        if self.timer == 0.0:
+            # The peg is in the hole: what it sees now is its own perception error.
+            self._bias_est += sub.learn_rate * (p.raw - p.target - self._bias_est)
+        self.timer += p.dt
+        if self.timer >= sub.dwell or p.felt > self.jam_force:
+            self.state = "retract"
+
+    def _rise(self, v: np.ndarray, p: _Percept) -> None:
+        """``lift`` (after a blocked attempt, to hover height), ``retract`` and ``giveup``
+        (to carrying height, then the next hole)."""
+        v[self._iy] = self._vd
+        goal = self._carry if self.state == "lift" else self.rest
+        if p.y_now >= goal - HEIGHT_TOLERANCE:
+            if self.state == "lift":
+                self.state, self.timer = "approach", 0.0
+            else:
+                self._next_hole(self.state == "retract")
+
+    #: The step of each state.
+    _STATES: ClassVar[dict[str, Callable[[ReactiveOperator, np.ndarray, _Percept], None]]] = {
+        "approach": _approach, "descend": _descend, "dwell": _dwell,
+        "lift": _rise, "retract": _rise, "giveup": _rise,
+    }
+
     def done(self, t: float) -> bool:
+        """True once it is back above the first hole (see the class docstring)."""
         return self._finished
 
 

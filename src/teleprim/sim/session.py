@@ -1,211 +1,86 @@
-"""One shared-teleoperation run in simulation: operator, agent and MuJoCo slave at 1 kHz.
+"""One shared-teleoperation run: operator, agent and slave (MuJoCo by default) at 1 kHz.
 
-Each control cycle the operator and the agent see the slave's peg-tip position; their
-velocity commands are merged per axis (Eq. 3, ``gamma`` = 1 on the operator's axes) and sent
-to the velocity-servoed slave; the slave's contact force is what the operator feels.
+:func:`run_session` checks its arguments, builds the slave (:data:`~teleprim.sim.registry.SLAVES`)
+and the mode's agent (:data:`~teleprim.sharing.loop.MODES`), runs
+:func:`~teleprim.sharing.loop.run_loop` and records the run's settings: the operator, the
+agent and its clock each report their own.
 
-Modes:
-
-``agent-sync``
-    :class:`~teleprim.sharing.agents.AgentSynchronized` on the non-operator axes.
-``human-sync``
-    :class:`~teleprim.sharing.agents.HumanSynchronized`: the agent keeps its learned pace.
-``autonomous``
-    The agent drives every axis at the learned pace; no operator.
-``human-only``
-    The operator drives every axis; no agent.
-
-A run ends when the operator's replay ends (replay operators), when the reactive operator
-has finished its cycle, or, once the agent is autonomous, when its clock has completed the
-movement; and in any case after ``max_time``.
+A run ends when the operator is done (a replay's end, a reactive operator's finished
+cycle), or, once the agent is autonomous, when its clock has completed the movement; and
+in any case after ``max_time``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from teleprim import schema as sch
 from teleprim.errors import TeleprimError
-from teleprim.sharing.agents import (
-    AgentSynchronized,
-    HumanSynchronized,
-    validate_gamma,
+from teleprim.sharing.loop import (
+    MODES,
+    TRACKING_THRESHOLD,
+    VELOCITY_LIMIT,
+    Mode,
+    SessionResult,
+    check_operator_axes,
+    cyclic,
+    get_mode,
+    movement_end,
+    run_loop,
 )
-from teleprim.sim.operators import ReactiveOperator, ReplayOperator
-from teleprim.sim.mujoco.slave import MujocoSlave
+from teleprim.sharing.roles import Agent, Operator, SessionContext
+from teleprim.sim.registry import SlaveFactory, slave_factory
 from teleprim.task.rig import Rig
 
-MODES = ("agent-sync", "human-sync", "autonomous", "human-only")
-#: Default bound on commanded speeds (model units/s); the slave's own limit is a bit higher.
-VELOCITY_LIMIT = 250.0
-#: Default tracking error (model units) above which the agent's clock halts.
-TRACKING_THRESHOLD = 2.0
-
-
-@dataclass
-class SessionResult:
-    """What one run recorded, per control cycle, and its outcome.
-
-    Attributes
-    ----------
-    names : tuple of str
-    t : array, shape (n,)
-    s : array, shape (n,)
-        The agent's clock (rhythmic: unwrapped; NaN without an agent).
-    X : array, shape (n, n_dofs)
-        Peg-tip position.
-    v_operator, v_agent : array, shape (n, n_dofs)
-    force : array, shape (n,)
-        Peg-plate contact force (N).
-    autonomous : array of bool, shape (n,)
-    mode : str
-    events : SlaveEvents
-    execution_time : float
-    settings : dict
-    """
-
-    names: tuple[str, ...]
-    t: np.ndarray
-    s: np.ndarray
-    X: np.ndarray
-    v_operator: np.ndarray
-    v_agent: np.ndarray
-    force: np.ndarray
-    autonomous: np.ndarray
-    mode: str
-    events: Any
-    execution_time: float
-    learned_rate: float
-    settings: dict = field(default_factory=dict)
-
-    def columns(self) -> tuple[list[str], list[np.ndarray]]:
-        """RUN.csv's header and columns: ``t, s, <DOFs>``, the operator's and the agent's
-        velocities (``v_op_<DOF>``, ``v_agent_<DOF>``), ``force`` and ``mode``.
-
-        ``s`` is the agent's clock (rhythmic: wrapped into ``[0, 2π)``; empty without an
-        agent); ``mode`` is ``shared``, ``autonomous`` or ``human`` per cycle.
-        """
-        s = self.s
-        if np.isfinite(s).any() and self.settings.get("kind") == "rhythmic":
-            s = np.mod(s, 2 * np.pi)
-        if self.mode == "human-only":
-            mode = np.full(self.t.size, "human")
-        else:
-            mode = np.where(self.autonomous, "autonomous", "shared")
-        header = ["t", "s", *self.names, *(f"v_op_{n}" for n in self.names),
-                  *(f"v_agent_{n}" for n in self.names), "force", "mode"]
-        cols = [self.t, s, *self.X.T, *self.v_operator.T, *self.v_agent.T, self.force, mode]
-        return header, cols
-
-    def clock_summary(self) -> dict[str, Any]:
-        """Start, end and slope of the clock, also relative to the learned pace."""
-        if not np.isfinite(self.s).any():
-            return {"start": None, "end": None, "slope": None, "relative_slope": None}
-        slope = float((self.s[-1] - self.s[0]) / max(self.t[-1] - self.t[0], 1e-9))
-        return {
-            "start": float(self.s[0]),
-            "end": float(self.s[-1]),
-            "slope": slope,
-            "relative_slope": slope / self.learned_rate if self.learned_rate else None,
-            "autonomous_fraction": float(np.mean(self.autonomous)),
-        }
-
-    def metrics(self) -> dict[str, Any]:
-        """The run's measures: execution time, holes, collisions, missed holes, clock."""
-        ev = self.events
-        return {
-            "mode": self.mode,
-            "execution_time": float(self.execution_time),
-            "holes_inserted": [int(h) for h in ev.holes_inserted],
-            "n_inserted": int(ev.n_inserted),
-            "missed_holes": [int(h) for h in ev.missed_holes],
-            "collisions": int(ev.collisions),
-            "max_contact_force": float(ev.max_contact_force),
-            "success": bool(ev.success),
-            "clock": self.clock_summary(),
-            "settings": self.settings,
-        }
-
-
-#: Most control steps of one session, checked before it starts. A step cost about 37 us on an
-#: idle 2-core machine before the loop was made fast (12 % less since, measured under a load of
-#: ~15, where it is ~120 us) and its recorded row is about 100 bytes for 3 DOFs: 5 million steps
-#: (83 min at 1 kHz) take ~3 min and ~0.5 GB.
+#: Most control steps of one session, checked before it starts (the run's arrays hold
+#: ``max_time / dt`` rows).
 MAX_SESSION_STEPS = 5_000_000
 #: Shortest control period (s); the slave refuses periods above 10 ms.
 MIN_DT = 1e-5
+#: The slave's own speed limit, relative to the commands' bound.
+SLAVE_SPEED_MARGIN = 1.2
 
 
-def check_operator_axes(operator_axes: object, names: tuple[str, ...]) -> tuple[str, ...]:
-    """The operator's axes as a tuple of distinct DOF names of the model.
+@dataclass(frozen=True)
+class _Arguments:
+    """run_session's arguments, checked."""
 
-    Raises
-    ------
-    TeleprimError
-        If it is not a sequence of strings, repeats an axis or names one the model lacks.
-    """
-    if isinstance(operator_axes, str) or not isinstance(operator_axes, (list, tuple)):
-        raise TeleprimError(f"operator_axes must be a list of DOF names, got {sch.describe_value(operator_axes)}")
-    axes = tuple(operator_axes)
-    if not all(isinstance(a, str) for a in axes):
-        raise TeleprimError(f"operator_axes must hold DOF names (strings), got {list(axes)}")
-    if len(set(axes)) != len(axes):
-        raise TeleprimError(f"operator_axes {list(axes)} repeat an axis")
-    unknown = [a for a in axes if a not in names]
-    if unknown:
-        raise TeleprimError(f"operator axes {list(axes)} must be among the model's DOFs {list(names)}")
-    return axes
+    mode: Mode
+    names: tuple[str, ...]
+    operator_axes: tuple[str, ...]
+    autonomous_after: float | None
+    dt: float
+    seed: int
+    velocity_limit: float
+    tracking_threshold: float | None
+    max_time: float | None
 
 
-def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveOperator | None = None,
-                operator_axes: tuple[str, ...] = ("y",), autonomous_after: float | None = None,
-                dt: float = 1e-3, max_time: float | None = None, seed: int = 0,
-                velocity_limit: float = VELOCITY_LIMIT, tracking_threshold: float | None = TRACKING_THRESHOLD,
-                agent_options: dict | None = None, start: np.ndarray | None = None) -> SessionResult:
-    """Simulate one run.
+def _check_operator(operator: object) -> None:
+    """An operator implements the protocol's three methods (no type check: any class may)."""
+    missing = [m for m in ("reset", "command", "done") if not callable(getattr(operator, m, None))]
+    if missing:
+        raise TeleprimError(f"operator must implement reset, command and done (teleprim.sharing.roles.Operator), "
+                            f"{type(operator).__name__} lacks {', '.join(missing)}")
 
-    Parameters
-    ----------
-    model : Primitive
-    mode : {"agent-sync", "human-sync", "autonomous", "human-only"}
-    rig : Rig
-    operator : ReplayOperator or ReactiveOperator, optional
-        Needed by every mode but ``autonomous``.
-    operator_axes : tuple of str
-        The operator's DOFs in the shared modes (``human-only``: all of them).
-    autonomous_after : float, optional
-        Switch the agent to full autonomy after this fraction of the replay's duration (or,
-        for a reactive operator, of the learned cycle).
-    dt : float
-        Control and physics period (s).
-    max_time : float, optional
-        Default: three times the longer of the replay and the learned cycle.
-    seed : int
-        Seeds the reactive operator's perception noise.
-    velocity_limit : float
-        Bound on the agent's and the operator's commanded speeds.
-    tracking_threshold : float or None
-        Halt the agent's clock while it leads the slave by more than this.
-    agent_options : dict, optional
-        Extra keyword arguments of the agent (e.g. ``window``, ``step``, ``sigma_s``).
-    start : array, shape (n_dofs,), optional
-        Initial peg position; default the replay's first position, else the model's start.
-    """
-    if mode not in MODES:
-        raise TeleprimError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+
+def _check_arguments(model, mode: str | Mode, rig: Rig, operator: Operator | None, operator_axes: object,
+                     autonomous_after: float | None, dt: float, max_time: float | None, seed: int,
+                     velocity_limit: float, tracking_threshold: float | None,
+                     agent_options: dict | None) -> _Arguments:
+    mode = get_mode(mode)
     names = tuple(model.names)
-    D = len(names)
     if not isinstance(rig, Rig):
         raise TeleprimError(f"rig must be a Rig, got {type(rig).__name__}")
-    if operator is not None and not isinstance(operator, (ReplayOperator, ReactiveOperator)):
-        raise TeleprimError(f"operator must be a ReplayOperator or a ReactiveOperator, got {type(operator).__name__}")
-    if mode != "autonomous" and operator is None:
-        raise TeleprimError(f"mode {mode} needs an operator")
-    operator_axes = check_operator_axes(operator_axes, names)
-    if mode in ("agent-sync", "human-sync") and not operator_axes:
+    if operator is not None:
+        _check_operator(operator)
+    if mode.needs_operator and operator is None:
+        raise TeleprimError(f"mode {mode.name} needs an operator")
+    axes = check_operator_axes(operator_axes, names)
+    if mode.needs_operator_axes and not axes:
         raise TeleprimError(f"operator_axes must name at least one of the model's DOFs {list(names)}")
     if autonomous_after is not None:
         autonomous_after = float(sch.argument("autonomous_after", autonomous_after, sch.Number(0, 1)))
@@ -218,132 +93,148 @@ def run_session(model, mode: str, rig: Rig, operator: ReplayOperator | ReactiveO
         max_time = float(sch.argument("max_time", max_time, sch.Number(0, lo_open=True)))
     if agent_options is not None and not isinstance(agent_options, dict):
         raise TeleprimError(f"agent_options must be a dict, got {type(agent_options).__name__}")
-    rng = np.random.default_rng(seed)
+    return _Arguments(mode=mode, names=names, operator_axes=axes, autonomous_after=autonomous_after, dt=dt,
+                      seed=seed, velocity_limit=velocity_limit, tracking_threshold=tracking_threshold,
+                      max_time=max_time)
+
+
+def _operator_span(model, operator: Operator | None) -> tuple[float | None, float]:
+    """The operator's own duration (None: it has none) and the run's span: that duration,
+    else the learned cycle."""
+    duration = getattr(operator, "duration", None)
+    return duration, (float(duration) if duration is not None else float(model.phase.duration))
+
+
+def _time_limit(model, operator: Operator | None, args: _Arguments) -> tuple[float, float]:
+    """The run's span and ``max_time``, the latter refused beyond :data:`MAX_SESSION_STEPS`."""
+    duration, span = _operator_span(model, operator)
     learned_T = float(model.phase.duration)
-    replay = isinstance(operator, ReplayOperator)
-    span = operator.duration if replay else learned_T
-    max_time = float(max_time) if max_time is not None else 3.0 * max(span, learned_T) + 5.0
+    max_time = args.max_time if args.max_time is not None else 3.0 * max(span, learned_T) + 5.0
+    dt = args.dt
     if not max_time / dt <= MAX_SESSION_STEPS:
         # Checked before anything is allocated: the run's arrays hold max_time / dt rows.
-        why = (f"; the replay at speed {operator.speed:g} lasts {span:.3g} s" if replay else "")
+        describe = getattr(operator, "describe_duration", None)
+        why = f"; {describe()} lasts {span:.3g} s" if duration is not None and describe is not None else ""
         raise TeleprimError(f"the session could last {max_time:.3g} s, {max_time / dt:.3g} control steps at "
                             f"dt {dt:g} s, more than the {MAX_SESSION_STEPS} allowed{why}")
+    return span, max_time
+
+
+def _start_position(model, operator: Operator | None, start: np.ndarray | None) -> np.ndarray:
+    """The slave's start: ``start``, else the operator's, else the model's."""
     if start is not None:
         from teleprim.learning.model import argument_range
 
-        x0 = sch.vector("start", start, D, *argument_range(model))
-    else:
-        x0 = operator.start if replay else np.array(model.start, float)
+        return sch.vector("start", start, len(model.names), *argument_range(model))
+    x0 = getattr(operator, "start", None)
+    return x0 if x0 is not None else np.array(model.start, float)
 
-    slave = MujocoSlave(rig, names, x0, dt=dt, velocity_limit=1.2 * velocity_limit)
-    agent = None
-    gamma = np.zeros(D)
-    if mode == "human-only":
-        gamma[:] = 1.0
-    elif mode in ("agent-sync", "human-sync"):
-        gamma[[names.index(a) for a in operator_axes]] = 1.0
+
+def _agent_options(args: _Arguments, agent_options: dict | None) -> dict[str, Any]:
     opts = dict(agent_options or {})
-    opts.setdefault("velocity_limit", velocity_limit)
-    opts.setdefault("tracking_threshold", tracking_threshold)
-    if mode == "agent-sync":
-        agent = AgentSynchronized(model, list(operator_axes), **opts)
-    elif mode == "human-sync":
-        agent = HumanSynchronized(model, list(operator_axes), **opts)
-    elif mode == "autonomous":
-        agent = HumanSynchronized(model, [], **opts)
-        agent.set_autonomous(True)
-    if isinstance(operator, ReactiveOperator):
-        operator.reset(x0, rng, controls_plane=mode == "human-only", dt=dt)
-    elif operator is not None:
-        operator.reset(x0, rng)
+    opts.setdefault("velocity_limit", args.velocity_limit)
+    opts.setdefault("tracking_threshold", args.tracking_threshold)
+    return opts
+
+
+def _settings(model, args: _Arguments, operator: Operator | None, agent: Agent | None) -> dict[str, Any]:
+    """What the run records of its settings (M.json's ``settings``), each role its own."""
+    op = operator.settings() if operator is not None and hasattr(operator, "settings") else {}
+    settings = {
+        "kind": model.kind, "dt": args.dt, "seed": int(args.seed),
+        "operator_axes": list(args.mode.operator_axes(args.names, args.operator_axes)),
+        "operator": op.get("operator", type(operator).__name__ if operator is not None else None),
+        "speed": op.get("speed"),
+        "autonomous_after": args.autonomous_after, "velocity_limit": args.velocity_limit,
+        "tracking_threshold": args.tracking_threshold,
+    }
+    if agent is not None:
+        settings.update(agent.settings())
+    return settings
+
+
+def run_session(model, mode: str | Mode, rig: Rig, operator: Operator | None = None,
+                operator_axes: tuple[str, ...] = ("y",), autonomous_after: float | None = None,
+                dt: float = 1e-3, max_time: float | None = None, seed: int = 0,
+                velocity_limit: float = VELOCITY_LIMIT, tracking_threshold: float | None = TRACKING_THRESHOLD,
+                agent_options: dict | None = None, start: np.ndarray | None = None, *,
+                slave: str | SlaveFactory = "mujoco", agent: Agent | None = None) -> SessionResult:
+    """Run one session.
+
+    Parameters
+    ----------
+    model : Primitive
+    mode : str or Mode
+        A name of :data:`~teleprim.sharing.loop.MODES` (``agent-sync``, ``human-sync``,
+        ``autonomous``, ``human-only``) or a :class:`~teleprim.sharing.loop.Mode`.
+    rig : Rig
+    operator : Operator, optional
+        Any :class:`~teleprim.sharing.roles.Operator` (:class:`~teleprim.sim.operators.ReplayOperator`,
+        :class:`~teleprim.sim.operators.ReactiveOperator`, ...); needed by every mode but
+        ``autonomous``.
+    operator_axes : tuple of str
+        The operator's DOFs in the shared modes (``human-only``: all of them).
+    autonomous_after : float, optional
+        Switch the agent to full autonomy after this fraction of the operator's duration (or,
+        for an operator without one, of the learned cycle).
+    dt : float
+        Control and physics period (s).
+    max_time : float, optional
+        Default: three times the longer of the operator's duration and the learned cycle,
+        plus 5 s.
+    seed : int
+        Seeds the session's random stream (the reactive operator's perception noise).
+    velocity_limit : float
+        Bound on the agent's and the operator's commanded speeds.
+    tracking_threshold : float or None
+        Halt the agent's clock while it leads the slave by more than this.
+    agent_options : dict, optional
+        Extra keyword arguments of the mode's agent (e.g. ``window``, ``step``, ``sigma_s``,
+        ``estimator``, ``clock``).
+    start : array, shape (n_dofs,), optional
+        Initial position; default the operator's start, else the model's.
+    slave : str or callable, keyword-only
+        A name of :data:`~teleprim.sim.registry.SLAVES` (default ``"mujoco"``) or a factory
+        ``(rig, names, start, dt, velocity_limit) -> Slave``.
+    agent : Agent, optional, keyword-only
+        Replaces the mode's agent (which ``agent_options`` configure): any
+        :class:`~teleprim.sharing.roles.Agent`, built for this model and operator axes.
+
+    Returns
+    -------
+    SessionResult
+    """
+    args = _check_arguments(model, mode, rig, operator, operator_axes, autonomous_after, dt, max_time, seed,
+                            velocity_limit, tracking_threshold, agent_options)
+    make_slave = slave_factory(slave)
+    rng = np.random.default_rng(args.seed)
+    span, max_time = _time_limit(model, operator, args)
+    x0 = _start_position(model, operator, start)
+    the_slave = make_slave(rig, args.names, x0, args.dt, SLAVE_SPEED_MARGIN * args.velocity_limit)
+    mode = args.mode
+    gamma = mode.gamma(args.names, args.operator_axes)
+    if agent is None:
+        agent = mode.agent(model, args.operator_axes, _agent_options(args, agent_options))
+    if operator is not None:
+        context = SessionContext(dt=args.dt, rng=rng, names=args.names,
+                                 operator_axes=mode.operator_axes(args.names, args.operator_axes),
+                                 operator_only=mode.operator_only)
+        operator.reset(x0, context)
     if agent is not None:
         agent.reset(x0)
     s0 = agent.s if agent is not None else np.nan
-    switch_at = None if autonomous_after is None or agent is None else autonomous_after * span
-
-    n_max = int(np.ceil(max_time / dt))
-    S = np.full(n_max, np.nan)
-    X = np.empty((n_max, D))
-    VO = np.zeros((n_max, D))
-    VA = np.zeros((n_max, D))
-    FF = np.empty(n_max)
-    AU = np.zeros(n_max, dtype=bool)
-    end_phase = s0 + 2 * np.pi if model.kind == "rhythmic" else model.phase.s_end
-    rhythmic = model.kind == "rhythmic"
-    n = 0
-    zero = np.zeros(D)
-    gamma = validate_gamma(gamma, D)
-    gamma_rest, one = 1.0 - gamma, np.ones(D)
-    # The loop runs 1000 times per simulated second, and on 3 values a numpy call costs more
-    # than the arithmetic: the operator's command, its clamp, Eq. 3 and the slave's command
-    # are plain floats; a cycle's position is read straight into its row of X; a replay is
-    # interpolated in blocks (ReplayPlan); the slave is stepped without re-checking what
-    # this loop built. The same operations as merge() and ReplayOperator.command, in the
-    # same order: the same run to the bit (tests/test_simulation.py).
-    plan = operator.plan(dt) if replay else None
-    g_op, g_ag, g_auto = gamma.tolist(), gamma_rest.tolist(), one.tolist()
-    lo, hi = -velocity_limit, velocity_limit
-    nothing = zero.tolist()
-    v_ag = nothing
-    for i in range(n_max):
-        t = i * dt
-        pos = slave.read_position(X[i])
-        p = pos.tolist()
-        force = slave.contact_force
-        if switch_at is not None and t >= switch_at and not agent.autonomous:
-            agent.set_autonomous(True)
-        autonomous = agent is not None and agent.autonomous
-        if operator is not None and not autonomous:
-            cmd = plan.command(i, p) if plan is not None else operator.command(t, pos, force).tolist()
-            v_op = [g * min(max(v, lo), hi) for g, v in zip(g_op, cmd, strict=True)]  # what it contributes
-            VO[i] = v_op
-        else:
-            v_op = nothing  # VO's row stays 0
-        if agent is not None:
-            va = agent.step(pos, dt)
-            VA[i] = va
-            v_ag = va.tolist()
-            S[i] = agent.s
-            AU[i] = agent.autonomous
-        # Eq. 3 (merge), gamma checked once above; autonomous: gamma = 0.
-        g_rest = g_auto if autonomous else g_ag
-        slave.advance([o + r * a for o, r, a in zip(v_op, g_rest, v_ag, strict=True)])
-        FF[i] = force
-        n = i + 1
-        # When is the run over?
-        if autonomous:  # agent.step never changes the mode
-            done = (agent.s >= end_phase) if rhythmic else (agent.s <= end_phase * 1.0001)
-        elif operator is not None:
-            done = operator.done(t)
-        else:
-            done = False
-        if done:
-            break
-    T = np.arange(n) * dt  # i * dt, as in the loop
-    ev = slave.events
-    settings = {
-        "kind": model.kind, "dt": dt, "seed": int(seed), "operator_axes": list(operator_axes) if mode in ("agent-sync", "human-sync") else
-        (list(names) if mode == "human-only" else []),
-        "operator": ("replay" if replay else "reactive") if operator is not None else None,
-        "speed": float(operator.speed) if replay else None,
-        "autonomous_after": autonomous_after, "velocity_limit": velocity_limit,
-        "tracking_threshold": tracking_threshold,
-    }
-    if isinstance(agent, AgentSynchronized):
-        c = agent.clock
-        settings.update({"N": c.window, "delta": c.step, "Delta": c.increment, "N2": c.start_samples,
-                         "sigma_s": c.sigma_s, "lookback": c.lookback, "min_gain": c.min_gain,
-                         "period": c.period, "average": c.average, "position_noise": c.position_noise,
-                         "velocity_evidence": c.velocity_evidence, "velocity_noise": c.velocity_noise,
-                         "skip_slack": c.skip_slack, "estimator": c.estimator})
-    if agent is not None:
-        settings.update({"coupling": agent.coupling, "retry": agent.retry})
-    if isinstance(agent, HumanSynchronized):
-        settings["wait_for_operator"] = agent.wait_for_operator
+    switch_at = None if args.autonomous_after is None or agent is None else args.autonomous_after * span
+    record = run_loop(operator, the_slave, agent, gamma, dt=args.dt, n_steps=int(np.ceil(max_time / args.dt)),
+                      velocity_limit=args.velocity_limit, switch_at=switch_at,
+                      finished=movement_end(model, s0) if agent is not None else None)
+    n = record.t.size
     return SessionResult(
-        names=names, t=T, s=S[:n], X=X[:n], v_operator=VO[:n], v_agent=VA[:n], force=FF[:n],
-        autonomous=AU[:n], mode=mode, events=ev, execution_time=float(T[n - 1] + dt) if n else 0.0,
-        learned_rate=abs(float(model.phase.rate(model.phase.start))), settings=settings)
+        names=args.names, t=record.t, s=record.s, X=record.X, v_operator=record.v_operator,
+        v_agent=record.v_agent, force=record.force, autonomous=record.autonomous, mode=mode.name,
+        events=the_slave.events, execution_time=float(record.t[n - 1] + args.dt) if n else 0.0,
+        learned_rate=abs(float(model.phase.rate(model.phase.start))),
+        settings=_settings(model, args, operator, agent), operator_only=mode.operator_only,
+        cyclic=cyclic(model))
 
 
 __all__ = ["MAX_SESSION_STEPS", "MODES", "TRACKING_THRESHOLD", "VELOCITY_LIMIT", "SessionResult",

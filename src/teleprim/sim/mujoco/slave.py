@@ -52,13 +52,13 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 from numpy.typing import ArrayLike
 
 from teleprim.errors import TeleprimError
+from teleprim.sharing.roles import SlaveEvents
 from teleprim.task.rig import Rig
 
 #: Sides of the polygon approximating each round hole (inscribed radius = hole radius).
@@ -78,49 +78,6 @@ FRICTION = 0.3
 
 _MM = 1e-3  # metres per model unit
 _WORLD_AXES = ("1 0 0", "0 1 0", "0 0 1")
-
-
-@dataclass(frozen=True)
-class SlaveEvents:
-    """What happened between the peg and the plate since the last reset.
-
-    Attributes
-    ----------
-    holes_inserted : tuple of int
-        Indices of the holes inserted, in the order they were first inserted. A hole is
-        inserted when the tip is at least ``insert_depth`` below the surface while within
-        ``hole_radius`` (planar distance) of its centre.
-    missed_holes : tuple of int
-        Indices of the rig's holes never inserted, ascending.
-    collisions : int
-        Contact episodes: rising edges of "any MuJoCo contact between the peg and the
-        plate" over the steps (touching a hole wall or bottom counts, as in the paper), where
-        contact lost for at most ``episode_gap`` continues the same episode (a peg scraping
-        a hole's edge chatters in and out of contact every few ms).
-    contact_steps : int
-        Steps with peg-plate contact.
-    max_contact_force : float
-        Largest total peg-plate contact force seen (N); 0 if never in contact.
-    insert_times : tuple of float
-        Simulated time (s since the reset) of the first insertion of each hole in
-        ``holes_inserted``.
-    """
-
-    holes_inserted: tuple[int, ...]
-    missed_holes: tuple[int, ...]
-    collisions: int
-    contact_steps: int
-    max_contact_force: float
-    insert_times: tuple[float, ...]
-
-    @property
-    def n_inserted(self) -> int:
-        return len(self.holes_inserted)
-
-    @property
-    def success(self) -> bool:
-        """All holes inserted and no contact."""
-        return not self.missed_holes and self.collisions == 0
 
 
 def _square_half(rig: Rig) -> float:
@@ -426,8 +383,9 @@ class MujocoSlave:
         self._last_contact = -(10**18)
         self._force = self._measure_force() if self.data.ncon else 0.0
 
-    def step(self, velocity: ArrayLike) -> None:
-        """Advance the physics by one ``dt`` with the commanded velocity.
+    def step(self, velocity: ArrayLike, dt: float | None = None) -> None:
+        """Advance the physics by one ``dt`` with the commanded velocity (the
+        :class:`~teleprim.sharing.roles.Slave` protocol).
 
         Parameters
         ----------
@@ -435,12 +393,17 @@ class MujocoSlave:
             Commanded tip velocity, model units/s, order ``dof_names``. Each value is
             clipped to the velocity limit (by the actuators' ``ctrlrange``); non-finite values
             command 0.
+        dt : float, optional
+            The control period; the physics runs at the period it was built with, so any
+            other is refused.
 
         Raises
         ------
         TeleprimError
-            If ``velocity`` does not hold 3 numbers.
+            If ``velocity`` does not hold 3 numbers, or ``dt`` is not the slave's period.
         """
+        if dt is not None and dt != self.model.opt.timestep:
+            raise TeleprimError(f"slave: dt {dt!r} s differs from the slave's period {self.dt:g} s")
         self.advance(self._as_vector(velocity, "velocity").tolist())
 
     def advance(self, velocity: Sequence[float]) -> None:
