@@ -1,0 +1,102 @@
+"""The simulated operators (sim/operators.py) as the loop sees them: one reset signature with
+the session's context, and the reactive operator's states. The replay's block plan is in
+tests/test_replay_plan.py."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from teleprim.sharing.roles import Operator, SessionContext
+from teleprim.sim import operators as ops
+from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
+
+NAMES = ("x", "y", "z")
+
+
+def _context(seed: int = 0, operator_only: bool = True, dt: float = 1e-3) -> SessionContext:
+    return SessionContext(dt=dt, rng=np.random.default_rng(seed), names=NAMES,
+                          operator_axes=NAMES if operator_only else ("y",), operator_only=operator_only)
+
+
+def _run(op: ReactiveOperator, x: np.ndarray, n: int, dt: float = 1e-3, force=lambda x: 0.0):
+    """Integrate the operator's command on an ideal slave for ``n`` cycles."""
+    V = []
+    for i in range(n):
+        v = op.command(i * dt, x, force(x))
+        V.append(v)
+        x = x + v * dt
+    return x, np.array(V)
+
+
+@pytest.fixture
+def subject():
+    return Subject.draw(np.random.default_rng(5))
+
+
+def test_both_operators_implement_the_protocol_with_one_reset(synth1, subject):
+    replay = ReplayOperator(synth1.demos[4], 2.0)
+    reactive = ReactiveOperator(synth1.rig, NAMES, subject)
+    for op in (replay, reactive):
+        assert isinstance(op, Operator)
+        op.reset(synth1.demos[4].X[0], _context())
+    assert replay.duration == pytest.approx((synth1.demos[4].t[-1] - synth1.demos[4].t[0]) / 2.0)
+    assert np.array_equal(replay.start, synth1.demos[4].X[0])
+    assert reactive.duration is None and reactive.start is None
+    assert replay.settings() == {"operator": "replay", "speed": 2.0}
+    assert reactive.settings() == {"operator": "reactive", "speed": None}
+
+
+def test_the_reactive_operator_draws_from_the_sessions_stream(synth1, subject):
+    """Its noise and pace come from the context's generator: the same seed, the same
+    commands; another seed, others; no context is seed 0 at 1 ms, plane its own."""
+    x0 = np.array([0.0, 45.0, 0.0])
+
+    def commands(context):
+        op = ReactiveOperator(synth1.rig, NAMES, subject)
+        op.reset(x0, context)
+        return _run(op, x0, 300)[1]
+
+    a, b, c = commands(_context(3)), commands(_context(3)), commands(_context(4))
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert np.array_equal(commands(None), commands(_context(0)))
+
+
+def test_in_a_shared_mode_the_reactive_operator_leaves_the_plane_to_the_agent(synth1, subject):
+    x0 = np.array([synth1.rig.holes[0][0] + 30.0, 45.0, synth1.rig.holes[0][1]])
+    own = ReactiveOperator(synth1.rig, NAMES, subject)
+    own.reset(x0, _context(operator_only=True))
+    shared = ReactiveOperator(synth1.rig, NAMES, subject)
+    shared.reset(x0, _context(operator_only=False))
+    _, v_own = _run(own, x0, 200)
+    _, v_shared = _run(shared, x0, 200)
+    assert np.abs(v_own[:, [0, 2]]).max() > 1.0  # it steers toward the hole itself
+    assert np.all(v_shared[:, [0, 2]] == 0.0)  # the agent's axes
+
+
+def test_a_blocked_attempt_lifts_and_turns_the_search_by_the_named_angle(synth1, subject):
+    """Human-only, aimed beside the hole: lowered onto the plate, it feels the force (late),
+    lifts to its hover height and shifts its aim by ``search_step`` in a direction
+    SEARCH_TURN further on."""
+    rig, sub = synth1.rig, subject.ideal()
+    hole = rig.holes[0]
+    op = ReactiveOperator(rig, NAMES, sub)
+    x = np.array([hole[0], rig.plate_height + 10.0, hole[1]])
+    op.reset(x, _context())
+    op.state = "descend"
+    angle0 = op._search_angle
+    # The plate is where the tip would go below the surface (a planar offset: not in the bore).
+    x[0] += rig.hole_radius + 3.0
+    states = []
+    for i in range(3000):
+        touching = x[1] <= rig.plate_height + 1e-9
+        v = op.command(i * 1e-3, x, 1.0 if touching else 0.0)
+        x = x + v * 1e-3
+        x[1] = max(x[1], rig.plate_height)  # the plate stops it
+        states.append(op.state)
+        if op.state == "approach":
+            break
+    assert "lift" in states and op.state == "approach" and op.attempt == 1
+    assert op._search_angle == pytest.approx(angle0 + ops.SEARCH_TURN)
+    assert float(np.hypot(*op.offset)) == pytest.approx(sub.search_step)
+    assert x[1] >= rig.plate_height + sub.hover - ops.HEIGHT_TOLERANCE - 1e-6
