@@ -171,21 +171,39 @@ def movement_end(model, s0: float) -> Callable[[float], bool]:
 
 
 @dataclass
-class SessionResult:
-    """What one run recorded, per control cycle, and its outcome.
+class LoopRecord:
+    """The rows :func:`run_loop` recorded (``n`` cycles).
 
     Attributes
     ----------
-    names : tuple of str
     t : array, shape (n,)
     s : array, shape (n,)
         The agent's clock (rhythmic: unwrapped; NaN without an agent).
     X : array, shape (n, n_dofs)
         The slave's position.
     v_operator, v_agent : array, shape (n, n_dofs)
+        What the operator and the agent contributed (Eq. 3's terms before the merge).
     force : array, shape (n,)
         Contact force (N).
     autonomous : array of bool, shape (n,)
+    """
+
+    t: np.ndarray
+    s: np.ndarray
+    X: np.ndarray
+    v_operator: np.ndarray
+    v_agent: np.ndarray
+    force: np.ndarray
+    autonomous: np.ndarray
+
+
+@dataclass
+class SessionResult(LoopRecord):
+    """What one run recorded, per control cycle (:class:`LoopRecord`), and its outcome.
+
+    Attributes
+    ----------
+    names : tuple of str
     mode : str
     events : SlaveEvents
     execution_time : float
@@ -197,18 +215,11 @@ class SessionResult:
         The clock wraps at 2π (RUN.csv's ``s`` is wrapped).
     """
 
-    names: tuple[str, ...]
-    t: np.ndarray
-    s: np.ndarray
-    X: np.ndarray
-    v_operator: np.ndarray
-    v_agent: np.ndarray
-    force: np.ndarray
-    autonomous: np.ndarray
-    mode: str
-    events: Any
-    execution_time: float
-    learned_rate: float
+    names: tuple[str, ...] = ()
+    mode: str = ""
+    events: Any = None
+    execution_time: float = 0.0
+    learned_rate: float = 0.0
     settings: dict = field(default_factory=dict)
     operator_only: bool = False
     cyclic: bool = False
@@ -260,26 +271,6 @@ class SessionResult:
             "clock": self.clock_summary(),
             "settings": self.settings,
         }
-
-
-@dataclass
-class LoopRecord:
-    """The rows :func:`run_loop` recorded (``n`` cycles).
-
-    Attributes
-    ----------
-    t, s, force : array, shape (n,)
-    X, v_operator, v_agent : array, shape (n, n_dofs)
-    autonomous : array of bool, shape (n,)
-    """
-
-    t: np.ndarray
-    s: np.ndarray
-    X: np.ndarray
-    v_operator: np.ndarray
-    v_agent: np.ndarray
-    force: np.ndarray
-    autonomous: np.ndarray
 
 
 def _slave_io(slave: Slave, dt: float) -> tuple[Callable[[np.ndarray], np.ndarray], Callable[[list[float]], None]]:

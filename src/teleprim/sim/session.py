@@ -12,7 +12,7 @@ in any case after ``max_time``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -229,8 +229,7 @@ def run_session(model, mode: str | Mode, rig: Rig, operator: Operator | None = N
                       finished=movement_end(model, s0) if agent is not None else None)
     n = record.t.size
     return SessionResult(
-        names=args.names, t=record.t, s=record.s, X=record.X, v_operator=record.v_operator,
-        v_agent=record.v_agent, force=record.force, autonomous=record.autonomous, mode=mode.name,
+        **{f.name: getattr(record, f.name) for f in fields(record)}, names=args.names, mode=mode.name,
         events=the_slave.events, execution_time=float(record.t[n - 1] + args.dt) if n else 0.0,
         learned_rate=abs(float(model.phase.rate(model.phase.start))),
         settings=_settings(model, args, operator, agent), operator_only=mode.operator_only,
