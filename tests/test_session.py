@@ -95,6 +95,7 @@ def held_out(synth1, rhythmic):
     return retimed(synth1.demos[4], rhythmic.phase.duration)
 
 
+@pytest.mark.slow
 def test_a_test_only_slave_and_operator_run_without_touching_the_loop(rhythmic, synth1, held_out, kinematic):
     """Agent-synchronized on y with a kinematic slave: the run ends when the operator says
     so, the recorded path is Eq. 3's merged command integrated, the operator drives y and
@@ -128,6 +129,7 @@ def test_a_test_only_slave_and_operator_run_without_touching_the_loop(rhythmic, 
     assert m["holes_inserted"] == [0, 1, 2, 3] and m["collisions"] == 0
 
 
+@pytest.mark.slow
 def test_an_autonomous_run_on_the_test_slave_is_one_learned_cycle(rhythmic, synth1, kinematic):
     r = run_session(rhythmic, "autonomous", synth1.rig, slave=kinematic)
     assert r.s[-1] - r.s[0] == pytest.approx(2 * np.pi, abs=0.01)

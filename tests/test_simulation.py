@@ -41,6 +41,7 @@ def operator_demo(data, model):
     return Demo(t=t * model.phase.duration / t[-1], X=d.X, names=d.names, source="held-out")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("axes,speed,auto", [(("y",), 1.0, None), (("x", "y"), 0.5, None),
                                              (("y", "z"), 2.0, None), (("y",), 1.0, 0.5)],
                          ids=["y-1x", "xy-slow", "yz-fast", "half-autonomous"])
@@ -58,6 +59,7 @@ def test_fig9_cases_insert_every_hole_without_collision(data, model, operator_de
         assert 0.3 < m["clock"]["autonomous_fraction"] < 0.7
 
 
+@pytest.mark.slow
 def test_human_synchronized_replay_at_another_speed_collides(data, model, operator_demo):
     """Syncing is the human's job there: an open-loop replay at 2x does not wait for the agent."""
     r = run_session(model, "human-sync", data.rig, ReplayOperator(operator_demo, 2.0), ("y",))
@@ -66,6 +68,7 @@ def test_human_synchronized_replay_at_another_speed_collides(data, model, operat
     assert m["clock"]["relative_slope"] < 1.02  # its own pace (slower while halted on contact)
 
 
+@pytest.mark.slow
 def test_autonomous_run_is_one_learned_cycle(data, model):
     r = run_session(model, "autonomous", data.rig)
     m = r.metrics()
@@ -196,6 +199,7 @@ def test_simulate_refuses_an_operator_recording_with_other_columns(files, capsys
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_study_command_writes_table_figures_and_json(files):
     out = files / "study"
     assert main(["study", str(files / "model.json"), "--subjects", "1", "--trials", "1", "--workers", "1",

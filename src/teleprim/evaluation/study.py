@@ -344,7 +344,7 @@ def _check_modes(modes: Sequence[str]) -> tuple[str, ...]:
     if isinstance(modes, str):
         raise TeleprimError(f"study: modes must be a list of modes, got {modes!r}")
     modes = tuple(modes)
-    bad = [m for m in modes if m not in MODES or not MODES[m].needs_operator]
+    bad = [m for m in modes if not isinstance(m, str) or m not in MODES or not MODES[m].needs_operator]
     if bad or not modes or len(set(modes)) != len(modes):
         raise TeleprimError(f"study: modes must be distinct, among human-only, human-sync, agent-sync, got {list(modes)}")
     return modes
