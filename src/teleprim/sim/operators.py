@@ -20,7 +20,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
@@ -294,9 +294,9 @@ class Subject:
         return replace(self, bias=np.zeros(2), noise=0.0, parallax=np.zeros(2))
 
 
-@dataclass(frozen=True)
-class _Percept:
-    """One cycle's perception of the reactive operator (see :meth:`ReactiveOperator._perceive`).
+class _Percept(NamedTuple):
+    """One cycle's perception of the reactive operator (see :meth:`ReactiveOperator._perceive`;
+    a tuple: built every cycle, it must be cheap).
 
     ``raw``, ``seen``, ``target``, ``err`` are plane vectors, shape (2,); ``y_seen`` the
     height it sees, ``y_now`` the one it feels; ``felt`` the delayed force (N); ``dist`` the
@@ -464,15 +464,14 @@ class ReactiveOperator:
         self.state, self.timer, self.hole_time, self._near = "approach", 0.0, 0.0, False
         self._carry = self.rest
 
-    def _perceive(self, t: float, position: np.ndarray, force: float) -> _Percept:
+    def _perceive(self, t: float, position: np.ndarray, force: float) -> _Percept | None:
         """What the operator sees and feels this cycle (delayed, biased, noisy), and where
-        it aims."""
+        it aims; None once it has finished (it still perceives, so its noise runs on)."""
         dt = max(t - self._last_t, MIN_CYCLE)
         self._last_t = t
         position = np.asarray(position, float)
         self._seen.append(position.copy())
         self._felt.append(float(force))
-        sub, rig = self.subject, self.rig
         raw = self._perceived_plane(dt)
         seen = raw - self._bias_est
         p0 = self._seen[0]
@@ -481,13 +480,16 @@ class ReactiveOperator:
             sp = float(np.hypot(*(plane - self._prev_seen))) / dt
             self._speed += min(dt / SPEED_SMOOTHING, 1.0) * (sp - self._speed)
         self._prev_seen = plane
+        if self._finished:
+            return None
+        rig = self.rig
         y_now = position[self._iy]  # felt through the master handle
         target = self._target()
         err = target + self.offset - seen
         return _Percept(t=t, dt=dt, raw=raw, seen=seen, y_seen=p0[self._iy], y_now=y_now, felt=self._felt[0],
                         in_bore=y_now < rig.plate_height - BORE_ENTRY, target=target, err=err,
                         dist=float(np.hypot(*err)), returning=self.hole >= rig.n_holes,
-                        reach=rig.hole_radius + sub.tolerance)
+                        reach=rig.hole_radius + self.subject.tolerance)
 
     def command(self, t: float, position: np.ndarray, force: float = 0.0) -> np.ndarray:
         """Velocity the operator commands now, array shape (n_dofs,): what its current
@@ -495,7 +497,7 @@ class ReactiveOperator:
         with what it perceives."""
         p = self._perceive(t, position, force)
         v = np.zeros(self.n)
-        if self._finished:
+        if p is None:
             return v
         self.hole_time += p.dt
         self._STATES[self.state](self, v, p)
