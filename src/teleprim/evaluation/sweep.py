@@ -444,7 +444,7 @@ def learn_task(settings: Mapping[str, Any]) -> str:
 
 def _simulate(cell: Mapping[str, Any], model, rig, recording) -> dict[str, Any]:
     from teleprim.data.demos import Demo
-    from teleprim.sharing.loop import MODES
+    from teleprim.sharing.loop import MODES, cyclic
     from teleprim.sim.registry import make_operator
     from teleprim.sim.session import run_session
 
@@ -468,7 +468,7 @@ def _simulate(cell: Mapping[str, Any], model, rig, recording) -> dict[str, Any]:
     m = res.metrics()
     clock = m["clock"]
     slope_to_operator = None
-    if cell["operator"] == "replay" and clock["slope"] is not None and model.kind == "rhythmic":
+    if cell["operator"] == "replay" and clock["slope"] is not None and cyclic(model):
         duration = (recording.t[-1] - recording.t[0]) / cell["speed"]
         slope_to_operator = clock["slope"] / (2 * np.pi / duration)  # one cycle over the replay
     return {

@@ -327,7 +327,8 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
     # are plain floats; a cycle's position is read straight into its row of X; an operator
     # that is a function of time commands from a plan (ReplayPlan); the slave is stepped
     # without re-checking what this loop built. The same operations as merge() and the
-    # operator's command, in the same order: the same run to the bit (tests/test_session.py).
+    # operator's command, in the same order: the same run to the bit (tests/test_simulation.py;
+    # a slave's generic path against its fast one: tests/test_session.py).
     make_plan = getattr(operator, "plan", None)
     plan = make_plan(dt) if make_plan is not None else None
     read_position, advance = _slave_io(slave, dt)
