@@ -13,9 +13,10 @@ from teleprim.cli import main
 from teleprim.data.demos import Demo
 from teleprim.data.synth import synthesize, write_dataset
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, merge
+from teleprim.sharing.roles import SessionContext
+from teleprim.sim.mujoco.slave import MujocoSlave
 from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
 from teleprim.sim.session import TRACKING_THRESHOLD, VELOCITY_LIMIT, run_session
-from teleprim.sim.slave import MujocoSlave
 
 # Seed 3's held-out demo passes all four cases; across seeds 0-5, 18 of 24 cases do
 # (bench/sharing_quality.py, quoted in the README).
@@ -40,6 +41,7 @@ def operator_demo(data, model):
     return Demo(t=t * model.phase.duration / t[-1], X=d.X, names=d.names, source="held-out")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("axes,speed,auto", [(("y",), 1.0, None), (("x", "y"), 0.5, None),
                                              (("y", "z"), 2.0, None), (("y",), 1.0, 0.5)],
                          ids=["y-1x", "xy-slow", "yz-fast", "half-autonomous"])
@@ -57,6 +59,7 @@ def test_fig9_cases_insert_every_hole_without_collision(data, model, operator_de
         assert 0.3 < m["clock"]["autonomous_fraction"] < 0.7
 
 
+@pytest.mark.slow
 def test_human_synchronized_replay_at_another_speed_collides(data, model, operator_demo):
     """Syncing is the human's job there: an open-loop replay at 2x does not wait for the agent."""
     r = run_session(model, "human-sync", data.rig, ReplayOperator(operator_demo, 2.0), ("y",))
@@ -65,6 +68,7 @@ def test_human_synchronized_replay_at_another_speed_collides(data, model, operat
     assert m["clock"]["relative_slope"] < 1.02  # its own pace (slower while halted on contact)
 
 
+@pytest.mark.slow
 def test_autonomous_run_is_one_learned_cycle(data, model):
     r = run_session(model, "autonomous", data.rig)
     m = r.metrics()
@@ -76,13 +80,16 @@ def _reference_run(model, mode, rig, operator, axes, autonomous_after=None, seed
     """The session's loop written plainly with the public, checked calls (operator.command,
     merge, slave.step, slave.position): what run_session did before it was made fast."""
     names, D = tuple(model.names), len(model.names)
-    replay = isinstance(operator, ReplayOperator)
-    span = operator.duration if replay else model.phase.duration
+    # What the loop reads of an operator beyond its three methods: optional, with defaults.
+    duration = getattr(operator, "duration", None)
+    span = duration if duration is not None else model.phase.duration
     max_time = max_time or 3.0 * max(span, model.phase.duration) + 5.0
-    x0 = operator.start if replay else np.array(model.start, float)
+    start = getattr(operator, "start", None)
+    x0 = start if start is not None else np.array(model.start, float)
     slave = MujocoSlave(rig, names, x0, dt=dt, velocity_limit=1.2 * VELOCITY_LIMIT)
+    operator_only = mode == "human-only"
     gamma = np.zeros(D)
-    if mode == "human-only":
+    if operator_only:
         gamma[:] = 1.0
     else:
         gamma[[names.index(a) for a in axes]] = 1.0
@@ -91,10 +98,8 @@ def _reference_run(model, mode, rig, operator, axes, autonomous_after=None, seed
              "human-sync": lambda: HumanSynchronized(model, list(axes), **opts),
              "human-only": lambda: None}[mode]()
     rng = np.random.default_rng(seed)
-    if isinstance(operator, ReactiveOperator):
-        operator.reset(x0, rng, controls_plane=mode == "human-only", dt=dt)
-    else:
-        operator.reset(x0, rng)
+    operator.reset(x0, SessionContext(dt=dt, rng=rng, names=names, operator_axes=names if operator_only else axes,
+                                      operator_only=operator_only))
     if agent is not None:
         agent.reset(x0)
     switch_at = None if autonomous_after is None or agent is None else autonomous_after * span
