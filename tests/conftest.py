@@ -6,6 +6,10 @@ import os
 
 import pytest
 
+import teleprim
+
+from helpers import reaching_demos
+
 
 @pytest.fixture
 def make_unreadable(monkeypatch):

@@ -16,8 +16,6 @@ from teleprim.sharing.agents import (
 )
 from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood
 
-from helpers import reaching_demos
-
 SLOW = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 

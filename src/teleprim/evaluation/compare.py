@@ -252,8 +252,8 @@ def alignment_errors(model: Primitive, demos: Sequence[Demo], truth: Truth) -> l
     from teleprim.learning.phases import demo_progress
 
     tr = model.training
-    ref = int(tr.reference)
-    t_ref = np.asarray(tr.times[ref], dtype=float)
+    ref = int(tr.recorded("reference"))
+    t_ref = np.asarray(tr.recorded("times")[ref], dtype=float)
     p_ref = np.interp(t_ref, truth.times[ref], truth.progress[ref])
     out: list[np.ndarray | None] = []
     for j, d in enumerate(demos):

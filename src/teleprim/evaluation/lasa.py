@@ -137,8 +137,8 @@ def evaluate_shape(shape: str, seed: int = 0, methods: Sequence[str] = METHODS,
     for m in methods:
         model = learn(ds.demos, kind="discrete", method=m, seed=seed, **learn_kwargs)
         scores, X = score(model, ds, start, goal, mean)
-        scores["fit_seconds"] = float(model.training.fit_seconds)
-        scores["components"] = int(model.training.components)
+        scores["fit_seconds"] = float(model.training.recorded("fit_seconds"))
+        scores["components"] = int(model.training.recorded("components"))
         res.methods[m] = scores
         res.paths[m] = X
     t0 = time.perf_counter()

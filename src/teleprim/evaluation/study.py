@@ -488,7 +488,7 @@ def learn_dataset(data_seed: int, demos: int = DATASET_DEMOS) -> tuple[Primitive
     data = synthesize(demos + 1, seed=data_seed)
     model = learn(data.demos[:demos], kind="rhythmic", seed=data_seed)
     return model, {"data_seed": int(data_seed), "demos": int(demos), "held_out": data.demos[demos].source,
-                   "K": int(model.training.components), "learned_period": float(model.phase.duration)}
+                   "K": int(model.training.recorded("components")), "learned_period": float(model.phase.duration)}
 
 
 def _learn_task(data_seed: int) -> tuple[dict[str, Any], dict[str, Any]]:

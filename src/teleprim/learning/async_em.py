@@ -48,8 +48,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from teleprim.errors import ArgumentError
 from teleprim.dmp.phase import Phase
+from teleprim.errors import ArgumentError
 from teleprim.numerics.compiled_em import isotonic_increasing, phase_update
 from teleprim.numerics.compiled_em import monotone_path as _monotone_path
 from teleprim.numerics.gmm import (

@@ -23,8 +23,8 @@ def demo_progress(model: Primitive, j: int, t: np.ndarray | None = None) -> np.n
     array, shape (n,) like ``t`` (or the re-sampled times)
     """
     tr = model.training
-    u = np.asarray(tr.progress[j], dtype=float)
-    tj = np.asarray(tr.times[j], dtype=float)
+    u = np.asarray(tr.recorded("progress")[j], dtype=float)
+    tj = np.asarray(tr.recorded("times")[j], dtype=float)
     return u if t is None else np.interp(t, tj, u)
 
 
@@ -45,7 +45,7 @@ def phases_table(model: Primitive, demos: Sequence[Demo]) -> tuple[list[str], li
 
     ``phase`` is in radians in ``[0, 2π)`` (rhythmic) or in ``(0, 1]`` (discrete).
     """
-    ref = int(model.training.reference)
+    ref = int(model.training.recorded("reference"))
     cols: list[list[np.ndarray]] = [[], [], [], []]
     for j, d in enumerate(demos):
         s = model.phase.wrap(model.phase.from_progress(model_progress(model, demo_progress(model, j, d.t))))

@@ -4,8 +4,9 @@ Every field is optional in a model file (older files hold fewer; a hand-written 
 hold none), so every field here may be ``None``: not recorded. :meth:`TrainingRecord.to_dict`
 writes the recorded fields only, in the order :func:`teleprim.learning.learn.learn` records
 them; a record read from a file writes back the file's keys in the file's order, so a model
-loaded and saved again is the same text. Values are kept as the file holds them (lists, not arrays): the record is what is
-written, and readers convert what they compute with.
+loaded and saved again is the same text. Values are kept as the file holds them (lists, not
+arrays): the record is what is written, and readers convert what they compute with;
+:meth:`TrainingRecord.recorded` gives a field a reader cannot do without, or a one-line error.
 
 The file's schema (what a value may be) is
 :data:`teleprim.learning.model.TRAINING_SCHEMA`; :func:`TrainingRecord.from_dict` takes a
@@ -14,8 +15,11 @@ The file's schema (what a value may be) is
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
+
+from teleprim.errors import TeleprimError
 
 
 def _recorded(obj: Any, file_keys: tuple[str, ...] = ()) -> dict[str, Any]:
@@ -120,10 +124,10 @@ class TrainingRecord:
     components_rule: str | None = None
     alignment: str | None = None
     aligned_on: str | None = None
-    log_likelihood: list[float | None] | None = None
+    log_likelihood: Sequence[float | None] | None = None
     retimed: bool | None = None
     encoding: str | None = None
-    retimed_log_likelihood: list[float | None] | None = None
+    retimed_log_likelihood: Sequence[float | None] | None = None
     iterations: int | None = None
     converged: bool | None = None
     backward_steps: list[int] | None = None
@@ -143,6 +147,20 @@ class TrainingRecord:
         A new dict each call (callers may change it).
         """
         return _recorded(self, self._file_keys)
+
+    def recorded(self, name: str) -> Any:
+        """The field ``name``, which a caller needs: a model file may lack any of them.
+
+        Raises
+        ------
+        TeleprimError
+            If the record does not hold it (naming ``training.<name>``).
+        """
+        value = getattr(self, name)
+        if value is None:
+            raise TeleprimError(f"the model's training record holds no {name} (training.{name}); "
+                                "learn the model again to have it")
+        return value
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainingRecord:

@@ -21,8 +21,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from teleprim.errors import ArgumentError
 from teleprim.dmp.transform import DmpIntegrator, acceleration
+from teleprim.errors import ArgumentError
 
 if TYPE_CHECKING:
     from teleprim.learning.model import Primitive

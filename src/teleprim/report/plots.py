@@ -15,7 +15,7 @@ import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -320,7 +320,7 @@ def log_likelihood_figure(model: Primitive | Sequence[Primitive]) -> Figure:
     """EM objective per iteration, one panel per model (see :func:`plot_log_likelihood`)."""
     from teleprim.evaluation.compare import LABELS
 
-    models = [model] if hasattr(model, "training") else list(model)
+    models = cast("list[Primitive]", [model] if hasattr(model, "training") else list(model))
     if not models:
         raise TeleprimError("nothing to plot: no models")
     fig = Figure(figsize=(4.4 * len(models), 3.8), layout="constrained")

@@ -341,11 +341,12 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
         pos = read_position(X[i])
         p = pos.tolist()
         force = slave.contact_force
-        if switch_at is not None and t >= switch_at and not agent.autonomous:
+        if switch_at is not None and agent is not None and t >= switch_at and not agent.autonomous:
             agent.set_autonomous(True)
         autonomous = agent is not None and agent.autonomous
         if operator is not None and not autonomous:
-            cmd = plan.command(i, p) if plan is not None else np.asarray(operator.command(t, pos, force), float).tolist()
+            cmd = (plan.command(i, p) if plan is not None
+                   else np.asarray(operator.command(t, pos, force), float).tolist())
             v_op = [g * min(max(v, lo), hi) for g, v in zip(g_op, cmd, strict=True)]  # what it contributes
             VO[i] = v_op
         else:
@@ -362,7 +363,7 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
         FF[i] = force
         n = i + 1
         # When is the run over?
-        if autonomous:  # agent.step never changes the mode
+        if autonomous and agent is not None:  # agent.step never changes the mode
             done = finished is not None and finished(agent.s)
         elif operator is not None:
             done = operator.done(t)
