@@ -56,3 +56,9 @@ def make_unreadable(monkeypatch):
         return path
 
     return make
+
+
+@pytest.fixture(scope="session")
+def reaching_demos_factory():
+    """:func:`reaching_demos` as a fixture, for test files that must not import conftest."""
+    return reaching_demos

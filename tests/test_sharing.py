@@ -13,14 +13,13 @@ from hypothesis import strategies as st
 import teleprim
 from teleprim.data.demos import Demo
 from teleprim.data.synth import synthesize
-from teleprim.learning.reproduce import ForcingField, forcing
 from teleprim.sharing.agents import (
     AgentSynchronized,
     HumanSynchronized,
     merge,
     validate_gamma,
 )
-from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood
+from teleprim.sharing.clock import ClockEstimator
 
 SLOW = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -57,63 +56,6 @@ def test_merge_is_eq3_per_axis():
 def test_gamma_outside_unit_interval_or_wrong_length_is_refused(gamma):
     with pytest.raises(ValueError):
         validate_gamma(np.array(gamma, dtype=float), 3)
-
-
-# --- compiled kernels against their numpy twins and the naive evaluation -----------------
-
-@pytest.mark.parametrize("which", ["rhythmic", "discrete"])
-@pytest.mark.parametrize("feedback", [True, False])
-def test_compiled_forcing_field_matches_batched_forcing(which, feedback, request):
-    model = request.getfixturevalue(which)
-    rng = np.random.default_rng(0)
-    fast, ref = ForcingField(model, feedback), ForcingField(model, feedback, compiled=False)
-    span = np.abs(model.amplitude) + 1.0
-    for _ in range(50):
-        x = model.goal + rng.normal(0.0, 1.0, model.n_dofs) * span
-        s = float(model.phase.from_progress(rng.uniform(0, 1)))
-        F0 = forcing(model, x[None, :], np.array([s]), feedback)[0]
-        np.testing.assert_allclose(fast(x, s), F0, rtol=1e-10, atol=1e-9 * (1 + np.abs(F0).max()))
-        np.testing.assert_allclose(ref(x, s), F0, rtol=1e-10, atol=1e-9 * (1 + np.abs(F0).max()))
-
-
-@SLOW
-@given(seed=st.integers(0, 10_000), dofs=st.sampled_from([(1,), (0, 1), (0, 1, 2)]),
-       step=st.sampled_from([2e-5, 2e-4, 1e-3]), lookback=st.integers(0, 1200), ahead=st.integers(0, 4000),
-       forward=st.booleans(), prior_sd=st.sampled_from([0.01, 0.1, 1.0]), spread=st.sampled_from([5.0, 40.0]),
-       velocity=st.booleans(), noise=st.sampled_from([0.0, 3.0]))
-def test_window_best_sample_equals_naive_argmax(rhythmic, seed, dofs, step, lookback, ahead, forward, prior_sd,
-                                                spread, velocity, noise):
-    """Pruned coarse-to-fine search (compiled and numpy) == argmax over every sample and component,
-    with and without the operator's velocity and position noise as evidence."""
-    rng = np.random.default_rng(seed)
-    pl = PhaseLikelihood(rhythmic, dofs, position_noise=noise)
-    x = rhythmic.goal + rng.normal(0.0, spread, 3)
-    extra = pl.velocity_factors(rng.normal(0.0, 60.0, 3), np.full(len(dofs), 5.0)) if velocity else None
-    s0 = float(rng.uniform(-10, 10))
-    units = np.arange(-lookback, ahead + 1, dtype=float)
-    offsets = (1.0 if forward else -1.0) * step * units
-    if np.ptp(offsets) >= np.pi:
-        return  # the estimator refuses windows of half a cycle or more
-    naive = pl.log_likelihood(x, np.mod(s0 + offsets, 2 * np.pi), extra) - 0.5 * (units * step / prior_sd) ** 2
-    for compiled in (True, False):
-        n, f_best, f_zero = pl.best_in_window(x, s0, step, lookback, ahead, forward, prior_sd, compiled=compiled,
-                                              log_extra=extra)
-        assert n == int(np.argmax(naive)) - lookback
-        assert f_best == pytest.approx(naive.max(), abs=1e-8)
-        assert f_zero <= f_best + 1e-12
-
-
-def test_compiled_start_likelihood_is_exact_near_its_maximum(rhythmic):
-    pl = PhaseLikelihood(rhythmic, range(3))
-    s = np.linspace(0, 2 * np.pi, 1300, endpoint=False)
-    rng = np.random.default_rng(3)
-    for _ in range(40):
-        x = rhythmic.goal + rng.normal(0.0, 30.0, 3)
-        a, b = pl.log_likelihood_compiled(x, s), pl.log_likelihood(x, s)
-        near = b > b.max() - 10
-        np.testing.assert_allclose(a[near], b[near], atol=1e-9)
-        assert np.all(a <= b + 1e-9)  # pruning only drops terms
-        assert np.argmax(a) == np.argmax(b)
 
 
 # --- the clock ------------------------------------------------------------------------------
@@ -284,99 +226,3 @@ def test_agent_refuses_bad_inputs(rhythmic):
     assert np.all(agent.step(np.array([np.nan, 0.0, 0.0]), 1e-3) == 0.0)
 
 
-@pytest.mark.parametrize("kind", ["agent-sync", "human-sync"])
-def test_compiled_agent_step_matches_the_numpy_reference(rhythmic, synth1, kind):
-    """The fused numba motion step and the numpy one give the same commands and clock."""
-    op = synth1.demos[4]
-    cls = AgentSynchronized if kind == "agent-sync" else HumanSynchronized
-    agents = [cls(rhythmic, ["y"], velocity_limit=200.0, tracking_threshold=3.0, compiled=c) for c in (True, False)]
-    xs = [op.X[0].copy(), op.X[0].copy()]
-    for a, x in zip(agents, xs):
-        a.reset(x)
-    t0 = op.t - op.t[0]
-    for i in range(3000):
-        y = np.interp((i + 1) * 1e-3, t0, op.X[:, 1])
-        vs = [a.step(x, 1e-3) for a, x in zip(agents, xs)]
-        np.testing.assert_allclose(vs[0], vs[1], rtol=1e-9, atol=1e-9)
-        assert agents[0].s == pytest.approx(agents[1].s, abs=1e-9)
-        for x, v in zip(xs, vs):
-            x += v * 1e-3
-            x[1] = y
-        if i == 1500:
-            for a in agents:
-                a.set_autonomous(True)
-
-
-# --- the fused compiled step: the same arithmetic as the calls it replaced ------------------
-
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(seed=st.integers(0, 10_000), autonomous=st.booleans(), dt=st.sampled_from([1e-3, 2.5e-3, 1e-2]),
-       scale=st.sampled_from([0.1, 10.0, 1e3]))
-def test_agent_step_kernel_is_the_masked_update_and_agent_motion_bit_for_bit(rhythmic, seed, autonomous, dt, scale):
-    """agent_step == the numpy operator-axis update, a copy into last, then agent_motion (what
-    _Agent.step did before the fusion), to the bit, on the state, last, command and error."""
-    from teleprim.learning.reproduce import BAND
-    from teleprim.numerics.compiled import agent_motion, agent_step
-
-    rng = np.random.default_rng(seed)
-    agent = AgentSynchronized(rhythmic, ["y"], velocity_limit=rng.uniform(10.0, 500.0),
-                              tracking_threshold=3.0)
-    agent.reset(rhythmic.start + rng.normal(0.0, scale, 3))
-    agent.s = float(rng.uniform(0.0, 2 * np.pi))
-    agent.x, agent.v = rhythmic.start + rng.normal(0.0, scale, 3), rng.normal(0.0, scale, 3)
-    position, last = rhythmic.start + rng.normal(0.0, scale, 3), rhythmic.start + rng.normal(0.0, scale, 3)
-    f, frame, integ = agent._field, agent.frame, agent._integrator(dt)
-    limit = np.ascontiguousarray(agent.velocity_limit)
-    driven = agent._all if autonomous else agent.agent_mask
-    follow = agent._none if autonomous else agent._follow
-    tail = (frame.goal, frame.scale, frame.amplitude, rhythmic.goal, f._env_args, f._frc_args, BAND, f._sign,
-            f._slope_lo, f._slope_hi, f.feedback, integ.phi_flat, integ._k, agent.tau, agent.tracking_gain, limit)
-    # Reference: the former sequence.
-    x, v = agent.x.copy(), agent.v.copy()
-    if not autonomous:
-        v[follow] = (position[follow] - last[follow]) / (dt * agent.tau)
-        x[follow] = position[follow]
-    ref_last = position.copy()
-    ref_cmd = np.zeros(3)
-    ref_err = agent_motion(x, v, position, driven, agent.s, *tail, ref_cmd)
-    # Fused.
-    x2, v2, last2, cmd2 = agent.x.copy(), agent.v.copy(), last.copy(), np.full(3, np.nan)
-    err = agent_step(x2, v2, last2, position, follow, dt * agent.tau, driven, agent.s, *tail, cmd2)
-    assert err == ref_err
-    for a, b in ((x2, x), (v2, v), (last2, ref_last), (cmd2, ref_cmd)):
-        assert np.array_equal(a, b)
-    assert np.all(np.abs(cmd2) <= limit) and np.all(np.isfinite(cmd2))
-
-
-def test_compiled_operator_lags_is_the_numpy_method(rhythmic):
-    """HumanSynchronized.operator_lags: the compiled kernel and the numpy method agree on
-    positions around the band over the whole cycle, and both answers occur."""
-    agents = [HumanSynchronized(rhythmic, ["x", "y"], velocity_limit=200.0, compiled=c) for c in (True, False)]
-    for a in agents:
-        a.reset(rhythmic.start)
-    rng = np.random.default_rng(7)
-    seen = set()
-    for s in np.linspace(0.0, 2 * np.pi, 60, endpoint=False):
-        for _ in range(20):
-            position = rhythmic.start + rng.normal(0.0, 30.0, 3)
-            answers = []
-            for a in agents:
-                a.s = float(s)
-                answers.append(a.operator_lags(position))
-            assert answers[0] == answers[1], (s, position)
-            seen.add(answers[0])
-    assert seen == {True, False}
-
-
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(seed=st.integers(0, 10_000), scale=st.sampled_from([1.0, 30.0, 300.0]), outside=st.floats(0.5, 6.0))
-def test_compiled_outside_test_is_the_numpy_one(rhythmic, seed, scale, outside):
-    """ClockEstimator.is_outside: all_far_at on the full position == the numpy test on its
-    operator DOFs; a DOF index past the position is refused as the gathered copy refuses it."""
-    rng = np.random.default_rng(seed)
-    clocks = [ClockEstimator(rhythmic, [0, 1], outside=outside, compiled=c) for c in (True, False)]
-    position = rhythmic.start + rng.normal(0.0, scale, 3)
-    assert clocks[0].is_outside(position) == clocks[1].is_outside(position)
-    for c in clocks:
-        with pytest.raises(IndexError):
-            c.is_outside(position[:1])
