@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-TWO_PI = 2.0 * math.pi
+from teleprim.numerics.constants import TWO_PI
 
 
 @dataclass(frozen=True)

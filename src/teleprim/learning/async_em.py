@@ -50,9 +50,9 @@ import numpy as np
 from teleprim.dmp.phase import Phase
 from teleprim.numerics.compiled_em import isotonic_increasing, phase_update
 from teleprim.numerics.compiled_em import monotone_path as _monotone_path
+from teleprim.numerics.constants import TWO_PI
 from teleprim.numerics.gmm import (
     GMM,
-    TWO_PI,
     Conditioner,
     estep,
     mstep,

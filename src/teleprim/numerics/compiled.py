@@ -27,14 +27,8 @@ import math
 
 import numpy as np
 
+from teleprim.numerics.constants import GMR_PRUNE, TWO_PI
 from teleprim.numerics.jit import kernel
-
-TWO_PI = 2.0 * math.pi
-
-
-#: Components whose bound lies this far below a reached log-weight are skipped by
-#: :func:`gmr_point` (their weights are below e^-40 of the largest).
-GMR_PRUNE = 40.0
 
 
 @kernel

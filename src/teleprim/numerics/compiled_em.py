@@ -26,10 +26,8 @@ import math
 
 import numpy as np
 
+from teleprim.numerics.constants import LOG_2PI, TWO_PI
 from teleprim.numerics.jit import kernel
-
-TWO_PI = 2.0 * math.pi
-_LOG_2PI = math.log(TWO_PI)
 
 
 @kernel
@@ -90,7 +88,7 @@ def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  
         s = 0.0
         for j in range(d):
             s += math.log(prec_chol[k, j, j])
-        log_peak[k] = log_priors[k] - 0.5 * d * _LOG_2PI + s
+        log_peak[k] = log_priors[k] - 0.5 * d * LOG_2PI + s
     mdim = means[:, dim].copy()
     cd = circ[dim]
     resp = np.zeros((n, K))

@@ -20,9 +20,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from teleprim.numerics.compiled_em import estep_pruned, mstep_moments
-
-TWO_PI = 2.0 * np.pi
-_LOG_2PI = np.log(TWO_PI)
+from teleprim.numerics.constants import LOG_2PI, PRUNE_MARGIN, TWO_PI
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -137,12 +135,7 @@ def log_gaussian(
         y += shift[:, :, None] * prec_chol[None, :, j, :]
     log_det = np.log(np.diagonal(prec_chol, axis1=1, axis2=2)).sum(axis=1)
     maha = np.einsum("nkj,nkj->nk", y, y)
-    return -0.5 * (n_dims * _LOG_2PI + maha) + log_det[None, :]
-
-
-#: Log-density margin below the best component under which a component is skipped:
-#: its share of a sample's likelihood is then below e^-30 (about 1e-13).
-PRUNE_MARGIN = 30.0
+    return -0.5 * (n_dims * LOG_2PI + maha) + log_det[None, :]
 
 
 def log_gaussian_pruned(
@@ -183,7 +176,7 @@ def log_gaussian_pruned(
     K = means.shape[0]
     if circular_mask is None:
         circular_mask = np.zeros(d, dtype=bool)
-    log_peak = (log_priors - 0.5 * d * _LOG_2PI
+    log_peak = (log_priors - 0.5 * d * LOG_2PI
                 + np.log(np.diagonal(prec_chol, axis1=1, axis2=2)).sum(axis=1))
     dj = X[:, dim, None] - means[None, :, dim]
     if circular_mask[dim]:

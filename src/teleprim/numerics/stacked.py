@@ -12,7 +12,8 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.special import logsumexp
 
-from teleprim.numerics.gmm import GMM, TWO_PI, wrap_angle, wrap_phase
+from teleprim.numerics.constants import LOG_2PI
+from teleprim.numerics.gmm import GMM, wrap_angle, wrap_phase
 
 
 class StackedRegressor:
@@ -39,7 +40,7 @@ class StackedRegressor:
         n_in = self.mean_in.shape[-1]
         self._log_norm = (
             np.log(np.diagonal(self.prec_chol_in, axis1=2, axis2=3)).sum(-1)
-            - 0.5 * n_in * np.log(TWO_PI)
+            - 0.5 * n_in * LOG_2PI
         )  # (D, K)
         self._log_const = self._log_norm + self.log_priors  # (D, K)
         # Variance of the last input per component (the phase, for the kernel's bound).

@@ -67,14 +67,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from teleprim.numerics.gmm import TWO_PI, wrap_angle, wrap_phase
-
-_LOG_2PI = float(np.log(TWO_PI))
-#: Components whose best value in the window lies this far below a value the mixture reaches
-#: there change the log-likelihood by less than e^-30 where it matters: they are skipped.
-PRUNE_NATS = 30.0
-#: Error bound of the coarse pass of :meth:`PhaseLikelihood.argmax_window`, in nats.
-COARSE_NATS = 0.05
+from teleprim.numerics.constants import COARSE_NATS, LOG_2PI, PRUNE_NATS, TWO_PI
+from teleprim.numerics.gmm import wrap_angle, wrap_phase
 
 
 def _lse(a: np.ndarray, axis: int) -> np.ndarray:
@@ -116,8 +110,8 @@ class PhaseLikelihood:
         self.gain = cov[..., 1, 0] / self.var_x  # regression of s on x
         self.var_s = np.maximum(cov[..., 1, 1] - cov[..., 1, 0] ** 2 / self.var_x, 1e-300)
         self.sd_s = np.sqrt(self.var_s)
-        self._log_norm_s = -np.log(self.sd_s) - 0.5 * _LOG_2PI
-        self._log_cx = self.log_w - 0.5 * (_LOG_2PI + np.log(self.var_x))
+        self._log_norm_s = -np.log(self.sd_s) - 0.5 * LOG_2PI
+        self._log_cx = self.log_w - 0.5 * (LOG_2PI + np.log(self.var_x))
         # Inside a component x_d moves along s with slope dx/ds = cov_xs / var_s (units/rad):
         # the direction and size of the velocity it predicts at a given pace.
         self.slope = cov[..., 0, 1] / np.maximum(cov[..., 1, 1], 1e-300)

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from teleprim.numerics.gmm import TWO_PI
+from teleprim.numerics.constants import TWO_PI
 
 
 def _shift(col: np.ndarray, bins: float, circular: bool) -> np.ndarray:
