@@ -39,17 +39,14 @@ def samples(gmm: GMM, n: int, rng: np.random.Generator) -> np.ndarray:
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000), K=st.integers(1, 30), d=st.integers(2, 7),
        circular=st.booleans())
-def test_pruned_estep_matches_its_numpy_twin_and_the_unpruned_one(seed, K, d, circular):
+def test_pruned_estep_matches_the_unpruned_one(seed, K, d, circular):
     rng = np.random.default_rng(seed)
     gmm = random_gmm(rng, K, d, circular)
     X = samples(gmm, 200, rng)
     prune = (d - 1, gmm.covariances[:, d - 1, d - 1])
     args = (X, gmm.priors, gmm.means, gmm._prec_chol, gmm.circular_mask)
-    r_c, ll_c = estep(*args, prune=prune, compiled=True)
-    r_n, ll_n = estep(*args, prune=prune, compiled=False)
+    r_c, ll_c = estep(*args, prune=prune)
     r_u, ll_u = estep(*args)
-    np.testing.assert_allclose(ll_c, ll_n, rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(r_c, r_n, atol=1e-12)
     # Pruning drops shares below e^-30 only.
     np.testing.assert_allclose(ll_c, ll_u, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(r_c, r_u, atol=1e-10)
@@ -66,8 +63,7 @@ def test_pruned_estep_with_an_empty_component():
     prune = (3, gmm.covariances[:, 3, 3])
     r, ll = estep(X, priors, gmm.means, gmm._prec_chol, gmm.circular_mask, prune=prune)
     assert np.all(r[:, 2] == 0) and np.all(np.isfinite(ll))
-    r_n, ll_n = estep(X, priors, gmm.means, gmm._prec_chol, gmm.circular_mask, prune=prune,
-                      compiled=False)
+    r_n, ll_n = estep(X, priors, gmm.means, gmm._prec_chol, gmm.circular_mask)
     np.testing.assert_allclose(ll, ll_n, rtol=1e-12)
     np.testing.assert_allclose(r, r_n, atol=1e-12)
 
@@ -75,18 +71,16 @@ def test_pruned_estep_with_an_empty_component():
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000), K=st.integers(1, 20), d=st.integers(2, 7),
        circular=st.booleans())
-def test_sparse_mstep_matches_its_numpy_twin(seed, K, d, circular):
+def test_sparse_mstep_matches_the_dense_one(seed, K, d, circular):
     rng = np.random.default_rng(seed)
     gmm = random_gmm(rng, K, d, circular)
     X = samples(gmm, 300, rng)
     resp, _ = gmm.estep(X, d - 1)
     reg = np.full(d, 1e-6)
-    a = mstep(X, resp, reg, gmm.circular_mask, sparse=True, compiled=True)
-    b = mstep(X, resp, reg, gmm.circular_mask, sparse=True, compiled=False)
+    a = mstep(X, resp, reg, gmm.circular_mask, sparse=True)
     dense = mstep(X, resp, reg, gmm.circular_mask)
-    for x, y, z in zip(a, b, dense):
-        scale = max(1.0, float(np.abs(y).max()))
-        np.testing.assert_allclose(x, y, atol=1e-11 * scale)
+    for x, z in zip(a, dense):
+        scale = max(1.0, float(np.abs(z).max()))
         np.testing.assert_allclose(x, z, atol=1e-11 * scale)
 
 

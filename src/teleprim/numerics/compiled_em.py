@@ -5,12 +5,11 @@ sparse M-step and the monotone dynamic programme. In numpy the pruned E-step nee
 ``argpartition`` over every (sample, component) pair and a gather per component, which cost
 more than the arithmetic they save; in a loop the bound, the candidates and the exact
 densities of the few surviving components are computed sample by sample, without the
-intermediate arrays. Each kernel has a numpy twin that stays the reference and that the
-tests compare it with:
+intermediate arrays. Each kernel is the one implementation of its computation; the tests
+compare it with an independent numpy reference (``tests/test_compiled_em.py``):
 
-- :func:`estep_pruned`: :func:`teleprim.numerics.gmm.log_gaussian_pruned` followed by the
-  normalisation of :func:`teleprim.numerics.gmm.estep`;
-- :func:`mstep_moments`: the sparse branch of :func:`teleprim.numerics.gmm.mstep`;
+- :func:`estep_pruned`: :func:`teleprim.numerics.gmm.estep` without pruning (every pair);
+- :func:`mstep_moments`: the dense sums of :func:`teleprim.numerics.gmm.mstep`;
 - :func:`monotone_path`: :func:`teleprim.learning.async_em.monotone_path_numpy`.
 
 Compiled on first use and cached on disk (``cache=True``): next to this file when its folder
@@ -59,9 +58,11 @@ def _exact(x, mean, prec, circ, diff, log_peak):  # pragma: no cover
 def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  # pragma: no cover
     """Responsibilities and log-likelihoods, skipping pairs that provably do not matter.
 
-    The pruning rule is :func:`teleprim.numerics.gmm.log_gaussian_pruned`'s: a component whose
-    bound along ``dim`` lies ``margin`` below the best exact density among the sample's three
-    highest-bound components is skipped (its responsibility is exactly 0).
+    A Gaussian's density is at most its peak times the marginal factor of any single
+    dimension: ``log N_k(x) <= log N_k^max - (x_j - mu_kj)^2 / (2 Sigma_k,jj)``. A component
+    whose bound along ``dim`` lies ``margin`` below the best exact density among the sample's
+    three highest-bound components is skipped (its responsibility is exactly 0). When
+    ``dim`` localises the components (the phase of a movement does), most pairs are skipped.
 
     Parameters
     ----------

@@ -138,81 +138,6 @@ def log_gaussian(
     return -0.5 * (n_dims * LOG_2PI + maha) + log_det[None, :]
 
 
-def log_gaussian_pruned(
-    X: np.ndarray,
-    log_priors: np.ndarray,
-    means: np.ndarray,
-    prec_chol: np.ndarray,
-    var_dim: np.ndarray,
-    dim: int,
-    circular_mask: np.ndarray | None = None,
-    margin: float = PRUNE_MARGIN,
-) -> np.ndarray:
-    """Weighted log densities, skipping pairs that provably do not matter.
-
-    A Gaussian's density is at most its peak times the marginal factor of any single
-    dimension: ``log N_k(x) <= log N_k^max - (x_j - mu_kj)^2 / (2 Sigma_k,jj)``. Pairs whose
-    bound lies ``margin`` below the best exact density among the sample's three highest-bound
-    candidates are set to ``-inf``. When ``dim`` localises the components (the phase of a movement does),
-    most pairs are skipped and the rest are evaluated component by component.
-
-    Parameters
-    ----------
-    X : array, shape (n_samples, n_dims)
-    log_priors : array, shape (n_components,)
-    means : array, shape (n_components, n_dims)
-    prec_chol : array, shape (n_components, n_dims, n_dims)
-    var_dim : array, shape (n_components,)
-        Each component's variance along ``dim``.
-    dim : int
-    circular_mask : array of bool, shape (n_dims,), optional
-
-    Returns
-    -------
-    weighted : array, shape (n_samples, n_components)
-        ``log pi_k + log N_k(x)``, exact where finite.
-    """
-    n, d = X.shape
-    K = means.shape[0]
-    if circular_mask is None:
-        circular_mask = np.zeros(d, dtype=bool)
-    log_peak = (log_priors - 0.5 * d * LOG_2PI
-                + np.log(np.diagonal(prec_chol, axis1=1, axis2=2)).sum(axis=1))
-    dj = X[:, dim, None] - means[None, :, dim]
-    if circular_mask[dim]:
-        dj = wrap_angle(dj)
-    bound = log_peak[None, :] - 0.5 * dj * dj / var_dim[None, :]
-    # The exact density of a few candidates with the highest bounds sets the threshold; the
-    # better the threshold, the fewer pairs survive (3 cut them by ~2.3x on the synthetic task).
-    n_cand = min(3, K)
-    cands = np.argpartition(-bound, n_cand - 1, axis=1)[:, :n_cand] if n_cand < K else \
-        np.broadcast_to(np.arange(K), (n, K))
-    exact_best = np.full(n, -np.inf)
-    for c in range(n_cand):
-        best = cands[:, c]
-        diff = X - means[best]
-        for j in np.flatnonzero(circular_mask):
-            diff[:, j] = wrap_angle(diff[:, j])
-        y = np.einsum("ni,nij->nj", diff, prec_chol[best])
-        exact_best = np.maximum(exact_best, log_peak[best] - 0.5 * np.einsum("nj,nj->n", y, y))
-    keep = bound >= (exact_best - margin)[:, None]
-    out = np.full((K, n), -np.inf)
-    # Pairs grouped by component: one gather for all, then one small product per component.
-    ks, rows = np.nonzero(keep.T)
-    diff = X[rows] - means[ks]
-    for j in np.flatnonzero(circular_mask):
-        diff[:, j] = wrap_angle(diff[:, j])
-    maha = np.empty(rows.size)
-    bounds = np.searchsorted(ks, np.arange(K + 1))
-    for k in range(K):
-        a, b = bounds[k], bounds[k + 1]
-        if b > a:
-            yk = diff[a:b] @ prec_chol[k]
-            maha[a:b] = np.einsum("nj,nj->n", yk, yk)
-    out[ks, rows] = log_peak[ks] - 0.5 * maha
-    return out.T
-
-
 def regularize(covariances: np.ndarray, reg: float | np.ndarray) -> np.ndarray:
     """Add ``reg`` (scalar or per-dimension vector) to every covariance's diagonal."""
     covariances = covariances.copy()
@@ -229,18 +154,16 @@ def estep(
     prec_chol: np.ndarray,
     circular_mask: np.ndarray | None = None,
     prune: tuple[int, np.ndarray] | None = None,
-    compiled: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Responsibilities and per-sample log-likelihoods, in log space.
 
     Parameters
     ----------
     prune : (dim, var_dim), optional
-        Skip negligible pairs by the bound along ``dim`` (see :func:`log_gaussian_pruned`);
-        ``var_dim`` holds each component's variance along it.
-    compiled : bool
-        With ``prune``, use the compiled kernel
-        (:func:`teleprim.numerics.compiled_em.estep_pruned`); False runs its numpy twin.
+        Skip negligible pairs by the bound along ``dim``, ``var_dim`` holding each
+        component's variance along it, in the compiled kernel
+        (:func:`teleprim.numerics.compiled_em.estep_pruned`). Without it every pair is
+        evaluated here in numpy: the reference the kernel is tested against.
 
     Returns
     -------
@@ -249,15 +172,12 @@ def estep(
     """
     with np.errstate(divide="ignore"):
         log_w = np.log(priors)
-    if prune is not None and compiled:
+    if prune is not None:
         circ = np.zeros(X.shape[1], dtype=bool) if circular_mask is None else circular_mask
         return estep_pruned(np.ascontiguousarray(X, dtype=float), log_w, np.ascontiguousarray(means),
                             np.ascontiguousarray(prec_chol), np.asarray(prune[1], dtype=float),
                             int(prune[0]), np.asarray(circ, dtype=bool), PRUNE_MARGIN)
-    if prune is not None:
-        weighted = log_gaussian_pruned(X, log_w, means, prec_chol, prune[1], prune[0], circular_mask)
-    else:
-        weighted = log_gaussian(X, means, prec_chol, circular_mask) + log_w[None, :]
+    weighted = log_gaussian(X, means, prec_chol, circular_mask) + log_w[None, :]
     top = weighted.max(axis=1)
     top = np.where(np.isfinite(top), top, 0.0)
     shifted = np.exp(weighted - top[:, None])
@@ -294,7 +214,6 @@ def mstep(
     sample_weight: np.ndarray | None = None,
     extra_cov: np.ndarray | None = None,
     sparse: bool = False,
-    compiled: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Maximisation step of EM for a full-covariance GMM.
 
@@ -314,9 +233,8 @@ def mstep(
     sparse : bool
         Accumulate over samples with non-zero responsibility only (fast when most are zero,
         as after a pruned E-step), in the compiled kernel
-        (:func:`teleprim.numerics.compiled_em.mstep_moments`).
-    compiled : bool
-        With ``sparse``, False runs the kernel's numpy twin.
+        (:func:`teleprim.numerics.compiled_em.mstep_moments`). Without it the dense numpy
+        sums here: the reference the kernel is tested against.
 
     Returns
     -------
@@ -328,7 +246,7 @@ def mstep(
     if circular_mask is None:
         circular_mask = np.zeros(n_dims, dtype=bool)
     w = resp if sample_weight is None else resp * sample_weight[:, None]
-    if sparse and compiled:
+    if sparse:
         nk, means, covariances = mstep_moments(np.ascontiguousarray(X, dtype=float),
                                                np.ascontiguousarray(w, dtype=float),
                                                np.asarray(circular_mask, dtype=bool))
@@ -340,24 +258,8 @@ def mstep(
     means = (w.T @ X) / nk[:, None]
     for j in np.flatnonzero(circular_mask):
         means[:, j] = circular_mean(X[:, j], w)
-    if sparse:
-        # Responsibilities that are exactly zero (pruned) contribute nothing: sum over the rest.
-        K = means.shape[0]
-        covariances = np.zeros((K, n_dims, n_dims))
-        wT = w.T
-        ks, rows = np.nonzero(wT > 0)
-        diff = X[rows] - means[ks]
-        for j in np.flatnonzero(circular_mask):
-            diff[:, j] = wrap_angle(diff[:, j])
-        wd = diff * wT[ks, rows][:, None]
-        bounds = np.searchsorted(ks, np.arange(K + 1))
-        for k in range(K):
-            a, b = bounds[k], bounds[k + 1]
-            if b > a:
-                covariances[k] = wd[a:b].T @ diff[a:b]
-    else:
-        diff = deviations(X, means, circular_mask)
-        covariances = np.matmul(np.swapaxes(diff * w.T[:, :, None], 1, 2), diff)
+    diff = deviations(X, means, circular_mask)
+    covariances = np.matmul(np.swapaxes(diff * w.T[:, :, None], 1, 2), diff)
     if extra_cov is not None:
         covariances += extra_cov
     covariances /= nk[:, None, None]
