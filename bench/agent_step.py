@@ -11,7 +11,8 @@ Delta = 1e-3) and N2 = 1300. Printed, all measured in this run:
   Table 1's window (the default) and for the (progress, pace) filter (``estimator="filter"``);
 - the same window's best sample found by a naive vectorised evaluation (every sample times
   every component, numpy + scipy ``logsumexp``), and the ratio;
-- the compiled kernels against their numpy twins (the reference implementations);
+- the forcing-term kernel against the batched numpy reference it is tested against, one point
+  per call;
 - start-clock inference over N2 = 1300 phases (target 5 ms);
 - a 20 s agent-synchronized MuJoCo trial as a multiple of real time, in CPU time of this
   process, and against the bare ``mujoco.mj_step`` loop replaying its commands (target 50x).
@@ -26,7 +27,7 @@ import numpy as np
 
 from teleprim import learn
 from teleprim.data.synth import synthesize
-from teleprim.learning.reproduce import ForcingField
+from teleprim.learning.reproduce import ForcingField, forcing
 from teleprim.sharing.agents import AgentSynchronized
 from teleprim.sharing.clock import ClockEstimator
 from teleprim.sim.operators import ReplayOperator
@@ -76,41 +77,35 @@ def main() -> None:
 
     # --- the window: pruned coarse-to-fine kernel against a naive evaluation ----------
     clock = ClockEstimator(model, [1])
-    naive_clock = ClockEstimator(model, [1], compiled=False)
     units = np.arange(-clock.lookback, clock.window + 1, dtype=float)
     offsets = clock.step * units
     prior = -0.5 * (units * clock.step / clock.sigma_s) ** 2
     sample = positions[:: max(1, len(positions) // 200)]
-    tk, tn, tnaive, same = [], [], [], 0
+    tk, tnaive, same = [], [], 0
     for xp, s in sample:
         t0 = time.perf_counter()
         a = clock.operator.best_in_window(xp, s, clock.step, clock.lookback, clock.window, True, clock.sigma_s)
         tk.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        naive_clock.operator.best_in_window(xp, s, clock.step, clock.lookback, clock.window, True,
-                                            clock.sigma_s, compiled=False)
-        tn.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         ll = clock.operator.log_likelihood(xp, np.mod(s + offsets, 2 * np.pi)) + prior
         b = int(np.argmax(ll)) - clock.lookback
         tnaive.append(time.perf_counter() - t0)
         same += a[0] == b
     k50, k99 = percentiles(tk)
-    n50, _ = percentiles(tn)
     v50, v99 = percentiles(tnaive)
     M = units.size
     print(f"window of {M} samples x K={model.gmm.n_components} components, at {len(sample)} positions of the run:")
     print(f"  compiled coarse-to-fine  p50 {k50:7.1f} us   p99 {k99:7.1f} us")
-    print(f"  numpy coarse-to-fine     p50 {n50:7.1f} us   (reference twin; ratio {n50 / k50:5.1f}x)")
     print(f"  naive vectorised         p50 {v50:7.1f} us   p99 {v99:7.1f} us   ratio naive/compiled {v50 / k50:6.1f}x")
     print(f"  same best sample as naive: {same}/{len(sample)}")
 
-    # --- forcing terms: compiled against numpy ----------------------------------------
-    fc, fn = ForcingField(model), ForcingField(model, compiled=False)
+    # --- forcing terms: the kernel against the batched numpy reference, a point per call --
+    fc = ForcingField(model)
     xs = model.goal + np.random.default_rng(0).normal(0.0, 10.0, (500, 3))
     ss = np.linspace(0.0, 2 * np.pi, 500)
     fc(xs[0], ss[0])
-    for name, f in (("compiled", fc), ("numpy", fn)):
+    batched = (lambda xv, sv: forcing(model, xv[None, :], np.array([sv])))
+    for name, f in (("compiled", fc), ("numpy", batched)):
         t0 = time.perf_counter()
         for xv, sv in zip(xs, ss):
             f(xv, sv)

@@ -33,19 +33,40 @@ def discrete(reaching_demos_factory):
     return teleprim.learn(reaching_demos_factory(3), kind="discrete")
 
 
-@pytest.mark.parametrize("which", ["rhythmic", "discrete"])
+@pytest.fixture(scope="module")
+def phase_only(reaching_demos_factory):
+    """A model whose forcing terms depend on the phase alone (the DMP + DTW baseline)."""
+    return teleprim.learn(reaching_demos_factory(3), kind="discrete", method="dtw-dmp")
+
+
+@pytest.mark.parametrize("which", ["rhythmic", "discrete", "phase_only"])
 @pytest.mark.parametrize("feedback", [True, False])
 def test_compiled_forcing_field_matches_batched_forcing(which, feedback, request):
     model = request.getfixturevalue(which)
     rng = np.random.default_rng(0)
-    fast, ref = ForcingField(model, feedback), ForcingField(model, feedback, compiled=False)
+    fast = ForcingField(model, feedback)
     span = np.abs(model.amplitude) + 1.0
     for _ in range(50):
         x = model.goal + rng.normal(0.0, 1.0, model.n_dofs) * span
         s = float(model.phase.from_progress(rng.uniform(0, 1)))
         F0 = forcing(model, x[None, :], np.array([s]), feedback)[0]
         np.testing.assert_allclose(fast(x, s), F0, rtol=1e-10, atol=1e-9 * (1 + np.abs(F0).max()))
-        np.testing.assert_allclose(ref(x, s), F0, rtol=1e-10, atol=1e-9 * (1 + np.abs(F0).max()))
+
+
+@pytest.mark.parametrize("which", ["rhythmic", "discrete"])
+def test_gmr_point_kernel_is_the_batched_regression(which, request):
+    """StackedRegressor.predict_point (the kernel) == predict (numpy, every component) for the
+    envelope x_d | s and the forcing regression F_d | x_d, s, a circular phase included."""
+    model = request.getfixturevalue(which)
+    rng = np.random.default_rng(5)
+    for reg in (model.envelope_regressor, model.forcing_regressor):
+        P, D, n_in = 7, model.n_dofs, reg.mean_in.shape[-1]
+        xin = model.goal[None, :, None] + rng.normal(0.0, 20.0, (P, D, n_in))
+        xin[..., -1] = model.phase.from_progress(rng.uniform(-0.2, 1.2, (P, D)))  # outside one cycle too
+        mean, var = reg.predict_point(xin)
+        ref_mean, ref_var = reg.predict(np.ascontiguousarray(np.swapaxes(xin, 0, 1)), return_var=True)
+        np.testing.assert_allclose(mean, ref_mean[..., 0].T, rtol=1e-10, atol=1e-9 * (1 + np.abs(ref_mean).max()))
+        np.testing.assert_allclose(var, ref_var[..., 0].T, rtol=1e-8, atol=1e-9 * (1 + np.abs(ref_var).max()))
 
 
 @SLOW
@@ -55,7 +76,7 @@ def test_compiled_forcing_field_matches_batched_forcing(which, feedback, request
        velocity=st.booleans(), noise=st.sampled_from([0.0, 3.0]))
 def test_window_best_sample_equals_naive_argmax(rhythmic, seed, dofs, step, lookback, ahead, forward, prior_sd,
                                                 spread, velocity, noise):
-    """Pruned coarse-to-fine search (compiled and numpy) == argmax over every sample and component,
+    """Pruned coarse-to-fine search (the kernel) == argmax over every sample and component,
     with and without the operator's velocity and position noise as evidence."""
     rng = np.random.default_rng(seed)
     pl = PhaseLikelihood(rhythmic, dofs, position_noise=noise)
@@ -67,12 +88,11 @@ def test_window_best_sample_equals_naive_argmax(rhythmic, seed, dofs, step, look
     if np.ptp(offsets) >= np.pi:
         return  # the estimator refuses windows of half a cycle or more
     naive = pl.log_likelihood(x, np.mod(s0 + offsets, 2 * np.pi), extra) - 0.5 * (units * step / prior_sd) ** 2
-    for compiled in (True, False):
-        n, f_best, f_zero = pl.best_in_window(x, s0, step, lookback, ahead, forward, prior_sd, compiled=compiled,
-                                              log_extra=extra)
-        assert n == int(np.argmax(naive)) - lookback
-        assert f_best == pytest.approx(naive.max(), abs=1e-8)
-        assert f_zero <= f_best + 1e-12
+    n, f_best, f_zero = pl.best_in_window(x, s0, step, lookback, ahead, forward, prior_sd, log_extra=extra)
+    assert n == int(np.argmax(naive)) - lookback
+    assert f_best == pytest.approx(naive.max(), abs=1e-8)
+    assert f_zero <= f_best + 1e-12
+    assert f_zero <= naive[lookback] + 1e-8  # pruning only drops terms
 
 
 def test_compiled_start_likelihood_is_exact_near_its_maximum(rhythmic):
@@ -81,34 +101,63 @@ def test_compiled_start_likelihood_is_exact_near_its_maximum(rhythmic):
     rng = np.random.default_rng(3)
     for _ in range(40):
         x = rhythmic.goal + rng.normal(0.0, 30.0, 3)
-        a, b = pl.log_likelihood_compiled(x, s), pl.log_likelihood(x, s)
+        a, b = pl.log_likelihood_pruned(x, s), pl.log_likelihood(x, s)
         near = b > b.max() - 10
         np.testing.assert_allclose(a[near], b[near], atol=1e-9)
         assert np.all(a <= b + 1e-9)  # pruning only drops terms
         assert np.argmax(a) == np.argmax(b)
 
 
+def _reference_motion(agent, position, dt):
+    """The agent's motion step in numpy from its current state: the operator's axes follow the
+    slave, batched forcing terms at the clock, Eq. 1 by ``expm``, the clipped command."""
+    from scipy.linalg import expm
+
+    model, frame = agent.model, agent.frame
+    x, v = agent.x.copy(), agent.v.copy()
+    if not agent.autonomous:
+        f = agent._follow
+        v[f] = (position[f] - agent._last[f]) / (dt * agent.tau)
+        x[f] = position[f]
+    driven = agent._all if agent.autonomous else agent.agent_mask
+    F = forcing(model, (model.goal + (x - frame.goal) / frame.scale)[None, :], np.array([agent.s]),
+                agent.feedback)[0]
+    ab = model.alpha_x * model.beta_x
+    A = np.array([[0.0, agent.tau], [-agent.tau * ab, -agent.tau * model.alpha_x]])
+    phi = expm(A * dt)
+    x_eq = frame.goal + frame.amplitude * F / ab
+    x_new = x_eq + phi[0, 0] * (x - x_eq) + phi[0, 1] * v
+    v_new = phi[1, 0] * (x - x_eq) + phi[1, 1] * v
+    x[driven], v[driven] = x_new[driven], v_new[driven]
+    cmd = np.where(driven, agent.tau * v + agent.tracking_gain * (x - position), 0.0)
+    return x, v, np.clip(cmd, -agent.velocity_limit, agent.velocity_limit)
+
+
 @pytest.mark.parametrize("kind", ["agent-sync", "human-sync"])
 def test_compiled_agent_step_matches_the_numpy_reference(rhythmic, synth1, kind):
-    """The fused numba motion step and the numpy one give the same commands and clock."""
+    """Every step of a run (shared, then autonomous): the fused numba step gives the state and
+    the command of the numpy reference from the same state."""
     op = synth1.demos[4]
     cls = AgentSynchronized if kind == "agent-sync" else HumanSynchronized
-    agents = [cls(rhythmic, ["y"], velocity_limit=200.0, tracking_threshold=3.0, compiled=c) for c in (True, False)]
-    xs = [op.X[0].copy(), op.X[0].copy()]
-    for a, x in zip(agents, xs):
-        a.reset(x)
+    agent = cls(rhythmic, ["y"], velocity_limit=200.0, tracking_threshold=3.0, coupling=False)
+    x = op.X[0].copy()
+    agent.reset(x)
     t0 = op.t - op.t[0]
+    moved = 0.0
     for i in range(3000):
         y = np.interp((i + 1) * 1e-3, t0, op.X[:, 1])
-        vs = [a.step(x, 1e-3) for a, x in zip(agents, xs)]
-        np.testing.assert_allclose(vs[0], vs[1], rtol=1e-9, atol=1e-9)
-        assert agents[0].s == pytest.approx(agents[1].s, abs=1e-9)
-        for x, v in zip(xs, vs):
-            x += v * 1e-3
-            x[1] = y
+        x_ref, v_ref, cmd_ref = _reference_motion(agent, x, 1e-3)
+        s_before = agent.s
+        v = agent.step(x, 1e-3)
+        np.testing.assert_allclose(v, cmd_ref, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(agent.x, x_ref, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(agent.v, v_ref, rtol=1e-9, atol=1e-9)
+        moved = max(moved, abs(agent.s - s_before))
+        x += v * 1e-3
+        x[1] = y
         if i == 1500:
-            for a in agents:
-                a.set_autonomous(True)
+            agent.set_autonomous(True)
+    assert moved > 0
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -117,8 +166,7 @@ def test_compiled_agent_step_matches_the_numpy_reference(rhythmic, synth1, kind)
 def test_agent_step_kernel_is_the_masked_update_and_agent_motion_bit_for_bit(rhythmic, seed, autonomous, dt, scale):
     """agent_step == the numpy operator-axis update, a copy into last, then agent_motion (what
     _Agent.step did before the fusion), to the bit, on the state, last, command and error."""
-    from teleprim.learning.reproduce import BAND
-    from teleprim.numerics.compiled import agent_motion, agent_step
+    from teleprim.numerics.compiled import StepTables, agent_motion, agent_step
 
     rng = np.random.default_rng(seed)
     agent = AgentSynchronized(rhythmic, ["y"], velocity_limit=rng.uniform(10.0, 500.0),
@@ -131,8 +179,8 @@ def test_agent_step_kernel_is_the_masked_update_and_agent_motion_bit_for_bit(rhy
     limit = np.ascontiguousarray(agent.velocity_limit)
     driven = agent._all if autonomous else agent.agent_mask
     follow = agent._none if autonomous else agent._follow
-    tail = (frame.goal, frame.scale, frame.amplitude, rhythmic.goal, f._env_args, f._frc_args, BAND, f._sign,
-            f._slope_lo, f._slope_hi, f.feedback, integ.phi_flat, integ._k, agent.tau, agent.tracking_gain, limit)
+    assert np.array_equal(agent._frame_tables.goal, frame.goal)
+    tail = (agent._frame_tables, f.tables, StepTables(integ.phi_flat, integ._k, agent.tau, agent.tracking_gain, limit))
     # Reference: the former sequence.
     x, v = agent.x.copy(), agent.v.copy()
     if not autonomous:
@@ -150,23 +198,37 @@ def test_agent_step_kernel_is_the_masked_update_and_agent_motion_bit_for_bit(rhy
     assert np.all(np.abs(cmd2) <= limit) and np.all(np.isfinite(cmd2))
 
 
+def _reference_lags(agent, position):
+    """HumanSynchronized.operator_lags in numpy, the envelope by the batched regression."""
+    model, frame = agent.model, agent.frame
+    s = float(np.mod(agent.s, 2 * np.pi))
+    ds = 0.01 * abs(float(model.phase.rate(s)))
+    S = np.broadcast_to(np.array([s, s + ds]).reshape(1, 2, 1), (model.n_dofs, 2, 1))
+    mean, var = model.envelope_regressor.predict(np.ascontiguousarray(S), return_var=True)
+    mean, var = mean[..., 0].T, var[..., 0].T  # (2, D)
+    centre = frame.goal + (mean[0] - model.goal) * frame.scale
+    moving = (mean[1] - mean[0]) * frame.scale  # where the primitive goes in the next 10 ms
+    sd = np.sqrt(var[0]) * np.abs(frame.scale)
+    off = position - centre
+    margin = agent.wait_for_operator * sd + 0.5 * agent._spread * np.abs(frame.scale)
+    behind = (off * moving < 0) & (np.abs(off) > margin)
+    return bool(np.any(behind[agent._follow]))
+
+
 def test_compiled_operator_lags_is_the_numpy_method(rhythmic):
-    """HumanSynchronized.operator_lags: the compiled kernel and the numpy method agree on
+    """HumanSynchronized.operator_lags: the compiled kernel and the numpy reference agree on
     positions around the band over the whole cycle, and both answers occur."""
-    agents = [HumanSynchronized(rhythmic, ["x", "y"], velocity_limit=200.0, compiled=c) for c in (True, False)]
-    for a in agents:
-        a.reset(rhythmic.start)
+    agent = HumanSynchronized(rhythmic, ["x", "y"], velocity_limit=200.0)
+    agent.reset(rhythmic.start)
     rng = np.random.default_rng(7)
     seen = set()
     for s in np.linspace(0.0, 2 * np.pi, 60, endpoint=False):
         for _ in range(20):
             position = rhythmic.start + rng.normal(0.0, 30.0, 3)
-            answers = []
-            for a in agents:
-                a.s = float(s)
-                answers.append(a.operator_lags(position))
-            assert answers[0] == answers[1], (s, position)
-            seen.add(answers[0])
+            agent.s = float(s)
+            answer = agent.operator_lags(position)
+            assert answer == _reference_lags(agent, position), (s, position)
+            seen.add(answer)
     assert seen == {True, False}
 
 
@@ -176,9 +238,12 @@ def test_compiled_outside_test_is_the_numpy_one(rhythmic, seed, scale, outside):
     """ClockEstimator.is_outside: all_far_at on the full position == the numpy test on its
     operator DOFs; a DOF index past the position is refused as the gathered copy refuses it."""
     rng = np.random.default_rng(seed)
-    clocks = [ClockEstimator(rhythmic, [0, 1], outside=outside, compiled=c) for c in (True, False)]
+    clock = ClockEstimator(rhythmic, [0, 1], outside=outside)
     position = rhythmic.start + rng.normal(0.0, scale, 3)
-    assert clocks[0].is_outside(position) == clocks[1].is_outside(position)
-    for c in clocks:
-        with pytest.raises(IndexError):
-            c.is_outside(position[:1])
+    op = clock.operator
+    dx = position[op.dofs][:, None] - op.mu_x
+    assert clock.is_outside(position) == bool(np.all((dx * dx / op.var_x).min(axis=1) > outside ** 2))
+    with pytest.raises(IndexError):
+        clock.is_outside(position[:1])
+    with pytest.raises(IndexError):
+        position[:1][op.dofs]  # what the gathered copy does

@@ -8,14 +8,16 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from teleprim import Demo, learn
 from teleprim.dmp.phase import DiscretePhase, RhythmicPhase, make_phase
 from teleprim.dmp.transform import (
     ALPHA_X,
     BETA_X,
+    DmpIntegrator,
     acceleration,
-    dmp_step,
     forcing_terms,
     smooth_derivatives,
 )
@@ -105,13 +107,20 @@ def analytic(t, T=T_ANALYTIC):
     return x, xd, xdd
 
 
+def euler_step(x, v, F, goal, amp, dt, tau=1.0):
+    """Reference: one semi-implicit Euler step of Eq. 1 (velocity first, then position with the
+    new velocity); stable for ``dt * tau * sqrt(alpha_x beta_x) < 2 sqrt(2) - 2``."""
+    v = v + dt * acceleration(x, v, F, goal, amp, tau)
+    return x + dt * tau * v, v
+
+
 def integrate(t_f, F, x0, v0, goal, amp, dt, tau, t_end):
     n = round(t_end / dt)
     x, v = x0.copy(), v0.copy()
     out = [x.copy()]
     Fi = np.column_stack([np.interp(np.arange(n) * dt, t_f, F[:, d]) for d in range(F.shape[1])])
     for i in range(n):
-        x, v = dmp_step(x, v, Fi[i], goal, amp, dt, tau)
+        x, v = euler_step(x, v, Fi[i], goal, amp, dt, tau)
         out.append(x.copy())
     return np.arange(n + 1) * dt, np.asarray(out)
 
@@ -174,8 +183,8 @@ def test_integration_with_wrong_forcing_does_not_reproduce():
     assert errs[1] > 10 * errs[0]
 
 
-def test_dmp_step_is_stable_within_the_documented_bound():
-    # dmp_step's docstring: stable for dt * tau * sqrt(alpha_x beta_x) < 2 sqrt(2) - 2. Without
+def test_euler_reference_is_stable_within_its_bound():
+    # euler_step's docstring: stable for dt * tau * sqrt(alpha_x beta_x) < 2 sqrt(2) - 2. Without
     # forcing, the critically damped system must then settle at the goal from any start.
     k = ALPHA_X * BETA_X
     for tau in (1.0, 2.0):
@@ -183,20 +192,18 @@ def test_dmp_step_is_stable_within_the_documented_bound():
             dt = w / (tau * np.sqrt(k))
             x, v = np.array([1.0]), np.array([0.0])
             for _ in range(3000):
-                x, v = dmp_step(x, v, np.zeros(1), np.zeros(1), np.ones(1), dt, tau)
+                x, v = euler_step(x, v, np.zeros(1), np.zeros(1), np.ones(1), dt, tau)
             assert abs(x[0]) < 1e-6, f"diverges for dt*tau*sqrt(alpha*beta) = {w} at tau = {tau}"
     # ... and beyond the bound it does diverge, so the bound is the real one.
     dt = 0.9 / np.sqrt(k)
     x, v = np.array([1.0]), np.array([0.0])
     with np.errstate(over="ignore", invalid="ignore"):
         for _ in range(3000):
-            x, v = dmp_step(x, v, np.zeros(1), np.zeros(1), np.ones(1), dt, 1.0)
+            x, v = euler_step(x, v, np.zeros(1), np.zeros(1), np.ones(1), dt, 1.0)
     assert not abs(x[0]) < 1e-6
 
 
 def test_exact_integrator_matches_fine_euler_and_is_stable_at_any_step():
-    from teleprim.dmp.transform import DmpIntegrator
-
     F, g, a = np.array([0.7, -0.2]), np.array([1.0, 2.0]), np.array([2.0, 1.0])
     x0, v0 = np.array([0.0, 3.0]), np.array([0.5, -1.0])
     for tau in (1.0, 2.0):
@@ -204,12 +211,38 @@ def test_exact_integrator_matches_fine_euler_and_is_stable_at_any_step():
         x, v = integ.step(x0, v0, F, g, a)
         xe, ve = x0.copy(), v0.copy()
         for _ in range(10000):
-            xe, ve = dmp_step(xe, ve, F, g, a, 1e-6, tau)
+            xe, ve = euler_step(xe, ve, F, g, a, 1e-6, tau)
         assert np.allclose(x, xe, atol=1e-4) and np.allclose(v, ve, atol=1e-2)
         # Huge steps: no divergence, and the state lands at the equilibrium g + a F / (alpha beta).
         big = DmpIntegrator(ALPHA_X, BETA_X, tau, 5.0)
         xb, vb = big.step(x0, v0, F, g, a)
         assert np.allclose(xb, g + a * F / (ALPHA_X * BETA_X), atol=1e-9) and np.allclose(vb, 0, atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), D=st.integers(1, 6), tau=st.sampled_from([0.3, 1.0, 4.0]),
+       dt=st.sampled_from([1e-3, 1e-2, 0.3]))
+def test_dmp_step_kernel_is_the_matrix_exponential_of_eq1(seed, D, tau, dt):
+    """The integrator's compiled step (:func:`teleprim.numerics.compiled.dmp_step`) equals
+    ``expm`` of Eq. 1 written as one affine system per DOF, ``[x, v, 1]`` (F held), and
+    broadcasting inputs give the same values as full arrays."""
+    from scipy.linalg import expm
+
+    rng = np.random.default_rng(seed)
+    x, v, F = rng.normal(0, 3, D), rng.normal(0, 10, D), rng.normal(0, 50, D)
+    g, a = rng.normal(0, 3, D), rng.uniform(0.2, 3.0, D) * rng.choice([-1.0, 1.0], D)
+    xn, vn = DmpIntegrator(ALPHA_X, BETA_X, tau, dt).step(x, v, F, g, a)
+    for d in range(D):
+        A = np.array([[0.0, tau, 0.0],
+                      [-tau * ALPHA_X * BETA_X, -tau * ALPHA_X, tau * (ALPHA_X * BETA_X * g[d] + a[d] * F[d])],
+                      [0.0, 0.0, 0.0]])
+        want = expm(A * dt) @ np.array([x[d], v[d], 1.0])
+        scale = 1.0 + np.abs(want).max() + abs(g[d]) + abs(a[d] * F[d]) / (ALPHA_X * BETA_X)
+        assert xn[d] == pytest.approx(want[0], abs=1e-9 * scale)
+        assert vn[d] == pytest.approx(want[1], abs=1e-7 * scale * ALPHA_X)
+    xb, vb = DmpIntegrator(ALPHA_X, BETA_X, tau, dt).step(x, v, 0.0, g, 1.0)
+    xf, vf = DmpIntegrator(ALPHA_X, BETA_X, tau, dt).step(x, v, np.zeros(D), g, np.ones(D))
+    assert np.array_equal(xb, xf) and np.array_equal(vb, vf)
 
 
 # --- 3. smoothed derivatives -------------------------------------------------------------

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 import teleprim
 from teleprim.data.synth import synthesize
-from teleprim.numerics.compiled import phase_filter_step
+from teleprim.numerics.compiled import FilterTables, phase_filter_step
 from teleprim.sharing.clock import ClockEstimator
 from teleprim.sharing.phase_filter import (
     PhaseFilter,
@@ -51,9 +51,9 @@ def test_compiled_filter_step_matches_the_numpy_reference(seed, circular, veloci
     ev = filter_log_evidence(x, v if velocity else None, mean, var, slope, paces, 15.0, pn2, vf2, 0.16, 4.0)
     ref = filter_step(b, ev if evidence else None, 0.3, **pa)
     out = np.empty_like(b)
-    phase_filter_step(b, pa["shifts"], pa["diffusion"], pa["switch"], pa["pause_in"], pa["pause_out"],
-                      pa["resume"], circular, x, v, velocity, evidence, mean, var, slope, paces, 15.0, pn2, vf2,
-                      0.16, 4.0, 0.3, out)
+    t = FilterTables(pa["shifts"], pa["diffusion"], pa["switch"], pa["pause_in"], pa["pause_out"], pa["resume"],
+                     circular, mean, var, slope, paces, 15.0, pn2, vf2, 0.16, 4.0, 0.3)
+    phase_filter_step(b, t, x, v, velocity, evidence, out)
     np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)
     assert out.sum() == pytest.approx(1.0)
 
@@ -174,15 +174,29 @@ def test_filter_state_is_explicit(rhythmic):
     assert np.all(np.diff(first) >= 0)  # the clock never runs backwards
 
 
-def test_numpy_and_compiled_filters_agree_over_a_run(rhythmic):
+def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypatch):
+    """Over a clock's run, each kernel update equals filter_step on the same belief and inputs."""
+    import teleprim.sharing.phase_filter as pf
+
+    checked = []
+
+    def kernel_and_reference(b, t, x, v, use_velocity, use_evidence, out):
+        phase_filter_step(b, t, x, v, use_velocity, use_evidence, out)
+        ev = filter_log_evidence(x, v if use_velocity else None, t.mean, t.var, t.slope, t.paces, t.duration,
+                                 t.pos_noise2, t.vel_floor2, t.vel_rel2, t.nu) if use_evidence else None
+        ref = filter_step(b, ev, t.weight, shifts=t.shifts, diffusion=t.diffusion, switch=t.switch,
+                          pause_in=t.pause_in, pause_out=t.pause_out, resume=t.resume, circular=t.circular)
+        np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)
+        checked.append(use_velocity)
+
+    monkeypatch.setattr(pf, "phase_filter_step", kernel_and_reference)
     u = np.linspace(0.0, 0.5, 4000)
     X = _mean_path(rhythmic, u)
-    out = {}
-    for compiled in (True, False):
-        clock = ClockEstimator(rhythmic, [1], compiled=compiled, estimator="filter")
-        clock.start(X[0])
-        out[compiled] = np.array([clock.update(x, 1e-3) for x in X])
-    np.testing.assert_allclose(out[True], out[False], rtol=1e-9, atol=1e-9)
+    clock = ClockEstimator(rhythmic, [1], estimator="filter")
+    clock.start(X[0])
+    s = [clock.update(x, 1e-3) for x in X]
+    assert len(checked) >= 150 and any(checked)
+    assert s[-1] > s[0]
 
 
 @pytest.mark.parametrize("kwargs", [{"bins": 8}, {"paces": [0.0, 1.0]}, {"evidence_weight": 0.0}, {"lead": 1.0},

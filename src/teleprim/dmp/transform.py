@@ -5,17 +5,19 @@ Eq. 1 (per DOF, all DOFs share one clock):
     dv/dt = tau * alpha_x * (beta_x * (g - x) - v) + tau * a * F(s)
     dx/dt = tau * v
 
-critically damped with ``beta_x = alpha_x / 4``. Kernels are pure and vectorised over DOFs.
+critically damped with ``beta_x = alpha_x / 4``. Functions are pure and vectorised over DOFs.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from teleprim.numerics.compiled import dmp_step
 from teleprim.numerics.series import interp_columns, savgol_filter
 
 ALPHA_X = 100.0
 BETA_X = ALPHA_X / 4.0  # critical damping
+_F64 = np.dtype(np.float64)
 
 
 def forcing_terms(
@@ -62,28 +64,6 @@ def acceleration(
     return tau * alpha_x * (beta_x * (goal - x) - v) + tau * amplitude * F
 
 
-def dmp_step(
-    x: np.ndarray,
-    v: np.ndarray,
-    F: np.ndarray,
-    goal: np.ndarray,
-    amplitude: np.ndarray,
-    dt: float,
-    tau: float = 1.0,
-    alpha_x: float = ALPHA_X,
-    beta_x: float = BETA_X,
-) -> tuple[np.ndarray, np.ndarray]:
-    """One semi-implicit Euler step of Eq. 1; returns the new ``(x, v)``.
-
-    Semi-implicit (velocity first, then position with the new velocity). For the critically
-    damped system it is stable only for ``dt * tau * sqrt(alpha_x beta_x) < 2 sqrt(2) - 2``
-    (about 0.83); :class:`DmpIntegrator` has no such limit.
-    """
-    v = v + dt * acceleration(x, v, F, goal, amplitude, tau, alpha_x, beta_x)
-    x = x + dt * tau * v
-    return x, v
-
-
 class DmpIntegrator:
     """Exact discretisation of Eq. 1 with the forcing term held over each step.
 
@@ -91,7 +71,8 @@ class DmpIntegrator:
     ``x* = g + a F / (alpha_x beta_x)``; the deviation ``[x - x*, v]`` evolves by the matrix
     exponential of the system matrix. The step is exact for that input and stable for any
     ``dt`` and ``tau``, unlike explicit Euler, whose limit a stiff ``alpha_x`` and a fast
-    ``tau`` reach at ordinary control rates.
+    ``tau`` reach at ordinary control rates. The step is the compiled kernel
+    :func:`teleprim.numerics.compiled.dmp_step`, which the agents' control step runs too.
 
     Parameters
     ----------
@@ -104,18 +85,34 @@ class DmpIntegrator:
         self.alpha_x, self.beta_x, self.tau, self.dt = alpha_x, beta_x, tau, dt
         A = np.array([[0.0, tau], [-tau * alpha_x * beta_x, -tau * alpha_x]])
         self.phi = expm(A * dt)
-        # Plain floats: indexing a numpy array costs more per step than the arithmetic.
-        self._p = tuple(float(v) for v in self.phi.ravel())
         self.phi_flat = np.ascontiguousarray(self.phi.ravel())
         self._k = 1.0 / (alpha_x * beta_x)
 
     def step(self, x: np.ndarray, v: np.ndarray, F: np.ndarray, goal: np.ndarray,
              amplitude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """New ``(x, v)`` after ``dt``; arrays broadcast over DOFs."""
-        x_eq = goal + amplitude * F * self._k
-        e = x - x_eq
-        p00, p01, p10, p11 = self._p
-        return x_eq + p00 * e + p01 * v, p10 * e + p11 * v
+        """New ``(x, v)`` after ``dt``.
+
+        Parameters
+        ----------
+        x, v, F, goal, amplitude : array, shape (n_dofs,)
+            Or anything that broadcasts to a common shape.
+
+        Returns
+        -------
+        x, v : array, shape (n_dofs,) (the common shape)
+        """
+        args = (x, v, F, goal, amplitude)
+        if not all(type(a) is np.ndarray and a.dtype == _F64 and a.ndim == 1 and a.shape == x.shape
+                   for a in args):
+            shape = np.broadcast_shapes(*(np.shape(a) for a in args))
+            args = tuple(np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape)).reshape(-1)
+                         for a in args)
+            x_new, v_new = np.empty(args[0].size), np.empty(args[0].size)
+            dmp_step(*args, self.phi_flat, self._k, x_new, v_new)
+            return x_new.reshape(shape), v_new.reshape(shape)
+        x_new, v_new = np.empty(x.shape[0]), np.empty(x.shape[0])
+        dmp_step(*args, self.phi_flat, self._k, x_new, v_new)
+        return x_new, v_new
 
 
 def smooth_derivatives(

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from teleprim.dmp.transform import DmpIntegrator, acceleration
+from teleprim.numerics.compiled import ForcingTables, forcing_point
 from teleprim.numerics.gmm import wrap_phase
 
 #: Demonstrated band for position feedback, in standard deviations.
@@ -149,72 +150,39 @@ def _feedback(model, F_at: np.ndarray, F_c: np.ndarray, dx: np.ndarray) -> np.nd
 
 
 class ForcingField:
-    """:func:`forcing` at one position and phase per call, for control loops and rollouts.
-
-    Same values as :func:`forcing` (tested to 1e-12) at a fraction of its per-call cost.
+    """:func:`forcing` at one position and phase per call, for control loops and rollouts, by
+    the compiled kernel :func:`teleprim.numerics.compiled.forcing_point` (:func:`forcing` is
+    its batched reference; the tests compare them).
 
     Parameters
     ----------
     model : Primitive
     feedback : bool
-    compiled : bool
-        Use the numba kernel (:mod:`teleprim.numerics.compiled`); ``False`` runs the numpy
-        twin, which is the reference.
+        Condition on the position as well as on the phase.
+
+    Attributes
+    ----------
+    tables : ForcingTables
+        The kernel's arrays, built once (a control loop passes them on to its own kernels).
     """
 
-    def __init__(self, model, feedback: bool = True, compiled: bool = True) -> None:
+    def __init__(self, model, feedback: bool = True) -> None:
         self.model = model
         self.feedback = feedback
-        self.compiled = compiled
-        self._phase_only = not model.has_position
-        self._forcing = model.forcing_regressor
-        self._envelope = None if self._phase_only else model.envelope_regressor
-        D = model.n_dofs
-        self._s_in = np.empty((1, D, 1))
+        forcing_reg = model.forcing_regressor
+        phase_only = not model.has_position
         ab = model.alpha_x * model.beta_x / np.abs(model.amplitude)
-        self._sign = np.sign(model.amplitude)
-        self._slope_lo, self._slope_hi = -2.0 * ab, (1.0 - STIFFNESS_FLOOR) * ab
-        if compiled and not self._phase_only:
-            self._env_args = self._envelope.kernel_args()
-            self._frc_args = self._forcing.kernel_args()
-        self._both = np.empty((2, D, 2))
-
-    def _gmr(self, reg, xin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.compiled:
-            return reg.predict_point_compiled(xin)
-        mean, var = reg.predict_point(xin, return_var=True)
-        return mean[..., 0], var[..., 0]
+        frc = forcing_reg.tables()
+        # A phase-only model has no envelope: the forcing tables stand in (same types, unused).
+        env = frc if phase_only else model.envelope_regressor.tables()
+        self.tables = ForcingTables(env, frc, BAND, np.sign(model.amplitude), -2.0 * ab,
+                                    (1.0 - STIFFNESS_FLOOR) * ab, bool(feedback), phase_only)
 
     def __call__(self, x_model: np.ndarray, s: float) -> np.ndarray:
         """Forcing terms, array shape (n_dofs,), at ``x_model`` (shape (n_dofs,)) and phase ``s``."""
-        if self.compiled and not self._phase_only:
-            from teleprim.numerics.compiled import forcing_point
-
-            out = np.empty(self.model.n_dofs)
-            forcing_point(np.asarray(x_model, dtype=float), float(s), self._env_args, self._frc_args,
-                          BAND, self._sign, self._slope_lo, self._slope_hi, self.feedback, out)
-            return out
-        self._s_in[...] = s
-        if self._phase_only:
-            return self._gmr(self._forcing, self._s_in)[0][0]
-        mean, var = self._gmr(self._envelope, self._s_in)
-        xbar = mean[0]
-        both = self._both
-        both[:, :, 1] = s
-        if not self.feedback:
-            both[0, :, 0] = xbar
-            return self._gmr(self._forcing, both[:1])[0][0]
-        half = BAND * np.sqrt(var[0])
-        xc = np.minimum(np.maximum(x_model, xbar - half), xbar + half)
-        # Both regressions in one call: at the clipped position and at the envelope.
-        both[0, :, 0], both[1, :, 0] = xc, xbar
-        F = self._gmr(self._forcing, both)[0]
-        # _feedback for one point, without its errstate context (a few µs per call).
-        dx = xc - xbar
-        moved = np.abs(dx) > 1e-12
-        slope = (F[0] - F[1]) / np.where(moved, dx, 1.0) * self._sign
-        slope = np.minimum(np.maximum(slope, self._slope_lo), self._slope_hi) * moved
-        return F[1] + self._sign * slope * dx
+        out = np.empty(self.model.n_dofs)
+        forcing_point(np.asarray(x_model, dtype=float), float(s), self.tables, out)
+        return out
 
 
 def infer_start_phase(model, x0: np.ndarray, v0: np.ndarray | None = None, samples: int = 1300,

@@ -1,38 +1,206 @@
-"""Compiled kernels for the 1 kHz control step (numba).
+"""Compiled kernels for the 1 kHz control step and for rollouts (numba).
 
 A control step evaluates a few hundred small Gaussians. In numpy each of the ~150 array
 operations that takes costs a microsecond or two of call overhead, far more than its
-arithmetic: a step measured 130 µs without and 400-600 µs with a clock re-estimation
-(``bench/agent_step.py``), against a budget of 250 µs at p99. These kernels do the same
-arithmetic in loops. Each has a numpy twin that stays the reference (tests compare them):
+arithmetic; these kernels do the arithmetic in loops. Each is the one implementation of its
+computation at a point; the tests (``tests/test_compiled.py``, also run as plain Python with
+``NUMBA_DISABLE_JIT=1``) compare it with an independent batched numpy reference:
 
-- :func:`gmr_point`: :meth:`teleprim.numerics.stacked.StackedRegressor.predict_point` for
-  one output dimension; :func:`forcing_point`: :class:`teleprim.learning.reproduce.ForcingField`;
-- :func:`agent_motion`: the motion part of a control step (``_Agent._motion``);
-  :func:`agent_step`: that and the operator-axis update before it, in one call;
-  :func:`operator_lags`: ``HumanSynchronized.operator_lags`` (its GMR and its test);
-- :func:`window_argmax`: :meth:`teleprim.sharing.clock.PhaseLikelihood.argmax_window`;
-- :func:`grid_log_likelihood`: :meth:`teleprim.sharing.clock.PhaseLikelihood.log_likelihood`
-  near its maximum (start-clock inference); :func:`all_far`, :func:`all_far_at`: the
-  clock's "outside" test;
-- :func:`phase_filter_step`: :func:`teleprim.sharing.phase_filter.filter_step` (the
-  default clock's predict/update over progress and pace).
+- :func:`gmr_point`: GMR of one output at a few points (reference
+  :meth:`teleprim.numerics.stacked.StackedRegressor.predict`);
+- :func:`forcing_point`: the forcing terms with position feedback (reference
+  :func:`teleprim.learning.reproduce.forcing`);
+- :func:`dmp_step`: the exact step of Eq. 1 with the forcing term held (reference: the
+  matrix exponential of the whole system, in the tests);
+- :func:`agent_motion`: the motion part of a control step (forcing terms, :func:`dmp_step`,
+  command); :func:`agent_step`: that and the operator-axis update before it, in one call;
+- :func:`operator_lags`: ``HumanSynchronized.operator_lags`` (its GMR and its test);
+- :func:`window_argmax`: the clock window's best sample by a pruned coarse-to-fine search
+  (reference: the argmax of :meth:`teleprim.sharing.clock.PhaseLikelihood.log_likelihood`
+  over every sample); :func:`grid_log_likelihood`: that likelihood near its maximum
+  (start-clock inference); :func:`all_far`, :func:`all_far_at`: the clock's "outside" test;
+- :func:`phase_filter_step`: the default clock filter's predict/update over progress and pace
+  (reference :func:`teleprim.sharing.phase_filter.filter_step`).
 
-Compiled on first use and cached on disk where numba can (:func:`teleprim.numerics.jit.kernel`).
+Kernels that need many arrays take them as NamedTuples (:class:`GmrTables`,
+:class:`ForcingTables`, :class:`FrameTables`, :class:`StepTables`, :class:`LagTables`,
+:class:`WindowTables`, :class:`FilterTables`), built once by the class that owns the arrays;
+numba passes a NamedTuple of arrays and scalars as one argument. Compiled on first use and
+cached on disk where numba can (:func:`teleprim.numerics.jit.kernel`).
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
-from teleprim.numerics.constants import GMR_PRUNE, TWO_PI
+from teleprim.numerics.constants import COARSE_NATS, GMR_PRUNE, PRUNE_NATS, TWO_PI
 from teleprim.numerics.jit import kernel
 
 
+class GmrTables(NamedTuple):
+    """One output's GMR given ``I`` inputs for a stack of ``D`` mixtures of ``K`` components
+    (built by :meth:`teleprim.numerics.stacked.StackedRegressor.tables`).
+
+    Attributes
+    ----------
+    log_const : array, shape (D, K)
+        ``log prior + log normaliser`` of each component's input marginal.
+    mu_in : array, shape (D, K, I)
+    prec : array, shape (D, K, I, I)
+        Cholesky factors of the input precisions (``y = diff @ prec``).
+    mu_out, var_out : array, shape (D, K)
+        Output mean and conditional variance per component.
+    gain : array, shape (D, K, I)
+        Regression of the output on the inputs per component.
+    circ_in : array of bool, shape (I,)
+        Inputs that are angles.
+    var_last : array, shape (D, K)
+        Each component's variance of the last input (the phase), for the pruning bound.
+    """
+
+    log_const: np.ndarray
+    mu_in: np.ndarray
+    prec: np.ndarray
+    mu_out: np.ndarray
+    gain: np.ndarray
+    var_out: np.ndarray
+    circ_in: np.ndarray
+    var_last: np.ndarray
+
+
+class ForcingTables(NamedTuple):
+    """What :func:`forcing_point` needs of a model (built by
+    :class:`teleprim.learning.reproduce.ForcingField`).
+
+    Attributes
+    ----------
+    env, frc : GmrTables
+        The envelope ``x_d | s`` and the forcing regression ``F_d | x_d, s`` (``F_d | s`` when
+        ``phase_only``; ``env`` is then unused).
+    band : float
+        Half-width of the demonstrated band, in standard deviations.
+    sign, slope_lo, slope_hi : array, shape (D,)
+        Sign of each amplitude and the bounds of the feedback's secant slope.
+    feedback : bool
+        Condition on the position as well as on the phase.
+    phase_only : bool
+        The model's forcing terms depend on the phase alone (``dtw-dmp``).
+    """
+
+    env: GmrTables
+    frc: GmrTables
+    band: float
+    sign: np.ndarray
+    slope_lo: np.ndarray
+    slope_hi: np.ndarray
+    feedback: bool
+    phase_only: bool
+
+
+class FrameTables(NamedTuple):
+    """An agent's spatial frame: ``x_model = model_goal + (x - goal) / scale``; all shape (D,)."""
+
+    goal: np.ndarray
+    scale: np.ndarray
+    amplitude: np.ndarray
+    model_goal: np.ndarray
+
+
+class StepTables(NamedTuple):
+    """The step of Eq. 1 and the command of an agent.
+
+    Attributes
+    ----------
+    phi : array, shape (4,)
+        The exact step matrix, row-major (:class:`teleprim.dmp.transform.DmpIntegrator`).
+    inv_ab : float
+        ``1 / (alpha_x beta_x)``.
+    tau, gain : float
+        Temporal scaling and the command's gain towards the DMP's position (1/s).
+    limit : array, shape (D,)
+        Velocity limit per axis (``<= 0``: none).
+    """
+
+    phi: np.ndarray
+    inv_ab: float
+    tau: float
+    gain: float
+    limit: np.ndarray
+
+
+class LagTables(NamedTuple):
+    """:func:`operator_lags`' fixed arguments, all shape (D,): the model's and the frame's goal,
+    the frame's scale and its absolute value, and each axis's slack (half its spread, scaled)."""
+
+    model_goal: np.ndarray
+    frame_goal: np.ndarray
+    frame_scale: np.ndarray
+    abs_scale: np.ndarray
+    slack: np.ndarray
+
+
+class FilterTables(NamedTuple):
+    """The (progress, pace) filter's fixed arrays and settings (built by
+    :class:`teleprim.sharing.phase_filter.PhaseFilter`; meanings as in
+    :func:`teleprim.sharing.phase_filter.filter_predict` and
+    :func:`~teleprim.sharing.phase_filter.filter_log_evidence`). ``mean``, ``var``, ``slope``:
+    shape (D, G); ``shifts``, ``resume``, ``paces``: shape (R,); ``pos_noise2``,
+    ``vel_floor2``: shape (D,)."""
+
+    shifts: np.ndarray
+    diffusion: float
+    switch: float
+    pause_in: float
+    pause_out: float
+    resume: np.ndarray
+    circular: bool
+    mean: np.ndarray
+    var: np.ndarray
+    slope: np.ndarray
+    paces: np.ndarray
+    duration: float
+    pos_noise2: np.ndarray
+    vel_floor2: np.ndarray
+    vel_rel2: float
+    nu: float
+    weight: float
+
+
+class WindowTables(NamedTuple):
+    """The clock's factorised ``(x_d, s)`` likelihood over ``D`` DOFs and ``K`` components (built
+    by :class:`teleprim.sharing.clock.PhaseLikelihood`); arrays of shape (D, K).
+
+    Attributes
+    ----------
+    mu_x, var_x : array
+        Position mean and variance per component.
+    log_cx : array
+        ``log pi_k - 0.5 log(2 pi var_x)``.
+    gain : array
+        Regression of the phase on the position.
+    mu_s, sd_s : array
+        Phase mean and conditional standard deviation.
+    log_norm_s : array
+        ``-log(sd_s sqrt(2 pi))``.
+    circular : bool
+        The phase is an angle.
+    """
+
+    mu_x: np.ndarray
+    var_x: np.ndarray
+    log_cx: np.ndarray
+    gain: np.ndarray
+    mu_s: np.ndarray
+    sd_s: np.ndarray
+    log_norm_s: np.ndarray
+    circular: bool
+
+
 @kernel
-def _nearest(du, circular):  # pragma: no cover
+def _nearest(du, circular):
     """``du``, or for angles the difference to the nearest copy (one comparison when
     ``|du| < 3 pi``, as for wrapped inputs and means)."""
     if circular:
@@ -46,31 +214,22 @@ def _nearest(du, circular):  # pragma: no cover
 
 
 @kernel
-def gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_last, mean, var):  # pragma: no cover
+def gmr_point(xin, t, mean, var):
     """GMR of one output given ``I`` inputs, per stack entry, for ``P`` input rows.
+
+    A Gaussian's quadratic form is at least that of its last input (the phase) alone, which
+    bounds every log-weight cheaply: components bounded ``GMR_PRUNE`` below a weight reached
+    are skipped (as the pruned E-step does), a few of the K are evaluated in full.
 
     Parameters
     ----------
     xin : array, shape (P, D, I)
-    log_const : array, shape (D, K)
-        ``log prior + log normaliser`` of each component's input marginal.
-    mu_in : array, shape (D, K, I)
-    prec : array, shape (D, K, I, I)
-        Cholesky factors of the input precisions (``y = diff @ prec``).
-    mu_out, var_out : array, shape (D, K)
-        Output mean and conditional variance per component.
-    gain : array, shape (D, K, I)
-        Regression of the output on the inputs per component.
-    circ_in : array of bool, shape (I,)
-        Inputs that are angles.
-    var_last : array, shape (D, K)
-        Each component's variance of the last input (the phase). A Gaussian's quadratic
-        form is at least that dimension's alone, which bounds every log-weight cheaply:
-        components bounded ``GMR_PRUNE`` below a weight reached are skipped (as the pruned
-        E-step does), a few of the K are evaluated in full.
+    t : GmrTables
     mean, var : array, shape (P, D)
         Filled with the conditional mean and variance.
     """
+    log_const, mu_in, prec, mu_out, gain = t.log_const, t.mu_in, t.prec, t.mu_out, t.gain
+    var_out, circ_in, var_last = t.var_out, t.circ_in, t.var_last
     P, D, n_in = xin.shape
     K = log_const.shape[1]
     last = n_in - 1
@@ -133,7 +292,7 @@ def gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_l
 
 
 @kernel
-def _all_components(D, K):  # pragma: no cover
+def _all_components(D, K):
     """Index lists that keep every one of K components for each of D DOFs (no pruning)."""
     all_k = np.empty((D, K), dtype=np.int64)
     for d in range(D):
@@ -143,7 +302,7 @@ def _all_components(D, K):  # pragma: no cover
 
 
 @kernel
-def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular):  # pragma: no cover
+def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular):
     """The kept components' log-likelihood at window position ``u``, summed over DOFs."""
     total = 0.0
     for d in range(log_c.shape[0]):
@@ -163,9 +322,11 @@ def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular):  # pragma: no
 
 
 @kernel
-def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circular, s0, step,
-                  lookback, n_ahead, forward, prior_sd, prune, coarse_nats, log_extra):  # pragma: no cover
-    """Best sample of the clock window, by the coarse-to-fine search of ``argmax_window``.
+def window_argmax(x_op, t, s0, step, lookback, n_ahead, forward, prior_sd, log_extra):
+    """Best sample of the clock window, by a pruned coarse-to-fine search.
+
+    ``x_op`` (shape (D,)) is the operator's position on the DOFs of ``t`` (a
+    :class:`WindowTables`).
 
     ``log_extra`` (shape (D, K)) is added to each component's constant factor: evidence that does
     not depend on the phase inside a component (the operator's velocity, see
@@ -173,8 +334,16 @@ def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circu
 
     The window's samples are ``s0 + sign * step * (i - lookback)`` for ``i = 0 .. lookback +
     n_ahead`` (``sign`` +1 if ``forward``); the log-prior is ``-0.5 ((i - lookback) step /
-    prior_sd)^2``. See :meth:`teleprim.sharing.clock.PhaseLikelihood.argmax_window` for the
-    argument that the coarse pass cannot miss the best sample.
+    prior_sd)^2``.
+
+    Components that cannot lift a sample to within ``PRUNE_NATS`` of a value the posterior
+    reaches are skipped. The log-posterior ``f`` is semi-concave: ``f'' >= -L`` with ``L`` the
+    sum over DOFs of the largest kept ``1 / sd_s^2`` plus ``1 / prior_sd^2``. So near any local
+    maximum ``s*``, ``f(s) >= f(s*) - L (s - s*)^2 / 2``. On a coarse sub-grid of spacing ``h``
+    the point nearest the best ``s*`` is within ``eps = L h^2 / 8`` of ``f(s*)``; every coarse
+    point within ``eps`` of the coarse maximum is refined on the full grid over ``±h``, which
+    contains the full grid's best sample: the same answer as the argmax over every sample,
+    for a few hundred evaluations instead of ``M K``.
 
     Returns
     -------
@@ -183,6 +352,9 @@ def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circu
     f_best, f_zero : float
         Log-posterior at the best sample and at the clock itself (``i = lookback``).
     """
+    mu_x, var_x, log_cx, gain, mu_s, sd_s = t.mu_x, t.var_x, t.log_cx, t.gain, t.mu_s, t.sd_s
+    log_norm_s, circular = t.log_norm_s, t.circular
+    prune, coarse_nats = PRUNE_NATS, COARSE_NATS
     D, K = mu_x.shape
     M = lookback + n_ahead + 1
     width = step * (M - 1)
@@ -296,24 +468,34 @@ def window_argmax(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circu
 
 
 @kernel
-def forcing_point(x_model, s, env, frc, band, sign, slope_lo, slope_hi, feedback, out):  # pragma: no cover
-    """:class:`teleprim.learning.reproduce.ForcingField` in one call.
+def forcing_point(x_model, s, t, out):
+    """Forcing terms at one model-frame position ``x_model`` (shape (D,)) and phase ``s`` into
+    ``out`` (shape (D,)); ``t`` is a :class:`ForcingTables`.
 
-    ``env`` and ``frc`` are the argument tuples of :func:`gmr_point` (without ``xin`` and
-    the outputs) for the envelope regression ``x_d | s`` and the forcing regression
-    ``F_d | x_d, s``; ``out`` (shape (D,)) receives the forcing terms.
+    The envelope ``x_d | s`` gives the demonstrated band; the position is clipped into it, and
+    the forcing regression at the clipped position and at the band's centre gives a secant
+    slope, bounded by ``slope_lo``/``slope_hi``, applied to the offset (see
+    :mod:`teleprim.learning.reproduce`). Without ``feedback``: the regression at the centre.
     """
     D = x_model.shape[0]
     s_in = np.empty((1, D, 1))
     s_in[:] = s
+    if t.phase_only:
+        F0 = np.empty((1, D))
+        F0v = np.empty((1, D))
+        gmr_point(s_in, t.frc, F0, F0v)
+        for d in range(D):
+            out[d] = F0[0, d]
+        return
+    feedback, sign = t.feedback, t.sign
     xbar = np.empty((1, D))
     var = np.empty((1, D))
-    gmr_point(s_in, env[0], env[1], env[2], env[3], env[4], env[5], env[6], env[7], xbar, var)
+    gmr_point(s_in, t.env, xbar, var)
     n = 2 if feedback else 1
     both = np.empty((n, D, 2))
     xc = np.empty(D)
     for d in range(D):
-        half = band * math.sqrt(var[0, d])
+        half = t.band * math.sqrt(var[0, d])
         xc[d] = min(max(x_model[d], xbar[0, d] - half), xbar[0, d] + half)
         both[0, d, 0] = xc[d] if feedback else xbar[0, d]
         both[0, d, 1] = s
@@ -322,7 +504,7 @@ def forcing_point(x_model, s, env, frc, band, sign, slope_lo, slope_hi, feedback
             both[1, d, 1] = s
     F = np.empty((n, D))
     Fv = np.empty((n, D))
-    gmr_point(both, frc[0], frc[1], frc[2], frc[3], frc[4], frc[5], frc[6], frc[7], F, Fv)
+    gmr_point(both, t.frc, F, Fv)
     for d in range(D):
         if not feedback:
             out[d] = F[0, d]
@@ -330,19 +512,47 @@ def forcing_point(x_model, s, env, frc, band, sign, slope_lo, slope_hi, feedback
         dx = xc[d] - xbar[0, d]
         slope = 0.0
         if abs(dx) > 1e-12:
-            slope = min(max((F[0, d] - F[1, d]) / dx * sign[d], slope_lo[d]), slope_hi[d])
+            slope = min(max((F[0, d] - F[1, d]) / dx * sign[d], t.slope_lo[d]), t.slope_hi[d])
         out[d] = F[1, d] + sign[d] * slope * dx
 
 
 @kernel
-def grid_log_likelihood(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circular, s_grid,
-                        prune, out):  # pragma: no cover
-    """``sum_d log p(x_d, s)`` at every phase of ``s_grid`` (start-clock inference).
+def dmp_step(x, v, F, goal, amplitude, phi, inv_ab, x_out, v_out):
+    """The exact step of Eq. 1 with ``F`` held over it, per DOF, into ``x_out``, ``v_out``.
 
-    Components whose constant factor (their best value at any phase) cannot lift a phase to
-    within ``prune`` nats of a value reached on the grid are skipped, as in
-    :func:`window_argmax`; values are exact near the maximum, lower bounds elsewhere.
+    With ``F`` constant the system is linear with equilibrium ``x* = goal + amplitude F /
+    (alpha_x beta_x)``; the deviation ``[x - x*, v]`` moves by the step matrix ``phi`` (the
+    matrix exponential, 4 values row-major; :class:`teleprim.dmp.transform.DmpIntegrator`).
+    All arrays shape (D,); ``inv_ab = 1 / (alpha_x beta_x)``.
+
+    Returns
+    -------
+    bool
+        Every new value is finite.
     """
+    finite = True
+    for d in range(x.shape[0]):
+        x_eq = goal[d] + amplitude[d] * F[d] * inv_ab
+        e = x[d] - x_eq
+        x_out[d] = x_eq + phi[0] * e + phi[1] * v[d]
+        v_out[d] = phi[2] * e + phi[3] * v[d]
+        if not (math.isfinite(x_out[d]) and math.isfinite(v_out[d])):
+            finite = False
+    return finite
+
+
+@kernel
+def grid_log_likelihood(x_op, t, s_grid, out):
+    """``sum_d log p(x_d, s)`` at every phase of ``s_grid`` (start-clock inference) into ``out``.
+
+    ``t`` is a :class:`WindowTables`. Components whose constant factor (their best value at any
+    phase) cannot lift a phase to within ``PRUNE_NATS`` of a value reached on the grid are
+    skipped, as in :func:`window_argmax`; values are exact near the maximum, lower bounds
+    elsewhere.
+    """
+    mu_x, var_x, log_cx, gain, mu_s, sd_s = t.mu_x, t.var_x, t.log_cx, t.gain, t.mu_s, t.sd_s
+    log_norm_s, circular = t.log_norm_s, t.circular
+    prune = PRUNE_NATS
     D, K = mu_x.shape
     G = s_grid.shape[0]
     log_c = np.empty((D, K))
@@ -411,7 +621,7 @@ def grid_log_likelihood(x_op, mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s,
 
 
 @kernel
-def all_far(x_op, mu_x, var_x, threshold2):  # pragma: no cover
+def all_far(x_op, mu_x, var_x, threshold2):
     """True when every DOF ``d`` has ``(x_d - mu_dk)^2 / var_dk > threshold2`` for every ``k``."""
     D, K = mu_x.shape
     for d in range(D):
@@ -423,7 +633,7 @@ def all_far(x_op, mu_x, var_x, threshold2):  # pragma: no cover
 
 
 @kernel
-def all_far_at(position, dofs, mu_x, var_x, threshold2):  # pragma: no cover
+def all_far_at(position, dofs, mu_x, var_x, threshold2):
     """:func:`all_far` of ``position[dofs]`` (the full position: no gathered copy per cycle)."""
     K = mu_x.shape[1]
     for i in range(dofs.shape[0]):
@@ -439,15 +649,13 @@ def all_far_at(position, dofs, mu_x, var_x, threshold2):  # pragma: no cover
 
 
 @kernel
-def agent_motion(x, v, position, driven, s, frame_goal, frame_scale, frame_amp, model_goal, env, frc,
-                 band, sign, slope_lo, slope_hi, feedback, phi, inv_ab, tau, gain, limit, cmd):  # pragma: no cover
+def agent_motion(x, v, position, driven, s, frame, forcing, step, cmd):
     """One motion step of an agent: forcing terms at the clock, Eq. 1 over ``dt``, command.
 
-    The compiled twin of the motion part of ``teleprim.sharing.agents._Agent.step``:
     ``x``, ``v`` (the DMP state, shape (D,)) are updated in place on the ``driven`` axes
     (unless the step is not finite), and ``cmd`` receives ``tau v + gain (x - position)`` on
-    those axes, 0 elsewhere, clipped to ``±limit`` (``limit <= 0``: no limit). ``phi`` is the
-    exact step matrix (4 values, row-major), ``inv_ab`` = 1 / (alpha_x beta_x).
+    those axes, 0 elsewhere, clipped to ``±limit`` (``limit <= 0``: no limit). ``frame`` is a
+    :class:`FrameTables`, ``forcing`` a :class:`ForcingTables`, ``step`` a :class:`StepTables`.
 
     Returns
     -------
@@ -457,19 +665,13 @@ def agent_motion(x, v, position, driven, s, frame_goal, frame_scale, frame_amp, 
     D = x.shape[0]
     xm = np.empty(D)
     for d in range(D):
-        xm[d] = model_goal[d] + (x[d] - frame_goal[d]) / frame_scale[d]
+        xm[d] = frame.model_goal[d] + (x[d] - frame.goal[d]) / frame.scale[d]
     F = np.empty(D)
-    forcing_point(xm, s, env, frc, band, sign, slope_lo, slope_hi, feedback, F)
+    forcing_point(xm, s, forcing, F)
     xn = np.empty(D)
     vn = np.empty(D)
-    finite = True
-    for d in range(D):
-        x_eq = frame_goal[d] + frame_amp[d] * F[d] * inv_ab
-        e = x[d] - x_eq
-        xn[d] = x_eq + phi[0] * e + phi[1] * v[d]
-        vn[d] = phi[2] * e + phi[3] * v[d]
-        if not (math.isfinite(xn[d]) and math.isfinite(vn[d])):
-            finite = False
+    finite = dmp_step(x, v, F, frame.goal, frame.amplitude, step.phi, step.inv_ab, xn, vn)
+    tau, gain, limit = step.tau, step.gain, step.limit
     lead_max = 0.0
     for d in range(D):
         if not driven[d]:
@@ -490,16 +692,13 @@ def agent_motion(x, v, position, driven, s, frame_goal, frame_scale, frame_amp, 
 
 
 @kernel
-def agent_step(x, v, last, position, follow, dt_tau, driven, s, frame_goal, frame_scale, frame_amp, model_goal,
-               env, frc, band, sign, slope_lo, slope_hi, feedback, phi, inv_ab, tau, gain, limit,
-               cmd):  # pragma: no cover
+def agent_step(x, v, last, position, follow, dt_tau, driven, s, frame, forcing, step, cmd):
     """A control step's state update and motion in one call (``_Agent.step`` between its checks
     and its clock).
 
     First the operator's axes (``follow``; all False when autonomous): ``v = (position -
-    last) / dt_tau``, ``x = position`` there, as the numpy step's masked assignments; then
-    ``last`` receives ``position``; then :func:`agent_motion` with the other arguments.
-    The numpy twin is the same sequence in ``_Agent.step`` with ``compiled=False``.
+    last) / dt_tau``, ``x = position`` there; then ``last`` receives ``position``; then
+    :func:`agent_motion` with the other arguments.
 
     Returns
     -------
@@ -513,44 +712,41 @@ def agent_step(x, v, last, position, follow, dt_tau, driven, s, frame_goal, fram
             x[d] = position[d]
     for d in range(D):
         last[d] = position[d]
-    return agent_motion(x, v, position, driven, s, frame_goal, frame_scale, frame_amp, model_goal, env, frc,
-                        band, sign, slope_lo, slope_hi, feedback, phi, inv_ab, tau, gain, limit, cmd)
+    return agent_motion(x, v, position, driven, s, frame, forcing, step, cmd)
 
 
 @kernel
-def operator_lags(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_last, mean, var, position,
-                  follow, model_goal, frame_goal, frame_scale, abs_scale, wait, slack):  # pragma: no cover
-    """The compiled twin of ``HumanSynchronized.operator_lags`` after its phases.
+def operator_lags(xin, env, mean, var, position, follow, lag, wait):
+    """``HumanSynchronized.operator_lags`` after its phases.
 
-    :func:`gmr_point` of the envelope at the phases ``xin`` (shape (2, D, 1): now and 10 ms
-    on) into ``mean``, ``var`` (2, D), then per operator axis (``follow``) the same arithmetic
-    in the same order as the numpy method: the band's centre and sd in the slave's frame,
-    where it moves, and whether ``position`` is more than ``wait sd + slack`` from the centre
-    on the side the band moves away from (``abs_scale`` = ``|frame_scale|``, ``slack`` = half
-    the axis's spread times it).
+    :func:`gmr_point` of the envelope ``env`` (a :class:`GmrTables`) at the phases ``xin``
+    (shape (2, D, 1): now and 10 ms on) into ``mean``, ``var`` (2, D), then per operator axis
+    (``follow``): the band's centre and sd in the slave's frame, where it moves, and whether
+    ``position`` is more than ``wait sd + slack`` from the centre on the side the band moves
+    away from (``lag`` a :class:`LagTables`).
 
     Returns
     -------
     bool
         True when some operator axis lags.
     """
-    gmr_point(xin, log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_last, mean, var)
+    gmr_point(xin, env, mean, var)
     lags = False
     for d in range(position.shape[0]):
         if not follow[d]:
             continue
-        centre = frame_goal[d] + (mean[0, d] - model_goal[d]) * frame_scale[d]
-        moving = (mean[1, d] - mean[0, d]) * frame_scale[d]
-        sd = math.sqrt(var[0, d]) * abs_scale[d]
+        centre = lag.frame_goal[d] + (mean[0, d] - lag.model_goal[d]) * lag.frame_scale[d]
+        moving = (mean[1, d] - mean[0, d]) * lag.frame_scale[d]
+        sd = math.sqrt(var[0, d]) * lag.abs_scale[d]
         off = position[d] - centre
-        margin = wait * sd + slack[d]
+        margin = wait * sd + lag.slack[d]
         if off * moving < 0 and abs(off) > margin:
             lags = True
     return lags
 
 
 @kernel
-def _shift_col(b, j, bins, circular, out):  # pragma: no cover
+def _shift_col(b, j, bins, circular, out):
     """Column ``j`` of ``b`` moved ``bins`` (>= 0) along axis 0 into ``out[:, j]``
     (:func:`teleprim.sharing.phase_filter._shift`)."""
     G = b.shape[0]
@@ -571,7 +767,7 @@ def _shift_col(b, j, bins, circular, out):  # pragma: no cover
 
 
 @kernel
-def _normalise(out):  # pragma: no cover
+def _normalise(out):
     """Scale a 2-D belief in place to sum to one."""
     total = 0.0
     for g in range(out.shape[0]):
@@ -583,15 +779,19 @@ def _normalise(out):  # pragma: no cover
 
 
 @kernel
-def phase_filter_step(belief, shifts, diffusion, switch, pause_in, pause_out, resume, circular, x_op, v_op,
-                      use_velocity, use_evidence, mean, var, slope, paces, duration, pos_noise2, vel_floor2,
-                      vel_rel2, nu, weight, out):  # pragma: no cover
+def phase_filter_step(belief, t, x_op, v_op, use_velocity, use_evidence, out):
     """One predict/update step of the (progress, pace) grid filter into ``out`` (G, R).
 
-    The numpy twin is :func:`teleprim.sharing.phase_filter.filter_step` with
+    ``belief`` (G, R) is the prior belief, ``t`` a :class:`FilterTables`, ``x_op``, ``v_op``
+    (shape (D,)) the operator's position and velocity on the filter's DOFs. The reference is
+    :func:`teleprim.sharing.phase_filter.filter_step` with
     :func:`~teleprim.sharing.phase_filter.filter_predict` and
     :func:`~teleprim.sharing.phase_filter.filter_log_evidence`; arguments as there.
     """
+    shifts, diffusion, switch, pause_in, pause_out = t.shifts, t.diffusion, t.switch, t.pause_in, t.pause_out
+    resume, circular, mean, var, slope, paces = t.resume, t.circular, t.mean, t.var, t.slope, t.paces
+    duration, pos_noise2, vel_floor2, vel_rel2, nu, weight = (t.duration, t.pos_noise2, t.vel_floor2, t.vel_rel2,
+                                                             t.nu, t.weight)
     G, R = belief.shape
     D = x_op.shape[0]
     moved = np.empty((G, R))

@@ -2,7 +2,8 @@
 
 A DMP has one regression per DOF (its forcing term given its position and the phase); the
 control loop needs all of them every step. Stacking the per-DOF parameters into arrays lets
-one set of numpy calls serve every DOF.
+one set of numpy calls serve every DOF (:meth:`StackedRegressor.predict`, for batches and as
+the reference) and one kernel call serve a point (:meth:`StackedRegressor.predict_point`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.special import logsumexp
 
+from teleprim.numerics.compiled import GmrTables, gmr_point
 from teleprim.numerics.constants import LOG_2PI
 from teleprim.numerics.gmm import GMM, wrap_angle, wrap_phase
 
@@ -46,15 +48,7 @@ class StackedRegressor:
         # Variance of the last input per component (the phase, for the kernel's bound).
         prec = np.einsum("dkij,dklj->dkil", self.prec_chol_in, self.prec_chol_in)  # P P^T
         self._var_last = np.linalg.inv(prec)[..., -1, -1]
-        self._kernel_args = None
-        # predict_point works on (D, K) planes: one per input/output pair, contiguous.
-        self._P = [[np.ascontiguousarray(self.prec_chol_in[..., i, j]) for j in range(n_in)]
-                   for i in range(n_in)]
-        self._G = [[np.ascontiguousarray(self.gain[..., o, i]) for i in range(n_in)]
-                   for o in range(self.mean_out.shape[-1])]
-        self._mu_in = [np.ascontiguousarray(self.mean_in[..., i]) for i in range(n_in)]
-        self._mu_out = [np.ascontiguousarray(self.mean_out[..., o]) for o in range(self.mean_out.shape[-1])]
-        self._var_out = [np.ascontiguousarray(self.cond_var[..., o]) for o in range(self.mean_out.shape[-1])]
+        self._tables: GmrTables | None = None
 
     @property
     def n_stack(self) -> int:
@@ -80,55 +74,10 @@ class StackedRegressor:
         lg = np.swapaxes(lg, 1, 2) + self.log_priors[:, None, :]
         return lg - logsumexp(lg, axis=2, keepdims=True), diff
 
-    def predict_point(self, xin: np.ndarray, return_var: bool = False):
-        """:meth:`predict` for a single input row per stack entry, with less overhead.
-
-        A control loop asks for one row per cycle; the batched path's 4-D intermediates and
-        scipy's ``logsumexp`` then cost more than the arithmetic (about 5x here).
-
-        Parameters
-        ----------
-        xin : array, shape (D, I) or (P, D, I)
-            One row per stack entry (or ``P`` of them).
-
-        Returns
-        -------
-        mean : array, shape (D, O) or (P, D, O)
-        var : array, same shape as ``mean``, only with ``return_var``
-        """
-        n_in, n_out = len(self._mu_in), len(self._mu_out)
-        diff = []
-        for i in range(n_in):
-            d = xin[..., i, None] - self._mu_in[i]  # (..., D, K)
-            if self.circ_in[i]:
-                d = wrap_angle(d)
-            diff.append(d)
-        q = 0.0
-        for j in range(n_in):
-            y = diff[0] * self._P[0][j]
-            for i in range(1, n_in):
-                y = y + diff[i] * self._P[i][j]
-            q = q + y * y
-        lg = self._log_const - 0.5 * q
-        w = np.exp(lg - lg.max(axis=-1, keepdims=True))
-        w /= w.sum(axis=-1, keepdims=True)  # the max term is 1, so the sum is >= 1
-        mean = np.empty(xin.shape[:-1] + (n_out,))
-        var = np.empty_like(mean) if return_var else None
-        for o in range(n_out):
-            cm = self._mu_out[o] + diff[0] * self._G[o][0]
-            for i in range(1, n_in):
-                cm = cm + diff[i] * self._G[o][i]
-            if self.circ_out[o]:
-                mean[..., o] = wrap_phase(np.arctan2((w * np.sin(cm)).sum(-1), (w * np.cos(cm)).sum(-1)))
-            else:
-                mean[..., o] = (w * cm).sum(axis=-1)
-            if return_var:
-                second = (w * (self._var_out[o] + cm * cm)).sum(axis=-1)
-                var[..., o] = np.maximum(second - mean[..., o] ** 2, 0.0)
-        return (mean, var) if return_var else mean
-
-    def predict_point_compiled(self, xin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`predict_point` by the compiled kernel, for one output dimension.
+    def predict_point(self, xin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict` at a few rows per stack entry, for one non-circular output, by the
+        compiled kernel :func:`teleprim.numerics.compiled.gmr_point` (a control loop asks for
+        one row per cycle; :meth:`predict` is its batched reference).
 
         Parameters
         ----------
@@ -138,25 +87,23 @@ class StackedRegressor:
         -------
         mean, var : array, shape (P, D)
         """
-        if self.mean_out.shape[-1] != 1 or self.circ_out.any():
-            raise ValueError("the compiled kernel serves one non-circular output")
-        from teleprim.numerics.compiled import gmr_point
-
         mean = np.empty(xin.shape[:2])
         var = np.empty(xin.shape[:2])
-        gmr_point(np.ascontiguousarray(xin, dtype=float), *self.kernel_args(), mean, var)
+        gmr_point(np.ascontiguousarray(xin, dtype=float), self.tables(), mean, var)
         return mean, var
 
-    def kernel_args(self) -> tuple[np.ndarray, ...]:
-        """The arrays :func:`teleprim.numerics.compiled.gmr_point` takes (one output)."""
-        if self._kernel_args is None:
-            self._kernel_args = (
+    def tables(self) -> GmrTables:
+        """The arrays :func:`teleprim.numerics.compiled.gmr_point` takes (one non-circular output)."""
+        if self._tables is None:
+            if self.mean_out.shape[-1] != 1 or self.circ_out.any():
+                raise ValueError("the compiled kernel serves one non-circular output")
+            self._tables = GmrTables(
                 np.ascontiguousarray(self._log_const), np.ascontiguousarray(self.mean_in),
                 np.ascontiguousarray(self.prec_chol_in), np.ascontiguousarray(self.mean_out[..., 0]),
                 np.ascontiguousarray(self.gain[..., 0, :]), np.ascontiguousarray(self.cond_var[..., 0]),
                 np.ascontiguousarray(self.circ_in, dtype=np.bool_),
                 np.ascontiguousarray(self._var_last))
-        return self._kernel_args
+        return self._tables
 
     def predict(self, Xin: np.ndarray, return_var: bool = False):
         """Conditional means (and variances) for each stack entry and input row.

@@ -25,7 +25,14 @@ import numpy as np
 
 from teleprim.dmp.transform import DmpIntegrator
 from teleprim.errors import TeleprimError
-from teleprim.learning.reproduce import BAND, ForcingField, make_frame
+from teleprim.learning.reproduce import ForcingField, make_frame
+from teleprim.numerics.compiled import (
+    FrameTables,
+    LagTables,
+    StepTables,
+    agent_step,
+    operator_lags,
+)
 from teleprim.numerics.gmm import wrap_phase
 from teleprim.sharing.clock import ClockEstimator
 
@@ -49,26 +56,15 @@ def merge(gamma: np.ndarray, v_operator: np.ndarray, v_agent: np.ndarray, valida
     return g * np.asarray(v_operator, dtype=float) + (1.0 - g) * np.asarray(v_agent, dtype=float)
 
 
-def clamp_velocity(v: np.ndarray, limit: np.ndarray | None) -> np.ndarray:
-    """Velocities clipped to ``±limit`` per axis; non-finite entries become 0."""
-    if not math.isfinite(v.sum()):
-        v = np.where(np.isfinite(v), v, 0.0)
-    if limit is None:
-        return v
-    return np.minimum(np.maximum(v, -limit), limit)
-
-
 class _Agent:
     """State and motion generation shared by both agents."""
 
     def __init__(self, model, operator_axes: Sequence[str], tau: float = 1.0,
                  velocity_limit: float | Sequence[float] | None = None,
                  tracking_threshold: float | None = None, tracking_gain: float = 10.0,
-                 feedback: bool = True, compiled: bool = True, coupling: bool = False,
+                 feedback: bool = True, coupling: bool = False,
                  retry: float = 0.5) -> None:
         self.model = model
-        # The numba kernels need the GMM over [F, x, s] (method "em"); other layouts run numpy.
-        self.compiled = bool(compiled) and model.has_position
         self.operator_dofs = np.array(sorted(model.dof_index(a) for a in operator_axes), dtype=int)
         if len(set(self.operator_dofs.tolist())) != len(self.operator_dofs):
             raise TeleprimError(f"operator_axes {list(operator_axes)} repeat an axis")
@@ -87,7 +83,7 @@ class _Agent:
         self.tracking_threshold = tracking_threshold
         self.tracking_gain = float(tracking_gain)
         self.feedback = feedback
-        self._field = ForcingField(model, feedback, compiled=self.compiled)
+        self._field = ForcingField(model, feedback)
         self.autonomous = False
         self._integrators: dict[float, DmpIntegrator] = {}
         self.x = np.array(model.start, dtype=float)
@@ -108,9 +104,9 @@ class _Agent:
         self._none = np.zeros(model.n_dofs, dtype=bool)
         self._shape = (model.n_dofs,)
         self._kernel = None
-        self._bound_args: tuple = ()
+        self._frame_tables: FrameTables | None = None
         self._dt = None
-        self._phi = self._inv_ab = None
+        self._step_tables: StepTables | None = None
 
     # --- clock hooks, specialised by the two agents ----------------------------------
     def _start_clock(self, position: np.ndarray) -> None:
@@ -151,12 +147,9 @@ class _Agent:
         return self.phase
 
     def _bind_frame(self) -> None:
-        """The compiled step's arguments that stay fixed from one reset to the next."""
-        if not self.compiled:
-            return
-        f, frame = self._field, self.frame
-        self._bound_args = (frame.goal, frame.scale, frame.amplitude, self.model.goal, f._env_args, f._frc_args,
-                            BAND, f._sign, f._slope_lo, f._slope_hi, f.feedback)
+        """The compiled step's frame, fixed from one reset to the next."""
+        frame = self.frame
+        self._frame_tables = FrameTables(frame.goal, frame.scale, frame.amplitude, self.model.goal)
 
     def _integrator(self, dt: float) -> DmpIntegrator:
         integ = self._integrators.get(dt)
@@ -200,17 +193,7 @@ class _Agent:
             # A broken sensor reading: stop, and keep the state for when it recovers.
             return np.zeros(self.model.n_dofs)
         driven = self._all if self.autonomous else self.agent_mask
-        if self.compiled:
-            lead_max = self._step_compiled(position, dt, driven)
-        else:
-            # The operator's axes are where the operator puts them: the DMP state follows, so
-            # that a switch to autonomy starts from the slave's real position and velocity.
-            if not self.autonomous:
-                follow = self._follow
-                self.v[follow] = (position[follow] - self._last[follow]) / (dt * self.tau)
-                self.x[follow] = position[follow]
-            self._last = position.copy()
-            lead_max = self._motion(position, dt, driven)
+        lead_max = self._step_compiled(position, dt, driven)
         cmd = self._cmd
         # Clock: halted while the slave cannot follow (Schaal et al. 2007), else advanced.
         self.halted = bool(self.tracking_threshold is not None and lead_max > self.tracking_threshold)
@@ -249,40 +232,25 @@ class _Agent:
         cmd[driven] = 0.0
         self.halted = True
 
-    def _motion(self, position: np.ndarray, dt: float, driven: np.ndarray) -> float:
-        """Forcing terms at the current clock, Eq. 1 over ``dt``, the velocity command (numpy;
-        the reference for :func:`teleprim.numerics.compiled.agent_motion`)."""
-        frame = self.frame
-        F = self._field(self.model.goal + (self.x - frame.goal) / frame.scale, self.s)
-        x_new, v_new = self._integrator(dt).step(self.x, self.v, F, frame.goal, frame.amplitude)
-        if math.isfinite(x_new.sum() + v_new.sum()):
-            self.x[driven], self.v[driven] = x_new[driven], v_new[driven]
-        # The DMP's velocity plus a correction towards the DMP's position, which keeps a slave
-        # that lags (contact, limits) from drifting away from the primitive.
-        lead = (self.x - position) * driven
-        cmd = (self.tau * self.v + self.tracking_gain * lead) * driven
-        self._cmd = clamp_velocity(cmd, self.velocity_limit)
-        lead = np.where(np.isfinite(lead), lead, 0.0)
-        return float(np.abs(lead).max()) if lead.size else 0.0
-
     def _step_compiled(self, position: np.ndarray, dt: float, driven: np.ndarray) -> float:
-        """The operator-axis update, ``_last`` (reset's copy, written in place) and the motion
-        in one compiled call (:func:`teleprim.numerics.compiled.agent_step`), its fixed
-        arguments bound at reset."""
+        """One compiled call (:func:`teleprim.numerics.compiled.agent_step`): the operator's
+        axes are where the operator puts them (the DMP state follows, so that a switch to
+        autonomy starts from the slave's real position and velocity), ``_last`` (reset's copy)
+        receives ``position`` in place, then the motion: forcing terms at the clock, Eq. 1
+        over ``dt`` and the velocity command (the DMP's velocity plus a correction towards its
+        position, which keeps a slave that lags from drifting away from the primitive)."""
         if self._kernel is None:
-            from teleprim.numerics.compiled import agent_step
-
             self._kernel = agent_step
             self._limit = (np.zeros(self.model.n_dofs) if self.velocity_limit is None
                            else np.ascontiguousarray(self.velocity_limit))
             self._cmd = np.zeros(self.model.n_dofs)
         if dt != self._dt:
             integ = self._integrator(dt)
-            self._dt, self._phi, self._inv_ab = dt, integ.phi_flat, integ._k
+            self._dt = dt
+            self._step_tables = StepTables(integ.phi_flat, integ._k, self.tau, self.tracking_gain, self._limit)
         follow = self._none if self.autonomous else self._follow
         return self._kernel(self.x, self.v, self._last, position, follow, dt * self.tau, driven, float(self.s),
-                            *self._bound_args, self._phi, self._inv_ab, self.tau, self.tracking_gain, self._limit,
-                            self._cmd)
+                            self._frame_tables, self._field.tables, self._step_tables, self._cmd)
 
 
 class HumanSynchronized(_Agent):
@@ -303,8 +271,6 @@ class HumanSynchronized(_Agent):
         Gain (1/s) of the command's correction toward the DMP's position.
     feedback : bool
         Condition the forcing terms on the current position (Sec. 2.4).
-    compiled : bool
-        Use the numba kernels; ``False`` runs the numpy reference (same results to 1e-9).
     coupling : bool
         During a tracking halt the DMP's state follows the slave and the agent stops
         commanding (see ``_couple``); ``False``: the agent keeps pressing towards the DMP's
@@ -366,27 +332,13 @@ class HumanSynchronized(_Agent):
         """True when an operator axis lags the primitive: it is more than ``wait_for_operator``
         sd plus half its spread from the demonstrated band at the current phase, on
         the side the primitive is moving away from (still low in a hole the primitive is
-        lifting out of, still high above one it is lowering into)."""
+        lifting out of, still high above one it is lowering into); by the compiled kernel
+        :func:`teleprim.numerics.compiled.operator_lags`."""
         if self.wait_for_operator is None or not self._has_follow:
             return False
-        D = self.model.n_dofs
         s = float(wrap_phase(self.s)) if self.model.kind == "rhythmic" else float(self.s)
         ds = 0.01 * abs(float(self.model.phase.rate(s))) * (1.0 if self.model.kind == "rhythmic" else -1.0)
-        if self.compiled:
-            return self._lags_compiled(position, s, s + ds)
-        xin = np.empty((2, D, 1))
-        xin[0], xin[1] = s, s + ds
-        # The numpy reference (the twin of the compiled kernel).
-        mean, var = self.model.envelope_regressor.predict_point(xin, True)
-        mean, var = mean[..., 0], var[..., 0]
-        frame = self.frame
-        centre = frame.goal + (mean[0] - self.model.goal) * frame.scale
-        moving = (mean[1] - mean[0]) * frame.scale  # where the primitive goes in the next 10 ms
-        sd = np.sqrt(var[0]) * np.abs(frame.scale)
-        off = position - centre
-        margin = self.wait_for_operator * sd + 0.5 * self._spread * np.abs(frame.scale)
-        behind = (off * moving < 0) & (np.abs(off) > margin)
-        return bool(np.any(behind[self._follow]))
+        return self._lags_compiled(position, s, s + ds)
 
     def _lags_compiled(self, position: np.ndarray, s: float, s_next: float) -> bool:
         """:meth:`operator_lags` in one compiled call
@@ -394,19 +346,14 @@ class HumanSynchronized(_Agent):
         reset (the frame)."""
         bound = self._lag_args
         if bound is None or bound[0] is not self.frame:
-            from teleprim.numerics.compiled import operator_lags
-
-            reg, frame, D = self.model.envelope_regressor, self.frame, self.model.n_dofs
-            if reg.mean_out.shape[-1] != 1 or reg.circ_out.any():
-                raise ValueError("the compiled kernel serves one non-circular output")
+            frame, D = self.frame, self.model.n_dofs
             abs_scale = np.abs(frame.scale)
-            bound = self._lag_args = (frame, operator_lags, np.empty((2, D, 1)), reg.kernel_args(), np.empty((2, D)),
-                                      np.empty((2, D)), self.model.goal, frame.goal, frame.scale, abs_scale,
-                                      0.5 * self._spread * abs_scale)
-        _, kern, xin, reg_args, mean, var, model_goal, frame_goal, frame_scale, abs_scale, slack = bound
+            lag = LagTables(self.model.goal, frame.goal, frame.scale, abs_scale, 0.5 * self._spread * abs_scale)
+            bound = self._lag_args = (frame, np.empty((2, D, 1)), self.model.envelope_regressor.tables(),
+                                      np.empty((2, D)), np.empty((2, D)), lag)
+        _, xin, env, mean, var, lag = bound
         xin[0], xin[1] = s, s_next
-        return bool(kern(xin, *reg_args, mean, var, position, self._follow, model_goal, frame_goal, frame_scale,
-                         abs_scale, self.wait_for_operator, slack))
+        return bool(operator_lags(xin, env, mean, var, position, self._follow, lag, self.wait_for_operator))
 
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         # The agent waits for an operator who is not where the primitive is now (still in a
@@ -443,7 +390,7 @@ class AgentSynchronized(_Agent):
         Width of the prior around the predicted clock (default ``N delta / 8``).
     **kwargs
         ``tau``, ``velocity_limit``, ``tracking_threshold``, ``tracking_gain``, ``feedback``,
-        ``compiled`` as for :class:`HumanSynchronized`; the rest (``period``, ``lookback``,
+        ``coupling``, ``retry`` as for :class:`HumanSynchronized`; the rest (``period``, ``lookback``,
         ``min_gain``, ``rate_prior``, ``average``, ``outside``, ``start_tolerance``,
         ``estimator``, ``filter_options``, ...) go to
         :class:`~teleprim.sharing.clock.ClockEstimator`. With ``estimator="filter"`` the
@@ -454,10 +401,9 @@ class AgentSynchronized(_Agent):
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
                  **kwargs) -> None:
-        agent_keys = ("tau", "velocity_limit", "tracking_threshold", "tracking_gain", "feedback", "compiled",
-                      "coupling", "retry")
+        agent_keys = ("tau", "velocity_limit", "tracking_threshold", "tracking_gain", "feedback", "coupling",
+                      "retry")
         clock_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k not in agent_keys}
-        clock_kwargs.setdefault("compiled", kwargs.get("compiled", True))
         super().__init__(model, operator_axes, **kwargs)
         if self.operator_dofs.size == 0:
             raise ValueError("the agent-synchronized mode needs at least one operator axis")

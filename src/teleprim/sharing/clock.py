@@ -67,6 +67,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from teleprim.numerics.compiled import (
+    WindowTables,
+    all_far_at,
+    grid_log_likelihood,
+    window_argmax,
+)
 from teleprim.numerics.constants import COARSE_NATS, LOG_2PI, PRUNE_NATS, TWO_PI
 from teleprim.numerics.gmm import wrap_angle, wrap_phase
 
@@ -119,6 +125,9 @@ class PhaseLikelihood:
                                            self.mu_s.shape)).copy()  # |ds/dt| at the learned pace
         self.direction = 1.0 if self.circular else -1.0  # discrete phases decrease
         self._no_extra = np.zeros_like(self.mu_x)
+        c = np.ascontiguousarray
+        self.tables = WindowTables(c(self.mu_x), c(self.var_x), c(self._log_cx), c(self.gain), c(self.mu_s),
+                                   c(self.sd_s), c(self._log_norm_s), bool(self.circular))
 
     def velocity_factors(self, v: np.ndarray, noise: np.ndarray, fastest: float = 3.0,
                          cap: float = 15.0) -> np.ndarray:
@@ -164,23 +173,31 @@ class PhaseLikelihood:
             log_c = log_c + log_extra
         return log_c, self.mu_s + self.gain * dx
 
-    def log_likelihood_compiled(self, x: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """:meth:`log_likelihood` by the compiled, pruned kernel: exact near the maximum
-        (within :data:`PRUNE_NATS`), a lower bound elsewhere."""
-        from teleprim.numerics.compiled import grid_log_likelihood
+    def log_likelihood_pruned(self, x: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """:meth:`log_likelihood` by the compiled, pruned kernel
+        (:func:`teleprim.numerics.compiled.grid_log_likelihood`): exact near the maximum
+        (within :data:`PRUNE_NATS`), a lower bound elsewhere.
 
+        Parameters
+        ----------
+        x : array, shape (n_dofs_total,)
+        s : array, shape (M,)
+
+        Returns
+        -------
+        array, shape (M,)
+        """
         xd = np.ascontiguousarray(np.asarray(x, dtype=float)[self.dofs])
         s = np.ascontiguousarray(s, dtype=float)
         out = np.empty(s.shape[0])
-        grid_log_likelihood(xd, self.mu_x, self.var_x, self._log_cx, self.gain, self.mu_s, self.sd_s,
-                            self._log_norm_s, self.circular, s, PRUNE_NATS, out)
+        grid_log_likelihood(xd, self.tables, s, out)
         return out
 
     def log_likelihood(self, x: np.ndarray, s: np.ndarray, log_extra: np.ndarray | None = None) -> np.ndarray:
         """Log-likelihood at position ``x`` of every phase in ``s``, summed over the DOFs.
 
-        Every component enters, so this is also the reference the pruned window evaluation
-        is tested against.
+        Every component enters: the batched reference the pruned kernels
+        (:meth:`log_likelihood_pruned`, :meth:`best_in_window`) are tested against.
 
         Parameters
         ----------
@@ -204,103 +221,17 @@ class PhaseLikelihood:
             total += _lse(log_c[d][None, :] - 0.5 * z * z, axis=1)
         return total
 
-    def _relevant(self, x: np.ndarray, s0: float, lo: float, hi: float, prior: np.ndarray,
-                  u: np.ndarray, log_extra: np.ndarray | None = None
-                  ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
-        """Factors at ``x``, component means relative to the window, and the relevant components.
-
-        Returns ``log_c`` (D, K), ``rel`` (D, K): each conditional mean minus the window's start
-        ``s0 + lo`` (rhythmic: its nearest copy), and per DOF the indices of the components
-        that can lift some sample to within :data:`PRUNE_NATS` of a value reached there.
-        """
-        log_c, m = self.factors(x, log_extra)
-        width = hi - lo
-        rel = m - (s0 + lo)
-        if self.circular:
-            rel = wrap_phase(rel)
-            # A copy one period down may be nearer to the window's start than the one above.
-            rel = np.where(rel > 0.5 * (width + TWO_PI), rel - TWO_PI, rel)
-        # Each component's best value inside the window (at its mean or the nearer edge).
-        gap = np.maximum(np.maximum(-rel, rel - width), 0.0)
-        peak = log_c - 0.5 * (gap / self.sd_s) ** 2
-        # A value the posterior reaches: its exact value at the samples nearest to each DOF's
-        # best component. Upper bounds of the other DOFs' terms then say which components
-        # could still lift a sample to within PRUNE_NATS of it.
-        best = rel[np.arange(rel.shape[0]), peak.argmax(axis=1)]
-        order = np.argsort(u)  # u descends for a window that runs backwards
-        cand = order[np.clip(np.searchsorted(u[order], np.clip(best, 0.0, width)), 0, u.size - 1)]
-        dz = u[cand][None, None, :] - rel[..., None]
-        if self.circular:
-            dz = wrap_angle(dz)
-        z = dz / self.sd_s[..., None]  # (D, K, C)
-        reached = float((_lse(log_c[..., None] - 0.5 * z * z, axis=1).sum(axis=0) + prior[cand]).max())
-        upper = _lse(peak, axis=1)  # (D,)
-        others = upper.sum() - upper
-        keep = []
-        for d in range(self.dofs.size):
-            k = np.flatnonzero(peak[d] + others[d] >= reached - PRUNE_NATS)
-            keep.append(k if k.size else np.array([int(np.argmax(peak[d]))]))
-        return log_c, rel, keep
-
-    def _evaluate(self, u: np.ndarray, log_c: np.ndarray, rel: np.ndarray, keep: list[np.ndarray],
-                  out: np.ndarray) -> np.ndarray:
-        """Add the relevant components' log-likelihood at window positions ``u`` to ``out``."""
-        for d, k in enumerate(keep):
-            if k.size == 1:
-                du = u - rel[d, k[0]]
-                zb = (wrap_angle(du) if self.circular else du) * (1.0 / self.sd_s[d, k[0]])
-                out += log_c[d, k[0]] - 0.5 * zb * zb
-                continue
-            # (k, M) layout: reductions over the short axis run as elementwise row operations.
-            # Angles: a far component's nearest copy differs across a wide window.
-            du = u[None, :] - rel[d, k][:, None]
-            z = (wrap_angle(du) if self.circular else du) / self.sd_s[d, k][:, None]
-            t = log_c[d, k][:, None] - 0.5 * z * z
-            top = t.max(axis=0)
-            out += top + np.log(np.exp(t - top).sum(axis=0))
-        return out
-
-    def window(self, x: np.ndarray, s0: float, offsets: np.ndarray,
-               log_prior: np.ndarray | None = None, log_extra: np.ndarray | None = None) -> np.ndarray:
-        """Log-likelihood (plus an optional log-prior) of every phase ``s0 + offsets``.
-
-        Components that cannot matter near the window's maximum are skipped (see
-        :data:`PRUNE_NATS`): the values are exact there, lower bounds elsewhere.
-
-        Parameters
-        ----------
-        x : array, shape (n_dofs_total,)
-        s0 : float
-            Where the window is anchored (unwrapped for rhythmic models).
-        offsets : array, shape (M,)
-            Monotone sample offsets from ``s0``, spanning less than a period.
-        log_prior : array, shape (M,), optional
-        log_extra : array, shape (D, K), optional
-            Per-component evidence (:meth:`velocity_factors`).
-
-        Returns
-        -------
-        array, shape (M,)
-        """
-        u, lo, hi, prior = self._frame(offsets, log_prior)
-        log_c, rel, keep = self._relevant(x, s0, lo, hi, prior, u, log_extra)
-        return self._evaluate(u, log_c, rel, keep, prior.copy())
-
-    @staticmethod
-    def _frame(offsets: np.ndarray, log_prior: np.ndarray | None):
-        offsets = np.asarray(offsets, dtype=float)
-        lo, hi = float(offsets.min()), float(offsets.max())
-        prior = np.zeros(offsets.shape[0]) if log_prior is None else np.asarray(log_prior, dtype=float)
-        return offsets - lo, lo, hi, prior
-
     def best_in_window(self, x: np.ndarray, s0: float, step: float, lookback: int, ahead: int,
-                       forward: bool, prior_sd: float, compiled: bool = True,
+                       forward: bool, prior_sd: float,
                        log_extra: np.ndarray | None = None) -> tuple[int, float, float]:
         """The clock window's best sample, as an offset in steps from ``s0``.
 
         The window holds ``s0 + sign * step * n`` for ``n = -lookback .. ahead`` (``sign`` +1
         when ``forward``), under the log-prior ``-0.5 (n step / prior_sd)^2``; ``log_extra``
-        (shape (D, K)) is per-component evidence added to the likelihood's factors.
+        (shape (D, K)) is per-component evidence added to the likelihood's factors. Found by
+        the compiled coarse-to-fine search :func:`teleprim.numerics.compiled.window_argmax`
+        (pruned; the same sample as the argmax of :meth:`log_likelihood` plus the prior over
+        every sample).
 
         Returns
         -------
@@ -309,76 +240,15 @@ class PhaseLikelihood:
         f_best, f_zero : float
             Log-posterior at the best sample and at ``s0`` itself.
         """
-        if compiled:
-            from teleprim.numerics.compiled import window_argmax
-
-            xd = np.ascontiguousarray(np.asarray(x, dtype=float)[self.dofs])
-            i, f_best, f_zero = window_argmax(
-                xd, self.mu_x, self.var_x, self._log_cx, self.gain, self.mu_s, self.sd_s,
-                self._log_norm_s, self.circular, float(s0), float(step), int(lookback), int(ahead),
-                bool(forward), float(prior_sd), PRUNE_NATS, COARSE_NATS,
-                self._no_extra if log_extra is None else np.ascontiguousarray(log_extra, dtype=float))
-            return int(i) - int(lookback), float(f_best), float(f_zero)
-        units = np.arange(-lookback, ahead + 1, dtype=float)
-        offsets = (1.0 if forward else -1.0) * step * units
-        prior = -0.5 * (units * step / prior_sd) ** 2
-        i = self.argmax_window(x, s0, offsets, prior, prior_sd, log_extra)
-        f = self.window(x, s0, offsets[[i, lookback]], prior[[i, lookback]], log_extra)
-        return i - lookback, float(f[0]), float(f[1])
-
-    def argmax_window(self, x: np.ndarray, s0: float, offsets: np.ndarray,
-                      log_prior: np.ndarray | None = None, prior_sd: float = np.inf,
-                      log_extra: np.ndarray | None = None) -> int:
-        """Index of the best sample of :meth:`window`, without evaluating every sample.
-
-        The log-posterior ``f`` is semi-concave: ``f'' >= -L`` with ``L`` the sum over DOFs of
-        the largest relevant ``1 / sd_s^2`` plus ``1 / prior_sd^2``. So near any local maximum
-        ``s*``, ``f(s) >= f(s*) - L (s - s*)^2 / 2``. On a coarse sub-grid of spacing ``h``
-        the point nearest the best ``s*`` is within ``eps = L h^2 / 8`` of ``f(s*)``; every
-        coarse point within ``eps`` of the coarse maximum is refined on the full grid over
-        ``±h``, which contains the full grid's best sample. Same answer as
-        ``argmax(window(...))``, for a few hundred evaluations instead of ``M K``.
-
-        Parameters
-        ----------
-        offsets : array, shape (M,)
-            Evenly spaced, monotone.
-        log_prior : array, shape (M,), optional
-            A Gaussian log-prior over the samples (or None).
-        prior_sd : float
-            Its standard deviation, in the units of ``offsets``.
-        log_extra : array, shape (D, K), optional
-            Per-component evidence (:meth:`velocity_factors`).
-        """
-        u, lo, hi, prior = self._frame(offsets, log_prior)
-        M = u.size
-        log_c, rel, keep = self._relevant(x, s0, lo, hi, prior, u, log_extra)
-        if M < 64:
-            return int(np.argmax(self._evaluate(u, log_c, rel, keep, prior.copy())))
-        spacing = abs(float(offsets[1] - offsets[0]))
-        curvature = sum(float(np.max(1.0 / self.var_s[d, k])) for d, k in enumerate(keep)) + prior_sd ** -2.0
-        # Coarse spacing with an error bound of COARSE_NATS: the tighter the bound, the more
-        # coarse points; the looser, the more of them are refined.
-        h = np.sqrt(8.0 * COARSE_NATS / curvature)
-        c = int(max(1, min(h / spacing, M // 8)))
-        if c < 2:
-            return int(np.argmax(self._evaluate(u, log_c, rel, keep, prior.copy())))
-        coarse = np.arange(0, M, c)
-        if coarse[-1] != M - 1:
-            coarse = np.append(coarse, M - 1)
-        fc = self._evaluate(u[coarse], log_c, rel, keep, prior[coarse].copy())
-        eps = curvature * (c * spacing) ** 2 / 8.0 + 1e-9 * (1.0 + abs(float(fc.max())))
-        picks = coarse[fc >= fc.max() - eps]
-        mask = np.zeros(M, dtype=bool)
-        for p in picks:
-            mask[max(p - c, 0):p + c + 1] = True
-        fine = np.flatnonzero(mask)
-        ff = self._evaluate(u[fine], log_c, rel, keep, prior[fine].copy())
-        return int(fine[int(np.argmax(ff))])
+        xd = np.ascontiguousarray(np.asarray(x, dtype=float)[self.dofs])
+        i, f_best, f_zero = window_argmax(
+            xd, self.tables, float(s0), float(step), int(lookback), int(ahead), bool(forward), float(prior_sd),
+            self._no_extra if log_extra is None else np.ascontiguousarray(log_extra, dtype=float))
+        return int(i) - int(lookback), float(f_best), float(f_zero)
 
 
 def start_clock(likelihood: PhaseLikelihood, phase, position: np.ndarray, samples: int = 1300,
-                tolerance: float = 2.0, compiled: bool = True) -> float:
+                tolerance: float = 2.0) -> float:
     """Initial clock (Table 1): maximum likelihood over ``samples`` phases, earliest tie.
 
     Parameters
@@ -394,7 +264,7 @@ def start_clock(likelihood: PhaseLikelihood, phase, position: np.ndarray, sample
     """
     u = np.linspace(0.0, 1.0, int(samples), endpoint=phase.kind != "rhythmic")
     s = phase.from_progress(u)
-    ll = likelihood.log_likelihood_compiled(position, s) if compiled else likelihood.log_likelihood(position, s)
+    ll = likelihood.log_likelihood_pruned(position, s)
     ties = np.flatnonzero(ll >= ll.max() - tolerance)
     return float(s[ties[0]])  # u ascending: the earliest tie
 
@@ -498,14 +368,11 @@ class ClockEstimator:
         plus this fraction of the axes' spread; ``None`` (Table 1): no such limit.
     skip_window : float
         Seconds of the operator's own motion that bound a move ahead.
-    compiled : bool
-        Use the numba kernels (:mod:`teleprim.numerics.compiled`); ``False`` runs the numpy
-        twins, which are the reference.
     estimator : {"window", "filter"}
         ``"window"`` (default): Table 1's window search with the options above;
         ``"filter"``: the grid filter over progress and pace of
         :mod:`teleprim.sharing.phase_filter` (the start rule and the "outside" hold as above;
-        ``period`` and ``compiled`` pass on, the window options are unused).
+        ``period`` passes on, the window options are unused).
     filter_options : dict, optional
         Keyword arguments of :class:`~teleprim.sharing.phase_filter.PhaseFilter`.
     """
@@ -517,7 +384,7 @@ class ClockEstimator:
                  min_gain: float = 3.0, position_noise: float = 0.0, velocity_evidence: bool = False,
                  velocity_noise: float = 0.3, velocity_span: float = 0.04, fastest: float = 3.0,
                  pace_window: float = 4.0, pace_prior: float = 0.5, skip_slack: float | None = None, skip_window: float = 1.0,
-                 compiled: bool = True, estimator: str = "window", filter_options: dict | None = None) -> None:
+                 estimator: str = "window", filter_options: dict | None = None) -> None:
         if isinstance(window, bool) or int(window) != window or window < 1:
             raise ValueError(f"window must be an integer >= 1, got {window!r}")
         if isinstance(start_samples, bool) or int(start_samples) != start_samples or start_samples < 2:
@@ -591,11 +458,9 @@ class ClockEstimator:
         if not (np.isfinite(min_gain) and min_gain >= 0):
             raise ValueError(f"min_gain must be >= 0, got {min_gain!r}")
         self.min_gain = float(min_gain)
-        self.compiled = bool(compiled)
         if self.kind == "rhythmic" and (self.window + self.lookback) * self.step >= np.pi:
             raise ValueError("the window (N + lookback) * delta must span less than half a cycle (pi)")
         self.state = ClockState(s=float(model.phase.start))
-        self._all_far = None
         if estimator not in ("filter", "window"):
             raise ValueError(f"estimator must be 'filter' or 'window', got {estimator!r}")
         self.estimator = estimator
@@ -605,7 +470,6 @@ class ClockEstimator:
 
             opts = dict(filter_options or {})
             opts.setdefault("period", self.period if self.period is not None else 0.02)
-            opts.setdefault("compiled", self.compiled)
             self.filter = PhaseFilter(model, self.operator.dofs, **opts)
 
     # -- helpers ---------------------------------------------------------------------
@@ -632,7 +496,7 @@ class ClockEstimator:
     def start(self, position: np.ndarray) -> float:
         """Initial clock: maximum likelihood over ``N2`` phases using all DOFs (Table 1)."""
         s0 = start_clock(self.all_dofs, self.model.phase, position, self.start_samples,
-                         self.start_tolerance, self.compiled)
+                         self.start_tolerance)
         # Step_sum and l start with `rate_prior` updates at the learned pace.
         self.state = ClockState(s=s0, step_sum=self.rate_prior * self.learned_step(s0),
                                 count=int(self.rate_prior))
@@ -708,16 +572,7 @@ class ClockEstimator:
     def is_outside(self, position: np.ndarray) -> bool:
         """True when every operator DOF is more than ``outside`` sd from every component."""
         op = self.operator
-        if self.compiled:
-            if self._all_far is None:  # imported once, not every cycle (numba loads lazily)
-                from teleprim.numerics.compiled import all_far_at
-
-                self._all_far = all_far_at
-            return bool(self._all_far(np.asarray(position, dtype=float), op.dofs, op.mu_x, op.var_x,
-                                      self.outside ** 2))
-        xd = np.asarray(position, dtype=float)[op.dofs]
-        dx = xd[:, None] - op.mu_x
-        return bool(np.all((dx * dx / op.var_x).min(axis=1) > self.outside ** 2))
+        return bool(all_far_at(np.asarray(position, dtype=float), op.dofs, op.mu_x, op.var_x, self.outside ** 2))
 
     def best_sample(self, position: np.ndarray) -> float:
         """The window's maximum-a-posteriori phase around the current clock.
@@ -743,8 +598,7 @@ class ClockEstimator:
         if self.velocity_evidence and self.velocity is not None:
             extra = self.operator.velocity_factors(self.velocity, self._v_noise, self.fastest)
         units, f_best, f_zero = self.operator.best_in_window(
-            position, st.s, self.step, back, ahead, self.kind == "rhythmic", self.sigma_s,
-            compiled=self.compiled, log_extra=extra)
+            position, st.s, self.step, back, ahead, self.kind == "rhythmic", self.sigma_s, log_extra=extra)
         if units == 0 or f_best - f_zero < self.min_gain:
             return st.s, False
         return float(st.s + self._direction * self.step * units), True

@@ -27,9 +27,9 @@ The clock the agent runs is smooth and never runs backwards: between updates it 
 the posterior pace plus a correction ``gain * (estimate - clock)``, the estimate being the
 posterior mean of the progress near its mode.
 
-The numeric core is :func:`filter_step` (numpy, the reference) and its compiled twin
-:func:`teleprim.numerics.compiled.phase_filter_step`; :class:`PhaseFilter` is a thin class
-around them with its state explicit (:class:`FilterState`).
+The numeric core is the kernel :func:`teleprim.numerics.compiled.phase_filter_step`;
+:func:`filter_step` (numpy) is the reference it is tested against. :class:`PhaseFilter` is a
+thin class around the kernel with its state explicit (:class:`FilterState`).
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from teleprim.numerics.compiled import FilterTables, phase_filter_step
 from teleprim.numerics.constants import TWO_PI
 
 
@@ -256,7 +257,7 @@ class PhaseFilter:
                  speed_error: float = 0.4, velocity_evidence: bool = True, velocity_span: float = 0.1,
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
-                 lead: float = 0.85, compiled: bool = True) -> None:
+                 lead: float = 0.85) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.kind == "rhythmic"
@@ -285,7 +286,7 @@ class PhaseFilter:
         if not (np.isfinite(lead) and 0 < lead < 1):
             raise ValueError(f"lead must be in (0, 1), got {lead!r}")
         self.lead = float(lead)
-        self.compiled = bool(compiled)
+        self._tables = None  # the kernel's FilterTables, built at the first update
         self.duration = float(self.phase.duration)
         G = self.bins
         self.grid = np.arange(G) / G if self.circular else np.linspace(0.0, 1.0, G)
@@ -389,22 +390,16 @@ class PhaseFilter:
         if velocity is not None:
             self.velocity = np.asarray(velocity, dtype=float)[self.dofs]
         v = self.velocity if self.velocity_evidence else None
-        if self.compiled:
-            from teleprim.numerics.compiled import phase_filter_step
-
-            b = st.belief
-            out = np.empty_like(b)
-            phase_filter_step(b, self.shifts, self.diffusion, self.switch, self.pause_in, self.pause_out,
-                              self.resume, self.circular, xd, np.zeros_like(xd) if v is None else v,
-                              v is not None, not outside, self.mean, self.var, self.slope, self.paces,
-                              self.duration, self.pos_noise2, self.vel_floor2, self.vel_rel2, self.nu,
-                              self.weight, out)
-            st.belief = out
-        else:
-            ev = None if outside else filter_log_evidence(
-                xd, v, self.mean, self.var, self.slope, self.paces, self.duration, self.pos_noise2,
-                self.vel_floor2, self.vel_rel2, self.nu)
-            st.belief = filter_step(st.belief, ev, self.weight, **self._predict_kwargs())
+        if self._tables is None:
+            self._tables = FilterTables(self.shifts, self.diffusion, self.switch, self.pause_in, self.pause_out,
+                                        self.resume, self.circular, self.mean, self.var, self.slope, self.paces,
+                                        self.duration, self.pos_noise2, self.vel_floor2, self.vel_rel2, self.nu,
+                                        self.weight)
+        b = st.belief
+        out = np.empty_like(b)
+        phase_filter_step(b, self._tables, xd, np.zeros_like(xd) if v is None else v, v is not None,
+                          not outside, out)
+        st.belief = out
         self._read_out()
 
     def _read_out(self) -> None:
