@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import pickle
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -62,3 +65,35 @@ def make_unreadable(monkeypatch):
 def reaching_demos_factory():
     """:func:`reaching_demos` as a fixture, for test files that must not import conftest."""
     return reaching_demos
+
+
+_LEARN = """
+import pickle, sys
+import teleprim
+demos, kwargs = pickle.load(open(sys.argv[1] + "/in.pkl", "rb"))
+teleprim.learn(demos, **kwargs).save(sys.argv[1] + "/model.json")
+"""
+
+
+def jit_disabled() -> bool:
+    """numba runs the kernels as plain Python in this process (``NUMBA_DISABLE_JIT=1``)."""
+    return os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0")
+
+
+@pytest.fixture(scope="session")
+def learn_model(tmp_path_factory):
+    """``teleprim.learn``; under ``NUMBA_DISABLE_JIT=1`` (the kernels as Python, for coverage)
+    in a subprocess with the JIT on, the model read back from its file: the EM's kernels as
+    Python would take many minutes, and the tests of that run are about the 1 kHz kernels."""
+
+    def learn(demos, **kwargs):
+        if not jit_disabled():
+            return teleprim.learn(demos, **kwargs)
+        folder = tmp_path_factory.mktemp("learned")
+        with open(folder / "in.pkl", "wb") as f:
+            pickle.dump((list(demos), kwargs), f)
+        env = {k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"}
+        subprocess.run([sys.executable, "-c", _LEARN, str(folder)], check=True, env=env)
+        return teleprim.load_model(folder / "model.json")
+
+    return learn

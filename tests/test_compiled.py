@@ -1,21 +1,31 @@
 """The compiled kernels (numba) against their numpy references: GMR and the forcing field, the
 clock's window search and start likelihood, the agents' fused step, the operator-lag and outside
-tests."""
+tests.
+
+``.ci/run`` runs this file again with ``NUMBA_DISABLE_JIT=1``: the kernels then run as plain
+Python (covered line by line), on fewer points (``AS_PYTHON``), the models learned with the JIT
+on (the ``learn_model`` fixture)."""
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import teleprim
 from teleprim.data.synth import synthesize
 from teleprim.learning.reproduce import ForcingField, forcing
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized
 from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood
 
-SLOW = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+#: The kernels run as Python: the same checks on fewer points, so the run stays a minute or two.
+AS_PYTHON = os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0")
+SLOW = settings(max_examples=8 if AS_PYTHON else 25, deadline=None,
+                suppress_health_check=[HealthCheck.function_scoped_fixture])
+MANY = settings(max_examples=6 if AS_PYTHON else 60, deadline=None,
+                suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
 @pytest.fixture(scope="module")
@@ -24,19 +34,19 @@ def synth1():
 
 
 @pytest.fixture(scope="module")
-def rhythmic(synth1):
-    return teleprim.learn(synth1.demos[:4], kind="rhythmic")
+def rhythmic(synth1, learn_model):
+    return learn_model(synth1.demos[:4], kind="rhythmic")
 
 
 @pytest.fixture(scope="module")
-def discrete(reaching_demos_factory):
-    return teleprim.learn(reaching_demos_factory(3), kind="discrete")
+def discrete(reaching_demos_factory, learn_model):
+    return learn_model(reaching_demos_factory(3), kind="discrete")
 
 
 @pytest.fixture(scope="module")
-def phase_only(reaching_demos_factory):
+def phase_only(reaching_demos_factory, learn_model):
     """A model whose forcing terms depend on the phase alone (the DMP + DTW baseline)."""
-    return teleprim.learn(reaching_demos_factory(3), kind="discrete", method="dtw-dmp")
+    return learn_model(reaching_demos_factory(3), kind="discrete", method="dtw-dmp")
 
 
 @pytest.mark.parametrize("which", ["rhythmic", "discrete", "phase_only"])
@@ -46,7 +56,7 @@ def test_compiled_forcing_field_matches_batched_forcing(which, feedback, request
     rng = np.random.default_rng(0)
     fast = ForcingField(model, feedback)
     span = np.abs(model.amplitude) + 1.0
-    for _ in range(50):
+    for _ in range(10 if AS_PYTHON else 50):
         x = model.goal + rng.normal(0.0, 1.0, model.n_dofs) * span
         s = float(model.phase.from_progress(rng.uniform(0, 1)))
         F0 = forcing(model, x[None, :], np.array([s]), feedback)[0]
@@ -99,7 +109,7 @@ def test_compiled_start_likelihood_is_exact_near_its_maximum(rhythmic):
     pl = PhaseLikelihood(rhythmic, range(3))
     s = np.linspace(0, 2 * np.pi, 1300, endpoint=False)
     rng = np.random.default_rng(3)
-    for _ in range(40):
+    for _ in range(3 if AS_PYTHON else 40):
         x = rhythmic.goal + rng.normal(0.0, 30.0, 3)
         a, b = pl.log_likelihood_pruned(x, s), pl.log_likelihood(x, s)
         near = b > b.max() - 10
@@ -144,7 +154,8 @@ def test_compiled_agent_step_matches_the_numpy_reference(rhythmic, synth1, kind)
     agent.reset(x)
     t0 = op.t - op.t[0]
     moved = 0.0
-    for i in range(3000):
+    n = 300 if AS_PYTHON else 3000
+    for i in range(n):
         y = np.interp((i + 1) * 1e-3, t0, op.X[:, 1])
         x_ref, v_ref, cmd_ref = _reference_motion(agent, x, 1e-3)
         s_before = agent.s
@@ -155,12 +166,12 @@ def test_compiled_agent_step_matches_the_numpy_reference(rhythmic, synth1, kind)
         moved = max(moved, abs(agent.s - s_before))
         x += v * 1e-3
         x[1] = y
-        if i == 1500:
+        if i == n // 2:
             agent.set_autonomous(True)
     assert moved > 0
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@MANY
 @given(seed=st.integers(0, 10_000), autonomous=st.booleans(), dt=st.sampled_from([1e-3, 2.5e-3, 1e-2]),
        scale=st.sampled_from([0.1, 10.0, 1e3]))
 def test_agent_step_kernel_is_the_masked_update_and_agent_motion_bit_for_bit(rhythmic, seed, autonomous, dt, scale):
@@ -222,8 +233,8 @@ def test_compiled_operator_lags_is_the_numpy_method(rhythmic):
     agent.reset(rhythmic.start)
     rng = np.random.default_rng(7)
     seen = set()
-    for s in np.linspace(0.0, 2 * np.pi, 60, endpoint=False):
-        for _ in range(20):
+    for s in np.linspace(0.0, 2 * np.pi, 30 if AS_PYTHON else 60, endpoint=False):
+        for _ in range(5 if AS_PYTHON else 20):
             position = rhythmic.start + rng.normal(0.0, 30.0, 3)
             agent.s = float(s)
             answer = agent.operator_lags(position)
@@ -232,7 +243,7 @@ def test_compiled_operator_lags_is_the_numpy_method(rhythmic):
     assert seen == {True, False}
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@MANY
 @given(seed=st.integers(0, 10_000), scale=st.sampled_from([1.0, 30.0, 300.0]), outside=st.floats(0.5, 6.0))
 def test_compiled_outside_test_is_the_numpy_one(rhythmic, seed, scale, outside):
     """ClockEstimator.is_outside: all_far_at on the full position == the numpy test on its

@@ -30,7 +30,7 @@ from teleprim.numerics.jit import kernel
 
 
 @kernel
-def _wrap(a):  # pragma: no cover
+def _wrap(a):
     # The same rounding as numerics.gmm.wrap_angle (a - 2 pi round(a / 2 pi)); inside
     # [-pi, pi] that rounding gives 0 (ties to even), so most calls skip it.
     if -math.pi <= a <= math.pi:
@@ -39,7 +39,7 @@ def _wrap(a):  # pragma: no cover
 
 
 @kernel
-def _exact(x, mean, prec, circ, diff, log_peak):  # pragma: no cover
+def _exact(x, mean, prec, circ, diff, log_peak):
     """``log_peak - maha / 2`` of one sample under one component (``prec`` upper triangular)."""
     d = x.shape[0]
     for j in range(d):
@@ -55,7 +55,7 @@ def _exact(x, mean, prec, circ, diff, log_peak):  # pragma: no cover
 
 
 @kernel
-def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  # pragma: no cover
+def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):
     """Responsibilities and log-likelihoods, skipping pairs that provably do not matter.
 
     A Gaussian's density is at most its peak times the marginal factor of any single
@@ -159,7 +159,7 @@ def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  
 
 
 @kernel
-def mstep_moments(X, w, circ):  # pragma: no cover
+def mstep_moments(X, w, circ):
     """Weights, means and covariances of a full-covariance GMM from responsibilities.
 
     Sums over the non-zero responsibilities only; circular dims get circular means (in
@@ -242,7 +242,7 @@ def mstep_moments(X, w, circ):  # pragma: no cover
 
 
 @kernel
-def monotone_path(log_score, anchored):  # pragma: no cover
+def monotone_path(log_score, anchored):
     """Grid index per sample of the non-decreasing path of highest total score.
 
     Solves ``max sum_t log_score[t, g_t]`` subject to ``g_0 <= g_1 <= ...``: the running
@@ -296,7 +296,7 @@ def monotone_path(log_score, anchored):  # pragma: no cover
 
 
 @kernel
-def phase_update(O, s, resp, mean_in, mean_out, gain, var, circular):  # pragma: no cover
+def phase_update(O, s, resp, mean_in, mean_out, gain, var, circular):
     """The precision-weighted GMR update of each sample's phase, over its live components.
 
     For sample ``i``, each component's GMR prediction of the phase from the observed part,
@@ -346,7 +346,7 @@ def phase_update(O, s, resp, mean_in, mean_out, gain, var, circular):  # pragma:
 
 
 @kernel
-def isotonic_increasing(y):  # pragma: no cover
+def isotonic_increasing(y):
     """Least-squares non-decreasing fit of ``y`` (pool adjacent violators, unit weights).
 
     The same fit as ``scipy.optimize.isotonic_regression(y).x`` (the tests compare them);
