@@ -177,7 +177,13 @@ def test_compiled_agent_step_matches_the_numpy_reference(rhythmic, synth1, kind)
 def test_agent_step_kernel_is_the_masked_update_and_agent_motion_bit_for_bit(rhythmic, seed, autonomous, dt, scale):
     """agent_step == the numpy operator-axis update, a copy into last, then agent_motion (what
     _Agent.step did before the fusion), to the bit, on the state, last, command and error."""
-    from teleprim.numerics.compiled import StepTables, agent_motion, agent_step
+    from teleprim.numerics.compiled import (
+        FrameTables,
+        StepTables,
+        agent_motion,
+        agent_step,
+        plain,
+    )
 
     rng = np.random.default_rng(seed)
     agent = AgentSynchronized(rhythmic, ["y"], velocity_limit=rng.uniform(10.0, 500.0),
@@ -190,8 +196,9 @@ def test_agent_step_kernel_is_the_masked_update_and_agent_motion_bit_for_bit(rhy
     limit = np.ascontiguousarray(agent.velocity_limit)
     driven = agent._all if autonomous else agent.agent_mask
     follow = agent._none if autonomous else agent._follow
-    assert np.array_equal(agent._frame_tables.goal, frame.goal)
-    tail = (agent._frame_tables, f.tables, StepTables(integ.phi_flat, integ._k, agent.tau, agent.tracking_gain, limit))
+    assert FrameTables(*agent._frame_tables).goal is frame.goal
+    tail = (agent._frame_tables, f.args, plain(StepTables(integ.phi_flat, integ._k, agent.tau, agent.tracking_gain,
+                                                          limit)))
     # Reference: the former sequence.
     x, v = agent.x.copy(), agent.v.copy()
     if not autonomous:

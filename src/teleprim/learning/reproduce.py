@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from teleprim.dmp.transform import DmpIntegrator, acceleration
-from teleprim.numerics.compiled import ForcingTables, forcing_point
+from teleprim.numerics.compiled import ForcingTables, forcing_point, plain
 from teleprim.numerics.gmm import wrap_phase
 
 #: Demonstrated band for position feedback, in standard deviations.
@@ -163,7 +163,9 @@ class ForcingField:
     Attributes
     ----------
     tables : ForcingTables
-        The kernel's arrays, built once (a control loop passes them on to its own kernels).
+        The kernel's arrays, built once.
+    args : tuple
+        ``plain(tables)``, the form the kernels take (a control loop passes it on to its own).
     """
 
     def __init__(self, model, feedback: bool = True) -> None:
@@ -177,11 +179,12 @@ class ForcingField:
         env = frc if phase_only else model.envelope_regressor.tables()
         self.tables = ForcingTables(env, frc, BAND, np.sign(model.amplitude), -2.0 * ab,
                                     (1.0 - STIFFNESS_FLOOR) * ab, bool(feedback), phase_only)
+        self.args = plain(self.tables)
 
     def __call__(self, x_model: np.ndarray, s: float) -> np.ndarray:
         """Forcing terms, array shape (n_dofs,), at ``x_model`` (shape (n_dofs,)) and phase ``s``."""
         out = np.empty(self.model.n_dofs)
-        forcing_point(np.asarray(x_model, dtype=float), float(s), self.tables, out)
+        forcing_point(np.asarray(x_model, dtype=float), float(s), self.args, out)
         return out
 
 

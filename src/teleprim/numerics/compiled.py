@@ -22,10 +22,12 @@ computation at a point; the tests (``tests/test_compiled.py``, also run as plain
 - :func:`phase_filter_step`: the default clock filter's predict/update over progress and pace
   (reference :func:`teleprim.sharing.phase_filter.filter_step`).
 
-Kernels that need many arrays take them as NamedTuples (:class:`GmrTables`,
-:class:`ForcingTables`, :class:`FrameTables`, :class:`StepTables`, :class:`LagTables`,
-:class:`WindowTables`, :class:`FilterTables`), built once by the class that owns the arrays;
-numba passes a NamedTuple of arrays and scalars as one argument. Compiled on first use and
+Kernels that need many arrays take them as one tuple each, laid out by a NamedTuple
+(:class:`GmrTables`, :class:`ForcingTables`, :class:`FrameTables`, :class:`StepTables`,
+:class:`LagTables`, :class:`WindowTables`, :class:`FilterTables`) that the class owning the
+arrays builds once; the kernels unpack it in the NamedTuple's field order. Callers pass
+:func:`plain` of it: numba's dispatcher types a plain tuple in C but a NamedTuple in Python,
+which costs microseconds per table on every call of a 1 kHz step. Compiled on first use and
 cached on disk where numba can (:func:`teleprim.numerics.jit.kernel`).
 """
 
@@ -38,6 +40,12 @@ import numpy as np
 
 from teleprim.numerics.constants import COARSE_NATS, GMR_PRUNE, PRUNE_NATS, TWO_PI
 from teleprim.numerics.jit import kernel
+
+
+def plain(tables: tuple) -> tuple:
+    """``tables`` (a NamedTuple, possibly nested) as plain tuples, the form the kernels are
+    called with (see the module docstring)."""
+    return tuple(plain(v) if isinstance(v, tuple) else v for v in tables)
 
 
 class GmrTables(NamedTuple):
@@ -228,8 +236,7 @@ def gmr_point(xin, t, mean, var):
     mean, var : array, shape (P, D)
         Filled with the conditional mean and variance.
     """
-    log_const, mu_in, prec, mu_out, gain = t.log_const, t.mu_in, t.prec, t.mu_out, t.gain
-    var_out, circ_in, var_last = t.var_out, t.circ_in, t.var_last
+    log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_last = t
     P, D, n_in = xin.shape
     K = log_const.shape[1]
     last = n_in - 1
@@ -352,8 +359,7 @@ def window_argmax(x_op, t, s0, step, lookback, n_ahead, forward, prior_sd, log_e
     f_best, f_zero : float
         Log-posterior at the best sample and at the clock itself (``i = lookback``).
     """
-    mu_x, var_x, log_cx, gain, mu_s, sd_s = t.mu_x, t.var_x, t.log_cx, t.gain, t.mu_s, t.sd_s
-    log_norm_s, circular = t.log_norm_s, t.circular
+    mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circular = t
     prune, coarse_nats = PRUNE_NATS, COARSE_NATS
     D, K = mu_x.shape
     M = lookback + n_ahead + 1
@@ -477,25 +483,25 @@ def forcing_point(x_model, s, t, out):
     slope, bounded by ``slope_lo``/``slope_hi``, applied to the offset (see
     :mod:`teleprim.learning.reproduce`). Without ``feedback``: the regression at the centre.
     """
+    env, frc, band, sign, slope_lo, slope_hi, feedback, phase_only = t
     D = x_model.shape[0]
     s_in = np.empty((1, D, 1))
     s_in[:] = s
-    if t.phase_only:
+    if phase_only:
         F0 = np.empty((1, D))
         F0v = np.empty((1, D))
-        gmr_point(s_in, t.frc, F0, F0v)
+        gmr_point(s_in, frc, F0, F0v)
         for d in range(D):
             out[d] = F0[0, d]
         return
-    feedback, sign = t.feedback, t.sign
     xbar = np.empty((1, D))
     var = np.empty((1, D))
-    gmr_point(s_in, t.env, xbar, var)
+    gmr_point(s_in, env, xbar, var)
     n = 2 if feedback else 1
     both = np.empty((n, D, 2))
     xc = np.empty(D)
     for d in range(D):
-        half = t.band * math.sqrt(var[0, d])
+        half = band * math.sqrt(var[0, d])
         xc[d] = min(max(x_model[d], xbar[0, d] - half), xbar[0, d] + half)
         both[0, d, 0] = xc[d] if feedback else xbar[0, d]
         both[0, d, 1] = s
@@ -504,7 +510,7 @@ def forcing_point(x_model, s, t, out):
             both[1, d, 1] = s
     F = np.empty((n, D))
     Fv = np.empty((n, D))
-    gmr_point(both, t.frc, F, Fv)
+    gmr_point(both, frc, F, Fv)
     for d in range(D):
         if not feedback:
             out[d] = F[0, d]
@@ -512,7 +518,7 @@ def forcing_point(x_model, s, t, out):
         dx = xc[d] - xbar[0, d]
         slope = 0.0
         if abs(dx) > 1e-12:
-            slope = min(max((F[0, d] - F[1, d]) / dx * sign[d], t.slope_lo[d]), t.slope_hi[d])
+            slope = min(max((F[0, d] - F[1, d]) / dx * sign[d], slope_lo[d]), slope_hi[d])
         out[d] = F[1, d] + sign[d] * slope * dx
 
 
@@ -550,8 +556,7 @@ def grid_log_likelihood(x_op, t, s_grid, out):
     skipped, as in :func:`window_argmax`; values are exact near the maximum, lower bounds
     elsewhere.
     """
-    mu_x, var_x, log_cx, gain, mu_s, sd_s = t.mu_x, t.var_x, t.log_cx, t.gain, t.mu_s, t.sd_s
-    log_norm_s, circular = t.log_norm_s, t.circular
+    mu_x, var_x, log_cx, gain, mu_s, sd_s, log_norm_s, circular = t
     prune = PRUNE_NATS
     D, K = mu_x.shape
     G = s_grid.shape[0]
@@ -662,16 +667,17 @@ def agent_motion(x, v, position, driven, s, frame, forcing, step, cmd):
     float
         The largest ``|x - position|`` over the driven axes (the tracking error).
     """
+    f_goal, f_scale, f_amp, model_goal = frame
+    phi, inv_ab, tau, gain, limit = step
     D = x.shape[0]
     xm = np.empty(D)
     for d in range(D):
-        xm[d] = frame.model_goal[d] + (x[d] - frame.goal[d]) / frame.scale[d]
+        xm[d] = model_goal[d] + (x[d] - f_goal[d]) / f_scale[d]
     F = np.empty(D)
     forcing_point(xm, s, forcing, F)
     xn = np.empty(D)
     vn = np.empty(D)
-    finite = dmp_step(x, v, F, frame.goal, frame.amplitude, step.phi, step.inv_ab, xn, vn)
-    tau, gain, limit = step.tau, step.gain, step.limit
+    finite = dmp_step(x, v, F, f_goal, f_amp, phi, inv_ab, xn, vn)
     lead_max = 0.0
     for d in range(D):
         if not driven[d]:
@@ -730,16 +736,17 @@ def operator_lags(xin, env, mean, var, position, follow, lag, wait):
     bool
         True when some operator axis lags.
     """
+    model_goal, frame_goal, frame_scale, abs_scale, slack = lag
     gmr_point(xin, env, mean, var)
     lags = False
     for d in range(position.shape[0]):
         if not follow[d]:
             continue
-        centre = lag.frame_goal[d] + (mean[0, d] - lag.model_goal[d]) * lag.frame_scale[d]
-        moving = (mean[1, d] - mean[0, d]) * lag.frame_scale[d]
-        sd = math.sqrt(var[0, d]) * lag.abs_scale[d]
+        centre = frame_goal[d] + (mean[0, d] - model_goal[d]) * frame_scale[d]
+        moving = (mean[1, d] - mean[0, d]) * frame_scale[d]
+        sd = math.sqrt(var[0, d]) * abs_scale[d]
         off = position[d] - centre
-        margin = wait * sd + lag.slack[d]
+        margin = wait * sd + slack[d]
         if off * moving < 0 and abs(off) > margin:
             lags = True
     return lags
@@ -788,10 +795,8 @@ def phase_filter_step(belief, t, x_op, v_op, use_velocity, use_evidence, out):
     :func:`~teleprim.sharing.phase_filter.filter_predict` and
     :func:`~teleprim.sharing.phase_filter.filter_log_evidence`; arguments as there.
     """
-    shifts, diffusion, switch, pause_in, pause_out = t.shifts, t.diffusion, t.switch, t.pause_in, t.pause_out
-    resume, circular, mean, var, slope, paces = t.resume, t.circular, t.mean, t.var, t.slope, t.paces
-    duration, pos_noise2, vel_floor2, vel_rel2, nu, weight = (t.duration, t.pos_noise2, t.vel_floor2, t.vel_rel2,
-                                                             t.nu, t.weight)
+    (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
+     pos_noise2, vel_floor2, vel_rel2, nu, weight) = t
     G, R = belief.shape
     D = x_op.shape[0]
     moved = np.empty((G, R))

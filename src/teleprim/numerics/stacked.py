@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.special import logsumexp
 
-from teleprim.numerics.compiled import GmrTables, gmr_point
+from teleprim.numerics.compiled import GmrTables, gmr_point, plain
 from teleprim.numerics.constants import LOG_2PI
 from teleprim.numerics.gmm import GMM, wrap_angle, wrap_phase
 
@@ -49,6 +49,7 @@ class StackedRegressor:
         prec = np.einsum("dkij,dklj->dkil", self.prec_chol_in, self.prec_chol_in)  # P P^T
         self._var_last = np.linalg.inv(prec)[..., -1, -1]
         self._tables: GmrTables | None = None
+        self._args: tuple | None = None  # plain(tables), the kernel's argument
 
     @property
     def n_stack(self) -> int:
@@ -89,7 +90,9 @@ class StackedRegressor:
         """
         mean = np.empty(xin.shape[:2])
         var = np.empty(xin.shape[:2])
-        gmr_point(np.ascontiguousarray(xin, dtype=float), self.tables(), mean, var)
+        if self._args is None:
+            self._args = plain(self.tables())
+        gmr_point(np.ascontiguousarray(xin, dtype=float), self._args, mean, var)
         return mean, var
 
     def tables(self) -> GmrTables:

@@ -32,6 +32,7 @@ from teleprim.numerics.compiled import (
     StepTables,
     agent_step,
     operator_lags,
+    plain,
 )
 from teleprim.numerics.gmm import wrap_phase
 from teleprim.sharing.clock import ClockEstimator
@@ -104,9 +105,9 @@ class _Agent:
         self._none = np.zeros(model.n_dofs, dtype=bool)
         self._shape = (model.n_dofs,)
         self._kernel = None
-        self._frame_tables: FrameTables | None = None
+        self._frame_tables: tuple | None = None  # plain(FrameTables)
         self._dt = None
-        self._step_tables: StepTables | None = None
+        self._step_tables: tuple | None = None  # plain(StepTables)
 
     # --- clock hooks, specialised by the two agents ----------------------------------
     def _start_clock(self, position: np.ndarray) -> None:
@@ -149,7 +150,7 @@ class _Agent:
     def _bind_frame(self) -> None:
         """The compiled step's frame, fixed from one reset to the next."""
         frame = self.frame
-        self._frame_tables = FrameTables(frame.goal, frame.scale, frame.amplitude, self.model.goal)
+        self._frame_tables = plain(FrameTables(frame.goal, frame.scale, frame.amplitude, self.model.goal))
 
     def _integrator(self, dt: float) -> DmpIntegrator:
         integ = self._integrators.get(dt)
@@ -247,10 +248,10 @@ class _Agent:
         if dt != self._dt:
             integ = self._integrator(dt)
             self._dt = dt
-            self._step_tables = StepTables(integ.phi_flat, integ._k, self.tau, self.tracking_gain, self._limit)
+            self._step_tables = plain(StepTables(integ.phi_flat, integ._k, self.tau, self.tracking_gain, self._limit))
         follow = self._none if self.autonomous else self._follow
         return self._kernel(self.x, self.v, self._last, position, follow, dt * self.tau, driven, float(self.s),
-                            self._frame_tables, self._field.tables, self._step_tables, self._cmd)
+                            self._frame_tables, self._field.args, self._step_tables, self._cmd)
 
 
 class HumanSynchronized(_Agent):
@@ -348,8 +349,8 @@ class HumanSynchronized(_Agent):
         if bound is None or bound[0] is not self.frame:
             frame, D = self.frame, self.model.n_dofs
             abs_scale = np.abs(frame.scale)
-            lag = LagTables(self.model.goal, frame.goal, frame.scale, abs_scale, 0.5 * self._spread * abs_scale)
-            bound = self._lag_args = (frame, np.empty((2, D, 1)), self.model.envelope_regressor.tables(),
+            lag = plain(LagTables(self.model.goal, frame.goal, frame.scale, abs_scale, 0.5 * self._spread * abs_scale))
+            bound = self._lag_args = (frame, np.empty((2, D, 1)), plain(self.model.envelope_regressor.tables()),
                                       np.empty((2, D)), np.empty((2, D)), lag)
         _, xin, env, mean, var, lag = bound
         xin[0], xin[1] = s, s_next

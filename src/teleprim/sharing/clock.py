@@ -71,6 +71,7 @@ from teleprim.numerics.compiled import (
     WindowTables,
     all_far_at,
     grid_log_likelihood,
+    plain,
     window_argmax,
 )
 from teleprim.numerics.constants import COARSE_NATS, LOG_2PI, PRUNE_NATS, TWO_PI
@@ -128,6 +129,7 @@ class PhaseLikelihood:
         c = np.ascontiguousarray
         self.tables = WindowTables(c(self.mu_x), c(self.var_x), c(self._log_cx), c(self.gain), c(self.mu_s),
                                    c(self.sd_s), c(self._log_norm_s), bool(self.circular))
+        self._args = plain(self.tables)  # the kernels' argument
 
     def velocity_factors(self, v: np.ndarray, noise: np.ndarray, fastest: float = 3.0,
                          cap: float = 15.0) -> np.ndarray:
@@ -190,7 +192,7 @@ class PhaseLikelihood:
         xd = np.ascontiguousarray(np.asarray(x, dtype=float)[self.dofs])
         s = np.ascontiguousarray(s, dtype=float)
         out = np.empty(s.shape[0])
-        grid_log_likelihood(xd, self.tables, s, out)
+        grid_log_likelihood(xd, self._args, s, out)
         return out
 
     def log_likelihood(self, x: np.ndarray, s: np.ndarray, log_extra: np.ndarray | None = None) -> np.ndarray:
@@ -242,7 +244,7 @@ class PhaseLikelihood:
         """
         xd = np.ascontiguousarray(np.asarray(x, dtype=float)[self.dofs])
         i, f_best, f_zero = window_argmax(
-            xd, self.tables, float(s0), float(step), int(lookback), int(ahead), bool(forward), float(prior_sd),
+            xd, self._args, float(s0), float(step), int(lookback), int(ahead), bool(forward), float(prior_sd),
             self._no_extra if log_extra is None else np.ascontiguousarray(log_extra, dtype=float))
         return int(i) - int(lookback), float(f_best), float(f_zero)
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from teleprim.numerics.compiled import FilterTables, phase_filter_step
+from teleprim.numerics.compiled import FilterTables, phase_filter_step, plain
 from teleprim.numerics.constants import TWO_PI
 
 
@@ -391,10 +391,10 @@ class PhaseFilter:
             self.velocity = np.asarray(velocity, dtype=float)[self.dofs]
         v = self.velocity if self.velocity_evidence else None
         if self._tables is None:
-            self._tables = FilterTables(self.shifts, self.diffusion, self.switch, self.pause_in, self.pause_out,
-                                        self.resume, self.circular, self.mean, self.var, self.slope, self.paces,
-                                        self.duration, self.pos_noise2, self.vel_floor2, self.vel_rel2, self.nu,
-                                        self.weight)
+            self._tables = plain(FilterTables(
+                self.shifts, self.diffusion, self.switch, self.pause_in, self.pause_out, self.resume, self.circular,
+                self.mean, self.var, self.slope, self.paces, self.duration, self.pos_noise2, self.vel_floor2,
+                self.vel_rel2, self.nu, self.weight))
         b = st.belief
         out = np.empty_like(b)
         phase_filter_step(b, self._tables, xd, np.zeros_like(xd) if v is None else v, v is not None,
