@@ -20,8 +20,10 @@ from typing import Any, ClassVar
 import numpy as np
 
 from teleprim.errors import ArgumentError
+from teleprim.numerics.constants import TWO_PI
 
-TWO_PI = 2.0 * math.pi
+#: A phase or progress: one value or an array of them (the methods below take either).
+ArrayOrFloat = float | np.ndarray
 
 
 class Phase(ABC):
@@ -62,11 +64,11 @@ class Phase(ABC):
     keys: ClassVar[tuple[str, ...]]
 
     @abstractmethod
-    def from_progress(self, u: np.ndarray) -> np.ndarray:
+    def from_progress(self, u: ArrayOrFloat) -> Any:
         """Phase after a fraction ``u`` of the movement, array of the shape of ``u``."""
 
     @abstractmethod
-    def to_progress(self, s: np.ndarray) -> np.ndarray:
+    def to_progress(self, s: ArrayOrFloat) -> Any:
         """Fraction of the movement at phase ``s``, array of the shape of ``s``."""
 
     @abstractmethod
@@ -74,7 +76,7 @@ class Phase(ABC):
         """``ds/dt`` at phase ``s``."""
 
     @abstractmethod
-    def advance(self, s: float, dt: float, tau: float = 1.0) -> float:
+    def advance(self, s: ArrayOrFloat, dt: ArrayOrFloat, tau: float = 1.0) -> Any:
         """Phase after ``dt`` seconds (exact solution of the canonical system)."""
 
     @abstractmethod
@@ -135,11 +137,11 @@ class DiscretePhase(Phase):
     def alpha_s(self) -> float:
         return -math.log(self.s_end) / self.duration
 
-    def from_progress(self, u: np.ndarray) -> np.ndarray:
+    def from_progress(self, u: ArrayOrFloat) -> Any:
         """Phase after a fraction ``u`` of the duration: ``s_end ** u``."""
         return np.power(self.s_end, np.asarray(u, dtype=float))
 
-    def to_progress(self, s: np.ndarray) -> np.ndarray:
+    def to_progress(self, s: ArrayOrFloat) -> Any:
         """Inverse of :meth:`from_progress`; phases above 1 or below 0 are clipped."""
         s = np.clip(np.asarray(s, dtype=float), 1e-300, 1.0)
         return np.log(s) / math.log(self.s_end)
@@ -148,7 +150,7 @@ class DiscretePhase(Phase):
         """``ds/dt`` at phase ``s``."""
         return -tau * self.alpha_s * s
 
-    def advance(self, s: float, dt: float, tau: float = 1.0) -> float:
+    def advance(self, s: ArrayOrFloat, dt: ArrayOrFloat, tau: float = 1.0) -> Any:
         """Phase after ``dt`` seconds (exact solution of the canonical system)."""
         return s * math.exp(-tau * self.alpha_s * dt)
 
@@ -202,18 +204,18 @@ class RhythmicPhase(Phase):
     def omega(self) -> float:
         return TWO_PI / self.duration
 
-    def from_progress(self, u: np.ndarray) -> np.ndarray:
+    def from_progress(self, u: ArrayOrFloat) -> Any:
         """Phase after a fraction ``u`` of a cycle, unwrapped (``u = 1`` gives 2π)."""
         return TWO_PI * np.asarray(u, dtype=float)
 
-    def to_progress(self, s: np.ndarray) -> np.ndarray:
+    def to_progress(self, s: ArrayOrFloat) -> Any:
         """Fraction of a cycle, for phases wrapped into ``[0, 2π)``."""
         return np.mod(np.asarray(s, dtype=float), TWO_PI) / TWO_PI
 
     def rate(self, s: float, tau: float = 1.0) -> float:
         return tau * self.omega
 
-    def advance(self, s: float, dt: float, tau: float = 1.0) -> float:
+    def advance(self, s: ArrayOrFloat, dt: ArrayOrFloat, tau: float = 1.0) -> Any:
         """Phase after ``dt`` seconds, unwrapped."""
         return s + tau * self.omega * dt
 

@@ -5,12 +5,11 @@ sparse M-step and the monotone dynamic programme. In numpy the pruned E-step nee
 ``argpartition`` over every (sample, component) pair and a gather per component, which cost
 more than the arithmetic they save; in a loop the bound, the candidates and the exact
 densities of the few surviving components are computed sample by sample, without the
-intermediate arrays. Each kernel has a numpy twin that stays the reference and that the
-tests compare it with:
+intermediate arrays. Each kernel is the one implementation of its computation; the tests
+compare it with an independent numpy reference (``tests/test_compiled_em.py``):
 
-- :func:`estep_pruned`: :func:`teleprim.numerics.gmm.log_gaussian_pruned` followed by the
-  normalisation of :func:`teleprim.numerics.gmm.estep`;
-- :func:`mstep_moments`: the sparse branch of :func:`teleprim.numerics.gmm.mstep`;
+- :func:`estep_pruned`: :func:`teleprim.numerics.gmm.estep` without pruning (every pair);
+- :func:`mstep_moments`: the dense sums of :func:`teleprim.numerics.gmm.mstep`;
 - :func:`monotone_path`: :func:`teleprim.learning.async_em.monotone_path_numpy`.
 
 Compiled on first use and cached on disk (``cache=True``): next to this file when its folder
@@ -26,14 +25,12 @@ import math
 
 import numpy as np
 
+from teleprim.numerics.constants import LOG_2PI, TWO_PI
 from teleprim.numerics.jit import kernel
-
-TWO_PI = 2.0 * math.pi
-_LOG_2PI = math.log(TWO_PI)
 
 
 @kernel
-def _wrap(a):  # pragma: no cover
+def _wrap(a):
     # The same rounding as numerics.gmm.wrap_angle (a - 2 pi round(a / 2 pi)); inside
     # [-pi, pi] that rounding gives 0 (ties to even), so most calls skip it.
     if -math.pi <= a <= math.pi:
@@ -42,7 +39,7 @@ def _wrap(a):  # pragma: no cover
 
 
 @kernel
-def _exact(x, mean, prec, circ, diff, log_peak):  # pragma: no cover
+def _exact(x, mean, prec, circ, diff, log_peak):
     """``log_peak - maha / 2`` of one sample under one component (``prec`` upper triangular)."""
     d = x.shape[0]
     for j in range(d):
@@ -58,12 +55,14 @@ def _exact(x, mean, prec, circ, diff, log_peak):  # pragma: no cover
 
 
 @kernel
-def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  # pragma: no cover
+def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):
     """Responsibilities and log-likelihoods, skipping pairs that provably do not matter.
 
-    The pruning rule is :func:`teleprim.numerics.gmm.log_gaussian_pruned`'s: a component whose
-    bound along ``dim`` lies ``margin`` below the best exact density among the sample's three
-    highest-bound components is skipped (its responsibility is exactly 0).
+    A Gaussian's density is at most its peak times the marginal factor of any single
+    dimension: ``log N_k(x) <= log N_k^max - (x_j - mu_kj)^2 / (2 Sigma_k,jj)``. A component
+    whose bound along ``dim`` lies ``margin`` below the best exact density among the sample's
+    three highest-bound components is skipped (its responsibility is exactly 0). When
+    ``dim`` localises the components (the phase of a movement does), most pairs are skipped.
 
     Parameters
     ----------
@@ -90,7 +89,7 @@ def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  
         s = 0.0
         for j in range(d):
             s += math.log(prec_chol[k, j, j])
-        log_peak[k] = log_priors[k] - 0.5 * d * _LOG_2PI + s
+        log_peak[k] = log_priors[k] - 0.5 * d * LOG_2PI + s
     mdim = means[:, dim].copy()
     cd = circ[dim]
     resp = np.zeros((n, K))
@@ -160,7 +159,7 @@ def estep_pruned(X, log_priors, means, prec_chol, var_dim, dim, circ, margin):  
 
 
 @kernel
-def mstep_moments(X, w, circ):  # pragma: no cover
+def mstep_moments(X, w, circ):
     """Weights, means and covariances of a full-covariance GMM from responsibilities.
 
     Sums over the non-zero responsibilities only; circular dims get circular means (in
@@ -243,7 +242,7 @@ def mstep_moments(X, w, circ):  # pragma: no cover
 
 
 @kernel
-def monotone_path(log_score, anchored):  # pragma: no cover
+def monotone_path(log_score, anchored):
     """Grid index per sample of the non-decreasing path of highest total score.
 
     Solves ``max sum_t log_score[t, g_t]`` subject to ``g_0 <= g_1 <= ...``: the running
@@ -297,7 +296,7 @@ def monotone_path(log_score, anchored):  # pragma: no cover
 
 
 @kernel
-def phase_update(O, s, resp, mean_in, mean_out, gain, var, circular):  # pragma: no cover
+def phase_update(O, s, resp, mean_in, mean_out, gain, var, circular):
     """The precision-weighted GMR update of each sample's phase, over its live components.
 
     For sample ``i``, each component's GMR prediction of the phase from the observed part,
@@ -347,7 +346,7 @@ def phase_update(O, s, resp, mean_in, mean_out, gain, var, circular):  # pragma:
 
 
 @kernel
-def isotonic_increasing(y):  # pragma: no cover
+def isotonic_increasing(y):
     """Least-squares non-decreasing fit of ``y`` (pool adjacent violators, unit weights).
 
     The same fit as ``scipy.optimize.isotonic_regression(y).x`` (the tests compare them);
