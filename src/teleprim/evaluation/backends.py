@@ -73,6 +73,9 @@ class LocalProcesses:
                 yield i, fn(task)
             return
         if self._pool is None:
+            from teleprim.evaluation.study import preload_before_fork
+
+            preload_before_fork()
             self._pool = ProcessPoolExecutor(max_workers=min(self.workers, len(tasks)),
                                              initializer=_init_local_worker)
         futures = {self._pool.submit(fn, task): i for i, task in enumerate(tasks)}

@@ -265,6 +265,16 @@ def study_statistics(rows: Sequence[dict[str, Any]], modes: Sequence[str], unit:
 _WORKER: dict[str, Any] = {}
 
 
+def preload_before_fork() -> None:
+    """Import the simulator in the parent before worker processes fork, so that they inherit it.
+
+    Importing MuJoCo probes GLFW's version in a child process (the ``glfw`` package); a worker
+    that did this itself and was ended mid-import by Ctrl-C would leave that child writing a
+    traceback into a closed pipe on the user's terminal.
+    """
+    import teleprim.sim.mujoco.slave  # noqa: F401
+
+
 def _die_with_parent() -> None:
     """Linux: have the kernel send SIGTERM to this worker when its parent dies."""
     with contextlib.suppress(Exception):
@@ -383,6 +393,7 @@ def _pool_map(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
     outlives an error, Ctrl-C or SIGTERM."""
     total = len(items)
     out: list[Any] = [None] * total
+    preload_before_fork()
     pool = ProcessPoolExecutor(max_workers=min(workers, total), initializer=_init_worker, initargs=initargs)
     try:
         futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
