@@ -1,6 +1,6 @@
 """The roles of the shared-control loop: operator, slave, agent and the agent's clock.
 
-The loop (:func:`teleprim.sharing.session.run_loop`) talks to each role only through these
+The loop (:func:`teleprim.sharing.loop.run_loop`) talks to each role only through these
 small protocols, so a new operator (a person at a browser, commands over a websocket) or a
 new slave (a robot over ROS 2: position from a topic, a twist published per step) is one
 class that implements its protocol, plus one line in a registry
