@@ -68,7 +68,7 @@ def dtw_retimed(em, ds, truth) -> dict:
     X = model.reproduce().X
     rep = evaluate_path(ds.rig, model.names, X)
     errs = [e.mean() for e in alignment_errors(model, ds.demos, truth) if e is not None]
-    return {"components": tr["components"], "holes_inserted": rep.n_inserted, "collisions": rep.collisions,
+    return {"components": tr.components, "holes_inserted": rep.n_inserted, "collisions": rep.collisions,
             "path_error_mean": path_error(X, truth.nominal[:, 1:])["mean"],
             "demo_mean_error": path_error(X, demo_mean_path(ds.demos, truth))["mean"],
             "alignment_error_percent": 100 * float(np.mean(errs)), "fit_seconds": float("nan")}
