@@ -260,15 +260,15 @@ def _hesitation_clock(rng: np.random.Generator, D: np.ndarray, duration: float, 
     starts = np.concatenate([[0.0], np.cumsum(D)])
     T_active = float(starts[-1])
     s0 = int(rng.choice(travel))
-    tau_h = [starts[s0] + D[s0] * rng.uniform(0.3, 0.7)]
+    chosen = [starts[s0] + D[s0] * rng.uniform(0.3, 0.7)]
     for _ in range(200):
-        if len(tau_h) == n_hes:
+        if len(chosen) == n_hes:
             break
         cand = rng.uniform(0.03, 0.97) * T_active
-        if min(abs(cand - c) for c in tau_h) > 2 * ramp:  # keep the ramps apart
-            tau_h.append(cand)
-    order = np.argsort(tau_h)
-    tau_h, holds = np.asarray(tau_h)[order], holds[: len(tau_h)][order]
+        if min(abs(cand - c) for c in chosen) > 2 * ramp:  # keep the ramps apart
+            chosen.append(cand)
+    order = np.argsort(chosen)
+    tau_h, holds = np.asarray(chosen)[order], holds[: len(chosen)][order]
     # Demo time at which hesitation j starts slowing down (its plateau sits at tau_h[j]).
     hes_start = tau_h - ramp / 2 + np.concatenate([[0.0], np.cumsum(holds + ramp)[:-1]])
     t = np.arange(n + 1) / rate
@@ -320,7 +320,7 @@ def _one_demo(
         i_tr = segs.index(("travel", k))
         i_lu, i_de = i_tr + 1, i_tr + 2
         err = _disk(rng, 1.0, 1)[0]
-        err *= rng.uniform(2.0, 5.0) / max(np.linalg.norm(err), 1e-9)
+        err *= rng.uniform(2.0, 5.0) / max(float(np.linalg.norm(err)), 1e-9)
         t_arr = _first_time(t, u, U[i_lu])
         settle = _first_time(t, u, U[i_de]) - t_arr
         omega = 2 * np.pi * rng.uniform(1.0, 2.0)

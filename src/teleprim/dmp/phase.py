@@ -274,7 +274,8 @@ def make_phase(kind: str, duration: float, **kwargs: float) -> Phase:
     without them ignores them.
     """
     cls = phase_class(kind)
-    own = {k: v for k, v in kwargs.items() if k in cls.parameters}
+    # Any: the classes' own parameters are typed in their signatures, not here.
+    own: dict[str, Any] = {k: v for k, v in kwargs.items() if k in cls.parameters}
     return cls(duration=float(duration), **own)
 
 

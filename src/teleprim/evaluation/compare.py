@@ -271,10 +271,10 @@ def _metrics(model: Primitive, roll: Rollout, demos: Sequence[Demo], rig: Rig | 
              ) -> tuple[dict[str, Any], PathReport | None]:
     tr = model.training
     m: dict[str, Any] = {
-        "fit_seconds": float(tr.fit_seconds),
-        "components": int(tr.components),
-        "iterations": int(tr.iterations),
-        "reference": int(tr.reference),
+        "fit_seconds": float(tr.recorded("fit_seconds")),
+        "components": int(tr.recorded("components")),
+        "iterations": int(tr.recorded("iterations")),
+        "reference": int(tr.recorded("reference")),
     }
     report = None
     if rig is not None:
@@ -285,6 +285,7 @@ def _metrics(model: Primitive, roll: Rollout, demos: Sequence[Demo], rig: Rig | 
         m["collisions"] = int(report.collisions)
         m["n_holes"] = int(rig.n_holes)
     if truth is not None:
+        assert mean_path is not None  # compare() computes it whenever truth is given
         cols = _dof_columns(model, NOMINAL_DOFS, "the path error against the nominal path")
         pe = path_error(roll.X[:, cols], truth.nominal[:, 1:])
         m["path_error_mean"] = pe["mean"]
@@ -381,7 +382,7 @@ def compare(
     for method in methods:
         model = learn(demos, kind=kind, method=method, components=K, seed=seed, **learn_options)
         if K is None:
-            K = int(model.training.components)
+            K = int(model.training.recorded("components"))
             rule = f"EM default rule ({model.training.components_rule})"
         models[method] = model
     mean_path = demo_mean_path(demos, truth) if truth is not None else None
@@ -392,6 +393,7 @@ def compare(
         metrics, report = _metrics(model, roll, demos, rig, truth, mean_path)
         results[method] = MethodResult(method, model, roll, metrics, report)
     first = models[methods[0]]
+    assert K is not None  # given, or chosen by the first fit
     settings = {
         "components": int(K),
         "components_rule": rule,
@@ -400,7 +402,7 @@ def compare(
         "n_demos": len(demos),
         "sources": [d.source for d in demos],
         "dofs": list(first.names),
-        "reference": int(first.training.reference),
+        "reference": int(first.training.recorded("reference")),
         "rig": rig is not None,
         "truth": truth is not None,
         "methods": methods,
@@ -414,6 +416,7 @@ def compare(
         settings["demo_path_error_mean"] = [path_error(d.X[:, cols], truth.nominal[:, 1:])["mean"]
                                             for d in demos]
         # The floor of path_error_mean: a reproduction of the demos' mean is this far away.
+        assert mean_path is not None  # computed above whenever truth is given
         settings["demo_mean_path_error"] = path_error(mean_path, truth.nominal[:, 1:])["mean"]
     return Comparison(results=results, settings=settings)
 

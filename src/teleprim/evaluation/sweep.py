@@ -160,6 +160,10 @@ class Sweep:
                 out.append(cell)
         return out
 
+    def _digest(self, path: str | None) -> str | None:
+        """The SHA-256 of an input file the sweep names (``None`` for none)."""
+        return None if path is None else self._digests.get(path)
+
     def _cell(self, g: dict[str, Any]) -> dict[str, Any]:
         d, op = self.data, self.operator
         files = d["source"] == "files"
@@ -175,7 +179,7 @@ class Sweep:
         if self.run == "study":
             st = self.study
             cell.update({"subjects": st["subjects"], "trials": st["trials"], "modes": ",".join(st["modes"]),
-                         "operator_axes": g["operator_axes"], "rig_sha256": self._digests.get(d.get("rig")),
+                         "operator_axes": g["operator_axes"], "rig_sha256": self._digest(d.get("rig")),
                          "seed": g["seed"], "max_time": st["max_time"]})
             return cell
         mode = g["mode"]
@@ -188,7 +192,7 @@ class Sweep:
             "mode": mode,
             "operator": op["kind"] if has_operator else None,
             "recording": op.get("recording") if replay and files else None,
-            "recording_sha256": self._digests.get(op.get("recording")) if replay and files else None,
+            "recording_sha256": self._digest(op.get("recording")) if replay and files else None,
             "pace": op["pace"] if replay and not files else None,
             "operator_axes": g["operator_axes"] if shared else None,
             "speed": g["speed"] if replay else None,
@@ -199,7 +203,7 @@ class Sweep:
         for k in CLOCK_KEYS:
             v = g[k] if MODES[mode].follows_operator else None
             cell[k] = None if v == "auto" else v
-        cell["rig_sha256"] = self._digests.get(d.get("rig"))
+        cell["rig_sha256"] = self._digest(d.get("rig"))
         cell.update({"seed": g["seed"], "max_time": self.simulate["max_time"]})
         return cell
 
@@ -528,8 +532,8 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
             if task.get("recording") is not None:
                 t, X, names = task["recording"]
                 recording = Demo(t=np.asarray(t, float), X=np.asarray(X, float), names=tuple(names), source="operator")
-            elif cell["source"] != "files" and cell.get("operator") == "replay":
-                recording = _dataset(model_settings(cell)).demos[cell["demos"]]
+            elif cell.get("operator") == "replay" and (learned_from := model_settings(cell)) is not None:
+                recording = _dataset(learned_from).demos[cell["demos"]]
             measures = _study(cell, model, rig) if cell["run"] == "study" else _simulate(cell, model, rig, recording)
         except (TeleprimError, ValueError, ArithmeticError) as exc:
             error = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
@@ -677,10 +681,12 @@ def run_sweep(sweep: Sweep, outdir: str | Path, backend: str = "processes", work
         for i in todo:
             cell = cells[i]
             ms = model_settings(cell)
-            tasks.append({"kind": "cell", "cell": cell,
-                          "model": models[cell_key(ms)] if ms is not None else files[cell["model"]],
-                          "rig": files.get("rig"),
-                          "recording": files.get("recording") if cell.get("operator") == "replay" else None})
+            task: dict[str, Any] = {
+                "kind": "cell", "cell": cell,
+                "model": models[cell_key(ms)] if ms is not None else files[cell["model"]],
+                "rig": files.get("rig"),
+                "recording": files.get("recording") if cell.get("operator") == "replay" else None}
+            tasks.append(task)
         if progress is not None:
             progress(reused, len(cells))
         for j, res in engine.run(run_task, tasks):

@@ -444,7 +444,7 @@ class SequenceAlignment(Alignment):
             cond = gmm.conditioner(list(range(PD)), [PD]) if refine_steps else None
             for j in start.others:
                 O = observed[j]
-                if run_dp:
+                if obs_model is not None:  # the global search runs this iteration
                     prop = _propose_sequence(O, u_grid, obs_model)
                     moved = np.max(np.abs(prop - progress[j])) > 2.0 / G
                     changed |= self._accept(gmm, O, prop, phase, PD, j, rows[j], progress, Z, resp, ll) and moved

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 from scipy.special import logsumexp
@@ -30,8 +31,13 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     return a - TWO_PI * np.round(a * (1.0 / TWO_PI))
 
 
-def wrap_phase(a: np.ndarray) -> np.ndarray:
-    """Map angles into ``[0, 2pi)``."""
+@overload
+def wrap_phase(a: float) -> float: ...
+@overload
+def wrap_phase(a: np.ndarray) -> np.ndarray: ...
+def wrap_phase(a: float | np.ndarray) -> float | np.ndarray:
+    """Map angles into ``[0, 2pi)``: a float (numpy's float64) for a float, an array of the
+    same shape for an array."""
     return np.mod(a, TWO_PI)
 
 
@@ -416,7 +422,8 @@ class GMM:
         """The mixture's marginal over ``indices`` (in that order)."""
         idx = np.asarray(indices, dtype=int)
         circ = [i for i, j in enumerate(idx) if self.circular_mask[j]]
-        return GMM(self.priors, self.means[:, idx], self.covariances[np.ix_(range(self.n_components), idx, idx)], circ)
+        cov = self.covariances[np.ix_(np.arange(self.n_components), idx, idx)]
+        return GMM(self.priors, self.means[:, idx], cov, circ)
 
     def conditioner(self, in_indices: Sequence[int], out_indices: Sequence[int] | None = None) -> Conditioner:
         """Precompile regression from ``in_indices`` to ``out_indices`` (default: the rest)."""
@@ -486,7 +493,7 @@ class GMM:
         xin = self._as_2d(np.asarray(x, dtype=float).reshape(1, -1), len(cond.in_idx))
         w = np.exp(cond.log_weights(xin))[0]
         means = cond.component_means(xin)[0]
-        circ = list(np.flatnonzero(cond.circ_out))
+        circ = np.flatnonzero(cond.circ_out).tolist()
         return GMM(w, means, cond.cond_cov, circ)
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -633,9 +640,9 @@ def parameter_problem(priors: np.ndarray, means: np.ndarray, covariances: np.nda
     total = priors @ (var + (means - centre) ** 2)
     low = var < MIN_RELATIVE_VARIANCE * total
     if low.any():
-        k, j = np.unravel_index(int(np.argmax(low)), low.shape)
-        return (f"covariance {k} has variance {var[k, j]:.3g} along dim {j}, less than "
-                f"{MIN_RELATIVE_VARIANCE:g} of the mixture's {total[j]:.3g}")
+        row, col = np.unravel_index(int(np.argmax(low)), low.shape)
+        return (f"covariance {row} has variance {var[row, col]:.3g} along dim {col}, less than "
+                f"{MIN_RELATIVE_VARIANCE:g} of the mixture's {total[col]:.3g}")
     return None
 
 

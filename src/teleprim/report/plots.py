@@ -28,6 +28,9 @@ from teleprim.data.demos import Demo
 from teleprim.errors import TeleprimError
 
 if TYPE_CHECKING:
+    from mpl_toolkits.mplot3d.axes3d import Axes3D
+    from numpy.typing import ArrayLike
+
     from teleprim.learning.model import Primitive
 
 #: Okabe–Ito palette.
@@ -201,6 +204,7 @@ def reproductions_figure(demos: Sequence[Demo], comparison: Any, rig: Any = None
             ax_t.set_title(_panel_title(res, rig), fontsize=10)
         if ax3:
             a, b, v = ax3
+            ax_t = cast("Axes3D", ax_t)  # projection="3d" above
             ax_t.set_xlabel(f"{names[a]} ({u})", fontsize=8, labelpad=-2)
             ax_t.set_ylabel(f"{names[b]} ({u})", fontsize=8, labelpad=-2)
             ax_t.set_zlabel(f"{names[v]} ({u})", fontsize=8, labelpad=-2)
@@ -269,6 +273,14 @@ def plot_reproductions(demos: Sequence[Demo], comparison: Any, rig: Any = None, 
     return _write_png(reproductions_figure(demos, comparison, rig, units), path)
 
 
+def _progress_to_phase(u: ArrayLike) -> np.ndarray:
+    return 2 * np.pi * np.asarray(u)
+
+
+def _phase_to_progress(s: ArrayLike) -> np.ndarray:
+    return np.asarray(s) / (2 * np.pi)
+
+
 def phases_figure(demos: Sequence[Demo], model: Primitive) -> Figure:
     """Estimated progress of each demo against its own time (see :func:`plot_phases`)."""
     from teleprim.learning.phases import demo_progress
@@ -278,7 +290,7 @@ def phases_figure(demos: Sequence[Demo], model: Primitive) -> Figure:
     n = len(tr.progress or [])
     if n != len(demos):
         raise TeleprimError(f"the model was trained on {n} demos, {len(demos)} were given")
-    ref = int(tr.reference)
+    ref = int(tr.recorded("reference"))
     fig = Figure(figsize=(8.0, 4.8), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
@@ -295,7 +307,7 @@ def phases_figure(demos: Sequence[Demo], model: Primitive) -> Figure:
     ax.set_ylim(-0.02, 1.02)
     ax.grid(True, lw=0.3, alpha=0.5)
     if rhythmic:
-        sec = ax.secondary_yaxis("right", functions=(lambda u: 2 * np.pi * u, lambda s: s / (2 * np.pi)))
+        sec = ax.secondary_yaxis("right", functions=(_progress_to_phase, _phase_to_progress))
         sec.set_ylabel("phase s (rad)")
         sec.set_yticks(np.pi * np.array([0, 0.5, 1, 1.5, 2]), ["0", "π/2", "π", "3π/2", "2π"])
     from teleprim.evaluation.compare import LABELS

@@ -19,7 +19,7 @@ A step never returns NaN or infinity and never exceeds the velocity limits.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -35,7 +35,7 @@ from teleprim.numerics.compiled import (
     plain,
 )
 from teleprim.numerics.gmm import wrap_phase
-from teleprim.sharing.clock import ClockEstimator
+from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood, start_clock
 from teleprim.sharing.roles import Clock
 
 _F64 = np.dtype(np.float64)
@@ -92,7 +92,7 @@ class _Agent:
         self.v = np.zeros(model.n_dofs)
         self.s = float(model.phase.start)
         self.halted = False
-        self._last = None
+        self._last: np.ndarray | None = None
         self._limit: np.ndarray | None = None
         self._cmd = np.zeros(model.n_dofs)
         if not (math.isfinite(retry) and retry > 0):
@@ -105,9 +105,9 @@ class _Agent:
         # Bound once for the compiled step (reset, first step): see _step_compiled.
         self._none = np.zeros(model.n_dofs, dtype=bool)
         self._shape = (model.n_dofs,)
-        self._kernel = None
+        self._kernel: Callable[..., float] | None = None
         self._frame_tables: tuple | None = None  # plain(FrameTables)
-        self._dt = None
+        self._dt: float | None = None
         self._step_tables: tuple | None = None  # plain(StepTables)
 
     # --- clock hooks, specialised by the two agents ----------------------------------
@@ -231,7 +231,8 @@ class _Agent:
             return
         self._coupled_for += dt
         moved = float(np.abs(position - self._anchor)[self._follow].max()) if self._follow.any() else 0.0
-        if self._coupled_for >= self.retry or (not self.autonomous and moved > self.tracking_threshold):
+        if self._coupled_for >= self.retry or (not self.autonomous and self.tracking_threshold is not None
+                                               and moved > self.tracking_threshold):
             self.coupled = False
             return
         self.x[driven] = position[driven]
@@ -254,7 +255,9 @@ class _Agent:
         if dt != self._dt:
             integ = self._integrator(dt)
             self._dt = dt
-            self._step_tables = plain(StepTables(integ.phi_flat, integ._k, self.tau, self.tracking_gain, self._limit))
+            limit = self._limit
+            assert limit is not None  # bound with the kernel above
+            self._step_tables = plain(StepTables(integ.phi_flat, integ._k, self.tau, self.tracking_gain, limit))
         follow = self._none if self.autonomous else self._follow
         return self._kernel(self.x, self.v, self._last, position, follow, dt * self.tau, driven, float(self.s),
                             self._frame_tables, self._field.args, self._step_tables, self._cmd)
@@ -302,7 +305,7 @@ class HumanSynchronized(_Agent):
         kwargs.setdefault("coupling", True)  # measured: the reactive operator's trials (README)
         super().__init__(model, operator_axes, **kwargs)
         self.start_phase = start_phase
-        self._start_likelihood = None
+        self._start_likelihood: PhaseLikelihood | None = None
         if wait_for_operator is not None and not (math.isfinite(wait_for_operator) and wait_for_operator > 0):
             raise ArgumentError("wait_for_operator must be a positive number of standard deviations or None")
         self.wait_for_operator = wait_for_operator
@@ -312,7 +315,7 @@ class HumanSynchronized(_Agent):
         self.waiting = False
         self._waited = 0.0
         self._gave_up = False
-        self._lag_args = None  # the compiled operator_lags' fixed arguments (per frame)
+        self._lag_args: tuple | None = None  # the compiled operator_lags' fixed arguments (per frame)
         # Each DOF's spread over the movement: operators carry higher or lower than the demos
         # did by a fair part of it, which is not lagging.
         self._spread = np.zeros(model.n_dofs)
@@ -329,8 +332,6 @@ class HumanSynchronized(_Agent):
             return
         # The same rule as the agent-synchronized clock's start (Table 1), so both modes
         # begin a cycle at its beginning.
-        from teleprim.sharing.clock import PhaseLikelihood, start_clock
-
         if self._start_likelihood is None:
             self._start_likelihood = PhaseLikelihood(self.model, range(self.model.n_dofs))
         self.s = start_clock(self._start_likelihood, self.model.phase, position)

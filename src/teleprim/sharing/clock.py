@@ -96,7 +96,7 @@ class PhaseLikelihood:
         DOF indices whose ``(x_d, s)`` marginals enter the product.
     """
 
-    def __init__(self, model, dofs: Sequence[int], position_noise: float | np.ndarray = 0.0) -> None:
+    def __init__(self, model, dofs: Sequence[int] | np.ndarray, position_noise: float | np.ndarray = 0.0) -> None:
         self.dofs = np.asarray(list(dofs), dtype=int)
         self.circular = model.kind == "rhythmic"
         margs = [model.dof_marginal(int(d), with_forcing=False) for d in self.dofs]
@@ -380,7 +380,7 @@ class ClockEstimator:
         Keyword arguments of :class:`~teleprim.sharing.phase_filter.PhaseFilter`.
     """
 
-    def __init__(self, model, operator_dofs: Sequence[int], window: int = 4000, step: float = 2e-4,
+    def __init__(self, model, operator_dofs: Sequence[int] | np.ndarray, window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
                  outside: float = 5.0, period: float | None = 0.02, average: str = "increments",
                  start_tolerance: float = 2.0, rate_prior: int = 100, lookback: int | None = None,

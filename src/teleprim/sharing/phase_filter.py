@@ -441,7 +441,7 @@ class PhaseFilter:
         if not m > 0:  # no mass near the mode: keep the clock's rate
             return
         cdf = np.cumsum(local) / m
-        k = int(min(np.searchsorted(cdf, self.lead), offs.size - 1))
+        k = min(int(np.searchsorted(cdf, self.lead)), offs.size - 1)
         step = self.grid[1] - self.grid[0]
         est = self.grid[g] + offs[k] * step
         pace = float((b[idx] * self.paces[None, :]).sum() / m)
