@@ -487,7 +487,8 @@ def _from_dict(d: Any, src: str) -> Primitive:
         raise fail("not a teleprim model file (no 'format': 'teleprim.primitive')")
     version = d.get("schema_version")
     if isinstance(version, bool) or version != SCHEMA_VERSION:
-        raise fail(f"schema version {S.describe_value(version)} is not supported (this teleprim reads {SCHEMA_VERSION})")
+        raise fail(f"schema version {S.describe_value(version)} is not supported "
+                   f"(this teleprim reads {SCHEMA_VERSION})")
     try:
         # The header first: it fixes the lengths the rest is checked against.
         kind = S.check(d.get("kind"), S.String(KINDS), "kind")

@@ -348,7 +348,8 @@ def rollout(model: Primitive, start: np.ndarray | None = None, goal: np.ndarray 
     x = np.array(model.start if start is None else start, dtype=float)
     frame = make_frame(model, x, goal, amplitude, translate)
     v = np.zeros(model.n_dofs)
-    s = infer_start_phase(model, x, v, start_samples, frame, tau, feedback) if start_phase is None else float(start_phase)
+    s = (infer_start_phase(model, x, v, start_samples, frame, tau, feedback) if start_phase is None
+         else float(start_phase))
     ph = model.phase
     T = ph.duration / tau
     if ph.circular:

@@ -9,9 +9,10 @@ the same small interface for a control loop::
 
 ``HumanSynchronized`` runs its clock at the learned pace; the operator adapts to it.
 ``AgentSynchronized`` re-estimates its clock from the operator's axes every 20 ms
-(:class:`~teleprim.sharing.clock.ClockEstimator`, Table 1) and advances it smoothly in between. Either can be switched to full
-autonomy and back at any moment: the clock then advances at the learned rate and the agent
-drives every axis; the DMP state is continuous across the switch, so the motion is too.
+(:class:`~teleprim.sharing.clock.ClockEstimator`, Table 1) and advances it smoothly in
+between. Either can be switched to full autonomy and back at any moment: the clock then
+advances at the learned rate and the agent drives every axis; the DMP state is continuous
+across the switch, so the motion is too.
 
 A step never returns NaN or infinity and never exceeds the velocity limits.
 """

@@ -386,7 +386,8 @@ class ClockEstimator:
                  start_tolerance: float = 2.0, rate_prior: int = 100, lookback: int | None = None,
                  min_gain: float = 3.0, position_noise: float = 0.0, velocity_evidence: bool = False,
                  velocity_noise: float = 0.3, velocity_span: float = 0.04, fastest: float = 3.0,
-                 pace_window: float = 4.0, pace_prior: float = 0.5, skip_slack: float | None = None, skip_window: float = 1.0,
+                 pace_window: float = 4.0, pace_prior: float = 0.5, skip_slack: float | None = None,
+                 skip_window: float = 1.0,
                  estimator: str = "window", filter_options: dict | None = None) -> None:
         if isinstance(window, bool) or int(window) != window or window < 1:
             raise ArgumentError(f"window must be an integer >= 1, got {window!r}")

@@ -322,10 +322,11 @@ class ReactiveOperator:
     """A closed-loop operator model for human-only and shared runs.
 
     Perception: the operator sees the peg's plane position as it was ``delay`` ago, plus its
-    perspective ``bias``, the camera's ``parallax`` times the peg's height, and a slowly drifting Ornstein-Uhlenbeck error (std ``noise``,
-    correlation time :attr:`NOISE_TIME`), minus its current estimate of its own bias; it
-    feels the contact force ``haptic_delay`` late and the height of the peg directly (the
-    master handle's position), and uses the seen height for carrying.
+    perspective ``bias``, the camera's ``parallax`` times the peg's height, and a slowly
+    drifting Ornstein-Uhlenbeck error (std ``noise``, correlation time :attr:`NOISE_TIME`),
+    minus its current estimate of its own bias; it feels the contact force ``haptic_delay``
+    late and the height of the peg directly (the master handle's position), and uses the
+    seen height for carrying.
 
     The cycle: holes in the rig's order, then back above the first hole. At a hole:
 
