@@ -420,6 +420,31 @@ def test_corrupted_discrete_phase_is_refused(tmp_path, discrete, case):
     assert "phase" in message or "s_end" in message, message
 
 
+@pytest.mark.parametrize("case", ["no-format", "no-dmp-phase", "no-gmm"])
+def test_a_broken_model_file_raises_model_file_error(saved, case):
+    """Invalid contents are a ModelFileError, which is an InputFileError, a TeleprimError and
+    a ValueError; a file that is not JSON at all is an InputFileError only."""
+    path = _write_corrupted(saved, CORRUPTIONS[case])
+    with pytest.raises(teleprim.ModelFileError) as info:
+        teleprim.load_model(path)
+    assert isinstance(info.value, teleprim.InputFileError)
+    assert isinstance(info.value, TeleprimError) and isinstance(info.value, ValueError)
+    assert _names_file_on_one_line(str(info.value), path)
+    not_json = saved.with_name("not_json.json")
+    not_json.write_text("{")
+    with pytest.raises(teleprim.InputFileError) as info:
+        teleprim.load_model(not_json)
+    assert not isinstance(info.value, teleprim.ModelFileError)
+
+
+def test_the_error_classes_are_exported_lazily():
+    import teleprim.errors as errors
+
+    for name in ("TeleprimError", "ArgumentError", "InputFileError", "ModelFileError", "OutputError"):
+        assert getattr(teleprim, name) is getattr(errors, name)
+        assert name in teleprim.__all__
+
+
 def test_valid_file_is_accepted_by_the_corruption_harness(saved):
     """The harness itself does not break a file: an identity 'corruption' loads."""
     path = _write_corrupted(saved, lambda d: None)

@@ -22,6 +22,10 @@ _EXPORTS = {
     "load_demo": "teleprim.data.demos",
     "load_demos": "teleprim.data.demos",
     "TeleprimError": "teleprim.errors",
+    "ArgumentError": "teleprim.errors",
+    "InputFileError": "teleprim.errors",
+    "ModelFileError": "teleprim.errors",
+    "OutputError": "teleprim.errors",
     "learn": "teleprim.learning.learn",
     "Primitive": "teleprim.learning.model",
     "load_model": "teleprim.learning.model",
@@ -34,7 +38,7 @@ _EXPORTS = {
 
 if TYPE_CHECKING:  # pragma: no cover
     from teleprim.data.demos import Demo, load_demo, load_demos
-    from teleprim.errors import TeleprimError
+    from teleprim.errors import ArgumentError, InputFileError, ModelFileError, OutputError, TeleprimError
     from teleprim.learning.learn import learn
     from teleprim.learning.model import Primitive, load_model
     from teleprim.learning.reproduce import Rollout
@@ -62,8 +66,12 @@ __version__ = "0.1.0"
 __all__ = [
     "GMM",
     "AgentSynchronized",
+    "ArgumentError",
     "Demo",
     "HumanSynchronized",
+    "InputFileError",
+    "ModelFileError",
+    "OutputError",
     "Primitive",
     "Rollout",
     "TeleprimError",

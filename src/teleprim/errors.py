@@ -9,6 +9,9 @@ for another file, a form marks a field, a controller retries later):
 ============================  ==============================================================
 :class:`InputFileError`       an input file is missing, unreadable, too large, not valid
                               JSON, CSV or NPZ, or (demos, recordings) holds invalid data
+:class:`ModelFileError`       a model file (or dict) that is JSON but not a valid model: a
+                              foreign format, a schema version, a field out of its domain;
+                              an :class:`InputFileError` too
 :class:`ArgumentError`        an argument of a public function (or a CLI option) is out of
                               its domain; ``parameter`` names it
 :class:`OutputError`          an output is refused (it is an input, another output, a link
@@ -41,6 +44,16 @@ class TeleprimError(ValueError):
 
 class InputFileError(TeleprimError):
     """An input file is missing, unreadable, too large or its contents are invalid."""
+
+
+class ModelFileError(InputFileError):
+    """A model file (or a model's dict) is readable JSON but not a valid teleprim model.
+
+    Raised by :func:`teleprim.learning.model.load_model` and
+    :meth:`~teleprim.learning.model.Primitive.from_dict`, naming the file (or the dict's
+    source) and the field at fault. A file that cannot be read or is not JSON is an
+    :class:`InputFileError`, as for any input.
+    """
 
 
 class ArgumentError(TeleprimError):

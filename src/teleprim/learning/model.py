@@ -25,7 +25,7 @@ from teleprim.dmp.phase import (
     phase_class,
     phase_from_dict,
 )
-from teleprim.errors import TeleprimError
+from teleprim.errors import ModelFileError, TeleprimError
 from teleprim.learning.record import TrainingRecord
 from teleprim.numerics.gmm import GMM, MAX_COMPONENTS
 from teleprim.numerics.stacked import StackedRegressor
@@ -272,10 +272,12 @@ def load_model(path: str | os.PathLike[str]) -> Primitive:
 
     Raises
     ------
-    TeleprimError
-        If the file is missing, not a regular file, too large, not JSON, not a teleprim
-        model, of another schema version, or fails validation; the message names the file
-        and the field.
+    ModelFileError
+        If the file is JSON but not a teleprim model, of another schema version, or fails
+        validation; the message names the file and the field.
+    InputFileError
+        If the file is missing, not a regular file, too large or not JSON (both are
+        :class:`~teleprim.errors.TeleprimError`).
     """
     from teleprim.inputs import read_json
 
@@ -480,8 +482,8 @@ def _training_problem(tr: dict[str, Any]) -> str | None:
 
 
 def _from_dict(d: Any, src: str) -> Primitive:
-    def fail(msg: str) -> TeleprimError:
-        return TeleprimError(f"{src}: {msg}")
+    def fail(msg: str) -> ModelFileError:
+        return ModelFileError(f"{src}: {msg}")
 
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         raise fail("not a teleprim model file (no 'format': 'teleprim.primitive')")
