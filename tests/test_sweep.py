@@ -345,3 +345,22 @@ def test_bad_options(tmp_path, capsys):
     (line,) = capsys.readouterr().err.splitlines()
     assert "--ray 127.0.0.1:1: cannot connect" in line or "--ray needs Ray" in line
     assert not (tmp_path / "out").exists()
+
+
+def test_the_sweep_files_choices_are_the_librarys_registries():
+    """Modes, operators and study modes come from the loop's, the simulator's and the study's
+    own names (read when first needed), so a registered mode or operator is a sweep choice."""
+    from teleprim import schema as S
+    from teleprim.evaluation.study import STUDY_MODES
+    from teleprim.evaluation.sweep import GRID_KEYS, SWEEP_SCHEMA
+    from teleprim.sharing.loop import MODES
+    from teleprim.sim.registry import OPERATORS
+
+    assert tuple(GRID_KEYS["mode"][0].choices) == tuple(MODES)
+    operator = SWEEP_SCHEMA.fields["operator"].spec.fields["kind"].spec
+    assert tuple(operator.choices) == tuple(OPERATORS)
+    modes = SWEEP_SCHEMA.fields["study"].spec.fields["modes"].spec.item
+    assert tuple(modes.choices) == STUDY_MODES
+    assert "agent-sync" in GRID_KEYS["mode"][0].choices and "teleop" not in GRID_KEYS["mode"][0].choices
+    lazy = S.Names("teleprim.sim.registry", "OPERATORS")
+    assert S.String(choices=lazy).ok("reactive") and not S.String(choices=lazy).ok("puppet")

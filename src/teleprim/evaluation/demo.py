@@ -24,7 +24,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from teleprim.data.demos import Demo
 from teleprim.data.synth import SynthDataset, synthesize
@@ -33,13 +33,28 @@ from teleprim.data.synth import SynthDataset, synthesize
 LASA_SHAPES = ("Worm", "GShape", "Sshape")
 LASA_DEMOS = 4
 
+class Fig9Case(NamedTuple):
+    """One shared-control run of the report: a Fig. 9 case, or the human-synchronized contrast."""
+
+    label: str
+    operator_axes: tuple[str, ...]
+    #: Replay speed, times the learned pace.
+    speed: float
+    #: Fraction of the run after which the agent takes over (None: never).
+    autonomous_after: float | None
+    #: A name in :data:`teleprim.sharing.loop.MODES`.
+    mode: str = "agent-sync"
+
+
 #: The Fig. 9 cases: label, operator axes, replay speed (x the learned pace), autonomy switch.
 FIG9_CASES = (
-    ("slow", ("x", "y"), 0.5, None),
-    ("normal", ("y",), 1.0, None),
-    ("fast", ("y", "z"), 2.0, None),
-    ("autonomous-half", ("y",), 1.0, 0.5),
+    Fig9Case("slow", ("x", "y"), 0.5, None),
+    Fig9Case("normal", ("y",), 1.0, None),
+    Fig9Case("fast", ("y", "z"), 2.0, None),
+    Fig9Case("autonomous-half", ("y",), 1.0, 0.5),
 )
+#: The contrast the report adds to Fig. 9: human-synchronized at the fast speed.
+HUMAN_SYNC_FAST = Fig9Case("human-sync-fast", ("y",), 2.0, None, mode="human-sync")
 
 
 def retimed(demo: Demo, duration: float) -> Demo:
@@ -140,13 +155,12 @@ def run_demo(seed: int = 0, subjects: int = 4, trials: int = 2, workers: int | N
 
     t0 = time.perf_counter()
     operator = retimed(held_out, model.phase.duration)
-    cases = [*FIG9_CASES, ("human-sync-fast", ("y",), 2.0, None)]
+    cases = [*FIG9_CASES, HUMAN_SYNC_FAST]
     sessions: dict[str, Any] = {}
-    for i, (label, axes, speed, auto) in enumerate(cases):
+    for i, case in enumerate(cases):
         tick("shared teleoperation", i, len(cases))
-        mode = "human-sync" if label.startswith("human-sync") else "agent-sync"
-        sessions[label] = run_session(model, mode, data.rig, ReplayOperator(operator, speed), axes,
-                                      autonomous_after=auto, seed=seed)
+        sessions[case.label] = run_session(model, case.mode, data.rig, ReplayOperator(operator, case.speed),
+                                           case.operator_axes, autonomous_after=case.autonomous_after, seed=seed)
     tick("shared teleoperation", len(cases), len(cases))
     timings["shared_teleoperation"] = time.perf_counter() - t0
 
@@ -240,5 +254,5 @@ def versions() -> dict[str, str]:
     return out
 
 
-__all__ = ["FIG9_CASES", "LASA_SHAPES", "DemoResult", "real_motion_metrics", "retimed",
+__all__ = ["FIG9_CASES", "HUMAN_SYNC_FAST", "LASA_SHAPES", "Fig9Case", "DemoResult", "real_motion_metrics", "retimed",
            "run_demo", "run_real_motion", "versions"]

@@ -59,7 +59,7 @@ _SEED = S.SEED
 GRID_KEYS: dict[str, tuple[Any, Any]] = {
     "dataset": (_SEED, 0),
     "components": (S.Either((S.Number(1, 1000, integer=True), _AUTO)), "auto"),
-    "mode": (S.String(choices=("agent-sync", "human-sync", "autonomous", "human-only")), "agent-sync"),
+    "mode": (S.String(choices=S.Names("teleprim.sharing.loop", "MODES")), "agent-sync"),
     "operator_axes": (S.String(max_len=200, nonempty=True), "y"),
     "speed": (S.Number(0.05, 20.0), 1.0),
     "autonomous_after": (S.Either((S.Number(0, 1), S.String(choices=("never",)))), "never"),
@@ -89,7 +89,7 @@ SWEEP_SCHEMA = S.Object({
         "rig": S.Field(S.String(max_len=4096, nonempty=True), required=False),
     }), required=False),
     "operator": S.Field(S.Object({
-        "kind": S.Field(S.String(choices=("replay", "reactive")), required=False),
+        "kind": S.Field(S.String(choices=S.Names("teleprim.sim.registry", "OPERATORS")), required=False),
         "recording": S.Field(S.String(max_len=4096, nonempty=True), required=False),
         "pace": S.Field(S.String(choices=("learned", "recorded")), required=False),
     }), required=False),
@@ -97,7 +97,7 @@ SWEEP_SCHEMA = S.Object({
     "study": S.Field(S.Object({
         "subjects": S.Field(S.Number(1, 1000, integer=True), required=False),
         "trials": S.Field(S.Number(1, 100, integer=True), required=False),
-        "modes": S.Field(S.Array(S.String(choices=("human-only", "human-sync", "agent-sync")), min_len=1,
+        "modes": S.Field(S.Array(S.String(choices=S.Names("teleprim.evaluation.study", "STUDY_MODES")), min_len=1,
                                  max_len=3, what="study modes"), required=False),
         "max_time": S.Field(_MAX_TIME, required=False),
     }), required=False),
@@ -338,7 +338,7 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
     inputs: list[Path] = []
     sweep = Sweep(path=path, run=run, data=data, operator=operator, simulate=simulate, study=study, grid=grid)
     names: list[tuple[str, ...]] = []
-    kinds: set[str] = {"rhythmic"}
+    circular = True  # the synthetic data sets are rhythmic
     if files:
         from teleprim.learning.model import load_model
         from teleprim.task.rig import Rig
@@ -355,7 +355,7 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
             from teleprim.data.synth import synth_rig
 
             rig = synth_rig()
-        kinds = set()
+        circular = False
         for m in data["models"]:
             p = base / m
             model = load_model(p)
@@ -363,7 +363,7 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
                 raise TeleprimError(f"{p}: the simulated slave needs the rig's 3 axes as the model's DOFs, "
                                     f"got {', '.join(model.names)}")
             names.append(tuple(model.names))
-            kinds.add(model.kind)
+            circular |= model.phase.circular
             sweep._digests[m] = _sha256(p, "model")
             inputs.append(p)
         rec = operator.get("recording")
@@ -387,7 +387,7 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
             _axes_text(path, text_axes, n, "grid.operator_axes")
     sweep.grid["operator_axes"] = [_axes_text(path, a, names[0], "grid.operator_axes")
                                    for a in sweep.grid["operator_axes"]]
-    if run == "simulate" and "rhythmic" in kinds:
+    if run == "simulate" and circular:
         for N in sweep.grid["N"]:
             for d in sweep.grid["delta"]:
                 for lb in sweep.grid["lookback"]:

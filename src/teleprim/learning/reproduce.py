@@ -202,10 +202,10 @@ def infer_start_phase(model, x0: np.ndarray, v0: np.ndarray | None = None, sampl
     """
     frame = frame or make_frame(model, x0)
     v0 = np.zeros(model.n_dofs) if v0 is None else np.asarray(v0, dtype=float)
-    u = np.linspace(0.0, 1.0, samples, endpoint=model.kind != "rhythmic")
-    s = model.phase.from_progress(u)
-    if model.method == "dtw-gmr":
-        # No dynamics to be at rest in: the phase most likely for x0 (product over DOFs).
+    s = model.phase.from_progress(model.phase.progress_samples(samples))
+    if not model.has_forcing:
+        # Positions only (dtw-gmr): no dynamics to be at rest in; the phase most likely for
+        # x0 (product over DOFs).
         return float(s[int(np.argmax(position_log_likelihood(model, frame.to_model(model, x0), s)))])
     xm = np.broadcast_to(frame.to_model(model, x0), (samples, model.n_dofs))
     F = forcing(model, xm, s, feedback)

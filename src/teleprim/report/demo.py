@@ -12,7 +12,7 @@ import os
 from pathlib import Path
 
 from teleprim import io as tio
-from teleprim.evaluation.demo import FIG9_CASES, DemoResult
+from teleprim.evaluation.demo import FIG9_CASES, HUMAN_SYNC_FAST, DemoResult
 from teleprim.report import html
 from teleprim.report.plots import comparison_files, real_motion_figure
 from teleprim.report.sharing_plots import clock_figure, session_figure, study_figures
@@ -42,7 +42,7 @@ def demo_files(result: DemoResult, outdir: str | os.PathLike[str]) -> list[tuple
     files.append((out / "data" / "rig.json", json.dumps(result.data.rig.to_dict(), indent=2) + "\n"))
     files.append((out / "model.json", result.model.to_json()))
     files += comparison_files(result.data.demos[:4], result.comparison, out / "comparison", result.data.rig)
-    labels = [c[0] for c in FIG9_CASES] + ["human-sync-fast"]
+    labels = [c.label for c in (*FIG9_CASES, HUMAN_SYNC_FAST)]
     runs = [result.sessions[k] for k in labels]
     files.append((out / "clock.png", clock_figure(runs, labels)))
     for k in labels:

@@ -220,7 +220,7 @@ def session_figure_obj(result: Any, rig: Any, units: str | None = None) -> Figur
     except ValueError:
         raise TeleprimError(f"the run's DOFs {names} lack the rig's axes") from None
     u = _units(units, None, rig)
-    op_axes = set(result.settings.get("operator_axes", names if result.mode == "human-only" else []))
+    op_axes = set(result.settings.get("operator_axes", names if result.operator_only else []))
 
     def who(name: str) -> str:
         return "operator" if name in op_axes else "agent"

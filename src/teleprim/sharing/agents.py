@@ -35,7 +35,6 @@ from teleprim.numerics.compiled import (
     operator_lags,
     plain,
 )
-from teleprim.numerics.gmm import wrap_phase
 from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood, start_clock
 from teleprim.sharing.roles import Clock
 
@@ -123,14 +122,13 @@ class _Agent:
 
     def _learned_rate(self, dt: float) -> None:
         ph = self.model.phase
-        s = ph.advance(self.s, dt, self.tau)
-        self.s = s if ph.kind == "rhythmic" else max(s, ph.s_end)
+        self.s = ph.limit(ph.advance(self.s, dt, self.tau))
 
     # --- public interface --------------------------------------------------------------
     @property
     def phase(self) -> float:
         """The agent's clock (rhythmic: wrapped into ``[0, 2π)``)."""
-        return float(wrap_phase(self.s)) if self.model.kind == "rhythmic" else float(self.s)
+        return float(self.model.phase.wrap(self.s))
 
     def set_autonomous(self, autonomous: bool) -> None:
         """Switch full autonomy on or off; takes effect at the next step."""
@@ -345,8 +343,9 @@ class HumanSynchronized(_Agent):
         :func:`teleprim.numerics.compiled.operator_lags`."""
         if self.wait_for_operator is None or not self._has_follow:
             return False
-        s = float(wrap_phase(self.s)) if self.model.kind == "rhythmic" else float(self.s)
-        ds = 0.01 * abs(float(self.model.phase.rate(s))) * (1.0 if self.model.kind == "rhythmic" else -1.0)
+        ph = self.model.phase
+        s = float(ph.wrap(self.s))
+        ds = 0.01 * abs(float(ph.rate(s))) * ph.direction
         return self._lags_compiled(position, s, s + ds)
 
     def _lags_compiled(self, position: np.ndarray, s: float, s_next: float) -> bool:

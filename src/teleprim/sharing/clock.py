@@ -76,7 +76,7 @@ from teleprim.numerics.compiled import (
     window_argmax,
 )
 from teleprim.numerics.constants import COARSE_NATS, LOG_2PI, PRUNE_NATS, TWO_PI
-from teleprim.numerics.gmm import wrap_angle, wrap_phase
+from teleprim.numerics.gmm import wrap_angle
 
 
 def _lse(a: np.ndarray, axis: int) -> np.ndarray:
@@ -98,7 +98,7 @@ class PhaseLikelihood:
 
     def __init__(self, model, dofs: Sequence[int] | np.ndarray, position_noise: float | np.ndarray = 0.0) -> None:
         self.dofs = np.asarray(list(dofs), dtype=int)
-        self.circular = model.kind == "rhythmic"
+        self.circular = model.phase.circular
         margs = [model.dof_marginal(int(d), with_forcing=False) for d in self.dofs]
         self.log_w = np.stack([np.log(np.maximum(g.priors, 1e-300)) for g in margs])  # (D, K)
         mu = np.stack([g.means for g in margs])  # (D, K, 2): [x, s]
@@ -265,7 +265,7 @@ def start_clock(likelihood: PhaseLikelihood, phase, position: np.ndarray, sample
     tolerance : float
         Phases within this many nats of the best are ties; the earliest wins.
     """
-    u = np.linspace(0.0, 1.0, int(samples), endpoint=phase.kind != "rhythmic")
+    u = phase.progress_samples(int(samples))
     s = phase.from_progress(u)
     ll = likelihood.log_likelihood_pruned(position, s)
     ties = np.flatnonzero(ll >= ll.max() - tolerance)
@@ -455,14 +455,14 @@ class ClockEstimator:
         self._arc_u, self._arc = self._mean_path_arc(model, self.operator.dofs)
         # Window offsets [-delta, 0, delta, ..., N delta] in units of delta; discrete clocks
         # run towards s_end < 1, so their window extends the other way.
-        self._direction = 1.0 if self.kind == "rhythmic" else -1.0
+        self._direction = model.phase.direction
         self.lookback = self.window // 4 if lookback is None else int(lookback)
         if self.lookback < 1:
             raise ArgumentError(f"lookback must be >= 1, got {lookback!r}")
         if not (np.isfinite(min_gain) and min_gain >= 0):
             raise ArgumentError(f"min_gain must be >= 0, got {min_gain!r}")
         self.min_gain = float(min_gain)
-        if self.kind == "rhythmic" and (self.window + self.lookback) * self.step >= np.pi:
+        if model.phase.circular and (self.window + self.lookback) * self.step >= np.pi:
             raise ArgumentError("the window (N + lookback) * delta must span less than half a cycle (pi)")
         self.state = ClockState(s=float(model.phase.start))
         make_filter = ESTIMATORS.get(estimator) if isinstance(estimator, str) else None
@@ -481,7 +481,7 @@ class ClockEstimator:
 
     # -- helpers ---------------------------------------------------------------------
     def _clip(self, s: float) -> float:
-        if self.kind == "rhythmic":
+        if self.model.phase.circular:  # a cycle has no range to keep to
             return float(s)
         return float(np.clip(s, self.model.phase.s_end, 1.0))
 
@@ -497,7 +497,7 @@ class ClockEstimator:
     @property
     def phase(self) -> float:
         """The clock, wrapped into ``[0, 2π)`` for rhythmic models."""
-        return float(wrap_phase(self.state.s)) if self.kind == "rhythmic" else self.state.s
+        return float(self.model.phase.wrap(self.state.s))
 
     # -- Table 1 ---------------------------------------------------------------------
     def start(self, position: np.ndarray) -> float:
@@ -529,7 +529,7 @@ class ClockEstimator:
 
     def _arc_at(self, s: float) -> float:
         """Path length of the mean path from the cycle's start to phase ``s`` (unwrapped)."""
-        if self.kind == "rhythmic":
+        if self.model.phase.circular:
             k = np.floor(s / TWO_PI)
             return float(np.interp(s / TWO_PI - k, self._arc_u, self._arc) + k * self._arc[-1])
         return float(np.interp(self.model.phase.to_progress(np.array([s]))[0], self._arc_u, self._arc))
@@ -542,7 +542,7 @@ class ClockEstimator:
         log = self._path_log
         made = self._path - log[0][1] if log else 0.0
         target = self._arc_at(s) + made + self.skip_slack
-        if self.kind == "rhythmic":
+        if self.model.phase.circular:
             total = self._arc[-1]
             k = np.floor(target / total) if total > 0 else 0.0
             rem = target - k * total
@@ -593,7 +593,7 @@ class ClockEstimator:
         """:meth:`best_sample`, and whether it is informative (a move that passed ``min_gain``)."""
         st = self.state
         back, ahead = self.lookback, self.window
-        if self.kind == "discrete":
+        if not self.model.phase.circular:
             # Only samples inside [s_end, 1] are phases the model has; the window runs towards
             # s_end, so "ahead" is the distance down to s_end.
             eps = 1e-9 * self.step
@@ -605,7 +605,7 @@ class ClockEstimator:
         if self.velocity_evidence and self.velocity is not None:
             extra = self.operator.velocity_factors(self.velocity, self._v_noise, self.fastest)
         units, f_best, f_zero = self.operator.best_in_window(
-            position, st.s, self.step, back, ahead, self.kind == "rhythmic", self.sigma_s, log_extra=extra)
+            position, st.s, self.step, back, ahead, self.model.phase.circular, self.sigma_s, log_extra=extra)
         if units == 0 or f_best - f_zero < self.min_gain:
             return st.s, False
         return float(st.s + self._direction * self.step * units), True
@@ -739,7 +739,7 @@ class ClockEstimator:
         ph = self.model.phase
         st = self.state
         new = ph.advance(st.s, dt, tau)
-        st.s = float(new) if self.kind == "rhythmic" else float(max(new, ph.s_end))
+        st.s = float(ph.limit(new))
         st.last_best = None
         st.elapsed = 0.0
         if self.filter is not None:

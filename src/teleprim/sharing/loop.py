@@ -155,9 +155,8 @@ def check_operator_axes(operator_axes: object, names: tuple[str, ...]) -> tuple[
 
 
 def cyclic(model) -> bool:
-    """The model's clock runs in cycles (wraps at 2π). The one place the loop asks the
-    model's kind, until the phase objects say it themselves."""
-    return model.kind == "rhythmic"
+    """The model's clock runs in cycles (wraps at 2π): its phase object is circular."""
+    return bool(model.phase.circular)
 
 
 def movement_end(model, s0: float) -> Callable[[float], bool]:

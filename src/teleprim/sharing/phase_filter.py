@@ -261,7 +261,7 @@ class PhaseFilter:
                  lead: float = 0.85) -> None:
         self.model = model
         self.phase = model.phase
-        self.circular = model.kind == "rhythmic"
+        self.circular = model.phase.circular
         self.dofs = np.asarray(list(operator_dofs), dtype=int)
         if isinstance(bins, bool) or int(bins) != bins or bins < 16:
             raise ArgumentError(f"bins must be an integer >= 16, got {bins!r}")
