@@ -1,4 +1,4 @@
-"""The EM's compiled kernels against their numpy twins and independent references."""
+"""The EM's compiled kernels against numpy references and independent implementations."""
 
 from __future__ import annotations
 
@@ -12,9 +12,10 @@ from scipy.optimize import isotonic_regression
 from sklearn.mixture._gaussian_mixture import _estimate_gaussian_parameters
 
 from teleprim import learn
-from teleprim.learning.async_em import monotone_path, monotone_path_numpy
+from teleprim.learning.async_em import monotone_path
 from teleprim.numerics.compiled_em import isotonic_increasing
-from teleprim.numerics.gmm import GMM, estep, mstep, wrap_phase
+from teleprim.numerics.constants import TWO_PI
+from teleprim.numerics.gmm import GMM, estep, mstep, wrap_angle, wrap_phase
 
 
 def random_gmm(rng: np.random.Generator, K: int, d: int, circular: bool) -> GMM:
@@ -98,15 +99,37 @@ def test_mstep_matches_scikit_learn():
     np.testing.assert_allclose(covs, c_sk, rtol=1e-9, atol=1e-12)
 
 
+def monotone_path_reference(log_score: np.ndarray, anchored: bool = True) -> np.ndarray:
+    """The best non-decreasing path by the plain O(n G^2) recursion: a path at ``(t, g)``
+    comes from the best score over ``g' <= g`` at ``t - 1``, ties to the largest ``g'``."""
+    n, G = log_score.shape
+    best = np.full((n, G), -np.inf)
+    came_from = np.zeros((n, G), dtype=np.int64)
+    if anchored:
+        best[0, 0] = log_score[0, 0]
+    else:
+        best[0] = log_score[0]
+    for t in range(1, n):
+        for g in range(G):
+            earlier = best[t - 1, : g + 1]
+            came_from[t, g] = g - int(np.argmax(earlier[::-1]))  # the last index of the maximum
+            best[t, g] = earlier.max() + log_score[t, g]
+    path = np.empty(n, dtype=np.int64)
+    path[-1] = G - 1 if anchored else int(np.argmax(best[-1]))
+    for t in range(n - 1, 0, -1):
+        path[t - 1] = came_from[t, path[t]]
+    return path
+
+
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 10_000), n=st.integers(1, 40), G=st.integers(1, 40),
        anchored=st.booleans(), ties=st.booleans())
-def test_monotone_path_matches_its_numpy_twin(seed, n, G, anchored, ties):
+def test_monotone_path_matches_the_numpy_reference(seed, n, G, anchored, ties):
     rng = np.random.default_rng(seed)
     score = rng.normal(size=(n, G))
     if ties:  # integer scores make ties, where the two must break them alike
         score = np.round(score)
-    np.testing.assert_array_equal(monotone_path(score, anchored), monotone_path_numpy(score, anchored))
+    np.testing.assert_array_equal(monotone_path(score, anchored), monotone_path_reference(score, anchored))
 
 
 @pytest.mark.parametrize("seed", range(20))
@@ -128,8 +151,29 @@ def test_monotone_path_is_the_best_monotone_path(seed):
     assert score[np.arange(n), path].sum() == pytest.approx(best, abs=1e-12)
 
 
+def refine_reference(gmm, O, u, phase, steps, resp=None):
+    """The numpy reference of :func:`teleprim.learning.async_em._refine`: each component's GMR
+    prediction of the phase, precision-weighted by the responsibilities, batched over samples."""
+    from teleprim.learning.async_em import _phase_values
+
+    d = gmm.n_dims
+    cond = gmm.conditioner(list(range(d - 1)), [d - 1])
+    v = np.maximum(cond.cond_cov[:, 0, 0], 1e-12)
+    shat = cond.component_means(O)[..., 0]
+    for step in range(steps):
+        s = _phase_values(phase, u)
+        r = resp if (step == 0 and resp is not None) else gmm.responsibilities(np.column_stack([O, s]))
+        if phase.circular:
+            upd = np.sum(r * wrap_angle(shat - s[:, None]) / v, axis=1) / np.sum(r / v, axis=1)
+            u = u + upd / TWO_PI
+        else:
+            upd = np.sum(r * shat / v, axis=1) / np.sum(r / v, axis=1)
+            u = phase.to_progress(np.clip(upd, phase.from_progress(1.0), 1.0))
+    return np.clip(isotonic_regression(np.clip(u, 0.0, 1.0)).x, 0.0, 1.0)
+
+
 @pytest.mark.parametrize("kind", ["rhythmic", "discrete"])
-def test_phase_refinement_matches_its_numpy_twin(kind):
+def test_phase_refinement_matches_the_numpy_reference(kind):
     """The compiled GMR phase update equals the numpy one on a model learned from synth data."""
     from teleprim.data.synth import synthesize
     from teleprim.learning.async_em import _refine
@@ -146,8 +190,8 @@ def test_phase_refinement_matches_its_numpy_twin(kind):
     resp = gmm.estep(np.column_stack([O, phase.from_progress(u) % (2 * np.pi)
                                       if phase.circular else phase.from_progress(u)]), d - 1)[0]
     for steps in (1, 2):
-        a = _refine(gmm, O, u, phase, steps, resp, compiled=True)
-        b = _refine(gmm, O, u, phase, steps, resp, compiled=False)
+        a = _refine(gmm, O, u, phase, steps, resp)
+        b = refine_reference(gmm, O, u, phase, steps, resp)
         np.testing.assert_allclose(a, b, atol=1e-12)
         assert np.all(np.diff(a) >= 0) and not np.allclose(a, u)
 

@@ -144,8 +144,8 @@ def monotone_path(log_score: np.ndarray, anchored: bool = True) -> np.ndarray:
     Solves ``max sum_t log_score[t, g_t]`` subject to ``g_0 <= g_1 <= ...`` by dynamic
     programming; each row needs only a running maximum, so the cost is O(n G). (DTW libraries
     take series, not a probabilistic local score, hence this small routine.) Compiled
-    (:func:`teleprim.numerics.compiled_em.monotone_path`); :func:`monotone_path_numpy` is its
-    twin.
+    (:func:`teleprim.numerics.compiled_em.monotone_path`); the tests check it against a numpy
+    reference and an exhaustive search.
 
     Parameters
     ----------
@@ -158,40 +158,6 @@ def monotone_path(log_score: np.ndarray, anchored: bool = True) -> np.ndarray:
     path : array of int, shape (n_samples,)
     """
     return _monotone_path(np.ascontiguousarray(log_score, dtype=float), bool(anchored))
-
-
-def monotone_path_numpy(log_score: np.ndarray, anchored: bool = True) -> np.ndarray:
-    """Numpy twin of :func:`monotone_path`: one running maximum per row.
-
-    Parameters
-    ----------
-    log_score : array, shape (n_samples, G)
-    anchored : bool
-        Force the path to start at grid index 0 and end at ``G - 1``.
-
-    Returns
-    -------
-    path : array of int, shape (n_samples,)
-    """
-    n, G = log_score.shape
-    back = np.empty((n, G), dtype=np.int32)
-    idx = np.arange(G)
-    acc = np.full(G, -np.inf)
-    if anchored:
-        acc[0] = log_score[0, 0]
-    else:
-        acc[:] = log_score[0]
-    for t in range(1, n):
-        run = np.maximum.accumulate(acc)
-        # Index where the running maximum was attained (last new maximum at or before g).
-        arg = np.maximum.accumulate(np.where(acc >= run, idx, 0))
-        back[t] = arg
-        acc = run + log_score[t]
-    path = np.empty(n, dtype=np.int64)
-    path[-1] = G - 1 if anchored else int(np.argmax(acc))
-    for t in range(n - 1, 0, -1):
-        path[t - 1] = back[t, path[t]]
-    return path
 
 
 def _propose_sequence(O: np.ndarray, u_grid: np.ndarray, obs_model: tuple) -> np.ndarray:
@@ -226,33 +192,35 @@ def _phase_posterior_parts(gmm: GMM, O: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def _refine(gmm: GMM, O: np.ndarray, u: np.ndarray, phase: Phase, steps: int,
-            resp: np.ndarray | None = None, cond: Conditioner | None = None,
-            compiled: bool = True) -> np.ndarray:
-    """Precision-weighted GMR update of each sample's phase, then isotonic projection.
+            resp: np.ndarray | None = None, cond: Conditioner | None = None) -> np.ndarray:
+    """Precision-weighted GMR update of each sample's phase
+    (:func:`teleprim.numerics.compiled_em.phase_update`), then isotonic projection.
 
     ``resp`` are the responsibilities at the current phases, if already known; ``cond`` the
-    GMM's conditioner of the phase on ``o``, if already built. ``compiled=False`` runs the
-    numpy twin of :func:`teleprim.numerics.compiled_em.phase_update`.
+    GMM's conditioner of the phase on ``o``, if already built.
+
+    Parameters
+    ----------
+    O : array, shape (n, d - 1)
+        The demo's observations.
+    u : array, shape (n,)
+        Their current progress.
+    resp : array, shape (n, K), optional
+
+    Returns
+    -------
+    array, shape (n,): the refined progress, non-decreasing, in [0, 1].
     """
     d = gmm.n_dims
     if cond is None:
         cond = gmm.conditioner(list(range(d - 1)), [d - 1])
     v = np.maximum(cond.cond_cov[:, 0, 0], 1e-12)
-    shat = None
     for step in range(steps):
         s = _phase_values(phase, u)
         r = resp if (step == 0 and resp is not None) else gmm.responsibilities(np.column_stack([O, s]))
-        if compiled:
-            upd = phase_update(np.ascontiguousarray(O, dtype=float), s, np.ascontiguousarray(r),
-                               np.ascontiguousarray(cond.mean_in), cond.mean_out[:, 0].copy(),
-                               np.ascontiguousarray(cond.gain[:, 0, :]), v, phase.circular)
-        else:
-            if shat is None:
-                shat = cond.component_means(O)[..., 0]
-            if phase.circular:
-                upd = np.sum(r * wrap_angle(shat - s[:, None]) / v, axis=1) / np.sum(r / v, axis=1)
-            else:
-                upd = np.sum(r * shat / v, axis=1) / np.sum(r / v, axis=1)
+        upd = phase_update(np.ascontiguousarray(O, dtype=float), s, np.ascontiguousarray(r),
+                           np.ascontiguousarray(cond.mean_in), cond.mean_out[:, 0].copy(),
+                           np.ascontiguousarray(cond.gain[:, 0, :]), v, phase.circular)
         if phase.circular:
             u = u + upd / TWO_PI
         else:

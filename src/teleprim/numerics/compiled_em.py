@@ -10,7 +10,10 @@ compare it with an independent numpy reference (``tests/test_compiled_em.py``):
 
 - :func:`estep_pruned`: :func:`teleprim.numerics.gmm.estep` without pruning (every pair);
 - :func:`mstep_moments`: the dense sums of :func:`teleprim.numerics.gmm.mstep`;
-- :func:`monotone_path`: :func:`teleprim.learning.async_em.monotone_path_numpy`.
+- :func:`monotone_path`: a numpy dynamic programme (one running maximum per row) and an
+  exhaustive search on small problems;
+- :func:`phase_update`: the batched numpy GMR phase update of
+  :func:`teleprim.learning.async_em._refine`.
 
 Compiled on first use and cached on disk (``cache=True``): next to this file when its folder
 is writable (an editable install, a virtualenv the user owns), else in numba's user-wide cache
@@ -175,7 +178,7 @@ def mstep_moments(X, w, circ):
     Returns
     -------
     nk : array, shape (K,)
-        Summed weights, plus 10 machine epsilons (as the numpy twin).
+        Summed weights, plus 10 machine epsilons (as the dense :func:`teleprim.numerics.gmm.mstep`).
     means : array, shape (K, d)
     covariances : array, shape (K, d, d)
     """
@@ -246,8 +249,8 @@ def monotone_path(log_score, anchored):
     """Grid index per sample of the non-decreasing path of highest total score.
 
     Solves ``max sum_t log_score[t, g_t]`` subject to ``g_0 <= g_1 <= ...``: the running
-    maximum of the previous row, with the index where it was last attained (the numpy twin's
-    tie rule).
+    maximum of the previous row, with the index where it was last attained (the tests' numpy
+    reference's tie rule).
 
     Parameters
     ----------
