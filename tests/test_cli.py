@@ -751,7 +751,7 @@ def test_choice_lists_are_the_librarys_and_loaded_only_when_parsed():
     for name, command in app.commands.items():
         for param in command.params:
             if isinstance(param.type, LibraryChoice):
-                module, attribute = param.type._where
+                module, attribute = param.type._lazy.where
                 library = tuple(getattr(importlib.import_module(module), attribute))
                 assert param.type.choices == library, (name, param.name)
                 seen.add(param.name)
@@ -760,4 +760,4 @@ def test_choice_lists_are_the_librarys_and_loaded_only_when_parsed():
     code = ("import sys, teleprim.cli; "
             "print(sorted(m for m in sys.modules if m.startswith(('numpy', 'teleprim.'))))")
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert eval(loaded) == ["teleprim.cli", "teleprim.errors", "teleprim.interrupts"]
+    assert eval(loaded) == ["teleprim.cli", "teleprim.errors", "teleprim.interrupts", "teleprim.names"]

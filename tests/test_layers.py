@@ -26,7 +26,7 @@ PACKAGE = Path(teleprim.__file__).parent
 #: layer. The root ``teleprim/__init__.py`` (a lazy facade over the public names) and the CLI
 #: sit above everything.
 LAYERS: tuple[frozenset[str], ...] = tuple(frozenset(layer) for layer in (
-    {"errors", "interrupts"},
+    {"errors", "interrupts", "names"},
     {"io", "schema", "inputs"},
     {"numerics"},
     {"dmp"},

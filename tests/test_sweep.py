@@ -353,6 +353,7 @@ def test_the_sweep_files_choices_are_the_librarys_registries():
     from teleprim import schema as S
     from teleprim.evaluation.study import STUDY_MODES
     from teleprim.evaluation.sweep import GRID_KEYS, SWEEP_SCHEMA
+    from teleprim.names import LazyNames
     from teleprim.sharing.loop import MODES
     from teleprim.sim.registry import OPERATORS
 
@@ -362,5 +363,5 @@ def test_the_sweep_files_choices_are_the_librarys_registries():
     modes = SWEEP_SCHEMA.fields["study"].spec.fields["modes"].spec.item
     assert tuple(modes.choices) == STUDY_MODES
     assert "agent-sync" in GRID_KEYS["mode"][0].choices and "teleop" not in GRID_KEYS["mode"][0].choices
-    lazy = S.Names("teleprim.sim.registry", "OPERATORS")
+    lazy = LazyNames("teleprim.sim.registry", "OPERATORS")
     assert S.String(choices=lazy).ok("reactive") and not S.String(choices=lazy).ok("puppet")

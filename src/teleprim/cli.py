@@ -25,6 +25,7 @@ import click
 
 from teleprim.errors import TeleprimError
 from teleprim.interrupts import Interrupted, outputs_committed, reset_committed
+from teleprim.names import LazyNames
 
 if TYPE_CHECKING:  # rich is imported when a bar is shown
     from rich.progress import Progress, TaskID
@@ -44,17 +45,13 @@ class LibraryChoice(click.Choice):
     """
 
     def __init__(self, module: str, attribute: str) -> None:
-        self._where = (module, attribute)
+        self._lazy = LazyNames(module, attribute)
         self._names: tuple[str, ...] | None = None
         self.case_sensitive = True
 
     @property
     def choices(self) -> tuple[str, ...]:
-        if self._names is None:
-            import importlib
-
-            self._names = tuple(getattr(importlib.import_module(self._where[0]), self._where[1]))
-        return self._names
+        return self._lazy.names() if self._names is None else self._names
 
     @choices.setter
     def choices(self, names) -> None:

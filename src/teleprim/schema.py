@@ -22,7 +22,7 @@ import math
 import numbers
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, overload
+from typing import Any
 
 import numpy as np
 
@@ -124,45 +124,6 @@ class Number:
         if self.lo is not None and (x <= self.lo if self.lo_open else x < self.lo):
             return False
         return not (self.hi is not None and (x >= self.hi if self.hi_open else x > self.hi))
-
-
-class Names(Sequence[str]):
-    """The names a library constant or registry holds, read when first needed.
-
-    A schema at a module's top can then offer a higher layer's registry (the loop's modes,
-    the simulator's operators) as its choices without importing it, like the CLI's
-    ``LibraryChoice``.
-
-    Parameters
-    ----------
-    module, attribute : str
-        Where the names are: a tuple of strings or a mapping keyed by them
-        (``teleprim.sharing.loop``, ``MODES``).
-    """
-
-    def __init__(self, module: str, attribute: str) -> None:
-        self._where = (module, attribute)
-        self._names: tuple[str, ...] | None = None
-
-    def _read(self) -> tuple[str, ...]:
-        if self._names is None:
-            import importlib
-
-            self._names = tuple(getattr(importlib.import_module(self._where[0]), self._where[1]))
-        return self._names
-
-    @overload
-    def __getitem__(self, i: int) -> str: ...
-    @overload
-    def __getitem__(self, i: slice) -> Sequence[str]: ...
-    def __getitem__(self, i: int | slice) -> str | Sequence[str]:
-        return self._read()[i]
-
-    def __len__(self) -> int:
-        return len(self._read())
-
-    def __contains__(self, value: object) -> bool:
-        return value in self._read()
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,7 @@ from teleprim import io as tio
 from teleprim import schema as S
 from teleprim.errors import TeleprimError
 from teleprim.interrupts import _state as _interrupt_state
+from teleprim.names import LazyNames
 
 #: Version of a cell's file and of its key; a change makes earlier cells count as missing.
 CELL_FORMAT = 1
@@ -59,7 +60,7 @@ _SEED = S.SEED
 GRID_KEYS: dict[str, tuple[Any, Any]] = {
     "dataset": (_SEED, 0),
     "components": (S.Either((S.Number(1, 1000, integer=True), _AUTO)), "auto"),
-    "mode": (S.String(choices=S.Names("teleprim.sharing.loop", "MODES")), "agent-sync"),
+    "mode": (S.String(choices=LazyNames("teleprim.sharing.loop", "MODES")), "agent-sync"),
     "operator_axes": (S.String(max_len=200, nonempty=True), "y"),
     "speed": (S.Number(0.05, 20.0), 1.0),
     "autonomous_after": (S.Either((S.Number(0, 1), S.String(choices=("never",)))), "never"),
@@ -89,7 +90,7 @@ SWEEP_SCHEMA = S.Object({
         "rig": S.Field(S.String(max_len=4096, nonempty=True), required=False),
     }), required=False),
     "operator": S.Field(S.Object({
-        "kind": S.Field(S.String(choices=S.Names("teleprim.sim.registry", "OPERATORS")), required=False),
+        "kind": S.Field(S.String(choices=LazyNames("teleprim.sim.registry", "OPERATORS")), required=False),
         "recording": S.Field(S.String(max_len=4096, nonempty=True), required=False),
         "pace": S.Field(S.String(choices=("learned", "recorded")), required=False),
     }), required=False),
@@ -97,7 +98,7 @@ SWEEP_SCHEMA = S.Object({
     "study": S.Field(S.Object({
         "subjects": S.Field(S.Number(1, 1000, integer=True), required=False),
         "trials": S.Field(S.Number(1, 100, integer=True), required=False),
-        "modes": S.Field(S.Array(S.String(choices=S.Names("teleprim.evaluation.study", "STUDY_MODES")), min_len=1,
+        "modes": S.Field(S.Array(S.String(choices=LazyNames("teleprim.evaluation.study", "STUDY_MODES")), min_len=1,
                                  max_len=3, what="study modes"), required=False),
         "max_time": S.Field(_MAX_TIME, required=False),
     }), required=False),
