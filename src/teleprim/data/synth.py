@@ -50,6 +50,7 @@ from teleprim.data.demos import Demo, resample
 from teleprim.data.table import read_table
 from teleprim.errors import TeleprimError
 from teleprim.io import check_folder, staged_folder, write_csv, write_text
+from teleprim.numerics.constants import TWO_PI
 from teleprim.task.rig import Rig, evaluate_path
 
 #: Hole centres (x, z) in mm, in visiting order.
@@ -208,7 +209,7 @@ def synth_rig() -> Rig:
 
 def _warp(x: np.ndarray, a1: np.ndarray, a2: np.ndarray) -> np.ndarray:
     """Smooth monotone map of [0, 1] onto itself: derivative 1 + a1 cos πx + a2 cos 2πx > 0."""
-    return x + a1 * np.sin(np.pi * x) / np.pi + a2 * np.sin(2 * np.pi * x) / (2 * np.pi)
+    return x + a1 * np.sin(np.pi * x) / np.pi + a2 * np.sin(TWO_PI * x) / TWO_PI
 
 
 def _lost_time(t: np.ndarray, starts: np.ndarray, holds: np.ndarray, ramp: float) -> np.ndarray:
@@ -220,8 +221,8 @@ def _lost_time(t: np.ndarray, starts: np.ndarray, holds: np.ndarray, ramp: float
     """
     x = t[:, None] - starts[None, :]
     y = x - ramp - holds[None, :]
-    down = x / 2 - ramp / (2 * np.pi) * np.sin(np.pi * x / ramp)
-    up = ramp / 2 + holds + y / 2 + ramp / (2 * np.pi) * np.sin(np.pi * y / ramp)
+    down = x / 2 - ramp / TWO_PI * np.sin(np.pi * x / ramp)
+    up = ramp / 2 + holds + y / 2 + ramp / TWO_PI * np.sin(np.pi * y / ramp)
     lost = np.where(x <= 0, 0.0, np.where(x < ramp, down, np.where(y <= 0, x - ramp / 2, up)))
     lost = np.where(y >= ramp, ramp + holds, lost)
     return lost.sum(axis=1)
@@ -323,7 +324,7 @@ def _one_demo(
         err *= rng.uniform(2.0, 5.0) / max(float(np.linalg.norm(err)), 1e-9)
         t_arr = _first_time(t, u, U[i_lu])
         settle = _first_time(t, u, U[i_de]) - t_arr
-        omega = 2 * np.pi * rng.uniform(1.0, 2.0)
+        omega = TWO_PI * rng.uniform(1.0, 2.0)
         zeta = _settling_zeta(float(np.linalg.norm(err)), omega, settle, rng.uniform(0.15, 0.35))
         env = np.linalg.norm(err) * math.exp(-zeta * omega * settle) / math.sqrt(1 - zeta**2)
         if env > SETTLED:  # too little time to settle even when well damped: aim better
@@ -337,8 +338,8 @@ def _one_demo(
     weight = np.where(np.isin(seg, travel), _bump(v), 0.0)
     for col in (0, 2):
         amp = rng.uniform(0.8, 2.0, 2)
-        ph = rng.uniform(0, 2 * np.pi, 2)
-        drift = amp[0] * np.sin(2 * np.pi * phase + ph[0])
+        ph = rng.uniform(0, TWO_PI, 2)
+        drift = amp[0] * np.sin(TWO_PI * phase + ph[0])
         drift += amp[1] * np.sin(4 * np.pi * phase + ph[1])
         X[:, col] += weight * drift
     X += rng.normal(0.0, NOISE_STD, X.shape)
@@ -348,7 +349,7 @@ def _one_demo(
 def _disk(rng: np.random.Generator, radius: float, n: int) -> np.ndarray:
     """``n`` points uniform in a disk of ``radius``, shape (n, 2)."""
     r = radius * np.sqrt(rng.uniform(0, 1, n))
-    a = rng.uniform(0, 2 * np.pi, n)
+    a = rng.uniform(0, TWO_PI, n)
     return np.column_stack([r * np.cos(a), r * np.sin(a)])
 
 

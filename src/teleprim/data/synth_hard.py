@@ -65,6 +65,7 @@ from teleprim.data.synth import (
     synth_rig,
 )
 from teleprim.errors import TeleprimError
+from teleprim.numerics.constants import TWO_PI
 from teleprim.task.rig import evaluate_path
 
 #: Probability, per hole, that the first descent lands beside the hole.
@@ -184,7 +185,7 @@ def _pieces(rng: np.random.Generator) -> tuple[list[_Piece], dict]:
         if kind == "descend":
             if missed[k]:
                 r = rng.uniform(*MISS_OFFSET)
-                a = rng.uniform(0, 2 * np.pi)
+                a = rng.uniform(0, TWO_PI)
                 off = r * np.array([math.cos(a), math.sin(a)])
                 touch = above(k, -rng.uniform(*MISS_PRESS), off)
                 lifted = above(k, rng.uniform(*MISS_LIFT), off)
@@ -253,8 +254,8 @@ def _one_hard_demo(rng: np.random.Generator, duration: float, rate: float, label
     on_travel = np.isin(idx, travel)
     phase = t / t[-1]
     for col in (0, 2):
-        amp, ph = rng.uniform(0.8, 2.0, 2), rng.uniform(0, 2 * np.pi, 2)
-        drift = amp[0] * np.sin(2 * np.pi * phase + ph[0]) + amp[1] * np.sin(4 * np.pi * phase + ph[1])
+        amp, ph = rng.uniform(0.8, 2.0, 2), rng.uniform(0, TWO_PI, 2)
+        drift = amp[0] * np.sin(TWO_PI * phase + ph[0]) + amp[1] * np.sin(4 * np.pi * phase + ph[1])
         X[:, col] += np.where(on_travel, _bump(w), 0.0) * drift
     X += rng.normal(0.0, NOISE_STD, X.shape)
 

@@ -41,6 +41,7 @@ from teleprim import schema as S
 from teleprim.errors import TeleprimError
 from teleprim.interrupts import _state as _interrupt_state
 from teleprim.names import LazyNames
+from teleprim.numerics.constants import TWO_PI
 
 #: Version of a cell's file and of its key; a change makes earlier cells count as missing.
 CELL_FORMAT = 1
@@ -477,7 +478,7 @@ def _simulate(cell: Mapping[str, Any], model, rig, recording) -> dict[str, Any]:
     slope_to_operator = None
     if cell["operator"] == "replay" and clock["slope"] is not None and cyclic(model):
         duration = (recording.t[-1] - recording.t[0]) / cell["speed"]
-        slope_to_operator = clock["slope"] / (2 * np.pi / duration)  # one cycle over the replay
+        slope_to_operator = clock["slope"] / (TWO_PI / duration)  # one cycle over the replay
     return {
         "execution_time": m["execution_time"], "n_inserted": m["n_inserted"],
         "holes_inserted": ",".join(str(h) for h in m["holes_inserted"]), "missed_holes": len(m["missed_holes"]),

@@ -26,6 +26,7 @@ from matplotlib.patches import Circle
 from teleprim import io as tio
 from teleprim.data.demos import Demo
 from teleprim.errors import TeleprimError
+from teleprim.numerics.constants import TWO_PI
 
 if TYPE_CHECKING:
     from mpl_toolkits.mplot3d.axes3d import Axes3D
@@ -117,7 +118,7 @@ def _panel_title(res: Any, rig: Any) -> str:
 
 
 def _holes_3d(ax, rig: Any) -> None:
-    a = np.linspace(0, 2 * np.pi, 60)
+    a = np.linspace(0, TWO_PI, 60)
     for cx, cz in rig.holes:
         ax.plot(cx + rig.hole_radius * np.cos(a), cz + rig.hole_radius * np.sin(a),
                 np.full(a.shape, rig.plate_height), color="0.35", lw=1.0)
@@ -274,11 +275,11 @@ def plot_reproductions(demos: Sequence[Demo], comparison: Any, rig: Any = None, 
 
 
 def _progress_to_phase(u: ArrayLike) -> np.ndarray:
-    return 2 * np.pi * np.asarray(u)
+    return TWO_PI * np.asarray(u)
 
 
 def _phase_to_progress(s: ArrayLike) -> np.ndarray:
-    return np.asarray(s) / (2 * np.pi)
+    return np.asarray(s) / TWO_PI
 
 
 def phases_figure(demos: Sequence[Demo], model: Primitive) -> Figure:

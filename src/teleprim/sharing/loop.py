@@ -32,6 +32,7 @@ import numpy as np
 
 from teleprim import schema as sch
 from teleprim.errors import TeleprimError
+from teleprim.numerics.constants import TWO_PI
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, validate_gamma
 from teleprim.sharing.roles import Agent, Operator, Slave
 
@@ -163,7 +164,7 @@ def movement_end(model, s0: float) -> Callable[[float], bool]:
     """``finished(s)``: an autonomous clock that started at ``s0`` has completed the
     movement (one cycle, or the discrete phase's end)."""
     if cyclic(model):
-        end = s0 + 2 * np.pi
+        end = s0 + TWO_PI
         return lambda s: s >= end
     end = model.phase.s_end * 1.0001
     return lambda s: s <= end
@@ -232,7 +233,7 @@ class SessionResult(LoopRecord):
         """
         s = self.s
         if np.isfinite(s).any() and self.cyclic:
-            s = np.mod(s, 2 * np.pi)
+            s = np.mod(s, TWO_PI)
         if self.operator_only:
             mode = np.full(self.t.size, "human")
         else:

@@ -26,6 +26,7 @@ import numpy as np
 
 from teleprim.data.demos import Demo
 from teleprim.errors import TeleprimError
+from teleprim.numerics.constants import TWO_PI
 from teleprim.sharing.roles import SessionContext
 from teleprim.task.rig import Rig
 
@@ -267,7 +268,7 @@ class Subject:
     @classmethod
     def draw(cls, rng: np.random.Generator) -> Subject:
         """A random subject (engineering students without teleoperation experience)."""
-        angle = rng.uniform(0, 2 * np.pi)
+        angle = rng.uniform(0, TWO_PI)
         view = angle + rng.normal(0, 0.5)  # the camera's viewing direction in the plane
         return cls(
             speed=float(rng.uniform(40.0, 80.0)),
@@ -426,7 +427,7 @@ class ReactiveOperator:
         self._near = False  # the peg has been seen near the current hole (shared modes)
         self._carry = self.rest
         self.offset = np.zeros(2)  # the operator's shift of its aim (search after a miss)
-        self._search_angle = float(self.rng.uniform(0, 2 * np.pi))
+        self._search_angle = float(self.rng.uniform(0, TWO_PI))
         self.missed: list[int] = []
         self.inserted: list[int] = []
         steps = max(1, round(sub.delay / dt))
