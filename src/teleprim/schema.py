@@ -20,7 +20,7 @@ import itertools
 import json
 import math
 import numbers
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -128,7 +128,7 @@ class Number:
 
 @dataclass(frozen=True)
 class String:
-    choices: tuple[str, ...] | None = None
+    choices: Sequence[str] | None = None
     max_len: int = 1000
     nonempty: bool = False
 

@@ -40,6 +40,8 @@ from teleprim import io as tio
 from teleprim import schema as S
 from teleprim.errors import TeleprimError
 from teleprim.interrupts import _state as _interrupt_state
+from teleprim.names import LazyNames
+from teleprim.numerics.constants import TWO_PI
 
 #: Version of a cell's file and of its key; a change makes earlier cells count as missing.
 CELL_FORMAT = 1
@@ -59,7 +61,7 @@ _SEED = S.SEED
 GRID_KEYS: dict[str, tuple[Any, Any]] = {
     "dataset": (_SEED, 0),
     "components": (S.Either((S.Number(1, 1000, integer=True), _AUTO)), "auto"),
-    "mode": (S.String(choices=("agent-sync", "human-sync", "autonomous", "human-only")), "agent-sync"),
+    "mode": (S.String(choices=LazyNames("teleprim.sharing.loop", "MODES")), "agent-sync"),
     "operator_axes": (S.String(max_len=200, nonempty=True), "y"),
     "speed": (S.Number(0.05, 20.0), 1.0),
     "autonomous_after": (S.Either((S.Number(0, 1), S.String(choices=("never",)))), "never"),
@@ -89,7 +91,7 @@ SWEEP_SCHEMA = S.Object({
         "rig": S.Field(S.String(max_len=4096, nonempty=True), required=False),
     }), required=False),
     "operator": S.Field(S.Object({
-        "kind": S.Field(S.String(choices=("replay", "reactive")), required=False),
+        "kind": S.Field(S.String(choices=LazyNames("teleprim.sim.registry", "OPERATORS")), required=False),
         "recording": S.Field(S.String(max_len=4096, nonempty=True), required=False),
         "pace": S.Field(S.String(choices=("learned", "recorded")), required=False),
     }), required=False),
@@ -97,7 +99,7 @@ SWEEP_SCHEMA = S.Object({
     "study": S.Field(S.Object({
         "subjects": S.Field(S.Number(1, 1000, integer=True), required=False),
         "trials": S.Field(S.Number(1, 100, integer=True), required=False),
-        "modes": S.Field(S.Array(S.String(choices=("human-only", "human-sync", "agent-sync")), min_len=1,
+        "modes": S.Field(S.Array(S.String(choices=LazyNames("teleprim.evaluation.study", "STUDY_MODES")), min_len=1,
                                  max_len=3, what="study modes"), required=False),
         "max_time": S.Field(_MAX_TIME, required=False),
     }), required=False),
@@ -160,6 +162,10 @@ class Sweep:
                 out.append(cell)
         return out
 
+    def _digest(self, path: str | None) -> str | None:
+        """The SHA-256 of an input file the sweep names (``None`` for none)."""
+        return None if path is None else self._digests.get(path)
+
     def _cell(self, g: dict[str, Any]) -> dict[str, Any]:
         d, op = self.data, self.operator
         files = d["source"] == "files"
@@ -175,7 +181,7 @@ class Sweep:
         if self.run == "study":
             st = self.study
             cell.update({"subjects": st["subjects"], "trials": st["trials"], "modes": ",".join(st["modes"]),
-                         "operator_axes": g["operator_axes"], "rig_sha256": self._digests.get(d.get("rig")),
+                         "operator_axes": g["operator_axes"], "rig_sha256": self._digest(d.get("rig")),
                          "seed": g["seed"], "max_time": st["max_time"]})
             return cell
         mode = g["mode"]
@@ -188,7 +194,7 @@ class Sweep:
             "mode": mode,
             "operator": op["kind"] if has_operator else None,
             "recording": op.get("recording") if replay and files else None,
-            "recording_sha256": self._digests.get(op.get("recording")) if replay and files else None,
+            "recording_sha256": self._digest(op.get("recording")) if replay and files else None,
             "pace": op["pace"] if replay and not files else None,
             "operator_axes": g["operator_axes"] if shared else None,
             "speed": g["speed"] if replay else None,
@@ -199,7 +205,7 @@ class Sweep:
         for k in CLOCK_KEYS:
             v = g[k] if MODES[mode].follows_operator else None
             cell[k] = None if v == "auto" else v
-        cell["rig_sha256"] = self._digests.get(d.get("rig"))
+        cell["rig_sha256"] = self._digest(d.get("rig"))
         cell.update({"seed": g["seed"], "max_time": self.simulate["max_time"]})
         return cell
 
@@ -334,7 +340,7 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
     inputs: list[Path] = []
     sweep = Sweep(path=path, run=run, data=data, operator=operator, simulate=simulate, study=study, grid=grid)
     names: list[tuple[str, ...]] = []
-    kinds: set[str] = {"rhythmic"}
+    circular = True  # the synthetic data sets are rhythmic
     if files:
         from teleprim.learning.model import load_model
         from teleprim.task.rig import Rig
@@ -351,7 +357,7 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
             from teleprim.data.synth import synth_rig
 
             rig = synth_rig()
-        kinds = set()
+        circular = False
         for m in data["models"]:
             p = base / m
             model = load_model(p)
@@ -359,7 +365,7 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
                 raise TeleprimError(f"{p}: the simulated slave needs the rig's 3 axes as the model's DOFs, "
                                     f"got {', '.join(model.names)}")
             names.append(tuple(model.names))
-            kinds.add(model.kind)
+            circular |= model.phase.circular
             sweep._digests[m] = _sha256(p, "model")
             inputs.append(p)
         rec = operator.get("recording")
@@ -383,7 +389,7 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
             _axes_text(path, text_axes, n, "grid.operator_axes")
     sweep.grid["operator_axes"] = [_axes_text(path, a, names[0], "grid.operator_axes")
                                    for a in sweep.grid["operator_axes"]]
-    if run == "simulate" and "rhythmic" in kinds:
+    if run == "simulate" and circular:
         for N in sweep.grid["N"]:
             for d in sweep.grid["delta"]:
                 for lb in sweep.grid["lookback"]:
@@ -472,7 +478,7 @@ def _simulate(cell: Mapping[str, Any], model, rig, recording) -> dict[str, Any]:
     slope_to_operator = None
     if cell["operator"] == "replay" and clock["slope"] is not None and cyclic(model):
         duration = (recording.t[-1] - recording.t[0]) / cell["speed"]
-        slope_to_operator = clock["slope"] / (2 * np.pi / duration)  # one cycle over the replay
+        slope_to_operator = clock["slope"] / (TWO_PI / duration)  # one cycle over the replay
     return {
         "execution_time": m["execution_time"], "n_inserted": m["n_inserted"],
         "holes_inserted": ",".join(str(h) for h in m["holes_inserted"]), "missed_holes": len(m["missed_holes"]),
@@ -528,8 +534,8 @@ def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
             if task.get("recording") is not None:
                 t, X, names = task["recording"]
                 recording = Demo(t=np.asarray(t, float), X=np.asarray(X, float), names=tuple(names), source="operator")
-            elif cell["source"] != "files" and cell.get("operator") == "replay":
-                recording = _dataset(model_settings(cell)).demos[cell["demos"]]
+            elif cell.get("operator") == "replay" and (learned_from := model_settings(cell)) is not None:
+                recording = _dataset(learned_from).demos[cell["demos"]]
             measures = _study(cell, model, rig) if cell["run"] == "study" else _simulate(cell, model, rig, recording)
         except (TeleprimError, ValueError, ArithmeticError) as exc:
             error = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
@@ -677,10 +683,12 @@ def run_sweep(sweep: Sweep, outdir: str | Path, backend: str = "processes", work
         for i in todo:
             cell = cells[i]
             ms = model_settings(cell)
-            tasks.append({"kind": "cell", "cell": cell,
-                          "model": models[cell_key(ms)] if ms is not None else files[cell["model"]],
-                          "rig": files.get("rig"),
-                          "recording": files.get("recording") if cell.get("operator") == "replay" else None})
+            task: dict[str, Any] = {
+                "kind": "cell", "cell": cell,
+                "model": models[cell_key(ms)] if ms is not None else files[cell["model"]],
+                "rig": files.get("rig"),
+                "recording": files.get("recording") if cell.get("operator") == "replay" else None}
+            tasks.append(task)
         if progress is not None:
             progress(reused, len(cells))
         for j, res in engine.run(run_task, tasks):

@@ -9,9 +9,10 @@ the same small interface for a control loop::
 
 ``HumanSynchronized`` runs its clock at the learned pace; the operator adapts to it.
 ``AgentSynchronized`` re-estimates its clock from the operator's axes every 20 ms
-(:class:`~teleprim.sharing.clock.ClockEstimator`, Table 1) and advances it smoothly in between. Either can be switched to full
-autonomy and back at any moment: the clock then advances at the learned rate and the agent
-drives every axis; the DMP state is continuous across the switch, so the motion is too.
+(:class:`~teleprim.sharing.clock.ClockEstimator`, Table 1) and advances it smoothly in
+between. Either can be switched to full autonomy and back at any moment: the clock then
+advances at the learned rate and the agent drives every axis; the DMP state is continuous
+across the switch, so the motion is too.
 
 A step never returns NaN or infinity and never exceeds the velocity limits.
 """
@@ -19,7 +20,7 @@ A step never returns NaN or infinity and never exceeds the velocity limits.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -34,8 +35,7 @@ from teleprim.numerics.compiled import (
     operator_lags,
     plain,
 )
-from teleprim.numerics.gmm import wrap_phase
-from teleprim.sharing.clock import ClockEstimator
+from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood, start_clock
 from teleprim.sharing.roles import Clock
 
 _F64 = np.dtype(np.float64)
@@ -92,7 +92,7 @@ class _Agent:
         self.v = np.zeros(model.n_dofs)
         self.s = float(model.phase.start)
         self.halted = False
-        self._last = None
+        self._last: np.ndarray | None = None
         self._limit: np.ndarray | None = None
         self._cmd = np.zeros(model.n_dofs)
         if not (math.isfinite(retry) and retry > 0):
@@ -105,9 +105,9 @@ class _Agent:
         # Bound once for the compiled step (reset, first step): see _step_compiled.
         self._none = np.zeros(model.n_dofs, dtype=bool)
         self._shape = (model.n_dofs,)
-        self._kernel = None
+        self._kernel: Callable[..., float] | None = None
         self._frame_tables: tuple | None = None  # plain(FrameTables)
-        self._dt = None
+        self._dt: float | None = None
         self._step_tables: tuple | None = None  # plain(StepTables)
 
     # --- clock hooks, specialised by the two agents ----------------------------------
@@ -122,14 +122,13 @@ class _Agent:
 
     def _learned_rate(self, dt: float) -> None:
         ph = self.model.phase
-        s = ph.advance(self.s, dt, self.tau)
-        self.s = s if ph.kind == "rhythmic" else max(s, ph.s_end)
+        self.s = ph.limit(ph.advance(self.s, dt, self.tau))
 
     # --- public interface --------------------------------------------------------------
     @property
     def phase(self) -> float:
         """The agent's clock (rhythmic: wrapped into ``[0, 2π)``)."""
-        return float(wrap_phase(self.s)) if self.model.kind == "rhythmic" else float(self.s)
+        return float(self.model.phase.wrap(self.s))
 
     def set_autonomous(self, autonomous: bool) -> None:
         """Switch full autonomy on or off; takes effect at the next step."""
@@ -231,7 +230,8 @@ class _Agent:
             return
         self._coupled_for += dt
         moved = float(np.abs(position - self._anchor)[self._follow].max()) if self._follow.any() else 0.0
-        if self._coupled_for >= self.retry or (not self.autonomous and moved > self.tracking_threshold):
+        if self._coupled_for >= self.retry or (not self.autonomous and self.tracking_threshold is not None
+                                               and moved > self.tracking_threshold):
             self.coupled = False
             return
         self.x[driven] = position[driven]
@@ -254,7 +254,9 @@ class _Agent:
         if dt != self._dt:
             integ = self._integrator(dt)
             self._dt = dt
-            self._step_tables = plain(StepTables(integ.phi_flat, integ._k, self.tau, self.tracking_gain, self._limit))
+            limit = self._limit
+            assert limit is not None  # bound with the kernel above
+            self._step_tables = plain(StepTables(integ.phi_flat, integ._k, self.tau, self.tracking_gain, limit))
         follow = self._none if self.autonomous else self._follow
         return self._kernel(self.x, self.v, self._last, position, follow, dt * self.tau, driven, float(self.s),
                             self._frame_tables, self._field.args, self._step_tables, self._cmd)
@@ -302,7 +304,7 @@ class HumanSynchronized(_Agent):
         kwargs.setdefault("coupling", True)  # measured: the reactive operator's trials (README)
         super().__init__(model, operator_axes, **kwargs)
         self.start_phase = start_phase
-        self._start_likelihood = None
+        self._start_likelihood: PhaseLikelihood | None = None
         if wait_for_operator is not None and not (math.isfinite(wait_for_operator) and wait_for_operator > 0):
             raise ArgumentError("wait_for_operator must be a positive number of standard deviations or None")
         self.wait_for_operator = wait_for_operator
@@ -312,7 +314,7 @@ class HumanSynchronized(_Agent):
         self.waiting = False
         self._waited = 0.0
         self._gave_up = False
-        self._lag_args = None  # the compiled operator_lags' fixed arguments (per frame)
+        self._lag_args: tuple | None = None  # the compiled operator_lags' fixed arguments (per frame)
         # Each DOF's spread over the movement: operators carry higher or lower than the demos
         # did by a fair part of it, which is not lagging.
         self._spread = np.zeros(model.n_dofs)
@@ -329,8 +331,6 @@ class HumanSynchronized(_Agent):
             return
         # The same rule as the agent-synchronized clock's start (Table 1), so both modes
         # begin a cycle at its beginning.
-        from teleprim.sharing.clock import PhaseLikelihood, start_clock
-
         if self._start_likelihood is None:
             self._start_likelihood = PhaseLikelihood(self.model, range(self.model.n_dofs))
         self.s = start_clock(self._start_likelihood, self.model.phase, position)
@@ -343,8 +343,9 @@ class HumanSynchronized(_Agent):
         :func:`teleprim.numerics.compiled.operator_lags`."""
         if self.wait_for_operator is None or not self._has_follow:
             return False
-        s = float(wrap_phase(self.s)) if self.model.kind == "rhythmic" else float(self.s)
-        ds = 0.01 * abs(float(self.model.phase.rate(s))) * (1.0 if self.model.kind == "rhythmic" else -1.0)
+        ph = self.model.phase
+        s = float(ph.wrap(self.s))
+        ds = 0.01 * abs(float(ph.rate(s))) * ph.direction
         return self._lags_compiled(position, s, s + ds)
 
     def _lags_compiled(self, position: np.ndarray, s: float, s_next: float) -> bool:

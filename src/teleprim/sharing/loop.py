@@ -32,6 +32,7 @@ import numpy as np
 
 from teleprim import schema as sch
 from teleprim.errors import TeleprimError
+from teleprim.numerics.constants import TWO_PI
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, validate_gamma
 from teleprim.sharing.roles import Agent, Operator, Slave
 
@@ -155,16 +156,15 @@ def check_operator_axes(operator_axes: object, names: tuple[str, ...]) -> tuple[
 
 
 def cyclic(model) -> bool:
-    """The model's clock runs in cycles (wraps at 2π). The one place the loop asks the
-    model's kind, until the phase objects say it themselves."""
-    return model.kind == "rhythmic"
+    """The model's clock runs in cycles (wraps at 2π): its phase object is circular."""
+    return bool(model.phase.circular)
 
 
 def movement_end(model, s0: float) -> Callable[[float], bool]:
     """``finished(s)``: an autonomous clock that started at ``s0`` has completed the
     movement (one cycle, or the discrete phase's end)."""
     if cyclic(model):
-        end = s0 + 2 * np.pi
+        end = s0 + TWO_PI
         return lambda s: s >= end
     end = model.phase.s_end * 1.0001
     return lambda s: s <= end
@@ -233,7 +233,7 @@ class SessionResult(LoopRecord):
         """
         s = self.s
         if np.isfinite(s).any() and self.cyclic:
-            s = np.mod(s, 2 * np.pi)
+            s = np.mod(s, TWO_PI)
         if self.operator_only:
             mode = np.full(self.t.size, "human")
         else:

@@ -261,7 +261,7 @@ class PhaseFilter:
                  lead: float = 0.85) -> None:
         self.model = model
         self.phase = model.phase
-        self.circular = model.kind == "rhythmic"
+        self.circular = model.phase.circular
         self.dofs = np.asarray(list(operator_dofs), dtype=int)
         if isinstance(bins, bool) or int(bins) != bins or bins < 16:
             raise ArgumentError(f"bins must be an integer >= 16, got {bins!r}")
@@ -441,7 +441,7 @@ class PhaseFilter:
         if not m > 0:  # no mass near the mode: keep the clock's rate
             return
         cdf = np.cumsum(local) / m
-        k = int(min(np.searchsorted(cdf, self.lead), offs.size - 1))
+        k = min(int(np.searchsorted(cdf, self.lead)), offs.size - 1)
         step = self.grid[1] - self.grid[0]
         est = self.grid[g] + offs[k] * step
         pace = float((b[idx] * self.paces[None, :]).sum() / m)
