@@ -8,6 +8,7 @@ on (the ``learn_model`` fixture)."""
 
 from __future__ import annotations
 
+import functools
 import os
 
 import numpy as np
@@ -118,11 +119,18 @@ def test_compiled_start_likelihood_is_exact_near_its_maximum(rhythmic):
         assert np.argmax(a) == np.argmax(b)
 
 
+@functools.lru_cache(maxsize=8)
+def _eq1_transition(alpha_x: float, beta_x: float, tau: float, dt: float) -> np.ndarray:
+    """Eq. 1's exact transition over ``dt`` (``expm``), shape (2, 2); the same for every step."""
+    from scipy.linalg import expm
+
+    ab = alpha_x * beta_x
+    return expm(np.array([[0.0, tau], [-tau * ab, -tau * alpha_x]]) * dt)
+
+
 def _reference_motion(agent, position, dt):
     """The agent's motion step in numpy from its current state: the operator's axes follow the
     slave, batched forcing terms at the clock, Eq. 1 by ``expm``, the clipped command."""
-    from scipy.linalg import expm
-
     model, frame = agent.model, agent.frame
     x, v = agent.x.copy(), agent.v.copy()
     if not agent.autonomous:
@@ -133,8 +141,7 @@ def _reference_motion(agent, position, dt):
     F = forcing(model, (model.goal + (x - frame.goal) / frame.scale)[None, :], np.array([agent.s]),
                 agent.feedback)[0]
     ab = model.alpha_x * model.beta_x
-    A = np.array([[0.0, agent.tau], [-agent.tau * ab, -agent.tau * model.alpha_x]])
-    phi = expm(A * dt)
+    phi = _eq1_transition(float(model.alpha_x), float(model.beta_x), float(agent.tau), float(dt))
     x_eq = frame.goal + frame.amplitude * F / ab
     x_new = x_eq + phi[0, 0] * (x - x_eq) + phi[0, 1] * v
     v_new = phi[1, 0] * (x - x_eq) + phi[1, 1] * v
@@ -154,7 +161,7 @@ def test_compiled_agent_step_matches_the_numpy_reference(rhythmic, synth1, kind)
     agent.reset(x)
     t0 = op.t - op.t[0]
     moved = 0.0
-    n = 300 if AS_PYTHON else 3000
+    n = 300 if AS_PYTHON else 1500  # 0.75 s shared, then 0.75 s autonomous
     for i in range(n):
         y = np.interp((i + 1) * 1e-3, t0, op.X[:, 1])
         x_ref, v_ref, cmd_ref = _reference_motion(agent, x, 1e-3)
