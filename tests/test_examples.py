@@ -37,3 +37,15 @@ def test_agent_loop_example_runs_a_whole_cycle(tmp_path):
                          check=False, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "cycle wrapped: True" in out.stdout  # the agent's clock went round once
+
+
+def test_custom_slave_example_runs_the_loop_on_its_own_slave(tmp_path):
+    import re
+
+    out = subprocess.run([sys.executable, str(EXAMPLES / "custom_slave.py")], cwd=tmp_path,
+                         check=False, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    found = re.search(r"(\d+) cycles; the agent's clock ran at ([\d.]+)x the learned pace", out.stdout)
+    assert found, out.stdout
+    assert int(found.group(1)) > 1000  # a whole held-out demo at 1 kHz, not an early stop
+    assert 0.5 < float(found.group(2)) < 2.0  # the clock followed the operator's pace
