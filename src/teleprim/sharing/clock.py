@@ -403,7 +403,6 @@ class ClockEstimator:
         if not (np.isfinite(start_tolerance) and start_tolerance >= 0):
             raise ArgumentError(f"start_tolerance must be >= 0, got {start_tolerance!r}")
         self.model = model
-        self.kind = model.kind
         self.window, self.step, self.increment = int(window), float(step), float(increment)
         self.start_samples = int(start_samples)
         self.outside = float(outside)
