@@ -37,6 +37,7 @@ LAYERS: tuple[frozenset[str], ...] = tuple(frozenset(layer) for layer in (
     {"sim"},
     {"evaluation"},
     {"report"},
+    {"interfaces"},  # live parts: the browser console, ROS 2, Foxglove (a person, a robot)
     {"cli", "__main__", "teleprim"},
 ))
 
