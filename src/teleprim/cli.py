@@ -156,10 +156,20 @@ class _Progress:
               help="The final GMM once every phase is known: tiled (components tile the phase, each "
                    "holding every demo; default for discrete) or em (the only choice for rhythmic).")
 @click.option("--phases", type=PATH, default=None, help="Also write every sample's estimated phase (CSV).")
+@click.option("--topic", default=None, help="ROS 2 bags: the topic of the demonstration (e.g. /ee_pose).")
+@click.option("--frame", default=None, help="ROS 2 bags, transforms (TFMessage, TransformStamped): PARENT/CHILD.")
+@click.option("--joints", default=None, help="ROS 2 bags, JointState: the joints to keep, a,b,c (default: all).")
+@click.option("--time", "time_source", type=LibraryChoice("teleprim.data.rosbag", "TIME_SOURCES"), default=None,
+              help="ROS 2 bags: the header stamp (default) or the bag's receive time.")
+@click.option("--split-gap", type=float, default=None,
+              help="ROS 2 bags: a new demo where samples are more than this many seconds apart.")
+@click.option("--split-topic", default=None, help="ROS 2 bags: a new demo at every message on this topic.")
+@click.option("--units", type=LibraryChoice("teleprim.data.rosbag", "UNITS"), default=None,
+              help="ROS 2 bags: the demos' unit, m (as in the bag, REP 103) or mm (converted).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress display.")
 def learn(demos, output, kind, method, components, seed, samples, reference, alignment, retime, encoding,
-          phases, quiet) -> None:
-    """Learn a motion primitive from demonstrations."""
+          phases, topic, frame, joints, time_source, split_gap, split_topic, units, quiet) -> None:
+    """Learn a motion primitive from demonstrations (CSV, NPZ or ROS 2 bags)."""
     from teleprim.data.demos import load_demos
     from teleprim.learning.learn import MAX_COMPONENTS, MAX_ITER, MAX_SAMPLES
     from teleprim.learning.learn import learn as learn_model
@@ -167,9 +177,17 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
 
     _check_range("--samples", samples, 20, MAX_SAMPLES)
     _check_range("--components", components, 1, MAX_COMPONENTS)
-    _check_range("--reference", reference, 0, len(demos) - 1)
-    _plan(demos, [output, phases])
-    loaded = load_demos(demos)
+    bag_options = {k: v for k, v in (("topic", topic), ("frame", frame), ("time", time_source),
+                                     ("split_gap", split_gap), ("split_topic", split_topic), ("units", units),
+                                     ("joints", None if joints is None else joints.split(",")))
+                   if v is not None}
+    if not bag_options:  # a bag may be split into several demos: learn() checks the index then
+        _check_range("--reference", reference, 0, len(demos) - 1)
+    from teleprim.data.rosbag import input_files
+
+    inputs = input_files(demos)  # a bag folder's own files too: no output may replace them
+    _plan(inputs, [output, phases])
+    loaded = load_demos(demos, **bag_options)
     with _Progress(not quiet, MAX_ITER) as progress:
         model = learn_model(loaded, kind=kind, method=method, components=components, seed=seed,
                             n_samples=samples, reference=reference, alignment=alignment,
@@ -179,7 +197,7 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
     outputs = [(output, model.to_json())]
     if phases is not None:
         outputs.append((phases, tio.csv_text(*phases_table(model, loaded))))
-    tio.write_all(outputs, inputs=demos)
+    tio.write_all(outputs, inputs=inputs)
     if not quiet:
         tr = model.training
         retimed = ", forcing terms re-timed" if tr.retimed else ""
@@ -706,7 +724,8 @@ def _guarded(argv: list[str] | None) -> int:
 PARAMETER_OPTIONS = {
     "seed": "--seed", "data_seed": "--data-seed", "n_samples": "--samples", "components": "--components",
     "reference": "--reference", "n_demos": "--demos", "datasets": "--datasets", "kind": "--kind",
-    "method": "--method",
+    "method": "--method", "topic": "--topic", "frame": "--frame", "joints": "--joints", "time": "--time",
+    "split_gap": "--split-gap", "split_topic": "--split-topic", "units": "--units",
 }
 
 

@@ -31,6 +31,9 @@ from teleprim.errors import ArgumentError, InputFileError, TeleprimError
 #: is about 0.6 GB of CSV; models with K = 100 components are well under 1 MB.
 SIZE_LIMITS: dict[str, int] = {
     "demo": 2 * 1024**3,
+    # A ROS 2 bag's storage file: it also holds topics that are never decoded (images, point
+    # clouds); what is kept is bounded by teleprim.data.rosbag.MAX_MESSAGES instead.
+    "bag": 16 * 1024**3,
     "model": 64 * 1024**2,
     "rig": 1 * 1024**2,
     "sweep": 1 * 1024**2,

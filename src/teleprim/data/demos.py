@@ -39,12 +39,17 @@ class Demo:
         DOF names, one per column of ``X``.
     source : str
         Where the demo came from (a file path or a label), used in messages.
+    units : str or None
+        The length unit of ``X`` when the recording says it (a ROS 2 bag: ``"m"``, or
+        ``"mm"`` converted); None when it does not (CSV, NPZ: the recording's own units).
+        A model learned from demos that share a unit records it.
     """
 
     t: np.ndarray
     X: np.ndarray
     names: tuple[str, ...]
     source: str = field(default="<memory>")
+    units: str | None = None
 
     def __post_init__(self) -> None:
         t = np.asarray(self.t, dtype=float)
@@ -350,13 +355,19 @@ def load_demo(path: str | os.PathLike[str], max_bytes: int | None = None) -> Dem
         raise InputFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
 
 
-def load_demos(paths: Sequence[str | os.PathLike[str]]) -> list[Demo]:
-    """Load several demonstrations and check that they share DOF names.
+def load_demos(paths: Sequence[str | os.PathLike[str]], **bag_options: object) -> list[Demo]:
+    """Load several demonstrations and check that they share DOF names (and units).
 
     Parameters
     ----------
     paths : sequence of path-like
-        CSV or NPZ files.
+        CSV or NPZ files, or ROS 2 bags (a rosbag2 folder with ``metadata.yaml``, or a
+        ``.mcap`` / ``.db3`` file), which :func:`teleprim.data.rosbag.load_bag` reads: one
+        demo per bag, or several where a bag is split.
+    **bag_options
+        How to read the bags: :class:`teleprim.data.rosbag.BagSelection`'s fields
+        (``topic``, ``frame``, ``joints``, ``time``, ``split_gap``, ``split_topic``,
+        ``units``). Refused when no path is a bag.
 
     Returns
     -------
@@ -364,13 +375,32 @@ def load_demos(paths: Sequence[str | os.PathLike[str]]) -> list[Demo]:
     """
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
-    demos = [load_demo(p) for p in paths]
+    demos: list[Demo] = []
+    if any(_is_bag(p) for p in paths):
+        # Imported here: rosbags loads only when a bag is read.
+        from teleprim.data.rosbag import BagSelection, load_bag
+
+        selection = BagSelection(**bag_options)  # type: ignore[arg-type]
+        for p in paths:
+            demos.extend(load_bag(p, selection) if _is_bag(p) else [load_demo(p)])
+    else:
+        if bag_options:
+            raise ArgumentError(f"{', '.join(bag_options)}: apply to ROS 2 bags, and no path is one",
+                                next(iter(bag_options)))
+        demos = [load_demo(p) for p in paths]
     check_same_dofs(demos)
     return demos
 
 
+def _is_bag(path: str | os.PathLike[str]) -> bool:
+    from teleprim.data.rosbag import is_bag
+
+    return is_bag(path)
+
+
 def check_same_dofs(demos: Sequence[Demo]) -> None:
-    """Raise :class:`TeleprimError` if the demos do not all have the first demo's DOF names."""
+    """Raise :class:`TeleprimError` if the demos do not all have the first demo's DOF names,
+    or two of them say different units."""
     if not demos:
         raise ArgumentError("no demonstrations given", "demos")
     first = demos[0]
@@ -380,6 +410,16 @@ def check_same_dofs(demos: Sequence[Demo]) -> None:
                 f"{d.source}: DOF names {list(d.names)} differ from {list(first.names)} "
                 f"in {first.source}"
             )
+    said = [d for d in demos if d.units is not None]
+    for d in said[1:]:
+        if d.units != said[0].units:
+            raise InputFileError(f"{d.source}: units {d.units!r} differ from {said[0].units!r} in {said[0].source}")
+
+
+def common_units(demos: Sequence[Demo]) -> str | None:
+    """The unit every demo says, or None if one of them says none."""
+    units = {d.units for d in demos}
+    return units.pop() if len(units) == 1 else None
 
 
 def resample(demo: Demo, n: int) -> tuple[np.ndarray, np.ndarray]:

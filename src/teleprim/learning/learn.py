@@ -11,7 +11,7 @@ from typing import Any, cast
 import numpy as np
 
 from teleprim import schema as S
-from teleprim.data.demos import Demo, check_same_dofs, load_demos
+from teleprim.data.demos import Demo, check_same_dofs, common_units, load_demos
 from teleprim.dmp.phase import (
     MAX_DURATION,
     MIN_DURATION,
@@ -365,9 +365,11 @@ def learn(
     fit = learner.fit(problem)
     fit_seconds = time.perf_counter() - t0
     tr = problem.training
+    units = common_units(demos)
     return Primitive(
         names=tr.names, phase=problem.phase, gmm=fit.gmm, goal=tr.goal,
         amplitude=tr.amplitude, start=tr.start, scaled=tr.scaled,
         alpha_x=args.alpha_x, beta_x=tr.beta_x, method=learner.method,
+        **({} if units is None else {"units": units}),
         training=training_record(demos, tr, fit, args, problem.components, fit_seconds),
     )
