@@ -13,6 +13,8 @@ from typing import Any
 import numpy as np
 
 import teleprim
+from teleprim.sharing.roles import SlaveEvents
+from teleprim.task.rig import evaluate_path
 
 
 def reaching_demos(n_demos: int = 3, seed: int = 1, offsets: bool = False) -> list[teleprim.Demo]:
@@ -48,3 +50,32 @@ def set_key(value: Any, *keys: str | int) -> Callable[[dict], None]:
         node[keys[-1]] = value
 
     return go
+
+
+class KinematicSlave:
+    """An ideal slave: the position integrates the commanded velocity (clipped to the
+    limit), no contact; its events are the rig's kinematic check of the path."""
+
+    def __init__(self, rig, names, start, dt, velocity_limit):
+        self.rig, self.names, self.dt, self.limit = rig, tuple(names), float(dt), float(velocity_limit)
+        self._x = np.array(start, dtype=float)
+        self.path = [self._x.copy()]
+
+    @property
+    def position(self) -> np.ndarray:
+        return self._x.copy()
+
+    @property
+    def contact_force(self) -> float:
+        return 0.0
+
+    def step(self, velocity, dt=None) -> None:
+        v = np.clip(np.asarray(velocity, dtype=float), -self.limit, self.limit)
+        self._x = self._x + v * (self.dt if dt is None else dt)
+        self.path.append(self._x.copy())
+
+    @property
+    def events(self) -> SlaveEvents:
+        r = evaluate_path(self.rig, self.names, np.array(self.path))
+        return SlaveEvents(holes_inserted=r.holes_inserted, missed_holes=r.missed_holes, collisions=r.collisions,
+                           contact_steps=r.collision_samples, max_contact_force=0.0, insert_times=r.insert_times)

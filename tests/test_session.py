@@ -15,43 +15,15 @@ import pytest
 from teleprim.errors import TeleprimError
 from teleprim.sharing.agents import AgentSynchronized
 from teleprim.sharing.loop import MODES, VELOCITY_LIMIT
-from teleprim.sharing.roles import Operator, SessionContext, Slave, SlaveEvents
+from teleprim.sharing.roles import Operator, SessionContext, Slave
 from teleprim.sim.mujoco.slave import MujocoSlave
 from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
 from teleprim.sim.registry import SLAVES
 from teleprim.sim.session import run_session
-from teleprim.task.rig import evaluate_path
+
+from helpers import KinematicSlave
 
 # --- test-only roles ------------------------------------------------------------------------
-
-
-class KinematicSlave:
-    """An ideal slave: the position integrates the commanded velocity (clipped to the
-    limit), no contact; its events are the rig's kinematic check of the path."""
-
-    def __init__(self, rig, names, start, dt, velocity_limit):
-        self.rig, self.names, self.dt, self.limit = rig, tuple(names), float(dt), float(velocity_limit)
-        self._x = np.array(start, dtype=float)
-        self.path = [self._x.copy()]
-
-    @property
-    def position(self) -> np.ndarray:
-        return self._x.copy()
-
-    @property
-    def contact_force(self) -> float:
-        return 0.0
-
-    def step(self, velocity, dt=None) -> None:
-        v = np.clip(np.asarray(velocity, dtype=float), -self.limit, self.limit)
-        self._x = self._x + v * (self.dt if dt is None else dt)
-        self.path.append(self._x.copy())
-
-    @property
-    def events(self) -> SlaveEvents:
-        r = evaluate_path(self.rig, self.names, np.array(self.path))
-        return SlaveEvents(holes_inserted=r.holes_inserted, missed_holes=r.missed_holes, collisions=r.collisions,
-                           contact_steps=r.collision_samples, max_contact_force=0.0, insert_times=r.insert_times)
 
 
 class AxisTracker:

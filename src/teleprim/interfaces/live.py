@@ -1,0 +1,171 @@
+"""What every live loop needs: a remote command held until it is stale, and wall-clock pacing.
+
+A browser sends the operator's velocity at its own rate; a ROS 2 topic delivers poses and
+twists when they come. The control loop runs at its own period and reads the latest value of
+each: :class:`HeldCommand` holds it and answers zero once it is older than a timeout, as
+MoveIt Servo's incoming-command timeout does (a command that stops arriving must stop the
+robot). :class:`Pacer` keeps the loop's cycles on the wall clock.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+
+class HeldCommand:
+    """The latest command of a remote source, held until it is stale.
+
+    Thread-safe: :meth:`put` from the network thread, :meth:`get` from the control loop.
+
+    Parameters
+    ----------
+    n : int
+        Length of every command.
+    timeout : float
+        Seconds after which a held command counts as zero (stale).
+    clock : callable() -> float
+        The time base of ``received`` and ``now`` (seconds; default :func:`time.monotonic`).
+    """
+
+    def __init__(self, n: int, timeout: float = 0.1, clock: Callable[[], float] = time.monotonic) -> None:
+        if not (isinstance(n, int) and n > 0):
+            raise ValueError(f"n must be a positive int, got {n!r}")
+        if not (math.isfinite(timeout) and timeout > 0):
+            raise ValueError(f"timeout must be a positive number of seconds, got {timeout!r}")
+        self.n = n
+        self.timeout = float(timeout)
+        self._clock = clock
+        self._zero = np.zeros(n)
+        # (values, stamp), replaced whole: a reader never sees a half-written pair.
+        self._held: tuple[np.ndarray, float] | None = None
+        self._lock = threading.Lock()
+        self.accepted = 0
+        self.rejected = 0
+
+    def put(self, values: Sequence[float], received: float | None = None) -> bool:
+        """Hold ``values`` (``n`` finite numbers) from ``received`` (default now).
+
+        Returns False, and counts it in :attr:`rejected`, for anything else; the command held
+        before stays.
+        """
+        try:
+            v = np.array(values, dtype=float)
+        except (TypeError, ValueError):
+            v = None
+        stamp = self._clock() if received is None else float(received)
+        with self._lock:
+            if v is None or v.shape != (self.n,) or not math.isfinite(float(v.sum())) or not math.isfinite(stamp):
+                self.rejected += 1
+                return False
+            v.setflags(write=False)
+            self._held = (v, stamp)
+            self.accepted += 1
+        return True
+
+    def get(self, now: float | None = None) -> np.ndarray:
+        """The held command, array shape (n,); zeros if none, cleared, or stale."""
+        held = self._held
+        if held is None:
+            return self._zero.copy()
+        values, stamp = held
+        if (self._clock() if now is None else now) - stamp > self.timeout:
+            return self._zero.copy()
+        return values.copy()
+
+    def age(self, now: float | None = None) -> float:
+        """Seconds since the held command arrived; ``inf`` if none is held."""
+        held = self._held
+        if held is None:
+            return math.inf
+        return (self._clock() if now is None else now) - held[1]
+
+    def fresh(self, now: float | None = None) -> bool:
+        """A command is held and is not older than :attr:`timeout`."""
+        return self.age(now) <= self.timeout
+
+    def clear(self) -> None:
+        """The source is gone (a lost connection): zero from now on, until the next :meth:`put`."""
+        with self._lock:
+            self._held = None
+
+
+class Pacer:
+    """Paces a loop to the wall clock: cycle ``k`` is due at ``start + k * period``.
+
+    Call :meth:`wait` once per cycle, after its work. A cycle whose work ended after its
+    deadline is an overrun, and the next cycle starts at once: the loop catches up, so that a
+    simulation stepped once per cycle keeps up with the wall clock. A loop more than
+    ``max_behind`` seconds late (a paused process) is re-anchored instead of replaying the
+    missed cycles in a burst; the time skipped is counted in :attr:`skipped`.
+
+    Parameters
+    ----------
+    period : float
+        Seconds per cycle.
+    clock, sleep : callables
+        The time base (default :func:`time.perf_counter`) and how to wait.
+    max_behind : float
+        Seconds behind schedule beyond which the schedule is re-anchored.
+    """
+
+    def __init__(self, period: float, clock: Callable[[], float] = time.perf_counter,
+                 sleep: Callable[[float], None] = time.sleep, max_behind: float = 0.25) -> None:
+        if not (math.isfinite(period) and period > 0):
+            raise ValueError(f"period must be a positive number of seconds, got {period!r}")
+        self.period = float(period)
+        self.max_behind = float(max_behind)
+        self._clock, self._sleep = clock, sleep
+        self._t0: float | None = None
+        self._anchor = 0.0  # start of the current schedule
+        self._anchored = 0  # cycles completed when it began
+        self.cycles = 0
+        self.overruns = 0
+        self.skipped = 0.0
+        self._lateness = 0.0
+        self.max_lateness = 0.0
+
+    def start(self) -> None:
+        """Begin the schedule now (cycle 0 is due now)."""
+        self._t0 = self._anchor = self._clock()
+        self._anchored = self.cycles = self.overruns = 0
+        self.skipped = self._lateness = self.max_lateness = 0.0
+
+    def wait(self) -> None:
+        """End the current cycle: sleep until the next one is due (at once if it is late)."""
+        if self._t0 is None:
+            raise RuntimeError("call start() before wait()")
+        self.cycles += 1
+        deadline = self._anchor + (self.cycles - self._anchored) * self.period
+        now = self._clock()
+        late = now - deadline
+        if late > 0:
+            self.overruns += 1
+            self._lateness = late
+            self.max_lateness = max(self.max_lateness, late)
+            if late > self.max_behind:
+                self.skipped += late
+                self._anchor, self._anchored = now, self.cycles
+            return
+        self._lateness = 0.0
+        self._sleep(-late)
+
+    def elapsed(self) -> float:
+        """Wall seconds since :meth:`start`."""
+        return 0.0 if self._t0 is None else self._clock() - self._t0
+
+    def real_time_factor(self) -> float:
+        """Loop time (``cycles * period``) over wall time since :meth:`start`."""
+        wall = self.elapsed()
+        return self.cycles * self.period / wall if wall > 0 else math.nan
+
+    def lateness(self) -> float:
+        """Seconds the last cycle ended after its deadline (0 if on time)."""
+        return self._lateness
+
+
+__all__ = ["HeldCommand", "Pacer"]

@@ -1,0 +1,255 @@
+"""The shared-control law one cycle at a time, for loops that are fed from outside.
+
+:func:`~teleprim.sharing.loop.run_loop` runs a whole session from an operator and a slave
+it calls. A live loop (the browser console's 1 kHz thread, ``teleprim serve --ros2``) gets
+the slave's position and the operator's command from the outside every cycle, and the person
+may change the mode, the authority per axis or autonomy between two cycles.
+:class:`SharedController` is that loop's body: the same arithmetic as ``run_loop`` (the
+operator's command clipped and weighted by ``gamma``, the agent's step, Eq. 3's merge), so a
+controller driven cycle by cycle reproduces ``run_loop``'s record to the bit
+(``tests/test_controller.py``).
+
+A change of mode or of the operator's axes builds the new mode's agent at the next cycle
+and starts its clock there, from the slave's position (start-phase inference, as a session's
+start does): the agent joins the movement where the slave is. A change of ``gamma`` alone
+changes only the merge.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from teleprim import schema as sch
+from teleprim.errors import ArgumentError, TeleprimError
+from teleprim.sharing.agents import validate_gamma
+from teleprim.sharing.loop import (
+    TRACKING_THRESHOLD,
+    VELOCITY_LIMIT,
+    Mode,
+    check_operator_axes,
+    get_mode,
+    movement_end,
+)
+from teleprim.sharing.roles import Agent
+
+
+class ControlStep(NamedTuple):
+    """What one cycle commands.
+
+    Attributes
+    ----------
+    velocity : array, shape (n_dofs,)
+        The merged command to send to the slave (Eq. 3): finite, each within the velocity
+        limit.
+    v_operator : array, shape (n_dofs,)
+        The operator's contribution, ``gamma * clip(v_operator)``.
+    v_agent : array, shape (n_dofs,)
+        The agent's command (zeros without an agent, or while held).
+    s : float
+        The agent's clock (NaN without an agent; rhythmic: unwrapped).
+    autonomous : bool
+    """
+
+    velocity: np.ndarray
+    v_operator: np.ndarray
+    v_agent: np.ndarray
+    s: float
+    autonomous: bool
+
+
+def _finite_vector(name: str, value: object, n: int) -> np.ndarray:
+    v = np.asarray(value, dtype=float).reshape(-1)
+    if v.shape != (n,):
+        raise ArgumentError(f"{name} must have {n} entries, got {v.size}", parameter=name)
+    if not math.isfinite(float(v.sum())):
+        raise ArgumentError(f"{name} must be finite, got {v.tolist()}", parameter=name)
+    return v
+
+
+class SharedController:
+    """Eq. 3 between an operator and the learned agent, one cycle per :meth:`step`.
+
+    Parameters
+    ----------
+    model : Primitive
+    mode : str or Mode
+        A name of :data:`~teleprim.sharing.loop.MODES` or a :class:`~teleprim.sharing.loop.Mode`.
+    operator_axes : sequence of str
+        The operator's DOFs in the shared modes (``human-only``: all; ``autonomous``: none).
+    gamma : array, shape (n_dofs,), or mapping of str to float, optional
+        The operator's dominance per axis, each in [0, 1]; default the mode's (1 on the
+        operator's axes, 0 elsewhere). A mapping names some axes; the rest keep the mode's.
+    velocity_limit : float
+        Bound on the operator's command and on the agent's (units/s).
+    tracking_threshold : float or None
+        Halt the agent's clock while it leads the slave by more than this.
+    agent_options : dict, optional
+        Extra keyword arguments of the mode's agent (``window``, ``estimator``, ...).
+    """
+
+    def __init__(self, model, mode: str | Mode = "agent-sync", operator_axes: Sequence[str] = ("y",), *,
+                 gamma: np.ndarray | Mapping[str, float] | None = None, velocity_limit: float = VELOCITY_LIMIT,
+                 tracking_threshold: float | None = TRACKING_THRESHOLD, agent_options: dict | None = None) -> None:
+        self.model = model
+        self.names: tuple[str, ...] = tuple(model.names)
+        self.velocity_limit = float(sch.argument("velocity_limit", velocity_limit,
+                                                 sch.Number(0, 1e6, lo_open=True)))
+        if agent_options is not None and not isinstance(agent_options, dict):
+            raise ArgumentError(f"agent_options must be a dict, got {type(agent_options).__name__}",
+                                parameter="agent_options")
+        self._agent_options = dict(agent_options or {})
+        self._agent_options.setdefault("velocity_limit", self.velocity_limit)
+        self._agent_options.setdefault("tracking_threshold", tracking_threshold)
+        self.mode: Mode = get_mode(mode)
+        self._axes: tuple[str, ...] = ()
+        self.operator_axes: tuple[str, ...] = ()
+        self.gamma = np.zeros(len(self.names))
+        self._set_authority(self.mode, operator_axes, gamma)
+        self.agent: Agent | None = None
+        self._rebuild = True
+        self._wants_autonomy = False
+        self._finished: Callable[[float], bool] | None = None
+        self._zero = np.zeros(len(self.names))
+
+    # --- configuration ------------------------------------------------------------------
+    def _set_authority(self, mode: Mode, operator_axes: Sequence[str],
+                       gamma: np.ndarray | Mapping[str, float] | None) -> None:
+        axes = check_operator_axes(tuple(operator_axes) if isinstance(operator_axes, list) else operator_axes,
+                                   self.names)
+        if mode.needs_operator_axes and not axes:
+            raise ArgumentError(f"mode {mode.name} needs at least one operator axis among {list(self.names)}",
+                                parameter="operator_axes")
+        g = mode.gamma(self.names, axes)
+        if isinstance(gamma, Mapping):
+            unknown = [a for a in gamma if a not in self.names]
+            if unknown:
+                raise ArgumentError(f"gamma names axes {unknown} the model lacks ({list(self.names)})",
+                                    parameter="gamma")
+            for axis, value in gamma.items():
+                g[self.names.index(axis)] = value
+            g = validate_gamma(g, len(self.names))
+        elif gamma is not None:
+            g = validate_gamma(np.asarray(gamma, dtype=float), len(self.names))
+        self.mode, self._axes = mode, axes
+        self.operator_axes = mode.operator_axes(self.names, axes)
+        self.gamma = g
+
+    def configure(self, *, mode: str | Mode | None = None, operator_axes: Sequence[str] | None = None,
+                  gamma: np.ndarray | Mapping[str, float] | None = None) -> None:
+        """Change who drives what, from the next :meth:`step`.
+
+        A new mode or new operator axes build the mode's agent at the next step, its clock
+        started from that step's position; ``gamma`` alone changes only the merge. Every value
+        is checked here (:class:`~teleprim.errors.TeleprimError`), and nothing changes if one
+        is refused.
+        """
+        new_mode = self.mode if mode is None else get_mode(mode)
+        new_axes = self._axes if operator_axes is None else operator_axes
+        rebuild = new_mode is not self.mode or tuple(new_axes) != self._axes
+        keep_gamma = gamma is None and not rebuild
+        self._set_authority(new_mode, new_axes, self.gamma if keep_gamma else gamma)
+        if rebuild:
+            self._rebuild = True
+
+    def set_autonomous(self, autonomous: bool) -> None:
+        """Full autonomy on or off from the next step (the agent drives every axis)."""
+        if self.mode.operator_only:
+            raise TeleprimError(f"mode {self.mode.name} has no agent to hand over to")
+        self._wants_autonomy = bool(autonomous)
+        if self.agent is not None:
+            self.agent.set_autonomous(self._wants_autonomy)
+
+    @property
+    def autonomous(self) -> bool:
+        return self.agent is not None and bool(self.agent.autonomous)
+
+    @property
+    def s(self) -> float:
+        """The agent's clock (NaN without an agent)."""
+        return float(self.agent.s) if self.agent is not None else math.nan
+
+    # --- the cycle --------------------------------------------------------------------------
+    def reset(self, position: Sequence[float]) -> None:
+        """Build the mode's agent and start its clock at ``position``, array shape (n_dofs,)."""
+        self._start_agent(_finite_vector("position", position, len(self.names)))
+
+    def _start_agent(self, position: np.ndarray) -> None:
+        agent = self.mode.agent(self.model, self._axes, dict(self._agent_options))
+        if agent is not None:
+            if self._wants_autonomy and not agent.autonomous:
+                agent.set_autonomous(True)
+            self._wants_autonomy = bool(agent.autonomous)
+            agent.reset(position)
+            self._finished = movement_end(self.model, agent.s)
+        else:
+            self._wants_autonomy = False
+            self._finished = None
+        self.agent = agent
+        self._rebuild = False
+
+    def step(self, position: Sequence[float], v_operator: Sequence[float], dt: float) -> ControlStep:
+        """One control cycle.
+
+        Parameters
+        ----------
+        position : array, shape (n_dofs,)
+            The slave's position now.
+        v_operator : array, shape (n_dofs,)
+            The operator's velocity command (units/s); ignored while the agent is autonomous.
+        dt : float
+            Seconds since the last cycle.
+
+        Returns
+        -------
+        ControlStep
+        """
+        n = len(self.names)
+        pos = _finite_vector("position", position, n)
+        cmd = _finite_vector("v_operator", v_operator, n)
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ArgumentError(f"dt must be a positive number of seconds, got {dt}", parameter="dt")
+        if self._rebuild:
+            self._start_agent(pos)
+        agent = self.agent
+        # run_loop's cycle, in its order and with its operations (the same bits).
+        autonomous = agent is not None and agent.autonomous
+        if not autonomous:
+            lim = self.velocity_limit
+            v_op = self.gamma * np.minimum(np.maximum(cmd, -lim), lim)
+        else:
+            v_op = self._zero.copy()
+        if agent is not None:
+            v_ag = np.array(agent.step(pos, dt), dtype=float)
+            s = float(agent.s)
+            rest = np.ones(n) if autonomous else 1.0 - self.gamma
+        else:
+            v_ag, s, rest = self._zero.copy(), math.nan, 1.0 - self.gamma
+        return ControlStep(v_op + rest * v_ag, v_op, v_ag, s, bool(autonomous))
+
+    def hold(self, position: Sequence[float] | None = None) -> ControlStep:
+        """The operator is absent (stale or lost): zero command on every axis; the agent is
+        not stepped, so its clock and its DMP state hold until the next :meth:`step`."""
+        zero = self._zero
+        return ControlStep(zero.copy(), zero.copy(), zero.copy(), self.s, self.autonomous)
+
+    def finished(self) -> bool:
+        """The agent is autonomous and its clock has completed the movement begun at the
+        last (re)start of the agent (one cycle, or the discrete phase's end), as a session's
+        autonomous run ends."""
+        return self.autonomous and self._finished is not None and bool(self._finished(self.s))
+
+    def settings(self) -> dict[str, Any]:
+        """The mode, the authority and the agent's settings, as a run records them."""
+        settings: dict[str, Any] = {"mode": self.mode.name, "operator_axes": list(self.operator_axes),
+                                    "gamma": self.gamma.tolist(), "velocity_limit": self.velocity_limit,
+                                    "tracking_threshold": self._agent_options.get("tracking_threshold")}
+        if self.agent is not None:
+            settings.update(self.agent.settings())
+        return settings
+
+
+__all__ = ["ControlStep", "SharedController"]
