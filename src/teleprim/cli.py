@@ -389,8 +389,10 @@ def _check_study_options(subjects: int, trials: int, workers: int | None) -> Non
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seeds the reactive operator.")
 @click.option("-o", "--output", required=True, type=PATH, help="Run to write (CSV).")
 @click.option("--metrics", "metrics_path", type=PATH, default=None, help="Also write the run's measures (JSON).")
+@click.option("--mcap", "mcap_path", type=PATH, default=None,
+              help="Also write the run as MCAP for Foxglove (the scene, the peg's pose, clock, force, commands).")
 def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_after, rig_path, seed, output,
-             metrics_path) -> None:
+             metrics_path, mcap_path) -> None:
     """Simulate shared teleoperation with the MuJoCo slave and a simulated operator."""
     import json
 
@@ -403,7 +405,7 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
     _check_range("--speed", speed, *SPEED_RANGE, what="a positive number")
     _check_range("--autonomous-after", autonomous_after, 0.0, 1.0, what="a fraction")
     recording = operator_spec if operator_spec not in (None, "reactive") else None
-    _plan([model_path, rig_path, recording], [output, metrics_path])
+    _plan([model_path, rig_path, recording], [output, metrics_path, mcap_path])
     model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)
     operator = None
     if get_mode(mode).needs_operator:
@@ -422,6 +424,10 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
     outputs = [(output, tio.csv_text(header, cols))]
     if metrics_path is not None:
         outputs.append((metrics_path, json.dumps(tio.json_ready(result.metrics()), indent=2) + "\n"))
+    if mcap_path is not None:
+        from teleprim.interfaces.foxglove import mcap_bytes
+
+        outputs.append((mcap_path, mcap_bytes(result, rig)))
     tio.write_all(outputs, inputs=_INPUTS)
     m = result.metrics()
     click.echo(f"{mode}: {m['execution_time']:.2f} s, holes {m['holes_inserted']}, collisions {m['collisions']}, "
