@@ -421,7 +421,7 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
             operator = make_operator("replay", recording=rec, speed=speed)
     result = run_session(model, mode, rig, operator, axes, autonomous_after=autonomous_after, seed=seed)
     header, cols = result.columns()
-    outputs = [(output, tio.csv_text(header, cols))]
+    outputs: list[tuple[Path, str | bytes]] = [(output, tio.csv_text(header, cols))]
     if metrics_path is not None:
         outputs.append((metrics_path, json.dumps(tio.json_ready(result.metrics()), indent=2) + "\n"))
     if mcap_path is not None:
