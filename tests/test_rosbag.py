@@ -247,7 +247,7 @@ def test_split_at_marker_topic(tmp_path, capsys):
     assert rc == 2 and "no marker topic /missing; the bag has /ee (geometry_msgs/msg/PoseStamped), /next" in err
     rc, err = run(capsys, "learn", bag, "--topic", "/ee", "--split-gap", "1", "--split-topic", "/next", *FAST,
                   "-o", tmp_path / "m.json")
-    assert rc == 2 and "--split-gap and split_topic: give one of them" in err
+    assert rc == 2 and "--split-gap: a bag is split at gaps or at a marker topic (split_topic), not both" in err
 
 
 # --- refusals: one line naming the bag ---------------------------------------------------
@@ -292,6 +292,22 @@ def test_unknown_type_and_too_few_messages(tmp_path):
         load_bag(bag, topic="/note")
     with pytest.raises(teleprim.InputFileError, match=r"mixed:/short: 5 messages, at least 8 are needed"):
         load_bag(bag, topic="/short")
+
+
+def test_nan_size_and_message_limits(tmp_path, monkeypatch):
+    ns, X = reaching(30, seed=0)
+    X[12, 1] = np.nan
+    bag = write_bag(tmp_path / "nan", "mcap", {"/ee": [(int(n), pose_stamped(int(n), x)) for n, x in zip(ns, X)]})
+    with pytest.raises(teleprim.InputFileError, match=r"nan:/ee: non-finite value \(NaN or inf\) at message 13"):
+        load_bag(bag, topic="/ee")
+    (file,) = bag.glob("*.mcap")
+    monkeypatch.setenv("TELEPRIM_MAX_INPUT_BYTES", "1000")
+    with pytest.raises(teleprim.InputFileError, match=rf"{file}: \d+ bytes, more than the 1000-byte limit for a bag"):
+        load_bag(bag, topic="/ee")
+    monkeypatch.delenv("TELEPRIM_MAX_INPUT_BYTES")
+    monkeypatch.setattr("teleprim.data.rosbag.MAX_MESSAGES", 20)
+    with pytest.raises(teleprim.InputFileError, match=r"/ee has 30 messages, more than 20"):
+        load_bag(bag, topic="/ee")
 
 
 def test_options_and_outputs(tmp_path, capsys):

@@ -113,7 +113,8 @@ class BagSelection:
             if isinstance(gap, bool) or not isinstance(gap, (int, float)) or not math.isfinite(gap) or gap <= 0:
                 raise ArgumentError(f"split_gap must be a positive number of seconds, got {gap!r}", "split_gap")
             if self.split_topic is not None:
-                raise ArgumentError("split_gap and split_topic: give one of them", "split_gap")
+                raise ArgumentError("split_gap: a bag is split at gaps or at a marker topic (split_topic), "
+                                    "not both", "split_gap")
         if self.split_topic is not None and (not isinstance(self.split_topic, str) or not self.split_topic):
             raise ArgumentError(f"split_topic must be a topic name, got {self.split_topic!r}", "split_topic")
 
@@ -332,10 +333,12 @@ def _collect(path: Path, selection: BagSelection) -> tuple[_Series, array, Extra
             when = TIME_SOURCES[selection.time]
             series: dict[tuple[str, str] | None, _Series] = {}
             markers = array("q")
-            for count, (conn, received, raw) in enumerate(reader.messages(connections=connections)):
+            count = 0  # the topic's messages so far (markers not counted)
+            for conn, received, raw in reader.messages(connections=connections):
                 if conn.id in markers_from:
                     markers.append(received)
                     continue
+                count += 1
                 msg = store.deserialize_cdr(raw, conn.msgtype)
                 try:
                     for sample in extractor.samples(msg, selection):
@@ -347,7 +350,7 @@ def _collect(path: Path, selection: BagSelection) -> tuple[_Series, array, Extra
                                                 f"message's {', '.join(kept.names)}")
                         kept.add(when(sample, received), received, sample.values)
                 except TeleprimError as exc:
-                    raise InputFileError(f"{path}: {topic} message {count + 1}: {exc}") from None
+                    raise InputFileError(f"{path}: {topic} message {count}: {exc}") from None
     except TeleprimError:
         raise
     except FileNotFoundError:
