@@ -13,6 +13,8 @@ import json
 import math
 import socket
 import struct
+import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -22,7 +24,8 @@ from mcap.reader import make_reader
 from teleprim import io as tio
 from teleprim.cli import main
 from teleprim.data.synth import synth_rig
-from teleprim.interfaces.foxglove import VELOCITY_TOPICS, FoxgloveLive
+from teleprim.errors import TeleprimError
+from teleprim.interfaces.foxglove import VELOCITY_TOPICS, FoxgloveLive, write_mcap
 
 #: What every channel must be: topic -> (schema name, schema encoding, message encoding).
 CHANNELS = {
@@ -242,5 +245,46 @@ def test_foxglove_live_serves_the_channels():
     finally:
         live.close()
     live.close()  # idempotent
-    with socket.socket() as s:
-        assert s.connect_ex(("127.0.0.1", port)) != 0  # the server is gone
+    assert _port_closes(port, within=5.0)  # the server is gone
+
+
+def _port_closes(port: int, within: float) -> bool:
+    """The port refuses connections within ``within`` seconds (the SDK stops its runtime
+    asynchronously)."""
+    deadline = time.monotonic() + within
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) != 0:
+                return True
+        time.sleep(0.05)
+    return False
+
+
+def test_foxglove_live_port_in_use_is_one_line():
+    live = FoxgloveLive(synth_rig(), ("x", "y", "z"), port=0)
+    try:
+        with pytest.raises(TeleprimError, match=rf"^foxglove port {live.port} on 127.0.0.1: .*in use"):
+            FoxgloveLive(synth_rig(), ("x", "y", "z"), port=live.port)
+    finally:
+        live.close()
+
+
+def test_write_mcap_from_python(tmp_path, rhythmic, synth1):
+    from teleprim.sim.operators import ReplayOperator
+    from teleprim.sim.session import run_session
+
+    op = synth1.demos[4]
+    keep = op.t <= op.t[0] + 0.3
+    recording = type(op)(t=op.t[keep], X=op.X[keep], names=op.names, source="op")
+    result = run_session(rhythmic, "human-only", synth_rig(), ReplayOperator(recording, 1.0), ("y",))
+    write_mcap(tmp_path / "run.mcap", result, synth_rig(), rhythmic)
+    summary, messages = read_mcap(tmp_path / "run.mcap")
+    assert len(messages["/teleprim/clock"]) == result.t.size
+    assert json.loads(messages["/teleprim/clock"][0][1].data) == {"s": None, "autonomous": False}
+    assert not list(tmp_path.glob(".*.tmp"))
+    (tmp_path / "link.mcap").symlink_to(tmp_path / "run.mcap")
+    with pytest.raises(TeleprimError, match="link"):
+        write_mcap(tmp_path / "link.mcap", result, synth_rig())
+    other = SimpleNamespace(names=("a", "b", "c"))  # write_mcap reads only the model's names
+    with pytest.raises(TeleprimError, match="the model's DOFs a, b, c are not the run's x, y, z"):
+        write_mcap(tmp_path / "other.mcap", result, synth_rig(), other)

@@ -302,8 +302,12 @@ class FoxgloveLive:
                 if channel.topic == SCENE_TOPIC:
                     live.channels.log_scene(live._t)
 
-        self.server: foxglove.WebSocketServer | None = foxglove.start_server(
-            name="teleprim", host=host, port=port, context=self.context, server_listener=_Listener())
+        try:
+            self.server: foxglove.WebSocketServer | None = foxglove.start_server(
+                name="teleprim", host=host, port=port, context=self.context, server_listener=_Listener())
+        except RuntimeError as exc:  # foxglove-sdk's FoxgloveError: a port in use, a bad host
+            text = " ".join(str(exc).split()).removeprefix("FoxgloveError: ")
+            raise TeleprimError(f"foxglove port {port} on {host}: {text}") from None
         self.channels.log_scene(0.0)
 
     @property
