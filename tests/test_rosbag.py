@@ -294,6 +294,20 @@ def test_unknown_type_and_too_few_messages(tmp_path):
         load_bag(bag, topic="/short")
 
 
+@pytest.mark.parametrize("payload", [b"", b"\x00\x01\x00\x00", b"\x00\x01\x00\x00" + b"\xff" * 60])
+def test_malformed_message(tmp_path, capsys, payload):
+    ns, X = reaching(20, seed=0)
+    good = [STORE.serialize_cdr(pose_stamped(int(n), x), "geometry_msgs/msg/PoseStamped") for n, x in zip(ns, X)]
+    with Writer(tmp_path / "bad", version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection("/ee", "geometry_msgs/msg/PoseStamped", typestore=STORE)
+        for i, (n, raw) in enumerate(zip(ns, good)):
+            writer.write(conn, int(n), payload if i == 7 else raw)
+    bag = tmp_path / "bad"
+    rc, err = run(capsys, "learn", bag, bag, "--topic", "/ee", *FAST, "-o", tmp_path / "m.json")
+    assert rc == 2 and err.count("\n") == 1
+    assert err.startswith(f"teleprim: error: {bag}: /ee message 8: not a valid geometry_msgs/msg/PoseStamped (")
+
+
 def test_nan_size_and_message_limits(tmp_path, monkeypatch):
     ns, X = reaching(30, seed=0)
     X[12, 1] = np.nan

@@ -302,6 +302,7 @@ class _Series:
 def _collect(path: Path, selection: BagSelection) -> tuple[_Series, array, Extractor]:
     """Stream the topic's messages (and the markers') out of the bag."""
     from rosbags.rosbag2 import Reader
+    from rosbags.serde import SerdeError
 
     errors = _read_errors()
     topic = selection.topic
@@ -339,7 +340,11 @@ def _collect(path: Path, selection: BagSelection) -> tuple[_Series, array, Extra
                     markers.append(received)
                     continue
                 count += 1
-                msg = store.deserialize_cdr(raw, conn.msgtype)
+                try:
+                    msg = store.deserialize_cdr(raw, conn.msgtype)
+                except SerdeError as exc:
+                    raise InputFileError(f"{path}: {topic} message {count}: not a valid {conn.msgtype} "
+                                         f"({' '.join(str(exc).split())})") from None
                 try:
                     for sample in extractor.samples(msg, selection):
                         kept = series.get(sample.frames)
