@@ -319,6 +319,13 @@ def test_nan_size_and_message_limits(tmp_path, monkeypatch):
     with pytest.raises(teleprim.InputFileError, match=rf"{file}: \d+ bytes, more than the 1000-byte limit for a bag"):
         load_bag(bag, topic="/ee")
     monkeypatch.delenv("TELEPRIM_MAX_INPUT_BYTES")
+    metadata = (bag / "metadata.yaml").read_bytes()
+    with open(bag / "metadata.yaml", "a") as f:
+        f.truncate(17 * 1024**2)  # a sparse file: rosbags would parse all of it
+    with pytest.raises(teleprim.InputFileError, match=r"metadata.yaml: \d+ bytes, more than the \d+-byte limit for a "
+                                                       r"bag metadata file"):
+        load_bag(bag, topic="/ee")
+    (bag / "metadata.yaml").write_bytes(metadata)
     monkeypatch.setattr("teleprim.data.rosbag.MAX_MESSAGES", 20)
     with pytest.raises(teleprim.InputFileError, match=r"/ee has 30 messages, more than 20"):
         load_bag(bag, topic="/ee")

@@ -34,6 +34,8 @@ SIZE_LIMITS: dict[str, int] = {
     # A ROS 2 bag's storage file: it also holds topics that are never decoded (images, point
     # clouds); what is kept is bounded by teleprim.data.rosbag.MAX_MESSAGES instead.
     "bag": 16 * 1024**3,
+    # Its metadata.yaml, which rosbags parses whole (a few kB a topic).
+    "bag metadata": 16 * 1024**2,
     "model": 64 * 1024**2,
     "rig": 1 * 1024**2,
     "sweep": 1 * 1024**2,

@@ -253,7 +253,7 @@ def input_files(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
 def _check_files(path: Path) -> None:
     """The size limits and file checks of :mod:`teleprim.inputs`, on every file of the bag."""
     for file in _bag_files(path):
-        check_input(file, "bag")
+        check_input(file, "bag metadata" if file.name == "metadata.yaml" else "bag")
 
 
 def _typestore(distro: str | None):
