@@ -240,8 +240,8 @@ def _bag_files(path: Path) -> list[Path]:
 
 
 def input_files(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
-    """Every file the demos are read from: a bag folder's files in place of the folder, so
-    that an output is never written over one of them (:func:`teleprim.io.check_outputs`)."""
+    """The paths, each bag folder followed by its metadata and storage files, so that an
+    output is never written over one of them (:func:`teleprim.io.check_outputs`)."""
     out: list[Path] = []
     for p in map(Path, paths):
         out.append(p)
