@@ -135,6 +135,36 @@ class _Progress:
             self._bar.stop()
 
 
+#: The options of commands that read demos from ROS 2 bags (learn, compare):
+#: :class:`teleprim.data.rosbag.BagSelection`'s fields.
+_BAG_OPTIONS = (
+    click.option("--topic", default=None, help="ROS 2 bags: the topic of the demonstration (e.g. /ee_pose)."),
+    click.option("--frame", default=None, help="ROS 2 bags, transforms (TFMessage, TransformStamped): PARENT/CHILD."),
+    click.option("--joints", default=None, help="ROS 2 bags, JointState: the joints to keep, a,b,c (default: all)."),
+    click.option("--time", "time_source", type=LibraryChoice("teleprim.data.rosbag", "TIME_SOURCES"), default=None,
+                 help="ROS 2 bags: the header stamp (default) or the bag's receive time."),
+    click.option("--split-gap", type=float, default=None,
+                 help="ROS 2 bags: a new demo where samples are more than this many seconds apart."),
+    click.option("--split-topic", default=None, help="ROS 2 bags: a new demo at every message on this topic."),
+    click.option("--units", type=LibraryChoice("teleprim.data.rosbag", "UNITS"), default=None,
+                 help="ROS 2 bags: the demos' unit, m (as in the bag, REP 103) or mm (converted)."),
+)
+
+
+def _bag_options(command):
+    for option in reversed(_BAG_OPTIONS):
+        command = option(command)
+    return command
+
+
+def _bag_selection(topic, frame, joints, time_source, split_gap, split_topic, units) -> dict:
+    """The bag options given, as :func:`teleprim.data.demos.load_demos`' keyword arguments."""
+    given = (("topic", topic), ("frame", frame), ("time", time_source), ("split_gap", split_gap),
+             ("split_topic", split_topic), ("units", units),
+             ("joints", None if joints is None else joints.split(",")))
+    return {k: v for k, v in given if v is not None}
+
+
 @app.command()
 @click.argument("demos", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("-o", "--output", required=True, type=PATH, help="Model file to write (JSON).")
@@ -156,16 +186,7 @@ class _Progress:
               help="The final GMM once every phase is known: tiled (components tile the phase, each "
                    "holding every demo; default for discrete) or em (the only choice for rhythmic).")
 @click.option("--phases", type=PATH, default=None, help="Also write every sample's estimated phase (CSV).")
-@click.option("--topic", default=None, help="ROS 2 bags: the topic of the demonstration (e.g. /ee_pose).")
-@click.option("--frame", default=None, help="ROS 2 bags, transforms (TFMessage, TransformStamped): PARENT/CHILD.")
-@click.option("--joints", default=None, help="ROS 2 bags, JointState: the joints to keep, a,b,c (default: all).")
-@click.option("--time", "time_source", type=LibraryChoice("teleprim.data.rosbag", "TIME_SOURCES"), default=None,
-              help="ROS 2 bags: the header stamp (default) or the bag's receive time.")
-@click.option("--split-gap", type=float, default=None,
-              help="ROS 2 bags: a new demo where samples are more than this many seconds apart.")
-@click.option("--split-topic", default=None, help="ROS 2 bags: a new demo at every message on this topic.")
-@click.option("--units", type=LibraryChoice("teleprim.data.rosbag", "UNITS"), default=None,
-              help="ROS 2 bags: the demos' unit, m (as in the bag, REP 103) or mm (converted).")
+@_bag_options
 @click.option("-q", "--quiet", is_flag=True, help="No progress display.")
 def learn(demos, output, kind, method, components, seed, samples, reference, alignment, retime, encoding,
           phases, topic, frame, joints, time_source, split_gap, split_topic, units, quiet) -> None:
@@ -177,10 +198,7 @@ def learn(demos, output, kind, method, components, seed, samples, reference, ali
 
     _check_range("--samples", samples, 20, MAX_SAMPLES)
     _check_range("--components", components, 1, MAX_COMPONENTS)
-    bag_options = {k: v for k, v in (("topic", topic), ("frame", frame), ("time", time_source),
-                                     ("split_gap", split_gap), ("split_topic", split_topic), ("units", units),
-                                     ("joints", None if joints is None else joints.split(",")))
-                   if v is not None}
+    bag_options = _bag_selection(topic, frame, joints, time_source, split_gap, split_topic, units)
     if not bag_options:  # a bag may be split into several demos: learn() checks the index then
         _check_range("--reference", reference, 0, len(demos) - 1)
     from teleprim.data.rosbag import input_files
@@ -299,10 +317,13 @@ def lasa(shape, outdir, demos, seed, retime, overwrite) -> None:
 @click.option("--components", type=int, default=None,
               help="GMM components K for every method, 1 to 1000 (default: the EM's rule).")
 @click.option("--seed", type=SEED, default=0, show_default=True)
+@_bag_options
 @click.option("-q", "--quiet", is_flag=True, help="Do not print the metrics table.")
-def compare(demos, outdir, kind, rig_path, truth_dir, components, seed, quiet) -> None:
+def compare(demos, outdir, kind, rig_path, truth_dir, components, seed, topic, frame, joints, time_source,
+            split_gap, split_topic, units, quiet) -> None:
     """Compare the asynchronous EM with the DTW baselines (the paper's Fig. 4)."""
-    from teleprim.data.demos import load_demos
+    from teleprim.data.demos import load_demos, said_units
+    from teleprim.data.rosbag import input_files
     from teleprim.evaluation.compare import compare as run_compare
     from teleprim.evaluation.compare import metrics_table
     from teleprim.learning.learn import MAX_COMPONENTS
@@ -313,14 +334,16 @@ def compare(demos, outdir, kind, rig_path, truth_dir, components, seed, quiet) -
         from teleprim.data.synth import truth_files
 
         truth_inputs = truth_files(truth_dir)
-    inputs = [*demos, rig_path, *truth_inputs]
+    inputs = [*input_files(demos), rig_path, *truth_inputs]
     _plan(inputs, folders=[outdir])
-    loaded = load_demos(demos)
+    loaded = load_demos(demos, **_bag_selection(topic, frame, joints, time_source, split_gap, split_topic, units))
     rig = None
     if rig_path is not None:
-        from teleprim.task.rig import Rig
+        from teleprim.task.rig import Rig, check_units, rig_label
 
         rig = Rig.load(rig_path)
+        said = said_units(loaded)
+        check_units(said.units if said else None, rig, said.source if said else "", rig_label(rig_path))
     truth = None
     if truth_dir is not None:
         from teleprim.data.synth import load_truth
@@ -341,7 +364,7 @@ def _simulation_inputs(model_path: Path, rig_path: Path | None, operator_axes: s
     """The model, the rig (default: ``teleprim synth``'s) and the operator's axes, checked
     against each other: the simulated slave moves the rig's three axes."""
     from teleprim.learning.model import load_model
-    from teleprim.task.rig import Rig
+    from teleprim.task.rig import Rig, check_units, rig_label
 
     model = load_model(model_path)
     axes = tuple(a.strip() for a in operator_axes.split(",") if a.strip())
@@ -363,6 +386,7 @@ def _simulation_inputs(model_path: Path, rig_path: Path | None, operator_axes: s
     if model.n_dofs != 3 or sorted(model.names) != sorted((*rig.plane_axes, rig.insert_axis)):
         raise TeleprimError(f"{model_path}: the simulated slave needs the rig's 3 axes as the model's DOFs, "
                             f"got {', '.join(model.names)}")
+    check_units(model.units, rig, str(model_path), rig_label(rig_path))
     return model, rig, axes
 
 

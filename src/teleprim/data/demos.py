@@ -416,6 +416,12 @@ def check_same_dofs(demos: Sequence[Demo]) -> None:
             raise InputFileError(f"{d.source}: units {d.units!r} differ from {said[0].units!r} in {said[0].source}")
 
 
+def said_units(demos: Sequence[Demo]) -> Demo | None:
+    """The first demo that says its unit (:func:`check_same_dofs` has made the others agree),
+    or None if none does."""
+    return next((d for d in demos if d.units is not None), None)
+
+
 def common_units(demos: Sequence[Demo]) -> str | None:
     """The unit every demo says, or None if one of them says none."""
     units = {d.units for d in demos}

@@ -343,13 +343,13 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
     circular = True  # the synthetic data sets are rhythmic
     if files:
         from teleprim.learning.model import load_model
-        from teleprim.task.rig import Rig
+        from teleprim.task.rig import Rig, check_units, rig_label
 
         if len(set(data["models"])) != len(data["models"]):
             refuse("data.models", "repeats a file")
         grid["dataset"] = list(data["models"])
-        if data.get("rig") is not None:
-            rig_path = base / data["rig"]
+        rig_path = base / data["rig"] if data.get("rig") is not None else None
+        if rig_path is not None:
             rig = Rig.load(rig_path)
             sweep._digests[data["rig"]] = _sha256(rig_path, "rig")
             inputs.append(rig_path)
@@ -364,6 +364,7 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
             if model.n_dofs != 3 or sorted(model.names) != sorted((*rig.plane_axes, rig.insert_axis)):
                 raise TeleprimError(f"{p}: the simulated slave needs the rig's 3 axes as the model's DOFs, "
                                     f"got {', '.join(model.names)}")
+            check_units(model.units, rig, str(p), rig_label(rig_path))
             names.append(tuple(model.names))
             circular |= model.phase.circular
             sweep._digests[m] = _sha256(p, "model")

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from teleprim import schema as S
-from teleprim.errors import TeleprimError
+from teleprim.errors import InputFileError, TeleprimError
 from teleprim.io import write_text
 
 #: Keys of a rig file, in the order they are written.
@@ -142,7 +142,8 @@ class Rig:
     hole_radius, hole_depth, peg_radius : float
         Hole radius, hole depth below the surface, peg radius (``peg_radius < hole_radius``).
     units : str
-        Length unit of all the above (informative only).
+        Length unit of all the above; a model that says its unit must be in it
+        (:func:`check_units`).
     """
 
     holes: np.ndarray
@@ -262,6 +263,61 @@ class Rig:
             text,
         )
         write_text(path, text + "\n")
+
+
+#: A model's unit when its recordings said none (``Primitive.units``' default, CSV and NPZ
+#: demos): such a model is taken to be in its rig's unit, as it always was, and not checked.
+UNITS_NOT_SAID = "as recorded"
+
+#: Spellings of one length unit (compared case-insensitively); others compare as written.
+_UNIT_SPELLINGS: dict[str, tuple[str, ...]] = {
+    "m": ("m", "metre", "metres", "meter", "meters"),
+    "cm": ("cm", "centimetre", "centimetres", "centimeter", "centimeters"),
+    "mm": ("mm", "millimetre", "millimetres", "millimeter", "millimeters"),
+}
+_CANONICAL_UNIT = {s: unit for unit, spellings in _UNIT_SPELLINGS.items() for s in spellings}
+
+
+
+def rig_label(path: str | os.PathLike[str] | None) -> str:
+    """How a message names a command's rig: its file, or (None) teleprim synth's rig, the
+    default of ``simulate``, ``study`` and ``sweep``."""
+    return "teleprim synth's rig" if path is None else f"the rig {os.fspath(path)}"
+
+
+def _canonical_unit(units: str) -> str:
+    key = units.strip().casefold()
+    return _CANONICAL_UNIT.get(key, key)
+
+
+def check_units(units: str | None, rig: Rig, source: str = "the model", rig_source: str = "the rig") -> None:
+    """Refuse a model (or demos) whose length unit is not the rig's.
+
+    Every entry point that runs a model against a rig calls it (``simulate``, ``study``,
+    ``sweep``, ``compare --rig``, the console, ``serve``): a model learned in metres would
+    otherwise run on a millimetre rig without a word, its holes a thousand times too far.
+
+    Parameters
+    ----------
+    units : str or None
+        The model's :attr:`~teleprim.learning.model.Primitive.units` (or the demos' unit).
+        None or :data:`UNITS_NOT_SAID`: the recordings said no unit; nothing is checked.
+    rig : Rig
+    source : str
+        The model's file (or the demos'), named in the message.
+    rig_source : str
+        The rig, named in the message (:func:`rig_label`).
+
+    Raises
+    ------
+    InputFileError
+        One line naming both files and both units.
+    """
+    if units is None or units == UNITS_NOT_SAID:
+        return
+    if _canonical_unit(units) != _canonical_unit(rig.units):
+        raise InputFileError(f"{source} is in {units}, {rig_source} in {rig.units}: "
+                             f"learn it in {rig.units} or give a rig in {units}")
 
 
 def _plain(v: float) -> int | float:
