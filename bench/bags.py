@@ -9,9 +9,10 @@ end-effector pose; ``--rows R`` for the MCAP side, default 30,000: a 30 s run).
   that a demo never needs), then loads ``/ee_pose`` with ``teleprim.data.rosbag.load_bag``
   in a fresh process: wall time, messages per second, and peak resident memory
   (``ru_maxrss``) above the bare interpreter with teleprim and rosbags imported.
-- **MCAP out.** ``teleprim.interfaces.foxglove.mcap_bytes`` of a synthetic run of ``R`` rows
-  (the 8 channels, every row), after one warm-up call: wall time, microseconds per row, file
-  size.
+- **MCAP out.** ``teleprim.interfaces.foxglove.write_mcap`` of a synthetic run of ``R`` rows
+  (the 8 channels, every row), in a fresh process after one warm-up write: wall time,
+  microseconds per row, file size, and peak resident memory above the process before the
+  write (the file is streamed to disk: it does not grow with ``R`` beyond the run's arrays).
 """
 
 from __future__ import annotations
@@ -84,22 +85,41 @@ def bags_in(n: int) -> None:
             print(f"{storage:8} {size:8.1f} {r['wall']:8.2f} {n / r['wall']:10.0f} {r['peak_mb']:8.1f}")
 
 
-def mcap_out(rows: int) -> None:
-    from teleprim.data.synth import synth_rig
-    from teleprim.interfaces.foxglove import mcap_bytes
-    from teleprim.sharing.loop import SessionResult
+_WRITE = """
+import json, os, resource, sys, time
+import numpy as np
+from teleprim.data.synth import synth_rig
+from teleprim.interfaces.foxglove import write_mcap
+from teleprim.sharing.loop import SessionResult
 
+def run(rows):
     rng = np.random.default_rng(0)
     t = np.arange(rows) * 1e-3
-    result = SessionResult(t=t, s=t * 0.5, X=rng.normal(0, 10, (rows, 3)), v_operator=rng.normal(0, 50, (rows, 3)),
-                           v_agent=rng.normal(0, 50, (rows, 3)), force=np.abs(rng.normal(0, 1, rows)),
-                           autonomous=np.zeros(rows, bool), names=("x", "y", "z"), mode="agent-sync",
-                           settings={"operator_axes": ["y"]}, cyclic=True)
-    mcap_bytes(result, synth_rig())  # warm: imports (foxglove, MuJoCo's plate) and first calls
-    t0 = time.perf_counter()
-    data = mcap_bytes(result, synth_rig())
-    wall = time.perf_counter() - t0
-    print(f"MCAP out: {rows} rows in {wall:.2f} s ({wall / rows * 1e6:.0f} us a row), {len(data) / 1e6:.1f} MB")
+    return SessionResult(t=t, s=t * 0.5, X=rng.normal(0, 10, (rows, 3)), v_operator=rng.normal(0, 50, (rows, 3)),
+                         v_agent=rng.normal(0, 50, (rows, 3)), force=np.abs(rng.normal(0, 1, rows)),
+                         autonomous=np.zeros(rows, bool), names=("x", "y", "z"), mode="agent-sync",
+                         settings={"operator_axes": ["y"]}, cyclic=True)
+
+rows, folder = int(sys.argv[1]), sys.argv[2]
+result = run(rows)
+write_mcap(os.path.join(folder, "warm.mcap"), run(100), synth_rig())  # imports, MuJoCo's plate, first calls
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+t0 = time.perf_counter()
+write_mcap(os.path.join(folder, "run.mcap"), result, synth_rig())
+wall = time.perf_counter() - t0
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+size = os.path.getsize(os.path.join(folder, "run.mcap"))
+print(json.dumps({"wall": wall, "size": size, "peak_mb": (peak - base) / 1024}))
+"""
+
+
+def mcap_out(rows: int) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = subprocess.run([sys.executable, "-c", _WRITE, str(rows), tmp], check=True, capture_output=True,
+                             text=True).stdout
+    r = json.loads(out)
+    print(f"MCAP out: {rows} rows in {r['wall']:.2f} s ({r['wall'] / rows * 1e6:.0f} us a row), "
+          f"{r['size'] / 1e6:.1f} MB, peak memory +{r['peak_mb']:.1f} MB")
 
 
 def main() -> None:

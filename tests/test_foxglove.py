@@ -11,8 +11,11 @@ import asyncio
 import csv
 import json
 import math
+import re
 import socket
 import struct
+import subprocess
+import sys
 import time
 from types import SimpleNamespace
 
@@ -191,6 +194,46 @@ def test_mcap_refused_over_an_input_or_output(short_run, capsys):
         assert rc == 2 and err.count("\n") == 1 and str(target) in err
     assert (folder / "model.json").read_bytes() == before
     assert not list(folder.glob(".*.tmp"))
+
+
+#: ``teleprim simulate`` in a process whose files may not grow beyond argv[1] bytes
+#: (RLIMIT_FSIZE: a write past it fails with EFBIG, as on a full disk; SIGXFSZ ignored so
+#: the write returns the error instead of killing the process).
+_LIMITED = """
+import resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+limit = int(sys.argv[1])
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+from teleprim.cli import main
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+@pytest.mark.parametrize("earlier", [None, b"an earlier run"])
+def test_failed_mcap_write_leaves_nothing(short_run, tmp_path, earlier):
+    """The MCAP file is streamed into a temporary file; a write that fails half-way (the
+    file may grow past RUN.csv's size, not to the MCAP's) leaves no target, no temporary
+    file and, all or none, no RUN.csv either; an earlier file at the target is kept."""
+    folder, _ = short_run
+    csv_size, mcap_size = (folder / "run.csv").stat().st_size, (folder / "run.mcap").stat().st_size
+    limit = (csv_size + mcap_size) // 2
+    assert csv_size < limit < mcap_size
+    out = tmp_path / "out"
+    out.mkdir()
+    if earlier is not None:
+        (out / "run.mcap").write_bytes(earlier)
+    args = ["simulate", str(folder / "model.json"), "--mode", "agent-sync", "--operator", str(folder / "op.csv"),
+            "--operator-axes", "y", "-o", str(out / "run.csv"), "--mcap", str(out / "run.mcap")]
+    proc = subprocess.run([sys.executable, "-c", _LIMITED, str(limit), *args], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    # The reason is the SDK's: "File too large" when a message's write fails, or its MCAP
+    # error when the failure comes in the last chunk's flush, at close.
+    assert re.fullmatch(rf"teleprim: error: {re.escape(str(out / 'run.mcap'))}: cannot write \((File too large|"
+                        r"MCAP error: [^\n]+)\); nothing was changed\n", proc.stderr), proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == ([] if earlier is None else ["run.mcap"])
+    if earlier is not None:
+        assert (out / "run.mcap").read_bytes() == earlier
 
 
 # --- FoxgloveLive over a real WebSocket ----------------------------------------------------

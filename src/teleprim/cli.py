@@ -445,13 +445,13 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
             operator = make_operator("replay", recording=rec, speed=speed)
     result = run_session(model, mode, rig, operator, axes, autonomous_after=autonomous_after, seed=seed)
     header, cols = result.columns()
-    outputs: list[tuple[Path, str | bytes]] = [(output, tio.csv_text(header, cols))]
+    outputs: list[tuple[Path, str | bytes | tio.Writer]] = [(output, tio.csv_text(header, cols))]
     if metrics_path is not None:
         outputs.append((metrics_path, json.dumps(tio.json_ready(result.metrics()), indent=2) + "\n"))
     if mcap_path is not None:
-        from teleprim.interfaces.foxglove import mcap_bytes
+        from teleprim.interfaces.foxglove import mcap_writer
 
-        outputs.append((mcap_path, mcap_bytes(result, rig)))
+        outputs.append((mcap_path, mcap_writer(result, rig, mcap_path)))  # streamed, staged with the rest
     tio.write_all(outputs, inputs=_INPUTS)
     m = result.metrics()
     click.echo(f"{mode}: {m['execution_time']:.2f} s, holes {m['holes_inserted']}, collisions {m['collisions']}, "

@@ -8,7 +8,8 @@
   could otherwise aim the write at any file the user may write).
 - Single files are written to a temporary file beside the target (``.NAME.XXXX.tmp``),
   then renamed over it; several files of one command are all staged first, then renamed
-  in one go, with rollback if a rename fails (:func:`write_all`).
+  in one go, with rollback if a rename fails (:func:`write_all`). A file too large to build
+  in memory is given as a :data:`Writer`, which streams it into its temporary file.
 - A folder of outputs (:func:`staged_folder`, :func:`write_folder`) is staged in a
   temporary folder, then moved into place whole: renamed as a whole if the target does not
   exist yet, otherwise file by file with rollback; other files already in the target are
@@ -29,7 +30,7 @@ import os
 import shutil
 import stat
 import tempfile
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -45,6 +46,10 @@ from teleprim.interrupts import (  # noqa: F401 - part of this module's interfac
 )
 
 PathLike = str | os.PathLike[str]
+
+#: An output written by its own means: called with the path of its (empty) temporary file,
+#: it writes the whole file there, e.g. a library's streaming writer opening that path.
+Writer = Callable[[Path], None]
 
 def _reason(exc: OSError) -> str:
     return exc.strerror or exc.__class__.__name__
@@ -263,10 +268,14 @@ def _temp_beside(path: Path, created: list[Path]) -> tuple[int, str]:
         raise OutputError(f"{path}: cannot write ({_reason(exc)})") from None
 
 
-def _write_fd(fd: int, tmp: str, data: bytes, path: Path) -> None:
+def _write_fd(fd: int, tmp: str, content: str | bytes | Writer, path: Path) -> None:
     try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
+        if callable(content):
+            os.close(fd)
+            content(Path(tmp))
+        else:
+            with os.fdopen(fd, "wb") as handle:
+                handle.write(content.encode("utf-8") if isinstance(content, str) else bytes(content))
         # mkstemp creates 0600; give the file the permissions a plain open() would.
         os.chmod(tmp, 0o666 & ~_umask())
     except OSError as exc:
@@ -313,13 +322,14 @@ def write_text(path: PathLike, text: str) -> None:
     write_all([(path, text)])
 
 
-def write_all(outputs: Sequence[tuple[PathLike, str | bytes]], inputs: Iterable[PathLike] = ()) -> list[Path]:
-    """Write several files (text or bytes) so that either all of them appear or none does.
+def write_all(outputs: Sequence[tuple[PathLike, str | bytes | Writer]], inputs: Iterable[PathLike] = ()) -> list[Path]:
+    """Write several files (text, bytes, or a :data:`Writer` that streams one) so that either
+    all of them appear or none does.
 
     The paths are checked against each other and ``inputs`` (:func:`check_outputs`); every
     temporary file is written completely before the first rename, and the renames run in one
     go with SIGINT/SIGTERM deferred, rolled back if one fails. Folders are created here and
-    removed again on failure.
+    removed again on failure; so is every temporary file, a writer's too if it raises.
 
     Raises
     ------
@@ -336,8 +346,7 @@ def write_all(outputs: Sequence[tuple[PathLike, str | bytes]], inputs: Iterable[
             with shielded():
                 fd, tmp = _temp_beside(path, created)
                 staged.append((Path(tmp), path))
-            data = content.encode("utf-8") if isinstance(content, str) else bytes(content)
-            _write_fd(fd, tmp, data, path)
+            _write_fd(fd, tmp, content, path)
         with shielded(commit=True):
             _commit(staged, [], None)
             done = True

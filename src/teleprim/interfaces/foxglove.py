@@ -38,15 +38,19 @@ nanoseconds), every row of the run (no decimation).
 
 from __future__ import annotations
 
-import io
+import contextlib
+import logging
 import math
 import os
+import re
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from teleprim.errors import TeleprimError
+from teleprim import io as tio
+from teleprim.errors import OutputError, TeleprimError
 from teleprim.sharing.loop import SessionResult
 from teleprim.task.rig import Rig
 
@@ -228,29 +232,99 @@ def merged_command(result: SessionResult) -> np.ndarray:
     return result.v_operator + rest * result.v_agent
 
 
-def mcap_bytes(result: SessionResult, rig: Rig) -> bytes:
-    """The run as an MCAP file's bytes (the channels of this module; see :func:`write_mcap`)."""
+#: The logger foxglove-sdk reports a sink's failed writes on (its ``log`` calls do not raise).
+SDK_SINK_LOGGER = "foxglove.log_sink_set"
+
+
+class _SinkFailures(logging.Filter):
+    """While a file is written: keeps the first MCAP write failure foxglove-sdk reports and
+    drops the rest (one warning per message logged after it, the whole run's worth). Other
+    sinks' warnings (a live server's clients) pass."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.first: str | None = None
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        text = record.getMessage()
+        if "McapError" not in text:
+            return True
+        if self.first is None:
+            code = re.search(r"Os \{ code: (\d+)", text)  # an OS error: its errno's own words
+            self.first = os.strerror(int(code.group(1))) if code else text
+        return False
+
+    def __enter__(self) -> _SinkFailures:
+        logging.getLogger(SDK_SINK_LOGGER).addFilter(self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        logging.getLogger(SDK_SINK_LOGGER).removeFilter(self)
+
+
+def _stream_mcap(file: Path, result: SessionResult, rig: Rig, target: Path) -> None:
+    """Write the run at ``file``, row by row: foxglove-sdk's writer compresses each chunk and
+    writes it to the file as it fills, so the file is never built in memory."""
     import foxglove
 
     velocity = merged_command(result)
-    buffer = io.BytesIO()
     context = foxglove.Context()
     channels = _Channels(context, rig, result.names)
-    writer = foxglove.open_mcap(buffer, context=context)
-    try:
-        t = result.t
-        channels.log_scene(float(t[0]) if t.size else 0.0)
-        for i in range(t.size):
-            channels.log(float(t[i]), result.X[i], float(result.s[i]), bool(result.autonomous[i]),
-                         float(result.force[i]), {"v_operator": result.v_operator[i], "v_agent": result.v_agent[i],
-                                                  "velocity": velocity[i]})
-    finally:
-        writer.close()
-    return buffer.getvalue()
+    with _SinkFailures() as failures:
+        try:
+            writer = foxglove.open_mcap(file, allow_overwrite=True, context=context)
+        except RuntimeError as exc:  # foxglove-sdk's FoxgloveError
+            raise OutputError(f"{target}: cannot write ({str(exc).removeprefix('FoxgloveError: ')})") from None
+        try:
+            t = result.t
+            channels.log_scene(float(t[0]) if t.size else 0.0)
+            for i in range(t.size):
+                channels.log(float(t[i]), result.X[i], float(result.s[i]), bool(result.autonomous[i]),
+                             float(result.force[i]), {"v_operator": result.v_operator[i],
+                                                      "v_agent": result.v_agent[i], "velocity": velocity[i]})
+        except BaseException:
+            with contextlib.suppress(RuntimeError):
+                writer.close()
+            raise
+        try:
+            writer.close()  # where a failed write (a full disk) surfaces
+        except RuntimeError as exc:
+            why = failures.first or str(exc).removeprefix("FoxgloveError: ")
+            raise OutputError(f"{target}: cannot write ({why}); nothing was changed") from None
+        if failures.first is not None:
+            raise OutputError(f"{target}: cannot write ({failures.first}); nothing was changed")
+
+
+def mcap_writer(result: SessionResult, rig: Rig, target: str | os.PathLike[str]) -> tio.Writer:
+    """The run as an MCAP file (the channels of this module) for :func:`teleprim.io.write_all`,
+    which stages it beside ``target`` and renames it into place with the command's other
+    outputs, all or none.
+
+    Parameters
+    ----------
+    result : SessionResult
+        The run (see :func:`write_mcap`).
+    rig : Rig
+    target : path-like
+        The file it becomes, named in messages.
+
+    Returns
+    -------
+    callable
+        ``writer(temporary_path)``: streams the file there; raises :class:`OutputError` if a
+        write fails.
+    """
+    _World(rig, result.names)  # refuse a rig of other axes now, before any file is staged
+    _scale(rig)
+    return lambda file: _stream_mcap(file, result, rig, Path(target))
 
 
 def write_mcap(path: str | os.PathLike[str], result: SessionResult, rig: Rig, model: Any = None) -> None:
     """Write a run as an MCAP file that Foxglove opens, atomically (:mod:`teleprim.io`).
+
+    The file is streamed into a temporary file beside ``path`` and renamed over it when
+    complete: a failed write leaves neither ``path`` (any earlier file there is kept) nor a
+    temporary file.
 
     Parameters
     ----------
@@ -264,12 +338,10 @@ def write_mcap(path: str | os.PathLike[str], result: SessionResult, rig: Rig, mo
     model : Primitive, optional
         Its DOF names must be the run's (checked).
     """
-    from teleprim import io as tio
-
     if model is not None and tuple(model.names) != tuple(result.names):
         raise TeleprimError(f"{path}: the model's DOFs {', '.join(model.names)} are not the run's "
                             f"{', '.join(result.names)}")
-    tio.write_all([(path, mcap_bytes(result, rig))])
+    tio.write_all([(path, mcap_writer(result, rig, path))])
 
 
 class FoxgloveLive:
