@@ -54,14 +54,17 @@ def test_custom_slave_example_runs_the_loop_on_its_own_slave(tmp_path):
 def test_learn_from_bag_example(tmp_path):
     """The ROS user's example: a bag written with rosbags (three reaching demos in metres,
     split at a marker topic), learned in mm; what it prints and saves is the bag's."""
+    import os
     import re
 
     import numpy as np
 
+    env = {**os.environ, "TMPDIR": str(tmp_path)}  # where the example writes its bag
     out = subprocess.run([sys.executable, str(EXAMPLES / "learn_from_bag.py")], cwd=tmp_path,
-                         check=False, capture_output=True, text=True, timeout=300)
+                         check=False, capture_output=True, text=True, timeout=300, env=env)
     assert out.returncode == 0, out.stderr
     bag = re.search(r"no bag given: wrote (\S+)", out.stdout).group(1)
+    assert bag.startswith(str(tmp_path))
     durations = [float(d) for d in re.findall(r"#\d: \d+ poses, ([\d.]+) s, in mm", out.stdout)]
     assert durations == [2.0, 2.6, 2.3]  # the three demos between the markers, each at its own pace
     model = teleprim.load_model(tmp_path / "model.json")
