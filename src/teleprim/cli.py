@@ -410,6 +410,104 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
                f"missed {m['missed_holes']} -> {output}", err=True)
 
 
+def _serve_workspace(rig_path: Path | None, workspace: str | None, names, scale: float):
+    """The box of ``--rig`` (model units) or ``--workspace`` (metres), or None."""
+    from teleprim.interfaces.ros2.serve import Workspace
+    from teleprim.task.rig import Rig
+
+    if rig_path is not None and workspace is not None:
+        raise TeleprimError("give --rig or --workspace, not both")
+    if rig_path is not None:
+        rig = Rig.load(rig_path)
+        if sorted(names) != sorted((*rig.plane_axes, rig.insert_axis)):
+            raise TeleprimError(f"{rig_path}: the rig's axes differ from the model's DOFs {', '.join(names)}")
+        return Workspace.from_rig(rig, names)
+    if workspace is not None:
+        return Workspace.from_bounds(_parse_vector(workspace, 6, "--workspace"), scale)
+    return None
+
+
+@app.command()
+@click.argument("model_path", metavar="MODEL.json", type=click.Path(path_type=Path))
+@click.option("--ros2", is_flag=True, help="Serve over ROS 2 topics (DDS, Cyclone); the only transport so far.")
+@click.option("--mode", type=LibraryChoice("teleprim.sim.session", "MODES"),
+              default="agent-sync", show_default=True)
+@click.option("--operator-axes", default="y", show_default=True, help="Axes the operator drives, e.g. y or x,y.")
+@click.option("--rate", type=float, default=500.0, show_default=True, help="Control cycles per second, 10 to 2000.")
+@click.option("--domain-id", type=click.IntRange(0, 232), default=None,
+              help="ROS_DOMAIN_ID, 0 to 232 (default: $ROS_DOMAIN_ID, else 0).")
+@click.option("--pose-topic", default="/teleprim/slave_pose", show_default=True, help="In: the robot's PoseStamped.")
+@click.option("--operator-topic", default="/teleprim/operator_twist", show_default=True,
+              help="In: the master's TwistStamped.")
+@click.option("--command-topic", default="/teleprim/slave_twist", show_default=True,
+              help="Out: the merged TwistStamped (e.g. MoveIt Servo's delta_twist_cmds).")
+@click.option("--status-topic", default="/teleprim/status", show_default=True, help="Out: status (String, JSON).")
+@click.option("--estop-topic", default="/teleprim/estop", show_default=True, help="In: Bool, true halts.")
+@click.option("--reset-topic", default="/teleprim/reset", show_default=True, help="In: Empty, releases the e-stop.")
+@click.option("--frame", default="base_link", show_default=True, help="frame_id of the commands.")
+@click.option("--units", type=click.Choice(["m", "mm"]), default=None,
+              help="The model's unit (default: the model file's, if m or mm); ROS 2 is in metres.")
+@click.option("--rig", "rig_path", type=PATH, default=None, help="Rig file (JSON): its box bounds the robot.")
+@click.option("--workspace", default=None, help="Box X0,Y0,Z0,X1,Y1,Z1 (m) that bounds the robot.")
+@click.option("--velocity-limit", type=float, default=None,
+              help="Bound on each axis of a command (m/s; default 250 model units/s).")
+@click.option("--tracking-threshold", type=float, default=None,
+              help="Lag of the robot behind the agent (m) that halts the agent's clock "
+                   "(default: 2 model units + 10 ms at the velocity limit).")
+@click.option("--loopback", is_flag=True, help="Keep DDS on 127.0.0.1 (unicast discovery), for one machine.")
+@click.option("--priority", type=int, default=None,
+              help="Run the loop under SCHED_FIFO at this priority (1 to 99; needs CAP_SYS_NICE).")
+@click.option("--duration", type=float, default=None, help="Stop after this many seconds (default: until interrupted).")
+def serve(model_path, ros2, mode, operator_axes, rate, domain_id, pose_topic, operator_topic, command_topic,
+          status_topic, estop_topic, reset_topic, frame, units, rig_path, workspace, velocity_limit,
+          tracking_threshold, loopback, priority, duration) -> None:
+    """Share control of a robot with the learned agent, live (ROS 2 topics over DDS)."""
+    from teleprim.learning.model import load_model
+
+    if not ros2:
+        raise TeleprimError("serve needs a transport: --ros2")
+    _check_range("--rate", rate, 10, 2000)
+    _check_range("--velocity-limit", velocity_limit, 1e-6, 100, what="a speed (m/s)")
+    _check_range("--tracking-threshold", tracking_threshold, 1e-6, 10, what="a distance (m)")
+    _check_range("--duration", duration, 0, 1e7, what="seconds")
+    if domain_id is None:
+        env = os.environ.get("ROS_DOMAIN_ID", "0").strip() or "0"
+        if not env.isdigit() or int(env) > 232:
+            raise TeleprimError(f"ROS_DOMAIN_ID must be an integer in [0, 232], got {env!r}")
+        domain_id = int(env)
+    _plan([model_path, rig_path])
+    model = load_model(model_path)
+    if units is None:
+        if model.units not in ("m", "mm"):
+            raise TeleprimError(f"{model_path}: the model's units are {model.units!r}; say --units m or mm")
+        units = model.units
+    axes = tuple(a.strip() for a in operator_axes.split(",") if a.strip())
+    from teleprim.interfaces.ros2.serve import UNITS, Ros2Server, ServeOptions, Topics
+
+    scale = UNITS[units]
+    options = ServeOptions(
+        mode=mode, operator_axes=axes, rate=rate, domain_id=domain_id,
+        topics=Topics(pose_topic, operator_topic, command_topic, status_topic, estop_topic, reset_topic),
+        frame=frame, units=units, workspace=_serve_workspace(rig_path, workspace, model.names, scale),
+        tracking_threshold=None if tracking_threshold is None else tracking_threshold * scale,
+        **({} if velocity_limit is None else {"velocity_limit": velocity_limit * scale}))
+    if loopback:
+        from teleprim.interfaces.ros2.dds import use_loopback
+
+        use_loopback()
+    if priority is not None:
+        from teleprim.interfaces.ros2.tools import realtime
+
+        realtime(priority)  # before the participant: DDS's receive threads inherit it
+    server = Ros2Server(model, options)
+    click.echo(f"serve: {mode} on ROS 2 domain {domain_id}, {rate:g} Hz; {pose_topic} + {operator_topic} -> "
+               f"{command_topic}", err=True)
+    last = server.run(duration)
+    c = last["counters"]
+    click.echo(f"serve: {c['cycles']} cycles, {c['commands']} commands ({c['zero_commands']} zero), "
+               f"{c['poses']} poses, {c['operator']} operator twists, {c['overruns']} overruns", err=True)
+
+
 class _TrialProgress:
     """A progress bar over trials on a terminal; silent otherwise."""
 

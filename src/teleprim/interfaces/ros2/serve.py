@@ -1,0 +1,443 @@
+"""``teleprim serve --ros2``: shared control of a ROS 2 robot, one merged twist per cycle.
+
+Every cycle the loop reads the robot's pose and the operator's twist (each held in a
+:class:`~teleprim.interfaces.live.HeldCommand`), runs the control law
+(:class:`~teleprim.sharing.controller.SharedController`: the agent's step and Eq. 3's merge),
+clips the result to the velocity limit and the workspace box, and publishes it on the command
+topic, stamped with the pose it was computed from. Safety, as a robot needs it:
+
+- no command at all before the first pose;
+- a pose older than 2 cycles, an operator's twist older than 100 ms (as MoveIt Servo's
+  incoming-command timeout) or an engaged e-stop: zero twist, the agent held (its clock
+  waits), the fault named in the status; the e-stop holds until a reset message;
+- a command that would carry the robot out of the workspace box is zeroed on that axis.
+
+Units: ROS 2 speaks metres (REP 103); the model its own units (mm for the peg-in-hole
+models). Poses and twists are converted on the way in, commands on the way out.
+
+A cycle starts when a new pose arrives or when its slot of the :class:`~teleprim.interfaces.live.Pacer`'s
+schedule ends, whichever is first, and never before that slot begins: the command answers
+a pose within the cycle that received it (MoveIt Servo's low-latency mode does the same),
+while the agent's time (``dt`` per cycle) keeps to the wall clock.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from teleprim.errors import ArgumentError
+from teleprim.interfaces.live import Pacer
+from teleprim.interfaces.ros2 import messages as msgs
+from teleprim.interfaces.ros2.node import PoseInput, Ros2Node, Ros2Operator, Ros2Slave, Subscription, TwistInput
+from teleprim.interfaces.ros2.qos import SERVE_QOS
+from teleprim.sharing.controller import ControlStep, SharedController
+from teleprim.sharing.loop import TRACKING_THRESHOLD, VELOCITY_LIMIT
+from teleprim.task.rig import Rig
+
+#: Model units per metre, by the model's unit.
+UNITS: dict[str, float] = {"m": 1.0, "mm": 1000.0}
+#: Bounds of ``rate`` (Hz).
+RATE_RANGE = (10.0, 2000.0)
+#: A pose older than this many cycles is stale.
+POSE_TIMEOUT_CYCLES = 2
+#: An operator's twist older than this (s) is stale (MoveIt Servo's incoming_command_timeout default).
+OPERATOR_TIMEOUT = 0.1
+#: Seconds between two status messages.
+STATUS_PERIOD = 0.1
+#: Cycles of the control law run before serving (every kernel of the agent's step called).
+WARM_UP_CYCLES = 60
+#: Seconds of delay between a command and the pose that shows it which the agent's tracking
+#: check allows for: a robot over DDS shows a command a cycle or two later (and more when a
+#: loop is late), where the simulated slave shows it at once.
+LATENCY_ALLOWANCE = 0.01
+
+
+@dataclass(frozen=True)
+class Topics:
+    """The ROS 2 topics of a served robot (absolute names; remap with the options)."""
+
+    pose: str = "/teleprim/slave_pose"
+    operator: str = "/teleprim/operator_twist"
+    command: str = "/teleprim/slave_twist"
+    status: str = "/teleprim/status"
+    estop: str = "/teleprim/estop"
+    reset: str = "/teleprim/reset"
+
+    def check(self) -> Topics:
+        """Each a valid absolute ROS 2 name, no two the same (:class:`ArgumentError` else)."""
+        names = [self.pose, self.operator, self.command, self.status, self.estop, self.reset]
+        for name in names:
+            msgs.dds_topic(name)
+        if len(set(names)) != len(names):
+            raise ArgumentError(f"topics must differ from each other, got {', '.join(names)}", parameter="topics")
+        return self
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """An axis-aligned box the robot must stay in, model units.
+
+    Attributes
+    ----------
+    lo, hi : array, shape (n_dofs,)
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @classmethod
+    def from_bounds(cls, bounds: Sequence[float], scale: float = 1.0) -> Workspace:
+        """The box ``X0,Y0,Z0,X1,Y1,Z1`` (metres) in model units (``scale`` per metre)."""
+        b = np.asarray(bounds, dtype=float)
+        if b.shape != (6,) or not np.all(np.isfinite(b)) or not np.all(b[:3] < b[3:]):
+            raise ArgumentError(f"workspace must be 6 finite numbers X0,Y0,Z0,X1,Y1,Z1 with X0 < X1, Y0 < Y1, "
+                                f"Z0 < Z1, got {list(bounds)}", parameter="workspace")
+        return cls(b[:3] * scale, b[3:] * scale)
+
+    @classmethod
+    def from_rig(cls, rig: Rig, names: Sequence[str]) -> Workspace:
+        """The rig's box: the holes' extent in the plane, widened by half of it (at least
+        four hole radii) on each side; along the insertion axis from the holes' bottom up
+        to the plate plus that extent."""
+        holes = np.asarray(rig.holes, dtype=float)
+        span = float(np.max(holes.max(axis=0) - holes.min(axis=0))) if len(holes) > 1 else 0.0
+        margin = max(0.5 * span, 4.0 * rig.hole_radius)
+        lo, hi = np.full(len(names), -np.inf), np.full(len(names), np.inf)
+        for k, axis in enumerate(rig.plane_axes):
+            i = list(names).index(axis)
+            lo[i], hi[i] = holes[:, k].min() - margin, holes[:, k].max() + margin
+        i = list(names).index(rig.insert_axis)
+        lo[i], hi[i] = rig.plate_height - rig.hole_depth, rig.plate_height + span + margin
+        return cls(lo, hi)
+
+    def clip(self, position: np.ndarray, velocity: np.ndarray, dt: float) -> np.ndarray:
+        """``velocity`` with every axis zeroed whose step of ``dt`` would cross a face
+        outward (an axis already outside may still move back in), array shape (n_dofs,)."""
+        nxt = position + velocity * dt
+        out = ((nxt > self.hi) & (velocity > 0)) | ((nxt < self.lo) & (velocity < 0))
+        return np.where(out, 0.0, velocity)
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {"lo": self.lo.tolist(), "hi": self.hi.tolist()}
+
+
+@dataclass(frozen=True)
+class ServeOptions:
+    """How ``teleprim serve --ros2`` runs.
+
+    Attributes
+    ----------
+    mode, operator_axes
+        As in ``teleprim simulate`` (:data:`teleprim.sharing.loop.MODES`).
+    rate : float
+        Control cycles per second.
+    domain_id : int
+        ROS_DOMAIN_ID.
+    topics : Topics
+    frame : str
+        ``frame_id`` of the commands.
+    units : str
+        The model's unit (a key of :data:`UNITS`).
+    workspace : Workspace or None
+        The box commands are clipped to (model units); None: no box.
+    velocity_limit : float
+        Bound on every axis of a command, model units/s.
+    tracking_threshold : float or None
+        Lag of the robot behind the agent (model units) beyond which the agent's clock halts;
+        None: the simulation's :data:`~teleprim.sharing.loop.TRACKING_THRESHOLD` plus what
+        :data:`LATENCY_ALLOWANCE` at the velocity limit adds.
+    """
+
+    mode: str = "agent-sync"
+    operator_axes: tuple[str, ...] = ("y",)
+    rate: float = 500.0
+    domain_id: int = 0
+    topics: Topics = field(default_factory=Topics)
+    frame: str = "base_link"
+    units: str = "mm"
+    workspace: Workspace | None = None
+    velocity_limit: float = VELOCITY_LIMIT
+    tracking_threshold: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.rate, (int, float)) and RATE_RANGE[0] <= self.rate <= RATE_RANGE[1]):
+            raise ArgumentError(f"rate must be in [{RATE_RANGE[0]:g}, {RATE_RANGE[1]:g}] Hz, got {self.rate!r}",
+                                parameter="rate")
+        if self.units not in UNITS:
+            raise ArgumentError(f"units must be one of {', '.join(UNITS)}, got {self.units!r}", parameter="units")
+        if not (math.isfinite(self.velocity_limit) and self.velocity_limit > 0):
+            raise ArgumentError(f"velocity_limit must be a positive number, got {self.velocity_limit!r}",
+                                parameter="velocity_limit")
+        if self.tracking_threshold is not None and not (math.isfinite(self.tracking_threshold)
+                                                        and self.tracking_threshold > 0):
+            raise ArgumentError(f"tracking_threshold must be a positive number, got {self.tracking_threshold!r}",
+                                parameter="tracking_threshold")
+        self.topics.check()
+
+    @property
+    def threshold(self) -> float:
+        """The agent's tracking threshold (model units)."""
+        if self.tracking_threshold is not None:
+            return self.tracking_threshold
+        return TRACKING_THRESHOLD + self.velocity_limit * LATENCY_ALLOWANCE
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate
+
+    @property
+    def scale(self) -> float:
+        """Model units per metre."""
+        return UNITS[self.units]
+
+
+class Fault(Protocol):
+    """A reason to command zero: :meth:`active` is checked every cycle."""
+
+    @property
+    def name(self) -> str:
+        """How the status names it."""
+        ...
+
+    def active(self, server: Ros2Server, now: float) -> bool:
+        ...
+
+
+@dataclass(frozen=True)
+class _PoseStale:
+    name: str = "pose_stale"
+
+    def active(self, server: Ros2Server, now: float) -> bool:
+        return not server.slave.fresh(now)
+
+
+@dataclass(frozen=True)
+class _OperatorStale:
+    name: str = "operator_stale"
+
+    def active(self, server: Ros2Server, now: float) -> bool:
+        # Full autonomy needs no operator; every other mode with an agent or none does.
+        return server.needs_operator() and not server.operator.fresh(now)
+
+
+@dataclass(frozen=True)
+class _EStop:
+    name: str = "estop"
+
+    def active(self, server: Ros2Server, now: float) -> bool:
+        return server.estopped
+
+
+#: The faults, in the order the status lists them.
+FAULTS: tuple[Fault, ...] = (_PoseStale(), _OperatorStale(), _EStop())
+
+
+def _drivers(controller: SharedController) -> dict[str, str]:
+    """Who drives each axis: ``operator`` (gamma 1), ``agent`` (gamma 0), ``shared``, ``none``."""
+    if controller.autonomous:
+        return {a: "agent" for a in controller.names}
+    has_agent = controller.agent is not None
+    out = {}
+    for a, g in zip(controller.names, controller.gamma):
+        out[a] = "operator" if g >= 1.0 else ("shared" if g > 0.0 else ("agent" if has_agent else "none"))
+    return out
+
+
+class _PoseWake:
+    """The Pacer's sleep: wakes at the first pose of the cycle's slot, or at its end.
+
+    ``sleep(d)`` is asked for the time ``d`` left until the next cycle is due; it waits for
+    a pose no earlier than one period before that (so the loop never runs ahead of the wall
+    clock by more than one cycle) and returns at once when a pose is already waiting.
+    """
+
+    def __init__(self, pose: Subscription, period: float) -> None:
+        self.pose = pose
+        self.period = period
+        self.early = 0
+
+    def __call__(self, remaining: float) -> None:
+        early_wait = remaining - self.period
+        if early_wait > 0:
+            time.sleep(early_wait)
+            remaining = self.period
+        if self.pose.wait(remaining):
+            self.early += 1
+
+
+class Ros2Server:
+    """The shared-control loop over ROS 2 topics.
+
+    Parameters
+    ----------
+    model : Primitive
+        The learned model (3 DOFs: the robot's x, y, z in the model's units).
+    options : ServeOptions
+    node : Ros2Node, optional
+        The DDS participant (default: a new one on ``options.domain_id``).
+    """
+
+    def __init__(self, model, options: ServeOptions, node: Ros2Node | None = None) -> None:
+        if len(model.names) != 3:
+            raise ArgumentError(f"a ROS 2 pose has 3 axes; the model has {len(model.names)} DOFs "
+                                f"({', '.join(model.names)})", parameter="model")
+        self.options = options
+        self.controller = SharedController(model, options.mode, options.operator_axes,
+                                           velocity_limit=options.velocity_limit,
+                                           tracking_threshold=options.threshold)
+        self.node = node if node is not None else Ros2Node(options.domain_id)
+        clock = self.node.clock
+        scale, topics = options.scale, options.topics
+        self.pose = PoseInput(scale, POSE_TIMEOUT_CYCLES * options.period, clock)
+        self.twist = TwistInput(scale, OPERATOR_TIMEOUT, clock)
+        self.slave = Ros2Slave(self.pose, self.node.writer(topics.command, msgs.TwistStamped_, SERVE_QOS["command"]),
+                               scale, options.frame, options.velocity_limit)
+        self.operator = Ros2Operator(self.twist)
+        self._status = self.node.writer(topics.status, msgs.String_, SERVE_QOS["status"])
+        self.estopped = False
+        self.counters = {"cycles": 0, "commands": 0, "zero_commands": 0, "workspace_clips": 0, "estops": 0,
+                         "resets": 0}
+        self.faults: list[str] = ["no_pose"]
+        #: Cycles each fault was active in.
+        self.fault_cycles = {f.name: 0 for f in FAULTS}
+        self.started = False
+        self._last: ControlStep | None = None
+        self._stop = threading.Event()
+        self._pose_sub = self.node.subscribe(topics.pose, msgs.PoseStamped_, SERVE_QOS["pose"], self.pose.on_message)
+        # Polled every cycle, in this order: a reset and an e-stop in one cycle leave it stopped.
+        self._subscriptions = (
+            self._pose_sub,
+            self.node.subscribe(topics.operator, msgs.TwistStamped_, SERVE_QOS["operator"], self.twist.on_message),
+            self.node.subscribe(topics.reset, msgs.Empty_, SERVE_QOS["reset"], self._on_reset),
+            self.node.subscribe(topics.estop, msgs.Bool_, SERVE_QOS["estop"], self._on_estop),
+        )
+
+    # --- events ---------------------------------------------------------------------------
+    def _on_estop(self, msg: msgs.Bool_, received: float) -> None:
+        if msg.data:  # false is no command: only a reset releases the stop
+            self.estopped = True
+            self.counters["estops"] += 1
+
+    def _on_reset(self, msg: msgs.Empty_, received: float) -> None:
+        if self.estopped:
+            self.counters["resets"] += 1
+        self.estopped = False
+
+    def needs_operator(self) -> bool:
+        """The current mode takes a command from the operator."""
+        return not self.controller.autonomous
+
+    def stop(self) -> None:
+        """End :meth:`run` after the current cycle (thread-safe)."""
+        self._stop.set()
+
+    # --- one cycle --------------------------------------------------------------------------
+    def cycle(self, now: float | None = None) -> ControlStep | None:
+        """One control cycle at ``now`` (default: the node's clock once the topics are read):
+        the command sent, or None before the first pose (nothing is sent then)."""
+        for sub in self._subscriptions:
+            sub.poll()
+        now = self.node.clock() if now is None else now
+        if not self.started:
+            if not self.slave.fresh(now):
+                return None
+            self.controller.reset(self.pose.held.get(now).tolist())
+            self.started = True
+        dt = self.options.period
+        self.faults = [f.name for f in FAULTS if f.active(self, now)]
+        for name in self.faults:
+            self.fault_cycles[name] += 1
+        if self.faults:
+            step = self.controller.hold()
+            velocity = step.velocity
+        else:
+            position = self.pose.held.get(now)
+            step = self.controller.step(position.tolist(), self.operator.command(now, position).tolist(), dt)
+            velocity = step.velocity
+            box = self.options.workspace
+            if box is not None:
+                clipped = box.clip(position, velocity, dt)
+                if not np.array_equal(clipped, velocity):
+                    self.counters["workspace_clips"] += 1
+                velocity = clipped
+        self.slave.step(velocity)
+        self.counters["commands"] += 1
+        if not np.any(velocity):
+            self.counters["zero_commands"] += 1
+        self._last = step
+        return step._replace(velocity=velocity)
+
+    def status(self) -> dict[str, Any]:
+        """What the status topic says now (JSON-ready)."""
+        c = self.controller
+        s = c.s
+        return {
+            "mode": c.mode.name, "autonomous": bool(c.autonomous), "clock": s if math.isfinite(s) else None,
+            "drivers": _drivers(c), "gamma": c.gamma.tolist(), "faults": list(self.faults),
+            "estop": self.estopped, "started": self.started, "units": self.options.units,
+            "rate": self.options.rate,
+            "workspace": None if self.options.workspace is None else self.options.workspace.to_dict(),
+            "counters": {**self.counters, "poses": self.pose.held.accepted, "poses_rejected": self.pose.held.rejected,
+                         "operator": self.twist.held.accepted, "operator_rejected": self.twist.held.rejected,
+                         "handler_errors": self.node.handler_errors},
+            "fault_cycles": dict(self.fault_cycles),
+        }
+
+    def publish_status(self) -> None:
+        self._status.write(msgs.String_(json.dumps(self.status(), separators=(",", ":"))))
+
+    # --- the loop ------------------------------------------------------------------------------
+    def warm_up(self, cycles: int = WARM_UP_CYCLES) -> None:
+        """Run the control law from the model's start for ``cycles`` cycles, sending nothing.
+
+        The agent's compiled kernels load (or compile) on their first calls, which can take
+        seconds: that must happen before a robot is waiting on the first command. The first
+        pose's :meth:`cycle` builds the agent anew from the robot's pose.
+        """
+        if self.started:
+            return
+        start = [float(v) for v in self.controller.model.start]
+        self.controller.reset(start)
+        for _ in range(cycles):
+            self.controller.step(start, [0.0] * len(start), self.options.period)
+
+    def run(self, duration: float | None = None) -> dict[str, Any]:
+        """Run cycles until :meth:`stop` (or ``duration`` seconds, or an interrupt); returns
+        the last status. On the way out a final zero twist is sent (if any command was)."""
+        period = self.options.period
+        wake = _PoseWake(self._pose_sub, period)
+        pacer = Pacer(period, sleep=wake)
+        every = max(1, round(STATUS_PERIOD / period))
+        self.warm_up()
+        pacer.start()
+        try:
+            while not self._stop.is_set() and (duration is None or pacer.elapsed() < duration):
+                self.cycle()
+                self.counters["cycles"] += 1
+                if self.counters["cycles"] % every == 1 or every == 1:
+                    self.publish_status()
+                pacer.wait()
+        finally:
+            if self.started:
+                self.slave.step(np.zeros(3))
+            self.counters["overruns"] = pacer.overruns
+            self.counters["pose_wakes"] = wake.early
+            self.publish_status()
+        return self.status()
+
+
+def serve(model, options: ServeOptions, duration: float | None = None) -> dict[str, Any]:
+    """Serve ``model`` over ROS 2 until interrupted (or for ``duration`` s); the last status."""
+    return Ros2Server(model, options).run(duration)
+
+
+__all__ = ["FAULTS", "LATENCY_ALLOWANCE", "OPERATOR_TIMEOUT", "POSE_TIMEOUT_CYCLES", "RATE_RANGE", "STATUS_PERIOD",
+           "UNITS", "WARM_UP_CYCLES", "Fault", "Ros2Server", "ServeOptions", "Topics", "Workspace", "serve"]

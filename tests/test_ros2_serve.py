@@ -1,0 +1,208 @@
+"""``teleprim serve --ros2``'s refusals, as a robot and a master see them over DDS.
+
+``teleprim serve`` runs as its own process; this test process is the robot (it publishes
+the pose) and the master (the operator's twist), reads the commands and the status. Human-only
+mode at 100 Hz, so that every command is the operator's twist, clipped: what changes it is
+the safety. And the command line's one-line errors.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+from cyclonedds.core import Policy, Qos
+from ros2_procs import Processes, StatusWatch, new_domain, teleprim_cmd, use_loopback_here
+
+from teleprim import cli
+from teleprim.interfaces.ros2 import messages as m
+from teleprim.interfaces.ros2 import qos
+
+RATE = 100.0
+WORKSPACE = "-0.1,-0.1,-0.1,0.1,0.05,0.1"  # metres; the model's y face at +50 mm
+
+
+class Peer:
+    """The robot and the master, from this process: one thread owns the DDS node, writes the
+    pose and the twist at 100 Hz, sends what the test queues and takes the commands and the
+    status."""
+
+    def __init__(self, domain: int) -> None:
+        from teleprim.interfaces.ros2.node import Ros2Node
+
+        node = Ros2Node(domain)
+        self.pose_w = node.writer("/teleprim/slave_pose", m.PoseStamped_, qos.SENSOR_DATA)
+        self.op_w = node.writer("/teleprim/operator_twist", m.TwistStamped_, qos.SERVO)
+        self.estop_w = node.writer("/teleprim/estop", m.Bool_, qos.EVENTS)
+        self.reset_w = node.writer("/teleprim/reset", m.Empty_, qos.EVENTS)
+        self.commands: list[tuple[float, tuple[float, float, float]]] = []
+        self._lock = threading.Lock()
+        self._commands = node.subscribe("/teleprim/slave_twist", m.TwistStamped_,
+                                        qos.SERVO + Qos(Policy.History.KeepLast(64)), self._on_command)
+        self.status = StatusWatch(node)
+        self.pose: np.ndarray | None = None
+        self.op: np.ndarray | None = None
+        self._outbox: list[tuple[object, object]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _on_command(self, msg, received):
+        with self._lock:
+            self.commands.append((time.monotonic(), m.linear(msg)))
+
+    def send(self, writer, msg) -> None:
+        with self._lock:
+            self._outbox.append((writer, msg))
+
+    def _run(self):
+        while not self._stop.is_set():
+            now = m.stamp(time.time())
+            if self.pose is not None:
+                self.pose_w.write(m.pose_stamped(self.pose, now, "base_link"))
+            if self.op is not None:
+                self.op_w.write(m.twist_stamped(self.op, now, "base_link"))
+            with self._lock:
+                outbox, self._outbox = self._outbox, []
+            for writer, msg in outbox:
+                writer.write(msg)
+            self._commands.poll()
+            self.status.poll()
+            time.sleep(0.01)
+
+    def since(self, t0: float) -> np.ndarray:
+        with self._lock:
+            return np.array([v for t, v in self.commands if t > t0]).reshape(-1, 3)
+
+    def settled(self, settle: float = 0.25, window: float = 0.3) -> np.ndarray:
+        """The commands of ``window`` seconds that begin ``settle`` seconds from now, shape (n, 3)."""
+        time.sleep(settle)
+        t = time.monotonic()
+        time.sleep(window)
+        return self.since(t)
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Processes(tmp_path)
+    yield p
+    p.close()
+
+
+def test_serve_refuses_what_a_robot_must_not_get(procs, tmp_path, rhythmic):
+    use_loopback_here()
+    domain = new_domain()
+    rhythmic.save(tmp_path / "model.json")
+    peer = Peer(domain)
+    try:
+        serve = procs.start(teleprim_cmd("serve", str(tmp_path / "model.json"), "--ros2", "--mode", "human-only",
+                                         "--units", "mm", "--rate", str(RATE), "--domain-id", str(domain),
+                                         "--workspace", WORKSPACE), "serve")
+        status = peer.status.wait_for(lambda s: True, timeout=60)
+        assert status["started"] is False and status["faults"] == ["no_pose"]
+        assert status["drivers"] == {"x": "operator", "y": "operator", "z": "operator"}
+
+        # Nothing before the first pose, whatever the operator sends.
+        peer.op = np.array([0.0, 0.02, 0.0])
+        time.sleep(1.0)
+        assert len(peer.since(0.0)) == 0
+
+        # A pose: the operator's twist goes out (m/s in, m/s out, through the model's mm).
+        peer.pose = np.zeros(3)
+        peer.status.wait_for(lambda s: s["started"], timeout=10)
+        cmds = peer.settled()
+        assert len(cmds) > 10 and np.allclose(cmds, [0.0, 0.02, 0.0])
+
+        # A stale pose: zero twist within 2 cycles (+ delivery), named in the status.
+        peer.pose = None
+        t_stop = time.monotonic()
+        peer.status.wait_for(lambda s: "pose_stale" in s["faults"], timeout=5)
+        time.sleep(0.3)
+        after = peer.since(t_stop + 2 / RATE + 0.05)
+        assert len(after) > 10 and not np.any(after), after[:5]
+        peer.pose = np.zeros(3)
+        peer.status.wait_for(lambda s: not s["faults"], timeout=5)
+        assert np.allclose(peer.settled(), [0.0, 0.02, 0.0])
+
+        # The e-stop halts until a reset; "false" is no reset.
+        peer.send(peer.estop_w, m.Bool_(True))
+        peer.status.wait_for(lambda s: s["estop"] and "estop" in s["faults"], timeout=5)
+        time.sleep(0.2)
+        t = time.monotonic()
+        peer.send(peer.estop_w, m.Bool_(False))
+        time.sleep(0.5)
+        halted = peer.since(t)
+        assert len(halted) > 20 and not np.any(halted)
+        assert peer.status.latest["estop"] is True
+        peer.send(peer.reset_w, m.Empty_())
+        peer.status.wait_for(lambda s: not s["estop"] and not s["faults"], timeout=5)
+        assert np.allclose(peer.settled(), [0.0, 0.02, 0.0])
+
+        # The workspace: a step out through the y face is zeroed on y; back in is not.
+        peer.pose = np.array([0.0, 0.0499, 0.0])
+        peer.op = np.array([0.01, 0.02, 0.0])
+        assert np.allclose(peer.settled(), [0.01, 0.0, 0.0])
+        peer.op = np.array([0.01, -0.02, 0.0])
+        assert np.allclose(peer.settled(), [0.01, -0.02, 0.0])
+        assert peer.status.latest["counters"]["workspace_clips"] > 10
+
+        # Malformed input: NaN twists and poses are refused, counted, never sent on.
+        peer.op = np.array([math.nan, 0.02, 0.0])
+        peer.status.wait_for(lambda s: s["counters"]["operator_rejected"] > 5, timeout=5)
+        peer.op = np.array([0.0, -0.02, 0.0])
+        peer.pose = np.array([math.inf, 0.0, 0.0])
+        peer.status.wait_for(lambda s: s["counters"]["poses_rejected"] > 5 and "pose_stale" in s["faults"],
+                             timeout=5)
+        peer.pose = np.zeros(3)
+        assert np.allclose(peer.settled(), [0.0, -0.02, 0.0])
+        assert np.all(np.isfinite(peer.since(0.0)))
+
+        # The operator gone: zero within 100 ms (+ delivery).
+        peer.op = None
+        t_gone = time.monotonic()
+        peer.status.wait_for(lambda s: "operator_stale" in s["faults"], timeout=5)
+        time.sleep(0.3)
+        after = peer.since(t_gone + 0.1 + 2 / RATE + 0.05)
+        assert len(after) > 10 and not np.any(after)
+
+        # Velocity limit: a twist beyond 0.25 m/s goes out at 0.25 m/s.
+        peer.op = np.array([0.0, -3.0, 0.0])
+        assert np.allclose(peer.settled(), [0.0, -0.25, 0.0])
+
+        # Stopped (SIGTERM): a last zero twist, the CLI's interrupt status.
+        peer.op = np.array([0.0, -0.02, 0.0])
+        assert np.allclose(peer.settled(), [0.0, -0.02, 0.0])
+        procs.kill(serve, signal.SIGTERM)
+        assert serve.wait(timeout=20) == 143, procs.log(serve)
+        time.sleep(0.2)
+        assert not np.any(peer.commands[-1][1])
+    finally:
+        peer.close()
+
+
+@pytest.mark.parametrize("args,message", [
+    ([], "serve needs a transport: --ros2"),
+    (["--ros2"], "say --units m or mm"),
+    (["--ros2", "--units", "mm", "--workspace", "0,0,0,1,1"], "--workspace must be 6"),
+    (["--ros2", "--units", "mm", "--workspace", "0,0,0,-1,1,1"], "X0 < X1"),
+    (["--ros2", "--units", "mm", "--operator-axes", "w"], "operator axes"),
+    (["--ros2", "--units", "mm", "--rate", "5"], "--rate must be in [10, 2000]"),
+    (["--ros2", "--units", "mm", "--pose-topic", "pose"], "absolute ROS 2 name"),
+    (["--ros2", "--units", "mm", "--command-topic", "/teleprim/status"], "topics must differ"),
+    (["--ros2", "--units", "mm", "--velocity-limit", "nan"], "--velocity-limit"),
+    (["--ros2", "--units", "mm", "--rig", "missing.json"], "missing.json"),
+])
+def test_bad_options_are_one_line_exit_2(tmp_path, rhythmic, capsys, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    rhythmic.save(tmp_path / "model.json")
+    status = cli.main(["serve", "model.json", "--loopback", "--duration", "0.1", *args])
+    err = capsys.readouterr().err
+    assert status == 2 and message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
