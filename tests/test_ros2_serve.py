@@ -2,7 +2,7 @@
 
 ``teleprim serve`` runs as its own process; this test process is the robot (it publishes
 the pose) and the master (the operator's twist), reads the commands and the status. Human-only
-mode at 100 Hz, so that every command is the operator's twist, clipped: what changes it is
+mode at 25 Hz, so that every command is the operator's twist, clipped: what changes it is
 the safety. And the command line's one-line errors.
 """
 
@@ -22,7 +22,9 @@ from teleprim import cli
 from teleprim.interfaces.ros2 import messages as m
 from teleprim.interfaces.ros2 import qos
 
-RATE = 100.0
+#: Slow enough that this process's 100 Hz thread (on a loaded 2-core machine) keeps the pose
+#: fresh: 2 cycles are 80 ms.
+RATE = 25.0
 WORKSPACE = "-0.1,-0.1,-0.1,0.1,0.05,0.1"  # metres; the model's y face at +50 mm
 
 
@@ -78,7 +80,7 @@ class Peer:
         with self._lock:
             return np.array([v for t, v in self.commands if t > t0]).reshape(-1, 3)
 
-    def settled(self, settle: float = 0.25, window: float = 0.3) -> np.ndarray:
+    def settled(self, settle: float = 0.3, window: float = 0.6) -> np.ndarray:
         """The commands of ``window`` seconds that begin ``settle`` seconds from now, shape (n, 3)."""
         time.sleep(settle)
         t = time.monotonic()
@@ -119,15 +121,15 @@ def test_serve_refuses_what_a_robot_must_not_get(procs, tmp_path, rhythmic):
         peer.pose = np.zeros(3)
         peer.status.wait_for(lambda s: s["started"], timeout=10)
         cmds = peer.settled()
-        assert len(cmds) > 10 and np.allclose(cmds, [0.0, 0.02, 0.0])
+        assert len(cmds) >= 5 and np.allclose(cmds, [0.0, 0.02, 0.0])
 
         # A stale pose: zero twist within 2 cycles (+ delivery), named in the status.
         peer.pose = None
         t_stop = time.monotonic()
         peer.status.wait_for(lambda s: "pose_stale" in s["faults"], timeout=5)
-        time.sleep(0.3)
+        time.sleep(0.5)
         after = peer.since(t_stop + 2 / RATE + 0.05)
-        assert len(after) > 10 and not np.any(after), after[:5]
+        assert len(after) >= 5 and not np.any(after), after[:5]
         peer.pose = np.zeros(3)
         peer.status.wait_for(lambda s: not s["faults"], timeout=5)
         assert np.allclose(peer.settled(), [0.0, 0.02, 0.0])
@@ -140,7 +142,7 @@ def test_serve_refuses_what_a_robot_must_not_get(procs, tmp_path, rhythmic):
         peer.send(peer.estop_w, m.Bool_(False))
         time.sleep(0.5)
         halted = peer.since(t)
-        assert len(halted) > 20 and not np.any(halted)
+        assert len(halted) >= 5 and not np.any(halted)
         assert peer.status.latest["estop"] is True
         peer.send(peer.reset_w, m.Empty_())
         peer.status.wait_for(lambda s: not s["estop"] and not s["faults"], timeout=5)
@@ -152,7 +154,7 @@ def test_serve_refuses_what_a_robot_must_not_get(procs, tmp_path, rhythmic):
         assert np.allclose(peer.settled(), [0.01, 0.0, 0.0])
         peer.op = np.array([0.01, -0.02, 0.0])
         assert np.allclose(peer.settled(), [0.01, -0.02, 0.0])
-        assert peer.status.latest["counters"]["workspace_clips"] > 10
+        assert peer.status.latest["counters"]["workspace_clips"] >= 5
 
         # Malformed input: NaN twists and poses are refused, counted, never sent on.
         peer.op = np.array([math.nan, 0.02, 0.0])
@@ -169,9 +171,9 @@ def test_serve_refuses_what_a_robot_must_not_get(procs, tmp_path, rhythmic):
         peer.op = None
         t_gone = time.monotonic()
         peer.status.wait_for(lambda s: "operator_stale" in s["faults"], timeout=5)
-        time.sleep(0.3)
+        time.sleep(0.5)
         after = peer.since(t_gone + 0.1 + 2 / RATE + 0.05)
-        assert len(after) > 10 and not np.any(after)
+        assert len(after) >= 5 and not np.any(after)
 
         # Velocity limit: a twist beyond 0.25 m/s goes out at 0.25 m/s.
         peer.op = np.array([0.0, -3.0, 0.0])

@@ -504,7 +504,7 @@ def serve(model_path, ros2, mode, operator_axes, rate, domain_id, pose_topic, op
                f"{command_topic}", err=True)
     last = server.run(duration)
     c = last["counters"]
-    click.echo(f"serve: {c['cycles']} cycles, {c['commands']} commands ({c['zero_commands']} zero), "
+    click.echo(f"serve: {c['cycles']} cycles, {c['published']} commands published ({c['zero_commands']} zero), "
                f"{c['poses']} poses, {c['operator']} operator twists, {c['overruns']} overruns", err=True)
 
 

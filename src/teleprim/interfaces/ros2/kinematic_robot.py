@@ -63,10 +63,19 @@ class KinematicRobot:
         self.published = 0
 
     def _on_command(self, msg: msgs.TwistStamped_, received: float) -> None:
+        # From the stamp of the pose the command was computed from (serve copies it) to now.
         latency = time.time() - msgs.seconds(msg.header.stamp)
         self.command.put(msgs.linear(msg), received)
         self.received += 1
         self.latencies.append(latency)
+
+    def _sleep(self, seconds: float) -> None:
+        """Wait until the next cycle, taking each command as it arrives (its arrival time is
+        then when it came, not when the next cycle looked)."""
+        end = time.perf_counter() + seconds
+        while (left := end - time.perf_counter()) > 0:
+            if self._commands.wait(left):
+                self._commands.poll()
 
     def publish(self) -> None:
         self._pose.write(msgs.pose_stamped(self.x, msgs.stamp(time.time()), self.frame))
@@ -76,7 +85,7 @@ class KinematicRobot:
         """Cycle until ``stop`` is set (or ``duration`` s): integrate, publish, record."""
         # A late cycle re-anchors the schedule instead of catching up: a robot whose loop was
         # delayed does not then replay the missed cycles in a burst with a held command.
-        pacer = Pacer(self.period, max_behind=0.0)
+        pacer = Pacer(self.period, sleep=self._sleep, max_behind=0.0)
         pacer.start()
         clock = self.node.clock
         while not stop.is_set() and (duration is None or pacer.elapsed() < duration):
