@@ -3,6 +3,7 @@ always cleaned up, and a test-side participant that reads and writes teleprim's 
 
 from __future__ import annotations
 
+import functools
 import itertools
 import os
 import signal
@@ -78,27 +79,17 @@ class Processes:
                 pass
 
 
+@functools.cache
 def realtime_args() -> list[str]:
     """``--priority 10`` where this machine lets a process run under SCHED_FIFO, else nothing.
 
-    The loops must answer every 2 ms; on a shared 2-core machine at a load of 10, plain
+    The loops must answer every 2 ms; on this shared 2-core machine at a load of 10, plain
     processes were measured to miss their cycles by up to a second, as a robot's controller
-    never would (it runs real-time).
+    (real-time) would not.
     """
-    import os
-
-    try:
-        pid = os.fork()
-    except OSError:
-        return []
-    if pid == 0:  # try in a child, which exits at once
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-            os._exit(0)
-        except OSError:
-            os._exit(1)
-    _, status = os.waitpid(pid, 0)
-    return ["--priority", "10"] if status == 0 else []
+    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))"
+    ok = subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
+    return ["--priority", "10"] if ok else []
 
 
 def teleprim_cmd(*args: str) -> list[str]:

@@ -208,3 +208,52 @@ def test_bad_options_are_one_line_exit_2(tmp_path, rhythmic, capsys, monkeypatch
     status = cli.main(["serve", "model.json", "--loopback", "--duration", "0.1", *args])
     err = capsys.readouterr().err
     assert status == 2 and message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+
+
+def test_the_rigs_workspace_box(synth1):
+    from teleprim.interfaces.ros2.serve import Workspace
+
+    box = Workspace.from_rig(synth1.rig, ("x", "y", "z"))
+    # Holes at x = +-40, z = +-30 (mm): widened by half the 80 mm extent; y from the bottoms
+    # (25 mm deep) up to the plate plus extent and margin.
+    assert box.lo.tolist() == [-80.0, -25.0, -70.0] and box.hi.tolist() == [80.0, 120.0, 70.0]
+    v = np.array([100.0, -100.0, 100.0])
+    assert box.clip(np.array([79.95, -24.95, 0.0]), v, 0.002).tolist() == [0.0, 0.0, 100.0]
+    assert box.clip(np.array([90.0, 0.0, 0.0]), -v, 0.002).tolist() == [-100.0, 100.0, -100.0]  # back in
+
+
+def test_pose_triggered_cycles_never_run_ahead_of_the_wall_clock():
+    from teleprim.interfaces.live import Pacer
+    from teleprim.interfaces.ros2.serve import _PoseWake
+
+    class AlwaysAPose:  # a pose is always waiting: every cycle may start at once
+        def wait(self, timeout):
+            return True
+
+    period = 0.002
+    pacer = Pacer(period, sleep=_PoseWake(AlwaysAPose(), period))
+    pacer.start()
+    while pacer.elapsed() < 0.3:
+        pacer.wait()
+    assert pacer.cycles <= pacer.elapsed() / period + 1
+    assert pacer.cycles >= 0.3 / period - 1  # and it keeps the rate
+
+
+@pytest.mark.parametrize("module,args,message", [
+    ("kinematic_robot", ["--start", "1,2"], "--start must be 3 comma-separated finite numbers"),
+    ("kinematic_robot", ["--rate", "0"], "--rate must be in [1, 5000]"),
+    ("replay_master", ["missing.csv"], "missing.csv"),
+    ("replay_master", ["op.csv", "--axes", "w"], "--axes 'w' must name axes"),
+    ("replay_master", ["op.csv", "--speed", "50"], "--speed must be in"),
+])
+def test_the_helpers_refuse_bad_options_in_one_line(tmp_path, synth1, module, args, message):
+    import subprocess
+    import sys
+
+    from teleprim import io as tio
+
+    demo = synth1.demos[4]
+    tio.write_csv(tmp_path / "op.csv", ["t", *demo.names], [demo.t, *demo.X.T])
+    run = subprocess.run([sys.executable, "-m", f"teleprim.interfaces.ros2.{module}", *args, "--loopback"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and message in run.stderr and len(run.stderr.strip().splitlines()) == 1, run.stderr

@@ -466,6 +466,10 @@ def serve(model_path, ros2, mode, operator_axes, rate, domain_id, pose_topic, op
 
     if not ros2:
         raise TeleprimError("serve needs a transport: --ros2")
+    import importlib.util
+
+    if importlib.util.find_spec("cyclonedds") is None:
+        raise TeleprimError("serve --ros2 needs Eclipse Cyclone DDS's Python binding: pip install 'teleprim[ros2]'")
     _check_range("--rate", rate, 10, 2000)
     _check_range("--velocity-limit", velocity_limit, 1e-6, 100, what="a speed (m/s)")
     _check_range("--tracking-threshold", tracking_threshold, 1e-6, 10, what="a distance (m)")

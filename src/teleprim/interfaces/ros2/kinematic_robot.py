@@ -133,8 +133,9 @@ def _main(args: argparse.Namespace, stop: threading.Event) -> int:
         raise TeleprimError(f"--rate must be in [1, 5000] and --timeout in (0, 10], got {args.rate}, {args.timeout}")
     if args.record or args.summary:
         tio.check_outputs([], [p for p in (args.record, args.summary) if p])
-    robot = KinematicRobot(Ros2Node(args.domain_id), vector(args.start, 3, "--start"), args.rate, args.timeout,
-                           args.pose_topic, args.command_topic, args.frame)
+    start = vector(args.start, 3, "--start")
+    robot = KinematicRobot(Ros2Node(args.domain_id), start, args.rate, args.timeout, args.pose_topic,
+                           args.command_topic, args.frame)
     try:
         robot.run(stop, args.duration)
     finally:
