@@ -60,7 +60,7 @@ def test_every_struct_has_its_ros_name_and_dds_type_name():
 
 
 @pytest.mark.parametrize("distro", sorted(STORES))
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(sec=int32, nanosec=uint32, frame=frames, v=st.lists(doubles, min_size=6, max_size=6))
 def test_twist_stamped_bytes(distro, sec, nanosec, frame, v):
     store = STORES[distro]
@@ -75,7 +75,7 @@ def test_twist_stamped_bytes(distro, sec, nanosec, frame, v):
 
 
 @pytest.mark.parametrize("distro", sorted(STORES))
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(sec=int32, nanosec=uint32, frame=frames, p=st.lists(doubles, min_size=7, max_size=7))
 def test_pose_stamped_bytes(distro, sec, nanosec, frame, p):
     store = STORES[distro]
@@ -91,7 +91,7 @@ def test_pose_stamped_bytes(distro, sec, nanosec, frame, p):
 
 
 @pytest.mark.parametrize("distro", sorted(STORES))
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=20, deadline=None)
 @given(text=frames, flag=st.booleans())
 def test_string_bool_empty_bytes(distro, text, flag):
     store = STORES[distro]

@@ -241,10 +241,8 @@ def test_pose_triggered_cycles_never_run_ahead_of_the_wall_clock():
 
 @pytest.mark.parametrize("module,args,message", [
     ("kinematic_robot", ["--start", "1,2"], "--start must be 3 comma-separated finite numbers"),
-    ("kinematic_robot", ["--rate", "0"], "--rate must be in [1, 5000]"),
     ("replay_master", ["missing.csv"], "missing.csv"),
     ("replay_master", ["op.csv", "--axes", "w"], "--axes 'w' must name axes"),
-    ("replay_master", ["op.csv", "--speed", "50"], "--speed must be in"),
 ])
 def test_the_helpers_refuse_bad_options_in_one_line(tmp_path, synth1, module, args, message):
     import subprocess

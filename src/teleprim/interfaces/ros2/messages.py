@@ -26,6 +26,8 @@ from cyclonedds.idl import IdlStruct
 
 from teleprim.errors import ArgumentError
 
+#: Model units per metre, by the model's unit: ROS 2 messages are in metres (REP 103).
+UNITS: dict[str, float] = {"m": 1.0, "mm": 1000.0}
 #: The DDS topic prefix of ROS 2 topics (rmw's "rt/": ROS topic).
 TOPIC_PREFIX = "rt"
 # ROS 2 topic names (design article "Topic and Service name mapping to DDS"), absolute.
@@ -198,6 +200,6 @@ def position(msg: PoseStamped_) -> tuple[float, float, float]:
     return (p.x, p.y, p.z)
 
 
-__all__ = ["ROS_NAMES", "TOPIC_PREFIX", "Bool_", "Empty_", "Header_", "Point_", "Pose_", "PoseStamped_",
+__all__ = ["ROS_NAMES", "TOPIC_PREFIX", "UNITS", "Bool_", "Empty_", "Header_", "Point_", "Pose_", "PoseStamped_",
            "Quaternion_", "String_", "Time_", "Twist_", "TwistStamped_", "Vector3_", "dds_topic", "linear",
            "pose_stamped", "position", "seconds", "stamp", "twist_stamped"]

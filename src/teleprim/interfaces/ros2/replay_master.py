@@ -23,7 +23,6 @@ from teleprim.interfaces.ros2 import messages as msgs
 from teleprim.interfaces.ros2.node import PoseInput, Ros2Node
 from teleprim.interfaces.ros2.qos import ANY_WRITER as LATEST
 from teleprim.interfaces.ros2.qos import SERVO
-from teleprim.interfaces.ros2.serve import UNITS
 from teleprim.interfaces.ros2.tools import common_options, run_tool
 
 #: A pose older than this (s) is not used for the replay's correction.
@@ -37,7 +36,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--axes", default="y", help="Axes to replay, e.g. y or x,y; the others are zero.")
     p.add_argument("--speed", type=float, default=1.0, help="Replay speed factor, 0.05 to 20.")
     p.add_argument("--rate", type=float, default=200.0, help="Messages per second.")
-    p.add_argument("--units", choices=sorted(UNITS), default="mm", help="The recording's unit.")
+    p.add_argument("--units", choices=sorted(msgs.UNITS), default="mm", help="The recording's unit.")
     p.add_argument("--operator-topic", default="/teleprim/operator_twist")
     p.add_argument("--pose-topic", default="/teleprim/slave_pose")
     p.add_argument("--wait-pose", type=float, default=60.0, help="Seconds to wait for the robot's first pose.")
@@ -59,7 +58,7 @@ def _main(args: argparse.Namespace, stop: threading.Event) -> int:
         raise TeleprimError(f"--axes {args.axes!r} must name axes of the recording's 3 DOFs "
                             f"({', '.join(recording.names)})")
     mask = np.array([n in axes for n in recording.names], dtype=float)
-    scale = UNITS[args.units]
+    scale = msgs.UNITS[args.units]
     operator = ReplayOperator(recording, args.speed)
     node = Ros2Node(args.domain_id)
     pose = PoseInput(scale, POSE_TIMEOUT, node.clock)

@@ -43,7 +43,7 @@ from teleprim.sharing.loop import TRACKING_THRESHOLD, VELOCITY_LIMIT
 from teleprim.task.rig import Rig
 
 #: Model units per metre, by the model's unit.
-UNITS: dict[str, float] = {"m": 1.0, "mm": 1000.0}
+UNITS = msgs.UNITS
 #: Bounds of ``rate`` (Hz).
 RATE_RANGE = (10.0, 2000.0)
 #: A pose older than this many cycles is stale.
