@@ -155,11 +155,13 @@ def test_three_processes_on_dds_loopback(procs, task):
     # 2. The master's death: serve's operator timeout (100 ms), then its zero twist.
     assert _moving_at(t, v, t_kill_master)
     stop = _stop_time(t, v, t_kill_master, t_kill_master + 0.45) - t_kill_master
+    measured = {"span": span, "duration": duration, "stop_after_master": stop}
     assert stop <= 0.1 + 2 * CYCLE + SLACK, f"robot stopped {stop * 1e3:.1f} ms after the master died"
 
     # 3. serve's death: the robot's own timeout (100 ms).
     assert _moving_at(t, v, t_kill_serve)
     stop = _stop_time(t, v, t_kill_serve, t_kill_serve + 0.45) - t_kill_serve
+    measured["stop_after_serve"] = stop
     assert stop <= 0.1 + 2 * CYCLE + SLACK, f"robot stopped {stop * 1e3:.1f} ms after serve died"
 
     # 4. The restarted serve: the robot moves again from where it stood; the agent's first
@@ -171,6 +173,10 @@ def test_three_processes_on_dds_loopback(procs, task):
     assert np.allclose(X[k], X[k - 1], atol=1e-9)  # it had stood still there
     agent_axes = [held_out.names.index(a) for a in ("x", "z")]
     assert np.all(np.abs(v[k, agent_axes]) <= 10.0), v[k]
+    measured["first_agent_command_after_restart"] = v[k, agent_axes].tolist()
+    measured["holes"] = list(report.holes_inserted)
+    measured["min_clearance_margin"] = report.min_clearance_margin
+    (folder / "measured.json").write_text(json.dumps(measured))
     status.close()
     summary = json.loads((folder / "robot.json").read_text())
     assert summary["commands_received"] > 0 and summary["rejected"] == 0

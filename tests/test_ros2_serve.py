@@ -255,3 +255,37 @@ def test_the_helpers_refuse_bad_options_in_one_line(tmp_path, synth1, module, ar
     run = subprocess.run([sys.executable, "-m", f"teleprim.interfaces.ros2.{module}", *args, "--loopback"],
                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and message in run.stderr and len(run.stderr.strip().splitlines()) == 1, run.stderr
+
+
+def test_the_robot_and_the_master_are_the_loops_roles():
+    from teleprim.interfaces.live import HeldCommand
+    from teleprim.interfaces.ros2.node import PoseInput, Ros2Operator, Ros2Slave, StalePose, TwistInput
+    from teleprim.sharing.roles import Operator, Slave
+
+    class Writer:
+        def __init__(self):
+            self.sent = []
+
+        def write(self, msg):
+            self.sent.append(msg)
+
+    now = [0.0]
+    pose, twist = PoseInput(1000.0, 0.004, lambda: now[0]), TwistInput(1000.0, 0.1, lambda: now[0])
+    slave, operator = Ros2Slave(pose, Writer(), 1000.0, "base_link", 250.0), Ros2Operator(twist)
+    assert isinstance(pose.held, HeldCommand)
+    with pytest.raises(StalePose):
+        slave.position  # noqa: B018 - no pose yet
+    pose.on_message(m.pose_stamped([0.01, 0.02, 0.03], m.stamp(5.0), "base_link"), 0.0)
+    assert isinstance(slave, Slave) and isinstance(operator, Operator)
+    assert slave.position.tolist() == pytest.approx([10.0, 20.0, 30.0])  # mm
+    twist.on_message(m.twist_stamped([0.0, 0.05, 0.0], m.stamp(5.0), "base_link"), 0.0)
+    assert operator.command(0.0, slave.position).tolist() == pytest.approx([0.0, 50.0, 0.0])
+    slave.step([0.0, 300.0, math.nan])  # non-finite: zero; else clipped to 250 mm/s, sent in m/s
+    slave.step([0.0, 300.0, -10.0])
+    assert [m.linear(msg) for msg in slave.writer.sent] == [(0.0, 0.0, 0.0), (0.0, 0.25, -0.01)]
+    assert slave.writer.sent[1].header.stamp == m.stamp(5.0)  # the pose it answers
+    now[0] = 0.005
+    with pytest.raises(StalePose):
+        slave.position  # noqa: B018 - older than its timeout
+    now[0] = 0.2
+    assert operator.command(0.2, np.zeros(3)).tolist() == [0.0, 0.0, 0.0]
