@@ -589,6 +589,74 @@ def demo(outdir, seed, subjects, trials, workers) -> None:
                f"figures in {t:.0f} s", err=True)
 
 
+
+def _console_inputs(model_path: Path | None, rig_path: Path | None):
+    """The console's model (or None) and rig (default: ``teleprim synth``'s), checked against
+    each other: the simulated slave moves the rig's three axes."""
+    from teleprim.task.rig import Rig
+
+    if rig_path is not None:
+        rig = Rig.load(rig_path)
+    else:
+        from teleprim.data.synth import synth_rig
+
+        rig = synth_rig()
+    model = None
+    if model_path is not None:
+        from teleprim.learning.model import load_model
+
+        model = load_model(model_path)
+        if model.n_dofs != 3 or sorted(model.names) != sorted((*rig.plane_axes, rig.insert_axis)):
+            raise TeleprimError(f"{model_path}: the simulated slave needs the rig's 3 axes as the model's DOFs, "
+                                f"got {', '.join(model.names)}")
+    return model, rig
+
+
+@app.command()
+@click.option("--model", "model_path", type=PATH, default=None,
+              help="Model file (JSON) the agent shares control with (default: none, human-only until one is learned).")
+@click.option("--rig", "rig_path", type=PATH, default=None, help="Rig file (JSON); default: the rig of teleprim synth.")
+@click.option("--data", "data_dir", type=click.Path(path_type=Path, file_okay=False),
+              default=Path("teleprim-console"), show_default=True,
+              help="Folder for the recorded demos, learned models, trials and studies.")
+@click.option("--host", default="127.0.0.1", show_default=True,
+              help="Address to listen on (loopback unless --allow-remote).")
+@click.option("--port", type=int, default=8765, show_default=True, help="Port, 0 to 65535 (0: a free one).")
+@click.option("--token", default=None, help="The secret in the page's URL (default: a random one).")
+@click.option("--allow-remote", is_flag=True,
+              help="Listen on a non-loopback --host: anyone who reaches it with the token can drive the slave.")
+def console(model_path, rig_path, data_dir, host, port, token, allow_remote) -> None:
+    """The operator's station in the browser: the slave and the agent live, demos, learning,
+    shared-control trials and the user study (prints the page's URL; Ctrl-C stops it)."""
+    from teleprim.interfaces.console.server import ConsoleServer, is_loopback
+
+    if not is_loopback(host) and not allow_remote:
+        raise TeleprimError(f"--host {host} is not a loopback address: other machines could drive the slave; "
+                            "add --allow-remote to listen there anyway")
+    _check_range("--port", port, 0, 65535)
+    if token is not None and len(token) < 8:
+        raise TeleprimError("--token must have at least 8 characters")
+    _plan([model_path, rig_path], folders=[data_dir])
+    model, rig = _console_inputs(model_path, rig_path)
+    from teleprim.interfaces.console.runtime import ConsoleSession
+
+    session = ConsoleSession(rig, model, data_dir)
+    try:
+        server = ConsoleServer(session, token, host, port, allow_remote=allow_remote)
+        session.start()
+        if server.warning:
+            click.echo(server.warning, err=True)
+        click.echo(server.url)  # alone on stdout, for scripts; Jupyter-style
+        server.run()
+    except KeyboardInterrupt as exc:
+        # main() prints the one line; what the session wrote is in --data already.
+        exc.outcome = f"the console stopped; its files are in {data_dir}"  # type: ignore[attr-defined]
+        raise
+    finally:
+        session.close()
+    click.echo(f"teleprim console stopped; its files are in {data_dir}", err=True)
+
+
 class _StepProgress:
     """One progress bar per step of the main job, on a terminal; one line per step otherwise."""
 
@@ -706,7 +774,7 @@ def _guarded(argv: list[str] | None) -> int:
 PARAMETER_OPTIONS = {
     "seed": "--seed", "data_seed": "--data-seed", "n_samples": "--samples", "components": "--components",
     "reference": "--reference", "n_demos": "--demos", "datasets": "--datasets", "kind": "--kind",
-    "method": "--method",
+    "method": "--method", "host": "--host", "port": "--port", "token": "--token",
 }
 
 

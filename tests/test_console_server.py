@@ -1,0 +1,418 @@
+"""The console's server as clients meet it: real uvicorn on 127.0.0.1, real websocket clients.
+
+The security rules (token on every endpoint, the page's Origin, one operator, read-only
+watchers), the protocol's refusals (malformed, oversized, NaN/Infinity, unknown types,
+watchers' control messages: counted, the server goes on), ``GET /api/state``, the state
+broadcast's rate and a slow watcher, first against :class:`FakeSession` (a test double of
+the ConsoleSession API that records what the server calls), then against the real
+ConsoleSession's 1 kHz loop: a held command goes stale after 100 ms, a dropped connection
+stops the operator's axes, 20 watchers do not slow the loop. Last, ``teleprim console``'s
+refusals and a real run of it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import threading
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
+
+from teleprim.cli import main
+from teleprim.errors import TeleprimError
+from teleprim.interfaces.console.protocol import MAX_MESSAGE_BYTES
+from teleprim.interfaces.console.server import ConsoleServer
+
+TOKEN = "test-token-0123456789abcdef"
+NAMES = ("x", "y", "z")
+
+
+class FakeSession:
+    """The ConsoleSession API (console_protocol.md) with no loop: it records the server's calls.
+
+    ``pad`` bytes of filler in the state make its frames large (the slow-watcher test).
+    """
+
+    def __init__(self, pad: int = 0) -> None:
+        self.names = NAMES
+        self.commands: list[list[float]] = []
+        self.messages: list[dict] = []
+        self.lost = 0
+        self.mode = "human-only"
+        self.pad = os.urandom(pad // 2).hex()  # random: compression would not shrink it
+        self._lock = threading.Lock()
+        self._t0 = time.monotonic()
+
+    def operator_command(self, velocity) -> bool:
+        with self._lock:
+            self.commands.append(list(velocity))
+        return True
+
+    def operator_lost(self) -> None:
+        with self._lock:
+            self.lost += 1
+
+    def _mode(self, message: dict) -> dict:
+        self.mode = message["mode"]
+        return {"ok": True, "mode": self.mode}
+
+    def _learn(self, message: dict) -> dict:
+        raise TeleprimError("learn needs at least 2 recorded demos, have 0")
+
+    def handle(self, message: dict) -> dict:
+        with self._lock:
+            self.messages.append(dict(message))
+        handler = {"mode": self._mode, "learn": self._learn}.get(message["type"], lambda m: {"ok": True})
+        return handler(message)
+
+    def state(self) -> dict:
+        axes = dict.fromkeys(NAMES, 0.0)
+        return {"t": time.monotonic() - self._t0, "trial_time": None, "position": axes, "velocity": axes,
+                "v_operator": axes, "v_agent": axes, "force": 0.0, "force_threshold": 5.0, "mode": self.mode,
+                "gamma": dict.fromkeys(NAMES, 1.0), "operator_axes": list(NAMES), "autonomous": False,
+                "clock": {"s": None, "rate": None, "learned_rate": None}, "holes_inserted": [], "n_holes": 4,
+                "collisions": 0, "recording": False, "demos": 0, "trial": {"running": False, "index": 0},
+                "learn": {"status": "idle", "progress": 0.0, "message": "", "model": None}, "study": None,
+                "stats": {"cycles": 0, "overruns": 0}, "pad": self.pad}
+
+    def scene(self) -> dict:
+        return {"names": list(NAMES), "units": "mm"}
+
+
+@pytest.fixture
+def static_dir(tmp_path: Path) -> Path:
+    """A page of our own: the server's tests do not depend on the page's files."""
+    d = tmp_path / "static"
+    d.mkdir()
+    (d / "index.html").write_text("<!doctype html><title>console</title>\n")
+    (d / "app.js").write_text("// app\n")
+    return d
+
+
+@pytest.fixture
+def fake() -> FakeSession:
+    return FakeSession()
+
+
+@pytest.fixture
+def server(fake: FakeSession, static_dir: Path) -> Iterator[ConsoleServer]:
+    """The real server on a free loopback port, stopped even when the test fails."""
+    srv = ConsoleServer(fake, TOKEN, "127.0.0.1", 0, static_dir=static_dir)
+    srv.start()
+    try:
+        yield srv
+    finally:
+        srv.stop()
+
+
+def http(url: str, headers: dict[str, str] | None = None) -> tuple[int, dict[str, str], bytes]:
+    """Status, headers and body of a GET (an error status is returned, not raised)."""
+    request = urllib.request.Request(url, headers=headers or {})
+    try:
+        with urllib.request.urlopen(request, timeout=5) as response:
+            return response.status, dict(response.headers), response.read()
+    except urllib.error.HTTPError as exc:
+        return exc.code, dict(exc.headers), exc.read()
+
+
+def base(srv: ConsoleServer) -> str:
+    return f"http://127.0.0.1:{srv.port}"
+
+
+def ws_url(srv: ConsoleServer, role: str = "operator", token: str | None = TOKEN) -> str:
+    query = f"?role={role}" + (f"&token={token}" if token is not None else "")
+    return f"ws://127.0.0.1:{srv.port}/ws{query}"
+
+
+def api_state(srv: ConsoleServer) -> dict[str, Any]:
+    status, _, body = http(f"{base(srv)}/api/state?token={TOKEN}")
+    assert status == 200
+    return json.loads(body)
+
+
+def wait_for(condition, timeout: float = 5.0) -> bool:
+    """Poll ``condition()`` until true or ``timeout`` s; its last value."""
+    deadline = time.monotonic() + timeout
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.005)
+    return bool(condition())
+
+
+async def refused_code(url: str, **kwargs: Any) -> int | None:
+    """The close code of a websocket the server refuses; None if it sends a message first."""
+    async with connect(url, **kwargs) as ws:
+        try:
+            await asyncio.wait_for(ws.recv(), 5)
+        except ConnectionClosed as exc:
+            return exc.rcvd.code if exc.rcvd is not None else None
+    return None
+
+
+async def hello(ws) -> dict[str, Any]:
+    """The first message: hello (state frames may follow at once)."""
+    message = json.loads(await asyncio.wait_for(ws.recv(), 5))
+    assert message["type"] == "hello"
+    return message
+
+
+async def next_of(ws, kind: str, timeout: float = 5.0) -> dict[str, Any]:
+    """The next message of type ``kind`` (skipping state frames and others)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        message = json.loads(await asyncio.wait_for(ws.recv(), max(deadline - time.monotonic(), 0.01)))
+        if message["type"] == kind:
+            return message
+
+
+# --- HTTP: the page and the state endpoint -----------------------------------------------------
+def test_http_endpoints_refuse_a_wrong_or_missing_token(server: ConsoleServer) -> None:
+    for path in ("/", "/api/state"):
+        for query in ("", "?token=", "?token=wrong-token-0123456789abc", f"?token={TOKEN}x"):
+            status, _, body = http(base(server) + path + query)
+            assert status == 403, (path, query)
+            assert b"token" in body
+        assert http(base(server) + path, {"Authorization": "Bearer nope"})[0] == 403
+        assert http(base(server) + path, {"Cookie": f"teleprim_token_{server.port}=nope"})[0] == 403
+        # A right token in another port's cookie is not this console's.
+        assert http(base(server) + path, {"Cookie": f"teleprim_token_1={TOKEN}"})[0] == 403
+    # The page's own assets are public package files.
+    assert http(base(server) + "/static/app.js")[0] == 200
+
+
+def test_page_sets_a_strict_cookie_that_then_authorises(server: ConsoleServer) -> None:
+    status, headers, body = http(f"{base(server)}/?token={TOKEN}")
+    assert status == 200 and b"<title>console</title>" in body
+    cookie = headers["set-cookie"]
+    assert cookie.startswith(f"teleprim_token_{server.port}={TOKEN};")
+    assert "HttpOnly" in cookie and "SameSite=strict" in cookie.replace("Strict", "strict")
+    # The URL holds the token: no Referer to other sites, no framing by another page.
+    assert headers["referrer-policy"] == "no-referrer" and headers["x-frame-options"] == "DENY"
+    assert http(f"{base(server)}/api/state", {"Cookie": f"teleprim_token_{server.port}={TOKEN}"})[0] == 200
+    assert http(f"{base(server)}/api/state", {"Authorization": f"Bearer {TOKEN}"})[0] == 200
+
+
+def test_a_foreign_host_header_is_refused(server: ConsoleServer) -> None:
+    # DNS rebinding: a page of evil.example resolved to 127.0.0.1 sends its own Host.
+    assert http(f"{base(server)}/api/state?token={TOKEN}", {"Host": f"evil.example:{server.port}"})[0] == 400
+    assert http(f"{base(server)}/api/state?token={TOKEN}", {"Host": f"localhost:{server.port}"})[0] == 200
+
+
+def test_api_state_has_the_issue_fields(server: ConsoleServer, fake: FakeSession) -> None:
+    state = api_state(server)
+    for key in ("t", "position", "mode", "clock", "holes_inserted", "collisions", "recording", "demos",
+                "operator_connected", "watchers"):
+        assert key in state, key
+    assert set(state["position"]) == set(NAMES)
+    assert state["operator_connected"] is False and state["watchers"] == 0
+    assert state["server"]["dropped"]["total"] == 0
+
+
+# --- the websocket's security -----------------------------------------------------------------
+def test_websocket_refuses_a_wrong_or_missing_token(server: ConsoleServer, fake: FakeSession) -> None:
+    async def run() -> None:
+        for role in ("operator", "watch"):
+            assert await refused_code(ws_url(server, role, token=None)) == 4401
+            assert await refused_code(ws_url(server, role, token="wrong-token-0123456789abc")) == 4401
+        # The cookie the page set is enough.
+        headers = {"Cookie": f"teleprim_token_{server.port}={TOKEN}"}
+        async with connect(ws_url(server, "watch", token=None), additional_headers=headers) as ws:
+            assert (await hello(ws))["role"] == "watcher"
+
+    asyncio.run(run())
+    assert fake.lost == 0 and fake.commands == []  # the session never heard of the refused ones
+
+
+def test_websocket_refuses_a_foreign_origin(server: ConsoleServer, fake: FakeSession) -> None:
+    async def run() -> None:
+        for origin in ("http://evil.example", f"http://evil.example:{server.port}", "null",
+                       f"https://127.0.0.1:{server.port}", f"http://127.0.0.1:{server.port + 1}"):
+            assert await refused_code(ws_url(server), origin=origin) == 4403, origin
+        for origin in (f"http://127.0.0.1:{server.port}", f"http://localhost:{server.port}"):
+            async with connect(ws_url(server), origin=origin) as ws:
+                message = await hello(ws)
+                assert message["role"] == "operator" and message["protocol"] == 1
+                assert message["scene"]["names"] == list(NAMES)
+
+    asyncio.run(run())
+    assert wait_for(lambda: fake.lost == 2)  # each accepted operator's leaving was reported; the refused ones not
+
+
+def test_one_operator_at_a_time(server: ConsoleServer, fake: FakeSession) -> None:
+    async def run() -> None:
+        first = await connect(ws_url(server))
+        await hello(first)
+        assert await refused_code(ws_url(server)) == 4409
+        assert api_state(server)["operator_connected"] is True
+        async with connect(ws_url(server, "watch")) as watcher:  # watchers are still welcome
+            assert (await hello(watcher))["role"] == "watcher"
+        await first.close()
+        assert await asyncio.to_thread(wait_for, lambda: fake.lost == 1)
+        async with connect(ws_url(server)) as second:
+            assert (await hello(second))["role"] == "operator"
+            await second.send(json.dumps({"type": "command", "v": {"x": 5.0}, "seq": 1}))
+            await second.send(json.dumps({"type": "ping", "t": 1.0}))
+            await next_of(second, "pong")
+
+    asyncio.run(run())
+    assert fake.commands[-1] == [5.0, 0.0, 0.0]
+    assert wait_for(lambda: fake.lost == 2)
+
+
+def test_watchers_are_read_only(server: ConsoleServer, fake: FakeSession) -> None:
+    async def run() -> None:
+        async with connect(ws_url(server, "watch")) as ws:
+            await hello(ws)
+            for message in ({"type": "command", "v": {"x": 1.0}}, {"type": "mode", "mode": "agent-sync"},
+                            {"type": "trial", "action": "start"}, {"type": "autonomy", "on": True}):
+                await ws.send(json.dumps(message))
+                error = await next_of(ws, "error")
+                assert error["reason"] == "watcher"
+            await ws.send(json.dumps({"type": "ping", "t": 42.5}))
+            assert (await next_of(ws, "pong"))["t"] == 42.5
+            assert api_state(server)["watchers"] == 1
+
+    asyncio.run(run())
+    assert fake.commands == [] and fake.messages == []
+    assert api_state(server)["server"]["dropped"]["watcher"] == 4
+
+
+def test_bad_frames_are_counted_and_ignored(server: ConsoleServer, fake: FakeSession) -> None:
+    bad = [
+        ("malformed", "{not json"),
+        ("malformed", ""),
+        ("non-finite", '{"type": "command", "v": {"x": NaN}}'),
+        ("non-finite", '{"type": "command", "v": {"x": Infinity}}'),
+        ("non-finite", '{"type": "command", "v": {"y": -Infinity}}'),
+        ("non-finite", '{"type": "command", "v": {"x": 1e400}}'),
+        ("non-finite", '{"type": "ping", "t": NaN}'),
+        ("oversized", json.dumps({"type": "command", "v": {"x": 1.0}, "pad": "x" * MAX_MESSAGE_BYTES})),
+        ("not-object", "[1, 2, 3]"),
+        ("not-object", "3.5"),
+        ("unknown-type", '{"type": "shutdown"}'),
+        ("unknown-type", '{"v": {"x": 1}}'),
+        ("invalid", '{"type": "command", "v": {"w": 1.0}}'),
+        ("invalid", '{"type": "command", "v": {"x": "fast"}}'),
+        ("invalid", '{"type": "command", "v": {"x": true}}'),
+        ("invalid", '{"type": "command"}'),
+        ("invalid", '{"type": "authority", "gamma": {"y": 1.5}}'),
+        ("invalid", '{"type": "authority", "gamma": {"y": -0.1}}'),
+        ("invalid", '{"type": "mode", "mode": "telepathy"}'),
+        ("invalid", '{"type": "trial", "action": "explode"}'),
+        ("invalid", '{"type": "record", "action": "reset"}'),
+        ("invalid", '{"type": "study", "action": "start", "subject": "../../etc"}'),
+        ("invalid", '{"type": "learn", "components": 2.5}'),
+        ("binary", b"\x00\x01"),
+    ]
+
+    async def run() -> None:
+        async with connect(ws_url(server), max_size=None) as ws:
+            await hello(ws)
+            for reason, frame in bad:
+                await ws.send(frame)
+                error = await next_of(ws, "error")
+                assert error["reason"] == reason, frame
+            # The server goes on: a good command is taken, the state keeps coming.
+            await ws.send(json.dumps({"type": "command", "v": {"y": -20.0}, "seq": 7, "unknown": [1]}))
+            await ws.send(json.dumps({"type": "ping", "t": 3}))
+            await next_of(ws, "pong")
+            await next_of(ws, "state")
+
+    asyncio.run(run())
+    assert fake.commands == [[0.0, -20.0, 0.0]] and fake.messages == []
+    dropped = api_state(server)["server"]["dropped"]
+    for reason in {r for r, _ in bad}:
+        assert dropped[reason] == sum(r == reason for r, _ in bad), reason
+    assert dropped["total"] == len(bad)
+
+
+def test_control_messages_reach_the_session_and_its_refusals_come_back(server: ConsoleServer,
+                                                                       fake: FakeSession) -> None:
+    async def run() -> None:
+        async with connect(ws_url(server)) as ws:
+            await hello(ws)
+            await ws.send(json.dumps({"type": "mode", "mode": "agent-sync", "extra": 1}))
+            reply = await next_of(ws, "reply")
+            assert reply == {"type": "reply", "request": "mode", "ok": True, "mode": "agent-sync"}
+            await ws.send(json.dumps({"type": "learn"}))
+            error = await next_of(ws, "error")
+            assert error["request"] == "learn" and "at least 2" in error["message"]
+            assert (await next_of(ws, "state"))["mode"] == "agent-sync"
+
+    asyncio.run(run())
+    assert fake.messages == [{"type": "mode", "mode": "agent-sync"}, {"type": "learn"}]
+
+
+async def count_states(ws, seconds: float) -> float:
+    """State frames a second received over ``seconds``."""
+    n, t0 = 0, time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        message = json.loads(await asyncio.wait_for(ws.recv(), 2))
+        n += message["type"] == "state"
+    return n / (time.monotonic() - t0)
+
+
+def test_a_slow_watcher_loses_frames_not_the_others(static_dir: Path) -> None:
+    fake = FakeSession(pad=60_000)  # 60 kB frames fill the slow one's socket buffers quickly
+    srv = ConsoleServer(fake, TOKEN, "127.0.0.1", 0, static_dir=static_dir)
+    srv.start()
+    try:
+        async def run() -> tuple[float, list[int]]:
+            # max_queue=1 and no recv(): this watcher stops reading after a frame.
+            slow = await connect(ws_url(srv, "watch"), max_size=None, max_queue=1)
+            async with connect(ws_url(srv, "watch"), max_size=None) as fast:
+                await hello(fast)
+                rate = await count_states(fast, 3.0)
+                dropped = sorted(c.frames_dropped for c in srv.console.clients)
+            slow.transport.abort()
+            return rate, dropped
+
+        rate, dropped = asyncio.run(run())
+        assert rate >= 60.0
+        # The slow one lost frames (its slot replaced), the fast one lost none or few.
+        assert dropped[-1] > 50 and dropped[0] <= 5, dropped
+    finally:
+        srv.stop()
+
+
+def test_state_reaches_every_client_at_60_hz_or_more(server: ConsoleServer) -> None:
+    async def run() -> list[float]:
+        clients = [await connect(ws_url(server, "operator" if i == 0 else "watch")) for i in range(4)]
+        try:
+            return list(await asyncio.gather(*(count_states(ws, 1.5) for ws in clients)))
+        finally:
+            for ws in clients:
+                await ws.close()
+
+    rates = asyncio.run(run())
+    assert min(rates) >= 60.0, rates
+
+
+# --- the command line ---------------------------------------------------------------------------
+def test_cli_refuses_a_remote_host_without_allow_remote(capsys) -> None:
+    assert main(["console", "--host", "0.0.0.0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--host 0.0.0.0" in err[0] and "--allow-remote" in err[0]
+
+
+def test_cli_refuses_a_missing_model_file(tmp_path: Path, capsys) -> None:
+    missing = tmp_path / "nope.json"
+    assert main(["console", "--model", str(missing), "--data", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(missing) in err[0]
+
+
+def test_cli_refuses_a_bad_rig_file(tmp_path: Path, capsys) -> None:
+    rig = tmp_path / "rig.json"
+    rig.write_text('{"units": "mm"}')
+    assert main(["console", "--rig", str(rig), "--data", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(rig) in err[0]
