@@ -79,7 +79,10 @@ async function buildViews() {
   const top = new TopView($("topview"), geo);
   const gauge = new HeightGauge($("gauge"), geo);
   let v3d = null;
-  try {
+  if (params.get("view3d") === "off") {
+    $("view3d-fallback").textContent = "3-D view off (view3d=off in the URL); the top view and the height gauge are live.";
+    $("view3d-fallback").hidden = false;
+  } else try {
     // Loaded lazily: a browser without WebGL still gets the 2-D views and every control.
     const { View3D } = await import("/static/views3d.js");
     v3d = new View3D($("view3d"), geo);
@@ -191,11 +194,14 @@ function frame() {
   page.views.top.draw(s, extra);
   page.views.gauge.draw(extra);
   page.views.v3d?.render(pos, forceOver, s?.holes_inserted);
-  if (s) {
-    readouts(s, pos);
-    if (connection.isOperator) sources.gamepad.rumble(+s.force || 0, +s.force_threshold || 1, performance.now());
+  // The text readouts at 20 Hz: a person reads no faster, and layout costs the main thread.
+  const now = performance.now();
+  if (now - (page.readAt || 0) >= 50) {
+    page.readAt = now;
+    if (s) readouts(s, pos);
+    header();
   }
-  header();
+  if (s && connection.isOperator) sources.gamepad.rumble(+s.force || 0, +s.force_threshold || 1, now);
   requestAnimationFrame(frame);
 }
 
@@ -209,5 +215,9 @@ window.teleprimConsole = {
   connection, stream, scripted: sources.scripted,
   state: () => page.state, scene: () => page.scene,
   setCamera: (name) => page.views?.v3d?.setCamera(name),
+  cameraPreset: () => page.views?.v3d?.preset ?? null,
+  ready: () => page.views !== null,
   has3d: () => !!page.views?.v3d,
+  health: () => page.views?.v3d?.health() ?? null,
+  topViewPixel: (x, z) => page.views?.top.toScreen(x, z) ?? null,
 };

@@ -23,12 +23,21 @@ export class Connection {
     this.wantRole = role;
     this.handlers = handlers;
     this.onStatus = onStatus;
-    this.ws = null;
     this.role = null;
+    this.socketOpen = false;
     this.status = "connecting";
     this.counters = { received: 0, unparsed: 0, unknown: 0, unsent: 0, sent: 0 };
     this.retryDelay = 500;
     this.stopped = false;
+    // The socket lives in a worker (socket_worker.js): the command stream keeps its rate
+    // while this thread draws.
+    this.worker = new Worker("/static/socket_worker.js");
+    const ops = {
+      open: () => { this.socketOpen = true; this.retryDelay = 500; },
+      message: (m) => this.receive(m.data),
+      close: (m) => this.closed(m.code),
+    };
+    this.worker.onmessage = (e) => ops[e.data.op]?.(e.data);
   }
 
   url(role) {
@@ -41,12 +50,9 @@ export class Connection {
 
   connect(role = this.wantRole) {
     if (this.stopped) return;
+    this.connectingAs = role;
     this.setStatus("connecting", null);
-    const ws = new WebSocket(this.url(role));
-    this.ws = ws;
-    ws.onopen = () => { this.retryDelay = 500; };
-    ws.onmessage = (ev) => this.receive(ev.data);
-    ws.onclose = (ev) => this.closed(ev, role);
+    this.worker.postMessage({ op: "connect", url: this.url(role) });
   }
 
   receive(data) {
@@ -62,22 +68,23 @@ export class Connection {
     handler(msg);
   }
 
-  closed(ev, role) {
-    this.ws = null;
+  closed(code) {
+    const role = this.connectingAs;
+    this.socketOpen = false;
     this.role = null;
-    if (FINAL[ev.code]) {
+    if (FINAL[code]) {
       this.stopped = true;
-      this.setStatus("refused", FINAL[ev.code]);
+      this.setStatus("refused", FINAL[code]);
       return;
     }
-    if (ev.code === CLOSE.OPERATOR_TAKEN && role === "operator") {
+    if (code === CLOSE.OPERATOR_TAKEN && role === "operator") {
       // Someone else holds the controls: watch read-only instead.
       this.wantRole = "watch";
       this.setStatus("connecting", "another operator is connected: watching");
       this.connect("watch");
       return;
     }
-    this.setStatus("disconnected", `connection closed (${ev.code}); reconnecting`);
+    this.setStatus("disconnected", `connection closed (${code}); reconnecting`);
     const delay = this.retryDelay;
     this.retryDelay = Math.min(this.retryDelay * 2, 5000);
     setTimeout(() => this.connect(), delay);
@@ -88,19 +95,22 @@ export class Connection {
     this.onStatus({ status, role: this.role, detail });
   }
 
-  get open() { return this.ws !== null && this.ws.readyState === WebSocket.OPEN && this.role !== null; }
+  get open() { return this.socketOpen && this.role !== null; }
   get isOperator() { return this.open && this.role === "operator"; }
 
-  /** Send a message; false (and counted) when the socket is not open. */
+  /** Send a control message; false (and counted) when the socket is not open. */
   send(msg) {
     if (!this.open) { this.counters.unsent += 1; return false; }
-    this.ws.send(JSON.stringify(msg));
+    this.worker.postMessage({ op: "send", msg });
     this.counters.sent += 1;
     return true;
   }
 
+  /** The operator's velocity ({DOF name: value}), or null when nothing is held. */
+  setVelocity(v) { this.worker.postMessage({ op: "velocity", v }); }
+
   close() {
     this.stopped = true;
-    if (this.ws) this.ws.close(1000);
+    this.worker.postMessage({ op: "close" });
   }
 }

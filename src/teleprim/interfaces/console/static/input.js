@@ -1,10 +1,11 @@
 // The operator's input devices and the command stream.
 //
 // Every device is a source with one method, velocity(ctx) -> {x, y, z} in model units/s or
-// null when it is idle. The CommandStream sums the active sources every tick (50 Hz, well
-// inside the server's 100 ms stale-command timeout), clips to the speed cap and sends a
-// `command`; when the last source goes idle, and on blur or when the page is hidden, it sends
-// one zero command (the server also treats a stale command as zero).
+// null when it is idle. The CommandStream sums the active sources on every input change and
+// every tick, clips to the speed cap and hands the result to the socket's worker, which sends
+// it as a `command` at 50 Hz (well inside the server's 100 ms stale-command timeout); when the
+// last source goes idle, and on blur or when the page is hidden, one zero command goes at
+// once (the server also treats a stale command as zero).
 
 export const TICK_MS = 20;
 // Keyboard speed at 1x, as a fraction of the rig's velocity limit; Shift gives FINE of it.
@@ -117,10 +118,10 @@ export class CommandStream {
     this.connection = connection;
     this.sources = sources;
     this.context = context;
-    this.seq = 0;
     this.active = false;
     this.last = ZERO();
     this.timer = null;
+    for (const src of Object.values(sources)) src.onChange = () => this.tick();
     const stop = () => this.releaseAll();
     window.addEventListener("blur", stop);
     document.addEventListener("visibilitychange", () => { if (document.hidden) stop(); });
@@ -142,24 +143,21 @@ export class CommandStream {
     return v;
   }
 
+  /** Post the summed velocity (or idle) to the socket's worker, which sends it at 50 Hz. */
   tick() {
     const ctx = this.context();
-    const v = this.mix(ctx);
-    if (v) { this.send(v, ctx); this.active = true; }
-    else if (this.active) { this.send(ZERO(), ctx); this.active = false; }
-  }
-
-  send(v, ctx) {
-    this.last = v;
-    if (!this.connection.isOperator) return;
+    const v = this.connection.isOperator ? this.mix(ctx) : null;
+    this.active = v !== null;
+    this.last = v || ZERO();
+    if (!v) { this.connection.setVelocity(null); return; }
     const out = {};
     for (const [axis, name] of Object.entries(ctx.axes)) out[name] = v[axis];
-    this.connection.send({ type: "command", v: out, seq: ++this.seq });
+    this.connection.setVelocity(out);
   }
 
   /** Blur, hidden page: forget what is held and send one zero command now. */
   releaseAll() {
     for (const src of Object.values(this.sources)) src.clear?.();
-    if (this.active) { this.send(ZERO(), this.context()); this.active = false; }
+    this.tick();
   }
 }

@@ -34,6 +34,13 @@ export class TopView {
     return { x: (ev.clientX - r.left - v.ox) / v.k, z: -(ev.clientY - r.top - v.oy) / v.k };
   }
 
+  /** Client (page) pixel of a model x–z point, the inverse of toModel. */
+  toScreen(x, z) {
+    const r = this.canvas.getBoundingClientRect();
+    const v = this.view;
+    return v ? { x: r.left + v.ox + v.k * x, y: r.top + v.oy - v.k * z } : null;
+  }
+
   layout(w, h) {
     const { lo, hi } = this.geo.workspace;
     const p = this.geo.plate;

@@ -12,8 +12,14 @@ export class View3D {
   constructor(el, geo) {
     this.el = el;
     this.geo = geo;
-    this.renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
-    this.renderer.setPixelRatio(window.devicePixelRatio || 1);
+    // A software rasteriser (no GPU: SwiftShader, llvmpipe) spends the page's main thread on
+    // every frame, and the command stream shares that thread: there the view draws without
+    // multisampling at a lower resolution, and the frame budget below keeps it in check.
+    this.software = softwareGL();
+    this.renderer = new THREE.WebGLRenderer({ antialias: !this.software, powerPreference: "high-performance" });
+    this.pixelRatio = this.software ? 0.5 : window.devicePixelRatio || 1;
+    this.renderer.setPixelRatio(this.pixelRatio);
+    this.budget = new FrameBudget();
     el.appendChild(this.renderer.domElement);
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color(0x0d0f13);
@@ -134,6 +140,8 @@ export class View3D {
 
   /** Draw one frame with the peg at `pos` ({x, y, z}); red above the force threshold. */
   render(pos, forceOver, inserted) {
+    const start = performance.now();
+    if (!this.budget.due(start)) return;
     if (pos) {
       this.peg.position.copy(T(pos));
       const surf = this.geo.plate.surface;
@@ -145,6 +153,39 @@ export class View3D {
     (this.holeMarks || []).forEach((ring, i) => ring.material.color.set(inserted?.includes(i) ? 0x3fb950 : 0x6e7681));
     this.controls.update();
     this.renderer.render(this.scene, this.camera);
+    this.budget.spent(start, performance.now());
+  }
+
+  /** The 3-D view's frame cost (ms, smoothed) and whether it runs on a software rasteriser. */
+  health() { return { cost: this.budget.cost, software: this.software, pixelRatio: this.pixelRatio }; }
+}
+
+/** True when WebGL runs on a CPU rasteriser (the renderer string names it). */
+function softwareGL() {
+  try {
+    const gl = document.createElement("canvas").getContext("webgl2");
+    const ext = gl && gl.getExtension("WEBGL_debug_renderer_info");
+    const name = ext ? String(gl.getParameter(ext.UNMASKED_RENDERER_WEBGL)) : "";
+    gl?.getExtension("WEBGL_lose_context")?.loseContext();
+    return /swiftshader|llvmpipe|softpipe|software/i.test(name);
+  } catch {
+    return false;
+  }
+}
+
+/**
+ * Keeps the 3-D view's share of the main thread at most DUTY: a frame that took d ms is
+ * followed by a pause of d * (1 - DUTY) / DUTY ms before the next one. The input, the
+ * command stream and the 2-D views run on that thread and must not starve behind it.
+ */
+class FrameBudget {
+  static DUTY = 0.3;
+  constructor() { this.cost = 0; this.nextAt = 0; }
+  due(now) { return now >= this.nextAt; }
+  spent(start, end) {
+    const d = end - start;
+    this.cost = this.cost ? 0.8 * this.cost + 0.2 * d : d;
+    this.nextAt = end + (this.cost * (1 - FrameBudget.DUTY)) / FrameBudget.DUTY;
   }
 }
 

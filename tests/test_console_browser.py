@@ -1,0 +1,331 @@
+"""The console's page in a real browser: Playwright driving Debian's chromium against a real
+``teleprim console`` (a subprocess on a free port of 127.0.0.1, a temporary ``--data``).
+
+What a person at the station meets: the held keys move the peg at the page's speed and a
+release (or a lost focus) stops it; the top view's drag moves it toward the pointer; a second
+tab only watches; a page without the token is refused; and the paper's workflow in one
+session: four demos recorded through the page, learned with the page's button, then an
+agent-synchronized trial in which the script drives only y and the agent inserts.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run"]
+# The page's keyboard speed at 1x (static/input.js: KEY_FRACTION of the rig's velocity limit) and
+# its fine factor (Shift).
+KEY_FRACTION, FINE = 0.24, 0.25
+# Set to a folder (e.g. docs) to save the page's screenshots there.
+SHOTS = os.environ.get("TELEPRIM_CONSOLE_SCREENSHOTS")
+
+pytestmark = pytest.mark.skipif(
+    not CHROMIUM.exists(), reason="Debian's chromium (/usr/bin/chromium) is not installed: apt-get install chromium")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_until(predicate: Callable[[], Any], timeout: float, what: str, every: float = 0.05) -> Any:
+    """The first truthy value of ``predicate()`` within ``timeout`` seconds, else fail saying ``what``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(every)
+
+
+class Console:
+    """A ``teleprim console`` subprocess: its URL and its state endpoint."""
+
+    def __init__(self, data: Path, model: Path | None = None) -> None:
+        self.port = free_port()
+        self.token = secrets.token_urlsafe(24)
+        self.base = f"http://127.0.0.1:{self.port}"
+        cmd = [sys.executable, "-m", "teleprim", "console", "--port", str(self.port), "--data", str(data),
+               "--token", self.token]
+        if model is not None:
+            cmd += ["--model", str(model)]
+        # Its own session: the server and its learn worker are stopped together at the end.
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     start_new_session=True)
+        self.output: list[str] = []
+        self._drain = threading.Thread(target=self._read, daemon=True)
+        self._drain.start()
+        try:
+            self.url = wait_until(self._printed_url, 60, f"the console to print its URL; output: {self.output}")
+            wait_until(self._answers, 30, "GET /api/state to answer")
+        except BaseException:
+            self.close()
+            raise
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.output.append(line.rstrip())
+
+    def _printed_url(self) -> str | None:
+        if self.proc.poll() is not None:
+            pytest.fail(f"teleprim console exited with {self.proc.returncode}: {self.output}")
+        for line in self.output:
+            m = re.search(r"http://127\.0\.0\.1:\d+/\?token=\S+", line)
+            if m:
+                return m.group(0)
+        return None
+
+    def _answers(self) -> bool:
+        try:
+            self.state()
+            return True
+        except (OSError, urllib.error.URLError):
+            return False
+
+    def state(self) -> dict[str, Any]:
+        req = urllib.request.Request(f"{self.base}/api/state", headers={"Authorization": f"Bearer {self.token}"})
+        with urllib.request.urlopen(req, timeout=5) as r:
+            return json.loads(r.read())
+
+    def position(self) -> dict[str, float]:
+        return self.state()["position"]
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(10)
+        # Whatever the server started in its session (a learn worker) goes with it.
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self._drain.join(5)
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    from playwright.sync_api import sync_playwright
+
+    pw = sync_playwright().start()
+    try:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+    finally:
+        pw.stop()
+
+
+@pytest.fixture(scope="module")
+def console(tmp_path_factory) -> Iterator[Console]:
+    """A console without a model (human-only), shared by the short tests of this file."""
+    c = Console(tmp_path_factory.mktemp("console_data"))
+    try:
+        yield c
+    finally:
+        c.close()
+
+
+def open_station(context: Any, url: str, role: str = "operator") -> Any:
+    """A page of the station, connected, with the role it reports."""
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(url)
+    page.wait_for_function("document.getElementById('conn').dataset.state === 'connected'", timeout=15000)
+    page.wait_for_function("window.teleprimConsole && window.teleprimConsole.state() !== null"
+                           " && window.teleprimConsole.ready()", timeout=15000)
+    time.sleep(0.5)   # the first frames compile the 3-D view's shaders
+    assert page.locator("#role").inner_text() == f"role: {role}"
+    page.errors = errors  # type: ignore[attr-defined]
+    return page
+
+
+@pytest.fixture
+def station(browser, console) -> Iterator[Any]:
+    context = browser.new_context(viewport={"width": 1600, "height": 1000})
+    page = open_station(context, console.url)
+    try:
+        yield page
+        assert page.errors == [], f"errors on the page: {page.errors}"
+    finally:
+        context.close()
+        # The operator is gone: its axes stop (nothing held carries over to the next test).
+        time.sleep(0.15)
+
+
+def hold(page: Any, key: str, seconds: float) -> None:
+    page.keyboard.down(key)
+    time.sleep(seconds)
+    page.keyboard.up(key)
+
+
+def settled(console: Console, wait: float = 0.5) -> tuple[dict[str, float], dict[str, float]]:
+    """The position now and ``wait`` seconds later."""
+    a = console.position()
+    time.sleep(wait)
+    return a, console.position()
+
+
+def drift(a: dict[str, float], b: dict[str, float]) -> float:
+    return max(abs(b[k] - a[k]) for k in a)
+
+
+def key_speed(page: Any) -> float:
+    return KEY_FRACTION * float(page.evaluate("window.teleprimConsole.scene().velocity_limit"))
+
+
+# --- what a person meets ------------------------------------------------------------------------
+
+def test_held_keys_move_the_peg_at_the_page_speed_and_release_stops_it(station, console):
+    speed = key_speed(station)
+    time.sleep(0.2)
+    # D: +x for one second, at about the page's key speed (the loop's latency costs a little).
+    x0 = console.position()["x"]
+    hold(station, "KeyD", 1.0)
+    time.sleep(0.15)
+    dx = console.position()["x"] - x0
+    assert 0.6 * speed < dx < 1.15 * speed, (dx, speed)
+    # Released: no drift over 0.5 s.
+    a, b = settled(console)
+    assert drift(a, b) < 0.05, (a, b)
+    # Shift: the fine speed, a quarter of it.
+    x0 = console.position()["x"]
+    station.keyboard.down("Shift")
+    hold(station, "KeyA", 1.0)
+    station.keyboard.up("Shift")
+    time.sleep(0.15)
+    dx = console.position()["x"] - x0
+    assert -1.15 * FINE * speed < dx < -0.6 * FINE * speed, (dx, speed)
+    # Q: y falls (toward the plate: a short press, the surface may be close).
+    y0 = console.position()["y"]
+    hold(station, "KeyQ", 0.25)
+    time.sleep(0.15)
+    assert console.position()["y"] < y0 - 2.0
+    a, b = settled(console)
+    assert drift(a, b) < 0.05, (a, b)
+    # E: back up.
+    y0 = console.position()["y"]
+    hold(station, "KeyE", 0.4)
+    time.sleep(0.15)
+    assert console.position()["y"] > y0 + 0.5 * 0.4 * speed
+
+
+def test_losing_focus_while_a_key_is_held_stops_the_peg(station, console):
+    station.keyboard.down("KeyW")
+    time.sleep(0.4)
+    z_moving = console.position()["z"]
+    # The window loses focus with W still down (the keyup goes elsewhere): the page sends a zero.
+    station.evaluate("window.dispatchEvent(new Event('blur'))")
+    time.sleep(0.15)
+    try:
+        a, b = settled(console)
+        assert a["z"] > z_moving, "W moved the peg toward +z before the blur"
+        assert drift(a, b) < 0.05, (a, b)
+    finally:
+        station.keyboard.up("KeyW")
+    hold(station, "KeyS", 0.4)   # back where it was, about
+
+
+def test_drag_in_the_top_view_moves_the_peg_toward_the_pointer(station, console):
+    hold(station, "KeyE", 0.3)   # clear of the plate
+    p0 = console.position()
+    target = {"x": p0["x"] + 30.0, "z": p0["z"] + 20.0}
+    px = station.evaluate(f"window.teleprimConsole.topViewPixel({target['x']}, {target['z']})")
+    station.mouse.move(px["x"], px["y"])
+    station.mouse.down()
+    try:
+        time.sleep(0.15)
+        p1 = console.position()
+        # A velocity toward the pointer, not a jump: partway after 0.15 s, there after 2 s.
+        moved = ((p1["x"] - p0["x"]) ** 2 + (p1["z"] - p0["z"]) ** 2) ** 0.5
+        assert 0.5 < moved < 0.8 * 36.06, moved
+        time.sleep(2.0)
+        p2 = console.position()
+        # The pixel grid of the top view (a few px/mm) bounds how exactly a pointer aims.
+        assert abs(p2["x"] - target["x"]) < 1.5 and abs(p2["z"] - target["z"]) < 1.5, (p2, target)
+        assert abs(p2["y"] - p0["y"]) < 0.2, "a drag in the top view moves only x and z"
+    finally:
+        station.mouse.up()
+    a, b = settled(console)
+    assert drift(a, b) < 0.05, (a, b)
+
+
+def test_a_second_tab_watches_read_only(station, console):
+    watcher = open_station(station.context, console.url, role="watcher")
+    assert watcher.locator("#rec-start").is_disabled()
+    assert watcher.locator("#mode").is_disabled()
+    assert watcher.locator("#authority input[type=range]").first.is_disabled()
+    assert station.locator("#rec-start").is_enabled(), "the first tab keeps the controls"
+    # The watcher's keys move nothing; it sees the state live.
+    a = console.position()
+    hold(watcher, "KeyD", 0.5)
+    time.sleep(0.1)
+    assert drift(a, console.position()) < 0.05
+    assert watcher.evaluate("window.teleprimConsole.state().watchers") >= 1
+    hold(station, "KeyD", 0.3)
+    time.sleep(0.2)
+    x = console.position()["x"]
+    wait_until(lambda: abs(watcher.evaluate("window.teleprimConsole.state().position.x") - x) < 0.5, 2,
+               "the watcher's view to follow the operator's move")
+    watcher.close()
+
+
+def test_a_page_without_the_token_is_refused(browser, console):
+    context = browser.new_context()   # no cookie from an earlier visit
+    try:
+        page = context.new_page()
+        for path in ("/", "/?token=" + "x" * 43):
+            response = page.goto(console.base + path)
+            assert response is not None and response.status == 403, path
+        # Nothing of the station was served: no state reached this page.
+        assert page.evaluate("typeof window.teleprimConsole") == "undefined"
+    finally:
+        context.close()
+
+
+def test_the_page_shows_the_rig_and_the_readouts(station, console):
+    scene = station.evaluate("window.teleprimConsole.scene()")
+    n = len(scene["holes"])
+    assert n >= 1
+    assert station.locator("#holes").inner_text().strip().endswith(f"0/{n}")
+    assert station.locator("#mode-now").inner_text().startswith(console.state()["mode"])
+    # The axes' drivers, the keyboard map and a live state rate.
+    assert "operator" in station.locator("#drivers").inner_text()
+    assert station.locator(".keymap").inner_text().count("−") >= 3
+    wait_until(lambda: int(station.locator("#state-rate").inner_text()) >= 30, 3, "a state rate of 30 Hz or more")
+    # The 3-D view draws (WebGL in chromium) and its camera presets switch.
+    assert station.evaluate("window.teleprimConsole.has3d()")
+    station.click("#cam-oblique")
+    assert station.evaluate("window.teleprimConsole.cameraPreset()") == "oblique"
+    station.click("#cam-reset")
+    assert station.evaluate("window.teleprimConsole.cameraPreset()") == "default"
+    if SHOTS:
+        station.screenshot(path=str(Path(SHOTS) / "console_station.png"))
