@@ -329,3 +329,144 @@ def test_the_page_shows_the_rig_and_the_readouts(station, console):
     assert station.evaluate("window.teleprimConsole.cameraPreset()") == "default"
     if SHOTS:
         station.screenshot(path=str(Path(SHOTS) / "console_station.png"))
+
+
+# --- the paper's workflow through the page: record, learn, share -------------------------------
+
+# A scripted operator in the page: waypoints followed through the page's own command path (its
+# scripted source, summed and sent like the keys), and a y-only driver for the shared trial.
+AUTOPILOT = """
+(() => {
+  const tc = window.teleprimConsole;
+  const at = () => tc.state().position;
+  const clip = (v, m) => Math.max(-m, Math.min(m, v));
+  window.autopilot = {
+    // Waypoints [[x, y, z], ...] at `speed` (units/s), each reached within `tol`; resolves
+    // with the track [[t, x, y, z], ...] (t in s from the start).
+    follow(points, speed, tol) {
+      return new Promise((resolve) => {
+        let i = 0; const track = []; const t0 = performance.now();
+        const timer = setInterval(() => {
+          const p = at();
+          track.push([(performance.now() - t0) / 1000, p.x, p.y, p.z]);
+          let d = points[i].map((w, k) => w - [p.x, p.y, p.z][k]);
+          let n = Math.hypot(...d);
+          if (n < tol && ++i >= points.length) {
+            clearInterval(timer); tc.scripted.set(null); resolve(track); return;
+          }
+          if (n < tol) { d = points[i].map((w, k) => w - [p.x, p.y, p.z][k]); n = Math.hypot(...d); }
+          const s = Math.min(speed, 10 * n) / Math.max(n, 1e-9);   // slow down into the waypoint
+          tc.scripted.set({ x: d[0] * s, y: d[1] * s, z: d[2] * s });
+        }, 20);
+      });
+    },
+    // Only y, along a recorded track's y(t) (x and z stay the agent's). Like a person watching
+    // the top view, it does not push the peg down beside a hole: below surface + 3 it goes
+    // down only within `clearance` of a hole centre.
+    replayY(track, holes, clearance, surface, speed) {
+      return new Promise((resolve) => {
+        const t0 = performance.now(); const end = track[track.length - 1][0] + 2.0;
+        let k = 0; const out = [];
+        const timer = setInterval(() => {
+          const t = (performance.now() - t0) / 1000;
+          const p = at();
+          out.push([t, p.x, p.y, p.z]);
+          if (t > end) { clearInterval(timer); tc.scripted.set(null); resolve(out); return; }
+          while (k < track.length - 2 && track[k + 1][0] < t) k++;
+          const [ta, , ya] = track[k], [tb, , yb] = track[k + 1];
+          const u = Math.max(0, Math.min(1, (t - ta) / Math.max(tb - ta, 1e-6)));
+          let vy = clip(8 * (ya + u * (yb - ya) - p.y), speed);
+          const aligned = holes.some((h) => Math.hypot(p.x - h.x, p.z - h.z) < clearance);
+          if (!aligned && p.y < surface + 3 && vy < 0) vy = 0;
+          tc.scripted.set({ x: 0, y: vy, z: 0 });
+        }, 20);
+      });
+    },
+  };
+})();
+"""
+
+
+def state_of(page: Any) -> dict[str, Any]:
+    return page.evaluate("window.teleprimConsole.state()")
+
+
+def demo_path(scene: dict[str, Any], hover: float, deep: float) -> list[list[float]]:
+    """Above the first hole, into every hole in the rig's order, back above the first."""
+    names = scene["names"]
+    ix, iy, iz = names.index("x"), names.index("y"), names.index("z")
+    holes = [(h["centre"][ix], h["centre"][iz]) for h in scene["holes"]]
+    surface = scene["holes"][0]["centre"][iy]
+    path = []
+    for x, z in holes:
+        path += [[x, surface + hover, z], [x, surface - deep, z], [x, surface + hover, z]]
+    path.append([holes[0][0], surface + hover, holes[0][1]])
+    return path
+
+
+@pytest.mark.slow
+def test_record_learn_and_share_through_the_page(browser, tmp_path):
+    """Four demos recorded through the page, learned with its button, then an agent-sync trial:
+    the script drives only y, the agent x and z, and it inserts without a collision."""
+    console = Console(tmp_path / "data")
+    context = browser.new_context(viewport={"width": 1600, "height": 1000})
+    try:
+        page = open_station(context, console.url)
+        page.evaluate(AUTOPILOT)
+        scene = page.evaluate("window.teleprimConsole.scene()")
+        surface = scene["holes"][0]["centre"][scene["names"].index("y")]
+        depth = scene["holes"][0]["depth"]
+        path = demo_path(scene, hover=12.0, deep=min(15.0, 0.6 * depth))
+        # Four demos at different speeds (the EM aligns them: asynchronous demonstrations).
+        tracks = []
+        for i, speed in enumerate((90.0, 110.0, 80.0, 100.0)):
+            page.evaluate("([p, s]) => window.autopilot.follow(p, s, 0.8)", [path[-1:], 100.0])
+            page.click("#rec-start")
+            wait_until(lambda: state_of(page)["recording"], 5, "the recording to start")
+            tracks.append(page.evaluate("([p, s]) => window.autopilot.follow(p, s, 0.8)", [path, speed]))
+            page.click("#rec-stop")
+            wait_until(lambda i=i: state_of(page)["demos"] == i + 1 and not state_of(page)["recording"], 10,
+                       f"demo {i + 1} to be saved")
+            assert state_of(page)["collisions"] == 0, "a scripted demo touched the plate"
+        assert page.locator("#demos").inner_text() == "4"
+        assert len(list((tmp_path / "data").rglob("*.csv"))) >= 4
+        # Learn, with the page's button; the page stays live meanwhile (state keeps coming).
+        page.click("#learn")
+        wait_until(lambda: state_of(page)["learn"]["status"] in ("running", "done"), 10, "the learn job to start")
+        t_live = state_of(page)["t"]
+        learned = wait_until(lambda: (state_of(page)["learn"]["status"] in ("done", "failed")) and state_of(page),
+                             300, "the learn job to finish", every=0.5)
+        assert learned["learn"]["status"] == "done", learned["learn"]
+        assert learned["t"] > t_live, "the state kept coming while the model was learned"
+        assert page.locator("#learn-progress").evaluate("e => e.value") == pytest.approx(1.0)
+        # Agent-sync with the operator on y only, from above the first hole.
+        page.evaluate("([p, s]) => window.autopilot.follow(p, s, 0.8)", [path[-1:], 100.0])
+        page.select_option("#mode", "agent-sync")
+        wait_until(lambda: state_of(page)["mode"] == "agent-sync", 5, "agent-sync mode")
+        for axis, who in (("x", "agent"), ("z", "agent"), ("y", "operator")):
+            page.locator(f"#authority .axis:has(.name:text-is('{axis}')) button[data-who={who}]").click()
+        wait_until(lambda: state_of(page)["gamma"] == {"x": 0.0, "y": 1.0, "z": 0.0}, 5, "y to the operator")
+        assert "x: agent" in page.locator("#drivers").inner_text()
+        page.click("#trial-start")
+        wait_until(lambda: state_of(page)["trial"]["running"], 5, "the trial to start")
+        ix, iz = scene["names"].index("x"), scene["names"].index("z")
+        holes = [{"x": h["centre"][ix], "z": h["centre"][iz]} for h in scene["holes"]]
+        clearance = scene["holes"][0]["radius"] - scene["peg"]["radius"]
+        # Started, not awaited (evaluate would wait for the promise): awaited below.
+        page.evaluate("([tr, h, c, s, v]) => { window.driven = window.autopilot.replayY(tr, h, c, s, v); }",
+                      [tracks[1], holes, clearance - 1.0, surface, 110.0])
+        if SHOTS:
+            wait_until(lambda: len(state_of(page)["holes_inserted"]) >= 1, 30, "a first hole for the screenshot")
+            time.sleep(0.6)
+            page.screenshot(path=str(Path(SHOTS) / "console_shared_trial.png"))
+        page.evaluate("window.driven")   # the y driver's end
+        page.click("#trial-stop")
+        last = wait_until(lambda: not state_of(page)["trial"]["running"] and state_of(page)["trial"]["last"], 10,
+                          "the trial's summary")
+        assert last["mode"] == "agent-sync"
+        assert len(last["holes_inserted"]) >= 1, last
+        assert last["collisions"] == 0, last
+        assert page.errors == [], page.errors   # type: ignore[attr-defined]
+    finally:
+        context.close()
+        console.close()

@@ -86,7 +86,11 @@ export class Controls {
     $("learn-progress").value = L.progress ?? 0;
     $("learn-status").textContent = [L.status, L.message].filter(Boolean).join(": ") || "–";
     const T = s.trial || {};
-    $("trial-status").textContent = T.running ? `trial ${T.index} running` : `trial ${T.index ?? 0} stopped`;
+    const last = T.last;
+    $("trial-status").textContent = T.running ? `trial ${T.index} running`
+      : last ? `last: ${last.mode}, ${last.holes_inserted.length} holes, ${last.collisions} collisions, ` +
+               `${Number.isFinite(last.execution_time) ? last.execution_time.toFixed(1) : "–"} s${last.success ? " ✓" : ""}`
+      : "no trial yet";
     $("trial-start").classList.toggle("active", !!T.running);
     const st = s.study;
     $("study-status").textContent = !st ? "no study running"

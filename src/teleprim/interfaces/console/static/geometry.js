@@ -38,7 +38,5 @@ export function buildGeometry(scene) {
     start: toPage(scene.start, names, axes),
     limit: +(scene.velocity_limit ?? 250),
     model: scene.model || null,
-    cameraDefault: scene.camera_default || null,
-    cameraOblique: scene.oblique_camera || null,
   };
 }

@@ -106,15 +106,15 @@ export class View3D {
     const g = this.geo, p = g.plate;
     const c = { x: p.centre.x, y: p.surface, z: p.centre.z };
     const span = Math.max(p.size.x, p.size.z);
-    // A camera given by the scene ({position, target, fov} in model axes) wins over these.
-    const fromScene = (cam) => cam && Array.isArray(cam.position) && Array.isArray(cam.target)
-      ? { position: arr(cam.position, g), target: arr(cam.target, g), fov: +cam.fov || 40 } : null;
+    // The page's own presets, not the scene's camera_default/oblique_camera: the keyboard
+    // map (D: +x to the right, W: +z away) needs the camera on the -z side of the plate.
     return {
       // In front of the plate, above it: the whole rig, little distortion.
-      default: fromScene(g.cameraDefault) || { position: { x: c.x, y: c.y + 1.3 * span, z: c.z - 1.35 * span }, target: c, fov: 40 },
+      default: { position: { x: c.x, y: c.y + 1.3 * span, z: c.z - 1.35 * span }, target: c, fov: 40 },
       // Sec. 4.3: the slave-side webcam, low and to the side, close with a wide angle: depth
       // along the line of sight is hard to judge (the paper's perspective distortion).
-      oblique: fromScene(g.cameraOblique) || { position: { x: c.x + 0.95 * span, y: c.y + 0.28 * span, z: c.z - 0.55 * span }, target: { x: c.x - 0.1 * span, y: c.y, z: c.z }, fov: 72 },
+      oblique: { position: { x: c.x + 0.95 * span, y: c.y + 0.28 * span, z: c.z - 0.55 * span },
+                 target: { x: c.x - 0.1 * span, y: c.y, z: c.z }, fov: 72 },
     };
   }
 
@@ -187,9 +187,4 @@ class FrameBudget {
     this.cost = this.cost ? 0.8 * this.cost + 0.2 * d : d;
     this.nextAt = end + (this.cost * (1 - FrameBudget.DUTY)) / FrameBudget.DUTY;
   }
-}
-
-function arr(a, g) {
-  const byName = Object.fromEntries(g.names.map((n, i) => [n, +a[i]]));
-  return { x: byName[g.axes.x], y: byName[g.axes.y], z: byName[g.axes.z] };
 }
