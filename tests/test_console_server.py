@@ -15,6 +15,9 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 import urllib.error
@@ -23,6 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
@@ -314,7 +318,7 @@ def test_bad_frames_are_counted_and_ignored(server: ConsoleServer, fake: FakeSes
     ]
 
     async def run() -> None:
-        async with connect(ws_url(server), max_size=None) as ws:
+        async with connect(ws_url(server), max_size=None, max_queue=None) as ws:
             await hello(ws)
             for reason, frame in bad:
                 await ws.send(frame)
@@ -352,7 +356,10 @@ def test_control_messages_reach_the_session_and_its_refusals_come_back(server: C
 
 
 async def count_states(ws, seconds: float) -> float:
-    """State frames a second received over ``seconds``."""
+    """State frames a second received over ``seconds`` (after those already queued)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.2:  # what arrived before the window
+        await asyncio.wait_for(ws.recv(), 2)
     n, t0 = 0, time.monotonic()
     while time.monotonic() - t0 < seconds:
         message = json.loads(await asyncio.wait_for(ws.recv(), 2))
@@ -396,6 +403,167 @@ def test_state_reaches_every_client_at_60_hz_or_more(server: ConsoleServer) -> N
     assert min(rates) >= 60.0, rates
 
 
+# --- against the real ConsoleSession: its 1 kHz loop ------------------------------------------
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, ConsoleServer]]:
+    """A ConsoleSession (human-only: every axis the operator's) and its server, shared by this
+    module's tests (its loop process takes seconds to start), both stopped even when a test
+    fails. Each test leaves no operator connected."""
+    from teleprim.data.synth import synth_rig
+    from teleprim.interfaces.console.runtime import ConsoleSession
+
+    root = tmp_path_factory.mktemp("live")
+    session = ConsoleSession(synth_rig(), None, root / "data")
+    srv = ConsoleServer(session, TOKEN, "127.0.0.1", 0, static_dir=root)
+    session.start()
+    try:
+        srv.start()
+        try:
+            yield session, srv
+        finally:
+            srv.stop()
+    finally:
+        session.close()
+
+
+def v_operator(session: Any, axis: str = "x") -> float:
+    return float(session.state()["v_operator"][axis])
+
+
+def poll_until(condition, timeout: float) -> float | None:
+    """The monotonic time ``condition()`` first held (polled every 0.2 ms), None after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return time.monotonic()
+        time.sleep(2e-4)
+    return None
+
+
+def test_a_held_command_goes_stale_after_100_ms(live: tuple[Any, ConsoleServer]) -> None:
+    session, srv = live
+    timeout, dt = session.command_timeout, session.dt
+    assert timeout == pytest.approx(0.1)
+
+    async def run() -> tuple[float, float, float]:
+        async with connect(ws_url(srv)) as ws:
+            await hello(ws)
+            await ws.send(json.dumps({"type": "trial", "action": "start"}))
+            assert (await next_of(ws, "reply"))["request"] == "trial"
+            sent = time.monotonic()
+            await ws.send(json.dumps({"type": "command", "v": {"x": 40.0}, "seq": 1}))
+            seen = await asyncio.to_thread(poll_until, lambda: v_operator(session) == 40.0, 1.0)
+            zero = await asyncio.to_thread(poll_until, lambda: v_operator(session) == 0.0, 1.0)
+            assert seen is not None and zero is not None
+            await asyncio.sleep(0.05)
+            await ws.send(json.dumps({"type": "trial", "action": "stop"}))
+            await next_of(ws, "reply")
+            return sent, seen, zero
+
+    sent, seen, zero = asyncio.run(run())
+    assert seen - sent < 0.05  # held at once
+    # Held for the timeout from its arrival, then zero within one cycle (the poll adds ~0.2 ms;
+    # the margin is the shared machine's).
+    assert timeout - 0.005 <= zero - sent <= timeout + dt + 0.02, zero - sent
+    # The loop's own record, cycle by cycle: the command held for 100 ms + at most one cycle.
+    record = session.last_trial
+    held = record.t[record.v_operator[:, 0] != 0.0]
+    assert held.size > 0 and np.all(record.v_operator[:, 1:] == 0.0)
+    assert timeout - 2 * dt <= held[-1] - held[0] + dt <= timeout + dt + 1e-9, held[-1] - held[0]
+    assert session.stats()["stale_cycles"] > 0
+
+
+def test_a_dropped_connection_stops_the_operators_axes(live: tuple[Any, ConsoleServer]) -> None:
+    session, srv = live
+
+    async def run() -> tuple[float, float | None]:
+        ws = await connect(ws_url(srv))
+        await hello(ws)
+        for k in range(10):  # commands at the page's rate, then the line goes dead
+            await ws.send(json.dumps({"type": "command", "v": {"z": 30.0}, "seq": k}))
+            await asyncio.sleep(0.02)
+        assert v_operator(session, "z") == 30.0
+        ws.transport.abort()  # no close frame: a dropped connection
+        cut = time.monotonic()
+        stopped = await asyncio.to_thread(poll_until, lambda: v_operator(session, "z") == 0.0, 1.0)
+        return cut, stopped
+
+    cut, stopped = asyncio.run(run())
+    # Stopped by the lost connection, well before a held command would have gone stale.
+    assert stopped is not None and stopped - cut < 0.08, stopped and stopped - cut
+    assert wait_for(lambda: api_state(srv)["operator_connected"] is False, 2.0)
+    time.sleep(0.05)  # the servo settles
+    before = session.state()["position"]["z"]
+    time.sleep(0.3)
+    assert session.state()["position"]["z"] == pytest.approx(before, abs=0.01)  # no drift (mm)
+
+    async def reconnect() -> None:  # the session goes on with the next operator
+        async with connect(ws_url(srv)) as ws:
+            await hello(ws)
+            await ws.send(json.dumps({"type": "command", "v": {"z": -30.0}, "seq": 1}))
+            assert await asyncio.to_thread(poll_until, lambda: v_operator(session, "z") == -30.0, 1.0)
+
+    asyncio.run(reconnect())
+
+
+def test_malformed_input_never_stops_the_loop(live: tuple[Any, ConsoleServer]) -> None:
+    session, srv = live
+    cycles = session.stats()["cycles"]
+
+    async def run() -> None:
+        async with connect(ws_url(srv), max_queue=None) as ws:  # it reads none of the errors
+            await hello(ws)
+            for frame in ('{"type": "command", "v": {"x": NaN}}', '{"type": "command", "v": {"x": 1e999}}',
+                          "x" * 5000, "]", '{"type": "command", "v": {"q": 1}}') * 20:
+                await ws.send(frame)
+            await ws.send(json.dumps({"type": "command", "v": {"x": 10.0}}))
+            assert await asyncio.to_thread(poll_until, lambda: v_operator(session) == 10.0, 1.0)
+
+    asyncio.run(run())
+    state = api_state(srv)
+    assert state["server"]["dropped"]["total"] == 100
+    assert state["stats"]["cycles"] > cycles and state["stats"]["errors"] == 0
+    assert all(np.isfinite(list(state["position"].values())))
+
+
+def loop_health(session: Any, seconds: float) -> tuple[float, float]:
+    """The loop's real-time factor and fraction of overrun cycles over the next ``seconds``."""
+    before, t0 = session.stats(), time.monotonic()
+    time.sleep(seconds)
+    after, wall = session.stats(), time.monotonic() - t0
+    cycles = after["cycles"] - before["cycles"]
+    return cycles * session.dt / wall, (after["overruns"] - before["overruns"]) / max(cycles, 1)
+
+
+def test_twenty_watchers_do_not_slow_the_loop(live: tuple[Any, ConsoleServer]) -> None:
+    session, srv = live
+    time.sleep(0.3)
+    rtf_alone, overruns_alone = loop_health(session, 2.0)
+    result: dict[str, Any] = {}
+
+    async def run() -> None:
+        clients = [await connect(ws_url(srv, "watch")) for _ in range(20)]
+        try:
+            await asyncio.sleep(0.3)
+            counting = asyncio.gather(*(count_states(ws, 2.5) for ws in clients))
+            result["health"] = await asyncio.to_thread(loop_health, session, 2.0)
+            result["rates"] = await counting
+            result["watchers"] = api_state(srv)["watchers"]
+        finally:
+            for ws in clients:
+                await ws.close()
+
+    asyncio.run(run())
+    rtf, overruns = result["health"]
+    print(f"alone: RTF {rtf_alone:.4f}, overruns {overruns_alone:.2%}; 20 watchers: RTF {rtf:.4f}, "
+          f"overruns {overruns:.2%}, state {min(result['rates']):.1f}-{max(result['rates']):.1f} Hz")
+    assert result["watchers"] == 20
+    assert min(result["rates"]) >= 60.0
+    # The loop keeps to the wall clock with them as without (the machine is shared: a margin).
+    assert abs(rtf - 1.0) <= 0.02 and rtf >= rtf_alone - 0.01
+    assert overruns <= max(0.02, overruns_alone + 0.01)
+
+
 # --- the command line ---------------------------------------------------------------------------
 def test_cli_refuses_a_remote_host_without_allow_remote(capsys) -> None:
     assert main(["console", "--host", "0.0.0.0"]) == 2
@@ -416,3 +584,31 @@ def test_cli_refuses_a_bad_rig_file(tmp_path: Path, capsys) -> None:
     assert main(["console", "--rig", str(rig), "--data", str(tmp_path / "d")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(rig) in err[0]
+
+
+@pytest.mark.slow
+def test_cli_serves_until_interrupted(tmp_path: Path) -> None:
+    """``teleprim console`` as a user runs it: the URL on stdout, the API behind the token,
+    Ctrl-C stops it with one line and no traceback."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "teleprim", "console", "--port", "0", "--data",
+                             str(tmp_path / "data")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
+    try:
+        assert proc.stdout is not None
+        url = proc.stdout.readline().strip()
+        assert url.startswith("http://127.0.0.1:") and "/?token=" in url, url
+        origin, token = url.split("/?token=")
+        assert len(token) >= 40  # secrets.token_urlsafe(32)
+        status, _, body = http(f"{origin}/api/state?token={token}")
+        assert status == 200 and set(json.loads(body)["position"]) == set(NAMES)
+        assert http(f"{origin}/api/state")[0] == 403
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "interrupted by SIGINT" in lines[0] and "Traceback" not in err, err

@@ -260,6 +260,7 @@ class ConsoleApp:
         self.clients: set[Client] = set()
         self.operator: Client | None = None
         self.ticks = 0
+        self.state_errors = 0
         self._control_lock = asyncio.Lock()
         self.handlers = Handlers({"command": self._command, "ping": self._ping}, default=self._control)
 
@@ -346,6 +347,12 @@ class ConsoleApp:
         sender: asyncio.Task | None = None
         try:
             await websocket.accept()
+            if role == OPERATOR:
+                # Optional in the session's API: leave the "operator absent" hold now rather
+                # than at the first command.
+                present = getattr(self.session, "operator_present", None)
+                if present is not None:
+                    present()
             client.offer({"type": "hello", "role": role, "scene": self.session.scene(),
                           "protocol": PROTOCOL_VERSION, "names": list(self.session.names)})
             sender = asyncio.create_task(client.run())
@@ -419,8 +426,10 @@ class ConsoleApp:
                 continue
             try:
                 text = _dumps({"type": "state", **self.state()})
-            except Exception:  # a session bug must not stop the broadcast
-                log.exception("session.state() failed")
+            except Exception:  # a session bug must not stop the broadcast (logged, not 75 times a second)
+                self.state_errors += 1
+                if self.state_errors in (1, 10) or self.state_errors % 10_000 == 0:
+                    log.exception("session.state() failed (%d times)", self.state_errors)
                 continue
             self.ticks += 1
             for client in tuple(self.clients):
