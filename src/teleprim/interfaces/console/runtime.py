@@ -2,77 +2,91 @@
 the wall clock, shared with a person whose commands arrive over the network.
 
 :class:`ConsoleSession` is what the server (:mod:`teleprim.interfaces.console.server`) calls,
-and only through the API of ``console_protocol.md``: ``start``, ``close``,
+and only through the API of ``console_protocol.md``: ``names``, ``start``, ``close``,
 ``operator_command``, ``operator_lost``, ``handle``, ``state``, ``scene``, ``stats``.
 Additions to that API (the server may use them; nothing requires it):
 
-- ``operator_present()``: an operator has connected (the session leaves the "operator
-  absent" hold without waiting for the first command).
+- ``operator_present()``: an operator has connected (the loop leaves the "operator absent"
+  hold without waiting for the first command; any control message does the same).
 - ``last_trial``: the :class:`~teleprim.sharing.loop.SessionResult` of the last trial (so
   that one call can write it as RUN.csv or MCAP).
 - ``model``: the loaded :class:`~teleprim.learning.model.Primitive` or None.
 
-Every cycle
------------
-1. Changes asked for from other threads (mode, authority, autonomy, trials, a new model, a
-   rebuilt slave) run here, between two cycles: they are queued as calls and the asking
-   thread waits for their result (:meth:`ConsoleSession._call`), so the controller is only
-   ever touched by the loop's thread.
-2. The operator's command is the :class:`~teleprim.interfaces.live.HeldCommand`'s (the
-   latest one, held between the browser's messages; zero once older than
-   ``command_timeout``, as MoveIt Servo's incoming-command timeout). While the operator is
-   absent (before the first command, after ``operator_lost``) the controller *holds*
+Two parts
+---------
+:class:`LoopCore` is the real-time part: the slave (:data:`teleprim.sim.registry.SLAVES`),
+the :class:`~teleprim.sharing.controller.SharedController` (without a model, the operator
+alone: human-only), the operator's :class:`~teleprim.interfaces.live.HeldCommand`, the
+running trial's rows and the demo being sampled. :class:`ConsoleSession` (the server's
+object) holds the workflow (:mod:`~teleprim.interfaces.console.workflow`: demo files, the
+learn job, the study) and talks to the core through a link: commands and control calls go
+in, snapshots of the loop (every :data:`PUBLISH_EVERY` cycles), finished trials and sampled
+demos come out. ``state()`` merges the latest snapshot with the workflow's state, without
+waiting for the loop.
+
+Every cycle (:meth:`LoopCore.cycle`)
+----------------------------------
+1. Control calls (mode, authority, autonomy, trials, a new model) run between two cycles.
+2. The operator's command is the HeldCommand's: the latest one, held between the browser's
+   messages, zero once older than ``command_timeout`` (as MoveIt Servo's incoming-command
+   timeout), stamped when the server received it. While the operator is absent (before the
+   first command, after ``operator_lost``) the controller *holds*
    (:meth:`~teleprim.sharing.controller.SharedController.hold`): every axis stops and the
    agent's clock and DMP state wait; the next command goes on from there.
-3. The :class:`~teleprim.sharing.controller.SharedController` merges the operator's and the
-   agent's velocities (Eq. 3) within ``velocity_limit``, as ``teleprim simulate`` does; the
-   slave is built with ``teleprim.sim.session.SLAVE_SPEED_MARGIN`` times that limit, as
-   there. Without a model the operator drives every axis (human-only), clipped likewise.
-4. The slave steps; a running trial records its row; a running recording samples the
-   position; the published snapshot (what :meth:`ConsoleSession.state` reads) is replaced.
+3. The controller merges the operator's and the agent's velocities (Eq. 3) within
+   ``velocity_limit``, as ``teleprim simulate``; the slave is built with
+   ``teleprim.sim.session.SLAVE_SPEED_MARGIN`` times that limit, as there.
+4. The slave steps; a running trial records its row (``SessionResult``'s columns: t, s, X,
+   v_operator, v_agent, force, autonomous); a recording samples the position.
 5. :class:`~teleprim.interfaces.live.Pacer` sleeps until the next cycle is due; a late
    cycle is an overrun, and the loop catches up.
 
-Nothing that arrives from outside can end the loop: commands are checked by the
-HeldCommand (wrong length, non-finite: refused and counted), and any exception inside a
-cycle is caught, counted (``stats()["errors"]``, with the last message) and followed by a
-hold of that cycle.
+Nothing from outside ends the loop: commands are checked twice (the server's thread
+refuses and counts a wrong length or a non-finite value before sending; the core's
+HeldCommand again), a control call that fails answers its error, and any exception inside
+a cycle is caught, counted (``stats()["errors"]``, with the last message) and that cycle
+commands zero.
 
 Trials
 ------
-``trial start`` rebuilds the slave where the peg is (the events, hence holes and collisions,
-count from the trial's start; the peg at rest) and restarts the agent's clock there (start-
-phase inference); the trial's rows are recorded like a session's (``SessionResult``: t, s,
-X, v_operator, v_agent, force, autonomous). ``trial reset`` rebuilds the slave at the start
-position: a simulated slave can be put back, and driving it there would cross the plate.
-The new slave is built in the asking thread (compiling the MuJoCo model takes tens of
-milliseconds) and swapped in between two cycles. A trial ends on ``trial stop``, when all
-holes are inserted and the tip is back above the plate, when an autonomous agent has
-completed the movement, or after :data:`MAX_TRIAL_SECONDS`.
+``trial start`` puts the slave back at rest where the peg is (its events, hence holes and
+collisions, count from the trial's start) and restarts the agent's clock there (start-phase
+inference). ``trial reset`` puts it back at the start position: a simulated slave can be
+put back, and driving it there would cross the plate. Both use the slave's own
+``reset(position)`` when it has one (MuJoCo's: 0.1 ms), else build a new slave from the
+factory. A trial ends on ``trial stop``, when all holes are inserted and the tip is back
+above the plate ("complete"), when an autonomous agent has completed the movement, or after
+:data:`MAX_TRIAL_SECONDS`.
 
-Thread, not process
--------------------
-The loop is a thread of the server's process. MuJoCo's ``mj_step`` does not release the GIL
-(a thread spinning in Python beside a loop of ``mj_step`` calls slows it as a Python loop
-would), so the loop shares the GIL with the server's asyncio thread: when the loop wakes
-from its sleep it waits for the GIL until the server's thread releases it at its next I/O
-or at the interpreter's switch interval (5 ms by default: five missed cycles).
-:meth:`ConsoleSession.start` therefore lowers the switch interval to
-:data:`SWITCH_INTERVAL` (process-wide; restored by ``close``). What was measured, and why a
-separate process was not needed to meet the targets, is in docs/console.md ("Runtime").
+A process, not a thread
+-----------------------
+The loop runs in its own process (spawned), under ``SCHED_FIFO`` where the OS allows it
+(:data:`LOOP_PRIORITY`). In a thread of the server's process it shares the GIL with the
+server's asyncio thread: MuJoCo's ``mj_step`` does not release the GIL (a Python thread
+spinning beside a loop of ``mj_step`` calls slows it as a Python loop would), so when the
+loop wakes from its sleep it waits until the server's thread lets go of the GIL, at its next
+I/O or at the interpreter's switch interval, and a server thread preempted by the OS while
+it holds the GIL stalls the loop whatever the loop's priority. Measured on this 2-core
+machine with 20 watchers and one operator on real websockets at 60 Hz (docs/console.md,
+"Runtime"): a thread missed 22-41 % of its cycles at normal priority and 1.7-4.9 % under
+SCHED_FIFO; the process misses none of them standalone. Commands cross a pipe in
+microseconds, well inside the 5 ms latency target.
 
 Faster than real time
 ---------------------
-:class:`SteppedSession` runs the same cycle without a thread, in the caller's thread, as
-fast as it computes (:meth:`SteppedSession.run`), on simulated time (the command timeout
-included): for tests and scripts. The server never builds one.
+:class:`SteppedSession` runs the same core in the caller's thread, as fast as it computes
+(:meth:`SteppedSession.run`), on simulated time (the command timeout included): for tests
+and scripts. The server never builds one.
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
-import sys
+import multiprocessing
+import os
+import signal
 import threading
 import time
 from collections import deque
@@ -86,6 +100,7 @@ import numpy as np
 from teleprim.errors import TeleprimError
 from teleprim.interfaces.console.workflow import (
     DemoRecorder,
+    DemoSampler,
     LearnJob,
     StudyPlan,
     start_study,
@@ -98,90 +113,99 @@ from teleprim.sim.registry import slave_factory
 from teleprim.sim.session import SLAVE_SPEED_MARGIN
 from teleprim.task.rig import Rig
 
-#: The interpreter's switch interval (s) while the loop runs: how long the loop's thread
-#: may wait for the GIL when it wakes up.
-SWITCH_INTERVAL = 2e-4
 #: Contact force (N) above which the page's force bar turns red.
 FORCE_THRESHOLD = 5.0
 #: Longest trial (s): its rows are kept in memory (about 100 B a cycle).
 MAX_TRIAL_SECONDS = 900.0
 #: Height of the default start above the plate (model units), over the first hole.
 START_HEIGHT = 30.0
-#: How long a thread waits for the loop to run its call (s).
-CALL_TIMEOUT = 2.0
+#: How long a control call waits for the loop's answer (s).
+CALL_TIMEOUT = 5.0
+#: How long :meth:`ConsoleSession.start` waits for the loop process to be ready (s): it
+#: imports teleprim, MuJoCo and the compiled kernels first.
+START_TIMEOUT = 120.0
 #: The clock's rate is its slope over this window (s).
 RATE_WINDOW = 0.5
-#: Every this many cycles the loop publishes the slave's events and samples the clock.
+#: Every this many cycles the loop publishes a snapshot (100 Hz at 1 kHz: above the
+#: page's 60 Hz).
 PUBLISH_EVERY = 10
 #: Height above the plate of the peg's reachable space in the scene (model units).
 WORKSPACE_HEIGHT = 120.0
+#: Peg length of the scene (the MuJoCo slave's default).
+PEG_LENGTH = 40.0
+#: SCHED_FIFO priority of the loop process where allowed (None: never ask). Low among
+#: real-time priorities (1-99): above every normal thread, below the kernel's own.
+LOOP_PRIORITY: int | None = 10
+#: The loop leaves real-time scheduling when more than this fraction of the cycles of a
+#: window of DEMOTE_WINDOW cycles overran (it cannot keep up: catching up back to back would
+#: hog a core).
+DEMOTE_FRACTION = 0.5
+DEMOTE_WINDOW = 1000
 
-_TRIAL_BLOCK = 10_000  # rows per block of a trial's record
+_TRIAL_BLOCK = 1000  # rows per block of a trial's record (about 100 kB)
+
+
+def _real_time_priority() -> str:
+    """Put the calling thread under ``SCHED_FIFO`` at :data:`LOOP_PRIORITY` where the OS and
+    the process's rights allow it (Linux: root, CAP_SYS_NICE or an rtprio limit); returns
+    the policy it runs under, ``"fifo"`` or ``"normal"``."""
+    if LOOP_PRIORITY is None or not hasattr(os, "sched_setscheduler"):
+        return "normal"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(LOOP_PRIORITY))
+    except (OSError, ValueError):
+        return "normal"
+    return "fifo"
+
+
+def _normal_priority() -> str:
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return "normal"
 
 
 class _TrialRecord:
-    """A trial's rows, in blocks of :data:`_TRIAL_BLOCK` (no reallocation while it runs).
+    """A trial's rows, handed out in blocks of :data:`_TRIAL_BLOCK` as they fill (a block
+    crosses to the server in a fraction of a millisecond; a whole trial at its end would
+    stall the loop).
 
     Columns: t, s, X (n_dofs), v_operator (n_dofs), v_agent (n_dofs), force, autonomous.
     """
 
     def __init__(self, n_dofs: int, t0: float, index: int, mode: str, settings: dict[str, Any],
-                 study: bool = False) -> None:
+                 study: bool, out: deque) -> None:
         self.D = n_dofs
         self.width = 4 + 3 * n_dofs
-        self.blocks: list[np.ndarray] = []
+        self.block = np.empty((_TRIAL_BLOCK, self.width))
+        self.i = 0  # rows in the current block
         self.n = 0
         self.t0 = t0
         self.index = index
         self.mode = mode
         self.settings = settings
         self.study = study  # begun by the study: its end is the study's row
+        self._out = out
 
-    def add(self, t: float, s: float, x: list[float], v_op: Sequence[float], v_ag: Sequence[float],
+    def add(self, t: float, s: float, x: list[float], v_op: list[float], v_ag: list[float],
             force: float, autonomous: bool) -> None:
-        i = self.n % _TRIAL_BLOCK
-        if i == 0:
-            self.blocks.append(np.empty((_TRIAL_BLOCK, self.width)))
-        row = self.blocks[-1][i]
-        D = self.D
-        row[0] = t - self.t0
-        row[1] = s
-        row[2:2 + D] = x
-        row[2 + D:2 + 2 * D] = v_op
-        row[2 + 2 * D:2 + 3 * D] = v_ag
-        row[2 + 3 * D] = force
-        row[3 + 3 * D] = autonomous
+        self.block[self.i] = [t - self.t0, s, *x, *v_op, *v_ag, force, autonomous]
+        self.i += 1
         self.n += 1
+        if self.i == _TRIAL_BLOCK:
+            self.flush()
 
-    def rows(self) -> np.ndarray:
-        """All rows, array shape (n, 4 + 3 n_dofs)."""
-        if not self.blocks:
-            return np.empty((0, self.width))
-        return np.concatenate(self.blocks)[: self.n]
-
-
-class _Snapshot:
-    """What the loop publishes every cycle for :meth:`ConsoleSession.state` (replaced whole:
-    a reader never sees half a cycle)."""
-
-    __slots__ = ("autonomous", "force", "position", "s", "t", "v_agent", "v_operator", "velocity")
-
-    def __init__(self, t: float, position: list[float], velocity: list[float], v_operator: list[float],
-                 v_agent: list[float], force: float, s: float, autonomous: bool) -> None:
-        self.t, self.position, self.velocity = t, position, velocity
-        self.v_operator, self.v_agent, self.force, self.s, self.autonomous = v_operator, v_agent, force, s, autonomous
+    def flush(self) -> None:
+        """Hand out the rows not handed out yet: ``("rows", index, array (k, width))``."""
+        if self.i:
+            self._out.append(("rows", self.index, self.block[: self.i].copy()))
+            self.i = 0
 
 
-def _dof_names(rig: Rig, model: Any) -> tuple[str, ...]:
+def dof_names(rig: Rig, model: Any = None) -> tuple[str, ...]:
+    """The session's DOF names: the model's, else the rig's axes sorted (x, y, z)."""
     if model is not None:
         return tuple(model.names)
     return tuple(sorted((*rig.plane_axes, rig.insert_axis)))
-
-
-def _check_names(rig: Rig, names: tuple[str, ...]) -> None:
-    axes = sorted((*rig.plane_axes, rig.insert_axis))
-    if sorted(names) != axes:
-        raise TeleprimError(f"console: the model's DOFs {list(names)} are not the rig's axes {axes}")
 
 
 def default_start(rig: Rig, names: tuple[str, ...], model: Any = None) -> np.ndarray:
@@ -202,7 +226,7 @@ def default_start(rig: Rig, names: tuple[str, ...], model: Any = None) -> np.nda
 
 class _OperatorOnly:
     """The control law without a model (human-only): the operator's command clipped to
-    ``velocity_limit`` on every axis. The same call shape as
+    ``velocity_limit`` on every axis, in the call shape of
     :class:`~teleprim.sharing.controller.SharedController` (which needs a model for its DOF
     names and agents), so the loop does not ask which one it has."""
 
@@ -212,32 +236,28 @@ class _OperatorOnly:
         self.gamma = np.ones(len(names))
         self.operator_axes = names
         self.autonomous = False
-        self.s = math.nan
+        self.mode = MODES["human-only"]
         self._zero = np.zeros(len(names))
 
-    @property
-    def mode(self) -> Any:
-        return MODES["human-only"]
+    def reset(self, position: Sequence[float]) -> None:
+        """Nothing to start: there is no agent."""
 
-    def reset(self, position: np.ndarray) -> None:
-        pass
-
-    def step(self, position: np.ndarray, v_operator: np.ndarray, dt: float) -> ControlStep:
-        if not (np.isfinite(v_operator).all() and np.isfinite(position).all()):
+    def step(self, position: Sequence[float], v_operator: Sequence[float], dt: float) -> ControlStep:
+        v = np.asarray(v_operator, dtype=float)
+        if not (np.isfinite(v).all() and np.isfinite(np.asarray(position, dtype=float)).all()):
             raise TeleprimError("console: non-finite position or command")
-        v = np.clip(v_operator, -self.velocity_limit, self.velocity_limit)
-        return ControlStep(v, v, self._zero, math.nan, False)
+        v = np.minimum(np.maximum(v, -self.velocity_limit), self.velocity_limit)
+        return ControlStep(v, v, self._zero.copy(), math.nan, False)
 
-    def hold(self, position: np.ndarray) -> ControlStep:
-        return ControlStep(self._zero, self._zero, self._zero, math.nan, False)
+    def hold(self, position: Sequence[float] | None = None) -> ControlStep:
+        return ControlStep(self._zero.copy(), self._zero.copy(), self._zero.copy(), math.nan, False)
 
     def finished(self) -> bool:
         return False
 
     def configure(self, *, mode: Any = None, operator_axes: Any = None, gamma: Any = None) -> None:
-        if mode is not None and getattr(mode, "name", mode) != "human-only":
-            raise TeleprimError(f"mode {getattr(mode, 'name', mode)} needs a model (learn one, or teleprim "
-                                "console --model)")
+        if mode is not None and mode != "human-only":
+            raise TeleprimError(f"mode {mode} needs a model (learn one, or teleprim console --model)")
         if gamma is not None:
             raise TeleprimError("authority: without a model the operator drives every axis")
 
@@ -248,6 +268,539 @@ class _OperatorOnly:
         return {"mode": "human-only", "operator_axes": list(self.names), "gamma": self.gamma.tolist(),
                 "velocity_limit": self.velocity_limit}
 
+
+class LoopCore:
+    """The real-time part of a console session: one :meth:`cycle` per control period.
+
+    Built from plain data (a process boundary lies between it and the server): the rig and
+    model as their file dicts. Other threads or processes reach it only through
+    :meth:`command`, :meth:`absent` and :meth:`call` (the control calls of :data:`CALLS`).
+
+    Parameters
+    ----------
+    config : dict
+        ``rig`` (dict), ``model`` (dict or None), ``dt``, ``velocity_limit``,
+        ``command_timeout``, ``slave`` (a SLAVES name), ``start`` (list), ``operator_axes``.
+    clock : callable() -> float, optional
+        The time base of commands (default :func:`time.monotonic`, shared by every process
+        of the machine; :class:`SteppedSession`: simulated time).
+    """
+
+    def __init__(self, config: dict[str, Any], clock: Callable[[], float] | None = None) -> None:
+        from teleprim.learning.model import Primitive
+
+        self.rig = Rig.from_dict(config["rig"])
+        model = Primitive.from_dict(config["model"]) if config.get("model") is not None else None
+        self.names = dof_names(self.rig, model)
+        self.dt = float(config["dt"])
+        self.velocity_limit = float(config["velocity_limit"])
+        self.command_timeout = float(config["command_timeout"])
+        self.start_position = np.asarray(config["start"], dtype=float)
+        self.operator_axes: tuple[str, ...] = tuple(config["operator_axes"])
+        self._make_slave = slave_factory(config["slave"])
+        self.cycles = 0
+        self.now = clock if clock is not None else time.monotonic
+        D = len(self.names)
+        self._held = HeldCommand(D, timeout=self.command_timeout, clock=self.now)
+        self._zero = [0.0] * D
+        self._pos = np.empty(D)
+        self._iy = self.names.index(self.rig.insert_axis)
+        self.slave = self._build_slave(self.start_position)
+        self.model: Any = None
+        self.controller: Any = _OperatorOnly(self.names, self.velocity_limit)
+        if model is not None:
+            self._install(model)
+        self.absent_operator = True  # no operator yet: hold until the first command
+        self.trial: _TrialRecord | None = None
+        self.trials = 0
+        self.sampler = DemoSampler()
+        self.outbox: deque[tuple] = deque()  # finished trials, demos stopped at their limit
+        self.counts = {"stale_cycles": 0, "absent_cycles": 0, "errors": 0, "nonfinite_steps": 0}
+        self.last_error: str | None = None
+        self.scheduling = "none"
+        self.pacer: Pacer | None = None
+        self._last: tuple = (0.0, self.start_position.tolist(), self._zero, self._zero, self._zero, 0.0,
+                             math.nan, False)
+        self._events = self.slave.events
+        self._clock_samples: deque[tuple[float, float]] = deque(
+            maxlen=int(RATE_WINDOW / (PUBLISH_EVERY * self.dt)) + 1)
+
+    # --- the slave and the controller --------------------------------------------------------
+
+    def _build_slave(self, position: np.ndarray) -> Any:
+        return self._make_slave(self.rig, self.names, np.asarray(position, float), self.dt,
+                                SLAVE_SPEED_MARGIN * self.velocity_limit)
+
+    def _read(self) -> np.ndarray:
+        read = getattr(self.slave, "read_position", None)
+        if read is not None:
+            return read(self._pos)
+        self._pos[:] = self.slave.position
+        return self._pos
+
+    def _put_slave(self, position: Sequence[float]) -> None:
+        """The slave at rest at ``position``, its events cleared (its own reset, else a new
+        one); the agent restarted there."""
+        reset = getattr(self.slave, "reset", None)
+        if reset is not None:
+            reset(np.asarray(position, float))
+        else:
+            self.slave = self._build_slave(np.asarray(position, float))
+        self.controller.reset(self._read().copy())
+        self._events = self.slave.events
+        self._clock_samples.clear()
+
+    def _install(self, model: Any) -> None:
+        """A controller for ``model``: the previous controller's mode if it had a model (else
+        agent-sync), its clock started where the slave is."""
+        if tuple(model.names) != self.names:
+            raise TeleprimError(f"console: the model's DOFs {list(model.names)} differ from the session's "
+                                f"{list(self.names)}")
+        # The first model replaces the operator-only law with agent-sync; a later one keeps
+        # the mode the person chose.
+        mode = self.controller.mode.name if self.model is not None else "agent-sync"
+        ctl = SharedController(model, mode, self.operator_axes, velocity_limit=self.velocity_limit)
+        ctl.reset(self._read().copy())
+        self.controller = ctl
+        self.model = model
+
+    # --- from outside ------------------------------------------------------------------------
+
+    def command(self, values: Sequence[float], received: float | None = None) -> bool:
+        """Hold the operator's command (the server's receive time ``received``)."""
+        ok = self._held.put(values, received)
+        if ok:
+            self.absent_operator = False
+        return ok
+
+    def absent(self, absent: bool) -> None:
+        """The operator is gone (``operator_lost``: the command dropped, every axis held) or
+        back."""
+        if absent:
+            self._held.clear()
+        self.absent_operator = bool(absent)
+
+    def call(self, name: str, *args: Any) -> Any:
+        """Run the control call ``name`` (:data:`CALLS`) between two cycles."""
+        fn = CALLS.get(name)
+        if fn is None:
+            raise TeleprimError(f"console: unknown control call {name!r}")
+        return fn(self, *args)
+
+    # --- the cycle ---------------------------------------------------------------------------
+
+    def cycle(self) -> None:
+        """One control cycle; never raises."""
+        try:
+            self._control()
+        except Exception as exc:  # never let one cycle end the loop
+            self.counts["errors"] += 1
+            self.last_error = f"{type(exc).__name__}: {exc}".splitlines()[0]
+            with contextlib.suppress(Exception):
+                self.slave.step(self._zero, self.dt)
+        self.cycles += 1
+
+    def _control(self) -> None:
+        slave, ctl, dt = self.slave, self.controller, self.dt
+        t = self.cycles * dt
+        pos = self._read()
+        force = float(slave.contact_force)
+        if self.absent_operator:
+            step = ctl.hold(pos)
+            self.counts["absent_cycles"] += 1
+        else:
+            now = self.now()
+            if not self._held.fresh(now):
+                self.counts["stale_cycles"] += 1
+            step = ctl.step(pos, self._held.get(now), dt)
+        v = step.velocity.tolist()
+        if not all(map(math.isfinite, v)):  # the controller guarantees it; the slave gets only finite
+            self.counts["nonfinite_steps"] += 1
+            v = self._zero
+        p = pos.tolist()
+        slave.step(v, dt)
+        s, autonomous = float(step.s), bool(step.autonomous)
+        v_op, v_ag = step.v_operator.tolist(), step.v_agent.tolist()
+        if self.trial is not None:
+            self.trial.add(t, s, p, v_op, v_ag, force, autonomous)
+        if self.sampler.recording and not self.sampler.sample(t, p):
+            self.outbox.append(("demo", *self.sampler.stop(), "length limit"))
+        self._last = (t, p, v, v_op, v_ag, force, s, autonomous)
+        if self.cycles % PUBLISH_EVERY == 0:
+            self._every_publish(t, p, s)
+
+    def _every_publish(self, t: float, p: list[float], s: float) -> None:
+        ev = self.slave.events
+        self._events = ev
+        if math.isfinite(s):
+            self._clock_samples.append((t, s))
+        trial = self.trial
+        if trial is None:
+            return
+        ctl = self.controller
+        if (not ev.missed_holes and p[self._iy] > self.rig.plate_height) or (ctl.autonomous and ctl.finished()):
+            self._end_trial(True)
+        elif trial.n * self.dt >= MAX_TRIAL_SECONDS:
+            self._end_trial(False)
+
+    def _end_trial(self, finished: bool) -> dict[str, Any]:
+        trial = self.trial
+        if trial is None:
+            raise TeleprimError("trial: no trial is running")
+        self.trial = None
+        trial.flush()
+        self.outbox.append(("trial", {"index": trial.index, "mode": trial.mode, "settings": trial.settings,
+                                      "study": trial.study, "finished": finished, "n": trial.n,
+                                      "events": self.slave.events}))
+        return {"trial": trial.index, "finished": finished}
+
+    # --- what it publishes -------------------------------------------------------------------
+
+    def snapshot(self) -> dict[str, Any]:
+        """The loop's part of ``state()`` (plain data)."""
+        t, p, v, v_op, v_ag, force, s, autonomous = self._last
+        names, ctl, ev, trial = self.names, self.controller, self._events, self.trial
+        samples = self._clock_samples
+        rate = None
+        if len(samples) >= 2 and samples[-1][0] > samples[0][0]:
+            rate = (samples[-1][1] - samples[0][1]) / (samples[-1][0] - samples[0][0])
+        return {
+            "t": t, "trial_time": (t - trial.t0) if trial is not None else None,
+            "position": dict(zip(names, p, strict=True)), "velocity": dict(zip(names, v, strict=True)),
+            "v_operator": dict(zip(names, v_op, strict=True)), "v_agent": dict(zip(names, v_ag, strict=True)),
+            "force": force, "mode": ctl.mode.name,
+            "gamma": dict(zip(names, np.asarray(ctl.gamma, float).tolist(), strict=True)),
+            "operator_axes": list(ctl.operator_axes), "autonomous": autonomous,
+            "clock": {"s": s if math.isfinite(s) else None, "rate": rate},
+            "holes_inserted": [int(h) for h in ev.holes_inserted], "collisions": int(ev.collisions),
+            "recording": self.sampler.recording,
+            "trial": {"running": trial is not None, "index": trial.index if trial is not None else self.trials},
+            "operator_present": not self.absent_operator,
+            "stats": self.stats(),
+        }
+
+    def stats(self) -> dict[str, Any]:
+        p = self.pacer
+        paced = p.cycles if p is not None else 0
+        return {"cycles": int(self.cycles), "overruns": int(p.overruns) if p is not None else 0,
+                "overrun_fraction": p.overruns / paced if p is not None and paced else 0.0,
+                "real_time_factor": float(p.real_time_factor()) if p is not None and paced else None,
+                "lateness": float(p.lateness()) if p is not None else 0.0,
+                "max_lateness": float(p.max_lateness) if p is not None else 0.0,
+                "skipped": float(p.skipped) if p is not None else 0.0,
+                "rejected_commands": int(self._held.rejected), "accepted_commands": int(self._held.accepted),
+                **self.counts, "last_error": self.last_error, "scheduling": self.scheduling}
+
+
+# --- the control calls (run between two cycles) -------------------------------------------------
+
+def _call_mode(core: LoopCore, mode: str) -> dict:
+    axes = core.operator_axes if MODES[mode].needs_operator_axes else None
+    core.controller.configure(mode=mode, operator_axes=axes)
+    return {}
+
+
+def _call_authority(core: LoopCore, gamma: dict[str, float]) -> dict:
+    ctl = core.controller
+    merged = dict(zip(core.names, np.asarray(ctl.gamma, float).tolist(), strict=True))
+    merged.update({a: float(g) for a, g in gamma.items()})
+    # gamma 1 hands an axis to the operator (its clock evidence, in agent-sync); the others
+    # stay the agent's, the operator's command blended in by their gamma.
+    axes = tuple(n for n in core.names if merged[n] == 1.0)
+    if ctl.mode.needs_operator_axes:
+        if not axes:
+            raise TeleprimError(f"authority: mode {ctl.mode.name} needs at least one operator axis (gamma 1)")
+        ctl.configure(operator_axes=axes, gamma=merged)
+        core.operator_axes = axes
+    else:
+        ctl.configure(gamma=merged)
+    return {}
+
+
+def _call_autonomy(core: LoopCore, on: bool) -> dict:
+    core.controller.set_autonomous(bool(on))
+    return {"autonomous": bool(on)}
+
+
+def _call_trial_start(core: LoopCore, study: bool = False, mode: str | None = None) -> dict:
+    """A trial from where the peg is (``mode``: first switch to it, autonomy off; the
+    study's trials also start at the start position)."""
+    if core.trial is not None:
+        raise TeleprimError("trial: a trial is running; stop it first")
+    if mode is not None:
+        ctl = core.controller
+        if ctl.autonomous:
+            ctl.set_autonomous(False)
+        _call_mode(core, mode)
+    core._put_slave(core.start_position if study else core._read().copy())
+    core.trials += 1
+    settings = {"dt": core.dt, "velocity_limit": core.velocity_limit, "command_timeout": core.command_timeout,
+                "operator": "console", **core.controller.settings()}
+    core.trial = _TrialRecord(len(core.names), core.cycles * core.dt, core.trials, core.controller.mode.name,
+                              settings, study, core.outbox)
+    return {"trial": core.trials}
+
+
+def _call_trial_stop(core: LoopCore) -> dict:
+    return core._end_trial(False)
+
+
+def _call_trial_end_quietly(core: LoopCore) -> dict:
+    return core._end_trial(False) if core.trial is not None else {}
+
+
+def _call_trial_reset(core: LoopCore) -> dict:
+    if core.trial is not None:
+        core._end_trial(False)
+    core._put_slave(core.start_position)
+    return {"position": core.start_position.tolist()}
+
+
+def _call_record_start(core: LoopCore) -> dict:
+    core.sampler.start(core.cycles * core.dt)
+    return {"recording": True}
+
+
+def _call_record_stop(core: LoopCore) -> tuple[np.ndarray, np.ndarray]:
+    return core.sampler.stop()
+
+
+def _call_record_drop(core: LoopCore) -> bool:
+    """Drop a running recording; whether there was one."""
+    if not core.sampler.recording:
+        return False
+    core.sampler.stop()
+    return True
+
+
+def _call_model(core: LoopCore, model_dict: dict) -> dict:
+    from teleprim.learning.model import Primitive
+
+    core._install(Primitive.from_dict(model_dict))
+    return {}
+
+
+#: The control calls by name: what a link may ask of the core between two cycles.
+CALLS: dict[str, Callable[..., Any]] = {
+    "mode": _call_mode, "authority": _call_authority, "autonomy": _call_autonomy,
+    "trial_start": _call_trial_start, "trial_stop": _call_trial_stop, "trial_end": _call_trial_end_quietly,
+    "trial_reset": _call_trial_reset, "record_start": _call_record_start, "record_stop": _call_record_stop,
+    "record_drop": _call_record_drop, "model": _call_model,
+}
+
+
+# --- links: how the session reaches its core ------------------------------------------------------
+
+def _loop_process(config: dict[str, Any], conn: Any) -> None:
+    """The loop process: a :class:`LoopCore` paced at its period until told to close.
+
+    Messages in (``conn``): ``("command", values, received)``, ``("absent", bool)``,
+    ``("call", id, name, args)``, ``("close",)``. Out: ``("ready", snapshot)``,
+    ``("snap", snapshot)`` every :data:`PUBLISH_EVERY` cycles, ``("reply", id, ok, value)``,
+    and the core's outbox (``("trial", info)``, ``("demo", t, X, why)``).
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server handles Ctrl-C and closes us
+    from teleprim.evaluation.study import _die_with_parent
+
+    _die_with_parent()
+    try:
+        core = LoopCore(config)
+    except Exception as exc:
+        conn.send(("failed", f"{type(exc).__name__}: {exc}".splitlines()[0] if not isinstance(exc, TeleprimError)
+                   else str(exc)))
+        return
+    core.scheduling = _real_time_priority()
+    pacer = Pacer(core.dt)
+    core.pacer = pacer
+    conn.send(("ready", core.snapshot()))
+    pacer.start()
+    poll, recv, send = conn.poll, conn.recv, conn.send
+    window_start, overruns_before = 0, 0
+    while True:
+        while poll():
+            msg = recv()
+            kind = msg[0]
+            if kind == "command":
+                core.command(msg[1], msg[2])
+            elif kind == "call":
+                try:
+                    reply = ("reply", msg[1], True, core.call(msg[2], *msg[3]))
+                except Exception as exc:  # answered to the caller; the loop goes on
+                    reply = ("reply", msg[1], False, str(exc) if isinstance(exc, TeleprimError)
+                             else f"{type(exc).__name__}: {exc}".splitlines()[0])
+                # What the call put out (a trial it ended) reaches the session before the
+                # reply does, so the caller finds it handled.
+                while core.outbox:
+                    send(core.outbox.popleft())
+                send(("snap", core.snapshot()))
+                send(reply)
+            elif kind == "absent":
+                core.absent(msg[1])
+            else:  # close
+                return
+        core.cycle()
+        while core.outbox:
+            send(core.outbox.popleft())
+        if core.cycles % PUBLISH_EVERY == 0:
+            send(("snap", core.snapshot()))
+        pacer.wait()
+        if pacer.cycles - window_start >= DEMOTE_WINDOW:
+            # A real-time process that cannot keep up would catch up back to back and
+            # starve the rest of its core: back to normal scheduling then.
+            if pacer.overruns - overruns_before > DEMOTE_FRACTION * DEMOTE_WINDOW and core.scheduling == "fifo":
+                core.scheduling = _normal_priority()
+            window_start, overruns_before = pacer.cycles, pacer.overruns
+
+
+class _ProcessLink:
+    """The core in a spawned process, over a pipe; a reader thread hands what comes out to
+    ``deliver(message)``."""
+
+    def __init__(self, config: dict[str, Any], deliver: Callable[[tuple], None]) -> None:
+        self._deliver = deliver
+        # spawn: a forked child of the server would inherit its threads' locks in whatever
+        # state they were, and its asyncio loop.
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe(duplex=True)
+        self._process = ctx.Process(target=_loop_process, args=(config, child), daemon=True,
+                                    name="teleprim-console-loop")
+        self._send_lock = threading.Lock()
+        self._ids = itertools.count()
+        self._replies: dict[int, Future] = {}
+        self._ready: Future = Future()
+        self._process.start()
+        child.close()
+        self._reader = threading.Thread(target=self._read, name="teleprim-console-reader", daemon=True)
+        self._reader.start()
+        try:
+            first = self._ready.result(timeout=START_TIMEOUT)
+        except TimeoutError:
+            self.close()
+            raise TeleprimError(f"console: the loop process did not start within {START_TIMEOUT:g} s") from None
+        except TeleprimError:
+            self.close()
+            raise
+        deliver(("snap", first))
+
+    def _read(self) -> None:
+        try:
+            while True:
+                msg = self._conn.recv()
+                kind = msg[0]
+                if kind == "reply":
+                    fut = self._replies.pop(msg[1], None)
+                    if fut is not None:
+                        fut.set_result(msg[2:])
+                elif kind == "ready":
+                    self._ready.set_result(msg[1])
+                elif kind == "failed":
+                    self._ready.set_exception(TeleprimError(f"console: the loop could not start: {msg[1]}"))
+                else:
+                    self._deliver(msg)
+        except (EOFError, OSError):
+            pass
+        finally:
+            if not self._ready.done():
+                self._ready.set_exception(TeleprimError("console: the loop process ended before it was ready"))
+            for fut in list(self._replies.values()):
+                if not fut.done():
+                    fut.set_result((False, "console: the loop process has ended"))
+
+    def _send(self, msg: tuple) -> None:
+        with self._send_lock:
+            try:
+                self._conn.send(msg)
+            except (OSError, ValueError):
+                raise TeleprimError("console: the loop process has ended") from None
+
+    def command(self, values: list[float], received: float) -> None:
+        self._send(("command", values, received))
+
+    def absent(self, absent: bool) -> None:
+        self._send(("absent", absent))
+
+    def call(self, name: str, *args: Any) -> Any:
+        key = next(self._ids)
+        fut: Future = Future()
+        self._replies[key] = fut
+        self._send(("call", key, name, args))
+        try:
+            ok, value = fut.result(timeout=CALL_TIMEOUT)
+        except TimeoutError:
+            self._replies.pop(key, None)
+            raise TeleprimError("console: the control loop did not answer in time") from None
+        if not ok:
+            raise TeleprimError(value)
+        return value
+
+    @property
+    def alive(self) -> bool:
+        return self._process.is_alive()
+
+    def close(self) -> None:
+        with contextlib.suppress(TeleprimError):
+            self._send(("close",))
+        self._process.join(timeout=5)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join(timeout=5)
+        with contextlib.suppress(OSError):
+            self._conn.close()
+        self._reader.join(timeout=5)
+
+
+class _LocalLink:
+    """The core in this process, run by :meth:`SteppedSession.run` in its caller's thread.
+    A call from another thread (the learn job's monitor) waits for the next cycle."""
+
+    def __init__(self, core: LoopCore, deliver: Callable[[tuple], None]) -> None:
+        self.core = core
+        self._deliver = deliver
+        self._owner = threading.get_ident()
+        self._queued: deque[tuple[Callable[[], Any], Future]] = deque()
+        self.alive = True
+
+    def command(self, values: list[float], received: float) -> None:
+        self.core.command(values, received)
+
+    def absent(self, absent: bool) -> None:
+        self.core.absent(absent)
+
+    def call(self, name: str, *args: Any) -> Any:
+        if threading.get_ident() == self._owner:
+            out = self.core.call(name, *args)
+            self.flush()
+            return out
+        fut: Future = Future()
+        self._queued.append((lambda: self.core.call(name, *args), fut))
+        try:
+            return fut.result(timeout=60)
+        except TimeoutError:
+            raise TeleprimError("console: the stepped session was not run") from None
+
+    def cycle(self) -> None:
+        while self._queued:
+            fn, fut = self._queued.popleft()
+            try:
+                fut.set_result(fn())
+            except Exception as exc:
+                fut.set_exception(exc)
+        core = self.core
+        core.cycle()
+        if core.cycles % PUBLISH_EVERY == 0 or core.outbox:
+            self.flush()
+
+    def flush(self) -> None:
+        core = self.core
+        while core.outbox:
+            self._deliver(core.outbox.popleft())
+        self._deliver(("snap", core.snapshot()))
+
+    def close(self) -> None:
+        self.alive = False
+
+
+# --- the session -----------------------------------------------------------------------------------
 
 class ConsoleSession:
     """A live shared-teleoperation session: slave, agent, operator commands, trials,
@@ -271,8 +824,7 @@ class ConsoleSession:
     slave : str
         A name of :data:`teleprim.sim.registry.SLAVES`.
     start : array, shape (n_dofs,), optional
-        Where the peg starts (and returns on ``trial reset``); default
-        :func:`default_start`.
+        Where the peg starts (and returns on ``trial reset``); default :func:`default_start`.
 
     Raises
     ------
@@ -287,16 +839,17 @@ class ConsoleSession:
             raise TeleprimError(f"console: rig must be a Rig, got {type(rig).__name__}")
         for name, value, hi in (("dt", dt, 0.01), ("velocity_limit", velocity_limit, 1e6),
                                 ("command_timeout", command_timeout, 10.0)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and 0 < value <= hi):
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)
+                                               and 0 < value <= hi):
                 raise TeleprimError(f"console: {name} must be a number in (0, {hi:g}], got {value!r}")
+        if not isinstance(slave, str):
+            raise TeleprimError(f"console: slave must be a name, got {type(slave).__name__}")
+        slave_factory(slave)  # an unknown name is refused here
         self.rig = rig
-        self.names: tuple[str, ...] = _dof_names(rig, model)
-        _check_names(rig, self.names)
-        self.data_dir = Path(data_dir) if data_dir is not None else None
-        self.dt = float(dt)
-        self.velocity_limit = float(velocity_limit)
-        self.command_timeout = float(command_timeout)
-        self._make_slave = slave_factory(slave)
+        self.names: tuple[str, ...] = dof_names(rig, model)
+        axes = sorted((*rig.plane_axes, rig.insert_axis))
+        if sorted(self.names) != axes:
+            raise TeleprimError(f"console: the model's DOFs {list(self.names)} are not the rig's axes {axes}")
         D = len(self.names)
         if start is None:
             self.start_position = default_start(rig, self.names, model)
@@ -304,109 +857,74 @@ class ConsoleSession:
             self.start_position = np.asarray(start, dtype=float).reshape(-1)
             if self.start_position.shape != (D,) or not np.isfinite(self.start_position).all():
                 raise TeleprimError(f"console: start must be {D} finite numbers, got {start!r}")
-        self.model: Any = None
-        self._controller: Any = _OperatorOnly(self.names, self.velocity_limit)
-        self._operator_axes: tuple[str, ...] = ("y",) if "y" in self.names else (self.names[0],)
-        self._slave = self._build_slave(self.start_position)
-        self._held = HeldCommand(D, timeout=self.command_timeout, clock=self._now)
-        self._calls: deque[tuple[Callable[[], Any], Future]] = deque()
-        self._lock = threading.Lock()
-        self._cycle = 0
-        self._absent = True  # no operator yet: hold until the first command
-        self._zero = np.zeros(D)
-        self._pos = np.empty(D)
-        self._snapshot = _Snapshot(0.0, self.start_position.tolist(), [0.0] * D, [0.0] * D, [0.0] * D, 0.0,
-                                   math.nan, False)
-        self._events = self._slave.events
-        self._clock_samples: deque[tuple[float, float]] = deque(maxlen=int(RATE_WINDOW / (PUBLISH_EVERY * self.dt)) + 1)
-        self._trial: _TrialRecord | None = None
-        self._trial_count = 0
-        self._trial_done_reason: str | None = None
+        self.data_dir = Path(data_dir) if data_dir is not None else None
+        self.dt = float(dt)
+        self.velocity_limit = float(velocity_limit)
+        self.command_timeout = float(command_timeout)
+        self.model: Any = model
+        self._config = {"rig": rig.to_dict(), "model": _model_dict(model), "dt": self.dt,
+                        "velocity_limit": self.velocity_limit, "command_timeout": self.command_timeout,
+                        "slave": slave, "start": self.start_position.tolist(),
+                        "operator_axes": ["y"] if "y" in self.names else [self.names[0]]}
+        # The server's side of the command check (the loop checks again): refused commands
+        # are counted here, before they cross to the loop.
+        self._check = HeldCommand(D, timeout=self.command_timeout)
+        self._snap: dict[str, Any] | None = None
         self.last_trial: SessionResult | None = None
-        self._last_trial_finished = False
-        self._counts = {"stale_cycles": 0, "absent_cycles": 0, "errors": 0, "nonfinite_steps": 0, "refused_inputs": 0}
-        self._max_lateness = 0.0
-        self._last_error: str | None = None
+        self._last_trial: dict[str, Any] | None = None
         self.recorder = DemoRecorder(self.data_dir, rig, self.names)
         self._demos = self.recorder.count
+        self._record_note: str | None = None
         self.learn = LearnJob(self._model_learned)
         self.study: StudyPlan | None = None
         self._jobs = ThreadPoolExecutor(max_workers=1, thread_name_prefix="teleprim-console-job")
-        self._pending_jobs: list[Future] = []
-        self._pacer = Pacer(self.dt)
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._pending: list[Future] = []
+        self._link: Any = None
         self._closed = False
-        self._switch_interval: float | None = None
+        self._rows: dict[int, list[np.ndarray]] = {}  # the running trial's blocks, by trial index
+        self._delivered: dict[str, Callable[[tuple], None]] = {
+            "snap": self._on_snap, "rows": self._on_rows, "trial": self._on_trial_ended,
+            "demo": self._on_demo_limit}
         self._handlers: dict[str, Callable[[dict], dict]] = {
             "mode": self._on_mode, "authority": self._on_authority, "autonomy": self._on_autonomy,
             "trial": self._on_trial, "record": self._on_record, "learn": self._on_learn,
-            "study": self._on_study, "ping": self._on_ping,
-        }
+            "study": self._on_study, "ping": self._on_ping}
         self._trial_actions: dict[str, Callable[[], dict]] = {
             "start": self._trial_start, "stop": self._trial_stop, "reset": self._trial_reset}
         self._record_actions: dict[str, Callable[[], dict]] = {
             "start": self._record_start, "stop": self._record_stop, "discard": self._record_discard}
         self._study_actions: dict[str, Callable[[dict], dict]] = {
             "start": self._study_start, "next": self._study_next, "abort": self._study_abort}
-        if model is not None:
-            self._install_model(model)
 
-    # --- time and the loop -------------------------------------------------------------------
+    # --- the loop ----------------------------------------------------------------------------
 
-    def _now(self) -> float:
-        """The clock of the operator's commands (monotonic wall time)."""
-        return time.monotonic()
-
-    def _build_slave(self, position: np.ndarray) -> Any:
-        return self._make_slave(self.rig, self.names, np.asarray(position, float), self.dt,
-                                SLAVE_SPEED_MARGIN * self.velocity_limit)
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+    def _deliver(self, msg: tuple) -> None:
+        """What the loop sends out (the link's reader thread, or the stepped run)."""
+        self._delivered[msg[0]](msg)
 
     def start(self) -> None:
-        """Start the real-time loop in its own thread.
+        """Start the real-time loop (its own process); returns once it runs.
 
         Raises
         ------
         TeleprimError
-            If the session was closed, or its loop is running already.
+            If the session was closed or started already, or the loop could not start.
         """
         if self._closed:
             raise TeleprimError("console: the session is closed")
-        if self._thread is not None:
+        if self._link is not None:
             raise TeleprimError("console: the session's loop is running already")
-        self._switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(min(SWITCH_INTERVAL, self._switch_interval))
-        self._thread = threading.Thread(target=self._run, name="teleprim-console-loop", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        pacer = self._pacer
-        pacer.start()
-        while not self._stop.is_set():
-            self._one_cycle()
-            pacer.wait()
-            late = pacer.lateness()
-            if late > self._max_lateness:
-                self._max_lateness = late
+        self._link = _ProcessLink(self._config, self._deliver)
 
     def close(self) -> None:
         """Stop the loop (and a running learn job) and wait for them; idempotent."""
         if self._closed:
             return
         self._closed = True
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=10)
-        self._fail_calls()
         self.learn.cancel()
+        if self._link is not None:
+            self._link.close()
         self._jobs.shutdown(wait=True)
-        if self._switch_interval is not None:
-            sys.setswitchinterval(self._switch_interval)
-            self._switch_interval = None
 
     def __enter__(self) -> ConsoleSession:
         return self
@@ -414,106 +932,15 @@ class ConsoleSession:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _fail_calls(self) -> None:
-        while self._calls:
-            _, fut = self._calls.popleft()
-            if not fut.done():
-                fut.set_exception(TeleprimError("console: the session is closed"))
-
-    def _call(self, fn: Callable[[], Any]) -> Any:
-        """Run ``fn`` in the loop's thread between two cycles and return its result (or raise
-        its exception) here; directly when no loop thread runs."""
+    def _core(self) -> Any:
         if self._closed:
             raise TeleprimError("console: the session is closed")
-        if not self.running or threading.current_thread() is self._thread:
-            return fn()
-        fut: Future = Future()
-        self._calls.append((fn, fut))
-        try:
-            return fut.result(timeout=CALL_TIMEOUT)
-        except TimeoutError:
-            raise TeleprimError("console: the control loop did not answer in time") from None
+        if self._link is None:
+            raise TeleprimError("console: the session's loop is not started")
+        return self._link
 
-    def _post(self, fn: Callable[[], Any]) -> Future:
-        """Queue ``fn`` for the loop's thread (its next cycle) without waiting."""
-        fut: Future = Future()
-        self._calls.append((fn, fut))
-        return fut
-
-    def _run_calls(self) -> None:
-        while self._calls:
-            fn, fut = self._calls.popleft()
-            try:
-                fut.set_result(fn())
-            except BaseException as exc:  # handed to the asking thread
-                fut.set_exception(exc)
-
-    def _one_cycle(self) -> None:
-        """One control cycle (the loop's thread, or :meth:`SteppedSession.run`)."""
-        try:
-            if self._calls:
-                self._run_calls()
-            self._control()
-        except Exception as exc:  # never let one cycle end the loop
-            self._counts["errors"] += 1
-            self._last_error = f"{type(exc).__name__}: {exc}".splitlines()[0]
-            with contextlib.suppress(Exception):
-                self._slave.step(self._zero.tolist(), self.dt)
-        self._cycle += 1
-
-    def _control(self) -> None:
-        slave, ctl, dt = self._slave, self._controller, self.dt
-        t = self._cycle * dt
-        pos = self._read_position(slave)
-        force = float(slave.contact_force)
-        if self._absent:
-            step = ctl.hold(pos)
-            self._counts["absent_cycles"] += 1
-        else:
-            now = self._now()
-            if not self._held.fresh(now):
-                self._counts["stale_cycles"] += 1
-            step = ctl.step(pos, self._held.get(now), dt)
-        v = step.velocity.tolist()
-        if not all(map(math.isfinite, v)):  # the controller guarantees it; a slave is moved only so
-            self._counts["nonfinite_steps"] += 1
-            v = self._zero.tolist()
-        slave.step(v, dt)
-        p = pos.tolist()
-        s = float(step.s)
-        trial = self._trial
-        if trial is not None:
-            trial.add(t, s, p, step.v_operator.tolist(), step.v_agent.tolist(), force, bool(step.autonomous))
-        if self.recorder.recording and not self.recorder.sample(t, p):
-            self._jobs_submit(self._stop_recording_job)
-        self._snapshot = _Snapshot(t, p, v, step.v_operator.tolist(), step.v_agent.tolist(), force, s,
-                                   bool(step.autonomous))
-        if self._cycle % PUBLISH_EVERY == 0:
-            self._publish(t, p, s, ctl)
-
-    def _read_position(self, slave: Any) -> np.ndarray:
-        read = getattr(slave, "read_position", None)
-        if read is not None:
-            return read(self._pos).copy()
-        return np.asarray(slave.position, float).copy()
-
-    def _publish(self, t: float, p: list[float], s: float, ctl: Any) -> None:
-        ev = self._slave.events
-        self._events = ev
-        if math.isfinite(s):
-            self._clock_samples.append((t, s))
-        trial = self._trial
-        if trial is None:
-            return
-        reason = None
-        if not ev.missed_holes and p[self.names.index(self.rig.insert_axis)] > self.rig.plate_height:
-            reason = "complete"
-        elif ctl.autonomous and ctl.finished():
-            reason = "complete"
-        elif trial.n * self.dt >= MAX_TRIAL_SECONDS:
-            reason = "time limit"
-        if reason is not None:
-            self._end_trial(reason == "complete")
+    def _call(self, name: str, *args: Any) -> Any:
+        return self._core().call(name, *args)
 
     # --- commands from the server ------------------------------------------------------------
 
@@ -524,27 +951,35 @@ class ConsoleSession:
         Returns
         -------
         bool
-            False (and counted) if it is not ``len(names)`` finite numbers.
+            False (and counted) if it is not ``len(names)`` finite numbers, or no loop runs.
         """
-        try:
-            ok = self._held.put(velocity)
-        except Exception:  # whatever arrived: refused, counted, the loop goes on
-            self._counts["refused_inputs"] += 1
+        received = time.monotonic()
+        if not self._check.put(velocity, received):
             return False
-        if ok:
-            self._absent = False
-        return ok
+        link = self._link
+        if link is None or self._closed:
+            return False
+        try:
+            link.command([float(v) for v in velocity], self._stamp(received))
+        except TeleprimError:
+            return False
+        return True
+
+    def _stamp(self, received: float) -> float:
+        """The time base of the loop's commands (the machine's monotonic clock)."""
+        return received
 
     def operator_present(self) -> None:
         """An operator has connected: its (stale, hence zero) command drives its axes from
         now on, and the agent steps again."""
-        self._absent = False
+        with contextlib.suppress(TeleprimError):
+            self._core().absent(False)
 
     def operator_lost(self) -> None:
         """The operator's connection closed: the held command is dropped, every axis stops
         and the agent's clock holds until the next command."""
-        self._held.clear()
-        self._absent = True
+        with contextlib.suppress(TeleprimError):
+            self._core().absent(True)
 
     def handle(self, message: dict) -> dict:
         """Carry out a validated control message (every type but ``command``).
@@ -564,7 +999,7 @@ class ConsoleSession:
         if handler is None:
             raise TeleprimError(f"console: unknown message type {kind!r}")
         if kind != "ping":
-            self._absent = False  # only the operator sends control messages
+            self.operator_present()  # only the operator sends control messages
         return {"ok": True, **handler(message)}
 
     # --- handlers ----------------------------------------------------------------------------
@@ -581,12 +1016,8 @@ class ConsoleSession:
         mode = message.get("mode")
         if not isinstance(mode, str) or mode not in MODES:
             raise TeleprimError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-
-        def apply() -> dict:
-            axes = self._operator_axes if MODES[mode].needs_operator_axes else None
-            self._controller.configure(mode=mode, operator_axes=axes)
-            return self._settings()
-        return self._call(apply)
+        self._call("mode", mode)
+        return {"mode": mode}
 
     def _on_authority(self, message: dict) -> dict:
         self._no_study("authority")
@@ -598,48 +1029,30 @@ class ConsoleSession:
                 raise TeleprimError(f"authority: {axis!r} is not one of the DOFs {list(self.names)}")
             if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0.0 <= g <= 1.0:
                 raise TeleprimError(f"authority: gamma of {axis} must be a number in [0, 1], got {g!r}")
-
-        def apply() -> dict:
-            ctl = self._controller
-            merged = {n: float(v) for n, v in zip(self.names, np.asarray(ctl.gamma, float).tolist(), strict=True)}
-            merged.update({a: float(g) for a, g in gamma.items()})
-            # gamma 1 hands an axis to the operator (its clock evidence, in agent-sync); the
-            # others stay the agent's, blended in by their gamma.
-            axes = tuple(n for n in self.names if merged[n] == 1.0)
-            if ctl.mode.needs_operator_axes:
-                if not axes:
-                    raise TeleprimError(f"authority: mode {ctl.mode.name} needs at least one operator axis "
-                                        "(gamma 1)")
-                ctl.configure(operator_axes=axes, gamma=merged)
-                self._operator_axes = axes
-            else:
-                ctl.configure(gamma=merged)
-            return self._settings()
-        return self._call(apply)
+        self._call("authority", {a: float(g) for a, g in gamma.items()})
+        return {"gamma": {a: float(g) for a, g in gamma.items()}}
 
     def _on_autonomy(self, message: dict) -> dict:
         on = message.get("on")
         if not isinstance(on, bool):
             raise TeleprimError(f"autonomy: on must be true or false, got {on!r}")
+        return self._call("autonomy", on)
 
-        def apply() -> dict:
-            self._controller.set_autonomous(on)
-            return {"autonomous": bool(on)}
-        return self._call(apply)
+    def _action(self, table: dict[str, Callable], message: dict, what: str) -> Callable:
+        action = message.get("action")
+        fn = table.get(action) if isinstance(action, str) else None
+        if fn is None:
+            raise TeleprimError(f"{what}: action must be one of {', '.join(table)}, got {action!r}")
+        return fn
 
     def _on_trial(self, message: dict) -> dict:
-        action = self._trial_actions.get(message.get("action"))  # type: ignore[arg-type]
-        if action is None:
-            raise TeleprimError(f"trial: action must be one of {', '.join(self._trial_actions)}, "
-                                f"got {message.get('action')!r}")
-        return action()
+        return self._action(self._trial_actions, message, "trial")()
 
     def _on_record(self, message: dict) -> dict:
-        action = self._record_actions.get(message.get("action"))  # type: ignore[arg-type]
-        if action is None:
-            raise TeleprimError(f"record: action must be one of {', '.join(self._record_actions)}, "
-                                f"got {message.get('action')!r}")
-        return action()
+        return self._action(self._record_actions, message, "record")()
+
+    def _on_study(self, message: dict) -> dict:
+        return self._action(self._study_actions, message, "study")(message)
 
     def _on_learn(self, message: dict) -> dict:
         kind, components = message.get("kind"), message.get("components")
@@ -647,154 +1060,109 @@ class ConsoleSession:
             raise TeleprimError(f"learn: kind must be rhythmic or discrete, got {kind!r}")
         if components is not None and (isinstance(components, bool) or not isinstance(components, int)):
             raise TeleprimError(f"learn: components must be an integer, got {components!r}")
-        if self.recorder.recording:
+        if self._snap is not None and self._snap["recording"]:
             raise TeleprimError("learn: stop the recording first")
         return self.learn.start(self.data_dir, kind, components)
 
-    def _on_study(self, message: dict) -> dict:
-        action = self._study_actions.get(message.get("action"))  # type: ignore[arg-type]
-        if action is None:
-            raise TeleprimError(f"study: action must be one of {', '.join(self._study_actions)}, "
-                                f"got {message.get('action')!r}")
-        return action(message)
-
     # --- trials ------------------------------------------------------------------------------
 
-    def _trial_settings(self) -> dict[str, Any]:
-        return {"dt": self.dt, "velocity_limit": self.velocity_limit, "command_timeout": self.command_timeout,
-                "operator": "console", **self._controller.settings()}
-
-    def _begin_trial(self, slave: Any, study: bool = False) -> dict:
-        """(Loop thread.) The new slave in place, the agent restarted there, a trial begun."""
-        if self._trial is not None:
-            raise TeleprimError("trial: a trial is running; stop it first")
-        self._swap_slave(slave)
-        self._trial_count += 1
-        self._trial = _TrialRecord(len(self.names), self._cycle * self.dt, self._trial_count,
-                                   self._controller.mode.name, self._trial_settings(), study)
-        return {"trial": self._trial_count}
-
-    def _swap_slave(self, slave: Any) -> None:
-        self._slave = slave
-        pos = self._read_position(slave)
-        self._controller.reset(pos)
-        self._events = slave.events
-        self._clock_samples.clear()
-
     def _trial_start(self) -> dict:
-        if self._trial is not None:
-            raise TeleprimError("trial: a trial is running; stop it first")
-        slave = self._build_slave(np.array(self._snapshot.position))
-        return self._call(lambda: self._begin_trial(slave))
+        return self._call("trial_start")
 
     def _trial_stop(self) -> dict:
-        def stop() -> dict:
-            if self._trial is None:
-                raise TeleprimError("trial: no trial is running")
-            return self._end_trial(False)
-        out = self._call(stop)
+        out = self._call("trial_stop")
         self._wait_jobs()
         return {**out, "metrics": self.last_trial.metrics() if self.last_trial is not None else None}
 
     def _trial_reset(self) -> dict:
-        slave = self._build_slave(self.start_position)
-
-        def reset() -> dict:
-            if self._trial is not None:
-                self._end_trial(False)
-            self._swap_slave(slave)
-            return {"position": self.start_position.tolist()}
-        out = self._call(reset)
+        out = self._call("trial_reset")
         self._wait_jobs()
         return out
 
-    def _end_trial(self, finished: bool) -> dict:
-        """(Loop thread.) End the running trial; its record is built off the loop."""
-        trial = self._trial
-        assert trial is not None
-        self._trial = None
-        events = self._slave.events
-        model = self.model
-        self._jobs_submit(lambda: self._finish_trial(trial, events, model, finished))
-        return {"trial": trial.index, "finished": finished}
+    def _on_rows(self, msg: tuple) -> None:
+        self._rows.setdefault(msg[1], []).append(msg[2])
 
-    def _finish_trial(self, trial: _TrialRecord, events: Any, model: Any, finished: bool) -> None:
-        """(Job thread.) The trial's :class:`SessionResult`; the study's row."""
-        R = trial.rows()
-        D = trial.D
-        n = R.shape[0]
+    def _on_trial_ended(self, msg: tuple) -> None:
+        """(The link's reader.) A trial has ended: its record and study row, off the reader."""
+        info = msg[1]
+        blocks = self._rows.pop(info["index"], [])
+        self._submit(lambda: self._finish_trial(info, blocks))
+
+    def _finish_trial(self, info: dict[str, Any], blocks: list[np.ndarray]) -> None:
+        D, model = len(self.names), self.model
+        R = np.concatenate(blocks) if blocks else np.empty((0, 4 + 3 * D))
+        if R.shape[0] != info["n"]:
+            raise TeleprimError(f"console: trial {info['index']} lost rows ({R.shape[0]} of {info['n']})")
         result = SessionResult(
             t=R[:, 0].copy(), s=R[:, 1].copy(), X=R[:, 2:2 + D].copy(), v_operator=R[:, 2 + D:2 + 2 * D].copy(),
             v_agent=R[:, 2 + 2 * D:2 + 3 * D].copy(), force=R[:, 2 + 3 * D].copy(),
-            autonomous=R[:, 3 + 3 * D].astype(bool), names=self.names, mode=trial.mode, events=events,
-            execution_time=float(n * self.dt), settings=trial.settings,
+            autonomous=R[:, 3 + 3 * D].astype(bool), names=self.names, mode=info["mode"], events=info["events"],
+            execution_time=float(R.shape[0] * self.dt), settings=info["settings"],
             learned_rate=abs(float(model.phase.rate(model.phase.start))) if model is not None else 0.0,
-            operator_only=trial.mode == "human-only", cyclic=bool(model is not None and cyclic(model)))
+            operator_only=info["mode"] == "human-only", cyclic=bool(model is not None and cyclic(model)))
         self.last_trial = result
-        self._last_trial_finished = finished
+        ev = result.events
+        self._last_trial = {"index": info["index"], "mode": result.mode, "execution_time": result.execution_time,
+                            "holes_inserted": [int(h) for h in ev.holes_inserted], "collisions": int(ev.collisions),
+                            "success": bool(ev.success), "finished": bool(info["finished"])}
         plan = self.study
-        if plan is not None and not plan.done and trial.study:
-            plan.record(result, finished)
+        if plan is not None and not plan.done and info["study"]:
+            plan.record(result, bool(info["finished"]))
             if plan.done and self.data_dir is not None:
                 plan.output = write_study(plan, self.rig, self.data_dir)
 
-    def _jobs_submit(self, fn: Callable[[], Any]) -> None:
-        self._pending_jobs = [f for f in self._pending_jobs if not f.done()]
-        self._pending_jobs.append(self._jobs.submit(fn))
+    def _submit(self, fn: Callable[[], Any]) -> None:
+        self._pending = [f for f in self._pending if not f.done()]
+        self._pending.append(self._jobs.submit(fn))
 
     def _wait_jobs(self) -> None:
-        """Wait for the work handed off the loop (a trial's record, the study's files);
-        re-raise what failed."""
-        for fut in list(self._pending_jobs):
-            fut.result(timeout=60)
+        """Wait for the work handed off the loop (trials' records, the study's files), after
+        a call that may have ended a trial; re-raise what failed."""
+        for fut in list(self._pending):
+            fut.result(timeout=120)
 
     # --- recording ---------------------------------------------------------------------------
 
     def _record_start(self) -> dict:
         if self.learn.running:
             raise TeleprimError("record: a learn job is running")
-        self.recorder.start(self._cycle * self.dt)
-        return {"recording": True}
+        self.recorder.check_start()
+        self._record_note = None
+        return self._call("record_start")
 
     def _record_stop(self) -> dict:
-        path = self.recorder.stop()
+        t, X = self._call("record_stop")
+        path = self.recorder.save(t, X)
         self._demos = self.recorder.count
         return {"recording": False, "demo": str(path), "demos": self._demos}
 
-    def _stop_recording_job(self) -> None:
-        with contextlib.suppress(TeleprimError):
-            self._record_stop()
+    def _on_demo_limit(self, msg: tuple) -> None:
+        """(The link's reader.) The loop stopped a recording at its length limit: save it."""
+        def save() -> None:
+            try:
+                path = self.recorder.save(msg[1], msg[2])
+                self._record_note = f"{path.name} saved: {msg[3]}"
+            except TeleprimError as exc:
+                self._record_note = str(exc)
+            self._demos = self.recorder.count
+        self._submit(save)
 
     def _record_discard(self) -> dict:
+        if self._call("record_drop"):
+            return {"recording": False, "discarded": None, "demos": self._demos}
         path = self.recorder.discard()
         self._demos = self.recorder.count
         return {"recording": False, "discarded": str(path), "demos": self._demos}
 
     # --- models ------------------------------------------------------------------------------
 
-    def _install_model(self, model: Any) -> None:
-        """(Loop thread, or before the loop starts.) A new controller for ``model``, in the
-        mode of the previous one when it had an agent (else agent-sync), started at the
-        slave's position."""
-        names = tuple(model.names)
-        if names != self.names:
-            raise TeleprimError(f"console: the model's DOFs {list(names)} differ from the session's {list(self.names)}")
-        previous = self._controller.mode.name
-        mode = previous if previous != "human-only" or self.model is not None else "agent-sync"
-        ctl = SharedController(model, mode, self._operator_axes, velocity_limit=self.velocity_limit)
-        ctl.reset(self._read_position(self._slave))
-        self._controller = ctl
-        self.model = model
-        self._clock_samples.clear()
-
     def _model_learned(self, model: Any) -> None:
-        """(The learn job's monitor thread.) Install ``model`` at the loop's next cycle."""
+        """(The learn job's monitor thread.) The new model into the loop, then the session."""
         if tuple(model.names) != self.names:
             raise TeleprimError(f"learn: the model's DOFs {list(model.names)} differ from the session's "
                                 f"{list(self.names)}")
-        fut = self._post(lambda: self._install_model(model))
-        if self.running:
-            fut.result(timeout=CALL_TIMEOUT)
+        self._call("model", _model_dict(model))
+        self.model = model
 
     # --- the study ---------------------------------------------------------------------------
 
@@ -806,32 +1174,16 @@ class ConsoleSession:
             raise TeleprimError("study: a study is running; abort it first")
         plan = start_study(self.data_dir, message.get("subject"), message.get("trials"),
                            message.get("modes", ["human-only", "human-sync", "agent-sync"]), self._available)
-        plan.operator_axes = self._operator_axes
-        self._trial_stop_quietly()
+        snap = self._snap or {}
+        plan.operator_axes = tuple(a for a, g in snap.get("gamma", {}).items() if g == 1.0) or ("y",)
+        self._call("trial_end")
+        self._wait_jobs()
         self.study = plan
         self._begin_study_trial(plan)
         return {"study": plan.to_state()}
 
-    def _trial_stop_quietly(self) -> None:
-        def stop() -> None:
-            if self._trial is not None:
-                self._end_trial(False)
-        self._call(stop)
-        self._wait_jobs()
-
     def _begin_study_trial(self, plan: StudyPlan) -> None:
-        mode = plan.mode
-        assert mode is not None
-        slave = self._build_slave(self.start_position)
-
-        def begin() -> dict:
-            ctl = self._controller
-            if ctl.autonomous:
-                ctl.set_autonomous(False)
-            axes = self._operator_axes if MODES[mode].needs_operator_axes else None
-            ctl.configure(mode=mode, operator_axes=axes)
-            return self._begin_trial(slave, study=True)
-        self._call(begin)
+        self._call("trial_start", True, plan.mode)
 
     def _study_next(self, message: dict) -> dict:
         plan = self.study
@@ -839,7 +1191,8 @@ class ConsoleSession:
             raise TeleprimError("study: no study is running")
         if plan.done:
             raise TeleprimError(f"study: done; the results are in {plan.output}")
-        self._trial_stop_quietly()
+        self._call("trial_end")
+        self._wait_jobs()
         if not plan.done:
             self._begin_study_trial(plan)
         return {"study": plan.to_state()}
@@ -848,143 +1201,133 @@ class ConsoleSession:
         if self.study is None:
             raise TeleprimError("study: no study is running")
         self.study = None
-        self._trial_stop_quietly()
+        self._call("trial_end")
+        self._wait_jobs()
         return {"study": None}
 
     # --- what the page reads -----------------------------------------------------------------
 
-    def _settings(self) -> dict[str, Any]:
-        ctl = self._controller
-        return {"mode": ctl.mode.name, "gamma": dict(zip(self.names, np.asarray(ctl.gamma, float).tolist(), strict=True)),
-                "operator_axes": list(ctl.operator_axes), "autonomous": bool(ctl.autonomous)}
-
-    def _clock(self, snap: _Snapshot) -> dict[str, Any]:
-        samples = list(self._clock_samples)
-        rate = None
-        if len(samples) >= 2 and samples[-1][0] > samples[0][0]:
-            rate = (samples[-1][1] - samples[0][1]) / (samples[-1][0] - samples[0][0])
-        model = self.model
-        learned = abs(float(model.phase.rate(model.phase.start))) if model is not None else None
-        return {"s": snap.s if math.isfinite(snap.s) else None, "rate": rate, "learned_rate": learned}
+    def _on_snap(self, msg: tuple) -> None:
+        self._snap = msg[1]
 
     def state(self) -> dict[str, Any]:
-        """A JSON-able snapshot of the session (the fields of ``console_protocol.md``)."""
-        snap, ev, names, trial = self._snapshot, self._events, self.names, self._trial
-        study = self.study
+        """A JSON-able snapshot of the session (the fields of ``console_protocol.md``);
+        answers at once, from the loop's latest snapshot."""
+        snap = self._snap
+        if snap is None:
+            raise TeleprimError("console: the session's loop is not started")
+        model, study = self.model, self.study
+        learned = abs(float(model.phase.rate(model.phase.start))) if model is not None else None
         return {
-            "t": snap.t,
-            "trial_time": (snap.t - trial.t0) if trial is not None else None,
-            "position": dict(zip(names, snap.position, strict=True)),
-            "velocity": dict(zip(names, snap.velocity, strict=True)),
-            "v_operator": dict(zip(names, snap.v_operator, strict=True)),
-            "v_agent": dict(zip(names, snap.v_agent, strict=True)),
-            "force": snap.force, "force_threshold": FORCE_THRESHOLD,
-            **self._settings(),
-            "clock": self._clock(snap),
-            "holes_inserted": [int(h) for h in ev.holes_inserted], "n_holes": self.rig.n_holes,
-            "collisions": int(ev.collisions),
-            "recording": self.recorder.recording, "demos": self._demos,
-            "trial": {"running": trial is not None, "index": trial.index if trial is not None else self._trial_count,
-                      "last": self._last_trial_summary()},
+            **snap,
+            "force_threshold": FORCE_THRESHOLD,
+            "clock": {**snap["clock"], "learned_rate": learned},
+            "n_holes": self.rig.n_holes,
+            "demos": self._demos, "record_note": self._record_note,
+            "trial": {**snap["trial"], "last": self._last_trial},
             "learn": self.learn.status.to_dict(),
             "study": study.to_state() if study is not None else None,
-            "operator_connected": not self._absent, "watchers": 0,
-            "stats": self.stats(),
+            "operator_connected": snap["operator_present"], "watchers": 0,
+            "stats": {**snap["stats"], "refused_commands": int(self._check.rejected)},
         }
 
-    def _last_trial_summary(self) -> dict[str, Any] | None:
-        r = self.last_trial
-        if r is None:
-            return None
-        ev = r.events
-        return {"execution_time": r.execution_time, "holes_inserted": [int(h) for h in ev.holes_inserted],
-                "collisions": int(ev.collisions), "success": bool(ev.success), "finished": self._last_trial_finished,
-                "mode": r.mode}
-
     def stats(self) -> dict[str, Any]:
-        """Loop health: cycles, overruns (and their fraction), real-time factor, the
-        latest and largest lateness (s), refused commands, stale and absent cycles, caught
-        errors."""
-        p = self._pacer
-        paced = int(p.cycles)
-        return {"cycles": int(self._cycle), "overruns": int(p.overruns),
-                "overrun_fraction": p.overruns / paced if paced else 0.0,
-                "real_time_factor": float(p.real_time_factor()) if paced else None,
-                "lateness": float(p.lateness()), "max_lateness": float(self._max_lateness),
-                "rejected_commands": int(self._held.rejected), "accepted_commands": int(self._held.accepted),
-                **self._counts, "last_error": self._last_error}
+        """Loop health: cycles, overruns (and their fraction), real-time factor, the latest
+        and largest lateness (s), time skipped after a stall, refused commands (here and in
+        the loop), stale and absent cycles, caught errors, the loop's scheduling policy."""
+        snap = self._snap
+        base = dict(snap["stats"]) if snap is not None else {}
+        return {**base, "refused_commands": int(self._check.rejected)}
 
     def scene(self) -> dict[str, Any]:
         """What the page draws, fixed per rig: plate, holes, peg, workspace, start, cameras
         (coordinates in :attr:`names` order, model units)."""
-        from teleprim.sim.mujoco.slave import BOTTOM_THICKNESS, PLATE_MARGIN
+        return scene(self.rig, self.names, self.start_position, self.velocity_limit, self.model)
 
-        rig, names = self.rig, self.names
-        ia, ib, iy = (names.index(rig.plane_axes[0]), names.index(rig.plane_axes[1]), names.index(rig.insert_axis))
-        half = 1.5 * rig.hole_radius + PLATE_MARGIN
-        lo_plane, hi_plane = rig.holes.min(axis=0) - half, rig.holes.max(axis=0) + half
-        thickness = rig.hole_depth + BOTTOM_THICKNESS
 
-        def vec(a: float, b: float, y: float) -> list[float]:
-            v = [0.0] * 3
-            v[ia], v[ib], v[iy] = float(a), float(b), float(y)
-            return v
+def _model_dict(model: Any) -> dict[str, Any] | None:
+    from teleprim.io import json_ready
 
-        centre = (lo_plane + hi_plane) / 2
-        size = hi_plane - lo_plane
-        lo = vec(lo_plane[0], lo_plane[1], rig.plate_height - rig.hole_depth)
-        hi = vec(hi_plane[0], hi_plane[1], rig.plate_height + WORKSPACE_HEIGHT)
-        extent = float(max(size))
-        target = vec(centre[0], centre[1], rig.plate_height)
-        model = self.model
-        return {
-            "names": list(names), "units": rig.units,
-            "plate": {"size": vec(size[0], size[1], thickness),
-                      "centre": vec(centre[0], centre[1], rig.plate_height - thickness / 2)},
-            "holes": [{"centre": vec(a, b, rig.plate_height), "radius": rig.hole_radius, "depth": rig.hole_depth}
-                      for a, b in rig.holes],
-            "peg": {"radius": rig.peg_radius, "length": 40.0},
-            "workspace": {"lo": lo, "hi": hi},
-            "start": self.start_position.tolist(), "velocity_limit": self.velocity_limit,
-            "model": ({"kind": model.kind, "learned_period": float(model.phase.duration)}
-                      if model is not None else None),
-            "camera_default": {"position": vec(centre[0], centre[1] + 1.2 * extent, rig.plate_height + 0.9 * extent),
-                               "target": target, "up": vec(0, 0, 1), "fov": 45.0},
-            # Sec. 4.3: the operator looked at the plate obliquely, with perspective
-            # distortion: a low camera close to the plate, off to one side, wide angle.
-            "oblique_camera": {"position": vec(centre[0] - 0.6 * extent, centre[1] + 0.9 * extent,
-                                               rig.plate_height + 0.35 * extent),
-                               "target": target, "up": vec(0, 0, 1), "fov": 70.0},
-        }
+    return json_ready(model.to_dict()) if model is not None else None
+
+
+def scene(rig: Rig, names: tuple[str, ...], start: np.ndarray, velocity_limit: float, model: Any = None
+          ) -> dict[str, Any]:
+    """The page's scene (``console_protocol.md``): plate, holes, peg, workspace, start,
+    the model, a default camera and the paper's oblique one (Sec. 4.3), coordinates in
+    ``names`` order."""
+    from teleprim.sim.mujoco.slave import BOTTOM_THICKNESS, PLATE_MARGIN
+
+    ia, ib, iy = names.index(rig.plane_axes[0]), names.index(rig.plane_axes[1]), names.index(rig.insert_axis)
+    half = 1.5 * rig.hole_radius + PLATE_MARGIN  # the simulated plate's extent beyond the holes
+    lo_plane, hi_plane = rig.holes.min(axis=0) - half, rig.holes.max(axis=0) + half
+    thickness = rig.hole_depth + BOTTOM_THICKNESS
+
+    def vec(a: float, b: float, y: float) -> list[float]:
+        v = [0.0] * 3
+        v[ia], v[ib], v[iy] = float(a), float(b), float(y)
+        return v
+
+    centre, size = (lo_plane + hi_plane) / 2, hi_plane - lo_plane
+    extent = float(max(size))
+    target = vec(centre[0], centre[1], rig.plate_height)
+    return {
+        "names": list(names), "units": rig.units,
+        "plate": {"size": vec(size[0], size[1], thickness),
+                  "centre": vec(centre[0], centre[1], rig.plate_height - thickness / 2)},
+        "holes": [{"centre": vec(a, b, rig.plate_height), "radius": rig.hole_radius, "depth": rig.hole_depth}
+                  for a, b in rig.holes],
+        "peg": {"radius": rig.peg_radius, "length": PEG_LENGTH},
+        "workspace": {"lo": vec(lo_plane[0], lo_plane[1], rig.plate_height - rig.hole_depth),
+                      "hi": vec(hi_plane[0], hi_plane[1], rig.plate_height + WORKSPACE_HEIGHT)},
+        "start": np.asarray(start, float).tolist(), "velocity_limit": float(velocity_limit),
+        "model": ({"kind": model.kind, "learned_period": float(model.phase.duration)} if model is not None else None),
+        "camera_default": {"position": vec(centre[0], centre[1] + 1.2 * extent, rig.plate_height + 0.9 * extent),
+                           "target": target, "up": vec(0, 0, 1), "fov": 45.0},
+        # Sec. 4.3: the operator saw the plate obliquely, with perspective distortion: a low
+        # camera close to the plate, off to one side, with a wide angle.
+        "oblique_camera": {"position": vec(centre[0] - 0.6 * extent, centre[1] + 0.9 * extent,
+                                           rig.plate_height + 0.35 * extent),
+                           "target": target, "up": vec(0, 0, 1), "fov": 70.0},
+    }
 
 
 class SteppedSession(ConsoleSession):
-    """A :class:`ConsoleSession` without a thread, run in the caller's thread faster than
-    real time on simulated time (the command timeout too): for tests and scripts, never
-    built by the server.
+    """A :class:`ConsoleSession` whose loop runs in the caller's thread, faster than real
+    time, on simulated time (the command timeout too): for tests and scripts; the server
+    never builds one.
 
-    :meth:`run` advances it; commands given between two runs are stamped with the
-    simulated time they arrive at.
+    The loop exists from construction; :meth:`run` advances it. Commands given between two
+    runs are stamped with the simulated time they arrive at.
     """
 
-    def _now(self) -> float:
-        return self._cycle * self.dt
+    def __init__(self, rig: Rig, model: Any = None, data_dir: Path | None = None, **kwargs: Any) -> None:
+        super().__init__(rig, model, data_dir, **kwargs)
+        self._stepped = LoopCore(self._config, clock=self._sim_time)
+        self._link = _LocalLink(self._stepped, self._deliver)
+        self._link.flush()
+
+    def _sim_time(self) -> float:
+        return self._stepped.cycles * self._stepped.dt
+
+    def _stamp(self, received: float) -> float:
+        return self._sim_time()
 
     def start(self) -> None:
-        raise TeleprimError("console: a SteppedSession has no loop thread; call run(seconds)")
+        raise TeleprimError("console: a SteppedSession runs in its caller's thread; call run(seconds)")
 
     def run(self, seconds: float, until: Callable[[ConsoleSession], bool] | None = None) -> int:
-        """Run ``seconds`` of control cycles (or until ``until(self)`` is true, checked every
-        cycle); returns the cycles run."""
-        if self._closed:
-            raise TeleprimError("console: the session is closed")
+        """Run ``seconds`` of control cycles, or until ``until(self)`` is true (checked
+        every :data:`PUBLISH_EVERY` cycles); returns the cycles run."""
+        link = self._core()
         n = int(round(seconds / self.dt))
         for k in range(n):
-            self._one_cycle()
-            if until is not None and until(self):
+            link.cycle()
+            if until is not None and (k + 1) % PUBLISH_EVERY == 0 and until(self):
                 return k + 1
+        link.flush()
         return n
 
 
-__all__ = ["FORCE_THRESHOLD", "MAX_TRIAL_SECONDS", "SWITCH_INTERVAL", "ConsoleSession", "SteppedSession",
-           "default_start"]
+__all__ = ["CALLS", "FORCE_THRESHOLD", "LOOP_PRIORITY", "MAX_TRIAL_SECONDS", "ConsoleSession", "LoopCore",
+           "SteppedSession", "default_start", "dof_names", "scene"]

@@ -4,9 +4,9 @@ them in a worker process, and run a user study with counterbalanced modes.
 Three pieces, each used by :class:`~teleprim.interfaces.console.runtime.ConsoleSession`
 (which owns the real-time loop and calls them between or outside its cycles):
 
-:class:`DemoRecorder`
-    Samples the slave's position while recording (every :data:`RECORD_EVERY` control
-    cycles) and saves each demonstration atomically as ``data_dir/demo_NN.csv`` in the
+:class:`DemoSampler`, :class:`DemoRecorder`
+    The loop samples the slave's position while recording (every :data:`RECORD_EVERY`
+    control cycles); the recorder saves each demonstration atomically as ``data_dir/demo_NN.csv`` in the
     format ``teleprim learn`` reads (``t,<DOF names>``, as ``teleprim synth`` writes it),
     with the rig file ``data_dir/rig.json`` beside the demos. ``discard`` deletes the last
     demo this session saved (re-record: discard, then record again).
@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import multiprocessing
 import queue
 import re
@@ -90,10 +89,10 @@ def check_rig_file(data_dir: Path, rig: Rig) -> bool:
 
 
 class DemoRecorder:
-    """Records demonstrations of the slave's path into ``data_dir``.
+    """Saves demonstrations of the slave's path into ``data_dir``.
 
-    The loop calls :meth:`sample` every cycle it records (thread-safe against
-    :meth:`start` and :meth:`stop`, which the server's thread calls).
+    The real-time loop samples the path (:class:`DemoSampler`); this object checks that a
+    recording may start and writes what the loop sampled.
 
     Parameters
     ----------
@@ -109,12 +108,6 @@ class DemoRecorder:
         self.data_dir = data_dir
         self.rig = rig
         self.names = tuple(names)
-        self._lock = threading.Lock()
-        self._t: list[float] = []
-        self._X: list[list[float]] = []
-        self._t0 = 0.0
-        self._every = 0
-        self.recording = False
         #: Demos saved by this session, oldest first (``discard`` removes the last).
         self.saved: list[Path] = []
 
@@ -128,37 +121,21 @@ class DemoRecorder:
         """Demo files in ``data_dir``."""
         return len(demo_files(self.data_dir)) if self.data_dir is not None else 0
 
-    def start(self, t: float) -> None:
-        """Start a demo at session time ``t`` (s).
+    def check_start(self) -> None:
+        """Raise :class:`~teleprim.errors.TeleprimError` if a demo cannot be recorded: no data
+        folder, or one that holds another rig."""
+        check_rig_file(self._folder(), self.rig)
 
-        Raises
-        ------
-        TeleprimError
-            If there is no data folder, it holds another rig, or a recording is running.
-        """
-        folder = self._folder()
-        check_rig_file(folder, self.rig)
-        with self._lock:
-            if self.recording:
-                raise TeleprimError("record: a recording is running; stop it first")
-            self._t, self._X, self._t0, self._every = [], [], float(t), 0
-            self.recording = True
+    def save(self, t: np.ndarray, X: np.ndarray) -> Path:
+        """Save a sampled demo as the next ``demo_NN.csv`` (and ``rig.json`` if missing),
+        atomically.
 
-    def sample(self, t: float, position: Sequence[float]) -> bool:
-        """Called by the loop every cycle while recording: keeps every
-        :data:`RECORD_EVERY`-th position (array shape (n_dofs,)). Returns False once the demo
-        has reached :data:`MAX_DEMO_SECONDS` (the caller stops it)."""
-        with self._lock:
-            if not self.recording:
-                return True
-            if self._every == 0:
-                self._t.append(t - self._t0)
-                self._X.append([float(v) for v in position])
-            self._every = (self._every + 1) % RECORD_EVERY
-            return t - self._t0 < MAX_DEMO_SECONDS
-
-    def stop(self) -> Path:
-        """Stop the recording and save it as the next ``demo_NN.csv``, atomically.
+        Parameters
+        ----------
+        t : array, shape (n,)
+            Seconds since the recording started.
+        X : array, shape (n, n_dofs)
+            Positions, columns in ``names`` order.
 
         Returns
         -------
@@ -168,21 +145,16 @@ class DemoRecorder:
         Raises
         ------
         TeleprimError
-            If nothing is being recorded, or the demo is too short (fewer than
-            :data:`MIN_DEMO_SAMPLES` samples) or holds a non-finite position; the samples are
-            dropped.
+            If the demo is too short (fewer than :data:`MIN_DEMO_SAMPLES` samples) or holds
+            a non-finite position; nothing is written.
         """
-        with self._lock:
-            if not self.recording:
-                raise TeleprimError("record: no recording is running")
-            self.recording = False
-            t, X = np.array(self._t), np.array(self._X, dtype=float).reshape(-1, len(self.names))
-            self._t, self._X = [], []
+        t = np.asarray(t, dtype=float).reshape(-1)
+        X = np.asarray(X, dtype=float).reshape(t.size, len(self.names))
         if t.size < MIN_DEMO_SAMPLES:
             raise TeleprimError(f"record: the demo has {t.size} samples, fewer than {MIN_DEMO_SAMPLES} "
                                 f"({MIN_DEMO_SAMPLES * RECORD_EVERY} control cycles); nothing saved")
-        if not np.isfinite(X).all():
-            raise TeleprimError("record: the demo holds a non-finite position; nothing saved")
+        if not (np.isfinite(X).all() and np.isfinite(t).all()):
+            raise TeleprimError("record: the demo holds a non-finite value; nothing saved")
         folder = self._folder()
         path = _next_demo_path(folder)
         files: list[tuple[Path, str | bytes]] = [(path, tio.csv_text(("t", *self.names), [t, *X.T]))]
@@ -193,29 +165,60 @@ class DemoRecorder:
         return path
 
     def discard(self) -> Path:
-        """Delete the last demo this session saved (or drop the running recording).
+        """Delete the last demo this session saved.
 
         Returns
         -------
         Path
-            The file removed (for a running recording, the path it would have had).
+            The file removed.
 
         Raises
         ------
         TeleprimError
             If this session saved no demo that is still there.
         """
-        with self._lock:
-            if self.recording:
-                self.recording = False
-                self._t, self._X = [], []
-                return _next_demo_path(self._folder())
         while self.saved:
             path = self.saved.pop()
             with contextlib.suppress(FileNotFoundError):
                 path.unlink()
                 return path
         raise TeleprimError("record: this session has saved no demo to discard")
+
+
+class DemoSampler:
+    """The loop's side of a recording: every :data:`RECORD_EVERY`-th position from
+    :meth:`start` on, up to :data:`MAX_DEMO_SECONDS`."""
+
+    def __init__(self) -> None:
+        self.recording = False
+        self._t: list[float] = []
+        self._X: list[list[float]] = []
+        self._t0 = 0.0
+        self._every = 0
+
+    def start(self, t: float) -> None:
+        if self.recording:
+            raise TeleprimError("record: a recording is running; stop it first")
+        self._t, self._X, self._t0, self._every = [], [], float(t), 0
+        self.recording = True
+
+    def sample(self, t: float, position: list[float]) -> bool:
+        """Keep ``position`` if it is its turn; False once the demo is
+        :data:`MAX_DEMO_SECONDS` long (the caller stops it)."""
+        if self._every == 0:
+            self._t.append(t - self._t0)
+            self._X.append(position)
+        self._every = (self._every + 1) % RECORD_EVERY
+        return t - self._t0 < MAX_DEMO_SECONDS
+
+    def stop(self) -> tuple[np.ndarray, np.ndarray]:
+        """End the recording: the samples' times (n,) and positions (n, n_dofs)."""
+        if not self.recording:
+            raise TeleprimError("record: no recording is running")
+        self.recording = False
+        t, X = np.array(self._t, dtype=float), np.array(self._X, dtype=float)
+        self._t, self._X = [], []
+        return t, X
 
 
 # --- learning in a worker process ----------------------------------------------------------
@@ -595,10 +598,6 @@ def write_study(plan: StudyPlan, rig: Rig, data_dir: Path) -> Path:
     return outdir
 
 
-def finite_or_none(v: float) -> float | None:
-    return float(v) if math.isfinite(v) else None
-
-
-__all__ = ["DEMO_PATTERN", "MAX_DEMO_SECONDS", "RECORD_EVERY", "DemoRecorder", "LearnJob", "LearnStatus",
+__all__ = ["DEMO_PATTERN", "MAX_DEMO_SECONDS", "RECORD_EVERY", "DemoRecorder", "DemoSampler", "LearnJob", "LearnStatus",
            "StudyPlan", "balanced_latin_square", "check_rig_file", "check_subject", "demo_files", "start_study",
            "study_result", "subject_order", "subjects_in", "write_study"]

@@ -1,0 +1,254 @@
+"""The console's real-time loop (ConsoleSession), driven from Python as the server drives it:
+its own process at 1 kHz on the wall clock, commands held, stale commands stopped, a lost
+operator held, bad input refused and counted. No network."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+
+from teleprim.data.synth import synth_rig
+from teleprim.errors import TeleprimError
+from teleprim.interfaces.console.runtime import (
+    PUBLISH_EVERY,
+    ConsoleSession,
+    SteppedSession,
+)
+
+X, Y, Z = 0, 1, 2
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return synth_rig()
+
+
+@pytest.fixture(scope="module")
+def live(rig):
+    """One human-only session for the module (its process takes seconds to start)."""
+    session = ConsoleSession(rig)
+    session.start()
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+@pytest.fixture(scope="module")
+def shared(rig, rhythmic):
+    """A session with a learned model, in human-sync (its clock runs at the learned pace)."""
+    session = ConsoleSession(rig, rhythmic)
+    session.start()
+    try:
+        session.handle({"type": "mode", "mode": "human-sync"})
+        yield session
+    finally:
+        session.close()
+
+
+def hold(session: ConsoleSession, v, seconds: float, every: float = 0.02) -> None:
+    """A browser holding a key: the same command every ``every`` s for ``seconds``."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        assert session.operator_command(v)
+        time.sleep(every)
+
+
+def wait_for(predicate, timeout: float = 5.0, every: float = 0.005):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(every)
+    raise AssertionError("condition not met in time")
+
+
+def trial(session: ConsoleSession, body) -> object:
+    """Run ``body()`` inside a trial; the trial's record (SessionResult)."""
+    session.handle({"type": "trial", "action": "reset"})
+    session.handle({"type": "trial", "action": "start"})
+    body()
+    reply = session.handle({"type": "trial", "action": "stop"})
+    assert reply["ok"] and reply["metrics"]["execution_time"] > 0
+    return session.last_trial
+
+
+def test_a_held_command_moves_the_peg_along_its_axis_at_the_commanded_speed(live):
+    run = trial(live, lambda: hold(live, [40.0, 0.0, 0.0], 1.0))
+    moving = (run.t > 0.1) & (run.v_operator[:, X] == 40.0)
+    slope = np.polyfit(run.t[moving], run.X[moving, X], 1)[0]
+    assert slope == pytest.approx(40.0, rel=0.02)            # the servo tracks it in free space
+    assert np.ptp(run.X[:, Y]) < 0.01 and np.ptp(run.X[:, Z]) < 0.01   # and only that axis
+    # The commands held between messages: no cycle of the second saw a stale command.
+    assert moving.sum() >= 0.85 * run.t.size
+    stats = live.stats()
+    assert stats["real_time_factor"] == pytest.approx(1.0, abs=0.02)
+    assert stats["errors"] == 0
+
+
+def test_a_stale_command_stops_the_axis_within_the_timeout_and_a_cycle(live):
+    def once() -> None:
+        assert live.operator_command([50.0, 0.0, 0.0])
+        time.sleep(0.4)
+
+    stale_before = live.stats()["stale_cycles"]
+    run = trial(live, once)
+    on = np.flatnonzero(run.v_operator[:, X] != 0.0)
+    assert on.size > 0
+    first, last = on[0], on[-1]
+    # Held from its arrival for command_timeout (wall time), then zero: 100 ms + one 1 ms
+    # cycle. Rows are on the loop's time, which lags the wall clock while the loop catches
+    # up after a late cycle: by at most its largest lateness.
+    held = run.t[last] - run.t[first] + 1e-3
+    assert 0.098 <= held <= 0.1 + 1e-3 + live.stats()["max_lateness"] + 1e-3
+    assert np.all(run.v_operator[last + 1:, X] == 0.0)
+    after = run.t > run.t[last] + 0.02     # the servo has stopped the peg within 20 ms
+    assert np.ptp(run.X[after, X]) < 0.01
+    assert live.stats()["stale_cycles"] > stale_before
+
+
+def test_bad_commands_are_refused_and_counted_and_the_loop_goes_on(live):
+    before = live.stats()
+    bad = [[math.nan, 0.0, 0.0], [math.inf, 0.0, 0.0], [0.0, -math.inf, 0.0], [1.0, 2.0], [1.0, 2.0, 3.0, 4.0],
+           ["a", 0.0, 0.0], None, {"x": 1.0}, [[1.0, 2.0, 3.0]]]
+    assert [live.operator_command(v) for v in bad] == [False] * len(bad)
+    after = wait_for(lambda: (s := live.stats())["cycles"] > before["cycles"] + 50 and s)
+    assert after["refused_commands"] - before["refused_commands"] == len(bad)
+    assert after["errors"] == 0
+    # Alive and obeying: a good command still moves the peg.
+    x0 = live.state()["position"]["x"]
+    hold(live, [-30.0, 0.0, 0.0], 0.3)
+    assert live.state()["position"]["x"] < x0 - 5.0
+    # Handing the loop something it cannot do is answered with an error, not a crash.
+    for message in ({"type": "mode", "mode": "agent-sync"}, {"type": "autonomy", "on": True},
+                    {"type": "trial", "action": "stop"}, {"type": "trial", "action": "jump"},
+                    {"type": "authority", "gamma": {"x": 0.5}}, {"type": "warp"}, {"type": "learn"},
+                    {"type": "record", "action": "start"}, {"type": "study", "action": "next"}):
+        with pytest.raises(TeleprimError):
+            live.handle(message)
+    assert wait_for(lambda: live.stats()["cycles"] > after["cycles"] + 100)
+    assert live.stats()["errors"] == 0 and live.state()["mode"] == "human-only"
+
+
+def test_operator_lost_stops_every_axis_and_holds_the_clock_then_the_session_goes_on(shared):
+    shared.handle({"type": "autonomy", "on": True})   # the agent drives, its clock at the learned pace
+    hold(shared, [0.0, 0.0, 0.0], 0.3)
+    s0 = shared.state()["clock"]["s"]
+    hold(shared, [0.0, 0.0, 0.0], 0.3)
+    moving = shared.state()
+    assert moving["clock"]["s"] > s0
+    assert moving["operator_connected"] and moving["autonomous"]
+
+    shared.operator_lost()
+    time.sleep(0.05)
+    held = shared.state()
+    samples = []
+    for _ in range(20):
+        time.sleep(0.015)
+        samples.append(shared.state())
+    assert not held["operator_connected"]
+    assert {st["clock"]["s"] for st in samples} == {held["clock"]["s"]}      # the clock holds
+    for st in samples:
+        assert st["position"] == held["position"]                             # nothing moves
+        assert st["velocity"] == {"x": 0.0, "y": 0.0, "z": 0.0}
+        assert st["t"] >= held["t"]
+    assert samples[-1]["t"] - held["t"] > 0.2                                 # the loop runs on
+    assert samples[-1]["stats"]["absent_cycles"] > held["stats"]["absent_cycles"]
+
+    # Reconnected: the first command and the agent goes on from where it held (the rate is
+    # the clock's slope over the last 0.5 s).
+    hold(shared, [0.0, 0.0, 0.0], 0.7)
+    back = shared.state()
+    assert back["operator_connected"]
+    assert back["clock"]["s"] > held["clock"]["s"]
+    assert back["clock"]["rate"] == pytest.approx(back["clock"]["learned_rate"], rel=0.2)
+    assert back["autonomous"] and back["stats"]["errors"] == 0
+    shared.handle({"type": "autonomy", "on": False})
+
+
+def test_mode_authority_and_autonomy_change_between_cycles(shared):
+    shared.handle({"type": "mode", "mode": "agent-sync"})
+    shared.handle({"type": "authority", "gamma": {"x": 1.0, "y": 1.0}})
+    state = wait_for(lambda: (s := shared.state())["operator_axes"] == ["x", "y"] and s)
+    assert state["mode"] == "agent-sync" and state["gamma"] == {"x": 1.0, "y": 1.0, "z": 0.0}
+    shared.handle({"type": "authority", "gamma": {"z": 0.5}})
+    assert wait_for(lambda: shared.state()["gamma"]["z"] == 0.5)
+    with pytest.raises(TeleprimError, match="operator axis"):
+        shared.handle({"type": "authority", "gamma": {"x": 0.0, "y": 0.0}})
+    with pytest.raises(TeleprimError):
+        shared.handle({"type": "authority", "gamma": {"q": 1.0}})
+    hold(shared, [0.0, 0.0, 0.0], 0.05)
+    shared.handle({"type": "autonomy", "on": True})
+    assert wait_for(lambda: shared.state()["autonomous"])
+    shared.handle({"type": "autonomy", "on": False})
+    assert wait_for(lambda: not shared.state()["autonomous"])
+    shared.handle({"type": "mode", "mode": "human-sync"})
+    state = wait_for(lambda: (s := shared.state())["mode"] == "human-sync" and s)
+    assert state["stats"]["errors"] == 0
+
+
+def test_state_and_scene_are_json_and_hold_the_protocol_fields(live, rig):
+    state = json.loads(json.dumps(live.state()))
+    for key in ("t", "trial_time", "position", "velocity", "v_operator", "v_agent", "force", "force_threshold",
+                "mode", "gamma", "operator_axes", "autonomous", "clock", "holes_inserted", "n_holes",
+                "collisions", "recording", "demos", "trial", "learn", "study", "operator_connected", "watchers",
+                "stats"):
+        assert key in state, key
+    assert set(state["position"]) == {"x", "y", "z"} and state["n_holes"] == rig.n_holes
+    assert state["learn"]["status"] == "idle" and state["study"] is None
+    for key in ("cycles", "overruns", "real_time_factor", "max_lateness", "rejected_commands", "stale_cycles"):
+        assert key in state["stats"], key
+    scene = json.loads(json.dumps(live.scene()))
+    assert scene["names"] == ["x", "y", "z"] and scene["units"] == "mm"
+    assert [h["centre"] for h in scene["holes"]] == [[a, 0.0, b] for a, b in rig.holes.tolist()]
+    assert scene["model"] is None and scene["velocity_limit"] == 250.0
+    lo, hi = np.array(scene["workspace"]["lo"]), np.array(scene["workspace"]["hi"])
+    assert np.all(lo < hi) and np.all((lo <= scene["start"]) & (scene["start"] <= hi))
+
+
+def test_the_velocity_limit_bounds_what_the_slave_is_sent(rig):
+    with SteppedSession(rig, velocity_limit=100.0) as session:
+        session.operator_command([1e9, -1e9, 0.0])
+        session.run(0.05)
+        state = session.state()
+        assert state["velocity"] == {"x": 100.0, "y": -100.0, "z": 0.0}
+
+
+def test_a_stepped_session_stops_a_stale_command_after_exactly_the_timeout(rig):
+    with SteppedSession(rig) as session:
+        session.handle({"type": "trial", "action": "start"})
+        session.operator_command([20.0, 0.0, 0.0])
+        session.run(0.3)
+        session.handle({"type": "trial", "action": "stop"})
+        run = session.last_trial
+        on = np.flatnonzero(run.v_operator[:, X] != 0.0)
+        assert on.size == 101        # held from its arrival to 100 ms later, inclusive
+        assert session.stats()["real_time_factor"] is None       # no wall clock here
+
+
+def test_close_ends_the_loop_process_and_is_idempotent(rig):
+    session = ConsoleSession(rig)
+    session.start()
+    process = session._link._process
+    assert process.is_alive() and session.state()["stats"]["scheduling"] in ("fifo", "normal")
+    session.close()
+    session.close()
+    assert not process.is_alive()
+    assert not session.operator_command([1.0, 0.0, 0.0])
+    with pytest.raises(TeleprimError, match="closed"):
+        session.handle({"type": "trial", "action": "start"})
+    with pytest.raises(TeleprimError, match="closed"):
+        session.start()
+
+
+def test_bad_arguments_are_refused_before_anything_starts(rig):
+    for kwargs in ({"dt": 0.0}, {"dt": 0.5}, {"velocity_limit": math.nan}, {"command_timeout": -1.0},
+                   {"slave": "nope"}, {"start": [0.0, 1.0]}, {"start": [math.nan, 0.0, 0.0]}):
+        with pytest.raises(TeleprimError):
+            ConsoleSession(rig, **kwargs)
+    assert PUBLISH_EVERY * 1e-3 <= 1 / 60     # snapshots faster than the page's 60 Hz
