@@ -236,6 +236,7 @@ class _OperatorOnly:
         self.gamma = np.ones(len(names))
         self.operator_axes = names
         self.autonomous = False
+        self.s = math.nan
         self.mode = MODES["human-only"]
         self._zero = np.zeros(len(names))
 
@@ -346,9 +347,12 @@ class LoopCore:
             reset(np.asarray(position, float))
         else:
             self.slave = self._build_slave(np.asarray(position, float))
-        self.controller.reset(self._read().copy())
+        pos = self._read().copy()
+        self.controller.reset(pos)
         self._events = self.slave.events
         self._clock_samples.clear()
+        t = self._last[0]
+        self._last = (t, pos.tolist(), self._zero, self._zero, self._zero, 0.0, float(self.controller.s), False)
 
     def _install(self, model: Any) -> None:
         """A controller for ``model``: the previous controller's mode if it had a model (else
