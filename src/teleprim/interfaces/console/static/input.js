@@ -103,7 +103,10 @@ export class DragSource {
 /** A velocity set by a script (tests, automation) through the same command path. */
 export class ScriptedSource {
   constructor() { this.v = null; }
-  set(v) { this.v = v ? { x: +v.x || 0, y: +v.y || 0, z: +v.z || 0 } : null; }
+  set(v) {
+    this.v = v ? { x: +v.x || 0, y: +v.y || 0, z: +v.z || 0 } : null;
+    this.onChange?.();   // like a key: a change goes out at once, not at the next tick
+  }
   velocity() { return this.v; }
 }
 
