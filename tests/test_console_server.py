@@ -612,3 +612,15 @@ def test_cli_serves_until_interrupted(tmp_path: Path) -> None:
     assert proc.returncode == 130
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "interrupted by SIGINT" in lines[0] and "Traceback" not in err, err
+
+
+def test_cli_refuses_a_port_in_use(tmp_path: Path, capsys) -> None:
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["console", "--port", str(port), "--data", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--port {port}" in err[0] and "in use" in err[0]

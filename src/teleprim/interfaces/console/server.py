@@ -42,6 +42,7 @@ import secrets
 import socket
 import sys
 import threading
+import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable, Mapping, Sequence
 from pathlib import Path
@@ -425,7 +426,9 @@ class ConsoleApp:
             if not self.clients:
                 continue
             try:
-                text = _dumps({"type": "state", **self.state()})
+                # tick: the frame's number (a client sees what it missed); server_time: when
+                # it was made (time.monotonic), for a client on this machine to time its lag.
+                text = _dumps({"type": "state", "tick": self.ticks, "server_time": time.monotonic(), **self.state()})
             except Exception:  # a session bug must not stop the broadcast (logged, not 75 times a second)
                 self.state_errors += 1
                 if self.state_errors in (1, 10) or self.state_errors % 10_000 == 0:
