@@ -339,7 +339,7 @@ class LoopCore:
         self._pos[:] = self.slave.position
         return self._pos
 
-    def _put_slave(self, position: Sequence[float]) -> None:
+    def _put_slave(self, position: np.ndarray | Sequence[float]) -> None:
         """The slave at rest at ``position``, its events cleared (its own reset, else a new
         one); the agent restarted there."""
         reset = getattr(self.slave, "reset", None)
@@ -364,7 +364,7 @@ class LoopCore:
         # the mode the person chose.
         mode = self.controller.mode.name if self.model is not None else "agent-sync"
         ctl = SharedController(model, mode, self.operator_axes, velocity_limit=self.velocity_limit)
-        ctl.reset(self._read().copy())
+        ctl.reset(self._read().tolist())
         self.controller = ctl
         self.model = model
 
