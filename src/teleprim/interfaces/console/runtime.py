@@ -66,11 +66,16 @@ server's asyncio thread: MuJoCo's ``mj_step`` does not release the GIL (a Python
 spinning beside a loop of ``mj_step`` calls slows it as a Python loop would), so when the
 loop wakes from its sleep it waits until the server's thread lets go of the GIL, at its next
 I/O or at the interpreter's switch interval, and a server thread preempted by the OS while
-it holds the GIL stalls the loop whatever the loop's priority. Measured on this 2-core
-machine with 20 watchers and one operator on real websockets at 60 Hz (docs/console.md,
-"Runtime"): a thread missed 22-41 % of its cycles at normal priority and 1.7-4.9 % under
-SCHED_FIFO; the process misses none of them standalone. Commands cross a pipe in
-microseconds, well inside the 5 ms latency target.
+it holds the GIL stalls the loop whatever the loop's priority. With 20 watchers and one
+operator on real websockets at 60 Hz, a thread overran a large part of its cycles at normal
+priority and a few per cent under SCHED_FIFO, the process far fewer than the 1 % the issue
+allows (docs/console.md, "Runtime", has the measurements and how they were made). A command
+reaches the loop at its next cycle (``stats()["command_latency"]``).
+
+Every (re)start of the agent (``SharedController.reset``, and its rebuild after a change of
+mode or operator axes: start-phase inference) still runs inside the loop, between two
+cycles, and pauses it for tens to hundreds of milliseconds; the loop then catches up. It
+happens at a trial's start or reset, a mode change and a new model's arrival.
 
 Faster than real time
 ---------------------
@@ -141,6 +146,9 @@ LOOP_PRIORITY: int | None = 10
 #: hog a core).
 DEMOTE_FRACTION = 0.5
 DEMOTE_WINDOW = 1000
+
+#: Commands over which the command latency's percentiles are taken.
+LATENCY_WINDOW = 1000
 
 _TRIAL_BLOCK = 1000  # rows per block of a trial's record (about 100 kB)
 
@@ -325,6 +333,9 @@ class LoopCore:
         self._events = self.slave.events
         self._clock_samples: deque[tuple[float, float]] = deque(
             maxlen=int(RATE_WINDOW / (PUBLISH_EVERY * self.dt)) + 1)
+        self._latency: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self._latency_cache: dict[str, float | None] | None = None
+        self._latency_at = 0
 
     # --- the slave and the controller --------------------------------------------------------
 
@@ -375,7 +386,20 @@ class LoopCore:
         ok = self._held.put(values, received)
         if ok:
             self.absent_operator = False
+            if received is not None:
+                self._latency.append(self.now() - received)
         return ok
+
+    def _latency_stats(self) -> dict[str, float | None]:
+        """From the server's receipt of a command to the loop taking it (s): median and
+        99th percentile of the last :data:`LATENCY_WINDOW` commands, recomputed once a
+        second."""
+        if self.cycles - self._latency_at >= 1000 or self._latency_cache is None:
+            lat = np.fromiter(self._latency, float)
+            self._latency_cache = ({"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))}
+                                   if lat.size else {"p50": None, "p99": None})
+            self._latency_at = self.cycles
+        return self._latency_cache
 
     def absent(self, absent: bool) -> None:
         """The operator is gone (``operator_lost``: the command dropped, every axis held) or
@@ -493,7 +517,8 @@ class LoopCore:
                 "max_lateness": float(p.max_lateness) if p is not None else 0.0,
                 "skipped": float(p.skipped) if p is not None else 0.0,
                 "rejected_commands": int(self._held.rejected), "accepted_commands": int(self._held.accepted),
-                **self.counts, "last_error": self.last_error, "scheduling": self.scheduling}
+                **self.counts, "last_error": self.last_error, "scheduling": self.scheduling,
+                "command_latency": self._latency_stats()}
 
 
 # --- the control calls (run between two cycles) -------------------------------------------------
@@ -672,6 +697,8 @@ class _ProcessLink:
         self._ids = itertools.count()
         self._replies: dict[int, Future] = {}
         self._ready: Future = Future()
+        self.errors = 0  # messages from the loop that could not be handled
+        self.last_error: str | None = None
         self._process.start()
         child.close()
         self._reader = threading.Thread(target=self._read, name="teleprim-console-reader", daemon=True)
@@ -700,7 +727,11 @@ class _ProcessLink:
                 elif kind == "failed":
                     self._ready.set_exception(TeleprimError(f"console: the loop could not start: {msg[1]}"))
                 else:
-                    self._deliver(msg)
+                    try:
+                        self._deliver(msg)
+                    except Exception as exc:  # one bad message must not end the reader
+                        self.errors += 1
+                        self.last_error = f"{type(exc).__name__}: {exc}".splitlines()[0]
         except (EOFError, OSError):
             pass
         finally:
@@ -763,6 +794,8 @@ class _LocalLink:
         self._owner = threading.get_ident()
         self._queued: deque[tuple[Callable[[], Any], Future]] = deque()
         self.alive = True
+        self.errors = 0
+        self.last_error: str | None = None
 
     def command(self, values: list[float], received: float) -> None:
         self.core.command(values, received)
@@ -1122,8 +1155,8 @@ class ConsoleSession:
     def _wait_jobs(self) -> None:
         """Wait for the work handed off the loop (trials' records, the study's files), after
         a call that may have ended a trial; re-raise what failed."""
-        for fut in list(self._pending):
-            fut.result(timeout=120)
+        while self._pending:
+            self._pending.pop(0).result(timeout=120)
 
     # --- recording ---------------------------------------------------------------------------
 
@@ -1232,16 +1265,21 @@ class ConsoleSession:
             "learn": self.learn.status.to_dict(),
             "study": study.to_state() if study is not None else None,
             "operator_connected": snap["operator_present"], "watchers": 0,
-            "stats": {**snap["stats"], "refused_commands": int(self._check.rejected)},
+            "stats": self.stats(),
         }
 
     def stats(self) -> dict[str, Any]:
         """Loop health: cycles, overruns (and their fraction), real-time factor, the latest
         and largest lateness (s), time skipped after a stall, refused commands (here and in
-        the loop), stale and absent cycles, caught errors, the loop's scheduling policy."""
-        snap = self._snap
+        the loop), stale and absent cycles, caught errors, the loop's scheduling policy,
+        the command latency (the server's receipt of a command to the loop taking it,
+        ``command_latency.p50``/``p99`` in s), whether the loop is alive, and messages from
+        the loop this side could not handle."""
+        snap, link = self._snap, self._link
         base = dict(snap["stats"]) if snap is not None else {}
-        return {**base, "refused_commands": int(self._check.rejected)}
+        return {**base, "refused_commands": int(self._check.rejected),
+                "loop_alive": bool(link is not None and link.alive and not self._closed),
+                "session_errors": int(link.errors) if link is not None else 0}
 
     def scene(self) -> dict[str, Any]:
         """What the page draws, fixed per rig: plate, holes, peg, workspace, start, cameras
