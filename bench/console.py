@@ -25,7 +25,7 @@ websockets over loopback. Three phases:
    backlog drained late does not count as rate) and their lag behind the server.
 
 The operator and the watchers are two processes (a browser tab is a process of its own):
-one Python process reading 21 sockets at 75 Hz on this machine would time its own backlog.
+one Python process reading 21 sockets at 90 Hz on this machine would time its own backlog.
 
 The issue's targets are printed beside the measures. Timing on a shared machine measures the
 other jobs too: say so with the numbers.
@@ -269,15 +269,19 @@ def _changes(record, offset: float, axis: int) -> np.ndarray:
 
 
 def _latencies(sends: list[float], changes: np.ndarray) -> np.ndarray:
-    """Each send's delay to the first change after it and before the next send (a send
-    without one is left out: the count of those seen is printed)."""
+    """Each send's delay to the first change after it and before the next send; inf for a
+    send without one (it took longer than the gap to the next, or arrived with the next and
+    was replaced at once): the percentiles count those as the slowest."""
     ends = [*sends[1:], np.inf]
     out = []
     for t, end in zip(sends, ends, strict=True):
         k = np.searchsorted(changes, t)
-        if k < len(changes) and changes[k] < end:
-            out.append(changes[k] - t)
+        out.append(changes[k] - t if k < len(changes) and changes[k] < end else np.inf)
     return np.array(out)
+
+
+def _ms(x: float) -> str:
+    return f"{x:.2f}" if np.isfinite(x) else f"> {1e3 * PROBE_GAP:.0f}"
 
 
 def _trial(session, action: str) -> None:
@@ -305,7 +309,7 @@ def main() -> None:
 
     from teleprim.data.synth import synth_rig
     from teleprim.interfaces.console.runtime import ConsoleSession
-    from teleprim.interfaces.console.server import ConsoleServer
+    from teleprim.interfaces.console.server import STATE_HZ, ConsoleServer
 
     model = _model(args)
     session = ConsoleSession(synth_rig(), model)
@@ -342,8 +346,11 @@ def main() -> None:
         operator.expect("load")
         watchers.tell("count")
         before, t0 = session.stats(), time.monotonic()
+        cpu0, ticks0 = time.process_time(), server.console.ticks
         done = operator.expect("done")
         load = _delta(session, before, t0)
+        server_cpu = (time.process_time() - cpu0) / load["wall"]
+        tick_rate = (server.console.ticks - ticks0) / load["wall"]
         watchers.tell("stop")
         clients = watchers.expect("done")["clients"]
         stats = session.stats()
@@ -356,15 +363,23 @@ def main() -> None:
     print(f"console bench: {mode}, 1 operator + {args.watchers} watchers (two client processes) over loopback, "
           f"{load['wall']:.1f} s of load (machine shared with other jobs)")
     print(f"{'measure':46s} {'measured':>22s}   target")
-    print(f"{'input-to-slave latency p50 / p99 (ms)':46s} {np.median(lat):9.2f} / {np.percentile(lat, 99):8.2f}   "
-          f"p99 <= 5 ms   ({len(lat)} of {len(probed['sends'])} steps seen)")
-    print(f"{'latency max (ms)':46s} {lat.max():22.2f}")
+    seen = np.isfinite(lat)
+    p50, p99 = (float(np.percentile(lat, q, method="higher")) for q in (50, 99))
+    print(f"{'input-to-slave latency p50 / p99 (ms)':46s} {_ms(p50):>9s} / {_ms(p99):>8s}   "
+          f"p99 <= 5 ms   ({seen.sum()} of {lat.size} steps within {1e3 * PROBE_GAP:.0f} ms)")
+    print(f"{'latency max of those (ms)':46s} {lat[seen].max():22.2f}")
+    inner = stats.get("command_latency") or {}
+    if inner.get("p99") is not None:
+        print(f"{'  of it, server receipt to loop p50 / p99 (ms)':46s} {1e3 * inner['p50']:9.2f} / "
+              f"{1e3 * inner['p99']:8.2f}   (the session's own measure, last commands)")
     print(f"{'real-time factor, no client':46s} {baseline['rtf']:22.4f}   1.00 +- 0.01")
     print(f"{'overrun cycles, no client':46s} {100 * baseline['overruns']:21.2f}%   <= 1 %")
     print(f"{'real-time factor, 1 operator + watchers':46s} {load['rtf']:22.4f}   1.00 +- 0.01")
     print(f"{'overrun cycles, 1 operator + watchers':46s} {100 * load['overruns']:21.2f}%   <= 1 %")
     rates = np.array([c["rate"] for c in clients])
     lag99 = np.array([c["lag_p99"] for c in clients])
+    print(f"{'state frames/s made by the server':46s} {tick_rate:22.1f}   (STATE_HZ {STATE_HZ:g})")
+    print(f"{'server process CPU (share of one core)':46s} {100 * server_cpu:21.1f}%   (the loop's process apart)")
     print(f"{'state frames/s, operator':46s} {done['rate']:22.1f}   >= 60 Hz")
     print(f"{'state frames/s, watchers min / median':46s} {rates.min():10.1f} / {np.median(rates):9.1f}   "
           ">= 60 Hz")

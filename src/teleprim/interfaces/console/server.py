@@ -71,8 +71,10 @@ from teleprim.interfaces.console.protocol import Protocol as MessageProtocol
 
 log = logging.getLogger("teleprim.console")
 
-#: State frames a second to every client (the issue asks >= 60; the margin covers jitter).
-STATE_HZ = 75.0
+#: State frames a second to every client. The issue asks >= 60 at the page; on a loaded
+#: machine the broadcast task wakes late and a tick more than a period late is skipped, so
+#: the margin covers that (bench/console.py: 51 of 75 made at a load average of 10).
+STATE_HZ = 90.0
 #: Watchers at once (each costs a send per state frame).
 MAX_WATCHERS = 32
 #: Replies (and errors, pongs) queued for one client before further ones are dropped.
@@ -429,7 +431,7 @@ class ConsoleApp:
                 # tick: the frame's number (a client sees what it missed); server_time: when
                 # it was made (time.monotonic), for a client on this machine to time its lag.
                 text = _dumps({"type": "state", "tick": self.ticks, "server_time": time.monotonic(), **self.state()})
-            except Exception:  # a session bug must not stop the broadcast (logged, not 75 times a second)
+            except Exception:  # a session bug must not stop the broadcast (logged, not every tick)
                 self.state_errors += 1
                 if self.state_errors in (1, 10) or self.state_errors % 10_000 == 0:
                     log.exception("session.state() failed (%d times)", self.state_errors)
