@@ -72,10 +72,14 @@ class FakeSession:
     def _learn(self, message: dict) -> dict:
         raise TeleprimError("learn needs at least 2 recorded demos, have 0")
 
+    def _broken(self, message: dict) -> dict:
+        raise RuntimeError("a bug in the session")
+
     def handle(self, message: dict) -> dict:
         with self._lock:
             self.messages.append(dict(message))
-        handler = {"mode": self._mode, "learn": self._learn}.get(message["type"], lambda m: {"ok": True})
+        handler = {"mode": self._mode, "learn": self._learn, "autonomy": self._broken}.get(
+            message["type"], lambda m: {"ok": True})
         return handler(message)
 
     def state(self) -> dict:
@@ -350,9 +354,53 @@ def test_control_messages_reach_the_session_and_its_refusals_come_back(server: C
             error = await next_of(ws, "error")
             assert error["request"] == "learn" and "at least 2" in error["message"]
             assert (await next_of(ws, "state"))["mode"] == "agent-sync"
+            # A bug in the session is an error reply; the server goes on.
+            await ws.send(json.dumps({"type": "autonomy", "on": True}))
+            error = await next_of(ws, "error")
+            assert error["request"] == "autonomy" and error["message"] == "internal error: RuntimeError"
+            await ws.send(json.dumps({"type": "ping", "t": 5}))
+            await next_of(ws, "pong")
 
     asyncio.run(run())
-    assert fake.messages == [{"type": "mode", "mode": "agent-sync"}, {"type": "learn"}]
+    assert [m["type"] for m in fake.messages] == ["mode", "learn", "autonomy"]
+    assert fake.messages[0] == {"type": "mode", "mode": "agent-sync"}
+
+
+def test_watchers_beyond_the_limit_are_refused(fake: FakeSession, static_dir: Path) -> None:
+    srv = ConsoleServer(fake, TOKEN, "127.0.0.1", 0, static_dir=static_dir, max_watchers=2)
+    srv.start()
+    try:
+        async def run() -> None:
+            first = [await connect(ws_url(srv, "watch")) for _ in range(2)]
+            for ws in first:
+                await hello(ws)
+            assert await refused_code(ws_url(srv, "watch")) == 4429
+            assert await refused_code(ws_url(srv, "conductor")) == 4400  # not a role
+            async with connect(ws_url(srv)) as op:  # the operator is not a watcher
+                assert (await hello(op))["role"] == "operator"
+            for ws in first:
+                await ws.close()
+
+        asyncio.run(run())
+    finally:
+        srv.stop()
+
+
+def test_binding_rules() -> None:
+    from teleprim.errors import ArgumentError
+    from teleprim.interfaces.console.server import check_bind, is_loopback, page_origins
+
+    assert all(map(is_loopback, ("127.0.0.1", "127.0.0.2", "localhost", "::1", "[::1]")))
+    assert not any(map(is_loopback, ("0.0.0.0", "192.0.2.1", "example.org", "::")))
+    assert check_bind("127.0.0.1", allow_remote=False) is None
+    with pytest.raises(ArgumentError, match="allow_remote") as info:
+        check_bind("0.0.0.0", allow_remote=False)
+    assert info.value.parameter == "host"
+    assert "warning" in (check_bind("0.0.0.0", allow_remote=True) or "")
+    assert page_origins("127.0.0.1", 8765) == {"http://127.0.0.1:8765", "http://localhost:8765",
+                                               "http://[::1]:8765"}
+    assert page_origins("192.0.2.1", 80) == {"http://192.0.2.1:80"}
+    assert page_origins("0.0.0.0", 8765) is None  # the request's own host, checked per request
 
 
 async def count_states(ws, seconds: float) -> float:

@@ -208,9 +208,9 @@ class Client:
                     text, self._state = self._state, None
                     await self.websocket.send_text(text)
                     self.frames_sent += 1
-        except (WebSocketDisconnect, RuntimeError, OSError):
-            return  # the connection is gone; the receive side sees it too
-        except Exception:  # uvicorn's ClientDisconnected and the like: never kill the server
+        except Exception:
+            # The connection is gone (WebSocketDisconnect, uvicorn's ClientDisconnected, an
+            # OSError): the receive side sees it too and cleans up; never kill the server.
             return
 
 
