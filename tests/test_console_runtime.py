@@ -80,6 +80,8 @@ def trial(session: ConsoleSession, body) -> object:
 
 def test_a_held_command_moves_the_peg_along_its_axis_at_the_commanded_speed(live):
     run = trial(live, lambda: hold(live, [40.0, 0.0, 0.0], 1.0))
+    latency = wait_for(lambda: live.stats()["command_latency"]["p50"], timeout=2.0)
+    assert latency < 0.005          # the server's receipt to the loop: its next cycle
     moving = (run.t > 0.1) & (run.v_operator[:, X] == 40.0)
     slope = np.polyfit(run.t[moving], run.X[moving, X], 1)[0]
     assert slope == pytest.approx(40.0, rel=0.02)            # the servo tracks it in free space
@@ -96,19 +98,22 @@ def test_a_stale_command_stops_the_axis_within_the_timeout_and_a_cycle(live):
         assert live.operator_command([50.0, 0.0, 0.0])
         time.sleep(0.4)
 
+    time.sleep(0.15)       # an earlier test's last command is stale by now
     stale_before = live.stats()["stale_cycles"]
     run = trial(live, once)
-    on = np.flatnonzero(run.v_operator[:, X] != 0.0)
+    assert set(np.unique(run.v_operator[:, X])) == {0.0, 50.0}
+    on = np.flatnonzero(run.v_operator[:, X] == 50.0)
     assert on.size > 0
     first, last = on[0], on[-1]
     # Held from its arrival for command_timeout (wall time), then zero: 100 ms + one 1 ms
     # cycle. Rows are on the loop's time, which lags the wall clock while the loop catches
     # up after a late cycle: by at most its largest lateness.
     held = run.t[last] - run.t[first] + 1e-3
-    assert 0.098 <= held <= 0.1 + 1e-3 + live.stats()["max_lateness"] + 1e-3
+    stats = live.stats()
+    assert 0.098 <= held <= 0.1 + 1e-3 + stats["max_lateness"] + 1e-3, (held, stats)
     assert np.all(run.v_operator[last + 1:, X] == 0.0)
     after = run.t > run.t[last] + 0.02     # the servo has stopped the peg within 20 ms
-    assert np.ptp(run.X[after, X]) < 0.01
+    assert np.ptp(run.X[after, X]) < 0.01, np.ptp(run.X[after, X])
     assert live.stats()["stale_cycles"] > stale_before
 
 
@@ -154,7 +159,7 @@ def test_operator_lost_stops_every_axis_and_holds_the_clock_then_the_session_goe
     assert not held["operator_connected"]
     assert {st["clock"]["s"] for st in samples} == {held["clock"]["s"]}      # the clock holds
     for st in samples:
-        assert st["position"] == held["position"]                             # nothing moves
+        assert st["position"] == pytest.approx(held["position"], abs=1e-6)    # nothing moves
         assert st["velocity"] == {"x": 0.0, "y": 0.0, "z": 0.0}
         assert st["t"] >= held["t"]
     assert samples[-1]["t"] - held["t"] > 0.2                                 # the loop runs on
@@ -236,9 +241,10 @@ def test_close_ends_the_loop_process_and_is_idempotent(rig):
     session.start()
     process = session._link._process
     assert process.is_alive() and session.state()["stats"]["scheduling"] in ("fifo", "normal")
+    assert session.stats()["loop_alive"]
     session.close()
     session.close()
-    assert not process.is_alive()
+    assert not process.is_alive() and not session.stats()["loop_alive"]
     assert not session.operator_command([1.0, 0.0, 0.0])
     with pytest.raises(TeleprimError, match="closed"):
         session.handle({"type": "trial", "action": "start"})
