@@ -165,6 +165,14 @@ def test_operator_lost_stops_every_axis_and_holds_the_clock_then_the_session_goe
     assert samples[-1]["t"] - held["t"] > 0.2                                 # the loop runs on
     assert samples[-1]["stats"]["absent_cycles"] > held["stats"]["absent_cycles"]
 
+    # An operator connects (the server says so before any command): the agent goes on.
+    shared.operator_present()
+    present = wait_for(lambda: (s := shared.state())["operator_connected"] and s)
+    assert wait_for(lambda: shared.state()["clock"]["s"] > present["clock"]["s"])
+    shared.operator_lost()
+    wait_for(lambda: not shared.state()["operator_connected"])
+    held = shared.state()
+
     # Reconnected: the first command and the agent goes on from where it held (the rate is
     # the clock's slope over the last 0.5 s).
     hold(shared, [0.0, 0.0, 0.0], 0.7)
