@@ -184,8 +184,13 @@ def station(browser, console) -> Iterator[Any]:
 def shoot(page: Any, name: str) -> None:
     """A screenshot of the page's content (not the empty viewport below it) into SHOTS."""
     if SHOTS:
+        # Full resolution for the picture (a software-GL 3-D view draws at half resolution).
+        ratio = page.evaluate("window.teleprimConsole.health().pixelRatio")
+        page.evaluate("window.teleprimConsole.setPixelRatio(1)")
+        time.sleep(0.5)
         height = page.evaluate("Math.ceil(document.querySelector('main').getBoundingClientRect().bottom) + 4")
         page.screenshot(path=str(Path(SHOTS) / name), clip={"x": 0, "y": 0, "width": 1600, "height": height})
+        page.evaluate(f"window.teleprimConsole.setPixelRatio({ratio})")
 
 
 def hold(page: Any, key: str, seconds: float) -> None:

@@ -219,5 +219,6 @@ window.teleprimConsole = {
   ready: () => page.views !== null,
   has3d: () => !!page.views?.v3d,
   health: () => page.views?.v3d?.health() ?? null,
+  setPixelRatio: (r) => page.views?.v3d?.setPixelRatio(r),
   topViewPixel: (x, z) => page.views?.top.toScreen(x, z) ?? null,
 };

@@ -156,6 +156,13 @@ export class View3D {
     this.budget.spent(start, performance.now());
   }
 
+  /** Render at `ratio` device pixels per CSS pixel (lower: cheaper frames, coarser edges). */
+  setPixelRatio(ratio) {
+    this.pixelRatio = ratio;
+    this.renderer.setPixelRatio(ratio);
+    this.resize();
+  }
+
   /** The 3-D view's frame cost (ms, smoothed) and whether it runs on a software rasteriser. */
   health() { return { cost: this.budget.cost, software: this.software, pixelRatio: this.pixelRatio }; }
 }
