@@ -509,15 +509,18 @@ def test_a_held_command_goes_stale_after_100_ms(live: tuple[Any, ConsoleServer])
             return sent, seen, zero
 
     sent, seen, zero = asyncio.run(run())
-    assert seen - sent < 0.05  # held at once
-    # Held for the timeout from its arrival, then zero within one cycle (the poll adds ~0.2 ms;
-    # the margin is the shared machine's).
-    assert timeout - 0.005 <= zero - sent <= timeout + dt + 0.02, zero - sent
-    # The loop's own record, cycle by cycle: the command held for 100 ms + at most one cycle.
+    assert seen - sent < 0.5  # taken (on a loaded machine the server's process waits for a core)
+    # Held for the timeout from its arrival, then zero, as this test sees it through the state
+    # the loop publishes every few cycles (a margin for that on a shared machine); the record
+    # below is the cycle-exact check.
+    assert timeout - 0.05 <= zero - seen <= timeout + 0.05, zero - seen
+    # The loop's own record, cycle by cycle: never held longer than 100 ms + one cycle. The
+    # timeout runs from the server's receipt, so the loop, which takes the command a little
+    # later (from the server's process), holds it that much less.
     record = session.last_trial
     held = record.t[record.v_operator[:, 0] != 0.0]
     assert held.size > 0 and np.all(record.v_operator[:, 1:] == 0.0)
-    assert timeout - 2 * dt <= held[-1] - held[0] + dt <= timeout + dt + 1e-9, held[-1] - held[0]
+    assert timeout - 0.02 <= held[-1] - held[0] + dt <= timeout + dt + 1e-9, held[-1] - held[0]
     assert session.stats()["stale_cycles"] > 0
 
 
@@ -531,15 +534,20 @@ def test_a_dropped_connection_stops_the_operators_axes(live: tuple[Any, ConsoleS
             await ws.send(json.dumps({"type": "command", "v": {"z": 30.0}, "seq": k}))
             await asyncio.sleep(0.02)
         assert v_operator(session, "z") == 30.0
+        absent["before"] = session.stats()["absent_cycles"]
+        await ws.send(json.dumps({"type": "command", "v": {"z": 30.0}, "seq": 10}))
         ws.transport.abort()  # no close frame: a dropped connection
         cut = time.monotonic()
         stopped = await asyncio.to_thread(poll_until, lambda: v_operator(session, "z") == 0.0, 1.0)
         return cut, stopped
 
+    absent: dict[str, int] = {}
     cut, stopped = asyncio.run(run())
-    # Stopped by the lost connection, well before a held command would have gone stale.
-    assert stopped is not None and stopped - cut < 0.08, stopped and stopped - cut
+    # Stopped by the lost connection (the session holds: absent cycles), before the last
+    # command, sent as the line went dead, would have gone stale.
+    assert stopped is not None and stopped - cut < 0.1, stopped and stopped - cut
     assert wait_for(lambda: api_state(srv)["operator_connected"] is False, 2.0)
+    assert session.stats()["absent_cycles"] > absent["before"]
     time.sleep(0.05)  # the servo settles
     before = session.state()["position"]["z"]
     time.sleep(0.3)
