@@ -324,7 +324,8 @@ class LoopCore:
         self.trials = 0
         self.sampler = DemoSampler()
         self.outbox: deque[tuple] = deque()  # finished trials, demos stopped at their limit
-        self.counts = {"stale_cycles": 0, "absent_cycles": 0, "errors": 0, "nonfinite_steps": 0}
+        self.counts = {"stale_cycles": 0, "absent_cycles": 0, "errors": 0, "nonfinite_steps": 0,
+                       "unknown_messages": 0}
         self.last_error: str | None = None
         self.scheduling = "none"
         self.pacer: Pacer | None = None
@@ -620,13 +621,50 @@ CALLS: dict[str, Callable[..., Any]] = {
 
 # --- links: how the session reaches its core ------------------------------------------------------
 
+def _one_line(exc: BaseException) -> str:
+    """A refusal's own message; anything else as ``Type: message`` on one line."""
+    return str(exc) if isinstance(exc, TeleprimError) else f"{type(exc).__name__}: {exc}".splitlines()[0]
+
+
+class _LoopClosed(Exception):
+    """The session asked the loop process to end."""
+
+
+def _loop_handlers(core: LoopCore, send: Callable[[tuple], None]) -> dict[str, Callable[[tuple], None]]:
+    """What the loop process does with each kind of message from the session."""
+
+    def command(msg: tuple) -> None:
+        core.command(msg[1], msg[2])
+
+    def absent(msg: tuple) -> None:
+        core.absent(msg[1])
+
+    def call(msg: tuple) -> None:
+        try:
+            reply = ("reply", msg[1], True, core.call(msg[2], *msg[3]))
+        except Exception as exc:  # answered to the caller; the loop goes on
+            reply = ("reply", msg[1], False, _one_line(exc))
+        # What the call put out (a trial it ended) reaches the session before the reply
+        # does, so the caller finds it handled; and the state after the call.
+        while core.outbox:
+            send(core.outbox.popleft())
+        send(("snap", core.snapshot()))
+        send(reply)
+
+    def close(msg: tuple) -> None:
+        raise _LoopClosed
+
+    return {"command": command, "absent": absent, "call": call, "close": close}
+
+
 def _loop_process(config: dict[str, Any], conn: Any) -> None:
     """The loop process: a :class:`LoopCore` paced at its period until told to close.
 
     Messages in (``conn``): ``("command", values, received)``, ``("absent", bool)``,
-    ``("call", id, name, args)``, ``("close",)``. Out: ``("ready", snapshot)``,
-    ``("snap", snapshot)`` every :data:`PUBLISH_EVERY` cycles, ``("reply", id, ok, value)``,
-    and the core's outbox (``("trial", info)``, ``("demo", t, X, why)``).
+    ``("call", id, name, args)``, ``("close",)``. Out: ``("ready", snapshot)`` or
+    ``("failed", message)``, ``("snap", snapshot)`` every :data:`PUBLISH_EVERY` cycles,
+    ``("reply", id, ok, value)``, and the core's outbox (``("rows", index, block)``,
+    ``("trial", info)``, ``("demo", t, X, why)``).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server handles Ctrl-C and closes us
     from teleprim.evaluation.study import _die_with_parent
@@ -635,38 +673,27 @@ def _loop_process(config: dict[str, Any], conn: Any) -> None:
     try:
         core = LoopCore(config)
     except Exception as exc:
-        conn.send(("failed", f"{type(exc).__name__}: {exc}".splitlines()[0] if not isinstance(exc, TeleprimError)
-                   else str(exc)))
+        conn.send(("failed", _one_line(exc)))
         return
     core.scheduling = _real_time_priority()
     pacer = Pacer(core.dt)
     core.pacer = pacer
     conn.send(("ready", core.snapshot()))
-    pacer.start()
     poll, recv, send = conn.poll, conn.recv, conn.send
+    handlers = _loop_handlers(core, send)
+    pacer.start()
     window_start, overruns_before = 0, 0
     while True:
-        while poll():
-            msg = recv()
-            kind = msg[0]
-            if kind == "command":
-                core.command(msg[1], msg[2])
-            elif kind == "call":
-                try:
-                    reply = ("reply", msg[1], True, core.call(msg[2], *msg[3]))
-                except Exception as exc:  # answered to the caller; the loop goes on
-                    reply = ("reply", msg[1], False, str(exc) if isinstance(exc, TeleprimError)
-                             else f"{type(exc).__name__}: {exc}".splitlines()[0])
-                # What the call put out (a trial it ended) reaches the session before the
-                # reply does, so the caller finds it handled.
-                while core.outbox:
-                    send(core.outbox.popleft())
-                send(("snap", core.snapshot()))
-                send(reply)
-            elif kind == "absent":
-                core.absent(msg[1])
-            else:  # close
-                return
+        try:
+            while poll():
+                msg = recv()
+                handler = handlers.get(msg[0]) if isinstance(msg, tuple) and msg else None
+                if handler is None:  # counted, never fatal
+                    core.counts["unknown_messages"] += 1
+                    continue
+                handler(msg)
+        except _LoopClosed:
+            return
         core.cycle()
         while core.outbox:
             send(core.outbox.popleft())
@@ -714,24 +741,16 @@ class _ProcessLink:
         deliver(("snap", first))
 
     def _read(self) -> None:
+        own: dict[str, Callable[[tuple], None]] = {
+            "reply": self._on_reply, "ready": self._on_ready, "failed": self._on_failed}
         try:
             while True:
                 msg = self._conn.recv()
-                kind = msg[0]
-                if kind == "reply":
-                    fut = self._replies.pop(msg[1], None)
-                    if fut is not None:
-                        fut.set_result(msg[2:])
-                elif kind == "ready":
-                    self._ready.set_result(msg[1])
-                elif kind == "failed":
-                    self._ready.set_exception(TeleprimError(f"console: the loop could not start: {msg[1]}"))
-                else:
-                    try:
-                        self._deliver(msg)
-                    except Exception as exc:  # one bad message must not end the reader
-                        self.errors += 1
-                        self.last_error = f"{type(exc).__name__}: {exc}".splitlines()[0]
+                try:
+                    own.get(msg[0], self._deliver)(msg)
+                except Exception as exc:  # one bad message must not end the reader
+                    self.errors += 1
+                    self.last_error = _one_line(exc)
         except (EOFError, OSError):
             pass
         finally:
@@ -740,6 +759,17 @@ class _ProcessLink:
             for fut in list(self._replies.values()):
                 if not fut.done():
                     fut.set_result((False, "console: the loop process has ended"))
+
+    def _on_reply(self, msg: tuple) -> None:
+        fut = self._replies.pop(msg[1], None)
+        if fut is not None:
+            fut.set_result(msg[2:])
+
+    def _on_ready(self, msg: tuple) -> None:
+        self._ready.set_result(msg[1])
+
+    def _on_failed(self, msg: tuple) -> None:
+        self._ready.set_exception(TeleprimError(f"console: the loop could not start: {msg[1]}"))
 
     def _send(self, msg: tuple) -> None:
         with self._send_lock:

@@ -328,32 +328,39 @@ class LearnJob:
         return {"demos": len(paths), "output": str(out)}
 
     def _watch(self, process: Any, messages: Any) -> None:
+        # What each message of the worker does; True once the job is over.
+        handlers: dict[str, Callable[..., bool]] = {
+            "progress": self._on_progress, "done": self._on_done, "failed": self._on_failed}
         while True:
             try:
                 kind, *rest = messages.get(timeout=0.1)
             except queue.Empty:
-                if not process.is_alive():
-                    # One more look: the last message may have arrived with the exit.
-                    try:
-                        kind, *rest = messages.get(timeout=0.2)
-                    except queue.Empty:
-                        if not self._cancelled:
-                            self._finish("failed", f"learn: the worker process died (exit code {process.exitcode})")
-                        break
-                else:
+                if process.is_alive():
                     continue
-            if kind == "progress":
-                with self._lock:
-                    self.status = LearnStatus("running", float(rest[0]), str(rest[1]), None)
-                continue
-            if kind == "done":
-                self._load(Path(rest[0]))
-            else:
-                self._finish("failed", str(rest[0]))
-            break
+                try:  # one more look: the last message may have arrived with the exit
+                    kind, *rest = messages.get(timeout=0.2)
+                except queue.Empty:
+                    if not self._cancelled:
+                        self._finish("failed", f"learn: the worker process died (exit code {process.exitcode})")
+                    break
+            if handlers[kind](*rest):
+                break
         process.join(timeout=5)
         with contextlib.suppress(Exception):
             messages.close()
+
+    def _on_progress(self, fraction: float, text: str) -> bool:
+        with self._lock:
+            self.status = LearnStatus("running", float(fraction), str(text), None)
+        return False
+
+    def _on_done(self, path: str) -> bool:
+        self._load(Path(path))
+        return True
+
+    def _on_failed(self, message: str) -> bool:
+        self._finish("failed", str(message))
+        return True
 
     def _load(self, path: Path) -> None:
         from teleprim.learning.model import load_model
