@@ -136,6 +136,10 @@ def test_bad_commands_are_refused_and_counted_and_the_loop_goes_on(live):
                     {"type": "record", "action": "start"}, {"type": "study", "action": "next"}):
         with pytest.raises(TeleprimError):
             live.handle(message)
+    # The pipe to the loop process: a message of no known kind is counted and dropped.
+    live._link._send(("bogus", 1))
+    live._link._send(("call", -1, "no-such-call", ()))
+    assert wait_for(lambda: live.stats()["unknown_messages"] == 1)
     assert wait_for(lambda: live.stats()["cycles"] > after["cycles"] + 100)
     assert live.stats()["errors"] == 0 and live.state()["mode"] == "human-only"
 
