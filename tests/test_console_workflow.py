@@ -317,6 +317,14 @@ def test_agent_modes_of_a_study_need_a_model(rig, tmp_path):
     with SteppedSession(rig, data_dir=tmp_path) as session:
         with pytest.raises(TeleprimError, match="needs a model"):
             session.handle({"type": "study", "action": "start", "subject": "S01", "trials": 1})
+        (tmp_path / "study-S01").write_text("in the way\n")
         session.handle({"type": "study", "action": "start", "subject": "S01", "trials": 1,
                         "modes": ["human-only"]})
         assert session.state()["study"]["mode"] == "human-only"
+        session.run(0.1)
+        # The results cannot be written (a file where their folder goes): said, not lost silently.
+        with pytest.raises(TeleprimError, match="study-S01"):
+            session.handle({"type": "study", "action": "next"})
+        study = session.state()["study"]
+        assert study["done"] and study["output"] is None and "study-S01" in study["error"]
+        assert (tmp_path / "study-S01").read_text() == "in the way\n"

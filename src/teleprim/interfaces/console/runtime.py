@@ -1176,7 +1176,11 @@ class ConsoleSession:
         if plan is not None and not plan.done and info["study"]:
             plan.record(result, bool(info["finished"]))
             if plan.done and self.data_dir is not None:
-                plan.output = write_study(plan, self.rig, self.data_dir)
+                try:
+                    plan.output = write_study(plan, self.rig, self.data_dir)
+                except TeleprimError as exc:  # shown on the page; and the caller's reply
+                    plan.error = str(exc)
+                    raise
 
     def _submit(self, fn: Callable[[], Any]) -> None:
         self._pending = [f for f in self._pending if not f.done()]

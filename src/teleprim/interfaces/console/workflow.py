@@ -473,6 +473,8 @@ class StudyPlan:
         ``{mode: SessionResult}`` of each mode's first trial (for the clock figure).
     output : Path or None
         Where the results were written, once done.
+    error : str or None
+        Why they could not be written.
     """
 
     subject: str
@@ -484,6 +486,7 @@ class StudyPlan:
     sessions: dict[str, SessionResult] = field(default_factory=dict)
     output: Path | None = None
     operator_axes: tuple[str, ...] = ("y",)
+    error: str | None = None
 
     def __post_init__(self) -> None:
         if not self.schedule:
@@ -521,7 +524,8 @@ class StudyPlan:
         """``state()["study"]``."""
         return {"subject": self.subject, "mode": self.mode, "trial": min(self.current + 1, len(self.schedule)),
                 "of": len(self.schedule), "remaining": len(self.schedule) - self.current, "done": self.done,
-                "order": list(self.order), "output": str(self.output) if self.output is not None else None}
+                "order": list(self.order), "output": str(self.output) if self.output is not None else None,
+                "error": self.error}
 
 
 def start_study(data_dir: Path | None, subject: object, trials: object, modes: object,
