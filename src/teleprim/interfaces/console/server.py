@@ -82,6 +82,9 @@ MAX_REPLIES = 32
 #: uvicorn closes a connection whose frame is larger (code 1009); the protocol's own limit
 #: (4 KiB, counted) is below it.
 WS_MAX_SIZE = 64 * 1024
+#: The kernel's send buffer of each connection, bytes (Linux doubles it): state frames of a
+#: few kB at 90 Hz need far less; more only lengthens a slow client's lag.
+SEND_BUFFER = 32 * 1024
 #: The console's default port.
 DEFAULT_PORT = 8765
 #: The page, its scripts and styles (the page engineer's files).
@@ -494,6 +497,9 @@ def bind(host: str, port: int) -> socket.socket:
     family, _, _, _, address = infos[0]
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    # Accepted connections inherit it: a slow reader's frames wait in at most this much of
+    # the kernel's buffer (not megabytes, autotuned), then in the slot, which drops them.
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
     try:
         sock.bind(address)
         sock.listen(128)
