@@ -339,6 +339,12 @@ def test_the_page_shows_the_rig_and_the_readouts(station, console):
     assert station.evaluate("window.teleprimConsole.cameraPreset()") == "oblique"
     station.click("#cam-reset")
     assert station.evaluate("window.teleprimConsole.cameraPreset()") == "default"
+    # A request the session refuses (no model: no agent-sync) is said on the page, and the mode
+    # selector springs back to what the session runs.
+    station.select_option("#mode", "agent-sync")
+    wait_until(lambda: station.locator("#error").inner_text().strip(), 3, "the refusal on the page")
+    wait_until(lambda: station.locator("#mode").input_value() == "human-only", 3, "the selector back on human-only")
+    assert console.state()["mode"] == "human-only"
 
 
 # --- the paper's workflow through the page: record, learn, share -------------------------------

@@ -8,11 +8,17 @@ const $ = (id) => document.getElementById(id);
 const STUDY_MODES = ["human-only", "human-sync", "agent-sync"];
 
 export class Controls {
+  static HOLD_MS = 700;
+
   /** @param {object} o  {connection, geo, onError: fn(text)} */
   constructor({ connection, geo }) {
     this.connection = connection;
     this.geo = geo;
     this.axisRows = {};
+    // When the person last moved a control: the state does not overwrite it for HOLD_MS (the
+    // server's answer is on its way); after that the state shows what the server did, so a
+    // refused change springs back.
+    this.touched = new WeakMap();
     this.buildAuthority();
     this.wire();
   }
@@ -35,7 +41,10 @@ export class Controls {
       const slider = row.querySelector("input");
       opBtn.addEventListener("click", () => this.send({ type: "authority", gamma: { [name]: 1 } }));
       agBtn.addEventListener("click", () => this.send({ type: "authority", gamma: { [name]: 0 } }));
-      slider.addEventListener("input", () => { row.querySelector(".gamma").textContent = (+slider.value).toFixed(2); });
+      slider.addEventListener("input", () => {
+        this.touch(slider);
+        row.querySelector(".gamma").textContent = (+slider.value).toFixed(2);
+      });
       slider.addEventListener("change", () => this.send({ type: "authority", gamma: { [name]: +slider.value } }));
       box.appendChild(row);
       this.axisRows[name] = { opBtn, agBtn, slider, value: row.querySelector(".gamma") };
@@ -43,7 +52,7 @@ export class Controls {
   }
 
   wire() {
-    $("mode").addEventListener("change", (e) => this.send({ type: "mode", mode: e.target.value }));
+    $("mode").addEventListener("change", (e) => { this.touch(e.target); this.send({ type: "mode", mode: e.target.value }); });
     $("autonomy").addEventListener("click", () => this.send({ type: "autonomy", on: !this.autonomous }));
     const actions = {
       "rec-start": ["record", "start"], "rec-stop": ["record", "stop"], "rec-discard": ["record", "discard"],
@@ -60,6 +69,9 @@ export class Controls {
     }));
   }
 
+  touch(el) { this.touched.set(el, performance.now()); }
+  settled(el) { return performance.now() - (this.touched.get(el) ?? -Infinity) > Controls.HOLD_MS; }
+
   /** Watchers see everything and can change nothing. */
   setOperator(isOperator) {
     document.body.classList.toggle("watcher", !isOperator);
@@ -69,7 +81,7 @@ export class Controls {
   update(s) {
     this.autonomous = !!s.autonomous;
     const modeSel = $("mode");
-    if (document.activeElement !== modeSel && s.mode) modeSel.value = s.mode;
+    if (this.settled(modeSel) && s.mode) modeSel.value = s.mode;
     $("autonomy").textContent = s.autonomous ? "take back control" : "hand over to autonomy";
     $("autonomy").classList.toggle("active", !!s.autonomous);
     for (const [name, row] of Object.entries(this.axisRows)) {
@@ -77,7 +89,7 @@ export class Controls {
       if (g === undefined) continue;
       row.opBtn.classList.toggle("on", g >= 0.5);
       row.agBtn.classList.toggle("on", g < 0.5);
-      if (document.activeElement !== row.slider) { row.slider.value = g; row.value.textContent = (+g).toFixed(2); }
+      if (this.settled(row.slider)) { row.slider.value = g; row.value.textContent = (+g).toFixed(2); }
     }
     $("demos").textContent = s.demos ?? "–";
     $("rec-status").textContent = s.recording ? "● recording" : "";
