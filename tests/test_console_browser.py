@@ -193,10 +193,13 @@ def shoot(page: Any, name: str) -> None:
         page.evaluate(f"window.teleprimConsole.setPixelRatio({ratio})")
 
 
-def hold(page: Any, key: str, seconds: float) -> None:
+def hold(page: Any, key: str, seconds: float) -> float:
+    """Hold ``key`` for ``seconds``; the seconds from pressing to releasing, as measured here."""
+    t0 = time.monotonic()
     page.keyboard.down(key)
     time.sleep(seconds)
     page.keyboard.up(key)
+    return time.monotonic() - t0
 
 
 def settled(console: Console, wait: float = 0.5) -> tuple[dict[str, float], dict[str, float]]:
@@ -221,21 +224,21 @@ def test_held_keys_move_the_peg_at_the_page_speed_and_release_stops_it(station, 
     time.sleep(0.2)
     # D: +x for one second, at about the page's key speed (the loop's latency costs a little).
     x0 = console.position()["x"]
-    hold(station, "KeyD", 1.0)
+    held = hold(station, "KeyD", 1.0)
     time.sleep(0.15)
     dx = console.position()["x"] - x0
-    assert 0.6 * speed < dx < 1.15 * speed, (dx, speed)
+    assert 0.6 * speed < dx < 1.1 * held * speed, (dx, held, speed)
     # Released: no drift over 0.5 s.
     a, b = settled(console)
     assert drift(a, b) < 0.05, (a, b)
     # Shift: the fine speed, a quarter of it.
     x0 = console.position()["x"]
     station.keyboard.down("Shift")
-    hold(station, "KeyA", 1.0)
+    held = hold(station, "KeyA", 1.0)
     station.keyboard.up("Shift")
     time.sleep(0.15)
     dx = console.position()["x"] - x0
-    assert -1.15 * FINE * speed < dx < -0.6 * FINE * speed, (dx, speed)
+    assert -1.1 * held * FINE * speed < dx < -0.6 * FINE * speed, (dx, held, speed)
     # Q: y falls (toward the plate: a short press, the surface may be close).
     y0 = console.position()["y"]
     hold(station, "KeyQ", 0.25)
@@ -514,3 +517,51 @@ def test_record_learn_and_share_through_the_page(browser, tmp_path):
     finally:
         context.close()
         console.close()
+
+
+# A standard-mapping gamepad the page reads through navigator.getGamepads() (headless chromium
+# has no device to plug in): window.fakePad's axes and buttons, as the Gamepad API gives them.
+FAKE_GAMEPAD = """
+window.fakePad = { id: "test pad (STANDARD GAMEPAD)", index: 0, connected: true, mapping: "standard",
+                   axes: [0, 0, 0, 0], buttons: Array.from({ length: 17 }, () => ({ pressed: false, value: 0 })),
+                   timestamp: 0 };
+navigator.getGamepads = () => [window.fakePad];
+"""
+
+
+def test_the_gamepad_moves_only_while_the_deadman_is_held(browser, console):
+    context = browser.new_context(viewport={"width": 1600, "height": 1000})
+    context.add_init_script(FAKE_GAMEPAD)
+    try:
+        page = open_station(context, console.url)
+        speed = key_speed(page)
+        hold(page, "KeyE", 0.3)   # clear of the plate
+        # Left stick right, no deadman: nothing moves.
+        page.evaluate("window.fakePad.axes[0] = 1")
+        a, b = settled(console, 0.6)
+        assert drift(a, b) < 0.05, (a, b)
+        assert "released" in page.locator("#gamepad").inner_text()
+        # Deadman (RB) held: +x at the full stick speed.
+        x0 = console.position()["x"]
+        t0 = time.monotonic()
+        page.evaluate("window.fakePad.buttons[5] = { pressed: true, value: 1 }")
+        time.sleep(0.8)
+        assert "HELD" in page.locator("#gamepad").inner_text()
+        page.evaluate("window.fakePad.buttons[5] = { pressed: false, value: 0 }")
+        held = time.monotonic() - t0
+        time.sleep(0.15)
+        dx = console.position()["x"] - x0
+        # The pad is polled at the page's 50 Hz tick: up to a tick or two more at the end.
+        assert 0.5 * held * speed < dx < 1.1 * (held + 0.1) * speed, (dx, held, speed)
+        # Deadman released with the stick still pushed: it stops.
+        a, b = settled(console)
+        assert drift(a, b) < 0.05, (a, b)
+        # Inside the stick's dead zone nothing moves, even with the deadman held.
+        page.evaluate("window.fakePad.axes[0] = 0.05; window.fakePad.buttons[4] = { pressed: true, value: 1 }")
+        a, b = settled(console)
+        assert drift(a, b) < 0.05, (a, b)
+        page.evaluate("window.fakePad.buttons[4] = { pressed: false, value: 0 }; window.fakePad.axes[0] = 0")
+        assert page.errors == [], page.errors   # type: ignore[attr-defined]
+    finally:
+        context.close()
+        time.sleep(0.15)
