@@ -303,8 +303,18 @@ def test_the_study_runs_the_modes_in_counterbalanced_order_and_writes_teleprim_s
             assert "human-sync" in (out / "study.md").read_text()
             for png in ("study_time.png", "study_errors.png", "study_clock.png"):
                 assert (out / png).read_bytes()[:4] == b"\x89PNG"
+        # Two subjects of the same modes: every row pooled, the subjects as units.
+        pooled = json.loads((data / "study-all" / "study.json").read_text())
+        assert session.state()["study"]["pooled"] == str(data / "study-all")
+        assert len(pooled["rows"]) == 6 and pooled["statistics"]["n_units"] == 2
+        assert pooled["statistics"]["units"] == ["S01", "S02"]
+        assert pooled["statistics"]["modes"]["agent-sync"]["execution_time"]["sd"] is not None
+        assert (data / "study-all" / "study_time.png").exists()
+        assert "S02" in (data / "study-all" / "study.md").read_text()
         with pytest.raises(TeleprimError, match="exists"):
             session.handle({"type": "study", "action": "start", "subject": "S01", "trials": 1})
+        with pytest.raises(TeleprimError, match="pooled"):
+            session.handle({"type": "study", "action": "start", "subject": "all", "trials": 1})
         session.handle({"type": "study", "action": "start", "subject": "S03", "trials": 2,
                         "modes": ["human-only", "agent-sync"]})
         assert session.state()["study"]["of"] == 4

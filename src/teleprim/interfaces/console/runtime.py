@@ -109,6 +109,7 @@ from teleprim.interfaces.console.workflow import (
     LearnJob,
     StudyPlan,
     start_study,
+    write_pooled_study,
     write_study,
 )
 from teleprim.interfaces.live import HeldCommand, Pacer
@@ -1178,6 +1179,7 @@ class ConsoleSession:
             if plan.done and self.data_dir is not None:
                 try:
                     plan.output = write_study(plan, self.rig, self.data_dir)
+                    plan.pooled = write_pooled_study(self.data_dir, self.rig)
                 except TeleprimError as exc:  # shown on the page; and the caller's reply
                     plan.error = str(exc)
                     raise

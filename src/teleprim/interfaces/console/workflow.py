@@ -21,13 +21,16 @@ Three pieces, each used by :class:`~teleprim.interfaces.console.runtime.ConsoleS
     already holds), one row per trial in ``teleprim study``'s format; when the last trial
     ends, :func:`write_study` writes ``study.json``, ``study.md`` and the figures of
     Figs. 10-11 (and 13) with :mod:`teleprim.evaluation.study`'s statistics and
-    :mod:`teleprim.report`'s writers into ``data_dir/study-<subject>/``.
+    :mod:`teleprim.report`'s writers into ``data_dir/study-<subject>/``; once two subjects
+    have run the same modes, :func:`write_pooled_study` pools them all into
+    ``data_dir/study-all/`` with the subjects as units.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import multiprocessing
 import queue
 import re
@@ -57,6 +60,11 @@ DEMO_PATTERN = re.compile(r"^demo_(\d{2,})\.csv$")
 MAX_STUDY_TRIALS = 100
 MAX_SUBJECT_LENGTH = 64
 _SUBJECT = re.compile(r"^[A-Za-z0-9_-]+$")
+#: The folder (``data_dir/study-all``) of every subject's rows pooled, subjects as units; its
+#: name is no subject's.
+POOLED = "all"
+#: Largest ``study.json`` the pooled study reads (100 trials x 3 modes is about 100 kB).
+MAX_STUDY_FILE_BYTES = 16 * 1024**2
 
 
 def demo_files(data_dir: Path) -> list[Path]:
@@ -442,6 +450,8 @@ def check_subject(subject: object) -> str:
     if not isinstance(subject, str) or not (0 < len(subject) <= MAX_SUBJECT_LENGTH) or not _SUBJECT.match(subject):
         raise TeleprimError(f"study: subject must be 1-{MAX_SUBJECT_LENGTH} letters, digits, '_' or '-', "
                             f"got {subject!r}")
+    if subject == POOLED:
+        raise TeleprimError(f"study: subject {POOLED!r} names the pooled results (study-{POOLED}); choose another")
     return subject
 
 
@@ -449,7 +459,8 @@ def subjects_in(data_dir: Path) -> list[str]:
     """The subjects whose study ``data_dir`` holds (``study-<subject>/study.json``), sorted."""
     if not data_dir.is_dir():
         return []
-    return sorted(p.name[len("study-"):] for p in data_dir.glob("study-*") if (p / "study.json").is_file())
+    return sorted(p.name[len("study-"):] for p in data_dir.glob("study-*")
+                  if (p / "study.json").is_file() and p.name != f"study-{POOLED}")
 
 
 @dataclass
@@ -475,6 +486,9 @@ class StudyPlan:
         Where the results were written, once done.
     error : str or None
         Why they could not be written.
+    pooled : Path or None
+        Where every subject's rows were pooled (``study-all``), once two subjects ran the
+        same modes.
     """
 
     subject: str
@@ -487,6 +501,7 @@ class StudyPlan:
     output: Path | None = None
     operator_axes: tuple[str, ...] = ("y",)
     error: str | None = None
+    pooled: Path | None = None
 
     def __post_init__(self) -> None:
         if not self.schedule:
@@ -525,7 +540,7 @@ class StudyPlan:
         return {"subject": self.subject, "mode": self.mode, "trial": min(self.current + 1, len(self.schedule)),
                 "of": len(self.schedule), "remaining": len(self.schedule) - self.current, "done": self.done,
                 "order": list(self.order), "output": str(self.output) if self.output is not None else None,
-                "error": self.error}
+                "pooled": str(self.pooled) if self.pooled is not None else None, "error": self.error}
 
 
 def start_study(data_dir: Path | None, subject: object, trials: object, modes: object,
@@ -583,6 +598,65 @@ def study_result(plan: StudyPlan, rig: Rig):
                        statistics=study_statistics(plan.rows, modes, "subject"))
 
 
+def _study_files(result: Any, outdir: Path) -> list[tuple[Path, str | bytes]]:
+    """``teleprim study``'s files of ``result`` under ``outdir``."""
+    from teleprim.report.sharing_plots import clock_figure, study_figures
+    from teleprim.report.study_text import study_markdown
+
+    files: list[tuple[Path, str | bytes]] = [
+        (outdir / "study.json", json.dumps(tio.json_ready(result.to_json_dict()), indent=2) + "\n"),
+        (outdir / "study.md", study_markdown(result))]
+    files += [(outdir / name, png) for name, png in study_figures(result).items()]
+    sessions = [result.sessions[m] for m in result.modes if m in result.sessions and m != "human-only"]
+    if sessions:
+        files.append((outdir / "study_clock.png", clock_figure(sessions, [r.mode for r in sessions])))
+    return files
+
+
+def _subject_rows(path: Path) -> tuple[list[str], list[dict[str, Any]]]:
+    """The modes and rows of one subject's ``study.json`` (checked: a hand-edited file is
+    refused with its path)."""
+    from teleprim.evaluation.study import MEASURES
+    from teleprim.inputs import read_json
+
+    doc = read_json(path, "study", max_bytes=MAX_STUDY_FILE_BYTES)
+    try:
+        modes, rows = list(doc["settings"]["modes"]), list(doc["rows"])
+        for row in rows:
+            ok = (isinstance(row, dict) and row.get("mode") in modes and isinstance(row.get("subject"), str)
+                  and all(isinstance(row.get(m), (int, float)) and not isinstance(row.get(m), bool)
+                          and math.isfinite(row[m]) for m in MEASURES))
+            if not ok:
+                raise TypeError
+    except (KeyError, TypeError):
+        raise TeleprimError(f"{path}: not a console study's results (settings.modes, rows)") from None
+    return modes, rows
+
+
+def write_pooled_study(data_dir: Path, rig: Rig) -> Path | None:
+    """Pool every subject's rows of ``data_dir`` into ``data_dir/study-all/`` (``teleprim
+    study``'s files, statistics over the subjects as units), when at least two subjects ran
+    the same modes; else None."""
+    from teleprim.evaluation.study import StudyResult, study_statistics, summarize
+
+    subjects = subjects_in(data_dir)
+    found = [_subject_rows(data_dir / f"study-{k}" / "study.json") for k in subjects]
+    if len(found) < 2 or len({tuple(sorted(m)) for m, _ in found}) != 1:
+        return None
+    modes = found[0][0]
+    rows = [r for _, rs in found for r in rs]
+    summary, per_subject = summarize(rows, modes)
+    settings = {"subjects": len(subjects), "modes": modes, "n_holes": rig.n_holes, "unit": "subject",
+                "source": "teleprim console", "pooled": subjects,
+                "trials": max(sum(1 for r in rs if r["mode"] == modes[0]) for _, rs in found)}
+    result = StudyResult(rows=rows, summary=summary, per_subject=per_subject,
+                         subjects=[{"subject": k} for k in subjects], settings=settings,
+                         statistics=study_statistics(rows, modes, "subject"))
+    outdir = data_dir / f"study-{POOLED}"
+    tio.write_folder(outdir, _study_files(result, outdir))
+    return outdir
+
+
 def write_study(plan: StudyPlan, rig: Rig, data_dir: Path) -> Path:
     """Write the plan's results as ``teleprim study`` does, into ``data_dir/study-<subject>/``:
     ``study.json``, ``study.md``, ``study_time.png``, ``study_errors.png`` and, with a
@@ -593,22 +667,12 @@ def write_study(plan: StudyPlan, rig: Rig, data_dir: Path) -> Path:
     Path
         The folder.
     """
-    from teleprim.report.sharing_plots import clock_figure, study_figures
-    from teleprim.report.study_text import study_markdown
-
     result = study_result(plan, rig)
     outdir = data_dir / f"study-{plan.subject}"
-    files: list[tuple[Path, str | bytes]] = [
-        (outdir / "study.json", json.dumps(tio.json_ready(result.to_json_dict()), indent=2) + "\n"),
-        (outdir / "study.md", study_markdown(result))]
-    files += [(outdir / name, png) for name, png in study_figures(result).items()]
-    sessions = [result.sessions[m] for m in result.modes if m in result.sessions and m != "human-only"]
-    if sessions:
-        files.append((outdir / "study_clock.png", clock_figure(sessions, [r.mode for r in sessions])))
-    tio.write_folder(outdir, files)
+    tio.write_folder(outdir, _study_files(result, outdir))
     return outdir
 
 
 __all__ = ["DEMO_PATTERN", "MAX_DEMO_SECONDS", "RECORD_EVERY", "DemoRecorder", "DemoSampler", "LearnJob", "LearnStatus",
            "StudyPlan", "balanced_latin_square", "check_rig_file", "check_subject", "demo_files", "start_study",
-           "study_result", "subject_order", "subjects_in", "write_study"]
+           "study_result", "subject_order", "subjects_in", "write_pooled_study", "write_study"]
