@@ -396,7 +396,7 @@ class LoopCore:
         """From the server's receipt of a command to the loop taking it (s): median and
         99th percentile of the last :data:`LATENCY_WINDOW` commands, recomputed once a
         second."""
-        if self.cycles - self._latency_at >= 1000 or self._latency_cache is None:
+        if (self.cycles - self._latency_at) * self.dt >= 1.0 or self._latency_cache is None:
             lat = np.fromiter(self._latency, float)
             self._latency_cache = ({"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))}
                                    if lat.size else {"p50": None, "p99": None})
