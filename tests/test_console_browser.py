@@ -348,6 +348,18 @@ def test_the_page_shows_the_rig_and_the_readouts(station, console):
     wait_until(lambda: station.locator("#error").inner_text().strip(), 3, "the refusal on the page")
     wait_until(lambda: station.locator("#mode").input_value() == "human-only", 3, "the selector back on human-only")
     assert console.state()["mode"] == "human-only"
+    # A frame the server drops (unknown type, a non-number velocity) shows in the page's counter.
+    before = console.state()["server"]["dropped"]["total"]
+    station.evaluate("""() => { const c = window.teleprimConsole.connection;
+                                c.send({ type: "no such type" });
+                                c.send({ type: "command", v: { x: "fast" }, seq: 1 }); }""")
+    wait_until(lambda: console.state()["server"]["dropped"]["total"] >= before + 2, 3, "the server to drop both")
+
+    def shown() -> int:
+        m = re.search(r"server (\d+)", station.locator("#dropped").inner_text())
+        return int(m.group(1)) if m else -1
+
+    wait_until(lambda: shown() >= before + 2, 3, "the page's dropped counter to show them")
 
 
 # --- the paper's workflow through the page: record, learn, share -------------------------------

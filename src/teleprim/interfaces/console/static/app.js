@@ -170,8 +170,12 @@ function header() {
   $("ping").textContent = page.pingMs === null ? "–" : page.pingMs.toFixed(1);
   const k = connection.counters;
   const st = page.state?.stats || {};
-  // Whatever the server counts as refused or dropped input (its stats' *reject*/*drop* keys).
-  const server = Object.entries(st).filter(([key, v]) => /reject|drop/i.test(key) && Number.isFinite(v)).reduce((a, [, v]) => a + v, 0);
+  // The server's dropped frames (state.server.dropped, by reason) and the commands the loop
+  // refused (the loop's stats' *reject* keys).
+  const sum = (o) => Object.values(o || {}).reduce((a, v) => a + (Number.isFinite(v) ? v : 0), 0);
+  const dropped = page.state?.server?.dropped;
+  const server = (Number.isFinite(dropped) ? dropped : Number.isFinite(dropped?.total) ? dropped.total : sum(dropped)) +
+    sum(Object.fromEntries(Object.entries(st).filter(([key]) => /reject/i.test(key))));
   $("dropped").textContent = `page ${k.unparsed + k.unknown + k.unsent} · server ${server}`;
   $("loop-stats").textContent = Number.isFinite(st.real_time_factor)
     ? `RTF ${st.real_time_factor.toFixed(3)} · overruns ${st.overruns ?? 0}/${st.cycles ?? 0}` : "–";
