@@ -680,3 +680,14 @@ def test_cli_refuses_a_port_in_use(tmp_path: Path, capsys) -> None:
         assert main(["console", "--port", str(port), "--data", str(tmp_path / "d")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"--port {port}" in err[0] and "in use" in err[0]
+
+
+def test_cli_refuses_a_model_that_learning_would_replace(tmp_path: Path, capsys) -> None:
+    data = tmp_path / "data"
+    data.mkdir()
+    model = data / "model.json"  # where the console's learn job writes
+    model.write_text("{}")
+    assert main(["console", "--model", str(model), "--data", str(data)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(model) in err[0]
+    assert model.read_text() == "{}"

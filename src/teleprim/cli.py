@@ -636,7 +636,8 @@ def console(model_path, rig_path, data_dir, host, port, token, allow_remote) -> 
     _check_range("--port", port, 0, 65535)
     if token is not None and len(token) < 8:
         raise TeleprimError("--token must have at least 8 characters")
-    _plan([model_path, rig_path], folders=[data_dir])
+    # Learning in the console writes DATA/model.json: never over the model it started with.
+    _plan([model_path, rig_path], [data_dir / "model.json"], folders=[data_dir])
     model, rig = _console_inputs(model_path, rig_path)
     from teleprim.interfaces.console.runtime import ConsoleSession
 
