@@ -408,7 +408,7 @@ AUTOPILOT = """
         const timer = setInterval(() => {
           const t = (performance.now() - t0) / 1000;
           const s = tc.state(), p = s.position, v = s.velocity;
-          out.push([t, p.x, p.y, p.z]);
+          out.push([t, p.x, p.y, p.z, s.collisions, s.holes_inserted.length, s.autonomous, s.gamma.y]);
           if (t > seconds || s.holes_inserted.length >= holes.length) {
             clearInterval(timer); tc.scripted.set(null); resolve({ track: out, descents }); return;
           }
@@ -514,7 +514,10 @@ def test_record_learn_and_share_through_the_page(browser, tmp_path):
             wait_until(lambda: len(state_of(page)["holes_inserted"]) >= 1, 30, "a first hole for the screenshot")
             time.sleep(0.6)
             shoot(page, "console_shared_trial.png")
-        descents = page.evaluate("window.driven.then((r) => r.descents)")   # the y driver's end
+        driven = page.evaluate("window.driven")   # the y driver's end
+        descents = driven["descents"]
+        # Where the trial's collisions and insertions happened (for the message of a failure).
+        changes = [row for prev, row in zip(driven["track"], driven["track"][1:]) if row[4:6] != prev[4:6]]
         page.click("#trial-stop")
         last = wait_until(lambda: not state_of(page)["trial"]["running"] and state_of(page)["trial"]["last"], 10,
                           "the trial's summary")
@@ -524,7 +527,7 @@ def test_record_learn_and_share_through_the_page(browser, tmp_path):
         # (the whole trial's collisions are reported in the message; a brush at another hole by
         # the scripted person does not undo a clean insertion).
         clean = [d for d in descents if d["entered"] and not d["collided"]]
-        assert clean, (last, descents)
+        assert clean, (last, descents, changes[:12])
         assert page.errors == [], page.errors   # type: ignore[attr-defined]
     finally:
         context.close()
