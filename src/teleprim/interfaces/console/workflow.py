@@ -34,7 +34,9 @@ import math
 import multiprocessing
 import queue
 import re
+import signal
 import threading
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -240,7 +242,17 @@ def _learn_worker(paths: list[str], options: dict[str, Any], out: str, messages:
 
     Messages put on ``messages``: ``("progress", fraction, text)``, then ``("done", out)``
     or ``("failed", one-line message)``. Top level of an importable module: spawn-safe.
+    The commands' numeric guard holds here (numpy errors and RuntimeWarnings raise, other
+    warnings of dependencies are not the user's concern); Ctrl-C at the server's terminal
+    is the server's to handle, which ends this worker.
     """
+    from teleprim.evaluation.study import _die_with_parent
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _die_with_parent()
+    warnings.simplefilter("ignore")
+    warnings.simplefilter("error", RuntimeWarning)
     try:
         from teleprim.learning.learn import MAX_ITER, learn
 
