@@ -271,6 +271,7 @@ def test_losing_focus_while_a_key_is_held_stops_the_peg(station, console):
 
 def test_drag_in_the_top_view_moves_the_peg_toward_the_pointer(station, console):
     hold(station, "KeyE", 0.3)   # clear of the plate
+    time.sleep(0.25)             # and at rest
     p0 = console.position()
     target = {"x": p0["x"] + 30.0, "z": p0["z"] + 20.0}
     px = station.evaluate(f"window.teleprimConsole.topViewPixel({target['x']}, {target['z']})")
