@@ -1,0 +1,584 @@
+"""The console's page in a real browser: Playwright driving Debian's chromium against a real
+``teleprim console`` (a subprocess on a free port of 127.0.0.1, a temporary ``--data``).
+
+What a person at the station meets: the held keys move the peg at the page's speed and a
+release (or a lost focus) stops it; the top view's drag moves it toward the pointer; a second
+tab only watches; a page without the token is refused; and the paper's workflow in one
+session: four demos recorded through the page, learned with the page's button, then an
+agent-synchronized trial in which the script drives only y and the agent inserts.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run"]
+# The page's keyboard speed at 1x (static/input.js: KEY_FRACTION of the rig's velocity limit) and
+# its fine factor (Shift).
+KEY_FRACTION, FINE = 0.24, 0.25
+# Set to a folder (e.g. docs) to save the page's screenshots there.
+SHOTS = os.environ.get("TELEPRIM_CONSOLE_SCREENSHOTS")
+
+pytestmark = pytest.mark.skipif(
+    not CHROMIUM.exists(), reason="Debian's chromium (/usr/bin/chromium) is not installed: apt-get install chromium")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_until(predicate: Callable[[], Any], timeout: float, what: str, every: float = 0.05) -> Any:
+    """The first truthy value of ``predicate()`` within ``timeout`` seconds, else fail saying ``what``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(every)
+
+
+class Console:
+    """A ``teleprim console`` subprocess: its URL and its state endpoint."""
+
+    def __init__(self, data: Path, model: Path | None = None) -> None:
+        self.port = free_port()
+        self.token = secrets.token_urlsafe(24)
+        self.base = f"http://127.0.0.1:{self.port}"
+        cmd = [sys.executable, "-m", "teleprim", "console", "--port", str(self.port), "--data", str(data),
+               "--token", self.token]
+        if model is not None:
+            cmd += ["--model", str(model)]
+        # Its own session: the server and its learn worker are stopped together at the end.
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     start_new_session=True)
+        self.output: list[str] = []
+        self._drain = threading.Thread(target=self._read, daemon=True)
+        self._drain.start()
+        try:
+            self.url = wait_until(self._printed_url, 60, f"the console to print its URL; output: {self.output}")
+            wait_until(self._answers, 30, "GET /api/state to answer")
+        except BaseException:
+            self.close()
+            raise
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.output.append(line.rstrip())
+
+    def _printed_url(self) -> str | None:
+        if self.proc.poll() is not None:
+            pytest.fail(f"teleprim console exited with {self.proc.returncode}: {self.output}")
+        for line in self.output:
+            m = re.search(r"http://127\.0\.0\.1:\d+/\?token=\S+", line)
+            if m:
+                return m.group(0)
+        return None
+
+    def _answers(self) -> bool:
+        try:
+            self.state()
+            return True
+        except (OSError, urllib.error.URLError):
+            return False
+
+    def state(self) -> dict[str, Any]:
+        req = urllib.request.Request(f"{self.base}/api/state", headers={"Authorization": f"Bearer {self.token}"})
+        with urllib.request.urlopen(req, timeout=5) as r:
+            return json.loads(r.read())
+
+    def position(self) -> dict[str, float]:
+        return self.state()["position"]
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(10)
+        # Whatever the server started in its session (a learn worker) goes with it.
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self._drain.join(5)
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    from playwright.sync_api import sync_playwright
+
+    pw = sync_playwright().start()
+    try:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+    finally:
+        pw.stop()
+
+
+@pytest.fixture(scope="module")
+def console(tmp_path_factory) -> Iterator[Console]:
+    """A console without a model (human-only), shared by the short tests of this file."""
+    c = Console(tmp_path_factory.mktemp("console_data"))
+    try:
+        yield c
+    finally:
+        c.close()
+
+
+def open_station(context: Any, url: str, role: str = "operator") -> Any:
+    """A page of the station, connected, with the role it reports."""
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(url)
+    page.wait_for_function("document.getElementById('conn').dataset.state === 'connected'", timeout=15000)
+    page.wait_for_function("window.teleprimConsole && window.teleprimConsole.state() !== null"
+                           " && window.teleprimConsole.ready()", timeout=15000)
+    time.sleep(0.5)   # the first frames compile the 3-D view's shaders
+    assert page.locator("#role").inner_text() == f"role: {role}"
+    page.errors = errors  # type: ignore[attr-defined]
+    return page
+
+
+@pytest.fixture
+def station(browser, console) -> Iterator[Any]:
+    context = browser.new_context(viewport={"width": 1600, "height": 1000})
+    page = open_station(context, console.url)
+    try:
+        yield page
+        assert page.errors == [], f"errors on the page: {page.errors}"
+    finally:
+        context.close()
+        # The operator is gone: its axes stop (nothing held carries over to the next test).
+        time.sleep(0.15)
+
+
+def shoot(page: Any, name: str) -> None:
+    """A screenshot of the page's content (not the empty viewport below it) into SHOTS."""
+    if SHOTS:
+        # Full resolution for the picture (a software-GL 3-D view draws at half resolution).
+        ratio = page.evaluate("window.teleprimConsole.health().pixelRatio")
+        page.evaluate("window.teleprimConsole.setPixelRatio(1)")
+        time.sleep(0.5)
+        height = page.evaluate("Math.ceil(document.querySelector('main').getBoundingClientRect().bottom) + 4")
+        page.screenshot(path=str(Path(SHOTS) / name), clip={"x": 0, "y": 0, "width": 1600, "height": height})
+        page.evaluate(f"window.teleprimConsole.setPixelRatio({ratio})")
+
+
+def hold(page: Any, key: str, seconds: float) -> float:
+    """Hold ``key`` for ``seconds``; the seconds from pressing to releasing, as measured here."""
+    t0 = time.monotonic()
+    page.keyboard.down(key)
+    time.sleep(seconds)
+    page.keyboard.up(key)
+    return time.monotonic() - t0
+
+
+def settled(console: Console, wait: float = 0.5) -> tuple[dict[str, float], dict[str, float]]:
+    """The position now and ``wait`` seconds later."""
+    a = console.position()
+    time.sleep(wait)
+    return a, console.position()
+
+
+def drift(a: dict[str, float], b: dict[str, float]) -> float:
+    return max(abs(b[k] - a[k]) for k in a)
+
+
+def key_speed(page: Any) -> float:
+    return KEY_FRACTION * float(page.evaluate("window.teleprimConsole.scene().velocity_limit"))
+
+
+# --- what a person meets ------------------------------------------------------------------------
+
+def test_held_keys_move_the_peg_at_the_page_speed_and_release_stops_it(station, console):
+    speed = key_speed(station)
+    time.sleep(0.2)
+    # D: +x for one second, at about the page's key speed (the loop's latency costs a little).
+    x0 = console.position()["x"]
+    held = hold(station, "KeyD", 1.0)
+    time.sleep(0.15)
+    dx = console.position()["x"] - x0
+    assert 0.6 * speed < dx < 1.1 * held * speed, (dx, held, speed)
+    # Released: no drift over 0.5 s.
+    a, b = settled(console)
+    assert drift(a, b) < 0.05, (a, b)
+    # Shift: the fine speed, a quarter of it.
+    x0 = console.position()["x"]
+    station.keyboard.down("Shift")
+    held = hold(station, "KeyA", 1.0)
+    station.keyboard.up("Shift")
+    time.sleep(0.15)
+    dx = console.position()["x"] - x0
+    assert -1.1 * held * FINE * speed < dx < -0.6 * FINE * speed, (dx, held, speed)
+    # Q: y falls (toward the plate: a short press, the surface may be close).
+    y0 = console.position()["y"]
+    hold(station, "KeyQ", 0.25)
+    time.sleep(0.15)
+    assert console.position()["y"] < y0 - 2.0
+    a, b = settled(console)
+    assert drift(a, b) < 0.05, (a, b)
+    # E: back up.
+    y0 = console.position()["y"]
+    hold(station, "KeyE", 0.4)
+    time.sleep(0.15)
+    assert console.position()["y"] > y0 + 0.5 * 0.4 * speed
+
+
+def test_losing_focus_while_a_key_is_held_stops_the_peg(station, console):
+    station.keyboard.down("KeyW")
+    time.sleep(0.4)
+    z_moving = console.position()["z"]
+    # The window loses focus with W still down (the keyup goes elsewhere): the page sends a zero.
+    station.evaluate("window.dispatchEvent(new Event('blur'))")
+    time.sleep(0.15)
+    try:
+        a, b = settled(console)
+        assert a["z"] > z_moving, "W moved the peg toward +z before the blur"
+        assert drift(a, b) < 0.05, (a, b)
+    finally:
+        station.keyboard.up("KeyW")
+    hold(station, "KeyS", 0.4)   # back where it was, about
+
+
+def test_drag_in_the_top_view_moves_the_peg_toward_the_pointer(station, console):
+    hold(station, "KeyE", 0.3)   # clear of the plate
+    time.sleep(0.25)             # and at rest
+    p0 = console.position()
+    target = {"x": p0["x"] + 30.0, "z": p0["z"] + 20.0}
+    px = station.evaluate(f"window.teleprimConsole.topViewPixel({target['x']}, {target['z']})")
+    station.mouse.move(px["x"], px["y"])
+    station.mouse.down()
+    try:
+        time.sleep(0.15)
+        p1 = console.position()
+        # A velocity toward the pointer, not a jump: partway after 0.15 s, there after 2 s.
+        moved = ((p1["x"] - p0["x"]) ** 2 + (p1["z"] - p0["z"]) ** 2) ** 0.5
+        assert 0.5 < moved < 0.8 * 36.06, moved
+        time.sleep(2.0)
+        p2 = console.position()
+        # The pixel grid of the top view (a few px/mm) bounds how exactly a pointer aims.
+        assert abs(p2["x"] - target["x"]) < 1.5 and abs(p2["z"] - target["z"]) < 1.5, (p2, target)
+        assert abs(p2["y"] - p0["y"]) < 0.2, "a drag in the top view moves only x and z"
+    finally:
+        station.mouse.up()
+    a, b = settled(console)
+    assert drift(a, b) < 0.05, (a, b)
+
+
+def test_a_second_tab_watches_read_only(station, console):
+    watcher = open_station(station.context, console.url, role="watcher")
+    assert watcher.locator("#rec-start").is_disabled()
+    assert watcher.locator("#mode").is_disabled()
+    assert watcher.locator("#authority input[type=range]").first.is_disabled()
+    assert station.locator("#rec-start").is_enabled(), "the first tab keeps the controls"
+    # The watcher's keys move nothing; it sees the state live.
+    a = console.position()
+    hold(watcher, "KeyD", 0.5)
+    time.sleep(0.1)
+    assert drift(a, console.position()) < 0.05
+    assert watcher.evaluate("window.teleprimConsole.state().watchers") >= 1
+    hold(station, "KeyD", 0.3)
+    time.sleep(0.2)
+    x = console.position()["x"]
+    wait_until(lambda: abs(watcher.evaluate("window.teleprimConsole.state().position.x") - x) < 0.5, 2,
+               "the watcher's view to follow the operator's move")
+    watcher.close()
+
+
+def test_a_page_without_the_token_is_refused(browser, console):
+    context = browser.new_context()   # no cookie from an earlier visit
+    try:
+        page = context.new_page()
+        for path in ("/", "/?token=" + "x" * 43):
+            response = page.goto(console.base + path)
+            assert response is not None and response.status == 403, path
+        # Nothing of the station was served: no state reached this page.
+        assert page.evaluate("typeof window.teleprimConsole") == "undefined"
+    finally:
+        context.close()
+
+
+def test_the_page_shows_the_rig_and_the_readouts(station, console):
+    scene = station.evaluate("window.teleprimConsole.scene()")
+    n = len(scene["holes"])
+    assert n >= 1
+    assert station.locator("#holes").inner_text().strip().endswith(f"0/{n}")
+    assert station.locator("#mode-now").inner_text().startswith(console.state()["mode"])
+    # The axes' drivers, the keyboard map and a live state rate.
+    assert "operator" in station.locator("#drivers").inner_text()
+    assert station.locator(".keymap").inner_text().count("−") >= 3
+    wait_until(lambda: int(station.locator("#state-rate").inner_text()) >= 30, 3, "a state rate of 30 Hz or more")
+    # The 3-D view draws (WebGL in chromium) and its camera presets switch.
+    assert station.evaluate("window.teleprimConsole.has3d()")
+    station.click("#cam-oblique")
+    assert station.evaluate("window.teleprimConsole.cameraPreset()") == "oblique"
+    station.click("#cam-reset")
+    assert station.evaluate("window.teleprimConsole.cameraPreset()") == "default"
+    # A request the session refuses (no model: no agent-sync) is said on the page, and the mode
+    # selector springs back to what the session runs.
+    station.select_option("#mode", "agent-sync")
+    wait_until(lambda: station.locator("#error").inner_text().strip(), 3, "the refusal on the page")
+    wait_until(lambda: station.locator("#mode").input_value() == "human-only", 3, "the selector back on human-only")
+    assert console.state()["mode"] == "human-only"
+    # A frame the server drops (unknown type, a non-number velocity) shows in the page's counter.
+    before = console.state()["server"]["dropped"]["total"]
+    station.evaluate("""() => { const c = window.teleprimConsole.connection;
+                                c.send({ type: "no such type" });
+                                c.send({ type: "command", v: { x: "fast" }, seq: 1 }); }""")
+    wait_until(lambda: console.state()["server"]["dropped"]["total"] >= before + 2, 3, "the server to drop both")
+
+    def shown() -> int:
+        m = re.search(r"server (\d+)", station.locator("#dropped").inner_text())
+        return int(m.group(1)) if m else -1
+
+    wait_until(lambda: shown() >= before + 2, 3, "the page's dropped counter to show them")
+
+
+# --- the paper's workflow through the page: record, learn, share -------------------------------
+
+# A scripted operator in the page: waypoints followed through the page's own command path (its
+# scripted source, summed and sent like the keys), and a y-only driver for the shared trial.
+AUTOPILOT = """
+(() => {
+  const tc = window.teleprimConsole;
+  const at = () => tc.state().position;
+  const clip = (v, m) => Math.max(-m, Math.min(m, v));
+  window.autopilot = {
+    // Waypoints [[x, y, z], ...] at `speed` (units/s), each reached within tol and at rest,
+    // but for the bottoms of the bores (passed within 3 tol); resolves with the track
+    // [[t, x, y, z], ...] (t in s from the start).
+    follow(points, speed, tol) {
+      return new Promise((resolve) => {
+        let i = 0; const track = []; const t0 = performance.now();
+        const timer = setInterval(() => {
+          const s = tc.state(), p = s.position, v = s.velocity;
+          track.push([(performance.now() - t0) / 1000, p.x, p.y, p.z]);
+          const d = points[i].map((w, k) => w - [p.x, p.y, p.z][k]);
+          const n = Math.hypot(...d);
+          // At a bore's bottom (lower than the point before): passing by; above a hole: within
+          // tol and at rest, before going down and after coming up (the learned motion then
+          // holds x and z while the peg is in the bore).
+          const bottom = i > 0 && points[i][1] < points[i - 1][1] - 1;
+          const there = bottom ? n < 3 * tol : n < tol && Math.hypot(v.x, v.y, v.z) < 3;
+          if (there && ++i >= points.length) {
+            clearInterval(timer); tc.scripted.set(null); resolve(track); return;
+          }
+          const u = Math.min(speed, 5 * n) / Math.max(n, 1e-9);   // slow down into the waypoint
+          tc.scripted.set({ x: d[0] * u, y: d[1] * u, z: d[2] * u });
+        }, 20);
+      });
+    },
+    // Only y, as a person at the station would (x and z are the agent's): hover; when the
+    // peg has rested over a hole not yet entered for 0.25 s, go down to `deep`, then back up;
+    // inside a bore, back out at once if the peg drifts toward the wall. Resolves with
+    // {track, descents} after `seconds` or when every hole is in.
+    personY(holes, clearance, surface, hover, deep, speed, seconds) {
+      return new Promise((resolve) => {
+        const t0 = performance.now(); const out = [];
+        let phase = "hover", hole = -1, last = -1, still = null, entry = null;
+        const descents = [];   // per descent: the hole, and the collisions and insertions it saw
+        const timer = setInterval(() => {
+          const t = (performance.now() - t0) / 1000;
+          const s = tc.state(), p = s.position, v = s.velocity;
+          out.push([t, p.x, p.y, p.z, s.collisions, s.holes_inserted.length, s.autonomous, s.gamma.y]);
+          if (t > seconds || s.holes_inserted.length >= holes.length) {
+            clearInterval(timer); tc.scripted.set(null); resolve({ track: out, descents }); return;
+          }
+          const off = holes.map((h) => Math.hypot(p.x - h.x, p.z - h.z));
+          const near = off.indexOf(Math.min(...off));
+          // Over a hole and at rest for 0.25 s: the agent is waiting there, not passing by.
+          const over = phase === "hover" && near !== last && off[near] < clearance / 2 && Math.hypot(v.x, v.z) < 5;
+          still = over ? (still ?? t) : null;
+          if (over && t - still > 0.25) {
+            phase = "down"; hole = near;
+            entry = { hole, t, collisions: s.collisions, inserted: s.holes_inserted.length };
+          } else if (phase === "down" && (p.y < deep + 1 || (p.y < surface + 1 && off[hole] > clearance - 1))) {
+            phase = "up"; last = hole;
+          } else if (phase === "up" && p.y > hover - 1) {
+            phase = "hover";
+            descents.push({ ...entry, collided: s.collisions > entry.collisions,
+                            entered: s.holes_inserted.slice(entry.inserted) });
+          }
+          const target = phase === "down" ? deep : hover;
+          tc.scripted.set({ x: 0, y: clip(8 * (target - p.y), speed), z: 0 });
+        }, 20);
+      });
+    },
+  };
+})();
+"""
+
+
+def state_of(page: Any) -> dict[str, Any]:
+    return page.evaluate("window.teleprimConsole.state()")
+
+
+def demo_path(scene: dict[str, Any], hover: float, deep: float) -> list[list[float]]:
+    """Above the first hole, into every hole in the rig's order, back above the first."""
+    names = scene["names"]
+    ix, iy, iz = names.index("x"), names.index("y"), names.index("z")
+    holes = [(h["centre"][ix], h["centre"][iz]) for h in scene["holes"]]
+    surface = scene["holes"][0]["centre"][iy]
+    path = []
+    for x, z in holes:
+        path += [[x, surface + hover, z], [x, surface - deep, z], [x, surface + hover, z]]
+    path.append([holes[0][0], surface + hover, holes[0][1]])
+    return path
+
+
+@pytest.mark.slow
+def test_record_learn_and_share_through_the_page(browser, tmp_path):
+    """Four demos recorded through the page, learned with its button, then an agent-sync trial:
+    the script drives only y, the agent x and z, and it inserts without a collision."""
+    console = Console(tmp_path / "data")
+    context = browser.new_context(viewport={"width": 1600, "height": 1000})
+    try:
+        page = open_station(context, console.url)
+        page.evaluate(AUTOPILOT)
+        scene = page.evaluate("window.teleprimConsole.scene()")
+        surface = scene["holes"][0]["centre"][scene["names"].index("y")]
+        depth = scene["holes"][0]["depth"]
+        path = demo_path(scene, hover=12.0, deep=min(15.0, 0.6 * depth))
+        # Four demos at different speeds (the EM aligns them: asynchronous demonstrations).
+        tracks = []
+        for i, speed in enumerate((90.0, 110.0, 80.0, 100.0)):
+            page.evaluate("([p, s]) => window.autopilot.follow(p, s, 0.4)", [path[-1:], 100.0])
+            page.click("#rec-start")
+            wait_until(lambda: state_of(page)["recording"], 5, "the recording to start")
+            tracks.append(page.evaluate("([p, s]) => window.autopilot.follow(p, s, 0.4)", [path, speed]))
+            page.click("#rec-stop")
+            wait_until(lambda i=i: state_of(page)["demos"] == i + 1 and not state_of(page)["recording"], 10,
+                       f"demo {i + 1} to be saved")
+        assert page.locator("#demos").inner_text() == "4"
+        assert len(list((tmp_path / "data").rglob("*.csv"))) >= 4
+        # Learn, with the page's button; the page stays live meanwhile (state keeps coming).
+        page.click("#learn")
+        wait_until(lambda: state_of(page)["learn"]["status"] in ("running", "done"), 10, "the learn job to start")
+        t_live = state_of(page)["t"]
+        learned = wait_until(lambda: (state_of(page)["learn"]["status"] in ("done", "failed")) and state_of(page),
+                             300, "the learn job to finish", every=0.5)
+        assert learned["learn"]["status"] == "done", learned["learn"]
+        assert learned["t"] > t_live, "the state kept coming while the model was learned"
+        assert page.locator("#learn-progress").evaluate("e => e.value") == pytest.approx(1.0)
+        if SHOTS:   # the station after learning, from the paper's oblique webcam (Sec. 4.3)
+            page.click("#cam-oblique")
+            time.sleep(0.8)
+            shoot(page, "console_station.png")
+            page.click("#cam-reset")
+        # Agent-sync with the operator on y only, from above the first hole.
+        page.evaluate("([p, s]) => window.autopilot.follow(p, s, 0.4)", [path[-1:], 100.0])
+        page.select_option("#mode", "agent-sync")
+        wait_until(lambda: state_of(page)["mode"] == "agent-sync", 5, "agent-sync mode")
+        for axis, who in (("x", "agent"), ("z", "agent"), ("y", "operator")):
+            page.locator(f"#authority .axis:has(.name:text-is('{axis}')) button[data-who={who}]").click()
+        wait_until(lambda: state_of(page)["gamma"] == {"x": 0.0, "y": 1.0, "z": 0.0}, 5, "y to the operator")
+        assert "x: agent" in page.locator("#drivers").inner_text()
+        page.click("#trial-start")
+        wait_until(lambda: state_of(page)["trial"]["running"], 5, "the trial to start")
+        ix, iz = scene["names"].index("x"), scene["names"].index("z")
+        holes = [{"x": h["centre"][ix], "z": h["centre"][iz]} for h in scene["holes"]]
+        clearance = scene["holes"][0]["radius"] - scene["peg"]["radius"]
+        # Started, not awaited (evaluate would wait for the promise): awaited below.
+        page.evaluate("(a) => { window.driven = window.autopilot.personY(...a); }",
+                      [holes, clearance, surface, surface + 12.0, surface - min(15.0, 0.6 * depth), 100.0,
+                       1.5 * tracks[1][-1][0] + 5.0])
+        if SHOTS:
+            wait_until(lambda: len(state_of(page)["holes_inserted"]) >= 1, 30, "a first hole for the screenshot")
+            time.sleep(0.6)
+            shoot(page, "console_shared_trial.png")
+        driven = page.evaluate("window.driven")   # the y driver's end
+        descents = driven["descents"]
+        # Where the trial's collisions and insertions happened (for the message of a failure).
+        changes = [row for prev, row in zip(driven["track"], driven["track"][1:]) if row[4:6] != prev[4:6]]
+        page.click("#trial-stop")
+        last = wait_until(lambda: not state_of(page)["trial"]["running"] and state_of(page)["trial"]["last"], 10,
+                          "the trial's summary")
+        assert last["mode"] == "agent-sync"
+        assert len(last["holes_inserted"]) >= 1, last
+        # The agent inserts without a collision: a descent that entered a hole and touched nothing
+        # (the whole trial's collisions are reported in the message; a brush at another hole by
+        # the scripted person does not undo a clean insertion).
+        clean = [d for d in descents if d["entered"] and not d["collided"]]
+        assert clean, (last, descents, changes[:12])
+        assert page.errors == [], page.errors   # type: ignore[attr-defined]
+    finally:
+        context.close()
+        console.close()
+
+
+# A standard-mapping gamepad the page reads through navigator.getGamepads() (headless chromium
+# has no device to plug in): window.fakePad's axes and buttons, as the Gamepad API gives them.
+FAKE_GAMEPAD = """
+window.fakePad = { id: "test pad (STANDARD GAMEPAD)", index: 0, connected: true, mapping: "standard",
+                   axes: [0, 0, 0, 0], buttons: Array.from({ length: 17 }, () => ({ pressed: false, value: 0 })),
+                   timestamp: 0 };
+navigator.getGamepads = () => [window.fakePad];
+"""
+
+
+def test_the_gamepad_moves_only_while_the_deadman_is_held(browser, console):
+    context = browser.new_context(viewport={"width": 1600, "height": 1000})
+    context.add_init_script(FAKE_GAMEPAD)
+    try:
+        page = open_station(context, console.url)
+        speed = key_speed(page)
+        hold(page, "KeyE", 0.3)   # clear of the plate
+        time.sleep(0.25)          # and at rest
+        # Left stick right, no deadman: nothing moves.
+        page.evaluate("window.fakePad.axes[0] = 1")
+        a, b = settled(console, 0.6)
+        assert drift(a, b) < 0.05, (a, b)
+        assert "released" in page.locator("#gamepad").inner_text()
+        # Deadman (RB) held: +x at the full stick speed.
+        x0 = console.position()["x"]
+        t0 = time.monotonic()
+        page.evaluate("window.fakePad.buttons[5] = { pressed: true, value: 1 }")
+        time.sleep(0.8)
+        assert "HELD" in page.locator("#gamepad").inner_text()
+        page.evaluate("window.fakePad.buttons[5] = { pressed: false, value: 0 }")
+        held = time.monotonic() - t0
+        time.sleep(0.15)
+        dx = console.position()["x"] - x0
+        # The pad is polled at the page's 50 Hz tick: up to a tick or two more at the end.
+        assert 0.5 * held * speed < dx < 1.1 * (held + 0.1) * speed, (dx, held, speed)
+        # Deadman released with the stick still pushed: it stops.
+        a, b = settled(console)
+        assert drift(a, b) < 0.05, (a, b)
+        # Inside the stick's dead zone nothing moves, even with the deadman held.
+        page.evaluate("window.fakePad.axes[0] = 0.05; window.fakePad.buttons[4] = { pressed: true, value: 1 }")
+        a, b = settled(console)
+        assert drift(a, b) < 0.05, (a, b)
+        page.evaluate("window.fakePad.buttons[4] = { pressed: false, value: 0 }; window.fakePad.axes[0] = 0")
+        assert page.errors == [], page.errors   # type: ignore[attr-defined]
+    finally:
+        context.close()
+        time.sleep(0.15)
