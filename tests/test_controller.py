@@ -207,3 +207,36 @@ def test_no_input_makes_it_emit_nan_or_exceed_the_limit(rhythmic, data):
                c.step(pos, data.draw(st.lists(_finite, min_size=3, max_size=3)), DT))
         assert np.all(np.isfinite(out.velocity))
         assert np.all(np.abs(out.velocity) <= limit * (1 + 1e-12))
+
+
+def test_after_a_pause_resume_starts_the_agent_from_rest_where_the_slave_stopped(rhythmic, held_out):
+    positions = np.asarray(held_out.X[:2000:4], float)
+    c = SharedController(rhythmic, "autonomous", ())
+    c.reset(positions[0])
+    x = positions[0].copy()
+    for _ in range(300):  # moving: the DMP has a velocity
+        x = x + c.step(x, np.zeros(3), DT).velocity * DT
+    moving = c.step(x, np.zeros(3), DT).velocity
+    assert np.linalg.norm(moving) > 5.0
+    s = c.s
+    c.hold(x)  # the robot stops here
+    held_on = SharedController(rhythmic, "autonomous", ())  # the same agent without resume
+    held_on.reset(positions[0])
+    y = positions[0].copy()
+    for _ in range(301):
+        y = y + held_on.step(y, np.zeros(3), DT).velocity * DT
+    c.resume(x)
+    first = c.step(x, np.zeros(3), DT).velocity
+    assert c.s >= s  # the clock goes on from where it was
+    # from rest, one cycle of Eq. 1 gives at most a few mm/s, not the velocity of before
+    assert np.linalg.norm(first) < 0.2 * np.linalg.norm(moving)
+    assert np.linalg.norm(held_on.step(y, np.zeros(3), DT).velocity) > 0.8 * np.linalg.norm(moving)
+
+
+def test_resume_before_the_agent_is_built_or_without_agent_changes_nothing(rhythmic, held_out):
+    c = SharedController(rhythmic, "human-only")
+    c.reset(held_out.X[0])
+    c.resume(held_out.X[0])
+    assert c.agent is None
+    with pytest.raises(TeleprimError, match="finite"):
+        c.resume([float("nan"), 0.0, 0.0])

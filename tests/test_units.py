@@ -157,3 +157,12 @@ def test_compare_reaches_the_run(files, capsys, monkeypatch, units):
     assert main(args) == 2
     assert "the comparison was reached" in capsys.readouterr().err
     assert reached == [({"mm": {"mm"}, "none": {None}}[units], "mm")]
+
+
+def test_serve_refuses_a_metres_model_on_the_mm_rig_before_any_dds(files, capsys):
+    d, _ = files
+    capsys.readouterr()
+    assert main(["serve", str(d / "m.json"), "--ros2", "--rig", str(d / "rig.json")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert f"{d / 'm.json'} is in m, the rig {d / 'rig.json'} in mm" in err

@@ -458,15 +458,19 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
                f"missed {m['missed_holes']} -> {output}", err=True)
 
 
-def _serve_workspace(rig_path: Path | None, workspace: str | None, names, scale: float):
-    """The box of ``--rig`` (model units) or ``--workspace`` (metres), or None."""
+def _serve_workspace(rig_path: Path | None, workspace: str | None, model, model_path, scale: float):
+    """The box of ``--rig`` (model units; the rig's unit must be the model's) or
+    ``--workspace`` (metres), or None."""
     from teleprim.interfaces.ros2.serve import Workspace
-    from teleprim.task.rig import Rig
+    from teleprim.task.rig import Rig, check_units, rig_label
+
+    names = model.names
 
     if rig_path is not None and workspace is not None:
         raise TeleprimError("give --rig or --workspace, not both")
     if rig_path is not None:
         rig = Rig.load(rig_path)
+        check_units(model.units, rig, str(model_path), rig_label(rig_path))
         if sorted(names) != sorted((*rig.plane_axes, rig.insert_axis)):
             raise TeleprimError(f"{rig_path}: the rig's axes differ from the model's DOFs {', '.join(names)}")
         return Workspace.from_rig(rig, names)
@@ -540,7 +544,7 @@ def serve(model_path, ros2, mode, operator_axes, rate, domain_id, pose_topic, op
     options = ServeOptions(
         mode=mode, operator_axes=axes, rate=rate, domain_id=domain_id,
         topics=Topics(pose_topic, operator_topic, command_topic, status_topic, estop_topic, reset_topic),
-        frame=frame, units=units, workspace=_serve_workspace(rig_path, workspace, model.names, scale),
+        frame=frame, units=units, workspace=_serve_workspace(rig_path, workspace, model, model_path, scale),
         tracking_threshold=None if tracking_threshold is None else tracking_threshold * scale,
         **({} if velocity_limit is None else {"velocity_limit": velocity_limit * scale}))
     if loopback:

@@ -152,6 +152,20 @@ class _Agent:
         self._start_clock(position)
         return self.phase
 
+    def resume(self, position: np.ndarray) -> None:
+        """Go on after a pause in which the slave stopped: the DMP state starts again at rest
+        at the slave's ``position``, array shape (n_dofs,), and the clock keeps its value.
+
+        Without it, the first step after the pause would command the velocity the DMP had
+        when the pause began, a jump from the slave's rest.
+        """
+        position = self._check_position(position)
+        self.x = position.copy()
+        self.v = np.zeros(self.model.n_dofs)
+        self._last = position.copy()
+        self.halted = False
+        self.coupled = False
+
     def _bind_frame(self) -> None:
         """The compiled step's frame, fixed from one reset to the next."""
         frame = self.frame

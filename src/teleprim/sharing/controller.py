@@ -232,9 +232,19 @@ class SharedController:
 
     def hold(self, position: Sequence[float] | None = None) -> ControlStep:
         """The operator is absent (stale or lost): zero command on every axis; the agent is
-        not stepped, so its clock and its DMP state hold until the next :meth:`step`."""
+        not stepped, so its clock and its DMP state hold until the next :meth:`step` (after
+        :meth:`resume` if the slave stopped meanwhile)."""
         zero = self._zero
         return ControlStep(zero.copy(), zero.copy(), zero.copy(), self.s, self.autonomous)
+
+    def resume(self, position: Sequence[float]) -> None:
+        """Go on after :meth:`hold`: the slave stopped at ``position``, array shape (n_dofs,);
+        the agent's DMP state starts again at rest there and its clock keeps its value, so the
+        first command after the pause grows from zero instead of jumping to the velocity the
+        agent had when the pause began."""
+        pos = _finite_vector("position", position, len(self.names))
+        if self.agent is not None and not self._rebuild:
+            self.agent.resume(pos)
 
     def finished(self) -> bool:
         """The agent is autonomous and its clock has completed the movement begun at the

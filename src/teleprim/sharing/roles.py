@@ -175,7 +175,7 @@ class Agent(Protocol):
     """The learned side of the loop (:mod:`teleprim.sharing.agents`).
 
     Subclasses must implement :meth:`reset`, :meth:`step`, :meth:`set_autonomous`,
-    :meth:`settings` and the attributes ``s`` (the clock) and ``autonomous``.
+    :meth:`resume`, :meth:`settings` and the attributes ``s`` (the clock) and ``autonomous``.
     """
 
     s: float
@@ -191,6 +191,11 @@ class Agent(Protocol):
 
     def set_autonomous(self, autonomous: bool) -> None:
         """Full autonomy on or off, from the next step."""
+        ...
+
+    def resume(self, position: np.ndarray) -> None:
+        """Go on after a pause in which the slave stopped at ``position``: the DMP state at
+        rest there, the clock kept."""
         ...
 
     def settings(self) -> dict[str, Any]:

@@ -306,6 +306,8 @@ class Ros2Server:
         self.counters = {"cycles": 0, "commands": 0, "zero_commands": 0, "workspace_clips": 0, "estops": 0,
                          "resets": 0}
         self.faults: list[str] = ["no_pose"]
+        #: A fault held the agent last cycle: the robot stopped, the agent resumes from rest.
+        self._paused = False
         #: Cycles each fault was active in.
         self.fault_cycles = {f.name: 0 for f in FAULTS}
         self.started = False
@@ -358,8 +360,12 @@ class Ros2Server:
         if self.faults:
             step = self.controller.hold()
             velocity = step.velocity
+            self._paused = True
         else:
             position = self.pose.held.get(now)
+            if self._paused:  # the robot stood still: no jump back to the velocity of before
+                self.controller.resume(position.tolist())
+                self._paused = False
             step = self.controller.step(position.tolist(), self.operator.command(now, position).tolist(), dt)
             velocity = step.velocity
             box = self.options.workspace
