@@ -270,3 +270,101 @@ def test_bad_arguments_are_refused_before_anything_starts(rig):
         with pytest.raises(TeleprimError):
             ConsoleSession(rig, **kwargs)
     assert PUBLISH_EVERY * 1e-3 <= 1 / 60     # snapshots faster than the page's 60 Hz
+
+
+# --- what a trial counts and keeps -------------------------------------------------------------
+
+def drive(session: SteppedSession, target, seconds: float = 1.5, gain: float = 10.0) -> None:
+    """A scripted operator at 100 Hz toward ``target`` (x, y, z), within 60 mm/s."""
+    target = np.asarray(target, float)
+    for _ in range(int(seconds / 0.01)):
+        p = session.state()["position"]
+        v = np.clip(gain * (target - np.array([p["x"], p["y"], p["z"]])), -60.0, 60.0)
+        assert session.operator_command(v.tolist())
+        session.run(0.01)
+
+
+def into_hole_and_out(session: SteppedSession, hole, collide: bool = False) -> None:
+    """Down into ``hole`` (x, z) and back up; with ``collide`` first onto the plate beside it."""
+    x, z = hole
+    if collide:
+        drive(session, [x + 15.0, 20.0, z], 1.0)
+        drive(session, [x + 15.0, -3.0, z], 1.0)     # the plate's top is at 0: a collision
+        drive(session, [x + 15.0, 20.0, z], 1.0)
+    drive(session, [x, 20.0, z], 1.0)
+    drive(session, [x, -12.0, z], 1.5)
+    drive(session, [x, 20.0, z], 1.5)
+
+
+def test_holes_and_collisions_are_the_running_trials_not_the_recordings(rig, tmp_path):
+    hole0 = rig.holes[0].tolist()
+    with SteppedSession(rig, data_dir=tmp_path / "data") as session:
+        session.handle({"type": "record", "action": "start"})
+        assert session.state()["counts_of"] == "recording"
+        into_hole_and_out(session, hole0, collide=True)
+        recorded = session.state()
+        assert recorded["holes_inserted"] == [0] and recorded["collisions"] >= 1
+        reply = session.handle({"type": "record", "action": "stop"})
+        assert reply["holes_inserted"] == [0] and reply["collisions"] == recorded["collisions"]
+        # No trial yet: nothing of the recording is shown as a trial's.
+        state = session.state()
+        assert (state["holes_inserted"], state["collisions"], state["counts_of"]) == ([], 0, None)
+
+        session.handle({"type": "trial", "action": "start"})
+        session.run(0.02)
+        state = session.state()
+        assert (state["holes_inserted"], state["collisions"], state["counts_of"]) == ([], 0, "trial")
+        into_hole_and_out(session, hole0)
+        assert session.state()["holes_inserted"] == [0] and session.state()["collisions"] == 0
+        reply = session.handle({"type": "trial", "action": "stop"})
+        assert reply["metrics"]["holes_inserted"] == [0] and reply["metrics"]["collisions"] == 0
+        # Ended: the trial's counts stay on show until the next trial, reset or recording.
+        state = session.state()
+        assert (state["holes_inserted"], state["collisions"], state["counts_of"]) == ([0], 0, "last trial")
+
+        # A recording after the trial counts its own: the same hole again, from zero.
+        session.handle({"type": "record", "action": "start"})
+        session.run(0.02)
+        assert session.state()["holes_inserted"] == [] and session.state()["counts_of"] == "recording"
+        into_hole_and_out(session, hole0)
+        assert session.state()["holes_inserted"] == [0]
+        session.handle({"type": "record", "action": "stop"})
+        assert session.state()["counts_of"] == "last trial"
+        session.handle({"type": "trial", "action": "reset"})
+        session.run(0.02)
+        state = session.state()
+        assert (state["holes_inserted"], state["collisions"], state["counts_of"]) == ([], 0, None)
+
+
+def test_a_finished_trial_is_saved_as_run_csv_and_mcap(rig, tmp_path):
+    from mcap.reader import make_reader
+
+    data = tmp_path / "data"
+    (data / "trials").mkdir(parents=True)
+    (data / "trials" / "trial_007.csv").write_text("an earlier session's trial\n")
+    with SteppedSession(rig, data_dir=data) as session:
+        session.handle({"type": "trial", "action": "start"})
+        drive(session, [-40.0, 20.0, -30.0], 0.8)
+        session.handle({"type": "trial", "action": "stop"})
+        run = session.last_trial
+        files = session.state()["trial"]["last"]["files"]
+    csv_path, mcap_path = data / "trials" / "trial_008.csv", data / "trials" / "trial_008.mcap"
+    assert files == [str(csv_path), str(mcap_path)]          # after the earlier one, not over it
+    assert (data / "trials" / "trial_007.csv").read_text() == "an earlier session's trial\n"
+    assert sorted(p.name for p in (data / "trials").iterdir()) == ["trial_007.csv", "trial_008.csv",
+                                                                  "trial_008.mcap"]   # no temporary left
+    header, columns = run.columns()
+    lines = csv_path.read_text().splitlines()
+    assert lines[0].split(",") == header and len(lines) == 1 + run.t.size
+    rows = np.array([line.split(",")[:5] for line in lines[1:]], float)   # t, s, x, y, z
+    assert np.allclose(rows[:, 2:], run.X, atol=1e-6) and np.allclose(rows[:, 0], run.t)
+    with open(mcap_path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        counts = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
+        clock = [json.loads(m.data) for _, ch, m in reader.iter_messages(topics=["/teleprim/clock"])]
+    assert {"/teleprim/scene", "/tf", "/teleprim/peg_pose", "/teleprim/clock", "/teleprim/force",
+            "/teleprim/v_operator", "/teleprim/v_agent", "/teleprim/velocity"} == set(counts)
+    assert counts["/teleprim/clock"] == run.t.size == len(lines) - 1 and run.t.size > 700
+    assert counts["/teleprim/scene"] == 1 and counts["/tf"] == run.t.size
+    assert all(c["s"] is None for c in clock)     # human-only: no agent's clock

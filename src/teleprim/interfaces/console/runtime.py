@@ -56,7 +56,15 @@ put back, and driving it there would cross the plate. Both use the slave's own
 ``reset(position)`` when it has one (MuJoCo's: 0.1 ms), else build a new slave from the
 factory. A trial ends on ``trial stop``, when all holes are inserted and the tip is back
 above the plate ("complete"), when an autonomous agent has completed the movement, or after
-:data:`MAX_TRIAL_SECONDS`.
+:data:`MAX_TRIAL_SECONDS`. With a data folder, every finished trial is saved as
+``trials/trial_NNN.csv`` (RUN.csv's format) and ``trial_NNN.mcap`` (Foxglove's channels),
+both or neither (:func:`~teleprim.interfaces.console.workflow.save_trial`), off the loop.
+
+``state()``'s ``holes_inserted`` and ``collisions`` are the running trial's; while a
+recording runs outside a trial, the recording's (it clears the slave's events where the peg
+is, the agent untouched); otherwise the last trial's as it ended, none before the first
+trial or after a reset (``counts_of`` says whose: ``"trial"``, ``"recording"``,
+``"last trial"`` or null).
 
 A process, not a thread
 -----------------------
@@ -108,6 +116,7 @@ from teleprim.interfaces.console.workflow import (
     DemoSampler,
     LearnJob,
     StudyPlan,
+    save_trial,
     start_study,
     write_pooled_study,
     write_study,
@@ -333,6 +342,10 @@ class LoopCore:
         self._last: tuple = (0.0, self.start_position.tolist(), self._zero, self._zero, self._zero, 0.0,
                              math.nan, False)
         self._events = self.slave.events
+        # The counts state() shows when neither a trial nor a recording runs: the last
+        # trial's as it ended (none yet: no holes, no collisions), and whose they are.
+        self._idle_counts: tuple[list[int], int, str | None] = ([], 0, None)
+        self._record_base = (0, 0)  # the slave's holes and collisions when the recording began
         self._clock_samples: deque[tuple[float, float]] = deque(
             maxlen=int(RATE_WINDOW / (PUBLISH_EVERY * self.dt)) + 1)
         self._latency: deque[float] = deque(maxlen=LATENCY_WINDOW)
@@ -363,9 +376,34 @@ class LoopCore:
         pos = self._read().copy()
         self.controller.reset(pos)
         self._events = self.slave.events
+        self._record_base = (0, 0)  # a recording across this goes on counting from here
         self._clock_samples.clear()
         t = self._last[0]
         self._last = (t, pos.tolist(), self._zero, self._zero, self._zero, 0.0, float(self.controller.s), False)
+
+    def _begin_recording_counts(self) -> None:
+        """A recording counts its own holes and collisions: outside a trial the slave's
+        events are cleared where the peg is (its own ``reset``, the agent untouched; a hole
+        inserted before counts again when inserted again); inside one the trial's go on and
+        the recording's are those since now."""
+        reset = getattr(self.slave, "reset", None)
+        if self.trial is None and reset is not None:
+            reset(self._read().copy())
+        ev = self._events = self.slave.events
+        self._record_base = (len(ev.holes_inserted), int(ev.collisions))
+
+    def segment_counts(self) -> tuple[list[int], int, str | None]:
+        """The holes inserted (in order), collisions, and whose they are: the running
+        trial's (``"trial"``), else the running recording's (``"recording"``), else the last
+        trial's as it ended (``"last trial"``; None before the first trial or after a
+        reset)."""
+        ev = self._events
+        if self.trial is not None:
+            return [int(h) for h in ev.holes_inserted], int(ev.collisions), "trial"
+        if self.sampler.recording:
+            n, c = self._record_base
+            return [int(h) for h in ev.holes_inserted[n:]], int(ev.collisions) - c, "recording"
+        return self._idle_counts
 
     def _install(self, model: Any) -> None:
         """A controller for ``model``: the previous controller's mode if it had a model (else
@@ -479,6 +517,8 @@ class LoopCore:
             raise TeleprimError("trial: no trial is running")
         self.trial = None
         trial.flush()
+        ev = self._events = self.slave.events
+        self._idle_counts = ([int(h) for h in ev.holes_inserted], int(ev.collisions), "last trial")
         self.outbox.append(("trial", {"index": trial.index, "mode": trial.mode, "settings": trial.settings,
                                       "study": trial.study, "finished": finished, "n": trial.n,
                                       "events": self.slave.events}))
@@ -489,7 +529,8 @@ class LoopCore:
     def snapshot(self) -> dict[str, Any]:
         """The loop's part of ``state()`` (plain data)."""
         t, p, v, v_op, v_ag, force, s, autonomous = self._last
-        names, ctl, ev, trial = self.names, self.controller, self._events, self.trial
+        names, ctl, trial = self.names, self.controller, self.trial
+        holes, collisions, counted = self.segment_counts()
         samples = self._clock_samples
         rate = None
         if len(samples) >= 2 and samples[-1][0] > samples[0][0]:
@@ -502,7 +543,7 @@ class LoopCore:
             "gamma": dict(zip(names, np.asarray(ctl.gamma, float).tolist(), strict=True)),
             "operator_axes": list(ctl.operator_axes), "autonomous": autonomous,
             "clock": {"s": s if math.isfinite(s) else None, "rate": rate},
-            "holes_inserted": [int(h) for h in ev.holes_inserted], "collisions": int(ev.collisions),
+            "holes_inserted": holes, "collisions": collisions, "counts_of": counted,
             "recording": self.sampler.recording,
             "trial": {"running": trial is not None, "index": trial.index if trial is not None else self.trials},
             "operator_present": not self.absent_operator,
@@ -584,16 +625,20 @@ def _call_trial_reset(core: LoopCore) -> dict:
     if core.trial is not None:
         core._end_trial(False)
     core._put_slave(core.start_position)
+    core._idle_counts = ([], 0, None)
     return {"position": core.start_position.tolist()}
 
 
 def _call_record_start(core: LoopCore) -> dict:
     core.sampler.start(core.cycles * core.dt)
+    core._begin_recording_counts()
     return {"recording": True}
 
 
-def _call_record_stop(core: LoopCore) -> tuple[np.ndarray, np.ndarray]:
-    return core.sampler.stop()
+def _call_record_stop(core: LoopCore) -> tuple[np.ndarray, np.ndarray, list[int], int]:
+    """The sampled demo (t, X) and the recording's holes and collisions."""
+    holes, collisions, _ = core.segment_counts()
+    return (*core.sampler.stop(), holes, collisions)
 
 
 def _call_record_drop(core: LoopCore) -> bool:
@@ -1173,6 +1218,12 @@ class ConsoleSession:
         self._last_trial = {"index": info["index"], "mode": result.mode, "execution_time": result.execution_time,
                             "holes_inserted": [int(h) for h in ev.holes_inserted], "collisions": int(ev.collisions),
                             "success": bool(ev.success), "finished": bool(info["finished"])}
+        if self.data_dir is not None and result.t.size:
+            try:
+                csv_path, mcap_path = save_trial(self.data_dir, result, self.rig)
+                self._last_trial["files"] = [str(csv_path), str(mcap_path)]
+            except TeleprimError as exc:  # shown on the page; the trial stays in last_trial
+                self._last_trial["save_error"] = str(exc)
         plan = self.study
         if plan is not None and not plan.done and info["study"]:
             plan.record(result, bool(info["finished"]))
@@ -1204,10 +1255,11 @@ class ConsoleSession:
         return self._call("record_start")
 
     def _record_stop(self) -> dict:
-        t, X = self._call("record_stop")
+        t, X, holes, collisions = self._call("record_stop")
         path = self.recorder.save(t, X)
         self._demos = self.recorder.count
-        return {"recording": False, "demo": str(path), "demos": self._demos}
+        return {"recording": False, "demo": str(path), "demos": self._demos, "holes_inserted": holes,
+                "collisions": collisions}
 
     def _on_demo_limit(self, msg: tuple) -> None:
         """(The link's reader.) The loop stopped a recording at its length limit: save it."""

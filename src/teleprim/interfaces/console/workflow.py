@@ -195,6 +195,42 @@ class DemoRecorder:
         raise TeleprimError("record: this session has saved no demo to discard")
 
 
+#: File names of the trials of a data folder's ``trials/`` (``trial_NNN.csv`` and ``.mcap``).
+TRIAL_PATTERN = re.compile(r"^trial_(\d{3,})\.(csv|mcap)$")
+
+
+def save_trial(data_dir: Path, result: SessionResult, rig: Rig) -> tuple[Path, Path]:
+    """Save a finished trial as ``data_dir/trials/trial_NNN.csv`` (RUN.csv's format:
+    :meth:`SessionResult.columns`) and ``trial_NNN.mcap`` (:mod:`teleprim.interfaces.foxglove`'s
+    channels), both or neither (:func:`teleprim.io.write_all`).
+
+    NNN is one past the highest number already in ``trials/``: a later session in the same
+    folder adds its trials after the earlier ones, never over them.
+
+    Parameters
+    ----------
+    data_dir : Path
+    result : SessionResult
+        The trial (``t`` (n,), ``X`` (n, n_dofs), ...).
+    rig : Rig
+
+    Returns
+    -------
+    (Path, Path)
+        The CSV and the MCAP file.
+    """
+    from teleprim.interfaces.foxglove import mcap_writer
+
+    folder = data_dir / "trials"
+    taken = [int(m.group(1)) for p in folder.iterdir() if (m := TRIAL_PATTERN.match(p.name))] \
+        if folder.is_dir() else []
+    stem = folder / f"trial_{(max(taken) + 1) if taken else 1:03d}"
+    csv_path, mcap_path = stem.with_suffix(".csv"), stem.with_suffix(".mcap")
+    header, columns = result.columns()
+    tio.write_all([(csv_path, tio.csv_text(header, columns)), (mcap_path, mcap_writer(result, rig, mcap_path))])
+    return csv_path, mcap_path
+
+
 class DemoSampler:
     """The loop's side of a recording: every :data:`RECORD_EVERY`-th position from
     :meth:`start` on, up to :data:`MAX_DEMO_SECONDS`."""
@@ -685,6 +721,7 @@ def write_study(plan: StudyPlan, rig: Rig, data_dir: Path) -> Path:
     return outdir
 
 
-__all__ = ["DEMO_PATTERN", "MAX_DEMO_SECONDS", "RECORD_EVERY", "DemoRecorder", "DemoSampler", "LearnJob", "LearnStatus",
-           "StudyPlan", "balanced_latin_square", "check_rig_file", "check_subject", "demo_files", "start_study",
-           "study_result", "subject_order", "subjects_in", "write_pooled_study", "write_study"]
+__all__ = ["DEMO_PATTERN", "MAX_DEMO_SECONDS", "RECORD_EVERY", "TRIAL_PATTERN", "DemoRecorder", "DemoSampler",
+           "LearnJob", "LearnStatus", "StudyPlan", "balanced_latin_square", "check_rig_file", "check_subject",
+           "demo_files", "save_trial", "start_study", "study_result", "subject_order", "subjects_in",
+           "write_pooled_study", "write_study"]
