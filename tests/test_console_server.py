@@ -691,3 +691,27 @@ def test_cli_refuses_a_model_that_learning_would_replace(tmp_path: Path, capsys)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(model) in err[0]
     assert model.read_text() == "{}"
+
+
+@pytest.mark.parametrize("units, refused", [("m", True), ("mm", False)])
+def test_cli_refuses_a_metres_model_on_the_mm_rig(tmp_path: Path, capsys, rhythmic, units, refused) -> None:
+    """A model in another unit than the rig's is one line, exit 2, before any loop or port;
+    one in the rig's unit gets past the check (to the port in use here)."""
+    import dataclasses
+    import socket
+
+    from teleprim.io import json_ready
+
+    model = tmp_path / f"model_{units}.json"
+    model.write_text(json.dumps(json_ready(dataclasses.replace(rhythmic, units=units).to_dict())))
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["console", "--model", str(model), "--port", str(port), "--data", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0]
+    if refused:
+        assert err[0].endswith(f"{model} is in m, teleprim synth's rig in mm: learn it in mm or give a rig in m")
+    else:
+        assert f"--port {port}" in err[0] and "in use" in err[0]

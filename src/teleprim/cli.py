@@ -763,6 +763,9 @@ def _console_inputs(model_path: Path | None, rig_path: Path | None):
         if model.n_dofs != 3 or sorted(model.names) != sorted((*rig.plane_axes, rig.insert_axis)):
             raise TeleprimError(f"{model_path}: the simulated slave needs the rig's 3 axes as the model's DOFs, "
                                 f"got {', '.join(model.names)}")
+        from teleprim.task.rig import check_units, rig_label
+
+        check_units(model.units, rig, str(model_path), rig_label(rig_path))
     return model, rig
 
 
