@@ -16,6 +16,7 @@ import asyncio
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import threading
@@ -715,3 +716,64 @@ def test_cli_refuses_a_metres_model_on_the_mm_rig(tmp_path: Path, capsys, rhythm
         assert err[0].endswith(f"{model} is in m, teleprim synth's rig in mm: learn it in mm or give a rig in m")
     else:
         assert f"--port {port}" in err[0] and "in use" in err[0]
+
+
+# --- Foxglove ------------------------------------------------------------------------------------
+
+class MovingSession(FakeSession):
+    """A FakeSession whose peg moves along x at 10 mm/s and whose contact force is 4.25 N."""
+
+    def state(self) -> dict:
+        state = super().state()
+        x = 10.0 * state["t"]
+        return {**state, "position": {"x": x, "y": 5.0, "z": -2.0}, "force": 4.25,
+                "velocity": {"x": 10.0, "y": 0.0, "z": 0.0}, "clock": {**state["clock"], "s": 0.5}}
+
+
+async def _foxglove_messages(port: int, topics: list[str], expect: int) -> list[tuple[str, int, bytes]]:
+    """A Foxglove WebSocket client: subscribe to ``topics``, return the first ``expect``
+    messages (topic, log time ns, payload)."""
+    async with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]) as ws:
+        channels: dict[str, dict] = {}
+        while not set(topics) <= set(channels):
+            frame = await asyncio.wait_for(ws.recv(), 5)
+            if isinstance(frame, str) and (op := json.loads(frame))["op"] == "advertise":
+                channels.update({c["topic"]: c for c in op["channels"]})
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": k, "channelId": channels[topic]["id"]} for k, topic in enumerate(topics)]}))
+        received = []
+        while len(received) < expect:
+            frame = await asyncio.wait_for(ws.recv(), 5)
+            if isinstance(frame, bytes) and frame[0] == 0x01:  # Message Data
+                sub, log_time = struct.unpack_from("<IQ", frame, 1)
+                received.append((topics[sub], log_time, frame[13:]))
+        return received
+
+
+def test_the_state_tick_is_served_to_foxglove_without_console_clients(static_dir: Path) -> None:
+    from teleprim.data.synth import synth_rig
+    from teleprim.interfaces.console.server import FoxgloveState
+    from teleprim.interfaces.foxglove import FoxgloveLive
+
+    session = MovingSession()
+    live = FoxgloveLive(synth_rig(), NAMES, "127.0.0.1", 0)
+    srv = ConsoleServer(session, TOKEN, "127.0.0.1", 0, static_dir=static_dir,
+                        sinks=[FoxgloveState(live, NAMES)])
+    srv.start()
+    try:
+        received = asyncio.run(_foxglove_messages(live.port, ["/teleprim/force", "/teleprim/velocity",
+                                                              "/teleprim/peg_pose"], 30))
+    finally:
+        srv.stop()
+        live.close()
+    by_topic: dict[str, list[tuple[int, bytes]]] = {}
+    for topic, log_time, payload in received:
+        by_topic.setdefault(topic, []).append((log_time, payload))
+    assert set(by_topic) == {"/teleprim/force", "/teleprim/velocity", "/teleprim/peg_pose"}
+    assert all(json.loads(p) == {"force": 4.25} for _, p in by_topic["/teleprim/force"])
+    assert json.loads(by_topic["/teleprim/velocity"][0][1]) == {"x": 10.0, "y": 0.0, "z": 0.0}
+    # One message per tick, at the state's time: 60-90 a second, each newer than the last.
+    times = np.array([t for t, _ in by_topic["/teleprim/force"]]) * 1e-9
+    assert np.all(np.diff(times) > 0)
+    assert 1 / 90 * 0.8 <= float(np.median(np.diff(times))) <= 1 / 30
+    assert srv.console.sink_errors == 0 and srv.console.ticks >= len(times)

@@ -744,6 +744,11 @@ def demo(outdir, seed, subjects, trials, workers) -> None:
 
 
 
+#: ``teleprim console --foxglove``'s port when none is given (the console's own is 8765,
+#: Foxglove's usual port).
+FOXGLOVE_PORT = 8766
+
+
 def _console_inputs(model_path: Path | None, rig_path: Path | None):
     """The console's model (or None) and rig (default: ``teleprim synth``'s), checked against
     each other: the simulated slave moves the rig's three axes."""
@@ -782,15 +787,19 @@ def _console_inputs(model_path: Path | None, rig_path: Path | None):
 @click.option("--token", default=None, help="The secret in the page's URL (default: a random one).")
 @click.option("--allow-remote", is_flag=True,
               help="Listen on a non-loopback --host: anyone who reaches it with the token can drive the slave.")
-def console(model_path, rig_path, data_dir, host, port, token, allow_remote) -> None:
+@click.option("--foxglove", "foxglove_port", type=int, default=None, is_flag=False, flag_value=FOXGLOVE_PORT,
+              help=f"Also serve the live state to Foxglove (ws://127.0.0.1:PORT, loopback only; "
+                   f"PORT {FOXGLOVE_PORT} if not given).")
+def console(model_path, rig_path, data_dir, host, port, token, allow_remote, foxglove_port) -> None:
     """The operator's station in the browser: the slave and the agent live, demos, learning,
     shared-control trials and the user study (prints the page's URL; Ctrl-C stops it)."""
-    from teleprim.interfaces.console.server import ConsoleServer, is_loopback
+    from teleprim.interfaces.console.server import ConsoleServer, FoxgloveState, is_loopback
 
     if not is_loopback(host) and not allow_remote:
         raise TeleprimError(f"--host {host} is not a loopback address: other machines could drive the slave; "
                             "add --allow-remote to listen there anyway")
     _check_range("--port", port, 0, 65535)
+    _check_range("--foxglove", foxglove_port, 0, 65535)
     if token is not None and len(token) < 8:
         raise TeleprimError("--token must have at least 8 characters")
     # Learning in the console writes DATA/model.json: never over the model it started with.
@@ -799,11 +808,21 @@ def console(model_path, rig_path, data_dir, host, port, token, allow_remote) -> 
     from teleprim.interfaces.console.runtime import ConsoleSession
 
     session = ConsoleSession(rig, model, data_dir)
+    live = None
     try:
-        server = ConsoleServer(session, token, host, port, allow_remote=allow_remote)
+        sinks = []
+        if foxglove_port is not None:
+            from teleprim.interfaces.foxglove import FoxgloveLive
+
+            # Loopback whatever --host: Foxglove's protocol has no token.
+            live = FoxgloveLive(rig, session.names, "127.0.0.1", foxglove_port)
+            sinks.append(FoxgloveState(live, session.names))
+        server = ConsoleServer(session, token, host, port, allow_remote=allow_remote, sinks=sinks)
         session.start()
         if server.warning:
             click.echo(server.warning, err=True)
+        if live is not None:
+            click.echo(f"Foxglove: ws://127.0.0.1:{live.port}", err=True)
         click.echo(server.url)  # alone on stdout, for scripts; Jupyter-style
         server.run()
     except KeyboardInterrupt as exc:
@@ -812,6 +831,8 @@ def console(model_path, rig_path, data_dir, host, port, token, allow_remote) -> 
         raise
     finally:
         session.close()
+        if live is not None:
+            live.close()
     click.echo(f"teleprim console stopped; its files are in {data_dir}", err=True)
 
 

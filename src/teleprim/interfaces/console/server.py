@@ -29,6 +29,11 @@ client only loses frames (counted), never delays the others, the loop or the rec
 Replies, errors and pongs have a bounded queue of their own. Frames are at most
 :data:`~teleprim.interfaces.console.protocol.MAX_MESSAGE_BYTES` for the protocol (counted and
 dropped beyond), and uvicorn closes a connection whose frame exceeds :data:`WS_MAX_SIZE`.
+
+State sinks: each tick's state also goes to the app's ``sinks`` (:class:`StateSink`), clients
+or not: :class:`FoxgloveState` logs it on Foxglove's WebSocket protocol (``teleprim console
+--foxglove``). They see the state the server has at its tick (60-90 Hz), not every cycle
+of the 1 kHz loop, which runs in another process.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ import contextlib
 import ipaddress
 import json
 import logging
+import math
 import secrets
 import socket
 import sys
@@ -108,6 +114,44 @@ class Session(Protocol):
     def handle(self, message: dict) -> dict: ...
     def state(self) -> dict: ...
     def scene(self) -> dict: ...
+
+
+class StateSink(Protocol):
+    """Something that takes every tick's state (``session.state()``'s dict)."""
+
+    def log_state(self, state: Mapping[str, Any]) -> None: ...
+
+
+class FoxgloveState:
+    """The session's state, every tick, as the channels of
+    :class:`~teleprim.interfaces.foxglove.FoxgloveLive` (the peg's pose, clock, force and
+    velocities; the scene on subscription).
+
+    Parameters
+    ----------
+    live : FoxgloveLive
+        Built for the session's DOF names (its order of every vector).
+    names : sequence of str
+        The session's DOF names, the keys of the state's per-axis objects.
+    """
+
+    def __init__(self, live: Any, names: Sequence[str]) -> None:
+        self.live = live
+        self.names = tuple(names)
+        self._t = -math.inf  # the last state's time: a tick that found no newer snapshot logs nothing
+
+    def _vector(self, by_name: Mapping[str, float]) -> list[float]:
+        return [float(by_name[n]) for n in self.names]
+
+    def log_state(self, state: Mapping[str, Any]) -> None:
+        t = float(state["t"])
+        if not t > self._t:
+            return
+        self._t = t
+        s = state["clock"]["s"]
+        self.live.log(t, self._vector(state["position"]), math.nan if s is None else float(s),
+                      float(state["force"]), self._vector(state["v_operator"]), self._vector(state["v_agent"]),
+                      self._vector(state["velocity"]), bool(state["autonomous"]))
 
 
 def new_token() -> str:
@@ -244,11 +288,14 @@ class ConsoleApp:
         Watchers at once.
     static_dir : Path
         The page's files (``index.html`` and its assets).
+    sinks : sequence of StateSink
+        Also given every tick's state, with or without clients (a failing one is logged and
+        counted in ``sink_errors``, the broadcast goes on).
     """
 
     def __init__(self, session: Session, token: str, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
                  state_hz: float = STATE_HZ, max_watchers: int = MAX_WATCHERS,
-                 static_dir: Path = STATIC_DIR) -> None:
+                 static_dir: Path = STATIC_DIR, sinks: Sequence[StateSink] = ()) -> None:
         if not isinstance(token, str) or len(token) < 8:
             raise ArgumentError("token must be a string of at least 8 characters", parameter="token")
         if not 1.0 <= state_hz <= 1000.0:
@@ -267,6 +314,8 @@ class ConsoleApp:
         self.operator: Client | None = None
         self.ticks = 0
         self.state_errors = 0
+        self.sinks = tuple(sinks)
+        self.sink_errors = 0
         self._control_lock = asyncio.Lock()
         self.handlers = Handlers({"command": self._command, "ping": self._ping}, default=self._control)
 
@@ -428,12 +477,13 @@ class ConsoleApp:
                 due = loop.time()
                 delay = 0.0
             await asyncio.sleep(max(delay, 0.0))
-            if not self.clients:
+            if not self.clients and not self.sinks:
                 continue
             try:
+                state = self.state()
                 # tick: the frame's number (a client sees what it missed); server_time: when
                 # it was made (time.monotonic), for a client on this machine to time its lag.
-                text = _dumps({"type": "state", "tick": self.ticks, "server_time": time.monotonic(), **self.state()})
+                text = _dumps({"type": "state", "tick": self.ticks, "server_time": time.monotonic(), **state})
             except Exception:  # a session bug must not stop the broadcast (logged, not every tick)
                 self.state_errors += 1
                 if self.state_errors in (1, 10) or self.state_errors % 10_000 == 0:
@@ -442,6 +492,13 @@ class ConsoleApp:
             self.ticks += 1
             for client in tuple(self.clients):
                 client.offer_state(text)
+            for sink in self.sinks:
+                try:
+                    sink.log_state(state)
+                except Exception:  # a sink's failure must not stop the broadcast either
+                    self.sink_errors += 1
+                    if self.sink_errors in (1, 10) or self.sink_errors % 10_000 == 0:
+                        log.exception("a state sink failed (%d times)", self.sink_errors)
 
     @contextlib.asynccontextmanager
     async def lifespan(self, app: Starlette) -> AsyncIterator[None]:
@@ -457,7 +514,7 @@ class ConsoleApp:
 
 def create_app(session: Session, token: str, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
                state_hz: float = STATE_HZ, max_watchers: int = MAX_WATCHERS,
-               static_dir: Path = STATIC_DIR) -> Starlette:
+               static_dir: Path = STATIC_DIR, sinks: Sequence[StateSink] = ()) -> Starlette:
     """The console's ASGI app for ``session`` (:class:`ConsoleApp`; it is ``app.state.console``).
 
     Parameters
@@ -468,11 +525,11 @@ def create_app(session: Session, token: str, host: str = "127.0.0.1", port: int 
         The secret in the page's URL.
     host, port : str, int
         Where the app is served (the page's origin, the allowed ``Host`` header).
-    state_hz, max_watchers, static_dir
+    state_hz, max_watchers, static_dir, sinks
         See :class:`ConsoleApp`.
     """
     console = ConsoleApp(session, token, host, port, state_hz=state_hz, max_watchers=max_watchers,
-                         static_dir=static_dir)
+                         static_dir=static_dir, sinks=sinks)
     routes = [Route("/", console.page), Route("/api/state", console.api_state),
               WebSocketRoute("/ws", console.websocket),
               Mount("/static", StaticFiles(directory=console.static_dir, check_dir=False), name="static")]
@@ -522,13 +579,14 @@ class ConsoleServer:
         Where to listen (port 0: a free one; :attr:`port` tells which).
     allow_remote : bool
         Allow a non-loopback ``host`` (:func:`check_bind`; :attr:`warning` says it).
-    state_hz, max_watchers, static_dir
+    state_hz, max_watchers, static_dir, sinks
         See :class:`ConsoleApp`.
     """
 
     def __init__(self, session: Session, token: str | None = None, host: str = "127.0.0.1",
                  port: int = DEFAULT_PORT, *, allow_remote: bool = False, state_hz: float = STATE_HZ,
-                 max_watchers: int = MAX_WATCHERS, static_dir: Path = STATIC_DIR) -> None:
+                 max_watchers: int = MAX_WATCHERS, static_dir: Path = STATIC_DIR,
+                 sinks: Sequence[StateSink] = ()) -> None:
         if not isinstance(port, int) or not 0 <= port <= 65535:
             raise ArgumentError(f"port must be an integer in [0, 65535], got {port!r}", parameter="port")
         self.warning = check_bind(host, allow_remote)
@@ -537,7 +595,7 @@ class ConsoleServer:
         self._socket = bind(host, port)
         self.port = int(self._socket.getsockname()[1])
         self.app = create_app(session, self.token, host, self.port, state_hz=state_hz,
-                              max_watchers=max_watchers, static_dir=static_dir)
+                              max_watchers=max_watchers, static_dir=static_dir, sinks=sinks)
         self.console: ConsoleApp = self.app.state.console
         # No permessage-deflate: it would compress the one shared state text once per client.
         config = uvicorn.Config(self.app, ws="websockets-sansio", http="h11", lifespan="on",
@@ -606,5 +664,6 @@ def serve(session: Session, token: str | None = None, host: str = "127.0.0.1", p
     server.run()
 
 
-__all__ = ["DEFAULT_PORT", "MAX_WATCHERS", "STATE_HZ", "ConsoleApp", "ConsoleServer", "Session", "check_bind",
+__all__ = ["DEFAULT_PORT", "MAX_WATCHERS", "STATE_HZ", "ConsoleApp", "ConsoleServer", "FoxgloveState", "Session",
+           "StateSink", "check_bind",
            "create_app", "is_loopback", "new_token", "page_origins", "serve"]
