@@ -777,3 +777,17 @@ def test_the_state_tick_is_served_to_foxglove_without_console_clients(static_dir
     assert np.all(np.diff(times) > 0)
     assert 1 / 90 * 0.8 <= float(np.median(np.diff(times))) <= 1 / 30
     assert srv.console.sink_errors == 0 and srv.console.ticks >= len(times)
+
+
+def test_cli_refuses_a_foxglove_port_in_use(tmp_path: Path, capsys) -> None:
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["console", "--foxglove", str(port), "--port", "0", "--data", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"foxglove port {port}" in err[0] and "Traceback" not in err[0]
+    assert main(["console", "--foxglove", "70000", "--data", str(tmp_path / "d")]) == 2
+    assert "--foxglove must be in [0, 65535]" in capsys.readouterr().err
