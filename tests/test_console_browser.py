@@ -4,14 +4,17 @@
 What a person at the station meets: the held keys move the peg at the page's speed and a
 release (or a lost focus) stops it; the top view's drag moves it toward the pointer; a second
 tab only watches; a page without the token is refused; and the paper's workflow in one
-session: four demos recorded through the page, learned with the page's button, then an
-agent-synchronized trial in which the script drives only y and the agent inserts.
+session: five timed demos scripted through the page, four learned with the page's button,
+then an agent-synchronized trial in which the script replays the held-out fifth's y at the
+learned pace (bench/sharing_quality.py's "y at 1x") and the agent, on x and z, inserts
+without a collision.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import random
 import re
 import secrets
 import signal
@@ -366,12 +369,14 @@ def test_the_page_shows_the_rig_and_the_readouts(station, console):
 # --- the paper's workflow through the page: record, learn, share -------------------------------
 
 # A scripted operator in the page: waypoints followed through the page's own command path (its
-# scripted source, summed and sent like the keys), and a y-only driver for the shared trial.
+# scripted source, summed and sent like the keys), and the replay of a recorded y for the
+# shared trial.
 AUTOPILOT = """
 (() => {
   const tc = window.teleprimConsole;
-  const at = () => tc.state().position;
-  const clip = (v, m) => Math.max(-m, Math.min(m, v));
+  // A command set on the script's 20 ms timer lapses after TTL ms: a stall of the page's
+  // main thread (a loaded machine) stops the peg instead of holding the last velocity.
+  const TTL = 60;
   window.autopilot = {
     // Waypoints [[x, y, z], ...] at `speed` (units/s), each reached within tol and at rest,
     // but for the bottoms of the bores (passed within 3 tol); resolves with the track
@@ -393,49 +398,79 @@ AUTOPILOT = """
             clearInterval(timer); tc.scripted.set(null); resolve(track); return;
           }
           const u = Math.min(speed, 5 * n) / Math.max(n, 1e-9);   // slow down into the waypoint
-          tc.scripted.set({ x: d[0] * u, y: d[1] * u, z: d[2] * u });
+          tc.scripted.set({ x: d[0] * u, y: d[1] * u, z: d[2] * u }, TTL);
         }, 20);
       });
     },
-    // Only y, as a person at the station would (x and z are the agent's): hover; when the
-    // peg has rested over a hole not yet entered for 0.25 s, go down to `deep`, then back up;
-    // inside a bore, back out at once if the peg drifts toward the wall. Resolves with
-    // {track, descents} after `seconds` or when every hole is in.
-    personY(holes, clearance, surface, hover, deep, speed, seconds) {
+    // A timed demo: from the peg's position through `points`, segment k (to points[k]) of
+    // minimum-jerk shape lasting seg[k] s, then a rest of dwell[k] s; on the loop's clock
+    // (state.t), so that the recording's timing is the script's whatever the page's load.
+    // Command: the reference's velocity plus `gain` (1/s) times the distance to it.
+    // Resolves with the track [[t, x, y, z], ...] once the last rest is over.
+    timed(points, seg, dwell, gain) {
       return new Promise((resolve) => {
-        const t0 = performance.now(); const out = [];
-        let phase = "hover", hole = -1, last = -1, still = null, entry = null;
-        const descents = [];   // per descent: the hole, and the collisions and insertions it saw
+        const s0 = tc.state(); const t0 = s0.t; const track = [];
+        const knots = [[s0.position.x, s0.position.y, s0.position.z]];
+        const starts = []; let T = 0;
+        for (let k = 0; k < points.length; k++) { starts.push(T); T += seg[k] + dwell[k]; knots.push(points[k]); }
+        const ref = (tau) => {
+          let k = 0;
+          while (k + 1 < starts.length && tau >= starts[k + 1]) k++;
+          const a = knots[k], b = knots[k + 1];
+          const u = Math.max(0, Math.min(1, (tau - starts[k]) / seg[k]));
+          const f = u * u * u * (10 - 15 * u + 6 * u * u), df = 30 * u * u * (1 - u) * (1 - u) / seg[k];
+          const moving = tau - starts[k] < seg[k];
+          return [a.map((w, i) => w + f * (b[i] - w)), a.map((w, i) => (moving ? df * (b[i] - w) : 0))];
+        };
         const timer = setInterval(() => {
-          const t = (performance.now() - t0) / 1000;
-          const s = tc.state(), p = s.position, v = s.velocity;
-          out.push([t, p.x, p.y, p.z, s.collisions, s.holes_inserted.length, s.autonomous, s.gamma.y]);
-          if (t > seconds || s.holes_inserted.length >= holes.length) {
-            clearInterval(timer); tc.scripted.set(null); resolve({ track: out, descents }); return;
+          const s = tc.state(), p = [s.position.x, s.position.y, s.position.z], tau = s.t - t0;
+          track.push([tau, ...p]);
+          if (tau >= T) { clearInterval(timer); tc.scripted.set(null); resolve(track); return; }
+          const [r, v] = ref(tau);
+          const u = r.map((w, i) => v[i] + gain * (w - p[i]));
+          tc.scripted.set({ x: u[0], y: u[1], z: u[2] }, TTL);
+        }, 20);
+      });
+    },
+    // The operator's y replayed open loop from a recording (t [s], y, vy), as the paper's
+    // person repeating the task and bench/sharing_quality.py's ReplayOperator: the recorded
+    // velocity plus `gain` (1/s) times the distance to the recorded y at the trial's time
+    // (state.trial_time, the loop's clock); x and z are the agent's. Starts with the trial,
+    // resolves when it ends or `seconds` after its start, with the track [[t, x, y, z,
+    // collisions, holes inserted, autonomous], ...].
+    replayY(t, y, vy, gain, seconds) {
+      return new Promise((resolve) => {
+        const out = []; let started = false, i = 0;
+        const timer = setInterval(() => {
+          const s = tc.state(), p = s.position, tt = s.trial_time;
+          if (!s.trial.running || tt === null) {
+            if (started) { clearInterval(timer); tc.scripted.set(null); resolve(out); }
+            return;
           }
-          const off = holes.map((h) => Math.hypot(p.x - h.x, p.z - h.z));
-          const near = off.indexOf(Math.min(...off));
-          // Over a hole and at rest for 0.25 s: the agent is waiting there, not passing by.
-          const over = phase === "hover" && near !== last && off[near] < clearance / 2 && Math.hypot(v.x, v.z) < 5;
-          still = over ? (still ?? t) : null;
-          if (over && t - still > 0.25) {
-            phase = "down"; hole = near;
-            entry = { hole, t, collisions: s.collisions, inserted: s.holes_inserted.length };
-          } else if (phase === "down" && (p.y < deep + 1 || (p.y < surface + 1 && off[hole] > clearance - 1))) {
-            phase = "up"; last = hole;
-          } else if (phase === "up" && p.y > hover - 1) {
-            phase = "hover";
-            descents.push({ ...entry, collided: s.collisions > entry.collisions,
-                            entered: s.holes_inserted.slice(entry.inserted) });
-          }
-          const target = phase === "down" ? deep : hover;
-          tc.scripted.set({ x: 0, y: clip(8 * (target - p.y), speed), z: 0 });
+          started = true;
+          out.push([tt, p.x, p.y, p.z, s.collisions, s.holes_inserted.length, s.autonomous]);
+          if (tt > seconds) { clearInterval(timer); tc.scripted.set(null); resolve(out); return; }
+          const tr = Math.min(tt, t[t.length - 1]);
+          while (i + 2 < t.length && t[i + 1] <= tr) i++;
+          const w = Math.max(0, Math.min(1, (tr - t[i]) / (t[i + 1] - t[i])));
+          const yr = y[i] + w * (y[i + 1] - y[i]);
+          const vr = tt >= t[t.length - 1] ? 0 : vy[i] + w * (vy[i + 1] - vy[i]);
+          tc.scripted.set({ x: 0, y: vr + gain * (yr - p.y), z: 0 }, TTL);
         }, 20);
       });
     },
   };
 })();
 """
+
+#: The y replay's correction toward the recorded y (1/s): low enough for the page's 50 Hz
+#: commands and the network's delay (the loop's own replay uses 20 at 1 kHz).
+REPLAY_GAIN = 5.0
+#: The demos' mean speed along a segment (model units/s; a minimum-jerk segment peaks at
+#: 1.875 times it).
+DEMO_SPEED = 40.0
+#: Seed of the demos' timing (TELEPRIM_BROWSER_SEED): each demo's speed, as a person's varies.
+SEED = int(os.environ.get("TELEPRIM_BROWSER_SEED", "0"))
 
 
 def state_of(page: Any) -> dict[str, Any]:
@@ -455,31 +490,75 @@ def demo_path(scene: dict[str, Any], hover: float, deep: float) -> list[list[flo
     return path
 
 
+def demo_timing(path: list[list[float]], rng: random.Random) -> tuple[list[float], list[float]]:
+    """A person's timing of ``path``: each segment's duration (s) at about
+    :data:`DEMO_SPEED` with its own +-10 % and the demo's own pace (+-8 %), and the rests after
+    each point (longer above a hole, where the peg settles before going down)."""
+    pace = rng.uniform(0.92, 1.08)
+    seg, dwell = [], []
+    for k, (a, b) in enumerate(zip([path[-1], *path[:-1]], path)):
+        d = sum((u - w) ** 2 for u, w in zip(a, b)) ** 0.5
+        seg.append(max(0.5, d / DEMO_SPEED) * pace * rng.uniform(0.9, 1.1))
+        bottom = k > 0 and b[1] < path[k - 1][1] - 1
+        dwell.append((0.15 if bottom else 0.4) * pace * rng.uniform(0.9, 1.1))
+    return seg, dwell
+
+
+def replay_profile(demo_csv: Path, names: list[str], duration: float) -> tuple[list[float], list[float], list[float]]:
+    """A recorded demo's y over time retimed to ``duration`` (the learned cycle's): t, y, vy."""
+    import numpy as np
+
+    from teleprim.data.demos import load_demo
+
+    demo = load_demo(demo_csv)
+    t = demo.t - demo.t[0]
+    t = t * (duration / t[-1])
+    y = demo.X[:, names.index("y")]
+    return t.tolist(), y.tolist(), np.gradient(y, t).tolist()
+
+
 @pytest.mark.slow
 def test_record_learn_and_share_through_the_page(browser, tmp_path):
-    """Four demos recorded through the page, learned with its button, then an agent-sync trial:
-    the script drives only y, the agent x and z, and it inserts without a collision."""
-    console = Console(tmp_path / "data")
+    """Five demos of one waypoint cycle scripted through the page (each at its own speed, as
+    a person's), four kept and learned with the page's button, the fifth held out; then an
+    agent-sync trial from the demos' start in which the script replays the fifth's y at the
+    learned pace, open loop, and the agent drives x and z: it inserts, and nothing collides."""
+    from teleprim.learning.model import load_model
+
+    data = tmp_path / "data"
+    console = Console(data)
     context = browser.new_context(viewport={"width": 1600, "height": 1000})
+    rng = random.Random(SEED)
     try:
-        page = open_station(context, console.url)
+        # The script's loop runs on the page's main thread, which a software-GL 3-D view
+        # (headless chromium) slows to ~13 Hz with pauses of half a second: the page's own
+        # option turns the 3-D view off (the top view and the gauge stay), but for screenshots.
+        page = open_station(context, console.url + ("" if SHOTS else "&view3d=off"))
         page.evaluate(AUTOPILOT)
         scene = page.evaluate("window.teleprimConsole.scene()")
-        surface = scene["holes"][0]["centre"][scene["names"].index("y")]
+        names = scene["names"]
         depth = scene["holes"][0]["depth"]
-        path = demo_path(scene, hover=12.0, deep=min(15.0, 0.6 * depth))
-        # Four demos at different speeds (the EM aligns them: asynchronous demonstrations).
-        tracks = []
-        for i, speed in enumerate((90.0, 110.0, 80.0, 100.0)):
+        # Halfway down the bores: inserted (5 mm deep counts), clear of their bottoms.
+        path = demo_path(scene, hover=12.0, deep=0.5 * depth)
+        # Five demos of one cycle, each with its own timing (the EM aligns them).
+        saved = []
+        for i in range(5):
             page.evaluate("([p, s]) => window.autopilot.follow(p, s, 0.4)", [path[-1:], 100.0])
             page.click("#rec-start")
             wait_until(lambda: state_of(page)["recording"], 5, "the recording to start")
-            tracks.append(page.evaluate("([p, s]) => window.autopilot.follow(p, s, 0.4)", [path, speed]))
+            seg, dwell = demo_timing(path, rng)
+            page.evaluate("([p, a, b, g]) => window.autopilot.timed(p, a, b, g)", [path, seg, dwell, REPLAY_GAIN])
             page.click("#rec-stop")
             wait_until(lambda i=i: state_of(page)["demos"] == i + 1 and not state_of(page)["recording"], 10,
                        f"demo {i + 1} to be saved")
-        assert page.locator("#demos").inner_text() == "4"
-        assert len(list((tmp_path / "data").rglob("*.csv"))) >= 4
+            saved.append(sorted(data.glob("demo_*.csv"))[-1])
+        # The fifth is held out: read, then discarded with the page's button (learn takes
+        # every demo of the folder).
+        held_out = tmp_path / "held_out.csv"
+        held_out.write_bytes(saved[-1].read_bytes())
+        page.click("#rec-discard")
+        wait_until(lambda: state_of(page)["demos"] == 4, 10, "the fifth demo to be discarded")
+        assert not saved[-1].exists() and page.locator("#demos").inner_text() == "4"
         # Learn, with the page's button; the page stays live meanwhile (state keeps coming).
         page.click("#learn")
         wait_until(lambda: state_of(page)["learn"]["status"] in ("running", "done"), 10, "the learn job to start")
@@ -489,50 +568,60 @@ def test_record_learn_and_share_through_the_page(browser, tmp_path):
         assert learned["learn"]["status"] == "done", learned["learn"]
         assert learned["t"] > t_live, "the state kept coming while the model was learned"
         assert page.locator("#learn-progress").evaluate("e => e.value") == pytest.approx(1.0)
+        model = load_model(learned["learn"]["model"] or data / "model.json")
         if SHOTS:   # the station after learning, from the paper's oblique webcam (Sec. 4.3)
             page.click("#cam-oblique")
             time.sleep(0.8)
             shoot(page, "console_station.png")
             page.click("#cam-reset")
-        # Agent-sync with the operator on y only, from above the first hole.
-        page.evaluate("([p, s]) => window.autopilot.follow(p, s, 0.4)", [path[-1:], 100.0])
+        # Agent-sync with the operator on y only, from the demos' start (where the fifth began).
+        t, y, vy = replay_profile(held_out, names, model.phase.duration)
+        start = load_demo_start(held_out, names)
+        page.evaluate("([p, s]) => window.autopilot.follow(p, s, 0.3)", [[start], 100.0])
         page.select_option("#mode", "agent-sync")
         wait_until(lambda: state_of(page)["mode"] == "agent-sync", 5, "agent-sync mode")
         for axis, who in (("x", "agent"), ("z", "agent"), ("y", "operator")):
             page.locator(f"#authority .axis:has(.name:text-is('{axis}')) button[data-who={who}]").click()
         wait_until(lambda: state_of(page)["gamma"] == {"x": 0.0, "y": 1.0, "z": 0.0}, 5, "y to the operator")
         assert "x: agent" in page.locator("#drivers").inner_text()
+        # The replay waits for the trial (started, not awaited: evaluate would wait for the
+        # promise) and follows the trial's clock from its start.
+        page.evaluate("(a) => { window.driven = window.autopilot.replayY(...a); }",
+                      [t, y, vy, REPLAY_GAIN, t[-1] + 3.0])
         page.click("#trial-start")
         wait_until(lambda: state_of(page)["trial"]["running"], 5, "the trial to start")
-        ix, iz = scene["names"].index("x"), scene["names"].index("z")
-        holes = [{"x": h["centre"][ix], "z": h["centre"][iz]} for h in scene["holes"]]
-        clearance = scene["holes"][0]["radius"] - scene["peg"]["radius"]
-        # Started, not awaited (evaluate would wait for the promise): awaited below.
-        page.evaluate("(a) => { window.driven = window.autopilot.personY(...a); }",
-                      [holes, clearance, surface, surface + 12.0, surface - min(15.0, 0.6 * depth), 100.0,
-                       1.5 * tracks[1][-1][0] + 5.0])
         if SHOTS:
             wait_until(lambda: len(state_of(page)["holes_inserted"]) >= 1, 30, "a first hole for the screenshot")
             time.sleep(0.6)
             shoot(page, "console_shared_trial.png")
-        driven = page.evaluate("window.driven")   # the y driver's end
-        descents = driven["descents"]
-        # Where the trial's collisions and insertions happened (for the message of a failure).
-        changes = [row for prev, row in zip(driven["track"], driven["track"][1:]) if row[4:6] != prev[4:6]]
-        page.click("#trial-stop")
+        track = page.evaluate("window.driven")   # the replay's end: the trial's or its own
+        if state_of(page)["trial"]["running"]:
+            page.click("#trial-stop")
         last = wait_until(lambda: not state_of(page)["trial"]["running"] and state_of(page)["trial"]["last"], 10,
                           "the trial's summary")
+        (tmp_path / "trial_track.json").write_text(json.dumps({"track": track, "replay": [t, y, vy]}))
+        # Where the trial's collisions and insertions happened (for the message of a failure).
+        changes = [row for prev, row in zip(track, track[1:]) if row[4:6] != prev[4:6]]
+        print(f"workflow seed {SEED}: holes {last['holes_inserted']}, collisions {last['collisions']}, "
+              f"trial {last['execution_time']:.1f} s, learned cycle {model.phase.duration:.1f} s, "
+              f"page tick max {max(b[0] - a[0] for a, b in zip(track, track[1:])):.3f} s")
         assert last["mode"] == "agent-sync"
-        assert len(last["holes_inserted"]) >= 1, last
-        # The agent inserts without a collision: a descent that entered a hole and touched nothing
-        # (the whole trial's collisions are reported in the message; a brush at another hole by
-        # the scripted person does not undo a clean insertion).
-        clean = [d for d in descents if d["entered"] and not d["collided"]]
-        assert clean, (last, descents, changes[:12])
+        # The trial's own counts (a trial's events count from its start), strictly: at least
+        # one hole inserted by the agent, no collision at all.
+        assert len(last["holes_inserted"]) >= 1, (last, changes[:12])
+        assert last["collisions"] == 0, (last, changes[:12])
         assert page.errors == [], page.errors   # type: ignore[attr-defined]
     finally:
         context.close()
         console.close()
+
+
+def load_demo_start(demo_csv: Path, names: list[str]) -> list[float]:
+    """A recorded demo's first position as [x, y, z]."""
+    from teleprim.data.demos import load_demo
+
+    X0 = load_demo(demo_csv).X[0]
+    return [float(X0[names.index(a)]) for a in ("x", "y", "z")]
 
 
 # A standard-mapping gamepad the page reads through navigator.getGamepads() (headless chromium

@@ -107,7 +107,7 @@ export class Connection {
   }
 
   /** The operator's velocity ({DOF name: value}), or null when nothing is held. */
-  setVelocity(v) { this.worker.postMessage({ op: "velocity", v }); }
+  setVelocity(v, ttl) { this.worker.postMessage({ op: "velocity", v, ttl }); }
 
   close() {
     this.stopped = true;

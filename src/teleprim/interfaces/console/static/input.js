@@ -100,11 +100,14 @@ export class DragSource {
   }
 }
 
-/** A velocity set by a script (tests, automation) through the same command path. */
+/** A velocity set by a script (tests, automation) through the same command path. A script
+ * that sets it on a timer passes `ttl` (ms): if the page stalls past it, the socket's worker
+ * sends a zero instead of holding the script's last velocity (a person's held key is held). */
 export class ScriptedSource {
-  constructor() { this.v = null; }
-  set(v) {
+  constructor() { this.v = null; this.ttl = null; }
+  set(v, ttl = null) {
     this.v = v ? { x: +v.x || 0, y: +v.y || 0, z: +v.z || 0 } : null;
+    this.ttl = Number.isFinite(ttl) && ttl > 0 ? ttl : null;
     this.onChange?.();   // like a key: a change goes out at once, not at the next tick
   }
   velocity() { return this.v; }
@@ -155,7 +158,9 @@ export class CommandStream {
     if (!v) { this.connection.setVelocity(null); return; }
     const out = {};
     for (const [axis, name] of Object.entries(ctx.axes)) out[name] = v[axis];
-    this.connection.setVelocity(out);
+    // The shortest lifetime an active source asked for (a script's), else the worker's own.
+    const ttls = Object.values(this.sources).filter((s) => s.ttl && s.velocity(ctx)).map((s) => s.ttl);
+    this.connection.setVelocity(out, ttls.length ? Math.min(...ttls) : undefined);
   }
 
   /** Blur, hidden page: forget what is held and send one zero command now. */

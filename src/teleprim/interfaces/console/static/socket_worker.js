@@ -5,9 +5,10 @@
 // server's 100 ms stale-command timeout. Here the commands keep their 50 Hz whatever the main
 // thread does. The main thread posts the velocity it wants (on every input change and every
 // tick); if it falls silent for HEARTBEAT_MS (a hung page) the worker sends one zero and
-// stops, so a frozen page never keeps the peg moving.
+// stops, so a frozen page never keeps the peg moving. A velocity may carry a shorter `ttl`
+// (ms; a script's, which a person does not hold through a stall of the page).
 //
-// main -> worker: {op: "connect", url} | {op: "send", msg} | {op: "velocity", v: {name: value} | null} | {op: "close"}
+// main -> worker: {op: "connect", url} | {op: "send", msg} | {op: "velocity", v: {name: value} | null, ttl?} | {op: "close"}
 // worker -> main: {op: "open"} | {op: "message", data: string} | {op: "close", code}
 
 const TICK_MS = 20;
@@ -16,6 +17,7 @@ const HEARTBEAT_MS = 250;
 let ws = null;
 let velocity = null;     // the held command, keyed by DOF name, or null when idle
 let heard = 0;           // when the main thread last posted a velocity
+let ttl = HEARTBEAT_MS;  // how long that velocity holds without a new post
 let active = false;      // the last command sent was not a zero
 let seq = 0;
 
@@ -28,7 +30,7 @@ function zero(v) { return Object.fromEntries(Object.keys(v).map((k) => [k, 0]));
 
 function tick() {
   const now = performance.now();
-  if (velocity && now - heard > HEARTBEAT_MS) {
+  if (velocity && now - heard > ttl) {
     sendCommand(zero(velocity));   // the page went quiet: stop, do not hold
     velocity = null;
     active = false;
@@ -50,8 +52,9 @@ const ops = {
     };
   },
   send({ msg }) { if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(msg)); },
-  velocity({ v }) {
+  velocity({ v, ttl: life }) {
     heard = performance.now();
+    ttl = Number.isFinite(life) && life > 0 ? Math.min(life, HEARTBEAT_MS) : HEARTBEAT_MS;
     if (v) { velocity = v; return; }
     // Idle now: one zero at once (a release is not left to the stale timeout).
     if (active && velocity) sendCommand(zero(velocity));
