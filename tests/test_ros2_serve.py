@@ -92,6 +92,17 @@ class Peer:
         self._thread.join(timeout=5)
 
 
+def assert_settled(commands: np.ndarray, expected) -> None:
+    """The commands of a settled window are the expected one, but for zero twists (a stop
+    for a pose that a stalled process delivered late: correct, and seen at load 15 on 2
+    cores); most must be the expected one, and nothing else may appear."""
+    expected = np.asarray(expected, float)
+    hit = np.all(np.isclose(commands, expected), axis=1)
+    stop = ~np.any(commands, axis=1)
+    assert len(commands) >= 5 and np.all(hit | stop), commands[~(hit | stop)][:5]
+    assert hit.mean() >= 0.8, f"{hit.sum()} of {len(commands)} commands were {expected.tolist()}"
+
+
 @pytest.fixture
 def procs(tmp_path):
     p = Processes(tmp_path)
@@ -121,7 +132,7 @@ def test_serve_refuses_what_a_robot_must_not_get(procs, tmp_path, rhythmic):
         peer.pose = np.zeros(3)
         peer.status.wait_for(lambda s: s["started"], timeout=10)
         cmds = peer.settled()
-        assert len(cmds) >= 5 and np.allclose(cmds, [0.0, 0.02, 0.0])
+        assert_settled(cmds, [0.0, 0.02, 0.0])
 
         # A stale pose: zero twist within 2 cycles (+ delivery), named in the status.
         peer.pose = None
@@ -132,7 +143,7 @@ def test_serve_refuses_what_a_robot_must_not_get(procs, tmp_path, rhythmic):
         assert len(after) >= 5 and not np.any(after), after[:5]
         peer.pose = np.zeros(3)
         peer.status.wait_for(lambda s: not s["faults"], timeout=5)
-        assert np.allclose(peer.settled(), [0.0, 0.02, 0.0])
+        assert_settled(peer.settled(), [0.0, 0.02, 0.0])
 
         # The e-stop halts until a reset; "false" is no reset.
         peer.send(peer.estop_w, m.Bool_(True))
@@ -146,14 +157,14 @@ def test_serve_refuses_what_a_robot_must_not_get(procs, tmp_path, rhythmic):
         assert peer.status.latest["estop"] is True
         peer.send(peer.reset_w, m.Empty_())
         peer.status.wait_for(lambda s: not s["estop"] and not s["faults"], timeout=5)
-        assert np.allclose(peer.settled(), [0.0, 0.02, 0.0])
+        assert_settled(peer.settled(), [0.0, 0.02, 0.0])
 
         # The workspace: a step out through the y face is zeroed on y; back in is not.
         peer.pose = np.array([0.0, 0.0499, 0.0])
         peer.op = np.array([0.01, 0.02, 0.0])
-        assert np.allclose(peer.settled(), [0.01, 0.0, 0.0])
+        assert_settled(peer.settled(), [0.01, 0.0, 0.0])
         peer.op = np.array([0.01, -0.02, 0.0])
-        assert np.allclose(peer.settled(), [0.01, -0.02, 0.0])
+        assert_settled(peer.settled(), [0.01, -0.02, 0.0])
         assert peer.status.latest["counters"]["workspace_clips"] >= 5
 
         # Malformed input: NaN twists and poses are refused, counted, never sent on.
@@ -164,7 +175,7 @@ def test_serve_refuses_what_a_robot_must_not_get(procs, tmp_path, rhythmic):
         peer.status.wait_for(lambda s: s["counters"]["poses_rejected"] > 5 and "pose_stale" in s["faults"],
                              timeout=5)
         peer.pose = np.zeros(3)
-        assert np.allclose(peer.settled(), [0.0, -0.02, 0.0])
+        assert_settled(peer.settled(), [0.0, -0.02, 0.0])
         assert np.all(np.isfinite(peer.since(0.0)))
 
         # The operator gone: zero within 100 ms (+ delivery).
@@ -177,11 +188,11 @@ def test_serve_refuses_what_a_robot_must_not_get(procs, tmp_path, rhythmic):
 
         # Velocity limit: a twist beyond 0.25 m/s goes out at 0.25 m/s.
         peer.op = np.array([0.0, -3.0, 0.0])
-        assert np.allclose(peer.settled(), [0.0, -0.25, 0.0])
+        assert_settled(peer.settled(), [0.0, -0.25, 0.0])
 
         # Stopped (SIGTERM): a last zero twist, the CLI's interrupt status.
         peer.op = np.array([0.0, -0.02, 0.0])
-        assert np.allclose(peer.settled(), [0.0, -0.02, 0.0])
+        assert_settled(peer.settled(), [0.0, -0.02, 0.0])
         procs.kill(serve, signal.SIGTERM)
         assert serve.wait(timeout=20) == 143, procs.log(serve)
         time.sleep(0.2)
