@@ -6,11 +6,12 @@ the same message by ``rosbags``' CDR serialiser, whose types are generated from 
 values (hypothesis), and each side must read the other's bytes back.
 """
 
-from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import pytest
+from cyclonedds.idl import IdlStruct, types
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rosbags.typesys import Stores, get_typestore
@@ -42,12 +43,12 @@ def _vector(store, name, x, y, z):
     return _rosbags(store, name, {"x": x, "y": y, "z": z})
 
 
-def _same_bytes(dds_msg, store, ros_msg, ros_name):
+def _both_ways(dds_msg, store, ros_msg, ros_name):
+    """The two serialisations, and each side's reading of the other's bytes:
+    ``(ours, theirs, ours_read_by_rosbags, theirs_read_by_dds)``."""
     ours = bytes(dds_msg.serialize())
     theirs = bytes(store.serialize_cdr(ros_msg, ros_name))
-    assert ours == theirs
-    assert type(dds_msg).deserialize(theirs) == dds_msg
-    assert store.deserialize_cdr(ours, ros_name) == ros_msg
+    return ours, theirs, store.deserialize_cdr(ours, ros_name), type(dds_msg).deserialize(theirs)
 
 
 def test_every_struct_has_its_ros_name_and_dds_type_name():
@@ -71,7 +72,10 @@ def test_twist_stamped_bytes(distro, sec, nanosec, frame, v):
         "twist": _rosbags(store, "geometry_msgs/msg/Twist", {
             "linear": _vector(store, "geometry_msgs/msg/Vector3", *v[:3]),
             "angular": _vector(store, "geometry_msgs/msg/Vector3", *v[3:])})})
-    _same_bytes(ours, store, theirs, "geometry_msgs/msg/TwistStamped")
+    mine, rosbags_bytes, read_by_rosbags, read_by_dds = _both_ways(ours, store, theirs,
+                                                                   "geometry_msgs/msg/TwistStamped")
+    assert mine == rosbags_bytes
+    assert read_by_rosbags == theirs and read_by_dds == ours
 
 
 @pytest.mark.parametrize("distro", sorted(STORES))
@@ -87,7 +91,10 @@ def test_pose_stamped_bytes(distro, sec, nanosec, frame, p):
             "position": _vector(store, "geometry_msgs/msg/Point", *p[:3]),
             "orientation": _rosbags(store, "geometry_msgs/msg/Quaternion",
                                     dict(zip("xyzw", p[3:])))})})
-    _same_bytes(ours, store, theirs, "geometry_msgs/msg/PoseStamped")
+    mine, rosbags_bytes, read_by_rosbags, read_by_dds = _both_ways(ours, store, theirs,
+                                                                   "geometry_msgs/msg/PoseStamped")
+    assert mine == rosbags_bytes
+    assert read_by_rosbags == theirs and read_by_dds == ours
 
 
 @pytest.mark.parametrize("distro", sorted(STORES))
@@ -95,9 +102,41 @@ def test_pose_stamped_bytes(distro, sec, nanosec, frame, p):
 @given(text=frames, flag=st.booleans())
 def test_string_bool_empty_bytes(distro, text, flag):
     store = STORES[distro]
-    _same_bytes(m.String_(text), store, _rosbags(store, "std_msgs/msg/String", {"data": text}), "std_msgs/msg/String")
-    _same_bytes(m.Bool_(flag), store, _rosbags(store, "std_msgs/msg/Bool", {"data": flag}), "std_msgs/msg/Bool")
-    _same_bytes(m.Empty_(), store, _rosbags(store, "std_msgs/msg/Empty", {}), "std_msgs/msg/Empty")
+    for ours, name, fields in ((m.String_(text), "std_msgs/msg/String", {"data": text}),
+                               (m.Bool_(flag), "std_msgs/msg/Bool", {"data": flag}),
+                               (m.Empty_(), "std_msgs/msg/Empty", {})):
+        theirs = _rosbags(store, name, fields)
+        mine, rosbags_bytes, read_by_rosbags, read_by_dds = _both_ways(ours, store, theirs, name)
+        assert mine == rosbags_bytes, name
+        assert read_by_rosbags == theirs and read_by_dds == ours, name
+
+
+@dataclass
+class _SwappedVector3(IdlStruct, typename="geometry_msgs::msg::dds_::Vector3_"):
+    """A wrong layout (z before x), to show the byte check can tell."""
+
+    z: types.float64
+    y: types.float64
+    x: types.float64
+
+
+@dataclass
+class _SingleVector3(IdlStruct, typename="geometry_msgs::msg::dds_::Vector3_"):
+    """A wrong layout (float32 fields)."""
+
+    x: types.float32
+    y: types.float32
+    z: types.float32
+
+
+@pytest.mark.parametrize("wrong", [_SwappedVector3(3.0, 2.0, 1.0), _SingleVector3(1.0, 2.0, 3.0)])
+def test_the_byte_check_tells_a_wrong_layout(wrong):
+    store = STORES["jazzy"]
+    right = m.Vector3_(1.0, 2.0, 3.0)
+    theirs = _vector(store, "geometry_msgs/msg/Vector3", 1.0, 2.0, 3.0)
+    assert _both_ways(right, store, theirs, "geometry_msgs/msg/Vector3")[0] == bytes(
+        store.serialize_cdr(theirs, "geometry_msgs/msg/Vector3"))
+    assert bytes(wrong.serialize()) != bytes(store.serialize_cdr(theirs, "geometry_msgs/msg/Vector3"))
 
 
 def test_helpers_build_the_messages_teleprim_sends():
