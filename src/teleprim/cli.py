@@ -645,11 +645,8 @@ def _check_datasets_options(model_path, datasets, data_seed, rig_path, subjects,
 def study(model_path, datasets, data_seed, subjects, trials, rig_path, operator_axes, seed, workers, outdir) -> None:
     """A simulated user study: human-only, human-synchronized and agent-synchronized, with
     95 % confidence intervals and paired tests over subjects (one MODEL.json) or data sets."""
-    import json
-
     from teleprim import io as tio
     from teleprim.evaluation.study import run_dataset_study, run_study
-    from teleprim.report.sharing_plots import clock_figure, study_figures
 
     _check_study_options(subjects, trials, workers)
     _check_datasets_options(model_path, datasets, data_seed, rig_path, subjects, trials, seed)
@@ -665,14 +662,9 @@ def study(model_path, datasets, data_seed, subjects, trials, rig_path, operator_
             result = run_dataset_study(datasets, subjects, trials, operator_axes=axes, seed=seed,
                                        data_seed=data_seed or 0, workers=workers,
                                        progress=lambda step, done, total: progress(done, total))
-    files: list[tuple[Path, str | bytes]] = [
-        (outdir / "study.json", json.dumps(tio.json_ready(result.to_json_dict()), indent=2) + "\n"),
-        (outdir / "study.md", study_table(result))]
-    files += [(outdir / name, png) for name, png in study_figures(result).items()]
-    sessions = [result.sessions[m] for m in result.modes if m in result.sessions and m != "human-only"]
-    if sessions:
-        files.append((outdir / "study_clock.png", clock_figure(sessions, [r.mode for r in sessions])))
-    tio.write_folder(outdir, files, inputs=_INPUTS)
+    from teleprim.report.study_text import study_files
+
+    tio.write_folder(outdir, study_files(result, outdir), inputs=_INPUTS)
     click.echo(study_table(result), nl=False)
     size = f"{datasets} data sets x " if datasets is not None else ""
     click.echo(f"{size}{subjects} subjects x {trials} trials x {len(result.modes)} modes in {result.wall_time:.0f} s "

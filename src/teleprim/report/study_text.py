@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 _UNIT = {"dataset": "data set", "subject": "subject"}
@@ -92,3 +93,22 @@ def study_markdown(result: Any) -> str:
 
 
 __all__ = ["study_markdown"]
+
+
+def study_files(result: Any, outdir: Path) -> list[tuple[Path, str | bytes]]:
+    """``teleprim study``'s files of ``result`` under ``outdir``: study.json, study.md, the
+    Figs. 10-11 figures and, when a shared mode ran, the clock figure (for ``teleprim.io``'s
+    ``write_folder``)."""
+    import json
+
+    from teleprim.io import json_ready
+    from teleprim.report.sharing_plots import clock_figure, study_figures
+
+    files: list[tuple[Path, str | bytes]] = [
+        (outdir / "study.json", json.dumps(json_ready(result.to_json_dict()), indent=2) + "\n"),
+        (outdir / "study.md", study_markdown(result))]
+    files += [(outdir / name, png) for name, png in study_figures(result).items()]
+    sessions = [result.sessions[m] for m in result.modes if m in result.sessions and m != "human-only"]
+    if sessions:
+        files.append((outdir / "study_clock.png", clock_figure(sessions, [r.mode for r in sessions])))
+    return files

@@ -46,6 +46,7 @@ import numpy as np
 
 from teleprim import io as tio
 from teleprim.errors import TeleprimError
+from teleprim.report.study_text import study_files
 from teleprim.sharing.loop import SessionResult
 from teleprim.task.rig import Rig
 
@@ -646,21 +647,6 @@ def study_result(plan: StudyPlan, rig: Rig):
                        statistics=study_statistics(plan.rows, modes, "subject"))
 
 
-def _study_files(result: Any, outdir: Path) -> list[tuple[Path, str | bytes]]:
-    """``teleprim study``'s files of ``result`` under ``outdir``."""
-    from teleprim.report.sharing_plots import clock_figure, study_figures
-    from teleprim.report.study_text import study_markdown
-
-    files: list[tuple[Path, str | bytes]] = [
-        (outdir / "study.json", json.dumps(tio.json_ready(result.to_json_dict()), indent=2) + "\n"),
-        (outdir / "study.md", study_markdown(result))]
-    files += [(outdir / name, png) for name, png in study_figures(result).items()]
-    sessions = [result.sessions[m] for m in result.modes if m in result.sessions and m != "human-only"]
-    if sessions:
-        files.append((outdir / "study_clock.png", clock_figure(sessions, [r.mode for r in sessions])))
-    return files
-
-
 def _subject_rows(path: Path) -> tuple[list[str], list[dict[str, Any]]]:
     """The modes and rows of one subject's ``study.json`` (checked: a hand-edited file is
     refused with its path)."""
@@ -701,7 +687,7 @@ def write_pooled_study(data_dir: Path, rig: Rig) -> Path | None:
                          subjects=[{"subject": k} for k in subjects], settings=settings,
                          statistics=study_statistics(rows, modes, "subject"))
     outdir = data_dir / f"study-{POOLED}"
-    tio.write_folder(outdir, _study_files(result, outdir))
+    tio.write_folder(outdir, study_files(result, outdir))
     return outdir
 
 
@@ -717,7 +703,7 @@ def write_study(plan: StudyPlan, rig: Rig, data_dir: Path) -> Path:
     """
     result = study_result(plan, rig)
     outdir = data_dir / f"study-{plan.subject}"
-    tio.write_folder(outdir, _study_files(result, outdir))
+    tio.write_folder(outdir, study_files(result, outdir))
     return outdir
 
 
