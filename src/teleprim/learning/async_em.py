@@ -229,6 +229,59 @@ def _refine(gmm: GMM, O: np.ndarray, u: np.ndarray, phase: Phase, steps: int,
     return np.clip(u, 0.0, 1.0)
 
 
+def realign(observed: list[np.ndarray], progress: list[np.ndarray], reference: int,
+            phase: Phase, model: Callable[[list[np.ndarray]], GMM], max_passes: int,
+            ) -> tuple[list[np.ndarray], int]:
+    """Alternate the sequence step with a model refitted to the current phases.
+
+    Each pass fits ``model(progress)`` (a GMM over ``[o, s]`` with every phase known) and
+    moves every incomplete demo onto its monotone path of highest ``sum_t log p(o_t, s_t)``
+    under it (the dynamic programme of ``alignment="sequence"``, on a grid of one phase per
+    sample); it stops when no path moves by more than two grid steps, or after
+    ``max_passes``. This is the EM's own phase step with a different M-step: the
+    asynchronous EM's GMM lets components specialise on single demos (see
+    :func:`teleprim.learning.baselines.phase_tiled_gmm`), and its ``p(o | s)`` then ranks
+    phases by the demo a component holds, not by where the demos are at that phase.
+
+    Parameters
+    ----------
+    observed : list of array, each shape (n, n_obs)
+    progress : list of array, each shape (n,)
+        Starting phases (as progress), e.g. the asynchronous EM's; the reference's is kept.
+    reference : int
+    phase : Phase
+        Discrete.
+    model : callable
+        ``model(progress) -> GMM`` over ``[o, s]``.
+    max_passes : int
+
+    Returns
+    -------
+    progress : list of array, each shape (n,)
+        Non-decreasing, in [0, 1], anchored at 0 and 1.
+    passes : int
+        Passes run.
+    """
+    n = observed[reference].shape[0]
+    u_grid = np.linspace(0.0, 1.0, n)
+    s_grid = _phase_values(phase, u_grid)
+    progress = [np.asarray(p, dtype=float) for p in progress]
+    passes = 0
+    while passes < max_passes:
+        passes += 1
+        obs_model = _grid_observation_model(model(progress), s_grid)
+        moved = 0.0
+        for j, O in enumerate(observed):
+            if j == reference:
+                continue
+            prop = _propose_sequence(O, u_grid, obs_model)
+            moved = max(moved, float(np.max(np.abs(prop - progress[j]))))
+            progress[j] = prop
+        if moved <= 2.0 / n:
+            break
+    return progress, passes
+
+
 def initial_alignment(features: list[np.ndarray], reference: int) -> list[np.ndarray]:
     """Progress of every demo aligned to the reference on offset-robust features.
 

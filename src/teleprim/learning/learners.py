@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from teleprim.dmp.phase import Phase
-from teleprim.learning.async_em import ALIGNERS, fit_async_em, initial_alignment
+from teleprim.learning.async_em import ALIGNERS, fit_async_em, initial_alignment, realign
 from teleprim.learning.baselines import dtw_align, fit_aligned_gmm, phase_tiled_gmm
 from teleprim.learning.features import TrainingSet, common_clock, retime
 from teleprim.numerics.gmm import GMM
@@ -30,8 +30,13 @@ from teleprim.numerics.gmm import GMM
 class Encoding(ABC):
     """A GMM over ``[data, s]`` fitted with every sample's phase known.
 
-    Subclasses must implement :meth:`fit` and :meth:`refusal`.
+    Subclasses must implement :meth:`fit` and :meth:`refusal`, and may set
+    ``alignment_passes``: how many passes of the EM's phase step the re-timed EM runs
+    against this encoding's model before it re-times the demos
+    (:func:`~teleprim.learning.async_em.realign`; 0: none).
     """
+
+    alignment_passes: int = 0
 
     @abstractmethod
     def fit(self, data: list[np.ndarray], progress: list[np.ndarray], reference: int,
@@ -58,10 +63,21 @@ class Encoding(ABC):
         """Why this encoding cannot encode movements of the phase class ``phase``, or None."""
 
 
+#: Most passes of the phase step against the tiled model after the asynchronous EM
+#: (:func:`~teleprim.learning.async_em.realign`); it usually stops earlier, when no path
+#: moves. Measured on the 12 LASA tuning shapes (seeds 0-2): 1, 3 and 6 passes took the
+#: re-timed demos' average from 3.45 to 1.92, 1.11 and 1.07 times the DTW average's distance
+#: to the demos' mean on the worst pair (docs/lasa.md).
+ALIGNMENT_PASSES = 6
+
+
 class TiledEncoding(Encoding):
     """:func:`~teleprim.learning.baselines.phase_tiled_gmm`: components that tile the
     movement along the phase, each holding every demo; its history is its one
-    log-likelihood, and it takes no iterations."""
+    log-likelihood, and it takes no iterations. Cheap to refit, so the re-timed EM aligns
+    against it (``alignment_passes``)."""
+
+    alignment_passes = ALIGNMENT_PASSES
 
     def fit(self, data: list[np.ndarray], progress: list[np.ndarray], reference: int,
             phase: Phase, n_components: int, reg: np.ndarray, max_iter: int, tol: float,
@@ -232,6 +248,17 @@ class AsyncEMLearner(Learner):
         tr, phase = problem.training, problem.phase
         n = tr.positions.shape[1]
         u = np.linspace(0.0, 1.0, n)
+        encoder = ENCODERS[problem.encoding]
+        if encoder.alignment_passes and not phase.circular:
+            # The phase step again, against the final encoding's model of the current
+            # phases rather than the EM's (whose components may hold single demos).
+            def model(progress: list[np.ndarray]) -> GMM:
+                return encoder.fit(tr.observed, progress, tr.reference, phase, problem.components,
+                                   problem.reg, problem.max_iter, problem.tol)[0]
+
+            fit.progress, passes = realign(tr.observed, fit.progress, tr.reference, phase, model,
+                                           encoder.alignment_passes)
+            fit.aligned_on += f", then {passes} pass(es) against the {problem.encoding} encoding"
         on_clock = fit.progress
         if not phase.circular:
             # Re-time onto the demos' median pace, not the reference's own (its pauses).
