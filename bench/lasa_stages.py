@@ -4,23 +4,26 @@
     python bench/lasa_stages.py --shapes Angle,CShape --seeds 1,2
 
 Every number is a ratio: the stage's Chamfer distance to the demos' mean shape over the DTW
-average's (:mod:`teleprim.evaluation.lasa`). Stages of the EM (``learn(method="em")``):
+average's (:mod:`teleprim.evaluation.lasa`). Stages of the EM (``learn(method="em")``), for
+two alignments: ``em`` (the asynchronous EM's phases alone: the default of the last stop,
+``TiledEncoding.alignment_passes = 0``) and ``final`` (then the phase step against the tiled
+encoding's model, :func:`teleprim.learning.async_em.realign`, the default):
 
-- ``retimed``: the EM's re-timed demos (each demo's positions where its estimated progress
-  reaches the reference's clock), averaged;
+- ``retimed``: the demos re-timed by the alignment onto the model's (common) clock and
+  averaged;
 - ``gmr``: GMR of the positions given the phase, from the final GMM;
 - ``fb`` / ``nofb``: the rollout from the demos' mean start to their mean goal, with and
-  without position feedback;
+  without position feedback.
 
-each for three encodings: ``before`` (EM refit from segments of the reference, on the
-reference's clock: ``encoding="em"`` with the common clock switched off), ``tiled`` (the
-phase-tiled encoding on the reference's clock) and ``final`` (tiled on the common clock, the
-default).
+``dtw_sg``: the DTW average of the learner's Savitzky-Golay-smoothed positions (1.00: the
+smoothing costs nothing). ``w.25`` / ``3K``: GMR positions of the tiled encoding of the final
+re-timed demos with half the window width / three times K (the encoding's resolution).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 
@@ -32,7 +35,8 @@ def run(shape: str, seed: int) -> dict:
     import teleprim.learning.learners as LL
     from teleprim.data.lasa import lasa_dataset
     from teleprim.evaluation.lasa import chamfer, dtw_average
-    from teleprim.learning.features import prepare
+    from teleprim.learning.baselines import TILE_WIDTH, dtw_align, phase_tiled_gmm
+    from teleprim.learning.features import prepare, retime
     from teleprim.numerics.series import at_progress
 
     ds = lasa_dataset(shape, seed=seed)
@@ -41,36 +45,41 @@ def run(shape: str, seed: int) -> dict:
     goal = np.mean([d.X[-1] for d in ds.demos], axis=0)
     a = chamfer(dtw_average(ds.demos), M)
     out: dict = {"shape": shape, "seed": seed, "avg": a / ds.extent}
-    common = LL.common_clock
 
-    def reference_clock(p):  # the identity: progress stays on the reference's clock
-        return np.linspace(0.0, 1.0, len(p[0]))
+    def gmr_positions(m):
+        n = m.training.n_samples
+        S = m.phase.from_progress(np.linspace(0.0, 1.0, n))
+        return m.envelope_regressor.predict(np.broadcast_to(S.reshape(1, -1, 1), (m.n_dofs, n, 1)))[..., 0].T
 
+    passes = LL.TiledEncoding.alignment_passes
     try:
-        for name, enc, clock in (("before", "em", reference_clock), ("tiled", "tiled", reference_clock),
-                                 ("final", "tiled", common)):
-            LL.common_clock = clock
-            m = L.learn(ds.demos, kind="discrete", seed=seed, encoding=enc)
+        for name, p in (("em", 0), ("final", passes)):
+            LL.TiledEncoding.alignment_passes = p
+            m = L.learn(ds.demos, kind="discrete", seed=seed)
             tr = m.training
-            n = tr.n_samples
-            u = np.linspace(0.0, 1.0, n)
-            if name == "before":
-                P = prepare(ds.demos, "discrete", n)
-                rt = [at_progress(u, np.asarray(p), X) for p, X in zip(tr.progress, P.positions)]
-                out["retimed"] = chamfer(np.mean(rt, axis=0), M) / a
-            S = m.phase.from_progress(u)
-            Xg = m.envelope_regressor.predict(np.broadcast_to(S.reshape(1, -1, 1), (m.n_dofs, n, 1)))[..., 0].T
-            out[f"gmr_{name}"] = chamfer(Xg, M) / a
+            P = prepare(ds.demos, "discrete", tr.n_samples)
+            u = np.linspace(0.0, 1.0, tr.n_samples)
+            clock = np.asarray(tr.clock)
+            R = retime(P, [np.interp(np.asarray(q), u, clock) for q in tr.progress])
+            D = m.n_dofs
+            out[f"retimed_{name}"] = chamfer(np.mean([r[:, D:] for r in R], axis=0), M) / a
+            out[f"gmr_{name}"] = chamfer(gmr_positions(m), M) / a
             out[f"fb_{name}"] = chamfer(m.reproduce(start=start, goal=goal).X, M) / a
             out[f"nofb_{name}"] = chamfer(m.reproduce(start=start, goal=goal, feedback=False).X, M) / a
             out["K"] = tr.components
+        reg = L.regularization(P.observed, m.phase)
+        for label, K, w in (("w.25", tr.components, TILE_WIDTH / 2), ("3K", 3 * tr.components, TILE_WIDTH)):
+            g = phase_tiled_gmm(R, [u] * len(R), m.phase, K, reg, width=w)
+            out[label] = chamfer(gmr_positions(dataclasses.replace(m, gmm=g)), M) / a
+        prog = dtw_align(list(P.positions), P.reference)
+        out["dtw_sg"] = chamfer(np.mean([at_progress(u, q, x) for x, q in zip(P.positions, prog)], 0), M) / a
     finally:
-        LL.common_clock = common
+        LL.TiledEncoding.alignment_passes = passes
     return out
 
 
-KEYS = ("retimed", "gmr_before", "fb_before", "nofb_before", "gmr_tiled", "fb_tiled",
-        "gmr_final", "fb_final", "nofb_final")
+KEYS = ("dtw_sg", "retimed_em", "gmr_em", "fb_em", "retimed_final", "gmr_final", "fb_final",
+        "nofb_final", "w.25", "3K")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -81,12 +90,16 @@ def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from lasa import parse_seeds, parse_shapes
 
-    rows = [run(s, k) for s in parse_shapes(args.shapes) for k in parse_seeds(args.seeds)]
-    print(f"{'shape':17s} seed   K avg %  " + " ".join(f"{k:>11s}" for k in KEYS))
-    for o in rows:
-        print(f"{o['shape']:17s} {o['seed']:4d} {o['K']:3d} {100 * o['avg']:5.2f} "
-              + " ".join(f"{o[k]:11.2f}" for k in KEYS))
-    print(f"{'median':33s}" + " ".join(f"{np.median([o[k] for o in rows]):11.2f}" for k in KEYS))
+    print(f"{'shape':17s} seed   K avg %  " + " ".join(f"{k:>13s}" for k in KEYS))
+    rows = []
+    for s in parse_shapes(args.shapes):
+        for k in parse_seeds(args.seeds):
+            o = run(s, k)
+            rows.append(o)
+            print(f"{o['shape']:17s} {o['seed']:4d} {o['K']:3d} {100 * o['avg']:5.2f} "
+                  + " ".join(f"{o[k]:13.2f}" for k in KEYS), flush=True)
+    print(f"{'median':33s}" + " ".join(f"{np.median([o[k] for o in rows]):13.2f}" for k in KEYS))
+    print(f"{'worst':33s}" + " ".join(f"{np.max([o[k] for o in rows]):13.2f}" for k in KEYS))
     return 0
 
 
