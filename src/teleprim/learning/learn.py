@@ -322,9 +322,12 @@ def learn(
         phase known (``encoding``; with ``"em"``, starting from the EM's GMM for rhythmic
         movements and from segments of the reference for discrete ones, whose re-timed clock
         differs from the EM's). The alignment (the estimated phases) is
-        the EM's; only the encoding changes, so that forcing terms carry the demos' shapes
-        rather than their local speeds. Discrete movements are re-timed onto the demos'
-        median pace (:func:`teleprim.learning.features.common_clock`, recorded as
+        the EM's, except that with ``encoding="tiled"`` its phase step is first run again
+        against the tiled model of the current phases
+        (:func:`~teleprim.learning.async_em.realign`, recorded in ``training.aligned_on``);
+        the forcing terms then carry the demos' shapes rather than their local speeds.
+        Discrete movements are re-timed onto the demos' median pace
+        (:func:`teleprim.learning.features.common_clock`, recorded as
         ``training.clock``) rather than the reference's, whose own pauses would otherwise
         be learned. Default: True for ``alignment="sequence"``, False
         for ``"literal"`` (whose phases may run backwards and so define no re-timing).
