@@ -257,6 +257,14 @@ def test_targets_on_a_held_out_shape():
     _check_targets(evaluate_shape("Worm", seed=0))
 
 
+@pytest.mark.parametrize("shape, seed", [("Angle", 1), ("CShape", 1)])
+def test_targets_on_tuning_shapes(shape, seed):
+    # The two worst tuning pairs before the phase step was run again against the tiled
+    # encoding (async_em.realign): the EM's alignment put them at 3.6x and 1.6x the DTW
+    # average (docs/lasa.md).
+    _check_targets(evaluate_shape(shape, seed=seed))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("shape, seed", [("JShape_2", 1), ("Snake", 0), ("WShape", 0),
                                          ("GShape", 2), ("DoubleBendedLine", 2), ("LShape", 1)])
