@@ -368,3 +368,79 @@ def test_a_finished_trial_is_saved_as_run_csv_and_mcap(rig, tmp_path):
     assert counts["/teleprim/clock"] == run.t.size == len(lines) - 1 and run.t.size > 700
     assert counts["/teleprim/scene"] == 1 and counts["/tf"] == run.t.size
     assert all(c["s"] is None for c in clock)     # human-only: no agent's clock
+
+
+def _loop_copy(model):
+    """The model as the loop process rebuilds it (from its file dict)."""
+    from teleprim.io import json_ready
+    from teleprim.learning.model import Primitive
+
+    return Primitive.from_dict(json_ready(model.to_dict()))
+
+
+def test_an_agents_start_runs_off_the_loop_and_switches_between_two_cycles(rig, rhythmic):
+    """A mode change during a running session: the agent-synchronized start (its start-phase
+    inference, a few hundred ms) is built outside the loop, whose cycles stay on time; the
+    agent's axes wait at zero meanwhile; after the switch the loop commands, to the bit, what
+    a controller configured directly (its clock started where the start was asked for, its
+    DMP state at rest where the slave is at the switch) commands from the same positions."""
+    from teleprim.sharing.controller import SharedController
+
+    session = ConsoleSession(rig, rhythmic)
+    session.start()
+    try:
+        session.operator_present()  # no command: zero on the operator's axis, the agent steps
+        started = lambda: not session.state()["stats"]["agent_starts"]["pending"]  # noqa: E731
+        session.handle({"type": "mode", "mode": "human-sync"})
+        wait_for(started, timeout=60)
+        session.handle({"type": "trial", "action": "start"})
+        wait_for(started, timeout=60)
+        time.sleep(0.3)  # the human-sync agent moves the peg
+        session.handle({"type": "mode", "mode": "agent-sync"})
+        time.sleep(0.05)
+        wait_for(started, timeout=60)
+        time.sleep(0.3)
+        stats = session.state()["stats"]
+        session.handle({"type": "trial", "action": "stop"})
+        run = session.last_trial
+    finally:
+        session.close()
+    # Inline, the agent-synchronized start stalled the loop for 75-350 ms (one late cycle).
+    assert stats["max_lateness"] < 0.05, stats
+    assert stats["agent_starts"]["failed"] == 0 and stats["errors"] == 0
+    # Two waits for an agent: the trial's start (its human-sync agent anew), the mode change.
+    waiting = np.flatnonzero(np.isnan(run.s))
+    runs = np.split(waiting, np.flatnonzero(np.diff(waiting) > 1) + 1)
+    assert len(runs) == 2 and runs[0][0] == 0, [(int(r[0]), int(r[-1])) for r in runs]
+    first, k = int(runs[1][0]), int(runs[1][-1]) + 1
+    assert k < run.s.size - 100  # agent-sync after the switch
+    assert not np.any(run.v_agent[first:k]) and not np.any(run.v_operator[first:k])
+    direct = SharedController(_loop_copy(rhythmic), "agent-sync", ("y",))
+    direct.reset(run.X[first])
+    direct.resume(run.X[k])
+    zero = np.zeros(3)
+    for i in range(k, run.s.size):
+        step = direct.step(run.X[i], zero, session.dt)
+        assert step.s == run.s[i] and np.array_equal(step.v_agent, run.v_agent[i]), i
+
+
+def test_a_stepped_session_runs_no_cycle_without_its_agent(rig, rhythmic):
+    """A stepped session builds each start at once: the clock is never NaN across a mode
+    change, and the run equals a controller configured directly at the change."""
+    from teleprim.sharing.controller import SharedController
+
+    session = SteppedSession(rig, rhythmic)
+    session.operator_present()
+    session.handle({"type": "trial", "action": "start"})
+    session.run(0.2)
+    session.handle({"type": "mode", "mode": "human-sync"})
+    session.run(0.2)
+    session.handle({"type": "trial", "action": "stop"})
+    run = session.last_trial
+    assert not np.isnan(run.s).any()
+    k = int(round(0.2 / session.dt))
+    direct = SharedController(_loop_copy(rhythmic), "human-sync", ("y",))
+    direct.reset(run.X[k])
+    for i in range(k, run.s.size):
+        step = direct.step(run.X[i], np.zeros(3), session.dt)
+        assert step.s == run.s[i] and np.array_equal(step.v_agent, run.v_agent[i]), i

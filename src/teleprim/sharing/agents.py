@@ -166,6 +166,12 @@ class _Agent:
         self.halted = False
         self.coupled = False
 
+    def prepare(self, dt: float) -> None:
+        """Compute now what the first :meth:`step` with this ``dt`` would (its integrator),
+        so that a real-time loop's first step after a start is as fast as the next; the
+        state and the commands are unchanged."""
+        self._integrator(float(dt))
+
     def _bind_frame(self) -> None:
         """The compiled step's frame, fixed from one reset to the next."""
         frame = self.frame

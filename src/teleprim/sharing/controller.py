@@ -13,12 +13,26 @@ A change of mode or of the operator's axes builds the new mode's agent at the ne
 and starts its clock there, from the slave's position (start-phase inference, as a session's
 start does): the agent joins the movement where the slave is. A change of ``gamma`` alone
 changes only the merge.
+
+Starting an agent takes tens to hundreds of milliseconds (the start-phase inference): too
+long for one cycle of a real-time loop. A controller built with ``deferred=True`` never
+starts one inside :meth:`~SharedController.step`: while a (re)start is pending the agent's
+axes are commanded zero and the operator's stay live (``gamma`` times the operator's
+command), the loop asks for an :class:`AgentStart` (:meth:`~SharedController.start_request`,
+plain data), builds it elsewhere (:meth:`AgentStart.build`, in another thread or process;
+:func:`dump_agent` / :func:`load_agent` carry the started agent across a pipe without its
+model), and hands it in between two cycles (:meth:`~SharedController.install`): the switch is
+atomic, and the agent's DMP state starts at rest where the slave is then, its clock as
+inferred at the request (as :meth:`~SharedController.resume` after a pause).
 """
 
 from __future__ import annotations
 
+import io
 import math
+import pickle
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -70,6 +84,83 @@ def _finite_vector(name: str, value: object, n: int) -> np.ndarray:
     return v
 
 
+@dataclass(frozen=True)
+class AgentStart:
+    """Everything a (re)start of the agent needs but the model, as plain data (picklable).
+
+    Attributes
+    ----------
+    generation : int
+        The controller's configuration this start is for; :meth:`SharedController.install`
+        refuses a start of an older one.
+    mode : Mode
+    operator_axes : tuple of str
+    agent_options : dict
+    autonomous : bool
+        Full autonomy was asked for when the start was requested.
+    position : tuple of float
+        The slave's position the clock is inferred from, length n_dofs.
+    dt : float or None
+        The loop's period: the agent is prepared for it (``Agent.prepare``), so that its
+        first step costs what the next do. None: not prepared (the first step does it).
+    """
+
+    generation: int
+    mode: Mode
+    operator_axes: tuple[str, ...]
+    agent_options: dict[str, Any]
+    autonomous: bool
+    position: tuple[float, ...]
+    dt: float | None = None
+
+    def build(self, model) -> Agent | None:
+        """The mode's agent for ``model``, its clock started at :attr:`position` (the
+        start-phase inference: the slow part); None for a mode without an agent."""
+        agent = self.mode.agent(model, self.operator_axes, dict(self.agent_options))
+        if agent is not None:
+            if self.autonomous and not agent.autonomous:
+                agent.set_autonomous(True)
+            agent.reset(np.array(self.position, dtype=float))
+            prepare = getattr(agent, "prepare", None)  # optional beyond the Agent protocol
+            if self.dt is not None and prepare is not None:
+                prepare(self.dt)
+        return agent
+
+
+class _ModelRef(pickle.Pickler):
+    # The model is the largest part of a started agent and both sides hold it already: it is
+    # pickled as a reference (pickle's persistent IDs) and put back as the receiver's own.
+    def __init__(self, file: io.BytesIO, model: object) -> None:
+        super().__init__(file, protocol=pickle.HIGHEST_PROTOCOL)
+        self._model = model
+
+    def persistent_id(self, obj: object) -> str | None:
+        return "model" if obj is self._model else None
+
+
+class _ModelUnref(pickle.Unpickler):
+    def __init__(self, file: io.BytesIO, model: object) -> None:
+        super().__init__(file)
+        self._model = model
+
+    def persistent_load(self, pid: object) -> object:
+        if pid != "model":
+            raise pickle.UnpicklingError(f"unknown reference {pid!r}")
+        return self._model
+
+
+def dump_agent(agent: Agent | None, model) -> bytes:
+    """``agent`` as bytes, ``model`` (the one it was built for) left out as a reference."""
+    buf = io.BytesIO()
+    _ModelRef(buf, model).dump(agent)
+    return buf.getvalue()
+
+
+def load_agent(data: bytes, model) -> Agent | None:
+    """The agent of :func:`dump_agent`, on ``model`` (the receiver's copy of the same model)."""
+    return _ModelUnref(io.BytesIO(data), model).load()
+
+
 class SharedController:
     """Eq. 3 between an operator and the learned agent, one cycle per :meth:`step`.
 
@@ -89,11 +180,17 @@ class SharedController:
         Halt the agent's clock while it leads the slave by more than this.
     agent_options : dict, optional
         Extra keyword arguments of the mode's agent (``window``, ``estimator``, ...).
+    deferred : bool
+        Never start an agent inside :meth:`step` (a real-time loop): while a start is
+        pending the agent's axes get zero, and the loop hands the started agent in with
+        :meth:`install` (see the module's docstring). Default False: :meth:`step` starts it,
+        as a simulated session does.
     """
 
     def __init__(self, model, mode: str | Mode = "agent-sync", operator_axes: Sequence[str] = ("y",), *,
                  gamma: np.ndarray | Mapping[str, float] | None = None, velocity_limit: float = VELOCITY_LIMIT,
-                 tracking_threshold: float | None = TRACKING_THRESHOLD, agent_options: dict | None = None) -> None:
+                 tracking_threshold: float | None = TRACKING_THRESHOLD, agent_options: dict | None = None,
+                 deferred: bool = False) -> None:
         self.model = model
         self.names: tuple[str, ...] = tuple(model.names)
         self.velocity_limit = float(sch.argument("velocity_limit", velocity_limit,
@@ -114,6 +211,8 @@ class SharedController:
         self._wants_autonomy = False
         self._finished: Callable[[float], bool] | None = None
         self._zero = np.zeros(len(self.names))
+        self.deferred = bool(deferred)
+        self._generation = 0  # counts the (re)starts asked for; AgentStart.generation
 
     # --- configuration ------------------------------------------------------------------
     def _set_authority(self, mode: Mode, operator_axes: Sequence[str],
@@ -153,7 +252,11 @@ class SharedController:
         keep_gamma = gamma is None and not rebuild
         self._set_authority(new_mode, new_axes, self.gamma if keep_gamma else gamma)
         if rebuild:
-            self._rebuild = True
+            self._restart()
+
+    def _restart(self) -> None:
+        self._rebuild = True
+        self._generation += 1
 
     def set_autonomous(self, autonomous: bool) -> None:
         """Full autonomy on or off from the next step (the agent drives every axis)."""
@@ -178,18 +281,62 @@ class SharedController:
         self._start_agent(_finite_vector("position", position, len(self.names)))
 
     def _start_agent(self, position: np.ndarray) -> None:
-        agent = self.mode.agent(self.model, self._axes, dict(self._agent_options))
+        start = self._start(position)
+        self._use(start.build(self.model))
+
+    def _start(self, position: np.ndarray) -> AgentStart:
+        return AgentStart(self._generation, self.mode, self._axes, dict(self._agent_options),
+                          self._wants_autonomy, tuple(float(v) for v in position))
+
+    def _use(self, agent: Agent | None) -> None:
         if agent is not None:
             if self._wants_autonomy and not agent.autonomous:
                 agent.set_autonomous(True)
             self._wants_autonomy = bool(agent.autonomous)
-            agent.reset(position)
             self._finished = movement_end(self.model, agent.s)
         else:
             self._wants_autonomy = False
             self._finished = None
         self.agent = agent
         self._rebuild = False
+
+    # --- a start built outside the loop (deferred) ------------------------------------------
+    @property
+    def pending(self) -> bool:
+        """A (re)start of the agent is due (a deferred controller waits for :meth:`install`)."""
+        return self._rebuild
+
+    @property
+    def generation(self) -> int:
+        """Counts the (re)starts asked for; a pending start's :attr:`AgentStart.generation`."""
+        return self._generation
+
+    def restart(self) -> None:
+        """Start the agent anew (a deferred controller: wait for :meth:`install`; otherwise at
+        the next :meth:`step`), as :meth:`reset` does without starting it here."""
+        self._restart()
+        if self.deferred:
+            self.agent, self._finished = None, None
+
+    def start_request(self, position: Sequence[float], dt: float | None = None) -> AgentStart:
+        """What the pending start needs, its clock to be inferred at ``position``, array shape
+        (n_dofs,), the agent prepared for steps of ``dt`` s; build it with
+        :meth:`AgentStart.build` and hand it to :meth:`install`."""
+        start = self._start(_finite_vector("position", position, len(self.names)))
+        return start if dt is None else replace(start, dt=float(dt))
+
+    def install(self, start: AgentStart, agent: Agent | None, position: Sequence[float]) -> bool:
+        """Switch to ``agent`` (``start`` built) between two cycles, the slave now at
+        ``position``, array shape (n_dofs,): its DMP state at rest there, its clock as
+        started. False, and nothing changes, if ``start`` is not the pending one (the
+        configuration changed since it was requested)."""
+        pos = _finite_vector("position", position, len(self.names))
+        if not self._rebuild or start.generation != self._generation:
+            return False
+        self._use(agent)
+        if agent is not None:
+            agent.resume(pos)
+        return True
 
     def step(self, position: Sequence[float], v_operator: Sequence[float], dt: float) -> ControlStep:
         """One control cycle.
@@ -213,7 +360,10 @@ class SharedController:
         if not (dt > 0 and math.isfinite(dt)):
             raise ArgumentError(f"dt must be a positive number of seconds, got {dt}", parameter="dt")
         if self._rebuild:
-            self._start_agent(pos)
+            if not self.deferred or self.mode.operator_only:  # nothing slow to start
+                self._start_agent(pos)
+            else:  # the agent's axes wait at zero for install(); the operator's stay live
+                self.agent, self._finished = None, None
         agent = self.agent
         # run_loop's cycle, in its order and with its operations (the same bits).
         autonomous = agent is not None and agent.autonomous
@@ -262,4 +412,4 @@ class SharedController:
         return settings
 
 
-__all__ = ["ControlStep", "SharedController"]
+__all__ = ["AgentStart", "ControlStep", "SharedController", "dump_agent", "load_agent"]

@@ -80,10 +80,18 @@ priority and a few per cent under SCHED_FIFO, the process far fewer than the 1 %
 allows (docs/console.md, "Runtime", has the measurements and how they were made). A command
 reaches the loop at its next cycle (``stats()["command_latency"]``).
 
-Every (re)start of the agent (``SharedController.reset``, and its rebuild after a change of
-mode or operator axes: start-phase inference) still runs inside the loop, between two
-cycles, and pauses it for tens to hundreds of milliseconds; the loop then catches up. It
-happens at a trial's start or reset, a mode change and a new model's arrival.
+Every (re)start of the agent (a trial's start or reset, a change of mode or operator axes,
+a new model) needs the start-phase inference: tens to hundreds of milliseconds, too long
+for a cycle. The loop's controller is *deferred*
+(:class:`~teleprim.sharing.controller.SharedController`'s ``deferred``): the loop sends the
+start's plain data (``("start_agent", AgentStart, model_id)``) to the session, the session
+builds the agent in its own process (a worker thread; the loop's process is never paused
+by it) and sends it back (``("agent", ...)``, the model left out), and the loop switches to
+it between two cycles. Meanwhile the loop keeps its period: the operator's axes stay live
+(their ``gamma`` times the operator's command) and the agent's axes are commanded zero (the
+slave holds them), the clock reads NaN. The agent then starts at rest where the slave is,
+its clock as inferred where the start was asked for (as after a pause). A stepped session
+builds the start at once, so it runs no cycle without its agent.
 
 Faster than real time
 ---------------------
@@ -122,7 +130,7 @@ from teleprim.interfaces.console.workflow import (
     write_study,
 )
 from teleprim.interfaces.live import HeldCommand, Pacer
-from teleprim.sharing.controller import ControlStep, SharedController
+from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
 from teleprim.sharing.loop import MODES, VELOCITY_LIMIT, SessionResult, cyclic
 from teleprim.sim.registry import slave_factory
 from teleprim.sim.session import SLAVE_SPEED_MARGIN
@@ -156,6 +164,10 @@ LOOP_PRIORITY: int | None = 10
 #: hog a core).
 DEMOTE_FRACTION = 0.5
 DEMOTE_WINDOW = 1000
+
+#: Cycles of each mode's agent the loop process runs before its first paced cycle
+#: (:meth:`LoopCore.warm_up`).
+WARM_UP_CYCLES = 20
 
 #: Commands over which the command latency's percentiles are taken.
 LATENCY_WINDOW = 1000
@@ -202,6 +214,7 @@ class _TrialRecord:
         self.mode = mode
         self.settings = settings
         self.study = study  # begun by the study: its end is the study's row
+        self.awaiting_agent = False  # its agent is being started: settings completed then
         self._out = out
 
     def add(self, t: float, s: float, x: list[float], v_op: list[float], v_ag: list[float],
@@ -256,9 +269,14 @@ class _OperatorOnly:
         self.autonomous = False
         self.s = math.nan
         self.mode = MODES["human-only"]
+        self.pending = False  # never an agent to start
+        self.generation = 0
         self._zero = np.zeros(len(names))
 
     def reset(self, position: Sequence[float]) -> None:
+        """Nothing to start: there is no agent."""
+
+    def restart(self) -> None:
         """Nothing to start: there is no agent."""
 
     def step(self, position: Sequence[float], v_operator: Sequence[float], dt: float) -> ControlStep:
@@ -326,14 +344,19 @@ class LoopCore:
         self._iy = self.names.index(self.rig.insert_axis)
         self.slave = self._build_slave(self.start_position)
         self.model: Any = None
+        self.model_id = -1
+        self._warm = False  # the agents' kernels loaded (warm_up)
         self.controller: Any = _OperatorOnly(self.names, self.velocity_limit)
+        self._requested: tuple[int, int] | None = None  # (model_id, generation) of the last start asked for
+        self._requested_at = 0  # the cycle it was asked at
+        self.starts: dict[str, Any] = {"requested": 0, "installed": 0, "stale": 0, "failed": 0, "last_wait": None}
+        self.outbox: deque[tuple] = deque()  # finished trials, demos stopped at their limit, starts
         if model is not None:
-            self._install(model)
+            self._install(model, 0)
         self.absent_operator = True  # no operator yet: hold until the first command
         self.trial: _TrialRecord | None = None
         self.trials = 0
         self.sampler = DemoSampler()
-        self.outbox: deque[tuple] = deque()  # finished trials, demos stopped at their limit
         self.counts = {"stale_cycles": 0, "absent_cycles": 0, "errors": 0, "nonfinite_steps": 0,
                        "unknown_messages": 0}
         self.last_error: str | None = None
@@ -374,7 +397,7 @@ class LoopCore:
         else:
             self.slave = self._build_slave(np.asarray(position, float))
         pos = self._read().copy()
-        self.controller.reset(pos)
+        self.controller.restart()
         self._events = self.slave.events
         self._record_base = (0, 0)  # a recording across this goes on counting from here
         self._clock_samples.clear()
@@ -405,19 +428,78 @@ class LoopCore:
             return [int(h) for h in ev.holes_inserted[n:]], int(ev.collisions) - c, "recording"
         return self._idle_counts
 
-    def _install(self, model: Any) -> None:
-        """A controller for ``model``: the previous controller's mode if it had a model (else
-        agent-sync), its clock started where the slave is."""
+    def _install(self, model: Any, model_id: int) -> None:
+        """A controller for ``model`` (the session's ``model_id`` for it): the previous
+        controller's mode if it had a model (else agent-sync), its agent's start asked for
+        where the slave is."""
         if tuple(model.names) != self.names:
             raise TeleprimError(f"console: the model's DOFs {list(model.names)} differ from the session's "
                                 f"{list(self.names)}")
         # The first model replaces the operator-only law with agent-sync; a later one keeps
         # the mode the person chose.
         mode = self.controller.mode.name if self.model is not None else "agent-sync"
-        ctl = SharedController(model, mode, self.operator_axes, velocity_limit=self.velocity_limit)
-        ctl.reset(self._read().tolist())
+        ctl = SharedController(model, mode, self.operator_axes, velocity_limit=self.velocity_limit, deferred=True)
         self.controller = ctl
-        self.model = model
+        self.model, self.model_id = model, int(model_id)
+        self._request_start()
+
+    # --- the agent's start, built outside the loop ---------------------------------------------
+
+    def warm_up(self, cycles: int = WARM_UP_CYCLES) -> None:
+        """Run every mode's agent (and full autonomy) for ``cycles`` cycles on the model,
+        from its start, sending nothing: the compiled kernels load in this process on their
+        first calls (tens to hundreds of milliseconds each), which must not happen inside a
+        paced cycle. Once per process: a later model uses the kernels loaded."""
+        if self._warm or self.model is None:
+            return
+        start, zero = [float(v) for v in self.model.start], [0.0] * len(self.names)
+        for mode in MODES.values():
+            if mode.operator_only:
+                continue
+            ctl = SharedController(self.model, mode, self.operator_axes, velocity_limit=self.velocity_limit)
+            ctl.reset(start)
+            for k in range(cycles):
+                if k == cycles // 2 and not ctl.autonomous:
+                    ctl.set_autonomous(True)
+                ctl.step(start, zero, self.dt)
+        self._warm = True
+
+    def _request_start(self) -> None:
+        """Ask for the controller's pending start (once per configuration): its plain data to
+        the outbox, ``("start_agent", AgentStart, model_id)``."""
+        ctl = self.controller
+        if not ctl.pending or self._requested == (self.model_id, ctl.generation):
+            return
+        self._requested, self._requested_at = (self.model_id, ctl.generation), self.cycles
+        self.starts["requested"] += 1
+        self.outbox.append(("start_agent", ctl.start_request(self._read().copy(), self.dt), self.model_id))
+
+    def install_agent(self, start: AgentStart, model_id: int, payload: bytes | None,
+                      error: str | None = None) -> bool:
+        """Switch to the agent built for ``start`` (:func:`~teleprim.sharing.controller.dump_agent`'s
+        ``payload``), between two cycles; False if it is stale (another model or
+        configuration since) or failed to build (``error``: counted, the agent's axes stay at
+        zero until the next start)."""
+        if error is not None:
+            self.starts["failed"] += 1
+            self.counts["errors"] += 1
+            self.last_error = error
+            return False
+        ctl = self.controller
+        if model_id != self.model_id or not ctl.pending or start.generation != ctl.generation:
+            self.starts["stale"] += 1
+            return False
+        agent = load_agent(payload, self.model) if payload is not None else None
+        if not ctl.install(start, agent, self._read().copy()):
+            self.starts["stale"] += 1
+            return False
+        self.starts["installed"] += 1
+        self.starts["last_wait"] = (self.cycles - self._requested_at) * self.dt
+        trial = self.trial
+        if trial is not None and trial.awaiting_agent:  # its settings as a directly started agent's
+            trial.settings = {**trial.settings, **ctl.settings()}
+            trial.awaiting_agent = False
+        return True
 
     # --- from outside ------------------------------------------------------------------------
 
@@ -453,7 +535,10 @@ class LoopCore:
         fn = CALLS.get(name)
         if fn is None:
             raise TeleprimError(f"console: unknown control call {name!r}")
-        return fn(self, *args)
+        try:
+            return fn(self, *args)
+        finally:  # a call that changed the configuration asks for the agent's start now
+            self._request_start()
 
     # --- the cycle ---------------------------------------------------------------------------
 
@@ -561,7 +646,8 @@ class LoopCore:
                 "skipped": float(p.skipped) if p is not None else 0.0,
                 "rejected_commands": int(self._held.rejected), "accepted_commands": int(self._held.accepted),
                 **self.counts, "last_error": self.last_error, "scheduling": self.scheduling,
-                "command_latency": self._latency_stats()}
+                "command_latency": self._latency_stats(),
+                "agent_starts": {**self.starts, "pending": bool(self.controller.pending)}}
 
 
 # --- the control calls (run between two cycles) -------------------------------------------------
@@ -610,6 +696,7 @@ def _call_trial_start(core: LoopCore, study: bool = False, mode: str | None = No
                 "operator": "console", **core.controller.settings()}
     core.trial = _TrialRecord(len(core.names), core.cycles * core.dt, core.trials, core.controller.mode.name,
                               settings, study, core.outbox)
+    core.trial.awaiting_agent = bool(core.controller.pending)
     return {"trial": core.trials}
 
 
@@ -649,10 +736,13 @@ def _call_record_drop(core: LoopCore) -> bool:
     return True
 
 
-def _call_model(core: LoopCore, model_dict: dict) -> dict:
+def _call_model(core: LoopCore, model_dict: dict, model_id: int) -> dict:
     from teleprim.learning.model import Primitive
 
-    core._install(Primitive.from_dict(model_dict))
+    core._install(Primitive.from_dict(model_dict), model_id)
+    # The first model of a session begun without one: its kernels load now, once (the
+    # loop pauses for it here, between two cycles, as it did before the first start).
+    core.warm_up()
     return {}
 
 
@@ -697,20 +787,24 @@ def _loop_handlers(core: LoopCore, send: Callable[[tuple], None]) -> dict[str, C
         send(("snap", core.snapshot()))
         send(reply)
 
+    def agent(msg: tuple) -> None:
+        core.install_agent(*msg[1:])
+
     def close(msg: tuple) -> None:
         raise _LoopClosed
 
-    return {"command": command, "absent": absent, "call": call, "close": close}
+    return {"command": command, "absent": absent, "call": call, "agent": agent, "close": close}
 
 
 def _loop_process(config: dict[str, Any], conn: Any) -> None:
     """The loop process: a :class:`LoopCore` paced at its period until told to close.
 
     Messages in (``conn``): ``("command", values, received)``, ``("absent", bool)``,
-    ``("call", id, name, args)``, ``("close",)``. Out: ``("ready", snapshot)`` or
-    ``("failed", message)``, ``("snap", snapshot)`` every :data:`PUBLISH_EVERY` cycles,
-    ``("reply", id, ok, value)``, and the core's outbox (``("rows", index, block)``,
-    ``("trial", info)``, ``("demo", t, X, why)``).
+    ``("call", id, name, args)``, ``("agent", start, model_id, payload, error)``,
+    ``("close",)``. Out: ``("ready", snapshot)`` or ``("failed", message)``, ``("snap",
+    snapshot)`` every :data:`PUBLISH_EVERY` cycles, ``("reply", id, ok, value)``, and the
+    core's outbox (``("rows", index, block)``, ``("trial", info)``, ``("demo", t, X, why)``,
+    ``("start_agent", start, model_id)``).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server handles Ctrl-C and closes us
     from teleprim.evaluation.study import _die_with_parent
@@ -721,10 +815,13 @@ def _loop_process(config: dict[str, Any], conn: Any) -> None:
     except Exception as exc:
         conn.send(("failed", _one_line(exc)))
         return
+    core.warm_up()
     core.scheduling = _real_time_priority()
     pacer = Pacer(core.dt)
     core.pacer = pacer
     conn.send(("ready", core.snapshot()))
+    while core.outbox:  # the first model's start
+        conn.send(core.outbox.popleft())
     poll, recv, send = conn.poll, conn.recv, conn.send
     handlers = _loop_handlers(core, send)
     pacer.start()
@@ -830,6 +927,9 @@ class _ProcessLink:
     def absent(self, absent: bool) -> None:
         self._send(("absent", absent))
 
+    def install_agent(self, start: AgentStart, model_id: int, payload: bytes | None, error: str | None) -> None:
+        self._send(("agent", start, model_id, payload, error))
+
     def call(self, name: str, *args: Any) -> Any:
         key = next(self._ids)
         fut: Future = Future()
@@ -879,6 +979,9 @@ class _LocalLink:
     def absent(self, absent: bool) -> None:
         self.core.absent(absent)
 
+    def install_agent(self, start: AgentStart, model_id: int, payload: bytes | None, error: str | None) -> None:
+        self.core.install_agent(start, model_id, payload, error)
+
     def call(self, name: str, *args: Any) -> Any:
         if threading.get_ident() == self._owner:
             out = self.core.call(name, *args)
@@ -899,6 +1002,8 @@ class _LocalLink:
             except Exception as exc:
                 fut.set_exception(exc)
         core = self.core
+        if core.outbox:  # a start a queued call asked for is built before the cycle
+            self.flush()
         core.cycle()
         if core.cycles % PUBLISH_EVERY == 0 or core.outbox:
             self.flush()
@@ -992,12 +1097,21 @@ class ConsoleSession:
         self.study: StudyPlan | None = None
         self._jobs = ThreadPoolExecutor(max_workers=1, thread_name_prefix="teleprim-console-job")
         self._pending: list[Future] = []
+        # The agents' starts are built here, off the loop (its process never pauses for
+        # one), for the loop's copy of each model: the model as the loop rebuilt it from
+        # its dict, so that both sides hold the same numbers.
+        self._starter: Any = ThreadPoolExecutor(max_workers=1, thread_name_prefix="teleprim-console-start")
+        self._start_models: dict[int, Any] = {}
+        self._model_ids = itertools.count(1)
+        if model is not None:
+            self._start_models[0] = _loop_model(_model_dict(model))
+        self._latest_start: tuple[int, int] | None = None
         self._link: Any = None
         self._closed = False
         self._rows: dict[int, list[np.ndarray]] = {}  # the running trial's blocks, by trial index
         self._delivered: dict[str, Callable[[tuple], None]] = {
             "snap": self._on_snap, "rows": self._on_rows, "trial": self._on_trial_ended,
-            "demo": self._on_demo_limit}
+            "demo": self._on_demo_limit, "start_agent": self._on_start_agent}
         self._handlers: dict[str, Callable[[dict], dict]] = {
             "mode": self._on_mode, "authority": self._on_authority, "autonomy": self._on_autonomy,
             "trial": self._on_trial, "record": self._on_record, "learn": self._on_learn,
@@ -1035,6 +1149,7 @@ class ConsoleSession:
             return
         self._closed = True
         self.learn.cancel()
+        self._starter.shutdown(wait=True, cancel_futures=True)
         if self._link is not None:
             self._link.close()
         self._jobs.shutdown(wait=True)
@@ -1286,8 +1401,33 @@ class ConsoleSession:
         if tuple(model.names) != self.names:
             raise TeleprimError(f"learn: the model's DOFs {list(model.names)} differ from the session's "
                                 f"{list(self.names)}")
-        self._call("model", _model_dict(model))
+        data = _model_dict(model)
+        model_id = next(self._model_ids)
+        self._start_models = {model_id: _loop_model(data)}  # an older model's start is stale now
+        self._call("model", data, model_id)
         self.model = model
+
+    # --- the agent's starts ------------------------------------------------------------------
+
+    def _on_start_agent(self, msg: tuple) -> None:
+        """(The link's reader.) The loop asks for an agent's start: built here, sent back."""
+        start, model_id = msg[1], msg[2]
+        self._latest_start = (model_id, start.generation)
+        self._starter.submit(self._build_start, start, model_id)
+
+    def _build_start(self, start: AgentStart, model_id: int) -> None:
+        if self._latest_start != (model_id, start.generation) or self._closed:
+            return  # a newer start was asked for: this one would be refused
+        link = self._link
+        model = self._start_models.get(model_id)
+        if model is None or link is None:
+            return
+        try:
+            payload, error = dump_agent(start.build(model), model), None
+        except Exception as exc:  # the loop counts it; its agent axes stay at zero
+            payload, error = None, f"console: the agent could not start: {_one_line(exc)}"
+        with contextlib.suppress(TeleprimError):
+            link.install_agent(start, model_id, payload, error)
 
     # --- the study ---------------------------------------------------------------------------
 
@@ -1375,6 +1515,24 @@ class ConsoleSession:
         return scene(self.rig, self.names, self.start_position, self.velocity_limit, self.model)
 
 
+def _loop_model(data: dict[str, Any] | None) -> Any:
+    """The model the loop process builds from ``data`` (:func:`_model_dict`)."""
+    from teleprim.learning.model import Primitive
+
+    return Primitive.from_dict(data) if data is not None else None
+
+
+class _AtOnce:
+    """An executor that runs what it is given at once, in the caller's thread (a stepped
+    session's agent starts: no cycle runs without its agent)."""
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> None:
+        fn(*args)
+
+    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+        """Nothing runs in the background."""
+
+
 def _model_dict(model: Any) -> dict[str, Any] | None:
     from teleprim.io import json_ready
 
@@ -1433,6 +1591,8 @@ class SteppedSession(ConsoleSession):
 
     def __init__(self, rig: Rig, model: Any = None, data_dir: Path | None = None, **kwargs: Any) -> None:
         super().__init__(rig, model, data_dir, **kwargs)
+        self._starter.shutdown(wait=False)
+        self._starter = _AtOnce()
         self._stepped = LoopCore(self._config, clock=self._sim_time)
         self._link = _LocalLink(self._stepped, self._deliver)
         self._link.flush()
