@@ -592,6 +592,7 @@ def loop_health(session: Any, seconds: float) -> tuple[float, float]:
     return cycles * session.dt / wall, (after["overruns"] - before["overruns"]) / max(cycles, 1)
 
 
+@pytest.mark.slow
 def test_twenty_watchers_do_not_slow_the_loop(live: tuple[Any, ConsoleServer]) -> None:
     session, srv = live
     time.sleep(0.3)
