@@ -98,7 +98,8 @@ def test_three_processes_on_dds_loopback(procs, task):
                                    "--record", str(folder / "robot.csv"), "--summary", str(folder / "robot.json"),
                                    *realtime_args()), "robot")
     serve = _serve(procs, folder, domain)
-    status.wait_for(lambda s: s["started"], timeout=60)
+    # Started: the agent's start built (in serve's worker) and switched to.
+    status.wait_for(lambda s: s["started"] and not s["agent_pending"], timeout=60)
 
     # 1. The whole recording, to its end.
     master = _master(procs, folder, domain)

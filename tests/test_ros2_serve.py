@@ -300,3 +300,56 @@ def test_the_robot_and_the_master_are_the_loops_roles():
         slave.position  # noqa: B018 - older than its timeout
     now[0] = 0.2
     assert operator.command(0.2, np.zeros(3)).tolist() == [0.0, 0.0, 0.0]
+
+
+def test_the_agents_start_is_built_off_the_loop_and_switched_to_between_two_cycles(rhythmic):
+    """serve's first pose starts the agent-synchronized agent (its start-phase inference, a
+    few hundred ms) in the starter's worker process: no cycle waits for it; meanwhile the
+    agent's axes get zero; after the switch the commands are, to the bit, those of a
+    controller configured directly (its clock started at the first pose, at rest where the
+    robot is at the switch)."""
+    from teleprim.interfaces.ros2.serve import Ros2Server, ServeOptions
+    from teleprim.sharing.controller import SharedController
+
+    use_loopback_here()
+    options = ServeOptions(mode="agent-sync", operator_axes=("y",), domain_id=new_domain())
+    server = Ros2Server(rhythmic, options)
+    dt = options.period
+    positions, steps, pend, took = [], [], [], []
+    still = m.twist_stamped([0.0, 0.0, 0.0], m.stamp(0.0), "base_link")
+    x = np.array(rhythmic.start, float) + [2.0, 0.0, -1.0]  # mm, near the start
+    try:
+        server.warm_up()
+        after = 0  # cycles on the new agent
+        deadline = time.monotonic() + 120
+        while after < 300:
+            now = server.node.clock()
+            server.pose.on_message(m.pose_stamped((x / 1000.0).tolist(), m.stamp(now), "base_link"), now)
+            server.twist.on_message(still, now)
+            position = server.pose.held.get(now)
+            t0 = time.perf_counter()
+            step = server.cycle(now)
+            took.append(time.perf_counter() - t0)
+            positions.append(position)
+            steps.append(step)
+            pend.append(server.controller.pending)
+            after += not pend[-1]
+            x = x + step.velocity * dt  # a kinematic robot
+            time.sleep(dt)
+            assert time.monotonic() < deadline, "the agent never started"
+    finally:
+        server.close()
+    # Inline, this start took one cycle of 75-350 ms.
+    assert max(took) < 0.05, max(took)
+    waiting = [i for i, p in enumerate(pend) if p]
+    assert waiting == list(range(len(waiting))) and len(waiting) > 0  # from the first pose
+    assert not any(np.any(steps[i].v_agent) or np.any(steps[i].velocity) for i in waiting)
+    first = len(waiting)  # the first cycle on the new agent
+    direct = SharedController(rhythmic, "agent-sync", ("y",), velocity_limit=options.velocity_limit,
+                              tracking_threshold=options.threshold)
+    direct.reset(positions[0])
+    direct.resume(positions[first])
+    for i in range(first, len(steps)):
+        want = direct.step(positions[i], np.zeros(3), dt)
+        assert want.s == steps[i].s and np.array_equal(want.v_agent, steps[i].v_agent), i
+    assert np.any(steps[-1].v_agent)

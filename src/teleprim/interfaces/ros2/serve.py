@@ -15,6 +15,13 @@ topic, stamped with the pose it was computed from. Safety, as a robot needs it:
 Units: ROS 2 speaks metres (REP 103); the model its own units (mm for the peg-in-hole
 models). Poses and twists are converted on the way in, commands on the way out.
 
+The agent's start (its clock inferred from the robot's pose, start-phase inference: tens to
+hundreds of milliseconds) never runs inside a cycle: it is built in a worker process
+(:class:`AgentStarter`, spawned when the server runs, its kernels warmed then) and switched to
+between two cycles. Until then, after the first pose, the loop runs on: the operator's axes
+live, the agent's commanded zero (the status says ``"agent_pending": true``); the agent
+then starts at rest where the robot is, its clock as inferred from the first pose.
+
 A cycle starts when a new pose arrives or when its slot of the :class:`~teleprim.interfaces.live.Pacer`'s
 schedule ends, whichever is first, and never before that slot begins: the command answers
 a pose within the cycle that received it (MoveIt Servo's low-latency mode does the same),
@@ -25,9 +32,12 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
+import signal
 import threading
 import time
 from collections.abc import Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -38,7 +48,7 @@ from teleprim.interfaces.live import Pacer
 from teleprim.interfaces.ros2 import messages as msgs
 from teleprim.interfaces.ros2.node import PoseInput, Ros2Node, Ros2Operator, Ros2Slave, Subscription, TwistInput
 from teleprim.interfaces.ros2.qos import SERVE_QOS
-from teleprim.sharing.controller import ControlStep, SharedController
+from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
 from teleprim.sharing.loop import TRACKING_THRESHOLD, VELOCITY_LIMIT
 from teleprim.task.rig import Rig
 
@@ -273,6 +283,47 @@ class _PoseWake:
             self.early += 1
 
 
+_WORKER_MODEL: Any = None  # the model of an AgentStarter's worker process
+
+
+def _starter_init(model: Any) -> None:
+    global _WORKER_MODEL
+    from teleprim.evaluation.study import _die_with_parent
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server handles Ctrl-C and ends us
+    _die_with_parent()
+    _WORKER_MODEL = model
+
+
+def _build_start(start: AgentStart) -> bytes:
+    return dump_agent(start.build(_WORKER_MODEL), _WORKER_MODEL)
+
+
+class AgentStarter:
+    """Builds the agent's starts (:class:`~teleprim.sharing.controller.AgentStart`) in a
+    worker process of its own, off the control loop's process: in a thread of it, the
+    start's compiled calls would hold the GIL for milliseconds at a time.
+
+    Parameters
+    ----------
+    model : Primitive
+        The model the starts are for (sent to the worker once).
+    """
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=_starter_init, initargs=(model,))
+
+    def submit(self, start: AgentStart) -> Future:
+        """The start built in the worker: a future of :func:`~teleprim.sharing.controller.dump_agent`'s bytes."""
+        return self._pool.submit(_build_start, start)
+
+    def close(self) -> None:
+        """End the worker (a start being built is dropped)."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
 class Ros2Server:
     """The shared-control loop over ROS 2 topics.
 
@@ -283,16 +334,24 @@ class Ros2Server:
     options : ServeOptions
     node : Ros2Node, optional
         The DDS participant (default: a new one on ``options.domain_id``).
+    starter : AgentStarter, optional
+        Where the agent's starts are built (default: one of its own, made when first needed
+        and ended with :meth:`run` or :meth:`close`).
     """
 
-    def __init__(self, model, options: ServeOptions, node: Ros2Node | None = None) -> None:
+    def __init__(self, model, options: ServeOptions, node: Ros2Node | None = None,
+                 starter: AgentStarter | None = None) -> None:
         if len(model.names) != 3:
             raise ArgumentError(f"a ROS 2 pose has 3 axes; the model has {len(model.names)} DOFs "
                                 f"({', '.join(model.names)})", parameter="model")
         self.options = options
         self.controller = SharedController(model, options.mode, options.operator_axes,
                                            velocity_limit=options.velocity_limit,
-                                           tracking_threshold=options.threshold)
+                                           tracking_threshold=options.threshold, deferred=True)
+        self._starter = starter
+        self._own_starter = starter is None
+        self._start: tuple[AgentStart, Future] | None = None  # the start being built
+        self.start_error: str | None = None
         self.node = node if node is not None else Ros2Node(options.domain_id)
         clock = self.node.clock
         scale, topics = options.scale, options.topics
@@ -304,7 +363,7 @@ class Ros2Server:
         self._status = self.node.writer(topics.status, msgs.String_, SERVE_QOS["status"])
         self.estopped = False
         self.counters = {"cycles": 0, "commands": 0, "zero_commands": 0, "workspace_clips": 0, "estops": 0,
-                         "resets": 0}
+                         "resets": 0, "agent_starts": 0, "agent_start_errors": 0}
         self.faults: list[str] = ["no_pose"]
         #: A fault held the agent last cycle: the robot stopped, the agent resumes from rest.
         self._paused = False
@@ -341,6 +400,52 @@ class Ros2Server:
         """End :meth:`run` after the current cycle (thread-safe)."""
         self._stop.set()
 
+    def close(self) -> None:
+        """End the starter's worker if this server made it."""
+        if self._own_starter and self._starter is not None:
+            self._starter.close()
+            self._starter = None
+
+    @property
+    def starter(self) -> AgentStarter:
+        if self._starter is None:
+            self._starter = AgentStarter(self.controller.model)
+        return self._starter
+
+    # --- the agent's start, built off the loop ---------------------------------------------------
+    def _advance_start(self, now: float) -> None:
+        """Between two cycles: ask for the pending start (from the robot's pose), or switch
+        to it once built (the robot's pose fresh)."""
+        ctl = self.controller
+        if not ctl.pending:
+            return
+        job = self._start
+        if job is not None and job[0].generation != ctl.generation:
+            job = self._start = None
+        if job is None:
+            start = ctl.start_request(self.pose.held.get(now).tolist(), self.options.period)
+            try:
+                self._start = (start, self.starter.submit(start))
+            except RuntimeError as exc:  # the worker is gone: a new one next cycle
+                self._start_failed(f"agent start: {exc}")
+                self.close()
+            return
+        start, future = job
+        if not future.done() or not self.slave.fresh(now):
+            return
+        self._start = None
+        try:
+            agent = load_agent(future.result(), ctl.model)
+        except Exception as exc:  # asked for again next cycle; the agent's axes stay at zero
+            self._start_failed(f"agent start: {type(exc).__name__}: {exc}".splitlines()[0])
+            return
+        if ctl.install(start, agent, self.pose.held.get(now).tolist()):
+            self.counters["agent_starts"] += 1
+
+    def _start_failed(self, message: str) -> None:
+        self.counters["agent_start_errors"] += 1
+        self.start_error = message
+
     # --- one cycle --------------------------------------------------------------------------
     def cycle(self, now: float | None = None) -> ControlStep | None:
         """One control cycle at ``now`` (default: the node's clock once the topics are read):
@@ -351,8 +456,9 @@ class Ros2Server:
         if not self.started:
             if not self.slave.fresh(now):
                 return None
-            self.controller.reset(self.pose.held.get(now).tolist())
+            self.controller.restart()  # the agent starts from this pose (_advance_start)
             self.started = True
+        self._advance_start(now)
         dt = self.options.period
         self.faults = [f.name for f in FAULTS if f.active(self, now)]
         for name in self.faults:
@@ -388,7 +494,8 @@ class Ros2Server:
         return {
             "mode": c.mode.name, "autonomous": bool(c.autonomous), "clock": s if math.isfinite(s) else None,
             "drivers": _drivers(c), "gamma": c.gamma.tolist(), "faults": list(self.faults),
-            "estop": self.estopped, "started": self.started, "units": self.options.units,
+            "estop": self.estopped, "started": self.started, "agent_pending": bool(c.pending),
+            "agent_start_error": self.start_error, "units": self.options.units,
             "rate": self.options.rate,
             "workspace": None if self.options.workspace is None else self.options.workspace.to_dict(),
             "counters": {**self.counters, "published": self.slave.published,
@@ -407,11 +514,13 @@ class Ros2Server:
 
         The agent's compiled kernels load (or compile) on their first calls, which can take
         seconds: that must happen before a robot is waiting on the first command. The first
-        pose's :meth:`cycle` builds the agent anew from the robot's pose.
+        pose's :meth:`cycle` builds the agent anew from the robot's pose. The starter's worker
+        process is launched, and builds a start, meanwhile (its imports and kernels too).
         """
         if self.started:
             return
         start = [float(v) for v in self.controller.model.start]
+        self.starter.submit(self.controller.start_request(start, self.options.period))
         self.controller.reset(start)
         for _ in range(cycles):
             self.controller.step(start, [0.0] * len(start), self.options.period)
@@ -437,7 +546,9 @@ class Ros2Server:
                 self.slave.step(np.zeros(3))
             self.counters["overruns"] = pacer.overruns
             self.counters["pose_wakes"] = wake.early
+            self.counters["max_lateness_us"] = round(pacer.max_lateness * 1e6)
             self.publish_status()
+            self.close()
         return self.status()
 
 
@@ -446,5 +557,6 @@ def serve(model, options: ServeOptions, duration: float | None = None) -> dict[s
     return Ros2Server(model, options).run(duration)
 
 
-__all__ = ["FAULTS", "LATENCY_ALLOWANCE", "OPERATOR_TIMEOUT", "POSE_TIMEOUT_CYCLES", "RATE_RANGE", "STATUS_PERIOD",
-           "UNITS", "WARM_UP_CYCLES", "Fault", "Ros2Server", "ServeOptions", "Topics", "Workspace", "serve"]
+__all__ = ["FAULTS", "AgentStarter", "LATENCY_ALLOWANCE", "OPERATOR_TIMEOUT", "POSE_TIMEOUT_CYCLES", "RATE_RANGE",
+           "STATUS_PERIOD", "UNITS", "WARM_UP_CYCLES", "Fault", "Ros2Server", "ServeOptions", "Topics", "Workspace",
+           "serve"]
