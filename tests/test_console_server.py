@@ -672,6 +672,60 @@ def test_cli_serves_until_interrupted(tmp_path: Path) -> None:
     assert len(lines) == 1 and "interrupted by SIGINT" in lines[0] and "Traceback" not in err, err
 
 
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has ended
+
+
+@pytest.mark.parametrize("gap", [0.05, pytest.param(0.5, marks=pytest.mark.slow)])
+def test_cli_two_ctrl_c_stop_it_with_one_line_and_end_the_loop_process(tmp_path: Path, gap: float) -> None:
+    """A user who presses Ctrl-C twice: the second during the shutdown (uvicorn's forced
+    exit; or, later, while the session closes) changes nothing: one line, no traceback, exit
+    status 130 as for one, and the loop process is gone."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "teleprim", "console", "--port", "0", "--data",
+                             str(tmp_path / "data")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
+    try:
+        assert proc.stdout is not None
+        url = proc.stdout.readline().strip()
+        assert url.startswith("http://127.0.0.1:"), url
+        children = _children(proc.pid)
+        assert children, "the loop process"
+        proc.send_signal(signal.SIGINT)
+        time.sleep(gap)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "interrupted by SIGINT; the console stopped" in lines[0] and "Traceback" not in err, err
+    deadline = time.monotonic() + 5
+    while any(_running(c) for c in children) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_running(c) for c in children), children
+
+
 def test_cli_refuses_a_port_in_use(tmp_path: Path, capsys) -> None:
     import socket
 

@@ -1144,15 +1144,18 @@ class ConsoleSession:
         self._link = _ProcessLink(self._config, self._deliver)
 
     def close(self) -> None:
-        """Stop the loop (and a running learn job) and wait for them; idempotent."""
+        """Stop the loop (and a running learn job) and wait for them; idempotent. A Ctrl-C
+        while it runs (the second of a user who pressed it twice) is ignored: the loop
+        process and the workers are stopped whatever."""
         if self._closed:
             return
         self._closed = True
-        self.learn.cancel()
-        self._starter.shutdown(wait=True, cancel_futures=True)
-        if self._link is not None:
-            self._link.close()
-        self._jobs.shutdown(wait=True)
+        with _sigint_ignored():
+            self.learn.cancel()
+            self._starter.shutdown(wait=True, cancel_futures=True)
+            if self._link is not None:
+                self._link.close()
+            self._jobs.shutdown(wait=True)
 
     def __enter__(self) -> ConsoleSession:
         return self
@@ -1513,6 +1516,19 @@ class ConsoleSession:
         """What the page draws, fixed per rig: plate, holes, peg, workspace, start, cameras
         (coordinates in :attr:`names` order, model units)."""
         return scene(self.rig, self.names, self.start_position, self.velocity_limit, self.model)
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Any:
+    """SIGINT ignored inside (in the main thread; elsewhere signals do not arrive anyway)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _loop_model(data: dict[str, Any] | None) -> Any:

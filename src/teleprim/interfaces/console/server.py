@@ -566,6 +566,19 @@ def bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+class _Server(uvicorn.Server):
+    """uvicorn's server, whose application shutdown (the lifespan's end: the state broadcast
+    stopped) runs on a forced exit too. A second Ctrl-C during the graceful shutdown forces
+    the exit, and uvicorn then skips the lifespan's shutdown: asyncio cancels the lifespan at
+    its end and starlette logs that as a traceback before the CLI's one line. The lifespan's
+    shutdown is quick (a task cancelled), so it runs whatever the first part did."""
+
+    async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
+        await super().shutdown(sockets)
+        if self.force_exit:
+            await self.lifespan.shutdown()
+
+
 class ConsoleServer:
     """The console's app on uvicorn, on a socket bound at construction.
 
@@ -601,7 +614,7 @@ class ConsoleServer:
         config = uvicorn.Config(self.app, ws="websockets-sansio", http="h11", lifespan="on",
                                 ws_max_size=WS_MAX_SIZE, ws_per_message_deflate=False,
                                 log_level="warning", access_log=False)
-        self._server = uvicorn.Server(config)
+        self._server = _Server(config)
         self._thread: threading.Thread | None = None
 
     @property
