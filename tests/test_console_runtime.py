@@ -45,6 +45,8 @@ def shared(rig, rhythmic):
     session.start()
     try:
         session.handle({"type": "mode", "mode": "human-sync"})
+        # The agent's start is built off the loop: its agent drives once it is switched to.
+        wait_for(lambda: not session.state()["stats"]["agent_starts"]["pending"], timeout=60)
         yield session
     finally:
         session.close()
