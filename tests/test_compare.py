@@ -279,6 +279,7 @@ def test_plot_phases_needs_the_training_demos(dataset, comparison, tmp_path):
 
 
 # --- CLI ---------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_cli_compare_end_to_end(dataset, tmp_path, capsys):
     from teleprim.cli import main
 
