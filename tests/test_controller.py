@@ -240,3 +240,41 @@ def test_resume_before_the_agent_is_built_or_without_agent_changes_nothing(rhyth
     assert c.agent is None
     with pytest.raises(TeleprimError, match="finite"):
         c.resume([float("nan"), 0.0, 0.0])
+
+
+def test_a_deferred_controller_waits_for_its_start_and_then_is_the_direct_one_to_the_bit(rhythmic):
+    """A deferred controller never starts an agent in step(): while its start is pending the
+    agent's axes get zero and the operator's are live; a start built elsewhere (pickled
+    without its model, as between processes) switches in between two cycles, and from then
+    on it commands what a controller started directly does; a stale start is refused."""
+    import pickle
+
+    from teleprim.sharing.controller import dump_agent, load_agent
+
+    p0 = np.array(rhythmic.start, float)
+    ctl = SharedController(rhythmic, "agent-sync", ("y",), deferred=True)
+    assert ctl.pending
+    request = pickle.loads(pickle.dumps(ctl.start_request(p0, 1e-3)))  # plain data: it pickles
+    cmd = np.array([5.0, 20.0, -5.0])
+    for _ in range(3):
+        held = ctl.step(p0, cmd, 1e-3)
+        assert np.isnan(held.s) and not np.any(held.v_agent)
+        assert held.velocity.tolist() == [0.0, 20.0, 0.0]  # gamma: only y is the operator's
+    payload = dump_agent(request.build(rhythmic), rhythmic)
+    assert len(payload) < len(pickle.dumps(rhythmic))  # the model is not in it
+    p1 = p0 + [0.0, 0.06, 0.0]  # the operator moved y meanwhile
+    ctl.configure(mode="human-sync")  # a newer configuration: the start asked for before is stale
+    assert not ctl.install(request, load_agent(payload, rhythmic), p1) and ctl.pending
+    ctl.configure(mode="agent-sync")
+    request = ctl.start_request(p0, 1e-3)
+    assert ctl.install(request, load_agent(dump_agent(request.build(rhythmic), rhythmic), rhythmic), p1)
+    assert not ctl.pending
+    direct = SharedController(rhythmic, "agent-sync", ("y",))
+    direct.reset(p0)
+    direct.resume(p1)
+    x = p1.copy()
+    for _ in range(200):
+        a, b = ctl.step(x, cmd, 1e-3), direct.step(x, cmd, 1e-3)
+        assert a.s == b.s and np.array_equal(a.velocity, b.velocity) and np.array_equal(a.v_agent, b.v_agent)
+        x = x + a.velocity * 1e-3
+    assert np.any(a.v_agent)
