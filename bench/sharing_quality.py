@@ -43,6 +43,7 @@ import numpy as np
 from teleprim import learn
 from teleprim.data import synth, synth_hard
 from teleprim.data.demos import Demo
+from teleprim.sharing.clock import TrueProgressClock, reference_progress_map
 from teleprim.sim.operators import ReplayOperator
 from teleprim.sim.session import run_session
 
@@ -87,20 +88,22 @@ def generator_constants(values: dict):
 
 
 def make_case_data(setting: str, seed: int):
-    """Dataset, model and the operator's recording for one seed of one setting."""
+    """Dataset, model, the operator's recording and its true progress (per sample) for one
+    seed of one setting."""
     cfg = SETTINGS[setting]
     if cfg.get("hard"):
         ds = synth_hard.synthesize_hard(4, seed=seed, rate=cfg["rate"])
         old = synth_hard.P_MISS
         try:  # the operator's own draw (another stream of the seed), without missed attempts
             synth_hard.P_MISS = 0.0
-            op = synth_hard.synthesize_hard(1, seed=seed + 10_000, rate=cfg["rate"]).demos[0]
+            op_ds = synth_hard.synthesize_hard(1, seed=seed + 10_000, rate=cfg["rate"])
+            op, op_progress = op_ds.demos[0], op_ds.progress[0]
         finally:
             synth_hard.P_MISS = old
     else:
         with generator_constants(cfg["constants"]):
             ds = synth.synthesize(5, seed=seed, rate=cfg["rate"])
-        op = ds.demos[4]
+        op, op_progress = ds.demos[4], ds.progress[4]
     model = learn(ds.demos[:4], kind="rhythmic")
     if not cfg["own_pace"]:
         op = retimed(op, model.phase.duration)
@@ -110,24 +113,77 @@ def make_case_data(setting: str, seed: int):
         X = op.X.copy()
         X[:, 1] = np.where(X[:, 1] > 0, X[:, 1] * cfg["carry"], X[:, 1])  # higher above the plate
         op = Demo(t=op.t, X=X, names=op.names, source=op.source + "-higher")
-    return ds, model, op
+    return ds, model, op, np.asarray(op_progress, dtype=float)
+
+
+def oracle_for(ds, model, op: Demo, op_progress: np.ndarray, speed: float) -> TrueProgressClock:
+    """The clock handed the operator replay's true phase (generator's progress, mapped onto
+    the model's clock through its reference demo)."""
+    ref = int(model.training.recorded("reference"))
+    nominal, up = reference_progress_map(model, ds.demos[ref].t, ds.progress[ref])
+    return TrueProgressClock.from_truth(model, op.t, op_progress, nominal, up, speed)
+
+
+def doing(op: Demo, axes: tuple[str, ...], t_rec: float, threshold: float = 5.0) -> str:
+    """What the operator's recording does at recording time ``t_rec`` (``y`` up/down, the
+    travel on x/z, or hovering), and whether those motions are on the operator's axes."""
+    V = np.gradient(op.X, op.t, axis=0)
+    v = np.array([np.interp(t_rec, op.t, V[:, j]) for j in range(op.X.shape[1])])
+    parts = []
+    iy = list(op.names).index("y")
+    if v[iy] < -threshold:
+        parts.append("lowering")
+    elif v[iy] > threshold:
+        parts.append("lifting")
+    moving = [n for j, n in enumerate(op.names) if j != iy and abs(v[j]) > threshold]
+    if moving:
+        parts.append("travel " + ",".join(moving))
+    if not parts:
+        parts.append("hover")
+    seen = [n for n in op.names if n in axes and (n == "y" and abs(v[iy]) > threshold or n in moving)]
+    return " + ".join(parts) + (f" (seen: {','.join(seen)})" if seen else " (nothing seen)")
 
 
 def run_seed(job):
-    setting, seed, options = job
-    ds, model, op = make_case_data(setting, seed)
+    setting, seed, options, clock = job
+    ds, model, op, op_progress = make_case_data(setting, seed)
     rows = []
     for axes, speed, auto in CASES:
+        oracle = oracle_for(ds, model, op, op_progress, speed)
+        opts = {**options, "clock": oracle_for(ds, model, op, op_progress, speed)} if clock == "oracle" else options
         r = run_session(model, "agent-sync", ds.rig, ReplayOperator(op, speed), axes, autonomous_after=auto,
-                        agent_options=options)
+                        agent_options=opts)
         m = r.metrics()
+        # The clock against the truth (fraction of a cycle), where the first contact began and
+        # over the shared part of the run.
+        shared = ~r.autonomous
+        err = (r.s - oracle.truth(r.t)) / (2 * np.pi)
+        err = (err + 0.5) % 1.0 - 0.5  # a whole cycle apart is the same phase
+        hit = np.flatnonzero(r.force > 0)
+        first = None
+        if hit.size:
+            i = int(hit[0])
+            first = {"t": float(r.t[i]), "u": float(oracle.truth(r.t[i]) / (2 * np.pi)),
+                     "err": float(err[i]), "shared": bool(shared[i]),
+                     "doing": doing(op, axes, float(r.t[i]) * speed)}
         duration = (op.t[-1] - op.t[0]) / speed
         slope = m["clock"]["slope"]
         rows.append({"setting": setting, "seed": seed, "axes": ",".join(axes), "speed": speed, "auto": auto,
                      "holes": m["holes_inserted"], "collisions": m["collisions"], "success": m["success"],
                      "slope_ratio": None if auto else slope / (2 * np.pi / duration),
-                     "learned_ratio": (op.t[-1] - op.t[0]) / model.phase.duration})
+                     "learned_ratio": (op.t[-1] - op.t[0]) / model.phase.duration,
+                     "first_contact": first,
+                     "max_err": float(np.abs(err[shared]).max()) if shared.any() else None})
     return rows
+
+
+def contact_text(r: dict) -> str:
+    fc = r["first_contact"]
+    e = "" if r["max_err"] is None else f"  max|err| {r['max_err']:.3f}"
+    if fc is None:
+        return e
+    return (f"{e}  first contact t {fc['t']:.2f} s, true u {fc['u']:.3f}, clock err {fc['err']:+.3f}"
+            f"{'' if fc['shared'] else ' (autonomous)'}, {fc['doing']}")
 
 
 def label(axes: str, speed: float, auto) -> str:
@@ -143,13 +199,15 @@ def main() -> None:
     ap.add_argument("--option", action="append", default=[],
                     help="agent option KEY=VALUE (JSON value), e.g. velocity_evidence=0")
     ap.add_argument("--json", help="write every row to this file")
+    ap.add_argument("--clock", choices=("estimator", "oracle"), default="estimator",
+                    help="oracle: a diagnostic clock handed the operator's true phase (not an estimator)")
     args = ap.parse_args()
     options = {}
     for o in args.option:
         k, v = o.split("=", 1)
         options[k] = json.loads(v)
     settings = args.settings.split(",")
-    jobs = [(s, SETTINGS[s]["seed0"] + k, options) for s in settings for k in args.seeds]
+    jobs = [(s, SETTINGS[s]["seed0"] + k, options, args.clock) for s in settings for k in args.seeds]
     t0 = time.perf_counter()
     rows = []
     print("setting  seed  case              holes          coll  slope/operator   (recording / learned cycle)")
@@ -161,7 +219,7 @@ def main() -> None:
             sr = "   -" if r["slope_ratio"] is None else f"{r['slope_ratio']:.2f}"
             print(f"{r['setting']:8s} {r['seed']:4d}  {label(r['axes'], r['speed'], r['auto']):16s}  "
                   f"{r['holes']!s:14s} {r['collisions']:3d}   {sr:>5s}  {'ok' if r['success'] else 'FAIL'}"
-                  f"   ({r['learned_ratio']:.2f})", flush=True)
+                  f"   ({r['learned_ratio']:.2f})" + contact_text(r), flush=True)
     if pool:
         pool.shutdown()
     print()

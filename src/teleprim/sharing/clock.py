@@ -751,6 +751,110 @@ class ClockEstimator:
         return st.s
 
 
+def reference_progress_map(model, reference_times: np.ndarray, reference_progress: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """How a generator's true (nominal) progress maps onto the model's progress.
+
+    The model's clock is its reference demo's normalised time (re-timed onto a common clock
+    if the learning did so): the reference's true progress at the times the learning worked
+    on, paired with the model's progress there, is that map. Where the reference held its
+    progress (a hesitation) the first time it reached the value is used.
+
+    Parameters
+    ----------
+    model : Primitive
+        Learned from demos whose true progress is known.
+    reference_times : array, shape (n,)
+        Sample times of the model's reference demo (``model.training.recorded("reference")``).
+    reference_progress : array, shape (n,)
+        Its true progress at those times, non-decreasing in [0, 1].
+
+    Returns
+    -------
+    nominal : array, shape (m,)
+        Strictly increasing true progress values.
+    progress : array, shape (m,)
+        The model's progress (fraction of its cycle) at each.
+    """
+    from teleprim.learning.phases import demo_progress, model_progress
+
+    ref = int(model.training.recorded("reference"))
+    t_rec = np.asarray(model.training.recorded("times")[ref], dtype=float)
+    p_true = np.maximum.accumulate(np.interp(t_rec, np.asarray(reference_times, float),
+                                             np.asarray(reference_progress, float)))
+    u_model = model_progress(model, demo_progress(model, ref))
+    nominal, first = np.unique(p_true, return_index=True)
+    return nominal, np.asarray(u_model, dtype=float)[first]
+
+
+class TrueProgressClock:
+    """A diagnostic clock that is handed the operator's true phase (the "oracle").
+
+    Not an estimator (it is not in :data:`ESTIMATORS`, nothing outside a benchmark can know
+    the operator's true progress): it answers whether a run's failure is the clock's. The
+    agent's behaviour is otherwise unchanged: during a tracking halt the clock holds (the
+    agent does not call :meth:`update`) and the next update jumps to the truth; in autonomy
+    it runs at the learned pace.
+
+    Parameters
+    ----------
+    model : Primitive
+    times : array, shape (n,)
+        The operator recording's own times, from 0.
+    phases : array, shape (n,)
+        The model's phase (unwrapped) the operator is at, at each of ``times``.
+    speed : float
+        The replay's speed: session time ``t`` is recording time ``speed * t``.
+    """
+
+    def __init__(self, model, times: np.ndarray, phases: np.ndarray, speed: float = 1.0) -> None:
+        self.model = model
+        self.times = np.asarray(times, dtype=float)
+        self.phases = np.asarray(phases, dtype=float)
+        if self.times.shape != self.phases.shape or self.times.size < 2 or not np.all(np.isfinite(self.phases)):
+            raise ArgumentError("times and phases must be finite arrays of one shape with >= 2 entries")
+        if not (np.isfinite(speed) and speed > 0):
+            raise ArgumentError(f"speed must be a positive number, got {speed!r}")
+        self.speed = float(speed)
+        self._time = 0.0
+        self.s = float(self.phases[0])
+
+    @classmethod
+    def from_truth(cls, model, times: np.ndarray, progress: np.ndarray, nominal: np.ndarray,
+                   model_progress: np.ndarray, speed: float = 1.0) -> TrueProgressClock:
+        """From the operator recording's true progress at its ``times`` and the map
+        (``nominal``, ``model_progress``) of :func:`reference_progress_map`."""
+        u = np.interp(np.asarray(progress, dtype=float), nominal, model_progress)
+        return cls(model, times, model.phase.from_progress(u), speed)
+
+    def truth(self, t: np.ndarray | float) -> np.ndarray:
+        """The operator's true phase at session time(s) ``t``."""
+        return np.interp(np.asarray(t, dtype=float) * self.speed, self.times, self.phases)
+
+    def start(self, position: np.ndarray) -> float:
+        self._time = 0.0
+        self.s = float(self.truth(0.0))
+        return self.s
+
+    def update(self, position: np.ndarray, dt: float | None = None) -> float:
+        self._time += dt if dt is not None else 0.02
+        self.s = float(self.truth(self._time))
+        return self.s
+
+    def observe(self, position: np.ndarray, dt: float) -> float:
+        self._time += dt
+        return self.s
+
+    def advance_learned(self, dt: float, tau: float = 1.0) -> float:
+        self._time += dt
+        ph = self.model.phase
+        self.s = float(ph.limit(ph.advance(self.s, dt, tau)))
+        return self.s
+
+    def settings(self) -> dict:
+        return {"estimator": "oracle"}
+
+
 def _window_search(clock: ClockEstimator, options: dict | None) -> None:
     """Table 1's window search: no belief beside the clock (the factory returns None)."""
 
@@ -771,4 +875,5 @@ def _phase_filter(clock: ClockEstimator, options: dict | None):
 ESTIMATORS = {"window": _window_search, "filter": _phase_filter}
 
 
-__all__ = ["COARSE_NATS", "ESTIMATORS", "PRUNE_NATS", "ClockEstimator", "ClockState", "PhaseLikelihood", "start_clock"]
+__all__ = ["COARSE_NATS", "ESTIMATORS", "PRUNE_NATS", "ClockEstimator", "ClockState", "PhaseLikelihood",
+           "TrueProgressClock", "reference_progress_map", "start_clock"]
