@@ -378,6 +378,17 @@ class ClockEstimator:
         ``period`` passes on, the window options are unused).
     filter_options : dict, optional
         Keyword arguments of :class:`~teleprim.sharing.phase_filter.PhaseFilter`.
+    lead : float or None
+        The clock the agent runs on leads the estimate over the stretches ahead where the
+        model's mean path on the operator's axes is still (Table 1: ``None``, no lead): up to
+        the last phase before that path departs from its value at the estimate by more than
+        ``lead`` times an axis's spread, at most at ``lead_pace`` times the learned pace.
+        There the operator's axes carry no evidence of its progress, and being early is safe
+        for the agent's axes (they wait where the operator's next motion starts) while being
+        late is not (the operator may start it at once). The estimate itself is unchanged,
+        and keeps following the operator while the agent's clock is halted.
+    lead_pace : float
+        The fastest the lead advances, relative to the learned pace.
     """
 
     def __init__(self, model, operator_dofs: Sequence[int] | np.ndarray, window: int = 4000, step: float = 2e-4,
@@ -388,7 +399,8 @@ class ClockEstimator:
                  velocity_noise: float = 0.3, velocity_span: float = 0.04, fastest: float = 3.0,
                  pace_window: float = 4.0, pace_prior: float = 0.5, skip_slack: float | None = None,
                  skip_window: float = 1.0,
-                 estimator: str = "window", filter_options: dict | None = None) -> None:
+                 estimator: str = "window", filter_options: dict | None = None, lead: float | None = None,
+                 lead_pace: float = 4.0) -> None:
         if isinstance(window, bool) or int(window) != window or window < 1:
             raise ArgumentError(f"window must be an integer >= 1, got {window!r}")
         if isinstance(start_samples, bool) or int(start_samples) != start_samples or start_samples < 2:
@@ -464,6 +476,20 @@ class ClockEstimator:
         if model.phase.circular and (self.window + self.lookback) * self.step >= np.pi:
             raise ArgumentError("the window (N + lookback) * delta must span less than half a cycle (pi)")
         self.state = ClockState(s=float(model.phase.start))
+        if lead is not None and not (np.isfinite(lead) and lead > 0):
+            raise ArgumentError(f"lead must be a positive number or None, got {lead!r}")
+        if not (np.isfinite(lead_pace) and lead_pace > 0):
+            raise ArgumentError(f"lead_pace must be a positive number, got {lead_pace!r}")
+        self.lead = None if lead is None else float(lead)
+        self.lead_pace = float(lead_pace)
+        self._lead_band = None if lead is None else float(lead) * spread  # (D,)
+        # The mean path on the operator's axes on a progress grid, for the lead's target.
+        self._mean_u = np.linspace(0.0, 1.0, 1001)
+        S = np.broadcast_to(model.phase.from_progress(self._mean_u).reshape(1, -1, 1), (model.n_dofs, 1001, 1))
+        self._mean_op = model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][self.operator.dofs]
+        self._out = self.state.s  # the clock the agent runs on (the estimate, or ahead of it)
+        self._target: float | None = None  # the lead's target, recomputed at re-estimations
+        self._target_count = -1
         make_filter = ESTIMATORS.get(estimator) if isinstance(estimator, str) else None
         if make_filter is None:
             raise ArgumentError(f"estimator must be one of {', '.join(map(repr, ESTIMATORS))}, got {estimator!r}")
@@ -476,7 +502,8 @@ class ClockEstimator:
                 "sigma_s": self.sigma_s, "lookback": self.lookback, "min_gain": self.min_gain,
                 "period": self.period, "average": self.average, "position_noise": self.position_noise,
                 "velocity_evidence": self.velocity_evidence, "velocity_noise": self.velocity_noise,
-                "skip_slack": self.skip_slack, "estimator": self.estimator}
+                "skip_slack": self.skip_slack, "estimator": self.estimator, "lead": self.lead,
+                "lead_pace": self.lead_pace}
 
     # -- helpers ---------------------------------------------------------------------
     def _clip(self, s: float) -> float:
@@ -486,17 +513,23 @@ class ClockEstimator:
 
     @property
     def s(self) -> float:
-        """The clock (rhythmic: unwrapped)."""
-        return self.state.s
+        """The clock the agent runs on (rhythmic: unwrapped): the estimate, or with ``lead``
+        ahead of it."""
+        return self._out if self.lead is not None else self.state.s
 
     @s.setter
     def s(self, value: float) -> None:
-        self.state.s = float(value)
+        value = float(value)
+        if self.lead is not None:
+            if value == self._out:  # the agent handing back the clock it was given
+                return
+            self._out = value  # moved from outside (autonomy, a test): the estimate follows
+        self.state.s = value
 
     @property
     def phase(self) -> float:
         """The clock, wrapped into ``[0, 2π)`` for rhythmic models."""
-        return float(self.model.phase.wrap(self.state.s))
+        return float(self.model.phase.wrap(self.s))
 
     # -- Table 1 ---------------------------------------------------------------------
     def start(self, position: np.ndarray) -> float:
@@ -515,6 +548,7 @@ class ClockEstimator:
         if self.filter is not None:
             self.filter.start(s0)
             self.state.s = self.filter.s
+        self._out, self._target, self._target_count = self.state.s, None, -1
         return self.state.s
 
     @staticmethod
@@ -540,24 +574,46 @@ class ClockEstimator:
             return ahead
         log = self._path_log
         made = self._path - log[0][1] if log else 0.0
-        target = self._arc_at(s) + made + self.skip_slack
+        s_max = self._phase_at_arc(self._arc_at(s) + made + self.skip_slack)
+        n = self._direction * (s_max - s) / self.step
+        return int(max(0, min(ahead, np.floor(n + 1e-9))))
+
+    def _still_until(self, s: float) -> float:
+        """The last phase (rhythmic: unwrapped) ahead of ``s``, within half a cycle, before the
+        model's mean path on the operator's axes departs from its value at ``s`` by more than
+        the lead's band on some axis."""
+        ph = self.model.phase
+        u0 = float(ph.to_progress(np.array([s]))[0])
+        G = self._mean_u.size - 1
+        i = int(round(u0 * G))
+        M, band = self._mean_op, self._lead_band
+        assert band is not None  # only with lead
+        if ph.circular:
+            idx = (i + np.arange(G // 2)) % G
+        else:
+            idx = np.arange(i, G + 1)
+        far = np.abs(M[:, idx] - M[:, [i]]) > band[:, None]
+        k = int(np.argmax(far.any(axis=0))) if far.any() else idx.size
+        du = max(k - 1, 0) / G
+        if ph.circular:
+            return float(s + TWO_PI * du)
+        return float(ph.from_progress(np.array([min(u0 + du, 1.0)]))[0])
+
+    def _phase_at_arc(self, target: float) -> float:
+        """The phase (rhythmic: unwrapped) at which the mean path on the operator's axes has
+        covered ``target`` of path length since the cycle's start: the last phase before it
+        moves on beyond ``target``."""
         if self.model.phase.circular:
             total = self._arc[-1]
             k = np.floor(target / total) if total > 0 else 0.0
-            rem = target - k * total
-            i = int(np.clip(np.searchsorted(self._arc, rem, side="right") - 1, 0, self._arc.size - 2))
-            da = self._arc[i + 1] - self._arc[i]
-            u = self._arc_u[i] + (0.0 if da <= 0 else min((rem - self._arc[i]) / da, 1.0)) * (
-                self._arc_u[i + 1] - self._arc_u[i])
-            s_max = TWO_PI * (u + k)
-            n = (s_max - s) / self.step
-        else:
-            i = int(np.clip(np.searchsorted(self._arc, target, side="right") - 1, 0, self._arc.size - 2))
-            da = self._arc[i + 1] - self._arc[i]
-            u = self._arc_u[i] + (0.0 if da <= 0 else min((target - self._arc[i]) / da, 1.0)) * (
-                self._arc_u[i + 1] - self._arc_u[i])
-            n = (s - float(self.model.phase.from_progress(np.array([u]))[0])) / self.step
-        return int(max(0, min(ahead, np.floor(n + 1e-9))))
+            return float(TWO_PI * (self._progress_at_arc(target - k * total) + k))
+        return float(self.model.phase.from_progress(np.array([self._progress_at_arc(target)]))[0])
+
+    def _progress_at_arc(self, a: float) -> float:
+        i = int(np.clip(np.searchsorted(self._arc, a, side="right") - 1, 0, self._arc.size - 2))
+        da = self._arc[i + 1] - self._arc[i]
+        return float(self._arc_u[i] + (0.0 if da <= 0 else min((a - self._arc[i]) / da, 1.0)) * (
+            self._arc_u[i + 1] - self._arc_u[i]))
 
     def _track_operator(self, position: np.ndarray) -> None:
         """Accumulate the operator's path length on its axes (at the re-estimations)."""
@@ -615,8 +671,37 @@ class ClockEstimator:
         With ``period`` set, the clock is re-estimated (Table 1) once per ``period`` and in
         between moves on at the predicted increment per ``period``, so that the motion is
         smooth at any control rate and the paper's ``delta``, ``Delta`` apply as given. With
-        ``period=None`` every call is one iteration of Table 1.
+        ``period=None`` every call is one iteration of Table 1. With ``lead`` the clock
+        returned leads the estimate over the still stretches of the operator's axes.
         """
+        if self.lead is None:
+            return self._estimate(position, dt)
+        return self._lead_to(self._estimate(position, dt), dt)
+
+    def _lead_to(self, est: float, dt: float | None) -> float:
+        """The agent's clock after one cycle: towards the lead's target (the end of the still
+        stretch ahead of the estimate ``est``) at most at ``lead_pace``, never behind the
+        estimate, never backwards; it holds while the estimate holds (outside)."""
+        st = self.state
+        if st.held:
+            return self._out
+        if self._target is None or self._target_count != st.count:
+            self._target = self._still_until(est)
+            self._target_count = st.count
+        d = self._direction
+        dt = dt if dt is not None else (self.period or 0.01)
+        step = self.lead_pace * abs(float(self.model.phase.rate(est))) * dt
+        out = self._out + d * step
+        if d * (out - self._target) > 0:
+            out = self._target
+        if d * (est - out) > 0:
+            out = est
+        if d * (out - self._out) > 0:
+            self._out = self._clip(out)
+        return self._out
+
+    def _estimate(self, position: np.ndarray, dt: float | None) -> float:
+        """:meth:`update` without the lead: the estimate after one cycle."""
         st = self.state
         forward = self._direction
         self._time += dt if dt is not None else (self.period or 0.01)
@@ -639,8 +724,13 @@ class ClockEstimator:
 
     def observe(self, position: np.ndarray, dt: float) -> float:
         """The agent's clock is halted (tracking): the filter follows the operator, the
-        clock holds; Table 1's window estimator does nothing. Returns the clock."""
+        clock holds; Table 1's window estimator does nothing, unless the clock leads the
+        estimate (``lead``): then the estimate goes on following the operator. Returns the
+        clock."""
         st, f = self.state, self.filter
+        if self.lead is not None:
+            self._estimate(position, dt)
+            return self._out
         if f is None:
             return st.s
         self._time += dt
@@ -737,8 +827,12 @@ class ClockEstimator:
         """Advance at the learned pace (full autonomy); the estimator's state follows."""
         ph = self.model.phase
         st = self.state
+        if self.lead is not None:
+            st.s = self._out  # the autonomous clock goes on from the one the agent ran on
         new = ph.advance(st.s, dt, tau)
         st.s = float(ph.limit(new))
+        self._out = st.s
+        self._target = None
         st.last_best = None
         st.elapsed = 0.0
         if self.filter is not None:

@@ -1,0 +1,119 @@
+"""The clock's lead over the still stretches of the operator's axes (ClockEstimator(lead=...)):
+where the target is, how the agent's clock approaches it, and that the estimate is unchanged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from teleprim.errors import ArgumentError
+from teleprim.sharing.clock import ClockEstimator
+
+SLOW = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+def _mean_y(model, s):
+    S = np.broadcast_to(np.asarray(s, float).reshape(1, -1, 1), (model.n_dofs, np.size(s), 1))
+    return model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][1]
+
+
+@pytest.fixture(scope="module")
+def travel(rhythmic):
+    """The middle of the longest stretch where the mean path's y is at carrying height."""
+    s = np.linspace(0.0, 2 * np.pi, 2001)
+    y = _mean_y(rhythmic, s)
+    high = y > 0.8 * y.max()
+    best, start, run = (0, 0), None, 0
+    for i, h in enumerate(high):
+        if h:
+            start = i if start is None else start
+            run = i - start + 1
+            if run > best[1]:
+                best = (start, run)
+        else:
+            start = None
+    i0, n = best
+    return float(s[i0 + n // 3]), float(y[i0 + n // 3])
+
+
+_CLOCKS: dict[float, ClockEstimator] = {}
+
+
+@SLOW
+@given(u=st.floats(0.0, 0.999), lead=st.sampled_from([0.05, 0.25, 0.5]))
+def test_the_target_is_the_last_phase_before_the_mean_path_departs(rhythmic, u, lead):
+    """Against a brute-force scan of the mean path: between the estimate and the target the
+    path on the operator's axis stays within the band; just past it, it leaves the band."""
+    c = _CLOCKS.get(lead) or _CLOCKS.setdefault(lead, ClockEstimator(rhythmic, [1], lead=lead))
+    s = 2 * np.pi * u
+    target = c._still_until(s)
+    assert s - 1e-12 <= target <= s + np.pi + 1e-9
+    band = lead * c.operator.spread[0]
+    g = 2 * np.pi / 1000  # the target's grid
+    y0 = _mean_y(rhythmic, 2 * np.pi * round(u * 1000) / 1000)[0]
+    inside = _mean_y(rhythmic, np.arange(2 * np.pi * round(u * 1000) / 1000, target - 1e-9, g))
+    assert np.all(np.abs(inside - y0) <= band + 1e-9)
+    if target < s + np.pi - 2 * g:
+        assert abs(_mean_y(rhythmic, [2 * np.pi * round(u * 1000) / 1000 + (target - s) + g])[0] - y0) > band
+
+
+def test_the_agent_clock_leads_over_a_still_stretch_within_its_pace(rhythmic, travel):
+    s_mid, y_mid = travel
+    c = ClockEstimator(rhythmic, [1], lead=0.25, lead_pace=4.0)
+    c.start(rhythmic.start)
+    c.s = s_mid  # moved from outside: estimate and clock both
+    x = np.array([0.0, y_mid, 0.0])
+    target = c._still_until(s_mid)
+    assert target > s_mid + 0.3  # a still stretch lies ahead
+    dt, fastest = 1e-3, 4.0 * rhythmic.phase.omega
+    prev = c.s
+    for _ in range(300):
+        out = c.update(x, dt)
+        assert out >= c.state.s - 1e-12  # never behind the estimate
+        assert out - prev <= max(fastest * dt, c.state.s - prev) + 1e-12  # at most lead_pace, or the estimate
+        assert out >= prev  # never backwards
+        prev = out
+    assert c.s <= max(c._still_until(c.state.s), c.state.s) + 1e-9
+    assert c.s - c.state.s > 0.1  # it did lead the estimate (at most 0.4 rad in 0.3 s)
+    assert c.settings()["lead"] == 0.25
+
+
+def test_without_lead_the_clock_is_the_estimate(rhythmic, travel):
+    s_mid, y_mid = travel
+    plain, lead = ClockEstimator(rhythmic, [1]), ClockEstimator(rhythmic, [1], lead=0.25)
+    for c in (plain, lead):
+        c.start(rhythmic.start)
+        c.s = s_mid
+    x = np.array([0.0, y_mid, 0.0])
+    for _ in range(500):
+        a = plain.update(x, 1e-3)
+        lead.update(x, 1e-3)
+        assert a == plain.state.s
+    # The lead's estimate is Table 1's window estimate, unchanged by the lead.
+    assert lead.state.s == pytest.approx(plain.state.s, abs=1e-12)
+    assert lead.s > lead.state.s
+
+
+def test_the_lead_holds_outside_the_demonstrations_and_keeps_estimating_in_a_halt(rhythmic, travel):
+    s_mid, y_mid = travel
+    c = ClockEstimator(rhythmic, [1], lead=0.25)
+    c.start(rhythmic.start)
+    c.s = s_mid
+    for _ in range(200):
+        c.update(np.array([0.0, y_mid, 0.0]), 1e-3)
+    held = c.s
+    far = np.array([0.0, 1e4, 0.0])
+    for _ in range(100):
+        assert c.update(far, 1e-3) == held
+    est = c.state.s
+    for _ in range(400):  # a tracking halt: the agent's clock holds, the estimate goes on
+        assert c.observe(np.array([0.0, y_mid, 0.0]), 1e-3) == held
+    assert c.state.s > est
+
+
+@pytest.mark.parametrize("kwargs", [{"lead": 0.0}, {"lead": np.nan}, {"lead_pace": 0.0}])
+def test_the_lead_refuses_bad_parameters(rhythmic, kwargs):
+    with pytest.raises(ArgumentError):
+        ClockEstimator(rhythmic, [1], **kwargs)
