@@ -8,7 +8,9 @@ Delta = 1e-3) and N2 = 1300. Printed, all measured in this run:
 
 - ``AgentSynchronized.step`` p50/p99 over a whole replayed cycle, and p50/p99 of the steps
   that re-estimate the clock (one per 20 ms), against the target of 100 µs (issue 11), for
-  Table 1's window (the default) and for the (progress, pace) filter (``estimator="filter"``);
+  Table 1's window (``estimator="window", lead=None``), the (progress, pace) filter
+  (``estimator="filter", lead=None``) and the filter with the lead over still stretches (the
+  agent-synchronized default, ``AgentSynchronized.CLOCK_DEFAULTS``);
 - the same window's best sample found by a naive vectorised evaluation (every sample times
   every component, numpy + scipy ``logsumexp``), and the ratio;
 - the forcing-term kernel against the batched numpy reference it is tested against, one point
@@ -49,10 +51,13 @@ def main() -> None:
     Y = np.interp(t, op.t - op.t[0], op.X[:, 1])
     print(f"model: K={model.training.components}, 3 DOFs; operator on y, {t.size} steps at 1 kHz")
 
-    # --- the control step (Table 1's window, the default; and the (progress, pace) filter)
+    # --- the control step (Table 1's window; the (progress, pace) filter; the default)
     positions = []
-    for estimator in ("window", "filter"):
-        agent = AgentSynchronized(model, ["y"], velocity_limit=250.0, estimator=estimator)
+    variants = (("window", {"estimator": "window", "lead": None}), ("filter", {"estimator": "filter", "lead": None}),
+                ("default", dict(AgentSynchronized.CLOCK_DEFAULTS)))
+    for name, options in variants:
+        estimator = options["estimator"]
+        agent = AgentSynchronized(model, ["y"], velocity_limit=250.0, **options)
         x = op.X[0].copy()
         agent.reset(x)
         agent.step(x, dt)  # compile
@@ -72,7 +77,8 @@ def main() -> None:
             x[1] = Y[i]
         p50, p99 = percentiles(lat)
         r50, r99 = percentiles(reest)
-        print(f"AgentSynchronized.step ({estimator})  p50 {p50:7.1f} us   p99 {p99:7.1f} us   (target p99 <= 100 us)")
+        print(f"AgentSynchronized.step ({name}: {options})")
+        print(f"  every step             p50 {p50:7.1f} us   p99 {p99:7.1f} us   (target p99 <= 100 us)")
         print(f"  steps re-estimating    p50 {r50:7.1f} us   p99 {r99:7.1f} us   ({len(reest)} of {len(lat)})")
 
     # --- the window: pruned coarse-to-fine kernel against a naive evaluation ----------
@@ -127,7 +133,7 @@ def main() -> None:
     # CPU time of this process (the machine is shared; wall time measures the other jobs),
     # and against the bare physics of the same run: mj_step replaying its commands.
     speed = (op.t[-1] - op.t[0]) / 20.0
-    run_session(model, "agent-sync", ds.rig, ReplayOperator(op, 4.0), ("y",))  # warm up
+    run_session(model, "agent-sync", ds.rig, ReplayOperator(op, 4.0), ("y",))  # warm up (the default clock)
     c0, t0 = time.process_time(), time.perf_counter()
     r = run_session(model, "agent-sync", ds.rig, ReplayOperator(op, speed), ("y",))
     cpu, wall = time.process_time() - c0, time.perf_counter() - t0

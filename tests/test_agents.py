@@ -187,7 +187,7 @@ def test_agent_synchronized_runs_on_the_clock_it_is_given(rhythmic, synth1):
     """A given clock drives the agent exactly as the default one does (same clock, same
     commands), and the agent uses it through the Clock protocol only."""
     dof = [rhythmic.dof_index("y")]
-    counting = _CountingClock(ClockEstimator(rhythmic, dof))
+    counting = _CountingClock(ClockEstimator(rhythmic, dof, **AgentSynchronized.CLOCK_DEFAULTS))
     given_clock = AgentSynchronized(rhythmic, ["y"], clock=counting)
     default = AgentSynchronized(rhythmic, ["y"])
     op = synth1.demos[4].X

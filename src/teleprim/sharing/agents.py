@@ -425,12 +425,19 @@ class AgentSynchronized(_Agent):
     clock : Clock, optional
         The clock to run on (:class:`~teleprim.sharing.roles.Clock`), built for this
         model and these operator axes; then the clock's own options above are not taken.
-        Default: a :class:`~teleprim.sharing.clock.ClockEstimator` with them.
+        Default: a :class:`~teleprim.sharing.clock.ClockEstimator` with them, and with
+        :attr:`CLOCK_DEFAULTS` where they are not given (Table 1's window alone:
+        ``estimator="window", lead=None``).
     """
 
     #: The agent's own keyword arguments; the others are the clock estimator's.
     AGENT_KEYS = ("tau", "velocity_limit", "tracking_threshold", "tracking_gain", "feedback", "coupling",
                   "retry")
+    #: The clock's options this agent defaults to (chosen on the ``tune`` and ``default``
+    #: settings of ``bench/sharing_quality.py``, docs/held_out_clock.md): the (progress,
+    #: pace) filter, and the agent's clock leading it over the still stretches of the
+    #: operator's axes, where being early is safe for the agent's axes and being late is not.
+    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.25}
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
@@ -441,7 +448,8 @@ class AgentSynchronized(_Agent):
             raise ArgumentError("the agent-synchronized mode needs at least one operator axis")
         if clock is None:
             clock = ClockEstimator(model, self.operator_dofs, window=window, step=step, increment=increment,
-                                   start_samples=start_samples, sigma_s=sigma_s, **clock_kwargs)
+                                   start_samples=start_samples, sigma_s=sigma_s,
+                                   **{**self.CLOCK_DEFAULTS, **clock_kwargs})
         elif clock_kwargs:
             raise TeleprimError(f"AgentSynchronized: options {sorted(clock_kwargs)} are the "
                                 "default clock's; a given clock has its own")
