@@ -9,8 +9,9 @@ the same small interface for a control loop::
 
 ``HumanSynchronized`` runs its clock at the learned pace; the operator adapts to it.
 ``AgentSynchronized`` re-estimates its clock from the operator's axes every 20 ms
-(:class:`~teleprim.sharing.clock.ClockEstimator`, Table 1) and advances it smoothly in
-between. Either can be switched to full autonomy and back at any moment: the clock then
+(:class:`~teleprim.sharing.clock.ClockEstimator`: by default the (progress, pace) filter with
+the agent's clock leading it over the still stretches of the operator's axes; Table 1's window
+as a setting) and advances it smoothly in between. Either can be switched to full autonomy and back at any moment: the clock then
 advances at the learned rate and the agent drives every axis; the DMP state is continuous
 across the switch, so the motion is too.
 
