@@ -117,3 +117,67 @@ def test_the_lead_holds_outside_the_demonstrations_and_keeps_estimating_in_a_hal
 def test_the_lead_refuses_bad_parameters(rhythmic, kwargs):
     with pytest.raises(ArgumentError):
         ClockEstimator(rhythmic, [1], **kwargs)
+
+
+@pytest.fixture(scope="module")
+def holes(rhythmic):
+    """Per hole: the progress grid around its insertion and the mean path's y there."""
+    u = np.linspace(0.0, 1.0, 4001)
+    y = _mean_y(rhythmic, 2 * np.pi * u)
+    minima = [i for i in range(1, u.size - 1) if y[i] <= y[i - 1] and y[i] < y[i + 1] and y[i] < -5.0]
+    picked = []
+    for i in sorted(minima, key=lambda i: y[i]):
+        if all(abs(u[i] - u[j]) > 0.08 for j in picked):
+            picked.append(i)
+    assert len(picked) == 4
+    return u, y, sorted(picked)
+
+
+def _sides(rhythmic, holes, hole, level, speed):
+    """The agent-synchronized default (the filter with the lead), y alone passing one height,
+    its belief spread evenly over the hole's descent and withdrawal and the clock before both:
+    after 0.1 s lowering, the estimate and the agent's clock (the lead does not carry it over)
+    are on the descent, before the bottom; lifting puts the estimate past it, on the
+    withdrawal (the agent's clock moves there at a bounded rate)."""
+    from teleprim.sharing.agents import AgentSynchronized
+
+    u, y, picked = holes
+    i = picked[hole]
+    top = min(y[max(i - 400, 0):i].max(), y[i:i + 400].max())
+    h = y[i] + level * (top - y[i])
+    lo, hi = i, i
+    while lo > 0 and y[lo] < h:
+        lo -= 1
+    while hi < u.size - 1 and y[hi] < h:
+        hi += 1
+    bottom = 2 * np.pi * u[i]
+    sides = {}
+    for sign in (-1.0, 1.0):
+        clock = ClockEstimator(rhythmic, [1], **AgentSynchronized.CLOCK_DEFAULTS)
+        clock.start(rhythmic.start)
+        clock.s = 2 * np.pi * (u[lo] - 0.02)
+        f = clock.filter
+        f.relocate(clock.state.s)
+        near = (f.grid >= u[lo] - 0.02) & (f.grid <= u[hi] + 0.02)
+        b = np.zeros_like(f.state.belief)
+        b[near, 1:] = 1.0  # every moving pace
+        f.state.belief = b / b.sum()
+        for k in range(1, 101):  # 0.1 s of y passing through h
+            clock.update(np.array([0.0, h + sign * speed * (k - 100) * 1e-3, 0.0]), 1e-3)
+        sides[sign] = (clock.s, 2 * np.pi * f.state.estimate)
+    return sides, bottom
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(hole=st.integers(0, 3), level=st.floats(0.3, 0.75), speed=st.floats(30.0, 80.0))
+def test_the_default_clock_puts_lowering_and_lifting_on_their_sides(rhythmic, holes, hole, level, speed):
+    sides, bottom = _sides(rhythmic, holes, hole, level, speed)
+    assert sides[-1.0][1] < bottom < sides[1.0][1]
+    assert sides[-1.0][0] < bottom
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: at 20 mm/s the default's tempered evidence puts a "
+                   "lowering operator's estimate past the bottom of hole 1 (docs/held_out_clock.md)")
+def test_the_default_clock_tells_a_slow_lowering_from_lifting(rhythmic, holes):
+    sides, bottom = _sides(rhythmic, holes, 1, 0.375, 20.0)
+    assert sides[-1.0][1] < bottom < sides[1.0][1]

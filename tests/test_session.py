@@ -163,7 +163,8 @@ def test_the_settings_each_role_reports_keep_their_keys_and_order(rhythmic, synt
     assert list(r.settings) == [
         "kind", "dt", "seed", "operator_axes", "operator", "speed", "autonomous_after", "velocity_limit",
         "tracking_threshold", "N", "delta", "Delta", "N2", "sigma_s", "lookback", "min_gain", "period", "average",
-        "position_noise", "velocity_evidence", "velocity_noise", "skip_slack", "estimator", "coupling", "retry"]
+        "position_noise", "velocity_evidence", "velocity_noise", "skip_slack", "estimator", "lead", "lead_pace",
+        "coupling", "retry"]
     assert r.settings["operator"] == "replay" and r.settings["speed"] == 2.0
     h = run_session(rhythmic, "human-only", synth1.rig,
                     ReactiveOperator(synth1.rig, rhythmic.names, Subject.draw(np.random.default_rng(0))),
