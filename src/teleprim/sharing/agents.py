@@ -12,8 +12,8 @@ the same small interface for a control loop::
 (:class:`~teleprim.sharing.clock.ClockEstimator`: by default the (progress, pace) filter with
 the agent's clock leading it over the still stretches of the operator's axes; Table 1's window
 as a setting) and advances it smoothly in between. Either can be switched to full autonomy
-and back at any moment: the clock then advances at the learned rate and the agent drives every axis; the DMP state is continuous
-across the switch, so the motion is too.
+and back at any moment: the clock then advances at the learned rate and the agent drives
+every axis; the DMP state is continuous across the switch, so the motion is too.
 
 A step never returns NaN or infinity and never exceeds the velocity limits.
 """
