@@ -27,7 +27,13 @@ Generator settings (``teleprim.data.synth``'s module constants, set for the draw
     operator's own hand, which no clock can prevent), at its own pace; seeds from 200 on.
 
 Printed per run: holes, collisions, and the clock's slope over the operator's pace (one
-cycle over the replay's duration); then a table per case and setting.
+cycle over the replay's duration), the clock's largest error against the operator's true phase
+and, at the first peg-plate contact, the true progress, the clock's error there and what the
+operator's recording was doing; then a table per case and setting.
+
+``--clock oracle`` runs the same agent on a diagnostic clock handed the operator's true phase
+(:class:`teleprim.sharing.clock.TrueProgressClock`, not an estimator): the failures it shares
+are not the clock's (docs/held_out_clock.md).
 """
 
 from __future__ import annotations
