@@ -1,0 +1,183 @@
+"""The clock's lead over the still stretches of the operator's axes (ClockEstimator(lead=...)):
+where the target is, how the agent's clock approaches it, and that the estimate is unchanged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from teleprim.errors import ArgumentError
+from teleprim.sharing.clock import ClockEstimator
+
+SLOW = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+def _mean_y(model, s):
+    S = np.broadcast_to(np.asarray(s, float).reshape(1, -1, 1), (model.n_dofs, np.size(s), 1))
+    return model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][1]
+
+
+@pytest.fixture(scope="module")
+def travel(rhythmic):
+    """The middle of the longest stretch where the mean path's y is at carrying height."""
+    s = np.linspace(0.0, 2 * np.pi, 2001)
+    y = _mean_y(rhythmic, s)
+    high = y > 0.8 * y.max()
+    best, start, run = (0, 0), None, 0
+    for i, h in enumerate(high):
+        if h:
+            start = i if start is None else start
+            run = i - start + 1
+            if run > best[1]:
+                best = (start, run)
+        else:
+            start = None
+    i0, n = best
+    return float(s[i0 + n // 3]), float(y[i0 + n // 3])
+
+
+_CLOCKS: dict[float, ClockEstimator] = {}
+
+
+@SLOW
+@given(u=st.floats(0.0, 0.999), lead=st.sampled_from([0.05, 0.25, 0.5]))
+def test_the_target_is_the_last_phase_before_the_mean_path_departs(rhythmic, u, lead):
+    """Against a brute-force scan of the mean path: between the estimate and the target the
+    path on the operator's axis stays within the band; just past it, it leaves the band."""
+    c = _CLOCKS.get(lead) or _CLOCKS.setdefault(lead, ClockEstimator(rhythmic, [1], lead=lead))
+    s = 2 * np.pi * u
+    target = c._still_until(s)
+    assert s - 1e-12 <= target <= s + np.pi + 1e-9
+    band = lead * c.operator.spread[0]
+    g = 2 * np.pi / 1000  # the target's grid
+    y0 = _mean_y(rhythmic, 2 * np.pi * round(u * 1000) / 1000)[0]
+    inside = _mean_y(rhythmic, np.arange(2 * np.pi * round(u * 1000) / 1000, target - 1e-9, g))
+    assert np.all(np.abs(inside - y0) <= band + 1e-9)
+    if target < s + np.pi - 2 * g:
+        assert abs(_mean_y(rhythmic, [2 * np.pi * round(u * 1000) / 1000 + (target - s) + g])[0] - y0) > band
+
+
+def test_the_agent_clock_leads_over_a_still_stretch_within_its_pace(rhythmic, travel):
+    s_mid, y_mid = travel
+    c = ClockEstimator(rhythmic, [1], lead=0.25, lead_pace=4.0)
+    c.start(rhythmic.start)
+    c.s = s_mid  # moved from outside: estimate and clock both
+    x = np.array([0.0, y_mid, 0.0])
+    target = c._still_until(s_mid)
+    assert target > s_mid + 0.3  # a still stretch lies ahead
+    dt, fastest = 1e-3, 4.0 * rhythmic.phase.omega
+    prev = c.s
+    for _ in range(300):
+        out = c.update(x, dt)
+        assert out >= c.state.s - 1e-12  # never behind the estimate
+        assert out - prev <= max(fastest * dt, c.state.s - prev) + 1e-12  # at most lead_pace, or the estimate
+        assert out >= prev  # never backwards
+        prev = out
+    assert c.s <= max(c._still_until(c.state.s), c.state.s) + 1e-9
+    assert c.s - c.state.s > 0.1  # it did lead the estimate (at most 0.4 rad in 0.3 s)
+    assert c.settings()["lead"] == 0.25
+
+
+def test_without_lead_the_clock_is_the_estimate(rhythmic, travel):
+    s_mid, y_mid = travel
+    plain, lead = ClockEstimator(rhythmic, [1]), ClockEstimator(rhythmic, [1], lead=0.25)
+    for c in (plain, lead):
+        c.start(rhythmic.start)
+        c.s = s_mid
+    x = np.array([0.0, y_mid, 0.0])
+    for _ in range(500):
+        a = plain.update(x, 1e-3)
+        lead.update(x, 1e-3)
+        assert a == plain.state.s
+    # The lead's estimate is Table 1's window estimate, unchanged by the lead.
+    assert lead.state.s == pytest.approx(plain.state.s, abs=1e-12)
+    assert lead.s > lead.state.s
+
+
+def test_the_lead_holds_outside_the_demonstrations_and_keeps_estimating_in_a_halt(rhythmic, travel):
+    s_mid, y_mid = travel
+    c = ClockEstimator(rhythmic, [1], lead=0.25)
+    c.start(rhythmic.start)
+    c.s = s_mid
+    for _ in range(200):
+        c.update(np.array([0.0, y_mid, 0.0]), 1e-3)
+    held = c.s
+    far = np.array([0.0, 1e4, 0.0])
+    for _ in range(100):
+        assert c.update(far, 1e-3) == held
+    est = c.state.s
+    for _ in range(400):  # a tracking halt: the agent's clock holds, the estimate goes on
+        assert c.observe(np.array([0.0, y_mid, 0.0]), 1e-3) == held
+    assert c.state.s > est
+
+
+@pytest.mark.parametrize("kwargs", [{"lead": 0.0}, {"lead": np.nan}, {"lead_pace": 0.0}])
+def test_the_lead_refuses_bad_parameters(rhythmic, kwargs):
+    with pytest.raises(ArgumentError):
+        ClockEstimator(rhythmic, [1], **kwargs)
+
+
+@pytest.fixture(scope="module")
+def holes(rhythmic):
+    """Per hole: the progress grid around its insertion and the mean path's y there."""
+    u = np.linspace(0.0, 1.0, 4001)
+    y = _mean_y(rhythmic, 2 * np.pi * u)
+    minima = [i for i in range(1, u.size - 1) if y[i] <= y[i - 1] and y[i] < y[i + 1] and y[i] < -5.0]
+    picked = []
+    for i in sorted(minima, key=lambda i: y[i]):
+        if all(abs(u[i] - u[j]) > 0.08 for j in picked):
+            picked.append(i)
+    assert len(picked) == 4
+    return u, y, sorted(picked)
+
+
+def _sides(rhythmic, holes, hole, level, speed):
+    """The agent-synchronized default (the filter with the lead), y alone passing one height,
+    its belief spread evenly over the hole's descent and withdrawal and the clock before both:
+    after 0.1 s lowering, the estimate and the agent's clock (the lead does not carry it over)
+    are on the descent, before the bottom; lifting puts the estimate past it, on the
+    withdrawal (the agent's clock moves there at a bounded rate)."""
+    from teleprim.sharing.agents import AgentSynchronized
+
+    u, y, picked = holes
+    i = picked[hole]
+    top = min(y[max(i - 400, 0):i].max(), y[i:i + 400].max())
+    h = y[i] + level * (top - y[i])
+    lo, hi = i, i
+    while lo > 0 and y[lo] < h:
+        lo -= 1
+    while hi < u.size - 1 and y[hi] < h:
+        hi += 1
+    bottom = 2 * np.pi * u[i]
+    sides = {}
+    for sign in (-1.0, 1.0):
+        clock = ClockEstimator(rhythmic, [1], **AgentSynchronized.CLOCK_DEFAULTS)
+        clock.start(rhythmic.start)
+        clock.s = 2 * np.pi * (u[lo] - 0.02)
+        f = clock.filter
+        f.relocate(clock.state.s)
+        near = (f.grid >= u[lo] - 0.02) & (f.grid <= u[hi] + 0.02)
+        b = np.zeros_like(f.state.belief)
+        b[near, 1:] = 1.0  # every moving pace
+        f.state.belief = b / b.sum()
+        for k in range(1, 101):  # 0.1 s of y passing through h
+            clock.update(np.array([0.0, h + sign * speed * (k - 100) * 1e-3, 0.0]), 1e-3)
+        sides[sign] = (clock.s, 2 * np.pi * f.state.estimate)
+    return sides, bottom
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(hole=st.integers(0, 3), level=st.floats(0.3, 0.75), speed=st.floats(30.0, 80.0))
+def test_the_default_clock_puts_lowering_and_lifting_on_their_sides(rhythmic, holes, hole, level, speed):
+    sides, bottom = _sides(rhythmic, holes, hole, level, speed)
+    assert sides[-1.0][1] < bottom < sides[1.0][1]
+    assert sides[-1.0][0] < bottom
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: at 20 mm/s the default's tempered evidence puts a "
+                   "lowering operator's estimate past the bottom of hole 1 (docs/held_out_clock.md)")
+def test_the_default_clock_tells_a_slow_lowering_from_lifting(rhythmic, holes):
+    sides, bottom = _sides(rhythmic, holes, 1, 0.375, 20.0)
+    assert sides[-1.0][1] < bottom < sides[1.0][1]
