@@ -20,7 +20,8 @@ computation at a point; the tests (``tests/test_compiled.py``, also run as plain
   over every sample); :func:`grid_log_likelihood`: that likelihood near its maximum
   (start-clock inference); :func:`all_far`, :func:`all_far_at`: the clock's "outside" test;
 - :func:`phase_filter_step`: the default clock filter's predict/update over progress and pace
-  (reference :func:`teleprim.sharing.phase_filter.filter_step`).
+  (reference :func:`teleprim.sharing.phase_filter.filter_step`), with the evidence's fixed
+  parts from :func:`filter_terms`.
 
 Kernels that need many arrays take them as one tuple each, laid out by a NamedTuple
 (:class:`GmrTables`, :class:`ForcingTables`, :class:`FrameTables`, :class:`StepTables`,
@@ -765,8 +766,11 @@ def _shift_col(b, j, bins, circular, out):
         if w == 0.0:
             continue
         if circular:
-            for g in range(G):
-                out[(g + kk) % G, j] += w * b[g, j]
+            kk = kk % G
+            for g in range(G - kk):  # the wrap without a modulo per element (its cost)
+                out[g + kk, j] += w * b[g, j]
+            for g in range(G - kk, G):
+                out[g + kk - G, j] += w * b[g, j]
         else:
             for g in range(G):
                 t = g + kk
@@ -786,17 +790,48 @@ def _normalise(out):
 
 
 @kernel
-def phase_filter_step(belief, t, x_op, v_op, use_velocity, use_evidence, out):
+def filter_terms(t):
+    """The parts of the filter's evidence that depend only on its tables, computed once
+    (:class:`FilterTables` ``t`` in): ``nu * var`` and ``0.5 log var`` of each position term,
+    shape (D, G), and the predicted velocity, ``nu * var`` and ``0.5 log var`` of each
+    velocity term, shape (D, G, R). The same operations as the step would do, so its bits are
+    unchanged; they are most of its transcendental calls."""
+    (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
+     pos_noise2, vel_floor2, vel_rel2, nu, weight) = t
+    D, G = mean.shape
+    R = paces.shape[0]
+    pos_nv = np.empty((D, G))
+    pos_half_log = np.empty((D, G))
+    pred = np.empty((D, G, R))
+    vel_nv = np.empty((D, G, R))
+    vel_half_log = np.empty((D, G, R))
+    for d in range(D):
+        for g in range(G):
+            vp = var[d, g] + pos_noise2[d]
+            pos_nv[d, g] = nu * vp
+            pos_half_log[d, g] = 0.5 * math.log(vp)
+            for j in range(R):
+                pr = slope[d, g] * (paces[j] / duration)
+                vv = vel_floor2[d] + vel_rel2 * pr * pr
+                pred[d, g, j] = pr
+                vel_nv[d, g, j] = nu * vv
+                vel_half_log[d, g, j] = 0.5 * math.log(vv)
+    return pos_nv, pos_half_log, pred, vel_nv, vel_half_log
+
+
+@kernel
+def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, out):
     """One predict/update step of the (progress, pace) grid filter into ``out`` (G, R).
 
-    ``belief`` (G, R) is the prior belief, ``t`` a :class:`FilterTables`, ``x_op``, ``v_op``
-    (shape (D,)) the operator's position and velocity on the filter's DOFs. The reference is
-    :func:`teleprim.sharing.phase_filter.filter_step` with
-    :func:`~teleprim.sharing.phase_filter.filter_predict` and
+    ``belief`` (G, R) is the prior belief, ``t`` a :class:`FilterTables`, ``terms`` its
+    :func:`filter_terms`, ``x_op``, ``v_op`` (shape (D,)) the operator's position and velocity
+    on the filter's DOFs. The reference is :func:`teleprim.sharing.phase_filter.filter_step`
+    with :func:`~teleprim.sharing.phase_filter.filter_predict` and
     :func:`~teleprim.sharing.phase_filter.filter_log_evidence`; arguments as there.
     """
     (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
      pos_noise2, vel_floor2, vel_rel2, nu, weight) = t
+    pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log = terms
     G, R = belief.shape
     D = x_op.shape[0]
     moved = np.empty((G, R))
@@ -805,10 +840,11 @@ def phase_filter_step(belief, t, x_op, v_op, use_velocity, use_evidence, out):
     if diffusion > 0:
         sm = np.empty((G, R))
         for g in range(G):
-            if circular:
-                gu, gd = (g - 1) % G, (g + 1) % G
-            else:
-                gu, gd = max(g - 1, 0), min(g + 1, G - 1)
+            gu, gd = g - 1, g + 1
+            if gu < 0:
+                gu = G - 1 if circular else 0
+            if gd >= G:
+                gd = 0 if circular else G - 1
             for j in range(R):
                 sm[g, j] = (1.0 - 2.0 * diffusion) * moved[g, j] + diffusion * (moved[gu, j] + moved[gd, j])
         moved = sm
@@ -837,17 +873,14 @@ def phase_filter_step(belief, t, x_op, v_op, use_velocity, use_evidence, out):
     for g in range(G):
         pos = 0.0
         for d in range(D):
-            vp = var[d, g] + pos_noise2[d]
             dx = x_op[d] - mean[d, g]
-            pos += c * math.log1p(dx * dx / (nu * vp)) - 0.5 * math.log(vp)
+            pos += c * math.log1p(dx * dx / pos_nv[d, g]) - pos_half_log[d, g]
         for j in range(R):
             e = pos
             if use_velocity:
                 for d in range(D):
-                    pred = slope[d, g] * (paces[j] / duration)
-                    vv = vel_floor2[d] + vel_rel2 * pred * pred
-                    dv = v_op[d] - pred
-                    e += c * math.log1p(dv * dv / (nu * vv)) - 0.5 * math.log(vv)
+                    dv = v_op[d] - pred_v[d, g, j]
+                    e += c * math.log1p(dv * dv / vel_nv[d, g, j]) - vel_half_log[d, g, j]
             e *= weight
             ev[g, j] = e
             top = max(top, e)

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from teleprim.errors import ArgumentError
-from teleprim.numerics.compiled import FilterTables, phase_filter_step, plain
+from teleprim.numerics.compiled import FilterTables, filter_terms, phase_filter_step, plain
 from teleprim.numerics.constants import TWO_PI
 
 
@@ -180,6 +180,12 @@ def filter_step(belief: np.ndarray, log_evidence: np.ndarray | None, weight: flo
     return post / total
 
 
+def _run_length(above: np.ndarray) -> int:
+    """How many leading entries of ``above`` (bool, shape (n,)) are True."""
+    stop = np.flatnonzero(~above)
+    return int(stop[0]) if stop.size else int(above.size)
+
+
 @dataclass
 class FilterState:
     """The filter's state, explicit so that a loop can log or restore it.
@@ -288,6 +294,7 @@ class PhaseFilter:
             raise ArgumentError(f"lead must be in (0, 1), got {lead!r}")
         self.lead = float(lead)
         self._tables: tuple | None = None  # the kernel's FilterTables, built at the first update
+        self._terms: tuple | None = None  # and their filter_terms
         self.duration = float(self.phase.duration)
         G = self.bins
         self.grid = np.arange(G) / G if self.circular else np.linspace(0.0, 1.0, G)
@@ -396,9 +403,10 @@ class PhaseFilter:
                 self.shifts, self.diffusion, self.switch, self.pause_in, self.pause_out, self.resume, self.circular,
                 self.mean, self.var, self.slope, self.paces, self.duration, self.pos_noise2, self.vel_floor2,
                 self.vel_rel2, self.nu, self.weight))
+            self._terms = filter_terms(self._tables)
         b = st.belief
         out = np.empty_like(b)
-        phase_filter_step(b, self._tables, xd, np.zeros_like(xd) if v is None else v, v is not None,
+        phase_filter_step(b, self._tables, self._terms, xd, np.zeros_like(xd) if v is None else v, v is not None,
                           not outside, out)
         st.belief = out
         self._read_out()
@@ -427,13 +435,12 @@ class PhaseFilter:
         g = int(np.argmax(box))
         floor = 1e-3 * box[g]
         reach = G // 4  # the cluster spans at most half a cycle
-        lo = hi = 0
-        while hi < reach and box[(g + hi + 1) % G if self.circular else min(g + hi + 1, G - 1)] > floor \
-                and (self.circular or g + hi + 1 < G):
-            hi += 1
-        while lo < reach and box[(g - lo - 1) % G if self.circular else max(g - lo - 1, 0)] > floor \
-                and (self.circular or g - lo - 1 >= 0):
-            lo += 1
+        steps = np.arange(1, reach + 1)
+        if self.circular:
+            up, down = box[(g + steps) % G], box[(g - steps) % G]
+        else:  # the grid's ends stop the cluster
+            up, down = box[g + 1:g + 1 + reach], box[g - 1::-1][:reach] if g > 0 else box[:0]
+        hi, lo = _run_length(up > floor), _run_length(down > floor)
         offs = np.arange(-lo, hi + 1)
         idx = np.mod(g + offs, G) if self.circular else g + offs
         local = pu[idx]
