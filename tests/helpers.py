@@ -52,6 +52,20 @@ def set_key(value: Any, *keys: str | int) -> Callable[[dict], None]:
     return go
 
 
+def hole_crossing(y: np.ndarray, i: int, level: float) -> tuple[float, int, int]:
+    """The height ``level`` (0: the bottom, 1: the lower rim) of the hole whose bottom is sample
+    ``i`` of the mean path's ``y`` (array, shape (n,)), and the samples ``lo <= i <= hi`` where
+    the descent and the withdrawal cross it: ``(h, lo, hi)``."""
+    top = min(y[max(i - 400, 0):i].max(), y[i:i + 400].max())
+    h = y[i] + level * (top - y[i])
+    lo, hi = i, i
+    while lo > 0 and y[lo] < h:
+        lo -= 1
+    while hi < y.size - 1 and y[hi] < h:
+        hi += 1
+    return float(h), lo, hi
+
+
 class KinematicSlave:
     """An ideal slave: the position integrates the commanded velocity (clipped to the
     limit), no contact; its events are the rig's kinematic check of the path."""

@@ -11,6 +11,8 @@ from hypothesis import strategies as st
 from teleprim.errors import ArgumentError
 from teleprim.sharing.clock import ClockEstimator
 
+from helpers import hole_crossing
+
 SLOW = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
@@ -143,13 +145,7 @@ def _sides(rhythmic, holes, hole, level, speed):
 
     u, y, picked = holes
     i = picked[hole]
-    top = min(y[max(i - 400, 0):i].max(), y[i:i + 400].max())
-    h = y[i] + level * (top - y[i])
-    lo, hi = i, i
-    while lo > 0 and y[lo] < h:
-        lo -= 1
-    while hi < u.size - 1 and y[hi] < h:
-        hi += 1
+    h, lo, hi = hole_crossing(y, i, level)
     bottom = 2 * np.pi * u[i]
     sides = {}
     for sign in (-1.0, 1.0):

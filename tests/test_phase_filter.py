@@ -20,6 +20,8 @@ from teleprim.sharing.phase_filter import (
     filter_step,
 )
 
+from helpers import hole_crossing
+
 SLOW = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
@@ -101,13 +103,7 @@ def test_lowering_and_lifting_at_the_same_height_give_beliefs_on_their_sides(rhy
     lowering moves the belief (and the clock's estimate) onto the descent, lifting onto the withdrawal."""
     u, y, picked = holes
     i = picked[hole]
-    top = min(y[max(i - 400, 0):i].max(), y[i:i + 400].max())
-    h = y[i] + level * (top - y[i])
-    lo, hi = i, i
-    while lo > 0 and y[lo] < h:
-        lo -= 1
-    while hi < u.size - 1 and y[hi] < h:
-        hi += 1
+    h, lo, hi = hole_crossing(y, i, level)
     bottom = u[i]
     sides = {}
     for sign in (-1.0, 1.0):
