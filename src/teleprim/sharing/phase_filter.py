@@ -180,12 +180,6 @@ def filter_step(belief: np.ndarray, log_evidence: np.ndarray | None, weight: flo
     return post / total
 
 
-def _run_length(above: np.ndarray) -> int:
-    """How many leading entries of ``above`` (bool, shape (n,)) are True."""
-    stop = np.flatnonzero(~above)
-    return int(stop[0]) if stop.size else int(above.size)
-
-
 @dataclass
 class FilterState:
     """The filter's state, explicit so that a loop can log or restore it.
@@ -435,12 +429,13 @@ class PhaseFilter:
         g = int(np.argmax(box))
         floor = 1e-3 * box[g]
         reach = G // 4  # the cluster spans at most half a cycle
-        steps = np.arange(1, reach + 1)
-        if self.circular:
-            up, down = box[(g + steps) % G], box[(g - steps) % G]
-        else:  # the grid's ends stop the cluster
-            up, down = box[g + 1:g + 1 + reach], box[g - 1::-1][:reach] if g > 0 else box[:0]
-        hi, lo = _run_length(up > floor), _run_length(down > floor)
+        lo = hi = 0
+        while hi < reach and box[(g + hi + 1) % G if self.circular else min(g + hi + 1, G - 1)] > floor \
+                and (self.circular or g + hi + 1 < G):
+            hi += 1
+        while lo < reach and box[(g - lo - 1) % G if self.circular else max(g - lo - 1, 0)] > floor \
+                and (self.circular or g - lo - 1 >= 0):
+            lo += 1
         offs = np.arange(-lo, hi + 1)
         idx = np.mod(g + offs, G) if self.circular else g + offs
         local = pu[idx]
