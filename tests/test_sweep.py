@@ -96,7 +96,8 @@ def test_cells_are_the_library_runs(local_run):
     t = op.t - op.t[0]
     op = Demo(t=t * model.phase.duration / t[-1], X=op.X, names=op.names, source="op")
     m = run_session(model, "agent-sync", synth_rig(), ReplayOperator(op, 2.0), ("y",), max_time=1.0, seed=0,
-                    agent_options={"window": 2000, "step": 2e-4, "increment": 1e-3}).metrics()
+                    agent_options={"estimator": "window", "lead": None,
+                                   "window": 2000, "step": 2e-4, "increment": 1e-3}).metrics()
     assert row["execution_time"] == m["execution_time"]
     assert row["collisions"] == m["collisions"] and row["n_inserted"] == m["n_inserted"]
     assert row["clock_slope"] == m["clock"]["slope"]

@@ -469,7 +469,11 @@ def _simulate(cell: Mapping[str, Any], model, rig, recording) -> dict[str, Any]:
                                  speed=cell["speed"])
     options = None
     if MODES[mode].follows_operator:
-        options = {"window": cell["N"], "step": cell["delta"], "increment": cell["Delta"]}
+        # N, delta, Delta, sigma_s and the look-back are Table 1's window's: a cell runs that
+        # clock (the agent-synchronized default, the (progress, pace) filter with the lead, has
+        # none of them, so a sweep over them would otherwise measure nothing).
+        options = {"estimator": "window", "lead": None,
+                   "window": cell["N"], "step": cell["delta"], "increment": cell["Delta"]}
         options.update({k: cell[k] for k in ("sigma_s", "lookback") if cell[k] is not None})
     axes = tuple(cell["operator_axes"].split(",")) if cell["operator_axes"] else ()
     res = run_session(model, mode, rig, operator, axes, autonomous_after=cell["autonomous_after"],
