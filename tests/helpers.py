@@ -52,6 +52,18 @@ def set_key(value: Any, *keys: str | int) -> Callable[[dict], None]:
     return go
 
 
+def hole_bottoms(grid: np.ndarray, y: np.ndarray, gap: float, n: int = 4, below: float = -5.0) -> list[int]:
+    """The ``n`` insertions of a mean path: the deepest local minima of ``y`` (array, shape
+    (m,)) under ``below``, at least ``gap`` apart on ``grid`` (shape (m,)); sorted indices."""
+    minima = [i for i in range(1, grid.size - 1) if y[i] <= y[i - 1] and y[i] < y[i + 1] and y[i] < below]
+    picked: list[int] = []
+    for i in sorted(minima, key=lambda i: y[i]):
+        if all(abs(grid[i] - grid[j]) > gap for j in picked):
+            picked.append(i)
+    assert len(picked) == n
+    return sorted(picked)
+
+
 def hole_crossing(y: np.ndarray, i: int, level: float) -> tuple[float, int, int]:
     """The height ``level`` (0: the bottom, 1: the lower rim) of the hole whose bottom is sample
     ``i`` of the mean path's ``y`` (array, shape (n,)), and the samples ``lo <= i <= hi`` where

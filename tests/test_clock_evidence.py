@@ -12,6 +12,8 @@ from teleprim.data.synth import synthesize
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized
 from teleprim.sharing.clock import ClockEstimator
 
+from helpers import hole_bottoms
+
 SLOW = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
@@ -26,14 +28,7 @@ def holes(rhythmic):
     s = np.linspace(0.0, 2 * np.pi, 4001)
     S = np.broadcast_to(s.reshape(1, -1, 1), (3, s.size, 1))
     y = rhythmic.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][1]
-    # The four insertions are the four deepest local minima of the mean path's y.
-    minima = [i for i in range(1, s.size - 1) if y[i] <= y[i - 1] and y[i] < y[i + 1] and y[i] < -5.0]
-    picked = []
-    for i in sorted(minima, key=lambda i: y[i]):
-        if all(abs(s[i] - s[j]) > 0.5 for j in picked):
-            picked.append(i)
-    assert len(picked) == 4
-    return s, y, sorted(picked)
+    return s, y, hole_bottoms(s, y, gap=0.5)
 
 
 @SLOW

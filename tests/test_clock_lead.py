@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from teleprim.errors import ArgumentError
 from teleprim.sharing.clock import ClockEstimator
 
-from helpers import hole_crossing
+from helpers import hole_bottoms, hole_crossing
 
 SLOW = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -126,13 +126,7 @@ def holes(rhythmic):
     """Per hole: the progress grid around its insertion and the mean path's y there."""
     u = np.linspace(0.0, 1.0, 4001)
     y = _mean_y(rhythmic, 2 * np.pi * u)
-    minima = [i for i in range(1, u.size - 1) if y[i] <= y[i - 1] and y[i] < y[i + 1] and y[i] < -5.0]
-    picked = []
-    for i in sorted(minima, key=lambda i: y[i]):
-        if all(abs(u[i] - u[j]) > 0.08 for j in picked):
-            picked.append(i)
-    assert len(picked) == 4
-    return u, y, sorted(picked)
+    return u, y, hole_bottoms(u, y, gap=0.08)
 
 
 def _sides(rhythmic, holes, hole, level, speed):

@@ -20,7 +20,7 @@ from teleprim.sharing.phase_filter import (
     filter_step,
 )
 
-from helpers import hole_crossing
+from helpers import hole_bottoms, hole_crossing
 
 SLOW = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -87,13 +87,7 @@ def holes(rhythmic):
     u = np.linspace(0.0, 1.0, 4001)
     S = np.broadcast_to((2 * np.pi * u).reshape(1, -1, 1), (3, u.size, 1))
     y = rhythmic.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][1]
-    minima = [i for i in range(1, u.size - 1) if y[i] <= y[i - 1] and y[i] < y[i + 1] and y[i] < -5.0]
-    picked = []
-    for i in sorted(minima, key=lambda i: y[i]):
-        if all(abs(u[i] - u[j]) > 0.08 for j in picked):
-            picked.append(i)
-    assert len(picked) == 4
-    return u, y, sorted(picked)
+    return u, y, hole_bottoms(u, y, gap=0.08)
 
 
 @SLOW
