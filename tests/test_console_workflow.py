@@ -196,7 +196,7 @@ def test_learning_runs_in_a_worker_while_the_loop_runs_on_and_loads_the_model(ri
         before, during = start["stats"], running["stats"]
         cycles = during["cycles"] - before["cycles"]
         assert cycles > 500 * (w1 - w0)
-            # The overrun target (<= 1 %) is bench/console.py's to measure: as a test it
+        # The overrun target (<= 1 %) is bench/console.py's to measure: as a test it
         # failed on CI's idle-but-noisy host (1.4 %) with the loop otherwise on time.
         assert during["skipped"] == 0.0, during
         assert during["real_time_factor"] == pytest.approx(1.0, abs=0.01)
