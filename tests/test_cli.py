@@ -755,7 +755,7 @@ def test_choice_lists_are_the_librarys_and_loaded_only_when_parsed():
                 library = tuple(getattr(importlib.import_module(module), attribute))
                 assert param.type.choices == library, (name, param.name)
                 seen.add(param.name)
-    assert seen == {"kind", "method", "alignment", "encoding", "mode", "time_source", "units"}
+    assert seen == {"kind", "method", "alignment", "encoding", "mode", "time_source", "units", "clock"}
     # Building the command line loads none of them (nor numpy): `import teleprim.cli` stays cheap.
     code = ("import sys, teleprim.cli; "
             "print(sorted(m for m in sys.modules if m.startswith(('numpy', 'teleprim.'))))")

@@ -59,6 +59,11 @@ class LibraryChoice(click.Choice):
 
 
 KIND = LibraryChoice("teleprim.dmp.phase", "KINDS")
+#: The agent-synchronized clock (``teleprim.sharing.clocks``), an option of every command that runs it.
+CLOCK_OPTION = click.option(
+    "--clock", type=LibraryChoice("teleprim.sharing.clocks", "CLOCKS"), default="filter", show_default=True,
+    help="agent-sync's clock: filter (the (progress, pace) filter leading over still stretches) or "
+         "window (Table 1's windowed search, as in the paper).")
 #: Option bounds of ``reproduce`` (its length is bounded by MAX_ROLLOUT_STEPS as well).
 MIN_DT, MAX_DT, MAX_TAU, MAX_CYCLES = 1e-6, 10.0, 1e3, 1e4
 PATH = click.Path(path_type=Path, dir_okay=False)
@@ -415,8 +420,9 @@ def _check_study_options(subjects: int, trials: int, workers: int | None) -> Non
 @click.option("--metrics", "metrics_path", type=PATH, default=None, help="Also write the run's measures (JSON).")
 @click.option("--mcap", "mcap_path", type=PATH, default=None,
               help="Also write the run as MCAP for Foxglove (the scene, the peg's pose, clock, force, commands).")
+@CLOCK_OPTION
 def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_after, rig_path, seed, output,
-             metrics_path, mcap_path) -> None:
+             metrics_path, mcap_path, clock) -> None:
     """Simulate shared teleoperation with the MuJoCo slave and a simulated operator."""
     import json
 
@@ -443,7 +449,8 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
                 raise TeleprimError(f"{operator_spec}: columns {', '.join(rec.names)} differ from the model's "
                                     f"DOFs {', '.join(model.names)}")
             operator = make_operator("replay", recording=rec, speed=speed)
-    result = run_session(model, mode, rig, operator, axes, autonomous_after=autonomous_after, seed=seed)
+    result = run_session(model, mode, rig, operator, axes, autonomous_after=autonomous_after, seed=seed,
+                         agent_options=get_mode(mode).agent_options(clock=clock))
     header, cols = result.columns()
     outputs: list[tuple[Path, str | bytes | tio.Writer]] = [(output, tio.csv_text(header, cols))]
     if metrics_path is not None:
@@ -510,9 +517,10 @@ def _serve_workspace(rig_path: Path | None, workspace: str | None, model, model_
 @click.option("--priority", type=int, default=None,
               help="Run the loop under SCHED_FIFO at this priority (1 to 99; needs CAP_SYS_NICE).")
 @click.option("--duration", type=float, default=None, help="Stop after this many seconds (default: until interrupted).")
+@CLOCK_OPTION
 def serve(model_path, ros2, mode, operator_axes, rate, domain_id, pose_topic, operator_topic, command_topic,
           status_topic, estop_topic, reset_topic, frame, units, rig_path, workspace, velocity_limit,
-          tracking_threshold, loopback, priority, duration) -> None:
+          tracking_threshold, loopback, priority, duration, clock) -> None:
     """Share control of a robot with the learned agent, live (ROS 2 topics over DDS)."""
     from teleprim.learning.model import load_model
 
@@ -545,7 +553,7 @@ def serve(model_path, ros2, mode, operator_axes, rate, domain_id, pose_topic, op
         mode=mode, operator_axes=axes, rate=rate, domain_id=domain_id,
         topics=Topics(pose_topic, operator_topic, command_topic, status_topic, estop_topic, reset_topic),
         frame=frame, units=units, workspace=_serve_workspace(rig_path, workspace, model, model_path, scale),
-        tracking_threshold=None if tracking_threshold is None else tracking_threshold * scale,
+        tracking_threshold=None if tracking_threshold is None else tracking_threshold * scale, clock=clock,
         **({} if velocity_limit is None else {"velocity_limit": velocity_limit * scale}))
     if loopback:
         from teleprim.interfaces.ros2.dds import use_loopback
@@ -642,7 +650,9 @@ def _check_datasets_options(model_path, datasets, data_seed, rig_path, subjects,
 @click.option("--workers", type=int, default=None, help="Local processes, 1 to 64 (default: one per CPU).")
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(path_type=Path, file_okay=False),
               help="Folder for study.json, study.md and the figures.")
-def study(model_path, datasets, data_seed, subjects, trials, rig_path, operator_axes, seed, workers, outdir) -> None:
+@CLOCK_OPTION
+def study(model_path, datasets, data_seed, subjects, trials, rig_path, operator_axes, seed, workers, outdir,
+          clock) -> None:
     """A simulated user study: human-only, human-synchronized and agent-synchronized, with
     95 % confidence intervals and paired tests over subjects (one MODEL.json) or data sets."""
     from teleprim import io as tio
@@ -655,12 +665,12 @@ def study(model_path, datasets, data_seed, subjects, trials, rig_path, operator_
         model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)
         with _TrialProgress("trials") as progress:
             result = run_study(model, rig, subjects, trials, operator_axes=axes, seed=seed, workers=workers,
-                               progress=progress)
+                               progress=progress, clock=clock)
     else:
         axes = tuple(a.strip() for a in operator_axes.split(",") if a.strip())
         with _TrialProgress("data sets, then trials") as progress:
             result = run_dataset_study(datasets, subjects, trials, operator_axes=axes, seed=seed,
-                                       data_seed=data_seed or 0, workers=workers,
+                                       data_seed=data_seed or 0, workers=workers, clock=clock,
                                        progress=lambda step, done, total: progress(done, total))
     from teleprim.report.study_text import study_files
 
@@ -782,7 +792,8 @@ def _console_inputs(model_path: Path | None, rig_path: Path | None):
 @click.option("--foxglove", "foxglove_port", type=int, default=None, is_flag=False, flag_value=FOXGLOVE_PORT,
               help=f"Also serve the live state to Foxglove (ws://127.0.0.1:PORT, loopback only; "
                    f"PORT {FOXGLOVE_PORT} if not given).")
-def console(model_path, rig_path, data_dir, host, port, token, allow_remote, foxglove_port) -> None:
+@CLOCK_OPTION
+def console(model_path, rig_path, data_dir, host, port, token, allow_remote, foxglove_port, clock) -> None:
     """The operator's station in the browser: the slave and the agent live, demos, learning,
     shared-control trials and the user study (prints the page's URL; Ctrl-C stops it)."""
     from teleprim.interfaces.console.server import ConsoleServer, FoxgloveState, is_loopback
@@ -799,7 +810,7 @@ def console(model_path, rig_path, data_dir, host, port, token, allow_remote, fox
     model, rig = _console_inputs(model_path, rig_path)
     from teleprim.interfaces.console.runtime import ConsoleSession
 
-    session = ConsoleSession(rig, model, data_dir)
+    session = ConsoleSession(rig, model, data_dir, agent_clock=clock)
     live = None
     try:
         sinks = []

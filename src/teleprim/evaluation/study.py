@@ -44,6 +44,7 @@ from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.evaluation.statistics import CI_LEVEL, describe, paired_test
 from teleprim.io import json_ready
 from teleprim.learning.model import Primitive
+from teleprim.sharing.clocks import DEFAULT_CLOCK, clock_options
 from teleprim.sim.operators import ReactiveOperator, Subject
 from teleprim.sim.session import (
     MAX_SESSION_STEPS,
@@ -332,7 +333,7 @@ def _run_trial(task: dict[str, Any], models: Sequence[Primitive] | None = None, 
     rig = rig if rig is not None else _WORKER["rig"]
     op = ReactiveOperator(rig, model.names, task["subject_params"])
     res = run_session(model, task["mode"], rig, op, tuple(task["operator_axes"]), seed=task["seed"],
-                      max_time=task["max_time"])
+                      max_time=task["max_time"], agent_options=MODES[task["mode"]].agent_options(clock=task["clock"]))
     ev = res.events
     row = {
         "subject": task["subject"], "trial": task["trial"], "mode": task["mode"], "seed": task["seed"],
@@ -372,14 +373,14 @@ def _check_rest(workers: int | None, max_time: float | None, progress: Any) -> t
 
 
 def _tasks(seed: int, subs: Sequence[Subject], trials: int, modes: Sequence[str], operator_axes: Sequence[str],
-           max_time: float | None, dataset: int | None = None) -> list[dict[str, Any]]:
+           max_time: float | None, clock: str, dataset: int | None = None) -> list[dict[str, Any]]:
     tasks = []
     for k, sub in enumerate(subs):
         for j in range(trials):
             ts = trial_seed(seed, k, j)
             for mode in modes:
                 task = {"subject": k, "trial": j, "mode": mode, "seed": ts, "subject_params": sub,
-                        "operator_axes": list(operator_axes), "max_time": max_time,
+                        "operator_axes": list(operator_axes), "max_time": max_time, "clock": clock,
                         "keep": k == 0 and j == 0 and not dataset}
                 if dataset is not None:
                     task["dataset"] = dataset
@@ -428,7 +429,7 @@ def _execute(tasks: list[dict[str, Any]], models: Sequence[Primitive], rig: Rig,
 def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
               modes: Sequence[str] = STUDY_MODES, operator_axes: Sequence[str] = ("y",), seed: int = 0,
               workers: int | None = None, progress: Callable[[int, int], None] | None = None,
-              max_time: float | None = None) -> StudyResult:
+              max_time: float | None = None, clock: str = DEFAULT_CLOCK) -> StudyResult:
     """Run ``subjects`` x ``trials`` x ``modes`` simulated sessions.
 
     Parameters
@@ -448,6 +449,9 @@ def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
         Called after each trial.
     max_time : float, optional
         Per-session time limit (default :func:`run_session`'s).
+    clock : str
+        The agent-synchronized mode's clock setting, a name in
+        :data:`~teleprim.sharing.clocks.CLOCKS` (``"window"``: Table 1's, the paper's).
 
     Returns
     -------
@@ -467,15 +471,16 @@ def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
         raise TeleprimError("study: operator_axes must name at least one of the model's DOFs")
     seed = int(S.argument("seed", seed, S.SEED))
     workers, max_time = _check_rest(workers, max_time, progress)
+    clock_options(clock)
     subs = [draw_subject(seed, k) for k in range(subjects)]
-    tasks = _tasks(seed, subs, trials, modes, operator_axes, max_time)
+    tasks = _tasks(seed, subs, trials, modes, operator_axes, max_time, clock)
     t0 = time.perf_counter()
     out = _execute(tasks, [model], rig, workers, progress)
     rows = [o[0] for o in out]
     sessions = {o[0]["mode"]: o[1] for o in out if o[1] is not None}
     summary, per_subject = summarize(rows, modes)
     settings = {"subjects": subjects, "trials": trials, "modes": list(modes), "operator_axes": list(operator_axes),
-                "seed": int(seed), "max_time": max_time, "n_holes": rig.n_holes, "unit": "subject"}
+                "seed": int(seed), "max_time": max_time, "clock": clock, "n_holes": rig.n_holes, "unit": "subject"}
     return StudyResult(rows=rows, summary=summary, per_subject=per_subject, sessions=sessions,
                        subjects=[subject_dict(s) for s in subs], settings=settings,
                        statistics=study_statistics(rows, modes, "subject"),
@@ -510,7 +515,7 @@ def _learn_task(data_seed: int) -> tuple[dict[str, Any], dict[str, Any]]:
 def run_dataset_study(datasets: int, subjects: int, trials: int = 4, modes: Sequence[str] = STUDY_MODES,
                       operator_axes: Sequence[str] = ("y",), seed: int = 0, data_seed: int = 0,
                       workers: int | None = None, progress: Callable[[str, int, int], None] | None = None,
-                      max_time: float | None = None) -> StudyResult:
+                      max_time: float | None = None, clock: str = DEFAULT_CLOCK) -> StudyResult:
     """A study across ``datasets`` synthetic data sets, each with its own model and subjects.
 
     Data set ``d`` is :func:`learn_dataset` with generator seed ``data_seed + d``; its
@@ -523,7 +528,7 @@ def run_dataset_study(datasets: int, subjects: int, trials: int = 4, modes: Sequ
     ----------
     datasets : int
         Number of data sets, 1 to :data:`MAX_DATASETS` (the statistics need 2).
-    subjects, trials, modes, operator_axes, workers, max_time
+    subjects, trials, modes, operator_axes, workers, max_time, clock
         As :func:`run_study`.
     seed, data_seed : int
         First study seed and first generator seed; ``seed + datasets - 1`` and
@@ -550,6 +555,7 @@ def run_dataset_study(datasets: int, subjects: int, trials: int = 4, modes: Sequ
         if first + datasets - 1 >= 2**32:
             raise ArgumentError(f"study: {name} + datasets - 1 must be below 2^32, got {first} + {datasets - 1}", name)
     workers, max_time = _check_rest(workers, max_time, progress)
+    clock_options(clock)
     from teleprim.data.synth import synth_rig
 
     rig = synth_rig()
@@ -576,14 +582,15 @@ def run_dataset_study(datasets: int, subjects: int, trials: int = 4, modes: Sequ
     infos = [{**info, "dataset": d, "study_seed": seed + d} for d, (_, info) in enumerate(learned)]
     learn_time = time.perf_counter() - t0
     subs = [[draw_subject(seed + d, k) for k in range(subjects)] for d in range(datasets)]
-    tasks = [t for d in range(datasets) for t in _tasks(seed + d, subs[d], trials, modes, operator_axes, max_time, d)]
+    tasks = [t for d in range(datasets)
+             for t in _tasks(seed + d, subs[d], trials, modes, operator_axes, max_time, clock, d)]
     out = _execute(tasks, models, rig, workers, tick("trials"))
     rows = [o[0] for o in out]
     sessions = {o[0]["mode"]: o[1] for o in out if o[1] is not None}
     summary, per_subject = summarize(rows, modes)
     settings = {"datasets": datasets, "subjects": subjects, "trials": trials, "modes": list(modes),
                 "operator_axes": list(operator_axes), "seed": int(seed), "data_seed": int(data_seed),
-                "demos_per_dataset": DATASET_DEMOS, "max_time": max_time, "n_holes": rig.n_holes,
+                "demos_per_dataset": DATASET_DEMOS, "max_time": max_time, "clock": clock, "n_holes": rig.n_holes,
                 "unit": "dataset", "learning_time": learn_time}
     return StudyResult(rows=rows, summary=summary, per_subject=per_subject, sessions=sessions,
                        subjects=[{"dataset": d, "subject": k, **subject_dict(s)}

@@ -467,14 +467,12 @@ def _simulate(cell: Mapping[str, Any], model, rig, recording) -> dict[str, Any]:
     if cell["operator"] is not None:
         operator = make_operator(cell["operator"], model=model, rig=rig, seed=cell["seed"], recording=recording,
                                  speed=cell["speed"])
-    options = None
-    if MODES[mode].follows_operator:
-        # N, delta, Delta, sigma_s and the look-back are Table 1's window's: a cell runs that
-        # clock (the agent-synchronized default, the (progress, pace) filter with the lead, has
-        # none of them, so a sweep over them would otherwise measure nothing).
-        options = {"estimator": "window", "lead": None,
-                   "window": cell["N"], "step": cell["delta"], "increment": cell["Delta"]}
-        options.update({k: cell[k] for k in ("sigma_s", "lookback") if cell[k] is not None})
+    # N, delta, Delta, sigma_s and the look-back are Table 1's window's: a cell runs that
+    # clock (the agent-synchronized default, the (progress, pace) filter with the lead, has
+    # none of them, so a sweep over them would otherwise measure nothing).
+    window = {"window": cell["N"], "step": cell["delta"], "increment": cell["Delta"],
+              **{k: cell[k] for k in ("sigma_s", "lookback") if cell[k] is not None}}
+    options = MODES[mode].agent_options(clock="window", clock_settings=window)
     axes = tuple(cell["operator_axes"].split(",")) if cell["operator_axes"] else ()
     res = run_session(model, mode, rig, operator, axes, autonomous_after=cell["autonomous_after"],
                       max_time=cell["max_time"], seed=cell["seed"], agent_options=options)

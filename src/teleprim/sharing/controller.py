@@ -40,6 +40,7 @@ import numpy as np
 from teleprim import schema as sch
 from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.sharing.agents import validate_gamma
+from teleprim.sharing.clocks import clock_options
 from teleprim.sharing.loop import (
     TRACKING_THRESHOLD,
     VELOCITY_LIMIT,
@@ -103,6 +104,9 @@ class AgentStart:
     dt : float or None
         The loop's period: the agent is prepared for it (``Agent.prepare``), so that its
         first step costs what the next do. None: not prepared (the first step does it).
+    clock : str or None
+        The clock setting (:data:`~teleprim.sharing.clocks.CLOCKS`) of a mode whose agent
+        follows the operator; None: the agent's default.
     """
 
     generation: int
@@ -112,18 +116,18 @@ class AgentStart:
     autonomous: bool
     position: tuple[float, ...]
     dt: float | None = None
+    clock: str | None = None
 
     def build(self, model) -> Agent | None:
         """The mode's agent for ``model``, its clock started at :attr:`position` (the
         start-phase inference: the slow part); None for a mode without an agent."""
-        agent = self.mode.agent(model, self.operator_axes, dict(self.agent_options))
+        agent = self.mode.agent(model, self.operator_axes, self.mode.agent_options(self.agent_options, self.clock))
         if agent is not None:
             if self.autonomous and not agent.autonomous:
                 agent.set_autonomous(True)
             agent.reset(np.array(self.position, dtype=float))
-            prepare = getattr(agent, "prepare", None)  # optional beyond the Agent protocol
-            if self.dt is not None and prepare is not None:
-                prepare(self.dt)
+            if self.dt is not None:
+                agent.prepare(self.dt)
         return agent
 
 
@@ -180,6 +184,10 @@ class SharedController:
         Halt the agent's clock while it leads the slave by more than this.
     agent_options : dict, optional
         Extra keyword arguments of the mode's agent (``window``, ``estimator``, ...).
+    clock : str, optional
+        The agent-synchronized mode's clock setting, a name in
+        :data:`~teleprim.sharing.clocks.CLOCKS` (``"window"``: Table 1's); it applies in that
+        mode only, whichever mode the controller is switched to. Default: the agent's own.
     deferred : bool
         Never start an agent inside :meth:`step` (a real-time loop): while a start is
         pending the agent's axes get zero, and the loop hands the started agent in with
@@ -190,7 +198,7 @@ class SharedController:
     def __init__(self, model, mode: str | Mode = "agent-sync", operator_axes: Sequence[str] = ("y",), *,
                  gamma: np.ndarray | Mapping[str, float] | None = None, velocity_limit: float = VELOCITY_LIMIT,
                  tracking_threshold: float | None = TRACKING_THRESHOLD, agent_options: dict | None = None,
-                 deferred: bool = False) -> None:
+                 clock: str | None = None, deferred: bool = False) -> None:
         self.model = model
         self.names: tuple[str, ...] = tuple(model.names)
         self.velocity_limit = float(sch.argument("velocity_limit", velocity_limit,
@@ -201,6 +209,9 @@ class SharedController:
         self._agent_options = dict(agent_options or {})
         self._agent_options.setdefault("velocity_limit", self.velocity_limit)
         self._agent_options.setdefault("tracking_threshold", tracking_threshold)
+        if clock is not None:
+            clock_options(clock)  # a wrong name fails here, not at an agent's start in a loop
+        self.clock = clock
         self.mode: Mode = get_mode(mode)
         self._axes: tuple[str, ...] = ()
         self.operator_axes: tuple[str, ...] = ()
@@ -286,7 +297,7 @@ class SharedController:
 
     def _start(self, position: np.ndarray) -> AgentStart:
         return AgentStart(self._generation, self.mode, self._axes, dict(self._agent_options),
-                          self._wants_autonomy, tuple(float(v) for v in position))
+                          self._wants_autonomy, tuple(float(v) for v in position), clock=self.clock)
 
     def _use(self, agent: Agent | None) -> None:
         if agent is not None:

@@ -102,6 +102,33 @@ class Mode:
     needs_operator_axes: bool = False
     follows_operator: bool = False
 
+    def agent_options(self, options: dict | None = None, clock: str | None = None,
+                      clock_settings: dict | None = None) -> dict[str, Any]:
+        """The options of this mode's agent: ``options`` and, where the agent estimates its
+        clock from the operator (:attr:`follows_operator`), the clock's: the setting named
+        ``clock`` (:data:`~teleprim.sharing.clocks.CLOCKS`), then ``clock_settings`` over it.
+        Modes whose agent keeps its own clock take neither (a name is still checked).
+
+        Parameters
+        ----------
+        options : dict, optional
+            The agent's own options (``velocity_limit``, ``tracking_threshold``, ...).
+        clock : str, optional
+            A name in :data:`~teleprim.sharing.clocks.CLOCKS` (default: the agent's default).
+        clock_settings : dict, optional
+            The clock estimator's options over the named setting's (``window``, ``step``, ...).
+
+        Returns
+        -------
+        dict
+        """
+        from teleprim.sharing.clocks import clock_options
+
+        chosen = clock_options(clock) if clock is not None else {}
+        if not self.follows_operator:
+            return dict(options or {})
+        return {**chosen, **(clock_settings or {}), **(options or {})}
+
     @property
     def operator_only(self) -> bool:
         """No agent: RUN.csv's ``mode`` column says ``human``; a reactive operator steers the plane."""

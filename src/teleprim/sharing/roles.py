@@ -174,8 +174,9 @@ class Clock(Protocol):
 class Agent(Protocol):
     """The learned side of the loop (:mod:`teleprim.sharing.agents`).
 
-    Subclasses must implement :meth:`reset`, :meth:`step`, :meth:`set_autonomous`,
-    :meth:`resume`, :meth:`settings` and the attributes ``s`` (the clock) and ``autonomous``.
+    Subclasses must implement :meth:`reset`, :meth:`prepare`, :meth:`step`,
+    :meth:`set_autonomous`, :meth:`resume`, :meth:`settings` and the attributes ``s`` (the
+    clock) and ``autonomous``.
     """
 
     s: float
@@ -183,6 +184,11 @@ class Agent(Protocol):
 
     def reset(self, position: np.ndarray) -> float:
         """Start at the slave's ``position``, array shape (n_dofs,); returns the clock."""
+        ...
+
+    def prepare(self, dt: float) -> None:
+        """Precompute what the cycles of period ``dt`` need, so that the first step costs what
+        the next do (a real-time loop calls it before its first paced cycle)."""
         ...
 
     def step(self, position: np.ndarray, dt: float) -> np.ndarray:

@@ -130,6 +130,7 @@ from teleprim.interfaces.console.workflow import (
     write_study,
 )
 from teleprim.interfaces.live import HeldCommand, Pacer
+from teleprim.sharing.clocks import clock_options
 from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
 from teleprim.sharing.loop import MODES, VELOCITY_LIMIT, SessionResult, cyclic
 from teleprim.sim.registry import slave_factory
@@ -334,6 +335,7 @@ class LoopCore:
         self.command_timeout = float(config["command_timeout"])
         self.start_position = np.asarray(config["start"], dtype=float)
         self.operator_axes: tuple[str, ...] = tuple(config["operator_axes"])
+        self.agent_clock: str | None = config.get("agent_clock")
         self._make_slave = slave_factory(config["slave"])
         self.cycles = 0
         self.now = clock if clock is not None else time.monotonic
@@ -438,7 +440,8 @@ class LoopCore:
         # The first model replaces the operator-only law with agent-sync; a later one keeps
         # the mode the person chose.
         mode = self.controller.mode.name if self.model is not None else "agent-sync"
-        ctl = SharedController(model, mode, self.operator_axes, velocity_limit=self.velocity_limit, deferred=True)
+        ctl = SharedController(model, mode, self.operator_axes, velocity_limit=self.velocity_limit,
+                               clock=self.agent_clock, deferred=True)
         self.controller = ctl
         self.model, self.model_id = model, int(model_id)
         self._request_start()
@@ -456,7 +459,8 @@ class LoopCore:
         for mode in MODES.values():
             if mode.operator_only:
                 continue
-            ctl = SharedController(self.model, mode, self.operator_axes, velocity_limit=self.velocity_limit)
+            ctl = SharedController(self.model, mode, self.operator_axes, velocity_limit=self.velocity_limit,
+                                   clock=self.agent_clock)
             ctl.reset(start)
             for k in range(cycles):
                 if k == cycles // 2 and not ctl.autonomous:
@@ -1043,6 +1047,9 @@ class ConsoleSession:
         A name of :data:`teleprim.sim.registry.SLAVES`.
     start : array, shape (n_dofs,), optional
         Where the peg starts (and returns on ``trial reset``); default :func:`default_start`.
+    agent_clock : str, optional
+        The agent-synchronized mode's clock setting, a name in
+        :data:`teleprim.sharing.clocks.CLOCKS` (default: the agent's own).
 
     Raises
     ------
@@ -1052,7 +1059,7 @@ class ConsoleSession:
 
     def __init__(self, rig: Rig, model: Any = None, data_dir: Path | None = None, *, dt: float = 1e-3,
                  velocity_limit: float = VELOCITY_LIMIT, command_timeout: float = 0.1, slave: str = "mujoco",
-                 start: np.ndarray | None = None) -> None:
+                 start: np.ndarray | None = None, agent_clock: str | None = None) -> None:
         if not isinstance(rig, Rig):
             raise TeleprimError(f"console: rig must be a Rig, got {type(rig).__name__}")
         for name, value, hi in (("dt", dt, 0.01), ("velocity_limit", velocity_limit, 1e6),
@@ -1063,6 +1070,8 @@ class ConsoleSession:
         if not isinstance(slave, str):
             raise TeleprimError(f"console: slave must be a name, got {type(slave).__name__}")
         slave_factory(slave)  # an unknown name is refused here
+        if agent_clock is not None:
+            clock_options(agent_clock)  # so is an unknown clock setting
         self.rig = rig
         self.names: tuple[str, ...] = dof_names(rig, model)
         axes = sorted((*rig.plane_axes, rig.insert_axis))
@@ -1083,7 +1092,8 @@ class ConsoleSession:
         self._config = {"rig": rig.to_dict(), "model": _model_dict(model), "dt": self.dt,
                         "velocity_limit": self.velocity_limit, "command_timeout": self.command_timeout,
                         "slave": slave, "start": self.start_position.tolist(),
-                        "operator_axes": ["y"] if "y" in self.names else [self.names[0]]}
+                        "operator_axes": ["y"] if "y" in self.names else [self.names[0]],
+                        "agent_clock": agent_clock}
         # The server's side of the command check (the loop checks again): refused commands
         # are counted here, before they cross to the loop.
         self._check = HeldCommand(D, timeout=self.command_timeout)

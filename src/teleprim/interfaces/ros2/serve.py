@@ -48,6 +48,7 @@ from teleprim.interfaces.live import Pacer
 from teleprim.interfaces.ros2 import messages as msgs
 from teleprim.interfaces.ros2.node import PoseInput, Ros2Node, Ros2Operator, Ros2Slave, Subscription, TwistInput
 from teleprim.interfaces.ros2.qos import SERVE_QOS
+from teleprim.sharing.clocks import clock_options
 from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
 from teleprim.sharing.loop import TRACKING_THRESHOLD, VELOCITY_LIMIT
 from teleprim.task.rig import Rig
@@ -164,6 +165,9 @@ class ServeOptions:
         Lag of the robot behind the agent (model units) beyond which the agent's clock halts;
         None: the simulation's :data:`~teleprim.sharing.loop.TRACKING_THRESHOLD` plus what
         :data:`LATENCY_ALLOWANCE` at the velocity limit adds.
+    clock : str or None
+        The agent-synchronized clock setting (:data:`teleprim.sharing.clocks.CLOCKS`); None:
+        the agent's default.
     """
 
     mode: str = "agent-sync"
@@ -176,6 +180,7 @@ class ServeOptions:
     workspace: Workspace | None = None
     velocity_limit: float = VELOCITY_LIMIT
     tracking_threshold: float | None = None
+    clock: str | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rate, (int, float)) and RATE_RANGE[0] <= self.rate <= RATE_RANGE[1]):
@@ -190,6 +195,8 @@ class ServeOptions:
                                                         and self.tracking_threshold > 0):
             raise ArgumentError(f"tracking_threshold must be a positive number, got {self.tracking_threshold!r}",
                                 parameter="tracking_threshold")
+        if self.clock is not None:
+            clock_options(self.clock)
         self.topics.check()
 
     @property
@@ -347,7 +354,8 @@ class Ros2Server:
         self.options = options
         self.controller = SharedController(model, options.mode, options.operator_axes,
                                            velocity_limit=options.velocity_limit,
-                                           tracking_threshold=options.threshold, deferred=True)
+                                           tracking_threshold=options.threshold, clock=options.clock,
+                                           deferred=True)
         self._starter = starter
         self._own_starter = starter is None
         self._start: tuple[AgentStart, Future] | None = None  # the start being built

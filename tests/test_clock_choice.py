@@ -1,0 +1,138 @@
+"""The agent-synchronized clock chosen by name (``teleprim.sharing.clocks``; ``--clock`` of
+simulate, study, console and serve): Table 1's window, as the paper has it, or the project's
+default filter; only the agent that follows the operator takes it, through every door."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from teleprim.cli import main
+from teleprim.data.synth import synth_rig, write_dataset
+from teleprim.errors import ArgumentError, TeleprimError
+from teleprim.evaluation.study import run_study
+from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized
+from teleprim.sharing.clocks import CLOCKS, clock_options
+from teleprim.sharing.controller import SharedController
+from teleprim.sharing.loop import MODES
+
+WINDOW = {"estimator": "window", "lead": None}
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return synth_rig()
+
+
+def test_only_the_agent_that_follows_the_operator_takes_a_clock_setting():
+    assert list(CLOCKS) == ["filter", "window"]
+    sync = MODES["agent-sync"]
+    assert sync.agent_options(clock="window") == WINDOW
+    assert sync.agent_options(clock="filter") == AgentSynchronized.CLOCK_DEFAULTS
+    assert clock_options("filter") is not AgentSynchronized.CLOCK_DEFAULTS  # a copy: nobody edits the default
+    # The clock's own settings over the named ones, the agent's own options over both.
+    assert sync.agent_options({"lead": 0.5, "velocity_limit": 9.0}, "window", {"window": 1000, "lead": 0.1}) == \
+        {"estimator": "window", "lead": 0.5, "window": 1000, "velocity_limit": 9.0}
+    for name in ("human-sync", "autonomous", "human-only"):
+        assert MODES[name].agent_options({"velocity_limit": 9.0}, "window", {"window": 1000}) == {"velocity_limit": 9.0}
+    with pytest.raises(ArgumentError, match="clock must be one of filter, window, got 'kalman'"):
+        MODES["human-sync"].agent_options(clock="kalman")  # checked even where it would not apply
+
+
+def test_a_controller_keeps_its_clock_setting_across_mode_changes(rhythmic):
+    start, zero = np.array(rhythmic.start, float), np.zeros(3)
+    ctl = SharedController(rhythmic, "agent-sync", ("y",), clock="window")
+    ctl.reset(start)
+    ctl.step(start, zero, 1e-3)
+    assert isinstance(ctl.agent, AgentSynchronized)
+    assert {k: ctl.settings()[k] for k in WINDOW} == WINDOW
+    ctl.configure(mode="human-sync")
+    ctl.step(start, zero, 1e-3)  # the human-synchronized agent takes no clock options: no TypeError
+    assert type(ctl.agent) is HumanSynchronized and "estimator" not in ctl.settings()
+    ctl.configure(mode="agent-sync")
+    ctl.step(start, zero, 1e-3)
+    assert ctl.settings()["estimator"] == "window"
+    default = SharedController(rhythmic, "agent-sync", ("y",))
+    default.reset(start)
+    assert {k: default.settings()[k] for k in ("estimator", "lead")} == AgentSynchronized.CLOCK_DEFAULTS
+    with pytest.raises(ArgumentError, match="clock must be one of"):
+        SharedController(rhythmic, "human-sync", ("y",), clock="Window")
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory, synth1, rhythmic):
+    root = tmp_path_factory.mktemp("clock")
+    write_dataset(synth1, root / "demos")
+    rhythmic.save(root / "model.json")
+    return root
+
+
+def _simulate(files, name, *extra):
+    run, met = files / f"{name}.csv", files / f"{name}.json"
+    assert main(["simulate", str(files / "model.json"), "--operator", str(files / "demos" / "demo_04.csv"),
+                 "--rig", str(files / "demos" / "rig.json"), "--speed", "3", *extra,
+                 "-o", str(run), "--metrics", str(met)]) == 0
+    s = np.loadtxt(run, delimiter=",", skiprows=1, usecols=1)
+    return json.loads(met.read_text())["settings"], s
+
+
+def test_simulate_runs_the_clock_it_is_told(files):
+    window, s_window = _simulate(files, "window", "--clock", "window")
+    default, s_default = _simulate(files, "default")
+    assert {k: window[k] for k in WINDOW} == WINDOW
+    assert {k: default[k] for k in ("estimator", "lead")} == AgentSynchronized.CLOCK_DEFAULTS
+    # The two estimators put the agent's clock elsewhere on the same replay.
+    n = min(s_window.size, s_default.size)
+    assert np.abs(np.angle(np.exp(1j * (s_window[:n] - s_default[:n])))).max() > 0.05
+
+
+def test_simulate_refuses_an_unknown_clock_in_one_line(files, capsys):
+    out = files / "never.csv"
+    assert main(["simulate", str(files / "model.json"), "--mode", "autonomous", "--clock", "table1",
+                 "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--clock" in err and "table1" in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+def test_a_study_runs_agent_sync_on_the_clock_it_is_told(rhythmic, rig):
+    result = run_study(rhythmic, rig, 1, 1, modes=("human-sync", "agent-sync"), workers=1, max_time=1.0,
+                       clock="window")
+    assert result.settings["clock"] == "window"
+    assert result.sessions["agent-sync"].settings["estimator"] == "window"
+    assert "estimator" not in result.sessions["human-sync"].settings
+    with pytest.raises(ArgumentError, match="clock must be one of"):
+        run_study(rhythmic, rig, 1, 1, modes=("agent-sync",), workers=1, clock="paper")
+
+
+def test_a_console_trial_runs_on_the_clock_it_is_told(rig, rhythmic):
+    from teleprim.interfaces.console.runtime import SteppedSession
+
+    with SteppedSession(rig, rhythmic, agent_clock="window") as session:
+        session.operator_present()
+        session.handle({"type": "trial", "action": "start"})
+        session.run(0.2)
+        session.handle({"type": "trial", "action": "stop"})
+        assert session.last_trial.settings["mode"] == "agent-sync"
+        assert {k: session.last_trial.settings[k] for k in WINDOW} == WINDOW
+    with pytest.raises(TeleprimError, match="clock must be one of"):
+        SteppedSession(rig, rhythmic, agent_clock="fast")
+
+
+def test_serve_builds_its_controller_on_the_clock_it_is_told(rhythmic):
+    pytest.importorskip("cyclonedds")
+    from teleprim.interfaces.ros2.serve import Ros2Server, ServeOptions
+
+    with pytest.raises(ArgumentError, match="clock must be one of"):
+        ServeOptions(clock="slow")
+    from ros2_procs import new_domain, use_loopback_here
+
+    use_loopback_here()
+    server = Ros2Server(rhythmic, ServeOptions(clock="window", domain_id=new_domain()))
+    try:
+        assert server.controller.clock == "window"
+        assert server.controller.start_request(np.array(rhythmic.start, float)).clock == "window"
+    finally:
+        server.close()
