@@ -444,7 +444,7 @@ class AgentSynchronized(_Agent):
     #: settings of ``bench/sharing_quality.py``, docs/held_out_clock.md): the (progress,
     #: pace) filter, and the agent's clock leading it over the still stretches of the
     #: operator's axes, where being early is safe for the agent's axes and being late is not.
-    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.25}
+    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.25, "start_noise": 0.2}
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,

@@ -57,6 +57,11 @@ Readings of the paper that the code makes explicit (the README lists them too):
   phases within ``start_tolerance`` nats of the best are ties, and the earliest wins. A
   repetitive task visits its rest positions several times (the peg is above the first hole at the
   start, after the first insertion and at the end), and a cycle starts at its beginning.
+  With ``start_noise`` (Table 1: 0) the start's likelihood adds the operator's own deviation
+  from the demos to the model's position variance: an operator resting higher than every
+  demo is otherwise matched where the band is widest (the lift out of the first hole), not
+  where it is nearest, and a start ahead of the operator cannot be recovered (the clock never
+  runs backwards) while one behind it is (the estimate and the lead catch up).
 """
 
 from __future__ import annotations
@@ -389,6 +394,10 @@ class ClockEstimator:
         and keeps following the operator while the agent's clock is halted.
     lead_pace : float
         The fastest the lead advances, relative to the learned pace.
+    start_noise : float
+        The operator's own deviation from the demos at the start, as a fraction of each DOF's
+        spread over the movement (Table 1: 0), added to the model's position variance in the
+        start rule's likelihood (see the module docstring).
     """
 
     def __init__(self, model, operator_dofs: Sequence[int] | np.ndarray, window: int = 4000, step: float = 2e-4,
@@ -400,7 +409,7 @@ class ClockEstimator:
                  pace_window: float = 4.0, pace_prior: float = 0.5, skip_slack: float | None = None,
                  skip_window: float = 1.0,
                  estimator: str = "window", filter_options: dict | None = None, lead: float | None = None,
-                 lead_pace: float = 4.0) -> None:
+                 lead_pace: float = 4.0, start_noise: float = 0.0) -> None:
         if isinstance(window, bool) or int(window) != window or window < 1:
             raise ArgumentError(f"window must be an integer >= 1, got {window!r}")
         if isinstance(start_samples, bool) or int(start_samples) != start_samples or start_samples < 2:
@@ -437,6 +446,11 @@ class ClockEstimator:
         self.position_noise = float(position_noise)
         self.operator = PhaseLikelihood(model, operator_dofs, position_noise=self.position_noise * spread)
         self.all_dofs = PhaseLikelihood(model, range(model.n_dofs))
+        if not (np.isfinite(start_noise) and start_noise >= 0):
+            raise ArgumentError(f"start_noise must be >= 0, got {start_noise!r}")
+        self.start_noise = float(start_noise)
+        self.start_dofs = self.all_dofs if self.start_noise == 0 else PhaseLikelihood(
+            model, range(model.n_dofs), position_noise=self.start_noise * self.all_dofs.spread)
         self.velocity_evidence = bool(velocity_evidence)
         self.velocity_noise = float(velocity_noise)
         self.velocity_span = float(velocity_span)
@@ -503,7 +517,7 @@ class ClockEstimator:
                 "period": self.period, "average": self.average, "position_noise": self.position_noise,
                 "velocity_evidence": self.velocity_evidence, "velocity_noise": self.velocity_noise,
                 "skip_slack": self.skip_slack, "estimator": self.estimator, "lead": self.lead,
-                "lead_pace": self.lead_pace}
+                "lead_pace": self.lead_pace, "start_noise": self.start_noise}
 
     # -- helpers ---------------------------------------------------------------------
     def _clip(self, s: float) -> float:
@@ -534,7 +548,7 @@ class ClockEstimator:
     # -- Table 1 ---------------------------------------------------------------------
     def start(self, position: np.ndarray) -> float:
         """Initial clock: maximum likelihood over ``N2`` phases using all DOFs (Table 1)."""
-        s0 = start_clock(self.all_dofs, self.model.phase, position, self.start_samples,
+        s0 = start_clock(self.start_dofs, self.model.phase, position, self.start_samples,
                          self.start_tolerance)
         # Step_sum and l start with `rate_prior` updates at the learned pace.
         self.state = ClockState(s=s0, step_sum=self.rate_prior * self.learned_step(s0),
