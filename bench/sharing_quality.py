@@ -34,6 +34,14 @@ operator's recording was doing; then a table per case and setting.
 ``--clock oracle`` runs the same agent on a diagnostic clock handed the operator's true phase
 (:class:`teleprim.sharing.clock.TrueProgressClock`, not an estimator): the failures it shares
 are not the clock's (docs/held_out_clock.md).
+
+``--operator`` is what drives the operator's axes: ``replay`` (the default, the main table),
+``limited`` (the replay slowed, per case, so that its own axes stay within the rig's velocity
+limit: what an operator does whose master cannot follow the recording) or ``reactive``
+(:class:`teleprim.sim.operators.ReactiveOperator`, a closed-loop operator at its own pace that
+waits for the agent; the case's speed does not apply and there is no slope). Those two answer
+what a real operator would do in the cases no clock can save; they are reported on their own,
+success is not redefined.
 """
 
 from __future__ import annotations
@@ -50,7 +58,8 @@ from teleprim import learn
 from teleprim.data import synth, synth_hard
 from teleprim.data.demos import Demo
 from teleprim.sharing.clock import TrueProgressClock, reference_progress_map
-from teleprim.sim.operators import ReplayOperator
+from teleprim.sharing.loop import VELOCITY_LIMIT
+from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
 from teleprim.sim.session import run_session
 
 #: (operator axes, replay speed, autonomy from this fraction of the run)
@@ -150,36 +159,57 @@ def doing(op: Demo, axes: tuple[str, ...], t_rec: float, threshold: float = 5.0)
     return " + ".join(parts) + (f" (seen: {','.join(seen)})" if seen else " (nothing seen)")
 
 
+def rig_speed(op: Demo, axes: tuple[str, ...], speed: float, limit: float = VELOCITY_LIMIT) -> float:
+    """The replay speed, at most ``speed``, at which the recording's fastest motion on the
+    operator's ``axes`` stays within 95 % of the rig's velocity ``limit``."""
+    cols = [list(op.names).index(a) for a in axes]
+    fastest = float(np.abs(np.gradient(op.X[:, cols], op.t, axis=0)).max())
+    return speed if fastest <= 0 else min(speed, 0.95 * limit / fastest)
+
+
+def make_operator(kind: str, ds, model, op: Demo, axes: tuple[str, ...], speed: float, seed: int):
+    """The operator of one case (``--operator``) and the replay speed it runs at (None: its own)."""
+    if kind == "reactive":
+        return ReactiveOperator(ds.rig, model.names, Subject.draw(np.random.default_rng(seed))), None
+    if kind == "limited":
+        speed = rig_speed(op, axes, speed)
+    return ReplayOperator(op, speed), speed
+
+
 def run_seed(job):
-    setting, seed, options, clock = job
+    setting, seed, options, clock, kind = job
     ds, model, op, op_progress = make_case_data(setting, seed)
     rows = []
-    for axes, speed, auto in CASES:
-        oracle = oracle_for(ds, model, op, op_progress, speed)
-        opts = {**options, "clock": oracle_for(ds, model, op, op_progress, speed)} if clock == "oracle" else options
-        r = run_session(model, "agent-sync", ds.rig, ReplayOperator(op, speed), axes, autonomous_after=auto,
+    for axes, case_speed, auto in CASES:
+        operator, speed = make_operator(kind, ds, model, op, axes, case_speed, seed)
+        oracle = oracle_for(ds, model, op, op_progress, speed or 1.0)
+        opts = {**options, "clock": oracle} if clock == "oracle" else options
+        r = run_session(model, "agent-sync", ds.rig, operator, axes, autonomous_after=auto,
                         agent_options=opts)
         m = r.metrics()
         # The clock against the truth (fraction of a cycle), where the first contact began and
         # over the shared part of the run.
         shared = ~r.autonomous
-        err = (r.s - oracle.truth(r.t)) / (2 * np.pi)
-        err = (err + 0.5) % 1.0 - 0.5  # a whole cycle apart is the same phase
+        first, max_err, slope_ratio = None, None, None
         hit = np.flatnonzero(r.force > 0)
-        first = None
-        if hit.size:
-            i = int(hit[0])
-            first = {"t": float(r.t[i]), "u": float(oracle.truth(r.t[i]) / (2 * np.pi)),
-                     "err": float(err[i]), "shared": bool(shared[i]),
-                     "doing": doing(op, axes, float(r.t[i]) * speed)}
-        duration = (op.t[-1] - op.t[0]) / speed
-        slope = m["clock"]["slope"]
-        rows.append({"setting": setting, "seed": seed, "axes": ",".join(axes), "speed": speed, "auto": auto,
+        if speed is not None:  # a replay: its true phase is known
+            err = (r.s - oracle.truth(r.t)) / (2 * np.pi)
+            err = (err + 0.5) % 1.0 - 0.5  # a whole cycle apart is the same phase
+            if hit.size:
+                i = int(hit[0])
+                first = {"t": float(r.t[i]), "u": float(oracle.truth(r.t[i]) / (2 * np.pi)),
+                         "err": float(err[i]), "shared": bool(shared[i]),
+                         "doing": doing(op, axes, float(r.t[i]) * speed)}
+            max_err = float(np.abs(err[shared]).max()) if shared.any() else None
+            slope = m["clock"]["slope"]
+            if not auto and slope is not None:
+                slope_ratio = slope / (2 * np.pi / ((op.t[-1] - op.t[0]) / speed))
+        rows.append({"setting": setting, "seed": seed, "axes": ",".join(axes), "speed": case_speed, "auto": auto,
+                     "operator": kind, "replay_speed": speed,
                      "holes": m["holes_inserted"], "collisions": m["collisions"], "success": m["success"],
-                     "slope_ratio": None if auto else slope / (2 * np.pi / duration),
+                     "slope_ratio": slope_ratio,
                      "learned_ratio": (op.t[-1] - op.t[0]) / model.phase.duration,
-                     "first_contact": first,
-                     "max_err": float(np.abs(err[shared]).max()) if shared.any() else None})
+                     "first_contact": first, "max_err": max_err})
     return rows
 
 
@@ -207,13 +237,16 @@ def main() -> None:
     ap.add_argument("--json", help="write every row to this file")
     ap.add_argument("--clock", choices=("estimator", "oracle"), default="estimator",
                     help="oracle: a diagnostic clock handed the operator's true phase (not an estimator)")
+    ap.add_argument("--operator", choices=("replay", "limited", "reactive"), default="replay",
+                    help="limited: the replay slowed to the rig's velocity limit; reactive: a closed-loop "
+                         "operator at its own pace (reported on its own, not the main table)")
     args = ap.parse_args()
     options = {}
     for o in args.option:
         k, v = o.split("=", 1)
         options[k] = json.loads(v)
     settings = args.settings.split(",")
-    jobs = [(s, SETTINGS[s]["seed0"] + k, options, args.clock) for s in settings for k in args.seeds]
+    jobs = [(s, SETTINGS[s]["seed0"] + k, options, args.clock, args.operator) for s in settings for k in args.seeds]
     t0 = time.perf_counter()
     rows = []
     print("setting  seed  case              holes          coll  slope/operator   (recording / learned cycle)")
@@ -225,7 +258,9 @@ def main() -> None:
             sr = "   -" if r["slope_ratio"] is None else f"{r['slope_ratio']:.2f}"
             print(f"{r['setting']:8s} {r['seed']:4d}  {label(r['axes'], r['speed'], r['auto']):16s}  "
                   f"{r['holes']!s:14s} {r['collisions']:3d}   {sr:>5s}  {'ok' if r['success'] else 'FAIL'}"
-                  f"   ({r['learned_ratio']:.2f})" + contact_text(r), flush=True)
+                  f"   ({r['learned_ratio']:.2f})"
+                  + ("" if r["replay_speed"] in (None, r["speed"]) else f"  replayed at x{r['replay_speed']:.2f}")
+                  + contact_text(r), flush=True)
     if pool:
         pool.shutdown()
     print()

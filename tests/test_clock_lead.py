@@ -159,17 +159,57 @@ def _sides(rhythmic, holes, hole, level, speed):
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(hole=st.integers(0, 3), level=st.floats(0.3, 0.75), speed=st.floats(45.0, 80.0))
+@given(hole=st.integers(0, 3), level=st.floats(0.3, 0.75), speed=st.floats(15.0, 80.0))
 def test_the_default_clock_puts_lowering_and_lifting_on_their_sides(rhythmic, holes, hole, level, speed):
     sides, bottom = _sides(rhythmic, holes, hole, level, speed)
     assert sides[-1.0][1] < bottom < sides[1.0][1]
     assert sides[-1.0][0] < bottom
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: below about 45 mm/s the default's tempered evidence "
-                   "can put a lowering operator's estimate past the bottom (hole 1 at 20 mm/s; hole 2 at "
-                   "mid heights up to 42 mm/s; docs/held_out_clock.md)")
-@pytest.mark.parametrize(("hole", "level", "speed"), [(1, 0.375, 20.0), (2, 0.55, 36.0)])
+@pytest.mark.parametrize(("hole", "level", "speed"), [(1, 0.375, 20.0), (2, 0.55, 36.0), (2, 0.65, 15.0)])
 def test_the_default_clock_tells_a_slow_lowering_from_lifting(rhythmic, holes, hole, level, speed):
+    """The former gap (strict xfails until the filter's pace range reached down to 0.1 and its
+    speed error came down to 0.25): a lowering slower than 45 mm/s fitted the withdrawal at a
+    fast pace about as well as the descent at the slowest pace, and was read as lifting."""
     sides, bottom = _sides(rhythmic, holes, hole, level, speed)
     assert sides[-1.0][1] < bottom < sides[1.0][1]
+    assert sides[-1.0][0] < bottom
+
+
+def test_the_former_filter_reads_a_slow_lowering_as_lifting(rhythmic, holes, monkeypatch):
+    """The mechanism, shown: with the former pace range (0.2 to 5) and speed error (0.4) the
+    same slow lowering puts the estimate past the bottom."""
+    from teleprim.sharing.agents import AgentSynchronized
+
+    former = {"paces": np.geomspace(0.2, 5.0, 11).tolist(), "speed_error": 0.4}
+    monkeypatch.setattr(AgentSynchronized, "CLOCK_DEFAULTS",
+                        {**AgentSynchronized.CLOCK_DEFAULTS, "filter_options": former})
+    sides, bottom = _sides(rhythmic, holes, 1, 0.375, 20.0)
+    assert sides[-1.0][1] > bottom
+
+
+@pytest.mark.parametrize(("pace", "cycles"), [(2.0, 0.5), (4.0, 0.6)])
+def test_the_default_clock_keeps_a_fast_operators_pace(rhythmic, pace, cycles):
+    """y alone on the mean path at 2x and 4x the learned pace (the held-out 2x replays run at
+    up to 5.6x): after the first third of the run the estimate's slope is within 10 % of the
+    operator's pace, and it ends within 0.05 cycle of the truth (the agent's clock may be
+    further ahead: it leads over the still stretch ahead)."""
+    from teleprim.sharing.agents import AgentSynchronized
+
+    T = rhythmic.phase.duration
+    n = int(cycles * T / pace / 1e-3)
+    t = np.arange(1, n + 1) * 1e-3
+    truth = 2 * np.pi * pace * t / T
+    y = _mean_y(rhythmic, truth)
+    clock = ClockEstimator(rhythmic, [1], **AgentSynchronized.CLOCK_DEFAULTS)
+    start = rhythmic.envelope_regressor.predict(np.full((rhythmic.n_dofs, 1, 1), truth[0]))[:, 0, 0]
+    clock.start(start)  # the slave's whole position at the start
+    est, out = np.empty(n), np.empty(n)
+    for k in range(n):
+        out[k] = clock.update(np.array([0.0, y[k], 0.0]), 1e-3)
+        est[k] = clock.state.s
+    h = n // 3
+    slope = np.polyfit(t[h:], est[h:], 1)[0]
+    assert slope == pytest.approx(2 * np.pi * pace / T, rel=0.1)
+    assert abs(est[-1] - truth[-1]) < 0.05 * 2 * np.pi
+    assert np.all(out >= est - 1e-12)

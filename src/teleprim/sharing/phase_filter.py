@@ -221,7 +221,10 @@ class PhaseFilter:
     bins : int
         Progress bins over the learned cycle or movement.
     paces : array_like, optional
-        Moving pace levels relative to the learned pace (default 11 from 0.2 to 5, geometric).
+        Moving pace levels relative to the learned pace (default 13 from 0.1 to 6.4, geometric,
+        a factor sqrt(2) apart): held-out operators replayed at 2x run at up to 5.6 times the
+        learned pace, and a slow lowering (15-45 mm/s) is slower than 0.2 of the learned
+        descent, which the former range (0.2 to 5) could only explain as another phase.
     period : float
         Seconds between updates.
     evidence_weight : float
@@ -232,7 +235,11 @@ class PhaseFilter:
     velocity_noise : float
         Floor of the velocity's sd, as a fraction of the spread times the learned pace.
     speed_error : float
-        Relative sd of the predicted speed.
+        Relative sd of the predicted speed. The velocity term's sd grows with the predicted
+        speed, so a velocity *against* the predicted direction is only ``1 / speed_error`` sd
+        away at any fast pace: at 0.4 a lowering operator fitted the withdrawal at a fast pace
+        nearly as well as the descent (the gap of ``tests/test_clock_lead.py``); 0.25 puts it
+        4 sd away, while the pace levels absorb the operator's own speed.
     velocity_evidence : bool
         Use the operator's velocity (False: positions only).
     velocity_span : float
@@ -255,7 +262,7 @@ class PhaseFilter:
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
                  evidence_weight: float = 0.3, position_noise: float = 0.1, velocity_noise: float = 0.15,
-                 speed_error: float = 0.4, velocity_evidence: bool = True, velocity_span: float = 0.1,
+                 speed_error: float = 0.25, velocity_evidence: bool = True, velocity_span: float = 0.1,
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85) -> None:
@@ -266,7 +273,7 @@ class PhaseFilter:
         if isinstance(bins, bool) or int(bins) != bins or bins < 16:
             raise ArgumentError(f"bins must be an integer >= 16, got {bins!r}")
         self.bins = int(bins)
-        moving = np.geomspace(0.2, 5.0, 11) if paces is None else np.asarray(paces, dtype=float)
+        moving = np.geomspace(0.1, 6.4, 13) if paces is None else np.asarray(paces, dtype=float)
         if moving.ndim != 1 or moving.size < 1 or not np.all(np.isfinite(moving) & (moving > 0)):
             raise ArgumentError(f"paces must be positive numbers, got {paces!r}")
         self.paces = np.concatenate([[0.0], np.sort(moving)])
