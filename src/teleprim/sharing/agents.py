@@ -434,7 +434,7 @@ class AgentSynchronized(_Agent):
         model and these operator axes; then the clock's own options above are not taken.
         Default: a :class:`~teleprim.sharing.clock.ClockEstimator` with them, and with
         :attr:`CLOCK_DEFAULTS` where they are not given (Table 1's window alone:
-        ``estimator="window", lead=None``).
+        ``estimator="window", lead=None, start_noise=0``).
     """
 
     #: The agent's own keyword arguments; the others are the clock estimator's.
@@ -443,7 +443,9 @@ class AgentSynchronized(_Agent):
     #: The clock's options this agent defaults to (chosen on the ``tune`` and ``default``
     #: settings of ``bench/sharing_quality.py``, docs/held_out_clock.md): the (progress,
     #: pace) filter, and the agent's clock leading it over the still stretches of the
-    #: operator's axes, where being early is safe for the agent's axes and being late is not.
+    #: operator's axes, where being early is safe for the agent's axes and being late is not;
+    #: and a start rule that allows for the operator's own deviation from the demos (a start
+    #: behind the operator is recoverable, one ahead of it is not).
     CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.25, "start_noise": 0.2}
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
