@@ -233,21 +233,28 @@ def test_the_rigs_workspace_box(synth1):
     assert box.clip(np.array([90.0, 0.0, 0.0]), -v, 0.002).tolist() == [-100.0, 100.0, -100.0]  # back in
 
 
-def test_pose_triggered_cycles_never_run_ahead_of_the_wall_clock():
-    from teleprim.interfaces.live import Pacer
-    from teleprim.interfaces.ros2.serve import _PoseWake
+def test_the_agents_time_follows_the_poses_stamps_in_whole_periods():
+    from teleprim.interfaces.ros2.serve import PoseClock
 
-    class AlwaysAPose:  # a pose is always waiting: every cycle may start at once
-        def wait(self, timeout):
-            return True
-
-    period = 0.002
-    pacer = Pacer(period, sleep=_PoseWake(AlwaysAPose(), period))
-    pacer.start()
-    while pacer.elapsed() < 0.3:
-        pacer.wait()
-    assert pacer.cycles <= pacer.elapsed() / period + 1
-    assert pacer.cycles >= 0.3 / period - 1  # and it keeps the rate
+    P = 0.002
+    clock = PoseClock(P)
+    rng = np.random.default_rng(0)
+    # A robot at the rate, its stamps jittered by up to 0.3 periods: one period per pose.
+    stamps = 100.0 + np.arange(500) * P + rng.uniform(-0.3, 0.3, 500) * P
+    assert [clock.advance(t) for t in stamps] == [1] * 500
+    # A pose lost: the next advances two; never more than two, a pose early advances none.
+    t = stamps[-1]
+    assert clock.advance(t + 2 * P) == 2 and clock.advance(t + 2.2 * P) == 0 and clock.advance(t + 3 * P) == 1
+    # A robot at twice the rate: every other pose advances one, the agent keeps to the stamps.
+    t0, total = t + 3 * P, 0
+    for i in range(1, 1001):
+        total += clock.advance(t0 + i * P / 2)
+    assert total == 500
+    # A jump (a robot restarted): re-anchored there, one period; then on from it.
+    assert clock.advance(t0 + 10.0) == 1 and clock.advance(t0 + 10.0 + P) == 1
+    assert clock.advance(t0 - 5.0) == 1  # backwards too
+    clock.reset()
+    assert clock.advance(math.nan) == 1 and clock.advance(3.0) == 1 and clock.advance(3.0 + P) == 1
 
 
 @pytest.mark.parametrize("module,args,message", [

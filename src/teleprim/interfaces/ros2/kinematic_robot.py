@@ -6,8 +6,8 @@ runs its own command timeout: a command older than ``--timeout`` (100 ms) counts
 velocity, so a robot whose controller dies stops. The robot of the loopback tests, and a
 stand-in for users without one. ``--record RUN.csv`` writes its path at the end
 (``t`` monotonic seconds, the position and the velocity applied in each cycle) and
-``--summary S.json`` what it received (commands, and each command's latency from the stamp
-of the pose it was computed from to its arrival).
+``--summary S.json`` what it received (commands, and each command's stamp, the pose's it
+was computed from, and its latency from that stamp to its arrival).
 """
 
 from __future__ import annotations
@@ -56,6 +56,7 @@ class KinematicRobot:
         self.frame = frame
         self.command = HeldCommand(3, timeout, node.clock)
         self.latencies: list[float] = []
+        self.stamps: list[float] = []
         self.received = 0
         self._pose = node.writer(pose_topic, msgs.PoseStamped_, SENSOR_DATA)
         self._commands = node.subscribe(command_topic, msgs.TwistStamped_, SERVO_HISTORY, self._on_command)
@@ -64,10 +65,12 @@ class KinematicRobot:
 
     def _on_command(self, msg: msgs.TwistStamped_, received: float) -> None:
         # From the stamp of the pose the command was computed from (serve copies it) to now.
-        latency = time.time() - msgs.seconds(msg.header.stamp)
+        stamp = msgs.seconds(msg.header.stamp)
+        latency = time.time() - stamp
         self.command.put(msgs.linear(msg), received)
         self.received += 1
         self.latencies.append(latency)
+        self.stamps.append(stamp)
 
     def _sleep(self, seconds: float) -> None:
         """Wait until the next cycle, taking each command as it arrives (its arrival time is
@@ -105,7 +108,8 @@ class KinematicRobot:
             outputs.append((record, tio.csv_text(["t", "x", "y", "z", "vx", "vy", "vz"], list(cols.T))))
         if summary:
             data = {"commands_received": self.received, "poses_published": self.published,
-                    "rejected": self.command.rejected, "latencies": list(self.latencies)}
+                    "rejected": self.command.rejected, "latencies": list(self.latencies),
+                    "stamps": list(self.stamps)}
             outputs.append((summary, json.dumps(data) + "\n"))
         if outputs:
             tio.write_all(outputs)

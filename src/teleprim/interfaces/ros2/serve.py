@@ -1,6 +1,6 @@
 """``teleprim serve --ros2``: shared control of a ROS 2 robot, one merged twist per cycle.
 
-Every cycle the loop reads the robot's pose and the operator's twist (each held in a
+Each cycle reads the robot's pose and the operator's twist (each held in a
 :class:`~teleprim.interfaces.live.HeldCommand`), runs the control law
 (:class:`~teleprim.sharing.controller.SharedController`: the agent's step and Eq. 3's merge),
 clips the result to the velocity limit and the workspace box, and publishes it on the command
@@ -22,10 +22,14 @@ between two cycles. Until then, after the first pose, the loop runs on: the oper
 live, the agent's commanded zero (the status says ``"agent_pending": true``); the agent
 then starts at rest where the robot is, its clock as inferred from the first pose.
 
-A cycle starts when a new pose arrives or when its slot of the :class:`~teleprim.interfaces.live.Pacer`'s
-schedule ends, whichever is first, and never before that slot begins: the command answers
-a pose within the cycle that received it (MoveIt Servo's low-latency mode does the same),
-while the agent's time (``dt`` per cycle) keeps to the wall clock.
+A cycle runs when a new pose arrives (the robot's cycle is the loop's, as a ros2_control
+controller runs in its hardware's read/update/write cycle): the command answers that pose at
+once, with no wait for a slot of a schedule of serve's own. The agent advances by the
+pose's stamp in whole periods (:class:`PoseClock`: one period per pose from a robot at the
+rate, two when a pose was lost; a pose less than half a period after the last is answered by
+the command already sent). A timer is the watchdog: when no pose has come for 2 cycles it
+runs the cycle that sends the zero twist, and again every period while the pose is stale. An
+e-stop or a stale operator, with poses arriving, zeroes the next pose's command.
 """
 
 from __future__ import annotations
@@ -44,9 +48,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from teleprim.errors import ArgumentError
-from teleprim.interfaces.live import Pacer
 from teleprim.interfaces.ros2 import messages as msgs
-from teleprim.interfaces.ros2.node import PoseInput, Ros2Node, Ros2Operator, Ros2Slave, Subscription, TwistInput
+from teleprim.interfaces.ros2.node import PoseInput, Ros2Node, Ros2Operator, Ros2Slave, TwistInput
 from teleprim.interfaces.ros2.qos import SERVE_QOS
 from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
 from teleprim.sharing.loop import TRACKING_THRESHOLD, VELOCITY_LIMIT
@@ -62,6 +65,8 @@ POSE_TIMEOUT_CYCLES = 2
 OPERATOR_TIMEOUT = 0.1
 #: Seconds between two status messages.
 STATUS_PERIOD = 0.1
+#: Seconds past the pose's timeout at which the watchdog wakes (it then finds the pose stale).
+WATCHDOG_MARGIN = 1e-4
 #: Cycles of the control law run before serving (every kernel of the agent's step called).
 WARM_UP_CYCLES = 60
 #: Seconds of delay between a command and the pose that shows it which the agent's tracking
@@ -261,26 +266,43 @@ def _drivers(controller: SharedController) -> dict[str, str]:
     return out
 
 
-class _PoseWake:
-    """The Pacer's sleep: wakes at the first pose of the cycle's slot, or at its end.
+class PoseClock:
+    """The agent's time from the poses' stamps, in whole control periods.
 
-    ``sleep(d)`` is asked for the time ``d`` left until the next cycle is due; it waits for
-    a pose no earlier than one period before that (so the loop never runs ahead of the wall
-    clock by more than one cycle) and returns at once when a pose is already waiting.
+    A robot publishing at the rate advances one period per pose; a lost pose makes the next
+    one advance two. Only steps of one and two periods are taken, so that the agent's
+    integrator (an exact discretisation per step length) stays the two it has cached, and the
+    agent's time stays within half a period of the stamps'. A pose less than half a period
+    after the agent's time advances nothing (:meth:`advance` returns 0: no cycle for it); a
+    jump of more than :data:`POSE_TIMEOUT_CYCLES` periods either way (a robot restarted, a
+    clock set) re-anchors the agent's time at the stamp, one period taken.
+
+    Parameters
+    ----------
+    period : float
+        Seconds per control period.
     """
 
-    def __init__(self, pose: Subscription, period: float) -> None:
-        self.pose = pose
-        self.period = period
-        self.early = 0
+    def __init__(self, period: float) -> None:
+        self.period = float(period)
+        self._t: float | None = None
 
-    def __call__(self, remaining: float) -> None:
-        early_wait = remaining - self.period
-        if early_wait > 0:
-            time.sleep(early_wait)
-            remaining = self.period
-        if self.pose.wait(remaining):
-            self.early += 1
+    def reset(self) -> None:
+        """The next pose starts the count again (after a fault held the agent)."""
+        self._t = None
+
+    def advance(self, stamp: float) -> int:
+        """Periods the agent advances for a pose stamped ``stamp`` (s): 0, 1 or 2."""
+        if self._t is None or not math.isfinite(stamp):
+            self._t = stamp if math.isfinite(stamp) else None
+            return 1
+        ahead = stamp - self._t
+        if abs(ahead) > (POSE_TIMEOUT_CYCLES + 0.5) * self.period:
+            self._t = stamp
+            return 1
+        k = min(max(round(ahead / self.period), 0), POSE_TIMEOUT_CYCLES)
+        self._t += k * self.period
+        return k
 
 
 _WORKER_MODEL: Any = None  # the model of an AgentStarter's worker process
@@ -363,7 +385,13 @@ class Ros2Server:
         self._status = self.node.writer(topics.status, msgs.String_, SERVE_QOS["status"])
         self.estopped = False
         self.counters = {"cycles": 0, "commands": 0, "zero_commands": 0, "workspace_clips": 0, "estops": 0,
-                         "resets": 0, "agent_starts": 0, "agent_start_errors": 0}
+                         "resets": 0, "agent_starts": 0, "agent_start_errors": 0, "pose_cycles": 0,
+                         "watchdog_cycles": 0, "poses_early": 0, "overruns": 0, "max_cycle_us": 0}
+        #: When set to a list, :meth:`run` appends one row per command: the pose's stamp and
+        #: the wall times (s, :func:`time.time`) at which the loop woke, had taken the samples,
+        #: had computed the command and had written it (bench/ros2.py's breakdown).
+        self.trace: list[tuple[float, float, float, float, float]] | None = None
+        self._computed = 0.0
         self.faults: list[str] = ["no_pose"]
         #: A fault held the agent last cycle: the robot stopped, the agent resumes from rest.
         self._paused = False
@@ -447,11 +475,22 @@ class Ros2Server:
         self.start_error = message
 
     # --- one cycle --------------------------------------------------------------------------
-    def cycle(self, now: float | None = None) -> ControlStep | None:
-        """One control cycle at ``now`` (default: the node's clock once the topics are read):
-        the command sent, or None before the first pose (nothing is sent then)."""
+    def cycle(self, now: float | None = None, dt: float | None = None) -> ControlStep | None:
+        """One control cycle at ``now`` (default: the node's clock once the topics are read),
+        the agent advanced by ``dt`` (default: one period): the command sent, or None before
+        the first pose (nothing is sent then)."""
+        self._take()
+        return self._compute(now, dt)
+
+    def _take(self) -> int:
+        """Hand every waiting sample to its handler; returns how many new poses were accepted."""
+        before = self.pose.held.accepted
         for sub in self._subscriptions:
             sub.poll()
+        return self.pose.held.accepted - before
+
+    def _compute(self, now: float | None, dt: float | None) -> ControlStep | None:
+        """The command for the samples taken, sent (None before the first pose)."""
         now = self.node.clock() if now is None else now
         if not self.started:
             if not self.slave.fresh(now):
@@ -459,7 +498,7 @@ class Ros2Server:
             self.controller.restart()  # the agent starts from this pose (_advance_start)
             self.started = True
         self._advance_start(now)
-        dt = self.options.period
+        dt = self.options.period if dt is None else dt
         self.faults = [f.name for f in FAULTS if f.active(self, now)]
         for name in self.faults:
             self.fault_cycles[name] += 1
@@ -480,6 +519,8 @@ class Ros2Server:
                 if not np.array_equal(clipped, velocity):
                     self.counters["workspace_clips"] += 1
                 velocity = clipped
+        if self.trace is not None:
+            self._computed = time.time()
         self.slave.step(velocity)
         self.counters["commands"] += 1
         if not np.any(velocity):
@@ -525,28 +566,65 @@ class Ros2Server:
         for _ in range(cycles):
             self.controller.step(start, [0.0] * len(start), self.options.period)
 
+    def _watchdog(self, now: float) -> float:
+        """Seconds the loop may wait for a pose: until the held one turns stale (then the
+        watchdog's cycle sends the zero twist), or one period before the first pose and while
+        the pose is stale (the e-stop and reset are read, the status sent, meanwhile)."""
+        if not self.started or not self.slave.fresh(now):
+            return self.options.period
+        held = self.pose.held
+        return max(held.timeout - held.age(now), 0.0) + WATCHDOG_MARGIN
+
     def run(self, duration: float | None = None) -> dict[str, Any]:
         """Run cycles until :meth:`stop` (or ``duration`` seconds, or an interrupt); returns
-        the last status. On the way out a final zero twist is sent (if any command was)."""
+        the last status. On the way out a final zero twist is sent (if any command was).
+
+        A cycle per new pose (:class:`PoseClock` says how far the agent advances), and the
+        watchdog's cycle once the pose is stale; a cycle whose work, from the pose's arrival
+        to its command's write, took longer than a period is counted as an overrun."""
         period = self.options.period
-        wake = _PoseWake(self._pose_sub, period)
-        pacer = Pacer(period, sleep=wake)
-        every = max(1, round(STATUS_PERIOD / period))
+        clock = self.node.clock
+        agent_time = PoseClock(period)
+        c = self.counters
         self.warm_up()
-        pacer.start()
+        t0 = next_status = clock()
         try:
-            while not self._stop.is_set() and (duration is None or pacer.elapsed() < duration):
-                self.cycle()
-                self.counters["cycles"] += 1
-                if self.counters["cycles"] % every == 1 or every == 1:
+            while not self._stop.is_set() and (duration is None or clock() - t0 < duration):
+                self._pose_sub.wait(self._watchdog(clock()))
+                woke, woke_wall = time.perf_counter(), time.time()
+                new = self._take()
+                taken = time.time()
+                now = clock()
+                ran = False
+                if new:
+                    stamp = self.pose.stamp
+                    k = agent_time.advance(msgs.seconds(stamp)) if stamp is not None else 1
+                    if k:
+                        self._compute(now, k * period)
+                        c["pose_cycles"] += 1
+                        ran = True
+                    else:  # the command already sent answers it
+                        c["poses_early"] += 1
+                elif self.started and not self.slave.fresh(now):
+                    self._compute(now, None)
+                    c["watchdog_cycles"] += 1
+                    ran = True
+                if ran:
+                    c["cycles"] += 1
+                    if self._paused:  # held by a fault: the agent's time restarts at the next pose
+                        agent_time.reset()
+                    took = time.perf_counter() - woke
+                    c["overruns"] += took > period
+                    c["max_cycle_us"] = max(c["max_cycle_us"], round(took * 1e6))
+                    if self.trace is not None and new and self.pose.stamp is not None:
+                        self.trace.append((msgs.seconds(self.pose.stamp), woke_wall, taken, self._computed,
+                                           time.time()))
+                if now >= next_status:
                     self.publish_status()
-                pacer.wait()
+                    next_status = now + STATUS_PERIOD
         finally:
             if self.started:
                 self.slave.step(np.zeros(3))
-            self.counters["overruns"] = pacer.overruns
-            self.counters["pose_wakes"] = wake.early
-            self.counters["max_lateness_us"] = round(pacer.max_lateness * 1e6)
             self.publish_status()
             self.close()
         return self.status()
@@ -558,5 +636,5 @@ def serve(model, options: ServeOptions, duration: float | None = None) -> dict[s
 
 
 __all__ = ["FAULTS", "AgentStarter", "LATENCY_ALLOWANCE", "OPERATOR_TIMEOUT", "POSE_TIMEOUT_CYCLES", "RATE_RANGE",
-           "STATUS_PERIOD", "UNITS", "WARM_UP_CYCLES", "Fault", "Ros2Server", "ServeOptions", "Topics", "Workspace",
-           "serve"]
+           "STATUS_PERIOD", "UNITS", "WARM_UP_CYCLES", "WATCHDOG_MARGIN", "Fault", "PoseClock", "Ros2Server",
+           "ServeOptions", "Topics", "Workspace", "serve"]
