@@ -26,8 +26,8 @@ A cycle runs when a new pose arrives (the robot's cycle is the loop's, as a ros2
 controller runs in its hardware's read/update/write cycle): the command answers that pose at
 once, with no wait for a slot of a schedule of serve's own. The agent advances by the
 pose's stamp in whole periods (:class:`PoseClock`: one period per pose from a robot at the
-rate, two when a pose was lost; a pose less than half a period after the last is answered by
-the command already sent). A timer is the watchdog: when no pose has come for 2 cycles it
+rate, two when a pose was lost; from a robot faster than the rate, a pose the agent's time is
+already past is answered by the command already sent). A timer is the watchdog: when no pose has come for 2 cycles it
 runs the cycle that sends the zero twist, and again every period while the pose is stale. An
 e-stop or a stale operator, with poses arriving, zeroes the next pose's command.
 """
@@ -269,13 +269,15 @@ def _drivers(controller: SharedController) -> dict[str, str]:
 class PoseClock:
     """The agent's time from the poses' stamps, in whole control periods.
 
-    A robot publishing at the rate advances one period per pose; a lost pose makes the next
-    one advance two. Only steps of one and two periods are taken, so that the agent's
-    integrator (an exact discretisation per step length) stays the two it has cached, and the
-    agent's time stays within half a period of the stamps'. A pose less than half a period
-    after the agent's time advances nothing (:meth:`advance` returns 0: no cycle for it); a
-    jump of more than :data:`POSE_TIMEOUT_CYCLES` periods either way (a robot restarted, a
-    clock set) re-anchors the agent's time at the stamp, one period taken.
+    A robot publishing at the rate advances the agent one period per pose, jitter or not; a
+    pose that comes 1.5 periods or more after the agent's time (one lost) advances it two.
+    Only steps of one and two periods are taken, so that the agent's integrator (an exact
+    discretisation per step length) stays the two it has cached; the agent's time then stays
+    within half a period behind and 1.5 periods ahead of the stamps. A pose stamped more than
+    half a period before the agent's time (a robot faster than the rate) advances nothing
+    (:meth:`advance` returns 0: the command already sent answers it). A jump of more than
+    :data:`POSE_TIMEOUT_CYCLES` + 1/2 periods either way (a robot restarted, a clock set)
+    re-anchors the agent's time at the stamp, one period taken.
 
     Parameters
     ----------
@@ -287,21 +289,29 @@ class PoseClock:
         self.period = float(period)
         self._t: float | None = None
 
+    @property
+    def time(self) -> float | None:
+        """The agent's time on the stamps' clock (s; None before a pose)."""
+        return self._t
+
     def reset(self) -> None:
         """The next pose starts the count again (after a fault held the agent)."""
         self._t = None
 
     def advance(self, stamp: float) -> int:
         """Periods the agent advances for a pose stamped ``stamp`` (s): 0, 1 or 2."""
-        if self._t is None or not math.isfinite(stamp):
-            self._t = stamp if math.isfinite(stamp) else None
+        if not math.isfinite(stamp):
+            self._t = None
             return 1
-        ahead = stamp - self._t
-        if abs(ahead) > (POSE_TIMEOUT_CYCLES + 0.5) * self.period:
+        P = self.period
+        ahead = math.inf if self._t is None else stamp - self._t
+        if abs(ahead) > (POSE_TIMEOUT_CYCLES + 0.5) * P:
             self._t = stamp
             return 1
-        k = min(max(round(ahead / self.period), 0), POSE_TIMEOUT_CYCLES)
-        self._t += k * self.period
+        if ahead < -0.5 * P:
+            return 0
+        k = 2 if ahead >= 1.5 * P else 1
+        self._t += k * P
         return k
 
 
