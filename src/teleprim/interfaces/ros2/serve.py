@@ -303,15 +303,15 @@ class PoseClock:
         if not math.isfinite(stamp):
             self._t = None
             return 1
-        P = self.period
-        ahead = math.inf if self._t is None else stamp - self._t
-        if abs(ahead) > (POSE_TIMEOUT_CYCLES + 0.5) * P:
+        P, t = self.period, self._t
+        if t is None or abs(stamp - t) > (POSE_TIMEOUT_CYCLES + 0.5) * P:
             self._t = stamp
             return 1
+        ahead = stamp - t
         if ahead < -0.5 * P:
             return 0
         k = 2 if ahead >= 1.5 * P else 1
-        self._t += k * P
+        self._t = t + k * P
         return k
 
 
