@@ -374,9 +374,31 @@ def test_the_page_shows_the_rig_and_the_readouts(station, console):
 AUTOPILOT = """
 (() => {
   const tc = window.teleprimConsole;
-  // A command set on the script's 20 ms timer lapses after TTL ms: a stall of the page's
+  // A command set on the script's frame or timer lapses after TTL ms: a stall of the page's
   // main thread (a loaded machine) stops the peg instead of holding the last velocity.
   const TTL = 60;
+  // The largest correction toward a planned or recorded position (units/s).
+  const MAX_CORRECTION = 10;
+  const clamp = (u, m) => Math.max(-m, Math.min(m, u));
+  // A plan's clock when the state in hand was taken: lag(now, tau, t) is given each frame
+  // the page's time (ms), the plan's clock then and the state's loop time t (s); the state's
+  // delay is its loop time against the page's clock, less the least such difference seen
+  // (the delay of a state that came at once, and the clocks' offset).
+  const lagMatched = () => {
+    const log = []; let offset = Infinity;
+    return (now, tau, t) => {
+      const pn = now / 1000;
+      offset = Math.min(offset, pn - t);
+      log.push([pn, tau]);
+      while (log.length > 2 && log[1][0] < pn - 3) log.shift();
+      const at = t + offset;
+      let j = log.length - 1;
+      while (j > 0 && log[j - 1][0] >= at) j--;
+      if (j === 0) return log[0][1];
+      const [p0, t0] = log[j - 1], [p1, t1] = log[j];
+      return p1 > p0 ? t0 + ((at - p0) / (p1 - p0)) * (t1 - t0) : t1;
+    };
+  };
   window.autopilot = {
     // Waypoints [[x, y, z], ...] at `speed` (units/s), each reached within tol and at rest,
     // but for the bottoms of the bores (passed within 3 tol); resolves with the track
@@ -402,14 +424,20 @@ AUTOPILOT = """
         }, 20);
       });
     },
-    // A timed demo: from the peg's position through `points`, segment k (to points[k]) of
-    // minimum-jerk shape lasting seg[k] s, then a rest of dwell[k] s; on the loop's clock
-    // (state.t), so that the recording's timing is the script's whatever the page's load.
-    // Command: the reference's velocity plus `gain` (1/s) times the distance to it.
-    // Resolves with the track [[t, x, y, z], ...] once the last rest is over.
+    // A timed demo, as a steady person gives it: from the peg's position through `points`,
+    // segment k (to points[k]) of minimum-jerk shape lasting seg[k] s, then a rest of
+    // dwell[k] s, the command computed at every animation frame from the plan: the plan's
+    // velocity plus `gain` (1/s) times the peg's distance from where the plan had it when
+    // the peg's state was taken, bounded by MAX_CORRECTION (lagMatched: compared with the
+    // plan's position now, a state tens to hundreds of ms old under load would push the peg
+    // on past the plan, into the bores' bottoms). The plan's own clock advances by each
+    // frame's interval, at most TTL: in a stall of the page (a loaded machine) the peg moves
+    // on with the last command for up to TTL and stops, and the plan waits with it instead
+    // of jumping ahead. Resolves with the track [[tau, x, y, z], ...] (tau: the plan's
+    // clock, s) once the last rest is over.
     timed(points, seg, dwell, gain) {
       return new Promise((resolve) => {
-        const s0 = tc.state(); const t0 = s0.t; const track = [];
+        const s0 = tc.state(); const track = [];
         const knots = [[s0.position.x, s0.position.y, s0.position.z]];
         const starts = []; let T = 0;
         for (let k = 0; k < points.length; k++) { starts.push(T); T += seg[k] + dwell[k]; knots.push(points[k]); }
@@ -422,41 +450,59 @@ AUTOPILOT = """
           const moving = tau - starts[k] < seg[k];
           return [a.map((w, i) => w + f * (b[i] - w)), a.map((w, i) => (moving ? df * (b[i] - w) : 0))];
         };
-        const timer = setInterval(() => {
-          const s = tc.state(), p = [s.position.x, s.position.y, s.position.z], tau = s.t - t0;
+        const lag = lagMatched();
+        let tau = 0, last = null;
+        const frame = (now) => {
+          if (last !== null) tau += Math.min(Math.max(now - last, 0), TTL) / 1000;
+          last = now;
+          const s = tc.state(), p = [s.position.x, s.position.y, s.position.z];
           track.push([tau, ...p]);
-          if (tau >= T) { clearInterval(timer); tc.scripted.set(null); resolve(track); return; }
-          const [r, v] = ref(tau);
-          const u = r.map((w, i) => v[i] + gain * (w - p[i]));
-          tc.scripted.set({ x: u[0], y: u[1], z: u[2] }, TTL);
-        }, 20);
+          if (tau >= T) { tc.scripted.set(null); resolve(track); return; }
+          const [rs] = ref(lag(now, tau, s.t)), [, v] = ref(tau);
+          const e = rs.map((w, i) => gain * (w - p[i]));
+          const n = Math.hypot(...e), c = n > MAX_CORRECTION ? MAX_CORRECTION / n : 1;
+          tc.scripted.set({ x: v[0] + c * e[0], y: v[1] + c * e[1], z: v[2] + c * e[2] }, TTL);
+          requestAnimationFrame(frame);
+        };
+        requestAnimationFrame(frame);
       });
     },
-    // The operator's y replayed open loop from a recording (t [s], y, vy), as the paper's
-    // person repeating the task and bench/sharing_quality.py's ReplayOperator: the recorded
-    // velocity plus `gain` (1/s) times the distance to the recorded y at the trial's time
-    // (state.trial_time, the loop's clock); x and z are the agent's. Starts with the trial,
-    // resolves when it ends or `seconds` after its start, with the track [[t, x, y, z,
-    // collisions, holes inserted, autonomous], ...].
+    // The operator's y replayed from a recording (t [s], y, vy), as the paper's person
+    // repeating the task and bench/sharing_quality.py's ReplayOperator: the recorded
+    // velocity (feed-forward, as the demos' plan), and where the recording is at rest
+    // (|vy| < REST) `gain` (1/s) times the distance to the recorded y, bounded by
+    // MAX_CORRECTION; computed at every animation frame; x and z are the agent's. The
+    // replay's clock starts with the trial and advances by each frame's interval, at most
+    // TTL, like the demos' plan: a stall of the page pauses the person instead of making
+    // them lunge after the recording. Resolves when the trial ends or `seconds` after its
+    // start on that clock, with the track [[tau, x, y, z, collisions, holes inserted,
+    // autonomous, trial time], ...].
     replayY(t, y, vy, gain, seconds) {
+      const REST = 5;
       return new Promise((resolve) => {
-        const out = []; let started = false, i = 0;
-        const timer = setInterval(() => {
+        const out = []; let started = false, i = 0, tau = 0, last = null;
+        const end = () => { tc.scripted.set(null); resolve(out); };
+        const frame = (now) => {
           const s = tc.state(), p = s.position, tt = s.trial_time;
           if (!s.trial.running || tt === null) {
-            if (started) { clearInterval(timer); tc.scripted.set(null); resolve(out); }
+            if (started) { end(); return; }
+            requestAnimationFrame(frame);
             return;
           }
-          started = true;
-          out.push([tt, p.x, p.y, p.z, s.collisions, s.holes_inserted.length, s.autonomous]);
-          if (tt > seconds) { clearInterval(timer); tc.scripted.set(null); resolve(out); return; }
-          const tr = Math.min(tt, t[t.length - 1]);
+          if (started) tau += Math.min(Math.max(now - last, 0), TTL) / 1000;
+          started = true; last = now;
+          out.push([tau, p.x, p.y, p.z, s.collisions, s.holes_inserted.length, s.autonomous, tt]);
+          if (tau > seconds) { end(); return; }
+          const tr = Math.min(tau, t[t.length - 1]);
           while (i + 2 < t.length && t[i + 1] <= tr) i++;
           const w = Math.max(0, Math.min(1, (tr - t[i]) / (t[i + 1] - t[i])));
           const yr = y[i] + w * (y[i + 1] - y[i]);
-          const vr = tt >= t[t.length - 1] ? 0 : vy[i] + w * (vy[i + 1] - vy[i]);
-          tc.scripted.set({ x: 0, y: vr + gain * (yr - p.y), z: 0 }, TTL);
-        }, 20);
+          const vr = tau >= t[t.length - 1] ? 0 : vy[i] + w * (vy[i + 1] - vy[i]);
+          const u = Math.abs(vr) >= REST ? vr : vr + clamp(gain * (yr - p.y), MAX_CORRECTION);
+          tc.scripted.set({ x: 0, y: u, z: 0 }, TTL);
+          requestAnimationFrame(frame);
+        };
+        requestAnimationFrame(frame);
       });
     },
   };
@@ -504,6 +550,32 @@ def demo_timing(path: list[list[float]], rng: random.Random) -> tuple[list[float
     return seg, dwell
 
 
+#: How far short of and past the planned depth a demo may reach in a bore (model units): a
+#: steady person's demo goes where it means to (the script's demos used to overshoot by up to
+#: 12.5 mm, to the bores' bottoms, when they chased the plan after a stall of the page; the
+#: feed-forward plan stays within 0.3 mm but for a stall in a descent, up to 3.7 mm seen).
+DEPTH_SHORT, DEPTH_OVER = 1.5, 5.0
+
+
+def bore_depths(demo_csv: Path, scene: dict[str, Any]) -> list[float]:
+    """A recorded demo's deepest point below the plate in each hole (within its radius in
+    the plane), model units, in the rig's order."""
+    import numpy as np
+
+    from teleprim.data.demos import load_demo
+
+    demo = load_demo(demo_csv)
+    names = scene["names"]
+    ix, iy, iz = names.index("x"), names.index("y"), names.index("z")
+    X = demo.X
+    out = []
+    for h in scene["holes"]:
+        c = h["centre"]
+        near = np.hypot(X[:, ix] - c[ix], X[:, iz] - c[iz]) < h["radius"]
+        out.append(float(c[iy] - X[near, iy].min()) if near.any() else float("nan"))
+    return out
+
+
 def replay_profile(demo_csv: Path, names: list[str], duration: float) -> tuple[list[float], list[float], list[float]]:
     """A recorded demo's y over time retimed to ``duration`` (the learned cycle's): t, y, vy."""
     import numpy as np
@@ -518,15 +590,12 @@ def replay_profile(demo_csv: Path, names: list[str], duration: float) -> tuple[l
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(os.environ.get("TELEPRIM_BROWSER_WORKFLOW") != "1", reason=(
-    "the whole workflow through the page (record 5, learn 4, agent-sync trial on the 5th's y) is not yet reliable: "
-    "the page's script stalls on a loaded machine and its demos overshoot into the bore bottoms (1 pass in its last "
-    "8 runs, those at load 5-30); run it with TELEPRIM_BROWSER_WORKFLOW=1"))
 def test_record_learn_and_share_through_the_page(browser, tmp_path):
     """Five demos of one waypoint cycle scripted through the page (each at its own speed, as
-    a person's), four kept and learned with the page's button, the fifth held out; then an
-    agent-sync trial from the demos' start in which the script replays the fifth's y at the
-    learned pace, open loop, and the agent drives x and z: it inserts, and nothing collides."""
+    a person's, and each reaching every bore to the planned depth: a steady person's), four
+    kept and learned with the page's button, the fifth held out; then an agent-sync trial
+    from the demos' start in which the script replays the fifth's y at the learned pace and
+    the agent drives x and z: it inserts, and nothing collides."""
     from teleprim.learning.model import load_model
 
     data = tmp_path / "data"
@@ -556,6 +625,12 @@ def test_record_learn_and_share_through_the_page(browser, tmp_path):
             wait_until(lambda i=i: state_of(page)["demos"] == i + 1 and not state_of(page)["recording"], 10,
                        f"demo {i + 1} to be saved")
             saved.append(sorted(data.glob("demo_*.csv"))[-1])
+        # The demos are a steady person's: each reached every bore to the planned depth and
+        # no deeper.
+        depths = [bore_depths(f, scene) for f in saved]
+        print(f"demos' depth in each bore (planned {0.5 * depth:g}): {[[round(d, 2) for d in r] for r in depths]}")
+        for k, row in enumerate(depths):
+            assert all(0.5 * depth - DEPTH_SHORT <= d <= 0.5 * depth + DEPTH_OVER for d in row), (k, row)
         # The fifth is held out: read, then discarded with the page's button (learn takes
         # every demo of the folder).
         held_out = tmp_path / "held_out.csv"
@@ -608,7 +683,7 @@ def test_record_learn_and_share_through_the_page(browser, tmp_path):
         changes = [row for prev, row in zip(track, track[1:]) if row[4:6] != prev[4:6]]
         print(f"workflow seed {SEED}: holes {last['holes_inserted']}, collisions {last['collisions']}, "
               f"trial {last['execution_time']:.1f} s, learned cycle {model.phase.duration:.1f} s, "
-              f"page tick max {max(b[0] - a[0] for a, b in zip(track, track[1:])):.3f} s")
+              f"page frame gap max {max(b[7] - a[7] for a, b in zip(track, track[1:])):.3f} s (trial time)")
         assert last["mode"] == "agent-sync"
         # The trial's own counts (a trial's events count from its start), strictly: at least
         # one hole inserted by the agent, no collision at all.
