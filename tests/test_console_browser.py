@@ -378,26 +378,38 @@ AUTOPILOT = """
   // main thread (a loaded machine) stops the peg instead of holding the last velocity.
   const TTL = 60;
   // The largest correction toward a planned or recorded position (units/s).
-  const MAX_CORRECTION = 10;
+  const MAX_CORRECTION = 20;
   const clamp = (u, m) => Math.max(-m, Math.min(m, u));
-  // A plan's clock when the state in hand was taken: lag(now, tau, t) is given each frame
-  // the page's time (ms), the plan's clock then and the state's loop time t (s); the state's
-  // delay is its loop time against the page's clock, less the least such difference seen
-  // (the delay of a state that came at once, and the clocks' offset).
+  // Where the plan had the peg when the state in hand was taken, and what the corrections
+  // sent since will still move it: lagMatched() returns at(now, tau, t), given each frame the
+  // page's time (ms), the plan's clock then and the state's loop time t (s), which answers
+  // [the plan's clock when the state was taken, the displacement the corrections sent since
+  // then add], and sent(c), the correction this frame sends. The state's delay is its loop
+  // time against the page's clock, less the least such difference seen (the delay of a state
+  // that came at once, and the clocks' offset). Subtracting what is already on its way (a
+  // Smith predictor) keeps the correction from being sent again for every frame the state
+  // takes to show it.
   const lagMatched = () => {
     const log = []; let offset = Infinity;
-    return (now, tau, t) => {
+    const at = (now, tau, t) => {
       const pn = now / 1000;
       offset = Math.min(offset, pn - t);
-      log.push([pn, tau]);
+      log.push([pn, tau, [0, 0, 0]]);
       while (log.length > 2 && log[1][0] < pn - 3) log.shift();
-      const at = t + offset;
+      const when = t + offset;
       let j = log.length - 1;
-      while (j > 0 && log[j - 1][0] >= at) j--;
-      if (j === 0) return log[0][1];
+      while (j > 0 && log[j - 1][0] >= when) j--;
+      const pending = [0, 0, 0];
+      for (let i = Math.max(j, 1); i < log.length; i++) {
+        const dt = log[i][0] - log[i - 1][0];
+        for (let k = 0; k < 3; k++) pending[k] += log[i - 1][2][k] * Math.min(dt, TTL / 1000);
+      }
+      if (j === 0) return [log[0][1], pending];
       const [p0, t0] = log[j - 1], [p1, t1] = log[j];
-      return p1 > p0 ? t0 + ((at - p0) / (p1 - p0)) * (t1 - t0) : t1;
+      return [p1 > p0 ? t0 + ((when - p0) / (p1 - p0)) * (t1 - t0) : t1, pending];
     };
+    const sent = (c) => { log[log.length - 1][2] = c; };
+    return { at, sent };
   };
   window.autopilot = {
     // Waypoints [[x, y, z], ...] at `speed` (units/s), each reached within tol and at rest,
@@ -428,7 +440,8 @@ AUTOPILOT = """
     // segment k (to points[k]) of minimum-jerk shape lasting seg[k] s, then a rest of
     // dwell[k] s, the command computed at every animation frame from the plan: the plan's
     // velocity plus `gain` (1/s) times the peg's distance from where the plan had it when
-    // the peg's state was taken, bounded by MAX_CORRECTION (lagMatched: compared with the
+    // the peg's state was taken, less what the corrections sent since will still move it,
+    // bounded by MAX_CORRECTION (lagMatched: compared with the
     // plan's position now, a state tens to hundreds of ms old under load would push the peg
     // on past the plan, into the bores' bottoms). The plan's own clock advances by each
     // frame's interval, at most TTL: in a stall of the page (a loaded machine) the peg moves
@@ -458,10 +471,11 @@ AUTOPILOT = """
           const s = tc.state(), p = [s.position.x, s.position.y, s.position.z];
           track.push([tau, ...p]);
           if (tau >= T) { tc.scripted.set(null); resolve(track); return; }
-          const [rs] = ref(lag(now, tau, s.t)), [, v] = ref(tau);
-          const e = rs.map((w, i) => gain * (w - p[i]));
-          const n = Math.hypot(...e), c = n > MAX_CORRECTION ? MAX_CORRECTION / n : 1;
-          tc.scripted.set({ x: v[0] + c * e[0], y: v[1] + c * e[1], z: v[2] + c * e[2] }, TTL);
+          const [tauS, pending] = lag.at(now, tau, s.t), [rs] = ref(tauS), [, v] = ref(tau);
+          const e = rs.map((w, i) => gain * (w - p[i] - pending[i]));
+          const n = Math.hypot(...e), c = e.map((w) => (n > MAX_CORRECTION ? (w * MAX_CORRECTION) / n : w));
+          lag.sent(c);
+          tc.scripted.set({ x: v[0] + c[0], y: v[1] + c[1], z: v[2] + c[2] }, TTL);
           requestAnimationFrame(frame);
         };
         requestAnimationFrame(frame);
