@@ -18,12 +18,25 @@ from teleprim.sharing.clocks import CLOCKS, clock_options
 from teleprim.sharing.controller import SharedController
 from teleprim.sharing.loop import MODES
 
-WINDOW = {"estimator": "window", "lead": None}
+WINDOW = {"estimator": "window", "lead": None, "start_noise": 0.0}
 
 
 @pytest.fixture(scope="module")
 def rig():
     return synth_rig()
+
+
+def test_the_window_is_table_1_whatever_the_agent_defaults_to():
+    """Every clock option the agent's default sets, the window sets back to the estimator's
+    own default (Table 1's): a key added to CLOCK_DEFAULTS must be undone here too."""
+    import inspect
+
+    from teleprim.sharing.clock import ClockEstimator
+
+    own = {k: p.default for k, p in inspect.signature(ClockEstimator).parameters.items()}
+    window = clock_options("window")
+    assert set(AgentSynchronized.CLOCK_DEFAULTS) <= set(window)
+    assert {k: window[k] for k in window} == {k: own[k] for k in window}
 
 
 def test_only_the_agent_that_follows_the_operator_takes_a_clock_setting():
@@ -34,7 +47,7 @@ def test_only_the_agent_that_follows_the_operator_takes_a_clock_setting():
     assert clock_options("filter") is not AgentSynchronized.CLOCK_DEFAULTS  # a copy: nobody edits the default
     # The clock's own settings over the named ones, the agent's own options over both.
     assert sync.agent_options({"lead": 0.5, "velocity_limit": 9.0}, "window", {"window": 1000, "lead": 0.1}) == \
-        {"estimator": "window", "lead": 0.5, "window": 1000, "velocity_limit": 9.0}
+        {**WINDOW, "lead": 0.5, "window": 1000, "velocity_limit": 9.0}
     for name in ("human-sync", "autonomous", "human-only"):
         assert MODES[name].agent_options({"velocity_limit": 9.0}, "window", {"window": 1000}) == {"velocity_limit": 9.0}
     with pytest.raises(ArgumentError, match="clock must be one of filter, window, got 'kalman'"):
@@ -56,7 +69,7 @@ def test_a_controller_keeps_its_clock_setting_across_mode_changes(rhythmic):
     assert ctl.settings()["estimator"] == "window"
     default = SharedController(rhythmic, "agent-sync", ("y",))
     default.reset(start)
-    assert {k: default.settings()[k] for k in ("estimator", "lead")} == AgentSynchronized.CLOCK_DEFAULTS
+    assert {k: default.settings()[k] for k in AgentSynchronized.CLOCK_DEFAULTS} == AgentSynchronized.CLOCK_DEFAULTS
     with pytest.raises(ArgumentError, match="clock must be one of"):
         SharedController(rhythmic, "human-sync", ("y",), clock="Window")
 
@@ -82,7 +95,7 @@ def test_simulate_runs_the_clock_it_is_told(files):
     window, s_window = _simulate(files, "window", "--clock", "window")
     default, s_default = _simulate(files, "default")
     assert {k: window[k] for k in WINDOW} == WINDOW
-    assert {k: default[k] for k in ("estimator", "lead")} == AgentSynchronized.CLOCK_DEFAULTS
+    assert {k: default[k] for k in AgentSynchronized.CLOCK_DEFAULTS} == AgentSynchronized.CLOCK_DEFAULTS
     # The two estimators put the agent's clock elsewhere on the same replay.
     n = min(s_window.size, s_default.size)
     assert np.abs(np.angle(np.exp(1j * (s_window[:n] - s_default[:n])))).max() > 0.05

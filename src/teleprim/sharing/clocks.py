@@ -26,7 +26,8 @@ def _default() -> dict:
 
 
 def _table1_window() -> dict:
-    return {"estimator": "window", "lead": None}
+    # Every key the agent's default sets, set back to Table 1's (the estimator's own default).
+    return {"estimator": "window", "lead": None, "start_noise": 0.0}
 
 
 #: The clock settings by name (the CLI's ``--clock`` choices, the default first): each gives
