@@ -195,3 +195,61 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
 def test_filter_refuses_bad_parameters(rhythmic, kwargs):
     with pytest.raises(ValueError):
         PhaseFilter(rhythmic, [1], **kwargs)
+
+
+def _clustered_belief(rng, G, R):
+    """A belief with one or two bumps over a floor that may be exactly zero (as after a start)."""
+    u = np.arange(G) / G
+    pu = np.zeros(G)
+    for _ in range(int(rng.integers(1, 3))):
+        c, w = rng.uniform(0, 1), rng.uniform(0.002, 0.3)
+        d = (u - c + 0.5) % 1.0 - 0.5
+        pu += rng.uniform(0.1, 1.0) * np.exp(-0.5 * (d / w) ** 2)
+    pu += rng.choice([0.0, 1e-12, 1e-4]) * rng.random(G)
+    b = pu[:, None] * rng.dirichlet(np.ones(R), size=G)
+    return b / b.sum()
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 100_000), G=st.integers(16, 700), R=st.integers(2, 13), circular=st.booleans(),
+       lead=st.floats(0.01, 0.99))
+def test_compiled_read_out_is_the_numpy_reference_to_the_bit(seed, G, R, circular, lead):
+    from teleprim.numerics.compiled import filter_read_out as compiled_read_out
+    from teleprim.sharing.phase_filter import filter_read_out, marginal_and_box
+
+    rng = np.random.default_rng(seed)
+    b = _clustered_belief(rng, G, R)
+    paces = np.concatenate([[0.0], np.sort(rng.uniform(0.2, 5.0, R - 1))])
+    pu, box = marginal_and_box(b, circular)
+    got = compiled_read_out(b, pu, box, paces, lead, circular)
+    ref = filter_read_out(b, paces, lead, circular)
+    assert (got[0], got[1]) == ref[:2]
+    assert got[2] == ref[2]  # the same bits: the kernel sums in numpy's order
+    assert -G // 4 <= got[1] <= G // 4 and 0.0 <= got[2] <= paces[-1]
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 100_000), n=st.integers(0, 3000), spread=st.floats(0.0, 30.0))
+def test_pairwise_sum_is_numpys_sum_to_the_bit(seed, n, spread):
+    from teleprim.numerics.compiled import _pairwise_sum
+
+    rng = np.random.default_rng(seed)
+    a = rng.random(n) * np.exp(rng.normal(0.0, spread, n))
+    lo = int(rng.integers(0, n + 1))
+    assert _pairwise_sum(a, lo, n - lo) == a[lo:].sum()
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 100_000), G=st.integers(2, 300), circular=st.booleans(), levels=st.integers(1, 4))
+def test_cluster_extent_kernel_is_the_loop(seed, G, circular, levels):
+    from teleprim.numerics.compiled import cluster_extent as compiled_extent
+    from teleprim.sharing.phase_filter import cluster_extent
+
+    rng = np.random.default_rng(seed)
+    box = rng.integers(0, levels + 1, G).astype(float)  # few levels: plateaus and ties at the floor
+    g = int(rng.integers(0, G))
+    floor = float(rng.integers(0, levels + 1)) - rng.choice([0.0, 0.5])
+    reach = int(rng.integers(0, G + 2))
+    lo, hi = compiled_extent(box, g, floor, reach, circular)
+    assert (lo, hi) == cluster_extent(box, g, floor, reach, circular)
+    assert 0 <= lo <= reach and 0 <= hi <= reach

@@ -21,7 +21,8 @@ computation at a point; the tests (``tests/test_compiled.py``, also run as plain
   (start-clock inference); :func:`all_far`, :func:`all_far_at`: the clock's "outside" test;
 - :func:`phase_filter_step`: the default clock filter's predict/update over progress and pace
   (reference :func:`teleprim.sharing.phase_filter.filter_step`), with the evidence's fixed
-  parts from :func:`filter_terms`.
+  parts from :func:`filter_terms`; :func:`filter_read_out`: its estimate and pace
+  (reference :func:`teleprim.sharing.phase_filter.filter_read_out`).
 
 Kernels that need many arrays take them as one tuple each, laid out by a NamedTuple
 (:class:`GmrTables`, :class:`ForcingTables`, :class:`FrameTables`, :class:`StepTables`,
@@ -790,6 +791,157 @@ def _normalise(out):
 
 
 @kernel
+def cluster_extent(box, g, floor, reach, circular):
+    """How far the belief's main cluster runs from bin ``g``: the steps ``lo`` back and ``hi``
+    on (each at most ``reach``) while ``box`` (shape (G,)) stays above ``floor``; rhythmic
+    (``circular``) grids wrap, others stop at their ends. Only comparisons: the same answer as
+    the reference :func:`teleprim.sharing.phase_filter.cluster_extent` (a Python loop that cost
+    most of the filter's read-out)."""
+    G = box.shape[0]
+    hi = 0
+    while hi < reach:
+        n = g + hi + 1
+        if circular:
+            n %= G
+        elif n >= G:
+            break
+        if not box[n] > floor:
+            break
+        hi += 1
+    lo = 0
+    while lo < reach:
+        n = g - lo - 1
+        if circular:
+            n %= G
+        elif n < 0:
+            break
+        if not box[n] > floor:
+            break
+        lo += 1
+    return lo, hi
+
+
+@kernel
+def _block_sum(a, lo, n):
+    """``a[lo:lo + n].sum()`` for ``n <= 128`` in numpy's order (8 running sums)."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r = np.empty(8)
+    for j in range(8):
+        r[j] = a[lo + j]
+    i = 8
+    while i < n - n % 8:
+        for j in range(8):
+            r[j] += a[lo + i + j]
+        i += 8
+    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@kernel
+def _pairwise_sum(a, lo, n):
+    """``a[lo:lo + n].sum()`` in numpy's own order (its pairwise summation: blocks of at most
+    128 by :func:`_block_sum`, halves above, split at a multiple of 8), so that
+    :func:`filter_read_out` gives the bits of its numpy reference (``tests/test_phase_filter.py``
+    checks it against ``np.sum``). numpy's recursion walked with an explicit stack: numba's
+    cached recursive functions crash when loaded from the cache."""
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    f_lo = np.empty(64, dtype=np.int64)
+    f_n = np.empty(64, dtype=np.int64)
+    f_stage = np.empty(64, dtype=np.int64)
+    vals = np.empty(64)
+    top, nv = 1, 0
+    f_lo[0], f_n[0], f_stage[0] = lo, n, 0
+    while top > 0:
+        flo, fn = f_lo[top - 1], f_n[top - 1]
+        if fn <= 128:
+            vals[nv] = _block_sum(a, flo, fn)
+            nv += 1
+            top -= 1
+            continue
+        n2 = fn // 2
+        n2 -= n2 % 8
+        stage = f_stage[top - 1]
+        f_stage[top - 1] = stage + 1
+        if stage == 0:  # the left half first, then the right, then their sum
+            f_lo[top], f_n[top], f_stage[top] = flo, n2, 0
+            top += 1
+        elif stage == 1:
+            f_lo[top], f_n[top], f_stage[top] = flo + n2, fn - n2, 0
+            top += 1
+        else:
+            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+            nv -= 1
+            top -= 1
+    return vals[0]
+
+
+@kernel
+def filter_read_out(belief, pu, box, paces, lead, circular):
+    """The (progress, pace) filter's read-out after the search for its main cluster: the
+    reference is :func:`teleprim.sharing.phase_filter.filter_read_out` (numpy and a Python
+    loop), whose sums this repeats in numpy's order, to the bit.
+
+    Parameters
+    ----------
+    belief : array, shape (G, R)
+    pu, box : array, shape (G,)
+        The belief's progress marginal and its box-smoothed version.
+    paces : array, shape (R,)
+    lead : float
+        Quantile of the cluster's progress returned.
+    circular : bool
+
+    Returns
+    -------
+    g : int
+        The mode of ``box``.
+    offset : int
+        The ``lead`` quantile's bin, relative to ``g``.
+    pace : float
+        The cluster's mean pace; NaN when the cluster holds no mass.
+    """
+    G, R = belief.shape
+    g = 0
+    for i in range(1, G):
+        if box[i] > box[g]:
+            g = i
+    lo, hi = cluster_extent(box, g, 1e-3 * box[g], G // 4, circular)
+    n = lo + hi + 1
+    idx = np.empty(n, dtype=np.int64)
+    local = np.empty(n)
+    for i in range(n):
+        j = g - lo + i
+        if circular:
+            j %= G
+        idx[i] = j
+        local[i] = pu[j]
+    m = _pairwise_sum(local, 0, n)
+    if not m > 0:
+        return g, 0, np.nan
+    k = 0
+    acc = 0.0
+    for i in range(n):  # np.searchsorted(np.cumsum(local) / m, lead): the first cdf >= lead
+        acc += local[i]
+        if acc / m >= lead:
+            break
+        k += 1
+    k = min(k, n - 1)
+    weighted = np.empty(n * R)
+    for i in range(n):
+        for j in range(R):
+            weighted[i * R + j] = belief[idx[i], j] * paces[j]
+    return g, k - lo, _pairwise_sum(weighted, 0, n * R) / m
+
+
+@kernel
 def filter_terms(t):
     """The parts of the filter's evidence that depend only on its tables, computed once
     (:class:`FilterTables` ``t`` in): ``nu * var`` and ``0.5 log var`` of each position term,
@@ -820,57 +972,60 @@ def filter_terms(t):
 
 
 @kernel
-def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, out):
-    """One predict/update step of the (progress, pace) grid filter into ``out`` (G, R).
-
-    ``belief`` (G, R) is the prior belief, ``t`` a :class:`FilterTables`, ``terms`` its
-    :func:`filter_terms`, ``x_op``, ``v_op`` (shape (D,)) the operator's position and velocity
-    on the filter's DOFs. The reference is :func:`teleprim.sharing.phase_filter.filter_step`
-    with :func:`~teleprim.sharing.phase_filter.filter_predict` and
-    :func:`~teleprim.sharing.phase_filter.filter_log_evidence`; arguments as there.
-    """
-    (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
-     pos_noise2, vel_floor2, vel_rel2, nu, weight) = t
-    pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log = terms
-    G, R = belief.shape
-    D = x_op.shape[0]
-    moved = np.empty((G, R))
-    for j in range(R):
+def filter_shift(belief, t, moved, j0, j1):
+    """Stage 1 of :func:`phase_filter_step`: pace columns ``j0:j1`` of ``belief`` (G, R)
+    moved along the progress grid into ``moved`` (G, R); ``t`` a :class:`FilterTables`."""
+    shifts, circular = t[0], t[6]
+    for j in range(j0, j1):
         _shift_col(belief, j, shifts[j], circular, moved)
-    if diffusion > 0:
-        sm = np.empty((G, R))
-        for g in range(G):
+
+
+@kernel
+def filter_mix(moved, t, out, g0, g1):
+    """Stage 2: rows ``g0:g1`` of the prediction into ``out`` (G, R): the diffusion of
+    ``moved`` (all its columns shifted) along the grid, then the pace levels' transitions."""
+    shifts, diffusion, switch, pause_in, pause_out, resume, circular = t[:7]
+    G, R = moved.shape
+    n = R - 1
+    row = np.empty(R)
+    for g in range(g0, g1):
+        if diffusion > 0:
             gu, gd = g - 1, g + 1
             if gu < 0:
                 gu = G - 1 if circular else 0
             if gd >= G:
                 gd = 0 if circular else G - 1
             for j in range(R):
-                sm[g, j] = (1.0 - 2.0 * diffusion) * moved[g, j] + diffusion * (moved[gu, j] + moved[gd, j])
-        moved = sm
-    n = R - 1
-    for g in range(G):
+                row[j] = (1.0 - 2.0 * diffusion) * moved[g, j] + diffusion * (moved[gu, j] + moved[gd, j])
+        else:
+            for j in range(R):
+                row[j] = moved[g, j]
         run_total = 0.0
         for j in range(1, R):
-            run_total += moved[g, j]
+            run_total += row[j]
         for j in range(1, R):
-            kept = (1.0 - pause_in) * moved[g, j]
+            kept = (1.0 - pause_in) * row[j]
             acc = (1.0 - 2.0 * switch) * kept
             if n > 1:
                 lo = j - 1 if j > 1 else j  # reflecting at the slowest and fastest level
                 hi = j + 1 if j < R - 1 else j
-                acc += switch * (1.0 - pause_in) * (moved[g, lo] + moved[g, hi])
+                acc += switch * (1.0 - pause_in) * (row[lo] + row[hi])
             else:
                 acc += 2.0 * switch * kept
-            out[g, j] = acc + pause_out * moved[g, 0] * resume[j]
-        out[g, 0] = (1.0 - pause_out) * moved[g, 0] + pause_in * run_total
-    if not use_evidence:
-        _normalise(out)
-        return
+            out[g, j] = acc + pause_out * row[0] * resume[j]
+        out[g, 0] = (1.0 - pause_out) * row[0] + pause_in * run_total
+
+
+@kernel
+def filter_evidence(t, terms, x_op, v_op, use_velocity, ev, g0, g1, top):
+    """Stage 3: the tempered log-evidence of rows ``g0:g1`` into ``ev`` (G, R); returns the
+    running maximum, ``top`` and these rows' (``-inf`` to start)."""
+    mean, paces, nu, weight = t[7], t[10], t[15], t[16]
+    pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log = terms
+    R = paces.shape[0]
+    D = x_op.shape[0]
     c = -0.5 * (nu + 1.0)
-    ev = np.empty((G, R))
-    top = -np.inf
-    for g in range(G):
+    for g in range(g0, g1):
         pos = 0.0
         for d in range(D):
             dx = x_op[d] - mean[d, g]
@@ -884,15 +1039,57 @@ def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, 
             e *= weight
             ev[g, j] = e
             top = max(top, e)
-    total = 0.0
-    for g in range(G):
+    return top
+
+
+@kernel
+def filter_weigh(out, ev, top, g0, g1, total):
+    """Stage 4: rows ``g0:g1`` of the prediction ``out`` times ``exp(ev - top)``, into ``ev``;
+    returns the running sum, ``total`` and these rows' (0 to start)."""
+    R = out.shape[1]
+    for g in range(g0, g1):
         for j in range(R):
             p = out[g, j] * math.exp(ev[g, j] - top)
             ev[g, j] = p
             total += p
+    return total
+
+
+@kernel
+def filter_finish(out, ev, total):
+    """Stage 5: ``out`` = the weighed ``ev`` / ``total``; where the evidence would empty the
+    belief (``total`` 0 or not finite), the prediction ``out`` normalised instead."""
     if total > 0 and math.isfinite(total):
-        for g in range(G):
-            for j in range(R):
+        for g in range(out.shape[0]):
+            for j in range(out.shape[1]):
                 out[g, j] = ev[g, j] / total
         return
-    _normalise(out)  # the evidence would empty the belief: keep the prediction
+    _normalise(out)
+
+
+@kernel
+def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, out):
+    """One predict/update step of the (progress, pace) grid filter into ``out`` (G, R).
+
+    ``belief`` (G, R) is the prior belief, ``t`` a :class:`FilterTables`, ``terms`` its
+    :func:`filter_terms`, ``x_op``, ``v_op`` (shape (D,)) the operator's position and velocity
+    on the filter's DOFs. The reference is :func:`teleprim.sharing.phase_filter.filter_step`
+    with :func:`~teleprim.sharing.phase_filter.filter_predict` and
+    :func:`~teleprim.sharing.phase_filter.filter_log_evidence`; arguments as there.
+
+    The stages (:func:`filter_shift`, :func:`filter_mix`, :func:`filter_evidence`,
+    :func:`filter_weigh`, :func:`filter_finish`) over the whole grid; a caller that spreads
+    one step over several control cycles runs them over parts of it, in this order, with the
+    same bits.
+    """
+    G, R = belief.shape
+    moved = np.empty((G, R))
+    filter_shift(belief, t, moved, 0, R)
+    filter_mix(moved, t, out, 0, G)
+    if not use_evidence:
+        _normalise(out)
+        return
+    ev = np.empty((G, R))
+    top = filter_evidence(t, terms, x_op, v_op, use_velocity, ev, 0, G, -np.inf)
+    total = filter_weigh(out, ev, top, 0, G, 0.0)
+    filter_finish(out, ev, total)

@@ -40,6 +40,7 @@ import numpy as np
 
 from teleprim.errors import ArgumentError
 from teleprim.numerics.compiled import FilterTables, filter_terms, phase_filter_step, plain
+from teleprim.numerics.compiled import filter_read_out as compiled_read_out
 from teleprim.numerics.constants import TWO_PI
 
 
@@ -178,6 +179,79 @@ def filter_step(belief: np.ndarray, log_evidence: np.ndarray | None, weight: flo
     if not (total > 0 and np.isfinite(total)):
         return b / b.sum()
     return post / total
+
+
+def cluster_extent(box: np.ndarray, g: int, floor: float, reach: int, circular: bool) -> tuple[int, int]:
+    """The steps ``(lo, hi)`` the read-out's cluster runs back and on from bin ``g``.
+
+    Each at most ``reach``, while ``box`` (shape (G,)) stays above ``floor``; rhythmic grids
+    wrap, others stop at their ends. The reference of the kernel
+    :func:`teleprim.numerics.compiled.cluster_extent` (:meth:`PhaseFilter._read_out` calls
+    the kernel: this loop in Python was most of the read-out's cost).
+    """
+    G = box.size
+    lo = hi = 0
+    while hi < reach and box[(g + hi + 1) % G if circular else min(g + hi + 1, G - 1)] > floor \
+            and (circular or g + hi + 1 < G):
+        hi += 1
+    while lo < reach and box[(g - lo - 1) % G if circular else max(g - lo - 1, 0)] > floor \
+            and (circular or g - lo - 1 >= 0):
+        lo += 1
+    return lo, hi
+
+
+def marginal_and_box(belief: np.ndarray, circular: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The belief's progress marginal and its box-smoothed version (``±G/40`` bins), shapes (G,).
+
+    Parameters
+    ----------
+    belief : array, shape (G, R)
+    circular : bool
+        Rhythmic: the box wraps around the grid.
+    """
+    pu = belief.sum(axis=1)
+    G = pu.size
+    w = max(G // 40, 1)
+    if circular:
+        box = np.convolve(np.concatenate([pu[-w:], pu, pu[:w]]), np.ones(2 * w + 1), mode="valid")
+    else:
+        box = np.convolve(pu, np.ones(2 * w + 1), mode="same")
+    return pu, box
+
+
+def filter_read_out(belief: np.ndarray, paces: np.ndarray, lead: float, circular: bool) -> tuple[int, int, float]:
+    """The filter's estimate and pace from its belief (numpy reference of the kernel
+    :func:`teleprim.numerics.compiled.filter_read_out`; see :meth:`PhaseFilter._read_out`).
+
+    Parameters
+    ----------
+    belief : array, shape (G, R)
+    paces : array, shape (R,)
+    lead : float
+    circular : bool
+
+    Returns
+    -------
+    g : int
+        The mode of the box-smoothed marginal.
+    offset : int
+        The ``lead`` quantile of the cluster around it, in bins from ``g``.
+    pace : float
+        The cluster's mean pace (NaN: the cluster holds no mass).
+    """
+    pu, box = marginal_and_box(belief, circular)
+    G = pu.size
+    g = int(np.argmax(box))
+    lo, hi = cluster_extent(box, g, 1e-3 * box[g], G // 4, circular)  # at most half a cycle
+    offs = np.arange(-lo, hi + 1)
+    idx = np.mod(g + offs, G) if circular else g + offs
+    local = pu[idx]
+    m = float(local.sum())
+    if not m > 0:
+        return g, 0, float("nan")
+    cdf = np.cumsum(local) / m
+    k = min(int(np.searchsorted(cdf, lead)), offs.size - 1)
+    return g, int(offs[k]), float((belief[idx] * paces[None, :]).sum() / m)
 
 
 @dataclass
@@ -419,38 +493,15 @@ class PhaseFilter:
         """
         st = self.state
         b = st.belief
-        G = self.bins
-        pu = b.sum(axis=1)
-        w = max(G // 40, 1)
-        if self.circular:
-            box = np.convolve(np.concatenate([pu[-w:], pu, pu[:w]]), np.ones(2 * w + 1), mode="valid")
-        else:
-            box = np.convolve(pu, np.ones(2 * w + 1), mode="same")
-        g = int(np.argmax(box))
-        floor = 1e-3 * box[g]
-        reach = G // 4  # the cluster spans at most half a cycle
-        lo = hi = 0
-        while hi < reach and box[(g + hi + 1) % G if self.circular else min(g + hi + 1, G - 1)] > floor \
-                and (self.circular or g + hi + 1 < G):
-            hi += 1
-        while lo < reach and box[(g - lo - 1) % G if self.circular else max(g - lo - 1, 0)] > floor \
-                and (self.circular or g - lo - 1 >= 0):
-            lo += 1
-        offs = np.arange(-lo, hi + 1)
-        idx = np.mod(g + offs, G) if self.circular else g + offs
-        local = pu[idx]
-        m = float(local.sum())
-        if not m > 0:  # no mass near the mode: keep the clock's rate
+        pu, box = marginal_and_box(b, self.circular)
+        g, offset, pace = compiled_read_out(b, pu, box, self.paces, self.lead, self.circular)
+        if not np.isfinite(pace):  # no mass near the mode: keep the clock's rate
             return
-        cdf = np.cumsum(local) / m
-        k = min(int(np.searchsorted(cdf, self.lead)), offs.size - 1)
-        step = self.grid[1] - self.grid[0]
-        est = self.grid[g] + offs[k] * step
-        pace = float((b[idx] * self.paces[None, :]).sum() / m)
+        est = self.grid[g] + offset * (self.grid[1] - self.grid[0])
         if self.circular:
             # The nearest copy of the estimate to the clock (unwrapped).
             est = st.u + ((est - st.u + 0.5) % 1.0 - 0.5)
-        st.estimate, st.pace = est, pace
+        st.estimate, st.pace = est, float(pace)
         err = est - st.u
         st.behind = err < 0
         rate = pace / self.duration + self.gain * err
@@ -462,4 +513,5 @@ class PhaseFilter:
         return {"u": st.u, "estimate": st.estimate, "pace": st.pace, "rate": st.rate}
 
 
-__all__ = ["FilterState", "PhaseFilter", "filter_log_evidence", "filter_predict", "filter_step"]
+__all__ = ["FilterState", "PhaseFilter", "cluster_extent", "filter_log_evidence", "filter_predict",
+           "filter_read_out", "filter_step", "marginal_and_box"]
