@@ -10,7 +10,9 @@ Delta = 1e-3) and N2 = 1300. Printed, all measured in this run:
   that re-estimate the clock (one per 20 ms), against the target of 100 µs (issue 11), for
   Table 1's window (``estimator="window", lead=None``), the (progress, pace) filter
   (``estimator="filter", lead=None``) and the filter with the lead over still stretches (the
-  agent-synchronized default, ``AgentSynchronized.CLOCK_DEFAULTS``);
+  agent-synchronized default, ``AgentSynchronized.CLOCK_DEFAULTS``), and the default with each
+  filter update spread over the cycles until the next (``filter_options={"spread_update": True}``);
+- the filter's read-out kernel against its numpy reference (same bits, and the ratio);
 - the same window's best sample found by a naive vectorised evaluation (every sample times
   every component, numpy + scipy ``logsumexp``), and the ratio;
 - the forcing-term kernel against the batched numpy reference it is tested against, one point
@@ -30,8 +32,10 @@ import numpy as np
 from teleprim import learn
 from teleprim.data.synth import synthesize
 from teleprim.learning.reproduce import ForcingField, forcing
+from teleprim.numerics.compiled import filter_read_out as compiled_read_out
 from teleprim.sharing.agents import AgentSynchronized
 from teleprim.sharing.clock import ClockEstimator
+from teleprim.sharing.phase_filter import filter_read_out, marginal_and_box
 from teleprim.sim.mujoco.slave import MujocoSlave
 from teleprim.sim.operators import ReplayOperator
 from teleprim.sim.session import run_session
@@ -53,8 +57,11 @@ def main() -> None:
 
     # --- the control step (Table 1's window; the (progress, pace) filter; the default)
     positions = []
+    spread = {"filter_options": {"spread_update": True}}
     variants = (("window", {"estimator": "window", "lead": None}), ("filter", {"estimator": "filter", "lead": None}),
-                ("default", dict(AgentSynchronized.CLOCK_DEFAULTS)))
+                ("default", dict(AgentSynchronized.CLOCK_DEFAULTS)),
+                ("default, spread", {**AgentSynchronized.CLOCK_DEFAULTS, **spread}))
+    read_outs = []
     for name, options in variants:
         estimator = options["estimator"]
         agent = AgentSynchronized(model, ["y"], velocity_limit=250.0, **options)
@@ -75,11 +82,30 @@ def main() -> None:
                     positions.append((x.copy(), agent.clock.s))
             x = x + v * dt
             x[1] = Y[i]
+            if name == "default" and i % 200 == 0:
+                read_outs.append(agent.clock.filter.state.belief.copy())
         p50, p99 = percentiles(lat)
         r50, r99 = percentiles(reest)
         print(f"AgentSynchronized.step ({name}: {options})")
         print(f"  every step             p50 {p50:7.1f} us   p99 {p99:7.1f} us   (target p99 <= 100 us)")
         print(f"  steps re-estimating    p50 {r50:7.1f} us   p99 {r99:7.1f} us   ({len(reest)} of {len(lat)})")
+
+    # --- the filter's read-out: the kernel against its numpy reference ---------------
+    f = AgentSynchronized(model, ["y"], **AgentSynchronized.CLOCK_DEFAULTS).clock.filter
+    tk, tn, same = [], [], 0
+    for b in read_outs:
+        t0 = time.perf_counter()
+        pu, box = marginal_and_box(b, True)
+        got = compiled_read_out(b, pu, box, f.paces, f.lead, True)
+        tk.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        ref = filter_read_out(b, f.paces, f.lead, True)
+        tn.append(time.perf_counter() - t0)
+        same += got == ref
+    k50, _ = percentiles(tk)
+    n50, _ = percentiles(tn)
+    print(f"filter read-out at {len(read_outs)} beliefs of the run: kernel p50 {k50:6.1f} us, numpy reference "
+          f"p50 {n50:6.1f} us, ratio {n50 / k50:5.1f}x; the same bits {same}/{len(read_outs)}")
 
     # --- the window: pruned coarse-to-fine kernel against a naive evaluation ----------
     clock = ClockEstimator(model, [1])

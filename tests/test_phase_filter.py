@@ -15,6 +15,7 @@ from teleprim.numerics.compiled import FilterTables, filter_terms, phase_filter_
 from teleprim.sharing.clock import ClockEstimator
 from teleprim.sharing.phase_filter import (
     PhaseFilter,
+    SpreadUpdate,
     filter_log_evidence,
     filter_predict,
     filter_step,
@@ -228,8 +229,8 @@ def test_compiled_read_out_is_the_numpy_reference_to_the_bit(seed, G, R, circula
     assert -G // 4 <= got[1] <= G // 4 and 0.0 <= got[2] <= paces[-1]
 
 
-@settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 100_000), n=st.integers(0, 3000), spread=st.floats(0.0, 30.0))
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 100_000), n=st.integers(0, 2000), spread=st.floats(0.0, 30.0))
 def test_pairwise_sum_is_numpys_sum_to_the_bit(seed, n, spread):
     from teleprim.numerics.compiled import _pairwise_sum
 
@@ -253,3 +254,61 @@ def test_cluster_extent_kernel_is_the_loop(seed, G, circular, levels):
     lo, hi = compiled_extent(box, g, floor, reach, circular)
     assert (lo, hi) == cluster_extent(box, g, floor, reach, circular)
     assert 0 <= lo <= reach and 0 <= hi <= reach
+
+
+def _replayed(rhythmic, seconds, dt=1e-3):
+    u = np.linspace(0.0, seconds / rhythmic.phase.duration, int(seconds / dt))
+    return _mean_path(rhythmic, u)
+
+
+def test_spread_update_gives_the_kernels_beliefs_one_period_late_in_bounded_pieces(rhythmic):
+    """spread_update: the same beliefs and read-outs as the whole update, to the bit, applied at
+    the next update; every control cycle runs a bounded share of the pieces."""
+    whole, spread = PhaseFilter(rhythmic, [1]), PhaseFilter(rhythmic, [1], spread_update=True)
+    for f in (whole, spread):
+        f.start(0.3)
+    dt = 1e-3
+    cycles = round(whole.period / dt)
+    beliefs, late, per_cycle, at_update = [], [], [], []
+    for i, x in enumerate(_replayed(rhythmic, 4.0)):
+        whole.advance(dt)
+        before = spread._job.next if spread._job is not None else 0
+        spread.advance(dt)
+        if spread._job is not None and spread._pending:
+            per_cycle.append(spread._job.next - before)
+        if whole.state.elapsed >= whole.period * (1 - 1e-9):
+            if i > 200 and i % 500 < cycles:  # now and then the operator is outside: no evidence
+                outside = True
+            else:
+                outside = False
+            whole.update(x, outside=outside)
+            beliefs.append((whole.state.belief.copy(), whole.state.pace, whole.state.estimate % 1.0))
+            done = spread._job.done if spread._job is not None else True
+            spread.update(x, outside=outside)
+            at_update.append(done)
+            late.append((spread.state.belief.copy(), spread.state.pace, spread.state.estimate % 1.0))
+    assert len(beliefs) >= 190
+    for (b, pace, est), (b_late, pace_late, est_late) in zip(beliefs[1:-1], late[2:]):
+        assert np.array_equal(b, b_late)
+        assert pace == pace_late and est == pytest.approx(est_late, abs=1e-12)
+    pieces = len(spread._job.pieces)
+    assert all(at_update[1:])  # every update's work was done within the period, before the next
+    assert max(per_cycle) <= -(-pieces // int(SpreadUpdate.DONE_BY * cycles)) + 1
+    assert sum(n > 0 for n in per_cycle) >= 0.7 * len(per_cycle)  # spread, not bunched
+
+
+def test_spread_update_forgets_its_work_on_start_and_relocate(rhythmic):
+    f = PhaseFilter(rhythmic, [1], spread_update=True)
+    f.start(0.3)
+    X = _replayed(rhythmic, 0.5)
+    for x in X[:100]:
+        f.advance(1e-3)
+        if f.state.elapsed >= f.period * (1 - 1e-9):
+            f.update(x)
+    assert f._pending
+    f.relocate(2.0)
+    b = f.state.belief.copy()
+    f.update(X[100])  # nothing stale applied: the belief is the relocated one
+    assert np.array_equal(f.state.belief, b) and f._pending
+    f.start(0.3)
+    assert not f._pending

@@ -34,12 +34,23 @@ thin class around the kernel with its state explicit (:class:`FilterState`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from teleprim.errors import ArgumentError
-from teleprim.numerics.compiled import FilterTables, filter_terms, phase_filter_step, plain
+from teleprim.numerics.compiled import (
+    FilterTables,
+    filter_evidence,
+    filter_finish,
+    filter_mix,
+    filter_shift,
+    filter_terms,
+    filter_weigh,
+    phase_filter_step,
+    plain,
+)
 from teleprim.numerics.compiled import filter_read_out as compiled_read_out
 from teleprim.numerics.constants import TWO_PI
 
@@ -285,6 +296,112 @@ class FilterState:
     history: list = field(default_factory=list)
 
 
+class SpreadUpdate:
+    """One filter update (:func:`~teleprim.numerics.compiled.phase_filter_step`, then the
+    read-out) cut into pieces that :meth:`work_to` runs a share at a time: the kernel's stages
+    over blocks of the grid, in the kernel's order, so the belief is the kernel's to the bit
+    (``tests/test_phase_filter.py``). One object serves every update of a filter (its buffers
+    and its plan of pieces are made once; :meth:`begin` starts an update).
+
+    Parameters
+    ----------
+    shape : tuple of int
+        ``(G, R)``, the belief's shape.
+    tables, terms : tuple
+        The filter's :class:`~teleprim.numerics.compiled.FilterTables` (plain) and
+        :func:`~teleprim.numerics.compiled.filter_terms`.
+    paces : array, shape (R,)
+    lead : float
+    circular : bool
+
+    Attributes
+    ----------
+    out : array, shape (G, R)
+        The posterior, once :attr:`done`.
+    read_out : tuple
+        ``(g, offset, pace)`` of :func:`filter_read_out` on it, once :attr:`done`.
+    """
+
+    #: Grid rows per piece of the evidence (a log1p per cell) and of its weighing (an exp per
+    #: cell): pieces of similar cost, a few per control cycle.
+    EVIDENCE_ROWS = 24
+    WEIGH_ROWS = 75
+    #: The fraction of the period by which the work is done (slack for late cycles).
+    DONE_BY = 0.8
+
+    def __init__(self, shape: tuple[int, int], tables: tuple, terms: tuple, paces: np.ndarray, lead: float,
+                 circular: bool) -> None:
+        G, R = shape
+        self.tables, self.terms = tables, terms
+        self.paces, self.lead, self.circular = paces, float(lead), bool(circular)
+        self.belief = np.empty((G, R))
+        self.moved = np.empty((G, R))
+        self.out = np.empty((G, R))
+        self.ev = np.empty((G, R))
+        self.x_op = np.empty(0)
+        self.v_op = np.empty(0)
+        self.use_velocity = False
+        self.top, self.total = -np.inf, 0.0
+        self.read_out: tuple = (0, 0, float("nan"))
+        head = [(self._shift, 0, R // 2), (self._shift, R // 2, R), (self._mix, 0, G // 2), (self._mix, G // 2, G)]
+        tail = [(self._read, 0, 0)]
+        evidence = [(self._evidence, a, min(a + self.EVIDENCE_ROWS, G)) for a in range(0, G, self.EVIDENCE_ROWS)]
+        weigh = [(self._weigh, a, min(a + self.WEIGH_ROWS, G)) for a in range(0, G, self.WEIGH_ROWS)]
+        self._plans = {True: head + evidence + weigh + [(self._finish, 0, 0)] + tail,
+                       False: head + [(self._normalise, 0, 0)] + tail}
+        self.pieces = self._plans[False]
+        self.next = len(self.pieces)
+
+    def begin(self, belief: np.ndarray, x_op: np.ndarray, v_op: np.ndarray, use_velocity: bool,
+              use_evidence: bool) -> None:
+        """Start an update of ``belief`` (copied) at the operator's ``x_op``, ``v_op`` (shape (D,))."""
+        self.belief[...] = belief
+        self.x_op, self.v_op = np.array(x_op, dtype=float), np.array(v_op, dtype=float)
+        self.use_velocity = bool(use_velocity)
+        self.top, self.total = -np.inf, 0.0
+        self.pieces = self._plans[bool(use_evidence)]
+        self.next = 0
+
+    @property
+    def done(self) -> bool:
+        return self.next >= len(self.pieces)
+
+    def work_to(self, fraction: float) -> int:
+        """Run pieces until ``fraction`` (clipped to [0, 1]) of them are done; returns how many ran."""
+        goal = math.ceil(min(max(fraction, 0.0), 1.0) * len(self.pieces))
+        ran = 0
+        pieces = self.pieces
+        while self.next < goal:
+            fn, a, b = pieces[self.next]
+            fn(a, b)
+            self.next += 1
+            ran += 1
+        return ran
+
+    def _shift(self, j0: int, j1: int) -> None:
+        filter_shift(self.belief, self.tables, self.moved, j0, j1)
+
+    def _mix(self, g0: int, g1: int) -> None:
+        filter_mix(self.moved, self.tables, self.out, g0, g1)
+
+    def _evidence(self, g0: int, g1: int) -> None:
+        self.top = filter_evidence(self.tables, self.terms, self.x_op, self.v_op, self.use_velocity, self.ev,
+                                   g0, g1, self.top)
+
+    def _weigh(self, g0: int, g1: int) -> None:
+        self.total = filter_weigh(self.out, self.ev, self.top, g0, g1, self.total)
+
+    def _finish(self, _a: int, _b: int) -> None:
+        filter_finish(self.out, self.ev, self.total)
+
+    def _normalise(self, _a: int, _b: int) -> None:
+        filter_finish(self.out, self.ev, 0.0)  # total 0: the prediction, normalised
+
+    def _read(self, _a: int, _b: int) -> None:
+        pu, box = marginal_and_box(self.out, self.circular)
+        self.read_out = compiled_read_out(self.out, pu, box, self.paces, self.lead, self.circular)
+
+
 class PhaseFilter:
     """Grid filter over (progress, pace) from the operator's axes; see the module docstring.
 
@@ -325,6 +442,11 @@ class PhaseFilter:
     lead : float
         Quantile of the belief's progress the clock closes on (0.5: its median; higher: as
         far ahead as the evidence allows, see :meth:`_read_out`).
+    spread_update : bool
+        Real-time scheduling: each update's work is spread over the :meth:`advance` calls
+        until the next update (:class:`SpreadUpdate`) and its estimate applied then, one
+        ``period`` later; no control cycle pays for a whole update. The beliefs are the same,
+        to the bit, one period late.
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -332,7 +454,7 @@ class PhaseFilter:
                  speed_error: float = 0.4, velocity_evidence: bool = True, velocity_span: float = 0.1,
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
-                 lead: float = 0.85) -> None:
+                 lead: float = 0.85, spread_update: bool = False) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -361,6 +483,9 @@ class PhaseFilter:
         if not (np.isfinite(lead) and 0 < lead < 1):
             raise ArgumentError(f"lead must be in (0, 1), got {lead!r}")
         self.lead = float(lead)
+        self.spread_update = bool(spread_update)
+        self._job: SpreadUpdate | None = None  # spread_update's pieces and buffers, made at the first update
+        self._pending = False  # an update in progress (spread_update), applied at the next
         self._tables: tuple | None = None  # the kernel's FilterTables, built at the first update
         self._terms: tuple | None = None  # and their filter_terms
         self.duration = float(self.phase.duration)
@@ -419,6 +544,7 @@ class PhaseFilter:
         """Start at phase ``s0`` (the Table 1 start rule picks it)."""
         u0 = float(self.phase.to_progress(np.array([s0]))[0])
         self.state = FilterState(belief=self._initial(u0), u=u0, estimate=u0)
+        self._pending = False
         self._history.clear()
         self._time, self.velocity = 0.0, None
 
@@ -430,6 +556,7 @@ class PhaseFilter:
             u += np.floor(s / TWO_PI) if np.isfinite(s) else 0.0
         pace = st.belief.sum(axis=0)
         st.belief = self._initial(u, pace / pace.sum())
+        self._pending = False
         st.u = st.estimate = u
         self._history.clear()
         self.velocity = None
@@ -450,6 +577,8 @@ class PhaseFilter:
         if not self.circular:
             st.u = min(st.u, 1.0)
         st.elapsed += dt
+        if self._pending and self._job is not None:
+            self._job.work_to(st.elapsed / (SpreadUpdate.DONE_BY * self.period))
         return self.s
 
     def update(self, position: np.ndarray, outside: bool = False, velocity: np.ndarray | None = None) -> None:
@@ -472,10 +601,23 @@ class PhaseFilter:
                 self.mean, self.var, self.slope, self.paces, self.duration, self.pos_noise2, self.vel_floor2,
                 self.vel_rel2, self.nu, self.weight))
             self._terms = filter_terms(self._tables)
+        assert self._terms is not None  # built with the tables
+        v_arg = np.zeros_like(xd) if v is None else v
+        if self.spread_update:
+            job = self._job
+            if job is None:
+                job = self._job = SpreadUpdate(st.belief.shape, self._tables, self._terms, self.paces, self.lead,
+                                               self.circular)
+            elif self._pending:  # the previous update: its rest, if any, then its estimate
+                job.work_to(1.0)
+                st.belief = job.out.copy()
+                self._apply_read_out(*job.read_out)
+            job.begin(st.belief, xd, v_arg, v is not None, not outside)
+            self._pending = True
+            return
         b = st.belief
         out = np.empty_like(b)
-        phase_filter_step(b, self._tables, self._terms, xd, np.zeros_like(xd) if v is None else v, v is not None,
-                          not outside, out)
+        phase_filter_step(b, self._tables, self._terms, xd, v_arg, v is not None, not outside, out)
         st.belief = out
         self._read_out()
 
@@ -491,10 +633,13 @@ class PhaseFilter:
         the evidence is sharp. The cluster is the stretch around the mode of the
         box-smoothed marginal (``±bins/40``) where that stays above ``1e-3`` of its peak.
         """
-        st = self.state
-        b = st.belief
+        b = self.state.belief
         pu, box = marginal_and_box(b, self.circular)
-        g, offset, pace = compiled_read_out(b, pu, box, self.paces, self.lead, self.circular)
+        self._apply_read_out(*compiled_read_out(b, pu, box, self.paces, self.lead, self.circular))
+
+    def _apply_read_out(self, g: int, offset: int, pace: float) -> None:
+        """The clock's estimate, pace and rate from a read-out (:func:`filter_read_out`)."""
+        st = self.state
         if not np.isfinite(pace):  # no mass near the mode: keep the clock's rate
             return
         est = self.grid[g] + offset * (self.grid[1] - self.grid[0])
@@ -513,5 +658,5 @@ class PhaseFilter:
         return {"u": st.u, "estimate": st.estimate, "pace": st.pace, "rate": st.rate}
 
 
-__all__ = ["FilterState", "PhaseFilter", "cluster_extent", "filter_log_evidence", "filter_predict",
+__all__ = ["FilterState", "PhaseFilter", "SpreadUpdate", "cluster_extent", "filter_log_evidence", "filter_predict",
            "filter_read_out", "filter_step", "marginal_and_box"]
