@@ -35,6 +35,7 @@ thin class around the kernel with its state explicit (:class:`FilterState`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -343,10 +344,13 @@ class SpreadUpdate:
         self.use_velocity = False
         self.top, self.total = -np.inf, 0.0
         self.read_out: tuple = (0, 0, float("nan"))
-        head = [(self._shift, 0, R // 2), (self._shift, R // 2, R), (self._mix, 0, G // 2), (self._mix, G // 2, G)]
-        tail = [(self._read, 0, 0)]
-        evidence = [(self._evidence, a, min(a + self.EVIDENCE_ROWS, G)) for a in range(0, G, self.EVIDENCE_ROWS)]
-        weigh = [(self._weigh, a, min(a + self.WEIGH_ROWS, G)) for a in range(0, G, self.WEIGH_ROWS)]
+        Piece = tuple[Callable[[int, int], None], int, int]
+        head: list[Piece] = [(self._shift, 0, R // 2), (self._shift, R // 2, R),
+                             (self._mix, 0, G // 2), (self._mix, G // 2, G)]
+        tail: list[Piece] = [(self._read, 0, 0)]
+        rows = self.EVIDENCE_ROWS
+        evidence: list[Piece] = [(self._evidence, a, min(a + rows, G)) for a in range(0, G, rows)]
+        weigh: list[Piece] = [(self._weigh, a, min(a + self.WEIGH_ROWS, G)) for a in range(0, G, self.WEIGH_ROWS)]
         self._plans = {True: head + evidence + weigh + [(self._finish, 0, 0)] + tail,
                        False: head + [(self._normalise, 0, 0)] + tail}
         self.pieces = self._plans[False]
