@@ -184,7 +184,7 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
     monkeypatch.setattr(pf, "phase_filter_step", kernel_and_reference)
     u = np.linspace(0.0, 0.5, 4000)
     X = _mean_path(rhythmic, u)
-    clock = ClockEstimator(rhythmic, [1], estimator="filter")
+    clock = ClockEstimator(rhythmic, [1], estimator="filter", filter_options={"spread_update": False})
     clock.start(X[0])
     s = [clock.update(x, 1e-3) for x in X]
     assert len(checked) >= 150 and any(checked)
@@ -264,7 +264,7 @@ def _replayed(rhythmic, seconds, dt=1e-3):
 def test_spread_update_gives_the_kernels_beliefs_one_period_late_in_bounded_pieces(rhythmic):
     """spread_update: the same beliefs and read-outs as the whole update, to the bit, applied at
     the next update; every control cycle runs a bounded share of the pieces."""
-    whole, spread = PhaseFilter(rhythmic, [1]), PhaseFilter(rhythmic, [1], spread_update=True)
+    whole, spread = PhaseFilter(rhythmic, [1], spread_update=False), PhaseFilter(rhythmic, [1], spread_update=True)
     for f in (whole, spread):
         f.start(0.3)
     dt = 1e-3

@@ -450,7 +450,8 @@ class PhaseFilter:
         Real-time scheduling: each update's work is spread over the :meth:`advance` calls
         until the next update (:class:`SpreadUpdate`) and its estimate applied then, one
         ``period`` later; no control cycle pays for a whole update. The beliefs are the same,
-        to the bit, one period late.
+        to the bit, one period late. False (the default): the whole update at once, its
+        estimate at once (``docs/simulation_speed.md`` compares the two).
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
