@@ -7,7 +7,9 @@ a fifth demo's y axis is replayed, at 1 kHz, with the paper's window (N = 4000, 
 Delta = 1e-3) and N2 = 1300. Printed, all measured in this run:
 
 - ``AgentSynchronized.step`` p50/p99 over a whole replayed cycle, and p50/p99 of the steps
-  that re-estimate the clock (one per 20 ms), against the target of 100 µs (issue 11), for
+  that re-estimate the clock (one per 20 ms), in wall time and in the thread's CPU time
+  (``time.thread_time``: on a shared machine the wall-time p99 is the others' preemption),
+  against the target of 100 µs (issue 11), for
   Table 1's window (``estimator="window", lead=None``), the (progress, pace) filter
   (``estimator="filter", lead=None``) and the filter with the lead over still stretches (the
   agent-synchronized default, ``AgentSynchronized.CLOCK_DEFAULTS``), and the default with each
@@ -70,14 +72,17 @@ def main() -> None:
         agent.step(x, dt)  # compile
         timer = agent.clock.filter.state if estimator == "filter" else agent.clock.state
         period = agent.clock.filter.period if estimator == "filter" else agent.clock.period
-        lat, reest = [], []
+        lat, reest, cpu, cpu_reest = [], [], [], []
         for i in range(t.size):
             elapsed = timer.elapsed if estimator == "window" else agent.clock.filter.state.elapsed
+            c0 = time.thread_time()
             t0 = time.perf_counter()
             v = agent.step(x, dt)
             lat.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
             if elapsed + dt >= period * (1 - 1e-9):
                 reest.append(lat[-1])
+                cpu_reest.append(cpu[-1])
                 if estimator == "window":
                     positions.append((x.copy(), agent.clock.s))
             x = x + v * dt
@@ -89,6 +94,10 @@ def main() -> None:
         print(f"AgentSynchronized.step ({name}: {options})")
         print(f"  every step             p50 {p50:7.1f} us   p99 {p99:7.1f} us   (target p99 <= 100 us)")
         print(f"  steps re-estimating    p50 {r50:7.1f} us   p99 {r99:7.1f} us   ({len(reest)} of {len(lat)})")
+        c50, c99 = percentiles(cpu)
+        d50, d99 = percentiles(cpu_reest)
+        print(f"  CPU time (thread)      p50 {c50:7.1f} us   p99 {c99:7.1f} us;   re-estimating p50 {d50:7.1f} us "
+              f"  p99 {d99:7.1f} us")
 
     # --- the filter's read-out: the kernel against its numpy reference ---------------
     f = AgentSynchronized(model, ["y"], **AgentSynchronized.CLOCK_DEFAULTS).clock.filter
