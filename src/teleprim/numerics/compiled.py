@@ -972,19 +972,22 @@ def filter_terms(t):
 
 
 @kernel
-def filter_shift(belief, t, moved, j0, j1):
+def filter_shift(belief, shifts, circular, moved, j0, j1):
     """Stage 1 of :func:`phase_filter_step`: pace columns ``j0:j1`` of ``belief`` (G, R)
-    moved along the progress grid into ``moved`` (G, R); ``t`` a :class:`FilterTables`."""
-    shifts, circular = t[0], t[6]
+    moved along the progress grid into ``moved`` (G, R).
+
+    The stages take the :class:`FilterTables` fields they use one by one, not the tuple:
+    numba's dispatcher types a tuple of arrays in Python, microseconds per call, which a
+    spread update (:class:`teleprim.sharing.phase_filter.SpreadUpdate`) pays a few times per
+    control cycle."""
     for j in range(j0, j1):
         _shift_col(belief, j, shifts[j], circular, moved)
 
 
 @kernel
-def filter_mix(moved, t, out, g0, g1):
+def filter_mix(moved, diffusion, switch, pause_in, pause_out, resume, circular, out, g0, g1):
     """Stage 2: rows ``g0:g1`` of the prediction into ``out`` (G, R): the diffusion of
     ``moved`` (all its columns shifted) along the grid, then the pace levels' transitions."""
-    shifts, diffusion, switch, pause_in, pause_out, resume, circular = t[:7]
     G, R = moved.shape
     n = R - 1
     row = np.empty(R)
@@ -1017,12 +1020,12 @@ def filter_mix(moved, t, out, g0, g1):
 
 
 @kernel
-def filter_evidence(t, terms, x_op, v_op, use_velocity, ev, g0, g1, top):
+def filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log, x_op, v_op,
+                    use_velocity, ev, g0, g1, top):
     """Stage 3: the tempered log-evidence of rows ``g0:g1`` into ``ev`` (G, R); returns the
-    running maximum, ``top`` and these rows' (``-inf`` to start)."""
-    mean, paces, nu, weight = t[7], t[10], t[15], t[16]
-    pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log = terms
-    R = paces.shape[0]
+    running maximum, ``top`` and these rows' (``-inf`` to start). ``mean``, ``nu``,
+    ``weight`` from the :class:`FilterTables`, the next five from :func:`filter_terms`."""
+    R = pred_v.shape[2]
     D = x_op.shape[0]
     c = -0.5 * (nu + 1.0)
     for g in range(g0, g1):
@@ -1082,14 +1085,18 @@ def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, 
     one step over several control cycles runs them over parts of it, in this order, with the
     same bits.
     """
+    (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
+     pos_noise2, vel_floor2, vel_rel2, nu, weight) = t
+    pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log = terms
     G, R = belief.shape
     moved = np.empty((G, R))
-    filter_shift(belief, t, moved, 0, R)
-    filter_mix(moved, t, out, 0, G)
+    filter_shift(belief, shifts, circular, moved, 0, R)
+    filter_mix(moved, diffusion, switch, pause_in, pause_out, resume, circular, out, 0, G)
     if not use_evidence:
         _normalise(out)
         return
     ev = np.empty((G, R))
-    top = filter_evidence(t, terms, x_op, v_op, use_velocity, ev, 0, G, -np.inf)
+    top = filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log, x_op, v_op,
+                          use_velocity, ev, 0, G, -np.inf)
     total = filter_weigh(out, ev, top, 0, G, 0.0)
     filter_finish(out, ev, total)

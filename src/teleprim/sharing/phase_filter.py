@@ -383,14 +383,16 @@ class SpreadUpdate:
         return ran
 
     def _shift(self, j0: int, j1: int) -> None:
-        filter_shift(self.belief, self.tables, self.moved, j0, j1)
+        t = self.tables
+        filter_shift(self.belief, t[0], t[6], self.moved, j0, j1)
 
     def _mix(self, g0: int, g1: int) -> None:
-        filter_mix(self.moved, self.tables, self.out, g0, g1)
+        filter_mix(self.moved, *self.tables[1:7], self.out, g0, g1)
 
     def _evidence(self, g0: int, g1: int) -> None:
-        self.top = filter_evidence(self.tables, self.terms, self.x_op, self.v_op, self.use_velocity, self.ev,
-                                   g0, g1, self.top)
+        t = self.tables
+        self.top = filter_evidence(t[7], t[15], t[16], *self.terms, self.x_op, self.v_op, self.use_velocity,
+                                   self.ev, g0, g1, self.top)
 
     def _weigh(self, g0: int, g1: int) -> None:
         self.total = filter_weigh(self.out, self.ev, self.top, g0, g1, self.total)
