@@ -15,6 +15,7 @@ from teleprim.numerics.compiled import FilterTables, filter_terms, phase_filter_
 from teleprim.sharing.clock import ClockEstimator
 from teleprim.sharing.phase_filter import (
     PhaseFilter,
+    SpreadUpdate,
     filter_log_evidence,
     filter_predict,
     filter_step,
@@ -183,7 +184,7 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
     monkeypatch.setattr(pf, "phase_filter_step", kernel_and_reference)
     u = np.linspace(0.0, 0.5, 4000)
     X = _mean_path(rhythmic, u)
-    clock = ClockEstimator(rhythmic, [1], estimator="filter")
+    clock = ClockEstimator(rhythmic, [1], estimator="filter", filter_options={"spread_update": False})
     clock.start(X[0])
     s = [clock.update(x, 1e-3) for x in X]
     assert len(checked) >= 150 and any(checked)
@@ -195,3 +196,119 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
 def test_filter_refuses_bad_parameters(rhythmic, kwargs):
     with pytest.raises(ValueError):
         PhaseFilter(rhythmic, [1], **kwargs)
+
+
+def _clustered_belief(rng, G, R):
+    """A belief with one or two bumps over a floor that may be exactly zero (as after a start)."""
+    u = np.arange(G) / G
+    pu = np.zeros(G)
+    for _ in range(int(rng.integers(1, 3))):
+        c, w = rng.uniform(0, 1), rng.uniform(0.002, 0.3)
+        d = (u - c + 0.5) % 1.0 - 0.5
+        pu += rng.uniform(0.1, 1.0) * np.exp(-0.5 * (d / w) ** 2)
+    pu += rng.choice([0.0, 1e-12, 1e-4]) * rng.random(G)
+    b = pu[:, None] * rng.dirichlet(np.ones(R), size=G)
+    return b / b.sum()
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 100_000), G=st.integers(16, 700), R=st.integers(2, 13), circular=st.booleans(),
+       lead=st.floats(0.01, 0.99))
+def test_compiled_read_out_is_the_numpy_reference_to_the_bit(seed, G, R, circular, lead):
+    from teleprim.numerics.compiled import filter_read_out as compiled_read_out
+    from teleprim.sharing.phase_filter import filter_read_out, marginal_and_box
+
+    rng = np.random.default_rng(seed)
+    b = _clustered_belief(rng, G, R)
+    paces = np.concatenate([[0.0], np.sort(rng.uniform(0.2, 5.0, R - 1))])
+    pu, box = marginal_and_box(b, circular)
+    got = compiled_read_out(b, pu, box, paces, lead, circular)
+    ref = filter_read_out(b, paces, lead, circular)
+    assert (got[0], got[1]) == ref[:2]
+    assert got[2] == ref[2]  # the same bits: the kernel sums in numpy's order
+    assert -G // 4 <= got[1] <= G // 4 and 0.0 <= got[2] <= paces[-1]
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 100_000), n=st.integers(0, 2000), spread=st.floats(0.0, 30.0))
+def test_pairwise_sum_is_numpys_sum_to_the_bit(seed, n, spread):
+    from teleprim.numerics.compiled import _pairwise_sum
+
+    rng = np.random.default_rng(seed)
+    a = rng.random(n) * np.exp(rng.normal(0.0, spread, n))
+    lo = int(rng.integers(0, n + 1))
+    assert _pairwise_sum(a, lo, n - lo) == a[lo:].sum()
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 100_000), G=st.integers(2, 300), circular=st.booleans(), levels=st.integers(1, 4))
+def test_cluster_extent_kernel_is_the_loop(seed, G, circular, levels):
+    from teleprim.numerics.compiled import cluster_extent as compiled_extent
+    from teleprim.sharing.phase_filter import cluster_extent
+
+    rng = np.random.default_rng(seed)
+    box = rng.integers(0, levels + 1, G).astype(float)  # few levels: plateaus and ties at the floor
+    g = int(rng.integers(0, G))
+    floor = float(rng.integers(0, levels + 1)) - rng.choice([0.0, 0.5])
+    reach = int(rng.integers(0, G + 2))
+    lo, hi = compiled_extent(box, g, floor, reach, circular)
+    assert (lo, hi) == cluster_extent(box, g, floor, reach, circular)
+    assert 0 <= lo <= reach and 0 <= hi <= reach
+
+
+def _replayed(rhythmic, seconds, dt=1e-3):
+    u = np.linspace(0.0, seconds / rhythmic.phase.duration, int(seconds / dt))
+    return _mean_path(rhythmic, u)
+
+
+def test_spread_update_gives_the_kernels_beliefs_one_period_late_in_bounded_pieces(rhythmic):
+    """spread_update: the same beliefs and read-outs as the whole update, to the bit, applied at
+    the next update; every control cycle runs a bounded share of the pieces."""
+    # A coarse grid: the test also runs as plain Python (NUMBA_DISABLE_JIT=1).
+    whole, spread = (PhaseFilter(rhythmic, [1], bins=120, spread_update=s) for s in (False, True))
+    for f in (whole, spread):
+        f.start(0.3)
+    dt = 1e-3
+    cycles = round(whole.period / dt)
+    beliefs, late, per_cycle, at_update = [], [], [], []
+    for i, x in enumerate(_replayed(rhythmic, 2.0)):
+        whole.advance(dt)
+        before = spread._job.next if spread._job is not None else 0
+        spread.advance(dt)
+        if spread._job is not None and spread._pending:
+            per_cycle.append(spread._job.next - before)
+        if whole.state.elapsed >= whole.period * (1 - 1e-9):
+            if i > 200 and i % 500 < cycles:  # now and then the operator is outside: no evidence
+                outside = True
+            else:
+                outside = False
+            whole.update(x, outside=outside)
+            beliefs.append((whole.state.belief.copy(), whole.state.pace, whole.state.estimate % 1.0))
+            done = spread._job.done if spread._job is not None else True
+            spread.update(x, outside=outside)
+            at_update.append(done)
+            late.append((spread.state.belief.copy(), spread.state.pace, spread.state.estimate % 1.0))
+    assert len(beliefs) >= 95
+    for (b, pace, est), (b_late, pace_late, est_late) in zip(beliefs[1:-1], late[2:]):
+        assert np.array_equal(b, b_late)
+        assert pace == pace_late and est == pytest.approx(est_late, abs=1e-12)
+    pieces = len(spread._job.pieces)
+    assert all(at_update[1:])  # every update's work was done within the period, before the next
+    assert max(per_cycle) <= -(-pieces // int(SpreadUpdate.DONE_BY * cycles)) + 1
+
+
+def test_spread_update_forgets_its_work_on_start_and_relocate(rhythmic):
+    f = PhaseFilter(rhythmic, [1], bins=120, spread_update=True)
+    f.start(0.3)
+    X = _replayed(rhythmic, 0.5)
+    for x in X[:100]:
+        f.advance(1e-3)
+        if f.state.elapsed >= f.period * (1 - 1e-9):
+            f.update(x)
+    assert f._pending
+    f.relocate(2.0)
+    b = f.state.belief.copy()
+    f.update(X[100])  # nothing stale applied: the belief is the relocated one
+    assert np.array_equal(f.state.belief, b) and f._pending
+    f.start(0.3)
+    assert not f._pending

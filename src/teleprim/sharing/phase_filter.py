@@ -34,12 +34,25 @@ thin class around the kernel with its state explicit (:class:`FilterState`).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from teleprim.errors import ArgumentError
-from teleprim.numerics.compiled import FilterTables, filter_terms, phase_filter_step, plain
+from teleprim.numerics.compiled import (
+    FilterTables,
+    filter_evidence,
+    filter_finish,
+    filter_mix,
+    filter_shift,
+    filter_terms,
+    filter_weigh,
+    phase_filter_step,
+    plain,
+)
+from teleprim.numerics.compiled import filter_read_out as compiled_read_out
 from teleprim.numerics.constants import TWO_PI
 
 
@@ -180,6 +193,79 @@ def filter_step(belief: np.ndarray, log_evidence: np.ndarray | None, weight: flo
     return post / total
 
 
+def cluster_extent(box: np.ndarray, g: int, floor: float, reach: int, circular: bool) -> tuple[int, int]:
+    """The steps ``(lo, hi)`` the read-out's cluster runs back and on from bin ``g``.
+
+    Each at most ``reach``, while ``box`` (shape (G,)) stays above ``floor``; rhythmic grids
+    wrap, others stop at their ends. The reference of the kernel
+    :func:`teleprim.numerics.compiled.cluster_extent` (:meth:`PhaseFilter._read_out` calls
+    the kernel: this loop in Python was most of the read-out's cost).
+    """
+    G = box.size
+    lo = hi = 0
+    while hi < reach and box[(g + hi + 1) % G if circular else min(g + hi + 1, G - 1)] > floor \
+            and (circular or g + hi + 1 < G):
+        hi += 1
+    while lo < reach and box[(g - lo - 1) % G if circular else max(g - lo - 1, 0)] > floor \
+            and (circular or g - lo - 1 >= 0):
+        lo += 1
+    return lo, hi
+
+
+def marginal_and_box(belief: np.ndarray, circular: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The belief's progress marginal and its box-smoothed version (``±G/40`` bins), shapes (G,).
+
+    Parameters
+    ----------
+    belief : array, shape (G, R)
+    circular : bool
+        Rhythmic: the box wraps around the grid.
+    """
+    pu = belief.sum(axis=1)
+    G = pu.size
+    w = max(G // 40, 1)
+    if circular:
+        box = np.convolve(np.concatenate([pu[-w:], pu, pu[:w]]), np.ones(2 * w + 1), mode="valid")
+    else:
+        box = np.convolve(pu, np.ones(2 * w + 1), mode="same")
+    return pu, box
+
+
+def filter_read_out(belief: np.ndarray, paces: np.ndarray, lead: float, circular: bool) -> tuple[int, int, float]:
+    """The filter's estimate and pace from its belief (numpy reference of the kernel
+    :func:`teleprim.numerics.compiled.filter_read_out`; see :meth:`PhaseFilter._read_out`).
+
+    Parameters
+    ----------
+    belief : array, shape (G, R)
+    paces : array, shape (R,)
+    lead : float
+    circular : bool
+
+    Returns
+    -------
+    g : int
+        The mode of the box-smoothed marginal.
+    offset : int
+        The ``lead`` quantile of the cluster around it, in bins from ``g``.
+    pace : float
+        The cluster's mean pace (NaN: the cluster holds no mass).
+    """
+    pu, box = marginal_and_box(belief, circular)
+    G = pu.size
+    g = int(np.argmax(box))
+    lo, hi = cluster_extent(box, g, 1e-3 * box[g], G // 4, circular)  # at most half a cycle
+    offs = np.arange(-lo, hi + 1)
+    idx = np.mod(g + offs, G) if circular else g + offs
+    local = pu[idx]
+    m = float(local.sum())
+    if not m > 0:
+        return g, 0, float("nan")
+    cdf = np.cumsum(local) / m
+    k = min(int(np.searchsorted(cdf, lead)), offs.size - 1)
+    return g, int(offs[k]), float((belief[idx] * paces[None, :]).sum() / m)
+
+
 @dataclass
 class FilterState:
     """The filter's state, explicit so that a loop can log or restore it.
@@ -209,6 +295,117 @@ class FilterState:
     held: bool = False
     behind: bool = False
     history: list = field(default_factory=list)
+
+
+class SpreadUpdate:
+    """One filter update (:func:`~teleprim.numerics.compiled.phase_filter_step`, then the
+    read-out) cut into pieces that :meth:`work_to` runs a share at a time: the kernel's stages
+    over blocks of the grid, in the kernel's order, so the belief is the kernel's to the bit
+    (``tests/test_phase_filter.py``). One object serves every update of a filter (its buffers
+    and its plan of pieces are made once; :meth:`begin` starts an update).
+
+    Parameters
+    ----------
+    shape : tuple of int
+        ``(G, R)``, the belief's shape.
+    tables, terms : tuple
+        The filter's :class:`~teleprim.numerics.compiled.FilterTables` (plain) and
+        :func:`~teleprim.numerics.compiled.filter_terms`.
+    paces : array, shape (R,)
+    lead : float
+    circular : bool
+
+    Attributes
+    ----------
+    out : array, shape (G, R)
+        The posterior, once :attr:`done`.
+    read_out : tuple
+        ``(g, offset, pace)`` of :func:`filter_read_out` on it, once :attr:`done`.
+    """
+
+    #: Grid rows per piece of the evidence (a log1p per cell) and of its weighing (an exp per
+    #: cell): pieces of similar cost, a few per control cycle.
+    EVIDENCE_ROWS = 24
+    WEIGH_ROWS = 75
+    #: The fraction of the period by which the work is done (slack for late cycles).
+    DONE_BY = 0.8
+
+    def __init__(self, shape: tuple[int, int], tables: tuple, terms: tuple, paces: np.ndarray, lead: float,
+                 circular: bool) -> None:
+        G, R = shape
+        self.tables, self.terms = tables, terms
+        self.paces, self.lead, self.circular = paces, float(lead), bool(circular)
+        self.belief = np.empty((G, R))
+        self.moved = np.empty((G, R))
+        self.out = np.empty((G, R))
+        self.ev = np.empty((G, R))
+        self.x_op = np.empty(0)
+        self.v_op = np.empty(0)
+        self.use_velocity = False
+        self.top, self.total = -np.inf, 0.0
+        self.read_out: tuple = (0, 0, float("nan"))
+        Piece = tuple[Callable[[int, int], None], int, int]
+        head: list[Piece] = [(self._shift, 0, R // 2), (self._shift, R // 2, R),
+                             (self._mix, 0, G // 2), (self._mix, G // 2, G)]
+        tail: list[Piece] = [(self._read, 0, 0)]
+        rows = self.EVIDENCE_ROWS
+        evidence: list[Piece] = [(self._evidence, a, min(a + rows, G)) for a in range(0, G, rows)]
+        weigh: list[Piece] = [(self._weigh, a, min(a + self.WEIGH_ROWS, G)) for a in range(0, G, self.WEIGH_ROWS)]
+        self._plans = {True: head + evidence + weigh + [(self._finish, 0, 0)] + tail,
+                       False: head + [(self._normalise, 0, 0)] + tail}
+        self.pieces = self._plans[False]
+        self.next = len(self.pieces)
+
+    def begin(self, belief: np.ndarray, x_op: np.ndarray, v_op: np.ndarray, use_velocity: bool,
+              use_evidence: bool) -> None:
+        """Start an update of ``belief`` (copied) at the operator's ``x_op``, ``v_op`` (shape (D,))."""
+        self.belief[...] = belief
+        self.x_op, self.v_op = np.array(x_op, dtype=float), np.array(v_op, dtype=float)
+        self.use_velocity = bool(use_velocity)
+        self.top, self.total = -np.inf, 0.0
+        self.pieces = self._plans[bool(use_evidence)]
+        self.next = 0
+
+    @property
+    def done(self) -> bool:
+        return self.next >= len(self.pieces)
+
+    def work_to(self, fraction: float) -> int:
+        """Run pieces until ``fraction`` (clipped to [0, 1]) of them are done; returns how many ran."""
+        goal = math.ceil(min(max(fraction, 0.0), 1.0) * len(self.pieces))
+        ran = 0
+        pieces = self.pieces
+        while self.next < goal:
+            fn, a, b = pieces[self.next]
+            fn(a, b)
+            self.next += 1
+            ran += 1
+        return ran
+
+    def _shift(self, j0: int, j1: int) -> None:
+        t = self.tables
+        filter_shift(self.belief, t[0], t[6], self.moved, j0, j1)
+
+    def _mix(self, g0: int, g1: int) -> None:
+        filter_mix(self.moved, *self.tables[1:7], self.out, g0, g1)
+
+    def _evidence(self, g0: int, g1: int) -> None:
+        t = self.tables
+        self.top = filter_evidence(t[7], t[15], t[16], *self.terms, self.x_op, self.v_op, self.use_velocity,
+                                   self.ev, g0, g1, self.top)
+
+    def _weigh(self, g0: int, g1: int) -> None:
+        self.total = filter_weigh(self.out, self.ev, self.top, g0, g1, self.total)
+
+    def _finish(self, _a: int, _b: int) -> None:
+        filter_finish(self.out, self.ev, self.total)
+
+    def _normalise(self, _a: int, _b: int) -> None:
+        filter_finish(self.out, self.ev, 0.0)  # total 0: the prediction, normalised
+
+    def _read(self, _a: int, _b: int) -> None:
+        pu, box = marginal_and_box(self.out, self.circular)
+        self.read_out = compiled_read_out(self.out, pu, box, self.paces, self.lead, self.circular)
 
 
 class PhaseFilter:
@@ -258,6 +455,12 @@ class PhaseFilter:
     lead : float
         Quantile of the belief's progress the clock closes on (0.5: its median; higher: as
         far ahead as the evidence allows, see :meth:`_read_out`).
+    spread_update : bool
+        Real-time scheduling: each update's work is spread over the :meth:`advance` calls
+        until the next update (:class:`SpreadUpdate`) and its estimate applied then, one
+        ``period`` later; no control cycle pays for a whole update. The beliefs are the same,
+        to the bit, one period late. False (the default): the whole update at once, its
+        estimate at once (``docs/simulation_speed.md`` compares the two).
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -265,7 +468,7 @@ class PhaseFilter:
                  speed_error: float = 0.25, velocity_evidence: bool = True, velocity_span: float = 0.1,
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
-                 lead: float = 0.85) -> None:
+                 lead: float = 0.85, spread_update: bool = False) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -294,6 +497,9 @@ class PhaseFilter:
         if not (np.isfinite(lead) and 0 < lead < 1):
             raise ArgumentError(f"lead must be in (0, 1), got {lead!r}")
         self.lead = float(lead)
+        self.spread_update = bool(spread_update)
+        self._job: SpreadUpdate | None = None  # spread_update's pieces and buffers, made at the first update
+        self._pending = False  # an update in progress (spread_update), applied at the next
         self._tables: tuple | None = None  # the kernel's FilterTables, built at the first update
         self._terms: tuple | None = None  # and their filter_terms
         self.duration = float(self.phase.duration)
@@ -352,6 +558,7 @@ class PhaseFilter:
         """Start at phase ``s0`` (the Table 1 start rule picks it)."""
         u0 = float(self.phase.to_progress(np.array([s0]))[0])
         self.state = FilterState(belief=self._initial(u0), u=u0, estimate=u0)
+        self._pending = False
         self._history.clear()
         self._time, self.velocity = 0.0, None
 
@@ -363,6 +570,7 @@ class PhaseFilter:
             u += np.floor(s / TWO_PI) if np.isfinite(s) else 0.0
         pace = st.belief.sum(axis=0)
         st.belief = self._initial(u, pace / pace.sum())
+        self._pending = False
         st.u = st.estimate = u
         self._history.clear()
         self.velocity = None
@@ -383,6 +591,8 @@ class PhaseFilter:
         if not self.circular:
             st.u = min(st.u, 1.0)
         st.elapsed += dt
+        if self._pending and self._job is not None:
+            self._job.work_to(st.elapsed / (SpreadUpdate.DONE_BY * self.period))
         return self.s
 
     def update(self, position: np.ndarray, outside: bool = False, velocity: np.ndarray | None = None) -> None:
@@ -405,10 +615,23 @@ class PhaseFilter:
                 self.mean, self.var, self.slope, self.paces, self.duration, self.pos_noise2, self.vel_floor2,
                 self.vel_rel2, self.nu, self.weight))
             self._terms = filter_terms(self._tables)
+        assert self._terms is not None  # built with the tables
+        v_arg = np.zeros_like(xd) if v is None else v
+        if self.spread_update:
+            job = self._job
+            if job is None:
+                job = self._job = SpreadUpdate(st.belief.shape, self._tables, self._terms, self.paces, self.lead,
+                                               self.circular)
+            elif self._pending:  # the previous update: its rest, if any, then its estimate
+                job.work_to(1.0)
+                st.belief = job.out.copy()
+                self._apply_read_out(*job.read_out)
+            job.begin(st.belief, xd, v_arg, v is not None, not outside)
+            self._pending = True
+            return
         b = st.belief
         out = np.empty_like(b)
-        phase_filter_step(b, self._tables, self._terms, xd, np.zeros_like(xd) if v is None else v, v is not None,
-                          not outside, out)
+        phase_filter_step(b, self._tables, self._terms, xd, v_arg, v is not None, not outside, out)
         st.belief = out
         self._read_out()
 
@@ -424,40 +647,20 @@ class PhaseFilter:
         the evidence is sharp. The cluster is the stretch around the mode of the
         box-smoothed marginal (``±bins/40``) where that stays above ``1e-3`` of its peak.
         """
+        b = self.state.belief
+        pu, box = marginal_and_box(b, self.circular)
+        self._apply_read_out(*compiled_read_out(b, pu, box, self.paces, self.lead, self.circular))
+
+    def _apply_read_out(self, g: int, offset: int, pace: float) -> None:
+        """The clock's estimate, pace and rate from a read-out (:func:`filter_read_out`)."""
         st = self.state
-        b = st.belief
-        G = self.bins
-        pu = b.sum(axis=1)
-        w = max(G // 40, 1)
-        if self.circular:
-            box = np.convolve(np.concatenate([pu[-w:], pu, pu[:w]]), np.ones(2 * w + 1), mode="valid")
-        else:
-            box = np.convolve(pu, np.ones(2 * w + 1), mode="same")
-        g = int(np.argmax(box))
-        floor = 1e-3 * box[g]
-        reach = G // 4  # the cluster spans at most half a cycle
-        lo = hi = 0
-        while hi < reach and box[(g + hi + 1) % G if self.circular else min(g + hi + 1, G - 1)] > floor \
-                and (self.circular or g + hi + 1 < G):
-            hi += 1
-        while lo < reach and box[(g - lo - 1) % G if self.circular else max(g - lo - 1, 0)] > floor \
-                and (self.circular or g - lo - 1 >= 0):
-            lo += 1
-        offs = np.arange(-lo, hi + 1)
-        idx = np.mod(g + offs, G) if self.circular else g + offs
-        local = pu[idx]
-        m = float(local.sum())
-        if not m > 0:  # no mass near the mode: keep the clock's rate
+        if not np.isfinite(pace):  # no mass near the mode: keep the clock's rate
             return
-        cdf = np.cumsum(local) / m
-        k = min(int(np.searchsorted(cdf, self.lead)), offs.size - 1)
-        step = self.grid[1] - self.grid[0]
-        est = self.grid[g] + offs[k] * step
-        pace = float((b[idx] * self.paces[None, :]).sum() / m)
+        est = self.grid[g] + offset * (self.grid[1] - self.grid[0])
         if self.circular:
             # The nearest copy of the estimate to the clock (unwrapped).
             est = st.u + ((est - st.u + 0.5) % 1.0 - 0.5)
-        st.estimate, st.pace = est, pace
+        st.estimate, st.pace = est, float(pace)
         err = est - st.u
         st.behind = err < 0
         rate = pace / self.duration + self.gain * err
@@ -469,4 +672,5 @@ class PhaseFilter:
         return {"u": st.u, "estimate": st.estimate, "pace": st.pace, "rate": st.rate}
 
 
-__all__ = ["FilterState", "PhaseFilter", "filter_log_evidence", "filter_predict", "filter_step"]
+__all__ = ["FilterState", "PhaseFilter", "SpreadUpdate", "cluster_extent", "filter_log_evidence", "filter_predict",
+           "filter_read_out", "filter_step", "marginal_and_box"]
