@@ -18,6 +18,7 @@ from teleprim.interfaces.console.runtime import (
     ConsoleSession,
     SteppedSession,
 )
+from teleprim.sharing.clocks import REAL_TIME
 
 X, Y, Z = 0, 1, 2
 
@@ -407,17 +408,19 @@ def test_an_agents_start_runs_off_the_loop_and_switches_between_two_cycles(rig, 
         run = session.last_trial
     finally:
         session.close()
-    # Inline, the agent-synchronized start stalled the loop for 75-350 ms (one late cycle).
-    assert stats["max_lateness"] < 0.05, stats
     assert stats["agent_starts"]["failed"] == 0 and stats["errors"] == 0
     # Two waits for an agent: the trial's start (its human-sync agent anew), the mode change.
     waiting = np.flatnonzero(np.isnan(run.s))
     runs = np.split(waiting, np.flatnonzero(np.diff(waiting) > 1) + 1)
     assert len(runs) == 2 and runs[0][0] == 0, [(int(r[0]), int(r[-1])) for r in runs]
     first, k = int(runs[1][0]), int(runs[1][-1]) + 1
+    # The loop cycled on while the start was built (inline, the start-phase inference stalled
+    # one cycle for 75-350 ms and no cycle waited): tens of cycles, each its own time. How late
+    # a cycle may be on a shared host is bench/console.py's to measure, not this test's.
+    assert k - first >= 10 and np.all(np.diff(run.t[first:k + 1]) > 0)
     assert k < run.s.size - 100  # agent-sync after the switch
     assert not np.any(run.v_agent[first:k]) and not np.any(run.v_operator[first:k])
-    direct = SharedController(_loop_copy(rhythmic), "agent-sync", ("y",))
+    direct = SharedController(_loop_copy(rhythmic), "agent-sync", ("y",), clock_settings=REAL_TIME)
     direct.reset(run.X[first])
     direct.resume(run.X[k])
     zero = np.zeros(3)

@@ -21,6 +21,7 @@ from ros2_procs import Processes, StatusWatch, new_domain, teleprim_cmd, use_loo
 from teleprim import cli
 from teleprim.interfaces.ros2 import messages as m
 from teleprim.interfaces.ros2 import qos
+from teleprim.sharing.clocks import REAL_TIME
 
 #: Slow enough that this process's 100 Hz thread (on a loaded 2-core machine) keeps the pose
 #: fresh: 2 cycles are 80 ms.
@@ -355,6 +356,7 @@ def test_the_agents_start_is_built_off_the_loop_and_switched_to_between_two_cycl
     assert not any(np.any(steps[i].v_agent) or np.any(steps[i].velocity) for i in waiting)
     first = len(waiting)  # the first cycle on the new agent
     direct = SharedController(rhythmic, "agent-sync", ("y",), velocity_limit=options.velocity_limit,
+                              clock_settings=REAL_TIME,
                               tracking_threshold=options.threshold)
     direct.reset(positions[0])
     direct.resume(positions[first])

@@ -37,6 +37,11 @@ CLOCKS: dict[str, Callable[[], dict]] = {"filter": _default, "window": _table1_w
 #: The clock an agent-synchronized agent runs when none is named.
 DEFAULT_CLOCK = "filter"
 
+#: The clock's options in a loop paced to the wall clock (the console's, serve's): the
+#: filter's update spread over the cycles until the next, so that no cycle carries a whole
+#: update (its estimate arrives one period later, the same bits; the window search ignores it).
+REAL_TIME: dict = {"filter_options": {"spread_update": True}}
+
 
 def clock_options(name: str) -> dict:
     """The agent-synchronized agent's clock options of a setting in :data:`CLOCKS`.

@@ -107,6 +107,8 @@ class AgentStart:
     clock : str or None
         The clock setting (:data:`~teleprim.sharing.clocks.CLOCKS`) of a mode whose agent
         follows the operator; None: the agent's default.
+    clock_settings : dict or None
+        That clock's own options over the setting's (:meth:`Mode.agent_options`).
     """
 
     generation: int
@@ -117,11 +119,13 @@ class AgentStart:
     position: tuple[float, ...]
     dt: float | None = None
     clock: str | None = None
+    clock_settings: dict[str, Any] | None = None
 
     def build(self, model) -> Agent | None:
         """The mode's agent for ``model``, its clock started at :attr:`position` (the
         start-phase inference: the slow part); None for a mode without an agent."""
-        agent = self.mode.agent(model, self.operator_axes, self.mode.agent_options(self.agent_options, self.clock))
+        options = self.mode.agent_options(self.agent_options, self.clock, self.clock_settings)
+        agent = self.mode.agent(model, self.operator_axes, options)
         if agent is not None:
             if self.autonomous and not agent.autonomous:
                 agent.set_autonomous(True)
@@ -188,6 +192,9 @@ class SharedController:
         The agent-synchronized mode's clock setting, a name in
         :data:`~teleprim.sharing.clocks.CLOCKS` (``"window"``: Table 1's); it applies in that
         mode only, whichever mode the controller is switched to. Default: the agent's own.
+    clock_settings : dict, optional
+        The clock estimator's own options over the named setting's, in that mode only (a
+        real-time loop: :data:`~teleprim.sharing.clocks.REAL_TIME`).
     deferred : bool
         Never start an agent inside :meth:`step` (a real-time loop): while a start is
         pending the agent's axes get zero, and the loop hands the started agent in with
@@ -198,7 +205,7 @@ class SharedController:
     def __init__(self, model, mode: str | Mode = "agent-sync", operator_axes: Sequence[str] = ("y",), *,
                  gamma: np.ndarray | Mapping[str, float] | None = None, velocity_limit: float = VELOCITY_LIMIT,
                  tracking_threshold: float | None = TRACKING_THRESHOLD, agent_options: dict | None = None,
-                 clock: str | None = None, deferred: bool = False) -> None:
+                 clock: str | None = None, clock_settings: dict | None = None, deferred: bool = False) -> None:
         self.model = model
         self.names: tuple[str, ...] = tuple(model.names)
         self.velocity_limit = float(sch.argument("velocity_limit", velocity_limit,
@@ -212,6 +219,7 @@ class SharedController:
         if clock is not None:
             clock_options(clock)  # a wrong name fails here, not at an agent's start in a loop
         self.clock = clock
+        self.clock_settings = dict(clock_settings or {})
         self.mode: Mode = get_mode(mode)
         self._axes: tuple[str, ...] = ()
         self.operator_axes: tuple[str, ...] = ()
@@ -297,7 +305,8 @@ class SharedController:
 
     def _start(self, position: np.ndarray) -> AgentStart:
         return AgentStart(self._generation, self.mode, self._axes, dict(self._agent_options),
-                          self._wants_autonomy, tuple(float(v) for v in position), clock=self.clock)
+                          self._wants_autonomy, tuple(float(v) for v in position), clock=self.clock,
+                          clock_settings=dict(self.clock_settings))
 
     def _use(self, agent: Agent | None) -> None:
         if agent is not None:

@@ -130,7 +130,7 @@ from teleprim.interfaces.console.workflow import (
     write_study,
 )
 from teleprim.interfaces.live import HeldCommand, Pacer
-from teleprim.sharing.clocks import clock_options
+from teleprim.sharing.clocks import REAL_TIME, clock_options
 from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
 from teleprim.sharing.loop import MODES, VELOCITY_LIMIT, SessionResult, cyclic
 from teleprim.sim.registry import slave_factory
@@ -441,7 +441,7 @@ class LoopCore:
         # the mode the person chose.
         mode = self.controller.mode.name if self.model is not None else "agent-sync"
         ctl = SharedController(model, mode, self.operator_axes, velocity_limit=self.velocity_limit,
-                               clock=self.agent_clock, deferred=True)
+                               clock=self.agent_clock, clock_settings=REAL_TIME, deferred=True)
         self.controller = ctl
         self.model, self.model_id = model, int(model_id)
         self._request_start()
@@ -460,7 +460,7 @@ class LoopCore:
             if mode.operator_only:
                 continue
             ctl = SharedController(self.model, mode, self.operator_axes, velocity_limit=self.velocity_limit,
-                                   clock=self.agent_clock)
+                                   clock=self.agent_clock, clock_settings=REAL_TIME)
             ctl.reset(start)
             for k in range(cycles):
                 if k == cycles // 2 and not ctl.autonomous:

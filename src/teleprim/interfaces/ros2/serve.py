@@ -51,7 +51,7 @@ from teleprim.errors import ArgumentError
 from teleprim.interfaces.ros2 import messages as msgs
 from teleprim.interfaces.ros2.node import PoseInput, Ros2Node, Ros2Operator, Ros2Slave, TwistInput
 from teleprim.interfaces.ros2.qos import SERVE_QOS
-from teleprim.sharing.clocks import clock_options
+from teleprim.sharing.clocks import REAL_TIME, clock_options
 from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
 from teleprim.sharing.loop import TRACKING_THRESHOLD, VELOCITY_LIMIT
 from teleprim.task.rig import Rig
@@ -387,7 +387,7 @@ class Ros2Server:
         self.controller = SharedController(model, options.mode, options.operator_axes,
                                            velocity_limit=options.velocity_limit,
                                            tracking_threshold=options.threshold, clock=options.clock,
-                                           deferred=True)
+                                           clock_settings=REAL_TIME, deferred=True)
         self._starter = starter
         self._own_starter = starter is None
         self._start: tuple[AgentStart, Future] | None = None  # the start being built
