@@ -167,8 +167,10 @@ DEMOTE_FRACTION = 0.5
 DEMOTE_WINDOW = 1000
 
 #: Cycles of each mode's agent the loop process runs before its first paced cycle
-#: (:meth:`LoopCore.warm_up`).
-WARM_UP_CYCLES = 20
+#: (:meth:`LoopCore.warm_up`): enough for the clock filter's spread update (one update per 20
+#: cycles, its pieces over the cycles after it) to run whole before autonomy at half-way, so
+#: that none of its kernels first loads, or compiles, inside a paced cycle.
+WARM_UP_CYCLES = 100
 
 #: Commands over which the command latency's percentiles are taken.
 LATENCY_WINDOW = 1000
