@@ -82,3 +82,23 @@ def shielded(commit: bool = False) -> Iterator[None]:
             _state["committed"] = True
     if pending:
         _redeliver(pending[0], previous[pending[0]])
+
+
+def worker_signals() -> None:
+    """Signals of a worker process that its parent manages (pools, the console's loop and
+    learner, serve's agent starter).
+
+    Ctrl-C at the terminal reaches the whole process group; the parent handles it and ends
+    its workers, so a worker ignores SIGINT and just dies on SIGTERM (a forked worker would
+    otherwise inherit the command's handler). On Linux the kernel also sends it SIGTERM when
+    the parent dies (``PR_SET_PDEATHSIG``), so that a killed command leaves no orphans.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        if os.getppid() == 1:  # the parent already died before prctl took effect
+            os._exit(1)

@@ -14,25 +14,20 @@ from __future__ import annotations
 
 import contextlib
 import os
-import signal
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Self
 
 from teleprim.errors import TeleprimError
+from teleprim.interrupts import worker_signals
 
 #: Lowest Ray release the ``ray`` backend is tested with (the ``teleprim[ray]`` extra).
 RAY_MIN_VERSION = "2.60"
 
 
 def _init_local_worker() -> None:
-    from teleprim.evaluation.study import _die_with_parent
-
-    # The driver handles Ctrl-C and ends the workers; a worker just dies on SIGTERM.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    _die_with_parent()
+    worker_signals()
 
 
 class LocalProcesses:

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -42,6 +41,7 @@ from teleprim import io as tio
 from teleprim import schema as S
 from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.evaluation.statistics import CI_LEVEL, describe, paired_test
+from teleprim.interrupts import worker_signals
 from teleprim.io import json_ready
 from teleprim.learning.model import Primitive
 from teleprim.sharing.clocks import DEFAULT_CLOCK, clock_options
@@ -276,17 +276,6 @@ def preload_before_fork() -> None:
     import teleprim.sim.mujoco.slave  # noqa: F401
 
 
-def _die_with_parent() -> None:
-    """Linux: have the kernel send SIGTERM to this worker when its parent dies."""
-    with contextlib.suppress(Exception):
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-        if os.getppid() == 1:  # the parent already died before prctl took effect
-            os._exit(1)
-
-
 def _copy_warning_filters(filters: list[tuple]) -> None:
     warnings.resetwarnings()
     for action, message, category, module, lineno in reversed(filters):
@@ -297,10 +286,7 @@ def _copy_warning_filters(filters: list[tuple]) -> None:
 
 def _init_worker(model_dicts: list[dict] | None, rig_dict: dict, errstate: dict | None = None,
                  filters: list[tuple] | None = None) -> None:
-    # The parent handles Ctrl-C and ends the workers; a worker just dies on SIGTERM.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    _die_with_parent()
+    worker_signals()
     # The parent's numeric guard (numpy error state, warnings as errors) holds here too.
     if errstate is not None:
         np.seterr(**errstate)
@@ -351,7 +337,14 @@ def _run_trial(task: dict[str, Any], models: Sequence[Primitive] | None = None, 
 MAX_SESSIONS = 10_000
 
 
-def _check_modes(modes: Sequence[str]) -> tuple[str, ...]:
+def check_modes(modes: Sequence[str]) -> tuple[str, ...]:
+    """The study's modes, checked: distinct, each one with an operator (:data:`MODES`).
+
+    Raises
+    ------
+    TeleprimError
+        On anything else (a string instead of a list, an unknown or an operator-less mode).
+    """
     if isinstance(modes, str):
         raise TeleprimError(f"study: modes must be a list of modes, got {modes!r}")
     modes = tuple(modes)
@@ -460,7 +453,7 @@ def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
     """
     subjects = int(S.argument("subjects", subjects, S.Number(1, MAX_SESSIONS, integer=True)))
     trials = int(S.argument("trials", trials, S.Number(1, MAX_SESSIONS, integer=True)))
-    modes = _check_modes(modes)
+    modes = check_modes(modes)
     if subjects * trials * len(modes) > MAX_SESSIONS:
         raise TeleprimError(f"study: {subjects} subjects x {trials} trials x {len(modes)} modes is more than the "
                             f"{MAX_SESSIONS} sessions allowed")
@@ -545,7 +538,7 @@ def run_dataset_study(datasets: int, subjects: int, trials: int = 4, modes: Sequ
     datasets = int(S.argument("datasets", datasets, S.Number(1, MAX_DATASETS, integer=True)))
     subjects = int(S.argument("subjects", subjects, S.Number(1, MAX_SESSIONS, integer=True)))
     trials = int(S.argument("trials", trials, S.Number(1, MAX_SESSIONS, integer=True)))
-    modes = _check_modes(modes)
+    modes = check_modes(modes)
     if datasets * subjects * trials * len(modes) > MAX_SESSIONS:
         raise TeleprimError(f"study: {datasets} data sets x {subjects} subjects x {trials} trials x {len(modes)} "
                             f"modes is more than the {MAX_SESSIONS} sessions allowed")
@@ -599,5 +592,5 @@ def run_dataset_study(datasets: int, subjects: int, trials: int = 4, modes: Sequ
                        wall_time=time.perf_counter() - t0)
 
 
-__all__ = ["MAX_DATASETS", "MEASURES", "STUDY_MODES", "StudyResult", "draw_subject", "learn_dataset",
+__all__ = ["MAX_DATASETS", "MEASURES", "STUDY_MODES", "StudyResult", "check_modes", "draw_subject", "learn_dataset",
            "run_dataset_study", "run_study", "study_statistics", "summarize", "trial_seed", "unit_means"]

@@ -130,6 +130,7 @@ from teleprim.interfaces.console.workflow import (
     write_study,
 )
 from teleprim.interfaces.live import HeldCommand, Pacer
+from teleprim.interrupts import worker_signals
 from teleprim.sharing.clocks import REAL_TIME, clock_options
 from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
 from teleprim.sharing.loop import MODES, VELOCITY_LIMIT, SessionResult, cyclic
@@ -812,10 +813,7 @@ def _loop_process(config: dict[str, Any], conn: Any) -> None:
     core's outbox (``("rows", index, block)``, ``("trial", info)``, ``("demo", t, X, why)``,
     ``("start_agent", start, model_id)``).
     """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server handles Ctrl-C and closes us
-    from teleprim.evaluation.study import _die_with_parent
-
-    _die_with_parent()
+    worker_signals()  # the server handles Ctrl-C and closes us
     try:
         core = LoopCore(config)
     except Exception as exc:

@@ -34,7 +34,6 @@ import math
 import multiprocessing
 import queue
 import re
-import signal
 import threading
 import warnings
 from collections.abc import Callable, Sequence
@@ -46,6 +45,7 @@ import numpy as np
 
 from teleprim import io as tio
 from teleprim.errors import TeleprimError
+from teleprim.interrupts import worker_signals
 from teleprim.report.study_text import study_files
 from teleprim.sharing.loop import SessionResult
 from teleprim.task.rig import Rig
@@ -283,11 +283,7 @@ def _learn_worker(paths: list[str], options: dict[str, Any], out: str, messages:
     warnings of dependencies are not the user's concern); Ctrl-C at the server's terminal
     is the server's to handle, which ends this worker.
     """
-    from teleprim.evaluation.study import _die_with_parent
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    _die_with_parent()
+    worker_signals()
     warnings.simplefilter("ignore")
     warnings.simplefilter("error", RuntimeWarning)
     try:
@@ -613,14 +609,14 @@ def start_study(data_dir: Path | None, subject: object, trials: object, modes: o
         On a bad argument, a subject whose study is in ``data_dir`` already, or a mode the
         session cannot run.
     """
-    from teleprim.evaluation.study import _check_modes
+    from teleprim.evaluation.study import check_modes
 
     if data_dir is None:
         raise TeleprimError("study: the session has no data folder (teleprim console --data DIR)")
     subject = check_subject(subject)
     if isinstance(trials, bool) or not isinstance(trials, int) or not 1 <= trials <= MAX_STUDY_TRIALS:
         raise TeleprimError(f"study: trials must be an integer in [1, {MAX_STUDY_TRIALS}], got {trials!r}")
-    checked = _check_modes(modes)  # type: ignore[arg-type]
+    checked = check_modes(modes)  # type: ignore[arg-type]
     missing = [m for m in checked if not available(m)]
     if missing:
         raise TeleprimError(f"study: mode {missing[0]} needs a model (learn one, or teleprim console --model)")

@@ -37,7 +37,6 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing
-import signal
 import threading
 import time
 from collections.abc import Sequence
@@ -51,6 +50,7 @@ from teleprim.errors import ArgumentError
 from teleprim.interfaces.ros2 import messages as msgs
 from teleprim.interfaces.ros2.node import PoseInput, Ros2Node, Ros2Operator, Ros2Slave, TwistInput
 from teleprim.interfaces.ros2.qos import SERVE_QOS
+from teleprim.interrupts import worker_signals
 from teleprim.sharing.clocks import REAL_TIME, clock_options
 from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
 from teleprim.sharing.loop import TRACKING_THRESHOLD, VELOCITY_LIMIT
@@ -327,10 +327,7 @@ _WORKER_MODEL: Any = None  # the model of an AgentStarter's worker process
 
 def _starter_init(model: Any) -> None:
     global _WORKER_MODEL
-    from teleprim.evaluation.study import _die_with_parent
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server handles Ctrl-C and ends us
-    _die_with_parent()
+    worker_signals()  # the server handles Ctrl-C and ends us
     _WORKER_MODEL = model
 
 
