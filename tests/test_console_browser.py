@@ -256,6 +256,28 @@ def test_held_keys_move_the_peg_at_the_page_speed_and_release_stops_it(station, 
     assert console.position()["y"] > y0 + 0.5 * 0.4 * speed
 
 
+def test_the_page_measures_its_input_lag_from_the_echoed_stamps(station, console):
+    """While a key is held the page shows its input lag (a command's send to the state that
+    shows the loop applying it, from the stamps the state echoes); at rest it shows none."""
+    station.keyboard.down("KeyD")
+    try:
+        wait_until(lambda: station.evaluate("window.teleprimConsole.inputLag()") is not None, 3,
+                   "the page to measure its input lag")
+        time.sleep(0.3)
+        lag = station.evaluate("window.teleprimConsole.inputLag()")
+        shown = station.locator("#input-lag").inner_text()
+        applied = console.state()["command"]
+    finally:
+        station.keyboard.up("KeyD")
+    # Positive (the state comes after the command went out) and far below the stale timeout's
+    # scale of trouble (a command that took seconds would be wrong, not slow).
+    assert 0.0 < lag < 2000.0, lag
+    assert re.fullmatch(r"\d+", shown), shown
+    assert applied is not None and applied["seq"] > 0 and applied["sent"] > 1e12
+    wait_until(lambda: station.evaluate("window.teleprimConsole.inputLag()") is None, 3, "no lag at rest")
+    wait_until(lambda: station.locator("#input-lag").inner_text() == "–", 3, "the readout to show none")
+
+
 def test_losing_focus_while_a_key_is_held_stops_the_peg(station, console):
     station.keyboard.down("KeyW")
     time.sleep(0.4)
@@ -380,18 +402,21 @@ AUTOPILOT = """
   // The largest correction toward a planned or recorded position (units/s).
   const MAX_CORRECTION = 10;
   const clamp = (u, m) => Math.max(-m, Math.min(m, u));
-  // A plan's clock when the state in hand was taken: lag(now, tau, t) is given each frame
-  // the page's time (ms), the plan's clock then and the state's loop time t (s); the state's
-  // delay is its loop time against the page's clock, less the least such difference seen
-  // (the delay of a state that came at once, and the clocks' offset).
-  const lagMatched = () => {
-    const log = []; let offset = Infinity;
-    return (now, tau, t) => {
+  // A plan's clock when the command the state in hand shows applied was sent: lag(now, tau,
+  // s) is given each frame the page's time (ms), the plan's clock then and the state; the
+  // state echoes the applied command's `sent` (the page's clock, ms since the epoch), and a
+  // log of (page time, plan time) maps it back to the plan's time then. The peg's position in
+  // that state is where the plan's commands up to then have taken it. Without an echo (no
+  // command applied yet) the plan's time now.
+  const lagEchoed = () => {
+    const log = [];
+    return (now, tau, s) => {
       const pn = now / 1000;
-      offset = Math.min(offset, pn - t);
       log.push([pn, tau]);
       while (log.length > 2 && log[1][0] < pn - 3) log.shift();
-      const at = t + offset;
+      const sent = s.command && s.command.sent;
+      if (!Number.isFinite(sent)) return tau;
+      const at = (sent - performance.timeOrigin) / 1000;
       let j = log.length - 1;
       while (j > 0 && log[j - 1][0] >= at) j--;
       if (j === 0) return log[0][1];
@@ -428,9 +453,9 @@ AUTOPILOT = """
     // segment k (to points[k]) of minimum-jerk shape lasting seg[k] s, then a rest of
     // dwell[k] s, the command computed at every animation frame from the plan: the plan's
     // velocity plus `gain` (1/s) times the peg's distance from where the plan had it when
-    // the peg's state was taken, bounded by MAX_CORRECTION (lagMatched: compared with the
-    // plan's position now, a state tens to hundreds of ms old under load would push the peg
-    // on past the plan, into the bores' bottoms). The plan's own clock advances by each
+    // the command that the peg's state shows applied was sent, bounded by MAX_CORRECTION
+    // (lagEchoed: compared with the plan's position now, a state tens to hundreds of ms old
+    // under load would push the peg on past the plan, into the bores' bottoms). The plan's own clock advances by each
     // frame's interval, at most TTL: in a stall of the page (a loaded machine) the peg moves
     // on with the last command for up to TTL and stops, and the plan waits with it instead
     // of jumping ahead. Resolves with the track [[tau, x, y, z], ...] (tau: the plan's
@@ -450,7 +475,7 @@ AUTOPILOT = """
           const moving = tau - starts[k] < seg[k];
           return [a.map((w, i) => w + f * (b[i] - w)), a.map((w, i) => (moving ? df * (b[i] - w) : 0))];
         };
-        const lag = lagMatched();
+        const lag = lagEchoed();
         let tau = 0, last = null;
         const frame = (now) => {
           if (last !== null) tau += Math.min(Math.max(now - last, 0), TTL) / 1000;
@@ -458,7 +483,7 @@ AUTOPILOT = """
           const s = tc.state(), p = [s.position.x, s.position.y, s.position.z];
           track.push([tau, ...p]);
           if (tau >= T) { tc.scripted.set(null); resolve(track); return; }
-          const [rs] = ref(lag(now, tau, s.t)), [, v] = ref(tau);
+          const [rs] = ref(lag(now, tau, s)), [, v] = ref(tau);
           const e = rs.map((w, i) => gain * (w - p[i]));
           const n = Math.hypot(...e), c = n > MAX_CORRECTION ? MAX_CORRECTION / n : 1;
           tc.scripted.set({ x: v[0] + c * e[0], y: v[1] + c * e[1], z: v[2] + c * e[2] }, TTL);
@@ -552,8 +577,8 @@ def demo_timing(path: list[list[float]], rng: random.Random) -> tuple[list[float
 
 #: How far short of and past the planned depth a demo may reach in a bore (model units): a
 #: steady person's demo goes where it means to and stays clear of the bottom (12.5 mm past the
-#: planned depth). The old script's demos reached the bottom; this one's go 0.3-9 mm past it
-#: (docs/console.md), which is why the test is not yet in the slow set.
+#: planned depth). With the state's echo of the applied command's stamp the script's demos go
+#: 0.3-2.1 mm past it (docs/console.md); estimating the state's delay instead, up to 12 mm.
 DEPTH_SHORT, DEPTH_OVER = 1.5, 5.0
 
 
@@ -590,10 +615,6 @@ def replay_profile(demo_csv: Path, names: list[str], duration: float) -> tuple[l
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(os.environ.get("TELEPRIM_BROWSER_WORKFLOW") != "1", reason=(
-    "the whole workflow through the page (record 5, learn 4, agent-sync trial on the 5th's y) is not yet reliable: "
-    "the scripted demos still overshoot the planned depth by up to 9 mm (the page cannot measure its state's delay); "
-    "4 passes in 7 runs at load 4-11 (docs/console.md); run it with TELEPRIM_BROWSER_WORKFLOW=1"))
 def test_record_learn_and_share_through_the_page(browser, tmp_path):
     """Five demos of one waypoint cycle scripted through the page (each at its own speed, as
     a person's, and each reaching every bore to the planned depth: a steady person's), four

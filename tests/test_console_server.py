@@ -50,6 +50,7 @@ class FakeSession:
     def __init__(self, pad: int = 0) -> None:
         self.names = NAMES
         self.commands: list[list[float]] = []
+        self.stamps: list[dict | None] = []
         self.messages: list[dict] = []
         self.lost = 0
         self.mode = "human-only"
@@ -57,9 +58,10 @@ class FakeSession:
         self._lock = threading.Lock()
         self._t0 = time.monotonic()
 
-    def operator_command(self, velocity) -> bool:
+    def operator_command(self, velocity, stamp=None) -> bool:
         with self._lock:
             self.commands.append(list(velocity))
+            self.stamps.append(stamp)
         return True
 
     def operator_lost(self) -> None:
@@ -523,6 +525,40 @@ def test_a_held_command_goes_stale_after_100_ms(live: tuple[Any, ConsoleServer])
     assert held.size > 0 and np.all(record.v_operator[:, 1:] == 0.0)
     assert timeout - 0.02 <= held[-1] - held[0] + dt <= timeout + dt + 1e-9, held[-1] - held[0]
     assert session.stats()["stale_cycles"] > 0
+
+
+def test_the_state_echoes_the_stamp_of_the_command_the_loop_applies(live: tuple[Any, ConsoleServer]) -> None:
+    """A command's ``seq`` and ``sent`` (the page's clock) come back in the state frames of
+    the cycles that apply it, the newest command's once it arrives, and none once it is stale:
+    the page measures its own input lag from them."""
+    session, srv = live
+
+    async def run() -> tuple[list[Any], list[Any]]:
+        async with connect(ws_url(srv)) as ws:
+            await hello(ws)
+            echoes = []
+            for seq in (11, 12, 13):
+                await ws.send(json.dumps({"type": "command", "v": {"y": 5.0}, "seq": seq, "sent": 1.7e12 + seq}))
+                # The frames that follow show the previous command until the loop takes this one.
+                for _ in range(200):
+                    st = await next_of(ws, "state")
+                    if st["command"] is not None and st["command"]["seq"] == seq:
+                        break
+                echoes.append(st["command"])
+            # Commands without a stamp, kept fresh (every 20 ms, for 0.3 s): nothing to echo,
+            # not the last stamp seen.
+            for _ in range(15):
+                await ws.send(json.dumps({"type": "command", "v": {"y": 0.0}}))
+                await asyncio.sleep(0.02)
+            # (The session's state itself: frames queued in the socket meanwhile are older.)
+            unstamped = session.state()["command"]
+            await asyncio.sleep(session.command_timeout + 0.1)
+            return echoes, [unstamped, session.state()["command"]]
+
+    echoes, after = asyncio.run(run())
+    assert echoes == [{"seq": k, "sent": 1.7e12 + k} for k in (11, 12, 13)]
+    # Fresh commands without a stamp, then no command (stale): nothing to echo.
+    assert after == [None, None]
 
 
 def test_a_dropped_connection_stops_the_operators_axes(live: tuple[Any, ConsoleServer]) -> None:

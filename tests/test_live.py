@@ -100,6 +100,49 @@ def test_a_reader_never_sees_half_of_one_command_and_half_of_another():
     assert torn == 0 and held.accepted > 0
 
 
+def test_a_command_and_its_tag_come_back_together_and_only_while_fresh():
+    clock = FakeClock()
+    held = HeldCommand(2, timeout=0.1, clock=clock)
+    assert held.get_tagged()[1] is None
+    held.put([1.0, 2.0], tag={"seq": 1})
+    v, tag = held.get_tagged()
+    assert v.tolist() == [1.0, 2.0] and tag == {"seq": 1}
+    held.put([3.0, 4.0])  # untagged: the previous command's tag goes with it
+    assert held.get_tagged()[1] is None
+    held.put([5.0, 6.0], tag=7)
+    assert held.put([float("nan"), 0.0], tag=8) is False  # refused: the held pair stays
+    assert held.get_tagged()[1] == 7
+    clock.t += 0.1001
+    v, tag = held.get_tagged()
+    assert v.tolist() == [0.0, 0.0] and tag is None  # stale
+    held.put([1.0, 1.0], tag=9)
+    held.clear()
+    assert held.get_tagged()[1] is None
+
+
+def test_a_reader_never_pairs_one_commands_values_with_anothers_tag():
+    held = HeldCommand(8, timeout=1e9)
+    stop = threading.Event()
+
+    def write():
+        k = 0
+        while not stop.is_set():
+            held.put(np.full(8, float(k)), tag=k)
+            k += 1
+
+    writer = threading.Thread(target=write)
+    writer.start()
+    try:
+        mismatched = 0
+        for _ in range(20000):
+            v, tag = held.get_tagged()
+            mismatched += int(tag is not None and v[0] != tag)
+    finally:
+        stop.set()
+        writer.join()
+    assert mismatched == 0 and held.accepted > 0
+
+
 @pytest.mark.parametrize("n", [0, -1, 1.5, "3"])
 def test_bad_lengths_are_refused(n):
     with pytest.raises(ValueError):

@@ -13,6 +13,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -41,15 +42,16 @@ class HeldCommand:
         self.timeout = float(timeout)
         self._clock = clock
         self._zero = np.zeros(n)
-        # (values, stamp), replaced whole: a reader never sees a half-written pair.
-        self._held: tuple[np.ndarray, float] | None = None
+        # (values, stamp, tag), replaced whole: a reader never sees a half-written pair.
+        self._held: tuple[np.ndarray, float, Any] | None = None
         self._lock = threading.Lock()
         self.accepted = 0
         self.rejected = 0
 
-    def put(self, values: Sequence[float], received: float | None = None) -> bool:
+    def put(self, values: Sequence[float], received: float | None = None, tag: Any = None) -> bool:
         """Hold ``values`` (``n`` finite numbers) from ``received`` (default now).
 
+        ``tag`` travels with them (the sender's own stamp of the command: see :meth:`get_tagged`).
         Returns False, and counts it in :attr:`rejected`, for anything else; the command held
         before stays.
         """
@@ -63,19 +65,27 @@ class HeldCommand:
                 self.rejected += 1
                 return False
             v.setflags(write=False)
-            self._held = (v, stamp)
+            self._held = (v, stamp, tag)
             self.accepted += 1
         return True
 
     def get(self, now: float | None = None) -> np.ndarray:
         """The held command, array shape (n,); zeros if none, cleared, or stale."""
+        return self.get_tagged(now)[0]
+
+    def get_tagged(self, now: float | None = None) -> tuple[np.ndarray, Any]:
+        """The held command and its ``tag``, from one snapshot (a :meth:`put` from another
+        thread cannot pair one command's values with another's tag); ``(zeros, None)`` if
+        none, cleared, or stale. A loop that reports which command it applied (the console's
+        state echoes the page's stamp, so that the page can measure its command's delay)
+        reads both here."""
         held = self._held
         if held is None:
-            return self._zero.copy()
-        values, stamp = held
+            return self._zero.copy(), None
+        values, stamp, tag = held
         if (self._clock() if now is None else now) - stamp > self.timeout:
-            return self._zero.copy()
-        return values.copy()
+            return self._zero.copy(), None
+        return values.copy(), tag
 
     def age(self, now: float | None = None) -> float:
         """Seconds since the held command arrived; ``inf`` if none is held."""

@@ -156,7 +156,8 @@ _ACTIONS = {"trial": ("start", "stop", "reset"), "record": ("start", "stop", "di
 MESSAGE_TYPES: dict[str, MessageType] = {m.name: m for m in (
     MessageType("command", lambda names: {
         "v": S.Field(_axis_map(names, S.Number(-MAX_VELOCITY, MAX_VELOCITY))),
-        "seq": S.Field(S.Number(0, MAX_COUNTER, integer=True), required=False)}),
+        "seq": S.Field(S.Number(0, MAX_COUNTER, integer=True), required=False),
+        "sent": S.Field(_COUNTER, required=False)}),
     MessageType("mode", lambda names: {"mode": S.Field(_choice(_modes()))}),
     MessageType("authority", lambda names: {"gamma": S.Field(_axis_map(names, S.Number(0.0, 1.0)))}),
     MessageType("autonomy", lambda names: {"on": S.Field(S.Boolean())}),
@@ -253,6 +254,16 @@ class Protocol:
         """A ``command``'s velocity in DOF order (missing axes 0), shape (n_dofs,)."""
         v = message["v"]
         return [float(v.get(n, 0.0)) for n in self.names]
+
+    @staticmethod
+    def stamp(message: Mapping[str, Any]) -> dict[str, float | int | None] | None:
+        """A ``command``'s own stamp, ``{"seq", "sent"}`` (the page's sequence number and its
+        clock when it sent it, ms), which the state echoes for the command the loop applied;
+        None if the message carries neither."""
+        seq, sent = message.get("seq"), message.get("sent")
+        if seq is None and sent is None:
+            return None
+        return {"seq": None if seq is None else int(seq), "sent": None if sent is None else float(sent)}
 
 
 class DropCounter:

@@ -344,6 +344,7 @@ class LoopCore:
         self.now = clock if clock is not None else time.monotonic
         D = len(self.names)
         self._held = HeldCommand(D, timeout=self.command_timeout, clock=self.now)
+        self._applied: dict | None = None  # the stamp of the command the last cycle applied
         self._zero = [0.0] * D
         self._pos = np.empty(D)
         self._iy = self.names.index(self.rig.insert_axis)
@@ -510,9 +511,10 @@ class LoopCore:
 
     # --- from outside ------------------------------------------------------------------------
 
-    def command(self, values: Sequence[float], received: float | None = None) -> bool:
-        """Hold the operator's command (the server's receive time ``received``)."""
-        ok = self._held.put(values, received)
+    def command(self, values: Sequence[float], received: float | None = None, stamp: dict | None = None) -> bool:
+        """Hold the operator's command (the server's receive time ``received``; the page's
+        own ``stamp``, echoed in the state while the loop applies the command)."""
+        ok = self._held.put(values, received, stamp)
         if ok:
             self.absent_operator = False
             if received is not None:
@@ -556,6 +558,7 @@ class LoopCore:
         except Exception as exc:  # never let one cycle end the loop
             self.counts["errors"] += 1
             self.last_error = f"{type(exc).__name__}: {exc}".splitlines()[0]
+            self._applied = None
             with contextlib.suppress(Exception):
                 self.slave.step(self._zero, self.dt)
         self.cycles += 1
@@ -566,13 +569,15 @@ class LoopCore:
         pos = self._read()
         force = float(slave.contact_force)
         if self.absent_operator:
+            self._applied = None
             step = ctl.hold(pos)
             self.counts["absent_cycles"] += 1
         else:
             now = self.now()
             if not self._held.fresh(now):
                 self.counts["stale_cycles"] += 1
-            step = ctl.step(pos, self._held.get(now), dt)
+            command, self._applied = self._held.get_tagged(now)
+            step = ctl.step(pos, command, dt)
         v = step.velocity.tolist()
         if not all(map(math.isfinite, v)):  # the controller guarantees it; the slave gets only finite
             self.counts["nonfinite_steps"] += 1
@@ -639,6 +644,9 @@ class LoopCore:
             "recording": self.sampler.recording,
             "trial": {"running": trial is not None, "index": trial.index if trial is not None else self.trials},
             "operator_present": not self.absent_operator,
+            # The stamp of the operator's command the cycle of `position` applied (None: none
+            # fresh): the page's own clock, so that it can tell how old its state is.
+            "command": self._applied,
             "stats": self.stats(),
         }
 
@@ -777,7 +785,7 @@ def _loop_handlers(core: LoopCore, send: Callable[[tuple], None]) -> dict[str, C
     """What the loop process does with each kind of message from the session."""
 
     def command(msg: tuple) -> None:
-        core.command(msg[1], msg[2])
+        core.command(msg[1], msg[2], msg[3])
 
     def absent(msg: tuple) -> None:
         core.absent(msg[1])
@@ -925,8 +933,8 @@ class _ProcessLink:
             except (OSError, ValueError):
                 raise TeleprimError("console: the loop process has ended") from None
 
-    def command(self, values: list[float], received: float) -> None:
-        self._send(("command", values, received))
+    def command(self, values: list[float], received: float, stamp: dict | None = None) -> None:
+        self._send(("command", values, received, stamp))
 
     def absent(self, absent: bool) -> None:
         self._send(("absent", absent))
@@ -977,8 +985,8 @@ class _LocalLink:
         self.errors = 0
         self.last_error: str | None = None
 
-    def command(self, values: list[float], received: float) -> None:
-        self.core.command(values, received)
+    def command(self, values: list[float], received: float, stamp: dict | None = None) -> None:
+        self.core.command(values, received, stamp)
 
     def absent(self, absent: bool) -> None:
         self.core.absent(absent)
@@ -1185,9 +1193,11 @@ class ConsoleSession:
 
     # --- commands from the server ------------------------------------------------------------
 
-    def operator_command(self, velocity: Sequence[float]) -> bool:
+    def operator_command(self, velocity: Sequence[float], stamp: dict | None = None) -> bool:
         """Hold the operator's velocity command (model units/s per DOF, in :attr:`names`
         order) until the next one or until it is ``command_timeout`` old. Thread-safe.
+        ``stamp`` (the page's ``{"seq", "sent"}``, plain data) is the state's ``command``
+        while the loop applies this command.
 
         Returns
         -------
@@ -1201,7 +1211,7 @@ class ConsoleSession:
         if link is None or self._closed:
             return False
         try:
-            link.command([float(v) for v in velocity], self._stamp(received))
+            link.command([float(v) for v in velocity], self._stamp(received), stamp)
         except TeleprimError:
             return False
         return True

@@ -109,7 +109,7 @@ class Session(Protocol):
 
     names: tuple[str, ...]
 
-    def operator_command(self, velocity: Sequence[float]) -> bool: ...
+    def operator_command(self, velocity: Sequence[float], stamp: dict | None = None) -> bool: ...
     def operator_lost(self) -> None: ...
     def handle(self, message: dict) -> dict: ...
     def state(self) -> dict: ...
@@ -442,7 +442,7 @@ class ConsoleApp:
 
     async def _command(self, message: dict[str, Any]) -> dict[str, Any] | None:
         # No reply to a command: they come at the page's frame rate; the state shows the effect.
-        if self.session.operator_command(self.protocol.velocity(message)):
+        if self.session.operator_command(self.protocol.velocity(message), self.protocol.stamp(message)):
             return None
         self.drops.drop("refused")
         return {"type": "error", "message": "command refused by the session", "reason": "refused"}

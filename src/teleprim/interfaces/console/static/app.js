@@ -12,6 +12,9 @@ const params = new URLSearchParams(window.location.search);
 const page = {
   scene: null, geo: null, state: null, views: null, controls: null,
   stateTimes: [], pingMs: null,
+  // [page time, ms] of the last second: from a command's send to a state that shows the loop
+  // applying it (state.command echoes its stamp), as the page receives that state.
+  inputLag: [],
 };
 
 const sources = {
@@ -116,6 +119,9 @@ function onState(s) {
   const now = performance.now();
   page.stateTimes.push(now);
   while (page.stateTimes.length && now - page.stateTimes[0] > 1000) page.stateTimes.shift();
+  const sent = s.command?.sent;
+  if (Number.isFinite(sent)) page.inputLag.push([now, performance.timeOrigin + now - sent]);
+  while (page.inputLag.length && now - page.inputLag[0][0] > 1000) page.inputLag.shift();
   page.controls?.update(s);
 }
 
@@ -126,6 +132,13 @@ function nextHole(s, n) {
 }
 
 function fmt(v, d = 1) { return Number.isFinite(v) ? v.toFixed(d) : "–"; }
+
+// The median input lag of the last second (ms), or null while no command is applied.
+function inputLag() {
+  if (!page.inputLag.length) return null;
+  const v = page.inputLag.map((p) => p[1]).sort((a, b) => a - b);
+  return v[Math.floor(v.length / 2)];
+}
 
 function readouts(s, pos) {
   const g = page.geo;
@@ -168,6 +181,8 @@ function readouts(s, pos) {
 function header() {
   $("state-rate").textContent = String(page.stateTimes.length);
   $("ping").textContent = page.pingMs === null ? "–" : page.pingMs.toFixed(1);
+  const lag = inputLag();
+  $("input-lag").textContent = lag === null ? "–" : lag.toFixed(0);
   const k = connection.counters;
   const st = page.state?.stats || {};
   // The server's dropped frames (state.server.dropped, by reason) and the commands the loop
@@ -217,7 +232,7 @@ connection.connect();
 // with the devices, sent by the same stream).
 window.teleprimConsole = {
   connection, stream, scripted: sources.scripted,
-  state: () => page.state, scene: () => page.scene,
+  state: () => page.state, scene: () => page.scene, inputLag,
   setCamera: (name) => page.views?.v3d?.setCamera(name),
   cameraPreset: () => page.views?.v3d?.preset ?? null,
   ready: () => page.views !== null,

@@ -8,6 +8,7 @@
 // stops, so a frozen page never keeps the peg moving. A velocity may carry a shorter `ttl`
 // (ms; a script's, which a person does not hold through a stall of the page).
 //
+// Commands: {type: "command", v, seq, sent}.
 // main -> worker: {op: "connect", url} | {op: "send", msg} | {op: "velocity", v: {name: value} | null, ttl?} | {op: "close"}
 // worker -> main: {op: "open"} | {op: "message", data: string} | {op: "close", code}
 
@@ -21,9 +22,12 @@ let ttl = HEARTBEAT_MS;  // how long that velocity holds without a new post
 let active = false;      // the last command sent was not a zero
 let seq = 0;
 
+// Each command carries its sequence number and the page's clock when it went out (ms since
+// the epoch, performance.timeOrigin-based: the same clock in this worker and the page); the
+// state echoes them for the command the loop applied, so the page can measure its delay.
 function sendCommand(v) {
   if (!ws || ws.readyState !== WebSocket.OPEN) return;
-  ws.send(JSON.stringify({ type: "command", v, seq: ++seq }));
+  ws.send(JSON.stringify({ type: "command", v, seq: ++seq, sent: performance.timeOrigin + performance.now() }));
 }
 
 function zero(v) { return Object.fromEntries(Object.keys(v).map((k) => [k, 0])); }
