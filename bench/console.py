@@ -222,8 +222,9 @@ def _settle(session, timeout: float = 120.0) -> None:
 def _delta(session, before: dict, t0: float) -> dict[str, float]:
     after, wall = session.stats(), time.monotonic() - t0
     cycles = after["cycles"] - before["cycles"]
+    causes = {k: after["overrun_causes"][k] - before["overrun_causes"][k] for k in after["overrun_causes"]}
     return {"rtf": cycles * session.dt / wall, "overruns": (after["overruns"] - before["overruns"]) / max(cycles, 1),
-            "cycles": cycles, "wall": wall}
+            "cycles": cycles, "wall": wall, "causes": causes}
 
 
 class Poller:
@@ -376,6 +377,12 @@ def main() -> None:
     print(f"{'overrun cycles, no client':46s} {100 * baseline['overruns']:21.2f}%   <= 1 %")
     print(f"{'real-time factor, 1 operator + watchers':46s} {load['rtf']:22.4f}   1.00 +- 0.01")
     print(f"{'overrun cycles, 1 operator + watchers':46s} {100 * load['overruns']:21.2f}%   <= 1 %")
+    for name, phase in (("no client", baseline), ("1 operator + watchers", load)):
+        c = phase["causes"]
+        print(f"{'  episodes, ' + name:46s} {sum(c.values()):22d}   "
+              f"late wake {c['late_wake']}, CPU {c['cpu']}, off the CPU {c['off_cpu']} (only CPU is the loop's)")
+    print(f"{'  longest cycle work, CPU time (ms)':46s} {1e3 * stats['max_work_cpu']:22.2f}   "
+          f"(period {1e3 * session.dt:g} ms)")
     rates = np.array([c["rate"] for c in clients])
     lag99 = np.array([c["lag_p99"] for c in clients])
     print(f"{'state frames/s made by the server':46s} {tick_rate:22.1f}   (STATE_HZ {STATE_HZ:g})")

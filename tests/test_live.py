@@ -186,6 +186,42 @@ def test_a_late_cycle_is_an_overrun_and_the_loop_catches_up():
     assert pacer.real_time_factor() == pytest.approx(1.0)
 
 
+def test_each_episode_of_overruns_is_put_down_to_a_late_wake_its_cpu_or_time_off_the_cpu():
+    clock = FakeClock(0.0)
+    cpu = {"t": 0.0}
+    oversleep = {"s": 0.0}
+
+    def sleep(seconds: float) -> None:  # the OS may wake the loop late
+        clock.sleep(seconds + oversleep["s"])
+        oversleep["s"] = 0.0
+
+    pacer = Pacer(0.001, clock=clock, sleep=sleep, cpu_clock=lambda: cpu["t"])
+    pacer.start()
+
+    def cycle(wall: float, on_cpu: float) -> None:
+        clock.t += wall
+        cpu["t"] += on_cpu
+        pacer.wait()
+
+    def settle() -> None:  # short cycles until the loop is back on time
+        while True:
+            cycle(0.0001, 0.0001)
+            if pacer.lateness() == 0.0:
+                return
+
+    oversleep["s"] = 0.0015
+    cycle(0.0002, 0.0002)  # on time, but its sleep ends 1.5 ms late
+    cycle(0.0001, 0.0001)  # so this one ends late: the OS's
+    settle()
+    cycle(0.0023, 0.0022)  # the loop's own work overran: CPU
+    settle()
+    cycle(0.0030, 0.0002)  # most of its wall time off the CPU (preempted or blocked)
+    settle()
+    assert pacer.causes == {"late_wake": 1, "cpu": 1, "off_cpu": 1}
+    assert pacer.overruns > 3  # the catch-up cycles are overruns, not new episodes
+    assert pacer.max_work_cpu == pytest.approx(0.0022)
+
+
 def test_a_loop_far_behind_is_re_anchored_not_replayed_in_a_burst():
     clock = FakeClock(0.0)
     pacer = Pacer(0.001, clock=clock, sleep=clock.sleep, max_behind=0.25)

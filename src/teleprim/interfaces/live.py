@@ -104,6 +104,10 @@ class HeldCommand:
             self._held = None
 
 
+#: What an episode of overrun cycles is put down to (:attr:`Pacer.causes`).
+OVERRUN_CAUSES = ("late_wake", "cpu", "off_cpu")
+
+
 class Pacer:
     """Paces a loop to the wall clock: cycle ``k`` is due at ``start + k * period``.
 
@@ -113,6 +117,13 @@ class Pacer:
     ``max_behind`` seconds late (a paused process) is re-anchored instead of replaying the
     missed cycles in a burst; the time skipped is counted in :attr:`skipped`.
 
+    Every run of overrun cycles (an *episode*: the first late cycle after one on time, and the
+    catch-up after it) is put down to the largest of the three parts of its first cycle's
+    time, in :attr:`causes`: ``late_wake`` (the sleep before it ended late: the OS woke the
+    loop late), ``cpu`` (its work's CPU time, on ``cpu_clock``: the loop's own cost) and
+    ``off_cpu`` (its work's wall time beyond its CPU time: preempted, or blocked in a call).
+    Only ``cpu`` episodes are the loop's to fix; the others are the host's (or a blocking call).
+
     Parameters
     ----------
     period : float
@@ -121,15 +132,22 @@ class Pacer:
         The time base (default :func:`time.perf_counter`) and how to wait.
     max_behind : float
         Seconds behind schedule beyond which the schedule is re-anchored.
+    cpu_clock : callable
+        The calling thread's CPU time (default :func:`time.thread_time`).
     """
 
     def __init__(self, period: float, clock: Callable[[], float] = time.perf_counter,
-                 sleep: Callable[[float], None] = time.sleep, max_behind: float = 0.25) -> None:
+                 sleep: Callable[[float], None] = time.sleep, max_behind: float = 0.25,
+                 cpu_clock: Callable[[], float] = time.thread_time) -> None:
         if not (math.isfinite(period) and period > 0):
             raise ValueError(f"period must be a positive number of seconds, got {period!r}")
         self.period = float(period)
         self.max_behind = float(max_behind)
-        self._clock, self._sleep = clock, sleep
+        self._clock, self._sleep, self._cpu = clock, sleep, cpu_clock
+        # The current cycle's work: when it began (wall, CPU) and how late its sleep ended.
+        self._work = (0.0, 0.0, 0.0)
+        self.causes = dict.fromkeys(OVERRUN_CAUSES, 0)
+        self.max_work_cpu = 0.0
         self._t0: float | None = None
         self._anchor = 0.0  # start of the current schedule
         self._anchored = 0  # cycles completed when it began
@@ -143,7 +161,9 @@ class Pacer:
         """Begin the schedule now (cycle 0 is due now)."""
         self._t0 = self._anchor = self._clock()
         self._anchored = self.cycles = self.overruns = 0
-        self.skipped = self._lateness = self.max_lateness = 0.0
+        self.skipped = self._lateness = self.max_lateness = self.max_work_cpu = 0.0
+        self.causes = dict.fromkeys(OVERRUN_CAUSES, 0)
+        self._work = (self._t0, self._cpu(), 0.0)
 
     def wait(self) -> None:
         """End the current cycle: sleep until the next one is due (at once if it is late)."""
@@ -151,18 +171,27 @@ class Pacer:
             raise RuntimeError("call start() before wait()")
         self.cycles += 1
         deadline = self._anchor + (self.cycles - self._anchored) * self.period
-        now = self._clock()
+        now, cpu = self._clock(), self._cpu()
+        began, began_cpu, woke_late = self._work
+        work_cpu = cpu - began_cpu
+        self.max_work_cpu = max(self.max_work_cpu, work_cpu)
         late = now - deadline
         if late > 0:
+            if self._lateness == 0.0:  # an episode begins: what made its first cycle late
+                parts = {"late_wake": woke_late, "cpu": work_cpu, "off_cpu": (now - began) - work_cpu}
+                self.causes[max(parts, key=parts.__getitem__)] += 1
             self.overruns += 1
             self._lateness = late
             self.max_lateness = max(self.max_lateness, late)
             if late > self.max_behind:
                 self.skipped += late
                 self._anchor, self._anchored = now, self.cycles
+            self._work = (now, cpu, 0.0)
             return
         self._lateness = 0.0
         self._sleep(-late)
+        woke = self._clock()
+        self._work = (woke, self._cpu(), max(woke - deadline, 0.0))
 
     def elapsed(self) -> float:
         """Wall seconds since :meth:`start`."""
@@ -178,4 +207,4 @@ class Pacer:
         return self._lateness
 
 
-__all__ = ["HeldCommand", "Pacer"]
+__all__ = ["OVERRUN_CAUSES", "HeldCommand", "Pacer"]

@@ -129,7 +129,7 @@ from teleprim.interfaces.console.workflow import (
     write_pooled_study,
     write_study,
 )
-from teleprim.interfaces.live import HeldCommand, Pacer
+from teleprim.interfaces.live import OVERRUN_CAUSES, HeldCommand, Pacer
 from teleprim.interrupts import worker_signals
 from teleprim.sharing.clocks import REAL_TIME, clock_options
 from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
@@ -659,6 +659,10 @@ class LoopCore:
                 "lateness": float(p.lateness()) if p is not None else 0.0,
                 "max_lateness": float(p.max_lateness) if p is not None else 0.0,
                 "skipped": float(p.skipped) if p is not None else 0.0,
+                # Episodes of overrun cycles by what made their first cycle late (Pacer.causes):
+                # only "cpu" is the loop's own cost.
+                "overrun_causes": dict(p.causes) if p is not None else dict.fromkeys(OVERRUN_CAUSES, 0),
+                "max_work_cpu": float(p.max_work_cpu) if p is not None else 0.0,
                 "rejected_commands": int(self._held.rejected), "accepted_commands": int(self._held.accepted),
                 **self.counts, "last_error": self.last_error, "scheduling": self.scheduling,
                 "command_latency": self._latency_stats(),
