@@ -227,6 +227,21 @@ def test_api_state_has_the_issue_fields(server: ConsoleServer, fake: FakeSession
     assert state["server"]["dropped"]["total"] == 0
 
 
+def test_the_server_thread_runs_real_time_where_the_os_allows_it(server: ConsoleServer) -> None:
+    from teleprim.interfaces.live import normal_priority, real_time_priority
+
+    allowed = []
+
+    def probe() -> None:  # a thread of its own, back to normal before it ends
+        allowed.append(real_time_priority(1) == "fifo")
+        normal_priority()
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    assert api_state(server)["server"]["scheduling"] == ("fifo" if allowed[0] else "normal")
+
+
 # --- the websocket's security -----------------------------------------------------------------
 def test_websocket_refuses_a_wrong_or_missing_token(server: ConsoleServer, fake: FakeSession) -> None:
     async def run() -> None:

@@ -12,7 +12,7 @@ import threading
 import numpy as np
 import pytest
 
-from teleprim.interfaces.live import HeldCommand, Pacer
+from teleprim.interfaces.live import HeldCommand, Pacer, real_time_priority
 
 
 class FakeClock:
@@ -240,3 +240,60 @@ def test_wait_before_start_is_an_error_and_the_period_must_be_positive():
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError):
             Pacer(bad)
+
+
+# A thread under SCHED_FIFO with reset-on-fork: what it starts runs under the normal policy.
+# In a child process, so that no thread of the test run is left real-time.
+_PRIORITY_PROBE = """
+import json, multiprocessing, os, threading
+from teleprim.interfaces.live import normal_priority, real_time_priority
+
+def policy():
+    return os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+def child(q):
+    q.put(policy())
+
+if __name__ == "__main__":
+    out = {}
+    def serve(reset):
+        out["got"] = real_time_priority(9, reset_on_fork=reset)
+        out["self"] = policy() == os.SCHED_FIFO
+        seen = []
+        t = threading.Thread(target=lambda: seen.append(policy()))
+        t.start(); t.join()
+        out["thread"] = seen[0] == os.SCHED_FIFO
+        q = multiprocessing.get_context("spawn").Queue()
+        p = multiprocessing.get_context("spawn").Process(target=child, args=(q,))
+        p.start(); out["process"] = q.get(timeout=60) == os.SCHED_FIFO; p.join()
+        out["back"] = normal_priority() == "normal" and policy() == os.SCHED_OTHER
+    res = {}
+    for reset in (True, False):
+        t = threading.Thread(target=serve, args=(reset,)); t.start(); t.join()
+        res[str(reset)] = dict(out)
+    print(json.dumps(res))
+"""
+
+
+def test_a_real_time_thread_with_reset_on_fork_starts_normal_threads_and_processes(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    script = tmp_path / "probe.py"
+    script.write_text(_PRIORITY_PROBE)
+    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    res = json.loads(run.stdout)
+    if res["True"]["got"] != "fifo":
+        pytest.skip("SCHED_FIFO is not allowed here (needs root, CAP_SYS_NICE or an rtprio limit)")
+    assert res["True"] == {"got": "fifo", "self": True, "thread": False, "process": False, "back": True}
+    # Without the flag both inherit it (what serve's --priority wants for its DDS threads).
+    assert res["False"] == {"got": "fifo", "self": True, "thread": True, "process": True, "back": True}
+
+
+def test_no_priority_leaves_the_thread_as_it_is():
+    import os
+
+    before = os.sched_getscheduler(0)
+    assert real_time_priority(None) == "normal" and os.sched_getscheduler(0) == before

@@ -9,7 +9,9 @@ robot). :class:`Pacer` keeps the loop's cycles on the wall clock.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -102,6 +104,35 @@ class HeldCommand:
         """The source is gone (a lost connection): zero from now on, until the next :meth:`put`."""
         with self._lock:
             self._held = None
+
+
+def real_time_priority(priority: int | None, *, reset_on_fork: bool = False) -> str:
+    """Put the calling thread under ``SCHED_FIFO`` at ``priority`` where the OS and the
+    process's rights allow it (Linux: root, CAP_SYS_NICE or an rtprio limit); returns the
+    policy it runs under, ``"fifo"`` or ``"normal"`` (``priority`` None: left as it is,
+    ``"normal"``).
+
+    With ``reset_on_fork`` the threads and processes it starts from then on run under the
+    normal policy (``SCHED_RESET_ON_FORK``): a server thread whose executor threads or spawned
+    workers do long work must not hand them a real-time priority, under which a learn job
+    would starve the server's own thread at the same priority.
+    """
+    if priority is None or not hasattr(os, "sched_setscheduler"):
+        return "normal"
+    policy = os.SCHED_FIFO | (getattr(os, "SCHED_RESET_ON_FORK", 0) if reset_on_fork else 0)
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(int(priority)))
+    except (OSError, ValueError):
+        return "normal"
+    return "fifo"
+
+
+def normal_priority() -> str:
+    """Back to the normal policy (a real-time loop that cannot keep up must not starve its
+    core); returns ``"normal"``."""
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return "normal"
 
 
 #: What an episode of overrun cycles is put down to (:attr:`Pacer.causes`).
@@ -207,4 +238,4 @@ class Pacer:
         return self._lateness
 
 
-__all__ = ["OVERRUN_CAUSES", "HeldCommand", "Pacer"]
+__all__ = ["OVERRUN_CAUSES", "HeldCommand", "Pacer", "normal_priority", "real_time_priority"]

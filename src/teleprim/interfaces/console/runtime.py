@@ -106,7 +106,6 @@ import contextlib
 import itertools
 import math
 import multiprocessing
-import os
 import signal
 import threading
 import time
@@ -129,7 +128,7 @@ from teleprim.interfaces.console.workflow import (
     write_pooled_study,
     write_study,
 )
-from teleprim.interfaces.live import OVERRUN_CAUSES, HeldCommand, Pacer
+from teleprim.interfaces.live import OVERRUN_CAUSES, HeldCommand, Pacer, normal_priority, real_time_priority
 from teleprim.interrupts import worker_signals
 from teleprim.sharing.clocks import REAL_TIME, clock_options
 from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
@@ -177,25 +176,6 @@ WARM_UP_CYCLES = 100
 LATENCY_WINDOW = 1000
 
 _TRIAL_BLOCK = 1000  # rows per block of a trial's record (about 100 kB)
-
-
-def _real_time_priority() -> str:
-    """Put the calling thread under ``SCHED_FIFO`` at :data:`LOOP_PRIORITY` where the OS and
-    the process's rights allow it (Linux: root, CAP_SYS_NICE or an rtprio limit); returns
-    the policy it runs under, ``"fifo"`` or ``"normal"``."""
-    if LOOP_PRIORITY is None or not hasattr(os, "sched_setscheduler"):
-        return "normal"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(LOOP_PRIORITY))
-    except (OSError, ValueError):
-        return "normal"
-    return "fifo"
-
-
-def _normal_priority() -> str:
-    with contextlib.suppress(OSError, ValueError, AttributeError):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    return "normal"
 
 
 class _TrialRecord:
@@ -832,7 +812,7 @@ def _loop_process(config: dict[str, Any], conn: Any) -> None:
         conn.send(("failed", _one_line(exc)))
         return
     core.warm_up()
-    core.scheduling = _real_time_priority()
+    core.scheduling = real_time_priority(LOOP_PRIORITY)
     pacer = Pacer(core.dt)
     core.pacer = pacer
     conn.send(("ready", core.snapshot()))
@@ -863,7 +843,7 @@ def _loop_process(config: dict[str, Any], conn: Any) -> None:
             # A real-time process that cannot keep up would catch up back to back and
             # starve the rest of its core: back to normal scheduling then.
             if pacer.overruns - overruns_before > DEMOTE_FRACTION * DEMOTE_WINDOW and core.scheduling == "fifo":
-                core.scheduling = _normal_priority()
+                core.scheduling = normal_priority()
             window_start, overruns_before = pacer.cycles, pacer.overruns
 
 

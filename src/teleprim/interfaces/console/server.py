@@ -74,6 +74,7 @@ from teleprim.interfaces.console.protocol import (
     Handlers,
 )
 from teleprim.interfaces.console.protocol import Protocol as MessageProtocol
+from teleprim.interfaces.live import real_time_priority
 
 log = logging.getLogger("teleprim.console")
 
@@ -93,6 +94,11 @@ WS_MAX_SIZE = 64 * 1024
 SEND_BUFFER = 32 * 1024
 #: The console's default port.
 DEFAULT_PORT = 8765
+#: SCHED_FIFO priority of the server's event-loop thread where the OS allows it (None: the
+#: normal policy), one below the loop's (``runtime.LOOP_PRIORITY``): a command goes from its
+#: socket to the loop through this thread, which must not queue behind the machine's other
+#: work; the threads and processes it starts run under the normal policy (a learn job).
+SERVER_PRIORITY: int | None = 9
 #: The page, its scripts and styles (the page engineer's files).
 STATIC_DIR = Path(__file__).with_name("static")
 #: Names of the loopback host.
@@ -313,6 +319,7 @@ class ConsoleApp:
         self.clients: set[Client] = set()
         self.operator: Client | None = None
         self.ticks = 0
+        self.scheduling: str | None = None  # the serving thread's policy, once it serves
         self.state_errors = 0
         self.sinks = tuple(sinks)
         self.sink_errors = 0
@@ -361,7 +368,8 @@ class ConsoleApp:
         state["operator_connected"] = self.operator is not None
         state["watchers"] = sum(c.role == WATCHER for c in self.clients)
         state["server"] = {"dropped": self.drops.counts(), "ticks": self.ticks,
-                           "frames_dropped": sum(c.frames_dropped for c in self.clients)}
+                           "frames_dropped": sum(c.frames_dropped for c in self.clients),
+                           "scheduling": self.scheduling}
         return state
 
     async def api_state(self, request: Request) -> Response:
@@ -624,7 +632,9 @@ class ConsoleServer:
         return f"http://{_netloc(host, self.port)}/?token={self.token}"
 
     def run(self) -> None:
-        """Serve until SIGINT/SIGTERM (uvicorn's graceful shutdown) or :meth:`stop`."""
+        """Serve until SIGINT/SIGTERM (uvicorn's graceful shutdown) or :meth:`stop`, in the
+        calling thread, under ``SCHED_FIFO`` at :data:`SERVER_PRIORITY` where allowed."""
+        self.console.scheduling = real_time_priority(SERVER_PRIORITY, reset_on_fork=True)
         try:
             self._server.run(sockets=[self._socket])
         finally:

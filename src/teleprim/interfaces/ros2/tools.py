@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import sys
 import threading
@@ -12,6 +11,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from teleprim.errors import TeleprimError
+from teleprim.interfaces.live import real_time_priority
 from teleprim.interfaces.ros2.dds import use_loopback
 
 
@@ -43,11 +43,8 @@ def realtime(priority: int) -> None:
     """
     if priority not in PRIORITIES:
         raise TeleprimError(f"--priority must be in [1, 99], got {priority}")
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError) as exc:
-        raise TeleprimError(f"--priority {priority}: real-time scheduling refused ({exc.strerror or exc}); "
-                            "it needs CAP_SYS_NICE") from None
+    if real_time_priority(priority) != "fifo":
+        raise TeleprimError(f"--priority {priority}: real-time scheduling refused; it needs CAP_SYS_NICE")
 
 
 def common_options(parser: argparse.ArgumentParser) -> None:
