@@ -708,6 +708,11 @@ class ClockEstimator:
         out = self._out + d * step
         if d * (out - self._target) > 0:
             out = self._target
+        gate_cap = self.filter.state.cap if self.filter is not None else np.inf
+        if np.isfinite(gate_cap):  # nor past a turn the operator has not made (the filter's gate)
+            cap_s = float(self.model.phase.from_progress(np.array([gate_cap]))[0])
+            if d * (out - cap_s) > 0:
+                out = cap_s
         if d * (est - out) > 0:
             out = est
         if d * (out - self._out) > 0:

@@ -266,6 +266,171 @@ def filter_read_out(belief: np.ndarray, paces: np.ndarray, lead: float, circular
     return g, int(offs[k]), float((belief[idx] * paces[None, :]).sum() / m)
 
 
+def path_turns(path: np.ndarray, band: float, circular: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The turns of a path on one axis that reverse it by more than ``band``: the bin of each
+    one's extremum, the bin where it is confirmed (the first at which the path has come back
+    ``band`` from the extremum) and its new direction (+1 up, -1 down), in order.
+
+    A zigzag over ``path`` (shape (G,)): a run goes on while the path extends its extremum
+    and ends where it comes back by ``band``. Rhythmic (``circular``) paths are walked three
+    times round and the turns confirmed in the middle round kept (bins modulo G), so the wrap
+    is seen like any bin; others once, the first run set by its first move of ``band``.
+    """
+    G = path.size
+    x = np.tile(path, 3 if circular else 1)
+    ext_at, conf_at, sign = [], [], []
+    d, ext, iext = 0, x[0], 0
+    lo, hi, ilo, ihi = x[0], x[0], 0, 0
+    for i in range(1, x.size):
+        v = x[i]
+        if d == 0:
+            if v < lo:
+                lo, ilo = v, i
+            if v > hi:
+                hi, ihi = v, i
+            if v - lo >= band:
+                ext_at.append(ilo), conf_at.append(i), sign.append(1)
+                d, ext, iext = 1, v, i
+            elif hi - v >= band:
+                ext_at.append(ihi), conf_at.append(i), sign.append(-1)
+                d, ext, iext = -1, v, i
+        elif d * (v - ext) > 0:
+            ext, iext = v, i
+        elif d * (ext - v) >= band:
+            ext_at.append(iext), conf_at.append(i), sign.append(-d)
+            d, ext, iext = -d, v, i
+    e, c, sg = (np.asarray(v, dtype=int) for v in (ext_at, conf_at, sign))
+    if circular:
+        keep = (c >= G) & (c < 2 * G)
+        e, c, sg = e[keep] % G, c[keep] - G, sg[keep]
+    return e, c, sg
+
+
+class Zigzag:
+    """The operator's own turns on one axis: the same zigzag as :func:`path_turns`, over its
+    positions as they come; :attr:`turns` lists each confirmed turn's direction."""
+
+    def __init__(self, band: float) -> None:
+        self.band = float(band)
+        self.turns: list[int] = []
+        self.dir, self.ext = 0, 0.0
+        self.lo, self.hi = np.inf, -np.inf
+
+    def observe(self, v: float) -> None:
+        b = self.band
+        if self.dir == 0:
+            self.lo, self.hi = min(self.lo, v), max(self.hi, v)
+            if v - self.lo >= b:
+                self.dir, self.ext = 1, v
+                self.turns.append(1)
+            elif self.hi - v >= b:
+                self.dir, self.ext = -1, v
+                self.turns.append(-1)
+        elif self.dir * (v - self.ext) > 0:
+            self.ext = v
+        elif self.dir * (self.ext - v) >= b:
+            self.dir, self.ext = -self.dir, v
+            self.turns.append(self.dir)
+
+
+class TurnGate:
+    """The clock may not pass the bottom of the model's mean path on an operator axis (a
+    minimum that the path rises from by more than ``band``) before the operator's own position
+    has risen as much from its own low (``PhaseFilter(turn_band=)``; docs/held_out_clock.md
+    section 5).
+
+    The bottoms are where being early is not safe: on y the peg is in a hole there, and past
+    it the withdrawal and the travel on the agent's axes follow; the tops of the carries are
+    not gated (the stretch after them is the still carry and the descent, where the agent's
+    clock leads anyway). The mean path's turns are :func:`path_turns`; the operator's the same
+    zigzag over its positions at the filter's updates (:class:`Zigzag`). Each bottom the clock
+    passes takes the operator's next unused rise; a bottom with none left caps the clock at
+    it. So an operator still lowering, or resting at the bottom, keeps the clock out of the
+    withdrawal whatever the belief says (the read-out's catch-up carried it there, failure
+    (b)), and one that lowered and lifted while the clock was behind has left the rise to take.
+
+    Parameters
+    ----------
+    mean : array, shape (D, G)
+        The mean path on the operator's axes over the filter's grid.
+    band : array, shape (D,)
+    grid : array, shape (G,)
+        Progress of each bin.
+    circular : bool
+    """
+
+    def __init__(self, mean: np.ndarray, band: np.ndarray, grid: np.ndarray, circular: bool) -> None:
+        self.circular = bool(circular)
+        self.band = np.asarray(band, dtype=float)
+        self.grid = np.asarray(grid, dtype=float)
+        self.gated: list[tuple[np.ndarray, np.ndarray]] = []  # per axis: progress of each bottom, +1
+        for d in range(mean.shape[0]):
+            e, _c, sg = path_turns(mean[d], float(self.band[d]), self.circular)
+            up = sg > 0
+            self.gated.append((self.grid[e[up]], sg[up]))
+        self.reset(None)
+
+    def reset(self, u: float | None) -> None:
+        """Start over with the clock at ``u`` (None: not started): no operator turns, none taken."""
+        self.seen = [Zigzag(b) for b in self.band]
+        self.taken = [-1] * len(self.gated)  # the operator turn the last gated turn passed took
+        self.passed_u = u  # the clock up to which the gated turns are accounted for
+
+    def observe(self, x: np.ndarray) -> None:
+        """One operator position (shape (D,)) on its axes."""
+        for d, z in enumerate(self.seen):
+            z.observe(float(x[d]))
+
+    def _ahead(self, d: int, u0: float, u1: float, closed: bool):
+        """Gated turns of axis ``d`` at progress ``u0 <= p < u1`` (``closed``: ``<= u1``;
+        unwrapped), in order."""
+        pos, sg = self.gated[d]
+        if pos.size == 0 or u1 < u0:
+            return
+        n = float(np.floor(u0)) if self.circular else 0.0
+        while n <= u1:
+            for k in range(pos.size):
+                p = float(pos[k]) + n
+                if u0 <= p and (p <= u1 if closed else p < u1):
+                    yield p, int(sg[k])
+            if not self.circular:
+                return
+            n += 1.0
+
+    def _take(self, d: int, sign: int, after: int) -> int:
+        """Index of the operator's first turn of ``sign`` on axis ``d`` after ``after``, or -1."""
+        turns = self.seen[d].turns
+        for j in range(after + 1, len(turns)):
+            if turns[j] == sign:
+                return j
+        return -1
+
+    def advance(self, u: float) -> None:
+        """The clock is at ``u``: each gated turn it passed (``passed_u <= p < u``) since the last
+        call takes its operator turn (a clock held at a turn has not passed it)."""
+        if self.passed_u is not None and u > self.passed_u:
+            for d in range(len(self.gated)):
+                for _p, sign in self._ahead(d, self.passed_u, u, closed=False):
+                    j = self._take(d, sign, self.taken[d])
+                    if j >= 0:
+                        self.taken[d] = j
+        self.passed_u = u if self.passed_u is None else max(self.passed_u, u)
+
+    def cap(self, u: float, reach: float) -> float:
+        """The furthest the clock may go from ``u`` (at most ``u + reach``): the extremum of the
+        first gated turn ahead that has no operator turn left to take."""
+        cap = u + reach
+        for d in range(len(self.gated)):
+            taken = self.taken[d]
+            for p, sign in self._ahead(d, u, u + reach, closed=True):
+                j = self._take(d, sign, taken)
+                if j < 0:
+                    cap = min(cap, p)
+                    break
+                taken = j
+        return max(cap, u)
+
+
 @dataclass
 class FilterState:
     """The filter's state, explicit so that a loop can log or restore it.
@@ -295,6 +460,7 @@ class FilterState:
     held: bool = False
     behind: bool = False
     history: list = field(default_factory=list)
+    cap: float = np.inf
 
 
 class SpreadUpdate:
@@ -455,6 +621,11 @@ class PhaseFilter:
     lead : float
         Quantile of the belief's progress the clock closes on (0.5: its median; higher: as
         far ahead as the evidence allows, see :meth:`_read_out`).
+    turn_band : float or None
+        The read-out's turn gate (:class:`TurnGate`): the clock may not pass a reversal of the
+        model's mean path on an operator axis by more than this fraction of the axis's spread
+        (the bottom of a hole) before the operator's own positions have reversed as much.
+        None: no gate (the read-out as it was).
     spread_update : bool
         Real-time scheduling: each update's work is spread over the :meth:`advance` calls
         until the next update (:class:`SpreadUpdate`) and its estimate applied then, one
@@ -468,7 +639,7 @@ class PhaseFilter:
                  speed_error: float = 0.25, velocity_evidence: bool = True, velocity_span: float = 0.1,
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
-                 lead: float = 0.85, spread_update: bool = False) -> None:
+                 lead: float = 0.85, turn_band: float | None = None, spread_update: bool = False) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -518,6 +689,11 @@ class PhaseFilter:
         # Each axis's spread over the movement: the scale of the noise terms.
         spread = np.sqrt(self.var.mean(axis=1) + self.mean.var(axis=1))
         self.spread = spread
+        if turn_band is not None and not (np.isfinite(turn_band) and turn_band > 0):
+            raise ArgumentError(f"turn_band must be a positive number or None, got {turn_band!r}")
+        self.turn_band = None if turn_band is None else float(turn_band)
+        self.gate = None if turn_band is None else TurnGate(self.mean, float(turn_band) * spread, self.grid,
+                                                            self.circular)
         self.pos_noise2 = (float(position_noise) * spread) ** 2
         self.vel_floor2 = np.maximum(float(velocity_noise) * spread / self.duration, 1e-9) ** 2
         self.vel_rel2 = float(speed_error) ** 2
@@ -561,6 +737,8 @@ class PhaseFilter:
         self._pending = False
         self._history.clear()
         self._time, self.velocity = 0.0, None
+        if self.gate is not None:
+            self.gate.reset(u0)
 
     def relocate(self, s: float) -> None:
         """The clock was moved from outside (autonomy): the belief follows, its pace kept."""
@@ -572,8 +750,11 @@ class PhaseFilter:
         st.belief = self._initial(u, pace / pace.sum())
         self._pending = False
         st.u = st.estimate = u
+        st.cap = np.inf
         self._history.clear()
         self.velocity = None
+        if self.gate is not None:
+            self.gate.reset(u)
 
     def _measure_velocity(self, xd: np.ndarray) -> None:
         h = self._history
@@ -587,7 +768,7 @@ class PhaseFilter:
     def advance(self, dt: float) -> float:
         """Move the clock on by ``dt`` at the current rate (no update); returns the phase."""
         st = self.state
-        st.u += st.rate * dt
+        st.u = min(st.u + st.rate * dt, st.cap)
         if not self.circular:
             st.u = min(st.u, 1.0)
         st.elapsed += dt
@@ -606,6 +787,8 @@ class PhaseFilter:
         st.elapsed = 0.0
         xd = np.asarray(position, dtype=float)[self.dofs]
         self._measure_velocity(xd)
+        if self.gate is not None:
+            self.gate.observe(xd)
         if velocity is not None:
             self.velocity = np.asarray(velocity, dtype=float)[self.dofs]
         v = self.velocity if self.velocity_evidence else None
@@ -660,6 +843,11 @@ class PhaseFilter:
         if self.circular:
             # The nearest copy of the estimate to the clock (unwrapped).
             est = st.u + ((est - st.u + 0.5) % 1.0 - 0.5)
+        if self.gate is not None:
+            # Not past a turn of the path the operator has not made (half a cycle on at most).
+            self.gate.advance(st.u)
+            st.cap = self.gate.cap(st.u, 0.5)
+            est = min(est, st.cap)
         st.estimate, st.pace = est, float(pace)
         err = est - st.u
         st.behind = err < 0
@@ -672,5 +860,5 @@ class PhaseFilter:
         return {"u": st.u, "estimate": st.estimate, "pace": st.pace, "rate": st.rate}
 
 
-__all__ = ["FilterState", "PhaseFilter", "SpreadUpdate", "cluster_extent", "filter_log_evidence", "filter_predict",
-           "filter_read_out", "filter_step", "marginal_and_box"]
+__all__ = ["FilterState", "PhaseFilter", "SpreadUpdate", "TurnGate", "Zigzag", "cluster_extent", "filter_log_evidence",
+           "filter_predict", "filter_read_out", "filter_step", "marginal_and_box", "path_turns"]

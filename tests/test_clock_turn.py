@@ -1,0 +1,126 @@
+"""The filter's turn gate (PhaseFilter(turn_band=), docs/held_out_clock.md section 5): the
+clock does not pass the bottom of a hole before the operator has risen from its own.
+
+The failure it answers, (b): a belief behind the operator on a long carry, then the operator
+lowers; the read-out's catch-up (and the lead over the dwell) carried the agent's clock past
+the bottom onto the withdrawal while the operator was still lowering."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from teleprim.sharing.clock import ClockEstimator
+from teleprim.sharing.phase_filter import TurnGate, Zigzag, path_turns
+
+from helpers import hole_bottoms, hole_crossing
+
+BINS = 240  # a coarse grid: the kernels run as Python in one CI step
+
+
+def _mean_y(model, s):
+    S = np.broadcast_to(np.asarray(s, float).reshape(1, -1, 1), (model.n_dofs, np.size(s), 1))
+    return model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][1]
+
+
+def test_path_turns_are_the_reversals_beyond_the_band():
+    G = 400
+    u = np.arange(G) / G
+    # Two holes a cycle (down to -15 from 30), a 3-unit wiggle on the carry between them.
+    y = 30 - 45 * np.exp(-0.5 * ((u - 0.25) / 0.03) ** 2) - 45 * np.exp(-0.5 * ((u - 0.75) / 0.03) ** 2)
+    y += 3 * np.exp(-0.5 * ((u - 0.5) / 0.01) ** 2)
+    ext, conf, sign = path_turns(y, 10.0, circular=True)
+    assert list(sign) == [-1, 1, -1, 1]  # from the carry at u = 0: down into the first hole
+    bottoms = sorted(int(e) for e, s in zip(ext, sign) if s > 0)
+    assert bottoms == [100, 300]  # the minima, not the wiggle
+    for e, c, s in zip(ext, conf, sign):  # confirmed where the path has come back by the band
+        assert s * (y[c] - y[e]) >= 10.0
+        assert s * (y[(c - 1) % G] - y[e]) < 10.0
+    # The operator's zigzag over the same samples finds the same turns, in order.
+    z = Zigzag(10.0)
+    for v in np.tile(y, 2):
+        z.observe(float(v))
+    assert z.turns == [-1, 1] * 4
+
+
+def test_the_gate_takes_one_operator_rise_per_bottom():
+    G = 200
+    grid = np.arange(G) / G
+    y = 30 - 45 * np.exp(-0.5 * ((grid - 0.25) / 0.03) ** 2) - 45 * np.exp(-0.5 * ((grid - 0.75) / 0.03) ** 2)
+    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True)
+    gate.reset(0.1)
+    assert gate.cap(0.1, 0.5) == pytest.approx(0.25)  # the first bottom, nothing seen
+    for v in np.linspace(30, -15, 20):  # the operator lowers: no rise yet
+        gate.observe(np.array([v]))
+    assert gate.cap(0.1, 0.5) == pytest.approx(0.25)
+    for v in np.linspace(-15, 30, 20):  # and lifts: the first bottom is free, the second not
+        gate.observe(np.array([v]))
+    assert gate.cap(0.1, 0.9) == pytest.approx(0.75)
+    gate.advance(0.25)  # held at the bottom: not passed
+    gate.advance(0.3)  # past it: the rise is taken
+    assert gate.taken == [1]
+    assert gate.cap(0.3, 0.9) == pytest.approx(0.75)
+
+
+def _behind_then_lowering(model, hole, speed, turn_band, rise=False):
+    """The agent-synchronized default clock (the filter and the lead), its belief relocated
+    0.03 cycle before hole ``hole``'s descent, the operator at carrying height for 0.3 s, then
+    lowering at ``speed`` to 0.3 of the hole's depth and resting there 1.5 s (``rise``: then
+    back up to carrying height). Returns the bottom and the largest filter clock and agent
+    clock (cycles) before the operator rose, and the agent clock at the end."""
+    from teleprim.sharing.agents import AgentSynchronized
+
+    u = np.linspace(0.0, 1.0, 4001)
+    y = _mean_y(model, 2 * np.pi * u)
+    i = hole_bottoms(u, y, gap=0.08)[hole]
+    h, lo, _hi = hole_crossing(y, i, 0.3)
+    clock = ClockEstimator(model, [1], **{**AgentSynchronized.CLOCK_DEFAULTS,
+                                          "filter_options": {"bins": BINS, "turn_band": turn_band}})
+    clock.start(model.start)
+    u0 = u[lo] - 0.03
+    clock.s = 2 * np.pi * u0
+    f = clock.filter
+    f.relocate(clock.state.s)
+    y0 = float(_mean_y(model, [2 * np.pi * u0])[0])
+    ys = [y0] * 300 + list(np.arange(y0, h, -speed * 1e-3)) + [h] * 1500
+    n_low = len(ys)
+    if rise:
+        ys += list(np.arange(h, y0, speed * 1e-3)) + [y0] * 500
+    top_filter = top_agent = -1.0
+    out = 0.0
+    for k, yk in enumerate(ys):
+        out = clock.update(np.array([0.0, yk, 0.0]), 1e-3) / (2 * np.pi)
+        if k < n_low:
+            top_filter, top_agent = max(top_filter, f.state.u), max(top_agent, out)
+    return u[i], top_filter, top_agent, out
+
+
+@pytest.mark.parametrize(("hole", "speed"), [(2, 50.0), (3, 100.0)])
+def test_the_clock_does_not_pass_a_bottom_the_operator_has_not_reached(rhythmic, hole, speed):
+    bottom, top_filter, top_agent, _ = _behind_then_lowering(rhythmic, hole, speed, turn_band=0.5)
+    tol = 1.0 / BINS  # the gate holds the clock at the bottom's bin
+    assert top_filter <= bottom + tol
+    assert top_agent <= bottom + tol
+
+
+def test_without_the_gate_the_agent_clock_lands_past_the_bottom(rhythmic):
+    """The mechanism, shown: without the gate the same case puts the agent's clock on the
+    withdrawal (the lead over the dwell: the withdrawal comes back within its band of the
+    height the estimate stopped at) while the operator rests above the bottom."""
+    bottom, _, top_agent, _ = _behind_then_lowering(rhythmic, 2, 50.0, turn_band=None)
+    assert top_agent > bottom + 2.0 / BINS
+
+
+def test_the_gate_lets_the_clock_on_once_the_operator_rises(rhythmic):
+    bottom, _, top_agent, end = _behind_then_lowering(rhythmic, 2, 50.0, turn_band=0.5, rise=True)
+    assert top_agent <= bottom + 1.0 / BINS
+    assert end > bottom + 0.02  # no deadlock: past the bottom, onto the withdrawal
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, np.nan])
+def test_the_gate_refuses_bad_bands(rhythmic, bad):
+    from teleprim.errors import ArgumentError
+    from teleprim.sharing.phase_filter import PhaseFilter
+
+    with pytest.raises(ArgumentError):
+        PhaseFilter(rhythmic, [1], bins=BINS, turn_band=bad)
