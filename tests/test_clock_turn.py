@@ -47,19 +47,45 @@ def test_the_gate_takes_one_operator_rise_per_bottom():
     G = 200
     grid = np.arange(G) / G
     y = 30 - 45 * np.exp(-0.5 * ((grid - 0.25) / 0.03) ** 2) - 45 * np.exp(-0.5 * ((grid - 0.75) / 0.03) ** 2)
-    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True)
-    gate.reset(0.1)
-    assert gate.cap(0.1, 0.5) == pytest.approx(0.25)  # the first bottom, nothing seen
+    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True, rising=np.array([5.0]))
+    st = gate.new_state(0.1)
+    assert gate.cap(st, 0.1, 0.5) == pytest.approx(0.25)  # the first bottom, nothing seen
     for v in np.linspace(30, -15, 20):  # the operator lowers: no rise yet
-        gate.observe(np.array([v]))
-    assert gate.cap(0.1, 0.5) == pytest.approx(0.25)
-    for v in np.linspace(-15, 30, 20):  # and lifts: the first bottom is free, the second not
-        gate.observe(np.array([v]))
-    assert gate.cap(0.1, 0.9) == pytest.approx(0.75)
-    gate.advance(0.25)  # held at the bottom: not passed
-    gate.advance(0.3)  # past it: the rise is taken
-    assert gate.taken == [1]
-    assert gate.cap(0.3, 0.9) == pytest.approx(0.75)
+        gate.observe(st, np.array([v]), np.array([-50.0]))
+    assert gate.cap(st, 0.1, 0.5) == pytest.approx(0.25)
+    gate.observe(st, np.array([-15.0]), np.array([0.0]))  # resting at the bottom: still held
+    assert gate.cap(st, 0.1, 0.5) == pytest.approx(0.25)
+    gate.observe(st, np.array([-13.0]), np.array([40.0]))  # rising, not yet the band: on to the path's own rise
+    rise = gate.confirmed[0][0]
+    assert 0.25 < rise < 0.3 and y[int(round(rise * G))] - y[50] >= 10.0
+    assert gate.cap(st, 0.1, 0.5) == pytest.approx(rise)
+    for v in np.linspace(-13, 30, 20):  # lifted: the first bottom is free, the second not
+        gate.observe(st, np.array([v]), np.array([0.0]))
+    assert gate.cap(st, 0.1, 0.9) == pytest.approx(0.75)
+    gate.advance(st, 0.25)  # held at the bottom: not passed
+    assert st.taken == [-1]
+    gate.advance(st, 0.3)  # past it: the rise is taken
+    assert st.taken == [1]
+    assert gate.cap(st, 0.3, 0.9) == pytest.approx(0.75)
+
+
+def test_a_bottom_passed_while_rising_waits_for_the_rise():
+    G = 200
+    grid = np.arange(G) / G
+    y = 30 - 45 * np.exp(-0.5 * ((grid - 0.25) / 0.03) ** 2) - 45 * np.exp(-0.5 * ((grid - 0.75) / 0.03) ** 2)
+    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True, rising=np.array([5.0]))
+    st = gate.new_state(0.2)
+    gate.observe(st, np.array([-15.0]), np.array([30.0]))
+    rise = gate.confirmed[0][0]
+    gate.advance(st, rise)  # the clock went on to the path's rise while the operator rose
+    assert st.owed == [1]
+    assert gate.cap(st, rise, 0.9) == pytest.approx(rise)  # no further: the rise is owed
+    for v in np.linspace(-15, 30, 10):
+        gate.observe(st, np.array([v]), np.array([30.0]))
+    assert st.owed == [0] and st.taken == [0]  # the operator's rise, taken by the bottom passed
+    assert gate.cap(st, rise, 0.9) == pytest.approx(gate.confirmed[0][1])  # still rising: the next one's rise
+    gate.observe(st, np.array([30.0]), np.array([0.0]))
+    assert gate.cap(st, rise, 0.9) == pytest.approx(0.75)  # at rest on the carry: the next bottom
 
 
 def _behind_then_lowering(model, hole, speed, turn_band, rise=False):

@@ -391,7 +391,11 @@ class ClockEstimator:
         There the operator's axes carry no evidence of its progress, and being early is safe
         for the agent's axes (they wait where the operator's next motion starts) while being
         late is not (the operator may start it at once). The estimate itself is unchanged,
-        and keeps following the operator while the agent's clock is halted.
+        and keeps following the operator while the agent's clock is halted. With the filter's
+        turn gate (``filter_options={"turn_band": ...}``, on by default) the lead stops where
+        the gate caps the filter's clock: at the bottom of a hole the operator has not risen
+        from (the withdrawal comes back within the lead's band of a height low in the descent,
+        so the lead alone carried the agent's clock onto it).
     lead_pace : float
         The fastest the lead advances, relative to the learned pace.
     start_noise : float

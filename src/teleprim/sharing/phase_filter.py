@@ -25,7 +25,8 @@ and its *pace* ``r``, relative to the learned pace (``du/dt = r / duration``), w
 
 The clock the agent runs is smooth and never runs backwards: between updates it advances at
 the posterior pace plus a correction ``gain * (estimate - clock)``, the estimate being the
-posterior mean of the progress near its mode.
+posterior mean of the progress near its mode. It does not pass the bottom of a hole before
+the operator has risen from it (:class:`TurnGate`, ``turn_band``).
 
 The numeric core is the kernel :func:`teleprim.numerics.compiled.phase_filter_step`;
 :func:`filter_step` (numpy) is the reference it is tested against. :class:`PhaseFilter` is a
@@ -278,7 +279,7 @@ def path_turns(path: np.ndarray, band: float, circular: bool) -> tuple[np.ndarra
     """
     G = path.size
     x = np.tile(path, 3 if circular else 1)
-    ext_at, conf_at, sign = [], [], []
+    turns: list[tuple[int, int, int]] = []  # (extremum, confirmation, new direction)
     d, ext, iext = 0, x[0], 0
     lo, hi, ilo, ihi = x[0], x[0], 0, 0
     for i in range(1, x.size):
@@ -289,16 +290,17 @@ def path_turns(path: np.ndarray, band: float, circular: bool) -> tuple[np.ndarra
             if v > hi:
                 hi, ihi = v, i
             if v - lo >= band:
-                ext_at.append(ilo), conf_at.append(i), sign.append(1)
+                turns.append((ilo, i, 1))
                 d, ext, iext = 1, v, i
             elif hi - v >= band:
-                ext_at.append(ihi), conf_at.append(i), sign.append(-1)
+                turns.append((ihi, i, -1))
                 d, ext, iext = -1, v, i
         elif d * (v - ext) > 0:
             ext, iext = v, i
         elif d * (ext - v) >= band:
-            ext_at.append(iext), conf_at.append(i), sign.append(-d)
+            turns.append((iext, i, -d))
             d, ext, iext = -d, v, i
+    ext_at, conf_at, sign = ([t[k] for t in turns] for k in range(3))
     e, c, sg = (np.asarray(v, dtype=int) for v in (ext_at, conf_at, sign))
     if circular:
         keep = (c >= G) & (c < 2 * G)
@@ -334,57 +336,81 @@ class Zigzag:
 
 
 class TurnGate:
-    """The clock may not pass the bottom of the model's mean path on an operator axis (a
-    minimum that the path rises from by more than ``band``) before the operator's own position
-    has risen as much from its own low (``PhaseFilter(turn_band=)``; docs/held_out_clock.md
-    section 5).
+    """The clock may not pass a sharp bottom of the model's mean path on an operator axis
+    before the operator has risen from its own low (``PhaseFilter(turn_band=)``;
+    docs/held_out_clock.md section 5).
 
-    The bottoms are where being early is not safe: on y the peg is in a hole there, and past
-    it the withdrawal and the travel on the agent's axes follow; the tops of the carries are
-    not gated (the stretch after them is the still carry and the descent, where the agent's
-    clock leads anyway). The mean path's turns are :func:`path_turns`; the operator's the same
-    zigzag over its positions at the filter's updates (:class:`Zigzag`). Each bottom the clock
-    passes takes the operator's next unused rise; a bottom with none left caps the clock at
-    it. So an operator still lowering, or resting at the bottom, keeps the clock out of the
-    withdrawal whatever the belief says (the read-out's catch-up carried it there, failure
-    (b)), and one that lowered and lifted while the clock was behind has left the rise to take.
+    A bottom is a minimum that the mean path rises from by more than ``band`` within
+    :attr:`SHARP` of the cycle (:func:`path_turns`): on y the bottom of a hole, past which the
+    withdrawal and the travel on the agent's axes follow, so that a clock early there moves the
+    agent while the peg is still in the hole. The tops of the carries are not gated (after them
+    come the still carry and the descent, where the agent's clock leads on purpose), nor the
+    slow reversals of a travel on x or z. The operator's own turns are the same zigzag over its
+    positions at the filter's updates (:class:`Zigzag`). Each bottom the clock passes takes the
+    operator's next unused rise; a bottom with none left caps the clock at it, except that an
+    operator rising now (velocity above ``rising``), its rise not yet the band, lets the clock
+    on to where the path itself has risen the band, and no further until the operator has too.
+    So an operator still lowering, or resting at the bottom, keeps the clock out of the
+    withdrawal whatever the belief says (the read-out's catch-up carried it there, failure (b)),
+    and one that lowered and lifted while the clock was behind has left its rise to take.
 
     Parameters
     ----------
     mean : array, shape (D, G)
         The mean path on the operator's axes over the filter's grid.
     band : array, shape (D,)
+        The reversal a turn needs, per axis (the path's and the operator's).
     grid : array, shape (G,)
         Progress of each bin.
     circular : bool
+    rising : array, shape (D,), optional
+        The upward velocity at which the operator counts as rising (default: never).
     """
 
-    def __init__(self, mean: np.ndarray, band: np.ndarray, grid: np.ndarray, circular: bool) -> None:
+    #: A bottom is gated when the path comes back by the band within this fraction of the cycle
+    #: (movement) after it: the withdrawal from a hole (0.010-0.037 on every model of the
+    #: bench's settings), not the slow reversal of a travel on x or z (0.14-0.59 there), where
+    #: holding the clock until the operator's own axis has turned as far left it behind.
+    SHARP = 0.05
+
+    def __init__(self, mean: np.ndarray, band: np.ndarray, grid: np.ndarray, circular: bool,
+                 rising: np.ndarray | None = None) -> None:
         self.circular = bool(circular)
         self.band = np.asarray(band, dtype=float)
+        self.rising = np.full(self.band.shape, np.inf) if rising is None else np.asarray(rising, dtype=float)
         self.grid = np.asarray(grid, dtype=float)
         self.gated: list[tuple[np.ndarray, np.ndarray]] = []  # per axis: progress of each bottom, +1
+        self.confirmed: list[np.ndarray] = []  # per axis: progress where the path has risen the band
+        G = self.grid.size
         for d in range(mean.shape[0]):
-            e, _c, sg = path_turns(mean[d], float(self.band[d]), self.circular)
-            up = sg > 0
+            e, c, sg = path_turns(mean[d], float(self.band[d]), self.circular)
+            rise = ((c - e) % G if self.circular else c - e) / max(G - (0 if self.circular else 1), 1)
+            up = (sg > 0) & (rise <= self.SHARP)
             self.gated.append((self.grid[e[up]], sg[up]))
-        self.reset(None)
+            self.confirmed.append(self.grid[e[up]] + ((c[up] - e[up]) % G if self.circular else c[up] - e[up]) * (
+                self.grid[1] - self.grid[0]))
 
-    def reset(self, u: float | None) -> None:
-        """Start over with the clock at ``u`` (None: not started): no operator turns, none taken."""
-        self.seen = [Zigzag(b) for b in self.band]
-        self.taken = [-1] * len(self.gated)  # the operator turn the last gated turn passed took
-        self.passed_u = u  # the clock up to which the gated turns are accounted for
+    def new_state(self, u: float | None) -> GateState:
+        """A gate's state with the clock at ``u`` (None: not started): no operator turns, none taken."""
+        D = len(self.gated)
+        return GateState(seen=[Zigzag(b) for b in self.band], taken=[-1] * D, owed=[0] * D, owed_at=[np.inf] * D,
+                         passed_u=u)
 
-    def observe(self, x: np.ndarray) -> None:
-        """One operator position (shape (D,)) on its axes."""
-        for d, z in enumerate(self.seen):
+    def observe(self, st: GateState, x: np.ndarray, v: np.ndarray | None = None) -> None:
+        """One operator position (shape (D,)) on its axes, and its velocity (None: unknown)."""
+        st.velocity = None if v is None else np.array(v, dtype=float)
+        for d, z in enumerate(st.seen):
+            n = len(z.turns)
             z.observe(float(x[d]))
+            if len(z.turns) > n and z.turns[-1] > 0 and st.owed[d] > 0:
+                st.taken[d] = len(z.turns) - 1  # the rise a bottom already passed was waiting for
+                st.owed[d] -= 1
 
     def _ahead(self, d: int, u0: float, u1: float, closed: bool):
         """Gated turns of axis ``d`` at progress ``u0 <= p < u1`` (``closed``: ``<= u1``;
-        unwrapped), in order."""
+        unwrapped), in order: ``(p, sign, where the path has risen the band)``."""
         pos, sg = self.gated[d]
+        conf = self.confirmed[d]
         if pos.size == 0 or u1 < u0:
             return
         n = float(np.floor(u0)) if self.circular else 0.0
@@ -392,43 +418,81 @@ class TurnGate:
             for k in range(pos.size):
                 p = float(pos[k]) + n
                 if u0 <= p and (p <= u1 if closed else p < u1):
-                    yield p, int(sg[k])
+                    yield p, int(sg[k]), float(conf[k]) + n
             if not self.circular:
                 return
             n += 1.0
 
-    def _take(self, d: int, sign: int, after: int) -> int:
+    @staticmethod
+    def _take(st: GateState, d: int, sign: int, after: int) -> int:
         """Index of the operator's first turn of ``sign`` on axis ``d`` after ``after``, or -1."""
-        turns = self.seen[d].turns
+        turns = st.seen[d].turns
         for j in range(after + 1, len(turns)):
             if turns[j] == sign:
                 return j
         return -1
 
-    def advance(self, u: float) -> None:
+    def advance(self, st: GateState, u: float) -> None:
         """The clock is at ``u``: each gated turn it passed (``passed_u <= p < u``) since the last
         call takes its operator turn (a clock held at a turn has not passed it)."""
-        if self.passed_u is not None and u > self.passed_u:
+        if st.passed_u is not None and u > st.passed_u:
             for d in range(len(self.gated)):
-                for _p, sign in self._ahead(d, self.passed_u, u, closed=False):
-                    j = self._take(d, sign, self.taken[d])
+                for _p, sign, conf in self._ahead(d, st.passed_u, u, closed=False):
+                    j = self._take(st, d, sign, st.taken[d])
                     if j >= 0:
-                        self.taken[d] = j
-        self.passed_u = u if self.passed_u is None else max(self.passed_u, u)
+                        st.taken[d] = j
+                    else:  # passed while the operator was rising (not yet the band): its rise is owed
+                        st.owed[d] += 1
+                        st.owed_at[d] = conf
+        st.passed_u = u if st.passed_u is None else max(st.passed_u, u)
 
-    def cap(self, u: float, reach: float) -> float:
+    def cap(self, st: GateState, u: float, reach: float) -> float:
         """The furthest the clock may go from ``u`` (at most ``u + reach``): the extremum of the
-        first gated turn ahead that has no operator turn left to take."""
+        first gated turn ahead that has no operator turn left to take. An operator rising on the
+        axis now (velocity above ``rising``), its rise not yet the band, lets the clock on to
+        where the path has risen the band, and no further until the operator has too."""
         cap = u + reach
+        v = st.velocity
         for d in range(len(self.gated)):
-            taken = self.taken[d]
-            for p, sign in self._ahead(d, u, u + reach, closed=True):
-                j = self._take(d, sign, taken)
+            if st.owed[d] > 0:  # passed rising: no further than the path's own rise of the band
+                cap = min(cap, st.owed_at[d])
+                continue
+            taken = st.taken[d]
+            free = v is not None and bool(v[d] > self.rising[d])
+            for p, sign, conf in self._ahead(d, u, u + reach, closed=True):
+                j = self._take(st, d, sign, taken)
                 if j < 0:
-                    cap = min(cap, p)
+                    cap = min(cap, conf if free else p)
                     break
                 taken = j
         return max(cap, u)
+
+
+@dataclass
+class GateState:
+    """The turn gate's state (:class:`TurnGate`), part of :class:`FilterState`.
+
+    Attributes
+    ----------
+    seen : list of Zigzag
+        The operator's turns on each axis.
+    taken : list of int
+        Per axis, the operator turn the last gated turn the clock passed took (-1: none).
+    owed, owed_at : list
+        Per axis, gated turns the clock passed while the operator was rising (its rise not yet
+        the band), and where the path has risen the band after the last of them.
+    passed_u : float or None
+        The clock up to which the gated turns are accounted for.
+    velocity : array or None
+        The operator's last velocity on its axes.
+    """
+
+    seen: list
+    taken: list
+    owed: list
+    owed_at: list
+    passed_u: float | None
+    velocity: np.ndarray | None = None
 
 
 @dataclass
@@ -449,6 +513,10 @@ class FilterState:
         The posterior's pace there, relative to the learned one.
     elapsed : float
         Seconds since the last update.
+    cap : float
+        The furthest the clock may go until the next update (the turn gate's; inf: none).
+    gate : GateState or None
+        The turn gate's state (``PhaseFilter(turn_band=None)``: None).
     """
 
     belief: np.ndarray
@@ -461,6 +529,7 @@ class FilterState:
     behind: bool = False
     history: list = field(default_factory=list)
     cap: float = np.inf
+    gate: GateState | None = None
 
 
 class SpreadUpdate:
@@ -622,10 +691,12 @@ class PhaseFilter:
         Quantile of the belief's progress the clock closes on (0.5: its median; higher: as
         far ahead as the evidence allows, see :meth:`_read_out`).
     turn_band : float or None
-        The read-out's turn gate (:class:`TurnGate`): the clock may not pass a reversal of the
-        model's mean path on an operator axis by more than this fraction of the axis's spread
-        (the bottom of a hole) before the operator's own positions have reversed as much.
-        None: no gate (the read-out as it was).
+        The read-out's turn gate (:class:`TurnGate`): the clock (and the agent's lead) may not
+        pass a sharp bottom of the model's mean path on an operator axis, one it rises from by
+        more than this fraction of the axis's spread (the bottom of a hole), before the
+        operator's own position has risen as much (or is rising: then only as far as the path
+        rises that much). 0.5: a quarter of a hole's depth on y. None: no gate (the read-out
+        as it was before stop 15).
     spread_update : bool
         Real-time scheduling: each update's work is spread over the :meth:`advance` calls
         until the next update (:class:`SpreadUpdate`) and its estimate applied then, one
@@ -639,7 +710,7 @@ class PhaseFilter:
                  speed_error: float = 0.25, velocity_evidence: bool = True, velocity_span: float = 0.1,
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
-                 lead: float = 0.85, turn_band: float | None = None, spread_update: bool = False) -> None:
+                 lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -692,8 +763,9 @@ class PhaseFilter:
         if turn_band is not None and not (np.isfinite(turn_band) and turn_band > 0):
             raise ArgumentError(f"turn_band must be a positive number or None, got {turn_band!r}")
         self.turn_band = None if turn_band is None else float(turn_band)
+        # Rising: a quarter of the axis's spread per second (a lift at 15 mm/s on y is one).
         self.gate = None if turn_band is None else TurnGate(self.mean, float(turn_band) * spread, self.grid,
-                                                            self.circular)
+                                                            self.circular, rising=0.25 * spread)
         self.pos_noise2 = (float(position_noise) * spread) ** 2
         self.vel_floor2 = np.maximum(float(velocity_noise) * spread / self.duration, 1e-9) ** 2
         self.vel_rel2 = float(speed_error) ** 2
@@ -704,7 +776,8 @@ class PhaseFilter:
         self._history: list[tuple[float, np.ndarray]] = []
         self._time = 0.0
         self.velocity: np.ndarray | None = None
-        self.state = FilterState(belief=self._initial(0.0), u=0.0)
+        self.state = FilterState(belief=self._initial(0.0), u=0.0,
+                                 gate=None if self.gate is None else self.gate.new_state(None))
 
     # -- belief helpers ------------------------------------------------------------------
     def _initial(self, u0: float, pace_belief: np.ndarray | None = None, width: float = 0.005) -> np.ndarray:
@@ -733,12 +806,11 @@ class PhaseFilter:
     def start(self, s0: float) -> None:
         """Start at phase ``s0`` (the Table 1 start rule picks it)."""
         u0 = float(self.phase.to_progress(np.array([s0]))[0])
-        self.state = FilterState(belief=self._initial(u0), u=u0, estimate=u0)
+        self.state = FilterState(belief=self._initial(u0), u=u0, estimate=u0,
+                                 gate=None if self.gate is None else self.gate.new_state(u0))
         self._pending = False
         self._history.clear()
         self._time, self.velocity = 0.0, None
-        if self.gate is not None:
-            self.gate.reset(u0)
 
     def relocate(self, s: float) -> None:
         """The clock was moved from outside (autonomy): the belief follows, its pace kept."""
@@ -753,8 +825,7 @@ class PhaseFilter:
         st.cap = np.inf
         self._history.clear()
         self.velocity = None
-        if self.gate is not None:
-            self.gate.reset(u)
+        st.gate = None if self.gate is None else self.gate.new_state(u)
 
     def _measure_velocity(self, xd: np.ndarray) -> None:
         h = self._history
@@ -787,10 +858,10 @@ class PhaseFilter:
         st.elapsed = 0.0
         xd = np.asarray(position, dtype=float)[self.dofs]
         self._measure_velocity(xd)
-        if self.gate is not None:
-            self.gate.observe(xd)
         if velocity is not None:
             self.velocity = np.asarray(velocity, dtype=float)[self.dofs]
+        if self.gate is not None and st.gate is not None:
+            self.gate.observe(st.gate, xd, self.velocity)
         v = self.velocity if self.velocity_evidence else None
         if self._tables is None:
             self._tables = plain(FilterTables(
@@ -843,10 +914,10 @@ class PhaseFilter:
         if self.circular:
             # The nearest copy of the estimate to the clock (unwrapped).
             est = st.u + ((est - st.u + 0.5) % 1.0 - 0.5)
-        if self.gate is not None:
-            # Not past a turn of the path the operator has not made (half a cycle on at most).
-            self.gate.advance(st.u)
-            st.cap = self.gate.cap(st.u, 0.5)
+        if self.gate is not None and st.gate is not None:
+            # Not past a bottom of the path the operator has not risen from (half a cycle on at most).
+            self.gate.advance(st.gate, st.u)
+            st.cap = self.gate.cap(st.gate, st.u, 0.5)
             est = min(est, st.cap)
         st.estimate, st.pace = est, float(pace)
         err = est - st.u
@@ -860,5 +931,5 @@ class PhaseFilter:
         return {"u": st.u, "estimate": st.estimate, "pace": st.pace, "rate": st.rate}
 
 
-__all__ = ["FilterState", "PhaseFilter", "SpreadUpdate", "TurnGate", "Zigzag", "cluster_extent", "filter_log_evidence",
-           "filter_predict", "filter_read_out", "filter_step", "marginal_and_box", "path_turns"]
+__all__ = ["FilterState", "GateState", "PhaseFilter", "SpreadUpdate", "TurnGate", "Zigzag", "cluster_extent",
+           "filter_log_evidence", "filter_predict", "filter_read_out", "filter_step", "marginal_and_box", "path_turns"]
