@@ -368,9 +368,10 @@ class TurnGate:
     """
 
     #: A bottom is gated when the path comes back by the band within this fraction of the cycle
-    #: (movement) after it: the withdrawal from a hole (0.010-0.037 on every model of the
-    #: bench's settings), not the slow reversal of a travel on x or z (0.14-0.59 there), where
-    #: holding the clock until the operator's own axis has turned as far left it behind.
+    #: (movement) after it: the withdrawal from a hole (0.010-0.037 on the 8 models of the
+    #: bench's settings looked at, docs/held_out_clock.md 5.2), not the slow reversal of a
+    #: travel on x or z (0.14-0.59 there), where holding the clock until the operator's own
+    #: axis had turned as far left it behind.
     SHARP = 0.05
 
     def __init__(self, mean: np.ndarray, band: np.ndarray, grid: np.ndarray, circular: bool,
