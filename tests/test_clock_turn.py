@@ -90,8 +90,8 @@ def test_a_bottom_passed_while_rising_waits_for_the_rise():
 
 def _behind_then_lowering(model, hole, speed, turn_band, rise=False):
     """The agent-synchronized default clock (the filter and the lead), its belief relocated
-    0.03 cycle before hole ``hole``'s descent, the operator at carrying height for 0.3 s, then
-    lowering at ``speed`` to 0.3 of the hole's depth and resting there 1.5 s (``rise``: then
+    0.03 cycle before hole ``hole``'s descent, the operator at carrying height for 0.2 s, then
+    lowering at ``speed`` to 0.3 of the hole's depth and resting there 0.7 s (``rise``: then
     back up to carrying height). Returns the bottom and the largest filter clock and agent
     clock (cycles) before the operator rose, and the agent clock at the end."""
     from teleprim.sharing.agents import AgentSynchronized
@@ -108,10 +108,10 @@ def _behind_then_lowering(model, hole, speed, turn_band, rise=False):
     f = clock.filter
     f.relocate(clock.state.s)
     y0 = float(_mean_y(model, [2 * np.pi * u0])[0])
-    ys = [y0] * 300 + list(np.arange(y0, h, -speed * 1e-3)) + [h] * 1500
+    ys = [y0] * 200 + list(np.arange(y0, h, -speed * 1e-3)) + [h] * 700
     n_low = len(ys)
     if rise:
-        ys += list(np.arange(h, y0, speed * 1e-3)) + [y0] * 500
+        ys += list(np.arange(h, y0, speed * 1e-3)) + [y0] * 300
     top_filter = top_agent = -1.0
     out = 0.0
     for k, yk in enumerate(ys):
