@@ -25,7 +25,8 @@ and its *pace* ``r``, relative to the learned pace (``du/dt = r / duration``), w
 
 The clock the agent runs is smooth and never runs backwards: between updates it advances at
 the posterior pace plus a correction ``gain * (estimate - clock)``, the estimate being the
-posterior mean of the progress near its mode.
+posterior mean of the progress near its mode. It does not pass the bottom of a hole before
+the operator has risen from it (:class:`TurnGate`, ``turn_band``).
 
 The numeric core is the kernel :func:`teleprim.numerics.compiled.phase_filter_step`;
 :func:`filter_step` (numpy) is the reference it is tested against. :class:`PhaseFilter` is a
@@ -266,6 +267,235 @@ def filter_read_out(belief: np.ndarray, paces: np.ndarray, lead: float, circular
     return g, int(offs[k]), float((belief[idx] * paces[None, :]).sum() / m)
 
 
+def path_turns(path: np.ndarray, band: float, circular: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The turns of a path on one axis that reverse it by more than ``band``: the bin of each
+    one's extremum, the bin where it is confirmed (the first at which the path has come back
+    ``band`` from the extremum) and its new direction (+1 up, -1 down), in order.
+
+    A zigzag over ``path`` (shape (G,)): a run goes on while the path extends its extremum
+    and ends where it comes back by ``band``. Rhythmic (``circular``) paths are walked three
+    times round and the turns confirmed in the middle round kept (bins modulo G), so the wrap
+    is seen like any bin; others once, the first run set by its first move of ``band``.
+    """
+    G = path.size
+    x = np.tile(path, 3 if circular else 1)
+    turns: list[tuple[int, int, int]] = []  # (extremum, confirmation, new direction)
+    d, ext, iext = 0, x[0], 0
+    lo, hi, ilo, ihi = x[0], x[0], 0, 0
+    for i in range(1, x.size):
+        v = x[i]
+        if d == 0:
+            if v < lo:
+                lo, ilo = v, i
+            if v > hi:
+                hi, ihi = v, i
+            if v - lo >= band:
+                turns.append((ilo, i, 1))
+                d, ext, iext = 1, v, i
+            elif hi - v >= band:
+                turns.append((ihi, i, -1))
+                d, ext, iext = -1, v, i
+        elif d * (v - ext) > 0:
+            ext, iext = v, i
+        elif d * (ext - v) >= band:
+            turns.append((iext, i, -d))
+            d, ext, iext = -d, v, i
+    ext_at, conf_at, sign = ([t[k] for t in turns] for k in range(3))
+    e, c, sg = (np.asarray(v, dtype=int) for v in (ext_at, conf_at, sign))
+    if circular:
+        keep = (c >= G) & (c < 2 * G)
+        e, c, sg = e[keep] % G, c[keep] - G, sg[keep]
+    return e, c, sg
+
+
+class Zigzag:
+    """The operator's own turns on one axis: the same zigzag as :func:`path_turns`, over its
+    positions as they come; :attr:`turns` lists each confirmed turn's direction."""
+
+    def __init__(self, band: float) -> None:
+        self.band = float(band)
+        self.turns: list[int] = []
+        self.dir, self.ext = 0, 0.0
+        self.lo, self.hi = np.inf, -np.inf
+
+    def observe(self, v: float) -> None:
+        b = self.band
+        if self.dir == 0:
+            self.lo, self.hi = min(self.lo, v), max(self.hi, v)
+            if v - self.lo >= b:
+                self.dir, self.ext = 1, v
+                self.turns.append(1)
+            elif self.hi - v >= b:
+                self.dir, self.ext = -1, v
+                self.turns.append(-1)
+        elif self.dir * (v - self.ext) > 0:
+            self.ext = v
+        elif self.dir * (self.ext - v) >= b:
+            self.dir, self.ext = -self.dir, v
+            self.turns.append(self.dir)
+
+
+class TurnGate:
+    """The clock may not pass a sharp bottom of the model's mean path on an operator axis
+    before the operator has risen from its own low (``PhaseFilter(turn_band=)``;
+    docs/held_out_clock.md section 5).
+
+    A bottom is a minimum that the mean path rises from by more than ``band`` within
+    :attr:`SHARP` of the cycle (:func:`path_turns`): on y the bottom of a hole, past which the
+    withdrawal and the travel on the agent's axes follow, so that a clock early there moves the
+    agent while the peg is still in the hole. The tops of the carries are not gated (after them
+    come the still carry and the descent, where the agent's clock leads on purpose), nor the
+    slow reversals of a travel on x or z. The operator's own turns are the same zigzag over its
+    positions at the filter's updates (:class:`Zigzag`). Each bottom the clock passes takes the
+    operator's next unused rise; a bottom with none left caps the clock at it, except that an
+    operator rising now (velocity above ``rising``), its rise not yet the band, lets the clock
+    on to where the path itself has risen the band, and no further until the operator has too.
+    So an operator still lowering, or resting at the bottom, keeps the clock out of the
+    withdrawal whatever the belief says (the read-out's catch-up carried it there, failure (b)),
+    and one that lowered and lifted while the clock was behind has left its rise to take.
+
+    Parameters
+    ----------
+    mean : array, shape (D, G)
+        The mean path on the operator's axes over the filter's grid.
+    band : array, shape (D,)
+        The reversal a turn needs, per axis (the path's and the operator's).
+    grid : array, shape (G,)
+        Progress of each bin.
+    circular : bool
+    rising : array, shape (D,), optional
+        The upward velocity at which the operator counts as rising (default: never).
+    """
+
+    #: A bottom is gated when the path comes back by the band within this fraction of the cycle
+    #: (movement) after it: the withdrawal from a hole (0.010-0.037 on the 8 models of the
+    #: bench's settings looked at, docs/held_out_clock.md 5.2), not the slow reversal of a
+    #: travel on x or z (0.14-0.59 there), where holding the clock until the operator's own
+    #: axis had turned as far left it behind.
+    SHARP = 0.05
+
+    def __init__(self, mean: np.ndarray, band: np.ndarray, grid: np.ndarray, circular: bool,
+                 rising: np.ndarray | None = None) -> None:
+        self.circular = bool(circular)
+        self.band = np.asarray(band, dtype=float)
+        self.rising = np.full(self.band.shape, np.inf) if rising is None else np.asarray(rising, dtype=float)
+        self.grid = np.asarray(grid, dtype=float)
+        self.gated: list[tuple[np.ndarray, np.ndarray]] = []  # per axis: progress of each bottom, +1
+        self.confirmed: list[np.ndarray] = []  # per axis: progress where the path has risen the band
+        G = self.grid.size
+        for d in range(mean.shape[0]):
+            e, c, sg = path_turns(mean[d], float(self.band[d]), self.circular)
+            rise = ((c - e) % G if self.circular else c - e) / max(G - (0 if self.circular else 1), 1)
+            up = (sg > 0) & (rise <= self.SHARP)
+            self.gated.append((self.grid[e[up]], sg[up]))
+            self.confirmed.append(self.grid[e[up]] + ((c[up] - e[up]) % G if self.circular else c[up] - e[up]) * (
+                self.grid[1] - self.grid[0]))
+
+    def new_state(self, u: float | None) -> GateState:
+        """A gate's state with the clock at ``u`` (None: not started): no operator turns, none taken."""
+        D = len(self.gated)
+        return GateState(seen=[Zigzag(b) for b in self.band], taken=[-1] * D, owed=[0] * D, owed_at=[np.inf] * D,
+                         passed_u=u)
+
+    def observe(self, st: GateState, x: np.ndarray, v: np.ndarray | None = None) -> None:
+        """One operator position (shape (D,)) on its axes, and its velocity (None: unknown)."""
+        st.velocity = None if v is None else np.array(v, dtype=float)
+        for d, z in enumerate(st.seen):
+            n = len(z.turns)
+            z.observe(float(x[d]))
+            if len(z.turns) > n and z.turns[-1] > 0 and st.owed[d] > 0:
+                st.taken[d] = len(z.turns) - 1  # the rise a bottom already passed was waiting for
+                st.owed[d] -= 1
+
+    def _ahead(self, d: int, u0: float, u1: float, closed: bool):
+        """Gated turns of axis ``d`` at progress ``u0 <= p < u1`` (``closed``: ``<= u1``;
+        unwrapped), in order: ``(p, sign, where the path has risen the band)``."""
+        pos, sg = self.gated[d]
+        conf = self.confirmed[d]
+        if pos.size == 0 or u1 < u0:
+            return
+        n = float(np.floor(u0)) if self.circular else 0.0
+        while n <= u1:
+            for k in range(pos.size):
+                p = float(pos[k]) + n
+                if u0 <= p and (p <= u1 if closed else p < u1):
+                    yield p, int(sg[k]), float(conf[k]) + n
+            if not self.circular:
+                return
+            n += 1.0
+
+    @staticmethod
+    def _take(st: GateState, d: int, sign: int, after: int) -> int:
+        """Index of the operator's first turn of ``sign`` on axis ``d`` after ``after``, or -1."""
+        turns = st.seen[d].turns
+        for j in range(after + 1, len(turns)):
+            if turns[j] == sign:
+                return j
+        return -1
+
+    def advance(self, st: GateState, u: float) -> None:
+        """The clock is at ``u``: each gated turn it passed (``passed_u <= p < u``) since the last
+        call takes its operator turn (a clock held at a turn has not passed it)."""
+        if st.passed_u is not None and u > st.passed_u:
+            for d in range(len(self.gated)):
+                for _p, sign, conf in self._ahead(d, st.passed_u, u, closed=False):
+                    j = self._take(st, d, sign, st.taken[d])
+                    if j >= 0:
+                        st.taken[d] = j
+                    else:  # passed while the operator was rising (not yet the band): its rise is owed
+                        st.owed[d] += 1
+                        st.owed_at[d] = conf
+        st.passed_u = u if st.passed_u is None else max(st.passed_u, u)
+
+    def cap(self, st: GateState, u: float, reach: float) -> float:
+        """The furthest the clock may go from ``u`` (at most ``u + reach``): the extremum of the
+        first gated turn ahead that has no operator turn left to take. An operator rising on the
+        axis now (velocity above ``rising``), its rise not yet the band, lets the clock on to
+        where the path has risen the band, and no further until the operator has too."""
+        cap = u + reach
+        v = st.velocity
+        for d in range(len(self.gated)):
+            if st.owed[d] > 0:  # passed rising: no further than the path's own rise of the band
+                cap = min(cap, st.owed_at[d])
+                continue
+            taken = st.taken[d]
+            free = v is not None and bool(v[d] > self.rising[d])
+            for p, sign, conf in self._ahead(d, u, u + reach, closed=True):
+                j = self._take(st, d, sign, taken)
+                if j < 0:
+                    cap = min(cap, conf if free else p)
+                    break
+                taken = j
+        return max(cap, u)
+
+
+@dataclass
+class GateState:
+    """The turn gate's state (:class:`TurnGate`), part of :class:`FilterState`.
+
+    Attributes
+    ----------
+    seen : list of Zigzag
+        The operator's turns on each axis.
+    taken : list of int
+        Per axis, the operator turn the last gated turn the clock passed took (-1: none).
+    owed, owed_at : list
+        Per axis, gated turns the clock passed while the operator was rising (its rise not yet
+        the band), and where the path has risen the band after the last of them.
+    passed_u : float or None
+        The clock up to which the gated turns are accounted for.
+    velocity : array or None
+        The operator's last velocity on its axes.
+    """
+
+    seen: list
+    taken: list
+    owed: list
+    owed_at: list
+    passed_u: float | None
+    velocity: np.ndarray | None = None
+
+
 @dataclass
 class FilterState:
     """The filter's state, explicit so that a loop can log or restore it.
@@ -284,6 +514,10 @@ class FilterState:
         The posterior's pace there, relative to the learned one.
     elapsed : float
         Seconds since the last update.
+    cap : float
+        The furthest the clock may go until the next update (the turn gate's; inf: none).
+    gate : GateState or None
+        The turn gate's state (``PhaseFilter(turn_band=None)``: None).
     """
 
     belief: np.ndarray
@@ -295,6 +529,8 @@ class FilterState:
     held: bool = False
     behind: bool = False
     history: list = field(default_factory=list)
+    cap: float = np.inf
+    gate: GateState | None = None
 
 
 class SpreadUpdate:
@@ -455,6 +691,13 @@ class PhaseFilter:
     lead : float
         Quantile of the belief's progress the clock closes on (0.5: its median; higher: as
         far ahead as the evidence allows, see :meth:`_read_out`).
+    turn_band : float or None
+        The read-out's turn gate (:class:`TurnGate`): the clock (and the agent's lead) may not
+        pass a sharp bottom of the model's mean path on an operator axis, one it rises from by
+        more than this fraction of the axis's spread (the bottom of a hole), before the
+        operator's own position has risen as much (or is rising: then only as far as the path
+        rises that much). 0.5: a quarter of a hole's depth on y. None: no gate (the read-out
+        as it was before stop 15).
     spread_update : bool
         Real-time scheduling: each update's work is spread over the :meth:`advance` calls
         until the next update (:class:`SpreadUpdate`) and its estimate applied then, one
@@ -468,7 +711,7 @@ class PhaseFilter:
                  speed_error: float = 0.25, velocity_evidence: bool = True, velocity_span: float = 0.1,
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
-                 lead: float = 0.85, spread_update: bool = False) -> None:
+                 lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -518,6 +761,12 @@ class PhaseFilter:
         # Each axis's spread over the movement: the scale of the noise terms.
         spread = np.sqrt(self.var.mean(axis=1) + self.mean.var(axis=1))
         self.spread = spread
+        if turn_band is not None and not (np.isfinite(turn_band) and turn_band > 0):
+            raise ArgumentError(f"turn_band must be a positive number or None, got {turn_band!r}")
+        self.turn_band = None if turn_band is None else float(turn_band)
+        # Rising: a quarter of the axis's spread per second (a lift at 15 mm/s on y is one).
+        self.gate = None if turn_band is None else TurnGate(self.mean, float(turn_band) * spread, self.grid,
+                                                            self.circular, rising=0.25 * spread)
         self.pos_noise2 = (float(position_noise) * spread) ** 2
         self.vel_floor2 = np.maximum(float(velocity_noise) * spread / self.duration, 1e-9) ** 2
         self.vel_rel2 = float(speed_error) ** 2
@@ -528,7 +777,8 @@ class PhaseFilter:
         self._history: list[tuple[float, np.ndarray]] = []
         self._time = 0.0
         self.velocity: np.ndarray | None = None
-        self.state = FilterState(belief=self._initial(0.0), u=0.0)
+        self.state = FilterState(belief=self._initial(0.0), u=0.0,
+                                 gate=None if self.gate is None else self.gate.new_state(None))
 
     # -- belief helpers ------------------------------------------------------------------
     def _initial(self, u0: float, pace_belief: np.ndarray | None = None, width: float = 0.005) -> np.ndarray:
@@ -557,7 +807,8 @@ class PhaseFilter:
     def start(self, s0: float) -> None:
         """Start at phase ``s0`` (the Table 1 start rule picks it)."""
         u0 = float(self.phase.to_progress(np.array([s0]))[0])
-        self.state = FilterState(belief=self._initial(u0), u=u0, estimate=u0)
+        self.state = FilterState(belief=self._initial(u0), u=u0, estimate=u0,
+                                 gate=None if self.gate is None else self.gate.new_state(u0))
         self._pending = False
         self._history.clear()
         self._time, self.velocity = 0.0, None
@@ -572,8 +823,10 @@ class PhaseFilter:
         st.belief = self._initial(u, pace / pace.sum())
         self._pending = False
         st.u = st.estimate = u
+        st.cap = np.inf
         self._history.clear()
         self.velocity = None
+        st.gate = None if self.gate is None else self.gate.new_state(u)
 
     def _measure_velocity(self, xd: np.ndarray) -> None:
         h = self._history
@@ -587,7 +840,7 @@ class PhaseFilter:
     def advance(self, dt: float) -> float:
         """Move the clock on by ``dt`` at the current rate (no update); returns the phase."""
         st = self.state
-        st.u += st.rate * dt
+        st.u = min(st.u + st.rate * dt, st.cap)
         if not self.circular:
             st.u = min(st.u, 1.0)
         st.elapsed += dt
@@ -608,6 +861,8 @@ class PhaseFilter:
         self._measure_velocity(xd)
         if velocity is not None:
             self.velocity = np.asarray(velocity, dtype=float)[self.dofs]
+        if self.gate is not None and st.gate is not None:
+            self.gate.observe(st.gate, xd, self.velocity)
         v = self.velocity if self.velocity_evidence else None
         if self._tables is None:
             self._tables = plain(FilterTables(
@@ -660,6 +915,11 @@ class PhaseFilter:
         if self.circular:
             # The nearest copy of the estimate to the clock (unwrapped).
             est = st.u + ((est - st.u + 0.5) % 1.0 - 0.5)
+        if self.gate is not None and st.gate is not None:
+            # Not past a bottom of the path the operator has not risen from (half a cycle on at most).
+            self.gate.advance(st.gate, st.u)
+            st.cap = self.gate.cap(st.gate, st.u, 0.5)
+            est = min(est, st.cap)
         st.estimate, st.pace = est, float(pace)
         err = est - st.u
         st.behind = err < 0
@@ -672,5 +932,5 @@ class PhaseFilter:
         return {"u": st.u, "estimate": st.estimate, "pace": st.pace, "rate": st.rate}
 
 
-__all__ = ["FilterState", "PhaseFilter", "SpreadUpdate", "cluster_extent", "filter_log_evidence", "filter_predict",
-           "filter_read_out", "filter_step", "marginal_and_box"]
+__all__ = ["FilterState", "GateState", "PhaseFilter", "SpreadUpdate", "TurnGate", "Zigzag", "cluster_extent",
+           "filter_log_evidence", "filter_predict", "filter_read_out", "filter_step", "marginal_and_box", "path_turns"]
