@@ -62,6 +62,7 @@ from teleprim.numerics.gmm import (
     wrap_angle,
     wrap_phase,
 )
+from teleprim.numerics.series import at_progress
 
 
 @dataclass
@@ -230,12 +231,13 @@ def _refine(gmm: GMM, O: np.ndarray, u: np.ndarray, phase: Phase, steps: int,
 
 
 def realign(observed: list[np.ndarray], progress: list[np.ndarray], reference: int,
-            phase: Phase, model: Callable[[list[np.ndarray]], GMM], max_passes: int,
+            phase: Phase, model: Callable[[list[np.ndarray], list[np.ndarray]], GMM],
+            max_passes: int, once_per_phase: bool = True, phase_prior: bool = False,
             ) -> tuple[list[np.ndarray], int]:
     """Alternate the sequence step with a model refitted to the current phases.
 
-    Each pass fits ``model(progress)`` (a GMM over ``[o, s]`` with every phase known) and
-    moves every incomplete demo onto its monotone path of highest ``sum_t log p(o_t, s_t)``
+    Each pass fits ``model(data, progress)`` (a GMM over ``[o, s]`` with every phase known)
+    and moves every incomplete demo onto its monotone path of highest ``sum_t log p(o_t | s_t)``
     under it (the dynamic programme of ``alignment="sequence"``, on a grid of one phase per
     sample); it stops when no path moves by more than two grid steps, or after
     ``max_passes``. This is the EM's own phase step with a different M-step: the
@@ -243,17 +245,41 @@ def realign(observed: list[np.ndarray], progress: list[np.ndarray], reference: i
     :func:`teleprim.learning.baselines.phase_tiled_gmm`), and its ``p(o | s)`` then ranks
     phases by the demo a component holds, not by where the demos are at that phase.
 
+    What the model is fitted to (``once_per_phase``, the default): every demo's observations
+    sampled at the grid's phases through its current progress (where a path stands still,
+    only its first sample counts, as in :func:`teleprim.learning.features.retime` and the DTW
+    average), each at its grid phase. Fitted to the samples as they fall instead, a demo
+    whose path stands still at a phase while the demo moves puts that whole stretch into the
+    phase's window: the window's mean becomes the stretch's, its variance the stretch's
+    extent, and the stretch is then explained best where it already sits, so the
+    misalignment holds itself in place and grows pass by pass (measured on LASA Line seed 4:
+    one demo's path stood still at 0.70 over 232 of its 1000 samples, 80 % of that window).
+
+    What a path is scored by (``phase_prior=False``, the default): ``log p(o | s)``, not
+    ``log p(o, s)``. The model's ``p(s)`` is the density of the current paths' phases (each
+    window's prior is its share of the samples, which rewards a path for dwelling where the
+    last ones dwelled) times the discrete phase's Jacobian ``|du/ds| ∝ 1/s``, a pull
+    towards late phases of ``ln(s(0)/s(1))`` (4.6) nats per unit of progress and sample;
+    neither says where the demo is. The monotone, anchored path is the prior on timing.
+
     Parameters
     ----------
     observed : list of array, each shape (n, n_obs)
     progress : list of array, each shape (n,)
-        Starting phases (as progress), e.g. the asynchronous EM's; the reference's is kept.
+        Starting phases (as progress), e.g. the asynchronous EM's, non-decreasing; the
+        reference's is kept.
     reference : int
     phase : Phase
         Discrete.
     model : callable
-        ``model(progress) -> GMM`` over ``[o, s]``.
+        ``model(data, progress) -> GMM`` over ``[o, s]``: one array of observations and
+        one of their progress per demo.
     max_passes : int
+    once_per_phase : bool
+        Fit the model to each demo sampled once per grid phase (default), or to its
+        samples at their current phases (the behaviour before; see above).
+    phase_prior : bool
+        Score paths by ``log p(o, s)`` (the behaviour before) rather than ``log p(o | s)``.
 
     Returns
     -------
@@ -269,7 +295,13 @@ def realign(observed: list[np.ndarray], progress: list[np.ndarray], reference: i
     passes = 0
     while passes < max_passes:
         passes += 1
-        obs_model = _grid_observation_model(model(progress), s_grid)
+        if once_per_phase:
+            gmm = model([at_progress(u_grid, p, O) for p, O in zip(progress, observed)],
+                        [u_grid] * len(observed))
+        else:
+            gmm = model(list(observed), progress)
+        mean, var, log_prior = _grid_observation_model(gmm, s_grid)
+        obs_model = (mean, var, log_prior if phase_prior else np.zeros_like(log_prior))
         moved = 0.0
         for j, O in enumerate(observed):
             if j == reference:

@@ -252,8 +252,8 @@ class AsyncEMLearner(Learner):
         if encoder.alignment_passes and not phase.circular:
             # The phase step again, against the final encoding's model of the current
             # phases rather than the EM's (whose components may hold single demos).
-            def model(progress: list[np.ndarray]) -> GMM:
-                return encoder.fit(tr.observed, progress, tr.reference, phase, problem.components,
+            def model(data: list[np.ndarray], progress: list[np.ndarray]) -> GMM:
+                return encoder.fit(data, progress, tr.reference, phase, problem.components,
                                    problem.reg, problem.max_iter, problem.tol)[0]
 
             fit.progress, passes = realign(tr.observed, fit.progress, tr.reference, phase, model,
