@@ -257,11 +257,12 @@ def test_targets_on_a_held_out_shape():
     _check_targets(evaluate_shape("Worm", seed=0))
 
 
-@pytest.mark.parametrize("shape, seed", [("Angle", 1), ("CShape", 1)])
+@pytest.mark.parametrize("shape, seed", [("Angle", 1), ("CShape", 1), ("Line", 4)])
 def test_targets_on_tuning_shapes(shape, seed):
     # The two worst tuning pairs before the phase step was run again against the tiled
     # encoding (async_em.realign): the EM's alignment put them at 3.6x and 1.6x the DTW
-    # average (docs/lasa.md).
+    # average; and the worst of seeds 3-8 before realign's model counted each demo once per
+    # phase and scored by p(o | s): 2.2x (docs/lasa.md, section 5).
     _check_targets(evaluate_shape(shape, seed=seed))
 
 
