@@ -33,10 +33,14 @@ class Encoding(ABC):
     Subclasses must implement :meth:`fit` and :meth:`refusal`, and may set
     ``alignment_passes``: how many passes of the EM's phase step the re-timed EM runs
     against this encoding's model before it re-times the demos
-    (:func:`~teleprim.learning.async_em.realign`; 0: none).
+    (:func:`~teleprim.learning.async_em.realign`; 0: none), and how those passes fit and
+    score (``alignment_once_per_phase``, ``alignment_phase_prior``: realign's
+    ``once_per_phase`` and ``phase_prior``).
     """
 
     alignment_passes: int = 0
+    alignment_once_per_phase: bool = True
+    alignment_phase_prior: bool = False
 
     @abstractmethod
     def fit(self, data: list[np.ndarray], progress: list[np.ndarray], reference: int,
@@ -257,7 +261,9 @@ class AsyncEMLearner(Learner):
                                    problem.reg, problem.max_iter, problem.tol)[0]
 
             fit.progress, passes = realign(tr.observed, fit.progress, tr.reference, phase, model,
-                                           encoder.alignment_passes)
+                                           encoder.alignment_passes,
+                                           once_per_phase=encoder.alignment_once_per_phase,
+                                           phase_prior=encoder.alignment_phase_prior)
             fit.aligned_on += f", then {passes} pass(es) against the {problem.encoding} encoding"
         on_clock = fit.progress
         if not phase.circular:
