@@ -148,13 +148,16 @@ def test_duplicated_demos(kind, n_dofs, n, seed, copies):
     assert_model_well_posed(model)
     check_rollouts(model, demos)
     # A copy of the reference aligns to it: its estimated phase is close to the reference's
-    # (the joint-likelihood phase step pulls the ends a few percent inwards). Over 150 random
-    # draws of these settings the largest deviation had median 0.047 and maximum 0.124, the
-    # tail all rhythmic with one DOF and K = 4, where each position recurs twice per cycle.
+    # (the joint-likelihood phase step pulls the ends a few percent inwards). Over 75 random
+    # draws of these settings (the strategies' ranges, numpy seed 1) the largest deviation
+    # had median 0.042 and maximum 0.161, the tail all discrete (34 draws: median 0.115): there
+    # realign scores paths by p(o | s) alone (stop 15), and on a copy's slow stretches, where
+    # positions barely change, that ties many phases; with the former score (the paths' own
+    # phase prior) the same draws gave discrete median 0.105, maximum 0.126.
     u = np.linspace(0.0, 1.0, n)
     for p in model.training.progress:
         assert np.all(np.diff(p) >= 0)
-        assert np.max(np.abs(np.asarray(p) - u)) < 0.15
+        assert np.max(np.abs(np.asarray(p) - u)) < 0.2
 
 
 @PROPS
