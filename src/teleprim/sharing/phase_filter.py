@@ -267,72 +267,69 @@ def filter_read_out(belief: np.ndarray, paces: np.ndarray, lead: float, circular
     return g, int(offs[k]), float((belief[idx] * paces[None, :]).sum() / m)
 
 
-def path_turns(path: np.ndarray, band: float, circular: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The turns of a path on one axis that reverse it by more than ``band``: the bin of each
-    one's extremum, the bin where it is confirmed (the first at which the path has come back
-    ``band`` from the extremum) and its new direction (+1 up, -1 down), in order.
-
-    A zigzag over ``path`` (shape (G,)): a run goes on while the path extends its extremum
-    and ends where it comes back by ``band``. Rhythmic (``circular``) paths are walked three
-    times round and the turns confirmed in the middle round kept (bins modulo G), so the wrap
-    is seen like any bin; others once, the first run set by its first move of ``band``.
-    """
-    G = path.size
-    x = np.tile(path, 3 if circular else 1)
-    turns: list[tuple[int, int, int]] = []  # (extremum, confirmation, new direction)
-    d, ext, iext = 0, x[0], 0
-    lo, hi, ilo, ihi = x[0], x[0], 0, 0
-    for i in range(1, x.size):
-        v = x[i]
-        if d == 0:
-            if v < lo:
-                lo, ilo = v, i
-            if v > hi:
-                hi, ihi = v, i
-            if v - lo >= band:
-                turns.append((ilo, i, 1))
-                d, ext, iext = 1, v, i
-            elif hi - v >= band:
-                turns.append((ihi, i, -1))
-                d, ext, iext = -1, v, i
-        elif d * (v - ext) > 0:
-            ext, iext = v, i
-        elif d * (ext - v) >= band:
-            turns.append((iext, i, -d))
-            d, ext, iext = -d, v, i
-    ext_at, conf_at, sign = ([t[k] for t in turns] for k in range(3))
-    e, c, sg = (np.asarray(v, dtype=int) for v in (ext_at, conf_at, sign))
-    if circular:
-        keep = (c >= G) & (c < 2 * G)
-        e, c, sg = e[keep] % G, c[keep] - G, sg[keep]
-    return e, c, sg
-
-
 class Zigzag:
-    """The operator's own turns on one axis: the same zigzag as :func:`path_turns`, over its
-    positions as they come; :attr:`turns` lists each confirmed turn's direction."""
+    """The turns of a series on one axis that reverse it by more than ``band``, as its values
+    come (:meth:`observe`): a run goes on while the series extends its extremum and ends where
+    it comes back by ``band``; the first run is set by the first move of ``band`` either way.
+
+    Attributes
+    ----------
+    turns : list of int
+        Each confirmed turn's new direction (+1 up, -1 down), in order.
+    at : list of (int, int)
+        Each turn's extremum and the value where it was confirmed (the first that has come
+        back ``band`` from it), as indices of :meth:`observe`'s calls.
+    """
 
     def __init__(self, band: float) -> None:
         self.band = float(band)
         self.turns: list[int] = []
-        self.dir, self.ext = 0, 0.0
-        self.lo, self.hi = np.inf, -np.inf
+        self.at: list[tuple[int, int]] = []
+        self.n = 0
+        self.dir, self.ext, self.iext = 0, 0.0, 0
+        self.lo, self.hi, self.ilo, self.ihi = np.inf, -np.inf, 0, 0
 
     def observe(self, v: float) -> None:
-        b = self.band
+        i, b = self.n, self.band
+        self.n += 1
         if self.dir == 0:
-            self.lo, self.hi = min(self.lo, v), max(self.hi, v)
+            if v < self.lo:
+                self.lo, self.ilo = v, i
+            if v > self.hi:
+                self.hi, self.ihi = v, i
             if v - self.lo >= b:
-                self.dir, self.ext = 1, v
-                self.turns.append(1)
+                self._turn(self.ilo, i, 1, v)
             elif self.hi - v >= b:
-                self.dir, self.ext = -1, v
-                self.turns.append(-1)
+                self._turn(self.ihi, i, -1, v)
         elif self.dir * (v - self.ext) > 0:
-            self.ext = v
+            self.ext, self.iext = v, i
         elif self.dir * (self.ext - v) >= b:
-            self.dir, self.ext = -self.dir, v
-            self.turns.append(self.dir)
+            self._turn(self.iext, i, -self.dir, v)
+
+    def _turn(self, extremum: int, confirmed: int, sign: int, v: float) -> None:
+        self.turns.append(sign)
+        self.at.append((extremum, confirmed))
+        self.dir, self.ext, self.iext = sign, v, confirmed
+
+
+def path_turns(path: np.ndarray, band: float, circular: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The turns of a path (shape (G,)) on one axis that reverse it by more than ``band``
+    (:class:`Zigzag` over its bins): the bin of each one's extremum, the bin where it is
+    confirmed and its new direction (+1 up, -1 down), in order.
+
+    Rhythmic (``circular``) paths are walked three times round and the turns confirmed in the
+    middle round kept (bins modulo G), so the wrap is seen like any bin.
+    """
+    G = path.size
+    z = Zigzag(band)
+    for v in np.tile(path, 3 if circular else 1):
+        z.observe(float(v))
+    at = np.asarray(z.at, dtype=int).reshape(-1, 2)
+    e, c, sg = at[:, 0], at[:, 1], np.asarray(z.turns, dtype=int)
+    if circular:
+        keep = (c >= G) & (c < 2 * G)
+        e, c, sg = e[keep] % G, c[keep] - G, sg[keep]
+    return e, c, sg
 
 
 class TurnGate:
@@ -385,11 +382,10 @@ class TurnGate:
         G = self.grid.size
         for d in range(mean.shape[0]):
             e, c, sg = path_turns(mean[d], float(self.band[d]), self.circular)
-            rise = ((c - e) % G if self.circular else c - e) / max(G - (0 if self.circular else 1), 1)
-            up = (sg > 0) & (rise <= self.SHARP)
+            lag = (c - e) % G if self.circular else c - e  # bins from the extremum to its confirmation
+            up = (sg > 0) & (lag / max(G - (0 if self.circular else 1), 1) <= self.SHARP)
             self.gated.append((self.grid[e[up]], sg[up]))
-            self.confirmed.append(self.grid[e[up]] + ((c[up] - e[up]) % G if self.circular else c[up] - e[up]) * (
-                self.grid[1] - self.grid[0]))
+            self.confirmed.append(self.grid[e[up]] + lag[up] * (self.grid[1] - self.grid[0]))
 
     def new_state(self, u: float | None) -> GateState:
         """A gate's state with the clock at ``u`` (None: not started): no operator turns, none taken."""
