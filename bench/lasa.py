@@ -66,6 +66,20 @@ def parse_shapes(text: str) -> list[str]:
     return [check_shape(s) for s in text.split(",")]
 
 
+def pair(shape: str, seed: int):
+    """One LASA pair as the stage benches score it: the data set, the demos' mean shape,
+    their mean start and goal, and the DTW average's Chamfer distance (every ratio's
+    denominator)."""
+    from teleprim.data.lasa import lasa_dataset
+    from teleprim.evaluation.lasa import chamfer, dtw_average
+
+    ds = lasa_dataset(shape, seed=seed)
+    M = ds.mean_shape()
+    start = np.mean([d.X[0] for d in ds.demos], axis=0)
+    goal = np.mean([d.X[-1] for d in ds.demos], axis=0)
+    return ds, M, start, goal, chamfer(dtw_average(ds.demos), M)
+
+
 def gmr_time(demos, K: int, seed: int, n: int = 1000) -> tuple[np.ndarray, float]:
     """gmr's GMM/GMR of the positions given normalised time (no alignment)."""
     from gmr import GMM

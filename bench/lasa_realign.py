@@ -21,6 +21,9 @@ import sys
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from lasa import pair, parse_seeds, parse_shapes  # noqa: E402  (bench/lasa.py, beside this file)
+
 SETTINGS = {"fall p(o,s)": (False, True), "fall p(o|s)": (False, False),
             "once p(o,s)": (True, True), "once p(o|s)": (True, False)}
 
@@ -28,15 +31,9 @@ SETTINGS = {"fall p(o,s)": (False, True), "fall p(o|s)": (False, False),
 def run(shape: str, seed: int) -> dict:
     import teleprim.learning.learn as L
     import teleprim.learning.learners as LL
-    from teleprim.data.lasa import lasa_dataset
-    from teleprim.evaluation.lasa import chamfer, dtw_average
-    from teleprim.learning.features import prepare, retime
+    from teleprim.evaluation.lasa import chamfer, retimed_mean
 
-    ds = lasa_dataset(shape, seed=seed)
-    M = ds.mean_shape()
-    start = np.mean([d.X[0] for d in ds.demos], axis=0)
-    goal = np.mean([d.X[-1] for d in ds.demos], axis=0)
-    a = chamfer(dtw_average(ds.demos), M)
+    ds, M, start, goal, a = pair(shape, seed)
     out: dict = {"shape": shape, "seed": seed}
     enc = LL.TiledEncoding
     saved = enc.alignment_once_per_phase, enc.alignment_phase_prior
@@ -44,12 +41,7 @@ def run(shape: str, seed: int) -> dict:
         for name, (once, prior) in SETTINGS.items():
             enc.alignment_once_per_phase, enc.alignment_phase_prior = once, prior
             m = L.learn(ds.demos, kind="discrete", seed=seed)
-            tr = m.training
-            u = np.linspace(0.0, 1.0, tr.n_samples)
-            clock = np.asarray(tr.clock)
-            P = prepare(ds.demos, "discrete", tr.n_samples)
-            R = retime(P, [np.interp(np.asarray(q), u, clock) for q in tr.progress])
-            out[f"retimed {name}"] = chamfer(np.mean([r[:, m.n_dofs:] for r in R], axis=0), M) / a
+            out[f"retimed {name}"] = chamfer(retimed_mean(m, ds.demos), M) / a
             out[f"fb {name}"] = chamfer(m.reproduce(start=start, goal=goal).X, M) / a
     finally:
         enc.alignment_once_per_phase, enc.alignment_phase_prior = saved
@@ -61,8 +53,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shapes", default="tuning", help="all, tuning, held-out or comma-separated names")
     ap.add_argument("--seeds", default="0-8")
     args = ap.parse_args(argv)
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from lasa import parse_seeds, parse_shapes
 
     keys = [f"{stage} {name}" for stage in ("retimed", "fb") for name in SETTINGS]
     print(f"{'shape':17s} seed " + " ".join(f"{k:>19s}" for k in keys))

@@ -29,21 +29,19 @@ import sys
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from lasa import pair, parse_seeds, parse_shapes  # noqa: E402  (bench/lasa.py, beside this file)
+
 
 def run(shape: str, seed: int) -> dict:
     import teleprim.learning.learn as L
     import teleprim.learning.learners as LL
-    from teleprim.data.lasa import lasa_dataset
-    from teleprim.evaluation.lasa import chamfer, dtw_average
+    from teleprim.evaluation.lasa import chamfer, retimed_mean
     from teleprim.learning.baselines import TILE_WIDTH, dtw_align, phase_tiled_gmm
     from teleprim.learning.features import prepare, retime
     from teleprim.numerics.series import at_progress
 
-    ds = lasa_dataset(shape, seed=seed)
-    M = ds.mean_shape()
-    start = np.mean([d.X[0] for d in ds.demos], axis=0)
-    goal = np.mean([d.X[-1] for d in ds.demos], axis=0)
-    a = chamfer(dtw_average(ds.demos), M)
+    ds, M, start, goal, a = pair(shape, seed)
     out: dict = {"shape": shape, "seed": seed, "avg": a / ds.extent}
 
     def gmr_positions(m):
@@ -61,8 +59,7 @@ def run(shape: str, seed: int) -> dict:
             u = np.linspace(0.0, 1.0, tr.n_samples)
             clock = np.asarray(tr.clock)
             R = retime(P, [np.interp(np.asarray(q), u, clock) for q in tr.progress])
-            D = m.n_dofs
-            out[f"retimed_{name}"] = chamfer(np.mean([r[:, D:] for r in R], axis=0), M) / a
+            out[f"retimed_{name}"] = chamfer(retimed_mean(m, ds.demos), M) / a
             out[f"gmr_{name}"] = chamfer(gmr_positions(m), M) / a
             out[f"fb_{name}"] = chamfer(m.reproduce(start=start, goal=goal).X, M) / a
             out[f"nofb_{name}"] = chamfer(m.reproduce(start=start, goal=goal, feedback=False).X, M) / a
@@ -87,8 +84,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shapes", default="tuning", help="all, tuning, held-out or comma-separated names")
     ap.add_argument("--seeds", default="0")
     args = ap.parse_args(argv)
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from lasa import parse_seeds, parse_shapes
 
     print(f"{'shape':17s} seed   K avg %  " + " ".join(f"{k:>13s}" for k in KEYS))
     rows = []

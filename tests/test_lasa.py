@@ -27,7 +27,7 @@ from teleprim.data.lasa import (
     write_lasa,
 )
 from teleprim.errors import TeleprimError
-from teleprim.evaluation.lasa import chamfer, dtw_average, evaluate_shape, meets_targets
+from teleprim.evaluation.lasa import chamfer, dtw_average, evaluate_shape, meets_targets, retimed_mean
 from teleprim.learning.features import dmp_parameters
 from teleprim.learning.learn import learn
 from teleprim.learning.model import METHODS
@@ -128,6 +128,28 @@ def test_dtw_average_of_identical_demos_is_the_demo():
     d = load_shape("Worm", 1)[0]
     avg = dtw_average([d, d, d])
     assert chamfer(avg, d.X) < 1e-6 * np.ptp(d.X, axis=0).max()
+
+
+@pytest.mark.parametrize("shape", ["Worm", "Sshape"])
+def test_retimed_mean_of_one_path_re_timed_is_the_path(shape):
+    # Three copies of one demo, each re-timed (hesitations, pace changes): the EM's alignment
+    # undoes the timing, so its re-timed mean is the path; a mean at normalised time is not.
+    d = load_shape(shape, 1)[0]
+    demos = [retime_demo(d, np.random.default_rng(k))[0] for k in range(3)]
+    model = learn(demos, kind="discrete", n_samples=250, max_iter=8, components=15)
+    ext = np.ptp(d.X, axis=0).max()
+    u = np.linspace(0.0, 1.0, 250)
+    plain = np.mean([at_progress(u, x.t / x.duration, x.X) for x in demos], axis=0)
+    got = chamfer(retimed_mean(model, demos), d.X) / ext
+    assert got < 1e-3  # measured 1.1e-4 (Worm), 3.4e-4 (Sshape)
+    assert got < chamfer(plain, d.X) / ext / 5  # measured 1e-2 and 3e-2
+
+
+def test_retimed_mean_refuses_a_model_without_re_timing():
+    demos = lasa_dataset("Angle", n_demos=3, seed=0).demos
+    model = learn(demos, kind="discrete", method="dtw-gmr", n_samples=250, components=15)
+    with pytest.raises(TeleprimError, match="re-timing"):
+        retimed_mean(model, demos)
 
 
 # --- the command ---------------------------------------------------------------------------

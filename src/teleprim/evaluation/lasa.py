@@ -27,9 +27,10 @@ from typing import Any
 import numpy as np
 
 from teleprim.data.lasa import LasaDataset, lasa_dataset
+from teleprim.errors import TeleprimError
 from teleprim.evaluation.compare import path_error
 from teleprim.learning.baselines import dtw_align
-from teleprim.learning.features import choose_reference
+from teleprim.learning.features import choose_reference, prepare, retime
 from teleprim.learning.learn import learn
 from teleprim.learning.model import METHODS, Primitive
 from teleprim.numerics.series import at_progress, interp_columns
@@ -67,6 +68,37 @@ def dtw_average(demos: Sequence, reference: int | None = None, n: int = N_SAMPLE
     progress = dtw_align(X, reference)
     u = np.linspace(0.0, 1.0, n)
     return np.mean([at_progress(u, p, x) for x, p in zip(X, progress)], axis=0)
+
+
+def retimed_mean(model: Primitive, demos: Sequence) -> np.ndarray:
+    """The demos re-timed by a learned model's alignment onto its clock, and averaged.
+
+    What the learner's alignment alone makes of the demos, before any GMM: each demo's
+    positions sampled where its estimated progress (``model.training.progress``) crosses the
+    model's clock (:func:`teleprim.learning.features.retime`), then averaged sample by sample.
+    A good alignment gives the demos' mean shape; a stretch the alignment stalls on shows
+    as a kink.
+
+    Parameters
+    ----------
+    model : Primitive
+        Learned from ``demos`` (discrete).
+    demos : sequence of Demo
+        The demos it was learned from, in the same order.
+
+    Returns
+    -------
+    array, shape (n_samples, n_dofs)
+    """
+    tr = model.training
+    if tr.progress is None or tr.clock is None:
+        raise TeleprimError("retimed_mean needs a discrete model learned with re-timing "
+                            "(its training record has no progress or clock)")
+    u = np.linspace(0.0, 1.0, tr.n_samples)
+    clock = np.asarray(tr.clock)
+    P = prepare(demos, model.kind, tr.n_samples, reference=tr.reference)
+    R = retime(P, [np.interp(np.asarray(q), u, clock) for q in tr.progress])
+    return np.mean([r[:, model.n_dofs:] for r in R], axis=0)
 
 
 @dataclass
@@ -161,4 +193,4 @@ def meets_targets(res: ShapeResult, method: str) -> dict[str, bool]:
     }
 
 
-__all__ = ["ShapeResult", "chamfer", "dtw_average", "evaluate_shape", "meets_targets", "score"]
+__all__ = ["ShapeResult", "chamfer", "dtw_average", "evaluate_shape", "meets_targets", "retimed_mean", "score"]
