@@ -91,7 +91,7 @@ def retimed_mean(model: Primitive, demos: Sequence) -> np.ndarray:
     array, shape (n_samples, n_dofs)
     """
     tr = model.training
-    if tr.progress is None or tr.clock is None:
+    if tr.progress is None or tr.clock is None or tr.n_samples is None:
         raise TeleprimError("retimed_mean needs a discrete model learned with re-timing "
                             "(its training record has no progress or clock)")
     u = np.linspace(0.0, 1.0, tr.n_samples)
