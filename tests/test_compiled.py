@@ -106,6 +106,31 @@ def test_window_best_sample_equals_naive_argmax(rhythmic, seed, dofs, step, look
     assert f_zero <= naive[lookback] + 1e-8  # pruning only drops terms
 
 
+@settings(max_examples=40 if AS_PYTHON else 200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), D=st.integers(1, 3), K=st.integers(1, 12), circular=st.booleans(),
+       width=st.floats(0.01, 3.0), sd_scale=st.sampled_from([1e-3, 0.05, 1.0]))
+def test_window_upper_bound_bounds_every_sample_of_its_run(seed, D, K, circular, width, sd_scale):
+    """_upper_on (the window search's branch and bound) is at least the likelihood at every
+    sample of the run it bounds, with means inside, outside and (angles) across the wrap."""
+    from teleprim.numerics.compiled import _log_likelihood_at, _upper_on
+
+    rng = np.random.default_rng(seed)
+    log_c = rng.normal(0.0, 5.0, (D, K))
+    rel = rng.uniform(-np.pi, width + np.pi, (D, K))
+    sd = sd_scale * rng.uniform(0.1, 2.0, (D, K))
+    keep = np.tile(np.arange(K), (D, 1))
+    n_keep = rng.integers(1, K + 1, D)
+    for d in range(D):
+        keep[d] = rng.permutation(K)
+    buf = np.empty(K)
+    u = np.linspace(0.0, width, 41)
+    for a, b in ((0, 40), (3, 17), (20, 21), (39, 40), (10, 10)):
+        bound = _upper_on(u[a], u[b], log_c, rel, sd, keep, n_keep, circular, buf)
+        for j in range(a, b + 1):
+            assert _log_likelihood_at(u[j], log_c, rel, sd, keep, n_keep, circular, buf) <= bound + 1e-12 * (
+                1 + abs(bound))
+
+
 def test_compiled_start_likelihood_is_exact_near_its_maximum(rhythmic):
     pl = PhaseLikelihood(rhythmic, range(3))
     s = np.linspace(0, 2 * np.pi, 1300, endpoint=False)

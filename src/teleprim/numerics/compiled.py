@@ -311,8 +311,11 @@ def _all_components(D, K):
 
 
 @kernel
-def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular):
-    """The kept components' log-likelihood at window position ``u``, summed over DOFs."""
+def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular, buf):
+    """The kept components' log-likelihood at window position ``u``, summed over DOFs.
+
+    Each term is computed once into ``buf`` (shape (K,)), then its log-sum-exp: the same
+    arithmetic in the same order as computing it twice."""
     total = 0.0
     for d in range(log_c.shape[0]):
         top = -np.inf
@@ -320,12 +323,37 @@ def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular):
             k = keep[d, n]
             z = _nearest(u - rel[d, k], circular) / sd[d, k]
             t = log_c[d, k] - 0.5 * z * z
+            buf[n] = t
             top = max(top, t)
         acc = 0.0
         for n in range(n_keep[d]):
+            acc += math.exp(buf[n] - top)
+        total += top + math.log(acc)
+    return total
+
+
+@kernel
+def _upper_on(ua, ub, log_c, rel, sd, keep, n_keep, circular, buf):
+    """An upper bound of :func:`_log_likelihood_at` over window positions ``[ua, ub]``: each
+    kept term at its largest on the interval (at the point of the interval nearest its mean,
+    on the circle for angles), then their log-sum-exp (which grows with every term)."""
+    total = 0.0
+    for d in range(log_c.shape[0]):
+        top = -np.inf
+        for n in range(n_keep[d]):
             k = keep[d, n]
-            z = _nearest(u - rel[d, k], circular) / sd[d, k]
-            acc += math.exp(log_c[d, k] - 0.5 * z * z - top)
+            r = rel[d, k]
+            gap = max(max(ua - r, r - ub), 0.0)
+            if circular and gap > 0.0:
+                gap = min(gap, max(max(ua - (r - TWO_PI), (r - TWO_PI) - ub), 0.0),
+                          max(max(ua - (r + TWO_PI), (r + TWO_PI) - ub), 0.0))
+            z = gap / sd[d, k]
+            t = log_c[d, k] - 0.5 * z * z
+            buf[n] = t
+            top = max(top, t)
+        acc = 0.0
+        for n in range(n_keep[d]):
+            acc += math.exp(buf[n] - top)
         total += top + math.log(acc)
     return total
 
@@ -351,8 +379,11 @@ def window_argmax(x_op, t, s0, step, lookback, n_ahead, forward, prior_sd, log_e
     maximum ``s*``, ``f(s) >= f(s*) - L (s - s*)^2 / 2``. On a coarse sub-grid of spacing ``h``
     the point nearest the best ``s*`` is within ``eps = L h^2 / 8`` of ``f(s*)``; every coarse
     point within ``eps`` of the coarse maximum is refined on the full grid over ``±h``, which
-    contains the full grid's best sample: the same answer as the argmax over every sample,
-    for a few hundred evaluations instead of ``M K``.
+    contains the full grid's best sample: the same answer as the argmax over every sample.
+    The refinement is a branch and bound over runs of samples (a run whose upper bound,
+    :func:`_upper_on` plus the prior at its best, is below a value reached is skipped, the
+    others are split at their middle sample): the same sample and the same values as
+    evaluating every refined sample, for about a hundred evaluations instead of ``M K``.
 
     Returns
     -------
@@ -394,6 +425,7 @@ def window_argmax(x_op, t, s0, step, lookback, n_ahead, forward, prior_sd, log_e
 
     # A value the posterior reaches: at the samples nearest each DOF's best component.
     all_k, n_all = _all_components(D, K)
+    buf = np.empty(K)
     reached = -np.inf
     for d in range(D):
         b = 0
@@ -403,7 +435,7 @@ def window_argmax(x_op, t, s0, step, lookback, n_ahead, forward, prior_sd, log_e
         pos = min(max(rel[d, b], 0.0), width)
         j = round(pos / step)
         j = min(max(j, 0), M - 1)
-        v = prior(j) + _log_likelihood_at(step * j, log_c, rel, sd_s, all_k, n_all, circular)
+        v = prior(j) + _log_likelihood_at(step * j, log_c, rel, sd_s, all_k, n_all, circular, buf)
         reached = max(reached, v)
     upper = np.empty(D)
     for d in range(D):
@@ -442,7 +474,7 @@ def window_argmax(x_op, t, s0, step, lookback, n_ahead, forward, prior_sd, log_e
     f_best = -np.inf
     if M < 64 or c < 2:
         for j in range(M):
-            v = prior(j) + _log_likelihood_at(step * j, log_c, rel, sd_s, keep, n_keep, circular)
+            v = prior(j) + _log_likelihood_at(step * j, log_c, rel, sd_s, keep, n_keep, circular, buf)
             if v > f_best:
                 f_best, best_j = v, j
     else:
@@ -456,21 +488,56 @@ def window_argmax(x_op, t, s0, step, lookback, n_ahead, forward, prior_sd, log_e
             cj[n_coarse] = M - 1
         f_max = -np.inf
         for n in range(cj.size):
-            fc[n] = prior(cj[n]) + _log_likelihood_at(step * cj[n], log_c, rel, sd_s, keep, n_keep, circular)
+            fc[n] = prior(cj[n]) + _log_likelihood_at(step * cj[n], log_c, rel, sd_s, keep, n_keep, circular, buf)
             f_max = max(f_max, fc[n])
         eps = curvature * (c * step) ** 2 / 8.0 + 1e-9 * (1.0 + abs(f_max))
+        # The full grid over ±c around every coarse point within eps of the best: its best
+        # sample (the earliest of equal ones) by branch and bound. A run of samples whose
+        # upper bound (the prior at its best plus _upper_on) is below a value reached cannot
+        # hold it; the others are split at their middle sample. The best coarse point is in
+        # the refined set and starts as the value reached: the same answer as evaluating
+        # every refined sample, for a fraction of the evaluations.
+        for n in range(cj.size):
+            if fc[n] == f_max:
+                f_best, best_j = fc[n], cj[n]
+                break
+        stack = np.empty((2 * cj.size + 128, 2), dtype=np.int64)
+        sp = 0
         done_to = -1  # refined positions are contiguous runs: skip what is already done
         for n in range(cj.size):
             if fc[n] < f_max - eps:
                 continue
             lo_j = max(cj[n] - c, done_to + 1)
             hi_j = min(cj[n] + c, M - 1)
-            for j in range(lo_j, hi_j + 1):
-                v = prior(j) + _log_likelihood_at(step * j, log_c, rel, sd_s, keep, n_keep, circular)
-                if v > f_best:
-                    f_best, best_j = v, j
+            if lo_j <= hi_j:
+                stack[sp, 0], stack[sp, 1] = lo_j, hi_j
+                sp += 1
             done_to = max(done_to, hi_j)
-    f_zero = prior(j_zero) + _log_likelihood_at(step * j_zero, log_c, rel, sd_s, keep, n_keep, circular)
+        while sp > 0:
+            sp -= 1
+            a, b = stack[sp, 0], stack[sp, 1]
+            if b - a < 3:
+                for j in range(a, b + 1):
+                    v = prior(j) + _log_likelihood_at(step * j, log_c, rel, sd_s, keep, n_keep, circular, buf)
+                    if v > f_best or (v == f_best and j < best_j):
+                        f_best, best_j = v, j
+                continue
+            jp = min(max(j_zero, a), b)
+            bound = prior(jp) + _upper_on(step * a, step * b, log_c, rel, sd_s, keep, n_keep, circular, buf)
+            if bound < f_best - 1e-9 * (1.0 + abs(f_best)):
+                continue
+            mid = (a + b) // 2
+            v = prior(mid) + _log_likelihood_at(step * mid, log_c, rel, sd_s, keep, n_keep, circular, buf)
+            if v > f_best or (v == f_best and mid < best_j):
+                f_best, best_j = v, mid
+            if sp + 2 > stack.shape[0]:  # cannot happen (depth log2 M per run); be safe
+                grown = np.empty((2 * stack.shape[0], 2), dtype=np.int64)
+                grown[:sp] = stack[:sp]
+                stack = grown
+            stack[sp, 0], stack[sp, 1] = mid + 1, b
+            stack[sp + 1, 0], stack[sp + 1, 1] = a, mid - 1
+            sp += 2
+    f_zero = prior(j_zero) + _log_likelihood_at(step * j_zero, log_c, rel, sd_s, keep, n_keep, circular, buf)
     best_i = best_j if forward else M - 1 - best_j
     return best_i, f_best, f_zero
 
