@@ -471,6 +471,34 @@ class AgentSynchronized(_Agent):
     def _start_clock(self, position: np.ndarray) -> None:
         self.s = self.clock.start(position)
 
+    def compiled_cycles(self, dt: float) -> tuple[tuple, tuple] | None:
+        """What a compiled loop needs to run :meth:`step` for cycles of ``dt``
+        (:class:`~teleprim.sharing.roles.CompiledAgent`): ``(ag, ck)``, the motion's state and
+        tables (``x, v, last, follow, driven, dt tau, frame, forcing, step, cmd, threshold``;
+        arrays the loop updates in place) and the clock's
+        (:meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`); hand the
+        latter back to :meth:`end_compiled`. None where the step is not only that: autonomy,
+        coupling, a clock other than Table 1's window, or no step with this ``dt`` yet (the
+        tables are bound at the first).
+        """
+        if self.autonomous or self.coupling or self._dt != dt or self._step_tables is None or self._last is None:
+            return None
+        between = getattr(self.clock, "between_reestimations", None)
+        ck = between(self.s) if between is not None else None
+        if ck is None:
+            return None
+        ck[0][4] = 1.0 if self.halted else 0.0
+        threshold = math.nan if self.tracking_threshold is None else float(self.tracking_threshold)
+        ag = (self.x, self.v, self._last, self._follow, self.agent_mask, dt * self.tau, self._frame_tables,
+              self._field.args, self._step_tables, self._cmd, threshold)
+        return ag, ck
+
+    def end_compiled(self, ck: tuple) -> None:
+        """Take back the clock's state after compiled cycles (:meth:`compiled_cycles`)."""
+        state = ck[0]
+        self.s = self.clock.end_between(state)  # type: ignore[attr-defined]
+        self.halted = bool(state[4])
+
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         # After autonomy, the estimator continues from where the clock is now.
         clock = self.clock

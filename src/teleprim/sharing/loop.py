@@ -315,6 +315,42 @@ def _slave_io(slave: Slave, dt: float) -> tuple[Callable[[np.ndarray], np.ndarra
     return read, advance
 
 
+def _compiled_cycles(plan: Any, slave: Slave, agent: Agent | None, dt: float, merge: tuple,
+                     log: tuple) -> Callable[[int, int], tuple[int, bool]] | None:
+    """The loop's compiled path, where the three roles offer it: an operator plan with
+    ``compiled_block`` (:class:`~teleprim.sim.operators.ReplayPlan`), an agent with
+    ``compiled_cycles`` (:meth:`~teleprim.sharing.agents.AgentSynchronized.compiled_cycles`) and
+    a slave with ``run_cycles`` (:meth:`~teleprim.sim.mujoco.slave.MujocoSlave.run_cycles`); see
+    :class:`~teleprim.sharing.roles.CompiledSlave`. None otherwise: the Python loop.
+
+    The returned ``run(i, n_steps) -> (next cycle, the Python loop's next)`` runs cycles from
+    ``i`` in one compiled call, with every log row, until a cycle it leaves to the Python loop
+    (the clock's re-estimation, a contact's bookkeeping, ...), and brings the agent's clock
+    back; it runs none where the agent has no compiled cycles now (before its first step).
+    """
+    block = getattr(plan, "compiled_block", None)
+    run_cycles = getattr(slave, "run_cycles", None)
+    agent_cycles = getattr(agent, "compiled_cycles", None)
+    if block is None or run_cycles is None or agent_cycles is None or agent is None:
+        return None
+
+    def run(i: int, n_steps: int) -> tuple[int, bool]:
+        parts = agent_cycles(dt)
+        if parts is None:
+            return i, True
+        ag, ck = parts
+        hi, op = block(i)
+        j, why = run_cycles(i, min(hi, n_steps), dt, op, ag, ck, merge, log)
+        agent.end_compiled(ck)  # type: ignore[attr-defined]
+        return j, why != _RANGE_END
+
+    return run
+
+
+#: run_cycles' answer for "the range is done" (teleprim.sim.mujoco.cycles.RANGE_END).
+_RANGE_END = 1
+
+
 def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma: np.ndarray, *, dt: float,
              n_steps: int, velocity_limit: float, switch_at: float | None = None,
              finished: Callable[[float], bool] | None = None) -> LoopRecord:
@@ -363,7 +399,20 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
     lo, hi = -velocity_limit, velocity_limit
     nothing = np.zeros(D).tolist()
     v_ag = nothing
-    for i in range(n_steps):
+    fast = _compiled_cycles(plan, slave, agent, dt, (g_op, g_ag, lo, hi, np.inf if switch_at is None else switch_at),
+                            (X, S, VO, VA, FF))
+    i = 0
+    while i < n_steps:
+        if fast is not None and not (agent is not None and agent.autonomous):
+            # Compiled cycles (the same operations, see _compiled_cycles) up to the next one
+            # they leave to this loop; then, unless it was a block's end, that cycle here.
+            j, python_next = fast(i, n_steps)
+            if j > i:
+                n = i = j
+                if operator is not None and operator.done((j - 1) * dt):
+                    break
+                if not python_next or i >= n_steps:
+                    continue
         t = i * dt
         pos = read_position(X[i])
         p = pos.tolist()
@@ -389,6 +438,7 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
         advance([o + r * a for o, r, a in zip(v_op, g_rest, v_ag, strict=True)])
         FF[i] = force
         n = i + 1
+        i += 1
         # When is the run over?
         if autonomous and agent is not None:  # agent.step never changes the mode
             done = finished is not None and finished(agent.s)

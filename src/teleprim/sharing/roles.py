@@ -139,6 +139,26 @@ class FastSlave(Protocol):
         ...
 
 
+class CompiledSlave(Protocol):
+    """Optional: a slave that runs whole control cycles compiled, with the operator's plan
+    and the agent (the simulated session's fast path, :func:`teleprim.sharing.loop.run_loop`).
+
+    The loop uses it only when the operator's plan has ``compiled_block(i) -> (hi, op)``
+    (:meth:`teleprim.sim.operators.ReplayPlan.compiled_block`) and the agent has
+    ``compiled_cycles(dt) -> (ag, ck) or None`` and ``end_compiled(ck)``
+    (:meth:`teleprim.sharing.agents.AgentSynchronized.compiled_cycles`); every other case is
+    the Python loop. The compiled cycles must be the Python loop's to the bit; they stop at
+    whatever they do not handle, which the Python loop then runs.
+    """
+
+    def run_cycles(self, i0: int, i1: int, dt: float, op: tuple, ag: tuple, ck: tuple, merge: tuple,
+                   log: tuple) -> tuple[int, int]:
+        """Cycles from ``i0`` (at most to ``i1``); returns the next cycle and why it stopped
+        (1: the range's end, so the loop may call again at once; anything else: the next
+        cycle is the Python loop's). See :func:`teleprim.sim.mujoco.cycles.run_cycles`."""
+        ...
+
+
 @runtime_checkable
 class Clock(Protocol):
     """What an agent uses of its clock estimator (Table 1's, or a filter's).

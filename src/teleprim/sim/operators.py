@@ -163,6 +163,7 @@ class ReplayPlan:
         self._lo = self._hi = 0
         self._x: list[list[float]] = []
         self._v: list[list[float]] = []
+        self._xa = self._va = np.zeros((0, 0))
 
     def _block(self, i: int) -> None:
         op = self.operator
@@ -172,9 +173,20 @@ class ReplayPlan:
         k = np.clip(np.searchsorted(tk, tr, side="right") - 1, 0, tk.size - 2)
         w = ((tr - tk[k]) / (tk[k + 1] - tk[k]))[:, None]
         speed = np.where(tr >= tk[-1], 0.0, op.speed)[:, None]
-        self._x = (op._X[k] + w * op._dX[k]).tolist()
-        self._v = (speed * (op._V[k] + w * op._dV[k])).tolist()
+        self._xa = op._X[k] + w * op._dX[k]
+        self._va = speed * (op._V[k] + w * op._dV[k])
+        self._x, self._v = self._xa.tolist(), self._va.tolist()
         self._lo, self._hi = i, i + PLAN_BLOCK
+
+    def compiled_block(self, i: int) -> tuple[int, tuple]:
+        """The block of cycles holding cycle ``i`` for a compiled loop: its end ``hi`` and
+        ``(lo, x, v, gain, end)``: the recorded position and velocity at cycles ``lo .. hi - 1``
+        (arrays shape (hi - lo, n_dofs), the values :meth:`command` uses), the gain and the
+        time from which the operator is done; ``command(i, p)`` is ``v[i - lo] + gain * (x[i -
+        lo] - p)`` per axis."""
+        if not self._lo <= i < self._hi:
+            self._block(i)
+        return self._hi, (self._lo, self._xa, self._va, self.gain, float(self.operator.duration))
 
     def command(self, i: int, position: Sequence[float]) -> list[float]:
         """The command of cycle ``i`` at the slave's ``position``.

@@ -229,6 +229,7 @@ def _model_xml(
     {"".join(bodies_open)}{peg}{"".join(bodies_close)}
   </worldbody>
   <actuator>{"".join(actuators)}</actuator>
+  <sensor><contact name="contacts" geom1="peg" data="found" num="1"/></sensor>
 </mujoco>
 """
 
@@ -341,6 +342,7 @@ class MujocoSlave:
         self._deep_m = (rig.plate_height - insert_depth) * _MM
         self._bore_m2 = (rig.hole_radius * _MM) ** 2
         self._f6 = np.zeros(6)
+        self._sim_args: tuple | None = None  # run_cycles' fixed arguments
         self.reset(start)
 
     # --- state ----------------------------------------------------------------------------
@@ -423,12 +425,17 @@ class MujocoSlave:
             v0, v1, v2 = (v if isfinite(v) else 0.0 for v in (v0, v1, v2))
         ctrl = self._ctrl
         ctrl[0], ctrl[1], ctrl[2] = v0 * _MM, v1 * _MM, v2 * _MM
-        data = self.data
-        mujoco.mj_step(self.model, data)
+        mujoco.mj_step(self.model, self.data)
+        self._n_steps += 1
+        self._after_step()
+
+    def _after_step(self) -> None:
+        """The bookkeeping of a step just taken (``_n_steps`` counts it): contacts, the
+        contact force, insertions."""
         # data.contact now holds the contacts found at the start of this step, whose forces
         # acted over it.
         # contype/conaffinity let only peg-plate pairs collide: any contact is one of those.
-        self._n_steps += 1
+        data = self.data
         if data.ncon:
             force = self._measure_force()
             self._contact_steps += 1
@@ -441,6 +448,42 @@ class MujocoSlave:
             self._force = 0.0
         if self._qpos[self._iins] <= self._deep_m:  # cheap test first: most steps are above
             self._check_insertion(self._qpos)
+
+    def run_cycles(self, i0: int, i1: int, dt: float, op: tuple, ag: tuple, ck: tuple, merge: tuple,
+                   log: tuple) -> tuple[int, int]:
+        """Run session cycles ``i0 ..`` (at most to ``i1``) in one compiled call
+        (:func:`teleprim.sim.mujoco.cycles.run_cycles`, whose docstring gives the arguments),
+        the steps' bookkeeping included; the fast path of
+        :func:`teleprim.sharing.loop.run_loop` (:class:`~teleprim.sharing.roles.CompiledSlave`).
+
+        Runs nothing (returns ``(i0, STOP_BEFORE)``) while the last step's contact force is not
+        zero: contacts are the Python loop's.
+
+        Returns
+        -------
+        i : int
+            The next cycle.
+        why : int
+            Why it stopped (:data:`teleprim.sim.mujoco.cycles.STOP_BEFORE`, ...).
+        """
+        from teleprim.sim.mujoco.cycles import AFTER_STEP, STOP_BEFORE, run_cycles
+
+        if self._force != 0.0 or dt != self.model.opt.timestep:
+            return i0, STOP_BEFORE
+        sim = self._sim_args
+        if sim is None:
+            adr = int(self.model.sensor("contacts").adr[0])
+            sim = self._sim_args = (
+                self.model._address, self.data._address, self._qpos, self._ctrl,
+                self.data.sensordata[adr:adr + 1], self._iins, np.array(self._iplane, dtype=np.int64),
+                self._deep_m, np.array(self._holes_m, dtype=float).reshape(-1, 2), self._bore_m2)
+        inserted = np.zeros(len(self._holes_m), dtype=bool)
+        inserted[self._inserted] = True
+        i, why = run_cycles(i0, i1, dt, (*sim, inserted), op, ag, ck, merge, log)
+        self._n_steps += i - i0
+        if why == AFTER_STEP:
+            self._after_step()
+        return int(i), int(why)
 
     def _measure_force(self) -> float:
         """Norm of the summed peg-plate contact forces (world frame), N.

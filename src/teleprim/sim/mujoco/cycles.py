@@ -1,0 +1,191 @@
+"""Whole control cycles in one compiled call: the replay's command, the agent's motion and
+clock, Eq. 3 and MuJoCo's ``mj_step``, with the session's log rows (the simulated session's
+fast path, :meth:`teleprim.sim.mujoco.slave.MujocoSlave.run_cycles`).
+
+The kernel :func:`run_cycles` is the body of :func:`teleprim.sharing.loop.run_loop` for the
+cycles where nothing but arithmetic happens: an agent-synchronized agent on Table 1's window
+clock between two re-estimations, a replayed operator, the slave in free space. It calls
+MuJoCo's C ``mj_step`` directly (the library the bindings load, resolved by name), and stops
+
+- *before* a cycle it does not handle (the clock's re-estimation is due, the operator's axes
+  are outside the demonstrations, a position that is not finite, the switch to autonomy):
+  the Python loop runs that cycle, the reference;
+- *after* a cycle whose step needs the slave's bookkeeping (a peg-plate contact, told by the
+  model's contact sensor, or the tip deep in a bore not yet inserted): the slave does it in
+  Python, as :meth:`~teleprim.sim.mujoco.slave.MujocoSlave.advance` would have;
+- after the operator's last cycle, or at the end of the range it was given.
+
+Every operation is the Python loop's, in the same order, on the same floats: the same run to
+the bit (``tests/test_compiled_session.py``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import glob
+import math
+import os
+
+import llvmlite.binding as llvm  # type: ignore[import-untyped]
+import mujoco
+import numba
+from numba import types
+
+from teleprim.numerics.compiled import agent_step
+from teleprim.numerics.jit import kernel
+
+
+def _library() -> str:
+    """MuJoCo's C library, the one the bindings loaded."""
+    here = os.path.dirname(mujoco.__file__)
+    libs = sorted(glob.glob(os.path.join(here, "libmujoco.so*")) + glob.glob(os.path.join(here, "libmujoco*.dylib"))
+                  + glob.glob(os.path.join(here, "mujoco*.dll")))
+    if not libs:
+        raise ImportError(f"no MuJoCo shared library next to {mujoco.__file__}")
+    return libs[0]
+
+
+if numba.config.DISABLE_JIT:  # type: ignore[attr-defined]  # the kernels run as Python (CI's kernels-as-Python step)
+    _c_step = ctypes.CDLL(_library()).mj_step
+    _c_step.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    _c_step.restype = None
+
+    def mj_step(model_addr: int, data_addr: int) -> None:
+        _c_step(model_addr, data_addr)
+else:
+    llvm.load_library_permanently(_library())
+    #: ``mj_step(const mjModel*, mjData*)``, the pointers passed as integers (``_address``),
+    #: resolved by name in the library the bindings loaded (so the kernel can be cached).
+    mj_step = types.ExternalFunction("mj_step", types.void(types.intp, types.intp))  # type: ignore[assignment]
+
+#: Why :func:`run_cycles` returned.
+STOP_BEFORE = 0  # the next cycle is the Python loop's
+RANGE_END = 1  # the range (the operator's block) is done: call again
+AFTER_STEP = 2  # the last cycle's step needs the slave's bookkeeping (then the Python loop's)
+OPERATOR_DONE = 3  # the last cycle was the operator's last
+
+
+@kernel
+def run_cycles(i0, i1, dt, sim, op, ag, ck, merge, log):
+    """Cycles ``i0 ..`` (at most to ``i1``) of the session loop, compiled.
+
+    Parameters
+    ----------
+    i0, i1 : int
+    dt : float
+    sim : tuple
+        ``(model_addr, data_addr, qpos, ctrl, found, iins, iplane, deep_m, holes_m, bore_m2,
+        inserted)``: the slave's MuJoCo pointers, its ``qpos``/``ctrl``/contact-sensor views,
+        the insert and plane axes, the depth that counts and the holes (metres; ``inserted`` flags).
+    op : tuple
+        ``(lo, x, v, gain, end)``: the replay's block of cycles from ``lo`` (recorded position
+        and velocity, shape (B, D)), its gain and the time at which it is done.
+    ag : tuple
+        The agent's state and tables (:meth:`AgentSynchronized.compiled_cycles`).
+    ck : tuple
+        ``(state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end)``; ``state``
+        = ``[s, rate, elapsed, time, halted]`` is updated in place.
+    merge : tuple
+        ``(g_op, g_rest, lo, hi, switch_at)``: Eq. 3's weights, the command bound and the
+        switch to autonomy (inf: none).
+    log : tuple
+        ``(X, S, VO, VA, FF)``, the loop's records.
+
+    Returns
+    -------
+    i : int
+        The next cycle.
+    why : int
+        :data:`STOP_BEFORE`, :data:`RANGE_END`, :data:`AFTER_STEP` or :data:`OPERATOR_DONE`.
+    """
+    model_addr, data_addr, qpos, ctrl, found, iins, iplane, deep_m, holes_m, bore_m2, inserted = sim
+    op_lo, op_x, op_v, gain, op_end = op
+    x, v, last, follow, driven, dt_tau, frame, forcing, step, cmd, threshold = ag
+    state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end = ck
+    g_op, g_rest, lo, hi, switch_at = merge
+    X, S, VO, VA, FF = log
+    D = qpos.shape[0]
+    K = mu_x.shape[1]
+    vo = [0.0] * D
+    s, rate, elapsed, time_ = state[0], state[1], state[2], state[3]
+    due = period * (1.0 - 1e-9)
+    i = i0
+    why = RANGE_END
+    while i < i1:
+        t = i * dt
+        # Before the cycle: what the kernel does not handle goes to the Python loop.
+        if t >= switch_at or elapsed + dt >= due:
+            why = STOP_BEFORE
+            break
+        pos = X[i]
+        for d in range(D):
+            pos[d] = qpos[d] / 1e-3
+        total = 0.0
+        for d in range(D):
+            total += pos[d]
+        if not math.isfinite(total):
+            why = STOP_BEFORE
+            break
+        outside = True
+        for n in range(dofs.shape[0]):
+            xd = pos[dofs[n]]
+            for k in range(K):
+                dx = xd - mu_x[n, k]
+                if dx * dx <= outside2 * var_x[n, k]:
+                    outside = False
+                    break
+            if not outside:
+                break
+        if outside:
+            why = STOP_BEFORE
+            break
+        # The operator's command (the replay plan's), its bound and its share (Eq. 3).
+        j = i - op_lo
+        for d in range(D):
+            c = op_v[j, d] + gain * (op_x[j, d] - pos[d])
+            c = lo if lo > c else c  # Python's max(c, lo), min(c, hi)
+            c = hi if hi < c else c
+            vo[d] = g_op[d] * c
+            VO[i, d] = vo[d]
+        # The agent's step (_Agent.step), its clock between re-estimations (_estimate).
+        lead_max = agent_step(x, v, last, pos, follow, dt_tau, driven, s, frame, forcing, step, cmd)
+        halted = threshold == threshold and lead_max > threshold  # NaN: no threshold
+        if not halted:
+            time_ += dt
+            s = s + forward * rate * dt / period
+            if not circular:
+                s = min(max(s, s_end), 1.0)
+            elapsed += dt
+        for d in range(D):
+            VA[i, d] = cmd[d]
+        S[i] = s
+        state[4] = 1.0 if halted else 0.0
+        # Eq. 3 and the slave's step (MujocoSlave.advance).
+        for d in range(D):
+            m = vo[d] + g_rest[d] * cmd[d]
+            if not math.isfinite(m):
+                m = 0.0
+            ctrl[d] = m * 1e-3
+        mj_step(model_addr, data_addr)
+        FF[i] = 0.0
+        i += 1
+        if found[0] > 0:
+            why = AFTER_STEP
+            break
+        if qpos[iins] <= deep_m:
+            # Deep: a bore not yet inserted that may hold the tip (with a margin; the slave's
+            # _check_insertion decides, exactly as advance would).
+            qa, qb = qpos[iplane[0]], qpos[iplane[1]]
+            near = False
+            for h in range(holes_m.shape[0]):
+                da, db = qa - holes_m[h, 0], qb - holes_m[h, 1]
+                if not inserted[h] and da * da + db * db <= 1.01 * bore_m2:
+                    near = True
+            if near:
+                why = AFTER_STEP
+                break
+        if t >= op_end:
+            why = OPERATOR_DONE
+            break
+    state[0], state[1], state[2], state[3] = s, rate, elapsed, time_
+    return i, why

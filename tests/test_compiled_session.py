@@ -1,0 +1,146 @@
+"""The session's compiled cycles (MujocoSlave.run_cycles, teleprim.sim.mujoco.cycles) against
+the Python loop they stand for: the same run to the bit, and used where they apply."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+import teleprim
+import teleprim.sharing.loop as loop
+from teleprim.data.demos import Demo
+from teleprim.data.synth import synthesize
+from teleprim.sim.mujoco.slave import MujocoSlave
+from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
+from teleprim.sim.session import run_session
+
+WINDOW = {"estimator": "window", "lead": None, "start_noise": 0}  # Table 1's clock
+KEYS = ("t", "s", "X", "v_operator", "v_agent", "force", "autonomous")
+# CI's kernels-as-Python step (NUMBA_DISABLE_JIT=1) runs only the short run here.
+COMPILED_ONLY = pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0"),
+                                   reason="whole sessions: too long with the kernels as Python")
+
+
+@pytest.fixture(scope="module")
+def data():
+    return synthesize(5, seed=3)
+
+
+@pytest.fixture(scope="module")
+def model(data, learn_model):
+    return learn_model(data.demos[:4], kind="rhythmic")
+
+
+@pytest.fixture(scope="module")
+def operator_demo(data, model):
+    d = data.demos[4]
+    t = d.t - d.t[0]
+    return Demo(t=t * model.phase.duration / t[-1], X=d.X, names=d.names, source="held-out")
+
+
+def _both(monkeypatch, run):
+    """``run()`` through the Python loop alone, then with the compiled cycles (counted)."""
+    with monkeypatch.context() as m:
+        m.setattr(loop, "_compiled_cycles", lambda *a, **k: None)
+        ref = run()
+    calls = []
+    original = MujocoSlave.run_cycles
+
+    def counted(self, i0, *args):
+        i, why = original(self, i0, *args)
+        calls.append(i - i0)
+        return i, why
+
+    with monkeypatch.context() as m:
+        m.setattr(MujocoSlave, "run_cycles", counted)
+        got = run()
+    return ref, got, calls
+
+
+def _assert_same(ref, got):
+    for key in KEYS:
+        a, b = np.asarray(getattr(ref, key)), np.asarray(getattr(got, key))
+        assert a.shape == b.shape and a.tobytes() == b.tobytes(), key
+    assert got.events == ref.events
+    assert got.metrics() == ref.metrics()
+
+
+@COMPILED_ONLY
+@pytest.mark.parametrize("mode,axes,operator,auto,options", [
+    # tests/test_simulation.py's plain-loop cases, with Table 1's clock and with the default
+    ("agent-sync", ("y",), "replay", 0.5, WINDOW), ("agent-sync", ("y",), "replay", 0.5, None),
+    ("agent-sync", ("x", "y"), "reactive", None, WINDOW), ("human-sync", ("y",), "replay", None, None),
+    ("human-only", ("y",), "reactive", None, None),
+    # shared throughout, two operator axes, fast (contacts)
+    ("agent-sync", ("y",), "replay", None, WINDOW), ("agent-sync", ("x", "y"), "replay", None, WINDOW),
+])
+def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model, operator_demo, mode, axes,
+                                                         operator, auto, options):
+    def run():
+        op = (ReplayOperator(operator_demo, 2.0) if operator == "replay"
+              else ReactiveOperator(data.rig, model.names, Subject.draw(np.random.default_rng(4))))
+        return run_session(model, mode, data.rig, op, axes, autonomous_after=auto, seed=4, max_time=6.0,
+                           agent_options=options)
+
+    ref, got, calls = _both(monkeypatch, run)
+    _assert_same(ref, got)
+    compiled = sum(calls)
+    if mode == "agent-sync" and operator == "replay" and options is WINDOW:
+        # The compiled cycles ran most of the shared part (all but the re-estimations, one in 20)
+        shared = int((~ref.autonomous).sum())
+        assert compiled > 0.8 * shared
+    else:
+        assert compiled == 0  # no compiled path for these roles: the Python loop throughout
+
+
+@pytest.mark.slow
+@COMPILED_ONLY
+@pytest.mark.parametrize("speed,axes", [(None, ("y",)), (1.0, ("y",)), (0.5, ("x", "y")), (2.0, ("y", "z"))],
+                         ids=["20s-trial", "y-1x", "xy-slow", "yz-fast"])
+def test_whole_window_clock_sessions_are_the_python_loop(monkeypatch, speed, axes):
+    """bench/simulation.py's 20 s trial and the Fig. 9 cases, whole, on generator seed 0
+    (y at 2x collides: contacts inside the compiled range), Table 1's clock."""
+    ds = synthesize(5, seed=0)
+    model = teleprim.learn(ds.demos[:4], kind="rhythmic")
+    op = ds.demos[4]
+    pace = (op.t[-1] - op.t[0]) / 20.0 if speed is None else speed
+
+    def run():
+        return run_session(model, "agent-sync", ds.rig, ReplayOperator(op, pace), axes, agent_options=WINDOW)
+
+    ref, got, calls = _both(monkeypatch, run)
+    _assert_same(ref, got)
+    assert sum(calls) > 0.8 * ref.t.size
+
+
+def test_contact_sensor_counts_the_contacts(data):
+    """The kernel learns of a contact from the model's contact sensor: > 0 exactly when MuJoCo
+    found contacts, through landings, slides along the plate and lifts."""
+    names = tuple(data.demos[0].names)
+    slave = MujocoSlave(data.rig, names, data.demos[0].X[0])
+    ins = names.index(data.rig.insert_axis)
+    adr = int(slave.model.sensor("contacts").adr[0])
+    seen = 0
+    for i in range(1500):
+        v = [40.0 * np.sin(i / 200.0), 40.0 * np.cos(i / 170.0), 0.0]
+        v[ins] = -120.0 if (i // 300) % 2 == 0 else 60.0
+        slave.advance(v)
+        ncon = slave.data.ncon
+        assert (slave.data.sensordata[adr] > 0) == (ncon > 0)
+        assert slave.data.sensordata[adr] == ncon
+        seen += ncon > 0
+    assert seen > 100
+
+
+def test_compiled_cycles_kernel_on_a_short_run(monkeypatch, data, model, operator_demo):
+    """A short run (0.3 s, small enough for CI's kernels-as-Python step, where run_cycles and
+    mj_step run as Python through ctypes): the compiled cycles are the Python loop's."""
+    def run():
+        return run_session(model, "agent-sync", data.rig, ReplayOperator(operator_demo, 1.0), ("y",), seed=4,
+                           max_time=0.3, agent_options=WINDOW)
+
+    ref, got, calls = _both(monkeypatch, run)
+    _assert_same(ref, got)
+    assert sum(calls) > 0.8 * ref.t.size
