@@ -60,7 +60,8 @@ def main() -> None:
     # --- the control step (Table 1's window; the (progress, pace) filter; the default)
     positions = []
     spread = {"filter_options": {"spread_update": True}}
-    variants = (("window", {"estimator": "window", "lead": None}), ("filter", {"estimator": "filter", "lead": None}),
+    variants = (("window", {"estimator": "window", "lead": None, "start_noise": 0}),
+                ("filter", {"estimator": "filter", "lead": None}),
                 ("default", dict(AgentSynchronized.CLOCK_DEFAULTS)),
                 ("default, spread", {**AgentSynchronized.CLOCK_DEFAULTS, **spread}))
     read_outs = []
@@ -168,10 +169,18 @@ def main() -> None:
     # CPU time of this process (the machine is shared; wall time measures the other jobs),
     # and against the bare physics of the same run: mj_step replaying its commands.
     speed = (op.t[-1] - op.t[0]) / 20.0
-    run_session(model, "agent-sync", ds.rig, ReplayOperator(op, 4.0), ("y",))  # warm up (the default clock)
-    c0, t0 = time.process_time(), time.perf_counter()
-    r = run_session(model, "agent-sync", ds.rig, ReplayOperator(op, speed), ("y",))
-    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    for clock, options in (("window", variants[0][1]), ("default", None)):
+        trial(model, ds, op, speed, clock, options)
+
+
+def trial(model, ds, op, speed, clock, options) -> None:
+    """A 20 s agent-synchronized MuJoCo trial on ``clock``: CPU time against the bare physics."""
+    run_session(model, "agent-sync", ds.rig, ReplayOperator(op, 4.0), ("y",), agent_options=options)  # warm up
+    cpu, wall = np.inf, np.inf
+    for _ in range(3):
+        c0, t0 = time.process_time(), time.perf_counter()
+        r = run_session(model, "agent-sync", ds.rig, ReplayOperator(op, speed), ("y",), agent_options=options)
+        cpu, wall = min(cpu, time.process_time() - c0), min(wall, time.perf_counter() - t0)
     slave = MujocoSlave(ds.rig, model.names, r.X[0], velocity_limit=1.2 * 250.0)
     ctrl = np.ascontiguousarray((r.v_operator + r.v_agent * [1.0, 0.0, 1.0]) * 1e-3)
     c0 = time.process_time()
@@ -179,10 +188,12 @@ def main() -> None:
         slave.data.ctrl[:] = u
         mujoco.mj_step(slave.model, slave.data)
     phys = time.process_time() - c0
-    print(f"simulation: {r.execution_time:5.1f} s trial in {cpu:5.2f} s CPU = {r.execution_time / cpu:5.1f}x real time "
+    print(f"simulation ({clock} clock, least of 3): {r.execution_time:5.1f} s trial in {cpu:5.2f} s CPU = "
+          f"{r.execution_time / cpu:5.1f}x real time "
           f"(target >= 50x; wall {wall:5.2f} s); a cycle {cpu / phys:4.1f}x the bare mj_step's "
           f"{phys / r.t.size * 1e6:4.1f} us; holes {list(r.events.holes_inserted)}, collisions {r.events.collisions}")
     print("  (bench/simulation.py splits the cycle into physics, agent and the rest)")
+
 
 if __name__ == "__main__":
     main()

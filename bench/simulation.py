@@ -1,6 +1,10 @@
 """Speed of the simulated session (the 1 kHz cycle), measured as CPU time of this process.
 
-Run: ``python bench/simulation.py [--repeats R]``
+Run: ``python bench/simulation.py [--repeats R] [--clock default|window]``
+
+``--clock window``: the agent-synchronized agent on Table 1's window clock (``estimator="window",
+lead=None, start_noise=0``, the paper's setting, where the session runs the compiled cycles
+between re-estimations); default: the project's default clock (the phase filter).
 
 A model learned from 4 ``teleprim synth`` demos (seed 0, K from the rule), the fifth demo as
 the operator, the rig's MuJoCo slave at 1 kHz. For each case, every number is the least CPU
@@ -45,11 +49,14 @@ from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
 from teleprim.sim.session import TRACKING_THRESHOLD, VELOCITY_LIMIT, run_session
 
 OPTS = {"velocity_limit": VELOCITY_LIMIT, "tracking_threshold": TRACKING_THRESHOLD}
+#: The agent-synchronized clock's options (``--clock``).
+CLOCK: dict = {}
+WINDOW = {"estimator": "window", "lead": None, "start_noise": 0}
 
 
 def make_agent(model, mode, axes):
     if mode == "agent-sync":
-        return AgentSynchronized(model, list(axes), **OPTS)
+        return AgentSynchronized(model, list(axes), **OPTS, **CLOCK)
     if mode == "human-sync":
         return HumanSynchronized(model, list(axes), **OPTS)
     return None
@@ -129,12 +136,15 @@ def without_agent(model, mode, rig, make, axes, r) -> float:
             self._k, self.s = 0, float(r.s[0])
             return self.s
 
+        def compiled_cycles(self, dt):
+            return None  # this stand-in's step is the recording's, not the compiled cycles'
+
         def step(self, position, dt):
             k, self._k = self._k, self._k + 1
             self.s = float(r.s[k])
             return r.v_agent[k]
 
-    stand_in = Recorded(model, list(axes), **OPTS)
+    stand_in = Recorded(model, list(axes), **OPTS, **(CLOCK if mode == "agent-sync" else {}))
     c0 = time.process_time()
     r2 = run_session(model, mode, rig, make(), axes, agent=stand_in)
     cpu = time.process_time() - c0
@@ -163,20 +173,23 @@ def agent_split(model, r, dt=1e-3) -> tuple[float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--clock", choices=("default", "window"), default="default")
     args = ap.parse_args()
+    if args.clock == "window":
+        CLOCK.update(WINDOW)
     ds = synthesize(5, seed=0)
     model = learn(ds.demos[:4], kind="rhythmic")
     op = ds.demos[4]
     duration = op.t[-1] - op.t[0]
     print(f"model: K={model.training.components}, learned cycle {model.phase.duration:.2f} s; "
-          f"least CPU time of {args.repeats} repeats")
+          f"least CPU time of {args.repeats} repeats; agent-sync clock: {args.clock} {CLOCK or ''}")
     cases = [
         ("agent-sync, y replayed, 20 s trial", "agent-sync", ("y",), lambda: ReplayOperator(op, duration / 20.0)),
         ("human-sync, y replayed at 1x", "human-sync", ("y",), lambda: ReplayOperator(op, 1.0)),
         ("human-only, reactive subject", "human-only", ("x", "y", "z"),
          lambda: ReactiveOperator(ds.rig, model.names, Subject.draw(np.random.default_rng(0)))),
     ]
-    run_session(model, "agent-sync", ds.rig, ReplayOperator(op, 4.0), ("y",))  # compile, warm up
+    run_session(model, "agent-sync", ds.rig, ReplayOperator(op, 4.0), ("y",), agent_options=CLOCK or None)  # warm up
     header = (f"{'case':38s} {'steps':>6s} {'run_session':>12s} {'x real':>7s} {'/ mj_step':>9s} "
               f"{'plain loop':>11s} {'/ mj_step':>9s} {'speed-up':>8s} {'mj_step':>8s} {'agent':>8s} {'rest':>8s} "
               f"{'no agent':>9s}")
@@ -186,7 +199,7 @@ def main() -> None:
         best = {"new": np.inf, "old": np.inf, "phys": np.inf, "agent": np.inf, "loop": np.inf}
         for _ in range(args.repeats):
             c0 = time.process_time()
-            r = run_session(model, mode, ds.rig, make(), axes)
+            r = run_session(model, mode, ds.rig, make(), axes, agent_options=CLOCK if mode == "agent-sync" else None)
             best["new"] = min(best["new"], time.process_time() - c0)
             c0 = time.process_time()
             old = plain_loop(model, mode, ds.rig, make(), axes)

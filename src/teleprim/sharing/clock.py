@@ -481,7 +481,6 @@ class ClockEstimator:
         self._path = 0.0  # the operator's path length on its axes so far
         self._path_log: deque[tuple[float, float]] = deque()
         self._last_op: np.ndarray | None = None
-        self._arc_u, self._arc = self._mean_path_arc(model, self.operator.dofs)
         # Window offsets [-delta, 0, delta, ..., N delta] in units of delta; discrete clocks
         # run towards s_end < 1, so their window extends the other way.
         self._direction = model.phase.direction
@@ -501,10 +500,11 @@ class ClockEstimator:
         self.lead = None if lead is None else float(lead)
         self.lead_pace = float(lead_pace)
         self._lead_band = None if lead is None else float(lead) * spread  # (D,)
-        # The mean path on the operator's axes on a progress grid, for the lead's target.
-        self._mean_u = np.linspace(0.0, 1.0, 1001)
-        S = np.broadcast_to(model.phase.from_progress(self._mean_u).reshape(1, -1, 1), (model.n_dofs, 1001, 1))
-        self._mean_op = model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][self.operator.dofs]
+        # The mean path on the operator's axes on a progress grid (the lead's target) and its
+        # path length (skip_slack): computed at their first use (_mean_path, _arc_table), ~45 ms
+        # of a session's start that Table 1's window clock never needs.
+        self._mean_table: tuple[np.ndarray, np.ndarray] | None = None
+        self._arc_tables: tuple[np.ndarray, np.ndarray] | None = None
         self._out = self.state.s  # the clock the agent runs on (the estimate, or ahead of it)
         self._target: float | None = None  # the lead's target, recomputed at re-estimations
         self._target_count = -1
@@ -578,12 +578,31 @@ class ClockEstimator:
         steps = np.abs(np.diff(X, axis=1)).sum(axis=0)
         return u, np.concatenate([[0.0], np.cumsum(steps)])
 
+    def _mean_path(self) -> tuple[np.ndarray, np.ndarray]:
+        """The progress grid (1001 samples) and the model's mean path on the operator's axes
+        there, shape (D, 1001); computed once, at the first use."""
+        if self._mean_table is None:
+            model = self.model
+            u = np.linspace(0.0, 1.0, 1001)
+            S = np.broadcast_to(model.phase.from_progress(u).reshape(1, -1, 1), (model.n_dofs, 1001, 1))
+            mean = model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][self.operator.dofs]
+            self._mean_table = (u, mean)
+        return self._mean_table
+
+    def _arc_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_mean_path_arc` on the operator's DOFs, computed once, at the first use."""
+        if self._arc_tables is None:
+            self._arc_tables = self._mean_path_arc(self.model, self.operator.dofs)
+        return self._arc_tables
+
     def _arc_at(self, s: float) -> float:
         """Path length of the mean path from the cycle's start to phase ``s`` (unwrapped)."""
         if self.model.phase.circular:
             k = np.floor(s / TWO_PI)
-            return float(np.interp(s / TWO_PI - k, self._arc_u, self._arc) + k * self._arc[-1])
-        return float(np.interp(self.model.phase.to_progress(np.array([s]))[0], self._arc_u, self._arc))
+            arc_u, arc = self._arc_table()
+            return float(np.interp(s / TWO_PI - k, arc_u, arc) + k * arc[-1])
+        arc_u, arc = self._arc_table()
+        return float(np.interp(self.model.phase.to_progress(np.array([s]))[0], arc_u, arc))
 
     def _ahead_limit(self, s: float, ahead: int) -> int:
         """Samples ahead of ``s`` the clock may reach: no more motion on the operator's axes
@@ -602,9 +621,10 @@ class ClockEstimator:
         the lead's band on some axis."""
         ph = self.model.phase
         u0 = float(ph.to_progress(np.array([s]))[0])
-        G = self._mean_u.size - 1
+        mean_u, M = self._mean_path()
+        G = mean_u.size - 1
         i = int(round(u0 * G))
-        M, band = self._mean_op, self._lead_band
+        band = self._lead_band
         assert band is not None  # only with lead
         if ph.circular:
             idx = (i + np.arange(G // 2)) % G
@@ -622,16 +642,16 @@ class ClockEstimator:
         covered ``target`` of path length since the cycle's start: the last phase before it
         moves on beyond ``target``."""
         if self.model.phase.circular:
-            total = self._arc[-1]
+            total = self._arc_table()[1][-1]
             k = np.floor(target / total) if total > 0 else 0.0
             return float(TWO_PI * (self._progress_at_arc(target - k * total) + k))
         return float(self.model.phase.from_progress(np.array([self._progress_at_arc(target)]))[0])
 
     def _progress_at_arc(self, a: float) -> float:
-        i = int(np.clip(np.searchsorted(self._arc, a, side="right") - 1, 0, self._arc.size - 2))
-        da = self._arc[i + 1] - self._arc[i]
-        return float(self._arc_u[i] + (0.0 if da <= 0 else min((a - self._arc[i]) / da, 1.0)) * (
-            self._arc_u[i + 1] - self._arc_u[i]))
+        arc_u, arc = self._arc_table()
+        i = int(np.clip(np.searchsorted(arc, a, side="right") - 1, 0, arc.size - 2))
+        da = arc[i + 1] - arc[i]
+        return float(arc_u[i] + (0.0 if da <= 0 else min((a - arc[i]) / da, 1.0)) * (arc_u[i + 1] - arc_u[i]))
 
     def _track_operator(self, position: np.ndarray) -> None:
         """Accumulate the operator's path length on its axes (at the re-estimations)."""

@@ -399,8 +399,9 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
     lo, hi = -velocity_limit, velocity_limit
     nothing = np.zeros(D).tolist()
     v_ag = nothing
-    fast = _compiled_cycles(plan, slave, agent, dt, (g_op, g_ag, lo, hi, np.inf if switch_at is None else switch_at),
-                            (X, S, VO, VA, FF))
+    # (arrays, not lists: numba unboxes and reflects a list on every call)
+    fast = _compiled_cycles(plan, slave, agent, dt, (gamma.copy(), gamma_rest.copy(), lo, hi,
+                                                     np.inf if switch_at is None else switch_at), (X, S, VO, VA, FF))
     i = 0
     while i < n_steps:
         if fast is not None and not (agent is not None and agent.autonomous):
