@@ -48,8 +48,8 @@ def _both(monkeypatch, run):
     calls = []
     original = MujocoSlave.run_cycles
 
-    def counted(self, i0, *args):
-        i, why = original(self, i0, *args)
+    def counted(self, i0, *args, **kwargs):
+        i, why = original(self, i0, *args, **kwargs)
         calls.append(i - i0)
         return i, why
 
@@ -88,9 +88,10 @@ def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model
     _assert_same(ref, got)
     compiled = sum(calls)
     if mode == "agent-sync" and operator == "replay" and options is WINDOW:
-        # The compiled cycles ran most of the shared part (all but the re-estimations, one in 20)
+        # The compiled cycles ran nearly all of the shared part (the re-estimations' cycles
+        # too; the Python loop's are the first, contacts and the switch to autonomy)
         shared = int((~ref.autonomous).sum())
-        assert compiled > 0.8 * shared
+        assert compiled > 0.9 * shared
     else:
         assert compiled == 0  # no compiled path for these roles: the Python loop throughout
 
@@ -112,7 +113,7 @@ def test_whole_window_clock_sessions_are_the_python_loop(monkeypatch, speed, axe
 
     ref, got, calls = _both(monkeypatch, run)
     _assert_same(ref, got)
-    assert sum(calls) > 0.8 * ref.t.size
+    assert sum(calls) > 0.9 * ref.t.size
 
 
 def test_contact_sensor_counts_the_contacts(data):

@@ -493,10 +493,11 @@ class AgentSynchronized(_Agent):
               self._field.args, self._step_tables, self._cmd, threshold)
         return ag, ck
 
-    def end_compiled(self, ck: tuple) -> None:
-        """Take back the clock's state after compiled cycles (:meth:`compiled_cycles`)."""
+    def end_compiled(self, ck: tuple, position: np.ndarray) -> None:
+        """Take back the clock's state after compiled cycles (:meth:`compiled_cycles`); where
+        they stopped at a due re-estimation, the clock makes it at ``position``."""
         state = ck[0]
-        self.s = self.clock.end_between(state)  # type: ignore[attr-defined]
+        self.s = self.clock.end_between(state, position)  # type: ignore[attr-defined]
         self.halted = bool(state[4])
 
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:

@@ -707,25 +707,29 @@ class ClockEstimator:
         """What a compiled loop needs to run :meth:`update` for the cycles between two
         re-estimations of Table 1's window clock (no filter, no lead, a ``period``), from the
         clock ``s``: ``(state, dofs, mu_x, var_x, outside2, forward, period, circular,
-        s_end)`` with ``state = [s, rate, elapsed, time, 0]``, which the loop updates in place
-        and hands back to :meth:`end_between`. None for the other clocks.
+        s_end)`` with ``state = [s, rate, elapsed, time, 0, 0]``, which the loop updates in
+        place and hands back to :meth:`end_between`. None for the other clocks.
 
         Such a cycle does what :meth:`update` does (the outside test, ``s += forward rate dt /
-        period`` clipped, ``elapsed += dt``); the loop leaves the cycle that re-estimates, and
-        any whose position is outside, to :meth:`update` itself.
+        period`` clipped, ``elapsed += dt``); the loop leaves any cycle whose position is
+        outside to :meth:`update` itself, and at a cycle whose re-estimation is due it stops
+        there (``elapsed = 0``, ``state[5] = 1``): :meth:`end_between` makes it.
         """
         if self.filter is not None or self.lead is not None or self.period is None:
             return None
         st, op, ph = self.state, self.operator, self.model.phase
-        state = np.array([float(s), st.rate, st.elapsed, self._time, 0.0])
+        state = np.array([float(s), st.rate, st.elapsed, self._time, 0.0, 0.0])
         return (state, op.dofs, op.mu_x, op.var_x, self.outside ** 2, float(self._direction), self.period,
                 bool(ph.circular), 0.0 if ph.circular else float(ph.s_end))
 
-    def end_between(self, state: np.ndarray) -> float:
-        """Take back the state of :meth:`between_reestimations` after the compiled cycles;
-        returns the clock."""
+    def end_between(self, state: np.ndarray, position: np.ndarray) -> float:
+        """Take back the state of :meth:`between_reestimations` after the compiled cycles and,
+        where they stopped at a due re-estimation, make it at ``position`` (the slave's, that
+        cycle's) as :meth:`update` would; returns the clock."""
         st = self.state
         st.s, st.elapsed, self._time = float(state[0]), float(state[2]), float(state[3])
+        if state[5]:
+            self._reestimate(position)
         return st.s
 
     def update(self, position: np.ndarray, dt: float | None = None) -> float:

@@ -340,15 +340,23 @@ def _compiled_cycles(plan: Any, slave: Slave, agent: Agent | None, dt: float, me
             return i, True
         ag, ck = parts
         hi, op = block(i)
-        j, why = run_cycles(i, min(hi, n_steps), dt, op, ag, ck, merge, log)
-        agent.end_compiled(ck)  # type: ignore[attr-defined]
+        end = min(hi, n_steps)
+        j, why = run_cycles(i, end, dt, op, ag, ck, merge, log)
+        while why == _REESTIMATE:  # cycle j is half done: its clock's re-estimation, then the rest
+            agent.end_compiled(ck, log[0][j])  # type: ignore[attr-defined]
+            parts = agent_cycles(dt)
+            assert parts is not None  # nothing changed the agent's mode since
+            ag, ck = parts
+            j, why = run_cycles(j, end, dt, op, ag, ck, merge, log, resume=True)
+        agent.end_compiled(ck, log[0][min(j, n_steps - 1)])  # type: ignore[attr-defined]
         return j, why != _RANGE_END
 
     return run
 
 
-#: run_cycles' answer for "the range is done" (teleprim.sim.mujoco.cycles.RANGE_END).
-_RANGE_END = 1
+#: run_cycles' answers "the range is done" and "a re-estimation is due" (RANGE_END and
+#: REESTIMATE of teleprim.sim.mujoco.cycles).
+_RANGE_END, _REESTIMATE = 1, 4
 
 
 def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma: np.ndarray, *, dt: float,

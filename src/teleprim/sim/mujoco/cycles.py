@@ -7,9 +7,12 @@ cycles where nothing but arithmetic happens: an agent-synchronized agent on Tabl
 clock between two re-estimations, a replayed operator, the slave in free space. It calls
 MuJoCo's C ``mj_step`` directly (the library the bindings load, resolved by name), and stops
 
-- *before* a cycle it does not handle (the clock's re-estimation is due, the operator's axes
-  are outside the demonstrations, a position that is not finite, the switch to autonomy):
-  the Python loop runs that cycle, the reference;
+- *before* a cycle it does not handle (the operator's axes are outside the demonstrations, a
+  position that is not finite, the switch to autonomy): the Python loop runs that cycle, the
+  reference;
+- *inside* a cycle that re-estimates Table 1's clock, after the motion and the clock's
+  prediction: Python makes the re-estimation (``ClockEstimator._reestimate``), then the kernel
+  goes on with that cycle's second half (``resume``);
 - *after* a cycle whose step needs the slave's bookkeeping (a peg-plate contact, told by the
   model's contact sensor, or the tip deep in a bore not yet inserted): the slave does it in
   Python, as :meth:`~teleprim.sim.mujoco.slave.MujocoSlave.advance` would have;
@@ -63,11 +66,15 @@ STOP_BEFORE = 0  # the next cycle is the Python loop's
 RANGE_END = 1  # the range (the operator's block) is done: call again
 AFTER_STEP = 2  # the last cycle's step needs the slave's bookkeeping (then the Python loop's)
 OPERATOR_DONE = 3  # the last cycle was the operator's last
+REESTIMATE = 4  # cycle i is half done: the clock's re-estimation is due (then resume)
 
 
 @kernel
-def run_cycles(i0, i1, dt, sim, op, ag, ck, merge, log):
+def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
     """Cycles ``i0 ..`` (at most to ``i1``) of the session loop, compiled.
+
+    ``resume``: cycle ``i0`` is one this kernel left at :data:`REESTIMATE`, whose clock Python
+    has re-estimated since (``ck``'s ``s``): the kernel goes on with its second half.
 
     Parameters
     ----------
@@ -84,7 +91,8 @@ def run_cycles(i0, i1, dt, sim, op, ag, ck, merge, log):
         The agent's state and tables (:meth:`AgentSynchronized.compiled_cycles`).
     ck : tuple
         ``(state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end)``; ``state``
-        = ``[s, rate, elapsed, time, halted]`` is updated in place.
+        = ``[s, rate, elapsed, time, halted, due]`` is updated in place (``due``: a
+        re-estimation is due, the kernel stopped at :data:`REESTIMATE`).
     merge : tuple
         ``(g_op, g_rest, lo, hi, switch_at)``: Eq. 3's weights, the command bound and the
         switch to autonomy (inf: none).
@@ -96,7 +104,8 @@ def run_cycles(i0, i1, dt, sim, op, ag, ck, merge, log):
     i : int
         The next cycle.
     why : int
-        :data:`STOP_BEFORE`, :data:`RANGE_END`, :data:`AFTER_STEP` or :data:`OPERATOR_DONE`.
+        :data:`STOP_BEFORE`, :data:`RANGE_END`, :data:`AFTER_STEP`, :data:`OPERATOR_DONE` or
+        :data:`REESTIMATE`.
     """
     model_addr, data_addr, qpos, ctrl, found, iins, iplane, deep_m, holes_m, bore_m2, inserted = sim
     op_lo, op_x, op_v, gain, op_end = op
@@ -108,58 +117,72 @@ def run_cycles(i0, i1, dt, sim, op, ag, ck, merge, log):
     K = mu_x.shape[1]
     vo = [0.0] * D
     s, rate, elapsed, time_ = state[0], state[1], state[2], state[3]
+    halted = state[4] != 0.0
     due = period * (1.0 - 1e-9)
     i = i0
     why = RANGE_END
+    resuming = resume
     while i < i1:
         t = i * dt
-        # Before the cycle: what the kernel does not handle goes to the Python loop.
-        if t >= switch_at or elapsed + dt >= due:
-            why = STOP_BEFORE
-            break
-        pos = X[i]
-        for d in range(D):
-            pos[d] = qpos[d] / 1e-3
-        total = 0.0
-        for d in range(D):
-            total += pos[d]
-        if not math.isfinite(total):
-            why = STOP_BEFORE
-            break
-        outside = True
-        for n in range(dofs.shape[0]):
-            xd = pos[dofs[n]]
-            for k in range(K):
-                dx = xd - mu_x[n, k]
-                if dx * dx <= outside2 * var_x[n, k]:
-                    outside = False
-                    break
-            if not outside:
+        if resuming:
+            # The second half of a cycle whose re-estimation Python has just made: its
+            # operator's share is in VO, its command in cmd, the clock (s) the new one.
+            resuming = False
+            for d in range(D):
+                vo[d] = VO[i, d]
+        else:
+            # Before the cycle: what the kernel does not handle goes to the Python loop.
+            if t >= switch_at:
+                why = STOP_BEFORE
                 break
-        if outside:
-            why = STOP_BEFORE
-            break
-        # The operator's command (the replay plan's), its bound and its share (Eq. 3).
-        j = i - op_lo
-        for d in range(D):
-            c = op_v[j, d] + gain * (op_x[j, d] - pos[d])
-            c = lo if lo > c else c  # Python's max(c, lo), min(c, hi)
-            c = hi if hi < c else c
-            vo[d] = g_op[d] * c
-            VO[i, d] = vo[d]
-        # The agent's step (_Agent.step), its clock between re-estimations (_estimate).
-        lead_max = agent_step(x, v, last, pos, follow, dt_tau, driven, s, frame, forcing, step, cmd)
-        halted = threshold == threshold and lead_max > threshold  # NaN: no threshold
-        if not halted:
-            time_ += dt
-            s = s + forward * rate * dt / period
-            if not circular:
-                s = min(max(s, s_end), 1.0)
-            elapsed += dt
+            pos = X[i]
+            for d in range(D):
+                pos[d] = qpos[d] / 1e-3
+            total = 0.0
+            for d in range(D):
+                total += pos[d]
+            if not math.isfinite(total):
+                why = STOP_BEFORE
+                break
+            outside = True
+            for n in range(dofs.shape[0]):
+                xd = pos[dofs[n]]
+                for k in range(K):
+                    dx = xd - mu_x[n, k]
+                    if dx * dx <= outside2 * var_x[n, k]:
+                        outside = False
+                        break
+                if not outside:
+                    break
+            if outside:
+                why = STOP_BEFORE
+                break
+            # The operator's command (the replay plan's), its bound and its share (Eq. 3).
+            j = i - op_lo
+            for d in range(D):
+                c = op_v[j, d] + gain * (op_x[j, d] - pos[d])
+                c = lo if lo > c else c  # Python's max(c, lo), min(c, hi)
+                c = hi if hi < c else c
+                vo[d] = g_op[d] * c
+                VO[i, d] = vo[d]
+            # The agent's step (_Agent.step), its clock between re-estimations (_estimate).
+            lead_max = agent_step(x, v, last, pos, follow, dt_tau, driven, s, frame, forcing, step, cmd)
+            halted = threshold == threshold and lead_max > threshold  # NaN: no threshold
+            if not halted:
+                time_ += dt
+                s = s + forward * rate * dt / period
+                if not circular:
+                    s = min(max(s, s_end), 1.0)
+                elapsed += dt
+                if elapsed >= due:
+                    # Table 1's re-estimation: Python's (ClockEstimator._reestimate), then
+                    # this cycle's second half (resume).
+                    elapsed = 0.0
+                    why = REESTIMATE
+                    break
         for d in range(D):
             VA[i, d] = cmd[d]
         S[i] = s
-        state[4] = 1.0 if halted else 0.0
         # Eq. 3 and the slave's step (MujocoSlave.advance).
         for d in range(D):
             m = vo[d] + g_rest[d] * cmd[d]
@@ -188,4 +211,6 @@ def run_cycles(i0, i1, dt, sim, op, ag, ck, merge, log):
             why = OPERATOR_DONE
             break
     state[0], state[1], state[2], state[3] = s, rate, elapsed, time_
+    state[4] = 1.0 if halted else 0.0
+    state[5] = 1.0 if why == REESTIMATE else 0.0
     return i, why

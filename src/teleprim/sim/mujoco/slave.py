@@ -450,14 +450,15 @@ class MujocoSlave:
             self._check_insertion(self._qpos)
 
     def run_cycles(self, i0: int, i1: int, dt: float, op: tuple, ag: tuple, ck: tuple, merge: tuple,
-                   log: tuple) -> tuple[int, int]:
+                   log: tuple, resume: bool = False) -> tuple[int, int]:
         """Run session cycles ``i0 ..`` (at most to ``i1``) in one compiled call
         (:func:`teleprim.sim.mujoco.cycles.run_cycles`, whose docstring gives the arguments),
         the steps' bookkeeping included; the fast path of
         :func:`teleprim.sharing.loop.run_loop` (:class:`~teleprim.sharing.roles.CompiledSlave`).
 
         Runs nothing (returns ``(i0, STOP_BEFORE)``) while the last step's contact force is not
-        zero: contacts are the Python loop's.
+        zero: contacts are the Python loop's. ``resume``: cycle ``i0`` is the one the last call
+        left at ``REESTIMATE``, its clock re-estimated since.
 
         Returns
         -------
@@ -468,7 +469,7 @@ class MujocoSlave:
         """
         from teleprim.sim.mujoco.cycles import AFTER_STEP, STOP_BEFORE, run_cycles
 
-        if self._force != 0.0 or dt != self.model.opt.timestep:
+        if not resume and (self._force != 0.0 or dt != self.model.opt.timestep):
             return i0, STOP_BEFORE
         sim = self._sim_args
         if sim is None:
@@ -479,7 +480,7 @@ class MujocoSlave:
                 self._deep_m, np.array(self._holes_m, dtype=float).reshape(-1, 2), self._bore_m2)
         inserted = np.zeros(len(self._holes_m), dtype=bool)
         inserted[self._inserted] = True
-        i, why = run_cycles(i0, i1, dt, (*sim, inserted), op, ag, ck, merge, log)
+        i, why = run_cycles(i0, i1, dt, bool(resume), (*sim, inserted), op, ag, ck, merge, log)
         self._n_steps += i - i0
         if why == AFTER_STEP:
             self._after_step()
