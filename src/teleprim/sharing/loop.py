@@ -399,7 +399,10 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
     # that is a function of time commands from a plan (ReplayPlan); the slave is stepped
     # without re-checking what this loop built. The same operations as merge() and the
     # operator's command, in the same order: the same run to the bit (tests/test_simulation.py;
-    # a slave's generic path against its fast one: tests/test_session.py).
+    # a slave's generic path against its fast one: tests/test_session.py). Where the operator's
+    # plan, the agent and the slave offer it (_compiled_cycles: a replay, Table 1's window
+    # clock, MuJoCo), whole cycles run compiled, the same run to the bit again
+    # (tests/test_compiled_session.py); this loop is their reference and runs what they leave.
     make_plan = getattr(operator, "plan", None)
     plan = make_plan(dt) if make_plan is not None else None
     read_position, advance = _slave_io(slave, dt)

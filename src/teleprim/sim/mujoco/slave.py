@@ -42,6 +42,11 @@ The servo controls velocity, not position: a DOF commanded to stand still resist
 contact force only through its velocity gain, so a peg landing on a hole's edge is pushed
 sideways (and may slide into the hole), as a compliant real slave would be.
 
+The model has one sensor, ``contacts`` (MuJoCo's contact sensor on the peg, ``data="found"``:
+the number of contacts, ``data.ncon`` here since only peg-plate pairs collide); it changes no
+physics, and tells the compiled session cycles (:meth:`MujocoSlave.run_cycles`) that a step
+needs the contact bookkeeping, which stays in Python.
+
 Speed: ``mj_step`` is the floor of a step (the session's commands replayed through it: 8-9 us
 on the shared 2-core machine at a load of ~15, about 3-5 us idle); :meth:`MujocoSlave.advance`,
 the session's path, adds a few plain-float operations to it (``bench/simulation.py``).
