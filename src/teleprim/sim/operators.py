@@ -161,8 +161,8 @@ class ReplayPlan:
         self.dt = float(dt)
         self.gain = float(operator.gain)
         self._lo = self._hi = 0
-        self._x: list[list[float]] = []
-        self._v: list[list[float]] = []
+        self._x: list[list[float]] | None = None
+        self._v: list[list[float]] | None = None
         self._xa = self._va = np.zeros((0, 0))
 
     def _block(self, i: int) -> None:
@@ -175,7 +175,7 @@ class ReplayPlan:
         speed = np.where(tr >= tk[-1], 0.0, op.speed)[:, None]
         self._xa = op._X[k] + w * op._dX[k]
         self._va = speed * (op._V[k] + w * op._dV[k])
-        self._x, self._v = self._xa.tolist(), self._va.tolist()
+        self._x = self._v = None  # as lists at the first command() of the block
         self._lo, self._hi = i, i + PLAN_BLOCK
 
     def compiled_block(self, i: int) -> tuple[int, tuple]:
@@ -203,6 +203,8 @@ class ReplayPlan:
         """
         if not self._lo <= i < self._hi:
             self._block(i)
+        if self._x is None or self._v is None:
+            self._x, self._v = self._xa.tolist(), self._va.tolist()
         j = i - self._lo
         g = self.gain
         return [v + g * (x - p) for x, v, p in zip(self._x[j], self._v[j], position, strict=True)]
