@@ -706,28 +706,49 @@ class ClockEstimator:
     def between_reestimations(self, s: float) -> tuple | None:
         """What a compiled loop needs to run :meth:`update` for the cycles between two
         re-estimations of Table 1's window clock (no filter, no lead, a ``period``), from the
-        clock ``s``: ``(state, dofs, mu_x, var_x, outside2, forward, period, circular,
-        s_end)`` with ``state = [s, rate, elapsed, time, 0, 0]``, which the loop updates in
+        clock ``s``: ``(state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end,
+        inline, search)`` with ``state = [s, rate, elapsed, time, 0, 0, count, step_sum,
+        last_best, has_last_best, behind, inline re-estimations]``, which the loop updates in
         place and hands back to :meth:`end_between`. None for the other clocks.
 
         Such a cycle does what :meth:`update` does (the outside test, ``s += forward rate dt /
         period`` clipped, ``elapsed += dt``); the loop leaves any cycle whose position is
-        outside to :meth:`update` itself, and at a cycle whose re-estimation is due it stops
-        there (``elapsed = 0``, ``state[5] = 1``): :meth:`end_between` makes it.
+        outside to :meth:`update` itself. At a cycle whose re-estimation is due: with
+        ``inline`` (a rhythmic clock, ``average`` "increments" or "corrections", no
+        ``velocity_evidence``, no ``skip_slack``: the bench's and Table 1's settings) the loop
+        makes it itself, :meth:`_reestimate`'s arithmetic on the same floats
+        (``search = (window tables, zero evidence, lookback, ahead, step, sigma_s, min_gain,
+        increment, corrections)``, the window search :func:`~teleprim.numerics.compiled.window_argmax`);
+        otherwise it stops there (``elapsed = 0``, ``state[5] = 1``) and :meth:`end_between`
+        makes it in Python.
         """
         if self.filter is not None or self.lead is not None or self.period is None:
             return None
         st, op, ph = self.state, self.operator, self.model.phase
-        state = np.array([float(s), st.rate, st.elapsed, self._time, 0.0, 0.0])
+        # What _reestimate reads and writes beyond these (the velocity's history, the path
+        # log) is read only with velocity_evidence or skip_slack, so the inline
+        # re-estimations leave it as it was.
+        inline = (bool(ph.circular) and self.average != "pace" and not self.velocity_evidence
+                  and self.skip_slack is None)
+        state = np.array([float(s), st.rate, st.elapsed, self._time, 0.0, 0.0, float(st.count), st.step_sum,
+                          0.0 if st.last_best is None else float(st.last_best),
+                          0.0 if st.last_best is None else 1.0, 1.0 if st.behind else 0.0, 0.0])
+        search = (op._args, op._no_extra, int(self.lookback), int(self.window), float(self.step),
+                  float(self.sigma_s), float(self.min_gain), float(self.increment), self.average == "corrections")
         return (state, op.dofs, op.mu_x, op.var_x, self.outside ** 2, float(self._direction), self.period,
-                bool(ph.circular), 0.0 if ph.circular else float(ph.s_end))
+                bool(ph.circular), 0.0 if ph.circular else float(ph.s_end), inline, search)
 
     def end_between(self, state: np.ndarray, position: np.ndarray) -> float:
-        """Take back the state of :meth:`between_reestimations` after the compiled cycles and,
-        where they stopped at a due re-estimation, make it at ``position`` (the slave's, that
-        cycle's) as :meth:`update` would; returns the clock."""
+        """Take back the state of :meth:`between_reestimations` after the compiled cycles (the
+        re-estimations they made inline included) and, where they stopped at a due
+        re-estimation, make it at ``position`` (the slave's, that cycle's) as :meth:`update`
+        would; returns the clock."""
         st = self.state
         st.s, st.elapsed, self._time = float(state[0]), float(state[2]), float(state[3])
+        if state[11]:
+            st.rate, st.count, st.step_sum = float(state[1]), int(state[6]), float(state[7])
+            st.last_best = float(state[8]) if state[9] else None
+            st.behind, st.held = bool(state[10]), False
         if state[5]:
             self._reestimate(position)
         return st.s

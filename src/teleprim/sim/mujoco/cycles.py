@@ -32,9 +32,10 @@ import os
 import llvmlite.binding as llvm  # type: ignore[import-untyped]
 import mujoco
 import numba
+import numpy as np
 from numba import types
 
-from teleprim.numerics.compiled import agent_step
+from teleprim.numerics.compiled import agent_step, window_argmax
 from teleprim.numerics.jit import kernel
 
 
@@ -90,9 +91,13 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
     ag : tuple
         The agent's state and tables (:meth:`AgentSynchronized.compiled_cycles`).
     ck : tuple
-        ``(state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end)``; ``state``
-        = ``[s, rate, elapsed, time, halted, due]`` is updated in place (``due``: a
-        re-estimation is due, the kernel stopped at :data:`REESTIMATE`).
+        ``(state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end, inline,
+        search)`` (:meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`);
+        ``state`` = ``[s, rate, elapsed, time, halted, due, count, step_sum, last_best,
+        has_last_best, behind, inline re-estimations]`` is updated in place (``due``: a
+        re-estimation is due, the kernel stopped at :data:`REESTIMATE`). ``inline``: the
+        kernel makes the re-estimations itself (``ClockEstimator._reestimate``'s arithmetic
+        for those settings, ``search`` its window's tables and options) and goes on.
     merge : tuple
         ``(g_op, g_rest, lo, hi, switch_at)``: Eq. 3's weights, the command bound and the
         switch to autonomy (inf: none).
@@ -110,7 +115,8 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
     model_addr, data_addr, qpos, ctrl, found, iins, iplane, deep_m, holes_m, bore_m2, inserted = sim
     op_lo, op_x, op_v, gain, op_end = op
     x, v, last, follow, driven, dt_tau, frame, forcing, step, cmd, threshold = ag
-    state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end = ck
+    state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end, inline, search = ck
+    lik, no_extra, lookback, ahead, step_s, sigma_s, min_gain, increment, corrections = search
     g_op, g_rest, lo, hi, switch_at = merge
     X, S, VO, VA, FF = log
     D = qpos.shape[0]
@@ -118,6 +124,10 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
     vo = [0.0] * D
     s, rate, elapsed, time_ = state[0], state[1], state[2], state[3]
     halted = state[4] != 0.0
+    count, step_sum, last_best = int(state[6]), state[7], state[8]
+    has_last, behind = state[9] != 0.0, state[10] != 0.0
+    n_inline = 0
+    x_op = np.empty(dofs.shape[0])
     due = period * (1.0 - 1e-9)
     i = i0
     why = RANGE_END
@@ -175,11 +185,36 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
                     s = min(max(s, s_end), 1.0)
                 elapsed += dt
                 if elapsed >= due:
-                    # Table 1's re-estimation: Python's (ClockEstimator._reestimate), then
-                    # this cycle's second half (resume).
                     elapsed = 0.0
-                    why = REESTIMATE
-                    break
+                    if not inline:
+                        # Table 1's re-estimation: Python's (ClockEstimator._reestimate), then
+                        # this cycle's second half (resume).
+                        why = REESTIMATE
+                        break
+                    # ClockEstimator._reestimate, its arithmetic in its order for these
+                    # settings (rhythmic, no velocity evidence, no skip_slack, "increments" or
+                    # "corrections"); the position is inside (tested above).
+                    for n in range(dofs.shape[0]):
+                        x_op[n] = pos[dofs[n]]
+                    ib, f_best, f_zero = window_argmax(x_op, lik, s, step_s, lookback, ahead, circular, sigma_s,
+                                                       no_extra)
+                    units = ib - lookback
+                    if units == 0 or f_best - f_zero < min_gain:
+                        best = s
+                    else:
+                        best = s + forward * step_s * units
+                    count += 1
+                    behind = (best - s) * forward < 0
+                    if behind:
+                        step_sum += increment
+                        rate = increment
+                    else:
+                        base = last_best if (not corrections and has_last) else s
+                        step_sum += abs(best - base)
+                        s = best
+                        rate = step_sum / count
+                    last_best, has_last = best, True
+                    n_inline += 1
         for d in range(D):
             VA[i, d] = cmd[d]
         S[i] = s
@@ -213,4 +248,9 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
     state[0], state[1], state[2], state[3] = s, rate, elapsed, time_
     state[4] = 1.0 if halted else 0.0
     state[5] = 1.0 if why == REESTIMATE else 0.0
+    if n_inline > 0:
+        state[1], state[6], state[7], state[8] = rate, float(count), step_sum, last_best
+        state[9] = 1.0 if has_last else 0.0
+        state[10] = 1.0 if behind else 0.0
+        state[11] = 1.0
     return i, why
