@@ -17,6 +17,9 @@ from teleprim.sim.operators import ReactiveOperator, ReplayOperator, Subject
 from teleprim.sim.session import run_session
 
 WINDOW = {"estimator": "window", "lead": None, "start_noise": 0}  # Table 1's clock
+# Table 1's clock with options whose re-estimations the kernel leaves to Python (REESTIMATE)
+WINDOW_PACE = {**WINDOW, "average": "pace"}
+WINDOW_VELOCITY = {**WINDOW, "velocity_evidence": True}
 KEYS = ("t", "s", "X", "v_operator", "v_agent", "force", "autonomous")
 # CI's kernels-as-Python step (NUMBA_DISABLE_JIT=1) runs only the short run here.
 COMPILED_ONLY = pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0"),
@@ -75,6 +78,8 @@ def _assert_same(ref, got):
     ("human-only", ("y",), "reactive", None, None),
     # shared throughout, two operator axes, fast (contacts)
     ("agent-sync", ("y",), "replay", None, WINDOW), ("agent-sync", ("x", "y"), "replay", None, WINDOW),
+    # the re-estimations in Python, the kernel stopped and resumed around each
+    ("agent-sync", ("y",), "replay", None, WINDOW_PACE), ("agent-sync", ("x", "y"), "replay", 0.5, WINDOW_VELOCITY),
 ])
 def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model, operator_demo, mode, axes,
                                                          operator, auto, options):
@@ -87,11 +92,18 @@ def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model
     ref, got, calls = _both(monkeypatch, run)
     _assert_same(ref, got)
     compiled = sum(calls)
-    if mode == "agent-sync" and operator == "replay" and options is WINDOW:
+    if mode == "agent-sync" and operator == "replay" and any(options is w for w in (WINDOW, WINDOW_PACE,
+                                                                                     WINDOW_VELOCITY)):
         # The compiled cycles ran nearly all of the shared part (the re-estimations' cycles
         # too; the Python loop's are the first, contacts and the switch to autonomy)
         shared = int((~ref.autonomous).sum())
         assert compiled > 0.9 * shared
+        # Table 1's settings: the kernel made the re-estimations (one every 20 cycles) itself;
+        # the others: one call per re-estimation at least
+        if options is WINDOW:
+            assert len(calls) < shared / 200
+        else:
+            assert len(calls) > shared / 20
     else:
         assert compiled == 0  # no compiled path for these roles: the Python loop throughout
 

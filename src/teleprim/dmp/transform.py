@@ -10,6 +10,8 @@ critically damped with ``beta_x = alpha_x / 4``. Functions are pure and vectoris
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from teleprim.numerics.compiled import dmp_step
@@ -64,6 +66,19 @@ def acceleration(
     return tau * alpha_x * (beta_x * (goal - x) - v) + tau * amplitude * F
 
 
+@functools.lru_cache(maxsize=64)
+def _transition(alpha_x: float, beta_x: float, tau: float, dt: float) -> np.ndarray:
+    """``expm(A dt)`` of :class:`DmpIntegrator`, kept per settings: a pure function of the four
+    floats (the same bits), and scipy's ``expm`` of this 2 x 2 matrix costs ~8 ms of CPU here,
+    0.4 us a cycle of a simulated 20 s session, which makes a new integrator per session."""
+    from scipy.linalg import expm
+
+    A = np.array([[0.0, tau], [-tau * alpha_x * beta_x, -tau * alpha_x]])
+    phi = expm(A * dt)
+    phi.setflags(write=False)
+    return phi
+
+
 class DmpIntegrator:
     """Exact discretisation of Eq. 1 with the forcing term held over each step.
 
@@ -80,11 +95,8 @@ class DmpIntegrator:
     """
 
     def __init__(self, alpha_x: float, beta_x: float, tau: float, dt: float) -> None:
-        from scipy.linalg import expm
-
         self.alpha_x, self.beta_x, self.tau, self.dt = alpha_x, beta_x, tau, dt
-        A = np.array([[0.0, tau], [-tau * alpha_x * beta_x, -tau * alpha_x]])
-        self.phi = expm(A * dt)
+        self.phi = _transition(float(alpha_x), float(beta_x), float(tau), float(dt)).copy()
         self.phi_flat = np.ascontiguousarray(self.phi.ravel())
         self._k = 1.0 / (alpha_x * beta_x)
 

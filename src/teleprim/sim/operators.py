@@ -164,6 +164,7 @@ class ReplayPlan:
         self._x: list[list[float]] | None = None
         self._v: list[list[float]] | None = None
         self._xa = self._va = np.zeros((0, 0))
+        self._commands = 0
 
     def _block(self, i: int) -> None:
         op = self.operator
@@ -175,7 +176,8 @@ class ReplayPlan:
         speed = np.where(tr >= tk[-1], 0.0, op.speed)[:, None]
         self._xa = op._X[k] + w * op._dX[k]
         self._va = speed * (op._V[k] + w * op._dV[k])
-        self._x = self._v = None  # as lists at the first command() of the block
+        self._x = self._v = None  # as lists once the block has had ROW_COMMANDS commands
+        self._commands = 0
         self._lo, self._hi = i, i + PLAN_BLOCK
 
     def compiled_block(self, i: int) -> tuple[int, tuple]:
@@ -203,15 +205,23 @@ class ReplayPlan:
         """
         if not self._lo <= i < self._hi:
             self._block(i)
-        if self._x is None or self._v is None:
-            self._x, self._v = self._xa.tolist(), self._va.tolist()
         j = i - self._lo
         g = self.gain
+        if self._x is None or self._v is None:
+            # The few cycles a compiled loop leaves to Python read their row alone (the
+            # block's lists cost ~0.8 ms); a Python loop's block becomes lists (the same floats).
+            self._commands += 1
+            if self._commands <= ROW_COMMANDS:
+                return [v + g * (x - p) for x, v, p in zip(self._xa[j].tolist(), self._va[j].tolist(), position,
+                                                           strict=True)]
+            self._x, self._v = self._xa.tolist(), self._va.tolist()
         return [v + g * (x - p) for x, v, p in zip(self._x[j], self._v[j], position, strict=True)]
 
 
 #: Cycles a :class:`ReplayPlan` interpolates at once (two arrays of this many rows).
 PLAN_BLOCK = 4096
+#: Commands of a block a :class:`ReplayPlan` reads row by row before it makes the block's lists.
+ROW_COMMANDS = 64
 
 
 @dataclass(frozen=True)
