@@ -325,8 +325,9 @@ def _compiled_cycles(plan: Any, slave: Slave, agent: Agent | None, dt: float, me
 
     The returned ``run(i, n_steps) -> (next cycle, the Python loop's next)`` runs cycles from
     ``i`` in one compiled call, with every log row, until a cycle it leaves to the Python loop
-    (the clock's re-estimation, a contact's bookkeeping, ...), and brings the agent's clock
-    back; it runs none where the agent has no compiled cycles now (before its first step).
+    (a contact's bookkeeping, the clock's re-estimation where the kernel does not make it
+    itself, ...), and brings the agent's clock back; it runs none where the agent has no
+    compiled cycles now (before its first step).
     """
     block = getattr(plan, "compiled_block", None)
     run_cycles = getattr(slave, "run_cycles", None)

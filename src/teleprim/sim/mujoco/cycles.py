@@ -11,8 +11,10 @@ MuJoCo's C ``mj_step`` directly (the library the bindings load, resolved by name
   position that is not finite, the switch to autonomy): the Python loop runs that cycle, the
   reference;
 - *inside* a cycle that re-estimates Table 1's clock, after the motion and the clock's
-  prediction: Python makes the re-estimation (``ClockEstimator._reestimate``), then the kernel
-  goes on with that cycle's second half (``resume``);
+  prediction, unless it makes the re-estimation itself (``inline``: a rhythmic clock with
+  Table 1's settings, see :meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`):
+  Python makes it (``ClockEstimator._reestimate``), then the kernel goes on with that cycle's
+  second half (``resume``);
 - *after* a cycle whose step needs the slave's bookkeeping (a peg-plate contact, told by the
   model's contact sensor, or the tip deep in a bore not yet inserted): the slave does it in
   Python, as :meth:`~teleprim.sim.mujoco.slave.MujocoSlave.advance` would have;
