@@ -481,7 +481,6 @@ class ClockEstimator:
         self._path = 0.0  # the operator's path length on its axes so far
         self._path_log: deque[tuple[float, float]] = deque()
         self._last_op: np.ndarray | None = None
-        self._arc_u, self._arc = self._mean_path_arc(model, self.operator.dofs)
         # Window offsets [-delta, 0, delta, ..., N delta] in units of delta; discrete clocks
         # run towards s_end < 1, so their window extends the other way.
         self._direction = model.phase.direction
@@ -501,10 +500,11 @@ class ClockEstimator:
         self.lead = None if lead is None else float(lead)
         self.lead_pace = float(lead_pace)
         self._lead_band = None if lead is None else float(lead) * spread  # (D,)
-        # The mean path on the operator's axes on a progress grid, for the lead's target.
-        self._mean_u = np.linspace(0.0, 1.0, 1001)
-        S = np.broadcast_to(model.phase.from_progress(self._mean_u).reshape(1, -1, 1), (model.n_dofs, 1001, 1))
-        self._mean_op = model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][self.operator.dofs]
+        # The mean path on the operator's axes on a progress grid (the lead's target) and its
+        # path length (skip_slack): computed at their first use (_mean_path, _arc_table), ~45 ms
+        # of a session's start that Table 1's window clock never needs.
+        self._mean_table: tuple[np.ndarray, np.ndarray] | None = None
+        self._arc_tables: tuple[np.ndarray, np.ndarray] | None = None
         self._out = self.state.s  # the clock the agent runs on (the estimate, or ahead of it)
         self._target: float | None = None  # the lead's target, recomputed at re-estimations
         self._target_count = -1
@@ -578,12 +578,31 @@ class ClockEstimator:
         steps = np.abs(np.diff(X, axis=1)).sum(axis=0)
         return u, np.concatenate([[0.0], np.cumsum(steps)])
 
+    def _mean_path(self) -> tuple[np.ndarray, np.ndarray]:
+        """The progress grid (1001 samples) and the model's mean path on the operator's axes
+        there, shape (D, 1001); computed once, at the first use."""
+        if self._mean_table is None:
+            model = self.model
+            u = np.linspace(0.0, 1.0, 1001)
+            S = np.broadcast_to(model.phase.from_progress(u).reshape(1, -1, 1), (model.n_dofs, 1001, 1))
+            mean = model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][self.operator.dofs]
+            self._mean_table = (u, mean)
+        return self._mean_table
+
+    def _arc_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_mean_path_arc` on the operator's DOFs, computed once, at the first use."""
+        if self._arc_tables is None:
+            self._arc_tables = self._mean_path_arc(self.model, self.operator.dofs)
+        return self._arc_tables
+
     def _arc_at(self, s: float) -> float:
         """Path length of the mean path from the cycle's start to phase ``s`` (unwrapped)."""
         if self.model.phase.circular:
             k = np.floor(s / TWO_PI)
-            return float(np.interp(s / TWO_PI - k, self._arc_u, self._arc) + k * self._arc[-1])
-        return float(np.interp(self.model.phase.to_progress(np.array([s]))[0], self._arc_u, self._arc))
+            arc_u, arc = self._arc_table()
+            return float(np.interp(s / TWO_PI - k, arc_u, arc) + k * arc[-1])
+        arc_u, arc = self._arc_table()
+        return float(np.interp(self.model.phase.to_progress(np.array([s]))[0], arc_u, arc))
 
     def _ahead_limit(self, s: float, ahead: int) -> int:
         """Samples ahead of ``s`` the clock may reach: no more motion on the operator's axes
@@ -602,9 +621,10 @@ class ClockEstimator:
         the lead's band on some axis."""
         ph = self.model.phase
         u0 = float(ph.to_progress(np.array([s]))[0])
-        G = self._mean_u.size - 1
+        mean_u, M = self._mean_path()
+        G = mean_u.size - 1
         i = int(round(u0 * G))
-        M, band = self._mean_op, self._lead_band
+        band = self._lead_band
         assert band is not None  # only with lead
         if ph.circular:
             idx = (i + np.arange(G // 2)) % G
@@ -622,16 +642,16 @@ class ClockEstimator:
         covered ``target`` of path length since the cycle's start: the last phase before it
         moves on beyond ``target``."""
         if self.model.phase.circular:
-            total = self._arc[-1]
+            total = self._arc_table()[1][-1]
             k = np.floor(target / total) if total > 0 else 0.0
             return float(TWO_PI * (self._progress_at_arc(target - k * total) + k))
         return float(self.model.phase.from_progress(np.array([self._progress_at_arc(target)]))[0])
 
     def _progress_at_arc(self, a: float) -> float:
-        i = int(np.clip(np.searchsorted(self._arc, a, side="right") - 1, 0, self._arc.size - 2))
-        da = self._arc[i + 1] - self._arc[i]
-        return float(self._arc_u[i] + (0.0 if da <= 0 else min((a - self._arc[i]) / da, 1.0)) * (
-            self._arc_u[i + 1] - self._arc_u[i]))
+        arc_u, arc = self._arc_table()
+        i = int(np.clip(np.searchsorted(arc, a, side="right") - 1, 0, arc.size - 2))
+        da = arc[i + 1] - arc[i]
+        return float(arc_u[i] + (0.0 if da <= 0 else min((a - arc[i]) / da, 1.0)) * (arc_u[i + 1] - arc_u[i]))
 
     def _track_operator(self, position: np.ndarray) -> None:
         """Accumulate the operator's path length on its axes (at the re-estimations)."""
@@ -682,6 +702,56 @@ class ClockEstimator:
         if units == 0 or f_best - f_zero < self.min_gain:
             return st.s, False
         return float(st.s + self._direction * self.step * units), True
+
+    def between_reestimations(self, s: float) -> tuple | None:
+        """What a compiled loop needs to run :meth:`update` for the cycles between two
+        re-estimations of Table 1's window clock (no filter, no lead, a ``period``), from the
+        clock ``s``: ``(state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end,
+        inline, search)`` with ``state = [s, rate, elapsed, time, 0, 0, count, step_sum,
+        last_best, has_last_best, behind, inline re-estimations]``, which the loop updates in
+        place and hands back to :meth:`end_between`. None for the other clocks.
+
+        Such a cycle does what :meth:`update` does (the outside test, ``s += forward rate dt /
+        period`` clipped, ``elapsed += dt``); the loop leaves any cycle whose position is
+        outside to :meth:`update` itself. At a cycle whose re-estimation is due: with
+        ``inline`` (a rhythmic clock, ``average`` "increments" or "corrections", no
+        ``velocity_evidence``, no ``skip_slack``: the bench's and Table 1's settings) the loop
+        makes it itself, :meth:`_reestimate`'s arithmetic on the same floats
+        (``search = (window tables, zero evidence, lookback, ahead, step, sigma_s, min_gain,
+        increment, corrections)``, the window search :func:`~teleprim.numerics.compiled.window_argmax`);
+        otherwise it stops there (``elapsed = 0``, ``state[5] = 1``) and :meth:`end_between`
+        makes it in Python.
+        """
+        if self.filter is not None or self.lead is not None or self.period is None:
+            return None
+        st, op, ph = self.state, self.operator, self.model.phase
+        # What _reestimate reads and writes beyond these (the velocity's history, the path
+        # log) is read only with velocity_evidence or skip_slack, so the inline
+        # re-estimations leave it as it was.
+        inline = (bool(ph.circular) and self.average != "pace" and not self.velocity_evidence
+                  and self.skip_slack is None)
+        state = np.array([float(s), st.rate, st.elapsed, self._time, 0.0, 0.0, float(st.count), st.step_sum,
+                          0.0 if st.last_best is None else float(st.last_best),
+                          0.0 if st.last_best is None else 1.0, 1.0 if st.behind else 0.0, 0.0])
+        search = (op._args, op._no_extra, int(self.lookback), int(self.window), float(self.step),
+                  float(self.sigma_s), float(self.min_gain), float(self.increment), self.average == "corrections")
+        return (state, op.dofs, op.mu_x, op.var_x, self.outside ** 2, float(self._direction), self.period,
+                bool(ph.circular), 0.0 if ph.circular else float(ph.s_end), inline, search)
+
+    def end_between(self, state: np.ndarray, position: np.ndarray) -> float:
+        """Take back the state of :meth:`between_reestimations` after the compiled cycles (the
+        re-estimations they made inline included) and, where they stopped at a due
+        re-estimation, make it at ``position`` (the slave's, that cycle's) as :meth:`update`
+        would; returns the clock."""
+        st = self.state
+        st.s, st.elapsed, self._time = float(state[0]), float(state[2]), float(state[3])
+        if state[11]:
+            st.rate, st.count, st.step_sum = float(state[1]), int(state[6]), float(state[7])
+            st.last_best = float(state[8]) if state[9] else None
+            st.behind, st.held = bool(state[10]), False
+        if state[5]:
+            self._reestimate(position)
+        return st.s
 
     def update(self, position: np.ndarray, dt: float | None = None) -> float:
         """Advance the clock by one control cycle of ``dt`` seconds; returns it.

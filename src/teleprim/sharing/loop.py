@@ -315,6 +315,51 @@ def _slave_io(slave: Slave, dt: float) -> tuple[Callable[[np.ndarray], np.ndarra
     return read, advance
 
 
+def _compiled_cycles(plan: Any, slave: Slave, agent: Agent | None, dt: float, merge: tuple,
+                     log: tuple) -> Callable[[int, int], tuple[int, bool]] | None:
+    """The loop's compiled path, where the three roles offer it: an operator plan with
+    ``compiled_block`` (:class:`~teleprim.sim.operators.ReplayPlan`), an agent with
+    ``compiled_cycles`` (:meth:`~teleprim.sharing.agents.AgentSynchronized.compiled_cycles`) and
+    a slave with ``run_cycles`` (:meth:`~teleprim.sim.mujoco.slave.MujocoSlave.run_cycles`); see
+    :class:`~teleprim.sharing.roles.CompiledSlave`. None otherwise: the Python loop.
+
+    The returned ``run(i, n_steps) -> (next cycle, the Python loop's next)`` runs cycles from
+    ``i`` in one compiled call, with every log row, until a cycle it leaves to the Python loop
+    (a contact's bookkeeping, the clock's re-estimation where the kernel does not make it
+    itself, ...), and brings the agent's clock back; it runs none where the agent has no
+    compiled cycles now (before its first step).
+    """
+    block = getattr(plan, "compiled_block", None)
+    run_cycles = getattr(slave, "run_cycles", None)
+    agent_cycles = getattr(agent, "compiled_cycles", None)
+    if block is None or run_cycles is None or agent_cycles is None or agent is None:
+        return None
+
+    def run(i: int, n_steps: int) -> tuple[int, bool]:
+        parts = agent_cycles(dt)
+        if parts is None:
+            return i, True
+        ag, ck = parts
+        hi, op = block(i)
+        end = min(hi, n_steps)
+        j, why = run_cycles(i, end, dt, op, ag, ck, merge, log)
+        while why == _REESTIMATE:  # cycle j is half done: its clock's re-estimation, then the rest
+            agent.end_compiled(ck, log[0][j])  # type: ignore[attr-defined]
+            parts = agent_cycles(dt)
+            assert parts is not None  # nothing changed the agent's mode since
+            ag, ck = parts
+            j, why = run_cycles(j, end, dt, op, ag, ck, merge, log, resume=True)
+        agent.end_compiled(ck, log[0][min(j, n_steps - 1)])  # type: ignore[attr-defined]
+        return j, why != _RANGE_END
+
+    return run
+
+
+#: run_cycles' answers "the range is done" and "a re-estimation is due" (RANGE_END and
+#: REESTIMATE of teleprim.sim.mujoco.cycles).
+_RANGE_END, _REESTIMATE = 1, 4
+
+
 def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma: np.ndarray, *, dt: float,
              n_steps: int, velocity_limit: float, switch_at: float | None = None,
              finished: Callable[[float], bool] | None = None) -> LoopRecord:
@@ -355,7 +400,10 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
     # that is a function of time commands from a plan (ReplayPlan); the slave is stepped
     # without re-checking what this loop built. The same operations as merge() and the
     # operator's command, in the same order: the same run to the bit (tests/test_simulation.py;
-    # a slave's generic path against its fast one: tests/test_session.py).
+    # a slave's generic path against its fast one: tests/test_session.py). Where the operator's
+    # plan, the agent and the slave offer it (_compiled_cycles: a replay, Table 1's window
+    # clock, MuJoCo), whole cycles run compiled, the same run to the bit again
+    # (tests/test_compiled_session.py); this loop is their reference and runs what they leave.
     make_plan = getattr(operator, "plan", None)
     plan = make_plan(dt) if make_plan is not None else None
     read_position, advance = _slave_io(slave, dt)
@@ -363,7 +411,21 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
     lo, hi = -velocity_limit, velocity_limit
     nothing = np.zeros(D).tolist()
     v_ag = nothing
-    for i in range(n_steps):
+    # (arrays, not lists: numba unboxes and reflects a list on every call)
+    fast = _compiled_cycles(plan, slave, agent, dt, (gamma.copy(), gamma_rest.copy(), lo, hi,
+                                                     np.inf if switch_at is None else switch_at), (X, S, VO, VA, FF))
+    i = 0
+    while i < n_steps:
+        if fast is not None and not (agent is not None and agent.autonomous):
+            # Compiled cycles (the same operations, see _compiled_cycles) up to the next one
+            # they leave to this loop; then, unless it was a block's end, that cycle here.
+            j, python_next = fast(i, n_steps)
+            if j > i:
+                n = i = j
+                if operator is not None and operator.done((j - 1) * dt):
+                    break
+                if not python_next or i >= n_steps:
+                    continue
         t = i * dt
         pos = read_position(X[i])
         p = pos.tolist()
@@ -389,6 +451,7 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
         advance([o + r * a for o, r, a in zip(v_op, g_rest, v_ag, strict=True)])
         FF[i] = force
         n = i + 1
+        i += 1
         # When is the run over?
         if autonomous and agent is not None:  # agent.step never changes the mode
             done = finished is not None and finished(agent.s)

@@ -161,8 +161,10 @@ class ReplayPlan:
         self.dt = float(dt)
         self.gain = float(operator.gain)
         self._lo = self._hi = 0
-        self._x: list[list[float]] = []
-        self._v: list[list[float]] = []
+        self._x: list[list[float]] | None = None
+        self._v: list[list[float]] | None = None
+        self._xa = self._va = np.zeros((0, 0))
+        self._commands = 0
 
     def _block(self, i: int) -> None:
         op = self.operator
@@ -172,9 +174,21 @@ class ReplayPlan:
         k = np.clip(np.searchsorted(tk, tr, side="right") - 1, 0, tk.size - 2)
         w = ((tr - tk[k]) / (tk[k + 1] - tk[k]))[:, None]
         speed = np.where(tr >= tk[-1], 0.0, op.speed)[:, None]
-        self._x = (op._X[k] + w * op._dX[k]).tolist()
-        self._v = (speed * (op._V[k] + w * op._dV[k])).tolist()
+        self._xa = op._X[k] + w * op._dX[k]
+        self._va = speed * (op._V[k] + w * op._dV[k])
+        self._x = self._v = None  # as lists once the block has had ROW_COMMANDS commands
+        self._commands = 0
         self._lo, self._hi = i, i + PLAN_BLOCK
+
+    def compiled_block(self, i: int) -> tuple[int, tuple]:
+        """The block of cycles holding cycle ``i`` for a compiled loop: its end ``hi`` and
+        ``(lo, x, v, gain, end)``: the recorded position and velocity at cycles ``lo .. hi - 1``
+        (arrays shape (hi - lo, n_dofs), the values :meth:`command` uses), the gain and the
+        time from which the operator is done; ``command(i, p)`` is ``v[i - lo] + gain * (x[i -
+        lo] - p)`` per axis."""
+        if not self._lo <= i < self._hi:
+            self._block(i)
+        return self._hi, (self._lo, self._xa, self._va, self.gain, float(self.operator.duration))
 
     def command(self, i: int, position: Sequence[float]) -> list[float]:
         """The command of cycle ``i`` at the slave's ``position``.
@@ -193,11 +207,21 @@ class ReplayPlan:
             self._block(i)
         j = i - self._lo
         g = self.gain
+        if self._x is None or self._v is None:
+            # The few cycles a compiled loop leaves to Python read their row alone (the
+            # block's lists cost ~0.8 ms); a Python loop's block becomes lists (the same floats).
+            self._commands += 1
+            if self._commands <= ROW_COMMANDS:
+                return [v + g * (x - p) for x, v, p in zip(self._xa[j].tolist(), self._va[j].tolist(), position,
+                                                           strict=True)]
+            self._x, self._v = self._xa.tolist(), self._va.tolist()
         return [v + g * (x - p) for x, v, p in zip(self._x[j], self._v[j], position, strict=True)]
 
 
 #: Cycles a :class:`ReplayPlan` interpolates at once (two arrays of this many rows).
 PLAN_BLOCK = 4096
+#: Commands of a block a :class:`ReplayPlan` reads row by row before it makes the block's lists.
+ROW_COMMANDS = 64
 
 
 @dataclass(frozen=True)
