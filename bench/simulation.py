@@ -217,18 +217,27 @@ def main() -> None:
         us = {k: v / n * 1e6 for k, v in best.items()}
         rest = us["new"] - us["phys"] - us["agent"]
         loop = f"{us['loop']:6.1f} us" if np.isfinite(us["loop"]) else f"{'—':>9s}"
+        # Cycles that ran compiled (window clock) are cheaper than the Python step alone:
+        # the split into agent and rest does not apply to them.
+        rest_text = f"{rest:5.1f} us" if rest >= 0 else f"{'—':>8s}"
         print(f"{label:38s} {n:6d} {us['new']:9.1f} us {r.execution_time / best['new']:6.1f}x "
               f"{us['new'] / us['phys']:8.2f}x {us['old']:8.1f} us {us['old'] / us['phys']:8.2f}x "
-              f"{best['old'] / best['new']:7.2f}x {us['phys']:5.1f} us {us['agent']:5.1f} us {rest:5.1f} us {loop}")
+              f"{best['old'] / best['new']:7.2f}x {us['phys']:5.1f} us {us['agent']:5.1f} us {rest_text} {loop}")
     print("per cycle: run_session = mj_step + agent (alone, warm caches) + rest (operator, merge, logging, "
           "loop, and what the agent costs more inside the loop); 'no agent': run_session with a stand-in agent "
           "replaying the run's commands. The plain loop gives the same run to the bit")
+    if args.clock == "window":
+        print("window clock: the agent-sync cycles between contacts run compiled (MujocoSlave.run_cycles), so "
+              "'agent' (the Python step alone) and 'no agent' (a stand-in agent without compiled cycles: the "
+              "Python loop) time the Python path, not that cycle; its rest is shown as —")
     ck, fc, n, best = split
     agent = best["agent"] / n * 1e6
     print(f"agent-sync step alone {agent:.1f} us = clock update {ck / n * 1e6:.1f} us + forcing terms "
           f"{fc / n * 1e6:.1f} us + the rest of the step {agent - (ck + fc) / n * 1e6:.1f} us "
-          f"(Python around the compiled calls); the agent is {best['agent'] / best['new']:.0%} of the cycle alone, "
-          f"{1 - best['loop'] / best['new']:.0%} counted as the cycle without it")
+          f"(Python around the compiled calls)"
+          + ("" if args.clock == "window" else
+             f"; the agent is {best['agent'] / best['new']:.0%} of the cycle alone, "
+             f"{1 - best['loop'] / best['new']:.0%} counted as the cycle without it"))
 
 
 if __name__ == "__main__":
