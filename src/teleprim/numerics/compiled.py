@@ -177,6 +177,7 @@ class FilterTables(NamedTuple):
     vel_rel2: float
     nu: float
     weight: float
+    measured: float = 0.0
 
 
 class WindowTables(NamedTuple):
@@ -949,7 +950,7 @@ def filter_terms(t):
     velocity term, shape (D, G, R). The same operations as the step would do, so its bits are
     unchanged; they are most of its transcendental calls."""
     (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
-     pos_noise2, vel_floor2, vel_rel2, nu, weight) = t
+     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured) = t
     D, G = mean.shape
     R = paces.shape[0]
     pos_nv = np.empty((D, G))
@@ -1021,10 +1022,12 @@ def filter_mix(moved, diffusion, switch, pause_in, pause_out, resume, circular, 
 
 @kernel
 def filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log, x_op, v_op,
-                    use_velocity, ev, g0, g1, top):
+                    use_velocity, ev, g0, g1, top, vel_floor2, vel_rel2, measured):
     """Stage 3: the tempered log-evidence of rows ``g0:g1`` into ``ev`` (G, R); returns the
     running maximum, ``top`` and these rows' (``-inf`` to start). ``mean``, ``nu``,
-    ``weight`` from the :class:`FilterTables`, the next five from :func:`filter_terms`."""
+    ``weight`` from the :class:`FilterTables`, the next five from :func:`filter_terms`, then
+    ``vel_floor2``, ``vel_rel2`` and ``measured`` from the tables (``measured > 0``: the
+    velocity's variance also grows with the measured speed, computed here per cell)."""
     R = pred_v.shape[2]
     D = x_op.shape[0]
     c = -0.5 * (nu + 1.0)
@@ -1037,8 +1040,13 @@ def filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_
             e = pos
             if use_velocity:
                 for d in range(D):
-                    dv = v_op[d] - pred_v[d, g, j]
-                    e += c * math.log1p(dv * dv / vel_nv[d, g, j]) - vel_half_log[d, g, j]
+                    pr = pred_v[d, g, j]
+                    dv = v_op[d] - pr
+                    if measured > 0 and j > 0 and pr * v_op[d] >= 0:  # not in a hesitation, nor against
+                        vv = vel_floor2[d] + vel_rel2 * pr * pr + vel_rel2 * measured * v_op[d] * v_op[d]
+                        e += c * math.log1p(dv * dv / (nu * vv)) - 0.5 * math.log(vv)
+                    else:
+                        e += c * math.log1p(dv * dv / vel_nv[d, g, j]) - vel_half_log[d, g, j]
             e *= weight
             ev[g, j] = e
             top = max(top, e)
@@ -1086,7 +1094,7 @@ def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, 
     same bits.
     """
     (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
-     pos_noise2, vel_floor2, vel_rel2, nu, weight) = t
+     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured) = t
     pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log = terms
     G, R = belief.shape
     moved = np.empty((G, R))
@@ -1097,6 +1105,6 @@ def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, 
         return
     ev = np.empty((G, R))
     top = filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log, x_op, v_op,
-                          use_velocity, ev, 0, G, -np.inf)
+                          use_velocity, ev, 0, G, -np.inf, vel_floor2, vel_rel2, measured)
     total = filter_weigh(out, ev, top, 0, G, 0.0)
     filter_finish(out, ev, total)

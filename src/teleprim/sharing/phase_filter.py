@@ -136,7 +136,7 @@ def filter_predict(belief: np.ndarray, shifts: np.ndarray, diffusion: float, swi
 
 def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndarray, var: np.ndarray,
                         slope: np.ndarray, paces: np.ndarray, duration: float, pos_noise2: np.ndarray,
-                        vel_floor2: np.ndarray, vel_rel2: float, nu: float) -> np.ndarray:
+                        vel_floor2: np.ndarray, vel_rel2: float, nu: float, measured: float = 0.0) -> np.ndarray:
     """Log-evidence of the operator's axes at every (progress, pace) cell.
 
     Parameters
@@ -159,6 +159,9 @@ def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndar
         Squared relative error of the predicted speed (the demos' segments differ in speed).
     nu : float
         Degrees of freedom of the Student-t terms.
+    measured : float
+        Weight of the *measured* speed in the relative error: the velocity's variance is
+        ``vel_floor2 + vel_rel2 (pred**2 + measured v_op**2)`` (0: the predicted speed alone).
 
     Returns
     -------
@@ -172,6 +175,9 @@ def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndar
         return np.broadcast_to(pos[:, None], (mean.shape[1], paces.size)).copy()
     pred = slope[:, :, None] * (paces[None, None, :] / duration)  # (D, G, R)
     vv = vel_floor2[:, None, None] + vel_rel2 * pred * pred
+    if measured > 0:
+        along = (pred * v_op[:, None, None] >= 0) & (paces > 0)[None, None, :]
+        vv = vv + vel_rel2 * measured * (v_op * v_op)[:, None, None] * along
     dv = v_op[:, None, None] - pred
     vel = (c * np.log1p(dv * dv / (nu * vv)) - 0.5 * np.log(vv)).sum(axis=0)
     return pos[:, None] + vel
@@ -624,7 +630,7 @@ class SpreadUpdate:
     def _evidence(self, g0: int, g1: int) -> None:
         t = self.tables
         self.top = filter_evidence(t[7], t[15], t[16], *self.terms, self.x_op, self.v_op, self.use_velocity,
-                                   self.ev, g0, g1, self.top)
+                                   self.ev, g0, g1, self.top, t[13], t[14], t[17])
 
     def _weigh(self, g0: int, g1: int) -> None:
         self.total = filter_weigh(self.out, self.ev, self.top, g0, g1, self.total)
@@ -700,6 +706,16 @@ class PhaseFilter:
         ``period`` later; no control cycle pays for a whole update. The beliefs are the same,
         to the bit, one period late. False (the default): the whole update at once, its
         estimate at once (``docs/simulation_speed.md`` compares the two).
+    measured_speed : float
+        Weight of the operator's *measured* speed in the velocity term's relative error
+        (docs/held_out_clock.md section 6): where the velocity is along the predicted one (or
+        the path is flat) and the level is moving, its variance is ``floor + speed_error**2
+        (pred**2 + measured_speed v**2)``, so an operator rising where the mean path is flat
+        (a held-out carrying height) is about ``1 / speed_error`` sd away, not ``v / floor``;
+        a velocity against the predicted one, and a hesitation, keep the predicted speed's
+        variance (the slow lowering stays on its side). 0 (the default): the predicted speed
+        alone, as before; 1 was measured worse on the hard tuning seeds (it also weakens the
+        pace evidence of a fast operator), so it is an option only.
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -707,7 +723,8 @@ class PhaseFilter:
                  speed_error: float = 0.25, velocity_evidence: bool = True, velocity_span: float = 0.1,
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
-                 lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False) -> None:
+                 lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
+                 measured_speed: float = 0.0) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -766,6 +783,9 @@ class PhaseFilter:
         self.pos_noise2 = (float(position_noise) * spread) ** 2
         self.vel_floor2 = np.maximum(float(velocity_noise) * spread / self.duration, 1e-9) ** 2
         self.vel_rel2 = float(speed_error) ** 2
+        if not (np.isfinite(measured_speed) and measured_speed >= 0):
+            raise ArgumentError(f"measured_speed must be >= 0, got {measured_speed!r}")
+        self.measured_speed = float(measured_speed)
         self.shifts = self.paces * (self.period / self.duration) / du
         logr = np.log(self.paces[1:])
         prior = np.exp(-0.5 * (logr / self.pace_sd) ** 2)
@@ -864,7 +884,7 @@ class PhaseFilter:
             self._tables = plain(FilterTables(
                 self.shifts, self.diffusion, self.switch, self.pause_in, self.pause_out, self.resume, self.circular,
                 self.mean, self.var, self.slope, self.paces, self.duration, self.pos_noise2, self.vel_floor2,
-                self.vel_rel2, self.nu, self.weight))
+                self.vel_rel2, self.nu, self.weight, self.measured_speed))
             self._terms = filter_terms(self._tables)
         assert self._terms is not None  # built with the tables
         v_arg = np.zeros_like(xd) if v is None else v
