@@ -41,8 +41,8 @@ def _predict_args(rng, R, circular):
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000), circular=st.booleans(), velocity=st.booleans(), evidence=st.booleans(),
-       R=st.integers(2, 9), measured=st.sampled_from([0.0, 1.0, 0.3]))
-def test_compiled_filter_step_matches_the_numpy_reference(seed, circular, velocity, evidence, R, measured):
+       R=st.integers(2, 9), measured=st.sampled_from([0.0, 1.0, 0.3]), band=st.booleans())
+def test_compiled_filter_step_matches_the_numpy_reference(seed, circular, velocity, evidence, R, measured, band):
     rng = np.random.default_rng(seed)
     G, D = 50, 2
     b = rng.dirichlet(np.ones(G * R)).reshape(G, R)
@@ -51,13 +51,14 @@ def test_compiled_filter_step_matches_the_numpy_reference(seed, circular, veloci
     paces = pa["shifts"] / 2.0
     x, v = rng.normal(0, 20, D), rng.normal(0, 50, D)
     pn2, vf2 = rng.uniform(0.1, 5, D), rng.uniform(0.1, 5, D)
+    band_vel2 = rng.uniform(0.0, 30.0, (D, G)) if band else np.zeros((0, 0))
     ev = filter_log_evidence(x, v if velocity else None, mean, var, slope, paces, 15.0, pn2, vf2, 0.16, 4.0,
-                             measured)
+                             measured, band_vel2)
     ref = filter_step(b, ev if evidence else None, 0.3, **pa)
     out = np.empty_like(b)
     t = plain(FilterTables(pa["shifts"], pa["diffusion"], pa["switch"], pa["pause_in"], pa["pause_out"],
                            pa["resume"], circular, mean, var, slope, paces, 15.0, pn2, vf2, 0.16, 4.0, 0.3,
-                           measured))
+                           measured, band_vel2))
     phase_filter_step(b, t, filter_terms(t), x, v, velocity, evidence, out)
     np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)
     assert out.sum() == pytest.approx(1.0)
@@ -167,7 +168,8 @@ def test_filter_state_is_explicit(rhythmic):
     assert np.all(np.diff(first) >= 0)  # the clock never runs backwards
 
 
-def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypatch):
+@pytest.mark.parametrize("options", [{}, {"band_rate": 10.0, "measured_speed": 1.0}])
+def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypatch, options):
     """Over a clock's run, each kernel update equals filter_step on the same belief and inputs."""
     import teleprim.sharing.phase_filter as pf
 
@@ -177,7 +179,8 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
         phase_filter_step(b, t, terms, x, v, use_velocity, use_evidence, out)
         t = FilterTables(*t)
         ev = filter_log_evidence(x, v if use_velocity else None, t.mean, t.var, t.slope, t.paces, t.duration,
-                                 t.pos_noise2, t.vel_floor2, t.vel_rel2, t.nu, t.measured) if use_evidence else None
+                                 t.pos_noise2, t.vel_floor2, t.vel_rel2, t.nu, t.measured,
+                                 t.band_vel2) if use_evidence else None
         ref = filter_step(b, ev, t.weight, shifts=t.shifts, diffusion=t.diffusion, switch=t.switch,
                           pause_in=t.pause_in, pause_out=t.pause_out, resume=t.resume, circular=t.circular)
         np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)
@@ -186,7 +189,7 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
     monkeypatch.setattr(pf, "phase_filter_step", kernel_and_reference)
     u = np.linspace(0.0, 0.5, 4000)
     X = _mean_path(rhythmic, u)
-    clock = ClockEstimator(rhythmic, [1], estimator="filter", filter_options={"spread_update": False})
+    clock = ClockEstimator(rhythmic, [1], estimator="filter", filter_options={"spread_update": False, **options})
     clock.start(X[0])
     s = [clock.update(x, 1e-3) for x in X]
     assert len(checked) >= 150 and any(checked)
@@ -263,11 +266,12 @@ def _replayed(rhythmic, seconds, dt=1e-3):
     return _mean_path(rhythmic, u)
 
 
-def test_spread_update_gives_the_kernels_beliefs_one_period_late_in_bounded_pieces(rhythmic):
+@pytest.mark.parametrize("options", [{}, {"band_rate": 10.0, "measured_speed": 1.0}])
+def test_spread_update_gives_the_kernels_beliefs_one_period_late_in_bounded_pieces(rhythmic, options):
     """spread_update: the same beliefs and read-outs as the whole update, to the bit, applied at
     the next update; every control cycle runs a bounded share of the pieces."""
     # A coarse grid: the test also runs as plain Python (NUMBA_DISABLE_JIT=1).
-    whole, spread = (PhaseFilter(rhythmic, [1], bins=120, spread_update=s) for s in (False, True))
+    whole, spread = (PhaseFilter(rhythmic, [1], bins=120, spread_update=s, **options) for s in (False, True))
     for f in (whole, spread):
         f.start(0.3)
     dt = 1e-3

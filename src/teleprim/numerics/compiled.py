@@ -178,6 +178,7 @@ class FilterTables(NamedTuple):
     nu: float
     weight: float
     measured: float = 0.0
+    band_vel2: np.ndarray = np.zeros((0, 0))  # (D, G); empty: no band term
 
 
 class WindowTables(NamedTuple):
@@ -950,7 +951,7 @@ def filter_terms(t):
     velocity term, shape (D, G, R). The same operations as the step would do, so its bits are
     unchanged; they are most of its transcendental calls."""
     (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
-     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured) = t
+     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured, band_vel2) = t
     D, G = mean.shape
     R = paces.shape[0]
     pos_nv = np.empty((D, G))
@@ -966,6 +967,8 @@ def filter_terms(t):
             for j in range(R):
                 pr = slope[d, g] * (paces[j] / duration)
                 vv = vel_floor2[d] + vel_rel2 * pr * pr
+                if band_vel2.shape[1] > 0:
+                    vv += band_vel2[d, g] * (paces[j] * paces[j])
                 pred[d, g, j] = pr
                 vel_nv[d, g, j] = nu * vv
                 vel_half_log[d, g, j] = 0.5 * math.log(vv)
@@ -1022,12 +1025,12 @@ def filter_mix(moved, diffusion, switch, pause_in, pause_out, resume, circular, 
 
 @kernel
 def filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log, x_op, v_op,
-                    use_velocity, ev, g0, g1, top, vel_floor2, vel_rel2, measured):
+                    use_velocity, ev, g0, g1, top, vel_rel2, measured):
     """Stage 3: the tempered log-evidence of rows ``g0:g1`` into ``ev`` (G, R); returns the
     running maximum, ``top`` and these rows' (``-inf`` to start). ``mean``, ``nu``,
     ``weight`` from the :class:`FilterTables`, the next five from :func:`filter_terms`, then
-    ``vel_floor2``, ``vel_rel2`` and ``measured`` from the tables (``measured > 0``: the
-    velocity's variance also grows with the measured speed, computed here per cell)."""
+    ``vel_rel2`` and ``measured`` from the tables (``measured > 0``: the velocity's variance
+    also grows with the measured speed, computed here per cell)."""
     R = pred_v.shape[2]
     D = x_op.shape[0]
     c = -0.5 * (nu + 1.0)
@@ -1043,7 +1046,7 @@ def filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_
                     pr = pred_v[d, g, j]
                     dv = v_op[d] - pr
                     if measured > 0 and j > 0 and pr * v_op[d] >= 0:  # not in a hesitation, nor against
-                        vv = vel_floor2[d] + vel_rel2 * pr * pr + vel_rel2 * measured * v_op[d] * v_op[d]
+                        vv = vel_nv[d, g, j] / nu + vel_rel2 * measured * v_op[d] * v_op[d]
                         e += c * math.log1p(dv * dv / (nu * vv)) - 0.5 * math.log(vv)
                     else:
                         e += c * math.log1p(dv * dv / vel_nv[d, g, j]) - vel_half_log[d, g, j]
@@ -1094,7 +1097,7 @@ def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, 
     same bits.
     """
     (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
-     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured) = t
+     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured, band_vel2) = t
     pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log = terms
     G, R = belief.shape
     moved = np.empty((G, R))
@@ -1105,6 +1108,6 @@ def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, 
         return
     ev = np.empty((G, R))
     top = filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log, x_op, v_op,
-                          use_velocity, ev, 0, G, -np.inf, vel_floor2, vel_rel2, measured)
+                          use_velocity, ev, 0, G, -np.inf, vel_rel2, measured)
     total = filter_weigh(out, ev, top, 0, G, 0.0)
     filter_finish(out, ev, total)

@@ -136,7 +136,8 @@ def filter_predict(belief: np.ndarray, shifts: np.ndarray, diffusion: float, swi
 
 def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndarray, var: np.ndarray,
                         slope: np.ndarray, paces: np.ndarray, duration: float, pos_noise2: np.ndarray,
-                        vel_floor2: np.ndarray, vel_rel2: float, nu: float, measured: float = 0.0) -> np.ndarray:
+                        vel_floor2: np.ndarray, vel_rel2: float, nu: float, measured: float = 0.0,
+                        band_vel2: np.ndarray | None = None) -> np.ndarray:
     """Log-evidence of the operator's axes at every (progress, pace) cell.
 
     Parameters
@@ -162,6 +163,9 @@ def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndar
     measured : float
         Weight of the *measured* speed in the relative error: the velocity's variance is
         ``vel_floor2 + vel_rel2 (pred**2 + measured v_op**2)`` (0: the predicted speed alone).
+    band_vel2 : array, shape (D, G), or None
+        Variance of the velocity implied by the demonstrated band at the learned pace; times
+        ``pace**2``, it adds to the velocity's variance (None or empty: nothing).
 
     Returns
     -------
@@ -175,6 +179,8 @@ def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndar
         return np.broadcast_to(pos[:, None], (mean.shape[1], paces.size)).copy()
     pred = slope[:, :, None] * (paces[None, None, :] / duration)  # (D, G, R)
     vv = vel_floor2[:, None, None] + vel_rel2 * pred * pred
+    if band_vel2 is not None and band_vel2.size:
+        vv = vv + band_vel2[:, :, None] * (paces * paces)[None, None, :]
     if measured > 0:
         along = (pred * v_op[:, None, None] >= 0) & (paces > 0)[None, None, :]
         vv = vv + vel_rel2 * measured * (v_op * v_op)[:, None, None] * along
@@ -630,7 +636,7 @@ class SpreadUpdate:
     def _evidence(self, g0: int, g1: int) -> None:
         t = self.tables
         self.top = filter_evidence(t[7], t[15], t[16], *self.terms, self.x_op, self.v_op, self.use_velocity,
-                                   self.ev, g0, g1, self.top, t[13], t[14], t[17])
+                                   self.ev, g0, g1, self.top, t[14], t[17])
 
     def _weigh(self, g0: int, g1: int) -> None:
         self.total = filter_weigh(self.out, self.ev, self.top, g0, g1, self.total)
@@ -716,6 +722,19 @@ class PhaseFilter:
         variance (the slow lowering stays on its side). 0 (the default): the predicted speed
         alone, as before; 1 was measured worse on the hard tuning seeds (it also weakens the
         pace evidence of a fast operator), so it is an option only.
+    band_rate : float
+        The velocity the demonstrated band implies (docs/held_out_clock.md section 6): a demo
+        off the mean path by the band's sd ``sqrt(var_d(u) + position noise**2)`` that changes
+        that deviation over ``1 / band_rate`` of the cycle moves ``band_rate`` times that sd
+        per learned cycle faster or slower than the path; at pace ``r`` this velocity's
+        variance, ``(band_rate sd r / duration)**2``, adds to the velocity term's. Where the
+        mean path is flat (a carry) the velocity term's sd was the floor alone (a fraction of
+        a mm/s), so an operator rising above the demos' carrying height there was hundreds of
+        sd from every carry phase and only the end of the lift explained it: the belief's
+        forward tail was cut, and the clock stayed behind (the "behind" family, section 5.1).
+        Where the path moves fast the predicted speed's error dominates, and a hesitation
+        (``r = 0``) gets nothing. 5: measured on the tuning settings (section 6); 0: the
+        velocity term before stop 16.
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -724,7 +743,7 @@ class PhaseFilter:
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
-                 measured_speed: float = 0.0) -> None:
+                 measured_speed: float = 0.0, band_rate: float = 5.0) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -786,6 +805,13 @@ class PhaseFilter:
         if not (np.isfinite(measured_speed) and measured_speed >= 0):
             raise ArgumentError(f"measured_speed must be >= 0, got {measured_speed!r}")
         self.measured_speed = float(measured_speed)
+        if not (np.isfinite(band_rate) and band_rate >= 0):
+            raise ArgumentError(f"band_rate must be >= 0, got {band_rate!r}")
+        self.band_rate = float(band_rate)
+        # The velocity a deviation of the band's sd implies when it changes over 1/band_rate of
+        # the cycle at the learned pace, (D, G); empty: not used (the former velocity term).
+        self.band_vel2 = np.zeros((0, 0)) if self.band_rate == 0 else np.ascontiguousarray(
+            (self.band_rate / self.duration) ** 2 * (self.var + self.pos_noise2[:, None]))
         self.shifts = self.paces * (self.period / self.duration) / du
         logr = np.log(self.paces[1:])
         prior = np.exp(-0.5 * (logr / self.pace_sd) ** 2)
@@ -884,7 +910,7 @@ class PhaseFilter:
             self._tables = plain(FilterTables(
                 self.shifts, self.diffusion, self.switch, self.pause_in, self.pause_out, self.resume, self.circular,
                 self.mean, self.var, self.slope, self.paces, self.duration, self.pos_noise2, self.vel_floor2,
-                self.vel_rel2, self.nu, self.weight, self.measured_speed))
+                self.vel_rel2, self.nu, self.weight, self.measured_speed, self.band_vel2))
             self._terms = filter_terms(self._tables)
         assert self._terms is not None  # built with the tables
         v_arg = np.zeros_like(xd) if v is None else v
