@@ -87,23 +87,23 @@ def test_the_band_term_is_the_bands_rate_at_the_pace(hard252):
     expect = (10.0 / f.duration) ** 2 * (f.var + f.pos_noise2[:, None])
     np.testing.assert_allclose(f.band_vel2, expect)
     assert PhaseFilter(model, [1], bins=BINS, band_rate=0.0).band_vel2.size == 0
-    assert PhaseFilter(model, [1], bins=BINS).band_rate == 5.0  # the default
+    assert PhaseFilter(model, [1], bins=BINS).band_rate == 0.0  # the default: the former term
     with pytest.raises(ValueError):
         PhaseFilter(model, [1], bins=BINS, band_rate=-1.0)
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(hole=st.integers(0, 3), level=st.floats(0.3, 0.75), speed=st.floats(20.0, 80.0))
-def test_with_a_wider_band_term_lowering_and_lifting_stay_on_their_sides(rhythmic, monkeypatch, hole, level, speed):
-    """Issue 11's property with the band term at 10 (the default, 5, is
-    ``tests/test_clock_lead.py``'s property; at 10 one case of section 4.2's grid, hole 2 at
-    15 mm/s and 0.75 of its depth, put the lowering estimate on the bottom, the agent's clock
-    before it, so this draws from 20 mm/s): a single-axis operator lowering or lifting through
+@given(hole=st.integers(0, 3), level=st.floats(0.3, 0.75), speed=st.floats(15.0, 80.0))
+def test_with_the_band_term_lowering_and_lifting_stay_on_their_sides(rhythmic, monkeypatch, hole, level, speed):
+    """Issue 11's property with the band term on (``band_rate`` 5, the setting measured in
+    docs/held_out_clock.md section 6; section 4.2's grid of 192 cases passes whole with it, at
+    10 one case, hole 2 at 15 mm/s and 0.75 of its depth, puts the lowering estimate on the
+    bottom, the agent's clock before it): a single-axis operator lowering or lifting through
     one height leaves the estimate on the descent or on the withdrawal."""
     from teleprim.sharing.agents import AgentSynchronized
 
     monkeypatch.setattr(AgentSynchronized, "CLOCK_DEFAULTS",
-                        {**AgentSynchronized.CLOCK_DEFAULTS, "filter_options": {"band_rate": 10.0}})
+                        {**AgentSynchronized.CLOCK_DEFAULTS, "filter_options": {"band_rate": 5.0}})
     u = np.linspace(0.0, 1.0, 4001)
     y = _mean_y(rhythmic, 2 * np.pi * u)
     sides, bottom = _sides(rhythmic, (u, y, hole_bottoms(u, y, gap=0.08)), hole, level, speed)

@@ -733,8 +733,10 @@ class PhaseFilter:
         sd from every carry phase and only the end of the lift explained it: the belief's
         forward tail was cut, and the clock stayed behind (the "behind" family, section 5.1).
         Where the path moves fast the predicted speed's error dominates, and a hesitation
-        (``r = 0``) gets nothing. 5: measured on the tuning settings (section 6); 0: the
-        velocity term before stop 16.
+        (``r = 0``) gets nothing. 0 (the default): the velocity term as before. 5 was chosen
+        on the tuning settings (174 against 173 of 210 runs there, the "behind" failures 29
+        -> 26) and measured once on the held-out ones: hard 43 -> 48 of 60 (collisions
+        19 -> 11), default 60/60, but held 37 -> 35, so it is an option, not the default.
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -743,7 +745,7 @@ class PhaseFilter:
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
-                 measured_speed: float = 0.0, band_rate: float = 5.0) -> None:
+                 measured_speed: float = 0.0, band_rate: float = 0.0) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
