@@ -168,7 +168,7 @@ def test_filter_state_is_explicit(rhythmic):
     assert np.all(np.diff(first) >= 0)  # the clock never runs backwards
 
 
-@pytest.mark.parametrize("options", [{}, {"band_rate": 10.0, "measured_speed": 1.0}])
+@pytest.mark.parametrize("options", [{}, {"band_rate": 10.0, "measured_speed": 1.0, "bins": 120}])
 def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypatch, options):
     """Over a clock's run, each kernel update equals filter_step on the same belief and inputs."""
     import teleprim.sharing.phase_filter as pf
