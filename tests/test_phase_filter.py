@@ -41,8 +41,10 @@ def _predict_args(rng, R, circular):
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000), circular=st.booleans(), velocity=st.booleans(), evidence=st.booleans(),
-       R=st.integers(2, 9), measured=st.sampled_from([0.0, 1.0, 0.3]), band=st.booleans())
-def test_compiled_filter_step_matches_the_numpy_reference(seed, circular, velocity, evidence, R, measured, band):
+       R=st.integers(2, 9), measured=st.sampled_from([0.0, 1.0, 0.3]), band=st.booleans(),
+       deviation=st.sampled_from([0.0, 1.0, 2.5]))
+def test_compiled_filter_step_matches_the_numpy_reference(seed, circular, velocity, evidence, R, measured, band,
+                                                          deviation):
     rng = np.random.default_rng(seed)
     G, D = 50, 2
     b = rng.dirichlet(np.ones(G * R)).reshape(G, R)
@@ -53,12 +55,12 @@ def test_compiled_filter_step_matches_the_numpy_reference(seed, circular, veloci
     pn2, vf2 = rng.uniform(0.1, 5, D), rng.uniform(0.1, 5, D)
     band_vel2 = rng.uniform(0.0, 30.0, (D, G)) if band else np.zeros((0, 0))
     ev = filter_log_evidence(x, v if velocity else None, mean, var, slope, paces, 15.0, pn2, vf2, 0.16, 4.0,
-                             measured, band_vel2)
+                             measured, band_vel2, deviation)
     ref = filter_step(b, ev if evidence else None, 0.3, **pa)
     out = np.empty_like(b)
     t = plain(FilterTables(pa["shifts"], pa["diffusion"], pa["switch"], pa["pause_in"], pa["pause_out"],
                            pa["resume"], circular, mean, var, slope, paces, 15.0, pn2, vf2, 0.16, 4.0, 0.3,
-                           measured, band_vel2))
+                           measured, band_vel2, deviation))
     phase_filter_step(b, t, filter_terms(t), x, v, velocity, evidence, out)
     np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)
     assert out.sum() == pytest.approx(1.0)
@@ -168,7 +170,8 @@ def test_filter_state_is_explicit(rhythmic):
     assert np.all(np.diff(first) >= 0)  # the clock never runs backwards
 
 
-@pytest.mark.parametrize("options", [{}, {"band_rate": 10.0, "measured_speed": 1.0, "bins": 120}])
+@pytest.mark.parametrize("options", [{}, {"band_rate": 10.0, "measured_speed": 1.0, "bins": 120},
+                                     {"band_rate": 5.0, "band_deviation": 1.0, "measured_speed": 1.0, "bins": 120}])
 def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypatch, options):
     """Over a clock's run, each kernel update equals filter_step on the same belief and inputs."""
     import teleprim.sharing.phase_filter as pf
@@ -180,7 +183,7 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
         t = FilterTables(*t)
         ev = filter_log_evidence(x, v if use_velocity else None, t.mean, t.var, t.slope, t.paces, t.duration,
                                  t.pos_noise2, t.vel_floor2, t.vel_rel2, t.nu, t.measured,
-                                 t.band_vel2) if use_evidence else None
+                                 t.band_vel2, t.band_deviation) if use_evidence else None
         ref = filter_step(b, ev, t.weight, shifts=t.shifts, diffusion=t.diffusion, switch=t.switch,
                           pause_in=t.pause_in, pause_out=t.pause_out, resume=t.resume, circular=t.circular)
         np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)
@@ -266,7 +269,8 @@ def _replayed(rhythmic, seconds, dt=1e-3):
     return _mean_path(rhythmic, u)
 
 
-@pytest.mark.parametrize("options", [{}, {"band_rate": 10.0, "measured_speed": 1.0}])
+@pytest.mark.parametrize("options", [{}, {"band_rate": 10.0, "measured_speed": 1.0},
+                                     {"band_rate": 5.0, "band_deviation": 1.0}])
 def test_spread_update_gives_the_kernels_beliefs_one_period_late_in_bounded_pieces(rhythmic, options):
     """spread_update: the same beliefs and read-outs as the whole update, to the bit, applied at
     the next update; every control cycle runs a bounded share of the pieces."""

@@ -179,6 +179,7 @@ class FilterTables(NamedTuple):
     weight: float
     measured: float = 0.0
     band_vel2: np.ndarray = np.zeros((0, 0))  # (D, G); empty: no band term
+    band_deviation: float = 0.0  # > 0: the band term scaled by the operator's deviation, per update
 
 
 class WindowTables(NamedTuple):
@@ -949,9 +950,10 @@ def filter_terms(t):
     (:class:`FilterTables` ``t`` in): ``nu * var`` and ``0.5 log var`` of each position term,
     shape (D, G), and the predicted velocity, ``nu * var`` and ``0.5 log var`` of each
     velocity term, shape (D, G, R). The same operations as the step would do, so its bits are
-    unchanged; they are most of its transcendental calls."""
+    unchanged; they are most of its transcendental calls. With ``band_deviation > 0`` the band
+    term depends on the operator's position and is left to :func:`filter_evidence`."""
     (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
-     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured, band_vel2) = t
+     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured, band_vel2, band_deviation) = t
     D, G = mean.shape
     R = paces.shape[0]
     pos_nv = np.empty((D, G))
@@ -967,7 +969,7 @@ def filter_terms(t):
             for j in range(R):
                 pr = slope[d, g] * (paces[j] / duration)
                 vv = vel_floor2[d] + vel_rel2 * pr * pr
-                if band_vel2.shape[1] > 0:
+                if band_vel2.shape[1] > 0 and band_deviation == 0:
                     vv += band_vel2[d, g] * (paces[j] * paces[j])
                 pred[d, g, j] = pr
                 vel_nv[d, g, j] = nu * vv
@@ -1025,28 +1027,41 @@ def filter_mix(moved, diffusion, switch, pause_in, pause_out, resume, circular, 
 
 @kernel
 def filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log, x_op, v_op,
-                    use_velocity, ev, g0, g1, top, vel_rel2, measured):
+                    use_velocity, ev, g0, g1, top, vel_rel2, measured, paces, band_vel2, band_deviation):
     """Stage 3: the tempered log-evidence of rows ``g0:g1`` into ``ev`` (G, R); returns the
     running maximum, ``top`` and these rows' (``-inf`` to start). ``mean``, ``nu``,
     ``weight`` from the :class:`FilterTables`, the next five from :func:`filter_terms`, then
-    ``vel_rel2`` and ``measured`` from the tables (``measured > 0``: the velocity's variance
-    also grows with the measured speed, computed here per cell)."""
+    ``vel_rel2``, ``measured``, ``paces``, ``band_vel2`` and ``band_deviation`` from the tables
+    (``measured > 0``: the velocity's variance also grows with the measured speed;
+    ``band_deviation > 0``: the band term times ``min(1, dx**2 / (band_deviation**2 vp))``, the
+    operator's own squared deviation from the mean path in band variances ``vp``, at most 1;
+    both computed here per cell)."""
     R = pred_v.shape[2]
     D = x_op.shape[0]
     c = -0.5 * (nu + 1.0)
+    per_cell_band = band_deviation > 0 and band_vel2.shape[1] > 0
+    scale = np.zeros(D)
+    k2 = band_deviation * band_deviation
     for g in range(g0, g1):
         pos = 0.0
         for d in range(D):
             dx = x_op[d] - mean[d, g]
             pos += c * math.log1p(dx * dx / pos_nv[d, g]) - pos_half_log[d, g]
+            if per_cell_band:
+                scale[d] = min(1.0, dx * dx / (k2 * (pos_nv[d, g] / nu)))
         for j in range(R):
             e = pos
             if use_velocity:
                 for d in range(D):
                     pr = pred_v[d, g, j]
                     dv = v_op[d] - pr
+                    extra = 0.0
                     if measured > 0 and j > 0 and pr * v_op[d] >= 0:  # not in a hesitation, nor against
-                        vv = vel_nv[d, g, j] / nu + vel_rel2 * measured * v_op[d] * v_op[d]
+                        extra += vel_rel2 * measured * v_op[d] * v_op[d]
+                    if per_cell_band:
+                        extra += band_vel2[d, g] * (paces[j] * paces[j]) * scale[d]
+                    if extra > 0:
+                        vv = vel_nv[d, g, j] / nu + extra
                         e += c * math.log1p(dv * dv / (nu * vv)) - 0.5 * math.log(vv)
                     else:
                         e += c * math.log1p(dv * dv / vel_nv[d, g, j]) - vel_half_log[d, g, j]
@@ -1097,7 +1112,7 @@ def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, 
     same bits.
     """
     (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
-     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured, band_vel2) = t
+     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured, band_vel2, band_deviation) = t
     pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log = terms
     G, R = belief.shape
     moved = np.empty((G, R))
@@ -1108,6 +1123,6 @@ def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, 
         return
     ev = np.empty((G, R))
     top = filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log, x_op, v_op,
-                          use_velocity, ev, 0, G, -np.inf, vel_rel2, measured)
+                          use_velocity, ev, 0, G, -np.inf, vel_rel2, measured, paces, band_vel2, band_deviation)
     total = filter_weigh(out, ev, top, 0, G, 0.0)
     filter_finish(out, ev, total)

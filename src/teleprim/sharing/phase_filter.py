@@ -137,7 +137,7 @@ def filter_predict(belief: np.ndarray, shifts: np.ndarray, diffusion: float, swi
 def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndarray, var: np.ndarray,
                         slope: np.ndarray, paces: np.ndarray, duration: float, pos_noise2: np.ndarray,
                         vel_floor2: np.ndarray, vel_rel2: float, nu: float, measured: float = 0.0,
-                        band_vel2: np.ndarray | None = None) -> np.ndarray:
+                        band_vel2: np.ndarray | None = None, band_deviation: float = 0.0) -> np.ndarray:
     """Log-evidence of the operator's axes at every (progress, pace) cell.
 
     Parameters
@@ -166,6 +166,10 @@ def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndar
     band_vel2 : array, shape (D, G), or None
         Variance of the velocity implied by the demonstrated band at the learned pace; times
         ``pace**2``, it adds to the velocity's variance (None or empty: nothing).
+    band_deviation : float
+        > 0: the band term is scaled by the operator's own deviation from the mean path,
+        ``min(1, dx**2 / (band_deviation**2 (var + pos_noise2)))`` per axis and bin (0: the
+        whole band term everywhere).
 
     Returns
     -------
@@ -180,7 +184,8 @@ def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndar
     pred = slope[:, :, None] * (paces[None, None, :] / duration)  # (D, G, R)
     vv = vel_floor2[:, None, None] + vel_rel2 * pred * pred
     if band_vel2 is not None and band_vel2.size:
-        vv = vv + band_vel2[:, :, None] * (paces * paces)[None, None, :]
+        band = band_vel2 if band_deviation == 0 else band_vel2 * np.minimum(1.0, dx * dx / (band_deviation ** 2 * vp))
+        vv = vv + band[:, :, None] * (paces * paces)[None, None, :]
     if measured > 0:
         along = (pred * v_op[:, None, None] >= 0) & (paces > 0)[None, None, :]
         vv = vv + vel_rel2 * measured * (v_op * v_op)[:, None, None] * along
@@ -636,7 +641,7 @@ class SpreadUpdate:
     def _evidence(self, g0: int, g1: int) -> None:
         t = self.tables
         self.top = filter_evidence(t[7], t[15], t[16], *self.terms, self.x_op, self.v_op, self.use_velocity,
-                                   self.ev, g0, g1, self.top, t[14], t[17])
+                                   self.ev, g0, g1, self.top, t[14], t[17], t[10], t[18], t[19])
 
     def _weigh(self, g0: int, g1: int) -> None:
         self.total = filter_weigh(self.out, self.ev, self.top, g0, g1, self.total)
@@ -737,6 +742,14 @@ class PhaseFilter:
         on the tuning settings (174 against 173 of 210 runs there, the "behind" failures 29
         -> 26) and measured once on the held-out ones: hard 43 -> 48 of 60 (collisions
         19 -> 11), default 60/60, but held 37 -> 35, so it is an option, not the default.
+    band_deviation : float
+        With ``band_rate``: the band term only as far as the operator is off the mean path
+        (docs/held_out_clock.md section 6.7): at each bin it is scaled by
+        ``min(1, (dx / (band_deviation sd))**2)``, ``dx`` the operator's deviation from the mean
+        path and ``sd`` the band's, so an operator inside the band keeps the former velocity
+        term (a carry followed at the demos' height is not loosened), one off the band gets the
+        whole term. Computed per update (a log per cell and axis). 0 (the default): the band
+        term everywhere, as ``band_rate`` alone.
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -745,7 +758,7 @@ class PhaseFilter:
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
-                 measured_speed: float = 0.0, band_rate: float = 0.0) -> None:
+                 measured_speed: float = 0.0, band_rate: float = 0.0, band_deviation: float = 0.0) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -814,6 +827,9 @@ class PhaseFilter:
         # the cycle at the learned pace, (D, G); empty: not used (the former velocity term).
         self.band_vel2 = np.zeros((0, 0)) if self.band_rate == 0 else np.ascontiguousarray(
             (self.band_rate / self.duration) ** 2 * (self.var + self.pos_noise2[:, None]))
+        if not (np.isfinite(band_deviation) and band_deviation >= 0):
+            raise ArgumentError(f"band_deviation must be >= 0, got {band_deviation!r}")
+        self.band_deviation = float(band_deviation)
         self.shifts = self.paces * (self.period / self.duration) / du
         logr = np.log(self.paces[1:])
         prior = np.exp(-0.5 * (logr / self.pace_sd) ** 2)
@@ -912,7 +928,7 @@ class PhaseFilter:
             self._tables = plain(FilterTables(
                 self.shifts, self.diffusion, self.switch, self.pause_in, self.pause_out, self.resume, self.circular,
                 self.mean, self.var, self.slope, self.paces, self.duration, self.pos_noise2, self.vel_floor2,
-                self.vel_rel2, self.nu, self.weight, self.measured_speed, self.band_vel2))
+                self.vel_rel2, self.nu, self.weight, self.measured_speed, self.band_vel2, self.band_deviation))
             self._terms = filter_terms(self._tables)
         assert self._terms is not None  # built with the tables
         v_arg = np.zeros_like(xd) if v is None else v
