@@ -738,21 +738,21 @@ class PhaseFilter:
         sd from every carry phase and only the end of the lift explained it: the belief's
         forward tail was cut, and the clock stayed behind (the "behind" family, section 5.1).
         Where the path moves fast the predicted speed's error dominates, and a hesitation
-        (``r = 0``) gets nothing. 0: the velocity term as before. 5 (the default, with
-        ``band_deviation`` 1; section 6.7) was chosen
+        (``r = 0``) gets nothing. 0 (the default): the velocity term as before. 5 was chosen
         on the tuning settings (174 against 173 of 210 runs there, the "behind" failures 29
         -> 26) and measured once on the held-out ones: hard 43 -> 48 of 60 (collisions
-        19 -> 11), default 60/60, but held 37 -> 35, so alone it is not the default.
+        19 -> 11), default 60/60, but held 37 -> 35, so it is an option, not the default.
     band_deviation : float
         With ``band_rate``: the band term only as far as the operator is off the mean path
         (docs/held_out_clock.md section 6.7): at each bin it is scaled by
         ``min(1, (dx / (band_deviation sd))**2)``, ``dx`` the operator's deviation from the mean
         path and ``sd`` the band's, so an operator inside the band keeps the former velocity
         term (a carry followed at the demos' height is not loosened), one off the band gets the
-        whole term. Computed per update (a log per cell and axis). 1 (the default): the whole
-        term from one band sd off the path; on the tuning settings 179 of 210 runs against
-        stop 15's 173 and ``band_rate`` alone's 174, none lost. 0: the band term everywhere,
-        as ``band_rate`` alone.
+        whole term. Computed per update (a log per cell and axis). 0 (the default): the band
+        term everywhere, as ``band_rate`` alone. ``band_rate=5, band_deviation=1`` was chosen on
+        the tuning settings (179 of 210 runs against stop 15's 173 and ``band_rate`` alone's
+        174, none lost) and measured once as the default on the held-out ones: hard 43 -> 50
+        of 60, but default 60 -> 59 and held 37 -> 35, so it is an option, not the default.
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -761,7 +761,7 @@ class PhaseFilter:
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
-                 measured_speed: float = 0.0, band_rate: float = 5.0, band_deviation: float = 1.0) -> None:
+                 measured_speed: float = 0.0, band_rate: float = 0.0, band_deviation: float = 0.0) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
