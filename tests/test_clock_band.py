@@ -109,3 +109,86 @@ def test_with_the_band_term_lowering_and_lifting_stay_on_their_sides(rhythmic, m
     sides, bottom = _sides(rhythmic, (u, y, hole_bottoms(u, y, gap=0.08)), hole, level, speed)
     assert sides[-1.0][1] < bottom < sides[1.0][1]
     assert sides[-1.0][0] < bottom
+
+
+@pytest.fixture(scope="module")
+def tune55():
+    """The model and the operator's y of ``bench/sharing_quality.py --settings tune``'s seed 55
+    (a tuning seed): 4 demos learned, the fifth the operator's, carrying 10 % higher."""
+    import teleprim
+    from teleprim.data import synth
+
+    old = {k: getattr(synth, k) for k in ("DURATION_RANGE", "HESITATION_RANGE")}
+    try:
+        synth.DURATION_RANGE, synth.HESITATION_RANGE = (8.0, 26.0), (0.5, 2.0)
+        ds = synth.synthesize(5, seed=55, rate=100.0)
+    finally:
+        for k, v in old.items():
+            setattr(synth, k, v)
+    op = ds.demos[4]
+    y = np.where(op.X[:, 1] > 0, 1.1 * op.X[:, 1], op.X[:, 1])
+    return teleprim.learn(ds.demos[:4], kind="rhythmic"), op.t - op.t[0], y, op.X[0], np.asarray(ds.progress[4])
+
+
+def _carry_before_hole_3(tune55, filter_options, dt=0.02):
+    """The default clock on tune 55's operator replayed at 0.5x (y alone), one call per filter
+    period, to 33 s: the estimate's furthest over 26-33 s (cycles), the operator's true progress
+    there 0.67-0.80 (the carry before hole 3, a rest, then a slow descent of 9 mm inside the band)."""
+    from teleprim.sharing.agents import AgentSynchronized
+
+    model, ty, y, x0, progress = tune55
+    clock = ClockEstimator(model, [1], **{**AgentSynchronized.CLOCK_DEFAULTS,
+                                          "filter_options": {"bins": BINS, **filter_options}})
+    t = np.arange(1, round(33.0 / dt) + 1) * dt
+    yy = np.interp(0.5 * t, ty, y)
+    clock.start(np.array([x0[0], yy[0], x0[2]]))
+    furthest = -1.0
+    for tk, yk in zip(t, yy):
+        clock.update(np.array([x0[0], yk, x0[2]]), dt)
+        if tk >= 26.0:
+            furthest = max(furthest, clock.filter.state.estimate % 1.0)
+    assert 0.66 < np.interp(0.5 * 26.0, ty, progress) % 1.0 < np.interp(0.5 * 33.0, ty, progress) % 1.0 < 0.81
+    return furthest
+
+
+def test_inside_the_band_the_band_term_is_off_and_the_carry_is_not_left_for_its_look_alike(tune55):
+    """band_deviation (section 6.7): band_rate=5 alone loosened the velocity term on the carry
+    before hole 3, where the operator follows the demos' band (a rest, then -5 to -7 mm/s), and
+    the belief moved to the look-alike carry after the hole; the estimate went to hole 3's
+    bottom (0.91) while the truth was 0.72-0.75, and in the bench run (tune 55 y x0.5) the
+    lift out of hole 3 was read as the lift out of hole 0, the agent's clock +0.04 ahead, a
+    collision. Scaled by the operator's own deviation, the term is off there and the estimate
+    stays on the carry (furthest 0.846 on this grid, 0.852 on the default 600 bins). The former
+    term (band_rate 0) is at the edge in this construction (the recording, not the slave's
+    path of the bench run): 0.867 here, 0.912 on 600 bins, so it is not asserted."""
+    assert _carry_before_hole_3(tune55, {"band_rate": 5.0, "band_deviation": 1.0}) < 0.88
+
+
+def test_the_band_term_everywhere_leaves_the_carry_for_its_look_alike(tune55):
+    """The mechanism, kept: band_rate=5 alone (band_deviation 0) puts the estimate on hole 3's
+    bottom (0.912, on 240 and 600 bins) while the operator is still on the carry before it."""
+    assert _carry_before_hole_3(tune55, {"band_rate": 5.0}) > 0.9
+
+
+def test_the_band_term_scaled_by_the_deviation(hard252):
+    """band_deviation k: the band term times min(1, dx**2 / (k**2 (var + position noise**2)));
+    an operator on the mean path gets the former velocity term, one k band sd's off it the
+    whole band term."""
+    from teleprim.sharing.phase_filter import filter_log_evidence
+
+    model, _ = hard252
+    f = PhaseFilter(model, [1], bins=BINS, band_rate=5.0, band_deviation=1.0)
+    g = BINS // 5
+    sd = float(np.sqrt(f.var[0, g] + f.pos_noise2[0]))
+    args = (f.mean, f.var, f.slope, f.paces, f.duration, f.pos_noise2, f.vel_floor2, f.vel_rel2, f.nu, 0.0)
+    v = np.array([30.0])
+    for dx, expect in ((0.0, None), (2.0 * sd, f.band_vel2)):
+        x = f.mean[:, g] + dx
+        scaled = filter_log_evidence(x, v, *args, f.band_vel2, 1.0)[g]
+        np.testing.assert_allclose(scaled, filter_log_evidence(x, v, *args, expect)[g], rtol=1e-12)
+    half = filter_log_evidence(f.mean[:, g] + 0.5 * sd, v, *args, f.band_vel2, 1.0)[g]
+    quarter = filter_log_evidence(f.mean[:, g] + 0.5 * sd, v, *args, 0.25 * f.band_vel2)[g]
+    np.testing.assert_allclose(half, quarter, rtol=1e-9)
+    assert PhaseFilter(model, [1], bins=BINS).band_deviation == 0.0
+    with pytest.raises(ValueError):
+        PhaseFilter(model, [1], bins=BINS, band_deviation=-1.0)
