@@ -136,7 +136,8 @@ def filter_predict(belief: np.ndarray, shifts: np.ndarray, diffusion: float, swi
 
 def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndarray, var: np.ndarray,
                         slope: np.ndarray, paces: np.ndarray, duration: float, pos_noise2: np.ndarray,
-                        vel_floor2: np.ndarray, vel_rel2: float, nu: float) -> np.ndarray:
+                        vel_floor2: np.ndarray, vel_rel2: float, nu: float, measured: float = 0.0,
+                        band_vel2: np.ndarray | None = None, band_deviation: float = 0.0) -> np.ndarray:
     """Log-evidence of the operator's axes at every (progress, pace) cell.
 
     Parameters
@@ -159,6 +160,16 @@ def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndar
         Squared relative error of the predicted speed (the demos' segments differ in speed).
     nu : float
         Degrees of freedom of the Student-t terms.
+    measured : float
+        Weight of the *measured* speed in the relative error: the velocity's variance is
+        ``vel_floor2 + vel_rel2 (pred**2 + measured v_op**2)`` (0: the predicted speed alone).
+    band_vel2 : array, shape (D, G), or None
+        Variance of the velocity implied by the demonstrated band at the learned pace; times
+        ``pace**2``, it adds to the velocity's variance (None or empty: nothing).
+    band_deviation : float
+        > 0: the band term is scaled by the operator's own deviation from the mean path,
+        ``min(1, dx**2 / (band_deviation**2 (var + pos_noise2)))`` per axis and bin (0: the
+        whole band term everywhere).
 
     Returns
     -------
@@ -172,6 +183,12 @@ def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndar
         return np.broadcast_to(pos[:, None], (mean.shape[1], paces.size)).copy()
     pred = slope[:, :, None] * (paces[None, None, :] / duration)  # (D, G, R)
     vv = vel_floor2[:, None, None] + vel_rel2 * pred * pred
+    if band_vel2 is not None and band_vel2.size:
+        band = band_vel2 if band_deviation == 0 else band_vel2 * np.minimum(1.0, dx * dx / (band_deviation ** 2 * vp))
+        vv = vv + band[:, :, None] * (paces * paces)[None, None, :]
+    if measured > 0:
+        along = (pred * v_op[:, None, None] >= 0) & (paces > 0)[None, None, :]
+        vv = vv + vel_rel2 * measured * (v_op * v_op)[:, None, None] * along
     dv = v_op[:, None, None] - pred
     vel = (c * np.log1p(dv * dv / (nu * vv)) - 0.5 * np.log(vv)).sum(axis=0)
     return pos[:, None] + vel
@@ -624,7 +641,7 @@ class SpreadUpdate:
     def _evidence(self, g0: int, g1: int) -> None:
         t = self.tables
         self.top = filter_evidence(t[7], t[15], t[16], *self.terms, self.x_op, self.v_op, self.use_velocity,
-                                   self.ev, g0, g1, self.top)
+                                   self.ev, g0, g1, self.top, t[14], t[17], t[10], t[18], t[19])
 
     def _weigh(self, g0: int, g1: int) -> None:
         self.total = filter_weigh(self.out, self.ev, self.top, g0, g1, self.total)
@@ -700,6 +717,42 @@ class PhaseFilter:
         ``period`` later; no control cycle pays for a whole update. The beliefs are the same,
         to the bit, one period late. False (the default): the whole update at once, its
         estimate at once (``docs/simulation_speed.md`` compares the two).
+    measured_speed : float
+        Weight of the operator's *measured* speed in the velocity term's relative error
+        (docs/held_out_clock.md section 6): where the velocity is along the predicted one (or
+        the path is flat) and the level is moving, its variance is ``floor + speed_error**2
+        (pred**2 + measured_speed v**2)``, so an operator rising where the mean path is flat
+        (a held-out carrying height) is about ``1 / speed_error`` sd away, not ``v / floor``;
+        a velocity against the predicted one, and a hesitation, keep the predicted speed's
+        variance (the slow lowering stays on its side). 0 (the default): the predicted speed
+        alone, as before; 1 was measured worse on the hard tuning seeds (it also weakens the
+        pace evidence of a fast operator), so it is an option only.
+    band_rate : float
+        The velocity the demonstrated band implies (docs/held_out_clock.md section 6): a demo
+        off the mean path by the band's sd ``sqrt(var_d(u) + position noise**2)`` that changes
+        that deviation over ``1 / band_rate`` of the cycle moves ``band_rate`` times that sd
+        per learned cycle faster or slower than the path; at pace ``r`` this velocity's
+        variance, ``(band_rate sd r / duration)**2``, adds to the velocity term's. Where the
+        mean path is flat (a carry) the velocity term's sd was the floor alone (a fraction of
+        a mm/s), so an operator rising above the demos' carrying height there was hundreds of
+        sd from every carry phase and only the end of the lift explained it: the belief's
+        forward tail was cut, and the clock stayed behind (the "behind" family, section 5.1).
+        Where the path moves fast the predicted speed's error dominates, and a hesitation
+        (``r = 0``) gets nothing. 0 (the default): the velocity term as before. 5 was chosen
+        on the tuning settings (174 against 173 of 210 runs there, the "behind" failures 29
+        -> 26) and measured once on the held-out ones: hard 43 -> 48 of 60 (collisions
+        19 -> 11), default 60/60, but held 37 -> 35, so it is an option, not the default.
+    band_deviation : float
+        With ``band_rate``: the band term only as far as the operator is off the mean path
+        (docs/held_out_clock.md section 6.7): at each bin it is scaled by
+        ``min(1, (dx / (band_deviation sd))**2)``, ``dx`` the operator's deviation from the mean
+        path and ``sd`` the band's, so an operator inside the band keeps the former velocity
+        term (a carry followed at the demos' height is not loosened), one off the band gets the
+        whole term. Computed per update (a log per cell and axis). 0 (the default): the band
+        term everywhere, as ``band_rate`` alone. ``band_rate=5, band_deviation=1`` was chosen on
+        the tuning settings (179 of 210 runs against stop 15's 173 and ``band_rate`` alone's
+        174, none lost) and measured once as the default on the held-out ones: hard 43 -> 50
+        of 60, but default 60 -> 59 and held 37 -> 35, so it is an option, not the default.
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -707,7 +760,8 @@ class PhaseFilter:
                  speed_error: float = 0.25, velocity_evidence: bool = True, velocity_span: float = 0.1,
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
-                 lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False) -> None:
+                 lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
+                 measured_speed: float = 0.0, band_rate: float = 0.0, band_deviation: float = 0.0) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -766,6 +820,19 @@ class PhaseFilter:
         self.pos_noise2 = (float(position_noise) * spread) ** 2
         self.vel_floor2 = np.maximum(float(velocity_noise) * spread / self.duration, 1e-9) ** 2
         self.vel_rel2 = float(speed_error) ** 2
+        if not (np.isfinite(measured_speed) and measured_speed >= 0):
+            raise ArgumentError(f"measured_speed must be >= 0, got {measured_speed!r}")
+        self.measured_speed = float(measured_speed)
+        if not (np.isfinite(band_rate) and band_rate >= 0):
+            raise ArgumentError(f"band_rate must be >= 0, got {band_rate!r}")
+        self.band_rate = float(band_rate)
+        # The velocity a deviation of the band's sd implies when it changes over 1/band_rate of
+        # the cycle at the learned pace, (D, G); empty: not used (the former velocity term).
+        self.band_vel2 = np.zeros((0, 0)) if self.band_rate == 0 else np.ascontiguousarray(
+            (self.band_rate / self.duration) ** 2 * (self.var + self.pos_noise2[:, None]))
+        if not (np.isfinite(band_deviation) and band_deviation >= 0):
+            raise ArgumentError(f"band_deviation must be >= 0, got {band_deviation!r}")
+        self.band_deviation = float(band_deviation)
         self.shifts = self.paces * (self.period / self.duration) / du
         logr = np.log(self.paces[1:])
         prior = np.exp(-0.5 * (logr / self.pace_sd) ** 2)
@@ -864,7 +931,7 @@ class PhaseFilter:
             self._tables = plain(FilterTables(
                 self.shifts, self.diffusion, self.switch, self.pause_in, self.pause_out, self.resume, self.circular,
                 self.mean, self.var, self.slope, self.paces, self.duration, self.pos_noise2, self.vel_floor2,
-                self.vel_rel2, self.nu, self.weight))
+                self.vel_rel2, self.nu, self.weight, self.measured_speed, self.band_vel2, self.band_deviation))
             self._terms = filter_terms(self._tables)
         assert self._terms is not None  # built with the tables
         v_arg = np.zeros_like(xd) if v is None else v
