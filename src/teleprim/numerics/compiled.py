@@ -314,6 +314,15 @@ def _all_components(D, K):
 
 
 @kernel
+def _log_sum_exp(buf, n, top):
+    """``log(sum(exp(buf[:n])))`` given their largest, ``top``."""
+    acc = 0.0
+    for i in range(n):
+        acc += math.exp(buf[i] - top)
+    return top + math.log(acc)
+
+
+@kernel
 def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular, buf):
     """The kept components' log-likelihood at window position ``u``, summed over DOFs.
 
@@ -328,10 +337,7 @@ def _log_likelihood_at(u, log_c, rel, sd, keep, n_keep, circular, buf):
             t = log_c[d, k] - 0.5 * z * z
             buf[n] = t
             top = max(top, t)
-        acc = 0.0
-        for n in range(n_keep[d]):
-            acc += math.exp(buf[n] - top)
-        total += top + math.log(acc)
+        total += _log_sum_exp(buf, n_keep[d], top)
     return total
 
 
@@ -354,10 +360,7 @@ def _upper_on(ua, ub, log_c, rel, sd, keep, n_keep, circular, buf):
             t = log_c[d, k] - 0.5 * z * z
             buf[n] = t
             top = max(top, t)
-        acc = 0.0
-        for n in range(n_keep[d]):
-            acc += math.exp(buf[n] - top)
-        total += top + math.log(acc)
+        total += _log_sum_exp(buf, n_keep[d], top)
     return total
 
 
