@@ -37,7 +37,7 @@ import numba
 import numpy as np
 from numba import types
 
-from teleprim.numerics.compiled import agent_step, window_argmax
+from teleprim.numerics.compiled import agent_step, all_far_at, window_argmax
 from teleprim.numerics.jit import kernel
 
 
@@ -122,7 +122,6 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
     g_op, g_rest, lo, hi, switch_at = merge
     X, S, VO, VA, FF = log
     D = qpos.shape[0]
-    K = mu_x.shape[1]
     vo = [0.0] * D
     s, rate, elapsed, time_ = state[0], state[1], state[2], state[3]
     halted = state[4] != 0.0
@@ -156,17 +155,7 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
             if not math.isfinite(total):
                 why = STOP_BEFORE
                 break
-            outside = True
-            for n in range(dofs.shape[0]):
-                xd = pos[dofs[n]]
-                for k in range(K):
-                    dx = xd - mu_x[n, k]
-                    if dx * dx <= outside2 * var_x[n, k]:
-                        outside = False
-                        break
-                if not outside:
-                    break
-            if outside:
+            if all_far_at(pos, dofs, mu_x, var_x, outside2):  # ClockEstimator.is_outside
                 why = STOP_BEFORE
                 break
             # The operator's command (the replay plan's), its bound and its share (Eq. 3).
