@@ -36,9 +36,8 @@ from lasa import pair, parse_seeds, parse_shapes  # noqa: E402  (bench/lasa.py, 
 def run(shape: str, seed: int) -> dict:
     import teleprim.learning.learn as L
     import teleprim.learning.learners as LL
-    from teleprim.evaluation.lasa import chamfer, retimed_mean
+    from teleprim.evaluation.lasa import chamfer, retimed_demos, retimed_mean
     from teleprim.learning.baselines import TILE_WIDTH, dtw_align, phase_tiled_gmm
-    from teleprim.learning.features import prepare, retime
     from teleprim.numerics.series import at_progress
 
     ds, M, start, goal, a = pair(shape, seed)
@@ -54,16 +53,15 @@ def run(shape: str, seed: int) -> dict:
         for name, p in (("em", 0), ("final", passes)):
             LL.TiledEncoding.alignment_passes = p
             m = L.learn(ds.demos, kind="discrete", seed=seed)
-            tr = m.training
-            P = prepare(ds.demos, "discrete", tr.n_samples)
-            u = np.linspace(0.0, 1.0, tr.n_samples)
-            clock = np.asarray(tr.clock)
-            R = retime(P, [np.interp(np.asarray(q), u, clock) for q in tr.progress])
             out[f"retimed_{name}"] = chamfer(retimed_mean(m, ds.demos), M) / a
             out[f"gmr_{name}"] = chamfer(gmr_positions(m), M) / a
             out[f"fb_{name}"] = chamfer(m.reproduce(start=start, goal=goal).X, M) / a
             out[f"nofb_{name}"] = chamfer(m.reproduce(start=start, goal=goal, feedback=False).X, M) / a
-            out["K"] = tr.components
+            out["K"] = m.training.components
+        # The final model's demos, re-timed, for the encodings below.
+        tr = m.training
+        P, R = retimed_demos(m, ds.demos)
+        u = np.linspace(0.0, 1.0, tr.n_samples)
         reg = L.regularization(P.observed, m.phase)
         for label, K, w in (("w.25", tr.components, TILE_WIDTH / 2), ("3K", 3 * tr.components, TILE_WIDTH)):
             g = phase_tiled_gmm(R, [u] * len(R), m.phase, K, reg, width=w)

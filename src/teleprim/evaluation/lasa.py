@@ -30,7 +30,7 @@ from teleprim.data.lasa import LasaDataset, lasa_dataset
 from teleprim.errors import TeleprimError
 from teleprim.evaluation.compare import path_error
 from teleprim.learning.baselines import dtw_align
-from teleprim.learning.features import choose_reference, prepare, retime
+from teleprim.learning.features import TrainingSet, choose_reference, prepare, retime
 from teleprim.learning.learn import learn
 from teleprim.learning.model import METHODS, Primitive
 from teleprim.numerics.series import at_progress, interp_columns
@@ -70,34 +70,50 @@ def dtw_average(demos: Sequence, reference: int | None = None, n: int = N_SAMPLE
     return np.mean([at_progress(u, p, x) for x, p in zip(X, progress)], axis=0)
 
 
-def retimed_mean(model: Primitive, demos: Sequence) -> np.ndarray:
-    """The demos re-timed by a learned model's alignment onto its clock, and averaged.
+def retimed_demos(model: Primitive, demos: Sequence) -> tuple[TrainingSet, list[np.ndarray]]:
+    """The demos prepared as ``learn`` prepares them, and re-timed by a learned model's
+    alignment onto its clock.
 
-    What the learner's alignment alone makes of the demos, before any GMM: each demo's
-    positions sampled where its estimated progress (``model.training.progress``) crosses the
-    model's clock (:func:`teleprim.learning.features.retime`), then averaged sample by sample.
-    A good alignment gives the demos' mean shape; a stretch the alignment stalls on shows
-    as a kink.
+    Each demo's observed variables sampled where its estimated progress
+    (``model.training.progress``) crosses the model's clock
+    (:func:`teleprim.learning.features.retime`).
 
     Parameters
     ----------
     model : Primitive
-        Learned from ``demos`` (discrete).
+        Learned from ``demos`` (discrete, re-timed).
     demos : sequence of Demo
         The demos it was learned from, in the same order.
 
     Returns
     -------
-    array, shape (n_samples, n_dofs)
+    training : TrainingSet
+        The prepared demos (:func:`teleprim.learning.features.prepare`).
+    retimed : list of array, each shape (n_samples, d)
+        Per demo, its observed variables (forcing terms, then positions) on the model's clock.
     """
     tr = model.training
     if tr.progress is None or tr.clock is None or tr.n_samples is None:
-        raise TeleprimError("retimed_mean needs a discrete model learned with re-timing "
+        raise TeleprimError("re-timing the demos needs a discrete model learned with re-timing "
                             "(its training record has no progress or clock)")
     u = np.linspace(0.0, 1.0, tr.n_samples)
     clock = np.asarray(tr.clock)
     P = prepare(demos, model.kind, tr.n_samples, reference=tr.reference)
-    R = retime(P, [np.interp(np.asarray(q), u, clock) for q in tr.progress])
+    return P, retime(P, [np.interp(np.asarray(q), u, clock) for q in tr.progress])
+
+
+def retimed_mean(model: Primitive, demos: Sequence) -> np.ndarray:
+    """The demos re-timed by a learned model's alignment onto its clock
+    (:func:`retimed_demos`), and their positions averaged sample by sample.
+
+    What the learner's alignment alone makes of the demos, before any GMM: a good alignment
+    gives the demos' mean shape; a stretch the alignment stalls on shows as a kink.
+
+    Returns
+    -------
+    array, shape (n_samples, n_dofs)
+    """
+    _, R = retimed_demos(model, demos)
     return np.mean([r[:, model.n_dofs:] for r in R], axis=0)
 
 
@@ -193,4 +209,5 @@ def meets_targets(res: ShapeResult, method: str) -> dict[str, bool]:
     }
 
 
-__all__ = ["ShapeResult", "chamfer", "dtw_average", "evaluate_shape", "meets_targets", "retimed_mean", "score"]
+__all__ = ["ShapeResult", "chamfer", "dtw_average", "evaluate_shape", "meets_targets", "retimed_demos", "retimed_mean",
+           "score"]
