@@ -557,9 +557,11 @@ class SpreadUpdate:
     ----------
     shape : tuple of int
         ``(G, R)``, the belief's shape.
-    tables, terms : tuple
-        The filter's :class:`~teleprim.numerics.compiled.FilterTables` (plain) and
-        :func:`~teleprim.numerics.compiled.filter_terms`.
+    tables : FilterTables
+        The filter's :class:`~teleprim.numerics.compiled.FilterTables`; its fields are passed
+        to the stages by name, so a field added to the tables cannot shift the others.
+    terms : tuple
+        Its :func:`~teleprim.numerics.compiled.filter_terms`.
     paces : array, shape (R,)
     lead : float
     circular : bool
@@ -579,8 +581,8 @@ class SpreadUpdate:
     #: The fraction of the period by which the work is done (slack for late cycles).
     DONE_BY = 0.8
 
-    def __init__(self, shape: tuple[int, int], tables: tuple, terms: tuple, paces: np.ndarray, lead: float,
-                 circular: bool) -> None:
+    def __init__(self, shape: tuple[int, int], tables: FilterTables, terms: tuple, paces: np.ndarray,
+                 lead: float, circular: bool) -> None:
         G, R = shape
         self.tables, self.terms = tables, terms
         self.paces, self.lead, self.circular = paces, float(lead), bool(circular)
@@ -633,15 +635,18 @@ class SpreadUpdate:
 
     def _shift(self, j0: int, j1: int) -> None:
         t = self.tables
-        filter_shift(self.belief, t[0], t[6], self.moved, j0, j1)
+        filter_shift(self.belief, t.shifts, t.circular, self.moved, j0, j1)
 
     def _mix(self, g0: int, g1: int) -> None:
-        filter_mix(self.moved, *self.tables[1:7], self.out, g0, g1)
+        t = self.tables
+        filter_mix(self.moved, t.diffusion, t.switch, t.pause_in, t.pause_out, t.resume, t.circular, self.out,
+                   g0, g1)
 
     def _evidence(self, g0: int, g1: int) -> None:
         t = self.tables
-        self.top = filter_evidence(t[7], t[15], t[16], *self.terms, self.x_op, self.v_op, self.use_velocity,
-                                   self.ev, g0, g1, self.top, t[14], t[17], t[10], t[18], t[19])
+        self.top = filter_evidence(t.mean, t.nu, t.weight, *self.terms, self.x_op, self.v_op, self.use_velocity,
+                                   self.ev, g0, g1, self.top, t.vel_rel2, t.measured, t.paces, t.band_vel2,
+                                   t.band_deviation)
 
     def _weigh(self, g0: int, g1: int) -> None:
         self.total = filter_weigh(self.out, self.ev, self.top, g0, g1, self.total)
@@ -794,6 +799,7 @@ class PhaseFilter:
         self._job: SpreadUpdate | None = None  # spread_update's pieces and buffers, made at the first update
         self._pending = False  # an update in progress (spread_update), applied at the next
         self._tables: tuple | None = None  # the kernel's FilterTables, built at the first update
+        self._named_tables: FilterTables | None = None  # the same, by name (SpreadUpdate)
         self._terms: tuple | None = None  # and their filter_terms
         self.duration = float(self.phase.duration)
         G = self.bins
@@ -928,17 +934,20 @@ class PhaseFilter:
             self.gate.observe(st.gate, xd, self.velocity)
         v = self.velocity if self.velocity_evidence else None
         if self._tables is None:
-            self._tables = plain(FilterTables(
-                self.shifts, self.diffusion, self.switch, self.pause_in, self.pause_out, self.resume, self.circular,
-                self.mean, self.var, self.slope, self.paces, self.duration, self.pos_noise2, self.vel_floor2,
-                self.vel_rel2, self.nu, self.weight, self.measured_speed, self.band_vel2, self.band_deviation))
+            self._named_tables = FilterTables(
+                shifts=self.shifts, diffusion=self.diffusion, switch=self.switch, pause_in=self.pause_in,
+                pause_out=self.pause_out, resume=self.resume, circular=self.circular, mean=self.mean, var=self.var,
+                slope=self.slope, paces=self.paces, duration=self.duration, pos_noise2=self.pos_noise2,
+                vel_floor2=self.vel_floor2, vel_rel2=self.vel_rel2, nu=self.nu, weight=self.weight,
+                measured=self.measured_speed, band_vel2=self.band_vel2, band_deviation=self.band_deviation)
+            self._tables = plain(self._named_tables)
             self._terms = filter_terms(self._tables)
-        assert self._terms is not None  # built with the tables
+        assert self._terms is not None and self._named_tables is not None  # built with the tables
         v_arg = np.zeros_like(xd) if v is None else v
         if self.spread_update:
             job = self._job
             if job is None:
-                job = self._job = SpreadUpdate(st.belief.shape, self._tables, self._terms, self.paces, self.lead,
+                job = self._job = SpreadUpdate(st.belief.shape, self._named_tables, self._terms, self.paces, self.lead,
                                                self.circular)
             elif self._pending:  # the previous update: its rest, if any, then its estimate
                 job.work_to(1.0)
