@@ -722,7 +722,11 @@ class ClockEstimator:
         otherwise it stops there (``elapsed = 0``, ``state[5] = 1``) and :meth:`end_between`
         makes it in Python.
         """
-        if self.filter is not None or self.lead is not None or self.period is None:
+        if self.period is None:
+            return None
+        if self.filter is not None:
+            return self._between_updates(s)
+        if self.lead is not None:
             return None
         st, op, ph = self.state, self.operator, self.model.phase
         # What _reestimate reads and writes beyond these (the velocity's history, the path
@@ -732,17 +736,53 @@ class ClockEstimator:
                   and self.skip_slack is None)
         state = np.array([float(s), st.rate, st.elapsed, self._time, 0.0, 0.0, float(st.count), st.step_sum,
                           0.0 if st.last_best is None else float(st.last_best),
-                          0.0 if st.last_best is None else 1.0, 1.0 if st.behind else 0.0, 0.0])
+                          0.0 if st.last_best is None else 1.0, 1.0 if st.behind else 0.0, 0.0,
+                          *np.zeros(_FILTER_FIELDS)])
+        return self._compiled_tuple(state, inline)
+
+    def _compiled_tuple(self, state: np.ndarray, inline: bool) -> tuple:
+        op, ph = self.operator, self.model.phase
         search = (op._args, op._no_extra, int(self.lookback), int(self.window), float(self.step),
                   float(self.sigma_s), float(self.min_gain), float(self.increment), self.average == "corrections")
         return (state, op.dofs, op.mu_x, op.var_x, self.outside ** 2, float(self._direction), self.period,
                 bool(ph.circular), 0.0 if ph.circular else float(ph.s_end), inline, search)
+
+    def _between_updates(self, s: float) -> tuple | None:
+        """:meth:`between_reestimations` for the phase filter's clock (``estimator="filter"``,
+        rhythmic, the whole update at once: not ``spread_update``), with or without the lead,
+        from the agent's clock ``s``; None where this cycle is Python's (the belief would be
+        relocated, the agent's clock is not the one this clock gave it).
+
+        ``state[12:25]`` = ``[1 (the filter), estimate, the filter's progress, rate, elapsed,
+        due time, cap, the lead's target, the target is the last update's, the lead's pace
+        (phase/s), lead on, an estimate ran, dt]``. The compiled cycle does :meth:`update`'s
+        (or, halted, :meth:`observe`'s) arithmetic on the same floats, and stops where a filter
+        update is due (``state[5]`` 1; 3 from :meth:`observe`) or the lead's target is stale (2):
+        :meth:`end_between` makes that cycle's rest in Python.
+        """
+        st, f, ph = self.state, self.filter, self.model.phase
+        if not ph.circular or f.spread_update or f._pending:
+            return None
+        if abs(st.s - f.s) > 1e-9 * (1.0 + abs(st.s)):
+            return None  # _update_filter relocates the belief: Python's cycle
+        if s != (self._out if self.lead is not None else st.s):
+            return None  # the agent's clock moved it (the setter): Python's cycle
+        fs = f.state
+        fresh = self._target is not None and self._target_count == st.count
+        lead_rate = 0.0 if self.lead is None else self.lead_pace * abs(float(ph.rate(st.s)))
+        state = np.array([float(s), st.rate, st.elapsed, self._time, 0.0, 0.0, float(st.count), st.step_sum, 0.0, 0.0,
+                          0.0, 0.0, 1.0, st.s, fs.u, fs.rate, fs.elapsed, f.period * (1.0 - 1e-9), fs.cap,
+                          0.0 if self._target is None else float(self._target), 1.0 if fresh else 0.0, lead_rate,
+                          0.0 if self.lead is None else 1.0, 0.0, 0.0])
+        return self._compiled_tuple(state, False)
 
     def end_between(self, state: np.ndarray, position: np.ndarray) -> float:
         """Take back the state of :meth:`between_reestimations` after the compiled cycles (the
         re-estimations they made inline included) and, where they stopped at a due
         re-estimation, make it at ``position`` (the slave's, that cycle's) as :meth:`update`
         would; returns the clock."""
+        if state[12]:
+            return self._end_updates(state, position)
         st = self.state
         st.s, st.elapsed, self._time = float(state[0]), float(state[2]), float(state[3])
         if state[11]:
@@ -752,6 +792,32 @@ class ClockEstimator:
         if state[5]:
             self._reestimate(position)
         return st.s
+
+    def _end_updates(self, state: np.ndarray, position: np.ndarray) -> float:
+        """:meth:`end_between` for the phase filter's clock (:meth:`_between_updates`): the
+        state back, then the rest of the cycle the compiled cycles stopped in, as
+        :meth:`_update_filter` and :meth:`_lead_to` (or :meth:`observe`) make it."""
+        st, f = self.state, self.filter
+        fs = f.state
+        self._time = float(state[3])
+        st.s, fs.u, fs.elapsed = float(state[13]), float(state[14]), float(state[16])
+        if state[23]:
+            st.held = False
+        if self.lead is not None:
+            self._out = float(state[0])
+        due, halted, dt = int(state[5]), bool(state[4]), float(state[24])
+        if due == 1:  # _update_filter's update, then (not halted) the lead
+            f.update(position, outside=False)
+            st.count += 1
+            st.behind = fs.behind
+            st.rate = fs.rate * f.period
+            if self.lead is not None and not halted:
+                self._lead_to(st.s, dt)
+        elif due == 2:  # the lead, its target recomputed
+            self._lead_to(st.s, dt)
+        elif due == 3:  # observe's update (halted, no lead)
+            f.update(position, outside=False)
+        return self.s
 
     def update(self, position: np.ndarray, dt: float | None = None) -> float:
         """Advance the clock by one control cycle of ``dt`` seconds; returns it.
@@ -1040,6 +1106,10 @@ class TrueProgressClock:
 
     def settings(self) -> dict:
         return {"estimator": "oracle"}
+
+
+#: The phase filter's fields of the compiled cycles' clock state (ClockEstimator._between_updates).
+_FILTER_FIELDS = 13
 
 
 def _window_search(clock: ClockEstimator, options: dict | None) -> None:

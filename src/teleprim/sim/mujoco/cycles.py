@@ -38,6 +38,7 @@ import numpy as np
 from numba import types
 
 from teleprim.numerics.compiled import agent_step, all_far_at, window_argmax
+from teleprim.numerics.constants import TWO_PI
 from teleprim.numerics.jit import kernel
 
 
@@ -128,6 +129,14 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
     count, step_sum, last_best = int(state[6]), state[7], state[8]
     has_last, behind = state[9] != 0.0, state[10] != 0.0
     n_inline = 0
+    # The phase filter's clock (state[12] set, ClockEstimator.between_reestimations): the
+    # estimate (st.s), the filter's progress, rate, elapsed time, due time and cap, the lead's
+    # target (and whether it is the current update's) and pace.
+    filt = state[12] != 0.0
+    est, f_u, f_rate, f_elapsed, f_due, f_cap = state[13], state[14], state[15], state[16], state[17], state[18]
+    target, fresh, lead_rate, lead_on = state[19], state[20] != 0.0, state[21], state[22] != 0.0
+    ran = False
+    due_kind = 1
     x_op = np.empty(dofs.shape[0])
     due = period * (1.0 - 1e-9)
     i = i0
@@ -169,7 +178,47 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
             # The agent's step (_Agent.step), its clock between re-estimations (_estimate).
             lead_max = agent_step(x, v, last, pos, follow, dt_tau, driven, s, frame, forcing, step, cmd)
             halted = threshold == threshold and lead_max > threshold  # NaN: no threshold
-            if not halted:
+            if filt:
+                # The phase filter's clock (ClockEstimator.update / observe, rhythmic, inside:
+                # tested above): _estimate's time, then _update_filter's advance, or observe's
+                # (halted, no lead: the filter follows, the clock holds).
+                time_ += dt
+                if halted and not lead_on:
+                    f_elapsed += dt
+                    if f_elapsed >= f_due:  # observe's update: Python's (PhaseFilter.update)
+                        due_kind, why = 3, REESTIMATE
+                        break
+                else:
+                    ran = True  # st.held = False
+                    c = f_u + f_rate * dt  # PhaseFilter.advance
+                    f_u = f_cap if f_cap < c else c  # Python's min(c, cap)
+                    f_elapsed += dt
+                    est = TWO_PI * f_u  # PhaseFilter.s: phase.from_progress(u)
+                    if f_elapsed >= f_due:
+                        # The update (PhaseFilter.update, the clock's count, behind and
+                        # rate) and this cycle's lead: Python's, then the second half (resume).
+                        due_kind, why = 1, REESTIMATE
+                        break
+                    if not halted:
+                        if not lead_on:
+                            s = est
+                        elif not fresh:  # the lead's target is the last update's: Python's
+                            due_kind, why = 2, REESTIMATE
+                            break
+                        else:
+                            # ClockEstimator._lead_to (forward = 1: rhythmic)
+                            out = s + lead_rate * dt
+                            if out - target > 0:
+                                out = target
+                            if math.isfinite(f_cap):  # nor past the turn gate's cap
+                                cap_s = TWO_PI * f_cap
+                                if out - cap_s > 0:
+                                    out = cap_s
+                            if est - out > 0:
+                                out = est
+                            if out - s > 0:
+                                s = out
+            elif not halted:
                 time_ += dt
                 s = s + forward * rate * dt / period
                 if not circular:
@@ -238,7 +287,11 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
             break
     state[0], state[1], state[2], state[3] = s, rate, elapsed, time_
     state[4] = 1.0 if halted else 0.0
-    state[5] = 1.0 if why == REESTIMATE else 0.0
+    state[5] = float(due_kind) if why == REESTIMATE else 0.0
+    if filt:
+        state[13], state[14], state[16] = est, f_u, f_elapsed
+        state[23] = 1.0 if ran else 0.0
+        state[24] = dt
     if n_inline > 0:
         state[1], state[6], state[7], state[8] = rate, float(count), step_sum, last_best
         state[9] = 1.0 if has_last else 0.0
