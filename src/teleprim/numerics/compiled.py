@@ -729,6 +729,23 @@ def all_far_at(position, dofs, mu_x, var_x, threshold2):
 
 
 @kernel
+def first_departure(path, i, n, band, circular):
+    """The first of the ``n`` grid samples from ``i`` on (rhythmic: the grid wraps, its last
+    column ``G`` = ``path.shape[1] - 1`` being the first's) where some axis's ``path`` (D, G + 1)
+    is more than ``band`` (D,) from its value at ``i``; ``n`` if none. The lead's target
+    (``ClockEstimator._still_until``); the reference is
+    :func:`teleprim.sharing.clock.first_departure_reference` (numpy), the same comparisons."""
+    D = path.shape[0]
+    G = path.shape[1] - 1
+    for k in range(n):
+        j = (i + k) % G if circular else i + k
+        for d in range(D):
+            if abs(path[d, j] - path[d, i]) > band[d]:
+                return k
+    return n
+
+
+@kernel
 def agent_motion(x, v, position, driven, s, frame, forcing, step, cmd):
     """One motion step of an agent: forcing terms at the clock, Eq. 1 over ``dt``, command.
 

@@ -76,6 +76,7 @@ from teleprim.errors import ArgumentError
 from teleprim.numerics.compiled import (
     WindowTables,
     all_far_at,
+    first_departure,
     grid_log_likelihood,
     plain,
     window_argmax,
@@ -253,6 +254,17 @@ class PhaseLikelihood:
             xd, self._args, float(s0), float(step), int(lookback), int(ahead), bool(forward), float(prior_sd),
             self._no_extra if log_extra is None else np.ascontiguousarray(log_extra, dtype=float))
         return int(i) - int(lookback), float(f_best), float(f_zero)
+
+
+def first_departure_reference(path: np.ndarray, i: int, n: int, band: np.ndarray, circular: bool) -> int:
+    """The first of the ``n`` samples of ``path`` (D, G + 1) from column ``i`` on (rhythmic:
+    modulo ``G``) where some axis departs from its value at ``i`` by more than ``band`` (D,);
+    ``n`` if none (numpy; the reference of the kernel
+    :func:`teleprim.numerics.compiled.first_departure` that the lead's target uses)."""
+    G = path.shape[1] - 1
+    idx = (i + np.arange(n)) % G if circular else i + np.arange(n)
+    far = np.abs(path[:, idx] - path[:, [i]]) > band[:, None]
+    return int(np.argmax(far.any(axis=0))) if far.any() else idx.size
 
 
 def start_clock(likelihood: PhaseLikelihood, phase, position: np.ndarray, samples: int = 1300,
@@ -626,12 +638,8 @@ class ClockEstimator:
         i = int(round(u0 * G))
         band = self._lead_band
         assert band is not None  # only with lead
-        if ph.circular:
-            idx = (i + np.arange(G // 2)) % G
-        else:
-            idx = np.arange(i, G + 1)
-        far = np.abs(M[:, idx] - M[:, [i]]) > band[:, None]
-        k = int(np.argmax(far.any(axis=0))) if far.any() else idx.size
+        n = G // 2 if ph.circular else G + 1 - i
+        k = int(first_departure(M, i, n, band, bool(ph.circular)))  # first_departure_reference
         du = max(k - 1, 0) / G
         if ph.circular:
             return float(s + TWO_PI * du)
@@ -1133,4 +1141,4 @@ ESTIMATORS = {"window": _window_search, "filter": _phase_filter}
 
 
 __all__ = ["COARSE_NATS", "ESTIMATORS", "PRUNE_NATS", "ClockEstimator", "ClockState", "PhaseLikelihood",
-           "TrueProgressClock", "reference_progress_map", "start_clock"]
+           "TrueProgressClock", "first_departure_reference", "reference_progress_map", "start_clock"]
