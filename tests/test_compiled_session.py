@@ -20,6 +20,14 @@ WINDOW = {"estimator": "window", "lead": None, "start_noise": 0}  # Table 1's cl
 # Table 1's clock with options whose re-estimations the kernel leaves to Python (REESTIMATE)
 WINDOW_PACE = {**WINDOW, "average": "pace"}
 WINDOW_VELOCITY = {**WINDOW, "velocity_evidence": True}
+# The default clock (the phase filter with the lead, run_session's default) and variants: the
+# filter without the lead, without the turn gate, with a tracking threshold that halts the
+# agent's clock in free space (observe's updates in the kernel's stops); spread_update keeps
+# the Python loop.
+FILTER = None
+FILTER_NO_LEAD = {"lead": None, "tracking_threshold": 0.05}
+FILTER_NO_GATE = {"filter_options": {"turn_band": None}, "tracking_threshold": 0.05}
+FILTER_SPREAD = {"filter_options": {"spread_update": True}}
 KEYS = ("t", "s", "X", "v_operator", "v_agent", "force", "autonomous")
 # CI's kernels-as-Python step (NUMBA_DISABLE_JIT=1) runs only the short run here.
 COMPILED_ONLY = pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0"),
@@ -62,6 +70,27 @@ def _both(monkeypatch, run):
     return ref, got, calls
 
 
+def _count_filter_stops(monkeypatch):
+    """Counts of the filter clock's stops in the compiled cycles by what Python makes there
+    (ClockEstimator._end_updates' ``state[5]``: 1 an update, 2 the lead's target, 3 observe's
+    update; -1: an update while the agent's clock was halted)."""
+    from collections import Counter
+
+    from teleprim.sharing.clock import ClockEstimator
+
+    counts: Counter = Counter()
+    original = ClockEstimator._end_updates
+
+    def counted(self, state, position):
+        counts[int(state[5])] += 1
+        if state[5] == 1 and state[4]:
+            counts[-1] += 1
+        return original(self, state, position)
+
+    monkeypatch.setattr(ClockEstimator, "_end_updates", counted)
+    return counts
+
+
 def _assert_same(ref, got):
     for key in KEYS:
         a, b = np.asarray(getattr(ref, key)), np.asarray(getattr(got, key))
@@ -80,6 +109,11 @@ def _assert_same(ref, got):
     ("agent-sync", ("y",), "replay", None, WINDOW), ("agent-sync", ("x", "y"), "replay", None, WINDOW),
     # the re-estimations in Python, the kernel stopped and resumed around each
     ("agent-sync", ("y",), "replay", None, WINDOW_PACE), ("agent-sync", ("x", "y"), "replay", 0.5, WINDOW_VELOCITY),
+    # the default clock (the phase filter): its updates in Python, the kernel stopped and
+    # resumed around each; variants; spread_update: the Python loop
+    ("agent-sync", ("y",), "replay", None, FILTER), ("agent-sync", ("x", "y"), "replay", None, FILTER),
+    ("agent-sync", ("y",), "replay", None, FILTER_NO_LEAD), ("agent-sync", ("y",), "replay", 0.5, FILTER_NO_GATE),
+    ("agent-sync", ("y",), "replay", None, FILTER_SPREAD),
 ])
 def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model, operator_demo, mode, axes,
                                                          operator, auto, options):
@@ -89,39 +123,46 @@ def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model
         return run_session(model, mode, data.rig, op, axes, autonomous_after=auto, seed=4, max_time=6.0,
                            agent_options=options)
 
+    dues = _count_filter_stops(monkeypatch)
     ref, got, calls = _both(monkeypatch, run)
     _assert_same(ref, got)
     compiled = sum(calls)
-    if mode == "agent-sync" and operator == "replay" and any(options is w for w in (WINDOW, WINDOW_PACE,
-                                                                                     WINDOW_VELOCITY)):
+    if mode == "agent-sync" and operator == "replay" and options is not FILTER_SPREAD:
         # The compiled cycles ran nearly all of the shared part (the re-estimations' cycles
         # too; the Python loop's are the first, contacts and the switch to autonomy)
         shared = int((~ref.autonomous).sum())
-        assert compiled > 0.9 * shared
+        # (a tracking threshold of 0.05 halts the clock at contacts for longer: more of them)
+        assert compiled > (0.8 if options is FILTER_NO_LEAD else 0.9) * shared, dict(dues)
         # Table 1's settings: the kernel made the re-estimations (one every 20 cycles) itself;
-        # the others: one call per re-estimation at least
+        # the others (the filter's updates too): one call per re-estimation at least
         if options is WINDOW:
             assert len(calls) < shared / 200
         else:
             assert len(calls) > shared / 20
+        if options is FILTER and axes == ("y",):  # the lead's stale target and a halted update: Python's
+            assert dues[1] > shared / 25 and dues[2] > 0 and dues[-1] > 0
+        if options is FILTER_NO_LEAD:  # observe's updates (halted, no lead): Python's
+            assert dues[3] > 0
     else:
         assert compiled == 0  # no compiled path for these roles: the Python loop throughout
 
 
 @pytest.mark.slow
 @COMPILED_ONLY
+@pytest.mark.parametrize("clock", ["window", "default"])
 @pytest.mark.parametrize("speed,axes", [(None, ("y",)), (1.0, ("y",)), (0.5, ("x", "y")), (2.0, ("y", "z"))],
                          ids=["20s-trial", "y-1x", "xy-slow", "yz-fast"])
-def test_whole_window_clock_sessions_are_the_python_loop(monkeypatch, speed, axes):
+def test_whole_sessions_are_the_python_loop(monkeypatch, speed, axes, clock):
     """bench/simulation.py's 20 s trial and the Fig. 9 cases, whole, on generator seed 0
-    (y at 2x collides: contacts inside the compiled range), Table 1's clock."""
+    (y at 2x collides: contacts inside the compiled range), Table 1's clock and the default."""
     ds = synthesize(5, seed=0)
     model = teleprim.learn(ds.demos[:4], kind="rhythmic")
     op = ds.demos[4]
     pace = (op.t[-1] - op.t[0]) / 20.0 if speed is None else speed
+    options = WINDOW if clock == "window" else None
 
     def run():
-        return run_session(model, "agent-sync", ds.rig, ReplayOperator(op, pace), axes, agent_options=WINDOW)
+        return run_session(model, "agent-sync", ds.rig, ReplayOperator(op, pace), axes, agent_options=options)
 
     ref, got, calls = _both(monkeypatch, run)
     _assert_same(ref, got)
@@ -147,13 +188,36 @@ def test_contact_sensor_counts_the_contacts(data):
     assert seen > 100
 
 
-def test_compiled_cycles_kernel_on_a_short_run(monkeypatch, data, model, operator_demo):
+@pytest.mark.parametrize("options", [WINDOW, FILTER], ids=["window", "default"])
+def test_compiled_cycles_kernel_on_a_short_run(monkeypatch, data, model, operator_demo, options):
     """A short run (0.3 s, small enough for CI's kernels-as-Python step, where run_cycles and
-    mj_step run as Python through ctypes): the compiled cycles are the Python loop's."""
+    mj_step run as Python through ctypes): the compiled cycles are the Python loop's, on
+    Table 1's clock and on the default (the phase filter: 15 updates)."""
     def run():
         return run_session(model, "agent-sync", data.rig, ReplayOperator(operator_demo, 1.0), ("y",), seed=4,
-                           max_time=0.3, agent_options=WINDOW)
+                           max_time=0.3, agent_options=options)
 
     ref, got, calls = _both(monkeypatch, run)
     _assert_same(ref, got)
     assert sum(calls) > 0.8 * ref.t.size
+
+
+def test_first_departure_is_its_reference(model):
+    """The lead's target kernel (compiled.first_departure) against its numpy reference, on the
+    clock's own mean path and on random paths, rhythmic and not, from every kind of start."""
+    from teleprim.numerics.compiled import first_departure
+    from teleprim.sharing.clock import ClockEstimator, first_departure_reference
+
+    clock = ClockEstimator(model, [model.dof_index("y")], estimator="filter", lead=0.25)
+    _, path = clock._mean_path()
+    band = clock._lead_band
+    rng = np.random.default_rng(0)
+    cases = [(path, band)] + [(np.cumsum(rng.normal(size=(d, 101)), axis=1), rng.uniform(0.5, 4.0, d))
+                              for d in (1, 2, 3)]
+    for p, b in cases:
+        G = p.shape[1] - 1
+        for i in [0, 1, G // 2, G - 1, G, *rng.integers(0, G + 1, 20)]:
+            for circular in (True, False):
+                n = G // 2 if circular else G + 1 - i
+                assert first_departure(p, int(i), n, b, circular) == first_departure_reference(p, int(i), n, b,
+                                                                                               circular)

@@ -478,8 +478,9 @@ class AgentSynchronized(_Agent):
         arrays the loop updates in place) and the clock's
         (:meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`); hand the
         latter back to :meth:`end_compiled`. None where the step is not only that: autonomy,
-        coupling, a clock other than Table 1's window, or no step with this ``dt`` yet (the
-        tables are bound at the first).
+        coupling, a clock without compiled cycles now (other than Table 1's window or the
+        rhythmic phase filter's, see ``between_reestimations``), or no step with this ``dt`` yet
+        (the tables are bound at the first).
         """
         if self.autonomous or self.coupling or self._dt != dt or self._step_tables is None or self._last is None:
             return None

@@ -714,10 +714,11 @@ class ClockEstimator:
     def between_reestimations(self, s: float) -> tuple | None:
         """What a compiled loop needs to run :meth:`update` for the cycles between two
         re-estimations of Table 1's window clock (no filter, no lead, a ``period``), from the
-        clock ``s``: ``(state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end,
+        clock ``s`` (the phase filter's clock: :meth:`_between_updates`): ``(state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end,
         inline, search)`` with ``state = [s, rate, elapsed, time, 0, 0, count, step_sum,
         last_best, has_last_best, behind, inline re-estimations]``, which the loop updates in
-        place and hands back to :meth:`end_between`. None for the other clocks.
+        place and hands back to :meth:`end_between` (``state[12:]`` zero: the filter's fields). None
+        for the other clocks.
 
         Such a cycle does what :meth:`update` does (the outside test, ``s += forward rate dt /
         period`` clipped, ``elapsed += dt``); the loop leaves any cycle whose position is

@@ -326,7 +326,7 @@ def _compiled_cycles(plan: Any, slave: Slave, agent: Agent | None, dt: float, me
     The returned ``run(i, n_steps) -> (next cycle, the Python loop's next)`` runs cycles from
     ``i`` in one compiled call, with every log row, until a cycle it leaves to the Python loop
     (a contact's bookkeeping, the clock's re-estimation where the kernel does not make it
-    itself, ...), and brings the agent's clock back; it runs none where the agent has no
+    itself, the phase filter's updates, ...), and brings the agent's clock back; it runs none where the agent has no
     compiled cycles now (before its first step).
     """
     block = getattr(plan, "compiled_block", None)
@@ -402,7 +402,7 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
     # operator's command, in the same order: the same run to the bit (tests/test_simulation.py;
     # a slave's generic path against its fast one: tests/test_session.py). Where the operator's
     # plan, the agent and the slave offer it (_compiled_cycles: a replay, Table 1's window
-    # clock, MuJoCo), whole cycles run compiled, the same run to the bit again
+    # clock or the default phase filter's, MuJoCo), whole cycles run compiled, the same run to the bit again
     # (tests/test_compiled_session.py); this loop is their reference and runs what they leave.
     make_plan = getattr(operator, "plan", None)
     plan = make_plan(dt) if make_plan is not None else None

@@ -4,7 +4,9 @@ fast path, :meth:`teleprim.sim.mujoco.slave.MujocoSlave.run_cycles`).
 
 The kernel :func:`run_cycles` is the body of :func:`teleprim.sharing.loop.run_loop` for the
 cycles where nothing but arithmetic happens: an agent-synchronized agent on Table 1's window
-clock between two re-estimations, a replayed operator, the slave in free space. It calls
+clock between two re-estimations, or on the default phase filter's clock between two of its
+updates (the lead's step and the turn gate's cap included), a replayed operator, the slave
+in free space. It calls
 MuJoCo's C ``mj_step`` directly (the library the bindings load, resolved by name), and stops
 
 - *before* a cycle it does not handle (the operator's axes are outside the demonstrations, a
@@ -14,7 +16,9 @@ MuJoCo's C ``mj_step`` directly (the library the bindings load, resolved by name
   prediction, unless it makes the re-estimation itself (``inline``: a rhythmic clock with
   Table 1's settings, see :meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`):
   Python makes it (``ClockEstimator._reestimate``), then the kernel goes on with that cycle's
-  second half (``resume``);
+  second half (``resume``); likewise inside a cycle whose filter update is due, or whose lead
+  target is the last update's (``ClockEstimator._end_updates`` makes the update and that
+  cycle's lead: ``PhaseFilter.update``, the turn gate, the read-out, ``_lead_to``);
 - *after* a cycle whose step needs the slave's bookkeeping (a peg-plate contact, told by the
   model's contact sensor, or the tip deep in a bore not yet inserted): the slave does it in
   Python, as :meth:`~teleprim.sim.mujoco.slave.MujocoSlave.advance` would have;
@@ -97,8 +101,11 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
         ``(state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end, inline,
         search)`` (:meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`);
         ``state`` = ``[s, rate, elapsed, time, halted, due, count, step_sum, last_best,
-        has_last_best, behind, inline re-estimations]`` is updated in place (``due``: a
-        re-estimation is due, the kernel stopped at :data:`REESTIMATE`). ``inline``: the
+        has_last_best, behind, inline re-estimations, ...]`` is updated in place (``due``: a
+        re-estimation is due, the kernel stopped at :data:`REESTIMATE`); with ``state[12]``
+        set, the clock is the phase filter's, ``state[13:25]`` its fields
+        (:meth:`~teleprim.sharing.clock.ClockEstimator._between_updates`), ``due`` what Python
+        makes of the cycle (1: the update, 2: the lead, 3: observe's update). ``inline``: the
         kernel makes the re-estimations itself (``ClockEstimator._reestimate``'s arithmetic
         for those settings, ``search`` its window's tables and options) and goes on.
     merge : tuple
