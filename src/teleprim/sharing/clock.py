@@ -714,11 +714,11 @@ class ClockEstimator:
     def between_reestimations(self, s: float) -> tuple | None:
         """What a compiled loop needs to run :meth:`update` for the cycles between two
         re-estimations of Table 1's window clock (no filter, no lead, a ``period``), from the
-        clock ``s`` (the phase filter's clock: :meth:`_between_updates`): ``(state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end,
-        inline, search)`` with ``state = [s, rate, elapsed, time, 0, 0, count, step_sum,
-        last_best, has_last_best, behind, inline re-estimations]``, which the loop updates in
-        place and hands back to :meth:`end_between` (``state[12:]`` zero: the filter's fields). None
-        for the other clocks.
+        clock ``s`` (the phase filter's clock: :meth:`_between_updates`): ``(state, dofs, mu_x,
+        var_x, outside2, forward, period, circular, s_end, inline, search)`` with ``state = [s,
+        rate, elapsed, time, 0, 0, count, step_sum, last_best, has_last_best, behind, inline
+        re-estimations]`` (then ``state[12:]`` zero: the filter's fields), which the loop updates
+        in place and hands back to :meth:`end_between`. None for the other clocks.
 
         Such a cycle does what :meth:`update` does (the outside test, ``s += forward rate dt /
         period`` clipped, ``elapsed += dt``); the loop leaves any cycle whose position is
@@ -737,7 +737,7 @@ class ClockEstimator:
             return self._between_updates(s)
         if self.lead is not None:
             return None
-        st, op, ph = self.state, self.operator, self.model.phase
+        st, ph = self.state, self.model.phase
         # What _reestimate reads and writes beyond these (the velocity's history, the path
         # log) is read only with velocity_evidence or skip_slack, so the inline
         # re-estimations leave it as it was.
