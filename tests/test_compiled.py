@@ -282,6 +282,20 @@ def test_compiled_operator_lags_is_the_numpy_method(rhythmic):
     assert seen == {True, False}
 
 
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 100_000), G=st.integers(1, 700), R=st.integers(1, 300), spread=st.floats(0.0, 30.0))
+def test_row_sums_are_numpys_to_the_bit(seed, G, R, spread):
+    """compiled.row_sums (the filter's progress marginal) == ``a.sum(axis=1)``, bit for bit,
+    rows short (sequential), of the eight running sums (8..128) and long (pairwise halves)."""
+    from teleprim.numerics.compiled import row_sums
+
+    rng = np.random.default_rng(seed)
+    a = rng.random((G, R)) * np.exp(rng.normal(0.0, spread, (G, R)))
+    out = np.empty(G)
+    row_sums(a, out)
+    assert out.tobytes() == a.sum(axis=1).tobytes()
+
+
 @MANY
 @given(seed=st.integers(0, 10_000), scale=st.sampled_from([1.0, 30.0, 300.0]), outside=st.floats(0.5, 6.0))
 def test_compiled_outside_test_is_the_numpy_one(rhythmic, seed, scale, outside):

@@ -746,6 +746,45 @@ def first_departure(path, i, n, band, circular):
 
 
 @kernel
+def row_sums(a, out):
+    """``a.sum(axis=1)`` of a C-contiguous (G, R) array into ``out`` (G,), in numpy's own order
+    (its pairwise summation along each row: for ``R <= 128`` eight running sums, as
+    :func:`_block_sum`, kept in registers; longer rows by :func:`_pairwise_sum`); the filter's
+    progress marginal (:func:`teleprim.sharing.phase_filter.marginal_and_box`), whose numpy
+    sum cost ~25 µs an update. ``tests/test_compiled.py`` checks it against ``np.sum``."""
+    G, R = a.shape
+    flat = a.reshape(G * R)
+    for g in range(G):
+        lo = g * R
+        if R > 128:
+            out[g] = _pairwise_sum(flat, lo, R)
+        elif R < 8:
+            res = 0.0
+            for i in range(lo, lo + R):
+                res += flat[i]
+            out[g] = res
+        else:
+            r0, r1, r2, r3 = flat[lo], flat[lo + 1], flat[lo + 2], flat[lo + 3]
+            r4, r5, r6, r7 = flat[lo + 4], flat[lo + 5], flat[lo + 6], flat[lo + 7]
+            i = 8
+            while i < R - R % 8:
+                r0 += flat[lo + i]
+                r1 += flat[lo + i + 1]
+                r2 += flat[lo + i + 2]
+                r3 += flat[lo + i + 3]
+                r4 += flat[lo + i + 4]
+                r5 += flat[lo + i + 5]
+                r6 += flat[lo + i + 6]
+                r7 += flat[lo + i + 7]
+                i += 8
+            res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+            while i < R:
+                res += flat[lo + i]
+                i += 1
+            out[g] = res
+
+
+@kernel
 def agent_motion(x, v, position, driven, s, frame, forcing, step, cmd):
     """One motion step of an agent: forcing terms at the clock, Eq. 1 over ``dt``, command.
 

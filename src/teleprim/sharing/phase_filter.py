@@ -52,6 +52,7 @@ from teleprim.numerics.compiled import (
     filter_weigh,
     phase_filter_step,
     plain,
+    row_sums,
 )
 from teleprim.numerics.compiled import filter_read_out as compiled_read_out
 from teleprim.numerics.constants import TWO_PI
@@ -239,7 +240,8 @@ def marginal_and_box(belief: np.ndarray, circular: bool) -> tuple[np.ndarray, np
     circular : bool
         Rhythmic: the box wraps around the grid.
     """
-    pu = belief.sum(axis=1)
+    pu = np.empty(belief.shape[0])
+    row_sums(np.ascontiguousarray(belief), pu)  # belief.sum(axis=1), its bits (a kernel: ~10x faster)
     G = pu.size
     w = max(G // 40, 1)
     if circular:
