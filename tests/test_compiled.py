@@ -294,6 +294,12 @@ def test_row_sums_are_numpys_to_the_bit(seed, G, R, spread):
     out = np.empty(G)
     row_sums(a, out)
     assert out.tobytes() == a.sum(axis=1).tobytes()
+    if G >= 2:  # the filter's read-out marginal and box, by the kernel and by numpy
+        from teleprim.sharing.phase_filter import marginal_and_box
+
+        for circular in (True, False):
+            ref, got = marginal_and_box(a, circular), marginal_and_box(a, circular, compiled=True)
+            assert ref[0].tobytes() == got[0].tobytes() and ref[1].tobytes() == got[1].tobytes()
 
 
 @MANY

@@ -231,7 +231,7 @@ def cluster_extent(box: np.ndarray, g: int, floor: float, reach: int, circular: 
     return lo, hi
 
 
-def marginal_and_box(belief: np.ndarray, circular: bool) -> tuple[np.ndarray, np.ndarray]:
+def marginal_and_box(belief: np.ndarray, circular: bool, compiled: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The belief's progress marginal and its box-smoothed version (``±G/40`` bins), shapes (G,).
 
     Parameters
@@ -239,9 +239,16 @@ def marginal_and_box(belief: np.ndarray, circular: bool) -> tuple[np.ndarray, np
     belief : array, shape (G, R)
     circular : bool
         Rhythmic: the box wraps around the grid.
+    compiled : bool
+        The marginal by the kernel :func:`teleprim.numerics.compiled.row_sums`
+        (``belief.sum(axis=1)``'s bits, ~10x faster; the filter's read-outs use it), not numpy
+        (the reference).
     """
-    pu = np.empty(belief.shape[0])
-    row_sums(np.ascontiguousarray(belief), pu)  # belief.sum(axis=1), its bits (a kernel: ~10x faster)
+    if compiled:
+        pu = np.empty(belief.shape[0])
+        row_sums(np.ascontiguousarray(belief), pu)
+    else:
+        pu = belief.sum(axis=1)
     G = pu.size
     w = max(G // 40, 1)
     if circular:
@@ -660,7 +667,7 @@ class SpreadUpdate:
         filter_finish(self.out, self.ev, 0.0)  # total 0: the prediction, normalised
 
     def _read(self, _a: int, _b: int) -> None:
-        pu, box = marginal_and_box(self.out, self.circular)
+        pu, box = marginal_and_box(self.out, self.circular, compiled=True)
         self.read_out = compiled_read_out(self.out, pu, box, self.paces, self.lead, self.circular)
 
 
@@ -977,7 +984,7 @@ class PhaseFilter:
         box-smoothed marginal (``±bins/40``) where that stays above ``1e-3`` of its peak.
         """
         b = self.state.belief
-        pu, box = marginal_and_box(b, self.circular)
+        pu, box = marginal_and_box(b, self.circular, compiled=True)
         self._apply_read_out(*compiled_read_out(b, pu, box, self.paces, self.lead, self.circular))
 
     def _apply_read_out(self, g: int, offset: int, pace: float) -> None:
