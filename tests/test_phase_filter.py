@@ -42,9 +42,9 @@ def _predict_args(rng, R, circular):
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000), circular=st.booleans(), velocity=st.booleans(), evidence=st.booleans(),
        R=st.integers(2, 9), measured=st.sampled_from([0.0, 1.0, 0.3]), band=st.booleans(),
-       deviation=st.sampled_from([0.0, 1.0, 2.5]))
+       deviation=st.sampled_from([0.0, 1.0, 2.5]), lag=st.sampled_from([0.0, 0.05, 0.7]))
 def test_compiled_filter_step_matches_the_numpy_reference(seed, circular, velocity, evidence, R, measured, band,
-                                                          deviation):
+                                                          deviation, lag):
     rng = np.random.default_rng(seed)
     G, D = 50, 2
     b = rng.dirichlet(np.ones(G * R)).reshape(G, R)
@@ -55,12 +55,12 @@ def test_compiled_filter_step_matches_the_numpy_reference(seed, circular, veloci
     pn2, vf2 = rng.uniform(0.1, 5, D), rng.uniform(0.1, 5, D)
     band_vel2 = rng.uniform(0.0, 30.0, (D, G)) if band else np.zeros((0, 0))
     ev = filter_log_evidence(x, v if velocity else None, mean, var, slope, paces, 15.0, pn2, vf2, 0.16, 4.0,
-                             measured, band_vel2, deviation)
+                             measured, band_vel2, deviation, lag, circular)
     ref = filter_step(b, ev if evidence else None, 0.3, **pa)
     out = np.empty_like(b)
     t = plain(FilterTables(pa["shifts"], pa["diffusion"], pa["switch"], pa["pause_in"], pa["pause_out"],
                            pa["resume"], circular, mean, var, slope, paces, 15.0, pn2, vf2, 0.16, 4.0, 0.3,
-                           measured, band_vel2, deviation))
+                           measured, band_vel2, deviation, lag))
     phase_filter_step(b, t, filter_terms(t), x, v, velocity, evidence, out)
     np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)
     assert out.sum() == pytest.approx(1.0)
@@ -183,7 +183,7 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
         t = FilterTables(*t)
         ev = filter_log_evidence(x, v if use_velocity else None, t.mean, t.var, t.slope, t.paces, t.duration,
                                  t.pos_noise2, t.vel_floor2, t.vel_rel2, t.nu, t.measured,
-                                 t.band_vel2, t.band_deviation) if use_evidence else None
+                                 t.band_vel2, t.band_deviation, t.velocity_lag, t.circular) if use_evidence else None
         ref = filter_step(b, ev, t.weight, shifts=t.shifts, diffusion=t.diffusion, switch=t.switch,
                           pause_in=t.pause_in, pause_out=t.pause_out, resume=t.resume, circular=t.circular)
         np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)

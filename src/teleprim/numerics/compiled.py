@@ -180,6 +180,7 @@ class FilterTables(NamedTuple):
     measured: float = 0.0
     band_vel2: np.ndarray = np.zeros((0, 0))  # (D, G); empty: no band term
     band_deviation: float = 0.0  # > 0: the band term scaled by the operator's deviation, per update
+    velocity_lag: float = 0.0  # s; > 0: the predicted velocity of a cell is the path's slope that long before it
 
 
 class WindowTables(NamedTuple):
@@ -1015,15 +1016,41 @@ def filter_read_out(belief, pu, box, paces, lead, circular):
 
 
 @kernel
+def lagged_slope(slope, d, g, back, circular):
+    """``slope[d]`` (shape (D, G)) at ``back`` (>= 0, progress) before bin ``g``, linearly
+    interpolated between bins; rhythmic grids wrap, others stop at the first bin: the lagged
+    velocity of :func:`filter_terms` (``velocity_lag``; its numpy reference is
+    :func:`teleprim.sharing.phase_filter.filter_log_evidence`)."""
+    G = slope.shape[1]
+    du = 1.0 / G if circular else 1.0 / (G - 1)
+    p = g - back / du
+    if circular:
+        k = math.floor(p)
+        f = p - k
+        k0 = int(k) % G
+        k1 = (k0 + 1) % G
+    else:
+        if p <= 0.0:
+            return slope[d, 0]
+        k = math.floor(p)
+        f = p - k
+        k0 = int(k)
+        k1 = min(k0 + 1, G - 1)
+    return (1.0 - f) * slope[d, k0] + f * slope[d, k1]
+
+
+@kernel
 def filter_terms(t):
     """The parts of the filter's evidence that depend only on its tables, computed once
     (:class:`FilterTables` ``t`` in): ``nu * var`` and ``0.5 log var`` of each position term,
     shape (D, G), and the predicted velocity, ``nu * var`` and ``0.5 log var`` of each
     velocity term, shape (D, G, R). The same operations as the step would do, so its bits are
     unchanged; they are most of its transcendental calls. With ``band_deviation > 0`` the band
-    term depends on the operator's position and is left to :func:`filter_evidence`."""
+    term depends on the operator's position and is left to :func:`filter_evidence`. With
+    ``velocity_lag > 0`` the predicted velocity at bin ``g`` and pace ``r`` is the slope at
+    progress ``velocity_lag r / duration`` before it (:func:`lagged_slope`)."""
     (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
-     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured, band_vel2, band_deviation) = t
+     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured, band_vel2, band_deviation, velocity_lag) = t
     D, G = mean.shape
     R = paces.shape[0]
     pos_nv = np.empty((D, G))
@@ -1037,7 +1064,9 @@ def filter_terms(t):
             pos_nv[d, g] = nu * vp
             pos_half_log[d, g] = 0.5 * math.log(vp)
             for j in range(R):
-                pr = slope[d, g] * (paces[j] / duration)
+                sl = slope[d, g] if velocity_lag == 0 else lagged_slope(slope, d, g, paces[j] * velocity_lag / duration,
+                                                                        circular)
+                pr = sl * (paces[j] / duration)
                 vv = vel_floor2[d] + vel_rel2 * pr * pr
                 if band_vel2.shape[1] > 0 and band_deviation == 0:
                     vv += band_vel2[d, g] * (paces[j] * paces[j])
@@ -1182,7 +1211,7 @@ def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, 
     same bits.
     """
     (shifts, diffusion, switch, pause_in, pause_out, resume, circular, mean, var, slope, paces, duration,
-     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured, band_vel2, band_deviation) = t
+     pos_noise2, vel_floor2, vel_rel2, nu, weight, measured, band_vel2, band_deviation, velocity_lag) = t
     pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log = terms
     G, R = belief.shape
     moved = np.empty((G, R))

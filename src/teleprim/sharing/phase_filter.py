@@ -137,7 +137,8 @@ def filter_predict(belief: np.ndarray, shifts: np.ndarray, diffusion: float, swi
 def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndarray, var: np.ndarray,
                         slope: np.ndarray, paces: np.ndarray, duration: float, pos_noise2: np.ndarray,
                         vel_floor2: np.ndarray, vel_rel2: float, nu: float, measured: float = 0.0,
-                        band_vel2: np.ndarray | None = None, band_deviation: float = 0.0) -> np.ndarray:
+                        band_vel2: np.ndarray | None = None, band_deviation: float = 0.0,
+                        velocity_lag: float = 0.0, circular: bool = True) -> np.ndarray:
     """Log-evidence of the operator's axes at every (progress, pace) cell.
 
     Parameters
@@ -170,6 +171,12 @@ def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndar
         > 0: the band term is scaled by the operator's own deviation from the mean path,
         ``min(1, dx**2 / (band_deviation**2 (var + pos_noise2)))`` per axis and bin (0: the
         whole band term everywhere).
+    velocity_lag : float
+        Seconds the measured velocity lags the position (> 0: at pace ``r`` the predicted
+        velocity of bin ``g`` is the slope at progress ``velocity_lag r / duration`` before it,
+        linearly interpolated; 0: the slope at ``g``).
+    circular : bool
+        Rhythmic grid (the lag wraps; otherwise it stops at the first bin).
 
     Returns
     -------
@@ -181,7 +188,20 @@ def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndar
     pos = (c * np.log1p(dx * dx / (nu * vp)) - 0.5 * np.log(vp)).sum(axis=0)  # (G,)
     if v_op is None:
         return np.broadcast_to(pos[:, None], (mean.shape[1], paces.size)).copy()
-    pred = slope[:, :, None] * (paces[None, None, :] / duration)  # (D, G, R)
+    if velocity_lag > 0:
+        G = slope.shape[1]
+        du = 1.0 / G if circular else 1.0 / (G - 1)
+        p = np.arange(G)[:, None] - (paces * velocity_lag / duration)[None, :] / du  # (G, R) fractional bins
+        if not circular:
+            p = np.maximum(p, 0.0)
+        k = np.floor(p)
+        f = p - k
+        k0 = k.astype(int) % G if circular else k.astype(int)
+        k1 = (k0 + 1) % G if circular else np.minimum(k0 + 1, G - 1)
+        lagged = (1.0 - f)[None] * slope[:, k0] + f[None] * slope[:, k1]  # (D, G, R)
+        pred = lagged * (paces[None, None, :] / duration)
+    else:
+        pred = slope[:, :, None] * (paces[None, None, :] / duration)  # (D, G, R)
     vv = vel_floor2[:, None, None] + vel_rel2 * pred * pred
     if band_vel2 is not None and band_vel2.size:
         band = band_vel2 if band_deviation == 0 else band_vel2 * np.minimum(1.0, dx * dx / (band_deviation ** 2 * vp))
@@ -758,6 +778,14 @@ class PhaseFilter:
         the tuning settings (179 of 210 runs against stop 15's 173 and ``band_rate`` alone's
         174, none lost) and measured once as the default on the held-out ones: hard 43 -> 50
         of 60, but default 60 -> 59 and held 37 -> 35, so it is an option, not the default.
+    velocity_lag : float
+        The measured velocity is a difference over the last ``velocity_span``: the operator's
+        mean velocity about half a span *before* its position. With ``velocity_lag`` > 0 the
+        velocity term compares it with the path's velocity ``velocity_lag * velocity_span``
+        seconds before each cell (at the cell's pace: ``velocity_lag velocity_span r /
+        duration`` of progress back), not at the cell; at a fast pace that is a few hundredths
+        of a cycle (docs/held_out_clock.md section 7). 0 (the default): at the cell, as before.
+        Part of the precomputed tables (no cost per update).
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -766,7 +794,8 @@ class PhaseFilter:
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
-                 measured_speed: float = 0.0, band_rate: float = 0.0, band_deviation: float = 0.0) -> None:
+                 measured_speed: float = 0.0, band_rate: float = 0.0, band_deviation: float = 0.0,
+                 velocity_lag: float = 0.0) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -839,6 +868,9 @@ class PhaseFilter:
         if not (np.isfinite(band_deviation) and band_deviation >= 0):
             raise ArgumentError(f"band_deviation must be >= 0, got {band_deviation!r}")
         self.band_deviation = float(band_deviation)
+        if not (np.isfinite(velocity_lag) and 0 <= velocity_lag <= 1):
+            raise ArgumentError(f"velocity_lag must be in [0, 1], got {velocity_lag!r}")
+        self.velocity_lag = float(velocity_lag)
         self.shifts = self.paces * (self.period / self.duration) / du
         logr = np.log(self.paces[1:])
         prior = np.exp(-0.5 * (logr / self.pace_sd) ** 2)
@@ -939,7 +971,8 @@ class PhaseFilter:
                 pause_out=self.pause_out, resume=self.resume, circular=self.circular, mean=self.mean, var=self.var,
                 slope=self.slope, paces=self.paces, duration=self.duration, pos_noise2=self.pos_noise2,
                 vel_floor2=self.vel_floor2, vel_rel2=self.vel_rel2, nu=self.nu, weight=self.weight,
-                measured=self.measured_speed, band_vel2=self.band_vel2, band_deviation=self.band_deviation)
+                measured=self.measured_speed, band_vel2=self.band_vel2, band_deviation=self.band_deviation,
+                velocity_lag=self.velocity_lag * self.velocity_span)
             self._tables = plain(self._named_tables)
             self._terms = filter_terms(self._tables)
         assert self._terms is not None and self._named_tables is not None  # built with the tables
