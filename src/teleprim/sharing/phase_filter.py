@@ -325,6 +325,7 @@ class Zigzag:
         self.n = 0
         self.dir, self.ext, self.iext = 0, 0.0, 0
         self.lo, self.hi, self.ilo, self.ihi = np.inf, -np.inf, 0, 0
+        self.start = np.nan  # the value of the extremum the current run began at (NaN: none yet)
 
     def observe(self, v: float) -> None:
         i, b = self.n, self.band
@@ -335,12 +336,15 @@ class Zigzag:
             if v > self.hi:
                 self.hi, self.ihi = v, i
             if v - self.lo >= b:
+                self.start = self.lo
                 self._turn(self.ilo, i, 1, v)
             elif self.hi - v >= b:
+                self.start = self.hi
                 self._turn(self.ihi, i, -1, v)
         elif self.dir * (v - self.ext) > 0:
             self.ext, self.iext = v, i
         elif self.dir * (self.ext - v) >= b:
+            self.start = self.ext
             self._turn(self.iext, i, -self.dir, v)
 
     def _turn(self, extremum: int, confirmed: int, sign: int, v: float) -> None:
@@ -399,6 +403,13 @@ class TurnGate:
     circular : bool
     rising : array, shape (D,), optional
         The upward velocity at which the operator counts as rising (default: never).
+    follow : bool
+        After the clock has passed a gated bottom with the operator's rise (its rise the band),
+        keep it, up the path's withdrawal to the next top, no further than where the mean path
+        has risen from the bottom as far as the operator has risen from its own low, while that
+        rise is the operator's latest turn and it is rising (velocity above ``rising``;
+        docs/held_out_clock.md section 7). False: from
+        the rise on, no cap (the gate of stop 15).
     """
 
     #: A bottom is gated when the path comes back by the band within this fraction of the cycle
@@ -409,8 +420,12 @@ class TurnGate:
     SHARP = 0.05
 
     def __init__(self, mean: np.ndarray, band: np.ndarray, grid: np.ndarray, circular: bool,
-                 rising: np.ndarray | None = None) -> None:
+                 rising: np.ndarray | None = None, follow: bool = False) -> None:
         self.circular = bool(circular)
+        self.follow = bool(follow)
+        self.mean = np.asarray(mean, dtype=float)
+        # Per axis and gated bottom: the path's rise from it, bin by bin up to the next top.
+        self.withdrawal: list[list[np.ndarray]] = []
         self.band = np.asarray(band, dtype=float)
         self.rising = np.full(self.band.shape, np.inf) if rising is None else np.asarray(rising, dtype=float)
         self.grid = np.asarray(grid, dtype=float)
@@ -423,6 +438,13 @@ class TurnGate:
             up = (sg > 0) & (lag / max(G - (0 if self.circular else 1), 1) <= self.SHARP)
             self.gated.append((self.grid[e[up]], sg[up]))
             self.confirmed.append(self.grid[e[up]] + lag[up] * (self.grid[1] - self.grid[0]))
+            runs = []
+            for k in np.flatnonzero(up):  # from the bottom to the next turn's extremum (the top)
+                nxt = e[(k + 1) % e.size] if self.circular else (e[k + 1] if k + 1 < e.size else G - 1)
+                n = int((nxt - e[k]) % G) if self.circular else int(nxt - e[k])
+                idx = (e[k] + np.arange(n + 1)) % G if self.circular else e[k] + np.arange(n + 1)
+                runs.append(np.maximum.accumulate(self.mean[d, idx] - self.mean[d, e[k]]))
+            self.withdrawal.append(runs)
 
     def new_state(self, u: float | None) -> GateState:
         """A gate's state with the clock at ``u`` (None: not started): no operator turns, none taken."""
@@ -433,6 +455,7 @@ class TurnGate:
     def observe(self, st: GateState, x: np.ndarray, v: np.ndarray | None = None) -> None:
         """One operator position (shape (D,)) on its axes, and its velocity (None: unknown)."""
         st.velocity = None if v is None else np.array(v, dtype=float)
+        st.position = np.array(x, dtype=float)
         for d, z in enumerate(st.seen):
             n = len(z.turns)
             z.observe(float(x[d]))
@@ -442,7 +465,7 @@ class TurnGate:
 
     def _ahead(self, d: int, u0: float, u1: float, closed: bool):
         """Gated turns of axis ``d`` at progress ``u0 <= p < u1`` (``closed``: ``<= u1``;
-        unwrapped), in order: ``(p, sign, where the path has risen the band)``."""
+        unwrapped), in order: ``(p, sign, where the path has risen the band, its index)``."""
         pos, sg = self.gated[d]
         conf = self.confirmed[d]
         if pos.size == 0 or u1 < u0:
@@ -452,10 +475,36 @@ class TurnGate:
             for k in range(pos.size):
                 p = float(pos[k]) + n
                 if u0 <= p and (p <= u1 if closed else p < u1):
-                    yield p, int(sg[k]), float(conf[k]) + n
+                    yield p, int(sg[k]), float(conf[k]) + n, k
             if not self.circular:
                 return
             n += 1.0
+
+    def _follow(self, st: GateState, d: int, u: float) -> float:
+        """``follow``: the furthest the clock may go on axis ``d``'s withdrawal it is on (inf: none)."""
+        z = st.seen[d]
+        if not z.turns or z.turns[-1] < 0 or st.taken[d] != len(z.turns) - 1:
+            return np.inf  # no rise of the operator's own now, or not the one the clock's bottom took
+        pos = self.gated[d][0]
+        du = self.grid[1] - self.grid[0]
+        for k in range(pos.size):
+            p = float(pos[k]) + (np.floor(u - float(pos[k])) if self.circular else 0.0)  # the copy at or before u
+            if p <= u < p + (self.withdrawal[d][k].size - 1) * du:
+                return self._up_to(st, d, k, p)
+        return np.inf
+
+    def _up_to(self, st: GateState, d: int, k: int, p: float) -> float:
+        """Where on the withdrawal from gated bottom ``k`` of axis ``d`` (at ``p``) the path has risen
+        as far as the operator from its low (its current run's start to its highest), while the
+        operator is rising (inf once it is not: at its carry the gate lets the clock go)."""
+        run = self.withdrawal[d][k]
+        v = st.velocity
+        if v is None or not v[d] > self.rising[d]:
+            return np.inf
+        z = st.seen[d]
+        rise = z.ext - z.start
+        b = int(np.searchsorted(run, rise))  # the first bin where the path has risen that far
+        return p + min(b, run.size - 1) * (self.grid[1] - self.grid[0])
 
     @staticmethod
     def _take(st: GateState, d: int, sign: int, after: int) -> int:
@@ -471,7 +520,7 @@ class TurnGate:
         call takes its operator turn (a clock held at a turn has not passed it)."""
         if st.passed_u is not None and u > st.passed_u:
             for d in range(len(self.gated)):
-                for _p, sign, conf in self._ahead(d, st.passed_u, u, closed=False):
+                for _p, sign, conf, _k in self._ahead(d, st.passed_u, u, closed=False):
                     j = self._take(st, d, sign, st.taken[d])
                     if j >= 0:
                         st.taken[d] = j
@@ -491,12 +540,17 @@ class TurnGate:
             if st.owed[d] > 0:  # passed rising: no further than the path's own rise of the band
                 cap = min(cap, st.owed_at[d])
                 continue
+            if self.follow:
+                cap = min(cap, self._follow(st, d, u))
             taken = st.taken[d]
             free = v is not None and bool(v[d] > self.rising[d])
-            for p, sign, conf in self._ahead(d, u, u + reach, closed=True):
+            for p, sign, conf, k in self._ahead(d, u, u + reach, closed=True):
                 j = self._take(st, d, sign, taken)
                 if j < 0:
                     cap = min(cap, conf if free else p)
+                    break
+                if self.follow and j == len(st.seen[d].turns) - 1:  # the operator's rise now: follow it
+                    cap = min(cap, self._up_to(st, d, k, p))
                     break
                 taken = j
         return max(cap, u)
@@ -519,6 +573,8 @@ class GateState:
         The clock up to which the gated turns are accounted for.
     velocity : array or None
         The operator's last velocity on its axes.
+    position : array or None
+        Its last position there.
     """
 
     seen: list
@@ -527,6 +583,7 @@ class GateState:
     owed_at: list
     passed_u: float | None
     velocity: np.ndarray | None = None
+    position: np.ndarray | None = None
 
 
 @dataclass
@@ -786,6 +843,13 @@ class PhaseFilter:
         duration`` of progress back), not at the cell; at a fast pace that is a few hundredths
         of a cycle (docs/held_out_clock.md section 7). 0 (the default): at the cell, as before.
         Part of the precomputed tables (no cost per update).
+    turn_follow : bool
+        With the turn gate: once the operator has risen from a gated bottom, the clock (and the
+        agent's lead) still goes up the path's withdrawal no further than where the mean path
+        has risen as far above the bottom as the operator above its own low (``TurnGate(follow=)``),
+        so a belief that has found a look-alike phase ahead (the next cycle's lift out of hole 0
+        at 0.5x) cannot run the clock past a withdrawal the operator is still making. False
+        (the default): the gate of stop 15.
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -795,7 +859,7 @@ class PhaseFilter:
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
                  measured_speed: float = 0.0, band_rate: float = 0.0, band_deviation: float = 0.0,
-                 velocity_lag: float = 0.0) -> None:
+                 velocity_lag: float = 0.0, turn_follow: bool = False) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -851,7 +915,8 @@ class PhaseFilter:
         self.turn_band = None if turn_band is None else float(turn_band)
         # Rising: a quarter of the axis's spread per second (a lift at 15 mm/s on y is one).
         self.gate = None if turn_band is None else TurnGate(self.mean, float(turn_band) * spread, self.grid,
-                                                            self.circular, rising=0.25 * spread)
+                                                            self.circular, rising=0.25 * spread,
+                                                            follow=bool(turn_follow))
         self.pos_noise2 = (float(position_noise) * spread) ** 2
         self.vel_floor2 = np.maximum(float(velocity_noise) * spread / self.duration, 1e-9) ** 2
         self.vel_rel2 = float(speed_error) ** 2
