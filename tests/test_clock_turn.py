@@ -150,3 +150,56 @@ def test_the_gate_refuses_bad_bands(rhythmic, bad):
 
     with pytest.raises(ArgumentError):
         PhaseFilter(rhythmic, [1], bins=BINS, turn_band=bad)
+
+
+def _two_holes(G=200):
+    grid = np.arange(G) / G
+    y = 30 - 45 * np.exp(-0.5 * ((grid - 0.25) / 0.03) ** 2) - 45 * np.exp(-0.5 * ((grid - 0.75) / 0.03) ** 2)
+    return grid, y
+
+
+def _risen(y, grid, bottom, rise):
+    """The first bin after ``bottom`` (progress) where the path has risen ``rise`` from it."""
+    b = int(round(bottom * grid.size))
+    k = b + int(np.argmax(y[b:] - y[b] >= rise))
+    return grid[k]
+
+
+@pytest.mark.parametrize("follow", [False, True])
+def test_the_gate_follows_the_operators_rise_up_the_withdrawal(follow):
+    """turn_follow (docs/held_out_clock.md section 7): once the operator has risen the band from
+    a bottom, the clock goes up the withdrawal no further than where the path has risen as far
+    as the operator, while it rises; at rest (its carry) the gate lets it go. Without it the
+    clock is free up to the next bottom as soon as the rise is the band (stop 15's gate): a belief on a
+    look-alike phase ahead (0.5x, tune 55 / held 150) ran the clock past the withdrawal."""
+    grid, y = _two_holes()
+    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True, rising=np.array([5.0]), follow=follow)
+    st = gate.new_state(0.2)
+    for v in np.linspace(30, -15, 20):  # lowers into the first hole
+        gate.observe(st, np.array([v]), np.array([-50.0]))
+    for v in (-14.0, -8.0, -2.0):  # rises 13 from its low (the band is 10): the bottom is free
+        gate.observe(st, np.array([v]), np.array([40.0]))
+    follow_at = _risen(y, grid, 0.25, 13.0)
+    assert 0.25 < follow_at < 0.3
+    free = gate.confirmed[0][1]  # without follow, a rising operator frees the clock to the next bottom's rise
+    # Before the bottom and just past it, the clock may go only as far as the operator's rise.
+    for u in (0.2, 0.25, 0.26):
+        gate.advance(st, u)
+        assert gate.cap(st, u, 0.9) == pytest.approx(follow_at if follow else free)
+    for v in (5.0, 12.0):  # rises on: the cap with it (the run's highest, 27 above its low)
+        gate.observe(st, np.array([v]), np.array([40.0]))
+    assert gate.cap(st, 0.26, 0.9) == pytest.approx(_risen(y, grid, 0.25, 27.0) if follow else free)
+    gate.observe(st, np.array([12.0]), np.array([0.0]))  # at rest: let go, to the next bottom
+    assert gate.cap(st, 0.26, 0.9) == pytest.approx(0.75)
+
+
+def test_the_follow_gate_does_not_hold_a_clock_behind_a_new_descent():
+    """The operator lowers again (its latest turn is down): the clock on the previous
+    withdrawal is behind, and the follow cap does not hold it."""
+    grid, y = _two_holes()
+    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True, rising=np.array([5.0]), follow=True)
+    st = gate.new_state(0.2)
+    for v in list(np.linspace(30, -15, 20)) + list(np.linspace(-15, 30, 10)) + list(np.linspace(30, 10, 5)):
+        gate.observe(st, np.array([v]), np.array([-40.0 if v < 30 else 40.0]))
+    gate.advance(st, 0.26)
+    assert gate.cap(st, 0.26, 0.9) == pytest.approx(0.75)
