@@ -203,3 +203,21 @@ def test_the_follow_gate_does_not_hold_a_clock_behind_a_new_descent():
         gate.observe(st, np.array([v]), np.array([-40.0 if v < 30 else 40.0]))
     gate.advance(st, 0.26)
     assert gate.cap(st, 0.26, 0.9) == pytest.approx(0.75)
+
+
+def test_the_follow_gate_lets_go_past_its_reach():
+    """follow_reach: risen that many bands from its low (out of the hole), the operator no
+    longer holds the clock, though still rising (hard 258: an operator rising slowly above
+    the demos' carry held the clock on the withdrawal while the truth went on)."""
+    grid, y = _two_holes()
+    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True, rising=np.array([5.0]), follow=True,
+                    reach=2.0)
+    st = gate.new_state(0.2)
+    for v in np.linspace(30, -15, 20):
+        gate.observe(st, np.array([v]), np.array([-50.0]))
+    for v in (-14.0, -8.0, -2.0):
+        gate.observe(st, np.array([v]), np.array([40.0]))
+    gate.advance(st, 0.26)
+    assert gate.cap(st, 0.26, 0.9) == pytest.approx(_risen(y, grid, 0.25, 13.0))  # 1.3 bands: followed
+    gate.observe(st, np.array([5.5]), np.array([20.0]))  # 20.5 above its low: 2.05 bands
+    assert gate.cap(st, 0.26, 0.9) == pytest.approx(gate.confirmed[0][1])  # the stop-15 gate's, while rising

@@ -410,6 +410,9 @@ class TurnGate:
         rise is the operator's latest turn and it is rising (velocity above ``rising``;
         docs/held_out_clock.md section 7). False: from
         the rise on, no cap (the gate of stop 15).
+    reach : float
+        With ``follow``: once the operator has risen this many ``band`` from its low, the gate
+        lets the clock go (inf: up to the withdrawal's top).
     """
 
     #: A bottom is gated when the path comes back by the band within this fraction of the cycle
@@ -420,9 +423,10 @@ class TurnGate:
     SHARP = 0.05
 
     def __init__(self, mean: np.ndarray, band: np.ndarray, grid: np.ndarray, circular: bool,
-                 rising: np.ndarray | None = None, follow: bool = False) -> None:
+                 rising: np.ndarray | None = None, follow: bool = False, reach: float = np.inf) -> None:
         self.circular = bool(circular)
         self.follow = bool(follow)
+        self.reach = float(reach)
         self.mean = np.asarray(mean, dtype=float)
         # Per axis and gated bottom: the path's rise from it, bin by bin up to the next top.
         self.withdrawal: list[list[np.ndarray]] = []
@@ -503,6 +507,8 @@ class TurnGate:
             return np.inf
         z = st.seen[d]
         rise = z.ext - z.start
+        if rise >= self.reach * self.band[d]:
+            return np.inf  # risen out of the hole's part of the withdrawal: let it go
         b = int(np.searchsorted(run, rise))  # the first bin where the path has risen that far
         return p + min(b, run.size - 1) * (self.grid[1] - self.grid[0])
 
@@ -850,6 +856,10 @@ class PhaseFilter:
         so a belief that has found a look-alike phase ahead (the next cycle's lift out of hole 0
         at 0.5x) cannot run the clock past a withdrawal the operator is still making. False
         (the default): the gate of stop 15.
+    follow_reach : float
+        With ``turn_follow``: the gate follows the operator's rise up to this many turn bands
+        (``turn_band`` times the axis's spread) from its low, then lets the clock go (inf: up
+        to the withdrawal's top; an operator rising slowly above the demos' carry held it).
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -859,7 +869,7 @@ class PhaseFilter:
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
                  measured_speed: float = 0.0, band_rate: float = 0.0, band_deviation: float = 0.0,
-                 velocity_lag: float = 0.0, turn_follow: bool = False) -> None:
+                 velocity_lag: float = 0.0, turn_follow: bool = False, follow_reach: float = np.inf) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -916,7 +926,7 @@ class PhaseFilter:
         # Rising: a quarter of the axis's spread per second (a lift at 15 mm/s on y is one).
         self.gate = None if turn_band is None else TurnGate(self.mean, float(turn_band) * spread, self.grid,
                                                             self.circular, rising=0.25 * spread,
-                                                            follow=bool(turn_follow))
+                                                            follow=bool(turn_follow), reach=follow_reach)
         self.pos_noise2 = (float(position_noise) * spread) ** 2
         self.vel_floor2 = np.maximum(float(velocity_noise) * spread / self.duration, 1e-9) ** 2
         self.vel_rel2 = float(speed_error) ** 2
@@ -933,6 +943,8 @@ class PhaseFilter:
         if not (np.isfinite(band_deviation) and band_deviation >= 0):
             raise ArgumentError(f"band_deviation must be >= 0, got {band_deviation!r}")
         self.band_deviation = float(band_deviation)
+        if not (follow_reach > 0):  # inf allowed
+            raise ArgumentError(f"follow_reach must be > 0, got {follow_reach!r}")
         if not (np.isfinite(velocity_lag) and 0 <= velocity_lag <= 1):
             raise ArgumentError(f"velocity_lag must be in [0, 1], got {velocity_lag!r}")
         self.velocity_lag = float(velocity_lag)
