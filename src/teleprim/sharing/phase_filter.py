@@ -868,8 +868,8 @@ class PhaseFilter:
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
-                 measured_speed: float = 0.0, band_rate: float = 0.0, band_deviation: float = 0.0,
-                 velocity_lag: float = 0.0, turn_follow: bool = False, follow_reach: float = np.inf) -> None:
+                 measured_speed: float = 0.0, band_rate: float = 5.0, band_deviation: float = 1.0,
+                 velocity_lag: float = 0.0, turn_follow: bool = True, follow_reach: float = 2.0) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
