@@ -65,7 +65,7 @@ def _after_the_rise(model, x0, filter_options):
 @pytest.mark.parametrize("band_rate", [5.0, 10.0])
 def test_a_rise_above_the_carry_then_a_slow_lowering_leaves_the_clock_on_the_carry(hard252, band_rate):
     model, x0 = hard252
-    est, agent = _after_the_rise(model, x0, {"band_rate": band_rate})
+    est, agent = _after_the_rise(model, x0, {"band_rate": band_rate, "band_deviation": 0.0})
     assert est > 0.2  # on the carry (the truth: 0.27-0.30), not at the end of the lift (0.10-0.14)
     assert agent > 0.28
 
@@ -87,7 +87,7 @@ def test_the_band_term_is_the_bands_rate_at_the_pace(hard252):
     expect = (10.0 / f.duration) ** 2 * (f.var + f.pos_noise2[:, None])
     np.testing.assert_allclose(f.band_vel2, expect)
     assert PhaseFilter(model, [1], bins=BINS, band_rate=0.0).band_vel2.size == 0
-    assert PhaseFilter(model, [1], bins=BINS).band_rate == 0.0  # the default: the former term
+    assert PhaseFilter(model, [1], bins=BINS).band_rate == 5.0  # the default since stop 17 (section 7)
     with pytest.raises(ValueError):
         PhaseFilter(model, [1], bins=BINS, band_rate=-1.0)
 
@@ -103,7 +103,8 @@ def test_with_the_band_term_lowering_and_lifting_stay_on_their_sides(rhythmic, m
     from teleprim.sharing.agents import AgentSynchronized
 
     monkeypatch.setattr(AgentSynchronized, "CLOCK_DEFAULTS",
-                        {**AgentSynchronized.CLOCK_DEFAULTS, "filter_options": {"band_rate": 5.0}})
+                        {**AgentSynchronized.CLOCK_DEFAULTS,
+                         "filter_options": {"band_rate": 5.0, "band_deviation": 0.0}})
     u = np.linspace(0.0, 1.0, 4001)
     y = _mean_y(rhythmic, 2 * np.pi * u)
     sides, bottom = _sides(rhythmic, (u, y, hole_bottoms(u, y, gap=0.08)), hole, level, speed)
@@ -167,7 +168,7 @@ def test_inside_the_band_the_band_term_is_off_and_the_carry_is_not_left_for_its_
 def test_the_band_term_everywhere_leaves_the_carry_for_its_look_alike(tune55):
     """The mechanism, kept: band_rate=5 alone (band_deviation 0) puts the estimate on hole 3's
     bottom (0.912, on 240 and 600 bins) while the operator is still on the carry before it."""
-    assert _carry_before_hole_3(tune55, {"band_rate": 5.0}) > 0.9
+    assert _carry_before_hole_3(tune55, {"band_rate": 5.0, "band_deviation": 0.0}) > 0.9
 
 
 def test_the_band_term_scaled_by_the_deviation(hard252):
@@ -189,6 +190,6 @@ def test_the_band_term_scaled_by_the_deviation(hard252):
     half = filter_log_evidence(f.mean[:, g] + 0.5 * sd, v, *args, f.band_vel2, 1.0)[g]
     quarter = filter_log_evidence(f.mean[:, g] + 0.5 * sd, v, *args, 0.25 * f.band_vel2)[g]
     np.testing.assert_allclose(half, quarter, rtol=1e-9)
-    assert PhaseFilter(model, [1], bins=BINS).band_deviation == 0.0
+    assert PhaseFilter(model, [1], bins=BINS).band_deviation == 1.0  # the default since stop 17
     with pytest.raises(ValueError):
         PhaseFilter(model, [1], bins=BINS, band_deviation=-1.0)

@@ -221,3 +221,53 @@ def test_the_follow_gate_lets_go_past_its_reach():
     assert gate.cap(st, 0.26, 0.9) == pytest.approx(_risen(y, grid, 0.25, 13.0))  # 1.3 bands: followed
     gate.observe(st, np.array([5.5]), np.array([20.0]))  # 20.5 above its low: 2.05 bands
     assert gate.cap(st, 0.26, 0.9) == pytest.approx(gate.confirmed[0][1])  # the stop-15 gate's, while rising
+
+
+def _lift_with_a_look_alike_ahead(model, follow, reach_bands=1.8, speed=20.0):
+    """held 150 y x0.5's mechanism (docs/held_out_clock.md section 7), constructed: the default
+    clock relocated 0.03 cycle before hole 3's descent, the operator lowering to the bottom at
+    100 mm/s and resting there 0.3 s; then the belief is put on the descent into hole 0 of the
+    next cycle (the look-alike ahead the bench run's belief found) and the operator lifts
+    slowly (``speed``) until it has risen ``reach_bands`` turn bands. Returns where the path's
+    withdrawal from hole 3 has risen as far as the operator at the end (cycles) and the
+    largest agent clock during the lift."""
+    from teleprim.sharing.agents import AgentSynchronized
+
+    u = np.linspace(0.0, 1.0, 4001)
+    y = _mean_y(model, 2 * np.pi * u)
+    bottoms = hole_bottoms(u, y, gap=0.08)
+    i, i0 = bottoms[3], bottoms[0]
+    _h, lo, _hi = hole_crossing(y, i, 0.3)
+    clock = ClockEstimator(model, [1], **{**AgentSynchronized.CLOCK_DEFAULTS,
+                                          "filter_options": {"bins": BINS, "turn_follow": follow}})
+    clock.start(model.start)
+    u0 = u[lo] - 0.03
+    clock.s = 2 * np.pi * u0
+    f = clock.filter
+    f.relocate(clock.state.s)
+    y0, yb = float(_mean_y(model, [2 * np.pi * u0])[0]), float(y[i])
+    for yk in [y0] * 200 + list(np.arange(y0, yb, -100.0 * 1e-3)) + [yb] * 300:
+        clock.update(np.array([0.0, yk, 0.0]), 1e-3)
+    near = (f.grid >= u[i0] - 0.04) & (f.grid <= u[i0] - 0.01)
+    b = np.zeros_like(f.state.belief)
+    b[near, 1:6] = 1.0  # the slow moving paces, on the look-alike descent ahead
+    f.state.belief = b / b.sum()
+    band = float(f.gate.band[0])
+    end = yb + reach_bands * band
+    top = -1.0
+    for yk in np.arange(yb, end, speed * 1e-3):
+        top = max(top, clock.update(np.array([0.0, yk, 0.0]), 1e-3) / (2 * np.pi))
+    k = i + int(np.argmax(y[i:] - yb >= end - yb))
+    return float(u[k]), top
+
+
+@pytest.mark.parametrize("follow", [True, False])
+def test_a_slow_lift_with_the_belief_ahead_keeps_the_clock_on_the_withdrawal(rhythmic, follow):
+    """With the follow gate (the default) the agent's clock stays at most a few bins past where
+    the withdrawal has risen as far as the operator; without it (stop 15's gate) it runs past:
+    the mechanism (the test that fails before the change)."""
+    risen, top = _lift_with_a_look_alike_ahead(rhythmic, follow)
+    if follow:
+        assert top <= risen + 2.0 / BINS
+    else:
+        assert top > risen + 0.02
