@@ -225,8 +225,8 @@ def test_the_follow_gate_lets_go_past_its_reach():
 
 def _lift_with_a_look_alike_ahead(model, follow, reach_bands=1.8, speed=20.0):
     """held 150 y x0.5's mechanism (docs/held_out_clock.md section 7), constructed: the default
-    clock relocated 0.03 cycle before hole 3's descent, the operator lowering to the bottom at
-    100 mm/s and resting there 0.3 s; then the belief is put on the descent into hole 0 of the
+    clock with the measured candidate's band options, relocated 0.03 cycle before hole 3's
+    descent, the operator lowering to the bottom at 100 mm/s and resting there 0.3 s; then the belief is put on the descent into hole 0 of the
     next cycle (the look-alike ahead the bench run's belief found) and the operator lifts
     slowly (``speed``) until it has risen ``reach_bands`` turn bands. Returns where the path's
     withdrawal from hole 3 has risen as far as the operator at the end (cycles) and the
@@ -239,7 +239,8 @@ def _lift_with_a_look_alike_ahead(model, follow, reach_bands=1.8, speed=20.0):
     i, i0 = bottoms[3], bottoms[0]
     _h, lo, _hi = hole_crossing(y, i, 0.3)
     clock = ClockEstimator(model, [1], **{**AgentSynchronized.CLOCK_DEFAULTS,
-                                          "filter_options": {"bins": BINS, "turn_follow": follow}})
+                                          "filter_options": {"bins": BINS, "turn_follow": follow,
+                                                             "band_rate": 5.0, "band_deviation": 1.0}})
     clock.start(model.start)
     u0 = u[lo] - 0.03
     clock.s = 2 * np.pi * u0
@@ -263,9 +264,9 @@ def _lift_with_a_look_alike_ahead(model, follow, reach_bands=1.8, speed=20.0):
 
 @pytest.mark.parametrize("follow", [True, False])
 def test_a_slow_lift_with_the_belief_ahead_keeps_the_clock_on_the_withdrawal(rhythmic, follow):
-    """With the follow gate (the default) the agent's clock stays at most a few bins past where
-    the withdrawal has risen as far as the operator; without it (stop 15's gate) it runs past:
-    the mechanism (the test that fails before the change)."""
+    """With the follow gate (``turn_follow``, an option) the agent's clock stays at most a few
+    bins past where the withdrawal has risen as far as the operator; without it (stop 15's
+    gate) it runs past: the mechanism (the test that fails before the change)."""
     risen, top = _lift_with_a_look_alike_ahead(rhythmic, follow)
     if follow:
         assert top <= risen + 2.0 / BINS

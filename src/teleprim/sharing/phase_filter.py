@@ -848,18 +848,25 @@ class PhaseFilter:
         seconds before each cell (at the cell's pace: ``velocity_lag velocity_span r /
         duration`` of progress back), not at the cell; at a fast pace that is a few hundredths
         of a cycle (docs/held_out_clock.md section 7). 0 (the default): at the cell, as before.
-        Part of the precomputed tables (no cost per update).
+        Part of the precomputed tables (no cost per update). 0.5 changed none of the three 2x
+        "behind" tuning runs it was tried on; not measured further.
     turn_follow : bool
         With the turn gate: once the operator has risen from a gated bottom, the clock (and the
         agent's lead) still goes up the path's withdrawal no further than where the mean path
         has risen as far above the bottom as the operator above its own low (``TurnGate(follow=)``),
         so a belief that has found a look-alike phase ahead (the next cycle's lift out of hole 0
         at 0.5x) cannot run the clock past a withdrawal the operator is still making. False
-        (the default): the gate of stop 15.
+        (the default): the gate of stop 15. With the band options and ``follow_reach=2`` it was
+        chosen on the tuning settings (183 of the 210 tuning runs against their 179 and stop
+        15's 173, none lost; the four it adds all ahead while lifting at 0.5x) and measured
+        once as the default (docs/held_out_clock.md section 7): seeds 0-9 default 60/60, hard
+        43 -> 51, but held 37 -> 36 (held 104 y x1, the band options' loss), so it is an
+        option, not the default (seeds 10-19: default 58 -> 59, held 46 -> 52, hard 32 -> 34).
     follow_reach : float
         With ``turn_follow``: the gate follows the operator's rise up to this many turn bands
         (``turn_band`` times the axis's spread) from its low, then lets the clock go (inf: up
-        to the withdrawal's top; an operator rising slowly above the demos' carry held it).
+        to the withdrawal's top, where an operator rising slowly above the demos' carry held
+        it, hard 258; 2, the default: out of the hole, a few mm above the plate on y).
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -868,8 +875,8 @@ class PhaseFilter:
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
-                 measured_speed: float = 0.0, band_rate: float = 5.0, band_deviation: float = 1.0,
-                 velocity_lag: float = 0.0, turn_follow: bool = True, follow_reach: float = 2.0) -> None:
+                 measured_speed: float = 0.0, band_rate: float = 0.0, band_deviation: float = 0.0,
+                 velocity_lag: float = 0.0, turn_follow: bool = False, follow_reach: float = 2.0) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
