@@ -226,9 +226,10 @@ def test_the_follow_gate_lets_go_past_its_reach():
 def _lift_with_a_look_alike_ahead(model, follow, reach_bands=1.8, speed=20.0):
     """held 150 y x0.5's mechanism (docs/held_out_clock.md section 7), constructed: the default
     clock with the measured candidate's band options, relocated 0.03 cycle before hole 3's
-    descent, the operator lowering to the bottom at 100 mm/s and resting there 0.3 s; then the belief is put on the descent into hole 0 of the
-    next cycle (the look-alike ahead the bench run's belief found) and the operator lifts
-    slowly (``speed``) until it has risen ``reach_bands`` turn bands. Returns where the path's
+    descent, the operator lowering to the bottom at 100 mm/s and resting there 0.3 s; then the
+    belief is put on the descent into hole 0 of the next cycle (the look-alike ahead the bench
+    run's belief found) and the operator lifts slowly (``speed``) until it has risen
+    ``reach_bands`` turn bands. Returns where the path's
     withdrawal from hole 3 has risen as far as the operator at the end (cycles) and the
     largest agent clock during the lift."""
     from teleprim.sharing.agents import AgentSynchronized
