@@ -150,3 +150,126 @@ def test_the_gate_refuses_bad_bands(rhythmic, bad):
 
     with pytest.raises(ArgumentError):
         PhaseFilter(rhythmic, [1], bins=BINS, turn_band=bad)
+
+
+def _two_holes(G=200):
+    grid = np.arange(G) / G
+    y = 30 - 45 * np.exp(-0.5 * ((grid - 0.25) / 0.03) ** 2) - 45 * np.exp(-0.5 * ((grid - 0.75) / 0.03) ** 2)
+    return grid, y
+
+
+def _risen(y, grid, bottom, rise):
+    """The first bin after ``bottom`` (progress) where the path has risen ``rise`` from it."""
+    b = int(round(bottom * grid.size))
+    k = b + int(np.argmax(y[b:] - y[b] >= rise))
+    return grid[k]
+
+
+@pytest.mark.parametrize("follow", [False, True])
+def test_the_gate_follows_the_operators_rise_up_the_withdrawal(follow):
+    """turn_follow (docs/held_out_clock.md section 7): once the operator has risen the band from
+    a bottom, the clock goes up the withdrawal no further than where the path has risen as far
+    as the operator, while it rises; at rest (its carry) the gate lets it go. Without it the
+    clock is free up to the next bottom as soon as the rise is the band (stop 15's gate): a belief on a
+    look-alike phase ahead (0.5x, tune 55 / held 150) ran the clock past the withdrawal."""
+    grid, y = _two_holes()
+    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True, rising=np.array([5.0]), follow=follow)
+    st = gate.new_state(0.2)
+    for v in np.linspace(30, -15, 20):  # lowers into the first hole
+        gate.observe(st, np.array([v]), np.array([-50.0]))
+    for v in (-14.0, -8.0, -2.0):  # rises 13 from its low (the band is 10): the bottom is free
+        gate.observe(st, np.array([v]), np.array([40.0]))
+    follow_at = _risen(y, grid, 0.25, 13.0)
+    assert 0.25 < follow_at < 0.3
+    free = gate.confirmed[0][1]  # without follow, a rising operator frees the clock to the next bottom's rise
+    # Before the bottom and just past it, the clock may go only as far as the operator's rise.
+    for u in (0.2, 0.25, 0.26):
+        gate.advance(st, u)
+        assert gate.cap(st, u, 0.9) == pytest.approx(follow_at if follow else free)
+    for v in (5.0, 12.0):  # rises on: the cap with it (the run's highest, 27 above its low)
+        gate.observe(st, np.array([v]), np.array([40.0]))
+    assert gate.cap(st, 0.26, 0.9) == pytest.approx(_risen(y, grid, 0.25, 27.0) if follow else free)
+    gate.observe(st, np.array([12.0]), np.array([0.0]))  # at rest: let go, to the next bottom
+    assert gate.cap(st, 0.26, 0.9) == pytest.approx(0.75)
+
+
+def test_the_follow_gate_does_not_hold_a_clock_behind_a_new_descent():
+    """The operator lowers again (its latest turn is down): the clock on the previous
+    withdrawal is behind, and the follow cap does not hold it."""
+    grid, y = _two_holes()
+    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True, rising=np.array([5.0]), follow=True)
+    st = gate.new_state(0.2)
+    for v in list(np.linspace(30, -15, 20)) + list(np.linspace(-15, 30, 10)) + list(np.linspace(30, 10, 5)):
+        gate.observe(st, np.array([v]), np.array([-40.0 if v < 30 else 40.0]))
+    gate.advance(st, 0.26)
+    assert gate.cap(st, 0.26, 0.9) == pytest.approx(0.75)
+
+
+def test_the_follow_gate_lets_go_past_its_reach():
+    """follow_reach: risen that many bands from its low (out of the hole), the operator no
+    longer holds the clock, though still rising (hard 258: an operator rising slowly above
+    the demos' carry held the clock on the withdrawal while the truth went on)."""
+    grid, y = _two_holes()
+    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True, rising=np.array([5.0]), follow=True,
+                    reach=2.0)
+    st = gate.new_state(0.2)
+    for v in np.linspace(30, -15, 20):
+        gate.observe(st, np.array([v]), np.array([-50.0]))
+    for v in (-14.0, -8.0, -2.0):
+        gate.observe(st, np.array([v]), np.array([40.0]))
+    gate.advance(st, 0.26)
+    assert gate.cap(st, 0.26, 0.9) == pytest.approx(_risen(y, grid, 0.25, 13.0))  # 1.3 bands: followed
+    gate.observe(st, np.array([5.5]), np.array([20.0]))  # 20.5 above its low: 2.05 bands
+    assert gate.cap(st, 0.26, 0.9) == pytest.approx(gate.confirmed[0][1])  # the stop-15 gate's, while rising
+
+
+def _lift_with_a_look_alike_ahead(model, follow, reach_bands=1.8, speed=20.0):
+    """held 150 y x0.5's mechanism (docs/held_out_clock.md section 7), constructed: the default
+    clock with the measured candidate's band options, relocated 0.03 cycle before hole 3's
+    descent, the operator lowering to the bottom at 100 mm/s and resting there 0.3 s; then the
+    belief is put on the descent into hole 0 of the next cycle (the look-alike ahead the bench
+    run's belief found) and the operator lifts slowly (``speed``) until it has risen
+    ``reach_bands`` turn bands. Returns where the path's
+    withdrawal from hole 3 has risen as far as the operator at the end (cycles) and the
+    largest agent clock during the lift."""
+    from teleprim.sharing.agents import AgentSynchronized
+
+    u = np.linspace(0.0, 1.0, 4001)
+    y = _mean_y(model, 2 * np.pi * u)
+    bottoms = hole_bottoms(u, y, gap=0.08)
+    i, i0 = bottoms[3], bottoms[0]
+    _h, lo, _hi = hole_crossing(y, i, 0.3)
+    clock = ClockEstimator(model, [1], **{**AgentSynchronized.CLOCK_DEFAULTS,
+                                          "filter_options": {"bins": BINS, "turn_follow": follow,
+                                                             "band_rate": 5.0, "band_deviation": 1.0}})
+    clock.start(model.start)
+    u0 = u[lo] - 0.03
+    clock.s = 2 * np.pi * u0
+    f = clock.filter
+    f.relocate(clock.state.s)
+    y0, yb = float(_mean_y(model, [2 * np.pi * u0])[0]), float(y[i])
+    for yk in [y0] * 200 + list(np.arange(y0, yb, -100.0 * 1e-3)) + [yb] * 300:
+        clock.update(np.array([0.0, yk, 0.0]), 1e-3)
+    near = (f.grid >= u[i0] - 0.04) & (f.grid <= u[i0] - 0.01)
+    b = np.zeros_like(f.state.belief)
+    b[near, 1:6] = 1.0  # the slow moving paces, on the look-alike descent ahead
+    f.state.belief = b / b.sum()
+    band = float(f.gate.band[0])
+    end = yb + reach_bands * band
+    top = -1.0
+    for yk in np.arange(yb, end, speed * 1e-3):
+        top = max(top, clock.update(np.array([0.0, yk, 0.0]), 1e-3) / (2 * np.pi))
+    k = i + int(np.argmax(y[i:] - yb >= end - yb))
+    return float(u[k]), top
+
+
+@pytest.mark.parametrize("follow", [True, False])
+def test_a_slow_lift_with_the_belief_ahead_keeps_the_clock_on_the_withdrawal(rhythmic, follow):
+    """With the follow gate (``turn_follow``, an option) the agent's clock stays at most a few
+    bins past where the withdrawal has risen as far as the operator; without it (stop 15's
+    gate) it runs past: the mechanism (the test that fails before the change)."""
+    risen, top = _lift_with_a_look_alike_ahead(rhythmic, follow)
+    if follow:
+        assert top <= risen + 2.0 / BINS
+    else:
+        assert top > risen + 0.02

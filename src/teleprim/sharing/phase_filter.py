@@ -138,7 +138,8 @@ def filter_predict(belief: np.ndarray, shifts: np.ndarray, diffusion: float, swi
 def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndarray, var: np.ndarray,
                         slope: np.ndarray, paces: np.ndarray, duration: float, pos_noise2: np.ndarray,
                         vel_floor2: np.ndarray, vel_rel2: float, nu: float, measured: float = 0.0,
-                        band_vel2: np.ndarray | None = None, band_deviation: float = 0.0) -> np.ndarray:
+                        band_vel2: np.ndarray | None = None, band_deviation: float = 0.0,
+                        velocity_lag: float = 0.0, circular: bool = True) -> np.ndarray:
     """Log-evidence of the operator's axes at every (progress, pace) cell.
 
     Parameters
@@ -171,6 +172,12 @@ def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndar
         > 0: the band term is scaled by the operator's own deviation from the mean path,
         ``min(1, dx**2 / (band_deviation**2 (var + pos_noise2)))`` per axis and bin (0: the
         whole band term everywhere).
+    velocity_lag : float
+        Seconds the measured velocity lags the position (> 0: at pace ``r`` the predicted
+        velocity of bin ``g`` is the slope at progress ``velocity_lag r / duration`` before it,
+        linearly interpolated; 0: the slope at ``g``).
+    circular : bool
+        Rhythmic grid (the lag wraps; otherwise it stops at the first bin).
 
     Returns
     -------
@@ -182,7 +189,20 @@ def filter_log_evidence(x_op: np.ndarray, v_op: np.ndarray | None, mean: np.ndar
     pos = (c * np.log1p(dx * dx / (nu * vp)) - 0.5 * np.log(vp)).sum(axis=0)  # (G,)
     if v_op is None:
         return np.broadcast_to(pos[:, None], (mean.shape[1], paces.size)).copy()
-    pred = slope[:, :, None] * (paces[None, None, :] / duration)  # (D, G, R)
+    if velocity_lag > 0:
+        G = slope.shape[1]
+        du = 1.0 / G if circular else 1.0 / (G - 1)
+        p = np.arange(G)[:, None] - (paces * velocity_lag / duration)[None, :] / du  # (G, R) fractional bins
+        if not circular:
+            p = np.maximum(p, 0.0)
+        k = np.floor(p)
+        f = p - k
+        k0 = k.astype(int) % G if circular else k.astype(int)
+        k1 = (k0 + 1) % G if circular else np.minimum(k0 + 1, G - 1)
+        lagged = (1.0 - f)[None] * slope[:, k0] + f[None] * slope[:, k1]  # (D, G, R)
+        pred = lagged * (paces[None, None, :] / duration)
+    else:
+        pred = slope[:, :, None] * (paces[None, None, :] / duration)  # (D, G, R)
     vv = vel_floor2[:, None, None] + vel_rel2 * pred * pred
     if band_vel2 is not None and band_vel2.size:
         band = band_vel2 if band_deviation == 0 else band_vel2 * np.minimum(1.0, dx * dx / (band_deviation ** 2 * vp))
@@ -314,6 +334,7 @@ class Zigzag:
         self.n = 0
         self.dir, self.ext, self.iext = 0, 0.0, 0
         self.lo, self.hi, self.ilo, self.ihi = np.inf, -np.inf, 0, 0
+        self.start = np.nan  # the value of the extremum the current run began at (NaN: none yet)
 
     def observe(self, v: float) -> None:
         i, b = self.n, self.band
@@ -324,12 +345,15 @@ class Zigzag:
             if v > self.hi:
                 self.hi, self.ihi = v, i
             if v - self.lo >= b:
+                self.start = self.lo
                 self._turn(self.ilo, i, 1, v)
             elif self.hi - v >= b:
+                self.start = self.hi
                 self._turn(self.ihi, i, -1, v)
         elif self.dir * (v - self.ext) > 0:
             self.ext, self.iext = v, i
         elif self.dir * (self.ext - v) >= b:
+            self.start = self.ext
             self._turn(self.iext, i, -self.dir, v)
 
     def _turn(self, extremum: int, confirmed: int, sign: int, v: float) -> None:
@@ -388,6 +412,16 @@ class TurnGate:
     circular : bool
     rising : array, shape (D,), optional
         The upward velocity at which the operator counts as rising (default: never).
+    follow : bool
+        After the clock has passed a gated bottom with the operator's rise (its rise the band),
+        keep it, up the path's withdrawal to the next top, no further than where the mean path
+        has risen from the bottom as far as the operator has risen from its own low, while that
+        rise is the operator's latest turn and it is rising (velocity above ``rising``;
+        docs/held_out_clock.md section 7). False: from
+        the rise on, no cap (the gate of stop 15).
+    reach : float
+        With ``follow``: once the operator has risen this many ``band`` from its low, the gate
+        lets the clock go (inf: up to the withdrawal's top).
     """
 
     #: A bottom is gated when the path comes back by the band within this fraction of the cycle
@@ -398,8 +432,13 @@ class TurnGate:
     SHARP = 0.05
 
     def __init__(self, mean: np.ndarray, band: np.ndarray, grid: np.ndarray, circular: bool,
-                 rising: np.ndarray | None = None) -> None:
+                 rising: np.ndarray | None = None, follow: bool = False, reach: float = np.inf) -> None:
         self.circular = bool(circular)
+        self.follow = bool(follow)
+        self.reach = float(reach)
+        self.mean = np.asarray(mean, dtype=float)
+        # Per axis and gated bottom: the path's rise from it, bin by bin up to the next top.
+        self.withdrawal: list[list[np.ndarray]] = []
         self.band = np.asarray(band, dtype=float)
         self.rising = np.full(self.band.shape, np.inf) if rising is None else np.asarray(rising, dtype=float)
         self.grid = np.asarray(grid, dtype=float)
@@ -412,6 +451,13 @@ class TurnGate:
             up = (sg > 0) & (lag / max(G - (0 if self.circular else 1), 1) <= self.SHARP)
             self.gated.append((self.grid[e[up]], sg[up]))
             self.confirmed.append(self.grid[e[up]] + lag[up] * (self.grid[1] - self.grid[0]))
+            runs = []
+            for k in np.flatnonzero(up):  # from the bottom to the next turn's extremum (the top)
+                nxt = e[(k + 1) % e.size] if self.circular else (e[k + 1] if k + 1 < e.size else G - 1)
+                n = int((nxt - e[k]) % G) if self.circular else int(nxt - e[k])
+                idx = (e[k] + np.arange(n + 1)) % G if self.circular else e[k] + np.arange(n + 1)
+                runs.append(np.maximum.accumulate(self.mean[d, idx] - self.mean[d, e[k]]))
+            self.withdrawal.append(runs)
 
     def new_state(self, u: float | None) -> GateState:
         """A gate's state with the clock at ``u`` (None: not started): no operator turns, none taken."""
@@ -422,6 +468,7 @@ class TurnGate:
     def observe(self, st: GateState, x: np.ndarray, v: np.ndarray | None = None) -> None:
         """One operator position (shape (D,)) on its axes, and its velocity (None: unknown)."""
         st.velocity = None if v is None else np.array(v, dtype=float)
+        st.position = np.array(x, dtype=float)
         for d, z in enumerate(st.seen):
             n = len(z.turns)
             z.observe(float(x[d]))
@@ -431,7 +478,7 @@ class TurnGate:
 
     def _ahead(self, d: int, u0: float, u1: float, closed: bool):
         """Gated turns of axis ``d`` at progress ``u0 <= p < u1`` (``closed``: ``<= u1``;
-        unwrapped), in order: ``(p, sign, where the path has risen the band)``."""
+        unwrapped), in order: ``(p, sign, where the path has risen the band, its index)``."""
         pos, sg = self.gated[d]
         conf = self.confirmed[d]
         if pos.size == 0 or u1 < u0:
@@ -441,10 +488,38 @@ class TurnGate:
             for k in range(pos.size):
                 p = float(pos[k]) + n
                 if u0 <= p and (p <= u1 if closed else p < u1):
-                    yield p, int(sg[k]), float(conf[k]) + n
+                    yield p, int(sg[k]), float(conf[k]) + n, k
             if not self.circular:
                 return
             n += 1.0
+
+    def _follow(self, st: GateState, d: int, u: float) -> float:
+        """``follow``: the furthest the clock may go on axis ``d``'s withdrawal it is on (inf: none)."""
+        z = st.seen[d]
+        if not z.turns or z.turns[-1] < 0 or st.taken[d] != len(z.turns) - 1:
+            return np.inf  # no rise of the operator's own now, or not the one the clock's bottom took
+        pos = self.gated[d][0]
+        du = self.grid[1] - self.grid[0]
+        for k in range(pos.size):
+            p = float(pos[k]) + (np.floor(u - float(pos[k])) if self.circular else 0.0)  # the copy at or before u
+            if p <= u < p + (self.withdrawal[d][k].size - 1) * du:
+                return self._up_to(st, d, k, p)
+        return np.inf
+
+    def _up_to(self, st: GateState, d: int, k: int, p: float) -> float:
+        """Where on the withdrawal from gated bottom ``k`` of axis ``d`` (at ``p``) the path has risen
+        as far as the operator from its low (its current run's start to its highest), while the
+        operator is rising (inf once it is not: at its carry the gate lets the clock go)."""
+        run = self.withdrawal[d][k]
+        v = st.velocity
+        if v is None or not v[d] > self.rising[d]:
+            return np.inf
+        z = st.seen[d]
+        rise = z.ext - z.start
+        if rise >= self.reach * self.band[d]:
+            return np.inf  # risen out of the hole's part of the withdrawal: let it go
+        b = int(np.searchsorted(run, rise))  # the first bin where the path has risen that far
+        return p + min(b, run.size - 1) * (self.grid[1] - self.grid[0])
 
     @staticmethod
     def _take(st: GateState, d: int, sign: int, after: int) -> int:
@@ -460,7 +535,7 @@ class TurnGate:
         call takes its operator turn (a clock held at a turn has not passed it)."""
         if st.passed_u is not None and u > st.passed_u:
             for d in range(len(self.gated)):
-                for _p, sign, conf in self._ahead(d, st.passed_u, u, closed=False):
+                for _p, sign, conf, _k in self._ahead(d, st.passed_u, u, closed=False):
                     j = self._take(st, d, sign, st.taken[d])
                     if j >= 0:
                         st.taken[d] = j
@@ -480,12 +555,17 @@ class TurnGate:
             if st.owed[d] > 0:  # passed rising: no further than the path's own rise of the band
                 cap = min(cap, st.owed_at[d])
                 continue
+            if self.follow:
+                cap = min(cap, self._follow(st, d, u))
             taken = st.taken[d]
             free = v is not None and bool(v[d] > self.rising[d])
-            for p, sign, conf in self._ahead(d, u, u + reach, closed=True):
+            for p, sign, conf, k in self._ahead(d, u, u + reach, closed=True):
                 j = self._take(st, d, sign, taken)
                 if j < 0:
                     cap = min(cap, conf if free else p)
+                    break
+                if self.follow and j == len(st.seen[d].turns) - 1:  # the operator's rise now: follow it
+                    cap = min(cap, self._up_to(st, d, k, p))
                     break
                 taken = j
         return max(cap, u)
@@ -508,6 +588,8 @@ class GateState:
         The clock up to which the gated turns are accounted for.
     velocity : array or None
         The operator's last velocity on its axes.
+    position : array or None
+        Its last position there.
     """
 
     seen: list
@@ -516,6 +598,7 @@ class GateState:
     owed_at: list
     passed_u: float | None
     velocity: np.ndarray | None = None
+    position: np.ndarray | None = None
 
 
 @dataclass
@@ -767,6 +850,32 @@ class PhaseFilter:
         the tuning settings (179 of 210 runs against stop 15's 173 and ``band_rate`` alone's
         174, none lost) and measured once as the default on the held-out ones: hard 43 -> 50
         of 60, but default 60 -> 59 and held 37 -> 35, so it is an option, not the default.
+    velocity_lag : float
+        The measured velocity is a difference over the last ``velocity_span``: the operator's
+        mean velocity about half a span *before* its position. With ``velocity_lag`` > 0 the
+        velocity term compares it with the path's velocity ``velocity_lag * velocity_span``
+        seconds before each cell (at the cell's pace: ``velocity_lag velocity_span r /
+        duration`` of progress back), not at the cell; at a fast pace that is a few hundredths
+        of a cycle (docs/held_out_clock.md section 7). 0 (the default): at the cell, as before.
+        Part of the precomputed tables (no cost per update). 0.5 changed none of the three 2x
+        "behind" tuning runs it was tried on; not measured further.
+    turn_follow : bool
+        With the turn gate: once the operator has risen from a gated bottom, the clock (and the
+        agent's lead) still goes up the path's withdrawal no further than where the mean path
+        has risen as far above the bottom as the operator above its own low (``TurnGate(follow=)``),
+        so a belief that has found a look-alike phase ahead (the next cycle's lift out of hole 0
+        at 0.5x) cannot run the clock past a withdrawal the operator is still making. False
+        (the default): the gate of stop 15. With the band options and ``follow_reach=2`` it was
+        chosen on the tuning settings (183 of the 210 tuning runs against their 179 and stop
+        15's 173, none lost; the four it adds all ahead while lifting at 0.5x) and measured
+        once as the default (docs/held_out_clock.md section 7): seeds 0-9 default 60/60, hard
+        43 -> 51, but held 37 -> 36 (held 104 y x1, the band options' loss), so it is an
+        option, not the default (seeds 10-19: default 58 -> 59, held 46 -> 52, hard 32 -> 34).
+    follow_reach : float
+        With ``turn_follow``: the gate follows the operator's rise up to this many turn bands
+        (``turn_band`` times the axis's spread) from its low, then lets the clock go (inf: up
+        to the withdrawal's top, where an operator rising slowly above the demos' carry held
+        it, hard 258; 2, the default: out of the hole, a few mm above the plate on y).
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -775,7 +884,8 @@ class PhaseFilter:
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
-                 measured_speed: float = 0.0, band_rate: float = 0.0, band_deviation: float = 0.0) -> None:
+                 measured_speed: float = 0.0, band_rate: float = 0.0, band_deviation: float = 0.0,
+                 velocity_lag: float = 0.0, turn_follow: bool = False, follow_reach: float = 2.0) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -831,7 +941,8 @@ class PhaseFilter:
         self.turn_band = None if turn_band is None else float(turn_band)
         # Rising: a quarter of the axis's spread per second (a lift at 15 mm/s on y is one).
         self.gate = None if turn_band is None else TurnGate(self.mean, float(turn_band) * spread, self.grid,
-                                                            self.circular, rising=0.25 * spread)
+                                                            self.circular, rising=0.25 * spread,
+                                                            follow=bool(turn_follow), reach=follow_reach)
         self.pos_noise2 = (float(position_noise) * spread) ** 2
         self.vel_floor2 = np.maximum(float(velocity_noise) * spread / self.duration, 1e-9) ** 2
         self.vel_rel2 = float(speed_error) ** 2
@@ -848,6 +959,11 @@ class PhaseFilter:
         if not (np.isfinite(band_deviation) and band_deviation >= 0):
             raise ArgumentError(f"band_deviation must be >= 0, got {band_deviation!r}")
         self.band_deviation = float(band_deviation)
+        if not (follow_reach > 0):  # inf allowed
+            raise ArgumentError(f"follow_reach must be > 0, got {follow_reach!r}")
+        if not (np.isfinite(velocity_lag) and 0 <= velocity_lag <= 1):
+            raise ArgumentError(f"velocity_lag must be in [0, 1], got {velocity_lag!r}")
+        self.velocity_lag = float(velocity_lag)
         self.shifts = self.paces * (self.period / self.duration) / du
         logr = np.log(self.paces[1:])
         prior = np.exp(-0.5 * (logr / self.pace_sd) ** 2)
@@ -948,7 +1064,8 @@ class PhaseFilter:
                 pause_out=self.pause_out, resume=self.resume, circular=self.circular, mean=self.mean, var=self.var,
                 slope=self.slope, paces=self.paces, duration=self.duration, pos_noise2=self.pos_noise2,
                 vel_floor2=self.vel_floor2, vel_rel2=self.vel_rel2, nu=self.nu, weight=self.weight,
-                measured=self.measured_speed, band_vel2=self.band_vel2, band_deviation=self.band_deviation)
+                measured=self.measured_speed, band_vel2=self.band_vel2, band_deviation=self.band_deviation,
+                velocity_lag=self.velocity_lag * self.velocity_span)
             self._tables = plain(self._named_tables)
             self._terms = filter_terms(self._tables)
         assert self._terms is not None and self._named_tables is not None  # built with the tables
