@@ -28,6 +28,10 @@ FILTER = None
 FILTER_NO_LEAD = {"lead": None, "tracking_threshold": 0.05}
 FILTER_NO_GATE = {"filter_options": {"turn_band": None}, "tracking_threshold": 0.05}
 FILTER_SPREAD = {"filter_options": {"spread_update": True}}
+# The filter's accuracy options (docs/held_out_clock.md sections 6-7): the band term, the follow
+# gate (the cap it sets at each update is the kernel's bound), the lagged velocity term.
+FILTER_OPTIONS = {"filter_options": {"band_rate": 5.0, "band_deviation": 1.0, "turn_follow": True,
+                                     "follow_reach": 2.0, "velocity_lag": 0.5}}
 KEYS = ("t", "s", "X", "v_operator", "v_agent", "force", "autonomous")
 # CI's kernels-as-Python step (NUMBA_DISABLE_JIT=1) runs only the short run here.
 COMPILED_ONLY = pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0"),
@@ -113,7 +117,7 @@ def _assert_same(ref, got):
     # resumed around each; variants; spread_update: the Python loop
     ("agent-sync", ("y",), "replay", None, FILTER), ("agent-sync", ("x", "y"), "replay", None, FILTER),
     ("agent-sync", ("y",), "replay", None, FILTER_NO_LEAD), ("agent-sync", ("y",), "replay", 0.5, FILTER_NO_GATE),
-    ("agent-sync", ("y",), "replay", None, FILTER_SPREAD),
+    ("agent-sync", ("y",), "replay", None, FILTER_SPREAD), ("agent-sync", ("y",), "replay", 0.5, FILTER_OPTIONS),
 ])
 def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model, operator_demo, mode, axes,
                                                          operator, auto, options):
