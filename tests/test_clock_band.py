@@ -87,7 +87,8 @@ def test_the_band_term_is_the_bands_rate_at_the_pace(hard252):
     expect = (10.0 / f.duration) ** 2 * (f.var + f.pos_noise2[:, None])
     np.testing.assert_allclose(f.band_vel2, expect)
     assert PhaseFilter(model, [1], bins=BINS, band_rate=0.0).band_vel2.size == 0
-    assert PhaseFilter(model, [1], bins=BINS).band_rate == 0.0  # the default: the former term
+    default = PhaseFilter(model, [1], bins=BINS)  # docs/held_out_clock.md section 8
+    assert (default.band_rate, default.band_deviation) == (5.0, 1.0)
     with pytest.raises(ValueError):
         PhaseFilter(model, [1], bins=BINS, band_rate=-1.0)
 
@@ -190,6 +191,5 @@ def test_the_band_term_scaled_by_the_deviation(hard252):
     half = filter_log_evidence(f.mean[:, g] + 0.5 * sd, v, *args, f.band_vel2, 1.0)[g]
     quarter = filter_log_evidence(f.mean[:, g] + 0.5 * sd, v, *args, 0.25 * f.band_vel2)[g]
     np.testing.assert_allclose(half, quarter, rtol=1e-9)
-    assert PhaseFilter(model, [1], bins=BINS).band_deviation == 0.0
     with pytest.raises(ValueError):
         PhaseFilter(model, [1], bins=BINS, band_deviation=-1.0)

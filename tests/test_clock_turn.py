@@ -265,7 +265,7 @@ def _lift_with_a_look_alike_ahead(model, follow, reach_bands=1.8, speed=20.0):
 
 @pytest.mark.parametrize("follow", [True, False])
 def test_a_slow_lift_with_the_belief_ahead_keeps_the_clock_on_the_withdrawal(rhythmic, follow):
-    """With the follow gate (``turn_follow``, an option) the agent's clock stays at most a few
+    """With the follow gate (``turn_follow``, the default since stop 17) the agent's clock stays at most a few
     bins past where the withdrawal has risen as far as the operator; without it (stop 15's
     gate) it runs past: the mechanism (the test that fails before the change)."""
     risen, top = _lift_with_a_look_alike_ahead(rhythmic, follow)

@@ -835,21 +835,19 @@ class PhaseFilter:
         sd from every carry phase and only the end of the lift explained it: the belief's
         forward tail was cut, and the clock stayed behind (the "behind" family, section 5.1).
         Where the path moves fast the predicted speed's error dominates, and a hesitation
-        (``r = 0``) gets nothing. 0 (the default): the velocity term as before. 5 was chosen
-        on the tuning settings (174 against 173 of 210 runs there, the "behind" failures 29
-        -> 26) and measured once on the held-out ones: hard 43 -> 48 of 60 (collisions
-        19 -> 11), default 60/60, but held 37 -> 35, so it is an option, not the default.
+        (``r = 0``) gets nothing. 5 (the default, with ``band_deviation=1`` and the follow
+        gate: docs/held_out_clock.md section 8); 0: the velocity term of stop 15. Alone, 5 was
+        measured once on the held-out seeds 0-9: hard 43 -> 48 of 60, held 37 -> 35.
     band_deviation : float
         With ``band_rate``: the band term only as far as the operator is off the mean path
         (docs/held_out_clock.md section 6.7): at each bin it is scaled by
         ``min(1, (dx / (band_deviation sd))**2)``, ``dx`` the operator's deviation from the mean
         path and ``sd`` the band's, so an operator inside the band keeps the former velocity
         term (a carry followed at the demos' height is not loosened), one off the band gets the
-        whole term. Computed per update (a log per cell and axis). 0 (the default): the band
-        term everywhere, as ``band_rate`` alone. ``band_rate=5, band_deviation=1`` was chosen on
-        the tuning settings (179 of 210 runs against stop 15's 173 and ``band_rate`` alone's
-        174, none lost) and measured once as the default on the held-out ones: hard 43 -> 50
-        of 60, but default 60 -> 59 and held 37 -> 35, so it is an option, not the default.
+        whole term. Computed per update (a log per cell and axis). 1 (the default); 0: the band
+        term everywhere, as ``band_rate`` alone. ``band_rate=5, band_deviation=1`` without the
+        follow gate was measured once on the held-out seeds 0-9: hard 43 -> 50 of 60, default
+        60 -> 59, held 37 -> 35.
     velocity_lag : float
         The measured velocity is a difference over the last ``velocity_span``: the operator's
         mean velocity about half a span *before* its position. With ``velocity_lag`` > 0 the
@@ -864,13 +862,12 @@ class PhaseFilter:
         agent's lead) still goes up the path's withdrawal no further than where the mean path
         has risen as far above the bottom as the operator above its own low (``TurnGate(follow=)``),
         so a belief that has found a look-alike phase ahead (the next cycle's lift out of hole 0
-        at 0.5x) cannot run the clock past a withdrawal the operator is still making. False
-        (the default): the gate of stop 15. With the band options and ``follow_reach=2`` it was
-        chosen on the tuning settings (183 of the 210 tuning runs against their 179 and stop
-        15's 173, none lost; the four it adds all ahead while lifting at 0.5x) and measured
-        once as the default (docs/held_out_clock.md section 7): seeds 0-9 default 60/60, hard
-        43 -> 51, but held 37 -> 36 (held 104 y x1, the band options' loss), so it is an
-        option, not the default (seeds 10-19: default 58 -> 59, held 46 -> 52, hard 32 -> 34).
+        at 0.5x) cannot run the clock past a withdrawal the operator is still making. True (the
+        default); False: the gate of stop 15. With the band options and ``follow_reach=2`` it
+        was chosen on the tuning settings (183 of the 210 tuning runs against their 179 and
+        stop 15's 173, none lost) and measured on held-out seeds against stop 15's default
+        (docs/held_out_clock.md sections 7-8): seeds 0-19, 19 runs fixed and 3 lost of 360;
+        seeds 20-29, under a rule fixed before they were run, 11 fixed and 3 lost of 180.
     follow_reach : float
         With ``turn_follow``: the gate follows the operator's rise up to this many turn bands
         (``turn_band`` times the axis's spread) from its low, then lets the clock go (inf: up
@@ -884,8 +881,8 @@ class PhaseFilter:
                  nu: float = 4.0, diffusion: float = 0.05, switch: float = 0.02, pause_in: float = 0.01,
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
-                 measured_speed: float = 0.0, band_rate: float = 0.0, band_deviation: float = 0.0,
-                 velocity_lag: float = 0.0, turn_follow: bool = False, follow_reach: float = 2.0) -> None:
+                 measured_speed: float = 0.0, band_rate: float = 5.0, band_deviation: float = 1.0,
+                 velocity_lag: float = 0.0, turn_follow: bool = True, follow_reach: float = 2.0) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
