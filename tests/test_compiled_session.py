@@ -127,7 +127,9 @@ def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model
     ref, got, calls = _both(monkeypatch, run)
     _assert_same(ref, got)
     compiled = sum(calls)
-    if mode == "agent-sync" and operator == "replay" and options is not FILTER_SPREAD:
+    if mode == "human-sync":
+        assert compiled > 0.8 * ref.t.size  # y at 2x: its contacts are the Python loop's
+    elif mode == "agent-sync" and operator == "replay" and options is not FILTER_SPREAD:
         # The compiled cycles ran nearly all of the shared part (the re-estimations' cycles
         # too; the Python loop's are the first, contacts and the switch to autonomy)
         shared = int((~ref.autonomous).sum())
@@ -169,6 +171,105 @@ def test_whole_sessions_are_the_python_loop(monkeypatch, speed, axes, clock):
     assert sum(calls) > 0.9 * ref.t.size
 
 
+def _count_human_stops(monkeypatch):
+    """Counts, in the compiled cycles, of the cycles left half done (``half``: a tracking halt
+    with the coupling, HumanSynchronized.end_compiled), and in the run's Python clock steps
+    (the reference's: HumanSynchronized._advance_clock, _couple) of the cycles waiting, given
+    up and coupled."""
+    from collections import Counter
+
+    from teleprim.sharing.agents import HumanSynchronized
+
+    counts: Counter = Counter()
+    end, advance, couple = HumanSynchronized.end_compiled, HumanSynchronized._advance_clock, HumanSynchronized._couple
+
+    def counted_end(self, ck, position):
+        counts["half"] += int(ck[1][0][5])
+        return end(self, ck, position)
+
+    def counted_advance(self, position, dt):
+        advance(self, position, dt)
+        counts["waiting"] += self.waiting
+        counts["gave_up"] += self._gave_up
+
+    def counted_couple(self, *args):
+        couple(self, *args)
+        counts["coupled"] += self.coupled
+
+    monkeypatch.setattr(HumanSynchronized, "_couple", counted_couple)
+    monkeypatch.setattr(HumanSynchronized, "end_compiled", counted_end)
+    monkeypatch.setattr(HumanSynchronized, "_advance_clock", counted_advance)
+    return counts
+
+
+@COMPILED_ONLY
+@pytest.mark.parametrize("speed,axes,options,auto,expect", [
+    # the bench's row (y at 1x) and other speeds and axes: the operator lags, the clock waits
+    (1.0, ("y",), None, None, "waiting"), (0.5, ("x", "y"), None, None, "gave_up"),
+    (1.5, ("y", "z"), None, None, "waiting"),
+    # y at 2x collides: coupled halts at the contacts (the Python loop's), then the kernel again
+    (2.0, ("y",), None, None, "coupled"), (2.0, ("y",), {"coupling": False}, None, "halted"),
+    # halts in free space with the coupling: the kernel leaves those cycles half done
+    (1.0, ("y",), {"tracking_threshold": 0.05}, None, "half"),
+    # give-ups inside the kernel, then autonomy from half-way (the Python loop's)
+    (1.0, ("y",), {"wait_for_operator": 0.5, "max_wait": 0.05}, 0.25, "gave_up"),
+    # no lag test
+    (1.0, ("x",), {"wait_for_operator": None}, None, None),
+], ids=["y-1x", "xy-slow", "yz-fast", "y-2x-contacts", "y-2x-no-coupling", "halts-coupled", "give-ups-autonomy",
+        "no-wait"])
+def test_human_sync_cycles_are_the_python_loop(monkeypatch, data, model, operator_demo, speed, axes, options, auto,
+                                               expect):
+    """The human-synchronized agent's compiled cycles (HumanSynchronized.compiled_cycles: the
+    learned pace, the lag test, the wait and its give-up in the kernel; a coupled halt handed
+    to Python) against the Python loop, to the bit; the kernel ran most of the shared cycles."""
+    def run():
+        return run_session(model, "human-sync", data.rig, ReplayOperator(operator_demo, speed), axes, seed=4,
+                           max_time=6.0, agent_options=options, autonomous_after=auto)
+
+    counts = _count_human_stops(monkeypatch)
+    ref, got, calls = _both(monkeypatch, run)
+    _assert_same(ref, got)
+    shared = int((~ref.autonomous).sum())
+    assert sum(calls) > (0.55 if expect == "half" else 0.8) * shared, dict(counts)
+    if expect in ("waiting", "gave_up"):
+        assert counts[expect] > 0 and counts["waiting"] > 0
+    if expect == "half":
+        assert counts["half"] > 50
+    if expect == "halted":
+        assert (ref.s[1:] == ref.s[:-1]).sum() > counts["waiting"]  # the clock held, not waiting
+    if expect in ("coupled", "half"):
+        assert counts["coupled"] > 100
+    if auto is not None:
+        assert ref.autonomous.any()
+
+
+def test_wrap_phase_is_numpys_mod():
+    """The kernel's wrap of a rhythmic phase (cycles.wrap_phase) is np.mod(s, 2π) to the bit."""
+    from teleprim.sim.mujoco.cycles import wrap_phase
+
+    rng = np.random.default_rng(1)
+    two_pi = 2 * np.pi
+    values = [0.0, -0.0, two_pi, -two_pi, 2 * two_pi, np.nextafter(two_pi, 0), -np.nextafter(0, 1), 1e-300, -1e-300,
+              1e17, -1e17, np.inf, -np.inf, np.nan, *rng.uniform(-50, 50, 200), *(rng.integers(-9, 9, 50) * two_pi)]
+    for v in values:
+        with np.errstate(invalid="ignore"):  # np.mod(±inf): NaN, as the kernel's
+            a, b = np.float64(wrap_phase(float(v))), np.mod(np.float64(v), two_pi)
+        assert a.tobytes() == b.tobytes(), v
+
+
+def test_steady_rate_is_the_phases_advance():
+    """Phase.steady_rate: the rhythmic phase's advance is s + steady_rate(tau) dt to the bit
+    (the kernel's learned pace); the discrete phase has none."""
+    from teleprim.dmp.phase import DiscretePhase, RhythmicPhase
+
+    rng = np.random.default_rng(2)
+    ph = RhythmicPhase(duration=16.12)
+    for s, tau, dt in zip(rng.uniform(-20, 40, 100), rng.uniform(0.2, 3, 100), [1e-3, 2e-3, 5e-4] * 34, strict=False):
+        rate = ph.steady_rate(float(tau))
+        assert ph.limit(ph.advance(float(s), dt, float(tau))) == float(s) + rate * dt
+    assert DiscretePhase(duration=2.0).steady_rate() is None
+
+
 def test_contact_sensor_counts_the_contacts(data):
     """The kernel learns of a contact from the model's contact sensor: > 0 exactly when MuJoCo
     found contacts, through landings, slides along the plate and lifts."""
@@ -188,13 +289,16 @@ def test_contact_sensor_counts_the_contacts(data):
     assert seen > 100
 
 
-@pytest.mark.parametrize("options", [WINDOW, FILTER], ids=["window", "default"])
-def test_compiled_cycles_kernel_on_a_short_run(monkeypatch, data, model, operator_demo, options):
+@pytest.mark.parametrize("mode,options", [("agent-sync", WINDOW), ("agent-sync", FILTER), ("human-sync", None),
+                                          ("human-sync", {"tracking_threshold": 0.05})],
+                         ids=["window", "default", "human-sync", "human-sync-halts"])
+def test_compiled_cycles_kernel_on_a_short_run(monkeypatch, data, model, operator_demo, mode, options):
     """A short run (0.3 s, small enough for CI's kernels-as-Python step, where run_cycles and
     mj_step run as Python through ctypes): the compiled cycles are the Python loop's, on
-    Table 1's clock and on the default (the phase filter: 15 updates)."""
+    Table 1's clock, on the default (the phase filter: 15 updates) and on the human-synchronized
+    agent's (with halts in free space: coupled, the cycles half done and the Python loop's)."""
     def run():
-        return run_session(model, "agent-sync", data.rig, ReplayOperator(operator_demo, 1.0), ("y",), seed=4,
+        return run_session(model, mode, data.rig, ReplayOperator(operator_demo, 1.0), ("y",), seed=4,
                            max_time=0.3, agent_options=options)
 
     ref, got, calls = _both(monkeypatch, run)

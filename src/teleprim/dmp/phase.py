@@ -103,6 +103,13 @@ class Phase(ABC):
     def to_dict(self) -> dict:
         """The phase's entry in a model file (``dmp.phase``)."""
 
+    def steady_rate(self, tau: float = 1.0) -> float | None:
+        """``ds/dt`` where it is the same at every phase, so that :meth:`advance` is ``s +
+        steady_rate(tau) * dt`` to the bit and :meth:`limit` leaves ``s`` as it is (a compiled
+        loop's learned-rate clock, :meth:`teleprim.sharing.agents.HumanSynchronized.compiled_cycles`);
+        None where the rate depends on ``s``."""
+        return None
+
     def progress_samples(self, n: int) -> np.ndarray:
         """``n`` evenly spaced progress values covering the movement once, shape (n,).
 
@@ -218,6 +225,11 @@ class RhythmicPhase(Phase):
     def advance(self, s: ArrayOrFloat, dt: ArrayOrFloat, tau: float = 1.0) -> Any:
         """Phase after ``dt`` seconds, unwrapped."""
         return s + tau * self.omega * dt
+
+    def steady_rate(self, tau: float = 1.0) -> float:
+        """``tau omega``: :meth:`advance` is ``s + tau omega dt`` (evaluated left to right:
+        ``(tau omega) dt``)."""
+        return tau * self.omega
 
     def wrap(self, s: Any) -> Any:
         """``s`` wrapped into ``[0, 2π)``."""

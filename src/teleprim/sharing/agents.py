@@ -221,6 +221,13 @@ class _Agent:
             return np.zeros(self.model.n_dofs)
         driven = self._all if self.autonomous else self.agent_mask
         lead_max = self._step_compiled(position, dt, driven)
+        self._after_motion(position, dt, driven, lead_max)
+        return self._cmd.copy()
+
+    def _after_motion(self, position: np.ndarray, dt: float, driven: np.ndarray, lead_max: float) -> None:
+        """:meth:`step` after the motion (whose tracking error is ``lead_max``): the halt, the
+        coupling and the clock. Also the rest of a cycle that compiled cycles left half done
+        (:meth:`HumanSynchronized.end_compiled`)."""
         cmd = self._cmd
         # Clock: halted while the slave cannot follow (Schaal et al. 2007), else advanced.
         self.halted = bool(self.tracking_threshold is not None and lead_max > self.tracking_threshold)
@@ -233,7 +240,18 @@ class _Agent:
                 self._advance_clock(position, dt)
         elif not self.autonomous:
             self._observe_clock(position, dt)
-        return cmd.copy()
+
+    def _motion_args(self, dt: float) -> tuple | None:
+        """The motion's part of a compiled loop's arguments for cycles of ``dt`` (``x, v, last,
+        follow, driven, dt tau, frame, forcing, step, cmd, threshold``: arrays the loop updates
+        in place, :func:`teleprim.numerics.compiled.agent_step`'s, and the tracking threshold,
+        NaN for none); None while autonomous or before a step with this ``dt`` (the tables
+        are bound at the first)."""
+        if self.autonomous or self._dt != dt or self._step_tables is None or self._last is None:
+            return None
+        threshold = math.nan if self.tracking_threshold is None else float(self.tracking_threshold)
+        return (self.x, self.v, self._last, self._follow, self.agent_mask, dt * self.tau, self._frame_tables,
+                self._field.args, self._step_tables, self._cmd, threshold)
 
     def _couple(self, position: np.ndarray, dt: float, driven: np.ndarray, cmd: np.ndarray) -> None:
         """Coupling to the slave during a tracking halt (after Schaal et al. 2007).
@@ -336,6 +354,7 @@ class HumanSynchronized(_Agent):
         self._waited = 0.0
         self._gave_up = False
         self._lag_args: tuple | None = None  # the compiled operator_lags' fixed arguments (per frame)
+        self._half_done = False  # compiled cycles left a cycle half done (end_compiled): its rest is theirs
         # Each DOF's spread over the movement: operators carry higher or lower than the demos
         # did by a fair part of it, which is not lagging.
         self._spread = np.zeros(model.n_dofs)
@@ -366,13 +385,17 @@ class HumanSynchronized(_Agent):
             return False
         ph = self.model.phase
         s = float(ph.wrap(self.s))
-        ds = 0.01 * abs(float(ph.rate(s))) * ph.direction
-        return self._lags_compiled(position, s, s + ds)
+        return self._lags_compiled(position, s, s + self._lag_step(s))
 
-    def _lags_compiled(self, position: np.ndarray, s: float, s_next: float) -> bool:
-        """:meth:`operator_lags` in one compiled call
-        (:func:`teleprim.numerics.compiled.operator_lags`), its fixed arguments bound once a
-        reset (the frame)."""
+    def _lag_step(self, s: float) -> float:
+        """How far on (phase, 10 ms at the learned pace) :meth:`operator_lags` looks for the
+        direction the band moves in, at the wrapped phase ``s``."""
+        ph = self.model.phase
+        return 0.01 * abs(float(ph.rate(s))) * ph.direction
+
+    def _lag_tables(self) -> tuple:
+        """:func:`teleprim.numerics.compiled.operator_lags`' arguments but the phases and the
+        position, bound once a reset (the frame): ``(frame, xin, env, mean, var, lag)``."""
         bound = self._lag_args
         if bound is None or bound[0] is not self.frame:
             frame, D = self.frame, self.model.n_dofs
@@ -380,9 +403,63 @@ class HumanSynchronized(_Agent):
             lag = plain(LagTables(self.model.goal, frame.goal, frame.scale, abs_scale, 0.5 * self._spread * abs_scale))
             bound = self._lag_args = (frame, np.empty((2, D, 1)), plain(self.model.envelope_regressor.tables()),
                                       np.empty((2, D)), np.empty((2, D)), lag)
-        _, xin, env, mean, var, lag = bound
+        return bound
+
+    def _lags_compiled(self, position: np.ndarray, s: float, s_next: float) -> bool:
+        """:meth:`operator_lags` in one compiled call
+        (:func:`teleprim.numerics.compiled.operator_lags`), its fixed arguments bound once a
+        reset (the frame)."""
+        _, xin, env, mean, var, lag = self._lag_tables()
         xin[0], xin[1] = s, s_next
         return bool(operator_lags(xin, env, mean, var, position, self._follow, lag, self.wait_for_operator))
+
+    def compiled_cycles(self, dt: float) -> tuple[tuple, tuple] | None:
+        """What a compiled loop needs to run :meth:`step` for cycles of ``dt``
+        (:class:`~teleprim.sharing.roles.CompiledAgent`, as
+        :meth:`AgentSynchronized.compiled_cycles`): ``(ag, (None, own))``, the motion's state
+        and tables (:meth:`_Agent._motion_args`) and this clock's: ``own = (state, xin, env,
+        mean, var, lag, wait, rate, lag_step, max_wait, coupling, test_lags)``, ``state = [s,
+        halted, waited, gave up, waiting, half done, tracking error, coupled]``, which the loop
+        updates in place and hands back to :meth:`end_compiled`; ``xin .. lag``
+        :meth:`_lag_tables`' arrays, ``rate`` the learned pace (phase/s,
+        :meth:`~teleprim.dmp.phase.Phase.steady_rate`), ``lag_step`` :meth:`_lag_step`.
+
+        Such a cycle does :meth:`_advance_clock`'s arithmetic on the same floats (the lag test
+        by the same kernel at ``np.mod(s, 2π)`` and that plus ``lag_step``, the wait's
+        bookkeeping, ``s + rate dt``). It leaves a cycle half done, after the motion, where the
+        slave cannot follow and ``coupling`` is on (``state[5]`` set, the tracking error in
+        ``state[6]``): :meth:`end_compiled` makes the rest (:meth:`_after_motion`), the loop the
+        cycle's second half, then the Python loop the cycles while the agent is coupled.
+
+        None where the step is not only that: autonomy, a coupled halt (but the second half of
+        the cycle it began in), a clock whose rate depends on the phase (discrete movements),
+        or no step with this ``dt`` yet.
+        """
+        if self.coupled and not self._half_done:
+            return None
+        rate = self.model.phase.steady_rate(self.tau)
+        ag = self._motion_args(dt) if rate is not None else None
+        if ag is None:
+            return None
+        _, xin, env, mean, var, lag = self._lag_tables()
+        test_lags = self.wait_for_operator is not None and self._has_follow
+        state = np.array([float(self.s), 1.0 if self.halted else 0.0, self._waited, 1.0 if self._gave_up else 0.0,
+                          1.0 if self.waiting else 0.0, 0.0, 0.0, 1.0 if self.coupled else 0.0])
+        wait = float(self.wait_for_operator) if self.wait_for_operator is not None else 0.0
+        own = (state, xin, env, mean, var, lag, wait, float(rate), float(self._lag_step(0.0)), self.max_wait,
+               self.coupling, test_lags)
+        return ag, (None, own)
+
+    def end_compiled(self, ck: tuple, position: np.ndarray) -> None:
+        """Take back the clock's state after compiled cycles (:meth:`compiled_cycles`); where
+        they left a cycle half done, make its rest (:meth:`_after_motion`) at ``position``."""
+        state = ck[1][0]
+        self.s, self.halted = float(state[0]), bool(state[1])
+        self._waited, self._gave_up, self.waiting = float(state[2]), bool(state[3]), bool(state[4])
+        self._half_done = bool(state[5])
+        if self._half_done:
+            assert self._dt is not None  # compiled cycles ran: a step with this dt was made
+            self._after_motion(position, self._dt, self.agent_mask, float(state[6]))
 
     def settings(self) -> dict:
         """:meth:`_Agent.settings` and ``wait_for_operator``."""
@@ -473,30 +550,33 @@ class AgentSynchronized(_Agent):
 
     def compiled_cycles(self, dt: float) -> tuple[tuple, tuple] | None:
         """What a compiled loop needs to run :meth:`step` for cycles of ``dt``
-        (:class:`~teleprim.sharing.roles.CompiledAgent`): ``(ag, ck)``, the motion's state and
-        tables (``x, v, last, follow, driven, dt tau, frame, forcing, step, cmd, threshold``;
-        arrays the loop updates in place) and the clock's
-        (:meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`); hand the
-        latter back to :meth:`end_compiled`. None where the step is not only that: autonomy,
-        coupling, a clock without compiled cycles now (other than Table 1's window or the
-        rhythmic phase filter's, see ``between_reestimations``), or no step with this ``dt`` yet
-        (the tables are bound at the first).
+        (:class:`~teleprim.sharing.roles.CompiledAgent`): ``(ag, (ck, None))``, the motion's
+        state and tables (``x, v, last, follow, driven, dt tau, frame, forcing, step, cmd,
+        threshold``; arrays the loop updates in place, :meth:`_Agent._motion_args`) and the
+        clock's (:meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`; the
+        pair's second is the human-synchronized clock's place, see
+        :meth:`HumanSynchronized.compiled_cycles`); hand the pair back to :meth:`end_compiled`.
+        None where the step is not only that: autonomy, coupling, a clock without compiled
+        cycles now (other than Table 1's window or the rhythmic phase filter's, see
+        ``between_reestimations``), or no step with this ``dt`` yet (the tables are bound at
+        the first).
         """
-        if self.autonomous or self.coupling or self._dt != dt or self._step_tables is None or self._last is None:
+        if self.coupling:
+            return None
+        ag = self._motion_args(dt)
+        if ag is None:
             return None
         between = getattr(self.clock, "between_reestimations", None)
         ck = between(self.s) if between is not None else None
         if ck is None:
             return None
         ck[0][4] = 1.0 if self.halted else 0.0
-        threshold = math.nan if self.tracking_threshold is None else float(self.tracking_threshold)
-        ag = (self.x, self.v, self._last, self._follow, self.agent_mask, dt * self.tau, self._frame_tables,
-              self._field.args, self._step_tables, self._cmd, threshold)
-        return ag, ck
+        return ag, (ck, None)
 
     def end_compiled(self, ck: tuple, position: np.ndarray) -> None:
         """Take back the clock's state after compiled cycles (:meth:`compiled_cycles`); where
         they stopped at a due re-estimation, the clock makes it at ``position``."""
+        ck = ck[0]
         state = ck[0]
         self.s = self.clock.end_between(state, position)  # type: ignore[attr-defined]
         self.halted = bool(state[4])

@@ -41,7 +41,7 @@ import numba
 import numpy as np
 from numba import types
 
-from teleprim.numerics.compiled import agent_step, all_far_at, window_argmax
+from teleprim.numerics.compiled import agent_step, all_far_at, operator_lags, window_argmax
 from teleprim.numerics.constants import TWO_PI
 from teleprim.numerics.jit import kernel
 
@@ -74,15 +74,29 @@ STOP_BEFORE = 0  # the next cycle is the Python loop's
 RANGE_END = 1  # the range (the operator's block) is done: call again
 AFTER_STEP = 2  # the last cycle's step needs the slave's bookkeeping (then the Python loop's)
 OPERATOR_DONE = 3  # the last cycle was the operator's last
-REESTIMATE = 4  # cycle i is half done: the clock's re-estimation is due (then resume)
+REESTIMATE = 4  # cycle i is half done: the clock's re-estimation (or the rest of the step) is due (then resume)
 
 
 @kernel
-def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
+def wrap_phase(s):
+    """``np.mod(s, 2π)`` (numpy's remainder: ``fmod``, then ``+ 2π`` for a negative one, and
+    zero as ``+0.0``), the rhythmic phase's ``wrap``."""
+    m = np.fmod(s, TWO_PI)
+    if m != 0.0:
+        if m < 0.0:
+            m += TWO_PI
+    else:
+        m = 0.0
+    return m
+
+
+@kernel
+def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, own, merge, log):
     """Cycles ``i0 ..`` (at most to ``i1``) of the session loop, compiled.
 
     ``resume``: cycle ``i0`` is one this kernel left at :data:`REESTIMATE`, whose clock Python
-    has re-estimated since (``ck``'s ``s``): the kernel goes on with its second half.
+    has re-estimated since (``ck``'s ``s``; ``own``'s), or whose step Python has finished: the
+    kernel goes on with its second half.
 
     Parameters
     ----------
@@ -97,9 +111,10 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
         and velocity, shape (B, D)), its gain and the time at which it is done.
     ag : tuple
         The agent's state and tables (:meth:`AgentSynchronized.compiled_cycles`).
-    ck : tuple
-        ``(state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end, inline,
-        search)`` (:meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`);
+    ck : tuple or None
+        The estimated clock's (an agent-synchronized agent's; None for the human-synchronized
+        one, ``own``): ``(state, dofs, mu_x, var_x, outside2, forward, period, circular,
+        s_end, inline, search)`` (:meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`);
         ``state`` = ``[s, rate, elapsed, time, halted, due, count, step_sum, last_best,
         has_last_best, behind, inline re-estimations, ...]`` is updated in place (``due``: a
         re-estimation is due, the kernel stopped at :data:`REESTIMATE`); with ``state[12]``
@@ -108,6 +123,15 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
         makes of the cycle (1: the update, 2: the lead, 3: observe's update). ``inline``: the
         kernel makes the re-estimations itself (``ClockEstimator._reestimate``'s arithmetic
         for those settings, ``search`` its window's tables and options) and goes on.
+    own : tuple or None
+        The human-synchronized agent's own clock (None for an estimated one, ``ck``):
+        ``(state, xin, env, mean, var, lag, wait, rate, lag_step, max_wait, coupling,
+        test_lags)`` (:meth:`~teleprim.sharing.agents.HumanSynchronized.compiled_cycles`):
+        the learned pace unless the operator lags (the lag test, the wait and its give-up),
+        held at a tracking halt; a halt with ``coupling`` stops at :data:`REESTIMATE` with
+        the cycle half done (``state[5]``), Python makes the step's rest
+        (``HumanSynchronized.end_compiled``); a coupled agent (``state[7]``) stops before
+        the next cycle.
     merge : tuple
         ``(g_op, g_rest, lo, hi, switch_at)``: Eq. 3's weights, the command bound and the
         switch to autonomy (inf: none).
@@ -125,27 +149,38 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
     model_addr, data_addr, qpos, ctrl, found, iins, iplane, deep_m, holes_m, bore_m2, inserted = sim
     op_lo, op_x, op_v, gain, op_end = op
     x, v, last, follow, driven, dt_tau, frame, forcing, step, cmd, threshold = ag
-    state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end, inline, search = ck
-    lik, no_extra, lookback, ahead, step_s, sigma_s, min_gain, increment, corrections = search
     g_op, g_rest, lo, hi, switch_at = merge
     X, S, VO, VA, FF = log
     D = qpos.shape[0]
     vo = [0.0] * D
-    s, rate, elapsed, time_ = state[0], state[1], state[2], state[3]
-    halted = state[4] != 0.0
-    count, step_sum, last_best = int(state[6]), state[7], state[8]
-    has_last, behind = state[9] != 0.0, state[10] != 0.0
-    n_inline = 0
-    # The phase filter's clock (state[12] set, ClockEstimator.between_reestimations): the
-    # estimate (st.s), the filter's progress, rate, elapsed time, due time and cap, the lead's
-    # target (and whether it is the current update's) and pace.
-    filt = state[12] != 0.0
-    est, f_u, f_rate, f_elapsed, f_due, f_cap = state[13], state[14], state[15], state[16], state[17], state[18]
-    target, fresh, lead_rate, lead_on = state[19], state[20] != 0.0, state[21], state[22] != 0.0
-    ran = False
-    due_kind = 1
-    x_op = np.empty(dofs.shape[0])
-    due = period * (1.0 - 1e-9)
+    # Exactly one of ck and own is None: numba compiles the other's branches away (each
+    # branch on the clocks below tests its own argument against None).
+    s, halted = 0.0, False
+    if ck is not None:
+        state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end, inline, search = ck
+        lik, no_extra, lookback, ahead, step_s, sigma_s, min_gain, increment, corrections = search
+        s, rate, elapsed, time_ = state[0], state[1], state[2], state[3]
+        halted = state[4] != 0.0
+        count, step_sum, last_best = int(state[6]), state[7], state[8]
+        has_last, behind = state[9] != 0.0, state[10] != 0.0
+        n_inline = 0
+        # The phase filter's clock (state[12] set, ClockEstimator.between_reestimations): the
+        # estimate (st.s), the filter's progress, rate, elapsed time, due time and cap, the
+        # lead's target (and whether it is the current update's) and pace.
+        filt = state[12] != 0.0
+        est, f_u, f_rate, f_elapsed, f_due, f_cap = state[13], state[14], state[15], state[16], state[17], state[18]
+        target, fresh, lead_rate, lead_on = state[19], state[20] != 0.0, state[21], state[22] != 0.0
+        ran = False
+        due_kind = 1
+        x_op = np.empty(dofs.shape[0])
+        due = period * (1.0 - 1e-9)
+    if own is not None:
+        # HumanSynchronized's clock: s, halted, the wait (waited, gave up, waiting), coupled.
+        h_state, xin, env, mean, var, lag, wait, h_rate, lag_step, max_wait, coupling, test_lags = own
+        s, halted = h_state[0], h_state[1] != 0.0
+        waited, gave_up, waiting = h_state[2], h_state[3] != 0.0, h_state[4] != 0.0
+        coupled = h_state[7] != 0.0
+        half_done, h_lead = False, 0.0
     i = i0
     why = RANGE_END
     resuming = resume
@@ -162,6 +197,10 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
             if t >= switch_at:
                 why = STOP_BEFORE
                 break
+            if own is not None:
+                if coupled:  # the coupling's state machine: the Python loop's cycles
+                    why = STOP_BEFORE
+                    break
             pos = X[i]
             for d in range(D):
                 pos[d] = qpos[d] / 1e-3
@@ -171,9 +210,10 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
             if not math.isfinite(total):
                 why = STOP_BEFORE
                 break
-            if all_far_at(pos, dofs, mu_x, var_x, outside2):  # ClockEstimator.is_outside
-                why = STOP_BEFORE
-                break
+            if ck is not None:
+                if all_far_at(pos, dofs, mu_x, var_x, outside2):  # ClockEstimator.is_outside
+                    why = STOP_BEFORE
+                    break
             # The operator's command (the replay plan's), its bound and its share (Eq. 3).
             j = i - op_lo
             for d in range(D):
@@ -182,86 +222,110 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
                 c = hi if hi < c else c
                 vo[d] = g_op[d] * c
                 VO[i, d] = vo[d]
-            # The agent's step (_Agent.step), its clock between re-estimations (_estimate).
+            # The agent's step (_Agent.step), then its clock.
             lead_max = agent_step(x, v, last, pos, follow, dt_tau, driven, s, frame, forcing, step, cmd)
             halted = threshold == threshold and lead_max > threshold  # NaN: no threshold
-            if filt:
-                # The phase filter's clock (ClockEstimator.update / observe, rhythmic, inside:
-                # tested above): _estimate's time, then _update_filter's advance, or observe's
-                # (halted, no lead: the filter follows, the clock holds).
-                time_ += dt
-                if halted and not lead_on:
-                    f_elapsed += dt
-                    if f_elapsed >= f_due:  # observe's update: Python's (PhaseFilter.update)
-                        due_kind, why = 3, REESTIMATE
-                        break
-                else:
-                    ran = True  # st.held = False
-                    c = f_u + f_rate * dt  # PhaseFilter.advance
-                    f_u = f_cap if f_cap < c else c  # Python's min(c, cap)
-                    f_elapsed += dt
-                    est = TWO_PI * f_u  # PhaseFilter.s: phase.from_progress(u)
-                    if f_elapsed >= f_due:
-                        # The update (PhaseFilter.update, the clock's count, behind and
-                        # rate) and this cycle's lead: Python's, then the second half (resume).
-                        due_kind, why = 1, REESTIMATE
-                        break
-                    if not halted:
-                        if not lead_on:
-                            s = est
-                        elif not fresh:  # the lead's target is the last update's: Python's
-                            due_kind, why = 2, REESTIMATE
+            if own is not None:
+                # HumanSynchronized (_Agent._after_motion, _advance_clock): a halt with the
+                # coupling is Python's (_couple), then this cycle's second half (resume).
+                if halted and coupling:
+                    half_done, h_lead, why = True, lead_max, REESTIMATE
+                    break
+                if not halted:
+                    lags = False
+                    if test_lags:  # operator_lags, at np.mod(s, 2π) and 10 ms on
+                        sw = wrap_phase(s)
+                        for d in range(D):
+                            xin[0, d, 0] = sw
+                            xin[1, d, 0] = sw + lag_step
+                        lags = operator_lags(xin, env, mean, var, pos, follow, lag, wait)
+                    if not lags:
+                        waited, gave_up = 0.0, False
+                    elif not gave_up:
+                        waited += dt
+                        gave_up = waited > max_wait
+                    waiting = lags and not gave_up
+                    if not waiting:
+                        s = s + h_rate * dt  # _learned_rate: phase.advance (limit: s)
+            if ck is not None:
+                # The estimated clock between re-estimations (ClockEstimator._estimate).
+                if filt:
+                    # The phase filter's clock (ClockEstimator.update / observe, rhythmic, inside:
+                    # tested above): _estimate's time, then _update_filter's advance, or observe's
+                    # (halted, no lead: the filter follows, the clock holds).
+                    time_ += dt
+                    if halted and not lead_on:
+                        f_elapsed += dt
+                        if f_elapsed >= f_due:  # observe's update: Python's (PhaseFilter.update)
+                            due_kind, why = 3, REESTIMATE
                             break
+                    else:
+                        ran = True  # st.held = False
+                        c = f_u + f_rate * dt  # PhaseFilter.advance
+                        f_u = f_cap if f_cap < c else c  # Python's min(c, cap)
+                        f_elapsed += dt
+                        est = TWO_PI * f_u  # PhaseFilter.s: phase.from_progress(u)
+                        if f_elapsed >= f_due:
+                            # The update (PhaseFilter.update, the clock's count, behind and
+                            # rate) and this cycle's lead: Python's, then the second half (resume).
+                            due_kind, why = 1, REESTIMATE
+                            break
+                        if not halted:
+                            if not lead_on:
+                                s = est
+                            elif not fresh:  # the lead's target is the last update's: Python's
+                                due_kind, why = 2, REESTIMATE
+                                break
+                            else:
+                                # ClockEstimator._lead_to (forward = 1: rhythmic)
+                                out = s + lead_rate * dt
+                                if out - target > 0:
+                                    out = target
+                                if math.isfinite(f_cap):  # nor past the turn gate's cap
+                                    cap_s = TWO_PI * f_cap
+                                    if out - cap_s > 0:
+                                        out = cap_s
+                                if est - out > 0:
+                                    out = est
+                                if out - s > 0:
+                                    s = out
+                elif not halted:
+                    time_ += dt
+                    s = s + forward * rate * dt / period
+                    if not circular:
+                        s = min(max(s, s_end), 1.0)
+                    elapsed += dt
+                    if elapsed >= due:
+                        elapsed = 0.0
+                        if not inline:
+                            # Table 1's re-estimation: Python's (ClockEstimator._reestimate), then
+                            # this cycle's second half (resume).
+                            why = REESTIMATE
+                            break
+                        # ClockEstimator._reestimate, its arithmetic in its order for these
+                        # settings (rhythmic, no velocity evidence, no skip_slack, "increments" or
+                        # "corrections"); the position is inside (tested above).
+                        for n in range(dofs.shape[0]):
+                            x_op[n] = pos[dofs[n]]
+                        ib, f_best, f_zero = window_argmax(x_op, lik, s, step_s, lookback, ahead, circular, sigma_s,
+                                                           no_extra)
+                        units = ib - lookback
+                        if units == 0 or f_best - f_zero < min_gain:
+                            best = s
                         else:
-                            # ClockEstimator._lead_to (forward = 1: rhythmic)
-                            out = s + lead_rate * dt
-                            if out - target > 0:
-                                out = target
-                            if math.isfinite(f_cap):  # nor past the turn gate's cap
-                                cap_s = TWO_PI * f_cap
-                                if out - cap_s > 0:
-                                    out = cap_s
-                            if est - out > 0:
-                                out = est
-                            if out - s > 0:
-                                s = out
-            elif not halted:
-                time_ += dt
-                s = s + forward * rate * dt / period
-                if not circular:
-                    s = min(max(s, s_end), 1.0)
-                elapsed += dt
-                if elapsed >= due:
-                    elapsed = 0.0
-                    if not inline:
-                        # Table 1's re-estimation: Python's (ClockEstimator._reestimate), then
-                        # this cycle's second half (resume).
-                        why = REESTIMATE
-                        break
-                    # ClockEstimator._reestimate, its arithmetic in its order for these
-                    # settings (rhythmic, no velocity evidence, no skip_slack, "increments" or
-                    # "corrections"); the position is inside (tested above).
-                    for n in range(dofs.shape[0]):
-                        x_op[n] = pos[dofs[n]]
-                    ib, f_best, f_zero = window_argmax(x_op, lik, s, step_s, lookback, ahead, circular, sigma_s,
-                                                       no_extra)
-                    units = ib - lookback
-                    if units == 0 or f_best - f_zero < min_gain:
-                        best = s
-                    else:
-                        best = s + forward * step_s * units
-                    count += 1
-                    behind = (best - s) * forward < 0
-                    if behind:
-                        step_sum += increment
-                        rate = increment
-                    else:
-                        base = last_best if (not corrections and has_last) else s
-                        step_sum += abs(best - base)
-                        s = best
-                        rate = step_sum / count
-                    last_best, has_last = best, True
-                    n_inline += 1
+                            best = s + forward * step_s * units
+                        count += 1
+                        behind = (best - s) * forward < 0
+                        if behind:
+                            step_sum += increment
+                            rate = increment
+                        else:
+                            base = last_best if (not corrections and has_last) else s
+                            step_sum += abs(best - base)
+                            s = best
+                            rate = step_sum / count
+                        last_best, has_last = best, True
+                        n_inline += 1
         for d in range(D):
             VA[i, d] = cmd[d]
         S[i] = s
@@ -292,16 +356,21 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, merge, log):
         if t >= op_end:
             why = OPERATOR_DONE
             break
-    state[0], state[1], state[2], state[3] = s, rate, elapsed, time_
-    state[4] = 1.0 if halted else 0.0
-    state[5] = float(due_kind) if why == REESTIMATE else 0.0
-    if filt:
-        state[13], state[14], state[16] = est, f_u, f_elapsed
-        state[23] = 1.0 if ran else 0.0
-        state[24] = dt
-    if n_inline > 0:
-        state[1], state[6], state[7], state[8] = rate, float(count), step_sum, last_best
-        state[9] = 1.0 if has_last else 0.0
-        state[10] = 1.0 if behind else 0.0
-        state[11] = 1.0
+    if ck is not None:
+        state[0], state[1], state[2], state[3] = s, rate, elapsed, time_
+        state[4] = 1.0 if halted else 0.0
+        state[5] = float(due_kind) if why == REESTIMATE else 0.0
+        if filt:
+            state[13], state[14], state[16] = est, f_u, f_elapsed
+            state[23] = 1.0 if ran else 0.0
+            state[24] = dt
+        if n_inline > 0:
+            state[1], state[6], state[7], state[8] = rate, float(count), step_sum, last_best
+            state[9] = 1.0 if has_last else 0.0
+            state[10] = 1.0 if behind else 0.0
+            state[11] = 1.0
+    if own is not None:
+        h_state[0], h_state[1] = s, 1.0 if halted else 0.0
+        h_state[2], h_state[3], h_state[4] = waited, 1.0 if gave_up else 0.0, 1.0 if waiting else 0.0
+        h_state[5], h_state[6] = 1.0 if half_done else 0.0, h_lead
     return i, why

@@ -463,7 +463,8 @@ class MujocoSlave:
 
         Runs nothing (returns ``(i0, STOP_BEFORE)``) while the last step's contact force is not
         zero: contacts are the Python loop's. ``resume``: cycle ``i0`` is the one the last call
-        left at ``REESTIMATE``, its clock re-estimated since.
+        left at ``REESTIMATE``, its clock re-estimated (its step finished) since. ``ck``: the
+        agent's clock, ``(estimated, own)``, one of them None (the kernel's ``ck`` and ``own``).
 
         Returns
         -------
@@ -485,7 +486,8 @@ class MujocoSlave:
                 self._deep_m, np.array(self._holes_m, dtype=float).reshape(-1, 2), self._bore_m2)
         inserted = np.zeros(len(self._holes_m), dtype=bool)
         inserted[self._inserted] = True
-        i, why = run_cycles(i0, i1, dt, bool(resume), (*sim, inserted), op, ag, ck, merge, log)
+        estimated, own = ck  # the agent's clock: one of the two (the other None)
+        i, why = run_cycles(i0, i1, dt, bool(resume), (*sim, inserted), op, ag, estimated, own, merge, log)
         self._n_steps += i - i0
         if why == AFTER_STEP:
             self._after_step()
