@@ -319,14 +319,16 @@ def _compiled_cycles(plan: Any, slave: Slave, agent: Agent | None, dt: float, me
                      log: tuple) -> Callable[[int, int], tuple[int, bool]] | None:
     """The loop's compiled path, where the three roles offer it: an operator plan with
     ``compiled_block`` (:class:`~teleprim.sim.operators.ReplayPlan`), an agent with
-    ``compiled_cycles`` (:meth:`~teleprim.sharing.agents.AgentSynchronized.compiled_cycles`) and
+    ``compiled_cycles`` (:meth:`~teleprim.sharing.agents.AgentSynchronized.compiled_cycles`,
+    :meth:`~teleprim.sharing.agents.HumanSynchronized.compiled_cycles`) and
     a slave with ``run_cycles`` (:meth:`~teleprim.sim.mujoco.slave.MujocoSlave.run_cycles`); see
     :class:`~teleprim.sharing.roles.CompiledSlave`. None otherwise: the Python loop.
 
     The returned ``run(i, n_steps) -> (next cycle, the Python loop's next)`` runs cycles from
     ``i`` in one compiled call, with every log row, until a cycle it leaves to the Python loop
     (a contact's bookkeeping, the clock's re-estimation where the kernel does not make it
-    itself, the phase filter's updates, ...), and brings the agent's clock back; it runs none where the agent has no
+    itself, the phase filter's updates, a human-synchronized agent's coupled halt, ...), and
+    brings the agent's clock back; it runs none where the agent has no
     compiled cycles now (before its first step).
     """
     block = getattr(plan, "compiled_block", None)
@@ -343,7 +345,7 @@ def _compiled_cycles(plan: Any, slave: Slave, agent: Agent | None, dt: float, me
         hi, op = block(i)
         end = min(hi, n_steps)
         j, why = run_cycles(i, end, dt, op, ag, ck, merge, log)
-        while why == _REESTIMATE:  # cycle j is half done: its clock's re-estimation, then the rest
+        while why == _REESTIMATE:  # cycle j is half done: its clock's re-estimation (or step's rest), then the rest
             agent.end_compiled(ck, log[0][j])  # type: ignore[attr-defined]
             parts = agent_cycles(dt)
             assert parts is not None  # nothing changed the agent's mode since
@@ -402,7 +404,8 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
     # operator's command, in the same order: the same run to the bit (tests/test_simulation.py;
     # a slave's generic path against its fast one: tests/test_session.py). Where the operator's
     # plan, the agent and the slave offer it (_compiled_cycles: a replay, Table 1's window
-    # clock or the default phase filter's, MuJoCo), whole cycles run compiled, the same run to the bit again
+    # clock, the default phase filter's or the human-synchronized agent's own, MuJoCo), whole
+    # cycles run compiled, the same run to the bit again
     # (tests/test_compiled_session.py); this loop is their reference and runs what they leave.
     make_plan = getattr(operator, "plan", None)
     plan = make_plan(dt) if make_plan is not None else None

@@ -145,8 +145,10 @@ class CompiledSlave(Protocol):
 
     The loop uses it only when the operator's plan has ``compiled_block(i) -> (hi, op)``
     (:meth:`teleprim.sim.operators.ReplayPlan.compiled_block`) and the agent has
-    ``compiled_cycles(dt) -> (ag, ck) or None`` and ``end_compiled(ck)``
-    (:meth:`teleprim.sharing.agents.AgentSynchronized.compiled_cycles`); every other case is
+    ``compiled_cycles(dt) -> (ag, ck) or None`` and ``end_compiled(ck, position)``
+    (:meth:`teleprim.sharing.agents.AgentSynchronized.compiled_cycles`,
+    :meth:`teleprim.sharing.agents.HumanSynchronized.compiled_cycles`; ``ck`` is the clock's
+    pair ``(estimated, own)``, one of them None); every other case is
     the Python loop. The compiled cycles must be the Python loop's to the bit; they stop at
     whatever they do not handle, which the Python loop then runs.
     """

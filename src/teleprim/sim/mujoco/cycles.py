@@ -5,8 +5,9 @@ fast path, :meth:`teleprim.sim.mujoco.slave.MujocoSlave.run_cycles`).
 The kernel :func:`run_cycles` is the body of :func:`teleprim.sharing.loop.run_loop` for the
 cycles where nothing but arithmetic happens: an agent-synchronized agent on Table 1's window
 clock between two re-estimations, or on the default phase filter's clock between two of its
-updates (the lead's step and the turn gate's cap included), a replayed operator, the slave
-in free space. It calls
+updates (the lead's step and the turn gate's cap included), or a human-synchronized agent on
+its own clock (the learned pace, the operator's lag test and the wait), a replayed operator,
+the slave in free space. It calls
 MuJoCo's C ``mj_step`` directly (the library the bindings load, resolved by name), and stops
 
 - *before* a cycle it does not handle (the operator's axes are outside the demonstrations, a
@@ -18,7 +19,10 @@ MuJoCo's C ``mj_step`` directly (the library the bindings load, resolved by name
   Python makes it (``ClockEstimator._reestimate``), then the kernel goes on with that cycle's
   second half (``resume``); likewise inside a cycle whose filter update is due, or whose lead
   target is the last update's (``ClockEstimator._end_updates`` makes the update and that
-  cycle's lead: ``PhaseFilter.update``, the turn gate, the read-out, ``_lead_to``);
+  cycle's lead: ``PhaseFilter.update``, the turn gate, the read-out, ``_lead_to``), or where
+  a human-synchronized agent's tracking halt begins its coupling
+  (``HumanSynchronized.end_compiled``: the step's rest, ``_Agent._after_motion``), after which
+  the coupled cycles are the Python loop's;
 - *after* a cycle whose step needs the slave's bookkeeping (a peg-plate contact, told by the
   model's contact sensor, or the tip deep in a bore not yet inserted): the slave does it in
   Python, as :meth:`~teleprim.sim.mujoco.slave.MujocoSlave.advance` would have;
