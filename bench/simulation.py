@@ -5,7 +5,8 @@ Run: ``python bench/simulation.py [--repeats R] [--clock default|window]``
 ``--clock window``: the agent-synchronized agent on Table 1's window clock (``estimator="window",
 lead=None, start_noise=0``, the paper's setting, where the session runs the compiled cycles
 and the re-estimations inside them); default: the project's default clock (the phase filter,
-whose cycles between updates run compiled, the updates in Python).
+whose cycles between updates run compiled, the updates in Python). The human-synchronized
+agent's cycles run compiled on either (its own clock, the lag test and the wait inside).
 
 A model learned from 4 ``teleprim synth`` demos (seed 0, K from the rule), the fifth demo as
 the operator, the rig's MuJoCo slave at 1 kHz. For each case, every number is the least CPU
@@ -228,9 +229,9 @@ def main() -> None:
           "loop, and what the agent costs more inside the loop); 'no agent': run_session with a stand-in agent "
           "replaying the run's commands. The plain loop gives the same run to the bit")
     print(f"{args.clock} clock: the agent-sync cycles between contacts run compiled (MujocoSlave.run_cycles; "
-          "the default clock's filter updates in Python between them), so 'agent' (the Python step alone) and "
-          "'no agent' (a stand-in agent without compiled cycles: the Python loop) time the Python path, not that "
-          "cycle; its rest is shown as —")
+          "the default clock's filter updates in Python between them), and so do the human-sync ones (its own "
+          "clock; a coupled halt in Python), so 'agent' (the Python step alone) and 'no agent' (a stand-in agent "
+          "without compiled cycles: the Python loop) time the Python path, not that cycle; its rest is shown as —")
     ck, fc, n, best = split
     agent = best["agent"] / n * 1e6
     print(f"agent-sync step alone {agent:.1f} us = clock update {ck / n * 1e6:.1f} us + forcing terms "
