@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 from teleprim.data.synth import synthesize
 from teleprim.learning.reproduce import ForcingField, forcing
+from teleprim.numerics.compiled import gmr_point, plain
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized
 from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood
 
@@ -78,6 +79,14 @@ def test_gmr_point_kernel_is_the_batched_regression(which, request):
         ref_mean, ref_var = reg.predict(np.ascontiguousarray(np.swapaxes(xin, 0, 1)), return_var=True)
         np.testing.assert_allclose(mean, ref_mean[..., 0].T, rtol=1e-10, atol=1e-9 * (1 + np.abs(ref_mean).max()))
         np.testing.assert_allclose(var, ref_var[..., 0].T, rtol=1e-8, atol=1e-9 * (1 + np.abs(ref_var).max()))
+        # Some stack entries only (rows, operator_lags' operator axes): those rows the same bits
+        # as the full call, the others left as they were.
+        for rows in ([True] + [False] * (D - 1), [False] * (D - 1) + [True], [d % 2 == 0 for d in range(D)]):
+            on = np.array(rows)
+            m2, v2 = np.full((P, D), 7.0), np.full((P, D), 7.0)
+            gmr_point(np.ascontiguousarray(xin), plain(reg.tables()), m2, v2, on)
+            assert m2[:, on].tobytes() == mean[:, on].tobytes() and v2[:, on].tobytes() == var[:, on].tobytes()
+            assert (m2[:, ~on] == 7.0).all() and (v2[:, ~on] == 7.0).all()
 
 
 @SLOW

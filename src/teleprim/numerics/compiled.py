@@ -227,7 +227,7 @@ def _nearest(du, circular):
 
 
 @kernel
-def gmr_point(xin, t, mean, var):
+def gmr_point(xin, t, mean, var, rows=None):
     """GMR of one output given ``I`` inputs, per stack entry, for ``P`` input rows.
 
     A Gaussian's quadratic form is at least that of its last input (the phase) alone, which
@@ -240,6 +240,9 @@ def gmr_point(xin, t, mean, var):
     t : GmrTables
     mean, var : array, shape (P, D)
         Filled with the conditional mean and variance.
+    rows : array of bool, shape (D,), optional
+        Only these stack entries (the others' ``mean`` and ``var`` are left as they are; each
+        entry's regression is its own, so those computed are the same bits). Default: all.
     """
     log_const, mu_in, prec, mu_out, gain, var_out, circ_in, var_last = t
     P, D, n_in = xin.shape
@@ -252,6 +255,9 @@ def gmr_point(xin, t, mean, var):
     xw = np.empty(n_in)
     for p in range(P):
         for d in range(D):
+            if rows is not None:  # (numba compiles this test away for callers without rows)
+                if not rows[d]:
+                    continue
             # Angles wrapped once into [0, 2pi): then a comparison per component finds the
             # nearest copy (means lie in [0, 2pi) too), cheaper than rounding every time.
             for i in range(n_in):
@@ -857,7 +863,8 @@ def operator_lags(xin, env, mean, var, position, follow, lag, wait):
     """``HumanSynchronized.operator_lags`` after its phases.
 
     :func:`gmr_point` of the envelope ``env`` (a :class:`GmrTables`) at the phases ``xin``
-    (shape (2, D, 1): now and 10 ms on) into ``mean``, ``var`` (2, D), then per operator axis
+    (shape (2, D, 1): now and 10 ms on) into ``mean``, ``var`` (2, D) on the operator's axes
+    (``follow``; the others' rows are left as they are), then per operator axis
     (``follow``): the band's centre and sd in the slave's frame, where it moves, and whether
     ``position`` is more than ``wait sd + slack`` from the centre on the side the band moves
     away from (``lag`` a :class:`LagTables`).
@@ -868,7 +875,7 @@ def operator_lags(xin, env, mean, var, position, follow, lag, wait):
         True when some operator axis lags.
     """
     model_goal, frame_goal, frame_scale, abs_scale, slack = lag
-    gmr_point(xin, env, mean, var)
+    gmr_point(xin, env, mean, var, follow)  # the operator's axes only: the others are not read
     lags = False
     for d in range(position.shape[0]):
         if not follow[d]:
