@@ -446,8 +446,9 @@ class HumanSynchronized(_Agent):
         state = np.array([float(self.s), 1.0 if self.halted else 0.0, self._waited, 1.0 if self._gave_up else 0.0,
                           1.0 if self.waiting else 0.0, 0.0, 0.0, 1.0 if self.coupled else 0.0])
         wait = float(self.wait_for_operator) if self.wait_for_operator is not None else 0.0
-        own = (state, xin, env, mean, var, lag, wait, float(rate), float(self._lag_step(0.0)), self.max_wait,
-               self.coupling, test_lags)
+        # (the steady rate is the same at every phase: so is the lag step)
+        lag_step = float(self._lag_step(float(self.model.phase.wrap(self.s))))
+        own = (state, xin, env, mean, var, lag, wait, float(rate), lag_step, self.max_wait, self.coupling, test_lags)
         return ag, (None, own)
 
     def end_compiled(self, ck: tuple, position: np.ndarray) -> None:
