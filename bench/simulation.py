@@ -1,6 +1,6 @@
 """Speed of the simulated session (the 1 kHz cycle), measured as CPU time of this process.
 
-Run: ``python bench/simulation.py [--repeats R] [--clock default|window]``
+Run: ``python bench/simulation.py [--repeats R] [--clock default|window] [--filter-options JSON]``
 
 ``--clock window``: the agent-synchronized agent on Table 1's window clock (``estimator="window",
 lead=None, start_noise=0``, the paper's setting, where the session runs the compiled cycles
@@ -34,6 +34,7 @@ the physics' alone, which the machine's load changes much less.
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import mujoco
@@ -176,9 +177,14 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--clock", choices=("default", "window"), default="default")
+    ap.add_argument("--filter-options", type=json.loads, default=None,
+                    help='the default clock\'s filter options, e.g. \'{"band_rate": 0, "turn_follow": false}\' '
+                         "(stop 15's filter)")
     args = ap.parse_args()
     if args.clock == "window":
         CLOCK.update(WINDOW)
+    elif args.filter_options:
+        CLOCK["filter_options"] = args.filter_options
     ds = synthesize(5, seed=0)
     model = learn(ds.demos[:4], kind="rhythmic")
     op = ds.demos[4]
