@@ -303,10 +303,14 @@ def test_drag_in_the_top_view_moves_the_peg_toward_the_pointer(station, console)
     station.mouse.move(px["x"], px["y"])
     station.mouse.down()
     try:
-        time.sleep(0.15)
-        p1 = console.position()
-        # A velocity toward the pointer, not a jump: partway after 0.15 s, there after 2 s.
-        moved = ((p1["x"] - p0["x"]) ** 2 + (p1["z"] - p0["z"]) ** 2) ** 0.5
+        # A velocity toward the pointer, not a jump: the first state that shows it moving shows
+        # it partway (polled, not after a fixed sleep: on a loaded machine the pointer's first
+        # command can take longer than a few cycles to arrive), there after 2 s more.
+        moved, deadline = 0.0, time.monotonic() + 5.0
+        while moved <= 0.5 and time.monotonic() < deadline:
+            time.sleep(0.02)
+            p1 = console.position()
+            moved = ((p1["x"] - p0["x"]) ** 2 + (p1["z"] - p0["z"]) ** 2) ** 0.5
         assert 0.5 < moved < 0.8 * 36.06, moved
         time.sleep(2.0)
         p2 = console.position()
