@@ -436,7 +436,7 @@ class TurnGate:
         self.circular = bool(circular)
         self.follow = bool(follow)
         self.reach = float(reach)
-        self.mean = np.asarray(mean, dtype=float)
+        mean = np.asarray(mean, dtype=float)
         # Per axis and gated bottom: the path's rise from it, bin by bin up to the next top.
         self.withdrawal: list[list[np.ndarray]] = []
         self.band = np.asarray(band, dtype=float)
@@ -456,7 +456,7 @@ class TurnGate:
                 nxt = e[(k + 1) % e.size] if self.circular else (e[k + 1] if k + 1 < e.size else G - 1)
                 n = int((nxt - e[k]) % G) if self.circular else int(nxt - e[k])
                 idx = (e[k] + np.arange(n + 1)) % G if self.circular else e[k] + np.arange(n + 1)
-                runs.append(np.maximum.accumulate(self.mean[d, idx] - self.mean[d, e[k]]))
+                runs.append(np.maximum.accumulate(mean[d, idx] - mean[d, e[k]]))
             self.withdrawal.append(runs)
 
     def new_state(self, u: float | None) -> GateState:
@@ -468,7 +468,6 @@ class TurnGate:
     def observe(self, st: GateState, x: np.ndarray, v: np.ndarray | None = None) -> None:
         """One operator position (shape (D,)) on its axes, and its velocity (None: unknown)."""
         st.velocity = None if v is None else np.array(v, dtype=float)
-        st.position = np.array(x, dtype=float)
         for d, z in enumerate(st.seen):
             n = len(z.turns)
             z.observe(float(x[d]))
@@ -588,8 +587,6 @@ class GateState:
         The clock up to which the gated turns are accounted for.
     velocity : array or None
         The operator's last velocity on its axes.
-    position : array or None
-        Its last position there.
     """
 
     seen: list
@@ -598,7 +595,6 @@ class GateState:
     owed_at: list
     passed_u: float | None
     velocity: np.ndarray | None = None
-    position: np.ndarray | None = None
 
 
 @dataclass
