@@ -216,6 +216,15 @@ def drift(a: dict[str, float], b: dict[str, float]) -> float:
     return max(abs(b[k] - a[k]) for k in a)
 
 
+def at_rest(console: Console, timeout: float = 5.0) -> dict[str, float]:
+    """The position once it has stopped changing (a released key's last commands can land a few
+    hundred ms late on a loaded machine, so a fixed sleep is not a rest)."""
+    def still() -> dict[str, float] | None:
+        a, b = settled(console, 0.2)
+        return b if drift(a, b) < 0.05 else None
+    return wait_until(still, timeout, "the peg to come to rest")
+
+
 def key_speed(page: Any) -> float:
     return KEY_FRACTION * float(page.evaluate("window.teleprimConsole.scene().velocity_limit"))
 
@@ -260,6 +269,7 @@ def test_the_page_measures_its_input_lag_from_the_echoed_stamps(station, console
     """While a key is held the page shows its input lag (a command's send to the state that
     shows the loop applying it, from the stamps the state echoes); at rest it shows none."""
     station.keyboard.down("KeyD")
+    t0 = time.monotonic()
     try:
         wait_until(lambda: station.evaluate("window.teleprimConsole.inputLag()") is not None, 3,
                    "the page to measure its input lag")
@@ -269,6 +279,9 @@ def test_the_page_measures_its_input_lag_from_the_echoed_stamps(station, console
         applied = console.state()["command"]
     finally:
         station.keyboard.up("KeyD")
+        # Back about where it was (how long D was held depends on the machine's load; the rig
+        # has no x limit, and the later tests aim in the top view from where this leaves it).
+        hold(station, "KeyA", time.monotonic() - t0)
     # Positive (the state comes after the command went out) and far below the stale timeout's
     # scale of trouble (a command that took seconds would be wrong, not slow).
     assert 0.0 < lag < 2000.0, lag
@@ -296,10 +309,15 @@ def test_losing_focus_while_a_key_is_held_stops_the_peg(station, console):
 
 def test_drag_in_the_top_view_moves_the_peg_toward_the_pointer(station, console):
     hold(station, "KeyE", 0.3)   # clear of the plate
-    time.sleep(0.25)             # and at rest
-    p0 = console.position()
-    target = {"x": p0["x"] + 30.0, "z": p0["z"] + 20.0}
+    p0 = at_rest(console)
+    # Toward the workspace's middle: the earlier tests of this file leave the peg where their
+    # keys took it, and how far depends on the machine's load (the input-lag test holds D until
+    # the page has measured a lag). Aimed outward from near the +x limit, the pointer fell off
+    # the canvas and the page started no drag at all (moved = 0.0).
+    target = {"x": p0["x"] + (-30.0 if p0["x"] > 0 else 30.0), "z": p0["z"] + (-20.0 if p0["z"] > 0 else 20.0)}
     px = station.evaluate(f"window.teleprimConsole.topViewPixel({target['x']}, {target['z']})")
+    hit = station.evaluate(f"document.elementFromPoint({px['x']}, {px['y']})?.id")
+    assert hit == "topview", f"the drag target {target} is at pixel {px}, over {hit!r}, not the top view"
     station.mouse.move(px["x"], px["y"])
     station.mouse.down()
     try:
@@ -312,10 +330,13 @@ def test_drag_in_the_top_view_moves_the_peg_toward_the_pointer(station, console)
             p1 = console.position()
             moved = ((p1["x"] - p0["x"]) ** 2 + (p1["z"] - p0["z"]) ** 2) ** 0.5
         assert 0.5 < moved < 0.8 * 36.06, moved
-        time.sleep(2.0)
-        p2 = console.position()
-        # The pixel grid of the top view (a few px/mm) bounds how exactly a pointer aims.
-        assert abs(p2["x"] - target["x"]) < 1.5 and abs(p2["z"] - target["z"]) < 1.5, (p2, target)
+        # There within a few seconds (about 2 on a quiet machine: the gain's exponential
+        # approach). The pixel grid of the top view (a few px/mm) bounds how exactly a pointer
+        # aims.
+        def near() -> dict[str, float] | None:
+            p = console.position()
+            return p if abs(p["x"] - target["x"]) < 1.5 and abs(p["z"] - target["z"]) < 1.5 else None
+        p2 = wait_until(near, 6.0, f"the peg to reach the pointer at {target}")
         assert abs(p2["y"] - p0["y"]) < 0.2, "a drag in the top view moves only x and z"
     finally:
         station.mouse.up()
@@ -759,14 +780,18 @@ def test_the_gamepad_moves_only_while_the_deadman_is_held(browser, console):
         x0 = console.position()["x"]
         t0 = time.monotonic()
         page.evaluate("window.fakePad.buttons[5] = { pressed: true, value: 1 }")
+        t1 = time.monotonic()
         time.sleep(0.8)
         assert "HELD" in page.locator("#gamepad").inner_text()
+        t2 = time.monotonic()
         page.evaluate("window.fakePad.buttons[5] = { pressed: false, value: 0 }")
         held = time.monotonic() - t0
         time.sleep(0.15)
         dx = console.position()["x"] - x0
-        # The pad is polled at the page's 50 Hz tick: up to a tick or two more at the end.
-        assert 0.5 * held * speed < dx < 1.1 * (held + 0.1) * speed, (dx, held, speed)
+        # Held at least from the press's return to the release's call (t1..t2), at most from
+        # the press's call to the release's return (a loaded machine delays each by up to
+        # seconds); the pad is polled at the page's 50 Hz tick: a tick or two more at the end.
+        assert 0.5 * (t2 - t1) * speed < dx < 1.1 * (held + 0.1) * speed, (dx, t2 - t1, held, speed)
         # Deadman released with the stick still pushed: it stops.
         a, b = settled(console)
         assert drift(a, b) < 0.05, (a, b)
