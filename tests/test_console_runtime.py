@@ -239,6 +239,20 @@ def test_the_velocity_limit_bounds_what_the_slave_is_sent(rig):
         assert state["velocity"] == {"x": 100.0, "y": -100.0, "z": 0.0}
 
 
+def test_no_command_carries_the_peg_out_of_the_box_the_page_draws(rig):
+    with SteppedSession(rig) as session:
+        box = session.scene()["workspace"]
+        for _ in range(20):          # +x at the limit for 1 s: far past the face (the start is 129 mm short)
+            session.operator_command([1e9, 0.0, 0.0])
+            session.run(0.05)
+        x = session.state()["position"]["x"]
+        assert box["hi"][X] - 1.0 < x <= box["hi"][X] + 0.5, (x, box)
+        assert session.stats()["workspace_clips"] > 0
+        session.operator_command([-50.0, 0.0, 0.0])   # back in: never held at the face
+        session.run(0.05)
+        assert session.state()["position"]["x"] < x - 1.0
+
+
 def test_a_stepped_session_stops_a_stale_command_after_exactly_the_timeout(rig):
     with SteppedSession(rig) as session:
         session.handle({"type": "trial", "action": "start"})

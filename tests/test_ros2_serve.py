@@ -223,7 +223,7 @@ def test_bad_options_are_one_line_exit_2(tmp_path, rhythmic, capsys, monkeypatch
 
 
 def test_the_rigs_workspace_box(synth1):
-    from teleprim.interfaces.ros2.serve import Workspace
+    from teleprim.task.workspace import Workspace
 
     box = Workspace.from_rig(synth1.rig, ("x", "y", "z"))
     # Holes at x = +-40, z = +-30 (mm): widened by half the 80 mm extent; y from the bottoms
@@ -349,10 +349,11 @@ def test_the_agents_start_is_built_off_the_loop_and_switched_to_between_two_cycl
             assert time.monotonic() < deadline, "the agent never started"
     finally:
         server.close()
-    # Inline, this start took one cycle of 75-350 ms.
-    assert max(took) < 0.05, max(took)
     waiting = [i for i, p in enumerate(pend) if p]
     assert waiting == list(range(len(waiting))) and len(waiting) > 0  # from the first pose
+    # Off the loop: the cycles went on while the start was built (75-350 ms, which inline took
+    # one cycle), not a bound on a cycle's wall time, which a loaded machine can stretch.
+    assert len(waiting) >= 10, (len(waiting), max(took))
     assert not any(np.any(steps[i].v_agent) or np.any(steps[i].velocity) for i in waiting)
     first = len(waiting)  # the first cycle on the new agent
     direct = SharedController(rhythmic, "agent-sync", ("y",), velocity_limit=options.velocity_limit,

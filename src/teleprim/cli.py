@@ -468,8 +468,8 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
 def _serve_workspace(rig_path: Path | None, workspace: str | None, model, model_path, scale: float):
     """The box of ``--rig`` (model units; the rig's unit must be the model's) or
     ``--workspace`` (metres), or None."""
-    from teleprim.interfaces.ros2.serve import Workspace
     from teleprim.task.rig import Rig, check_units, rig_label
+    from teleprim.task.workspace import Workspace
 
     names = model.names
 

@@ -35,7 +35,8 @@ Every cycle (:meth:`LoopCore.cycle`)
    agent's clock and DMP state wait; the next command goes on from there.
 3. The controller merges the operator's and the agent's velocities (Eq. 3) within
    ``velocity_limit``, as ``teleprim simulate``; the slave is built with
-   ``teleprim.sim.session.SLAVE_SPEED_MARGIN`` times that limit, as there.
+   ``teleprim.sim.session.SLAVE_SPEED_MARGIN`` times that limit, as there. An axis whose
+   step would leave :func:`console_workspace` (the box the page draws) is zeroed.
 4. The slave steps; a running trial records its row (``SessionResult``'s columns: t, s, X,
    v_operator, v_agent, force, autonomous); a recording samples the position.
 5. :class:`~teleprim.interfaces.live.Pacer` sleeps until the next cycle is due; a late
@@ -136,6 +137,7 @@ from teleprim.sharing.loop import MODES, VELOCITY_LIMIT, SessionResult, cyclic
 from teleprim.sim.registry import slave_factory
 from teleprim.sim.session import SLAVE_SPEED_MARGIN
 from teleprim.task.rig import Rig
+from teleprim.task.workspace import Workspace
 
 #: Contact force (N) above which the page's force bar turns red.
 FORCE_THRESHOLD = 5.0
@@ -328,6 +330,7 @@ class LoopCore:
         self._zero = [0.0] * D
         self._pos = np.empty(D)
         self._iy = self.names.index(self.rig.insert_axis)
+        self.workspace = console_workspace(self.rig, self.names)
         self.slave = self._build_slave(self.start_position)
         self.model: Any = None
         self.model_id = -1
@@ -344,7 +347,7 @@ class LoopCore:
         self.trials = 0
         self.sampler = DemoSampler()
         self.counts = {"stale_cycles": 0, "absent_cycles": 0, "errors": 0, "nonfinite_steps": 0,
-                       "unknown_messages": 0}
+                       "unknown_messages": 0, "workspace_clips": 0}
         self.last_error: str | None = None
         self.scheduling = "none"
         self.pacer: Pacer | None = None
@@ -558,10 +561,15 @@ class LoopCore:
                 self.counts["stale_cycles"] += 1
             command, self._applied = self._held.get_tagged(now)
             step = ctl.step(pos, command, dt)
-        v = step.velocity.tolist()
-        if not all(map(math.isfinite, v)):  # the controller guarantees it; the slave gets only finite
+        velocity = step.velocity
+        if not np.all(np.isfinite(velocity)):  # the controller guarantees it; the slave gets only finite
             self.counts["nonfinite_steps"] += 1
-            v = self._zero
+            velocity = np.zeros(len(self._zero))
+        # No command carries the peg out of the box the page draws (as `teleprim serve`'s).
+        kept = self.workspace.clip(pos, velocity, dt)
+        if not np.array_equal(kept, velocity):
+            self.counts["workspace_clips"] += 1
+        v = kept.tolist()
         p = pos.tolist()
         slave.step(v, dt)
         s, autonomous = float(step.s), bool(step.autonomous)
@@ -1559,6 +1567,15 @@ def _model_dict(model: Any) -> dict[str, Any] | None:
     return json_ready(model.to_dict()) if model is not None else None
 
 
+def console_workspace(rig: Rig, names: tuple[str, ...]) -> Workspace:
+    """The box the console keeps its slave in and the page draws: the simulated plate's
+    extent in the plane, from the holes' bottom up to :data:`WORKSPACE_HEIGHT` above the
+    plate."""
+    from teleprim.sim.mujoco.slave import PLATE_MARGIN
+
+    return Workspace.around_holes(rig, names, 1.5 * rig.hole_radius + PLATE_MARGIN, WORKSPACE_HEIGHT)
+
+
 def scene(rig: Rig, names: tuple[str, ...], start: np.ndarray, velocity_limit: float, model: Any = None
           ) -> dict[str, Any]:
     """The page's scene (``console_protocol.md``): plate, holes, peg, workspace, start,
@@ -1570,6 +1587,7 @@ def scene(rig: Rig, names: tuple[str, ...], start: np.ndarray, velocity_limit: f
     half = 1.5 * rig.hole_radius + PLATE_MARGIN  # the simulated plate's extent beyond the holes
     lo_plane, hi_plane = rig.holes.min(axis=0) - half, rig.holes.max(axis=0) + half
     thickness = rig.hole_depth + BOTTOM_THICKNESS
+    box = console_workspace(rig, names)  # the slave is kept in it (ConsoleCore._control)
 
     def vec(a: float, b: float, y: float) -> list[float]:
         v = [0.0] * 3
@@ -1586,8 +1604,7 @@ def scene(rig: Rig, names: tuple[str, ...], start: np.ndarray, velocity_limit: f
         "holes": [{"centre": vec(a, b, rig.plate_height), "radius": rig.hole_radius, "depth": rig.hole_depth}
                   for a, b in rig.holes],
         "peg": {"radius": rig.peg_radius, "length": PEG_LENGTH},
-        "workspace": {"lo": vec(lo_plane[0], lo_plane[1], rig.plate_height - rig.hole_depth),
-                      "hi": vec(hi_plane[0], hi_plane[1], rig.plate_height + WORKSPACE_HEIGHT)},
+        "workspace": {"lo": vec(box.lo[ia], box.lo[ib], box.lo[iy]), "hi": vec(box.hi[ia], box.hi[ib], box.hi[iy])},
         "start": np.asarray(start, float).tolist(), "velocity_limit": float(velocity_limit),
         "model": ({"kind": model.kind, "learned_period": float(model.phase.duration)} if model is not None else None),
         "camera_default": {"position": vec(centre[0], centre[1] + 1.2 * extent, rig.plate_height + 0.9 * extent),
