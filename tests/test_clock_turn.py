@@ -273,3 +273,55 @@ def test_a_slow_lift_with_the_belief_ahead_keeps_the_clock_on_the_withdrawal(rhy
         assert top <= risen + 2.0 / BINS
     else:
         assert top > risen + 0.02
+
+
+@pytest.mark.parametrize("after_descent", [False, True])
+def test_a_first_rise_from_the_start_height_is_no_rise_from_a_hole(after_descent):
+    """turn_after_descent (docs/study.md, data set 4): a subject that starts at 23.6 mm and first
+    rises to its carry at 37-45 mm (above the demos') has made a zigzag turn up before any hole.
+    Taken by hole 0's bottom, it left the rise out of hole 0 to hole 1's bottom, which then did
+    not gate: the clock ran through hole 1 while the subject was still lowering into it (hole 1
+    skipped, a false bias learned, the rest of the trial lost). With ``after_descent`` each bottom
+    takes the rise out of its own hole."""
+    grid, y = _two_holes()
+    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True, rising=np.array([5.0]),
+                    after_descent=after_descent)
+    st = gate.new_state(0.1)
+
+    def go(a, b, v):
+        for x in np.linspace(a, b, 20):
+            gate.observe(st, np.array([x]), np.array([v]))
+
+    go(15.0, 45.0, 40.0)  # from the start height up to a carry above the path's
+    go(45.0, 45.0, 0.0)
+    go(45.0, -15.0, -40.0)  # down into hole 0, resting at its bottom
+    go(-15.0, -15.0, 0.0)
+    assert gate.cap(st, 0.1, 0.5) == pytest.approx(0.6 if not after_descent else 0.25)
+    go(-15.0, 45.0, 40.0)  # out of hole 0 and on to hole 1
+    go(45.0, 45.0, 0.0)
+    gate.advance(st, 0.3)
+    go(45.0, 10.0, -40.0)  # lowering into hole 1, not yet at its bottom
+    cap = gate.cap(st, 0.3, 0.9)
+    if after_descent:
+        assert cap == pytest.approx(0.75)  # held at hole 1's bottom until the subject rises
+        go(10.0, -15.0, -40.0)
+        go(-15.0, 40.0, 40.0)
+        assert gate.cap(st, 0.3, 0.9) > 0.75  # then on
+    else:
+        assert cap > 0.75 + 0.05  # the failure: hole 1's bottom took hole 0's rise
+
+
+def test_a_subject_that_starts_in_a_hole_keeps_its_first_rise():
+    """after_descent does not withhold a first rise that begins at a bottom's depth (an operator
+    that starts in a hole): no deadlock at the next bottom."""
+    grid, y = _two_holes()
+    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True, rising=np.array([5.0]),
+                    after_descent=True)
+    st = gate.new_state(0.2)
+    for x in np.linspace(-15.0, 30.0, 20):
+        gate.observe(st, np.array([x]), np.array([40.0]))
+    for _ in range(5):
+        gate.observe(st, np.array([30.0]), np.array([0.0]))
+    assert gate.cap(st, 0.2, 0.9) == pytest.approx(0.75)  # the first bottom is free
+    gate.advance(st, 0.3)
+    assert st.taken == [0]

@@ -325,12 +325,16 @@ class Zigzag:
     at : list of (int, int)
         Each turn's extremum and the value where it was confirmed (the first that has come
         back ``band`` from it), as indices of :meth:`observe`'s calls.
+    lows : list of float
+        The value each turn's run began at (its extremum's; the first's: the lowest, or
+        highest, value before it).
     """
 
     def __init__(self, band: float) -> None:
         self.band = float(band)
         self.turns: list[int] = []
         self.at: list[tuple[int, int]] = []
+        self.lows: list[float] = []
         self.n = 0
         self.dir, self.ext, self.iext = 0, 0.0, 0
         self.lo, self.hi, self.ilo, self.ihi = np.inf, -np.inf, 0, 0
@@ -359,6 +363,7 @@ class Zigzag:
     def _turn(self, extremum: int, confirmed: int, sign: int, v: float) -> None:
         self.turns.append(sign)
         self.at.append((extremum, confirmed))
+        self.lows.append(float(self.start))
         self.dir, self.ext, self.iext = sign, v, confirmed
 
 
@@ -422,6 +427,13 @@ class TurnGate:
     reach : float
         With ``follow``: once the operator has risen this many ``band`` from its low, the gate
         lets the clock go (inf: up to the withdrawal's top).
+    after_descent : bool
+        A gated bottom takes only a rise out of a low (:meth:`_own_turn`): not the zigzag's
+        first run when it began above every gated bottom of the axis by more than ``band``
+        (an operator who first rises from the start height to a carry above it has made a
+        "rise" before any hole; taken by hole 0's bottom, it left the rise out of hole 0 to
+        hole 1's bottom, which then did not gate: docs/study.md, data set 4). One that starts
+        in a hole and rises keeps its rise. False: any rise (the gate of stops 15-17).
     """
 
     #: A bottom is gated when the path comes back by the band within this fraction of the cycle
@@ -432,9 +444,12 @@ class TurnGate:
     SHARP = 0.05
 
     def __init__(self, mean: np.ndarray, band: np.ndarray, grid: np.ndarray, circular: bool,
-                 rising: np.ndarray | None = None, follow: bool = False, reach: float = np.inf) -> None:
+                 rising: np.ndarray | None = None, follow: bool = False, reach: float = np.inf,
+                 after_descent: bool = False) -> None:
         self.circular = bool(circular)
         self.follow = bool(follow)
+        self.after_descent = bool(after_descent)
+        self.floor = np.full(mean.shape[0], np.inf)  # per axis: the highest gated bottom of the path
         self.reach = float(reach)
         mean = np.asarray(mean, dtype=float)
         # Per axis and gated bottom: the path's rise from it, bin by bin up to the next top.
@@ -450,6 +465,8 @@ class TurnGate:
             lag = (c - e) % G if self.circular else c - e  # bins from the extremum to its confirmation
             up = (sg > 0) & (lag / max(G - (0 if self.circular else 1), 1) <= self.SHARP)
             self.gated.append((self.grid[e[up]], sg[up]))
+            if np.any(up):
+                self.floor[d] = float(mean[d, e[up]].max())
             self.confirmed.append(self.grid[e[up]] + lag[up] * (self.grid[1] - self.grid[0]))
             runs = []
             for k in np.flatnonzero(up):  # from the bottom to the next turn's extremum (the top)
@@ -471,7 +488,7 @@ class TurnGate:
         for d, z in enumerate(st.seen):
             n = len(z.turns)
             z.observe(float(x[d]))
-            if len(z.turns) > n and z.turns[-1] > 0 and st.owed[d] > 0:
+            if len(z.turns) > n and z.turns[-1] > 0 and st.owed[d] > 0 and self._own_turn(z, d, len(z.turns) - 1):
                 st.taken[d] = len(z.turns) - 1  # the rise a bottom already passed was waiting for
                 st.owed[d] -= 1
 
@@ -520,12 +537,21 @@ class TurnGate:
         b = int(np.searchsorted(run, rise))  # the first bin where the path has risen that far
         return p + min(b, run.size - 1) * (self.grid[1] - self.grid[0])
 
-    @staticmethod
-    def _take(st: GateState, d: int, sign: int, after: int) -> int:
-        """Index of the operator's first turn of ``sign`` on axis ``d`` after ``after``, or -1."""
+    def _own_turn(self, z: Zigzag, d: int, j: int) -> bool:
+        """Whether the operator's turn ``j`` on axis ``d`` (its zigzag ``z``) may be taken by a
+        gated bottom: any, or with ``after_descent`` not the first when it began more than the
+        band above the path's highest gated bottom (:class:`Zigzag`'s first run begins at the
+        lowest value seen before it, where the operator started, not at a low of its own)."""
+        if not self.after_descent or j > 0:
+            return True
+        return bool(z.lows[0] <= self.floor[d] + self.band[d])
+
+    def _take(self, st: GateState, d: int, sign: int, after: int) -> int:
+        """Index of the operator's first turn of ``sign`` on axis ``d`` after ``after`` that
+        :meth:`_own_turn` allows, or -1."""
         turns = st.seen[d].turns
         for j in range(after + 1, len(turns)):
-            if turns[j] == sign:
+            if turns[j] == sign and self._own_turn(st.seen[d], d, j):
                 return j
         return -1
 
@@ -869,6 +895,12 @@ class PhaseFilter:
         (``turn_band`` times the axis's spread) from its low, then lets the clock go (inf: up
         to the withdrawal's top, where an operator rising slowly above the demos' carry held
         it, hard 258; 2, the default: out of the hole, a few mm above the plate on y).
+    turn_after_descent : bool
+        With the turn gate: a gated bottom takes only a rise of the operator's that follows a
+        descent (``TurnGate(after_descent=)``), not the first move of an operator who rises from
+        where it started to a carry above it: taken by hole 0's bottom, that rise left the real
+        rise out of hole 0 to hole 1's bottom, which then did not gate (docs/study.md, data set
+        4). False: any rise, as stops 15-17.
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -878,7 +910,8 @@ class PhaseFilter:
                  pause_out: float = 0.03, pace_sd: float = 0.7, gain: float = 5.0, fastest: float = 10.0,
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
                  measured_speed: float = 0.0, band_rate: float = 5.0, band_deviation: float = 1.0,
-                 velocity_lag: float = 0.0, turn_follow: bool = True, follow_reach: float = 2.0) -> None:
+                 velocity_lag: float = 0.0, turn_follow: bool = True, follow_reach: float = 2.0,
+                 turn_after_descent: bool = False) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -935,7 +968,8 @@ class PhaseFilter:
         # Rising: a quarter of the axis's spread per second (a lift at 15 mm/s on y is one).
         self.gate = None if turn_band is None else TurnGate(self.mean, float(turn_band) * spread, self.grid,
                                                             self.circular, rising=0.25 * spread,
-                                                            follow=bool(turn_follow), reach=follow_reach)
+                                                            follow=bool(turn_follow), reach=follow_reach,
+                                                            after_descent=bool(turn_after_descent))
         self.pos_noise2 = (float(position_noise) * spread) ** 2
         self.vel_floor2 = np.maximum(float(velocity_noise) * spread / self.duration, 1e-9) ** 2
         self.vel_rel2 = float(speed_error) ** 2
