@@ -900,7 +900,8 @@ class PhaseFilter:
         descent (``TurnGate(after_descent=)``), not the first move of an operator who rises from
         where it started to a carry above it: taken by hole 0's bottom, that rise left the real
         rise out of hole 0 to hole 1's bottom, which then did not gate (docs/study.md, data set
-        4). False: any rise, as stops 15-17.
+        4). True (the default from stop 18, docs/held_out_clock.md section 9); False: any rise,
+        as stops 15-17.
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -911,7 +912,7 @@ class PhaseFilter:
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
                  measured_speed: float = 0.0, band_rate: float = 5.0, band_deviation: float = 1.0,
                  velocity_lag: float = 0.0, turn_follow: bool = True, follow_reach: float = 2.0,
-                 turn_after_descent: bool = False) -> None:
+                 turn_after_descent: bool = True) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
