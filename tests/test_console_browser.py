@@ -336,7 +336,9 @@ def test_drag_in_the_top_view_moves_the_peg_toward_the_pointer(station, console)
         def near() -> dict[str, float] | None:
             p = console.position()
             return p if abs(p["x"] - target["x"]) < 1.5 and abs(p["z"] - target["z"]) < 1.5 else None
-        p2 = wait_until(near, 6.0, f"the peg to reach the pointer at {target}")
+        wait_until(near, 6.0, f"the peg to reach the pointer at {target}")
+        p2 = at_rest(console)   # and stopped there: inside the drag's dead band it is sent zero
+        assert near() is not None, (p2, target)
         assert abs(p2["y"] - p0["y"]) < 0.2, "a drag in the top view moves only x and z"
     finally:
         station.mouse.up()

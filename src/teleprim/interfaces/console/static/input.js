@@ -88,8 +88,9 @@ export class GamepadSource {
 /** Pointer drag in the top view: a velocity toward the pointer (a target in x–z). */
 export class DragSource {
   constructor() { this.target = null; }
-  set(target) { this.target = target; }
-  clear() { this.target = null; }
+  // A drag's start and end go out at once, as a key's press and release do (not at the next tick).
+  set(target) { const started = !this.target; this.target = target; if (started) this.onChange?.(); }
+  clear() { if (!this.target) return; this.target = null; this.onChange?.(); }
   velocity({ speed, position }) {
     if (!this.target || !position) return null;
     const dx = this.target.x - position.x, dz = this.target.z - position.z;
