@@ -249,6 +249,29 @@ def test_study_datasets_through_the_cli(cli_study):
             assert (r["t"]["p"] is None) == (r["t"]["status"] != "ok")
     md = (out / "study.md").read_text()
     assert "95 % t interval" in md and "paired t" in md and "| data set |" in md
+    assert "\n| 7 | " in md and "\n| 8 | " in md   # the per-data-set rows by generator seed
+
+
+def test_the_per_data_set_rows_are_labelled_by_generator_seed():
+    """With ``--data-seed 10`` the first data set is seed 10 in study.md (it was row 0)."""
+    from types import SimpleNamespace
+
+    from teleprim.evaluation.study import study_statistics, summarize
+    from teleprim.report.study_text import study_markdown
+
+    modes = ("human-only", "agent-sync")
+    rng = np.random.default_rng(0)
+    rows = [{"mode": mo, "dataset": d, "subject": k, "execution_time": float(rng.uniform(10, 20)),
+             "collisions": int(rng.integers(0, 3)), "missed_holes": 0, "success": True, "finished": True}
+            for mo in modes for d in range(3) for k in range(2)]
+    summary, per_subject = summarize(rows, modes)
+    result = SimpleNamespace(modes=modes, summary=summary, per_subject=per_subject,
+                             statistics=study_statistics(rows, modes, unit="dataset"),
+                             settings={"data_seed": 10, "subjects": 2, "trials": 1})
+    table = [line.split(" | ")[0] for line in study_markdown(result).splitlines() if line.startswith("| 1")]
+    assert table == ["| 10", "| 11", "| 12"]
+    result.settings["data_seed"] = 0
+    assert "\n| 0 | " in study_markdown(result) and "\n| 10 | " not in study_markdown(result)
 
 
 @pytest.mark.slow

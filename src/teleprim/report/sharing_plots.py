@@ -23,6 +23,7 @@ from matplotlib.figure import Figure
 
 from teleprim.errors import TeleprimError
 from teleprim.report.plots import OKABE_ITO, _holes_2d, _units, render_png
+from teleprim.report.study_text import unit_label
 
 MODE_COLOURS = {
     "human-only": OKABE_ITO["vermillion"], "human-sync": OKABE_ITO["orange"],
@@ -75,9 +76,9 @@ def _units_of(result: Any, modes: Sequence[str]) -> tuple[str, list[Any], dict[s
     return "subject", subjects, {m: result.per_subject[m] for m in modes}
 
 
-def _tick(kind: str, k: Any) -> str:
+def _tick(result: Any, kind: str, k: Any) -> str:
     if kind == "data set":
-        return f"D{k}"
+        return f"D{unit_label(result, k)}"
     return f"S{k + 1}" if isinstance(k, int) else str(k)
 
 
@@ -105,7 +106,7 @@ def study_time_figure(result: Any) -> Figure:
     for j, mode in enumerate(modes):
         stats = [groups[mode][k]["execution_time"] for k in units]
         _bars(ax, x + (j - (len(modes) - 1) / 2) * w, stats, _colour(mode, j), w, mode)
-    ax.set_xticks(x, [_tick(kind, k) for k in units], rotation=90 if len(units) > 16 else 0,
+    ax.set_xticks(x, [_tick(result, kind, k) for k in units], rotation=90 if len(units) > 16 else 0,
                   fontsize=8 if len(units) > 16 else None)
     ax.set_xlabel(kind)
     ax.set_ylabel(MEASURE_LABELS["execution_time"])

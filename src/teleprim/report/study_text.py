@@ -32,6 +32,14 @@ def _test(t: dict[str, Any], name: str, key: str) -> str:
     return f"{name} = {t['statistic']:.2f}{key}, p = {_p(t['p'])}"
 
 
+def unit_label(result: Any, u: Any) -> str:
+    """A unit as a reader finds it again: a data set by its generator seed (``--data-seed``
+    plus its index, so ``--data-seed 10``'s first is 10, not 0), a subject as it is."""
+    if result.statistics and result.statistics.get("unit") == "dataset":
+        return str(int(result.settings.get("data_seed", 0)) + int(u))
+    return str(u)
+
+
 def study_markdown(result: Any) -> str:
     """``study.md``: the per-trial table, then per mode mean ± sd [95 % CI] over the
     independent units, the paired tests between modes, the ordering, and every unit's means.
@@ -88,11 +96,11 @@ def study_markdown(result: Any) -> str:
               "|---|" + "---|" * len(modes)]
     for i, u in enumerate(st["units"]):
         cells = [", ".join(f"{st['per_unit'][mo][m][i]:.2f}" for m in MEASURE_NAMES) for mo in modes]
-        lines.append(f"| {u} | " + " | ".join(cells) + " |")
+        lines.append(f"| {unit_label(result, u)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["study_markdown"]
+__all__ = ["study_markdown", "unit_label"]
 
 
 def study_files(result: Any, outdir: Path) -> list[tuple[Path, str | bytes]]:
