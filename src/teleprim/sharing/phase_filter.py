@@ -325,16 +325,16 @@ class Zigzag:
     at : list of (int, int)
         Each turn's extremum and the value where it was confirmed (the first that has come
         back ``band`` from it), as indices of :meth:`observe`'s calls.
-    lows : list of float
-        The value each turn's run began at (its extremum's; the first's: the lowest, or
-        highest, value before it).
+    first : float
+        The value the first turn's run began at (the lowest, or highest, value before it:
+        where the operator started, not a low of its own); NaN before the first turn.
     """
 
     def __init__(self, band: float) -> None:
         self.band = float(band)
         self.turns: list[int] = []
         self.at: list[tuple[int, int]] = []
-        self.lows: list[float] = []
+        self.first = np.nan
         self.n = 0
         self.dir, self.ext, self.iext = 0, 0.0, 0
         self.lo, self.hi, self.ilo, self.ihi = np.inf, -np.inf, 0, 0
@@ -363,7 +363,8 @@ class Zigzag:
     def _turn(self, extremum: int, confirmed: int, sign: int, v: float) -> None:
         self.turns.append(sign)
         self.at.append((extremum, confirmed))
-        self.lows.append(float(self.start))
+        if len(self.turns) == 1:
+            self.first = float(self.start)
         self.dir, self.ext, self.iext = sign, v, confirmed
 
 
@@ -544,7 +545,7 @@ class TurnGate:
         lowest value seen before it, where the operator started, not at a low of its own)."""
         if not self.after_descent or j > 0:
             return True
-        return bool(z.lows[0] <= self.floor[d] + self.band[d])
+        return bool(z.first <= self.floor[d] + self.band[d])
 
     def _take(self, st: GateState, d: int, sign: int, after: int) -> int:
         """Index of the operator's first turn of ``sign`` on axis ``d`` after ``after`` that

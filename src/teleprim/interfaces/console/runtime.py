@@ -1581,13 +1581,12 @@ def scene(rig: Rig, names: tuple[str, ...], start: np.ndarray, velocity_limit: f
     """The page's scene (``console_protocol.md``): plate, holes, peg, workspace, start,
     the model, a default camera and the paper's oblique one (Sec. 4.3), coordinates in
     ``names`` order."""
-    from teleprim.sim.mujoco.slave import BOTTOM_THICKNESS, PLATE_MARGIN
+    from teleprim.sim.mujoco.slave import BOTTOM_THICKNESS
 
     ia, ib, iy = names.index(rig.plane_axes[0]), names.index(rig.plane_axes[1]), names.index(rig.insert_axis)
-    half = 1.5 * rig.hole_radius + PLATE_MARGIN  # the simulated plate's extent beyond the holes
-    lo_plane, hi_plane = rig.holes.min(axis=0) - half, rig.holes.max(axis=0) + half
+    box = console_workspace(rig, names)  # the slave is kept in it (LoopCore._control)
+    lo_plane, hi_plane = box.lo[[ia, ib]], box.hi[[ia, ib]]  # in the plane: the simulated plate's extent
     thickness = rig.hole_depth + BOTTOM_THICKNESS
-    box = console_workspace(rig, names)  # the slave is kept in it (ConsoleCore._control)
 
     def vec(a: float, b: float, y: float) -> list[float]:
         v = [0.0] * 3
