@@ -15,6 +15,7 @@ only the call sites (the same computations, arguments and keys).
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 import sys
@@ -103,10 +104,20 @@ def compare(a_path: str, b_path: str) -> int:
     return 1 if bad else 0
 
 
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Behaviour fingerprint: record, or compare two records.")
+    parser.add_argument("output", nargs="?", help="record the fingerprint into this .npz file")
+    parser.add_argument("--compare", nargs=2, metavar=("BEFORE.npz", "AFTER.npz"),
+                        help="print every array that differs; exit status 1 if any does")
+    args = parser.parse_args(argv)
+    if (args.output is None) == (args.compare is None):
+        parser.error("give either OUTPUT.npz or --compare BEFORE.npz AFTER.npz")
+    if args.compare:
+        return compare(*args.compare)
+    np.savez(args.output, **collect())
+    print("wrote", args.output)
+    return 0
+
+
 if __name__ == "__main__":
-    if len(sys.argv) not in (2, 4) or (len(sys.argv) == 4) != (sys.argv[1] == "--compare"):
-        sys.exit(__doc__)
-    if sys.argv[1] == "--compare":
-        sys.exit(compare(sys.argv[2], sys.argv[3]))
-    np.savez(sys.argv[1], **collect())
-    print("wrote", sys.argv[1])
+    sys.exit(main())

@@ -149,3 +149,62 @@ def test_serve_builds_its_controller_on_the_clock_it_is_told(rhythmic):
         assert server.controller.start_request(np.array(rhythmic.start, float)).clock == "window"
     finally:
         server.close()
+
+
+# -- the clock's own settings over the named one (--clock-option) ------------------------------
+
+def test_clock_settings_parse_as_json_and_are_checked_by_name():
+    from teleprim.sharing.clocks import FILTER_KEYS, parse_clock_settings
+
+    assert parse_clock_settings(["lead=0.3", "estimator=window", "lead_pace=null",
+                                 'filter_options={"bins": 800, "turn_follow": false}']) == \
+        {"lead": 0.3, "estimator": "window", "lead_pace": None,
+         "filter_options": {"bins": 800, "turn_follow": False}}
+    assert "turn_after_descent" in FILTER_KEYS and "model" not in FILTER_KEYS
+    for pair, why in (("lead", "KEY=VALUE"), ("=3", "KEY=VALUE"), ("leed=0.3", "unknown clock setting 'leed'"),
+                      ('filter_options={"bin": 8}', "unknown filter option 'bin'"),
+                      ("filter_options=8", "must be an object"), ("lead=NaN", "must be finite"),
+                      ('filter_options={"paces": [1, Infinity]}', "must be finite"),
+                      ("lead=a b", "not a JSON value")):
+        with pytest.raises(ArgumentError, match=why):
+            parse_clock_settings([pair])
+
+
+def test_simulate_runs_the_clock_settings_it_is_told_and_records_them(files):
+    told, s_told = _simulate(files, "told", "--clock-option", "lead=0.05",
+                             "--clock-option", 'filter_options={"turn_band": null}')
+    default, s_default = _simulate(files, "default2")
+    assert told["lead"] == 0.05 and default["lead"] == AgentSynchronized.CLOCK_DEFAULTS["lead"]
+    assert told["filter_options"] == {"turn_band": None} and default["filter_options"] == {}
+    n = min(s_told.size, s_default.size)
+    assert not np.array_equal(s_told[:n], s_default[:n])  # the settings reached the agent's clock
+
+
+def test_a_bad_clock_setting_is_refused_in_one_line_before_anything_runs(files, capsys):
+    out = files / "never2.csv"
+    for pair, why in (("lead=-1", "lead must be a positive number"), ("window=x y", "not a JSON value"),
+                      ('filter_options={"bins": 3}', "bins must be an integer >= 16")):
+        assert main(["simulate", str(files / "model.json"), "--operator", str(files / "demos" / "demo_04.csv"),
+                     "--rig", str(files / "demos" / "rig.json"), "--clock-option", pair, "-o", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert why in err and len(err.splitlines()) == 1 and "Traceback" not in err
+        assert not out.exists()
+    study = files / "study_never"
+    assert main(["study", str(files / "model.json"), "--rig", str(files / "demos" / "rig.json"), "--subjects", "1",
+                 "--trials", "1", "--workers", "1", "--clock-option", 'filter_options={"nu": -2}',
+                 "-o", str(study)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "nu" in err and len(err.splitlines()) == 1
+    assert not study.exists()
+
+
+def test_a_study_carries_its_clock_settings_to_every_agent_sync_trial(rhythmic, rig):
+    result = run_study(rhythmic, rig, 1, 2, modes=("human-sync", "agent-sync"), workers=1, max_time=1.0,
+                       clock_settings={"lead": 0.1, "filter_options": {"evidence_weight": 0.5}})
+    assert result.settings["clock_settings"] == {"lead": 0.1, "filter_options": {"evidence_weight": 0.5}}
+    sync = result.sessions["agent-sync"].settings
+    assert sync["lead"] == 0.1 and sync["filter_options"] == {"evidence_weight": 0.5}
+    assert "lead" not in result.sessions["human-sync"].settings
+    with pytest.raises(ArgumentError, match="evidence_weight"):
+        run_study(rhythmic, rig, 1, 1, modes=("agent-sync",), workers=1, clock_settings={"filter_options": {
+            "evidence_weight": -1.0}})

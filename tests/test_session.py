@@ -164,7 +164,7 @@ def test_the_settings_each_role_reports_keep_their_keys_and_order(rhythmic, synt
         "kind", "dt", "seed", "operator_axes", "operator", "speed", "autonomous_after", "velocity_limit",
         "tracking_threshold", "N", "delta", "Delta", "N2", "sigma_s", "lookback", "min_gain", "period", "average",
         "position_noise", "velocity_evidence", "velocity_noise", "skip_slack", "estimator", "lead", "lead_pace",
-        "start_noise",
+        "start_noise", "filter_options",
         "coupling", "retry"]
     assert r.settings["operator"] == "replay" and r.settings["speed"] == 2.0
     h = run_session(rhythmic, "human-only", synth1.rig,

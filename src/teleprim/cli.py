@@ -64,6 +64,11 @@ CLOCK_OPTION = click.option(
     "--clock", type=LibraryChoice("teleprim.sharing.clocks", "CLOCKS"), default="filter", show_default=True,
     help="agent-sync's clock: filter (the (progress, pace) filter leading over still stretches) or "
          "window (Table 1's windowed search, as in the paper).")
+#: The clock's own settings over the named one (``teleprim.sharing.clocks.parse_clock_settings``).
+CLOCK_SETTING_OPTION = click.option(
+    "--clock-option", "clock_option", multiple=True, metavar="KEY=VALUE",
+    help="A setting of agent-sync's clock over --clock's, VALUE as JSON; repeatable. E.g. lead=0.3, "
+         "'filter_options={\"bins\": 800}' (the keys: teleprim.sharing.clocks.CLOCK_KEYS, FILTER_KEYS).")
 #: Option bounds of ``reproduce`` (its length is bounded by MAX_ROLLOUT_STEPS as well).
 MIN_DT, MAX_DT, MAX_TAU, MAX_CYCLES = 1e-6, 10.0, 1e3, 1e4
 PATH = click.Path(path_type=Path, dir_okay=False)
@@ -421,17 +426,20 @@ def _check_study_options(subjects: int, trials: int, workers: int | None) -> Non
 @click.option("--mcap", "mcap_path", type=PATH, default=None,
               help="Also write the run as MCAP for Foxglove (the scene, the peg's pose, clock, force, commands).")
 @CLOCK_OPTION
+@CLOCK_SETTING_OPTION
 def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_after, rig_path, seed, output,
-             metrics_path, mcap_path, clock) -> None:
+             metrics_path, mcap_path, clock, clock_option) -> None:
     """Simulate shared teleoperation with the MuJoCo slave and a simulated operator."""
     import json
 
     from teleprim import io as tio
+    from teleprim.sharing.clocks import parse_clock_settings
     from teleprim.sharing.loop import get_mode
     from teleprim.sim.operators import SPEED_RANGE, load_operator
     from teleprim.sim.registry import make_operator
     from teleprim.sim.session import run_session
 
+    clock_settings = parse_clock_settings(clock_option)
     _check_range("--speed", speed, *SPEED_RANGE, what="a positive number")
     _check_range("--autonomous-after", autonomous_after, 0.0, 1.0, what="a fraction")
     recording = operator_spec if operator_spec not in (None, "reactive") else None
@@ -450,7 +458,7 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
                                     f"DOFs {', '.join(model.names)}")
             operator = make_operator("replay", recording=rec, speed=speed)
     result = run_session(model, mode, rig, operator, axes, autonomous_after=autonomous_after, seed=seed,
-                         agent_options=get_mode(mode).agent_options(clock=clock))
+                         agent_options=get_mode(mode).agent_options(clock=clock, clock_settings=clock_settings))
     header, cols = result.columns()
     outputs: list[tuple[Path, str | bytes | tio.Writer]] = [(output, tio.csv_text(header, cols))]
     if metrics_path is not None:
@@ -651,13 +659,16 @@ def _check_datasets_options(model_path, datasets, data_seed, rig_path, subjects,
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(path_type=Path, file_okay=False),
               help="Folder for study.json, study.md and the figures.")
 @CLOCK_OPTION
+@CLOCK_SETTING_OPTION
 def study(model_path, datasets, data_seed, subjects, trials, rig_path, operator_axes, seed, workers, outdir,
-          clock) -> None:
+          clock, clock_option) -> None:
     """A simulated user study: human-only, human-synchronized and agent-synchronized, with
     95 % confidence intervals and paired tests over subjects (one MODEL.json) or data sets."""
     from teleprim import io as tio
     from teleprim.evaluation.study import run_dataset_study, run_study
+    from teleprim.sharing.clocks import parse_clock_settings
 
+    clock_settings = parse_clock_settings(clock_option)
     _check_study_options(subjects, trials, workers)
     _check_datasets_options(model_path, datasets, data_seed, rig_path, subjects, trials, seed)
     _plan([model_path, rig_path], folders=[outdir])
@@ -665,12 +676,13 @@ def study(model_path, datasets, data_seed, subjects, trials, rig_path, operator_
         model, rig, axes = _simulation_inputs(model_path, rig_path, operator_axes)
         with _TrialProgress("trials") as progress:
             result = run_study(model, rig, subjects, trials, operator_axes=axes, seed=seed, workers=workers,
-                               progress=progress, clock=clock)
+                               progress=progress, clock=clock, clock_settings=clock_settings)
     else:
         axes = tuple(a.strip() for a in operator_axes.split(",") if a.strip())
         with _TrialProgress("data sets, then trials") as progress:
             result = run_dataset_study(datasets, subjects, trials, operator_axes=axes, seed=seed,
                                        data_seed=data_seed or 0, workers=workers, clock=clock,
+                                       clock_settings=clock_settings,
                                        progress=lambda step, done, total: progress(done, total))
     from teleprim.report.study_text import study_files
 

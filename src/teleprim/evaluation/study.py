@@ -44,7 +44,7 @@ from teleprim.evaluation.statistics import CI_LEVEL, describe, paired_test
 from teleprim.interrupts import worker_signals
 from teleprim.io import json_ready
 from teleprim.learning.model import Primitive
-from teleprim.sharing.clocks import DEFAULT_CLOCK, clock_options
+from teleprim.sharing.clocks import DEFAULT_CLOCK, check_clock_settings, clock_options
 from teleprim.sim.operators import ReactiveOperator, Subject
 from teleprim.sim.session import (
     MAX_SESSION_STEPS,
@@ -319,7 +319,8 @@ def _run_trial(task: dict[str, Any], models: Sequence[Primitive] | None = None, 
     rig = rig if rig is not None else _WORKER["rig"]
     op = ReactiveOperator(rig, model.names, task["subject_params"])
     res = run_session(model, task["mode"], rig, op, tuple(task["operator_axes"]), seed=task["seed"],
-                      max_time=task["max_time"], agent_options=MODES[task["mode"]].agent_options(clock=task["clock"]))
+                      max_time=task["max_time"], agent_options=MODES[task["mode"]].agent_options(clock=task["clock"],
+                                                                     clock_settings=task.get("clock_settings")))
     ev = res.events
     row = {
         "subject": task["subject"], "trial": task["trial"], "mode": task["mode"], "seed": task["seed"],
@@ -365,8 +366,22 @@ def _check_rest(workers: int | None, max_time: float | None, progress: Any) -> t
     return workers, max_time
 
 
+def _check_clock(model: Primitive, modes: Sequence[str], operator_axes: Sequence[str], clock: str,
+                 clock_settings: dict[str, Any] | None) -> dict[str, Any]:
+    """``clock_settings`` checked by name, then by value: each shared mode's agent is built
+    once on ``model``, so a bad value fails here, not in every worker."""
+    clock_options(clock)
+    settings = check_clock_settings(clock_settings)
+    for name in modes:
+        mode = MODES[name]
+        mode.agent(model, mode.operator_axes(tuple(model.names), tuple(operator_axes)),
+                   mode.agent_options(clock=clock, clock_settings=settings))
+    return settings
+
+
 def _tasks(seed: int, subs: Sequence[Subject], trials: int, modes: Sequence[str], operator_axes: Sequence[str],
-           max_time: float | None, clock: str, dataset: int | None = None) -> list[dict[str, Any]]:
+           max_time: float | None, clock: str, dataset: int | None = None,
+           clock_settings: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     tasks = []
     for k, sub in enumerate(subs):
         for j in range(trials):
@@ -374,7 +389,7 @@ def _tasks(seed: int, subs: Sequence[Subject], trials: int, modes: Sequence[str]
             for mode in modes:
                 task = {"subject": k, "trial": j, "mode": mode, "seed": ts, "subject_params": sub,
                         "operator_axes": list(operator_axes), "max_time": max_time, "clock": clock,
-                        "keep": k == 0 and j == 0 and not dataset}
+                        "clock_settings": clock_settings or {}, "keep": k == 0 and j == 0 and not dataset}
                 if dataset is not None:
                     task["dataset"] = dataset
                 tasks.append(task)
@@ -422,7 +437,8 @@ def _execute(tasks: list[dict[str, Any]], models: Sequence[Primitive], rig: Rig,
 def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
               modes: Sequence[str] = STUDY_MODES, operator_axes: Sequence[str] = ("y",), seed: int = 0,
               workers: int | None = None, progress: Callable[[int, int], None] | None = None,
-              max_time: float | None = None, clock: str = DEFAULT_CLOCK) -> StudyResult:
+              max_time: float | None = None, clock: str = DEFAULT_CLOCK,
+              clock_settings: dict[str, Any] | None = None) -> StudyResult:
     """Run ``subjects`` x ``trials`` x ``modes`` simulated sessions.
 
     Parameters
@@ -445,6 +461,10 @@ def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
     clock : str
         The agent-synchronized mode's clock setting, a name in
         :data:`~teleprim.sharing.clocks.CLOCKS` (``"window"``: Table 1's, the paper's).
+    clock_settings : dict, optional
+        The clock's options over that setting's
+        (:func:`~teleprim.sharing.clocks.check_clock_settings`), e.g. ``{"lead": 0.3}``;
+        recorded in the settings.
 
     Returns
     -------
@@ -464,16 +484,17 @@ def run_study(model: Primitive, rig: Rig, subjects: int, trials: int = 4,
         raise TeleprimError("study: operator_axes must name at least one of the model's DOFs")
     seed = int(S.argument("seed", seed, S.SEED))
     workers, max_time = _check_rest(workers, max_time, progress)
-    clock_options(clock)
+    clock_settings = _check_clock(model, modes, operator_axes, clock, clock_settings)
     subs = [draw_subject(seed, k) for k in range(subjects)]
-    tasks = _tasks(seed, subs, trials, modes, operator_axes, max_time, clock)
+    tasks = _tasks(seed, subs, trials, modes, operator_axes, max_time, clock, clock_settings=clock_settings)
     t0 = time.perf_counter()
     out = _execute(tasks, [model], rig, workers, progress)
     rows = [o[0] for o in out]
     sessions = {o[0]["mode"]: o[1] for o in out if o[1] is not None}
     summary, per_subject = summarize(rows, modes)
     settings = {"subjects": subjects, "trials": trials, "modes": list(modes), "operator_axes": list(operator_axes),
-                "seed": int(seed), "max_time": max_time, "clock": clock, "n_holes": rig.n_holes, "unit": "subject"}
+                "seed": int(seed), "max_time": max_time, "clock": clock, "clock_settings": clock_settings,
+                "n_holes": rig.n_holes, "unit": "subject"}
     return StudyResult(rows=rows, summary=summary, per_subject=per_subject, sessions=sessions,
                        subjects=[subject_dict(s) for s in subs], settings=settings,
                        statistics=study_statistics(rows, modes, "subject"),
@@ -508,7 +529,8 @@ def _learn_task(data_seed: int) -> tuple[dict[str, Any], dict[str, Any]]:
 def run_dataset_study(datasets: int, subjects: int, trials: int = 4, modes: Sequence[str] = STUDY_MODES,
                       operator_axes: Sequence[str] = ("y",), seed: int = 0, data_seed: int = 0,
                       workers: int | None = None, progress: Callable[[str, int, int], None] | None = None,
-                      max_time: float | None = None, clock: str = DEFAULT_CLOCK) -> StudyResult:
+                      max_time: float | None = None, clock: str = DEFAULT_CLOCK,
+                      clock_settings: dict[str, Any] | None = None) -> StudyResult:
     """A study across ``datasets`` synthetic data sets, each with its own model and subjects.
 
     Data set ``d`` is :func:`learn_dataset` with generator seed ``data_seed + d``; its
@@ -521,7 +543,7 @@ def run_dataset_study(datasets: int, subjects: int, trials: int = 4, modes: Sequ
     ----------
     datasets : int
         Number of data sets, 1 to :data:`MAX_DATASETS` (the statistics need 2).
-    subjects, trials, modes, operator_axes, workers, max_time, clock
+    subjects, trials, modes, operator_axes, workers, max_time, clock, clock_settings
         As :func:`run_study`.
     seed, data_seed : int
         First study seed and first generator seed; ``seed + datasets - 1`` and
@@ -549,6 +571,7 @@ def run_dataset_study(datasets: int, subjects: int, trials: int = 4, modes: Sequ
             raise ArgumentError(f"study: {name} + datasets - 1 must be below 2^32, got {first} + {datasets - 1}", name)
     workers, max_time = _check_rest(workers, max_time, progress)
     clock_options(clock)
+    clock_settings = check_clock_settings(clock_settings)
     from teleprim.data.synth import synth_rig
 
     rig = synth_rig()
@@ -572,18 +595,20 @@ def run_dataset_study(datasets: int, subjects: int, trials: int = 4, modes: Sequ
         learned = _pool_map(_learn_task, seeds, workers, tick("learning"),
                             (None, rig.to_dict(), np.geterr(), list(warnings.filters)))
     models = [Primitive.from_dict(m) for m, _ in learned]
+    _check_clock(models[0], modes, operator_axes, clock, clock_settings)
     infos = [{**info, "dataset": d, "study_seed": seed + d} for d, (_, info) in enumerate(learned)]
     learn_time = time.perf_counter() - t0
     subs = [[draw_subject(seed + d, k) for k in range(subjects)] for d in range(datasets)]
     tasks = [t for d in range(datasets)
-             for t in _tasks(seed + d, subs[d], trials, modes, operator_axes, max_time, clock, d)]
+             for t in _tasks(seed + d, subs[d], trials, modes, operator_axes, max_time, clock, d, clock_settings)]
     out = _execute(tasks, models, rig, workers, tick("trials"))
     rows = [o[0] for o in out]
     sessions = {o[0]["mode"]: o[1] for o in out if o[1] is not None}
     summary, per_subject = summarize(rows, modes)
     settings = {"datasets": datasets, "subjects": subjects, "trials": trials, "modes": list(modes),
                 "operator_axes": list(operator_axes), "seed": int(seed), "data_seed": int(data_seed),
-                "demos_per_dataset": DATASET_DEMOS, "max_time": max_time, "clock": clock, "n_holes": rig.n_holes,
+                "demos_per_dataset": DATASET_DEMOS, "max_time": max_time, "clock": clock,
+                "clock_settings": clock_settings, "n_holes": rig.n_holes,
                 "unit": "dataset", "learning_time": learn_time}
     return StudyResult(rows=rows, summary=summary, per_subject=per_subject, sessions=sessions,
                        subjects=[{"dataset": d, "subject": k, **subject_dict(s)}

@@ -524,6 +524,7 @@ class ClockEstimator:
         if make_filter is None:
             raise ArgumentError(f"estimator must be one of {', '.join(map(repr, ESTIMATORS))}, got {estimator!r}")
         self.estimator = estimator
+        self.filter_options = dict(filter_options or {})
         self.filter = make_filter(self, filter_options)
 
     def settings(self) -> dict:
@@ -533,7 +534,8 @@ class ClockEstimator:
                 "period": self.period, "average": self.average, "position_noise": self.position_noise,
                 "velocity_evidence": self.velocity_evidence, "velocity_noise": self.velocity_noise,
                 "skip_slack": self.skip_slack, "estimator": self.estimator, "lead": self.lead,
-                "lead_pace": self.lead_pace, "start_noise": self.start_noise}
+                "lead_pace": self.lead_pace, "start_noise": self.start_noise,
+                "filter_options": dict(self.filter_options)}
 
     # -- helpers ---------------------------------------------------------------------
     def _clip(self, s: float) -> float:

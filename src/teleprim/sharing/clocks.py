@@ -15,10 +15,16 @@ clock options); this registry names the two a user chooses between:
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import inspect
+import json
+import math
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any
 
 from teleprim.errors import ArgumentError
 from teleprim.sharing.agents import AgentSynchronized
+from teleprim.sharing.clock import ClockEstimator
+from teleprim.sharing.phase_filter import PhaseFilter
 
 
 def _default() -> dict:
@@ -58,3 +64,85 @@ def clock_options(name: str) -> dict:
     if not isinstance(name, str) or name not in CLOCKS:
         raise ArgumentError(f"clock must be one of {', '.join(CLOCKS)}, got {name!r}", parameter="clock")
     return CLOCKS[name]()
+
+
+def _keywords(cls: type, skip: int) -> tuple[str, ...]:
+    """The keyword parameters of ``cls.__init__`` after its first ``skip`` (self, model, dofs)."""
+    return tuple(list(inspect.signature(cls.__init__).parameters)[skip:])
+
+
+#: The clock estimator's keyword arguments a user may set over a named setting
+#: (:class:`~teleprim.sharing.clock.ClockEstimator`'s; the window's N is ``window``).
+CLOCK_KEYS = _keywords(ClockEstimator, 3)
+#: The keys of ``filter_options`` (:class:`~teleprim.sharing.phase_filter.PhaseFilter`'s).
+FILTER_KEYS = _keywords(PhaseFilter, 3)
+
+
+def _finite(value: Any) -> bool:
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, list):
+        return all(_finite(v) for v in value)
+    if isinstance(value, dict):
+        return all(_finite(v) for v in value.values())
+    return True
+
+
+def check_clock_settings(settings: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Clock settings over a named setting, checked by name (the estimator checks the values).
+
+    Parameters
+    ----------
+    settings : mapping or None
+        Keys of :data:`CLOCK_KEYS`; ``filter_options`` a mapping with keys of
+        :data:`FILTER_KEYS`. Values JSON's (numbers, booleans, strings, lists, null), finite.
+
+    Returns
+    -------
+    dict
+        A copy (JSON-ready: study tasks carry it to worker processes and into study.json).
+    """
+    if settings is None:
+        return {}
+    if not isinstance(settings, Mapping):
+        raise ArgumentError(f"clock settings must be a mapping, got {type(settings).__name__}", "clock_settings")
+    out: dict[str, Any] = {}
+    for key, value in settings.items():
+        if key not in CLOCK_KEYS:
+            raise ArgumentError(f"unknown clock setting {key!r}; the clock's settings are {', '.join(CLOCK_KEYS)}",
+                                "clock_settings")
+        if key == "filter_options" and value is not None:
+            if not isinstance(value, Mapping):
+                raise ArgumentError(f"clock setting filter_options must be an object, got {value!r}",
+                                    "clock_settings")
+            bad = [k for k in value if k not in FILTER_KEYS]
+            if bad:
+                raise ArgumentError(f"unknown filter option {bad[0]!r}; the filter's options are "
+                                    f"{', '.join(FILTER_KEYS)}", "clock_settings")
+            value = dict(value)
+        if not _finite(value):
+            raise ArgumentError(f"clock setting {key} must be finite, got {value!r}", "clock_settings")
+        out[key] = value
+    return out
+
+
+def parse_clock_settings(pairs: Iterable[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs (the CLI's ``--clock-option``) as checked clock settings.
+
+    ``VALUE`` is JSON (``lead=0.3``, ``lead=null``, ``filter_options={"bins": 800}``); a bare word
+    that is not JSON is a string (``estimator=window``).
+    """
+    settings: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or not key.strip():
+            raise ArgumentError(f"--clock-option must be KEY=VALUE, got {pair!r}", "clock_option")
+        try:
+            value = json.loads(text)
+        except ValueError:
+            if not text.strip() or not text.strip().isidentifier():
+                raise ArgumentError(f"--clock-option {key.strip()}: {text!r} is not a JSON value",
+                                    "clock_option") from None
+            value = text.strip()
+        settings[key.strip()] = value
+    return check_clock_settings(settings)
