@@ -67,15 +67,15 @@ def clock_options(name: str) -> dict:
 
 
 def _keywords(cls: type, skip: int) -> tuple[str, ...]:
-    """The keyword parameters of ``cls.__init__`` after its first ``skip`` (self, model, dofs)."""
-    return tuple(list(inspect.signature(cls.__init__).parameters)[skip:])
+    """The parameters of constructing ``cls`` after its first ``skip`` (model, dofs)."""
+    return tuple(list(inspect.signature(cls).parameters)[skip:])
 
 
 #: The clock estimator's keyword arguments a user may set over a named setting
 #: (:class:`~teleprim.sharing.clock.ClockEstimator`'s; the window's N is ``window``).
-CLOCK_KEYS = _keywords(ClockEstimator, 3)
+CLOCK_KEYS = _keywords(ClockEstimator, 2)
 #: The keys of ``filter_options`` (:class:`~teleprim.sharing.phase_filter.PhaseFilter`'s).
-FILTER_KEYS = _keywords(PhaseFilter, 3)
+FILTER_KEYS = _keywords(PhaseFilter, 2)
 
 
 def _finite(value: Any) -> bool:
