@@ -42,6 +42,15 @@ limit: what an operator does whose master cannot follow the recording) or ``reac
 waits for the agent; the case's speed does not apply and there is no slope). Those two answer
 what a real operator would do in the cases no clock can save; they are reported on their own,
 success is not redefined.
+
+``--lead-in SECONDS`` starts the operator where the study's simulated subjects start, at the
+model's start position, and moves it there to the recording's first sample over that many
+seconds of the recording's time (a minimum-jerk move, its true progress held at the
+recording's first), then replays the recording. The recordings themselves all start at their
+carry and first move down; a subject that starts at the model's start height first *rises* to
+its own carry, which is what cost the study's data set 4 its holes (docs/held_out_clock.md
+section 9). 0 (the default): the recording alone, as before. The slope then counts the lead-in
+as part of the replay.
 """
 
 from __future__ import annotations
@@ -131,6 +140,23 @@ def make_case_data(setting: str, seed: int):
     return ds, model, op, np.asarray(op_progress, dtype=float)
 
 
+def with_lead_in(op: Demo, progress: np.ndarray, start: np.ndarray, seconds: float) -> tuple[Demo, np.ndarray]:
+    """``op`` preceded by a minimum-jerk move from ``start`` to its first sample, lasting
+    ``seconds`` at the recording's own sampling interval; the move's true progress is the
+    recording's first."""
+    if seconds <= 0:
+        return op, progress
+    dt = float(np.median(np.diff(op.t)))
+    n = max(2, int(round(seconds / dt)))
+    tau = np.arange(n) / n  # the recording's first sample follows at tau = 1
+    shape = tau**3 * (10 - 15 * tau + 6 * tau**2)
+    X_in = np.asarray(start, float)[None, :] + shape[:, None] * (op.X[0] - np.asarray(start, float))[None, :]
+    t = np.concatenate([np.arange(n) * dt, op.t - op.t[0] + n * dt])
+    X = np.vstack([X_in, op.X])
+    return (Demo(t=t, X=X, names=op.names, source=op.source + "-lead-in"),
+            np.concatenate([np.full(n, progress[0]), progress]))
+
+
 def oracle_for(ds, model, op: Demo, op_progress: np.ndarray, speed: float) -> TrueProgressClock:
     """The clock handed the operator replay's true phase (generator's progress, mapped onto
     the model's clock through its reference demo)."""
@@ -177,8 +203,9 @@ def make_operator(kind: str, ds, model, op: Demo, axes: tuple[str, ...], speed: 
 
 
 def run_seed(job):
-    setting, seed, options, clock, kind = job
+    setting, seed, options, clock, kind, lead_in = job
     ds, model, op, op_progress = make_case_data(setting, seed)
+    op, op_progress = with_lead_in(op, op_progress, np.array(model.start, float), lead_in)
     rows = []
     for axes, case_speed, auto in CASES:
         operator, speed = make_operator(kind, ds, model, op, axes, case_speed, seed)
@@ -240,13 +267,17 @@ def main() -> None:
     ap.add_argument("--operator", choices=("replay", "limited", "reactive"), default="replay",
                     help="limited: the replay slowed to the rig's velocity limit; reactive: a closed-loop "
                          "operator at its own pace (reported on its own, not the main table)")
+    ap.add_argument("--lead-in", type=float, default=0.0, metavar="SECONDS",
+                    help="start the operator at the model's start position and move it to the recording's "
+                         "first sample over this many seconds first (the study's subjects' start)")
     args = ap.parse_args()
     options = {}
     for o in args.option:
         k, v = o.split("=", 1)
         options[k] = json.loads(v)
     settings = args.settings.split(",")
-    jobs = [(s, SETTINGS[s]["seed0"] + k, options, args.clock, args.operator) for s in settings for k in args.seeds]
+    jobs = [(s, SETTINGS[s]["seed0"] + k, options, args.clock, args.operator, args.lead_in)
+            for s in settings for k in args.seeds]
     t0 = time.perf_counter()
     rows = []
     print("setting  seed  case              holes          coll  slope/operator   (recording / learned cycle)")
