@@ -171,9 +171,52 @@ seed = [0, 1]
     t = pq.read_table(tmp_path / "out" / "results.parquet")
     assert t.num_rows == 2 and "N" not in t.column_names
     for r in t.to_pylist():
+        assert r["clock"] == "filter" and r["clock_settings"] is None  # run_study's default clock
         assert r["agent_sync_execution_time"] == pytest.approx(1.0)
         assert r["human_sync_execution_time"] == pytest.approx(1.0)
         assert 0 <= r["agent_sync_success_rate"] <= 1
+    assert res.computed == 2
+
+
+def test_clock_section_runs_the_clock_it_names_with_its_settings(tmp_path):
+    """``[clock]``: a simulate sweep of the agent's default clock with a setting over it; the
+    cells are run_session's with those options, and the table says which clock ran."""
+    text = """
+run = "simulate"
+[data]
+samples = 100
+[simulate]
+max_time = 1.0
+[clock]
+name = "filter"
+settings = { lead = 0.05, filter_options = { evidence_weight = 0.5 } }
+[grid]
+components = 10
+mode = ["agent-sync", "human-sync"]
+speed = 2.0
+"""
+    path = write_sweep(tmp_path, text=text)
+    sweep = parse_sweep(path)
+    assert sweep.clock == {"name": "filter", "settings": {"lead": 0.05, "filter_options": {"evidence_weight": 0.5}}}
+    res = run_sweep(sweep, tmp_path / "out", workers=1)
+    rows = pq.read_table(tmp_path / "out" / "results.parquet").to_pylist()
+    sync, hs = rows
+    assert sync["clock"] == "filter" and json.loads(sync["clock_settings"]) == sweep.clock["settings"]
+    assert sync["N"] is None and hs["clock"] is None and hs["clock_settings"] is None
+    (model_file,) = (tmp_path / "out" / "models").glob("*.json")
+    model = Primitive.from_dict(json.loads(json.loads(model_file.read_text())["model"]))
+    op = synthesize(5, seed=0).demos[4]
+    t = op.t - op.t[0]
+    op = Demo(t=t * model.phase.duration / t[-1], X=op.X, names=op.names, source="op")
+    opts = {"estimator": "filter", "lead": 0.05, "start_noise": 0.2, "filter_options": {"evidence_weight": 0.5}}
+    m = run_session(model, "agent-sync", synth_rig(), ReplayOperator(op, 2.0), ("y",), max_time=1.0, seed=0,
+                    agent_options=opts).metrics()
+    assert sync["clock_slope"] == m["clock"]["slope"] and sync["execution_time"] == m["execution_time"]
+    default = run_session(model, "agent-sync", synth_rig(), ReplayOperator(op, 2.0), ("y",), max_time=1.0, seed=0)
+    assert default.metrics()["clock"]["slope"] != m["clock"]["slope"]  # the settings changed the run
+    # Another clock setting is another cell: nothing reused.
+    other = write_sweep(tmp_path / "b", text=text.replace("lead = 0.05", "lead = 0.1"))
+    assert run_sweep(parse_sweep(other), tmp_path / "out", workers=1).reused == 1  # only human-sync's cell
     assert res.computed == 2
 
 
@@ -318,6 +361,12 @@ BAD = [
     ("[data]\nsource = \"files\"\nmodels = [\"missing.json\"]\n[operator]\nkind = \"reactive\"\n",
      "missing.json: no such file"),
     ("[data]\nsource = \"files\"\nmodels = [\"missing.json\"]\n", "operator.recording is needed"),
+    ("[clock]\nname = \"kalman\"\n", "clock.name must be one of \"filter\", \"window\""),
+    ("[clock]\nname = \"filter\"\n[grid]\nN = [1000]\n", "grid.N is Table 1's window's"),
+    ("[clock]\nsettings = { leed = 0.1 }\n", "clock.settings is refused: unknown clock setting 'leed'"),
+    ("[clock]\nsettings = { filter_options = { bin = 8 } }\n", "unknown filter option 'bin'"),
+    ("[clock]\nsettings = { window = 1000 }\n", "clock.settings sets window: with the window clock"),
+    ("[clock]\ncolour = 1\n", "clock has an unknown key \"colour\""),
 ]
 
 

@@ -43,8 +43,9 @@ from teleprim.interrupts import _state as _interrupt_state
 from teleprim.names import LazyNames
 from teleprim.numerics.constants import TWO_PI
 
-#: Version of a cell's file and of its key; a change makes earlier cells count as missing.
-CELL_FORMAT = 1
+#: Version of a cell's file and of its key; a change makes earlier cells count as missing
+#: (2: cells carry the agent-synchronized clock's name and settings, ``[clock]``).
+CELL_FORMAT = 2
 #: Most cells of one sweep (a simulate cell takes about a second, a study cell minutes).
 MAX_CELLS = 10_000
 #: Most values of one grid key.
@@ -96,6 +97,10 @@ SWEEP_SCHEMA = S.Object({
         "pace": S.Field(S.String(choices=("learned", "recorded")), required=False),
     }), required=False),
     "simulate": S.Field(S.Object({"max_time": S.Field(_MAX_TIME, required=False)}), required=False),
+    # clock.settings is the clock's own (teleprim.sharing.clocks.check_clock_settings), checked apart.
+    "clock": S.Field(S.Object({
+        "name": S.Field(S.String(choices=LazyNames("teleprim.sharing.clocks", "CLOCKS")), required=False),
+    }), required=False),
     "study": S.Field(S.Object({
         "subjects": S.Field(S.Number(1, 1000, integer=True), required=False),
         "trials": S.Field(S.Number(1, 100, integer=True), required=False),
@@ -128,6 +133,10 @@ class Sweep:
     run : {"simulate", "study"}
     data, operator, simulate, study : dict
         The sections, defaults filled in.
+    clock : dict
+        ``name`` (a :data:`~teleprim.sharing.clocks.CLOCKS` name; by default ``"window"`` for
+        simulate cells, whose grid has Table 1's keys, and the agent's default for study cells)
+        and ``settings`` (over the named one's, checked by name).
     grid : dict of str to list
         Every key of :data:`GRID_KEYS` that applies to ``run``, its values canonical.
     inputs : list of Path
@@ -141,6 +150,7 @@ class Sweep:
     simulate: dict[str, Any]
     study: dict[str, Any]
     grid: dict[str, list[Any]]
+    clock: dict[str, Any] = field(default_factory=lambda: {"name": "window", "settings": {}})
     inputs: list[Path] = field(default_factory=list)
     #: SHA-256 of each file the cells read, by its path as written in the sweep file.
     _digests: dict[str, str] = field(default_factory=dict)
@@ -166,6 +176,13 @@ class Sweep:
         """The SHA-256 of an input file the sweep names (``None`` for none)."""
         return None if path is None else self._digests.get(path)
 
+    def _clock_cell(self, follows: bool) -> dict[str, Any]:
+        """The clock's columns: its name and its settings as canonical JSON (None where no
+        agent follows the operator, or no setting is given)."""
+        settings = self.clock["settings"]
+        return {"clock": self.clock["name"] if follows else None,
+                "clock_settings": json.dumps(settings, sort_keys=True) if follows and settings else None}
+
     def _cell(self, g: dict[str, Any]) -> dict[str, Any]:
         d, op = self.data, self.operator
         files = d["source"] == "files"
@@ -182,7 +199,7 @@ class Sweep:
             st = self.study
             cell.update({"subjects": st["subjects"], "trials": st["trials"], "modes": ",".join(st["modes"]),
                          "operator_axes": g["operator_axes"], "rig_sha256": self._digest(d.get("rig")),
-                         "seed": g["seed"], "max_time": st["max_time"]})
+                         "seed": g["seed"], "max_time": st["max_time"], **self._clock_cell(True)})
             return cell
         mode = g["mode"]
         from teleprim.sharing.loop import MODES
@@ -202,8 +219,10 @@ class Sweep:
             "autonomous_after": (None if g["autonomous_after"] == "never" or not shared
                                  else g["autonomous_after"]),
         })
+        follows = MODES[mode].follows_operator
+        cell.update(self._clock_cell(follows))
         for k in CLOCK_KEYS:
-            v = g[k] if MODES[mode].follows_operator else None
+            v = g[k] if follows and self.clock["name"] == "window" else None
             cell[k] = None if v == "auto" else v
         cell["rig_sha256"] = self._digest(d.get("rig"))
         cell.update({"seed": g["seed"], "max_time": self.simulate["max_time"]})
@@ -260,6 +279,11 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise TeleprimError(f"{path}: not a valid TOML file ({exc})") from None
+    clock_raw = raw.get("clock")
+    clock_settings: Any = None
+    if isinstance(clock_raw, dict) and "settings" in clock_raw:
+        clock_settings = clock_raw["settings"]
+        raw = {**raw, "clock": {k: x for k, x in clock_raw.items() if k != "settings"}}
     grid_raw = raw.get("grid")
     if isinstance(grid_raw, dict):
         # A single value is a grid key with one value.
@@ -297,6 +321,22 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
     simulate = {"max_time": None, **v.get("simulate", {})}
     study = {"subjects": 4, "trials": 2, "modes": ["human-only", "human-sync", "agent-sync"], "max_time": None,
              **v.get("study", {})}
+    from teleprim.errors import ArgumentError
+    from teleprim.sharing.clocks import DEFAULT_CLOCK, check_clock_settings
+
+    clock_name = v.get("clock", {}).get("name", DEFAULT_CLOCK if run == "study" else "window")
+    try:
+        clock = {"name": clock_name, "settings": check_clock_settings(clock_settings)}
+    except ArgumentError as exc:
+        refuse("clock.settings", f"is refused: {exc}")
+    table1 = ("window", "step", "increment", "sigma_s", "lookback")  # the grid's N, delta, Delta, ...
+    if run == "simulate" and clock_name == "window" and any(k in clock["settings"] for k in table1):
+        refuse("clock.settings", f"sets {', '.join(k for k in table1 if k in clock['settings'])}: with the "
+               "window clock those are the grid's N, delta, Delta, sigma_s and lookback")
+    if run == "simulate" and clock_name != "window":
+        given = [k for k in CLOCK_KEYS if k in grid_given]
+        if given:
+            refuse(f"grid.{given[0]}", "is Table 1's window's; it applies with clock.name = \"window\" only")
     if run == "study":
         for section in ("operator", "simulate"):
             if section in v:
@@ -338,7 +378,8 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
         grid[k] = values
     base = path.parent
     inputs: list[Path] = []
-    sweep = Sweep(path=path, run=run, data=data, operator=operator, simulate=simulate, study=study, grid=grid)
+    sweep = Sweep(path=path, run=run, data=data, operator=operator, simulate=simulate, study=study, grid=grid,
+                  clock=clock)
     names: list[tuple[str, ...]] = []
     circular = True  # the synthetic data sets are rhythmic
     if files:
@@ -390,7 +431,7 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
             _axes_text(path, text_axes, n, "grid.operator_axes")
     sweep.grid["operator_axes"] = [_axes_text(path, a, names[0], "grid.operator_axes")
                                    for a in sweep.grid["operator_axes"]]
-    if run == "simulate" and circular:
+    if run == "simulate" and circular and clock_name == "window":
         for N in sweep.grid["N"]:
             for d in sweep.grid["delta"]:
                 for lb in sweep.grid["lookback"]:
@@ -467,12 +508,14 @@ def _simulate(cell: Mapping[str, Any], model, rig, recording) -> dict[str, Any]:
     if cell["operator"] is not None:
         operator = make_operator(cell["operator"], model=model, rig=rig, seed=cell["seed"], recording=recording,
                                  speed=cell["speed"])
-    # N, delta, Delta, sigma_s and the look-back are Table 1's window's: a cell runs that
-    # clock (the agent-synchronized default, the (progress, pace) filter with the lead, has
-    # none of them, so a sweep over them would otherwise measure nothing).
-    window = {"window": cell["N"], "step": cell["delta"], "increment": cell["Delta"],
-              **{k: cell[k] for k in ("sigma_s", "lookback") if cell[k] is not None}}
-    options = MODES[mode].agent_options(clock="window", clock_settings=window)
+    # N, delta, Delta, sigma_s and the look-back are Table 1's window's: with that clock (the
+    # default of a simulate sweep) a cell sets them; the agent-synchronized default, the
+    # (progress, pace) filter with the lead, has none of them.
+    settings = json.loads(cell["clock_settings"]) if cell["clock_settings"] else {}
+    if cell["clock"] == "window":
+        settings = {"window": cell["N"], "step": cell["delta"], "increment": cell["Delta"],
+                    **{k: cell[k] for k in ("sigma_s", "lookback") if cell[k] is not None}, **settings}
+    options = MODES[mode].agent_options(clock=cell["clock"], clock_settings=settings)
     axes = tuple(cell["operator_axes"].split(",")) if cell["operator_axes"] else ()
     res = run_session(model, mode, rig, operator, axes, autonomous_after=cell["autonomous_after"],
                       max_time=cell["max_time"], seed=cell["seed"], agent_options=options)
@@ -497,7 +540,8 @@ def _study(cell: Mapping[str, Any], model, rig) -> dict[str, Any]:
     modes = cell["modes"].split(",")
     res = run_study(model, rig, cell["subjects"], cell["trials"], modes=modes,
                     operator_axes=tuple(cell["operator_axes"].split(",")), seed=cell["seed"], workers=1,
-                    max_time=cell["max_time"])
+                    max_time=cell["max_time"], clock=cell["clock"],
+                    clock_settings=json.loads(cell["clock_settings"]) if cell["clock_settings"] else None)
     out: dict[str, Any] = {}
     for mode in modes:
         sm = res.summary[mode]
@@ -718,8 +762,9 @@ SETTING_COLUMNS = {
     "dataset": "int64", "model": "string", "model_sha256": "string", "components": "string",
     "mode": "string", "modes": "string", "subjects": "int64", "trials": "int64", "operator": "string",
     "recording": "string", "recording_sha256": "string", "pace": "string", "operator_axes": "string",
-    "speed": "float64", "autonomous_after": "float64", "N": "int64", "delta": "float64", "Delta": "float64",
-    "sigma_s": "float64", "lookback": "int64", "rig_sha256": "string", "seed": "int64", "max_time": "float64",
+    "speed": "float64", "autonomous_after": "float64", "clock": "string", "clock_settings": "string",
+    "N": "int64", "delta": "float64", "Delta": "float64", "sigma_s": "float64", "lookback": "int64",
+    "rig_sha256": "string", "seed": "int64", "max_time": "float64",
 }
 _MEASURE_TYPES = {"n_inserted": "int64", "holes_inserted": "string", "missed_holes": "int64",
                   "collisions": "int64", "success": "bool_"}
