@@ -208,3 +208,40 @@ def test_a_study_carries_its_clock_settings_to_every_agent_sync_trial(rhythmic, 
     with pytest.raises(ArgumentError, match="evidence_weight"):
         run_study(rhythmic, rig, 1, 1, modes=("agent-sync",), workers=1, clock_settings={"filter_options": {
             "evidence_weight": -1.0}})
+
+
+def test_a_console_trial_runs_the_clock_settings_it_is_told_with_the_real_time_ones(rig, rhythmic):
+    from teleprim.interfaces.console.runtime import SteppedSession
+
+    told = {"lead": 0.1, "filter_options": {"evidence_weight": 0.5, "spread_update": False}}
+    with SteppedSession(rig, rhythmic, agent_clock_settings=told) as session:
+        session.operator_present()
+        session.handle({"type": "trial", "action": "start"})
+        session.run(0.2)
+        session.handle({"type": "trial", "action": "stop"})
+        s = session.last_trial.settings
+        assert s["lead"] == 0.1
+        # The loop is paced to the wall clock: its update is spread whatever the settings say.
+        assert s["filter_options"] == {"evidence_weight": 0.5, "spread_update": True}
+    with pytest.raises(ArgumentError, match="unknown filter option 'nuu'"):
+        SteppedSession(rig, rhythmic, agent_clock_settings={"filter_options": {"nuu": 3}})
+    with pytest.raises(ArgumentError, match="nu must be a positive number"):  # the value, on the model
+        SteppedSession(rig, rhythmic, agent_clock_settings={"filter_options": {"nu": -3}})
+
+
+def test_serve_builds_its_controller_with_the_clock_settings_it_is_told(rhythmic):
+    pytest.importorskip("cyclonedds")
+    from teleprim.interfaces.ros2.serve import Ros2Server, ServeOptions
+
+    with pytest.raises(ArgumentError, match="unknown clock setting 'leed'"):
+        ServeOptions(clock_settings={"leed": 0.1})
+    from ros2_procs import new_domain, use_loopback_here
+
+    use_loopback_here()
+    with pytest.raises(ArgumentError, match="lead must be a positive number"):
+        Ros2Server(rhythmic, ServeOptions(clock_settings={"lead": -1.0}, domain_id=new_domain()))
+    server = Ros2Server(rhythmic, ServeOptions(clock_settings={"lead": 0.1}, domain_id=new_domain()))
+    try:
+        assert server.controller.clock_settings == {"lead": 0.1, "filter_options": {"spread_update": True}}
+    finally:
+        server.close()

@@ -526,12 +526,15 @@ def _serve_workspace(rig_path: Path | None, workspace: str | None, model, model_
               help="Run the loop under SCHED_FIFO at this priority (1 to 99; needs CAP_SYS_NICE).")
 @click.option("--duration", type=float, default=None, help="Stop after this many seconds (default: until interrupted).")
 @CLOCK_OPTION
+@CLOCK_SETTING_OPTION
 def serve(model_path, ros2, mode, operator_axes, rate, domain_id, pose_topic, operator_topic, command_topic,
           status_topic, estop_topic, reset_topic, frame, units, rig_path, workspace, velocity_limit,
-          tracking_threshold, loopback, priority, duration, clock) -> None:
+          tracking_threshold, loopback, priority, duration, clock, clock_option) -> None:
     """Share control of a robot with the learned agent, live (ROS 2 topics over DDS)."""
     from teleprim.learning.model import load_model
+    from teleprim.sharing.clocks import parse_clock_settings
 
+    clock_settings = parse_clock_settings(clock_option)
     if not ros2:
         raise TeleprimError("serve needs a transport: --ros2")
     import importlib.util
@@ -562,7 +565,7 @@ def serve(model_path, ros2, mode, operator_axes, rate, domain_id, pose_topic, op
         topics=Topics(pose_topic, operator_topic, command_topic, status_topic, estop_topic, reset_topic),
         frame=frame, units=units, workspace=_serve_workspace(rig_path, workspace, model, model_path, scale),
         tracking_threshold=None if tracking_threshold is None else tracking_threshold * scale, clock=clock,
-        **({} if velocity_limit is None else {"velocity_limit": velocity_limit * scale}))
+        clock_settings=clock_settings, **({} if velocity_limit is None else {"velocity_limit": velocity_limit * scale}))
     if loopback:
         from teleprim.interfaces.ros2.dds import use_loopback
 
@@ -805,11 +808,15 @@ def _console_inputs(model_path: Path | None, rig_path: Path | None):
               help=f"Also serve the live state to Foxglove (ws://127.0.0.1:PORT, loopback only; "
                    f"PORT {FOXGLOVE_PORT} if not given).")
 @CLOCK_OPTION
-def console(model_path, rig_path, data_dir, host, port, token, allow_remote, foxglove_port, clock) -> None:
+@CLOCK_SETTING_OPTION
+def console(model_path, rig_path, data_dir, host, port, token, allow_remote, foxglove_port, clock,
+            clock_option) -> None:
     """The operator's station in the browser: the slave and the agent live, demos, learning,
     shared-control trials and the user study (prints the page's URL; Ctrl-C stops it)."""
     from teleprim.interfaces.console.server import ConsoleServer, FoxgloveState, is_loopback
+    from teleprim.sharing.clocks import parse_clock_settings
 
+    clock_settings = parse_clock_settings(clock_option)
     if not is_loopback(host) and not allow_remote:
         raise TeleprimError(f"--host {host} is not a loopback address: other machines could drive the slave; "
                             "add --allow-remote to listen there anyway")
@@ -822,7 +829,7 @@ def console(model_path, rig_path, data_dir, host, port, token, allow_remote, fox
     model, rig = _console_inputs(model_path, rig_path)
     from teleprim.interfaces.console.runtime import ConsoleSession
 
-    session = ConsoleSession(rig, model, data_dir, agent_clock=clock)
+    session = ConsoleSession(rig, model, data_dir, agent_clock=clock, agent_clock_settings=clock_settings)
     live = None
     try:
         sinks = []

@@ -44,7 +44,7 @@ from teleprim.evaluation.statistics import CI_LEVEL, describe, paired_test
 from teleprim.interrupts import worker_signals
 from teleprim.io import json_ready
 from teleprim.learning.model import Primitive
-from teleprim.sharing.clocks import DEFAULT_CLOCK, check_clock_settings, clock_options
+from teleprim.sharing.clocks import DEFAULT_CLOCK, check_clock_settings, check_clock_values, clock_options
 from teleprim.sim.operators import ReactiveOperator, Subject
 from teleprim.sim.session import (
     MAX_SESSION_STEPS,
@@ -368,15 +368,12 @@ def _check_rest(workers: int | None, max_time: float | None, progress: Any) -> t
 
 def _check_clock(model: Primitive, modes: Sequence[str], operator_axes: Sequence[str], clock: str,
                  clock_settings: dict[str, Any] | None) -> dict[str, Any]:
-    """``clock_settings`` checked by name, then by value: each shared mode's agent is built
-    once on ``model``, so a bad value fails here, not in every worker."""
+    """``clock_settings`` checked by name, then by value (where agent-sync is a mode: its agent
+    built once on ``model``, so a bad value fails here, not in every worker)."""
     clock_options(clock)
-    settings = check_clock_settings(clock_settings)
-    for name in modes:
-        mode = MODES[name]
-        mode.agent(model, mode.operator_axes(tuple(model.names), tuple(operator_axes)),
-                   mode.agent_options(clock=clock, clock_settings=settings))
-    return settings
+    if "agent-sync" not in modes:
+        return check_clock_settings(clock_settings)
+    return check_clock_values(model, operator_axes, clock, clock_settings)
 
 
 def _tasks(seed: int, subs: Sequence[Subject], trials: int, modes: Sequence[str], operator_axes: Sequence[str],

@@ -146,3 +146,30 @@ def parse_clock_settings(pairs: Iterable[str]) -> dict[str, Any]:
             value = text.strip()
         settings[key.strip()] = value
     return check_clock_settings(settings)
+
+
+def real_time(settings: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Checked clock ``settings`` for a loop paced to the wall clock: :data:`REAL_TIME`'s
+    filter options over the given ones (the console's, serve's)."""
+    checked = check_clock_settings(settings)
+    return {**checked, "filter_options": {**(checked.get("filter_options") or {}), **REAL_TIME["filter_options"]}}
+
+
+def check_clock_values(model, operator_axes: Iterable[str], clock: str | None,
+                       settings: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``settings`` checked by name, then by value: the agent-synchronized agent is built once
+    on ``model`` with them (a bad value fails here, not inside a loop or a worker).
+
+    Returns
+    -------
+    dict
+        The checked settings (:func:`check_clock_settings`).
+    """
+    from teleprim.sharing.loop import MODES
+
+    checked = check_clock_settings(settings)
+    if checked:  # no settings: the named clock's, checked by its name
+        mode = MODES["agent-sync"]
+        axes = mode.operator_axes(tuple(model.names), tuple(operator_axes)) or tuple(model.names[:1])
+        mode.agent(model, axes, mode.agent_options(clock=clock, clock_settings=checked))
+    return checked

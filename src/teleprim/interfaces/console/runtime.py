@@ -131,7 +131,7 @@ from teleprim.interfaces.console.workflow import (
 )
 from teleprim.interfaces.live import OVERRUN_CAUSES, HeldCommand, Pacer, normal_priority, real_time_priority
 from teleprim.interrupts import worker_signals
-from teleprim.sharing.clocks import REAL_TIME, clock_options
+from teleprim.sharing.clocks import check_clock_settings, check_clock_values, clock_options, real_time
 from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
 from teleprim.sharing.loop import MODES, VELOCITY_LIMIT, SessionResult, cyclic
 from teleprim.sim.registry import slave_factory
@@ -321,6 +321,7 @@ class LoopCore:
         self.start_position = np.asarray(config["start"], dtype=float)
         self.operator_axes: tuple[str, ...] = tuple(config["operator_axes"])
         self.agent_clock: str | None = config.get("agent_clock")
+        self.agent_clock_settings: dict[str, Any] = real_time(config.get("agent_clock_settings"))
         self._make_slave = slave_factory(config["slave"])
         self.cycles = 0
         self.now = clock if clock is not None else time.monotonic
@@ -428,7 +429,7 @@ class LoopCore:
         # the mode the person chose.
         mode = self.controller.mode.name if self.model is not None else "agent-sync"
         ctl = SharedController(model, mode, self.operator_axes, velocity_limit=self.velocity_limit,
-                               clock=self.agent_clock, clock_settings=REAL_TIME, deferred=True)
+                               clock=self.agent_clock, clock_settings=self.agent_clock_settings, deferred=True)
         self.controller = ctl
         self.model, self.model_id = model, int(model_id)
         self._request_start()
@@ -447,7 +448,7 @@ class LoopCore:
             if mode.operator_only:
                 continue
             ctl = SharedController(self.model, mode, self.operator_axes, velocity_limit=self.velocity_limit,
-                                   clock=self.agent_clock, clock_settings=REAL_TIME)
+                                   clock=self.agent_clock, clock_settings=self.agent_clock_settings)
             ctl.reset(start)
             for k in range(cycles):
                 if k == cycles // 2 and not ctl.autonomous:
@@ -1050,6 +1051,10 @@ class ConsoleSession:
     agent_clock : str, optional
         The agent-synchronized mode's clock setting, a name in
         :data:`teleprim.sharing.clocks.CLOCKS` (default: the agent's own).
+    agent_clock_settings : dict, optional
+        The clock's own settings over that one's (``--clock-option``), checked by name, and by
+        value on ``model`` when one is given; the real-time loop's
+        (:func:`~teleprim.sharing.clocks.real_time`) go over them.
 
     Raises
     ------
@@ -1059,7 +1064,8 @@ class ConsoleSession:
 
     def __init__(self, rig: Rig, model: Any = None, data_dir: Path | None = None, *, dt: float = 1e-3,
                  velocity_limit: float = VELOCITY_LIMIT, command_timeout: float = 0.1, slave: str = "mujoco",
-                 start: np.ndarray | None = None, agent_clock: str | None = None) -> None:
+                 start: np.ndarray | None = None, agent_clock: str | None = None,
+                 agent_clock_settings: dict[str, Any] | None = None) -> None:
         if not isinstance(rig, Rig):
             raise TeleprimError(f"console: rig must be a Rig, got {type(rig).__name__}")
         for name, value, hi in (("dt", dt, 0.01), ("velocity_limit", velocity_limit, 1e6),
@@ -1072,6 +1078,7 @@ class ConsoleSession:
         slave_factory(slave)  # an unknown name is refused here
         if agent_clock is not None:
             clock_options(agent_clock)  # so is an unknown clock setting
+        agent_clock_settings = check_clock_settings(agent_clock_settings)
         self.rig = rig
         self.names: tuple[str, ...] = dof_names(rig, model)
         axes = sorted((*rig.plane_axes, rig.insert_axis))
@@ -1093,7 +1100,9 @@ class ConsoleSession:
                         "velocity_limit": self.velocity_limit, "command_timeout": self.command_timeout,
                         "slave": slave, "start": self.start_position.tolist(),
                         "operator_axes": ["y"] if "y" in self.names else [self.names[0]],
-                        "agent_clock": agent_clock}
+                        "agent_clock": agent_clock, "agent_clock_settings": agent_clock_settings}
+        if model is not None:  # the settings' values, before the loop builds an agent with them
+            check_clock_values(model, self._config["operator_axes"], agent_clock, agent_clock_settings)
         # The server's side of the command check (the loop checks again): refused commands
         # are counted here, before they cross to the loop.
         self._check = HeldCommand(D, timeout=self.command_timeout)

@@ -50,7 +50,7 @@ from teleprim.interfaces.ros2 import messages as msgs
 from teleprim.interfaces.ros2.node import PoseInput, Ros2Node, Ros2Operator, Ros2Slave, TwistInput
 from teleprim.interfaces.ros2.qos import SERVE_QOS
 from teleprim.interrupts import worker_signals
-from teleprim.sharing.clocks import REAL_TIME, clock_options
+from teleprim.sharing.clocks import check_clock_settings, check_clock_values, clock_options, real_time
 from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
 from teleprim.sharing.loop import TRACKING_THRESHOLD, VELOCITY_LIMIT
 from teleprim.task.workspace import Workspace
@@ -124,6 +124,10 @@ class ServeOptions:
     clock : str or None
         The agent-synchronized clock setting (:data:`teleprim.sharing.clocks.CLOCKS`); None:
         the agent's default.
+    clock_settings : dict or None
+        The clock's own settings over that one's (``--clock-option``), checked by name here and
+        by value when the server is built on its model; the real-time loop's
+        (:func:`~teleprim.sharing.clocks.real_time`) go over them.
     """
 
     mode: str = "agent-sync"
@@ -137,6 +141,7 @@ class ServeOptions:
     velocity_limit: float = VELOCITY_LIMIT
     tracking_threshold: float | None = None
     clock: str | None = None
+    clock_settings: dict | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rate, (int, float)) and RATE_RANGE[0] <= self.rate <= RATE_RANGE[1]):
@@ -153,6 +158,7 @@ class ServeOptions:
                                 parameter="tracking_threshold")
         if self.clock is not None:
             clock_options(self.clock)
+        check_clock_settings(self.clock_settings)
         self.topics.check()
 
     @property
@@ -332,10 +338,11 @@ class Ros2Server:
             raise ArgumentError(f"a ROS 2 pose has 3 axes; the model has {len(model.names)} DOFs "
                                 f"({', '.join(model.names)})", parameter="model")
         self.options = options
+        check_clock_values(model, options.operator_axes, options.clock, options.clock_settings)
         self.controller = SharedController(model, options.mode, options.operator_axes,
                                            velocity_limit=options.velocity_limit,
                                            tracking_threshold=options.threshold, clock=options.clock,
-                                           clock_settings=REAL_TIME, deferred=True)
+                                           clock_settings=real_time(options.clock_settings), deferred=True)
         self._starter = starter
         self._own_starter = starter is None
         self._start: tuple[AgentStart, Future] | None = None  # the start being built
