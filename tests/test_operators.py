@@ -100,3 +100,43 @@ def test_a_blocked_attempt_lifts_and_turns_the_search_by_the_named_angle(synth1,
     assert op._search_angle == pytest.approx(angle0 + ops.SEARCH_TURN)
     assert float(np.hypot(*op.offset)) == pytest.approx(sub.search_step)
     assert x[1] >= rig.plate_height + sub.hover - ops.HEIGHT_TOLERANCE - 1e-6
+
+
+# --- one plane axis its own (Fig. 9's two-axis shared cases) -----------------------------------
+def _mixed(axes: tuple[str, ...], seed: int = 0) -> SessionContext:
+    return SessionContext(dt=1e-3, rng=np.random.default_rng(seed), names=NAMES, operator_axes=axes,
+                          operator_only=False)
+
+
+@pytest.mark.parametrize(("axes", "own", "agent"), [(("x", "y"), 0, 2), (("y", "z"), 2, 0)])
+def test_with_one_plane_axis_its_own_it_steers_that_axis_and_waits_for_the_agents(synth1, subject, axes, own,
+                                                                                     agent):
+    """It steers its own plane axis to the hole and leaves the other to the agent; it lowers
+    only once the agent's axis has brought the peg within reach there and it has settled."""
+    rig = synth1.rig
+    hole = rig.holes[0]  # (x, z)
+    x0 = np.array([hole[0] + 30.0, 45.0, hole[1] + 30.0])
+    op = ReactiveOperator(rig, NAMES, subject.ideal())
+    op.reset(x0, _mixed(axes))
+    x, V = _run(op, x0, 1500)
+    assert np.all(V[:, agent] == 0.0)  # the agent's axis
+    target = hole[0] if own == 0 else hole[1]
+    assert abs(x[own] - target) < 1.0 < abs(x0[own] - target)  # its own axis went to the hole
+    assert op.state == "approach"
+    assert x[1] > rig.plate_height + 20.0  # the agent's axis is still off the hole: it did not lower
+    # The agent brings its axis over the hole: now it lowers.
+    x[agent] = hole[1] if agent == 2 else hole[0]
+    _, V2 = _run(op, x, 1500)
+    assert np.all(V2[:, agent] == 0.0) and V2[:, 1].min() < -1.0 and op.state in ("descend", "dwell", "retract")
+
+
+@pytest.mark.parametrize("axes", [("x", "y"), ("y", "z")])
+def test_a_reactive_operator_on_two_axes_finishes_the_task_with_the_agent(rhythmic, synth1, axes):
+    """Human-synchronized with the operator on y and one plane axis: all four holes, where an
+    operator that left the whole plane to the agent stopped after the first."""
+    from teleprim.evaluation.study import draw_subject
+    from teleprim.sim.session import run_session
+
+    op = ReactiveOperator(synth1.rig, rhythmic.names, draw_subject(0, 1))
+    r = run_session(rhythmic, "human-sync", synth1.rig, op, axes, seed=1)
+    assert r.events.n_inserted == 4 and r.events.collisions == 0 and op.done(r.execution_time)

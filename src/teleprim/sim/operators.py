@@ -377,6 +377,13 @@ class ReactiveOperator:
     operator is :meth:`done` once it is back above the first hole (shared modes: the peg
     has settled there, or ``patience`` s after the last hole).
 
+    A shared mode where the operator drives one plane axis as well (``--operator-axes x,y``
+    or ``y,z``, Fig. 9's two-axis cases): it steers that axis toward the hole as it would
+    alone (corrections and search shifts on that axis only) and waits for the agent's axis
+    to bring the peg within reach of the hole on it and settle there (its perceived speed on
+    that axis); a later hole reached on the agent's axis, or ``patience`` s, gives the hole
+    up. With the plane wholly the agent's, or wholly its own, it is as above.
+
     Parameters
     ----------
     rig : Rig
@@ -433,11 +440,17 @@ class ReactiveOperator:
         1 ms, the plane its own.
         """
         if context is None:
+            own: tuple[bool, ...] = (True, True)
             rng, controls_plane, dt = np.random.default_rng(0), True, 1e-3
         else:
             rng, controls_plane, dt = context.rng, context.operator_only, context.dt
+            plane = (context.names[self._ia], context.names[self._ib])
+            own = (True, True) if controls_plane else tuple(a in context.operator_axes for a in plane)
         self.rng = rng
         self.controls_plane = bool(controls_plane)
+        # One plane axis its own, the other the agent's: the two-axis shared cases.
+        self._own = np.array(own, dtype=bool) if any(own) and not all(own) else None
+        self._agent_speed = UNKNOWN_SPEED  # perceived speed on the agent's plane axis (mixed)
         sub = self.subject
         self._noise = self.rng.normal(0, sub.noise, 2) if sub.noise > 0 else np.zeros(2)
         self._bias_est = np.zeros(2)
@@ -505,6 +518,9 @@ class ReactiveOperator:
         if self._prev_seen is not None:
             sp = float(np.hypot(*(plane - self._prev_seen))) / dt
             self._speed += min(dt / SPEED_SMOOTHING, 1.0) * (sp - self._speed)
+            if self._own is not None:
+                sa = float(np.abs(plane - self._prev_seen)[~self._own][0]) / dt
+                self._agent_speed += min(dt / SPEED_SMOOTHING, 1.0) * (sa - self._agent_speed)
         self._prev_seen = plane
         if self._finished:
             return None
@@ -538,7 +554,11 @@ class ReactiveOperator:
         bring the peg there (shared), then lower once it believes the peg is over it."""
         sub, rig = self.subject, self.rig
         v[self._iy] = self._carry_speed(self._carry, p)
-        if self.controls_plane:
+        if self._own is not None:
+            believes = self._approach_mixed(v, p)
+            if believes is None:
+                return
+        elif self.controls_plane:
             dist, err = p.dist, p.err
             step = err / dist * min(self._v, APPROACH_GAIN * dist) if dist > MIN_DISTANCE else np.zeros(2)
             v[self._ia], v[self._ib] = step
@@ -572,6 +592,37 @@ class ReactiveOperator:
         else:
             self.timer = 0.0
 
+    def _approach_mixed(self, v: np.ndarray, p: _Percept) -> bool | None:
+        """:meth:`_approach` with one plane axis its own: steer that axis, wait for the
+        agent's; whether it believes the peg is over the hole (None: the hole given up)."""
+        sub, rig, own = self.subject, self.rig, self._own
+        assert own is not None
+        e_own = float(p.err[own][0])
+        if abs(e_own) > MIN_DISTANCE:
+            v[(self._ia, self._ib)[int(np.flatnonzero(own)[0])]] = np.sign(e_own) * min(self._v,
+                                                                                    APPROACH_GAIN * abs(e_own))
+        agent = int(np.flatnonzero(~own)[0])
+        near = abs(float(p.err[agent])) < p.reach
+        self._near |= near
+        tolerance = sub.tolerance if not p.returning else sub.tolerance + RETURN_TOLERANCE
+        believes = near and self._agent_speed < self.SETTLED_SPEED and abs(e_own) < tolerance
+        if not p.returning:
+            # The agent took the peg on to a later hole on its axis: this one is lost.
+            here = rig.holes[self.hole][agent]
+            later = [j for j in range(self.hole + 1, rig.n_holes)
+                     if abs(rig.holes[j][agent] - p.seen[agent]) < p.reach
+                     and abs(rig.holes[j][agent] - here) >= p.reach]
+            if later and self._agent_speed < self.SETTLED_SPEED:
+                while self.hole < later[0]:
+                    self._next_hole(False)
+                return None
+            if self.hole_time > sub.patience:
+                self._next_hole(False)
+                return None
+        elif self.hole_time > sub.patience:
+            believes, self.timer = True, self._confirm  # stop the recording anyway
+        return believes
+
     def _descend(self, v: np.ndarray, p: _Percept) -> None:
         """Lower the peg; a force above the surface is a blocked attempt (lift, aim
         elsewhere, retry or give up), a large one in the bore pulls the peg out."""
@@ -582,6 +633,9 @@ class ReactiveOperator:
         v[self._iy] = -speed
         if self.controls_plane and not p.in_bore:
             v[self._ia], v[self._ib] = np.clip(CORRECTION_GAIN * p.err, -self._v, self._v)
+        elif self._own is not None and not p.in_bore:
+            k = int(np.flatnonzero(self._own)[0])
+            v[(self._ia, self._ib)[k]] = np.clip(CORRECTION_GAIN * p.err[k], -self._v, self._v)
         if p.felt > self.force_threshold and not p.in_bore:
             # Blocked by the plate (felt late): lift, look again, aim a bit elsewhere.
             self.attempt += 1
@@ -589,9 +643,9 @@ class ReactiveOperator:
                 self.state = "giveup"
             else:
                 self._search_angle += SEARCH_TURN
-                if self.controls_plane:
-                    self.offset = self.offset + sub.search_step * np.array(
-                        [np.cos(self._search_angle), np.sin(self._search_angle)])
+                if self.controls_plane or self._own is not None:
+                    shift = sub.search_step * np.array([np.cos(self._search_angle), np.sin(self._search_angle)])
+                    self.offset = self.offset + (shift if self._own is None else shift * self._own)
                 self.state, self._carry = "lift", surface + sub.hover
         elif p.in_bore and p.felt > self.jam_force:
             self.state = "retract" if p.y_now < surface - RETRACT_DEPTH else "giveup"
