@@ -451,6 +451,7 @@ class ReactiveOperator:
         # One plane axis its own, the other the agent's: the two-axis shared cases.
         self._own = np.array(own, dtype=bool) if any(own) and not all(own) else None
         self._agent_speed = UNKNOWN_SPEED  # perceived speed on the agent's plane axis (mixed)
+        self._agent_from: float | None = None
         sub = self.subject
         self._noise = self.rng.normal(0, sub.noise, 2) if sub.noise > 0 else np.zeros(2)
         self._bias_est = np.zeros(2)
@@ -502,6 +503,7 @@ class ReactiveOperator:
         self.attempt, self.offset = 0, np.zeros(2)
         self.state, self.timer, self.hole_time, self._near = "approach", 0.0, 0.0, False
         self._carry = self.rest
+        self._agent_from = None
 
     def _perceive(self, t: float, position: np.ndarray, force: float) -> _Percept | None:
         """What the operator sees and feels this cycle (delayed, biased, noisy), and where
@@ -606,11 +608,16 @@ class ReactiveOperator:
         self._near |= near
         tolerance = sub.tolerance if not p.returning else sub.tolerance + RETURN_TOLERANCE
         believes = near and self._agent_speed < self.SETTLED_SPEED and abs(e_own) < tolerance
+        if self._agent_from is None:
+            self._agent_from = float(p.seen[agent])  # where the agent's axis was as this hole began
         if not p.returning:
-            # The agent took the peg on to a later hole on its axis: this one is lost.
+            # The agent took the peg on to a later hole on its axis: this one is lost. Only a
+            # move of the agent's: a later hole on the coordinate the peg is at already (the
+            # last hole's) says nothing.
             here = rig.holes[self.hole][agent]
+            moved = abs(float(p.seen[agent]) - self._agent_from) >= p.reach
             later = [j for j in range(self.hole + 1, rig.n_holes)
-                     if abs(rig.holes[j][agent] - p.seen[agent]) < p.reach
+                     if moved and abs(rig.holes[j][agent] - p.seen[agent]) < p.reach
                      and abs(rig.holes[j][agent] - here) >= p.reach]
             if later and self._agent_speed < self.SETTLED_SPEED:
                 while self.hole < later[0]:
