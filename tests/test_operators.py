@@ -140,3 +140,29 @@ def test_a_reactive_operator_on_two_axes_finishes_the_task_with_the_agent(rhythm
     op = ReactiveOperator(synth1.rig, rhythmic.names, draw_subject(0, 1))
     r = run_session(rhythmic, "human-sync", synth1.rig, op, axes, seed=1)
     assert r.events.n_inserted == 4 and r.events.collisions == 0 and op.done(r.execution_time)
+
+
+def test_with_one_plane_axis_its_own_a_later_hole_on_the_coordinate_it_left_is_no_skip(synth1, subject):
+    """The synthetic rig's hole 3 has hole 0's x: leaving hole 0 for hole 1 (an x move of the
+    agent's), the peg is at hole 3's x before the agent moves; that is no sign that the agent
+    took it to hole 3. Once the agent does move it there, it is."""
+    rig = synth1.rig
+    assert rig.holes[3][0] == rig.holes[0][0] != rig.holes[1][0]
+    op = ReactiveOperator(rig, NAMES, subject.ideal())
+    x = np.array([rig.holes[0][0], rig.plate_height + 30.0, rig.holes[1][1]])
+    op.reset(x, _mixed(("y", "z")))
+    op._next_hole(True)  # hole 0 done: now hole 1, the peg still at hole 0's x
+    _run(op, x, 1000)
+    assert op.hole == 1 and op.missed == []
+    # At hole 2 (hole 1's x), the agent moves the peg on in x to hole 3's: hole 2 is given up.
+    op2 = ReactiveOperator(rig, NAMES, subject.ideal())
+    at2 = np.array([rig.holes[2][0], rig.plate_height + 30.0, rig.holes[1][1]])  # its own z still to go
+    op2.reset(at2, _mixed(("y", "z")))
+    for _ in range(2):
+        op2._next_hole(True)
+    _run(op2, at2, 300)
+    assert op2.hole == 2
+    on = at2.copy()
+    on[0] = rig.holes[3][0]
+    _run(op2, on, 1500)
+    assert op2.missed == [2] and op2.hole == 3
