@@ -448,8 +448,10 @@ class ReactiveOperator:
             own = (True, True) if controls_plane else tuple(a in context.operator_axes for a in plane)
         self.rng = rng
         self.controls_plane = bool(controls_plane)
-        # One plane axis its own, the other the agent's: the two-axis shared cases.
-        self._own = np.array(own, dtype=bool) if any(own) and not all(own) else None
+        # One plane axis its own, the other the agent's (the two-axis shared cases): the plane
+        # indices (0: the rig's first plane axis) of its axis and the agent's.
+        self._split: tuple[int, int] | None = (own.index(True), own.index(False)) if any(own) and not all(own) \
+            else None
         self._agent_speed = UNKNOWN_SPEED  # perceived speed on the agent's plane axis (mixed)
         self._agent_from: float | None = None
         sub = self.subject
@@ -520,8 +522,8 @@ class ReactiveOperator:
         if self._prev_seen is not None:
             sp = float(np.hypot(*(plane - self._prev_seen))) / dt
             self._speed += min(dt / SPEED_SMOOTHING, 1.0) * (sp - self._speed)
-            if self._own is not None:
-                sa = float(np.abs(plane - self._prev_seen)[~self._own][0]) / dt
+            if self._split is not None:
+                sa = abs(float(plane[self._split[1]] - self._prev_seen[self._split[1]])) / dt
                 self._agent_speed += min(dt / SPEED_SMOOTHING, 1.0) * (sa - self._agent_speed)
         self._prev_seen = plane
         if self._finished:
@@ -556,8 +558,8 @@ class ReactiveOperator:
         bring the peg there (shared), then lower once it believes the peg is over it."""
         sub, rig = self.subject, self.rig
         v[self._iy] = self._carry_speed(self._carry, p)
-        if self._own is not None:
-            believes = self._approach_mixed(v, p)
+        if self._split is not None:
+            believes = self._approach_mixed(v, p, *self._split)
             if believes is None:
                 return
         elif self.controls_plane:
@@ -594,16 +596,14 @@ class ReactiveOperator:
         else:
             self.timer = 0.0
 
-    def _approach_mixed(self, v: np.ndarray, p: _Percept) -> bool | None:
-        """:meth:`_approach` with one plane axis its own: steer that axis, wait for the
-        agent's; whether it believes the peg is over the hole (None: the hole given up)."""
-        sub, rig, own = self.subject, self.rig, self._own
-        assert own is not None
-        e_own = float(p.err[own][0])
+    def _approach_mixed(self, v: np.ndarray, p: _Percept, own: int, agent: int) -> bool | None:
+        """:meth:`_approach` with plane axis ``own`` its own and ``agent`` the agent's: steer
+        its axis, wait for the agent's; whether it believes the peg is over the hole (None:
+        the hole given up)."""
+        sub, rig = self.subject, self.rig
+        e_own = float(p.err[own])
         if abs(e_own) > MIN_DISTANCE:
-            v[(self._ia, self._ib)[int(np.flatnonzero(own)[0])]] = np.sign(e_own) * min(self._v,
-                                                                                    APPROACH_GAIN * abs(e_own))
-        agent = int(np.flatnonzero(~own)[0])
+            v[(self._ia, self._ib)[own]] = np.sign(e_own) * min(self._v, APPROACH_GAIN * abs(e_own))
         near = abs(float(p.err[agent])) < p.reach
         self._near |= near
         tolerance = sub.tolerance if not p.returning else sub.tolerance + RETURN_TOLERANCE
@@ -640,8 +640,8 @@ class ReactiveOperator:
         v[self._iy] = -speed
         if self.controls_plane and not p.in_bore:
             v[self._ia], v[self._ib] = np.clip(CORRECTION_GAIN * p.err, -self._v, self._v)
-        elif self._own is not None and not p.in_bore:
-            k = int(np.flatnonzero(self._own)[0])
+        elif self._split is not None and not p.in_bore:
+            k = self._split[0]
             v[(self._ia, self._ib)[k]] = np.clip(CORRECTION_GAIN * p.err[k], -self._v, self._v)
         if p.felt > self.force_threshold and not p.in_bore:
             # Blocked by the plate (felt late): lift, look again, aim a bit elsewhere.
@@ -650,9 +650,11 @@ class ReactiveOperator:
                 self.state = "giveup"
             else:
                 self._search_angle += SEARCH_TURN
-                if self.controls_plane or self._own is not None:
+                if self.controls_plane or self._split is not None:
                     shift = sub.search_step * np.array([np.cos(self._search_angle), np.sin(self._search_angle)])
-                    self.offset = self.offset + (shift if self._own is None else shift * self._own)
+                    if self._split is not None:
+                        shift[self._split[1]] = 0.0  # the agent's axis
+                    self.offset = self.offset + shift
                 self.state, self._carry = "lift", surface + sub.hover
         elif p.in_bore and p.felt > self.jam_force:
             self.state = "retract" if p.y_now < surface - RETRACT_DEPTH else "giveup"
