@@ -772,7 +772,7 @@ def test_the_gamepad_moves_only_while_the_deadman_is_held(browser, console):
         page = open_station(context, console.url)
         speed = key_speed(page)
         hold(page, "KeyE", 0.3)   # clear of the plate
-        time.sleep(0.25)          # and at rest
+        at_rest(console)          # and at rest (a fixed sleep is not, under load)
         # Left stick right, no deadman: nothing moves.
         page.evaluate("window.fakePad.axes[0] = 1")
         a, b = settled(console, 0.6)
