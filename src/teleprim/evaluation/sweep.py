@@ -38,7 +38,7 @@ import numpy as np
 
 from teleprim import io as tio
 from teleprim import schema as S
-from teleprim.errors import TeleprimError
+from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.interrupts import _state as _interrupt_state
 from teleprim.names import LazyNames
 from teleprim.numerics.constants import TWO_PI
@@ -75,6 +75,8 @@ GRID_KEYS: dict[str, tuple[Any, Any]] = {
 }
 #: Grid keys of the agent-synchronized clock (Table 1): N, delta, Delta, sigma_s, look-back.
 CLOCK_KEYS = ("N", "delta", "Delta", "sigma_s", "lookback")
+#: Each of those keys as the window clock's own setting (ClockEstimator's keyword).
+_WINDOW_SETTING = {"N": "window", "delta": "step", "Delta": "increment", "sigma_s": "sigma_s", "lookback": "lookback"}
 #: Grid keys a study cell takes (run_study has no clock, speed or mode settings).
 STUDY_GRID_KEYS = ("dataset", "components", "operator_axes", "seed")
 _FLOAT_KEYS = {"speed", "autonomous_after", "delta", "Delta", "sigma_s", "rate", "max_time"}
@@ -321,7 +323,6 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
     simulate = {"max_time": None, **v.get("simulate", {})}
     study = {"subjects": 4, "trials": 2, "modes": ["human-only", "human-sync", "agent-sync"], "max_time": None,
              **v.get("study", {})}
-    from teleprim.errors import ArgumentError
     from teleprim.sharing.clocks import DEFAULT_CLOCK, check_clock_settings
 
     clock_name = v.get("clock", {}).get("name", DEFAULT_CLOCK if run == "study" else "window")
@@ -329,10 +330,10 @@ def parse_sweep(path: str | Path, text: str | None = None) -> Sweep:
         clock = {"name": clock_name, "settings": check_clock_settings(clock_settings)}
     except ArgumentError as exc:
         refuse("clock.settings", f"is refused: {exc}")
-    table1 = ("window", "step", "increment", "sigma_s", "lookback")  # the grid's N, delta, Delta, ...
-    if run == "simulate" and clock_name == "window" and any(k in clock["settings"] for k in table1):
-        refuse("clock.settings", f"sets {', '.join(k for k in table1 if k in clock['settings'])}: with the "
-               "window clock those are the grid's N, delta, Delta, sigma_s and lookback")
+    twice = [k for k in _WINDOW_SETTING.values() if k in clock["settings"]]
+    if run == "simulate" and clock_name == "window" and twice:
+        refuse("clock.settings", f"sets {', '.join(twice)}: with the window clock those are the grid's N, delta, "
+               "Delta, sigma_s and lookback")
     if run == "simulate" and clock_name != "window":
         given = [k for k in CLOCK_KEYS if k in grid_given]
         if given:
@@ -513,8 +514,8 @@ def _simulate(cell: Mapping[str, Any], model, rig, recording) -> dict[str, Any]:
     # (progress, pace) filter with the lead, has none of them.
     settings = json.loads(cell["clock_settings"]) if cell["clock_settings"] else {}
     if cell["clock"] == "window":
-        settings = {"window": cell["N"], "step": cell["delta"], "increment": cell["Delta"],
-                    **{k: cell[k] for k in ("sigma_s", "lookback") if cell[k] is not None}, **settings}
+        # sigma_s and lookback None: the clock's own rule ("auto" in the grid).
+        settings = {**{_WINDOW_SETTING[k]: cell[k] for k in CLOCK_KEYS if cell[k] is not None}, **settings}
     options = MODES[mode].agent_options(clock=cell["clock"], clock_settings=settings)
     axes = tuple(cell["operator_axes"].split(",")) if cell["operator_axes"] else ()
     res = run_session(model, mode, rig, operator, axes, autonomous_after=cell["autonomous_after"],
