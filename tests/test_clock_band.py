@@ -43,13 +43,13 @@ def hard252():
     return teleprim.learn(ds.demos, kind="rhythmic"), ds.demos[0].X[0]
 
 
-def _after_the_rise(model, x0, filter_options):
-    """The agent-synchronized default clock on the knots' operator (y alone, x and z at the
-    demo's start): the estimate's furthest over the rest and the agent's clock at its end
-    (cycles)."""
+def _after_the_rise(model, x0, filter_options, **clock_options):
+    """The agent-synchronized default clock (with ``clock_options`` over it) on the knots'
+    operator (y alone, x and z at the demo's start): the estimate's furthest over the rest and
+    the agent's clock at its end (cycles)."""
     from teleprim.sharing.agents import AgentSynchronized
 
-    clock = ClockEstimator(model, [1], **{**AgentSynchronized.CLOCK_DEFAULTS,
+    clock = ClockEstimator(model, [1], **{**AgentSynchronized.CLOCK_DEFAULTS, **clock_options,
                                           "filter_options": {"bins": BINS, **filter_options}})
     t = np.arange(1, 1801) * 1e-3
     y = np.interp(t, KNOTS_T, KNOTS_Y)
@@ -72,11 +72,17 @@ def test_a_rise_above_the_carry_then_a_slow_lowering_leaves_the_clock_on_the_car
 
 def test_the_former_velocity_term_leaves_the_clock_at_the_end_of_the_lift(hard252):
     """The mechanism, shown: without the band term the same operator leaves the estimate at
-    the end of the lift and the agent's clock where the lead stops, 0.06 or more behind."""
+    the end of the lift and, with the lead's band of stop 17 (0.25 of the spread), the agent's
+    clock where the lead stops, 0.06 or more behind. The default band since stop 20 (0.6,
+    docs/held_out_clock.md section 12) carries the agent's clock onto the carry here even
+    without the band term: the two answer the same case from both sides."""
     model, x0 = hard252
-    est, agent = _after_the_rise(model, x0, {"band_rate": 0.0})
+    est, agent = _after_the_rise(model, x0, {"band_rate": 0.0}, lead=0.25)
     assert est < 0.16
     assert agent < 0.24
+    est, agent = _after_the_rise(model, x0, {"band_rate": 0.0})
+    assert est < 0.16
+    assert agent > 0.28
 
 
 def test_the_band_term_is_the_bands_rate_at_the_pace(hard252):

@@ -523,8 +523,12 @@ class AgentSynchronized(_Agent):
     #: pace) filter, and the agent's clock leading it over the still stretches of the
     #: operator's axes, where being early is safe for the agent's axes and being late is not;
     #: and a start rule that allows for the operator's own deviation from the demos (a start
-    #: behind the operator is recoverable, one ahead of it is not).
-    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.25, "start_noise": 0.2}
+    #: behind the operator is recoverable, one ahead of it is not). The lead's band is 0.6 of
+    #: an axis's spread (0.25 until stop 20): demos that carry at heights changing from hole
+    #: to hole leave a mean path that slopes over a travel, and a narrower band stopped the
+    #: lead over the last hole while the operator travelled flat (docs/held_out_clock.md
+    #: section 12; chosen on the tuning seeds, adopted on held-out seeds by a rule fixed first).
+    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.6, "start_noise": 0.2}
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
