@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from teleprim.data.demos import Demo
 from teleprim.evaluation.demo import retimed
@@ -25,6 +26,63 @@ def test_start_clock_is_the_earliest_of_tied_rest_phases(rhythmic, synth1):
     c = ClockEstimator(rhythmic, [1])
     s = c.start(synth1.demos[4].X[0])
     assert rhythmic.phase.to_progress(np.array([s]))[0] < 0.05
+
+
+class _TiedLikelihood:
+    """A stand-in likelihood: 0 nats at the given progress values' nearest samples, -10 elsewhere."""
+
+    def __init__(self, phase, ties, samples):
+        self.u = phase.progress_samples(samples)
+        self.ll = np.full(samples, -10.0)
+        for v in ties:
+            self.ll[int(np.argmin(np.abs(self.u - v)))] = 0.0
+
+    def log_likelihood_pruned(self, position, s):
+        return self.ll
+
+
+@settings(max_examples=60, deadline=None)
+@given(ties=st.lists(st.floats(0.0, 0.999), min_size=1, max_size=5))
+def test_start_ties_on_a_cycle_go_to_the_one_nearest_its_start(ties):
+    """On a rhythmic clock the tie nearest the cycle's start, counted both ways, wins (default
+    42 of the bench: the operator 20 mm above every demo tied the cycle's end, 0.998, with the
+    lift out of hole 0, 0.205, and "earliest" took the lift, 0.2 cycle ahead); on a discrete
+    clock the earliest, as before."""
+    from teleprim.dmp.phase import DiscretePhase, RhythmicPhase
+
+    n = 1300
+    ring = RhythmicPhase(duration=10.0)
+    lik = _TiedLikelihood(ring, ties, n)
+    tied = lik.u[lik.ll == 0.0]
+    s0 = clock_module.start_clock(lik, ring, np.zeros(3), n)
+    u = tied[ring.from_progress(tied) == s0]  # start_clock's own samples: exact
+    assert u.size == 1
+    assert min(u[0], 1.0 - u[0]) == np.minimum(tied, 1.0 - tied).min()
+    line = DiscretePhase(duration=10.0)
+    lik = _TiedLikelihood(line, ties, n)
+    tied = lik.u[lik.ll == 0.0]
+    assert clock_module.start_clock(lik, line, np.zeros(3), n) == line.from_progress(tied)[0]
+
+
+def test_an_operator_above_every_demo_starts_at_the_cycles_end_not_at_the_lift():
+    """``bench/sharing_quality.py``'s default seed 42 (its failures named the rule): the
+    operator's recording starts 20 mm above every demo over hole 0, where the likelihood ties
+    the cycle's end (0.999, the way back to the start) with the lift out of hole 0 (0.2). The
+    agent-synchronized session starts at the end, and inserts the holes in their order with
+    no collision (with the lift it collided at hole 0 and went on a hole ahead)."""
+    import teleprim
+    from teleprim.data import synth
+    from teleprim.sim.operators import ReplayOperator
+    from teleprim.sim.session import run_session
+
+    ds = synth.synthesize(5, seed=42, rate=100.0)
+    model = teleprim.learn(ds.demos[:4], kind="rhythmic")
+    op = retimed(ds.demos[4], model.phase.duration)
+    c = ClockEstimator(model, [1], **AgentSynchronized.CLOCK_DEFAULTS)
+    u0 = float(model.phase.to_progress(np.array([c.start(op.X[0])]))[0])
+    assert u0 > 0.99
+    m = run_session(model, "agent-sync", ds.rig, ReplayOperator(op, 1.0), ("y",)).metrics()
+    assert m["success"] and m["holes_inserted"] == [0, 1, 2, 3]
 
 
 def test_clock_holds_when_the_operator_leaves_the_demonstrations(rhythmic):

@@ -56,7 +56,10 @@ Readings of the paper that the code makes explicit (the README lists them too):
 - **Start.** The initial clock is the maximum likelihood over ``N2`` phases using all DOFs;
   phases within ``start_tolerance`` nats of the best are ties, and the earliest wins. A
   repetitive task visits its rest positions several times (the peg is above the first hole at the
-  start, after the first insertion and at the end), and a cycle starts at its beginning.
+  start, after the first insertion and at the end), and a cycle starts at its beginning. On a
+  rhythmic clock "earliest" counts from the cycle's start both ways: a tie just before the
+  wrap (the cycle's end, back at its start) wins over the lift out of the first hole, which
+  "lowest progress" preferred, 0.1-0.25 of a cycle ahead (docs/held_out_clock.md section 13).
   With ``start_noise`` (Table 1: 0) the start's likelihood adds the operator's own deviation
   from the demos to the model's position variance: an operator resting higher than every
   demo is otherwise matched where the band is widest (the lift out of the first hole), not
@@ -280,12 +283,19 @@ def start_clock(likelihood: PhaseLikelihood, phase, position: np.ndarray, sample
     samples : int
         ``N2``, spread evenly over the cycle (rhythmic) or the movement (discrete).
     tolerance : float
-        Phases within this many nats of the best are ties; the earliest wins.
+        Phases within this many nats of the best are ties; the earliest wins. On a rhythmic
+        clock "earliest" counts from the cycle's start both ways: the tie nearest the start,
+        so that a phase just before the wrap (the cycle's end, which returns to its start)
+        wins over one further into the cycle. A start behind the operator is recoverable,
+        one ahead of it is not.
     """
     u = phase.progress_samples(int(samples))
     s = phase.from_progress(u)
     ll = likelihood.log_likelihood_pruned(position, s)
     ties = np.flatnonzero(ll >= ll.max() - tolerance)
+    if phase.circular:
+        from_start = np.minimum(u[ties], 1.0 - u[ties])
+        return float(s[ties[int(np.argmin(from_start))]])  # argmin: the earlier of two as near
     return float(s[ties[0]])  # u ascending: the earliest tie
 
 
