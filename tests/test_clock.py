@@ -41,13 +41,23 @@ class _TiedLikelihood:
         return self.ll
 
 
+def _tie_rule(tied):
+    """The rule, written out: the earliest tie, unless a tie in the cycle's last START_WRAP is
+    nearer the start than it (going back): then the one nearest the wrap."""
+    last = tied.max()
+    if 1.0 - last <= clock_module.START_WRAP and 1.0 - last < tied.min():
+        return last
+    return tied.min()
+
+
 @settings(max_examples=60, deadline=None)
 @given(ties=st.lists(st.floats(0.0, 0.999), min_size=1, max_size=5))
-def test_start_ties_on_a_cycle_go_to_the_one_nearest_its_start(ties):
-    """On a rhythmic clock the tie nearest the cycle's start, counted both ways, wins (default
-    42 of the bench: the operator 20 mm above every demo tied the cycle's end, 0.998, with the
-    lift out of hole 0, 0.205, and "earliest" took the lift, 0.2 cycle ahead); on a discrete
-    clock the earliest, as before."""
+def test_start_ties_on_a_cycle_count_its_end_as_before_its_start(ties):
+    """On a rhythmic clock a tie within the cycle's last START_WRAP counts as that far before
+    the start (default 42 of the bench: the operator 20 mm above every demo tied the cycle's
+    end, 0.998, with the lift out of hole 0, 0.205, and "earliest" took the lift, 0.2 cycle
+    ahead); ties further into the cycle keep the earliest (a mid-cycle operator tied 0.44 with
+    0.69: not 0.69); on a discrete clock the earliest, as before."""
     from teleprim.dmp.phase import DiscretePhase, RhythmicPhase
 
     n = 1300
@@ -55,13 +65,22 @@ def test_start_ties_on_a_cycle_go_to_the_one_nearest_its_start(ties):
     lik = _TiedLikelihood(ring, ties, n)
     tied = lik.u[lik.ll == 0.0]
     s0 = clock_module.start_clock(lik, ring, np.zeros(3), n)
-    u = tied[ring.from_progress(tied) == s0]  # start_clock's own samples: exact
-    assert u.size == 1
-    assert min(u[0], 1.0 - u[0]) == np.minimum(tied, 1.0 - tied).min()
+    assert s0 == ring.from_progress(np.array([_tie_rule(tied)]))[0]  # start_clock's own samples: exact
     line = DiscretePhase(duration=10.0)
     lik = _TiedLikelihood(line, ties, n)
     tied = lik.u[lik.ll == 0.0]
     assert clock_module.start_clock(lik, line, np.zeros(3), n) == line.from_progress(tied)[0]
+
+
+@pytest.mark.parametrize(("ties", "start"), [([0.205, 0.998], 0.998), ([0.444, 0.696], 0.444),
+                                             ([0.008, 0.995], 0.995), ([0.0, 0.999], 0.0), ([0.5, 0.96], 0.96)])
+def test_start_ties_examples(ties, start):
+    from teleprim.dmp.phase import RhythmicPhase
+
+    ring = RhythmicPhase(duration=10.0)
+    lik = _TiedLikelihood(ring, ties, 1300)
+    u = ring.to_progress(np.array([clock_module.start_clock(lik, ring, np.zeros(3), 1300)]))[0]
+    assert u == pytest.approx(start, abs=1e-3)
 
 
 def test_an_operator_above_every_demo_starts_at_the_cycles_end_not_at_the_lift():

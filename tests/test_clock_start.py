@@ -9,7 +9,7 @@ import pytest
 
 from teleprim.errors import ArgumentError
 from teleprim.sharing.agents import AgentSynchronized
-from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood
+from teleprim.sharing.clock import START_WRAP, ClockEstimator, PhaseLikelihood
 
 
 def _mean_at(model, u):
@@ -18,13 +18,19 @@ def _mean_at(model, u):
 
 
 def test_an_operator_resting_higher_than_the_demos_starts_at_the_beginning(rhythmic):
-    """8 mm above the demos' rest and 3 mm off on z: Table 1's rule (no noise) matches the lift
-    out of hole 0, where the band is wide, ahead of the operator; with the operator's own
-    deviation the rest at the start ties with it and the earliest tie wins."""
+    """8 mm above the demos' rest and 3 mm off on z: Table 1's likelihood (no noise) is best at
+    the lift out of hole 0, where the band is wide, ahead of the operator; it ties with the
+    cycle's end (the way back to the start), which the tie rule takes (since stop 20; before,
+    "the earliest" took the lift). With the operator's own deviation the rest at the start
+    ties too, and wins."""
     x = _mean_at(rhythmic, 0.0) + np.array([0.0, 8.0, -3.0])
-    table1 = ClockEstimator(rhythmic, [1]).start(x) / (2 * np.pi)
+    plain = ClockEstimator(rhythmic, [1])
+    s = rhythmic.phase.from_progress(rhythmic.phase.progress_samples(plain.start_samples))
+    best = s[np.argmax(plain.start_dofs.log_likelihood_pruned(x, s))] / (2 * np.pi)
+    assert 0.1 < best < 0.2  # the lift out of the first hole
+    table1 = plain.start(x) / (2 * np.pi)
+    assert table1 > 1.0 - START_WRAP  # the cycle's end: behind the operator, recoverable
     noisy = ClockEstimator(rhythmic, [1], start_noise=0.2).start(x) / (2 * np.pi)
-    assert 0.1 < table1 < 0.2  # the lift out of the first hole
     assert noisy < 0.02 or noisy > 0.98  # the cycle's beginning (behind it is recoverable)
     default = ClockEstimator(rhythmic, [1], **AgentSynchronized.CLOCK_DEFAULTS).start(x) / (2 * np.pi)
     assert default == pytest.approx(noisy)
@@ -32,7 +38,8 @@ def test_an_operator_resting_higher_than_the_demos_starts_at_the_beginning(rhyth
 
 def test_the_start_noise_is_the_likelihood_the_rule_maximises(rhythmic):
     """Against the batched reference: the start is the earliest phase within the tolerance of
-    the best under the model's position variance plus (start_noise * spread)^2."""
+    the best under the model's position variance plus (start_noise * spread)^2 (or the tie
+    nearest the wrap, in the cycle's last START_WRAP, where that is nearer the start)."""
     c = ClockEstimator(rhythmic, [1], start_noise=0.2)
     ref = PhaseLikelihood(rhythmic, range(rhythmic.n_dofs))
     ref = PhaseLikelihood(rhythmic, range(rhythmic.n_dofs), position_noise=0.2 * ref.spread)
@@ -43,7 +50,9 @@ def test_the_start_noise_is_the_likelihood_the_rule_maximises(rhythmic):
         x = _mean_at(rhythmic, rng.uniform()) + rng.normal(0.0, 3.0, rhythmic.n_dofs)
         ll = ref.log_likelihood(x, s)
         ties = np.flatnonzero(ll >= ll.max() - c.start_tolerance)
-        assert c.start(x) == pytest.approx(s[ties[0]])
+        first, last = u[ties[0]], u[ties[-1]]
+        pick = ties[-1] if 1.0 - last <= START_WRAP and 1.0 - last < first else ties[0]
+        assert c.start(x) == pytest.approx(s[pick])
 
 
 @pytest.mark.parametrize("u", [0.3, 0.5, 0.7])

@@ -57,9 +57,9 @@ Readings of the paper that the code makes explicit (the README lists them too):
   phases within ``start_tolerance`` nats of the best are ties, and the earliest wins. A
   repetitive task visits its rest positions several times (the peg is above the first hole at the
   start, after the first insertion and at the end), and a cycle starts at its beginning. On a
-  rhythmic clock "earliest" counts from the cycle's start both ways: a tie just before the
-  wrap (the cycle's end, back at its start) wins over the lift out of the first hole, which
-  "lowest progress" preferred, 0.1-0.25 of a cycle ahead (docs/held_out_clock.md section 13).
+  rhythmic clock a tie in the cycle's last ``START_WRAP`` (the way back to the start position)
+  counts as just before the start: it wins over the lift out of the first hole, which "lowest
+  progress" preferred, 0.1-0.25 of a cycle ahead (docs/held_out_clock.md section 13).
   With ``start_noise`` (Table 1: 0) the start's likelihood adds the operator's own deviation
   from the demos to the model's position variance: an operator resting higher than every
   demo is otherwise matched where the band is widest (the lift out of the first hole), not
@@ -270,8 +270,15 @@ def first_departure_reference(path: np.ndarray, i: int, n: int, band: np.ndarray
     return int(np.argmax(far.any(axis=0))) if far.any() else idx.size
 
 
+#: The last fraction of a rhythmic cycle whose start ties count as just before its start: the
+#: cycle's end is the way back to its start position (default 42 of the bench tied 0.998 with
+#: the lift out of hole 0 at 0.205). Every tie before the wrap that the scan of seeds 0-129
+#: found was within 0.018 of it (docs/held_out_clock.md section 13).
+START_WRAP = 0.05
+
+
 def start_clock(likelihood: PhaseLikelihood, phase, position: np.ndarray, samples: int = 1300,
-                tolerance: float = 2.0) -> float:
+                tolerance: float = 2.0, wrap: float = START_WRAP) -> float:
     """Initial clock (Table 1): maximum likelihood over ``samples`` phases, earliest tie.
 
     Parameters
@@ -283,18 +290,20 @@ def start_clock(likelihood: PhaseLikelihood, phase, position: np.ndarray, sample
     samples : int
         ``N2``, spread evenly over the cycle (rhythmic) or the movement (discrete).
     tolerance : float
-        Phases within this many nats of the best are ties; the earliest wins. On a rhythmic
-        clock "earliest" counts from the cycle's start both ways: the tie nearest the start,
-        so that a phase just before the wrap (the cycle's end, which returns to its start)
-        wins over one further into the cycle. A start behind the operator is recoverable,
-        one ahead of it is not.
+        Phases within this many nats of the best are ties; the earliest wins.
+    wrap : float
+        Rhythmic only: a tie within this fraction of a cycle before its end counts as that far
+        *before* the start, so that it wins over a later tie further from the start than it
+        (the way back to the start position against the lift out of the first hole). A start
+        behind the operator is recoverable, one ahead of it is not.
     """
     u = phase.progress_samples(int(samples))
     s = phase.from_progress(u)
     ll = likelihood.log_likelihood_pruned(position, s)
     ties = np.flatnonzero(ll >= ll.max() - tolerance)
     if phase.circular:
-        from_start = np.minimum(u[ties], 1.0 - u[ties])
+        back = 1.0 - u[ties]
+        from_start = np.where(back <= wrap, back, u[ties])
         return float(s[ties[int(np.argmin(from_start))]])  # argmin: the earlier of two as near
     return float(s[ties[0]])  # u ascending: the earliest tie
 
@@ -1153,5 +1162,5 @@ def _phase_filter(clock: ClockEstimator, options: dict | None):
 ESTIMATORS = {"window": _window_search, "filter": _phase_filter}
 
 
-__all__ = ["COARSE_NATS", "ESTIMATORS", "PRUNE_NATS", "ClockEstimator", "ClockState", "PhaseLikelihood",
+__all__ = ["COARSE_NATS", "ESTIMATORS", "PRUNE_NATS", "START_WRAP", "ClockEstimator", "ClockState", "PhaseLikelihood",
            "TrueProgressClock", "first_departure_reference", "reference_progress_map", "start_clock"]
