@@ -272,8 +272,8 @@ def first_departure_reference(path: np.ndarray, i: int, n: int, band: np.ndarray
 
 #: The last fraction of a rhythmic cycle whose start ties count as just before its start: the
 #: cycle's end is the way back to its start position (default 42 of the bench tied 0.998 with
-#: the lift out of hole 0 at 0.205). Every tie before the wrap that the scan of seeds 0-129
-#: found was within 0.018 of it (docs/held_out_clock.md section 13).
+#: the lift out of hole 0 at 0.205). Every start that the scan of seeds 0-129 moved there was
+#: within 0.018 of the wrap (docs/held_out_clock.md section 13).
 START_WRAP = 0.05
 
 
@@ -304,7 +304,7 @@ def start_clock(likelihood: PhaseLikelihood, phase, position: np.ndarray, sample
     if phase.circular:
         back = 1.0 - u[ties]
         from_start = np.where(back <= wrap, back, u[ties])
-        return float(s[ties[int(np.argmin(from_start))]])  # argmin: the earlier of two as near
+        return float(s[ties[int(np.argmin(from_start))]])  # of two as near, the lower progress
     return float(s[ties[0]])  # u ascending: the earliest tie
 
 
