@@ -105,3 +105,13 @@ class KinematicSlave:
         r = evaluate_path(self.rig, self.names, np.array(self.path))
         return SlaveEvents(holes_inserted=r.holes_inserted, missed_holes=r.missed_holes, collisions=r.collisions,
                            contact_steps=r.collision_samples, max_contact_force=0.0, insert_times=r.insert_times)
+
+
+def start_tie_rule(tied: np.ndarray, wrap: float) -> float:
+    """The rhythmic start rule's choice among tied progress values, written out
+    (:func:`teleprim.sharing.clock.start_clock`): the earliest tie, unless one in the cycle's
+    last ``wrap`` is nearer the start than it (going back), then the one nearest the wrap."""
+    last = float(np.max(tied))
+    if 1.0 - last <= wrap and 1.0 - last < float(np.min(tied)):
+        return last
+    return float(np.min(tied))

@@ -18,6 +18,8 @@ from teleprim.sharing.clock import ESTIMATORS, ClockEstimator
 from teleprim.sharing.phase_filter import PhaseFilter
 from teleprim.sharing.roles import Clock
 
+from helpers import start_tie_rule
+
 SLOW = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
@@ -41,15 +43,6 @@ class _TiedLikelihood:
         return self.ll
 
 
-def _tie_rule(tied):
-    """The rule, written out: the earliest tie, unless a tie in the cycle's last START_WRAP is
-    nearer the start than it (going back): then the one nearest the wrap."""
-    last = tied.max()
-    if 1.0 - last <= clock_module.START_WRAP and 1.0 - last < tied.min():
-        return last
-    return tied.min()
-
-
 @settings(max_examples=60, deadline=None)
 @given(ties=st.lists(st.floats(0.0, 0.999), min_size=1, max_size=5))
 def test_start_ties_on_a_cycle_count_its_end_as_before_its_start(ties):
@@ -65,7 +58,8 @@ def test_start_ties_on_a_cycle_count_its_end_as_before_its_start(ties):
     lik = _TiedLikelihood(ring, ties, n)
     tied = lik.u[lik.ll == 0.0]
     s0 = clock_module.start_clock(lik, ring, np.zeros(3), n)
-    assert s0 == ring.from_progress(np.array([_tie_rule(tied)]))[0]  # start_clock's own samples: exact
+    pick = start_tie_rule(tied, clock_module.START_WRAP)
+    assert s0 == ring.from_progress(np.array([pick]))[0]  # start_clock's own samples: exact
     line = DiscretePhase(duration=10.0)
     lik = _TiedLikelihood(line, ties, n)
     tied = lik.u[lik.ll == 0.0]

@@ -41,34 +41,37 @@ def hard258():
     return ds.rig, model, op
 
 
-def _mean_x(model, u):
+def _mean(model, u):
+    """The model's mean path at progress ``u``, shape (n_dofs, len(u))."""
     S = np.broadcast_to(model.phase.from_progress(np.atleast_1d(u)).reshape(1, -1, 1), (model.n_dofs, np.size(u), 1))
-    return model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][0]
+    return model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0]
+
+
+def _replay(op):
+    """The recording's positions at 1 kHz up to the descent, and which of them are the travel."""
+    t = np.arange(1, int(TRAVEL[1] * 1000) + 1) * 1e-3
+    X = np.stack([np.interp(t, op.t - op.t[0], op.X[:, d]) for d in range(3)], axis=1)
+    return X, (t >= TRAVEL[0]) & (t <= TRAVEL[1])
 
 
 def _agent_clock(model, op, lead):
-    """The agent-synchronized default clock (lead ``lead``) on the recording's positions at
-    1 kHz up to the descent; the agent's clock (cycles) over the travel."""
+    """The agent-synchronized default clock (lead ``lead``) on the replay; the agent's clock
+    (cycles) over the travel."""
     clock = ClockEstimator(model, [1], **{**AgentSynchronized.CLOCK_DEFAULTS, "lead": lead})
-    t = np.arange(1, int(TRAVEL[1] * 1000) + 1) * 1e-3
-    X = np.stack([np.interp(t, op.t - op.t[0], op.X[:, d]) for d in range(3)], axis=1)
+    X, travel = _replay(op)
     clock.start(X[0])
     out = np.array([clock.update(x, 1e-3) for x in X]) / (2 * np.pi)
-    travel = (t >= TRAVEL[0]) & (t <= TRAVEL[1])
-    return out[travel], X[travel, 1]
+    return out[travel]
 
 
 def test_the_recording_travels_at_one_height_where_the_mean_path_slopes(hard258):
     """The premise: y flat within 2 mm over the travel, while the model's mean path on y
     between where the lift ends and the descent drops by more than the former band."""
     _, model, op = hard258
-    _, y = _agent_clock(model, op, AgentSynchronized.CLOCK_DEFAULTS["lead"])
-    assert np.ptp(y) < 2.0
-    c = ClockEstimator(model, [1], lead=0.25)
-    u = np.linspace(0.52, 0.62, 101)
-    S = np.broadcast_to(model.phase.from_progress(u).reshape(1, -1, 1), (model.n_dofs, u.size, 1))
-    mean_y = model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][1]
-    assert np.ptp(mean_y) > 2 * c._lead_band[0]
+    X, travel = _replay(op)
+    assert np.ptp(X[travel, 1]) < 2.0
+    band = ClockEstimator(model, [1], lead=0.25)._lead_band[0]
+    assert np.ptp(_mean(model, np.linspace(0.52, 0.62, 101))[1]) > 2 * band
 
 
 def test_the_default_lead_carries_the_agent_on_towards_the_next_hole(hard258):
@@ -77,10 +80,10 @@ def test_the_default_lead_carries_the_agent_on_towards_the_next_hole(hard258):
     stays where x is still within reach of hole 2 (x > 30 mm), and hole 3 is 70 mm on."""
     _, model, op = hard258
     assert AgentSynchronized.CLOCK_DEFAULTS["lead"] == 0.6
-    now, _ = _agent_clock(model, op, 0.6)
-    before, _ = _agent_clock(model, op, 0.25)
-    assert _mean_x(model, now[-1])[0] < 0.0
-    assert _mean_x(model, before[-1])[0] > 30.0
+    now = _agent_clock(model, op, 0.6)
+    before = _agent_clock(model, op, 0.25)
+    assert _mean(model, now[-1])[0, 0] < 0.0
+    assert _mean(model, before[-1])[0, 0] > 30.0
     assert np.all(np.diff(now) >= 0) and np.all(np.diff(before) >= 0)  # the lead never goes back
 
 

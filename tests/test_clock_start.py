@@ -11,6 +11,8 @@ from teleprim.errors import ArgumentError
 from teleprim.sharing.agents import AgentSynchronized
 from teleprim.sharing.clock import START_WRAP, ClockEstimator, PhaseLikelihood
 
+from helpers import start_tie_rule
+
 
 def _mean_at(model, u):
     S = np.full((model.n_dofs, 1, 1), float(model.phase.from_progress(np.array([u]))[0]))
@@ -50,9 +52,8 @@ def test_the_start_noise_is_the_likelihood_the_rule_maximises(rhythmic):
         x = _mean_at(rhythmic, rng.uniform()) + rng.normal(0.0, 3.0, rhythmic.n_dofs)
         ll = ref.log_likelihood(x, s)
         ties = np.flatnonzero(ll >= ll.max() - c.start_tolerance)
-        first, last = u[ties[0]], u[ties[-1]]
-        pick = ties[-1] if 1.0 - last <= START_WRAP and 1.0 - last < first else ties[0]
-        assert c.start(x) == pytest.approx(s[pick])
+        pick = start_tie_rule(u[ties], START_WRAP)
+        assert c.start(x) == pytest.approx(s[ties[u[ties] == pick][0]])
 
 
 @pytest.mark.parametrize("u", [0.3, 0.5, 0.7])
