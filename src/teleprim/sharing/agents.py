@@ -528,7 +528,10 @@ class AgentSynchronized(_Agent):
     #: to hole leave a mean path that slopes over a travel, and a narrower band stopped the
     #: lead over the last hole while the operator travelled flat (docs/held_out_clock.md
     #: section 12; chosen on the tuning seeds, adopted on held-out seeds by a rule fixed first).
-    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.6, "start_noise": 0.2}
+    #: The lead runs at up to 8 times the learned pace (4 until stop 21): at 4 a fast
+    #: operator's flat travel left the agent 0.13 of a cycle behind when it lowered
+    #: (section 14).
+    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.6, "lead_pace": 8.0, "start_noise": 0.2}
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
