@@ -72,12 +72,13 @@ def test_a_rise_above_the_carry_then_a_slow_lowering_leaves_the_clock_on_the_car
 
 def test_the_former_velocity_term_leaves_the_clock_at_the_end_of_the_lift(hard252):
     """The mechanism, shown: without the band term the same operator leaves the estimate at
-    the end of the lift and, with the lead's band of stop 17 (0.25 of the spread), the agent's
-    clock where the lead stops, 0.06 or more behind. The default band since stop 20 (0.6,
-    docs/held_out_clock.md section 12) carries the agent's clock onto the carry here even
-    without the band term: the two answer the same case from both sides."""
+    the end of the lift and, with the lead of stop 17 (its band 0.25 of the spread, its pace at
+    most 4 times the learned one), the agent's clock where the lead stops, 0.06 or more
+    behind. The default band since stop 20 (0.6, docs/held_out_clock.md section 12) carries
+    the agent's clock onto the carry here even without the band term: the two answer the same
+    case from both sides."""
     model, x0 = hard252
-    est, agent = _after_the_rise(model, x0, {"band_rate": 0.0}, lead=0.25)
+    est, agent = _after_the_rise(model, x0, {"band_rate": 0.0}, lead=0.25, lead_pace=4.0)
     assert est < 0.16
     assert agent < 0.24
     est, agent = _after_the_rise(model, x0, {"band_rate": 0.0})

@@ -325,3 +325,59 @@ def test_a_subject_that_starts_in_a_hole_keeps_its_first_rise():
     assert gate.cap(st, 0.2, 0.9) == pytest.approx(0.75)  # the first bottom is free
     gate.advance(st, 0.3)
     assert st.taken == [0]
+
+
+def _three_holes_one_long_dwell(G=400):
+    """y over a cycle: three holes dwelt briefly (sharp bottoms) and one, at 0.1, dwelt for 0.08
+    of the cycle (a long dwell, or a short cycle: study data seed 52's hole 0, 0.057 there), all
+    at the same depth, and a 12-unit dip of the carry at 0.6 (a carry height that changes)."""
+    grid = np.arange(G) / G
+    y = np.full(G, 30.0)
+    for c, w in ((0.1, 0.04), (0.35, 0.004), (0.8, 0.004), (0.95, 0.004)):
+        dist = np.maximum(np.abs((grid - c + 0.5) % 1.0 - 0.5) - w, 0.0)
+        y = np.minimum(y, 30.0 - 45.0 * np.exp(-0.5 * (dist / 0.012) ** 2))
+    y -= 12.0 * np.exp(-0.5 * ((grid - 0.6) / 0.03) ** 2)
+    return grid, y
+
+
+@pytest.mark.parametrize("deep", [False, True])
+def test_a_hole_dwelt_long_is_gated_at_the_depth_of_the_others(deep):
+    """gate_deep (docs/held_out_clock.md section 15): a bottom too slow for SHARP but at the
+    depth of the sharp ones is a hole too. Without it the gate counts three bottoms a cycle for
+    the operator's four rises, so each later bottom takes the rise out of the hole before it and
+    holds nothing: the clock runs through the next hole while the operator is still in this one."""
+    grid, y = _three_holes_one_long_dwell()
+    gate = TurnGate(y[None, :], np.array([10.0]), grid, circular=True, rising=np.array([5.0]), gate_deep=deep)
+    bottoms = gate.gated[0][0]
+    holes = [0.06, 0.35, 0.8, 0.95] if deep else [0.35, 0.8, 0.95]  # the long dwell's first bin; never the dip
+    assert bottoms == pytest.approx(holes, abs=0.005)
+    st = gate.new_state(0.0)
+
+    def go(a, b, v):
+        for x in np.linspace(a, b, 20):
+            gate.observe(st, np.array([x]), np.array([v]))
+
+    go(30.0, -15.0, -40.0)  # into the long-dwelt hole
+    go(-15.0, -15.0, 0.0)
+    assert gate.cap(st, 0.0, 0.5) == pytest.approx(bottoms[0])
+    go(-15.0, 30.0, 40.0)  # out of it, and on: the clock passes the long-dwelt bottom
+    go(30.0, 30.0, 0.0)
+    gate.advance(st, 0.3)
+    go(30.0, -15.0, -40.0)  # lowering into the second hole, resting at its bottom
+    go(-15.0, -15.0, 0.0)
+    cap = gate.cap(st, 0.3, 0.5)
+    if deep:
+        assert cap == pytest.approx(bottoms[1])  # held at the second hole until the operator rises
+    else:
+        assert cap == pytest.approx(bottoms[1])  # the failure: the second took the first hole's rise
+
+
+def test_deep_gating_adds_nothing_to_an_axis_without_a_sharp_bottom():
+    """A travel on x or z reverses slowly: it has no sharp bottom, so gate_deep gates none of it
+    (the slow reversals stop 15 measured as a loss to hold)."""
+    G = 400
+    grid = np.arange(G) / G
+    x = 40.0 * np.cos(2 * np.pi * grid)  # one slow reversal a cycle, at 0.5
+    for deep in (False, True):
+        gate = TurnGate(x[None, :], np.array([20.0]), grid, circular=True, rising=np.array([5.0]), gate_deep=deep)
+        assert gate.gated[0][0].size == 0

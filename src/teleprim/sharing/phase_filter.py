@@ -435,6 +435,13 @@ class TurnGate:
         "rise" before any hole; taken by hole 0's bottom, it left the rise out of hole 0 to
         hole 1's bottom, which then did not gate: docs/study.md, data set 4). One that starts
         in a hole and rises keeps its rise. False: any rise (the gate of stops 15-17).
+    gate_deep : bool
+        Also gate the bottoms that are not sharp but lie within ``band`` of the axis's highest
+        sharp bottom: a hole whose dwell is a longer part of the cycle than :attr:`SHARP` (a
+        short cycle, or demos that dwelt long). Each bottom takes one operator rise, so one
+        hole left ungated gave every later bottom the rise out of the hole before it, and the
+        gate held nothing (docs/held_out_clock.md section 15). An axis with no sharp bottom
+        (a travel on x or z) gains none. False: sharp bottoms only (the gate of stops 15-20).
     """
 
     #: A bottom is gated when the path comes back by the band within this fraction of the cycle
@@ -446,7 +453,7 @@ class TurnGate:
 
     def __init__(self, mean: np.ndarray, band: np.ndarray, grid: np.ndarray, circular: bool,
                  rising: np.ndarray | None = None, follow: bool = False, reach: float = np.inf,
-                 after_descent: bool = False) -> None:
+                 after_descent: bool = False, gate_deep: bool = False) -> None:
         self.circular = bool(circular)
         self.follow = bool(follow)
         self.after_descent = bool(after_descent)
@@ -465,6 +472,8 @@ class TurnGate:
             e, c, sg = path_turns(mean[d], float(self.band[d]), self.circular)
             lag = (c - e) % G if self.circular else c - e  # bins from the extremum to its confirmation
             up = (sg > 0) & (lag / max(G - (0 if self.circular else 1), 1) <= self.SHARP)
+            if gate_deep and np.any(up):
+                up |= (sg > 0) & (mean[d, e] <= mean[d, e[up]].max() + self.band[d])
             self.gated.append((self.grid[e[up]], sg[up]))
             if np.any(up):
                 self.floor[d] = float(mean[d, e[up]].max())
@@ -903,6 +912,12 @@ class PhaseFilter:
         rise out of hole 0 to hole 1's bottom, which then did not gate (docs/study.md, data set
         4). True (the default from stop 18, docs/held_out_clock.md section 9); False: any rise,
         as stops 15-17.
+    turn_gate_deep : bool
+        With the turn gate: also gate the bottoms too slow to be sharp that lie at a sharp
+        bottom's depth (``TurnGate(gate_deep=)``), so that a hole whose dwell is a long part of
+        the cycle is gated like the others. True (the default from stop 21: on never-run seeds
+        6 runs fixed, none lost, docs/held_out_clock.md section 15); False: the gate of stops
+        15-20.
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -913,7 +928,7 @@ class PhaseFilter:
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
                  measured_speed: float = 0.0, band_rate: float = 5.0, band_deviation: float = 1.0,
                  velocity_lag: float = 0.0, turn_follow: bool = True, follow_reach: float = 2.0,
-                 turn_after_descent: bool = True) -> None:
+                 turn_after_descent: bool = True, turn_gate_deep: bool = True) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -971,7 +986,8 @@ class PhaseFilter:
         self.gate = None if turn_band is None else TurnGate(self.mean, float(turn_band) * spread, self.grid,
                                                             self.circular, rising=0.25 * spread,
                                                             follow=bool(turn_follow), reach=follow_reach,
-                                                            after_descent=bool(turn_after_descent))
+                                                            after_descent=bool(turn_after_descent),
+                                                            gate_deep=bool(turn_gate_deep))
         self.pos_noise2 = (float(position_noise) * spread) ** 2
         self.vel_floor2 = np.maximum(float(velocity_noise) * spread / self.duration, 1e-9) ** 2
         self.vel_rel2 = float(speed_error) ** 2
