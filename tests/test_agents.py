@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from teleprim.errors import TeleprimError
+from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.sharing.agents import (
     AgentSynchronized,
     HumanSynchronized,
@@ -218,4 +218,10 @@ def test_agents_report_their_settings(rhythmic):
     assert list(s)[-2:] == ["coupling", "retry"] and s["N"] == 300 and s["retry"] == 0.25
     assert s["coupling"] is False and "wait_for_operator" not in s
     h = HumanSynchronized(rhythmic, ["y"], wait_for_operator=None)
-    assert h.settings() == {"coupling": True, "retry": 0.5, "wait_for_operator": None}
+    assert h.settings() == {"coupling": True, "retry": 0.5, "wait_for_operator": None, "start_noise": 0.2}
+
+
+@pytest.mark.parametrize("bad", [-0.1, np.nan, np.inf])
+def test_the_human_synchronized_start_refuses_bad_noise(rhythmic, bad):
+    with pytest.raises(ArgumentError, match="start_noise must be >= 0"):
+        HumanSynchronized(rhythmic, ["y"], start_noise=bad)

@@ -39,6 +39,11 @@ from teleprim.numerics.compiled import (
 from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood, start_clock
 from teleprim.sharing.roles import Clock
 
+#: Both agents' allowance at the start for the operator's own deviation from the demos, a
+#: fraction of each axis's spread added to the start likelihood's variance
+#: (``ClockEstimator(start_noise=)``; Table 1: 0), so that both begin a cycle at the same phase.
+START_NOISE = 0.2
+
 _F64 = np.dtype(np.float64)
 
 
@@ -336,13 +341,23 @@ class HumanSynchronized(_Agent):
     start_phase : float, optional
         Default: inferred from the start position, by maximum likelihood over all DOFs with
         the earliest of tied phases, as the agent-synchronized clock starts.
+    start_noise : float
+        The start likelihood's allowance for the operator's own deviation from the demos, as
+        the agent-synchronized default's (:data:`START_NOISE`); 0: Table 1's start. Without it
+        a model whose cycle begins in a descent, started above the demos' mean path, began at
+        the lift out of the first hole and left it at once (study data seed 8: the first hole
+        missed in every trial; docs/study.md).
     """
 
     def __init__(self, model, operator_axes: Sequence[str], start_phase: float | None = None,
-                 wait_for_operator: float | None = 3.0, max_wait: float = 2.0, **kwargs) -> None:
+                 wait_for_operator: float | None = 3.0, max_wait: float = 2.0, start_noise: float = START_NOISE,
+                 **kwargs) -> None:
         kwargs.setdefault("coupling", True)  # measured: the reactive operator's trials (README)
         super().__init__(model, operator_axes, **kwargs)
         self.start_phase = start_phase
+        if not (math.isfinite(start_noise) and start_noise >= 0):
+            raise ArgumentError(f"start_noise must be >= 0, got {start_noise!r}")
+        self.start_noise = float(start_noise)
         self._start_likelihood: PhaseLikelihood | None = None
         if wait_for_operator is not None and not (math.isfinite(wait_for_operator) and wait_for_operator > 0):
             raise ArgumentError("wait_for_operator must be a positive number of standard deviations or None")
@@ -372,7 +387,9 @@ class HumanSynchronized(_Agent):
         # The same rule as the agent-synchronized clock's start (Table 1), so both modes
         # begin a cycle at its beginning.
         if self._start_likelihood is None:
-            self._start_likelihood = PhaseLikelihood(self.model, range(self.model.n_dofs))
+            plain = PhaseLikelihood(self.model, range(self.model.n_dofs))
+            self._start_likelihood = plain if self.start_noise == 0 else PhaseLikelihood(
+                self.model, range(self.model.n_dofs), position_noise=self.start_noise * plain.spread)
         self.s = start_clock(self._start_likelihood, self.model.phase, position)
 
     def operator_lags(self, position: np.ndarray) -> bool:
@@ -463,8 +480,8 @@ class HumanSynchronized(_Agent):
             self._after_motion(position, self._dt, self.agent_mask, float(state[6]))
 
     def settings(self) -> dict:
-        """:meth:`_Agent.settings` and ``wait_for_operator``."""
-        return {**super().settings(), "wait_for_operator": self.wait_for_operator}
+        """:meth:`_Agent.settings`, ``wait_for_operator`` and ``start_noise``."""
+        return {**super().settings(), "wait_for_operator": self.wait_for_operator, "start_noise": self.start_noise}
 
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         # The agent waits for an operator who is not where the primitive is now (still in a
@@ -531,7 +548,7 @@ class AgentSynchronized(_Agent):
     #: The lead runs at up to 8 times the learned pace (4 until stop 21): at 4 a fast
     #: operator's flat travel left the agent 0.13 of a cycle behind when it lowered
     #: (section 14).
-    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.6, "lead_pace": 8.0, "start_noise": 0.2}
+    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.6, "lead_pace": 8.0, "start_noise": START_NOISE}
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
