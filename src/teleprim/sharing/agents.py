@@ -384,8 +384,8 @@ class HumanSynchronized(_Agent):
         if self.start_phase is not None:
             self.s = float(self.start_phase)
             return
-        # The same rule as the agent-synchronized clock's start (Table 1), so both modes
-        # begin a cycle at its beginning.
+        # The same rule as the agent-synchronized default's start (Table 1's, with the same
+        # allowance for the operator's deviation), so both modes begin a cycle at its beginning.
         if self._start_likelihood is None:
             plain = PhaseLikelihood(self.model, range(self.model.n_dofs))
             self._start_likelihood = plain if self.start_noise == 0 else PhaseLikelihood(
