@@ -36,7 +36,7 @@ from teleprim.numerics.compiled import (
     operator_lags,
     plain,
 )
-from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood, start_clock
+from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood, start_clock, start_likelihood
 from teleprim.sharing.roles import Clock
 
 #: Both agents' allowance at the start for the operator's own deviation from the demos, a
@@ -355,7 +355,7 @@ class HumanSynchronized(_Agent):
         kwargs.setdefault("coupling", True)  # measured: the reactive operator's trials (README)
         super().__init__(model, operator_axes, **kwargs)
         self.start_phase = start_phase
-        if not (math.isfinite(start_noise) and start_noise >= 0):
+        if not (math.isfinite(start_noise) and start_noise >= 0):  # now, not at the first reset
             raise ArgumentError(f"start_noise must be >= 0, got {start_noise!r}")
         self.start_noise = float(start_noise)
         self._start_likelihood: PhaseLikelihood | None = None
@@ -387,9 +387,7 @@ class HumanSynchronized(_Agent):
         # The same rule as the agent-synchronized default's start (Table 1's, with the same
         # allowance for the operator's deviation), so both modes begin a cycle at its beginning.
         if self._start_likelihood is None:
-            plain = PhaseLikelihood(self.model, range(self.model.n_dofs))
-            self._start_likelihood = plain if self.start_noise == 0 else PhaseLikelihood(
-                self.model, range(self.model.n_dofs), position_noise=self.start_noise * plain.spread)
+            self._start_likelihood = start_likelihood(self.model, self.start_noise)
         self.s = start_clock(self._start_likelihood, self.model.phase, position)
 
     def operator_lags(self, position: np.ndarray) -> bool:

@@ -277,6 +277,24 @@ def first_departure_reference(path: np.ndarray, i: int, n: int, band: np.ndarray
 START_WRAP = 0.05
 
 
+def start_likelihood(model, start_noise: float, plain: PhaseLikelihood | None = None) -> PhaseLikelihood:
+    """The start's likelihood over all of ``model``'s DOFs, with ``start_noise`` times each
+    axis's spread added to the position variance (the operator's own deviation from the demos;
+    0: Table 1's, ``plain``, built if not given). Both agents start with it.
+
+    Raises
+    ------
+    ArgumentError
+        If ``start_noise`` is negative or not finite.
+    """
+    if not (np.isfinite(start_noise) and start_noise >= 0):
+        raise ArgumentError(f"start_noise must be >= 0, got {start_noise!r}")
+    plain = PhaseLikelihood(model, range(model.n_dofs)) if plain is None else plain
+    if start_noise == 0:
+        return plain
+    return PhaseLikelihood(model, range(model.n_dofs), position_noise=float(start_noise) * plain.spread)
+
+
 def start_clock(likelihood: PhaseLikelihood, phase, position: np.ndarray, samples: int = 1300,
                 tolerance: float = 2.0, wrap: float = START_WRAP) -> float:
     """Initial clock (Table 1): maximum likelihood over ``samples`` phases, earliest tie.
@@ -481,11 +499,8 @@ class ClockEstimator:
         self.position_noise = float(position_noise)
         self.operator = PhaseLikelihood(model, operator_dofs, position_noise=self.position_noise * spread)
         self.all_dofs = PhaseLikelihood(model, range(model.n_dofs))
-        if not (np.isfinite(start_noise) and start_noise >= 0):
-            raise ArgumentError(f"start_noise must be >= 0, got {start_noise!r}")
+        self.start_dofs = start_likelihood(model, start_noise, self.all_dofs)
         self.start_noise = float(start_noise)
-        self.start_dofs = self.all_dofs if self.start_noise == 0 else PhaseLikelihood(
-            model, range(model.n_dofs), position_noise=self.start_noise * self.all_dofs.spread)
         self.velocity_evidence = bool(velocity_evidence)
         self.velocity_noise = float(velocity_noise)
         self.velocity_span = float(velocity_span)
@@ -1163,4 +1178,5 @@ ESTIMATORS = {"window": _window_search, "filter": _phase_filter}
 
 
 __all__ = ["COARSE_NATS", "ESTIMATORS", "PRUNE_NATS", "START_WRAP", "ClockEstimator", "ClockState", "PhaseLikelihood",
-           "TrueProgressClock", "first_departure_reference", "reference_progress_map", "start_clock"]
+           "TrueProgressClock", "first_departure_reference", "reference_progress_map", "start_clock",
+           "start_likelihood"]
