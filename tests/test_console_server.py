@@ -529,10 +529,11 @@ def test_a_held_command_goes_stale_after_100_ms(live: tuple[Any, ConsoleServer])
 
     sent, seen, zero = asyncio.run(run())
     assert seen - sent < 0.5  # taken (on a loaded machine the server's process waits for a core)
-    # Held for the timeout from its arrival, then zero, as this test sees it through the state
-    # the loop publishes every few cycles (a margin for that on a shared machine); the record
-    # below is the cycle-exact check.
-    assert timeout - 0.05 <= zero - seen <= timeout + 0.05, zero - seen
+    # Zero again within the timeout of its sending, as this test sees it through the state the
+    # loop publishes (a margin for a loaded machine, where this thread's polls come late: one
+    # run beside CI saw the command only 9 ms before its zero). The record below is the
+    # cycle-exact check of how long it was held.
+    assert seen <= zero <= sent + timeout + 0.5, (zero - sent, zero - seen)
     # The loop's own record, cycle by cycle: never held longer than 100 ms + one cycle. The
     # timeout runs from the server's receipt, so the loop, which takes the command a little
     # later (from the server's process), holds it that much less.
