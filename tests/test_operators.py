@@ -166,3 +166,32 @@ def test_with_one_plane_axis_its_own_a_later_hole_on_the_coordinate_it_left_is_n
     on[0] = rig.holes[3][0]
     _run(op2, on, 1500)
     assert op2.missed == [2] and op2.hole == 3
+
+
+def test_the_perception_noise_is_the_ou_recursion_on_the_sessions_normals(synth1, subject):
+    """The drifting perception error, over 3000 cycles (its standard normals come in blocks of
+    1024: six of them here), is the Ornstein-Uhlenbeck recursion on the session's generator
+    drawn one pair per cycle after the reset's own draws, computed here with numpy arrays;
+    and a reused operator's second trial draws from its new generator, not the first's block."""
+    x0 = np.array([0.0, 45.0, 0.0])
+    n, dt = 3000, 1e-3
+    sub = subject
+    ref = np.random.default_rng(7)
+    noise = ref.normal(0, sub.noise, 2)
+    ref.uniform(0, 2 * np.pi)  # the search angle
+    ref.normal(0, sub.variability)  # the pace
+    ref.normal(0, 2 * sub.variability)  # the first confirmation time
+    last = 0.0
+    for i in range(n):
+        t = (i + 1) * dt  # its own cycle from the times it is called at, as it measures it
+        a = min(max(t - last, ops.MIN_CYCLE) / ReactiveOperator.NOISE_TIME, 1.0)
+        last = t
+        noise = noise + (-a * noise + sub.noise * np.sqrt(2 * a) * ref.normal(0, 1, 2))
+    op = ReactiveOperator(synth1.rig, NAMES, sub)
+    op.reset(x0, _context(99))
+    for i in range(500):  # a first trial on another stream, its block half used
+        op.command((i + 1) * dt, x0, 0.0)
+    op.reset(x0, _context(7))
+    for i in range(n):
+        op.command((i + 1) * dt, x0, 0.0)  # at rest: the peg never moves, only the noise does
+    assert np.array_equal(np.array(op._noise), noise)

@@ -17,6 +17,7 @@ keeps only the operator's axes.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -319,25 +320,33 @@ class Subject:
         return replace(self, bias=np.zeros(2), noise=0.0, parallax=np.zeros(2))
 
 
+def _hypot(a: float, b: float) -> float:
+    """``numpy.hypot`` of two floats (the C library's; :func:`math.hypot` rounds differently
+    in about 1 case in 200, and the operator's runs are kept to the bit)."""
+    return float(np.hypot(a, b))
+
+
 class _Percept(NamedTuple):
     """One cycle's perception of the reactive operator (see :meth:`ReactiveOperator._perceive`;
     a tuple: built every cycle, it must be cheap).
 
-    ``raw``, ``seen``, ``target``, ``err`` are plane vectors, shape (2,); ``y_seen`` the
-    height it sees, ``y_now`` the one it feels; ``felt`` the delayed force (N); ``dist`` the
-    planar error to its aim; ``reach`` the distance at which the peg counts as near the hole.
+    ``raw``, ``seen``, ``target``, ``err`` are plane vectors, pairs of floats (not arrays: on
+    two numbers a numpy call costs more than the arithmetic, and the operator runs every
+    control cycle); ``y_seen`` the height it sees, ``y_now`` the one it feels; ``felt`` the
+    delayed force (N); ``dist`` the planar error to its aim; ``reach`` the distance at which
+    the peg counts as near the hole.
     """
 
     t: float
     dt: float
-    raw: np.ndarray
-    seen: np.ndarray
+    raw: tuple[float, float]
+    seen: tuple[float, float]
     y_seen: float
     y_now: float
     felt: float
     in_bore: bool
-    target: np.ndarray
-    err: np.ndarray
+    target: tuple[float, float]
+    err: tuple[float, float]
     dist: float
     returning: bool
     reach: float
@@ -454,10 +463,15 @@ class ReactiveOperator:
             else None
         self._agent_speed = UNKNOWN_SPEED  # perceived speed on the agent's plane axis (mixed)
         self._agent_from: float | None = None
-        sub = self.subject
-        self._noise = self.rng.normal(0, sub.noise, 2) if sub.noise > 0 else np.zeros(2)
-        self._bias_est = np.zeros(2)
-        self._prev_seen: np.ndarray | None = None
+        sub, rig = self.subject, self.rig
+        # The rig's and the subject's numbers the cycle uses, as floats (see _Percept).
+        self._holes = [(float(h[0]), float(h[1])) for h in np.asarray(rig.holes, float)]
+        self._reach = rig.hole_radius + sub.tolerance
+        self._bias = (float(sub.bias[0]), float(sub.bias[1]))
+        self._parallax = (float(sub.parallax[0]), float(sub.parallax[1]))
+        self._noise = self.rng.normal(0, sub.noise, 2).tolist() if sub.noise > 0 else [0.0, 0.0]
+        self._bias_est = (0.0, 0.0)
+        self._prev_seen: tuple[float, float] | None = None
         self._speed = UNKNOWN_SPEED  # unknown yet: "moving"
         self.hole = 0
         self.attempt = 0
@@ -466,43 +480,70 @@ class ReactiveOperator:
         self.hole_time = 0.0  # time spent on the current hole
         self._near = False  # the peg has been seen near the current hole (shared modes)
         self._carry = self.rest
-        self.offset = np.zeros(2)  # the operator's shift of its aim (search after a miss)
+        self.offset = (0.0, 0.0)  # the operator's shift of its aim (search after a miss)
         self._search_angle = float(self.rng.uniform(0, TWO_PI))
         self.missed: list[int] = []
         self.inserted: list[int] = []
         steps = max(1, round(sub.delay / dt))
-        self._seen: deque[np.ndarray] = deque([np.asarray(position, float).copy()] * steps, maxlen=steps)
+        # What it sees, delayed: (first plane axis, second, height) of each cycle's position.
+        self._seen: deque[tuple[float, float, float]] = deque([self._plane_and_height(position)] * steps,
+                                                              maxlen=steps)
         fsteps = max(1, round(sub.haptic_delay / dt))
         self._felt: deque[float] = deque([0.0] * fsteps, maxlen=fsteps)
         pace = float(np.exp(self.rng.normal(0, sub.variability))) if sub.variability > 0 else 1.0
         self._v, self._vd = sub.speed * pace, sub.descend_speed * pace
+        # The draws from here on are all normal: taken from blocks of standard normals, the
+        # same stream (numpy's normal(0, scale) is 0 + scale * standard_normal()).
+        self._normals: list[float] = []
+        self._drawn = 0
         self._confirm = self._draw_confirm()
         self._last_t = 0.0
         self._finished = False
         self.finish_time: float | None = None
 
+    #: Standard normals drawn at a time (:meth:`_standard_normal`).
+    NORMAL_BLOCK = 1024
+
+    def _standard_normal(self) -> float:
+        """The next standard normal of the operator's stream."""
+        if self._drawn == len(self._normals):
+            self._normals, self._drawn = self.rng.standard_normal(self.NORMAL_BLOCK).tolist(), 0
+        z = self._normals[self._drawn]
+        self._drawn += 1
+        return z
+
     def _draw_confirm(self) -> float:
         sd = 2.0 * self.subject.variability
-        return self.CONFIRM * float(np.exp(self.rng.normal(0, sd))) if sd > 0 else self.CONFIRM
+        if sd <= 0:
+            return self.CONFIRM
+        return self.CONFIRM * float(np.exp(sd * self._standard_normal()))
+
+    def _plane_and_height(self, position) -> tuple[float, float, float]:
+        return float(position[self._ia]), float(position[self._ib]), float(position[self._iy])
 
     # --- perception ---------------------------------------------------------------------
-    def _perceived_plane(self, dt: float) -> np.ndarray:
+    def _perceived_plane(self, dt: float) -> tuple[float, float]:
         """Raw perceived plane position (bias and drifting error, before self-correction)."""
-        sub = self.subject
+        sub, noise = self.subject, self._noise
         if sub.noise > 0:
             a = min(dt / self.NOISE_TIME, 1.0)
-            self._noise += -a * self._noise + sub.noise * np.sqrt(2 * a) * self.rng.normal(0, 1, 2)
-        p = self._seen[0]
-        height = p[self._iy] - self.rig.plate_height
-        return np.array([p[self._ia], p[self._ib]]) + sub.bias + sub.parallax * height + self._noise
+            k = sub.noise * math.sqrt(2 * a)
+            z0 = self._standard_normal()
+            z1 = self._standard_normal()
+            noise[0] += -a * noise[0] + k * z0
+            noise[1] += -a * noise[1] + k * z1
+        pa, pb, py = self._seen[0]
+        height = py - self.rig.plate_height
+        (b0, b1), (c0, c1) = self._bias, self._parallax
+        return pa + b0 + c0 * height + noise[0], pb + b1 + c1 * height + noise[1]
 
-    def _target(self) -> np.ndarray:
-        return self.rig.holes[self.hole] if self.hole < self.rig.n_holes else self.rig.holes[0]
+    def _target(self) -> tuple[float, float]:
+        return self._holes[self.hole] if self.hole < len(self._holes) else self._holes[0]
 
     def _next_hole(self, inserted: bool) -> None:
         (self.inserted if inserted else self.missed).append(self.hole)
         self.hole += 1
-        self.attempt, self.offset = 0, np.zeros(2)
+        self.attempt, self.offset = 0, (0.0, 0.0)
         self.state, self.timer, self.hole_time, self._near = "approach", 0.0, 0.0, False
         self._carry = self.rest
         self._agent_from = None
@@ -512,30 +553,31 @@ class ReactiveOperator:
         it aims; None once it has finished (it still perceives, so its noise runs on)."""
         dt = max(t - self._last_t, MIN_CYCLE)
         self._last_t = t
-        position = np.asarray(position, float)
-        self._seen.append(position.copy())
+        now = self._plane_and_height(position)
+        self._seen.append(now)
         self._felt.append(float(force))
         raw = self._perceived_plane(dt)
-        seen = raw - self._bias_est
-        p0 = self._seen[0]
-        plane = np.array([p0[self._ia], p0[self._ib]])
-        if self._prev_seen is not None:
-            sp = float(np.hypot(*(plane - self._prev_seen))) / dt
+        bias = self._bias_est
+        seen = (raw[0] - bias[0], raw[1] - bias[1])
+        pa, pb, y_seen = self._seen[0]
+        prev = self._prev_seen
+        if prev is not None:
+            sp = _hypot(pa - prev[0], pb - prev[1]) / dt
             self._speed += min(dt / SPEED_SMOOTHING, 1.0) * (sp - self._speed)
             if self._split is not None:
-                sa = abs(float(plane[self._split[1]] - self._prev_seen[self._split[1]])) / dt
+                k = self._split[1]
+                sa = abs((pa, pb)[k] - prev[k]) / dt
                 self._agent_speed += min(dt / SPEED_SMOOTHING, 1.0) * (sa - self._agent_speed)
-        self._prev_seen = plane
+        self._prev_seen = (pa, pb)
         if self._finished:
             return None
         rig = self.rig
-        y_now = position[self._iy]  # felt through the master handle
-        target = self._target()
-        err = target + self.offset - seen
-        return _Percept(t=t, dt=dt, raw=raw, seen=seen, y_seen=p0[self._iy], y_now=y_now, felt=self._felt[0],
+        y_now = now[2]  # felt through the master handle
+        target, offset = self._target(), self.offset
+        err = (target[0] + offset[0] - seen[0], target[1] + offset[1] - seen[1])
+        return _Percept(t=t, dt=dt, raw=raw, seen=seen, y_seen=y_seen, y_now=y_now, felt=self._felt[0],
                         in_bore=y_now < rig.plate_height - BORE_ENTRY, target=target, err=err,
-                        dist=float(np.hypot(*err)), returning=self.hole >= rig.n_holes,
-                        reach=rig.hole_radius + self.subject.tolerance)
+                        dist=_hypot(*err), returning=self.hole >= len(self._holes), reach=self._reach)
 
     def command(self, t: float, position: np.ndarray, force: float = 0.0) -> np.ndarray:
         """Velocity the operator commands now, array shape (n_dofs,): what its current
@@ -551,7 +593,7 @@ class ReactiveOperator:
 
     def _carry_speed(self, height: float, p: _Percept) -> float:
         """Vertical speed toward carrying ``height`` from the height it sees."""
-        return float(np.clip(CARRY_GAIN * (height - p.y_seen), -self._vd, self._vd))
+        return min(max(CARRY_GAIN * (height - p.y_seen), -self._vd), self._vd)
 
     def _approach(self, v: np.ndarray, p: _Percept) -> None:
         """At carrying height: steer toward the hole (human-only) or wait for the agent to
@@ -563,9 +605,10 @@ class ReactiveOperator:
             if believes is None:
                 return
         elif self.controls_plane:
-            dist, err = p.dist, p.err
-            step = err / dist * min(self._v, APPROACH_GAIN * dist) if dist > MIN_DISTANCE else np.zeros(2)
-            v[self._ia], v[self._ib] = step
+            dist, (e0, e1) = p.dist, p.err
+            if dist > MIN_DISTANCE:
+                m = min(self._v, APPROACH_GAIN * dist)
+                v[self._ia], v[self._ib] = e0 / dist * m, e1 / dist * m
             believes = dist < (sub.tolerance if not p.returning else sub.tolerance + RETURN_TOLERANCE)
         else:
             settled = self._speed < self.SETTLED_SPEED
@@ -574,8 +617,9 @@ class ReactiveOperator:
             believes = near and settled
             if not p.returning:
                 # The agent took the peg on to a later hole: this one is lost.
+                s0, s1 = p.seen
                 later = [j for j in range(self.hole + 1, rig.n_holes)
-                         if np.hypot(*(rig.holes[j] - p.seen)) < p.reach]
+                         if _hypot(self._holes[j][0] - s0, self._holes[j][1] - s1) < p.reach]
                 if later and settled:
                     while self.hole < later[0]:
                         self._next_hole(False)
@@ -603,7 +647,7 @@ class ReactiveOperator:
         sub, rig = self.subject, self.rig
         e_own = float(p.err[own])
         if abs(e_own) > MIN_DISTANCE:
-            v[(self._ia, self._ib)[own]] = np.sign(e_own) * min(self._v, APPROACH_GAIN * abs(e_own))
+            v[(self._ia, self._ib)[own]] = math.copysign(1.0, e_own) * min(self._v, APPROACH_GAIN * abs(e_own))
         near = abs(float(p.err[agent])) < p.reach
         self._near |= near
         tolerance = sub.tolerance if not p.returning else sub.tolerance + RETURN_TOLERANCE
@@ -614,11 +658,12 @@ class ReactiveOperator:
             # The agent took the peg on to a later hole on its axis: this one is lost. Only a
             # move of the agent's: a later hole on the coordinate the peg is at already (the
             # last hole's) says nothing.
-            here = rig.holes[self.hole][agent]
+            holes = self._holes
+            here = holes[self.hole][agent]
             moved = abs(float(p.seen[agent]) - self._agent_from) >= p.reach
             later = [j for j in range(self.hole + 1, rig.n_holes)
-                     if moved and abs(rig.holes[j][agent] - p.seen[agent]) < p.reach
-                     and abs(rig.holes[j][agent] - here) >= p.reach]
+                     if moved and abs(holes[j][agent] - p.seen[agent]) < p.reach
+                     and abs(holes[j][agent] - here) >= p.reach]
             if later and self._agent_speed < self.SETTLED_SPEED:
                 while self.hole < later[0]:
                     self._next_hole(False)
@@ -638,11 +683,12 @@ class ReactiveOperator:
         above = p.y_now - surface
         speed = self._vd if above > self.CAREFUL_HEIGHT else CAREFUL_FRACTION * self._vd
         v[self._iy] = -speed
+        lo, hi = -self._v, self._v
         if self.controls_plane and not p.in_bore:
-            v[self._ia], v[self._ib] = np.clip(CORRECTION_GAIN * p.err, -self._v, self._v)
+            v[self._ia], v[self._ib] = (min(max(CORRECTION_GAIN * e, lo), hi) for e in p.err)
         elif self._split is not None and not p.in_bore:
             k = self._split[0]
-            v[(self._ia, self._ib)[k]] = np.clip(CORRECTION_GAIN * p.err[k], -self._v, self._v)
+            v[(self._ia, self._ib)[k]] = min(max(CORRECTION_GAIN * p.err[k], lo), hi)
         if p.felt > self.force_threshold and not p.in_bore:
             # Blocked by the plate (felt late): lift, look again, aim a bit elsewhere.
             self.attempt += 1
@@ -651,10 +697,11 @@ class ReactiveOperator:
             else:
                 self._search_angle += SEARCH_TURN
                 if self.controls_plane or self._split is not None:
-                    shift = sub.search_step * np.array([np.cos(self._search_angle), np.sin(self._search_angle)])
+                    shift = [sub.search_step * float(np.cos(self._search_angle)),
+                             sub.search_step * float(np.sin(self._search_angle))]
                     if self._split is not None:
                         shift[self._split[1]] = 0.0  # the agent's axis
-                    self.offset = self.offset + shift
+                    self.offset = (self.offset[0] + shift[0], self.offset[1] + shift[1])
                 self.state, self._carry = "lift", surface + sub.hover
         elif p.in_bore and p.felt > self.jam_force:
             self.state = "retract" if p.y_now < surface - RETRACT_DEPTH else "giveup"
@@ -666,7 +713,8 @@ class ReactiveOperator:
         sub = self.subject
         if self.timer == 0.0:
             # The peg is in the hole: what it sees now is its own perception error.
-            self._bias_est += sub.learn_rate * (p.raw - p.target - self._bias_est)
+            (r0, r1), (t0, t1), (b0, b1) = p.raw, p.target, self._bias_est
+            self._bias_est = (b0 + sub.learn_rate * (r0 - t0 - b0), b1 + sub.learn_rate * (r1 - t1 - b1))
         self.timer += p.dt
         if self.timer >= sub.dwell or p.felt > self.jam_force:
             self.state = "retract"
