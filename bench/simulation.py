@@ -6,7 +6,9 @@ Run: ``python bench/simulation.py [--repeats R] [--clock default|window] [--filt
 lead=None, start_noise=0``, the paper's setting, where the session runs the compiled cycles
 and the re-estimations inside them); default: the project's default clock (the phase filter,
 whose cycles between updates run compiled, the updates in Python). The human-synchronized
-agent's cycles run compiled on either (its own clock, the lag test and the wait inside).
+agent's cycles run compiled on either (its own clock, the lag test and the wait inside), and
+so do the reactive subject's (``teleprim.sim.reactive_kernel``: the study's sessions) and the
+human-only session's (no agent).
 
 A model learned from 4 ``teleprim synth`` demos (seed 0, K from the rule), the fifth demo as
 the operator, the rig's MuJoCo slave at 1 kHz. For each case, every number is the least CPU
@@ -191,11 +193,16 @@ def main() -> None:
     duration = op.t[-1] - op.t[0]
     print(f"model: K={model.training.components}, learned cycle {model.phase.duration:.2f} s; "
           f"least CPU time of {args.repeats} repeats; agent-sync clock: {args.clock} {CLOCK or ''}")
+    def subject():
+        return ReactiveOperator(ds.rig, model.names, Subject.draw(np.random.default_rng(0)))
+
     cases = [
         ("agent-sync, y replayed, 20 s trial", "agent-sync", ("y",), lambda: ReplayOperator(op, duration / 20.0)),
         ("human-sync, y replayed at 1x", "human-sync", ("y",), lambda: ReplayOperator(op, 1.0)),
-        ("human-only, reactive subject", "human-only", ("x", "y", "z"),
-         lambda: ReactiveOperator(ds.rig, model.names, Subject.draw(np.random.default_rng(0)))),
+        ("human-only, reactive subject", "human-only", ("x", "y", "z"), subject),
+        # the study's sessions (teleprim study): a simulated subject in each mode
+        ("human-sync, reactive subject", "human-sync", ("y",), subject),
+        ("agent-sync, reactive subject", "agent-sync", ("y",), subject),
     ]
     run_session(model, "agent-sync", ds.rig, ReplayOperator(op, 4.0), ("y",), agent_options=CLOCK or None)  # warm up
     header = (f"{'case':38s} {'steps':>6s} {'run_session':>12s} {'x real':>7s} {'/ mj_step':>9s} "
@@ -203,7 +210,7 @@ def main() -> None:
               f"{'no agent':>9s}")
     print(header)
     split = None
-    for label, mode, axes, make in cases:
+    for k, (label, mode, axes, make) in enumerate(cases):
         best = {"new": np.inf, "old": np.inf, "phys": np.inf, "agent": np.inf, "loop": np.inf}
         for _ in range(args.repeats):
             c0 = time.process_time()
@@ -216,7 +223,7 @@ def main() -> None:
             best["agent"] = min(best["agent"], agent_alone(model, mode, axes, r))
             if mode != "human-only":
                 best["loop"] = min(best["loop"], without_agent(model, mode, ds.rig, make, axes, r))
-            if mode == "agent-sync":
+            if k == 0:  # the agent-sync step's split, on the replay
                 ck, fc = agent_split(model, r)
                 split = (min(ck, split[0]), min(fc, split[1]), r.t.size, best) if split else (ck, fc, r.t.size, best)
         new = np.column_stack([r.t, r.s, r.X, r.v_operator, r.v_agent, r.force])
@@ -236,8 +243,10 @@ def main() -> None:
           "replaying the run's commands. The plain loop gives the same run to the bit")
     print(f"{args.clock} clock: the agent-sync cycles between contacts run compiled (MujocoSlave.run_cycles; "
           "the default clock's filter updates in Python between them), and so do the human-sync ones (its own "
-          "clock; a coupled halt in Python), so 'agent' (the Python step alone) and 'no agent' (a stand-in agent "
-          "without compiled cycles: the Python loop) time the Python path, not that cycle; its rest is shown as —")
+          "clock; a coupled halt in Python) and the human-only ones, with a replay or a reactive subject (its "
+          "state handed to the kernel and back), so 'agent' (the Python step alone) and 'no agent' (a stand-in "
+          "agent without compiled cycles: the Python loop) time the Python path, not that cycle; its rest is "
+          "shown as —")
     ck, fc, n, best = split
     agent = best["agent"] / n * 1e6
     print(f"agent-sync step alone {agent:.1f} us = clock update {ck / n * 1e6:.1f} us + forcing terms "

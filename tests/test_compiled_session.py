@@ -118,6 +118,12 @@ def _assert_same(ref, got):
     ("agent-sync", ("y",), "replay", None, FILTER), ("agent-sync", ("x", "y"), "replay", None, FILTER),
     ("agent-sync", ("y",), "replay", None, FILTER_NO_LEAD), ("agent-sync", ("y",), "replay", 0.5, FILTER_NO_GATE),
     ("agent-sync", ("y",), "replay", None, FILTER_SPREAD), ("agent-sync", ("y",), "replay", 0.5, FILTER_OPTIONS),
+    # the reactive operator's cycles compiled too (teleprim.sim.reactive_kernel), its state
+    # handed over at each call; with the default clock, and the switch to autonomy
+    ("human-sync", ("y",), "reactive", None, None), ("agent-sync", ("y", "z"), "reactive", 0.5, None),
+    ("agent-sync", ("y",), "reactive", None, FILTER_SPREAD),
+    # no agent: the operator and the slave alone
+    ("human-only", ("y",), "replay", None, None),
 ])
 def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model, operator_demo, mode, axes,
                                                          operator, auto, options):
@@ -131,26 +137,33 @@ def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model
     ref, got, calls = _both(monkeypatch, run)
     _assert_same(ref, got)
     compiled = sum(calls)
-    if mode == "human-sync":
+    if options is FILTER_SPREAD:
+        assert compiled == 0  # the spread update's agent offers no compiled cycles: the Python loop
+    elif operator == "reactive":
+        # Nearly all the cycles where the operator drives (the Python loop's: contacts, those
+        # after the switch to autonomy, the start's first cycle).
+        driven = int((~ref.autonomous).sum())
+        assert compiled > 0.7 * driven, (compiled, driven)
+    elif mode in ("human-sync", "human-only"):
         assert compiled > 0.8 * ref.t.size  # y at 2x: its contacts are the Python loop's
-    elif mode == "agent-sync" and operator == "replay" and options is not FILTER_SPREAD:
+    else:
+        assert mode == "agent-sync" and operator == "replay"
         # The compiled cycles ran nearly all of the shared part (the re-estimations' cycles
         # too; the Python loop's are the first, contacts and the switch to autonomy)
         shared = int((~ref.autonomous).sum())
         # (a tracking threshold of 0.05 halts the clock at contacts for longer: more of them)
         assert compiled > (0.8 if options is FILTER_NO_LEAD else 0.9) * shared, dict(dues)
         # Table 1's settings: the kernel made the re-estimations (one every 20 cycles) itself;
-        # the others (the filter's updates too): one call per re-estimation at least
+        # the others (the filter's updates too): one call per re-estimation at least, in the
+        # compiled cycles (20 of them between two)
         if options is WINDOW:
             assert len(calls) < shared / 200
         else:
-            assert len(calls) > shared / 20
+            assert len(calls) > compiled / 21, (len(calls), compiled)
         if options is FILTER and axes == ("y",):  # the lead's stale target and a halted update: Python's
             assert dues[1] > shared / 25 and dues[2] > 0 and dues[-1] > 0
         if options is FILTER_NO_LEAD:  # observe's updates (halted, no lead): Python's
             assert dues[3] > 0
-    else:
-        assert compiled == 0  # no compiled path for these roles: the Python loop throughout
 
 
 @pytest.mark.slow

@@ -315,10 +315,12 @@ def _slave_io(slave: Slave, dt: float) -> tuple[Callable[[np.ndarray], np.ndarra
     return read, advance
 
 
-def _compiled_cycles(plan: Any, slave: Slave, agent: Agent | None, dt: float, merge: tuple,
+def _compiled_cycles(plan: Any, operator: Operator | None, slave: Slave, agent: Agent | None, dt: float, merge: tuple,
                      log: tuple) -> Callable[[int, int], tuple[int, bool]] | None:
     """The loop's compiled path, where the three roles offer it: an operator plan with
-    ``compiled_block`` (:class:`~teleprim.sim.operators.ReplayPlan`), an agent with
+    ``compiled_block`` (:class:`~teleprim.sim.operators.ReplayPlan`), or an operator with
+    ``compiled_block`` and ``end_block`` (:class:`~teleprim.sim.operators.ReactiveOperator`,
+    whose state goes to the compiled cycles and back), an agent with
     ``compiled_cycles`` (:meth:`~teleprim.sharing.agents.AgentSynchronized.compiled_cycles`,
     :meth:`~teleprim.sharing.agents.HumanSynchronized.compiled_cycles`) and
     a slave with ``run_cycles`` (:meth:`~teleprim.sim.mujoco.slave.MujocoSlave.run_cycles`); see
@@ -331,27 +333,38 @@ def _compiled_cycles(plan: Any, slave: Slave, agent: Agent | None, dt: float, me
     brings the agent's clock back; it runs none where the agent has no
     compiled cycles now (before its first step).
     """
-    block = getattr(plan, "compiled_block", None)
+    source = plan if hasattr(plan, "compiled_block") else operator
+    block = getattr(source, "compiled_block", None)
+    end_block = getattr(source, "end_block", None)
     run_cycles = getattr(slave, "run_cycles", None)
+    ready = getattr(slave, "ready_for_cycles", None)
     agent_cycles = getattr(agent, "compiled_cycles", None)
-    if block is None or run_cycles is None or agent_cycles is None or agent is None:
+    if block is None or run_cycles is None or (agent is not None and agent_cycles is None):
         return None
 
     def run(i: int, n_steps: int) -> tuple[int, bool]:
-        parts = agent_cycles(dt)
+        if ready is not None and not ready(dt):
+            return i, True  # (a contact: the operator's state is not handed over for nothing)
+        parts = agent_cycles(dt) if agent_cycles is not None else (None, (None, None))  # None: no agent
         if parts is None:
             return i, True
         ag, ck = parts
         hi, op = block(i)
         end = min(hi, n_steps)
-        j, why = run_cycles(i, end, dt, op, ag, ck, merge, log)
-        while why == _REESTIMATE:  # cycle j is half done: its clock's re-estimation (or step's rest), then the rest
-            agent.end_compiled(ck, log[0][j])  # type: ignore[attr-defined]
-            parts = agent_cycles(dt)
-            assert parts is not None  # nothing changed the agent's mode since
-            ag, ck = parts
-            j, why = run_cycles(j, end, dt, op, ag, ck, merge, log, resume=True)
-        agent.end_compiled(ck, log[0][min(j, n_steps - 1)])  # type: ignore[attr-defined]
+        try:
+            j, why = run_cycles(i, end, dt, op, ag, ck, merge, log)
+            while why == _REESTIMATE:  # cycle j is half done: its clock's re-estimation (or step's rest), then the rest
+                assert agent is not None and agent_cycles is not None  # only an agent's clock stops there
+                agent.end_compiled(ck, log[0][j])  # type: ignore[attr-defined]
+                parts = agent_cycles(dt)
+                assert parts is not None  # nothing changed the agent's mode since
+                ag, ck = parts
+                j, why = run_cycles(j, end, dt, op, ag, ck, merge, log, resume=True)
+        finally:
+            if end_block is not None:
+                end_block()
+        if agent is not None:
+            agent.end_compiled(ck, log[0][min(j, n_steps - 1)])  # type: ignore[attr-defined]
         return j, why != _RANGE_END
 
     return run
@@ -415,7 +428,7 @@ def run_loop(operator: Operator | None, slave: Slave, agent: Agent | None, gamma
     nothing = np.zeros(D).tolist()
     v_ag = nothing
     # (arrays, not lists: numba unboxes and reflects a list on every call)
-    fast = _compiled_cycles(plan, slave, agent, dt, (gamma.copy(), gamma_rest.copy(), lo, hi,
+    fast = _compiled_cycles(plan, operator, slave, agent, dt, (gamma.copy(), gamma_rest.copy(), lo, hi,
                                                      np.inf if switch_at is None else switch_at), (X, S, VO, VA, FF))
     i = 0
     while i < n_steps:

@@ -18,7 +18,6 @@ keeps only the operator's axes.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar, NamedTuple
@@ -183,13 +182,13 @@ class ReplayPlan:
 
     def compiled_block(self, i: int) -> tuple[int, tuple]:
         """The block of cycles holding cycle ``i`` for a compiled loop: its end ``hi`` and
-        ``(lo, x, v, gain, end)``: the recorded position and velocity at cycles ``lo .. hi - 1``
+        ``((lo, x, v, gain, end), None)``: the recorded position and velocity at cycles ``lo .. hi - 1``
         (arrays shape (hi - lo, n_dofs), the values :meth:`command` uses), the gain and the
         time from which the operator is done; ``command(i, p)`` is ``v[i - lo] + gain * (x[i -
         lo] - p)`` per axis."""
         if not self._lo <= i < self._hi:
             self._block(i)
-        return self._hi, (self._lo, self._xa, self._va, self.gain, float(self.operator.duration))
+        return self._hi, ((self._lo, self._xa, self._va, self.gain, float(self.operator.duration)), None)
 
     def command(self, i: int, position: Sequence[float]) -> list[float]:
         """The command of cycle ``i`` at the slave's ``position``.
@@ -485,32 +484,39 @@ class ReactiveOperator:
         self.missed: list[int] = []
         self.inserted: list[int] = []
         steps = max(1, round(sub.delay / dt))
-        # What it sees, delayed: (first plane axis, second, height) of each cycle's position.
-        self._seen: deque[tuple[float, float, float]] = deque([self._plane_and_height(position)] * steps,
-                                                              maxlen=steps)
+        # What it sees and feels, delayed: rings of the last cycles' (first plane axis, second,
+        # height) and contact force, the next one to overwrite (the oldest) at the head.
+        self._seen: list[Sequence[float]] = [self._plane_and_height(position)] * steps
         fsteps = max(1, round(sub.haptic_delay / dt))
-        self._felt: deque[float] = deque([0.0] * fsteps, maxlen=fsteps)
+        self._felt: list[float] = [0.0] * fsteps
+        self._seen_head = self._felt_head = 0
         pace = float(np.exp(self.rng.normal(0, sub.variability))) if sub.variability > 0 else 1.0
         self._v, self._vd = sub.speed * pace, sub.descend_speed * pace
         # The draws from here on are all normal: taken from blocks of standard normals, the
         # same stream (numpy's normal(0, scale) is 0 + scale * standard_normal()).
         self._normals: list[float] = []
+        self._normals_array = np.zeros(0)  # the same block, for the compiled cycles
         self._drawn = 0
+        self._compiled: tuple | None = None  # the arrays of compiled_block, until end_block
         self._confirm = self._draw_confirm()
         self._last_t = 0.0
         self._finished = False
         self.finish_time: float | None = None
 
     #: Standard normals drawn at a time (:meth:`_standard_normal`).
-    NORMAL_BLOCK = 1024
+    NORMAL_BLOCK = 4096
 
     def _standard_normal(self) -> float:
         """The next standard normal of the operator's stream."""
         if self._drawn == len(self._normals):
-            self._normals, self._drawn = self.rng.standard_normal(self.NORMAL_BLOCK).tolist(), 0
+            self._next_normals()
         z = self._normals[self._drawn]
         self._drawn += 1
         return z
+
+    def _next_normals(self) -> None:
+        self._normals_array = self.rng.standard_normal(self.NORMAL_BLOCK)
+        self._normals, self._drawn = self._normals_array.tolist(), 0
 
     def _draw_confirm(self) -> float:
         sd = 2.0 * self.subject.variability
@@ -532,7 +538,7 @@ class ReactiveOperator:
             z1 = self._standard_normal()
             noise[0] += -a * noise[0] + k * z0
             noise[1] += -a * noise[1] + k * z1
-        pa, pb, py = self._seen[0]
+        pa, pb, py = self._seen[self._seen_head]
         height = py - self.rig.plate_height
         (b0, b1), (c0, c1) = self._bias, self._parallax
         return pa + b0 + c0 * height + noise[0], pb + b1 + c1 * height + noise[1]
@@ -554,19 +560,24 @@ class ReactiveOperator:
         dt = max(t - self._last_t, MIN_CYCLE)
         self._last_t = t
         now = self._plane_and_height(position)
-        self._seen.append(now)
-        self._felt.append(float(force))
+        seen_ring, felt_ring = self._seen, self._felt
+        h = self._seen_head
+        seen_ring[h] = now
+        self._seen_head = h = (h + 1) % len(seen_ring)
+        f = self._felt_head
+        felt_ring[f] = float(force)
+        self._felt_head = f = (f + 1) % len(felt_ring)
         raw = self._perceived_plane(dt)
         bias = self._bias_est
         seen = (raw[0] - bias[0], raw[1] - bias[1])
-        pa, pb, y_seen = self._seen[0]
+        pa, pb, y_seen = seen_ring[h]
         prev = self._prev_seen
         if prev is not None:
             sp = _hypot(pa - prev[0], pb - prev[1]) / dt
             self._speed += min(dt / SPEED_SMOOTHING, 1.0) * (sp - self._speed)
             if self._split is not None:
-                k = self._split[1]
-                sa = abs((pa, pb)[k] - prev[k]) / dt
+                j = self._split[1]
+                sa = abs((pa, pb)[j] - prev[j]) / dt
                 self._agent_speed += min(dt / SPEED_SMOOTHING, 1.0) * (sa - self._agent_speed)
         self._prev_seen = (pa, pb)
         if self._finished:
@@ -575,7 +586,7 @@ class ReactiveOperator:
         y_now = now[2]  # felt through the master handle
         target, offset = self._target(), self.offset
         err = (target[0] + offset[0] - seen[0], target[1] + offset[1] - seen[1])
-        return _Percept(t=t, dt=dt, raw=raw, seen=seen, y_seen=y_seen, y_now=y_now, felt=self._felt[0],
+        return _Percept(t=t, dt=dt, raw=raw, seen=seen, y_seen=y_seen, y_now=y_now, felt=felt_ring[f],
                         in_bore=y_now < rig.plate_height - BORE_ENTRY, target=target, err=err,
                         dist=_hypot(*err), returning=self.hole >= len(self._holes), reach=self._reach)
 
@@ -739,6 +750,100 @@ class ReactiveOperator:
     def done(self, t: float) -> bool:
         """True once it is back above the first hole (see the class docstring)."""
         return self._finished
+
+    # --- the compiled cycles ----------------------------------------------------------------
+    #: The methods the kernel stands for: a subclass that overrides one runs in the Python loop.
+    _CYCLE_METHODS = ("command", "_perceive", "_perceived_plane", "_standard_normal", "_next_normals",
+                      "_draw_confirm", "_target", "_next_hole", "_carry_speed", "_approach", "_approach_mixed",
+                      "_descend", "_dwell", "_rise", "_STATES", "_plane_and_height")
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if any(name in vars(cls) for name in ReactiveOperator._CYCLE_METHODS):
+            cls.compiled_block = None  # type: ignore[assignment]  # the loop's getattr finds none
+            cls.end_block = None  # type: ignore[assignment]
+
+    def compiled_block(self, i: int) -> tuple[int, tuple]:
+        """For a compiled loop (:class:`~teleprim.sharing.roles.CompiledSlave`): the cycles
+        it may run from ``i`` on (all) and ``(None, reactive)``, ``reactive`` the state
+        arrays of :func:`teleprim.sim.reactive_kernel.reactive_command` (``st, seen, felt,
+        normals, par, holes, events, v``), which run this operator's :meth:`command` on
+        them. :meth:`end_block` takes the state back; until then this object's own is stale."""
+        from teleprim.sim import reactive_kernel as rk
+
+        if self._compiled is not None:
+            raise RuntimeError("compiled_block: the last block was not ended (end_block)")
+        codes = {name: k for k, name in enumerate(rk.STATE_NAMES)}
+        st = np.zeros(rk.N_STATE)
+        st[rk.S_NOISE0], st[rk.S_NOISE1] = self._noise
+        st[rk.S_BIAS0], st[rk.S_BIAS1] = self._bias_est
+        if self._prev_seen is not None:
+            st[rk.S_PREV0], st[rk.S_PREV1] = self._prev_seen
+            st[rk.S_HAS_PREV] = 1.0
+        st[rk.S_SPEED], st[rk.S_AGENT_SPEED] = self._speed, self._agent_speed
+        if self._agent_from is not None:
+            st[rk.S_AGENT_FROM], st[rk.S_HAS_AGENT_FROM] = self._agent_from, 1.0
+        st[rk.S_HOLE], st[rk.S_ATTEMPT], st[rk.S_STATE] = self.hole, self.attempt, codes[self.state]
+        st[rk.S_TIMER], st[rk.S_HOLE_TIME], st[rk.S_NEAR] = self.timer, self.hole_time, float(self._near)
+        st[rk.S_CARRY], (st[rk.S_OFFSET0], st[rk.S_OFFSET1]) = self._carry, self.offset
+        st[rk.S_SEARCH_ANGLE], st[rk.S_CONFIRM], st[rk.S_LAST_T] = self._search_angle, self._confirm, self._last_t
+        st[rk.S_FINISHED] = float(self._finished)
+        st[rk.S_FINISH_TIME] = 0.0 if self.finish_time is None else self.finish_time
+        if self._drawn == len(self._normals):  # none left: the next block now (the same stream)
+            self._next_normals()
+        st[rk.S_DRAWN], st[rk.S_SEEN_HEAD], st[rk.S_FELT_HEAD] = self._drawn, self._seen_head, self._felt_head
+        par = self._compiled_constants(rk)
+        events = np.zeros((2, len(self._holes) + 1), dtype=np.int64)
+        v = np.zeros(self.n)
+        self._compiled = (st, np.array(self._seen, dtype=float).reshape(-1, 3), np.array(self._felt, dtype=float),
+                          self._normals_array, par, np.array(self._holes, dtype=float).reshape(-1, 2), events, v)
+        return np.iinfo(np.int64).max, (None, self._compiled)
+
+    def _compiled_constants(self, rk) -> np.ndarray:
+        sub, rig = self.subject, self.rig
+        par = np.zeros(rk.N_PAR)
+        par[rk.P_IA], par[rk.P_IB], par[rk.P_IY] = self._ia, self._ib, self._iy
+        par[rk.P_CONTROLS_PLANE] = float(self.controls_plane)
+        par[rk.P_OWN], par[rk.P_AGENT] = self._split if self._split is not None else (-1, -1)
+        par[rk.P_PLATE], par[rk.P_REACH], par[rk.P_TOLERANCE] = rig.plate_height, self._reach, sub.tolerance
+        par[rk.P_NOISE], (par[rk.P_BIAS0], par[rk.P_BIAS1]) = sub.noise, self._bias
+        par[rk.P_PARALLAX0], par[rk.P_PARALLAX1] = self._parallax
+        par[rk.P_SPEED], par[rk.P_DESCEND], par[rk.P_DEPTH] = self._v, self._vd, sub.depth
+        par[rk.P_DWELL], par[rk.P_RETRIES], par[rk.P_HOVER] = sub.dwell, sub.retries, sub.hover
+        par[rk.P_SEARCH_STEP], par[rk.P_LEARN_RATE], par[rk.P_PATIENCE] = sub.search_step, sub.learn_rate, sub.patience
+        par[rk.P_VARIABILITY], par[rk.P_REST] = sub.variability, self.rest
+        par[rk.P_FORCE_THRESHOLD], par[rk.P_JAM_FORCE] = self.force_threshold, self.jam_force
+        par[rk.P_NOISE_TIME], par[rk.P_SETTLED] = self.NOISE_TIME, self.SETTLED_SPEED
+        par[rk.P_CONFIRM], par[rk.P_CAREFUL_HEIGHT] = self.CONFIRM, self.CAREFUL_HEIGHT
+        return par
+
+    def end_block(self) -> None:
+        """Take back the state the compiled cycles left in :meth:`compiled_block`'s arrays."""
+        from teleprim.sim import reactive_kernel as rk
+
+        if self._compiled is None:
+            return
+        st_a, seen, felt, _normals, _par, _holes, events, _v = self._compiled
+        self._compiled = None
+        st = st_a.tolist()
+        self._noise = [st[rk.S_NOISE0], st[rk.S_NOISE1]]
+        self._bias_est = (st[rk.S_BIAS0], st[rk.S_BIAS1])
+        self._prev_seen = (st[rk.S_PREV0], st[rk.S_PREV1]) if st[rk.S_HAS_PREV] else None
+        self._speed, self._agent_speed = st[rk.S_SPEED], st[rk.S_AGENT_SPEED]
+        self._agent_from = st[rk.S_AGENT_FROM] if st[rk.S_HAS_AGENT_FROM] else None
+        self.hole, self.attempt = int(st[rk.S_HOLE]), int(st[rk.S_ATTEMPT])
+        self.state = rk.STATE_NAMES[int(st[rk.S_STATE])]
+        self.timer, self.hole_time, self._near = st[rk.S_TIMER], st[rk.S_HOLE_TIME], bool(st[rk.S_NEAR])
+        self._carry, self.offset = st[rk.S_CARRY], (st[rk.S_OFFSET0], st[rk.S_OFFSET1])
+        self._search_angle, self._confirm, self._last_t = st[rk.S_SEARCH_ANGLE], st[rk.S_CONFIRM], st[rk.S_LAST_T]
+        self._finished = bool(st[rk.S_FINISHED])
+        self.finish_time = st[rk.S_FINISH_TIME] if self._finished else None
+        self._drawn, self._seen_head, self._felt_head = (int(st[rk.S_DRAWN]), int(st[rk.S_SEEN_HEAD]),
+                                                         int(st[rk.S_FELT_HEAD]))
+        self._seen = seen.tolist()
+        self._felt = felt.tolist()
+        self.inserted.extend(events[0, :int(st[rk.S_N_INSERTED])].tolist())
+        self.missed.extend(events[1, :int(st[rk.S_N_MISSED])].tolist())
 
 
 def load_operator(path) -> Demo:

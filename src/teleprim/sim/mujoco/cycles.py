@@ -48,6 +48,7 @@ from numba import types
 from teleprim.numerics.compiled import agent_step, all_far_at, operator_lags, window_argmax
 from teleprim.numerics.constants import TWO_PI
 from teleprim.numerics.jit import kernel
+from teleprim.sim.reactive_kernel import NORMALS_PER_CYCLE, S_DRAWN, S_FINISHED, reactive_command
 
 
 def _library() -> str:
@@ -95,7 +96,7 @@ def wrap_phase(s):
 
 
 @kernel
-def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, own, merge, log):
+def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
     """Cycles ``i0 ..`` (at most to ``i1``) of the session loop, compiled.
 
     ``resume``: cycle ``i0`` is one this kernel left at :data:`REESTIMATE`, whose clock Python
@@ -110,11 +111,21 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, own, merge, log):
         ``(model_addr, data_addr, qpos, ctrl, found, iins, iplane, deep_m, holes_m, bore_m2,
         inserted)``: the slave's MuJoCo pointers, its ``qpos``/``ctrl``/contact-sensor views,
         the insert and plane axes, the depth that counts and the holes (metres; ``inserted`` flags).
-    op : tuple
+    op : tuple or None
         ``(lo, x, v, gain, end)``: the replay's block of cycles from ``lo`` (recorded position
-        and velocity, shape (B, D)), its gain and the time at which it is done.
-    ag : tuple
-        The agent's state and tables (:meth:`AgentSynchronized.compiled_cycles`).
+        and velocity, shape (B, D)), its gain and the time at which it is done (None for a
+        reactive operator, ``rop``).
+    rop : tuple or None
+        A reactive operator's state arrays ``(st, seen, felt, normals, par, holes, events, v)``
+        (:meth:`~teleprim.sim.operators.ReactiveOperator.compiled_block`; None for a replay,
+        ``op``): its command each cycle is
+        :func:`~teleprim.sim.reactive_kernel.reactive_command` at the cycle's position and no
+        contact force (cycles with one are Python's); it stops before a cycle that might
+        need more of its standard normals than the block holds, and after the cycle at which
+        it finishes.
+    ag : tuple or None
+        The agent's state and tables (:meth:`AgentSynchronized.compiled_cycles`); None: no
+        agent (human-only; then ``ck`` and ``own`` are None too).
     ck : tuple or None
         The estimated clock's (an agent-synchronized agent's; None for the human-synchronized
         one, ``own``): ``(state, dofs, mu_x, var_x, outside2, forward, period, circular,
@@ -151,14 +162,21 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, own, merge, log):
         :data:`REESTIMATE`.
     """
     model_addr, data_addr, qpos, ctrl, found, iins, iplane, deep_m, holes_m, bore_m2, inserted = sim
-    op_lo, op_x, op_v, gain, op_end = op
-    x, v, last, follow, driven, dt_tau, frame, forcing, step, cmd, threshold = ag
+    # Exactly one of op and rop is None (as of ck and own below).
+    if op is not None:
+        op_lo, op_x, op_v, gain, op_end = op
+    if rop is not None:
+        r_st, r_seen, r_felt, r_normals, r_par, r_holes, r_events, r_v = rop
+    D = qpos.shape[0]
+    if ag is not None:
+        x, v, last, follow, driven, dt_tau, frame, forcing, step, cmd, threshold = ag
+    else:
+        cmd = np.zeros(D)  # no agent (human-only): the Python loop's zero command, S left NaN
     g_op, g_rest, lo, hi, switch_at = merge
     X, S, VO, VA, FF = log
-    D = qpos.shape[0]
     vo = [0.0] * D
-    # Exactly one of ck and own is None: numba compiles the other's branches away (each
-    # branch on the clocks below tests its own argument against None).
+    # At most one of ck and own is not None (neither: no agent): numba compiles a None one's
+    # branches away (each branch on the clocks below tests its own argument against None).
     s, halted = 0.0, False
     if ck is not None:
         state, dofs, mu_x, var_x, outside2, forward, period, circular, s_end, inline, search = ck
@@ -201,6 +219,10 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, own, merge, log):
             if t >= switch_at:
                 why = STOP_BEFORE
                 break
+            if rop is not None:
+                if r_normals.shape[0] - int(r_st[S_DRAWN]) < NORMALS_PER_CYCLE:
+                    why = STOP_BEFORE  # the block's last normals: Python's cycle draws the next block
+                    break
             if own is not None:
                 if coupled:  # the coupling's state machine: the Python loop's cycles
                     why = STOP_BEFORE
@@ -218,17 +240,28 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, own, merge, log):
                 if all_far_at(pos, dofs, mu_x, var_x, outside2):  # ClockEstimator.is_outside
                     why = STOP_BEFORE
                     break
-            # The operator's command (the replay plan's), its bound and its share (Eq. 3).
-            j = i - op_lo
-            for d in range(D):
-                c = op_v[j, d] + gain * (op_x[j, d] - pos[d])
-                c = lo if lo > c else c  # Python's max(c, lo), min(c, hi)
-                c = hi if hi < c else c
-                vo[d] = g_op[d] * c
-                VO[i, d] = vo[d]
+            # The operator's command (the replay plan's, or the reactive operator's), its bound
+            # and its share (Eq. 3).
+            if op is not None:
+                j = i - op_lo
+                for d in range(D):
+                    c = op_v[j, d] + gain * (op_x[j, d] - pos[d])
+                    c = lo if lo > c else c  # Python's max(c, lo), min(c, hi)
+                    c = hi if hi < c else c
+                    vo[d] = g_op[d] * c
+                    VO[i, d] = vo[d]
+            if rop is not None:
+                reactive_command(t, pos, 0.0, r_st, r_seen, r_felt, r_normals, r_par, r_holes, r_events, r_v)
+                for d in range(D):
+                    c = r_v[d]
+                    c = lo if lo > c else c
+                    c = hi if hi < c else c
+                    vo[d] = g_op[d] * c
+                    VO[i, d] = vo[d]
             # The agent's step (_Agent.step), then its clock.
-            lead_max = agent_step(x, v, last, pos, follow, dt_tau, driven, s, frame, forcing, step, cmd)
-            halted = threshold == threshold and lead_max > threshold  # NaN: no threshold
+            if ag is not None:
+                lead_max = agent_step(x, v, last, pos, follow, dt_tau, driven, s, frame, forcing, step, cmd)
+                halted = threshold == threshold and lead_max > threshold  # NaN: no threshold
             if own is not None:
                 # HumanSynchronized (_Agent._after_motion, _advance_clock): a halt with the
                 # coupling is Python's (_couple), then this cycle's second half (resume).
@@ -332,7 +365,8 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, own, merge, log):
                         n_inline += 1
         for d in range(D):
             VA[i, d] = cmd[d]
-        S[i] = s
+        if ag is not None:
+            S[i] = s
         # Eq. 3 and the slave's step (MujocoSlave.advance).
         for d in range(D):
             m = vo[d] + g_rest[d] * cmd[d]
@@ -357,9 +391,14 @@ def run_cycles(i0, i1, dt, resume, sim, op, ag, ck, own, merge, log):
             if near:
                 why = AFTER_STEP
                 break
-        if t >= op_end:
-            why = OPERATOR_DONE
-            break
+        if op is not None:
+            if t >= op_end:
+                why = OPERATOR_DONE
+                break
+        if rop is not None:
+            if r_st[S_FINISHED] != 0.0:  # ReactiveOperator.done
+                why = OPERATOR_DONE
+                break
     if ck is not None:
         state[0], state[1], state[2], state[3] = s, rate, elapsed, time_
         state[4] = 1.0 if halted else 0.0

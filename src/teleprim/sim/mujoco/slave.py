@@ -454,6 +454,11 @@ class MujocoSlave:
         if self._qpos[self._iins] <= self._deep_m:  # cheap test first: most steps are above
             self._check_insertion(self._qpos)
 
+    def ready_for_cycles(self, dt: float) -> bool:
+        """Whether :meth:`run_cycles` would run cycles of ``dt`` now: not while the last step's
+        contact force is not zero (contacts are the Python loop's), only at the model's step."""
+        return self._force == 0.0 and dt == self.model.opt.timestep
+
     def run_cycles(self, i0: int, i1: int, dt: float, op: tuple, ag: tuple, ck: tuple, merge: tuple,
                    log: tuple, resume: bool = False) -> tuple[int, int]:
         """Run session cycles ``i0 ..`` (at most to ``i1``) in one compiled call
@@ -475,7 +480,7 @@ class MujocoSlave:
         """
         from teleprim.sim.mujoco.cycles import AFTER_STEP, STOP_BEFORE, run_cycles
 
-        if not resume and (self._force != 0.0 or dt != self.model.opt.timestep):
+        if not resume and not self.ready_for_cycles(dt):
             return i0, STOP_BEFORE
         sim = self._sim_args
         if sim is None:
@@ -487,7 +492,9 @@ class MujocoSlave:
         inserted = np.zeros(len(self._holes_m), dtype=bool)
         inserted[self._inserted] = True
         estimated, own = ck  # the agent's clock: one of the two (the other None)
-        i, why = run_cycles(i0, i1, dt, bool(resume), (*sim, inserted), op, ag, estimated, own, merge, log)
+        replay, reactive = op  # the operator's: one of the two (the other None)
+        i, why = run_cycles(i0, i1, dt, bool(resume), (*sim, inserted), replay, reactive, ag, estimated, own, merge,
+                            log)
         self._n_steps += i - i0
         if why == AFTER_STEP:
             self._after_step()
