@@ -83,6 +83,9 @@ class OperatorHints(Protocol):
         An object whose ``command(i, position)`` (position a list of float) returns, as a
         list of float, what ``command(i * dt, position)`` would: a fast path for operators
         that are a function of time (:class:`~teleprim.sim.operators.ReplayPlan`).
+    ``compiled_block(i)``, ``end_block()``
+        The operator's cycle for a compiled loop, its state handed over and taken back
+        (:class:`CompiledSlave`; :class:`~teleprim.sim.operators.ReactiveOperator`).
     ``describe_duration()`` (str)
         Words for the error message of a run too long to start.
     """
@@ -143,14 +146,19 @@ class CompiledSlave(Protocol):
     """Optional: a slave that runs whole control cycles compiled, with the operator's plan
     and the agent (the simulated session's fast path, :func:`teleprim.sharing.loop.run_loop`).
 
-    The loop uses it only when the operator's plan has ``compiled_block(i) -> (hi, op)``
-    (:meth:`teleprim.sim.operators.ReplayPlan.compiled_block`) and the agent has
-    ``compiled_cycles(dt) -> (ag, ck) or None`` and ``end_compiled(ck, position)``
+    The loop uses it only when the operator's plan, or the operator itself, has
+    ``compiled_block(i) -> (hi, op)`` (:meth:`teleprim.sim.operators.ReplayPlan.compiled_block`;
+    :meth:`teleprim.sim.operators.ReactiveOperator.compiled_block`, whose ``end_block()`` the
+    loop calls after the compiled cycles to take its state back; ``op`` is the pair ``(replay,
+    reactive)``, one of them None) and the agent, if any, has ``compiled_cycles(dt) -> (ag,
+    ck) or None`` and ``end_compiled(ck, position)``
     (:meth:`teleprim.sharing.agents.AgentSynchronized.compiled_cycles`,
     :meth:`teleprim.sharing.agents.HumanSynchronized.compiled_cycles`; ``ck`` is the clock's
-    pair ``(estimated, own)``, one of them None); every other case is
-    the Python loop. The compiled cycles must be the Python loop's to the bit; they stop at
-    whatever they do not handle, which the Python loop then runs.
+    pair ``(estimated, own)``, one of them None; no agent: ``ag`` None and both of ``ck``);
+    every other case is the Python loop. An optional ``ready_for_cycles(dt) -> bool`` tells the
+    loop beforehand whether :meth:`run_cycles` would run any cycle now. The compiled cycles
+    must be the Python loop's to the bit; they stop at whatever they do not handle, which the
+    Python loop then runs.
     """
 
     def run_cycles(self, i0: int, i1: int, dt: float, op: tuple, ag: tuple, ck: tuple, merge: tuple,
