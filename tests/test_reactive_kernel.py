@@ -84,3 +84,25 @@ def test_a_block_must_be_ended_before_the_next(synth1, rhythmic):
         op.compiled_block(0)
     op.end_block()
     op.compiled_block(0)
+
+
+def test_an_operator_with_a_replaced_method_runs_in_the_python_loop(synth1, rhythmic):
+    """A subclass or an instance that replaces a method of the cycle (a logging wrapper of
+    ``command``) gets no compiled block: the kernel would not run its code."""
+
+    class Cautious(ReactiveOperator):
+        def _descend(self, v, p):
+            super()._descend(v, p)
+            v *= 0.5
+
+    sub = Subject.draw(np.random.default_rng(0))
+    plain = ReactiveOperator(synth1.rig, rhythmic.names, sub)
+    assert plain.compiled_block is not None
+    assert Cautious(synth1.rig, rhythmic.names, sub).compiled_block is None
+    logged = ReactiveOperator(synth1.rig, rhythmic.names, sub)
+    seen = []
+    inner = logged.command
+    logged.command = lambda t, x, f=0.0: seen.append(t) or inner(t, x, f)
+    assert logged.compiled_block is None
+    run_session(rhythmic, "human-sync", synth1.rig, logged, ("y",), max_time=2.0)
+    assert len(seen) == 2000  # every cycle went through the wrapper

@@ -752,18 +752,23 @@ class ReactiveOperator:
         return self._finished
 
     # --- the compiled cycles ----------------------------------------------------------------
-    #: The methods the kernel stands for: a subclass that overrides one runs in the Python loop.
+    #: The methods the kernel stands for: an operator whose class or instance replaces one
+    #: (a subclass, a wrapped ``command`` that logs) runs in the Python loop.
     _CYCLE_METHODS = ("command", "_perceive", "_perceived_plane", "_standard_normal", "_next_normals",
                       "_draw_confirm", "_target", "_next_hole", "_carry_speed", "_approach", "_approach_mixed",
                       "_descend", "_dwell", "_rise", "_STATES", "_plane_and_height")
 
-    def __init_subclass__(cls, **kwargs: Any) -> None:
-        super().__init_subclass__(**kwargs)
-        if any(name in vars(cls) for name in ReactiveOperator._CYCLE_METHODS):
-            cls.compiled_block = None  # type: ignore[assignment]  # the loop's getattr finds none
-            cls.end_block = None  # type: ignore[assignment]
+    @property
+    def compiled_block(self) -> Callable[[int], tuple[int, tuple]] | None:
+        """:meth:`_compiled_block`, or None where the kernel would not be this operator's
+        cycle (a method of it replaced): the loop then runs it in Python."""
+        cls = type(self)
+        if any(name in vars(self) or getattr(cls, name) is not getattr(ReactiveOperator, name)
+               for name in ReactiveOperator._CYCLE_METHODS):
+            return None
+        return self._compiled_block
 
-    def compiled_block(self, i: int) -> tuple[int, tuple]:
+    def _compiled_block(self, i: int) -> tuple[int, tuple]:
         """For a compiled loop (:class:`~teleprim.sharing.roles.CompiledSlave`): the cycles
         it may run from ``i`` on (all) and ``(None, reactive)``, ``reactive`` the state
         arrays of :func:`teleprim.sim.reactive_kernel.reactive_command` (``st, seen, felt,
