@@ -102,6 +102,20 @@ def _next_hole(st, par, events, inserted):
 
 
 @kernel
+def _hole_lost(st, par, events, later, settled):
+    """A shared mode's hole given up: the agent took the peg on to the ``later`` hole (-1:
+    none) and it has settled there, or the operator's patience ran out. Whether it was."""
+    if later >= 0 and settled:
+        while int(st[S_HOLE]) < later:
+            _next_hole(st, par, events, False)
+        return True
+    if st[S_HOLE_TIME] > par[P_PATIENCE]:
+        _next_hole(st, par, events, False)
+        return True
+    return False
+
+
+@kernel
 def reactive_command(t, pos, force, st, seen, felt, normals, par, holes, events, v):
     """:meth:`~teleprim.sim.operators.ReactiveOperator.command` at time ``t`` with the slave at
     ``pos`` (shape (n_dofs,)) and the contact ``force``: the command into ``v`` (shape
@@ -188,12 +202,7 @@ def reactive_command(t, pos, force, st, seen, felt, normals, par, holes, events,
                     if moved and abs(holes[j, agent] - s_agent) < reach and abs(holes[j, agent] - here) >= reach:
                         later = j
                         break
-                if later >= 0 and st[S_AGENT_SPEED] < par[P_SETTLED]:
-                    while int(st[S_HOLE]) < later:
-                        _next_hole(st, par, events, False)
-                    return
-                if st[S_HOLE_TIME] > par[P_PATIENCE]:
-                    _next_hole(st, par, events, False)
+                if _hole_lost(st, par, events, later, st[S_AGENT_SPEED] < par[P_SETTLED]):
                     return
             elif st[S_HOLE_TIME] > par[P_PATIENCE]:
                 believes, st[S_TIMER] = True, st[S_CONFIRM]
@@ -214,12 +223,7 @@ def reactive_command(t, pos, force, st, seen, felt, normals, par, holes, events,
                     if np.hypot(holes[j, 0] - seen0, holes[j, 1] - seen1) < reach:
                         later = j
                         break
-                if later >= 0 and settled:
-                    while int(st[S_HOLE]) < later:
-                        _next_hole(st, par, events, False)
-                    return
-                if st[S_HOLE_TIME] > par[P_PATIENCE]:
-                    _next_hole(st, par, events, False)
+                if _hole_lost(st, par, events, later, settled):
                     return
             elif st[S_HOLE_TIME] > par[P_PATIENCE]:
                 believes, st[S_TIMER] = True, st[S_CONFIRM]
