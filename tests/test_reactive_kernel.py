@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import jit_disabled
 
 from teleprim.sharing.roles import SessionContext
 from teleprim.sim import reactive_kernel as rk
@@ -13,6 +14,12 @@ from teleprim.sim.operators import ReactiveOperator, Subject
 from teleprim.sim.session import run_session
 
 NAMES = ("x", "y", "z")
+
+
+@pytest.fixture(scope="module")
+def rhythmic(synth1, learn_model):
+    """conftest's ``rhythmic``, learned with the JIT on also in CI's kernels-as-Python step."""
+    return learn_model(synth1.demos[:4], kind="rhythmic")
 
 
 def _state(op: ReactiveOperator) -> dict:
@@ -31,7 +38,9 @@ def _inputs(synth1, rhythmic, mode, axes, seed):
     """The positions and contact forces of a session with a reactive subject (its run, so that
     the operator's states are all met), for both operators to be fed."""
     sub = Subject.draw(np.random.default_rng(seed))
-    r = run_session(rhythmic, mode, synth1.rig, ReactiveOperator(synth1.rig, rhythmic.names, sub), axes, seed=seed)
+    # (CI's kernels-as-Python step: the first hole's 4 s, the session's kernels being Python too)
+    r = run_session(rhythmic, mode, synth1.rig, ReactiveOperator(synth1.rig, rhythmic.names, sub), axes, seed=seed,
+                    max_time=4.0 if jit_disabled() else None)
     return sub, r.X, r.force
 
 
@@ -72,6 +81,9 @@ def test_the_compiled_cycle_is_the_operators_to_the_bit(synth1, rhythmic, mode, 
         dut.end_block()
         assert _state(dut) == _state(ref), i
     assert compiled_cycles > n / 2
+    if jit_disabled():
+        assert {"approach", "descend"} <= states
+        return
     assert {"approach", "descend", "dwell", "retract"} <= states
     assert ref.inserted  # the run inserted holes: the events went through the kernel too
 
