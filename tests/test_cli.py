@@ -761,3 +761,33 @@ def test_choice_lists_are_the_librarys_and_loaded_only_when_parsed():
             "print(sorted(m for m in sys.modules if m.startswith(('numpy', 'teleprim.'))))")
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert eval(loaded) == ["teleprim.cli", "teleprim.errors", "teleprim.interrupts", "teleprim.names"]
+
+
+@pytest.mark.parametrize("where, name", [("/usr/lib/python3.11/weakref.py", "remove"),
+                                         ("/usr/lib/python3.11/_weakrefset.py", "_remove"),
+                                         ("<frozen importlib._bootstrap>", "cb"),
+                                         ("/somewhere/teleprim/sim/session.py", "__del__")])
+def test_a_signal_where_an_exception_would_be_lost_is_delivered_again(monkeypatch, where, name):
+    """Ctrl-C in a weakref callback (a WeakValueDictionary's ``remove``: the console's second
+    Ctrl-C once hung CI so), the import machinery or a ``__del__``: raising there prints
+    "Exception ignored" and the interrupt is lost, so the handler sends it again 10 ms later;
+    anywhere else it raises."""
+    import signal
+    import threading
+    import types
+
+    from teleprim import cli
+    from teleprim.interrupts import Interrupted, reset_committed
+
+    reset_committed()
+    later = []
+    monkeypatch.setattr(threading, "Timer", lambda delay, fn, args: types.SimpleNamespace(
+        start=lambda: later.append((delay, fn, args))))
+    frame = types.SimpleNamespace(f_code=types.SimpleNamespace(co_filename=where, co_name=name))
+    cli._on_signal(signal.SIGINT, frame)
+    assert later == [(0.01, os.kill, (os.getpid(), signal.SIGINT))]
+    elsewhere = types.SimpleNamespace(f_code=types.SimpleNamespace(co_filename="/somewhere/teleprim/cli.py",
+                                                                   co_name="main"))
+    with pytest.raises(Interrupted):
+        cli._on_signal(signal.SIGINT, elsewhere)
+    assert len(later) == 1

@@ -911,9 +911,12 @@ def _on_signal(signum: int, frame) -> None:
     if outputs_committed():
         return  # the command has done its work; it finishes normally
     where = frame.f_code.co_filename if frame is not None else ""
-    if where.startswith("<frozen importlib") or any(f"{os.sep}{p}{os.sep}" in where for p in ("numba", "llvmlite")):
-        # Inside the import machinery (e.g. a weakref callback of a module lock), an exception
-        # is printed as "Exception ignored" and lost; inside numba or llvmlite it may be in
+    if (where.startswith("<frozen importlib") or os.path.basename(where) in ("weakref.py", "_weakrefset.py")
+            or (frame is not None and frame.f_code.co_name == "__del__")
+            or any(f"{os.sep}{p}{os.sep}" in where for p in ("numba", "llvmlite"))):
+        # Inside the import machinery or a weakref callback (a module lock's, a
+        # WeakValueDictionary's remove: seen with the console's second Ctrl-C) or a __del__, an
+        # exception is printed as "Exception ignored" and lost; inside numba or llvmlite it may be in
         # Python called back from compiled code (llvmlite's ctypes callbacks, numba's
         # unpickling of a kernel's constants), where it is lost or becomes a SystemError
         # with a traceback (both seen with learn). Deliver the signal again once it is out
