@@ -469,7 +469,9 @@ class MujocoSlave:
         Runs nothing (returns ``(i0, STOP_BEFORE)``) while the last step's contact force is not
         zero: contacts are the Python loop's. ``resume``: cycle ``i0`` is the one the last call
         left at ``REESTIMATE``, its clock re-estimated (its step finished) since. ``ck``: the
-        agent's clock, ``(estimated, own)``, one of them None (the kernel's ``ck`` and ``own``).
+        agent's clock, ``(estimated, own)``, one of them None (the kernel's ``ck`` and ``own``;
+        both None without an agent). ``op``: the operator's, ``(replay, reactive)``, one of
+        them None (the kernel's ``op`` and ``rop``).
 
         Returns
         -------
