@@ -498,6 +498,7 @@ class ReactiveOperator:
         self._normals_array = np.zeros(0)  # the same block, for the compiled cycles
         self._drawn = 0
         self._compiled: tuple | None = None  # the arrays of compiled_block, until end_block
+        self._compiled_tables: tuple[np.ndarray, np.ndarray] | None = None  # its constants and holes, per trial
         self._confirm = self._draw_confirm()
         self._last_t = 0.0
         self._finished = False
@@ -797,11 +798,13 @@ class ReactiveOperator:
         if self._drawn == len(self._normals):  # none left: the next block now (the same stream)
             self._next_normals()
         st[rk.S_DRAWN], st[rk.S_SEEN_HEAD], st[rk.S_FELT_HEAD] = self._drawn, self._seen_head, self._felt_head
-        par = self._compiled_constants(rk)
+        if self._compiled_tables is None:
+            self._compiled_tables = (self._compiled_constants(rk), np.array(self._holes, dtype=float).reshape(-1, 2))
+        par, holes = self._compiled_tables
         events = np.zeros((2, len(self._holes) + 1), dtype=np.int64)
         v = np.zeros(self.n)
         self._compiled = (st, np.array(self._seen, dtype=float).reshape(-1, 3), np.array(self._felt, dtype=float),
-                          self._normals_array, par, np.array(self._holes, dtype=float).reshape(-1, 2), events, v)
+                          self._normals_array, par, holes, events, v)
         return np.iinfo(np.int64).max, (None, self._compiled)
 
     def _compiled_constants(self, rk) -> np.ndarray:
