@@ -218,7 +218,8 @@ def test_agents_report_their_settings(rhythmic):
     assert list(s)[-2:] == ["coupling", "retry"] and s["N"] == 300 and s["retry"] == 0.25
     assert s["coupling"] is False and "wait_for_operator" not in s
     h = HumanSynchronized(rhythmic, ["y"], wait_for_operator=None)
-    assert h.settings() == {"coupling": True, "retry": 0.5, "wait_for_operator": None, "start_noise": 0.2}
+    assert h.settings() == {"coupling": True, "retry": 0.5, "lag_test": "progress", "wait_for_operator": None,
+                            "start_noise": 0.2}
 
 
 @pytest.mark.parametrize("bad", [-0.1, np.nan, np.inf])

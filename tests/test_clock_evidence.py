@@ -82,15 +82,17 @@ def test_a_blocked_slave_is_not_pressed_on(rhythmic, cls):
     assert np.mean(old[first:] > 1.0) > 0.9
 
 
-def test_human_synchronized_waits_for_an_operator_still_in_the_hole(rhythmic, holes):
+@pytest.mark.parametrize("lag_test", ["progress", "band"])
+def test_human_synchronized_waits_for_an_operator_still_in_the_hole(rhythmic, holes, lag_test):
     """At the withdrawal phase with the operator's y still at the bottom, the clock waits (and not
-    for ever); without waiting it runs at the learned pace."""
+    for ever), by either lag test; without waiting it runs at the learned pace."""
     s, y, picked = holes
     i = picked[1]
     j = i + int(np.argmax(np.diff(y[i:i + 400])))  # where the mean path rises fastest
     x = np.array([40.0, y[i], -30.0])
-    for wait in (3.0, None):
-        agent = HumanSynchronized(rhythmic, ["y"], start_phase=float(s[j]), wait_for_operator=wait)
+    for wait in ("default", None):
+        agent = HumanSynchronized(rhythmic, ["y"], start_phase=float(s[j]), wait_for_operator=wait,
+                                  lag_test=lag_test)
         agent.reset(x)
         for _ in range(500):
             agent.step(x, 1e-3)

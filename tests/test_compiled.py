@@ -277,7 +277,7 @@ def _reference_lags(agent, position):
 def test_compiled_operator_lags_is_the_numpy_method(rhythmic):
     """HumanSynchronized.operator_lags: the compiled kernel and the numpy reference agree on
     positions around the band over the whole cycle, and both answers occur."""
-    agent = HumanSynchronized(rhythmic, ["x", "y"], velocity_limit=200.0)
+    agent = HumanSynchronized(rhythmic, ["x", "y"], velocity_limit=200.0, lag_test="band")
     agent.reset(rhythmic.start)
     rng = np.random.default_rng(7)
     seen = set()

@@ -223,17 +223,18 @@ def _count_human_stops(monkeypatch):
 @pytest.mark.parametrize("speed,axes,options,auto,expect", [
     # the bench's row (y at 1x) and other speeds and axes: the operator lags, the clock waits
     (1.0, ("y",), None, None, "waiting"), (0.5, ("x", "y"), None, None, "gave_up"),
-    (1.5, ("y", "z"), None, None, "waiting"),
+    (0.6, ("y", "z"), None, None, "waiting"),
     # y at 2x collides: coupled halts at the contacts (the Python loop's), then the kernel again
     (2.0, ("y",), None, None, "coupled"), (2.0, ("y",), {"coupling": False}, None, "halted"),
     # halts in free space with the coupling: the kernel leaves those cycles half done
     (1.0, ("y",), {"tracking_threshold": 0.05}, None, "half"),
     # give-ups inside the kernel, then autonomy from half-way (the Python loop's)
     (1.0, ("y",), {"wait_for_operator": 0.5, "max_wait": 0.05}, 0.25, "gave_up"),
-    # no lag test
+    # no lag test; stops 11-22's band test
     (1.0, ("x",), {"wait_for_operator": None}, None, None),
-], ids=["y-1x", "xy-slow", "yz-fast", "y-2x-contacts", "y-2x-no-coupling", "halts-coupled", "give-ups-autonomy",
-        "no-wait"])
+    (0.5, ("x", "y"), {"lag_test": "band"}, None, "gave_up"),
+], ids=["y-1x", "xy-slow", "yz-slow", "y-2x-contacts", "y-2x-no-coupling", "halts-coupled", "give-ups-autonomy",
+        "no-wait", "band-test"])
 def test_human_sync_cycles_are_the_python_loop(monkeypatch, data, model, operator_demo, speed, axes, options, auto,
                                                expect):
     """The human-synchronized agent's compiled cycles (HumanSynchronized.compiled_cycles: the

@@ -14,7 +14,8 @@ computation at a point; the tests (``tests/test_compiled.py``, also run as plain
   matrix exponential of the whole system, in the tests);
 - :func:`agent_motion`: the motion part of a control step (forcing terms, :func:`dmp_step`,
   command); :func:`agent_step`: that and the operator-axis update before it, in one call;
-- :func:`operator_lags`: ``HumanSynchronized.operator_lags`` (its GMR and its test);
+- :func:`operator_lags`: ``HumanSynchronized.operator_lags`` by the band (its GMR and its
+  test); :func:`progress_lags`: by the band's progress, with its memory of the operator;
 - :func:`window_argmax`: the clock window's best sample by a pruned coarse-to-fine search
   (reference: the argmax of :meth:`teleprim.sharing.clock.PhaseLikelihood.log_likelihood`
   over every sample); :func:`grid_log_likelihood`: that likelihood near its maximum
@@ -26,7 +27,7 @@ computation at a point; the tests (``tests/test_compiled.py``, also run as plain
 
 Kernels that need many arrays take them as one tuple each, laid out by a NamedTuple
 (:class:`GmrTables`, :class:`ForcingTables`, :class:`FrameTables`, :class:`StepTables`,
-:class:`LagTables`, :class:`WindowTables`, :class:`FilterTables`) that the class owning the
+:class:`LagTables`, :class:`SegmentTables`, :class:`WindowTables`, :class:`FilterTables`) that the class owning the
 arrays builds once; the kernels unpack it in the NamedTuple's field order. Callers pass
 :func:`plain` of it: numba's dispatcher types a plain tuple in C but a NamedTuple in Python,
 which costs microseconds per table on every call of a 1 kHz step. Compiled on first use and
@@ -150,6 +151,51 @@ class LagTables(NamedTuple):
     frame_scale: np.ndarray
     abs_scale: np.ndarray
     slack: np.ndarray
+
+
+class SegmentTables(NamedTuple):
+    """:func:`progress_lags`' fixed arguments: each operator axis's demonstrated band (its mean
+    in the slave's frame) cut at its prominent extremes into segments it moves along one way
+    (built by :func:`teleprim.sharing.lag_tests.band_segments`).
+
+    Attributes
+    ----------
+    at : array, shape (D, E)
+        Each axis's extremes' progress (``[0, 1)``), ascending; a non-circular phase's first
+        and last are the band's ends. Entries from ``n_extremes[d]`` on are padding.
+    value : array, shape (D, E)
+        The band's mean there.
+    high : array, shape (D, E)
+        1.0 where the extreme is a maximum, 0.0 a minimum (they alternate).
+    n_extremes : array of int64, shape (D,)
+        Extremes per axis; an axis with fewer than 2 is never tested.
+    band : array, shape (D, G)
+        The band's mean at progress ``g / G`` (circular) or ``g / (G - 1)``.
+    zones : array, shape (D, 3)
+        The top of the low zone, the bottom of the high zone and the midpoint between the
+        axis's typical minimum and maximum: an operator *visits* an extreme of a kind by
+        entering its zone after having been past the midpoint.
+    circular : bool
+    """
+
+    at: np.ndarray
+    value: np.ndarray
+    high: np.ndarray
+    n_extremes: np.ndarray
+    band: np.ndarray
+    zones: np.ndarray
+    circular: bool
+
+
+#: The human-synchronized clock's lag tests as the compiled session loop branches on them
+#: (:data:`teleprim.sharing.lag_tests.LAG_TESTS`): none (``wait_for_operator=None``), the
+#: band's (:func:`operator_lags`), the progress test (:func:`progress_lags`).
+NO_LAG_TEST, LAG_BAND, LAG_PROGRESS = 0, 1, 2
+
+#: :func:`progress_lags`' memory per axis (rows of its ``memory``, shape (D, 7)): the segment
+#: the clock is in, the maxima and minima it has passed, the operator's visits to each kind,
+#: and whether a visit to each kind would count (the operator has been past the midpoint).
+LAG_SEGMENT, LAG_PASSED_HIGH, LAG_PASSED_LOW, LAG_VISITS_HIGH, LAG_VISITS_LOW, LAG_ARMED_HIGH, LAG_ARMED_LOW = range(7)
 
 
 class FilterTables(NamedTuple):
@@ -887,6 +933,94 @@ def operator_lags(xin, env, mean, var, position, follow, lag, wait):
         off = position[d] - centre
         margin = wait * sd + slack[d]
         if off * moving < 0 and abs(off) > margin:
+            lags = True
+    return lags
+
+
+@kernel
+def segment_at(at, n, u, circular):
+    """The segment (the index of the extreme it starts at) of ``at[:n]`` (ascending) that
+    holds progress ``u``: before the first extreme a circular band is in the last segment."""
+    j = -1
+    for i in range(n):
+        if at[i] <= u:
+            j = i
+    if j < 0:
+        j = n - 1 if circular else 0
+    return j
+
+
+@kernel
+def progress_lags(u, position, follow, segments, memory, fraction):
+    """``HumanSynchronized.operator_lags`` by the band's progress (``lag_test="progress"``).
+
+    Per operator axis (``follow``) with two extremes or more (``segments`` a
+    :class:`SegmentTables`): the clock at progress ``u`` is in a segment from extreme ``e0``
+    towards ``e1``; the band has come a fraction ``beta`` of the way (clipped to [0, 1]) and
+    the operator's position ``pi``. The axis lags when ``beta - pi > fraction``, unless the
+    operator has already visited the extreme the band is heading to, more often than the
+    clock has passed extremes of that kind: an operator who did the hole ahead of the agent,
+    now back up, is ahead, not behind. ``memory`` (shape (D, 7), see :data:`LAG_SEGMENT`) is
+    updated in place: each call is one observation of the operator.
+
+    Returns
+    -------
+    bool
+        True when some operator axis lags.
+    """
+    at, value, high, n_extremes, band, zones, circular = segments
+    G = band.shape[1]
+    lags = False
+    for d in range(position.shape[0]):
+        n = n_extremes[d]
+        if not follow[d] or n < 2:
+            continue
+        p = position[d]
+        # The operator's visits: entering a zone counts once per pass beyond the midpoint.
+        if p < zones[d, 2]:
+            memory[d, LAG_ARMED_HIGH] = 1.0
+        if p > zones[d, 2]:
+            memory[d, LAG_ARMED_LOW] = 1.0
+        if p >= zones[d, 1] and memory[d, LAG_ARMED_HIGH] != 0.0:
+            memory[d, LAG_ARMED_HIGH] = 0.0
+            memory[d, LAG_VISITS_HIGH] = min(memory[d, LAG_VISITS_HIGH] + 1.0, memory[d, LAG_PASSED_HIGH] + 1.0)
+        if p <= zones[d, 0] and memory[d, LAG_ARMED_LOW] != 0.0:
+            memory[d, LAG_ARMED_LOW] = 0.0
+            memory[d, LAG_VISITS_LOW] = min(memory[d, LAG_VISITS_LOW] + 1.0, memory[d, LAG_PASSED_LOW] + 1.0)
+        # The clock's passages of extremes (it only moves on).
+        j = segment_at(at[d], n, u, circular)
+        if j != int(memory[d, LAG_SEGMENT]):
+            passed = LAG_PASSED_HIGH if high[d, j] != 0.0 else LAG_PASSED_LOW
+            visits = LAG_VISITS_HIGH if high[d, j] != 0.0 else LAG_VISITS_LOW
+            memory[d, passed] += 1.0
+            # An operator who never reached an extreme the clock passed is one behind at most.
+            memory[d, visits] = max(memory[d, visits], memory[d, passed] - 1.0)
+            memory[d, LAG_SEGMENT] = j
+        k = j + 1
+        if k == n:
+            if not circular:
+                continue  # past the last extreme: the movement's end
+            k = 0
+        if high[d, k] != 0.0:
+            if memory[d, LAG_VISITS_HIGH] > memory[d, LAG_PASSED_HIGH]:
+                continue
+        elif memory[d, LAG_VISITS_LOW] > memory[d, LAG_PASSED_LOW]:
+            continue
+        # The band's mean at u, linear between grid points.
+        x = u * G if circular else u * (G - 1)
+        g = int(math.floor(x))
+        f = x - g
+        if circular:
+            g = g % G
+            m = band[d, g] * (1.0 - f) + band[d, (g + 1) % G] * f
+        elif g >= G - 1:
+            m = band[d, G - 1]
+        else:
+            m = band[d, g] * (1.0 - f) + band[d, g + 1] * f
+        e0, e1 = value[d, j], value[d, k]
+        beta = (m - e0) / (e1 - e0)
+        beta = 0.0 if beta < 0.0 else (1.0 if beta > 1.0 else beta)
+        if beta - (p - e0) / (e1 - e0) > fraction:
             lags = True
     return lags
 

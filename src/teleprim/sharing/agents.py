@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Literal
 
 import numpy as np
 
@@ -29,14 +30,24 @@ from teleprim.dmp.transform import DmpIntegrator
 from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.learning.reproduce import ForcingField, make_frame
 from teleprim.numerics.compiled import (
+    LAG_PROGRESS,
+    NO_LAG_TEST,
     FrameTables,
     LagTables,
     StepTables,
     agent_step,
     operator_lags,
     plain,
+    progress_lags,
 )
 from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood, start_clock, start_likelihood
+from teleprim.sharing.lag_tests import (
+    GRID,
+    NO_SEGMENTS,
+    band_segments,
+    find_lag_test,
+    start_memory,
+)
 from teleprim.sharing.roles import Clock
 
 #: Both agents' allowance at the start for the operator's own deviation from the demos, a
@@ -331,11 +342,18 @@ class HumanSynchronized(_Agent):
         for :class:`AgentSynchronized` (its retries multiplied contact episodes, README).
     retry : float
         Seconds a coupled halt lasts at most before the agent tries again.
+    lag_test : str
+        How :meth:`operator_lags` decides that the operator lags (:mod:`teleprim.sharing.lag_tests`):
+        ``"progress"`` (default), by how far along the band's current segment (down into a
+        hole, up out of it) the operator is against the band, remembering an operator who
+        was there ahead; ``"band"`` (stops 11-22), by the band's sd at the phase.
     wait_for_operator : float or None
         The human-synchronized clock also halts while an operator axis lags the primitive
-        by more than this many standard deviations of the demonstrated band plus half the
-        axis's spread over the movement (see :meth:`operator_lags`): the operator still has the peg in a
-        hole the agent would leave. ``None``: the clock never waits (Sec. 3.1 literally).
+        (see :meth:`operator_lags`): the operator still has the peg in a hole the agent would
+        leave. The lag test's threshold: with ``"progress"`` the fraction of a segment by
+        which the band is ahead (default 0.4), with ``"band"`` the number of sd beyond the
+        band plus half the axis's spread over the movement (default 3). ``None``: the clock
+        never waits (Sec. 3.1 literally).
     max_wait : float
         Seconds the clock waits at most for one lag before it goes on.
     start_phase : float, optional
@@ -350,8 +368,8 @@ class HumanSynchronized(_Agent):
     """
 
     def __init__(self, model, operator_axes: Sequence[str], start_phase: float | None = None,
-                 wait_for_operator: float | None = 3.0, max_wait: float = 2.0, start_noise: float = START_NOISE,
-                 **kwargs) -> None:
+                 wait_for_operator: float | None | Literal["default"] = "default", max_wait: float = 2.0,
+                 start_noise: float = START_NOISE, lag_test: str = "progress", **kwargs) -> None:
         kwargs.setdefault("coupling", True)  # measured: the reactive operator's trials (README)
         super().__init__(model, operator_axes, **kwargs)
         self.start_phase = start_phase
@@ -359,9 +377,12 @@ class HumanSynchronized(_Agent):
             raise ArgumentError(f"start_noise must be >= 0, got {start_noise!r}")
         self.start_noise = float(start_noise)
         self._start_likelihood: PhaseLikelihood | None = None
-        if wait_for_operator is not None and not (math.isfinite(wait_for_operator) and wait_for_operator > 0):
-            raise ArgumentError("wait_for_operator must be a positive number of standard deviations or None")
-        self.wait_for_operator = wait_for_operator
+        test = find_lag_test(lag_test)
+        self.lag_test = test.name
+        if isinstance(wait_for_operator, str) and wait_for_operator == "default":
+            wait_for_operator = test.default
+        self.wait_for_operator = None if wait_for_operator is None else test.check(wait_for_operator)
+        self._lag_code = NO_LAG_TEST if self.wait_for_operator is None else test.code
         if not (math.isfinite(max_wait) and max_wait > 0):
             raise ArgumentError("max_wait must be a positive number of seconds")
         self.max_wait = float(max_wait)
@@ -369,6 +390,8 @@ class HumanSynchronized(_Agent):
         self._waited = 0.0
         self._gave_up = False
         self._lag_args: tuple | None = None  # the compiled operator_lags' fixed arguments (per frame)
+        self._segments: tuple | None = None  # (frame, the progress test's tables)
+        self._lag_memory = np.zeros((model.n_dofs, 7))  # the progress test's (start_memory)
         self._half_done = False  # compiled cycles left a cycle half done (end_compiled): its rest is theirs
         # Each DOF's spread over the movement: operators carry higher or lower than the demos
         # did by a fair part of it, which is not lagging.
@@ -381,6 +404,10 @@ class HumanSynchronized(_Agent):
             self._spread = np.sqrt(g.priors @ (var + (mu - mean) ** 2))
 
     def _start_clock(self, position: np.ndarray) -> None:
+        self._pick_start(position)
+        self._start_lag_test(position)
+
+    def _pick_start(self, position: np.ndarray) -> None:
         if self.start_phase is not None:
             self.s = float(self.start_phase)
             return
@@ -390,17 +417,55 @@ class HumanSynchronized(_Agent):
             self._start_likelihood = start_likelihood(self.model, self.start_noise)
         self.s = start_clock(self._start_likelihood, self.model.phase, position)
 
+    def _start_lag_test(self, position: np.ndarray) -> None:
+        """The progress test's tables (per frame) and its memory, at the start clock."""
+        if self._lag_code != LAG_PROGRESS:
+            return
+        segments = self._segment_tables()
+        self._lag_memory = start_memory(segments, self._progress(), position)
+
     def operator_lags(self, position: np.ndarray) -> bool:
-        """True when an operator axis lags the primitive: it is more than ``wait_for_operator``
-        sd plus half its spread from the demonstrated band at the current phase, on
-        the side the primitive is moving away from (still low in a hole the primitive is
-        lifting out of, still high above one it is lowering into); by the compiled kernel
-        :func:`teleprim.numerics.compiled.operator_lags`."""
-        if self.wait_for_operator is None or not self._has_follow:
+        """True when an operator axis lags the primitive (still low in a hole the primitive
+        is lifting out of, still high above one it is lowering into), by :attr:`lag_test`:
+
+        ``"progress"``
+            the band has come more than ``wait_for_operator`` of the way further along its
+            current segment than the operator, who has not been at the segment's end ahead
+            of the clock (:func:`teleprim.numerics.compiled.progress_lags`). Each call is an
+            observation: the test counts the operator's visits to the band's extremes.
+        ``"band"``
+            the operator is more than ``wait_for_operator`` sd plus half its spread from the
+            band at the current phase, on the side the band moves away from
+            (:func:`teleprim.numerics.compiled.operator_lags`).
+        """
+        if self._lag_code == NO_LAG_TEST or not self._has_follow:
             return False
+        if self._lag_code == LAG_PROGRESS:
+            return bool(progress_lags(self._progress(), position, self._follow, self._segment_tables(),
+                                      self._lag_memory, self.wait_for_operator))
         ph = self.model.phase
         s = float(ph.wrap(self.s))
         return self._lags_compiled(position, s, s + self._lag_step(s))
+
+    def _progress(self) -> float:
+        """The clock's progress through the movement, ``[0, 1)`` (the progress test's axis)."""
+        ph = self.model.phase
+        u = float(ph.to_progress(ph.wrap(self.s)))
+        return u % 1.0 if ph.circular else min(max(u, 0.0), 1.0)
+
+    def _segment_tables(self) -> tuple:
+        """:func:`teleprim.sharing.lag_tests.band_segments` of the band in this reset's frame
+        (plain), built once a frame."""
+        bound = self._segments
+        if bound is None or bound[0] is not self.frame:
+            model, frame = self.model, self.frame
+            ph = model.phase
+            u = ph.progress_samples(GRID)
+            X = np.broadcast_to(np.asarray(ph.from_progress(u), dtype=float)[None, :, None], (model.n_dofs, GRID, 1))
+            mean = model.envelope_regressor.predict(np.ascontiguousarray(X))[..., 0]  # (D, G)
+            band = frame.goal[:, None] + (mean - model.goal[:, None]) * frame.scale[:, None]
+            bound = self._segments = (frame, plain(band_segments(band, self._follow, ph.circular)))
+        return bound[1]
 
     def _lag_step(self, s: float) -> float:
         """How far on (phase, 10 ms at the learned pace) :meth:`operator_lags` looks for the
@@ -433,18 +498,22 @@ class HumanSynchronized(_Agent):
         (:class:`~teleprim.sharing.roles.CompiledAgent`, as
         :meth:`AgentSynchronized.compiled_cycles`): ``(ag, (None, own))``, the motion's state
         and tables (:meth:`_Agent._motion_args`) and this clock's: ``own = (state, xin, env,
-        mean, var, lag, wait, rate, lag_step, max_wait, coupling, test_lags)``, ``state = [s,
-        halted, waited, gave up, waiting, half done, tracking error, coupled]``, which the loop
-        updates in place and hands back to :meth:`end_compiled`; ``xin .. lag``
+        mean, var, lag, wait, rate, lag_step, max_wait, coupling, code, segments, memory)``,
+        ``state = [s, halted, waited, gave up, waiting, half done, tracking error, coupled]``,
+        which the loop updates in place and hands back to :meth:`end_compiled`; ``xin .. lag``
         :meth:`_lag_tables`' arrays, ``rate`` the learned pace (phase/s,
-        :meth:`~teleprim.dmp.phase.Phase.steady_rate`), ``lag_step`` :meth:`_lag_step`.
+        :meth:`~teleprim.dmp.phase.Phase.steady_rate`), ``lag_step`` :meth:`_lag_step`,
+        ``code`` the lag test's branch (:data:`~teleprim.sharing.lag_tests.LAG_TESTS`' codes),
+        ``segments`` and ``memory`` the progress test's tables and memory (the agent's own
+        array, updated in place).
 
         Such a cycle does :meth:`_advance_clock`'s arithmetic on the same floats (the lag test
-        by the same kernel at ``np.mod(s, 2π)`` and that plus ``lag_step``, the wait's
-        bookkeeping, ``s + rate dt``). It leaves a cycle half done, after the motion, where the
-        slave cannot follow and ``coupling`` is on (``state[5]`` set, the tracking error in
-        ``state[6]``): :meth:`end_compiled` makes the rest (:meth:`_after_motion`), the loop the
-        cycle's second half, then the Python loop the cycles while the agent is coupled.
+        by the same kernel: the band's at ``np.mod(s, 2π)`` and that plus ``lag_step``, the
+        progress test's at ``np.mod(s, 2π) / 2π``; the wait's bookkeeping, ``s + rate dt``).
+        It leaves a cycle half done, after the motion, where the slave cannot follow and
+        ``coupling`` is on (``state[5]`` set, the tracking error in ``state[6]``):
+        :meth:`end_compiled` makes the rest (:meth:`_after_motion`), the loop the cycle's
+        second half, then the Python loop the cycles while the agent is coupled.
 
         None where the step is not only that: autonomy, a coupled halt (but the second half of
         the cycle it began in), a clock whose rate depends on the phase (discrete movements),
@@ -457,13 +526,15 @@ class HumanSynchronized(_Agent):
         if ag is None:
             return None
         _, xin, env, mean, var, lag = self._lag_tables()
-        test_lags = self.wait_for_operator is not None and self._has_follow
+        code = self._lag_code if self._has_follow else NO_LAG_TEST
+        segments = self._segment_tables() if code == LAG_PROGRESS else NO_SEGMENTS
         state = np.array([float(self.s), 1.0 if self.halted else 0.0, self._waited, 1.0 if self._gave_up else 0.0,
                           1.0 if self.waiting else 0.0, 0.0, 0.0, 1.0 if self.coupled else 0.0])
         wait = float(self.wait_for_operator) if self.wait_for_operator is not None else 0.0
         # (the steady rate is the same at every phase: so is the lag step)
         lag_step = float(self._lag_step(float(self.model.phase.wrap(self.s))))
-        own = (state, xin, env, mean, var, lag, wait, float(rate), lag_step, self.max_wait, self.coupling, test_lags)
+        own = (state, xin, env, mean, var, lag, wait, float(rate), lag_step, self.max_wait, self.coupling, code,
+               segments, self._lag_memory)
         return ag, (None, own)
 
     def end_compiled(self, ck: tuple, position: np.ndarray) -> None:
@@ -478,8 +549,18 @@ class HumanSynchronized(_Agent):
             self._after_motion(position, self._dt, self.agent_mask, float(state[6]))
 
     def settings(self) -> dict:
-        """:meth:`_Agent.settings`, ``wait_for_operator`` and ``start_noise``."""
-        return {**super().settings(), "wait_for_operator": self.wait_for_operator, "start_noise": self.start_noise}
+        """:meth:`_Agent.settings`, ``lag_test``, ``wait_for_operator`` and ``start_noise``."""
+        return {**super().settings(), "lag_test": self.lag_test, "wait_for_operator": self.wait_for_operator,
+                "start_noise": self.start_noise}
+
+    def set_autonomous(self, autonomous: bool) -> None:
+        """:meth:`_Agent.set_autonomous`; back from autonomy (whose clock the operator did not
+        follow) the progress test's memory starts again at the clock and the slave's last
+        position."""
+        back = self.autonomous and not autonomous
+        super().set_autonomous(autonomous)
+        if back and self._last is not None:
+            self._start_lag_test(self._last)
 
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         # The agent waits for an operator who is not where the primitive is now (still in a

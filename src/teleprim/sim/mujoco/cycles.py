@@ -45,7 +45,15 @@ import numba
 import numpy as np
 from numba import types
 
-from teleprim.numerics.compiled import agent_step, all_far_at, operator_lags, window_argmax
+from teleprim.numerics.compiled import (
+    LAG_BAND,
+    LAG_PROGRESS,
+    agent_step,
+    all_far_at,
+    operator_lags,
+    progress_lags,
+    window_argmax,
+)
 from teleprim.numerics.constants import TWO_PI
 from teleprim.numerics.jit import kernel
 from teleprim.sim.reactive_kernel import NORMALS_PER_CYCLE, S_DRAWN, S_FINISHED, reactive_command
@@ -140,9 +148,10 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
         for those settings, ``search`` its window's tables and options) and goes on.
     own : tuple or None
         The human-synchronized agent's own clock (None for an estimated one, ``ck``):
-        ``(state, xin, env, mean, var, lag, wait, rate, lag_step, max_wait, coupling,
-        test_lags)`` (:meth:`~teleprim.sharing.agents.HumanSynchronized.compiled_cycles`):
-        the learned pace unless the operator lags (the lag test, the wait and its give-up),
+        ``(state, xin, env, mean, var, lag, wait, rate, lag_step, max_wait, coupling, code,
+        segments, memory)`` (:meth:`~teleprim.sharing.agents.HumanSynchronized.compiled_cycles`):
+        the learned pace unless the operator lags (the lag test its ``code`` names, the wait
+        and its give-up),
         held at a tracking halt; a halt with ``coupling`` stops at :data:`REESTIMATE` with
         the cycle half done (``state[5]``), Python makes the step's rest
         (``HumanSynchronized.end_compiled``); a coupled agent (``state[7]``) stops before
@@ -198,7 +207,8 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
         due = period * (1.0 - 1e-9)
     if own is not None:
         # HumanSynchronized's clock: s, halted, the wait (waited, gave up, waiting), coupled.
-        h_state, xin, env, mean, var, lag, wait, h_rate, lag_step, max_wait, coupling, test_lags = own
+        (h_state, xin, env, mean, var, lag, wait, h_rate, lag_step, max_wait, coupling, lag_code, segments,
+         lag_memory) = own
         s, halted = h_state[0], h_state[1] != 0.0
         waited, gave_up, waiting = h_state[2], h_state[3] != 0.0, h_state[4] != 0.0
         coupled = h_state[7] != 0.0
@@ -270,12 +280,17 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
                     break
                 if not halted:
                     lags = False
-                    if test_lags:  # operator_lags, at np.mod(s, 2π) and 10 ms on
+                    if lag_code == LAG_BAND:  # operator_lags, at np.mod(s, 2π) and 10 ms on
                         sw = wrap_phase(s)
                         for d in range(D):
                             xin[0, d, 0] = sw
                             xin[1, d, 0] = sw + lag_step
                         lags = operator_lags(xin, env, mean, var, pos, follow, lag, wait)
+                    elif lag_code == LAG_PROGRESS:  # at HumanSynchronized._progress
+                        u = wrap_phase(s) / TWO_PI
+                        if u >= 1.0:
+                            u -= 1.0
+                        lags = progress_lags(u, pos, follow, segments, lag_memory, wait)
                     if not lags:
                         waited, gave_up = 0.0, False
                     elif not gave_up:
