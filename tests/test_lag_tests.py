@@ -194,4 +194,32 @@ def test_the_band_test_is_a_setting_and_thresholds_are_checked(rhythmic):
         HumanSynchronized(rhythmic, ["y"], wait_for_operator=3.0)
     with pytest.raises(ArgumentError, match="band.*progress"):
         HumanSynchronized(rhythmic, ["y"], lag_test="sd")
+    for bad in ("abc", float("nan"), 0.0, -1.0, [0.4]):
+        with pytest.raises(ArgumentError, match="wait_for_operator"):
+            HumanSynchronized(rhythmic, ["y"], wait_for_operator=bad)
     assert HumanSynchronized(rhythmic, ["y"], wait_for_operator=None).operator_lags(rhythmic.start) is False
+
+
+def test_a_discrete_movement_waits_for_an_operator_held_at_its_start(discrete):
+    """A discrete model (its phase runs down, its band has ends): an operator on the demos' mean
+    path is never waited for; one held at the start is, once the band has come 0.4 of the way."""
+    names = list(discrete.names)
+    D = discrete.n_dofs
+    u = np.linspace(0.0, 1.0, 400)
+    S = np.broadcast_to(np.asarray(discrete.phase.from_progress(u), float)[None, :, None], (D, u.size, 1))
+    path = discrete.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0].T  # (400, D)
+    waits = {}
+    for follows in (True, False):
+        agent = HumanSynchronized(discrete, [names[0]], start_phase=float(discrete.phase.from_progress(0.0)))
+        x = path[0].copy()
+        agent.reset(x)
+        waited = 0
+        for _ in range(int(discrete.phase.duration / 1e-3)):
+            k = min(int(round(float(discrete.phase.to_progress(agent.s)) * 399)), 399)
+            if follows:
+                x[0] = path[k, 0]
+            agent.step(x, 1e-3)
+            waited += agent.waiting
+        waits[follows] = waited
+    assert waits[True] == 0
+    assert waits[False] > 500  # held at the start: the clock waited (max_wait 2 s)

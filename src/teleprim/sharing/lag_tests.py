@@ -28,6 +28,7 @@ one gave up (docs/study.md).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,8 +75,11 @@ class LagTest:
 
     def check(self, threshold: float) -> float:
         """``threshold`` as a float, or an :class:`~teleprim.errors.ArgumentError`."""
-        t = float(threshold)
-        if not (np.isfinite(t) and 0 < t < self.upper):
+        try:
+            t = float(threshold)
+        except (TypeError, ValueError):
+            t = math.nan
+        if not (math.isfinite(t) and 0 < t < self.upper):
             raise ArgumentError(f"wait_for_operator for lag_test={self.name!r} is {self.unit} in "
                                 f"(0, {self.upper:g}), got {threshold!r}")
         return t
