@@ -107,7 +107,7 @@ def test_compiled_progress_lags_is_the_reference(seed, fraction, u0):
     memory = start_memory(seg, u0, np.array([p]))
     ref = {"segment": int(memory[0, 0]), "passed": [memory[0, 2], memory[0, 1]],
            "visits": [memory[0, 4], memory[0, 3]], "armed": [memory[0, 6] != 0, memory[0, 5] != 0]}
-    u, answers = u0, set()
+    u = u0
     for _ in range(400):
         u = (u + rng.uniform(0.0, 0.01)) % 1.0
         p = float(np.clip(p + rng.normal(0.0, 6.0), -25.0, 50.0))
@@ -116,7 +116,6 @@ def test_compiled_progress_lags_is_the_reference(seed, fraction, u0):
         assert got == want
         assert memory[0, 0] == ref["segment"]
         assert [memory[0, 2], memory[0, 1]] == ref["passed"] and [memory[0, 4], memory[0, 3]] == ref["visits"]
-        answers.add(got)
     assert np.isfinite(memory).all()
 
 
