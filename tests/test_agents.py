@@ -153,7 +153,8 @@ class _CountingClock:
     """A Clock that wraps the default estimator and counts what the agent asks of it."""
 
     def __init__(self, inner):
-        self.inner, self.calls = inner, {"start": 0, "update": 0, "advance_learned": 0, "observe": 0}
+        self.inner = inner
+        self.calls = {"start": 0, "update": 0, "advance_learned": 0, "observe": 0, "autonomous_start": 0}
 
     @property
     def s(self):
@@ -179,6 +180,10 @@ class _CountingClock:
         self.calls["observe"] += 1
         return self.inner.observe(position, dt)
 
+    def autonomous_start(self, s):
+        self.calls["autonomous_start"] += 1
+        return self.inner.autonomous_start(s)
+
     def settings(self):
         return {"estimator": "counting"}
 
@@ -200,6 +205,7 @@ def test_agent_synchronized_runs_on_the_clock_it_is_given(rhythmic, synth1):
         assert np.array_equal(given_clock.step(x, 1e-3), default.step(x, 1e-3))
         assert given_clock.s == default.s
     assert counting.calls["start"] == 1 and counting.calls["update"] > 0 and counting.calls["advance_learned"] > 0
+    assert counting.calls["autonomous_start"] == 1
     assert given_clock.settings()["estimator"] == "counting"
 
 

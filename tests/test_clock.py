@@ -136,11 +136,15 @@ def _kinematic_run(model, recording: Demo, axes, speed: float, dt: float = 1e-3)
         x = x + v * dt
         x[idx] = replay[i]
         s[i] = agent.s
-    return (s[-1] - s[0]) / (n * dt)
+    # The least-squares slope: the clock's end is where the lead parks it when the recording
+    # ends on a still stretch (into the next cycle's first hole, lead_descent), the same
+    # 0.065 cycle ahead at every speed, which the end-to-end slope would count as pace.
+    return float(np.polyfit(np.arange(n) * dt, s, 1)[0])
 
 
 def test_clock_slope_follows_the_operators_speed(rhythmic, synth1):
-    """Replayed at 0.5x and 2x, the clock runs at about half and twice its 1x slope."""
+    """Replayed at 0.5x and 2x, the clock runs at about half and twice its 1x slope (the
+    slope fitted over the run)."""
     op = retimed(synth1.demos[4], rhythmic.phase.duration)
     slopes = {f: _kinematic_run(rhythmic, op, ("y", "z"), f) for f in (0.5, 1.0, 2.0)}
     assert slopes[1.0] / rhythmic.phase.omega == pytest.approx(1.0, abs=0.1)

@@ -18,7 +18,7 @@ from teleprim.sharing.clocks import CLOCKS, clock_options
 from teleprim.sharing.controller import SharedController
 from teleprim.sharing.loop import MODES
 
-WINDOW = {"estimator": "window", "lead": None, "lead_pace": 4.0, "start_noise": 0.0}
+WINDOW = {"estimator": "window", "lead": None, "lead_pace": 4.0, "lead_descent": None, "start_noise": 0.0}
 
 
 @pytest.fixture(scope="module")

@@ -27,7 +27,11 @@ def test_the_clock_follows_an_operator_who_moves_on_from_where_the_lead_parked_t
     y = _mean_y(model, 2 * np.pi * u)
     i = hole_bottoms(u, y, gap=0.08)[2]
     _h, lo, hi = hole_crossing(y, i, 0.3)
-    clock = ClockEstimator(model, [1], **{**AgentSynchronized.CLOCK_DEFAULTS, "filter_options": {"bins": BINS}})
+    # The former lead, which parks where the path departs (the default's goes on through a
+    # descent to the hole's bottom, tests/test_clock_lead_descent.py): the operator then
+    # moves on from a carry, which is what this tests.
+    clock = ClockEstimator(model, [1], **{**AgentSynchronized.CLOCK_DEFAULTS, "filter_options": {"bins": BINS},
+                                          "lead_descent": None})
     clock.start(model.start)
     u0 = u[lo] - 0.08  # on the carry before hole 2's descent
     clock.s = 2 * np.pi * u0

@@ -94,10 +94,13 @@ def test_a_test_only_slave_and_operator_run_without_touching_the_loop(rhythmic, 
     cmd = np.array([AxisTracker(held_out, ["y"]).command(t, x) for t, x in zip(r.t, r.X, strict=True)])
     np.testing.assert_array_equal(r.v_operator[:, iy], np.clip(cmd[:, iy], -VELOCITY_LIMIT, VELOCITY_LIMIT))
     assert np.all(r.v_operator[:, [i for i in range(rhythmic.n_dofs) if i != iy]] == 0.0)
-    # The agent's axes follow the model: its clock keeps the operator's (learned) pace and
-    # the kinematic path passes through every hole without touching the plate.
+    # The agent's axes follow the model: its clock keeps the operator's (learned) pace (fitted
+    # over the run: at its end the lead parks the clock at the next cycle's first hole, 0.065
+    # of a cycle on, tests/test_clock.py) and the kinematic path passes through every hole
+    # without touching the plate.
     m = r.metrics()
-    assert m["clock"]["relative_slope"] == pytest.approx(1.0, abs=0.1)
+    assert np.polyfit(r.t, r.s, 1)[0] / r.learned_rate == pytest.approx(1.0, abs=0.1)
+    assert m["clock"]["relative_slope"] == pytest.approx(1.0, abs=0.15)
     assert m["holes_inserted"] == [0, 1, 2, 3] and m["collisions"] == 0
 
 
@@ -164,7 +167,7 @@ def test_the_settings_each_role_reports_keep_their_keys_and_order(rhythmic, synt
         "kind", "dt", "seed", "operator_axes", "operator", "speed", "autonomous_after", "velocity_limit",
         "tracking_threshold", "N", "delta", "Delta", "N2", "sigma_s", "lookback", "min_gain", "period", "average",
         "position_noise", "velocity_evidence", "velocity_noise", "skip_slack", "estimator", "lead", "lead_pace",
-        "start_noise", "filter_options",
+        "lead_descent", "start_noise", "filter_options",
         "coupling", "retry"]
     assert r.settings["operator"] == "replay" and r.settings["speed"] == 2.0
     h = run_session(rhythmic, "human-only", synth1.rig,

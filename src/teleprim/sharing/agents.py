@@ -626,8 +626,11 @@ class AgentSynchronized(_Agent):
     #: section 12; chosen on the tuning seeds, adopted on held-out seeds by a rule fixed first).
     #: The lead runs at up to 8 times the learned pace (4 until stop 21): at 4 a fast
     #: operator's flat travel left the agent 0.13 of a cycle behind when it lowered
-    #: (section 14).
-    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.6, "lead_pace": 8.0, "start_noise": START_NOISE}
+    #: (section 14). Where the mean path sinks on its way into a hole, the lead goes on through the
+    #: descent to the hole's gated bottom (``lead_descent``, since stop 24: hard demos' changing
+    #: carrying heights made the path sink before the agent's axes reached the hole; section 16).
+    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.6, "lead_pace": 8.0, "lead_descent": 0.25,
+                            "start_noise": START_NOISE}
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
@@ -684,6 +687,14 @@ class AgentSynchronized(_Agent):
         state = ck[0]
         self.s = self.clock.end_between(state, position)  # type: ignore[attr-defined]
         self.halted = bool(state[4])
+
+    def set_autonomous(self, autonomous: bool) -> None:
+        """:meth:`_Agent.set_autonomous`; into autonomy the agent goes on from the clock's
+        :meth:`~teleprim.sharing.roles.Clock.autonomous_start` (the axes it now drives are
+        where the operator left them)."""
+        if autonomous and not self.autonomous:
+            self.s = float(self.clock.autonomous_start(self.s))
+        super().set_autonomous(autonomous)
 
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         # After autonomy, the estimator continues from where the clock is now.

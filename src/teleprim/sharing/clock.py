@@ -69,6 +69,7 @@ Readings of the paper that the code makes explicit (the README lists them too):
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -447,6 +448,16 @@ class ClockEstimator:
         so the lead alone carried the agent's clock onto it).
     lead_pace : float
         The fastest the lead advances, relative to the learned pace.
+    lead_descent : float or None
+        Where the mean path departs *downwards* on an operator axis and goes on down to a
+        bottom of the filter's turn gate (a hole) without rising by more than this fraction
+        of the lead's band on the way, the lead goes on to that bottom (the gate then holds
+        the clock there until the operator has risen from it, as at any gated bottom).
+        Demos that carry at heights changing from hole to hole leave a mean path that already
+        sinks before the agent's axes reach the hole; an operator carrying above it lowers
+        from its own height, and a lead that stopped where the path first sank left the
+        agent's axes short of the hole (docs/held_out_clock.md section 16). ``None`` (the
+        former lead, and Table 1): the lead ends at the departure.
     start_noise : float
         The operator's own deviation from the demos at the start, as a fraction of each DOF's
         spread over the movement (Table 1: 0), added to the model's position variance in the
@@ -462,7 +473,7 @@ class ClockEstimator:
                  pace_window: float = 4.0, pace_prior: float = 0.5, skip_slack: float | None = None,
                  skip_window: float = 1.0,
                  estimator: str = "window", filter_options: dict | None = None, lead: float | None = None,
-                 lead_pace: float = 4.0, start_noise: float = 0.0) -> None:
+                 lead_pace: float = 4.0, lead_descent: float | None = None, start_noise: float = 0.0) -> None:
         if isinstance(window, bool) or int(window) != window or window < 1:
             raise ArgumentError(f"window must be an integer >= 1, got {window!r}")
         if isinstance(start_samples, bool) or int(start_samples) != start_samples or start_samples < 2:
@@ -545,6 +556,10 @@ class ClockEstimator:
             raise ArgumentError(f"lead_pace must be a positive number, got {lead_pace!r}")
         self.lead = None if lead is None else float(lead)
         self.lead_pace = float(lead_pace)
+        number = isinstance(lead_descent, (int, float)) and not isinstance(lead_descent, bool)
+        if lead_descent is not None and not (number and math.isfinite(lead_descent) and lead_descent >= 0):
+            raise ArgumentError(f"lead_descent must be None or a number >= 0, got {lead_descent!r}")
+        self.lead_descent = None if lead_descent is None else float(lead_descent)
         self._lead_band = None if lead is None else float(lead) * spread  # (D,)
         # The mean path on the operator's axes on a progress grid (the lead's target) and its
         # path length (skip_slack): computed at their first use (_mean_path, _arc_table), ~45 ms
@@ -568,7 +583,7 @@ class ClockEstimator:
                 "period": self.period, "average": self.average, "position_noise": self.position_noise,
                 "velocity_evidence": self.velocity_evidence, "velocity_noise": self.velocity_noise,
                 "skip_slack": self.skip_slack, "estimator": self.estimator, "lead": self.lead,
-                "lead_pace": self.lead_pace, "start_noise": self.start_noise,
+                "lead_pace": self.lead_pace, "lead_descent": self.lead_descent, "start_noise": self.start_noise,
                 "filter_options": dict(self.filter_options)}
 
     # -- helpers ---------------------------------------------------------------------
@@ -663,10 +678,11 @@ class ClockEstimator:
         n = self._direction * (s_max - s) / self.step
         return int(max(0, min(ahead, np.floor(n + 1e-9))))
 
-    def _still_until(self, s: float) -> float:
+    def _still_until(self, s: float, descent: bool = True) -> float:
         """The last phase (rhythmic: unwrapped) ahead of ``s``, within half a cycle, before the
         model's mean path on the operator's axes departs from its value at ``s`` by more than
-        the lead's band on some axis."""
+        the lead's band on some axis; with ``lead_descent`` (and ``descent``), where that
+        departure is a descent into a gated bottom, the bottom (:meth:`_descent_bottom`)."""
         ph = self.model.phase
         u0 = float(ph.to_progress(np.array([s]))[0])
         mean_u, M = self._mean_path()
@@ -677,9 +693,56 @@ class ClockEstimator:
         n = G // 2 if ph.circular else G + 1 - i
         k = int(first_departure(M, i, n, band, bool(ph.circular)))  # first_departure_reference
         du = max(k - 1, 0) / G
+        if descent and self.lead_descent is not None and k < n:
+            bottom = self._descent_bottom(M, i, k, u0 + du)
+            if bottom is not None:
+                du = max(du, bottom - u0)
         if ph.circular:
             return float(s + TWO_PI * du)
         return float(ph.from_progress(np.array([min(u0 + du, 1.0)]))[0])
+
+    def autonomous_start(self, s: float) -> float:
+        """The clock an agent that switches to full autonomy at its clock ``s`` goes on from:
+        ``s``, but not past where the operator's axes begin the descent the lead went on
+        through (``lead_descent``), nor behind the estimate. The agent now drives those axes
+        too, from where the operator left them, above the hole: from the bottom it would lift
+        at once, and miss the hole (docs/held_out_clock.md section 16)."""
+        if self.lead is None or self.lead_descent is None:
+            return float(s)
+        est = self.state.s
+        start = self._still_until(est, descent=False)
+        d = self._direction
+        if d * (s - start) <= 0:
+            return float(s)
+        return float(max(est, start) if d > 0 else min(est, start))
+
+    def _descent_bottom(self, M: np.ndarray, i: int, k: int, u1: float) -> float | None:
+        """``lead_descent``: the progress (unwrapped) of the gated bottom that the mean path
+        ``M`` (D, G + 1) descends to from its departure ``k`` samples after sample ``i``
+        (progress ``u1`` just before it), on the axes that depart downwards there (the
+        furthest when several do); None where none does, the path rises on the way by more
+        than ``lead_descent`` times the lead's band, or the filter has no turn gate."""
+        gate = None if self.filter is None else self.filter.gate
+        if gate is None:
+            return None
+        circular = bool(self.model.phase.circular)
+        G = M.shape[1] - 1
+        j = (i + k) % G if circular else i + k
+        band = self._lead_band
+        assert band is not None and self.lead_descent is not None  # only with lead and lead_descent
+        out: float | None = None
+        for d in range(M.shape[0]):
+            if not M[d, j] - M[d, i] < -band[d]:
+                continue  # not departing downwards on this axis
+            p = gate.next_bottom(d, u1, 0.5)
+            if p is None:
+                continue
+            kk = np.arange(j, j + int(round((p - u1) * G)) + 1)
+            path = M[d, kk % G] if circular else M[d, np.minimum(kk, G)]
+            # a descent: nowhere on the way higher than the allowance above its lowest so far
+            if float(np.max(path - np.minimum.accumulate(path))) <= self.lead_descent * band[d]:
+                out = p if out is None else max(out, p)
+        return out
 
     def _phase_at_arc(self, target: float) -> float:
         """The phase (rhythmic: unwrapped) at which the mean path on the operator's axes has
@@ -1148,6 +1211,9 @@ class TrueProgressClock:
         ph = self.model.phase
         self.s = float(ph.limit(ph.advance(self.s, dt, tau)))
         return self.s
+
+    def autonomous_start(self, s: float) -> float:
+        return float(s)
 
     def settings(self) -> dict:
         return {"estimator": "oracle"}

@@ -33,7 +33,7 @@ def _default() -> dict:
 
 def _table1_window() -> dict:
     # Every key the agent's default sets, set back to Table 1's (the estimator's own default).
-    return {"estimator": "window", "lead": None, "lead_pace": 4.0, "start_noise": 0.0}
+    return {"estimator": "window", "lead": None, "lead_pace": 4.0, "lead_descent": None, "start_noise": 0.0}
 
 
 #: The clock settings by name (the CLI's ``--clock`` choices, the default first): each gives

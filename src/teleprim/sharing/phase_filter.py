@@ -519,6 +519,13 @@ class TurnGate:
                 return
             n += 1.0
 
+    def next_bottom(self, d: int, u: float, within: float) -> float | None:
+        """Progress (unwrapped) of axis ``d``'s first gated bottom at ``u`` or after it, up to
+        ``u + within``; None if there is none."""
+        for p, _sign, _conf, _k in self._ahead(d, u, u + within, closed=True):
+            return p
+        return None
+
     def _follow(self, st: GateState, d: int, u: float) -> float:
         """``follow``: the furthest the clock may go on axis ``d``'s withdrawal it is on (inf: none)."""
         z = st.seen[d]

@@ -174,7 +174,8 @@ class Clock(Protocol):
     """What an agent uses of its clock estimator (Table 1's, or a filter's).
 
     Subclasses must implement :meth:`start`, :meth:`update`, :meth:`advance_learned`,
-    :meth:`observe`, :meth:`settings` and the settable clock :attr:`s`.
+    :meth:`observe`, :meth:`autonomous_start`, :meth:`settings` and the settable clock
+    :attr:`s`.
     """
 
     s: float
@@ -193,6 +194,11 @@ class Clock(Protocol):
 
     def observe(self, position: np.ndarray, dt: float) -> float:
         """The agent's clock is halted: follow the operator without moving it."""
+        ...
+
+    def autonomous_start(self, s: float) -> float:
+        """The clock an agent that switches to full autonomy at its clock ``s`` goes on from
+        (``s``, unless the clock ran ahead of where the operator's axes are)."""
         ...
 
     def settings(self) -> dict[str, Any]:
