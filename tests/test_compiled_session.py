@@ -25,8 +25,10 @@ WINDOW_VELOCITY = {**WINDOW, "velocity_evidence": True}
 # agent's clock in free space (observe's updates in the kernel's stops); spread_update keeps
 # the Python loop.
 FILTER = None
-FILTER_NO_LEAD = {"lead": None, "tracking_threshold": 0.05}
-FILTER_NO_GATE = {"filter_options": {"turn_band": None}, "tracking_threshold": 0.05}
+FILTER_NO_LEAD = {"lead": None, "tracking_threshold": 0.05, "shared_halt": True}
+FILTER_NO_GATE = {"filter_options": {"turn_band": None}, "tracking_threshold": 0.05, "shared_halt": True}
+# The default clock with the tracking halt while shared (stops 1-24's): the halted updates
+FILTER_SHARED_HALT = {"shared_halt": True}
 FILTER_SPREAD = {"filter_options": {"spread_update": True}}
 # The filter's accuracy options (docs/held_out_clock.md sections 6-7): the band term, the follow
 # gate (the cap it sets at each update is the kernel's bound), the lagged velocity term.
@@ -116,6 +118,7 @@ def _assert_same(ref, got):
     # the default clock (the phase filter): its updates in Python, the kernel stopped and
     # resumed around each; variants; spread_update: the Python loop
     ("agent-sync", ("y",), "replay", None, FILTER), ("agent-sync", ("x", "y"), "replay", None, FILTER),
+    ("agent-sync", ("y",), "replay", None, FILTER_SHARED_HALT),
     ("agent-sync", ("y",), "replay", None, FILTER_NO_LEAD), ("agent-sync", ("y",), "replay", 0.5, FILTER_NO_GATE),
     ("agent-sync", ("y",), "replay", None, FILTER_SPREAD), ("agent-sync", ("y",), "replay", 0.5, FILTER_OPTIONS),
     # the reactive operator's cycles compiled too (teleprim.sim.reactive_kernel), its state
@@ -160,7 +163,9 @@ def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model
             assert len(calls) < shared / 200
         else:
             assert len(calls) > compiled / 21, (len(calls), compiled)
-        if options is FILTER and axes == ("y",):  # the lead's stale target and a halted update: Python's
+        if options is FILTER and axes == ("y",):  # no halt while shared (nor the target it left stale)
+            assert dues[1] > shared / 25 and dues[2] == 0 and dues[-1] == 0
+        if options is FILTER_SHARED_HALT:  # the lead's stale target and a halted update: Python's
             assert dues[1] > shared / 25 and dues[2] > 0 and dues[-1] > 0
         if options is FILTER_NO_LEAD:  # observe's updates (halted, no lead): Python's
             assert dues[3] > 0

@@ -137,6 +137,10 @@ class _Agent:
     def _observe_clock(self, position: np.ndarray, dt: float) -> None:
         """While the clock is halted: an estimator may go on following the operator."""
 
+    def _halts(self) -> bool:
+        """Whether a tracking halt holds the clock now (an agent on its own clock: always)."""
+        return True
+
     def _learned_rate(self, dt: float) -> None:
         ph = self.model.phase
         self.s = ph.limit(ph.advance(self.s, dt, self.tau))
@@ -246,7 +250,8 @@ class _Agent:
         (:meth:`HumanSynchronized.end_compiled`)."""
         cmd = self._cmd
         # Clock: halted while the slave cannot follow (Schaal et al. 2007), else advanced.
-        self.halted = bool(self.tracking_threshold is not None and lead_max > self.tracking_threshold)
+        self.halted = bool(self.tracking_threshold is not None and lead_max > self.tracking_threshold
+                           and self._halts())
         if self.coupling:
             self._couple(position, dt, driven, cmd)
         if not self.halted:
@@ -265,7 +270,7 @@ class _Agent:
         are bound at the first)."""
         if self.autonomous or self._dt != dt or self._step_tables is None or self._last is None:
             return None
-        threshold = math.nan if self.tracking_threshold is None else float(self.tracking_threshold)
+        threshold = math.nan if self.tracking_threshold is None or not self._halts() else float(self.tracking_threshold)
         return (self.x, self.v, self._last, self._follow, self.agent_mask, dt * self.tau, self._frame_tables,
                 self._field.args, self._step_tables, self._cmd, threshold)
 
@@ -597,7 +602,8 @@ class AgentSynchronized(_Agent):
         Width of the prior around the predicted clock (default ``N delta / 8``).
     **kwargs
         ``tau``, ``velocity_limit``, ``tracking_threshold``, ``tracking_gain``, ``feedback``,
-        ``coupling``, ``retry`` as for :class:`HumanSynchronized`; the rest (``period``, ``lookback``,
+        ``coupling``, ``retry`` as for :class:`HumanSynchronized` (but a tracking halt holds
+        the clock only in full autonomy, unless ``shared_halt``); the rest (``period``, ``lookback``,
         ``min_gain``, ``rate_prior``, ``average``, ``outside``, ``start_tolerance``,
         ``estimator``, ``filter_options``, ...) go to
         :class:`~teleprim.sharing.clock.ClockEstimator`. With ``estimator="filter"`` the
@@ -609,6 +615,15 @@ class AgentSynchronized(_Agent):
         Default: a :class:`~teleprim.sharing.clock.ClockEstimator` with them, and with
         :attr:`CLOCK_DEFAULTS` where they are not given (Table 1's window alone:
         ``estimator="window", lead=None, start_noise=0``).
+    shared_halt : bool
+        Whether a tracking halt (the slave more than ``tracking_threshold`` from the DMP's
+        state on the agent's axes) holds the clock while the operator shares control. Default
+        False: the clock is the operator's, estimated; holding it lets the operator run on
+        without the agent. A fast operator's lead outruns the rig's velocity limit on the
+        agent's axes; the halt then held the clock 0.34 s while the operator went 0.13 of a
+        cycle on, and the released clock sent the agent's axes after the operator too late
+        (docs/held_out_clock.md section 17). In full autonomy the halt holds the clock either
+        way (the clock is then the agent's own). True: the halt of stops 1-24.
     """
 
     #: The agent's own keyword arguments; the others are the clock estimator's.
@@ -634,9 +649,12 @@ class AgentSynchronized(_Agent):
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
-                 clock: Clock | None = None, **kwargs) -> None:
+                 clock: Clock | None = None, shared_halt: bool = False, **kwargs) -> None:
         clock_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k not in self.AGENT_KEYS}
         super().__init__(model, operator_axes, **kwargs)
+        if not isinstance(shared_halt, (bool, np.bool_)):
+            raise ArgumentError(f"shared_halt must be true or false, got {shared_halt!r}")
+        self.shared_halt = bool(shared_halt)
         if self.operator_dofs.size == 0:
             raise ArgumentError("the agent-synchronized mode needs at least one operator axis")
         if clock is None:
@@ -649,8 +667,11 @@ class AgentSynchronized(_Agent):
         self.clock: Clock = clock
 
     def settings(self) -> dict:
-        """The clock's settings, then :meth:`_Agent.settings`."""
-        return {**self.clock.settings(), **super().settings()}
+        """The clock's settings, then :meth:`_Agent.settings` and ``shared_halt``."""
+        return {**self.clock.settings(), **super().settings(), "shared_halt": self.shared_halt}
+
+    def _halts(self) -> bool:
+        return self.autonomous or self.shared_halt
 
     def _start_clock(self, position: np.ndarray) -> None:
         self.s = self.clock.start(position)
@@ -707,7 +728,8 @@ class AgentSynchronized(_Agent):
         self.s = self.clock.advance_learned(dt, self.tau)
 
     def _observe_clock(self, position: np.ndarray, dt: float) -> None:
-        # The filter keeps following the operator through a tracking halt (the clock holds),
-        # so the clock does not lose the time of the halt (Table 1's window does).
+        # With shared_halt, the filter keeps following the operator through a tracking halt
+        # (the clock holds), so the clock does not lose the time of the halt (Table 1's window
+        # does).
         self.clock.s = self.s
         self.clock.observe(position, dt)
