@@ -75,20 +75,55 @@ def test_the_shared_clock_is_the_operators_alone(rhythmic, operator_y, offset, s
     assert abs(held[-1] - held[0]) < 0.5 * abs(blocked[-1] - blocked[0])
 
 
-def test_in_autonomy_the_halt_still_holds_the_clock(rhythmic, operator_y):
-    """Full autonomy runs the agent's own clock: a slave that cannot follow halts it, with or
-    without ``shared_halt``."""
-    for shared_halt in (False, True):
-        agent = AgentSynchronized(rhythmic, ["y"], tracking_threshold=1.0, shared_halt=shared_halt)
-        stuck = np.array(rhythmic.start, dtype=float)
-        agent.reset(stuck)
-        agent.set_autonomous(True)
-        for _ in range(1000):
-            agent.step(stuck, DT)
-        s = agent.s
-        for _ in range(100):
-            agent.step(stuck, DT)
-        assert agent.halted and agent.s == s
+@pytest.mark.parametrize("shared_halt", [False, True])
+def test_in_autonomy_a_halt_holds_the_clock_for_retry_seconds(rhythmic, shared_halt):
+    """Full autonomy runs the agent's own clock: a slave that cannot follow halts it (with or
+    without ``shared_halt``), for ``retry`` s; then it goes on at the learned pace while the
+    slave stays blocked, and a slave that follows again can halt it anew."""
+    retry = 0.3
+    agent = AgentSynchronized(rhythmic, ["y"], tracking_threshold=1.0, retry=retry, shared_halt=shared_halt)
+    stuck = np.array(rhythmic.start, dtype=float)
+    agent.reset(stuck)
+    agent.set_autonomous(True)
+    clocks, halted = [], []
+    for _ in range(1000):
+        agent.step(stuck, DT)  # the slave never moves
+        clocks.append(agent.s)
+        halted.append(agent.halted)
+    clocks, halted = np.array(clocks), np.array(halted)
+    first = int(np.argmax(halted))
+    assert first < 100  # the DMP leaves the stuck slave at once
+    n = int(round(retry / DT))
+    assert halted[first:first + n - 1].all() and np.ptp(clocks[first:first + n - 1]) == 0.0
+    assert not halted[first + n + 1:].any()  # given up: the learned pace while blocked
+    rate = np.diff(clocks[first + n + 1:]) / DT
+    assert rate == pytest.approx(rhythmic.phase.omega, rel=1e-9)
+    # The slave follows the DMP again (the block gone), then is stuck again: a new halt.
+    x = stuck.copy()
+    for _ in range(300):
+        x = x + agent.step(x, DT) * DT
+    assert not agent.halted
+    for _ in range(100):
+        agent.step(x, DT)
+    assert agent.halted
+
+
+def test_a_blocked_autonomy_goes_on_with_the_task(rhythmic, synth1):
+    """In autonomy, a slave blocked for good (the peg held against an obstacle) holds the
+    clock for ``retry`` s, not for ever: the run goes on to its end (held 105 y auto@0.5 of
+    ``bench/sharing_quality.py`` pressed for 68 s into the block; section 17)."""
+    agent = AgentSynchronized(rhythmic, ["y"], velocity_limit=VELOCITY_LIMIT, tracking_threshold=TRACKING_THRESHOLD)
+    x = np.array(rhythmic.start, dtype=float)
+    agent.reset(x)
+    agent.set_autonomous(True)
+    floor = x[1] - 5.0  # the slave's y cannot go below this
+    s0 = agent.s
+    for _ in range(int(round(1.5 * rhythmic.phase.duration / DT))):
+        v = agent.step(x, DT)
+        assert np.all(np.isfinite(v)) and np.all(np.abs(v) <= VELOCITY_LIMIT + 1e-9)
+        x = x + v * DT
+        x[1] = max(x[1], floor)
+    assert abs(agent.s - s0) > 2 * np.pi  # more than a whole cycle went by
 
 
 @pytest.fixture(scope="module")

@@ -105,7 +105,9 @@ def test_autonomous_clock_advances_at_the_learned_rate(rhythmic):
 
 
 def test_clock_halts_while_the_slave_cannot_follow(rhythmic):
-    agent = AgentSynchronized(rhythmic, ["y"], tracking_threshold=1.0)
+    """In autonomy a slave that never moves halts the clock, for ``retry`` s at most (then it
+    goes on at the learned pace: tests/test_agent_sync_halt.py)."""
+    agent = AgentSynchronized(rhythmic, ["y"], tracking_threshold=1.0, retry=10.0)
     stuck = np.array(rhythmic.start, dtype=float)
     agent.reset(stuck)
     agent.set_autonomous(True)

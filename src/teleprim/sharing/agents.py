@@ -118,6 +118,7 @@ class _Agent:
         self.retry = float(retry)
         self.coupled = False
         self._coupled_for = 0.0
+        self._over_for = 0.0  # seconds the tracking error has been past the threshold
         self._anchor = np.zeros(model.n_dofs)
         # Bound once for the compiled step (reset, first step): see _step_compiled.
         self._none = np.zeros(model.n_dofs, dtype=bool)
@@ -138,7 +139,8 @@ class _Agent:
         """While the clock is halted: an estimator may go on following the operator."""
 
     def _halts(self) -> bool:
-        """Whether a tracking halt holds the clock now (an agent on its own clock: always)."""
+        """Whether a tracking error past the threshold (for ``_over_for`` s now) halts the
+        clock this cycle (an agent on its own clock: always)."""
         return True
 
     def _learned_rate(self, dt: float) -> None:
@@ -153,6 +155,8 @@ class _Agent:
 
     def set_autonomous(self, autonomous: bool) -> None:
         """Switch full autonomy on or off; takes effect at the next step."""
+        if bool(autonomous) != self.autonomous:
+            self._over_for = 0.0
         self.autonomous = bool(autonomous)
 
     def settings(self) -> dict:
@@ -169,6 +173,7 @@ class _Agent:
         self._last = position.copy()
         self.halted = False
         self.coupled = False
+        self._over_for = 0.0
         self._bind_frame()
         self._start_clock(position)
         return self.phase
@@ -186,6 +191,7 @@ class _Agent:
         self._last = position.copy()
         self.halted = False
         self.coupled = False
+        self._over_for = 0.0
 
     def prepare(self, dt: float) -> None:
         """Compute now what the first :meth:`step` with this ``dt`` would (its integrator),
@@ -250,8 +256,9 @@ class _Agent:
         (:meth:`HumanSynchronized.end_compiled`)."""
         cmd = self._cmd
         # Clock: halted while the slave cannot follow (Schaal et al. 2007), else advanced.
-        self.halted = bool(self.tracking_threshold is not None and lead_max > self.tracking_threshold
-                           and self._halts())
+        over = self.tracking_threshold is not None and lead_max > self.tracking_threshold
+        self._over_for = self._over_for + dt if over else 0.0
+        self.halted = bool(over and self._halts())
         if self.coupling:
             self._couple(position, dt, driven, cmd)
         if not self.halted:
@@ -603,7 +610,10 @@ class AgentSynchronized(_Agent):
     **kwargs
         ``tau``, ``velocity_limit``, ``tracking_threshold``, ``tracking_gain``, ``feedback``,
         ``coupling``, ``retry`` as for :class:`HumanSynchronized` (but a tracking halt holds
-        the clock only in full autonomy, unless ``shared_halt``); the rest (``period``, ``lookback``,
+        the clock only in full autonomy, unless ``shared_halt``, and there for at most
+        ``retry`` s: then the clock goes on at the learned pace until the slave is back within
+        the threshold; a slave blocked where the DMP's state at the held phase lies beyond
+        the block held it for ever, pressing into the block); the rest (``period``, ``lookback``,
         ``min_gain``, ``rate_prior``, ``average``, ``outside``, ``start_tolerance``,
         ``estimator``, ``filter_options``, ...) go to
         :class:`~teleprim.sharing.clock.ClockEstimator`. With ``estimator="filter"`` the
@@ -671,7 +681,12 @@ class AgentSynchronized(_Agent):
         return {**self.clock.settings(), **super().settings(), "shared_halt": self.shared_halt}
 
     def _halts(self) -> bool:
-        return self.autonomous or self.shared_halt
+        # While shared the clock is the operator's; in autonomy it is the agent's own, but a
+        # halt ends after `retry` s: a slave blocked where the DMP's state at the held phase
+        # lies beyond the block would hold it for ever.
+        if not self.autonomous:
+            return self.shared_halt
+        return self._over_for <= self.retry
 
     def _start_clock(self, position: np.ndarray) -> None:
         self.s = self.clock.start(position)
