@@ -633,7 +633,8 @@ class AgentSynchronized(_Agent):
         agent's axes; the halt then held the clock 0.34 s while the operator went 0.13 of a
         cycle on, and the released clock sent the agent's axes after the operator too late
         (docs/held_out_clock.md section 17). In full autonomy the halt holds the clock either
-        way (the clock is then the agent's own). True: the halt of stops 1-24.
+        way (the clock is then the agent's own), for at most ``retry`` s (above). True: the
+        halt of stops 1-24 while shared.
     """
 
     #: The agent's own keyword arguments; the others are the clock estimator's.
