@@ -108,10 +108,11 @@ def test_in_autonomy_a_halt_holds_the_clock_for_retry_seconds(rhythmic, shared_h
     assert agent.halted
 
 
-def test_a_blocked_autonomy_goes_on_with_the_task(rhythmic, synth1):
+def test_a_blocked_autonomy_goes_on_with_the_task(rhythmic):
     """In autonomy, a slave blocked for good (the peg held against an obstacle) holds the
     clock for ``retry`` s, not for ever: the run goes on to its end (held 105 y auto@0.5 of
-    ``bench/sharing_quality.py`` pressed for 68 s into the block; section 17)."""
+    ``bench/sharing_quality.py`` pressed for 68 s into the block; docs/held_out_clock.md
+    section 17.5)."""
     agent = AgentSynchronized(rhythmic, ["y"], velocity_limit=VELOCITY_LIMIT, tracking_threshold=TRACKING_THRESHOLD)
     x = np.array(rhythmic.start, dtype=float)
     agent.reset(x)
