@@ -303,12 +303,31 @@ def test_row_sums_are_numpys_to_the_bit(seed, G, R, spread):
     out = np.empty(G)
     row_sums(a, out)
     assert out.tobytes() == a.sum(axis=1).tobytes()
-    if G >= 2:  # the filter's read-out marginal and box, by the kernel and by numpy
+    if G >= 16:  # the filter's read-out marginal (to the bit) and box (to rounding), by the kernels and by numpy
         from teleprim.sharing.phase_filter import marginal_and_box
 
         for circular in (True, False):
             ref, got = marginal_and_box(a, circular), marginal_and_box(a, circular, compiled=True)
-            assert ref[0].tobytes() == got[0].tobytes() and ref[1].tobytes() == got[1].tobytes()
+            assert ref[0].tobytes() == got[0].tobytes()
+            np.testing.assert_allclose(got[1], ref[1], rtol=1e-13, atol=0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 100_000), G=st.integers(3, 300), w=st.integers(1, 20), circular=st.booleans())
+def test_box_sums_are_the_window_sums(seed, G, w, circular):
+    """compiled.box_sums against a hand-written window sum (wrapping or cut at the ends), in
+    exact rational arithmetic on small integers, so any order must give the same value."""
+    from teleprim.numerics.compiled import box_sums
+
+    w = min(w, (G - 1) // 2)
+    if w < 1:
+        return
+    pu = np.random.default_rng(seed).integers(0, 1000, G).astype(float)
+    out = np.empty(G)
+    box_sums(pu, w, circular, out)
+    for g in range(G):
+        idx = [(g + i) % G for i in range(-w, w + 1)] if circular else [g + i for i in range(-w, w + 1) if 0 <= g + i < G]
+        assert out[g] == sum(pu[idx])
 
 
 @MANY

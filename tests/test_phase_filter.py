@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 import teleprim
 from teleprim.data.synth import synthesize
-from teleprim.numerics.compiled import FilterTables, filter_terms, phase_filter_step, plain
+from teleprim.numerics.compiled import FilterTables, filter_terms, filter_work, phase_filter_step, plain
 from teleprim.sharing.clock import ClockEstimator
 from teleprim.sharing.phase_filter import (
     PhaseFilter,
@@ -61,7 +61,7 @@ def test_compiled_filter_step_matches_the_numpy_reference(seed, circular, veloci
     t = plain(FilterTables(pa["shifts"], pa["diffusion"], pa["switch"], pa["pause_in"], pa["pause_out"],
                            pa["resume"], circular, mean, var, slope, paces, 15.0, pn2, vf2, 0.16, 4.0, 0.3,
                            measured, band_vel2, deviation, lag))
-    phase_filter_step(b, t, filter_terms(t), x, v, velocity, evidence, out)
+    phase_filter_step(b, t, filter_terms(t), x, v, velocity, evidence, out, filter_work(*b.shape))
     np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)
     assert out.sum() == pytest.approx(1.0)
 
@@ -178,8 +178,8 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
 
     checked = []
 
-    def kernel_and_reference(b, t, terms, x, v, use_velocity, use_evidence, out):
-        phase_filter_step(b, t, terms, x, v, use_velocity, use_evidence, out)
+    def kernel_and_reference(b, t, terms, x, v, use_velocity, use_evidence, out, work):
+        phase_filter_step(b, t, terms, x, v, use_velocity, use_evidence, out, work)
         t = FilterTables(*t)
         ev = filter_log_evidence(x, v if use_velocity else None, t.mean, t.var, t.slope, t.paces, t.duration,
                                  t.pos_noise2, t.vel_floor2, t.vel_rel2, t.nu, t.measured,

@@ -42,7 +42,8 @@ from typing import NamedTuple
 import numpy as np
 
 from teleprim.numerics.constants import COARSE_NATS, GMR_PRUNE, PRUNE_NATS, TWO_PI
-from teleprim.numerics.jit import kernel
+from teleprim.numerics.jit import kernel, vector_kernel
+from teleprim.numerics.vector_math import exp_into, log1p_into, log_into
 
 
 def plain(tables: tuple) -> tuple:
@@ -273,6 +274,22 @@ def _nearest(du, circular):
     return du
 
 
+@vector_kernel
+def _phase_bounds(x_last, mu_last, log_const, var_last, circular, bound):
+    """``bound[k] = log_const[k] - 0.5 v**2 / var_last[k]``, ``v`` the last input's difference
+    to each component's mean (for angles, to its nearest copy, as :func:`_nearest`): the upper
+    bound of each component's log-weight in :func:`gmr_point`, in a loop without branches
+    (selects), which LLVM vectorises; the same operations, so the same bits."""
+    for k in range(mu_last.shape[0]):
+        v = x_last - mu_last[k]
+        if circular:
+            v = v - TWO_PI * np.round(v / TWO_PI) if abs(v) > 3 * math.pi else v
+            big = v > math.pi
+            v = v - TWO_PI if big else v
+            v = v + TWO_PI if (not big) and v < -math.pi else v
+        bound[k] = log_const[k] - 0.5 * v * v / var_last[k]
+
+
 @kernel
 def gmr_point(xin, t, mean, var, rows=None):
     """GMR of one output given ``I`` inputs, per stack entry, for ``P`` input rows.
@@ -298,25 +315,31 @@ def gmr_point(xin, t, mean, var, rows=None):
     lg = np.empty(K)
     cm = np.empty(K)
     bound = np.empty(K)
+    mu_last = np.empty(K)
     diff = np.empty(n_in)
     xw = np.empty(n_in)
-    for p in range(P):
-        for d in range(D):
-            if rows is not None:  # (numba compiles this test away for callers without rows)
-                if not rows[d]:
-                    continue
+    for d in range(D):
+        if rows is not None:  # (numba compiles this test away for callers without rows)
+            if not rows[d]:
+                continue
+        for k in range(K):  # contiguous, for the bound's loop
+            mu_last[k] = mu_in[d, k, last]
+        bound_at = np.nan
+        b = 0
+        for p in range(P):
             # Angles wrapped once into [0, 2pi): then a comparison per component finds the
             # nearest copy (means lie in [0, 2pi) too), cheaper than rounding every time.
             for i in range(n_in):
                 xw[i] = xin[p, d, i]
                 if circ_in[i]:
                     xw[i] -= TWO_PI * math.floor(xw[i] / TWO_PI)
-            b = 0
-            for k in range(K):
-                v = _nearest(xw[last] - mu_in[d, k, last], circ_in[last])
-                bound[k] = log_const[d, k] - 0.5 * v * v / var_last[d, k]
-                if bound[k] > bound[b]:
-                    b = k
+            if not xw[last] == bound_at:  # rows at the same phase (forcing_point's) share the bound
+                bound_at = xw[last]
+                _phase_bounds(xw[last], mu_last, log_const[d], var_last[d], circ_in[last], bound)
+                b = 0
+                for k in range(1, K):
+                    if bound[k] > bound[b]:
+                        b = k
             top = -np.inf
             threshold = -np.inf
             for rank in range(2):
@@ -602,7 +625,7 @@ def window_argmax(x_op, t, s0, step, lookback, n_ahead, forward, prior_sd, log_e
 
 
 @kernel
-def forcing_point(x_model, s, t, out):
+def forcing_point(x_model, s, t, out, rows=None):
     """Forcing terms at one model-frame position ``x_model`` (shape (D,)) and phase ``s`` into
     ``out`` (shape (D,)); ``t`` is a :class:`ForcingTables`.
 
@@ -610,6 +633,8 @@ def forcing_point(x_model, s, t, out):
     the forcing regression at the clipped position and at the band's centre gives a secant
     slope, bounded by ``slope_lo``/``slope_hi``, applied to the offset (see
     :mod:`teleprim.learning.reproduce`). Without ``feedback``: the regression at the centre.
+    ``rows`` (bool, shape (D,)): only these axes (each axis's regression is its own, so those
+    computed are the same bits); the others' ``out`` is 0. Default: all.
     """
     env, frc, band, sign, slope_lo, slope_hi, feedback, phase_only = t
     D = x_model.shape[0]
@@ -618,17 +643,20 @@ def forcing_point(x_model, s, t, out):
     if phase_only:
         F0 = np.empty((1, D))
         F0v = np.empty((1, D))
-        gmr_point(s_in, frc, F0, F0v)
+        gmr_point(s_in, frc, F0, F0v, rows)
         for d in range(D):
-            out[d] = F0[0, d]
+            out[d] = F0[0, d] if rows is None or rows[d] else 0.0
         return
     xbar = np.empty((1, D))
     var = np.empty((1, D))
-    gmr_point(s_in, env, xbar, var)
+    gmr_point(s_in, env, xbar, var, rows)
     n = 2 if feedback else 1
-    both = np.empty((n, D, 2))
-    xc = np.empty(D)
+    both = np.zeros((n, D, 2))
+    xc = np.zeros(D)
     for d in range(D):
+        if rows is not None:
+            if not rows[d]:
+                continue
         half = band * math.sqrt(var[0, d])
         xc[d] = min(max(x_model[d], xbar[0, d] - half), xbar[0, d] + half)
         both[0, d, 0] = xc[d] if feedback else xbar[0, d]
@@ -638,8 +666,12 @@ def forcing_point(x_model, s, t, out):
             both[1, d, 1] = s
     F = np.empty((n, D))
     Fv = np.empty((n, D))
-    gmr_point(both, frc, F, Fv)
+    gmr_point(both, frc, F, Fv, rows)
     for d in range(D):
+        if rows is not None:
+            if not rows[d]:
+                out[d] = 0.0
+                continue
         if not feedback:
             out[d] = F[0, d]
             continue
@@ -858,7 +890,7 @@ def agent_motion(x, v, position, driven, s, frame, forcing, step, cmd):
     for d in range(D):
         xm[d] = model_goal[d] + (x[d] - f_goal[d]) / f_scale[d]
     F = np.empty(D)
-    forcing_point(xm, s, forcing, F)
+    forcing_point(xm, s, forcing, F, driven)  # an axis the agent does not drive needs none
     xn = np.empty(D)
     vn = np.empty(D)
     finite = dmp_step(x, v, F, f_goal, f_amp, phi, inv_ab, xn, vn)
@@ -1025,28 +1057,36 @@ def progress_lags(u, position, follow, segments, memory, fraction):
     return lags
 
 
-@kernel
-def _shift_col(b, j, bins, circular, out):
-    """Column ``j`` of ``b`` moved ``bins`` (>= 0) along axis 0 into ``out[:, j]``
-    (:func:`teleprim.sharing.phase_filter._shift`)."""
+@vector_kernel
+def _add_shifted(b, kk, w, circular, out):
+    """``out`` += ``w b`` moved ``kk`` (>= 0) bins along (one of :func:`_shift_col`'s two)."""
     G = b.shape[0]
+    if circular:
+        kk = kk % G
+        for g in range(G - kk):  # the wrap without a modulo per element (its cost)
+            out[g + kk] += w * b[g]
+        for g in range(G - kk, G):
+            out[g + kk - G] += w * b[g]
+    else:
+        kk = min(kk, G - 1)
+        for g in range(G - kk):
+            out[g + kk] += w * b[g]
+        for g in range(G - kk, G):  # past the end: onto the last bin, in the same order
+            out[G - 1] += w * b[g]
+
+
+@vector_kernel
+def _shift_col(b, bins, circular, out):
+    """``b`` (shape (G,)) moved ``bins`` (>= 0) along into ``out`` (shape (G,), not ``b``)
+    (:func:`teleprim.sharing.phase_filter._shift`): its floor's share, then the next bin's."""
     k = math.floor(bins)
     f = bins - k
-    for g in range(G):
-        out[g, j] = 0.0
-    for kk, w in ((k, 1.0 - f), (k + 1, f)):
-        if w == 0.0:
-            continue
-        if circular:
-            kk = kk % G
-            for g in range(G - kk):  # the wrap without a modulo per element (its cost)
-                out[g + kk, j] += w * b[g, j]
-            for g in range(G - kk, G):
-                out[g + kk - G, j] += w * b[g, j]
-        else:
-            for g in range(G):
-                t = g + kk
-                out[t if t < G else G - 1, j] += w * b[g, j]
+    for g in range(b.shape[0]):
+        out[g] = 0.0
+    if 1.0 - f != 0.0:
+        _add_shifted(b, k, 1.0 - f, circular, out)
+    if f != 0.0:
+        _add_shifted(b, k + 1, f, circular, out)
 
 
 @kernel
@@ -1059,6 +1099,29 @@ def _normalise(out):
     for g in range(out.shape[0]):
         for j in range(out.shape[1]):
             out[g, j] /= total
+
+
+@vector_kernel
+def box_sums(pu, w, circular, out):
+    """``out[g]`` = the sum of ``pu[g - w .. g + w]`` (shape (G,), ``G >= 2 w + 1``), rhythmic
+    grids wrapping, others without the bins past their ends: the read-out's box-smoothed
+    marginal (:func:`teleprim.sharing.phase_filter.marginal_and_box`, whose numpy reference
+    is ``np.convolve``; its dot products are BLAS's, in another order, so the two agree to
+    rounding, not to the bit). Each sum runs over its window in order, offset by offset, so
+    that the loop over ``g`` vectorises."""
+    G = pu.shape[0]
+    ext = np.zeros(G + 2 * w)
+    for g in range(G):
+        ext[w + g] = pu[g]
+    if circular:
+        for i in range(w):
+            ext[i] = pu[G - w + i]
+            ext[w + G + i] = pu[i]
+    for g in range(G):
+        out[g] = 0.0
+    for i in range(2 * w + 1):
+        for g in range(G):
+            out[g] += ext[g + i]
 
 
 @kernel
@@ -1282,8 +1345,15 @@ def filter_shift(belief, shifts, circular, moved, j0, j1):
     numba's dispatcher types a tuple of arrays in Python, microseconds per call, which a
     spread update (:class:`teleprim.sharing.phase_filter.SpreadUpdate`) pays a few times per
     control cycle."""
+    G = belief.shape[0]
+    col = np.empty(G)
+    res = np.empty(G)
     for j in range(j0, j1):
-        _shift_col(belief, j, shifts[j], circular, moved)
+        for g in range(G):  # a contiguous copy: the shift's loops then vectorise
+            col[g] = belief[g, j]
+        _shift_col(col, shifts[j], circular, res)
+        for g in range(G):
+            moved[g, j] = res[g]
 
 
 @kernel
@@ -1321,9 +1391,17 @@ def filter_mix(moved, diffusion, switch, pause_in, pause_out, resume, circular, 
         out[g, 0] = (1.0 - pause_out) * row[0] + pause_in * run_total
 
 
-@kernel
+def filter_work(G: int, R: int) -> np.ndarray:
+    """Work space for :func:`filter_evidence` and :func:`filter_weigh` on up to ``G`` rows of
+    ``R`` cells, array shape (7, G R): allocated once by the filter's owner (a fresh one per
+    update would be a few hundred kilobytes, which the allocator maps and the kernel faults
+    in on every call)."""
+    return np.empty((7, G * R))
+
+
+@vector_kernel
 def filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log, x_op, v_op,
-                    use_velocity, ev, g0, g1, top, vel_rel2, measured, paces, band_vel2, band_deviation):
+                    use_velocity, ev, g0, g1, top, vel_rel2, measured, paces, band_vel2, band_deviation, work):
     """Stage 3: the tempered log-evidence of rows ``g0:g1`` into ``ev`` (G, R); returns the
     running maximum, ``top`` and these rows' (``-inf`` to start). ``mean``, ``nu``,
     ``weight`` from the :class:`FilterTables`, the next five from :func:`filter_terms`, then
@@ -1331,52 +1409,102 @@ def filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_
     (``measured > 0``: the velocity's variance also grows with the measured speed;
     ``band_deviation > 0``: the band term times ``min(1, dx**2 / (band_deviation**2 vp))``, the
     operator's own squared deviation from the mean path in band variances ``vp``, at most 1;
-    both computed here per cell)."""
+    both computed here per cell).
+
+    The cells' arguments first, then their logarithms in vectorised passes
+    (:mod:`teleprim.numerics.vector_math`): two per cell where the velocity's variance is
+    per cell, else one and the table's. ``work`` is :func:`filter_work`'s."""
     R = pred_v.shape[2]
     D = x_op.shape[0]
+    nb = g1 - g0
+    n = nb * R
     c = -0.5 * (nu + 1.0)
     per_cell_band = band_deviation > 0 and band_vel2.shape[1] > 0
-    scale = np.zeros(D)
+    per_cell_var = per_cell_band or measured > 0
     k2 = band_deviation * band_deviation
-    for g in range(g0, g1):
-        pos = 0.0
-        for d in range(D):
-            dx = x_op[d] - mean[d, g]
-            pos += c * math.log1p(dx * dx / pos_nv[d, g]) - pos_half_log[d, g]
-            if per_cell_band:
-                scale[d] = min(1.0, dx * dx / (k2 * (pos_nv[d, g] / nu)))
+    evf = work[0]  # these rows of ev, copied there at the end (a slice of ev would not vectorise)
+    arg = work[1]
+    lg = work[2]
+    vv = work[3]
+    lv = work[4]
+    scratch = work[5:7]
+    pos = np.zeros(nb)
+    scale = np.zeros(nb)
+    for d in range(D):
+        xd = x_op[d]
+        for b in range(nb):
+            dx = xd - mean[d, g0 + b]
+            arg[b] = dx * dx / pos_nv[d, g0 + b]
+        log1p_into(arg, lg, scratch, nb)
+        for b in range(nb):
+            pos[b] += c * lg[b] - pos_half_log[d, g0 + b]
+    for b in range(nb):
         for j in range(R):
-            e = pos
-            if use_velocity:
-                for d in range(D):
+            evf[b * R + j] = pos[b]
+    if use_velocity:
+        for d in range(D):
+            xd = x_op[d]
+            vd = v_op[d]
+            if per_cell_band:
+                for b in range(nb):
+                    dx = xd - mean[d, g0 + b]
+                    scale[b] = min(1.0, dx * dx / (k2 * (pos_nv[d, g0 + b] / nu)))
+            measured_extra = vel_rel2 * measured * vd * vd
+            for b in range(nb):
+                g = g0 + b
+                band_g = band_vel2[d, g] * scale[b] if per_cell_band else 0.0
+                for j in range(R):
+                    i = b * R + j
                     pr = pred_v[d, g, j]
-                    dv = v_op[d] - pr
-                    extra = 0.0
-                    if measured > 0 and j > 0 and pr * v_op[d] >= 0:  # not in a hesitation, nor against
-                        extra += vel_rel2 * measured * v_op[d] * v_op[d]
-                    if per_cell_band:
-                        extra += band_vel2[d, g] * (paces[j] * paces[j]) * scale[d]
-                    if extra > 0:
-                        vv = vel_nv[d, g, j] / nu + extra
-                        e += c * math.log1p(dv * dv / (nu * vv)) - 0.5 * math.log(vv)
+                    dv = vd - pr
+                    if per_cell_var:
+                        extra = band_g * (paces[j] * paces[j])
+                        if measured > 0 and j > 0 and pr * vd >= 0:  # not in a hesitation, nor against
+                            extra += measured_extra
+                        v2 = vel_nv[d, g, j] / nu + extra
+                        vv[i] = v2
+                        arg[i] = dv * dv / (nu * v2)
                     else:
-                        e += c * math.log1p(dv * dv / vel_nv[d, g, j]) - vel_half_log[d, g, j]
-            e *= weight
-            ev[g, j] = e
-            top = max(top, e)
+                        arg[i] = dv * dv / vel_nv[d, g, j]
+            log1p_into(arg, lg, scratch, n)
+            if per_cell_var:
+                log_into(vv, lv, scratch, n)
+                for i in range(n):
+                    evf[i] += c * lg[i] - 0.5 * lv[i]
+            else:
+                for b in range(nb):
+                    for j in range(R):
+                        i = b * R + j
+                        evf[i] += c * lg[i] - vel_half_log[d, g0 + b, j]
+    flat = ev.reshape(ev.shape[0] * R)
+    o = g0 * R
+    for i in range(n):
+        e = evf[i] * weight
+        flat[o + i] = e
+        top = max(top, e)
     return top
 
 
-@kernel
-def filter_weigh(out, ev, top, g0, g1, total):
+@vector_kernel
+def filter_weigh(out, ev, top, g0, g1, total, work):
     """Stage 4: rows ``g0:g1`` of the prediction ``out`` times ``exp(ev - top)``, into ``ev``;
-    returns the running sum, ``total`` and these rows' (0 to start)."""
+    returns the running sum, ``total`` and these rows' (0 to start). The exponentials in a
+    vectorised pass (:func:`teleprim.numerics.vector_math.exp_into`); ``work`` is
+    :func:`filter_work`'s."""
     R = out.shape[1]
-    for g in range(g0, g1):
-        for j in range(R):
-            p = out[g, j] * math.exp(ev[g, j] - top)
-            ev[g, j] = p
-            total += p
+    n = (g1 - g0) * R
+    o = g0 * R
+    flat = ev.reshape(ev.shape[0] * R)
+    prior = out.reshape(out.shape[0] * R)
+    arg = work[0]
+    w = work[1]
+    for i in range(n):
+        arg[i] = flat[o + i] - top
+    exp_into(arg, w, work[5:7], n)
+    for i in range(n):
+        p = prior[o + i] * w[i]
+        flat[o + i] = p
+        total += p
     return total
 
 
@@ -1393,12 +1521,13 @@ def filter_finish(out, ev, total):
 
 
 @kernel
-def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, out):
+def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, out, work):
     """One predict/update step of the (progress, pace) grid filter into ``out`` (G, R).
 
     ``belief`` (G, R) is the prior belief, ``t`` a :class:`FilterTables`, ``terms`` its
     :func:`filter_terms`, ``x_op``, ``v_op`` (shape (D,)) the operator's position and velocity
-    on the filter's DOFs. The reference is :func:`teleprim.sharing.phase_filter.filter_step`
+    on the filter's DOFs, ``work`` a :func:`filter_work`. The reference is
+    :func:`teleprim.sharing.phase_filter.filter_step`
     with :func:`~teleprim.sharing.phase_filter.filter_predict` and
     :func:`~teleprim.sharing.phase_filter.filter_log_evidence`; arguments as there.
 
@@ -1419,6 +1548,7 @@ def phase_filter_step(belief, t, terms, x_op, v_op, use_velocity, use_evidence, 
         return
     ev = np.empty((G, R))
     top = filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log, x_op, v_op,
-                          use_velocity, ev, 0, G, -np.inf, vel_rel2, measured, paces, band_vel2, band_deviation)
-    total = filter_weigh(out, ev, top, 0, G, 0.0)
+                          use_velocity, ev, 0, G, -np.inf, vel_rel2, measured, paces, band_vel2, band_deviation,
+                          work)
+    total = filter_weigh(out, ev, top, 0, G, 0.0, work)
     filter_finish(out, ev, total)

@@ -13,11 +13,24 @@ from __future__ import annotations
 from numba import njit
 
 
-def kernel(fn):
-    """``numba.njit(cache=True)(fn)``, or ``numba.njit(fn)`` where numba cannot cache."""
+def _compile(fn, **options):
     try:
-        return njit(cache=True)(fn)
+        return njit(cache=True, **options)(fn)
     except RuntimeError as exc:
         if "cannot cache" not in str(exc):
             raise
-        return njit(fn)
+        return njit(**options)(fn)
+
+
+def kernel(fn):
+    """``numba.njit(cache=True)(fn)``, or ``numba.njit(fn)`` where numba cannot cache."""
+    return _compile(fn)
+
+
+def vector_kernel(fn):
+    """:func:`kernel` with numpy's error model: a float division by zero gives ``inf``/NaN
+    instead of raising ``ZeroDivisionError``. Python's model tests every divisor, a branch that
+    keeps LLVM from vectorising a loop; only for loops written to vectorise
+    (:mod:`teleprim.numerics.vector_math`), whose divisors cannot be 0 or whose special values
+    are handled as IEEE's."""
+    return _compile(fn, error_model="numpy")

@@ -44,12 +44,14 @@ import numpy as np
 from teleprim.errors import ArgumentError
 from teleprim.numerics.compiled import (
     FilterTables,
+    box_sums,
     filter_evidence,
     filter_finish,
     filter_mix,
     filter_shift,
     filter_terms,
     filter_weigh,
+    filter_work,
     phase_filter_step,
     plain,
     row_sums,
@@ -257,20 +259,23 @@ def marginal_and_box(belief: np.ndarray, circular: bool, compiled: bool = False)
     Parameters
     ----------
     belief : array, shape (G, R)
+        ``G >= 16`` (the filter's least).
     circular : bool
         Rhythmic: the box wraps around the grid.
     compiled : bool
-        The marginal by the kernel :func:`teleprim.numerics.compiled.row_sums`
-        (``belief.sum(axis=1)``'s bits, ~10x faster; the filter's read-outs use it), not numpy
-        (the reference).
+        By the kernels :func:`teleprim.numerics.compiled.row_sums` (``belief.sum(axis=1)``'s
+        bits) and :func:`~teleprim.numerics.compiled.box_sums` (``np.convolve``'s sums to
+        rounding), ~10x faster (the filter's read-outs use them), not numpy (the reference).
     """
-    if compiled:
-        pu = np.empty(belief.shape[0])
-        row_sums(np.ascontiguousarray(belief), pu)
-    else:
-        pu = belief.sum(axis=1)
-    G = pu.size
+    G = belief.shape[0]
     w = max(G // 40, 1)
+    if compiled:
+        pu = np.empty(G)
+        row_sums(np.ascontiguousarray(belief), pu)
+        box = np.empty(G)
+        box_sums(pu, w, bool(circular), box)
+        return pu, box
+    pu = belief.sum(axis=1)
     if circular:
         box = np.convolve(np.concatenate([pu[-w:], pu, pu[:w]]), np.ones(2 * w + 1), mode="valid")
     else:
@@ -721,6 +726,7 @@ class SpreadUpdate:
         self.moved = np.empty((G, R))
         self.out = np.empty((G, R))
         self.ev = np.empty((G, R))
+        self.work = filter_work(max(self.EVIDENCE_ROWS, self.WEIGH_ROWS), R)
         self.x_op = np.empty(0)
         self.v_op = np.empty(0)
         self.use_velocity = False
@@ -777,10 +783,10 @@ class SpreadUpdate:
         t = self.tables
         self.top = filter_evidence(t.mean, t.nu, t.weight, *self.terms, self.x_op, self.v_op, self.use_velocity,
                                    self.ev, g0, g1, self.top, t.vel_rel2, t.measured, t.paces, t.band_vel2,
-                                   t.band_deviation)
+                                   t.band_deviation, self.work)
 
     def _weigh(self, g0: int, g1: int) -> None:
-        self.total = filter_weigh(self.out, self.ev, self.top, g0, g1, self.total)
+        self.total = filter_weigh(self.out, self.ev, self.top, g0, g1, self.total, self.work)
 
     def _finish(self, _a: int, _b: int) -> None:
         filter_finish(self.out, self.ev, self.total)
@@ -970,6 +976,7 @@ class PhaseFilter:
         self._tables: tuple | None = None  # the kernel's FilterTables, built at the first update
         self._named_tables: FilterTables | None = None  # the same, by name (SpreadUpdate)
         self._terms: tuple | None = None  # and their filter_terms
+        self._work = np.empty((0, 0))  # and the update's work space (filter_work)
         self.duration = float(self.phase.duration)
         G = self.bins
         self.grid = np.arange(G) / G if self.circular else np.linspace(0.0, 1.0, G)
@@ -1120,6 +1127,7 @@ class PhaseFilter:
                 velocity_lag=self.velocity_lag * self.velocity_span)
             self._tables = plain(self._named_tables)
             self._terms = filter_terms(self._tables)
+            self._work = filter_work(*st.belief.shape)
         assert self._terms is not None and self._named_tables is not None  # built with the tables
         v_arg = np.zeros_like(xd) if v is None else v
         if self.spread_update:
@@ -1136,7 +1144,7 @@ class PhaseFilter:
             return
         b = st.belief
         out = np.empty_like(b)
-        phase_filter_step(b, self._tables, self._terms, xd, v_arg, v is not None, not outside, out)
+        phase_filter_step(b, self._tables, self._terms, xd, v_arg, v is not None, not outside, out, self._work)
         st.belief = out
         self._read_out()
 
