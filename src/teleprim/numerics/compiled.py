@@ -314,12 +314,14 @@ def gmr_point(xin, t, mean, var, rows=None):
     P, D, n_in = xin.shape
     K = log_const.shape[1]
     last = n_in - 1
-    lg = np.empty(K)
-    cm = np.empty(K)
-    bound = np.empty(K)
-    mu_last = np.empty(K)
-    diff = np.empty(n_in)
-    xw = np.empty(n_in)
+    work = np.empty((4, K))  # one allocation, not four: a 1 kHz step makes a dozen of these calls
+    lg = work[0]
+    cm = work[1]
+    bound = work[2]
+    mu_last = work[3]
+    small = np.empty((2, n_in))
+    diff = small[0]
+    xw = small[1]
     for d in range(D):
         if rows is not None:  # (numba compiles this test away for callers without rows)
             if not rows[d]:

@@ -684,7 +684,7 @@ class ClockEstimator:
         the lead's band on some axis; with ``lead_descent`` (and ``descent``), where that
         departure is a descent into a gated bottom, the bottom (:meth:`_descent_bottom`)."""
         ph = self.model.phase
-        u0 = float(ph.to_progress(np.array([s]))[0])
+        u0 = float(ph.to_progress(s))  # a scalar: numpy's same operation as on an array of one
         mean_u, M = self._mean_path()
         G = mean_u.size - 1
         i = int(round(u0 * G))
@@ -699,7 +699,7 @@ class ClockEstimator:
                 du = max(du, bottom - u0)
         if ph.circular:
             return float(s + TWO_PI * du)
-        return float(ph.from_progress(np.array([min(u0 + du, 1.0)]))[0])
+        return float(ph.from_progress(min(u0 + du, 1.0)))
 
     def autonomous_start(self, s: float) -> float:
         """The clock an agent that switches to full autonomy at its clock ``s`` goes on from:
@@ -958,7 +958,7 @@ class ClockEstimator:
             out = self._target
         gate_cap = self.filter.state.cap if self.filter is not None else np.inf
         if np.isfinite(gate_cap):  # nor past a turn the operator has not made (the filter's gate)
-            cap_s = float(self.model.phase.from_progress(np.array([gate_cap]))[0])
+            cap_s = float(self.model.phase.from_progress(gate_cap))
             if d * (out - cap_s) > 0:
                 out = cap_s
         if d * (est - out) > 0:

@@ -1,8 +1,9 @@
 """Two bench/sharing_quality.py --json files, row by row: successes per setting, the runs whose
 outcome differs, how many rows are identical in every field, and the exact McNemar test.
 
-Run: python compare_runs.py A.json B.json
+Run: python compare_runs.py A.json[.gz] B.json[.gz]
 """
+import gzip
 import json
 import sys
 from collections import Counter
@@ -14,8 +15,12 @@ def key(r):
     return (r["setting"], r["seed"], r["axes"], r["speed"], r["auto"])
 
 
-a = {key(r): r for r in json.load(open(sys.argv[1]))}
-b = {key(r): r for r in json.load(open(sys.argv[2]))}
+def load(path):
+    with (gzip.open(path, "rt") if path.endswith(".gz") else open(path)) as f:
+        return {key(r): r for r in json.load(f)}
+
+
+a, b = load(sys.argv[1]), load(sys.argv[2])
 keys = sorted((k for k in b if k in a), key=str)
 sa, sb = Counter(), Counter()
 fixed = lost = same_rows = 0
