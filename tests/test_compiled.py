@@ -326,7 +326,8 @@ def test_box_sums_are_the_window_sums(seed, G, w, circular):
     out = np.empty(G)
     box_sums(pu, w, circular, out)
     for g in range(G):
-        idx = [(g + i) % G for i in range(-w, w + 1)] if circular else [g + i for i in range(-w, w + 1) if 0 <= g + i < G]
+        window = [g + i for i in range(-w, w + 1)]
+        idx = [k % G for k in window] if circular else [k for k in window if 0 <= k < G]
         assert out[g] == sum(pu[idx])
 
 

@@ -1360,62 +1360,39 @@ def filter_shift(belief, shifts, circular, moved, j0, j1):
             moved[g, j] = res[g]
 
 
-@vector_kernel
+@kernel
 def filter_mix(moved, diffusion, switch, pause_in, pause_out, resume, circular, out, g0, g1):
     """Stage 2: rows ``g0:g1`` of the prediction into ``out`` (G, R): the diffusion of
-    ``moved`` (all its columns shifted) along the grid, then the pace levels' transitions.
-
-    Each in passes without branches over the rows' cells (the diffusion over the flat
-    interior, the edge rows apart; the transitions over a row's middle levels, its first and
-    last moving levels apart), which LLVM vectorises: per cell the same operations in the
-    same order as a row at a time would take."""
+    ``moved`` (all its columns shifted) along the grid, then the pace levels' transitions."""
     G, R = moved.shape
     n = R - 1
-    m = moved.reshape(G * R)
-    o = out.reshape(G * R)
-    nb = g1 - g0
-    t = np.empty(nb * R)  # the diffused rows
-    if diffusion > 0:
-        a = 1.0 - 2.0 * diffusion
-        lo_row = max(g0, 1)
-        hi_row = min(g1, G - 1)
-        for i in range(lo_row * R, hi_row * R):
-            t[i - g0 * R] = a * m[i] + diffusion * (m[i - R] + m[i + R])
-        for g in range(g0, g1):
-            if 0 < g < G - 1:
-                continue
+    row = np.empty(R)
+    for g in range(g0, g1):
+        if diffusion > 0:
             gu, gd = g - 1, g + 1
             if gu < 0:
                 gu = G - 1 if circular else 0
             if gd >= G:
                 gd = 0 if circular else G - 1
             for j in range(R):
-                t[(g - g0) * R + j] = a * m[g * R + j] + diffusion * (m[gu * R + j] + m[gd * R + j])
-    else:
-        for i in range(nb * R):
-            t[i] = m[g0 * R + i]
-    keep = 1.0 - pause_in
-    stay = 1.0 - 2.0 * switch
-    move = switch * keep
-    for b in range(nb):
-        r0 = b * R
-        row0 = t[r0]
+                row[j] = (1.0 - 2.0 * diffusion) * moved[g, j] + diffusion * (moved[gu, j] + moved[gd, j])
+        else:
+            for j in range(R):
+                row[j] = moved[g, j]
         run_total = 0.0
         for j in range(1, R):
-            run_total += t[r0 + j]
-        resumed = pause_out * row0
-        oo = (g0 + b) * R
-        if n > 1:
-            for j in range(2, R - 1):  # the middle levels: both neighbours
-                o[oo + j] = (stay * (keep * t[r0 + j]) + move * (t[r0 + j - 1] + t[r0 + j + 1])) + resumed * resume[j]
-            # the slowest and fastest moving levels reflect
-            o[oo + 1] = (stay * (keep * t[r0 + 1]) + move * (t[r0 + 1] + t[r0 + 2])) + resumed * resume[1]
-            o[oo + R - 1] = ((stay * (keep * t[r0 + R - 1]) + move * (t[r0 + R - 2] + t[r0 + R - 1]))
-                             + resumed * resume[R - 1])
-        elif n == 1:
-            kept = keep * t[r0 + 1]
-            o[oo + 1] = (stay * kept + 2.0 * switch * kept) + resumed * resume[1]
-        o[oo] = (1.0 - pause_out) * row0 + pause_in * run_total
+            run_total += row[j]
+        for j in range(1, R):
+            kept = (1.0 - pause_in) * row[j]
+            acc = (1.0 - 2.0 * switch) * kept
+            if n > 1:
+                lo = j - 1 if j > 1 else j  # reflecting at the slowest and fastest level
+                hi = j + 1 if j < R - 1 else j
+                acc += switch * (1.0 - pause_in) * (row[lo] + row[hi])
+            else:
+                acc += 2.0 * switch * kept
+            out[g, j] = acc + pause_out * row[0] * resume[j]
+        out[g, 0] = (1.0 - pause_out) * row[0] + pause_in * run_total
 
 
 def filter_work(G: int, R: int) -> np.ndarray:
