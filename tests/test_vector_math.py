@@ -79,3 +79,26 @@ def test_a_tiny_log1p_argument_is_not_lost_to_the_rounding_of_one_plus_it():
     x = np.array([1e-17, 3e-20, 2.0 ** -60, 1e-10])
     assert np.array_equal(_apply(log1p_into, x), np.log1p(x))
     assert np.all(np.log(1.0 + x[:3]) == 0.0)
+
+
+@pytest.mark.parametrize("name", sorted(FUNCTIONS))
+def test_a_length_past_an_array_is_refused(name):
+    """The loops do not check their bounds, so the length is checked before them."""
+    fn = FUNCTIONS[name][0]
+    x, out = np.ones(5), np.empty(5)
+    for args in ((x, out, np.empty((2, 5)), 6), (x, np.empty(4), np.empty((2, 5)), 5),
+                 (x, out, np.empty((2, 4)), 5), (x, out, np.empty((1, 5)), 5)):
+        with pytest.raises(ValueError, match="longer than an array"):
+            fn(*args)
+    fn(x, out, np.empty((2, 5)), 5)
+    _assert_within_one_ulp(out, FUNCTIONS[name][1](x))
+
+
+def test_filter_stages_refuse_a_work_space_too_small():
+    from teleprim.numerics.compiled import filter_weigh, filter_work
+
+    out, ev = np.full((20, 3), 0.1), np.zeros((20, 3))
+    with pytest.raises(ValueError, match="work space smaller"):
+        filter_weigh(out, ev, 0.0, 0, 20, 0.0, filter_work(10, 3))
+    total = filter_weigh(out, ev, 0.0, 0, 20, 0.0, filter_work(20, 3))
+    assert total == pytest.approx(6.0) and np.allclose(ev, 0.1)

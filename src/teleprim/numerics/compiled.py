@@ -1426,6 +1426,8 @@ def filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_
     per_cell_band = band_deviation > 0 and band_vel2.shape[1] > 0
     per_cell_var = per_cell_band or measured > 0
     k2 = band_deviation * band_deviation
+    if work.shape[0] < 7 or work.shape[1] < n:  # the loops below do not check their bounds
+        raise ValueError("filter_evidence: work space smaller than the rows' cells (filter_work)")
     evf = work[0]  # these rows of ev, copied there at the end (a slice of ev would not vectorise)
     arg = work[1]
     lg = work[2]
@@ -1500,6 +1502,8 @@ def filter_weigh(out, ev, top, g0, g1, total, work):
     o = g0 * R
     flat = ev.reshape(ev.shape[0] * R)
     prior = out.reshape(out.shape[0] * R)
+    if work.shape[0] < 7 or work.shape[1] < n:  # the loops below do not check their bounds
+        raise ValueError("filter_weigh: work space smaller than the rows' cells (filter_work)")
     arg = work[0]
     w = work[1]
     for i in range(n):

@@ -62,8 +62,16 @@ _MAGIC_BITS = np.int64(0x4330000000000000)
 
 
 @vector_kernel
+def _check(x, out, scratch, n):
+    """The loops do not check their bounds (numba's default): the lengths are checked once."""
+    if n < 0 or n > x.shape[0] or n > out.shape[0] or scratch.shape[0] < 2 or n > scratch.shape[1]:
+        raise ValueError("vector_math: n is longer than an array (x, out, or scratch's rows)")
+
+
+@vector_kernel
 def _log(x, out, scratch, n, plus_one):
     """``log(x)``, or with ``plus_one`` ``log1p(x)``, into ``out[:n]`` (see the callers)."""
+    _check(x, out, scratch, n)
     mant = scratch[0]
     expo = scratch[1]
     mb = mant.view(np.int64)
@@ -132,6 +140,7 @@ def exp_into(x, out, scratch, n):
     ``2**k`` is applied as two factors ``2**(k // 2)`` and ``2**(k - k // 2)``, each a normal
     double, so the result is rounded once into the subnormal range rather than flushed to 0.
     """
+    _check(x, out, scratch, n)
     lo_scale = scratch[0]
     hi_scale = scratch[1]
     lb = lo_scale.view(np.int64)
