@@ -6,11 +6,14 @@ first fails, *lost* the other way round; the exact McNemar test (a binomial test
 discordant pairs) says how surprising the split is if the two were equally good.
 
 Run: ``python bench/sharing_pairs.py BASE.json[,BASE2.json ...] NEW.json[,NEW2.json ...]``
+(``.json.gz`` files too). Also printed: how many paired rows are identical in every field (a
+change meant to keep the runs, stop 26).
 """
 
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 from pathlib import Path
 
@@ -19,12 +22,14 @@ from scipy.stats import binomtest
 KEY = ("setting", "seed", "axes", "speed", "auto")
 
 
-def load(paths: str) -> dict[tuple, bool]:
-    """Every row of the comma-separated JSON files, by case: its success."""
-    out: dict[tuple, bool] = {}
+def load_rows(paths: str) -> dict[tuple, dict]:
+    """Every row of the comma-separated JSON (or gzipped JSON) files, by case."""
+    out: dict[tuple, dict] = {}
     for path in paths.split(","):
-        for row in json.loads(Path(path).read_text()):
-            out[tuple(row[k] for k in KEY)] = bool(row["success"])
+        raw = Path(path).read_bytes()
+        text = gzip.decompress(raw).decode() if path.endswith(".gz") else raw.decode()
+        for row in json.loads(text):
+            out[tuple(row[k] for k in KEY)] = row
     return out
 
 
@@ -33,7 +38,9 @@ def main() -> None:
     ap.add_argument("base")
     ap.add_argument("new")
     args = ap.parse_args()
-    base, new = load(args.base), load(args.new)
+    base_rows, new_rows = load_rows(args.base), load_rows(args.new)
+    base = {k: bool(r["success"]) for k, r in base_rows.items()}
+    new = {k: bool(r["success"]) for k, r in new_rows.items()}
     keys = sorted(set(base) & set(new), key=str)
     print(f"{len(keys)} paired runs ({len(base) - len(keys)} of base and {len(new) - len(keys)} of new unpaired)")
     print("| setting | base | new | fixed | lost | lost runs |")
@@ -50,6 +57,8 @@ def main() -> None:
     n = fixed_all + lost_all
     p = binomtest(fixed_all, n, 0.5).pvalue if n else 1.0
     print(f"all: fixed {fixed_all}, lost {lost_all}; exact McNemar p = {p:.2g}")
+    same = sum(base_rows[k] == new_rows[k] for k in keys)
+    print(f"rows identical in every field: {same}/{len(keys)}")
 
 
 if __name__ == "__main__":
