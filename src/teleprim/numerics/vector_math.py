@@ -4,18 +4,19 @@ The default clock's filter (:func:`teleprim.numerics.compiled.filter_evidence` a
 :func:`~teleprim.numerics.compiled.filter_weigh`) takes two logarithms and an exponential per
 cell of its (progress, pace) grid, 8400 cells 50 times a second: most of a simulated
 session's time. ``math.log``/``math.exp`` are calls into the C library, one element at a time
-(about 5 ns each here); these are the C library's own algorithms (fdlibm's ``e_log.c`` and
+(4.3-5.6 ns each here); these are the C library's own algorithms (fdlibm's ``e_log.c`` and
 ``e_exp.c``, the ones glibc descends from) written branch-free on arrays, so that LLVM runs
-them four elements at a time: about 2 ns an element with the same accuracy (within 1 ulp of
-the correctly rounded result, as fdlibm's are). Written by hand because no maintained
+them four elements at a time: 2.5-3 ns an element (``bench/vector_math.py``) with the same
+accuracy (within 1 ulp of the correctly rounded result, as fdlibm's are). Written by hand because no maintained
 library gives numba a vectorised ``log``/``exp`` whose results do not depend on what is
 installed: numba's own vectorises them only through Intel's SVML, an optional library.
 
-Their results differ from ``math.log``/``math.exp`` in the last bit for a fraction of the
-inputs (about 1 in 400 for the logarithm); the tests (``tests/test_vector_math.py``) hold
-them within 1 ulp of numpy's and check the special values. Each function takes the length
-``n`` to work on and a scratch array of at least that length (the bit manipulations go
-through memory, which is what lets the loops vectorise).
+Their results differ from numpy's in the last bit for a fraction of the inputs (about 1 in
+10,000 for the logarithm, 1 in 10 for the exponential); the tests
+(``tests/test_vector_math.py``) hold them within 1 ulp of numpy's and check the special
+values. Each function takes the length ``n`` to work on (checked against the arrays once: the
+loops do not check their bounds) and a scratch array of shape (2, >= n) (the bit
+manipulations go through memory, which is what lets the loops vectorise).
 
 Special values are IEEE's: ``log`` of 0 is ``-inf``, of a negative number or NaN NaN, of
 ``inf`` ``inf``, of a subnormal number its logarithm; ``exp`` overflows to ``inf`` and
