@@ -279,16 +279,11 @@ def _nearest(du, circular):
 @vector_kernel
 def _phase_bounds(x_last, mu_last, log_const, var_last, circular, bound):
     """``bound[k] = log_const[k] - 0.5 v**2 / var_last[k]``, ``v`` the last input's difference
-    to each component's mean (for angles, to its nearest copy, as :func:`_nearest`): the upper
-    bound of each component's log-weight in :func:`gmr_point`, in a loop without branches
-    (selects), which LLVM vectorises; the same operations, so the same bits."""
+    to each component's mean (for angles, to its nearest copy, :func:`_nearest`): the upper
+    bound of each component's log-weight in :func:`gmr_point`, in a loop of its own, over
+    contiguous arrays, which LLVM vectorises."""
     for k in range(mu_last.shape[0]):
-        v = x_last - mu_last[k]
-        if circular:
-            v = v - TWO_PI * np.round(v / TWO_PI) if abs(v) > 3 * math.pi else v
-            big = v > math.pi
-            v = v - TWO_PI if big else v
-            v = v + TWO_PI if (not big) and v < -math.pi else v
+        v = _nearest(x_last - mu_last[k], circular)
         bound[k] = log_const[k] - 0.5 * v * v / var_last[k]
 
 
@@ -1403,6 +1398,13 @@ def filter_work(G: int, R: int) -> np.ndarray:
     return np.empty((7, G * R))
 
 
+@kernel
+def _check_work(work, n):
+    """The filter stages' loops do not check their bounds: their work space is checked once."""
+    if work.shape[0] < 7 or work.shape[1] < n:
+        raise ValueError("filter stage: work space smaller than the rows' cells (filter_work)")
+
+
 @vector_kernel
 def filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_half_log, x_op, v_op,
                     use_velocity, ev, g0, g1, top, vel_rel2, measured, paces, band_vel2, band_deviation, work):
@@ -1426,8 +1428,7 @@ def filter_evidence(mean, nu, weight, pos_nv, pos_half_log, pred_v, vel_nv, vel_
     per_cell_band = band_deviation > 0 and band_vel2.shape[1] > 0
     per_cell_var = per_cell_band or measured > 0
     k2 = band_deviation * band_deviation
-    if work.shape[0] < 7 or work.shape[1] < n:  # the loops below do not check their bounds
-        raise ValueError("filter_evidence: work space smaller than the rows' cells (filter_work)")
+    _check_work(work, n)
     evf = work[0]  # these rows of ev, copied there at the end (a slice of ev would not vectorise)
     arg = work[1]
     lg = work[2]
@@ -1502,8 +1503,7 @@ def filter_weigh(out, ev, top, g0, g1, total, work):
     o = g0 * R
     flat = ev.reshape(ev.shape[0] * R)
     prior = out.reshape(out.shape[0] * R)
-    if work.shape[0] < 7 or work.shape[1] < n:  # the loops below do not check their bounds
-        raise ValueError("filter_weigh: work space smaller than the rows' cells (filter_work)")
+    _check_work(work, n)
     arg = work[0]
     w = work[1]
     for i in range(n):
