@@ -348,3 +348,46 @@ def test_first_departure_is_its_reference(model):
                 n = G // 2 if circular else G + 1 - i
                 assert first_departure(p, int(i), n, b, circular) == first_departure_reference(p, int(i), n, b,
                                                                                                circular)
+
+
+def test_descent_bottom_is_its_reference(model):
+    """The lead's descent kernel (compiled.descent_bottom, with compiled.next_bottom) against its
+    numpy reference through the turn gate's next_bottom: on the clock's own mean path and gate
+    from every start, and on random paths with gates of their own, rhythmic and not, at
+    allowances from none to any."""
+    from teleprim.numerics.compiled import descent_bottom, first_departure, next_bottom
+    from teleprim.sharing.clock import ClockEstimator, descent_bottom_reference
+    from teleprim.sharing.phase_filter import TurnGate
+
+    clock = ClockEstimator(model, [model.dof_index("y")], estimator="filter", lead=0.25)
+    _, path = clock._mean_path()
+    rng = np.random.default_rng(1)
+    cases = [(path, clock._lead_band, clock.filter.gate, True)]
+    for d in (1, 2, 3):
+        p = np.cumsum(rng.normal(size=(d, 201)), axis=1)
+        b = rng.uniform(0.5, 2.0, d)
+        for circular in (True, False):
+            grid = np.arange(200) / 200 if circular else np.linspace(0.0, 1.0, 201)
+            gp = p[:, :200] if circular else p
+            gate = TurnGate(gp, b, grid, circular, gate_deep=bool(rng.integers(2)))
+            cases.append((p, b, gate, circular))
+    found = 0
+    for p, b, gate, circular in cases:
+        G = p.shape[1] - 1
+        for u in rng.uniform(-0.2, 2.5, 50) if circular else rng.uniform(0.0, 1.0, 50):
+            for d in range(p.shape[0]):
+                want = gate.next_bottom(d, float(u), 0.5)
+                got = next_bottom(gate.bottoms, gate.bottom_count, d, float(u), 0.5, circular)
+                assert (np.isnan(got) and want is None) or got == want
+        for i in [0, 1, G // 2, G - 1, *rng.integers(0, G, 30)]:
+            n = G // 2 if circular else G + 1 - i
+            k = first_departure(p, int(i), n, b, circular)
+            if k >= n:
+                continue
+            u1 = i / G + max(k - 1, 0) / G + (float(rng.integers(0, 3)) if circular else 0.0)
+            for allowance in (0.0, 0.5, 1.0, 3.0, np.inf):
+                want = descent_bottom_reference(gate, p, int(i), int(k), u1, b, allowance, circular)
+                got = descent_bottom(p, int(i), int(k), u1, b, allowance, gate.bottoms, gate.bottom_count, circular)
+                assert (np.isnan(got) and want is None) or got == want, (i, k, allowance)
+                found += want is not None
+    assert found > 20  # the descents are there, not only the Nones

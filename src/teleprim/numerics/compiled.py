@@ -830,6 +830,56 @@ def first_departure(path, i, n, band, circular):
 
 
 @kernel
+def next_bottom(bottoms, count, d, u, within, circular):
+    """Progress (unwrapped) of axis ``d``'s first gated bottom at ``u`` or after it, up to
+    ``u + within`` (NaN: none): ``TurnGate.next_bottom``, over the gate's bottoms ``bottoms``
+    (D, K), each axis's first ``count[d]`` (the reference, ``tests/test_compiled_session.py``)."""
+    u1 = u + within
+    n = math.floor(u) if circular else 0.0
+    while n <= u1:
+        for k in range(count[d]):
+            p = bottoms[d, k] + n
+            if u <= p and p <= u1:
+                return p
+        if not circular:
+            break
+        n += 1.0
+    return math.nan
+
+
+@kernel
+def descent_bottom(path, i, k, u1, band, allowance, bottoms, count, circular):
+    """``ClockEstimator._descent_bottom``: the progress (unwrapped) of the gated bottom that
+    the mean path ``path`` (D, G + 1) descends to from its departure ``k`` samples after
+    sample ``i`` (progress ``u1`` just before it), on the axes that depart downwards there (the
+    furthest when several do), the way there nowhere higher than ``allowance`` times the axis's
+    ``band`` above its lowest so far; NaN where there is none. The gate's bottoms as
+    :func:`next_bottom`'s. The reference is
+    :func:`teleprim.sharing.clock.descent_bottom_reference` (numpy)."""
+    D = path.shape[0]
+    G = path.shape[1] - 1
+    j = (i + k) % G if circular else i + k
+    out = math.nan
+    for d in range(D):
+        if not path[d, j] - path[d, i] < -band[d]:
+            continue  # not departing downwards on this axis
+        p = next_bottom(bottoms, count, d, u1, 0.5, circular)
+        if p != p:
+            continue
+        n = int(np.rint((p - u1) * G)) + 1  # Python's round: half to even
+        low = math.inf
+        climb = -math.inf
+        for m in range(n):
+            c = (j + m) % G if circular else min(j + m, G)
+            x = path[d, c]
+            low = x if x < low else low
+            climb = max(climb, x - low)
+        if n > 0 and climb <= allowance * band[d]:
+            out = p if out != out else max(out, p)
+    return out
+
+
+@kernel
 def row_sums(a, out):
     """``a.sum(axis=1)`` of a C-contiguous (G, R) array into ``out`` (G,), in numpy's own order
     (its pairwise summation along each row: for ``R <= 128`` eight running sums, as

@@ -80,6 +80,7 @@ from teleprim.errors import ArgumentError
 from teleprim.numerics.compiled import (
     WindowTables,
     all_far_at,
+    descent_bottom,
     first_departure,
     grid_log_likelihood,
     plain,
@@ -269,6 +270,28 @@ def first_departure_reference(path: np.ndarray, i: int, n: int, band: np.ndarray
     idx = (i + np.arange(n)) % G if circular else i + np.arange(n)
     far = np.abs(path[:, idx] - path[:, [i]]) > band[:, None]
     return int(np.argmax(far.any(axis=0))) if far.any() else idx.size
+
+
+def descent_bottom_reference(gate, path: np.ndarray, i: int, k: int, u1: float, band: np.ndarray,
+                             allowance: float, circular: bool) -> float | None:
+    """The numpy reference of :func:`teleprim.numerics.compiled.descent_bottom` (what
+    ``ClockEstimator._descent_bottom`` computes), through the turn gate's
+    :meth:`~teleprim.sharing.phase_filter.TurnGate.next_bottom`; None for none."""
+    G = path.shape[1] - 1
+    j = (i + k) % G if circular else i + k
+    out: float | None = None
+    for d in range(path.shape[0]):
+        if not path[d, j] - path[d, i] < -band[d]:
+            continue
+        p = gate.next_bottom(d, u1, 0.5)
+        if p is None:
+            continue
+        kk = np.arange(j, j + int(round((p - u1) * G)) + 1)
+        run = path[d, kk % G] if circular else path[d, np.minimum(kk, G)]
+        # a descent: nowhere on the way higher than the allowance above its lowest so far
+        if float(np.max(run - np.minimum.accumulate(run))) <= allowance * band[d]:
+            out = p if out is None else max(out, p)
+    return out
 
 
 #: The last fraction of a rhythmic cycle whose start ties count as just before its start: the
@@ -721,28 +744,16 @@ class ClockEstimator:
         ``M`` (D, G + 1) descends to from its departure ``k`` samples after sample ``i``
         (progress ``u1`` just before it), on the axes that depart downwards there (the
         furthest when several do); None where none does, the path rises on the way by more
-        than ``lead_descent`` times the lead's band, or the filter has no turn gate."""
+        than ``lead_descent`` times the lead's band, or the filter has no turn gate. The
+        kernel :func:`~teleprim.numerics.compiled.descent_bottom` (its numpy reference
+        :func:`descent_bottom_reference`)."""
         gate = None if self.filter is None else self.filter.gate
         if gate is None:
             return None
-        circular = bool(self.model.phase.circular)
-        G = M.shape[1] - 1
-        j = (i + k) % G if circular else i + k
-        band = self._lead_band
-        assert band is not None and self.lead_descent is not None  # only with lead and lead_descent
-        out: float | None = None
-        for d in range(M.shape[0]):
-            if not M[d, j] - M[d, i] < -band[d]:
-                continue  # not departing downwards on this axis
-            p = gate.next_bottom(d, u1, 0.5)
-            if p is None:
-                continue
-            kk = np.arange(j, j + int(round((p - u1) * G)) + 1)
-            path = M[d, kk % G] if circular else M[d, np.minimum(kk, G)]
-            # a descent: nowhere on the way higher than the allowance above its lowest so far
-            if float(np.max(path - np.minimum.accumulate(path))) <= self.lead_descent * band[d]:
-                out = p if out is None else max(out, p)
-        return out
+        assert self._lead_band is not None and self.lead_descent is not None  # only with lead and lead_descent
+        p = descent_bottom(M, i, k, u1, self._lead_band, float(self.lead_descent), gate.bottoms, gate.bottom_count,
+                           bool(self.model.phase.circular))
+        return None if math.isnan(p) else float(p)
 
     def _phase_at_arc(self, target: float) -> float:
         """The phase (rhythmic: unwrapped) at which the mean path on the operator's axes has
@@ -1244,5 +1255,5 @@ ESTIMATORS = {"window": _window_search, "filter": _phase_filter}
 
 
 __all__ = ["COARSE_NATS", "ESTIMATORS", "PRUNE_NATS", "START_WRAP", "ClockEstimator", "ClockState", "PhaseLikelihood",
-           "TrueProgressClock", "first_departure_reference", "reference_progress_map", "start_clock",
+           "TrueProgressClock", "descent_bottom_reference", "first_departure_reference", "reference_progress_map", "start_clock",
            "start_likelihood"]

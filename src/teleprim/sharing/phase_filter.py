@@ -490,6 +490,12 @@ class TurnGate:
                 idx = (e[k] + np.arange(n + 1)) % G if self.circular else e[k] + np.arange(n + 1)
                 runs.append(np.maximum.accumulate(mean[d, idx] - mean[d, e[k]]))
             self.withdrawal.append(runs)
+        # The gated bottoms' progress as one array (D, K), each axis's first ``bottom_count[d]``,
+        # for the compiled kernels (next_bottom, descent_bottom).
+        self.bottom_count = np.array([pos.size for pos, _sg in self.gated], dtype=np.int64)
+        self.bottoms = np.full((len(self.gated), max(1, int(self.bottom_count.max(initial=0)))), np.inf)
+        for d, (pos, _sg) in enumerate(self.gated):
+            self.bottoms[d, :pos.size] = pos
 
     def new_state(self, u: float | None) -> GateState:
         """A gate's state with the clock at ``u`` (None: not started): no operator turns, none taken."""
