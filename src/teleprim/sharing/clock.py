@@ -1255,5 +1255,5 @@ ESTIMATORS = {"window": _window_search, "filter": _phase_filter}
 
 
 __all__ = ["COARSE_NATS", "ESTIMATORS", "PRUNE_NATS", "START_WRAP", "ClockEstimator", "ClockState", "PhaseLikelihood",
-           "TrueProgressClock", "descent_bottom_reference", "first_departure_reference", "reference_progress_map", "start_clock",
-           "start_likelihood"]
+           "TrueProgressClock", "descent_bottom_reference", "first_departure_reference", "reference_progress_map",
+           "start_clock", "start_likelihood"]
