@@ -161,10 +161,10 @@ def test_filter_state_is_explicit(rhythmic):
     clock.start(X[0])
     for x in X[:1000]:
         clock.update(x, 1e-3)
-    saved = (copy.deepcopy(clock.state), copy.deepcopy(clock.filter.state), copy.deepcopy(clock.filter._history),
-             clock.filter._time, clock.filter.velocity)
+    # (the filter's state holds the velocity's history and the turn gate's state too)
+    saved = (copy.deepcopy(clock.state), copy.deepcopy(clock.filter.state), clock.filter._time)
     first = [clock.update(x, 1e-3) for x in X[1000:]]
-    clock.state, clock.filter.state, clock.filter._history, clock.filter._time, clock.filter.velocity = saved
+    clock.state, clock.filter.state, clock.filter._time = saved
     again = [clock.update(x, 1e-3) for x in X[1000:]]
     assert first == again
     assert np.all(np.diff(first) >= 0)  # the clock never runs backwards
@@ -178,8 +178,16 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
 
     checked = []
 
-    def kernel_and_reference(b, t, terms, x, v, use_velocity, use_evidence, out, work):
-        phase_filter_step(b, t, terms, x, v, use_velocity, use_evidence, out, work)
+    update = pf.filter_update
+
+    def kernel_and_reference(b, out, t, terms, work, pu, box, gt, gs, hist, meta, velocity, no_velocity, fs, x,
+                             given, outside, velocity_evidence, *rest):
+        # The whole update's kernel (compiled_filter.filter_update), then its step's reference
+        # on the same belief and inputs (the velocity it measured, where it used one).
+        known = update(b, out, t, terms, work, pu, box, gt, gs, hist, meta, velocity, no_velocity, fs, x, given,
+                       outside, velocity_evidence, *rest)
+        use_velocity, use_evidence = bool(velocity_evidence and known), not outside
+        v = velocity.copy() if use_velocity else no_velocity
         t = FilterTables(*t)
         ev = filter_log_evidence(x, v if use_velocity else None, t.mean, t.var, t.slope, t.paces, t.duration,
                                  t.pos_noise2, t.vel_floor2, t.vel_rel2, t.nu, t.measured,
@@ -188,8 +196,9 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
                           pause_in=t.pause_in, pause_out=t.pause_out, resume=t.resume, circular=t.circular)
         np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)
         checked.append(use_velocity)
+        return known
 
-    monkeypatch.setattr(pf, "phase_filter_step", kernel_and_reference)
+    monkeypatch.setattr(pf, "filter_update", kernel_and_reference)
     u = np.linspace(0.0, 0.5, 4000)
     X = _mean_path(rhythmic, u)
     clock = ClockEstimator(rhythmic, [1], estimator="filter", filter_options={"spread_update": False, **options})

@@ -52,11 +52,27 @@ from teleprim.numerics.compiled import (
     filter_terms,
     filter_weigh,
     filter_work,
-    phase_filter_step,
+    next_bottom,
     plain,
     row_sums,
 )
 from teleprim.numerics.compiled import filter_read_out as compiled_read_out
+from teleprim.numerics.compiled_filter import (
+    F_BEHIND,
+    F_CAP,
+    F_ELAPSED,
+    F_ESTIMATE,
+    F_PACE,
+    F_RATE,
+    F_TIME,
+    apply_read_out,
+    filter_update,
+    gate_advance,
+    gate_cap,
+    gate_observe,
+    measure_velocity,
+    new_zigzag,
+)
 from teleprim.numerics.constants import TWO_PI
 
 
@@ -496,159 +512,111 @@ class TurnGate:
         self.bottoms = np.full((len(self.gated), max(1, int(self.bottom_count.max(initial=0)))), np.inf)
         for d, (pos, _sg) in enumerate(self.gated):
             self.bottoms[d, :pos.size] = pos
+        # The rest of the compiled gate's tables (teleprim.numerics.compiled_filter's ``gt``):
+        # the confirmations and the withdrawals, padded (inf: searchsorted's bins are the same).
+        K = self.bottoms.shape[1]
+        confirmed = np.full((len(self.gated), K), np.inf)
+        run_len = np.zeros((len(self.gated), K), dtype=np.int64)
+        for d, runs in enumerate(self.withdrawal):
+            confirmed[d, :self.confirmed[d].size] = self.confirmed[d]
+            for k, r in enumerate(runs):
+                run_len[d, k] = r.size
+        W = max(1, int(run_len.max(initial=0)))
+        padded = np.full((len(self.gated), K, W), np.inf)
+        for d, runs in enumerate(self.withdrawal):
+            for k, r in enumerate(runs):
+                padded[d, k, :r.size] = r
+        self.tables = (self.bottoms, self.bottom_count, confirmed, padded, run_len, self.floor, self.band,
+                       self.rising, self.reach, self.follow, self.after_descent, self.circular,
+                       float(self.grid[1] - self.grid[0]))
 
     def new_state(self, u: float | None) -> GateState:
         """A gate's state with the clock at ``u`` (None: not started): no operator turns, none taken."""
         D = len(self.gated)
-        return GateState(seen=[Zigzag(b) for b in self.band], taken=[-1] * D, owed=[0] * D, owed_at=[np.inf] * D,
-                         passed_u=u)
+        return GateState(zig=new_zigzag(D), turns=np.zeros((D, GateState.ROOM)), nturns=np.zeros(D, dtype=np.int64),
+                         taken=np.full(D, -1, dtype=np.int64), owed=np.zeros(D, dtype=np.int64),
+                         owed_at=np.full(D, np.inf), passed=np.array([np.nan if u is None else float(u), 0.0]),
+                         velocity=np.zeros(D))
 
     def observe(self, st: GateState, x: np.ndarray, v: np.ndarray | None = None) -> None:
         """One operator position (shape (D,)) on its axes, and its velocity (None: unknown)."""
-        st.velocity = None if v is None else np.array(v, dtype=float)
-        for d, z in enumerate(st.seen):
-            n = len(z.turns)
-            z.observe(float(x[d]))
-            if len(z.turns) > n and z.turns[-1] > 0 and st.owed[d] > 0 and self._own_turn(z, d, len(z.turns) - 1):
-                st.taken[d] = len(z.turns) - 1  # the rise a bottom already passed was waiting for
-                st.owed[d] -= 1
-
-    def _ahead(self, d: int, u0: float, u1: float, closed: bool):
-        """Gated turns of axis ``d`` at progress ``u0 <= p < u1`` (``closed``: ``<= u1``;
-        unwrapped), in order: ``(p, sign, where the path has risen the band, its index)``."""
-        pos, sg = self.gated[d]
-        conf = self.confirmed[d]
-        if pos.size == 0 or u1 < u0:
-            return
-        n = float(np.floor(u0)) if self.circular else 0.0
-        while n <= u1:
-            for k in range(pos.size):
-                p = float(pos[k]) + n
-                if u0 <= p and (p <= u1 if closed else p < u1):
-                    yield p, int(sg[k]), float(conf[k]) + n, k
-            if not self.circular:
-                return
-            n += 1.0
+        st.make_room()
+        x = np.ascontiguousarray(x, dtype=float)
+        gate_observe(self.tables, st.arrays(), x, x if v is None else np.ascontiguousarray(v, dtype=float),
+                     v is not None)
 
     def next_bottom(self, d: int, u: float, within: float) -> float | None:
         """Progress (unwrapped) of axis ``d``'s first gated bottom at ``u`` or after it, up to
         ``u + within``; None if there is none."""
-        for p, _sign, _conf, _k in self._ahead(d, u, u + within, closed=True):
-            return p
-        return None
-
-    def _follow(self, st: GateState, d: int, u: float) -> float:
-        """``follow``: the furthest the clock may go on axis ``d``'s withdrawal it is on (inf: none)."""
-        z = st.seen[d]
-        if not z.turns or z.turns[-1] < 0 or st.taken[d] != len(z.turns) - 1:
-            return np.inf  # no rise of the operator's own now, or not the one the clock's bottom took
-        pos = self.gated[d][0]
-        du = self.grid[1] - self.grid[0]
-        for k in range(pos.size):
-            p = float(pos[k]) + (np.floor(u - float(pos[k])) if self.circular else 0.0)  # the copy at or before u
-            if p <= u < p + (self.withdrawal[d][k].size - 1) * du:
-                return self._up_to(st, d, k, p)
-        return np.inf
-
-    def _up_to(self, st: GateState, d: int, k: int, p: float) -> float:
-        """Where on the withdrawal from gated bottom ``k`` of axis ``d`` (at ``p``) the path has risen
-        as far as the operator from its low (its current run's start to its highest), while the
-        operator is rising (inf once it is not: at its carry the gate lets the clock go)."""
-        run = self.withdrawal[d][k]
-        v = st.velocity
-        if v is None or not v[d] > self.rising[d]:
-            return np.inf
-        z = st.seen[d]
-        rise = z.ext - z.start
-        if rise >= self.reach * self.band[d]:
-            return np.inf  # risen out of the hole's part of the withdrawal: let it go
-        b = int(np.searchsorted(run, rise))  # the first bin where the path has risen that far
-        return p + min(b, run.size - 1) * (self.grid[1] - self.grid[0])
-
-    def _own_turn(self, z: Zigzag, d: int, j: int) -> bool:
-        """Whether the operator's turn ``j`` on axis ``d`` (its zigzag ``z``) may be taken by a
-        gated bottom: any, or with ``after_descent`` not the first when it began more than the
-        band above the path's highest gated bottom (:class:`Zigzag`'s first run begins at the
-        lowest value seen before it, where the operator started, not at a low of its own)."""
-        if not self.after_descent or j > 0:
-            return True
-        return bool(z.first <= self.floor[d] + self.band[d])
-
-    def _take(self, st: GateState, d: int, sign: int, after: int) -> int:
-        """Index of the operator's first turn of ``sign`` on axis ``d`` after ``after`` that
-        :meth:`_own_turn` allows, or -1."""
-        turns = st.seen[d].turns
-        for j in range(after + 1, len(turns)):
-            if turns[j] == sign and self._own_turn(st.seen[d], d, j):
-                return j
-        return -1
+        p = next_bottom(self.bottoms, self.bottom_count, int(d), float(u), float(within), self.circular)
+        return None if math.isnan(p) else float(p)
 
     def advance(self, st: GateState, u: float) -> None:
         """The clock is at ``u``: each gated turn it passed (``passed_u <= p < u``) since the last
         call takes its operator turn (a clock held at a turn has not passed it)."""
-        if st.passed_u is not None and u > st.passed_u:
-            for d in range(len(self.gated)):
-                for _p, sign, conf, _k in self._ahead(d, st.passed_u, u, closed=False):
-                    j = self._take(st, d, sign, st.taken[d])
-                    if j >= 0:
-                        st.taken[d] = j
-                    else:  # passed while the operator was rising (not yet the band): its rise is owed
-                        st.owed[d] += 1
-                        st.owed_at[d] = conf
-        st.passed_u = u if st.passed_u is None else max(st.passed_u, u)
+        gate_advance(self.tables, st.arrays(), float(u))
 
     def cap(self, st: GateState, u: float, reach: float) -> float:
         """The furthest the clock may go from ``u`` (at most ``u + reach``): the extremum of the
         first gated turn ahead that has no operator turn left to take. An operator rising on the
         axis now (velocity above ``rising``), its rise not yet the band, lets the clock on to
         where the path has risen the band, and no further until the operator has too."""
-        cap = u + reach
-        v = st.velocity
-        for d in range(len(self.gated)):
-            if st.owed[d] > 0:  # passed rising: no further than the path's own rise of the band
-                cap = min(cap, st.owed_at[d])
-                continue
-            if self.follow:
-                cap = min(cap, self._follow(st, d, u))
-            taken = st.taken[d]
-            free = v is not None and bool(v[d] > self.rising[d])
-            for p, sign, conf, k in self._ahead(d, u, u + reach, closed=True):
-                j = self._take(st, d, sign, taken)
-                if j < 0:
-                    cap = min(cap, conf if free else p)
-                    break
-                if self.follow and j == len(st.seen[d].turns) - 1:  # the operator's rise now: follow it
-                    cap = min(cap, self._up_to(st, d, k, p))
-                    break
-                taken = j
-        return max(cap, u)
+        return float(gate_cap(self.tables, st.arrays(), float(u), float(reach)))
 
 
 @dataclass
 class GateState:
-    """The turn gate's state (:class:`TurnGate`), part of :class:`FilterState`.
+    """The turn gate's state (:class:`TurnGate`), part of :class:`FilterState`: arrays, so that
+    the compiled update (:mod:`teleprim.numerics.compiled_filter`) and Python work on the same.
 
     Attributes
     ----------
-    seen : list of Zigzag
-        The operator's turns on each axis.
-    taken : list of int
+    zig : array, shape (D, ZIG_FIELDS)
+        The operator's zigzag on each axis (:class:`Zigzag`'s fields the gate reads).
+    turns : array, shape (D, C)
+        Each axis's confirmed turns' directions (+1 up, -1 down), the first ``nturns[d]``.
+    nturns : array of int, shape (D,)
+    taken : array of int, shape (D,)
         Per axis, the operator turn the last gated turn the clock passed took (-1: none).
-    owed, owed_at : list
+    owed, owed_at : arrays, shape (D,)
         Per axis, gated turns the clock passed while the operator was rising (its rise not yet
         the band), and where the path has risen the band after the last of them.
-    passed_u : float or None
-        The clock up to which the gated turns are accounted for.
-    velocity : array or None
-        The operator's last velocity on its axes.
+    passed : array, shape (2,)
+        The clock up to which the gated turns are accounted for (NaN: not started), and
+        whether the operator's velocity is known (1) or not (0).
+    velocity : array, shape (D,)
+        The operator's last velocity on its axes (where known).
     """
 
-    seen: list
-    taken: list
-    owed: list
-    owed_at: list
-    passed_u: float | None
-    velocity: np.ndarray | None = None
+    #: Turns a new state has room for; :meth:`make_room` doubles it when the next might not fit.
+    ROOM = 64
+
+    zig: np.ndarray
+    turns: np.ndarray
+    nturns: np.ndarray
+    taken: np.ndarray
+    owed: np.ndarray
+    owed_at: np.ndarray
+    passed: np.ndarray
+    velocity: np.ndarray
+
+    def arrays(self) -> tuple:
+        """The compiled gate's state tuple (``gs``)."""
+        return (self.zig, self.turns, self.nturns, self.taken, self.owed, self.owed_at, self.passed, self.velocity)
+
+    def make_room(self, turns: int = 1) -> None:
+        """Make room for ``turns`` more turns on every axis."""
+        C = self.turns.shape[1]
+        if int(self.nturns.max(initial=0)) + turns > C:
+            grown = np.zeros((self.turns.shape[0], 2 * C + turns))
+            grown[:, :C] = self.turns
+            self.turns = grown
+
+    @property
+    def passed_u(self) -> float | None:
+        """The clock up to which the gated turns are accounted for (None: not started)."""
+        u = float(self.passed[0])
+        return None if math.isnan(u) else u
 
 
 @dataclass
@@ -673,6 +641,11 @@ class FilterState:
         The furthest the clock may go until the next update (the turn gate's; inf: none).
     gate : GateState or None
         The turn gate's state (``PhaseFilter(turn_band=None)``: None).
+    history : array, shape (H, 1 + D)
+        The operator's positions at the last updates, ``[time, x]`` rows in a ring
+        (``history_meta = [first row, rows]``): the velocity's (``velocity_span``).
+    velocity : array, shape (D,)
+        The operator's velocity from them, where ``velocity_known``.
     """
 
     belief: np.ndarray
@@ -683,9 +656,12 @@ class FilterState:
     elapsed: float = 0.0
     held: bool = False
     behind: bool = False
-    history: list = field(default_factory=list)
     cap: float = np.inf
     gate: GateState | None = None
+    history: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    history_meta: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=np.int64))
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    velocity_known: bool = False
 
 
 class SpreadUpdate:
@@ -1033,11 +1009,10 @@ class PhaseFilter:
         logr = np.log(self.paces[1:])
         prior = np.exp(-0.5 * (logr / self.pace_sd) ** 2)
         self.resume = np.concatenate([[0.0], prior / prior.sum()])
-        self._history: list[tuple[float, np.ndarray]] = []
         self._time = 0.0
-        self.velocity: np.ndarray | None = None
-        self.state = FilterState(belief=self._initial(0.0), u=0.0,
-                                 gate=None if self.gate is None else self.gate.new_state(None))
+        # The update's read-out buffers, and the velocity the step takes where there is none.
+        self._pu, self._box, self._no_velocity = np.empty(G), np.empty(G), np.zeros(self.dofs.size)
+        self.state = self._new_state(0.0, None)
 
     # -- belief helpers ------------------------------------------------------------------
     def _initial(self, u0: float, pace_belief: np.ndarray | None = None, width: float = 0.005) -> np.ndarray:
@@ -1058,6 +1033,34 @@ class PhaseFilter:
                 "pause_in": self.pause_in, "pause_out": self.pause_out, "resume": self.resume,
                 "circular": self.circular}
 
+    def _new_state(self, u0: float, gate_u: float | None) -> FilterState:
+        """A state at progress ``u0`` with no velocity history (the gate's clock at ``gate_u``)."""
+        # The history keeps the rows of the last velocity_span s, at updates at least a period
+        # apart (each drops the rows that old): a few more rows than that span holds.
+        rows = int(np.ceil(self.velocity_span / self.period)) + 8
+        return FilterState(belief=self._initial(u0), u=u0, estimate=u0,
+                           gate=None if self.gate is None else self.gate.new_state(gate_u),
+                           history=np.zeros((rows, 1 + self.dofs.size)), velocity=np.zeros(self.dofs.size))
+
+    @property
+    def velocity(self) -> np.ndarray | None:
+        """The operator's velocity on the filter's axes at the last update (None: not known)."""
+        st = self.state
+        return st.velocity.copy() if st.velocity_known else None
+
+    def _scalars(self) -> np.ndarray:
+        """The state's scalars for the compiled update (``fs``, in the order of
+        :data:`~teleprim.numerics.compiled_filter.FS_FIELDS`)."""
+        st = self.state
+        return np.array([self._time, st.elapsed, st.u, st.rate, st.estimate, st.pace, st.cap,
+                         1.0 if st.behind else 0.0])
+
+    def _take_scalars(self, fs: np.ndarray) -> None:
+        st = self.state
+        self._time, st.elapsed = float(fs[F_TIME]), float(fs[F_ELAPSED])
+        st.rate, st.estimate, st.pace = float(fs[F_RATE]), float(fs[F_ESTIMATE]), float(fs[F_PACE])
+        st.cap, st.behind = float(fs[F_CAP]), bool(fs[F_BEHIND])
+
     # -- clock interface ---------------------------------------------------------------
     @property
     def s(self) -> float:
@@ -1066,11 +1069,9 @@ class PhaseFilter:
     def start(self, s0: float) -> None:
         """Start at phase ``s0`` (the Table 1 start rule picks it)."""
         u0 = float(self.phase.to_progress(np.array([s0]))[0])
-        self.state = FilterState(belief=self._initial(u0), u=u0, estimate=u0,
-                                 gate=None if self.gate is None else self.gate.new_state(u0))
+        self.state = self._new_state(u0, u0)
         self._pending = False
-        self._history.clear()
-        self._time, self.velocity = 0.0, None
+        self._time = 0.0
 
     def relocate(self, s: float) -> None:
         """The clock was moved from outside (autonomy): the belief follows, its pace kept."""
@@ -1083,18 +1084,14 @@ class PhaseFilter:
         self._pending = False
         st.u = st.estimate = u
         st.cap = np.inf
-        self._history.clear()
-        self.velocity = None
+        st.history_meta[:] = 0
+        st.velocity_known = False
         st.gate = None if self.gate is None else self.gate.new_state(u)
 
     def _measure_velocity(self, xd: np.ndarray) -> None:
-        h = self._history
-        h.append((self._time, xd))
-        while len(h) > 2 and self._time - h[1][0] >= self.velocity_span * (1.0 - 1e-9):
-            h.pop(0)
-        t0, x0 = h[0]
-        span = self._time - t0
-        self.velocity = (h[-1][1] - x0) / span if span >= 0.5 * self.velocity_span else None
+        st = self.state
+        st.velocity_known = bool(measure_velocity(st.history, st.history_meta, self._time, xd, self.velocity_span,
+                                                  st.velocity))
 
     def advance(self, dt: float) -> float:
         """Move the clock on by ``dt`` at the current rate (no update); returns the phase."""
@@ -1114,15 +1111,8 @@ class PhaseFilter:
         ``velocity`` (shape (n_dofs,)): use this instead of the one measured from positions.
         """
         st = self.state
-        self._time += st.elapsed if st.elapsed > 0 else self.period
-        st.elapsed = 0.0
-        xd = np.asarray(position, dtype=float)[self.dofs]
-        self._measure_velocity(xd)
-        if velocity is not None:
-            self.velocity = np.asarray(velocity, dtype=float)[self.dofs]
-        if self.gate is not None and st.gate is not None:
-            self.gate.observe(st.gate, xd, self.velocity)
-        v = self.velocity if self.velocity_evidence else None
+        xd = np.ascontiguousarray(np.asarray(position, dtype=float)[self.dofs])
+        given = None if velocity is None else np.ascontiguousarray(np.asarray(velocity, dtype=float)[self.dofs])
         if self._tables is None:
             self._named_tables = FilterTables(
                 shifts=self.shifts, diffusion=self.diffusion, switch=self.switch, pause_in=self.pause_in,
@@ -1135,60 +1125,55 @@ class PhaseFilter:
             self._terms = filter_terms(self._tables)
             self._work = filter_work(*st.belief.shape)
         assert self._terms is not None and self._named_tables is not None  # built with the tables
-        v_arg = np.zeros_like(xd) if v is None else v
-        if self.spread_update:
-            job = self._job
-            if job is None:
-                job = self._job = SpreadUpdate(st.belief.shape, self._named_tables, self._terms, self.paces, self.lead,
-                                               self.circular)
-            elif self._pending:  # the previous update: its rest, if any, then its estimate
-                job.work_to(1.0)
-                st.belief = job.out.copy()
-                self._apply_read_out(*job.read_out)
-            job.begin(st.belief, xd, v_arg, v is not None, not outside)
-            self._pending = True
+        if st.gate is not None:
+            st.gate.make_room()
+        if not self.spread_update:
+            # The whole update in one kernel (the compiled cycles call it too).
+            fs = self._scalars()
+            out = np.empty_like(st.belief)
+            gate = self.gate
+            known = filter_update(
+                st.belief, out, self._tables, self._terms, self._work, self._pu, self._box,
+                None if gate is None else gate.tables, None if st.gate is None else st.gate.arrays(), st.history,
+                st.history_meta, st.velocity, self._no_velocity, fs, xd, given, bool(outside), self.velocity_evidence,
+                self.velocity_span, self.period, self.paces, self.grid, self.lead, self.gain, self.fastest,
+                self.duration)
+            st.belief = out
+            st.velocity_known = bool(known)
+            self._take_scalars(fs)
             return
-        b = st.belief
-        out = np.empty_like(b)
-        phase_filter_step(b, self._tables, self._terms, xd, v_arg, v is not None, not outside, out, self._work)
-        st.belief = out
-        self._read_out()
-
-    def _read_out(self) -> None:
-        """Estimate, pace, and the clock's rate until the next update.
-
-        Where the operator's axes are flat (y during a travel) nothing tells how far the
-        operator got: the belief spreads from where it stopped to where the axes would move
-        again (a descent; further hypotheses are refuted by the flat axes). The agent's axes
-        are safe anywhere in that stretch but too late at its end, so the estimate is the
-        ``lead`` quantile of the progress in the belief's main cluster: ahead within what
-        the evidence allows, waiting above the next hole, and the belief's centre wherever
-        the evidence is sharp. The cluster is the stretch around the mode of the
-        box-smoothed marginal (``±bins/40``) where that stays above ``1e-3`` of its peak.
-        """
-        b = self.state.belief
-        pu, box = marginal_and_box(b, self.circular, compiled=True)
-        self._apply_read_out(*compiled_read_out(b, pu, box, self.paces, self.lead, self.circular))
+        self._time += st.elapsed if st.elapsed > 0 else self.period
+        st.elapsed = 0.0
+        self._measure_velocity(xd)
+        if given is not None:
+            st.velocity[:] = given
+            st.velocity_known = True
+        v = self.velocity
+        if self.gate is not None and st.gate is not None:
+            self.gate.observe(st.gate, xd, v)
+        if not self.velocity_evidence:
+            v = None
+        v_arg = np.zeros_like(xd) if v is None else v
+        job = self._job
+        if job is None:
+            job = self._job = SpreadUpdate(st.belief.shape, self._named_tables, self._terms, self.paces, self.lead,
+                                           self.circular)
+        elif self._pending:  # the previous update: its rest, if any, then its estimate
+            job.work_to(1.0)
+            st.belief = job.out.copy()
+            self._apply_read_out(*job.read_out)
+        job.begin(st.belief, xd, v_arg, v is not None, not outside)
+        self._pending = True
 
     def _apply_read_out(self, g: int, offset: int, pace: float) -> None:
-        """The clock's estimate, pace and rate from a read-out (:func:`filter_read_out`)."""
+        """The clock's estimate, pace and rate from a read-out (:func:`filter_read_out`; the
+        kernel :func:`~teleprim.numerics.compiled_filter.apply_read_out`)."""
         st = self.state
-        if not np.isfinite(pace):  # no mass near the mode: keep the clock's rate
-            return
-        est = self.grid[g] + offset * (self.grid[1] - self.grid[0])
-        if self.circular:
-            # The nearest copy of the estimate to the clock (unwrapped).
-            est = st.u + ((est - st.u + 0.5) % 1.0 - 0.5)
-        if self.gate is not None and st.gate is not None:
-            # Not past a bottom of the path the operator has not risen from (half a cycle on at most).
-            self.gate.advance(st.gate, st.u)
-            st.cap = self.gate.cap(st.gate, st.u, 0.5)
-            est = min(est, st.cap)
-        st.estimate, st.pace = est, float(pace)
-        err = est - st.u
-        st.behind = err < 0
-        rate = pace / self.duration + self.gain * err
-        st.rate = float(min(max(rate, 0.0), self.fastest / self.duration))
+        fs = self._scalars()
+        apply_read_out(None if self.gate is None else self.gate.tables, None if st.gate is None else st.gate.arrays(),
+                       fs, int(g), int(offset), float(pace), self.grid, self.circular, self.gain, self.fastest,
+                       self.duration)
+        self._take_scalars(fs)
 
     def snapshot(self) -> dict:
         """The clock, estimate and pace, for logs."""
