@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from gate_reference import ReferenceGate
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from teleprim.numerics.compiled_filter import measure_velocity
 from teleprim.sharing.phase_filter import GateState, TurnGate
-
-from gate_reference import ReferenceGate
 
 
 def _paths(seed: int, D: int, G: int) -> np.ndarray:

@@ -79,7 +79,8 @@ def _both(monkeypatch, run):
 def _count_filter_stops(monkeypatch):
     """Counts of the filter clock's stops in the compiled cycles by what Python makes there
     (ClockEstimator._end_updates' ``state[5]``: 1 an update, 2 the lead's target, 3 observe's
-    update; -1: an update while the agent's clock was halted)."""
+    update; -1: an update while the agent's clock was halted), and ``"made"``: the updates the
+    compiled cycles made themselves (``state[25]``)."""
     from collections import Counter
 
     from teleprim.sharing.clock import ClockEstimator
@@ -89,6 +90,7 @@ def _count_filter_stops(monkeypatch):
 
     def counted(self, state, position):
         counts[int(state[5])] += 1
+        counts["made"] += int(state[25]) if state[12] else 0
         if state[5] == 1 and state[4]:
             counts[-1] += 1
         return original(self, state, position)
@@ -156,19 +158,22 @@ def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model
         shared = int((~ref.autonomous).sum())
         # (a tracking threshold of 0.05 halts the clock at contacts for longer: more of them)
         assert compiled > (0.8 if options is FILTER_NO_LEAD else 0.9) * shared, dict(dues)
-        # Table 1's settings: the kernel made the re-estimations (one every 20 cycles) itself;
-        # the others (the filter's updates too): one call per re-estimation at least, in the
+        # Table 1's settings: the kernel made the re-estimations (one every 20 cycles) itself,
+        # and the phase filter's updates with its turn gate (the default), the lead's target
+        # after them, halted or not; the others: one call per re-estimation at least, in the
         # compiled cycles (20 of them between two)
-        if options is WINDOW:
-            assert len(calls) < shared / 200
-        else:
+        inside = options in (WINDOW, FILTER, FILTER_SHARED_HALT, FILTER_OPTIONS)
+        if inside:
+            assert len(calls) < shared / 200, (len(calls), shared, dict(dues))
+        elif options is not FILTER_NO_LEAD:  # (there the halted updates alone are Python's)
             assert len(calls) > compiled / 21, (len(calls), compiled)
-        if options is FILTER and axes == ("y",):  # no halt while shared (nor the target it left stale)
-            assert dues[1] > shared / 25 and dues[2] == 0 and dues[-1] == 0
-        if options is FILTER_SHARED_HALT:  # the lead's stale target and a halted update: Python's
-            assert dues[1] > shared / 25 and dues[2] > 0 and dues[-1] > 0
+        if options in (FILTER, FILTER_SHARED_HALT, FILTER_OPTIONS):  # their updates: the kernel's
+            # (but the first, where the filter builds its tables)
+            assert dues["made"] > shared / 25 and dues[1] <= 1 and dues[2] == 0, dict(dues)
+        if options is FILTER_NO_GATE:  # no gate: the updates are Python's
+            assert dues[1] > shared / 25 and dues["made"] == 0
         if options is FILTER_NO_LEAD:  # observe's updates (halted, no lead): Python's
-            assert dues[3] > 0
+            assert dues[3] > 0 and dues["made"] > 0
 
 
 @pytest.mark.slow

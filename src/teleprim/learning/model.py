@@ -79,6 +79,7 @@ class Primitive:
     def __post_init__(self) -> None:
         self._forcing: StackedRegressor | None = None
         self._envelope: StackedRegressor | None = None
+        self._envelope_memo: dict[tuple[bytes, bool], Any] = {}
 
     @property
     def kind(self) -> str:
@@ -135,6 +136,28 @@ class Primitive:
             self._envelope = StackedRegressor(
                 [self.dof_marginal(d, with_forcing=False) for d in range(self.n_dofs)], [1], [0])
         return self._envelope
+
+    #: Phase grids whose band :meth:`envelope_on` keeps (the oldest goes first).
+    ENVELOPE_MEMO = 16
+
+    def envelope_on(self, s: np.ndarray, return_var: bool = False) -> Any:
+        """:attr:`envelope_regressor`'s prediction at the phases ``s`` (shape (G,)) on every DOF:
+        the mean, shape (n_dofs, G, 1), and with ``return_var`` the variance too, as read-only
+        arrays, computed once per grid and kept: the clock and the phase filter of every session
+        on this model ask for the same few grids (~25 ms each)."""
+        s = np.ascontiguousarray(s, dtype=float).reshape(-1)
+        key = (s.tobytes(), bool(return_var))
+        hit = self._envelope_memo.get(key)
+        if hit is None:
+            S = np.ascontiguousarray(np.broadcast_to(s.reshape(1, -1, 1), (self.n_dofs, s.size, 1)))
+            out = self.envelope_regressor.predict(S, return_var=return_var)
+            hit = tuple(out) if return_var else (out,)
+            for a in hit:
+                a.flags.writeable = False
+            if len(self._envelope_memo) >= self.ENVELOPE_MEMO:
+                self._envelope_memo.pop(next(iter(self._envelope_memo)))
+            self._envelope_memo[key] = hit
+        return hit if return_var else hit[0]
 
     def reproduce(self, **kwargs: Any) -> Rollout:
         """Autonomous rollout; see :func:`teleprim.learning.reproduce.rollout`.

@@ -880,6 +880,25 @@ def descent_bottom(path, i, k, u1, band, allowance, bottoms, count, circular):
 
 
 @kernel
+def still_progress(u0, path, band, allowance, descent, bottoms, count, circular):
+    """``ClockEstimator._still_until`` in progress: how far (a fraction of the movement) ahead of
+    progress ``u0`` the mean path ``path`` (D, G + 1; 1 + G samples over the movement) stays
+    within ``band`` (D,) of its value there (within half a cycle where ``circular``); with
+    ``descent``, where that departure is a descent into a gated bottom
+    (:func:`descent_bottom`, ``allowance`` and the gate's ``bottoms``, ``count``), the bottom."""
+    G = path.shape[1] - 1
+    i = int(np.rint(u0 * G))  # Python's round: half to even
+    n = G // 2 if circular else G + 1 - i
+    k = first_departure(path, i, n, band, circular)
+    du = max(k - 1, 0) / G
+    if descent and k < n:
+        bottom = descent_bottom(path, i, k, u0 + du, band, allowance, bottoms, count, circular)
+        if bottom == bottom:
+            du = bottom - u0 if bottom - u0 > du else du
+    return du
+
+
+@kernel
 def row_sums(a, out):
     """``a.sum(axis=1)`` of a C-contiguous (G, R) array into ``out`` (G,), in numpy's own order
     (its pairwise summation along each row: for ``R <= 128`` eight running sums, as

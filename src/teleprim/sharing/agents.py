@@ -473,8 +473,7 @@ class HumanSynchronized(_Agent):
             model, frame = self.model, self.frame
             ph = model.phase
             u = ph.progress_samples(GRID)
-            X = np.broadcast_to(np.asarray(ph.from_progress(u), dtype=float)[None, :, None], (model.n_dofs, GRID, 1))
-            mean = model.envelope_regressor.predict(np.ascontiguousarray(X))[..., 0]  # (D, G)
+            mean = model.envelope_on(np.asarray(ph.from_progress(u), dtype=float))[..., 0]  # (D, G)
             band = frame.goal[:, None] + (mean - model.goal[:, None]) * frame.scale[:, None]
             bound = self._segments = (frame, plain(band_segments(band, self._follow, ph.circular)))
         return bound[1]
@@ -508,7 +507,7 @@ class HumanSynchronized(_Agent):
     def compiled_cycles(self, dt: float) -> tuple[tuple, tuple] | None:
         """What a compiled loop needs to run :meth:`step` for cycles of ``dt``
         (:class:`~teleprim.sharing.roles.CompiledAgent`, as
-        :meth:`AgentSynchronized.compiled_cycles`): ``(ag, (None, own))``, the motion's state
+        :meth:`AgentSynchronized.compiled_cycles`): ``(ag, (None, own, None))``, the motion's state
         and tables (:meth:`_Agent._motion_args`) and this clock's: ``own = (state, xin, env,
         mean, var, lag, wait, rate, lag_step, max_wait, coupling, code, segments, memory)``,
         ``state = [s, halted, waited, gave up, waiting, half done, tracking error, coupled]``,
@@ -547,7 +546,7 @@ class HumanSynchronized(_Agent):
         lag_step = float(self._lag_step(float(self.model.phase.wrap(self.s))))
         own = (state, xin, env, mean, var, lag, wait, float(rate), lag_step, self.max_wait, self.coupling, code,
                segments, self._lag_memory)
-        return ag, (None, own)
+        return ag, (None, own, None)
 
     def end_compiled(self, ck: tuple, position: np.ndarray) -> None:
         """Take back the clock's state after compiled cycles (:meth:`compiled_cycles`); where
@@ -694,7 +693,7 @@ class AgentSynchronized(_Agent):
 
     def compiled_cycles(self, dt: float) -> tuple[tuple, tuple] | None:
         """What a compiled loop needs to run :meth:`step` for cycles of ``dt``
-        (:class:`~teleprim.sharing.roles.CompiledAgent`): ``(ag, (ck, None))``, the motion's
+        (:class:`~teleprim.sharing.roles.CompiledAgent`): ``(ag, (ck, None, fu))``, the motion's
         state and tables (``x, v, last, follow, driven, dt tau, frame, forcing, step, cmd,
         threshold``; arrays the loop updates in place, :meth:`_Agent._motion_args`) and the
         clock's (:meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`; the
@@ -715,7 +714,8 @@ class AgentSynchronized(_Agent):
         if ck is None:
             return None
         ck[0][4] = 1.0 if self.halted else 0.0
-        return ag, (ck, None)
+        update = getattr(self.clock, "compiled_update", None)
+        return ag, (ck, None, update() if update is not None else None)
 
     def end_compiled(self, ck: tuple, position: np.ndarray) -> None:
         """Take back the clock's state after compiled cycles (:meth:`compiled_cycles`); where

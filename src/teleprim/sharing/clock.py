@@ -81,9 +81,9 @@ from teleprim.numerics.compiled import (
     WindowTables,
     all_far_at,
     descent_bottom,
-    first_departure,
     grid_log_likelihood,
     plain,
+    still_progress,
     window_argmax,
 )
 from teleprim.numerics.constants import COARSE_NATS, LOG_2PI, PRUNE_NATS, TWO_PI
@@ -591,6 +591,10 @@ class ClockEstimator:
         self._arc_tables: tuple[np.ndarray, np.ndarray] | None = None
         self._out = self.state.s  # the clock the agent runs on (the estimate, or ahead of it)
         self._target: float | None = None  # the lead's target, recomputed at re-estimations
+        # The compiled cycles' filter updates (compiled_update): their buffers and scalars.
+        self._update_buffers: np.ndarray | None = None
+        self._update_scalars: np.ndarray | None = None
+        self._update_given = False  # compiled_update's tuple went to the cycles _end_updates takes back
         self._target_count = -1
         make_filter = ESTIMATORS.get(estimator) if isinstance(estimator, str) else None
         if make_filter is None:
@@ -659,8 +663,7 @@ class ClockEstimator:
     def _mean_path_arc(model, dofs: np.ndarray, samples: int = 2001) -> tuple[np.ndarray, np.ndarray]:
         """Progress grid and the cumulative path length of the model's mean path on ``dofs``."""
         u = np.linspace(0.0, 1.0, samples)
-        S = np.broadcast_to(model.phase.from_progress(u).reshape(1, -1, 1), (model.n_dofs, samples, 1))
-        X = model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][dofs]  # (D, G)
+        X = model.envelope_on(model.phase.from_progress(u))[..., 0][dofs]  # (D, G)
         steps = np.abs(np.diff(X, axis=1)).sum(axis=0)
         return u, np.concatenate([[0.0], np.cumsum(steps)])
 
@@ -670,8 +673,7 @@ class ClockEstimator:
         if self._mean_table is None:
             model = self.model
             u = np.linspace(0.0, 1.0, 1001)
-            S = np.broadcast_to(model.phase.from_progress(u).reshape(1, -1, 1), (model.n_dofs, 1001, 1))
-            mean = model.envelope_regressor.predict(np.ascontiguousarray(S))[..., 0][self.operator.dofs]
+            mean = model.envelope_on(model.phase.from_progress(u))[..., 0][self.operator.dofs]
             self._mean_table = (u, mean)
         return self._mean_table
 
@@ -705,24 +707,30 @@ class ClockEstimator:
         """The last phase (rhythmic: unwrapped) ahead of ``s``, within half a cycle, before the
         model's mean path on the operator's axes departs from its value at ``s`` by more than
         the lead's band on some axis; with ``lead_descent`` (and ``descent``), where that
-        departure is a descent into a gated bottom, the bottom (:meth:`_descent_bottom`)."""
+        departure is a descent into a gated bottom, the bottom (:meth:`_descent_bottom`). The
+        kernel :func:`~teleprim.numerics.compiled.still_progress` (the compiled cycles' too)."""
         ph = self.model.phase
         u0 = float(ph.to_progress(s))  # a scalar: numpy's same operation as on an array of one
-        mean_u, M = self._mean_path()
-        G = mean_u.size - 1
-        i = int(round(u0 * G))
         band = self._lead_band
         assert band is not None  # only with lead
-        n = G // 2 if ph.circular else G + 1 - i
-        k = int(first_departure(M, i, n, band, bool(ph.circular)))  # first_departure_reference
-        du = max(k - 1, 0) / G
-        if descent and self.lead_descent is not None and k < n:
-            bottom = self._descent_bottom(M, i, k, u0 + du)
-            if bottom is not None:
-                du = max(du, bottom - u0)
+        du = still_progress(u0, *self._lead_tables(descent))
         if ph.circular:
             return float(s + TWO_PI * du)
         return float(ph.from_progress(min(u0 + du, 1.0)))
+
+    def _lead_tables(self, descent: bool = True) -> tuple:
+        """:func:`~teleprim.numerics.compiled.still_progress`'s arguments after ``u0``: the mean
+        path, the lead's band, ``lead_descent`` and whether it applies (with ``descent`` and a
+        turn gate), the gate's bottoms, whether rhythmic."""
+        gate = None if self.filter is None else self.filter.gate
+        use = bool(descent and self.lead_descent is not None and gate is not None)
+        if gate is not None:
+            bottoms, count = gate.bottoms, gate.bottom_count
+        else:
+            bottoms, count = np.zeros((1, 1)), np.zeros(1, dtype=np.int64)
+        band = self._lead_band if self._lead_band is not None else np.zeros(self.operator.dofs.size)  # no lead
+        return (self._mean_path()[1], band, float(self.lead_descent or 0.0), use, bottoms, count,
+                bool(self.model.phase.circular))
 
     def autonomous_start(self, s: float) -> float:
         """The clock an agent that switches to full autonomy at its clock ``s`` goes on from:
@@ -892,8 +900,31 @@ class ClockEstimator:
         state = np.array([float(s), st.rate, st.elapsed, self._time, 0.0, 0.0, float(st.count), st.step_sum, 0.0, 0.0,
                           0.0, 0.0, 1.0, st.s, fs.u, fs.rate, fs.elapsed, f.period * (1.0 - 1e-9), fs.cap,
                           0.0 if self._target is None else float(self._target), 1.0 if fresh else 0.0, lead_rate,
-                          0.0 if self.lead is None else 1.0, 0.0, 0.0])
+                          0.0 if self.lead is None else 1.0, 0.0, 0.0, 0.0, 0.0])
         return self._compiled_tuple(state, False)
+
+    def compiled_update(self) -> tuple | None:
+        """What the compiled cycles need to make the phase filter's updates themselves, with the
+        lead's target after each (:func:`teleprim.sim.mujoco.cycles.run_cycles`' ``fu``): the
+        filter's scalars and belief, two buffers for the beliefs it makes, the update's tables
+        and state (:func:`~teleprim.numerics.compiled_filter.filter_update`'s arguments) and
+        :meth:`_lead_tables`. None where the cycles leave the update to Python: other clocks
+        than the rhythmic phase filter's whole update with its turn gate, or before its first
+        update (the tables are built there). :meth:`_end_updates` takes the updates back."""
+        f = self.filter
+        if (f is None or f.spread_update or f.gate is None or f._tables is None or not self.model.phase.circular
+                or f.state.gate is None):
+            return None
+        st = f.state
+        if self._update_buffers is None or self._update_buffers.shape[1:] != st.belief.shape:
+            self._update_buffers = np.empty((2, *st.belief.shape))
+        self._update_scalars = fs = f._scalars()
+        self._update_given = True
+        lead = self._lead_tables(self.lead is not None)
+        return (fs, self._update_buffers, np.ascontiguousarray(st.belief), f._tables, f._terms, f._work, f._pu, f._box,
+                f.gate.tables, st.gate.arrays(), st.history, st.history_meta, st.velocity, f._no_velocity,
+                f.velocity_evidence, f.velocity_span, f.period, f.paces, f.grid, f.lead, f.gain, f.fastest,
+                f.duration, lead)
 
     def end_between(self, state: np.ndarray, position: np.ndarray) -> float:
         """Take back the state of :meth:`between_reestimations` after the compiled cycles (the
@@ -924,6 +955,18 @@ class ClockEstimator:
             st.held = False
         if self.lead is not None:
             self._out = float(state[0])
+        made = int(state[25])
+        if made > 0:  # the updates the compiled cycles made (compiled_update)
+            assert self._update_buffers is not None and self._update_scalars is not None
+            f._take_scalars(self._update_scalars)
+            fs.u, fs.elapsed = float(state[14]), float(state[16])
+            fs.belief = self._update_buffers[(made - 1) % 2].copy()
+            fs.velocity_known = bool(state[26])
+            st.count, st.behind, st.rate = int(state[6]), bool(state[10]), float(state[1])
+        if self._update_given and self.lead is not None:  # the lead's target, as the cycles left it
+            self._target = float(state[19])
+            self._target_count = st.count if state[20] else -1
+        self._update_given = False
         due, halted, dt = int(state[5]), bool(state[4]), float(state[24])
         if due == 1:  # _update_filter's update, then (not halted) the lead
             f.update(position, outside=False)

@@ -345,7 +345,7 @@ def _compiled_cycles(plan: Any, operator: Operator | None, slave: Slave, agent: 
     def run(i: int, n_steps: int) -> tuple[int, bool]:
         if ready is not None and not ready(dt):
             return i, True  # (a contact: the operator's state is not handed over for nothing)
-        parts = agent_cycles(dt) if agent_cycles is not None else (None, (None, None))  # None: no agent
+        parts = agent_cycles(dt) if agent_cycles is not None else (None, (None, None, None))  # None: no agent
         if parts is None:
             return i, True
         ag, ck = parts

@@ -963,8 +963,7 @@ class PhaseFilter:
         G = self.bins
         self.grid = np.arange(G) / G if self.circular else np.linspace(0.0, 1.0, G)
         du = self.grid[1] - self.grid[0]
-        S = np.broadcast_to(self.phase.from_progress(self.grid).reshape(1, -1, 1), (model.n_dofs, G, 1))
-        mean, var = model.envelope_regressor.predict(np.ascontiguousarray(S), return_var=True)
+        mean, var = model.envelope_on(self.phase.from_progress(self.grid), return_var=True)
         self.mean = np.ascontiguousarray(mean[self.dofs, :, 0])  # (D, G)
         self.var = np.ascontiguousarray(np.maximum(var[self.dofs, :, 0], 1e-12))
         if self.circular:

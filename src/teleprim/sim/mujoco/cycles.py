@@ -52,8 +52,10 @@ from teleprim.numerics.compiled import (
     all_far_at,
     operator_lags,
     progress_lags,
+    still_progress,
     window_argmax,
 )
+from teleprim.numerics.compiled_filter import F_BEHIND, F_CAP, F_ELAPSED, F_RATE, F_U, filter_update
 from teleprim.numerics.constants import TWO_PI
 from teleprim.numerics.jit import kernel
 from teleprim.sim.reactive_kernel import NORMALS_PER_CYCLE, S_DRAWN, S_FINISHED, reactive_command
@@ -104,7 +106,7 @@ def wrap_phase(s):
 
 
 @kernel
-def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
+def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, fu, merge, log):
     """Cycles ``i0 ..`` (at most to ``i1``) of the session loop, compiled.
 
     ``resume``: cycle ``i0`` is one this kernel left at :data:`REESTIMATE`, whose clock Python
@@ -203,6 +205,15 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
         target, fresh, lead_rate, lead_on = state[19], state[20] != 0.0, state[21], state[22] != 0.0
         ran = False
         due_kind = 1
+        n_updates = 0
+        if fu is not None:
+            # The phase filter's updates, made here (ClockEstimator._between_updates): its
+            # scalars, the belief (``belief``, then the two buffers in turn), its tables and
+            # state, the lead's target's tables (None: no lead).
+            (fs, buffers, belief, f_tables, f_terms, f_work, f_pu, f_box, f_gt, f_gs, f_hist, f_meta, f_vel,
+             f_no_vel, f_vel_evidence, f_span, f_period, f_paces, f_grid, f_lead, f_gain, f_fastest, f_duration,
+             lead_tables) = fu
+            known = False
         x_op = np.empty(dofs.shape[0])
         due = period * (1.0 - 1e-9)
     if own is not None:
@@ -318,17 +329,44 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
                         f_elapsed += dt
                         est = TWO_PI * f_u  # PhaseFilter.s: phase.from_progress(u)
                         if f_elapsed >= f_due:
-                            # The update (PhaseFilter.update, the clock's count, behind and
-                            # rate) and this cycle's lead: Python's, then the second half (resume).
-                            due_kind, why = 1, REESTIMATE
-                            break
+                            # The update (PhaseFilter.update, then ClockEstimator._end_updates:
+                            # the clock's count, behind and rate; the lead's target below).
+                            room = False
+                            if fu is not None:
+                                room = True
+                                nturns, turns = f_gs[2], f_gs[1]
+                                for n in range(nturns.shape[0]):
+                                    if nturns[n] + 1 > turns.shape[1]:
+                                        room = False  # the gate's turns are full: Python grows them
+                                if room:
+                                    for n in range(dofs.shape[0]):
+                                        x_op[n] = pos[dofs[n]]
+                                    fs[F_U], fs[F_ELAPSED], fs[F_RATE], fs[F_CAP] = f_u, f_elapsed, f_rate, f_cap
+                                    prior = belief if n_updates == 0 else buffers[(n_updates - 1) % 2]
+                                    known = filter_update(prior, buffers[n_updates % 2], f_tables, f_terms, f_work,
+                                                          f_pu, f_box, f_gt, f_gs, f_hist, f_meta, f_vel, f_no_vel,
+                                                          fs, x_op, None, False, f_vel_evidence, f_span, f_period,
+                                                          f_paces, f_grid, f_lead, f_gain, f_fastest, f_duration)
+                                    n_updates += 1
+                                    f_elapsed, f_rate, f_cap = fs[F_ELAPSED], fs[F_RATE], fs[F_CAP]
+                                    count += 1
+                                    behind = fs[F_BEHIND] != 0.0
+                                    rate = f_rate * f_period
+                                    fresh = False
+                            if not room:
+                                due_kind, why = 1, REESTIMATE  # Python's, then the second half (resume)
+                                break
                         if not halted:
                             if not lead_on:
                                 s = est
-                            elif not fresh:  # the lead's target is the last update's: Python's
+                            elif not fresh and fu is None:  # the lead's target is the last update's: Python's
                                 due_kind, why = 2, REESTIMATE
                                 break
                             else:
+                                if not fresh:  # ClockEstimator._lead_to's target: _still_until(est)
+                                    if fu is not None:
+                                        target = est + TWO_PI * still_progress(wrap_phase(est) / TWO_PI, *lead_tables)
+                                    fresh = True
                                 # ClockEstimator._lead_to (forward = 1: rhythmic)
                                 out = s + lead_rate * dt
                                 if out - target > 0:
@@ -422,6 +460,12 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
             state[13], state[14], state[16] = est, f_u, f_elapsed
             state[23] = 1.0 if ran else 0.0
             state[24] = dt
+            if fu is not None:
+                # The updates made here (ClockEstimator._end_updates takes them back).
+                state[1], state[6], state[10] = rate, float(count), 1.0 if behind else 0.0
+                state[15], state[18], state[19] = f_rate, f_cap, target
+                state[20] = 1.0 if fresh else 0.0
+                state[25], state[26] = float(n_updates), 1.0 if known else 0.0
         if n_inline > 0:
             state[1], state[6], state[7], state[8] = rate, float(count), step_sum, last_best
             state[9] = 1.0 if has_last else 0.0

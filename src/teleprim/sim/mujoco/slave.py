@@ -469,8 +469,9 @@ class MujocoSlave:
         Runs nothing (returns ``(i0, STOP_BEFORE)``) while the last step's contact force is not
         zero: contacts are the Python loop's. ``resume``: cycle ``i0`` is the one the last call
         left at ``REESTIMATE``, its clock re-estimated (its step finished) since. ``ck``: the
-        agent's clock, ``(estimated, own)``, one of them None (the kernel's ``ck`` and ``own``;
-        both None without an agent). ``op``: the operator's, ``(replay, reactive)``, one of
+        agent's clock, ``(estimated, own, update)``, one of the first two None (the kernel's
+        ``ck``, ``own`` and ``fu``: the phase filter's updates the kernel makes itself, or None;
+        all None without an agent). ``op``: the operator's, ``(replay, reactive)``, one of
         them None (the kernel's ``op`` and ``rop``).
 
         Returns
@@ -493,10 +494,10 @@ class MujocoSlave:
                 self._deep_m, np.array(self._holes_m, dtype=float).reshape(-1, 2), self._bore_m2)
         inserted = np.zeros(len(self._holes_m), dtype=bool)
         inserted[self._inserted] = True
-        estimated, own = ck  # the agent's clock: one of the two (the other None)
+        estimated, own, update = ck  # the agent's clock: one of the first two (the other None)
         replay, reactive = op  # the operator's: one of the two (the other None)
-        i, why = run_cycles(i0, i1, dt, bool(resume), (*sim, inserted), replay, reactive, ag, estimated, own, merge,
-                            log)
+        i, why = run_cycles(i0, i1, dt, bool(resume), (*sim, inserted), replay, reactive, ag, estimated, own, update,
+                            merge, log)
         self._n_steps += i - i0
         if why == AFTER_STEP:
             self._after_step()
