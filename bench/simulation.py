@@ -5,7 +5,7 @@ Run: ``python bench/simulation.py [--repeats R] [--clock default|window] [--filt
 ``--clock window``: the agent-synchronized agent on Table 1's window clock (``estimator="window",
 lead=None, start_noise=0``, the paper's setting, where the session runs the compiled cycles
 and the re-estimations inside them); default: the project's default clock (the phase filter,
-whose cycles between updates run compiled, the updates in Python). The human-synchronized
+whose cycles run compiled with its updates and the lead's targets). The human-synchronized
 agent's cycles run compiled on either (its own clock, the lag test and the wait inside), and
 so do the reactive subject's (``teleprim.sim.reactive_kernel``: the study's sessions) and the
 human-only session's (no agent).
@@ -242,7 +242,7 @@ def main() -> None:
           "loop, and what the agent costs more inside the loop); 'no agent': run_session with a stand-in agent "
           "replaying the run's commands. The plain loop gives the same run to the bit")
     print(f"{args.clock} clock: the agent-sync cycles between contacts run compiled (MujocoSlave.run_cycles; "
-          "the default clock's filter updates in Python between them), and so do the human-sync ones (its own "
+          "the default clock's filter updates inside them), and so do the human-sync ones (its own "
           "clock; a coupled halt in Python) and the human-only ones, with a replay or a reactive subject (its "
           "state handed to the kernel and back), so 'agent' (the Python step alone) and 'no agent' (a stand-in "
           "agent without compiled cycles: the Python loop) time the Python path, not that cycle; its rest is "

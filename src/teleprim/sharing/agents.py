@@ -697,8 +697,10 @@ class AgentSynchronized(_Agent):
         state and tables (``x, v, last, follow, driven, dt tau, frame, forcing, step, cmd,
         threshold``; arrays the loop updates in place, :meth:`_Agent._motion_args`) and the
         clock's (:meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`; the
-        pair's second is the human-synchronized clock's place, see
-        :meth:`HumanSynchronized.compiled_cycles`); hand the pair back to :meth:`end_compiled`.
+        triple's second is the human-synchronized clock's place, see
+        :meth:`HumanSynchronized.compiled_cycles`, its third the filter's updates the cycles
+        make, :meth:`~teleprim.sharing.clock.ClockEstimator.compiled_update`); hand the
+        triple back to :meth:`end_compiled`.
         None where the step is not only that: autonomy, coupling, a clock without compiled
         cycles now (other than Table 1's window or the rhythmic phase filter's, see
         ``between_reestimations``), or no step with this ``dt`` yet (the tables are bound at

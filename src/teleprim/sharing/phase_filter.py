@@ -519,13 +519,13 @@ class TurnGate:
         run_len = np.zeros((len(self.gated), K), dtype=np.int64)
         for d, runs in enumerate(self.withdrawal):
             confirmed[d, :self.confirmed[d].size] = self.confirmed[d]
-            for k, r in enumerate(runs):
-                run_len[d, k] = r.size
+            for j, r in enumerate(runs):
+                run_len[d, j] = r.size
         W = max(1, int(run_len.max(initial=0)))
         padded = np.full((len(self.gated), K, W), np.inf)
         for d, runs in enumerate(self.withdrawal):
-            for k, r in enumerate(runs):
-                padded[d, k, :r.size] = r
+            for j, r in enumerate(runs):
+                padded[d, j, :r.size] = r
         self.tables = (self.bottoms, self.bottom_count, confirmed, padded, run_len, self.floor, self.band,
                        self.rising, self.reach, self.follow, self.after_descent, self.circular,
                        float(self.grid[1] - self.grid[0]))

@@ -154,7 +154,8 @@ class CompiledSlave(Protocol):
     ck) or None`` and ``end_compiled(ck, position)``
     (:meth:`teleprim.sharing.agents.AgentSynchronized.compiled_cycles`,
     :meth:`teleprim.sharing.agents.HumanSynchronized.compiled_cycles`; ``ck`` is the clock's
-    pair ``(estimated, own)``, one of them None; no agent: ``ag`` None and both of ``ck``);
+    triple ``(estimated, own, update)``, one of the first two None, the third the estimated
+    clock's filter updates or None; no agent: ``ag`` None and all of ``ck``);
     every other case is the Python loop. An optional ``ready_for_cycles(dt) -> bool`` tells the
     loop beforehand whether :meth:`run_cycles` would run any cycle now. The compiled cycles
     must be the Python loop's to the bit; they stop at whatever they do not handle, which the

@@ -4,8 +4,9 @@ fast path, :meth:`teleprim.sim.mujoco.slave.MujocoSlave.run_cycles`).
 
 The kernel :func:`run_cycles` is the body of :func:`teleprim.sharing.loop.run_loop` for the
 cycles where nothing but arithmetic happens: an agent-synchronized agent on Table 1's window
-clock between two re-estimations, or on the default phase filter's clock between two of its
-updates (the lead's step and the turn gate's cap included), or a human-synchronized agent on
+clock between two re-estimations, or on the default phase filter's clock, its updates
+included (:func:`~teleprim.numerics.compiled_filter.filter_update`, the lead's target after
+each, the lead's step and the turn gate's cap), or a human-synchronized agent on
 its own clock (the learned pace, the operator's lag test and the wait), a replayed operator,
 the slave in free space. It calls
 MuJoCo's C ``mj_step`` directly (the library the bindings load, resolved by name), and stops
@@ -17,9 +18,10 @@ MuJoCo's C ``mj_step`` directly (the library the bindings load, resolved by name
   prediction, unless it makes the re-estimation itself (``inline``: a rhythmic clock with
   Table 1's settings, see :meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`):
   Python makes it (``ClockEstimator._reestimate``), then the kernel goes on with that cycle's
-  second half (``resume``); likewise inside a cycle whose filter update is due, or whose lead
-  target is the last update's (``ClockEstimator._end_updates`` makes the update and that
-  cycle's lead: ``PhaseFilter.update``, the turn gate, the read-out, ``_lead_to``), or where
+  second half (``resume``); likewise inside a cycle whose filter update is due where the
+  kernel does not make it (``fu`` None: a filter without its turn gate, its first update, or
+  the gate's turns full; ``ClockEstimator._end_updates`` makes the update and that cycle's
+  lead: ``PhaseFilter.update``, ``_lead_to``), or where
   a human-synchronized agent's tracking halt begins its coupling
   (``HumanSynchronized.end_compiled``: the step's rest, ``_Agent._after_motion``), after which
   the coupled cycles are the Python loop's;
@@ -144,8 +146,9 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, fu, merge, log):
         has_last_best, behind, inline re-estimations, ...]`` is updated in place (``due``: a
         re-estimation is due, the kernel stopped at :data:`REESTIMATE`); with ``state[12]``
         set, the clock is the phase filter's, ``state[13:25]`` its fields
-        (:meth:`~teleprim.sharing.clock.ClockEstimator._between_updates`), ``due`` what Python
-        makes of the cycle (1: the update, 2: the lead, 3: observe's update). ``inline``: the
+        (:meth:`~teleprim.sharing.clock.ClockEstimator._between_updates`; ``state[25:27]``:
+        the updates made here and whether the last one knew the operator's velocity), ``due``
+        what Python makes of the cycle (1: the update, 2: the lead, 3: observe's update). ``inline``: the
         kernel makes the re-estimations itself (``ClockEstimator._reestimate``'s arithmetic
         for those settings, ``search`` its window's tables and options) and goes on.
     own : tuple or None
@@ -158,6 +161,13 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, fu, merge, log):
         the cycle half done (``state[5]``), Python makes the step's rest
         (``HumanSynchronized.end_compiled``); a coupled agent (``state[7]``) stops before
         the next cycle.
+    fu : tuple or None
+        The phase filter's updates, made here with the lead's target after each
+        (:meth:`~teleprim.sharing.clock.ClockEstimator.compiled_update`: the filter's scalars,
+        its belief, two buffers the beliefs alternate in, the arguments of
+        :func:`~teleprim.numerics.compiled_filter.filter_update` and those of
+        :func:`~teleprim.numerics.compiled.still_progress`); None: Python makes them (``ck``'s
+        ``due`` 1).
     merge : tuple
         ``(g_op, g_rest, lo, hi, switch_at)``: Eq. 3's weights, the command bound and the
         switch to autonomy (inf: none).
