@@ -4,8 +4,9 @@ fast path, :meth:`teleprim.sim.mujoco.slave.MujocoSlave.run_cycles`).
 
 The kernel :func:`run_cycles` is the body of :func:`teleprim.sharing.loop.run_loop` for the
 cycles where nothing but arithmetic happens: an agent-synchronized agent on Table 1's window
-clock between two re-estimations, or on the default phase filter's clock between two of its
-updates (the lead's step and the turn gate's cap included), or a human-synchronized agent on
+clock between two re-estimations, or on the default phase filter's clock, its updates
+included (:func:`~teleprim.numerics.compiled_filter.filter_update`, the lead's target after
+each, the lead's step and the turn gate's cap), or a human-synchronized agent on
 its own clock (the learned pace, the operator's lag test and the wait), a replayed operator,
 the slave in free space. It calls
 MuJoCo's C ``mj_step`` directly (the library the bindings load, resolved by name), and stops
@@ -17,9 +18,10 @@ MuJoCo's C ``mj_step`` directly (the library the bindings load, resolved by name
   prediction, unless it makes the re-estimation itself (``inline``: a rhythmic clock with
   Table 1's settings, see :meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`):
   Python makes it (``ClockEstimator._reestimate``), then the kernel goes on with that cycle's
-  second half (``resume``); likewise inside a cycle whose filter update is due, or whose lead
-  target is the last update's (``ClockEstimator._end_updates`` makes the update and that
-  cycle's lead: ``PhaseFilter.update``, the turn gate, the read-out, ``_lead_to``), or where
+  second half (``resume``); likewise inside a cycle whose filter update is due where the
+  kernel does not make it (``fu`` None: a filter without its turn gate, its first update, or
+  the gate's turns full; ``ClockEstimator._end_updates`` makes the update and that cycle's
+  lead: ``PhaseFilter.update``, ``_lead_to``), or where
   a human-synchronized agent's tracking halt begins its coupling
   (``HumanSynchronized.end_compiled``: the step's rest, ``_Agent._after_motion``), after which
   the coupled cycles are the Python loop's;
@@ -52,8 +54,10 @@ from teleprim.numerics.compiled import (
     all_far_at,
     operator_lags,
     progress_lags,
+    still_progress,
     window_argmax,
 )
+from teleprim.numerics.compiled_filter import F_BEHIND, F_CAP, F_ELAPSED, F_RATE, F_U, filter_update
 from teleprim.numerics.constants import TWO_PI
 from teleprim.numerics.jit import kernel
 from teleprim.sim.reactive_kernel import NORMALS_PER_CYCLE, S_DRAWN, S_FINISHED, reactive_command
@@ -104,7 +108,7 @@ def wrap_phase(s):
 
 
 @kernel
-def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
+def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, fu, merge, log):
     """Cycles ``i0 ..`` (at most to ``i1``) of the session loop, compiled.
 
     ``resume``: cycle ``i0`` is one this kernel left at :data:`REESTIMATE`, whose clock Python
@@ -142,8 +146,9 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
         has_last_best, behind, inline re-estimations, ...]`` is updated in place (``due``: a
         re-estimation is due, the kernel stopped at :data:`REESTIMATE`); with ``state[12]``
         set, the clock is the phase filter's, ``state[13:25]`` its fields
-        (:meth:`~teleprim.sharing.clock.ClockEstimator._between_updates`), ``due`` what Python
-        makes of the cycle (1: the update, 2: the lead, 3: observe's update). ``inline``: the
+        (:meth:`~teleprim.sharing.clock.ClockEstimator._between_updates`; ``state[25:27]``:
+        the updates made here and whether the last one knew the operator's velocity), ``due``
+        what Python makes of the cycle (1: the update, 2: the lead, 3: observe's update). ``inline``: the
         kernel makes the re-estimations itself (``ClockEstimator._reestimate``'s arithmetic
         for those settings, ``search`` its window's tables and options) and goes on.
     own : tuple or None
@@ -156,6 +161,13 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
         the cycle half done (``state[5]``), Python makes the step's rest
         (``HumanSynchronized.end_compiled``); a coupled agent (``state[7]``) stops before
         the next cycle.
+    fu : tuple or None
+        The phase filter's updates, made here with the lead's target after each
+        (:meth:`~teleprim.sharing.clock.ClockEstimator.compiled_update`: the filter's scalars,
+        its belief, two buffers the beliefs alternate in, the arguments of
+        :func:`~teleprim.numerics.compiled_filter.filter_update` and those of
+        :func:`~teleprim.numerics.compiled.still_progress`); None: Python makes them (``ck``'s
+        ``due`` 1).
     merge : tuple
         ``(g_op, g_rest, lo, hi, switch_at)``: Eq. 3's weights, the command bound and the
         switch to autonomy (inf: none).
@@ -203,6 +215,15 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
         target, fresh, lead_rate, lead_on = state[19], state[20] != 0.0, state[21], state[22] != 0.0
         ran = False
         due_kind = 1
+        n_updates = 0
+        if fu is not None:
+            # The phase filter's updates, made here (ClockEstimator._between_updates): its
+            # scalars, the belief (``belief``, then the two buffers in turn), its tables and
+            # state, the lead's target's tables (None: no lead).
+            (fs, buffers, belief, f_tables, f_terms, f_work, f_pu, f_box, f_gt, f_gs, f_hist, f_meta, f_vel,
+             f_no_vel, f_vel_evidence, f_span, f_period, f_paces, f_grid, f_lead, f_gain, f_fastest, f_duration,
+             lead_tables) = fu
+            known = False
         x_op = np.empty(dofs.shape[0])
         due = period * (1.0 - 1e-9)
     if own is not None:
@@ -318,17 +339,44 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
                         f_elapsed += dt
                         est = TWO_PI * f_u  # PhaseFilter.s: phase.from_progress(u)
                         if f_elapsed >= f_due:
-                            # The update (PhaseFilter.update, the clock's count, behind and
-                            # rate) and this cycle's lead: Python's, then the second half (resume).
-                            due_kind, why = 1, REESTIMATE
-                            break
+                            # The update (PhaseFilter.update, then ClockEstimator._end_updates:
+                            # the clock's count, behind and rate; the lead's target below).
+                            room = False
+                            if fu is not None:
+                                room = True
+                                nturns, turns = f_gs[2], f_gs[1]
+                                for n in range(nturns.shape[0]):
+                                    if nturns[n] + 1 > turns.shape[1]:
+                                        room = False  # the gate's turns are full: Python grows them
+                                if room:
+                                    for n in range(dofs.shape[0]):
+                                        x_op[n] = pos[dofs[n]]
+                                    fs[F_U], fs[F_ELAPSED], fs[F_RATE], fs[F_CAP] = f_u, f_elapsed, f_rate, f_cap
+                                    prior = belief if n_updates == 0 else buffers[(n_updates - 1) % 2]
+                                    known = filter_update(prior, buffers[n_updates % 2], f_tables, f_terms, f_work,
+                                                          f_pu, f_box, f_gt, f_gs, f_hist, f_meta, f_vel, f_no_vel,
+                                                          fs, x_op, None, False, f_vel_evidence, f_span, f_period,
+                                                          f_paces, f_grid, f_lead, f_gain, f_fastest, f_duration)
+                                    n_updates += 1
+                                    f_elapsed, f_rate, f_cap = fs[F_ELAPSED], fs[F_RATE], fs[F_CAP]
+                                    count += 1
+                                    behind = fs[F_BEHIND] != 0.0
+                                    rate = f_rate * f_period
+                                    fresh = False
+                            if not room:
+                                due_kind, why = 1, REESTIMATE  # Python's, then the second half (resume)
+                                break
                         if not halted:
                             if not lead_on:
                                 s = est
-                            elif not fresh:  # the lead's target is the last update's: Python's
+                            elif not fresh and fu is None:  # the lead's target is the last update's: Python's
                                 due_kind, why = 2, REESTIMATE
                                 break
                             else:
+                                if not fresh:  # ClockEstimator._lead_to's target: _still_until(est)
+                                    if fu is not None:
+                                        target = est + TWO_PI * still_progress(wrap_phase(est) / TWO_PI, *lead_tables)
+                                    fresh = True
                                 # ClockEstimator._lead_to (forward = 1: rhythmic)
                                 out = s + lead_rate * dt
                                 if out - target > 0:
@@ -422,6 +470,12 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, merge, log):
             state[13], state[14], state[16] = est, f_u, f_elapsed
             state[23] = 1.0 if ran else 0.0
             state[24] = dt
+            if fu is not None:
+                # The updates made here (ClockEstimator._end_updates takes them back).
+                state[1], state[6], state[10] = rate, float(count), 1.0 if behind else 0.0
+                state[15], state[18], state[19] = f_rate, f_cap, target
+                state[20] = 1.0 if fresh else 0.0
+                state[25], state[26] = float(n_updates), 1.0 if known else 0.0
         if n_inline > 0:
             state[1], state[6], state[7], state[8] = rate, float(count), step_sum, last_best
             state[9] = 1.0 if has_last else 0.0
