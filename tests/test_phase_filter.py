@@ -331,3 +331,30 @@ def test_spread_update_forgets_its_work_on_start_and_relocate(rhythmic):
     assert np.array_equal(f.state.belief, b) and f._pending
     f.start(0.3)
     assert not f._pending
+
+
+@pytest.mark.parametrize("spread", [False, True])
+def test_the_velocity_history_grows_for_updates_closer_than_a_period(rhythmic, spread):
+    """Updates far closer than the filter's period (a caller's own, without the clock's
+    schedule) overflow the history sized for its period: it grows, and the velocity stays the
+    one over the last velocity_span s of positions, as the list it replaced gave."""
+    f = PhaseFilter(rhythmic, [1], bins=120, spread_update=spread)
+    f.start(0.5)
+    rows = f.state.history.shape[0]
+    seen: list = []
+    known = 0
+    for i in range(6 * rows):
+        f.advance(1e-4 if i % 4 else 0.03)
+        x = np.array([0.0, 10.0 * np.sin(i / 7.0), 0.0])
+        f.update(x)
+        seen.append((f._time, x[[1]]))
+        while len(seen) > 2 and f._time - seen[1][0] >= f.velocity_span * (1.0 - 1e-9):
+            seen.pop(0)
+        span = f._time - seen[0][0]
+        want = (seen[-1][1] - seen[0][1]) / span if span >= 0.5 * f.velocity_span else None
+        got = f.velocity
+        assert (got is None) == (want is None)
+        if got is not None:
+            assert np.array_equal(got, want)
+            known += 1
+    assert f.state.history.shape[0] > rows and known > rows

@@ -849,7 +849,8 @@ def next_bottom(bottoms, count, d, u, within, circular):
 
 @kernel
 def descent_bottom(path, i, k, u1, band, allowance, bottoms, count, circular):
-    """``ClockEstimator._descent_bottom``: the progress (unwrapped) of the gated bottom that
+    """The lead's descent (:func:`still_progress`): the progress (unwrapped) of the gated
+    bottom that
     the mean path ``path`` (D, G + 1) descends to from its departure ``k`` samples after
     sample ``i`` (progress ``u1`` just before it), on the axes that depart downwards there (the
     furthest when several do), the way there nowhere higher than ``allowance`` times the axis's

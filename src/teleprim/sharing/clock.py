@@ -80,7 +80,6 @@ from teleprim.errors import ArgumentError
 from teleprim.numerics.compiled import (
     WindowTables,
     all_far_at,
-    descent_bottom,
     grid_log_likelihood,
     plain,
     still_progress,
@@ -274,8 +273,8 @@ def first_departure_reference(path: np.ndarray, i: int, n: int, band: np.ndarray
 
 def descent_bottom_reference(gate, path: np.ndarray, i: int, k: int, u1: float, band: np.ndarray,
                              allowance: float, circular: bool) -> float | None:
-    """The numpy reference of :func:`teleprim.numerics.compiled.descent_bottom` (what
-    ``ClockEstimator._descent_bottom`` computes), through the turn gate's
+    """The numpy reference of :func:`teleprim.numerics.compiled.descent_bottom` (the lead's
+    descent, ``ClockEstimator._still_until``), through the turn gate's
     :meth:`~teleprim.sharing.phase_filter.TurnGate.next_bottom`; None for none."""
     G = path.shape[1] - 1
     j = (i + k) % G if circular else i + k
@@ -707,8 +706,9 @@ class ClockEstimator:
         """The last phase (rhythmic: unwrapped) ahead of ``s``, within half a cycle, before the
         model's mean path on the operator's axes departs from its value at ``s`` by more than
         the lead's band on some axis; with ``lead_descent`` (and ``descent``), where that
-        departure is a descent into a gated bottom, the bottom (:meth:`_descent_bottom`). The
-        kernel :func:`~teleprim.numerics.compiled.still_progress` (the compiled cycles' too)."""
+        departure is a descent into a gated bottom, the bottom
+        (:func:`~teleprim.numerics.compiled.descent_bottom`). The kernel
+        :func:`~teleprim.numerics.compiled.still_progress` (the compiled cycles' too)."""
         ph = self.model.phase
         u0 = float(ph.to_progress(s))  # a scalar: numpy's same operation as on an array of one
         band = self._lead_band
@@ -746,22 +746,6 @@ class ClockEstimator:
         if d * (s - start) <= 0:
             return float(s)
         return float(max(est, start) if d > 0 else min(est, start))
-
-    def _descent_bottom(self, M: np.ndarray, i: int, k: int, u1: float) -> float | None:
-        """``lead_descent``: the progress (unwrapped) of the gated bottom that the mean path
-        ``M`` (D, G + 1) descends to from its departure ``k`` samples after sample ``i``
-        (progress ``u1`` just before it), on the axes that depart downwards there (the
-        furthest when several do); None where none does, the path rises on the way by more
-        than ``lead_descent`` times the lead's band, or the filter has no turn gate. The
-        kernel :func:`~teleprim.numerics.compiled.descent_bottom` (its numpy reference
-        :func:`descent_bottom_reference`)."""
-        gate = None if self.filter is None else self.filter.gate
-        if gate is None:
-            return None
-        assert self._lead_band is not None and self.lead_descent is not None  # only with lead and lead_descent
-        p = descent_bottom(M, i, k, u1, self._lead_band, float(self.lead_descent), gate.bottoms, gate.bottom_count,
-                           bool(self.model.phase.circular))
-        return None if math.isnan(p) else float(p)
 
     def _phase_at_arc(self, target: float) -> float:
         """The phase (rhythmic: unwrapped) at which the mean path on the operator's axes has

@@ -255,7 +255,7 @@ def cluster_extent(box: np.ndarray, g: int, floor: float, reach: int, circular: 
 
     Each at most ``reach``, while ``box`` (shape (G,)) stays above ``floor``; rhythmic grids
     wrap, others stop at their ends. The reference of the kernel
-    :func:`teleprim.numerics.compiled.cluster_extent` (:meth:`PhaseFilter._read_out` calls
+    :func:`teleprim.numerics.compiled.cluster_extent` (:meth:`PhaseFilter.update`'s read-out calls
     the kernel: this loop in Python was most of the read-out's cost).
     """
     G = box.size
@@ -301,7 +301,7 @@ def marginal_and_box(belief: np.ndarray, circular: bool, compiled: bool = False)
 
 def filter_read_out(belief: np.ndarray, paces: np.ndarray, lead: float, circular: bool) -> tuple[int, int, float]:
     """The filter's estimate and pace from its belief (numpy reference of the kernel
-    :func:`teleprim.numerics.compiled.filter_read_out`; see :meth:`PhaseFilter._read_out`).
+    :func:`teleprim.numerics.compiled.filter_read_out`; see :meth:`PhaseFilter.update`).
 
     Parameters
     ----------
@@ -827,7 +827,7 @@ class PhaseFilter:
         The clock never runs faster than this times the learned pace.
     lead : float
         Quantile of the belief's progress the clock closes on (0.5: its median; higher: as
-        far ahead as the evidence allows, see :meth:`_read_out`).
+        far ahead as the evidence allows, see :meth:`update`).
     turn_band : float or None
         The read-out's turn gate (:class:`TurnGate`): the clock (and the agent's lead) may not
         pass a sharp bottom of the model's mean path on an operator axis, one it rises from by
@@ -1087,6 +1087,18 @@ class PhaseFilter:
         st.velocity_known = False
         st.gate = None if self.gate is None else self.gate.new_state(u)
 
+    def _history_room(self) -> None:
+        """Room for one more row in the velocity's history. Updates a period apart never fill
+        it; a caller that updates more often (``update`` without ``advance``) grows it."""
+        st = self.state
+        H = st.history.shape[0]
+        if st.history_meta[1] >= H:
+            first, n = int(st.history_meta[0]), int(st.history_meta[1])
+            rows = st.history[(first + np.arange(n)) % H]
+            st.history = np.zeros((2 * H, rows.shape[1]))
+            st.history[:n] = rows
+            st.history_meta[0] = 0
+
     def _measure_velocity(self, xd: np.ndarray) -> None:
         st = self.state
         st.velocity_known = bool(measure_velocity(st.history, st.history_meta, self._time, xd, self.velocity_span,
@@ -1108,6 +1120,19 @@ class PhaseFilter:
 
         ``outside``: the operator is where the demos never were; the belief is only predicted.
         ``velocity`` (shape (n_dofs,)): use this instead of the one measured from positions.
+
+        The read-out (estimate, pace, and the clock's rate until the next update): where the
+        operator's axes are flat (y during a travel) nothing tells how far the operator got:
+        the belief spreads from where it stopped to where the axes would move again (a
+        descent; further hypotheses are refuted by the flat axes). The agent's axes are safe
+        anywhere in that stretch but too late at its end, so the estimate is the ``lead``
+        quantile of the progress in the belief's main cluster: ahead within what the evidence
+        allows, waiting above the next hole, and the belief's centre wherever the evidence is
+        sharp. The cluster is the stretch around the mode of the box-smoothed marginal
+        (``±bins/40``) where that stays above ``1e-3`` of its peak. The turn gate caps the
+        estimate (:class:`TurnGate`). The whole update is the kernel
+        :func:`~teleprim.numerics.compiled_filter.filter_update` (``spread_update``: its
+        stages a share at a time, :class:`SpreadUpdate`).
         """
         st = self.state
         xd = np.ascontiguousarray(np.asarray(position, dtype=float)[self.dofs])
@@ -1126,6 +1151,7 @@ class PhaseFilter:
         assert self._terms is not None and self._named_tables is not None  # built with the tables
         if st.gate is not None:
             st.gate.make_room()
+        self._history_room()
         if not self.spread_update:
             # The whole update in one kernel (the compiled cycles call it too).
             fs = self._scalars()

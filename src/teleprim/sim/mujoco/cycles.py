@@ -217,9 +217,9 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, fu, merge, log):
         due_kind = 1
         n_updates = 0
         if fu is not None:
-            # The phase filter's updates, made here (ClockEstimator._between_updates): its
+            # The phase filter's updates, made here (ClockEstimator.compiled_update): its
             # scalars, the belief (``belief``, then the two buffers in turn), its tables and
-            # state, the lead's target's tables (None: no lead).
+            # state, the lead's target's tables.
             (fs, buffers, belief, f_tables, f_terms, f_work, f_pu, f_box, f_gt, f_gs, f_hist, f_meta, f_vel,
              f_no_vel, f_vel_evidence, f_span, f_period, f_paces, f_grid, f_lead, f_gain, f_fastest, f_duration,
              lead_tables) = fu
@@ -348,6 +348,8 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, fu, merge, log):
                                 for n in range(nturns.shape[0]):
                                     if nturns[n] + 1 > turns.shape[1]:
                                         room = False  # the gate's turns are full: Python grows them
+                                if f_meta[1] >= f_hist.shape[0]:
+                                    room = False  # so is the velocity's history
                                 if room:
                                     for n in range(dofs.shape[0]):
                                         x_op[n] = pos[dofs[n]]
