@@ -168,8 +168,7 @@ def test_session_cycles_are_the_python_loop_bit_for_bit(monkeypatch, data, model
         elif options is not FILTER_NO_LEAD:  # (there the halted updates alone are Python's)
             assert len(calls) > compiled / 21, (len(calls), compiled)
         if options in (FILTER, FILTER_SHARED_HALT, FILTER_OPTIONS):  # their updates: the kernel's
-            # (but the first, where the filter builds its tables)
-            assert dues["made"] > shared / 25 and dues[1] <= 1 and dues[2] == 0, dict(dues)
+            assert dues["made"] > shared / 25 and dues[1] == 0 and dues[2] == 0, dict(dues)
         if options is FILTER_NO_GATE:  # no gate: the updates are Python's
             assert dues[1] > shared / 25 and dues["made"] == 0
         if options is FILTER_NO_LEAD:  # observe's updates (halted, no lead): Python's

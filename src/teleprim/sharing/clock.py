@@ -893,8 +893,8 @@ class ClockEstimator:
         filter's scalars and belief, two buffers for the beliefs it makes, the update's tables
         and state (:func:`~teleprim.numerics.compiled_filter.filter_update`'s arguments) and
         :meth:`_lead_tables`. None where the cycles leave the update to Python: other clocks
-        than the rhythmic phase filter's whole update with its turn gate, or before its first
-        update (the tables are built there). :meth:`_end_updates` takes the updates back."""
+        than the rhythmic phase filter's whole update with its turn gate. :meth:`_end_updates`
+        takes the updates back."""
         f = self.filter
         if (f is None or f.spread_update or f.gate is None or f._tables is None or not self.model.phase.circular
                 or f.state.gate is None):

@@ -955,7 +955,7 @@ class PhaseFilter:
         self.spread_update = bool(spread_update)
         self._job: SpreadUpdate | None = None  # spread_update's pieces and buffers, made at the first update
         self._pending = False  # an update in progress (spread_update), applied at the next
-        self._tables: tuple | None = None  # the kernel's FilterTables, built at the first update
+        self._tables: tuple | None = None  # the kernel's FilterTables (_build_tables)
         self._named_tables: FilterTables | None = None  # the same, by name (SpreadUpdate)
         self._terms: tuple | None = None  # and their filter_terms
         self._work = np.empty((0, 0))  # and the update's work space (filter_work)
@@ -1012,6 +1012,9 @@ class PhaseFilter:
         # The update's read-out buffers, and the velocity the step takes where there is none.
         self._pu, self._box, self._no_velocity = np.empty(G), np.empty(G), np.zeros(self.dofs.size)
         self.state = self._new_state(0.0, None)
+        # Built here, not at the first update, so that the compiled cycles make every update
+        # with one compiled variant (ClockEstimator.compiled_update).
+        self._build_tables()
 
     # -- belief helpers ------------------------------------------------------------------
     def _initial(self, u0: float, pace_belief: np.ndarray | None = None, width: float = 0.005) -> np.ndarray:
@@ -1031,6 +1034,20 @@ class PhaseFilter:
         return {"shifts": self.shifts, "diffusion": self.diffusion, "switch": self.switch,
                 "pause_in": self.pause_in, "pause_out": self.pause_out, "resume": self.resume,
                 "circular": self.circular}
+
+    def _build_tables(self) -> None:
+        """The update kernel's tables (:class:`~teleprim.numerics.compiled.FilterTables`), their
+        fixed terms and the work space, from the filter's settings."""
+        self._named_tables = FilterTables(
+            shifts=self.shifts, diffusion=self.diffusion, switch=self.switch, pause_in=self.pause_in,
+            pause_out=self.pause_out, resume=self.resume, circular=self.circular, mean=self.mean, var=self.var,
+            slope=self.slope, paces=self.paces, duration=self.duration, pos_noise2=self.pos_noise2,
+            vel_floor2=self.vel_floor2, vel_rel2=self.vel_rel2, nu=self.nu, weight=self.weight,
+            measured=self.measured_speed, band_vel2=self.band_vel2, band_deviation=self.band_deviation,
+            velocity_lag=self.velocity_lag * self.velocity_span)
+        self._tables = plain(self._named_tables)
+        self._terms = filter_terms(self._tables)
+        self._work = filter_work(*self.state.belief.shape)
 
     def _new_state(self, u0: float, gate_u: float | None) -> FilterState:
         """A state at progress ``u0`` with no velocity history (the gate's clock at ``gate_u``)."""
@@ -1138,16 +1155,7 @@ class PhaseFilter:
         xd = np.ascontiguousarray(np.asarray(position, dtype=float)[self.dofs])
         given = None if velocity is None else np.ascontiguousarray(np.asarray(velocity, dtype=float)[self.dofs])
         if self._tables is None:
-            self._named_tables = FilterTables(
-                shifts=self.shifts, diffusion=self.diffusion, switch=self.switch, pause_in=self.pause_in,
-                pause_out=self.pause_out, resume=self.resume, circular=self.circular, mean=self.mean, var=self.var,
-                slope=self.slope, paces=self.paces, duration=self.duration, pos_noise2=self.pos_noise2,
-                vel_floor2=self.vel_floor2, vel_rel2=self.vel_rel2, nu=self.nu, weight=self.weight,
-                measured=self.measured_speed, band_vel2=self.band_vel2, band_deviation=self.band_deviation,
-                velocity_lag=self.velocity_lag * self.velocity_span)
-            self._tables = plain(self._named_tables)
-            self._terms = filter_terms(self._tables)
-            self._work = filter_work(*st.belief.shape)
+            self._build_tables()
         assert self._terms is not None and self._named_tables is not None  # built with the tables
         if st.gate is not None:
             st.gate.make_room()

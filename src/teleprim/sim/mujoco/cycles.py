@@ -19,8 +19,8 @@ MuJoCo's C ``mj_step`` directly (the library the bindings load, resolved by name
   Table 1's settings, see :meth:`~teleprim.sharing.clock.ClockEstimator.between_reestimations`):
   Python makes it (``ClockEstimator._reestimate``), then the kernel goes on with that cycle's
   second half (``resume``); likewise inside a cycle whose filter update is due where the
-  kernel does not make it (``fu`` None: a filter without its turn gate, its first update, or
-  the gate's turns full; ``ClockEstimator._end_updates`` makes the update and that cycle's
+  kernel does not make it (``fu`` None: a filter without its turn gate; or its gate's turns
+  or velocity history full; ``ClockEstimator._end_updates`` makes the update and that cycle's
   lead: ``PhaseFilter.update``, ``_lead_to``), or where
   a human-synchronized agent's tracking halt begins its coupling
   (``HumanSynchronized.end_compiled``: the step's rest, ``_Agent._after_motion``), after which
