@@ -358,3 +358,22 @@ def test_the_velocity_history_grows_for_updates_closer_than_a_period(rhythmic, s
             assert np.array_equal(got, want)
             known += 1
     assert f.state.history.shape[0] > rows and known > rows
+
+
+def test_the_models_band_on_a_grid_is_its_regressors_kept_and_not_pickled(rhythmic):
+    """Primitive.envelope_on: the envelope regressor's prediction on a phase grid, the same
+    arrays (read-only) on every call, the same bits as predicting anew, and left out of a
+    pickled model (a worker recomputes it)."""
+    import pickle
+
+    s = 2 * np.pi * np.linspace(0.0, 1.0, 97)
+    mean, var = rhythmic.envelope_on(s, return_var=True)
+    S = np.ascontiguousarray(np.broadcast_to(s.reshape(1, -1, 1), (rhythmic.n_dofs, s.size, 1)))
+    want_mean, want_var = rhythmic.envelope_regressor.predict(S, return_var=True)
+    assert np.array_equal(mean, want_mean) and np.array_equal(var, want_var)
+    again = rhythmic.envelope_on(s, return_var=True)
+    assert again[0] is mean and not mean.flags.writeable
+    assert np.array_equal(rhythmic.envelope_on(s), want_mean)
+    copy_ = pickle.loads(pickle.dumps(rhythmic))
+    assert copy_._envelope_memo == {}
+    assert np.array_equal(copy_.envelope_on(s), want_mean)

@@ -137,6 +137,13 @@ class Primitive:
                 [self.dof_marginal(d, with_forcing=False) for d in range(self.n_dofs)], [1], [0])
         return self._envelope
 
+    def __getstate__(self) -> dict:
+        # The band kept on the clock's grids (envelope_on) is recomputed where it is needed: a
+        # model sent to a worker process does not carry it.
+        state = self.__dict__.copy()
+        state["_envelope_memo"] = {}
+        return state
+
     #: Phase grids whose band :meth:`envelope_on` keeps (the oldest goes first).
     ENVELOPE_MEMO = 16
 

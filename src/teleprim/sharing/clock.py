@@ -896,9 +896,13 @@ class ClockEstimator:
         than the rhythmic phase filter's whole update with its turn gate. :meth:`_end_updates`
         takes the updates back."""
         f = self.filter
-        if (f is None or f.spread_update or f.gate is None or f._tables is None or not self.model.phase.circular
-                or f.state.gate is None):
+        if f is None or f.spread_update or f.gate is None or not self.model.phase.circular or f.state.gate is None:
             return None
+        if f._tables is None:
+            # Built here too, not only at the first update, so that a session's compiled cycles
+            # need one variant of run_cycles (numba compiles one per argument types), not two.
+            # Not when the filter is made: an agent handed between processes stays small.
+            f._build_tables()
         st = f.state
         if self._update_buffers is None or self._update_buffers.shape[1:] != st.belief.shape:
             self._update_buffers = np.empty((2, *st.belief.shape))

@@ -955,7 +955,7 @@ class PhaseFilter:
         self.spread_update = bool(spread_update)
         self._job: SpreadUpdate | None = None  # spread_update's pieces and buffers, made at the first update
         self._pending = False  # an update in progress (spread_update), applied at the next
-        self._tables: tuple | None = None  # the kernel's FilterTables (_build_tables)
+        self._tables: tuple | None = None  # the kernel's FilterTables (_build_tables), at the first use
         self._named_tables: FilterTables | None = None  # the same, by name (SpreadUpdate)
         self._terms: tuple | None = None  # and their filter_terms
         self._work = np.empty((0, 0))  # and the update's work space (filter_work)
@@ -1012,9 +1012,6 @@ class PhaseFilter:
         # The update's read-out buffers, and the velocity the step takes where there is none.
         self._pu, self._box, self._no_velocity = np.empty(G), np.empty(G), np.zeros(self.dofs.size)
         self.state = self._new_state(0.0, None)
-        # Built here, not at the first update, so that the compiled cycles make every update
-        # with one compiled variant (ClockEstimator.compiled_update).
-        self._build_tables()
 
     # -- belief helpers ------------------------------------------------------------------
     def _initial(self, u0: float, pace_belief: np.ndarray | None = None, width: float = 0.005) -> np.ndarray:
