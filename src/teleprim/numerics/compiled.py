@@ -830,6 +830,19 @@ def first_departure(path, i, n, band, circular):
 
 
 @kernel
+def remainder(x, m):
+    """``np.mod(x, m)`` for ``m > 0`` (numpy's remainder: ``fmod``, then ``+ m`` for a negative
+    one, and zero as ``+0.0``): a rhythmic phase's or progress's wrap inside a kernel."""
+    r = np.fmod(x, m)
+    if r != 0.0:
+        if r < 0.0:
+            r += m
+    else:
+        r = 0.0
+    return r
+
+
+@kernel
 def next_bottom(bottoms, count, d, u, within, circular):
     """Progress (unwrapped) of axis ``d``'s first gated bottom at ``u`` or after it, up to
     ``u + within`` (NaN: none): ``TurnGate.next_bottom``, over the gate's bottoms ``bottoms``

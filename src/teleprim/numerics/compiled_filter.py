@@ -39,7 +39,7 @@ import math
 
 import numpy as np
 
-from teleprim.numerics.compiled import box_sums, filter_read_out, phase_filter_step, row_sums
+from teleprim.numerics.compiled import box_sums, filter_read_out, phase_filter_step, remainder, row_sums
 from teleprim.numerics.jit import kernel
 
 #: The zigzag's fields per axis (:class:`teleprim.sharing.phase_filter.Zigzag`'s, those the
@@ -284,14 +284,8 @@ def apply_read_out(gt, gs, fs, g, offset, pace, grid, circular, gain, fastest, d
     u = fs[F_U]
     est = grid[g] + offset * (grid[1] - grid[0])
     if circular:
-        # The nearest copy of the estimate to the clock (unwrapped); numpy's remainder.
-        m = np.fmod(est - u + 0.5, 1.0)
-        if m != 0.0:
-            if m < 0.0:
-                m += 1.0
-        else:
-            m = 0.0
-        est = u + (m - 0.5)
+        # The nearest copy of the estimate to the clock (unwrapped).
+        est = u + (remainder(est - u + 0.5, 1.0) - 0.5)
     if gt is not None:
         # Not past a bottom of the path the operator has not risen from (half a cycle on at most).
         gate_advance(gt, gs, u)

@@ -937,20 +937,19 @@ class ClockEstimator:
         :meth:`_update_filter` and :meth:`_lead_to` (or :meth:`observe`) make it."""
         st, f = self.state, self.filter
         fs = f.state
+        made = int(state[25])
+        if made > 0:  # the updates the compiled cycles made (compiled_update); u and elapsed below
+            assert self._update_buffers is not None and self._update_scalars is not None
+            f._take_scalars(self._update_scalars)
+            fs.belief = self._update_buffers[(made - 1) % 2].copy()
+            fs.velocity_known = bool(state[26])
+            st.count, st.behind, st.rate = int(state[6]), bool(state[10]), float(state[1])
         self._time = float(state[3])
         st.s, fs.u, fs.elapsed = float(state[13]), float(state[14]), float(state[16])
         if state[23]:
             st.held = False
         if self.lead is not None:
             self._out = float(state[0])
-        made = int(state[25])
-        if made > 0:  # the updates the compiled cycles made (compiled_update)
-            assert self._update_buffers is not None and self._update_scalars is not None
-            f._take_scalars(self._update_scalars)
-            fs.u, fs.elapsed = float(state[14]), float(state[16])
-            fs.belief = self._update_buffers[(made - 1) % 2].copy()
-            fs.velocity_known = bool(state[26])
-            st.count, st.behind, st.rate = int(state[6]), bool(state[10]), float(state[1])
         if self._update_given and self.lead is not None:  # the lead's target, as the cycles left it
             self._target = float(state[19])
             self._target_count = st.count if state[20] else -1

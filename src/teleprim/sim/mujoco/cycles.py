@@ -54,6 +54,7 @@ from teleprim.numerics.compiled import (
     all_far_at,
     operator_lags,
     progress_lags,
+    remainder,
     still_progress,
     window_argmax,
 )
@@ -96,15 +97,9 @@ REESTIMATE = 4  # cycle i is half done: the clock's re-estimation (or the rest o
 
 @kernel
 def wrap_phase(s):
-    """``np.mod(s, 2π)`` (numpy's remainder: ``fmod``, then ``+ 2π`` for a negative one, and
-    zero as ``+0.0``), the rhythmic phase's ``wrap``."""
-    m = np.fmod(s, TWO_PI)
-    if m != 0.0:
-        if m < 0.0:
-            m += TWO_PI
-    else:
-        m = 0.0
-    return m
+    """``np.mod(s, 2π)`` (:func:`~teleprim.numerics.compiled.remainder`), the rhythmic phase's
+    ``wrap``."""
+    return remainder(s, TWO_PI)
 
 
 @kernel
