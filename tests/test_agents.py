@@ -223,12 +223,13 @@ def test_agents_report_their_settings(rhythmic):
     a = AgentSynchronized(rhythmic, ["y"], window=300, retry=0.25)
     assert isinstance(a, Agent)
     s = a.settings()
-    assert list(s)[-3:] == ["coupling", "retry", "shared_halt"] and s["N"] == 300 and s["retry"] == 0.25
+    assert list(s)[-4:] == ["coupling", "retry", "bores", "shared_halt"] and s["N"] == 300 and s["retry"] == 0.25
     assert s["coupling"] is False and s["shared_halt"] is False and "wait_for_operator" not in s
+    assert s["bores"] is None  # an agent built without a rig
     assert AgentSynchronized(rhythmic, ["y"], shared_halt=True).settings()["shared_halt"] is True
     h = HumanSynchronized(rhythmic, ["y"], wait_for_operator=None)
-    assert h.settings() == {"coupling": True, "retry": 0.5, "lag_test": "progress", "wait_for_operator": None,
-                            "start_noise": 0.2}
+    assert h.settings() == {"coupling": True, "retry": 0.5, "bores": None, "lag_test": "progress",
+                            "wait_for_operator": None, "start_noise": 0.2}
 
 
 @pytest.mark.parametrize("bad", [-0.1, np.nan, np.inf])

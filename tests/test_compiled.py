@@ -214,10 +214,12 @@ def test_compiled_agent_step_matches_the_numpy_reference(rhythmic, synth1, kind)
 
 @MANY
 @given(seed=st.integers(0, 10_000), autonomous=st.booleans(), dt=st.sampled_from([1e-3, 2.5e-3, 1e-2]),
-       scale=st.sampled_from([0.1, 10.0, 1e3]))
-def test_agent_step_kernel_is_the_masked_update_and_agent_motion_bit_for_bit(rhythmic, seed, autonomous, dt, scale):
-    """agent_step == the numpy operator-axis update, a copy into last, then agent_motion (what
-    _Agent.step did before the fusion), to the bit, on the state, last, command and error."""
+       scale=st.sampled_from([0.1, 10.0, 1e3]), hold_axis=st.sampled_from([-1, 0, 1, 2]))
+def test_agent_step_kernel_is_the_masked_update_and_agent_motion_bit_for_bit(rhythmic, seed, autonomous, dt, scale,
+                                                                            hold_axis):
+    """agent_step == the numpy operator-axis update, a copy into last, agent_motion (what
+    _Agent.step did before the fusion), then the hold in a bore written in numpy, to the bit,
+    on the state, last, command and error."""
     from teleprim.numerics.compiled import (
         FrameTables,
         StepTables,
@@ -238,9 +240,14 @@ def test_agent_step_kernel_is_the_masked_update_and_agent_motion_bit_for_bit(rhy
     driven = agent._all if autonomous else agent.agent_mask
     follow = agent._none if autonomous else agent._follow
     assert FrameTables(*agent._frame_tables).goal is frame.goal
+    # The level on the hold's axis is above or below the slave as the draw falls; the plane
+    # is the other two axes, with bores around the slave.
+    level = float(position[hold_axis] + rng.normal(0.0, scale)) if hold_axis >= 0 else 0.0
+    plane = np.array([d for d in range(3) if d != hold_axis][:2], dtype=np.int64)
+    holes = position[plane][None, :] + rng.normal(0.0, scale, (int(rng.integers(0, 4)), 2))
     tail = (agent._frame_tables, f.args, plain(StepTables(integ.phi_flat, integ._k, agent.tau, agent.tracking_gain,
-                                                          limit)))
-    # Reference: the former sequence.
+                                                          limit, hold_axis, level, plane, holes)))
+    # Reference: the former sequence, then the hold.
     x, v = agent.x.copy(), agent.v.copy()
     if not autonomous:
         v[follow] = (position[follow] - last[follow]) / (dt * agent.tau)
@@ -248,6 +255,10 @@ def test_agent_step_kernel_is_the_masked_update_and_agent_motion_bit_for_bit(rhy
     ref_last = position.copy()
     ref_cmd = np.zeros(3)
     ref_err = agent_motion(x, v, position, driven, agent.s, *tail, ref_cmd)
+    if hold_axis >= 0 and len(holes) and follow[hold_axis] and position[hold_axis] < level:
+        near = holes[np.argmin(((holes - position[plane]) ** 2).sum(axis=1))]
+        if np.dot(position[plane] - near, ref_cmd[plane] * driven[plane]) > 0:  # away from the centre
+            x[driven], v[driven], ref_cmd[driven], ref_err = position[driven], 0.0, 0.0, 0.0
     # Fused.
     x2, v2, last2, cmd2 = agent.x.copy(), agent.v.copy(), last.copy(), np.full(3, np.nan)
     err = agent_step(x2, v2, last2, position, follow, dt * agent.tau, driven, agent.s, *tail, cmd2)

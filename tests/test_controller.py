@@ -41,7 +41,7 @@ def _drive(model, rig, recording, mode, axes, n_max, speed=1.0, switch_at=None, 
     x0 = np.asarray(recording.X[0], float)
     the_slave = slave(rig, model.names, x0, DT, SLAVE_SPEED_MARGIN * VELOCITY_LIMIT)
     operator = ReplayOperator(recording, speed)
-    controller = SharedController(model, mode, axes)
+    controller = SharedController(model, mode, axes, bores=rig)
     names = tuple(model.names)
     operator.reset(x0, SessionContext(dt=DT, rng=np.random.default_rng(0), names=names,
                                       operator_axes=controller.operator_axes,

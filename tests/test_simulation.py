@@ -94,7 +94,7 @@ def _reference_run(model, mode, rig, operator, axes, autonomous_after=None, seed
     else:
         gamma[[names.index(a) for a in axes]] = 1.0
     opts = {"velocity_limit": VELOCITY_LIMIT, "tracking_threshold": TRACKING_THRESHOLD}
-    agent = {"agent-sync": lambda: AgentSynchronized(model, list(axes), **opts),
+    agent = {"agent-sync": lambda: AgentSynchronized(model, list(axes), bores=rig, **opts),
              "human-sync": lambda: HumanSynchronized(model, list(axes), **opts),
              "human-only": lambda: None}[mode]()
     rng = np.random.default_rng(seed)

@@ -13,7 +13,9 @@ computation at a point; the tests (``tests/test_compiled.py``, also run as plain
 - :func:`dmp_step`: the exact step of Eq. 1 with the forcing term held (reference: the
   matrix exponential of the whole system, in the tests);
 - :func:`agent_motion`: the motion part of a control step (forcing terms, :func:`dmp_step`,
-  command); :func:`agent_step`: that and the operator-axis update before it, in one call;
+  command); :func:`hold_in_bore`: the agent's axes held while the operator's peg is in a bore and
+  the command would move it away from the bore's centre;
+  :func:`agent_step`: the operator-axis update, the motion and the hold, in one call;
 - :func:`operator_lags`: ``HumanSynchronized.operator_lags`` by the band (its GMR and its
   test); :func:`progress_lags`: by the band's progress, with its memory of the operator;
 - :func:`window_argmax`: the clock window's best sample by a pruned coarse-to-fine search
@@ -136,6 +138,14 @@ class StepTables(NamedTuple):
         Temporal scaling and the command's gain towards the DMP's position (1/s).
     limit : array, shape (D,)
         Velocity limit per axis (``<= 0``: none).
+    hold_axis : int
+        The axis of :func:`hold_in_bore` (the rig's insertion axis; ``-1``: no hold).
+    hold_level : float
+        Below it on ``hold_axis`` the peg is in a bore (the plate's surface).
+    plane : int array, shape (2,)
+        The plate's two axes.
+    holes : array, shape (n_holes, 2)
+        The bores' centres on ``plane`` (none: no hold).
     """
 
     phi: np.ndarray
@@ -143,6 +153,10 @@ class StepTables(NamedTuple):
     tau: float
     gain: float
     limit: np.ndarray
+    hold_axis: int
+    hold_level: float
+    plane: np.ndarray
+    holes: np.ndarray
 
 
 class LagTables(NamedTuple):
@@ -966,7 +980,7 @@ def agent_motion(x, v, position, driven, s, frame, forcing, step, cmd):
         The largest ``|x - position|`` over the driven axes (the tracking error).
     """
     f_goal, f_scale, f_amp, model_goal = frame
-    phi, inv_ab, tau, gain, limit = step
+    phi, inv_ab, tau, gain, limit = step[0], step[1], step[2], step[3], step[4]
     D = x.shape[0]
     xm = np.empty(D)
     for d in range(D):
@@ -996,18 +1010,62 @@ def agent_motion(x, v, position, driven, s, frame, forcing, step, cmd):
 
 
 @kernel
+def hold_in_bore(x, v, cmd, position, follow, driven, axis, level, plane, holes):
+    """While the operator holds the peg in a bore, the agent does not drag it out sideways.
+
+    When ``axis`` (``>= 0``) is the operator's (``follow``) and ``position`` there is below
+    ``level``, the tip is below the plate's surface, so in the bore whose centre (``holes``,
+    on the ``plane`` axes) is nearest. If the agent's command ``cmd`` then moves the peg away
+    from that centre, every ``driven`` axis gets the slave's position at rest as its DMP
+    state (``x``, ``v``) and a zero command, as a coupled halt does; the agent goes on from
+    there once the operator has lifted the peg out. Such a command could only press the peg
+    into the bore's wall (a collision), or drag it out before the operator has. A command
+    towards the centre goes on: the agent is still centring a peg the operator lowered early.
+    Nothing while autonomous (``follow`` all False): the agent's own motion then lifts it.
+
+    Returns
+    -------
+    bool
+        Whether the axes were held.
+    """
+    if axis < 0 or holes.shape[0] == 0 or not follow[axis] or not position[axis] < level:
+        return False
+    a, b = plane[0], plane[1]
+    near, best = 0, np.inf
+    for h in range(holes.shape[0]):
+        da, db = position[a] - holes[h, 0], position[b] - holes[h, 1]
+        d2 = da * da + db * db
+        if d2 < best:
+            near, best = h, d2
+    away = 0.0
+    if driven[a]:
+        away += (position[a] - holes[near, 0]) * cmd[a]
+    if driven[b]:
+        away += (position[b] - holes[near, 1]) * cmd[b]
+    if not away > 0.0:
+        return False
+    for d in range(x.shape[0]):
+        if driven[d]:
+            x[d] = position[d]
+            v[d] = 0.0
+            cmd[d] = 0.0
+    return True
+
+
+@kernel
 def agent_step(x, v, last, position, follow, dt_tau, driven, s, frame, forcing, step, cmd):
     """A control step's state update and motion in one call (``_Agent.step`` between its checks
     and its clock).
 
     First the operator's axes (``follow``; all False when autonomous): ``v = (position -
     last) / dt_tau``, ``x = position`` there; then ``last`` receives ``position``; then
-    :func:`agent_motion` with the other arguments.
+    :func:`agent_motion` with the other arguments; then :func:`hold_in_bore` with ``step``'s
+    hold axis, level, plane and holes.
 
     Returns
     -------
     float
-        The largest ``|x - position|`` over the driven axes (the tracking error).
+        The largest ``|x - position|`` over the driven axes (the tracking error; 0 when held).
     """
     D = x.shape[0]
     for d in range(D):
@@ -1016,7 +1074,10 @@ def agent_step(x, v, last, position, follow, dt_tau, driven, s, frame, forcing, 
             x[d] = position[d]
     for d in range(D):
         last[d] = position[d]
-    return agent_motion(x, v, position, driven, s, frame, forcing, step, cmd)
+    lead_max = agent_motion(x, v, position, driven, s, frame, forcing, step, cmd)
+    if hold_in_bore(x, v, cmd, position, follow, driven, step[5], step[6], step[7], step[8]):
+        return 0.0
+    return lead_max
 
 
 @kernel

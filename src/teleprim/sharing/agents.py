@@ -49,6 +49,7 @@ from teleprim.sharing.lag_tests import (
     start_memory,
 )
 from teleprim.sharing.roles import Clock
+from teleprim.task.rig import Rig
 
 #: Both agents' allowance at the start for the operator's own deviation from the demos, a
 #: fraction of each axis's spread added to the start likelihood's variance
@@ -56,6 +57,32 @@ from teleprim.sharing.roles import Clock
 START_NOISE = 0.2
 
 _F64 = np.dtype(np.float64)
+
+
+def _check_bores(model, bores: Rig | None) -> Rig | None:
+    """``bores`` checked: None, or a rig whose three axes are DOFs of the model."""
+    if bores is None:
+        return None
+    if not isinstance(bores, Rig):
+        raise ArgumentError(f"bores must be a Rig or None, got {type(bores).__name__}")
+    missing = [a for a in (*bores.plane_axes, bores.insert_axis) if a not in model.names]
+    if missing:
+        raise ArgumentError(f"bores: the rig's axes {missing} are not DOFs of the model {list(model.names)}")
+    return bores
+
+
+def _bore_tables(model, bores: Rig | None) -> tuple:
+    """:class:`~teleprim.numerics.compiled.StepTables`' hold fields for ``bores``."""
+    if bores is None:
+        return -1, 0.0, np.zeros(2, dtype=np.int64), np.zeros((0, 2))
+    plane = np.array([model.dof_index(a) for a in bores.plane_axes], dtype=np.int64)
+    return (model.dof_index(bores.insert_axis), float(bores.plate_height), plane,
+            np.ascontiguousarray(bores.holes, dtype=float))
+
+
+def session_bores(rig: Rig, names: Sequence[str]) -> Rig | None:
+    """The ``bores`` a session passes: its rig, where the DOFs hold the rig's axes."""
+    return rig if all(a in names for a in (*rig.plane_axes, rig.insert_axis)) else None
 
 
 def validate_gamma(gamma: np.ndarray | float, n_dofs: int) -> np.ndarray:
@@ -82,7 +109,7 @@ class _Agent:
                  velocity_limit: float | Sequence[float] | None = None,
                  tracking_threshold: float | None = None, tracking_gain: float = 10.0,
                  feedback: bool = True, coupling: bool = False,
-                 retry: float = 0.5) -> None:
+                 retry: float = 0.5, bores: Rig | None = None) -> None:
         self.model = model
         self.operator_dofs = np.array(sorted(model.dof_index(a) for a in operator_axes), dtype=int)
         if len(set(self.operator_dofs.tolist())) != len(self.operator_dofs):
@@ -116,6 +143,8 @@ class _Agent:
             raise ArgumentError("retry must be a positive number of seconds")
         self.coupling = bool(coupling)
         self.retry = float(retry)
+        self.bores = _check_bores(model, bores)
+        self._bore_tables = _bore_tables(model, self.bores)
         self.coupled = False
         self._coupled_for = 0.0
         self._over_for = 0.0  # seconds the tracking error has been past the threshold
@@ -160,9 +189,12 @@ class _Agent:
         self.autonomous = bool(autonomous)
 
     def settings(self) -> dict:
-        """What a run's settings record of the agent (``coupling``, ``retry``; each agent
-        adds its own)."""
-        return {"coupling": self.coupling, "retry": self.retry}
+        """What a run's settings record of the agent (``coupling``, ``retry``,
+        ``bores``; each agent adds its own)."""
+        bores = None if self.bores is None else {"insert_axis": self.bores.insert_axis,
+                                                 "plate_height": self.bores.plate_height,
+                                                 "holes": self.bores.holes.tolist()}
+        return {"coupling": self.coupling, "retry": self.retry, "bores": bores}
 
     def reset(self, position: np.ndarray) -> float:
         """Start at the slave's ``position`` (at rest); returns the initial clock."""
@@ -323,7 +355,8 @@ class _Agent:
             self._dt = dt
             limit = self._limit
             assert limit is not None  # bound with the kernel above
-            self._step_tables = plain(StepTables(integ.phi_flat, integ._k, self.tau, self.tracking_gain, limit))
+            self._step_tables = plain(StepTables(integ.phi_flat, integ._k, self.tau, self.tracking_gain, limit,
+                                                 *self._bore_tables))
         follow = self._none if self.autonomous else self._follow
         return self._kernel(self.x, self.v, self._last, position, follow, dt * self.tau, driven, float(self.s),
                             self._frame_tables, self._field.args, self._step_tables, self._cmd)
@@ -354,6 +387,13 @@ class HumanSynchronized(_Agent):
         for :class:`AgentSynchronized` (its retries multiplied contact episodes, README).
     retry : float
         Seconds a coupled halt lasts at most before the agent tries again.
+    bores : Rig, optional
+        A peg-in-hole rig whose axes are the model's: while the operator has its insertion
+        axis and the slave is below the plate's surface (the peg in a bore), the agent's
+        axes hold where the slave is whenever their command would move the peg away from the
+        bore's centre (:func:`~teleprim.numerics.compiled.hold_in_bore`); not in full
+        autonomy. Default None: never. :func:`~teleprim.sim.session.run_session` passes its
+        rig to the agent-synchronized mode (:func:`session_bores`).
     lag_test : str
         How :meth:`operator_lags` decides that the operator lags (:mod:`teleprim.sharing.lag_tests`):
         ``"progress"`` (default), by how far along the band's current segment (down into a
@@ -608,7 +648,7 @@ class AgentSynchronized(_Agent):
         Width of the prior around the predicted clock (default ``N delta / 8``).
     **kwargs
         ``tau``, ``velocity_limit``, ``tracking_threshold``, ``tracking_gain``, ``feedback``,
-        ``coupling``, ``retry`` as for :class:`HumanSynchronized` (but a tracking halt holds
+        ``coupling``, ``retry``, ``bores`` as for :class:`HumanSynchronized` (but a tracking halt holds
         the clock only in full autonomy, unless ``shared_halt``, and there for at most
         ``retry`` s: then the clock goes on at the learned pace until the slave is back within
         the threshold; a slave blocked where the DMP's state at the held phase lies beyond
@@ -638,7 +678,7 @@ class AgentSynchronized(_Agent):
 
     #: The agent's own keyword arguments; the others are the clock estimator's.
     AGENT_KEYS = ("tau", "velocity_limit", "tracking_threshold", "tracking_gain", "feedback", "coupling",
-                  "retry")
+                  "retry", "bores")
     #: The clock's options this agent defaults to (chosen on the ``tune`` and ``default``
     #: settings of ``bench/sharing_quality.py``, docs/held_out_clock.md): the (progress,
     #: pace) filter, and the agent's clock leading it over the still stretches of the

@@ -39,7 +39,7 @@ import numpy as np
 
 from teleprim import schema as sch
 from teleprim.errors import ArgumentError, TeleprimError
-from teleprim.sharing.agents import validate_gamma
+from teleprim.sharing.agents import session_bores, validate_gamma
 from teleprim.sharing.clocks import clock_options
 from teleprim.sharing.loop import (
     TRACKING_THRESHOLD,
@@ -50,6 +50,7 @@ from teleprim.sharing.loop import (
     movement_end,
 )
 from teleprim.sharing.roles import Agent
+from teleprim.task.rig import Rig
 
 
 class ControlStep(NamedTuple):
@@ -109,6 +110,8 @@ class AgentStart:
         follows the operator; None: the agent's default.
     clock_settings : dict or None
         That clock's own options over the setting's (:meth:`Mode.agent_options`).
+    bores : Rig or None
+        The rig whose bores the agent does not drag a held peg out of (:meth:`Mode.agent_options`).
     """
 
     generation: int
@@ -120,11 +123,12 @@ class AgentStart:
     dt: float | None = None
     clock: str | None = None
     clock_settings: dict[str, Any] | None = None
+    bores: Any = None
 
     def build(self, model) -> Agent | None:
         """The mode's agent for ``model``, its clock started at :attr:`position` (the
         start-phase inference: the slow part); None for a mode without an agent."""
-        options = self.mode.agent_options(self.agent_options, self.clock, self.clock_settings)
+        options = self.mode.agent_options(self.agent_options, self.clock, self.clock_settings, self.bores)
         agent = self.mode.agent(model, self.operator_axes, options)
         if agent is not None:
             if self.autonomous and not agent.autonomous:
@@ -200,14 +204,21 @@ class SharedController:
         pending the agent's axes get zero, and the loop hands the started agent in with
         :meth:`install` (see the module's docstring). Default False: :meth:`step` starts it,
         as a simulated session does.
+    bores : Rig, optional
+        The task's rig: a mode whose agent follows the operator does not drag a peg the
+        operator holds in a bore out sideways, as in a simulated session
+        (:func:`~teleprim.sharing.agents.session_bores`; ignored where the model lacks the
+        rig's axes). Default None: no such hold (a robot without a rig file).
     """
 
     def __init__(self, model, mode: str | Mode = "agent-sync", operator_axes: Sequence[str] = ("y",), *,
                  gamma: np.ndarray | Mapping[str, float] | None = None, velocity_limit: float = VELOCITY_LIMIT,
                  tracking_threshold: float | None = TRACKING_THRESHOLD, agent_options: dict | None = None,
-                 clock: str | None = None, clock_settings: dict | None = None, deferred: bool = False) -> None:
+                 clock: str | None = None, clock_settings: dict | None = None, deferred: bool = False,
+                 bores: Rig | None = None) -> None:
         self.model = model
         self.names: tuple[str, ...] = tuple(model.names)
+        self.bores = None if bores is None else session_bores(bores, self.names)
         self.velocity_limit = float(sch.argument("velocity_limit", velocity_limit,
                                                  sch.Number(0, 1e6, lo_open=True)))
         if agent_options is not None and not isinstance(agent_options, dict):
@@ -306,7 +317,7 @@ class SharedController:
     def _start(self, position: np.ndarray) -> AgentStart:
         return AgentStart(self._generation, self.mode, self._axes, dict(self._agent_options),
                           self._wants_autonomy, tuple(float(v) for v in position), clock=self.clock,
-                          clock_settings=dict(self.clock_settings))
+                          clock_settings=dict(self.clock_settings), bores=self.bores)
 
     def _use(self, agent: Agent | None) -> None:
         if agent is not None:

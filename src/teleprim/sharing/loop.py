@@ -103,11 +103,13 @@ class Mode:
     follows_operator: bool = False
 
     def agent_options(self, options: dict | None = None, clock: str | None = None,
-                      clock_settings: dict | None = None) -> dict[str, Any]:
+                      clock_settings: dict | None = None, bores: Any = None) -> dict[str, Any]:
         """The options of this mode's agent: ``options`` and, where the agent estimates its
         clock from the operator (:attr:`follows_operator`), the clock's: the setting named
-        ``clock`` (:data:`~teleprim.sharing.clocks.CLOCKS`), then ``clock_settings`` over it.
-        Modes whose agent keeps its own clock take neither (a name is still checked).
+        ``clock`` (:data:`~teleprim.sharing.clocks.CLOCKS`), then ``clock_settings`` over it,
+        and ``bores`` unless ``options`` name their own. Modes whose agent keeps its own
+        clock take none of them (a name is still checked): that agent has its tracking halt
+        and coupling where the operator holds the peg in a bore.
 
         Parameters
         ----------
@@ -117,6 +119,11 @@ class Mode:
             A name in :data:`~teleprim.sharing.clocks.CLOCKS` (default: the agent's default).
         clock_settings : dict, optional
             The clock estimator's options over the named setting's (``window``, ``step``, ...).
+        bores : Rig, optional
+            The rig whose bores the agent does not drag a held peg out of
+            (:class:`~teleprim.sharing.agents.AgentSynchronized`'s ``bores``; the session's
+            rig, :func:`~teleprim.sharing.agents.session_bores`; docs/held_out_clock.md
+            section 18).
 
         Returns
         -------
@@ -127,7 +134,10 @@ class Mode:
         chosen = clock_options(clock) if clock is not None else {}
         if not self.follows_operator:
             return dict(options or {})
-        return {**chosen, **(clock_settings or {}), **(options or {})}
+        out = {**chosen, **(clock_settings or {}), **(options or {})}
+        if bores is not None:
+            out.setdefault("bores", bores)
+        return out
 
     @property
     def operator_only(self) -> bool:

@@ -19,6 +19,7 @@ import numpy as np
 
 from teleprim import schema as sch
 from teleprim.errors import TeleprimError
+from teleprim.sharing.agents import session_bores
 from teleprim.sharing.loop import (
     MODES,
     TRACKING_THRESHOLD,
@@ -130,11 +131,11 @@ def _start_position(model, operator: Operator | None, start: np.ndarray | None) 
     return x0 if x0 is not None else np.array(model.start, float)
 
 
-def _agent_options(args: _Arguments, agent_options: dict | None) -> dict[str, Any]:
+def _agent_options(args: _Arguments, agent_options: dict | None, rig: Rig) -> dict[str, Any]:
     opts = dict(agent_options or {})
     opts.setdefault("velocity_limit", args.velocity_limit)
     opts.setdefault("tracking_threshold", args.tracking_threshold)
-    return opts
+    return args.mode.agent_options(opts, bores=session_bores(rig, args.names))
 
 
 def _settings(model, args: _Arguments, operator: Operator | None, agent: Agent | None) -> dict[str, Any]:
@@ -214,7 +215,7 @@ def run_session(model, mode: str | Mode, rig: Rig, operator: Operator | None = N
     mode = args.mode
     gamma = mode.gamma(args.names, args.operator_axes)
     if agent is None:
-        agent = mode.agent(model, args.operator_axes, _agent_options(args, agent_options))
+        agent = mode.agent(model, args.operator_axes, _agent_options(args, agent_options, rig))
     if operator is not None:
         context = SessionContext(dt=args.dt, rng=rng, names=args.names,
                                  operator_axes=mode.operator_axes(args.names, args.operator_axes),

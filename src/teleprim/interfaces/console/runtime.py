@@ -429,7 +429,8 @@ class LoopCore:
         # the mode the person chose.
         mode = self.controller.mode.name if self.model is not None else "agent-sync"
         ctl = SharedController(model, mode, self.operator_axes, velocity_limit=self.velocity_limit,
-                               clock=self.agent_clock, clock_settings=self.agent_clock_settings, deferred=True)
+                               clock=self.agent_clock, clock_settings=self.agent_clock_settings, bores=self.rig,
+                               deferred=True)
         self.controller = ctl
         self.model, self.model_id = model, int(model_id)
         self._request_start()
@@ -448,7 +449,7 @@ class LoopCore:
             if mode.operator_only:
                 continue
             ctl = SharedController(self.model, mode, self.operator_axes, velocity_limit=self.velocity_limit,
-                                   clock=self.agent_clock, clock_settings=self.agent_clock_settings)
+                                   clock=self.agent_clock, clock_settings=self.agent_clock_settings, bores=self.rig)
             ctl.reset(start)
             for k in range(cycles):
                 if k == cycles // 2 and not ctl.autonomous:
