@@ -27,7 +27,8 @@ Generator settings (``teleprim.data.synth``'s module constants, set for the draw
     operator's own hand, which no clock can prevent), at its own pace; seeds from 200 on.
 
 Printed per run: holes, collisions, and the clock's slope over the operator's pace (one
-cycle over the replay's duration), the clock's largest error against the operator's true phase
+cycle over the replay's duration; in brackets the clock's least-squares slope against the
+operator's true phase, :func:`fitted_slope`), the clock's largest error against the operator's true phase
 and, at the first peg-plate contact, the true progress, the clock's error there and what the
 operator's recording was doing; then a table per case and setting.
 
@@ -217,7 +218,7 @@ def run_seed(job):
         # The clock against the truth (fraction of a cycle), where the first contact began and
         # over the shared part of the run.
         shared = ~r.autonomous
-        first, max_err, slope_ratio = None, None, None
+        first, max_err, slope_ratio, fitted = None, None, None, None
         hit = np.flatnonzero(r.force > 0)
         if speed is not None:  # a replay: its true phase is known
             err = (r.s - oracle.truth(r.t)) / (2 * np.pi)
@@ -231,13 +232,29 @@ def run_seed(job):
             slope = m["clock"]["slope"]
             if not auto and slope is not None:
                 slope_ratio = slope / (2 * np.pi / ((op.t[-1] - op.t[0]) / speed))
+                fitted = fitted_slope(r.t, r.s, oracle.truth(r.t), shared & (r.t * speed <= op.t[-1] - op.t[0]))
         rows.append({"setting": setting, "seed": seed, "axes": ",".join(axes), "speed": case_speed, "auto": auto,
                      "operator": kind, "replay_speed": speed,
                      "holes": m["holes_inserted"], "collisions": m["collisions"], "success": m["success"],
-                     "slope_ratio": slope_ratio,
+                     "slope_ratio": slope_ratio, "fitted_slope": fitted,
                      "learned_ratio": (op.t[-1] - op.t[0]) / model.phase.duration,
                      "first_contact": first, "max_err": max_err})
     return rows
+
+
+def fitted_slope(t: np.ndarray, clock: np.ndarray, truth: np.ndarray, where: np.ndarray) -> float | None:
+    """The clock's pace relative to the operator's: the least-squares slope of the clock
+    against the operator's true phase over the cycles ``where`` (both unwrapped, radians).
+
+    The end-to-end slope (``slope_ratio``) counts where the clock stands when the run ends
+    against where it started; the lead parks the clock at the next cycle's first hole at the
+    end of a recording (docs/held_out_clock.md section 16.5), a constant offset that reads as
+    a pace 5-15 % too fast. The fit reads the pace over the whole run, and an operator's
+    hesitations (the truth flat) weigh as the clock's own holds do."""
+    sel = np.asarray(where, bool) & np.isfinite(clock) & np.isfinite(truth)
+    if sel.sum() < 10 or np.ptp(truth[sel]) <= 0:
+        return None
+    return float(np.polyfit(truth[sel], clock[sel], 1)[0])
 
 
 def contact_text(r: dict) -> str:
@@ -247,6 +264,12 @@ def contact_text(r: dict) -> str:
         return e
     return (f"{e}  first contact t {fc['t']:.2f} s, true u {fc['u']:.3f}, clock err {fc['err']:+.3f}"
             f"{'' if fc['shared'] else ' (autonomous)'}, {fc['doing']}")
+
+
+def spread(values: list) -> str:
+    """``median [min, max]`` of the values that are not None, or ``-``."""
+    v = [x for x in values if x is not None]
+    return f"{np.median(v):.2f} [{min(v):.2f}, {max(v):.2f}]" if v else "-"
 
 
 def label(axes: str, speed: float, auto) -> str:
@@ -280,15 +303,16 @@ def main() -> None:
             for s in settings for k in args.seeds]
     t0 = time.perf_counter()
     rows = []
-    print("setting  seed  case              holes          coll  slope/operator   (recording / learned cycle)")
+    print("setting  seed  case              holes          coll  slope/operator (fitted)   (recording / learned cycle)")
     pool = ProcessPoolExecutor(args.workers) if args.workers > 1 else None
     results = pool.map(run_seed, jobs) if pool else map(run_seed, jobs)
     for res in results:  # printed as each seed finishes
         for r in res:
             rows.append(r)
             sr = "   -" if r["slope_ratio"] is None else f"{r['slope_ratio']:.2f}"
+            fs = "   -" if r["fitted_slope"] is None else f"{r['fitted_slope']:.2f}"
             print(f"{r['setting']:8s} {r['seed']:4d}  {label(r['axes'], r['speed'], r['auto']):16s}  "
-                  f"{r['holes']!s:14s} {r['collisions']:3d}   {sr:>5s}  {'ok' if r['success'] else 'FAIL'}"
+                  f"{r['holes']!s:14s} {r['collisions']:3d}   {sr:>5s} ({fs:>4s})  {'ok' if r['success'] else 'FAIL'}"
                   f"   ({r['learned_ratio']:.2f})"
                   + ("" if r["replay_speed"] in (None, r["speed"]) else f"  replayed at x{r['replay_speed']:.2f}")
                   + contact_text(r), flush=True)
@@ -296,21 +320,21 @@ def main() -> None:
         pool.shutdown()
     print()
     print("| setting | case | all holes, no collision | collisions (total) "
-          "| slope / operator's pace: median [min, max] |")
-    print("|---|---|---|---|---|")
+          "| slope / operator's pace: median [min, max] | fitted to the true phase: median [min, max] |")
+    print("|---|---|---|---|---|---|")
     for s in settings:
         for axes, speed, auto in CASES:
             sel = [r for r in rows if r["setting"] == s and r["axes"] == ",".join(axes) and r["speed"] == speed
                    and r["auto"] == auto]
             ok = sum(r["success"] for r in sel)
             coll = sum(r["collisions"] for r in sel)
-            sl = [r["slope_ratio"] for r in sel if r["slope_ratio"] is not None]
-            sls = f"{np.median(sl):.2f} [{min(sl):.2f}, {max(sl):.2f}]" if sl else "-"
-            print(f"| {s} | {label(','.join(axes), speed, auto)} | {ok}/{len(sel)} | {coll} | {sls} |")
+            sls, fts = (spread([r[key] for r in sel]) for key in ("slope_ratio", "fitted_slope"))
+            print(f"| {s} | {label(','.join(axes), speed, auto)} | {ok}/{len(sel)} | {coll} | {sls} | {fts} |")
         sel = [r for r in rows if r["setting"] == s]
-        within = [abs(r["slope_ratio"] - 1) <= 0.1 for r in sel if r["slope_ratio"] is not None]
+        within, fit_within = ([abs(r[key] - 1) <= 0.1 for r in sel if r.get(key) is not None]
+                              for key in ("slope_ratio", "fitted_slope"))
         print(f"| {s} | all | {sum(r['success'] for r in sel)}/{len(sel)} | {sum(r['collisions'] for r in sel)} | "
-              f"{sum(within)}/{len(within)} within 10 % |")
+              f"{sum(within)}/{len(within)} within 10 % | {sum(fit_within)}/{len(fit_within)} within 10 % |")
     print(f"wall time {time.perf_counter() - t0:.0f} s")
     if args.json:
         with open(args.json, "w") as f:

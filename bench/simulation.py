@@ -59,9 +59,10 @@ CLOCK: dict = {}
 WINDOW = {"estimator": "window", "lead": None, "start_noise": 0}
 
 
-def make_agent(model, mode, axes):
+def make_agent(model, mode, axes, rig=None):
+    """The session's agent (agent-sync: given the rig's bores, as run_session does)."""
     if mode == "agent-sync":
-        return AgentSynchronized(model, list(axes), **OPTS, **CLOCK)
+        return AgentSynchronized(model, list(axes), **OPTS, **CLOCK, bores=rig)
     if mode == "human-sync":
         return HumanSynchronized(model, list(axes), **OPTS)
     return None
@@ -77,7 +78,7 @@ def plain_loop(model, mode, rig, operator, axes, seed=0, dt=1e-3):
     slave = MujocoSlave(rig, names, x0, dt=dt, velocity_limit=1.2 * VELOCITY_LIMIT)
     operator_only = MODES[mode].operator_only
     gamma = np.ones(D) if operator_only else np.isin(names, axes).astype(float)
-    agent = make_agent(model, mode, axes)
+    agent = make_agent(model, mode, axes, rig)
     rng = np.random.default_rng(seed)
     operator.reset(x0, SessionContext(dt=dt, rng=rng, names=names, operator_axes=names if operator_only else axes,
                                       operator_only=operator_only))
@@ -120,8 +121,8 @@ def physics_alone(model, rig, r, dt=1e-3) -> float:
     return cpu
 
 
-def agent_alone(model, mode, axes, r, dt=1e-3) -> float:
-    agent = make_agent(model, mode, axes)
+def agent_alone(model, mode, axes, r, rig, dt=1e-3) -> float:
+    agent = make_agent(model, mode, axes, rig)
     if agent is None:
         return 0.0
     agent.reset(r.X[0])
@@ -220,7 +221,7 @@ def main() -> None:
             old = plain_loop(model, mode, ds.rig, make(), axes)
             best["old"] = min(best["old"], time.process_time() - c0)
             best["phys"] = min(best["phys"], physics_alone(model, ds.rig, r))
-            best["agent"] = min(best["agent"], agent_alone(model, mode, axes, r))
+            best["agent"] = min(best["agent"], agent_alone(model, mode, axes, r, ds.rig))
             if mode != "human-only":
                 best["loop"] = min(best["loop"], without_agent(model, mode, ds.rig, make, axes, r))
             if k == 0:  # the agent-sync step's split, on the replay
