@@ -3,25 +3,42 @@ always cleaned up, and a test-side participant that reads and writes teleprim's 
 
 from __future__ import annotations
 
+import fcntl
 import functools
 import itertools
 import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Sequence
 
 from teleprim.interfaces.ros2.dds import URI_VARIABLE, loopback_config
 
-# Domain ids per test process, spread by pid so that two test runs on the machine do not meet.
-_DOMAINS = itertools.count(20 + (os.getpid() % 40) * 5)
+# Domain ids per test process, spread by pid; each id is also locked for the process's life, so
+# that two test runs on the machine never share one (two concurrent runs once met in one, and a
+# three-process test saw the other run's commands: stop 27's CI).
+_DOMAINS = itertools.count((os.getpid() % 40) * 5)
+_FIRST, _IDS = 20, 213  # ids 20-232: clear of a ROS 2 system's usual 0 and the low ids
+_HELD: list = []  # the lock files, open until this process exits
 
 
 def new_domain() -> int:
-    """A domain id no other test of this run uses."""
-    return next(_DOMAINS) % 233
+    """A domain id no other test of this run uses, nor a test of another run on this machine
+    (an exclusive lock on a file per id in the temporary directory, held until exit)."""
+    for _ in range(_IDS):
+        domain = _FIRST + next(_DOMAINS) % _IDS
+        f = open(os.path.join(tempfile.gettempdir(), f"teleprim-test-dds-domain-{domain}.lock"), "w")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # another run holds it
+            f.close()
+            continue
+        _HELD.append(f)
+        return domain
+    raise RuntimeError("every DDS domain id 20-232 is held by another test run")
 
 
 def dds_env() -> dict[str, str]:
