@@ -91,7 +91,7 @@ def _agent_in_bore(model, rig, depth, centre_offset, toward, autonomous=False, c
     position[1] = rig.plate_height - depth
     agent = cls(model, ["y"], velocity_limit=250.0, bores=rig)
     agent.reset(position)
-    away = 1.0 if toward is False else -1.0
+    away = -1.0 if toward else 1.0
     agent.x = position.copy()
     agent.x[0] += away * 3.0 * np.sign(centre_offset)
     agent.v = np.zeros(3)

@@ -123,7 +123,7 @@ class AgentStart:
     dt: float | None = None
     clock: str | None = None
     clock_settings: dict[str, Any] | None = None
-    bores: Any = None
+    bores: Rig | None = None
 
     def build(self, model) -> Agent | None:
         """The mode's agent for ``model``, its clock started at :attr:`position` (the

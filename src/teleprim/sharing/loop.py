@@ -35,6 +35,7 @@ from teleprim.errors import TeleprimError
 from teleprim.numerics.constants import TWO_PI
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, validate_gamma
 from teleprim.sharing.roles import Agent, Operator, Slave
+from teleprim.task.rig import Rig
 
 #: Default bound on commanded speeds (model units/s); the slave's own limit is a bit higher.
 VELOCITY_LIMIT = 250.0
@@ -103,7 +104,7 @@ class Mode:
     follows_operator: bool = False
 
     def agent_options(self, options: dict | None = None, clock: str | None = None,
-                      clock_settings: dict | None = None, bores: Any = None) -> dict[str, Any]:
+                      clock_settings: dict | None = None, bores: Rig | None = None) -> dict[str, Any]:
         """The options of this mode's agent: ``options`` and, where the agent estimates its
         clock from the operator (:attr:`follows_operator`), the clock's: the setting named
         ``clock`` (:data:`~teleprim.sharing.clocks.CLOCKS`), then ``clock_settings`` over it,
