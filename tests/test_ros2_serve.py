@@ -234,6 +234,54 @@ def test_the_rigs_workspace_box(synth1):
     assert box.clip(np.array([90.0, 0.0, 0.0]), -v, 0.002).tolist() == [-100.0, 100.0, -100.0]  # back in
 
 
+def test_serve_with_a_rig_starts_its_agent_with_the_rigs_bores(synth1, rhythmic):
+    """``--rig`` gives the agent-synchronized agent the rig's bores, as a simulated session
+    does (docs/held_out_clock.md section 18); without it, none; a non-rig is refused."""
+    pytest.importorskip("cyclonedds")
+    from ros2_procs import new_domain, use_loopback_here
+
+    from teleprim.errors import ArgumentError
+    from teleprim.interfaces.ros2.serve import Ros2Server, ServeOptions
+
+    with pytest.raises(ArgumentError, match="bores must be a Rig"):
+        ServeOptions(bores={"holes": [[0.0, 0.0]]})
+    use_loopback_here()
+    start = np.array(rhythmic.start, float)
+    for bores in (synth1.rig, None):
+        server = Ros2Server(rhythmic, ServeOptions(domain_id=new_domain(), bores=bores))
+        try:
+            agent = server.controller.start_request(start).build(rhythmic)
+            assert agent.bores is bores
+            assert (agent.settings()["bores"] is None) == (bores is None)
+        finally:
+            server.close()
+
+
+def test_the_cli_passes_its_rig_as_the_bores(tmp_path, synth1, rhythmic, monkeypatch):
+    pytest.importorskip("cyclonedds")
+    import teleprim.interfaces.ros2.serve as serve_module
+
+    seen = []
+
+    class Captured:
+        def __init__(self, model, options):
+            seen.append(options)
+
+        def run(self, duration):
+            return {"counters": {k: 0 for k in ("cycles", "published", "zero_commands", "poses", "operator",
+                                                "overruns")}}
+
+    monkeypatch.setattr(serve_module, "Ros2Server", Captured)
+    monkeypatch.chdir(tmp_path)
+    rhythmic.save(tmp_path / "model.json")
+    synth1.rig.save(tmp_path / "rig.json")
+    for extra in (["--rig", "rig.json"], []):
+        assert cli.main(["serve", "model.json", "--ros2", "--units", "mm", "--loopback", "--duration", "0.1",
+                         *extra]) == 0
+    assert seen[0].bores == synth1.rig and seen[0].workspace is not None
+    assert seen[1].bores is None and seen[1].workspace is None
+
+
 def test_the_agents_time_follows_the_poses_stamps_in_whole_periods():
     from teleprim.interfaces.ros2.serve import PoseClock
 

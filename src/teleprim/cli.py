@@ -475,7 +475,7 @@ def simulate(model_path, mode, operator_spec, operator_axes, speed, autonomous_a
 
 def _serve_workspace(rig_path: Path | None, workspace: str | None, model, model_path, scale: float):
     """The box of ``--rig`` (model units; the rig's unit must be the model's) or
-    ``--workspace`` (metres), or None."""
+    ``--workspace`` (metres), or None; and the rig itself (its bores), or None."""
     from teleprim.task.rig import Rig, check_units, rig_label
     from teleprim.task.workspace import Workspace
 
@@ -488,10 +488,10 @@ def _serve_workspace(rig_path: Path | None, workspace: str | None, model, model_
         check_units(model.units, rig, str(model_path), rig_label(rig_path))
         if sorted(names) != sorted((*rig.plane_axes, rig.insert_axis)):
             raise TeleprimError(f"{rig_path}: the rig's axes differ from the model's DOFs {', '.join(names)}")
-        return Workspace.from_rig(rig, names)
+        return Workspace.from_rig(rig, names), rig
     if workspace is not None:
-        return Workspace.from_bounds(_parse_vector(workspace, 6, "--workspace"), scale)
-    return None
+        return Workspace.from_bounds(_parse_vector(workspace, 6, "--workspace"), scale), None
+    return None, None
 
 
 @app.command()
@@ -514,7 +514,9 @@ def _serve_workspace(rig_path: Path | None, workspace: str | None, model, model_
 @click.option("--frame", default="base_link", show_default=True, help="frame_id of the commands.")
 @click.option("--units", type=click.Choice(["m", "mm"]), default=None,
               help="The model's unit (default: the model file's, if m or mm); ROS 2 is in metres.")
-@click.option("--rig", "rig_path", type=PATH, default=None, help="Rig file (JSON): its box bounds the robot.")
+@click.option("--rig", "rig_path", type=PATH, default=None,
+              help="Rig file (JSON): its box bounds the robot, and the agent does not drag a peg the operator "
+                   "holds in one of its bores out sideways (agent-sync).")
 @click.option("--workspace", default=None, help="Box X0,Y0,Z0,X1,Y1,Z1 (m) that bounds the robot.")
 @click.option("--velocity-limit", type=float, default=None,
               help="Bound on each axis of a command (m/s; default 250 model units/s).")
@@ -560,10 +562,11 @@ def serve(model_path, ros2, mode, operator_axes, rate, domain_id, pose_topic, op
     from teleprim.interfaces.ros2.serve import UNITS, Ros2Server, ServeOptions, Topics
 
     scale = UNITS[units]
+    box, rig = _serve_workspace(rig_path, workspace, model, model_path, scale)
     options = ServeOptions(
         mode=mode, operator_axes=axes, rate=rate, domain_id=domain_id,
         topics=Topics(pose_topic, operator_topic, command_topic, status_topic, estop_topic, reset_topic),
-        frame=frame, units=units, workspace=_serve_workspace(rig_path, workspace, model, model_path, scale),
+        frame=frame, units=units, workspace=box, bores=rig,
         tracking_threshold=None if tracking_threshold is None else tracking_threshold * scale, clock=clock,
         clock_settings=clock_settings, **({} if velocity_limit is None else {"velocity_limit": velocity_limit * scale}))
     if loopback:

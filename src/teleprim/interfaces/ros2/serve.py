@@ -53,6 +53,7 @@ from teleprim.interrupts import worker_signals
 from teleprim.sharing.clocks import check_clock_settings, check_clock_values, clock_options, real_time
 from teleprim.sharing.controller import AgentStart, ControlStep, SharedController, dump_agent, load_agent
 from teleprim.sharing.loop import TRACKING_THRESHOLD, VELOCITY_LIMIT
+from teleprim.task.rig import Rig
 from teleprim.task.workspace import Workspace
 
 #: Model units per metre, by the model's unit.
@@ -128,6 +129,10 @@ class ServeOptions:
         The clock's own settings over that one's (``--clock-option``), checked by name here and
         by value when the server is built on its model; the real-time loop's
         (:func:`~teleprim.sharing.clocks.real_time`) go over them.
+    bores : Rig or None
+        The task's rig (``--rig``, model units): the agent-synchronized agent does not drag a
+        peg the operator holds in one of its bores out sideways, as in a simulated session
+        (:class:`~teleprim.sharing.controller.SharedController`'s ``bores``). None: no such hold.
     """
 
     mode: str = "agent-sync"
@@ -142,6 +147,7 @@ class ServeOptions:
     tracking_threshold: float | None = None
     clock: str | None = None
     clock_settings: dict | None = None
+    bores: Rig | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rate, (int, float)) and RATE_RANGE[0] <= self.rate <= RATE_RANGE[1]):
@@ -159,6 +165,8 @@ class ServeOptions:
         if self.clock is not None:
             clock_options(self.clock)
         check_clock_settings(self.clock_settings)
+        if self.bores is not None and not isinstance(self.bores, Rig):
+            raise ArgumentError(f"bores must be a Rig or None, got {type(self.bores).__name__}", parameter="bores")
         self.topics.check()
 
     @property
@@ -342,7 +350,8 @@ class Ros2Server:
         self.controller = SharedController(model, options.mode, options.operator_axes,
                                            velocity_limit=options.velocity_limit,
                                            tracking_threshold=options.threshold, clock=options.clock,
-                                           clock_settings=real_time(options.clock_settings), deferred=True)
+                                           clock_settings=real_time(options.clock_settings), deferred=True,
+                                           bores=options.bores)
         self._starter = starter
         self._own_starter = starter is None
         self._start: tuple[AgentStart, Future] | None = None  # the start being built
