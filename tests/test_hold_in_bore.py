@@ -10,8 +10,6 @@ the bore's wall.
 
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -26,20 +24,6 @@ HELD = {"DURATION_RANGE": (6.5, 30.0), "HESITATION_RANGE": (1.0, 2.8), "TREND": 
         "SEGMENT_FACTOR_RANGE": (0.5, 2.0)}
 
 
-@contextlib.contextmanager
-def _constants(values):
-    from teleprim.data import synth
-
-    old = {k: getattr(synth, k) for k in values}
-    try:
-        for k, v in values.items():
-            setattr(synth, k, v)
-        yield
-    finally:
-        for k, v in old.items():
-            setattr(synth, k, v)
-
-
 @pytest.fixture(scope="module")
 def held101():
     """The rig, the model of 4 demos and the held-out fifth at its own pace, carrying 20 %
@@ -48,7 +32,9 @@ def held101():
     from teleprim.data import synth
     from teleprim.data.demos import Demo
 
-    with _constants(HELD):
+    with pytest.MonkeyPatch.context() as mp:  # the generator's constants for this draw only
+        for name, value in HELD.items():
+            mp.setattr(synth, name, value)
         ds = synth.synthesize(5, seed=101, rate=60.0)
     model = teleprim.learn(ds.demos[:4], kind="rhythmic")
     op = ds.demos[4]
