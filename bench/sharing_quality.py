@@ -32,6 +32,12 @@ operator's true phase, :func:`fitted_slope`), the clock's largest error against 
 and, at the first peg-plate contact, the true progress, the clock's error there and what the
 operator's recording was doing; then a table per case and setting.
 
+Per seed and replay speed the recording is also replayed *alone*, on every axis, through the
+rig (``human-only``, no agent: :func:`alone_succeeds`). A recording that fails alone outruns the
+rig's velocity limit on the operator's own axis (``(alone: FAIL)`` in its rows); the tables
+count successes over all runs and, beside them, over the runs whose recording alone succeeds.
+Success itself is not redefined.
+
 ``--clock oracle`` runs the same agent on a diagnostic clock handed the operator's true phase
 (:class:`teleprim.sharing.clock.TrueProgressClock`, not an estimator): the failures it shares
 are not the clock's (docs/held_out_clock.md).
@@ -203,13 +209,29 @@ def make_operator(kind: str, ds, model, op: Demo, axes: tuple[str, ...], speed: 
     return ReplayOperator(op, speed), speed
 
 
+def alone_succeeds(model, rig, op: Demo, speed: float) -> bool:
+    """Whether the operator's recording alone, replayed at ``speed`` on *every* axis through the
+    rig (``human-only``: no agent), inserts every hole without a collision.
+
+    Where it does not, the recording at that speed outruns the rig: in every such run of the
+    held-out seeds traced so far the slave was over the hole it missed, and the operator's own
+    y, limited to the rig's velocity, turned back up before the peg was 5 mm deep
+    (docs/held_out_clock.md section 19). No agent changes the operator's axes, so a shared run
+    of that case cannot be expected to succeed either."""
+    r = run_session(model, "human-only", rig, ReplayOperator(op, speed), tuple(model.names))
+    return bool(r.metrics()["success"])
+
+
 def run_seed(job):
     setting, seed, options, clock, kind, lead_in = job
     ds, model, op, op_progress = make_case_data(setting, seed)
     op, op_progress = with_lead_in(op, op_progress, np.array(model.start, float), lead_in)
     rows = []
+    alone: dict[float, bool] = {}  # per replay speed: the recording alone through the rig
     for axes, case_speed, auto in CASES:
         operator, speed = make_operator(kind, ds, model, op, axes, case_speed, seed)
+        if speed is not None and speed not in alone:
+            alone[speed] = alone_succeeds(model, ds.rig, op, speed)
         oracle = oracle_for(ds, model, op, op_progress, speed or 1.0)
         opts = {**options, "clock": oracle} if clock == "oracle" else options
         r = run_session(model, "agent-sync", ds.rig, operator, axes, autonomous_after=auto,
@@ -238,7 +260,8 @@ def run_seed(job):
                      "holes": m["holes_inserted"], "collisions": m["collisions"], "success": m["success"],
                      "slope_ratio": slope_ratio, "fitted_slope": fitted,
                      "learned_ratio": (op.t[-1] - op.t[0]) / model.phase.duration,
-                     "first_contact": first, "max_err": max_err})
+                     "first_contact": first, "max_err": max_err,
+                     "alone": None if speed is None else alone[speed]})
     return rows
 
 
@@ -270,6 +293,15 @@ def spread(values: list) -> str:
     """``median [min, max]`` of the values that are not None, or ``-``."""
     v = [x for x in values if x is not None]
     return f"{np.median(v):.2f} [{min(v):.2f}, {max(v):.2f}]" if v else "-"
+
+
+def feasible_text(rows: list[dict]) -> str:
+    """``successes/runs`` over the runs whose recording alone succeeds (:func:`alone_succeeds`),
+    or ``-`` where no run says (the reactive operator)."""
+    sel = [r for r in rows if r.get("alone")]
+    if not any(r.get("alone") is not None for r in rows):
+        return "-"
+    return f"{sum(r['success'] for r in sel)}/{len(sel)}"
 
 
 def label(axes: str, speed: float, auto) -> str:
@@ -315,13 +347,15 @@ def main() -> None:
                   f"{r['holes']!s:14s} {r['collisions']:3d}   {sr:>5s} ({fs:>4s})  {'ok' if r['success'] else 'FAIL'}"
                   f"   ({r['learned_ratio']:.2f})"
                   + ("" if r["replay_speed"] in (None, r["speed"]) else f"  replayed at x{r['replay_speed']:.2f}")
+                  + ("  (alone: FAIL)" if r["alone"] is False else "")
                   + contact_text(r), flush=True)
     if pool:
         pool.shutdown()
     print()
-    print("| setting | case | all holes, no collision | collisions (total) "
-          "| slope / operator's pace: median [min, max] | fitted to the true phase: median [min, max] |")
-    print("|---|---|---|---|---|---|")
+    print("| setting | case | all holes, no collision | of the runs whose recording alone succeeds "
+          "| collisions (total) | slope / operator's pace: median [min, max] "
+          "| fitted to the true phase: median [min, max] |")
+    print("|---|---|---|---|---|---|---|")
     for s in settings:
         for axes, speed, auto in CASES:
             sel = [r for r in rows if r["setting"] == s and r["axes"] == ",".join(axes) and r["speed"] == speed
@@ -329,11 +363,13 @@ def main() -> None:
             ok = sum(r["success"] for r in sel)
             coll = sum(r["collisions"] for r in sel)
             sls, fts = (spread([r[key] for r in sel]) for key in ("slope_ratio", "fitted_slope"))
-            print(f"| {s} | {label(','.join(axes), speed, auto)} | {ok}/{len(sel)} | {coll} | {sls} | {fts} |")
+            print(f"| {s} | {label(','.join(axes), speed, auto)} | {ok}/{len(sel)} | {feasible_text(sel)} | {coll} "
+                  f"| {sls} | {fts} |")
         sel = [r for r in rows if r["setting"] == s]
         within, fit_within = ([abs(r[key] - 1) <= 0.1 for r in sel if r.get(key) is not None]
                               for key in ("slope_ratio", "fitted_slope"))
-        print(f"| {s} | all | {sum(r['success'] for r in sel)}/{len(sel)} | {sum(r['collisions'] for r in sel)} | "
+        print(f"| {s} | all | {sum(r['success'] for r in sel)}/{len(sel)} | {feasible_text(sel)} "
+              f"| {sum(r['collisions'] for r in sel)} | "
               f"{sum(within)}/{len(within)} within 10 % | {sum(fit_within)}/{len(fit_within)} within 10 % |")
     print(f"wall time {time.perf_counter() - t0:.0f} s")
     if args.json:

@@ -141,13 +141,14 @@ def default155():
 @pytest.mark.parametrize("axes", [("y",), ("y", "z")])
 def test_a_fast_operator_is_not_left_behind_by_a_halt(default155, axes):
     """default 155 at 2x: every hole and no collision with the default; with the halt while
-    shared (stops 1-24), the agent's x is short of hole 1 when the operator lowers."""
+    shared (stops 1-24, with their lead pace and tracking gain), the agent's x is short of
+    hole 1 when the operator lowers."""
     rig, model, op = default155
     ok = run_session(model, "agent-sync", rig, ReplayOperator(op, 2.0), axes).metrics()
     assert ok["success"] and ok["collisions"] == 0 and ok["holes_inserted"] == [0, 1, 2, 3]
     assert ok["clock"]["relative_slope"] == pytest.approx(2.0, rel=0.1)
     old = run_session(model, "agent-sync", rig, ReplayOperator(op, 2.0), axes,
-                      agent_options={"shared_halt": True}).metrics()
+                      agent_options={"shared_halt": True, "lead_pace": 8.0, "tracking_gain": 10.0}).metrics()
     assert not old["success"] and old["collisions"] >= 1
 
 

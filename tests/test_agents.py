@@ -67,19 +67,35 @@ def test_steps_far_from_the_demos_are_finite_and_within_limits(which, axes, kind
 @SLOW
 @given(seed=st.integers(0, 10_000))
 def test_switching_autonomy_at_random_moments_is_smooth(which, axes, seed, request):
-    """Commands stay finite and within limits; on a switch the agent's velocity is continuous."""
+    """Commands stay finite and within limits; a switch leaves the DMP's state as it is, and the
+    agent's velocity is continuous across it.
+
+    The velocity comparison runs the lead at 8 times the learned pace (the default until stop
+    29): at the default 16 the lead alone changes the velocity by nearly the movement's mean
+    speed in a step (the clock moving 0.02 of the movement per ms), so ordinary steps bound
+    nothing. The state check holds at any pace (the second agent)."""
     model = request.getfixturevalue(which)
     rng = np.random.default_rng(seed)
-    agent = AgentSynchronized(model, axes, velocity_limit=1e4, tracking_threshold=None, tracking_gain=0.0)
+    agent = AgentSynchronized(model, axes, velocity_limit=1e4, tracking_threshold=None, tracking_gain=0.0,
+                              lead_pace=8.0)
+    default_lead = AgentSynchronized(model, axes, velocity_limit=1e4, tracking_threshold=None, tracking_gain=0.0)
     x = np.array(model.start, dtype=float)
+    x2 = x.copy()
     agent.reset(x)
+    default_lead.reset(x2)
     op = [model.dof_index(a) for a in axes]
     switch = set(rng.choice(np.arange(20, 400), size=4, replace=False).tolist())
     free = np.setdiff1d(np.arange(model.n_dofs), op)
     prev, jumps, ordinary = None, [], [0.0]
     for i in range(400):
         if i in switch:
-            agent.set_autonomous(not agent.autonomous)
+            for a in (agent, default_lead):
+                state = a.x.copy(), a.v.copy()
+                a.set_autonomous(not a.autonomous)
+                assert np.array_equal(a.x, state[0]) and np.array_equal(a.v, state[1])
+        v2 = default_lead.step(x2, 1e-3)
+        assert np.all(np.isfinite(v2)) and np.all(np.abs(v2) <= 1e4)
+        x2 = x2 + v2 * 1e-3
         v = agent.step(x, 1e-3)
         assert np.all(np.isfinite(v)) and np.all(np.abs(v) <= 1e4)
         if prev is not None:
@@ -223,13 +239,22 @@ def test_agents_report_their_settings(rhythmic):
     a = AgentSynchronized(rhythmic, ["y"], window=300, retry=0.25)
     assert isinstance(a, Agent)
     s = a.settings()
-    assert list(s)[-4:] == ["coupling", "retry", "bores", "shared_halt"] and s["N"] == 300 and s["retry"] == 0.25
+    assert list(s)[-5:] == ["coupling", "retry", "tracking_gain", "bores", "shared_halt"]
+    assert s["N"] == 300 and s["retry"] == 0.25 and s["tracking_gain"] == AgentSynchronized.TRACKING_GAIN == 30.0
     assert s["coupling"] is False and s["shared_halt"] is False and "wait_for_operator" not in s
     assert s["bores"] is None  # an agent built without a rig
     assert AgentSynchronized(rhythmic, ["y"], shared_halt=True).settings()["shared_halt"] is True
     h = HumanSynchronized(rhythmic, ["y"], wait_for_operator=None)
-    assert h.settings() == {"coupling": True, "retry": 0.5, "bores": None, "lag_test": "progress",
-                            "wait_for_operator": None, "start_noise": 0.2}
+    assert h.settings() == {"coupling": True, "retry": 0.5, "tracking_gain": 10.0, "bores": None,
+                            "lag_test": "progress", "wait_for_operator": None, "start_noise": 0.2}
+    assert AgentSynchronized(rhythmic, ["y"], tracking_gain=12.5).settings()["tracking_gain"] == 12.5
+
+
+@pytest.mark.parametrize("bad", [-1.0, np.nan, np.inf, "10", True])
+def test_the_tracking_gain_refuses_what_is_not_a_number_at_least_zero(rhythmic, bad):
+    for cls in (AgentSynchronized, HumanSynchronized):
+        with pytest.raises(ArgumentError, match="tracking_gain must be a number >= 0"):
+            cls(rhythmic, ["y"], tracking_gain=bad)
 
 
 @pytest.mark.parametrize("bad", [-0.1, np.nan, np.inf])

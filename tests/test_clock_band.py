@@ -115,9 +115,9 @@ def test_with_the_band_term_lowering_and_lifting_stay_on_their_sides(rhythmic, m
                          "filter_options": {"band_rate": 5.0, "band_deviation": 0.0}})
     u = np.linspace(0.0, 1.0, 4001)
     y = _mean_y(rhythmic, 2 * np.pi * u)
-    sides, bottom = _sides(rhythmic, (u, y, hole_bottoms(u, y, gap=0.08)), hole, level, speed)
+    sides, bottom, gated = _sides(rhythmic, (u, y, hole_bottoms(u, y, gap=0.08)), hole, level, speed)
     assert sides[-1.0][1] < bottom < sides[1.0][1]
-    assert sides[-1.0][0] < bottom
+    assert sides[-1.0][0] <= gated
 
 
 @pytest.fixture(scope="module")

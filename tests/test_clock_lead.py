@@ -132,9 +132,11 @@ def holes(rhythmic):
 def _sides(rhythmic, holes, hole, level, speed):
     """The agent-synchronized default (the filter with the lead), y alone passing one height,
     its belief spread evenly over the hole's descent and withdrawal and the clock before both:
-    after 0.1 s lowering, the estimate and the agent's clock (the lead does not carry it over)
-    are on the descent, before the bottom; lifting puts the estimate past it, on the
-    withdrawal (the agent's clock moves there at a bounded rate)."""
+    after 0.1 s lowering, the estimate is on the descent, before the bottom, and the agent's
+    clock not past the turn gate's bottom (the lead goes on through the descent to the gated
+    bottom, ``lead_descent``; at 16 times the learned pace it reaches it within the 0.1 s);
+    lifting puts the estimate past it, on the withdrawal (the agent's clock moves there at a
+    bounded rate). Returns the sides, the mean path's bottom and the gate's."""
     from teleprim.sharing.agents import AgentSynchronized
 
     u, y, picked = holes
@@ -155,15 +157,25 @@ def _sides(rhythmic, holes, hole, level, speed):
         for k in range(1, 101):  # 0.1 s of y passing through h
             clock.update(np.array([0.0, h + sign * speed * (k - 100) * 1e-3, 0.0]), 1e-3)
         sides[sign] = (clock.s, 2 * np.pi * f.state.estimate)
-    return sides, bottom
+    return sides, bottom, _gated_bottom(clock, bottom)
+
+
+def _gated_bottom(clock, bottom):
+    """The turn gate's bottom (radians) of the hole whose mean-path bottom is ``bottom``: the
+    filter's own, on its progress bins, within a bin of the mean path's."""
+    f = clock.filter
+    gated = 2 * np.pi * f.gate.bottoms[0, :f.gate.bottom_count[0]]
+    k = int(np.argmin(np.abs(gated - bottom)))
+    assert abs(gated[k] - bottom) <= 2 * np.pi / f.grid.size
+    return float(gated[k])
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(hole=st.integers(0, 3), level=st.floats(0.3, 0.75), speed=st.floats(15.0, 80.0))
 def test_the_default_clock_puts_lowering_and_lifting_on_their_sides(rhythmic, holes, hole, level, speed):
-    sides, bottom = _sides(rhythmic, holes, hole, level, speed)
+    sides, bottom, gated = _sides(rhythmic, holes, hole, level, speed)
     assert sides[-1.0][1] < bottom < sides[1.0][1]
-    assert sides[-1.0][0] < bottom
+    assert sides[-1.0][0] <= gated
 
 
 @pytest.mark.parametrize(("hole", "level", "speed"), [(1, 0.375, 20.0), (2, 0.55, 36.0), (2, 0.65, 15.0)])
@@ -171,9 +183,9 @@ def test_the_default_clock_tells_a_slow_lowering_from_lifting(rhythmic, holes, h
     """The former gap (strict xfails until the filter's pace range reached down to 0.1 and its
     speed error came down to 0.25): a lowering slower than 45 mm/s fitted the withdrawal at a
     fast pace about as well as the descent at the slowest pace, and was read as lifting."""
-    sides, bottom = _sides(rhythmic, holes, hole, level, speed)
+    sides, bottom, gated = _sides(rhythmic, holes, hole, level, speed)
     assert sides[-1.0][1] < bottom < sides[1.0][1]
-    assert sides[-1.0][0] < bottom
+    assert sides[-1.0][0] <= gated
 
 
 def test_the_former_filter_reads_a_slow_lowering_as_lifting(rhythmic, holes, monkeypatch):
@@ -184,7 +196,7 @@ def test_the_former_filter_reads_a_slow_lowering_as_lifting(rhythmic, holes, mon
     former = {"paces": np.geomspace(0.2, 5.0, 11).tolist(), "speed_error": 0.4}
     monkeypatch.setattr(AgentSynchronized, "CLOCK_DEFAULTS",
                         {**AgentSynchronized.CLOCK_DEFAULTS, "filter_options": former})
-    sides, bottom = _sides(rhythmic, holes, 1, 0.375, 20.0)
+    sides, bottom, _ = _sides(rhythmic, holes, 1, 0.375, 20.0)
     assert sides[-1.0][1] > bottom
 
 

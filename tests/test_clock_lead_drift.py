@@ -54,10 +54,10 @@ def _replay(op):
     return X, (t >= TRAVEL[0]) & (t <= TRAVEL[1])
 
 
-def _agent_clock(model, op, lead):
-    """The agent-synchronized default clock (lead ``lead``) on the replay; the agent's clock
-    (cycles) over the travel."""
-    clock = ClockEstimator(model, [1], **{**AgentSynchronized.CLOCK_DEFAULTS, "lead": lead})
+def _agent_clock(model, op, lead, **options):
+    """The agent-synchronized default clock (lead ``lead``, and ``options``) on the replay; the
+    agent's clock (cycles) over the travel."""
+    clock = ClockEstimator(model, [1], **{**AgentSynchronized.CLOCK_DEFAULTS, "lead": lead, **options})
     X, travel = _replay(op)
     clock.start(X[0])
     out = np.array([clock.update(x, 1e-3) for x in X]) / (2 * np.pi)
@@ -76,12 +76,13 @@ def test_the_recording_travels_at_one_height_where_the_mean_path_slopes(hard258)
 
 def test_the_default_lead_carries_the_agent_on_towards_the_next_hole(hard258):
     """Over the travel, the agent's clock with the default band passes the phase where the
-    model's x has crossed the plate's middle towards hole 3 (x < 0); with the former 0.25 it
-    stays where x is still within reach of hole 2 (x > 30 mm), and hole 3 is 70 mm on."""
+    model's x has crossed the plate's middle towards hole 3 (x < 0); with the former 0.25 (and
+    the lead's pace then, at most 4 times the learned one) it stays where x is still within
+    reach of hole 2 (x > 30 mm), and hole 3 is 70 mm on."""
     _, model, op = hard258
     assert AgentSynchronized.CLOCK_DEFAULTS["lead"] == 0.6
     now = _agent_clock(model, op, 0.6)
-    before = _agent_clock(model, op, 0.25)
+    before = _agent_clock(model, op, 0.25, lead_pace=4.0)
     assert _mean(model, now[-1])[0, 0] < 0.0
     assert _mean(model, before[-1])[0, 0] > 30.0
     assert np.all(np.diff(now) >= 0) and np.all(np.diff(before) >= 0)  # the lead never goes back

@@ -19,28 +19,13 @@ from teleprim.errors import ArgumentError
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, session_bores
 from teleprim.task.rig import Rig
 
-#: bench/sharing_quality.py's ``held`` setting.
-HELD = {"DURATION_RANGE": (6.5, 30.0), "HESITATION_RANGE": (1.0, 2.8), "TREND": 1.5,
-        "SEGMENT_FACTOR_RANGE": (0.5, 2.0)}
+from bench_cases import held_case
 
 
 @pytest.fixture(scope="module")
 def held101():
-    """The rig, the model of 4 demos and the held-out fifth at its own pace, carrying 20 %
-    higher: ``bench/sharing_quality.py``'s held case of generator seed 101."""
-    import teleprim
-    from teleprim.data import synth
-    from teleprim.data.demos import Demo
-
-    with pytest.MonkeyPatch.context() as mp:  # the generator's constants for this draw only
-        for name, value in HELD.items():
-            mp.setattr(synth, name, value)
-        ds = synth.synthesize(5, seed=101, rate=60.0)
-    model = teleprim.learn(ds.demos[:4], kind="rhythmic")
-    op = ds.demos[4]
-    X = op.X.copy()
-    X[:, 1] = np.where(X[:, 1] > 0, X[:, 1] * 1.2, X[:, 1])
-    return ds.rig, model, Demo(t=op.t - op.t[0], X=X, names=op.names, source=op.source)
+    """``bench/sharing_quality.py``'s held case of generator seed 101."""
+    return held_case(101)
 
 
 def test_the_session_inserts_every_hole_with_the_hold_and_collides_without(held101):

@@ -105,9 +105,13 @@ def merge(gamma: np.ndarray, v_operator: np.ndarray, v_agent: np.ndarray, valida
 class _Agent:
     """State and motion generation shared by both agents."""
 
+    #: The command's correction toward the DMP's position (1/s) where ``tracking_gain`` is
+    #: not given; each agent has its own.
+    TRACKING_GAIN: float = 10.0
+
     def __init__(self, model, operator_axes: Sequence[str], tau: float = 1.0,
                  velocity_limit: float | Sequence[float] | None = None,
-                 tracking_threshold: float | None = None, tracking_gain: float = 10.0,
+                 tracking_threshold: float | None = None, tracking_gain: float | None = None,
                  feedback: bool = True, coupling: bool = False,
                  retry: float = 0.5, bores: Rig | None = None) -> None:
         self.model = model
@@ -127,7 +131,11 @@ class _Agent:
         if self.velocity_limit is not None and not np.all(self.velocity_limit > 0):
             raise ArgumentError("velocity limits must be positive")
         self.tracking_threshold = tracking_threshold
-        self.tracking_gain = float(tracking_gain)
+        gain = self.TRACKING_GAIN if tracking_gain is None else tracking_gain
+        number = isinstance(gain, (int, float, np.floating)) and not isinstance(gain, bool)
+        if not (number and math.isfinite(gain) and gain >= 0):
+            raise ArgumentError(f"tracking_gain must be a number >= 0, got {tracking_gain!r}")
+        self.tracking_gain = float(gain)
         self.feedback = feedback
         self._field = ForcingField(model, feedback)
         self.autonomous = False
@@ -190,11 +198,11 @@ class _Agent:
 
     def settings(self) -> dict:
         """What a run's settings record of the agent (``coupling``, ``retry``,
-        ``bores``; each agent adds its own)."""
+        ``tracking_gain``, ``bores``; each agent adds its own)."""
         bores = None if self.bores is None else {"insert_axis": self.bores.insert_axis,
                                                  "plate_height": self.bores.plate_height,
                                                  "holes": self.bores.holes.tolist()}
-        return {"coupling": self.coupling, "retry": self.retry, "bores": bores}
+        return {"coupling": self.coupling, "retry": self.retry, "tracking_gain": self.tracking_gain, "bores": bores}
 
     def reset(self, position: np.ndarray) -> float:
         """Start at the slave's ``position`` (at rest); returns the initial clock."""
@@ -376,8 +384,9 @@ class HumanSynchronized(_Agent):
         Per-axis bound on commanded speed (the model's units per second).
     tracking_threshold : float, optional
         Halt the clock while an agent axis is farther than this from the DMP's position.
-    tracking_gain : float
-        Gain (1/s) of the command's correction toward the DMP's position.
+    tracking_gain : float, optional
+        Gain (1/s) of the command's correction toward the DMP's position. Default
+        :attr:`TRACKING_GAIN`: 10 here, 30 for :class:`AgentSynchronized`.
     feedback : bool
         Condition the forcing terms on the current position (Sec. 2.4).
     coupling : bool
@@ -689,13 +698,19 @@ class AgentSynchronized(_Agent):
     #: to hole leave a mean path that slopes over a travel, and a narrower band stopped the
     #: lead over the last hole while the operator travelled flat (docs/held_out_clock.md
     #: section 12; chosen on the tuning seeds, adopted on held-out seeds by a rule fixed first).
-    #: The lead runs at up to 8 times the learned pace (4 until stop 21): at 4 a fast
-    #: operator's flat travel left the agent 0.13 of a cycle behind when it lowered
-    #: (section 14). Where the mean path sinks on its way into a hole, the lead goes on through the
+    #: The lead runs at up to 16 times the learned pace (4 until stop 21, 8 until stop 29):
+    #: at 4 a fast operator's flat travel left the agent 0.13 of a cycle behind when it
+    #: lowered (section 14); at 8 one who hovers 0.25 s between two holes at 2x still did
+    #: (section 19). Where the mean path sinks on its way into a hole, the lead goes on through the
     #: descent to the hole's gated bottom (``lead_descent``, since stop 24: hard demos' changing
     #: carrying heights made the path sink before the agent's axes reached the hole; section 16).
-    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.6, "lead_pace": 8.0, "lead_descent": 0.25,
+    CLOCK_DEFAULTS: dict = {"estimator": "filter", "lead": 0.6, "lead_pace": 16.0, "lead_descent": 0.25,
                             "start_noise": START_NOISE}
+    #: The command closes on the DMP's position at 30/s (10 until stop 29). When the lead
+    #: moves the agent's clock ahead faster than the rig's velocity limit lets its axes
+    #: follow, the slave falls behind the DMP; at 10/s it then closed the last 20 mm with a
+    #: 0.1 s time constant and met the plate 4-11 mm short of the hole at 2x (section 19).
+    TRACKING_GAIN = 30.0
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
