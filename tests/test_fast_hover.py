@@ -13,7 +13,6 @@ plate 4.3 mm off the centre (the bore's clearance is 4 mm).
 from __future__ import annotations
 
 import pytest
-
 from bench_cases import held_case
 
 

@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from bench_cases import held_case
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from teleprim.errors import ArgumentError
 from teleprim.sharing.agents import AgentSynchronized, HumanSynchronized, session_bores
 from teleprim.task.rig import Rig
-
-from bench_cases import held_case
 
 
 @pytest.fixture(scope="module")
