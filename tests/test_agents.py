@@ -248,9 +248,10 @@ def test_agents_report_their_settings(rhythmic):
     assert h.settings() == {"coupling": True, "retry": 0.5, "tracking_gain": 10.0, "bores": None,
                             "lag_test": "progress", "wait_for_operator": None, "start_noise": 0.2}
     assert AgentSynchronized(rhythmic, ["y"], tracking_gain=12.5).settings()["tracking_gain"] == 12.5
+    assert HumanSynchronized(rhythmic, ["y"], tracking_gain=np.int64(20)).settings()["tracking_gain"] == 20.0
 
 
-@pytest.mark.parametrize("bad", [-1.0, np.nan, np.inf, "10", True])
+@pytest.mark.parametrize("bad", [-1.0, np.nan, np.inf, "10", True, np.bool_(True)])
 def test_the_tracking_gain_refuses_what_is_not_a_number_at_least_zero(rhythmic, bad):
     for cls in (AgentSynchronized, HumanSynchronized):
         with pytest.raises(ArgumentError, match="tracking_gain must be a number >= 0"):

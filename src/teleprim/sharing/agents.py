@@ -132,7 +132,7 @@ class _Agent:
             raise ArgumentError("velocity limits must be positive")
         self.tracking_threshold = tracking_threshold
         gain = self.TRACKING_GAIN if tracking_gain is None else tracking_gain
-        number = isinstance(gain, (int, float, np.floating)) and not isinstance(gain, bool)
+        number = isinstance(gain, (int, float, np.integer, np.floating)) and not isinstance(gain, (bool, np.bool_))
         if not (number and math.isfinite(gain) and gain >= 0):
             raise ArgumentError(f"tracking_gain must be a number >= 0, got {tracking_gain!r}")
         self.tracking_gain = float(gain)
