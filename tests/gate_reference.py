@@ -18,13 +18,13 @@ class ReferenceGate:
         self.circular, self.follow, self.after_descent = gate.circular, gate.follow, gate.after_descent
         self.floor, self.reach, self.withdrawal = gate.floor, gate.reach, gate.withdrawal
         self.band, self.rising, self.grid = gate.band, gate.rising, gate.grid
-        self.gated, self.confirmed = gate.gated, gate.confirmed
+        self.gated, self.confirmed, self.entered = gate.gated, gate.confirmed, gate.entered
 
     def new_state(self, u: float | None) -> GateState:
         """A gate's state with the clock at ``u`` (None: not started): no operator turns, none taken."""
         D = len(self.gated)
         return GateState(seen=[Zigzag(b) for b in self.band], taken=[-1] * D, owed=[0] * D, owed_at=[np.inf] * D,
-                         passed_u=u)
+                         passed_u=u, floor=None)
 
     def observe(self, st: GateState, x: np.ndarray, v: np.ndarray | None = None) -> None:
         """One operator position (shape (D,)) on its axes, and its velocity (None: unknown)."""
@@ -38,7 +38,8 @@ class ReferenceGate:
 
     def _ahead(self, d: int, u0: float, u1: float, closed: bool):
         """Gated turns of axis ``d`` at progress ``u0 <= p < u1`` (``closed``: ``<= u1``;
-        unwrapped), in order: ``(p, sign, where the path has risen the band, its index)``."""
+        unwrapped), in order: ``(p, sign, where the path has risen the band, its index, where it
+        came within the band above it)``."""
         pos, sg = self.gated[d]
         conf = self.confirmed[d]
         if pos.size == 0 or u1 < u0:
@@ -48,7 +49,7 @@ class ReferenceGate:
             for k in range(pos.size):
                 p = float(pos[k]) + n
                 if u0 <= p and (p <= u1 if closed else p < u1):
-                    yield p, int(sg[k]), float(conf[k]) + n, k
+                    yield p, int(sg[k]), float(conf[k]) + n, k, float(self.entered[d][k]) + n
             if not self.circular:
                 return
             n += 1.0
@@ -56,7 +57,7 @@ class ReferenceGate:
     def next_bottom(self, d: int, u: float, within: float) -> float | None:
         """Progress (unwrapped) of axis ``d``'s first gated bottom at ``u`` or after it, up to
         ``u + within``; None if there is none."""
-        for p, _sign, _conf, _k in self._ahead(d, u, u + within, closed=True):
+        for p, _sign, _conf, _k, _entered in self._ahead(d, u, u + within, closed=True):
             return p
         return None
 
@@ -111,13 +112,15 @@ class ReferenceGate:
         call takes its operator turn (a clock held at a turn has not passed it)."""
         if st.passed_u is not None and u > st.passed_u:
             for d in range(len(self.gated)):
-                for _p, sign, conf, _k in self._ahead(d, st.passed_u, u, closed=False):
+                for _p, sign, conf, _k, entered in self._ahead(d, st.passed_u, u, closed=False):
                     j = self._take(st, d, sign, st.taken[d])
                     if j >= 0:
                         st.taken[d] = j
                     else:  # passed while the operator was rising (not yet the band): its rise is owed
                         st.owed[d] += 1
                         st.owed_at[d] = conf
+                    # The floor (stop 30): where the path came within the band above the bottom.
+                    st.floor = entered if st.floor is None else max(st.floor, entered)
         st.passed_u = u if st.passed_u is None else max(st.passed_u, u)
 
     def cap(self, st: GateState, u: float, reach: float) -> float:
@@ -135,7 +138,7 @@ class ReferenceGate:
                 cap = min(cap, self._follow(st, d, u))
             taken = st.taken[d]
             free = v is not None and bool(v[d] > self.rising[d])
-            for p, sign, conf, k in self._ahead(d, u, u + reach, closed=True):
+            for p, sign, conf, k, _entered in self._ahead(d, u, u + reach, closed=True):
                 j = self._take(st, d, sign, taken)
                 if j < 0:
                     cap = min(cap, conf if free else p)
@@ -162,6 +165,8 @@ class GateState:
         the band), and where the path has risen the band after the last of them.
     passed_u : float or None
         The clock up to which the gated turns are accounted for.
+    floor : float or None
+        Where the path came within the band above the last gated bottom the clock passed.
     velocity : array or None
         The operator's last velocity on its axes.
     """
@@ -171,6 +176,7 @@ class GateState:
     owed: list
     owed_at: list
     passed_u: float | None
+    floor: float | None = None
     velocity: np.ndarray | None = None
 
 

@@ -33,6 +33,7 @@ def _same_state(gate: TurnGate, st: GateState, ref: ReferenceGate, rs) -> None:
     assert list(st.owed) == rs.owed
     assert list(st.owed_at) == rs.owed_at
     assert st.passed_u == rs.passed_u
+    assert st.floor == rs.floor
     for d, z in enumerate(rs.seen):
         assert list(st.turns[d, :st.nturns[d]]) == z.turns
         assert np.array_equal(st.zig[d, [1, 4, 5]], [z.ext, z.start, z.first], equal_nan=True)

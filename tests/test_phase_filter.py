@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 import teleprim
 from teleprim.data.synth import synthesize
 from teleprim.numerics.compiled import FilterTables, filter_terms, filter_work, phase_filter_step, plain
+from teleprim.numerics.compiled_filter import F_U
 from teleprim.sharing.clock import ClockEstimator
 from teleprim.sharing.phase_filter import (
     PhaseFilter,
@@ -171,12 +172,13 @@ def test_filter_state_is_explicit(rhythmic):
 
 
 @pytest.mark.parametrize("options", [{}, {"band_rate": 10.0, "measured_speed": 1.0, "bins": 120},
-                                     {"band_rate": 5.0, "band_deviation": 1.0, "measured_speed": 1.0, "bins": 120}])
+                                     {"band_rate": 5.0, "band_deviation": 1.0, "measured_speed": 1.0, "bins": 120},
+                                     {"turn_floor": True, "bins": 120}])
 def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypatch, options):
     """Over a clock's run, each kernel update equals filter_step on the same belief and inputs."""
     import teleprim.sharing.phase_filter as pf
 
-    checked = []
+    checked, floors = [], []
 
     update = pf.filter_update
 
@@ -194,6 +196,11 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
                                  t.band_vel2, t.band_deviation, t.velocity_lag, t.circular) if use_evidence else None
         ref = filter_step(b, ev, t.weight, shifts=t.shifts, diffusion=t.diffusion, switch=t.switch,
                           pause_in=t.pause_in, pause_out=t.pause_out, resume=t.resume, circular=t.circular)
+        grid, floor = rest[3], rest[-1]
+        lo = gs[6][2] if gt is not None and floor else np.nan
+        if not np.isnan(lo):  # turn_floor: the posterior from the gate's floor on
+            ref = _floored(ref, grid, t.circular, fs[F_U], lo)
+            floors.append(lo)
         np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)
         checked.append(use_velocity)
         return known
@@ -205,7 +212,21 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
     clock.start(X[0])
     s = [clock.update(x, 1e-3) for x in X]
     assert len(checked) >= 150 and any(checked)
+    if options.get("turn_floor"):
+        assert len(floors) >= 50  # the clock passed a gated bottom: the floor was applied
+    else:
+        assert not floors
     assert s[-1] > s[0]
+
+
+def _floored(belief: np.ndarray, grid: np.ndarray, circular: bool, u: float, lo: float) -> np.ndarray:
+    """floor_belief in numpy: the belief at progress >= lo (the copy nearest u), normalised."""
+    q = u + (np.mod(grid - u + 0.5, 1.0) - 0.5) if circular else grid
+    keep = q >= lo
+    kept = belief[keep].sum()
+    if not kept > 0:
+        return belief
+    return np.where(keep[:, None], belief / kept, 0.0)
 
 
 @pytest.mark.parametrize("kwargs", [{"bins": 8}, {"paces": [0.0, 1.0]}, {"evidence_weight": 0.0}, {"lead": 1.0},
@@ -273,8 +294,8 @@ def test_cluster_extent_kernel_is_the_loop(seed, G, circular, levels):
     assert 0 <= lo <= reach and 0 <= hi <= reach
 
 
-def _replayed(rhythmic, seconds, dt=1e-3):
-    u = np.linspace(0.0, seconds / rhythmic.phase.duration, int(seconds / dt))
+def _replayed(rhythmic, seconds, dt=1e-3, u0=0.0):
+    u = u0 + np.linspace(0.0, seconds / rhythmic.phase.duration, int(seconds / dt))
     return _mean_path(rhythmic, u)
 
 
@@ -314,6 +335,29 @@ def test_spread_update_gives_the_kernels_beliefs_one_period_late_in_bounded_piec
     pieces = len(spread._job.pieces)
     assert all(at_update[1:])  # every update's work was done within the period, before the next
     assert max(per_cycle) <= -(-pieces // int(SpreadUpdate.DONE_BY * cycles)) + 1
+
+
+def test_spread_update_keeps_the_floor(rhythmic):
+    """turn_floor with spread_update: each update's posterior, applied a period later, has no
+    mass before the floor its start saw (the progress of each bin read as its copy nearest the
+    clock then). Not the whole update's to the bit: the floor is the clock's, and the spread
+    clock's estimate is a period late (the whole update is against numpy above)."""
+    f = PhaseFilter(rhythmic, [1], bins=120, spread_update=True, turn_floor=True)
+    u0 = float(f.gate.bottoms[0, 0]) - 0.05  # from just before a gated bottom: the clock passes it
+    f.start(2 * np.pi * u0 + 0.3)
+    floored = 0
+    for x in _replayed(rhythmic, 3.0, u0=u0):
+        f.advance(1e-3)
+        if f.state.elapsed >= f.period * (1 - 1e-9):
+            job = f._job
+            due = None if job is None or not f._pending else (job.u, job.floor)
+            f.update(x)
+            if due is not None and not np.isnan(due[1]):
+                u, lo = due
+                q = u + (np.mod(f.grid - u + 0.5, 1.0) - 0.5)
+                assert f.state.belief[q < lo].sum() == 0.0 and f.state.belief.sum() == pytest.approx(1.0)
+                floored += (q < lo).any()
+    assert floored >= 20
 
 
 def test_spread_update_forgets_its_work_on_start_and_relocate(rhythmic):

@@ -19,16 +19,17 @@ random operators, with the same floats in the same order: the same bits.
 Layouts (each a plain tuple, see :mod:`teleprim.numerics.compiled`):
 
 - gate tables ``gt = (bottoms, count, confirmed, runs, run_len, floor, band, rising, reach,
-  follow, after_descent, circular, du)``: per axis its gated bottoms' progress (D, K), how
-  many (D,), where the path has risen the band after each (D, K), the path's rise from each
-  bin by bin up to the next top (D, K, W; ``run_len`` (D, K) long each), the highest gated
-  bottom (D,), the band (D,), the rising velocity (D,), ``follow``'s reach (in bands), the
-  options, and the grid's bin width;
+  follow, after_descent, circular, du, entered)``: per axis its gated bottoms' progress (D, K),
+  how many (D,), where the path has risen the band after each (D, K), the path's rise from
+  each bin by bin up to the next top (D, K, W; ``run_len`` (D, K) long each), the highest
+  gated bottom (D,), the band (D,), the rising velocity (D,), ``follow``'s reach (in bands),
+  the options, the grid's bin width, and where the path comes within the band above each
+  bottom on its way down (D, K);
 - gate state ``gs = (zig, turns, nturns, taken, owed, owed_at, passed, velocity)``: the
   operator's zigzag per axis (D, ZIG_FIELDS), its turns' directions (D, C) and count (D,), the
-  turns taken, the rises owed and where (D,), ``passed = [u, has_velocity]`` (the clock up to
-  which the bottoms are accounted for, NaN: not started; whether the operator's velocity is
-  known) and that velocity (D,);
+  turns taken, the rises owed and where (D,), ``passed = [u, has_velocity, floor]`` (the clock
+  up to which the bottoms are accounted for, NaN: not started; whether the operator's velocity
+  is known; ``entered`` of the last bottom the clock passed, NaN: none) and that velocity (D,);
 - the filter's scalars ``fs`` (:data:`FS_FIELDS`): time, elapsed, u, rate, estimate, pace,
   cap, behind.
 """
@@ -173,7 +174,8 @@ def gate_observe(gt, gs, x, v, has_velocity):
 @kernel
 def gate_advance(gt, gs, u):
     """``TurnGate.advance``: the clock is at ``u``; each gated bottom it passed since the last
-    call takes its operator turn, or is owed one."""
+    call takes its operator turn, or is owed one, and moves the gate's floor (``passed[2]``)
+    to where the path came within the band above it."""
     bottoms, count, confirmed, circular = gt[0], gt[1], gt[2], gt[11]
     taken, owed, owed_at, passed = gs[3], gs[4], gs[5], gs[6]
     u0 = passed[0]
@@ -192,6 +194,9 @@ def gate_advance(gt, gs, u):
                         else:  # passed while the operator was rising (not yet the band): its rise is owed
                             owed[d] += 1
                             owed_at[d] = confirmed[d, k] + n
+                        e = gt[13][d, k] + n
+                        if not passed[2] >= e:  # NaN: the first
+                            passed[2] = e
                 if not circular:
                     break
                 n += 1.0
@@ -302,8 +307,40 @@ def apply_read_out(gt, gs, fs, g, offset, pace, grid, circular, gain, fastest, d
 
 
 @kernel
+def floor_belief(belief, grid, circular, u, lo):
+    """Keep the belief's progress at ``lo`` or after it (unwrapped; on a circular grid each
+    bin is the copy of its progress nearest the clock ``u``), normalised. Where nothing is left,
+    the belief is left as it was. Returns the mass kept (before normalising)."""
+    G, R = belief.shape
+    kept = 0.0
+    total = 0.0
+    for g in range(G):
+        q = grid[g]
+        if circular:
+            q = u + (remainder(q - u + 0.5, 1.0) - 0.5)
+        m = 0.0
+        for r in range(R):
+            m += belief[g, r]
+        total += m
+        if q >= lo:
+            kept += m
+    if not kept > 0.0:
+        return 0.0
+    scale = 1.0 / kept
+    for g in range(G):
+        q = grid[g]
+        if circular:
+            q = u + (remainder(q - u + 0.5, 1.0) - 0.5)
+        keep = q >= lo
+        for r in range(R):
+            belief[g, r] = belief[g, r] * scale if keep else 0.0
+    return kept / total
+
+
+@kernel
 def filter_update(belief, out, tables, terms, work, pu, box, gt, gs, hist, meta, velocity, no_velocity, fs, x,
-                  given, outside, velocity_evidence, span, period, paces, grid, lead, gain, fastest, duration):
+                  given, outside, velocity_evidence, span, period, paces, grid, lead, gain, fastest, duration,
+                  floor):
     """``PhaseFilter.update`` (the whole update at once), its velocity measured here: the
     time, the operator's velocity (:func:`measure_velocity`), the turn gate's turns
     (:func:`gate_observe`), the predict/update step into ``out`` (G, R)
@@ -311,6 +348,8 @@ def filter_update(belief, out, tables, terms, work, pu, box, gt, gs, hist, meta,
     ``box`` (G,) the read-out's), the read-out and its application (:func:`apply_read_out`).
     ``no_velocity`` (D,) zeros: the step's velocity where it has none; ``given`` (D,) or None:
     the velocity to use instead of the measured one (the history is kept all the same).
+    ``floor``: with the gate, the posterior is kept from the gate's floor on
+    (:func:`floor_belief`, ``PhaseFilter(turn_floor=)``) before the read-out.
     Returns whether the velocity is known."""
     circular = tables[6]
     if fs[F_ELAPSED] > 0:
@@ -328,6 +367,14 @@ def filter_update(belief, out, tables, terms, work, pu, box, gt, gs, hist, meta,
     use_velocity = velocity_evidence and known
     phase_filter_step(belief, tables, terms, x, velocity if use_velocity else no_velocity, use_velocity,
                       not outside, out, work)
+    if gt is not None and floor:
+        # Not before the hole of the last gated bottom the clock passed (the gate's floor): the
+        # operator's rise let it pass there, and a look-alike phase further on reads as behind.
+        u = fs[F_U]
+        gate_advance(gt, gs, u)
+        lo = gs[6][2]
+        if lo == lo:
+            floor_belief(out, grid, circular, u, lo)
     G = out.shape[0]
     row_sums(out, pu)
     box_sums(pu, max(G // 40, 1), circular, box)

@@ -912,7 +912,7 @@ class ClockEstimator:
         return (fs, self._update_buffers, np.ascontiguousarray(st.belief), f._tables, f._terms, f._work, f._pu, f._box,
                 f.gate.tables, st.gate.arrays(), st.history, st.history_meta, st.velocity, f._no_velocity,
                 f.velocity_evidence, f.velocity_span, f.period, f.paces, f.grid, f.lead, f.gain, f.fastest,
-                f.duration, lead)
+                f.duration, f.turn_floor, lead)
 
     def end_between(self, state: np.ndarray, position: np.ndarray) -> float:
         """Take back the state of :meth:`between_reestimations` after the compiled cycles (the

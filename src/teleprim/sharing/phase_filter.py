@@ -67,6 +67,7 @@ from teleprim.numerics.compiled_filter import (
     F_TIME,
     apply_read_out,
     filter_update,
+    floor_belief,
     gate_advance,
     gate_cap,
     gate_observe,
@@ -488,6 +489,7 @@ class TurnGate:
         self.grid = np.asarray(grid, dtype=float)
         self.gated: list[tuple[np.ndarray, np.ndarray]] = []  # per axis: progress of each bottom, +1
         self.confirmed: list[np.ndarray] = []  # per axis: progress where the path has risen the band
+        self.entered: list[np.ndarray] = []  # per axis: progress where the path is last the band above each
         G = self.grid.size
         for d in range(mean.shape[0]):
             e, c, sg = path_turns(mean[d], float(self.band[d]), self.circular)
@@ -499,6 +501,14 @@ class TurnGate:
             if np.any(up):
                 self.floor[d] = float(mean[d, e[up]].max())
             self.confirmed.append(self.grid[e[up]] + lag[up] * (self.grid[1] - self.grid[0]))
+            entered = []
+            for k in np.flatnonzero(up):  # back from the bottom to where the path is the band above it
+                n = 0
+                while n < G - 1 and (self.circular or e[k] - n > 0) and \
+                        mean[d, (e[k] - n - 1) % G] < mean[d, e[k]] + self.band[d]:
+                    n += 1
+                entered.append(self.grid[e[k]] - (n + 1) * (self.grid[1] - self.grid[0]))
+            self.entered.append(np.asarray(entered, dtype=float))
             runs = []
             for k in np.flatnonzero(up):  # from the bottom to the next turn's extremum (the top)
                 nxt = e[(k + 1) % e.size] if self.circular else (e[k + 1] if k + 1 < e.size else G - 1)
@@ -516,9 +526,11 @@ class TurnGate:
         # the confirmations and the withdrawals, padded (inf: searchsorted's bins are the same).
         K = self.bottoms.shape[1]
         confirmed = np.full((len(self.gated), K), np.inf)
+        entered = np.full((len(self.gated), K), -np.inf)
         run_len = np.zeros((len(self.gated), K), dtype=np.int64)
         for d, runs in enumerate(self.withdrawal):
             confirmed[d, :self.confirmed[d].size] = self.confirmed[d]
+            entered[d, :self.entered[d].size] = self.entered[d]
             for j, r in enumerate(runs):
                 run_len[d, j] = r.size
         W = max(1, int(run_len.max(initial=0)))
@@ -528,14 +540,14 @@ class TurnGate:
                 padded[d, j, :r.size] = r
         self.tables = (self.bottoms, self.bottom_count, confirmed, padded, run_len, self.floor, self.band,
                        self.rising, self.reach, self.follow, self.after_descent, self.circular,
-                       float(self.grid[1] - self.grid[0]))
+                       float(self.grid[1] - self.grid[0]), entered)
 
     def new_state(self, u: float | None) -> GateState:
         """A gate's state with the clock at ``u`` (None: not started): no operator turns, none taken."""
         D = len(self.gated)
         return GateState(zig=new_zigzag(D), turns=np.zeros((D, GateState.ROOM)), nturns=np.zeros(D, dtype=np.int64),
                          taken=np.full(D, -1, dtype=np.int64), owed=np.zeros(D, dtype=np.int64),
-                         owed_at=np.full(D, np.inf), passed=np.array([np.nan if u is None else float(u), 0.0]),
+                         owed_at=np.full(D, np.inf), passed=np.array([np.nan if u is None else float(u), 0.0, np.nan]),
                          velocity=np.zeros(D))
 
     def observe(self, st: GateState, x: np.ndarray, v: np.ndarray | None = None) -> None:
@@ -553,7 +565,8 @@ class TurnGate:
 
     def advance(self, st: GateState, u: float) -> None:
         """The clock is at ``u``: each gated turn it passed (``passed_u <= p < u``) since the last
-        call takes its operator turn (a clock held at a turn has not passed it)."""
+        call takes its operator turn (a clock held at a turn has not passed it), and the
+        gate's floor moves to where the path came within the band above it (:attr:`entered`)."""
         gate_advance(self.tables, st.arrays(), float(u))
 
     def cap(self, st: GateState, u: float, reach: float) -> float:
@@ -581,9 +594,11 @@ class GateState:
     owed, owed_at : arrays, shape (D,)
         Per axis, gated turns the clock passed while the operator was rising (its rise not yet
         the band), and where the path has risen the band after the last of them.
-    passed : array, shape (2,)
-        The clock up to which the gated turns are accounted for (NaN: not started), and
-        whether the operator's velocity is known (1) or not (0).
+    passed : array, shape (3,)
+        The clock up to which the gated turns are accounted for (NaN: not started), whether
+        the operator's velocity is known (1) or not (0), and the gate's floor: where the mean
+        path came within the band above the last gated bottom the clock passed (NaN: none;
+        ``PhaseFilter(turn_floor=)``).
     velocity : array, shape (D,)
         The operator's last velocity on its axes (where known).
     """
@@ -617,6 +632,12 @@ class GateState:
         """The clock up to which the gated turns are accounted for (None: not started)."""
         u = float(self.passed[0])
         return None if math.isnan(u) else u
+
+    @property
+    def floor(self) -> float | None:
+        """The gate's floor (:attr:`passed`; None: the clock has passed no gated bottom)."""
+        f = float(self.passed[2])
+        return None if math.isnan(f) else f
 
 
 @dataclass
@@ -683,6 +704,8 @@ class SpreadUpdate:
     paces : array, shape (R,)
     lead : float
     circular : bool
+    grid : array, shape (G,)
+        Progress of each bin (the floor's, :meth:`begin`).
 
     Attributes
     ----------
@@ -700,8 +723,10 @@ class SpreadUpdate:
     DONE_BY = 0.8
 
     def __init__(self, shape: tuple[int, int], tables: FilterTables, terms: tuple, paces: np.ndarray,
-                 lead: float, circular: bool) -> None:
+                 lead: float, circular: bool, grid: np.ndarray) -> None:
         G, R = shape
+        self.grid = grid
+        self.u, self.floor = 0.0, math.nan
         self.tables, self.terms = tables, terms
         self.paces, self.lead, self.circular = paces, float(lead), bool(circular)
         self.belief = np.empty((G, R))
@@ -717,7 +742,7 @@ class SpreadUpdate:
         Piece = tuple[Callable[[int, int], None], int, int]
         head: list[Piece] = [(self._shift, 0, R // 2), (self._shift, R // 2, R),
                              (self._mix, 0, G // 2), (self._mix, G // 2, G)]
-        tail: list[Piece] = [(self._read, 0, 0)]
+        tail: list[Piece] = [(self._floor, 0, 0), (self._read, 0, 0)]
         rows = self.EVIDENCE_ROWS
         evidence: list[Piece] = [(self._evidence, a, min(a + rows, G)) for a in range(0, G, rows)]
         weigh: list[Piece] = [(self._weigh, a, min(a + self.WEIGH_ROWS, G)) for a in range(0, G, self.WEIGH_ROWS)]
@@ -727,9 +752,12 @@ class SpreadUpdate:
         self.next = len(self.pieces)
 
     def begin(self, belief: np.ndarray, x_op: np.ndarray, v_op: np.ndarray, use_velocity: bool,
-              use_evidence: bool) -> None:
-        """Start an update of ``belief`` (copied) at the operator's ``x_op``, ``v_op`` (shape (D,))."""
+              use_evidence: bool, u: float = 0.0, floor: float = math.nan) -> None:
+        """Start an update of ``belief`` (copied) at the operator's ``x_op``, ``v_op`` (shape (D,)),
+        its posterior kept from ``floor`` on (NaN: all of it) with the clock at ``u``
+        (:func:`~teleprim.numerics.compiled_filter.floor_belief`)."""
         self.belief[...] = belief
+        self.u, self.floor = float(u), float(floor)
         self.x_op, self.v_op = np.array(x_op, dtype=float), np.array(v_op, dtype=float)
         self.use_velocity = bool(use_velocity)
         self.top, self.total = -np.inf, 0.0
@@ -775,6 +803,10 @@ class SpreadUpdate:
 
     def _normalise(self, _a: int, _b: int) -> None:
         filter_finish(self.out, self.ev, 0.0)  # total 0: the prediction, normalised
+
+    def _floor(self, _a: int, _b: int) -> None:
+        if not math.isnan(self.floor):
+            floor_belief(self.out, self.grid, self.circular, self.u, self.floor)
 
     def _read(self, _a: int, _b: int) -> None:
         pu, box = marginal_and_box(self.out, self.circular, compiled=True)
@@ -913,6 +945,20 @@ class PhaseFilter:
         the cycle is gated like the others. True (the default from stop 21: on never-run seeds
         6 runs fixed, none lost, docs/held_out_clock.md section 15); False: the gate of stops
         15-20.
+    turn_floor : bool
+        With the turn gate: keep the posterior at or after the gate's floor, where the mean
+        path came within the band above the last gated bottom the clock passed (the clock
+        passed it on the operator's rise, so the operator has been in that hole); on a circular
+        grid each bin is read as its copy nearest the clock, as the read-out reads it. It is
+        for a slow operator who hovers above the model's carry: the belief's forward tail
+        reached the next cycle's return to the start, where the path is high too, that copy
+        read as behind, and the clock stopped for good (held 101 and 478 at 0.5x). Measured
+        from the hole's entry, not its bottom: a gate that let the clock past a bottom on an
+        earlier rise left the operator still at that bottom (hard 567). Nothing is cut where
+        nothing would be left. False (the default): the belief of stops 15-29. True fixed 11
+        runs and lost none on 900 development runs, and fixed none and lost one on 360
+        never-run ones (where a gate a hole ahead of the operator made the floor cut the
+        truth, hard 607), so it is an option (docs/held_out_clock.md section 20).
     """
 
     def __init__(self, model, operator_dofs, bins: int = 600, paces=None, period: float = 0.02,
@@ -923,7 +969,7 @@ class PhaseFilter:
                  lead: float = 0.85, turn_band: float | None = 0.5, spread_update: bool = False,
                  measured_speed: float = 0.0, band_rate: float = 5.0, band_deviation: float = 1.0,
                  velocity_lag: float = 0.0, turn_follow: bool = True, follow_reach: float = 2.0,
-                 turn_after_descent: bool = True, turn_gate_deep: bool = True) -> None:
+                 turn_after_descent: bool = True, turn_gate_deep: bool = True, turn_floor: bool = False) -> None:
         self.model = model
         self.phase = model.phase
         self.circular = model.phase.circular
@@ -1004,6 +1050,7 @@ class PhaseFilter:
         if not (np.isfinite(velocity_lag) and 0 <= velocity_lag <= 1):
             raise ArgumentError(f"velocity_lag must be in [0, 1], got {velocity_lag!r}")
         self.velocity_lag = float(velocity_lag)
+        self.turn_floor = bool(turn_floor)
         self.shifts = self.paces * (self.period / self.duration) / du
         logr = np.log(self.paces[1:])
         prior = np.exp(-0.5 * (logr / self.pace_sd) ** 2)
@@ -1167,7 +1214,7 @@ class PhaseFilter:
                 None if gate is None else gate.tables, None if st.gate is None else st.gate.arrays(), st.history,
                 st.history_meta, st.velocity, self._no_velocity, fs, xd, given, bool(outside), self.velocity_evidence,
                 self.velocity_span, self.period, self.paces, self.grid, self.lead, self.gain, self.fastest,
-                self.duration)
+                self.duration, self.turn_floor)
             st.belief = out
             st.velocity_known = bool(known)
             self._take_scalars(fs)
@@ -1187,12 +1234,16 @@ class PhaseFilter:
         job = self._job
         if job is None:
             job = self._job = SpreadUpdate(st.belief.shape, self._named_tables, self._terms, self.paces, self.lead,
-                                           self.circular)
+                                           self.circular, self.grid)
         elif self._pending:  # the previous update: its rest, if any, then its estimate
             job.work_to(1.0)
             st.belief = job.out.copy()
             self._apply_read_out(*job.read_out)
-        job.begin(st.belief, xd, v_arg, v is not None, not outside)
+        floor = math.nan
+        if self.turn_floor and self.gate is not None and st.gate is not None:
+            self.gate.advance(st.gate, st.u)  # as the whole update: the floor at the clock now
+            floor = float(st.gate.passed[2])
+        job.begin(st.belief, xd, v_arg, v is not None, not outside, st.u, floor)
         self._pending = True
 
     def _apply_read_out(self, g: int, offset: int, pace: float) -> None:

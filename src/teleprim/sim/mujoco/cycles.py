@@ -217,7 +217,7 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, fu, merge, log):
             # state, the lead's target's tables.
             (fs, buffers, belief, f_tables, f_terms, f_work, f_pu, f_box, f_gt, f_gs, f_hist, f_meta, f_vel,
              f_no_vel, f_vel_evidence, f_span, f_period, f_paces, f_grid, f_lead, f_gain, f_fastest, f_duration,
-             lead_tables) = fu
+             f_floor, lead_tables) = fu
             known = False
         x_op = np.empty(dofs.shape[0])
         due = period * (1.0 - 1e-9)
@@ -353,7 +353,8 @@ def run_cycles(i0, i1, dt, resume, sim, op, rop, ag, ck, own, fu, merge, log):
                                     known = filter_update(prior, buffers[n_updates % 2], f_tables, f_terms, f_work,
                                                           f_pu, f_box, f_gt, f_gs, f_hist, f_meta, f_vel, f_no_vel,
                                                           fs, x_op, None, False, f_vel_evidence, f_span, f_period,
-                                                          f_paces, f_grid, f_lead, f_gain, f_fastest, f_duration)
+                                                          f_paces, f_grid, f_lead, f_gain, f_fastest, f_duration,
+                                                          f_floor)
                                     n_updates += 1
                                     f_elapsed, f_rate, f_cap = fs[F_ELAPSED], fs[F_RATE], fs[F_CAP]
                                     count += 1
