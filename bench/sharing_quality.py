@@ -100,6 +100,15 @@ def seeds_arg(text: str) -> list[int]:
     return [int(v) for v in text.split(",")]
 
 
+def cases_arg(text: str) -> tuple:
+    """``--cases``: indices into :data:`CASES` (``0,3``)."""
+    try:
+        picked = tuple(CASES[int(k)] for k in text.split(","))
+    except (ValueError, IndexError):
+        raise argparse.ArgumentTypeError(f"cases are indices 0-{len(CASES) - 1}, comma-separated: {text!r}") from None
+    return picked
+
+
 def retimed(demo: Demo, duration: float) -> Demo:
     t = demo.t - demo.t[0]
     return Demo(t=t * duration / t[-1], X=demo.X, names=demo.names, source=demo.source + "-retimed")
@@ -223,12 +232,13 @@ def alone_succeeds(model, rig, op: Demo, speed: float) -> bool:
 
 
 def run_seed(job):
-    setting, seed, options, clock, kind, lead_in = job
+    setting, seed, options, clock, kind, lead_in, *rest = job
+    cases = rest[0] if rest else CASES  # the record scripts of stops 25-29 pass six
     ds, model, op, op_progress = make_case_data(setting, seed)
     op, op_progress = with_lead_in(op, op_progress, np.array(model.start, float), lead_in)
     rows = []
     alone: dict[float, bool] = {}  # per replay speed: the recording alone through the rig
-    for axes, case_speed, auto in CASES:
+    for axes, case_speed, auto in cases:
         operator, speed = make_operator(kind, ds, model, op, axes, case_speed, seed)
         if speed is not None and speed not in alone:
             alone[speed] = alone_succeeds(model, ds.rig, op, speed)
@@ -317,6 +327,9 @@ def main() -> None:
     ap.add_argument("--option", action="append", default=[],
                     help="agent option KEY=VALUE (JSON value), e.g. velocity_evidence=0")
     ap.add_argument("--json", help="write every row to this file")
+    ap.add_argument("--cases", type=cases_arg, default=CASES,
+                    help="indices into the Fig. 9 cases, comma-separated (default all: "
+                         + ", ".join(f"{k} {label(','.join(a), sp, au)}" for k, (a, sp, au) in enumerate(CASES)) + ")")
     ap.add_argument("--clock", choices=("estimator", "oracle"), default="estimator",
                     help="oracle: a diagnostic clock handed the operator's true phase (not an estimator)")
     ap.add_argument("--operator", choices=("replay", "limited", "reactive"), default="replay",
@@ -331,7 +344,7 @@ def main() -> None:
         k, v = o.split("=", 1)
         options[k] = json.loads(v)
     settings = args.settings.split(",")
-    jobs = [(s, SETTINGS[s]["seed0"] + k, options, args.clock, args.operator, args.lead_in)
+    jobs = [(s, SETTINGS[s]["seed0"] + k, options, args.clock, args.operator, args.lead_in, args.cases)
             for s in settings for k in args.seeds]
     t0 = time.perf_counter()
     rows = []
@@ -357,7 +370,7 @@ def main() -> None:
           "| fitted to the true phase: median [min, max] |")
     print("|---|---|---|---|---|---|---|")
     for s in settings:
-        for axes, speed, auto in CASES:
+        for axes, speed, auto in args.cases:
             sel = [r for r in rows if r["setting"] == s and r["axes"] == ",".join(axes) and r["speed"] == speed
                    and r["auto"] == auto]
             ok = sum(r["success"] for r in sel)

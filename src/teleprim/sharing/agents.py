@@ -29,6 +29,7 @@ import numpy as np
 from teleprim.dmp.transform import DmpIntegrator
 from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.learning.reproduce import ForcingField, make_frame
+from teleprim.numerics.constants import TWO_PI
 from teleprim.numerics.compiled import (
     LAG_PROGRESS,
     NO_LAG_TEST,
@@ -683,6 +684,19 @@ class AgentSynchronized(_Agent):
         (docs/held_out_clock.md section 17). In full autonomy the halt holds the clock either
         way (the clock is then the agent's own), for at most ``retry`` s (above). True: the
         halt of stops 1-24 while shared.
+    autonomous_match : float or None
+        mm. Into full autonomy the agent drives the operator's axes too, from where the
+        operator left them; where the mean path at the clock's autonomous start
+        (:meth:`~teleprim.sharing.roles.Clock.autonomous_start`) is more than this far from
+        the DMP's state on some axis, the clock goes back, a quarter of a cycle at most, to the
+        latest phase where the mean path on every axis is within :attr:`MATCH_SLACK` of its
+        closest to that state (:meth:`_matching_start`). The lead had the clock, and the
+        estimate with it, in the descent while the operator's y was still at its carry, 20-50
+        mm above the path: the DMP's descent from there came too late for the withdrawal,
+        which lifted it before the peg was in (hard 203, 599, 607). The gate keeps a peg
+        already in the hole where it is (hard 598). Default 5 (from stop 30: on never-run
+        seeds 2 fixed and none lost of 180 runs with autonomy, docs/held_out_clock.md
+        section 21); None: the start of stops 24-29.
     """
 
     #: The agent's own keyword arguments; the others are the clock estimator's.
@@ -714,12 +728,18 @@ class AgentSynchronized(_Agent):
 
     def __init__(self, model, operator_axes: Sequence[str], window: int = 4000, step: float = 2e-4,
                  increment: float = 1e-3, start_samples: int = 1300, sigma_s: float | None = None,
-                 clock: Clock | None = None, shared_halt: bool = False, **kwargs) -> None:
+                 clock: Clock | None = None, shared_halt: bool = False, autonomous_match: float | None = 5.0,
+                 **kwargs) -> None:
         clock_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k not in self.AGENT_KEYS}
         super().__init__(model, operator_axes, **kwargs)
         if not isinstance(shared_halt, (bool, np.bool_)):
             raise ArgumentError(f"shared_halt must be true or false, got {shared_halt!r}")
         self.shared_halt = bool(shared_halt)
+        if autonomous_match is not None and (isinstance(autonomous_match, (bool, np.bool_))
+                                             or not isinstance(autonomous_match, (int, float, np.number))
+                                             or not (math.isfinite(autonomous_match) and autonomous_match >= 0)):
+            raise ArgumentError(f"autonomous_match must be a number of mm >= 0 or null, got {autonomous_match!r}")
+        self.autonomous_match = None if autonomous_match is None else float(autonomous_match)
         if self.operator_dofs.size == 0:
             raise ArgumentError("the agent-synchronized mode needs at least one operator axis")
         if clock is None:
@@ -732,8 +752,9 @@ class AgentSynchronized(_Agent):
         self.clock: Clock = clock
 
     def settings(self) -> dict:
-        """The clock's settings, then :meth:`_Agent.settings` and ``shared_halt``."""
-        return {**self.clock.settings(), **super().settings(), "shared_halt": self.shared_halt}
+        """The clock's settings, then :meth:`_Agent.settings`, ``shared_halt`` and ``autonomous_match``."""
+        return {**self.clock.settings(), **super().settings(), "shared_halt": self.shared_halt,
+                "autonomous_match": self.autonomous_match}
 
     def _halts(self) -> bool:
         # While shared the clock is the operator's; in autonomy it is the agent's own, but a
@@ -788,7 +809,30 @@ class AgentSynchronized(_Agent):
         where the operator left them)."""
         if autonomous and not self.autonomous:
             self.s = float(self.clock.autonomous_start(self.s))
+            if self.autonomous_match is not None:
+                self.s = self._matching_start(self.s, self.autonomous_match)
         super().set_autonomous(autonomous)
+
+    #: mm: into autonomy, the clock goes back to the latest phase whose mean path is within this
+    #: of its closest to the DMP's state (``autonomous_match``).
+    MATCH_SLACK = 1.0
+
+    def _matching_start(self, s: float, gap: float) -> float:
+        """``s``, or where the slave is more than ``gap`` from the mean path at ``s`` on some axis,
+        the latest phase back from ``s`` (a quarter of a cycle at most) where the mean path on
+        every axis is within :attr:`MATCH_SLACK` of its closest to the DMP's state."""
+        span = 0.25 * (TWO_PI if self.model.phase.circular else 1.0)
+        phases = s - np.linspace(0.0, span, 251)
+        if not self.model.phase.circular:
+            phases = np.clip(phases, 0.0, None)
+        mean = self.model.envelope_on(phases)[:, :, 0]  # (D, n)
+        f = self.frame
+        world = f.goal[:, None] + f.scale[:, None] * (mean - self.model.goal[:, None])
+        dist = np.abs(world - self.x[:, None]).max(axis=0)
+        if dist[0] <= gap:
+            return s
+        j = int(np.flatnonzero(dist <= dist.min() + self.MATCH_SLACK)[0])
+        return float(phases[j])
 
     def _advance_clock(self, position: np.ndarray, dt: float) -> None:
         # After autonomy, the estimator continues from where the clock is now.

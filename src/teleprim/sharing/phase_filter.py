@@ -955,7 +955,7 @@ class PhaseFilter:
         read as behind, and the clock stopped for good (held 101 and 478 at 0.5x). Measured
         from the hole's entry, not its bottom: a gate that let the clock past a bottom on an
         earlier rise left the operator still at that bottom (hard 567). Nothing is cut where
-        nothing would be left. False (the default): the belief of stops 15-29. True fixed 11
+        nothing would be left. False (the default): the belief of stops 15-29. True fixed 6
         runs and lost none on 900 development runs, and fixed none and lost one on 360
         never-run ones (where a gate a hole ahead of the operator made the floor cut the
         truth, hard 607), so it is an option (docs/held_out_clock.md section 20).
