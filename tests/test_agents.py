@@ -239,9 +239,11 @@ def test_agents_report_their_settings(rhythmic):
     a = AgentSynchronized(rhythmic, ["y"], window=300, retry=0.25)
     assert isinstance(a, Agent)
     s = a.settings()
-    assert list(s)[-5:] == ["coupling", "retry", "tracking_gain", "bores", "shared_halt"]
+    assert list(s)[-6:] == ["coupling", "retry", "tracking_gain", "bores", "shared_halt", "autonomous_match"]
     assert s["N"] == 300 and s["retry"] == 0.25 and s["tracking_gain"] == AgentSynchronized.TRACKING_GAIN == 30.0
     assert s["coupling"] is False and s["shared_halt"] is False and "wait_for_operator" not in s
+    assert s["autonomous_match"] == 5.0
+    assert AgentSynchronized(rhythmic, ["y"], autonomous_match=None).settings()["autonomous_match"] is None
     assert s["bores"] is None  # an agent built without a rig
     assert AgentSynchronized(rhythmic, ["y"], shared_halt=True).settings()["shared_halt"] is True
     h = HumanSynchronized(rhythmic, ["y"], wait_for_operator=None)

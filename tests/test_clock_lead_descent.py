@@ -166,7 +166,9 @@ def test_autonomy_from_half_way_inserts_every_hole(hard363, monkeypatch):
     """``bench/sharing_quality.py --settings hard`` seed 363 (bench seed 163, held out), y at
     1x with autonomy from half-way: the switch comes while the lead is at hole 2's bottom and
     the operator's y at its carry. Going on from the bottom, the agent lifted at once with the
-    peg 5 mm down and missed hole 2; from the descent's start it inserts every hole."""
+    peg 5 mm down and missed hole 2; from the descent's start it inserts every hole. (Stop 30's
+    ``autonomous_match`` goes back from the bottom too, to where the path is at the slave: it
+    alone inserts every hole as well, so the former start is run without it.)"""
     from teleprim.sim.operators import ReplayOperator
     from teleprim.sim.session import run_session
 
@@ -174,5 +176,8 @@ def test_autonomy_from_half_way_inserts_every_hole(hard363, monkeypatch):
     m = run_session(model, "agent-sync", rig, ReplayOperator(op, 1.0), ("y",), autonomous_after=0.5).metrics()
     assert m["success"] and m["holes_inserted"] == [0, 1, 2, 3], (m["holes_inserted"], m["collisions"])
     monkeypatch.setattr(ClockEstimator, "autonomous_start", lambda self, s: float(s))
-    m = run_session(model, "agent-sync", rig, ReplayOperator(op, 1.0), ("y",), autonomous_after=0.5).metrics()
+    m = run_session(model, "agent-sync", rig, ReplayOperator(op, 1.0), ("y",), autonomous_after=0.5,
+                    agent_options={"autonomous_match": None}).metrics()
     assert 2 not in m["holes_inserted"] and m["collisions"] == 0
+    m = run_session(model, "agent-sync", rig, ReplayOperator(op, 1.0), ("y",), autonomous_after=0.5).metrics()
+    assert m["holes_inserted"] == [0, 1, 2, 3]

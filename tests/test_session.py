@@ -168,7 +168,7 @@ def test_the_settings_each_role_reports_keep_their_keys_and_order(rhythmic, synt
         "tracking_threshold", "N", "delta", "Delta", "N2", "sigma_s", "lookback", "min_gain", "period", "average",
         "position_noise", "velocity_evidence", "velocity_noise", "skip_slack", "estimator", "lead", "lead_pace",
         "lead_descent", "start_noise", "filter_options",
-        "coupling", "retry", "tracking_gain", "bores", "shared_halt"]
+        "coupling", "retry", "tracking_gain", "bores", "shared_halt", "autonomous_match"]
     assert r.settings["operator"] == "replay" and r.settings["speed"] == 2.0
     assert r.settings["bores"] == {"insert_axis": "y", "plate_height": synth1.rig.plate_height,
                                    "holes": synth1.rig.holes.tolist()}

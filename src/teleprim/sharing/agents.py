@@ -29,7 +29,6 @@ import numpy as np
 from teleprim.dmp.transform import DmpIntegrator
 from teleprim.errors import ArgumentError, TeleprimError
 from teleprim.learning.reproduce import ForcingField, make_frame
-from teleprim.numerics.constants import TWO_PI
 from teleprim.numerics.compiled import (
     LAG_PROGRESS,
     NO_LAG_TEST,
@@ -41,6 +40,7 @@ from teleprim.numerics.compiled import (
     plain,
     progress_lags,
 )
+from teleprim.numerics.constants import TWO_PI
 from teleprim.sharing.clock import ClockEstimator, PhaseLikelihood, start_clock, start_likelihood
 from teleprim.sharing.lag_tests import (
     GRID,
@@ -820,7 +820,10 @@ class AgentSynchronized(_Agent):
     def _matching_start(self, s: float, gap: float) -> float:
         """``s``, or where the slave is more than ``gap`` from the mean path at ``s`` on some axis,
         the latest phase back from ``s`` (a quarter of a cycle at most) where the mean path on
-        every axis is within :attr:`MATCH_SLACK` of its closest to the DMP's state."""
+        every axis is within :attr:`MATCH_SLACK` of its closest to the DMP's state. Before
+        the first :meth:`reset` (no DMP state yet) ``s``."""
+        if self._last is None:
+            return s
         span = 0.25 * (TWO_PI if self.model.phase.circular else 1.0)
         phases = s - np.linspace(0.0, span, 251)
         if not self.model.phase.circular:

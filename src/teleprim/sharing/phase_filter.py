@@ -501,14 +501,14 @@ class TurnGate:
             if np.any(up):
                 self.floor[d] = float(mean[d, e[up]].max())
             self.confirmed.append(self.grid[e[up]] + lag[up] * (self.grid[1] - self.grid[0]))
-            entered = []
+            entries = []
             for k in np.flatnonzero(up):  # back from the bottom to where the path is the band above it
                 n = 0
                 while n < G - 1 and (self.circular or e[k] - n > 0) and \
                         mean[d, (e[k] - n - 1) % G] < mean[d, e[k]] + self.band[d]:
                     n += 1
-                entered.append(self.grid[e[k]] - (n + 1) * (self.grid[1] - self.grid[0]))
-            self.entered.append(np.asarray(entered, dtype=float))
+                entries.append(self.grid[e[k]] - (n + 1) * (self.grid[1] - self.grid[0]))
+            self.entered.append(np.asarray(entries, dtype=float))
             runs = []
             for k in np.flatnonzero(up):  # from the bottom to the next turn's extremum (the top)
                 nxt = e[(k + 1) % e.size] if self.circular else (e[k + 1] if k + 1 < e.size else G - 1)
