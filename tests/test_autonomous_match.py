@@ -69,3 +69,21 @@ def test_the_start_goes_back_only_when_the_dmp_is_off_the_path(hard203):
 def test_autonomous_match_refuses_what_is_not_a_distance(hard203, bad):
     with pytest.raises(ArgumentError):
         AgentSynchronized(hard203[1], ["y"], autonomous_match=bad)
+
+
+def test_on_a_discrete_movement_the_start_goes_back_in_its_own_phase(discrete, monkeypatch):
+    """A discrete phase runs down from 1: going back is towards 1, and no further than its
+    start. (The reaching demos move 3 mm in their first 40 %: the slack is scaled to them.)"""
+    monkeypatch.setattr(AgentSynchronized, "MATCH_SLACK", 0.02)
+    names = list(discrete.names)
+    agent = AgentSynchronized(discrete, [names[0]], autonomous_match=0.05)
+    agent.reset(np.asarray(discrete.start, dtype=float))
+    phase = discrete.phase
+    s = float(phase.from_progress(0.3))
+    f = agent.frame
+    world = lambda ph: f.goal + f.scale * (discrete.envelope_on(np.array([ph]))[:, 0, 0] - discrete.goal)  # noqa: E731
+    agent.x = world(float(phase.from_progress(0.1))).copy()  # the DMP where the path was at progress 0.1
+    assert agent._matching_start(s, 10.0) == s  # within the gap: kept
+    back = agent._matching_start(s, 0.05)
+    assert s < back <= 1.0  # earlier in the movement: a larger phase
+    assert 0.05 <= float(phase.to_progress(back)) <= 0.15

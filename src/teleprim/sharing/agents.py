@@ -816,19 +816,31 @@ class AgentSynchronized(_Agent):
     #: mm: into autonomy, the clock goes back to the latest phase whose mean path is within this
     #: of its closest to the DMP's state (``autonomous_match``).
     MATCH_SLACK = 1.0
+    #: The mean path the match reads, in bins over the cycle (movement), interpolated; read
+    #: once per model (:meth:`~teleprim.learning.model.Primitive.envelope_on` keeps it), so a
+    #: switch costs no prediction in the control loop.
+    MATCH_BINS = 1000
 
     def _matching_start(self, s: float, gap: float) -> float:
-        """``s``, or where the slave is more than ``gap`` from the mean path at ``s`` on some axis,
-        the latest phase back from ``s`` (a quarter of a cycle at most) where the mean path on
-        every axis is within :attr:`MATCH_SLACK` of its closest to the DMP's state. Before
-        the first :meth:`reset` (no DMP state yet) ``s``."""
+        """``s``, or where the DMP's state (at the switch the slave's position) is more than ``gap``
+        from the mean path at ``s`` on some axis, the latest phase back from ``s`` (a quarter of a
+        cycle or movement at most) where the mean path on every axis is within
+        :attr:`MATCH_SLACK` of its closest to that state. Before the first :meth:`reset` (no
+        DMP state yet) ``s``."""
         if self._last is None:
             return s
-        span = 0.25 * (TWO_PI if self.model.phase.circular else 1.0)
-        phases = s - np.linspace(0.0, span, 251)
-        if not self.model.phase.circular:
-            phases = np.clip(phases, 0.0, None)
-        mean = self.model.envelope_on(phases)[:, :, 0]  # (D, n)
+        phase = self.model.phase
+        G = self.MATCH_BINS
+        grid = np.arange(G) / G if phase.circular else np.linspace(0.0, 1.0, G)
+        table = self.model.envelope_on(phase.from_progress(grid))[:, :, 0]  # (D, G)
+        back = np.linspace(0.0, 0.25, 251)  # progress, from s back
+        if phase.circular:
+            phases = s - TWO_PI * back
+            u = np.mod(phases / TWO_PI, 1.0)
+        else:
+            u = np.maximum(float(phase.to_progress(s)) - back, 0.0)
+            phases = phase.from_progress(u)
+        mean = np.array([np.interp(u, grid, row, period=1.0 if phase.circular else None) for row in table])
         f = self.frame
         world = f.goal[:, None] + f.scale[:, None] * (mean - self.model.goal[:, None])
         dist = np.abs(world - self.x[:, None]).max(axis=0)
