@@ -115,3 +115,14 @@ def start_tie_rule(tied: np.ndarray, wrap: float) -> float:
     if 1.0 - last <= wrap and 1.0 - last < float(np.min(tied)):
         return last
     return float(np.min(tied))
+
+
+def floored_belief(belief: np.ndarray, grid: np.ndarray, circular: bool, u: float, lo: float) -> np.ndarray:
+    """``compiled_filter.floor_belief`` in numpy: the belief at progress >= ``lo`` (each bin read
+    as its copy nearest ``u`` on a circular grid), normalised; nothing kept: unchanged."""
+    q = u + (np.mod(grid - u + 0.5, 1.0) - 0.5) if circular else grid
+    keep = q >= lo
+    kept = belief[keep].sum()
+    if not kept > 0:
+        return belief
+    return np.where(keep[:, None], belief / kept, 0.0)

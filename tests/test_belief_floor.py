@@ -22,6 +22,8 @@ from hypothesis import strategies as st
 from teleprim.numerics.compiled_filter import floor_belief
 from teleprim.sharing.phase_filter import PhaseFilter, TurnGate
 
+from helpers import floored_belief
+
 
 @pytest.fixture(scope="module")
 def held478():
@@ -68,15 +70,6 @@ def test_the_floor_is_where_the_path_comes_within_the_band_above_each_bottom(hel
     assert checked >= 4  # a bottom per hole at least
 
 
-def _floored(belief, grid, circular, u, lo):
-    q = u + (np.mod(grid - u + 0.5, 1.0) - 0.5) if circular else grid
-    keep = q >= lo
-    kept = belief[keep].sum()
-    if not kept > 0:
-        return belief
-    return np.where(keep[:, None], belief / kept, 0.0)
-
-
 @settings(max_examples=80, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), G=st.integers(2, 200), R=st.integers(1, 6), circular=st.booleans(),
        u=st.floats(-3.0, 3.0), back=st.floats(-0.7, 0.7))
@@ -87,7 +80,7 @@ def test_floor_belief_is_the_numpy_floor(seed, G, R, circular, u, back):
     grid = np.arange(G) / G if circular else np.linspace(0.0, 1.0, G)
     belief = rng.random((G, R)) * (rng.random((G, 1)) < 0.7)
     belief /= max(belief.sum(), 1e-300)
-    want = _floored(belief, grid, circular, u, u - back)
+    want = floored_belief(belief, grid, circular, u, u - back)
     got = belief.copy()
     kept = floor_belief(got, grid, circular, u, u - back)
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-300)

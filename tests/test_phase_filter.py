@@ -22,7 +22,7 @@ from teleprim.sharing.phase_filter import (
     filter_step,
 )
 
-from helpers import hole_bottoms, hole_crossing
+from helpers import floored_belief, hole_bottoms, hole_crossing
 
 SLOW = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -199,7 +199,7 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
         grid, floor = rest[3], rest[-1]
         lo = gs[6][2] if gt is not None and floor else np.nan
         if not np.isnan(lo):  # turn_floor: the posterior from the gate's floor on
-            ref = _floored(ref, grid, t.circular, fs[F_U], lo)
+            ref = floored_belief(ref, grid, t.circular, fs[F_U], lo)
             floors.append(lo)
         np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-300)
         checked.append(use_velocity)
@@ -217,16 +217,6 @@ def test_every_filter_update_of_a_run_is_the_numpy_reference(rhythmic, monkeypat
     else:
         assert not floors
     assert s[-1] > s[0]
-
-
-def _floored(belief: np.ndarray, grid: np.ndarray, circular: bool, u: float, lo: float) -> np.ndarray:
-    """floor_belief in numpy: the belief at progress >= lo (the copy nearest u), normalised."""
-    q = u + (np.mod(grid - u + 0.5, 1.0) - 0.5) if circular else grid
-    keep = q >= lo
-    kept = belief[keep].sum()
-    if not kept > 0:
-        return belief
-    return np.where(keep[:, None], belief / kept, 0.0)
 
 
 @pytest.mark.parametrize("kwargs", [{"bins": 8}, {"paces": [0.0, 1.0]}, {"evidence_weight": 0.0}, {"lead": 1.0},

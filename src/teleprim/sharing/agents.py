@@ -103,6 +103,12 @@ def merge(gamma: np.ndarray, v_operator: np.ndarray, v_agent: np.ndarray, valida
     return g * np.asarray(v_operator, dtype=float) + (1.0 - g) * np.asarray(v_agent, dtype=float)
 
 
+
+def _nonnegative_number(value) -> bool:
+    """A finite real number >= 0 (numpy's scalars too), not a bool."""
+    number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    return bool(number and math.isfinite(value) and value >= 0)
+
 class _Agent:
     """State and motion generation shared by both agents."""
 
@@ -133,8 +139,7 @@ class _Agent:
             raise ArgumentError("velocity limits must be positive")
         self.tracking_threshold = tracking_threshold
         gain = self.TRACKING_GAIN if tracking_gain is None else tracking_gain
-        number = isinstance(gain, (int, float, np.integer, np.floating)) and not isinstance(gain, (bool, np.bool_))
-        if not (number and math.isfinite(gain) and gain >= 0):
+        if not _nonnegative_number(gain):
             raise ArgumentError(f"tracking_gain must be a number >= 0, got {tracking_gain!r}")
         self.tracking_gain = float(gain)
         self.feedback = feedback
@@ -735,9 +740,7 @@ class AgentSynchronized(_Agent):
         if not isinstance(shared_halt, (bool, np.bool_)):
             raise ArgumentError(f"shared_halt must be true or false, got {shared_halt!r}")
         self.shared_halt = bool(shared_halt)
-        if autonomous_match is not None and (isinstance(autonomous_match, (bool, np.bool_))
-                                             or not isinstance(autonomous_match, (int, float, np.number))
-                                             or not (math.isfinite(autonomous_match) and autonomous_match >= 0)):
+        if autonomous_match is not None and not _nonnegative_number(autonomous_match):
             raise ArgumentError(f"autonomous_match must be a number of mm >= 0 or null, got {autonomous_match!r}")
         self.autonomous_match = None if autonomous_match is None else float(autonomous_match)
         if self.operator_dofs.size == 0:
